@@ -1,0 +1,77 @@
+"""The ``palpate`` command line.
+
+Every subcommand lives in its own module under ``app.commands`` and registers
+itself with ``register(subparsers)``. Errors a user can cause (bad values, bad
+files, bad ports) print one line naming the thing and exit 2; interrupting with
+Ctrl-C exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+from devices.errors import PalpateError
+
+EXIT_USAGE = 2
+COMMAND_MODULES = [
+    "app.commands.model",
+]
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports usage errors on one line and exits 2."""
+
+    def error(self, message: str) -> None:  # noqa: D401 - argparse API
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(
+        prog="palpate",
+        description=(
+            "Palpate: tactile feedback from a piezoelectric force-ratio sensor array. "
+            "With no command, opens the default demo. Research software, not a medical device."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def default_command() -> list[str]:
+    """What ``palpate`` with no arguments runs."""
+    return ["model", "--demo"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv or default_command())
+    if not getattr(args, "handler", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args.handler(args) or 0)
+    except KeyboardInterrupt:
+        print(f"palpate {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except (PalpateError, OSError, ValueError) as exc:
+        if os.environ.get("PALPATE_DEBUG"):
+            raise
+        print(f"palpate {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
+        text = f"{exc.filename}: {text}"
+    return " ".join(text.split())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""What a sensor delivers: device description, frames, sources, wire protocol, recordings."""

@@ -1,0 +1,230 @@
+"""The data a sensor delivers and the contract every frame source keeps.
+
+``DeviceInfo`` describes an array; ``FrameBlock`` carries n consecutive frames as
+one read-only ``(n, rows, cols, 2)`` int16 array of ADC counts (channel 0 the
+rigid-element film, channel 1 the total-force film); ``FrameSource`` is what the
+serial source, the emulator client, the simulator and replay all implement.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from devices.errors import InvalidValueError
+
+RIGID_CHANNEL = 0
+TOTAL_CHANNEL = 1
+CHANNELS = 2
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    """What a sensor array is: shape, rate, ADC scale and geometry."""
+
+    rows: int
+    cols: int
+    sample_rate_hz: float
+    volts_per_count: tuple[float, float]
+    pitch_mm: float
+    device_id: str = ""
+    channels: int = CHANNELS
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.rows, int) and 1 <= self.rows <= 64):
+            raise InvalidValueError(f"rows must be an integer in 1..64, got {self.rows!r}")
+        if not (isinstance(self.cols, int) and 1 <= self.cols <= 64):
+            raise InvalidValueError(f"cols must be an integer in 1..64, got {self.cols!r}")
+        if self.channels != CHANNELS:
+            raise InvalidValueError(f"channels must be {CHANNELS}, got {self.channels!r}")
+        if not (math.isfinite(self.sample_rate_hz) and 1 <= self.sample_rate_hz <= 10000):
+            raise InvalidValueError(
+                f"sample_rate_hz must be in 1..10000, got {self.sample_rate_hz!r}"
+            )
+        vpc = tuple(float(v) for v in self.volts_per_count)
+        if len(vpc) != CHANNELS or not all(math.isfinite(v) and v > 0 for v in vpc):
+            raise InvalidValueError(
+                f"volts_per_count must be {CHANNELS} positive numbers, got {self.volts_per_count!r}"
+            )
+        object.__setattr__(self, "volts_per_count", vpc)
+        if not (math.isfinite(self.pitch_mm) and self.pitch_mm > 0):
+            raise InvalidValueError(f"pitch_mm must be positive, got {self.pitch_mm!r}")
+        if len(self.device_id.encode("utf-8")) > 64:
+            raise InvalidValueError("device_id must be at most 64 bytes of UTF-8")
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Shape of one frame: (rows, cols, channels)."""
+        return (self.rows, self.cols, self.channels)
+
+    @property
+    def taxels(self) -> int:
+        return self.rows * self.cols
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a)
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True)
+class FrameBlock:
+    """n consecutive frames of one device, read-only.
+
+    ``counts``: int16 ``(n, rows, cols, 2)`` ADC counts.
+    ``seq``: uint32 ``(n,)`` packet sequence numbers (wrap at 2**32).
+    ``device_time_us``: uint64 ``(n,)`` device timestamps.
+    ``host_time_s``: float64 ``(n,)`` host arrival times (``time.monotonic()``).
+    """
+
+    info: DeviceInfo
+    counts: np.ndarray
+    seq: np.ndarray
+    device_time_us: np.ndarray
+    host_time_s: np.ndarray
+
+    def __post_init__(self) -> None:
+        counts = np.asarray(self.counts)
+        if counts.dtype != np.int16:
+            raise InvalidValueError(f"FrameBlock counts must be int16, got {counts.dtype}")
+        if counts.ndim != 4 or counts.shape[1:] != self.info.shape:
+            raise InvalidValueError(
+                f"FrameBlock counts shape {counts.shape} does not match device "
+                f"(n, {self.info.rows}, {self.info.cols}, {self.info.channels})"
+            )
+        n = counts.shape[0]
+        seq = np.asarray(self.seq, dtype=np.uint32)
+        dev = np.asarray(self.device_time_us, dtype=np.uint64)
+        host = np.asarray(self.host_time_s, dtype=np.float64)
+        for name, arr in (("seq", seq), ("device_time_us", dev), ("host_time_s", host)):
+            if arr.shape != (n,):
+                raise InvalidValueError(f"FrameBlock {name} must have shape ({n},), got {arr.shape}")
+        object.__setattr__(self, "counts", _readonly(counts))
+        object.__setattr__(self, "seq", _readonly(seq))
+        object.__setattr__(self, "device_time_us", _readonly(dev))
+        object.__setattr__(self, "host_time_s", _readonly(host))
+
+    def __len__(self) -> int:
+        return int(self.counts.shape[0])
+
+    @property
+    def volts(self) -> np.ndarray:
+        """Film voltages, float64 ``(n, rows, cols, 2)``."""
+        return self.counts * np.asarray(self.info.volts_per_count, dtype=np.float64)
+
+    @classmethod
+    def concatenate(cls, blocks: list[FrameBlock]) -> FrameBlock:
+        """One block from consecutive blocks of the same device."""
+        if not blocks:
+            raise InvalidValueError("cannot concatenate an empty list of blocks")
+        info = blocks[0].info
+        if any(b.info != info for b in blocks):
+            raise InvalidValueError("cannot concatenate blocks from different devices")
+        return cls(
+            info,
+            np.concatenate([b.counts for b in blocks]),
+            np.concatenate([b.seq for b in blocks]),
+            np.concatenate([b.device_time_us for b in blocks]),
+            np.concatenate([b.host_time_s for b in blocks]),
+        )
+
+    def slice(self, start: int, stop: int) -> FrameBlock:
+        return FrameBlock(
+            self.info,
+            self.counts[start:stop],
+            self.seq[start:stop],
+            self.device_time_us[start:stop],
+            self.host_time_s[start:stop],
+        )
+
+
+class SourceState(enum.Enum):
+    """Life of a source. Only STREAMING means the picture is live."""
+
+    CONNECTING = "connecting"
+    STREAMING = "streaming"
+    STALLED = "stalled"
+    DISCONNECTED = "disconnected"
+    STOPPED = "stopped"
+
+    @property
+    def is_live(self) -> bool:
+        return self is SourceState.STREAMING
+
+
+@dataclass
+class SourceStats:
+    """Counters a source keeps; a snapshot is returned by ``FrameSource.stats``."""
+
+    frames: int = 0
+    corrupt: int = 0
+    dropped: int = 0
+    reconnects: int = 0
+
+    def snapshot(self) -> SourceStats:
+        return SourceStats(self.frames, self.corrupt, self.dropped, self.reconnects)
+
+
+@dataclass(frozen=True)
+class StateChange:
+    """A state transition with its host time (``time.monotonic()``) and a reason."""
+
+    state: SourceState
+    host_time_s: float
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class StatusMessage:
+    """A STATUS packet from the device (0 ok, 1 over-range, 2 saturated, 3 low supply, >=100 vendor)."""
+
+    code: int
+    text: str
+    device_time_us: int = 0
+    host_time_s: float = 0.0
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """What every source of frames provides (serial, emulator client, simulator, replay).
+
+    ``start()`` begins I/O on the source's own worker thread; ``read(timeout)``
+    returns the frames that arrived since the last read as one block, or None
+    if none arrived within ``timeout`` seconds; ``stop()`` ends the worker and
+    is idempotent. ``info`` is None until the device has described itself.
+    """
+
+    @property
+    def info(self) -> DeviceInfo | None: ...
+
+    @property
+    def state(self) -> SourceState: ...
+
+    @property
+    def stats(self) -> SourceStats: ...
+
+    def start(self) -> None: ...
+
+    def read(self, timeout: float = 0.0) -> FrameBlock | None: ...
+
+    def stop(self) -> None: ...
+
+
+@dataclass
+class StateLog:
+    """Bounded record of state changes, newest last."""
+
+    limit: int = 1000
+    changes: list[StateChange] = field(default_factory=list)
+
+    def append(self, change: StateChange) -> None:
+        self.changes.append(change)
+        if len(self.changes) > self.limit:
+            del self.changes[: len(self.changes) - self.limit]
