@@ -228,3 +228,18 @@ class StateLog:
         self.changes.append(change)
         if len(self.changes) > self.limit:
             del self.changes[: len(self.changes) - self.limit]
+
+
+@runtime_checkable
+class FrameGenerator(Protocol):
+    """Something that computes frames on demand, in time order (synthetic or simulated).
+
+    ``generate(n)`` returns the next n frames as int16 counts ``(n, rows, cols, 2)``
+    at ``info.sample_rate_hz``. The emulator streams one over a pty; the simulated
+    source paces one as a FrameSource.
+    """
+
+    @property
+    def info(self) -> DeviceInfo: ...
+
+    def generate(self, n: int) -> np.ndarray: ...

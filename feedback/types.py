@@ -1,0 +1,109 @@
+"""Results the feedback pipeline hands to the view, the recorder and the CLI.
+
+The view reads a ``TactileMap``; it never computes. Arrays are ``(rows, cols)``,
+read-only, with NaN where a value does not exist (no reading, out of range).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from devices.types import DeviceInfo, SourceState
+
+
+class Flag(enum.IntEnum):
+    """Why a taxel has no in-range modulus. OK means it has one."""
+
+    OK = 0
+    NO_READING = 1
+    SOFTER_THAN_MEASURABLE = 2
+    STIFFER_THAN_MEASURABLE = 3
+
+    @property
+    def text(self) -> str:
+        return FLAG_TEXT[self]
+
+
+FLAG_TEXT = {
+    Flag.OK: "",
+    Flag.NO_READING: "no reading",
+    Flag.SOFTER_THAN_MEASURABLE: "softer than measurable",
+    Flag.STIFFER_THAN_MEASURABLE: "stiffer than measurable",
+}
+
+NO_CLASS = -1  # class_index of a taxel whose flag is not OK
+
+
+class AlertKind(enum.Enum):
+    OVERFORCE = "overforce"
+    HARD_INCLUSION = "hard_inclusion"
+    SENSOR_LOST = "sensor_lost"
+
+
+@dataclass(frozen=True)
+class Alert:
+    """An alert that is active now, or an edge (raised / cleared) in an event log."""
+
+    kind: AlertKind
+    message: str
+    time_s: float
+    active: bool = True
+    taxels: tuple[tuple[int, int], ...] = ()
+    value: float = float("nan")
+
+
+class CueKind(enum.Enum):
+    HARD_INCLUSION = "hard_inclusion"
+    OVERFORCE = "overforce"
+    SENSOR_LOST = "sensor_lost"
+    SENSOR_BACK = "sensor_back"
+
+
+@dataclass(frozen=True)
+class Cue:
+    """A one-shot audio cue decided at ``time_s`` (device time, s)."""
+
+    kind: CueKind
+    time_s: float
+
+
+@dataclass(frozen=True)
+class Tone:
+    """The continuous stiffness sonification: silent when ``gain == 0``."""
+
+    pitch_hz: float = 0.0
+    gain: float = 0.0
+
+
+@dataclass(frozen=True)
+class TactileMap:
+    """The pipeline's answer for the newest window.
+
+    ``live`` is False when the source is stalled or disconnected (or nothing has
+    arrived yet): the view must then show "no data", never the arrays.
+    """
+
+    info: DeviceInfo
+    time_s: float
+    live: bool
+    source_state: SourceState
+    rigid_force_n: np.ndarray
+    total_force_n: np.ndarray
+    grasp_force_n: float
+    force_ratio: np.ndarray
+    force_ratio_se: np.ndarray
+    modulus_kpa: np.ndarray
+    modulus_lo_kpa: np.ndarray
+    modulus_hi_kpa: np.ndarray
+    class_index: np.ndarray
+    flag: np.ndarray
+    contact: np.ndarray
+    quality_r2: np.ndarray
+    amplitude_n: np.ndarray
+    tooth_protrusion: np.ndarray
+    alerts: tuple[Alert, ...] = ()
+    cues: tuple[Cue, ...] = ()
+    tone: Tone = field(default_factory=Tone)
