@@ -18,6 +18,8 @@ from devices.errors import PalpateError
 EXIT_USAGE = 2
 COMMAND_MODULES = [
     "app.commands.model",
+    "app.commands.gui",
+    "app.commands.screenshot",
 ]
 
 
@@ -44,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def default_command() -> list[str]:
     """What ``palpate`` with no arguments runs."""
-    return ["model", "--demo"]
+    return ["gui"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,29 @@
+"""``palpate gui``: the window, on a simulated tissue, a serial port or a log."""
+
+from __future__ import annotations
+
+MODES = ("training", "monitor", "review")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "gui",
+        help="open the Palpate window (Training, Monitor, Review)",
+        description=("Open the window. With no --source it opens Training mode on the default "
+                     "simulated tissue. A source is sim:NAME (a tissue or scenario), serial:PATH "
+                     "(a port or an emulator's --link path) or log:FILE (a recording)."),
+    )
+    p.add_argument("--source", metavar="SPEC", default=None,
+                   help="sim:NAME | serial:PATH | log:FILE (default: the default training scenario)")
+    p.add_argument("--mode", choices=MODES, default=None, help="mode to open in (default: the source's)")
+    p.add_argument("--no-audio", action="store_true", help="do not open an audio output")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from app.backend import parse_source_spec
+    from app.qtapp import run_gui
+
+    if args.source:
+        parse_source_spec(args.source)
+    return run_gui(args.source, args.mode or ("training" if not args.source else None), not args.no_audio)

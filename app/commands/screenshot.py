@@ -1,0 +1,66 @@
+"""``palpate screenshot``: render the window headless after streaming for a while and save a PNG."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from app.commands.gui import MODES
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(v) and 0 <= v <= 600):
+        raise argparse.ArgumentTypeError(f"--after must be 0..600 seconds, got {text!r}")
+    return v
+
+
+def _taxel(text: str) -> tuple[int, int]:
+    try:
+        r, c = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--select wants ROW,COL, got {text!r}") from None
+    return r, c
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "screenshot",
+        help="render the window headless after S seconds of streaming and save a PNG",
+        description=("Open the window without a screen (Qt offscreen, or the X display if there is "
+                     "one, e.g. under xvfb-run), stream the source for --after seconds, and save the "
+                     "whole window, 3D view included, as a PNG. For docs and checks."),
+    )
+    p.add_argument("--source", metavar="SPEC", default=None,
+                   help="sim:NAME | serial:PATH | log:FILE (default: the default training scenario)")
+    p.add_argument("--out", type=Path, required=True, metavar="PNG", help="where to write the PNG")
+    p.add_argument("--after", type=_seconds, default=2.0, metavar="S", help="seconds of streaming first (default 2)")
+    p.add_argument("--mode", choices=MODES, default=None, help="mode to show (default: the source's)")
+    p.add_argument("--camera", choices=("top", "side", "iso"), default=None, help="camera preset")
+    p.add_argument("--colour", choices=("class", "modulus"), default=None, help="colour by class or modulus")
+    p.add_argument("--select", type=_taxel, default=None, metavar="ROW,COL", help="select a taxel first")
+    p.add_argument("--json", action="store_true", help="print what was saved as JSON")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from app.backend import parse_source_spec
+    from app.qtapp import run_screenshot
+
+    if args.source:
+        parse_source_spec(args.source)
+    if args.out.suffix.lower() != ".png":
+        raise ValueError(f"--out {args.out}: the file name must end in .png")
+    result = run_screenshot(args.source, args.mode or ("training" if not args.source else None),
+                            args.out, args.after, args.camera, args.colour, args.select)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"saved {result['out']} ({result['width']}x{result['height']}, {result['platform']}, "
+              f"source {result['state']})")
+    return 0

@@ -1,0 +1,254 @@
+"""The window's side panels: grasp-force gauge, selected taxel, time plot, alerts, status.
+
+Each panel binds to values the session already holds and draws them; none of
+them computes a physical quantity.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from devices.types import SourceState, SourceStats
+from feedback.types import Alert, Flag, TactileMap
+
+RED = QtGui.QColor(213, 94, 0)      # Okabe-Ito vermillion
+BLUE = QtGui.QColor(0, 114, 178)    # Okabe-Ito blue
+ORANGE = QtGui.QColor(230, 159, 0)  # Okabe-Ito orange
+
+
+class ForceGauge(QtWidgets.QWidget):
+    """Horizontal bar of the grasp force, 0..full scale, with the overforce threshold marked."""
+
+    def __init__(self, parent=None, threshold_n: float = 15.0, full_scale_n: float = 30.0):
+        super().__init__(parent)
+        self.threshold_n = threshold_n
+        self.full_scale_n = full_scale_n
+        self.force_n = float("nan")
+        self.setMinimumHeight(54)
+        self.setSizePolicy(QtWidgets.QSizePolicy.Policy.Expanding, QtWidgets.QSizePolicy.Policy.Fixed)
+
+    def set_threshold(self, threshold_n: float) -> None:
+        if not (math.isfinite(threshold_n) and threshold_n > 0):
+            raise ValueError(f"overforce threshold must be a positive number of newtons, got {threshold_n!r}")
+        self.threshold_n = float(threshold_n)
+        self.full_scale_n = max(self.full_scale_n, 2 * self.threshold_n)
+        self.update()
+
+    def set_force(self, force_n: float) -> None:
+        if force_n != self.force_n:
+            self.force_n = force_n
+            self.update()
+
+    @property
+    def over(self) -> bool:
+        return math.isfinite(self.force_n) and self.force_n > self.threshold_n
+
+    def paintEvent(self, _event) -> None:
+        p = QtGui.QPainter(self)
+        p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
+        w, h = self.width(), self.height()
+        bar = QtCore.QRectF(6, 20, w - 12, h - 36)
+        p.setPen(QtGui.QPen(self.palette().mid().color()))
+        p.setBrush(self.palette().base())
+        p.drawRoundedRect(bar, 3, 3)
+        f = self.force_n
+        text = "grasp force: no data" if not math.isfinite(f) else f"grasp force {f:5.1f} N"
+        if math.isfinite(f):
+            frac = min(max(f / self.full_scale_n, 0.0), 1.0)
+            fill = QtCore.QRectF(bar.left(), bar.top(), bar.width() * frac, bar.height())
+            p.setBrush(RED if self.over else BLUE)
+            p.setPen(QtCore.Qt.PenStyle.NoPen)
+            p.drawRoundedRect(fill, 3, 3)
+        x = bar.left() + bar.width() * min(self.threshold_n / self.full_scale_n, 1.0)
+        p.setPen(QtGui.QPen(RED, 3))
+        p.drawLine(QtCore.QPointF(x, bar.top() - 4), QtCore.QPointF(x, bar.bottom() + 4))
+        p.setPen(self.palette().text().color())
+        font = p.font()
+        font.setBold(self.over)
+        p.setFont(font)
+        p.drawText(QtCore.QRectF(6, 0, w - 12, 18), QtCore.Qt.AlignmentFlag.AlignLeft, text + ("  OVERFORCE" if self.over else ""))
+        font.setBold(False)
+        p.setFont(font)
+        p.drawText(QtCore.QRectF(x - 60, h - 16, 120, 16), QtCore.Qt.AlignmentFlag.AlignHCenter,
+                   f"limit {self.threshold_n:g} N")
+        p.drawText(QtCore.QRectF(6, h - 16, 60, 16), QtCore.Qt.AlignmentFlag.AlignLeft, "0")
+        p.drawText(QtCore.QRectF(w - 66, h - 16, 60, 16), QtCore.Qt.AlignmentFlag.AlignRight, f"{self.full_scale_n:g} N")
+        p.end()
+
+
+def _fmt(value: float, fmt: str, unit: str = "") -> str:
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:{fmt}}{(' ' + unit) if unit else ''}"
+
+
+class TaxelPanel(QtWidgets.QGroupBox):
+    """The selected taxel: modulus with its interval, class, ratio, forces, quality."""
+
+    FIELDS = ("taxel", "modulus", "class", "force ratio", "rigid force", "total force", "quality (R\u00b2)", "contact")
+
+    def __init__(self, parent=None, class_names: list[str] | None = None):
+        super().__init__("Selected taxel (click the jaw)", parent)
+        self.class_names = list(class_names or [])
+        form = QtWidgets.QFormLayout(self)
+        form.setContentsMargins(8, 4, 8, 4)
+        form.setVerticalSpacing(2)
+        self.labels: dict[str, QtWidgets.QLabel] = {}
+        for name in self.FIELDS:
+            lab = QtWidgets.QLabel("-")
+            lab.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+            form.addRow(name + ":", lab)
+            self.labels[name] = lab
+
+    def show_taxel(self, tmap: TactileMap | None, taxel: tuple[int, int] | None) -> None:
+        if taxel is None:
+            for lab in self.labels.values():
+                lab.setText("-")
+            self.labels["taxel"].setText("none selected")
+            return
+        r, c = taxel
+        self.labels["taxel"].setText(f"row {r}, col {c}")
+        if tmap is None or not tmap.live:
+            for k, lab in self.labels.items():
+                if k != "taxel":
+                    lab.setText("no data")
+            return
+        flag = Flag(int(tmap.flag[r, c]))
+        mod, lo, hi = (float(a[r, c]) for a in (tmap.modulus_kpa, tmap.modulus_lo_kpa, tmap.modulus_hi_kpa))
+        if flag is Flag.OK:
+            self.labels["modulus"].setText(f"{mod:.3g} kPa  [{_fmt(lo, '.3g')} - {_fmt(hi, '.3g')}]")
+            ci = int(tmap.class_index[r, c])
+            self.labels["class"].setText(self.class_names[ci] if 0 <= ci < len(self.class_names) else str(ci))
+        else:
+            self.labels["modulus"].setText(flag.text)
+            self.labels["class"].setText(flag.text)
+        ratio, se = float(tmap.force_ratio[r, c]), float(tmap.force_ratio_se[r, c])
+        self.labels["force ratio"].setText(f"{_fmt(ratio, '.3f')} \u00b1 {_fmt(se, '.3f')}")
+        self.labels["rigid force"].setText(_fmt(float(tmap.rigid_force_n[r, c]), ".3f", "N"))
+        self.labels["total force"].setText(_fmt(float(tmap.total_force_n[r, c]), ".3f", "N"))
+        self.labels["quality (R\u00b2)"].setText(
+            f"{_fmt(float(tmap.quality_r2[r, c]), '.2f')}, amplitude {_fmt(float(tmap.amplitude_n[r, c]), '.3f', 'N')}")
+        self.labels["contact"].setText("yes" if bool(tmap.contact[r, c]) else "no")
+
+
+class TimePlot(QtWidgets.QWidget):
+    """Total grasp force (left axis, N) and the selected taxel's force ratio (right axis) over time."""
+
+    def __init__(self, parent=None, window_s: float = 10.0):
+        super().__init__(parent)
+        self.window_s = window_s
+        self._t = np.empty(0)
+        self._force = np.empty(0)
+        self._ratio = np.empty(0)
+        self.threshold_n = float("nan")
+        self.setMinimumHeight(140)
+
+    def set_series(self, t: np.ndarray, force_n: np.ndarray, ratio: np.ndarray, threshold_n: float) -> None:
+        self._t, self._force, self._ratio, self.threshold_n = t, force_n, ratio, threshold_n
+        self.update()
+
+    def _polyline(self, t, y, x0, x1, y0, y1, lo, hi, t_end) -> list[QtGui.QPolygonF]:
+        """Polylines split at NaN (no data) so gaps stay visible."""
+        polys: list[QtGui.QPolygonF] = []
+        if t.size == 0:
+            return polys
+        xs = x0 + (t - (t_end - self.window_s)) / self.window_s * (x1 - x0)
+        ys = y1 - (np.clip(y, lo, hi) - lo) / (hi - lo) * (y1 - y0)
+        good = np.isfinite(ys)
+        # split points where good changes
+        edges = np.flatnonzero(np.diff(good.astype(np.int8)) != 0) + 1
+        for seg in np.split(np.arange(t.size), edges):
+            if seg.size and good[seg[0]]:
+                polys.append(QtGui.QPolygonF([QtCore.QPointF(float(a), float(b)) for a, b in zip(xs[seg], ys[seg], strict=True)]))
+        return polys
+
+    def paintEvent(self, _event) -> None:
+        p = QtGui.QPainter(self)
+        p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
+        w, h = self.width(), self.height()
+        x0, x1, y0, y1 = 44, w - 40, 18, h - 22
+        p.fillRect(self.rect(), self.palette().base())
+        p.setPen(self.palette().mid().color())
+        p.drawRect(QtCore.QRectF(x0, y0, x1 - x0, y1 - y0))
+        t, f, r = self._t, self._force, self._ratio
+        t_end = float(t[-1]) if t.size else 0.0
+        fmax = np.nanmax(f) if f.size and np.isfinite(f).any() else 0.0
+        thr = self.threshold_n if math.isfinite(self.threshold_n) else 0.0
+        f_hi = max(1.0, 1.2 * max(fmax, thr))
+        if math.isfinite(self.threshold_n):
+            yt = y1 - self.threshold_n / f_hi * (y1 - y0)
+            p.setPen(QtGui.QPen(RED, 1, QtCore.Qt.PenStyle.DashLine))
+            p.drawLine(QtCore.QPointF(x0, yt), QtCore.QPointF(x1, yt))
+        p.setPen(QtGui.QPen(BLUE, 2))
+        for poly in self._polyline(t, f, x0, x1, y0, y1, 0.0, f_hi, t_end):
+            p.drawPolyline(poly)
+        p.setPen(QtGui.QPen(ORANGE, 2))
+        for poly in self._polyline(t, r, x0, x1, y0, y1, 0.0, 1.0, t_end):
+            p.drawPolyline(poly)
+        p.setPen(self.palette().text().color())
+        small = p.font()
+        small.setPointSizeF(max(7.0, small.pointSizeF() - 1))
+        p.setFont(small)
+        p.drawText(QtCore.QRectF(0, y0 - 4, x0 - 4, 14), QtCore.Qt.AlignmentFlag.AlignRight, f"{f_hi:.0f}")
+        p.drawText(QtCore.QRectF(0, y1 - 10, x0 - 4, 14), QtCore.Qt.AlignmentFlag.AlignRight, "0")
+        p.drawText(QtCore.QRectF(x1 + 4, y0 - 4, 36, 14), QtCore.Qt.AlignmentFlag.AlignLeft, "1.0")
+        p.drawText(QtCore.QRectF(x1 + 4, y1 - 10, 36, 14), QtCore.Qt.AlignmentFlag.AlignLeft, "0")
+        p.drawText(QtCore.QRectF(x0, y1 + 4, x1 - x0, 16), QtCore.Qt.AlignmentFlag.AlignHCenter,
+                   f"last {self.window_s:g} s")
+        p.setPen(BLUE)
+        p.drawText(QtCore.QRectF(x0 + 4, 0, 200, 16), QtCore.Qt.AlignmentFlag.AlignLeft, "grasp force (N)")
+        p.setPen(ORANGE)
+        p.drawText(QtCore.QRectF(x1 - 240, 0, 240, 16), QtCore.Qt.AlignmentFlag.AlignRight,
+                   "selected taxel force ratio" if np.isfinite(r).any() else "force ratio (select a taxel)")
+        p.end()
+
+
+class AlertsPanel(QtWidgets.QGroupBox):
+    """Active alerts on top, then the log of raised and cleared alerts, newest first."""
+
+    def __init__(self, parent=None):
+        super().__init__("Alerts", parent)
+        lay = QtWidgets.QVBoxLayout(self)
+        lay.setContentsMargins(4, 4, 4, 4)
+        self.active = QtWidgets.QLabel("none")
+        self.active.setWordWrap(True)
+        self.list = QtWidgets.QListWidget()
+        self.list.setMaximumHeight(110)
+        lay.addWidget(self.active)
+        lay.addWidget(self.list)
+        self._shown = 0
+
+    def show_alerts(self, active: list[Alert], log) -> None:
+        if active:
+            self.active.setText("<b style='color:#d55e00'>" + "<br>".join(a.message for a in active) + "</b>")
+        else:
+            self.active.setText("none active")
+        if len(log) != self._shown or (log and self.list.count() == 0):
+            self.list.clear()
+            for t, alert, raised in reversed(log):
+                self.list.addItem(f"{t:8.2f} s  {'RAISED ' if raised else 'cleared'}  {alert.kind.value}: {alert.message}")
+            self._shown = len(log)
+
+
+class StatusLine(QtWidgets.QLabel):
+    """Source state, frame rate, latency, dropped and corrupt counts; red when not streaming."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.setTextFormat(QtCore.Qt.TextFormat.PlainText)
+        self.alarm = False
+
+    def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
+                    render_fps: float, latency_ms: float, audio: str) -> None:
+        lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
+        self.setText(f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
+                     f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
+                     f"reconnects {stats.reconnects}  |  {audio}")
+        alarm = state in (SourceState.STALLED, SourceState.DISCONNECTED)
+        if alarm != self.alarm:
+            self.alarm = alarm
+            self.setStyleSheet("QLabel { background: #c0392b; color: white; font-weight: bold; padding: 2px; }"
+                               if alarm else "")

@@ -1,0 +1,115 @@
+"""Starting Qt for the ``gui`` and ``screenshot`` commands: platform, settings, the window.
+
+Imported only inside those commands' handlers, so ``palpate --help`` and the
+headless commands never load Qt or VTK.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+SETTINGS_ENV = "PALPATE_SETTINGS"  # an INI file to use instead of the user's settings (tests, demos)
+
+
+def choose_platform(headless: bool) -> str:
+    """Pick Qt's platform before the QApplication exists.
+
+    A screenshot needs no screen: with a display (a desktop or Xvfb) Qt's own
+    platform is used; without one, ``offscreen`` with VTK's offscreen window
+    (HEADLESS.md), and DISPLAY is dropped because offscreen with DISPLAY set dies
+    on X errors. A window on screen with no display is a user error.
+    """
+    plat = os.environ.get("QT_QPA_PLATFORM", "")
+    has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if plat == "offscreen" or (headless and not has_display and not plat):
+        os.environ["QT_QPA_PLATFORM"] = "offscreen"
+        os.environ.pop("DISPLAY", None)
+        return "offscreen"
+    if not has_display and not plat and sys.platform.startswith("linux"):
+        raise OSError("no display: run under a desktop or xvfb-run, or use 'palpate screenshot' for a picture")
+    return plat or "default"
+
+
+def make_settings():
+    from PySide6 import QtCore
+    path = os.environ.get(SETTINGS_ENV)
+    if path:
+        return QtCore.QSettings(str(Path(path)), QtCore.QSettings.Format.IniFormat)
+    return QtCore.QSettings("Palpate", "palpate")
+
+
+def application():
+    from PySide6 import QtWidgets
+    app = QtWidgets.QApplication.instance()
+    if app is None:
+        app = QtWidgets.QApplication([sys.argv[0], "-style", "Fusion"])
+        app.setApplicationName("palpate")
+        app.setOrganizationName("Palpate")
+    return app
+
+
+def build_window(source: str | None, mode: str | None, audio: bool = True):
+    from app.backend import Backend
+    from app.window import MainWindow
+    return MainWindow(Backend(), make_settings(), mode=mode, source_spec=source, audio=audio)
+
+
+def run_gui(source: str | None, mode: str | None, audio: bool) -> int:
+    choose_platform(headless=False)
+    app = application()
+    win = build_window(source, mode, audio)
+    if win.last_error:
+        err = win.last_error
+        win.shutdown()
+        raise ValueError(err)
+    win.show()
+    rc = app.exec()
+    win.shutdown()
+    return int(rc)
+
+
+def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: float,
+                   camera: str | None, colour: str | None, select: tuple[int, int] | None) -> dict:
+    """Open the window, stream for ``after_s`` seconds, save the composite picture to ``out``."""
+    from PySide6 import QtCore
+    platform = choose_platform(headless=True)
+    app = application()
+    win = build_window(source, mode, audio=False)
+    if win.last_error:
+        err = win.last_error
+        win.shutdown()
+        raise ValueError(err)
+    if mode:
+        win.set_mode(mode)
+    if colour:
+        win.set_colour_mode(colour)
+    if camera:
+        win.view.set_camera(camera)
+    win.show()
+    result: dict = {}
+
+    def select_now():
+        if select is not None and win.session is not None:
+            win._act(lambda: win.select_taxel(select))
+
+    def shoot():
+        try:
+            img = win.grab_composite()
+            out.parent.mkdir(parents=True, exist_ok=True)
+            if not img.save(str(out)):
+                result["error"] = f"{out}: could not write the PNG"
+            else:
+                result.update(out=str(out), width=img.width(), height=img.height(), platform=platform,
+                              state=win.session.state.value if win.session else "none")
+        finally:
+            app.quit()
+
+    QtCore.QTimer.singleShot(int(max(after_s, 0.0) * 500), select_now)
+    QtCore.QTimer.singleShot(int(max(after_s, 0.0) * 1000), shoot)
+    app.exec()
+    win.shutdown()
+    if "error" in result:
+        raise OSError(result["error"])
+    return result

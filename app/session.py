@@ -1,0 +1,271 @@
+"""The window's model: one source, its pipeline, bounded history, and what to draw.
+
+Qt-free (3D Slicer's Logic): the GUI thread calls ``poll()`` once per tick; it
+drains the source, hands the block to the pipeline and keeps the newest
+``TactileMap``. The pipeline computes; this only routes and remembers, with
+history bounded by a time window.
+"""
+
+from __future__ import annotations
+
+import collections
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState, SourceStats
+from feedback.types import Alert, AlertKind, Cue, TactileMap
+
+PipelineFactory = Callable[[DeviceInfo], object]
+
+
+class History:
+    """Ring buffer of (time, grasp force, force-ratio map) bounded by a time window."""
+
+    def __init__(self, window_s: float = 10.0, capacity: int = 4096) -> None:
+        if not window_s > 0:
+            raise ValueError(f"history window_s must be positive, got {window_s!r}")
+        self.window_s = float(window_s)
+        self.capacity = int(capacity)
+        self._time = np.full(self.capacity, np.nan)
+        self._force = np.full(self.capacity, np.nan)
+        self._ratio: np.ndarray | None = None
+        self._n = 0
+        self._head = 0
+
+    def clear(self) -> None:
+        self._n = 0
+        self._head = 0
+        self._ratio = None
+
+    def append(self, maps: list[TactileMap]) -> None:
+        if not maps:
+            return
+        shape = maps[0].force_ratio.shape
+        if self._ratio is None or self._ratio.shape[1:] != shape:
+            self._ratio = np.full((self.capacity, *shape), np.nan, dtype=np.float32)
+            self._n = self._head = 0
+        for m in maps[-self.capacity:]:
+            i = self._head
+            self._time[i] = m.time_s
+            self._force[i] = m.grasp_force_n if m.live else np.nan
+            self._ratio[i] = m.force_ratio if m.live else np.nan
+            self._head = (i + 1) % self.capacity
+            self._n = min(self._n + 1, self.capacity)
+
+    def series(self, taxel: tuple[int, int] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(time_s, grasp_force_n, ratio of ``taxel``) within the window, oldest first."""
+        if self._n == 0 or self._ratio is None:
+            empty = np.empty(0)
+            return empty, empty, empty
+        order = (np.arange(self._n) + (self._head - self._n)) % self.capacity
+        t = self._time[order]
+        keep = t >= t[-1] - self.window_s
+        order = order[keep]
+        ratio = (self._ratio[order, taxel[0], taxel[1]].astype(float) if taxel is not None
+                 else np.full(order.size, np.nan))
+        return self._time[order], self._force[order], ratio
+
+
+@dataclass
+class Rates:
+    """Frame rate of the source, GUI render rate and arrival-to-pixels latency."""
+
+    source_fps: float = 0.0
+    render_fps: float = 0.0
+    latency_ms: float = float("nan")
+    latencies_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=2000))
+
+
+class Session:
+    """Routes one source through its pipeline for the window."""
+
+    def __init__(self, source: FrameSource, make_pipeline: PipelineFactory, *,
+                 history_s: float = 10.0, label: str = "") -> None:
+        self.source = source
+        self.label = label
+        self._make_pipeline = make_pipeline
+        self.pipeline = None
+        self._pipeline_info: DeviceInfo | None = None
+        self.latest: TactileMap | None = None
+        self.history = History(history_s)
+        self.selected: tuple[int, int] | None = None
+        self.rates = Rates()
+        self.alert_log: collections.deque[tuple[float, Alert, bool]] = collections.deque(maxlen=200)
+        self.pending_cues: list[Cue] = []
+        self.recorder = None
+        self._state = SourceState.CONNECTING
+        self._last_arrival_s: float | None = None
+        self._rate_t0 = time.monotonic()
+        self._rate_frames = 0
+        self._renders = 0
+        self._active_alerts: dict[AlertKind, Alert] = {}
+        self._started = False
+        self.error: str = ""
+
+    # life
+    def start(self) -> None:
+        if not self._started:
+            self.source.start()
+            self._started = True
+
+    def stop(self) -> None:
+        if self.recorder is not None:
+            self.stop_recording()
+        if self._started:
+            self.source.stop()
+            self._started = False
+
+    @property
+    def running(self) -> bool:
+        return self._started
+
+    @property
+    def state(self) -> SourceState:
+        return self._state
+
+    @property
+    def stats(self) -> SourceStats:
+        return self.source.stats
+
+    @property
+    def info(self) -> DeviceInfo | None:
+        return self.source.info
+
+    @property
+    def live(self) -> bool:
+        return (self._state.is_live and self.latest is not None and self.latest.live)
+
+    # the tick
+    def poll(self) -> bool:
+        """Drain the source once; True when there is something new to draw."""
+        changed = False
+        state = self.source.state
+        if state is not self._state:
+            self._state = state
+            changed = True
+            if self.pipeline is not None:
+                self._take(self._call_set_state(state))
+        if not self._started:
+            return changed
+        block = self.source.read(0.0)
+        if block is not None and len(block):
+            self._ensure_pipeline(block.info)
+            if self.recorder is not None:
+                self._record(block)
+            self._take(self.pipeline.process(block))
+            self._last_arrival_s = float(block.host_time_s[-1])
+            self._rate_frames += len(block)
+            changed = True
+        now = time.monotonic()
+        if now - self._rate_t0 >= 1.0:
+            dt = now - self._rate_t0
+            self.rates.source_fps = self._rate_frames / dt
+            self.rates.render_fps = self._renders / dt
+            self._rate_frames = 0
+            self._renders = 0
+            self._rate_t0 = now
+        return changed
+
+    def note_rendered(self) -> None:
+        """The window drew the newest map: count it and measure arrival-to-pixels latency."""
+        self._renders += 1
+        if self._last_arrival_s is not None:
+            lat = (time.monotonic() - self._last_arrival_s) * 1e3
+            self.rates.latency_ms = lat
+            self.rates.latencies_ms.append(lat)
+            self._last_arrival_s = None
+
+    def _ensure_pipeline(self, info: DeviceInfo) -> None:
+        if self.pipeline is None or info != self._pipeline_info:
+            self.pipeline = self._make_pipeline(info)
+            self._pipeline_info = info
+            self.history.clear()
+            if self.selected is not None and not (
+                    self.selected[0] < info.rows and self.selected[1] < info.cols):
+                self.selected = None
+            self._take(self._call_set_state(self._state))
+
+    def _call_set_state(self, state: SourceState):
+        setter = getattr(self.pipeline, "set_source_state", None)
+        if setter is None:
+            return None
+        try:
+            return setter(state, time.monotonic())
+        except TypeError:
+            return setter(state)
+
+    def _take(self, maps) -> None:
+        if maps is None:
+            return
+        if isinstance(maps, TactileMap):
+            maps = [maps]
+        maps = list(maps)
+        if not maps:
+            return
+        self.history.append(maps)
+        for m in maps:
+            self.pending_cues.extend(m.cues)
+        self._log_alerts(maps[-1])
+        self.latest = maps[-1]
+
+    def _log_alerts(self, m: TactileMap) -> None:
+        now = {a.kind: a for a in m.alerts if a.active}
+        for kind, alert in now.items():
+            if kind not in self._active_alerts:
+                self.alert_log.append((m.time_s, alert, True))
+                self._write_event_alert(alert, True)
+        for kind, alert in self._active_alerts.items():
+            if kind not in now:
+                self.alert_log.append((m.time_s, alert, False))
+                self._write_event_alert(alert, False)
+        self._active_alerts = now
+
+    @property
+    def active_alerts(self) -> list[Alert]:
+        return list(self._active_alerts.values())
+
+    def take_cues(self) -> list[Cue]:
+        cues, self.pending_cues = self.pending_cues, []
+        return cues
+
+    # selection
+    def select(self, taxel: tuple[int, int] | None) -> None:
+        info = self.info
+        if taxel is not None and info is not None:
+            r, c = taxel
+            if not (0 <= r < info.rows and 0 <= c < info.cols):
+                raise ValueError(f"taxel {taxel} is outside the {info.rows}x{info.cols} array")
+        self.selected = None if taxel is None else (int(taxel[0]), int(taxel[1]))
+
+    # recording (the recorder is injected by the window's source factory)
+    def start_recording(self, recorder) -> None:
+        if self.recorder is not None:
+            raise ValueError("already recording: stop the current recording first")
+        self.recorder = recorder
+
+    def stop_recording(self):
+        rec, self.recorder = self.recorder, None
+        if rec is not None:
+            rec.stop()
+        return rec
+
+    def add_marker(self, text: str) -> None:
+        if self.recorder is None:
+            raise ValueError("not recording: start a recording before adding a marker")
+        self.recorder.marker(text or "marker")
+
+    def _record(self, block: FrameBlock) -> None:
+        try:
+            self.recorder.write(block)
+        except OSError as exc:
+            self.error = f"recording stopped: {exc}"
+            self.recorder = None
+
+    def _write_event_alert(self, alert: Alert, raised: bool) -> None:
+        rec = self.recorder
+        fn = getattr(rec, "alert", None) if rec is not None else None
+        if fn is not None:
+            fn(alert, raised)
