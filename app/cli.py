@@ -18,6 +18,7 @@ from devices.errors import PalpateError
 EXIT_USAGE = 2
 COMMAND_MODULES = [
     "app.commands.model",
+    "app.commands.calibrate",
 ]
 
 

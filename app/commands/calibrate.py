@@ -1,0 +1,50 @@
+"""``palpate calibrate``: fit the force-ratio curve to calibration data and write a calibration file."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="fit the force-ratio curve to calibration data and write a calibration file",
+        description=(
+            "Fit s = T_c/(E_c*T_s) and the flexibility kappa of the curve "
+            "FR(E_s) = model(lam = s*E_s, A, kappa) to a calibration data file (TOML: samples "
+            "with a modulus interval and a measured force ratio), write the calibration file "
+            "and print the fit: parameters, uncertainties, residual per sample, RMS error."
+        ),
+    )
+    p.add_argument("data", metavar="DATA",
+                   help="calibration data file, e.g. resources/calibration/paper-table3.toml")
+    p.add_argument("--out", required=True, metavar="FILE", help="calibration file to write (TOML)")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from feedback.calibration import fit_calibration, load_calibration_data, write_calibration
+    from feedback.types import Flag
+
+    data = load_calibration_data(args.data)
+    fit = fit_calibration(data)
+    write_calibration(fit, args.out)
+    kappa_se = "at bound" if fit.flexibility_at_bound else f"+/- {fit.flexibility_se:.3g}"
+    print(f"calibration data: {data.path} ({len(data.samples)} samples)")
+    print(f"area ratio A = {data.area_ratio:g}, E_c = {data.compliant_modulus_kpa:g} kPa, "
+          f"T_s = {data.tissue_thickness_mm:g} mm")
+    print(f"s = {fit.s_per_kpa:.5g} +/- {fit.s_per_kpa_se:.2g} /kPa "
+          f"(implies T_c = {fit.implied_compliant_thickness_mm:.3g} mm)")
+    print(f"kappa = {fit.flexibility:.4g} {kappa_se} (bounds {data.flexibility_bounds[0]:g}"
+          f"..{data.flexibility_bounds[1]:g}), correlation {fit.correlation:.2f}")
+    print(f"chi2 = {fit.chi2:.3g} on {fit.dof} dof, RMS ratio error = {fit.rms_ratio_error:.4f}")
+    lo, hi = fit.modulus_range_kpa
+    print(f"measurable range: {lo:.4g} - {hi:.4g} kPa (ratio {fit.curve.ratio_range[0]:.4f} - "
+          f"{fit.curve.ratio_range[1]:.4f})")
+    print(f"{'sample':>6} {'modulus kPa':>15} {'ratio':>7} {'fitted':>7} {'residual':>9} "
+          f"{'predicted kPa':>14}  in interval")
+    for r in fit.residuals:
+        s = r.sample
+        pred = f"{r.predicted_modulus_kpa:14.1f}" if r.flag == Flag.OK else f"{Flag(r.flag).text:>14}"
+        print(f"{s.sample_id:>6} {s.modulus_lo_kpa:7.1f}-{s.modulus_hi_kpa:<7.1f} {s.force_ratio:7.3f} "
+              f"{r.fitted_ratio:7.3f} {r.residual:+9.4f} {pred}  {'yes' if r.within_interval else 'NO'}")
+    print(f"wrote {args.out}")
+    return 0
