@@ -19,6 +19,7 @@ EXIT_USAGE = 2
 COMMAND_MODULES = [
     "app.commands.model",
     "app.commands.calibrate",
+    "app.commands.classify",
 ]
 
 

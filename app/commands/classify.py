@@ -1,0 +1,99 @@
+"""``palpate classify``: force ratios -> modulus estimate, interval, softness class and flag."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+
+def _ratio(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise argparse.ArgumentTypeError(f"a force ratio must be a number in [0, 1], got {text!r}")
+    return value
+
+
+def _se(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise argparse.ArgumentTypeError(f"a ratio standard error must be a number in [0, 1], got {text!r}")
+    return value
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "classify",
+        help="force ratios -> tissue modulus with an interval and a softness class",
+        description=(
+            "Invert the calibrated force-ratio curve for each ratio (never extrapolating: "
+            "ratios off the measurable range are flagged) and classify the modulus with the "
+            "softness classes."
+        ),
+    )
+    p.add_argument("--calibration", metavar="FILE", default=None,
+                   help="calibration file (default: the shipped resources/calibration/default.toml)")
+    p.add_argument("--classes", metavar="FILE", default=None,
+                   help="softness classes file (default: the shipped resources/softness.toml)")
+    p.add_argument("--ratio", type=_ratio, nargs="+", required=True, metavar="R",
+                   help="force ratios (rigid-part force / total force), each in [0, 1]")
+    p.add_argument("--ratio-se", type=_se, nargs="+", default=None, metavar="SE",
+                   help="standard error of the ratios: one value for all, or one per ratio")
+    p.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md) instead of a table")
+    p.set_defaults(handler=run)
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from devices.errors import InvalidValueError
+    from feedback.calibration import load_calibration
+    from feedback.classes import load_classes
+    from feedback.types import Flag
+
+    ratio = np.array(args.ratio)
+    se = None
+    if args.ratio_se is not None:
+        if len(args.ratio_se) not in (1, ratio.size):
+            raise InvalidValueError(
+                f"--ratio-se takes one value or one per --ratio ({ratio.size}), got {len(args.ratio_se)}")
+        se = np.broadcast_to(np.array(args.ratio_se), ratio.shape)
+    curve = load_calibration(args.calibration)
+    classes = load_classes(args.classes)
+    est = curve.invert(ratio, se)
+    cls = classes.classify(est.modulus_kpa, est.flag)
+    rows = [
+        {
+            "ratio": float(r),
+            "modulus_kpa": _num(m),
+            "modulus_lo_kpa": _num(lo),
+            "modulus_hi_kpa": _num(hi),
+            "class": classes.name(int(c)),
+            "flag": Flag(int(f)).text,
+        }
+        for r, m, lo, hi, c, f in zip(ratio, est.modulus_kpa, est.lo_kpa, est.hi_kpa, cls, est.flag,
+                                      strict=True)
+    ]
+    if args.json:
+        print(json.dumps(rows, allow_nan=False))
+        return 0
+    lo_e, hi_e = curve.modulus_range_kpa
+    print(f"calibration: {curve.source or args.calibration} (measurable {lo_e:.4g} - {hi_e:.4g} kPa)")
+    print(f"{'ratio':>7} {'modulus kPa':>12} {'interval kPa':>21}  class")
+    for row in rows:
+        if row["flag"]:
+            print(f"{row['ratio']:7.4f} {'':>12} {'':>21}  ({row['flag']})")
+        else:
+            print(f"{row['ratio']:7.4f} {row['modulus_kpa']:12.2f} "
+                  f"{row['modulus_lo_kpa']:10.2f}-{row['modulus_hi_kpa']:<10.2f}  {row['class']}")
+    return 0

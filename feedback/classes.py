@@ -1,0 +1,128 @@
+"""Softness classes: modulus thresholds (kPa) with hysteresis, vectorised over taxels.
+
+Classes run soft -> hard (index 0 the softest). A taxel whose flag is not OK
+(no reading, softer or stiffer than measurable) has no class (``NO_CLASS``).
+Hysteresis: given the previous frame's classes, a taxel keeps its class until its
+modulus leaves that class's range widened by ``hysteresis`` times each threshold,
+so a taxel sitting on a boundary does not flicker between two classes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from devices.errors import FileFormatError, InvalidValueError
+from feedback.types import NO_CLASS, Flag
+
+SOFTNESS_FORMAT = "palpate-softness-1"
+
+
+def default_classes_path() -> Path:
+    from resources import resource_path
+
+    return resource_path("softness.toml")
+
+
+@dataclass(frozen=True)
+class SoftnessClasses:
+    """Class names soft -> hard, the kPa thresholds between them, and the hysteresis fraction."""
+
+    names: tuple[str, ...]
+    thresholds_kpa: np.ndarray  # len(names) - 1, strictly increasing
+    hysteresis: float = 0.0
+    basis: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        t = np.asarray(self.thresholds_kpa, dtype=float)
+        if len(self.names) < 2 or t.shape != (len(self.names) - 1,):
+            raise InvalidValueError("thresholds_kpa needs exactly one threshold between each pair of classes")
+        if not (np.all(np.isfinite(t)) and np.all(t > 0) and np.all(np.diff(t) > 0)):
+            raise InvalidValueError("thresholds_kpa must be positive, finite and strictly increasing")
+        if not (0.0 <= self.hysteresis < 1.0):
+            raise InvalidValueError(f"hysteresis must be in [0, 1), got {self.hysteresis!r}")
+        t = t.copy()
+        t.setflags(write=False)
+        object.__setattr__(self, "thresholds_kpa", t)
+        # Range each class keeps when it was the previous class: [keep_lo, keep_hi).
+        lo = np.concatenate(([-np.inf], t * (1.0 - self.hysteresis)))
+        hi = np.concatenate((t * (1.0 + self.hysteresis), [np.inf]))
+        # Index 0 of these tables stands for NO_CLASS (previous + 1): keep nothing.
+        object.__setattr__(self, "_keep_lo", np.concatenate(([np.inf], lo)))
+        object.__setattr__(self, "_keep_hi", np.concatenate(([-np.inf], hi)))
+
+    @property
+    def hardest(self) -> int:
+        return len(self.names) - 1
+
+    def name(self, class_index: int) -> str | None:
+        """Name of a class index, None for NO_CLASS."""
+        return None if class_index == NO_CLASS else self.names[class_index]
+
+    def classify(self, modulus_kpa, flag, previous=None) -> np.ndarray:
+        """Class index (int8, any shape) per taxel; NO_CLASS where flag != OK.
+
+        ``previous`` (the last classes, same shape) applies hysteresis.
+        """
+        m = np.asarray(modulus_kpa, dtype=float)
+        fl = np.asarray(flag)
+        if fl.shape != m.shape:
+            fl = np.broadcast_to(fl, m.shape)
+        out = np.zeros(m.shape, dtype=np.int8)
+        for t in self.thresholds_kpa:
+            out += m >= t
+        if previous is not None:
+            prev = np.asarray(previous)
+            if prev.shape != m.shape:
+                raise InvalidValueError(f"previous has shape {prev.shape}, expected {m.shape}")
+            if prev.size and (prev.min() < NO_CLASS or prev.max() > self.hardest):
+                raise InvalidValueError(f"previous must hold class indices -1..{self.hardest}")
+            slot = prev.astype(np.intp) + 1
+            keep = (m >= self._keep_lo[slot]) & (m < self._keep_hi[slot])
+            np.copyto(out, prev, where=keep, casting="unsafe")
+        np.copyto(out, np.int8(NO_CLASS), where=fl != Flag.OK)
+        return out
+
+
+def load_classes(path=None) -> SoftnessClasses:
+    """Read and validate a softness classes file (None = resources/softness.toml)."""
+    import tomllib
+
+    path = default_classes_path() if path is None else Path(path)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise FileFormatError(f"{path}: not valid TOML ({exc})") from None
+    if doc.get("format") != SOFTNESS_FORMAT:
+        raise FileFormatError(f"{path}: format must be {SOFTNESS_FORMAT!r}, got {doc.get('format')!r}")
+    h = doc.get("hysteresis")
+    if isinstance(h, bool) or not isinstance(h, int | float) or not (0 <= h < 1):
+        raise FileFormatError(f"{path}: hysteresis is missing or not a number in [0, 1)")
+    classes = doc.get("class")
+    if not isinstance(classes, list) or len(classes) < 2 or not all(isinstance(c, dict) for c in classes):
+        raise FileFormatError(f"{path}: class needs at least two [[class]] tables")
+    names, thresholds, basis = [], [], []
+    for i, c in enumerate(classes):
+        key = f"class[{i}]"
+        name = c.get("name")
+        if not isinstance(name, str) or not name.strip():
+            raise FileFormatError(f"{path}: {key}.name is missing or not a string")
+        if name in names:
+            raise FileFormatError(f"{path}: {key}.name {name!r} appears twice")
+        names.append(name)
+        basis.append(str(c.get("basis", "")))
+        upper = c.get("upper_kpa")
+        if i == len(classes) - 1:
+            if upper is not None:
+                raise FileFormatError(f"{path}: {key}.upper_kpa must be absent on the hardest class")
+            continue
+        if isinstance(upper, bool) or not isinstance(upper, int | float) or not math.isfinite(upper) or upper <= 0:
+            raise FileFormatError(f"{path}: {key}.upper_kpa is missing or not a positive number")
+        if thresholds and upper <= thresholds[-1]:
+            raise FileFormatError(f"{path}: {key}.upper_kpa must exceed the previous class's ({thresholds[-1]:g})")
+        thresholds.append(float(upper))
+    return SoftnessClasses(tuple(names), np.array(thresholds), float(h), tuple(basis))
