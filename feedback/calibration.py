@@ -333,9 +333,9 @@ class CalibratedCurve:
         clipped to the measurable range; without ratio_se it has zero width; a NaN
         se (unknown) gives the whole measurable range.
         """
-        r = np.ascontiguousarray(ratio, dtype=float)
+        r = np.asarray(ratio, dtype=float)
         shape = r.shape
-        r = r.reshape(-1)
+        r = np.ascontiguousarray(r.reshape(-1))
         se = None
         if ratio_se is not None:
             se = np.ascontiguousarray(np.broadcast_to(np.asarray(ratio_se, dtype=float), shape)).reshape(-1)

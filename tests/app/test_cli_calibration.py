@@ -1,0 +1,102 @@
+"""palpate calibrate / classify as a user runs them: a subprocess, real files."""
+
+import json
+import math
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from resources import resource_path
+
+PAPER_DATA = str(resource_path("calibration", "paper-table3.toml"))
+
+
+def palpate(*args, check=True):
+    proc = subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=120)
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def assert_one_line_error(proc, needle):
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert needle in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_calibrate_writes_a_file_classify_uses(tmp_path):
+    out = tmp_path / "cal.toml"
+    proc = palpate("calibrate", PAPER_DATA, "--out", str(out))
+    for word in ("s = ", "kappa = ", "RMS ratio error", "measurable range"):
+        assert word in proc.stdout
+    assert sum(line.split()[0] in "123456" for line in proc.stdout.splitlines() if line.strip()) >= 6
+    doc = tomllib.loads(out.read_text())
+    assert doc["model_version"] and doc["created"] and "paper-table3" in doc["data_source"]
+    assert len(doc["residual"]) == 6
+    shipped = tomllib.loads(resource_path("calibration", "default.toml").read_text())
+    assert doc["curve"]["s_per_kpa"] == pytest.approx(shipped["curve"]["s_per_kpa"], rel=1e-6)
+    rows = json.loads(palpate("classify", "--calibration", str(out), "--ratio", "0.329", "--json").stdout)
+    assert 109.8 * 0.85 <= rows[0]["modulus_kpa"] <= 114.5 * 1.15
+
+
+def test_classify_json_contract():
+    rows = json.loads(palpate("classify", "--ratio", "0.0", "0.139", "0.223", "0.329", "1.0",
+                              "--ratio-se", "0.01", "--json").stdout)
+    assert len(rows) == 5
+    for row in rows:
+        assert set(row) == {"ratio", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class", "flag"}
+    assert rows[0]["flag"] == "softer than measurable" and rows[0]["class"] is None
+    assert rows[0]["modulus_kpa"] is None and rows[0]["modulus_lo_kpa"] is None
+    assert rows[-1]["flag"] == "stiffer than measurable" and rows[-1]["modulus_hi_kpa"] is None
+    ok = rows[1:4]
+    assert all(r["flag"] == "" and isinstance(r["class"], str) for r in ok)
+    assert ok[0]["modulus_kpa"] < ok[1]["modulus_kpa"] < ok[2]["modulus_kpa"]
+    for r in ok:
+        assert r["modulus_lo_kpa"] < r["modulus_kpa"] < r["modulus_hi_kpa"]
+        assert all(math.isfinite(r[k]) for k in ("modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa"))
+
+
+def test_classify_json_is_strict_json():
+    text = palpate("classify", "--ratio", "0.01", "0.2", "--json").stdout
+    assert "NaN" not in text and "Infinity" not in text
+    json.loads(text, parse_constant=lambda name: pytest.fail(f"non-standard JSON constant {name}"))
+
+
+def test_classify_table_output():
+    out = palpate("classify", "--ratio", "0.2", "0.05").stdout
+    assert "firm" in out and "softer than measurable" in out
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["classify", "--ratio", "1.5"], "--ratio"),
+    (["classify", "--ratio", "-0.1"], "--ratio"),
+    (["classify", "--ratio", "nan"], "--ratio"),
+    (["classify", "--ratio", "0.2", "--ratio-se", "-1"], "--ratio-se"),
+    (["classify", "--ratio", "0.2", "0.3", "--ratio-se", "0.1", "0.1", "0.1"], "--ratio-se"),
+    (["classify", "--ratio", "0.2", "--calibration", "/no/such/file.toml"], "/no/such/file.toml"),
+    (["calibrate", "/no/such/data.toml", "--out", "x.toml"], "/no/such/data.toml"),
+])
+def test_bad_input_is_one_line_exit_2(args, needle):
+    assert_one_line_error(palpate(*args, check=False), needle)
+
+
+def test_malformed_calibration_file_is_one_line_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(resource_path("calibration", "default.toml").read_text().replace("s_per_kpa = ", "s_per_kpa = -"))
+    assert_one_line_error(palpate("classify", "--ratio", "0.2", "--calibration", str(bad), check=False),
+                          "curve.s_per_kpa")
+    bad.write_text("format = 'palpate-calibration-1'\n[curve\n")
+    assert_one_line_error(palpate("classify", "--ratio", "0.2", "--calibration", str(bad), check=False),
+                          "not valid TOML")
+
+
+def test_malformed_data_file_is_one_line_exit_2(tmp_path):
+    bad = tmp_path / "data.toml"
+    bad.write_text(open(PAPER_DATA).read().replace("force_ratio = 0.139", "force_ratio = -0.139"))
+    out = tmp_path / "cal.toml"
+    assert_one_line_error(palpate("calibrate", str(bad), "--out", str(out), check=False),
+                          "sample[1].force_ratio")
+    assert not out.exists()

@@ -1,0 +1,94 @@
+"""Softness classes: thresholds, flags, hysteresis, class files."""
+
+import numpy as np
+import pytest
+
+from devices.errors import FileFormatError, InvalidValueError
+from feedback.classes import SoftnessClasses, load_classes
+from feedback.types import NO_CLASS, Flag
+from resources import resource_path
+
+OK = Flag.OK
+
+
+@pytest.fixture
+def classes():
+    return SoftnessClasses(("soft", "firm", "hard"), np.array([10.0, 50.0]), hysteresis=0.1)
+
+
+def test_shipped_classes_run_soft_to_hard():
+    c = load_classes()
+    assert c.names[0] == "very soft" and c.names[c.hardest] == "hard"
+    assert np.all(np.diff(c.thresholds_kpa) > 0)
+    assert len(c.thresholds_kpa) == len(c.names) - 1
+    assert all(c.basis), "every class says what it rests on"
+
+
+def test_thresholds_without_history(classes):
+    m = np.array([[0.5, 9.99, 10.0], [49.9, 50.0, 1e4]])
+    out = classes.classify(m, np.zeros(m.shape, np.int8))
+    assert out.dtype == np.int8 and out.shape == m.shape
+    assert out.tolist() == [[0, 0, 1], [1, 2, 2]]
+
+
+def test_not_ok_flags_have_no_class(classes):
+    m = np.array([np.nan, np.nan, np.nan, 20.0])
+    flag = np.array([Flag.NO_READING, Flag.SOFTER_THAN_MEASURABLE, Flag.STIFFER_THAN_MEASURABLE, OK], np.int8)
+    assert classes.classify(m, flag).tolist() == [NO_CLASS, NO_CLASS, NO_CLASS, 1]
+    # A previous class does not survive a lost reading.
+    assert classes.classify(m, flag, previous=np.array([1, 1, 1, 1], np.int8)).tolist() == [-1, -1, -1, 1]
+
+
+def test_hysteresis_keeps_a_class_inside_the_widened_band(classes):
+    # Near the 10 kPa boundary: band is 9..11 kPa.
+    m = np.array([10.5, 10.9, 11.1, 9.5, 9.1, 8.9])
+    prev = np.array([0, 0, 0, 1, 1, 1], np.int8)
+    assert classes.classify(m, np.zeros(6, np.int8), prev).tolist() == [0, 0, 1, 1, 1, 0]
+    # A big jump is never held back, and NO_CLASS previous means no history.
+    m = np.array([100.0, 1.0, 10.5])
+    prev = np.array([0, 2, NO_CLASS], np.int8)
+    assert classes.classify(m, np.zeros(3, np.int8), prev).tolist() == [2, 0, 1]
+
+
+def test_a_noisy_taxel_on_a_boundary_does_not_flicker(classes):
+    rng = np.random.default_rng(1)
+    series = 10.0 * (1 + 0.03 * rng.standard_normal(500))  # 3% noise around the 10 kPa boundary
+    flags = np.zeros(1, np.int8)
+    raw = [int(classes.classify(series[i:i + 1], flags)[0]) for i in range(series.size)]
+    held, prev = [], None
+    for i in range(series.size):
+        prev = classes.classify(series[i:i + 1], flags, prev)
+        held.append(int(prev[0]))
+    assert np.count_nonzero(np.diff(raw)) > 50
+    assert np.count_nonzero(np.diff(held)) <= 1
+
+
+def test_bad_arguments(classes):
+    with pytest.raises(InvalidValueError, match="previous"):
+        classes.classify(np.ones(3), np.zeros(3, np.int8), previous=np.ones(2, np.int8))
+    with pytest.raises(InvalidValueError, match="previous"):
+        classes.classify(np.ones(2), np.zeros(2, np.int8), previous=np.array([0, 7], np.int8))
+    with pytest.raises(InvalidValueError, match="thresholds_kpa"):
+        SoftnessClasses(("a", "b", "c"), np.array([5.0, 1.0]))
+    with pytest.raises(InvalidValueError, match="hysteresis"):
+        SoftnessClasses(("a", "b"), np.array([5.0]), hysteresis=1.5)
+
+
+GOOD = resource_path("softness.toml").read_text()
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda t: t.replace("upper_kpa = 30.0", "upper_kpa = 5.0"), "class[1].upper_kpa"),
+    (lambda t: t.replace("upper_kpa = 10.0", 'upper_kpa = "ten"'), "class[0].upper_kpa"),
+    (lambda t: t.replace('name = "firm"', 'name = "soft"'), "class[2].name"),
+    (lambda t: t.replace("hysteresis = 0.10", "hysteresis = 2"), "hysteresis"),
+    (lambda t: t.replace("format =", "fmt ="), "format"),
+    (lambda t: t.replace("[[class]]", "[[klass]]"), "class"),
+    (lambda t: t.replace("[[class]]", "[[class]"), "not valid TOML"),
+])
+def test_malformed_class_file_names_the_field(tmp_path, edit, field):
+    path = tmp_path / "classes.toml"
+    path.write_text(edit(GOOD))
+    with pytest.raises(FileFormatError) as info:
+        load_classes(path)
+    assert field in str(info.value) and str(path) in str(info.value)
