@@ -481,33 +481,38 @@ def fit_calibration(data: CalibrationData) -> CalibrationFit:
     measured = np.array([s.force_ratio for s in data.samples])
     k_lo, k_hi = data.flexibility_bounds
 
-    def sigma(params):
-        s, kappa = params
-        h = 1e-3 * mid
-        slope = (_model_ratio(mid + h, s, kappa, data) - _model_ratio(mid - h, s, kappa, data)) / (2 * h)
-        return np.sqrt((slope * sd_e) ** 2 + data.ratio_sd ** 2)
+    def model_and_sigma(params):
+        s, kappa = math.exp(params[0]), params[1]
+        fr = _model_ratio(mid, s, kappa, data)
+        slope = (_model_ratio(mid * 1.001, s, kappa, data)
+                 - _model_ratio(mid * 0.999, s, kappa, data)) / (0.002 * mid)
+        return fr, np.sqrt((slope * sd_e) ** 2 + data.ratio_sd ** 2)
 
     def residuals(params):
-        s, kappa = params
-        return (measured - _model_ratio(mid, s, kappa, data)) / sigma(params)
+        fr, sd = model_and_sigma(params)
+        return (measured - fr) / sd
 
-    # Start from the rigid-indenter closed form solved for s on the pooled data.
+    # Parameters (ln s, kappa): s spans decades, kappa is bounded. The two are
+    # strongly correlated (a stiffer beam mimics a stiffer tissue), so start from a
+    # few kappa and keep the best; 3-point differences keep the valley's Jacobian clean.
+    # s0: the rigid-indenter closed form solved for s on the pooled data.
     fr_ok = np.clip(measured, 1.0 / (1.0 + data.area_ratio) + 1e-3, 1 - 1e-3)
     lam_guess = (fr_ok * (1 + data.area_ratio) - 1) / (1 - fr_ok)
-    s0 = float(np.median(lam_guess / mid))
-    x0 = np.array([s0, min(max(1.0, k_lo), k_hi)])
+    ln_s0 = math.log(float(np.median(lam_guess / mid)))
     best = None
-    for kappa0 in (k_lo, 0.5 * (k_lo + k_hi), x0[1]):
-        res = least_squares(residuals, np.array([s0, kappa0]),
-                            bounds=([1e-9, k_lo], [np.inf, k_hi]), x_scale=[s0, 1.0],
-                            diff_step=1e-6, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    for t in (0.0, 0.01, 0.05, 0.5):
+        kappa0 = k_lo + t * (k_hi - k_lo)
+        res = least_squares(residuals, np.array([ln_s0, kappa0]),
+                            bounds=([ln_s0 - 20.0, k_lo], [ln_s0 + 20.0, k_hi]),
+                            jac="3-point", diff_step=1e-4, xtol=1e-12, ftol=1e-12, gtol=1e-12)
         if best is None or res.cost < best.cost:
             best = res
-    s_fit, kappa_fit = (float(v) for v in best.x)
+    s_fit, kappa_fit = math.exp(float(best.x[0])), float(best.x[1])
     chi2 = float(2.0 * best.cost)
     dof = max(len(data.samples) - 2, 1)
-    at_bound = bool(best.active_mask[1] != 0 or kappa_fit <= k_lo + 1e-9 or kappa_fit >= k_hi - 1e-9)
-    jac = best.jac
+    at_bound = bool(best.active_mask[1] != 0 or kappa_fit <= k_lo + 1e-6 * (k_hi - k_lo)
+                    or kappa_fit >= k_hi - 1e-6 * (k_hi - k_lo))
+    jac = best.jac * np.array([1.0 / s_fit, 1.0])  # d/d(ln s) -> d/ds
     if at_bound:
         # A parameter at its bound is not estimated from the curvature there: report
         # the uncertainty of s with kappa held fixed, and none for kappa.
@@ -524,8 +529,7 @@ def fit_calibration(data: CalibrationData) -> CalibrationFit:
                             data.ratio_resolution)
     curve = CalibratedCurve(data.area_ratio, s_fit, kappa_fit, rng, data.elements_per_region,
                             source=data.title)
-    fitted = _model_ratio(mid, s_fit, kappa_fit, data)
-    sig = sigma(best.x)
+    fitted, sig = model_and_sigma(best.x)
     est = curve.invert(measured)
     residual_rows = tuple(
         SampleResidual(sample=smp, fitted_ratio=float(f), residual=float(m - f), sd=float(sd),

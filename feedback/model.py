@@ -156,23 +156,34 @@ def solve_sensor(
         ndof = 2 * nodes
         kb = beam_stiffness(h) / flexibility
         kf = foundation_stiffness(h)
-        k_base = np.zeros((ndof, ndof))
+        k_beam = np.zeros((ndof, ndof))
+        k_region1 = np.zeros((ndof, ndof))
         k_region2 = np.zeros((ndof, ndof))
         load = np.zeros(ndof)
         fe = load_vector(h)
         for e in range(2 * n):
             d = slice(2 * e, 2 * e + 4)
-            k_base[d, d] += kb
-            if e < n:
-                k_base[d, d] += kf
-            else:
-                k_region2[d, d] += kf
+            k_beam[d, d] += kb
+            (k_region1 if e < n else k_region2)[d, d] += kf
             load[d] += fe
         free = np.arange(ndof) != 1  # symmetry: zero slope at the centre
-        kk = k_base[np.ix_(free, free)][None] + k2[:, None, None] * k_region2[np.ix_(free, free)][None]
-        rhs = np.broadcast_to(load[free], (lam.size, int(free.sum())))
+        sub = np.ix_(free, free)
+        kk = (k_beam + k_region1)[sub][None] + k2[:, None, None] * k_region2[sub][None]
+        rhs = np.repeat(load[free][None], lam.size, axis=0)
+        # Equilibrium row: the sum of the deflection rows, built from the foundation
+        # alone (the beam's rows sum to zero exactly: a rigid translation bends
+        # nothing). It replaces the centre-deflection row, an equivalent system in
+        # which total reaction = total load holds to rounding instead of being lost
+        # in the large beam entries of a stiff (small kappa) beam.
+        translation = np.zeros(ndof)
+        translation[0::2] = 1.0
+        kk[:, 0, :] = (translation @ k_region1)[free][None] + k2[:, None] * (translation @ k_region2)[free][None]
+        rhs[:, 0] = translation @ load
+        u_free = np.linalg.solve(kk, rhs[..., None])
+        # One step of iterative refinement drives the equilibrium defect to rounding.
+        u_free += np.linalg.solve(kk, rhs[..., None] - kk @ u_free)
         u = np.zeros((lam.size, ndof))
-        u[:, free] = np.linalg.solve(kk, rhs[..., None])[..., 0]
+        u[:, free] = u_free[..., 0]
         deflection = u[:, 0::2]
         slope = u[:, 1::2]
         integral = np.zeros((lam.size, 2))

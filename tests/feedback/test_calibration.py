@@ -82,8 +82,8 @@ def test_fit_is_a_minimum_of_the_effective_variance_chi2(paper_fit):
         return np.sum((meas - fr) ** 2 / ((slope * u) ** 2 + data.ratio_sd ** 2))
 
     best = chi2(f.s_per_kpa, f.flexibility)
-    assert best == pytest.approx(f.chi2, rel=1e-5)
-    for ds, dk in [(1.02, 0), (0.98, 0), (1, 0.05), (1, -0.05)]:
+    assert best == pytest.approx(f.chi2, rel=1e-9)
+    for ds, dk in [(1.002, 0), (0.998, 0), (1, 0.005), (1, -0.005), (1.002, -0.005), (0.998, 0.005)]:
         assert chi2(f.s_per_kpa * ds, max(f.flexibility + dk, 0.0)) > best
 
 
