@@ -20,6 +20,8 @@ COMMAND_MODULES = [
     "app.commands.model",
     "app.commands.gui",
     "app.commands.screenshot",
+    "app.commands.calibrate",
+    "app.commands.classify",
 ]
 
 
