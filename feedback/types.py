@@ -84,6 +84,9 @@ class TactileMap:
 
     ``live`` is False when the source is stalled or disconnected (or nothing has
     arrived yet): the view must then show "no data", never the arrays.
+    Forces are quasi-static newtons per taxel (mean over the newest hop);
+    ``amplitude_n`` is the RMS dynamic total force over the window;
+    ``tooth_protrusion`` is 0..1 (1 = the rigid part stands out most).
     """
 
     info: DeviceInfo
@@ -107,3 +110,9 @@ class TactileMap:
     alerts: tuple[Alert, ...] = ()
     cues: tuple[Cue, ...] = ()
     tone: Tone = field(default_factory=Tone)
+    # Added by the pipeline (issue 4): taxels with a saturated or non-finite
+    # sample in the window or since the last tare; the alert edges (raised /
+    # cleared) of this hop; the hop's running number since the last reset.
+    invalid: np.ndarray | None = None
+    edges: tuple[Alert, ...] = ()
+    hop_index: int = 0

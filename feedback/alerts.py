@@ -1,0 +1,224 @@
+"""Safety alerts with hysteresis: overforce, hard inclusion, sensor lost.
+
+``AlertMonitor`` is updated once per pipeline hop (and on source state changes).
+It keeps which alerts are active and reports edges: an ``Alert`` with
+``active=True`` when one is raised and ``active=False`` when it clears. The
+defaults and what they rest on are in docs/pipeline.md ("Alerts").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from devices.errors import InvalidValueError
+from feedback.types import Alert, AlertKind, Flag
+
+
+@dataclass(frozen=True)
+class AlertSettings:
+    """Thresholds of the three alerts; every alert raises at one level and clears at a lower one.
+
+    Overforce: total grasp force (N) over the jaw. Tissue damage in grasper
+    studies starts at about 15 N of pinch force on small jaws (Heijnsdijk et al.
+    2004, 15-37 N depending on jaw area); 12 N raises with a 20 % margin below
+    the lowest of those, 10 N clears.
+    Hard inclusion: a contacted taxel in the hardest softness class, or with a
+    modulus above ``hard_factor_on`` times the median of its contacted
+    neighbours within ``hard_radius_taxels``; it stays marked while above
+    ``hard_factor_off``. The alert raises after ``hard_on_hops`` consecutive hops
+    with a marked taxel and clears after ``hard_off_hops`` hops without.
+    """
+
+    overforce_on_n: float = 12.0
+    overforce_off_n: float = 10.0
+    hard_factor_on: float = 2.0
+    hard_factor_off: float = 1.6
+    hard_radius_taxels: int = 2
+    hard_min_neighbours: int = 3
+    hard_on_hops: int = 2
+    hard_off_hops: int = 6
+
+    def __post_init__(self) -> None:
+        for name in ("overforce_on_n", "overforce_off_n", "hard_factor_on", "hard_factor_off"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidValueError(f"alert setting {name} must be positive, got {v!r}")
+        if self.overforce_off_n > self.overforce_on_n:
+            raise InvalidValueError(
+                f"alert setting overforce_off_n ({self.overforce_off_n:g} N) must not exceed "
+                f"overforce_on_n ({self.overforce_on_n:g} N)"
+            )
+        if not 1.0 < self.hard_factor_off <= self.hard_factor_on:
+            raise InvalidValueError(
+                "alert settings need 1 < hard_factor_off <= hard_factor_on, got "
+                f"{self.hard_factor_off:g} and {self.hard_factor_on:g}"
+            )
+        for name in ("hard_radius_taxels", "hard_min_neighbours", "hard_on_hops", "hard_off_hops"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise InvalidValueError(f"alert setting {name} must be an integer >= 1, got {v!r}")
+
+
+@dataclass(frozen=True)
+class AlertUpdate:
+    """What an update left active, and the raised/cleared edges it caused."""
+
+    active: tuple[Alert, ...] = ()
+    edges: tuple[Alert, ...] = ()
+
+
+def neighbour_median_kpa(modulus_kpa: np.ndarray, usable: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """Median modulus of the usable taxels within ``radius`` (Chebyshev), excluding the taxel itself.
+
+    Returns ``(median_kpa, count)``; the median is NaN where no neighbour is usable.
+    """
+    rows, cols = modulus_kpa.shape
+    values = np.where(usable, modulus_kpa, np.nan)
+    padded = np.pad(values, radius, constant_values=np.nan)
+    shifts = [
+        padded[radius + dr : radius + dr + rows, radius + dc : radius + dc + cols]
+        for dr in range(-radius, radius + 1)
+        for dc in range(-radius, radius + 1)
+        if (dr, dc) != (0, 0)
+    ]
+    stack = np.sort(np.stack(shifts), axis=0)  # NaN sorts last
+    count = np.isfinite(stack).sum(axis=0)
+    lo = np.take_along_axis(stack, np.maximum((count - 1) // 2, 0)[None], axis=0)[0]
+    hi = np.take_along_axis(stack, (count // 2)[None], axis=0)[0]
+    median = np.where(count > 0, 0.5 * (lo + hi), np.nan)
+    return median, count
+
+
+def _taxel_text(taxels: tuple[tuple[int, int], ...]) -> str:
+    shown = ", ".join(f"({r}, {c})" for r, c in taxels[:3])
+    more = f" and {len(taxels) - 3} more" if len(taxels) > 3 else ""
+    return f"{shown}{more}"
+
+
+@dataclass
+class _State:
+    raised_at: float | None = None
+    value: float = float("nan")
+    taxels: tuple[tuple[int, int], ...] = ()
+    message: str = ""
+
+
+class AlertMonitor:
+    """Keeps the three alerts; ``hardest_class`` is the class index of the hardest softness class."""
+
+    def __init__(self, settings: AlertSettings | None = None, hardest_class: int | None = None) -> None:
+        self.settings = settings or AlertSettings()
+        self.hardest_class = hardest_class
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything except a lost sensor (which only the source can clear)."""
+        lost = getattr(self, "_states", {}).get(AlertKind.SENSOR_LOST)
+        self._states: dict[AlertKind, _State] = {k: _State() for k in AlertKind}
+        if lost is not None:
+            self._states[AlertKind.SENSOR_LOST] = lost
+        self._hard_marked: np.ndarray | None = None
+        self._hard_run = 0
+        self._hard_quiet = 0
+
+    @property
+    def active(self) -> tuple[Alert, ...]:
+        out = []
+        for kind in AlertKind:
+            s = self._states[kind]
+            if s.raised_at is not None:
+                out.append(Alert(kind, s.message, s.raised_at, True, s.taxels, s.value))
+        return tuple(out)
+
+    def _set(self, kind: AlertKind, on: bool, time_s: float, message: str, value: float,
+             taxels: tuple[tuple[int, int], ...] = ()) -> Alert | None:
+        s = self._states[kind]
+        if on:
+            s.value, s.taxels, s.message = value, taxels, message
+            if s.raised_at is None:
+                s.raised_at = time_s
+                return Alert(kind, message, time_s, True, taxels, value)
+            return None
+        if s.raised_at is not None:
+            s.raised_at = None
+            return Alert(kind, f"{kind.value.replace('_', ' ')} cleared: {message}", time_s, False,
+                         s.taxels, value)
+        return None
+
+    def hard_taxels(self, modulus_kpa: np.ndarray, class_index: np.ndarray, flag: np.ndarray,
+                    contact: np.ndarray) -> np.ndarray:
+        """Mask of contacted taxels that look like a hard inclusion now (with per-taxel hysteresis)."""
+        st = self.settings
+        usable = contact & (flag == Flag.OK) & np.isfinite(modulus_kpa)
+        marked = np.zeros(usable.shape, dtype=bool)
+        if not usable.any():
+            self._hard_marked = marked
+            return marked
+        if self.hardest_class is not None:
+            marked |= usable & (class_index == self.hardest_class)
+        median, count = neighbour_median_kpa(modulus_kpa, usable, st.hard_radius_taxels)
+        prev = self._hard_marked if self._hard_marked is not None else marked
+        factor = np.where(prev, st.hard_factor_off, st.hard_factor_on)
+        enough = usable & (count >= st.hard_min_neighbours)
+        with np.errstate(invalid="ignore"):
+            marked |= enough & (modulus_kpa > factor * median)
+        self._hard_marked = marked
+        return marked
+
+    def update(self, time_s: float, grasp_force_n: float, modulus_kpa: np.ndarray,
+               class_index: np.ndarray, flag: np.ndarray, contact: np.ndarray) -> AlertUpdate:
+        """Evaluate overforce and hard inclusion for one hop."""
+        st = self.settings
+        edges = []
+        s = self._states[AlertKind.OVERFORCE]
+        over = grasp_force_n >= (st.overforce_off_n if s.raised_at is not None else st.overforce_on_n)
+        msg = (f"grasp force {grasp_force_n:.1f} N above {st.overforce_on_n:g} N" if over
+               else f"grasp force {grasp_force_n:.1f} N below {st.overforce_off_n:g} N")
+        edge = self._set(AlertKind.OVERFORCE, bool(over), time_s, msg, float(grasp_force_n))
+        edges.append(edge)
+
+        marked = self.hard_taxels(modulus_kpa, class_index, flag, contact)
+        h = self._states[AlertKind.HARD_INCLUSION]
+        if marked.any():
+            self._hard_run += 1
+            self._hard_quiet = 0
+        else:
+            self._hard_quiet += 1
+            self._hard_run = 0
+        if h.raised_at is None:
+            on = self._hard_run >= st.hard_on_hops
+        else:
+            on = self._hard_quiet < st.hard_off_hops
+        if marked.any():
+            taxels = tuple((int(r), int(c)) for r, c in np.argwhere(marked))
+            value = float(np.nanmax(np.where(marked, modulus_kpa, np.nan)))
+            msg = f"hard inclusion at taxel {_taxel_text(taxels)}, up to {value:.0f} kPa"
+        else:
+            taxels, value = h.taxels, h.value
+            msg = h.message or "no hard taxel"
+        edges.append(self._set(AlertKind.HARD_INCLUSION, on, time_s, msg, value, taxels))
+        return AlertUpdate(self.active, tuple(e for e in edges if e is not None))
+
+    def set_sensor_lost(self, lost: bool, time_s: float, reason: str = "") -> AlertUpdate:
+        """Raise (``lost``) or clear the sensor-lost alert; the source decides when it is lost."""
+        msg = f"sensor lost: {reason}" if reason else "sensor lost"
+        if not lost:
+            msg = "sensor back"
+        edge = self._set(AlertKind.SENSOR_LOST, lost, time_s, msg, float("nan"))
+        return AlertUpdate(self.active, () if edge is None else (edge,))
+
+
+@dataclass
+class AlertLog:
+    """Bounded log of edges, newest last (for panels and recordings)."""
+
+    limit: int = 500
+    edges: list[Alert] = field(default_factory=list)
+
+    def extend(self, edges: tuple[Alert, ...]) -> None:
+        self.edges.extend(edges)
+        if len(self.edges) > self.limit:
+            del self.edges[: len(self.edges) - self.limit]

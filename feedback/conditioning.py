@@ -1,0 +1,100 @@
+"""The charge amplifier as a discrete first-order high-pass, forward and inverse.
+
+A PVDF film makes charge proportional to force; the charge amplifier turns it
+into a voltage that forgets a constant force with time constant ``tau``:
+``dv/dt = S dF/dt - v/tau``. Sampled at ``dt`` with the usual RC recursion
+
+    v[n] = a * (v[n-1] + S*(F[n] - F[n-1])),   a = tau / (tau + dt)
+
+whose exact inverse is ``F[n] = F[n-1] + (v[n] - v[n-1])/S + (dt/tau) * v[n]/S``.
+The inverse integrates, so offset and noise random-walk; ``InverseHighPass``
+adds a leak (time constant ``leak_s``) and a reset for drift control.
+
+Both run as ``scipy.signal.lfilter`` along axis 0 with carried state, so a stream
+cut into blocks of any size gives the same samples as one long block. The
+simulator uses ``HighPass`` forward; the pipeline uses ``InverseHighPass``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.signal import lfilter
+
+from devices.errors import InvalidValueError
+
+
+def _check(tau_s: float, sample_rate_hz: float) -> float:
+    if not (math.isfinite(tau_s) and tau_s > 0):
+        raise InvalidValueError(f"tau_s must be positive and finite, got {tau_s!r}")
+    if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+        raise InvalidValueError(f"sample_rate_hz must be positive, got {sample_rate_hz!r}")
+    return 1.0 / sample_rate_hz
+
+
+class HighPass:
+    """Forward charge-amplifier model: input force-like samples, output the high-passed samples.
+
+    State per channel of ``shape`` (any trailing shape, e.g. ``(rows, cols, 2)``);
+    the input before the first sample is taken as zero (amplifier settled).
+    """
+
+    def __init__(self, tau_s: float, sample_rate_hz: float, shape: tuple[int, ...]) -> None:
+        dt = _check(tau_s, sample_rate_hz)
+        a = tau_s / (tau_s + dt)
+        self._b = np.array([a, -a])
+        self._a = np.array([1.0, -a])
+        self._zi = np.zeros((1, *shape))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        y, self._zi = lfilter(self._b, self._a, x, axis=0, zi=self._zi)
+        return y
+
+
+class InverseHighPass:
+    """Undo the charge amplifier: high-passed samples in, quasi-static samples out.
+
+    ``leak_s`` is the time constant with which the reconstruction relaxes to
+    zero (``inf`` for none): it bounds the random walk of noise and of residual
+    offset, at the price of a held force decaying by ``t/leak_s``.
+    """
+
+    def __init__(
+        self, tau_s: float, sample_rate_hz: float, shape: tuple[int, ...], leak_s: float = math.inf
+    ) -> None:
+        dt = _check(tau_s, sample_rate_hz)
+        if not (leak_s > 0):
+            raise InvalidValueError(f"leak_s must be positive (or inf), got {leak_s!r}")
+        rho = math.exp(-dt / leak_s) if math.isfinite(leak_s) else 1.0
+        self._b = np.array([1.0 + dt / tau_s, -1.0])
+        self._a = np.array([1.0, -rho])
+        self._rho = rho
+        self._shape = shape
+        self._zi = np.zeros((1, *shape))
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        v = np.asarray(v, dtype=np.float64)
+        x, self._zi = lfilter(self._b, self._a, v, axis=0, zi=self._zi)
+        return x
+
+    def set_state(self, last_input: np.ndarray, last_output: np.ndarray) -> None:
+        """Put the filter where it was after a sample with this input and output (rewind)."""
+        self._zi[0] = -np.asarray(last_input, dtype=np.float64) + self._rho * np.asarray(
+            last_output, dtype=np.float64
+        )
+
+    def reset(self, mask: np.ndarray | None = None, last_input: np.ndarray | float = 0.0) -> None:
+        """Zero the output (where ``mask``, else everywhere) so that only later changes count.
+
+        ``last_input`` is the input sample just before the reset: the next sample
+        is differenced against it, so a settled non-zero amplifier output is not
+        read as a step of force.
+        """
+        state = -np.broadcast_to(np.asarray(last_input, dtype=np.float64), self._shape)
+        if mask is None:
+            self._zi[0] = state
+        else:
+            m = np.broadcast_to(mask, self._shape)
+            self._zi[0][m] = state[m]

@@ -1,0 +1,550 @@
+"""From ADC counts to a per-taxel stiffness map, contact, alerts and cue decisions.
+
+Signal chain per taxel (docs/pipeline.md has the reasoning and the numbers):
+
+1. counts -> newtons through each film: ``counts * volts_per_count / sensitivity``.
+   Saturated (|count| >= 32767) or non-finite samples are invalid: left out of
+   the window and latched as a fault on the taxel until the next tare.
+2. Dynamic force ratio: over a sliding window (``window_s``, advanced every
+   ``hop_s``) the least-squares slope of rigid-film force against total-film
+   force, from running per-hop sums. Both films pass through the same charge
+   amplifier high-pass, which keeps their proportion, so the slope is read on
+   the high-passed signals directly and needs no integration.
+3. Quality gate: a reading needs contact, a full window of valid samples, a
+   dynamic amplitude (RMS of the total force) of at least ``min_amplitude_n``
+   and ``R^2 >= min_r2``; otherwise the taxel says "no reading".
+4. Quasi-static force: the amplifier's high-pass inverted, with a leak and a
+   reset at tare, for contact, the force display and the overforce alarm.
+5. Ratio -> modulus with an interval (calibrated curve) -> softness class
+   (with hysteresis); tooth protrusion from the sensor model.
+6. Alerts and cue decisions once per hop.
+
+Answers do not depend on how the stream is cut into blocks: hops are counted in
+frames, window sums are kept per hop, the filters carry their state, and a tare
+decided at a hop boundary is applied from the next frame whatever the block.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from devices.errors import InvalidValueError
+from devices.types import FrameBlock, SourceState
+from feedback.alerts import AlertMonitor, AlertSettings, AlertUpdate
+from feedback.cues import CueDecider, CueSettings, tone_for
+from feedback.device_config import DeviceConfig, load_device_config
+from feedback.model import solve_sensor
+from feedback.types import NO_CLASS, Flag, TactileMap, Tone
+
+SATURATED_COUNT = 32767  # |count| at or above this is clipped by the ADC
+
+
+class ModulusEstimateLike(Protocol):
+    modulus_kpa: np.ndarray
+    lo_kpa: np.ndarray
+    hi_kpa: np.ndarray
+    flag: np.ndarray
+
+
+class CurveLike(Protocol):
+    """What the pipeline needs of ``feedback.calibration.CalibratedCurve``."""
+
+    def force_ratio(self, modulus_kpa): ...
+
+    def invert(self, ratio, ratio_se=None) -> ModulusEstimateLike: ...
+
+
+class ClassesLike(Protocol):
+    """What the pipeline needs of ``feedback.classes.SoftnessClasses``."""
+
+    names: tuple[str, ...]
+    hardest: int
+
+    def classify(self, modulus_kpa, flag, previous=None) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class PipelineSettings:
+    """Window, gate, contact and drift-control settings (forces in N per taxel unless said)."""
+
+    window_s: float = 0.5
+    hop_s: float = 0.05
+    min_amplitude_n: float = 0.003
+    min_r2: float = 0.8
+    contact_on_n: float = 0.02
+    contact_off_n: float = 0.01
+    leak_s: float = 120.0
+    auto_tare_s: float = 2.0
+    quiet_amplitude_n: float = 0.002
+    alerts: AlertSettings = field(default_factory=AlertSettings)
+    cues: CueSettings = field(default_factory=CueSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("window_s", "hop_s", "min_amplitude_n", "contact_on_n", "contact_off_n",
+                     "leak_s", "auto_tare_s", "quiet_amplitude_n"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):
+                raise InvalidValueError(f"pipeline setting {name} must be positive, got {v!r}")
+        if not 0.0 <= self.min_r2 < 1.0:
+            raise InvalidValueError(f"pipeline setting min_r2 must be in [0, 1), got {self.min_r2!r}")
+        if self.contact_off_n > self.contact_on_n:
+            raise InvalidValueError("pipeline setting contact_off_n must not exceed contact_on_n")
+        if self.window_s < self.hop_s:
+            raise InvalidValueError("pipeline setting window_s must be at least hop_s")
+
+    def frames(self, sample_rate_hz: float) -> tuple[int, int]:
+        """(hop_frames, window_hops) at a sample rate; the window is a whole number of hops."""
+        hop = max(1, int(round(self.hop_s * sample_rate_hz)))
+        hops = max(1, int(round(self.window_s * sample_rate_hz / hop)))
+        return hop, hops
+
+
+# Slots of the per-hop integer sums, in counts (x = total film, y = rigid film):
+# the first _K go into the window ring (regression), the last _Q feed the
+# quasi-static reconstruction (held counts h and their within-hop moments).
+_N, _SX, _SY, _SXX, _SXY, _SYY, _BAD = range(7)
+_K = 7
+_S1R, _S1T, _S0R, _S0T = range(_K, _K + 4)
+_Q = 4
+_TERM_SLOT = (_SX, _SY, _SXX, _SXY, _SYY, _S1R, _S1T, _S0R, _S0T)
+
+
+class Pipeline:
+    """Blocks of frames in, one ``TactileMap`` per completed hop out.
+
+    ``curve`` and ``classes`` default to the shipped calibration and classes;
+    tests inject their own. Not thread-safe: call it from one thread.
+    """
+
+    def __init__(self, device: DeviceConfig | None = None, curve: CurveLike | None = None,
+                 classes: ClassesLike | None = None, settings: PipelineSettings | None = None) -> None:
+        if device is None:
+            device = load_device_config()
+        if curve is None:
+            from feedback.calibration import load_calibration
+
+            curve = load_calibration()
+        if classes is None:
+            from feedback.classes import load_classes
+
+            classes = load_classes()
+        self.curve = curve
+        self.classes = classes
+        self.settings = settings or PipelineSettings()
+        hardest = getattr(classes, "hardest", None)
+        self.alerts = AlertMonitor(self.settings.alerts, None if hardest is None else int(hardest))
+        self.cue_decider = CueDecider(self.settings.cues)
+        self._state = SourceState.STREAMING
+        self.latest: TactileMap | None = None
+        self.reset(device)
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def hop_frames(self) -> int:
+        return self._hop
+
+    @property
+    def window_frames(self) -> int:
+        return self._hop * self._hops
+
+    @property
+    def source_state(self) -> SourceState:
+        return self._state
+
+    def reset(self, device: DeviceConfig | None = None) -> None:
+        """Forget all history: a new stream, or a new device (shape) when ``device`` is given."""
+        if device is not None:
+            self.device = device
+            self._hop, self._hops = self.settings.frames(device.sample_rate_hz)
+            npc = device.newtons_per_count  # (rows, cols, 2)
+            self._npc_r = npc[..., 0]
+            self._npc_t = npc[..., 1]
+            self._full_scale_total_n = device.full_scale_n[..., 1]
+            self._a = 1.0 / (device.tau_s * device.sample_rate_hz)  # dt / tau
+            self._rho_hop = math.exp(-self._hop / (self.settings.leak_s * device.sample_rate_hz))
+            self._tooth = _ToothTable(device.area_ratio,
+                                      float(getattr(self.curve, "flexibility", 0.0) or 0.0))
+            self._hop_index_in = np.arange(self._hop, dtype=np.int64)
+        shape = (self.device.rows, self.device.cols)
+        taxels = self.device.rows * self.device.cols
+        self._shape = shape
+        self._ring = np.zeros((self._hops, _K, taxels))
+        self._ring_fill = 0
+        self._ring_pos = 0
+        self._acc = np.zeros((_K + _Q, taxels))
+        self._in_hop = 0
+        self._frames = 0
+        self._hop_index = 0
+        # Quasi-static reconstruction, in counts, per channel (0 rigid, 1 total).
+        self._offset = np.zeros((2, taxels))  # ADC offset (counts), set at tare
+        self._q = np.zeros((2, taxels))  # reconstructed force after the last hop
+        self._last_held = np.zeros((2, taxels))  # last valid count of the stream
+        self._hop_end_held = np.zeros((2, taxels))  # ... at the last hop end
+        self._latched = np.zeros(taxels, dtype=bool)
+        self._contact = np.zeros(shape, dtype=bool)
+        self._class = np.full(shape, NO_CLASS, dtype=np.int8)
+        self._quiet_hops = 0
+        self._tare_pending = False
+        self.alerts.reset()
+        self.cue_decider.reset()
+        self.latest = None
+
+    def tare(self) -> None:
+        """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
+        self._tare_pending = True
+
+    def set_source_state(self, state: SourceState, time_s: float, reason: str = "") -> TactileMap | None:
+        """Tell the pipeline what the source is doing; returns a "no data" map when it is lost.
+
+        Back to streaming, the window starts afresh (no reading for one window)
+        and the next map clears the sensor-lost alert.
+        """
+        if not isinstance(state, SourceState):
+            raise InvalidValueError(f"state must be a SourceState, got {state!r}")
+        was_live = self._state.is_live
+        self._state = state
+        if state.is_live:
+            if not was_live:
+                self._restart_window()
+            return None
+        upd = self.alerts.set_sensor_lost(True, time_s, reason or state.value)
+        cues = self.cue_decider.update(time_s, upd.active, upd.edges)
+        self.latest = self._empty_map(time_s, upd, cues)
+        return self.latest
+
+    def _restart_window(self) -> None:
+        self._ring_fill = 0
+        self._acc[...] = 0
+        self._in_hop = 0
+
+    # ---------------------------------------------------------------- stream
+
+    def process(self, block: FrameBlock | np.ndarray) -> list[TactileMap]:
+        """Feed consecutive frames; returns the maps of the hops completed inside this block.
+
+        ``block`` is a ``FrameBlock`` of this device, or raw counts ``(n, rows, cols, 2)``
+        (integers; floats are rounded, NaN marks a bad sample), whose frame
+        times are then counted from the first frame at the device rate.
+        """
+        counts, times_s, valid = self._unpack(block)
+        n = counts.shape[0]
+        maps: list[TactileMap] = []
+        if n == 0:
+            return maps
+        taxels = counts.shape[1]
+        rigid = counts[:, :, 0]
+        total = counts[:, :, 1]
+        if valid is None:
+            held_r, held_t = rigid, total
+            vr, vt = rigid, total
+        else:
+            # Invalid samples: left out of the regression; the integrator holds the last valid one.
+            idx = np.where(valid, np.arange(n)[:, None], -1)
+            np.maximum.accumulate(idx, axis=0, out=idx)
+            have = idx >= 0
+            safe = np.maximum(idx, 0)
+            held_r = np.where(have, np.take_along_axis(rigid, safe, 0), self._last_held[0])
+            held_t = np.where(have, np.take_along_axis(total, safe, 0), self._last_held[1])
+            vr = np.where(valid, rigid, 0.0)
+            vt = np.where(valid, total, 0.0)
+        hop = self._hop
+        first = min(hop - self._in_hop, n)  # frames that go into the current hop
+        nfull = (n - first) // hop
+        tail = first + nfull * hop
+        pieces = [(0, first, self._in_hop)]  # (start, stop, position of start within its hop)
+        if nfull:
+            pieces.append((first, tail, 0))
+        if tail < n:
+            pieces.append((tail, n, 0))
+        rows = []
+        for a, b, p0 in pieces:
+            m = b - a if (a, b) != (first, tail) else hop
+            h = (b - a) // m
+            rows.append(_hop_sums(
+                vt[a:b].reshape(h, m, taxels), vr[a:b].reshape(h, m, taxels),
+                held_t[a:b].reshape(h, m, taxels), held_r[a:b].reshape(h, m, taxels),
+                None if valid is None else valid[a:b].reshape(h, m, taxels),
+                np.arange(p0, p0 + m, dtype=np.float64)))
+        sums = np.concatenate(rows) if len(rows) > 1 else rows[0]
+        ends = np.arange(hop - self._in_hop, n + 1, hop)
+        for i in range(sums.shape[0]):
+            self._acc += sums[i]
+            if i >= len(ends):
+                self._in_hop += n - tail
+                break
+            e = int(ends[i])
+            last = np.stack([held_r[e - 1], held_t[e - 1]])
+            maps.append(self._complete_hop(float(times_s[e - 1]), last))
+        self._last_held = np.stack([held_r[-1], held_t[-1]])
+        self._frames += n
+        if maps:
+            self.latest = maps[-1]
+        return maps
+
+    def _unpack(self, block) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Counts as int64 ``(n, taxels, 2)``, frame times (s), and a validity mask (None: all valid)."""
+        rows, cols = self.device.rows, self.device.cols
+        if isinstance(block, FrameBlock):
+            self.device.check_block(block)
+            raw = block.counts
+            times_s = block.device_time_us.astype(np.float64) * 1e-6
+        else:
+            raw = np.asarray(block)
+            if raw.ndim != 4 or raw.shape[1:] != (rows, cols, 2):
+                raise InvalidValueError(
+                    f"frames of shape {raw.shape} do not match device {self.device.info.device_id} "
+                    f"(n, {rows}, {cols}, 2)"
+                )
+            if not (np.issubdtype(raw.dtype, np.integer) or np.issubdtype(raw.dtype, np.floating)):
+                raise InvalidValueError(f"frame counts must be numbers, got dtype {raw.dtype}")
+            times_s = (self._frames + np.arange(raw.shape[0])) / self.device.sample_rate_hz
+        n = raw.shape[0]
+        flat = raw.reshape(n, rows * cols, 2)
+        if np.issubdtype(flat.dtype, np.floating):
+            finite = np.isfinite(flat)
+            flat = np.where(finite, np.round(flat), 0.0)
+            flat = np.clip(flat, -SATURATED_COUNT - 1, SATURATED_COUNT)
+            ok = finite.all(axis=-1)
+        else:
+            ok = None
+        counts = flat.astype(np.float64)
+        if n and (counts.max() >= SATURATED_COUNT or counts.min() <= -SATURATED_COUNT):
+            unsat = (np.abs(counts) < SATURATED_COUNT).all(axis=-1)
+            ok = unsat if ok is None else ok & unsat
+        if ok is not None and ok.all():
+            ok = None
+        return counts, times_s, ok
+
+    def _complete_hop(self, time_s: float, last_held: np.ndarray) -> TactileMap:
+        """Close the current hop: window sums, quasi-static force, map, alerts, cues, tare."""
+        acc = self._acc
+        self._ring[self._ring_pos] = acc[:_K]
+        self._ring_pos = (self._ring_pos + 1) % self._hops
+        self._ring_fill = min(self._ring_fill + 1, self._hops)
+        h = self._hop
+        bad_hop = acc[_BAD] > 0
+        self._latched |= bad_hop
+        # Quasi-static force over the hop (counts), from the inverse high-pass in closed form.
+        s0 = acc[[_S0R, _S0T]] - h * self._offset
+        s1 = acc[[_S1R, _S1T]] - (h * (h - 1) / 2) * self._offset
+        v_prev = self._hop_end_held - self._offset
+        mean_q = self._q - v_prev + s0 / h + (self._a / h) * (h * s0 - s1)
+        end_q = self._q - v_prev + (last_held - self._offset) + self._a * s0
+        self._q = self._rho_hop * end_q
+        self._hop_end_held = last_held
+        m = self._hop_map(time_s, mean_q)
+        self._acc[...] = 0.0
+        self._in_hop = 0
+        if self._tare_pending:
+            self._apply_tare(last_held)
+        return m
+
+    def _apply_tare(self, last_held: np.ndarray) -> None:
+        """Offsets from the window mean of each film, reconstruction to zero, faults cleared."""
+        if self._ring_fill:
+            w = self._ring[: self._ring_fill].sum(axis=0)
+            nv = w[_N]
+            good = nv > 0
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = np.stack([w[_SY] / nv, w[_SX] / nv])
+            self._offset = np.where(good, mean, self._offset)
+        self._q[...] = 0.0
+        self._hop_end_held = last_held
+        self._latched[...] = False
+        self._tare_pending = False
+        self._quiet_hops = 0
+
+    # ------------------------------------------------------------------- maps
+
+    def _hop_map(self, time_s: float, mean_q: np.ndarray) -> TactileMap:
+        st = self.settings
+        shape = self._shape
+        latched = self._latched.reshape(shape)
+        rigid_force = (mean_q[0] * self._npc_r.ravel()).reshape(shape)
+        total_force = (mean_q[1] * self._npc_t.ravel()).reshape(shape)
+        grasp = float(np.where(latched, self._full_scale_total_n, np.maximum(total_force, 0.0)).sum())
+        on = total_force >= st.contact_on_n
+        stay = self._contact & (total_force >= st.contact_off_n)
+        contact = (on | stay) & ~latched
+        self._contact = contact
+
+        full = self._ring_fill == self._hops
+        w = self._ring.sum(axis=0)
+        nv = w[_N].reshape(shape)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sx, sy = w[_SX].reshape(shape), w[_SY].reshape(shape)
+            sxx = w[_SXX].reshape(shape) - sx * sx / nv
+            sxy = w[_SXY].reshape(shape) - sx * sy / nv
+            syy = w[_SYY].reshape(shape) - sy * sy / nv
+            slope_counts = sxy / sxx
+            resid = np.maximum(syy - slope_counts * sxy, 0.0)
+            se_counts = np.sqrt(resid / (nv - 2) / sxx)
+            r2 = sxy * sxy / (sxx * syy)
+            amplitude = np.sqrt(np.maximum(sxx, 0.0) / nv) * self._npc_t
+        scale = self._npc_r / self._npc_t  # counts slope -> newton slope
+        slope = slope_counts * scale
+        se = se_counts * scale
+        window_bad = w[_BAD].reshape(shape) > 0
+        with np.errstate(invalid="ignore"):
+            gate = (contact & full & ~window_bad & (nv > 2) & (sxx > 0) & np.isfinite(slope)
+                    & (amplitude >= st.min_amplitude_n) & (r2 >= st.min_r2))
+
+        ratio = np.full(shape, np.nan)
+        ratio_se = np.full(shape, np.nan)
+        modulus = np.full(shape, np.nan)
+        lo = np.full(shape, np.nan)
+        hi = np.full(shape, np.nan)
+        flag = np.full(shape, int(Flag.NO_READING), dtype=np.int8)
+        tooth = np.full(shape, np.nan)
+        if gate.any():
+            ratio[gate] = slope[gate]
+            ratio_se[gate] = se[gate]
+            est = self.curve.invert(slope[gate], se[gate])
+            flag[gate] = np.asarray(est.flag, dtype=np.int8)
+            modulus[gate] = est.modulus_kpa
+            lo[gate] = est.lo_kpa
+            hi[gate] = est.hi_kpa
+            tooth[gate] = self._tooth(slope[gate])
+            not_ok = flag != Flag.OK
+            modulus[not_ok] = np.nan
+            lo[not_ok] = np.nan
+            hi[not_ok] = np.nan
+        klass = np.asarray(self.classes.classify(modulus, flag, previous=self._class), dtype=np.int8)
+        self._class = klass
+
+        invalid = latched | window_bad
+        self._auto_tare_check(full, contact, amplitude, invalid)
+        upd = self.alerts.update(time_s, grasp, modulus, klass, flag, contact)
+        if self._state.is_live:
+            lost = self.alerts.set_sensor_lost(False, time_s)
+            upd = AlertUpdate(lost.active, upd.edges + lost.edges)
+        cues = self.cue_decider.update(time_s, upd.active, upd.edges)
+        tone = tone_for(st.cues, modulus, flag, contact, grasp, self._state.is_live)
+        self._hop_index += 1
+        return TactileMap(
+            info=self.device.info,
+            time_s=time_s,
+            live=self._state.is_live,
+            source_state=self._state,
+            rigid_force_n=_ro(np.where(latched, np.nan, rigid_force)),
+            total_force_n=_ro(np.where(latched, np.nan, total_force)),
+            grasp_force_n=grasp,
+            force_ratio=_ro(ratio),
+            force_ratio_se=_ro(ratio_se),
+            modulus_kpa=_ro(modulus),
+            modulus_lo_kpa=_ro(lo),
+            modulus_hi_kpa=_ro(hi),
+            class_index=_ro(klass),
+            flag=_ro(flag),
+            contact=_ro(contact),
+            quality_r2=_ro(np.where(np.isfinite(r2), r2, np.nan)),
+            amplitude_n=_ro(np.where(np.isfinite(amplitude), amplitude, np.nan)),
+            tooth_protrusion=_ro(tooth),
+            alerts=upd.active,
+            cues=cues,
+            tone=tone,
+            invalid=_ro(invalid),
+            edges=upd.edges,
+            hop_index=self._hop_index,
+        )
+
+    def _auto_tare_check(self, full: bool, contact: np.ndarray, amplitude: np.ndarray,
+                         invalid: np.ndarray) -> None:
+        """Tare after ``auto_tare_s`` of no contact and no dynamic signal anywhere."""
+        with np.errstate(invalid="ignore"):
+            still = np.where(invalid, True, amplitude < self.settings.quiet_amplitude_n)
+        quiet = full and not contact.any() and bool(still.all())
+        self._quiet_hops = self._quiet_hops + 1 if quiet else 0
+        if self._quiet_hops * self._hop >= self.settings.auto_tare_s * self.device.sample_rate_hz:
+            self._tare_pending = True
+
+    def _empty_map(self, time_s: float, upd: AlertUpdate, cues) -> TactileMap:
+        shape = self._shape
+        nan = _ro(np.full(shape, np.nan))
+        return TactileMap(
+            info=self.device.info,
+            time_s=time_s,
+            live=False,
+            source_state=self._state,
+            rigid_force_n=nan,
+            total_force_n=nan,
+            grasp_force_n=float("nan"),
+            force_ratio=nan,
+            force_ratio_se=nan,
+            modulus_kpa=nan,
+            modulus_lo_kpa=nan,
+            modulus_hi_kpa=nan,
+            class_index=_ro(np.full(shape, NO_CLASS, dtype=np.int8)),
+            flag=_ro(np.full(shape, int(Flag.NO_READING), dtype=np.int8)),
+            contact=_ro(np.zeros(shape, dtype=bool)),
+            quality_r2=nan,
+            amplitude_n=nan,
+            tooth_protrusion=nan,
+            alerts=upd.active,
+            cues=tuple(cues),
+            tone=Tone(0.0, 0.0),
+            invalid=_ro(np.zeros(shape, dtype=bool)),
+            edges=upd.edges,
+            hop_index=self._hop_index,
+        )
+
+
+def _hop_sums(vt, vr, ht, hr, valid, pos) -> np.ndarray:
+    """Per-hop sums ``(h, _K + _Q, taxels)`` of frames ``(h, m, taxels)``; ``pos`` = (m,) positions.
+
+    Counts are integers held in float64, and every sum stays far below 2**53,
+    so the sums are exact: the same whatever order (or chopping) they are taken in.
+    """
+    h, m, t = vt.shape
+    out = np.empty((h, _K + _Q, t))
+    out[:, _SX] = vt.sum(axis=1)
+    out[:, _SY] = vr.sum(axis=1)
+    out[:, _SXX] = np.einsum("hft,hft->ht", vt, vt)
+    out[:, _SXY] = np.einsum("hft,hft->ht", vt, vr)
+    out[:, _SYY] = np.einsum("hft,hft->ht", vr, vr)
+    out[:, _S1R] = np.einsum("f,hft->ht", pos, hr)
+    out[:, _S1T] = np.einsum("f,hft->ht", pos, ht)
+    out[:, _S0R] = hr.sum(axis=1)
+    out[:, _S0T] = ht.sum(axis=1)
+    if valid is None:
+        out[:, _N] = m
+        out[:, _BAD] = 0
+    else:
+        good = valid.sum(axis=1)
+        out[:, _N] = good
+        out[:, _BAD] = m - good
+    return out
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.array(a)
+    a.flags.writeable = False
+    return a
+
+
+class _ToothTable:
+    """Normalised tooth protrusion against force ratio, from the 2D sensor model.
+
+    The rigid cylinder does not deform; the compliant annulus is compressed by
+    the share of the load it carries divided by its own stiffness, so at a given
+    load the protrusion of the rigid part is proportional to the compliant
+    reaction. Normalised by its largest value (lam -> 0): 1 = softest tissue,
+    0 = a stiff object that loads only the rigid part.
+    """
+
+    def __init__(self, area_ratio: float, flexibility: float) -> None:
+        lam = np.concatenate(([0.0], np.logspace(-4, 4, 241)))
+        sol = solve_sensor(lam, area_ratio, max(flexibility, 0.0))
+        order = np.argsort(sol.force_ratio)
+        self._ratio = sol.force_ratio[order]
+        comp = sol.compliant_reaction[order]
+        self._protrusion = comp / comp.max()
+
+    def __call__(self, ratio: np.ndarray) -> np.ndarray:
+        return np.clip(np.interp(ratio, self._ratio, self._protrusion), 0.0, 1.0)
+

@@ -1,0 +1,129 @@
+"""Synthetic PVDF array signals for pipeline tests, built forward from known moduli.
+
+True ratio (from a curve) -> rigid and total force per taxel -> the charge
+amplifier's high-pass -> film volts through the device's sensitivities ->
+ADC counts (rounded, optional white noise in counts, clipped to int16).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from devices.types import FrameBlock
+from feedback.conditioning import HighPass
+from feedback.device_config import DeviceConfig
+from feedback.model import rigid_force_ratio
+from feedback.types import NO_CLASS, Flag
+
+
+def vibration_force_n(n: int, rate_hz: float, preload_n: float, amplitude_n: float,
+                      freq_hz: float = 10.0, ramp_s: float = 0.3) -> np.ndarray:
+    """The paper's test: a preload pressed in over ``ramp_s`` then a sinusoidal vibration on top."""
+    t = np.arange(n) / rate_hz
+    ramp = np.clip(t / ramp_s, 0.0, 1.0)
+    ramp = 0.5 - 0.5 * np.cos(np.pi * ramp)
+    vib = np.where(t > ramp_s, amplitude_n * np.sin(2 * np.pi * freq_hz * (t - ramp_s)), 0.0)
+    return preload_n * ramp + vib
+
+
+def squeeze_force_n(n: int, rate_hz: float, peak_n: float, period_s: float = 1.2,
+                    base_n: float = 0.0, start_s: float = 0.0) -> np.ndarray:
+    """A grasp's own squeeze and release, repeated: raised-cosine cycles from base to peak."""
+    t = np.arange(n) / rate_hz - start_s
+    ramp = np.clip(t / 0.3, 0.0, 1.0)
+    cycle = 0.5 - 0.5 * np.cos(2 * np.pi * np.clip(t, 0.0, None) / period_s)
+    return base_n * (0.5 - 0.5 * np.cos(np.pi * ramp)) + (peak_n - base_n) * cycle * (t >= 0)
+
+
+def film_counts(device: DeviceConfig, ratio: np.ndarray, total_force_n: np.ndarray,
+                noise_counts: float = 0.0, seed: int = 0, offset_counts: float = 0.0) -> np.ndarray:
+    """Counts ``(n, rows, cols, 2)`` for per-taxel ``ratio`` and total forces ``(n, rows, cols)``."""
+    total = np.asarray(total_force_n, dtype=np.float64)
+    if total.ndim == 1:
+        total = np.broadcast_to(total[:, None, None], (total.shape[0], device.rows, device.cols))
+    forces = np.stack([np.asarray(ratio) * total, total], axis=-1)
+    hp = HighPass(device.tau_s, device.sample_rate_hz, forces.shape[1:])(forces)
+    sens_v = np.stack([device.rigid_mv_per_n, device.total_mv_per_n], axis=-1) * 1e-3
+    volts = hp * sens_v
+    counts = volts / np.asarray(device.info.volts_per_count) + offset_counts
+    if noise_counts:
+        counts = counts + np.random.default_rng(seed).normal(0.0, noise_counts, counts.shape)
+    return np.clip(np.round(counts), -32768, 32767).astype(np.int16)
+
+
+def as_block(device: DeviceConfig, counts: np.ndarray, first_frame: int = 0) -> FrameBlock:
+    n = counts.shape[0]
+    seq = np.arange(first_frame, first_frame + n, dtype=np.uint32)
+    t_us = (np.arange(first_frame, first_frame + n) * (1e6 / device.sample_rate_hz)).astype(np.uint64)
+    return FrameBlock(device.info, counts, seq, t_us, t_us * 1e-6)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    modulus_kpa: np.ndarray
+    lo_kpa: np.ndarray
+    hi_kpa: np.ndarray
+    flag: np.ndarray
+
+
+class ModelCurve:
+    """Contract double of CalibratedCurve: the rigid-indenter model with lam = E / E_c.
+
+    E_c = 24 kPa (the paper's compliant cylinder, Table 1), equal thicknesses,
+    A = 11.6; measurable range 1..1000 kPa; interval from ratio +- 1.96 se.
+    """
+
+    compliant_kpa = 24.0
+    area_ratio = 11.6
+    range_kpa = (1.0, 1000.0)
+
+    def force_ratio(self, modulus_kpa):
+        return rigid_force_ratio(np.asarray(modulus_kpa, dtype=float) / self.compliant_kpa,
+                                 self.area_ratio)
+
+    def _modulus(self, r):
+        a = self.area_ratio
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self.compliant_kpa * (r * (1 + a) - 1) / (1 - r)
+
+    def invert(self, ratio, ratio_se=None):
+        r = np.asarray(ratio, dtype=float)
+        se = np.zeros_like(r) if ratio_se is None else np.asarray(ratio_se, dtype=float)
+        lo_r, hi_r = self.force_ratio(self.range_kpa[0]), self.force_ratio(self.range_kpa[1])
+        flag = np.full(r.shape, int(Flag.OK), dtype=np.int8)
+        flag[r < lo_r] = Flag.SOFTER_THAN_MEASURABLE
+        flag[r > hi_r] = Flag.STIFFER_THAN_MEASURABLE
+        flag[~np.isfinite(r)] = Flag.NO_READING
+        ok = flag == Flag.OK
+        m = np.where(ok, self._modulus(np.clip(r, lo_r, hi_r)), np.nan)
+        lo = np.where(ok, self._modulus(np.clip(r - 1.96 * se, lo_r, hi_r)), np.nan)
+        hi = np.where(ok, self._modulus(np.clip(r + 1.96 * se, lo_r, hi_r)), np.nan)
+        return Estimate(m, lo, hi, flag)
+
+
+class ThresholdClasses:
+    """Contract double of SoftnessClasses: fixed kPa edges with a relative hysteresis band."""
+
+    names = ("very soft", "soft", "firm", "hard")
+    edges_kpa = (20.0, 60.0, 200.0)
+    band = 0.1
+
+    @property
+    def hardest(self) -> int:
+        return len(self.names) - 1
+
+    def classify(self, modulus_kpa, flag, previous=None):
+        m = np.asarray(modulus_kpa, dtype=float)
+        ok = (np.asarray(flag) == Flag.OK) & np.isfinite(m)
+        k = np.searchsorted(self.edges_kpa, np.where(ok, m, 0.0)).astype(np.int8)
+        if previous is not None:
+            prev = np.asarray(previous)
+            edges = np.array(self.edges_kpa)
+            for i in range(len(self.names)):
+                lo = edges[i - 1] * (1 - self.band) if i > 0 else -np.inf
+                hi = edges[i] * (1 + self.band) if i < len(edges) else np.inf
+                keep = ok & (prev == i) & (m >= lo) & (m < hi)
+                k[keep] = i
+        return np.where(ok, k, NO_CLASS).astype(np.int8)
