@@ -1,0 +1,365 @@
+"""Wire protocol v1: the byte stream between a Palpate sensor and the host.
+
+A stream of packets, each COBS-encoded and followed by one 0x00 delimiter.
+A decoded packet is, little-endian::
+
+    magic b"PT" | version u8 = 1 | kind u8 | seq u32 | device_time_us u64 |
+    payload_len u16 | payload | crc32 u32 (zlib.crc32 of every byte before it)
+
+Kinds: HELLO (the device describes itself; sent first and at least once a
+second), FRAME (rows*cols*2 int16 ADC counts, row-major [row][col][channel]),
+STATUS (a code and a short text). ``docs/protocol.md`` is the firmware contract,
+with a worked hex example produced by the encoder below.
+
+``StreamDecoder`` turns arbitrary byte chunks into ``DeviceInfo`` /
+``FrameBlock`` / ``StatusMessage`` events, resynchronising on 0x00 and never
+holding more than one maximum-size encoded packet.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+from cobs import cobs
+
+from devices.errors import PalpateError
+from devices.types import CHANNELS, DeviceInfo, FrameBlock, StatusMessage
+
+MAGIC = b"PT"
+VERSION = 1
+KIND_HELLO = 1
+KIND_FRAME = 2
+KIND_STATUS = 3
+KINDS = {KIND_HELLO: "HELLO", KIND_FRAME: "FRAME", KIND_STATUS: "STATUS"}
+
+_HEADER = struct.Struct("<2sBBIQH")
+_CRC = struct.Struct("<I")
+HEADER_BYTES = _HEADER.size  # 18
+CRC_BYTES = _CRC.size  # 4
+MAX_PAYLOAD_BYTES = 16384  # a 64 x 64 x 2 frame of int16
+MAX_PACKET_BYTES = HEADER_BYTES + MAX_PAYLOAD_BYTES + CRC_BYTES  # 16406 decoded
+MIN_PACKET_BYTES = HEADER_BYTES + CRC_BYTES
+# COBS adds one code byte per started 254-byte block; this bounds a valid encoded run.
+MAX_ENCODED_BYTES = MAX_PACKET_BYTES + MAX_PACKET_BYTES // 254 + 1  # 16471
+SEQ_MODULUS = 2**32
+
+_HELLO_FIXED = struct.Struct("<BBBBf")  # rows, cols, channels, flags, sample_rate_hz
+_F32 = struct.Struct("<f")
+_STATUS_CODE = struct.Struct("<H")
+MAX_DEVICE_ID_BYTES = 64
+MAX_STATUS_TEXT_BYTES = 200
+
+STATUS_OK = 0
+STATUS_OVER_RANGE = 1
+STATUS_AMPLIFIER_SATURATED = 2
+STATUS_LOW_SUPPLY = 3
+STATUS_VENDOR_MIN = 100
+
+
+class ProtocolError(PalpateError, ValueError):
+    """A packet that is not valid protocol v1 (bad COBS, CRC, header or payload)."""
+
+
+@dataclass(frozen=True)
+class Packet:
+    """One decoded, CRC-checked packet."""
+
+    kind: int
+    seq: int
+    device_time_us: int
+    payload: bytes | memoryview
+
+
+# ---------------------------------------------------------------- encoding
+
+
+def encode_packet(kind: int, seq: int, device_time_us: int, payload: bytes = b"") -> bytes:
+    """COBS-encoded packet plus its 0x00 delimiter, ready to write to the wire."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    body = _HEADER.pack(MAGIC, VERSION, kind, seq % SEQ_MODULUS, device_time_us, len(payload)) + payload
+    body += _CRC.pack(zlib.crc32(body))
+    return cobs.encode(body) + b"\x00"
+
+
+def hello_payload(info: DeviceInfo) -> bytes:
+    """HELLO payload: shape, rate, ADC scale per channel, pitch and device id."""
+    device_id = info.device_id.encode("utf-8")
+    return b"".join((
+        _HELLO_FIXED.pack(info.rows, info.cols, info.channels, 0, info.sample_rate_hz),
+        b"".join(_F32.pack(v) for v in info.volts_per_count),
+        _F32.pack(info.pitch_mm),
+        bytes((len(device_id),)),
+        device_id,
+    ))
+
+
+def status_payload(code: int, text: str = "") -> bytes:
+    raw = text.encode("utf-8")
+    if len(raw) > MAX_STATUS_TEXT_BYTES:
+        raise ProtocolError(f"STATUS text of {len(raw)} bytes exceeds {MAX_STATUS_TEXT_BYTES}")
+    if not 0 <= code <= 0xFFFF:
+        raise ProtocolError(f"STATUS code {code} is not a u16")
+    return _STATUS_CODE.pack(code) + raw
+
+
+def encode_hello(info: DeviceInfo, seq: int, device_time_us: int) -> bytes:
+    return encode_packet(KIND_HELLO, seq, device_time_us, hello_payload(info))
+
+
+def encode_status(code: int, text: str, seq: int, device_time_us: int) -> bytes:
+    return encode_packet(KIND_STATUS, seq, device_time_us, status_payload(code, text))
+
+
+def encode_frame(counts: np.ndarray, seq: int, device_time_us: int) -> bytes:
+    """One FRAME from int16 counts shaped (rows, cols, 2)."""
+    return encode_packet(KIND_FRAME, seq, device_time_us, np.asarray(counts, dtype="<i2").tobytes())
+
+
+def encode_frames(counts: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> bytes:
+    """Consecutive FRAMEs from counts shaped (n, rows, cols, 2), seq numbers first_seq, +1, ..."""
+    payloads = np.ascontiguousarray(counts, dtype="<i2")
+    n = payloads.shape[0]
+    return b"".join(
+        encode_packet(KIND_FRAME, first_seq + i, int(device_time_us[i]), payloads[i].tobytes())
+        for i in range(n)
+    )
+
+
+# ---------------------------------------------------------------- decoding
+
+
+def decode_packet(run: bytes) -> Packet:
+    """Decode one COBS run (without its delimiter) and check length, CRC, magic and version."""
+    kind, seq, device_time_us, payload = _decode_run(run)
+    return Packet(kind, seq, device_time_us, bytes(payload))
+
+
+def _decode_run(run: bytes) -> tuple[int, int, int, memoryview]:
+    """``decode_packet`` without copying the payload out of the decoded body."""
+    if len(run) > MAX_ENCODED_BYTES:
+        raise ProtocolError(f"encoded run of {len(run)} bytes exceeds {MAX_ENCODED_BYTES}")
+    try:
+        body = cobs.decode(run)
+    except cobs.DecodeError as exc:
+        raise ProtocolError(f"bad COBS encoding: {exc}") from None
+    n = len(body)
+    if not MIN_PACKET_BYTES <= n <= MAX_PACKET_BYTES:
+        raise ProtocolError(f"packet of {n} bytes outside {MIN_PACKET_BYTES}..{MAX_PACKET_BYTES}")
+    (crc,) = _CRC.unpack_from(body, n - CRC_BYTES)
+    if zlib.crc32(memoryview(body)[: n - CRC_BYTES]) != crc:
+        raise ProtocolError("CRC mismatch")
+    magic, version, kind, seq, device_time_us, payload_len = _HEADER.unpack_from(body)
+    if magic != MAGIC:
+        raise ProtocolError(f"bad magic {magic!r}")
+    if version != VERSION:
+        raise ProtocolError(f"unsupported protocol version {version}")
+    if kind not in KINDS:
+        raise ProtocolError(f"unknown packet kind {kind}")
+    if payload_len != n - MIN_PACKET_BYTES:
+        raise ProtocolError(f"payload_len {payload_len} does not match the {n - MIN_PACKET_BYTES} bytes present")
+    return kind, seq, device_time_us, memoryview(body)[HEADER_BYTES : n - CRC_BYTES]
+
+
+def parse_hello(payload: bytes | memoryview) -> DeviceInfo:
+    """DeviceInfo from a HELLO payload; every field range-checked before use."""
+    fixed = _HELLO_FIXED.size
+    if len(payload) < fixed:
+        raise ProtocolError(f"HELLO payload of {len(payload)} bytes is too short")
+    rows, cols, channels, flags, rate = _HELLO_FIXED.unpack_from(payload)
+    if not (1 <= rows <= 64 and 1 <= cols <= 64):
+        raise ProtocolError(f"HELLO shape {rows}x{cols} outside 1..64")
+    if channels != CHANNELS:
+        raise ProtocolError(f"HELLO channels {channels}, expected {CHANNELS}")
+    if flags != 0:
+        raise ProtocolError(f"HELLO flags {flags:#04x}, expected 0")
+    need = fixed + 4 * channels + 4 + 1
+    if len(payload) < need:
+        raise ProtocolError(f"HELLO payload of {len(payload)} bytes is too short")
+    vpc = struct.unpack_from(f"<{channels}f", payload, fixed)
+    (pitch_mm,) = _F32.unpack_from(payload, fixed + 4 * channels)
+    id_len = payload[need - 1]
+    if id_len > MAX_DEVICE_ID_BYTES or len(payload) != need + id_len:
+        raise ProtocolError(f"HELLO id_len {id_len} does not match its {len(payload) - need} bytes (max 64)")
+    if not (math.isfinite(rate) and 1 <= rate <= 10000):
+        raise ProtocolError(f"HELLO sample_rate_hz {rate} outside 1..10000")
+    try:
+        device_id = bytes(payload[need:]).decode("utf-8")
+        return DeviceInfo(rows, cols, float(rate), (float(vpc[0]), float(vpc[1])), float(pitch_mm), device_id)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ProtocolError(f"bad HELLO: {exc}") from None
+
+
+def parse_status(payload: bytes | memoryview) -> tuple[int, str]:
+    if not 2 <= len(payload) <= 2 + MAX_STATUS_TEXT_BYTES:
+        raise ProtocolError(f"STATUS payload of {len(payload)} bytes outside 2..{2 + MAX_STATUS_TEXT_BYTES}")
+    (code,) = _STATUS_CODE.unpack_from(payload)
+    try:
+        return code, bytes(payload[2:]).decode("utf-8")
+    except UnicodeDecodeError:
+        raise ProtocolError("STATUS text is not UTF-8") from None
+
+
+def frame_payload_bytes(info: DeviceInfo) -> int:
+    return info.rows * info.cols * info.channels * 2
+
+
+class StreamDecoder:
+    """Incremental protocol-v1 decoder: byte chunks in, events out, in arrival order.
+
+    ``feed(chunk, host_time_s)`` returns a list of events: a ``DeviceInfo`` when
+    a HELLO describes a new device (first HELLO, or any change of its fields: a
+    new stream), a ``FrameBlock`` for each run of consecutive FRAMEs of one
+    device, a ``StatusMessage`` for each STATUS. Counters:
+
+    - ``corrupt``: runs between delimiters that are not valid packets (bad COBS,
+      CRC, header, oversize, or a FRAME whose size does not match the HELLO);
+    - ``dropped``: packets missing from the sequence (seq gaps) plus valid
+      FRAMEs that arrived before any HELLO;
+    - ``packets``: valid packets of any kind.
+
+    Bytes before the first 0x00 are discarded unread (the receiver joined the
+    stream mid-packet). A run longer than ``MAX_ENCODED_BYTES`` is discarded as
+    corrupt without being buffered.
+    """
+
+    def __init__(self, *, synced: bool = False) -> None:
+        self._pending = bytearray()
+        self._synced = synced
+        self._overlong = False
+        self.info: DeviceInfo | None = None
+        self.last_seq: int | None = None
+        self.packets = 0
+        self.corrupt = 0
+        self.dropped = 0
+        self.frames = 0
+        self.last_error = ""
+        # frames of the batch being built (flushed into one FrameBlock)
+        self._payloads: list[bytes] = []
+        self._seqs: list[int] = []
+        self._times: list[int] = []
+
+    def feed(self, chunk: bytes, host_time_s: float) -> list:
+        events: list = []
+        data = bytes(chunk)
+        start = 0
+        n = len(data)
+        if not self._synced:
+            zero = data.find(0)
+            if zero < 0:
+                return events
+            self._synced = True
+            start = zero + 1
+        while start < n:
+            end = data.find(0, start)
+            if end < 0:
+                self._hold(data, start, n)
+                break
+            if self._overlong:
+                self._overlong = False
+                self._pending.clear()
+            elif self._pending:
+                if len(self._pending) + (end - start) > MAX_ENCODED_BYTES:
+                    self._reject("encoded run exceeds the maximum packet")
+                else:
+                    self._pending += data[start:end]
+                    run = bytes(self._pending)
+                    self._pending.clear()
+                    self._run(run, host_time_s, events)
+            elif end - start > MAX_ENCODED_BYTES:
+                self._reject("encoded run exceeds the maximum packet")
+            elif end > start:
+                self._run(data[start:end], host_time_s, events)
+            start = end + 1
+        self._flush(host_time_s, events)
+        return events
+
+    def _hold(self, data: bytes, start: int, end: int) -> None:
+        """Keep an unterminated tail, or mark it overlong once it cannot be a packet."""
+        if self._overlong:
+            return
+        if len(self._pending) + (end - start) > MAX_ENCODED_BYTES:
+            self._pending.clear()
+            self._overlong = True
+            self._reject("encoded run exceeds the maximum packet")
+        else:
+            self._pending += data[start:end]
+
+    def _reject(self, why: str) -> None:
+        self.corrupt += 1
+        self.last_error = why
+
+    def _run(self, run: bytes, host_time_s: float, events: list) -> None:
+        try:
+            pkt = Packet(*_decode_run(run))
+        except ProtocolError as exc:
+            self._reject(str(exc))
+            return
+        del run
+        if pkt.kind == KIND_FRAME:
+            if self.info is not None and len(pkt.payload) != frame_payload_bytes(self.info):
+                self._reject(
+                    f"FRAME of {len(pkt.payload)} bytes, HELLO says {frame_payload_bytes(self.info)}"
+                )
+                return
+            self._count_seq(pkt.seq)
+            if self.info is None:
+                self.dropped += 1
+                return
+            self._payloads.append(pkt.payload)
+            self._seqs.append(pkt.seq)
+            self._times.append(pkt.device_time_us)
+            return
+        if pkt.kind == KIND_HELLO:
+            try:
+                info = parse_hello(pkt.payload)
+            except ProtocolError as exc:
+                self._reject(str(exc))
+                return
+            self._count_seq(pkt.seq)
+            if info != self.info:
+                self._flush(host_time_s, events)
+                self.info = info
+                events.append(info)
+            return
+        try:
+            code, text = parse_status(pkt.payload)
+        except ProtocolError as exc:
+            self._reject(str(exc))
+            return
+        self._count_seq(pkt.seq)
+        self._flush(host_time_s, events)
+        events.append(StatusMessage(code, text, pkt.device_time_us, host_time_s))
+
+    def _count_seq(self, seq: int) -> None:
+        """Count a seq gap as dropped packets; a backwards jump is a device restart, not a loss."""
+        self.packets += 1
+        if self.last_seq is not None:
+            gap = (seq - self.last_seq - 1) % SEQ_MODULUS
+            if gap < SEQ_MODULUS // 2:
+                self.dropped += gap
+        self.last_seq = seq
+
+    def _flush(self, host_time_s: float, events: list) -> None:
+        if not self._payloads:
+            return
+        info = self.info
+        assert info is not None
+        n = len(self._payloads)
+        counts = np.frombuffer(b"".join(self._payloads), dtype="<i2").astype(np.int16, copy=False)
+        block = FrameBlock(
+            info,
+            counts.reshape(n, info.rows, info.cols, info.channels),
+            np.array(self._seqs, dtype=np.uint32),
+            np.array(self._times, dtype=np.uint64),
+            np.full(n, host_time_s, dtype=np.float64),
+        )
+        self.frames += n
+        self._payloads.clear()
+        self._seqs.clear()
+        self._times.clear()
+        events.append(block)
