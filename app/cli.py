@@ -18,6 +18,9 @@ from devices.errors import PalpateError
 EXIT_USAGE = 2
 COMMAND_MODULES = [
     "app.commands.model",
+    "app.commands.devices",
+    "app.commands.probe",
+    "app.commands.emulate",
 ]
 
 

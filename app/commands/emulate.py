@@ -1,0 +1,90 @@
+"""``palpate emulate``: a protocol-v1 sensor on a pty, for running Palpate without hardware."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def _fault(text: str):
+    from devices.emulator import Fault
+
+    try:
+        return Fault.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
+    return value
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "emulate",
+        help="stream a simulated sensor over a pty linked at --link",
+        description=(
+            "Create a pseudo-terminal, link its device path at --link and stream wire protocol v1 "
+            "in real time (HELLO first and twice a second, then FRAMEs), from the built-in synthetic "
+            "generator or a simulated tissue. Runs until Ctrl-C or --duration. Faults can be "
+            "injected for tests and demos."
+        ),
+        epilog=(
+            "fault syntax KIND[=VALUE][@EVERY_S][+AT_S]: bitflip=N, drop=N (bytes), garbage=N (bytes), "
+            "stall=S, disconnect=S (down for S seconds, then a new pty at the same link), status=CODE; "
+            "e.g. --fault bitflip=2@0.5 --fault disconnect=1@10+5"
+        ),
+    )
+    p.add_argument("--link", required=True, metavar="PATH", help="where to link the pty (e.g. /tmp/palpate-sensor)")
+    p.add_argument("--rows", type=int, default=16, metavar="R", help="rows along the jaw, 1..64 (default 16)")
+    p.add_argument("--cols", type=int, default=8, metavar="C", help="columns across the jaw, 1..64 (default 8)")
+    p.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
+    p.add_argument("--tissue", default=None, metavar="NAME",
+                   help="stream the simulator's tissue NAME instead of the synthetic generator")
+    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable); see below")
+    p.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise and the faults (default 0)")
+    p.set_defaults(handler=run)
+
+
+def _tissue_generator(name: str, info):
+    """A FrameGenerator for simulated tissue ``name`` (the simulator's hook; app may import sim)."""
+    from devices.errors import InvalidValueError
+
+    try:
+        from sim.forward import tissue_generator  # filled in by the simulator
+    except ImportError:
+        raise InvalidValueError(
+            f"--tissue {name}: the tissue simulator is not available in this build; omit --tissue "
+            "to stream the synthetic generator"
+        ) from None
+    return tissue_generator(name, info)
+
+
+def run(args) -> int:
+    from devices.emulator import Emulator, SyntheticGenerator, default_info
+
+    info = default_info(args.rows, args.cols, args.rate)
+    generator = _tissue_generator(args.tissue, info) if args.tissue else SyntheticGenerator(info, seed=args.seed)
+    emulator = Emulator(args.link, generator, faults=args.fault, seed=args.seed)
+    emulator.start()
+    try:
+        print(f"palpate emulate: {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz on {args.link} "
+              f"-> {emulator.slave_path} (Ctrl-C to stop)", flush=True)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
+            if emulator.error is not None:
+                raise emulator.error
+    finally:
+        emulator.stop()
+    print(f"palpate emulate: sent {emulator.frames_sent} frames", file=sys.stderr)
+    return 0

@@ -1,0 +1,373 @@
+"""A protocol-v1 device on a pty, so all of Palpate runs against a real serial path.
+
+``Emulator(link_path, generator)`` opens a pty pair (both ends raw), links the
+slave's name at ``link_path`` and streams HELLO (first, then every
+``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator``, and
+STATUS on request. Faults can be injected for tests and demos, immediately
+(``inject``) or on a schedule (``faults=[Fault(...)]``):
+
+- ``bitflip`` N: flip N random bits of the next bytes written;
+- ``drop`` N: delete N random bytes of the next write;
+- ``garbage`` N: write a burst of N random bytes (zeros included);
+- ``stall`` S: send nothing for S seconds (device time runs on, seq does not skip);
+- ``disconnect`` S: close the pty and remove the link, then after S seconds open
+  a new pty at the same link and start again with HELLO and seq 0 (a USB replug);
+- ``status`` CODE: send a STATUS packet with that code.
+
+``SyntheticGenerator`` is the built-in signal (see its docstring and
+``docs/protocol.md``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import math
+import os
+import queue
+import random
+import threading
+import time
+import tty
+from dataclasses import dataclass
+
+import numpy as np
+
+from devices.errors import InvalidValueError
+from devices.protocol import KIND_FRAME, encode_hello, encode_packet, encode_status
+from devices.types import DeviceInfo, FrameGenerator
+
+FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
+_FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
+_COUNT_FAULTS = ("bitflip", "drop", "garbage", "status")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault: ``kind`` with its ``value`` (count of bits/bytes, seconds, or status code).
+
+    ``every_s`` repeats it that often (None: once); ``at_s`` is the first time
+    after start (default: ``every_s``, or at once for a one-shot).
+    """
+
+    kind: str
+    value: float | None = None
+    every_s: float | None = None
+    at_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise InvalidValueError(f"fault kind {self.kind!r} is not one of {', '.join(FAULT_KINDS)}")
+        value = _FAULT_DEFAULTS[self.kind] if self.value is None else self.value
+        if not (math.isfinite(value) and value >= 0):
+            raise InvalidValueError(f"fault {self.kind}: value must be a non-negative number, got {value!r}")
+        if self.kind in _COUNT_FAULTS and value != int(value):
+            raise InvalidValueError(f"fault {self.kind}: value must be a whole number, got {value!r}")
+        object.__setattr__(self, "value", value)
+        if self.every_s is not None and not (math.isfinite(self.every_s) and self.every_s > 0):
+            raise InvalidValueError(f"fault {self.kind}: period must be positive seconds, got {self.every_s!r}")
+        if self.at_s is not None and not (math.isfinite(self.at_s) and self.at_s >= 0):
+            raise InvalidValueError(f"fault {self.kind}: start time must be >= 0 s, got {self.at_s!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        """``KIND[=VALUE][@EVERY_S][+AT_S]``, e.g. ``bitflip=3@0.5``, ``disconnect=1@5``, ``stall=0.4+2``."""
+        spec = text.strip()
+        at_s = every_s = value = None
+        try:
+            if "+" in spec:
+                spec, at = spec.split("+", 1)
+                at_s = float(at)
+            if "@" in spec:
+                spec, every = spec.split("@", 1)
+                every_s = float(every)
+            if "=" in spec:
+                spec, v = spec.split("=", 1)
+                value = float(v)
+        except ValueError:
+            raise InvalidValueError(
+                f"--fault {text!r}: expected KIND[=VALUE][@EVERY_S][+AT_S] with numbers, e.g. bitflip=3@0.5"
+            ) from None
+        return cls(spec.strip(), value, every_s, at_s)
+
+
+class SyntheticGenerator:
+    """A documented stand-in for tissue: every taxel vibrates at ``vibration_hz``.
+
+    The total-force film (channel 1) sees ``amplitude_counts * sin(2 pi f t)``;
+    the rigid-element film (channel 0) sees the same times a force ratio that
+    varies over the array: ``ratio_min`` at the edges rising to ``ratio_max`` in
+    a Gaussian bump (a hard inclusion) centred at 60 % of the jaw's length and
+    the middle of its width, sigma 20 % of the array. Gaussian noise of
+    ``noise_counts`` rms is added to both channels (seeded, reproducible).
+    """
+
+    def __init__(
+        self,
+        info: DeviceInfo,
+        *,
+        vibration_hz: float = 10.0,
+        amplitude_counts: float = 8000.0,
+        ratio_min: float = 0.08,
+        ratio_max: float = 0.45,
+        noise_counts: float = 20.0,
+        seed: int = 0,
+    ) -> None:
+        self._info = info
+        self.vibration_hz = vibration_hz
+        self.amplitude_counts = amplitude_counts
+        self.noise_counts = noise_counts
+        r = (np.arange(info.rows) + 0.5) / info.rows
+        c = (np.arange(info.cols) + 0.5) / info.cols
+        d2 = (r[:, None] - 0.6) ** 2 + (c[None, :] - 0.5) ** 2
+        self.ratio = ratio_min + (ratio_max - ratio_min) * np.exp(-d2 / (2 * 0.2**2))
+        self._rng = np.random.default_rng(seed)
+        self._next = 0
+
+    @property
+    def info(self) -> DeviceInfo:
+        return self._info
+
+    def generate(self, n: int) -> np.ndarray:
+        t_s = (self._next + np.arange(n)) / self._info.sample_rate_hz
+        self._next += n
+        total = self.amplitude_counts * np.sin(2 * np.pi * self.vibration_hz * t_s)
+        out = np.empty((n, self._info.rows, self._info.cols, 2))
+        out[..., 1] = total[:, None, None]
+        out[..., 0] = total[:, None, None] * self.ratio
+        if self.noise_counts:
+            out += self._rng.normal(0.0, self.noise_counts, out.shape)
+        return np.clip(np.rint(out), -32768, 32767).astype(np.int16)
+
+
+def default_info(rows: int = 16, cols: int = 8, rate_hz: float = 1000.0) -> DeviceInfo:
+    """The emulator's DeviceInfo: a 16 x 8 array at 1 kHz, 2.5 mm pitch, 16-bit ADC over +-5 V."""
+    return DeviceInfo(rows, cols, float(rate_hz), (5.0 / 32768, 5.0 / 32768), 2.5, "palpate-emulator")
+
+
+class Emulator:
+    """Stream a ``FrameGenerator`` as protocol v1 over a pty linked at ``link_path``."""
+
+    def __init__(
+        self,
+        link_path: str,
+        generator: FrameGenerator | None = None,
+        *,
+        faults: list[Fault] | tuple[Fault, ...] = (),
+        hello_interval_s: float = 0.5,
+        seed: int = 0,
+    ) -> None:
+        self.link_path = os.path.abspath(os.fspath(link_path))
+        self.generator = generator if generator is not None else SyntheticGenerator(default_info())
+        if not 0 < hello_interval_s <= 1.0:
+            raise InvalidValueError(f"hello_interval_s must be in (0, 1], got {hello_interval_s!r}")
+        self._hello_interval_s = hello_interval_s
+        self._schedule = [(f.at_s if f.at_s is not None else (f.every_s or 0.0), f) for f in faults]
+        self._requests: queue.SimpleQueue[Fault] = queue.SimpleQueue()
+        self._rng = random.Random(seed)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._master = self._slave = -1
+        self._lock = threading.Lock()
+        self.slave_path = ""
+        self.epoch_monotonic_s = 0.0  # monotonic time of device time 0 for the current connection
+        self.frames_sent = 0
+        self.packets_sent = 0
+        self.connections = 0
+        self.error: BaseException | None = None
+
+    @property
+    def info(self) -> DeviceInfo:
+        return self.generator.info
+
+    @property
+    def connected(self) -> bool:
+        with self._lock:
+            return self._master >= 0
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._open_pty()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"Emulator({self.link_path})", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self._close_pty()
+
+    def __enter__(self) -> Emulator:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def inject(self, fault: Fault | str) -> None:
+        """Apply a fault now (thread-safe): a ``Fault`` or its ``--fault`` text."""
+        self._requests.put(Fault.parse(fault) if isinstance(fault, str) else fault)
+
+    # ---------------------------------------------------------------- pty
+
+    def _open_pty(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        flags = fcntl.fcntl(master, fcntl.F_GETFL)
+        fcntl.fcntl(master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+        name = os.ttyname(slave)
+        tmp = f"{self.link_path}.{os.getpid()}.tmp"
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        os.symlink(name, tmp)
+        os.replace(tmp, self.link_path)
+        with self._lock:
+            self._master, self._slave = master, slave
+        self.slave_path = name
+        self.connections += 1
+
+    def _close_pty(self) -> None:
+        with self._lock:
+            master, slave = self._master, self._slave
+            self._master = self._slave = -1
+        if master < 0:
+            return
+        with contextlib.suppress(OSError):
+            if os.path.islink(self.link_path) and os.readlink(self.link_path) == self.slave_path:
+                os.unlink(self.link_path)
+        for fd in (master, slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    # ---------------------------------------------------------------- worker
+
+    def _run(self) -> None:
+        try:
+            self._stream()
+        except BaseException as exc:  # noqa: BLE001 - kept for the owner to report
+            self.error = exc
+            raise
+
+    def _stream(self) -> None:
+        info = self.generator.info
+        rate = info.sample_rate_hz
+        payload_bytes = info.rows * info.cols * info.channels * 2
+        start_s = time.monotonic()
+        self.epoch_monotonic_s = start_s
+        seq = 0
+        frame_index = 0  # frames of device time elapsed since the epoch
+        next_hello_s = start_s
+        pending_flips = pending_drops = 0
+        resume_s = 0.0
+        reopen_s = None
+        while not self._stop.is_set():
+            now = time.monotonic()
+            faults = self._due_faults(now - start_s)
+            out = bytearray()
+            for f in faults:
+                if f.kind == "bitflip":
+                    pending_flips += int(f.value)
+                elif f.kind == "drop":
+                    pending_drops += int(f.value)
+                elif f.kind == "garbage":
+                    out += bytes(self._rng.randrange(256) for _ in range(int(f.value)))
+                elif f.kind == "stall":
+                    resume_s = max(resume_s, now + f.value)
+                elif f.kind == "disconnect" and reopen_s is None:
+                    self._close_pty()
+                    reopen_s = now + f.value
+                elif f.kind == "status":
+                    out += encode_status(int(f.value), _status_text(int(f.value)), seq,
+                                         _device_time_us(frame_index, rate))
+                    seq += 1
+            if reopen_s is not None:
+                if now < reopen_s:
+                    self._stop.wait(min(0.01, reopen_s - now))
+                    continue
+                self._open_pty()
+                reopen_s = None
+                self.epoch_monotonic_s = now
+                frame_index = 0
+                seq = 0
+                next_hello_s = now
+                continue
+            due = int((now - self.epoch_monotonic_s) * rate) + 1 - frame_index
+            if now < resume_s:
+                if due > 0:  # the device keeps sampling while its link is silent
+                    self.generator.generate(due)
+                    frame_index += due
+                self._stop.wait(min(0.005, resume_s - now))
+                continue
+            if now >= next_hello_s:
+                out += encode_hello(info, seq, _device_time_us(frame_index, rate))
+                seq += 1
+                next_hello_s = now + self._hello_interval_s
+            if due > 0:
+                due = min(due, max(1, int(rate * 0.1)))
+                counts = np.ascontiguousarray(self.generator.generate(due), dtype="<i2")
+                if counts.shape != (due, *info.shape):
+                    raise InvalidValueError(
+                        f"generator returned shape {counts.shape}, expected {(due, *info.shape)}"
+                    )
+                flat = counts.reshape(due, payload_bytes // 2)
+                for i in range(due):
+                    out += encode_packet(KIND_FRAME, seq, _device_time_us(frame_index + i, rate),
+                                         flat[i].tobytes())
+                    seq += 1
+                frame_index += due
+                self.frames_sent += due
+            if out:
+                if pending_flips:
+                    for _ in range(pending_flips):
+                        i = self._rng.randrange(len(out))
+                        out[i] ^= 1 << self._rng.randrange(8)
+                    pending_flips = 0
+                if pending_drops:
+                    for _ in range(min(pending_drops, len(out))):
+                        del out[self._rng.randrange(len(out))]
+                    pending_drops = 0
+                self._write_bytes(bytes(out))
+            next_frame_s = self.epoch_monotonic_s + frame_index / rate
+            self._stop.wait(max(0.0, min(next_frame_s - time.monotonic(), next_hello_s - now, 0.05)))
+
+    def _due_faults(self, elapsed_s: float) -> list[Fault]:
+        faults = []
+        while True:
+            try:
+                faults.append(self._requests.get_nowait())
+            except queue.Empty:
+                break
+        keep = []
+        for at_s, f in self._schedule:
+            if elapsed_s >= at_s:
+                faults.append(f)
+                if f.every_s is not None:
+                    keep.append((at_s + f.every_s, f))
+            else:
+                keep.append((at_s, f))
+        self._schedule = keep
+        return faults
+
+    def _write_bytes(self, data: bytes) -> None:
+        """Write what the pty takes; like a device nobody reads, the rest is lost."""
+        with self._lock:
+            master = self._master
+        if master < 0 or not data:
+            return
+        try:
+            os.write(master, data)
+        except (BlockingIOError, InterruptedError):
+            pass
+        self.packets_sent += data.count(0)
+
+
+def _device_time_us(frame_index: int, rate_hz: float) -> int:
+    return int(round(frame_index * 1e6 / rate_hz))
+
+
+def _status_text(code: int) -> str:
+    return {0: "ok", 1: "over-range", 2: "amplifier saturated", 3: "low supply"}.get(code, "vendor status")

@@ -1,0 +1,322 @@
+"""``SerialSource``: a protocol-v1 sensor on a serial port, surviving unplugging.
+
+One worker thread owns the port. It blocks in ``read`` with a short timeout (no
+busy loop); once bytes arrive it waits ``coalesce_s`` (2 ms) so that a 1 kHz
+stream costs one wake-up per few frames, then feeds everything waiting to a
+``StreamDecoder`` and hands ``FrameBlock``s to the consumer through a bounded
+queue. Arrival time is ``time.monotonic()`` after that read. States:
+
+- CONNECTING: the port is open (or being reopened) and no HELLO has arrived yet;
+- STREAMING: valid packets of a described device are arriving;
+- STALLED: the port is open but no valid packet for ``stall_timeout_s`` (250 ms);
+- DISCONNECTED: the port is gone (read error, path removed); the worker retries
+  the same path with a capped exponential backoff and, when it reappears, goes
+  back to CONNECTING (a reconnect) with a fresh decoder and a flushed input
+  buffer, so nothing left in the old link is delivered as new;
+- STOPPED: after ``stop()``.
+
+Blocks from different connections or different HELLOs are never merged: each
+carries the ``epoch`` it arrived in and ``read`` returns one epoch at a time.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import threading
+import time
+
+import serial
+
+from devices.errors import DeviceError, InvalidValueError
+from devices.protocol import StreamDecoder
+from devices.types import (
+    DeviceInfo,
+    FrameBlock,
+    SourceState,
+    SourceStats,
+    StateChange,
+    StatusMessage,
+)
+
+DEFAULT_BAUDRATE = 2_000_000
+STALL_TIMEOUT_S = 0.25
+READ_TIMEOUT_S = 0.05
+COALESCE_S = 0.002
+MAX_READ_BYTES = 65536
+
+
+class SerialSource:
+    """A ``FrameSource`` reading wire protocol v1 from ``port_path``.
+
+    ``start()`` opens the port once in the caller's thread and raises
+    ``DeviceError`` naming the port if it cannot (unless ``wait_for_port``),
+    then runs the worker. ``read(timeout)`` returns the frames that arrived
+    since the last read as one block of a single device and connection.
+    ``state_changes()`` and ``status_messages()`` drain bounded logs (newest
+    ``log_limit`` kept) of state transitions and STATUS packets.
+    """
+
+    def __init__(
+        self,
+        port_path: str,
+        *,
+        baudrate: int = DEFAULT_BAUDRATE,
+        stall_timeout_s: float = STALL_TIMEOUT_S,
+        read_timeout_s: float = READ_TIMEOUT_S,
+        coalesce_s: float = COALESCE_S,
+        max_queued_frames: int = 16384,
+        backoff_initial_s: float = 0.05,
+        backoff_max_s: float = 0.5,
+        log_limit: int = 1000,
+        wait_for_port: bool = False,
+    ) -> None:
+        if not port_path:
+            raise InvalidValueError("port_path must name a serial port, e.g. /dev/ttyACM0")
+        for name, value in (("stall_timeout_s", stall_timeout_s), ("read_timeout_s", read_timeout_s),
+                            ("backoff_initial_s", backoff_initial_s), ("backoff_max_s", backoff_max_s)):
+            if not value > 0:
+                raise InvalidValueError(f"{name} must be positive, got {value!r}")
+        if max_queued_frames < 1:
+            raise InvalidValueError(f"max_queued_frames must be at least 1, got {max_queued_frames!r}")
+        self.port_path = str(port_path)
+        self._baudrate = baudrate
+        self._stall_timeout_s = stall_timeout_s
+        self._read_timeout_s = min(read_timeout_s, stall_timeout_s / 4)
+        self._max_queued_frames = max_queued_frames
+        if not 0 <= coalesce_s <= 0.02:
+            raise InvalidValueError(f"coalesce_s must be in 0..0.02 s, got {coalesce_s!r}")
+        self._coalesce_s = coalesce_s
+        self._backoff = (backoff_initial_s, backoff_max_s)
+        self._wait_for_port = wait_for_port
+
+        self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        self._queue: collections.deque[tuple[int, FrameBlock]] = collections.deque()
+        self._queued_frames = 0
+        self._state = SourceState.STOPPED
+        self._info: DeviceInfo | None = None
+        self._stats = SourceStats()
+        self._changes: collections.deque[StateChange] = collections.deque(maxlen=log_limit)
+        self._statuses: collections.deque[StatusMessage] = collections.deque(maxlen=log_limit)
+        self._epoch = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._port: serial.Serial | None = None
+        self.worker_cpu_s = 0.0  # CPU time of the worker thread, updated as it runs
+
+    # ---------------------------------------------------------------- FrameSource
+
+    @property
+    def info(self) -> DeviceInfo | None:
+        with self._lock:
+            return self._info
+
+    @property
+    def state(self) -> SourceState:
+        with self._lock:
+            return self._state
+
+    @property
+    def stats(self) -> SourceStats:
+        with self._lock:
+            return self._stats.snapshot()
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._set_state(SourceState.CONNECTING, f"opening {self.port_path}")
+        port = None
+        try:
+            port = self._open()
+        except DeviceError:
+            if not self._wait_for_port:
+                self._set_state(SourceState.STOPPED, "could not open the port")
+                raise
+            self._set_state(SourceState.DISCONNECTED, f"{self.port_path} not available; waiting for it")
+        self._thread = threading.Thread(target=self._run, args=(port,), name=f"SerialSource({self.port_path})",
+                                        daemon=True)
+        self._thread.start()
+
+    def read(self, timeout: float = 0.0) -> FrameBlock | None:
+        deadline = time.monotonic() + max(0.0, timeout)
+        with self._arrived:
+            while not self._queue:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._arrived.wait(remaining)
+            epoch, first = self._queue.popleft()
+            blocks = [first]
+            while self._queue and self._queue[0][0] == epoch:
+                blocks.append(self._queue.popleft()[1])
+            self._queued_frames -= sum(len(b) for b in blocks)
+        return blocks[0] if len(blocks) == 1 else FrameBlock.concatenate(blocks)
+
+    def stop(self) -> None:
+        self._stop.set()
+        port = self._port
+        if port is not None:
+            try:
+                port.cancel_read()
+            except Exception:  # noqa: BLE001 - the port may already be gone; stopping anyway
+                pass
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self.state is not SourceState.STOPPED:
+            self._set_state(SourceState.STOPPED, "stopped")
+
+    def __enter__(self) -> SerialSource:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # ---------------------------------------------------------------- logs
+
+    def state_changes(self) -> list[StateChange]:
+        """State transitions since the last call, oldest first (bounded log, drained)."""
+        with self._lock:
+            out = list(self._changes)
+            self._changes.clear()
+        return out
+
+    def status_messages(self) -> list[StatusMessage]:
+        """STATUS packets since the last call, oldest first (bounded log, drained)."""
+        with self._lock:
+            out = list(self._statuses)
+            self._statuses.clear()
+        return out
+
+    # ---------------------------------------------------------------- worker
+
+    def _set_state(self, state: SourceState, reason: str = "") -> None:
+        with self._lock:
+            if state is self._state:
+                return
+            self._state = state
+            self._changes.append(StateChange(state, time.monotonic(), reason))
+
+    def _open(self) -> serial.Serial:
+        if not os.path.exists(self.port_path):
+            raise DeviceError(
+                f"serial port {self.port_path}: not found; plug the sensor in or check the path "
+                "(`palpate devices` lists ports)"
+            )
+        try:
+            port = serial.Serial(self.port_path, baudrate=self._baudrate, timeout=self._read_timeout_s,
+                                 exclusive=True)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise DeviceError(f"serial port {self.port_path}: cannot open ({_short(exc)})") from None
+        port.reset_input_buffer()
+        return port
+
+    def _run(self, port: serial.Serial | None) -> None:
+        cpu0 = time.thread_time()
+        backoff = self._backoff[0]
+        connected_before = port is not None
+        try:
+            while not self._stop.is_set():
+                if port is None:
+                    self._stop.wait(backoff)
+                    if self._stop.is_set():
+                        break
+                    try:
+                        port = self._open()
+                    except DeviceError:
+                        backoff = min(backoff * 2, self._backoff[1])
+                        self.worker_cpu_s = time.thread_time() - cpu0
+                        continue
+                    backoff = self._backoff[0]
+                    if connected_before:
+                        with self._lock:
+                            self._stats.reconnects += 1
+                        self._set_state(SourceState.CONNECTING, f"reconnected to {self.port_path}")
+                    else:
+                        self._set_state(SourceState.CONNECTING, f"opened {self.port_path}")
+                    connected_before = True
+                self._port = port
+                reason = self._stream(port, cpu0)
+                self._port = None
+                try:
+                    port.close()
+                except Exception:  # noqa: BLE001 - closing a vanished port
+                    pass
+                port = None
+                if reason is not None:
+                    self._set_state(SourceState.DISCONNECTED, reason)
+        finally:
+            if port is not None:
+                port.close()
+            self._port = None
+            self.worker_cpu_s = time.thread_time() - cpu0
+
+    def _stream(self, port: serial.Serial, cpu0: float) -> str | None:
+        """Read one connection until it fails (returns the reason) or stop() (returns None)."""
+        decoder = StreamDecoder()
+        with self._lock:
+            self._epoch += 1
+            self._info = None
+        last_valid_s = time.monotonic()
+        counted = (0, 0)
+        while not self._stop.is_set():
+            try:
+                data = port.read(1)
+                if data:
+                    if self._coalesce_s:
+                        # let a few packets gather: one wake-up per few frames, not per frame
+                        self._stop.wait(self._coalesce_s)
+                    waiting = port.in_waiting
+                    if waiting:
+                        data += port.read(min(waiting, MAX_READ_BYTES))
+            except (serial.SerialException, OSError, TypeError) as exc:
+                if self._stop.is_set():
+                    return None
+                return f"{self.port_path}: {_short(exc)}"
+            now = time.monotonic()
+            if data:
+                packets_before = decoder.packets
+                events = decoder.feed(data, now)
+                if decoder.packets != packets_before:
+                    last_valid_s = now
+                self._deliver(events, decoder, counted)
+                counted = (decoder.corrupt, decoder.dropped)
+                if decoder.packets != packets_before:
+                    self._set_state(SourceState.STREAMING if decoder.info is not None else SourceState.CONNECTING,
+                                    "packets arriving" if decoder.info is not None else "waiting for HELLO")
+            if now - last_valid_s > self._stall_timeout_s:
+                if not os.path.exists(self.port_path):
+                    return f"{self.port_path} disappeared"
+                self._set_state(SourceState.STALLED,
+                                f"no valid packet for {self._stall_timeout_s * 1000:.0f} ms")
+            self.worker_cpu_s = time.thread_time() - cpu0
+        return None
+
+    def _deliver(self, events: list, decoder: StreamDecoder, counted: tuple[int, int]) -> None:
+        with self._arrived:
+            self._stats.corrupt += decoder.corrupt - counted[0]
+            self._stats.dropped += decoder.dropped - counted[1]
+            for event in events:
+                if isinstance(event, FrameBlock):
+                    self._queue.append((self._epoch, event))
+                    self._queued_frames += len(event)
+                    self._stats.frames += len(event)
+                elif isinstance(event, DeviceInfo):
+                    if self._info is not None:
+                        self._epoch += 1  # a new HELLO: a new stream
+                    self._info = event
+                elif isinstance(event, StatusMessage):
+                    self._statuses.append(event)
+            while self._queued_frames > self._max_queued_frames and len(self._queue) > 1:
+                _, old = self._queue.popleft()
+                self._queued_frames -= len(old)
+                self._stats.dropped += len(old)
+            if events:
+                self._arrived.notify_all()
+
+
+def _short(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
