@@ -22,6 +22,9 @@ COMMAND_MODULES = [
     "app.commands.screenshot",
     "app.commands.calibrate",
     "app.commands.classify",
+    "app.commands.devices",
+    "app.commands.probe",
+    "app.commands.emulate",
 ]
 
 
