@@ -1,0 +1,338 @@
+"""The recorder: writes a FrameSource's frames and events to a log on its own thread.
+
+Two ways to feed it, so the GUI never waits on a disk:
+
+- pull: ``recorder.start(source)`` and the worker itself reads the source
+  (``palpate record`` does this);
+- tap: ``source = recorder.tap(source)`` gives a FrameSource the GUI reads as
+  before; every block it returns is handed to the worker through a queue.
+
+A write error (a full disk, a vanished drive) stops the recorder cleanly: the
+file keeps everything flushed before it (it then opens in recovery mode),
+``error`` holds one line naming the file, and ``on_error`` is called (from the
+worker thread) so the app can raise an alert.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from devices.errors import InvalidValueError
+from devices.recording import LogWriter
+from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState, SourceStats
+
+RECORDING_SUFFIX = ".mcap"
+
+
+def default_recordings_dir() -> Path:
+    """Where recordings go by default: ``<user data dir>/palpate/recordings``."""
+    import platformdirs
+
+    return Path(platformdirs.user_data_dir("palpate", appauthor=False)) / "recordings"
+
+
+def default_recording_path(label: str = "palpate", directory: str | os.PathLike[str] | None = None,
+                           now: datetime | None = None) -> Path:
+    """A new, readable file name, e.g. ``2026-12-13_14-05-02_palpate-sim.mcap``."""
+    folder = Path(directory) if directory is not None else default_recordings_dir()
+    stamp = (now or datetime.now()).strftime("%Y-%m-%d_%H-%M-%S")
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "-", label).strip("-.") or "palpate"
+    path = folder / f"{stamp}_{safe}{RECORDING_SUFFIX}"
+    k = 2
+    while path.exists():
+        path = folder / f"{stamp}_{safe}-{k}{RECORDING_SUFFIX}"
+        k += 1
+    return path
+
+
+@dataclass(frozen=True)
+class RecordingResult:
+    """What a finished recording holds. ``error`` is None when it closed cleanly."""
+
+    path: Path
+    frames: int
+    duration_s: float
+    created: bool
+    error: str | None
+    dropped_blocks: int
+
+
+_STOP = object()
+
+
+class Recorder:
+    """Records one log. ``start`` once, feed it, ``stop`` once (``stop`` is idempotent).
+
+    ``path`` None picks ``default_recording_path(label)`` in the user's data
+    directory. ``attachments`` map a name to ``(media_type, bytes)``
+    (``devices.recording.DEVICE_ATTACHMENT``, ``CALIBRATION_ATTACHMENT``).
+    """
+
+    def __init__(self, path: str | os.PathLike[str] | None = None, *, label: str = "palpate",
+                 source_name: str = "", attachments: Mapping[str, tuple[str, bytes]] | None = None,
+                 flush_interval_s: float = 0.1, fsync: bool = True, max_queue_blocks: int = 10000,
+                 on_error: Callable[[str], None] | None = None) -> None:
+        self.path = Path(path) if path is not None else default_recording_path(label)
+        self._source_name = source_name or label
+        self._attachments = dict(attachments or {})
+        if not (0.0 < flush_interval_s <= 0.25):
+            raise InvalidValueError(f"flush_interval_s must be in (0, 0.25] s, got {flush_interval_s!r}")
+        self._flush_interval_s = flush_interval_s
+        self._fsync = fsync
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=max_queue_blocks)
+        self._on_error = on_error
+        self._thread: threading.Thread | None = None
+        self._writer: LogWriter | None = None
+        self._source: FrameSource | None = None
+        self._info: DeviceInfo | None = None
+        self._lock = threading.Lock()
+        self._error: str | None = None
+        self._frames = 0
+        self._duration_s = 0.0
+        self._dropped_blocks = 0
+        self._stopping = threading.Event()
+        self._result: RecordingResult | None = None
+        self._stream_factory: Callable[[Path], Any] | None = None  # tests inject failing files
+        self._early_events: list[tuple[str, str, dict[str, Any]]] = []
+        self._stop_reason = "stopped"
+
+    # ---- control (any thread)
+    def start(self, source: FrameSource | None = None, info: DeviceInfo | None = None) -> None:
+        """Start the worker; with ``source`` it reads that (started) source itself."""
+        if self._thread is not None:
+            raise InvalidValueError(f"recorder for {self.path} was already started")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._source = source
+        self._info = info
+        self._thread = threading.Thread(target=self._run, name=f"recorder {self.path.name}",
+                                        daemon=True)
+        self._thread.start()
+
+    def submit(self, block: FrameBlock) -> bool:
+        """Hand a block to the worker without waiting; False if not recording or the queue is full."""
+        if not self.running:
+            return False
+        try:
+            self._queue.put_nowait(("block", block))
+            return True
+        except queue.Full:
+            with self._lock:
+                self._dropped_blocks += 1
+            return False
+
+    def log_event(self, kind: str, text: str = "", **data: Any) -> None:
+        """Queue an event for the events channel (never blocks)."""
+        if self.running:
+            try:
+                self._queue.put_nowait(("event", kind, text, data))
+            except queue.Full:
+                with self._lock:
+                    self._dropped_blocks += 1
+
+    def mark(self, text: str) -> None:
+        """A marker with the user's text at the current end of the recording."""
+        self.log_event("marker", text)
+
+    def log_alert(self, alert: Any) -> None:
+        """An alert edge (a ``feedback.types.Alert``, read by attribute: devices cannot import it)."""
+        kind = getattr(alert.kind, "value", str(alert.kind))
+        self.log_event("alert", str(alert.message), alert=kind, active=bool(alert.active),
+                       alert_time_s=float(alert.time_s),
+                       taxels=[list(t) for t in getattr(alert, "taxels", ())],
+                       value=float(getattr(alert, "value", float("nan"))))
+
+    def log_state(self, state: SourceState, reason: str = "") -> None:
+        self.log_event("state", reason or state.value, state=state.value)
+
+    def tap(self, source: FrameSource) -> TappedSource:
+        """A FrameSource that reads ``source`` and records every block it returns."""
+        return TappedSource(source, self)
+
+    def stop(self, timeout: float = 10.0, reason: str = "stopped") -> RecordingResult:
+        """Finish the log (summary, index, footer) and join the worker."""
+        if self._result is not None:
+            return self._result
+        if self._thread is not None:
+            self._stopping.set()
+            self._queue.put((_STOP, reason))
+            self._thread.join(timeout)
+        with self._lock:
+            self._result = RecordingResult(self.path, self._frames, self._duration_s,
+                                           self.path.exists() and self._writer is not None,
+                                           self._error, self._dropped_blocks)
+        return self._result
+
+    # ---- status (any thread)
+    @property
+    def running(self) -> bool:
+        return (self._thread is not None and self._thread.is_alive()
+                and self._error is None and not self._stopping.is_set())
+
+    @property
+    def error(self) -> str | None:
+        return self._error
+
+    @property
+    def frames(self) -> int:
+        return self._frames
+
+    @property
+    def duration_s(self) -> float:
+        return self._duration_s
+
+    # ---- worker
+    def _run(self) -> None:
+        last_state: SourceState | None = None
+        try:
+            if self._info is not None:
+                self._open(self._info)
+            while True:
+                src = self._source
+                if src is not None:
+                    state = src.state
+                    if state != last_state:
+                        self._event("state", state.value, state=state.value)
+                        last_state = state
+                    block = src.read(timeout=0.02)
+                    if block is not None and len(block):
+                        self._write(block)
+                    if self._drain(0.0):
+                        break
+                elif self._drain(0.05):
+                    break
+                if self._writer is not None:
+                    self._writer.maybe_flush()
+        except Exception as exc:  # noqa: BLE001 - any failure stops the log cleanly, named
+            self._fail(exc)
+            return
+        try:
+            if self._writer is None and self._source is not None and self._source.info is not None:
+                self._open(self._source.info)
+            if self._writer is not None:
+                stats = self._source.stats if self._source is not None else SourceStats(self._frames)
+                self._writer.close(stats=stats, reason=self._stop_reason)
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc)
+
+    def _drain(self, timeout: float) -> bool:
+        """Handle queued items; True when told to stop."""
+        try:
+            item = self._queue.get(timeout=timeout) if timeout > 0 else self._queue.get_nowait()
+        except queue.Empty:
+            return False
+        while True:
+            if item[0] is _STOP:
+                self._stop_reason = item[1]
+                return True
+            if item[0] == "block":
+                self._write(item[1])
+            else:
+                self._event(item[1], item[2], **item[3])
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return False
+
+    def _open(self, info: DeviceInfo) -> None:
+        stream = self._stream_factory(self.path) if self._stream_factory else None
+        self._writer = LogWriter(self.path, info, source=self._source_name,
+                                 attachments=self._attachments,
+                                 flush_interval_s=self._flush_interval_s, fsync=self._fsync,
+                                 stream=stream)
+
+    def _write(self, block: FrameBlock) -> None:
+        if self._writer is None:
+            self._open(block.info)
+        assert self._writer is not None
+        self._writer.write_block(block)
+        with self._lock:
+            self._frames = self._writer.frames
+            self._duration_s = self._writer.duration_s
+
+    def _event(self, kind: str, text: str, **data: Any) -> None:
+        if self._writer is None:
+            info = self._info or (self._source.info if self._source is not None else None)
+            if info is None:
+                self._early_events.append((kind, text, data))
+                return
+            self._open(info)
+        assert self._writer is not None
+        for k, t, d in self._early_events:
+            self._writer.write_event(k, t, **d)
+        self._early_events.clear()
+        self._writer.write_event(kind, text, **data)
+
+    def _fail(self, exc: BaseException) -> None:
+        detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        message = (f"recording to {self.path} stopped: {detail}; "
+                   f"the {self._frames} frames written before it are kept")
+        with self._lock:
+            self._error = " ".join(message.split())
+        if self._writer is not None:
+            self._writer.abort()
+        if self._on_error is not None:
+            try:
+                self._on_error(self._error)
+            except Exception:  # noqa: BLE001, S110 - a broken callback must not hide the error
+                pass
+
+
+class TappedSource:
+    """A FrameSource that forwards another and hands every block it returns to a recorder."""
+
+    def __init__(self, source: FrameSource, recorder: Recorder) -> None:
+        self._source = source
+        self._recorder = recorder
+        self._last_state: SourceState | None = None
+
+    @property
+    def inner(self) -> FrameSource:
+        return self._source
+
+    @property
+    def info(self) -> DeviceInfo | None:
+        return self._source.info
+
+    @property
+    def state(self) -> SourceState:
+        state = self._source.state
+        if state != self._last_state:
+            self._last_state = state
+            self._recorder.log_state(state)
+        return state
+
+    @property
+    def stats(self) -> SourceStats:
+        return self._source.stats
+
+    def start(self) -> None:
+        self._source.start()
+
+    def read(self, timeout: float = 0.0) -> FrameBlock | None:
+        block = self._source.read(timeout)
+        _ = self.state
+        if block is not None:
+            self._recorder.submit(block)
+        return block
+
+    def stop(self) -> None:
+        self._source.stop()
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
+    """Poll ``predicate`` until it holds or ``timeout_s`` passes (for command-line loops)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()
