@@ -561,6 +561,7 @@ class Recording:
         self.first_ns = 0
         self.duration_s = 0.0
         self._events: list[LogEvent] | None = None
+        self._chunk_start_s: np.ndarray | None = None
 
     # -- complete logs: footer, summary section, indexed metadata
     def _open_complete(self) -> bool:
@@ -807,8 +808,12 @@ class Recording:
 
     @property
     def chunk_start_s(self) -> np.ndarray:
-        """Time of each chunk's first frame message, s since the first frame."""
-        return (np.array([c[0] for c in self._chunks], dtype=np.int64) - self.first_ns) / 1e9
+        """Time of each chunk's first message, s since the first frame (read-only, cached)."""
+        if self._chunk_start_s is None or len(self._chunk_start_s) != len(self._chunks):
+            starts = np.fromiter((c[0] for c in self._chunks), np.int64, len(self._chunks))
+            self._chunk_start_s = (starts - self.first_ns) / 1e9
+            self._chunk_start_s.flags.writeable = False
+        return self._chunk_start_s
 
     def chunk(self, i: int) -> ChunkFrames:
         """Chunk ``i`` decoded (cached); a damaged chunk reads as empty and is counted."""

@@ -1,0 +1,380 @@
+"""``ReplaySource``: a recording played back as a device (a ``FrameSource``).
+
+Frames come out with their recorded timing (the device clock, gaps included)
+scaled by ``speed`` (0.1x-10x), on the source's own worker thread. Pause,
+step one frame or one window, seek to a time and loop over a range work while
+it plays. Sequence numbers and device times are delivered exactly as recorded;
+``host_time_s`` is the moment each frame was due on this host. A seek or a loop
+wrap makes time jump: ``discontinuities`` counts them so a consumer can reset
+its history (the pipeline's window).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from devices.errors import InvalidValueError
+from devices.recording import LogEvent, Recording, open_recording
+from devices.types import (
+    DeviceInfo,
+    FrameBlock,
+    SourceState,
+    SourceStats,
+    StateChange,
+    StateLog,
+)
+
+MIN_SPEED = 0.1
+MAX_SPEED = 10.0
+_MIN_SLEEP_S = 0.004  # deliver in batches at most ~250 times a second
+_MAX_SLEEP_S = 0.02
+
+
+class ReplaySource:
+    """Play a log. ``path_or_recording``: a path, or an open ``Recording`` (then not closed here).
+
+    ``window_s`` is what ``step_window`` advances (the pipeline's window);
+    ``max_queue_s`` bounds what waits unread: when the reader falls behind, the
+    replay clock holds instead of dropping frames.
+    """
+
+    def __init__(self, path_or_recording: str | os.PathLike[str] | Recording, *,
+                 speed: float = 1.0, loop: tuple[float, float] | bool | None = None,
+                 paused: bool = False, window_s: float = 0.25, max_queue_s: float = 5.0) -> None:
+        if isinstance(path_or_recording, Recording):
+            self._rec, self._owns = path_or_recording, False
+        else:
+            self._rec, self._owns = open_recording(path_or_recording), True
+        assert self._rec.info is not None
+        self._info: DeviceInfo = self._rec.info
+        rate = self._info.sample_rate_hz
+        if not (np.isfinite(window_s) and window_s > 0):
+            raise InvalidValueError(f"window_s must be positive, got {window_s!r}")
+        self._window_frames = max(int(round(window_s * rate)), 1)
+        self._max_queue_frames = max(int(max_queue_s * rate), 1)
+        self._cv = threading.Condition()
+        self._speed = self._check_speed(speed)
+        self._paused = bool(paused)
+        self._loop: tuple[float, float] | None = None
+        self._state = SourceState.CONNECTING
+        self._states = StateLog()
+        self._stats = SourceStats()
+        self._out: deque[FrameBlock] = deque()
+        self._queued = 0
+        self._stopped = False
+        self._thread: threading.Thread | None = None
+        self.discontinuities = 0
+        # cursor: the next frame to deliver is frame j of chunk i
+        self._i = 0
+        self._j = 0
+        self._ended = False
+        # media clock: media time = anchor_media + (now - anchor_wall) * speed while playing
+        self._media_s = 0.0
+        self._anchor_media = 0.0
+        self._anchor_wall = time.monotonic()
+        self._seek_locked(0.0)
+        self.discontinuities = 0
+        if loop is True:
+            self.set_loop(0.0, self.duration_s)
+        elif loop:
+            self.set_loop(*loop)
+
+    # ---- FrameSource
+    @property
+    def info(self) -> DeviceInfo:
+        return self._info
+
+    @property
+    def state(self) -> SourceState:
+        return self._state
+
+    @property
+    def stats(self) -> SourceStats:
+        with self._cv:
+            return self._stats.snapshot()
+
+    @property
+    def state_changes(self) -> list[StateChange]:
+        with self._cv:
+            return list(self._states.changes)
+
+    def start(self) -> None:
+        with self._cv:
+            if self._thread is not None or self._stopped:
+                return
+            self._anchor_wall = time.monotonic()
+            self._anchor_media = self._media_s
+            self._set_state(SourceState.STREAMING, "replay started")
+            self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
+            self._thread.start()
+
+    def read(self, timeout: float = 0.0) -> FrameBlock | None:
+        with self._cv:
+            if not self._out and timeout > 0:
+                self._cv.wait_for(lambda: bool(self._out) or self._stopped, timeout)
+            if not self._out:
+                return None
+            parts = list(self._out)
+            self._out.clear()
+            self._queued = 0
+            self._cv.notify_all()
+        return parts[0] if len(parts) == 1 else FrameBlock.concatenate(parts)
+
+    def stop(self) -> None:
+        with self._cv:
+            if self._stopped:
+                return
+            self._stopped = True
+            self._set_state(SourceState.STOPPED, "replay stopped")
+            self._cv.notify_all()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(2.0)
+        if self._owns:
+            self._rec.close()
+
+    # ---- transport controls (any thread)
+    @property
+    def recording(self) -> Recording:
+        return self._rec
+
+    @property
+    def duration_s(self) -> float:
+        return self._rec.duration_s
+
+    @property
+    def events(self) -> list[LogEvent]:
+        with self._cv:
+            return self._rec.events
+
+    @property
+    def speed(self) -> float:
+        return self._speed
+
+    @speed.setter
+    def speed(self, value: float) -> None:
+        value = self._check_speed(value)
+        with self._cv:
+            self._reanchor()
+            self._speed = value
+            self._cv.notify_all()
+
+    def set_speed(self, value: float) -> None:
+        self.speed = value
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    @property
+    def at_end(self) -> bool:
+        return self._ended
+
+    @property
+    def position_s(self) -> float:
+        """Replay time now: where the media clock is (s since the first frame)."""
+        with self._cv:
+            return self._media_now(time.monotonic())
+
+    @property
+    def frame_index(self) -> int:
+        """Index (from 0, in the recording) of the next frame to deliver."""
+        with self._cv:
+            if self._ended:
+                return self._rec.frames
+            c = self._rec.chunk(self._i)
+            return c.first_frame + self._j
+
+    @property
+    def window_frames(self) -> int:
+        return self._window_frames
+
+    def pause(self) -> None:
+        with self._cv:
+            if not self._paused:
+                self._media_s = self._media_now(time.monotonic())
+                self._paused = True
+                self._cv.notify_all()
+
+    def resume(self) -> None:
+        with self._cv:
+            if self._paused:
+                self._paused = False
+                self._anchor_media = self._media_s
+                self._anchor_wall = time.monotonic()
+                if self._state is SourceState.STOPPED and not self._stopped and not self._ended:
+                    self._set_state(SourceState.STREAMING, "replay resumed")
+                self._cv.notify_all()
+
+    def step(self, frames: int = 1) -> int:
+        """Pause and deliver the next ``frames`` frames now; returns how many there were."""
+        if not (isinstance(frames, int | np.integer) and frames >= 1):
+            raise InvalidValueError(f"frames must be a positive integer, got {frames!r}")
+        with self._cv:
+            if not self._paused:
+                self._media_s = self._media_now(time.monotonic())
+                self._paused = True
+            n = self._emit_count(int(frames), time.monotonic())
+            self._cv.notify_all()
+            return n
+
+    def step_window(self) -> int:
+        """Pause and deliver the next window (``window_s`` of frames)."""
+        return self.step(self._window_frames)
+
+    def seek(self, time_s: float) -> None:
+        """Go to the first frame at or after ``time_s``; unread frames are discarded."""
+        if not np.isfinite(time_s):
+            raise InvalidValueError(f"seek time must be a finite number of seconds, got {time_s!r}")
+        with self._cv:
+            self._seek_locked(min(max(float(time_s), 0.0), self.duration_s))
+            if self._state is SourceState.STOPPED and not self._stopped and self._thread:
+                self._set_state(SourceState.STREAMING, "replay seek")
+            self._cv.notify_all()
+
+    def set_loop(self, start_s: float, stop_s: float) -> None:
+        """Play ``[start_s, stop_s)`` over and over (from the next pass of ``stop_s``)."""
+        if not (np.isfinite(start_s) and np.isfinite(stop_s) and 0 <= start_s < stop_s):
+            raise InvalidValueError(
+                f"loop range must satisfy 0 <= start < stop, got ({start_s!r}, {stop_s!r})")
+        with self._cv:
+            self._loop = (float(start_s), float(stop_s))
+            self._cv.notify_all()
+
+    def clear_loop(self) -> None:
+        with self._cv:
+            self._loop = None
+
+    @property
+    def loop(self) -> tuple[float, float] | None:
+        return self._loop
+
+    # ---- internals (hold self._cv)
+    @staticmethod
+    def _check_speed(value: float) -> float:
+        value = float(value)
+        if not (MIN_SPEED <= value <= MAX_SPEED):
+            raise InvalidValueError(f"speed must be in {MIN_SPEED}..{MAX_SPEED}, got {value!r}")
+        return value
+
+    def _set_state(self, state: SourceState, reason: str) -> None:
+        if state is not self._state:
+            self._state = state
+            self._states.append(StateChange(state, time.monotonic(), reason))
+
+    def _media_now(self, wall: float) -> float:
+        if self._paused or self._thread is None or self._ended:
+            return self._media_s
+        return self._anchor_media + (wall - self._anchor_wall) * self._speed
+
+    def _reanchor(self) -> None:
+        wall = time.monotonic()
+        self._media_s = self._media_now(wall)
+        self._anchor_media, self._anchor_wall = self._media_s, wall
+
+    def _seek_locked(self, t: float) -> None:
+        rec = self._rec
+        self._ended = rec.chunk_count == 0
+        self._i = rec.chunk_at(t)
+        self._j = 0
+        if not self._ended:
+            ts = rec.chunk(self._i).time_s
+            self._j = int(np.searchsorted(ts, t, side="left"))
+            self._skip_exhausted()
+        self._out.clear()
+        self._queued = 0
+        self._media_s = t
+        self._anchor_media, self._anchor_wall = t, time.monotonic()
+        self.discontinuities += 1
+
+    def _skip_exhausted(self) -> None:
+        rec = self._rec
+        while self._i < rec.chunk_count and self._j >= len(rec.chunk(self._i).time_s):
+            self._i += 1
+            self._j = 0
+        if self._i >= rec.chunk_count:
+            self._ended = True
+
+    def _next_time(self) -> float | None:
+        if self._ended:
+            return None
+        return float(self._rec.chunk(self._i).time_s[self._j])
+
+    def _push(self, block: FrameBlock, host: np.ndarray) -> None:
+        self._out.append(FrameBlock(self._info, block.counts, block.seq, block.device_time_us,
+                                    host))
+        self._queued += len(block)
+        self._stats.frames += len(block)
+
+    def _emit_until(self, media_t: float, wall: float) -> None:
+        """Deliver every frame due by replay time ``media_t`` (and before the loop end)."""
+        stop = media_t
+        if self._loop is not None and self._loop[1] <= media_t:
+            stop = self._loop[1]
+        while not self._ended and self._queued < self._max_queue_frames:
+            c = self._rec.chunk(self._i)
+            side = "left" if stop < media_t else "right"
+            k = int(np.searchsorted(c.time_s, stop, side=side))
+            k = min(k, self._j + self._max_queue_frames - self._queued)
+            if k <= self._j:
+                break
+            assert c.block is not None
+            t = c.time_s[self._j:k]
+            host = self._anchor_wall + (t - self._anchor_media) / self._speed
+            self._push(c.block.slice(self._j, k), host)
+            self._j = k
+            self._skip_exhausted()
+        if self._loop is not None and media_t >= self._loop[1]:
+            self._seek_locked(self._loop[0])
+            self._cv.notify_all()
+
+    def _emit_count(self, n: int, wall: float) -> int:
+        done = 0
+        last_t = None
+        while done < n and not self._ended:
+            c = self._rec.chunk(self._i)
+            k = min(self._j + n - done, len(c.time_s))
+            assert c.block is not None
+            t = c.time_s[self._j:k]
+            self._push(c.block.slice(self._j, k), np.full(k - self._j, wall))
+            done += k - self._j
+            last_t = float(t[-1])
+            self._j = k
+            self._skip_exhausted()
+        if last_t is not None:
+            self._media_s = last_t
+        return done
+
+    def _run(self) -> None:
+        with self._cv:
+            while not self._stopped:
+                wall = time.monotonic()
+                if self._paused or self._ended:
+                    if self._ended and not self._paused and self._loop is None:
+                        if self._state is not SourceState.STOPPED:
+                            self._media_s = self.duration_s
+                            self._set_state(SourceState.STOPPED, "end of recording")
+                    if self._ended and self._loop is not None:
+                        self._seek_locked(self._loop[0])
+                        continue
+                    self._cv.wait(0.1)
+                    continue
+                if self._queued >= self._max_queue_frames:
+                    self._reanchor()  # the reader is behind: hold the clock, drop nothing
+                    self._cv.wait(0.05)
+                    self._anchor_wall = time.monotonic()
+                    continue
+                media_t = self._media_now(wall)
+                before = self._queued
+                self._emit_until(media_t, wall)
+                if self._queued != before:
+                    self._cv.notify_all()
+                nxt = self._next_time()
+                if nxt is None:
+                    continue
+                sleep = (nxt - self._media_now(time.monotonic())) / self._speed
+                self._cv.wait(min(max(sleep, _MIN_SLEEP_S), _MAX_SLEEP_S))
