@@ -1,0 +1,408 @@
+"""Recording format, reader, recovery and recorder, on real files."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from devices.errors import FileFormatError
+from devices.recorder import Recorder, default_recording_path
+from devices.recording import (
+    CALIBRATION_ATTACHMENT,
+    DEVICE_ATTACHMENT,
+    LogWriter,
+    open_recording,
+)
+from devices.types import FrameBlock, SourceState
+from tests.recording_util import INFO, PacedSource, expected_frames, synthetic_block, write_log
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def assert_same_frames(a: FrameBlock, b: FrameBlock) -> None:
+    assert a.info == b.info
+    assert a.counts.dtype == b.counts.dtype == np.int16
+    assert np.array_equal(a.counts, b.counts)
+    assert np.array_equal(a.seq, b.seq)
+    assert np.array_equal(a.device_time_us, b.device_time_us)
+    assert np.array_equal(a.host_time_s, b.host_time_s)
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    path = tmp_path_factory.mktemp("log") / "small.mcap"
+    block = synthetic_block(3000, gap_at=2000, gap_frames=25)
+    write_log(path, block, chop=41, attachments={
+        DEVICE_ATTACHMENT: ("application/toml", b"[device]\nid = 'x'\n"),
+        CALIBRATION_ATTACHMENT: ("application/json", b'{"curve": []}')})
+    return path, block
+
+
+# ---- round trip and contents
+
+@pytest.mark.parametrize("chop", [1, 7, 250, 3000])
+def test_round_trip_is_bit_exact(tmp_path, chop):
+    block = synthetic_block(3000, seed=chop, gap_at=1234, gap_frames=3)
+    path = tmp_path / "rt.mcap"
+    write_log(path, block, chop=chop)
+    with open_recording(path) as rec:
+        assert rec.complete and rec.frames == 3000 and rec.recovered_frames == 0
+        assert rec.info == INFO
+        assert_same_frames(rec.read(), block)
+
+
+def test_device_attachments_gaps_and_events(small_log):
+    path, block = small_log
+    with open_recording(path) as rec:
+        d = rec.describe()
+        assert (d["rows"], d["cols"], d["pitch_mm"]) == (16, 8, 2.5)
+        assert d["device"]["volts_per_count"] == [1e-4, 2.5e-4]
+        assert rec.attachments[DEVICE_ATTACHMENT].data == b"[device]\nid = 'x'\n"
+        assert rec.attachments[CALIBRATION_ATTACHMENT].media_type == "application/json"
+        assert d["calibration"]["bytes"] == len(b'{"curve": []}')
+        assert d["frames"] == 3000
+        assert d["duration_s"] == pytest.approx(3.025)
+        assert d["gap_count"] == 1 and d["missing_frames"] == 25
+        assert d["gaps"][0]["start_s"] == pytest.approx(2.0)
+        assert d["gaps"][0]["duration_s"] == pytest.approx(0.025)
+
+
+def test_events_markers_alerts_and_json_safe(tmp_path):
+    path = tmp_path / "ev.mcap"
+    block = synthetic_block(500)
+    with LogWriter(path, INFO) as w:
+        w.write_event("marker", "before the first frame")
+        w.write_block(block.slice(0, 250))
+        w.write_event("alert", "over force", alert="overforce", value=float("nan"), taxels=[[1, 2]])
+        w.write_block(block.slice(250, 500))
+        w.write_event("marker", "end")
+    with open_recording(path) as rec:
+        kinds = [(e.kind, e.text) for e in rec.events]
+        assert kinds == [("marker", "before the first frame"), ("alert", "over force"),
+                         ("marker", "end")]
+        alert = rec.events[1]
+        assert alert.data["value"] is None and alert.data["taxels"] == [[1, 2]]
+        assert 0.2 <= alert.time_s <= 1.3
+        assert [e.time_s for e in rec.events] == sorted(e.time_s for e in rec.events)
+
+
+def test_device_clock_reset_keeps_timeline_monotonic(tmp_path):
+    a = synthetic_block(300)
+    b = synthetic_block(300, seed=1)  # device restarted: seq and device time start at 0 again
+    b = FrameBlock(INFO, b.counts, b.seq, b.device_time_us, b.host_time_s + 0.5)
+    path = tmp_path / "reset.mcap"
+    with LogWriter(path, INFO) as w:
+        w.write_block(a)
+        w.write_block(b)
+    with open_recording(path) as rec:
+        got = rec.read()
+        assert_same_frames(got, FrameBlock.concatenate([a, b]))
+        t = np.concatenate([ts for _b, ts in rec.blocks()])
+        assert np.all(np.diff(t) > 0)
+        assert rec.gap_count == 1
+
+
+def test_reads_back_with_the_mcap_library_and_no_palpate_code(small_log):
+    """The format is open: decode the frames with mcap + struct + numpy only."""
+    path, block = small_log
+    from mcap.reader import make_reader
+
+    counts, seqs = [], []
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert {c.topic for c in summary.channels.values()} == {"/palpate/frames", "/palpate/events"}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        rows, cols = int(meta["palpate.device"]["rows"]), int(meta["palpate.device"]["cols"])
+        for schema, channel, message in reader.iter_messages(topics=["/palpate/frames"]):
+            assert channel.message_encoding == "ros1" and schema.encoding == "ros1msg"
+            assert b"int16[] counts" in schema.data
+            data = message.data
+            r, c, ch, n = struct.unpack_from("<HHHI", data, 0)
+            off = 10
+            seqs.append(np.frombuffer(data, "<u4", n, off))
+            off += 4 * n
+            (n2,) = struct.unpack_from("<I", data, off)
+            off += 4 + 8 * n2
+            (n3,) = struct.unpack_from("<I", data, off)
+            off += 4 + 8 * n3
+            (m,) = struct.unpack_from("<I", data, off)
+            counts.append(np.frombuffer(data, "<i2", m, off + 4).reshape(n, r, c, ch))
+            assert (r, c, ch) == (rows, cols, 2) and off + 4 + 2 * m == len(data)
+        assert {a.name for a in reader.iter_attachments()} == {DEVICE_ATTACHMENT, CALIBRATION_ATTACHMENT}
+    assert np.array_equal(np.concatenate(counts), block.counts)
+    assert np.array_equal(np.concatenate(seqs), block.seq)
+
+
+# ---- bad files
+
+def test_missing_empty_and_not_mcap_files_are_one_line_errors(tmp_path):
+    with pytest.raises(FileFormatError, match="no such recording"):
+        open_recording(tmp_path / "nope.mcap")
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    with pytest.raises(FileFormatError, match="empty.mcap: empty file"):
+        open_recording(tmp_path / "empty.mcap")
+    (tmp_path / "text.mcap").write_text("hello, I am not a recording\n" * 10)
+    with pytest.raises(FileFormatError, match="not an MCAP"):
+        open_recording(tmp_path / "text.mcap")
+
+
+def test_truncation_anywhere_recovers_a_prefix_or_says_why(small_log, tmp_path):
+    path, block = small_log
+    data = path.read_bytes()
+    cuts = sorted({*range(0, 400, 7), *np.linspace(400, len(data) - 1, 60).astype(int).tolist()})
+    recovered = []
+    for cut in cuts:
+        p = tmp_path / "cut.mcap"
+        p.write_bytes(data[:cut])
+        try:
+            rec = open_recording(p)
+        except FileFormatError as exc:
+            assert "cut.mcap" in str(exc) and "\n" not in str(exc)
+            continue
+        with rec:
+            assert not rec.complete
+            assert rec.recovered_frames == rec.frames
+            got = rec.read()
+            if rec.frames:
+                assert_same_frames(got, block.slice(0, rec.frames))
+            recovered.append((cut, rec.frames))
+    # frames come back monotonically with the cut point, and most of the file is recovered
+    frames = [f for _c, f in recovered]
+    assert frames == sorted(frames)
+    assert frames[-1] >= len(block) - 200
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(flips=st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(1, 255)),
+                      min_size=1, max_size=8),
+       cut=st.one_of(st.none(), st.floats(0.01, 1)))
+def test_fuzzed_logs_give_a_clear_error_or_a_recovery(small_log, tmp_path, flips, cut):
+    path, _block = small_log
+    data = bytearray(path.read_bytes())
+    for where, xor in flips:
+        data[int(where * len(data))] ^= xor
+    if cut is not None:
+        data = data[: max(int(cut * len(data)), 1)]
+    p = tmp_path / "fuzz.mcap"
+    p.write_bytes(bytes(data))
+    try:
+        rec = open_recording(p)
+    except FileFormatError as exc:
+        assert "fuzz.mcap" in str(exc)
+        return
+    with rec:
+        total = sum(len(b) for b, _t in rec.blocks())
+        assert total <= rec.frames + 3000
+        rec.describe()
+        _ = rec.events
+
+
+# ---- crash safety
+
+CRASH_SCRIPT = textwrap.dedent("""
+    import sys, time
+    from devices.recorder import Recorder
+    from tests.recording_util import PacedSource
+    src = PacedSource()
+    src.start()
+    rec = Recorder(sys.argv[1], label="crash")
+    rec.start(src)
+    print(time.time() - (time.monotonic() - src.t0), flush=True)
+    time.sleep(60)
+""")
+
+
+def test_kill_9_mid_stream_loses_at_most_250_ms(tmp_path):
+    path = tmp_path / "crash.mcap"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-c", CRASH_SCRIPT, str(path)], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        t0_wall = float(proc.stdout.readline())
+        time.sleep(1.5)
+        killed_at = time.time()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    made = int((killed_at - t0_wall) * INFO.sample_rate_hz)
+    with open_recording(path) as rec:
+        assert not rec.complete
+        assert rec.describe()["complete"] is False
+        assert rec.recovered_frames >= made - 250, (rec.recovered_frames, made)
+        got = rec.read()
+        k = np.arange(rec.frames)
+        assert np.array_equal(got.counts, expected_frames(k).counts)
+        assert rec.gap_count == 0
+
+
+# ---- recorder
+
+def test_recorder_pull_mode_markers_and_state(tmp_path):
+    src = PacedSource()
+    src.start()
+    rec = Recorder(tmp_path / "pull.mcap", label="pull")
+    rec.start(src)
+    time.sleep(0.3)
+    rec.mark("probe on tissue")
+    time.sleep(0.3)
+    result = rec.stop()
+    assert result.error is None and result.created and result.frames > 300
+    assert rec.stop() is result
+    with open_recording(result.path) as log:
+        assert log.complete and log.frames == result.frames
+        assert_same_frames(log.read(), expected_frames(np.arange(log.frames), t0=src.t0))
+        kinds = [(e.kind, e.text) for e in log.events]
+        assert ("state", "streaming") in kinds and ("marker", "probe on tissue") in kinds
+
+
+class _Alert:
+    class kind:  # noqa: N801 - shaped like feedback.types.Alert
+        value = "overforce"
+
+    message = "grasp force 9.1 N over 8 N"
+    time_s = 1.25
+    active = True
+    taxels = ((3, 4),)
+    value = 9.1
+
+
+def test_recorder_tap_records_exactly_what_the_reader_got(tmp_path):
+    src = PacedSource()
+    rec = Recorder(tmp_path / "tap.mcap")
+    tapped = rec.tap(src)
+    tapped.start()
+    rec.start()
+    got = []
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        b = tapped.read(0.02)
+        if b is not None:
+            got.append(b)
+    rec.log_alert(_Alert())
+    tapped.stop()
+    _ = tapped.state
+    result = rec.stop()
+    with open_recording(result.path) as log:
+        assert_same_frames(log.read(), FrameBlock.concatenate(got))
+        alert = [e for e in log.events if e.kind == "alert"][0]
+        assert alert.data["alert"] == "overforce" and alert.data["taxels"] == [[3, 4]]
+        assert [e.data["state"] for e in log.events if e.kind == "state"] == ["streaming", "stopped"]
+
+
+class _FullDisk:
+    """A real file that fails like a full disk after ``limit`` bytes."""
+
+    def __init__(self, path, limit):
+        self._f = open(path, "wb")  # noqa: SIM115
+        self._limit = limit
+
+    def write(self, data):
+        if self._f.tell() + len(data) > self._limit:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return self._f.write(data)
+
+    def tell(self):
+        return self._f.tell()
+
+    def flush(self):
+        self._f.flush()
+
+    def fileno(self):
+        return self._f.fileno()
+
+    def close(self):
+        self._f.close()
+
+
+def test_full_disk_stops_cleanly_reports_and_keeps_what_was_written(tmp_path):
+    errors = []
+    path = tmp_path / "full.mcap"
+    rec = Recorder(path, on_error=errors.append)
+    rec._stream_factory = lambda p: _FullDisk(p, 30_000)
+    src = PacedSource()
+    src.start()
+    rec.start(src)
+    deadline = time.monotonic() + 10
+    while rec.error is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    result = rec.stop()
+    assert result.error is not None and "No space left on device" in result.error
+    assert str(path) in result.error and "\n" not in result.error
+    assert errors == [result.error]
+    assert not rec.running and not rec.submit(src.read() or expected_frames(np.arange(1)))
+    with open_recording(path) as log:
+        assert not log.complete and log.frames > 100
+        assert_same_frames(log.read(), expected_frames(np.arange(log.frames), t0=src.t0))
+
+
+FSIZE_SCRIPT = textwrap.dedent("""
+    import resource, signal, sys, time
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (30_000, 30_000))
+    from devices.recorder import Recorder
+    from tests.recording_util import PacedSource
+    src = PacedSource(); src.start()
+    rec = Recorder(sys.argv[1]); rec.start(src)
+    while rec.error is None: time.sleep(0.02)
+    r = rec.stop()
+    print(r.frames); print(r.error)
+""")
+
+
+def test_file_size_limit_is_a_real_write_error_with_a_clean_stop(tmp_path):
+    path = tmp_path / "limit.mcap"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", FSIZE_SCRIPT, str(path)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    frames_line, error_line = proc.stdout.strip().splitlines()
+    assert "File too large" in error_line and "limit.mcap" in error_line
+    with open_recording(path) as log:
+        assert not log.complete and 0 < log.frames <= int(frames_line)
+
+
+def test_default_path_is_readable_and_in_the_user_data_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    from datetime import datetime
+
+    p = default_recording_path("palpate sim", now=datetime(2026, 12, 13, 14, 5, 2))
+    assert p.name == "2026-12-13_14-05-02_palpate-sim.mcap"
+    assert str(tmp_path / "xdg") in str(p)
+    p.parent.mkdir(parents=True)
+    p.write_bytes(b"")
+    assert default_recording_path("palpate sim", now=datetime(2026, 12, 13, 14, 5, 2)).name == \
+        "2026-12-13_14-05-02_palpate-sim-2.mcap"
+
+
+def test_recorder_without_frames_writes_nothing_and_says_so(tmp_path):
+    rec = Recorder(tmp_path / "none.mcap")
+    rec.start()
+    result = rec.stop()
+    assert result.frames == 0 and not result.created and result.error is None
+
+
+def test_log_json_metadata_is_plain_strings(small_log):
+    path, _ = small_log
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["palpate.recording"]["format"] == "palpate-recording"
+    assert json.loads(meta["palpate.summary"]["gaps"])[0]["missing_frames"] == 25
+    assert SourceState.STREAMING.value == "streaming"
