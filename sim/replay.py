@@ -276,7 +276,7 @@ class ReplaySource:
         self._media_s = self._media_now(wall)
         self._anchor_media, self._anchor_wall = self._media_s, wall
 
-    def _seek_locked(self, t: float) -> None:
+    def _seek_locked(self, t: float, discard: bool = True) -> None:
         rec = self._rec
         self._ended = rec.chunk_count == 0
         self._i = rec.chunk_at(t)
@@ -285,8 +285,9 @@ class ReplaySource:
             ts = rec.chunk(self._i).time_s
             self._j = int(np.searchsorted(ts, t, side="left"))
             self._skip_exhausted()
-        self._out.clear()
-        self._queued = 0
+        if discard:
+            self._out.clear()
+            self._queued = 0
         self._media_s = t
         self._anchor_media, self._anchor_wall = t, time.monotonic()
         self.discontinuities += 1
@@ -329,7 +330,7 @@ class ReplaySource:
             self._j = k
             self._skip_exhausted()
         if self._loop is not None and media_t >= self._loop[1]:
-            self._seek_locked(self._loop[0])
+            self._seek_locked(self._loop[0], discard=False)
             self._cv.notify_all()
 
     def _emit_count(self, n: int, wall: float) -> int:
@@ -359,7 +360,7 @@ class ReplaySource:
                             self._media_s = self.duration_s
                             self._set_state(SourceState.STOPPED, "end of recording")
                     if self._ended and self._loop is not None:
-                        self._seek_locked(self._loop[0])
+                        self._seek_locked(self._loop[0], discard=False)
                         continue
                     self._cv.wait(0.1)
                     continue
