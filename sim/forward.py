@@ -1,0 +1,445 @@
+"""The forward model: what a grasper jaw of PVDF taxels would deliver on a phantom.
+
+Chain, per frame (vectorised over frames and taxels):
+
+1. Grasp profile -> jaw force F(t) (close, squeeze to a target, hold with an
+   optional 10 Hz vibration as in the paper's set-up, release; or a continuous
+   hold-and-vibrate for streaming).
+2. Jaw -> taxels. The jaw is rows x cols taxels at the device pitch, centred on
+   the grasp position; taxel (r, c) sits at
+   ``x + (r - (rows-1)/2)*pitch, y + (c - (cols-1)/2)*pitch``. Each taxel's
+   modulus is the mean over its footprint (``supersample`` x ``supersample``
+   points); the share of its footprint on the tissue is its coverage. A rigid jaw
+   squeezes like a rigid indenter: every contacted taxel is pressed by the same
+   displacement, so its force is proportional to its stiffness. A taxel of the
+   paper's sensor over tissue of modulus E has rigid-part stiffness
+   ``A_r*E/T`` and total stiffness ``A_r*E/(T*FR(E))`` (FR the force ratio), so
+   the load shares as ``coverage*E/FR(E)``. Off-tissue taxels get no load.
+3. Each taxel's rigid/total split is the calibrated curve's ``force_ratio`` at
+   the local (effective) modulus.
+4. Films and charge amplifier: volts = sensitivity * high-pass(force), a
+   first-order high-pass with the amplifier's time constant (discretised exactly
+   for piecewise-constant input, a = exp(-dt/tau)); then Gaussian noise in
+   counts, ADC quantisation to int16 with saturation.
+
+Optional effects the paper names as what its linear model misses (both off by
+default): rubber non-linearity (strain stiffening, E_eff = E*(1 + beta*strain),
+strain = jaw displacement / thickness, solved by fixed-point iteration) and
+viscoelasticity (a standard linear solid with relaxation strength g and time
+constant tau_v: the split is taken at its storage modulus at the profile's
+vibration frequency, E' = E*(1 + g*(w*tau_v)**2/(1 + (w*tau_v)**2))).
+
+Deterministic for a seed: frames depend only on the seed, the settings and the
+frame index, not on how ``generate`` calls chop the stream.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from devices.errors import InvalidValueError
+from devices.types import RIGID_CHANNEL, TOTAL_CHANNEL, DeviceInfo
+from feedback.model import rigid_force_ratio
+from sim.phantoms import OUTSIDE, Phantom
+
+INT16_MIN, INT16_MAX = -32768, 32767
+MAX_STRAIN = 0.8  # the non-linear model's strain is capped here (tissue cannot be squeezed flat)
+
+
+def _positive(name: str, value: float, allow_zero: bool = False) -> float:
+    value = float(value)
+    ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        raise InvalidValueError(f"{name} must be {'>= 0' if allow_zero else 'positive'} and finite, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class GraspProfile:
+    """Jaw force against time: open, close, hold (optionally vibrating), release, repeat.
+
+    Times in seconds from the profile's start. ``continuous=True`` closes once
+    and then holds (and vibrates) for ever: the streaming mode. Ramps are raised
+    cosines, so force and its rate are continuous at the ends of a ramp.
+    """
+
+    target_force_n: float = 3.0
+    open_s: float = 0.2
+    close_s: float = 0.3
+    hold_s: float = 2.0
+    release_s: float = 0.3
+    vibration_hz: float = 10.0
+    vibration_n: float = 0.3
+    repeat: bool = True
+    continuous: bool = False
+
+    def __post_init__(self) -> None:
+        _positive("target_force_n", self.target_force_n, allow_zero=True)
+        for name in ("open_s", "hold_s", "vibration_hz", "vibration_n"):
+            _positive(name, getattr(self, name), allow_zero=True)
+        for name in ("close_s", "release_s"):
+            _positive(name, getattr(self, name))
+        if self.vibration_n > self.target_force_n:
+            raise InvalidValueError(
+                f"vibration_n ({self.vibration_n} N) must not exceed target_force_n "
+                f"({self.target_force_n} N): the jaw cannot pull"
+            )
+
+    @classmethod
+    def hold_and_vibrate(cls, target_force_n: float = 3.0, vibration_n: float = 0.3,
+                         vibration_hz: float = 10.0, close_s: float = 0.3) -> GraspProfile:
+        """Close once, then hold at ``target_force_n`` vibrating for ever (streaming mode)."""
+        return cls(target_force_n=target_force_n, open_s=0.0, close_s=close_s,
+                   vibration_hz=vibration_hz, vibration_n=vibration_n, continuous=True)
+
+    @property
+    def period_s(self) -> float:
+        """Length of one grasp cycle (infinite in continuous mode)."""
+        if self.continuous:
+            return math.inf
+        return self.open_s + self.close_s + self.hold_s + self.release_s
+
+    def force_n(self, t_s) -> np.ndarray:
+        """Jaw force (N) at times ``t_s`` (any shape); zero before the profile starts."""
+        t = np.asarray(t_s, dtype=float)
+        if self.repeat and not self.continuous:
+            t = np.where(t >= 0, np.mod(t, self.period_s), t)
+        t_close = self.open_s
+        t_hold = t_close + self.close_s
+        t_release = t_hold + self.hold_s
+        t_end = t_release + self.release_s
+        f = self.target_force_n
+
+        def ramp(u):
+            return 0.5 * (1.0 - np.cos(np.pi * np.clip(u, 0.0, 1.0)))
+
+        closing = f * ramp((t - t_close) / self.close_s)
+        vib = self.vibration_n * np.sin(2 * np.pi * self.vibration_hz * (t - t_hold))
+        holding = f + vib
+        if self.continuous:
+            return np.where(t < t_hold, closing, holding)
+        release_from = f + self.vibration_n * np.sin(2 * np.pi * self.vibration_hz * self.hold_s)
+        releasing = release_from * (1.0 - ramp((t - t_release) / self.release_s))
+        return np.select(
+            [t < t_close, t < t_hold, t < t_release, t < t_end],
+            [np.zeros_like(t), closing, holding, releasing],
+            default=0.0,
+        )
+
+
+@dataclass(frozen=True)
+class FilmModel:
+    """PVDF films and charge amplifier per channel (rigid-element film, total-force film)."""
+
+    sensitivity_v_per_n: tuple[float, float]
+    highpass_tau_s: tuple[float, float]
+    noise_counts_rms: tuple[float, float] = (1.0, 1.0)
+
+    def __post_init__(self) -> None:
+        for name in ("sensitivity_v_per_n", "highpass_tau_s", "noise_counts_rms"):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != 2:
+                raise InvalidValueError(f"{name} must have 2 values (rigid, total), got {value!r}")
+            for v in value:
+                _positive(name, v, allow_zero=(name == "noise_counts_rms"))
+            object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True)
+class ModelCurve:
+    """The 2D model's rigid-indenter force ratio at lam = s*E (uncalibrated; tests and fallback).
+
+    The calibrated curve (``feedback.calibration``) is the default; this one is
+    the same physics with stated parameters, for when a known closed form helps.
+    """
+
+    s_per_kpa: float = 0.05
+    area_ratio: float = 11.6
+
+    def force_ratio(self, modulus_kpa) -> np.ndarray:
+        return rigid_force_ratio(self.s_per_kpa * np.asarray(modulus_kpa, dtype=float), self.area_ratio)
+
+
+def taxel_positions_mm(info: DeviceInfo, x_mm: float, y_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Tissue coordinates of every taxel centre, each ``(rows, cols)``, for a jaw centred at (x, y)."""
+    r = np.arange(info.rows, dtype=float)[:, None]
+    c = np.arange(info.cols, dtype=float)[None, :]
+    x = x_mm + (r - (info.rows - 1) / 2.0) * info.pitch_mm
+    y = y_mm + (c - (info.cols - 1) / 2.0) * info.pitch_mm
+    return np.broadcast_to(x, (info.rows, info.cols)).copy(), np.broadcast_to(y, (info.rows, info.cols)).copy()
+
+
+@dataclass(frozen=True)
+class _TaxelField:
+    """What the jaw touches at one position: per-taxel coverage, static mean modulus, pulse terms."""
+
+    coverage: np.ndarray  # (rows, cols) fraction of the footprint on tissue
+    modulus_kpa: np.ndarray  # (rows, cols) mean over the on-tissue footprint, NaN where coverage is 0
+    pulses: tuple[tuple[np.ndarray, float, float], ...]  # (weight (rows, cols), pulse_hz, pulse_kpa)
+
+
+def _taxel_field(phantom: Phantom, info: DeviceInfo, x_mm: float, y_mm: float, supersample: int) -> _TaxelField:
+    xc, yc = taxel_positions_mm(info, x_mm, y_mm)
+    offsets = ((np.arange(supersample) + 0.5) / supersample - 0.5) * info.pitch_mm
+    xs = xc[:, :, None, None] + offsets[:, None]
+    ys = yc[:, :, None, None] + offsets[None, :]
+    index = phantom.paint(xs, ys).reshape(info.rows, info.cols, -1)
+    on = index != OUTSIDE
+    n_on = on.sum(axis=2)
+    coverage = n_on / index.shape[2]
+    table = np.array([inc.modulus_kpa for inc in phantom.inclusions] + [0.0, phantom.modulus_kpa])
+    values = table[index]  # BACKGROUND (-1) -> background modulus, OUTSIDE (-2) -> 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        modulus = np.where(n_on > 0, values.sum(axis=2) / n_on, np.nan)
+        pulses = tuple(
+            ((index == i).sum(axis=2) / np.maximum(n_on, 1), inc.pulse_hz, inc.pulse_kpa)
+            for i, inc in enumerate(phantom.inclusions)
+            if inc.pulsing and (index == i).any()
+        )
+    return _TaxelField(coverage, modulus, pulses)
+
+
+class TissueSimulator:
+    """A ``FrameGenerator``: int16 counts of a jaw grasping a phantom (see the module doc).
+
+    ``curve`` is anything with ``force_ratio(modulus_kpa)`` (default: the shipped
+    calibration); ``films`` the PVDF/amplifier model (default: the shipped device
+    file). ``set_position`` and ``set_profile`` may be called from any thread
+    while another generates; they take effect at the next ``generate`` call.
+    """
+
+    def __init__(
+        self,
+        phantom: Phantom,
+        info: DeviceInfo | None = None,
+        *,
+        curve=None,
+        films: FilmModel | None = None,
+        profile: GraspProfile | None = None,
+        position_mm: tuple[float, float] | None = None,
+        seed: int = 0,
+        nonlinearity: float = 0.0,
+        viscoelastic_gain: float = 0.0,
+        viscoelastic_tau_s: float = 0.05,
+        supersample: int = 3,
+    ) -> None:
+        from sim import defaults
+
+        if info is None or films is None:
+            dev_info, dev_films = defaults.device()
+            info = info or dev_info
+            films = films or dev_films
+        self._info = info
+        self._curve = curve if curve is not None else defaults.curve()
+        self._films = films
+        self._phantom = phantom
+        if not (isinstance(supersample, int) and 1 <= supersample <= 16):
+            raise InvalidValueError(f"supersample must be an integer in 1..16, got {supersample!r}")
+        self._supersample = supersample
+        self.nonlinearity = _positive("nonlinearity", nonlinearity, allow_zero=True)
+        self.viscoelastic_gain = _positive("viscoelastic_gain", viscoelastic_gain, allow_zero=True)
+        self.viscoelastic_tau_s = _positive("viscoelastic_tau_s", viscoelastic_tau_s)
+        self._seed = int(seed)
+        self._rng = np.random.default_rng(self._seed)
+        self._lock = threading.Lock()
+        self._frame = 0
+        self._profile = profile or GraspProfile()
+        self._profile_start_frame = 0
+        self._hp_a = np.exp(-1.0 / (info.sample_rate_hz * np.asarray(films.highpass_tau_s)))
+        self._hp_state = np.zeros((2, 1, info.rows * info.cols))
+        if position_mm is None:
+            position_mm = (phantom.size_mm[0] / 2.0, phantom.size_mm[1] / 2.0)
+        self._position = (0.0, 0.0)
+        self._field = None
+        self.set_position(*position_mm)
+
+    # --- the FrameGenerator protocol ------------------------------------------------
+
+    @property
+    def info(self) -> DeviceInfo:
+        return self._info
+
+    def generate(self, n: int) -> np.ndarray:
+        """The next ``n`` frames as int16 counts ``(n, rows, cols, 2)``."""
+        if not (isinstance(n, int | np.integer) and n >= 0):
+            raise InvalidValueError(f"n must be a non-negative integer, got {n!r}")
+        n = int(n)
+        with self._lock:
+            forces = self._forces_locked(n)
+            volts = self._amplify_locked(forces)
+            noise = self._rng.standard_normal(forces.shape) * np.asarray(self._films.noise_counts_rms)
+        counts = volts / np.asarray(self._info.volts_per_count) + noise
+        return np.clip(np.rint(counts), INT16_MIN, INT16_MAX).astype(np.int16)
+
+    # --- controls ---------------------------------------------------------------------
+
+    @property
+    def phantom(self) -> Phantom:
+        return self._phantom
+
+    @property
+    def curve(self):
+        return self._curve
+
+    @property
+    def films(self) -> FilmModel:
+        return self._films
+
+    @property
+    def seed(self) -> int:
+        return self._seed
+
+    @property
+    def position_mm(self) -> tuple[float, float]:
+        with self._lock:
+            return self._position
+
+    @property
+    def profile(self) -> GraspProfile:
+        with self._lock:
+            return self._profile
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time of the next frame."""
+        with self._lock:
+            return self._frame / self._info.sample_rate_hz
+
+    def set_position(self, x_mm: float, y_mm: float) -> None:
+        """Move the jaw's centre to (x, y) in tissue coordinates (mm)."""
+        x_mm, y_mm = float(x_mm), float(y_mm)
+        if not (math.isfinite(x_mm) and math.isfinite(y_mm)):
+            raise InvalidValueError(f"position must be finite, got ({x_mm!r}, {y_mm!r})")
+        field = _taxel_field(self._phantom, self._info, x_mm, y_mm, self._supersample)
+        with self._lock:
+            self._position = (x_mm, y_mm)
+            self._field = field
+
+    def set_profile(self, profile: GraspProfile, restart: bool = True) -> None:
+        """Use another grasp profile; with ``restart`` it begins at the next frame (a new grasp)."""
+        with self._lock:
+            self._profile = profile
+            if restart:
+                self._profile_start_frame = self._frame
+
+    def restart_grasp(self) -> None:
+        """Start the current profile again at the next frame (the trainee grasps again)."""
+        with self._lock:
+            self._profile_start_frame = self._frame
+
+    def taxel_modulus_kpa(self, t_s: float = 0.0) -> np.ndarray:
+        """The true per-taxel modulus the jaw touches now (NaN off tissue): the ground truth."""
+        with self._lock:
+            return self._modulus_locked(np.array([t_s]))[0]
+
+    def contact(self) -> np.ndarray:
+        """Which taxels touch tissue at the current position."""
+        with self._lock:
+            return self._field.coverage > 0
+
+    # --- the model --------------------------------------------------------------------
+
+    def _modulus_locked(self, t: np.ndarray) -> np.ndarray:
+        field = self._field
+        modulus = np.broadcast_to(field.modulus_kpa, (t.size, *field.modulus_kpa.shape))
+        if field.pulses:
+            modulus = modulus.copy()
+            for weight, hz, kpa in field.pulses:
+                wave = 0.5 * kpa * (1.0 + np.sin(2 * np.pi * hz * t))
+                modulus += wave[:, None, None] * weight[None]
+        return modulus
+
+    def _effective_modulus(self, modulus: np.ndarray) -> np.ndarray:
+        g = self.viscoelastic_gain
+        if g == 0:
+            return modulus
+        omega = 2 * np.pi * (self._profile.vibration_hz if self._profile.vibration_n > 0
+                             else 1.0 / (2 * self._profile.close_s))
+        wt2 = (omega * self.viscoelastic_tau_s) ** 2
+        return modulus * (1.0 + g * wt2 / (1.0 + wt2))
+
+    def _forces_locked(self, n: int) -> np.ndarray:
+        """Per-taxel (rigid, total) forces in N, ``(n, rows, cols, 2)``."""
+        info = self._info
+        frames = self._frame + np.arange(n)
+        t = frames / info.sample_rate_hz
+        jaw_force = self._profile.force_n((frames - self._profile_start_frame) / info.sample_rate_hz)
+        self._frame += n
+        field = self._field
+        on = field.coverage > 0
+        modulus = self._effective_modulus(self._modulus_locked(t))  # (n or 1, rows, cols)
+        if modulus.shape[0] != n:
+            modulus = np.broadcast_to(modulus, (n, *modulus.shape[1:]))
+        if self.nonlinearity > 0 and on.any():
+            modulus = self._stiffen(modulus, jaw_force, on)
+        ratio = np.zeros(modulus.shape)
+        ratio[:, on] = self._force_ratio(modulus[:, on])
+        stiffness = np.zeros(modulus.shape)
+        stiffness[:, on] = field.coverage[on] * modulus[:, on] / ratio[:, on]
+        total_stiffness = stiffness.sum(axis=(1, 2))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            share = np.where(total_stiffness[:, None, None] > 0, stiffness / total_stiffness[:, None, None], 0.0)
+        total = jaw_force[:, None, None] * share
+        forces = np.empty((n, info.rows, info.cols, 2))
+        forces[..., RIGID_CHANNEL] = ratio * total
+        forces[..., TOTAL_CHANNEL] = total
+        return forces
+
+    def _force_ratio(self, modulus: np.ndarray) -> np.ndarray:
+        ratio = np.asarray(self._curve.force_ratio(modulus), dtype=float)
+        if not np.all(np.isfinite(ratio)):
+            bad = modulus[~np.isfinite(ratio)]
+            raise InvalidValueError(
+                f"the force-ratio curve has no value at {float(bad.flat[0]):.4g} kPa "
+                "(a phantom modulus outside the curve's range)"
+            )
+        return ratio
+
+    def _stiffen(self, modulus: np.ndarray, jaw_force: np.ndarray, on: np.ndarray) -> np.ndarray:
+        """Strain-stiffened modulus E*(1 + beta*strain), strain = jaw displacement / thickness."""
+        area_ratio = float(getattr(self._curve, "area_ratio", 11.6))
+        rigid_area_mm2 = self._info.pitch_mm**2 / (1.0 + area_ratio)
+        thickness = self._phantom.thickness_mm
+        cover = self._field.coverage[on]
+        base = modulus[:, on]
+        current = base
+        for _ in range(4):
+            k_n_per_mm = cover * rigid_area_mm2 * current * 1e-3 / (thickness * self._force_ratio(current))
+            strain = np.minimum(jaw_force / k_n_per_mm.sum(axis=1) / thickness, MAX_STRAIN)
+            current = base * (1.0 + self.nonlinearity * strain[:, None])
+        out = np.array(modulus)
+        out[:, on] = current
+        return out
+
+    def _amplify_locked(self, forces: np.ndarray) -> np.ndarray:
+        """Charge-amplifier output (V): sensitivity * first-order high-pass of the film force."""
+        n = forces.shape[0]
+        volts = np.empty_like(forces)
+        if n == 0:
+            return volts
+        flat = forces.reshape(n, -1, 2)
+        for ch in (RIGID_CHANNEL, TOTAL_CHANNEL):
+            a = self._hp_a[ch]
+            y, self._hp_state[ch] = lfilter([a, -a], [1.0, -a], flat[:, :, ch], axis=0, zi=self._hp_state[ch])
+            volts.reshape(n, -1, 2)[:, :, ch] = self._films.sensitivity_v_per_n[ch] * y
+        return volts
+
+    def with_settings(self, **changes) -> TissueSimulator:
+        """A fresh simulator (frame 0) with the same settings except ``changes``."""
+        settings = {
+            "info": self._info, "curve": self._curve, "films": self._films, "profile": self._profile,
+            "position_mm": self._position, "seed": self._seed, "nonlinearity": self.nonlinearity,
+            "viscoelastic_gain": self.viscoelastic_gain, "viscoelastic_tau_s": self.viscoelastic_tau_s,
+            "supersample": self._supersample,
+        }
+        settings.update(changes)
+        phantom = settings.pop("phantom", self._phantom)
+        return TissueSimulator(phantom, **settings)
+
+
+__all__ = ["FilmModel", "GraspProfile", "ModelCurve", "TissueSimulator", "taxel_positions_mm"]

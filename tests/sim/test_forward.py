@@ -1,0 +1,134 @@
+"""The forward model: taxel placement, load sharing, films, determinism."""
+
+import numpy as np
+import pytest
+
+from devices.types import FrameGenerator
+from sim.forward import FilmModel, GraspProfile, ModelCurve, TissueSimulator, taxel_positions_mm
+from sim.phantoms import parse_phantom
+
+DISC = {
+    "name": "disc", "thickness_mm": 3.0, "size_mm": [60.0, 30.0], "modulus_kpa": 10.0,
+    "inclusions": [{"shape": "disc", "center_mm": [30.0, 15.0], "radius_mm": 3.0, "modulus_kpa": 80.0}],
+}
+UNIFORM = {"name": "u", "thickness_mm": 3.0, "size_mm": [200.0, 200.0], "modulus_kpa": 30.0}
+
+
+def quiet(phantom, **kw):
+    films = FilmModel((5.0, 5.0), (1e9, 1e9), (0.0, 0.0))  # no noise, no high-pass: counts track force
+    return TissueSimulator(parse_phantom(phantom), films=films, curve=ModelCurve(), **kw)
+
+
+def test_taxel_placement_formula():
+    sim = quiet(UNIFORM)
+    info = sim.info
+    x, y = taxel_positions_mm(info, 12.5, -4.0)
+    assert x.shape == (info.rows, info.cols)
+    for r, c in [(0, 0), (info.rows - 1, info.cols - 1), (3, 5)]:
+        assert x[r, c] == pytest.approx(12.5 + (r - (info.rows - 1) / 2) * info.pitch_mm)
+        assert y[r, c] == pytest.approx(-4.0 + (c - (info.cols - 1) / 2) * info.pitch_mm)
+
+
+def test_is_a_frame_generator_with_int16_frames():
+    sim = quiet(UNIFORM)
+    assert isinstance(sim, FrameGenerator)
+    frames = sim.generate(25)
+    assert frames.dtype == np.int16 and frames.shape == (25, *sim.info.shape)
+
+
+def test_uniform_tissue_shares_load_equally_and_splits_by_the_curve():
+    sim = quiet(UNIFORM, profile=GraspProfile.hold_and_vibrate(vibration_n=0.0), position_mm=(100.0, 100.0))
+    counts = sim.generate(1000).astype(float)
+    hold = counts[-1]
+    total = hold[..., 1]
+    assert np.ptp(total) <= 1  # every taxel carries the same load
+    expected_total_v = 3.0 / sim.info.taxels * 5.0
+    assert total.mean() * sim.info.volts_per_count[1] == pytest.approx(expected_total_v, rel=0.01)
+    ratio = hold[..., 0].sum() / hold[..., 1].sum()
+    assert ratio == pytest.approx(float(ModelCurve().force_ratio(30.0)), rel=0.01)
+
+
+def test_stiffer_taxels_carry_more_load_and_off_tissue_taxels_none():
+    sim = quiet(DISC, profile=GraspProfile.hold_and_vibrate(vibration_n=0.0), position_mm=(30.0, 15.0))
+    hold = sim.generate(1000)[-1].astype(float)
+    truth = sim.taxel_modulus_kpa()
+    r, c = np.unravel_index(np.argmax(hold[..., 1]), truth.shape)
+    assert truth[r, c] == truth.max()
+    edge = quiet(DISC, profile=GraspProfile.hold_and_vibrate(vibration_n=0.0), position_mm=(1.0, 15.0))
+    off = ~edge.contact()
+    assert off.any() and (~off).any()
+    frame = edge.generate(1000)[-1]
+    assert np.all(frame[off] == 0) and np.all(frame[~off][:, 1] > 0)
+
+
+def test_highpass_decays_a_static_hold():
+    films = FilmModel((0.5, 0.5), (0.2, 0.2), (0.0, 0.0))
+    sim = TissueSimulator(parse_phantom(UNIFORM), films=films, curve=ModelCurve(),
+                          profile=GraspProfile.hold_and_vibrate(vibration_n=0.0))
+    counts = sim.generate(3000)
+    assert abs(counts[-1, ..., 1]).max() <= 1  # 2.7 s after closing, the amplifier has forgotten it
+    assert counts[300:400, ..., 1].max() > 50
+
+
+def test_saturation_clips_to_int16():
+    films = FilmModel((1e4, 1e4), (1e9, 1e9), (0.0, 0.0))
+    sim = TissueSimulator(parse_phantom(UNIFORM), films=films, curve=ModelCurve(),
+                          profile=GraspProfile.hold_and_vibrate())
+    counts = sim.generate(500)
+    assert counts.max() == 32767
+
+
+def test_deterministic_for_a_seed_and_independent_of_chopping():
+    a = TissueSimulator(parse_phantom(DISC), curve=ModelCurve(), seed=7).generate(700)
+    sim_b = TissueSimulator(parse_phantom(DISC), curve=ModelCurve(), seed=7)
+    b = np.concatenate([sim_b.generate(n) for n in (1, 6, 93, 300, 300)])
+    assert np.array_equal(a, b)
+    c = TissueSimulator(parse_phantom(DISC), curve=ModelCurve(), seed=8).generate(700)
+    assert not np.array_equal(a, c)
+    noise = (a.astype(int) - c.astype(int))
+    assert noise.std() > 0.5  # the seeds differ by noise of the order of the default 1 count rms
+
+
+def test_grasp_profile_phases():
+    p = GraspProfile(target_force_n=2.0, open_s=0.1, close_s=0.2, hold_s=1.0, release_s=0.2,
+                     vibration_hz=10.0, vibration_n=0.1, repeat=False)
+    t = np.array([0.05, 0.2, 0.3, 0.325, 0.35, 1.0, 1.6, 2.0])
+    f = p.force_n(t)
+    assert f[0] == 0.0
+    assert f[1] == pytest.approx(1.0)
+    assert f[2] == pytest.approx(2.0)
+    assert f[3] == pytest.approx(2.1)  # a quarter of a 10 Hz period into the hold
+    assert f[4] == pytest.approx(2.0, abs=1e-9)
+    assert f[6] == 0.0 and f[7] == 0.0
+    rep = GraspProfile(target_force_n=2.0, open_s=0.1, close_s=0.2, hold_s=1.0, release_s=0.2)
+    assert rep.force_n(0.3 + rep.period_s) == pytest.approx(rep.force_n(0.3))
+    hold = GraspProfile.hold_and_vibrate(target_force_n=2.0, vibration_n=0.2)
+    assert hold.force_n(1000.0 + 0.3 + 0.025) == pytest.approx(2.2)
+
+
+def test_set_position_moves_the_jaw_and_restart_grasp():
+    sim = quiet(DISC, position_mm=(10.0, 15.0))
+    assert np.nanmax(sim.taxel_modulus_kpa()) == 10.0
+    sim.set_position(30.0, 15.0)
+    assert sim.position_mm == (30.0, 15.0)
+    assert sim.taxel_modulus_kpa().max() == 80.0
+
+
+def test_pulsing_vessel_modulates_the_split():
+    vessel = {"name": "v", "thickness_mm": 3.0, "size_mm": [60.0, 30.0], "modulus_kpa": 3.0,
+              "inclusions": [{"shape": "vessel", "center_mm": [30.0, 15.0], "width_mm": 6.0,
+                              "angle_deg": 90.0, "modulus_kpa": 40.0, "pulse_hz": 2.0, "pulse_kpa": 20.0}]}
+    sim = quiet(vessel, position_mm=(30.0, 15.0))
+    assert sim.taxel_modulus_kpa(0.125).max() == pytest.approx(60.0)
+    assert sim.taxel_modulus_kpa(0.375).max() == pytest.approx(40.0)
+
+
+def test_nonlinearity_and_viscoelasticity_stiffen_the_reading():
+    def hold_ratio(**kw):
+        sim = quiet(UNIFORM, profile=GraspProfile.hold_and_vibrate(vibration_n=0.0), **kw)
+        last = sim.generate(800)[-1].astype(float)
+        return last[..., 0].sum() / last[..., 1].sum()
+
+    linear = hold_ratio()
+    assert hold_ratio(nonlinearity=2.0) > linear * 1.01
+    assert hold_ratio(viscoelastic_gain=0.5, viscoelastic_tau_s=0.05) > linear * 1.01

@@ -1,0 +1,130 @@
+"""Phantom files: the schema, validation with one line naming the key, shipped phantoms."""
+
+import numpy as np
+import pytest
+
+from devices.errors import FileFormatError, InvalidValueError
+from sim.phantoms import load_phantom, shipped_phantoms
+
+GOOD = """
+name = "test-disc"
+description = "one hard disc"
+thickness_mm = 3.0
+size_mm = [60.0, 30.0]
+modulus_kpa = 6.0
+[[inclusions]]
+shape = "disc"
+center_mm = [20.0, 5.0]
+radius_mm = 3.0
+modulus_kpa = 60.0
+"""
+
+
+def write(tmp_path, text, name="p.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_issue_schema_loads_and_paints(tmp_path):
+    p = load_phantom(write(tmp_path, GOOD))
+    assert p.name == "test-disc" and p.thickness_mm == 3.0 and p.size_mm == (60.0, 30.0)
+    m = p.modulus_at([20.0, 22.9, 23.1, 40.0, -1.0, 61.0], [5.0, 5.0, 5.0, 20.0, 5.0, 5.0])
+    assert m[:4].tolist() == [60.0, 60.0, 6.0, 6.0]
+    assert np.isnan(m[4:]).all()
+
+
+def test_modulus_at_is_vectorised_and_broadcasts():
+    p = load_phantom("liver-with-tumour")
+    x, y = np.meshgrid(np.linspace(0, 60, 61), np.linspace(0, 30, 31), indexing="ij")
+    m = p.modulus_at(x, y, 0.0)
+    assert m.shape == (61, 31)
+    assert set(np.unique(m)) == {6.0, 60.0}
+
+
+def test_ellipse_and_vessel_shapes_and_pulse(tmp_path):
+    text = """
+name = "shapes"
+thickness_mm = 3.0
+size_mm = [60.0, 30.0]
+modulus_kpa = 5.0
+[[inclusions]]
+shape = "ellipse"
+center_mm = [15.0, 15.0]
+semi_axes_mm = [8.0, 2.0]
+angle_deg = 90.0
+modulus_kpa = 50.0
+[[inclusions]]
+shape = "vessel"
+center_mm = [40.0, 15.0]
+width_mm = 4.0
+angle_deg = 90.0
+modulus_kpa = 30.0
+pulse_hz = 1.0
+pulse_kpa = 10.0
+"""
+    p = load_phantom(write(tmp_path, text))
+    # ellipse rotated 90 degrees: long axis along y
+    assert p.modulus_at(15.0, 22.0) == 50.0 and p.modulus_at(19.0, 15.0) == 5.0
+    # vessel along y through x = 40, 4 mm wide
+    assert p.modulus_at(41.9, 2.0) == 35.0 and p.modulus_at(42.1, 2.0) == 5.0
+    t = np.array([0.0, 0.25, 0.75])  # mean, systole, diastole
+    assert p.modulus_at(40.0, 15.0, t) == pytest.approx([35.0, 40.0, 30.0])
+    assert p.pulsing
+
+
+def test_later_inclusion_wins_where_they_overlap(tmp_path):
+    text = GOOD + """
+[[inclusions]]
+shape = "disc"
+center_mm = [20.0, 5.0]
+radius_mm = 1.0
+modulus_kpa = 100.0
+"""
+    p = load_phantom(write(tmp_path, text))
+    assert p.modulus_at(20.0, 5.0) == 100.0 and p.modulus_at(22.0, 5.0) == 60.0
+
+
+def test_shipped_phantoms_load():
+    names = shipped_phantoms()
+    for needed in ["liver-with-tumour", "bowel-segment", "artery-under-fat", "breast-carcinoma",
+                   *(f"rubber-sample-{i}" for i in range(1, 7))]:
+        assert needed in names
+    for name in names:
+        p = load_phantom(name)
+        assert p.description, f"{name} must say what its moduli rest on"
+    assert load_phantom("artery-under-fat").pulsing
+
+
+@pytest.mark.parametrize("edit, key, error", [
+    (lambda t: t.replace('modulus_kpa = 6.0\n', ''), "modulus_kpa", FileFormatError),
+    (lambda t: t.replace('thickness_mm = 3.0\n', ''), "thickness_mm", FileFormatError),
+    (lambda t: t.replace('radius_mm = 3.0\n', ''), "inclusions[0].radius_mm", FileFormatError),
+    (lambda t: t + 'colour = "red"\n', "inclusions[0].colour", FileFormatError),
+    (lambda t: 'colour = "red"\n' + t, "colour", FileFormatError),
+    (lambda t: t.replace('thickness_mm = 3.0', 'thickness_mm = -3.0'), "thickness_mm", InvalidValueError),
+    (lambda t: t.replace('size_mm = [60.0, 30.0]', 'size_mm = [60.0, -30.0]'), "size_mm", InvalidValueError),
+    (lambda t: t.replace('modulus_kpa = 6.0', 'modulus_kpa = -6.0'), "modulus_kpa", InvalidValueError),
+    (lambda t: t.replace('modulus_kpa = 60.0', 'modulus_kpa = -60.0'), "inclusions[0].modulus_kpa", InvalidValueError),
+    (lambda t: t.replace('radius_mm = 3.0', 'radius_mm = -3.0'), "inclusions[0].radius_mm", InvalidValueError),
+    (lambda t: t.replace('radius_mm = 3.0', 'radius_mm = "big"'), "inclusions[0].radius_mm", FileFormatError),
+    (lambda t: t.replace('"disc"', '"star"'), "inclusions[0].shape", InvalidValueError),
+    (lambda t: t.replace('size_mm = [60.0, 30.0]', 'size_mm = [60.0]'), "size_mm", FileFormatError),
+])
+def test_bad_phantom_files_give_one_line_naming_the_key(tmp_path, edit, key, error):
+    path = write(tmp_path, edit(GOOD))
+    with pytest.raises(error) as info:
+        load_phantom(path)
+    message = str(info.value)
+    assert "\n" not in message
+    assert f"'{key}'" in message
+    assert str(path) in message
+
+
+def test_not_toml_and_unknown_names(tmp_path):
+    with pytest.raises(FileFormatError, match="not valid TOML"):
+        load_phantom(write(tmp_path, "name = ["))
+    with pytest.raises(InvalidValueError, match="no-such-tissue"):
+        load_phantom("no-such-tissue")
+    with pytest.raises(FileFormatError, match="missing.toml"):
+        load_phantom(str(tmp_path / "missing.toml"))
