@@ -18,6 +18,8 @@ from devices.errors import PalpateError
 EXIT_USAGE = 2
 COMMAND_MODULES = [
     "app.commands.model",
+    "app.commands.calibrate",
+    "app.commands.classify",
 ]
 
 
