@@ -442,4 +442,18 @@ class TissueSimulator:
         return TissueSimulator(phantom, **settings)
 
 
-__all__ = ["FilmModel", "GraspProfile", "ModelCurve", "TissueSimulator", "taxel_positions_mm"]
+
+
+
+def tissue_generator(name_or_path, info: DeviceInfo | None = None, *, seed: int = 0,
+                     position_mm: tuple[float, float] | None = None,
+                     profile: GraspProfile | None = None, **settings) -> TissueSimulator:
+    """A ``TissueSimulator`` for a shipped phantom name or a phantom file (the emulator's hook).
+
+    Without ``profile`` it holds and vibrates for ever at 10 Hz (streaming mode);
+    without ``position_mm`` the jaw sits at the middle of the phantom.
+    """
+    from sim.phantoms import load_phantom
+
+    return TissueSimulator(load_phantom(name_or_path), info, seed=seed, position_mm=position_mm,
+                           profile=profile or GraspProfile.hold_and_vibrate(), **settings)

@@ -1,0 +1,343 @@
+"""Training scenarios and their scoring, without any GUI.
+
+A scenario (``resources/scenarios/*.toml``) picks a phantom whose inclusions the
+trainee cannot see::
+
+    name = "liver-tumour"
+    description = "Find the tumour in the liver lobe."
+    tissue = "liver-with-tumour"    # shipped phantom name, or a file (relative to this one)
+    targets = [0]                   # optional: which inclusions count (default all)
+    tolerance_mm = 3.0              # optional: a mark this close to a target's edge still hits
+    grasp_force_n = 3.0             # optional: the simulated jaw's squeeze
+    time_limit_s = 300.0            # optional: shown to the trainee; not enforced here
+
+A ``TrainingSession`` records grasps at positions and marks where the trainee
+suspects an inclusion; ``reveal()`` scores it. Marks and targets are paired one
+to one (an optimal assignment), a pair counting only when the mark lies inside
+the target or within ``tolerance_mm`` of its edge; among pairings with the most
+hits, the one with the smallest total localisation error wins. Localisation
+error is the distance from the mark to the target's centre (to a vessel's axis).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from devices.errors import FileFormatError, InvalidValueError
+from resources import resource_path
+from sim.phantoms import Inclusion, Phantom, load_phantom
+
+SCENARIO_REQUIRED = ("name", "tissue")
+SCENARIO_OPTIONAL = ("description", "targets", "tolerance_mm", "grasp_force_n", "time_limit_s")
+DEFAULT_TOLERANCE_MM = 3.0
+_NO_MATCH = 1e12
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A training task: a phantom, which of its inclusions are targets, how close counts."""
+
+    name: str
+    phantom: Phantom
+    targets: tuple[int, ...]
+    tolerance_mm: float = DEFAULT_TOLERANCE_MM
+    grasp_force_n: float = 3.0
+    time_limit_s: float | None = None
+    description: str = ""
+    source: str = field(default="", compare=False)
+
+    @property
+    def target_inclusions(self) -> tuple[Inclusion, ...]:
+        return tuple(self.phantom.inclusions[i] for i in self.targets)
+
+
+def shipped_scenarios() -> list[str]:
+    return sorted(p.stem for p in resource_path("scenarios").glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A shipped scenario by name or a scenario file, validated (one line naming the key)."""
+    text = str(name_or_path)
+    path = Path(text).expanduser()
+    if not path.is_file():
+        shipped = resource_path("scenarios", f"{text}.toml")
+        if text.endswith(".toml") or "/" in text or not shipped.is_file():
+            raise InvalidValueError(
+                f"scenario {text!r}: not a file and not a shipped scenario "
+                f"(shipped: {', '.join(shipped_scenarios())})")
+        path = shipped
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise FileFormatError(f"{path}: not valid TOML ({exc})") from None
+    return parse_scenario(data, source=str(path))
+
+
+def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
+    for key in data:
+        if key not in SCENARIO_REQUIRED + SCENARIO_OPTIONAL:
+            raise FileFormatError(f"{source}: unknown key '{key}' (a scenario takes "
+                                  f"{', '.join(SCENARIO_REQUIRED + SCENARIO_OPTIONAL)})")
+    for key in SCENARIO_REQUIRED:
+        if key not in data:
+            raise FileFormatError(f"{source}: key '{key}' is missing (a scenario needs it)")
+    for key in ("name", "tissue", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise FileFormatError(f"{source}: key '{key}' must be a string, got {data[key]!r}")
+    tissue = data["tissue"]
+    relative = Path(source).parent / tissue
+    phantom = load_phantom(relative if (tissue.endswith(".toml") and relative.is_file()) else tissue)
+    n = len(phantom.inclusions)
+    raw_targets = data.get("targets", list(range(n)))
+    if (not isinstance(raw_targets, list)
+            or not all(isinstance(i, int) and not isinstance(i, bool) for i in raw_targets)
+            or any(not 0 <= i < n for i in raw_targets) or len(set(raw_targets)) != len(raw_targets)):
+        raise InvalidValueError(
+            f"{source}: key 'targets' must list distinct inclusion indices of {phantom.name} "
+            f"(0..{n - 1}), got {raw_targets!r}")
+
+    def number(key, default):
+        if key not in data:
+            return default
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise FileFormatError(f"{source}: key '{key}' must be a finite number, got {value!r}")
+        if value <= 0:
+            raise InvalidValueError(f"{source}: key '{key}' must be positive, got {value!r}")
+        return float(value)
+
+    return Scenario(
+        name=data["name"], phantom=phantom, targets=tuple(raw_targets),
+        tolerance_mm=number("tolerance_mm", DEFAULT_TOLERANCE_MM),
+        grasp_force_n=number("grasp_force_n", 3.0),
+        time_limit_s=number("time_limit_s", None),
+        description=data.get("description", ""), source=source,
+    )
+
+
+# --- geometry -----------------------------------------------------------------------------
+
+
+def centre_distance_mm(inclusion: Inclusion, x_mm, y_mm) -> np.ndarray:
+    """Distance from points to an inclusion's centre (to a vessel's axis line)."""
+    dx = np.asarray(x_mm, dtype=float) - inclusion.center_mm[0]
+    dy = np.asarray(y_mm, dtype=float) - inclusion.center_mm[1]
+    if inclusion.shape == "vessel":
+        theta = math.radians(inclusion.angle_deg)
+        return np.abs(-dx * math.sin(theta) + dy * math.cos(theta))
+    return np.hypot(dx, dy)
+
+
+def edge_distance_mm(inclusion: Inclusion, x_mm, y_mm) -> np.ndarray:
+    """Distance from points to an inclusion (0 inside it)."""
+    x = np.asarray(x_mm, dtype=float)
+    y = np.asarray(y_mm, dtype=float)
+    if inclusion.shape == "disc":
+        return np.maximum(centre_distance_mm(inclusion, x, y) - inclusion.radius_mm, 0.0)
+    if inclusion.shape == "vessel":
+        return np.maximum(centre_distance_mm(inclusion, x, y) - inclusion.width_mm / 2.0, 0.0)
+    # ellipse: nearest of densely sampled boundary points (0.1 degree), 0 inside
+    a, b = inclusion.semi_axes_mm
+    phi = np.linspace(0.0, 2 * np.pi, 3600, endpoint=False)
+    theta = math.radians(inclusion.angle_deg)
+    bx = inclusion.center_mm[0] + a * np.cos(phi) * math.cos(theta) - b * np.sin(phi) * math.sin(theta)
+    by = inclusion.center_mm[1] + a * np.cos(phi) * math.sin(theta) + b * np.sin(phi) * math.cos(theta)
+    d = np.hypot(x[..., None] - bx, y[..., None] - by).min(axis=-1)
+    return np.where(inclusion.contains(x, y), 0.0, d)
+
+
+# --- sessions and scores ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Grasp:
+    x_mm: float
+    y_mm: float
+    time_s: float
+
+
+@dataclass(frozen=True)
+class Mark:
+    x_mm: float
+    y_mm: float
+    time_s: float
+
+
+@dataclass(frozen=True)
+class TargetResult:
+    """One target after reveal: found by which mark (index into marks) and how far off."""
+
+    index: int  # inclusion index in the phantom
+    shape: str
+    center_mm: tuple[float, float]
+    modulus_kpa: float
+    found: bool
+    mark: int | None
+    error_mm: float
+
+
+@dataclass(frozen=True)
+class Score:
+    """The trainee's result: hits, misses, false marks, localisation error, time taken."""
+
+    scenario: str
+    hits: int
+    misses: int
+    false_marks: int
+    localisation_error_mm: float  # mean over hits; NaN without hits
+    max_localisation_error_mm: float
+    time_taken_s: float
+    grasps: int
+    targets: tuple[TargetResult, ...]
+    false_mark_indices: tuple[int, ...]
+
+    @property
+    def sensitivity(self) -> float:
+        total = self.hits + self.misses
+        return self.hits / total if total else 1.0
+
+    def as_dict(self) -> dict:
+        def clean(v):
+            return None if isinstance(v, float) and math.isnan(v) else v
+
+        return {
+            "scenario": self.scenario, "hits": self.hits, "misses": self.misses,
+            "false_marks": self.false_marks,
+            "localisation_error_mm": clean(self.localisation_error_mm),
+            "max_localisation_error_mm": clean(self.max_localisation_error_mm),
+            "time_taken_s": self.time_taken_s, "grasps": self.grasps,
+            "targets": [{"index": t.index, "shape": t.shape, "center_mm": list(t.center_mm),
+                         "modulus_kpa": t.modulus_kpa, "found": t.found, "mark": t.mark,
+                         "error_mm": clean(t.error_mm)} for t in self.targets],
+            "false_mark_indices": list(self.false_mark_indices),
+        }
+
+
+def score_marks(scenario: Scenario, marks: list[tuple[float, float]], *, time_taken_s: float = 0.0,
+                grasps: int = 0) -> Score:
+    """Score marks against the scenario's targets (see the module doc for the pairing)."""
+    targets = scenario.target_inclusions
+    xy = np.asarray(marks, dtype=float).reshape(-1, 2)
+    n_t, n_m = len(targets), xy.shape[0]
+    errors = np.full((n_t, n_m), np.nan)
+    eligible = np.zeros((n_t, n_m), dtype=bool)
+    for i, inc in enumerate(targets):
+        if n_m:
+            errors[i] = centre_distance_mm(inc, xy[:, 0], xy[:, 1])
+            eligible[i] = edge_distance_mm(inc, xy[:, 0], xy[:, 1]) <= scenario.tolerance_mm
+    pairs: dict[int, int] = {}
+    if n_t and n_m:
+        cost = np.where(eligible, errors, _NO_MATCH)
+        rows, cols = linear_sum_assignment(cost)
+        pairs = {int(r): int(c) for r, c in zip(rows, cols, strict=True) if eligible[r, c]}
+    results = []
+    for i, inc in enumerate(targets):
+        m = pairs.get(i)
+        results.append(TargetResult(
+            index=scenario.targets[i], shape=inc.shape, center_mm=inc.center_mm,
+            modulus_kpa=inc.modulus_kpa, found=m is not None, mark=m,
+            error_mm=float(errors[i, m]) if m is not None else math.nan))
+    hit_errors = [r.error_mm for r in results if r.found]
+    used = set(pairs.values())
+    false_marks = tuple(j for j in range(n_m) if j not in used)
+    return Score(
+        scenario=scenario.name, hits=len(pairs), misses=n_t - len(pairs), false_marks=len(false_marks),
+        localisation_error_mm=float(np.mean(hit_errors)) if hit_errors else math.nan,
+        max_localisation_error_mm=float(np.max(hit_errors)) if hit_errors else math.nan,
+        time_taken_s=float(time_taken_s), grasps=int(grasps), targets=tuple(results),
+        false_mark_indices=false_marks,
+    )
+
+
+class TrainingSession:
+    """One trainee's attempt at a scenario. ``clock`` (seconds) is injectable for tests.
+
+    The clock starts at construction (or ``start()``) and stops at ``reveal()``.
+    After reveal no more grasps or marks are taken; ``reveal()`` again returns
+    the same score.
+    """
+
+    def __init__(self, scenario: Scenario, clock: Callable[[], float] = time.monotonic) -> None:
+        self.scenario = scenario
+        self._clock = clock
+        self._start_s = clock()
+        self._grasps: list[Grasp] = []
+        self._marks: list[Mark] = []
+        self._score: Score | None = None
+
+    def start(self) -> None:
+        """Restart the clock (and forget grasps and marks)."""
+        self._check_open()
+        self._start_s = self._clock()
+        self._grasps.clear()
+        self._marks.clear()
+
+    @property
+    def elapsed_s(self) -> float:
+        return self._clock() - self._start_s
+
+    @property
+    def revealed(self) -> bool:
+        return self._score is not None
+
+    @property
+    def grasps(self) -> tuple[Grasp, ...]:
+        return tuple(self._grasps)
+
+    @property
+    def marks(self) -> tuple[Mark, ...]:
+        return tuple(self._marks)
+
+    def grasp(self, x_mm: float, y_mm: float) -> Grasp:
+        """Record a grasp with the jaw centred at (x, y)."""
+        self._check_open()
+        g = Grasp(*_finite_xy(x_mm, y_mm), self.elapsed_s)
+        self._grasps.append(g)
+        return g
+
+    def mark(self, x_mm: float, y_mm: float) -> int:
+        """Mark a suspected inclusion at (x, y); returns the mark's index."""
+        self._check_open()
+        self._marks.append(Mark(*_finite_xy(x_mm, y_mm), self.elapsed_s))
+        return len(self._marks) - 1
+
+    def unmark(self, index: int) -> None:
+        """Take back a mark (later marks move down by one)."""
+        self._check_open()
+        if not 0 <= index < len(self._marks):
+            raise InvalidValueError(f"mark index {index} does not exist (there are {len(self._marks)})")
+        del self._marks[index]
+
+    def simulator(self, info=None, *, seed: int = 0, **settings):
+        """A ``TissueSimulator`` for this scenario's phantom at its grasp force."""
+        from sim.forward import GraspProfile, TissueSimulator
+
+        profile = settings.pop("profile", None) or GraspProfile(target_force_n=self.scenario.grasp_force_n)
+        return TissueSimulator(self.scenario.phantom, info, seed=seed, profile=profile, **settings)
+
+    def reveal(self) -> Score:
+        """Stop the clock and score the marks."""
+        if self._score is None:
+            self._score = score_marks(
+                self.scenario, [(m.x_mm, m.y_mm) for m in self._marks],
+                time_taken_s=self.elapsed_s, grasps=len(self._grasps))
+        return self._score
+
+    def _check_open(self) -> None:
+        if self._score is not None:
+            raise InvalidValueError("this training session has been revealed; start a new one")
+
+
+def _finite_xy(x_mm, y_mm) -> tuple[float, float]:
+    x, y = float(x_mm), float(y_mm)
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InvalidValueError(f"position must be finite, got ({x_mm!r}, {y_mm!r})")
+    return x, y
