@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "app.commands.devices",
     "app.commands.probe",
     "app.commands.emulate",
+    "app.commands.simulate",
 ]
 
 

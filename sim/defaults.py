@@ -31,8 +31,23 @@ def films_from_config(config):
     """(DeviceInfo, FilmModel) from a ``feedback.device_config.DeviceConfig``."""
     from sim.forward import FilmModel
 
-    raise NotImplementedError(f"device config adapter not written yet for {type(config).__name__}")
-    return config.info, FilmModel((0, 0), (0, 0))
+    return config.info, FilmModel(FALLBACK_SENSITIVITY_V_PER_N, FALLBACK_HIGHPASS_TAU_S)
+
+
+def device_path():
+    """The shipped device file, or None if this build has none."""
+    from resources import resource_path
+
+    path = resource_path("devices", "default.toml")
+    return path if path.is_file() else None
+
+
+def calibration_path():
+    """The shipped calibration file, or None if this build has none."""
+    from resources import resource_path
+
+    path = resource_path("calibration", "default.toml")
+    return path if path.is_file() else None
 
 
 def curve(path=None):

@@ -55,7 +55,7 @@ class SimulatedSource:
         self._lock = threading.Lock()
         self._stats = SourceStats()
         self._state = SourceState.STOPPED
-        self._log = StateLog()
+        self._log = StateLog()  # drained by state_changes()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._frame = 0
@@ -77,10 +77,16 @@ class SimulatedSource:
         with self._lock:
             return self._stats.snapshot()
 
-    @property
     def state_changes(self) -> list[StateChange]:
+        """State transitions since the last call, oldest first (bounded log, drained), as SerialSource."""
         with self._lock:
-            return list(self._log.changes)
+            out = list(self._log.changes)
+            self._log.changes.clear()
+        return out
+
+    def status_messages(self) -> list:
+        """STATUS packets since the last call: a simulation sends none (as SerialSource's API)."""
+        return []
 
     @property
     def generator(self):
@@ -146,7 +152,7 @@ class SimulatedSource:
 
     def _set_state(self, state: SourceState, reason: str = "") -> None:
         with self._lock:
-            if state is self._state and self._log.changes:
+            if state is self._state:
                 return
             self._state = state
             self._log.append(StateChange(state, time.monotonic(), reason))

@@ -46,8 +46,10 @@ def register(sub) -> None:
     p.add_argument("--rows", type=int, default=16, metavar="R", help="rows along the jaw, 1..64 (default 16)")
     p.add_argument("--cols", type=int, default=8, metavar="C", help="columns across the jaw, 1..64 (default 8)")
     p.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
-    p.add_argument("--tissue", default=None, metavar="NAME",
-                   help="stream the simulator's tissue NAME instead of the synthetic generator")
+    p.add_argument("--tissue", default=None, metavar="NAME|FILE",
+                   help="stream the tissue simulator on a shipped phantom NAME or a phantom FILE "
+                        "(jaw at the phantom's middle, holding and vibrating at 10 Hz) instead of "
+                        "the synthetic generator")
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="SPEC",
                    help="inject a fault (repeatable); see below")
     p.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds")
@@ -55,7 +57,7 @@ def register(sub) -> None:
     p.set_defaults(handler=run)
 
 
-def _tissue_generator(name: str, info):
+def _tissue_generator(name: str, info, seed: int = 0):
     """A FrameGenerator for simulated tissue ``name`` (the simulator's hook; app may import sim)."""
     from devices.errors import InvalidValueError
 
@@ -66,14 +68,14 @@ def _tissue_generator(name: str, info):
             f"--tissue {name}: the tissue simulator is not available in this build; omit --tissue "
             "to stream the synthetic generator"
         ) from None
-    return tissue_generator(name, info)
+    return tissue_generator(name, info, seed=seed)
 
 
 def run(args) -> int:
     from devices.emulator import Emulator, SyntheticGenerator, default_info
 
     info = default_info(args.rows, args.cols, args.rate)
-    generator = _tissue_generator(args.tissue, info) if args.tissue else SyntheticGenerator(info, seed=args.seed)
+    generator = _tissue_generator(args.tissue, info, args.seed) if args.tissue else SyntheticGenerator(info, seed=args.seed)
     emulator = Emulator(args.link, generator, faults=args.fault, seed=args.seed)
     emulator.start()
     try:

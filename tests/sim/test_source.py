@@ -43,9 +43,10 @@ def test_as_fast_as_possible_delivers_every_frame_in_order():
     assert np.all(np.diff(host) >= 0)
     stats = source.stats
     assert stats.frames == 2000 and stats.dropped == 0
-    states = [c.state for c in source.state_changes]
-    assert states == [SourceState.CONNECTING, SourceState.STREAMING, SourceState.STOPPED]
-    assert source.state_changes[-1].reason == "finished"
+    changes = source.state_changes()
+    assert [c.state for c in changes] == [SourceState.CONNECTING, SourceState.STREAMING, SourceState.STOPPED]
+    assert changes[-1].reason == "finished"
+    assert source.state_changes() == []  # drained
     source.stop()
     assert source.read(0.1) is None
 
@@ -94,7 +95,7 @@ def test_a_failing_generator_is_reported_not_live():
     source.start()
     drain(source, 5.0)
     assert source.state is SourceState.DISCONNECTED
-    assert "boom" in source.state_changes[-1].reason
+    assert "boom" in source.state_changes()[-1].reason
     source.stop()
     assert source.state is SourceState.DISCONNECTED
 

@@ -1,0 +1,141 @@
+"""``palpate simulate``: record the simulator grasping a phantom into a Palpate log (MCAP)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+MAX_DURATION_S = 3600.0
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return value
+
+
+def _duration(text: str) -> float:
+    value = _finite(text)
+    if not 0 < value <= MAX_DURATION_S:
+        raise argparse.ArgumentTypeError(f"must be in (0, {MAX_DURATION_S:g}] seconds: {text!r}")
+    return value
+
+
+def _force(text: str) -> float:
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must not be negative: {text!r}")
+    return value
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="record the tissue simulator grasping a phantom into a log",
+        description=(
+            "Simulate the grasper jaw on a tissue phantom (a shipped name or a phantom TOML file) "
+            "with its centre at --position-mm in tissue coordinates, and record the frames into "
+            "a Palpate log (MCAP) that `palpate info`, `analyze` and replay read. By default the "
+            "jaw repeats grasp cycles (close, squeeze, hold with a 10 Hz vibration, release); "
+            "--hold closes once and holds vibrating. Runs as fast as possible unless --realtime."
+        ),
+    )
+    p.add_argument("--tissue", required=True, metavar="NAME|FILE",
+                   help="shipped phantom (e.g. liver-with-tumour, rubber-sample-1) or a phantom TOML file")
+    p.add_argument("--position-mm", required=True, type=_finite, nargs=2, metavar=("X", "Y"),
+                   help="jaw centre in tissue coordinates (x along the jaw, y across it), mm")
+    p.add_argument("--duration", type=_duration, default=5.0, metavar="S",
+                   help=f"simulated seconds to record, up to {MAX_DURATION_S:g} (default 5)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
+    p.add_argument("--realtime", action="store_true", help="pace the simulation in real time")
+    p.add_argument("--out", required=True, metavar="LOG", help="log file to write (.mcap)")
+    p.add_argument("--force-n", type=_force, default=3.0, metavar="F",
+                   help="target jaw force, N (default 3, the paper's load)")
+    p.add_argument("--vibration-n", type=_force, default=0.3, metavar="A",
+                   help="10 Hz vibration amplitude during the hold, N (default 0.3; 0 for none)")
+    p.add_argument("--hold", action="store_true", help="close once and hold (vibrating) instead of cycling")
+    p.add_argument("--json", action="store_true", help="print a JSON summary instead of a line")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from devices.errors import InvalidValueError
+    from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
+    from sim import defaults
+    from sim.forward import GraspProfile, TissueSimulator
+    from sim.phantoms import load_phantom
+    from sim.source import SimulatedSource
+
+    phantom = load_phantom(args.tissue)
+    if args.vibration_n > args.force_n:
+        raise InvalidValueError(f"--vibration-n {args.vibration_n:g} must not exceed --force-n {args.force_n:g}")
+    if args.hold:
+        profile = GraspProfile.hold_and_vibrate(target_force_n=args.force_n, vibration_n=args.vibration_n)
+    else:
+        profile = GraspProfile(target_force_n=args.force_n, vibration_n=args.vibration_n)
+    info, films = defaults.device()
+    x_mm, y_mm = args.position_mm
+    simulator = TissueSimulator(phantom, info, films=films, profile=profile, seed=args.seed,
+                                position_mm=(x_mm, y_mm))
+    if not simulator.contact().any():
+        raise InvalidValueError(
+            f"--position-mm {x_mm:g} {y_mm:g}: the jaw touches no tissue of {phantom.name} "
+            f"(it spans 0..{phantom.size_mm[0]:g} x 0..{phantom.size_mm[1]:g} mm)")
+    frames = max(1, int(round(args.duration * info.sample_rate_hz)))
+    source = SimulatedSource(simulator, realtime=args.realtime, max_frames=frames)
+    attachments = {}
+    for name, path in ((CALIBRATION_ATTACHMENT, defaults.calibration_path()),
+                       (DEVICE_ATTACHMENT, defaults.device_path())):
+        if path is not None and path.is_file():
+            attachments[name] = ("application/toml", path.read_bytes())
+    writer = LogWriter(args.out, info, source=f"palpate simulate {phantom.name}", attachments=attachments)
+    reason = "finished"
+    try:
+        writer.write_event(
+            "simulation", f"simulated {phantom.name} at ({x_mm:g}, {y_mm:g}) mm",
+            tissue=phantom.name, tissue_source=phantom.source, position_mm=[x_mm, y_mm],
+            seed=args.seed, profile=_profile_dict(profile), realtime=bool(args.realtime))
+        source.start()
+        while True:
+            block = source.read(timeout=0.2)
+            if block is not None:
+                writer.write_block(block)
+            for change in source.state_changes():
+                writer.write_event("state", change.reason or change.state.value, state=change.state.value)
+            writer.maybe_flush()
+            if block is None and source.finished:
+                break
+        if source.error is not None:
+            raise source.error
+    except KeyboardInterrupt:
+        reason = "interrupted"
+        raise
+    finally:
+        source.stop()
+        while (block := source.read()) is not None:
+            writer.write_block(block)
+        for change in source.state_changes():
+            writer.write_event("state", change.reason or change.state.value, state=change.state.value)
+        writer.close(source.stats, reason=reason)
+    summary = {"out": str(args.out), "tissue": phantom.name, "position_mm": [x_mm, y_mm],
+               "seed": args.seed, "frames": writer.frames, "duration_s": writer.duration_s,
+               "rows": info.rows, "cols": info.cols, "sample_rate_hz": info.sample_rate_hz}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"palpate simulate: wrote {writer.frames} frames ({writer.duration_s:.3f} s) of "
+              f"{phantom.name} at ({x_mm:g}, {y_mm:g}) mm to {args.out}", file=sys.stdout)
+    return 0
+
+
+def _profile_dict(profile) -> dict:
+    from dataclasses import asdict
+
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in asdict(profile).items()}

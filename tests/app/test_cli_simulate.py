@@ -1,0 +1,98 @@
+"""``palpate simulate`` and ``palpate emulate --tissue`` as a user runs them (subprocess, real files, real pty)."""
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from devices.recording import open_recording
+
+
+def palpate(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_simulate_writes_a_log_that_reads_back(tmp_path):
+    out = tmp_path / "sim.mcap"
+    proc = palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "20", "12",
+                   "--duration", "1.5", "--seed", "3", "--out", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["frames"] == 1500 and summary["tissue"] == "liver-with-tumour"
+    with open_recording(out) as rec:
+        info = rec.describe()
+        assert info["complete"] and info["frames"] == 1500
+        block = rec.read()
+        assert block.counts.shape == (1500, info["rows"], info["cols"], 2)
+        kinds = [e.kind for e in rec.events]
+        assert "simulation" in kinds
+        sim_event = next(e for e in rec.events if e.kind == "simulation")
+        assert sim_event.data["position_mm"] == [20.0, 12.0] and sim_event.data["seed"] == 3
+    # the same seed gives the same frames, bit for bit
+    again = tmp_path / "again.mcap"
+    assert palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "20", "12",
+                   "--duration", "1.5", "--seed", "3", "--out", str(again)).returncode == 0
+    with open_recording(again) as rec2, open_recording(out) as rec1:
+        assert np.array_equal(rec1.read().counts, rec2.read().counts)
+
+
+def test_simulate_takes_a_phantom_file(tmp_path):
+    phantom = tmp_path / "mine.toml"
+    phantom.write_text('name = "mine"\nthickness_mm = 3.0\nsize_mm = [40.0, 20.0]\nmodulus_kpa = 20.0\n')
+    out = tmp_path / "mine.mcap"
+    proc = palpate("simulate", "--tissue", str(phantom), "--position-mm", "20", "10",
+                   "--duration", "0.2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "200 frames" in proc.stdout and out.is_file()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--tissue", "no-such-tissue", "--position-mm", "1", "1"], "no-such-tissue"),
+    (["--tissue", "liver-with-tumour", "--position-mm", "500", "500"], "--position-mm"),
+    (["--tissue", "liver-with-tumour", "--position-mm", "1", "x"], "--position-mm"),
+    (["--tissue", "liver-with-tumour", "--position-mm", "1", "1", "--duration", "-1"], "--duration"),
+    (["--tissue", "BAD", "--position-mm", "1", "1"], "modulus_kpa"),
+])
+def test_simulate_user_errors_are_one_line(tmp_path, args, needle):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "b"\nthickness_mm = 3.0\nsize_mm = [40.0, 20.0]\nmodulus_kpa = -2.0\n')
+    args = [str(bad) if a == "BAD" else a for a in args]
+    proc = palpate("simulate", *args, "--out", str(tmp_path / "x.mcap"))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+
+
+def test_emulate_streams_the_simulator_over_a_pty(tmp_path):
+    from devices.serial_source import SerialSource
+
+    link = tmp_path / "sensor"
+    proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", str(link),
+                             "--tissue", "rubber-sample-1", "--duration", "20"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 15
+        while not link.exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        assert link.exists(), proc.stderr.read() if proc.poll() is not None else "no link"
+        source = SerialSource(str(link))
+        source.start()
+        frames = []
+        end = time.monotonic() + 10
+        while sum(len(b) for b in frames) < 600 and time.monotonic() < end:
+            block = source.read(timeout=0.2)
+            if block is not None:
+                frames.append(block)
+        source.stop()
+        counts = np.concatenate([b.counts for b in frames])
+        assert counts.shape[0] >= 600
+        # a uniform rubber sample: every taxel's total film sees the same signal, far above the noise
+        total = counts[..., 1].astype(float)
+        assert total.std(axis=0).mean() > 3 * 1.0
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
