@@ -8,7 +8,7 @@ inputs and the real one is exercised end to end. Imports are lazy.
 from __future__ import annotations
 
 import html
-import time
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +16,7 @@ from devices.errors import InvalidValueError
 
 SOURCE_KINDS = ("sim", "serial", "log")
 DEFAULT_TISSUE = "liver-with-tumour"
-DEFAULT_OVERFORCE_N = 15.0
+DEFAULT_SCENARIO = "liver-tumour"
 
 
 def parse_source_spec(spec: str) -> tuple[str, str]:
@@ -51,45 +51,53 @@ class Score:
 class Backend:
     """The real Palpate: simulator, serial source, replay, pipeline, recorder."""
 
-    overforce_threshold_n = DEFAULT_OVERFORCE_N
-
-    def __init__(self, record_dir: Path | None = None) -> None:
+    def __init__(self, record_dir: Path | None = None, seed: int | None = None) -> None:
+        from feedback.alerts import AlertSettings
         self.record_dir = record_dir
+        self.seed = seed
+        self.overforce_threshold_n = float(AlertSettings().overforce_on_n)
 
     # classes and pipeline
     def classes(self) -> tuple[list[str], list[str]]:
+        """Class names soft -> hard and their kPa ranges for the legend."""
         from feedback.classes import load_classes
         cls = load_classes()
         names = list(cls.names)
-        bounds = list(getattr(cls, "thresholds_kpa", getattr(cls, "boundaries_kpa", [])))
+        bounds = [float(b) for b in cls.thresholds_kpa]
         ranges = []
         for i in range(len(names)):
-            lo = bounds[i - 1] if i > 0 and i - 1 < len(bounds) else None
-            hi = bounds[i] if i < len(bounds) else None
-            if lo is None and hi is not None:
-                ranges.append(f"< {hi:g} kPa")
-            elif hi is None and lo is not None:
-                ranges.append(f"> {lo:g} kPa")
-            elif lo is not None:
-                ranges.append(f"{lo:g}-{hi:g} kPa")
+            if i == 0:
+                ranges.append(f"< {bounds[0]:g} kPa" if bounds else "")
+            elif i == len(names) - 1:
+                ranges.append(f"> {bounds[-1]:g} kPa")
             else:
-                ranges.append("")
+                ranges.append(f"{bounds[i - 1]:g}-{bounds[i]:g} kPa")
         return names, ranges
 
     def make_pipeline(self, info):
-        from feedback.pipeline import Pipeline
-        return Pipeline(info)
+        """The pipeline for a device: the shipped device file must describe the same array."""
+        from feedback.alerts import AlertSettings
+        from feedback.device_config import load_device_config
+        from feedback.pipeline import Pipeline, PipelineSettings
+        device = load_device_config()
+        d = device.info
+        if (d.rows, d.cols, d.sample_rate_hz) != (info.rows, info.cols, info.sample_rate_hz):
+            raise InvalidValueError(
+                f"device {info.device_id or '?'} sends {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz "
+                f"but the device file {device.source} describes {d.rows}x{d.cols} at {d.sample_rate_hz:g} Hz")
+        on = self.overforce_threshold_n
+        alerts = AlertSettings(overforce_on_n=on, overforce_off_n=on * 10.0 / 12.0)
+        return Pipeline(device, settings=PipelineSettings(alerts=alerts))
 
     def make_synth(self):
-        """A function (cues, tone, n_samples) -> int16 PCM at 48 kHz, or None without a synthesiser."""
-        try:
-            from feedback.cues import CueSynth
-        except ImportError:
-            return None
-        synth = CueSynth(sample_rate_hz=48_000)
+        """A function (cues, tone, n_samples) -> int16 PCM at 48 kHz (feedback's synthesiser)."""
+        from feedback.cues import Synthesizer, to_int16
+        from feedback.types import Tone
+        synth = Synthesizer(48_000)
+        silent = Tone()
 
         def render(cues, tone, n):
-            return synth.render(cues, tone, n)
+            return to_int16(synth.render(int(n), tone or silent, tuple(cues)))
         return render
 
     # sources
@@ -98,11 +106,11 @@ class Backend:
         return [(p.device, p.description or "") for p in sorted(list_ports.comports(), key=lambda p: p.device)]
 
     def scenarios(self) -> list[tuple[str, str]]:
-        try:
-            from sim.scenarios import list_scenarios
-        except ImportError:
-            return []
-        return [(s.name, s.description) for s in list_scenarios()]
+        from sim.scenarios import load_scenario, shipped_scenarios
+        out = []
+        for name in shipped_scenarios():
+            out.append((name, load_scenario(name).description))
+        return out
 
     def open(self, spec: str) -> Opened:
         kind, target = parse_source_spec(spec)
@@ -116,30 +124,80 @@ class Backend:
             from sim.replay import ReplaySource
             src = ReplaySource(path)
             return Opened("log", src, path.name, replay=ReplayControl(src))
+        from sim.scenarios import shipped_scenarios
+        if target in shipped_scenarios():
+            return self.open_scenario(target)
+        from sim.forward import TissueSimulator
+        from sim.phantoms import load_phantom
         from sim.source import SimulatedSource
-        src = SimulatedSource(target, realtime=True)
-        return Opened("sim", src, f"simulated {target}", training=FreeTraining(src, target))
+        phantom = load_phantom(target)
+        sim = TissueSimulator(phantom, seed=self._seed())
+        src = SimulatedSource(sim, realtime=True)
+        return Opened("sim", src, f"simulated {phantom.name}", training=FreeTraining(src, sim, phantom.name))
 
     def open_scenario(self, name: str) -> Opened:
-        from sim.scenarios import TrainingSession
-        session = TrainingSession(name)
-        src = session.source
-        return Opened("sim", src, f"training: {name}", training=ScenarioTraining(session, name))
+        from sim.scenarios import TrainingSession, load_scenario
+        from sim.source import SimulatedSource
+        session = TrainingSession(load_scenario(name))
+        sim = session.simulator(seed=self._seed())
+        src = SimulatedSource(sim, realtime=True)
+        return Opened("sim", src, f"training: {name}", training=ScenarioTraining(session, src, sim, name))
+
+    def _seed(self) -> int:
+        import random
+        return self.seed if self.seed is not None else random.randrange(2**31)
 
     def make_recorder(self, session):
-        from devices.recorder import Recorder
-        rec = Recorder(session.info, directory=self.record_dir)
-        rec.start()
-        return rec
+        """A started Recorder for the session's device, with the device file and calibration attached."""
+        from devices.recorder import Recorder, default_recording_path
+        from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+        from sim import defaults
+        if session.info is None:
+            raise InvalidValueError("nothing to record yet: the device has not described itself (no HELLO)")
+        label = session.label or "palpate"
+        path = default_recording_path(label, self.record_dir) if self.record_dir is not None else None
+        attachments = {}
+        for name, file in ((CALIBRATION_ATTACHMENT, defaults.calibration_path()),
+                           (DEVICE_ATTACHMENT, defaults.device_path())):
+            if file is not None and file.is_file():
+                attachments[name] = ("application/toml", file.read_bytes())
+        rec = Recorder(path, label=label, source_name=label, attachments=attachments)
+        rec.start(info=session.info)
+        return RecorderLink(rec)
+
+
+class RecorderLink:
+    """The session's view of a Recorder: blocks, markers and alert edges go to its worker."""
+
+    def __init__(self, rec) -> None:
+        self.rec = rec
+        self.path = rec.path
+
+    def write(self, block) -> None:
+        if self.rec.error:
+            raise OSError(self.rec.error)
+        self.rec.submit(block)
+
+    def marker(self, text: str) -> None:
+        self.rec.mark(text)
+
+    def alert(self, alert, raised: bool) -> None:
+        from dataclasses import replace
+        self.rec.log_alert(replace(alert, active=raised))
+
+    def stop(self):
+        return self.rec.stop()
 
 
 class ReplayControl:
-    """Review-mode controls over a ReplaySource."""
+    """Review-mode controls over a ReplaySource, with the log's markers and alerts."""
 
     def __init__(self, src) -> None:
         self.src = src
-        self.markers = [(float(t), str(text)) for t, text in getattr(src, "markers", [])]
-        self.alerts = [(float(t), str(text)) for t, text in getattr(src, "alerts", [])]
+        events = list(getattr(src, "events", []))
+        self.markers = [(float(e.time_s), str(e.text)) for e in events if e.kind == "marker"]
+        self.alerts = [(float(e.time_s), str(e.text)) for e in events
+                       if e.kind == "alert" and e.data.get("active", True)]
 
     @property
     def duration_s(self) -> float:
@@ -167,31 +225,37 @@ class ReplayControl:
         self.src.set_speed(speed)
 
     def step(self, frames: int) -> None:
-        self.src.step(frames)
+        """Forward ``frames`` frames, or back by seeking (replay only steps forward)."""
+        if frames >= 1:
+            self.src.step(int(frames))
+        elif frames < 0:
+            rate = self.src.info.sample_rate_hz
+            self.src.seek(max(self.position_s + frames / rate - 1.0 / rate, 0.0))
+            self.src.step(1)
 
     def seek(self, t_s: float) -> None:
         self.src.seek(t_s)
 
 
 class FreeTraining:
-    """Moving the grasper over a named tissue with no hidden score (``gui --source sim:NAME``)."""
+    """Moving the grasper over a named tissue with nothing hidden (``gui --source sim:TISSUE``)."""
 
-    description = "Free exploration: the tissue is known, nothing is scored."
+    description = "Free exploration of a known tissue: reveal shows its inclusions."
 
-    def __init__(self, src, name: str) -> None:
+    def __init__(self, src, sim, name: str) -> None:
         self.src = src
+        self.sim = sim
         self.name = name
         self.marks: list[tuple[float, float]] = []
-        phantom = src.phantom
-        self.size_mm = tuple(phantom.size_mm)
-        info = src.info
+        self.phantom = sim.phantom
+        self.size_mm = tuple(self.phantom.size_mm)
+        info = sim.info
         self.footprint_mm = (info.rows * info.pitch_mm, info.cols * info.pitch_mm)
-        self.position_mm = tuple(src.position_mm)
-        self.started_s = time.monotonic()
+        self.position_mm = tuple(sim.position_mm)
 
     def set_position(self, x_mm: float, y_mm: float) -> None:
-        x = min(max(x_mm, 0.0), self.size_mm[0])
-        y = min(max(y_mm, 0.0), self.size_mm[1])
+        x = min(max(float(x_mm), 0.0), self.size_mm[0])
+        y = min(max(float(y_mm), 0.0), self.size_mm[1])
         self.src.set_position(x, y)
         self.position_mm = (x, y)
 
@@ -202,44 +266,54 @@ class FreeTraining:
         self.marks.clear()
 
     def reveal(self) -> Score:
-        truth = _inclusion_circles(self.src.phantom)
-        return Score(f"<b>{len(truth)}</b> inclusion(s) in this tissue; {len(self.marks)} mark(s).", truth)
+        truth = _inclusion_circles(self.phantom.inclusions)
+        return Score(f"<b>{len(truth)}</b> inclusion(s) in {html.escape(self.phantom.name)}; "
+                     f"{len(self.marks)} mark(s).", truth)
 
 
 class ScenarioTraining(FreeTraining):
     """A scenario with hidden inclusions, scored by sim's TrainingSession."""
 
-    def __init__(self, session, name: str) -> None:
+    def __init__(self, session, src, sim, name: str) -> None:
+        super().__init__(src, sim, name)
         self.session = session
-        super().__init__(session.source, name)
-        self.description = getattr(session, "description", "")
+        self.description = session.scenario.description
+        self._last_grasp: tuple[float, float] | None = None
+
+    def set_position(self, x_mm: float, y_mm: float) -> None:
+        super().set_position(x_mm, y_mm)
+        last = self._last_grasp
+        if not self.session.revealed and (last is None or math.dist(last, self.position_mm) >= 1.0):
+            self.session.grasp(*self.position_mm)
+            self._last_grasp = self.position_mm
 
     def mark(self, x_mm: float, y_mm: float) -> None:
         self.session.mark(x_mm, y_mm)
         super().mark(x_mm, y_mm)
 
     def clear_marks(self) -> None:
-        self.session.clear_marks()
+        for i in reversed(range(len(self.session.marks))):
+            self.session.unmark(i)
         super().clear_marks()
 
     def reveal(self) -> Score:
         sc = self.session.reveal()
-        truth = _inclusion_circles(self.src.phantom)
-        err = getattr(sc, "localisation_error_mm", float("nan"))
+        truth = _inclusion_circles(self.session.scenario.target_inclusions)
+        err = sc.localisation_error_mm
+        err_text = f"{err:.1f} mm" if math.isfinite(err) else "-"
         text = (f"<b>hits {sc.hits}</b>, misses {sc.misses}, false marks {sc.false_marks}<br>"
-                f"localisation error {err:.1f} mm, time {getattr(sc, 'time_s', 0.0):.0f} s")
-        return Score(html.escape("") + text, truth, sc)
+                f"localisation error {err_text}, time {sc.time_taken_s:.0f} s, {sc.grasps} grasps")
+        return Score(text, truth, sc)
 
 
-def _inclusion_circles(phantom) -> list[tuple[float, float, float]]:
+def _inclusion_circles(inclusions) -> list[tuple[float, float, float]]:
     out = []
-    for inc in getattr(phantom, "inclusions", []):
-        c = getattr(inc, "center_mm", None)
-        if c is None:
-            continue
-        r = getattr(inc, "radius_mm", None)
-        if r is None:
-            axes = getattr(inc, "semi_axes_mm", None) or (getattr(inc, "width_mm", 2.0) / 2,)
-            r = max(axes)
-        out.append((float(c[0]), float(c[1]), float(r)))
+    for inc in inclusions:
+        if inc.shape == "disc":
+            r = inc.radius_mm
+        elif inc.shape == "ellipse":
+            r = max(inc.semi_axes_mm)
+        else:
+            r = inc.width_mm / 2
+        out.append((float(inc.center_mm[0]), float(inc.center_mm[1]), float(r)))
     return out

@@ -254,13 +254,14 @@ class JawView(QtWidgets.QWidget):
         self.scalar_bar.SetNumberOfLabels(4)
         self.scalar_bar.SetMaximumWidthInPixels(190)
         self.scalar_bar.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        self.scalar_bar.GetPositionCoordinate().SetValue(0.80, 0.08)
-        self.scalar_bar.SetWidth(0.18)
-        self.scalar_bar.SetHeight(0.84)
+        self.scalar_bar.GetPositionCoordinate().SetValue(0.86, 0.06)
+        self.scalar_bar.SetWidth(0.12)
+        self.scalar_bar.SetHeight(0.86)
+        self.scalar_bar.SetBarRatio(0.45)
         for tp in (self.scalar_bar.GetTitleTextProperty(), self.scalar_bar.GetLabelTextProperty(),
                    self.scalar_bar.GetAnnotationTextProperty()):
             tp.SetColor(0.95, 0.95, 0.95)
-            tp.SetFontSize(13)
+            tp.SetFontSize(12)
             tp.ItalicOff()
             tp.ShadowOff()
         self.renderer.AddViewProp(self.scalar_bar)
@@ -426,7 +427,7 @@ class JawView(QtWidgets.QWidget):
             cam.SetPosition(-0.2 * d, -0.75 * d, 0.95 * d)
             cam.SetViewUp(0, 0, 1)
         self.renderer.ResetCamera()
-        cam.Zoom(1.0 if preset == "top" else 1.45)
+        cam.Zoom(1.05 if preset == "top" else 1.15)
         self._dirty = True
 
     # data

@@ -217,6 +217,8 @@ class AlertsPanel(QtWidgets.QGroupBox):
         self.active.setWordWrap(True)
         self.list = QtWidgets.QListWidget()
         self.list.setMaximumHeight(110)
+        self.list.setWordWrap(True)
+        self.list.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         lay.addWidget(self.active)
         lay.addWidget(self.list)
         self._shown = 0
@@ -229,7 +231,7 @@ class AlertsPanel(QtWidgets.QGroupBox):
         if len(log) != self._shown or (log and self.list.count() == 0):
             self.list.clear()
             for t, alert, raised in reversed(log):
-                self.list.addItem(f"{t:8.2f} s  {'RAISED ' if raised else 'cleared'}  {alert.kind.value}: {alert.message}")
+                self.list.addItem(f"{t:.2f} s {'raised' if raised else 'cleared'}: {alert.message}")
             self._shown = len(log)
 
 

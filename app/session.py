@@ -98,6 +98,8 @@ class Session:
         self.recorder = None
         self._state = SourceState.CONNECTING
         self._last_arrival_s: float | None = None
+        self._device_clock: tuple[float, float] | None = None  # (device time s, host time s) of the newest map
+        self._lost_reported_s = 0.0
         self._rate_t0 = time.monotonic()
         self._rate_frames = 0
         self._renders = 0
@@ -143,11 +145,18 @@ class Session:
         """Drain the source once; True when there is something new to draw."""
         changed = False
         state = self.source.state
+        now = time.monotonic()
         if state is not self._state:
             self._state = state
             changed = True
             if self.pipeline is not None:
                 self._take(self._call_set_state(state))
+                self._lost_reported_s = now
+        elif not state.is_live and self.pipeline is not None and now - self._lost_reported_s >= 1.0:
+            # keep the pipeline's clock running while nothing arrives, so its repeating
+            # sensor-lost cue repeats
+            self._take(self._call_set_state(state))
+            self._lost_reported_s = now
         if not self._started:
             return changed
         block = self.source.read(0.0)
@@ -188,14 +197,15 @@ class Session:
                 self.selected = None
             self._take(self._call_set_state(self._state))
 
+    def _device_time_now(self) -> float:
+        """Device time now, extrapolated from the newest map (the pipeline's clock)."""
+        if self._device_clock is None:
+            return 0.0
+        t_dev, t_host = self._device_clock
+        return t_dev + (time.monotonic() - t_host)
+
     def _call_set_state(self, state: SourceState):
-        setter = getattr(self.pipeline, "set_source_state", None)
-        if setter is None:
-            return None
-        try:
-            return setter(state, time.monotonic())
-        except TypeError:
-            return setter(state)
+        return self.pipeline.set_source_state(state, self._device_time_now())
 
     def _take(self, maps) -> None:
         if maps is None:
@@ -210,6 +220,8 @@ class Session:
             self.pending_cues.extend(m.cues)
         self._log_alerts(maps[-1])
         self.latest = maps[-1]
+        if self.latest.live:
+            self._device_clock = (self.latest.time_s, time.monotonic())
 
     def _log_alerts(self, m: TactileMap) -> None:
         now = {a.kind: a for a in m.alerts if a.active}

@@ -91,8 +91,8 @@ class MainWindow(QtWidgets.QMainWindow):
         for w in (self.training, self.monitor, self.review):
             self.stack.addWidget(w)
         ll.addWidget(self.stack, 1)
-        left.setMinimumWidth(300)
-        left.setMaximumWidth(380)
+        left.setMinimumWidth(290)
+        left.setMaximumWidth(330)
         # right: gauge, taxel, alerts, view and audio controls
         right = QtWidgets.QWidget()
         rl = QtWidgets.QVBoxLayout(right)
@@ -132,13 +132,15 @@ class MainWindow(QtWidgets.QMainWindow):
         form.addRow(self.audio_label)
         rl.addWidget(box)
         rl.addStretch(1)
-        right.setMinimumWidth(300)
-        right.setMaximumWidth(360)
+        right.setMinimumWidth(290)
+        right.setMaximumWidth(320)
         split = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
         split.addWidget(left)
         split.addWidget(centre)
         split.addWidget(right)
         split.setStretchFactor(1, 1)
+        split.setSizes([320, 640, 320])
+        split.setChildrenCollapsible(False)
         self.setCentralWidget(split)
         self.status = StatusLine()
         self.statusBar().addWidget(self.status, 1)
@@ -239,7 +241,8 @@ class MainWindow(QtWidgets.QMainWindow):
             tr = opened.training
             self.training.tissue.set_patch(tr.size_mm, tr.footprint_mm, tr.position_mm)
             self.training.description.setText(tr.description)
-            self.training.score.setText("Find the hidden inclusions, mark them, then reveal.")
+            self.training.score.setText("Find the hidden inclusions, mark them, then reveal."
+                                        if hasattr(tr, "session") else "Explore; reveal shows the inclusions.")
             i = self.training.scenario.findData(tr.name)
             if i >= 0:
                 self.training.scenario.setCurrentIndex(i)

@@ -26,4 +26,5 @@ def run(args) -> int:
 
     if args.source:
         parse_source_spec(args.source)
-    return run_gui(args.source, args.mode or ("training" if not args.source else None), not args.no_audio)
+    from app.backend import DEFAULT_SCENARIO
+    return run_gui(args.source or f"sim:{DEFAULT_SCENARIO}", args.mode, not args.no_audio)

@@ -56,8 +56,8 @@ def run(args) -> int:
         parse_source_spec(args.source)
     if args.out.suffix.lower() != ".png":
         raise ValueError(f"--out {args.out}: the file name must end in .png")
-    result = run_screenshot(args.source, args.mode or ("training" if not args.source else None),
-                            args.out, args.after, args.camera, args.colour, args.select)
+    from app.backend import DEFAULT_SCENARIO
+    result = run_screenshot(args.source or f"sim:{DEFAULT_SCENARIO}", args.mode, args.out, args.after, args.camera, args.colour, args.select)
     if args.json:
         print(json.dumps(result))
     else:
