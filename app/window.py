@@ -51,6 +51,7 @@ class MainWindow(QtWidgets.QMainWindow):
         else:
             self.audio.message = "audio off (--no-audio)"
         self._load_settings()
+        self.audio_label.setText(self.audio.status())
         self.timer = QtCore.QTimer(self)
         self.timer.setInterval(TICK_MS)
         self.timer.timeout.connect(self.tick)
@@ -116,7 +117,7 @@ class MainWindow(QtWidgets.QMainWindow):
             cams.addWidget(b)
         form.addRow("Camera:", cams)
         self.threshold = QtWidgets.QDoubleSpinBox()
-        self.threshold.setRange(1.0, 100.0)
+        self.threshold.setRange(1.0, 500.0)
         self.threshold.setSuffix(" N")
         self.threshold.setValue(self.backend.overforce_threshold_n)
         form.addRow("Overforce:", self.threshold)

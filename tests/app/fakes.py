@@ -146,8 +146,10 @@ class FakeReplay(FakeSource):
         self.position_s = 0.0
         self.paused = True
         self.speed = 1.0
-        self.markers = [(2.0, "incision"), (6.0, "tumour?")]
-        self.alerts = [(4.0, "overforce")]
+        from devices.recording import LogEvent
+        self.events = [LogEvent(2.0, "marker", "incision"), LogEvent(4.0, "alert", "overforce", {"active": True}),
+                       LogEvent(5.0, "alert", "overforce cleared", {"active": False}),
+                       LogEvent(6.0, "marker", "tumour?")]
         self.steps = 0
 
     def read(self, timeout=0.0):

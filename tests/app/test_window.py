@@ -104,6 +104,8 @@ def test_review_controls_drive_replay(make_window, fake_backend, qtbot):
     rp = w.replay.src
     assert rp.paused
     assert w.review.timeline.markers == [(2.0, "incision"), (6.0, "tumour?")]
+    assert w.review.timeline.alerts == [(4.0, "overforce")]
+    assert w.review.events.count() == 3
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Space)
     assert not rp.paused
     w.review.speed.setCurrentIndex(w.review.speed.findData(4.0))
@@ -115,8 +117,9 @@ def test_review_controls_drive_replay(make_window, fake_backend, qtbot):
     assert rp.position_s == pytest.approx(5.0, abs=0.2)
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Right)
     assert rp.steps == 1
+    pos = rp.position_s
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Left)
-    assert rp.steps == 0
+    assert rp.position_s < pos
     pos = rp.position_s
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Right, QtCore.Qt.KeyboardModifier.ShiftModifier)
     assert rp.position_s == pytest.approx(pos + 1.0)

@@ -1,0 +1,129 @@
+"""The real window on the real sources and pipeline: simulator, serial over a pty, replay of a log."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from PySide6 import QtCore
+
+from app.backend import Backend
+from devices.emulator import Emulator
+from devices.recording import open_recording
+from devices.types import SourceState
+from feedback.types import CueKind
+
+
+@pytest.fixture
+def backend(tmp_path):
+    return Backend(record_dir=tmp_path / "recordings", seed=3)
+
+
+def wait_maps(qtbot, w, timeout=8000):
+    qtbot.waitUntil(lambda: w.session is not None and w.session.live and w.session.stats.frames > 300,
+                    timeout=timeout)
+
+
+def test_simulator_end_to_end(make_window, backend, qtbot):
+    w = make_window(backend, source="sim:liver-tumour")
+    assert w.mode == "training"
+    wait_maps(qtbot, w)
+    assert not w.view.no_data_shown
+    assert w.session.state is SourceState.STREAMING
+    assert "streaming" in w.status.text() and not w.status.alarm
+    tm = w.session.latest
+    assert tm.class_index.shape == (tm.info.rows, tm.info.cols)
+    w.training.tissue.setFocus()
+    qtbot.keyClick(w.training.tissue, QtCore.Qt.Key.Key_Left, QtCore.Qt.KeyboardModifier.ShiftModifier)
+    assert w.trainer.sim.position_mm == pytest.approx((25.0, 15.0))
+    w.mark(20.0, 12.0)
+    result = w.reveal()
+    assert result.raw.hits == 1 and result.raw.false_marks == 0
+    assert "hits 1" in w.training.score.text()
+
+
+def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, qtbot, tmp_path):
+    # the synthetic generator squeezes hard: lift the overforce limit so its repeating
+    # cue (which the pipeline ranks above sensor-lost) does not mask the one under test
+    backend.overforce_threshold_n = 1000.0
+    link = tmp_path / "ttyPALPATE"
+    emu = Emulator(str(link))
+    emu.start()
+    try:
+        w = make_window(backend, mode="monitor")
+        w.monitor.port.setEditText(str(link))
+        qtbot.mouseClick(w.monitor.connect_btn, QtCore.Qt.MouseButton.LeftButton)
+        wait_maps(qtbot, w)
+        assert not w.view.no_data_shown
+        qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
+        assert w.recording
+        w.monitor.marker_text.setText("first look")
+        qtbot.mouseClick(w.monitor.marker, QtCore.Qt.MouseButton.LeftButton)
+        frames0 = w.session.stats.frames
+        qtbot.waitUntil(lambda: w.session.stats.frames > frames0 + 300, timeout=5000)
+        emu.stop()  # the cable is pulled
+        qtbot.waitUntil(lambda: w.view.no_data_shown, timeout=3000)
+        assert w.session.state in (SourceState.STALLED, SourceState.DISCONNECTED)
+        assert w.status.alarm
+        qtbot.waitUntil(lambda: CueKind.SENSOR_LOST in getattr(w, "cues_heard", []), timeout=3000)
+        assert "sensor" in w.alerts.active.text().lower() or w.alerts.list.count() > 0
+        path = w.session.recorder.path
+        qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
+        assert not w.recording
+    finally:
+        emu.stop()
+    rec = open_recording(path)
+    try:
+        assert rec.frames > 300
+        assert any(e.kind == "marker" and e.text == "first look" for e in rec.events)
+    finally:
+        rec.close()
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    out = tmp_path_factory.mktemp("logs") / "liver.mcap"
+    proc = subprocess.run([sys.executable, "-m", "app", "simulate", "--tissue", "liver-with-tumour",
+                           "--position-mm", "20", "12", "--duration", "4", "--out", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_replay_end_to_end(make_window, backend, qtbot, sim_log):
+    w = make_window(backend, source=f"log:{sim_log}")
+    assert w.mode == "review"
+    rp = w.replay
+    assert rp.duration_s == pytest.approx(4.0, abs=0.1)
+    if not rp.playing:
+        w.play(True)
+    w.set_speed(4.0)
+    assert rp.src.speed == 4.0
+    wait_maps(qtbot, w)
+    qtbot.keyClick(w, QtCore.Qt.Key.Key_Space)
+    assert not rp.playing
+    w.seek(1.0)
+    assert rp.position_s == pytest.approx(1.0, abs=0.01)
+    idx = rp.src.frame_index
+    qtbot.keyClick(w, QtCore.Qt.Key.Key_Right)
+    qtbot.waitUntil(lambda: rp.src.frame_index == idx + 1, timeout=1000)
+    qtbot.keyClick(w, QtCore.Qt.Key.Key_Right, QtCore.Qt.KeyboardModifier.ShiftModifier)
+    assert rp.position_s == pytest.approx(2.0, abs=0.05)
+    tl = w.review.timeline
+    qtbot.mouseClick(tl, QtCore.Qt.MouseButton.LeftButton, pos=QtCore.QPoint(int(tl._x(3.0)), 10))
+    assert rp.position_s == pytest.approx(3.0, abs=0.05)
+
+
+def test_bad_sources_are_one_line_errors(make_window, backend, qtbot, tmp_path, monkeypatch):
+    monkeypatch.delenv("PALPATE_RAISE_GUI_ERRORS")
+    w = make_window(backend, mode="review")
+    w._act(lambda: w.open_log(str(tmp_path / "missing.mcap")))
+    assert "missing.mcap" in w.last_error
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not a log at all")
+    w._act(lambda: w.open_log(str(bad)))
+    assert "bad.mcap" in w.last_error
+    w._act(lambda: w.connect_port(str(tmp_path / "no-such-port")))
+    qtbot.wait(100)
+    assert w.session is None or w.session.state is not SourceState.STREAMING
