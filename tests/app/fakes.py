@@ -175,7 +175,7 @@ class FakeReplay(FakeSource):
 
     def step(self, frames):
         self.steps += frames
-        self.position_s = min(max(self.position_s + frames / self.rate_hz, 0.0), self.duration_s)
+        self.position_s = min(max(self.position_s + frames / self._info.sample_rate_hz, 0.0), self.duration_s)
 
     def seek(self, t_s):
         self.position_s = t_s
