@@ -201,7 +201,10 @@ def load_calibration_data(path) -> CalibrationData:
 
 @dataclass(frozen=True)
 class ModulusEstimate:
-    """Inverse of the curve: modulus and interval (kPa, NaN where flag != OK) and a Flag code."""
+    """Inverse of the curve: modulus and interval (kPa, NaN where flag != OK) and a Flag code.
+
+    The arrays are read-only (without a ratio_se, lo and hi are the modulus array itself).
+    """
 
     modulus_kpa: np.ndarray
     lo_kpa: np.ndarray
@@ -241,6 +244,18 @@ def _slopes(table: np.ndarray) -> np.ndarray:
     return d
 
 
+class _Workspace:
+    """Scratch arrays for one block of ``CalibratedCurve.invert``."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.off, self.sh, self.tmp = np.empty(size), np.empty(size), np.empty(size)
+        self.p, self.f = np.empty(size, np.float32), np.empty(size, np.float32)
+        self.i = np.empty(size, np.intp)
+        self.i8 = np.empty(size, np.int8)
+        self.below, self.above, self.nan = (np.empty(size, bool) for _ in range(3))
+
+
 class CalibratedCurve:
     """FR(E_s) = model(lam = s_per_kpa*E_s, area_ratio, flexibility), forward and inverse.
 
@@ -278,7 +293,6 @@ class CalibratedCurve:
         modulus[0], modulus[-1] = lo, hi
         self._inv = modulus
         self._inv_slope = _slopes(modulus)
-        self._inv_r0 = r_lo
         self._inv_scale = (INVERSE_NODES - 1) / (r_hi - r_lo)
         self._inv_top = float(INVERSE_NODES - 1)
 
@@ -312,17 +326,25 @@ class CalibratedCurve:
         return (self.force_ratio(e + h) - self.force_ratio(np.maximum(e - h, 0.0))) / (
             e + h - np.maximum(e - h, 0.0))
 
-    def _lookup(self, ratio: np.ndarray, out: np.ndarray, p: np.ndarray, i: np.ndarray) -> None:
-        """Modulus by linear interpolation of the inverse table; ratio clipped to ratio_range, NaN -> lo."""
-        np.subtract(ratio, self._inv_r0, out=p)
-        np.multiply(p, self._inv_scale, out=p)
-        np.fmax(p, 0.0, out=p)  # fmax also maps NaN to 0
-        np.fmin(p, self._inv_top, out=p)
-        i[...] = p  # truncation == floor for p >= 0
-        np.subtract(p, i, out=p)
-        np.take(self._inv_slope, i, out=out)
+    def _lookup(self, offset: np.ndarray, out: np.ndarray, w: _Workspace) -> None:
+        """Modulus by linear interpolation of the inverse table at ratio - ratio_range[0] = offset.
+
+        Offsets below 0 (or NaN) give the range's low end, above its span the high
+        end. The grid is uniform in ratio, so the cell is arithmetic (no search);
+        the cell position is float32 (ample: 1e-3 of a cell) to halve the work.
+        """
+        m = offset.size
+        p, f, i, tmp = w.p[:m], w.f[:m], w.i[:m], w.tmp[:m]
+        np.multiply(offset, self._inv_scale, out=p, casting="same_kind")
+        np.fmax(p, np.float32(0.0), out=p)  # fmax also maps NaN to 0
+        np.fmin(p, np.float32(self._inv_top), out=p)
+        np.floor(p, out=f)
+        np.subtract(p, f, out=p)
+        i[...] = f
+        np.take(self._inv_slope, i, out=out, mode="clip")
         np.multiply(out, p, out=out)
-        out += np.take(self._inv, i)
+        np.take(self._inv, i, out=tmp, mode="clip")
+        np.add(out, tmp, out=out)
 
     def invert(self, ratio, ratio_se=None) -> ModulusEstimate:
         """Modulus (kPa) for each force ratio, with an interval from ratio_se; never extrapolates.
@@ -331,7 +353,7 @@ class CalibratedCurve:
         SOFTER_THAN_MEASURABLE; above -> STIFFER_THAN_MEASURABLE; modulus, lo and hi
         are NaN wherever the flag is not OK. The interval is invert(ratio -/+ se),
         clipped to the measurable range; without ratio_se it has zero width; a NaN
-        se (unknown) gives the whole measurable range.
+        se (unknown) gives the whole measurable range. Works in cache-sized blocks.
         """
         r = np.asarray(ratio, dtype=float)
         shape = r.shape
@@ -347,34 +369,34 @@ class CalibratedCurve:
         lo = np.empty(n) if se is not None else None
         hi = np.empty(n) if se is not None else None
         r_lo, r_hi = self.ratio_range
-        block = min(CHUNK, max(n, 1))
-        p = np.empty(block)
-        idx = np.empty(block, dtype=np.intp)
-        shifted = np.empty(block) if se is not None else None
-        b1 = np.empty(block, dtype=bool)
-        for start in range(0, n, block):
-            stop = min(start + block, n)
+        span = r_hi - r_lo
+        w = _Workspace(min(CHUNK, max(n, 1)))
+        for start in range(0, n, w.size):
+            stop = min(start + w.size, n)
             m = stop - start
-            rr, pp, ii = r[start:stop], p[:m], idx[:m]
-            out = modulus[start:stop]
-            fl = flag[start:stop]
-            self._lookup(rr, out, pp, ii)
-            np.less(rr, r_lo, out=b1[:m])
-            np.multiply(b1[:m], np.int8(Flag.SOFTER_THAN_MEASURABLE), out=fl, casting="unsafe")
-            np.greater(rr, r_hi, out=b1[:m])
-            fl += b1[:m].view(np.int8) * np.int8(Flag.STIFFER_THAN_MEASURABLE)
-            np.isnan(rr, out=b1[:m])
-            fl += b1[:m].view(np.int8)
+            off, sh = w.off[:m], w.sh[:m]
+            out, fl = modulus[start:stop], flag[start:stop]
+            bl, ab, nn = w.below[:m], w.above[:m], w.nan[:m]
+            np.subtract(r[start:stop], r_lo, out=off)
+            self._lookup(off, out, w)
             if se is not None:
-                ss, sh = se[start:stop], shifted[:m]
-                np.subtract(rr, ss, out=sh)
-                self._lookup(sh, lo[start:stop], pp, ii)
-                np.add(rr, ss, out=sh)
-                self._lookup(sh, hi[start:stop], pp, ii)
-            np.not_equal(fl, 0, out=b1[:m])
-            np.copyto(out, np.nan, where=b1[:m])
+                ss = se[start:stop]
+                np.subtract(off, ss, out=sh)
+                self._lookup(sh, lo[start:stop], w)
+                np.add(off, ss, out=sh)
+                self._lookup(sh, hi[start:stop], w)
+            np.less(off, 0.0, out=bl)
+            np.greater(off, span, out=ab)
+            np.isnan(off, out=nn)
+            np.multiply(bl.view(np.int8), np.int8(Flag.SOFTER_THAN_MEASURABLE), out=fl)
+            np.multiply(ab.view(np.int8), np.int8(Flag.STIFFER_THAN_MEASURABLE), out=w.i8[:m])
+            fl += w.i8[:m]
+            fl += nn.view(np.int8)
+            np.logical_or(bl, ab, out=bl)
+            np.logical_or(bl, nn, out=bl)
+            np.copyto(out, np.nan, where=bl)
         if se is None:
-            lo, hi = modulus.copy(), modulus.copy()
+            lo = hi = modulus  # zero-width interval: the same read-only array
         else:
             unknown = np.isnan(se)
             if unknown.any():
@@ -382,8 +404,10 @@ class CalibratedCurve:
             bad = flag != Flag.OK
             lo[bad] = np.nan
             hi[bad] = np.nan
-        return ModulusEstimate(modulus.reshape(shape), lo.reshape(shape), hi.reshape(shape),
-                               flag.reshape(shape))
+        arrays = [a.reshape(shape) for a in (modulus, lo, hi, flag)]
+        for a in arrays:
+            a.flags.writeable = False
+        return ModulusEstimate(*arrays)
 
 
 # ----------------------------------------------------------------------------- fitting

@@ -19,6 +19,7 @@ from devices.errors import FileFormatError, InvalidValueError
 from feedback.types import NO_CLASS, Flag
 
 SOFTNESS_FORMAT = "palpate-softness-1"
+CHUNK = 1 << 15  # taxels per block: keeps temporaries in cache
 
 
 def default_classes_path() -> Path:
@@ -71,20 +72,38 @@ class SoftnessClasses:
         fl = np.asarray(flag)
         if fl.shape != m.shape:
             fl = np.broadcast_to(fl, m.shape)
-        out = np.zeros(m.shape, dtype=np.int8)
-        for t in self.thresholds_kpa:
-            out += m >= t
+        prev = None
         if previous is not None:
             prev = np.asarray(previous)
             if prev.shape != m.shape:
                 raise InvalidValueError(f"previous has shape {prev.shape}, expected {m.shape}")
             if prev.size and (prev.min() < NO_CLASS or prev.max() > self.hardest):
                 raise InvalidValueError(f"previous must hold class indices -1..{self.hardest}")
-            slot = prev.astype(np.intp) + 1
-            keep = (m >= self._keep_lo[slot]) & (m < self._keep_hi[slot])
-            np.copyto(out, prev, where=keep, casting="unsafe")
-        np.copyto(out, np.int8(NO_CLASS), where=fl != Flag.OK)
-        return out
+            prev = prev.astype(np.int8, copy=False).reshape(-1)
+        m, fl = m.reshape(-1), fl.reshape(-1)
+        out = np.empty(m.size, dtype=np.int8)
+        size = min(CHUNK, max(m.size, 1))
+        hit = np.empty(size, dtype=bool)
+        slot = np.empty(size, dtype=np.intp)
+        bound = np.empty(size)
+        for start in range(0, m.size, size):
+            stop = min(start + size, m.size)
+            mm, o, b = m[start:stop], out[start:stop], hit[: stop - start]
+            o[...] = 0
+            for t in self.thresholds_kpa:
+                np.greater_equal(mm, t, out=b)
+                o += b.view(np.int8)
+            if prev is not None:
+                pp, sl, bd = prev[start:stop], slot[: stop - start], bound[: stop - start]
+                np.add(pp, 1, out=sl)
+                keep = b  # reuse: m >= keep_lo[prev] and m < keep_hi[prev]
+                np.take(self._keep_lo, sl, out=bd, mode="clip")
+                np.greater_equal(mm, bd, out=keep)
+                np.take(self._keep_hi, sl, out=bd, mode="clip")
+                np.copyto(o, pp, where=keep & (mm < bd))
+            np.not_equal(fl[start:stop], Flag.OK, out=b)
+            np.copyto(o, np.int8(NO_CLASS), where=b)
+        return out.reshape(np.shape(modulus_kpa))
 
 
 def load_classes(path=None) -> SoftnessClasses:
