@@ -36,6 +36,12 @@ def register(sub) -> None:
     p.add_argument("--elements", type=int, default=None, metavar="N",
                    help="elements per region (default: converged; 1 is the paper's model)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--plot", metavar="FILE.png", default=None,
+                   help="also draw the paper's Fig. 3 (force ratio against lam for several A, rigid "
+                        "and flexible) to FILE.png and the calibrated curve against modulus with "
+                        "the calibration samples to FILE-calibrated.png")
+    p.add_argument("--calibration", metavar="FILE", default=None,
+                   help="calibration file for the --plot curve (default: the shipped one)")
     p.add_argument("--demo", action="store_true", help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
 
@@ -45,6 +51,9 @@ def run(args) -> int:
 
     n = args.elements if args.elements is not None else DEFAULT_ELEMENTS_PER_REGION
     sol = solve_sensor(args.lam, args.area_ratio, args.flexibility, n)
+    if args.plot:
+        for path in plot_figures(args.plot, args.flexibility, n, args.calibration):
+            print(f"wrote {path}")
     if args.json:
         print(json.dumps({
             "lambda": sol.lam.tolist(),
@@ -61,3 +70,76 @@ def run(args) -> int:
     for lam, fr, r, c in zip(sol.lam, sol.force_ratio, sol.rigid_reaction, sol.compliant_reaction, strict=True):
         print(f"{lam:10.4g} {fr:12.6f} {r:8.4f} {c:10.4f}")
     return 0
+
+
+GEOMETRY_FLEXIBILITY = 12.0 * (1.4 / 3.0) ** 4  # kappa = 12 (L/T_s)^4, L = 1.4 mm, T_s = 3 mm
+
+
+def plot_figures(path, flexibility: float, elements: int, calibration=None) -> list:
+    """Draw Fig. 3 to ``path`` and the calibrated curve to ``<stem>-calibrated.png``; return both paths."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from devices.errors import InvalidValueError
+    from feedback.calibration import load_calibration, load_calibration_data
+    from resources import resource_path
+
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise InvalidValueError(f"--plot must name a .png file, got {str(path)!r}")
+    if not path.parent.is_dir():
+        raise InvalidValueError(f"--plot: directory {str(path.parent)!r} does not exist")
+    curve_path = path.with_name(path.stem + "-calibrated.png")
+    kappa = flexibility if flexibility > 0 else GEOMETRY_FLEXIBILITY
+
+    from feedback.model import solve_sensor
+
+    lam = np.geomspace(1e-3, 1e3, 200)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    for area_ratio, colour in zip((1.0, 4.0, 11.6, 30.0), ("C0", "C1", "C2", "C3"), strict=True):
+        ax.plot(lam, solve_sensor(lam, area_ratio, 0.0, elements).force_ratio, color=colour,
+                label=f"A = {area_ratio:g}, rigid (\u03ba = 0)")
+        ax.plot(lam, solve_sensor(lam, area_ratio, kappa, elements).force_ratio, color=colour,
+                linestyle="--", label=f"A = {area_ratio:g}, \u03ba = {kappa:.2g}")
+    ax.set_xscale("log")
+    ax.set_xlabel("\u03bb = E_s T_c / (E_c T_s)")
+    ax.set_ylabel("force ratio (rigid part / total)")
+    ax.set_ylim(0, 1)
+    ax.set_title("2D model: force ratio against \u03bb (the paper's Fig. 3)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+    curve = load_calibration(calibration)
+    data = load_calibration_data(resource_path("calibration", "paper-table3.toml"))
+    e_lo, e_hi = curve.modulus_range_kpa
+    modulus = np.geomspace(max(e_lo / 2, 0.5), min(e_hi, 1e5), 400)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    ax.plot(modulus, curve.force_ratio(modulus), color="k",
+            label=f"calibrated: s = {curve.s_per_kpa:.4g} /kPa, \u03ba = {curve.flexibility:.3g}, A = {curve.area_ratio:g}")
+    ax.axvspan(modulus[0], e_lo, color="0.85", label="outside the measurable range")
+    for smp in data.samples:
+        ax.errorbar(smp.modulus_mid_kpa, smp.force_ratio,
+                    xerr=[[smp.modulus_mid_kpa - smp.modulus_lo_kpa], [smp.modulus_hi_kpa - smp.modulus_mid_kpa]],
+                    fmt="o", color="C3", capsize=3)
+        ax.annotate(smp.sample_id, (smp.modulus_hi_kpa, smp.force_ratio), textcoords="offset points",
+                    xytext=(4, -3), fontsize=8)
+    ax.plot([], [], "o", color="C3", label="paper's samples (Table 3 ratio, modulus interval)")
+    ax.set_xscale("log")
+    ax.set_xlabel("tissue modulus E_s (kPa)")
+    ax.set_ylabel("force ratio")
+    ax.set_ylim(0, 1)
+    ax.set_title("Calibrated force-ratio curve")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(curve_path)
+    plt.close(fig)
+    return [path, curve_path]

@@ -100,3 +100,17 @@ def test_malformed_data_file_is_one_line_exit_2(tmp_path):
     assert_one_line_error(palpate("calibrate", str(bad), "--out", str(out), check=False),
                           "sample[1].force_ratio")
     assert not out.exists()
+
+
+def test_model_plot_writes_both_figures(tmp_path):
+    target = tmp_path / "fig.png"
+    proc = palpate("model", "--plot", str(target), "--lam", "1")
+    second = tmp_path / "fig-calibrated.png"
+    for path in (target, second):
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+        assert str(path) in proc.stdout
+
+
+@pytest.mark.parametrize("target, needle", [("/no/such/dir/fig.png", "--plot"), ("fig.svg", "--plot")])
+def test_model_plot_bad_target_is_one_line_exit_2(target, needle):
+    assert_one_line_error(palpate("model", "--plot", target, check=False), needle)
