@@ -207,8 +207,16 @@ class AlertMonitor:
         msg = f"sensor lost: {reason}" if reason else "sensor lost"
         if not lost:
             msg = "sensor back"
-        edge = self._set(AlertKind.SENSOR_LOST, lost, time_s, msg, float("nan"))
-        return AlertUpdate(self.active, () if edge is None else (edge,))
+        edges = []
+        if lost:
+            # Without data the other alerts are unknown: clear them, saying why.
+            for kind in (AlertKind.OVERFORCE, AlertKind.HARD_INCLUSION):
+                s = self._states[kind]
+                edges.append(self._set(kind, False, time_s, "unknown while the sensor is lost", s.value))
+            self._hard_run = 0
+            self._hard_marked = None
+        edges.append(self._set(AlertKind.SENSOR_LOST, lost, time_s, msg, float("nan")))
+        return AlertUpdate(self.active, tuple(e for e in edges if e is not None))
 
 
 @dataclass

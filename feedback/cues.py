@@ -101,6 +101,9 @@ class CueDecider:
 
     def update(self, time_s: float, active: tuple[Alert, ...], edges: tuple[Alert, ...]) -> tuple[Cue, ...]:
         st = self.settings
+        if time_s < self._last_any:  # the clock went back (device restarted): start afresh
+            self._last.clear()
+            self._last_any = -math.inf
         for e in edges:
             kind = _ALERT_CUE[e.kind]
             if e.active:

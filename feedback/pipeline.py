@@ -13,8 +13,9 @@ Signal chain per taxel (docs/pipeline.md has the reasoning and the numbers):
 3. Quality gate: a reading needs contact, a full window of valid samples, a
    dynamic amplitude (RMS of the total force) of at least ``min_amplitude_n``
    and ``R^2 >= min_r2``; otherwise the taxel says "no reading".
-4. Quasi-static force: the amplifier's high-pass inverted, with a leak and a
-   reset at tare, for contact, the force display and the overforce alarm.
+4. Quasi-static force: the amplifier's high-pass inverted (in closed form per
+   hop), with drift control: out of contact it relaxes to zero (``leak_s``),
+   and a tare resets it, for contact, the force display and the overforce alarm.
 5. Ratio -> modulus with an interval (calibrated curve) -> softness class
    (with hysteresis); tooth protrusion from the sensor model.
 6. Alerts and cue decisions once per hop.
@@ -75,20 +76,24 @@ class PipelineSettings:
     hop_s: float = 0.05
     min_amplitude_n: float = 0.003
     min_r2: float = 0.8
+    interval_z: float = 1.96
     contact_on_n: float = 0.02
     contact_off_n: float = 0.01
-    leak_s: float = 120.0
+    leak_s: float = 10.0
     auto_tare_s: float = 2.0
+    offset_settle_tau: float = 4.0
     quiet_amplitude_n: float = 0.002
     alerts: AlertSettings = field(default_factory=AlertSettings)
     cues: CueSettings = field(default_factory=CueSettings)
 
     def __post_init__(self) -> None:
         for name in ("window_s", "hop_s", "min_amplitude_n", "contact_on_n", "contact_off_n",
-                     "leak_s", "auto_tare_s", "quiet_amplitude_n"):
+                     "leak_s", "auto_tare_s", "quiet_amplitude_n", "offset_settle_tau"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):
                 raise InvalidValueError(f"pipeline setting {name} must be positive, got {v!r}")
+        if not (isinstance(self.interval_z, int | float) and 0 < self.interval_z < 10):
+            raise InvalidValueError(f"pipeline setting interval_z must be in (0, 10), got {self.interval_z!r}")
         if not 0.0 <= self.min_r2 < 1.0:
             raise InvalidValueError(f"pipeline setting min_r2 must be in [0, 1), got {self.min_r2!r}")
         if self.contact_off_n > self.contact_on_n:
@@ -189,7 +194,9 @@ class Pipeline:
         self._contact = np.zeros(shape, dtype=bool)
         self._class = np.full(shape, NO_CLASS, dtype=np.int8)
         self._quiet_hops = 0
+        self._hops_since_tare = 0
         self._tare_pending = False
+        self._clock = (0.0, 0.0)  # (host s, device s) of the newest frame
         self.alerts.reset()
         self.cue_decider.reset()
         self.latest = None
@@ -198,14 +205,18 @@ class Pipeline:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
         self._tare_pending = True
 
-    def set_source_state(self, state: SourceState, time_s: float, reason: str = "") -> TactileMap | None:
-        """Tell the pipeline what the source is doing; returns a "no data" map when it is lost.
+    def set_source_state(self, state: SourceState, host_time_s: float, reason: str = "") -> TactileMap | None:
+        """Tell the pipeline what the source is doing; returns a "no data" map while it is lost.
 
-        Back to streaming, the window starts afresh (no reading for one window)
-        and the next map clears the sensor-lost alert.
+        ``host_time_s`` is ``time.monotonic()`` (as in ``StateChange``); the map
+        and its alerts are stamped on the device clock, extrapolated from the
+        last block. Call it again on every poll while the source is lost: the
+        sensor-lost cue repeats. Back to streaming, the window starts afresh (no
+        reading for one window) and the next map clears the sensor-lost alert.
         """
         if not isinstance(state, SourceState):
             raise InvalidValueError(f"state must be a SourceState, got {state!r}")
+        time_s = self.device_time_s(host_time_s)
         was_live = self._state.is_live
         self._state = state
         if state.is_live:
@@ -216,6 +227,11 @@ class Pipeline:
         cues = self.cue_decider.update(time_s, upd.active, upd.edges)
         self.latest = self._empty_map(time_s, upd, cues)
         return self.latest
+
+    def device_time_s(self, host_time_s: float) -> float:
+        """A host time (``time.monotonic()``) on the device clock of the last block."""
+        host, device = self._clock
+        return device + (float(host_time_s) - host)
 
     def _restart_window(self) -> None:
         self._ring_fill = 0
@@ -275,7 +291,7 @@ class Pipeline:
         for i in range(sums.shape[0]):
             self._acc += sums[i]
             if i >= len(ends):
-                self._in_hop += n - tail
+                self._in_hop += n - (int(ends[-1]) if len(ends) else 0)
                 break
             e = int(ends[i])
             last = np.stack([held_r[e - 1], held_t[e - 1]])
@@ -293,6 +309,8 @@ class Pipeline:
             self.device.check_block(block)
             raw = block.counts
             times_s = block.device_time_us.astype(np.float64) * 1e-6
+            if len(block):
+                self._clock = (float(block.host_time_s[-1]), float(times_s[-1]))
         else:
             raw = np.asarray(block)
             if raw.ndim != 4 or raw.shape[1:] != (rows, cols, 2):
@@ -303,6 +321,8 @@ class Pipeline:
             if not (np.issubdtype(raw.dtype, np.integer) or np.issubdtype(raw.dtype, np.floating)):
                 raise InvalidValueError(f"frame counts must be numbers, got dtype {raw.dtype}")
             times_s = (self._frames + np.arange(raw.shape[0])) / self.device.sample_rate_hz
+            if raw.shape[0]:
+                self._clock = (float(times_s[-1]), float(times_s[-1]))  # no host times: one clock
         n = raw.shape[0]
         flat = raw.reshape(n, rows * cols, 2)
         if np.issubdtype(flat.dtype, np.floating):
@@ -335,9 +355,10 @@ class Pipeline:
         v_prev = self._hop_end_held - self._offset
         mean_q = self._q - v_prev + s0 / h + (self._a / h) * (h * s0 - s1)
         end_q = self._q - v_prev + (last_held - self._offset) + self._a * s0
-        self._q = self._rho_hop * end_q
         self._hop_end_held = last_held
         m = self._hop_map(time_s, mean_q)
+        # Drift control: taxels out of contact relax to zero; a held force does not.
+        self._q = np.where(self._contact.ravel(), end_q, self._rho_hop * end_q)
         self._acc[...] = 0.0
         self._in_hop = 0
         if self._tare_pending:
@@ -345,8 +366,16 @@ class Pipeline:
         return m
 
     def _apply_tare(self, last_held: np.ndarray) -> None:
-        """Offsets from the window mean of each film, reconstruction to zero, faults cleared."""
-        if self._ring_fill:
+        """Reconstruction to zero and faults cleared; ADC offsets re-read only once settled.
+
+        The window mean of a film is its ADC offset only when the amplifier has
+        forgotten every earlier change, i.e. after ``offset_settle_tau`` time
+        constants without contact or signal; before that it still holds the tail
+        of the last release, so offsets are left alone.
+        """
+        settled = self._quiet_hops * self._hop >= (
+            self.settings.offset_settle_tau * self.device.tau_s * self.device.sample_rate_hz)
+        if settled and self._ring_fill:
             w = self._ring[: self._ring_fill].sum(axis=0)
             nv = w[_N]
             good = nv > 0
@@ -357,7 +386,7 @@ class Pipeline:
         self._hop_end_held = last_held
         self._latched[...] = False
         self._tare_pending = False
-        self._quiet_hops = 0
+        self._hops_since_tare = 0
 
     # ------------------------------------------------------------------- maps
 
@@ -404,7 +433,7 @@ class Pipeline:
         if gate.any():
             ratio[gate] = slope[gate]
             ratio_se[gate] = se[gate]
-            est = self.curve.invert(slope[gate], se[gate])
+            est = self.curve.invert(slope[gate], st.interval_z * se[gate])
             flag[gate] = np.asarray(est.flag, dtype=np.int8)
             modulus[gate] = est.modulus_kpa
             lo[gate] = est.lo_kpa
@@ -455,12 +484,14 @@ class Pipeline:
 
     def _auto_tare_check(self, full: bool, contact: np.ndarray, amplitude: np.ndarray,
                          invalid: np.ndarray) -> None:
-        """Tare after ``auto_tare_s`` of no contact and no dynamic signal anywhere."""
+        """Tare after ``auto_tare_s`` of no contact and no dynamic signal, and again every ``auto_tare_s``."""
         with np.errstate(invalid="ignore"):
             still = np.where(invalid, True, amplitude < self.settings.quiet_amplitude_n)
         quiet = full and not contact.any() and bool(still.all())
         self._quiet_hops = self._quiet_hops + 1 if quiet else 0
-        if self._quiet_hops * self._hop >= self.settings.auto_tare_s * self.device.sample_rate_hz:
+        self._hops_since_tare += 1
+        need = self.settings.auto_tare_s * self.device.sample_rate_hz
+        if quiet and min(self._quiet_hops, self._hops_since_tare) * self._hop >= need:
             self._tare_pending = True
 
     def _empty_map(self, time_s: float, upd: AlertUpdate, cues) -> TactileMap:

@@ -127,3 +127,41 @@ class ThresholdClasses:
                 keep = ok & (prev == i) & (m >= lo) & (m < hi)
                 k[keep] = i
         return np.where(ok, k, NO_CLASS).astype(np.int8)
+
+
+def noise_sweep(noise_counts=(0.0, 1.0, 3.0, 10.0, 30.0), moduli_kpa=(10.0, 30.0, 100.0, 300.0),
+                seconds: float = 3.0, seed: int = 7):
+    """Modulus error against ADC noise on both films, 10 Hz vibration (0.2 N preload, 0.05 N).
+
+    Returns rows ``(noise_counts, modulus_kpa, median |error| %, p90 |error| %,
+    share of taxel-hops with a reading)`` from 1 s on (after the press and one window).
+    """
+    from feedback.calibration import load_calibration
+    from feedback.device_config import load_device_config
+    from feedback.pipeline import Pipeline
+
+    dev = load_device_config()
+    curve = load_calibration()
+    n = int(seconds * dev.sample_rate_hz)
+    total = vibration_force_n(n, dev.sample_rate_hz, 0.2, 0.05)
+    out = []
+    for sigma in noise_counts:
+        for e in moduli_kpa:
+            ratio = curve.force_ratio(np.full((dev.rows, dev.cols), e))
+            counts = film_counts(dev, ratio, total, noise_counts=sigma, seed=seed)
+            maps = Pipeline(dev, curve).process(counts)
+            tail = [m for m in maps if m.time_s >= 1.0]  # after the press and one window
+            est = np.stack([m.modulus_kpa for m in tail])
+            err = np.abs(est[np.isfinite(est)] / e - 1.0) * 100.0
+            share = float(np.isfinite(est).mean())
+            med = float(np.median(err)) if err.size else float("nan")
+            p90 = float(np.percentile(err, 90)) if err.size else float("nan")
+            out.append((sigma, e, med, p90, share))
+    return out
+
+
+if __name__ == "__main__":  # python -m tests.feedback.synth: the table in docs/pipeline.md
+    print("| noise (counts RMS) | modulus (kPa) | median abs error | p90 abs error | readings |")
+    print("|---:|---:|---:|---:|---:|")
+    for sigma, e, med, p90, share in noise_sweep():
+        print(f"| {sigma:g} | {e:g} | {med:.2f} % | {p90:.2f} % | {share:.0%} |")

@@ -1,0 +1,231 @@
+"""The pipeline end to end on signals synthesised forward from known moduli."""
+
+import numpy as np
+import pytest
+
+from devices.errors import InvalidValueError
+from devices.types import DeviceInfo, FrameBlock, SourceState
+from feedback.calibration import load_calibration
+from feedback.classes import load_classes
+from feedback.device_config import load_device_config
+from feedback.pipeline import Pipeline, PipelineSettings
+from feedback.types import NO_CLASS, AlertKind, CueKind, Flag
+from tests.feedback.synth import (
+    as_block,
+    film_counts,
+    noise_sweep,
+    squeeze_force_n,
+    vibration_force_n,
+)
+
+DEV = load_device_config()
+CURVE = load_calibration()
+CLASSES = load_classes()
+RATE = DEV.sample_rate_hz
+
+
+def run(counts, block=None, pipeline=None, settings=None):
+    p = pipeline or Pipeline(DEV, CURVE, CLASSES, settings)
+    b = as_block(DEV, counts)
+    if block is None:
+        return p, p.process(b)
+    maps = []
+    for a in range(0, len(b), block):
+        maps += p.process(b.slice(a, a + block))
+    return p, maps
+
+
+def moduli_map():
+    """A soft background with a stiff inclusion and a graded column: 8..400 kPa."""
+    e = np.full((DEV.rows, DEV.cols), 20.0)
+    e[:, 0] = np.geomspace(8.0, 400.0, DEV.rows)
+    e[5:9, 3:6] = 250.0
+    return e
+
+
+@pytest.mark.parametrize("signal", ["vibration", "squeeze"])
+def test_recovers_modulus_within_5_percent_at_zero_noise(signal):
+    n = int(3 * RATE)
+    total = (vibration_force_n(n, RATE, 0.2, 0.05) if signal == "vibration"
+             else squeeze_force_n(n, RATE, 0.3))
+    e = moduli_map()
+    _, maps = run(film_counts(DEV, CURVE.force_ratio(e), total))
+    assert len(maps) == n // 50
+    reading = [m for m in maps[-20:] if (m.flag == Flag.OK).all()]
+    assert len(reading) >= 10  # the squeeze has a few no-contact hops at its troughs
+    for m in reading:
+        err = np.abs(m.modulus_kpa / e - 1)
+        assert err.max() < 0.05, err.max()
+        assert (m.modulus_lo_kpa <= m.modulus_kpa).all() and (m.modulus_kpa <= m.modulus_hi_kpa).all()
+        assert np.array_equal(m.class_index, CLASSES.classify(e, m.flag))
+        assert ((0 <= m.tooth_protrusion) & (m.tooth_protrusion <= 1)).all()
+    # tooth protrusion falls as the tissue stiffens (Section 6)
+    col = reading[-1].tooth_protrusion[:, 0]
+    assert np.all(np.diff(col) < 0)
+
+
+def test_error_grows_with_noise_and_stays_small_without():
+    rows = noise_sweep(noise_counts=(0.0, 3.0, 10.0, 30.0), moduli_kpa=(30.0,), seconds=2.0)
+    med = [r[2] for r in rows]
+    assert med[0] < 0.5
+    assert med[0] < med[1] < med[2] < 5.0
+    share = [r[4] for r in rows]
+    assert share[:3] == [1.0, 1.0, 1.0]
+    assert share[3] < 0.5  # at 30 counts the gate refuses most readings rather than guess
+
+
+def test_quasi_static_force_follows_the_grasp():
+    n = int(4 * RATE)
+    total = squeeze_force_n(n, RATE, 0.3, period_s=2.0)
+    _, maps = run(film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 40.0)), total))
+    for m in maps:
+        i = int(round(m.time_s * RATE))
+        true_hop = total[i - 49:i + 1].mean()
+        assert abs(m.total_force_n[3, 3] - true_hop) < 0.001 + 0.01 * true_hop
+        # the leak (120 s) costs up to t/leak_s of a held force
+        assert abs(m.grasp_force_n - 128 * true_hop) < 0.1 + 0.01 * 128 * true_hop
+
+
+def test_gate_no_contact_pure_noise_and_static_load():
+    n = int(12 * RATE)
+    e = np.full((16, 8), 50.0)
+    ratio = CURVE.force_ratio(e)
+    # no contact, only noise
+    _, maps = run(film_counts(DEV, ratio, np.zeros(n), noise_counts=20.0, seed=1))
+    assert all((m.flag == Flag.NO_READING).all() and not m.contact.any() for m in maps)
+    assert all((m.class_index == NO_CLASS).all() for m in maps)
+    # a static load: pressed in, then held; once the amplifier has forgotten it, no reading
+    hold = vibration_force_n(n, RATE, 0.3, 0.0, ramp_s=0.5)
+    _, maps = run(film_counts(DEV, ratio, hold))
+    last = maps[-1]
+    assert last.contact.all() and (last.flag == Flag.NO_READING).all()
+    assert np.isnan(last.modulus_kpa).all() and (last.amplitude_n < 0.003).all()
+    # pure noise on a held load: enough amplitude, no correlation -> no reading
+    _, maps = run(film_counts(DEV, ratio, hold, noise_counts=25.0, seed=2))
+    last = maps[-1]
+    assert last.contact.all() and (last.amplitude_n >= 0.003).all()
+    assert (last.quality_r2 < 0.8).all() and (last.flag == Flag.NO_READING).all()
+
+
+def _stream():
+    """Vibration, a release, noise, a saturated taxel and an idle stretch long enough to auto-tare."""
+    n = int(10 * RATE)
+    total = vibration_force_n(n, RATE, 0.2, 0.05)
+    total[3000:] = np.linspace(total[3000], 0.0, 200).tolist() + [0.0] * (n - 3200)
+    counts = film_counts(DEV, CURVE.force_ratio(moduli_map()), total, noise_counts=2.0, seed=5,
+                         offset_counts=12.0).copy()
+    counts[1200:1260, 2, 2, 1] = 32767
+    return counts
+
+
+def _fields(m):
+    return [m.rigid_force_n, m.total_force_n, m.force_ratio, m.force_ratio_se, m.modulus_kpa,
+            m.modulus_lo_kpa, m.modulus_hi_kpa, m.quality_r2, m.amplitude_n, m.tooth_protrusion]
+
+
+def test_answers_do_not_depend_on_chopping():
+    counts = _stream()
+    _, ref = run(counts, block=1000)
+    assert len(ref) == 200
+    for block in (1, 7):
+        _, maps = run(counts, block=block)
+        assert len(maps) == len(ref)
+        for a, b in zip(maps, ref, strict=True):
+            assert a.time_s == b.time_s and a.grasp_force_n == pytest.approx(b.grasp_force_n, rel=1e-12)
+            for x, y in zip(_fields(a), _fields(b), strict=True):
+                np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15, equal_nan=True)
+            for x, y in ((a.flag, b.flag), (a.class_index, b.class_index), (a.contact, b.contact),
+                         (a.invalid, b.invalid)):
+                assert np.array_equal(x, y)
+            assert a.alerts == b.alerts and a.cues == b.cues and a.edges == b.edges and a.tone == b.tone
+
+
+def test_saturated_taxel_is_flagged_not_guessed_and_auto_tare_clears_it():
+    p, maps = run(_stream())
+    at = [m for m in maps if 1.3 < m.time_s < 2.5]
+    for m in at:
+        assert m.invalid[2, 2] and m.flag[2, 2] == Flag.NO_READING and np.isnan(m.total_force_n[2, 2])
+        assert (m.flag[0:2, 4:8] == Flag.OK).all()  # the rest keeps reading
+    # idle from 3.2 s: once the release tail is below 2 mN RMS (about 4 s) and
+    # 2 s more have passed quietly, the pipeline tares itself and the fault clears
+    assert not maps[-1].invalid.any()
+    assert np.abs(maps[-1].total_force_n).max() < 0.005  # residual ADC offset drift, 12 counts
+
+
+def test_offsets_are_learnt_once_the_amplifier_has_settled():
+    n = int(16 * RATE)
+    counts = film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 30.0)), np.zeros(n),
+                         noise_counts=1.0, offset_counts=40.0)
+    _, maps = run(counts)
+    early = [m for m in maps if m.time_s < 2.0]
+    assert np.abs(early[-1].total_force_n).max() > 0.004  # 40 counts integrate to a drift
+    late = [m for m in maps if m.time_s > 12.0]
+    assert all(np.abs(m.total_force_n).max() < 0.001 for m in late)
+    assert not any(m.contact.any() for m in maps)
+
+
+def test_nan_samples_flag_their_taxel(tmp_path):
+    n = int(2 * RATE)
+    counts = film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 30.0)),
+                         vibration_force_n(n, RATE, 0.2, 0.05)).astype(np.float64)
+    counts[700:705, 4, 1, 0] = np.nan
+    p = Pipeline(DEV, CURVE, CLASSES)
+    maps = p.process(counts)
+    last = maps[-1]
+    assert last.invalid[4, 1] and last.flag[4, 1] == Flag.NO_READING
+    assert np.isnan(last.modulus_kpa[4, 1]) and np.isnan(last.total_force_n[4, 1])
+    assert last.flag[4, 2] == Flag.OK and np.isfinite(last.grasp_force_n)
+
+
+def test_shape_or_device_mismatch_is_one_clear_error():
+    p = Pipeline(DEV, CURVE, CLASSES)
+    with pytest.raises(InvalidValueError, match=r"shape \(10, 16, 4, 2\)"):
+        p.process(np.zeros((10, 16, 4, 2), dtype=np.int16))
+    other = DeviceInfo(8, 8, 1000.0, (1e-6, 1e-5), 1.0, "other")
+    blk = FrameBlock(other, np.zeros((3, 8, 8, 2), np.int16), np.arange(3), np.arange(3), np.zeros(3))
+    with pytest.raises(InvalidValueError, match="8x8 do not match device file"):
+        p.process(blk)
+    with pytest.raises(InvalidValueError, match="min_r2"):
+        PipelineSettings(min_r2=1.5)
+
+
+def test_reset_to_a_new_device_shape(tmp_path):
+    text = (DEV.source and open(DEV.source).read()).replace("rows = 16", "rows = 4")
+    (tmp_path / "small.toml").write_text(text)
+    small = load_device_config(tmp_path / "small.toml")
+    p = Pipeline(DEV, CURVE, CLASSES)
+    p.reset(small)
+    maps = p.process(np.zeros((100, 4, 8, 2), dtype=np.int16))
+    assert len(maps) == 2 and maps[0].modulus_kpa.shape == (4, 8)
+
+
+def test_manual_tare_zeroes_a_held_force():
+    n = int(2 * RATE)
+    hold = vibration_force_n(n, RATE, 0.1, 0.0, ramp_s=0.2)
+    counts = film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 30.0)), hold)
+    p, maps = run(counts[:1000])
+    assert maps[-1].total_force_n[0, 0] == pytest.approx(0.1, abs=0.002)
+    p.tare()
+    maps = p.process(as_block(DEV, counts[1000:], 1000))
+    assert abs(maps[-1].total_force_n[0, 0]) < 0.002
+
+
+def test_sensor_lost_map_says_no_data_then_recovers():
+    n = int(2 * RATE)
+    counts = film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 30.0)), vibration_force_n(n, RATE, 0.05, 0.02))
+    p, maps = run(counts[:1000])
+    assert maps[-1].live and (maps[-1].flag == Flag.OK).all()
+    lost = p.set_source_state(SourceState.STALLED, 1.0)
+    assert p.latest is lost and not lost.live and lost.source_state is SourceState.STALLED
+    assert np.isnan(lost.modulus_kpa).all() and np.isnan(lost.total_force_n).all()
+    assert [a.kind for a in lost.alerts] == [AlertKind.SENSOR_LOST]
+    assert [c.kind for c in lost.cues] == [CueKind.SENSOR_LOST]
+    again = p.set_source_state(SourceState.DISCONNECTED, 4.5)
+    assert [c.kind for c in again.cues] == [CueKind.SENSOR_LOST]  # repeats while lost
+    p.set_source_state(SourceState.STREAMING, 5.0)
+    maps = p.process(as_block(DEV, counts[1000:], 5000))
+    assert maps[0].live and not maps[0].alerts
+    assert [e.kind for e in maps[0].edges] == [AlertKind.SENSOR_LOST] and not maps[0].edges[0].active
+    assert CueKind.SENSOR_BACK in [c.kind for m in maps for c in m.cues]
+    # the window restarts after the gap: no reading until it has filled again
+    assert (maps[0].flag == Flag.NO_READING).all() and (maps[-1].flag == Flag.OK).all()
