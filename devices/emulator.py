@@ -40,6 +40,7 @@ from devices.types import DeviceInfo, FrameGenerator
 FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
 _FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
 _COUNT_FAULTS = ("bitflip", "drop", "garbage", "status")
+TX_FIFO_BYTES = 32768
 
 
 @dataclass(frozen=True)
@@ -174,7 +175,10 @@ class Emulator:
         self.frames_sent = 0
         self.packets_sent = 0
         self.connections = 0
+        self.disconnected_at_s: float | None = None  # monotonic time the last disconnect fault closed the pty
+        self.reconnected_at_s: float | None = None  # monotonic time the new pty appeared at the link
         self.error: BaseException | None = None
+        self._backlog = bytearray()
 
     @property
     def info(self) -> DeviceInfo:
@@ -227,6 +231,7 @@ class Emulator:
         os.replace(tmp, self.link_path)
         with self._lock:
             self._master, self._slave = master, slave
+        self._backlog.clear()
         self.slave_path = name
         self.connections += 1
 
@@ -279,6 +284,7 @@ class Emulator:
                     resume_s = max(resume_s, now + f.value)
                 elif f.kind == "disconnect" and reopen_s is None:
                     self._close_pty()
+                    self.disconnected_at_s = time.monotonic()
                     reopen_s = now + f.value
                 elif f.kind == "status":
                     out += encode_status(int(f.value), _status_text(int(f.value)), seq,
@@ -289,6 +295,7 @@ class Emulator:
                     self._stop.wait(min(0.01, reopen_s - now))
                     continue
                 self._open_pty()
+                self.reconnected_at_s = time.monotonic()
                 reopen_s = None
                 self.epoch_monotonic_s = now
                 frame_index = 0
@@ -353,16 +360,28 @@ class Emulator:
         return faults
 
     def _write_bytes(self, data: bytes) -> None:
-        """Write what the pty takes; like a device nobody reads, the rest is lost."""
+        """Write through a small transmit FIFO, like a device's UART buffer.
+
+        What the pty does not take now waits for the next write; once more than
+        ``TX_FIFO_BYTES`` wait (nobody is reading), the oldest whole packets are lost.
+        """
         with self._lock:
             master = self._master
-        if master < 0 or not data:
+        if master < 0:
+            self._backlog.clear()
             return
-        try:
-            os.write(master, data)
-        except (BlockingIOError, InterruptedError):
-            pass
+        self._backlog += data
         self.packets_sent += data.count(0)
+        try:
+            written = os.write(master, self._backlog) if self._backlog else 0
+        except (BlockingIOError, InterruptedError):
+            written = 0
+        except OSError:  # the pty is being torn down
+            written = len(self._backlog)
+        del self._backlog[:written]
+        if len(self._backlog) > TX_FIFO_BYTES:
+            cut = self._backlog.find(0, len(self._backlog) - TX_FIFO_BYTES)
+            del self._backlog[: cut + 1 if cut >= 0 else len(self._backlog)]
 
 
 def _device_time_us(frame_index: int, rate_hz: float) -> int:

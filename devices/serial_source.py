@@ -41,7 +41,7 @@ from devices.types import (
 
 DEFAULT_BAUDRATE = 2_000_000
 STALL_TIMEOUT_S = 0.25
-READ_TIMEOUT_S = 0.05
+READ_TIMEOUT_S = 0.025
 COALESCE_S = 0.002
 MAX_READ_BYTES = 65536
 
@@ -82,7 +82,7 @@ class SerialSource:
         self.port_path = str(port_path)
         self._baudrate = baudrate
         self._stall_timeout_s = stall_timeout_s
-        self._read_timeout_s = min(read_timeout_s, stall_timeout_s / 4)
+        self._read_timeout_s = min(read_timeout_s, stall_timeout_s / 10)
         self._max_queued_frames = max_queued_frames
         if not 0 <= coalesce_s <= 0.02:
             raise InvalidValueError(f"coalesce_s must be in 0..0.02 s, got {coalesce_s!r}")
