@@ -1,0 +1,126 @@
+"""``palpate devices``, ``probe`` and ``emulate`` as a user runs them: real subprocesses, real ptys."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+PROBE_KEYS = {
+    "port", "duration_s", "ok", "state", "device", "frame_rate_hz", "frames", "corrupt", "dropped",
+    "reconnects", "state_changes", "status_messages",
+}
+
+
+def palpate(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def start_emulator(link, *args):
+    proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", link, *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not os.path.islink(link):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "emulator did not create its link"
+        time.sleep(0.05)
+    return proc
+
+
+def stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+
+
+def test_devices_lists_ports_as_json():
+    proc = palpate("devices", "--json")
+    assert proc.returncode == 0, proc.stderr
+    ports = json.loads(proc.stdout)["ports"]
+    for p in ports:
+        assert set(p) == {"port", "description", "hwid"}
+
+
+def test_probe_missing_port_is_one_line_exit_2(tmp_path):
+    missing = str(tmp_path / "no-sensor-here")
+    proc = palpate("probe", "--port", missing, "--duration", "1")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and missing in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
+    link = str(tmp_path / "sensor")
+    emu = start_emulator(link, "--rows", "4", "--cols", "3", "--rate", "500", "--duration", "20",
+                         "--fault", "disconnect=0.4+1.5")
+    try:
+        proc = palpate("probe", "--port", link, "--duration", "3.5", "--json")
+    finally:
+        assert stop(emu) in (0, 130)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = json.loads(proc.stdout)
+    assert set(report) == PROBE_KEYS
+    assert report["ok"] is True and report["state"] == "streaming" and report["port"] == link
+    assert report["device"] == {
+        "rows": 4, "cols": 3, "channels": 2, "sample_rate_hz": 500.0,
+        "volts_per_count": [5 / 32768, 5 / 32768], "pitch_mm": 2.5, "device_id": "palpate-emulator",
+    }
+    assert report["frames"] > 300
+    assert 300 < report["frame_rate_hz"] < 600
+    assert report["reconnects"] == 1
+    states = [c["state"] for c in report["state_changes"]]
+    assert states[:2] == ["connecting", "streaming"]
+    i = states.index("disconnected")
+    assert states[i:i + 3] == ["disconnected", "connecting", "streaming"]
+    times = [c["t_s"] for c in report["state_changes"]]
+    assert times == sorted(times)
+    assert all(isinstance(c["reason"], str) for c in report["state_changes"])
+    assert not os.path.lexists(link)  # the emulator removed its link on Ctrl-C
+
+
+def test_probe_text_report_and_status(tmp_path):
+    link = str(tmp_path / "sensor")
+    emu = start_emulator(link, "--rows", "2", "--cols", "2", "--rate", "200", "--fault", "status=3@0.5")
+    try:
+        proc = palpate("probe", "--port", link, "--duration", "1.5")
+    finally:
+        assert stop(emu) == 130
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = proc.stdout
+    assert f"port {link}: OK, streaming" in out
+    assert "2x2 taxels, 200 Hz" in out and "STATUS 3: low supply" in out
+
+
+def test_probe_of_a_silent_port_exits_1(tmp_path):
+    master, slave = os.openpty()
+    link = str(tmp_path / "silent")
+    os.symlink(os.ttyname(slave), link)
+    try:
+        proc = palpate("probe", "--port", link, "--duration", "0.6", "--json")
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert proc.returncode == 1
+    report = json.loads(proc.stdout)
+    assert report["ok"] is False and report["device"] is None and report["state"] == "stalled"
+    assert report["frames"] == 0
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--fault", "wobble"], "--fault"),
+    (["--rows", "65"], "rows"),
+    (["--rate", "0"], "--rate"),
+    (["--tissue", "no-such-tissue"], "no-such-tissue"),
+])
+def test_emulate_user_errors_are_one_line_exit_2(tmp_path, args, needle):
+    proc = palpate("emulate", "--link", str(tmp_path / "x"), "--duration", "1", *args)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr
