@@ -18,9 +18,15 @@ from devices.errors import PalpateError
 EXIT_USAGE = 2
 COMMAND_MODULES = [
     "app.commands.model",
+    "app.commands.calibrate",
+    "app.commands.classify",
     "app.commands.devices",
     "app.commands.probe",
     "app.commands.emulate",
+    "app.commands.record",
+    "app.commands.info",
+    "app.commands.analyze",
+    "app.commands.export",
 ]
 
 
