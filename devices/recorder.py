@@ -28,7 +28,15 @@ from typing import Any
 
 from devices.errors import InvalidValueError
 from devices.recording import LogWriter
-from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState, SourceStats
+from devices.types import (
+    DeviceInfo,
+    FrameBlock,
+    FrameSource,
+    SourceState,
+    SourceStats,
+    StateChange,
+    StatusMessage,
+)
 
 RECORDING_SUFFIX = ".mcap"
 
@@ -198,13 +206,10 @@ class Recorder:
             while True:
                 src = self._source
                 if src is not None:
-                    state = src.state
-                    if state != last_state:
-                        self._event("state", state.value, state=state.value)
-                        last_state = state
                     block = src.read(timeout=0.02)
                     if block is not None and len(block):
                         self._write(block)
+                    last_state = self._record_source_logs(src, last_state)
                     if self._drain(0.0):
                         break
                 elif self._drain(0.05):
@@ -215,6 +220,10 @@ class Recorder:
             self._fail(exc)
             return
         try:
+            if self._source is not None:
+                while (block := self._source.read(0.0)) is not None and len(block):
+                    self._write(block)
+                self._record_source_logs(self._source, last_state)
             if self._writer is None and self._source is not None and self._source.info is not None:
                 self._open(self._source.info)
             if self._writer is not None:
@@ -222,6 +231,21 @@ class Recorder:
                 self._writer.close(stats=stats, reason=self._stop_reason)
         except Exception as exc:  # noqa: BLE001
             self._fail(exc)
+
+    def _record_source_logs(self, src: FrameSource, last_state: SourceState | None) -> SourceState | None:
+        """State changes and STATUS packets of ``src`` as events (drained when it keeps logs)."""
+        for change in drain_state_changes(src):
+            self._event("state", change.reason or change.state.value, state=change.state.value)
+            last_state = change.state
+        if not hasattr(src, "state_changes"):
+            state = src.state
+            if state != last_state:
+                self._event("state", state.value, state=state.value)
+                last_state = state
+        for status in drain_status_messages(src):
+            self._event("status", status.text, code=int(status.code),
+                        device_time_us=int(status.device_time_us))
+        return last_state
 
     def _drain(self, timeout: float) -> bool:
         """Handle queued items; True when told to stop."""
@@ -305,10 +329,24 @@ class TappedSource:
     @property
     def state(self) -> SourceState:
         state = self._source.state
-        if state != self._last_state:
+        if not hasattr(self._source, "state_changes") and state != self._last_state:
             self._last_state = state
             self._recorder.log_state(state)
         return state
+
+    def state_changes(self) -> list[StateChange]:
+        """The inner source's drained state changes, each also recorded."""
+        changes = drain_state_changes(self._source)
+        for change in changes:
+            self._recorder.log_state(change.state, change.reason)
+        return changes
+
+    def status_messages(self) -> list[StatusMessage]:
+        messages = drain_status_messages(self._source)
+        for m in messages:
+            self._recorder.log_event("status", m.text, code=int(m.code),
+                                     device_time_us=int(m.device_time_us))
+        return messages
 
     @property
     def stats(self) -> SourceStats:
@@ -326,6 +364,17 @@ class TappedSource:
 
     def stop(self) -> None:
         self._source.stop()
+
+
+def drain_state_changes(source: object) -> list[StateChange]:
+    """``source.state_changes()`` when the source keeps a drained log of them, else []."""
+    fn = getattr(source, "state_changes", None)
+    return list(fn()) if callable(fn) else []
+
+
+def drain_status_messages(source: object) -> list[StatusMessage]:
+    fn = getattr(source, "status_messages", None)
+    return list(fn()) if callable(fn) else []
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:

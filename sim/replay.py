@@ -98,10 +98,16 @@ class ReplaySource:
         with self._cv:
             return self._stats.snapshot()
 
-    @property
     def state_changes(self) -> list[StateChange]:
+        """State transitions since the last call, oldest first (drained), as SerialSource."""
         with self._cv:
-            return list(self._states.changes)
+            out = list(self._states.changes)
+            self._states.changes.clear()
+        return out
+
+    def status_messages(self) -> list:
+        """STATUS packets since the last call: replay sends none (the log keeps them as events)."""
+        return []
 
     def start(self) -> None:
         with self._cv:

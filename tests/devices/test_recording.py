@@ -298,6 +298,7 @@ def test_recorder_tap_records_exactly_what_the_reader_got(tmp_path):
     tapped.stop()
     _ = tapped.state
     result = rec.stop()
+    assert result.error is None
     with open_recording(result.path) as log:
         assert_same_frames(log.read(), FrameBlock.concatenate(got))
         alert = [e for e in log.events if e.kind == "alert"][0]

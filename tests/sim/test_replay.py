@@ -59,7 +59,8 @@ def test_plays_everything_in_order_then_stops(log):
     while src.state is not SourceState.STOPPED and time.monotonic() < deadline:
         time.sleep(0.01)
     assert src.state is SourceState.STOPPED and src.at_end
-    assert src.state_changes[-1].reason == "end of recording"
+    assert src.state_changes()[-1].reason == "end of recording"
+    assert src.state_changes() == []
     assert src.stats.frames == len(block)
     src.stop()
 
