@@ -178,7 +178,7 @@ def device_from_metadata(meta: Mapping[str, str]) -> DeviceInfo:
 
 @dataclass(frozen=True)
 class Gap:
-    """Frames missing between two recorded frames: dropped packets or a pause in the stream."""
+    """Frames missing between two recorded frames (by device time): lost packets or a pause."""
 
     start_s: float
     duration_s: float
@@ -191,24 +191,22 @@ class Gap:
 
 def find_gaps(seq: np.ndarray, time_s: np.ndarray, rate_hz: float,
               previous: tuple[int, float] | None = None) -> list[Gap]:
-    """Gaps in a run of frames (vectorised): a sequence jump or more than 1.5 periods apart.
+    """Gaps in a run of frames (vectorised): consecutive frames more than 1.5 periods apart.
 
-    ``previous`` is the (seq, time_s) of the frame before the run, if any.
+    Time, not the sequence number, decides: protocol v1 numbers every packet
+    (HELLO and STATUS too), so a sequence step above one need not be a lost
+    frame. ``previous`` is the (seq, time_s) of the frame before the run, if any.
     """
-    seq = np.asarray(seq, dtype=np.uint32)
     t = np.asarray(time_s, dtype=np.float64)
     if previous is not None:
-        seq = np.concatenate([np.array([previous[0]], np.uint32), seq])
         t = np.concatenate([[previous[1]], t])
-    if len(seq) < 2:
+    if len(t) < 2:
         return []
     period = 1.0 / rate_hz
-    dseq = (seq[1:] - seq[:-1]).astype(np.uint32)  # wraps like the device counter
     dt = np.diff(t)
-    idx = np.flatnonzero((dseq != 1) | (dt > 1.5 * period))
-    missing = np.where(dseq[idx] > 1, dseq[idx].astype(np.int64) - 1, 0)
-    missing = np.maximum(missing, np.rint(dt[idx] / period).astype(np.int64) - 1)
-    return [Gap(round(float(t[i]) + period, 9), round(max(float(dt[i]) - period, 0.0), 9), int(m))
+    idx = np.flatnonzero(dt > 1.5 * period)
+    missing = np.rint(dt[idx] / period).astype(np.int64) - 1
+    return [Gap(round(float(t[i]) + period, 9), round(float(dt[i]) - period, 9), int(m))
             for i, m in zip(idx, missing, strict=True)]
 
 

@@ -1,0 +1,56 @@
+"""Helpers shared by the log commands (record, info, analyze, export)."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import TextIO
+
+
+def duration_arg(text: str) -> float:
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds: {text!r}")
+    return value
+
+
+class Progress:
+    """A one-line progress bar on stderr, only when stderr is a terminal (at most 10 updates/s)."""
+
+    def __init__(self, label: str, stream: TextIO | None = None, width: int = 30) -> None:
+        self._stream = stream if stream is not None else sys.stderr
+        self._on = bool(getattr(self._stream, "isatty", lambda: False)())
+        self._label = label
+        self._width = width
+        self._last = 0.0
+
+    def __call__(self, fraction: float) -> None:
+        if not self._on:
+            return
+        now = time.monotonic()
+        if now - self._last < 0.1 and fraction < 1.0:
+            return
+        self._last = now
+        fraction = min(max(fraction, 0.0), 1.0)
+        filled = int(round(fraction * self._width))
+        bar = "#" * filled + "-" * (self._width - filled)
+        self._stream.write(f"\r{self._label} [{bar}] {fraction * 100:5.1f}%")
+        self._stream.flush()
+
+    def done(self) -> None:
+        if self._on:
+            self._stream.write("\r" + " " * (len(self._label) + self._width + 12) + "\r")
+            self._stream.flush()
+
+
+def open_log(path: str):
+    """Open a recording; every failure is a one-line FileFormatError naming the file."""
+    from devices.recording import open_recording
+
+    return open_recording(path)

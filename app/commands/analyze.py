@@ -1,0 +1,67 @@
+"""``palpate analyze``: run the feedback pipeline over a recording, offline."""
+
+from __future__ import annotations
+
+import json
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "analyze",
+        help="per-taxel median modulus and class, alerts and frame statistics of a recording",
+        description=(
+            "Run the feedback pipeline over a Palpate log with the device file and calibration "
+            "embedded in it (the shipped defaults when it has none) and report, per taxel, the "
+            "median modulus over the run and its softness class, the alerts raised and cleared, "
+            "and frame statistics. A progress bar shows on a terminal."
+        ),
+    )
+    p.add_argument("log", metavar="LOG", help="recording to analyse (.mcap)")
+    p.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md)")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from app.commands._logtools import Progress, open_log
+    from sim.analysis import analyze_recording
+
+    with open_log(args.log) as rec:
+        progress = Progress(f"analyze {rec.path.name}")
+        try:
+            result = analyze_recording(rec, progress)
+        finally:
+            progress.done()
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    rows, cols = result["rows"], result["cols"]
+    print(f"{result['path']}: {result['frames']} frames, {result['duration_s']:.3f} s, "
+          f"{result['maps']} windows ({'complete' if result['complete'] else 'recovered'}); "
+          f"device file {result['device_file']}, calibration {result['calibration']}")
+    grid = {(t["row"], t["col"]): t for t in result["taxels"]}
+    print("median modulus, kPa (rows along the jaw; '-' no reading, '<' softer, '>' stiffer):")
+    for r in range(rows):
+        cells = []
+        for c in range(cols):
+            t = grid[(r, c)]
+            if t["modulus_kpa"] is not None:
+                cells.append(f"{t['modulus_kpa']:7.1f}")
+            else:
+                cells.append({"softer than measurable": "      <",
+                              "stiffer than measurable": "      >"}.get(t["flag"], "      -"))
+        print(f"  {r:2d} " + " ".join(cells))
+    classes: dict[str, int] = {}
+    for t in result["taxels"]:
+        key = t["class"] or (t["flag"] or "no reading")
+        classes[key] = classes.get(key, 0) + 1
+    print("classes: " + ", ".join(f"{k} {v}" for k, v in classes.items()))
+    raised = [a for a in result["alerts"] if a["active"]]
+    print(f"alerts: {len(raised)} raised, {len(result['alerts']) - len(raised)} cleared")
+    for a in result["alerts"][:20]:
+        print(f"  {a['time_s'] if a['time_s'] is not None else float('nan'):9.3f} s "
+              f"{'RAISED ' if a['active'] else 'cleared'} {a['kind']}: {a['message']}")
+    fs = result["frame_stats"]
+    print(f"frames: {fs['frames']}, saturated samples {fs['saturated_samples']}, "
+          f"gaps {result['gaps']} ({result['missing_frames']} frames missing), "
+          f"max grasp force {fs['max_grasp_force_n']:.2f} N")
+    return 0

@@ -1,0 +1,106 @@
+"""``palpate export``: a recording as CSV, per frame (raw counts) or per window (pipeline maps)."""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="write a recording as CSV, per frame (counts) or per window (pipeline output)",
+        description=(
+            "Export a Palpate log to CSV. --per frame: one row per frame with its sequence number, "
+            "device time, time since the first frame and the raw counts of every taxel and film. "
+            "--per window (default): one row per taxel per pipeline window (at the device time of "
+            "the window's last frame) with forces, force ratio, modulus, interval, class and flag."
+        ),
+    )
+    p.add_argument("log", metavar="LOG", help="recording to export (.mcap)")
+    p.add_argument("--csv", required=True, metavar="OUT", help="CSV file to write")
+    p.add_argument("--per", choices=("window", "frame"), default="window",
+                   help="one row per window and taxel (default) or one row per frame")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from app.commands._logtools import Progress, open_log
+
+    out = Path(args.csv)
+    with open_log(args.log) as rec:
+        progress = Progress(f"export {rec.path.name}")
+        tmp = out.with_name(out.name + ".part")
+        try:
+            with open(tmp, "w", newline="", encoding="utf-8") as f:
+                rows = _frames(rec, f, progress) if args.per == "frame" else _windows(rec, f, progress)
+            os.replace(tmp, out)
+        finally:
+            progress.done()
+            tmp.unlink(missing_ok=True)
+    print(f"palpate export: wrote {rows} rows ({args.per}) from {args.log} to {out}")
+    return 0
+
+
+def _frames(rec, f, progress) -> int:
+    import numpy as np
+
+    info = rec.info
+    names = ["frame", "seq", "device_time_us", "time_s"]
+    for r in range(info.rows):
+        for c in range(info.cols):
+            names += [f"r{r}_c{c}_rigid_counts", f"r{r}_c{c}_total_counts"]
+    f.write(",".join(names) + "\n")
+    n = 0
+    duration = max(rec.duration_s, 1e-9)
+    for block, t_s in rec.blocks():
+        k = len(block)
+        ints = np.column_stack([np.arange(n, n + k), block.seq.astype(np.int64),
+                                block.device_time_us.astype(np.int64)])
+        counts = block.counts.reshape(k, -1).astype(np.int64)
+        lines = [",".join(map(str, a)) + f",{t:.6f}," + ",".join(map(str, c))
+                 for a, t, c in zip(ints.tolist(), t_s.tolist(), counts.tolist(), strict=True)]
+        f.write("\n".join(lines) + "\n")
+        n += k
+        progress(float(t_s[-1]) / duration)
+    return n
+
+
+def _windows(rec, f, progress) -> int:
+    import numpy as np
+
+    from feedback.types import NO_CLASS, Flag
+    from sim.analysis import pipeline_for_recording
+
+    pipeline, _sources = pipeline_for_recording(rec)
+    names = pipeline.classes.names
+    w = csv.writer(f, lineterminator="\n")
+    w.writerow(["device_time_s", "row", "col", "contact", "rigid_force_n", "total_force_n", "force_ratio",
+                "modulus_kpa", "lo_kpa", "hi_kpa", "class", "flag"])
+    rows, cols = pipeline.device.rows, pipeline.device.cols
+    rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    n = 0
+    duration = max(rec.duration_s, 1e-9)
+    for block, t_s in rec.blocks():
+        for m in pipeline.process(block):
+            klass = np.asarray(m.class_index).ravel()
+            flags = np.asarray(m.flag).ravel()
+            cols_out = zip(
+                rr.ravel().tolist(), cc.ravel().tolist(),
+                np.asarray(m.contact).ravel().astype(int).tolist(),
+                _fmt(m.rigid_force_n), _fmt(m.total_force_n), _fmt(m.force_ratio),
+                _fmt(m.modulus_kpa), _fmt(m.modulus_lo_kpa), _fmt(m.modulus_hi_kpa),
+                ["" if k == NO_CLASS else names[k] for k in klass.tolist()],
+                [Flag(int(x)).text for x in flags.tolist()], strict=True)
+            w.writerows([f"{m.time_s:.6f}", *row] for row in cols_out)
+            n += rows * cols
+        progress(float(t_s[-1]) / duration)
+    return n
+
+
+def _fmt(a) -> list[str]:
+    import numpy as np
+
+    a = np.asarray(a, dtype=np.float64).ravel()
+    return ["" if not np.isfinite(x) else f"{x:.6g}" for x in a.tolist()]

@@ -1,0 +1,117 @@
+"""``palpate record``: record a serial sensor into a Palpate log (MCAP)."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+
+from app.commands._logtools import duration_arg
+
+FIRST_FRAME_TIMEOUT_S = 10.0
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "record",
+        help="record a serial sensor into a log (.mcap)",
+        description=(
+            "Record the frames, state changes and STATUS packets of a protocol-v1 sensor on "
+            "--port into a Palpate log (MCAP), with the device file and calibration embedded. "
+            "Stops after --duration seconds of recording, or on Ctrl-C / SIGTERM; the log is "
+            "flushed every 0.1 s, so even a crash keeps all but the last moments."
+        ),
+    )
+    p.add_argument("--port", required=True, metavar="PATH", help="serial port of the sensor (or an emulator's link)")
+    p.add_argument("--out", default=None, metavar="LOG",
+                   help="log to write (default: a dated file in the user's data directory)")
+    p.add_argument("--duration", type=duration_arg, default=None, metavar="S",
+                   help="seconds to record from the first frame (default: until Ctrl-C)")
+    p.add_argument("--device-file", default=None, metavar="FILE",
+                   help="device file to embed (default: the shipped default device)")
+    p.add_argument("--calibration", default=None, metavar="FILE",
+                   help="calibration file to embed (default: the shipped calibration)")
+    p.add_argument("--baudrate", type=int, default=None, metavar="BAUD", help=argparse_suppress())
+    p.set_defaults(handler=run)
+
+
+def argparse_suppress():
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+def _attachments(device_file: str | None, calibration: str | None) -> dict[str, tuple[str, bytes]]:
+    from pathlib import Path
+
+    from devices.errors import FileFormatError
+    from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+    from feedback.calibration import default_calibration_path, load_calibration
+    from feedback.device_config import DEFAULT_DEVICE, load_device_config
+
+    out = {}
+    for name, given, default, check in (
+        (DEVICE_ATTACHMENT, device_file, DEFAULT_DEVICE, load_device_config),
+        (CALIBRATION_ATTACHMENT, calibration, default_calibration_path(), load_calibration),
+    ):
+        path = Path(given) if given is not None else Path(default)
+        check(path)  # a log must not embed a file Palpate cannot read back
+        try:
+            out[name] = ("application/toml", path.read_bytes())
+        except OSError as exc:
+            raise FileFormatError(f"{path}: cannot be read ({exc.strerror})") from None
+    return out
+
+
+def run(args) -> int:
+    from devices.errors import DeviceError
+    from devices.recorder import Recorder
+    from devices.serial_source import SerialSource
+
+    attachments = _attachments(args.device_file, args.calibration)
+    kwargs = {} if args.baudrate is None else {"baudrate": args.baudrate}
+    source = SerialSource(args.port, **kwargs)
+    recorder = Recorder(args.out, label="palpate-record", source_name=f"serial:{args.port}",
+                        attachments=attachments)
+    stop_reason = ["duration reached"]
+
+    def on_term(signum, frame):  # noqa: ARG001 - signal API
+        stop_reason[0] = "terminated"
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    source.start()
+    try:
+        recorder.start(source)
+        t_start = time.monotonic()
+        first_frame_at = None
+        while True:
+            time.sleep(0.05)
+            if recorder.error is not None:
+                break
+            now = time.monotonic()
+            if first_frame_at is None:
+                if recorder.frames:
+                    first_frame_at = now
+                elif now - t_start > FIRST_FRAME_TIMEOUT_S:
+                    raise DeviceError(f"{args.port}: no frames in {FIRST_FRAME_TIMEOUT_S:g} s "
+                                      f"(state {source.state.value}); nothing recorded")
+            elif args.duration is not None and now - first_frame_at >= args.duration:
+                break
+    except KeyboardInterrupt:
+        if stop_reason[0] == "duration reached":
+            stop_reason[0] = "interrupted"
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        result = recorder.stop(reason=stop_reason[0])
+        source.stop()
+    if result.error is not None:
+        print(f"palpate record: error: {result.error}", file=sys.stderr)
+        return 2
+    if not result.created:
+        print(f"palpate record: error: {args.port}: no frames arrived; nothing recorded",
+              file=sys.stderr)
+        return 2
+    print(f"palpate record: wrote {result.frames} frames ({result.duration_s:.3f} s) from "
+          f"{args.port} to {result.path}")
+    return 0

@@ -1,0 +1,226 @@
+"""Offline analysis of a recording: the feedback pipeline run over a log.
+
+``pipeline_for_recording`` builds the pipeline from the device file and the
+calibration embedded in the log (the shipped defaults when a log has none);
+``LogAnalysis`` reduces the pipeline's maps to what ``palpate analyze`` reports:
+per taxel the median modulus and its class, the alert edges and frame
+statistics. Feeding it the blocks of a ``ReplaySource`` gives the same answer
+as feeding it the log directly: the pipeline does not depend on how the stream
+is cut, and replay delivers the recorded frames unchanged.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import tomllib
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from devices.errors import FileFormatError
+from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording
+from devices.types import FrameBlock
+from feedback.types import NO_CLASS, Flag, TactileMap
+
+SATURATED_COUNT = 32767
+
+
+def pipeline_for_recording(rec: Recording):
+    """A fresh ``Pipeline`` for this log's device; returns ``(pipeline, sources)``.
+
+    ``sources`` says where the device file and the calibration came from
+    (``"embedded"`` or ``"default"``).
+    """
+    from feedback.calibration import load_calibration
+    from feedback.device_config import load_device_config, parse_device_config
+    from feedback.pipeline import Pipeline
+
+    assert rec.info is not None
+    dev_att = rec.attachments.get(DEVICE_ATTACHMENT)
+    where = f"{rec.path} (embedded {DEVICE_ATTACHMENT})"
+    if dev_att is not None:
+        try:
+            device = parse_device_config(tomllib.loads(dev_att.data.decode("utf-8")), where)
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise FileFormatError(f"{where}: not a TOML device file ({exc})") from None
+        device_source = "embedded"
+    else:
+        device = load_device_config()
+        device_source = "default"
+    if (device.rows, device.cols) != (rec.info.rows, rec.info.cols) or \
+            device.sample_rate_hz != rec.info.sample_rate_hz:
+        if dev_att is not None:
+            raise FileFormatError(
+                f"{where}: describes a {device.rows}x{device.cols} array at {device.sample_rate_hz:g} Hz "
+                f"but the frames are {rec.info.rows}x{rec.info.cols} at {rec.info.sample_rate_hz:g} Hz")
+        raise FileFormatError(
+            f"{rec.path}: has no device file and the shipped default is {device.rows}x{device.cols} "
+            f"at {device.sample_rate_hz:g} Hz, not {rec.info.rows}x{rec.info.cols} at "
+            f"{rec.info.sample_rate_hz:g} Hz")
+    cal_att = rec.attachments.get(CALIBRATION_ATTACHMENT)
+    if cal_att is not None:
+        # load_calibration reads a path: hand it the embedded bytes through a private temp file
+        fd, tmp = tempfile.mkstemp(suffix=".toml", prefix="palpate-cal-")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(cal_att.data)
+            try:
+                curve = load_calibration(tmp)
+            except (ValueError, OSError) as exc:
+                msg = str(exc).replace(tmp, f"{rec.path} (embedded {CALIBRATION_ATTACHMENT})")
+                raise FileFormatError(msg) from None
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+        cal_source = "embedded"
+    else:
+        curve = load_calibration()
+        cal_source = "default"
+    return Pipeline(device=device, curve=curve), {"device_file": device_source,
+                                                  "calibration": cal_source}
+
+
+class LogAnalysis:
+    """Accumulates frames and maps; ``result()`` is the ``palpate analyze --json`` body."""
+
+    def __init__(self, pipeline) -> None:
+        self.pipeline = pipeline
+        self.classes = pipeline.classes
+        dev = pipeline.device
+        self.rows, self.cols = dev.rows, dev.cols
+        self.frames = 0
+        self._moduli: list[np.ndarray] = []  # per map: modulus, +-inf for out of range, NaN none
+        self._lo: list[np.ndarray] = []
+        self._hi: list[np.ndarray] = []
+        self._contact = np.zeros((self.rows, self.cols), np.int64)
+        self.maps = 0
+        self.alerts: list[dict[str, Any]] = []
+        self.saturated = 0
+        self.counts_min = np.full(2, np.iinfo(np.int16).max, np.int64)
+        self.counts_max = np.full(2, np.iinfo(np.int16).min, np.int64)
+        self.max_grasp_force_n = 0.0
+
+    def feed(self, block: FrameBlock) -> list[TactileMap]:
+        """Run the pipeline on the next block and keep what the report needs."""
+        c = block.counts
+        if len(block):
+            self.frames += len(block)
+            self.saturated += int(np.count_nonzero(np.abs(c.astype(np.int32)) >= SATURATED_COUNT))
+            flat = c.reshape(-1, 2)
+            np.minimum(self.counts_min, flat.min(axis=0), out=self.counts_min)
+            np.maximum(self.counts_max, flat.max(axis=0), out=self.counts_max)
+        maps = self.pipeline.process(block)
+        for m in maps:
+            self._add_map(m)
+        return maps
+
+    def _add_map(self, m: TactileMap) -> None:
+        self.maps += 1
+        flag = np.asarray(m.flag)
+        value = np.where(flag == Flag.OK, m.modulus_kpa, np.nan)
+        value = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, -np.inf, value)
+        value = np.where(flag == Flag.STIFFER_THAN_MEASURABLE, np.inf, value)
+        self._moduli.append(value)
+        ok = flag == Flag.OK
+        self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan))
+        self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan))
+        self._contact += np.asarray(m.contact, dtype=bool)
+        if np.isfinite(m.grasp_force_n):
+            self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
+        for a in m.edges:
+            self.alerts.append({
+                "kind": a.kind.value, "message": a.message, "time_s": _num(a.time_s),
+                "active": bool(a.active), "taxels": [list(map(int, t)) for t in a.taxels],
+                "value": _num(a.value)})
+
+    def result(self) -> dict[str, Any]:
+        shape = (self.rows, self.cols)
+        if self._moduli:
+            stack = np.stack(self._moduli)
+            readings = np.count_nonzero(~np.isnan(stack), axis=0)
+            with np.errstate(invalid="ignore"), _quiet():
+                median = np.nanmedian(stack, axis=0)
+                lo = np.nanmedian(np.stack(self._lo), axis=0)
+                hi = np.nanmedian(np.stack(self._hi), axis=0)
+        else:
+            readings = np.zeros(shape, np.int64)
+            median = lo = hi = np.full(shape, np.nan)
+        flag = np.full(shape, Flag.NO_READING, dtype=np.int8)
+        flag[np.isfinite(median)] = Flag.OK
+        flag[median == -np.inf] = Flag.SOFTER_THAN_MEASURABLE
+        flag[median == np.inf] = Flag.STIFFER_THAN_MEASURABLE
+        modulus = np.where(flag == Flag.OK, median, np.nan)
+        klass = self.classes.classify(modulus, flag)
+        taxels = []
+        for r in range(self.rows):
+            for c in range(self.cols):
+                k = int(klass[r, c])
+                taxels.append({
+                    "row": r, "col": c,
+                    "modulus_kpa": _num(modulus[r, c]),
+                    "lo_kpa": _num(lo[r, c]) if flag[r, c] == Flag.OK else None,
+                    "hi_kpa": _num(hi[r, c]) if flag[r, c] == Flag.OK else None,
+                    "class": None if k == NO_CLASS else self.classes.names[k],
+                    "class_index": k,
+                    "flag": Flag(int(flag[r, c])).text,
+                    "readings": int(readings[r, c]),
+                    "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
+                })
+        return {
+            "maps": self.maps,
+            "taxels": taxels,
+            "alerts": list(self.alerts),
+            "frame_stats": {
+                "frames": self.frames,
+                "saturated_samples": self.saturated,
+                "counts_min": self.counts_min.tolist() if self.frames else None,
+                "counts_max": self.counts_max.tolist() if self.frames else None,
+                "max_grasp_force_n": self.max_grasp_force_n,
+                "hop_frames": int(self.pipeline.hop_frames),
+                "window_frames": int(self.pipeline.window_frames),
+            },
+        }
+
+
+def analyze_recording(rec: Recording, progress: Callable[[float], None] | None = None
+                      ) -> dict[str, Any]:
+    """Run the pipeline over the whole log; the ``palpate analyze --json`` document."""
+    pipeline, sources = pipeline_for_recording(rec)
+    analysis = LogAnalysis(pipeline)
+    duration = max(rec.duration_s, 1e-9)
+    for block, t_s in rec.blocks():
+        analysis.feed(block)
+        if progress is not None:
+            progress(min(float(t_s[-1]) / duration, 1.0))
+    out = analysis.result()
+    return {"path": str(rec.path), "complete": rec.complete, "duration_s": rec.duration_s,
+            "frames": rec.frames, "rows": rec.info.rows, "cols": rec.info.cols, **sources,
+            **out, "gaps": rec.gap_count, "missing_frames": rec.missing_frames}
+
+
+def feed_all(analysis: LogAnalysis, blocks: Iterable[FrameBlock]) -> LogAnalysis:
+    for b in blocks:
+        analysis.feed(b)
+    return analysis
+
+
+def _num(x: float) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+class _quiet:
+    """Silence numpy's all-NaN-slice warnings inside a block."""
+
+    def __enter__(self):
+        import warnings
+
+        self._w = warnings.catch_warnings()
+        self._w.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return self
+
+    def __exit__(self, *exc):
+        return self._w.__exit__(*exc)
