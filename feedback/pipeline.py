@@ -275,7 +275,8 @@ class Pipeline:
         for i in range(sums.shape[0]):
             self._acc += sums[i]
             if i >= len(ends):
-                self._in_hop += n - tail
+                # frames after the last hop end (all n when the block ends inside the current hop)
+                self._in_hop += n - (int(ends[-1]) if len(ends) else 0)
                 break
             e = int(ends[i])
             last = np.stack([held_r[e - 1], held_t[e - 1]])
