@@ -1,0 +1,193 @@
+"""The log commands as a user runs them: record from a pty sensor, info, analyze, export."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.emulator import Emulator, SyntheticGenerator, default_info
+from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter, open_recording
+from devices.types import FrameBlock
+from feedback.calibration import default_calibration_path
+from feedback.device_config import DEFAULT_DEVICE
+from sim.analysis import LogAnalysis, pipeline_for_recording
+from sim.replay import ReplaySource
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def palpate(*args, check=True, timeout=120):
+    proc = subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+@pytest.fixture(scope="module")
+def synthetic_log(tmp_path_factory):
+    """3 s of the emulator's synthetic tissue (a hard bump), with the shipped device and calibration."""
+    info = default_info()
+    gen = SyntheticGenerator(info, seed=1)
+    n = 3000
+    counts = gen.generate(n)
+    seq = np.arange(n, dtype=np.uint32)
+    seq[2000:] += 40  # 40 frames lost at 2.0 s
+    dev = seq.astype(np.uint64) * 1000
+    block = FrameBlock(info, counts, seq, dev, 50.0 + seq / 1000.0)
+    path = tmp_path_factory.mktemp("cli") / "synthetic.mcap"
+    attachments = {DEVICE_ATTACHMENT: ("application/toml", Path(DEFAULT_DEVICE).read_bytes()),
+                   CALIBRATION_ATTACHMENT: ("application/toml", default_calibration_path().read_bytes())}
+    with LogWriter(path, info, source="test synthetic", attachments=attachments) as w:
+        for a in range(0, n, 64):
+            w.write_block(block.slice(a, min(a + 64, n)))
+        w.write_event("marker", "done")
+    return path, block
+
+
+def test_info_json_contract(synthetic_log):
+    path, block = synthetic_log
+    d = json.loads(palpate("info", str(path), "--json").stdout)
+    assert d["frames"] == 3000 and d["complete"] is True and d["recovered_frames"] == 0
+    assert d["duration_s"] == pytest.approx(3.040)
+    assert (d["rows"], d["cols"], d["pitch_mm"]) == (16, 8, 2.5)
+    assert d["calibration"]["bytes"] == len(default_calibration_path().read_bytes())
+    assert d["gap_count"] == 1 and d["missing_frames"] == 40
+    assert d["gaps"] == [{"start_s": 2.0, "duration_s": 0.04, "missing_frames": 40}]
+    assert d["markers"] == 1 and d["corrupt"] == 0
+    text = palpate("info", str(path)).stdout
+    assert "complete" in text and "3000 frames" in text and "16 x 8" in text
+
+
+def test_info_of_a_truncated_log_says_recovered(synthetic_log, tmp_path):
+    path, _ = synthetic_log
+    cut = tmp_path / "cut.mcap"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    d = json.loads(palpate("info", str(cut), "--json").stdout)
+    assert d["complete"] is False and 0 < d["recovered_frames"] == d["frames"] < 3000
+    assert d["lost_bytes"] > 0
+    assert "RECOVERED" in palpate("info", str(cut)).stdout
+
+
+def test_analyze_json_contract(synthetic_log):
+    path, _ = synthetic_log
+    d = json.loads(palpate("analyze", str(path), "--json").stdout)
+    assert d["device_file"] == "embedded" and d["calibration"] == "embedded"
+    taxels = d["taxels"]
+    assert len(taxels) == 128
+    assert {(t["row"], t["col"]) for t in taxels} == {(r, c) for r in range(16) for c in range(8)}
+    for t in taxels:
+        assert set(t) >= {"row", "col", "modulus_kpa", "class", "flag"}
+        if t["flag"]:
+            assert t["modulus_kpa"] is None and t["class"] is None
+        else:
+            assert t["modulus_kpa"] > 0 and isinstance(t["class"], str)
+    readings = [t for t in taxels if not t["flag"]]
+    assert len(readings) > 20
+    # the synthetic bump is stiffest at 60 % of the jaw's length, mid width
+    stiffest = max(readings, key=lambda t: t["modulus_kpa"])
+    assert 8 <= stiffest["row"] <= 11 and 3 <= stiffest["col"] <= 4
+    assert d["frame_stats"]["frames"] == 3000 and d["maps"] > 50
+    assert isinstance(d["alerts"], list)
+    text = palpate("analyze", str(path)).stdout
+    assert "median modulus" in text and "classes:" in text
+
+
+def test_replay_through_the_pipeline_equals_analyze(synthetic_log):
+    path, _ = synthetic_log
+    expected = json.loads(palpate("analyze", str(path), "--json").stdout)
+    with open_recording(path) as rec:
+        pipeline, _sources = pipeline_for_recording(rec)
+        analysis = LogAnalysis(pipeline)
+        src = ReplaySource(rec, speed=10.0)
+        src.start()
+        got = 0
+        end = time.monotonic() + 20
+        while got < rec.frames and time.monotonic() < end:
+            block = src.read(0.05)  # blocks cut however the replay timing cuts them
+            if block is not None:
+                analysis.feed(block)
+                got += len(block)
+        src.stop()
+    result = analysis.result()
+    assert got == 3000
+    assert result["taxels"] == expected["taxels"]
+    assert result["alerts"] == expected["alerts"]
+    assert result["maps"] == expected["maps"]
+    assert result["frame_stats"] == expected["frame_stats"]
+
+
+def test_export_per_frame_and_per_window(synthetic_log, tmp_path):
+    path, block = synthetic_log
+    out = tmp_path / "frames.csv"
+    palpate("export", str(path), "--csv", str(out), "--per", "frame")
+    with open(out, newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    assert header[:4] == ["frame", "seq", "device_time_us", "time_s"] and len(header) == 4 + 256
+    assert len(body) == 3000
+    assert int(body[2500][1]) == int(block.seq[2500])
+    assert [int(x) for x in body[2500][4:]] == block.counts[2500].reshape(-1).tolist()
+    assert float(body[2000][3]) == pytest.approx(2.040)
+    win = tmp_path / "windows.csv"
+    palpate("export", str(path), "--csv", str(win))
+    with open(win, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) % 128 == 0 and len(rows) > 128 * 50
+    assert {"device_time_s", "row", "col", "modulus_kpa", "class", "flag"} <= set(rows[0])
+
+
+@pytest.mark.parametrize("content, needle", [
+    (None, "no such recording"),
+    (b"", "empty file"),
+    (b"PK\x03\x04 this is a zip, not a log" * 20, "not an MCAP"),
+    (b"\x89MCAP0\r\n\x01\x10\x00", "beyond recovery"),
+])
+def test_bad_logs_are_one_line_exit_2(tmp_path, content, needle):
+    path = tmp_path / "bad.mcap"
+    if content is not None:
+        path.write_bytes(content)
+    for command in (["info", str(path)], ["analyze", str(path), "--json"],
+                    ["export", str(path), "--csv", str(tmp_path / "x.csv")]):
+        proc = palpate(*command, check=False)
+        assert proc.returncode == 2, proc.stdout
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+        assert "bad.mcap" in lines[0] and needle in lines[0]
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_record_from_a_pty_sensor(tmp_path):
+    link = tmp_path / "sensor"
+    out = tmp_path / "rec.mcap"
+    with Emulator(str(link)) as emu:
+        emu.start()
+        proc = palpate("record", "--port", str(link), "--out", str(out), "--duration", "1.0")
+    assert "wrote" in proc.stdout and str(out) in proc.stdout
+    d = json.loads(palpate("info", str(out), "--json").stdout)
+    assert d["complete"] and d["frames"] >= 500
+    assert 0.9 <= d["duration_s"] <= 1.5
+    assert d["device"]["device_id"] == "palpate-emulator" and d["calibration"] is not None
+    with open_recording(out) as rec:
+        states = [e.data["state"] for e in rec.events if e.kind == "state"]
+        assert "streaming" in states
+        b = rec.read()
+        assert np.all(np.diff(b.device_time_us.astype(np.int64)) > 0)
+
+
+def test_record_errors_are_one_line(tmp_path):
+    proc = palpate("record", "--port", str(tmp_path / "no-such-port"), "--out", str(tmp_path / "x.mcap"),
+                   "--duration", "1", check=False)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    assert "no-such-port" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "x.mcap").exists()
+    proc = palpate("record", "--port", "/dev/null", "--duration", "-1", check=False)
+    assert proc.returncode == 2 and "--duration" in proc.stderr
