@@ -26,6 +26,10 @@ COMMAND_MODULES = [
     "app.commands.probe",
     "app.commands.emulate",
     "app.commands.simulate",
+    "app.commands.record",
+    "app.commands.info",
+    "app.commands.analyze",
+    "app.commands.export",
 ]
 
 
