@@ -1,61 +1,60 @@
 """Where the simulator's defaults come from: the shipped device file and calibration.
 
 The simulator must speak the same device and curve as the pipeline that reads
-it, so both come from ``feedback`` (``load_device_config``, ``load_calibration``).
-Until those exist on a branch, documented fallbacks stand in (``FALLBACK_*``).
+it, so both come from ``feedback`` (``load_device_config``, ``load_calibration``),
+loaded once per process (they are immutable; the calibration builds tables).
 """
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+
 from devices.types import DeviceInfo
 
-# Stand-ins used only while feedback.device_config / feedback.calibration are absent.
-FALLBACK_INFO = DeviceInfo(rows=16, cols=8, sample_rate_hz=1000.0, volts_per_count=(1e-4, 1e-4),
-                           pitch_mm=2.0, device_id="palpate-sim")
-FALLBACK_SENSITIVITY_V_PER_N = (0.5, 0.5)
-FALLBACK_HIGHPASS_TAU_S = (2.0, 2.0)
+
+@functools.lru_cache(maxsize=4)
+def device_config(path: str | None = None):
+    from feedback.device_config import load_device_config
+
+    return load_device_config(path)
 
 
-def device(path=None):
+def device(path: str | Path | None = None, noise_counts_rms=None):
     """(DeviceInfo, FilmModel) of the shipped (or given) device file."""
-    from sim.forward import FilmModel
+    from sim.forward import DEFAULT_NOISE_COUNTS_RMS, FilmModel
 
-    try:
-        from feedback.device_config import load_device_config
-    except ImportError:
-        return FALLBACK_INFO, FilmModel(FALLBACK_SENSITIVITY_V_PER_N, FALLBACK_HIGHPASS_TAU_S)
-    return films_from_config(load_device_config(path))
+    config = device_config(None if path is None else str(path))
+    return config.info, FilmModel.from_device(config, noise_counts_rms or DEFAULT_NOISE_COUNTS_RMS)
 
 
-def films_from_config(config):
-    """(DeviceInfo, FilmModel) from a ``feedback.device_config.DeviceConfig``."""
-    from sim.forward import FilmModel
-
-    return config.info, FilmModel(FALLBACK_SENSITIVITY_V_PER_N, FALLBACK_HIGHPASS_TAU_S)
-
-
-def device_path():
-    """The shipped device file, or None if this build has none."""
-    from resources import resource_path
-
-    path = resource_path("devices", "default.toml")
-    return path if path.is_file() else None
+def device_info_like(info: DeviceInfo | None, path: str | Path | None = None) -> DeviceInfo:
+    """The device file's DeviceInfo with the rows, cols and rate of ``info`` (e.g. an emulator's)."""
+    base = device_config(None if path is None else str(path)).info
+    if info is None or (info.rows, info.cols, info.sample_rate_hz) == (base.rows, base.cols, base.sample_rate_hz):
+        return base
+    return DeviceInfo(info.rows, info.cols, info.sample_rate_hz, base.volts_per_count, base.pitch_mm,
+                      base.device_id)
 
 
-def calibration_path():
-    """The shipped calibration file, or None if this build has none."""
-    from resources import resource_path
-
-    path = resource_path("calibration", "default.toml")
-    return path if path.is_file() else None
-
-
-def curve(path=None):
+@functools.lru_cache(maxsize=4)
+def curve(path: str | None = None):
     """The calibrated force-ratio curve (``force_ratio(modulus_kpa)``)."""
-    try:
-        from feedback.calibration import load_calibration
-    except ImportError:
-        from sim.forward import ModelCurve
+    from feedback.calibration import load_calibration
 
-        return ModelCurve()
     return load_calibration(path)
+
+
+def device_path() -> Path | None:
+    """The shipped device file, or None if this build has none."""
+    from feedback.device_config import DEFAULT_DEVICE
+
+    return DEFAULT_DEVICE if DEFAULT_DEVICE.is_file() else None
+
+
+def calibration_path() -> Path | None:
+    """The shipped calibration file, or None if this build has none."""
+    from feedback.calibration import default_calibration_path
+
+    path = default_calibration_path()
+    return path if path.is_file() else None

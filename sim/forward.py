@@ -17,10 +17,10 @@ Chain, per frame (vectorised over frames and taxels):
    the load shares as ``coverage*E/FR(E)``. Off-tissue taxels get no load.
 3. Each taxel's rigid/total split is the calibrated curve's ``force_ratio`` at
    the local (effective) modulus.
-4. Films and charge amplifier: volts = sensitivity * high-pass(force), a
-   first-order high-pass with the amplifier's time constant (discretised exactly
-   for piecewise-constant input, a = exp(-dt/tau)); then Gaussian noise in
-   counts, ADC quantisation to int16 with saturation.
+4. Films and charge amplifier: volts = sensitivity * high-pass(force), the
+   first-order high-pass of ``feedback.conditioning.HighPass`` with the device
+   file's time constant (the recursion the pipeline inverts); then Gaussian
+   noise in counts, ADC quantisation to int16 with saturation.
 
 Optional effects the paper names as what its linear model misses (both off by
 default): rubber non-linearity (strain stiffening, E_eff = E*(1 + beta*strain),
@@ -40,10 +40,10 @@ import threading
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
 from devices.types import RIGID_CHANNEL, TOTAL_CHANNEL, DeviceInfo
+from feedback.conditioning import HighPass
 from feedback.model import rigid_force_ratio
 from sim.phantoms import OUTSIDE, Phantom
 
@@ -66,15 +66,20 @@ class GraspProfile:
     Times in seconds from the profile's start. ``continuous=True`` closes once
     and then holds (and vibrates) for ever: the streaming mode. Ramps are raised
     cosines, so force and its rate are continuous at the ends of a ramp.
+
+    Defaults (6 N squeeze, 1.5 N vibration at 10 Hz) put every taxel of the
+    default 16 x 8 jaw on tissue of 5-100 kPa above the pipeline's contact
+    (20 mN) and dynamic-amplitude (3 mN rms) gates, and stay below its 12 N
+    overforce alarm; see docs/simulator.md.
     """
 
-    target_force_n: float = 3.0
+    target_force_n: float = 6.0
     open_s: float = 0.2
     close_s: float = 0.3
     hold_s: float = 2.0
     release_s: float = 0.3
     vibration_hz: float = 10.0
-    vibration_n: float = 0.3
+    vibration_n: float = 1.5
     repeat: bool = True
     continuous: bool = False
 
@@ -91,7 +96,7 @@ class GraspProfile:
             )
 
     @classmethod
-    def hold_and_vibrate(cls, target_force_n: float = 3.0, vibration_n: float = 0.3,
+    def hold_and_vibrate(cls, target_force_n: float = 6.0, vibration_n: float = 1.5,
                          vibration_hz: float = 10.0, close_s: float = 0.3) -> GraspProfile:
         """Close once, then hold at ``target_force_n`` vibrating for ever (streaming mode)."""
         return cls(target_force_n=target_force_n, open_s=0.0, close_s=close_s,
@@ -132,22 +137,50 @@ class GraspProfile:
         )
 
 
-@dataclass(frozen=True)
-class FilmModel:
-    """PVDF films and charge amplifier per channel (rigid-element film, total-force film)."""
+DEFAULT_NOISE_COUNTS_RMS = (1.0, 1.0)  # amplifier + ADC noise, counts rms (rigid, total)
 
-    sensitivity_v_per_n: tuple[float, float]
-    highpass_tau_s: tuple[float, float]
-    noise_counts_rms: tuple[float, float] = (1.0, 1.0)
+
+@dataclass(frozen=True, eq=False)
+class FilmModel:
+    """PVDF films and charge amplifier: sensitivities (mV/N, a number or one per taxel), tau, noise.
+
+    The numbers come from the device file (``FilmModel.from_device``) so the
+    simulator runs forward exactly what the pipeline inverts.
+    """
+
+    rigid_mv_per_n: np.ndarray | float
+    total_mv_per_n: np.ndarray | float
+    tau_s: float
+    noise_counts_rms: tuple[float, float] = DEFAULT_NOISE_COUNTS_RMS
 
     def __post_init__(self) -> None:
-        for name in ("sensitivity_v_per_n", "highpass_tau_s", "noise_counts_rms"):
-            value = tuple(float(v) for v in getattr(self, name))
-            if len(value) != 2:
-                raise InvalidValueError(f"{name} must have 2 values (rigid, total), got {value!r}")
-            for v in value:
-                _positive(name, v, allow_zero=(name == "noise_counts_rms"))
+        for name in ("rigid_mv_per_n", "total_mv_per_n"):
+            value = np.array(getattr(self, name), dtype=float)
+            if not (np.all(np.isfinite(value)) and np.all(value > 0)):
+                raise InvalidValueError(f"{name} must be positive and finite")
+            value.flags.writeable = False
             object.__setattr__(self, name, value)
+        _positive("tau_s", self.tau_s)
+        noise = tuple(float(v) for v in self.noise_counts_rms)
+        if len(noise) != 2:
+            raise InvalidValueError(f"noise_counts_rms must have 2 values (rigid, total), got {noise!r}")
+        for v in noise:
+            _positive("noise_counts_rms", v, allow_zero=True)
+        object.__setattr__(self, "noise_counts_rms", noise)
+
+    @classmethod
+    def from_device(cls, config, noise_counts_rms=DEFAULT_NOISE_COUNTS_RMS) -> FilmModel:
+        """The films of a ``feedback.device_config.DeviceConfig``."""
+        return cls(config.rigid_mv_per_n, config.total_mv_per_n, config.tau_s, noise_counts_rms)
+
+    def volts_per_newton(self, shape: tuple[int, int]) -> np.ndarray:
+        """``(rows, cols, 2)`` V/N; a per-taxel array of another shape falls back to its median."""
+        out = np.empty((*shape, 2))
+        for ch, mv in ((RIGID_CHANNEL, self.rigid_mv_per_n), (TOTAL_CHANNEL, self.total_mv_per_n)):
+            if mv.ndim and mv.shape != shape:
+                mv = np.median(mv)
+            out[..., ch] = np.broadcast_to(mv, shape) * 1e-3
+        return out
 
 
 @dataclass(frozen=True)
@@ -234,6 +267,8 @@ class TissueSimulator:
             dev_info, dev_films = defaults.device()
             info = info or dev_info
             films = films or dev_films
+        if not isinstance(info, DeviceInfo):
+            raise InvalidValueError(f"info must be a DeviceInfo, got {type(info).__name__}")
         self._info = info
         self._curve = curve if curve is not None else defaults.curve()
         self._films = films
@@ -250,8 +285,8 @@ class TissueSimulator:
         self._frame = 0
         self._profile = profile or GraspProfile()
         self._profile_start_frame = 0
-        self._hp_a = np.exp(-1.0 / (info.sample_rate_hz * np.asarray(films.highpass_tau_s)))
-        self._hp_state = np.zeros((2, 1, info.rows * info.cols))
+        self._highpass = HighPass(films.tau_s, info.sample_rate_hz, info.shape)
+        self._volts_per_n = films.volts_per_newton((info.rows, info.cols))
         if position_mm is None:
             position_mm = (phantom.size_mm[0] / 2.0, phantom.size_mm[1] / 2.0)
         self._position = (0.0, 0.0)
@@ -418,16 +453,7 @@ class TissueSimulator:
 
     def _amplify_locked(self, forces: np.ndarray) -> np.ndarray:
         """Charge-amplifier output (V): sensitivity * first-order high-pass of the film force."""
-        n = forces.shape[0]
-        volts = np.empty_like(forces)
-        if n == 0:
-            return volts
-        flat = forces.reshape(n, -1, 2)
-        for ch in (RIGID_CHANNEL, TOTAL_CHANNEL):
-            a = self._hp_a[ch]
-            y, self._hp_state[ch] = lfilter([a, -a], [1.0, -a], flat[:, :, ch], axis=0, zi=self._hp_state[ch])
-            volts.reshape(n, -1, 2)[:, :, ch] = self._films.sensitivity_v_per_n[ch] * y
-        return volts
+        return self._highpass(forces) * self._volts_per_n
 
     def with_settings(self, **changes) -> TissueSimulator:
         """A fresh simulator (frame 0) with the same settings except ``changes``."""
@@ -450,10 +476,14 @@ def tissue_generator(name_or_path, info: DeviceInfo | None = None, *, seed: int 
                      profile: GraspProfile | None = None, **settings) -> TissueSimulator:
     """A ``TissueSimulator`` for a shipped phantom name or a phantom file (the emulator's hook).
 
-    Without ``profile`` it holds and vibrates for ever at 10 Hz (streaming mode);
-    without ``position_mm`` the jaw sits at the middle of the phantom.
+    The device is the shipped device file's (ADC scale, pitch, films), with the
+    rows, cols and rate of ``info`` when given. Without ``profile`` it holds and
+    vibrates for ever at 10 Hz (streaming mode); without ``position_mm`` the jaw
+    sits at the middle of the phantom.
     """
+    from sim import defaults
     from sim.phantoms import load_phantom
 
-    return TissueSimulator(load_phantom(name_or_path), info, seed=seed, position_mm=position_mm,
+    phantom = load_phantom(name_or_path)
+    return TissueSimulator(phantom, defaults.device_info_like(info), seed=seed, position_mm=position_mm,
                            profile=profile or GraspProfile.hold_and_vibrate(), **settings)

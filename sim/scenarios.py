@@ -8,7 +8,7 @@ trainee cannot see::
     tissue = "liver-with-tumour"    # shipped phantom name, or a file (relative to this one)
     targets = [0]                   # optional: which inclusions count (default all)
     tolerance_mm = 3.0              # optional: a mark this close to a target's edge still hits
-    grasp_force_n = 3.0             # optional: the simulated jaw's squeeze
+    grasp_force_n = 6.0             # optional: the simulated jaw's squeeze
     time_limit_s = 300.0            # optional: shown to the trainee; not enforced here
 
 A ``TrainingSession`` records grasps at positions and marks where the trainee
@@ -49,7 +49,7 @@ class Scenario:
     phantom: Phantom
     targets: tuple[int, ...]
     tolerance_mm: float = DEFAULT_TOLERANCE_MM
-    grasp_force_n: float = 3.0
+    grasp_force_n: float = 6.0
     time_limit_s: float | None = None
     description: str = ""
     source: str = field(default="", compare=False)
@@ -117,7 +117,7 @@ def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     return Scenario(
         name=data["name"], phantom=phantom, targets=tuple(raw_targets),
         tolerance_mm=number("tolerance_mm", DEFAULT_TOLERANCE_MM),
-        grasp_force_n=number("grasp_force_n", 3.0),
+        grasp_force_n=number("grasp_force_n", 6.0),
         time_limit_s=number("time_limit_s", None),
         description=data.get("description", ""), source=source,
     )
@@ -317,10 +317,11 @@ class TrainingSession:
         del self._marks[index]
 
     def simulator(self, info=None, *, seed: int = 0, **settings):
-        """A ``TissueSimulator`` for this scenario's phantom at its grasp force."""
+        """A ``TissueSimulator`` for this scenario's phantom at its grasp force (vibrating by a quarter of it)."""
         from sim.forward import GraspProfile, TissueSimulator
 
-        profile = settings.pop("profile", None) or GraspProfile(target_force_n=self.scenario.grasp_force_n)
+        force = self.scenario.grasp_force_n
+        profile = settings.pop("profile", None) or GraspProfile(target_force_n=force, vibration_n=0.25 * force)
         return TissueSimulator(self.scenario.phantom, info, seed=seed, profile=profile, **settings)
 
     def reveal(self) -> Score:

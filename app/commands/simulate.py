@@ -55,10 +55,10 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
     p.add_argument("--realtime", action="store_true", help="pace the simulation in real time")
     p.add_argument("--out", required=True, metavar="LOG", help="log file to write (.mcap)")
-    p.add_argument("--force-n", type=_force, default=3.0, metavar="F",
-                   help="target jaw force, N (default 3, the paper's load)")
-    p.add_argument("--vibration-n", type=_force, default=0.3, metavar="A",
-                   help="10 Hz vibration amplitude during the hold, N (default 0.3; 0 for none)")
+    p.add_argument("--force-n", type=_force, default=6.0, metavar="F",
+                   help="target jaw force, N (default 6)")
+    p.add_argument("--vibration-n", type=_force, default=1.5, metavar="A",
+                   help="10 Hz vibration amplitude during the hold, N (default 1.5; 0 for none)")
     p.add_argument("--hold", action="store_true", help="close once and hold (vibrating) instead of cycling")
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a line")
     p.set_defaults(handler=run)

@@ -15,7 +15,7 @@ UNIFORM = {"name": "u", "thickness_mm": 3.0, "size_mm": [200.0, 200.0], "modulus
 
 
 def quiet(phantom, **kw):
-    films = FilmModel((5.0, 5.0), (1e9, 1e9), (0.0, 0.0))  # no noise, no high-pass: counts track force
+    films = FilmModel(1000.0, 1000.0, 1e9, (0.0, 0.0))  # no noise, no high-pass: counts track force
     return TissueSimulator(parse_phantom(phantom), films=films, curve=ModelCurve(), **kw)
 
 
@@ -42,9 +42,10 @@ def test_uniform_tissue_shares_load_equally_and_splits_by_the_curve():
     hold = counts[-1]
     total = hold[..., 1]
     assert np.ptp(total) <= 1  # every taxel carries the same load
-    expected_total_v = 3.0 / sim.info.taxels * 5.0
+    expected_total_v = 3.0 / sim.info.taxels * 1.0
     assert total.mean() * sim.info.volts_per_count[1] == pytest.approx(expected_total_v, rel=0.01)
-    ratio = hold[..., 0].sum() / hold[..., 1].sum()
+    volts = hold * np.asarray(sim.info.volts_per_count)
+    ratio = volts[..., 0].sum() / volts[..., 1].sum()
     assert ratio == pytest.approx(float(ModelCurve().force_ratio(30.0)), rel=0.01)
 
 
@@ -62,7 +63,7 @@ def test_stiffer_taxels_carry_more_load_and_off_tissue_taxels_none():
 
 
 def test_highpass_decays_a_static_hold():
-    films = FilmModel((0.5, 0.5), (0.2, 0.2), (0.0, 0.0))
+    films = FilmModel(500.0, 500.0, 0.2, (0.0, 0.0))
     sim = TissueSimulator(parse_phantom(UNIFORM), films=films, curve=ModelCurve(),
                           profile=GraspProfile.hold_and_vibrate(vibration_n=0.0))
     counts = sim.generate(3000)
@@ -71,7 +72,7 @@ def test_highpass_decays_a_static_hold():
 
 
 def test_saturation_clips_to_int16():
-    films = FilmModel((1e4, 1e4), (1e9, 1e9), (0.0, 0.0))
+    films = FilmModel(1e7, 1e7, 1e9, (0.0, 0.0))
     sim = TissueSimulator(parse_phantom(UNIFORM), films=films, curve=ModelCurve(),
                           profile=GraspProfile.hold_and_vibrate())
     counts = sim.generate(500)
@@ -126,7 +127,7 @@ def test_pulsing_vessel_modulates_the_split():
 def test_nonlinearity_and_viscoelasticity_stiffen_the_reading():
     def hold_ratio(**kw):
         sim = quiet(UNIFORM, profile=GraspProfile.hold_and_vibrate(vibration_n=0.0), **kw)
-        last = sim.generate(800)[-1].astype(float)
+        last = sim.generate(800)[-1] * np.asarray(sim.info.volts_per_count)
         return last[..., 0].sum() / last[..., 1].sum()
 
     linear = hold_ratio()
