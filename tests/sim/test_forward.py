@@ -42,7 +42,7 @@ def test_uniform_tissue_shares_load_equally_and_splits_by_the_curve():
     hold = counts[-1]
     total = hold[..., 1]
     assert np.ptp(total) <= 1  # every taxel carries the same load
-    expected_total_v = 3.0 / sim.info.taxels * 1.0
+    expected_total_v = sim.profile.target_force_n / sim.info.taxels * 1.0
     assert total.mean() * sim.info.volts_per_count[1] == pytest.approx(expected_total_v, rel=0.01)
     volts = hold * np.asarray(sim.info.volts_per_count)
     ratio = volts[..., 0].sum() / volts[..., 1].sum()
