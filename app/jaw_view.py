@@ -254,8 +254,8 @@ class JawView(QtWidgets.QWidget):
         self.scalar_bar.SetNumberOfLabels(4)
         self.scalar_bar.SetMaximumWidthInPixels(190)
         self.scalar_bar.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        self.scalar_bar.GetPositionCoordinate().SetValue(0.86, 0.06)
-        self.scalar_bar.SetWidth(0.12)
+        self.scalar_bar.GetPositionCoordinate().SetValue(0.84, 0.06)
+        self.scalar_bar.SetWidth(0.14)
         self.scalar_bar.SetHeight(0.86)
         self.scalar_bar.SetBarRatio(0.45)
         for tp in (self.scalar_bar.GetTitleTextProperty(), self.scalar_bar.GetLabelTextProperty(),
@@ -321,7 +321,7 @@ class JawView(QtWidgets.QWidget):
         else:
             self.scalar_bar.SetLookupTable(self._lut_mod)
             self.scalar_bar.SetTitle("modulus (kPa)")
-            self.scalar_bar.SetLabelFormat("%.3g")
+            self.scalar_bar.SetLabelFormat("%.0f")
             self.scalar_bar.DrawAnnotationsOff()
             self.scalar_bar.SetMaximumNumberOfColors(256)
         self._dirty = True

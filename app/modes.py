@@ -215,8 +215,10 @@ class TrainingPanel(QtWidgets.QWidget):
         lay.addWidget(self.description)
         self.tissue = TissueMap()
         lay.addWidget(self.tissue, 1)
-        lay.addWidget(QtWidgets.QLabel("Arrows move the grasper (shift: 5 mm), click/drag to move,\n"
-                                       "right-click or M marks a suspected inclusion."))
+        hint = QtWidgets.QLabel("Arrows move the grasper (shift: 5 mm), click or drag to move; "
+                                "right-click or M marks a suspected inclusion.")
+        hint.setWordWrap(True)
+        lay.addWidget(hint)
         row = QtWidgets.QHBoxLayout()
         self.mark = _button("Mark here", "mark a suspected inclusion at the grasp centre")
         self.clear = _button("Clear marks")
@@ -292,10 +294,10 @@ class ReviewPanel(QtWidgets.QWidget):
         self.timeline = Timeline()
         lay.addWidget(self.timeline)
         row = QtWidgets.QHBoxLayout()
-        self.step_back = _button("\u23ee", "step back one frame (Left; Shift+Left: 1 s)")
+        self.step_back = _button("\u25c0 Step", "step back one frame (Left; Shift+Left: 1 s)")
         self.play = _button("\u25b6 Play", "play / pause (Space)")
         self.play.setCheckable(True)
-        self.step_fwd = _button("\u23ed", "step forward one frame (Right; Shift+Right: 1 s)")
+        self.step_fwd = _button("Step \u25b6", "step forward one frame (Right; Shift+Right: 1 s)")
         for b in (self.step_back, self.play, self.step_fwd):
             row.addWidget(b)
         lay.addLayout(row)
@@ -308,9 +310,13 @@ class ReviewPanel(QtWidgets.QWidget):
         row.addWidget(self.speed, 1)
         lay.addLayout(row)
         self.events = QtWidgets.QListWidget()
+        self.events.setWordWrap(True)
+        self.events.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         lay.addWidget(QtWidgets.QLabel("Markers and alerts (double-click to jump):"))
         lay.addWidget(self.events, 1)
-        lay.addWidget(QtWidgets.QLabel("Space play/pause, Left/Right step, Shift+Left/Right \u00b11 s"))
+        keys = QtWidgets.QLabel("Space play/pause, Left/Right step a frame, Shift+Left/Right \u00b11 s")
+        keys.setWordWrap(True)
+        lay.addWidget(keys)
 
     def set_speed(self, speed: float) -> None:
         i = min(range(len(SPEEDS)), key=lambda k: abs(math.log(SPEEDS[k]) - math.log(speed)))

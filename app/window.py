@@ -257,8 +257,12 @@ class MainWindow(QtWidgets.QMainWindow):
                 it.setData(QtCore.Qt.ItemDataRole.UserRole, float(t))
                 self.review.events.addItem(it)
             self.review.play.setChecked(rp.playing)
-            self.review.play.setText("\u23f8 Pause" if rp.playing else "\u25b6 Play")
+            self.review.play.setText("Pause" if rp.playing else "\u25b6 Play")
             self.review.set_speed(rp.speed)
+        if opened.kind == "serial":
+            path = opened.label.removeprefix("serial ")
+            self.monitor.port.setEditText(path)
+            self.monitor.info.setText(f"connected to {path}")
         self.view.show_map(None, "connecting\u2026")
         self.view.set_title(opened.label)
         self.view.highlight(None)
@@ -275,7 +279,6 @@ class MainWindow(QtWidgets.QMainWindow):
             raise ValueError("no serial port: pick one from the list or type a path (an emulator's --link)")
         self._attach(self.backend.open(f"serial:{path}"))
         self.settings.setValue("last_port", path)
-        self.monitor.info.setText(f"connected to {path}")
 
     def disconnect(self) -> None:
         if self.session is not None and self.session.recorder is not None:
@@ -387,7 +390,7 @@ class MainWindow(QtWidgets.QMainWindow):
         rp = self._need_replay()
         rp.play() if on else rp.pause()
         self.review.play.setChecked(rp.playing)
-        self.review.play.setText("\u23f8 Pause" if rp.playing else "\u25b6 Play")
+        self.review.play.setText("Pause" if rp.playing else "\u25b6 Play")
 
     def set_speed(self, speed: float) -> None:
         if not (isinstance(speed, (int, float)) and 0.1 <= speed <= 10.0):
@@ -528,7 +531,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.review.timeline.set_position(rp.position_s)
                 if self.review.play.isChecked() != rp.playing:
                     self.review.play.setChecked(rp.playing)
-                    self.review.play.setText("\u23f8 Pause" if rp.playing else "\u25b6 Play")
+                    self.review.play.setText("Pause" if rp.playing else "\u25b6 Play")
         else:
             from devices.types import SourceState, SourceStats
             self.status.show_status("no source", SourceState.STOPPED, SourceStats(), 0.0, 0.0,
