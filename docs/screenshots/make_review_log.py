@@ -31,7 +31,7 @@ def main(out: str) -> None:
     hop = max(int(info.sample_rate_hz // 20), 1)
     frame, active = 0, set()
     us_per_frame = 1e6 / info.sample_rate_hz
-    for i, (start_s, x_mm, text) in enumerate(SEGMENTS):
+    for i, (_start_s, x_mm, text) in enumerate(SEGMENTS):
         stop_s = SEGMENTS[i + 1][0] if i + 1 < len(SEGMENTS) else DURATION_S
         sim.set_position(x_mm, 12.0)
         first = True
