@@ -50,6 +50,7 @@ RIGID_RADIUS = 0.20   # rigid cylinder radius / pitch (drawn larger than A = 11.
 RING_HEIGHT = 0.10    # ring top above the jaw face / pitch
 MAX_PROTRUSION = 0.45  # drawn protrusion at tooth_protrusion = 1 / pitch
 MODULUS_RANGE_KPA = (1.0, 1000.0)
+LEGEND_X = 0.74  # the legend's renderer takes the right of the view from here
 COLOUR_MODES = ("class", "modulus")
 
 
@@ -206,10 +207,23 @@ class JawView(QtWidgets.QWidget):
         layout.addWidget(self.vtk_widget)
         self.render_window = self.vtk_widget.GetRenderWindow()
         self.renderer = vtkRenderer()
-        self.renderer.SetBackground(0.12, 0.13, 0.16)
-        self.renderer.SetBackground2(0.26, 0.28, 0.33)
-        self.renderer.GradientBackgroundOn()
+        # three renderers: the 3D scene (left), the legend (right, never over the jaw) and an
+        # overlay layer over both for "no data"
+        self.renderer.SetViewport(0.0, 0.0, LEGEND_X, 1.0)
+        self.legend_renderer = vtkRenderer()
+        self.legend_renderer.SetViewport(LEGEND_X, 0.0, 1.0, 1.0)
+        self.legend_renderer.InteractiveOff()
+        for r in (self.renderer, self.legend_renderer):
+            r.SetBackground(0.12, 0.13, 0.16)
+            r.SetBackground2(0.26, 0.28, 0.33)
+            r.GradientBackgroundOn()
+        self.overlay = vtkRenderer()
+        self.overlay.SetLayer(1)
+        self.overlay.InteractiveOff()
+        self.render_window.SetNumberOfLayers(2)
         self.render_window.AddRenderer(self.renderer)
+        self.render_window.AddRenderer(self.legend_renderer)
+        self.render_window.AddRenderer(self.overlay)
         self.interactor = self.render_window.GetInteractor()
         self._style = vtkInteractorStyleTrackballCamera()
         self.interactor.SetInteractorStyle(self._style)
@@ -252,19 +266,21 @@ class JawView(QtWidgets.QWidget):
         self._lut_mod.Build()
         self.scalar_bar = vtkScalarBarActor()
         self.scalar_bar.SetNumberOfLabels(4)
-        self.scalar_bar.SetMaximumWidthInPixels(190)
+        self.scalar_bar.SetMaximumWidthInPixels(110)
+        self.scalar_bar.UnconstrainedFontSizeOn()
         self.scalar_bar.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        self.scalar_bar.GetPositionCoordinate().SetValue(0.84, 0.06)
-        self.scalar_bar.SetWidth(0.14)
-        self.scalar_bar.SetHeight(0.86)
-        self.scalar_bar.SetBarRatio(0.45)
+        self.scalar_bar.GetPositionCoordinate().SetValue(0.06, 0.36)
+        self.scalar_bar.SetWidth(0.6)
+        self.scalar_bar.SetHeight(0.55)
+        self.scalar_bar.SetBarRatio(0.35)
         for tp in (self.scalar_bar.GetTitleTextProperty(), self.scalar_bar.GetLabelTextProperty(),
                    self.scalar_bar.GetAnnotationTextProperty()):
             tp.SetColor(0.95, 0.95, 0.95)
             tp.SetFontSize(12)
             tp.ItalicOff()
             tp.ShadowOff()
-        self.renderer.AddViewProp(self.scalar_bar)
+        self.legend_renderer.AddViewProp(self.scalar_bar)
+        self._legend_items: list = []
         self._configure_legend()
         # "no data": a translucent sheet over the whole viewport and a message
         quad = vtkPolyData()
@@ -291,8 +307,8 @@ class JawView(QtWidgets.QWidget):
         tp.SetVerticalJustificationToCentered()
         self._no_data_text.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
         self._no_data_text.GetPositionCoordinate().SetValue(0.5, 0.5)
-        self.renderer.AddViewProp(self._no_data_sheet)
-        self.renderer.AddViewProp(self._no_data_text)
+        self.overlay.AddViewProp(self._no_data_sheet)
+        self.overlay.AddViewProp(self._no_data_text)
         self._title = vtkTextActor()
         self._title.GetTextProperty().SetFontSize(14)
         self._title.GetTextProperty().SetColor(0.9, 0.9, 0.9)
@@ -301,30 +317,75 @@ class JawView(QtWidgets.QWidget):
         self.renderer.AddViewProp(self._title)
 
     def _configure_legend(self) -> None:
+        """Class mode: a swatch and a label per class and flag. Modulus mode: a log scalar bar
+        (kPa) above the three flag swatches. Both always name their units."""
+        for a in self._legend_items:
+            self.legend_renderer.RemoveViewProp(a)
+        self._legend_items = []
+        n = len(self.class_names)
+        table = taxel_table(n)
+        flags = [(table[n + k], f.text.replace(" than ", " than\n")) for k, f in enumerate(
+            (Flag.NO_READING, Flag.SOFTER_THAN_MEASURABLE, Flag.STIFFER_THAN_MEASURABLE))]
         if self.colour_mode == "class":
-            n = len(self.class_names)
-            table = taxel_table(n)[: n + 3]
-            lut = self._lut_class
-            lut.SetNumberOfTableValues(n + 3)
-            lut.IndexedLookupOn()
-            lut.ResetAnnotations()
-            labels = [f"{name} {rng}".strip() for name, rng in zip(self.class_names, self.class_ranges, strict=True)]
-            labels += [Flag.NO_READING.text, Flag.SOFTER_THAN_MEASURABLE.text, Flag.STIFFER_THAN_MEASURABLE.text]
-            for i, (rgb, label) in enumerate(zip(table, labels, strict=True)):
-                lut.SetTableValue(i, *(rgb / 255.0), 1.0)
-                lut.SetAnnotation(i, label)
-            lut.Build()
-            self.scalar_bar.SetLookupTable(lut)
-            self.scalar_bar.SetTitle("softness class")
-            self.scalar_bar.DrawAnnotationsOn()
-            self.scalar_bar.SetMaximumNumberOfColors(n + 3)
+            self.scalar_bar.SetVisibility(False)
+            rows = [(table[i], f"{name}\n{rng}" if rng else name)
+                    for i, (name, rng) in enumerate(zip(self.class_names, self.class_ranges, strict=True))]
+            self._legend_title("softness class", 0.95)
+            self._legend_rows(rows + flags, top=0.88, bottom=0.04)
         else:
+            self.scalar_bar.SetVisibility(True)
             self.scalar_bar.SetLookupTable(self._lut_mod)
-            self.scalar_bar.SetTitle("modulus (kPa)")
+            self.scalar_bar.SetTitle("")
             self.scalar_bar.SetLabelFormat("%.0f")
             self.scalar_bar.DrawAnnotationsOff()
             self.scalar_bar.SetMaximumNumberOfColors(256)
+            self._legend_title("modulus (kPa)", 0.95)
+            self._legend_rows(flags, top=0.30, bottom=0.04)
         self._dirty = True
+
+    def _legend_title(self, text: str, y: float) -> None:
+        t = vtkTextActor()
+        t.SetInput(text)
+        tp = t.GetTextProperty()
+        tp.SetFontSize(15)
+        tp.BoldOn()
+        tp.SetColor(0.95, 0.95, 0.95)
+        t.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+        t.GetPositionCoordinate().SetValue(0.06, y)
+        self.legend_renderer.AddViewProp(t)
+        self._legend_items.append(t)
+
+    def _legend_rows(self, rows, top: float, bottom: float) -> None:
+        step = (top - bottom) / max(len(rows), 1)
+        h = min(step * 0.75, 0.09)
+        for i, (rgb, label) in enumerate(rows):
+            y1 = top - i * step
+            y0 = y1 - h
+            quad = vtkPolyData()
+            pts = vtkPoints()
+            for x, y in ((0.06, y0), (0.26, y0), (0.26, y1), (0.06, y1)):
+                pts.InsertNextPoint(x, y, 0)
+            quad.SetPoints(pts)
+            quad.SetPolys(_cell_array(np.array([[0, 1, 2, 3]]), 4))
+            coord = vtkCoordinate()
+            coord.SetCoordinateSystemToNormalizedViewport()
+            m = vtkPolyDataMapper2D()
+            m.SetInputData(quad)
+            m.SetTransformCoordinate(coord)
+            sw = vtkActor2D()
+            sw.SetMapper(m)
+            sw.GetProperty().SetColor(*(np.asarray(rgb) / 255.0))
+            t = vtkTextActor()
+            t.SetInput(label)
+            tp = t.GetTextProperty()
+            tp.SetFontSize(13)
+            tp.SetColor(0.95, 0.95, 0.95)
+            tp.SetVerticalJustificationToCentered()
+            t.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+            t.GetPositionCoordinate().SetValue(0.31, (y0 + y1) / 2)
+            for a in (sw, t):
+                self.legend_renderer.AddViewProp(a)
+                self._legend_items.append(a)
 
     def _build_geometry(self, rows: int, cols: int, pitch_mm: float) -> None:
         for a in self._jaw_actors:
@@ -343,7 +404,7 @@ class JawView(QtWidgets.QWidget):
         length = rows * p + 2.5 * p
         width = cols * p + 1.0 * p
         thick = 2.0 * p
-        metal = (0.72, 0.74, 0.78)
+        metal = (0.40, 0.42, 0.47)  # darker than every flag colour, so white and grey taxels stand out
         # lower jaw body under the sensor face (top face at z = 0)
         lower = self._box(length, width, thick, (0.4 * p, 0, -thick / 2), metal)
         # distal tip: a rounded nose
@@ -373,11 +434,11 @@ class JawView(QtWidgets.QWidget):
         # shaft
         shaft = vtkCylinderSource()
         shaft.SetRadius(width * 0.42)
-        shaft.SetHeight(length * 0.9)
+        shaft.SetHeight(length * 0.45)
         shaft.SetResolution(40)
         shaft_actor = self._actor(shaft, (0.35, 0.37, 0.42))
         shaft_actor.RotateZ(90)
-        shaft_actor.SetPosition(hx + length * 0.45 + thick * 0.6, 0, 0.1 * thick)
+        shaft_actor.SetPosition(hx + length * 0.225 + thick * 0.6, 0, 0.1 * thick)
         for a in (lower, nose_actor, hinge_actor, upper, shaft_actor):
             a.PickableOff()
             self.renderer.AddActor(a)
@@ -426,8 +487,15 @@ class JawView(QtWidgets.QWidget):
         else:
             cam.SetPosition(-0.2 * d, -0.75 * d, 0.95 * d)
             cam.SetViewUp(0, 0, 1)
-        self.renderer.ResetCamera()
-        cam.Zoom(1.05 if preset == "top" else 1.15)
+        if preset == "top" and g is not None:
+            # fit the sensor face, not the whole instrument
+            x0, x1, y0, y1, z0, z1 = self._ring_actor.GetBounds()
+            m = 0.8 * g.pitch
+            self.renderer.ResetCamera(x0 - m, x1 + m, y0 - m, y1 + m, z0, z1)
+            cam.Zoom(1.1)
+        else:
+            self.renderer.ResetCamera()
+            cam.Zoom(1.05)
         self._dirty = True
 
     # data
