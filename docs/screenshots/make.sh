@@ -20,7 +20,7 @@ trap cleanup EXIT
 emu=$!
 for _ in $(seq 50); do [ -e "$tmp/sensor" ] && break; sleep 0.1; done
 sleep 1.5  # connect shortly after the emulator starts, as the screenshots in the README were made
-"$py" -m app screenshot --source "serial:$tmp/sensor" --out "$out/monitor.png" --after 6 --colour modulus
+"$py" -m app screenshot --source "serial:$tmp/sensor" --out "$out/monitor.png" --after 6 --colour modulus --select 8,3
 
 # Review: a short log with markers and alert edges, played from the start
 "$py" docs/screenshots/make_review_log.py "$tmp/review.mcap"
