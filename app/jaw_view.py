@@ -44,7 +44,7 @@ from feedback.types import Flag, TactileMap
 vtkmodules.qt.PyQtImpl = "PySide6"
 from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor  # noqa: E402
 
-SEGMENTS = 20
+SEGMENTS = 14
 RING_OUTER = 0.46     # ring outer radius / pitch
 RIGID_RADIUS = 0.20   # rigid cylinder radius / pitch (drawn larger than A = 11.6 implies, to be seen)
 RING_HEIGHT = 0.10    # ring top above the jaw face / pitch
@@ -214,9 +214,7 @@ class JawView(QtWidgets.QWidget):
         self.legend_renderer.SetViewport(LEGEND_X, 0.0, 1.0, 1.0)
         self.legend_renderer.InteractiveOff()
         for r in (self.renderer, self.legend_renderer):
-            r.SetBackground(0.12, 0.13, 0.16)
-            r.SetBackground2(0.26, 0.28, 0.33)
-            r.GradientBackgroundOn()
+            r.SetBackground(0.17, 0.18, 0.22)  # flat: a gradient costs ~1/3 of a frame on llvmpipe
         self.overlay = vtkRenderer()
         self.overlay.SetLayer(1)
         self.overlay.InteractiveOff()
@@ -424,12 +422,11 @@ class JawView(QtWidgets.QWidget):
         hinge_actor = self._actor(hinge, (0.55, 0.57, 0.6))
         hx = length / 2 + 0.4 * p
         hinge_actor.SetPosition(hx, 0, 0.2 * thick)
-        # upper jaw, opened about the hinge, translucent so the face stays visible
+        # upper jaw, opened about the hinge
         upper = self._box(length, width, thick, (0, 0, 0), metal)
         upper.SetOrigin(length / 2, 0, -thick / 2)
         upper.SetPosition(hx - length / 2, 0, 0.2 * thick + thick / 2 + 0.6 * p)
-        upper.RotateY(-16)
-        upper.GetProperty().SetOpacity(0.28)
+        upper.RotateY(62)  # opened wide and opaque: translucency costs an extra pass per frame
         self._upper_actor = upper
         # shaft
         shaft = vtkCylinderSource()

@@ -167,7 +167,7 @@ class TimePlot(QtWidgets.QWidget):
 
     def paintEvent(self, _event) -> None:
         p = QtGui.QPainter(self)
-        p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
+        p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing, False)  # 10x cheaper on a raster paint engine
         w, h = self.width(), self.height()
         x0, x1, y0, y1 = 44, w - 40, 18, h - 22
         p.fillRect(self.rect(), self.palette().base())

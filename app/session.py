@@ -142,7 +142,7 @@ class Session:
 
     # the tick
     def poll(self) -> bool:
-        """Drain the source once; True when there is something new to draw."""
+        """Drain the source once; True when there is something new to draw (a map or a state)."""
         changed = False
         state = self.source.state
         now = time.monotonic()
@@ -164,10 +164,11 @@ class Session:
             self._ensure_pipeline(block.info)
             if self.recorder is not None:
                 self._record(block)
-            self._take(self.pipeline.process(block))
-            self._last_arrival_s = float(block.host_time_s[-1])
+            if self._take(self.pipeline.process(block)):
+                # a new map to draw: its newest frame arrived at this host time
+                self._last_arrival_s = float(block.host_time_s[-1])
+                changed = True
             self._rate_frames += len(block)
-            changed = True
         now = time.monotonic()
         if now - self._rate_t0 >= 1.0:
             dt = now - self._rate_t0
@@ -207,14 +208,15 @@ class Session:
     def _call_set_state(self, state: SourceState):
         return self.pipeline.set_source_state(state, self._device_time_now())
 
-    def _take(self, maps) -> None:
+    def _take(self, maps) -> bool:
+        """Keep the pipeline's maps; True when there was at least one."""
         if maps is None:
-            return
+            return False
         if isinstance(maps, TactileMap):
             maps = [maps]
         maps = list(maps)
         if not maps:
-            return
+            return False
         self.history.append(maps)
         for m in maps:
             self.pending_cues.extend(m.cues)
@@ -222,6 +224,7 @@ class Session:
         self.latest = maps[-1]
         if self.latest.live:
             self._device_clock = (self.latest.time_s, time.monotonic())
+        return True
 
     def _log_alerts(self, m: TactileMap) -> None:
         now = {a.kind: a for a in m.alerts if a.active}

@@ -492,7 +492,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 s.error = ""
                 self.set_recording(False)
             self._play_audio(s)
-        self._update_panels()
+        self._update_panels(changed)
         if self.view.render() and s is not None and changed:
             s.note_rendered()
 
@@ -514,16 +514,19 @@ class MainWindow(QtWidgets.QMainWindow):
         if pcm is not None and len(pcm):
             self.audio.write(pcm)
 
-    def _update_panels(self) -> None:
+    def _update_panels(self, changed: bool = True) -> None:
+        """Bind the panels to the session; the map-driven ones only when there is a new map."""
         s = self.session
         tmap = s.latest if s is not None else None
         live = s is not None and s.live
-        self.gauge.set_force(tmap.grasp_force_n if (live and tmap is not None) else float("nan"))
-        self.taxel_panel.show_taxel(tmap if live else None, s.selected if s is not None else None)
+        if changed:
+            self.gauge.set_force(tmap.grasp_force_n if (live and tmap is not None) else float("nan"))
+            self.taxel_panel.show_taxel(tmap if live else None, s.selected if s is not None else None)
         if s is not None:
-            t, f, r = s.history.series(s.selected)
-            self.plot.set_series(t, f, r, self.gauge.threshold_n)
-            self.alerts.show_alerts(s.active_alerts, s.alert_log)
+            if changed:
+                t, f, r = s.history.series(s.selected)
+                self.plot.set_series(t, f, r, self.gauge.threshold_n)
+                self.alerts.show_alerts(s.active_alerts, s.alert_log)
             self.status.show_status(s.label, s.state, s.stats, s.rates.source_fps, s.rates.render_fps,
                                     s.rates.latency_ms, self.audio.status())
             rp = self.replay

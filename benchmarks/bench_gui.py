@@ -1,0 +1,179 @@
+"""GUI benchmark: the real window streaming 1 kHz 16x8 from the device emulator over a pty.
+
+Prints (not asserts): GUI frame rate, frame-arrival-to-pixels latency p50/p99,
+CPU share of the GUI process, memory growth over the run. The baseline, run
+side by side in the same process first, is the same serial source and pipeline
+polled at the same tick rate with no window: the ratios say what drawing costs.
+
+Run under Xvfb (as the tests do):
+  QT_QPA_PLATFORM=xcb xvfb-run -a -s "-screen 0 1280x1024x24" python -m benchmarks.bench_gui [--duration 600]
+Without a display it falls back to Qt offscreen + VTK offscreen and says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def start_emulator(link: Path) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", str(link), "--rows", "16",
+                             "--cols", "8", "--rate", "1000"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    for _ in range(100):
+        if link.exists():
+            return proc
+        time.sleep(0.05)
+    proc.kill()
+    raise RuntimeError(f"emulator did not create {link}: {proc.stderr.read().decode()[-500:]}")
+
+
+def baseline(link: Path, duration_s: float, tick_s: float) -> dict:
+    """Serial source + pipeline polled at the GUI's tick rate, no window."""
+    from app.backend import Backend
+    from app.session import Session
+    backend = Backend()
+    opened = backend.open(f"serial:{link}")
+    s = Session(opened.source, backend.make_pipeline)
+    s.start()
+    lat: list[float] = []
+    t_end = time.monotonic() + 2.0
+    while time.monotonic() < t_end:  # warm-up
+        s.poll()
+        time.sleep(tick_s)
+    c0, t0, m0 = cpu_s(), time.monotonic(), rss_mb()
+    ticks = 0
+    while time.monotonic() - t0 < duration_s:
+        if s.poll() and s._last_arrival_s is not None:
+            lat.append((time.monotonic() - s._last_arrival_s) * 1e3)
+            s._last_arrival_s = None
+        ticks += 1
+        time.sleep(max(tick_s - 0.001, 0.0))
+    wall = time.monotonic() - t0
+    out = dict(fps=ticks / wall, cpu=(cpu_s() - c0) / wall, lat=np.array(lat), mem=rss_mb() - m0,
+               frames=s.stats.frames, dropped=s.stats.dropped, corrupt=s.stats.corrupt)
+    s.stop()
+    return out
+
+
+def gui(link: Path, duration_s: float, settings_path: Path) -> dict:
+    from PySide6 import QtCore
+
+    os.environ["PALPATE_SETTINGS"] = str(settings_path)
+    from app.backend import Backend
+    from app.jaw_view import JawView
+    from app.qtapp import application, choose_platform, make_settings
+    platform = choose_platform(headless=True)
+    app = application()
+    from app.window import MainWindow
+    win = MainWindow(Backend(), make_settings(), source_spec=f"serial:{link}", audio=False)
+    win.show()
+    lat: list[float] = []
+    session = win.session
+    orig = session.note_rendered
+
+    def note_rendered():
+        before = session._last_arrival_s
+        orig()
+        if before is not None:
+            lat.append(session.rates.latency_ms)
+    session.note_rendered = note_rendered
+    state: dict = {}
+    mem_samples: list[tuple[float, float]] = []
+
+    def warm():
+        state.update(c0=cpu_s(), t0=time.monotonic(), r0=JawView.renders, m0=rss_mb())
+        lat.clear()
+
+    def sample():
+        if "t0" in state:
+            mem_samples.append((time.monotonic() - state["t0"], rss_mb()))
+
+    def finish():
+        wall = time.monotonic() - state["t0"]
+        state.update(fps=(JawView.renders - state["r0"]) / wall, cpu=(cpu_s() - state["c0"]) / wall,
+                     mem=rss_mb() - state["m0"], frames=session.stats.frames, dropped=session.stats.dropped,
+                     corrupt=session.stats.corrupt, wall=wall)
+        app.quit()
+
+    sampler = QtCore.QTimer()
+    sampler.timeout.connect(sample)
+    sampler.start(10_000)
+    QtCore.QTimer.singleShot(3000, warm)
+    QtCore.QTimer.singleShot(int(3000 + duration_s * 1000), finish)
+    app.exec()
+    sampler.stop()
+    win.shutdown()
+    state.update(lat=np.array(lat), platform=platform, mem_samples=mem_samples)
+    return state
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=600.0, help="GUI run in seconds (default 600, the goal)")
+    ap.add_argument("--baseline-duration", type=float, default=30.0, help="baseline run in seconds (default 30)")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        link = Path(tmp) / "sensor"
+        emu = start_emulator(link)
+        try:
+            from app.window import TICK_MS
+            base = baseline(link, args.baseline_duration, TICK_MS / 1000.0)
+            emu.terminate()
+            emu.wait(10)
+            link2 = Path(tmp) / "sensor2"
+            emu = start_emulator(link2)
+            res = gui(link2, args.duration, Path(tmp) / "settings.ini")
+        finally:
+            emu.terminate()
+            emu.wait(10)
+
+    def pct(a, q):
+        return float(np.percentile(a, q)) if a.size else float("nan")
+
+    b50, b99 = pct(base["lat"], 50), pct(base["lat"], 99)
+    g50, g99 = pct(res["lat"], 50), pct(res["lat"], 99)
+    print(f"platform: {res['platform']} (DISPLAY={os.environ.get('DISPLAY', '')!r}); emulator 16x8 at 1000 Hz over a pty; "
+          f"GUI run {res['wall']:.0f} s, baseline {args.baseline_duration:.0f} s")
+    print(f"gui frame rate: {res['fps']:.1f} fps (ratio {res['fps'] / base['fps']:.2f} vs baseline tick rate "
+          f"{base['fps']:.1f}/s; goal >= 30)")
+    print(f"arrival-to-pixels latency p50: {g50:.1f} ms (ratio {g50 / b50:.2f} vs baseline arrival-to-map {b50:.1f} ms)")
+    print(f"arrival-to-pixels latency p99: {g99:.1f} ms (ratio {g99 / b99:.2f} vs baseline {b99:.1f} ms; goal <= 50)")
+    print(f"gui cpu share: {100 * res['cpu']:.1f} % of one core (ratio {res['cpu'] / base['cpu']:.2f} vs baseline "
+          f"{100 * base['cpu']:.1f} %)")
+    print(f"gui memory growth: {res['mem']:.1f} MB over {res['wall']:.0f} s (baseline {base['mem']:.1f} MB over "
+          f"{args.baseline_duration:.0f} s; goal < 20 MB over 600 s)")
+    if res["mem_samples"]:
+        print("gui rss samples (s, MB): " + ", ".join(f"{t:.0f}:{m:.0f}" for t, m in res["mem_samples"]))
+    print(f"frames: gui {res['frames']} (dropped {res['dropped']}, corrupt {res['corrupt']}); baseline "
+          f"{base['frames']} (dropped {base['dropped']}, corrupt {base['corrupt']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
