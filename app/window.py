@@ -39,6 +39,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.session: Session | None = None
         self.opened = None  # what backend.open returned: source, label, replay, training
         self.last_error = ""
+        self.cues_heard: list = []  # kinds of the cues played lately, newest last (status and tests)
         self._closing = False
         self._synth = backend.make_synth()
         self._last_audio_t = time.monotonic()
@@ -504,8 +505,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.audio.poll()
         if cues:
             self.audio.cues_played += len(cues)
-            self.cues_heard = getattr(self, "cues_heard", []) + [c.kind for c in cues]
-            self.cues_heard = self.cues_heard[-50:]
+            self.cues_heard.extend(c.kind for c in cues)
+            del self.cues_heard[:-50]
         if self._synth is None or not self.audio.available:
             return
         tone = s.latest.tone if s.latest is not None and s.live else None

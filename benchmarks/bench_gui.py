@@ -103,6 +103,25 @@ def gui(link: Path, duration_s: float, settings_path: Path) -> dict:
         if before is not None:
             lat.append(session.rates.latency_ms)
     session.note_rendered = note_rendered
+    render_ms: list[float] = []
+    view_render = win.view.render
+
+    def timed_render():
+        t = time.perf_counter()
+        drew = view_render()
+        if drew and "t0" in state:
+            render_ms.append((time.perf_counter() - t) * 1e3)
+        return drew
+    win.view.render = timed_render
+    maps_seen = [0]
+    take = session._take
+
+    def counting_take(maps):
+        got = take(maps)
+        if got and "t0" in state:
+            maps_seen[0] += 1 if not isinstance(maps, list) else len(maps)
+        return got
+    session._take = counting_take
     state: dict = {}
     mem_samples: list[tuple[float, float]] = []
 
@@ -129,7 +148,8 @@ def gui(link: Path, duration_s: float, settings_path: Path) -> dict:
     app.exec()
     sampler.stop()
     win.shutdown()
-    state.update(lat=np.array(lat), platform=platform, mem_samples=mem_samples)
+    state.update(lat=np.array(lat), platform=platform, mem_samples=mem_samples,
+                 render_ms=np.array(render_ms), map_rate=maps_seen[0] / state["wall"])
     return state
 
 
@@ -162,6 +182,10 @@ def main(argv: list[str] | None = None) -> int:
           f"GUI run {res['wall']:.0f} s, baseline {args.baseline_duration:.0f} s")
     print(f"gui frame rate: {res['fps']:.1f} fps (ratio {res['fps'] / base['fps']:.2f} vs baseline tick rate "
           f"{base['fps']:.1f}/s; goal >= 30)")
+    rm = res["render_ms"]
+    print(f"pipeline map rate: {res['map_rate']:.1f} maps/s (one per 50 ms hop); the view draws each new map once")
+    print(f"jaw render time: mean {rm.mean():.1f} ms, p99 {pct(rm, 99):.1f} ms -> render capacity "
+          f"{1000 / rm.mean():.0f} fps (ratio {1000 / rm.mean() / 30:.2f} vs the 30 fps goal)")
     print(f"arrival-to-pixels latency p50: {g50:.1f} ms (ratio {g50 / b50:.2f} vs baseline arrival-to-map {b50:.1f} ms)")
     print(f"arrival-to-pixels latency p99: {g99:.1f} ms (ratio {g99 / b99:.2f} vs baseline {b99:.1f} ms; goal <= 50)")
     print(f"gui cpu share: {100 * res['cpu']:.1f} % of one core (ratio {res['cpu'] / base['cpu']:.2f} vs baseline "

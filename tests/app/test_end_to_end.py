@@ -66,7 +66,7 @@ def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, q
         qtbot.waitUntil(lambda: w.view.no_data_shown, timeout=3000)
         assert w.session.state in (SourceState.STALLED, SourceState.DISCONNECTED)
         assert w.status.alarm
-        qtbot.waitUntil(lambda: CueKind.SENSOR_LOST in getattr(w, "cues_heard", []), timeout=3000)
+        qtbot.waitUntil(lambda: CueKind.SENSOR_LOST in w.cues_heard, timeout=3000)
         assert "sensor" in w.alerts.active.text().lower() or w.alerts.list.count() > 0
         path = w.session.recorder.path
         qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)

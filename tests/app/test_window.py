@@ -198,3 +198,27 @@ def test_status_shows_rates(make_window, fake_backend, qtbot):
     assert "frames/s" in w.status.text()
     assert w.session.state is SourceState.STREAMING
     assert INFO.rows == w.view._geometry.rows
+
+
+def test_trackball_drag_rotates_and_camera_presets(make_window, fake_backend, qtbot):
+    w = make_window(fake_backend, source="sim:fake")
+    wait_live(qtbot, w)
+    cam = w.view.renderer.GetActiveCamera()
+    w.view.set_camera("top")
+    assert cam.GetPosition()[2] > 0 and abs(cam.GetPosition()[0]) < 1e-6
+    w.view.set_camera("side")
+    assert cam.GetPosition()[1] < 0
+    w.view.set_camera("iso")
+    before = cam.GetPosition()
+    vw = w.view.vtk_widget
+    c = vw.rect().center()
+    qtbot.mousePress(vw, QtCore.Qt.MouseButton.LeftButton, pos=c)
+    for dx in range(10, 120, 10):
+        qtbot.mouseMove(vw, QtCore.QPoint(c.x() + dx, c.y() + dx // 3))
+        qtbot.wait(5)
+    qtbot.mouseRelease(vw, QtCore.Qt.MouseButton.LeftButton, pos=QtCore.QPoint(c.x() + 110, c.y() + 36))
+    after = cam.GetPosition()
+    assert max(abs(a - b) for a, b in zip(before, after, strict=True)) > 1.0, "drag did not rotate the camera"
+    assert w.session.selected is None, "a drag must not pick a taxel"
+    with pytest.raises(ValueError, match="camera preset"):
+        w.view.set_camera("under")
