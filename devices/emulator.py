@@ -26,6 +26,8 @@ import math
 import os
 import queue
 import random
+import struct
+import termios
 import threading
 import time
 import tty
@@ -41,6 +43,7 @@ FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
 _FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
 _COUNT_FAULTS = ("bitflip", "drop", "garbage", "status")
 TX_FIFO_BYTES = 32768
+PTY_INPUT_BYTES = 4095
 
 
 @dataclass(frozen=True)
@@ -366,22 +369,36 @@ class Emulator:
         ``TX_FIFO_BYTES`` wait (nobody is reading), the oldest whole packets are lost.
         """
         with self._lock:
-            master = self._master
+            master, slave = self._master, self._slave
         if master < 0:
             self._backlog.clear()
             return
         self._backlog += data
         self.packets_sent += data.count(0)
-        try:
-            written = os.write(master, self._backlog) if self._backlog else 0
-        except (BlockingIOError, InterruptedError):
-            written = 0
-        except OSError:  # the pty is being torn down
-            written = len(self._backlog)
+        # Never put more in the pty than its line discipline holds: past 4 KiB a
+        # Linux pty loses bytes instead of pushing back. Like USB flow control,
+        # the rest waits in the FIFO for the reader.
+        room = PTY_INPUT_BYTES - _input_waiting(slave)
+        written = 0
+        if room > 0 and self._backlog:
+            try:
+                written = os.write(master, self._backlog[:room])
+            except (BlockingIOError, InterruptedError):
+                written = 0
+            except OSError:  # the pty is being torn down
+                written = len(self._backlog)
         del self._backlog[:written]
         if len(self._backlog) > TX_FIFO_BYTES:
             cut = self._backlog.find(0, len(self._backlog) - TX_FIFO_BYTES)
             del self._backlog[: cut + 1 if cut >= 0 else len(self._backlog)]
+
+
+def _input_waiting(fd: int) -> int:
+    """Bytes the pty holds for its reader (FIONREAD on our own slave fd)."""
+    try:
+        return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+    except OSError:
+        return 0
 
 
 def _device_time_us(frame_index: int, rate_hz: float) -> int:

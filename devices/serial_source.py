@@ -1,10 +1,12 @@
 """``SerialSource``: a protocol-v1 sensor on a serial port, surviving unplugging.
 
-One worker thread owns the port. It blocks in ``read`` with a short timeout (no
-busy loop); once bytes arrive it waits ``coalesce_s`` (2 ms) so that a 1 kHz
-stream costs one wake-up per few frames, then feeds everything waiting to a
-``StreamDecoder`` and hands ``FrameBlock``s to the consumer through a bounded
-queue. Arrival time is ``time.monotonic()`` after that read. States:
+One worker thread owns the port (opened and configured by pyserial). On a quiet
+line it blocks in ``select`` with a short timeout (no busy loop); while data
+flows it naps between reads so that about 2 KiB gather, at most ``coalesce_s``
+(4 ms): a 1 kHz 16 x 8 stream costs one wake-up per four frames rather than one
+per frame, and a fast stream is read before the tty's 4 KiB buffer fills. Bytes go to a
+``StreamDecoder``; ``FrameBlock``s go to the consumer through a bounded queue.
+Arrival time is ``time.monotonic()`` right after the read. States:
 
 - CONNECTING: the port is open (or being reopened) and no HELLO has arrived yet;
 - STREAMING: valid packets of a described device are arriving;
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import os
+import select
 import threading
 import time
 
@@ -42,7 +45,10 @@ from devices.types import (
 DEFAULT_BAUDRATE = 2_000_000
 STALL_TIMEOUT_S = 0.25
 READ_TIMEOUT_S = 0.025
-COALESCE_S = 0.002
+COALESCE_S = 0.008
+# a pty's (and a tty's) line discipline holds 4 KiB: read before that much piles up
+TTY_BUFFER_BYTES = 4096
+TARGET_READ_BYTES = 3072
 MAX_READ_BYTES = 65536
 
 
@@ -262,20 +268,27 @@ class SerialSource:
             self._info = None
         last_valid_s = time.monotonic()
         counted = (0, 0)
+        fd = _posix_fd(port)
+        nap_s = 0.0
+        last_read_s = time.monotonic()
         while not self._stop.is_set():
             try:
-                data = port.read(1)
-                if data:
-                    if self._coalesce_s:
-                        # let a few packets gather: one wake-up per few frames, not per frame
-                        self._stop.wait(self._coalesce_s)
-                    waiting = port.in_waiting
-                    if waiting:
-                        data += port.read(min(waiting, MAX_READ_BYTES))
+                data = self._read_posix(fd, nap_s) if fd is not None else self._read_pyserial(port)
             except (serial.SerialException, OSError, TypeError) as exc:
                 if self._stop.is_set():
                     return None
                 return f"{self.port_path}: {_short(exc)}"
+            if data:
+                # nap so that about TARGET_READ_BYTES gather, never longer than coalesce_s;
+                # a read that emptied a full tty buffer means we are behind: read on at once
+                now = time.monotonic()
+                if len(data) >= TTY_BUFFER_BYTES - 256:
+                    nap_s = 0.0
+                else:
+                    nap_s = min(self._coalesce_s, TARGET_READ_BYTES * (now - last_read_s) / len(data))
+                last_read_s = now
+            else:
+                nap_s = 0.0
             now = time.monotonic()
             if data:
                 packets_before = decoder.packets
@@ -294,6 +307,42 @@ class SerialSource:
                                 f"no valid packet for {self._stall_timeout_s * 1000:.0f} ms")
             self.worker_cpu_s = time.thread_time() - cpu0
         return None
+
+    def _read_posix(self, fd: int, nap_s: float) -> bytes:
+        """What is waiting on ``fd``: while data flows, after a nap of ``nap_s``; else block in select.
+
+        One wake-up per few frames at 1 kHz instead of one per frame, and a
+        quiet line costs one select per ``read_timeout_s``.
+        """
+        if nap_s >= 0.0005:
+            time.sleep(nap_s)
+            try:
+                return os.read(fd, MAX_READ_BYTES)  # b"" is "nothing yet" (VMIN = 0)
+            except BlockingIOError:
+                return b""
+        # once stalled, nothing is time-critical until data or a hang-up wakes select
+        stalled = self._state is SourceState.STALLED
+        ready, _, _ = select.select([fd], [], [], 4 * self._read_timeout_s if stalled else self._read_timeout_s)
+        if not ready:
+            return b""
+        try:
+            data = os.read(fd, MAX_READ_BYTES)
+        except BlockingIOError:
+            return b""
+        if not data:  # readable yet empty: the other end hung up
+            raise DeviceError("the port reports data ready but returns none (device disconnected)")
+        return data
+
+    def _read_pyserial(self, port: serial.Serial) -> bytes:
+        """Portable path (no file descriptor): pyserial's own blocking read with a timeout."""
+        data = port.read(1)
+        if data:
+            if self._coalesce_s:
+                self._stop.wait(self._coalesce_s)
+            waiting = port.in_waiting
+            if waiting:
+                data += port.read(min(waiting, MAX_READ_BYTES))
+        return data
 
     def _deliver(self, events: list, decoder: StreamDecoder, counted: tuple[int, int]) -> None:
         with self._arrived:
@@ -316,6 +365,18 @@ class SerialSource:
                 self._stats.dropped += len(old)
             if events:
                 self._arrived.notify_all()
+
+
+def _posix_fd(port: serial.Serial) -> int | None:
+    """The port's non-blocking file descriptor on POSIX, else None."""
+    if os.name != "posix":
+        return None
+    try:
+        fd = port.fileno()
+    except (AttributeError, serial.SerialException, OSError):
+        return None
+    os.set_blocking(fd, False)
+    return fd
 
 
 def _short(exc: BaseException) -> str:
