@@ -220,7 +220,20 @@ class Emulator:
 
     # ---------------------------------------------------------------- pty
 
+    def _check_link_path(self) -> None:
+        """Refuse to replace anything but a (stale) link to a pty."""
+        path = self.link_path
+        if os.path.islink(path):
+            if os.readlink(path).startswith("/dev/pts/"):
+                return
+            raise InvalidValueError(f"--link {path} is a symlink to {os.readlink(path)}, not to a pty; "
+                                    "choose another path")
+        if os.path.lexists(path):
+            raise InvalidValueError(f"--link {path} already exists and is not an emulator link; "
+                                    "choose another path")
+
     def _open_pty(self) -> None:
+        self._check_link_path()
         master, slave = os.openpty()
         tty.setraw(master)
         tty.setraw(slave)

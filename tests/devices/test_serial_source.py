@@ -86,10 +86,10 @@ def source(emulator):
 
 
 def assert_counting_content(block: FrameBlock):
-    """Each frame is what a CountingGenerator made: its counter moves with device time (1 per ms)."""
+    """Each frame is what a CountingGenerator made: its counter moves with device time (1 per sample)."""
     k = block.counts[:, 0, 0, 0].astype(np.int64)
-    step_ms = np.diff(block.device_time_us.astype(np.int64)) // 1000
-    np.testing.assert_array_equal(np.diff(k) % 30000, step_ms % 30000)
+    steps = np.rint(np.diff(block.device_time_us.astype(np.int64)) * block.info.sample_rate_hz / 1e6)
+    np.testing.assert_array_equal(np.diff(k) % 30000, steps.astype(np.int64) % 30000)
     np.testing.assert_array_equal(block.counts[..., 0], np.broadcast_to(k[:, None, None], block.counts.shape[:3]))
     np.testing.assert_array_equal(block.counts[..., 1], -block.counts[..., 0])
 
@@ -283,6 +283,27 @@ def test_emulator_link_is_removed_on_stop(link):
     assert os.path.islink(link) and os.readlink(link).startswith("/dev/pts/")
     emu.stop()
     assert not os.path.lexists(link)
+
+
+def test_emulator_never_replaces_a_file(tmp_path):
+    precious = tmp_path / "notes.txt"
+    precious.write_text("keep me")
+    with pytest.raises(ValueError, match="notes.txt"):
+        Emulator(str(precious)).start()
+    assert precious.read_text() == "keep me"
+
+
+def test_portable_pyserial_read_path_streams_too(link, monkeypatch):
+    import devices.serial_source as serial_source
+
+    monkeypatch.setattr(serial_source, "_posix_fd", lambda port: None)
+    info = DeviceInfo(4, 4, 500.0, (1e-4, 1e-4), 2.5, "portable")
+    with Emulator(link, CountingGenerator(info), hello_interval_s=0.2), SerialSource(link) as src:
+        assert wait_for(lambda: src.state is SourceState.STREAMING)
+        blocks = drain(src, 0.5)
+    got = FrameBlock.concatenate(blocks)
+    assert len(got) > 50 and got.info.device_id == "portable"
+    assert_counting_content(got)
 
 
 def test_fault_specs_parse_and_reject_nonsense():
