@@ -295,7 +295,7 @@ class Emulator:
                 elif f.kind == "drop":
                     pending_drops += int(f.value)
                 elif f.kind == "garbage":
-                    out += bytes(self._rng.randrange(256) for _ in range(int(f.value)))
+                    out += self._rng.randbytes(int(f.value))
                 elif f.kind == "stall":
                     resume_s = max(resume_s, now + f.value)
                 elif f.kind == "disconnect" and reopen_s is None:

@@ -2,9 +2,10 @@
 
 One worker thread owns the port (opened and configured by pyserial). On a quiet
 line it blocks in ``select`` with a short timeout (no busy loop); while data
-flows it naps between reads so that about 2 KiB gather, at most ``coalesce_s``
-(4 ms): a 1 kHz 16 x 8 stream costs one wake-up per four frames rather than one
-per frame, and a fast stream is read before the tty's 4 KiB buffer fills. Bytes go to a
+flows it naps between reads so that about 3 KiB gather, at most ``coalesce_s``
+(8 ms): a 1 kHz 16 x 8 stream costs one wake-up per five or six frames rather
+than one per frame, and a fast stream is read before the tty's 4 KiB buffer
+fills (a read that finds it full is followed at once by another). Bytes go to a
 ``StreamDecoder``; ``FrameBlock``s go to the consumer through a bounded queue.
 Arrival time is ``time.monotonic()`` right after the read. States:
 
@@ -110,6 +111,7 @@ class SerialSource:
         self._thread: threading.Thread | None = None
         self._port: serial.Serial | None = None
         self.worker_cpu_s = 0.0  # CPU time of the worker thread, updated as it runs
+        self.error: BaseException | None = None  # what killed the worker, if anything did
 
     # ---------------------------------------------------------------- FrameSource
 
@@ -254,6 +256,10 @@ class SerialSource:
                 port = None
                 if reason is not None:
                     self._set_state(SourceState.DISCONNECTED, reason)
+        except Exception as exc:  # noqa: BLE001 - never leave a dead worker looking alive
+            self.error = exc
+            self._set_state(SourceState.DISCONNECTED, f"worker failed: {_short(exc)}")
+            raise
         finally:
             if port is not None:
                 port.close()
