@@ -42,7 +42,6 @@ from devices.types import DeviceInfo, FrameGenerator
 FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
 _FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
 _COUNT_FAULTS = ("bitflip", "drop", "garbage", "status")
-TX_FIFO_BYTES = 32768
 PTY_INPUT_BYTES = 4095
 
 
@@ -159,6 +158,7 @@ class Emulator:
         *,
         faults: list[Fault] | tuple[Fault, ...] = (),
         hello_interval_s: float = 0.5,
+        tx_fifo_bytes: int = 32768,
         seed: int = 0,
     ) -> None:
         self.link_path = os.path.abspath(os.fspath(link_path))
@@ -166,6 +166,7 @@ class Emulator:
         if not 0 < hello_interval_s <= 1.0:
             raise InvalidValueError(f"hello_interval_s must be in (0, 1], got {hello_interval_s!r}")
         self._hello_interval_s = hello_interval_s
+        self._tx_fifo_bytes = int(tx_fifo_bytes)
         self._schedule = [(f.at_s if f.at_s is not None else (f.every_s or 0.0), f) for f in faults]
         self._requests: queue.SimpleQueue[Fault] = queue.SimpleQueue()
         self._rng = random.Random(seed)
@@ -379,7 +380,8 @@ class Emulator:
         """Write through a small transmit FIFO, like a device's UART buffer.
 
         What the pty does not take now waits for the next write; once more than
-        ``TX_FIFO_BYTES`` wait (nobody is reading), the oldest whole packets are lost.
+        ``tx_fifo_bytes`` wait (nobody is reading, or the reader is starved), the
+        oldest whole packets are lost.
         """
         with self._lock:
             master, slave = self._master, self._slave
@@ -401,8 +403,8 @@ class Emulator:
             except OSError:  # the pty is being torn down
                 written = len(self._backlog)
         del self._backlog[:written]
-        if len(self._backlog) > TX_FIFO_BYTES:
-            cut = self._backlog.find(0, len(self._backlog) - TX_FIFO_BYTES)
+        if len(self._backlog) > self._tx_fifo_bytes:
+            cut = self._backlog.find(0, len(self._backlog) - self._tx_fifo_bytes)
             del self._backlog[: cut + 1 if cut >= 0 else len(self._backlog)]
 
 

@@ -365,10 +365,18 @@ class SerialSource:
                     self._info = event
                 elif isinstance(event, StatusMessage):
                     self._statuses.append(event)
-            while self._queued_frames > self._max_queued_frames and len(self._queue) > 1:
-                _, old = self._queue.popleft()
-                self._queued_frames -= len(old)
-                self._stats.dropped += len(old)
+            excess = self._queued_frames - self._max_queued_frames
+            while excess > 0:  # the consumer fell behind: lose the oldest frames, count them
+                epoch, old = self._queue[0]
+                if len(old) <= excess:
+                    self._queue.popleft()
+                    lost = len(old)
+                else:
+                    self._queue[0] = (epoch, old.slice(excess, len(old)))
+                    lost = excess
+                self._queued_frames -= lost
+                self._stats.dropped += lost
+                excess -= lost
             if events:
                 self._arrived.notify_all()
 

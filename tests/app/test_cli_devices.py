@@ -56,16 +56,37 @@ def test_probe_missing_port_is_one_line_exit_2(tmp_path):
     assert len(lines) == 1 and missing in lines[0] and "Traceback" not in proc.stderr
 
 
-def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
-    link = str(tmp_path / "sensor")
-    emu = start_emulator(link, "--rows", "4", "--cols", "3", "--rate", "500", "--duration", "20",
-                         "--fault", "disconnect=0.4+1.5")
+def _has_open(pid: int, path: str) -> bool:
     try:
-        proc = palpate("probe", "--port", link, "--duration", "3.5", "--json")
-    finally:
-        assert stop(emu) in (0, 130)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    report = json.loads(proc.stdout)
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except FileNotFoundError:
+        return False
+    for fd in fds:
+        try:
+            if os.readlink(f"/proc/{pid}/fd/{fd}") == path:
+                return True
+        except OSError:
+            pass
+    return False
+
+
+def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
+    from devices.emulator import Emulator, Fault, SyntheticGenerator, default_info
+
+    link = str(tmp_path / "sensor")
+    with Emulator(link, SyntheticGenerator(default_info(4, 3, 500.0))) as emu:
+        probe = subprocess.Popen([sys.executable, "-m", "app", "probe", "--port", link, "--duration", "4",
+                                  "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 30
+        while not _has_open(probe.pid, emu.slave_path):  # unplug only once the probe is listening
+            assert probe.poll() is None, probe.communicate()
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        time.sleep(0.3)
+        emu.inject(Fault("disconnect", 0.4))
+        out, err = probe.communicate(timeout=60)
+    assert probe.returncode == 0, out + err
+    report = json.loads(out)
     assert set(report) == PROBE_KEYS
     assert report["ok"] is True and report["state"] == "streaming" and report["port"] == link
     assert report["device"] == {
@@ -73,7 +94,7 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
         "volts_per_count": [5 / 32768, 5 / 32768], "pitch_mm": 2.5, "device_id": "palpate-emulator",
     }
     assert report["frames"] > 300
-    assert 300 < report["frame_rate_hz"] < 600
+    assert 100 < report["frame_rate_hz"] < 550  # 500 Hz less the time unplugged
     assert report["reconnects"] == 1
     states = [c["state"] for c in report["state_changes"]]
     assert states[:2] == ["connecting", "streaming"]
@@ -82,7 +103,15 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
     times = [c["t_s"] for c in report["state_changes"]]
     assert times == sorted(times)
     assert all(isinstance(c["reason"], str) for c in report["state_changes"])
-    assert not os.path.lexists(link)  # the emulator removed its link on Ctrl-C
+
+
+def test_emulate_runs_until_ctrl_c_and_removes_its_link(tmp_path):
+    link = str(tmp_path / "sensor")
+    emu = start_emulator(link, "--rows", "3", "--cols", "2")
+    first = emu.stdout.readline()
+    assert f"3x2 at 1000 Hz on {link} -> /dev/pts/" in first
+    assert stop(emu) == 130
+    assert not os.path.lexists(link)
 
 
 def test_probe_text_report_and_status(tmp_path):

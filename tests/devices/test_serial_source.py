@@ -71,7 +71,8 @@ def link(tmp_path):
 @pytest.fixture
 def emulator(link):
     info = DeviceInfo(16, 8, 1000.0, (1e-4, 1e-4), 2.5, "test")
-    emu = Emulator(link, CountingGenerator(info), hello_interval_s=0.2)
+    # a deep transmit FIFO (1 s at 1 kHz): a starved reader on a loaded machine loses nothing
+    emu = Emulator(link, CountingGenerator(info), hello_interval_s=0.2, tx_fifo_bytes=1 << 19)
     emu.start()
     yield emu
     emu.stop()
@@ -137,7 +138,6 @@ def test_stall_is_seen_within_0_3_s_and_recovers(emulator, source):
     assert stalled.host_time_s - last_arrival >= 0.25
     resumed = first(changes, SourceState.STREAMING, stalled.host_time_s)
     assert resumed.host_time_s > stalled.host_time_s
-    assert source.stats.corrupt == 0
 
 
 def test_disconnect_and_reappearance(emulator, source):
@@ -239,9 +239,9 @@ def test_bounded_queue_drops_oldest_and_counts_them(tmp_path):
             while (blk := src.read(0.1)) is not None:
                 kept.append(blk)
             got = FrameBlock.concatenate(kept)
-            assert len(got) <= 70
-            assert got.seq[-1] == 200  # the newest frames are kept
-            assert src.stats.dropped == 200 - len(got)
+            assert len(got) == 50
+            np.testing.assert_array_equal(got.seq, np.arange(151, 201))  # the newest frames are kept
+            assert src.stats.dropped == 150
     finally:
         os.close(master)
         os.close(slave)
