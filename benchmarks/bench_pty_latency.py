@@ -36,7 +36,8 @@ MEASURE_S = 4.0
 
 
 def _emulate(link: str, epochs, stop) -> None:
-    emu = Emulator(link, SyntheticGenerator(default_info(16, 8, 1000.0)), hello_interval_s=0.5)
+    # send_period_s=0: every frame goes out when it is due, so latency is the host's alone
+    emu = Emulator(link, SyntheticGenerator(default_info(16, 8, 1000.0)), hello_interval_s=0.5, send_period_s=0.0)
     emu.start()
     epochs.put(emu.epoch_monotonic_s)
     stop.wait(60)

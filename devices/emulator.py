@@ -2,9 +2,11 @@
 
 ``Emulator(link_path, generator)`` opens a pty pair (both ends raw), links the
 slave's name at ``link_path`` and streams HELLO (first, then every
-``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator``, and
-STATUS on request. Faults can be injected for tests and demos, immediately
-(``inject``) or on a schedule (``faults=[Fault(...)]``):
+``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator`` (each
+frame stamped with its sample time and written at most ``send_period_s``, 2 ms,
+after it, as a USB device sends in frames), and STATUS on request. Faults can
+be injected for tests and demos, immediately (``inject``) or on a schedule
+(``faults=[Fault(...)]``):
 
 - ``bitflip`` N: flip N random bits of the next bytes written;
 - ``drop`` N: delete N random bytes of the next write;
@@ -159,6 +161,7 @@ class Emulator:
         faults: list[Fault] | tuple[Fault, ...] = (),
         hello_interval_s: float = 0.5,
         tx_fifo_bytes: int = 32768,
+        send_period_s: float = 0.002,
         seed: int = 0,
     ) -> None:
         self.link_path = os.path.abspath(os.fspath(link_path))
@@ -167,6 +170,9 @@ class Emulator:
             raise InvalidValueError(f"hello_interval_s must be in (0, 1], got {hello_interval_s!r}")
         self._hello_interval_s = hello_interval_s
         self._tx_fifo_bytes = int(tx_fifo_bytes)
+        if not 0 <= send_period_s <= 0.05:
+            raise InvalidValueError(f"send_period_s must be in 0..0.05 s, got {send_period_s!r}")
+        self._send_period_s = send_period_s
         self._schedule = [(f.at_s if f.at_s is not None else (f.every_s or 0.0), f) for f in faults]
         self._requests: queue.SimpleQueue[Fault] = queue.SimpleQueue()
         self._rng = random.Random(seed)
@@ -355,8 +361,9 @@ class Emulator:
                         del out[self._rng.randrange(len(out))]
                     pending_drops = 0
                 self._write_bytes(bytes(out))
-            next_frame_s = self.epoch_monotonic_s + frame_index / rate
-            self._stop.wait(max(0.0, min(next_frame_s - time.monotonic(), next_hello_s - now, 0.05)))
+            # sleep until the next frame is due, batching frames over send_period_s
+            next_send_s = max(self.epoch_monotonic_s + frame_index / rate, now + self._send_period_s)
+            time.sleep(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
 
     def _due_faults(self, elapsed_s: float) -> list[Fault]:
         faults = []
