@@ -397,9 +397,9 @@ class Emulator:
             return
         self._backlog += data
         self.packets_sent += data.count(0)
-        # Never put more in the pty than its line discipline holds: past 4 KiB a
-        # Linux pty loses bytes instead of pushing back. Like USB flow control,
-        # the rest waits in the FIFO for the reader.
+        # Put no more in the pty than its line discipline holds (4 KiB), so what
+        # a slow reader has not taken waits here, in a FIFO whose size bounds
+        # its age, rather than in kernel buffers, as under USB flow control.
         room = PTY_INPUT_BYTES - _input_waiting(slave)
         written = 0
         if room > 0 and self._backlog:

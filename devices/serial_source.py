@@ -4,8 +4,8 @@ One worker thread owns the port (opened and configured by pyserial). On a quiet
 line it blocks in ``select`` with a short timeout (no busy loop); while data
 flows it naps between reads so that about 3 KiB gather, at most ``coalesce_s``
 (8 ms): a 1 kHz 16 x 8 stream costs one wake-up per five or six frames rather
-than one per frame, and a fast stream is read before the tty's 4 KiB buffer
-fills (a read that finds it full is followed at once by another). Bytes go to a
+than one per frame; a tty read returns at most 4 KiB (its line discipline's
+buffer), so a read that comes back full is followed at once by another. Bytes go to a
 ``StreamDecoder``; ``FrameBlock``s go to the consumer through a bounded queue.
 Arrival time is ``time.monotonic()`` right after the read. States:
 
@@ -47,7 +47,7 @@ DEFAULT_BAUDRATE = 2_000_000
 STALL_TIMEOUT_S = 0.25
 READ_TIMEOUT_S = 0.025
 COALESCE_S = 0.008
-# a pty's (and a tty's) line discipline holds 4 KiB: read before that much piles up
+# a read from a tty returns at most its line discipline's 4 KiB: a napping reader keeps each read below
 TTY_BUFFER_BYTES = 4096
 TARGET_READ_BYTES = 3072
 MAX_READ_BYTES = 65536
