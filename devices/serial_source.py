@@ -40,6 +40,7 @@ from devices.types import (
     SourceState,
     SourceStats,
     StateChange,
+    StateLog,
     StatusMessage,
 )
 
@@ -104,7 +105,7 @@ class SerialSource:
         self._state = SourceState.STOPPED
         self._info: DeviceInfo | None = None
         self._stats = SourceStats()
-        self._changes: collections.deque[StateChange] = collections.deque(maxlen=log_limit)
+        self._changes = StateLog(limit=log_limit)
         self._statuses: collections.deque[StatusMessage] = collections.deque(maxlen=log_limit)
         self._epoch = 0
         self._stop = threading.Event()
@@ -188,8 +189,8 @@ class SerialSource:
     def state_changes(self) -> list[StateChange]:
         """State transitions since the last call, oldest first (bounded log, drained)."""
         with self._lock:
-            out = list(self._changes)
-            self._changes.clear()
+            out = list(self._changes.changes)
+            self._changes.changes.clear()
         return out
 
     def status_messages(self) -> list[StatusMessage]:
