@@ -244,6 +244,7 @@ class StreamDecoder:
         self._times: list[int] = []
 
     def feed(self, chunk: bytes, host_time_s: float) -> list:
+        """Decode ``chunk`` (any length, any split); events stamped with ``host_time_s``."""
         events: list = []
         data = bytes(chunk)
         start = 0
@@ -264,6 +265,7 @@ class StreamDecoder:
                 self._pending.clear()
             elif self._pending:
                 if len(self._pending) + (end - start) > MAX_ENCODED_BYTES:
+                    self._pending.clear()
                     self._reject("encoded run exceeds the maximum packet")
                 else:
                     self._pending += data[start:end]

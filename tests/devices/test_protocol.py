@@ -310,6 +310,14 @@ def test_long_run_fed_in_pieces_is_not_buffered():
     assert dec.corrupt == 1
 
 
+def test_overlong_run_split_across_two_chunks_is_discarded_and_the_next_packet_kept():
+    info = DeviceInfo(1, 1, 100.0, (1.0, 1.0), 1.0)
+    dec = StreamDecoder(synced=True)
+    assert dec.feed(b"\x05" * 10000, 0.0) == []
+    assert dec.feed(b"\x05" * 10000 + b"\x00" + encode_hello(info, 0, 0), 0.0) == [info]
+    assert dec.corrupt == 1
+
+
 @pytest.mark.parametrize("bad, needle", [
     (b"", "outside"),
     (b"\x03\x01\x02", "outside"),
