@@ -358,3 +358,24 @@ def test_parse_hello_rejects_out_of_range_fields():
 
 def test_max_encoded_bound_is_tight():
     assert len(encode_packet(KIND_FRAME, 0, 0, b"\x01" * 16384)) - 1 == MAX_ENCODED_BYTES
+
+
+@settings(max_examples=200, deadline=None)
+@given(garbage=st.binary(max_size=3000), cuts=st.lists(st.integers(0, 4000), max_size=8),
+       zeros=st.floats(0, 1))
+def test_arbitrary_bytes_never_raise_and_the_next_packet_is_kept(garbage, cuts, zeros):
+    rng = random.Random(len(garbage))
+    garbage = bytes(0 if rng.random() < zeros * 0.05 else b for b in garbage)
+    info = DeviceInfo(2, 1, 100.0, (1.0, 1.0), 1.0, "after garbage")
+    frame = np.array([[[1, 2]], [[3, 4]]], np.int16)
+    data = garbage + b"\x00" + encode_hello(info, 7, 0) + encode_frame(frame, 8, 1)
+    dec = StreamDecoder()
+    bounds = sorted({0, len(data), *[c for c in cuts if c <= len(data)]})
+    events = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        events += dec.feed(data[a:b], 0.0)
+        assert len(dec._pending) <= MAX_ENCODED_BYTES
+    assert all(isinstance(e, (DeviceInfo, FrameBlock, StatusMessage)) for e in events)
+    assert dec.info == info
+    assert isinstance(events[-1], FrameBlock) and events[-1].seq.tolist() == [8]
+    np.testing.assert_array_equal(events[-1].counts[0], frame)
