@@ -84,11 +84,13 @@ class _Table:
         return value
 
     def number(self, key: str, *, lo: float | None = None, hi: float | None = None,
-               lo_open: bool = False, default: float | None = None) -> float:
+               lo_open: bool = False, default: float | None = None, allow_nan: bool = False) -> float:
         value = self.data.get(key, default)
         if isinstance(value, bool) or not isinstance(value, int | float):
             self._fail(key, "is missing or not a number")
         value = float(value)
+        if allow_nan and math.isnan(value):
+            return value
         if not math.isfinite(value):
             self._fail(key, f"must be finite, got {value!r}")
         if lo is not None and (value < lo or (lo_open and value == lo)):
@@ -103,6 +105,12 @@ class _Table:
             self._fail(key, "is missing or not an integer")
         if value < lo:
             self._fail(key, f"must be >= {lo}, got {value}")
+        return value
+
+    def boolean(self, key: str) -> bool:
+        value = self.data.get(key)
+        if not isinstance(value, bool):
+            self._fail(key, "is missing or not true/false")
         return value
 
     def pair(self, key: str, *, lo: float = 0.0) -> tuple[float, float]:
@@ -234,7 +242,9 @@ def _forward_table(area_ratio: float, s_per_kpa: float, flexibility: float, elem
             f"(area_ratio={area_ratio:g}, flexibility={flexibility:g})"
         )
     u_dense = np.linspace(0.0, 1.0, DENSE_NODES)
-    return u_dense, PchipInterpolator(u, fr)(u_dense)
+    fr_dense = PchipInterpolator(u, fr)(u_dense)
+    fr_dense[0], fr_dense[-1] = fr[0], fr[-1]  # the solved end points, exactly
+    return u_dense, fr_dense
 
 
 def _slopes(table: np.ndarray) -> np.ndarray:
@@ -310,21 +320,13 @@ class CalibratedCurve:
         if np.any(e < 0):
             raise InvalidValueError("modulus_kpa must be >= 0")
         lam = self.s_per_kpa * e
-        with np.errstate(invalid="ignore"):
-            p = (1.0 - 1.0 / (1.0 + lam)) * self._fwd_scale  # u = lam/(1+lam), inf -> 1
+        p = np.atleast_1d((1.0 - 1.0 / (1.0 + lam)) * self._fwd_scale)  # u = lam/(1+lam), inf -> 1
         nan = np.isnan(p)
-        p = np.where(nan, 0.0, p)
+        p[nan] = 0.0
         i = np.minimum(p.astype(np.intp), self._fwd.size - 1)
         out = self._fwd[i] + (p - i) * self._fwd_slope[i]
         out[nan] = np.nan
-        return out
-
-    def slope(self, modulus_kpa) -> np.ndarray:
-        """dFR/dE_s (per kPa) by central differences of the forward table."""
-        e = np.asarray(modulus_kpa, dtype=float)
-        h = np.maximum(1e-4 * e, 1e-6)
-        return (self.force_ratio(e + h) - self.force_ratio(np.maximum(e - h, 0.0))) / (
-            e + h - np.maximum(e - h, 0.0))
+        return out.reshape(e.shape)
 
     def _lookup(self, offset: np.ndarray, out: np.ndarray, w: _Workspace) -> None:
         """Modulus by linear interpolation of the inverse table at ratio - ratio_range[0] = offset.
@@ -360,7 +362,13 @@ class CalibratedCurve:
         r = np.ascontiguousarray(r.reshape(-1))
         se = None
         if ratio_se is not None:
-            se = np.ascontiguousarray(np.broadcast_to(np.asarray(ratio_se, dtype=float), shape)).reshape(-1)
+            try:
+                se = np.broadcast_to(np.asarray(ratio_se, dtype=float), shape)
+            except ValueError:
+                raise InvalidValueError(
+                    f"ratio_se has shape {np.shape(ratio_se)}, which does not broadcast to ratio's {shape}"
+                ) from None
+            se = np.ascontiguousarray(se).reshape(-1)
             if np.any(se < 0):
                 raise InvalidValueError("ratio_se must be >= 0")
         n = r.size
@@ -665,8 +673,14 @@ def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = 
     """Write a calibration file (TOML) and check that it loads back."""
     path = Path(path)
     text = dumps_toml(calibration_document(fit, created))
-    path.write_text(text, encoding="utf-8")
-    load_calibration(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    try:
+        load_calibration(tmp)
+    except Exception:
+        tmp.unlink(missing_ok=True)
+        raise
+    tmp.replace(path)
     return path
 
 
@@ -682,21 +696,52 @@ def load_calibration(path=None) -> CalibratedCurve:
         raise FileFormatError(
             f"{path}: model_version is {version!r} but this Palpate's model is {MODEL_VERSION!r}; "
             "recalibrate with 'palpate calibrate'")
-    root.string("created")
+    created = root.string("created")
+    try:
+        _dt.datetime.fromisoformat(created)
+    except ValueError:
+        raise FileFormatError(f"{path}: created must be an ISO 8601 date-time, got {created!r}") from None
     source = root.string("data_source")
+    root.string("data_citation")
     curve = root.table("curve")
     rng = root.table("range")
     fit = root.table("fit")
-    fit.number("rms_ratio_error", lo=0.0)
-    root.tables("residual")
+    area_ratio = curve.number("area_ratio", lo=0.0, lo_open=True)
+    s_per_kpa = curve.number("s_per_kpa", lo=0.0, lo_open=True)
+    flexibility = curve.number("flexibility", lo=0.0)
+    elements = curve.integer("elements_per_region", lo=1)
+    for key in ("compliant_modulus_kpa", "tissue_thickness_mm", "implied_compliant_thickness_mm"):
+        curve.number(key, lo=0.0, lo_open=True)
     e_lo, e_hi = rng.pair("modulus_kpa", lo=0.0)
     if e_lo <= 0:
         rng._fail("modulus_kpa", f"lower end must be > 0, got {e_lo:g}")
-    return CalibratedCurve(
-        area_ratio=curve.number("area_ratio", lo=0.0, lo_open=True),
-        s_per_kpa=curve.number("s_per_kpa", lo=0.0, lo_open=True),
-        flexibility=curve.number("flexibility", lo=0.0),
-        modulus_range_kpa=(e_lo, e_hi),
-        elements_per_region=curve.integer("elements_per_region", lo=1),
-        source=source,
-    )
+    r_lo, r_hi = rng.pair("ratio", lo=0.0)
+    if r_hi > 1:
+        rng._fail("ratio", f"must lie in [0, 1], got {[r_lo, r_hi]!r}")
+    rng.number("ratio_resolution", lo=0.0, lo_open=True, hi=1.0)
+    fit.string("method")
+    fit.number("ratio_sd", lo=0.0, lo_open=True)
+    fit.pair("flexibility_bounds", lo=0.0)
+    fit.number("s_per_kpa_se", lo=0.0)
+    fit.number("flexibility_se", lo=0.0, allow_nan=True)
+    fit.number("correlation", lo=-1.0, hi=1.0, allow_nan=True)
+    fit.boolean("flexibility_at_bound")
+    fit.number("chi2", lo=0.0)
+    fit.integer("dof", lo=1)
+    fit.number("rms_ratio_error", lo=0.0)
+    for row in root.tables("residual"):
+        row.string("id")
+        row.string("flag")
+        row.boolean("within_interval")
+        for key in ("modulus_lo_kpa", "modulus_hi_kpa", "measured_ratio", "fitted_ratio", "sd"):
+            row.number(key, lo=0.0)
+        row.number("residual", lo=-1.0, hi=1.0)
+        row.number("predicted_modulus_kpa", lo=0.0, allow_nan=True)
+    built = CalibratedCurve(area_ratio=area_ratio, s_per_kpa=s_per_kpa, flexibility=flexibility,
+                            modulus_range_kpa=(e_lo, e_hi), elements_per_region=elements, source=source)
+    # The recorded ratio range must be what this model gives for these parameters.
+    got = built.ratio_range
+    if not (math.isclose(got[0], r_lo, abs_tol=1e-6) and math.isclose(got[1], r_hi, abs_tol=1e-6)):
+        rng._fail("ratio", f"is {[r_lo, r_hi]!r} but the curve gives [{got[0]:.6g}, {got[1]:.6g}] "
+                  "for these parameters; recalibrate with 'palpate calibrate'")
+    return built

@@ -148,11 +148,37 @@ def test_scalar_and_empty_inputs(shipped):
     assert empty.modulus_kpa.shape == (0, 4)
 
 
+def test_recorded_ratio_range_must_match_the_curve(tmp_path):
+    import tomllib
+
+    doc = tomllib.loads(GOOD)
+    r_lo, r_hi = doc["range"]["ratio"]
+    path = tmp_path / "edited.toml"
+    path.write_text(GOOD.replace(f"ratio = [{r_lo!r}, {r_hi!r}]", f"ratio = [{r_lo + 0.01!r}, {r_hi!r}]"))
+    with pytest.raises(FileFormatError, match="range.ratio"):
+        load_calibration(path)
+
+
+def test_forward_curve_shapes(shipped):
+    assert isinstance(shipped.force_ratio(10.0), np.ndarray) and shipped.force_ratio(10.0).shape == ()
+    out = shipped.force_ratio(np.array([[np.nan, 0.0], [np.inf, 50.0]]))
+    assert out.shape == (2, 2) and np.isnan(out[0, 0]) and out[1, 0] == 1.0
+    assert 0 < out[0, 1] < out[1, 1] < 1
+
+
+def test_estimate_arrays_are_read_only(shipped):
+    est = shipped.invert(np.array([0.2, 0.3]))
+    with pytest.raises(ValueError):
+        est.modulus_kpa[0] = 1.0
+
+
 def test_bad_values_name_the_argument(shipped):
     with pytest.raises(InvalidValueError, match="modulus_kpa"):
         shipped.force_ratio([10.0, -1.0])
     with pytest.raises(InvalidValueError, match="ratio_se"):
         shipped.invert([0.2], [-0.1])
+    with pytest.raises(InvalidValueError, match="ratio_se"):
+        shipped.invert([0.2, 0.3], [0.1, 0.1, 0.1])
 
 
 def test_written_calibration_loads_back(paper_fit, tmp_path):
@@ -180,10 +206,19 @@ GOOD = resource_path("calibration", "default.toml").read_text()
     (lambda t: t.replace("rms_ratio_error", "rms"), "fit.rms_ratio_error"),
     (lambda t: t.replace("[[residual]]", "[[resid]]"), "residual"),
     (lambda t: "", "format"),
+    (lambda t: t.replace("created = \"", "created = \"yesterday "), "created"),
+    (lambda t: t.replace("flexibility_at_bound = false", "flexibility_at_bound = 0"), "fit.flexibility_at_bound"),
+    (lambda t: t.replace("dof = 4", "dof = 0"), "fit.dof"),
+    (lambda t: t.replace("within_interval = ", "inside = ", 1), "residual[0].within_interval"),
+    (lambda t: t.replace("elements_per_region = 16", "elements_per_region = 1.5"), "curve.elements_per_region"),
+    (lambda t: t, None),
 ])
 def test_malformed_calibration_file_names_the_field(tmp_path, edit, field):
     path = tmp_path / "bad.toml"
     path.write_text(edit(GOOD))
+    if field is None:  # control: an unchanged file loads
+        load_calibration(path)
+        return
     with pytest.raises(FileFormatError) as info:
         load_calibration(path)
     message = str(info.value)
