@@ -260,7 +260,7 @@ class _Workspace:
     def __init__(self, size: int):
         self.size = size
         self.off, self.sh, self.tmp = np.empty(size), np.empty(size), np.empty(size)
-        self.p, self.f = np.empty(size, np.float32), np.empty(size, np.float32)
+        self.raw, self.p, self.f = (np.empty(size, np.float32) for _ in range(3))
         self.i = np.empty(size, np.intp)
         self.i8 = np.empty(size, np.int8)
         self.below, self.above, self.nan = (np.empty(size, bool) for _ in range(3))
@@ -328,25 +328,26 @@ class CalibratedCurve:
         out[nan] = np.nan
         return out.reshape(e.shape)
 
-    def _lookup(self, offset: np.ndarray, out: np.ndarray, w: _Workspace) -> None:
+    def _lookup(self, offset: np.ndarray, out: np.ndarray, w: _Workspace) -> np.ndarray:
         """Modulus by linear interpolation of the inverse table at ratio - ratio_range[0] = offset.
 
-        Offsets below 0 (or NaN) give the range's low end, above its span the high
-        end. The grid is uniform in ratio, so the cell is arithmetic (no search);
-        the cell position is float32 (ample: 1e-3 of a cell) to halve the work.
+        Offsets below 0 give the range's low end, above its span the high end, NaN
+        gives NaN. The grid is uniform in ratio, so the cell is arithmetic (no
+        search); the cell position is float32 (1e-3 of a cell, ample) to halve the
+        work. Returns that position before clipping, for the flags.
         """
         m = offset.size
-        p, f, i, tmp = w.p[:m], w.f[:m], w.i[:m], w.tmp[:m]
-        np.multiply(offset, self._inv_scale, out=p, casting="same_kind")
-        np.fmax(p, np.float32(0.0), out=p)  # fmax also maps NaN to 0
-        np.fmin(p, np.float32(self._inv_top), out=p)
+        raw, p, f, i, tmp = w.raw[:m], w.p[:m], w.f[:m], w.i[:m], w.tmp[:m]
+        np.multiply(offset, self._inv_scale, out=raw, casting="same_kind")
+        np.clip(raw, np.float32(0.0), np.float32(self._inv_top), out=p)
         np.floor(p, out=f)
         np.subtract(p, f, out=p)
-        i[...] = f
+        i[...] = f  # NaN casts to an arbitrary index, clipped by take; its fraction keeps the NaN
         np.take(self._inv_slope, i, out=out, mode="clip")
         np.multiply(out, p, out=out)
         np.take(self._inv, i, out=tmp, mode="clip")
         np.add(out, tmp, out=out)
+        return raw
 
     def invert(self, ratio, ratio_se=None) -> ModulusEstimate:
         """Modulus (kPa) for each force ratio, with an interval from ratio_se; never extrapolates.
@@ -376,33 +377,35 @@ class CalibratedCurve:
         flag = np.empty(n, dtype=np.int8)
         lo = np.empty(n) if se is not None else None
         hi = np.empty(n) if se is not None else None
-        r_lo, r_hi = self.ratio_range
-        span = r_hi - r_lo
+        r_lo = self.ratio_range[0]
         w = _Workspace(min(CHUNK, max(n, 1)))
-        for start in range(0, n, w.size):
-            stop = min(start + w.size, n)
-            m = stop - start
-            off, sh = w.off[:m], w.sh[:m]
-            out, fl = modulus[start:stop], flag[start:stop]
-            bl, ab, nn = w.below[:m], w.above[:m], w.nan[:m]
-            np.subtract(r[start:stop], r_lo, out=off)
-            self._lookup(off, out, w)
-            if se is not None:
-                ss = se[start:stop]
-                np.subtract(off, ss, out=sh)
-                self._lookup(sh, lo[start:stop], w)
-                np.add(off, ss, out=sh)
-                self._lookup(sh, hi[start:stop], w)
-            np.less(off, 0.0, out=bl)
-            np.greater(off, span, out=ab)
-            np.isnan(off, out=nn)
-            np.multiply(bl.view(np.int8), np.int8(Flag.SOFTER_THAN_MEASURABLE), out=fl)
-            np.multiply(ab.view(np.int8), np.int8(Flag.STIFFER_THAN_MEASURABLE), out=w.i8[:m])
-            fl += w.i8[:m]
-            fl += nn.view(np.int8)
-            np.logical_or(bl, ab, out=bl)
-            np.logical_or(bl, nn, out=bl)
-            np.copyto(out, np.nan, where=bl)
+        top = np.float32(self._inv_top)
+        with np.errstate(invalid="ignore", over="ignore"):
+            for start in range(0, n, w.size):
+                stop = min(start + w.size, n)
+                m = stop - start
+                off, sh = w.off[:m], w.sh[:m]
+                out, fl = modulus[start:stop], flag[start:stop]
+                bl, ab, nn = w.below[:m], w.above[:m], w.nan[:m]
+                np.subtract(r[start:stop], r_lo, out=off)
+                if se is not None:
+                    ss = se[start:stop]
+                    np.subtract(off, ss, out=sh)
+                    self._lookup(sh, lo[start:stop], w)
+                    np.add(off, ss, out=sh)
+                    self._lookup(sh, hi[start:stop], w)
+                pos = self._lookup(off, out, w)
+                # Flags from the cell position: exact at the low end, to 1e-3 of a
+                # cell (~5e-8 in ratio) at the high end.
+                np.less(pos, 0.0, out=bl)
+                np.greater(pos, top, out=ab)
+                np.isnan(pos, out=nn)
+                np.multiply(bl.view(np.int8), np.int8(Flag.SOFTER_THAN_MEASURABLE), out=fl)
+                np.multiply(ab.view(np.int8), np.int8(Flag.STIFFER_THAN_MEASURABLE), out=w.i8[:m])
+                fl += w.i8[:m]
+                fl += nn.view(np.int8)
+                np.logical_or(bl, ab, out=bl)
+                np.copyto(out, np.nan, where=bl)
         if se is None:
             lo = hi = modulus  # zero-width interval: the same read-only array
         else:
