@@ -243,3 +243,29 @@ def test_malformed_data_file_names_the_field(tmp_path, edit, field):
     with pytest.raises(FileFormatError) as info:
         load_calibration_data(path)
     assert field in str(info.value)
+
+
+def test_absurd_ratios_are_flagged_without_warnings(shipped):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        est = shipped.invert(np.array([np.inf, -np.inf, 1e300, -1e300, np.nan]), ratio_se=0.01)
+    assert est.flag.tolist() == [Flag.STIFFER_THAN_MEASURABLE, Flag.SOFTER_THAN_MEASURABLE,
+                                 Flag.STIFFER_THAN_MEASURABLE, Flag.SOFTER_THAN_MEASURABLE,
+                                 Flag.NO_READING]
+    assert np.all(np.isnan(est.modulus_kpa))
+
+
+def test_invert_is_monotone_and_blocking_does_not_change_it(shipped):
+    from feedback import calibration
+
+    r_lo, r_hi = shipped.ratio_range
+    ratio = np.linspace(r_lo - 0.01, r_hi + 0.001, 100_003)  # several blocks, a ragged last one
+    est = shipped.invert(ratio, 0.005)
+    ok = est.flag == Flag.OK
+    assert np.all(np.diff(est.modulus_kpa[ok]) >= 0)
+    one = [shipped.invert(ratio[i:i + 1], 0.005) for i in range(0, ratio.size, 9973)]
+    got = np.array([e.modulus_kpa[0] for e in one])
+    np.testing.assert_array_equal(got, est.modulus_kpa[::9973])
+    assert calibration.CHUNK < ratio.size

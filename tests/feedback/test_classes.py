@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from devices.errors import FileFormatError, InvalidValueError
 from feedback.classes import SoftnessClasses, load_classes
@@ -92,3 +94,23 @@ def test_malformed_class_file_names_the_field(tmp_path, edit, field):
     with pytest.raises(FileFormatError) as info:
         load_classes(path)
     assert field in str(info.value) and str(path) in str(info.value)
+
+moduli = st.lists(st.floats(min_value=0.1, max_value=1e4, allow_nan=False), min_size=1, max_size=50)
+
+
+@settings(max_examples=60, deadline=None)
+@given(moduli, st.lists(st.integers(min_value=-1, max_value=2), min_size=50, max_size=50))
+def test_hysteresis_properties(values, history):
+    m = np.array(values)
+    ok = np.zeros(m.size, np.int8)
+    prev = np.array(history[: m.size], np.int8)
+    c = SoftnessClasses(("soft", "firm", "hard"), np.array([10.0, 50.0]), hysteresis=0.1)
+    raw = c.classify(m, ok)
+    held = c.classify(m, ok, prev)
+    # Own class as history changes nothing; with no hysteresis history is irrelevant.
+    np.testing.assert_array_equal(c.classify(m, ok, raw), raw)
+    none = SoftnessClasses(c.names, c.thresholds_kpa, hysteresis=0.0)
+    np.testing.assert_array_equal(none.classify(m, ok, prev), none.classify(m, ok))
+    # A held class is the raw one or the previous one, and never more than one class away.
+    assert np.all((held == raw) | (held == prev))
+    assert np.all(np.abs(held.astype(int) - raw) <= 1)
