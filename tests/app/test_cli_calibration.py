@@ -114,3 +114,13 @@ def test_model_plot_writes_both_figures(tmp_path):
 @pytest.mark.parametrize("target, needle", [("/no/such/dir/fig.png", "--plot"), ("fig.svg", "--plot")])
 def test_model_plot_bad_target_is_one_line_exit_2(target, needle):
     assert_one_line_error(palpate("model", "--plot", target, check=False), needle)
+
+
+def test_classify_with_a_classes_file(tmp_path):
+    classes = tmp_path / "classes.toml"
+    classes.write_text('format = "palpate-softness-1"\nhysteresis = 0.0\n'
+                       '[[class]]\nname = "low"\nupper_kpa = 50.0\n[[class]]\nname = "high"\n')
+    rows = json.loads(palpate("classify", "--classes", str(classes), "--ratio", "0.15", "0.33", "--json").stdout)
+    assert [r["class"] for r in rows] == ["low", "high"]
+    classes.write_text('format = "palpate-softness-1"\nhysteresis = 0.0\n[[class]]\nname = "only"\n')
+    assert_one_line_error(palpate("classify", "--classes", str(classes), "--ratio", "0.2", check=False), "class")
