@@ -168,7 +168,7 @@ def _cue_waveform(kind: CueKind, rate_hz: int) -> np.ndarray:
 class Synthesizer:
     """Render the tone and cues to mono float32 PCM in [-1, 1], phase-continuous across calls.
 
-    Gain changes ramp over ``ramp_s`` so that a block boundary never clicks;
+    Gain changes are slew-limited (full scale in ``ramp_s``) so nothing clicks;
     pitch changes keep the phase. Cues start at the beginning of the render
     call that receives them and may run on into later calls.
     """
@@ -196,13 +196,11 @@ class Synthesizer:
         pitch = float(tone.pitch_hz) if math.isfinite(tone.pitch_hz) and tone.pitch_hz > 0 else 0.0
         target = float(tone.gain) if pitch > 0 and math.isfinite(tone.gain) else 0.0
         target = min(max(target, 0.0), 1.0)
-        gain = np.full(n, target)
-        k = min(self._ramp, n)
-        gain[:k] = self._gain + (target - self._gain) * (np.arange(1, k + 1) / self._ramp)
-        if k < self._ramp and n:
+        # Slew-limited gain: at most 1/ramp per sample, the same however the calls are cut.
+        limit = np.arange(1, n + 1) / self._ramp
+        gain = self._gain + np.clip(target - self._gain, -limit, limit)
+        if n:
             self._gain = float(gain[-1])
-        else:
-            self._gain = target
         step = 2 * np.pi * pitch / self.sample_rate_hz
         phase = self._phase + step * np.arange(1, n + 1)
         out = self.tone_level * gain * np.sin(phase)
