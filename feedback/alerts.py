@@ -73,21 +73,24 @@ class AlertUpdate:
 def neighbour_median_kpa(modulus_kpa: np.ndarray, usable: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
     """Median modulus of the usable taxels within ``radius`` (Chebyshev), excluding the taxel itself.
 
+    Arrays are ``(..., rows, cols)`` (leading axes, e.g. hops, are independent).
     Returns ``(median_kpa, count)``; the median is NaN where no neighbour is usable.
     """
-    rows, cols = modulus_kpa.shape
+    rows, cols = modulus_kpa.shape[-2:]
     values = np.where(usable, modulus_kpa, np.nan)
-    padded = np.pad(values, radius, constant_values=np.nan)
+    lead = [(0, 0)] * (values.ndim - 2)
+    padded = np.pad(values, lead + [(radius, radius), (radius, radius)], constant_values=np.nan)
     shifts = [
-        padded[radius + dr : radius + dr + rows, radius + dc : radius + dc + cols]
+        padded[..., radius + dr : radius + dr + rows, radius + dc : radius + dc + cols]
         for dr in range(-radius, radius + 1)
         for dc in range(-radius, radius + 1)
         if (dr, dc) != (0, 0)
     ]
-    stack = np.sort(np.stack(shifts), axis=0)  # NaN sorts last
-    count = np.isfinite(stack).sum(axis=0)
-    lo = np.take_along_axis(stack, np.maximum((count - 1) // 2, 0)[None], axis=0)[0]
-    hi = np.take_along_axis(stack, (count // 2)[None], axis=0)[0]
+    stack = np.stack(shifts, axis=-1)
+    stack.sort(axis=-1)  # NaN sorts last
+    count = np.count_nonzero(~np.isnan(stack), axis=-1)
+    lo = np.take_along_axis(stack, np.maximum((count - 1) // 2, 0)[..., None], axis=-1)[..., 0]
+    hi = np.take_along_axis(stack, (count // 2)[..., None], axis=-1)[..., 0]
     median = np.where(count > 0, 0.5 * (lo + hi), np.nan)
     return median, count
 
@@ -123,20 +126,30 @@ class AlertMonitor:
         self._hard_marked: np.ndarray | None = None
         self._hard_run = 0
         self._hard_quiet = 0
+        self._active: tuple[Alert, ...] | None = None
+        self._hard_described: tuple[np.ndarray, tuple, str, float] | None = None
 
     @property
     def active(self) -> tuple[Alert, ...]:
-        out = []
-        for kind in AlertKind:
-            s = self._states[kind]
-            if s.raised_at is not None:
-                out.append(Alert(kind, s.message, s.raised_at, True, s.taxels, s.value))
-        return tuple(out)
+        if self._active is None:
+            out = []
+            for kind in AlertKind:
+                s = self._states[kind]
+                if s.raised_at is not None:
+                    out.append(Alert(kind, s.message, s.raised_at, True, s.taxels, s.value))
+            self._active = tuple(out)
+        return self._active
+
+    @property
+    def sensor_lost(self) -> bool:
+        return self._states[AlertKind.SENSOR_LOST].raised_at is not None
 
     def _set(self, kind: AlertKind, on: bool, time_s: float, message: str, value: float,
              taxels: tuple[tuple[int, int], ...] = ()) -> Alert | None:
         s = self._states[kind]
         if on:
+            if s.raised_at is None or (s.value, s.taxels, s.message) != (value, taxels, message):
+                self._active = None
             s.value, s.taxels, s.message = value, taxels, message
             if s.raised_at is None:
                 s.raised_at = time_s
@@ -144,13 +157,18 @@ class AlertMonitor:
             return None
         if s.raised_at is not None:
             s.raised_at = None
+            self._active = None
             return Alert(kind, f"{kind.value.replace('_', ' ')} cleared: {message}", time_s, False,
                          s.taxels, value)
         return None
 
     def hard_taxels(self, modulus_kpa: np.ndarray, class_index: np.ndarray, flag: np.ndarray,
-                    contact: np.ndarray) -> np.ndarray:
-        """Mask of contacted taxels that look like a hard inclusion now (with per-taxel hysteresis)."""
+                    contact: np.ndarray, neighbours: tuple[np.ndarray, np.ndarray] | None = None,
+                    ) -> np.ndarray:
+        """Mask of contacted taxels that look like a hard inclusion now (with per-taxel hysteresis).
+
+        ``neighbours`` is ``neighbour_median_kpa`` of these arrays if already computed.
+        """
         st = self.settings
         usable = contact & (flag == Flag.OK) & np.isfinite(modulus_kpa)
         marked = np.zeros(usable.shape, dtype=bool)
@@ -159,7 +177,7 @@ class AlertMonitor:
             return marked
         if self.hardest_class is not None:
             marked |= usable & (class_index == self.hardest_class)
-        median, count = neighbour_median_kpa(modulus_kpa, usable, st.hard_radius_taxels)
+        median, count = neighbours or neighbour_median_kpa(modulus_kpa, usable, st.hard_radius_taxels)
         prev = self._hard_marked if self._hard_marked is not None else marked
         factor = np.where(prev, st.hard_factor_off, st.hard_factor_on)
         enough = usable & (count >= st.hard_min_neighbours)
@@ -169,7 +187,8 @@ class AlertMonitor:
         return marked
 
     def update(self, time_s: float, grasp_force_n: float, modulus_kpa: np.ndarray,
-               class_index: np.ndarray, flag: np.ndarray, contact: np.ndarray) -> AlertUpdate:
+               class_index: np.ndarray, flag: np.ndarray, contact: np.ndarray,
+               neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> AlertUpdate:
         """Evaluate overforce and hard inclusion for one hop."""
         st = self.settings
         edges = []
@@ -180,9 +199,10 @@ class AlertMonitor:
         edge = self._set(AlertKind.OVERFORCE, bool(over), time_s, msg, float(grasp_force_n))
         edges.append(edge)
 
-        marked = self.hard_taxels(modulus_kpa, class_index, flag, contact)
+        marked = self.hard_taxels(modulus_kpa, class_index, flag, contact, neighbours)
+        any_marked = bool(marked.any())
         h = self._states[AlertKind.HARD_INCLUSION]
-        if marked.any():
+        if any_marked:
             self._hard_run += 1
             self._hard_quiet = 0
         else:
@@ -192,15 +212,20 @@ class AlertMonitor:
             on = self._hard_run >= st.hard_on_hops
         else:
             on = self._hard_quiet < st.hard_off_hops
-        if marked.any():
-            taxels = tuple((int(r), int(c)) for r, c in np.argwhere(marked))
-            value = float(np.nanmax(np.where(marked, modulus_kpa, np.nan)))
-            msg = f"hard inclusion at taxel {_taxel_text(taxels)}, up to {value:.0f} kPa"
+        if any_marked:
+            value = float(np.max(modulus_kpa[marked]))
+            d = self._hard_described
+            if d is None or d[3] != value or not np.array_equal(d[0], marked):
+                taxels = tuple((int(r), int(c)) for r, c in np.argwhere(marked))
+                msg = f"hard inclusion at taxel {_taxel_text(taxels)}, up to {value:.0f} kPa"
+                self._hard_described = (marked, taxels, msg, value)
+            _, taxels, msg, value = self._hard_described
         else:
             taxels, value = h.taxels, h.value
             msg = h.message or "no hard taxel"
         edges.append(self._set(AlertKind.HARD_INCLUSION, on, time_s, msg, value, taxels))
-        return AlertUpdate(self.active, tuple(e for e in edges if e is not None))
+        edges = tuple(e for e in edges if e is not None)
+        return AlertUpdate(self.active, edges)
 
     def set_sensor_lost(self, lost: bool, time_s: float, reason: str = "") -> AlertUpdate:
         """Raise (``lost``) or clear the sensor-lost alert; the source decides when it is lost."""

@@ -35,7 +35,7 @@ import numpy as np
 
 from devices.errors import InvalidValueError
 from devices.types import FrameBlock, SourceState
-from feedback.alerts import AlertMonitor, AlertSettings, AlertUpdate
+from feedback.alerts import AlertMonitor, AlertSettings, AlertUpdate, neighbour_median_kpa
 from feedback.cues import CueDecider, CueSettings, tone_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.model import solve_sensor
@@ -118,6 +118,23 @@ _Q = 4
 _TERM_SLOT = (_SX, _SY, _SXX, _SXY, _SYY, _S1R, _S1T, _S0R, _S0T)
 
 
+@dataclass(frozen=True, eq=False)
+class _Hops:
+    """What k closed hops hand to the map stage (arrays ``(k, ...)``)."""
+
+    times_s: np.ndarray
+    forces: np.ndarray  # (k, 2, rows, cols) quasi-static N, rigid and total film
+    grasp_n: np.ndarray
+    contact: np.ndarray
+    latched: np.ndarray
+    invalid: np.ndarray
+    slope: np.ndarray
+    se: np.ndarray
+    r2: np.ndarray
+    amplitude_n: np.ndarray
+    gate: np.ndarray
+
+
 class Pipeline:
     """Blocks of frames in, one ``TactileMap`` per completed hop out.
 
@@ -174,15 +191,12 @@ class Pipeline:
             self._rho_hop = math.exp(-self._hop / (self.settings.leak_s * device.sample_rate_hz))
             self._tooth = _ToothTable(device.area_ratio,
                                       float(getattr(self.curve, "flexibility", 0.0) or 0.0))
-            self._hop_index_in = np.arange(self._hop, dtype=np.int64)
+            self._hop_positions = np.arange(self._hop, dtype=np.float64)
         shape = (self.device.rows, self.device.cols)
         taxels = self.device.rows * self.device.cols
         self._shape = shape
-        self._ring = np.zeros((self._hops, _K, taxels))
-        self._ring_fill = 0
-        self._ring_pos = 0
-        self._acc = np.zeros((_K + _Q, taxels))
-        self._in_hop = 0
+        self._history = np.zeros((0, _K, taxels))  # sums of the last hops, oldest first
+        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []  # frames of the open hop
         self._frames = 0
         self._hop_index = 0
         # Quasi-static reconstruction, in counts, per channel (0 rigid, 1 total).
@@ -234,9 +248,8 @@ class Pipeline:
         return device + (float(host_time_s) - host)
 
     def _restart_window(self) -> None:
-        self._ring_fill = 0
-        self._acc[...] = 0
-        self._in_hop = 0
+        self._history = self._history[:0]
+        self._pending = []
 
     # ---------------------------------------------------------------- stream
 
@@ -248,19 +261,41 @@ class Pipeline:
         times are then counted from the first frame at the device rate.
         """
         counts, times_s, valid = self._unpack(block)
+        if counts.shape[0] == 0:
+            return []
+        self._frames += counts.shape[0]
+        # Frames wait until their hop is complete, so every hop is summed in one piece.
+        if self._pending:
+            pc, pt, pv = zip(*self._pending, strict=True)
+            if valid is not None or any(v is not None for v in pv):
+                ones = [np.ones(c.shape[:2], dtype=bool) if v is None else v
+                        for c, v in zip((*pc, counts), (*pv, valid), strict=True)]
+                valid = np.concatenate(ones)
+            counts = np.concatenate((*pc, counts))
+            times_s = np.concatenate((*pt, times_s))
+            self._pending = []
         n = counts.shape[0]
-        maps: list[TactileMap] = []
-        if n == 0:
-            return maps
+        hop = self._hop
+        k = n // hop  # hops completed now
+        m = k * hop
+        if m < n:
+            self._pending.append((counts[m:], times_s[m:], None if valid is None else valid[m:]))
+        if k == 0:
+            return []
+        counts, times_s = counts[:m], times_s[:m]
         taxels = counts.shape[1]
         rigid = counts[:, :, 0]
         total = counts[:, :, 1]
+        if valid is not None:
+            valid = valid[:m]
+            if valid.all():
+                valid = None
         if valid is None:
             held_r, held_t = rigid, total
             vr, vt = rigid, total
         else:
             # Invalid samples: left out of the regression; the integrator holds the last valid one.
-            idx = np.where(valid, np.arange(n)[:, None], -1)
+            idx = np.where(valid, np.arange(m)[:, None], -1)
             np.maximum.accumulate(idx, axis=0, out=idx)
             have = idx >= 0
             safe = np.maximum(idx, 0)
@@ -268,38 +303,16 @@ class Pipeline:
             held_t = np.where(have, np.take_along_axis(total, safe, 0), self._last_held[1])
             vr = np.where(valid, rigid, 0.0)
             vt = np.where(valid, total, 0.0)
-        hop = self._hop
-        first = min(hop - self._in_hop, n)  # frames that go into the current hop
-        nfull = (n - first) // hop
-        tail = first + nfull * hop
-        pieces = [(0, first, self._in_hop)]  # (start, stop, position of start within its hop)
-        if nfull:
-            pieces.append((first, tail, 0))
-        if tail < n:
-            pieces.append((tail, n, 0))
-        rows = []
-        for a, b, p0 in pieces:
-            m = b - a if (a, b) != (first, tail) else hop
-            h = (b - a) // m
-            rows.append(_hop_sums(
-                vt[a:b].reshape(h, m, taxels), vr[a:b].reshape(h, m, taxels),
-                held_t[a:b].reshape(h, m, taxels), held_r[a:b].reshape(h, m, taxels),
-                None if valid is None else valid[a:b].reshape(h, m, taxels),
-                np.arange(p0, p0 + m, dtype=np.float64)))
-        sums = np.concatenate(rows) if len(rows) > 1 else rows[0]
-        ends = np.arange(hop - self._in_hop, n + 1, hop)
-        for i in range(sums.shape[0]):
-            self._acc += sums[i]
-            if i >= len(ends):
-                self._in_hop += n - (int(ends[-1]) if len(ends) else 0)
-                break
-            e = int(ends[i])
-            last = np.stack([held_r[e - 1], held_t[e - 1]])
-            maps.append(self._complete_hop(float(times_s[e - 1]), last))
-        self._last_held = np.stack([held_r[-1], held_t[-1]])
-        self._frames += n
-        if maps:
-            self.latest = maps[-1]
+        shape3 = (k, hop, taxels)
+        hop_sums = _hop_sums(vt.reshape(shape3), vr.reshape(shape3), held_t.reshape(shape3),
+                             held_r.reshape(shape3), None if valid is None else valid.reshape(shape3),
+                             self._hop_positions)
+        ends = np.arange(hop, m + 1, hop)
+        last = np.stack([held_r[ends - 1], held_t[ends - 1]], axis=1)  # (k, 2, taxels)
+        self._last_held = last[-1]
+        hops = self._close_hops(hop_sums, times_s[ends - 1], last)
+        maps = self._maps(hops)
+        self.latest = maps[-1]
         return maps
 
     def _unpack(self, block) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -340,32 +353,71 @@ class Pipeline:
             ok = None
         return counts, times_s, ok
 
-    def _complete_hop(self, time_s: float, last_held: np.ndarray) -> TactileMap:
-        """Close the current hop: window sums, quasi-static force, map, alerts, cues, tare."""
-        acc = self._acc
-        self._ring[self._ring_pos] = acc[:_K]
-        self._ring_pos = (self._ring_pos + 1) % self._hops
-        self._ring_fill = min(self._ring_fill + 1, self._hops)
-        h = self._hop
-        bad_hop = acc[_BAD] > 0
-        self._latched |= bad_hop
-        # Quasi-static force over the hop (counts), from the inverse high-pass in closed form.
-        s0 = acc[[_S0R, _S0T]] - h * self._offset
-        s1 = acc[[_S1R, _S1T]] - (h * (h - 1) / 2) * self._offset
-        v_prev = self._hop_end_held - self._offset
-        mean_q = self._q - v_prev + s0 / h + (self._a / h) * (h * s0 - s1)
-        end_q = self._q - v_prev + (last_held - self._offset) + self._a * s0
-        self._hop_end_held = last_held
-        m = self._hop_map(time_s, mean_q)
-        # Drift control: taxels out of contact relax to zero; a held force does not.
-        self._q = np.where(self._contact.ravel(), end_q, self._rho_hop * end_q)
-        self._acc[...] = 0.0
-        self._in_hop = 0
-        if self._tare_pending:
-            self._apply_tare(last_held)
-        return m
+    def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray) -> _Hops:
+        """Close k hops: window regression (vectorised), then force, contact and tare hop by hop."""
+        st = self.settings
+        k = hop_sums.shape[0]
+        shape = self._shape
+        w_hops = self._hops
+        # Window sums of each new hop over the last w_hops hop sums (exact: integer-valued floats).
+        hist = np.concatenate([self._history, hop_sums[:, :_K]])
+        fill0 = self._history.shape[0]
+        padded = np.concatenate([np.zeros((w_hops - 1, *hist.shape[1:])), hist])
+        windows = np.lib.stride_tricks.sliding_window_view(padded, w_hops, axis=0)[fill0:fill0 + k]
+        w = windows.sum(axis=-1).reshape(k, _K, *shape)
+        self._history = hist[-w_hops:]
+        full = fill0 + np.arange(1, k + 1) >= w_hops
+        nv = w[:, _N]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sx, sy = w[:, _SX], w[:, _SY]
+            sxx = w[:, _SXX] - sx * sx / nv
+            sxy = w[:, _SXY] - sx * sy / nv
+            syy = w[:, _SYY] - sy * sy / nv
+            slope_counts = sxy / sxx
+            resid = np.maximum(syy - slope_counts * sxy, 0.0)
+            se_counts = np.sqrt(resid / (nv - 2) / sxx)
+            r2 = sxy * sxy / (sxx * syy)
+            amplitude = np.sqrt(np.maximum(sxx, 0.0) / nv) * self._npc_t
+            window_bad = w[:, _BAD] > 0
+            quality = ((nv > 2) & (sxx > 0) & np.isfinite(slope_counts) & ~window_bad
+                       & (amplitude >= st.min_amplitude_n) & (r2 >= st.min_r2) & full[:, None, None])
+            quiet = np.where(window_bad, True, amplitude < st.quiet_amplitude_n).all(axis=(1, 2)) & full
+        scale = self._npc_r / self._npc_t  # counts slope -> newton slope
 
-    def _apply_tare(self, last_held: np.ndarray) -> None:
+        h = self._hop
+        npc = np.stack([self._npc_r.ravel(), self._npc_t.ravel()])
+        forces = np.empty((k, 2, *shape))
+        contact = np.empty((k, *shape), dtype=bool)
+        latched = np.empty((k, *shape), dtype=bool)
+        grasp = np.empty(k)
+        for j in range(k):
+            acc = hop_sums[j]
+            self._latched |= acc[_BAD] > 0
+            # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
+            s0 = acc[[_S0R, _S0T]] - h * self._offset
+            s1 = acc[[_S1R, _S1T]] - (h * (h - 1) / 2) * self._offset
+            v_prev = self._hop_end_held - self._offset
+            mean_q = self._q - v_prev + s0 / h + (self._a / h) * (h * s0 - s1)
+            end_q = self._q - v_prev + (last_held[j] - self._offset) + self._a * s0
+            self._hop_end_held = last_held[j]
+            f = (mean_q * npc).reshape(2, *shape)
+            lat = self._latched.reshape(shape)
+            total = f[1]
+            c = ((total >= st.contact_on_n) | (self._contact & (total >= st.contact_off_n))) & ~lat
+            self._contact = c
+            forces[j], contact[j], latched[j] = f, c, lat
+            grasp[j] = np.where(lat, self._full_scale_total_n, np.maximum(total, 0.0)).sum()
+            # Drift control: taxels out of contact relax to zero; a held force does not.
+            self._q = np.where(c.ravel(), end_q, self._rho_hop * end_q)
+            self._auto_tare_check(bool(quiet[j]) and not c.any())
+            if self._tare_pending:
+                self._apply_tare(last_held[j], w[j])
+        gate = quality & contact
+        invalid = latched | window_bad
+        return _Hops(times_s, forces, grasp, contact, latched, invalid,
+                     slope_counts * scale, se_counts * scale, r2, amplitude, gate)
+
+    def _apply_tare(self, last_held: np.ndarray, window: np.ndarray | None = None) -> None:
         """Reconstruction to zero and faults cleared; ADC offsets re-read only once settled.
 
         The window mean of a film is its ADC offset only when the amplifier has
@@ -375,8 +427,8 @@ class Pipeline:
         """
         settled = self._quiet_hops * self._hop >= (
             self.settings.offset_settle_tau * self.device.tau_s * self.device.sample_rate_hz)
-        if settled and self._ring_fill:
-            w = self._ring[: self._ring_fill].sum(axis=0)
+        if settled and window is not None:
+            w = window.reshape(_K, -1)
             nv = w[_N]
             good = nv > 0
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -390,104 +442,94 @@ class Pipeline:
 
     # ------------------------------------------------------------------- maps
 
-    def _hop_map(self, time_s: float, mean_q: np.ndarray) -> TactileMap:
+    def _maps(self, hops: _Hops) -> list[TactileMap]:
+        """Maps of closed hops: one inversion and one neighbour pass for all, then classes and alerts."""
         st = self.settings
-        shape = self._shape
-        latched = self._latched.reshape(shape)
-        rigid_force = (mean_q[0] * self._npc_r.ravel()).reshape(shape)
-        total_force = (mean_q[1] * self._npc_t.ravel()).reshape(shape)
-        grasp = float(np.where(latched, self._full_scale_total_n, np.maximum(total_force, 0.0)).sum())
-        on = total_force >= st.contact_on_n
-        stay = self._contact & (total_force >= st.contact_off_n)
-        contact = (on | stay) & ~latched
-        self._contact = contact
-
-        full = self._ring_fill == self._hops
-        w = self._ring.sum(axis=0)
-        nv = w[_N].reshape(shape)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sx, sy = w[_SX].reshape(shape), w[_SY].reshape(shape)
-            sxx = w[_SXX].reshape(shape) - sx * sx / nv
-            sxy = w[_SXY].reshape(shape) - sx * sy / nv
-            syy = w[_SYY].reshape(shape) - sy * sy / nv
-            slope_counts = sxy / sxx
-            resid = np.maximum(syy - slope_counts * sxy, 0.0)
-            se_counts = np.sqrt(resid / (nv - 2) / sxx)
-            r2 = sxy * sxy / (sxx * syy)
-            amplitude = np.sqrt(np.maximum(sxx, 0.0) / nv) * self._npc_t
-        scale = self._npc_r / self._npc_t  # counts slope -> newton slope
-        slope = slope_counts * scale
-        se = se_counts * scale
-        window_bad = w[_BAD].reshape(shape) > 0
-        with np.errstate(invalid="ignore"):
-            gate = (contact & full & ~window_bad & (nv > 2) & (sxx > 0) & np.isfinite(slope)
-                    & (amplitude >= st.min_amplitude_n) & (r2 >= st.min_r2))
-
+        k = len(hops.times_s)
+        shape = (k, *self._shape)
+        gate, slope, se = hops.gate, hops.slope, hops.se
         ratio = np.full(shape, np.nan)
         ratio_se = np.full(shape, np.nan)
         modulus = np.full(shape, np.nan)
         lo = np.full(shape, np.nan)
         hi = np.full(shape, np.nan)
-        flag = np.full(shape, int(Flag.NO_READING), dtype=np.int8)
         tooth = np.full(shape, np.nan)
+        flag = np.full(shape, int(Flag.NO_READING), dtype=np.int8)
         if gate.any():
-            ratio[gate] = slope[gate]
-            ratio_se[gate] = se[gate]
-            est = self.curve.invert(slope[gate], st.interval_z * se[gate])
+            r, e = slope[gate], se[gate]
+            ratio[gate] = r
+            ratio_se[gate] = e
+            est = self.curve.invert(r, st.interval_z * e)
             flag[gate] = np.asarray(est.flag, dtype=np.int8)
-            modulus[gate] = est.modulus_kpa
-            lo[gate] = est.lo_kpa
-            hi[gate] = est.hi_kpa
-            tooth[gate] = self._tooth(slope[gate])
-            not_ok = flag != Flag.OK
-            modulus[not_ok] = np.nan
-            lo[not_ok] = np.nan
-            hi[not_ok] = np.nan
-        klass = np.asarray(self.classes.classify(modulus, flag, previous=self._class), dtype=np.int8)
-        self._class = klass
+            ok = flag[gate] == Flag.OK
+            modulus[gate] = np.where(ok, est.modulus_kpa, np.nan)
+            lo[gate] = np.where(ok, est.lo_kpa, np.nan)
+            hi[gate] = np.where(ok, est.hi_kpa, np.nan)
+            tooth[gate] = self._tooth(r)
+        contact = hops.contact
+        usable = contact & (flag == Flag.OK)
+        median, count = neighbour_median_kpa(modulus, usable, st.alerts.hard_radius_taxels)
+        for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact):
+            a.flags.writeable = False
+        live = self._state.is_live
+        rigid_n = np.where(hops.latched, np.nan, hops.forces[:, 0])
+        total_n = np.where(hops.latched, np.nan, hops.forces[:, 1])
+        r2 = np.where(np.isfinite(hops.r2), hops.r2, np.nan)
+        amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
+        invalid = hops.invalid.copy()
+        for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
+                  amplitude, invalid):
+            a.flags.writeable = False
+        maps = []
+        ok_any = (flag == Flag.OK).any(axis=(1, 2))
+        no_class = _ro(np.full(self._shape, NO_CLASS, dtype=np.int8))
+        for i in range(k):
+            time_s = float(hops.times_s[i])
+            grasp = float(hops.grasp_n[i])
+            if ok_any[i] or (self._class != NO_CLASS).any():
+                klass = _ro(np.asarray(self.classes.classify(modulus[i], flag[i], previous=self._class),
+                                       dtype=np.int8))
+            else:
+                klass = no_class
+            self._class = klass
+            upd = self.alerts.update(time_s, grasp, modulus[i], klass, flag[i],
+                                     contact[i], neighbours=(median[i], count[i]))
+            if live and self.alerts.sensor_lost:
+                lost = self.alerts.set_sensor_lost(False, time_s)
+                upd = AlertUpdate(lost.active, upd.edges + lost.edges)
+            cues = self.cue_decider.update(time_s, upd.active, upd.edges)
+            tone = tone_for(st.cues, modulus[i], flag[i], contact[i], grasp, live)
+            self._hop_index += 1
+            maps.append(TactileMap(
+                info=self.device.info,
+                time_s=time_s,
+                live=live,
+                source_state=self._state,
+                rigid_force_n=rigid_n[i],
+                total_force_n=total_n[i],
+                grasp_force_n=grasp,
+                force_ratio=ratio[i],
+                force_ratio_se=ratio_se[i],
+                modulus_kpa=modulus[i],
+                modulus_lo_kpa=lo[i],
+                modulus_hi_kpa=hi[i],
+                class_index=klass,
+                flag=flag[i],
+                contact=contact[i],
+                quality_r2=r2[i],
+                amplitude_n=amplitude[i],
+                tooth_protrusion=tooth[i],
+                alerts=upd.active,
+                cues=cues,
+                tone=tone,
+                invalid=invalid[i],
+                edges=upd.edges,
+                hop_index=self._hop_index,
+            ))
+        return maps
 
-        invalid = latched | window_bad
-        self._auto_tare_check(full, contact, amplitude, invalid)
-        upd = self.alerts.update(time_s, grasp, modulus, klass, flag, contact)
-        if self._state.is_live:
-            lost = self.alerts.set_sensor_lost(False, time_s)
-            upd = AlertUpdate(lost.active, upd.edges + lost.edges)
-        cues = self.cue_decider.update(time_s, upd.active, upd.edges)
-        tone = tone_for(st.cues, modulus, flag, contact, grasp, self._state.is_live)
-        self._hop_index += 1
-        return TactileMap(
-            info=self.device.info,
-            time_s=time_s,
-            live=self._state.is_live,
-            source_state=self._state,
-            rigid_force_n=_ro(np.where(latched, np.nan, rigid_force)),
-            total_force_n=_ro(np.where(latched, np.nan, total_force)),
-            grasp_force_n=grasp,
-            force_ratio=_ro(ratio),
-            force_ratio_se=_ro(ratio_se),
-            modulus_kpa=_ro(modulus),
-            modulus_lo_kpa=_ro(lo),
-            modulus_hi_kpa=_ro(hi),
-            class_index=_ro(klass),
-            flag=_ro(flag),
-            contact=_ro(contact),
-            quality_r2=_ro(np.where(np.isfinite(r2), r2, np.nan)),
-            amplitude_n=_ro(np.where(np.isfinite(amplitude), amplitude, np.nan)),
-            tooth_protrusion=_ro(tooth),
-            alerts=upd.active,
-            cues=cues,
-            tone=tone,
-            invalid=_ro(invalid),
-            edges=upd.edges,
-            hop_index=self._hop_index,
-        )
-
-    def _auto_tare_check(self, full: bool, contact: np.ndarray, amplitude: np.ndarray,
-                         invalid: np.ndarray) -> None:
-        """Tare after ``auto_tare_s`` of no contact and no dynamic signal, and again every ``auto_tare_s``."""
-        with np.errstate(invalid="ignore"):
-            still = np.where(invalid, True, amplitude < self.settings.quiet_amplitude_n)
-        quiet = full and not contact.any() and bool(still.all())
+    def _auto_tare_check(self, quiet: bool) -> None:
+        """Tare after ``auto_tare_s`` without contact or dynamic signal, and again every ``auto_tare_s``."""
         self._quiet_hops = self._quiet_hops + 1 if quiet else 0
         self._hops_since_tare += 1
         need = self.settings.auto_tare_s * self.device.sample_rate_hz
