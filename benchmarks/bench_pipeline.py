@@ -26,7 +26,7 @@ LATENCY_SECONDS = 10
 def synthetic_counts(seconds: float):
     """A grasp with 10 Hz vibration over a soft background and a stiff inclusion, 2 counts noise."""
     from feedback.calibration import load_calibration
-    from feedback.conditioning import HighPass
+    from feedback.conditioning import FilmForward
     from feedback.device_config import load_device_config
 
     dev = load_device_config()
@@ -38,11 +38,8 @@ def synthetic_counts(seconds: float):
     ratio = curve.force_ratio(modulus)
     total = (0.2 * np.clip(t / 0.3, 0, 1) + 0.05 * np.sin(2 * np.pi * 10 * t))[:, None, None]
     forces = np.stack([ratio * total, np.broadcast_to(total, (n, *ratio.shape))], -1)
-    hp = HighPass(dev.tau_s, dev.sample_rate_hz, forces.shape[1:])(forces)
-    sens = np.stack([dev.rigid_mv_per_n, dev.total_mv_per_n], -1) * 1e-3
-    counts = hp * sens / np.asarray(dev.info.volts_per_count)
-    counts += np.random.default_rng(0).normal(0, 2.0, counts.shape)
-    return dev, curve, np.clip(np.round(counts), -32768, 32767).astype(np.int16)
+    noise = np.random.default_rng(0).normal(0, 2.0, forces.shape)
+    return dev, curve, FilmForward(dev).counts(forces, noise)
 
 
 def main() -> None:

@@ -23,6 +23,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
+from feedback.device_config import DeviceConfig
 
 
 def _check(tau_s: float, sample_rate_hz: float) -> float:
@@ -98,3 +99,39 @@ class InverseHighPass:
         else:
             m = np.broadcast_to(mask, self._shape)
             self._zi[0][m] = state[m]
+
+
+class FilmForward:
+    """Forces through both films and the amplifier to int16 ADC counts: what the pipeline inverts.
+
+    ``forces_n`` is ``(n, rows, cols, 2)``: channel 0 the force on the rigid
+    cylinder, channel 1 the total force on the taxel, in N. Stateful (the
+    high-pass carries over between calls); noise and ADC offset in counts are
+    added before rounding, then counts are clipped to int16 as an ADC would.
+    """
+
+    def __init__(self, device: DeviceConfig) -> None:
+        self.device = device
+        self._hp = HighPass(device.tau_s, device.sample_rate_hz, device.info.shape)
+        sens_v_per_n = np.stack([device.rigid_mv_per_n, device.total_mv_per_n], axis=-1) * 1e-3
+        self._counts_per_n = sens_v_per_n / np.asarray(device.info.volts_per_count)
+
+    def volts(self, forces_n: np.ndarray) -> np.ndarray:
+        """Amplifier output voltages ``(n, rows, cols, 2)``."""
+        f = np.asarray(forces_n, dtype=np.float64)
+        if f.ndim != 4 or f.shape[1:] != self.device.info.shape:
+            raise InvalidValueError(
+                f"forces of shape {f.shape} do not match the device (n, {self.device.rows}, "
+                f"{self.device.cols}, 2)")
+        return self._hp(f) * (self._counts_per_n * np.asarray(self.device.info.volts_per_count))
+
+    def counts(self, forces_n: np.ndarray, noise_counts: np.ndarray | float = 0.0,
+               offset_counts: np.ndarray | float = 0.0) -> np.ndarray:
+        """ADC counts, int16 ``(n, rows, cols, 2)``, saturating at -32768 and 32767."""
+        f = np.asarray(forces_n, dtype=np.float64)
+        if f.ndim != 4 or f.shape[1:] != self.device.info.shape:
+            raise InvalidValueError(
+                f"forces of shape {f.shape} do not match the device (n, {self.device.rows}, "
+                f"{self.device.cols}, 2)")
+        c = self._hp(f) * self._counts_per_n + noise_counts + offset_counts
+        return np.clip(np.round(c), -32768, 32767).astype(np.int16)

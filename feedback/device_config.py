@@ -41,6 +41,22 @@ class DeviceConfig:
     area_ratio: float
     source: str = ""
 
+    def __post_init__(self) -> None:
+        shape = (self.info.rows, self.info.cols)
+        for name in ("rigid_mv_per_n", "total_mv_per_n"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.ndim == 0:
+                arr = np.full(shape, float(arr))
+            if arr.shape != shape:
+                raise InvalidValueError(f"{name} has shape {arr.shape}, the device is {shape[0]}x{shape[1]}")
+            if not (np.isfinite(arr).all() and (arr > 0).all()):
+                raise InvalidValueError(f"{name} must be positive and finite (mV/N) on every taxel")
+            object.__setattr__(self, name, _readonly(arr))
+        for name in ("tau_s", "area_ratio"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidValueError(f"{name} must be positive and finite, got {v!r}")
+
     @property
     def rows(self) -> int:
         return self.info.rows

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.types import FrameBlock
-from feedback.conditioning import HighPass
+from feedback.conditioning import FilmForward
 from feedback.device_config import DeviceConfig
 from feedback.model import rigid_force_ratio
 from feedback.types import NO_CLASS, Flag
@@ -44,13 +44,10 @@ def film_counts(device: DeviceConfig, ratio: np.ndarray, total_force_n: np.ndarr
     if total.ndim == 1:
         total = np.broadcast_to(total[:, None, None], (total.shape[0], device.rows, device.cols))
     forces = np.stack([np.asarray(ratio) * total, total], axis=-1)
-    hp = HighPass(device.tau_s, device.sample_rate_hz, forces.shape[1:])(forces)
-    sens_v = np.stack([device.rigid_mv_per_n, device.total_mv_per_n], axis=-1) * 1e-3
-    volts = hp * sens_v
-    counts = volts / np.asarray(device.info.volts_per_count) + offset_counts
+    noise = 0.0
     if noise_counts:
-        counts = counts + np.random.default_rng(seed).normal(0.0, noise_counts, counts.shape)
-    return np.clip(np.round(counts), -32768, 32767).astype(np.int16)
+        noise = np.random.default_rng(seed).normal(0.0, noise_counts, forces.shape)
+    return FilmForward(device).counts(forces, noise, offset_counts)
 
 
 def as_block(device: DeviceConfig, counts: np.ndarray, first_frame: int = 0) -> FrameBlock:

@@ -29,3 +29,20 @@ def test_leak_relaxes_a_held_force():
     v = HighPass(2.0, 1000.0, (1,))(np.ones((10000, 1)))
     x = InverseHighPass(2.0, 1000.0, (1,), leak_s=20.0)(v)[:, 0]
     assert x[-1] < 1.0 and abs(x[-1] - math.exp(-10.0 / 20.0)) < 0.05
+
+
+def test_film_forward_matches_the_device_file_and_saturates():
+    from feedback.conditioning import FilmForward
+    from feedback.device_config import load_device_config
+
+    dev = load_device_config()
+    fwd = FilmForward(dev)
+    f = np.zeros((3, 16, 8, 2))
+    f[:, 0, 0] = [0.5, 1.0]  # a step at the first sample: the amplifier passes it whole
+    f[:, 1, 1] = [50.0, 50.0]  # far beyond full scale
+    c = fwd.counts(f)
+    a = 2.0 / (2.0 + 1e-3)
+    assert c.dtype == np.int16
+    assert c[0, 0, 0, 0] == round(a * 0.5 * 5.776e-3 / 1e-6)
+    assert c[0, 0, 0, 1] == round(a * 1.0 * 66.0e-3 / 1e-5)
+    assert c[0, 1, 1].tolist() == [32767, 32767]
