@@ -20,9 +20,11 @@ Signal chain per taxel (docs/pipeline.md has the reasoning and the numbers):
    (with hysteresis); tooth protrusion from the sensor model.
 6. Alerts and cue decisions once per hop.
 
-Answers do not depend on how the stream is cut into blocks: hops are counted in
-frames, window sums are kept per hop, the filters carry their state, and a tare
-decided at a hop boundary is applied from the next frame whatever the block.
+Answers do not depend on how the stream is cut into blocks: frames wait until
+their hop (counted in frames) is complete, hop sums of integer counts are exact
+in float64, the reconstruction carries its state from hop to hop, and a tare
+takes effect at a hop boundary. The hops a block completes are mapped together
+(one curve inversion, one neighbour pass), then classified and alerted in order.
 """
 
 from __future__ import annotations

@@ -229,3 +229,45 @@ def test_sensor_lost_map_says_no_data_then_recovers():
     assert CueKind.SENSOR_BACK in [c.kind for m in maps for c in m.cues]
     # the window restarts after the gap: no reading until it has filled again
     assert (maps[0].flag == Flag.NO_READING).all() and (maps[-1].flag == Flag.OK).all()
+
+
+def test_random_block_sizes_give_the_same_maps():
+    counts = _stream()[:3000]
+    _, ref = run(counts)
+    rng = np.random.default_rng(11)
+    p = Pipeline(DEV, CURVE, CLASSES)
+    b = as_block(DEV, counts)
+    maps, a = [], 0
+    while a < len(b):
+        step = int(rng.integers(0, 180))  # zero-length blocks too
+        maps += p.process(b.slice(a, a + step))
+        a += step
+    assert len(maps) == len(ref)
+    for x, y in zip(maps, ref, strict=True):
+        for u, v in zip(_fields(x), _fields(y), strict=True):
+            np.testing.assert_array_equal(u, v)  # bit-identical
+        assert x.alerts == y.alerts and x.cues == y.cues and np.array_equal(x.flag, y.flag)
+
+
+def test_hop_force_is_the_per_sample_inverse_of_the_amplifier():
+    """The closed form per hop equals InverseHighPass frame by frame, averaged over each hop."""
+    from feedback.conditioning import InverseHighPass
+
+    n = int(3 * RATE)
+    rng = np.random.default_rng(4)
+    total = 0.3 + 0.05 * np.cumsum(rng.normal(size=n)) / np.sqrt(n)  # wandering, always in contact
+    total[:300] *= np.linspace(0, 1, 300)
+    counts = film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 40.0)), total)
+    _, maps = run(counts)
+    npc = DEV.newtons_per_count
+    per_frame = InverseHighPass(DEV.tau_s, RATE, (16, 8, 2))(counts * npc)
+    hop_mean = per_frame.reshape(-1, 50, 16, 8, 2).mean(axis=1)
+    got = np.stack([np.stack([m.rigid_force_n, m.total_force_n], -1) for m in maps])
+    np.testing.assert_allclose(got[10:], hop_mean[10:], atol=1e-9)  # in contact: no leak
+
+
+def test_shipped_defaults_construct_and_run():
+    p = Pipeline()
+    maps = p.process(np.zeros((100, 16, 8, 2), dtype=np.int16))
+    assert len(maps) == 2 and not maps[-1].contact.any() and maps[-1].live
+    assert (maps[-1].class_index == NO_CLASS).all()
