@@ -271,3 +271,29 @@ def test_shipped_defaults_construct_and_run():
     maps = p.process(np.zeros((100, 16, 8, 2), dtype=np.int16))
     assert len(maps) == 2 and not maps[-1].contact.any() and maps[-1].live
     assert (maps[-1].class_index == NO_CLASS).all()
+
+
+def test_hard_inclusion_found_in_the_map_with_its_cue():
+    n = int(2 * RATE)
+    e = np.full((16, 8), 15.0)
+    e[6:9, 2:4] = 60.0  # 4x its surroundings, but below the hardest class
+    counts = film_counts(DEV, CURVE.force_ratio(e), vibration_force_n(n, RATE, 0.05, 0.02))
+    _, maps = run(counts)
+    raised = [m for m in maps if any(x.kind is AlertKind.HARD_INCLUSION and x.active for x in m.edges)]
+    assert len(raised) == 1
+    alert = next(a for a in raised[0].alerts if a.kind is AlertKind.HARD_INCLUSION)
+    assert set(alert.taxels) == {(r, c) for r in range(6, 9) for c in range(2, 4)}
+    assert alert.value == pytest.approx(60.0, rel=0.05)
+    assert CueKind.HARD_INCLUSION in [c.kind for c in raised[0].cues]
+    assert all(a.kind is not AlertKind.OVERFORCE for m in maps for a in m.alerts)
+    # the tone follows the stiffest contacted taxel
+    tone = maps[-1].tone
+    assert tone.gain > 0 and tone.pitch_hz == pytest.approx(Pipeline(DEV, CURVE, CLASSES).settings.cues.pitch_hz(60.0), rel=0.01)
+
+
+def test_sensor_lost_before_any_data_and_bad_state():
+    p = Pipeline(DEV, CURVE, CLASSES)
+    m = p.set_source_state(SourceState.DISCONNECTED, 12.0, "port vanished")
+    assert not m.live and "port vanished" in m.alerts[0].message and m.tone.gain == 0
+    with pytest.raises(InvalidValueError, match="SourceState"):
+        p.set_source_state("stalled", 1.0)
