@@ -117,7 +117,6 @@ _N, _SX, _SY, _SXX, _SXY, _SYY, _BAD = range(7)
 _K = 7
 _S1R, _S1T, _S0R, _S0T = range(_K, _K + 4)
 _Q = 4
-_TERM_SLOT = (_SX, _SY, _SXX, _SXY, _SYY, _S1R, _S1T, _S0R, _S0T)
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,6 +184,10 @@ class Pipeline:
         if device is not None:
             self.device = device
             self._hop, self._hops = self.settings.frames(device.sample_rate_hz)
+            if self._hop * self._hops < 10:
+                raise InvalidValueError(
+                    f"pipeline setting window_s = {self.settings.window_s:g} s holds fewer than 10 "
+                    f"frames at {device.sample_rate_hz:g} Hz; a slope needs more")
             npc = device.newtons_per_count  # (rows, cols, 2)
             self._npc_r = npc[..., 0]
             self._npc_t = npc[..., 1]

@@ -297,3 +297,19 @@ def test_sensor_lost_before_any_data_and_bad_state():
     assert not m.live and "port vanished" in m.alerts[0].message and m.tone.gain == 0
     with pytest.raises(InvalidValueError, match="SourceState"):
         p.set_source_state("stalled", 1.0)
+
+
+def test_curve_and_classes_are_injectable():
+    """Any curve and classes that keep the contract will do (here the rigid-indenter model)."""
+    from tests.feedback.synth import ModelCurve, ThresholdClasses
+
+    curve, classes = ModelCurve(), ThresholdClasses()
+    e = np.full((16, 8), 30.0)
+    e[2, 2] = 300.0
+    counts = film_counts(DEV, curve.force_ratio(e), vibration_force_n(int(1.5 * RATE), RATE, 0.2, 0.05))
+    maps = Pipeline(DEV, curve, classes).process(counts)
+    last = maps[-1]
+    np.testing.assert_allclose(last.modulus_kpa, e, rtol=0.01)
+    assert last.class_index[2, 2] == classes.hardest and last.class_index[0, 0] == 1
+    with pytest.raises(InvalidValueError, match="window_s"):
+        Pipeline(DEV, curve, classes, PipelineSettings(window_s=0.005, hop_s=0.001))
