@@ -127,7 +127,7 @@ class AlertMonitor:
         self._hard_run = 0
         self._hard_quiet = 0
         self._active: tuple[Alert, ...] | None = None
-        self._hard_described: tuple[np.ndarray, tuple, str, float] | None = None
+        self._hard_described: tuple[np.ndarray, tuple, str] | None = None
 
     @property
     def active(self) -> tuple[Alert, ...]:
@@ -178,7 +178,7 @@ class AlertMonitor:
         if self.hardest_class is not None:
             marked |= usable & (class_index == self.hardest_class)
         median, count = neighbours or neighbour_median_kpa(modulus_kpa, usable, st.hard_radius_taxels)
-        prev = self._hard_marked if self._hard_marked is not None else marked
+        prev = self._hard_marked if self._hard_marked is not None else np.zeros_like(marked)
         factor = np.where(prev, st.hard_factor_off, st.hard_factor_on)
         enough = usable & (count >= st.hard_min_neighbours)
         with np.errstate(invalid="ignore"):
@@ -215,11 +215,11 @@ class AlertMonitor:
         if any_marked:
             value = float(np.max(modulus_kpa[marked]))
             d = self._hard_described
-            if d is None or d[3] != value or not np.array_equal(d[0], marked):
+            if d is None or not np.array_equal(d[0], marked):
                 taxels = tuple((int(r), int(c)) for r, c in np.argwhere(marked))
-                msg = f"hard inclusion at taxel {_taxel_text(taxels)}, up to {value:.0f} kPa"
-                self._hard_described = (marked, taxels, msg, value)
-            _, taxels, msg, value = self._hard_described
+                self._hard_described = d = (marked, taxels, _taxel_text(taxels))
+            _, taxels, where = d
+            msg = f"hard inclusion at taxel {where}, up to {value:.0f} kPa"
         else:
             taxels, value = h.taxels, h.value
             msg = h.message or "no hard taxel"

@@ -273,7 +273,7 @@ class Pipeline:
         if self._pending:
             pc, pt, pv = zip(*self._pending, strict=True)
             if valid is not None or any(v is not None for v in pv):
-                ones = [np.ones(c.shape[:2], dtype=bool) if v is None else v
+                ones = [np.ones((c.shape[0], c.shape[2]), dtype=bool) if v is None else v
                         for c, v in zip((*pc, counts), (*pv, valid), strict=True)]
                 valid = np.concatenate(ones)
             counts = np.concatenate((*pc, counts))
@@ -288,9 +288,9 @@ class Pipeline:
         if k == 0:
             return []
         counts, times_s = counts[:m], times_s[:m]
-        taxels = counts.shape[1]
-        rigid = counts[:, :, 0]
-        total = counts[:, :, 1]
+        taxels = counts.shape[2]
+        rigid = counts[:, 0]
+        total = counts[:, 1]
         if valid is not None:
             valid = valid[:m]
             if valid.all():
@@ -321,7 +321,7 @@ class Pipeline:
         return maps
 
     def _unpack(self, block) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Counts as int64 ``(n, taxels, 2)``, frame times (s), and a validity mask (None: all valid)."""
+        """Counts as float64 ``(n, 2, taxels)``, frame times (s), and a validity mask (None: all valid)."""
         rows, cols = self.device.rows, self.device.cols
         if isinstance(block, FrameBlock):
             self.device.check_block(block)
@@ -343,19 +343,19 @@ class Pipeline:
                 self._clock = (float(times_s[-1]), float(times_s[-1]))  # no host times: one clock
         n = raw.shape[0]
         flat = raw.reshape(n, rows * cols, 2)
+        ok = None
         if np.issubdtype(flat.dtype, np.floating):
             finite = np.isfinite(flat)
-            flat = np.where(finite, np.round(flat), 0.0)
-            flat = np.clip(flat, -SATURATED_COUNT - 1, SATURATED_COUNT)
+            flat = np.clip(np.where(finite, np.round(flat), 0.0), -SATURATED_COUNT - 1, SATURATED_COUNT)
             ok = finite.all(axis=-1)
-        else:
-            ok = None
-        counts = flat.astype(np.float64)
-        if n and (counts.max() >= SATURATED_COUNT or counts.min() <= -SATURATED_COUNT):
-            unsat = (np.abs(counts) < SATURATED_COUNT).all(axis=-1)
+        if n and (flat.max() >= SATURATED_COUNT or flat.min() <= -SATURATED_COUNT):
+            unsat = (np.abs(flat.astype(np.int32)) < SATURATED_COUNT).all(axis=-1)
             ok = unsat if ok is None else ok & unsat
         if ok is not None and ok.all():
             ok = None
+        counts = np.empty((n, 2, rows * cols))  # channel-first, each channel contiguous per frame
+        counts[:, 0] = flat[:, :, 0]
+        counts[:, 1] = flat[:, :, 1]
         return counts, times_s, ok
 
     def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray) -> _Hops:
