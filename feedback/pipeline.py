@@ -224,18 +224,18 @@ class Pipeline:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
         self._tare_pending = True
 
-    def set_source_state(self, state: SourceState, host_time_s: float, reason: str = "") -> TactileMap | None:
+    def set_source_state(self, state: SourceState, time_s: float, reason: str = "") -> TactileMap | None:
         """Tell the pipeline what the source is doing; returns a "no data" map while it is lost.
 
-        ``host_time_s`` is ``time.monotonic()`` (as in ``StateChange``); the map
-        and its alerts are stamped on the device clock, extrapolated from the
-        last block. Call it again on every poll while the source is lost: the
-        sensor-lost cue repeats. Back to streaming, the window starts afresh (no
-        reading for one window) and the next map clears the sensor-lost alert.
+        ``time_s`` is on the device clock of the maps (``TactileMap.time_s``);
+        ``device_time_s(time.monotonic())`` extrapolates it from the last block.
+        Call it again on every poll while the source is lost: the sensor-lost cue
+        repeats. Back to streaming, the window starts afresh (no reading for one
+        window) and the next map clears the sensor-lost alert.
         """
         if not isinstance(state, SourceState):
             raise InvalidValueError(f"state must be a SourceState, got {state!r}")
-        time_s = self.device_time_s(host_time_s)
+        time_s = float(time_s)
         was_live = self._state.is_live
         self._state = state
         if state.is_live:

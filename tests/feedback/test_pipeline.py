@@ -313,3 +313,16 @@ def test_curve_and_classes_are_injectable():
     assert last.class_index[2, 2] == classes.hardest and last.class_index[0, 0] == 1
     with pytest.raises(InvalidValueError, match="window_s"):
         Pipeline(DEV, curve, classes, PipelineSettings(window_s=0.005, hop_s=0.001))
+
+
+def test_device_clock_extrapolates_from_the_last_block():
+    p = Pipeline(DEV, CURVE, CLASSES)
+    n = 100
+    t_us = (np.arange(n) * 1000 + 7_000_000).astype(np.uint64)  # device clock starts at 7 s
+    host = 500.0 + np.arange(n) * 1e-3  # time.monotonic() on the host
+    blk = FrameBlock(DEV.info, np.zeros((n, 16, 8, 2), np.int16), np.arange(n), t_us, host)
+    maps = p.process(blk)
+    assert maps[-1].time_s == pytest.approx(7.099)
+    assert p.device_time_s(host[-1] + 2.5) == pytest.approx(7.099 + 2.5)
+    lost = p.set_source_state(SourceState.STALLED, p.device_time_s(host[-1] + 2.5))
+    assert lost.time_s == pytest.approx(9.599) and lost.alerts[0].time_s == pytest.approx(9.599)
