@@ -227,6 +227,13 @@ class AlertMonitor:
         edges = tuple(e for e in edges if e is not None)
         return AlertUpdate(self.active, edges)
 
+    def clear_all(self, time_s: float, why: str) -> AlertUpdate:
+        """Clear every active alert (the source was stopped on purpose)."""
+        edges = [self._set(kind, False, time_s, why, self._states[kind].value) for kind in AlertKind]
+        self._hard_run = 0
+        self._hard_marked = None
+        return AlertUpdate(self.active, tuple(e for e in edges if e is not None))
+
     def set_sensor_lost(self, lost: bool, time_s: float, reason: str = "") -> AlertUpdate:
         """Raise (``lost``) or clear the sensor-lost alert; the source decides when it is lost."""
         msg = f"sensor lost: {reason}" if reason else "sensor lost"

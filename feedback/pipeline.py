@@ -225,7 +225,11 @@ class Pipeline:
         self._tare_pending = True
 
     def set_source_state(self, state: SourceState, time_s: float, reason: str = "") -> TactileMap | None:
-        """Tell the pipeline what the source is doing; returns a "no data" map while it is lost.
+        """Tell the pipeline what the source is doing; returns a "no data" map unless it streams.
+
+        Stalled or disconnected raises the sensor-lost alert; connecting shows
+        "no data" without raising it (a lost sensor stays lost); stopped clears
+        every alert, silently.
 
         ``time_s`` is on the device clock of the maps (``TactileMap.time_s``);
         ``device_time_s(time.monotonic())`` extrapolates it from the last block.
@@ -242,8 +246,16 @@ class Pipeline:
             if not was_live:
                 self._restart_window()
             return None
-        upd = self.alerts.set_sensor_lost(True, time_s, reason or state.value)
-        cues = self.cue_decider.update(time_s, upd.active, upd.edges)
+        if state in (SourceState.STALLED, SourceState.DISCONNECTED):
+            upd = self.alerts.set_sensor_lost(True, time_s, reason or state.value)
+            cues = self.cue_decider.update(time_s, upd.active, upd.edges)
+        elif state is SourceState.STOPPED:  # stopped on purpose: nothing to warn about
+            upd = self.alerts.clear_all(time_s, reason or "source stopped")
+            self.cue_decider.reset()
+            cues = ()
+        else:  # connecting: no data yet, and a lost sensor stays lost until it streams
+            upd = AlertUpdate(self.alerts.active, ())
+            cues = self.cue_decider.update(time_s, upd.active, ())
         self.latest = self._empty_map(time_s, upd, cues)
         return self.latest
 

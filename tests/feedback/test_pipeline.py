@@ -326,3 +326,15 @@ def test_device_clock_extrapolates_from_the_last_block():
     assert p.device_time_s(host[-1] + 2.5) == pytest.approx(7.099 + 2.5)
     lost = p.set_source_state(SourceState.STALLED, p.device_time_s(host[-1] + 2.5))
     assert lost.time_s == pytest.approx(9.599) and lost.alerts[0].time_s == pytest.approx(9.599)
+
+
+def test_connecting_and_stopped_are_no_data_without_a_false_alarm():
+    p = Pipeline(DEV, CURVE, CLASSES)
+    m = p.set_source_state(SourceState.CONNECTING, 0.0)
+    assert not m.live and not m.alerts and not m.cues
+    p.set_source_state(SourceState.DISCONNECTED, 1.0)
+    m = p.set_source_state(SourceState.CONNECTING, 2.0)  # reconnecting: still lost
+    assert [a.kind for a in m.alerts] == [AlertKind.SENSOR_LOST]
+    m = p.set_source_state(SourceState.STOPPED, 3.0)
+    assert not m.live and not m.alerts and not m.cues
+    assert [(e.kind, e.active) for e in m.edges] == [(AlertKind.SENSOR_LOST, False)]
