@@ -75,6 +75,17 @@ def tone_for(settings: CueSettings, modulus_kpa: np.ndarray, flag: np.ndarray,
     return Tone(settings.pitch_hz(stiffest), settings.gain_min + (1.0 - settings.gain_min) * u)
 
 
+def tones_for(settings: CueSettings, modulus_kpa: np.ndarray, flag: np.ndarray,
+              contact: np.ndarray, grasp_force_n: np.ndarray, live: bool = True) -> list[Tone]:
+    """``tone_for`` of k maps at once (arrays ``(k, rows, cols)``, grasp ``(k,)``)."""
+    usable = contact & (flag == Flag.OK) & np.isfinite(modulus_kpa)
+    stiffest = np.max(np.where(usable, modulus_kpa, -np.inf), axis=(1, 2))
+    force = np.where(np.isfinite(grasp_force_n), grasp_force_n, 0.0)
+    gain = settings.gain_min + (1.0 - settings.gain_min) * np.clip(force / settings.gain_full_force_n, 0, 1)
+    return [Tone(settings.pitch_hz(float(e)), float(g)) if live and e > 0 else Tone(0.0, 0.0)
+            for e, g in zip(stiffest, gain, strict=True)]
+
+
 _ALERT_CUE = {
     AlertKind.OVERFORCE: CueKind.OVERFORCE,
     AlertKind.SENSOR_LOST: CueKind.SENSOR_LOST,

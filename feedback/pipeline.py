@@ -38,7 +38,7 @@ import numpy as np
 from devices.errors import InvalidValueError
 from devices.types import FrameBlock, SourceState
 from feedback.alerts import AlertMonitor, AlertSettings, AlertUpdate, neighbour_median_kpa
-from feedback.cues import CueDecider, CueSettings, tone_for
+from feedback.cues import CueDecider, CueSettings, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.model import solve_sensor
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
@@ -499,6 +499,7 @@ class Pipeline:
             a.flags.writeable = False
         maps = []
         ok_any = (flag == Flag.OK).any(axis=(1, 2))
+        tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         no_class = _ro(np.full(self._shape, NO_CLASS, dtype=np.int8))
         for i in range(k):
             time_s = float(hops.times_s[i])
@@ -515,7 +516,7 @@ class Pipeline:
                 lost = self.alerts.set_sensor_lost(False, time_s)
                 upd = AlertUpdate(lost.active, upd.edges + lost.edges)
             cues = self.cue_decider.update(time_s, upd.active, upd.edges)
-            tone = tone_for(st.cues, modulus[i], flag[i], contact[i], grasp, live)
+            tone = tones[i]
             self._hop_index += 1
             maps.append(TactileMap(
                 info=self.device.info,

@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from devices.errors import InvalidValueError
-from feedback.cues import PCM_RATE_HZ, CueDecider, CueSettings, Synthesizer, to_int16, tone_for
+from feedback.cues import (
+    PCM_RATE_HZ,
+    CueDecider,
+    CueSettings,
+    Synthesizer,
+    to_int16,
+    tone_for,
+    tones_for,
+)
 from feedback.types import Alert, AlertKind, Cue, CueKind, Flag, Tone
 
 SHAPE = (16, 8)
@@ -38,6 +46,13 @@ def test_pitch_maps_log_modulus_and_loudness_maps_force():
     assert tone_for(st, e, flag, np.zeros(SHAPE, bool), 2.5) == Tone(0.0, 0.0)
     assert tone_for(st, e, np.full(SHAPE, Flag.NO_READING, np.int8), contact, 2.5).gain == 0.0
     assert tone_for(st, e, flag, contact, 2.5, live=False).gain == 0.0
+    # the batch form agrees map by map
+    k_e = np.stack([e, e, e])
+    k_flag = np.stack([flag, flag, np.full(SHAPE, Flag.NO_READING, np.int8)])
+    k_contact = np.stack([contact, np.zeros(SHAPE, bool), contact])
+    grasp = np.array([2.5, 9.0, 1.0])
+    assert tones_for(st, k_e, k_flag, k_contact, grasp) == [
+        tone_for(st, k_e[i], k_flag[i], k_contact[i], grasp[i]) for i in range(3)]
 
 
 @pytest.mark.parametrize("modulus_kpa", [8.0, 50.0, 300.0])
