@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +80,18 @@ class DeviceConfig:
     def full_scale_n(self) -> np.ndarray:
         """``(rows, cols, 2)`` force at +32767 counts, per channel."""
         return 32767.0 * self.newtons_per_count
+
+    def with_adc_scale(self, volts_per_count: tuple[float, float]) -> DeviceConfig:
+        """This device with the ADC scale a device declared (films, amplifier, geometry kept).
+
+        Returns ``self`` when the scales agree to float32 rounding (the wire format).
+        """
+        old = np.asarray(self.info.volts_per_count)
+        new = np.asarray(volts_per_count, dtype=np.float64)
+        if np.allclose(new, old, rtol=1e-6, atol=0.0):
+            return self
+        info = replace(self.info, volts_per_count=(float(new[0]), float(new[1])))
+        return replace(self, info=info)
 
     def check_block(self, block: FrameBlock) -> None:
         """Raise if a block's device does not match this file's rows x cols and rate."""

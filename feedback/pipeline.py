@@ -337,6 +337,9 @@ class Pipeline:
         rows, cols = self.device.rows, self.device.cols
         if isinstance(block, FrameBlock):
             self.device.check_block(block)
+            scaled = self.device.with_adc_scale(block.info.volts_per_count)
+            if scaled is not self.device:  # the device declares another ADC scale: use it, afresh
+                self.reset(scaled)
             raw = block.counts
             times_s = block.device_time_us.astype(np.float64) * 1e-6
             if len(block):

@@ -338,3 +338,25 @@ def test_connecting_and_stopped_are_no_data_without_a_false_alarm():
     m = p.set_source_state(SourceState.STOPPED, 3.0)
     assert not m.live and not m.alerts and not m.cues
     assert [(e.kind, e.active) for e in m.edges] == [(AlertKind.SENSOR_LOST, False)]
+
+
+def test_the_adc_scale_the_device_declares_is_used():
+    """A device that declares another ADC scale (its HELLO) is converted with it; float32 rounding is not a change."""
+    e = np.full((16, 8), 30.0)
+    counts = film_counts(DEV, CURVE.force_ratio(e), vibration_force_n(1500, RATE, 0.2, 0.05))
+    ref = Pipeline(DEV, CURVE, CLASSES).process(as_block(DEV, counts))[-1]
+    import dataclasses
+
+    f32 = tuple(float(np.float32(v)) for v in DEV.info.volts_per_count)
+    same = dataclasses.replace(DEV.info, volts_per_count=f32)
+    p = Pipeline(DEV, CURVE, CLASSES)
+    blk = as_block(DEV, counts)
+    m = p.process(FrameBlock(same, blk.counts, blk.seq, blk.device_time_us, blk.host_time_s))[-1]
+    assert p.device is DEV and np.array_equal(m.modulus_kpa, ref.modulus_kpa)
+    # twice the volts per count on both films: the same counts are twice the force
+    double = dataclasses.replace(DEV.info, volts_per_count=tuple(2 * v for v in DEV.info.volts_per_count))
+    p = Pipeline(DEV, CURVE, CLASSES)
+    m = p.process(FrameBlock(double, blk.counts, blk.seq, blk.device_time_us, blk.host_time_s))[-1]
+    assert p.device.info.volts_per_count == double.volts_per_count and m.info == p.device.info
+    np.testing.assert_allclose(m.total_force_n, 2 * ref.total_force_n, rtol=1e-9)
+    np.testing.assert_allclose(m.modulus_kpa, ref.modulus_kpa, rtol=1e-9)  # the ratio does not change
