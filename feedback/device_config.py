@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -81,17 +81,24 @@ class DeviceConfig:
         """``(rows, cols, 2)`` force at +32767 counts, per channel."""
         return 32767.0 * self.newtons_per_count
 
-    def with_adc_scale(self, volts_per_count: tuple[float, float]) -> DeviceConfig:
-        """This device with the ADC scale a device declared (films, amplifier, geometry kept).
+    def mismatch(self, info: DeviceInfo) -> str | None:
+        """What a device declares (ADC scale, pitch) unlike this file, or None (float32-tolerant).
 
-        Returns ``self`` when the scales agree to float32 rounding (the wire format).
+        The pipeline converts with the file, whose sensitivities were calibrated
+        with its ADC scale; a difference is reported, not silently adopted.
         """
+        words = []
         old = np.asarray(self.info.volts_per_count)
-        new = np.asarray(volts_per_count, dtype=np.float64)
-        if np.allclose(new, old, rtol=1e-6, atol=0.0):
-            return self
-        info = replace(self.info, volts_per_count=(float(new[0]), float(new[1])))
-        return replace(self, info=info)
+        new = np.asarray(info.volts_per_count, dtype=np.float64)
+        if not np.allclose(new, old, rtol=1e-6, atol=0.0):
+            words.append(f"volts_per_count {tuple(float(f'{v:.4g}') for v in new)} "
+                         f"(file {tuple(float(f'{v:.4g}') for v in old)})")
+        if not math.isclose(info.pitch_mm, self.info.pitch_mm, rel_tol=1e-6):
+            words.append(f"pitch {info.pitch_mm:g} mm (file {self.info.pitch_mm:g} mm)")
+        if not words:
+            return None
+        return (f"device {info.device_id or '?'} declares " + " and ".join(words)
+                + f"; converting with device file {self.source or self.info.device_id}")
 
     def check_block(self, block: FrameBlock) -> None:
         """Raise if a block's device does not match this file's rows x cols and rate."""

@@ -216,6 +216,8 @@ class Pipeline:
         self._hops_since_tare = 0
         self._tare_pending = False
         self._clock = (0.0, 0.0)  # (host s, device s) of the newest frame
+        self._checked_info = None
+        self.device_mismatch: str | None = None  # what the frames declare unlike the device file
         self.alerts.reset()
         self.cue_decider.reset()
         self.latest = None
@@ -337,9 +339,9 @@ class Pipeline:
         rows, cols = self.device.rows, self.device.cols
         if isinstance(block, FrameBlock):
             self.device.check_block(block)
-            scaled = self.device.with_adc_scale(block.info.volts_per_count)
-            if scaled is not self.device:  # the device declares another ADC scale: use it, afresh
-                self.reset(scaled)
+            if block.info is not self._checked_info:
+                self._checked_info = block.info
+                self.device_mismatch = self.device.mismatch(block.info)
             raw = block.counts
             times_s = block.device_time_us.astype(np.float64) * 1e-6
             if len(block):

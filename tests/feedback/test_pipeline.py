@@ -340,23 +340,23 @@ def test_connecting_and_stopped_are_no_data_without_a_false_alarm():
     assert [(e.kind, e.active) for e in m.edges] == [(AlertKind.SENSOR_LOST, False)]
 
 
-def test_the_adc_scale_the_device_declares_is_used():
-    """A device that declares another ADC scale (its HELLO) is converted with it; float32 rounding is not a change."""
-    e = np.full((16, 8), 30.0)
-    counts = film_counts(DEV, CURVE.force_ratio(e), vibration_force_n(1500, RATE, 0.2, 0.05))
-    ref = Pipeline(DEV, CURVE, CLASSES).process(as_block(DEV, counts))[-1]
+def test_a_device_declaring_another_scale_is_reported_not_adopted():
+    """Conversion stays with the device file (its sensitivities were calibrated with its ADC)."""
     import dataclasses
 
-    f32 = tuple(float(np.float32(v)) for v in DEV.info.volts_per_count)
-    same = dataclasses.replace(DEV.info, volts_per_count=f32)
-    p = Pipeline(DEV, CURVE, CLASSES)
+    e = np.full((16, 8), 30.0)
+    counts = film_counts(DEV, CURVE.force_ratio(e), vibration_force_n(1500, RATE, 0.2, 0.05))
     blk = as_block(DEV, counts)
-    m = p.process(FrameBlock(same, blk.counts, blk.seq, blk.device_time_us, blk.host_time_s))[-1]
-    assert p.device is DEV and np.array_equal(m.modulus_kpa, ref.modulus_kpa)
-    # twice the volts per count on both films: the same counts are twice the force
-    double = dataclasses.replace(DEV.info, volts_per_count=tuple(2 * v for v in DEV.info.volts_per_count))
-    p = Pipeline(DEV, CURVE, CLASSES)
-    m = p.process(FrameBlock(double, blk.counts, blk.seq, blk.device_time_us, blk.host_time_s))[-1]
-    assert p.device.info.volts_per_count == double.volts_per_count and m.info == p.device.info
-    np.testing.assert_allclose(m.total_force_n, 2 * ref.total_force_n, rtol=1e-9)
-    np.testing.assert_allclose(m.modulus_kpa, ref.modulus_kpa, rtol=1e-9)  # the ratio does not change
+    ref = Pipeline(DEV, CURVE, CLASSES).process(blk)[-1]
+    f32 = tuple(float(np.float32(v)) for v in DEV.info.volts_per_count)  # the wire's float32
+    for info, mismatch in ((dataclasses.replace(DEV.info, volts_per_count=f32), None),
+                           (dataclasses.replace(DEV.info, volts_per_count=(5 / 32768, 5 / 32768),
+                                                pitch_mm=2.5, device_id="emu"), "emu declares")):
+        p = Pipeline(DEV, CURVE, CLASSES)
+        m = p.process(FrameBlock(info, blk.counts, blk.seq, blk.device_time_us, blk.host_time_s))[-1]
+        assert np.array_equal(m.modulus_kpa, ref.modulus_kpa) and m.info == DEV.info
+        if mismatch is None:
+            assert p.device_mismatch is None
+        else:
+            assert mismatch in p.device_mismatch and "volts_per_count" in p.device_mismatch
+            assert "pitch 2.5 mm (file 1 mm)" in p.device_mismatch and "\n" not in p.device_mismatch
