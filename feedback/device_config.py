@@ -41,6 +41,22 @@ class DeviceConfig:
     area_ratio: float
     source: str = ""
 
+    def __post_init__(self) -> None:
+        shape = (self.info.rows, self.info.cols)
+        for name in ("rigid_mv_per_n", "total_mv_per_n"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.ndim == 0:
+                arr = np.full(shape, float(arr))
+            if arr.shape != shape:
+                raise InvalidValueError(f"{name} has shape {arr.shape}, the device is {shape[0]}x{shape[1]}")
+            if not (np.isfinite(arr).all() and (arr > 0).all()):
+                raise InvalidValueError(f"{name} must be positive and finite (mV/N) on every taxel")
+            object.__setattr__(self, name, _readonly(arr))
+        for name in ("tau_s", "area_ratio"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidValueError(f"{name} must be positive and finite, got {v!r}")
+
     @property
     def rows(self) -> int:
         return self.info.rows
@@ -64,6 +80,25 @@ class DeviceConfig:
     def full_scale_n(self) -> np.ndarray:
         """``(rows, cols, 2)`` force at +32767 counts, per channel."""
         return 32767.0 * self.newtons_per_count
+
+    def mismatch(self, info: DeviceInfo) -> str | None:
+        """What a device declares (ADC scale, pitch) unlike this file, or None (float32-tolerant).
+
+        The pipeline converts with the file, whose sensitivities were calibrated
+        with its ADC scale; a difference is reported, not silently adopted.
+        """
+        words = []
+        old = np.asarray(self.info.volts_per_count)
+        new = np.asarray(info.volts_per_count, dtype=np.float64)
+        if not np.allclose(new, old, rtol=1e-6, atol=0.0):
+            words.append(f"volts_per_count {tuple(float(f'{v:.4g}') for v in new)} "
+                         f"(file {tuple(float(f'{v:.4g}') for v in old)})")
+        if not math.isclose(info.pitch_mm, self.info.pitch_mm, rel_tol=1e-6):
+            words.append(f"pitch {info.pitch_mm:g} mm (file {self.info.pitch_mm:g} mm)")
+        if not words:
+            return None
+        return (f"device {info.device_id or '?'} declares " + " and ".join(words)
+                + f"; converting with device file {self.source or self.info.device_id}")
 
     def check_block(self, block: FrameBlock) -> None:
         """Raise if a block's device does not match this file's rows x cols and rate."""
