@@ -297,9 +297,12 @@ class Recorder:
 
     def _fail(self, exc: BaseException) -> None:
         detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        kept = self._writer.flushed_frames if self._writer is not None else 0
         message = (f"recording to {self.path} stopped: {detail}; "
-                   f"the {self._frames} frames written before it are kept")
+                   f"the {kept} frames flushed before it are kept")
         with self._lock:
+            self._frames = kept
+            self._duration_s = kept / self._writer.info.sample_rate_hz if self._writer else 0.0
             self._error = " ".join(message.split())
         if self._writer is not None:
             self._writer.abort()

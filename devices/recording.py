@@ -273,6 +273,7 @@ class LogWriter:
         self._frames_channel = self._writer.register_channel(FRAMES_TOPIC, "ros1", frame_schema)
         self._events_channel = self._writer.register_channel(EVENTS_TOPIC, "json", event_schema)
         self.frames = 0
+        self.flushed_frames = 0  # frames known to be on disk (at the last successful flush)
         self.gaps: list[Gap] = []
         self.gap_count = 0
         self.missing_frames = 0
@@ -358,8 +359,10 @@ class LogWriter:
 
     def flush(self) -> None:
         """Close the open chunk and put it on disk (fsync)."""
+        frames = self.frames
         self._writer.flush()
         self._sync()
+        self.flushed_frames = frames
 
     def _sync(self) -> None:
         self._file.flush()

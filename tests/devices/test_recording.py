@@ -348,14 +348,14 @@ def test_full_disk_stops_cleanly_reports_and_keeps_what_was_written(tmp_path):
     assert errors == [result.error]
     assert not rec.running and not rec.submit(src.read() or expected_frames(np.arange(1)))
     with open_recording(path) as log:
-        assert not log.complete and log.frames > 100
+        assert not log.complete and log.frames > 100 and log.frames >= result.frames
         assert_same_frames(log.read(), expected_frames(np.arange(log.frames), t0=src.t0))
 
 
 FSIZE_SCRIPT = textwrap.dedent("""
     import resource, signal, sys, time
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (30_000, 30_000))
+    resource.setrlimit(resource.RLIMIT_FSIZE, (60_000, 60_000))
     from devices.recorder import Recorder
     from tests.recording_util import PacedSource
     src = PacedSource(); src.start()
@@ -375,7 +375,8 @@ def test_file_size_limit_is_a_real_write_error_with_a_clean_stop(tmp_path):
     frames_line, error_line = proc.stdout.strip().splitlines()
     assert "File too large" in error_line and "limit.mcap" in error_line
     with open_recording(path) as log:
-        assert not log.complete and 0 < log.frames <= int(frames_line)
+        # at least what the recorder had flushed; maybe one chunk more (its index write failed)
+        assert not log.complete and 0 < int(frames_line) <= log.frames <= int(frames_line) + 2000
 
 
 def test_default_path_is_readable_and_in_the_user_data_dir(tmp_path, monkeypatch):
