@@ -669,6 +669,8 @@ class Recording:
                         self.recording_meta = meta
                     elif name == "palpate.device":
                         self.info = device_from_metadata(meta)
+                    elif name == "palpate.summary":
+                        self.summary_meta = meta
                 elif op == _OP_ATTACHMENT:
                     att = _parse_attachment(bytes(mm[body:body + length]))
                     self.attachments[att.name] = att
@@ -680,7 +682,7 @@ class Recording:
                     cid = _U16.unpack_from(mm, body)[0]
                     self._channels[cid] = _string(mm, body + 4)[0]
                 elif op in (_OP_FOOTER, _OP_DATA_END):
-                    last_intact = body + length
+                    last_intact = size  # the data section is whole; only the index is damaged
                     break
             except (FileFormatError, *_READ_ERRORS):
                 if op == _OP_CHUNK:
@@ -723,6 +725,12 @@ class Recording:
             self.duration_s = (last_t_ns - t_first) / 1e9 + 1.0 / rate
         self.recovered_frames = self.frames
         self.stats = SourceStats(frames=self.frames)
+        try:  # closed cleanly but the index is damaged: the source's counters survive
+            m = self.summary_meta
+            self.stats = SourceStats(self.frames, int(m["corrupt"]), int(m["dropped"]),
+                                     int(m["reconnects"]))
+        except (KeyError, ValueError):
+            pass
         self._events = sorted(
             (LogEvent((e.data.pop("_log_ns") - self.first_ns) / 1e9, e.kind, e.text, e.data)
              for e in events), key=lambda e: e.time_s)

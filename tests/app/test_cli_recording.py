@@ -191,3 +191,25 @@ def test_record_errors_are_one_line(tmp_path):
     assert not (tmp_path / "x.mcap").exists()
     proc = palpate("record", "--port", "/dev/null", "--duration", "-1", check=False)
     assert proc.returncode == 2 and "--duration" in proc.stderr
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_record_until_interrupted_closes_the_log_cleanly(tmp_path, sig):
+    import signal
+
+    link = tmp_path / "sensor"
+    out = tmp_path / "int.mcap"
+    with Emulator(str(link)) as emu:
+        emu.start()
+        proc = subprocess.Popen([sys.executable, "-m", "app", "record", "--port", str(link),
+                                 "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 20_000):
+            time.sleep(0.05)
+        proc.send_signal(getattr(signal, sig))
+        stdout, stderr = proc.communicate(timeout=20)
+    assert proc.returncode == 0, stderr
+    assert "wrote" in stdout
+    d = json.loads(palpate("info", str(out), "--json").stdout)
+    assert d["complete"] is True and d["frames"] > 0
