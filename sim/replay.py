@@ -207,12 +207,17 @@ class ReplaySource:
                 self._cv.notify_all()
 
     def resume(self) -> None:
+        """Play on from here; at the end of the log (no loop), play again from the start."""
         with self._cv:
-            if self._paused:
+            if self._stopped:
+                return
+            if self._ended and self._loop is None:
+                self._seek_locked(0.0)
+            if self._paused or self._state is SourceState.STOPPED:
                 self._paused = False
                 self._anchor_media = self._media_s
                 self._anchor_wall = time.monotonic()
-                if self._state is SourceState.STOPPED and not self._stopped and not self._ended:
+                if self._state is SourceState.STOPPED and self._thread is not None:
                     self._set_state(SourceState.STREAMING, "replay resumed")
                 self._cv.notify_all()
 

@@ -62,6 +62,10 @@ def test_plays_everything_in_order_then_stops(log):
     assert src.state_changes()[-1].reason == "end of recording"
     assert src.state_changes() == []
     assert src.stats.frames == len(block)
+    src.resume()  # at the end: plays again from the start
+    again, _ = drain(src, 100)
+    assert FrameBlock.concatenate(again).seq[0] == block.seq[0]
+    assert src.state is SourceState.STREAMING
     src.stop()
 
 
