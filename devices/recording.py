@@ -553,7 +553,8 @@ class Recording:
         self._chunks: list[tuple[int, int, int, int, bool]] = []  # start_ns, end_ns, off, len, events
         self.frames = 0
         self.recovered_frames = 0
-        self.corrupt_chunks = 0
+        self._scan_corrupt = 0  # chunks the recovery scan dropped
+        self._damaged: set[int] = set()  # indexed chunks that failed to decode
         self.lost_bytes = 0
         self.gaps: list[Gap] = []
         self.gap_count = 0
@@ -686,7 +687,7 @@ class Recording:
                     break
             except (FileFormatError, *_READ_ERRORS):
                 if op == _OP_CHUNK:
-                    self.corrupt_chunks += 1
+                    self._scan_corrupt += 1
             off = body + length
             last_intact = off
         if self.info is None:
@@ -703,7 +704,7 @@ class Recording:
             try:
                 block, t_ns, evs, _first = self._decode_chunk(i)
             except (FileFormatError, *_READ_ERRORS):
-                self.corrupt_chunks += 1
+                self._scan_corrupt += 1
                 continue
             good.append(self._chunks[i])
             events.extend(evs)
@@ -832,7 +833,7 @@ class Recording:
         try:
             block, t_ns, raw_events, first = self._decode_chunk(i)
         except (FileFormatError, *_READ_ERRORS):
-            self.corrupt_chunks += 1
+            self._damaged.add(i)
             block, t_ns, raw_events, first = None, np.empty(0, np.int64), [], 0
         events = tuple(
             LogEvent((e.data.pop("_log_ns") - self.first_ns) / 1e9, e.kind, e.text, e.data)
@@ -879,6 +880,23 @@ class Recording:
         if not parts:
             return None
         return FrameBlock.concatenate(parts) if len(parts) > 1 else parts[0]
+
+    def verify(self) -> dict[str, int | bool]:
+        """Decode every chunk (CRCs checked): frames readable against frames claimed."""
+        self._cache.clear()
+        frames = 0
+        for i in range(len(self._chunks)):
+            c = self.chunk(i)
+            frames += 0 if c.block is None else len(c.block)
+            self._cache.clear()
+        damaged = self.corrupt_chunks
+        return {"frames_read": frames, "damaged_chunks": damaged,
+                "ok": damaged == 0 and frames == self.frames}
+
+    @property
+    def corrupt_chunks(self) -> int:
+        """Damaged chunks: dropped by the recovery scan, or found so far when reading."""
+        return self._scan_corrupt + len(self._damaged)
 
     def close(self) -> None:
         mm = getattr(self, "_mm", None)

@@ -17,6 +17,8 @@ def register(sub) -> None:
     )
     p.add_argument("log", metavar="LOG", help="recording to describe (.mcap)")
     p.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md)")
+    p.add_argument("--verify", action="store_true",
+                   help="also read every chunk and check its CRC (slower: reads the whole file)")
     p.set_defaults(handler=run)
 
 
@@ -24,7 +26,10 @@ def run(args) -> int:
     from app.commands._logtools import open_log
 
     with open_log(args.log) as rec:
+        verified = rec.verify() if args.verify else None
         d = rec.describe()
+        if verified is not None:
+            d["verify"] = verified
     if args.json:
         print(json.dumps(d))
         return 0
@@ -50,4 +55,7 @@ def run(args) -> int:
     if d["gap_count"] > 10:
         print(f"    ... {d['gap_count'] - 10} more")
     print(f"  events    {d['events']} ({d['markers']} markers)")
+    if verified is not None:
+        print(f"  verify    {'OK' if verified['ok'] else 'FAILED'}: {verified['frames_read']} frames "
+              f"read, {verified['damaged_chunks']} damaged chunks")
     return 0

@@ -64,6 +64,23 @@ def test_info_json_contract(synthetic_log):
     assert d["markers"] == 1 and d["corrupt"] == 0
     text = palpate("info", str(path)).stdout
     assert "complete" in text and "3000 frames" in text and "16 x 8" in text
+    v = json.loads(palpate("info", str(path), "--json", "--verify").stdout)["verify"]
+    assert v == {"frames_read": 3000, "damaged_chunks": 0, "ok": True}
+
+
+def test_info_verify_finds_a_damaged_chunk(synthetic_log, tmp_path):
+    path, _ = synthetic_log
+    data = bytearray(path.read_bytes())
+    with open_recording(path) as rec:
+        _s, _e, off, length, _ev = rec._chunks[3]
+    data[off + length // 2] ^= 0xFF  # inside chunk 3's compressed bytes
+    bad = tmp_path / "damaged.mcap"
+    bad.write_bytes(bytes(data))
+    d = json.loads(palpate("info", str(bad), "--json", "--verify").stdout)
+    assert d["complete"] is True
+    assert d["verify"]["damaged_chunks"] == 1 and d["verify"]["ok"] is False
+    assert d["verify"]["frames_read"] < 3000
+    assert "FAILED" in palpate("info", str(bad), "--verify").stdout
 
 
 def test_info_of_a_truncated_log_says_recovered(synthetic_log, tmp_path):
