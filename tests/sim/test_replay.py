@@ -79,16 +79,18 @@ def test_4x_is_four_times_as_fast_with_the_gap_intact(log):
     src.stop()
     got = FrameBlock.concatenate(blocks)
     assert np.array_equal(got.seq, block.seq)
-    # 2.0 s of recording in 0.5 s; generous tolerance for a loaded machine
-    assert 0.4 < elapsed < 0.9, elapsed
+    # 2.0 s of recording in 0.5 s; generous tolerance for a loaded machine (1x would take 2 s)
+    assert 0.45 < elapsed < 1.0, elapsed
     # the intended delivery times: recorded spacing / 4, the 300 ms hole as 75 ms
     host = got.host_time_s
     assert np.allclose(np.diff(host[:1000]), 0.001 / 4)
     assert host[1000] - host[999] == pytest.approx(0.301 / 4)
-    # and frames really arrive on that schedule: the one after the hole arrives >= 60 ms later
-    at_gap = [a for b, a in zip(blocks, arrivals, strict=True) if b.seq[-1] >= 1300]
-    before_gap = [a for b, a in zip(blocks, arrivals, strict=True) if b.seq[-1] < 1000]
-    assert at_gap[0] - before_gap[-1] > 0.05
+    # and no frame arrives before its time at 4x (the hole included): recorded time / 4
+    for b, arrived in zip(blocks, arrivals, strict=True):
+        last_recorded_s = (int(b.device_time_us[-1]) - int(block.device_time_us[0])) / 1e6
+        assert arrived - t0 >= last_recorded_s / 4 - 0.002, (b.seq[-1], arrived - t0)
+    first_after_gap = next(a for b, a in zip(blocks, arrivals, strict=True) if b.seq[-1] >= 1300)
+    assert first_after_gap - t0 >= 1.3 / 4
 
 
 def test_seek_lands_on_the_first_frame_at_or_after_the_time(log):
