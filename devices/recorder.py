@@ -19,7 +19,6 @@ import os
 import queue
 import re
 import threading
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
@@ -378,13 +377,3 @@ def drain_state_changes(source: object) -> list[StateChange]:
 def drain_status_messages(source: object) -> list[StatusMessage]:
     fn = getattr(source, "status_messages", None)
     return list(fn()) if callable(fn) else []
-
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
-    """Poll ``predicate`` until it holds or ``timeout_s`` passes (for command-line loops)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(poll_s)
-    return predicate()

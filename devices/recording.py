@@ -282,6 +282,7 @@ class LogWriter:
         self._offset_ns = 0  # timeline = first_ns + (device_us - dev0) * 1000 + offset_ns
         self._dev0 = 0
         self._pending_events: list[tuple[str, str, dict[str, Any]]] = []
+        self._last_block_monotonic = time.monotonic()
         self._last_flush = time.monotonic()
         self._sync()
 
@@ -335,23 +336,28 @@ class LogWriter:
                                          encode_frames(block.slice(m, e)), log_ns,
                                          sequence=(self.frames + m - a) & 0xFFFFFFFF)
             self.frames += b - a
+        self._last_block_monotonic = time.monotonic()
         if self._pending_events:
             pending, self._pending_events = self._pending_events, []
             for kind, text, data in pending:
-                self.write_event(kind, text, **data)
+                self._add_event(kind, text, data, self._first_ns)
         self.maybe_flush()
 
     def write_event(self, kind: str, text: str = "", **data: Any) -> None:
-        """An event at the current end of the recording (before any frame: at the first)."""
+        """An event now: after the newest frame by the time since that frame was written.
+
+        Events before the first frame are written at the first frame's time.
+        """
         if self._last is None:
             self._pending_events.append((kind, text, data))
             return
-        host_dt = max(time.monotonic() - self._last[3], 0.0)
-        log_ns = self._last[2] + int(min(host_dt, 1.0) * 1e9)
-        payload = {"kind": str(kind), "text": str(text),
-                   "time_s": (log_ns - self._first_ns) / 1e9, **data}
-        self._writer.add_message(self._events_channel, log_ns,
-                                 _json_bytes(payload), log_ns)
+        since_s = max(time.monotonic() - self._last_block_monotonic, 0.0)
+        self._add_event(kind, text, data, self._last[2] + int(since_s * 1e9))
+
+    def _add_event(self, kind: str, text: str, data: dict[str, Any], log_ns: int) -> None:
+        first = self._first_ns if self._first_ns is not None else log_ns
+        payload = {"kind": str(kind), "text": str(text), "time_s": (log_ns - first) / 1e9, **data}
+        self._writer.add_message(self._events_channel, log_ns, _json_bytes(payload), log_ns)
 
     def maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
@@ -387,9 +393,7 @@ class LogWriter:
         self._closed = True
         try:
             for kind, text, data in self._pending_events:  # events of a log with no frames
-                self._writer.add_message(self._events_channel, self.start_unix_ns, _json_bytes(
-                    {"kind": kind, "text": text, "time_s": 0.0, **data}),
-                    self.start_unix_ns)
+                self._add_event(kind, text, data, self.start_unix_ns)
             self._pending_events = []
             s = stats or SourceStats()
             self._writer.flush()
@@ -589,7 +593,7 @@ class Recording:
                     return False
                 if op == _OP_CHUNK_INDEX:
                     start, end, c_off, c_len = struct.unpack_from("<QQQQ", mm, body)
-                    idx, _ = _string_map_u16(mm, body + 32)
+                    idx, _ = _channel_offsets_map(mm, body + 32)
                     if c_off + c_len > size:
                         return False
                     self._chunks.append((start, end, c_off, c_len,
@@ -957,7 +961,7 @@ class Recording:
         }
 
 
-def _string_map_u16(buf, off: int) -> tuple[dict[int, int], int]:
+def _channel_offsets_map(buf, off: int) -> tuple[dict[int, int], int]:
     (n,) = _U32.unpack_from(buf, off)
     off += 4
     out = {}
@@ -985,13 +989,6 @@ def _parse_attachment(body: bytes) -> Attachment:
 def open_recording(path: str | os.PathLike[str]) -> Recording:
     """Open a log for reading; recovery mode when it was cut short. FileFormatError otherwise."""
     return Recording(path)
-
-
-def read_attachment_file(path: str | os.PathLike[str] | None, media_type: str) -> tuple[str, bytes] | None:
-    """``(media_type, bytes)`` of a file to embed in a log, or None for no file."""
-    if path is None:
-        return None
-    return (media_type, Path(path).read_bytes())
 
 
 __all__ = [

@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import tempfile
 import tomllib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -198,12 +198,6 @@ def analyze_recording(rec: Recording, progress: Callable[[float], None] | None =
     return {"path": str(rec.path), "complete": rec.complete, "duration_s": rec.duration_s,
             "frames": rec.frames, "rows": rec.info.rows, "cols": rec.info.cols, **sources,
             **out, "gaps": rec.gap_count, "missing_frames": rec.missing_frames}
-
-
-def feed_all(analysis: LogAnalysis, blocks: Iterable[FrameBlock]) -> LogAnalysis:
-    for b in blocks:
-        analysis.feed(b)
-    return analysis
 
 
 def _num(x: float) -> float | None:

@@ -93,6 +93,7 @@ def test_events_markers_alerts_and_json_safe(tmp_path):
         kinds = [(e.kind, e.text) for e in rec.events]
         assert kinds == [("marker", "before the first frame"), ("alert", "over force"),
                          ("marker", "end")]
+        assert rec.events[0].time_s == 0.0
         alert = rec.events[1]
         assert alert.data["value"] is None and alert.data["taxels"] == [[1, 2]]
         assert 0.2 <= alert.time_s <= 1.3
