@@ -26,6 +26,8 @@ import math
 import os
 import queue
 import random
+import struct
+import termios
 import threading
 import time
 import tty
@@ -41,6 +43,7 @@ FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
 _FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
 _COUNT_FAULTS = ("bitflip", "drop", "garbage", "status")
 TX_FIFO_BYTES = 32768
+PTY_INPUT_BYTES = 4095
 
 
 @dataclass(frozen=True)
@@ -217,7 +220,20 @@ class Emulator:
 
     # ---------------------------------------------------------------- pty
 
+    def _check_link_path(self) -> None:
+        """Refuse to replace anything but a (stale) link to a pty."""
+        path = self.link_path
+        if os.path.islink(path):
+            if os.readlink(path).startswith("/dev/pts/"):
+                return
+            raise InvalidValueError(f"--link {path} is a symlink to {os.readlink(path)}, not to a pty; "
+                                    "choose another path")
+        if os.path.lexists(path):
+            raise InvalidValueError(f"--link {path} already exists and is not an emulator link; "
+                                    "choose another path")
+
     def _open_pty(self) -> None:
+        self._check_link_path()
         master, slave = os.openpty()
         tty.setraw(master)
         tty.setraw(slave)
@@ -279,7 +295,7 @@ class Emulator:
                 elif f.kind == "drop":
                     pending_drops += int(f.value)
                 elif f.kind == "garbage":
-                    out += bytes(self._rng.randrange(256) for _ in range(int(f.value)))
+                    out += self._rng.randbytes(int(f.value))
                 elif f.kind == "stall":
                     resume_s = max(resume_s, now + f.value)
                 elif f.kind == "disconnect" and reopen_s is None:
@@ -366,22 +382,36 @@ class Emulator:
         ``TX_FIFO_BYTES`` wait (nobody is reading), the oldest whole packets are lost.
         """
         with self._lock:
-            master = self._master
+            master, slave = self._master, self._slave
         if master < 0:
             self._backlog.clear()
             return
         self._backlog += data
         self.packets_sent += data.count(0)
-        try:
-            written = os.write(master, self._backlog) if self._backlog else 0
-        except (BlockingIOError, InterruptedError):
-            written = 0
-        except OSError:  # the pty is being torn down
-            written = len(self._backlog)
+        # Never put more in the pty than its line discipline holds: past 4 KiB a
+        # Linux pty loses bytes instead of pushing back. Like USB flow control,
+        # the rest waits in the FIFO for the reader.
+        room = PTY_INPUT_BYTES - _input_waiting(slave)
+        written = 0
+        if room > 0 and self._backlog:
+            try:
+                written = os.write(master, self._backlog[:room])
+            except (BlockingIOError, InterruptedError):
+                written = 0
+            except OSError:  # the pty is being torn down
+                written = len(self._backlog)
         del self._backlog[:written]
         if len(self._backlog) > TX_FIFO_BYTES:
             cut = self._backlog.find(0, len(self._backlog) - TX_FIFO_BYTES)
             del self._backlog[: cut + 1 if cut >= 0 else len(self._backlog)]
+
+
+def _input_waiting(fd: int) -> int:
+    """Bytes the pty holds for its reader (FIONREAD on our own slave fd)."""
+    try:
+        return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+    except OSError:
+        return 0
 
 
 def _device_time_us(frame_index: int, rate_hz: float) -> int:
