@@ -18,9 +18,12 @@ Chain, per frame (vectorised over frames and taxels):
 3. Each taxel's rigid/total split is the calibrated curve's ``force_ratio`` at
    the local (effective) modulus.
 4. Films and charge amplifier: volts = sensitivity * high-pass(force), the
-   first-order high-pass of ``feedback.conditioning.HighPass`` with the device
-   file's time constant (the recursion the pipeline inverts); then Gaussian
-   noise in counts, ADC quantisation to int16 with saturation.
+   first-order recursion of ``feedback.conditioning.HighPass`` with the device
+   file's time constant (the one the pipeline inverts); then Gaussian noise in
+   counts (float32), ADC quantisation to int16 with saturation. Without pulsing
+   vessels or strain stiffening the per-taxel load per newton of jaw force is
+   fixed, so the jaw force is filtered once and scaled per taxel (exact, by
+   linearity), which is what makes the simulator fast.
 
 Optional effects the paper names as what its linear model misses (both off by
 default): rubber non-linearity (strain stiffening, E_eff = E*(1 + beta*strain),
@@ -40,10 +43,10 @@ import threading
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
 from devices.types import RIGID_CHANNEL, TOTAL_CHANNEL, DeviceInfo
-from feedback.conditioning import HighPass
 from feedback.model import rigid_force_ratio
 from sim.phantoms import OUTSIDE, Phantom
 
@@ -276,17 +279,27 @@ class TissueSimulator:
         if not (isinstance(supersample, int) and 1 <= supersample <= 16):
             raise InvalidValueError(f"supersample must be an integer in 1..16, got {supersample!r}")
         self._supersample = supersample
-        self.nonlinearity = _positive("nonlinearity", nonlinearity, allow_zero=True)
-        self.viscoelastic_gain = _positive("viscoelastic_gain", viscoelastic_gain, allow_zero=True)
-        self.viscoelastic_tau_s = _positive("viscoelastic_tau_s", viscoelastic_tau_s)
+        self._nonlinearity = _positive("nonlinearity", nonlinearity, allow_zero=True)
+        self._viscoelastic_gain = _positive("viscoelastic_gain", viscoelastic_gain, allow_zero=True)
+        self._viscoelastic_tau_s = _positive("viscoelastic_tau_s", viscoelastic_tau_s)
+        # Loads vary frame by frame only with a pulsing vessel or strain stiffening; otherwise
+        # the per-taxel load per newton of jaw force is fixed for a position and profile.
+        self._static = not phantom.pulsing and self._nonlinearity == 0
         self._seed = int(seed)
         self._rng = np.random.default_rng(self._seed)
         self._lock = threading.Lock()
         self._frame = 0
         self._profile = profile or GraspProfile()
         self._profile_start_frame = 0
-        self._highpass = HighPass(films.tau_s, info.sample_rate_hz, info.shape)
+        self._jaw_table: tuple[int, int, np.ndarray] | None = None  # (lead frames, period frames, forces)
+        # The charge amplifier: the recursion of feedback.conditioning.HighPass
+        # (a = tau/(tau + dt); tests check they agree), with its state per taxel and
+        # channel kept here so the static path can filter the jaw force once and scale it.
+        a = films.tau_s / (films.tau_s + 1.0 / info.sample_rate_hz)
+        self._hp_b, self._hp_a = np.array([a, -a]), np.array([1.0, -a])
+        self._hp_zi = np.zeros((1, *info.shape))
         self._volts_per_n = films.volts_per_newton((info.rows, info.cols))
+        self._unit_cache: np.ndarray | None = None
         if position_mm is None:
             position_mm = (phantom.size_mm[0] / 2.0, phantom.size_mm[1] / 2.0)
         self._position = (0.0, 0.0)
@@ -304,12 +317,27 @@ class TissueSimulator:
         if not (isinstance(n, int | np.integer) and n >= 0):
             raise InvalidValueError(f"n must be a non-negative integer, got {n!r}")
         n = int(n)
+        shape = (n, *self._info.shape)
         with self._lock:
-            forces = self._forces_locked(n)
-            volts = self._amplify_locked(forces)
-            noise = self._rng.standard_normal(forces.shape) * np.asarray(self._films.noise_counts_rms)
-        counts = volts / np.asarray(self._info.volts_per_count) + noise
-        return np.clip(np.rint(counts), INT16_MIN, INT16_MAX).astype(np.int16)
+            volts = self._volts_locked(n)
+            noise = self._rng.standard_normal(shape, dtype=np.float32)
+        counts = volts * (1.0 / np.asarray(self._info.volts_per_count))
+        counts += noise * np.asarray(self._films.noise_counts_rms, dtype=np.float32)
+        np.rint(counts, out=counts)
+        np.clip(counts, INT16_MIN, INT16_MAX, out=counts)
+        return counts.astype(np.int16)
+
+    @property
+    def nonlinearity(self) -> float:
+        return self._nonlinearity
+
+    @property
+    def viscoelastic_gain(self) -> float:
+        return self._viscoelastic_gain
+
+    @property
+    def viscoelastic_tau_s(self) -> float:
+        return self._viscoelastic_tau_s
 
     # --- controls ---------------------------------------------------------------------
 
@@ -354,11 +382,14 @@ class TissueSimulator:
         with self._lock:
             self._position = (x_mm, y_mm)
             self._field = field
+            self._unit_cache = None
 
     def set_profile(self, profile: GraspProfile, restart: bool = True) -> None:
         """Use another grasp profile; with ``restart`` it begins at the next frame (a new grasp)."""
         with self._lock:
             self._profile = profile
+            self._unit_cache = None
+            self._jaw_table = None
             if restart:
                 self._profile_start_frame = self._frame
 
@@ -390,40 +421,93 @@ class TissueSimulator:
         return modulus
 
     def _effective_modulus(self, modulus: np.ndarray) -> np.ndarray:
-        g = self.viscoelastic_gain
+        g = self._viscoelastic_gain
         if g == 0:
             return modulus
         omega = 2 * np.pi * (self._profile.vibration_hz if self._profile.vibration_n > 0
                              else 1.0 / (2 * self._profile.close_s))
-        wt2 = (omega * self.viscoelastic_tau_s) ** 2
+        wt2 = (omega * self._viscoelastic_tau_s) ** 2
         return modulus * (1.0 + g * wt2 / (1.0 + wt2))
 
-    def _forces_locked(self, n: int) -> np.ndarray:
-        """Per-taxel (rigid, total) forces in N, ``(n, rows, cols, 2)``."""
+    def _volts_locked(self, n: int) -> np.ndarray:
+        """Film voltages ``(n, rows, cols, 2)`` of the next n frames (advances the frame count)."""
         info = self._info
         frames = self._frame + np.arange(n)
-        t = frames / info.sample_rate_hz
-        jaw_force = self._profile.force_n((frames - self._profile_start_frame) / info.sample_rate_hz)
+        jaw_force = self._jaw_force_locked(frames - self._profile_start_frame)
         self._frame += n
+        if n == 0:
+            return np.zeros((0, *info.shape))
+        if self._static:
+            if self._unit_cache is None:
+                self._unit_cache = self._unit_loads(self._modulus_locked(np.zeros(1)), jaw_force[:1])[0]
+            unit = self._unit_cache  # (rows, cols, 2): N through each film per N of jaw force
+            # Linear and time-invariant: HP(jaw * unit) = HP0(jaw) * unit + the free response
+            # of the carried state, zi * a**k.
+            hp_jaw = lfilter(self._hp_b, self._hp_a, jaw_force)
+            decay = self._hp_a_pow(n)
+            y = hp_jaw[:, None, None, None] * unit + decay[:, None, None, None] * self._hp_zi
+            self._hp_zi = (self._hp_b[0] * (y[-1] - jaw_force[-1] * unit))[None]
+        else:
+            t = frames / info.sample_rate_hz
+            forces = jaw_force[:, None, None, None] * self._unit_loads(self._modulus_locked(t), jaw_force)
+            y, self._hp_zi = lfilter(self._hp_b, self._hp_a, forces, axis=0, zi=self._hp_zi)
+        y *= self._volts_per_n
+        return y
+
+    def _jaw_force_locked(self, k: np.ndarray) -> np.ndarray:
+        """Jaw force at profile frames k >= 0, from a table of one period when the period is whole frames.
+
+        A repeating grasp repeats every ``period_s``; a continuous hold repeats every
+        vibration period after closing. When that is a whole number of frames the
+        force is looked up (what makes small blocks cheap); otherwise computed.
+        """
+        rate = self._info.sample_rate_hz
+        if self._jaw_table is None:
+            p = self._profile
+            if p.continuous:
+                lead = p.open_s + p.close_s
+                period = 1.0 / p.vibration_hz if p.vibration_hz > 0 and p.vibration_n > 0 else 1.0
+            else:
+                lead, period = 0.0, p.period_s if p.repeat else math.inf
+            lead_frames = lead * rate
+            period_frames = period * rate
+            whole = (math.isfinite(period_frames) and abs(period_frames - round(period_frames)) < 1e-9
+                     and abs(lead_frames - round(lead_frames)) < 1e-9 and 1 <= period_frames <= 10**6)
+            if whole:
+                lead_n, period_n = int(round(lead_frames)), int(round(period_frames))
+                table = p.force_n(np.arange(lead_n + period_n) / rate)
+                self._jaw_table = (lead_n, period_n, table)
+            else:
+                self._jaw_table = (0, 0, np.empty(0))
+        lead_n, period_n, table = self._jaw_table
+        if period_n == 0:
+            return self._profile.force_n(k / rate)
+        index = np.where(k < lead_n, k, lead_n + (k - lead_n) % period_n)
+        return table[index]
+
+    def _hp_a_pow(self, n: int) -> np.ndarray:
+        return (-self._hp_a[1]) ** np.arange(n, dtype=float)
+
+    def _unit_loads(self, modulus: np.ndarray, jaw_force: np.ndarray) -> np.ndarray:
+        """Force through (rigid, total) film per N of jaw force, ``(m, rows, cols, 2)`` for m moduli."""
         field = self._field
         on = field.coverage > 0
-        modulus = self._effective_modulus(self._modulus_locked(t))  # (n or 1, rows, cols)
-        if modulus.shape[0] != n:
-            modulus = np.broadcast_to(modulus, (n, *modulus.shape[1:]))
-        if self.nonlinearity > 0 and on.any():
-            modulus = self._stiffen(modulus, jaw_force, on)
+        modulus = self._effective_modulus(modulus)
+        if self._nonlinearity > 0 and on.any():
+            modulus = self._stiffen(np.broadcast_to(modulus, (jaw_force.size, *modulus.shape[1:])),
+                                    jaw_force, on)
+        m = modulus.shape[0]
         ratio = np.zeros(modulus.shape)
         ratio[:, on] = self._force_ratio(modulus[:, on])
         stiffness = np.zeros(modulus.shape)
         stiffness[:, on] = field.coverage[on] * modulus[:, on] / ratio[:, on]
-        total_stiffness = stiffness.sum(axis=(1, 2))
+        total_stiffness = stiffness.sum(axis=(1, 2))[:, None, None]
         with np.errstate(invalid="ignore", divide="ignore"):
-            share = np.where(total_stiffness[:, None, None] > 0, stiffness / total_stiffness[:, None, None], 0.0)
-        total = jaw_force[:, None, None] * share
-        forces = np.empty((n, info.rows, info.cols, 2))
-        forces[..., RIGID_CHANNEL] = ratio * total
-        forces[..., TOTAL_CHANNEL] = total
-        return forces
+            share = np.where(total_stiffness > 0, stiffness / total_stiffness, 0.0)
+        unit = np.empty((m, *modulus.shape[1:], 2))
+        unit[..., RIGID_CHANNEL] = ratio * share
+        unit[..., TOTAL_CHANNEL] = share
+        return unit
 
     def _force_ratio(self, modulus: np.ndarray) -> np.ndarray:
         ratio = np.asarray(self._curve.force_ratio(modulus), dtype=float)
@@ -446,14 +530,10 @@ class TissueSimulator:
         for _ in range(4):
             k_n_per_mm = cover * rigid_area_mm2 * current * 1e-3 / (thickness * self._force_ratio(current))
             strain = np.minimum(jaw_force / k_n_per_mm.sum(axis=1) / thickness, MAX_STRAIN)
-            current = base * (1.0 + self.nonlinearity * strain[:, None])
+            current = base * (1.0 + self._nonlinearity * strain[:, None])
         out = np.array(modulus)
         out[:, on] = current
         return out
-
-    def _amplify_locked(self, forces: np.ndarray) -> np.ndarray:
-        """Charge-amplifier output (V): sensitivity * first-order high-pass of the film force."""
-        return self._highpass(forces) * self._volts_per_n
 
     def with_settings(self, **changes) -> TissueSimulator:
         """A fresh simulator (frame 0) with the same settings except ``changes``."""

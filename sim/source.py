@@ -38,8 +38,8 @@ class SimulatedSource:
         queue_blocks: int = 256,
     ) -> None:
         info = generator.info
-        if block_frames is None:
-            block_frames = max(1, int(round(info.sample_rate_hz / 100.0)))  # 10 ms blocks
+        if block_frames is None:  # 10 ms blocks in real time (a moved grasp shows at once), else 100 ms
+            block_frames = max(1, int(round(info.sample_rate_hz / (100.0 if realtime else 10.0))))
         if not (isinstance(block_frames, int) and block_frames >= 1):
             raise InvalidValueError(f"block_frames must be a positive integer, got {block_frames!r}")
         if max_frames is not None and not (isinstance(max_frames, int) and max_frames >= 0):

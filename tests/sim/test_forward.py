@@ -133,3 +133,45 @@ def test_nonlinearity_and_viscoelasticity_stiffen_the_reading():
     linear = hold_ratio()
     assert hold_ratio(nonlinearity=2.0) > linear * 1.01
     assert hold_ratio(viscoelastic_gain=0.5, viscoelastic_tau_s=0.05) > linear * 1.01
+
+
+def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
+    """The factored high-pass (jaw filtered once) equals feedback.conditioning.HighPass per taxel."""
+    from feedback.conditioning import HighPass
+
+    films = FilmModel(1000.0, 1000.0, 0.05, (0.0, 0.0))
+    sim = TissueSimulator(parse_phantom(DISC), films=films, curve=ModelCurve(), position_mm=(28.0, 14.0))
+    ref = TissueSimulator(parse_phantom(DISC), films=films, curve=ModelCurve(), position_mm=(28.0, 14.0))
+    ref._static = False  # the general path: per-frame loads through lfilter on every taxel
+    hp = HighPass(0.05, sim.info.sample_rate_hz, sim.info.shape)
+    chunks = []
+    for n, pos in ((300, None), (7, (31.0, 15.0)), (900, None)):
+        if pos:
+            sim.set_position(*pos)
+            ref.set_position(*pos)
+        fast = sim._volts_locked(n)
+        forces = ref._volts_locked(n)  # volts of the general path
+        chunks.append((fast, forces))
+    fast = np.concatenate([c[0] for c in chunks])
+    general = np.concatenate([c[1] for c in chunks])
+    np.testing.assert_allclose(fast, general, rtol=1e-9, atol=1e-15)
+    # and the general path is the pipeline's HighPass of the film forces
+    sim2 = TissueSimulator(parse_phantom(DISC), films=films, curve=ModelCurve(), position_mm=(28.0, 14.0))
+    n = 500
+    jaw = sim2.profile.force_n(np.arange(n) / sim2.info.sample_rate_hz)
+    unit = sim2._unit_loads(sim2._modulus_locked(np.zeros(1)), jaw[:1])[0]
+    expected = hp(jaw[:, None, None, None] * unit) * films.volts_per_newton((sim2.info.rows, sim2.info.cols))
+    np.testing.assert_allclose(sim2._volts_locked(n), expected, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("profile", [
+    GraspProfile(),
+    GraspProfile.hold_and_vibrate(),
+    GraspProfile(hold_s=1.2345),  # a period of no whole number of frames: computed, not looked up
+    GraspProfile(repeat=False),
+])
+def test_jaw_force_lookup_equals_the_profile(profile):
+    sim = quiet(UNIFORM, profile=profile)
+    k = np.arange(0, 20000, 7)
+    np.testing.assert_allclose(sim._jaw_force_locked(k), profile.force_n(k / sim.info.sample_rate_hz),
+                               rtol=0, atol=1e-9)
