@@ -23,6 +23,10 @@ COMMAND_MODULES = [
     "app.commands.devices",
     "app.commands.probe",
     "app.commands.emulate",
+    "app.commands.record",
+    "app.commands.info",
+    "app.commands.analyze",
+    "app.commands.export",
     "app.commands.simulate",
 ]
 
