@@ -96,3 +96,30 @@ def test_emulate_streams_the_simulator_over_a_pty(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_simulate_then_analyze_finds_the_tumour(tmp_path):
+    """What a reviewer does: simulate a grasp on the liver, analyse the log, find the tumour."""
+    from sim import defaults
+    from sim.forward import taxel_positions_mm
+    from sim.phantoms import load_phantom
+
+    out = tmp_path / "liver.mcap"
+    position = (20.0, 12.0)
+    proc = palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", *map(str, position),
+                   "--duration", "2.5", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    proc = palpate("analyze", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    taxels = json.loads(proc.stdout)["taxels"]
+    read = [t for t in taxels if t["modulus_kpa"] is not None]
+    assert len(read) > 100
+    stiffest = max(read, key=lambda t: t["modulus_kpa"])
+    x, y = taxel_positions_mm(defaults.device_info_like(None), *position)
+    tumour = load_phantom("liver-with-tumour").inclusions[0]
+    distance = np.hypot(x[stiffest["row"], stiffest["col"]] - tumour.center_mm[0],
+                        y[stiffest["row"], stiffest["col"]] - tumour.center_mm[1])
+    assert distance <= tumour.radius_mm
+    assert stiffest["modulus_kpa"] == pytest.approx(tumour.modulus_kpa, rel=0.25)
+    background = np.median([t["modulus_kpa"] for t in read])
+    assert background == pytest.approx(6.0, rel=0.25)

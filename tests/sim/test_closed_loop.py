@@ -88,3 +88,42 @@ def test_rubber_samples_come_out_in_table_3_order():
     expected_order = sorted(table3_ratio, key=table3_ratio.get, reverse=True)
     assert expected_order == [1, 6, 4, 3, 5, 2]
     assert sorted(measured, key=measured.get, reverse=True) == expected_order
+
+
+def test_training_mode_moving_the_grasp_moves_the_hard_spot():
+    """SimulatedSource (as fast as possible) into the pipeline; the grasp moves onto the disc."""
+    from sim.source import SimulatedSource
+
+    sim = TissueSimulator(parse_phantom(HARD_DISC), profile=GraspProfile.hold_and_vibrate(),
+                          position_mm=(12.0, 15.0), seed=3)
+    rate = sim.info.sample_rate_hz
+    # a short queue: as fast as possible, the worker runs ahead of the reader by at most that
+    source = SimulatedSource(sim, realtime=False, block_frames=50, max_frames=int(4.0 * rate),
+                             queue_blocks=2)
+    pipeline = Pipeline()
+    before, after = [], []
+    moved = False
+    source.start()
+    try:
+        while not source.finished:
+            block = source.read(timeout=0.5)
+            if block is None:
+                continue
+            for m in pipeline.process(block):
+                (after if moved else before).append(m)
+            if not moved and block.device_time_us[-1] >= 2.0e6:
+                source.set_position(30.0, 15.0)  # the disc comes under the jaw's middle
+                moved = True
+    finally:
+        source.stop()
+    assert moved and source.stats.frames == int(4.0 * rate)
+
+    def peak(maps):
+        modulus = np.nanmedian(np.stack([m.modulus_kpa for m in maps]), axis=0)
+        return float(np.nanmax(modulus)), np.unravel_index(np.nanargmax(modulus), modulus.shape)
+
+    top_before, _ = peak([m for m in before if m.time_s > 1.0])
+    top_after, (r, c) = peak([m for m in after if m.time_s > 3.0])
+    assert top_before == pytest.approx(BACKGROUND_KPA, rel=0.25)  # the disc is outside the jaw
+    assert top_after > 4 * BACKGROUND_KPA
+    assert abs(r - (sim.info.rows - 1) / 2) <= 1 and abs(c - (sim.info.cols - 1) / 2) <= 1

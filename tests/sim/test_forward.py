@@ -175,3 +175,30 @@ def test_jaw_force_lookup_equals_the_profile(profile):
     k = np.arange(0, 20000, 7)
     np.testing.assert_allclose(sim._jaw_force_locked(k), profile.force_n(k / sim.info.sample_rate_hz),
                                rtol=0, atol=1e-9)
+
+
+def test_set_position_from_another_thread_while_generating():
+    import threading
+
+    sim = quiet(DISC, position_mm=(10.0, 15.0))
+    stop = threading.Event()
+    errors = []
+
+    def mover():
+        try:
+            for i in range(300):
+                sim.set_position(10.0 + (i % 40), 15.0)
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+        finally:
+            stop.set()
+
+    thread = threading.Thread(target=mover)
+    thread.start()
+    frames = 0
+    while not stop.is_set():
+        frames += len(sim.generate(13))
+    thread.join()
+    assert not errors and frames > 0
+    assert sim.position_mm == (10.0 + 299 % 40, 15.0)
+    assert sim.time_s == pytest.approx(frames / sim.info.sample_rate_hz)
