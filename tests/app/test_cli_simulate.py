@@ -40,12 +40,12 @@ def test_simulate_writes_a_log_that_reads_back(tmp_path):
         assert np.array_equal(rec1.read().counts, rec2.read().counts)
 
 
-def test_simulate_takes_a_phantom_file(tmp_path):
+def test_simulate_takes_a_phantom_file_in_real_time(tmp_path):
     phantom = tmp_path / "mine.toml"
     phantom.write_text('name = "mine"\nthickness_mm = 3.0\nsize_mm = [40.0, 20.0]\nmodulus_kpa = 20.0\n')
     out = tmp_path / "mine.mcap"
     proc = palpate("simulate", "--tissue", str(phantom), "--position-mm", "20", "10",
-                   "--duration", "0.2", "--out", str(out))
+                   "--duration", "0.2", "--realtime", "--hold", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "200 frames" in proc.stdout and out.is_file()
 

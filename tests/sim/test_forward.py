@@ -84,7 +84,8 @@ def test_deterministic_for_a_seed_and_independent_of_chopping():
     sim_b = TissueSimulator(parse_phantom(DISC), curve=ModelCurve(), seed=7)
     b = np.concatenate([sim_b.generate(n) for n in (1, 6, 93, 300, 300)])
     assert np.array_equal(a, b)
-    c = TissueSimulator(parse_phantom(DISC), curve=ModelCurve(), seed=8).generate(700)
+    assert np.array_equal(sim_b.with_settings().generate(700), a)  # a fresh copy starts at frame 0
+    c = sim_b.with_settings(seed=8).generate(700)
     assert not np.array_equal(a, c)
     noise = (a.astype(int) - c.astype(int))
     assert noise.std() > 0.5  # the seeds differ by noise of the order of the default 1 count rms
