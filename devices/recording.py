@@ -400,7 +400,7 @@ class LogWriter:
             self._writer.add_metadata("palpate.summary", {
                 "frames": str(self.frames),
                 "duration_s": repr(self.duration_s),
-                "first_frame_unix_ns": str(self._first_ns or 0),
+                "first_frame_unix_ns": str(self._first_ns or self.start_unix_ns),
                 "gap_count": str(self.gap_count),
                 "missing_frames": str(self.missing_frames),
                 "gaps": json.dumps([g.as_dict() for g in self.gaps]),
@@ -725,7 +725,7 @@ class Recording:
             self.frames += len(block)
             last_t_ns = int(t_ns[-1])
         self._chunks = sorted(good)
-        self.first_ns = t_first or 0
+        self.first_ns = t_first or _int_or(self.recording_meta.get("start_unix_ns"), 0)
         if t_first is not None:
             self.duration_s = (last_t_ns - t_first) / 1e9 + 1.0 / rate
         self.recovered_frames = self.frames
@@ -969,6 +969,13 @@ def _channel_offsets_map(buf, off: int) -> tuple[dict[int, int], int]:
         cid, pos = struct.unpack_from("<HQ", buf, off + 10 * k)
         out[cid] = pos
     return out, off + n
+
+
+def _int_or(text: str | None, default: int) -> int:
+    try:
+        return int(text) if text is not None else default
+    except ValueError:
+        return default
 
 
 def _parse_attachment(body: bytes) -> Attachment:

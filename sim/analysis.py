@@ -122,10 +122,11 @@ class LogAnalysis:
         value = np.where(flag == Flag.OK, m.modulus_kpa, np.nan)
         value = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, -np.inf, value)
         value = np.where(flag == Flag.STIFFER_THAN_MEASURABLE, np.inf, value)
-        self._moduli.append(value)
+        # float32 keeps an hour of windows (72 000 x taxels x 3) near 100 MB
+        self._moduli.append(value.astype(np.float32))
         ok = flag == Flag.OK
-        self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan))
-        self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan))
+        self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))
+        self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan).astype(np.float32))
         self._contact += np.asarray(m.contact, dtype=bool)
         if np.isfinite(m.grasp_force_n):
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
@@ -152,6 +153,7 @@ class LogAnalysis:
         flag[median == -np.inf] = Flag.SOFTER_THAN_MEASURABLE
         flag[median == np.inf] = Flag.STIFFER_THAN_MEASURABLE
         modulus = np.where(flag == Flag.OK, median, np.nan)
+        modulus = modulus.astype(np.float64)
         klass = self.classes.classify(modulus, flag)
         taxels = []
         for r in range(self.rows):
