@@ -77,6 +77,14 @@ class ReplaySource:
         self._media_s = 0.0
         self._anchor_media = 0.0
         self._anchor_wall = time.monotonic()
+        # the recorded source states (connecting/streaming/stalled/disconnected), in time order
+        live = {st.value: st for st in (SourceState.CONNECTING, SourceState.STREAMING,
+                                        SourceState.STALLED, SourceState.DISCONNECTED)}
+        recorded = [(e.time_s, live[e.data.get("state")], e.text) for e in self._rec.events
+                    if e.kind == "state" and e.data.get("state") in live]
+        self._state_times = np.array([t for t, _s, _r in recorded], dtype=np.float64)
+        self._state_values = [(st, reason) for _t, st, reason in recorded]
+        self._state_next = 0
         self._seek_locked(0.0)
         self.discontinuities = 0
         if loop is True:
@@ -115,7 +123,7 @@ class ReplaySource:
                 return
             self._anchor_wall = time.monotonic()
             self._anchor_media = self._media_s
-            self._set_state(SourceState.STREAMING, "replay started")
+            self._set_state(self._recorded_state_at(self._media_s), "replay started")
             self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
             self._thread.start()
 
@@ -218,7 +226,7 @@ class ReplaySource:
                 self._anchor_media = self._media_s
                 self._anchor_wall = time.monotonic()
                 if self._state is SourceState.STOPPED and self._thread is not None:
-                    self._set_state(SourceState.STREAMING, "replay resumed")
+                    self._set_state(self._recorded_state_at(self._media_s), "replay resumed")
                 self._cv.notify_all()
 
     def step(self, frames: int = 1) -> int:
@@ -230,6 +238,7 @@ class ReplaySource:
                 self._media_s = self._media_now(time.monotonic())
                 self._paused = True
             n = self._emit_count(int(frames), time.monotonic())
+            self._apply_recorded_states(self._media_s)
             self._cv.notify_all()
             return n
 
@@ -243,8 +252,8 @@ class ReplaySource:
             raise InvalidValueError(f"seek time must be a finite number of seconds, got {time_s!r}")
         with self._cv:
             self._seek_locked(min(max(float(time_s), 0.0), self.duration_s))
-            if self._state is SourceState.STOPPED and not self._stopped and self._thread:
-                self._set_state(SourceState.STREAMING, "replay seek")
+            if not self._stopped and self._thread:
+                self._set_state(self._recorded_state_at(self._media_s), "replay seek")
             self._cv.notify_all()
 
     def set_loop(self, start_s: float, stop_s: float) -> None:
@@ -287,6 +296,20 @@ class ReplaySource:
         self._media_s = self._media_now(wall)
         self._anchor_media, self._anchor_wall = self._media_s, wall
 
+    def _recorded_state_at(self, t: float) -> SourceState:
+        """The source's recorded state at replay time ``t`` (STREAMING when none was recorded)."""
+        k = int(np.searchsorted(self._state_times, t, side="right"))
+        self._state_next = k
+        return self._state_values[k - 1][0] if k else SourceState.STREAMING
+
+    def _apply_recorded_states(self, media_t: float) -> None:
+        """Replay the state changes recorded up to ``media_t`` (a stall shows as a stall)."""
+        while (self._state_next < len(self._state_times)
+               and self._state_times[self._state_next] <= media_t):
+            state, reason = self._state_values[self._state_next]
+            self._set_state(state, f"recorded: {reason}" if reason else "recorded")
+            self._state_next += 1
+
     def _seek_locked(self, t: float, discard: bool = True) -> None:
         rec = self._rec
         self._ended = rec.chunk_count == 0
@@ -302,6 +325,10 @@ class ReplaySource:
         self._media_s = t
         self._anchor_media, self._anchor_wall = t, time.monotonic()
         self.discontinuities += 1
+        if hasattr(self, "_state_times"):
+            state = self._recorded_state_at(t)
+            if self._thread is not None and not self._stopped and not discard:
+                self._set_state(state, "replay loop")
 
     def _skip_exhausted(self) -> None:
         rec = self._rec
@@ -383,6 +410,7 @@ class ReplaySource:
                 media_t = self._media_now(wall)
                 before = self._queued
                 self._emit_until(media_t, wall)
+                self._apply_recorded_states(min(media_t, self._next_time() or media_t))
                 if self._queued != before:
                     self._cv.notify_all()
                 nxt = self._next_time()

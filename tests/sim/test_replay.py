@@ -176,3 +176,40 @@ def test_slow_reader_loses_nothing(log):
         src.stop()
         assert np.array_equal(FrameBlock.concatenate(blocks).seq, block.seq)
         assert rec.frames == len(block)  # not closed by the source: it does not own it
+
+
+def test_recorded_outage_replays_as_a_stall(tmp_path):
+    """A log with a recorded stall: replay says STALLED during it, never STREAMING over silence."""
+    from devices.recording import LogWriter
+
+    block = synthetic_block(2000, gap_at=1000, gap_frames=1000)  # 1 s of silence at 1.0 s
+    path = tmp_path / "outage.mcap"
+    with LogWriter(path, block.info) as w:
+        w.write_block(block.slice(0, 1000))
+        w.write_event("state", "no packet for 250 ms", state="stalled")
+        w.write_block(block.slice(1000, 1001))
+        w.write_event("state", "packets again", state="streaming")
+        w.write_block(block.slice(1001, 2000))
+    src = ReplaySource(path, speed=4.0)
+    src.start()
+    seen = []
+    got = 0
+    end = time.monotonic() + 10
+    while got < 2000 and time.monotonic() < end:
+        b = src.read(0.01)
+        got += 0 if b is None else len(b)
+        seen.append((got, src.state))
+    src.stop()
+    changes = [(c.state, c.reason) for c in src.state_changes()]
+    assert (SourceState.STALLED, "recorded: no packet for 250 ms") in changes
+    assert (SourceState.STREAMING, "recorded: packets again") in changes
+    stalled_at = [n for n, st in seen if st is SourceState.STALLED]
+    assert stalled_at and min(stalled_at) >= 1000 and max(stalled_at) <= 1001
+    # seeking into the outage restores the recorded state there
+    src2 = ReplaySource(path, paused=True)
+    src2.start()
+    src2.seek(1.5)
+    assert src2.state is SourceState.STALLED
+    src2.seek(0.5)
+    assert src2.state is SourceState.STREAMING
+    src2.stop()
