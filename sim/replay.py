@@ -397,9 +397,11 @@ class ReplaySource:
                         if self._state is not SourceState.STOPPED:
                             self._media_s = self.duration_s
                             self._set_state(SourceState.STOPPED, "end of recording")
-                    if self._ended and self._loop is not None:
+                    if self._ended and self._loop is not None and not self._paused:
                         self._seek_locked(self._loop[0], discard=False)
-                        continue
+                        if not self._ended:
+                            continue
+                        self._set_state(SourceState.STOPPED, "loop range holds no frames")
                     self._cv.wait(0.1)
                     continue
                 if self._queued >= self._max_queue_frames:

@@ -149,6 +149,17 @@ def test_loop_repeats_the_range(log):
     assert src.discontinuities >= 2
 
 
+def test_loop_past_the_end_stops_instead_of_spinning(log):
+    src = ReplaySource(log[0], speed=10.0, loop=(5.0, 6.0))
+    src.start()
+    src.seek(1.9)
+    blocks, _ = drain(src, 100, timeout_s=2)
+    time.sleep(0.3)
+    assert src.state is SourceState.STOPPED
+    assert src.read(0.1) is None
+    src.stop()
+
+
 def test_speed_range_and_bad_controls_are_rejected(log):
     src = ReplaySource(log[0])
     for bad in (0.05, 11, float("nan")):
