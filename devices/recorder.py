@@ -296,6 +296,13 @@ class Recorder:
 
     def _fail(self, exc: BaseException) -> None:
         detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        if self._writer is not None and not isinstance(exc, OSError):
+            try:  # not a write error (e.g. another device after a reconnect): close it properly
+                self._writer.close(stats=self._source.stats if self._source else None,
+                                   reason=f"error: {detail}")
+                self._writer.flushed_frames = self._writer.frames
+            except Exception:  # noqa: BLE001 - then it stays a recoverable file
+                pass
         kept = self._writer.flushed_frames if self._writer is not None else 0
         message = (f"recording to {self.path} stopped: {detail}; "
                    f"the {kept} frames flushed before it are kept")

@@ -409,3 +409,23 @@ def test_log_json_metadata_is_plain_strings(small_log):
     assert meta["palpate.recording"]["format"] == "palpate-recording"
     assert json.loads(meta["palpate.summary"]["gaps"])[0]["missing_frames"] == 25
     assert SourceState.STREAMING.value == "streaming"
+
+
+def test_another_device_mid_recording_ends_the_log_cleanly(tmp_path):
+    from devices.types import DeviceInfo
+
+    other = DeviceInfo(8, 8, 1000.0, (1e-4, 1e-4), 2.0, "other")
+    rec = Recorder(tmp_path / "switch.mcap")
+    rec.start(info=INFO)
+    first = synthetic_block(300)
+    rec.submit(first)
+    rec.submit(synthetic_block(10, info=other))
+    deadline = time.monotonic() + 5
+    while rec.error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    result = rec.stop()
+    assert "does not match" in result.error and "switch.mcap" in result.error
+    assert result.frames == 300
+    with open_recording(result.path) as log:
+        assert log.complete and log.frames == 300
+        assert_same_frames(log.read(), first)
