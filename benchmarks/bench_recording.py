@@ -7,7 +7,9 @@ Baselines, run side by side in the same process on the same data:
   block size and the same flush + fsync every 0.1 s of data;
 - open: opening the plain file of the one-hour counts and mapping it (np.memmap);
 - seek: reading the 100 frames at a random time from that plain file (an offset
-  computation and one read), against ReplaySource.seek + step + read.
+  computation and one read), against ReplaySource.seek + step + read;
+- recovery: opening the one-hour log cut short (no footer, a torn last chunk),
+  which scans and decodes every chunk, against the same memmap.
 
 The one-hour log (1 h x 1 kHz x 16 x 8 x 2 int16 = 1.84 GB of counts, plus as
 much again for the plain file) is written to a temporary directory with one
@@ -207,6 +209,16 @@ def bench_hour(tmp: Path, hours: float) -> None:
           f"{np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms "
           f"(ratio {np.median(lat) / np.median(lat_raw):.1f} vs plain file read of 100 frames: "
           f"median {np.median(lat_raw):.3f} ms)")
+    # a crash: cut the file mid-chunk near its end; the reader scans and decodes everything
+    with open(log, "r+b") as f:
+        f.truncate(log.stat().st_size - 400_000)
+    t0 = time.perf_counter()
+    with open_recording(log) as rec:
+        recovered = rec.recovered_frames
+        assert not rec.complete
+    t_rec = time.perf_counter() - t0
+    print(f"{label} recovery open (truncated): {t_rec:.2f} s, {recovered:,} of {frames:,} frames "
+          f"(ratio {t_rec / t_open_raw:.0f} vs memmap of the plain file: {t_open_raw * 1000:.2f} ms)")
     log.unlink()
     plain.unlink()
 
