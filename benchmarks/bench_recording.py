@@ -209,9 +209,11 @@ def bench_hour(tmp: Path, hours: float) -> None:
           f"{np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms "
           f"(ratio {np.median(lat) / np.median(lat_raw):.1f} vs plain file read of 100 frames: "
           f"median {np.median(lat_raw):.3f} ms)")
-    # a crash: cut the file mid-chunk near its end; the reader scans and decodes everything
+    # a crash: cut the file in the middle of its last chunk (no index, no footer, a torn record)
+    with open_recording(log) as rec:
+        _start, _end, last_off, last_len, _ev = rec._chunks[-1]
     with open(log, "r+b") as f:
-        f.truncate(log.stat().st_size - 400_000)
+        f.truncate(last_off + last_len // 2)
     t0 = time.perf_counter()
     with open_recording(log) as rec:
         recovered = rec.recovered_frames
