@@ -38,14 +38,15 @@ _MAX_SLEEP_S = 0.02
 class ReplaySource:
     """Play a log. ``path_or_recording``: a path, or an open ``Recording`` (then not closed here).
 
-    ``window_s`` is what ``step_window`` advances (the pipeline's window);
+    ``window_s`` is what ``step_window`` advances (default: the pipeline's window);
     ``max_queue_s`` bounds what waits unread: when the reader falls behind, the
     replay clock holds instead of dropping frames.
     """
 
     def __init__(self, path_or_recording: str | os.PathLike[str] | Recording, *,
                  speed: float = 1.0, loop: tuple[float, float] | bool | None = None,
-                 paused: bool = False, window_s: float = 0.25, max_queue_s: float = 5.0) -> None:
+                 paused: bool = False, window_s: float | None = None,
+                 max_queue_s: float = 5.0) -> None:
         if isinstance(path_or_recording, Recording):
             self._rec, self._owns = path_or_recording, False
         else:
@@ -53,6 +54,10 @@ class ReplaySource:
         assert self._rec.info is not None
         self._info: DeviceInfo = self._rec.info
         rate = self._info.sample_rate_hz
+        if window_s is None:
+            from feedback.pipeline import PipelineSettings
+
+            window_s = PipelineSettings().window_s
         if not (np.isfinite(window_s) and window_s > 0):
             raise InvalidValueError(f"window_s must be positive, got {window_s!r}")
         self._window_frames = max(int(round(window_s * rate)), 1)

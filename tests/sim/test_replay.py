@@ -224,3 +224,12 @@ def test_recorded_outage_replays_as_a_stall(tmp_path):
     src2.seek(0.5)
     assert src2.state is SourceState.STREAMING
     src2.stop()
+
+
+def test_step_window_defaults_to_the_pipeline_window(log):
+    from feedback.pipeline import PipelineSettings
+
+    src = ReplaySource(log[0], paused=True)
+    src.start()
+    assert src.step_window() == round(PipelineSettings().window_s * 1000)
+    src.stop()
