@@ -2,9 +2,11 @@
 
 ``Emulator(link_path, generator)`` opens a pty pair (both ends raw), links the
 slave's name at ``link_path`` and streams HELLO (first, then every
-``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator``, and
-STATUS on request. Faults can be injected for tests and demos, immediately
-(``inject``) or on a schedule (``faults=[Fault(...)]``):
+``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator`` (each
+frame stamped with its sample time and written at most ``send_period_s``, 2 ms,
+after it, as a USB device sends in frames), and STATUS on request. Faults can
+be injected for tests and demos, immediately (``inject``) or on a schedule
+(``faults=[Fault(...)]``):
 
 - ``bitflip`` N: flip N random bits of the next bytes written;
 - ``drop`` N: delete N random bytes of the next write;
@@ -42,7 +44,6 @@ from devices.types import DeviceInfo, FrameGenerator
 FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
 _FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
 _COUNT_FAULTS = ("bitflip", "drop", "garbage", "status")
-TX_FIFO_BYTES = 32768
 PTY_INPUT_BYTES = 4095
 
 
@@ -159,6 +160,8 @@ class Emulator:
         *,
         faults: list[Fault] | tuple[Fault, ...] = (),
         hello_interval_s: float = 0.5,
+        tx_fifo_bytes: int = 32768,
+        send_period_s: float = 0.002,
         seed: int = 0,
     ) -> None:
         self.link_path = os.path.abspath(os.fspath(link_path))
@@ -166,6 +169,10 @@ class Emulator:
         if not 0 < hello_interval_s <= 1.0:
             raise InvalidValueError(f"hello_interval_s must be in (0, 1], got {hello_interval_s!r}")
         self._hello_interval_s = hello_interval_s
+        self._tx_fifo_bytes = int(tx_fifo_bytes)
+        if not 0 <= send_period_s <= 0.05:
+            raise InvalidValueError(f"send_period_s must be in 0..0.05 s, got {send_period_s!r}")
+        self._send_period_s = send_period_s
         self._schedule = [(f.at_s if f.at_s is not None else (f.every_s or 0.0), f) for f in faults]
         self._requests: queue.SimpleQueue[Fault] = queue.SimpleQueue()
         self._rng = random.Random(seed)
@@ -354,8 +361,9 @@ class Emulator:
                         del out[self._rng.randrange(len(out))]
                     pending_drops = 0
                 self._write_bytes(bytes(out))
-            next_frame_s = self.epoch_monotonic_s + frame_index / rate
-            self._stop.wait(max(0.0, min(next_frame_s - time.monotonic(), next_hello_s - now, 0.05)))
+            # sleep until the next frame is due, batching frames over send_period_s
+            next_send_s = max(self.epoch_monotonic_s + frame_index / rate, now + self._send_period_s)
+            time.sleep(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
 
     def _due_faults(self, elapsed_s: float) -> list[Fault]:
         faults = []
@@ -379,7 +387,8 @@ class Emulator:
         """Write through a small transmit FIFO, like a device's UART buffer.
 
         What the pty does not take now waits for the next write; once more than
-        ``TX_FIFO_BYTES`` wait (nobody is reading), the oldest whole packets are lost.
+        ``tx_fifo_bytes`` wait (nobody is reading, or the reader is starved), the
+        oldest whole packets are lost.
         """
         with self._lock:
             master, slave = self._master, self._slave
@@ -388,9 +397,9 @@ class Emulator:
             return
         self._backlog += data
         self.packets_sent += data.count(0)
-        # Never put more in the pty than its line discipline holds: past 4 KiB a
-        # Linux pty loses bytes instead of pushing back. Like USB flow control,
-        # the rest waits in the FIFO for the reader.
+        # Put no more in the pty than its line discipline holds (4 KiB), so what
+        # a slow reader has not taken waits here, in a FIFO whose size bounds
+        # its age, rather than in kernel buffers, as under USB flow control.
         room = PTY_INPUT_BYTES - _input_waiting(slave)
         written = 0
         if room > 0 and self._backlog:
@@ -401,8 +410,8 @@ class Emulator:
             except OSError:  # the pty is being torn down
                 written = len(self._backlog)
         del self._backlog[:written]
-        if len(self._backlog) > TX_FIFO_BYTES:
-            cut = self._backlog.find(0, len(self._backlog) - TX_FIFO_BYTES)
+        if len(self._backlog) > self._tx_fifo_bytes:
+            cut = self._backlog.find(0, len(self._backlog) - self._tx_fifo_bytes)
             del self._backlog[: cut + 1 if cut >= 0 else len(self._backlog)]
 
 

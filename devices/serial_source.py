@@ -4,8 +4,8 @@ One worker thread owns the port (opened and configured by pyserial). On a quiet
 line it blocks in ``select`` with a short timeout (no busy loop); while data
 flows it naps between reads so that about 3 KiB gather, at most ``coalesce_s``
 (8 ms): a 1 kHz 16 x 8 stream costs one wake-up per five or six frames rather
-than one per frame, and a fast stream is read before the tty's 4 KiB buffer
-fills (a read that finds it full is followed at once by another). Bytes go to a
+than one per frame; a tty read returns at most 4 KiB (its line discipline's
+buffer), so a read that comes back full is followed at once by another. Bytes go to a
 ``StreamDecoder``; ``FrameBlock``s go to the consumer through a bounded queue.
 Arrival time is ``time.monotonic()`` right after the read. States:
 
@@ -40,6 +40,7 @@ from devices.types import (
     SourceState,
     SourceStats,
     StateChange,
+    StateLog,
     StatusMessage,
 )
 
@@ -47,7 +48,7 @@ DEFAULT_BAUDRATE = 2_000_000
 STALL_TIMEOUT_S = 0.25
 READ_TIMEOUT_S = 0.025
 COALESCE_S = 0.008
-# a pty's (and a tty's) line discipline holds 4 KiB: read before that much piles up
+# a read from a tty returns at most its line discipline's 4 KiB: a napping reader keeps each read below
 TTY_BUFFER_BYTES = 4096
 TARGET_READ_BYTES = 3072
 MAX_READ_BYTES = 65536
@@ -104,7 +105,7 @@ class SerialSource:
         self._state = SourceState.STOPPED
         self._info: DeviceInfo | None = None
         self._stats = SourceStats()
-        self._changes: collections.deque[StateChange] = collections.deque(maxlen=log_limit)
+        self._changes = StateLog(limit=log_limit)
         self._statuses: collections.deque[StatusMessage] = collections.deque(maxlen=log_limit)
         self._epoch = 0
         self._stop = threading.Event()
@@ -188,8 +189,8 @@ class SerialSource:
     def state_changes(self) -> list[StateChange]:
         """State transitions since the last call, oldest first (bounded log, drained)."""
         with self._lock:
-            out = list(self._changes)
-            self._changes.clear()
+            out = list(self._changes.changes)
+            self._changes.changes.clear()
         return out
 
     def status_messages(self) -> list[StatusMessage]:
@@ -365,10 +366,18 @@ class SerialSource:
                     self._info = event
                 elif isinstance(event, StatusMessage):
                     self._statuses.append(event)
-            while self._queued_frames > self._max_queued_frames and len(self._queue) > 1:
-                _, old = self._queue.popleft()
-                self._queued_frames -= len(old)
-                self._stats.dropped += len(old)
+            excess = self._queued_frames - self._max_queued_frames
+            while excess > 0:  # the consumer fell behind: lose the oldest frames, count them
+                epoch, old = self._queue[0]
+                if len(old) <= excess:
+                    self._queue.popleft()
+                    lost = len(old)
+                else:
+                    self._queue[0] = (epoch, old.slice(excess, len(old)))
+                    lost = excess
+                self._queued_frames -= lost
+                self._stats.dropped += lost
+                excess -= lost
             if events:
                 self._arrived.notify_all()
 
