@@ -20,6 +20,9 @@ COMMAND_MODULES = [
     "app.commands.model",
     "app.commands.calibrate",
     "app.commands.classify",
+    "app.commands.devices",
+    "app.commands.probe",
+    "app.commands.emulate",
 ]
 
 
