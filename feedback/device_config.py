@@ -81,6 +81,25 @@ class DeviceConfig:
         """``(rows, cols, 2)`` force at +32767 counts, per channel."""
         return 32767.0 * self.newtons_per_count
 
+    def mismatch(self, info: DeviceInfo) -> str | None:
+        """What a device declares (ADC scale, pitch) unlike this file, or None (float32-tolerant).
+
+        The pipeline converts with the file, whose sensitivities were calibrated
+        with its ADC scale; a difference is reported, not silently adopted.
+        """
+        words = []
+        old = np.asarray(self.info.volts_per_count)
+        new = np.asarray(info.volts_per_count, dtype=np.float64)
+        if not np.allclose(new, old, rtol=1e-6, atol=0.0):
+            words.append(f"volts_per_count {tuple(float(f'{v:.4g}') for v in new)} "
+                         f"(file {tuple(float(f'{v:.4g}') for v in old)})")
+        if not math.isclose(info.pitch_mm, self.info.pitch_mm, rel_tol=1e-6):
+            words.append(f"pitch {info.pitch_mm:g} mm (file {self.info.pitch_mm:g} mm)")
+        if not words:
+            return None
+        return (f"device {info.device_id or '?'} declares " + " and ".join(words)
+                + f"; converting with device file {self.source or self.info.device_id}")
+
     def check_block(self, block: FrameBlock) -> None:
         """Raise if a block's device does not match this file's rows x cols and rate."""
         i = block.info

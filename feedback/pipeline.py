@@ -38,7 +38,7 @@ import numpy as np
 from devices.errors import InvalidValueError
 from devices.types import FrameBlock, SourceState
 from feedback.alerts import AlertMonitor, AlertSettings, AlertUpdate, neighbour_median_kpa
-from feedback.cues import CueDecider, CueSettings, tone_for
+from feedback.cues import CueDecider, CueSettings, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.model import solve_sensor
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
@@ -216,6 +216,8 @@ class Pipeline:
         self._hops_since_tare = 0
         self._tare_pending = False
         self._clock = (0.0, 0.0)  # (host s, device s) of the newest frame
+        self._checked_info = None
+        self.device_mismatch: str | None = None  # what the frames declare unlike the device file
         self.alerts.reset()
         self.cue_decider.reset()
         self.latest = None
@@ -224,26 +226,38 @@ class Pipeline:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
         self._tare_pending = True
 
-    def set_source_state(self, state: SourceState, host_time_s: float, reason: str = "") -> TactileMap | None:
-        """Tell the pipeline what the source is doing; returns a "no data" map while it is lost.
+    def set_source_state(self, state: SourceState, time_s: float, reason: str = "") -> TactileMap | None:
+        """Tell the pipeline what the source is doing; returns a "no data" map unless it streams.
 
-        ``host_time_s`` is ``time.monotonic()`` (as in ``StateChange``); the map
-        and its alerts are stamped on the device clock, extrapolated from the
-        last block. Call it again on every poll while the source is lost: the
-        sensor-lost cue repeats. Back to streaming, the window starts afresh (no
-        reading for one window) and the next map clears the sensor-lost alert.
+        Stalled or disconnected raises the sensor-lost alert; connecting shows
+        "no data" without raising it (a lost sensor stays lost); stopped clears
+        every alert, silently.
+
+        ``time_s`` is on the device clock of the maps (``TactileMap.time_s``);
+        ``device_time_s(time.monotonic())`` extrapolates it from the last block.
+        Call it again on every poll while the source is lost: the sensor-lost cue
+        repeats. Back to streaming, the window starts afresh (no reading for one
+        window) and the next map clears the sensor-lost alert.
         """
         if not isinstance(state, SourceState):
             raise InvalidValueError(f"state must be a SourceState, got {state!r}")
-        time_s = self.device_time_s(host_time_s)
+        time_s = float(time_s)
         was_live = self._state.is_live
         self._state = state
         if state.is_live:
             if not was_live:
                 self._restart_window()
             return None
-        upd = self.alerts.set_sensor_lost(True, time_s, reason or state.value)
-        cues = self.cue_decider.update(time_s, upd.active, upd.edges)
+        if state in (SourceState.STALLED, SourceState.DISCONNECTED):
+            upd = self.alerts.set_sensor_lost(True, time_s, reason or state.value)
+            cues = self.cue_decider.update(time_s, upd.active, upd.edges)
+        elif state is SourceState.STOPPED:  # stopped on purpose: nothing to warn about
+            upd = self.alerts.clear_all(time_s, reason or "source stopped")
+            self.cue_decider.reset()
+            cues = ()
+        else:  # connecting: no data yet, and a lost sensor stays lost until it streams
+            upd = AlertUpdate(self.alerts.active, ())
+            cues = self.cue_decider.update(time_s, upd.active, ())
         self.latest = self._empty_map(time_s, upd, cues)
         return self.latest
 
@@ -325,6 +339,9 @@ class Pipeline:
         rows, cols = self.device.rows, self.device.cols
         if isinstance(block, FrameBlock):
             self.device.check_block(block)
+            if block.info is not self._checked_info:
+                self._checked_info = block.info
+                self.device_mismatch = self.device.mismatch(block.info)
             raw = block.counts
             times_s = block.device_time_us.astype(np.float64) * 1e-6
             if len(block):
@@ -487,6 +504,7 @@ class Pipeline:
             a.flags.writeable = False
         maps = []
         ok_any = (flag == Flag.OK).any(axis=(1, 2))
+        tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         no_class = _ro(np.full(self._shape, NO_CLASS, dtype=np.int8))
         for i in range(k):
             time_s = float(hops.times_s[i])
@@ -503,7 +521,7 @@ class Pipeline:
                 lost = self.alerts.set_sensor_lost(False, time_s)
                 upd = AlertUpdate(lost.active, upd.edges + lost.edges)
             cues = self.cue_decider.update(time_s, upd.active, upd.edges)
-            tone = tone_for(st.cues, modulus[i], flag[i], contact[i], grasp, live)
+            tone = tones[i]
             self._hop_index += 1
             maps.append(TactileMap(
                 info=self.device.info,

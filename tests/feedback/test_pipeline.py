@@ -313,3 +313,50 @@ def test_curve_and_classes_are_injectable():
     assert last.class_index[2, 2] == classes.hardest and last.class_index[0, 0] == 1
     with pytest.raises(InvalidValueError, match="window_s"):
         Pipeline(DEV, curve, classes, PipelineSettings(window_s=0.005, hop_s=0.001))
+
+
+def test_device_clock_extrapolates_from_the_last_block():
+    p = Pipeline(DEV, CURVE, CLASSES)
+    n = 100
+    t_us = (np.arange(n) * 1000 + 7_000_000).astype(np.uint64)  # device clock starts at 7 s
+    host = 500.0 + np.arange(n) * 1e-3  # time.monotonic() on the host
+    blk = FrameBlock(DEV.info, np.zeros((n, 16, 8, 2), np.int16), np.arange(n), t_us, host)
+    maps = p.process(blk)
+    assert maps[-1].time_s == pytest.approx(7.099)
+    assert p.device_time_s(host[-1] + 2.5) == pytest.approx(7.099 + 2.5)
+    lost = p.set_source_state(SourceState.STALLED, p.device_time_s(host[-1] + 2.5))
+    assert lost.time_s == pytest.approx(9.599) and lost.alerts[0].time_s == pytest.approx(9.599)
+
+
+def test_connecting_and_stopped_are_no_data_without_a_false_alarm():
+    p = Pipeline(DEV, CURVE, CLASSES)
+    m = p.set_source_state(SourceState.CONNECTING, 0.0)
+    assert not m.live and not m.alerts and not m.cues
+    p.set_source_state(SourceState.DISCONNECTED, 1.0)
+    m = p.set_source_state(SourceState.CONNECTING, 2.0)  # reconnecting: still lost
+    assert [a.kind for a in m.alerts] == [AlertKind.SENSOR_LOST]
+    m = p.set_source_state(SourceState.STOPPED, 3.0)
+    assert not m.live and not m.alerts and not m.cues
+    assert [(e.kind, e.active) for e in m.edges] == [(AlertKind.SENSOR_LOST, False)]
+
+
+def test_a_device_declaring_another_scale_is_reported_not_adopted():
+    """Conversion stays with the device file (its sensitivities were calibrated with its ADC)."""
+    import dataclasses
+
+    e = np.full((16, 8), 30.0)
+    counts = film_counts(DEV, CURVE.force_ratio(e), vibration_force_n(1500, RATE, 0.2, 0.05))
+    blk = as_block(DEV, counts)
+    ref = Pipeline(DEV, CURVE, CLASSES).process(blk)[-1]
+    f32 = tuple(float(np.float32(v)) for v in DEV.info.volts_per_count)  # the wire's float32
+    for info, mismatch in ((dataclasses.replace(DEV.info, volts_per_count=f32), None),
+                           (dataclasses.replace(DEV.info, volts_per_count=(5 / 32768, 5 / 32768),
+                                                pitch_mm=2.5, device_id="emu"), "emu declares")):
+        p = Pipeline(DEV, CURVE, CLASSES)
+        m = p.process(FrameBlock(info, blk.counts, blk.seq, blk.device_time_us, blk.host_time_s))[-1]
+        assert np.array_equal(m.modulus_kpa, ref.modulus_kpa) and m.info == DEV.info
+        if mismatch is None:
+            assert p.device_mismatch is None
+        else:
+            assert mismatch in p.device_mismatch and "volts_per_count" in p.device_mismatch
+            assert "pitch 2.5 mm (file 1 mm)" in p.device_mismatch and "\n" not in p.device_mismatch
