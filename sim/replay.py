@@ -38,14 +38,15 @@ _MAX_SLEEP_S = 0.02
 class ReplaySource:
     """Play a log. ``path_or_recording``: a path, or an open ``Recording`` (then not closed here).
 
-    ``window_s`` is what ``step_window`` advances (the pipeline's window);
+    ``window_s`` is what ``step_window`` advances (default: the pipeline's window);
     ``max_queue_s`` bounds what waits unread: when the reader falls behind, the
     replay clock holds instead of dropping frames.
     """
 
     def __init__(self, path_or_recording: str | os.PathLike[str] | Recording, *,
                  speed: float = 1.0, loop: tuple[float, float] | bool | None = None,
-                 paused: bool = False, window_s: float = 0.25, max_queue_s: float = 5.0) -> None:
+                 paused: bool = False, window_s: float | None = None,
+                 max_queue_s: float = 5.0) -> None:
         if isinstance(path_or_recording, Recording):
             self._rec, self._owns = path_or_recording, False
         else:
@@ -53,6 +54,10 @@ class ReplaySource:
         assert self._rec.info is not None
         self._info: DeviceInfo = self._rec.info
         rate = self._info.sample_rate_hz
+        if window_s is None:
+            from feedback.pipeline import PipelineSettings
+
+            window_s = PipelineSettings().window_s
         if not (np.isfinite(window_s) and window_s > 0):
             raise InvalidValueError(f"window_s must be positive, got {window_s!r}")
         self._window_frames = max(int(round(window_s * rate)), 1)
@@ -77,6 +82,14 @@ class ReplaySource:
         self._media_s = 0.0
         self._anchor_media = 0.0
         self._anchor_wall = time.monotonic()
+        # the recorded source states (connecting/streaming/stalled/disconnected), in time order
+        live = {st.value: st for st in (SourceState.CONNECTING, SourceState.STREAMING,
+                                        SourceState.STALLED, SourceState.DISCONNECTED)}
+        recorded = [(e.time_s, live[e.data.get("state")], e.text) for e in self._rec.events
+                    if e.kind == "state" and e.data.get("state") in live]
+        self._state_times = np.array([t for t, _s, _r in recorded], dtype=np.float64)
+        self._state_values = [(st, reason) for _t, st, reason in recorded]
+        self._state_next = 0
         self._seek_locked(0.0)
         self.discontinuities = 0
         if loop is True:
@@ -115,7 +128,7 @@ class ReplaySource:
                 return
             self._anchor_wall = time.monotonic()
             self._anchor_media = self._media_s
-            self._set_state(SourceState.STREAMING, "replay started")
+            self._set_state(self._recorded_state_at(self._media_s), "replay started")
             self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
             self._thread.start()
 
@@ -207,13 +220,18 @@ class ReplaySource:
                 self._cv.notify_all()
 
     def resume(self) -> None:
+        """Play on from here; at the end of the log (no loop), play again from the start."""
         with self._cv:
-            if self._paused:
+            if self._stopped:
+                return
+            if self._ended and self._loop is None:
+                self._seek_locked(0.0)
+            if self._paused or self._state is SourceState.STOPPED:
                 self._paused = False
                 self._anchor_media = self._media_s
                 self._anchor_wall = time.monotonic()
-                if self._state is SourceState.STOPPED and not self._stopped and not self._ended:
-                    self._set_state(SourceState.STREAMING, "replay resumed")
+                if self._state is SourceState.STOPPED and self._thread is not None:
+                    self._set_state(self._recorded_state_at(self._media_s), "replay resumed")
                 self._cv.notify_all()
 
     def step(self, frames: int = 1) -> int:
@@ -225,6 +243,7 @@ class ReplaySource:
                 self._media_s = self._media_now(time.monotonic())
                 self._paused = True
             n = self._emit_count(int(frames), time.monotonic())
+            self._apply_recorded_states(self._media_s)
             self._cv.notify_all()
             return n
 
@@ -238,8 +257,8 @@ class ReplaySource:
             raise InvalidValueError(f"seek time must be a finite number of seconds, got {time_s!r}")
         with self._cv:
             self._seek_locked(min(max(float(time_s), 0.0), self.duration_s))
-            if self._state is SourceState.STOPPED and not self._stopped and self._thread:
-                self._set_state(SourceState.STREAMING, "replay seek")
+            if not self._stopped and self._thread:
+                self._set_state(self._recorded_state_at(self._media_s), "replay seek")
             self._cv.notify_all()
 
     def set_loop(self, start_s: float, stop_s: float) -> None:
@@ -282,6 +301,20 @@ class ReplaySource:
         self._media_s = self._media_now(wall)
         self._anchor_media, self._anchor_wall = self._media_s, wall
 
+    def _recorded_state_at(self, t: float) -> SourceState:
+        """The source's recorded state at replay time ``t`` (STREAMING when none was recorded)."""
+        k = int(np.searchsorted(self._state_times, t, side="right"))
+        self._state_next = k
+        return self._state_values[k - 1][0] if k else SourceState.STREAMING
+
+    def _apply_recorded_states(self, media_t: float) -> None:
+        """Replay the state changes recorded up to ``media_t`` (a stall shows as a stall)."""
+        while (self._state_next < len(self._state_times)
+               and self._state_times[self._state_next] <= media_t):
+            state, reason = self._state_values[self._state_next]
+            self._set_state(state, f"recorded: {reason}" if reason else "recorded")
+            self._state_next += 1
+
     def _seek_locked(self, t: float, discard: bool = True) -> None:
         rec = self._rec
         self._ended = rec.chunk_count == 0
@@ -297,6 +330,10 @@ class ReplaySource:
         self._media_s = t
         self._anchor_media, self._anchor_wall = t, time.monotonic()
         self.discontinuities += 1
+        if hasattr(self, "_state_times"):
+            state = self._recorded_state_at(t)
+            if self._thread is not None and not self._stopped and not discard:
+                self._set_state(state, "replay loop")
 
     def _skip_exhausted(self) -> None:
         rec = self._rec
@@ -365,9 +402,11 @@ class ReplaySource:
                         if self._state is not SourceState.STOPPED:
                             self._media_s = self.duration_s
                             self._set_state(SourceState.STOPPED, "end of recording")
-                    if self._ended and self._loop is not None:
+                    if self._ended and self._loop is not None and not self._paused:
                         self._seek_locked(self._loop[0], discard=False)
-                        continue
+                        if not self._ended:
+                            continue
+                        self._set_state(SourceState.STOPPED, "loop range holds no frames")
                     self._cv.wait(0.1)
                     continue
                 if self._queued >= self._max_queue_frames:
@@ -378,6 +417,7 @@ class ReplaySource:
                 media_t = self._media_now(wall)
                 before = self._queued
                 self._emit_until(media_t, wall)
+                self._apply_recorded_states(min(media_t, self._next_time() or media_t))
                 if self._queued != before:
                     self._cv.notify_all()
                 nxt = self._next_time()

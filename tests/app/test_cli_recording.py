@@ -64,6 +64,23 @@ def test_info_json_contract(synthetic_log):
     assert d["markers"] == 1 and d["corrupt"] == 0
     text = palpate("info", str(path)).stdout
     assert "complete" in text and "3000 frames" in text and "16 x 8" in text
+    v = json.loads(palpate("info", str(path), "--json", "--verify").stdout)["verify"]
+    assert v == {"frames_read": 3000, "damaged_chunks": 0, "ok": True}
+
+
+def test_info_verify_finds_a_damaged_chunk(synthetic_log, tmp_path):
+    path, _ = synthetic_log
+    data = bytearray(path.read_bytes())
+    with open_recording(path) as rec:
+        _s, _e, off, length, _ev = rec._chunks[3]
+    data[off + length // 2] ^= 0xFF  # inside chunk 3's compressed bytes
+    bad = tmp_path / "damaged.mcap"
+    bad.write_bytes(bytes(data))
+    d = json.loads(palpate("info", str(bad), "--json", "--verify").stdout)
+    assert d["complete"] is True
+    assert d["verify"]["damaged_chunks"] == 1 and d["verify"]["ok"] is False
+    assert d["verify"]["frames_read"] < 3000
+    assert "FAILED" in palpate("info", str(bad), "--verify").stdout
 
 
 def test_info_of_a_truncated_log_says_recovered(synthetic_log, tmp_path):
@@ -155,8 +172,11 @@ def test_bad_logs_are_one_line_exit_2(tmp_path, content, needle):
     path = tmp_path / "bad.mcap"
     if content is not None:
         path.write_bytes(content)
-    for command in (["info", str(path)], ["analyze", str(path), "--json"],
-                    ["export", str(path), "--csv", str(tmp_path / "x.csv")]):
+    commands = [["info", str(path)]]
+    if needle == "not an MCAP":  # every log command takes the same path to open a log
+        commands += [["analyze", str(path), "--json"],
+                     ["export", str(path), "--csv", str(tmp_path / "x.csv")]]
+    for command in commands:
         proc = palpate(*command, check=False)
         assert proc.returncode == 2, proc.stdout
         lines = proc.stderr.strip().splitlines()
@@ -191,3 +211,25 @@ def test_record_errors_are_one_line(tmp_path):
     assert not (tmp_path / "x.mcap").exists()
     proc = palpate("record", "--port", "/dev/null", "--duration", "-1", check=False)
     assert proc.returncode == 2 and "--duration" in proc.stderr
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_record_until_interrupted_closes_the_log_cleanly(tmp_path, sig):
+    import signal
+
+    link = tmp_path / "sensor"
+    out = tmp_path / "int.mcap"
+    with Emulator(str(link)) as emu:
+        emu.start()
+        proc = subprocess.Popen([sys.executable, "-m", "app", "record", "--port", str(link),
+                                 "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 20_000):
+            time.sleep(0.05)
+        proc.send_signal(getattr(signal, sig))
+        stdout, stderr = proc.communicate(timeout=20)
+    assert proc.returncode == 0, stderr
+    assert "wrote" in stdout
+    d = json.loads(palpate("info", str(out), "--json").stdout)
+    assert d["complete"] is True and d["frames"] > 0

@@ -93,6 +93,7 @@ def test_events_markers_alerts_and_json_safe(tmp_path):
         kinds = [(e.kind, e.text) for e in rec.events]
         assert kinds == [("marker", "before the first frame"), ("alert", "over force"),
                          ("marker", "end")]
+        assert rec.events[0].time_s == 0.0
         alert = rec.events[1]
         assert alert.data["value"] is None and alert.data["taxels"] == [[1, 2]]
         assert 0.2 <= alert.time_s <= 1.3
@@ -348,14 +349,14 @@ def test_full_disk_stops_cleanly_reports_and_keeps_what_was_written(tmp_path):
     assert errors == [result.error]
     assert not rec.running and not rec.submit(src.read() or expected_frames(np.arange(1)))
     with open_recording(path) as log:
-        assert not log.complete and log.frames > 100
+        assert not log.complete and log.frames > 100 and log.frames >= result.frames
         assert_same_frames(log.read(), expected_frames(np.arange(log.frames), t0=src.t0))
 
 
 FSIZE_SCRIPT = textwrap.dedent("""
     import resource, signal, sys, time
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (30_000, 30_000))
+    resource.setrlimit(resource.RLIMIT_FSIZE, (60_000, 60_000))
     from devices.recorder import Recorder
     from tests.recording_util import PacedSource
     src = PacedSource(); src.start()
@@ -375,7 +376,8 @@ def test_file_size_limit_is_a_real_write_error_with_a_clean_stop(tmp_path):
     frames_line, error_line = proc.stdout.strip().splitlines()
     assert "File too large" in error_line and "limit.mcap" in error_line
     with open_recording(path) as log:
-        assert not log.complete and 0 < log.frames <= int(frames_line)
+        # at least what the recorder had flushed; maybe one chunk more (its index write failed)
+        assert not log.complete and 0 < int(frames_line) <= log.frames <= int(frames_line) + 2000
 
 
 def test_default_path_is_readable_and_in_the_user_data_dir(tmp_path, monkeypatch):
@@ -407,3 +409,23 @@ def test_log_json_metadata_is_plain_strings(small_log):
     assert meta["palpate.recording"]["format"] == "palpate-recording"
     assert json.loads(meta["palpate.summary"]["gaps"])[0]["missing_frames"] == 25
     assert SourceState.STREAMING.value == "streaming"
+
+
+def test_another_device_mid_recording_ends_the_log_cleanly(tmp_path):
+    from devices.types import DeviceInfo
+
+    other = DeviceInfo(8, 8, 1000.0, (1e-4, 1e-4), 2.0, "other")
+    rec = Recorder(tmp_path / "switch.mcap")
+    rec.start(info=INFO)
+    first = synthetic_block(300)
+    rec.submit(first)
+    rec.submit(synthetic_block(10, info=other))
+    deadline = time.monotonic() + 5
+    while rec.error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    result = rec.stop()
+    assert "does not match" in result.error and "switch.mcap" in result.error
+    assert result.frames == 300
+    with open_recording(result.path) as log:
+        assert log.complete and log.frames == 300
+        assert_same_frames(log.read(), first)

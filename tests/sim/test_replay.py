@@ -62,6 +62,10 @@ def test_plays_everything_in_order_then_stops(log):
     assert src.state_changes()[-1].reason == "end of recording"
     assert src.state_changes() == []
     assert src.stats.frames == len(block)
+    src.resume()  # at the end: plays again from the start
+    again, _ = drain(src, 100)
+    assert FrameBlock.concatenate(again).seq[0] == block.seq[0]
+    assert src.state is SourceState.STREAMING
     src.stop()
 
 
@@ -75,16 +79,18 @@ def test_4x_is_four_times_as_fast_with_the_gap_intact(log):
     src.stop()
     got = FrameBlock.concatenate(blocks)
     assert np.array_equal(got.seq, block.seq)
-    # 2.0 s of recording in 0.5 s; generous tolerance for a loaded machine
-    assert 0.4 < elapsed < 0.9, elapsed
+    # 2.0 s of recording in 0.5 s; generous tolerance for a loaded machine (1x would take 2 s)
+    assert 0.45 < elapsed < 1.0, elapsed
     # the intended delivery times: recorded spacing / 4, the 300 ms hole as 75 ms
     host = got.host_time_s
     assert np.allclose(np.diff(host[:1000]), 0.001 / 4)
     assert host[1000] - host[999] == pytest.approx(0.301 / 4)
-    # and frames really arrive on that schedule: the one after the hole arrives >= 60 ms later
-    at_gap = [a for b, a in zip(blocks, arrivals, strict=True) if b.seq[-1] >= 1300]
-    before_gap = [a for b, a in zip(blocks, arrivals, strict=True) if b.seq[-1] < 1000]
-    assert at_gap[0] - before_gap[-1] > 0.05
+    # and no frame arrives before its time at 4x (the hole included): recorded time / 4
+    for b, arrived in zip(blocks, arrivals, strict=True):
+        last_recorded_s = (int(b.device_time_us[-1]) - int(block.device_time_us[0])) / 1e6
+        assert arrived - t0 >= last_recorded_s / 4 - 0.002, (b.seq[-1], arrived - t0)
+    first_after_gap = next(a for b, a in zip(blocks, arrivals, strict=True) if b.seq[-1] >= 1300)
+    assert first_after_gap - t0 >= 1.3 / 4
 
 
 def test_seek_lands_on_the_first_frame_at_or_after_the_time(log):
@@ -143,6 +149,17 @@ def test_loop_repeats_the_range(log):
     assert src.discontinuities >= 2
 
 
+def test_loop_past_the_end_stops_instead_of_spinning(log):
+    src = ReplaySource(log[0], speed=10.0, loop=(5.0, 6.0))
+    src.start()
+    src.seek(1.9)
+    blocks, _ = drain(src, 100, timeout_s=2)
+    time.sleep(0.3)
+    assert src.state is SourceState.STOPPED
+    assert src.read(0.1) is None
+    src.stop()
+
+
 def test_speed_range_and_bad_controls_are_rejected(log):
     src = ReplaySource(log[0])
     for bad in (0.05, 11, float("nan")):
@@ -170,3 +187,49 @@ def test_slow_reader_loses_nothing(log):
         src.stop()
         assert np.array_equal(FrameBlock.concatenate(blocks).seq, block.seq)
         assert rec.frames == len(block)  # not closed by the source: it does not own it
+
+
+def test_recorded_outage_replays_as_a_stall(tmp_path):
+    """A log with a recorded stall: replay says STALLED during it, never STREAMING over silence."""
+    from devices.recording import LogWriter
+
+    block = synthetic_block(2000, gap_at=1000, gap_frames=1000)  # 1 s of silence at 1.0 s
+    path = tmp_path / "outage.mcap"
+    with LogWriter(path, block.info) as w:
+        w.write_block(block.slice(0, 1000))
+        w.write_event("state", "no packet for 250 ms", state="stalled")
+        w.write_block(block.slice(1000, 1001))
+        w.write_event("state", "packets again", state="streaming")
+        w.write_block(block.slice(1001, 2000))
+    src = ReplaySource(path, speed=4.0)
+    src.start()
+    seen = []
+    got = 0
+    end = time.monotonic() + 10
+    while got < 2000 and time.monotonic() < end:
+        b = src.read(0.01)
+        got += 0 if b is None else len(b)
+        seen.append((got, src.state))
+    src.stop()
+    changes = [(c.state, c.reason) for c in src.state_changes()]
+    assert (SourceState.STALLED, "recorded: no packet for 250 ms") in changes
+    assert (SourceState.STREAMING, "recorded: packets again") in changes
+    stalled_at = [n for n, st in seen if st is SourceState.STALLED]
+    assert stalled_at and min(stalled_at) >= 1000 and max(stalled_at) <= 1001
+    # seeking into the outage restores the recorded state there
+    src2 = ReplaySource(path, paused=True)
+    src2.start()
+    src2.seek(1.5)
+    assert src2.state is SourceState.STALLED
+    src2.seek(0.5)
+    assert src2.state is SourceState.STREAMING
+    src2.stop()
+
+
+def test_step_window_defaults_to_the_pipeline_window(log):
+    from feedback.pipeline import PipelineSettings
+
+    src = ReplaySource(log[0], paused=True)
+    src.start()
+    assert src.step_window() == round(PipelineSettings().window_s * 1000)
+    src.stop()
