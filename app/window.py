@@ -39,6 +39,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.session: Session | None = None
         self.opened = None  # what backend.open returned: source, label, replay, training
         self.last_error = ""
+        self._mismatch_shown: str | None = None
         self.cues_heard: list = []  # kinds of the cues played lately, newest last (status and tests)
         self._closing = False
         self._synth = backend.make_synth()
@@ -524,6 +525,11 @@ class MainWindow(QtWidgets.QMainWindow):
             self.gauge.set_force(tmap.grasp_force_n if (live and tmap is not None) else float("nan"))
             self.taxel_panel.show_taxel(tmap if live else None, s.selected if s is not None else None)
         if s is not None:
+            mismatch = getattr(s.pipeline, "device_mismatch", None)
+            if mismatch and self._mismatch_shown != mismatch:
+                self._mismatch_shown = mismatch
+                self.monitor.info.setText(f"warning: {mismatch}")
+                self.statusBar().showMessage(f"warning: {mismatch}", 10000)
             if changed:
                 t, f, r = s.history.series(s.selected)
                 self.plot.set_series(t, f, r, self.gauge.threshold_n)
