@@ -491,8 +491,14 @@ class JawView(QtWidgets.QWidget):
             self.renderer.ResetCamera(x0 - m, x1 + m, y0 - m, y1 + m, z0, z1)
             cam.Zoom(1.1)
         else:
+            # frame everything, then centre on the sensor face and come closer
             self.renderer.ResetCamera()
-            cam.Zoom(1.05)
+            fp = np.array(cam.GetFocalPoint())
+            pos = np.array(cam.GetPosition())
+            cam.SetFocalPoint(0.0, 0.0, 0.0)
+            cam.SetPosition(*(pos - fp))
+            self.renderer.ResetCameraClippingRange()
+            cam.Zoom(1.4)
         self._dirty = True
 
     # data

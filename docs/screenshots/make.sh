@@ -24,4 +24,4 @@ sleep 1.5  # connect shortly after the emulator starts, as the screenshots in th
 
 # Review: a short log with markers and alert edges, played from the start
 "$py" docs/screenshots/make_review_log.py "$tmp/review.mcap"
-"$py" -m app screenshot --source "log:$tmp/review.mcap" --out "$out/review.png" --after 6 --select 2,3 --colour class
+"$py" -m app screenshot --source "log:$tmp/review.mcap" --out "$out/review.png" --after 4.6 --select 2,3 --colour class
