@@ -23,7 +23,7 @@ from app.panels import AlertsPanel, ForceGauge, StatusLine, TaxelPanel, TimePlot
 from app.session import Session
 
 MODES = ("training", "monitor", "review")
-TICK_MS = 33
+TICK_MS = 16  # poll at 60 Hz; the view still draws only when a new map arrives
 RAISE_ERRORS_ENV = "PALPATE_RAISE_GUI_ERRORS"  # tests set it: errors shown AND raised
 
 

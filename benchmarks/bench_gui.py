@@ -180,10 +180,11 @@ def main(argv: list[str] | None = None) -> int:
     g50, g99 = pct(res["lat"], 50), pct(res["lat"], 99)
     print(f"platform: {res['platform']} (DISPLAY={os.environ.get('DISPLAY', '')!r}); emulator 16x8 at 1000 Hz over a pty; "
           f"GUI run {res['wall']:.0f} s, baseline {args.baseline_duration:.0f} s")
-    print(f"gui frame rate: {res['fps']:.1f} fps (ratio {res['fps'] / base['fps']:.2f} vs baseline tick rate "
-          f"{base['fps']:.1f}/s; goal >= 30)")
+    print(f"gui frame rate: {res['fps']:.1f} fps (ratio {res['fps'] / res['map_rate']:.2f} vs the pipeline's map "
+          f"rate {res['map_rate']:.1f}/s; goal >= 30)")
     rm = res["render_ms"]
-    print(f"pipeline map rate: {res['map_rate']:.1f} maps/s (one per 50 ms hop); the view draws each new map once")
+    print(f"pipeline map rate: {res['map_rate']:.1f} maps/s (one per hop); the view draws each new map once; "
+          f"baseline polled {base['fps']:.1f} times/s")
     print(f"jaw render time: mean {rm.mean():.1f} ms, p99 {pct(rm, 99):.1f} ms -> render capacity "
           f"{1000 / rm.mean():.0f} fps (ratio {1000 / rm.mean() / 30:.2f} vs the 30 fps goal)")
     print(f"arrival-to-pixels latency p50: {g50:.1f} ms (ratio {g50 / b50:.2f} vs baseline arrival-to-map {b50:.1f} ms)")

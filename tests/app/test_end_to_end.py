@@ -127,3 +127,42 @@ def test_bad_sources_are_one_line_errors(make_window, backend, qtbot, tmp_path, 
     w._act(lambda: w.connect_port(str(tmp_path / "no-such-port")))
     qtbot.wait(100)
     assert w.session is None or w.session.state is not SourceState.STREAMING
+
+
+def test_simulated_rubber_sample_shows_its_class_everywhere(make_window, backend, qtbot):
+    """Known simulated input, real pipeline: paper sample 1 (112 kPa) is 'hard' at every taxel."""
+    import numpy as np
+    from PySide6 import QtGui
+
+    from app.palette import taxel_table
+    from app.window import image_array
+    from feedback.types import Flag
+    w = make_window(backend, source="sim:rubber-sample-1")
+    w.view.set_camera("top")
+
+    def holding():
+        m = w.session.latest if w.session is not None else None
+        return m is not None and m.live and bool((np.asarray(m.flag) == Flag.OK).all())
+    qtbot.waitUntil(holding, timeout=10000)
+    w.timer.stop()  # freeze on this map
+    w.tick()
+    m = w.session.latest
+    names = w.class_names
+    assert (np.asarray(m.class_index) == names.index("hard")).all()
+    qimg = w.view.grab_image()
+    img = image_array(qimg)
+    colour = taxel_table(len(names))[names.index("hard")].astype(int)
+    ratio = w.view.vtk_widget.devicePixelRatioF()
+    for r in range(0, m.info.rows, 3):
+        for c in range(0, m.info.cols, 2):
+            p = w.view.taxel_display_position(r, c)
+            px = img[int(p.y() * ratio), int(p.x() * ratio)].astype(int)
+            assert np.abs(px - colour).max() < 60, ((r, c), px, colour)
+    from test_audio_and_images import REFERENCE, UPDATE
+    ref_path = REFERENCE / f"jaw_top_rubber1_{qimg.width()}x{qimg.height()}.png"
+    if UPDATE or not ref_path.exists():
+        assert UPDATE, f"missing reference {ref_path.name}: run with PALPATE_UPDATE_REFERENCE=1 once"
+        qimg.save(str(ref_path))
+    ref = image_array(QtGui.QImage(str(ref_path)))
+    diff = np.abs(ref.astype(int) - img.astype(int)).max(axis=2)
+    assert diff.mean() < 6.0 and (diff > 60).mean() < 0.02, (diff.mean(), (diff > 60).mean())
