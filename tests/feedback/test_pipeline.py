@@ -360,3 +360,21 @@ def test_a_device_declaring_another_scale_is_reported_not_adopted():
         else:
             assert mismatch in p.device_mismatch and "volts_per_count" in p.device_mismatch
             assert "pitch 2.5 mm (file 1 mm)" in p.device_mismatch and "\n" not in p.device_mismatch
+
+
+def test_runs_on_the_emulators_synthetic_signal_and_reports_its_description():
+    from devices.emulator import SyntheticGenerator, default_info
+
+    info = default_info()
+    n = 1500
+    counts = SyntheticGenerator(info, seed=3).generate(n)
+    seq = np.arange(n, dtype=np.uint32)
+    p = Pipeline(DEV, CURVE, CLASSES)
+    maps = p.process(FrameBlock(info, counts, seq, seq.astype(np.uint64) * 1000, seq / 1000.0))
+    assert len(maps) == 30 and "volts_per_count" in p.device_mismatch
+    # a pure vibration about zero force: in contact on alternate hops only
+    last = max(maps[-4:], key=lambda m: int((m.flag == Flag.OK).sum()))
+    ok = last.flag == Flag.OK
+    assert ok.sum() > 20
+    r, c = np.unravel_index(np.nanargmax(np.where(ok, last.modulus_kpa, np.nan)), ok.shape)
+    assert 8 <= r <= 11 and 3 <= c <= 4  # the generator's bump: 60 % along, mid width
