@@ -339,7 +339,7 @@ class Pipeline:
         rows, cols = self.device.rows, self.device.cols
         if isinstance(block, FrameBlock):
             self.device.check_block(block)
-            if block.info is not self._checked_info:
+            if block.info != self._checked_info:
                 self._checked_info = block.info
                 self.device_mismatch = self.device.mismatch(block.info)
             raw = block.counts
