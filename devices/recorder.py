@@ -19,7 +19,6 @@ import os
 import queue
 import re
 import threading
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
@@ -297,6 +296,13 @@ class Recorder:
 
     def _fail(self, exc: BaseException) -> None:
         detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        if self._writer is not None and not isinstance(exc, OSError):
+            try:  # not a write error (e.g. another device after a reconnect): close it properly
+                self._writer.close(stats=self._source.stats if self._source else None,
+                                   reason=f"error: {detail}")
+                self._writer.flushed_frames = self._writer.frames
+            except Exception:  # noqa: BLE001 - then it stays a recoverable file
+                pass
         kept = self._writer.flushed_frames if self._writer is not None else 0
         message = (f"recording to {self.path} stopped: {detail}; "
                    f"the {kept} frames flushed before it are kept")
@@ -378,13 +384,3 @@ def drain_state_changes(source: object) -> list[StateChange]:
 def drain_status_messages(source: object) -> list[StatusMessage]:
     fn = getattr(source, "status_messages", None)
     return list(fn()) if callable(fn) else []
-
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
-    """Poll ``predicate`` until it holds or ``timeout_s`` passes (for command-line loops)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(poll_s)
-    return predicate()

@@ -282,6 +282,7 @@ class LogWriter:
         self._offset_ns = 0  # timeline = first_ns + (device_us - dev0) * 1000 + offset_ns
         self._dev0 = 0
         self._pending_events: list[tuple[str, str, dict[str, Any]]] = []
+        self._last_block_monotonic = time.monotonic()
         self._last_flush = time.monotonic()
         self._sync()
 
@@ -335,23 +336,28 @@ class LogWriter:
                                          encode_frames(block.slice(m, e)), log_ns,
                                          sequence=(self.frames + m - a) & 0xFFFFFFFF)
             self.frames += b - a
+        self._last_block_monotonic = time.monotonic()
         if self._pending_events:
             pending, self._pending_events = self._pending_events, []
             for kind, text, data in pending:
-                self.write_event(kind, text, **data)
+                self._add_event(kind, text, data, self._first_ns)
         self.maybe_flush()
 
     def write_event(self, kind: str, text: str = "", **data: Any) -> None:
-        """An event at the current end of the recording (before any frame: at the first)."""
+        """An event now: after the newest frame by the time since that frame was written.
+
+        Events before the first frame are written at the first frame's time.
+        """
         if self._last is None:
             self._pending_events.append((kind, text, data))
             return
-        host_dt = max(time.monotonic() - self._last[3], 0.0)
-        log_ns = self._last[2] + int(min(host_dt, 1.0) * 1e9)
-        payload = {"kind": str(kind), "text": str(text),
-                   "time_s": (log_ns - self._first_ns) / 1e9, **data}
-        self._writer.add_message(self._events_channel, log_ns,
-                                 _json_bytes(payload), log_ns)
+        since_s = max(time.monotonic() - self._last_block_monotonic, 0.0)
+        self._add_event(kind, text, data, self._last[2] + int(since_s * 1e9))
+
+    def _add_event(self, kind: str, text: str, data: dict[str, Any], log_ns: int) -> None:
+        first = self._first_ns if self._first_ns is not None else log_ns
+        payload = {"kind": str(kind), "text": str(text), "time_s": (log_ns - first) / 1e9, **data}
+        self._writer.add_message(self._events_channel, log_ns, _json_bytes(payload), log_ns)
 
     def maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
@@ -387,16 +393,14 @@ class LogWriter:
         self._closed = True
         try:
             for kind, text, data in self._pending_events:  # events of a log with no frames
-                self._writer.add_message(self._events_channel, self.start_unix_ns, _json_bytes(
-                    {"kind": kind, "text": text, "time_s": 0.0, **data}),
-                    self.start_unix_ns)
+                self._add_event(kind, text, data, self.start_unix_ns)
             self._pending_events = []
             s = stats or SourceStats()
             self._writer.flush()
             self._writer.add_metadata("palpate.summary", {
                 "frames": str(self.frames),
                 "duration_s": repr(self.duration_s),
-                "first_frame_unix_ns": str(self._first_ns or 0),
+                "first_frame_unix_ns": str(self._first_ns or self.start_unix_ns),
                 "gap_count": str(self.gap_count),
                 "missing_frames": str(self.missing_frames),
                 "gaps": json.dumps([g.as_dict() for g in self.gaps]),
@@ -553,7 +557,8 @@ class Recording:
         self._chunks: list[tuple[int, int, int, int, bool]] = []  # start_ns, end_ns, off, len, events
         self.frames = 0
         self.recovered_frames = 0
-        self.corrupt_chunks = 0
+        self._scan_corrupt = 0  # chunks the recovery scan dropped
+        self._damaged: set[int] = set()  # indexed chunks that failed to decode
         self.lost_bytes = 0
         self.gaps: list[Gap] = []
         self.gap_count = 0
@@ -588,7 +593,7 @@ class Recording:
                     return False
                 if op == _OP_CHUNK_INDEX:
                     start, end, c_off, c_len = struct.unpack_from("<QQQQ", mm, body)
-                    idx, _ = _string_map_u16(mm, body + 32)
+                    idx, _ = _channel_offsets_map(mm, body + 32)
                     if c_off + c_len > size:
                         return False
                     self._chunks.append((start, end, c_off, c_len,
@@ -669,6 +674,8 @@ class Recording:
                         self.recording_meta = meta
                     elif name == "palpate.device":
                         self.info = device_from_metadata(meta)
+                    elif name == "palpate.summary":
+                        self.summary_meta = meta
                 elif op == _OP_ATTACHMENT:
                     att = _parse_attachment(bytes(mm[body:body + length]))
                     self.attachments[att.name] = att
@@ -680,11 +687,11 @@ class Recording:
                     cid = _U16.unpack_from(mm, body)[0]
                     self._channels[cid] = _string(mm, body + 4)[0]
                 elif op in (_OP_FOOTER, _OP_DATA_END):
-                    last_intact = body + length
+                    last_intact = size  # the data section is whole; only the index is damaged
                     break
             except (FileFormatError, *_READ_ERRORS):
                 if op == _OP_CHUNK:
-                    self.corrupt_chunks += 1
+                    self._scan_corrupt += 1
             off = body + length
             last_intact = off
         if self.info is None:
@@ -701,7 +708,7 @@ class Recording:
             try:
                 block, t_ns, evs, _first = self._decode_chunk(i)
             except (FileFormatError, *_READ_ERRORS):
-                self.corrupt_chunks += 1
+                self._scan_corrupt += 1
                 continue
             good.append(self._chunks[i])
             events.extend(evs)
@@ -718,11 +725,17 @@ class Recording:
             self.frames += len(block)
             last_t_ns = int(t_ns[-1])
         self._chunks = sorted(good)
-        self.first_ns = t_first or 0
+        self.first_ns = t_first or _int_or(self.recording_meta.get("start_unix_ns"), 0)
         if t_first is not None:
             self.duration_s = (last_t_ns - t_first) / 1e9 + 1.0 / rate
         self.recovered_frames = self.frames
         self.stats = SourceStats(frames=self.frames)
+        try:  # closed cleanly but the index is damaged: the source's counters survive
+            m = self.summary_meta
+            self.stats = SourceStats(self.frames, int(m["corrupt"]), int(m["dropped"]),
+                                     int(m["reconnects"]))
+        except (KeyError, ValueError):
+            pass
         self._events = sorted(
             (LogEvent((e.data.pop("_log_ns") - self.first_ns) / 1e9, e.kind, e.text, e.data)
              for e in events), key=lambda e: e.time_s)
@@ -824,7 +837,7 @@ class Recording:
         try:
             block, t_ns, raw_events, first = self._decode_chunk(i)
         except (FileFormatError, *_READ_ERRORS):
-            self.corrupt_chunks += 1
+            self._damaged.add(i)
             block, t_ns, raw_events, first = None, np.empty(0, np.int64), [], 0
         events = tuple(
             LogEvent((e.data.pop("_log_ns") - self.first_ns) / 1e9, e.kind, e.text, e.data)
@@ -871,6 +884,23 @@ class Recording:
         if not parts:
             return None
         return FrameBlock.concatenate(parts) if len(parts) > 1 else parts[0]
+
+    def verify(self) -> dict[str, int | bool]:
+        """Decode every chunk (CRCs checked): frames readable against frames claimed."""
+        self._cache.clear()
+        frames = 0
+        for i in range(len(self._chunks)):
+            c = self.chunk(i)
+            frames += 0 if c.block is None else len(c.block)
+            self._cache.clear()
+        damaged = self.corrupt_chunks
+        return {"frames_read": frames, "damaged_chunks": damaged,
+                "ok": damaged == 0 and frames == self.frames}
+
+    @property
+    def corrupt_chunks(self) -> int:
+        """Damaged chunks: dropped by the recovery scan, or found so far when reading."""
+        return self._scan_corrupt + len(self._damaged)
 
     def close(self) -> None:
         mm = getattr(self, "_mm", None)
@@ -931,7 +961,7 @@ class Recording:
         }
 
 
-def _string_map_u16(buf, off: int) -> tuple[dict[int, int], int]:
+def _channel_offsets_map(buf, off: int) -> tuple[dict[int, int], int]:
     (n,) = _U32.unpack_from(buf, off)
     off += 4
     out = {}
@@ -939,6 +969,13 @@ def _string_map_u16(buf, off: int) -> tuple[dict[int, int], int]:
         cid, pos = struct.unpack_from("<HQ", buf, off + 10 * k)
         out[cid] = pos
     return out, off + n
+
+
+def _int_or(text: str | None, default: int) -> int:
+    try:
+        return int(text) if text is not None else default
+    except ValueError:
+        return default
 
 
 def _parse_attachment(body: bytes) -> Attachment:
@@ -959,13 +996,6 @@ def _parse_attachment(body: bytes) -> Attachment:
 def open_recording(path: str | os.PathLike[str]) -> Recording:
     """Open a log for reading; recovery mode when it was cut short. FileFormatError otherwise."""
     return Recording(path)
-
-
-def read_attachment_file(path: str | os.PathLike[str] | None, media_type: str) -> tuple[str, bytes] | None:
-    """``(media_type, bytes)`` of a file to embed in a log, or None for no file."""
-    if path is None:
-        return None
-    return (media_type, Path(path).read_bytes())
 
 
 __all__ = [
