@@ -66,6 +66,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args.handler(args) or 0)
+    except BrokenPipeError:
+        # the reader went away (``palpate analyze LOG | head``): not an error of ours
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print(f"palpate {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -73,8 +73,11 @@ def _tissue_generator(name: str, info, seed: int = 0):
 
 def run(args) -> int:
     from devices.emulator import Emulator, SyntheticGenerator, default_info
+    from sim.defaults import device_info_like
 
-    info = default_info(args.rows, args.cols, args.rate)
+    # The shipped device file's ADC scales and pitch, so that the pipeline's film
+    # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
+    info = device_info_like(default_info(args.rows, args.cols, args.rate))
     generator = _tissue_generator(args.tissue, info, args.seed) if args.tissue else SyntheticGenerator(info, seed=args.seed)
     emulator = Emulator(args.link, generator, faults=args.fault, seed=args.seed)
     emulator.start()
