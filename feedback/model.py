@@ -102,15 +102,6 @@ class SensorSolution:
     deflection: np.ndarray
     slope: np.ndarray
 
-    @property
-    def relative_deformation(self) -> np.ndarray:
-        """Mean deflection over the rigid part minus over the compliant part, per lam (tooth effect)."""
-        n = self.elements_per_region
-        w = self.deflection
-        return np.trapezoid(w[:, : n + 1], self.x[: n + 1], axis=1) - np.trapezoid(
-            w[:, n:], self.x[n:], axis=1
-        )
-
 
 def _check_parameters(lam, area_ratio, flexibility, elements_per_region) -> np.ndarray:
     lam = np.atleast_1d(np.asarray(lam, dtype=float))

@@ -191,7 +191,6 @@ def test_larger_area_ratio_gives_wider_variation(kappa):
 def test_deflection_profile():
     rigid = solve_sensor([1.0], A_PAPER, 0.0)
     assert np.ptp(rigid.deflection) == 0
-    assert rigid.relative_deformation[0] == 0
     flexible = solve_sensor([1.0], A_PAPER, 5.0)
     assert flexible.slope[0, 0] == 0.0  # symmetry
     # Region 2's foundation is A/(1 + lam) times stiffer per unit length (it stands for
