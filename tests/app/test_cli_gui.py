@@ -1,0 +1,43 @@
+"""The gui and screenshot commands at the command line: defaults, errors, no Qt for --help."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).parents[2]
+
+
+def run(*args, env=None):
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=120, cwd=ROOT,
+                          env=env)
+
+
+def test_no_arguments_opens_the_gui():
+    from app.cli import default_command
+    assert default_command() == ["gui"]
+
+
+def test_help_and_parsing_never_load_qt_or_vtk():
+    code = ("import sys; from app.cli import build_parser; p = build_parser(); "
+            "p.parse_args(['gui', '--source', 'sim:x']); p.parse_args(['screenshot', '--out', 'a.png']); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('PySide6', 'shiboken6', 'vtkmodules', 'vtk')))")
+    proc = run("-c", code)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+def test_gui_bad_source_is_one_line_exit_2():
+    proc = run("-m", "app", "gui", "--source", "usb:3")
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "--source" in proc.stderr and "sim:NAME" in proc.stderr
+
+
+def test_gui_without_a_display_says_so(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")}
+    env["PALPATE_SETTINGS"] = str(tmp_path / "s.ini")
+    proc = run("-m", "app", "gui", env=env)
+    assert proc.returncode == 2
+    assert "no display" in proc.stderr and "Traceback" not in proc.stderr
