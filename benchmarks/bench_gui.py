@@ -6,7 +6,8 @@ side by side in the same process first, is the same serial source and pipeline
 polled at the same tick rate with no window: the ratios say what drawing costs.
 
 Run under Xvfb (as the tests do):
-  QT_QPA_PLATFORM=xcb xvfb-run -a -s "-screen 0 1280x1024x24" python -m benchmarks.bench_gui [--duration 600]
+  QT_QPA_PLATFORM=xcb xvfb-run -a -s "-screen 0 1280x1024x24" python -m benchmarks.bench_gui --duration 600
+(``python -m benchmarks.run gui`` runs it for 120 s, or $PALPATE_BENCH_GUI_S.)
 Without a display it falls back to Qt offscreen + VTK offscreen and says so.
 """
 
@@ -154,10 +155,12 @@ def gui(link: Path, duration_s: float, settings_path: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=600.0, help="GUI run in seconds (default 600, the goal)")
+    """``argv`` None (benchmarks.run) means the defaults, not the runner's own arguments."""
+    ap = argparse.ArgumentParser(prog="bench_gui", description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=float(os.environ.get("PALPATE_BENCH_GUI_S", 120)),
+                    help="GUI run in seconds (default 120 or $PALPATE_BENCH_GUI_S; the goal is 600)")
     ap.add_argument("--baseline-duration", type=float, default=30.0, help="baseline run in seconds (default 30)")
-    args = ap.parse_args(argv)
+    args = ap.parse_args([] if argv is None else argv)
     with tempfile.TemporaryDirectory() as tmp:
         link = Path(tmp) / "sensor"
         emu = start_emulator(link)
@@ -201,4 +204,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))
