@@ -481,7 +481,18 @@ class MainWindow(QtWidgets.QMainWindow):
         s = self.session
         changed = False
         if s is not None:
-            changed = s.poll()
+            try:
+                changed = s.poll()
+            except (ValueError, OSError, ConnectionError) as exc:
+                # e.g. a device the device file does not describe: say so once, stop the source
+                text = " ".join(str(exc).split()) or type(exc).__name__
+                self.last_error = text
+                self.statusBar().showMessage(f"error: {text}", 15000)
+                self._detach()
+                self.view.show_map(None, "no data: source stopped (see the status bar)")
+                self._update_panels(True)
+                self.view.render()
+                return
             if changed:
                 reason = {"connecting": "connecting\u2026", "stalled": "no data: sensor stalled",
                           "disconnected": "no data: sensor lost", "stopped": "stopped"}.get(s.state.value, "no data")

@@ -222,3 +222,15 @@ def test_trackball_drag_rotates_and_camera_presets(make_window, fake_backend, qt
     assert w.session.selected is None, "a drag must not pick a taxel"
     with pytest.raises(ValueError, match="camera preset"):
         w.view.set_camera("under")
+
+
+def test_a_device_the_pipeline_refuses_stops_with_a_message(make_window, fake_backend, qtbot):
+    def refuse(info):
+        raise ValueError(f"device {info.device_id} sends 16x8 but the device file describes 8x4")
+    fake_backend.make_pipeline = refuse
+    w = make_window(fake_backend, source="serial:/dev/ttyFAKE0")
+    src = fake_backend.opened[-1].source
+    qtbot.waitUntil(lambda: w.session is None, timeout=2000)
+    assert "device file describes 8x4" in w.last_error
+    assert "device file describes 8x4" in w.statusBar().currentMessage()
+    assert src.stopped and w.view.no_data_shown
