@@ -64,6 +64,8 @@ def run_gui(source: str | None, mode: str | None, audio: bool) -> int:
         err = win.last_error
         win.shutdown()
         raise ValueError(err)
+    import signal
+    signal.signal(signal.SIGINT, lambda *_: app.quit())  # Ctrl-C closes the window cleanly
     win.show()
     rc = app.exec()
     win.shutdown()
