@@ -236,6 +236,17 @@ class ReplayControl:
     def seek(self, t_s: float) -> None:
         self.src.seek(t_s)
 
+    def set_loop(self, on: bool) -> None:
+        """Loop the whole log, or play it once."""
+        if on:
+            self.src.set_loop(0.0, self.duration_s)
+        else:
+            self.src.clear_loop()
+
+    @property
+    def looping(self) -> bool:
+        return self.src.loop is not None
+
 
 class FreeTraining:
     """Moving the grasper over a named tissue with nothing hidden (``gui --source sim:TISSUE``)."""

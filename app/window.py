@@ -175,12 +175,16 @@ class MainWindow(QtWidgets.QMainWindow):
         r.step_back.clicked.connect(lambda: self._act(lambda: self.step(-1)))
         r.step_fwd.clicked.connect(lambda: self._act(lambda: self.step(1)))
         r.speed.currentIndexChanged.connect(lambda _i: self._act(lambda: self.set_speed(r.speed.currentData())))
+        r.loop.toggled.connect(lambda on: self._act(lambda: self.set_loop(on)))
         r.timeline.seek.connect(lambda t_s: self._act(lambda: self.seek(t_s)))
         r.events.itemDoubleClicked.connect(lambda it: self._act(lambda: self.seek(it.data(QtCore.Qt.ItemDataRole.UserRole))))
         for key, fn in (("Space", self._key_space), ("Left", lambda: self._key_step(-1, False)),
                         ("Right", lambda: self._key_step(1, False)),
                         ("Shift+Left", lambda: self._key_step(-1, True)),
-                        ("Shift+Right", lambda: self._key_step(1, True))):
+                        ("Shift+Right", lambda: self._key_step(1, True)),
+                        ("Up", lambda: self._key_move_y(1, False)), ("Down", lambda: self._key_move_y(-1, False)),
+                        ("Shift+Up", lambda: self._key_move_y(1, True)),
+                        ("Shift+Down", lambda: self._key_move_y(-1, True))):
             sc = QtGui.QShortcut(QtGui.QKeySequence(key), self)
             sc.setContext(QtCore.Qt.ShortcutContext.WindowShortcut)
             sc.activated.connect(lambda fn=fn: self._act(fn))
@@ -411,6 +415,17 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.session is not None:
             self.session.history.clear()
         self.review.timeline.set_position(rp.position_s)
+
+    def set_loop(self, on: bool) -> None:
+        rp = self._need_replay()
+        rp.set_loop(on)
+        if self.review.loop.isChecked() != on:
+            self.review.loop.setChecked(on)
+
+    def _key_move_y(self, direction: int, big: bool) -> None:
+        if self.mode == "training" and self.trainer is not None:
+            x, y = self.trainer.position_mm
+            self.move_grasper(x, y + direction * (5.0 if big else 1.0))
 
     def _key_space(self) -> None:
         if self.mode == "review":

@@ -180,6 +180,14 @@ class FakeReplay(FakeSource):
     def seek(self, t_s):
         self.position_s = t_s
 
+    loop = None
+
+    def set_loop(self, a, b):
+        self.loop = (a, b)
+
+    def clear_loop(self):
+        self.loop = None
+
 
 class FakeRecorder:
     def __init__(self, path):

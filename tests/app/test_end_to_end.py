@@ -37,6 +37,9 @@ def test_simulator_end_to_end(make_window, backend, qtbot):
     w.training.tissue.setFocus()
     qtbot.keyClick(w.training.tissue, QtCore.Qt.Key.Key_Left, QtCore.Qt.KeyboardModifier.ShiftModifier)
     assert w.trainer.sim.position_mm == pytest.approx((25.0, 15.0))
+    qtbot.keyClick(w, QtCore.Qt.Key.Key_Down)
+    assert w.trainer.sim.position_mm == pytest.approx((25.0, 14.0))
+    assert len(w.trainer.session.grasps) >= 2
     w.mark(20.0, 12.0)
     result = w.reveal()
     assert result.raw.hits == 1 and result.raw.false_marks == 0
@@ -113,6 +116,10 @@ def test_replay_end_to_end(make_window, backend, qtbot, sim_log):
     tl = w.review.timeline
     qtbot.mouseClick(tl, QtCore.Qt.MouseButton.LeftButton, pos=QtCore.QPoint(int(tl._x(3.0)), 10))
     assert rp.position_s == pytest.approx(3.0, abs=0.05)
+    w.review.loop.setChecked(True)
+    assert rp.src.loop == pytest.approx((0.0, rp.duration_s))
+    w.review.loop.setChecked(False)
+    assert rp.src.loop is None
 
 
 def test_bad_sources_are_one_line_errors(make_window, backend, qtbot, tmp_path, monkeypatch):
