@@ -75,14 +75,14 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
 
     link = str(tmp_path / "sensor")
     with Emulator(link, SyntheticGenerator(default_info(4, 3, 500.0))) as emu:
-        probe = subprocess.Popen([sys.executable, "-m", "app", "probe", "--port", link, "--duration", "4",
+        probe = subprocess.Popen([sys.executable, "-m", "app", "probe", "--port", link, "--duration", "6",
                                   "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 30
         while not _has_open(probe.pid, emu.slave_path):  # unplug only once the probe is listening
             assert probe.poll() is None, probe.communicate()
             assert time.monotonic() < deadline
             time.sleep(0.02)
-        time.sleep(0.3)
+        time.sleep(1.2)  # past the emulator's next HELLO (every 0.5 s): the probe is streaming
         emu.inject(Fault("disconnect", 0.4))
         out, err = probe.communicate(timeout=60)
     assert probe.returncode == 0, out + err
