@@ -515,11 +515,16 @@ class Pipeline:
             else:
                 klass = no_class
             self._class = klass
-            upd = self.alerts.update(time_s, grasp, modulus[i], klass, flag[i],
-                                     contact[i], neighbours=(median[i], count[i]))
-            if live and self.alerts.sensor_lost:
-                lost = self.alerts.set_sensor_lost(False, time_s)
-                upd = AlertUpdate(lost.active, upd.edges + lost.edges)
+            if live:
+                upd = self.alerts.update(time_s, grasp, modulus[i], klass, flag[i],
+                                         contact[i], neighbours=(median[i], count[i]))
+                if self.alerts.sensor_lost:
+                    lost = self.alerts.set_sensor_lost(False, time_s)
+                    upd = AlertUpdate(lost.active, upd.edges + lost.edges)
+            else:
+                # frames still queued from before the loss: they must not raise force or
+                # inclusion alerts again once set_source_state declared them unknown
+                upd = AlertUpdate(self.alerts.active, ())
             cues = self.cue_decider.update(time_s, upd.active, upd.edges)
             tone = tones[i]
             self._hop_index += 1

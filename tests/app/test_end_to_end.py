@@ -12,7 +12,7 @@ from app.backend import Backend
 from devices.emulator import Emulator
 from devices.recording import open_recording
 from devices.types import SourceState
-from feedback.types import CueKind
+from feedback.types import AlertKind, CueKind
 
 
 @pytest.fixture
@@ -47,9 +47,6 @@ def test_simulator_end_to_end(make_window, backend, qtbot):
 
 
 def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, qtbot, tmp_path):
-    # the synthetic generator squeezes hard: lift the overforce limit so its repeating
-    # cue (which the pipeline ranks above sensor-lost) does not mask the one under test
-    backend.overforce_threshold_n = 1000.0
     link = tmp_path / "ttyPALPATE"
     emu = Emulator(str(link))
     emu.start()
@@ -70,6 +67,8 @@ def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, q
         assert w.session.state in (SourceState.STALLED, SourceState.DISCONNECTED)
         assert w.status.alarm
         qtbot.waitUntil(lambda: CueKind.SENSOR_LOST in w.cues_heard, timeout=3000)
+        # without data the grasp force is unknown: only the sensor-lost alert remains
+        assert [a.kind for a in w.session.active_alerts] == [AlertKind.SENSOR_LOST]
         assert "sensor" in w.alerts.active.text().lower() or w.alerts.list.count() > 0
         path = w.session.recorder.path
         qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)

@@ -129,3 +129,27 @@ def test_overforce_end_to_end_from_film_counts():
         assert grasp[i] == pytest.approx(128 * per_taxel[k - 49:k + 1].mean(), rel=0.01)
     active = [m for m in maps if any(a.kind is AlertKind.OVERFORCE for a in m.alerts)]
     assert all(m.grasp_force_n >= 10.0 for m in active)
+
+
+def test_frames_left_over_after_a_loss_do_not_raise_overforce_again():
+    """Overforce, then the sensor is lost while frames are still queued: only sensor-lost stays,
+    and its cue sounds (it must not be drowned by a repeating overforce cue)."""
+    from devices.types import SourceState
+    from feedback.types import CueKind
+
+    dev = load_device_config()
+    curve = load_calibration()
+    rate = dev.sample_rate_hz
+    t = np.arange(int(3 * rate)) / rate
+    per_taxel = (16.0 / 128) * np.minimum(t / 1.0, 1.0)  # squeeze to 16 N and hold
+    counts = film_counts(dev, curve.force_ratio(np.full(SHAPE, 30.0)), per_taxel)
+    pipe = Pipeline(dev, curve, load_classes())
+    maps = pipe.process(counts[:2000])
+    assert any(a.kind is AlertKind.OVERFORCE for a in maps[-1].alerts)
+    lost = pipe.set_source_state(SourceState.DISCONNECTED, maps[-1].time_s + 0.01, "port gone")
+    assert [a.kind for a in lost.alerts] == [AlertKind.SENSOR_LOST]
+    leftover = pipe.process(counts[2000:])
+    assert leftover and not any(m.live for m in leftover)
+    assert all([a.kind for a in m.alerts] == [AlertKind.SENSOR_LOST] for m in leftover)
+    cues = [c.kind for m in [lost, *leftover] for c in m.cues]
+    assert CueKind.SENSOR_LOST in cues and CueKind.OVERFORCE not in cues
