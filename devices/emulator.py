@@ -44,6 +44,11 @@ from devices.types import DeviceInfo, FrameGenerator
 FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
 _FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
 _COUNT_FAULTS = ("bitflip", "drop", "garbage", "status")
+# Largest value per kind: a fault is a test of the receiver, not of the host's memory
+# (garbage/drop bytes, flipped bits per injection), a u16 STATUS code, stalls and
+# outages of at most an hour.
+_FAULT_MAX = {"bitflip": 65536, "drop": 1 << 20, "garbage": 1 << 20, "stall": 3600.0,
+              "disconnect": 3600.0, "status": 65535}
 PTY_INPUT_BYTES = 4095
 
 
@@ -68,6 +73,9 @@ class Fault:
             raise InvalidValueError(f"fault {self.kind}: value must be a non-negative number, got {value!r}")
         if self.kind in _COUNT_FAULTS and value != int(value):
             raise InvalidValueError(f"fault {self.kind}: value must be a whole number, got {value!r}")
+        if value > _FAULT_MAX[self.kind]:
+            raise InvalidValueError(
+                f"fault {self.kind}: value must be at most {_FAULT_MAX[self.kind]:g}, got {value:g}")
         object.__setattr__(self, "value", value)
         if self.every_s is not None and not (math.isfinite(self.every_s) and self.every_s > 0):
             raise InvalidValueError(f"fault {self.kind}: period must be positive seconds, got {self.every_s!r}")

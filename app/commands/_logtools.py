@@ -2,22 +2,13 @@
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from typing import TextIO
 
+from app.commands._common import finite_arg
 
-def duration_arg(text: str) -> float:
-    import argparse
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds: {text!r}")
-    return value
+duration_arg = finite_arg(0.0, lo_open=True, what="s")
 
 
 class Progress:

@@ -2,29 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 
+from app.commands._common import finite_arg
 
-def _ratio(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-        raise argparse.ArgumentTypeError(f"a force ratio must be a number in [0, 1], got {text!r}")
-    return value
-
-
-def _se(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-        raise argparse.ArgumentTypeError(f"a ratio standard error must be a number in [0, 1], got {text!r}")
-    return value
+_ratio = finite_arg(0.0, 1.0)  # a force ratio, and its standard error, lie in [0, 1]
+_se = _ratio
 
 
 def register(sub) -> None:

@@ -6,6 +6,10 @@ import argparse
 import sys
 import time
 
+from app.commands._common import finite_arg, seed_arg, sigterm_as_interrupt
+
+_positive = finite_arg(0.0, lo_open=True)
+
 
 def _fault(text: str):
     from devices.emulator import Fault
@@ -14,16 +18,6 @@ def _fault(text: str):
         return Fault.parse(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number: {text!r}")
-    return value
 
 
 def register(sub) -> None:
@@ -53,7 +47,8 @@ def register(sub) -> None:
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="SPEC",
                    help="inject a fault (repeatable); see below")
     p.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--seed", type=int, default=0, help="seed of the noise and the faults (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, metavar="N",
+                   help="seed of the noise and the faults, >= 0 (default 0)")
     p.set_defaults(handler=run)
 
 
@@ -80,16 +75,22 @@ def run(args) -> int:
     info = device_info_like(default_info(args.rows, args.cols, args.rate))
     generator = _tissue_generator(args.tissue, info, args.seed) if args.tissue else SyntheticGenerator(info, seed=args.seed)
     emulator = Emulator(args.link, generator, faults=args.fault, seed=args.seed)
-    emulator.start()
-    try:
-        print(f"palpate emulate: {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz on {args.link} "
-              f"-> {emulator.slave_path} (Ctrl-C to stop)", flush=True)
-        deadline = None if args.duration is None else time.monotonic() + args.duration
-        while deadline is None or time.monotonic() < deadline:
-            time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
-            if emulator.error is not None:
-                raise emulator.error
-    finally:
-        emulator.stop()
+    with sigterm_as_interrupt():  # a kill (not only Ctrl-C) also removes the link
+        emulator.start()
+        try:
+            _serve(args, info, emulator)
+        finally:
+            emulator.stop()
     print(f"palpate emulate: sent {emulator.frames_sent} frames", file=sys.stderr)
     return 0
+
+
+def _serve(args, info, emulator) -> None:
+    """Stream until --duration or Ctrl-C; an emulator error ends it."""
+    print(f"palpate emulate: {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz on {args.link} "
+          f"-> {emulator.slave_path} (Ctrl-C to stop)", flush=True)
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    while deadline is None or time.monotonic() < deadline:
+        time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
+        if emulator.error is not None:
+            raise emulator.error

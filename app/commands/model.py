@@ -4,17 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 
+from app.commands._common import finite_arg, int_arg
 
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
+_finite = finite_arg()
 
 
 def register(sub) -> None:
@@ -33,8 +26,8 @@ def register(sub) -> None:
     p.add_argument("--lam", type=_finite, nargs="+", metavar="L",
                    default=[0.0, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0],
                    help="values of lam = E_s*T_c/(E_c*T_s)")
-    p.add_argument("--elements", type=int, default=None, metavar="N",
-                   help="elements per region (default: converged; 1 is the paper's model)")
+    p.add_argument("--elements", type=int_arg(1), default=None, metavar="N",
+                   help="elements per region, 1..256 (default: converged; 1 is the paper's model)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--plot", metavar="FILE.png", default=None,
                    help="also draw the paper's Fig. 3 (force ratio against lam for several A, rigid "

@@ -2,22 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import time
 
+from app.commands._common import finite_arg
+
 EXIT_NOT_STREAMING = 1
-
-
-def _duration(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and 0 < value <= 3600):
-        raise argparse.ArgumentTypeError(f"must be in (0, 3600] seconds: {text!r}")
-    return value
+_duration = finite_arg(0.0, 3600.0, lo_open=True, what="s")
 
 
 def register(sub) -> None:

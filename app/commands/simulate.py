@@ -2,36 +2,19 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
 
+from app.commands._common import finite_arg, seed_arg
+
 MAX_DURATION_S = 3600.0
+MAX_FORCE_N = 1000.0  # far above any grasp (tissue damage starts at ~15-37 N); keeps counts finite
+MAX_POSITION_MM = 1e6
 
-
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
-
-
-def _duration(text: str) -> float:
-    value = _finite(text)
-    if not 0 < value <= MAX_DURATION_S:
-        raise argparse.ArgumentTypeError(f"must be in (0, {MAX_DURATION_S:g}] seconds: {text!r}")
-    return value
-
-
-def _force(text: str) -> float:
-    value = _finite(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must not be negative: {text!r}")
-    return value
+_duration = finite_arg(0.0, MAX_DURATION_S, lo_open=True, what="s")
+_force = finite_arg(0.0, MAX_FORCE_N, what="N")
+_position = finite_arg(-MAX_POSITION_MM, MAX_POSITION_MM, what="mm")
 
 
 def register(sub) -> None:
@@ -48,15 +31,15 @@ def register(sub) -> None:
     )
     p.add_argument("--tissue", required=True, metavar="NAME|FILE",
                    help="shipped phantom (e.g. liver-with-tumour, rubber-sample-1) or a phantom TOML file")
-    p.add_argument("--position-mm", required=True, type=_finite, nargs=2, metavar=("X", "Y"),
+    p.add_argument("--position-mm", required=True, type=_position, nargs=2, metavar=("X", "Y"),
                    help="jaw centre in tissue coordinates (x along the jaw, y across it), mm")
     p.add_argument("--duration", type=_duration, default=5.0, metavar="S",
                    help=f"simulated seconds to record, up to {MAX_DURATION_S:g} (default 5)")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="noise seed (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, metavar="N", help="noise seed, >= 0 (default 0)")
     p.add_argument("--realtime", action="store_true", help="pace the simulation in real time")
     p.add_argument("--out", required=True, metavar="LOG", help="log file to write (.mcap)")
     p.add_argument("--force-n", type=_force, default=6.0, metavar="F",
-                   help="target jaw force, N (default 6)")
+                   help=f"target jaw force, 0..{MAX_FORCE_N:g} N (default 6)")
     p.add_argument("--vibration-n", type=_force, default=1.5, metavar="A",
                    help="10 Hz vibration amplitude during the hold, N (default 1.5; 0 for none)")
     p.add_argument("--hold", action="store_true", help="close once and hold (vibrating) instead of cycling")

@@ -42,6 +42,7 @@ def test_model_json_contract():
     (["model", "--lam", "x"], "--lam"),
     (["model", "--area-ratio", "-1"], "area_ratio"),
     (["model", "--lam", "-3"], "lam"),
+    (["model", "--flexibility", "1", "--elements", "99999999999999"], "elements_per_region"),
     (["nosuchcommand"], "nosuchcommand"),
 ])
 def test_user_errors_are_one_line_exit_2(args, needle):

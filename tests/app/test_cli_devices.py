@@ -75,14 +75,16 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
 
     link = str(tmp_path / "sensor")
     with Emulator(link, SyntheticGenerator(default_info(4, 3, 500.0))) as emu:
-        probe = subprocess.Popen([sys.executable, "-m", "app", "probe", "--port", link, "--duration", "4",
+        probe = subprocess.Popen([sys.executable, "-m", "app", "probe", "--port", link, "--duration", "5",
                                   "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 30
         while not _has_open(probe.pid, emu.slave_path):  # unplug only once the probe is listening
             assert probe.poll() is None, probe.communicate()
             assert time.monotonic() < deadline
             time.sleep(0.02)
-        time.sleep(0.3)
+        # the emulator sends HELLO twice a second: by 1 s the probe is streaming, even on a
+        # loaded machine (0.3 s was not always enough: the first state change was the unplug)
+        time.sleep(1.0)
         emu.inject(Fault("disconnect", 0.4))
         out, err = probe.communicate(timeout=60)
     assert probe.returncode == 0, out + err
@@ -111,6 +113,14 @@ def test_emulate_runs_until_ctrl_c_and_removes_its_link(tmp_path):
     first = emu.stdout.readline()
     assert f"3x2 at 1000 Hz on {link} -> /dev/pts/" in first
     assert stop(emu) == 130
+    assert not os.path.lexists(link)
+
+
+def test_emulate_killed_with_sigterm_removes_its_link(tmp_path):
+    link = str(tmp_path / "sensor")
+    emu = start_emulator(link, "--rows", "2", "--cols", "2")
+    emu.send_signal(signal.SIGTERM)
+    assert emu.wait(timeout=10) == 130
     assert not os.path.lexists(link)
 
 
@@ -147,6 +157,9 @@ def test_probe_of_a_silent_port_exits_1(tmp_path):
     (["--rows", "65"], "rows"),
     (["--rate", "0"], "--rate"),
     (["--tissue", "no-such-tissue"], "no-such-tissue"),
+    (["--fault", "garbage=100000000000"], "--fault"),
+    (["--fault", "status=70000"], "--fault"),
+    (["--seed", "-1"], "--seed"),
 ])
 def test_emulate_user_errors_are_one_line_exit_2(tmp_path, args, needle):
     proc = palpate("emulate", "--link", str(tmp_path / "x"), "--duration", "1", *args)

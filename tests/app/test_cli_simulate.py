@@ -56,6 +56,9 @@ def test_simulate_takes_a_phantom_file_in_real_time(tmp_path):
     (["--tissue", "liver-with-tumour", "--position-mm", "1", "x"], "--position-mm"),
     (["--tissue", "liver-with-tumour", "--position-mm", "1", "1", "--duration", "-1"], "--duration"),
     (["--tissue", "BAD", "--position-mm", "1", "1"], "modulus_kpa"),
+    (["--tissue", "liver-with-tumour", "--position-mm", "1e308", "1"], "--position-mm"),
+    (["--tissue", "liver-with-tumour", "--position-mm", "1", "1", "--force-n", "1e308"], "--force-n"),
+    (["--tissue", "liver-with-tumour", "--position-mm", "1", "1", "--seed", "-1"], "--seed"),
 ])
 def test_simulate_user_errors_are_one_line(tmp_path, args, needle):
     bad = tmp_path / "bad.toml"

@@ -310,7 +310,8 @@ def test_fault_specs_parse_and_reject_nonsense():
     assert Fault.parse("bitflip=3@0.5") == Fault("bitflip", 3, 0.5)
     assert Fault.parse("disconnect=1@10+5") == Fault("disconnect", 1.0, 10.0, 5.0)
     assert Fault.parse("stall").value == 0.5
-    for bad in ("wobble", "bitflip=x", "bitflip=1.5", "stall=-1", "drop=1@0"):
+    for bad in ("wobble", "bitflip=x", "bitflip=1.5", "stall=-1", "drop=1@0",
+                "garbage=100000000000", "status=70000", "bitflip=1e308", "stall=1e308"):
         with pytest.raises(ValueError, match="fault"):
             Fault.parse(bad)
 

@@ -1,0 +1,80 @@
+"""Helpers shared by the subcommands: checked number arguments and SIGTERM handling.
+
+argparse calls the ``*_arg`` factories' functions with the flag's text; a bad
+value raises ``argparse.ArgumentTypeError``, which the parser prints on one line
+naming the flag, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import signal
+from collections.abc import Callable, Iterator
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def finite_arg(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+               what: str = "") -> Callable[[str], float]:
+    """An argparse type: a finite float in [lo, hi] (``lo_open``: lo excluded); ``what`` names the unit."""
+    unit = f" {what}" if what else ""
+
+    def parse(text: str) -> float:
+        value = _number(text)
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+        too_low = lo is not None and (value < lo or (lo_open and value == lo))
+        too_high = hi is not None and value > hi
+        if too_low or too_high:
+            left = "(" if lo_open else "["
+            if lo is None:
+                rng = f"at most {hi:g}{unit}"
+            elif hi is None:
+                rng = f"{'>' if lo_open else '>='} {lo:g}{unit}"
+            else:
+                rng = f"in {left}{lo:g}, {hi:g}]{unit}"
+            raise argparse.ArgumentTypeError(f"must be {rng}: {text!r}")
+        return value
+
+    return parse
+
+
+def int_arg(lo: int, hi: int | None = None) -> Callable[[str], int]:
+    """An argparse type: a whole number in [lo, hi]."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if value < lo or (hi is not None and value > hi):
+            rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+            raise argparse.ArgumentTypeError(f"must be a whole number {rng}: {text!r}")
+        return value
+
+    return parse
+
+
+SEED_MAX = 2**63 - 1
+seed_arg = int_arg(0, SEED_MAX)
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises KeyboardInterrupt, so ``finally`` clean-up runs."""
+
+    def on_term(signum, frame):  # noqa: ARG001 - signal API
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
