@@ -25,7 +25,12 @@ from pathlib import Path
 import numpy as np
 
 from devices.errors import FileFormatError, InvalidValueError
-from feedback.model import DEFAULT_ELEMENTS_PER_REGION, MODEL_VERSION, solve_sensor
+from feedback.model import (
+    DEFAULT_ELEMENTS_PER_REGION,
+    MAX_ELEMENTS_PER_REGION,
+    MODEL_VERSION,
+    solve_sensor,
+)
 from feedback.types import Flag
 
 CALIBRATION_FORMAT = "palpate-calibration-1"
@@ -34,6 +39,9 @@ FORWARD_NODES = 2049  # model solves, uniform in u = lam/(1 + lam)
 DENSE_NODES = 65537  # forward table after monotone cubic refinement
 INVERSE_NODES = 16385  # inverse table, uniform in force ratio
 CHUNK = 1 << 15  # taxels per block in invert: keeps temporaries in cache
+# Upper limit of a fit's flexibility bounds: far above any sensor (docs/model.md: this
+# one's kappa is below 1), and where the model still solves cleanly at 16+ elements.
+MAX_FLEXIBILITY = 1e4
 
 
 def default_calibration_path() -> Path:
@@ -99,12 +107,14 @@ class _Table:
             self._fail(key, f"must be <= {hi:g}, got {value:g}")
         return value
 
-    def integer(self, key: str, *, lo: int, default: int | None = None) -> int:
+    def integer(self, key: str, *, lo: int, hi: int | None = None, default: int | None = None) -> int:
         value = self.data.get(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             self._fail(key, "is missing or not an integer")
         if value < lo:
             self._fail(key, f"must be >= {lo}, got {value}")
+        if hi is not None and value > hi:
+            self._fail(key, f"must be <= {hi}, got {value}")
         return value
 
     def boolean(self, key: str) -> bool:
@@ -113,14 +123,15 @@ class _Table:
             self._fail(key, "is missing or not true/false")
         return value
 
-    def pair(self, key: str, *, lo: float = 0.0) -> tuple[float, float]:
+    def pair(self, key: str, *, lo: float = 0.0, hi: float = math.inf) -> tuple[float, float]:
         value = self.data.get(key)
         if (not isinstance(value, list) or len(value) != 2
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
             self._fail(key, "is missing or not a pair of numbers [lo, hi]")
         a, b = float(value[0]), float(value[1])
-        if not (math.isfinite(a) and math.isfinite(b) and lo <= a < b):
-            self._fail(key, f"must be finite with {lo:g} <= lo < hi, got {value!r}")
+        if not (math.isfinite(a) and math.isfinite(b) and lo <= a < b <= hi):
+            bound = f" <= {hi:g}" if math.isfinite(hi) else ""
+            self._fail(key, f"must be finite with {lo:g} <= lo < hi{bound}, got {value!r}")
         return a, b
 
 
@@ -196,9 +207,9 @@ def load_calibration_data(path) -> CalibrationData:
         compliant_modulus_kpa=sensor.number("compliant_modulus_kpa", lo=0.0, lo_open=True),
         tissue_thickness_mm=sensor.number("tissue_thickness_mm", lo=0.0, lo_open=True),
         ratio_sd=fit.number("ratio_sd", lo=0.0, lo_open=True),
-        flexibility_bounds=fit.pair("flexibility_bounds", lo=0.0),
+        flexibility_bounds=fit.pair("flexibility_bounds", lo=0.0, hi=MAX_FLEXIBILITY),
         ratio_resolution=fit.number("ratio_resolution", lo=0.0, lo_open=True, hi=1.0),
-        elements_per_region=fit.integer("elements_per_region", lo=1,
+        elements_per_region=fit.integer("elements_per_region", lo=1, hi=MAX_ELEMENTS_PER_REGION,
                                         default=DEFAULT_ELEMENTS_PER_REGION),
         samples=tuple(samples),
     )
@@ -712,7 +723,7 @@ def load_calibration(path=None) -> CalibratedCurve:
     area_ratio = curve.number("area_ratio", lo=0.0, lo_open=True)
     s_per_kpa = curve.number("s_per_kpa", lo=0.0, lo_open=True)
     flexibility = curve.number("flexibility", lo=0.0)
-    elements = curve.integer("elements_per_region", lo=1)
+    elements = curve.integer("elements_per_region", lo=1, hi=MAX_ELEMENTS_PER_REGION)
     for key in ("compliant_modulus_kpa", "tissue_thickness_mm", "implied_compliant_thickness_mm"):
         curve.number(key, lo=0.0, lo_open=True)
     e_lo, e_hi = rng.pair("modulus_kpa", lo=0.0)

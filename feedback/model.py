@@ -26,6 +26,9 @@ import numpy as np
 from devices.errors import InvalidValueError
 
 DEFAULT_ELEMENTS_PER_REGION = 16
+# The dense solve holds (4n+2)^2 floats per lam; rounding dominates the error beyond
+# n = 64 (docs/model.md, mesh convergence), so more elements buy only memory.
+MAX_ELEMENTS_PER_REGION = 256
 MODEL_VERSION = "palpate-2d-winkler-1"
 
 
@@ -113,9 +116,11 @@ def _check_parameters(lam, area_ratio, flexibility, elements_per_region) -> np.n
         raise InvalidValueError(f"area_ratio must be positive and finite, got {area_ratio!r}")
     if not (np.isfinite(flexibility) and flexibility >= 0):
         raise InvalidValueError(f"flexibility must be finite and >= 0, got {flexibility!r}")
-    if not (isinstance(elements_per_region, int | np.integer) and elements_per_region >= 1):
+    if not (isinstance(elements_per_region, int | np.integer)
+            and 1 <= elements_per_region <= MAX_ELEMENTS_PER_REGION):
         raise InvalidValueError(
-            f"elements_per_region must be an integer >= 1, got {elements_per_region!r}"
+            f"elements_per_region must be an integer in 1..{MAX_ELEMENTS_PER_REGION}, "
+            f"got {elements_per_region!r}"
         )
     return lam
 

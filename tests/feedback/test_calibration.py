@@ -211,6 +211,8 @@ GOOD = resource_path("calibration", "default.toml").read_text()
     (lambda t: t.replace("dof = 4", "dof = 0"), "fit.dof"),
     (lambda t: t.replace("within_interval = ", "inside = ", 1), "residual[0].within_interval"),
     (lambda t: t.replace("elements_per_region = 16", "elements_per_region = 1.5"), "curve.elements_per_region"),
+    (lambda t: t.replace("elements_per_region = 16", "elements_per_region = 100000000"),
+     "curve.elements_per_region"),
     (lambda t: t, None),
 ])
 def test_malformed_calibration_file_names_the_field(tmp_path, edit, field):
@@ -236,6 +238,10 @@ DATA = PAPER_DATA.read_text()
     (lambda t: t.replace("flexibility_bounds = [0.0, 20.0]", "flexibility_bounds = [5.0, 1.0]"), "fit.flexibility_bounds"),
     (lambda t: t.replace('id = "3"', "id = 3"), "sample[2].id"),
     (lambda t: t.replace("[[sample]]", "[[samples]]"), "sample"),
+    (lambda t: t.replace("flexibility_bounds = [0.0, 20.0]", "flexibility_bounds = [0.0, 1e308]"),
+     "fit.flexibility_bounds"),
+    (lambda t: t.replace("elements_per_region = 16", "elements_per_region = 100000000"),
+     "fit.elements_per_region"),
 ])
 def test_malformed_data_file_names_the_field(tmp_path, edit, field):
     path = tmp_path / "data.toml"

@@ -206,6 +206,7 @@ def test_deflection_profile():
     (dict(lam=[1.0], area_ratio=0.0), "area_ratio"),
     (dict(lam=[1.0], flexibility=-1.0), "flexibility"),
     (dict(lam=[1.0], elements_per_region=0), "elements_per_region"),
+    (dict(lam=[1.0], flexibility=1.0, elements_per_region=10**14), "elements_per_region"),
 ])
 def test_bad_parameters_name_the_argument(kwargs, name):
     with pytest.raises(InvalidValueError, match=name):
