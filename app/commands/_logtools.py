@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from typing import TextIO
@@ -38,6 +39,41 @@ class Progress:
         if self._on:
             self._stream.write("\r" + " " * (len(self._label) + self._width + 12) + "\r")
             self._stream.flush()
+
+
+def new_log_path(text: str, flag: str = "--out"):
+    """Check ``flag``'s path for a new log before anything runs: it must not exist yet.
+
+    A recording is evidence: Palpate never writes over one (nor over any other file).
+    """
+    from pathlib import Path
+
+    from devices.errors import InvalidValueError
+
+    path = Path(text)
+    if path.is_dir():
+        raise InvalidValueError(f"{flag} {text}: is a directory; name a log file in it")
+    if os.path.lexists(path):
+        raise InvalidValueError(f"{flag} {text}: already exists; Palpate does not write over a "
+                                "file: choose another name or remove it")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InvalidValueError(f"{flag} {text}: {parent} is not a directory")
+    return path
+
+
+def check_not_the_log(out: str, log: str, flag: str) -> None:
+    """Refuse an output path that is the recording itself (or a link to it)."""
+    from devices.errors import InvalidValueError
+
+    try:
+        same = os.path.samefile(out, log)
+    except OSError:
+        same = False
+    if same:
+        raise InvalidValueError(f"{flag} {out}: is the recording {log} itself; name another file")
 
 
 def open_log(path: str):

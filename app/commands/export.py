@@ -26,9 +26,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from app.commands._logtools import Progress, open_log
+    from app.commands._logtools import Progress, check_not_the_log, open_log
 
     out = Path(args.csv)
+    check_not_the_log(args.csv, args.log, "--csv")
     with open_log(args.log) as rec:
         progress = Progress(f"export {rec.path.name}")
         tmp = out.with_name(out.name + ".part")

@@ -64,10 +64,13 @@ def _attachments(device_file: str | None, calibration: str | None) -> dict[str, 
 
 
 def run(args) -> int:
+    from app.commands._logtools import new_log_path
     from devices.errors import DeviceError
     from devices.recorder import Recorder
     from devices.serial_source import SerialSource
 
+    if args.out is not None:
+        new_log_path(args.out)
     attachments = _attachments(args.device_file, args.calibration)
     kwargs = {} if args.baudrate is None else {"baudrate": args.baudrate}
     source = SerialSource(args.port, **kwargs)

@@ -48,6 +48,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from app.commands._logtools import new_log_path
     from devices.errors import InvalidValueError
     from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
     from sim import defaults
@@ -55,6 +56,7 @@ def run(args) -> int:
     from sim.phantoms import load_phantom
     from sim.source import SimulatedSource
 
+    new_log_path(args.out)
     phantom = load_phantom(args.tissue)
     if args.vibration_n > args.force_n:
         raise InvalidValueError(f"--vibration-n {args.vibration_n:g} must not exceed --force-n {args.force_n:g}")

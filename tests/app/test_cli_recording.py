@@ -233,3 +233,27 @@ def test_record_until_interrupted_closes_the_log_cleanly(tmp_path, sig):
     assert "wrote" in stdout
     d = json.loads(palpate("info", str(out), "--json").stdout)
     assert d["complete"] is True and d["frames"] > 0
+
+
+def test_nothing_recorded_is_written_over(tmp_path, synthetic_log):
+    """export onto its own LOG, and record/simulate onto an existing file, refuse and keep the file."""
+    log = tmp_path / "trial.mcap"
+    log.write_bytes(Path(synthetic_log[0]).read_bytes())
+    before = log.read_bytes()
+    link = tmp_path / "trial-link.mcap"
+    link.symlink_to(log)
+    attempts = [
+        (["export", str(log), "--csv", str(log)], "--csv"),
+        (["export", str(log), "--csv", str(link)], "--csv"),
+        (["record", "--port", "/dev/null", "--out", str(log), "--duration", "1"], "--out"),
+        (["simulate", "--tissue", "liver-with-tumour", "--position-mm", "30", "15",
+          "--duration", "0.1", "--out", str(log)], "--out"),
+        (["record", "--port", "/dev/null", "--out", str(tmp_path), "--duration", "1"], "--out"),
+        (["record", "--port", "/dev/null", "--out", str(log / "x.mcap"), "--duration", "1"], "--out"),
+    ]
+    for args, needle in attempts:
+        proc = palpate(*args, check=False)
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+        assert log.read_bytes() == before
