@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from devices.errors import FileFormatError, InvalidValueError
+from devices.tomlfile import read_toml
 from feedback.model import (
     DEFAULT_ELEMENTS_PER_REGION,
     MAX_ELEMENTS_PER_REGION,
@@ -54,11 +54,7 @@ def default_calibration_path() -> Path:
 
 
 def _read_toml(path: Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise FileFormatError(f"{path}: not valid TOML ({exc})") from None
+    return read_toml(path)
 
 
 class _Table:

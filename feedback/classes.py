@@ -108,14 +108,10 @@ class SoftnessClasses:
 
 def load_classes(path=None) -> SoftnessClasses:
     """Read and validate a softness classes file (None = resources/softness.toml)."""
-    import tomllib
+    from devices.tomlfile import read_toml
 
     path = default_classes_path() if path is None else Path(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise FileFormatError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path)
     if doc.get("format") != SOFTNESS_FORMAT:
         raise FileFormatError(f"{path}: format must be {SOFTNESS_FORMAT!r}, got {doc.get('format')!r}")
     h = doc.get("hysteresis")

@@ -10,13 +10,13 @@ same numbers forward. See docs/pipeline.md for where the defaults come from.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from devices.errors import FileFormatError, InvalidValueError
+from devices.tomlfile import read_toml
 from devices.types import DeviceInfo, FrameBlock
 from resources import resource_path
 
@@ -225,16 +225,4 @@ def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
 def load_device_config(path: str | Path | None = None) -> DeviceConfig:
     """Read and validate a device file; ``None`` loads the shipped default device."""
     p = Path(path) if path is not None else DEFAULT_DEVICE
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise FileFormatError(f"device file {p} does not exist") from None
-    except OSError as e:
-        raise FileFormatError(f"device file {p} cannot be read: {e.strerror}") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise FileFormatError(f"device file {p} is not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as e:
-        raise FileFormatError(f"device file {p} is not valid TOML: {e}") from None
-    return parse_device_config(data, str(p))
+    return parse_device_config(read_toml(p, "device file"), str(p))

@@ -25,13 +25,13 @@ where two overlap, the later one wins. A pulsing vessel's modulus swings between
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from devices.errors import FileFormatError, InvalidValueError
+from devices.tomlfile import read_toml
 from resources import resource_path
 
 SHAPES = ("disc", "ellipse", "vessel")
@@ -156,7 +156,8 @@ def resolve_phantom_path(name_or_path: str | Path) -> Path:
     if not looks_like_path and shipped.is_file():
         return shipped
     if looks_like_path:
-        raise FileFormatError(f"tissue file {text}: no such file")
+        what = "is a directory, not a phantom file" if path.is_dir() else "no such file"
+        raise FileFormatError(f"tissue file {text}: {what}")
     raise InvalidValueError(
         f"tissue {text!r}: not a file and not a shipped phantom "
         f"(shipped: {', '.join(shipped_phantoms())})"
@@ -166,13 +167,7 @@ def resolve_phantom_path(name_or_path: str | Path) -> Path:
 def load_phantom(name_or_path: str | Path) -> Phantom:
     """Load a shipped phantom by name (``"liver-with-tumour"``) or a phantom file, validated."""
     path = resolve_phantom_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise FileFormatError(f"{path}: not valid TOML ({exc})") from None
-    except UnicodeDecodeError:
-        raise FileFormatError(f"{path}: not a UTF-8 text file") from None
-    return parse_phantom(data, source=str(path))
+    return parse_phantom(read_toml(path), source=str(path))
 
 
 def parse_phantom(data: dict, source: str = "<phantom>") -> Phantom:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import time
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from devices.errors import FileFormatError, InvalidValueError
+from devices.tomlfile import read_toml
 from resources import resource_path
 from sim.phantoms import Inclusion, Phantom, load_phantom
 
@@ -74,11 +74,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 f"scenario {text!r}: not a file and not a shipped scenario "
                 f"(shipped: {', '.join(shipped_scenarios())})")
         path = shipped
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise FileFormatError(f"{path}: not valid TOML ({exc})") from None
-    return parse_scenario(data, source=str(path))
+    return parse_scenario(read_toml(path), source=str(path))
 
 
 def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:

@@ -124,3 +124,12 @@ def test_classify_with_a_classes_file(tmp_path):
     assert [r["class"] for r in rows] == ["low", "high"]
     classes.write_text('format = "palpate-softness-1"\nhysteresis = 0.0\n[[class]]\nname = "only"\n')
     assert_one_line_error(palpate("classify", "--classes", str(classes), "--ratio", "0.2", check=False), "class")
+
+
+@pytest.mark.parametrize("flag", ["--calibration", "--classes"])
+def test_binary_or_directory_files_name_the_file(tmp_path, flag):
+    junk = tmp_path / "junk.toml"
+    junk.write_bytes(bytes(range(128, 256)))
+    for path in (junk, tmp_path):
+        proc = palpate("classify", "--ratio", "0.2", flag, str(path), check=False)
+        assert_one_line_error(proc, str(path))
