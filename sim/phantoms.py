@@ -241,7 +241,17 @@ def _number(table, key, source, prefix, *, positive: bool, non_negative: bool = 
         raise InvalidValueError(f"{source}: key '{prefix}{key}' must be positive, got {value!r}")
     if non_negative and value < 0:
         raise InvalidValueError(f"{source}: key '{prefix}{key}' must not be negative, got {value!r}")
+    _check_magnitude(value, key, source, prefix)
     return float(value)
+
+
+MAX_MAGNITUDE = 1e6  # mm (1 km), kPa (1 GPa), Hz, degrees: beyond any phantom; keeps the forward model finite
+
+
+def _check_magnitude(value, key, source, prefix) -> None:
+    if abs(value) > MAX_MAGNITUDE:
+        raise InvalidValueError(
+            f"{source}: key '{prefix}{key}' must be at most {MAX_MAGNITUDE:g} in size, got {value!r}")
 
 
 def _pair(table, key, source, prefix, *, positive: bool) -> tuple[float, float]:
@@ -254,4 +264,6 @@ def _pair(table, key, source, prefix, *, positive: bool) -> tuple[float, float]:
         raise FileFormatError(f"{source}: key '{prefix}{key}' must be two finite numbers [a, b], got {value!r}")
     if positive and any(v <= 0 for v in value):
         raise InvalidValueError(f"{source}: key '{prefix}{key}' must be positive, got {value!r}")
+    for v in value:
+        _check_magnitude(v, key, source, prefix)
     return (float(value[0]), float(value[1]))

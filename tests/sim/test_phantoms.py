@@ -110,6 +110,10 @@ def test_shipped_phantoms_load():
     (lambda t: t.replace('radius_mm = 3.0', 'radius_mm = "big"'), "inclusions[0].radius_mm", FileFormatError),
     (lambda t: t.replace('"disc"', '"star"'), "inclusions[0].shape", InvalidValueError),
     (lambda t: t.replace('size_mm = [60.0, 30.0]', 'size_mm = [60.0]'), "size_mm", FileFormatError),
+    # absurd magnitudes made NaN counts (a RuntimeWarning and garbage int16), not an error
+    (lambda t: t.replace('modulus_kpa = 6.0', 'modulus_kpa = 1e308'), "modulus_kpa", InvalidValueError),
+    (lambda t: t.replace('size_mm = [60.0, 30.0]', 'size_mm = [1e308, 30.0]'), "size_mm", InvalidValueError),
+    (lambda t: t.replace('thickness_mm = 3.0', 'thickness_mm = 1e308'), "thickness_mm", InvalidValueError),
 ])
 def test_bad_phantom_files_give_one_line_naming_the_key(tmp_path, edit, key, error):
     path = write(tmp_path, edit(GOOD))
