@@ -26,6 +26,13 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from app.commands._common import sigterm_as_interrupt
+
+    with sigterm_as_interrupt():  # a kill leaves no OUT.part behind, as Ctrl-C does
+        return _run(args)
+
+
+def _run(args) -> int:
     from app.commands._logtools import Progress, check_not_the_log, open_log
 
     out = Path(args.csv)

@@ -6,7 +6,7 @@ import json
 import math
 import sys
 
-from app.commands._common import finite_arg, seed_arg
+from app.commands._common import finite_arg, seed_arg, sigterm_as_interrupt
 
 MAX_DURATION_S = 3600.0
 MAX_FORCE_N = 1000.0  # far above any grasp (tissue damage starts at ~15-37 N); keeps counts finite
@@ -48,6 +48,11 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    with sigterm_as_interrupt():  # a kill closes the log cleanly, as Ctrl-C does
+        return _run(args)
+
+
+def _run(args) -> int:
     from app.commands._logtools import new_log_path
     from devices.errors import InvalidValueError
     from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter

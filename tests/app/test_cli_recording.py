@@ -257,3 +257,33 @@ def test_nothing_recorded_is_written_over(tmp_path, synthetic_log):
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
         assert log.read_bytes() == before
+
+
+def test_export_killed_leaves_no_part_file(tmp_path):
+    import signal
+
+    from sim import defaults
+    from sim.forward import TissueSimulator
+    from sim.phantoms import load_phantom
+
+    info, films = defaults.device()
+    sim = TissueSimulator(load_phantom("liver-with-tumour"), info, films=films, seed=0)
+    log = tmp_path / "long.mcap"
+    with LogWriter(log, info) as w:
+        for k in range(60):  # 60 s at 1 kHz: far more than an export finishes in the wait below
+            n = 1000
+            frames = k * n + np.arange(n)
+            w.write_block(FrameBlock(info, sim.generate(n), frames.astype(np.uint32),
+                                     (frames * 1000).astype(np.uint64), frames / 1000.0))
+    out = tmp_path / "long.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "app", "export", str(log), "--csv", str(out), "--per", "frame"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    part = tmp_path / "long.csv.part"
+    deadline = time.monotonic() + 60
+    while not part.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode in (0, 130), err
+    assert not part.exists()
+    assert out.exists() == (proc.returncode == 0)

@@ -126,3 +126,27 @@ def test_simulate_then_analyze_finds_the_tumour(tmp_path):
     assert stiffest["modulus_kpa"] == pytest.approx(tumour.modulus_kpa, rel=0.25)
     background = np.median([t["modulus_kpa"] for t in read])
     assert background == pytest.approx(6.0, rel=0.25)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_simulate_stopped_by_a_signal_closes_its_log(tmp_path, sig):
+    import signal
+
+    out = tmp_path / "stopped.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "app", "simulate", "--tissue", "liver-with-tumour",
+                             "--position-mm", "20", "12", "--duration", "60", "--realtime",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not (out.exists() and out.stat().st_size > 50_000):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no frames written"
+            time.sleep(0.05)
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130 and err.strip() == "palpate simulate: interrupted"
+    with open_recording(out) as rec:
+        assert rec.complete and rec.frames > 0
