@@ -256,10 +256,18 @@ class Emulator:
         fcntl.fcntl(master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
         name = os.ttyname(slave)
         tmp = f"{self.link_path}.{os.getpid()}.tmp"
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        os.symlink(name, tmp)
-        os.replace(tmp, self.link_path)
+        try:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            os.symlink(name, tmp)
+            os.replace(tmp, self.link_path)
+        except OSError as exc:  # a missing or read-only directory: no fds left open, no tmp link left
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            for fd in (master, slave):
+                os.close(fd)
+            raise InvalidValueError(
+                f"--link {self.link_path}: cannot create the link ({exc.strerror or exc})") from None
         with self._lock:
             self._master, self._slave = master, slave
         self._backlog.clear()

@@ -329,3 +329,13 @@ def test_synthetic_generator_is_documented_signal():
     assert (r, c) in {(9, 3), (9, 4)}
     again = SyntheticGenerator(info, noise_counts=0.0)
     np.testing.assert_array_equal(again.generate(100), counts.astype(np.int16))
+
+
+def test_a_link_that_cannot_be_made_is_one_error_and_leaks_no_fds(tmp_path):
+    link = tmp_path / "no-such-dir" / "sensor"
+    before = len(os.listdir("/proc/self/fd"))
+    for _ in range(3):
+        with pytest.raises(ValueError, match="cannot create the link") as info:
+            Emulator(str(link)).start()
+        assert str(link) in str(info.value)
+    assert len(os.listdir("/proc/self/fd")) == before
