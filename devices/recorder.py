@@ -15,6 +15,7 @@ worker thread) so the app can raise an alert.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import re
@@ -74,6 +75,7 @@ class RecordingResult:
 
 
 _STOP = object()
+MAX_EARLY_EVENTS = 1000  # events before the first DeviceInfo (the log cannot open without one)
 
 
 class Recorder:
@@ -169,8 +171,13 @@ class Recorder:
         if self._result is not None:
             return self._result
         if self._thread is not None:
+            self._stop_reason = reason
             self._stopping.set()
-            self._queue.put((_STOP, reason))
+            # Never block here: a worker that failed with a full queue drains nothing,
+            # and a put() would hang the caller (the GUI) forever. The worker also
+            # stops on an empty queue once _stopping is set.
+            with contextlib.suppress(queue.Full):
+                self._queue.put_nowait((_STOP, reason))
             self._thread.join(timeout)
         with self._lock:
             self._result = RecordingResult(self.path, self._frames, self._duration_s,
@@ -251,7 +258,7 @@ class Recorder:
         try:
             item = self._queue.get(timeout=timeout) if timeout > 0 else self._queue.get_nowait()
         except queue.Empty:
-            return False
+            return self._stopping.is_set()
         while True:
             if item[0] is _STOP:
                 self._stop_reason = item[1]
@@ -263,7 +270,7 @@ class Recorder:
             try:
                 item = self._queue.get_nowait()
             except queue.Empty:
-                return False
+                return self._stopping.is_set()
 
     def _open(self, info: DeviceInfo) -> None:
         stream = self._stream_factory(self.path) if self._stream_factory else None
@@ -284,8 +291,9 @@ class Recorder:
     def _event(self, kind: str, text: str, **data: Any) -> None:
         if self._writer is None:
             info = self._info or (self._source.info if self._source is not None else None)
-            if info is None:
-                self._early_events.append((kind, text, data))
+            if info is None:  # kept for the log's start; bounded, as a port may flap for hours
+                if len(self._early_events) < MAX_EARLY_EVENTS:
+                    self._early_events.append((kind, text, data))
                 return
             self._open(info)
         assert self._writer is not None

@@ -429,3 +429,47 @@ def test_another_device_mid_recording_ends_the_log_cleanly(tmp_path):
     with open_recording(result.path) as log:
         assert log.complete and log.frames == 300
         assert_same_frames(log.read(), first)
+
+
+class _StuckThenBroken(_FullDisk):
+    """A file whose first frame write waits for ``release``, then fails (a disk that hangs, then dies)."""
+
+    def __init__(self, path, release):
+        super().__init__(path, 1 << 30)
+        self._release = release
+        self._writes = 0
+
+    def write(self, data):
+        self._writes += 1
+        if self._writes > 3:  # past the header: the first chunk
+            self._release.wait(10)
+            raise OSError(errno.EIO, os.strerror(errno.EIO))
+        return super().write(data)
+
+    def flush(self):
+        if self._writes > 3:
+            self._release.wait(10)
+            raise OSError(errno.EIO, os.strerror(errno.EIO))
+        super().flush()
+
+
+def test_stop_returns_after_a_write_error_with_a_full_queue(tmp_path):
+    import threading
+
+    release = threading.Event()
+    rec = Recorder(tmp_path / "stuck.mcap", max_queue_blocks=2)
+    rec._stream_factory = lambda p: _StuckThenBroken(p, release)
+    rec.start(info=INFO)
+    queued = [rec.submit(synthetic_block(10, first=k * 10)) for k in range(20)]
+    assert queued.count(False) > 0  # the queue filled while the worker was stuck
+    release.set()
+    deadline = time.monotonic() + 10
+    while rec.error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert rec.error is not None
+    done = []
+    stopper = threading.Thread(target=lambda: done.append(rec.stop(timeout=5)), daemon=True)
+    stopper.start()
+    stopper.join(10)
+    assert done, "Recorder.stop() hung on the full queue of a failed worker"
+    assert done[0].error is not None
