@@ -171,7 +171,7 @@ def _sensitivity(table: dict, key: str, path: str, rows: int, cols: int) -> np.n
     if bad.any():
         r, c = np.argwhere(bad)[0]
         raise InvalidValueError(
-            f"{name} must be positive and finite (mV/N), got {arr[r, c]!r} at taxel ({r}, {c})"
+            f"{name} must be positive and finite (mV/N), got {float(arr[r, c])!r} at taxel ({r}, {c})"
         )
     return _readonly(arr)
 
