@@ -33,8 +33,9 @@ def device_info_like(info: DeviceInfo | None, path: str | Path | None = None) ->
     base = device_config(None if path is None else str(path)).info
     if info is None or (info.rows, info.cols, info.sample_rate_hz) == (base.rows, base.cols, base.sample_rate_hz):
         return base
+    # another shape or rate is another device: it keeps its own id, not the file's
     return DeviceInfo(info.rows, info.cols, info.sample_rate_hz, base.volts_per_count, base.pitch_mm,
-                      base.device_id)
+                      info.device_id or base.device_id)
 
 
 @functools.lru_cache(maxsize=4)

@@ -41,7 +41,8 @@ def argparse_suppress():
     return argparse.SUPPRESS
 
 
-def _attachments(device_file: str | None, calibration: str | None) -> dict[str, tuple[str, bytes]]:
+def _attachments(device_file: str | None, calibration: str | None):
+    """The files to embed, checked: ({name: (media type, bytes)}, the DeviceConfig)."""
     from pathlib import Path
 
     from devices.errors import FileFormatError
@@ -50,17 +51,30 @@ def _attachments(device_file: str | None, calibration: str | None) -> dict[str, 
     from feedback.device_config import DEFAULT_DEVICE, load_device_config
 
     out = {}
+    checked = {}
     for name, given, default, check in (
         (DEVICE_ATTACHMENT, device_file, DEFAULT_DEVICE, load_device_config),
         (CALIBRATION_ATTACHMENT, calibration, default_calibration_path(), load_calibration),
     ):
         path = Path(given) if given is not None else Path(default)
-        check(path)  # a log must not embed a file Palpate cannot read back
+        checked[name] = check(path)  # a log must not embed a file Palpate cannot read back
         try:
             out[name] = ("application/toml", path.read_bytes())
         except OSError as exc:
             raise FileFormatError(f"{path}: cannot be read ({exc.strerror})") from None
-    return out
+    return out, checked[DEVICE_ATTACHMENT]
+
+
+def _device_file_warning(device, info, device_file: str | None) -> str | None:
+    """A warning when the sensor is not the device the embedded file describes (analyze would refuse)."""
+    if info is None or (info.rows, info.cols, info.sample_rate_hz) == (device.rows, device.cols,
+                                                                       device.sample_rate_hz):
+        return None
+    name = device_file or "the shipped default device file"
+    return (f"palpate record: warning: {name} describes {device.rows}x{device.cols} at "
+            f"{device.sample_rate_hz:g} Hz, the sensor sends {info.rows}x{info.cols} at "
+            f"{info.sample_rate_hz:g} Hz; frames are recorded, but `palpate analyze` needs its "
+            "device file: record again with --device-file")
 
 
 def run(args) -> int:
@@ -71,7 +85,7 @@ def run(args) -> int:
 
     if args.out is not None:
         new_log_path(args.out)
-    attachments = _attachments(args.device_file, args.calibration)
+    attachments, device = _attachments(args.device_file, args.calibration)
     kwargs = {} if args.baudrate is None else {"baudrate": args.baudrate}
     source = SerialSource(args.port, **kwargs)
     recorder = Recorder(args.out, label="palpate-record", source_name=f"serial:{args.port}",
@@ -96,6 +110,9 @@ def run(args) -> int:
             if first_frame_at is None:
                 if recorder.frames:
                     first_frame_at = now
+                    warning = _device_file_warning(device, source.info, args.device_file)
+                    if warning:
+                        print(warning, file=sys.stderr, flush=True)
                 elif now - t_start > FIRST_FRAME_TIMEOUT_S:
                     raise DeviceError(f"{args.port}: no frames in {FIRST_FRAME_TIMEOUT_S:g} s "
                                       f"(state {source.state.value}); nothing recorded")

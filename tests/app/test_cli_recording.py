@@ -192,6 +192,7 @@ def test_record_from_a_pty_sensor(tmp_path):
         emu.start()
         proc = palpate("record", "--port", str(link), "--out", str(out), "--duration", "1.0")
     assert "wrote" in proc.stdout and str(out) in proc.stdout
+    assert "warning" not in proc.stderr  # the emulator is the shipped device's shape and rate
     d = json.loads(palpate("info", str(out), "--json").stdout)
     assert d["complete"] and d["frames"] >= 500
     assert 0.9 <= d["duration_s"] <= 1.5
@@ -287,3 +288,14 @@ def test_export_killed_leaves_no_part_file(tmp_path):
     assert proc.returncode in (0, 130), err
     assert not part.exists()
     assert out.exists() == (proc.returncode == 0)
+
+
+def test_record_warns_when_the_sensor_is_not_the_device_file(tmp_path):
+    link = tmp_path / "sensor"
+    out = tmp_path / "small.mcap"
+    with Emulator(str(link), SyntheticGenerator(default_info(4, 4, 500.0))):
+        proc = palpate("record", "--port", str(link), "--out", str(out), "--duration", "0.3")
+    warning = [line for line in proc.stderr.splitlines() if "warning" in line]
+    assert len(warning) == 1, proc.stderr
+    assert "16x8 at 1000 Hz" in warning[0] and "4x4 at 500 Hz" in warning[0] and "--device-file" in warning[0]
+    assert json.loads(palpate("info", str(out), "--json").stdout)["frames"] > 0  # recorded all the same
