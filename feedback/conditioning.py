@@ -12,7 +12,9 @@ adds a leak (time constant ``leak_s``) and a reset for drift control.
 
 Both run as ``scipy.signal.lfilter`` along axis 0 with carried state, so a stream
 cut into blocks of any size gives the same samples as one long block. The
-simulator uses ``HighPass`` forward; the pipeline uses ``InverseHighPass``.
+simulator runs ``HighPass``'s recursion (``sim/forward.py``, tested against it);
+the pipeline inverts the high-pass in closed form once per hop, which the tests
+check against ``InverseHighPass`` run frame by frame.
 """
 
 from __future__ import annotations
