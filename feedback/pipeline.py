@@ -491,8 +491,6 @@ class Pipeline:
         contact = hops.contact
         usable = contact & (flag == Flag.OK)
         median, count = neighbour_median_kpa(modulus, usable, st.alerts.hard_radius_taxels)
-        for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact):
-            a.flags.writeable = False
         live = self._state.is_live
         rigid_n = np.where(hops.latched, np.nan, hops.forces[:, 0])
         total_n = np.where(hops.latched, np.nan, hops.forces[:, 1])
