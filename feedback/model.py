@@ -29,6 +29,7 @@ DEFAULT_ELEMENTS_PER_REGION = 16
 # The dense solve holds (4n+2)^2 floats per lam; rounding dominates the error beyond
 # n = 64 (docs/model.md, mesh convergence), so more elements buy only memory.
 MAX_ELEMENTS_PER_REGION = 256
+SOLVE_FLOATS = 1 << 23  # floats of stacked systems solved at once (64 MB)
 MODEL_VERSION = "palpate-2d-winkler-1"
 
 
@@ -164,8 +165,6 @@ def solve_sensor(
             load[d] += fe
         free = np.arange(ndof) != 1  # symmetry: zero slope at the centre
         sub = np.ix_(free, free)
-        kk = (k_beam + k_region1)[sub][None] + k2[:, None, None] * k_region2[sub][None]
-        rhs = np.repeat(load[free][None], lam.size, axis=0)
         # Equilibrium row: the sum of the deflection rows, built from the foundation
         # alone (the beam's rows sum to zero exactly: a rigid translation bends
         # nothing). It replaces the centre-deflection row, an equivalent system in
@@ -173,13 +172,22 @@ def solve_sensor(
         # in the large beam entries of a stiff (small kappa) beam.
         translation = np.zeros(ndof)
         translation[0::2] = 1.0
-        kk[:, 0, :] = (translation @ k_region1)[free][None] + k2[:, None] * (translation @ k_region2)[free][None]
-        rhs[:, 0] = translation @ load
-        u_free = np.linalg.solve(kk, rhs[..., None])
-        # One step of iterative refinement drives the equilibrium defect to rounding.
-        u_free += np.linalg.solve(kk, rhs[..., None] - kk @ u_free)
+        eq1 = (translation @ k_region1)[free]
+        eq2 = (translation @ k_region2)[free]
         u = np.zeros((lam.size, ndof))
-        u[:, free] = u_free[..., 0]
+        # lam in slices: the stacked systems hold ndof^2 floats per lam, so a long
+        # lam vector must not be solved in one piece (1e5 lam at n = 16 is 3 GB)
+        step = max(1, SOLVE_FLOATS // (ndof * ndof))
+        for start in range(0, lam.size, step):
+            k2s = k2[start:start + step]
+            kk = (k_beam + k_region1)[sub][None] + k2s[:, None, None] * k_region2[sub][None]
+            rhs = np.repeat(load[free][None], k2s.size, axis=0)
+            kk[:, 0, :] = eq1[None] + k2s[:, None] * eq2[None]
+            rhs[:, 0] = translation @ load
+            u_free = np.linalg.solve(kk, rhs[..., None])
+            # One step of iterative refinement drives the equilibrium defect to rounding.
+            u_free += np.linalg.solve(kk, rhs[..., None] - kk @ u_free)
+            u[start:start + step, free] = u_free[..., 0]
         deflection = u[:, 0::2]
         slope = u[:, 1::2]
         integral = np.zeros((lam.size, 2))

@@ -211,3 +211,15 @@ def test_deflection_profile():
 def test_bad_parameters_name_the_argument(kwargs, name):
     with pytest.raises(InvalidValueError, match=name):
         solve_sensor(**kwargs)
+
+
+def test_long_lam_vectors_are_solved_in_slices_with_the_same_answer(monkeypatch):
+    """A long lam vector is solved slice by slice (bounded memory); slicing changes nothing."""
+    import feedback.model as model
+
+    lam = np.geomspace(1e-3, 1e3, 37)
+    whole = solve_sensor(lam, 11.6, 2.0, 4)
+    monkeypatch.setattr(model, "SOLVE_FLOATS", 5 * 18 * 18)  # 5 lam per slice at n = 4 (ndof 18)
+    sliced = model.solve_sensor(lam, 11.6, 2.0, 4)
+    np.testing.assert_array_equal(sliced.force_ratio, whole.force_ratio)
+    np.testing.assert_array_equal(sliced.deflection, whole.deflection)
