@@ -508,6 +508,14 @@ def _measurable_range(area_ratio, s_per_kpa, flexibility, elements, resolution) 
 
 
 def fit_calibration(data: CalibrationData) -> CalibrationFit:
+    """Fit the curve to ``data`` (see ``_fit``); a data set that cannot be fitted names its file."""
+    try:
+        return _fit(data)
+    except InvalidValueError as exc:
+        raise InvalidValueError(f"{data.path}: cannot be fitted: {exc}") from None
+
+
+def _fit(data: CalibrationData) -> CalibrationFit:
     """Fit s and kappa by bounded weighted least squares (effective variance, see docs/model.md).
 
     Residual i is (FR_i - FR(E_mid,i)) / sigma_i with

@@ -102,6 +102,16 @@ def test_malformed_data_file_is_one_line_exit_2(tmp_path):
     assert not out.exists()
 
 
+
+def test_data_that_cannot_be_fitted_names_the_file(tmp_path):
+    bad = tmp_path / "unmeasurable.toml"
+    bad.write_text(open(PAPER_DATA).read().replace("ratio_resolution = 0.01", "ratio_resolution = 0.9"))
+    out = tmp_path / "cal.toml"
+    proc = palpate("calibrate", str(bad), "--out", str(out), check=False)
+    assert_one_line_error(proc, str(bad))
+    assert "ratio_resolution" in proc.stderr and not out.exists()
+
+
 def test_model_plot_writes_both_figures(tmp_path):
     target = tmp_path / "fig.png"
     proc = palpate("model", "--plot", str(target), "--lam", "1")
