@@ -64,8 +64,11 @@ def new_log_path(text: str, flag: str = "--out"):
     return path
 
 
+MCAP_MAGIC = b"\x89MCAP"
+
+
 def check_not_the_log(out: str, log: str, flag: str) -> None:
-    """Refuse an output path that is the recording itself (or a link to it)."""
+    """Refuse an output path that is the recording itself (or a link to it), or any other recording."""
     from devices.errors import InvalidValueError
 
     try:
@@ -74,6 +77,14 @@ def check_not_the_log(out: str, log: str, flag: str) -> None:
         same = False
     if same:
         raise InvalidValueError(f"{flag} {out}: is the recording {log} itself; name another file")
+    try:
+        with open(out, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError:
+        return
+    if head == MCAP_MAGIC:
+        raise InvalidValueError(f"{flag} {out}: is a recording; Palpate does not write over one: "
+                                "name another file")
 
 
 def open_log(path: str):

@@ -246,6 +246,7 @@ def test_nothing_recorded_is_written_over(tmp_path, synthetic_log):
     attempts = [
         (["export", str(log), "--csv", str(log)], "--csv"),
         (["export", str(log), "--csv", str(link)], "--csv"),
+        (["export", str(synthetic_log[0]), "--csv", str(log)], "--csv"),  # another recording
         (["record", "--port", "/dev/null", "--out", str(log), "--duration", "1"], "--out"),
         (["simulate", "--tissue", "liver-with-tumour", "--position-mm", "30", "15",
           "--duration", "0.1", "--out", str(log)], "--out"),
