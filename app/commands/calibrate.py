@@ -21,10 +21,16 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    import os
+
+    from devices.errors import InvalidValueError
     from feedback.calibration import fit_calibration, load_calibration_data, write_calibration
     from feedback.types import Flag
 
     data = load_calibration_data(args.data)
+    if os.path.exists(args.out) and os.path.samefile(args.out, args.data):
+        raise InvalidValueError(f"--out {args.out}: is the calibration data {args.data} itself; "
+                                "name another file")
     fit = fit_calibration(data)
     write_calibration(fit, args.out)
     kappa_se = "at bound" if fit.flexibility_at_bound else f"+/- {fit.flexibility_se:.3g}"

@@ -103,6 +103,14 @@ def test_malformed_data_file_is_one_line_exit_2(tmp_path):
 
 
 
+def test_calibrate_does_not_write_over_its_data(tmp_path):
+    data = tmp_path / "data.toml"
+    data.write_text(open(PAPER_DATA).read())
+    before = data.read_bytes()
+    assert_one_line_error(palpate("calibrate", str(data), "--out", str(data), check=False), "--out")
+    assert data.read_bytes() == before
+
+
 def test_data_that_cannot_be_fitted_names_the_file(tmp_path):
     bad = tmp_path / "unmeasurable.toml"
     bad.write_text(open(PAPER_DATA).read().replace("ratio_resolution = 0.01", "ratio_resolution = 0.9"))
