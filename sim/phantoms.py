@@ -156,7 +156,8 @@ def resolve_phantom_path(name_or_path: str | Path) -> Path:
     if not looks_like_path and shipped.is_file():
         return shipped
     if looks_like_path:
-        what = "is a directory, not a phantom file" if path.is_dir() else "no such file"
+        what = ("is a directory, not a phantom file" if path.is_dir()
+                else "not a regular file" if path.exists() else "no such file")
         raise FileFormatError(f"tissue file {text}: {what}")
     raise InvalidValueError(
         f"tissue {text!r}: not a file and not a shipped phantom "
