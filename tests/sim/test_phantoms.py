@@ -132,3 +132,12 @@ def test_not_toml_and_unknown_names(tmp_path):
         load_phantom("no-such-tissue")
     with pytest.raises(FileFormatError, match="missing.toml"):
         load_phantom(str(tmp_path / "missing.toml"))
+
+
+def test_a_directory_or_device_is_not_called_missing(tmp_path):
+    with pytest.raises(FileFormatError, match="is a directory"):
+        load_phantom(str(tmp_path))
+    with pytest.raises(FileFormatError, match="not a regular file"):
+        load_phantom("/dev/null")
+    with pytest.raises(FileFormatError, match="no such file"):
+        load_phantom(str(tmp_path / "missing.toml"))
