@@ -29,6 +29,9 @@ DEFAULT_ELEMENTS_PER_REGION = 16
 # The dense solve holds (4n+2)^2 floats per lam; rounding dominates the error beyond
 # n = 64 (docs/model.md, mesh convergence), so more elements buy only memory.
 MAX_ELEMENTS_PER_REGION = 256
+# Below this kappa the beam is rigid to rounding (the FE answer is the closed form to
+# ~1e-12 at kappa = 1e-12), and 1/kappa overflows for denormal kappa: solve it as rigid.
+RIGID_BELOW_FLEXIBILITY = 1e-15
 SOLVE_FLOATS = 1 << 23  # floats of stacked systems solved at once (64 MB)
 MODEL_VERSION = "palpate-2d-winkler-1"
 
@@ -142,7 +145,7 @@ def solve_sensor(
     x = np.linspace(0.0, 2.0, nodes)
     k2 = area_ratio / (1.0 + lam)
 
-    if flexibility == 0.0:
+    if flexibility < RIGID_BELOW_FLEXIBILITY:
         w_uniform = 2.0 / (1.0 + k2)  # k1*w*L + k2*w*L = 2 P L in units of P/k
         deflection = np.repeat(w_uniform[:, None], nodes, axis=1)
         slope = np.zeros_like(deflection)

@@ -53,7 +53,7 @@ def run(args) -> int:
             "force_ratio": sol.force_ratio.tolist(),
             "rigid_reaction": sol.rigid_reaction.tolist(),
             "compliant_reaction": sol.compliant_reaction.tolist(),
-        }))
+        }, allow_nan=False))
         return 0
     if args.demo:
         print("Palpate demo: the paper's sensor (A = 11.6) pressed by a rigid probe.")

@@ -213,6 +213,12 @@ def test_bad_parameters_name_the_argument(kwargs, name):
         solve_sensor(**kwargs)
 
 
+@pytest.mark.parametrize("kappa", [1e-320, 1e-300, 1e-16])
+def test_vanishing_flexibility_is_the_rigid_limit_not_nan(kappa):
+    sol = solve_sensor([0.0, 1.0, 100.0], 11.6, kappa)
+    np.testing.assert_allclose(sol.force_ratio, rigid_force_ratio(sol.lam, 11.6), rtol=1e-12)
+
+
 def test_long_lam_vectors_are_solved_in_slices_with_the_same_answer(monkeypatch):
     """A long lam vector is solved slice by slice (bounded memory); slicing changes nothing."""
     import feedback.model as model
