@@ -42,6 +42,10 @@ CHUNK = 1 << 15  # taxels per block in invert: keeps temporaries in cache
 # Upper limit of a fit's flexibility bounds: far above any sensor (docs/model.md: this
 # one's kappa is below 1), and where the model still solves cleanly at 16+ elements.
 MAX_FLEXIBILITY = 1e4
+# Plausibility bounds of a data file: beyond them a fit overflows or divides by ~0.
+MIN_AREA_RATIO, MAX_AREA_RATIO = 1e-3, 1e3  # A = A_c/A_r; the paper's sensor has 11.6
+MAX_MODULUS_KPA = 1e6  # 1 GPa: stiffer than any tissue or rubber sample
+MIN_RATIO_SD = 1e-6  # a force ratio is never known better than this
 
 
 def default_calibration_path() -> Path:
@@ -183,7 +187,8 @@ def load_calibration_data(path) -> CalibrationData:
     fit = root.table("fit")
     samples = []
     for t in root.tables("sample"):
-        lo, hi = t.number("modulus_lo_kpa", lo=0.0, lo_open=True), t.number("modulus_hi_kpa", lo=0.0)
+        lo = t.number("modulus_lo_kpa", lo=0.0, lo_open=True, hi=MAX_MODULUS_KPA)
+        hi = t.number("modulus_hi_kpa", lo=0.0, hi=MAX_MODULUS_KPA)
         if hi < lo:
             t._fail("modulus_hi_kpa", f"must be >= modulus_lo_kpa ({lo:g}), got {hi:g}")
         samples.append(CalibrationSample(
@@ -199,10 +204,10 @@ def load_calibration_data(path) -> CalibrationData:
         path=path,
         title=source.string("title"),
         source=source.string("citation"),
-        area_ratio=sensor.number("area_ratio", lo=0.0, lo_open=True),
+        area_ratio=sensor.number("area_ratio", lo=MIN_AREA_RATIO, hi=MAX_AREA_RATIO),
         compliant_modulus_kpa=sensor.number("compliant_modulus_kpa", lo=0.0, lo_open=True),
         tissue_thickness_mm=sensor.number("tissue_thickness_mm", lo=0.0, lo_open=True),
-        ratio_sd=fit.number("ratio_sd", lo=0.0, lo_open=True),
+        ratio_sd=fit.number("ratio_sd", lo=MIN_RATIO_SD, hi=1.0),
         flexibility_bounds=fit.pair("flexibility_bounds", lo=0.0, hi=MAX_FLEXIBILITY),
         ratio_resolution=fit.number("ratio_resolution", lo=0.0, lo_open=True, hi=1.0),
         elements_per_region=fit.integer("elements_per_region", lo=1, hi=MAX_ELEMENTS_PER_REGION,
@@ -724,7 +729,7 @@ def load_calibration(path=None) -> CalibratedCurve:
     curve = root.table("curve")
     rng = root.table("range")
     fit = root.table("fit")
-    area_ratio = curve.number("area_ratio", lo=0.0, lo_open=True)
+    area_ratio = curve.number("area_ratio", lo=MIN_AREA_RATIO, hi=MAX_AREA_RATIO)
     s_per_kpa = curve.number("s_per_kpa", lo=0.0, lo_open=True)
     flexibility = curve.number("flexibility", lo=0.0)
     elements = curve.integer("elements_per_region", lo=1, hi=MAX_ELEMENTS_PER_REGION)

@@ -242,6 +242,11 @@ DATA = PAPER_DATA.read_text()
      "fit.flexibility_bounds"),
     (lambda t: t.replace("elements_per_region = 16", "elements_per_region = 100000000"),
      "fit.elements_per_region"),
+    # absurd magnitudes: an OverflowError traceback, "math domain error", NaN in the file
+    (lambda t: t.replace("ratio_sd = 0.01", "ratio_sd = 1e300"), "fit.ratio_sd"),
+    (lambda t: t.replace("ratio_sd = 0.01", "ratio_sd = 1e-300"), "fit.ratio_sd"),
+    (lambda t: t.replace("area_ratio = 11.6", "area_ratio = 1e-300"), "sensor.area_ratio"),
+    (lambda t: t.replace("modulus_hi_kpa = 114.5", "modulus_hi_kpa = 1e308"), "sample[0].modulus_hi_kpa"),
 ])
 def test_malformed_data_file_names_the_field(tmp_path, edit, field):
     path = tmp_path / "data.toml"
