@@ -120,7 +120,16 @@ def _where(path: str, key: str) -> str:
     return f"device file {path}: {key}"
 
 
-def _number(table: dict, key: str, path: str, section: str, *, positive: bool = True) -> float:
+# Plausibility bounds: beyond them counts -> newtons overflows or divides by ~0.
+MV_PER_N_RANGE = (1e-6, 1e6)
+VOLTS_PER_COUNT_RANGE = (1e-12, 1.0)
+MAX_TAU_S = 1e6
+MAX_PITCH_MM = 1e3
+AREA_RATIO_RANGE = (1e-3, 1e3)
+
+
+def _number(table: dict, key: str, path: str, section: str, *, positive: bool = True,
+            lo: float | None = None, hi: float | None = None) -> float:
     if key not in table:
         raise FileFormatError(f"{_where(path, f'[{section}] {key}')} is missing")
     value = table[key]
@@ -131,6 +140,9 @@ def _number(table: dict, key: str, path: str, section: str, *, positive: bool = 
         raise InvalidValueError(
             f"{_where(path, f'[{section}] {key}')} must be a positive finite number, got {value!r}"
         )
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        rng = f"at most {hi:g}" if lo is None else f"in {lo:g}..{hi:g}"
+        raise InvalidValueError(f"{_where(path, f'[{section}] {key}')} must be {rng}, got {value!r}")
     return value
 
 
@@ -167,11 +179,13 @@ def _sensitivity(table: dict, key: str, path: str, rows: int, cols: int) -> np.n
                 f"{name} has shape {'x'.join(map(str, arr.shape)) or 'scalar'}, "
                 f"the device is {rows}x{cols}"
             )
-    bad = ~np.isfinite(arr) | (arr <= 0)
+    lo, hi = MV_PER_N_RANGE
+    bad = ~np.isfinite(arr) | (arr <= 0) | (arr < lo) | (arr > hi)
     if bad.any():
         r, c = np.argwhere(bad)[0]
         raise InvalidValueError(
-            f"{name} must be positive and finite (mV/N), got {float(arr[r, c])!r} at taxel ({r}, {c})"
+            f"{name} must be positive and finite, in {lo:g}..{hi:g} mV/N, got {float(arr[r, c])!r} "
+            f"at taxel ({r}, {c})"
         )
     return _readonly(arr)
 
@@ -190,7 +204,7 @@ def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
     dev = sections["device"]
     rows = _integer(dev, "rows", source, "device")
     cols = _integer(dev, "cols", source, "device")
-    pitch_mm = _number(dev, "pitch_mm", source, "device")
+    pitch_mm = _number(dev, "pitch_mm", source, "device", hi=MAX_PITCH_MM)
     rate = _number(dev, "sample_rate_hz", source, "device")
     device_id = dev.get("id", "")
     if not isinstance(device_id, str):
@@ -200,11 +214,12 @@ def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
         not isinstance(vpc, list)
         or len(vpc) != 2
         or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in vpc)
-        or not all(math.isfinite(v) and v > 0 for v in vpc)
+        or not all(math.isfinite(v) and VOLTS_PER_COUNT_RANGE[0] <= v <= VOLTS_PER_COUNT_RANGE[1]
+                   for v in vpc)
     ):
         raise InvalidValueError(
             f"device file {source}: [device] volts_per_count must be two positive numbers "
-            f"[rigid, total], got {vpc!r}"
+            f"[rigid, total] in {VOLTS_PER_COUNT_RANGE[0]:g}..{VOLTS_PER_COUNT_RANGE[1]:g} V, got {vpc!r}"
         )
     try:
         info = DeviceInfo(rows, cols, rate, (float(vpc[0]), float(vpc[1])), pitch_mm, device_id)
@@ -212,13 +227,14 @@ def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
         raise InvalidValueError(f"device file {source}: [device] {e}") from None
     rigid = _sensitivity(sections["films"], "rigid_mv_per_n", source, rows, cols)
     total = _sensitivity(sections["films"], "total_mv_per_n", source, rows, cols)
-    tau_s = _number(sections["amplifier"], "tau_s", source, "amplifier")
+    tau_s = _number(sections["amplifier"], "tau_s", source, "amplifier", hi=MAX_TAU_S)
     if tau_s * rate < 10:
         raise InvalidValueError(
             f"device file {source}: [amplifier] tau_s = {tau_s:g} s is shorter than 10 samples "
             f"at {rate:g} Hz; the high-pass cannot be inverted"
         )
-    area_ratio = _number(sections["sensor"], "area_ratio", source, "sensor")
+    area_ratio = _number(sections["sensor"], "area_ratio", source, "sensor",
+                         lo=AREA_RATIO_RANGE[0], hi=AREA_RATIO_RANGE[1])
     return DeviceConfig(info, rigid, total, tau_s, area_ratio, source)
 
 

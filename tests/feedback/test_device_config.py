@@ -79,6 +79,11 @@ def test_per_taxel_sensitivity_array(tmp_path):
         ("volts_per_count = [1.0e-6, 1.0e-5]", "volts_per_count = [0.0, 1.0e-5]", "volts_per_count"),
         ("[sensor]", "[sensorx]", "[sensor] is missing"),
         ('schema = "palpate-device-1"', 'schema = "other"', "schema"),
+        # absurd magnitudes: counts -> newtons would overflow to inf or divide by ~0
+        ("rigid_mv_per_n = 5.776", "rigid_mv_per_n = 1e-320", "[films] rigid_mv_per_n"),
+        ("volts_per_count = [1.0e-6, 1.0e-5]", "volts_per_count = [1e308, 1e308]", "volts_per_count"),
+        ("tau_s = 2.0", "tau_s = 1e308", "[amplifier] tau_s"),
+        ("area_ratio = 11.6", "area_ratio = 1e300", "[sensor] area_ratio"),
     ],
 )
 def test_bad_device_file_names_the_key(tmp_path, old, new, words):
