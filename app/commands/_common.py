@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import math
 import signal
+import threading
 from collections.abc import Callable, Iterator
 
 
@@ -78,3 +79,31 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def stop_on_signal() -> Iterator[threading.Event]:
+    """Within the block, the first Ctrl-C or SIGTERM sets the yielded event instead of raising.
+
+    For loops that write a file: they stop between two writes, never inside one
+    (a KeyboardInterrupt raised mid-write can leave a half record before the
+    footer). A second signal raises KeyboardInterrupt, so a stuck loop can still
+    be broken. Off the main thread (no signal handlers there) the event is only
+    set by the caller.
+    """
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def on_signal(signum, frame):  # noqa: ARG001 - signal API
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -6,7 +6,7 @@ import json
 import math
 import sys
 
-from app.commands._common import finite_arg, seed_arg, sigterm_as_interrupt
+from app.commands._common import finite_arg, seed_arg, stop_on_signal
 
 MAX_DURATION_S = 3600.0
 MAX_FORCE_N = 1000.0  # far above any grasp (tissue damage starts at ~15-37 N); keeps counts finite
@@ -48,11 +48,11 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    with sigterm_as_interrupt():  # a kill closes the log cleanly, as Ctrl-C does
-        return _run(args)
+    with stop_on_signal() as stop:  # Ctrl-C or a kill stops between writes: the log closes cleanly
+        return _run(args, stop)
 
 
-def _run(args) -> int:
+def _run(args, stop) -> int:
     from app.commands._logtools import new_log_path
     from devices.errors import InvalidValueError
     from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
@@ -99,6 +99,8 @@ def _run(args) -> int:
             for change in source.state_changes():
                 writer.write_event("state", change.reason or change.state.value, state=change.state.value)
             writer.maybe_flush()
+            if stop.is_set():
+                raise KeyboardInterrupt
             if block is None and source.finished:
                 break
         if source.error is not None:
