@@ -53,16 +53,9 @@ def register(sub) -> None:
 
 
 def _tissue_generator(name: str, info, seed: int = 0):
-    """A FrameGenerator for simulated tissue ``name`` (the simulator's hook; app may import sim)."""
-    from devices.errors import InvalidValueError
+    """A FrameGenerator for simulated tissue ``name`` (a shipped phantom or a phantom file)."""
+    from sim.forward import tissue_generator
 
-    try:
-        from sim.forward import tissue_generator  # filled in by the simulator
-    except ImportError:
-        raise InvalidValueError(
-            f"--tissue {name}: the tissue simulator is not available in this build; omit --tissue "
-            "to stream the synthetic generator"
-        ) from None
     return tissue_generator(name, info, seed=seed)
 
 
