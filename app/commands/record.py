@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import signal
 import sys
 import time
@@ -31,14 +32,8 @@ def register(sub) -> None:
                    help="device file to embed (default: the shipped default device)")
     p.add_argument("--calibration", default=None, metavar="FILE",
                    help="calibration file to embed (default: the shipped calibration)")
-    p.add_argument("--baudrate", type=int, default=None, metavar="BAUD", help=argparse_suppress())
+    p.add_argument("--baudrate", type=int, default=None, metavar="BAUD", help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
-
-
-def argparse_suppress():
-    import argparse
-
-    return argparse.SUPPRESS
 
 
 def _attachments(device_file: str | None, calibration: str | None):
