@@ -34,7 +34,7 @@ def run(args) -> int:
         print(json.dumps(d))
         return 0
     dev = d["device"]
-    print(f"{d['path']}: {'complete' if d['complete'] else 'RECOVERED after a crash'}")
+    print(f"{d['path']}: {'complete' if d['complete'] else 'RECOVERED: not closed (a crash, or still being written)'}")
     if not d["complete"]:
         print(f"  recovered {d['recovered_frames']} frames; {d['lost_bytes']} bytes at the end "
               f"could not be read, {d['corrupt_chunks']} damaged chunks skipped")
