@@ -23,9 +23,8 @@ import numpy as np
 from devices.errors import FileFormatError
 from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording
 from devices.types import FrameBlock
+from feedback.pipeline import SATURATED_COUNT
 from feedback.types import NO_CLASS, Flag, TactileMap
-
-SATURATED_COUNT = 32767
 
 
 def pipeline_for_recording(rec: Recording):
