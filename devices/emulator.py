@@ -74,8 +74,9 @@ class Fault:
         if self.kind in _COUNT_FAULTS and value != int(value):
             raise InvalidValueError(f"fault {self.kind}: value must be a whole number, got {value!r}")
         if value > _FAULT_MAX[self.kind]:
-            raise InvalidValueError(
-                f"fault {self.kind}: value must be at most {_FAULT_MAX[self.kind]:g}, got {value:g}")
+            top = _FAULT_MAX[self.kind]
+            raise InvalidValueError(f"fault {self.kind}: value must be at most "
+                                    f"{top if self.kind not in _COUNT_FAULTS else int(top)}, got {value:g}")
         object.__setattr__(self, "value", value)
         if self.every_s is not None and not (math.isfinite(self.every_s) and self.every_s > 0):
             raise InvalidValueError(f"fault {self.kind}: period must be positive seconds, got {self.every_s!r}")
