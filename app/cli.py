@@ -18,16 +18,18 @@ from devices.errors import PalpateError
 EXIT_USAGE = 2
 COMMAND_MODULES = [
     "app.commands.model",
+    "app.commands.gui",
+    "app.commands.screenshot",
     "app.commands.calibrate",
     "app.commands.classify",
     "app.commands.devices",
     "app.commands.probe",
     "app.commands.emulate",
+    "app.commands.simulate",
     "app.commands.record",
     "app.commands.info",
     "app.commands.analyze",
     "app.commands.export",
-    "app.commands.simulate",
 ]
 
 
@@ -54,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def default_command() -> list[str]:
     """What ``palpate`` with no arguments runs."""
-    return ["model", "--demo"]
+    return ["gui"]
 
 
 def main(argv: list[str] | None = None) -> int:
