@@ -18,14 +18,19 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from devices.errors import FileFormatError, InvalidValueError
-from feedback.model import DEFAULT_ELEMENTS_PER_REGION, MODEL_VERSION, solve_sensor
+from devices.tomlfile import read_toml
+from feedback.model import (
+    DEFAULT_ELEMENTS_PER_REGION,
+    MAX_ELEMENTS_PER_REGION,
+    MODEL_VERSION,
+    solve_sensor,
+)
 from feedback.types import Flag
 
 CALIBRATION_FORMAT = "palpate-calibration-1"
@@ -34,6 +39,13 @@ FORWARD_NODES = 2049  # model solves, uniform in u = lam/(1 + lam)
 DENSE_NODES = 65537  # forward table after monotone cubic refinement
 INVERSE_NODES = 16385  # inverse table, uniform in force ratio
 CHUNK = 1 << 15  # taxels per block in invert: keeps temporaries in cache
+# Upper limit of a fit's flexibility bounds: far above any sensor (docs/model.md: this
+# one's kappa is below 1), and where the model still solves cleanly at 16+ elements.
+MAX_FLEXIBILITY = 1e4
+# Plausibility bounds of a data file: beyond them a fit overflows or divides by ~0.
+MIN_AREA_RATIO, MAX_AREA_RATIO = 1e-3, 1e3  # A = A_c/A_r; the paper's sensor has 11.6
+MAX_MODULUS_KPA = 1e6  # 1 GPa: stiffer than any tissue or rubber sample
+MIN_RATIO_SD = 1e-6  # a force ratio is never known better than this
 
 
 def default_calibration_path() -> Path:
@@ -46,11 +58,7 @@ def default_calibration_path() -> Path:
 
 
 def _read_toml(path: Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise FileFormatError(f"{path}: not valid TOML ({exc})") from None
+    return read_toml(path)
 
 
 class _Table:
@@ -99,12 +107,14 @@ class _Table:
             self._fail(key, f"must be <= {hi:g}, got {value:g}")
         return value
 
-    def integer(self, key: str, *, lo: int, default: int | None = None) -> int:
+    def integer(self, key: str, *, lo: int, hi: int | None = None, default: int | None = None) -> int:
         value = self.data.get(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             self._fail(key, "is missing or not an integer")
         if value < lo:
             self._fail(key, f"must be >= {lo}, got {value}")
+        if hi is not None and value > hi:
+            self._fail(key, f"must be <= {hi}, got {value}")
         return value
 
     def boolean(self, key: str) -> bool:
@@ -113,14 +123,15 @@ class _Table:
             self._fail(key, "is missing or not true/false")
         return value
 
-    def pair(self, key: str, *, lo: float = 0.0) -> tuple[float, float]:
+    def pair(self, key: str, *, lo: float = 0.0, hi: float = math.inf) -> tuple[float, float]:
         value = self.data.get(key)
         if (not isinstance(value, list) or len(value) != 2
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
             self._fail(key, "is missing or not a pair of numbers [lo, hi]")
         a, b = float(value[0]), float(value[1])
-        if not (math.isfinite(a) and math.isfinite(b) and lo <= a < b):
-            self._fail(key, f"must be finite with {lo:g} <= lo < hi, got {value!r}")
+        if not (math.isfinite(a) and math.isfinite(b) and lo <= a < b <= hi):
+            bound = f" <= {hi:g}" if math.isfinite(hi) else ""
+            self._fail(key, f"must be finite with {lo:g} <= lo < hi{bound}, got {value!r}")
         return a, b
 
 
@@ -176,7 +187,8 @@ def load_calibration_data(path) -> CalibrationData:
     fit = root.table("fit")
     samples = []
     for t in root.tables("sample"):
-        lo, hi = t.number("modulus_lo_kpa", lo=0.0, lo_open=True), t.number("modulus_hi_kpa", lo=0.0)
+        lo = t.number("modulus_lo_kpa", lo=0.0, lo_open=True, hi=MAX_MODULUS_KPA)
+        hi = t.number("modulus_hi_kpa", lo=0.0, hi=MAX_MODULUS_KPA)
         if hi < lo:
             t._fail("modulus_hi_kpa", f"must be >= modulus_lo_kpa ({lo:g}), got {hi:g}")
         samples.append(CalibrationSample(
@@ -192,13 +204,13 @@ def load_calibration_data(path) -> CalibrationData:
         path=path,
         title=source.string("title"),
         source=source.string("citation"),
-        area_ratio=sensor.number("area_ratio", lo=0.0, lo_open=True),
+        area_ratio=sensor.number("area_ratio", lo=MIN_AREA_RATIO, hi=MAX_AREA_RATIO),
         compliant_modulus_kpa=sensor.number("compliant_modulus_kpa", lo=0.0, lo_open=True),
         tissue_thickness_mm=sensor.number("tissue_thickness_mm", lo=0.0, lo_open=True),
-        ratio_sd=fit.number("ratio_sd", lo=0.0, lo_open=True),
-        flexibility_bounds=fit.pair("flexibility_bounds", lo=0.0),
+        ratio_sd=fit.number("ratio_sd", lo=MIN_RATIO_SD, hi=1.0),
+        flexibility_bounds=fit.pair("flexibility_bounds", lo=0.0, hi=MAX_FLEXIBILITY),
         ratio_resolution=fit.number("ratio_resolution", lo=0.0, lo_open=True, hi=1.0),
-        elements_per_region=fit.integer("elements_per_region", lo=1,
+        elements_per_region=fit.integer("elements_per_region", lo=1, hi=MAX_ELEMENTS_PER_REGION,
                                         default=DEFAULT_ELEMENTS_PER_REGION),
         samples=tuple(samples),
     )
@@ -501,6 +513,14 @@ def _measurable_range(area_ratio, s_per_kpa, flexibility, elements, resolution) 
 
 
 def fit_calibration(data: CalibrationData) -> CalibrationFit:
+    """Fit the curve to ``data`` (see ``_fit``); a data set that cannot be fitted names its file."""
+    try:
+        return _fit(data)
+    except InvalidValueError as exc:
+        raise InvalidValueError(f"{data.path}: cannot be fitted: {exc}") from None
+
+
+def _fit(data: CalibrationData) -> CalibrationFit:
     """Fit s and kappa by bounded weighted least squares (effective variance, see docs/model.md).
 
     Residual i is (FR_i - FR(E_mid,i)) / sigma_i with
@@ -709,10 +729,10 @@ def load_calibration(path=None) -> CalibratedCurve:
     curve = root.table("curve")
     rng = root.table("range")
     fit = root.table("fit")
-    area_ratio = curve.number("area_ratio", lo=0.0, lo_open=True)
+    area_ratio = curve.number("area_ratio", lo=MIN_AREA_RATIO, hi=MAX_AREA_RATIO)
     s_per_kpa = curve.number("s_per_kpa", lo=0.0, lo_open=True)
     flexibility = curve.number("flexibility", lo=0.0)
-    elements = curve.integer("elements_per_region", lo=1)
+    elements = curve.integer("elements_per_region", lo=1, hi=MAX_ELEMENTS_PER_REGION)
     for key in ("compliant_modulus_kpa", "tissue_thickness_mm", "implied_compliant_thickness_mm"):
         curve.number(key, lo=0.0, lo_open=True)
     e_lo, e_hi = rng.pair("modulus_kpa", lo=0.0)

@@ -25,13 +25,13 @@ where two overlap, the later one wins. A pulsing vessel's modulus swings between
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from devices.errors import FileFormatError, InvalidValueError
+from devices.tomlfile import read_toml
 from resources import resource_path
 
 SHAPES = ("disc", "ellipse", "vessel")
@@ -156,7 +156,9 @@ def resolve_phantom_path(name_or_path: str | Path) -> Path:
     if not looks_like_path and shipped.is_file():
         return shipped
     if looks_like_path:
-        raise FileFormatError(f"tissue file {text}: no such file")
+        what = ("is a directory, not a phantom file" if path.is_dir()
+                else "not a regular file" if path.exists() else "no such file")
+        raise FileFormatError(f"tissue file {text}: {what}")
     raise InvalidValueError(
         f"tissue {text!r}: not a file and not a shipped phantom "
         f"(shipped: {', '.join(shipped_phantoms())})"
@@ -166,13 +168,7 @@ def resolve_phantom_path(name_or_path: str | Path) -> Path:
 def load_phantom(name_or_path: str | Path) -> Phantom:
     """Load a shipped phantom by name (``"liver-with-tumour"``) or a phantom file, validated."""
     path = resolve_phantom_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise FileFormatError(f"{path}: not valid TOML ({exc})") from None
-    except UnicodeDecodeError:
-        raise FileFormatError(f"{path}: not a UTF-8 text file") from None
-    return parse_phantom(data, source=str(path))
+    return parse_phantom(read_toml(path), source=str(path))
 
 
 def parse_phantom(data: dict, source: str = "<phantom>") -> Phantom:
@@ -246,7 +242,17 @@ def _number(table, key, source, prefix, *, positive: bool, non_negative: bool = 
         raise InvalidValueError(f"{source}: key '{prefix}{key}' must be positive, got {value!r}")
     if non_negative and value < 0:
         raise InvalidValueError(f"{source}: key '{prefix}{key}' must not be negative, got {value!r}")
+    _check_magnitude(value, key, source, prefix)
     return float(value)
+
+
+MAX_MAGNITUDE = 1e6  # mm (1 km), kPa (1 GPa), Hz, degrees: beyond any phantom; keeps the forward model finite
+
+
+def _check_magnitude(value, key, source, prefix) -> None:
+    if abs(value) > MAX_MAGNITUDE:
+        raise InvalidValueError(
+            f"{source}: key '{prefix}{key}' must be at most {MAX_MAGNITUDE:g} in size, got {value!r}")
 
 
 def _pair(table, key, source, prefix, *, positive: bool) -> tuple[float, float]:
@@ -259,4 +265,6 @@ def _pair(table, key, source, prefix, *, positive: bool) -> tuple[float, float]:
         raise FileFormatError(f"{source}: key '{prefix}{key}' must be two finite numbers [a, b], got {value!r}")
     if positive and any(v <= 0 for v in value):
         raise InvalidValueError(f"{source}: key '{prefix}{key}' must be positive, got {value!r}")
+    for v in value:
+        _check_magnitude(v, key, source, prefix)
     return (float(value[0]), float(value[1]))

@@ -2,22 +2,14 @@
 
 from __future__ import annotations
 
-import math
+import os
 import sys
 import time
 from typing import TextIO
 
+from app.commands._common import finite_arg
 
-def duration_arg(text: str) -> float:
-    import argparse
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds: {text!r}")
-    return value
+duration_arg = finite_arg(0.0, lo_open=True, what="s")
 
 
 class Progress:
@@ -47,6 +39,52 @@ class Progress:
         if self._on:
             self._stream.write("\r" + " " * (len(self._label) + self._width + 12) + "\r")
             self._stream.flush()
+
+
+def new_log_path(text: str, flag: str = "--out"):
+    """Check ``flag``'s path for a new log before anything runs: it must not exist yet.
+
+    A recording is evidence: Palpate never writes over one (nor over any other file).
+    """
+    from pathlib import Path
+
+    from devices.errors import InvalidValueError
+
+    path = Path(text)
+    if path.is_dir():
+        raise InvalidValueError(f"{flag} {text}: is a directory; name a log file in it")
+    if os.path.lexists(path):
+        raise InvalidValueError(f"{flag} {text}: already exists; Palpate does not write over a "
+                                "file: choose another name or remove it")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InvalidValueError(f"{flag} {text}: {parent} is not a directory")
+    return path
+
+
+MCAP_MAGIC = b"\x89MCAP"
+
+
+def check_not_the_log(out: str, log: str, flag: str) -> None:
+    """Refuse an output path that is the recording itself (or a link to it), or any other recording."""
+    from devices.errors import InvalidValueError
+
+    try:
+        same = os.path.samefile(out, log)
+    except OSError:
+        same = False
+    if same:
+        raise InvalidValueError(f"{flag} {out}: is the recording {log} itself; name another file")
+    try:
+        with open(out, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError:
+        return
+    if head == MCAP_MAGIC:
+        raise InvalidValueError(f"{flag} {out}: is a recording; Palpate does not write over one: "
+                                "name another file")
 
 
 def open_log(path: str):

@@ -26,9 +26,17 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from app.commands._logtools import Progress, open_log
+    from app.commands._common import sigterm_as_interrupt
+
+    with sigterm_as_interrupt():  # a kill leaves no OUT.part behind, as Ctrl-C does
+        return _run(args)
+
+
+def _run(args) -> int:
+    from app.commands._logtools import Progress, check_not_the_log, open_log
 
     out = Path(args.csv)
+    check_not_the_log(args.csv, args.log, "--csv")
     with open_log(args.log) as rec:
         progress = Progress(f"export {rec.path.name}")
         tmp = out.with_name(out.name + ".part")

@@ -102,6 +102,24 @@ def test_malformed_data_file_is_one_line_exit_2(tmp_path):
     assert not out.exists()
 
 
+
+def test_calibrate_does_not_write_over_its_data(tmp_path):
+    data = tmp_path / "data.toml"
+    data.write_text(open(PAPER_DATA).read())
+    before = data.read_bytes()
+    assert_one_line_error(palpate("calibrate", str(data), "--out", str(data), check=False), "--out")
+    assert data.read_bytes() == before
+
+
+def test_data_that_cannot_be_fitted_names_the_file(tmp_path):
+    bad = tmp_path / "unmeasurable.toml"
+    bad.write_text(open(PAPER_DATA).read().replace("ratio_resolution = 0.01", "ratio_resolution = 0.9"))
+    out = tmp_path / "cal.toml"
+    proc = palpate("calibrate", str(bad), "--out", str(out), check=False)
+    assert_one_line_error(proc, str(bad))
+    assert "ratio_resolution" in proc.stderr and not out.exists()
+
+
 def test_model_plot_writes_both_figures(tmp_path):
     target = tmp_path / "fig.png"
     proc = palpate("model", "--plot", str(target), "--lam", "1")
@@ -124,3 +142,12 @@ def test_classify_with_a_classes_file(tmp_path):
     assert [r["class"] for r in rows] == ["low", "high"]
     classes.write_text('format = "palpate-softness-1"\nhysteresis = 0.0\n[[class]]\nname = "only"\n')
     assert_one_line_error(palpate("classify", "--classes", str(classes), "--ratio", "0.2", check=False), "class")
+
+
+@pytest.mark.parametrize("flag", ["--calibration", "--classes"])
+def test_binary_or_directory_files_name_the_file(tmp_path, flag):
+    junk = tmp_path / "junk.toml"
+    junk.write_bytes(bytes(range(128, 256)))
+    for path in (junk, tmp_path):
+        proc = palpate("classify", "--ratio", "0.2", flag, str(path), check=False)
+        assert_one_line_error(proc, str(path))

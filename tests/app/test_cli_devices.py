@@ -114,6 +114,14 @@ def test_emulate_runs_until_ctrl_c_and_removes_its_link(tmp_path):
     assert not os.path.lexists(link)
 
 
+def test_emulate_killed_with_sigterm_removes_its_link(tmp_path):
+    link = str(tmp_path / "sensor")
+    emu = start_emulator(link, "--rows", "2", "--cols", "2")
+    emu.send_signal(signal.SIGTERM)
+    assert emu.wait(timeout=10) == 130
+    assert not os.path.lexists(link)
+
+
 def test_probe_text_report_and_status(tmp_path):
     link = str(tmp_path / "sensor")
     emu = start_emulator(link, "--rows", "2", "--cols", "2", "--rate", "200", "--fault", "status=3@0.5")
@@ -147,6 +155,9 @@ def test_probe_of_a_silent_port_exits_1(tmp_path):
     (["--rows", "65"], "rows"),
     (["--rate", "0"], "--rate"),
     (["--tissue", "no-such-tissue"], "no-such-tissue"),
+    (["--fault", "garbage=100000000000"], "--fault"),
+    (["--fault", "status=70000"], "--fault"),
+    (["--seed", "-1"], "--seed"),
 ])
 def test_emulate_user_errors_are_one_line_exit_2(tmp_path, args, needle):
     proc = palpate("emulate", "--link", str(tmp_path / "x"), "--duration", "1", *args)

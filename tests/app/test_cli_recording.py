@@ -192,6 +192,7 @@ def test_record_from_a_pty_sensor(tmp_path):
         emu.start()
         proc = palpate("record", "--port", str(link), "--out", str(out), "--duration", "1.0")
     assert "wrote" in proc.stdout and str(out) in proc.stdout
+    assert "warning" not in proc.stderr  # the emulator is the shipped device's shape and rate
     d = json.loads(palpate("info", str(out), "--json").stdout)
     assert d["complete"] and d["frames"] >= 500
     assert 0.9 <= d["duration_s"] <= 1.5
@@ -233,3 +234,69 @@ def test_record_until_interrupted_closes_the_log_cleanly(tmp_path, sig):
     assert "wrote" in stdout
     d = json.loads(palpate("info", str(out), "--json").stdout)
     assert d["complete"] is True and d["frames"] > 0
+
+
+def test_nothing_recorded_is_written_over(tmp_path, synthetic_log):
+    """export onto its own LOG, and record/simulate onto an existing file, refuse and keep the file."""
+    log = tmp_path / "trial.mcap"
+    log.write_bytes(Path(synthetic_log[0]).read_bytes())
+    before = log.read_bytes()
+    link = tmp_path / "trial-link.mcap"
+    link.symlink_to(log)
+    attempts = [
+        (["export", str(log), "--csv", str(log)], "--csv"),
+        (["export", str(log), "--csv", str(link)], "--csv"),
+        (["export", str(synthetic_log[0]), "--csv", str(log)], "--csv"),  # another recording
+        (["record", "--port", "/dev/null", "--out", str(log), "--duration", "1"], "--out"),
+        (["simulate", "--tissue", "liver-with-tumour", "--position-mm", "30", "15",
+          "--duration", "0.1", "--out", str(log)], "--out"),
+        (["record", "--port", "/dev/null", "--out", str(tmp_path), "--duration", "1"], "--out"),
+        (["record", "--port", "/dev/null", "--out", str(log / "x.mcap"), "--duration", "1"], "--out"),
+    ]
+    for args, needle in attempts:
+        proc = palpate(*args, check=False)
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr, proc.stderr
+        assert log.read_bytes() == before
+
+
+def test_export_killed_leaves_no_part_file(tmp_path):
+    import signal
+
+    from sim import defaults
+    from sim.forward import TissueSimulator
+    from sim.phantoms import load_phantom
+
+    info, films = defaults.device()
+    sim = TissueSimulator(load_phantom("liver-with-tumour"), info, films=films, seed=0)
+    log = tmp_path / "long.mcap"
+    with LogWriter(log, info) as w:
+        for k in range(60):  # 60 s at 1 kHz: far more than an export finishes in the wait below
+            n = 1000
+            frames = k * n + np.arange(n)
+            w.write_block(FrameBlock(info, sim.generate(n), frames.astype(np.uint32),
+                                     (frames * 1000).astype(np.uint64), frames / 1000.0))
+    out = tmp_path / "long.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "app", "export", str(log), "--csv", str(out), "--per", "frame"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    part = tmp_path / "long.csv.part"
+    deadline = time.monotonic() + 60
+    while not part.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode in (0, 130), err
+    assert not part.exists()
+    assert out.exists() == (proc.returncode == 0)
+
+
+def test_record_warns_when_the_sensor_is_not_the_device_file(tmp_path):
+    link = tmp_path / "sensor"
+    out = tmp_path / "small.mcap"
+    with Emulator(str(link), SyntheticGenerator(default_info(4, 4, 500.0))):
+        proc = palpate("record", "--port", str(link), "--out", str(out), "--duration", "0.3")
+    warning = [line for line in proc.stderr.splitlines() if "warning" in line]
+    assert len(warning) == 1, proc.stderr
+    assert "16x8 at 1000 Hz" in warning[0] and "4x4 at 500 Hz" in warning[0] and "--device-file" in warning[0]
+    assert json.loads(palpate("info", str(out), "--json").stdout)["frames"] > 0  # recorded all the same

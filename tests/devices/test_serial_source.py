@@ -310,7 +310,8 @@ def test_fault_specs_parse_and_reject_nonsense():
     assert Fault.parse("bitflip=3@0.5") == Fault("bitflip", 3, 0.5)
     assert Fault.parse("disconnect=1@10+5") == Fault("disconnect", 1.0, 10.0, 5.0)
     assert Fault.parse("stall").value == 0.5
-    for bad in ("wobble", "bitflip=x", "bitflip=1.5", "stall=-1", "drop=1@0"):
+    for bad in ("wobble", "bitflip=x", "bitflip=1.5", "stall=-1", "drop=1@0",
+                "garbage=100000000000", "status=70000", "bitflip=1e308", "stall=1e308"):
         with pytest.raises(ValueError, match="fault"):
             Fault.parse(bad)
 
@@ -328,3 +329,13 @@ def test_synthetic_generator_is_documented_signal():
     assert (r, c) in {(9, 3), (9, 4)}
     again = SyntheticGenerator(info, noise_counts=0.0)
     np.testing.assert_array_equal(again.generate(100), counts.astype(np.int16))
+
+
+def test_a_link_that_cannot_be_made_is_one_error_and_leaks_no_fds(tmp_path):
+    link = tmp_path / "no-such-dir" / "sensor"
+    before = len(os.listdir("/proc/self/fd"))
+    for _ in range(3):
+        with pytest.raises(ValueError, match="cannot create the link") as info:
+            Emulator(str(link)).start()
+        assert str(link) in str(info.value)
+    assert len(os.listdir("/proc/self/fd")) == before

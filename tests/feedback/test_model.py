@@ -206,7 +206,26 @@ def test_deflection_profile():
     (dict(lam=[1.0], area_ratio=0.0), "area_ratio"),
     (dict(lam=[1.0], flexibility=-1.0), "flexibility"),
     (dict(lam=[1.0], elements_per_region=0), "elements_per_region"),
+    (dict(lam=[1.0], flexibility=1.0, elements_per_region=10**14), "elements_per_region"),
 ])
 def test_bad_parameters_name_the_argument(kwargs, name):
     with pytest.raises(InvalidValueError, match=name):
         solve_sensor(**kwargs)
+
+
+@pytest.mark.parametrize("kappa", [1e-320, 1e-300, 1e-16])
+def test_vanishing_flexibility_is_the_rigid_limit_not_nan(kappa):
+    sol = solve_sensor([0.0, 1.0, 100.0], 11.6, kappa)
+    np.testing.assert_allclose(sol.force_ratio, rigid_force_ratio(sol.lam, 11.6), rtol=1e-12)
+
+
+def test_long_lam_vectors_are_solved_in_slices_with_the_same_answer(monkeypatch):
+    """A long lam vector is solved slice by slice (bounded memory); slicing changes nothing."""
+    import feedback.model as model
+
+    lam = np.geomspace(1e-3, 1e3, 37)
+    whole = solve_sensor(lam, 11.6, 2.0, 4)
+    monkeypatch.setattr(model, "SOLVE_FLOATS", 5 * 18 * 18)  # 5 lam per slice at n = 4 (ndof 18)
+    sliced = model.solve_sensor(lam, 11.6, 2.0, 4)
+    np.testing.assert_array_equal(sliced.force_ratio, whole.force_ratio)
+    np.testing.assert_array_equal(sliced.deflection, whole.deflection)

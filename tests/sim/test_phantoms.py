@@ -110,6 +110,10 @@ def test_shipped_phantoms_load():
     (lambda t: t.replace('radius_mm = 3.0', 'radius_mm = "big"'), "inclusions[0].radius_mm", FileFormatError),
     (lambda t: t.replace('"disc"', '"star"'), "inclusions[0].shape", InvalidValueError),
     (lambda t: t.replace('size_mm = [60.0, 30.0]', 'size_mm = [60.0]'), "size_mm", FileFormatError),
+    # absurd magnitudes made NaN counts (a RuntimeWarning and garbage int16), not an error
+    (lambda t: t.replace('modulus_kpa = 6.0', 'modulus_kpa = 1e308'), "modulus_kpa", InvalidValueError),
+    (lambda t: t.replace('size_mm = [60.0, 30.0]', 'size_mm = [1e308, 30.0]'), "size_mm", InvalidValueError),
+    (lambda t: t.replace('thickness_mm = 3.0', 'thickness_mm = 1e308'), "thickness_mm", InvalidValueError),
 ])
 def test_bad_phantom_files_give_one_line_naming_the_key(tmp_path, edit, key, error):
     path = write(tmp_path, edit(GOOD))
@@ -127,4 +131,13 @@ def test_not_toml_and_unknown_names(tmp_path):
     with pytest.raises(InvalidValueError, match="no-such-tissue"):
         load_phantom("no-such-tissue")
     with pytest.raises(FileFormatError, match="missing.toml"):
+        load_phantom(str(tmp_path / "missing.toml"))
+
+
+def test_a_directory_or_device_is_not_called_missing(tmp_path):
+    with pytest.raises(FileFormatError, match="is a directory"):
+        load_phantom(str(tmp_path))
+    with pytest.raises(FileFormatError, match="not a regular file"):
+        load_phantom("/dev/null")
+    with pytest.raises(FileFormatError, match="no such file"):
         load_phantom(str(tmp_path / "missing.toml"))
