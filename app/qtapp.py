@@ -98,6 +98,15 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
 
     def shoot():
         try:
+            info = win.session.info if win.session is not None else None
+            if win.session is None or win.last_error:
+                result["error"] = win.last_error or f"{source}: the source did not start"
+                return
+            if select is not None and info is not None and not (
+                    select[0] < info.rows and select[1] < info.cols):
+                result["error"] = (f"--select {select[0]},{select[1]}: outside the "
+                                   f"{info.rows}x{info.cols} array")
+                return
             img = win.grab_composite()
             out.parent.mkdir(parents=True, exist_ok=True)
             if not img.save(str(out)):
@@ -113,5 +122,5 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
     app.exec()
     win.shutdown()
     if "error" in result:
-        raise OSError(result["error"])
+        raise ValueError(result["error"])
     return result

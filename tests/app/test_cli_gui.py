@@ -41,3 +41,42 @@ def test_gui_without_a_display_says_so(tmp_path):
     proc = run("-m", "app", "gui", env=env)
     assert proc.returncode == 2
     assert "no display" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def user_env(tmp_path):
+    """The environment a user has: no test-only switches, a private settings file."""
+    env = {k: v for k, v in os.environ.items() if k != "PALPATE_RAISE_GUI_ERRORS"}
+    env["PALPATE_SETTINGS"] = str(tmp_path / "s.ini")
+    return env
+
+
+def test_screenshot_of_a_taxel_outside_the_array_is_refused(tmp_path):
+    env = user_env(tmp_path)
+    out = tmp_path / "x.png"
+    proc = run("-m", "app", "screenshot", "--out", str(out), "--after", "0.5", "--select", "99,99", env=env)
+    assert proc.returncode == 2, proc.stderr
+    assert "99" in proc.stderr.strip().splitlines()[-1] and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_screenshot_of_a_log_its_device_file_does_not_describe_is_refused(tmp_path):
+    """A 4x4 log with no device file of its own: no picture of 'no source' saved as if all were well."""
+    import numpy as np
+
+    from devices.recording import LogWriter
+    from devices.types import DeviceInfo, FrameBlock
+
+    info = DeviceInfo(4, 4, 1000.0, (1e-6, 1e-5), 1.0, "other-sensor")
+    log = tmp_path / "other.mcap"
+    writer = LogWriter(str(log), info)
+    n = 500
+    writer.write_block(FrameBlock(info, np.zeros((n, 4, 4, 2), np.int16), np.arange(n),
+                                  np.arange(n) * 1000, np.arange(n) / 1000.0))
+    writer.close()
+    env = user_env(tmp_path)
+    out = tmp_path / "y.png"
+    proc = run("-m", "app", "screenshot", "--source", f"log:{log}", "--out", str(out), "--after", "0.5",
+               env=env)
+    assert proc.returncode == 2, proc.stderr
+    assert "4x4" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
