@@ -28,8 +28,10 @@ class AlertSettings:
     Hard inclusion: a contacted taxel in the hardest softness class, or with a
     modulus above ``hard_factor_on`` times the median of its contacted
     neighbours within ``hard_radius_taxels``; it stays marked while above
-    ``hard_factor_off``. The alert raises after ``hard_on_hops`` consecutive hops
-    with a marked taxel and clears after ``hard_off_hops`` hops without.
+    ``hard_factor_off``. The alert raises once a taxel has been marked in every
+    hop for ``hard_on_s`` and clears after ``hard_off_s`` without a marked taxel.
+    Both are durations, turned into whole hops of the pipeline (rounded up, at
+    least one) by ``hops``, so the timing does not depend on the hop length.
     """
 
     overforce_on_n: float = 12.0
@@ -38,11 +40,12 @@ class AlertSettings:
     hard_factor_off: float = 1.6
     hard_radius_taxels: int = 2
     hard_min_neighbours: int = 3
-    hard_on_hops: int = 2
-    hard_off_hops: int = 6
+    hard_on_s: float = 0.1
+    hard_off_s: float = 0.3
 
     def __post_init__(self) -> None:
-        for name in ("overforce_on_n", "overforce_off_n", "hard_factor_on", "hard_factor_off"):
+        for name in ("overforce_on_n", "overforce_off_n", "hard_factor_on", "hard_factor_off",
+                     "hard_on_s", "hard_off_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InvalidValueError(f"alert setting {name} must be positive, got {v!r}")
@@ -56,10 +59,20 @@ class AlertSettings:
                 "alert settings need 1 < hard_factor_off <= hard_factor_on, got "
                 f"{self.hard_factor_off:g} and {self.hard_factor_on:g}"
             )
-        for name in ("hard_radius_taxels", "hard_min_neighbours", "hard_on_hops", "hard_off_hops"):
+        for name in ("hard_radius_taxels", "hard_min_neighbours"):
             v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise InvalidValueError(f"alert setting {name} must be an integer >= 1, got {v!r}")
+
+    def hops(self, hop_s: float) -> tuple[int, int]:
+        """(raise, clear) hop counts of ``hard_on_s`` and ``hard_off_s`` at a hop of ``hop_s`` seconds.
+
+        Rounded up (an alert never raises or clears sooner than its duration),
+        with a relative tolerance so that 0.3 s at 0.05 s hops is 6 hops, not 7.
+        """
+        if not (isinstance(hop_s, int | float) and math.isfinite(hop_s) and hop_s > 0):
+            raise InvalidValueError(f"alert hop_s must be a positive number of seconds, got {hop_s!r}")
+        return tuple(max(1, math.ceil(d / hop_s - 1e-9)) for d in (self.hard_on_s, self.hard_off_s))
 
 
 @dataclass(frozen=True)
@@ -110,12 +123,24 @@ class _State:
 
 
 class AlertMonitor:
-    """Keeps the three alerts; ``hardest_class`` is the class index of the hardest softness class."""
+    """Keeps the three alerts; ``hardest_class`` is the class index of the hardest softness class.
 
-    def __init__(self, settings: AlertSettings | None = None, hardest_class: int | None = None) -> None:
+    ``hop_s`` is the time between updates (the pipeline's hop, in seconds); the
+    hard-inclusion durations are counted in it. The pipeline sets it again when
+    its device (sample rate) changes, through ``set_hop_s``.
+    """
+
+    def __init__(self, settings: AlertSettings | None = None, hardest_class: int | None = None,
+                 *, hop_s: float) -> None:
         self.settings = settings or AlertSettings()
         self.hardest_class = hardest_class
+        self.set_hop_s(hop_s)
         self.reset()
+
+    def set_hop_s(self, hop_s: float) -> None:
+        """The time between updates (s); the hard-inclusion hop counts follow from it."""
+        self._on_hops, self._off_hops = self.settings.hops(hop_s)
+        self.hop_s = float(hop_s)
 
     def reset(self) -> None:
         """Forget everything except a lost sensor (which only the source can clear)."""
@@ -209,9 +234,9 @@ class AlertMonitor:
             self._hard_quiet += 1
             self._hard_run = 0
         if h.raised_at is None:
-            on = self._hard_run >= st.hard_on_hops
+            on = self._hard_run >= self._on_hops
         else:
-            on = self._hard_quiet < st.hard_off_hops
+            on = self._hard_quiet < self._off_hops
         if any_marked:
             value = float(np.max(modulus_kpa[marked]))
             d = self._hard_described

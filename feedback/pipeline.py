@@ -75,7 +75,7 @@ class PipelineSettings:
     """Window, gate, contact and drift-control settings (forces in N per taxel unless said)."""
 
     window_s: float = 0.5
-    hop_s: float = 0.05
+    hop_s: float = 0.025
     min_amplitude_n: float = 0.003
     min_r2: float = 0.8
     interval_z: float = 1.96
@@ -159,7 +159,8 @@ class Pipeline:
         self.classes = classes
         self.settings = settings or PipelineSettings()
         hardest = getattr(classes, "hardest", None)
-        self.alerts = AlertMonitor(self.settings.alerts, None if hardest is None else int(hardest))
+        self.alerts = AlertMonitor(self.settings.alerts, None if hardest is None else int(hardest),
+                                   hop_s=self.settings.hop_s)  # the exact hop is set by reset
         self.cue_decider = CueDecider(self.settings.cues)
         self._state = SourceState.STREAMING
         self.latest: TactileMap | None = None
@@ -197,6 +198,7 @@ class Pipeline:
             self._tooth = _ToothTable(device.area_ratio,
                                       float(getattr(self.curve, "flexibility", 0.0) or 0.0))
             self._hop_positions = np.arange(self._hop, dtype=np.float64)
+            self.alerts.set_hop_s(self._hop / device.sample_rate_hz)  # durations in whole hops
         shape = (self.device.rows, self.device.cols)
         taxels = self.device.rows * self.device.cols
         self._shape = shape

@@ -121,7 +121,7 @@ class LogAnalysis:
         value = np.where(flag == Flag.OK, m.modulus_kpa, np.nan)
         value = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, -np.inf, value)
         value = np.where(flag == Flag.STIFFER_THAN_MEASURABLE, np.inf, value)
-        # float32 keeps an hour of windows (72 000 x taxels x 3) near 100 MB
+        # float32: an hour of windows at the 25 ms hop (144 000 x taxels x 3) is about 220 MB
         self._moduli.append(value.astype(np.float32))
         ok = flag == Flag.OK
         self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))

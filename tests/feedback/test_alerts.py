@@ -23,7 +23,7 @@ def kinds(update):
 
 
 def test_overforce_raises_at_on_and_clears_below_off():
-    mon = AlertMonitor(AlertSettings(overforce_on_n=12.0, overforce_off_n=10.0))
+    mon = AlertMonitor(AlertSettings(overforce_on_n=12.0, overforce_off_n=10.0), hop_s=1.0)
     cls = np.zeros(SHAPE, np.int8)
     seq = [(11.9, False, None), (12.0, True, True), (11.0, True, None), (10.0, True, None),
            (9.99, False, False), (11.5, False, None), (12.5, True, True)]
@@ -39,8 +39,9 @@ def test_overforce_raises_at_on_and_clears_below_off():
 
 
 def test_hard_inclusion_by_neighbour_factor_with_hysteresis():
-    st = AlertSettings(hard_factor_on=2.0, hard_factor_off=1.6, hard_on_hops=2, hard_off_hops=3)
-    mon = AlertMonitor(st, hardest_class=None)
+    # one update a second: raise after 2 s of marked hops, clear after 3 s without
+    st = AlertSettings(hard_factor_on=2.0, hard_factor_off=1.6, hard_on_s=2.0, hard_off_s=3.0)
+    mon = AlertMonitor(st, hardest_class=None, hop_s=1.0)
     cls = np.zeros(SHAPE, np.int8)
     e = np.full(SHAPE, 20.0)
 
@@ -60,7 +61,7 @@ def test_hard_inclusion_by_neighbour_factor_with_hysteresis():
 
 
 def test_hard_inclusion_by_hardest_class_needs_contact_and_reading():
-    mon = AlertMonitor(AlertSettings(hard_on_hops=1), hardest_class=3)
+    mon = AlertMonitor(AlertSettings(hard_on_s=1.0), hardest_class=3, hop_s=1.0)
     cls = np.zeros(SHAPE, np.int8)
     cls[2, 2] = 3
     e = np.full(SHAPE, 100.0)  # uniform: no neighbour contrast
@@ -72,7 +73,7 @@ def test_hard_inclusion_by_hardest_class_needs_contact_and_reading():
 
 
 def test_sensor_lost_clears_the_others_and_only_the_source_clears_it():
-    mon = AlertMonitor(AlertSettings())
+    mon = AlertMonitor(AlertSettings(), hop_s=1.0)
     mon.update(0.0, 20.0, NONE, np.zeros(SHAPE, np.int8), OK, CONTACT)
     upd = mon.set_sensor_lost(True, 1.0, "stalled")
     assert kinds(upd) == [AlertKind.SENSOR_LOST] and "stalled" in upd.active[0].message
@@ -107,6 +108,31 @@ def test_bad_alert_settings_name_the_setting():
         AlertSettings(hard_factor_off=0.9)
 
 
+def test_hard_inclusion_durations_are_seconds_counted_in_whole_hops():
+    st = AlertSettings(hard_on_s=0.1, hard_off_s=0.3)
+    assert st.hops(0.05) == (2, 6) and st.hops(0.025) == (4, 12)
+    assert st.hops(0.04) == (3, 8)  # rounded up: never sooner than the duration
+    assert st.hops(1.0) == (1, 1)  # at least one hop
+    for bad in ({"hard_on_s": 0.0}, {"hard_off_s": -0.3}, {"hard_on_s": float("nan")}):
+        with pytest.raises(InvalidValueError, match=next(iter(bad))):
+            AlertSettings(**bad)
+    with pytest.raises(InvalidValueError, match="hop_s"):
+        AlertMonitor(st, hop_s=0.0)
+    # the same seconds at two hop lengths: raised and cleared after the same time
+    cls = np.zeros(SHAPE, np.int8)
+    for hop_s in (0.05, 0.025):
+        mon = AlertMonitor(st, hop_s=hop_s)
+        e = np.full(SHAPE, 20.0)
+        times = {}
+        hop_ms = int(round(hop_s * 1000))
+        for t_ms in range(hop_ms, 1001, hop_ms):
+            t = t_ms / 1000
+            e[6, 3] = 60.0 if 200 < t_ms <= 600 else 20.0  # marked from 0.2 s to 0.6 s
+            for edge in mon.update(t, 0.0, e, cls, OK, CONTACT).edges:
+                times[edge.active] = t
+        assert times[True] == pytest.approx(0.2 + 0.1) and times[False] == pytest.approx(0.6 + 0.3)
+
+
 def test_overforce_end_to_end_from_film_counts():
     """A squeeze of the whole jaw from 0 to 16 N and back raises and clears overforce once."""
     dev = load_device_config()
@@ -116,7 +142,9 @@ def test_overforce_end_to_end_from_film_counts():
     t = np.arange(n) / rate
     per_taxel = (16.0 / 128) * np.sin(np.pi * t / 4.0) ** 2
     counts = film_counts(dev, curve.force_ratio(np.full(SHAPE, 30.0)), per_taxel)
-    maps = Pipeline(dev, curve, load_classes()).process(counts)
+    pipe = Pipeline(dev, curve, load_classes())
+    hop = pipe.hop_frames
+    maps = pipe.process(counts)
     edges = [(i, e) for i, m in enumerate(maps) for e in m.edges if e.kind is AlertKind.OVERFORCE]
     assert [e.active for _, e in edges] == [True, False]
     (i_on, _), (i_off, _) = edges
@@ -126,7 +154,7 @@ def test_overforce_end_to_end_from_film_counts():
     # and the grasp force is the true one (hop mean of the jaw force)
     for i in (i_on, i_off):
         k = int(round(maps[i].time_s * rate))
-        assert grasp[i] == pytest.approx(128 * per_taxel[k - 49:k + 1].mean(), rel=0.01)
+        assert grasp[i] == pytest.approx(128 * per_taxel[k - hop + 1:k + 1].mean(), rel=0.01)
     active = [m for m in maps if any(a.kind is AlertKind.OVERFORCE for a in m.alerts)]
     assert all(m.grasp_force_n >= 10.0 for m in active)
 

@@ -49,8 +49,8 @@ def test_recovers_modulus_within_5_percent_at_zero_noise(signal):
     total = (vibration_force_n(n, RATE, 0.2, 0.05) if signal == "vibration"
              else squeeze_force_n(n, RATE, 0.3))
     e = moduli_map()
-    _, maps = run(film_counts(DEV, CURVE.force_ratio(e), total))
-    assert len(maps) == n // 50
+    p, maps = run(film_counts(DEV, CURVE.force_ratio(e), total))
+    assert len(maps) == n // p.hop_frames
     reading = [m for m in maps[-20:] if (m.flag == Flag.OK).all()]
     assert len(reading) >= 10  # the squeeze has a few no-contact hops at its troughs
     for m in reading:
@@ -77,10 +77,11 @@ def test_error_grows_with_noise_and_stays_small_without():
 def test_quasi_static_force_follows_the_grasp():
     n = int(4 * RATE)
     total = squeeze_force_n(n, RATE, 0.3, period_s=2.0)
-    _, maps = run(film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 40.0)), total))
+    p, maps = run(film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 40.0)), total))
+    hop = p.hop_frames
     for m in maps:
         i = int(round(m.time_s * RATE))
-        true_hop = total[i - 49:i + 1].mean()
+        true_hop = total[i - hop + 1:i + 1].mean()
         assert abs(m.total_force_n[3, 3] - true_hop) < 0.001 + 0.01 * true_hop
         # the leak (120 s) costs up to t/leak_s of a held force
         assert abs(m.grasp_force_n - 128 * true_hop) < 0.1 + 0.01 * 128 * true_hop
@@ -123,12 +124,14 @@ def _fields(m):
             m.modulus_lo_kpa, m.modulus_hi_kpa, m.quality_r2, m.amplitude_n, m.tooth_protrusion]
 
 
-def test_answers_do_not_depend_on_chopping():
+@pytest.mark.parametrize("hop_s", [0.025, 0.05])
+def test_answers_do_not_depend_on_chopping(hop_s):
     counts = _stream()
-    _, ref = run(counts, block=1000)
-    assert len(ref) == 200
+    settings = PipelineSettings(hop_s=hop_s)
+    p, ref = run(counts, block=1000, settings=settings)
+    assert p.hop_frames == round(hop_s * RATE) and len(ref) == len(counts) // p.hop_frames
     for block in (1, 7):
-        _, maps = run(counts, block=block)
+        _, maps = run(counts, block=block, settings=settings)
         assert len(maps) == len(ref)
         for a, b in zip(maps, ref, strict=True):
             assert a.time_s == b.time_s and a.grasp_force_n == pytest.approx(b.grasp_force_n, rel=1e-12)
@@ -196,7 +199,7 @@ def test_reset_to_a_new_device_shape(tmp_path):
     p = Pipeline(DEV, CURVE, CLASSES)
     p.reset(small)
     maps = p.process(np.zeros((100, 4, 8, 2), dtype=np.int16))
-    assert len(maps) == 2 and maps[0].modulus_kpa.shape == (4, 8)
+    assert len(maps) == 100 // p.hop_frames and maps[0].modulus_kpa.shape == (4, 8)
 
 
 def test_manual_tare_zeroes_a_held_force():
@@ -249,27 +252,32 @@ def test_random_block_sizes_give_the_same_maps():
         assert x.alerts == y.alerts and x.cues == y.cues and np.array_equal(x.flag, y.flag)
 
 
-def test_hop_force_is_the_per_sample_inverse_of_the_amplifier():
+@pytest.mark.parametrize("hop_s", [0.025, 0.05])
+def test_hop_force_is_the_per_sample_inverse_of_the_amplifier(hop_s):
     """The closed form per hop equals InverseHighPass frame by frame, averaged over each hop."""
     from feedback.conditioning import InverseHighPass
 
     n = int(3 * RATE)
     rng = np.random.default_rng(4)
     total = 0.3 + 0.05 * np.cumsum(rng.normal(size=n)) / np.sqrt(n)  # wandering, always in contact
-    total[:300] *= np.linspace(0, 1, 300)
+    # pressed from 0.06 N (above contact_on_n, so in contact from the first hop of any length) up
+    total[:300] *= np.linspace(0.2, 1, 300)
     counts = film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 40.0)), total)
-    _, maps = run(counts)
+    p, maps = run(counts, settings=PipelineSettings(hop_s=hop_s))
+    assert all(m.contact.all() for m in maps)
+    hop = p.hop_frames
     npc = DEV.newtons_per_count
     per_frame = InverseHighPass(DEV.tau_s, RATE, (16, 8, 2))(counts * npc)
-    hop_mean = per_frame.reshape(-1, 50, 16, 8, 2).mean(axis=1)
+    hop_mean = per_frame.reshape(-1, hop, 16, 8, 2).mean(axis=1)
     got = np.stack([np.stack([m.rigid_force_n, m.total_force_n], -1) for m in maps])
-    np.testing.assert_allclose(got[10:], hop_mean[10:], atol=1e-9)  # in contact: no leak
+    np.testing.assert_allclose(got, hop_mean, atol=1e-9)  # always in contact: no leak
 
 
 def test_shipped_defaults_construct_and_run():
     p = Pipeline()
+    assert p.hop_frames == round(p.settings.hop_s * p.device.sample_rate_hz)
     maps = p.process(np.zeros((100, 16, 8, 2), dtype=np.int16))
-    assert len(maps) == 2 and not maps[-1].contact.any() and maps[-1].live
+    assert len(maps) == 100 // p.hop_frames and not maps[-1].contact.any() and maps[-1].live
     assert (maps[-1].class_index == NO_CLASS).all()
 
 
@@ -371,9 +379,9 @@ def test_runs_on_the_emulators_synthetic_signal_and_reports_its_description():
     seq = np.arange(n, dtype=np.uint32)
     p = Pipeline(DEV, CURVE, CLASSES)
     maps = p.process(FrameBlock(info, counts, seq, seq.astype(np.uint64) * 1000, seq / 1000.0))
-    assert len(maps) == 30 and "volts_per_count" in p.device_mismatch
-    # a pure vibration about zero force: in contact on alternate hops only
-    last = max(maps[-4:], key=lambda m: int((m.flag == Flag.OK).sum()))
+    assert len(maps) == n // p.hop_frames and "volts_per_count" in p.device_mismatch
+    # a pure vibration about zero force: in contact only on hops where its mean is positive
+    last = max(maps[-int(0.2 * RATE) // p.hop_frames:], key=lambda m: int((m.flag == Flag.OK).sum()))
     ok = last.flag == Flag.OK
     assert ok.sum() > 20
     r, c = np.unravel_index(np.nanargmax(np.where(ok, last.modulus_kpa, np.nan)), ok.shape)
