@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="palpate",
         description=(
             "Palpate: tactile feedback from a piezoelectric force-ratio sensor array. "
-            "With no command, opens the default demo. Research software, not a medical device."
+            "With no command, opens the window in Training mode on simulated tissue. "
+            "Research software, not a medical device."
         ),
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
 from app.commands._common import finite_arg, int_arg
@@ -35,7 +34,6 @@ def register(sub) -> None:
                         "the calibration samples to FILE-calibrated.png")
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="calibration file for the --plot curve (default: the shipped one)")
-    p.add_argument("--demo", action="store_true", help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
 
 
@@ -55,8 +53,6 @@ def run(args) -> int:
             "compliant_reaction": sol.compliant_reaction.tolist(),
         }, allow_nan=False))
         return 0
-    if args.demo:
-        print("Palpate demo: the paper's sensor (A = 11.6) pressed by a rigid probe.")
     print(f"area ratio A = {sol.area_ratio:g}, flexibility kappa = {sol.flexibility:g}, "
           f"{sol.elements_per_region} elements per region")
     print(f"{'lambda':>10} {'force ratio':>12} {'rigid':>8} {'compliant':>10}")
