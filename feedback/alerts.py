@@ -89,17 +89,13 @@ def neighbour_median_kpa(modulus_kpa: np.ndarray, usable: np.ndarray, radius: in
     Arrays are ``(..., rows, cols)`` (leading axes, e.g. hops, are independent).
     Returns ``(median_kpa, count)``; the median is NaN where no neighbour is usable.
     """
-    rows, cols = modulus_kpa.shape[-2:]
     values = np.where(usable, modulus_kpa, np.nan)
     lead = [(0, 0)] * (values.ndim - 2)
     padded = np.pad(values, lead + [(radius, radius), (radius, radius)], constant_values=np.nan)
-    shifts = [
-        padded[..., radius + dr : radius + dr + rows, radius + dc : radius + dc + cols]
-        for dr in range(-radius, radius + 1)
-        for dc in range(-radius, radius + 1)
-        if (dr, dc) != (0, 0)
-    ]
-    stack = np.stack(shifts, axis=-1)
+    side = 2 * radius + 1
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (side, side), axis=(-2, -1))
+    stack = np.ascontiguousarray(windows).reshape(*values.shape, side * side)  # (..., rows, cols, side**2)
+    stack[..., radius * side + radius] = np.nan  # the taxel itself is no neighbour
     stack.sort(axis=-1)  # NaN sorts last
     count = np.count_nonzero(~np.isnan(stack), axis=-1)
     lo = np.take_along_axis(stack, np.maximum((count - 1) // 2, 0)[..., None], axis=-1)[..., 0]
@@ -152,14 +148,13 @@ class AlertMonitor:
         self._hard_run = 0
         self._hard_quiet = 0
         self._active: tuple[Alert, ...] | None = None
-        self._hard_described: tuple[np.ndarray, tuple, str] | None = None
+        self._hard_described: tuple[tuple, tuple, str] | None = None  # mask key, taxels, text
 
     @property
     def active(self) -> tuple[Alert, ...]:
         if self._active is None:
             out = []
-            for kind in AlertKind:
-                s = self._states[kind]
+            for kind, s in self._states.items():  # in AlertKind order
                 if s.raised_at is not None:
                     out.append(Alert(kind, s.message, s.raised_at, True, s.taxels, s.value))
             self._active = tuple(out)
@@ -194,37 +189,62 @@ class AlertMonitor:
 
         ``neighbours`` is ``neighbour_median_kpa`` of these arrays if already computed.
         """
+        if neighbours is not None:
+            neighbours = (np.asarray(neighbours[0])[None], np.asarray(neighbours[1])[None])
+        one = (np.asarray(a)[None] for a in (modulus_kpa, class_index, flag, contact))
+        return self.hard_taxels_hops(*one, neighbours)[0]
+
+    def hard_taxels_hops(self, modulus_kpa: np.ndarray, class_index: np.ndarray, flag: np.ndarray,
+                         contact: np.ndarray, neighbours: tuple[np.ndarray, np.ndarray] | None = None,
+                         ) -> np.ndarray:
+        """``hard_taxels`` of k consecutive hops (arrays ``(k, rows, cols)``), each marked after the one before.
+
+        Everything but the per-taxel hysteresis is evaluated for all hops at once;
+        feed the masks to ``update_marked`` in order.
+        """
         st = self.settings
         usable = contact & (flag == Flag.OK) & np.isfinite(modulus_kpa)
-        marked = np.zeros(usable.shape, dtype=bool)
-        if not usable.any():
-            self._hard_marked = marked
-            return marked
         if self.hardest_class is not None:
-            marked |= usable & (class_index == self.hardest_class)
-        median, count = neighbours or neighbour_median_kpa(modulus_kpa, usable, st.hard_radius_taxels)
-        prev = self._hard_marked if self._hard_marked is not None else np.zeros_like(marked)
-        factor = np.where(prev, st.hard_factor_off, st.hard_factor_on)
+            hard = usable & (class_index == self.hardest_class)
+        else:
+            hard = np.zeros(usable.shape, dtype=bool)
+        if neighbours is None:
+            neighbours = neighbour_median_kpa(modulus_kpa, usable, st.hard_radius_taxels)
+        median, count = neighbours
         enough = usable & (count >= st.hard_min_neighbours)
         with np.errstate(invalid="ignore"):
-            marked |= enough & (modulus_kpa > factor * median)
-        self._hard_marked = marked
+            above_on = enough & (modulus_kpa > st.hard_factor_on * median)
+            above_off = enough & (modulus_kpa > st.hard_factor_off * median)
+        marked = np.empty(usable.shape, dtype=bool)
+        prev = self._hard_marked if self._hard_marked is not None else np.zeros(usable.shape[1:], dtype=bool)
+        for i in range(usable.shape[0]):
+            # a marked taxel stays marked above hard_factor_off; a new one needs hard_factor_on
+            np.copyto(marked[i], above_on[i])
+            np.copyto(marked[i], above_off[i], where=prev)
+            marked[i] |= hard[i]
+            prev = marked[i]
+        self._hard_marked = prev
         return marked
 
     def update(self, time_s: float, grasp_force_n: float, modulus_kpa: np.ndarray,
                class_index: np.ndarray, flag: np.ndarray, contact: np.ndarray,
                neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> AlertUpdate:
         """Evaluate overforce and hard inclusion for one hop."""
+        marked = self.hard_taxels(modulus_kpa, class_index, flag, contact, neighbours)
+        return self.update_marked(time_s, grasp_force_n, modulus_kpa, marked)
+
+    def update_marked(self, time_s: float, grasp_force_n: float, modulus_kpa: np.ndarray,
+                      marked: np.ndarray) -> AlertUpdate:
+        """``update`` for one hop whose hard-inclusion mask ``hard_taxels(_hops)`` already gave."""
         st = self.settings
         edges = []
         s = self._states[AlertKind.OVERFORCE]
         over = grasp_force_n >= (st.overforce_off_n if s.raised_at is not None else st.overforce_on_n)
-        msg = (f"grasp force {grasp_force_n:.1f} N above {st.overforce_on_n:g} N" if over
-               else f"grasp force {grasp_force_n:.1f} N below {st.overforce_off_n:g} N")
-        edge = self._set(AlertKind.OVERFORCE, bool(over), time_s, msg, float(grasp_force_n))
-        edges.append(edge)
+        if over or s.raised_at is not None:  # the message is only read while raised or clearing
+            msg = (f"grasp force {grasp_force_n:.1f} N above {st.overforce_on_n:g} N" if over
+                   else f"grasp force {grasp_force_n:.1f} N below {st.overforce_off_n:g} N")
+            edges.append(self._set(AlertKind.OVERFORCE, bool(over), time_s, msg, float(grasp_force_n)))
 
-        marked = self.hard_taxels(modulus_kpa, class_index, flag, contact, neighbours)
         any_marked = bool(marked.any())
         h = self._states[AlertKind.HARD_INCLUSION]
         if any_marked:
@@ -237,18 +257,20 @@ class AlertMonitor:
             on = self._hard_run >= self._on_hops
         else:
             on = self._hard_quiet < self._off_hops
-        if any_marked:
-            value = float(np.max(modulus_kpa[marked]))
-            d = self._hard_described
-            if d is None or not np.array_equal(d[0], marked):
-                taxels = tuple((int(r), int(c)) for r, c in np.argwhere(marked))
-                self._hard_described = d = (marked, taxels, _taxel_text(taxels))
-            _, taxels, where = d
-            msg = f"hard inclusion at taxel {where}, up to {value:.0f} kPa"
-        else:
-            taxels, value = h.taxels, h.value
-            msg = h.message or "no hard taxel"
-        edges.append(self._set(AlertKind.HARD_INCLUSION, on, time_s, msg, value, taxels))
+        if on or h.raised_at is not None:  # as above: nothing to say while off and staying off
+            if any_marked:
+                value = float(modulus_kpa[marked].max())
+                d = self._hard_described
+                key = (marked.shape, marked.tobytes())
+                if d is None or d[0] != key:
+                    taxels = tuple((int(r), int(c)) for r, c in np.argwhere(marked))
+                    self._hard_described = d = (key, taxels, _taxel_text(taxels))
+                _, taxels, where = d
+                msg = f"hard inclusion at taxel {where}, up to {value:.0f} kPa"
+            else:
+                taxels, value = h.taxels, h.value
+                msg = h.message or "no hard taxel"
+            edges.append(self._set(AlertKind.HARD_INCLUSION, on, time_s, msg, value, taxels))
         edges = tuple(e for e in edges if e is not None)
         return AlertUpdate(self.active, edges)
 

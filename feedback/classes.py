@@ -106,6 +106,55 @@ class SoftnessClasses:
         return out.reshape(np.shape(modulus_kpa))
 
 
+    def classify_hops(self, modulus_kpa, flag, previous=None) -> np.ndarray:
+        """``classify`` of consecutive frames ``(k, ...)``, each with the previous as hysteresis.
+
+        Frame ``i`` is classified with ``previous`` = the classes of frame ``i - 1``
+        (``previous`` for the first), exactly as k ``classify`` calls in a row
+        would, but the inputs are checked once and the hysteresis-free classes
+        of all frames come from one pass.
+        """
+        m = np.asarray(modulus_kpa, dtype=float)
+        if m.ndim < 1:
+            raise InvalidValueError(f"modulus_kpa needs a leading frame axis, got shape {m.shape}")
+        fl = np.asarray(flag)
+        if fl.shape != m.shape:
+            fl = np.broadcast_to(fl, m.shape)
+        frame = m.shape[1:]
+        if previous is None:
+            prev = np.full(frame, NO_CLASS, dtype=np.int8)
+        else:
+            prev = np.asarray(previous)
+            if prev.shape != frame:
+                raise InvalidValueError(f"previous has shape {prev.shape}, expected {frame}")
+            if prev.size and (prev.min() < NO_CLASS or prev.max() > self.hardest):
+                raise InvalidValueError(f"previous must hold class indices -1..{self.hardest}")
+        k = m.shape[0]
+        m = m.reshape(k, -1)
+        ok = fl.reshape(k, -1) == Flag.OK
+        raw = np.zeros(m.shape, dtype=np.int8)
+        for t in self.thresholds_kpa:
+            raw += m >= t
+        raw[~ok] = NO_CLASS
+        out = np.empty_like(raw)
+        prev = prev.astype(np.int8).reshape(-1)
+        slot = np.empty(prev.shape, dtype=np.intp)
+        keep = np.empty(prev.shape, dtype=bool)
+        below = np.empty(prev.shape, dtype=bool)
+        for i in range(k):
+            # keep the previous class while keep_lo[prev] <= m < keep_hi[prev] (and the flag is OK)
+            np.add(prev, 1, out=slot)
+            np.greater_equal(m[i], self._keep_lo[slot], out=keep)
+            np.less(m[i], self._keep_hi[slot], out=below)
+            keep &= below
+            keep &= ok[i]
+            o = out[i]
+            np.copyto(o, raw[i])
+            np.copyto(o, prev, where=keep)
+            prev = o
+        return out.reshape(np.shape(modulus_kpa))
+
+
 def load_classes(path=None) -> SoftnessClasses:
     """Read and validate a softness classes file (None = resources/softness.toml)."""
     from devices.tomlfile import read_toml

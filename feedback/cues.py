@@ -98,6 +98,8 @@ class CueDecider:
 
     def __init__(self, settings: CueSettings | None = None) -> None:
         self.settings = settings or CueSettings()
+        self._repeat = {CueKind.OVERFORCE: self.settings.overforce_repeat_s,
+                        CueKind.SENSOR_LOST: self.settings.sensor_lost_repeat_s}
         self.reset()
 
     def reset(self) -> None:
@@ -106,9 +108,7 @@ class CueDecider:
         self._last_any = -math.inf
 
     def _repeat_s(self, kind: CueKind) -> float:
-        st = self.settings
-        return {CueKind.OVERFORCE: st.overforce_repeat_s,
-                CueKind.SENSOR_LOST: st.sensor_lost_repeat_s}.get(kind, math.inf)
+        return self._repeat.get(kind, math.inf)
 
     def update(self, time_s: float, active: tuple[Alert, ...], edges: tuple[Alert, ...]) -> tuple[Cue, ...]:
         st = self.settings

@@ -69,6 +69,8 @@ class ClassesLike(Protocol):
 
     def classify(self, modulus_kpa, flag, previous=None) -> np.ndarray: ...
 
+    # Optional: classify_hops(modulus_kpa, flag, previous) for k hops at once (see _classify_hops).
+
 
 @dataclass(frozen=True)
 class PipelineSettings:
@@ -408,38 +410,58 @@ class Pipeline:
             quiet = np.where(window_bad, True, amplitude < st.quiet_amplitude_n).all(axis=(1, 2)) & full
         scale = self._npc_r / self._npc_t  # counts slope -> newton slope
 
-        h = self._hop
         npc = np.stack([self._npc_r.ravel(), self._npc_t.ravel()])
-        forces = np.empty((k, 2, *shape))
-        contact = np.empty((k, *shape), dtype=bool)
-        latched = np.empty((k, *shape), dtype=bool)
-        grasp = np.empty(k)
+        taxels = npc.shape[1]
+        forces = np.empty((k, 2, taxels))
+        contact = np.empty((k, taxels), dtype=bool)
+        latched = np.empty((k, taxels), dtype=bool)
+        bad = hop_sums[:, _BAD] > 0
+        was_contact = self._contact.ravel()
+        terms, first = None, 0
         for j in range(k):
-            acc = hop_sums[j]
-            self._latched |= acc[_BAD] > 0
+            if terms is None:  # (again after a tare that moved the offsets)
+                terms, first = self._reconstruction_terms(hop_sums[j:], last_held[j:]), j
+            before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
+            self._latched |= bad[j]
             # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
-            s0 = acc[[_S0R, _S0T]] - h * self._offset
-            s1 = acc[[_S1R, _S1T]] - (h * (h - 1) / 2) * self._offset
-            v_prev = self._hop_end_held - self._offset
-            mean_q = self._q - v_prev + s0 / h + (self._a / h) * (h * s0 - s1)
-            end_q = self._q - v_prev + (last_held[j] - self._offset) + self._a * s0
+            base = self._q - before
+            mean_q = base + mean_a + mean_b
+            end_q = base + end_a + end_b
             self._hop_end_held = last_held[j]
-            f = (mean_q * npc).reshape(2, *shape)
-            lat = self._latched.reshape(shape)
+            f = mean_q * npc
             total = f[1]
-            c = ((total >= st.contact_on_n) | (self._contact & (total >= st.contact_off_n))) & ~lat
-            self._contact = c
-            forces[j], contact[j], latched[j] = f, c, lat
-            grasp[j] = np.where(lat, self._full_scale_total_n, np.maximum(total, 0.0)).sum()
+            c = ((total >= st.contact_on_n) | (was_contact & (total >= st.contact_off_n))) & ~self._latched
+            was_contact = c
+            forces[j], contact[j], latched[j] = f, c, self._latched
             # Drift control: taxels out of contact relax to zero; a held force does not.
-            self._q = np.where(c.ravel(), end_q, self._rho_hop * end_q)
+            self._q = np.where(c, end_q, self._rho_hop * end_q)
             self._auto_tare_check(bool(quiet[j]) and not c.any())
             if self._tare_pending:
                 self._apply_tare(last_held[j], w[j])
+                terms = None
+        forces = forces.reshape(k, 2, *shape)
+        contact = contact.reshape(k, *shape)
+        latched = latched.reshape(k, *shape)
+        self._contact = contact[-1].copy()
+        shown = np.where(latched, self._full_scale_total_n, np.maximum(forces[:, 1], 0.0))
+        grasp = shown.reshape(k, -1).sum(axis=1)
         gate = quality & contact
         invalid = latched | window_bad
         return _Hops(times_s, forces, grasp, contact, latched, invalid,
                      slope_counts * scale, se_counts * scale, r2, amplitude, gate)
+
+    def _reconstruction_terms(self, hop_sums: np.ndarray, last_held: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Per-hop terms of the inverse high-pass that do not depend on its running state.
+
+        For hops ``(k, ...)`` at the current offsets: the held count before each
+        hop, the two terms of the hop-mean force and the two of the hop-end force
+        (kept apart so each hop adds them in the same order as ever).
+        """
+        h = self._hop
+        s0 = hop_sums[:, _S0R:_S0T + 1] - h * self._offset
+        s1 = hop_sums[:, _S1R:_S1T + 1] - (h * (h - 1) / 2) * self._offset
+        before = np.concatenate([self._hop_end_held[None], last_held[:-1]]) - self._offset
+        return (before, s0 / h, (self._a / h) * (h * s0 - s1), last_held - self._offset, self._a * s0)
 
     def _apply_tare(self, last_held: np.ndarray, window: np.ndarray | None = None) -> None:
         """Reconstruction to zero and faults cleared; ADC offsets re-read only once settled.
@@ -502,22 +524,21 @@ class Pipeline:
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
                   amplitude, invalid):
             a.flags.writeable = False
-        maps = []
-        ok_any = (flag == Flag.OK).any(axis=(1, 2))
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
-        no_class = _ro(np.full(self._shape, NO_CLASS, dtype=np.int8))
+        if (flag == Flag.OK).any() or (self._class != NO_CLASS).any():
+            klass = _classify_hops(self.classes, modulus, flag, self._class)
+        else:  # nothing to classify and nothing to hold
+            klass = np.full(shape, NO_CLASS, dtype=np.int8)
+        klass.flags.writeable = False
+        self._class = klass[-1]
+        if live:
+            marks = self.alerts.hard_taxels_hops(modulus, klass, flag, contact, (median, count))
+        maps = []
         for i in range(k):
             time_s = float(hops.times_s[i])
             grasp = float(hops.grasp_n[i])
-            if ok_any[i] or (self._class != NO_CLASS).any():
-                klass = _ro(np.asarray(self.classes.classify(modulus[i], flag[i], previous=self._class),
-                                       dtype=np.int8))
-            else:
-                klass = no_class
-            self._class = klass
             if live:
-                upd = self.alerts.update(time_s, grasp, modulus[i], klass, flag[i],
-                                         contact[i], neighbours=(median[i], count[i]))
+                upd = self.alerts.update_marked(time_s, grasp, modulus[i], marks[i])
                 if self.alerts.sensor_lost:
                     lost = self.alerts.set_sensor_lost(False, time_s)
                     upd = AlertUpdate(lost.active, upd.edges + lost.edges)
@@ -541,7 +562,7 @@ class Pipeline:
                 modulus_kpa=modulus[i],
                 modulus_lo_kpa=lo[i],
                 modulus_hi_kpa=hi[i],
-                class_index=klass,
+                class_index=klass[i],
                 flag=flag[i],
                 contact=contact[i],
                 quality_r2=r2[i],
@@ -619,6 +640,22 @@ def _hop_sums(vt, vr, ht, hr, valid, pos) -> np.ndarray:
         good = valid.sum(axis=1)
         out[:, _N] = good
         out[:, _BAD] = m - good
+    return out
+
+
+def _classify_hops(classes: ClassesLike, modulus_kpa: np.ndarray, flag: np.ndarray,
+                   previous: np.ndarray) -> np.ndarray:
+    """Classes ``(k, rows, cols)`` of k hops in order, each held against the one before.
+
+    ``SoftnessClasses.classify_hops`` does it in one call; other classes are called hop by hop.
+    """
+    many = getattr(classes, "classify_hops", None)
+    if many is not None:
+        return np.asarray(many(modulus_kpa, flag, previous=previous), dtype=np.int8)
+    out = np.empty(modulus_kpa.shape, dtype=np.int8)
+    for i in range(out.shape[0]):
+        out[i] = classes.classify(modulus_kpa[i], flag[i], previous=previous)
+        previous = out[i]
     return out
 
 

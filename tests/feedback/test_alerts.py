@@ -181,3 +181,28 @@ def test_frames_left_over_after_a_loss_do_not_raise_overforce_again():
     assert all([a.kind for a in m.alerts] == [AlertKind.SENSOR_LOST] for m in leftover)
     cues = [c.kind for m in [lost, *leftover] for c in m.cues]
     assert CueKind.SENSOR_LOST in cues and CueKind.OVERFORCE not in cues
+
+
+def test_hops_at_once_equal_hop_by_hop_updates():
+    """hard_taxels_hops + update_marked (the pipeline's path) give what update gives hop by hop."""
+    rng = np.random.default_rng(7)
+    k = 100
+    modulus = rng.uniform(10.0, 30.0, (k, *SHAPE))
+    on = (np.arange(k) // 20) % 2 == 1  # an inclusion that comes and goes (0.5 s at a time)
+    modulus[on, 5:7, 3:5] *= rng.uniform(1.4, 2.6, (on.sum(), 2, 2))  # around both factors
+    flag = np.where(rng.random(modulus.shape) < 0.05, int(Flag.NO_READING), 0).astype(np.int8)
+    contact = rng.random(modulus.shape) < 0.95
+    klass = np.where(modulus > 50.0, 2, 0).astype(np.int8)
+    grasp = 11.0 + 2.0 * np.sin(np.arange(k) / 4.0)  # overforce raises and clears
+    usable = contact & (flag == Flag.OK)
+    median, count = neighbour_median_kpa(modulus, usable, AlertSettings().hard_radius_taxels)
+    one, many = (AlertMonitor(AlertSettings(), hardest_class=2, hop_s=0.025) for _ in range(2))
+    marks = many.hard_taxels_hops(modulus, klass, flag, contact, (median, count))
+    seen = set()
+    for i in range(k):
+        a = one.update(0.025 * i, grasp[i], modulus[i], klass[i], flag[i], contact[i])
+        b = many.update_marked(0.025 * i, grasp[i], modulus[i], marks[i])
+        assert a == b
+        seen.update((e.kind, e.active) for e in a.edges)
+    assert {(AlertKind.OVERFORCE, True), (AlertKind.OVERFORCE, False),
+            (AlertKind.HARD_INCLUSION, True), (AlertKind.HARD_INCLUSION, False)} <= seen

@@ -114,3 +114,30 @@ def test_hysteresis_properties(values, history):
     # A held class is the raw one or the previous one, and never more than one class away.
     assert np.all((held == raw) | (held == prev))
     assert np.all(np.abs(held.astype(int) - raw) <= 1)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_classify_hops_equals_classify_hop_by_hop(seed):
+    rng = np.random.default_rng(seed)
+    c = SoftnessClasses(("very soft", "soft", "firm", "hard"), np.array([5.0, 20.0, 80.0]), hysteresis=0.15)
+    k, shape = 30, (4, 6)
+    # moduli wandering across the thresholds and their hysteresis bands, some flagged
+    m = np.exp(rng.normal(np.log(20.0), 1.2, (k, *shape)) + np.cumsum(rng.normal(0, 0.2, (k, *shape)), axis=0))
+    m[rng.random(m.shape) < 0.05] = np.nan
+    flag = np.where(rng.random(m.shape) < 0.15, int(Flag.NO_READING), int(OK)).astype(np.int8)
+    first = rng.integers(-1, 4, shape).astype(np.int8)
+    for previous in (None, first):
+        expected, prev = [], previous
+        for i in range(k):
+            prev = c.classify(m[i], flag[i], prev)
+            expected.append(prev)
+        got = c.classify_hops(m, flag, previous)
+        assert got.dtype == np.int8 and got.shape == m.shape
+        np.testing.assert_array_equal(got, np.stack(expected))
+
+
+def test_classify_hops_checks_previous(classes):
+    with pytest.raises(InvalidValueError, match="previous"):
+        classes.classify_hops(np.ones((2, 3)), np.zeros((2, 3), np.int8), previous=np.ones(2, np.int8))
+    with pytest.raises(InvalidValueError, match="previous"):
+        classes.classify_hops(np.ones((2, 2)), np.zeros((2, 2), np.int8), previous=np.array([0, 7], np.int8))
