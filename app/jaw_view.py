@@ -82,6 +82,24 @@ def _cell_array(connectivity: np.ndarray, size: int) -> vtkCellArray:
     return cells
 
 
+def _viewport_rect(x0: float, y0: float, x1: float, y1: float) -> vtkActor2D:
+    """A filled rectangle in normalised viewport coordinates (0..1), as a 2D actor."""
+    quad = vtkPolyData()
+    pts = vtkPoints()
+    for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1)):
+        pts.InsertNextPoint(x, y, 0)
+    quad.SetPoints(pts)
+    quad.SetPolys(_cell_array(np.array([[0, 1, 2, 3]]), 4))
+    coord = vtkCoordinate()
+    coord.SetCoordinateSystemToNormalizedViewport()
+    mapper = vtkPolyDataMapper2D()
+    mapper.SetInputData(quad)
+    mapper.SetTransformCoordinate(coord)
+    actor = vtkActor2D()
+    actor.SetMapper(mapper)
+    return actor
+
+
 class TaxelGeometry:
     """Rings and cylinders for a rows x cols array at ``pitch_mm``, as two polydata.
 
@@ -281,19 +299,7 @@ class JawView(QtWidgets.QWidget):
         self._legend_items: list = []
         self._configure_legend()
         # "no data": a translucent sheet over the whole viewport and a message
-        quad = vtkPolyData()
-        pts = vtkPoints()
-        for x, y in ((0, 0), (1, 0), (1, 1), (0, 1)):
-            pts.InsertNextPoint(x, y, 0)
-        quad.SetPoints(pts)
-        quad.SetPolys(_cell_array(np.array([[0, 1, 2, 3]]), 4))
-        coord = vtkCoordinate()
-        coord.SetCoordinateSystemToNormalizedViewport()
-        m2 = vtkPolyDataMapper2D()
-        m2.SetInputData(quad)
-        m2.SetTransformCoordinate(coord)
-        self._no_data_sheet = vtkActor2D()
-        self._no_data_sheet.SetMapper(m2)
+        self._no_data_sheet = _viewport_rect(0.0, 0.0, 1.0, 1.0)
         self._no_data_sheet.GetProperty().SetColor(*NO_DATA_RGB)
         self._no_data_sheet.GetProperty().SetOpacity(0.82)
         self._no_data_text = vtkTextActor()
@@ -359,19 +365,7 @@ class JawView(QtWidgets.QWidget):
         for i, (rgb, label) in enumerate(rows):
             y1 = top - i * step
             y0 = y1 - h
-            quad = vtkPolyData()
-            pts = vtkPoints()
-            for x, y in ((0.06, y0), (0.26, y0), (0.26, y1), (0.06, y1)):
-                pts.InsertNextPoint(x, y, 0)
-            quad.SetPoints(pts)
-            quad.SetPolys(_cell_array(np.array([[0, 1, 2, 3]]), 4))
-            coord = vtkCoordinate()
-            coord.SetCoordinateSystemToNormalizedViewport()
-            m = vtkPolyDataMapper2D()
-            m.SetInputData(quad)
-            m.SetTransformCoordinate(coord)
-            sw = vtkActor2D()
-            sw.SetMapper(m)
+            sw = _viewport_rect(0.06, y0, 0.26, y1)
             sw.GetProperty().SetColor(*(np.asarray(rgb) / 255.0))
             t = vtkTextActor()
             t.SetInput(label)
