@@ -1,11 +1,13 @@
 """The recorder: writes a FrameSource's frames and events to a log on its own thread.
 
-Two ways to feed it, so the GUI never waits on a disk:
+Two ways to feed it, so the reader never waits on a disk:
 
-- pull: ``recorder.start(source)`` and the worker itself reads the source
-  (``palpate record`` does this);
-- tap: ``source = recorder.tap(source)`` gives a FrameSource the GUI reads as
-  before; every block it returns is handed to the worker through a queue.
+- pull: ``recorder.start(source)`` and the worker itself reads the source and
+  records its state changes and STATUS packets (``palpate record`` does this);
+- push: ``recorder.start(info=...)``, then ``submit(block)``, ``log_state``,
+  ``log_event``, ``mark`` and ``log_alert`` from the thread that reads the
+  source (the window does this: it runs the pipeline on what it reads); each
+  call only queues, the worker writes.
 
 A write error (a full disk, a vanished drive) stops the recorder cleanly: the
 file keeps everything flushed before it (it then opens in recovery mode),
@@ -34,8 +36,6 @@ from devices.types import (
     FrameSource,
     SourceState,
     SourceStats,
-    StateChange,
-    StatusMessage,
 )
 
 RECORDING_SUFFIX = ".mcap"
@@ -162,10 +162,6 @@ class Recorder:
     def log_state(self, state: SourceState, reason: str = "") -> None:
         self.log_event("state", reason or state.value, state=state.value)
 
-    def tap(self, source: FrameSource) -> TappedSource:
-        """A FrameSource that reads ``source`` and records every block it returns."""
-        return TappedSource(source, self)
-
     def stop(self, timeout: float = 10.0, reason: str = "stopped") -> RecordingResult:
         """Finish the log (summary, index, footer) and join the worker."""
         if self._result is not None:
@@ -205,7 +201,6 @@ class Recorder:
 
     # ---- worker
     def _run(self) -> None:
-        last_state: SourceState | None = None
         try:
             if self._info is not None:
                 self._open(self._info)
@@ -215,7 +210,7 @@ class Recorder:
                     block = src.read(timeout=0.02)
                     if block is not None and len(block):
                         self._write(block)
-                    last_state = self._record_source_logs(src, last_state)
+                    self._record_source_logs(src)
                     if self._drain(0.0):
                         break
                 elif self._drain(0.05):
@@ -229,7 +224,7 @@ class Recorder:
             if self._source is not None:
                 while (block := self._source.read(0.0)) is not None and len(block):
                     self._write(block)
-                self._record_source_logs(self._source, last_state)
+                self._record_source_logs(self._source)
             if self._writer is None and self._source is not None and self._source.info is not None:
                 self._open(self._source.info)
             if self._writer is not None:
@@ -238,20 +233,13 @@ class Recorder:
         except Exception as exc:  # noqa: BLE001
             self._fail(exc)
 
-    def _record_source_logs(self, src: FrameSource, last_state: SourceState | None) -> SourceState | None:
-        """State changes and STATUS packets of ``src`` as events (drained when it keeps logs)."""
-        for change in drain_state_changes(src):
+    def _record_source_logs(self, src: FrameSource) -> None:
+        """The state changes and STATUS packets ``src`` logged since the last call, as events."""
+        for change in src.state_changes():
             self._event("state", change.reason or change.state.value, state=change.state.value)
-            last_state = change.state
-        if not hasattr(src, "state_changes"):
-            state = src.state
-            if state != last_state:
-                self._event("state", state.value, state=state.value)
-                last_state = state
-        for status in drain_status_messages(src):
+        for status in src.status_messages():
             self._event("status", status.text, code=int(status.code),
                         device_time_us=int(status.device_time_us))
-        return last_state
 
     def _drain(self, timeout: float) -> bool:
         """Handle queued items; True when told to stop."""
@@ -325,70 +313,3 @@ class Recorder:
                 self._on_error(self._error)
             except Exception:  # noqa: BLE001, S110 - a broken callback must not hide the error
                 pass
-
-
-class TappedSource:
-    """A FrameSource that forwards another and hands every block it returns to a recorder."""
-
-    def __init__(self, source: FrameSource, recorder: Recorder) -> None:
-        self._source = source
-        self._recorder = recorder
-        self._last_state: SourceState | None = None
-
-    @property
-    def inner(self) -> FrameSource:
-        return self._source
-
-    @property
-    def info(self) -> DeviceInfo | None:
-        return self._source.info
-
-    @property
-    def state(self) -> SourceState:
-        state = self._source.state
-        if not hasattr(self._source, "state_changes") and state != self._last_state:
-            self._last_state = state
-            self._recorder.log_state(state)
-        return state
-
-    def state_changes(self) -> list[StateChange]:
-        """The inner source's drained state changes, each also recorded."""
-        changes = drain_state_changes(self._source)
-        for change in changes:
-            self._recorder.log_state(change.state, change.reason)
-        return changes
-
-    def status_messages(self) -> list[StatusMessage]:
-        messages = drain_status_messages(self._source)
-        for m in messages:
-            self._recorder.log_event("status", m.text, code=int(m.code),
-                                     device_time_us=int(m.device_time_us))
-        return messages
-
-    @property
-    def stats(self) -> SourceStats:
-        return self._source.stats
-
-    def start(self) -> None:
-        self._source.start()
-
-    def read(self, timeout: float = 0.0) -> FrameBlock | None:
-        block = self._source.read(timeout)
-        _ = self.state
-        if block is not None:
-            self._recorder.submit(block)
-        return block
-
-    def stop(self) -> None:
-        self._source.stop()
-
-
-def drain_state_changes(source: object) -> list[StateChange]:
-    """``source.state_changes()`` when the source keeps a drained log of them, else []."""
-    fn = getattr(source, "state_changes", None)
-    return list(fn()) if callable(fn) else []
-
-
-def drain_status_messages(source: object) -> list[StatusMessage]:
-    fn = getattr(source, "status_messages", None)
-    return list(fn()) if callable(fn) else []

@@ -24,25 +24,16 @@ carries the ``epoch`` it arrived in and ``read`` returns one epoch at a time.
 
 from __future__ import annotations
 
-import collections
 import os
 import select
-import threading
 import time
 
 import serial
 
 from devices.errors import DeviceError, InvalidValueError
 from devices.protocol import StreamDecoder
-from devices.types import (
-    DeviceInfo,
-    FrameBlock,
-    SourceState,
-    SourceStats,
-    StateChange,
-    StateLog,
-    StatusMessage,
-)
+from devices.threaded_source import ThreadedSource, short_reason
+from devices.types import DeviceInfo, FrameBlock, SourceState, StatusMessage
 
 DEFAULT_BAUDRATE = 2_000_000
 STALL_TIMEOUT_S = 0.25
@@ -54,7 +45,7 @@ TARGET_READ_BYTES = 3072
 MAX_READ_BYTES = 65536
 
 
-class SerialSource:
+class SerialSource(ThreadedSource):
     """A ``FrameSource`` reading wire protocol v1 from ``port_path``.
 
     ``start()`` opens the port once in the caller's thread and raises
@@ -85,129 +76,48 @@ class SerialSource:
                             ("backoff_initial_s", backoff_initial_s), ("backoff_max_s", backoff_max_s)):
             if not value > 0:
                 raise InvalidValueError(f"{name} must be positive, got {value!r}")
-        if max_queued_frames < 1:
-            raise InvalidValueError(f"max_queued_frames must be at least 1, got {max_queued_frames!r}")
+        super().__init__(max_queued_frames=max_queued_frames, log_limit=log_limit)
         self.port_path = str(port_path)
+        self.thread_name = f"SerialSource({self.port_path})"
         self._baudrate = baudrate
         self._stall_timeout_s = stall_timeout_s
         self._read_timeout_s = min(read_timeout_s, stall_timeout_s / 10)
-        self._max_queued_frames = max_queued_frames
         if not 0 <= coalesce_s <= 0.02:
             raise InvalidValueError(f"coalesce_s must be in 0..0.02 s, got {coalesce_s!r}")
         self._coalesce_s = coalesce_s
         self._backoff = (backoff_initial_s, backoff_max_s)
         self._wait_for_port = wait_for_port
-
-        self._lock = threading.Lock()
-        self._arrived = threading.Condition(self._lock)
-        self._queue: collections.deque[tuple[int, FrameBlock]] = collections.deque()
-        self._queued_frames = 0
-        self._state = SourceState.STOPPED
-        self._info: DeviceInfo | None = None
-        self._stats = SourceStats()
-        self._changes = StateLog(limit=log_limit)
-        self._statuses: collections.deque[StatusMessage] = collections.deque(maxlen=log_limit)
-        self._epoch = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._port: serial.Serial | None = None
+        self._first_port: serial.Serial | None = None
         self.worker_cpu_s = 0.0  # CPU time of the worker thread, updated as it runs
-        self.error: BaseException | None = None  # what killed the worker, if anything did
-
-    # ---------------------------------------------------------------- FrameSource
-
-    @property
-    def info(self) -> DeviceInfo | None:
-        with self._lock:
-            return self._info
-
-    @property
-    def state(self) -> SourceState:
-        with self._lock:
-            return self._state
-
-    @property
-    def stats(self) -> SourceStats:
-        with self._lock:
-            return self._stats.snapshot()
 
     def start(self) -> None:
         if self._thread is not None:
             return
-        self._stop.clear()
         self._set_state(SourceState.CONNECTING, f"opening {self.port_path}")
-        port = None
+        self._first_port = None
         try:
-            port = self._open()
+            self._first_port = self._open()
         except DeviceError:
             if not self._wait_for_port:
                 self._set_state(SourceState.STOPPED, "could not open the port")
                 raise
             self._set_state(SourceState.DISCONNECTED, f"{self.port_path} not available; waiting for it")
-        self._thread = threading.Thread(target=self._run, args=(port,), name=f"SerialSource({self.port_path})",
-                                        daemon=True)
-        self._thread.start()
-
-    def read(self, timeout: float = 0.0) -> FrameBlock | None:
-        deadline = time.monotonic() + max(0.0, timeout)
-        with self._arrived:
-            while not self._queue:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._arrived.wait(remaining)
-            epoch, first = self._queue.popleft()
-            blocks = [first]
-            while self._queue and self._queue[0][0] == epoch:
-                blocks.append(self._queue.popleft()[1])
-            self._queued_frames -= sum(len(b) for b in blocks)
-        return blocks[0] if len(blocks) == 1 else FrameBlock.concatenate(blocks)
+        super().start()
 
     def stop(self) -> None:
-        self._stop.set()
+        super().stop()
+        self._thread = None
+
+    def _interrupt(self) -> None:
         port = self._port
         if port is not None:
             try:
                 port.cancel_read()
             except Exception:  # noqa: BLE001 - the port may already be gone; stopping anyway
                 pass
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-        if self.state is not SourceState.STOPPED:
-            self._set_state(SourceState.STOPPED, "stopped")
-
-    def __enter__(self) -> SerialSource:
-        self.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    # ---------------------------------------------------------------- logs
-
-    def state_changes(self) -> list[StateChange]:
-        """State transitions since the last call, oldest first (bounded log, drained)."""
-        with self._lock:
-            out = list(self._changes.changes)
-            self._changes.changes.clear()
-        return out
-
-    def status_messages(self) -> list[StatusMessage]:
-        """STATUS packets since the last call, oldest first (bounded log, drained)."""
-        with self._lock:
-            out = list(self._statuses)
-            self._statuses.clear()
-        return out
 
     # ---------------------------------------------------------------- worker
-
-    def _set_state(self, state: SourceState, reason: str = "") -> None:
-        with self._lock:
-            if state is self._state:
-                return
-            self._state = state
-            self._changes.append(StateChange(state, time.monotonic(), reason))
 
     def _open(self) -> serial.Serial:
         if not os.path.exists(self.port_path):
@@ -219,19 +129,20 @@ class SerialSource:
             port = serial.Serial(self.port_path, baudrate=self._baudrate, timeout=self._read_timeout_s,
                                  exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise DeviceError(f"serial port {self.port_path}: cannot open ({_short(exc)})") from None
+            raise DeviceError(f"serial port {self.port_path}: cannot open ({short_reason(exc)})") from None
         port.reset_input_buffer()
         return port
 
-    def _run(self, port: serial.Serial | None) -> None:
+    def _run(self) -> None:
+        port, self._first_port = self._first_port, None
         cpu0 = time.thread_time()
         backoff = self._backoff[0]
         connected_before = port is not None
         try:
-            while not self._stop.is_set():
+            while not self._stopping.is_set():
                 if port is None:
-                    self._stop.wait(backoff)
-                    if self._stop.is_set():
+                    self._stopping.wait(backoff)
+                    if self._stopping.is_set():
                         break
                     try:
                         port = self._open()
@@ -257,10 +168,6 @@ class SerialSource:
                 port = None
                 if reason is not None:
                     self._set_state(SourceState.DISCONNECTED, reason)
-        except Exception as exc:  # noqa: BLE001 - never leave a dead worker looking alive
-            self.error = exc
-            self._set_state(SourceState.DISCONNECTED, f"worker failed: {_short(exc)}")
-            raise
         finally:
             if port is not None:
                 port.close()
@@ -270,21 +177,20 @@ class SerialSource:
     def _stream(self, port: serial.Serial, cpu0: float) -> str | None:
         """Read one connection until it fails (returns the reason) or stop() (returns None)."""
         decoder = StreamDecoder()
-        with self._lock:
-            self._epoch += 1
-            self._info = None
+        self._new_epoch()
+        self._describe(None)
         last_valid_s = time.monotonic()
         counted = (0, 0)
         fd = _posix_fd(port)
         nap_s = 0.0
         last_read_s = time.monotonic()
-        while not self._stop.is_set():
+        while not self._stopping.is_set():
             try:
                 data = self._read_posix(fd, nap_s) if fd is not None else self._read_pyserial(port)
             except (serial.SerialException, OSError, TypeError) as exc:
-                if self._stop.is_set():
+                if self._stopping.is_set():
                     return None
-                return f"{self.port_path}: {_short(exc)}"
+                return f"{self.port_path}: {short_reason(exc)}"
             if data:
                 # nap so that about TARGET_READ_BYTES gather, never longer than coalesce_s;
                 # a read that emptied a full tty buffer means we are behind: read on at once
@@ -345,41 +251,25 @@ class SerialSource:
         data = port.read(1)
         if data:
             if self._coalesce_s:
-                self._stop.wait(self._coalesce_s)
+                self._stopping.wait(self._coalesce_s)
             waiting = port.in_waiting
             if waiting:
                 data += port.read(min(waiting, MAX_READ_BYTES))
         return data
 
     def _deliver(self, events: list, decoder: StreamDecoder, counted: tuple[int, int]) -> None:
-        with self._arrived:
+        with self._changed:
             self._stats.corrupt += decoder.corrupt - counted[0]
             self._stats.dropped += decoder.dropped - counted[1]
             for event in events:
                 if isinstance(event, FrameBlock):
-                    self._queue.append((self._epoch, event))
-                    self._queued_frames += len(event)
-                    self._stats.frames += len(event)
+                    self._push_locked(event)
                 elif isinstance(event, DeviceInfo):
                     if self._info is not None:
                         self._epoch += 1  # a new HELLO: a new stream
                     self._info = event
                 elif isinstance(event, StatusMessage):
                     self._statuses.append(event)
-            excess = self._queued_frames - self._max_queued_frames
-            while excess > 0:  # the consumer fell behind: lose the oldest frames, count them
-                epoch, old = self._queue[0]
-                if len(old) <= excess:
-                    self._queue.popleft()
-                    lost = len(old)
-                else:
-                    self._queue[0] = (epoch, old.slice(excess, len(old)))
-                    lost = excess
-                self._queued_frames -= lost
-                self._stats.dropped += lost
-                excess -= lost
-            if events:
-                self._arrived.notify_all()
 
 
 def _posix_fd(port: serial.Serial) -> int | None:
@@ -392,7 +282,3 @@ def _posix_fd(port: serial.Serial) -> int | None:
         return None
     os.set_blocking(fd, False)
     return fd
-
-
-def _short(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__

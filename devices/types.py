@@ -199,6 +199,9 @@ class FrameSource(Protocol):
     returns the frames that arrived since the last read as one block, or None
     if none arrived within ``timeout`` seconds; ``stop()`` ends the worker and
     is idempotent. ``info`` is None until the device has described itself.
+    ``state_changes()`` and ``status_messages()`` drain what happened since the
+    last call (a recorder writes them as events). ``devices.threaded_source``
+    implements all of it but the reading of the device itself.
     """
 
     @property
@@ -215,6 +218,10 @@ class FrameSource(Protocol):
     def read(self, timeout: float = 0.0) -> FrameBlock | None: ...
 
     def stop(self) -> None: ...
+
+    def state_changes(self) -> list[StateChange]: ...
+
+    def status_messages(self) -> list[StatusMessage]: ...
 
 
 @dataclass

@@ -12,22 +12,14 @@ its history (the pipeline's window).
 from __future__ import annotations
 
 import os
-import threading
 import time
-from collections import deque
 
 import numpy as np
 
 from devices.errors import InvalidValueError
 from devices.recording import LogEvent, Recording, open_recording
-from devices.types import (
-    DeviceInfo,
-    FrameBlock,
-    SourceState,
-    SourceStats,
-    StateChange,
-    StateLog,
-)
+from devices.threaded_source import ThreadedSource
+from devices.types import DeviceInfo, FrameBlock, SourceState
 
 MIN_SPEED = 0.1
 MAX_SPEED = 10.0
@@ -35,7 +27,7 @@ _MIN_SLEEP_S = 0.004  # deliver in batches at most ~250 times a second
 _MAX_SLEEP_S = 0.02
 
 
-class ReplaySource:
+class ReplaySource(ThreadedSource):
     """Play a log. ``path_or_recording``: a path, or an open ``Recording`` (then not closed here).
 
     ``window_s`` is what ``step_window`` advances (default: the pipeline's window);
@@ -62,17 +54,14 @@ class ReplaySource:
             raise InvalidValueError(f"window_s must be positive, got {window_s!r}")
         self._window_frames = max(int(round(window_s * rate)), 1)
         self._max_queue_frames = max(int(max_queue_s * rate), 1)
-        self._cv = threading.Condition()
+        # the clock holds at _max_queue_frames; only steps past it can meet the hard bound
+        super().__init__(max_queued_frames=2 * self._max_queue_frames + self._window_frames,
+                         info=self._info)
+        self._cv = self._changed
         self._speed = self._check_speed(speed)
         self._paused = bool(paused)
         self._loop: tuple[float, float] | None = None
         self._state = SourceState.CONNECTING
-        self._states = StateLog()
-        self._stats = SourceStats()
-        self._out: deque[FrameBlock] = deque()
-        self._queued = 0
-        self._stopped = False
-        self._thread: threading.Thread | None = None
         self.discontinuities = 0
         # cursor: the next frame to deliver is frame j of chunk i
         self._i = 0
@@ -97,62 +86,21 @@ class ReplaySource:
         elif loop:
             self.set_loop(*loop)
 
-    # ---- FrameSource
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
-
-    @property
-    def state(self) -> SourceState:
-        return self._state
-
-    @property
-    def stats(self) -> SourceStats:
-        with self._cv:
-            return self._stats.snapshot()
-
-    def state_changes(self) -> list[StateChange]:
-        """State transitions since the last call, oldest first (drained), as SerialSource."""
-        with self._cv:
-            out = list(self._states.changes)
-            self._states.changes.clear()
-        return out
-
-    def status_messages(self) -> list:
-        """STATUS packets since the last call: replay sends none (the log keeps them as events)."""
-        return []
+    # ---- FrameSource (the rest is ThreadedSource's)
+    thread_name = "replay"
+    stopped_reason = "replay stopped"
 
     def start(self) -> None:
         with self._cv:
-            if self._thread is not None or self._stopped:
+            if self._thread is not None or self._stopping.is_set():
                 return
             self._anchor_wall = time.monotonic()
             self._anchor_media = self._media_s
-            self._set_state(self._recorded_state_at(self._media_s), "replay started")
-            self._thread = threading.Thread(target=self._run, name="replay", daemon=True)
-            self._thread.start()
-
-    def read(self, timeout: float = 0.0) -> FrameBlock | None:
-        with self._cv:
-            if not self._out and timeout > 0:
-                self._cv.wait_for(lambda: bool(self._out) or self._stopped, timeout)
-            if not self._out:
-                return None
-            parts = list(self._out)
-            self._out.clear()
-            self._queued = 0
-            self._cv.notify_all()
-        return parts[0] if len(parts) == 1 else FrameBlock.concatenate(parts)
+            self._set_state_locked(self._recorded_state_at(self._media_s), "replay started")
+        super().start()
 
     def stop(self) -> None:
-        with self._cv:
-            if self._stopped:
-                return
-            self._stopped = True
-            self._set_state(SourceState.STOPPED, "replay stopped")
-            self._cv.notify_all()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(2.0)
+        super().stop()
         if self._owns:
             self._rec.close()
 
@@ -222,7 +170,7 @@ class ReplaySource:
     def resume(self) -> None:
         """Play on from here; at the end of the log (no loop), play again from the start."""
         with self._cv:
-            if self._stopped:
+            if self._stopping.is_set():
                 return
             if self._ended and self._loop is None:
                 self._seek_locked(0.0)
@@ -231,7 +179,7 @@ class ReplaySource:
                 self._anchor_media = self._media_s
                 self._anchor_wall = time.monotonic()
                 if self._state is SourceState.STOPPED and self._thread is not None:
-                    self._set_state(self._recorded_state_at(self._media_s), "replay resumed")
+                    self._set_state_locked(self._recorded_state_at(self._media_s), "replay resumed")
                 self._cv.notify_all()
 
     def step(self, frames: int = 1) -> int:
@@ -257,8 +205,8 @@ class ReplaySource:
             raise InvalidValueError(f"seek time must be a finite number of seconds, got {time_s!r}")
         with self._cv:
             self._seek_locked(min(max(float(time_s), 0.0), self.duration_s))
-            if not self._stopped and self._thread:
-                self._set_state(self._recorded_state_at(self._media_s), "replay seek")
+            if not self._stopping.is_set() and self._thread:
+                self._set_state_locked(self._recorded_state_at(self._media_s), "replay seek")
             self._cv.notify_all()
 
     def set_loop(self, start_s: float, stop_s: float) -> None:
@@ -286,11 +234,6 @@ class ReplaySource:
             raise InvalidValueError(f"speed must be in {MIN_SPEED}..{MAX_SPEED}, got {value!r}")
         return value
 
-    def _set_state(self, state: SourceState, reason: str) -> None:
-        if state is not self._state:
-            self._state = state
-            self._states.append(StateChange(state, time.monotonic(), reason))
-
     def _media_now(self, wall: float) -> float:
         if self._paused or self._thread is None or self._ended:
             return self._media_s
@@ -312,7 +255,7 @@ class ReplaySource:
         while (self._state_next < len(self._state_times)
                and self._state_times[self._state_next] <= media_t):
             state, reason = self._state_values[self._state_next]
-            self._set_state(state, f"recorded: {reason}" if reason else "recorded")
+            self._set_state_locked(state, f"recorded: {reason}" if reason else "recorded")
             self._state_next += 1
 
     def _seek_locked(self, t: float, discard: bool = True) -> None:
@@ -325,15 +268,15 @@ class ReplaySource:
             self._j = int(np.searchsorted(ts, t, side="left"))
             self._skip_exhausted()
         if discard:
-            self._out.clear()
-            self._queued = 0
+            self._queue.clear()
+            self._queued_frames = 0
         self._media_s = t
         self._anchor_media, self._anchor_wall = t, time.monotonic()
         self.discontinuities += 1
         if hasattr(self, "_state_times"):
             state = self._recorded_state_at(t)
-            if self._thread is not None and not self._stopped and not discard:
-                self._set_state(state, "replay loop")
+            if self._thread is not None and not self._stopping.is_set() and not discard:
+                self._set_state_locked(state, "replay loop")
 
     def _skip_exhausted(self) -> None:
         rec = self._rec
@@ -348,28 +291,25 @@ class ReplaySource:
             return None
         return float(self._rec.chunk(self._i).time_s[self._j])
 
-    def _push(self, block: FrameBlock, host: np.ndarray) -> None:
-        self._out.append(FrameBlock(self._info, block.counts, block.seq, block.device_time_us,
-                                    host))
-        self._queued += len(block)
-        self._stats.frames += len(block)
+    def _deliver(self, block: FrameBlock, host: np.ndarray) -> None:
+        self._push_locked(FrameBlock(self._info, block.counts, block.seq, block.device_time_us, host))
 
     def _emit_until(self, media_t: float, wall: float) -> None:
         """Deliver every frame due by replay time ``media_t`` (and before the loop end)."""
         stop = media_t
         if self._loop is not None and self._loop[1] <= media_t:
             stop = self._loop[1]
-        while not self._ended and self._queued < self._max_queue_frames:
+        while not self._ended and self._queued_frames < self._max_queue_frames:
             c = self._rec.chunk(self._i)
             side = "left" if stop < media_t else "right"
             k = int(np.searchsorted(c.time_s, stop, side=side))
-            k = min(k, self._j + self._max_queue_frames - self._queued)
+            k = min(k, self._j + self._max_queue_frames - self._queued_frames)
             if k <= self._j:
                 break
             assert c.block is not None
             t = c.time_s[self._j:k]
             host = self._anchor_wall + (t - self._anchor_media) / self._speed
-            self._push(c.block.slice(self._j, k), host)
+            self._deliver(c.block.slice(self._j, k), host)
             self._j = k
             self._skip_exhausted()
         if self._loop is not None and media_t >= self._loop[1]:
@@ -384,7 +324,7 @@ class ReplaySource:
             k = min(self._j + n - done, len(c.time_s))
             assert c.block is not None
             t = c.time_s[self._j:k]
-            self._push(c.block.slice(self._j, k), np.full(k - self._j, wall))
+            self._deliver(c.block.slice(self._j, k), np.full(k - self._j, wall))
             done += k - self._j
             last_t = float(t[-1])
             self._j = k
@@ -395,30 +335,30 @@ class ReplaySource:
 
     def _run(self) -> None:
         with self._cv:
-            while not self._stopped:
+            while not self._stopping.is_set():
                 wall = time.monotonic()
                 if self._paused or self._ended:
                     if self._ended and not self._paused and self._loop is None:
                         if self._state is not SourceState.STOPPED:
                             self._media_s = self.duration_s
-                            self._set_state(SourceState.STOPPED, "end of recording")
+                            self._set_state_locked(SourceState.STOPPED, "end of recording")
                     if self._ended and self._loop is not None and not self._paused:
                         self._seek_locked(self._loop[0], discard=False)
                         if not self._ended:
                             continue
-                        self._set_state(SourceState.STOPPED, "loop range holds no frames")
+                        self._set_state_locked(SourceState.STOPPED, "loop range holds no frames")
                     self._cv.wait(0.1)
                     continue
-                if self._queued >= self._max_queue_frames:
+                if self._queued_frames >= self._max_queue_frames:
                     self._reanchor()  # the reader is behind: hold the clock, drop nothing
                     self._cv.wait(0.05)
                     self._anchor_wall = time.monotonic()
                     continue
                 media_t = self._media_now(wall)
-                before = self._queued
+                before = self._queued_frames
                 self._emit_until(media_t, wall)
                 self._apply_recorded_states(min(media_t, self._next_time() or media_t))
-                if self._queued != before:
+                if self._queued_frames != before:
                     self._cv.notify_all()
                 nxt = self._next_time()
                 if nxt is None:

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from devices.recording import LogWriter
-from devices.types import DeviceInfo, FrameBlock, SourceState, SourceStats
+from devices.types import DeviceInfo, FrameBlock, SourceState, SourceStats, StateChange, StateLog
 
 INFO = DeviceInfo(rows=16, cols=8, sample_rate_hz=1000.0, volts_per_count=(1e-4, 2.5e-4),
                   pitch_mm=2.5, device_id="test-array")
@@ -45,6 +45,7 @@ class PacedSource:
         self._info = info
         self._state = SourceState.CONNECTING
         self._stats = SourceStats()
+        self._changes = StateLog()
         self._lock = threading.Lock()
         self._made = 0
         self._t0 = 0.0
@@ -66,9 +67,21 @@ class PacedSource:
     def t0(self) -> float:
         return self._t0
 
+    def _set_state(self, state: SourceState) -> None:
+        self._state = state
+        self._changes.append(StateChange(state, time.monotonic(), state.value))
+
+    def state_changes(self) -> list[StateChange]:
+        out = list(self._changes.changes)
+        self._changes.changes.clear()
+        return out
+
+    def status_messages(self) -> list:
+        return []
+
     def start(self) -> None:
         self._t0 = time.monotonic()
-        self._state = SourceState.STREAMING
+        self._set_state(SourceState.STREAMING)
 
     def frames_due(self) -> int:
         return int((time.monotonic() - self._t0) * self._info.sample_rate_hz)
@@ -86,7 +99,7 @@ class PacedSource:
         return expected_frames(k, self._info, self._t0)
 
     def stop(self) -> None:
-        self._state = SourceState.STOPPED
+        self._set_state(SourceState.STOPPED)
 
 
 def expected_frames(k: np.ndarray, info: DeviceInfo = INFO, t0: float = 0.0) -> FrameBlock:

@@ -65,6 +65,12 @@ class FakeSource:
     def unplug(self):
         self._state = SourceState.DISCONNECTED
 
+    def state_changes(self):
+        return []
+
+    def status_messages(self):
+        return []
+
     def read(self, timeout=0.0):
         if self._state is not SourceState.STREAMING:
             return None

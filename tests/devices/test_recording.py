@@ -283,28 +283,29 @@ class _Alert:
     value = 9.1
 
 
-def test_recorder_tap_records_exactly_what_the_reader_got(tmp_path):
+def test_recorder_push_mode_records_exactly_what_was_submitted(tmp_path):
+    """The window's way: it reads the source itself and hands the recorder what it read."""
     src = PacedSource()
-    rec = Recorder(tmp_path / "tap.mcap")
-    tapped = rec.tap(src)
-    tapped.start()
-    rec.start()
+    src.start()
+    rec = Recorder(tmp_path / "push.mcap")
+    rec.start(info=src.info)
     got = []
     end = time.monotonic() + 0.5
     while time.monotonic() < end:
-        b = tapped.read(0.02)
+        b = src.read(0.02)
         if b is not None:
             got.append(b)
+            assert rec.submit(b)
     rec.log_alert(_Alert())
-    tapped.stop()
-    _ = tapped.state
+    rec.log_state(SourceState.STALLED, "no valid packet for 250 ms")
     result = rec.stop()
-    assert result.error is None
+    assert result.error is None and result.frames == sum(len(b) for b in got)
     with open_recording(result.path) as log:
         assert_same_frames(log.read(), FrameBlock.concatenate(got))
         alert = [e for e in log.events if e.kind == "alert"][0]
         assert alert.data["alert"] == "overforce" and alert.data["taxels"] == [[3, 4]]
-        assert [e.data["state"] for e in log.events if e.kind == "state"] == ["streaming", "stopped"]
+        states = [(e.data["state"], e.text) for e in log.events if e.kind == "state"]
+        assert states == [("stalled", "no valid packet for 250 ms")]
 
 
 class _FullDisk:
