@@ -29,113 +29,21 @@ takes effect at a hop boundary. The hops a block completes are mapped together
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-from typing import Protocol
-
 import numpy as np
 
 from devices.errors import InvalidValueError
 from devices.types import FrameBlock, SourceState
-from feedback.alerts import AlertMonitor, AlertSettings, AlertUpdate, neighbour_median_kpa
-from feedback.cues import CueDecider, CueSettings, tones_for
+from feedback.alerts import AlertMonitor, AlertUpdate, neighbour_median_kpa
+from feedback.cues import CueDecider, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
+from feedback.force_window import ClosedHops, ForceWindow
 from feedback.model import solve_sensor
+from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
 
+__all__ = ["SATURATED_COUNT", "Pipeline", "PipelineSettings"]
+
 SATURATED_COUNT = 32767  # |count| at or above this is clipped by the ADC
-
-
-class ModulusEstimateLike(Protocol):
-    modulus_kpa: np.ndarray
-    lo_kpa: np.ndarray
-    hi_kpa: np.ndarray
-    flag: np.ndarray
-
-
-class CurveLike(Protocol):
-    """What the pipeline needs of ``feedback.calibration.CalibratedCurve``."""
-
-    def force_ratio(self, modulus_kpa): ...
-
-    def invert(self, ratio, ratio_se=None) -> ModulusEstimateLike: ...
-
-
-class ClassesLike(Protocol):
-    """What the pipeline needs of ``feedback.classes.SoftnessClasses``."""
-
-    names: tuple[str, ...]
-    hardest: int
-
-    def classify(self, modulus_kpa, flag, previous=None) -> np.ndarray: ...
-
-    # Optional: classify_hops(modulus_kpa, flag, previous) for k hops at once (see _classify_hops).
-
-
-@dataclass(frozen=True)
-class PipelineSettings:
-    """Window, gate, contact and drift-control settings (forces in N per taxel unless said)."""
-
-    window_s: float = 0.5
-    hop_s: float = 0.025
-    min_amplitude_n: float = 0.003
-    min_r2: float = 0.8
-    interval_z: float = 1.96
-    contact_on_n: float = 0.02
-    contact_off_n: float = 0.01
-    leak_s: float = 10.0
-    auto_tare_s: float = 2.0
-    offset_settle_tau: float = 4.0
-    quiet_amplitude_n: float = 0.002
-    alerts: AlertSettings = field(default_factory=AlertSettings)
-    cues: CueSettings = field(default_factory=CueSettings)
-
-    def __post_init__(self) -> None:
-        for name in ("window_s", "hop_s", "min_amplitude_n", "contact_on_n", "contact_off_n",
-                     "leak_s", "auto_tare_s", "quiet_amplitude_n", "offset_settle_tau"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):
-                raise InvalidValueError(f"pipeline setting {name} must be positive, got {v!r}")
-        if not (isinstance(self.interval_z, int | float) and 0 < self.interval_z < 10):
-            raise InvalidValueError(f"pipeline setting interval_z must be in (0, 10), got {self.interval_z!r}")
-        if not 0.0 <= self.min_r2 < 1.0:
-            raise InvalidValueError(f"pipeline setting min_r2 must be in [0, 1), got {self.min_r2!r}")
-        if self.contact_off_n > self.contact_on_n:
-            raise InvalidValueError("pipeline setting contact_off_n must not exceed contact_on_n")
-        if self.window_s < self.hop_s:
-            raise InvalidValueError("pipeline setting window_s must be at least hop_s")
-
-    def frames(self, sample_rate_hz: float) -> tuple[int, int]:
-        """(hop_frames, window_hops) at a sample rate; the window is a whole number of hops."""
-        hop = max(1, int(round(self.hop_s * sample_rate_hz)))
-        hops = max(1, int(round(self.window_s * sample_rate_hz / hop)))
-        return hop, hops
-
-
-# Slots of the per-hop integer sums, in counts (x = total film, y = rigid film):
-# the first _K go into the window ring (regression), the last _Q feed the
-# quasi-static reconstruction (held counts h and their within-hop moments).
-_N, _SX, _SY, _SXX, _SXY, _SYY, _BAD = range(7)
-_K = 7
-_S1R, _S1T, _S0R, _S0T = range(_K, _K + 4)
-_Q = 4
-
-
-@dataclass(frozen=True, eq=False)
-class _Hops:
-    """What k closed hops hand to the map stage (arrays ``(k, ...)``)."""
-
-    times_s: np.ndarray
-    forces: np.ndarray  # (k, 2, rows, cols) quasi-static N, rigid and total film
-    grasp_n: np.ndarray
-    contact: np.ndarray
-    latched: np.ndarray
-    invalid: np.ndarray
-    slope: np.ndarray
-    se: np.ndarray
-    r2: np.ndarray
-    amplitude_n: np.ndarray
-    gate: np.ndarray
 
 
 class Pipeline:
@@ -172,11 +80,11 @@ class Pipeline:
 
     @property
     def hop_frames(self) -> int:
-        return self._hop
+        return self._window.hop_frames
 
     @property
     def window_frames(self) -> int:
-        return self._hop * self._hops
+        return self._window.window_frames
 
     @property
     def source_state(self) -> SourceState:
@@ -186,39 +94,17 @@ class Pipeline:
         """Forget all history: a new stream, or a new device (shape) when ``device`` is given."""
         if device is not None:
             self.device = device
-            self._hop, self._hops = self.settings.frames(device.sample_rate_hz)
-            if self._hop * self._hops < 10:
-                raise InvalidValueError(
-                    f"pipeline setting window_s = {self.settings.window_s:g} s holds fewer than 10 "
-                    f"frames at {device.sample_rate_hz:g} Hz; a slope needs more")
-            npc = device.newtons_per_count  # (rows, cols, 2)
-            self._npc_r = npc[..., 0]
-            self._npc_t = npc[..., 1]
-            self._full_scale_total_n = device.full_scale_n[..., 1]
-            self._a = 1.0 / (device.tau_s * device.sample_rate_hz)  # dt / tau
-            self._rho_hop = math.exp(-self._hop / (self.settings.leak_s * device.sample_rate_hz))
+            self._window = ForceWindow(device, self.settings)
             self._tooth = _ToothTable(device.area_ratio,
                                       float(getattr(self.curve, "flexibility", 0.0) or 0.0))
-            self._hop_positions = np.arange(self._hop, dtype=np.float64)
-            self.alerts.set_hop_s(self._hop / device.sample_rate_hz)  # durations in whole hops
+            self.alerts.set_hop_s(self.hop_frames / device.sample_rate_hz)  # durations in whole hops
+        else:
+            self._window.reset()
         shape = (self.device.rows, self.device.cols)
-        taxels = self.device.rows * self.device.cols
         self._shape = shape
-        self._history = np.zeros((0, _K, taxels))  # sums of the last hops, oldest first
-        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []  # frames of the open hop
         self._frames = 0
         self._hop_index = 0
-        # Quasi-static reconstruction, in counts, per channel (0 rigid, 1 total).
-        self._offset = np.zeros((2, taxels))  # ADC offset (counts), set at tare
-        self._q = np.zeros((2, taxels))  # reconstructed force after the last hop
-        self._last_held = np.zeros((2, taxels))  # last valid count of the stream
-        self._hop_end_held = np.zeros((2, taxels))  # ... at the last hop end
-        self._latched = np.zeros(taxels, dtype=bool)
-        self._contact = np.zeros(shape, dtype=bool)
         self._class = np.full(shape, NO_CLASS, dtype=np.int8)
-        self._quiet_hops = 0
-        self._hops_since_tare = 0
-        self._tare_pending = False
         self._clock = (0.0, 0.0)  # (host s, device s) of the newest frame
         self._checked_info = None
         self.device_mismatch: str | None = None  # what the frames declare unlike the device file
@@ -228,7 +114,7 @@ class Pipeline:
 
     def tare(self) -> None:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
-        self._tare_pending = True
+        self._window.tare()
 
     def set_source_state(self, state: SourceState, time_s: float, reason: str = "") -> TactileMap | None:
         """Tell the pipeline what the source is doing; returns a "no data" map unless it streams.
@@ -250,7 +136,7 @@ class Pipeline:
         self._state = state
         if state.is_live:
             if not was_live:
-                self._restart_window()
+                self._window.restart()
             return None
         if state in (SourceState.STALLED, SourceState.DISCONNECTED):
             upd = self.alerts.set_sensor_lost(True, time_s, reason or state.value)
@@ -270,10 +156,6 @@ class Pipeline:
         host, device = self._clock
         return device + (float(host_time_s) - host)
 
-    def _restart_window(self) -> None:
-        self._history = self._history[:0]
-        self._pending = []
-
     # ---------------------------------------------------------------- stream
 
     def process(self, block: FrameBlock | np.ndarray) -> list[TactileMap]:
@@ -287,53 +169,9 @@ class Pipeline:
         if counts.shape[0] == 0:
             return []
         self._frames += counts.shape[0]
-        # Frames wait until their hop is complete, so every hop is summed in one piece.
-        if self._pending:
-            pc, pt, pv = zip(*self._pending, strict=True)
-            if valid is not None or any(v is not None for v in pv):
-                ones = [np.ones((c.shape[0], c.shape[2]), dtype=bool) if v is None else v
-                        for c, v in zip((*pc, counts), (*pv, valid), strict=True)]
-                valid = np.concatenate(ones)
-            counts = np.concatenate((*pc, counts))
-            times_s = np.concatenate((*pt, times_s))
-            self._pending = []
-        n = counts.shape[0]
-        hop = self._hop
-        k = n // hop  # hops completed now
-        m = k * hop
-        if m < n:
-            self._pending.append((counts[m:], times_s[m:], None if valid is None else valid[m:]))
-        if k == 0:
+        hops = self._window.push(counts, times_s, valid)
+        if hops is None:
             return []
-        counts, times_s = counts[:m], times_s[:m]
-        taxels = counts.shape[2]
-        rigid = counts[:, 0]
-        total = counts[:, 1]
-        if valid is not None:
-            valid = valid[:m]
-            if valid.all():
-                valid = None
-        if valid is None:
-            held_r, held_t = rigid, total
-            vr, vt = rigid, total
-        else:
-            # Invalid samples: left out of the regression; the integrator holds the last valid one.
-            idx = np.where(valid, np.arange(m)[:, None], -1)
-            np.maximum.accumulate(idx, axis=0, out=idx)
-            have = idx >= 0
-            safe = np.maximum(idx, 0)
-            held_r = np.where(have, np.take_along_axis(rigid, safe, 0), self._last_held[0])
-            held_t = np.where(have, np.take_along_axis(total, safe, 0), self._last_held[1])
-            vr = np.where(valid, rigid, 0.0)
-            vt = np.where(valid, total, 0.0)
-        shape3 = (k, hop, taxels)
-        hop_sums = _hop_sums(vt.reshape(shape3), vr.reshape(shape3), held_t.reshape(shape3),
-                             held_r.reshape(shape3), None if valid is None else valid.reshape(shape3),
-                             self._hop_positions)
-        ends = np.arange(hop, m + 1, hop)
-        last = np.stack([held_r[ends - 1], held_t[ends - 1]], axis=1)  # (k, 2, taxels)
-        self._last_held = last[-1]
-        hops = self._close_hops(hop_sums, times_s[ends - 1], last)
         maps = self._maps(hops)
         self.latest = maps[-1]
         return maps
@@ -379,116 +217,9 @@ class Pipeline:
         counts[:, 1] = flat[:, :, 1]
         return counts, times_s, ok
 
-    def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray) -> _Hops:
-        """Close k hops: window regression (vectorised), then force, contact and tare hop by hop."""
-        st = self.settings
-        k = hop_sums.shape[0]
-        shape = self._shape
-        w_hops = self._hops
-        # Window sums of each new hop over the last w_hops hop sums (exact: integer-valued floats).
-        hist = np.concatenate([self._history, hop_sums[:, :_K]])
-        fill0 = self._history.shape[0]
-        padded = np.concatenate([np.zeros((w_hops - 1, *hist.shape[1:])), hist])
-        windows = np.lib.stride_tricks.sliding_window_view(padded, w_hops, axis=0)[fill0:fill0 + k]
-        w = windows.sum(axis=-1).reshape(k, _K, *shape)
-        self._history = hist[-w_hops:]
-        full = fill0 + np.arange(1, k + 1) >= w_hops
-        nv = w[:, _N]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sx, sy = w[:, _SX], w[:, _SY]
-            sxx = w[:, _SXX] - sx * sx / nv
-            sxy = w[:, _SXY] - sx * sy / nv
-            syy = w[:, _SYY] - sy * sy / nv
-            slope_counts = sxy / sxx
-            resid = np.maximum(syy - slope_counts * sxy, 0.0)
-            se_counts = np.sqrt(resid / (nv - 2) / sxx)
-            r2 = sxy * sxy / (sxx * syy)
-            amplitude = np.sqrt(np.maximum(sxx, 0.0) / nv) * self._npc_t
-            window_bad = w[:, _BAD] > 0
-            quality = ((nv > 2) & (sxx > 0) & np.isfinite(slope_counts) & ~window_bad
-                       & (amplitude >= st.min_amplitude_n) & (r2 >= st.min_r2) & full[:, None, None])
-            quiet = np.where(window_bad, True, amplitude < st.quiet_amplitude_n).all(axis=(1, 2)) & full
-        scale = self._npc_r / self._npc_t  # counts slope -> newton slope
-
-        npc = np.stack([self._npc_r.ravel(), self._npc_t.ravel()])
-        taxels = npc.shape[1]
-        forces = np.empty((k, 2, taxels))
-        contact = np.empty((k, taxels), dtype=bool)
-        latched = np.empty((k, taxels), dtype=bool)
-        bad = hop_sums[:, _BAD] > 0
-        was_contact = self._contact.ravel()
-        terms, first = None, 0
-        for j in range(k):
-            if terms is None:  # (again after a tare that moved the offsets)
-                terms, first = self._reconstruction_terms(hop_sums[j:], last_held[j:]), j
-            before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
-            self._latched |= bad[j]
-            # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
-            base = self._q - before
-            mean_q = base + mean_a + mean_b
-            end_q = base + end_a + end_b
-            self._hop_end_held = last_held[j]
-            f = mean_q * npc
-            total = f[1]
-            c = ((total >= st.contact_on_n) | (was_contact & (total >= st.contact_off_n))) & ~self._latched
-            was_contact = c
-            forces[j], contact[j], latched[j] = f, c, self._latched
-            # Drift control: taxels out of contact relax to zero; a held force does not.
-            self._q = np.where(c, end_q, self._rho_hop * end_q)
-            self._auto_tare_check(bool(quiet[j]) and not c.any())
-            if self._tare_pending:
-                self._apply_tare(last_held[j], w[j])
-                terms = None
-        forces = forces.reshape(k, 2, *shape)
-        contact = contact.reshape(k, *shape)
-        latched = latched.reshape(k, *shape)
-        self._contact = contact[-1].copy()
-        shown = np.where(latched, self._full_scale_total_n, np.maximum(forces[:, 1], 0.0))
-        grasp = shown.reshape(k, -1).sum(axis=1)
-        gate = quality & contact
-        invalid = latched | window_bad
-        return _Hops(times_s, forces, grasp, contact, latched, invalid,
-                     slope_counts * scale, se_counts * scale, r2, amplitude, gate)
-
-    def _reconstruction_terms(self, hop_sums: np.ndarray, last_held: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Per-hop terms of the inverse high-pass that do not depend on its running state.
-
-        For hops ``(k, ...)`` at the current offsets: the held count before each
-        hop, the two terms of the hop-mean force and the two of the hop-end force
-        (kept apart so each hop adds them in the same order as ever).
-        """
-        h = self._hop
-        s0 = hop_sums[:, _S0R:_S0T + 1] - h * self._offset
-        s1 = hop_sums[:, _S1R:_S1T + 1] - (h * (h - 1) / 2) * self._offset
-        before = np.concatenate([self._hop_end_held[None], last_held[:-1]]) - self._offset
-        return (before, s0 / h, (self._a / h) * (h * s0 - s1), last_held - self._offset, self._a * s0)
-
-    def _apply_tare(self, last_held: np.ndarray, window: np.ndarray | None = None) -> None:
-        """Reconstruction to zero and faults cleared; ADC offsets re-read only once settled.
-
-        The window mean of a film is its ADC offset only when the amplifier has
-        forgotten every earlier change, i.e. after ``offset_settle_tau`` time
-        constants without contact or signal; before that it still holds the tail
-        of the last release, so offsets are left alone.
-        """
-        settled = self._quiet_hops * self._hop >= (
-            self.settings.offset_settle_tau * self.device.tau_s * self.device.sample_rate_hz)
-        if settled and window is not None:
-            w = window.reshape(_K, -1)
-            nv = w[_N]
-            good = nv > 0
-            with np.errstate(invalid="ignore", divide="ignore"):
-                mean = np.stack([w[_SY] / nv, w[_SX] / nv])
-            self._offset = np.where(good, mean, self._offset)
-        self._q[...] = 0.0
-        self._hop_end_held = last_held
-        self._latched[...] = False
-        self._tare_pending = False
-        self._hops_since_tare = 0
-
     # ------------------------------------------------------------------- maps
 
-    def _maps(self, hops: _Hops) -> list[TactileMap]:
+    def _maps(self, hops: ClosedHops) -> list[TactileMap]:
         """Maps of closed hops: one inversion and one neighbour pass for all, then classes and alerts."""
         st = self.settings
         k = len(hops.times_s)
@@ -577,14 +308,6 @@ class Pipeline:
             ))
         return maps
 
-    def _auto_tare_check(self, quiet: bool) -> None:
-        """Tare after ``auto_tare_s`` without contact or dynamic signal, and again every ``auto_tare_s``."""
-        self._quiet_hops = self._quiet_hops + 1 if quiet else 0
-        self._hops_since_tare += 1
-        need = self.settings.auto_tare_s * self.device.sample_rate_hz
-        if quiet and min(self._quiet_hops, self._hops_since_tare) * self._hop >= need:
-            self._tare_pending = True
-
     def _empty_map(self, time_s: float, upd: AlertUpdate, cues) -> TactileMap:
         shape = self._shape
         nan = _ro(np.full(shape, np.nan))
@@ -614,33 +337,6 @@ class Pipeline:
             edges=upd.edges,
             hop_index=self._hop_index,
         )
-
-
-def _hop_sums(vt, vr, ht, hr, valid, pos) -> np.ndarray:
-    """Per-hop sums ``(h, _K + _Q, taxels)`` of frames ``(h, m, taxels)``; ``pos`` = (m,) positions.
-
-    Counts are integers held in float64, and every sum stays far below 2**53,
-    so the sums are exact: the same whatever order (or chopping) they are taken in.
-    """
-    h, m, t = vt.shape
-    out = np.empty((h, _K + _Q, t))
-    out[:, _SX] = vt.sum(axis=1)
-    out[:, _SY] = vr.sum(axis=1)
-    out[:, _SXX] = np.einsum("hft,hft->ht", vt, vt)
-    out[:, _SXY] = np.einsum("hft,hft->ht", vt, vr)
-    out[:, _SYY] = np.einsum("hft,hft->ht", vr, vr)
-    out[:, _S1R] = np.einsum("f,hft->ht", pos, hr)
-    out[:, _S1T] = np.einsum("f,hft->ht", pos, ht)
-    out[:, _S0R] = hr.sum(axis=1)
-    out[:, _S0T] = ht.sum(axis=1)
-    if valid is None:
-        out[:, _N] = m
-        out[:, _BAD] = 0
-    else:
-        good = valid.sum(axis=1)
-        out[:, _N] = good
-        out[:, _BAD] = m - good
-    return out
 
 
 def _classify_hops(classes: ClassesLike, modulus_kpa: np.ndarray, flag: np.ndarray,

@@ -1,0 +1,299 @@
+"""The pipeline's signal stage: frames in, closed hops out (steps 1-4 of ``feedback.pipeline``).
+
+Frames wait until their hop is complete; each hop is reduced to exact integer
+sums; the window regression of rigid against total film force, its quality
+gate, the quasi-static force (the amplifier's high-pass inverted in closed form
+per hop, with drift control), contact and tare run on those sums. The map stage
+(``Pipeline``) turns the closed hops into ``TactileMap``s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from devices.errors import InvalidValueError
+from feedback.device_config import DeviceConfig
+from feedback.pipeline_settings import PipelineSettings
+
+# Slots of the per-hop integer sums, in counts (x = total film, y = rigid film):
+# the first _K go into the window ring (regression), the last _Q feed the
+# quasi-static reconstruction (held counts h and their within-hop moments).
+_N, _SX, _SY, _SXX, _SXY, _SYY, _BAD = range(7)
+_K = 7
+_S1R, _S1T, _S0R, _S0T = range(_K, _K + 4)
+_Q = 4
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedHops:
+    """What k closed hops hand to the map stage (arrays ``(k, ...)``)."""
+
+    times_s: np.ndarray
+    forces: np.ndarray  # (k, 2, rows, cols) quasi-static N, rigid and total film
+    grasp_n: np.ndarray
+    contact: np.ndarray
+    latched: np.ndarray
+    invalid: np.ndarray
+    slope: np.ndarray
+    se: np.ndarray
+    r2: np.ndarray
+    amplitude_n: np.ndarray
+    gate: np.ndarray
+
+
+
+class ForceWindow:
+    """Per-hop sums, window regression, quasi-static force, contact and tare of one device's stream.
+
+    Takes frames as float64 counts ``(n, 2, taxels)`` (channel 0 rigid, 1 total)
+    with their times and a validity mask; not thread-safe.
+    """
+
+    def __init__(self, device: DeviceConfig, settings: PipelineSettings) -> None:
+        self.device = device
+        self.settings = settings
+        self._hop, self._hops = self.settings.frames(device.sample_rate_hz)
+        if self._hop * self._hops < 10:
+            raise InvalidValueError(
+                f"pipeline setting window_s = {self.settings.window_s:g} s holds fewer than 10 "
+                f"frames at {device.sample_rate_hz:g} Hz; a slope needs more")
+        npc = device.newtons_per_count  # (rows, cols, 2)
+        self._npc_r = npc[..., 0]
+        self._npc_t = npc[..., 1]
+        self._full_scale_total_n = device.full_scale_n[..., 1]
+        self._a = 1.0 / (device.tau_s * device.sample_rate_hz)  # dt / tau
+        self._rho_hop = math.exp(-self._hop / (self.settings.leak_s * device.sample_rate_hz))
+        self._hop_positions = np.arange(self._hop, dtype=np.float64)
+        self.reset()
+
+    @property
+    def hop_frames(self) -> int:
+        return self._hop
+
+    @property
+    def window_frames(self) -> int:
+        return self._hop * self._hops
+
+    def reset(self) -> None:
+        """Forget all history (a new stream)."""
+        shape = (self.device.rows, self.device.cols)
+        taxels = self.device.rows * self.device.cols
+        self._shape = shape
+        self._history = np.zeros((0, _K, taxels))  # sums of the last hops, oldest first
+        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []  # frames of the open hop
+        # Quasi-static reconstruction, in counts, per channel (0 rigid, 1 total).
+        self._offset = np.zeros((2, taxels))  # ADC offset (counts), set at tare
+        self._q = np.zeros((2, taxels))  # reconstructed force after the last hop
+        self._last_held = np.zeros((2, taxels))  # last valid count of the stream
+        self._hop_end_held = np.zeros((2, taxels))  # ... at the last hop end
+        self._latched = np.zeros(taxels, dtype=bool)
+        self._contact = np.zeros(shape, dtype=bool)
+        self._quiet_hops = 0
+        self._hops_since_tare = 0
+        self._tare_pending = False
+
+    def tare(self) -> None:
+        """Zero every taxel at the next hop boundary."""
+        self._tare_pending = True
+
+    def restart(self) -> None:
+        """Start the window afresh (after a loss of the source); the reconstruction carries on."""
+        self._history = self._history[:0]
+        self._pending = []
+
+    def push(self, counts: np.ndarray, times_s: np.ndarray, valid: np.ndarray | None) -> ClosedHops | None:
+        """Feed consecutive frames; returns the hops they complete (None if none)."""
+        # Frames wait until their hop is complete, so every hop is summed in one piece.
+        if self._pending:
+            pc, pt, pv = zip(*self._pending, strict=True)
+            if valid is not None or any(v is not None for v in pv):
+                ones = [np.ones((c.shape[0], c.shape[2]), dtype=bool) if v is None else v
+                        for c, v in zip((*pc, counts), (*pv, valid), strict=True)]
+                valid = np.concatenate(ones)
+            counts = np.concatenate((*pc, counts))
+            times_s = np.concatenate((*pt, times_s))
+            self._pending = []
+        n = counts.shape[0]
+        hop = self._hop
+        k = n // hop  # hops completed now
+        m = k * hop
+        if m < n:
+            self._pending.append((counts[m:], times_s[m:], None if valid is None else valid[m:]))
+        if k == 0:
+            return None
+        counts, times_s = counts[:m], times_s[:m]
+        taxels = counts.shape[2]
+        rigid = counts[:, 0]
+        total = counts[:, 1]
+        if valid is not None:
+            valid = valid[:m]
+            if valid.all():
+                valid = None
+        if valid is None:
+            held_r, held_t = rigid, total
+            vr, vt = rigid, total
+        else:
+            # Invalid samples: left out of the regression; the integrator holds the last valid one.
+            idx = np.where(valid, np.arange(m)[:, None], -1)
+            np.maximum.accumulate(idx, axis=0, out=idx)
+            have = idx >= 0
+            safe = np.maximum(idx, 0)
+            held_r = np.where(have, np.take_along_axis(rigid, safe, 0), self._last_held[0])
+            held_t = np.where(have, np.take_along_axis(total, safe, 0), self._last_held[1])
+            vr = np.where(valid, rigid, 0.0)
+            vt = np.where(valid, total, 0.0)
+        shape3 = (k, hop, taxels)
+        hop_sums = _hop_sums(vt.reshape(shape3), vr.reshape(shape3), held_t.reshape(shape3),
+                             held_r.reshape(shape3), None if valid is None else valid.reshape(shape3),
+                             self._hop_positions)
+        ends = np.arange(hop, m + 1, hop)
+        last = np.stack([held_r[ends - 1], held_t[ends - 1]], axis=1)  # (k, 2, taxels)
+        self._last_held = last[-1]
+        return self._close_hops(hop_sums, times_s[ends - 1], last)
+
+    def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray) -> ClosedHops:
+        """Close k hops: window regression (vectorised), then force, contact and tare hop by hop."""
+        st = self.settings
+        k = hop_sums.shape[0]
+        shape = self._shape
+        w_hops = self._hops
+        # Window sums of each new hop over the last w_hops hop sums (exact: integer-valued floats).
+        hist = np.concatenate([self._history, hop_sums[:, :_K]])
+        fill0 = self._history.shape[0]
+        padded = np.concatenate([np.zeros((w_hops - 1, *hist.shape[1:])), hist])
+        windows = np.lib.stride_tricks.sliding_window_view(padded, w_hops, axis=0)[fill0:fill0 + k]
+        w = windows.sum(axis=-1).reshape(k, _K, *shape)
+        self._history = hist[-w_hops:]
+        full = fill0 + np.arange(1, k + 1) >= w_hops
+        nv = w[:, _N]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sx, sy = w[:, _SX], w[:, _SY]
+            sxx = w[:, _SXX] - sx * sx / nv
+            sxy = w[:, _SXY] - sx * sy / nv
+            syy = w[:, _SYY] - sy * sy / nv
+            slope_counts = sxy / sxx
+            resid = np.maximum(syy - slope_counts * sxy, 0.0)
+            se_counts = np.sqrt(resid / (nv - 2) / sxx)
+            r2 = sxy * sxy / (sxx * syy)
+            amplitude = np.sqrt(np.maximum(sxx, 0.0) / nv) * self._npc_t
+            window_bad = w[:, _BAD] > 0
+            quality = ((nv > 2) & (sxx > 0) & np.isfinite(slope_counts) & ~window_bad
+                       & (amplitude >= st.min_amplitude_n) & (r2 >= st.min_r2) & full[:, None, None])
+            quiet = np.where(window_bad, True, amplitude < st.quiet_amplitude_n).all(axis=(1, 2)) & full
+        scale = self._npc_r / self._npc_t  # counts slope -> newton slope
+
+        npc = np.stack([self._npc_r.ravel(), self._npc_t.ravel()])
+        taxels = npc.shape[1]
+        forces = np.empty((k, 2, taxels))
+        contact = np.empty((k, taxels), dtype=bool)
+        latched = np.empty((k, taxels), dtype=bool)
+        bad = hop_sums[:, _BAD] > 0
+        was_contact = self._contact.ravel()
+        terms, first = None, 0
+        for j in range(k):
+            if terms is None:  # (again after a tare that moved the offsets)
+                terms, first = self._reconstruction_terms(hop_sums[j:], last_held[j:]), j
+            before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
+            self._latched |= bad[j]
+            # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
+            base = self._q - before
+            mean_q = base + mean_a + mean_b
+            end_q = base + end_a + end_b
+            self._hop_end_held = last_held[j]
+            f = mean_q * npc
+            total = f[1]
+            c = ((total >= st.contact_on_n) | (was_contact & (total >= st.contact_off_n))) & ~self._latched
+            was_contact = c
+            forces[j], contact[j], latched[j] = f, c, self._latched
+            # Drift control: taxels out of contact relax to zero; a held force does not.
+            self._q = np.where(c, end_q, self._rho_hop * end_q)
+            self._auto_tare_check(bool(quiet[j]) and not c.any())
+            if self._tare_pending:
+                self._apply_tare(last_held[j], w[j])
+                terms = None
+        forces = forces.reshape(k, 2, *shape)
+        contact = contact.reshape(k, *shape)
+        latched = latched.reshape(k, *shape)
+        self._contact = contact[-1].copy()
+        shown = np.where(latched, self._full_scale_total_n, np.maximum(forces[:, 1], 0.0))
+        grasp = shown.reshape(k, -1).sum(axis=1)
+        gate = quality & contact
+        invalid = latched | window_bad
+        return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
+                     slope_counts * scale, se_counts * scale, r2, amplitude, gate)
+
+    def _reconstruction_terms(self, hop_sums: np.ndarray, last_held: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Per-hop terms of the inverse high-pass that do not depend on its running state.
+
+        For hops ``(k, ...)`` at the current offsets: the held count before each
+        hop, the two terms of the hop-mean force and the two of the hop-end force
+        (kept apart so each hop adds them in the same order as ever).
+        """
+        h = self._hop
+        s0 = hop_sums[:, _S0R:_S0T + 1] - h * self._offset
+        s1 = hop_sums[:, _S1R:_S1T + 1] - (h * (h - 1) / 2) * self._offset
+        before = np.concatenate([self._hop_end_held[None], last_held[:-1]]) - self._offset
+        return (before, s0 / h, (self._a / h) * (h * s0 - s1), last_held - self._offset, self._a * s0)
+
+    def _apply_tare(self, last_held: np.ndarray, window: np.ndarray | None = None) -> None:
+        """Reconstruction to zero and faults cleared; ADC offsets re-read only once settled.
+
+        The window mean of a film is its ADC offset only when the amplifier has
+        forgotten every earlier change, i.e. after ``offset_settle_tau`` time
+        constants without contact or signal; before that it still holds the tail
+        of the last release, so offsets are left alone.
+        """
+        settled = self._quiet_hops * self._hop >= (
+            self.settings.offset_settle_tau * self.device.tau_s * self.device.sample_rate_hz)
+        if settled and window is not None:
+            w = window.reshape(_K, -1)
+            nv = w[_N]
+            good = nv > 0
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = np.stack([w[_SY] / nv, w[_SX] / nv])
+            self._offset = np.where(good, mean, self._offset)
+        self._q[...] = 0.0
+        self._hop_end_held = last_held
+        self._latched[...] = False
+        self._tare_pending = False
+        self._hops_since_tare = 0
+
+    def _auto_tare_check(self, quiet: bool) -> None:
+        """Tare after ``auto_tare_s`` without contact or dynamic signal, and again every ``auto_tare_s``."""
+        self._quiet_hops = self._quiet_hops + 1 if quiet else 0
+        self._hops_since_tare += 1
+        need = self.settings.auto_tare_s * self.device.sample_rate_hz
+        if quiet and min(self._quiet_hops, self._hops_since_tare) * self._hop >= need:
+            self._tare_pending = True
+
+
+
+def _hop_sums(vt, vr, ht, hr, valid, pos) -> np.ndarray:
+    """Per-hop sums ``(h, _K + _Q, taxels)`` of frames ``(h, m, taxels)``; ``pos`` = (m,) positions.
+
+    Counts are integers held in float64, and every sum stays far below 2**53,
+    so the sums are exact: the same whatever order (or chopping) they are taken in.
+    """
+    h, m, t = vt.shape
+    out = np.empty((h, _K + _Q, t))
+    out[:, _SX] = vt.sum(axis=1)
+    out[:, _SY] = vr.sum(axis=1)
+    out[:, _SXX] = np.einsum("hft,hft->ht", vt, vt)
+    out[:, _SXY] = np.einsum("hft,hft->ht", vt, vr)
+    out[:, _SYY] = np.einsum("hft,hft->ht", vr, vr)
+    out[:, _S1R] = np.einsum("f,hft->ht", pos, hr)
+    out[:, _S1T] = np.einsum("f,hft->ht", pos, ht)
+    out[:, _S0R] = hr.sum(axis=1)
+    out[:, _S0T] = ht.sum(axis=1)
+    if valid is None:
+        out[:, _N] = m
+        out[:, _BAD] = 0
+    else:
+        good = valid.sum(axis=1)
+        out[:, _N] = good
+        out[:, _BAD] = m - good
+    return out
+

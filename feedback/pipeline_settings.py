@@ -1,0 +1,79 @@
+"""Pipeline settings and what the pipeline needs of a curve and of softness classes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from devices.errors import InvalidValueError
+from feedback.alerts import AlertSettings
+from feedback.cues import CueSettings
+
+
+class ModulusEstimateLike(Protocol):
+    modulus_kpa: np.ndarray
+    lo_kpa: np.ndarray
+    hi_kpa: np.ndarray
+    flag: np.ndarray
+
+
+class CurveLike(Protocol):
+    """What the pipeline needs of ``feedback.calibration.CalibratedCurve``."""
+
+    def force_ratio(self, modulus_kpa): ...
+
+    def invert(self, ratio, ratio_se=None) -> ModulusEstimateLike: ...
+
+
+class ClassesLike(Protocol):
+    """What the pipeline needs of ``feedback.classes.SoftnessClasses``."""
+
+    names: tuple[str, ...]
+    hardest: int
+
+    def classify(self, modulus_kpa, flag, previous=None) -> np.ndarray: ...
+
+    # Optional: classify_hops(modulus_kpa, flag, previous) for k hops at once (see _classify_hops).
+
+
+@dataclass(frozen=True)
+class PipelineSettings:
+    """Window, gate, contact and drift-control settings (forces in N per taxel unless said)."""
+
+    window_s: float = 0.5
+    hop_s: float = 0.025
+    min_amplitude_n: float = 0.003
+    min_r2: float = 0.8
+    interval_z: float = 1.96
+    contact_on_n: float = 0.02
+    contact_off_n: float = 0.01
+    leak_s: float = 10.0
+    auto_tare_s: float = 2.0
+    offset_settle_tau: float = 4.0
+    quiet_amplitude_n: float = 0.002
+    alerts: AlertSettings = field(default_factory=AlertSettings)
+    cues: CueSettings = field(default_factory=CueSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("window_s", "hop_s", "min_amplitude_n", "contact_on_n", "contact_off_n",
+                     "leak_s", "auto_tare_s", "quiet_amplitude_n", "offset_settle_tau"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):
+                raise InvalidValueError(f"pipeline setting {name} must be positive, got {v!r}")
+        if not (isinstance(self.interval_z, int | float) and 0 < self.interval_z < 10):
+            raise InvalidValueError(f"pipeline setting interval_z must be in (0, 10), got {self.interval_z!r}")
+        if not 0.0 <= self.min_r2 < 1.0:
+            raise InvalidValueError(f"pipeline setting min_r2 must be in [0, 1), got {self.min_r2!r}")
+        if self.contact_off_n > self.contact_on_n:
+            raise InvalidValueError("pipeline setting contact_off_n must not exceed contact_on_n")
+        if self.window_s < self.hop_s:
+            raise InvalidValueError("pipeline setting window_s must be at least hop_s")
+
+    def frames(self, sample_rate_hz: float) -> tuple[int, int]:
+        """(hop_frames, window_hops) at a sample rate; the window is a whole number of hops."""
+        hop = max(1, int(round(self.hop_s * sample_rate_hz)))
+        hops = max(1, int(round(self.window_s * sample_rate_hz / hop)))
+        return hop, hops
+
