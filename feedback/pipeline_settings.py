@@ -20,7 +20,7 @@ class ModulusEstimateLike(Protocol):
 
 
 class CurveLike(Protocol):
-    """What the pipeline needs of ``feedback.calibration.CalibratedCurve``."""
+    """What the pipeline needs of ``feedback.calibrated_curve.CalibratedCurve``."""
 
     def force_ratio(self, modulus_kpa): ...
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from devices.errors import FileFormatError, InvalidValueError
+from feedback.calibrated_curve import CalibratedCurve
 from feedback.calibration import (
-    CalibratedCurve,
     fit_calibration,
     load_calibration,
     load_calibration_data,
@@ -269,7 +269,7 @@ def test_absurd_ratios_are_flagged_without_warnings(shipped):
 
 
 def test_invert_is_monotone_and_blocking_does_not_change_it(shipped):
-    from feedback import calibration
+    from feedback import calibrated_curve
 
     r_lo, r_hi = shipped.ratio_range
     ratio = np.linspace(r_lo - 0.01, r_hi + 0.001, 100_003)  # several blocks, a ragged last one
@@ -279,4 +279,4 @@ def test_invert_is_monotone_and_blocking_does_not_change_it(shipped):
     one = [shipped.invert(ratio[i:i + 1], 0.005) for i in range(0, ratio.size, 9973)]
     got = np.array([e.modulus_kpa[0] for e in one])
     np.testing.assert_array_equal(got, est.modulus_kpa[::9973])
-    assert calibration.CHUNK < ratio.size
+    assert calibrated_curve.CHUNK < ratio.size
