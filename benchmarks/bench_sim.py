@@ -25,7 +25,8 @@ REPEATS = 3
 
 
 def _simulate(name: str, block_frames: int = BLOCK_FRAMES, **settings) -> tuple[float, np.ndarray, object]:
-    from sim.forward import GraspProfile, TissueSimulator
+    from sim.forward import TissueSimulator
+    from sim.grasp import GraspProfile
     from sim.phantoms import load_phantom
 
     best = float("inf")

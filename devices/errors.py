@@ -6,6 +6,8 @@ thing at fault (an argument, a key, a file, a port). The command line prints
 ``str(error)`` on one line and exits 2.
 """
 
+import math
+
 
 class PalpateError(Exception):
     """Base of every error Palpate raises on purpose."""
@@ -21,3 +23,12 @@ class FileFormatError(PalpateError, ValueError):
 
 class DeviceError(PalpateError, ConnectionError):
     """A port cannot be opened, vanished, or speaks something other than protocol v1."""
+
+
+def positive(name: str, value: float, allow_zero: bool = False) -> float:
+    """``value`` as a float if finite and positive (or zero with ``allow_zero``), else ``InvalidValueError``."""
+    value = float(value)
+    ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        raise InvalidValueError(f"{name} must be {'>= 0' if allow_zero else 'positive'} and finite, got {value!r}")
+    return value

@@ -22,7 +22,7 @@ def device_config(path: str | None = None):
 
 def device(path: str | Path | None = None, noise_counts_rms=None):
     """(DeviceInfo, FilmModel) of the shipped (or given) device file."""
-    from sim.forward import DEFAULT_NOISE_COUNTS_RMS, FilmModel
+    from sim.films import DEFAULT_NOISE_COUNTS_RMS, FilmModel
 
     config = device_config(None if path is None else str(path))
     return config.info, FilmModel.from_device(config, noise_counts_rms or DEFAULT_NOISE_COUNTS_RMS)

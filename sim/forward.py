@@ -46,144 +46,16 @@ import numpy as np
 from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
+from devices.errors import positive as _positive
 from devices.types import RIGID_CHANNEL, TOTAL_CHANNEL, DeviceInfo
 from feedback.model import rigid_force_ratio
-from sim.phantoms import OUTSIDE, Phantom
+from sim.films import FilmModel
+from sim.grasp import GraspProfile
+from sim.phantoms import Phantom
+from sim.taxel_field import taxel_field
 
 INT16_MIN, INT16_MAX = -32768, 32767
 MAX_STRAIN = 0.8  # the non-linear model's strain is capped here (tissue cannot be squeezed flat)
-
-
-def _positive(name: str, value: float, allow_zero: bool = False) -> float:
-    value = float(value)
-    ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
-    if not ok:
-        raise InvalidValueError(f"{name} must be {'>= 0' if allow_zero else 'positive'} and finite, got {value!r}")
-    return value
-
-
-@dataclass(frozen=True)
-class GraspProfile:
-    """Jaw force against time: open, close, hold (optionally vibrating), release, repeat.
-
-    Times in seconds from the profile's start. ``continuous=True`` closes once
-    and then holds (and vibrates) for ever: the streaming mode. Ramps are raised
-    cosines, so force and its rate are continuous at the ends of a ramp.
-
-    Defaults (6 N squeeze, 1.5 N vibration at 10 Hz) put every taxel of the
-    default 16 x 8 jaw on tissue of 5-100 kPa above the pipeline's contact
-    (20 mN) and dynamic-amplitude (3 mN rms) gates, and stay below its 12 N
-    overforce alarm; see docs/simulator.md.
-    """
-
-    target_force_n: float = 6.0
-    open_s: float = 0.2
-    close_s: float = 0.3
-    hold_s: float = 2.0
-    release_s: float = 0.3
-    vibration_hz: float = 10.0
-    vibration_n: float = 1.5
-    repeat: bool = True
-    continuous: bool = False
-
-    def __post_init__(self) -> None:
-        _positive("target_force_n", self.target_force_n, allow_zero=True)
-        for name in ("open_s", "hold_s", "vibration_hz", "vibration_n"):
-            _positive(name, getattr(self, name), allow_zero=True)
-        for name in ("close_s", "release_s"):
-            _positive(name, getattr(self, name))
-        if self.vibration_n > self.target_force_n:
-            raise InvalidValueError(
-                f"vibration_n ({self.vibration_n} N) must not exceed target_force_n "
-                f"({self.target_force_n} N): the jaw cannot pull"
-            )
-
-    @classmethod
-    def hold_and_vibrate(cls, target_force_n: float = 6.0, vibration_n: float = 1.5,
-                         vibration_hz: float = 10.0, close_s: float = 0.3) -> GraspProfile:
-        """Close once, then hold at ``target_force_n`` vibrating for ever (streaming mode)."""
-        return cls(target_force_n=target_force_n, open_s=0.0, close_s=close_s,
-                   vibration_hz=vibration_hz, vibration_n=vibration_n, continuous=True)
-
-    @property
-    def period_s(self) -> float:
-        """Length of one grasp cycle (infinite in continuous mode)."""
-        if self.continuous:
-            return math.inf
-        return self.open_s + self.close_s + self.hold_s + self.release_s
-
-    def force_n(self, t_s) -> np.ndarray:
-        """Jaw force (N) at times ``t_s`` (any shape); zero before the profile starts."""
-        t = np.asarray(t_s, dtype=float)
-        if self.repeat and not self.continuous:
-            t = np.where(t >= 0, np.mod(t, self.period_s), t)
-        t_close = self.open_s
-        t_hold = t_close + self.close_s
-        t_release = t_hold + self.hold_s
-        t_end = t_release + self.release_s
-        f = self.target_force_n
-
-        def ramp(u):
-            return 0.5 * (1.0 - np.cos(np.pi * np.clip(u, 0.0, 1.0)))
-
-        closing = f * ramp((t - t_close) / self.close_s)
-        vib = self.vibration_n * np.sin(2 * np.pi * self.vibration_hz * (t - t_hold))
-        holding = f + vib
-        if self.continuous:
-            return np.where(t < t_hold, closing, holding)
-        release_from = f + self.vibration_n * np.sin(2 * np.pi * self.vibration_hz * self.hold_s)
-        releasing = release_from * (1.0 - ramp((t - t_release) / self.release_s))
-        return np.select(
-            [t < t_close, t < t_hold, t < t_release, t < t_end],
-            [np.zeros_like(t), closing, holding, releasing],
-            default=0.0,
-        )
-
-
-DEFAULT_NOISE_COUNTS_RMS = (1.0, 1.0)  # amplifier + ADC noise, counts rms (rigid, total)
-
-
-@dataclass(frozen=True, eq=False)
-class FilmModel:
-    """PVDF films and charge amplifier: sensitivities (mV/N, a number or one per taxel), tau, noise.
-
-    The numbers come from the device file (``FilmModel.from_device``) so the
-    simulator runs forward exactly what the pipeline inverts.
-    """
-
-    rigid_mv_per_n: np.ndarray | float
-    total_mv_per_n: np.ndarray | float
-    tau_s: float
-    noise_counts_rms: tuple[float, float] = DEFAULT_NOISE_COUNTS_RMS
-
-    def __post_init__(self) -> None:
-        for name in ("rigid_mv_per_n", "total_mv_per_n"):
-            value = np.array(getattr(self, name), dtype=float)
-            if not (np.all(np.isfinite(value)) and np.all(value > 0)):
-                raise InvalidValueError(f"{name} must be positive and finite")
-            value.flags.writeable = False
-            object.__setattr__(self, name, value)
-        _positive("tau_s", self.tau_s)
-        noise = tuple(float(v) for v in self.noise_counts_rms)
-        if len(noise) != 2:
-            raise InvalidValueError(f"noise_counts_rms must have 2 values (rigid, total), got {noise!r}")
-        for v in noise:
-            _positive("noise_counts_rms", v, allow_zero=True)
-        object.__setattr__(self, "noise_counts_rms", noise)
-
-    @classmethod
-    def from_device(cls, config, noise_counts_rms=DEFAULT_NOISE_COUNTS_RMS) -> FilmModel:
-        """The films of a ``feedback.device_config.DeviceConfig``."""
-        return cls(config.rigid_mv_per_n, config.total_mv_per_n, config.tau_s, noise_counts_rms)
-
-    def volts_per_newton(self, shape: tuple[int, int]) -> np.ndarray:
-        """``(rows, cols, 2)`` V/N; a per-taxel array of another shape falls back to its median."""
-        out = np.empty((*shape, 2))
-        for ch, mv in ((RIGID_CHANNEL, self.rigid_mv_per_n), (TOTAL_CHANNEL, self.total_mv_per_n)):
-            if mv.ndim and mv.shape != shape:
-                mv = np.median(mv)
-            out[..., ch] = np.broadcast_to(mv, shape) * 1e-3
-        return out
 
 
 @dataclass(frozen=True)
@@ -199,45 +71,6 @@ class ModelCurve:
 
     def force_ratio(self, modulus_kpa) -> np.ndarray:
         return rigid_force_ratio(self.s_per_kpa * np.asarray(modulus_kpa, dtype=float), self.area_ratio)
-
-
-def taxel_positions_mm(info: DeviceInfo, x_mm: float, y_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Tissue coordinates of every taxel centre, each ``(rows, cols)``, for a jaw centred at (x, y)."""
-    r = np.arange(info.rows, dtype=float)[:, None]
-    c = np.arange(info.cols, dtype=float)[None, :]
-    x = x_mm + (r - (info.rows - 1) / 2.0) * info.pitch_mm
-    y = y_mm + (c - (info.cols - 1) / 2.0) * info.pitch_mm
-    return np.broadcast_to(x, (info.rows, info.cols)).copy(), np.broadcast_to(y, (info.rows, info.cols)).copy()
-
-
-@dataclass(frozen=True)
-class _TaxelField:
-    """What the jaw touches at one position: per-taxel coverage, static mean modulus, pulse terms."""
-
-    coverage: np.ndarray  # (rows, cols) fraction of the footprint on tissue
-    modulus_kpa: np.ndarray  # (rows, cols) mean over the on-tissue footprint, NaN where coverage is 0
-    pulses: tuple[tuple[np.ndarray, float, float], ...]  # (weight (rows, cols), pulse_hz, pulse_kpa)
-
-
-def _taxel_field(phantom: Phantom, info: DeviceInfo, x_mm: float, y_mm: float, supersample: int) -> _TaxelField:
-    xc, yc = taxel_positions_mm(info, x_mm, y_mm)
-    offsets = ((np.arange(supersample) + 0.5) / supersample - 0.5) * info.pitch_mm
-    xs = xc[:, :, None, None] + offsets[:, None]
-    ys = yc[:, :, None, None] + offsets[None, :]
-    index = phantom.paint(xs, ys).reshape(info.rows, info.cols, -1)
-    on = index != OUTSIDE
-    n_on = on.sum(axis=2)
-    coverage = n_on / index.shape[2]
-    table = np.array([inc.modulus_kpa for inc in phantom.inclusions] + [0.0, phantom.modulus_kpa])
-    values = table[index]  # BACKGROUND (-1) -> background modulus, OUTSIDE (-2) -> 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        modulus = np.where(n_on > 0, values.sum(axis=2) / n_on, np.nan)
-        pulses = tuple(
-            ((index == i).sum(axis=2) / np.maximum(n_on, 1), inc.pulse_hz, inc.pulse_kpa)
-            for i, inc in enumerate(phantom.inclusions)
-            if inc.pulsing and (index == i).any()
-        )
-    return _TaxelField(coverage, modulus, pulses)
 
 
 class TissueSimulator:
@@ -378,7 +211,7 @@ class TissueSimulator:
         x_mm, y_mm = float(x_mm), float(y_mm)
         if not (math.isfinite(x_mm) and math.isfinite(y_mm)):
             raise InvalidValueError(f"position must be finite, got ({x_mm!r}, {y_mm!r})")
-        field = _taxel_field(self._phantom, self._info, x_mm, y_mm, self._supersample)
+        field = taxel_field(self._phantom, self._info, x_mm, y_mm, self._supersample)
         with self._lock:
             self._position = (x_mm, y_mm)
             self._field = field
@@ -546,9 +379,6 @@ class TissueSimulator:
         settings.update(changes)
         phantom = settings.pop("phantom", self._phantom)
         return TissueSimulator(phantom, **settings)
-
-
-
 
 
 def tissue_generator(name_or_path, info: DeviceInfo | None = None, *, seed: int = 0,

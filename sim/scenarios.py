@@ -314,7 +314,8 @@ class TrainingSession:
 
     def simulator(self, info=None, *, seed: int = 0, **settings):
         """A ``TissueSimulator`` for this scenario's phantom at its grasp force (vibrating by a quarter of it)."""
-        from sim.forward import GraspProfile, TissueSimulator
+        from sim.forward import TissueSimulator
+        from sim.grasp import GraspProfile
 
         force = self.scenario.grasp_force_n
         profile = settings.pop("profile", None) or GraspProfile(target_force_n=force, vibration_n=0.25 * force)

@@ -57,7 +57,8 @@ def _run(args, stop) -> int:
     from devices.errors import InvalidValueError
     from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
     from sim import defaults
-    from sim.forward import GraspProfile, TissueSimulator
+    from sim.forward import TissueSimulator
+    from sim.grasp import GraspProfile
     from sim.phantoms import load_phantom
     from sim.source import SimulatedSource
 

@@ -15,7 +15,8 @@ import numpy as np
 from devices.recording import LogWriter
 from devices.types import FrameBlock
 from feedback.pipeline import Pipeline
-from sim.forward import GraspProfile, TissueSimulator
+from sim.forward import TissueSimulator
+from sim.grasp import GraspProfile
 from sim.phantoms import load_phantom
 
 SEGMENTS = ((0.0, 42.0, "start on parenchyma"), (4.0, 22.0, "over the tumour"), (8.0, 40.0, "back on parenchyma"))

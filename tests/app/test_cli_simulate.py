@@ -104,8 +104,8 @@ def test_emulate_streams_the_simulator_over_a_pty(tmp_path):
 def test_simulate_then_analyze_finds_the_tumour(tmp_path):
     """What a reviewer does: simulate a grasp on the liver, analyse the log, find the tumour."""
     from sim import defaults
-    from sim.forward import taxel_positions_mm
     from sim.phantoms import load_phantom
+    from sim.taxel_field import taxel_positions_mm
 
     out = tmp_path / "liver.mcap"
     position = (20.0, 12.0)

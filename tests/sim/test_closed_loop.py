@@ -5,7 +5,8 @@ import pytest
 
 from devices.types import FrameBlock
 from feedback.pipeline import Pipeline
-from sim.forward import GraspProfile, TissueSimulator
+from sim.forward import TissueSimulator
+from sim.grasp import GraspProfile
 from sim.phantoms import load_phantom, parse_phantom
 
 BACKGROUND_KPA, DISC_KPA = 10.0, 80.0
@@ -47,7 +48,7 @@ def test_hard_disc_is_found_and_moduli_recovered(position):
     assert contact.sum() > 100
     estimate = np.where(contact, modulus, -np.inf)
     r, c = np.unravel_index(np.argmax(estimate), estimate.shape)
-    from sim.forward import taxel_positions_mm
+    from sim.taxel_field import taxel_positions_mm
 
     x, y = taxel_positions_mm(sim.info, *position)
     distance = np.hypot(x[r, c] - DISC_CENTRE[0], y[r, c] - DISC_CENTRE[1])
