@@ -20,36 +20,34 @@ import vtkmodules.vtkRenderingFreeType  # noqa: F401  (text)
 import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (registers the OpenGL back end)
 from PySide6 import QtCore, QtWidgets
 from vtkmodules.util import numpy_support
-from vtkmodules.vtkCommonCore import vtkLookupTable, vtkPoints, vtkUnsignedCharArray
-from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
-from vtkmodules.vtkFiltersSources import vtkCubeSource, vtkCylinderSource
+from vtkmodules.vtkFiltersSources import vtkCylinderSource
 from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
-from vtkmodules.vtkRenderingAnnotation import vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import (
     vtkActor,
-    vtkActor2D,
     vtkCellPicker,
-    vtkCoordinate,
     vtkPolyDataMapper,
-    vtkPolyDataMapper2D,
     vtkRenderer,
     vtkRenderWindow,
     vtkTextActor,
     vtkWindowToImageFilter,
 )
 
+from app.jaw_geometry import (
+    RING_HEIGHT,
+    RING_OUTER,
+    SEGMENTS,
+    TaxelGeometry,
+    instrument_actors,
+    solid_actor,
+    viewport_rect,
+)
+from app.jaw_legend import MODULUS_RANGE_KPA, JawLegend
 from app.palette import FLAG_RGB, NO_DATA_RGB, colour_index, no_data_index, taxel_table, viridis
 from feedback.types import Flag, TactileMap
 
 vtkmodules.qt.PyQtImpl = "PySide6"
 from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor  # noqa: E402
 
-SEGMENTS = 14
-RING_OUTER = 0.46     # ring outer radius / pitch
-RIGID_RADIUS = 0.20   # rigid cylinder radius / pitch (drawn larger than A = 11.6 implies, to be seen)
-RING_HEIGHT = 0.10    # ring top above the jaw face / pitch
-MAX_PROTRUSION = 0.45  # drawn protrusion at tooth_protrusion = 1 / pitch
-MODULUS_RANGE_KPA = (1.0, 1000.0)
 LEGEND_X = 0.74  # the legend's renderer takes the right of the view from here
 COLOUR_MODES = ("class", "modulus")
 
@@ -66,137 +64,6 @@ def make_render_window() -> vtkRenderWindow | None:
     rw.SetOffScreenRendering(1)
     rw.SetWindowInfo = lambda *_: None  # QVTK would pass Qt's fake winId and break EGL
     return rw
-
-
-def _disc(n: int) -> tuple[np.ndarray, np.ndarray]:
-    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    return np.cos(a), np.sin(a)
-
-
-def _cell_array(connectivity: np.ndarray, size: int) -> vtkCellArray:
-    cells = vtkCellArray()
-    n = connectivity.size // size
-    offsets = numpy_support.numpy_to_vtkIdTypeArray(np.arange(0, (n + 1) * size, size, dtype=np.int64), deep=True)
-    conn = numpy_support.numpy_to_vtkIdTypeArray(connectivity.astype(np.int64).ravel(), deep=True)
-    cells.SetData(offsets, conn)
-    return cells
-
-
-def _viewport_rect(x0: float, y0: float, x1: float, y1: float) -> vtkActor2D:
-    """A filled rectangle in normalised viewport coordinates (0..1), as a 2D actor."""
-    quad = vtkPolyData()
-    pts = vtkPoints()
-    for x, y in ((x0, y0), (x1, y0), (x1, y1), (x0, y1)):
-        pts.InsertNextPoint(x, y, 0)
-    quad.SetPoints(pts)
-    quad.SetPolys(_cell_array(np.array([[0, 1, 2, 3]]), 4))
-    coord = vtkCoordinate()
-    coord.SetCoordinateSystemToNormalizedViewport()
-    mapper = vtkPolyDataMapper2D()
-    mapper.SetInputData(quad)
-    mapper.SetTransformCoordinate(coord)
-    actor = vtkActor2D()
-    actor.SetMapper(mapper)
-    return actor
-
-
-class TaxelGeometry:
-    """Rings and cylinders for a rows x cols array at ``pitch_mm``, as two polydata.
-
-    Rows run along the jaw (x), columns across it (y); taxel (r, c) sits at
-    x = (r - (rows-1)/2) * pitch, y = (c - (cols-1)/2) * pitch on the face (z = 0).
-    """
-
-    def __init__(self, rows: int, cols: int, pitch_mm: float) -> None:
-        self.rows, self.cols, self.pitch = rows, cols, float(pitch_mm)
-        n = rows * cols
-        p = self.pitch
-        r_idx, c_idx = np.divmod(np.arange(n), cols)
-        self.centres = np.stack([(r_idx - (rows - 1) / 2) * p, (c_idx - (cols - 1) / 2) * p], axis=1)
-        cx, sy = _disc(SEGMENTS)
-        s = SEGMENTS
-        ring_z = RING_HEIGHT * p
-        # rings: inner and outer circle at ring_z; one quad per segment
-        inner = RIGID_RADIUS * p * np.stack([cx, sy], 1)
-        outer = RING_OUTER * p * np.stack([cx, sy], 1)
-        ring_xy = self.centres[:, None, :] + np.concatenate([inner, outer])[None]  # (n, 2s, 2)
-        ring_pts = np.concatenate([ring_xy, np.full((n, 2 * s, 1), ring_z)], axis=2).reshape(-1, 3)
-        k = np.arange(s)
-        quad = np.stack([k, (k + 1) % s, s + (k + 1) % s, s + k], axis=1)  # (s, 4)
-        ring_conn = (quad[None] + (np.arange(n) * 2 * s)[:, None, None]).reshape(-1, 4)
-        self.ring_cell_taxel = np.repeat(np.arange(n), s)
-        self.ring = self._polydata(ring_pts, ring_conn, 4)
-        # cylinders: bottom circle at 0, top circle at ring_z + protrusion; sides and a top cap
-        circ = self.centres[:, None, :] + inner[None]
-        bottom = np.concatenate([circ, np.zeros((n, s, 1))], axis=2)
-        top = np.concatenate([circ, np.full((n, s, 1), ring_z)], axis=2)
-        cyl_pts = np.concatenate([bottom, top], axis=1).reshape(-1, 3)
-        side = (quad[None] + (np.arange(n) * 2 * s)[:, None, None]).reshape(-1, 4)
-        # top cap as a fan of triangles around a centre point appended after all circle points
-        centre_ids = n * 2 * s + np.arange(n)
-        cap_pts = np.concatenate([self.centres, np.full((n, 1), ring_z)], axis=1)
-        self._cyl_points = np.ascontiguousarray(np.concatenate([cyl_pts, cap_pts]))
-        tri = np.stack([np.broadcast_to(centre_ids[:, None], (n, s)),
-                        s + k[None] + (np.arange(n) * 2 * s)[:, None],
-                        s + ((k + 1) % s)[None] + (np.arange(n) * 2 * s)[:, None]], axis=2).reshape(-1, 3)
-        self.cylinder = vtkPolyData()
-        vpts = vtkPoints()
-        self._cyl_vtk = numpy_support.numpy_to_vtk(self._cyl_points, deep=False)
-        vpts.SetData(self._cyl_vtk)
-        self.cylinder.SetPoints(vpts)
-        polys = vtkCellArray()
-        # sides (quads) then caps (triangles) in one cell array with explicit offsets
-        conn = np.concatenate([side.ravel(), tri.ravel()]).astype(np.int64)
-        offsets = np.concatenate([np.arange(0, side.size + 1, 4), side.size + np.arange(3, tri.size + 1, 3)]).astype(np.int64)
-        polys.SetData(numpy_support.numpy_to_vtkIdTypeArray(offsets, deep=True),
-                      numpy_support.numpy_to_vtkIdTypeArray(conn, deep=True))
-        self.cylinder.SetPolys(polys)
-        self.cyl_cell_taxel = np.concatenate([np.repeat(np.arange(n), s), np.repeat(np.arange(n), s)])
-        # which cylinder points move with protrusion: the top circle and the cap centre
-        top_mask = np.zeros((n, 2 * s), bool)
-        top_mask[:, s:] = True
-        self._top_ids = np.concatenate([np.flatnonzero(top_mask.ravel()), centre_ids])
-        self._top_taxel = np.concatenate([np.repeat(np.arange(n), s), np.arange(n)])
-        self._top_base_z = ring_z
-        self.ring_rgb = np.zeros((self.ring.GetNumberOfCells(), 3), np.uint8)
-        self.cyl_rgb = np.zeros((self.cylinder.GetNumberOfCells(), 3), np.uint8)
-        self._ring_colours = self._attach_colours(self.ring, self.ring_rgb)
-        self._cyl_colours = self._attach_colours(self.cylinder, self.cyl_rgb)
-
-    @staticmethod
-    def _polydata(points: np.ndarray, conn: np.ndarray, size: int) -> vtkPolyData:
-        pd = vtkPolyData()
-        vpts = vtkPoints()
-        vpts.SetData(numpy_support.numpy_to_vtk(np.ascontiguousarray(points), deep=True))
-        pd.SetPoints(vpts)
-        pd.SetPolys(_cell_array(conn, size))
-        return pd
-
-    @staticmethod
-    def _attach_colours(pd: vtkPolyData, rgb: np.ndarray) -> vtkUnsignedCharArray:
-        arr = numpy_support.numpy_to_vtk(rgb, deep=False, array_type=numpy_support.get_vtk_array_type(np.uint8))
-        arr.SetName("colour")
-        pd.GetCellData().SetScalars(arr)
-        return arr
-
-    def set_colours(self, taxel_rgb: np.ndarray) -> None:
-        """Per-taxel uint8 RGB (n, 3): rigid tops get the colour, rings a lighter tint of it."""
-        self.cyl_rgb[:] = taxel_rgb[self.cyl_cell_taxel]
-        ring = taxel_rgb.astype(np.uint16) * 3 // 4 + 64
-        self.ring_rgb[:] = ring.astype(np.uint8)[self.ring_cell_taxel]
-        self._ring_colours.Modified()
-        self._cyl_colours.Modified()
-
-    def set_protrusion(self, protrusion: np.ndarray) -> None:
-        """Lift each rigid cylinder's top by its relative protrusion (0..1) times MAX_PROTRUSION pitches."""
-        lift = np.clip(np.nan_to_num(np.asarray(protrusion, float).ravel(), nan=0.0), 0.0, 1.0)
-        self._cyl_points[self._top_ids, 2] = self._top_base_z + MAX_PROTRUSION * self.pitch * lift[self._top_taxel]
-        self._cyl_vtk.Modified()
-        self.cylinder.GetPoints().Modified()
-
-    def taxel_of_cell(self, which: str, cell_id: int) -> tuple[int, int]:
-        t = (self.ring_cell_taxel if which == "ring" else self.cyl_cell_taxel)[cell_id]
-        return divmod(int(t), self.cols)
 
 
 class JawView(QtWidgets.QWidget):
@@ -271,35 +138,11 @@ class JawView(QtWidgets.QWidget):
 
     # construction
     def _build_overlays(self) -> None:
-        self._lut_class = vtkLookupTable()
-        self._lut_mod = vtkLookupTable()
-        self._lut_mod.SetScaleToLog10()
-        self._lut_mod.SetRange(*MODULUS_RANGE_KPA)
-        tbl = viridis(np.linspace(0, 1, 256))
-        self._lut_mod.SetNumberOfTableValues(256)
-        for i, (r, g, b) in enumerate(tbl):
-            self._lut_mod.SetTableValue(i, r, g, b, 1.0)
-        self._lut_mod.Build()
-        self.scalar_bar = vtkScalarBarActor()
-        self.scalar_bar.SetNumberOfLabels(4)
-        self.scalar_bar.SetMaximumWidthInPixels(110)
-        self.scalar_bar.UnconstrainedFontSizeOn()
-        self.scalar_bar.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        self.scalar_bar.GetPositionCoordinate().SetValue(0.06, 0.36)
-        self.scalar_bar.SetWidth(0.6)
-        self.scalar_bar.SetHeight(0.55)
-        self.scalar_bar.SetBarRatio(0.35)
-        for tp in (self.scalar_bar.GetTitleTextProperty(), self.scalar_bar.GetLabelTextProperty(),
-                   self.scalar_bar.GetAnnotationTextProperty()):
-            tp.SetColor(0.95, 0.95, 0.95)
-            tp.SetFontSize(12)
-            tp.ItalicOff()
-            tp.ShadowOff()
-        self.legend_renderer.AddViewProp(self.scalar_bar)
-        self._legend_items: list = []
+        self._legend = JawLegend(self.legend_renderer)
+        self._configure_legend()
         self._configure_legend()
         # "no data": a translucent sheet over the whole viewport and a message
-        self._no_data_sheet = _viewport_rect(0.0, 0.0, 1.0, 1.0)
+        self._no_data_sheet = viewport_rect(0.0, 0.0, 1.0, 1.0)
         self._no_data_sheet.GetProperty().SetColor(*NO_DATA_RGB)
         self._no_data_sheet.GetProperty().SetOpacity(0.82)
         self._no_data_text = vtkTextActor()
@@ -321,63 +164,8 @@ class JawView(QtWidgets.QWidget):
         self.renderer.AddViewProp(self._title)
 
     def _configure_legend(self) -> None:
-        """Class mode: a swatch and a label per class and flag. Modulus mode: a log scalar bar
-        (kPa) above the three flag swatches. Both always name their units."""
-        for a in self._legend_items:
-            self.legend_renderer.RemoveViewProp(a)
-        self._legend_items = []
-        n = len(self.class_names)
-        table = taxel_table(n)
-        flags = [(table[n + k], f.text.replace(" than ", " than\n")) for k, f in enumerate(
-            (Flag.NO_READING, Flag.SOFTER_THAN_MEASURABLE, Flag.STIFFER_THAN_MEASURABLE))]
-        if self.colour_mode == "class":
-            self.scalar_bar.SetVisibility(False)
-            rows = [(table[i], f"{name}\n{rng}" if rng else name)
-                    for i, (name, rng) in enumerate(zip(self.class_names, self.class_ranges, strict=True))]
-            self._legend_title("softness class", 0.95)
-            self._legend_rows(rows + flags, top=0.88, bottom=0.04)
-        else:
-            self.scalar_bar.SetVisibility(True)
-            self.scalar_bar.SetLookupTable(self._lut_mod)
-            self.scalar_bar.SetTitle("")
-            self.scalar_bar.SetLabelFormat("%.0f")
-            self.scalar_bar.DrawAnnotationsOff()
-            self.scalar_bar.SetMaximumNumberOfColors(256)
-            self._legend_title("modulus (kPa)", 0.95)
-            self._legend_rows(flags, top=0.30, bottom=0.04)
+        self._legend.configure(self.colour_mode, self.class_names, self.class_ranges)
         self._dirty = True
-
-    def _legend_title(self, text: str, y: float) -> None:
-        t = vtkTextActor()
-        t.SetInput(text)
-        tp = t.GetTextProperty()
-        tp.SetFontSize(15)
-        tp.BoldOn()
-        tp.SetColor(0.95, 0.95, 0.95)
-        t.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        t.GetPositionCoordinate().SetValue(0.06, y)
-        self.legend_renderer.AddViewProp(t)
-        self._legend_items.append(t)
-
-    def _legend_rows(self, rows, top: float, bottom: float) -> None:
-        step = (top - bottom) / max(len(rows), 1)
-        h = min(step * 0.75, 0.09)
-        for i, (rgb, label) in enumerate(rows):
-            y1 = top - i * step
-            y0 = y1 - h
-            sw = _viewport_rect(0.06, y0, 0.26, y1)
-            sw.GetProperty().SetColor(*(np.asarray(rgb) / 255.0))
-            t = vtkTextActor()
-            t.SetInput(label)
-            tp = t.GetTextProperty()
-            tp.SetFontSize(13)
-            tp.SetColor(0.95, 0.95, 0.95)
-            tp.SetVerticalJustificationToCentered()
-            t.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-            t.GetPositionCoordinate().SetValue(0.31, (y0 + y1) / 2)
-            for a in (sw, t):
-                self.legend_renderer.AddViewProp(a)
-                self._legend_items.append(a)
 
     def _build_geometry(self, rows: int, cols: int, pitch_mm: float) -> None:
         for a in self._jaw_actors:
@@ -392,68 +180,11 @@ class JawView(QtWidgets.QWidget):
             m.SetColorModeToDirectScalars()
         self.renderer.AddActor(self._ring_actor)
         self.renderer.AddActor(self._cyl_actor)
-        p = pitch_mm
-        length = rows * p + 2.5 * p
-        width = cols * p + 1.0 * p
-        thick = 2.0 * p
-        metal = (0.40, 0.42, 0.47)  # darker than every flag colour, so white and grey taxels stand out
-        # lower jaw body under the sensor face (top face at z = 0)
-        lower = self._box(length, width, thick, (0.4 * p, 0, -thick / 2), metal)
-        # distal tip: a rounded nose
-        nose = vtkCylinderSource()
-        nose.SetRadius(width / 2)
-        nose.SetHeight(thick)
-        nose.SetResolution(40)
-        nose_actor = self._actor(nose, metal)
-        nose_actor.RotateX(90)
-        nose_actor.SetPosition(-length / 2 + 0.4 * p, 0, -thick / 2)
-        nose_actor.SetScale(0.35, 1, 1)
-        # hinge at the proximal end
-        hinge = vtkCylinderSource()
-        hinge.SetRadius(thick * 0.8)
-        hinge.SetHeight(width * 1.05)
-        hinge.SetResolution(40)
-        hinge_actor = self._actor(hinge, (0.55, 0.57, 0.6))
-        hx = length / 2 + 0.4 * p
-        hinge_actor.SetPosition(hx, 0, 0.2 * thick)
-        # upper jaw, opened about the hinge
-        upper = self._box(length, width, thick, (0, 0, 0), metal)
-        upper.SetOrigin(length / 2, 0, -thick / 2)
-        upper.SetPosition(hx - length / 2, 0, 0.2 * thick + thick / 2 + 0.6 * p)
-        upper.RotateY(62)  # opened wide and opaque: translucency costs an extra pass per frame
-        self._upper_actor = upper
-        # shaft
-        shaft = vtkCylinderSource()
-        shaft.SetRadius(width * 0.42)
-        shaft.SetHeight(length * 0.45)
-        shaft.SetResolution(40)
-        shaft_actor = self._actor(shaft, (0.35, 0.37, 0.42))
-        shaft_actor.RotateZ(90)
-        shaft_actor.SetPosition(hx + length * 0.225 + thick * 0.6, 0, 0.1 * thick)
-        for a in (lower, nose_actor, hinge_actor, upper, shaft_actor):
-            a.PickableOff()
+        actors, self._upper_actor = instrument_actors(rows, cols, pitch_mm)
+        for a in actors:
             self.renderer.AddActor(a)
             self._jaw_actors.append(a)
         self.set_camera(self._camera_preset)
-
-    def _box(self, lx, ly, lz, centre, rgb) -> vtkActor:
-        src = vtkCubeSource()
-        src.SetXLength(lx)
-        src.SetYLength(ly)
-        src.SetZLength(lz)
-        src.SetCenter(*centre)
-        return self._actor(src, rgb)
-
-    @staticmethod
-    def _actor(src, rgb) -> vtkActor:
-        m = vtkPolyDataMapper()
-        m.SetInputConnection(src.GetOutputPort())
-        a = vtkActor()
-        a.SetMapper(m)
-        a.GetProperty().SetColor(*rgb)
-        a.GetProperty().SetSpecular(0.3)
-        a.GetProperty().SetSpecularPower(20)
-        return a
 
     # camera
     def set_camera(self, preset: str) -> None:
@@ -591,7 +322,7 @@ class JawView(QtWidgets.QWidget):
         src.SetResolution(SEGMENTS * 2)
         src.CappingOff()
         x, y = g.centres[taxel[0] * g.cols + taxel[1]]
-        a = self._actor(src, (1.0, 0.25, 0.1))
+        a = solid_actor(src, (1.0, 0.25, 0.1))
         a.RotateX(90)
         a.SetPosition(x, y, RING_HEIGHT * g.pitch + 0.03 * g.pitch)
         a.GetProperty().SetRepresentationToWireframe()
