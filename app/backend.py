@@ -149,8 +149,12 @@ class Backend:
 
     def make_recorder(self, session):
         """A started Recorder for the session's device, with the device file and calibration attached."""
-        from devices.recorder import Recorder, default_recording_path
-        from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+        from devices.log import (
+            CALIBRATION_ATTACHMENT,
+            DEVICE_ATTACHMENT,
+            Recorder,
+            default_recording_path,
+        )
         from sim import defaults
         if session.info is None:
             raise InvalidValueError("nothing to record yet: the device has not described itself (no HELLO)")

@@ -30,6 +30,7 @@ COMMAND_MODULES = [
     "app.commands.info",
     "app.commands.analyze",
     "app.commands.export",
+    "app.commands.repair",
 ]
 
 

@@ -76,6 +76,8 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
                    camera: str | None, colour: str | None, select: tuple[int, int] | None) -> dict:
     """Open the window, stream for ``after_s`` seconds, save the composite picture to ``out``."""
     from PySide6 import QtCore
+
+    from devices.outpath import atomic_output
     platform = choose_platform(headless=True)
     app = application()
     win = build_window(source, mode, audio=False)
@@ -108,9 +110,12 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
                                    f"{info.rows}x{info.cols} array")
                 return
             img = win.grab_composite()
-            out.parent.mkdir(parents=True, exist_ok=True)
-            if not img.save(str(out)):
-                result["error"] = f"{out}: could not write the PNG"
+            try:
+                with atomic_output(out, overwrite=True) as tmp:
+                    if not img.save(str(tmp), "PNG"):
+                        raise OSError(f"{out}: could not write the PNG")
+            except OSError as exc:
+                result["error"] = str(exc)
             else:
                 result.update(out=str(out), width=img.width(), height=img.height(), platform=platform,
                               state=win.session.state.value if win.session else "none")

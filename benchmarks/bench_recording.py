@@ -58,7 +58,7 @@ def _block(counts, first: int):
 
 
 def _write_log(path: Path, counts, repeats: int, fsync: bool, block_frames: int) -> None:
-    from devices.recording import LogWriter
+    from devices.log import LogWriter
 
     n = counts.shape[0]
     blocks = [_block(counts[a:a + block_frames], a) for a in range(0, n, block_frames)]
@@ -123,7 +123,7 @@ def bench_write(tmp: Path) -> None:
 
 def bench_realtime(tmp: Path, seconds: float = 3.0) -> None:
     """The Recorder recording a paced 1 kHz source for real, against the source alone."""
-    from devices.recorder import Recorder
+    from devices.log import Recorder
     from tests.recording_util import PacedSource
 
     def run(record: bool) -> float:
@@ -151,7 +151,7 @@ def bench_realtime(tmp: Path, seconds: float = 3.0) -> None:
 
 
 def bench_hour(tmp: Path, hours: float) -> None:
-    from devices.recording import open_recording
+    from devices.log import open_recording
     from sim.replay import ReplaySource
 
     seconds = hours * 3600.0
@@ -211,12 +211,19 @@ def bench_hour(tmp: Path, hours: float) -> None:
           f"median {np.median(lat_raw):.3f} ms)")
     # a crash: cut the file in the middle of its last chunk (no index, no footer, a torn record)
     with open_recording(log) as rec:
-        _start, _end, last_off, last_len, _ev = rec._chunks[-1]
+        last = max(rec.index.chunks, key=lambda c: c.offset)
+        last_off, last_len = last.offset, last.length
+        t0 = time.perf_counter()
+        check = rec.integrity()
+        t_check = time.perf_counter() - t0
+        assert check.intact
+    print(f"{label} integrity check (one CRC pass over {log.stat().st_size / 1e9:.2f} GB): "
+          f"{t_check:.2f} s (ratio {t_check / w_raw:.2f} vs writing the plain file)")
     with open(log, "r+b") as f:
         f.truncate(last_off + last_len // 2)
     t0 = time.perf_counter()
     with open_recording(log) as rec:
-        recovered = rec.recovered_frames
+        recovered = rec.frames
         assert not rec.complete
     t_rec = time.perf_counter() - t0
     print(f"{label} recovery open (truncated): {t_rec:.2f} s, {recovered:,} of {frames:,} frames "

@@ -167,9 +167,11 @@ class SourceStats:
     corrupt: int = 0
     dropped: int = 0
     reconnects: int = 0
+    skipped_before_hello: int = 0  # valid FRAMEs that came before any HELLO (not a loss of the link)
 
     def snapshot(self) -> SourceStats:
-        return SourceStats(self.frames, self.corrupt, self.dropped, self.reconnects)
+        return SourceStats(self.frames, self.corrupt, self.dropped, self.reconnects,
+                           self.skipped_before_hello)
 
 
 @dataclass(frozen=True)

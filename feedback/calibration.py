@@ -129,16 +129,13 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
 
 def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = None) -> Path:
     """Write a calibration file (TOML) and check that it loads back."""
+    from devices.outpath import atomic_output
+
     path = Path(path)
     text = dumps_toml(calibration_document(fit, created))
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    try:
+    with atomic_output(path, overwrite=True) as tmp:  # the old file stays until the new one loads
+        tmp.write_text(text, encoding="utf-8")
         load_calibration(tmp)
-    except Exception:
-        tmp.unlink(missing_ok=True)
-        raise
-    tmp.replace(path)
     return path
 
 

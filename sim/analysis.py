@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from devices.errors import FileFormatError
-from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording
+from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording
+from devices.log.format import GapCounter
 from devices.types import FrameBlock
 from feedback.pipeline import SATURATED_COUNT
 from feedback.types import NO_CLASS, Flag, TactileMap
@@ -187,18 +188,31 @@ class LogAnalysis:
 
 def analyze_recording(rec: Recording, progress: Callable[[float], None] | None = None
                       ) -> dict[str, Any]:
-    """Run the pipeline over the whole log; the ``palpate analyze --json`` document."""
+    """Run the pipeline over the whole log; the ``palpate analyze --json`` document.
+
+    ``frames`` are the frames analysed; ``lost_frames`` those written but not
+    readable (``Recording.integrity``); ``gaps`` and ``missing_frames`` are
+    counted on the timeline of the frames analysed, so a damaged chunk shows
+    as a gap where its frames would have been.
+    """
+    check = rec.integrity()
     pipeline, sources = pipeline_for_recording(rec)
     analysis = LogAnalysis(pipeline)
+    gaps = GapCounter(rec.info.sample_rate_hz)
     duration = max(rec.duration_s, 1e-9)
     for block, t_s in rec.blocks():
         analysis.feed(block)
+        gaps.feed(t_s)
         if progress is not None:
             progress(min(float(t_s[-1]) / duration, 1.0))
     out = analysis.result()
-    return {"path": str(rec.path), "complete": rec.complete, "duration_s": rec.duration_s,
-            "frames": rec.frames, "rows": rec.info.rows, "cols": rec.info.cols, **sources,
-            **out, "gaps": rec.gap_count, "missing_frames": rec.missing_frames}
+    return {"path": str(rec.path), "complete": rec.complete, "intact": check.intact,
+            "duration_s": rec.duration_s, "frames": analysis.frames,
+            "lost_frames": check.lost_frames, "lost_frames_exact": check.lost_frames_exact,
+            "damaged_chunks": check.damaged_chunks,
+            "losses": [x.as_dict() for x in check.losses], "unknown": check.unknown,
+            "rows": rec.info.rows, "cols": rec.info.cols, **sources,
+            **out, "gaps": gaps.count, "missing_frames": gaps.missing_frames}
 
 
 def _num(x: float) -> float | None:

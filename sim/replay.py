@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from devices.errors import InvalidValueError
-from devices.recording import LogEvent, Recording, open_recording
+from devices.log import LogEvent, Recording, open_recording
 from devices.threaded_source import ThreadedSource
 from devices.types import DeviceInfo, FrameBlock, SourceState
 

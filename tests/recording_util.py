@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from devices.recording import LogWriter
+from devices.log import LogWriter
 from devices.types import DeviceInfo, FrameBlock, SourceState, SourceStats, StateChange, StateLog
 
 INFO = DeviceInfo(rows=16, cols=8, sample_rate_hz=1000.0, volts_per_count=(1e-4, 2.5e-4),

@@ -41,29 +41,6 @@ class Progress:
             self._stream.flush()
 
 
-def new_log_path(text: str, flag: str = "--out"):
-    """Check ``flag``'s path for a new log before anything runs: it must not exist yet.
-
-    A recording is evidence: Palpate never writes over one (nor over any other file).
-    """
-    from pathlib import Path
-
-    from devices.errors import InvalidValueError
-
-    path = Path(text)
-    if path.is_dir():
-        raise InvalidValueError(f"{flag} {text}: is a directory; name a log file in it")
-    if os.path.lexists(path):
-        raise InvalidValueError(f"{flag} {text}: already exists; Palpate does not write over a "
-                                "file: choose another name or remove it")
-    parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise InvalidValueError(f"{flag} {text}: {parent} is not a directory")
-    return path
-
-
 MCAP_MAGIC = b"\x89MCAP"
 
 
@@ -89,6 +66,14 @@ def check_not_the_log(out: str, log: str, flag: str) -> None:
 
 def open_log(path: str):
     """Open a recording; every failure is a one-line FileFormatError naming the file."""
-    from devices.recording import open_recording
+    from devices.log import open_recording
 
     return open_recording(path)
+
+
+def damage_text(log: str, check) -> str:
+    """One line: what a damaged or torn log lost (``info`` says where)."""
+    more = "" if check.lost_frames_exact else " or more"
+    state = "is damaged" if check.closed else "was not closed (recovered)"
+    return (f"{log} {state}: {check.lost_frames}{more} frames lost, {check.damaged_chunks} damaged "
+            f"chunks, {check.lost_bytes} bytes unreadable (`palpate info {log}` says where)")

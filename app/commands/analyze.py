@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 
 def register(sub) -> None:
@@ -22,7 +23,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from app.commands._logtools import Progress, open_log
+    from app.commands._logtools import Progress, damage_text, open_log
     from sim.analysis import analyze_recording
 
     with open_log(args.log) as rec:
@@ -31,13 +32,24 @@ def run(args) -> int:
             result = analyze_recording(rec, progress)
         finally:
             progress.done()
+        if not result["intact"]:
+            print(f"palpate analyze: warning: {damage_text(args.log, rec.integrity())}",
+                  file=sys.stderr)
     if args.json:
         print(json.dumps(result))
         return 0
     rows, cols = result["rows"], result["cols"]
+    state = ("intact" if result["intact"] else "DAMAGED" if result["complete"]
+             else "RECOVERED: not closed")
+    more = "" if result["lost_frames_exact"] else " or more"
     print(f"{result['path']}: {result['frames']} frames, {result['duration_s']:.3f} s, "
-          f"{result['maps']} windows ({'complete' if result['complete'] else 'recovered'}); "
+          f"{result['maps']} windows ({state}; {result['lost_frames']}{more} frames lost); "
           f"device file {result['device_file']}, calibration {result['calibration']}")
+    for x in result["losses"][:10]:
+        print(f"  lost at {x['time_s']:.3f} s: {x['frames']} frames"
+              f"{'' if x['exact'] else ' (estimated)'}: {x['why']}")
+    if result["unknown"]:
+        print(f"  cannot be known: {result['unknown']}")
     grid = {(t["row"], t["col"]): t for t in result["taxels"]}
     print("median modulus, kPa (rows along the jaw; '-' no reading, '<' softer, '>' stiffer):")
     for r in range(rows):
@@ -61,7 +73,8 @@ def run(args) -> int:
         print(f"  {a['time_s'] if a['time_s'] is not None else float('nan'):9.3f} s "
               f"{'RAISED ' if a['active'] else 'cleared'} {a['kind']}: {a['message']}")
     fs = result["frame_stats"]
-    print(f"frames: {fs['frames']}, saturated samples {fs['saturated_samples']}, "
-          f"gaps {result['gaps']} ({result['missing_frames']} frames missing), "
+    print(f"frames: {fs['frames']} analysed, {result['lost_frames']}{more} lost, saturated samples "
+          f"{fs['saturated_samples']}, gaps {result['gaps']} ({result['missing_frames']} frames "
+          "missing), "
           f"max grasp force {fs['max_grasp_force_n']:.2f} N")
     return 0

@@ -16,7 +16,7 @@ def register(sub) -> None:
     )
     p.add_argument("data", metavar="DATA",
                    help="calibration data file, e.g. resources/calibration/paper-table3.toml")
-    p.add_argument("--out", required=True, metavar="FILE", help="calibration file to write (TOML)")
+    p.add_argument("--out", required=True, metavar="FILE", help="calibration file to write (TOML; an existing one is replaced only once the new one is complete)")
     p.set_defaults(handler=run)
 
 
@@ -24,9 +24,11 @@ def run(args) -> int:
     import os
 
     from devices.errors import InvalidValueError
+    from devices.outpath import check_output_path
     from feedback.calibration import fit_calibration, load_calibration_data, write_calibration
     from feedback.types import Flag
 
+    check_output_path(args.out, "--out", overwrite=True)
     data = load_calibration_data(args.data)
     if os.path.exists(args.out) and os.path.samefile(args.out, args.data):
         raise InvalidValueError(f"--out {args.out}: is the calibration data {args.data} itself; "

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import csv
-import os
-from pathlib import Path
+import sys
+
+EXIT_DAMAGED = 1  # the CSV was written, from a log that lost frames
 
 
 def register(sub) -> None:
@@ -15,7 +16,9 @@ def register(sub) -> None:
             "Export a Palpate log to CSV. --per frame: one row per frame with its sequence number, "
             "device time, time since the first frame and the raw counts of every taxel and film. "
             "--per window (default): one row per taxel per pipeline window (at the device time of "
-            "the window's last frame) with forces, force ratio, modulus, interval, class and flag."
+            "the window's last frame) with forces, force ratio, modulus, interval, class and flag. "
+            "A damaged or torn log is exported as far as it can be read, with a warning on "
+            "standard error and exit status 1."
         ),
     )
     p.add_argument("log", metavar="LOG", help="recording to export (.mcap)")
@@ -28,26 +31,30 @@ def register(sub) -> None:
 def run(args) -> int:
     from app.commands._common import sigterm_as_interrupt
 
-    with sigterm_as_interrupt():  # a kill leaves no OUT.part behind, as Ctrl-C does
+    with sigterm_as_interrupt():  # a kill leaves no temporary file behind, as Ctrl-C does
         return _run(args)
 
 
 def _run(args) -> int:
-    from app.commands._logtools import Progress, check_not_the_log, open_log
+    from app.commands._logtools import Progress, check_not_the_log, damage_text, open_log
+    from devices.outpath import atomic_output, check_output_path
 
-    out = Path(args.csv)
+    out = check_output_path(args.csv, "--csv", overwrite=True)
     check_not_the_log(args.csv, args.log, "--csv")
     with open_log(args.log) as rec:
+        check = rec.integrity()
         progress = Progress(f"export {rec.path.name}")
-        tmp = out.with_name(out.name + ".part")
         try:
-            with open(tmp, "w", newline="", encoding="utf-8") as f:
+            with atomic_output(out, overwrite=True) as tmp, \
+                    open(tmp, "w", newline="", encoding="utf-8") as f:
                 rows = _frames(rec, f, progress) if args.per == "frame" else _windows(rec, f, progress)
-            os.replace(tmp, out)
         finally:
             progress.done()
-            tmp.unlink(missing_ok=True)
     print(f"palpate export: wrote {rows} rows ({args.per}) from {args.log} to {out}")
+    if not check.intact:
+        print(f"palpate export: warning: {damage_text(args.log, check)}; the CSV holds the "
+              f"{check.frames} frames that could be read", file=sys.stderr)
+        return EXIT_DAMAGED
     return 0
 
 

@@ -1,44 +1,154 @@
-"""``palpate info``: what a recording holds, and whether it is complete or recovered."""
+"""``palpate info``: what a recording holds, whether it is intact, and what it lost."""
 
 from __future__ import annotations
 
+import argparse
 import json
+from typing import Any
+
+LISTED = 10  # gaps and losses printed in the text form (all in --json, up to 1000 gaps)
 
 
 def register(sub) -> None:
     p = sub.add_parser(
         "info",
-        help="duration, frames, device, calibration and gaps of a recording",
+        help="duration, frames, device, calibration, gaps and integrity of a recording",
         description=(
             "Describe a Palpate log (MCAP): duration, frames, the device and its calibration, "
-            "gaps in the stream, corrupt packets, and whether the file is complete or was "
-            "recovered after a crash (then: how many frames came back)."
+            "gaps in the stream, corrupt packets, and whether the file is intact: every chunk "
+            "is checked (one CRC pass over a closed log), and a damaged or torn log says how many "
+            "frames it lost and where, or what cannot be known."
         ),
     )
     p.add_argument("log", metavar="LOG", help="recording to describe (.mcap)")
     p.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md)")
-    p.add_argument("--verify", action="store_true",
-                   help="also read every chunk and check its CRC (slower: reads the whole file)")
+    p.add_argument("--verify", action="store_true", help=argparse.SUPPRESS)  # the default now
     p.set_defaults(handler=run)
+
+
+def describe(rec) -> dict[str, Any]:
+    """The facts ``palpate info --json`` prints (docs/cli.md)."""
+    from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+
+    check = rec.integrity()
+    info = rec.info
+    cal = rec.attachments.get(CALIBRATION_ATTACHMENT)
+    repaired = _repaired(rec.repair_meta)
+    lost = check.lost_frames + (repaired["lost_frames"] if repaired else 0)
+    events = rec.events
+    return {
+        "path": str(rec.path),
+        "format_version": int(rec.recording_meta.get("format_version", "0") or 0),
+        "software": rec.recording_meta.get("software", ""),
+        "started_utc": rec.recording_meta.get("started_utc", ""),
+        "source": rec.recording_meta.get("source", ""),
+        "duration_s": rec.duration_s,
+        "frames": check.frames,
+        "intact": check.intact,
+        "lost_frames": lost,
+        "lost_frames_exact": check.lost_frames_exact and (not repaired or repaired["exact"]),
+        "written_frames": check.written_frames,
+        "complete": rec.complete,
+        "recovered_frames": 0 if rec.complete else check.frames,
+        "damaged_chunks": check.damaged_chunks,
+        "lost_bytes": check.lost_bytes,
+        "lost_events": check.lost_events,
+        "losses": [x.as_dict() for x in check.losses],
+        "problems": list(check.problems),
+        "unknown": check.unknown,
+        "repaired": repaired,
+        "rows": info.rows,
+        "cols": info.cols,
+        "pitch_mm": info.pitch_mm,
+        "device": {
+            "device_id": info.device_id,
+            "rows": info.rows, "cols": info.cols,
+            "channels": info.channels,
+            "sample_rate_hz": info.sample_rate_hz,
+            "volts_per_count": list(info.volts_per_count),
+            "pitch_mm": info.pitch_mm,
+            "device_file": DEVICE_ATTACHMENT in rec.attachments,
+        },
+        "calibration": None if cal is None else {
+            "name": CALIBRATION_ATTACHMENT, "media_type": cal.media_type, "bytes": len(cal.data),
+        },
+        "gaps": [g.as_dict() for g in rec.gaps],
+        "gap_count": rec.gap_count,
+        "missing_frames": rec.missing_frames,
+        "corrupt": rec.stats.corrupt,
+        "dropped": rec.stats.dropped,
+        "reconnects": rec.stats.reconnects,
+        "skipped_before_hello": rec.stats.skipped_before_hello,
+        "events": len(events),
+        "markers": sum(e.kind == "marker" for e in events),
+    }
+
+
+def _repaired(meta: dict[str, str]) -> dict[str, Any] | None:
+    """What ``palpate repair`` recorded about the log it rewrote (None: never repaired)."""
+    if not meta:
+        return None
+    try:
+        lost = int(meta.get("lost_frames", "0"))
+    except ValueError:
+        lost = 0
+    return {"from": meta.get("repaired_from", ""), "utc": meta.get("repaired_utc", ""),
+            "lost_frames": lost, "exact": meta.get("lost_frames_exact", "true") == "true",
+            "software": meta.get("software", "")}
+
+
+def integrity_lines(d: dict[str, Any]) -> list[str]:
+    """How ``info`` and ``analyze`` say what a log lost (empty when it is intact and whole)."""
+    out = []
+    if d["repaired"]:
+        r = d["repaired"]
+        out.append(f"  repaired  from {r['from'] or '?'} ({r['software'] or '?'}, {r['utc'] or '?'}): "
+                   f"{r['lost_frames']}{'' if r['exact'] else ' or more'} frames lost before the repair")
+    if d["intact"]:
+        return out
+    more = "" if d["lost_frames_exact"] else " (at least)"
+    written = d["written_frames"]
+    of = f" of {written} written" if written is not None else ""
+    out.append(f"  integrity {d['frames']} frames read, {d['lost_frames']} lost{more}{of}; "
+               f"{d['damaged_chunks']} damaged chunks, {d['lost_bytes']} bytes unreadable")
+    for x in d["losses"][:LISTED]:
+        exact = "" if x["exact"] else " (estimated)"
+        out.append(f"    at {x['time_s']:.3f} s: {x['frames']} frames{exact}: {x['why']}")
+    if len(d["losses"]) > LISTED:
+        out.append(f"    ... {len(d['losses']) - LISTED} more")
+    damages = {x["why"] for x in d["losses"]}
+    for p in d["problems"]:
+        if p not in damages:
+            out.append(f"    {p}")
+    if d["lost_events"]:
+        out.append(f"    {d['lost_events']} events lost with the damaged chunks")
+    if d["unknown"]:
+        out.append(f"    cannot be known: {d['unknown']}")
+    return out
+
+
+def status_text(d: dict[str, Any]) -> str:
+    if d["intact"]:
+        return "complete, intact" + (" (repaired)" if d["repaired"] else "")
+    if not d["complete"]:
+        return "RECOVERED: not closed (a crash, or still being written)"
+    return "DAMAGED: complete but not intact"
 
 
 def run(args) -> int:
     from app.commands._logtools import open_log
 
     with open_log(args.log) as rec:
-        verified = rec.verify() if args.verify else None
-        d = rec.describe()
-        if verified is not None:
-            d["verify"] = verified
+        d = describe(rec)
     if args.json:
         print(json.dumps(d))
         return 0
     dev = d["device"]
-    print(f"{d['path']}: {'complete' if d['complete'] else 'RECOVERED: not closed (a crash, or still being written)'}")
-    if not d["complete"]:
-        print(f"  recovered {d['recovered_frames']} frames; {d['lost_bytes']} bytes at the end "
-              f"could not be read, {d['corrupt_chunks']} damaged chunks skipped")
-    print(f"  started   {d['started_utc'] or '?'}  source {d['source'] or '?'}")
+    print(f"{d['path']}: {status_text(d)}")
+    for line in integrity_lines(d):
+        print(line)
+    print(f"  started   {d['started_utc'] or '?'}  source {d['source'] or '?'}  "
+          f"written by {d['software'] or '?'}")
     print(f"  duration  {d['duration_s']:.3f} s, {d['frames']} frames")
     print(f"  device    {dev['device_id'] or '?'}: {dev['rows']} x {dev['cols']} taxels, "
           f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, "
@@ -48,14 +158,12 @@ def run(args) -> int:
     cal_text = f"embedded ({cal['bytes']} bytes)" if cal else "absent"
     print(f"  calibration {cal_text}")
     print(f"  gaps      {d['gap_count']} ({d['missing_frames']} frames missing); corrupt packets "
-          f"{d['corrupt']}, dropped {d['dropped']}, reconnects {d['reconnects']}")
-    for g in d["gaps"][:10]:
+          f"{d['corrupt']}, dropped {d['dropped']}, reconnects {d['reconnects']}, "
+          f"skipped before HELLO {d['skipped_before_hello']}")
+    for g in d["gaps"][:LISTED]:
         print(f"    at {g['start_s']:.3f} s: {g['duration_s'] * 1000:.1f} ms, "
               f"{g['missing_frames']} frames")
-    if d["gap_count"] > 10:
-        print(f"    ... {d['gap_count'] - 10} more")
+    if d["gap_count"] > LISTED:
+        print(f"    ... {d['gap_count'] - LISTED} more")
     print(f"  events    {d['events']} ({d['markers']} markers)")
-    if verified is not None:
-        print(f"  verify    {'OK' if verified['ok'] else 'FAILED'}: {verified['frames_read']} frames "
-              f"read, {verified['damaged_chunks']} damaged chunks")
     return 0

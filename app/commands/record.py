@@ -41,7 +41,7 @@ def _attachments(device_file: str | None, calibration: str | None):
     from pathlib import Path
 
     from devices.errors import FileFormatError
-    from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+    from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
     from feedback.calibration import default_calibration_path, load_calibration
     from feedback.device_config import DEFAULT_DEVICE, load_device_config
 
@@ -73,13 +73,13 @@ def _device_file_warning(device, info, device_file: str | None) -> str | None:
 
 
 def run(args) -> int:
-    from app.commands._logtools import new_log_path
     from devices.errors import DeviceError
-    from devices.recorder import Recorder
+    from devices.log import Recorder
+    from devices.outpath import check_output_path
     from devices.serial_source import SerialSource
 
     if args.out is not None:
-        new_log_path(args.out)
+        check_output_path(args.out, "--out")
     attachments, device = _attachments(args.device_file, args.calibration)
     kwargs = {} if args.baudrate is None else {"baudrate": args.baudrate}
     source = SerialSource(args.port, **kwargs)

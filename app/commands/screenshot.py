@@ -51,11 +51,11 @@ def register(sub) -> None:
 def run(args) -> int:
     from app.backend import parse_source_spec
     from app.qtapp import run_screenshot
+    from devices.outpath import check_output_path
 
+    check_output_path(args.out, "--out", overwrite=True, suffix=".png")
     if args.source:
         parse_source_spec(args.source)
-    if args.out.suffix.lower() != ".png":
-        raise ValueError(f"--out {args.out}: the file name must end in .png")
     from app.backend import DEFAULT_SCENARIO
     result = run_screenshot(args.source or f"sim:{DEFAULT_SCENARIO}", args.mode, args.out, args.after, args.camera, args.colour, args.select)
     if args.json:

@@ -53,16 +53,16 @@ def run(args) -> int:
 
 
 def _run(args, stop) -> int:
-    from app.commands._logtools import new_log_path
     from devices.errors import InvalidValueError
-    from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
+    from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
+    from devices.outpath import check_output_path
     from sim import defaults
     from sim.forward import TissueSimulator
     from sim.grasp import GraspProfile
     from sim.phantoms import load_phantom
     from sim.source import SimulatedSource
 
-    new_log_path(args.out)
+    check_output_path(args.out, "--out")
     phantom = load_phantom(args.tissue)
     if args.vibration_n > args.force_n:
         raise InvalidValueError(f"--vibration-n {args.vibration_n:g} must not exceed --force-n {args.force_n:g}")

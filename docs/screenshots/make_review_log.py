@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from devices.recording import LogWriter
+from devices.log import LogWriter
 from devices.types import FrameBlock
 from feedback.pipeline import Pipeline
 from sim.forward import TissueSimulator

@@ -152,7 +152,7 @@ class FakeReplay(FakeSource):
         self.position_s = 0.0
         self.paused = True
         self.speed = 1.0
-        from devices.recording import LogEvent
+        from devices.log import LogEvent
         self.events = [LogEvent(2.0, "marker", "incision"), LogEvent(4.0, "alert", "overforce", {"active": True}),
                        LogEvent(5.0, "alert", "overforce cleared", {"active": False}),
                        LogEvent(6.0, "marker", "tumour?")]

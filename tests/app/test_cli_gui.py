@@ -63,7 +63,7 @@ def test_screenshot_of_a_log_its_device_file_does_not_describe_is_refused(tmp_pa
     """A 4x4 log with no device file of its own: no picture of 'no source' saved as if all were well."""
     import numpy as np
 
-    from devices.recording import LogWriter
+    from devices.log import LogWriter
     from devices.types import DeviceInfo, FrameBlock
 
     info = DeviceInfo(4, 4, 1000.0, (1e-6, 1e-5), 1.0, "other-sensor")

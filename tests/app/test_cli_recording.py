@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from devices.emulator import Emulator, SyntheticGenerator, default_info
-from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter, open_recording
+from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter, open_recording
 from devices.types import FrameBlock
 from feedback.calibration import default_calibration_path
 from feedback.device_config import DEFAULT_DEVICE
@@ -62,36 +62,11 @@ def test_info_json_contract(synthetic_log):
     assert d["gap_count"] == 1 and d["missing_frames"] == 40
     assert d["gaps"] == [{"start_s": 2.0, "duration_s": 0.04, "missing_frames": 40}]
     assert d["markers"] == 1 and d["corrupt"] == 0
+    assert d["intact"] is True and d["lost_frames"] == 0 and d["written_frames"] == 3000
+    assert d["damaged_chunks"] == 0 and d["losses"] == [] and d["software"].startswith("palpate ")
     text = palpate("info", str(path)).stdout
-    assert "complete" in text and "3000 frames" in text and "16 x 8" in text
-    v = json.loads(palpate("info", str(path), "--json", "--verify").stdout)["verify"]
-    assert v == {"frames_read": 3000, "damaged_chunks": 0, "ok": True}
-
-
-def test_info_verify_finds_a_damaged_chunk(synthetic_log, tmp_path):
-    path, _ = synthetic_log
-    data = bytearray(path.read_bytes())
-    with open_recording(path) as rec:
-        _s, _e, off, length, _ev = rec._chunks[3]
-    data[off + length // 2] ^= 0xFF  # inside chunk 3's compressed bytes
-    bad = tmp_path / "damaged.mcap"
-    bad.write_bytes(bytes(data))
-    d = json.loads(palpate("info", str(bad), "--json", "--verify").stdout)
-    assert d["complete"] is True
-    assert d["verify"]["damaged_chunks"] == 1 and d["verify"]["ok"] is False
-    assert d["verify"]["frames_read"] < 3000
-    assert "FAILED" in palpate("info", str(bad), "--verify").stdout
-
-
-def test_info_of_a_truncated_log_says_recovered(synthetic_log, tmp_path):
-    path, _ = synthetic_log
-    cut = tmp_path / "cut.mcap"
-    data = path.read_bytes()
-    cut.write_bytes(data[: len(data) // 2])
-    d = json.loads(palpate("info", str(cut), "--json").stdout)
-    assert d["complete"] is False and 0 < d["recovered_frames"] == d["frames"] < 3000
-    assert d["lost_bytes"] > 0
-    assert "RECOVERED" in palpate("info", str(cut)).stdout
+    assert "complete, intact" in text and "3000 frames" in text and "16 x 8" in text
+    assert palpate("info", str(path), "--verify").stdout == text  # --verify is the default now
 
 
 def test_analyze_json_contract(synthetic_log):
@@ -113,6 +88,8 @@ def test_analyze_json_contract(synthetic_log):
     stiffest = max(readings, key=lambda t: t["modulus_kpa"])
     assert 8 <= stiffest["row"] <= 11 and 3 <= stiffest["col"] <= 4
     assert d["frame_stats"]["frames"] == 3000 and d["maps"] > 50
+    assert d["intact"] is True and d["frames"] == 3000 and d["lost_frames"] == 0
+    assert d["gaps"] == 1 and d["missing_frames"] == 40
     assert isinstance(d["alerts"], list)
     text = palpate("analyze", str(path)).stdout
     assert "median modulus" in text and "classes:" in text
@@ -280,14 +257,17 @@ def test_export_killed_leaves_no_part_file(tmp_path):
     out = tmp_path / "long.csv"
     proc = subprocess.Popen([sys.executable, "-m", "app", "export", str(log), "--csv", str(out), "--per", "frame"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    part = tmp_path / "long.csv.part"
+    def parts():
+        return [p for p in tmp_path.iterdir() if ".part" in p.name]
+
     deadline = time.monotonic() + 60
-    while not part.exists() and proc.poll() is None and time.monotonic() < deadline:
+    while not parts() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
+    assert parts() or proc.poll() is not None  # the export writes through a temporary file
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode in (0, 130), err
-    assert not part.exists()
+    assert not parts()
     assert out.exists() == (proc.returncode == 0)
 
 

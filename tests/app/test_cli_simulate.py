@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from devices.recording import open_recording
+from devices.log import open_recording
 
 
 def palpate(*args, timeout=120):
@@ -24,10 +24,9 @@ def test_simulate_writes_a_log_that_reads_back(tmp_path):
     summary = json.loads(proc.stdout)
     assert summary["frames"] == 1500 and summary["tissue"] == "liver-with-tumour"
     with open_recording(out) as rec:
-        info = rec.describe()
-        assert info["complete"] and info["frames"] == 1500
+        assert rec.complete and rec.integrity().intact and rec.frames == 1500
         block = rec.read()
-        assert block.counts.shape == (1500, info["rows"], info["cols"], 2)
+        assert block.counts.shape == (1500, rec.info.rows, rec.info.cols, 2)
         kinds = [e.kind for e in rec.events]
         assert "simulation" in kinds
         sim_event = next(e for e in rec.events if e.kind == "simulation")

@@ -10,7 +10,7 @@ from PySide6 import QtCore
 
 from app.backend import Backend
 from devices.emulator import Emulator
-from devices.recording import open_recording
+from devices.log import open_recording
 from devices.types import SourceState
 from feedback.types import AlertKind, CueKind
 

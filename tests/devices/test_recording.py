@@ -19,12 +19,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from devices.errors import FileFormatError
-from devices.recorder import Recorder, default_recording_path
-from devices.recording import (
+from devices.log import (
     CALIBRATION_ATTACHMENT,
     DEVICE_ATTACHMENT,
     LogWriter,
+    Recorder,
+    default_recording_path,
     open_recording,
+    software_version,
 )
 from devices.types import FrameBlock, SourceState
 from tests.recording_util import INFO, PacedSource, expected_frames, synthetic_block, write_log
@@ -59,7 +61,7 @@ def test_round_trip_is_bit_exact(tmp_path, chop):
     path = tmp_path / "rt.mcap"
     write_log(path, block, chop=chop)
     with open_recording(path) as rec:
-        assert rec.complete and rec.frames == 3000 and rec.recovered_frames == 0
+        assert rec.complete and rec.frames == 3000 and rec.integrity().intact
         assert rec.info == INFO
         assert_same_frames(rec.read(), block)
 
@@ -67,17 +69,16 @@ def test_round_trip_is_bit_exact(tmp_path, chop):
 def test_device_attachments_gaps_and_events(small_log):
     path, block = small_log
     with open_recording(path) as rec:
-        d = rec.describe()
-        assert (d["rows"], d["cols"], d["pitch_mm"]) == (16, 8, 2.5)
-        assert d["device"]["volts_per_count"] == [1e-4, 2.5e-4]
+        assert rec.info == INFO
         assert rec.attachments[DEVICE_ATTACHMENT].data == b"[device]\nid = 'x'\n"
         assert rec.attachments[CALIBRATION_ATTACHMENT].media_type == "application/json"
-        assert d["calibration"]["bytes"] == len(b'{"curve": []}')
-        assert d["frames"] == 3000
-        assert d["duration_s"] == pytest.approx(3.025)
-        assert d["gap_count"] == 1 and d["missing_frames"] == 25
-        assert d["gaps"][0]["start_s"] == pytest.approx(2.0)
-        assert d["gaps"][0]["duration_s"] == pytest.approx(0.025)
+        assert rec.attachments[CALIBRATION_ATTACHMENT].data == b'{"curve": []}'
+        assert rec.frames == 3000
+        assert rec.duration_s == pytest.approx(3.025)
+        assert rec.gap_count == 1 and rec.missing_frames == 25
+        assert rec.gaps[0].start_s == pytest.approx(2.0)
+        assert rec.gaps[0].duration_s == pytest.approx(0.025)
+        assert rec.recording_meta["software_version"] == software_version()
 
 
 def test_events_markers_alerts_and_json_safe(tmp_path):
@@ -176,7 +177,7 @@ def test_truncation_anywhere_recovers_a_prefix_or_says_why(small_log, tmp_path):
             continue
         with rec:
             assert not rec.complete
-            assert rec.recovered_frames == rec.frames
+            assert not rec.integrity().intact and rec.integrity().frames == rec.frames
             got = rec.read()
             if rec.frames:
                 assert_same_frames(got, block.slice(0, rec.frames))
@@ -208,7 +209,8 @@ def test_fuzzed_logs_give_a_clear_error_or_a_recovery(small_log, tmp_path, flips
     with rec:
         total = sum(len(b) for b, _t in rec.blocks())
         assert total <= rec.frames + 3000
-        rec.describe()
+        check = rec.integrity()
+        assert check.frames + check.lost_frames <= 3000 or not check.lost_frames_exact
         _ = rec.events
 
 
@@ -216,7 +218,7 @@ def test_fuzzed_logs_give_a_clear_error_or_a_recovery(small_log, tmp_path, flips
 
 CRASH_SCRIPT = textwrap.dedent("""
     import sys, time
-    from devices.recorder import Recorder
+    from devices.log import Recorder
     from tests.recording_util import PacedSource
     src = PacedSource()
     src.start()
@@ -244,8 +246,8 @@ def test_kill_9_mid_stream_loses_at_most_250_ms(tmp_path):
     made = int((killed_at - t0_wall) * INFO.sample_rate_hz)
     with open_recording(path) as rec:
         assert not rec.complete
-        assert rec.describe()["complete"] is False
-        assert rec.recovered_frames >= made - 250, (rec.recovered_frames, made)
+        assert not rec.integrity().intact and not rec.integrity().closed
+        assert rec.frames >= made - 250, (rec.frames, made)
         got = rec.read()
         k = np.arange(rec.frames)
         assert np.array_equal(got.counts, expected_frames(k).counts)
@@ -358,7 +360,7 @@ FSIZE_SCRIPT = textwrap.dedent("""
     import resource, signal, sys, time
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (60_000, 60_000))
-    from devices.recorder import Recorder
+    from devices.log import Recorder
     from tests.recording_util import PacedSource
     src = PacedSource(); src.start()
     rec = Recorder(sys.argv[1]); rec.start(src)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from devices.errors import InvalidValueError
-from devices.recording import open_recording
+from devices.log import open_recording
 from devices.types import FrameBlock, FrameSource, SourceState
 from sim.replay import ReplaySource
 from tests.recording_util import synthetic_block, write_log
@@ -191,7 +191,7 @@ def test_slow_reader_loses_nothing(log):
 
 def test_recorded_outage_replays_as_a_stall(tmp_path):
     """A log with a recorded stall: replay says STALLED during it, never STREAMING over silence."""
-    from devices.recording import LogWriter
+    from devices.log import LogWriter
 
     block = synthetic_block(2000, gap_at=1000, gap_frames=1000)  # 1 s of silence at 1.0 s
     path = tmp_path / "outage.mcap"

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from devices.errors import InvalidValueError
-from devices.recording import LogWriter
+from devices.log.writer import LogWriter, check_flush_interval
 from devices.types import (
     DeviceInfo,
     FrameBlock,
@@ -83,7 +83,7 @@ class Recorder:
 
     ``path`` None picks ``default_recording_path(label)`` in the user's data
     directory. ``attachments`` map a name to ``(media_type, bytes)``
-    (``devices.recording.DEVICE_ATTACHMENT``, ``CALIBRATION_ATTACHMENT``).
+    (``devices.log.DEVICE_ATTACHMENT``, ``CALIBRATION_ATTACHMENT``).
     """
 
     def __init__(self, path: str | os.PathLike[str] | None = None, *, label: str = "palpate",
@@ -93,8 +93,7 @@ class Recorder:
         self.path = Path(path) if path is not None else default_recording_path(label)
         self._source_name = source_name or label
         self._attachments = dict(attachments or {})
-        if not (0.0 < flush_interval_s <= 0.25):
-            raise InvalidValueError(f"flush_interval_s must be in (0, 0.25] s, got {flush_interval_s!r}")
+        check_flush_interval(flush_interval_s)
         self._flush_interval_s = flush_interval_s
         self._fsync = fsync
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=max_queue_blocks)

@@ -1,0 +1,272 @@
+"""The log format: topics, schemas, the frame message codec, device metadata, gaps.
+
+What a log holds is described in ``docs/recording.md``; this module is its
+single source in code. ``decode_frames`` is the zero-copy decoder of one
+``palpate/FrameChunk`` message: four ``numpy.frombuffer`` views, no copy.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from devices.errors import FileFormatError
+from devices.types import DeviceInfo, FrameBlock
+
+FORMAT_NAME = "palpate-recording"
+FORMAT_VERSION = 1
+FRAMES_TOPIC = "/palpate/frames"
+EVENTS_TOPIC = "/palpate/events"
+FRAME_SCHEMA_NAME = "palpate/FrameChunk"
+EVENT_SCHEMA_NAME = "palpate/Event"
+FRAMES_CHANNEL_ID = 1  # the ids Palpate's writer assigns; a reader that lost the channel records
+EVENTS_CHANNEL_ID = 2  # (a torn first chunk) falls back on them
+DEVICE_ATTACHMENT = "device_file"
+CALIBRATION_ATTACHMENT = "calibration_file"
+RECORDING_METADATA = "palpate.recording"
+DEVICE_METADATA = "palpate.device"
+SUMMARY_METADATA = "palpate.summary"
+REPAIR_METADATA = "palpate.repair"
+MAX_FRAMES_PER_MESSAGE = 100
+GAP_LIST_LIMIT = 1000
+
+FRAME_SCHEMA = """\
+# Palpate raw frames, format 1: n consecutive frames of one tactile array.
+# counts: ADC counts, C order (frame, row, col, channel); channel 0 is the
+# rigid-element film, channel 1 the total-force film; rows run along the jaw.
+# seq: packet sequence numbers (wrap at 2**32); device_time_us: device clock;
+# host_time_s: host arrival time (time.monotonic() of the recording host).
+uint16 rows
+uint16 cols
+uint16 channels
+uint32[] seq
+uint64[] device_time_us
+float64[] host_time_s
+int16[] counts
+"""
+
+EVENT_SCHEMA = json.dumps({
+    "title": EVENT_SCHEMA_NAME,
+    "type": "object",
+    "properties": {
+        "kind": {"type": "string",
+                 "description": "marker, alert, state, status, recorder, simulation or repair"},
+        "text": {"type": "string"},
+        "time_s": {"type": "number", "description": "seconds since the first frame"},
+    },
+    "required": ["kind", "text"],
+})
+
+_U32 = struct.Struct("<I")
+_FRAME_HEAD = struct.Struct("<HHHI")
+
+
+@dataclass(frozen=True)
+class LogEvent:
+    """An event from the events channel; ``time_s`` is seconds since the first frame."""
+
+    time_s: float
+    kind: str
+    text: str
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Attachment:
+    name: str
+    media_type: str
+    data: bytes
+    log_time: int = 0
+    create_time: int = 0
+
+
+# ---------------------------------------------------------------- frame messages
+
+def encode_frames(block: FrameBlock) -> bytes:
+    """One ``palpate/FrameChunk`` message (ros1 serialisation, little-endian)."""
+    n = len(block)
+    rows, cols, channels = block.info.shape
+    return b"".join((
+        _FRAME_HEAD.pack(rows, cols, channels, n),
+        np.ascontiguousarray(block.seq, dtype="<u4").tobytes(),
+        _U32.pack(n),
+        np.ascontiguousarray(block.device_time_us, dtype="<u8").tobytes(),
+        _U32.pack(n),
+        np.ascontiguousarray(block.host_time_s, dtype="<f8").tobytes(),
+        _U32.pack(n * rows * cols * channels),
+        np.ascontiguousarray(block.counts, dtype="<i2").tobytes(),
+    ))
+
+
+def frames_in_message(data: bytes | memoryview) -> int:
+    """How many frames a frame message says it holds (its header only)."""
+    try:
+        return int(_FRAME_HEAD.unpack_from(data, 0)[3])
+    except struct.error:
+        raise FileFormatError("frame message is shorter than its header") from None
+
+
+def decode_frames(data: bytes | memoryview, info: DeviceInfo) -> FrameBlock:
+    """Inverse of ``encode_frames`` without copying; FileFormatError when the bytes do not fit ``info``."""
+    try:
+        rows, cols, channels, n = _FRAME_HEAD.unpack_from(data, 0)
+        if (rows, cols, channels) != info.shape:
+            raise FileFormatError(
+                f"frame message is {rows}x{cols}x{channels}, the device is "
+                f"{info.rows}x{info.cols}x{info.channels}")
+        off = _FRAME_HEAD.size
+        seq = np.frombuffer(data, "<u4", n, off)
+        off += 4 * n
+        n_dev = _U32.unpack_from(data, off)[0]
+        dev = np.frombuffer(data, "<u8", n, off + 4)
+        off += 4 + 8 * n
+        n_host = _U32.unpack_from(data, off)[0]
+        host = np.frombuffer(data, "<f8", n, off + 4)
+        off += 4 + 8 * n
+        n_counts = _U32.unpack_from(data, off)[0]
+        size = n * rows * cols * channels
+        counts = np.frombuffer(data, "<i2", size, off + 4)
+        off += 4 + 2 * size
+    except (struct.error, ValueError) as exc:
+        if isinstance(exc, FileFormatError):
+            raise
+        raise FileFormatError(f"frame message is malformed ({exc})") from None
+    if n_dev != n or n_host != n or n_counts != size or off != len(data):
+        raise FileFormatError("frame message array lengths do not agree")
+    return FrameBlock(info, counts.reshape(n, rows, cols, channels).astype(np.int16, copy=False),
+                      seq.astype(np.uint32, copy=False), dev.astype(np.uint64, copy=False),
+                      host.astype(np.float64, copy=False))
+
+
+def decode_event(data: bytes | memoryview) -> tuple[str, str, dict[str, Any]] | None:
+    """``(kind, text, other fields)`` of an event message; None if it is not a JSON object."""
+    try:
+        ev = json.loads(bytes(data))
+    except (UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(ev, dict):
+        return None
+    ev.pop("time_s", None)
+    return str(ev.pop("kind", "")), str(ev.pop("text", "")), ev
+
+
+def event_bytes(kind: str, text: str, time_s: float, data: Mapping[str, Any]) -> bytes:
+    """One event message: strict JSON (NaN and infinities become null) so any JSON reader takes it."""
+    payload = {"kind": str(kind), "text": str(text), "time_s": time_s, **data}
+    return json.dumps(_json_safe(payload), allow_nan=False).encode()
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    if value is None or isinstance(value, str | int | bool):
+        return value
+    return str(value)
+
+
+# ---------------------------------------------------------------- device metadata
+
+def device_metadata(info: DeviceInfo) -> dict[str, str]:
+    """``DeviceInfo`` as MCAP metadata (strings that round-trip exactly)."""
+    return {
+        "rows": str(info.rows),
+        "cols": str(info.cols),
+        "channels": str(info.channels),
+        "sample_rate_hz": repr(float(info.sample_rate_hz)),
+        "volts_per_count": json.dumps([float(v) for v in info.volts_per_count]),
+        "pitch_mm": repr(float(info.pitch_mm)),
+        "device_id": info.device_id,
+    }
+
+
+def device_from_metadata(meta: Mapping[str, str]) -> DeviceInfo:
+    try:
+        vpc = json.loads(meta["volts_per_count"])
+        if not (isinstance(vpc, list) and all(isinstance(v, int | float) for v in vpc)):
+            raise ValueError("volts_per_count is not a list of numbers")
+        return DeviceInfo(
+            rows=int(meta["rows"]), cols=int(meta["cols"]),
+            sample_rate_hz=float(meta["sample_rate_hz"]),
+            volts_per_count=tuple(float(v) for v in vpc),
+            pitch_mm=float(meta["pitch_mm"]), device_id=str(meta.get("device_id", "")),
+            channels=int(meta.get("channels", "2")),
+        )
+    except (KeyError, ValueError, TypeError) as exc:
+        raise FileFormatError(f"device metadata is malformed ({exc})") from None
+
+
+# ---------------------------------------------------------------- gaps
+
+@dataclass(frozen=True)
+class Gap:
+    """Frames missing between two recorded frames (by device time): lost packets or a pause."""
+
+    start_s: float
+    duration_s: float
+    missing_frames: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {"start_s": self.start_s, "duration_s": self.duration_s,
+                "missing_frames": self.missing_frames}
+
+
+def find_gaps(time_s: np.ndarray, rate_hz: float, previous_s: float | None = None) -> list[Gap]:
+    """Gaps in a run of frames (vectorised): consecutive frames more than 1.5 periods apart.
+
+    Time, not the sequence number, decides: protocol v1 numbers every packet
+    (HELLO and STATUS too), so a sequence step above one need not be a lost
+    frame. ``previous_s`` is the time of the frame before the run, if any.
+    """
+    t = np.asarray(time_s, dtype=np.float64)
+    if previous_s is not None:
+        t = np.concatenate([[previous_s], t])
+    if len(t) < 2:
+        return []
+    period = 1.0 / rate_hz
+    dt = np.diff(t)
+    idx = np.flatnonzero(dt > 1.5 * period)
+    missing = np.rint(dt[idx] / period).astype(np.int64) - 1
+    return [Gap(round(float(t[i]) + period, 9), round(float(dt[i]) - period, 9), int(m))
+            for i, m in zip(idx, missing, strict=True)]
+
+
+class GapCounter:
+    """Gaps of a stream fed run by run: all counted, the first ``GAP_LIST_LIMIT`` listed."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self.gaps: list[Gap] = []
+        self.count = 0
+        self.missing_frames = 0
+        self.last_s: float | None = None
+
+    def feed(self, time_s: np.ndarray) -> None:
+        if len(time_s) == 0:
+            return
+        new = find_gaps(time_s, self.rate_hz, self.last_s)
+        self.count += len(new)
+        self.missing_frames += sum(g.missing_frames for g in new)
+        self.gaps.extend(new[: max(GAP_LIST_LIMIT - len(self.gaps), 0)])
+        self.last_s = float(time_s[-1])
+
+
+def software_version() -> str:
+    """The installed Palpate's version (``palpate --version``; every log records it)."""
+    try:
+        from importlib.metadata import version
+
+        return version("palpate")
+    except Exception:  # noqa: BLE001 - not installed: a source checkout
+        return "0+unknown"
