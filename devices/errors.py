@@ -21,6 +21,10 @@ class FileFormatError(PalpateError, ValueError):
     """A file (calibration, device, phantom, recording) cannot be read as what it claims to be."""
 
 
+class FileValueError(FileFormatError, InvalidValueError):
+    """A value in a file has the right type but lies outside what is allowed (a file's bad value)."""
+
+
 class DeviceError(PalpateError, ConnectionError):
     """A port cannot be opened, vanished, or speaks something other than protocol v1."""
 

@@ -18,8 +18,9 @@ import datetime as _dt
 import math
 from pathlib import Path
 
-from devices.errors import FileFormatError
-from devices.tomlfile import TomlTable, read_toml
+import tomli_w
+
+from devices.toml_schema import Boolean, FileSchema, Integer, Number, Pair, Table, TableList, Text
 from feedback.calibrated_curve import CalibratedCurve
 from feedback.calibration_data import MAX_AREA_RATIO, MIN_AREA_RATIO, load_calibration_data
 from feedback.calibration_fit import CalibrationFit, fit_calibration
@@ -36,41 +37,6 @@ def default_calibration_path() -> Path:
 
     return resource_path("calibration", "default.toml")
 
-
-
-def _toml_value(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        escaped = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-        return f'"{escaped}"'
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} to TOML")
-
-
-def dumps_toml(doc: dict) -> str:
-    """A minimal TOML writer: top-level keys, tables of scalars, arrays of tables of scalars."""
-    lines: list[str] = []
-    scalars = {k: v for k, v in doc.items() if not isinstance(v, dict | list) or (
-        isinstance(v, list) and not (v and isinstance(v[0], dict)))}
-    for k, v in scalars.items():
-        lines.append(f"{k} = {_toml_value(v)}")
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
-            for row in v:
-                lines += ["", f"[[{k}]]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in row.items()]
-    return "\n".join(lines) + "\n"
 
 
 def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = None) -> dict:
@@ -130,7 +96,7 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
 def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = None) -> Path:
     """Write a calibration file (TOML) and check that it loads back."""
     path = Path(path)
-    text = dumps_toml(calibration_document(fit, created))
+    text = tomli_w.dumps(calibration_document(fit, created))
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
     try:
@@ -142,64 +108,73 @@ def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = 
     return path
 
 
+_POSITIVE_MM = Number(0.0, lo_open=True, unit="mm")
+CALIBRATION_FILE = FileSchema("calibration file", {
+    "format": Text(choices=(CALIBRATION_FORMAT,)),
+    "model_version": Text(),
+    "created": Text(),
+    "data_source": Text(),
+    "data_citation": Text(),
+    "curve": Table({
+        "area_ratio": Number(MIN_AREA_RATIO, MAX_AREA_RATIO),
+        "s_per_kpa": Number(0.0, lo_open=True, unit="1/kPa"),
+        "flexibility": Number(0.0),
+        "elements_per_region": Integer(1, MAX_ELEMENTS_PER_REGION),
+        "compliant_modulus_kpa": Number(0.0, lo_open=True, unit="kPa"),
+        "tissue_thickness_mm": _POSITIVE_MM,
+        "implied_compliant_thickness_mm": _POSITIVE_MM,
+    }),
+    "range": Table({
+        "modulus_kpa": Pair(0.0, lo_open=True, unit="kPa", increasing=True),
+        "ratio": Pair(0.0, 1.0, increasing=True),
+        "ratio_resolution": Number(0.0, 1.0, lo_open=True),
+    }),
+    "fit": Table({
+        "method": Text(),
+        "ratio_sd": Number(0.0, lo_open=True),
+        "flexibility_bounds": Pair(0.0, increasing=True),
+        "s_per_kpa_se": Number(0.0),
+        "flexibility_se": Number(0.0, nan_ok=True),
+        "correlation": Number(-1.0, 1.0, nan_ok=True),
+        "flexibility_at_bound": Boolean(),
+        "chi2": Number(0.0),
+        "dof": Integer(1),
+        "rms_ratio_error": Number(0.0),
+    }),
+    "residual": TableList(Table({
+        "id": Text(),
+        "flag": Text(choices=tuple(f.name for f in Flag)),
+        "within_interval": Boolean(),
+        "modulus_lo_kpa": Number(0.0, unit="kPa"),
+        "modulus_hi_kpa": Number(0.0, unit="kPa"),
+        "measured_ratio": Number(0.0),
+        "fitted_ratio": Number(0.0),
+        "sd": Number(0.0),
+        "residual": Number(-1.0, 1.0),
+        "predicted_modulus_kpa": Number(0.0, unit="kPa", nan_ok=True),
+    })),
+})
+
+
 def load_calibration(path=None) -> CalibratedCurve:
     """Read and validate a calibration file (None = the shipped default) and build its curve."""
     path = default_calibration_path() if path is None else Path(path)
-    root = TomlTable(read_toml(path), path)
-    fmt = root.string("format")
-    if fmt != CALIBRATION_FORMAT:
-        raise FileFormatError(f"{path}: format must be {CALIBRATION_FORMAT!r}, got {fmt!r}")
-    version = root.string("model_version")
-    if version != MODEL_VERSION:
-        raise FileFormatError(
-            f"{path}: model_version is {version!r} but this Palpate's model is {MODEL_VERSION!r}; "
-            "recalibrate with 'palpate calibrate'")
-    created = root.string("created")
+    doc = CALIBRATION_FILE.load(path)
+    if doc["model_version"] != MODEL_VERSION:
+        doc.malformed("model_version", f"is {doc['model_version']!r} but this Palpate's model is "
+                      f"{MODEL_VERSION!r}; recalibrate with 'palpate calibrate'")
     try:
-        _dt.datetime.fromisoformat(created)
+        _dt.datetime.fromisoformat(doc["created"])
     except ValueError:
-        raise FileFormatError(f"{path}: created must be an ISO 8601 date-time, got {created!r}") from None
-    source = root.string("data_source")
-    root.string("data_citation")
-    curve = root.table("curve")
-    rng = root.table("range")
-    fit = root.table("fit")
-    area_ratio = curve.number("area_ratio", lo=MIN_AREA_RATIO, hi=MAX_AREA_RATIO)
-    s_per_kpa = curve.number("s_per_kpa", lo=0.0, lo_open=True)
-    flexibility = curve.number("flexibility", lo=0.0)
-    elements = curve.integer("elements_per_region", lo=1, hi=MAX_ELEMENTS_PER_REGION)
-    for key in ("compliant_modulus_kpa", "tissue_thickness_mm", "implied_compliant_thickness_mm"):
-        curve.number(key, lo=0.0, lo_open=True)
-    e_lo, e_hi = rng.pair("modulus_kpa", lo=0.0)
-    if e_lo <= 0:
-        rng._fail("modulus_kpa", f"lower end must be > 0, got {e_lo:g}")
-    r_lo, r_hi = rng.pair("ratio", lo=0.0)
-    if r_hi > 1:
-        rng._fail("ratio", f"must lie in [0, 1], got {[r_lo, r_hi]!r}")
-    rng.number("ratio_resolution", lo=0.0, lo_open=True, hi=1.0)
-    fit.string("method")
-    fit.number("ratio_sd", lo=0.0, lo_open=True)
-    fit.pair("flexibility_bounds", lo=0.0)
-    fit.number("s_per_kpa_se", lo=0.0)
-    fit.number("flexibility_se", lo=0.0, allow_nan=True)
-    fit.number("correlation", lo=-1.0, hi=1.0, allow_nan=True)
-    fit.boolean("flexibility_at_bound")
-    fit.number("chi2", lo=0.0)
-    fit.integer("dof", lo=1)
-    fit.number("rms_ratio_error", lo=0.0)
-    for row in root.tables("residual"):
-        row.string("id")
-        row.string("flag")
-        row.boolean("within_interval")
-        for key in ("modulus_lo_kpa", "modulus_hi_kpa", "measured_ratio", "fitted_ratio", "sd"):
-            row.number(key, lo=0.0)
-        row.number("residual", lo=-1.0, hi=1.0)
-        row.number("predicted_modulus_kpa", lo=0.0, allow_nan=True)
-    built = CalibratedCurve(area_ratio=area_ratio, s_per_kpa=s_per_kpa, flexibility=flexibility,
-                            modulus_range_kpa=(e_lo, e_hi), elements_per_region=elements, source=source)
+        doc.malformed("created", "must be an ISO 8601 date-time", doc["created"])
+    curve, rng = doc["curve"], doc["range"]
+    built = CalibratedCurve(area_ratio=curve["area_ratio"], s_per_kpa=curve["s_per_kpa"],
+                            flexibility=curve["flexibility"], modulus_range_kpa=rng["modulus_kpa"],
+                            elements_per_region=curve["elements_per_region"], source=doc["data_source"])
     # The recorded ratio range must be what this model gives for these parameters.
     got = built.ratio_range
+    r_lo, r_hi = rng["ratio"]
     if not (math.isclose(got[0], r_lo, abs_tol=1e-6) and math.isclose(got[1], r_hi, abs_tol=1e-6)):
-        rng._fail("ratio", f"is {[r_lo, r_hi]!r} but the curve gives [{got[0]:.6g}, {got[1]:.6g}] "
-                  "for these parameters; recalibrate with 'palpate calibrate'")
+        rng.out_of_range("ratio", f"is {[r_lo, r_hi]!r} but the curve gives [{got[0]:.6g}, {got[1]:.6g}] "
+                         "for these parameters; recalibrate with 'palpate calibrate'")
     return built

@@ -11,8 +11,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from devices.errors import FileFormatError
-from devices.tomlfile import TomlTable, read_toml
+from devices.toml_schema import FileSchema, Integer, Number, Pair, Table, TableList, Text
 from feedback.model import DEFAULT_ELEMENTS_PER_REGION, MAX_ELEMENTS_PER_REGION
 
 DATA_FORMAT = "palpate-calibration-data-1"
@@ -62,43 +61,52 @@ class CalibrationData:
     samples: tuple[CalibrationSample, ...]
 
 
+DATA_FILE = FileSchema("calibration data file", {
+    "format": Text(choices=(DATA_FORMAT,)),
+    "source": Table({"title": Text(), "citation": Text()}),
+    "sensor": Table({
+        "area_ratio": Number(MIN_AREA_RATIO, MAX_AREA_RATIO),
+        "compliant_modulus_kpa": Number(0.0, lo_open=True, unit="kPa"),
+        "tissue_thickness_mm": Number(0.0, lo_open=True, unit="mm"),
+    }),
+    "fit": Table({
+        "ratio_sd": Number(MIN_RATIO_SD, 1.0),
+        "flexibility_bounds": Pair(0.0, MAX_FLEXIBILITY, increasing=True),
+        "ratio_resolution": Number(0.0, 1.0, lo_open=True),
+        "elements_per_region": Integer(1, MAX_ELEMENTS_PER_REGION, default=DEFAULT_ELEMENTS_PER_REGION),
+    }),
+    "sample": TableList(Table({
+        "id": Text(),
+        "modulus_lo_kpa": Number(0.0, MAX_MODULUS_KPA, lo_open=True, unit="kPa"),
+        "modulus_hi_kpa": Number(0.0, MAX_MODULUS_KPA, unit="kPa"),
+        "force_ratio": Number(0.0, 1.0, lo_open=True),
+        "provenance": Text(),
+    }), min_count=2),
+})
+
+
 def load_calibration_data(path) -> CalibrationData:
     """Read and validate a calibration data file (TOML; format in docs/model.md)."""
     path = Path(path)
-    root = TomlTable(read_toml(path), path)
-    fmt = root.string("format")
-    if fmt != DATA_FORMAT:
-        raise FileFormatError(f"{path}: format must be {DATA_FORMAT!r}, got {fmt!r}")
-    source = root.table("source")
-    sensor = root.table("sensor")
-    fit = root.table("fit")
+    doc = DATA_FILE.load(path)
     samples = []
-    for t in root.tables("sample"):
-        lo = t.number("modulus_lo_kpa", lo=0.0, lo_open=True, hi=MAX_MODULUS_KPA)
-        hi = t.number("modulus_hi_kpa", lo=0.0, hi=MAX_MODULUS_KPA)
+    for t in doc["sample"]:
+        lo, hi = t["modulus_lo_kpa"], t["modulus_hi_kpa"]
         if hi < lo:
-            t._fail("modulus_hi_kpa", f"must be >= modulus_lo_kpa ({lo:g}), got {hi:g}")
-        samples.append(CalibrationSample(
-            sample_id=t.string("id"),
-            modulus_lo_kpa=lo,
-            modulus_hi_kpa=hi,
-            force_ratio=t.number("force_ratio", lo=0.0, hi=1.0, lo_open=True),
-            provenance=t.string("provenance"),
-        ))
-    if len(samples) < 2:
-        raise FileFormatError(f"{path}: sample needs at least 2 [[sample]] tables to fit 2 parameters")
+            t.out_of_range("modulus_hi_kpa", f"must be >= modulus_lo_kpa ({lo:g})", hi)
+        samples.append(CalibrationSample(sample_id=t["id"], modulus_lo_kpa=lo, modulus_hi_kpa=hi,
+                                         force_ratio=t["force_ratio"], provenance=t["provenance"]))
+    sensor, fit = doc["sensor"], doc["fit"]
     return CalibrationData(
         path=path,
-        title=source.string("title"),
-        source=source.string("citation"),
-        area_ratio=sensor.number("area_ratio", lo=MIN_AREA_RATIO, hi=MAX_AREA_RATIO),
-        compliant_modulus_kpa=sensor.number("compliant_modulus_kpa", lo=0.0, lo_open=True),
-        tissue_thickness_mm=sensor.number("tissue_thickness_mm", lo=0.0, lo_open=True),
-        ratio_sd=fit.number("ratio_sd", lo=MIN_RATIO_SD, hi=1.0),
-        flexibility_bounds=fit.pair("flexibility_bounds", lo=0.0, hi=MAX_FLEXIBILITY),
-        ratio_resolution=fit.number("ratio_resolution", lo=0.0, lo_open=True, hi=1.0),
-        elements_per_region=fit.integer("elements_per_region", lo=1, hi=MAX_ELEMENTS_PER_REGION,
-                                        default=DEFAULT_ELEMENTS_PER_REGION),
+        title=doc["source"]["title"],
+        source=doc["source"]["citation"],
+        area_ratio=sensor["area_ratio"],
+        compliant_modulus_kpa=sensor["compliant_modulus_kpa"],
+        tissue_thickness_mm=sensor["tissue_thickness_mm"],
+        ratio_sd=fit["ratio_sd"],
+        flexibility_bounds=fit["flexibility_bounds"],
+        ratio_resolution=fit["ratio_resolution"],
+        elements_per_region=fit["elements_per_region"],
         samples=tuple(samples),
     )
-

@@ -9,13 +9,13 @@ so a taxel sitting on a boundary does not flicker between two classes.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from devices.errors import FileFormatError, InvalidValueError
+from devices.errors import InvalidValueError
+from devices.toml_schema import FileSchema, Number, Table, TableList, Text
 from feedback.types import NO_CLASS, Flag
 
 SOFTNESS_FORMAT = "palpate-softness-1"
@@ -155,38 +155,36 @@ class SoftnessClasses:
         return out.reshape(np.shape(modulus_kpa))
 
 
+CLASSES_FILE = FileSchema("softness classes file", {
+    "format": Text(choices=(SOFTNESS_FORMAT,)),
+    "hysteresis": Number(0.0, 1.0, hi_open=True),
+    "class": TableList(Table({
+        "name": Text(nonempty=True),
+        "upper_kpa": Number(0.0, lo_open=True, unit="kPa", default=None),
+        "basis": Text(default=""),
+    }), min_count=2),
+})
+
+
 def load_classes(path=None) -> SoftnessClasses:
     """Read and validate a softness classes file (None = resources/softness.toml)."""
-    from devices.tomlfile import read_toml
-
     path = default_classes_path() if path is None else Path(path)
-    doc = read_toml(path)
-    if doc.get("format") != SOFTNESS_FORMAT:
-        raise FileFormatError(f"{path}: format must be {SOFTNESS_FORMAT!r}, got {doc.get('format')!r}")
-    h = doc.get("hysteresis")
-    if isinstance(h, bool) or not isinstance(h, int | float) or not (0 <= h < 1):
-        raise FileFormatError(f"{path}: hysteresis is missing or not a number in [0, 1)")
-    classes = doc.get("class")
-    if not isinstance(classes, list) or len(classes) < 2 or not all(isinstance(c, dict) for c in classes):
-        raise FileFormatError(f"{path}: class needs at least two [[class]] tables")
-    names, thresholds, basis = [], [], []
+    doc = CLASSES_FILE.load(path)
+    classes = doc["class"]
+    names, thresholds = [], []
     for i, c in enumerate(classes):
-        key = f"class[{i}]"
-        name = c.get("name")
-        if not isinstance(name, str) or not name.strip():
-            raise FileFormatError(f"{path}: {key}.name is missing or not a string")
-        if name in names:
-            raise FileFormatError(f"{path}: {key}.name {name!r} appears twice")
-        names.append(name)
-        basis.append(str(c.get("basis", "")))
-        upper = c.get("upper_kpa")
+        if c["name"] in names:
+            c.out_of_range("name", "appears twice", c["name"])
+        names.append(c["name"])
+        upper = c["upper_kpa"]
         if i == len(classes) - 1:
             if upper is not None:
-                raise FileFormatError(f"{path}: {key}.upper_kpa must be absent on the hardest class")
+                c.out_of_range("upper_kpa", "must be absent on the hardest class", upper)
             continue
-        if isinstance(upper, bool) or not isinstance(upper, int | float) or not math.isfinite(upper) or upper <= 0:
-            raise FileFormatError(f"{path}: {key}.upper_kpa is missing or not a positive number")
+        if upper is None:
+            c.malformed("upper_kpa", "is missing (every class but the hardest needs it)")
         if thresholds and upper <= thresholds[-1]:
-            raise FileFormatError(f"{path}: {key}.upper_kpa must exceed the previous class's ({thresholds[-1]:g})")
-        thresholds.append(float(upper))
-    return SoftnessClasses(tuple(names), np.array(thresholds), float(h), tuple(basis))
+            c.out_of_range("upper_kpa", f"must exceed the previous class's ({thresholds[-1]:g} kPa)", upper)
+        thresholds.append(upper)
+    return SoftnessClasses(tuple(names), np.array(thresholds), doc["hysteresis"],
+                           tuple(c["basis"] for c in classes))

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from devices.errors import FileFormatError, InvalidValueError
+from devices.errors import InvalidValueError
+from devices.toml_schema import FileSchema, Integer, Number, NumberGrid, Pair, Section, Table, Text
 from devices.tomlfile import read_toml
 from devices.types import DeviceInfo, FrameBlock
 from resources import resource_path
@@ -116,126 +117,61 @@ class DeviceConfig:
             )
 
 
-def _where(path: str, key: str) -> str:
-    return f"device file {path}: {key}"
-
-
 # Plausibility bounds: beyond them counts -> newtons overflows or divides by ~0.
 MV_PER_N_RANGE = (1e-6, 1e6)
 VOLTS_PER_COUNT_RANGE = (1e-12, 1.0)
 MAX_TAU_S = 1e6
 MAX_PITCH_MM = 1e3
 AREA_RATIO_RANGE = (1e-3, 1e3)
+MAX_TAXELS_PER_SIDE = 64
+
+DEVICE_FILE = FileSchema("device file", {
+    "schema": Text(choices=(SCHEMA,), default=SCHEMA),
+    "device": Table({
+        "id": Text(default=""),
+        "rows": Integer(1, MAX_TAXELS_PER_SIDE),
+        "cols": Integer(1, MAX_TAXELS_PER_SIDE),
+        "pitch_mm": Number(0.0, MAX_PITCH_MM, lo_open=True, unit="mm"),
+        "sample_rate_hz": Number(0.0, lo_open=True, unit="Hz"),
+        "volts_per_count": Pair(*VOLTS_PER_COUNT_RANGE, unit="V"),
+    }),
+    "films": Table({
+        "rigid_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N"),
+        "total_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N"),
+    }),
+    "amplifier": Table({"tau_s": Number(0.0, MAX_TAU_S, lo_open=True, unit="s")}),
+    "sensor": Table({"area_ratio": Number(*AREA_RATIO_RANGE)}),
+})
 
 
-def _number(table: dict, key: str, path: str, section: str, *, positive: bool = True,
-            lo: float | None = None, hi: float | None = None) -> float:
-    if key not in table:
-        raise FileFormatError(f"{_where(path, f'[{section}] {key}')} is missing")
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise FileFormatError(f"{_where(path, f'[{section}] {key}')} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or (positive and value <= 0):
-        raise InvalidValueError(
-            f"{_where(path, f'[{section}] {key}')} must be a positive finite number, got {value!r}"
-        )
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        rng = f"at most {hi:g}" if lo is None else f"in {lo:g}..{hi:g}"
-        raise InvalidValueError(f"{_where(path, f'[{section}] {key}')} must be {rng}, got {value!r}")
-    return value
-
-
-def _integer(table: dict, key: str, path: str, section: str) -> int:
-    if key not in table:
-        raise FileFormatError(f"{_where(path, f'[{section}] {key}')} is missing")
-    value = table[key]
-    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 64:
-        raise InvalidValueError(
-            f"{_where(path, f'[{section}] {key}')} must be an integer in 1..64, got {value!r}"
-        )
-    return value
-
-
-def _sensitivity(table: dict, key: str, path: str, rows: int, cols: int) -> np.ndarray:
-    """A scalar or a rows x cols array of positive mV/N."""
-    name = _where(path, f"[films] {key}")
-    if key not in table:
-        raise FileFormatError(f"{name} is missing")
-    value = table[key]
-    if isinstance(value, bool):
-        raise FileFormatError(f"{name} must be a number or a {rows}x{cols} array of numbers")
-    if isinstance(value, int | float):
-        arr = np.full((rows, cols), float(value))
-    else:
-        try:
-            arr = np.array(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise FileFormatError(
-                f"{name} must be a number or a {rows}x{cols} array of numbers"
-            ) from None
-        if arr.shape != (rows, cols):
-            raise InvalidValueError(
-                f"{name} has shape {'x'.join(map(str, arr.shape)) or 'scalar'}, "
-                f"the device is {rows}x{cols}"
-            )
-    lo, hi = MV_PER_N_RANGE
-    bad = ~np.isfinite(arr) | (arr <= 0) | (arr < lo) | (arr > hi)
-    if bad.any():
-        r, c = np.argwhere(bad)[0]
-        raise InvalidValueError(
-            f"{name} must be positive and finite, in {lo:g}..{hi:g} mV/N, got {float(arr[r, c])!r} "
-            f"at taxel ({r}, {c})"
-        )
+def _sensitivity(films: Section, key: str, rows: int, cols: int) -> np.ndarray:
+    """One number for every taxel, or a rows x cols array (mV/N)."""
+    arr = films[key]
+    if arr.ndim == 0:
+        return _readonly(np.full((rows, cols), float(arr)))
+    if arr.shape != (rows, cols):
+        films.out_of_range(key, f"has shape {arr.shape[0]}x{arr.shape[1]}, the device is {rows}x{cols}")
     return _readonly(arr)
 
 
 def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
     """Validate a parsed device file (a dict as ``tomllib`` returns it)."""
-    schema = data.get("schema", SCHEMA)
-    if schema != SCHEMA:
-        raise FileFormatError(f"device file {source}: schema must be {SCHEMA!r}, got {schema!r}")
-    sections = {}
-    for section in ("device", "films", "amplifier", "sensor"):
-        table = data.get(section)
-        if not isinstance(table, dict):
-            raise FileFormatError(f"device file {source}: section [{section}] is missing")
-        sections[section] = table
-    dev = sections["device"]
-    rows = _integer(dev, "rows", source, "device")
-    cols = _integer(dev, "cols", source, "device")
-    pitch_mm = _number(dev, "pitch_mm", source, "device", hi=MAX_PITCH_MM)
-    rate = _number(dev, "sample_rate_hz", source, "device")
-    device_id = dev.get("id", "")
-    if not isinstance(device_id, str):
-        raise FileFormatError(f"device file {source}: [device] id must be a string")
-    vpc = dev.get("volts_per_count")
-    if (
-        not isinstance(vpc, list)
-        or len(vpc) != 2
-        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in vpc)
-        or not all(math.isfinite(v) and VOLTS_PER_COUNT_RANGE[0] <= v <= VOLTS_PER_COUNT_RANGE[1]
-                   for v in vpc)
-    ):
-        raise InvalidValueError(
-            f"device file {source}: [device] volts_per_count must be two positive numbers "
-            f"[rigid, total] in {VOLTS_PER_COUNT_RANGE[0]:g}..{VOLTS_PER_COUNT_RANGE[1]:g} V, got {vpc!r}"
-        )
+    doc = DEVICE_FILE.check(data, source)
+    dev = doc["device"]
+    rows, cols, rate = dev["rows"], dev["cols"], dev["sample_rate_hz"]
     try:
-        info = DeviceInfo(rows, cols, rate, (float(vpc[0]), float(vpc[1])), pitch_mm, device_id)
+        info = DeviceInfo(rows, cols, rate, dev["volts_per_count"], dev["pitch_mm"], dev["id"])
     except InvalidValueError as e:
-        raise InvalidValueError(f"device file {source}: [device] {e}") from None
-    rigid = _sensitivity(sections["films"], "rigid_mv_per_n", source, rows, cols)
-    total = _sensitivity(sections["films"], "total_mv_per_n", source, rows, cols)
-    tau_s = _number(sections["amplifier"], "tau_s", source, "amplifier", hi=MAX_TAU_S)
+        doc.out_of_range("device", str(e))
+    films = doc["films"]
+    rigid = _sensitivity(films, "rigid_mv_per_n", rows, cols)
+    total = _sensitivity(films, "total_mv_per_n", rows, cols)
+    tau_s = doc["amplifier"]["tau_s"]
     if tau_s * rate < 10:
-        raise InvalidValueError(
-            f"device file {source}: [amplifier] tau_s = {tau_s:g} s is shorter than 10 samples "
-            f"at {rate:g} Hz; the high-pass cannot be inverted"
-        )
-    area_ratio = _number(sections["sensor"], "area_ratio", source, "sensor",
-                         lo=AREA_RATIO_RANGE[0], hi=AREA_RATIO_RANGE[1])
-    return DeviceConfig(info, rigid, total, tau_s, area_ratio, source)
+        doc["amplifier"].out_of_range(
+            "tau_s", f"is {tau_s:g} s, shorter than 10 samples at {rate:g} Hz: "
+            "the high-pass cannot be inverted")
+    return DeviceConfig(info, rigid, total, tau_s, doc["sensor"]["area_ratio"], source)
 
 
 def load_device_config(path: str | Path | None = None) -> DeviceConfig:

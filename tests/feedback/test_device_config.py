@@ -5,7 +5,7 @@ import statistics
 import numpy as np
 import pytest
 
-from devices.errors import FileFormatError, InvalidValueError
+from devices.errors import FileFormatError
 from devices.types import DeviceInfo
 from feedback.device_config import DEFAULT_DEVICE, load_device_config
 
@@ -69,26 +69,26 @@ def test_per_taxel_sensitivity_array(tmp_path):
 @pytest.mark.parametrize(
     "old, new, words",
     [
-        ("rigid_mv_per_n = 5.776", "rigid_mv_per_n = 0", "[films] rigid_mv_per_n"),
-        ("total_mv_per_n = 66.0", "total_mv_per_n = -1.0", "[films] total_mv_per_n"),
+        ("rigid_mv_per_n = 5.776", "rigid_mv_per_n = 0", "'films.rigid_mv_per_n'"),
+        ("total_mv_per_n = 66.0", "total_mv_per_n = -1.0", "'films.total_mv_per_n'"),
         ("total_mv_per_n = 66.0", "total_mv_per_n = [[1.0, 2.0]]", "shape 1x2"),
-        ("total_mv_per_n = 66.0", "", "[films] total_mv_per_n is missing"),
-        ("tau_s = 2.0", "tau_s = 0.001", "[amplifier] tau_s"),
-        ("rows = 16", "rows = 0", "[device] rows"),
-        ("pitch_mm = 1.0", 'pitch_mm = "one"', "[device] pitch_mm"),
+        ("total_mv_per_n = 66.0", "", "'films.total_mv_per_n' is missing"),
+        ("tau_s = 2.0", "tau_s = 0.001", "'amplifier.tau_s'"),
+        ("rows = 16", "rows = 0", "'device.rows'"),
+        ("pitch_mm = 1.0", 'pitch_mm = "one"', "'device.pitch_mm'"),
         ("volts_per_count = [1.0e-6, 1.0e-5]", "volts_per_count = [0.0, 1.0e-5]", "volts_per_count"),
-        ("[sensor]", "[sensorx]", "[sensor] is missing"),
+        ("[sensor]", "[sensorx]", "'sensor' is missing"),
         ('schema = "palpate-device-1"', 'schema = "other"', "schema"),
         # absurd magnitudes: counts -> newtons would overflow to inf or divide by ~0
-        ("rigid_mv_per_n = 5.776", "rigid_mv_per_n = 1e-320", "[films] rigid_mv_per_n"),
+        ("rigid_mv_per_n = 5.776", "rigid_mv_per_n = 1e-320", "'films.rigid_mv_per_n'"),
         ("volts_per_count = [1.0e-6, 1.0e-5]", "volts_per_count = [1e308, 1e308]", "volts_per_count"),
-        ("tau_s = 2.0", "tau_s = 1e308", "[amplifier] tau_s"),
-        ("area_ratio = 11.6", "area_ratio = 1e300", "[sensor] area_ratio"),
+        ("tau_s = 2.0", "tau_s = 1e308", "'amplifier.tau_s'"),
+        ("area_ratio = 11.6", "area_ratio = 1e300", "'sensor.area_ratio'"),
     ],
 )
 def test_bad_device_file_names_the_key(tmp_path, old, new, words):
     p = _write(tmp_path, _default_text(**{old: new}))
-    with pytest.raises((InvalidValueError, FileFormatError)) as e:
+    with pytest.raises(FileFormatError) as e:
         load_device_config(p)
     msg = str(e.value)
     assert words in msg and str(p) in msg and "\n" not in msg
