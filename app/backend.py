@@ -320,11 +320,5 @@ class ScenarioTraining(FreeTraining):
 def _inclusion_circles(inclusions) -> list[tuple[float, float, float]]:
     out = []
     for inc in inclusions:
-        if inc.shape == "disc":
-            r = inc.radius_mm
-        elif inc.shape == "ellipse":
-            r = max(inc.semi_axes_mm)
-        else:
-            r = inc.width_mm / 2
-        out.append((float(inc.center_mm[0]), float(inc.center_mm[1]), float(r)))
+        out.append((float(inc.center_mm[0]), float(inc.center_mm[1]), float(inc.shape.extent_mm)))
     return out

@@ -30,13 +30,12 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from devices.errors import FileFormatError, InvalidValueError
+from devices.errors import InvalidValueError
+from devices.toml_schema import FileSchema, IntegerList, Number, Text
 from devices.tomlfile import read_toml
 from resources import resource_path
 from sim.phantoms import Inclusion, Phantom, load_phantom
 
-SCENARIO_REQUIRED = ("name", "tissue")
-SCENARIO_OPTIONAL = ("description", "targets", "tolerance_mm", "grasp_force_n", "time_limit_s")
 DEFAULT_TOLERANCE_MM = 3.0
 _NO_MATCH = 1e12
 
@@ -74,80 +73,35 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 f"scenario {text!r}: not a file and not a shipped scenario "
                 f"(shipped: {', '.join(shipped_scenarios())})")
         path = shipped
-    return parse_scenario(read_toml(path), source=str(path))
+    return parse_scenario(read_toml(path, SCENARIO_FILE.kind), source=str(path))
+
+
+SCENARIO_FILE = FileSchema("scenario file", {
+    "name": Text(),
+    "description": Text(default=""),
+    "tissue": Text(),
+    "targets": IntegerList(default=None),
+    "tolerance_mm": Number(0.0, lo_open=True, unit="mm", default=DEFAULT_TOLERANCE_MM),
+    "grasp_force_n": Number(0.0, lo_open=True, unit="N", default=6.0),
+    "time_limit_s": Number(0.0, lo_open=True, unit="s", default=None),
+}, closed=True, name="a scenario")
 
 
 def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
-    for key in data:
-        if key not in SCENARIO_REQUIRED + SCENARIO_OPTIONAL:
-            raise FileFormatError(f"{source}: unknown key '{key}' (a scenario takes "
-                                  f"{', '.join(SCENARIO_REQUIRED + SCENARIO_OPTIONAL)})")
-    for key in SCENARIO_REQUIRED:
-        if key not in data:
-            raise FileFormatError(f"{source}: key '{key}' is missing (a scenario needs it)")
-    for key in ("name", "tissue", "description"):
-        if key in data and not isinstance(data[key], str):
-            raise FileFormatError(f"{source}: key '{key}' must be a string, got {data[key]!r}")
-    tissue = data["tissue"]
+    doc = SCENARIO_FILE.check(data, source)
+    tissue = doc["tissue"]
     relative = Path(source).parent / tissue
     phantom = load_phantom(relative if (tissue.endswith(".toml") and relative.is_file()) else tissue)
     n = len(phantom.inclusions)
-    raw_targets = data.get("targets", list(range(n)))
-    if (not isinstance(raw_targets, list)
-            or not all(isinstance(i, int) and not isinstance(i, bool) for i in raw_targets)
-            or any(not 0 <= i < n for i in raw_targets) or len(set(raw_targets)) != len(raw_targets)):
-        raise InvalidValueError(
-            f"{source}: key 'targets' must list distinct inclusion indices of {phantom.name} "
-            f"(0..{n - 1}), got {raw_targets!r}")
-
-    def number(key, default):
-        if key not in data:
-            return default
-        value = data[key]
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise FileFormatError(f"{source}: key '{key}' must be a finite number, got {value!r}")
-        if value <= 0:
-            raise InvalidValueError(f"{source}: key '{key}' must be positive, got {value!r}")
-        return float(value)
-
+    targets = doc["targets"] if doc["targets"] is not None else tuple(range(n))
+    if any(i >= n for i in targets):
+        doc.out_of_range("targets", f"must list distinct inclusion indices of {phantom.name} (0..{n - 1})",
+                         list(targets))
     return Scenario(
-        name=data["name"], phantom=phantom, targets=tuple(raw_targets),
-        tolerance_mm=number("tolerance_mm", DEFAULT_TOLERANCE_MM),
-        grasp_force_n=number("grasp_force_n", 6.0),
-        time_limit_s=number("time_limit_s", None),
-        description=data.get("description", ""), source=source,
+        name=doc["name"], phantom=phantom, targets=targets, tolerance_mm=doc["tolerance_mm"],
+        grasp_force_n=doc["grasp_force_n"], time_limit_s=doc["time_limit_s"],
+        description=doc["description"], source=source,
     )
-
-
-# --- geometry -----------------------------------------------------------------------------
-
-
-def centre_distance_mm(inclusion: Inclusion, x_mm, y_mm) -> np.ndarray:
-    """Distance from points to an inclusion's centre (to a vessel's axis line)."""
-    dx = np.asarray(x_mm, dtype=float) - inclusion.center_mm[0]
-    dy = np.asarray(y_mm, dtype=float) - inclusion.center_mm[1]
-    if inclusion.shape == "vessel":
-        theta = math.radians(inclusion.angle_deg)
-        return np.abs(-dx * math.sin(theta) + dy * math.cos(theta))
-    return np.hypot(dx, dy)
-
-
-def edge_distance_mm(inclusion: Inclusion, x_mm, y_mm) -> np.ndarray:
-    """Distance from points to an inclusion (0 inside it)."""
-    x = np.asarray(x_mm, dtype=float)
-    y = np.asarray(y_mm, dtype=float)
-    if inclusion.shape == "disc":
-        return np.maximum(centre_distance_mm(inclusion, x, y) - inclusion.radius_mm, 0.0)
-    if inclusion.shape == "vessel":
-        return np.maximum(centre_distance_mm(inclusion, x, y) - inclusion.width_mm / 2.0, 0.0)
-    # ellipse: nearest of densely sampled boundary points (0.1 degree), 0 inside
-    a, b = inclusion.semi_axes_mm
-    phi = np.linspace(0.0, 2 * np.pi, 3600, endpoint=False)
-    theta = math.radians(inclusion.angle_deg)
-    bx = inclusion.center_mm[0] + a * np.cos(phi) * math.cos(theta) - b * np.sin(phi) * math.sin(theta)
-    by = inclusion.center_mm[1] + a * np.cos(phi) * math.sin(theta) + b * np.sin(phi) * math.cos(theta)
-    d = np.hypot(x[..., None] - bx, y[..., None] - by).min(axis=-1)
-    return np.where(inclusion.contains(x, y), 0.0, d)
 
 
 # --- sessions and scores ------------------------------------------------------------------
@@ -227,8 +181,8 @@ def score_marks(scenario: Scenario, marks: list[tuple[float, float]], *, time_ta
     eligible = np.zeros((n_t, n_m), dtype=bool)
     for i, inc in enumerate(targets):
         if n_m:
-            errors[i] = centre_distance_mm(inc, xy[:, 0], xy[:, 1])
-            eligible[i] = edge_distance_mm(inc, xy[:, 0], xy[:, 1]) <= scenario.tolerance_mm
+            errors[i] = inc.centre_distance_mm(xy[:, 0], xy[:, 1])
+            eligible[i] = inc.edge_distance_mm(xy[:, 0], xy[:, 1]) <= scenario.tolerance_mm
     pairs: dict[int, int] = {}
     if n_t and n_m:
         cost = np.where(eligible, errors, _NO_MATCH)
@@ -238,7 +192,7 @@ def score_marks(scenario: Scenario, marks: list[tuple[float, float]], *, time_ta
     for i, inc in enumerate(targets):
         m = pairs.get(i)
         results.append(TargetResult(
-            index=scenario.targets[i], shape=inc.shape, center_mm=inc.center_mm,
+            index=scenario.targets[i], shape=inc.shape.name, center_mm=inc.center_mm,
             modulus_kpa=inc.modulus_kpa, found=m is not None, mark=m,
             error_mm=float(errors[i, m]) if m is not None else math.nan))
     hit_errors = [r.error_mm for r in results if r.found]

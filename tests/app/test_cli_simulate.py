@@ -122,7 +122,7 @@ def test_simulate_then_analyze_finds_the_tumour(tmp_path):
     tumour = load_phantom("liver-with-tumour").inclusions[0]
     distance = np.hypot(x[stiffest["row"], stiffest["col"]] - tumour.center_mm[0],
                         y[stiffest["row"], stiffest["col"]] - tumour.center_mm[1])
-    assert distance <= tumour.radius_mm
+    assert distance <= tumour.shape.radius_mm
     assert stiffest["modulus_kpa"] == pytest.approx(tumour.modulus_kpa, rel=0.25)
     background = np.median([t["modulus_kpa"] for t in read])
     assert background == pytest.approx(6.0, rel=0.25)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from devices.errors import FileFormatError, InvalidValueError
-from sim.phantoms import load_phantom, shipped_phantoms
+from sim.phantoms import load_phantom, parse_phantom, shipped_phantoms
 
 GOOD = """
 name = "test-disc"
@@ -141,3 +141,33 @@ def test_a_directory_or_device_is_not_called_missing(tmp_path):
         load_phantom("/dev/null")
     with pytest.raises(FileFormatError, match="no such file"):
         load_phantom(str(tmp_path / "missing.toml"))
+
+
+SHAPE_EXAMPLES = {
+    "disc": {"radius_mm": 3.0},
+    "ellipse": {"semi_axes_mm": [6.0, 2.0], "angle_deg": 30.0},
+    "vessel": {"width_mm": 4.0, "angle_deg": 80.0},
+}
+
+
+def test_every_registered_shape_loads_and_agrees_with_itself():
+    """A new shape must get an example here; contains, edge and centre distances must agree."""
+    from sim.shapes import SHAPES
+
+    assert set(SHAPES) == set(SHAPE_EXAMPLES)
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(0, 60, 4000), rng.uniform(0, 30, 4000)
+    for name, keys in SHAPE_EXAMPLES.items():
+        p = parse_phantom({"name": name, "thickness_mm": 3.0, "size_mm": [60.0, 30.0], "modulus_kpa": 5.0,
+                           "inclusions": [{"shape": name, "center_mm": [30.0, 15.0], "modulus_kpa": 50.0,
+                                           **keys}]})
+        inc = p.inclusions[0]
+        assert inc.shape.name == name and inc.contains(30.0, 15.0)
+        inside = inc.contains(x, y)
+        edge = inc.edge_distance_mm(x, y)
+        assert inside.any() and (~inside).any()
+        assert np.all(edge[inside] == 0.0) and np.all(edge[~inside] > 0.0)
+        assert np.all(inc.centre_distance_mm(x, y) >= edge - 1e-9)
+        assert inc.shape.extent_mm > 0
+        # the modulus map paints exactly the points the shape contains
+        np.testing.assert_array_equal(p.modulus_at(x, y) == 50.0, inside)

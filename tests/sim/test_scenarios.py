@@ -8,7 +8,6 @@ from devices.errors import FileFormatError, InvalidValueError
 from sim.forward import ModelCurve
 from sim.scenarios import (
     TrainingSession,
-    edge_distance_mm,
     load_scenario,
     parse_scenario,
     score_marks,
@@ -138,9 +137,9 @@ def test_session_builds_a_simulator_for_its_phantom(scenario):
 
 def test_ellipse_edge_distance(scenario):
     ellipse = scenario.phantom.inclusions[2]
-    assert edge_distance_mm(ellipse, 30.0, 5.0) == 0.0
-    assert edge_distance_mm(ellipse, 36.0, 5.0) == pytest.approx(2.0, abs=1e-3)
-    assert edge_distance_mm(ellipse, 30.0, 10.0) == pytest.approx(3.0, abs=1e-3)
+    assert ellipse.edge_distance_mm(30.0, 5.0) == 0.0
+    assert ellipse.edge_distance_mm(36.0, 5.0) == pytest.approx(2.0, abs=1e-3)
+    assert ellipse.edge_distance_mm(30.0, 10.0) == pytest.approx(3.0, abs=1e-3)
 
 
 @pytest.mark.parametrize("text, key", [
