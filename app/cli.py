@@ -50,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
             "Research software, not a medical device."
         ),
     )
+    from devices.log import software_version
+
+    parser.add_argument("--version", action="version", version=f"palpate {software_version()}",
+                        help="print the version and exit (every log records the version that wrote it)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)

@@ -29,6 +29,22 @@ def test_every_command_has_help(module):
     assert "usage: palpate " + name in proc.stdout
 
 
+def test_version_is_the_installed_one_and_every_log_records_it(tmp_path):
+    from importlib.metadata import version
+
+    from devices.log import open_recording
+
+    assert palpate("--version").stdout.strip() == f"palpate {version('palpate')}"
+    out = tmp_path / "v.mcap"
+    palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "20", "12",
+            "--duration", "0.1", "--out", str(out))
+    with open_recording(out) as rec:
+        assert rec.recording_meta["software_version"] == version("palpate")
+        assert rec.index.header.library == f"palpate {version('palpate')}"
+    assert json.loads(palpate("info", str(out), "--json").stdout)["software"] == \
+        f"palpate {version('palpate')}"
+
+
 def test_model_json_contract():
     out = json.loads(palpate("model", "--area-ratio", "11.6", "--flexibility", "0", "--lam", "0", "1", "--json").stdout)
     assert set(out) >= {"lambda", "force_ratio", "rigid_reaction", "compliant_reaction"}

@@ -176,8 +176,10 @@ def test_truncation_anywhere_recovers_a_prefix_or_says_why(small_log, tmp_path):
             assert "cut.mcap" in str(exc) and "\n" not in str(exc)
             continue
         with rec:
-            assert not rec.complete
-            assert not rec.integrity().intact and rec.integrity().frames == rec.frames
+            check = rec.integrity()
+            assert not check.intact and check.frames == rec.frames
+            if rec.complete:  # cut after the writer's summary: every frame is there
+                assert rec.frames == len(block) and check.lost_frames == 0
             got = rec.read()
             if rec.frames:
                 assert_same_frames(got, block.slice(0, rec.frames))
