@@ -85,8 +85,7 @@ class Backend:
             raise InvalidValueError(
                 f"device {info.device_id or '?'} sends {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz "
                 f"but the device file {device.source} describes {d.rows}x{d.cols} at {d.sample_rate_hz:g} Hz")
-        on = self.overforce_threshold_n
-        alerts = AlertSettings(overforce_on_n=on, overforce_off_n=on * 10.0 / 12.0)
+        alerts = AlertSettings().with_overforce_on(self.overforce_threshold_n)
         return Pipeline(device, settings=PipelineSettings(alerts=alerts))
 
     def make_synth(self):

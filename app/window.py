@@ -469,9 +469,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.settings.setValue("overforce_threshold_n", float(threshold_n))
         self.backend.overforce_threshold_n = float(threshold_n)
         if self.session is not None and self.session.pipeline is not None:
-            setter = getattr(self.session.pipeline, "set_overforce_threshold", None)
-            if setter is not None:
-                setter(float(threshold_n))
+            self.session.pipeline.set_overforce_threshold(float(threshold_n))
 
     def set_volume(self, volume: float) -> None:
         self.audio.set_volume(volume)

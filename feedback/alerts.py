@@ -9,7 +9,7 @@ defaults and what they rest on are in docs/pipeline.md ("Alerts").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -63,6 +63,11 @@ class AlertSettings:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise InvalidValueError(f"alert setting {name} must be an integer >= 1, got {v!r}")
+
+    def with_overforce_on(self, on_n: float) -> AlertSettings:
+        """These settings with overforce raised at ``on_n`` N, clearing at the same fraction of it as now."""
+        return replace(self, overforce_on_n=float(on_n),
+                       overforce_off_n=float(on_n) * self.overforce_off_n / self.overforce_on_n)
 
     def hops(self, hop_s: float) -> tuple[int, int]:
         """(raise, clear) hop counts of ``hard_on_s`` and ``hard_off_s`` at a hop of ``hop_s`` seconds.

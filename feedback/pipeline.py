@@ -29,6 +29,8 @@ takes effect at a hop boundary. The hops a block completes are mapped together
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from devices.errors import InvalidValueError
@@ -115,6 +117,11 @@ class Pipeline:
     def tare(self) -> None:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
         self._window.tare()
+
+    def set_overforce_threshold(self, on_n: float) -> None:
+        """Raise the overforce alert (and its cue) at ``on_n`` N of grasp force from the next hop on."""
+        self.settings = replace(self.settings, alerts=self.settings.alerts.with_overforce_on(on_n))
+        self.alerts.settings = self.settings.alerts
 
     def set_source_state(self, state: SourceState, time_s: float, reason: str = "") -> TactileMap | None:
         """Tell the pipeline what the source is doing; returns a "no data" map unless it streams.

@@ -104,6 +104,9 @@ class FakePipeline:
         self._t = 0.0
         self._lost_sent = False
 
+    def set_overforce_threshold(self, on_n):
+        self.overforce_n = on_n
+
     def set_source_state(self, state, time_s=None):
         self._state = state
         if not state.is_live:
