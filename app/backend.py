@@ -39,6 +39,17 @@ class Opened:
     training: object | None = None
 
 
+@dataclass(frozen=True)
+class TissueContext:
+    """The tissue a source grasps, as the training panel draws it (mm, tissue coordinates)."""
+
+    name: str
+    description: str
+    size_mm: tuple[float, float]
+    footprint_mm: tuple[float, float]
+    position_mm: tuple[float, float]
+
+
 @dataclass
 class Score:
     """What reveal shows: an HTML summary and the true inclusions (x_mm, y_mm, radius_mm)."""
@@ -122,7 +133,7 @@ class Backend:
                 raise FileNotFoundError(2, "no such log file", str(path))
             from sim.replay import ReplaySource
             src = ReplaySource(path)
-            return Opened("log", src, path.name, replay=ReplayControl(src))
+            return Opened("log", src, path.name, replay=ReplayControl(src, _simulated_tissue(src)))
         from sim.scenarios import shipped_scenarios
         if target in shipped_scenarios():
             return self.open_scenario(target)
@@ -191,9 +202,10 @@ class RecorderLink:
 class ReplayControl:
     """Review-mode controls over a ReplaySource, with the log's markers and alerts."""
 
-    def __init__(self, src) -> None:
+    def __init__(self, src, tissue: TissueContext | None = None) -> None:
         self.src = src
-        events = list(getattr(src, "events", []))
+        self.tissue = tissue  # where a simulated log grasped, None for a recording of a device
+        events = list(src.events)
         self.markers = [(float(e.time_s), str(e.text)) for e in events if e.kind == "marker"]
         self.alerts = [(float(e.time_s), str(e.text)) for e in events
                        if e.kind == "alert" and e.data.get("active", True)]
@@ -247,10 +259,30 @@ class ReplayControl:
         return self.src.loop is not None
 
 
+def _simulated_tissue(src) -> TissueContext | None:
+    """The tissue and grasp position a ``palpate simulate`` log recorded, if it is one."""
+    from sim.phantoms import load_phantom
+
+    sim = next((e for e in src.events if e.kind == "simulation"), None)
+    if sim is None:
+        return None
+    name, (x, y) = str(sim.data.get("tissue", "")), sim.data.get("position_mm", (math.nan, math.nan))
+    try:
+        phantom = load_phantom(name)
+    except ValueError:  # a tissue file that is not here: the position alone is still worth showing
+        size = (max(2 * float(x), 1.0), max(2 * float(y), 1.0))
+    else:
+        size = tuple(phantom.size_mm)
+    info = src.info
+    return TissueContext(name, f"Recorded simulation of {name} at ({float(x):g}, {float(y):g}) mm "
+                         "(a log: the grasper stays where it was recorded).",
+                         size, (info.rows * info.pitch_mm, info.cols * info.pitch_mm), (float(x), float(y)))
+
+
 class FreeTraining:
     """Moving the grasper over a named tissue with nothing hidden (``gui --source sim:TISSUE``)."""
 
-    description = "Free exploration of a known tissue: reveal shows its inclusions."
+    scenario: str | None = None  # the scenario's name; None: a tissue explored freely
 
     def __init__(self, src, sim, name: str) -> None:
         self.src = src
@@ -262,6 +294,7 @@ class FreeTraining:
         info = sim.info
         self.footprint_mm = (info.rows * info.pitch_mm, info.cols * info.pitch_mm)
         self.position_mm = tuple(sim.position_mm)
+        self.description = f"Free exploration of {name}, a known tissue: reveal shows its inclusions."
 
     def set_position(self, x_mm: float, y_mm: float) -> None:
         x = min(max(float(x_mm), 0.0), self.size_mm[0])
@@ -287,6 +320,7 @@ class ScenarioTraining(FreeTraining):
     def __init__(self, session, src, sim, name: str) -> None:
         super().__init__(src, sim, name)
         self.session = session
+        self.scenario = name
         self.description = session.scenario.description
         self._last_grasp: tuple[float, float] | None = None
 

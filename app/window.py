@@ -244,34 +244,55 @@ class MainWindow(QtWidgets.QMainWindow):
         self.opened = opened
         self.session = Session(opened.source, self.backend.make_pipeline, label=opened.label)
         self.session.start()
-        if opened.training is not None:
-            tr = opened.training
-            self.training.tissue.set_patch(tr.size_mm, tr.footprint_mm, tr.position_mm)
-            self.training.description.setText(tr.description)
-            self.training.score.setText("Find the hidden inclusions, mark them, then reveal."
-                                        if hasattr(tr, "session") else "Explore; reveal shows the inclusions.")
-            i = self.training.scenario.findData(tr.name)
-            if i >= 0:
-                self.training.scenario.setCurrentIndex(i)
-        if opened.replay is not None:
-            rp = opened.replay
-            self.review.path.setText(opened.label)
-            self.review.timeline.set_log(rp.duration_s, rp.markers, rp.alerts)
-            self.review.events.clear()
-            for t, text in sorted(list(rp.markers) + [(t, "alert: " + a) for t, a in rp.alerts]):
-                it = QtWidgets.QListWidgetItem(f"{t:8.2f} s  {text}")
-                it.setData(QtCore.Qt.ItemDataRole.UserRole, float(t))
-                self.review.events.addItem(it)
-            self.review.play.setChecked(rp.playing)
-            self.review.play.setText("Pause" if rp.playing else "\u25b6 Play")
-            self.review.set_speed(rp.speed)
+        self._show_training_context(opened)
+        self._show_review_context(opened)
         if opened.kind == "serial":
             path = opened.label.removeprefix("serial ")
             self.monitor.port.setEditText(path)
             self.monitor.info.setText(f"connected to {path}")
+        else:
+            self.monitor.info.setText(f"no port connected: {opened.label} is open")
         self.view.show_map(None, "connecting\u2026")
         self.view.set_title(opened.label)
         self.view.highlight(None)
+
+    def _show_training_context(self, opened) -> None:
+        """The tissue of the open source: a scenario, a freely explored tissue, a simulated log, or none."""
+        t = self.training
+        tr = opened.training
+        tissue = tr if tr is not None else (opened.replay.tissue if opened.replay is not None else None)
+        if tissue is not None:
+            t.tissue.set_patch(tissue.size_mm, tissue.footprint_mm, tissue.position_mm)
+            t.description.setText(tissue.description)
+        else:
+            t.description.setText(f"{opened.label} is no simulation: there is no tissue to show.")
+        i = t.scenario.findData(tr.scenario) if tr is not None and tr.scenario else -1
+        t.scenario.setCurrentIndex(i)
+        t.scenario.setPlaceholderText(f"tissue: {tissue.name}" if tissue is not None and i < 0 else "(none)")
+        if tr is not None:
+            t.score.setText("Find the hidden inclusions, mark them, then reveal." if tr.scenario
+                            else "Explore; reveal shows the inclusions.")
+        else:
+            t.score.setText("")
+
+    def _show_review_context(self, opened) -> None:
+        """The log that is open, or what streams instead."""
+        r = self.review
+        rp = opened.replay
+        r.events.clear()
+        if rp is None:
+            r.path.setText(f"not a log: {opened.label} streams live; open a log to review")
+            r.timeline.set_log(0.0, [], [])
+            return
+        r.path.setText(opened.label)
+        r.timeline.set_log(rp.duration_s, rp.markers, rp.alerts)
+        for t, text in sorted(list(rp.markers) + [(t, "alert: " + a) for t, a in rp.alerts]):
+            it = QtWidgets.QListWidgetItem(f"{t:8.2f} s  {text}")
+            it.setData(QtCore.Qt.ItemDataRole.UserRole, float(t))
+            r.events.addItem(it)
+        r.play.setChecked(rp.playing)
+        r.play.setText("Pause" if rp.playing else "\u25b6 Play")
+        r.set_speed(rp.speed)
 
     def _detach(self) -> None:
         if self.session is not None:

@@ -221,6 +221,7 @@ class FakeRecorder:
 
 class FakeTraining:
     name = "fake-scenario"
+    scenario = "fake-scenario"
     description = "a fake patch with one hidden disc at (20, 10) mm"
 
     def __init__(self, src):

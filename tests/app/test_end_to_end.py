@@ -172,3 +172,31 @@ def test_simulated_rubber_sample_shows_its_class_everywhere(make_window, backend
     ref = image_array(QtGui.QImage(str(ref_path)))
     diff = np.abs(ref.astype(int) - img.astype(int)).max(axis=2)
     assert diff.mean() < 6.0 and (diff > 60).mean() < 0.02, (diff.mean(), (diff > 60).mean())
+
+
+def test_free_tissue_shows_its_own_name_not_a_scenario(make_window, backend, qtbot):
+    for tissue in ("liver-with-tumour", "rubber-sample-1"):
+        w = make_window(backend, source=f"sim:{tissue}")
+        assert w.mode == "training"
+        shown = w.training.scenario.currentText() or w.training.scenario.placeholderText()
+        assert tissue in shown, shown
+        assert tissue in w.training.description.text() or tissue in shown
+        w.close()
+
+
+def test_training_mode_on_a_log_shows_where_the_log_grasped(make_window, backend, qtbot, sim_log):
+    w = make_window(backend, source=f"log:{sim_log}", mode="training")
+    w.set_mode("training")
+    assert w.training.tissue.position_mm == pytest.approx((20.0, 12.0))
+    assert "liver-with-tumour" in w.training.description.text()
+    assert w.trainer is None  # a log cannot be steered: the grasper stays where it was recorded
+    with pytest.raises(ValueError, match="no training scenario"):
+        w.move_grasper(30.0, 15.0)
+
+
+def test_review_mode_on_a_live_source_says_what_streams(make_window, backend, qtbot):
+    w = make_window(backend, source="sim:liver-with-tumour")
+    w.set_mode("review")
+    text = w.review.path.text()
+    assert "no log open" not in text and "liver-with-tumour" in text
+    assert w.review.events.count() == 0 and w.review.timeline.duration_s == 0.0
