@@ -30,6 +30,9 @@ COMMAND_MODULES = [
     "app.commands.info",
     "app.commands.analyze",
     "app.commands.export",
+    "app.commands.library",
+    "app.commands.train",
+    "app.commands.study",
 ]
 
 

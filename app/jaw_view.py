@@ -38,7 +38,15 @@ from vtkmodules.vtkRenderingCore import (
     vtkWindowToImageFilter,
 )
 
-from app.palette import FLAG_RGB, NO_DATA_RGB, colour_index, no_data_index, taxel_table, viridis
+from app.palette import (
+    FLAG_RGB,
+    MODULUS_RANGE_KPA,
+    NO_DATA_RGB,
+    colour_index,
+    no_data_index,
+    taxel_table,
+    viridis,
+)
 from feedback.types import Flag, TactileMap
 
 vtkmodules.qt.PyQtImpl = "PySide6"
@@ -49,7 +57,6 @@ RING_OUTER = 0.46     # ring outer radius / pitch
 RIGID_RADIUS = 0.20   # rigid cylinder radius / pitch (drawn larger than A = 11.6 implies, to be seen)
 RING_HEIGHT = 0.10    # ring top above the jaw face / pitch
 MAX_PROTRUSION = 0.45  # drawn protrusion at tooth_protrusion = 1 / pitch
-MODULUS_RANGE_KPA = (1.0, 1000.0)
 LEGEND_X = 0.74  # the legend's renderer takes the right of the view from here
 COLOUR_MODES = ("class", "modulus")
 

@@ -25,6 +25,7 @@ _VIRIDIS = np.array([
     [1.00, 0.993, 0.906, 0.144],
 ])
 
+MODULUS_RANGE_KPA = (1.0, 1000.0)  # colour by modulus: viridis on a log scale over this range
 NO_READING_RGB = (0.62, 0.62, 0.62)
 SOFTER_RGB = (0.97, 0.97, 0.97)
 STIFFER_RGB = (0.05, 0.05, 0.05)

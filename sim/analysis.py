@@ -27,11 +27,12 @@ from feedback.pipeline import SATURATED_COUNT
 from feedback.types import NO_CLASS, Flag, TactileMap
 
 
-def pipeline_for_recording(rec: Recording):
+def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None = None):
     """A fresh ``Pipeline`` for this log's device; returns ``(pipeline, sources)``.
 
-    ``sources`` says where the device file and the calibration came from
-    (``"embedded"`` or ``"default"``).
+    ``calibration`` ``(name, TOML bytes)`` replaces the log's own (a study re-run
+    with a new calibration). ``sources`` says where the device file and the
+    calibration came from (``"embedded"``, ``"default"``, or the given name).
     """
     from feedback.calibration import load_calibration
     from feedback.device_config import load_device_config, parse_device_config
@@ -60,25 +61,34 @@ def pipeline_for_recording(rec: Recording):
             f"at {device.sample_rate_hz:g} Hz, not {rec.info.rows}x{rec.info.cols} at "
             f"{rec.info.sample_rate_hz:g} Hz")
     cal_att = rec.attachments.get(CALIBRATION_ATTACHMENT)
-    if cal_att is not None:
-        # load_calibration reads a path: hand it the embedded bytes through a private temp file
-        fd, tmp = tempfile.mkstemp(suffix=".toml", prefix="palpate-cal-")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(cal_att.data)
-            try:
-                curve = load_calibration(tmp)
-            except (ValueError, OSError) as exc:
-                msg = str(exc).replace(tmp, f"{rec.path} (embedded {CALIBRATION_ATTACHMENT})")
-                raise FileFormatError(msg) from None
-        finally:
-            Path(tmp).unlink(missing_ok=True)
+    if calibration is not None:
+        curve = calibration_from_bytes(calibration[1], calibration[0])
+        cal_source = calibration[0]
+    elif cal_att is not None:
+        curve = calibration_from_bytes(cal_att.data, f"{rec.path} (embedded {CALIBRATION_ATTACHMENT})")
         cal_source = "embedded"
     else:
         curve = load_calibration()
         cal_source = "default"
     return Pipeline(device=device, curve=curve), {"device_file": device_source,
                                                   "calibration": cal_source}
+
+
+def calibration_from_bytes(data: bytes, where: str):
+    """A ``CalibratedCurve`` from a calibration file's bytes; errors name ``where``."""
+    from feedback.calibration import load_calibration
+
+    # load_calibration reads a path: hand it the bytes through a private temp file
+    fd, tmp = tempfile.mkstemp(suffix=".toml", prefix="palpate-cal-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        try:
+            return load_calibration(tmp)
+        except (ValueError, OSError) as exc:
+            raise FileFormatError(str(exc).replace(tmp, where)) from None
+    finally:
+        Path(tmp).unlink(missing_ok=True)
 
 
 class LogAnalysis:

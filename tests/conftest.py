@@ -1,6 +1,17 @@
-"""Shared test options: hardware tests are opt-in behind --device-port."""
+"""Shared test options: hardware tests are opt-in behind --device-port; a private data directory."""
 
 import pytest
+
+
+@pytest.fixture(autouse=True)
+def _private_user_data(tmp_path_factory, monkeypatch):
+    """Every test (and every ``palpate`` it runs) gets its own user data directory.
+
+    So the library that simulate/record add to, and default recording paths,
+    never touch the developer's own (``XDG_DATA_HOME`` is what platformdirs reads).
+    """
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path_factory.mktemp("xdg-data")))
+    monkeypatch.delenv("PALPATE_LIBRARY", raising=False)
 
 
 def pytest_addoption(parser):

@@ -41,6 +41,27 @@ class Progress:
             self._stream.flush()
 
 
+def metadata_args(p) -> None:
+    """--trial, --operator, --note: free-text metadata of a log (the recording commands, library add)."""
+    p.add_argument("--trial", default=None, metavar="T", help="trial (study) the log belongs to")
+    p.add_argument("--operator", default=None, metavar="NAME", help="who operated")
+    p.add_argument("--note", default=None, metavar="TEXT", help="a free-text note")
+
+
+def expand_logs(paths: list[str]) -> list[str]:
+    """Log paths as given, with each directory replaced by the *.mcap files under it (sorted)."""
+    from pathlib import Path
+
+    out = []
+    for text in paths:
+        p = Path(text)
+        if p.is_dir():
+            out.extend(str(f) for f in sorted(p.rglob("*.mcap")) if f.is_file())
+        else:
+            out.append(text)
+    return out
+
+
 def new_log_path(text: str, flag: str = "--out"):
     """Check ``flag``'s path for a new log before anything runs: it must not exist yet.
 

@@ -7,7 +7,7 @@ import signal
 import sys
 import time
 
-from app.commands._logtools import duration_arg
+from app.commands._logtools import duration_arg, metadata_args
 
 FIRST_FRAME_TIMEOUT_S = 10.0
 
@@ -32,6 +32,7 @@ def register(sub) -> None:
                    help="device file to embed (default: the shipped default device)")
     p.add_argument("--calibration", default=None, metavar="FILE",
                    help="calibration file to embed (default: the shipped calibration)")
+    metadata_args(p)
     p.add_argument("--baudrate", type=int, default=None, metavar="BAUD", help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
 
@@ -74,6 +75,8 @@ def _device_file_warning(device, info, device_file: str | None) -> str | None:
 
 def run(args) -> int:
     from app.commands._logtools import new_log_path
+    from app.library import index_written_log
+    from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import DeviceError
     from devices.recorder import Recorder
     from devices.serial_source import SerialSource
@@ -85,6 +88,7 @@ def run(args) -> int:
     source = SerialSource(args.port, **kwargs)
     recorder = Recorder(args.out, label="palpate-record", source_name=f"serial:{args.port}",
                         attachments=attachments)
+    session = session_event_data(args.trial, args.operator, args.note)
     stop_reason = ["duration reached"]
 
     def on_term(signum, frame):  # noqa: ARG001 - signal API
@@ -95,6 +99,8 @@ def run(args) -> int:
     source.start()
     try:
         recorder.start(source)
+        if session:
+            recorder.log_event(SESSION_EVENT, "session metadata", **session)
         t_start = time.monotonic()
         first_frame_at = None
         while True:
@@ -120,6 +126,8 @@ def run(args) -> int:
         signal.signal(signal.SIGTERM, previous)
         result = recorder.stop(reason=stop_reason[0])
         source.stop()
+    if result.created:  # also a log cut short by a write error: what it holds is indexed
+        index_written_log(result.path, prog="palpate record", **session)
     if result.error is not None:
         print(f"palpate record: error: {result.error}", file=sys.stderr)
         return 2

@@ -7,6 +7,7 @@ import math
 import sys
 
 from app.commands._common import finite_arg, seed_arg, stop_on_signal
+from app.commands._logtools import metadata_args
 
 MAX_DURATION_S = 3600.0
 MAX_FORCE_N = 1000.0  # far above any grasp (tissue damage starts at ~15-37 N); keeps counts finite
@@ -43,6 +44,7 @@ def register(sub) -> None:
     p.add_argument("--vibration-n", type=_force, default=1.5, metavar="A",
                    help="10 Hz vibration amplitude during the hold, N (default 1.5; 0 for none)")
     p.add_argument("--hold", action="store_true", help="close once and hold (vibrating) instead of cycling")
+    metadata_args(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a line")
     p.set_defaults(handler=run)
 
@@ -54,6 +56,8 @@ def run(args) -> int:
 
 def _run(args, stop) -> int:
     from app.commands._logtools import new_log_path
+    from app.library import index_written_log
+    from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import InvalidValueError
     from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
     from sim import defaults
@@ -86,7 +90,10 @@ def _run(args, stop) -> int:
             attachments[name] = ("application/toml", path.read_bytes())
     writer = LogWriter(args.out, info, source=f"palpate simulate {phantom.name}", attachments=attachments)
     reason = "finished"
+    session = session_event_data(args.trial, args.operator, args.note)
     try:
+        if session:
+            writer.write_event(SESSION_EVENT, "session metadata", **session)
         writer.write_event(
             "simulation", f"simulated {phantom.name} at ({x_mm:g}, {y_mm:g}) mm",
             tissue=phantom.name, tissue_source=phantom.source, position_mm=[x_mm, y_mm],
@@ -115,6 +122,7 @@ def _run(args, stop) -> int:
         for change in source.state_changes():
             writer.write_event("state", change.reason or change.state.value, state=change.state.value)
         writer.close(source.stats, reason=reason)
+        index_written_log(args.out, prog="palpate simulate", **session)
     summary = {"out": str(args.out), "tissue": phantom.name, "position_mm": [x_mm, y_mm],
                "seed": args.seed, "frames": writer.frames, "duration_s": writer.duration_s,
                "rows": info.rows, "cols": info.cols, "sample_rate_hz": info.sample_rate_hz}

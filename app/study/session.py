@@ -1,0 +1,157 @@
+"""One log of a study: the unit of work, run in this process or on a Dask worker.
+
+``study_log`` opens the log, runs the feedback pipeline over it with
+``sim.analysis`` (the same run as ``palpate analyze``) and reduces it to the
+numbers a study compares: force (peak, percentiles, time above the overforce
+limit), alerts by kind, median modulus per softness class and the stiffest
+spot. It returns plain data (floats, ints, strings, lists), so the answer is
+the same to the last digit wherever it runs. Any failure becomes
+``{"path", "ok": False, "error"}``: one bad log never stops a study.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+FORCE_PERCENTILES = (50, 90, 95, 99)
+PLOT_KEY = "plot_data"  # what only the report draws; not part of --json
+
+
+def study_log(path: str, calibration: tuple[str, bytes] | None = None,
+              progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """The study's numbers for one log; a failure is reported in the result, never raised."""
+    try:
+        return _study_log(path, calibration, progress)
+    except Exception as exc:  # noqa: BLE001 - reported per log, the study goes on
+        text = " ".join((str(exc) or type(exc).__name__).split())
+        if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
+            text = f"{exc.filename}: {text}"
+        return {"path": str(path), "ok": False, "error": text}
+
+
+def _study_log(path, calibration, progress) -> dict[str, Any]:
+    from devices.recording import open_recording
+    from sim.analysis import LogAnalysis, pipeline_for_recording
+
+    with open_recording(path) as rec:
+        pipeline, sources = pipeline_for_recording(rec, calibration)
+        analysis = LogAnalysis(pipeline)
+        map_time_s: list[float] = []
+        force_n: list[float] = []
+        t0_s = None
+        duration = max(rec.duration_s, 1e-9)
+        for block, t_s in rec.blocks():
+            if t0_s is None and len(block):
+                t0_s = float(block.device_time_us[0]) * 1e-6
+            for m in analysis.feed(block):
+                map_time_s.append(m.time_s)
+                force_n.append(m.grasp_force_n)
+            if progress is not None:
+                progress(min(float(t_s[-1]) / duration, 1.0))
+        out = analysis.result()
+        recorded = {}
+        markers = []
+        for e in rec.events:
+            if e.kind == "alert" and e.data.get("active", True):
+                kind = str(e.data.get("alert") or "unknown")
+                recorded[kind] = recorded.get(kind, 0) + 1
+            elif e.kind == "marker":
+                markers.append([_num(e.time_s), e.text])
+        facts = {
+            "path": str(rec.path), "ok": True, "error": None,
+            "started_utc": rec.recording_meta.get("started_utc", ""),
+            "source": rec.recording_meta.get("source", ""),
+            "device_id": rec.info.device_id, "rows": rec.info.rows, "cols": rec.info.cols,
+            "pitch_mm": rec.info.pitch_mm,
+            "duration_s": rec.duration_s, "frames": rec.frames, "lost_frames": rec.missing_frames,
+            "complete": rec.complete,
+            "intact": bool(rec.complete and rec.lost_bytes == 0 and rec.corrupt_chunks == 0
+                           and rec.missing_frames == 0),
+            "device_file": sources["device_file"], "calibration": sources["calibration"],
+        }
+    t0_s = t0_s or 0.0
+    hop_s = pipeline.hop_frames / pipeline.device.sample_rate_hz
+    limit_n = float(pipeline.settings.alerts.overforce_on_n)
+    force = np.asarray(force_n, dtype=np.float64)
+    finite = force[np.isfinite(force)]
+    alerts_by_kind: dict[str, int] = {}
+    for a in out["alerts"]:
+        if a["active"]:
+            alerts_by_kind[a["kind"]] = alerts_by_kind.get(a["kind"], 0) + 1
+    taxels = out["taxels"]
+    by_class = _median_by_class(taxels, list(pipeline.classes.names))
+    return {
+        **facts,
+        "maps": out["maps"], "hop_s": hop_s,
+        "max_grasp_force_n": out["frame_stats"]["max_grasp_force_n"],
+        "grasp_force_percentiles_n": percentiles(finite),
+        "overforce_limit_n": limit_n,
+        "time_above_overforce_s": float(np.count_nonzero(finite > limit_n)) * hop_s,
+        "alerts_by_kind": dict(sorted(alerts_by_kind.items())),
+        "recorded_alerts_by_kind": dict(sorted(recorded.items())),
+        "markers": len(markers),
+        "taxels_by_class": by_class["count"],
+        "median_modulus_kpa_by_class": by_class["median"],
+        "stiffest_spot": stiffest_spot(taxels),
+        PLOT_KEY: {
+            "map_time_s": [t - t0_s for t in map_time_s],
+            "grasp_force_n": [float(f) for f in force_n],
+            "alerts": [[_num(a["time_s"] - t0_s if a["time_s"] is not None else None), a["kind"],
+                        a["active"]] for a in out["alerts"]],
+            "markers": markers,
+            "taxels": [[t["row"], t["col"], t["modulus_kpa"], t["flag"], t["class"]]
+                       for t in taxels],
+        },
+    }
+
+
+def percentiles(values: np.ndarray) -> dict[str, float | None]:
+    if not values.size:
+        return {f"p{p}": None for p in FORCE_PERCENTILES}
+    q = np.percentile(values, FORCE_PERCENTILES)
+    return {f"p{p}": float(v) for p, v in zip(FORCE_PERCENTILES, q, strict=True)}
+
+
+def _median_by_class(taxels: list[dict], names: list[str]) -> dict[str, dict]:
+    """Per softness class: how many taxels' medians fall in it and the median of their moduli."""
+    count: dict[str, int] = {}
+    values: dict[str, list[float]] = {n: [] for n in names}
+    for t in taxels:
+        key = t["class"] or t["flag"] or "no reading"
+        count[key] = count.get(key, 0) + 1
+        if t["class"] is not None and t["modulus_kpa"] is not None:
+            values[t["class"]].append(t["modulus_kpa"])
+    median = {n: (float(np.median(v)) if v else None) for n, v in values.items()}
+    return {"count": count, "median": median}
+
+
+def stiffest_spot(taxels: list[dict]) -> dict[str, Any] | None:
+    """The stiffest taxel of a session's median map and its contrast.
+
+    Stiffer than measurable outranks every in-range reading (its modulus and
+    contrast are then null). ``background_kpa`` is the median of all in-range
+    taxel medians; ``contrast`` the spot's modulus over it.
+    """
+    in_range = [t for t in taxels if t["modulus_kpa"] is not None]
+    background = float(np.median([t["modulus_kpa"] for t in in_range])) if in_range else None
+    over = [t for t in taxels if t["flag"] == "stiffer than measurable"]
+    if over:
+        spot = over[0]
+    elif in_range:
+        spot = max(in_range, key=lambda t: t["modulus_kpa"])  # first of equals, row-major
+    else:
+        return None
+    modulus = spot["modulus_kpa"]
+    return {"row": spot["row"], "col": spot["col"], "modulus_kpa": modulus, "flag": spot["flag"],
+            "class": spot["class"], "background_kpa": background,
+            "contrast": (modulus / background) if (modulus is not None and background) else None}
+
+
+def _num(x) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if np.isfinite(x) else None
