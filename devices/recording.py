@@ -323,6 +323,10 @@ class LogWriter:
         if self._last is not None:
             prev = (self._last[0], (self._last[2] - self._first_ns) / 1e9)
         for a, b, t_ns in self._timeline_ns(block):
+            if self._pending_events:  # events from before the first frame go first, at its time
+                pending, self._pending_events = self._pending_events, []
+                for kind, text, data in pending:
+                    self._add_event(kind, text, data, self._first_ns)
             seg_t_s = (t_ns - self._first_ns) / 1e9
             new_gaps = find_gaps(block.seq[a:b], seg_t_s, self.info.sample_rate_hz, prev)
             prev = (int(block.seq[b - 1]), float(seg_t_s[-1]))
@@ -337,10 +341,6 @@ class LogWriter:
                                          sequence=(self.frames + m - a) & 0xFFFFFFFF)
             self.frames += b - a
         self._last_block_monotonic = time.monotonic()
-        if self._pending_events:
-            pending, self._pending_events = self._pending_events, []
-            for kind, text, data in pending:
-                self._add_event(kind, text, data, self._first_ns)
         self.maybe_flush()
 
     def write_event(self, kind: str, text: str = "", **data: Any) -> None:

@@ -100,6 +100,23 @@ def test_events_markers_alerts_and_json_safe(tmp_path):
         assert [e.time_s for e in rec.events] == sorted(e.time_s for e in rec.events)
 
 
+def test_events_before_the_first_frame_keep_a_long_first_block_in_order(tmp_path):
+    """A first block spanning several chunks (simulate as fast as possible hands over 1.4 s at once):
+    the events written before it must not land in a later chunk, or the reader's chunk order
+    (by start time) put that chunk before earlier frames and replay/analysis read them out of order."""
+    path = tmp_path / "long-first.mcap"
+    block = synthetic_block(2850)  # 29 messages, 2 a chunk: the last chunk is open for the event
+    with LogWriter(path, INFO, chunk_size=64 * 1024) as w:
+        w.write_event("simulation", "before any frame")
+        w.write_block(block)
+    with open_recording(path) as rec:
+        assert rec.chunk_count >= 4
+        assert_same_frames(rec.read(), block)
+        t = np.concatenate([ts for _b, ts in rec.blocks()])
+        assert np.all(np.diff(t) > 0)
+        assert [(e.kind, e.time_s) for e in rec.events] == [("simulation", 0.0)]
+
+
 def test_device_clock_reset_keeps_timeline_monotonic(tmp_path):
     a = synthetic_block(300)
     b = synthetic_block(300, seed=1)  # device restarted: seq and device time start at 0 again
