@@ -54,7 +54,7 @@ class Palpation:
     stiffest_kpa: float | None  # the largest in-range median reading over the grasp
     stiffest_taxel: tuple[int, int] | None
     stiffer_than_measurable: bool  # some taxel read stiffer than the calibration measures
-    hard_inclusion_alert: bool
+    hard_inclusion_alert: bool  # the alert was active during the grasp
 
     def as_dict(self) -> dict[str, Any]:
         return {"position_mm": [self.x_mm, self.y_mm], "contact_taxels": self.contact_taxels,
@@ -79,7 +79,8 @@ def play_scripted_session(scenario_name: str, palpations: list[tuple[float, floa
     pipeline = Pipeline(defaults.device_config())
     profile_s = simulator.profile.period_s
     frames_per_grasp = int(round(profile_s * info.sample_rate_hz))
-    window_s = pipeline.window_frames / info.sample_rate_hz
+    # a map's time is its newest frame's: the first map wholly in a grasp ends window - 1 frames in
+    first_whole_s = (pipeline.window_frames - 1.5) / info.sample_rate_hz
     felt = []
     for x_mm, y_mm in palpations:
         session.grasp(x_mm, y_mm)
@@ -88,7 +89,7 @@ def play_scripted_session(scenario_name: str, palpations: list[tuple[float, floa
         start_s = simulator.time_s
         maps = pipeline.process(simulator.generate(frames_per_grasp))
         # only windows wholly inside this grasp: none that still holds the previous position
-        maps = [m for m in maps if m.time_s >= start_s + window_s - 0.5 / info.sample_rate_hz]
+        maps = [m for m in maps if m.time_s >= start_s + first_whole_s]
         clock_s[0] += profile_s
         felt.append(_what_was_felt(x_mm, y_mm, maps))
     for x_mm, y_mm in marks:
@@ -116,5 +117,4 @@ def _what_was_felt(x_mm: float, y_mm: float, maps) -> Palpation:
         stiffest_kpa=stiffest, stiffest_taxel=taxel,
         stiffer_than_measurable=any(bool(np.any(np.asarray(m.flag) == Flag.STIFFER_THAN_MEASURABLE))
                                     for m in maps),
-        hard_inclusion_alert=any(a.kind == AlertKind.HARD_INCLUSION and a.active
-                                 for m in maps for a in m.edges))
+        hard_inclusion_alert=any(a.kind == AlertKind.HARD_INCLUSION for m in maps for a in m.alerts))

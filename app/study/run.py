@@ -17,7 +17,7 @@ from typing import Any
 from app.study.session import study_log
 from devices.errors import DeviceError
 
-CONNECT_TIMEOUT_S = 10.0
+CONNECT_TIMEOUT_S = 5.0
 WORKERS_TIMEOUT_S = 60.0
 
 Progress = Callable[[float], None]

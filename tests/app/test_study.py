@@ -1,0 +1,273 @@
+"""``palpate study`` as a user runs it: simulated logs whose answers are known, alone, on a local
+Dask cluster and on a real scheduler with two workers started separately, and the HTML report."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.recording import LogWriter, open_recording
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+
+
+def palpate(*args, env=None, timeout=180):
+    return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, env={**os.environ, **(env or {})})
+
+
+def study_json(*args, expect=0):
+    proc = palpate("study", *args, "--json")
+    assert proc.returncode == expect, proc.stderr
+    return json.loads(proc.stdout)
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """Four 2 s logs: liver beside the tumour at 6 N, over it at 14 N (above the 12 N limit),
+    uniform rubber sample 1 (112 kPa), and the first log again with 30 frames cut out."""
+    d = tmp_path_factory.mktemp("study")
+    env = {"PALPATE_LIBRARY": str(d / "lib.sqlite")}
+    runs = [("beside", "liver-with-tumour", "17", "12", "6", "1.5"),
+            ("over", "liver-with-tumour", "20", "12", "14", "1.5"),
+            ("rubber", "rubber-sample-1", "30", "15", "6", "1.5")]
+    paths = {}
+    for k, (name, tissue, x, y, force, vib) in enumerate(runs):
+        out = d / f"{name}.mcap"
+        proc = palpate("simulate", "--tissue", tissue, "--position-mm", x, y, "--duration", "2",
+                       "--force-n", force, "--vibration-n", vib, "--seed", str(k), "--out", str(out),
+                       env=env)
+        assert proc.returncode == 0, proc.stderr
+        paths[name] = str(out)
+    gap = d / "gap.mcap"
+    with open_recording(paths["beside"]) as rec:
+        block = rec.read()
+        attachments = {n: (a.media_type, a.data) for n, a in rec.attachments.items()}
+    keep = np.r_[0:500, 530:len(block)]
+    from devices.types import FrameBlock
+    cut = FrameBlock(block.info, block.counts[keep], block.seq[keep], block.device_time_us[keep],
+                     block.host_time_s[keep])
+    with LogWriter(gap, block.info, source="test gap", attachments=attachments) as w:
+        for a in range(0, len(cut), 100):
+            w.write_block(cut.slice(a, min(a + 100, len(cut))))
+    paths["gap"] = str(gap)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def serial(logs):
+    order = [logs[k] for k in ("beside", "over", "rubber", "gap")]
+    return order, study_json(*order)
+
+
+def test_per_session_numbers_match_what_is_known(logs, serial):
+    order, result = serial
+    s = {Path(x["path"]).stem: x for x in result["sessions"]}
+    assert [x["path"] for x in result["sessions"]] == order
+    for name in ("beside", "over", "rubber", "gap"):
+        assert s[name]["ok"] and s[name]["error"] is None
+        # the same pipeline run as `palpate analyze`
+        analyzed = json.loads(palpate("analyze", logs[name], "--json").stdout)
+        assert s[name]["max_grasp_force_n"] == analyzed["frame_stats"]["max_grasp_force_n"]
+        assert s[name]["maps"] == analyzed["maps"]
+    assert s["beside"]["duration_s"] == pytest.approx(2.0) and s["beside"]["frames"] == 2000
+    assert s["gap"]["lost_frames"] == 30 and s["gap"]["frames"] == 1970 and not s["gap"]["intact"]
+    assert s["beside"]["lost_frames"] == 0 and s["beside"]["intact"]
+    # 6 N +- 1.5 N: the hold is 75 % of the log, so the median window is near 6 N
+    p = s["beside"]["grasp_force_percentiles_n"]
+    assert p["p50"] == pytest.approx(6.0, abs=0.6)
+    assert p["p50"] <= p["p90"] <= p["p95"] <= p["p99"] <= s["beside"]["max_grasp_force_n"] < 7.6
+    assert s["beside"]["time_above_overforce_s"] == 0.0
+    # 14 N (12.5..15.5 with the vibration) from the close ramp's 12 N crossing to the end
+    crossing_s = 0.2 + 0.3 * math.acos(1 - 2 * 12 / 14) / math.pi
+    assert s["over"]["time_above_overforce_s"] == pytest.approx(2.0 - crossing_s, abs=0.08)
+    assert s["over"]["alerts_by_kind"].get("overforce", 0) >= 1
+    assert "overforce" not in s["beside"]["alerts_by_kind"]
+    # the tumour (60 kPa in 6 kPa, centre x = 20 mm) under rows 10-11 when the jaw is at x = 17
+    spot = s["beside"]["stiffest_spot"]
+    assert spot["row"] in (10, 11) and spot["col"] in (3, 4) and spot["class"] == "firm"
+    assert spot["modulus_kpa"] == pytest.approx(60.0, rel=0.2)
+    assert spot["contrast"] == pytest.approx(10.0, rel=0.25)
+    assert s["beside"]["median_modulus_kpa_by_class"]["very soft"] == pytest.approx(6.0, rel=0.2)
+    assert s["beside"]["alerts_by_kind"].get("hard_inclusion", 0) >= 1
+    # uniform rubber: every taxel hard, nothing stands out
+    rub = s["rubber"]
+    assert rub["taxels_by_class"] == {"hard": 128}
+    assert rub["median_modulus_kpa_by_class"]["hard"] == pytest.approx(112.15, rel=0.15)
+    assert rub["stiffest_spot"]["contrast"] == pytest.approx(1.0, abs=0.2)
+    agg = result["aggregate"]
+    assert (agg["sessions"], agg["failed"]) == (4, 0)
+    assert agg["frames"] == 2000 * 3 + 1970 and agg["lost_frames"] == 30
+    assert agg["max_grasp_force_n"] == s["over"]["max_grasp_force_n"]
+    assert agg["max_grasp_force_path"] == logs["over"]
+    assert agg["time_above_overforce_s"] == pytest.approx(s["over"]["time_above_overforce_s"])
+    assert agg["stiffest_spot"]["path"] == logs["rubber"]  # 112 kPa beats the 60 kPa tumour
+    assert "plot_data" not in json.dumps(result)
+
+
+def test_a_failing_log_is_reported_with_its_error(logs, tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x89MCAP0\r\n" + b"\0" * 100)
+    missing = tmp_path / "gone.mcap"
+    result = study_json(logs["beside"], str(junk), str(missing), expect=1)
+    ok, bad, gone = result["sessions"]
+    assert ok["ok"] and not bad["ok"] and not gone["ok"]
+    assert "junk.mcap" in bad["error"] and "gone.mcap" in gone["error"]
+    assert result["aggregate"]["failed"] == 2 and result["aggregate"]["sessions"] == 3
+    text = palpate("study", logs["beside"], str(junk))
+    assert text.returncode == 1 and "FAILED" in text.stdout and "Traceback" not in text.stderr
+
+
+def test_two_local_workers_give_the_same_answer_to_the_last_digit(serial):
+    order, expected = serial
+    assert study_json(*order, "--workers", "2") == expected
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_real_scheduler_with_two_separate_workers_gives_the_same_answer(serial, tmp_path):
+    order, expected = serial
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = str(BIN / "dask")
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], stdout=subprocess.DEVNULL,
+                              stderr=open(tmp_path / "scheduler.log", "w"), cwd=tmp_path)]
+    try:
+        for k in range(2):
+            procs.append(subprocess.Popen(
+                [dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1",
+                 "--name", f"w{k}"], stdout=subprocess.DEVNULL,
+                stderr=open(tmp_path / f"worker{k}.log", "w"), cwd=tmp_path))
+        from distributed import Client
+
+        deadline = time.monotonic() + 60
+        while True:  # both workers registered with the scheduler
+            try:
+                with Client(address, timeout="5s") as client:
+                    client.wait_for_workers(2, timeout=max(deadline - time.monotonic(), 1))
+                    break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        result = study_json(*order, "--scheduler", address)
+        assert result["sessions"] == expected["sessions"]
+        assert result["aggregate"] == expected["aggregate"]
+        assert all(p.poll() is None for p in procs)  # the cluster ran the study and is still up
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_the_report_embeds_plots_and_names_every_log(logs, tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_text("nope")
+    report = tmp_path / "study.html"
+    proc = palpate("study", logs["beside"], logs["over"], str(junk), "--report", str(report))
+    assert proc.returncode == 1 and report.is_file() and "report" in proc.stderr
+    text = report.read_text()
+    pngs = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
+    assert len(pngs) == 3  # the study's distributions and one per analysed session
+    for data in pngs:
+        assert base64.b64decode(data)[:8] == b"\x89PNG\r\n\x1a\n"
+    for path in (logs["beside"], logs["over"], str(junk)):
+        assert path in text
+    assert "not an MCAP recording" in text and "<script" not in text
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_one_calibration_for_every_log(logs, tmp_path):
+    """Re-analysis with a calibration of twice the curve's s: the same ratios read half the modulus."""
+    from feedback.calibration import default_calibration_path
+
+    text = default_calibration_path().read_text()
+    s = float(re.search(r"s_per_kpa = ([0-9.e+-]+)", text).group(1))
+    text = re.sub(r"s_per_kpa = [0-9.e+-]+", f"s_per_kpa = {2 * s!r}", text)
+    text = text.replace("modulus_kpa = [4.153, 33000.0]", "modulus_kpa = [2.0765, 16500.0]")
+    cal = tmp_path / "steeper.toml"
+    cal.write_text(text)
+    base = study_json(logs["rubber"])["sessions"][0]
+    redo = study_json(logs["rubber"], "--calibration", str(cal))["sessions"][0]
+    assert base["calibration"] == "embedded" and redo["calibration"] == "steeper.toml"
+    assert redo["stiffest_spot"]["modulus_kpa"] == pytest.approx(
+        base["stiffest_spot"]["modulus_kpa"] / 2, rel=0.02)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("format = 'nope'\n")
+    proc = palpate("study", logs["rubber"], "--calibration", str(bad))
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_studying_a_trial_from_the_library(logs, tmp_path):
+    env = {"PALPATE_LIBRARY": str(tmp_path / "lib.sqlite")}
+    assert palpate("library", "add", logs["beside"], logs["rubber"], "--trial", "T1",
+                   env=env).returncode == 0
+    proc = palpate("study", "--trial", "T1", "--json", env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert [s["path"] for s in json.loads(proc.stdout)["sessions"]] == [logs["beside"], logs["rubber"]]
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--workers", "0"], "--workers"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler"),
+    (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler"),
+    (["--report", "REPORT_DIR/none/x.html"], "--report"),
+    (["--report", "REPORT_DIR/x.txt"], "--report"),
+    (["--report", "LOG"], "--report"),
+    (["--dashboard", "127.0.0.1:0"], "--dashboard"),
+    (["--trial", "no-such-trial"], "no-such-trial"),
+])
+def test_usage_errors_are_one_line(logs, tmp_path, args, needle):
+    args = [a.replace("REPORT_DIR", str(tmp_path)).replace("LOG", logs["gap"]) for a in args]
+    proc = palpate("study", logs["beside"], *args)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert Path(logs["gap"]).read_bytes()[:5] == b"\x89MCAP"
+
+
+def test_progress_bar_on_a_terminal(logs):
+    import pty
+
+    leader, follower = pty.openpty()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "app", "study", logs["beside"], logs["over"]],
+                              stdout=subprocess.PIPE, stderr=follower, cwd=ROOT, timeout=120)
+        os.close(follower)
+        follower = None
+        out = b""
+        while True:
+            try:
+                chunk = os.read(leader, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            out += chunk
+    finally:
+        if follower is not None:
+            os.close(follower)
+        os.close(leader)
+    assert proc.returncode == 0
+    assert b"study of 2 log(s) [" in out and b"100.0%" in out
