@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 from app.commands._common import int_arg
@@ -48,7 +49,7 @@ def _logs(args) -> list[str]:
     from app.commands._logtools import expand_logs
     from devices.errors import InvalidValueError
 
-    logs = expand_logs(args.logs)
+    logs = [os.path.abspath(p) for p in expand_logs(args.logs)]  # workers need no knowledge of our cwd
     if args.trial is not None:
         from app.library.store import Library
 

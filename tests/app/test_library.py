@@ -36,7 +36,16 @@ def listed(*args, env=None):
     return json.loads(proc.stdout)
 
 
-def test_every_log_simulate_writes_is_listed_in_the_user_data_dir(tmp_path):
+def listed_here(capsys, *args):
+    """``library list --json`` in this process (the filters' variants; the CLI is run above)."""
+    from app.cli import main
+
+    capsys.readouterr()
+    assert main(["library", "list", "--json", *args]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_every_log_simulate_writes_is_listed_in_the_user_data_dir(tmp_path, capsys, monkeypatch):
     xdg = tmp_path / "fresh-xdg"
     env = {"XDG_DATA_HOME": str(xdg)}
     outs = [tmp_path / f"s{k}.mcap" for k in range(3)]
@@ -55,9 +64,14 @@ def test_every_log_simulate_writes_is_listed_in_the_user_data_dir(tmp_path):
     assert first["device"]["rows"] == 16 and first["source"] == "palpate simulate liver-with-tumour"
     assert first["calibration"]["created"] and len(first["calibration"]["sha256"]) == 64
     assert [e["path"] for e in listed("--trial", "T-8", env=env)["logs"]] == [str(outs[2])]
-    assert listed("--search", "LEFT LOBE", env=env)["logs"][0]["path"] == str(outs[0])
-    assert listed("--since", "2999-01-01", env=env)["logs"] == []
-    assert len(listed("--since", "2000-01-01T00:00", env=env)["logs"]) == 3
+    monkeypatch.setenv("XDG_DATA_HOME", str(xdg))
+    assert listed_here(capsys, "--search", "LEFT LOBE")["logs"][0]["path"] == str(outs[0])
+    assert listed_here(capsys, "--search", "50%")["logs"] == []  # LIKE wildcards are text
+    assert listed_here(capsys, "--since", "2999-01-01")["logs"] == []
+    assert len(listed_here(capsys, "--since", "2000-01-01T00:00")["logs"]) == 3
+    started = listed_here(capsys)["logs"][1]["started_utc"]  # the second log's start, with offset
+    assert [e["path"] for e in listed_here(capsys, "--since", started)["logs"]] == [
+        str(outs[1]), str(outs[2])]
     # the metadata is in the log itself, the data of record: a fresh library finds it again
     other = {"PALPATE_LIBRARY": str(tmp_path / "other.sqlite")}
     assert palpate("library", "add", str(tmp_path), env=other).returncode == 0
@@ -67,8 +81,10 @@ def test_every_log_simulate_writes_is_listed_in_the_user_data_dir(tmp_path):
 
 def test_moved_and_deleted_logs_are_missing_never_dropped(tmp_path):
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
-    simulate(a, "--trial", "X")
-    simulate(b, seed=1)
+    write_log(a, synthetic_block(300))
+    write_log(b, synthetic_block(300, seed=1))
+    assert palpate("library", "add", str(a), "--trial", "X").returncode == 0
+    assert palpate("library", "add", str(b)).returncode == 0
     b.unlink()
     moved = tmp_path / "elsewhere" / "a-moved.mcap"
     moved.parent.mkdir()

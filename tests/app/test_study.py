@@ -72,6 +72,15 @@ def serial(logs):
     return order, study_json(*order)
 
 
+def _hop_force_n(target_n: float, hop_s: float) -> np.ndarray:
+    """The simulated jaw force of a 2 s log (simulate's default cycle), mean per hop of 1 kHz frames."""
+    from sim.grasp import GraspProfile
+
+    hop = int(round(hop_s * 1000))
+    t = np.arange(2000) / 1000.0
+    return GraspProfile(target_force_n=target_n, vibration_n=1.5).force_n(t).reshape(-1, hop).mean(axis=1)
+
+
 def test_per_session_numbers_match_what_is_known(logs, serial):
     order, result = serial
     s = {Path(x["path"]).stem: x for x in result["sessions"]}
@@ -85,14 +94,17 @@ def test_per_session_numbers_match_what_is_known(logs, serial):
     assert s["beside"]["duration_s"] == pytest.approx(2.0) and s["beside"]["frames"] == 2000
     assert s["gap"]["lost_frames"] == 30 and s["gap"]["frames"] == 1970 and not s["gap"]["intact"]
     assert s["beside"]["lost_frames"] == 0 and s["beside"]["intact"]
-    # 6 N +- 1.5 N: the hold is 75 % of the log, so the median window is near 6 N
-    p = s["beside"]["grasp_force_percentiles_n"]
-    assert p["p50"] == pytest.approx(6.0, abs=0.6)
-    assert p["p50"] <= p["p90"] <= p["p95"] <= p["p99"] <= s["beside"]["max_grasp_force_n"] < 7.6
+    # the simulator's own jaw force, averaged per pipeline hop, is the truth the pipeline recovers
+    for name, force_n in (("beside", 6.0), ("over", 14.0)):
+        truth = _hop_force_n(force_n, s[name]["hop_s"])
+        p = s[name]["grasp_force_percentiles_n"]
+        for q in (50, 90, 95, 99):
+            assert p[f"p{q}"] == pytest.approx(np.percentile(truth, q), abs=0.1), (name, q)
+        assert s[name]["max_grasp_force_n"] == pytest.approx(truth.max(), abs=0.1)
     assert s["beside"]["time_above_overforce_s"] == 0.0
     # 14 N (12.5..15.5 with the vibration) from the close ramp's 12 N crossing to the end
     crossing_s = 0.2 + 0.3 * math.acos(1 - 2 * 12 / 14) / math.pi
-    assert s["over"]["time_above_overforce_s"] == pytest.approx(2.0 - crossing_s, abs=0.08)
+    assert s["over"]["time_above_overforce_s"] == pytest.approx(2.0 - crossing_s, abs=0.06)
     assert s["over"]["alerts_by_kind"].get("overforce", 0) >= 1
     assert "overforce" not in s["beside"]["alerts_by_kind"]
     # the tumour (60 kPa in 6 kPa, centre x = 20 mm) under rows 10-11 when the jaw is at x = 17
