@@ -31,6 +31,9 @@ COMMAND_MODULES = [
     "app.commands.analyze",
     "app.commands.export",
     "app.commands.repair",
+    "app.commands.library",
+    "app.commands.train",
+    "app.commands.study",
 ]
 
 

@@ -12,10 +12,8 @@ from vtkmodules.vtkRenderingAnnotation import vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import vtkRenderer, vtkTextActor
 
 from app.jaw_geometry import viewport_rect
-from app.palette import taxel_table, viridis
+from app.palette import MODULUS_RANGE_KPA, taxel_table, viridis
 from feedback.types import Flag
-
-MODULUS_RANGE_KPA = (1.0, 1000.0)
 
 
 class JawLegend:

@@ -172,6 +172,10 @@ class LogWriter:
         if len(block) == 0:
             return
         for a, b, t_ns in self._timeline_ns(block):
+            if self._pending_events:  # events from before the first frame go first, at its time
+                pending, self._pending_events = self._pending_events, []
+                for kind, text, data in pending:
+                    self._add_event(kind, text, data, self._first_ns)
             self._gaps.feed((t_ns - self._first_ns) / 1e9)
             for m in range(a, b, MAX_FRAMES_PER_MESSAGE):
                 e = min(m + MAX_FRAMES_PER_MESSAGE, b)
@@ -181,10 +185,6 @@ class LogWriter:
                                          sequence=(self.frames + m - a) & 0xFFFFFFFF)
             self.frames += b - a
         self._last_block_monotonic = time.monotonic()
-        if self._pending_events:
-            pending, self._pending_events = self._pending_events, []
-            for kind, text, data in pending:
-                self._add_event(kind, text, data, self._first_ns)
         self.maybe_flush()
 
     def write_event(self, kind: str, text: str = "", **data: Any) -> None:
