@@ -1,8 +1,9 @@
-"""Read a TOML file Palpate was handed (calibration, classes, device, phantom, scenario).
+"""Reading TOML files (calibration, classes, device, phantom, scenario).
 
-Every way it can fail (missing, a directory, unreadable, not UTF-8, not TOML)
-raises one ``FileFormatError`` line that names the file, so the callers only
-validate keys.
+Every way reading can fail (missing, a directory, unreadable, not UTF-8, not
+TOML) raises one ``FileFormatError`` line that names the file, so the callers
+only validate keys (with ``devices.toml_schema``). Files Palpate writes
+are written with ``tomli_w``.
 """
 
 from __future__ import annotations
@@ -37,3 +38,5 @@ def read_toml(path: str | os.PathLike[str], what: str = "") -> dict:
         raise FileFormatError(f"{name}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise FileFormatError(f"{name}: not valid TOML ({exc})") from None
+
+
