@@ -86,6 +86,7 @@ _OP_SUMMARY_OFFSET, _OP_DATA_END = 0x0E, 0x0F
 _FOOTER_RECORD_BYTES = 1 + 8 + 20
 _MAX_CHUNK_BYTES = 256 * 1024 * 1024  # refuse to inflate anything larger (a damaged size field)
 _MAX_FRAMES_PER_MESSAGE = 100
+JAW_EVENT_INTERVAL_NS = 100_000_000  # a jaw event at least every 0.1 s while a gap is reported
 _GAP_LIST_LIMIT = 1000
 
 _U16 = struct.Struct("<H")
@@ -282,6 +283,7 @@ class LogWriter:
         self._offset_ns = 0  # timeline = first_ns + (device_us - dev0) * 1000 + offset_ns
         self._dev0 = 0
         self._pending_events: list[tuple[str, str, dict[str, Any]]] = []
+        self._last_jaw: tuple[int, int] | None = None  # (gap um, log ns) of the last jaw event
         self._last_block_monotonic = time.monotonic()
         self._last_flush = time.monotonic()
         self._sync()
@@ -335,6 +337,8 @@ class LogWriter:
                 self._writer.add_message(self._frames_channel, log_ns,
                                          encode_frames(block.slice(m, e)), log_ns,
                                          sequence=(self.frames + m - a) & 0xFFFFFFFF)
+                if block.jaw_gap_mm is not None:
+                    self._maybe_jaw_event(block, m, e, t_ns[m - a:e - a])
             self.frames += b - a
         self._last_block_monotonic = time.monotonic()
         if self._pending_events:
@@ -342,6 +346,25 @@ class LogWriter:
             for kind, text, data in pending:
                 self._add_event(kind, text, data, self._first_ns)
         self.maybe_flush()
+
+    def _maybe_jaw_event(self, block: FrameBlock, a: int, b: int, t_ns: np.ndarray) -> None:
+        """``jaw`` events where the gap changed by 1 um or more, and 0.1 s after the last one."""
+        gaps = block.jaw_gap_mm[a:b]
+        ok = np.isfinite(gaps)
+        if not ok.any():
+            return
+        um = np.where(ok, np.round(np.where(ok, gaps, 0.0) * 1000.0), -1).astype(np.int64)
+        prev = -2 if self._last_jaw is None else self._last_jaw[0]
+        changed = np.flatnonzero(ok & (um != np.concatenate([[prev], um[:-1]])))
+        last_ns = -JAW_EVENT_INTERVAL_NS if self._last_jaw is None else self._last_jaw[1]
+        first_ok = int(np.flatnonzero(ok)[0])
+        if not changed.size and int(t_ns[first_ok]) - last_ns >= JAW_EVENT_INTERVAL_NS:
+            changed = np.array([first_ok])
+        for i in changed:
+            i = int(i)
+            self._add_event("jaw", f"jaw gap {int(um[i])} um", {
+                "gap_um": int(um[i]), "device_time_us": int(block.device_time_us[a + i])}, int(t_ns[i]))
+            self._last_jaw = (int(um[i]), int(t_ns[i]))
 
     def write_event(self, kind: str, text: str = "", **data: Any) -> None:
         """An event now: after the newest frame by the time since that frame was written.
@@ -567,6 +590,7 @@ class Recording:
         self.first_ns = 0
         self.duration_s = 0.0
         self._events: list[LogEvent] | None = None
+        self._jaw: tuple[np.ndarray, np.ndarray] | None = None
         self._chunk_start_s: np.ndarray | None = None
 
     # -- complete logs: footer, summary section, indexed metadata
@@ -864,8 +888,36 @@ class Recording:
             self._events = sorted(out, key=lambda e: e.time_s)
         return self._events
 
+    @property
+    def jaw_track(self) -> tuple[np.ndarray, np.ndarray]:
+        """The recorded jaw gap: (time_s, gap_mm) of every ``jaw`` event (empty if none)."""
+        if self._jaw is None:
+            jaw = [(e.time_s, e.data.get("gap_um")) for e in self.events if e.kind == "jaw"]
+            jaw = [(t, float(g) / 1000.0) for t, g in jaw if isinstance(g, int | float) and g > 0]
+            t = np.array([j[0] for j in jaw], dtype=float)
+            g = np.array([j[1] for j in jaw], dtype=float)
+            self._jaw = (t, g)
+        return self._jaw
+
+    def jaw_gap_at(self, time_s: np.ndarray) -> np.ndarray | None:
+        """The jaw gap (mm) at each time: the last jaw event's at or before it (NaN before the first);
+        None if the log has no jaw gap."""
+        t, g = self.jaw_track
+        if not t.size:
+            return None
+        i = np.searchsorted(t, np.asarray(time_s, dtype=float), side="right") - 1
+        return np.where(i >= 0, g[np.maximum(i, 0)], np.nan)
+
+    def with_jaw_gap(self, block: FrameBlock, time_s: np.ndarray) -> FrameBlock:
+        """``block`` carrying the recorded jaw gap at its frames' times (unchanged if none)."""
+        gaps = self.jaw_gap_at(time_s)
+        if gaps is None:
+            return block
+        return FrameBlock(block.info, block.counts, block.seq, block.device_time_us, block.host_time_s, gaps)
+
     def blocks(self, start_s: float = 0.0, stop_s: float | None = None) -> Iterator[tuple[FrameBlock, np.ndarray]]:
-        """Frames in ``[start_s, stop_s)`` chunk by chunk, with each frame's time since the first."""
+        """Frames in ``[start_s, stop_s)`` chunk by chunk, with each frame's time since the first
+        (and the recorded jaw gap, if any)."""
         i = self.chunk_at(start_s) if start_s > 0 else 0
         for j in range(i, len(self._chunks)):
             c = self.chunk(j)
@@ -874,7 +926,7 @@ class Recording:
             a = int(np.searchsorted(c.time_s, start_s, side="left")) if start_s > 0 else 0
             b = len(c.time_s) if stop_s is None else int(np.searchsorted(c.time_s, stop_s, "left"))
             if a < b:
-                yield (c.block.slice(a, b), c.time_s[a:b])
+                yield (self.with_jaw_gap(c.block.slice(a, b), c.time_s[a:b]), c.time_s[a:b])
             if stop_s is not None and b < len(c.time_s):
                 return
 

@@ -82,6 +82,8 @@ class FrameBlock:
     ``seq``: uint32 ``(n,)`` packet sequence numbers (wrap at 2**32).
     ``device_time_us``: uint64 ``(n,)`` device timestamps.
     ``host_time_s``: float64 ``(n,)`` host arrival times (``time.monotonic()``).
+    ``jaw_gap_mm``: float64 ``(n,)`` the jaw gap at each frame (the last JAW
+    packet's, mm; NaN before the first), or None from a device that reports none.
     """
 
     info: DeviceInfo
@@ -89,6 +91,7 @@ class FrameBlock:
     seq: np.ndarray
     device_time_us: np.ndarray
     host_time_s: np.ndarray
+    jaw_gap_mm: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         counts = np.asarray(self.counts)
@@ -110,6 +113,11 @@ class FrameBlock:
         object.__setattr__(self, "seq", _readonly(seq))
         object.__setattr__(self, "device_time_us", _readonly(dev))
         object.__setattr__(self, "host_time_s", _readonly(host))
+        if self.jaw_gap_mm is not None:
+            gap = np.asarray(self.jaw_gap_mm, dtype=np.float64)
+            if gap.shape != (n,):
+                raise InvalidValueError(f"FrameBlock jaw_gap_mm must have shape ({n},), got {gap.shape}")
+            object.__setattr__(self, "jaw_gap_mm", _readonly(gap))
 
     def __len__(self) -> int:
         return int(self.counts.shape[0])
@@ -133,6 +141,8 @@ class FrameBlock:
             np.concatenate([b.seq for b in blocks]),
             np.concatenate([b.device_time_us for b in blocks]),
             np.concatenate([b.host_time_s for b in blocks]),
+            None if all(b.jaw_gap_mm is None for b in blocks) else np.concatenate(
+                [b.jaw_gap_mm if b.jaw_gap_mm is not None else np.full(len(b), np.nan) for b in blocks]),
         )
 
     def slice(self, start: int, stop: int) -> FrameBlock:
@@ -142,6 +152,7 @@ class FrameBlock:
             self.seq[start:stop],
             self.device_time_us[start:stop],
             self.host_time_s[start:stop],
+            None if self.jaw_gap_mm is None else self.jaw_gap_mm[start:stop],
         )
 
 

@@ -105,6 +105,9 @@ class CalibratedCurve:
         self.elements_per_region = int(elements_per_region)
         self.modulus_range_kpa = (lo, hi)
         self.source = source
+        # set by feedback.calibration.load_calibration from the file (reading.py uses them)
+        self.uncertainty = None
+        self.equilibration = None
         u, fr = _forward_table(self.area_ratio, self.s_per_kpa, self.flexibility,
                                self.elements_per_region)
         self._fwd_scale = float(u.size - 1)

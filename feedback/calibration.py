@@ -20,11 +20,23 @@ from pathlib import Path
 
 import tomli_w
 
-from devices.toml_schema import Boolean, FileSchema, Integer, Number, Pair, Table, TableList, Text
+from devices.toml_schema import (
+    Boolean,
+    FileSchema,
+    Integer,
+    Number,
+    NumberGrid,
+    Pair,
+    Table,
+    TableList,
+    Text,
+)
 from feedback.calibrated_curve import CalibratedCurve
 from feedback.calibration_data import MAX_AREA_RATIO, MIN_AREA_RATIO, load_calibration_data
 from feedback.calibration_fit import CalibrationFit, fit_calibration
+from feedback.equilibration import Equilibration
 from feedback.model import MAX_ELEMENTS_PER_REGION, MODEL_VERSION
+from feedback.reading import CurveUncertainty
 from feedback.types import Flag
 
 __all__ = ["fit_calibration", "load_calibration", "load_calibration_data", "write_calibration"]
@@ -39,11 +51,13 @@ def default_calibration_path() -> Path:
 
 
 
-def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = None) -> dict:
+def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = None,
+                         equilibration: Equilibration | None = None) -> dict:
     """The calibration file's content as a TOML-ready dict."""
     created = created or _dt.datetime.now(_dt.UTC).replace(microsecond=0)
     d = fit.data
-    return {
+    equivalent = [d.equivalent_modulus_kpa(smp) for smp in d.samples]
+    doc = {
         "format": CALIBRATION_FORMAT,
         "model_version": MODEL_VERSION,
         "created": created.isoformat(),
@@ -62,6 +76,9 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
             "modulus_kpa": list(fit.modulus_range_kpa),
             "ratio": list(fit.curve.ratio_range),
             "ratio_resolution": d.ratio_resolution,
+            # softest and stiffest sample (mid-interval) at the reference thickness: beyond
+            # them a reading is extrapolated (feedback/reading.py)
+            "calibrated_modulus_kpa": [min(equivalent), max(equivalent)],
         },
         "fit": {
             "method": "scipy.optimize.least_squares, effective variance",
@@ -80,6 +97,7 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
                 "id": r.sample.sample_id,
                 "modulus_lo_kpa": r.sample.modulus_lo_kpa,
                 "modulus_hi_kpa": r.sample.modulus_hi_kpa,
+                "thickness_mm": d.sample_thickness_mm(r.sample),
                 "measured_ratio": r.sample.force_ratio,
                 "fitted_ratio": r.fitted_ratio,
                 "residual": r.residual,
@@ -91,12 +109,21 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
             for r in fit.residuals
         ],
     }
+    if equilibration is not None:
+        doc["equilibration"] = {
+            "source": equilibration.source,
+            "gain_sd": equilibration.gain_sd,
+            "rigid_gain": equilibration.rigid_gain.tolist(),
+            "total_gain": equilibration.total_gain.tolist(),
+        }
+    return doc
 
 
-def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = None) -> Path:
+def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = None,
+                      equilibration: Equilibration | None = None) -> Path:
     """Write a calibration file (TOML) and check that it loads back."""
     path = Path(path)
-    text = tomli_w.dumps(calibration_document(fit, created))
+    text = tomli_w.dumps(calibration_document(fit, created, equilibration))
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
     try:
@@ -128,6 +155,7 @@ CALIBRATION_FILE = FileSchema("calibration file", {
         "modulus_kpa": Pair(0.0, lo_open=True, unit="kPa", increasing=True),
         "ratio": Pair(0.0, 1.0, increasing=True),
         "ratio_resolution": Number(0.0, 1.0, lo_open=True),
+        "calibrated_modulus_kpa": Pair(0.0, lo_open=True, unit="kPa", default=None),
     }),
     "fit": Table({
         "method": Text(),
@@ -147,12 +175,19 @@ CALIBRATION_FILE = FileSchema("calibration file", {
         "within_interval": Boolean(),
         "modulus_lo_kpa": Number(0.0, unit="kPa"),
         "modulus_hi_kpa": Number(0.0, unit="kPa"),
+        "thickness_mm": Number(0.0, lo_open=True, unit="mm", default=None),
         "measured_ratio": Number(0.0),
         "fitted_ratio": Number(0.0),
         "sd": Number(0.0),
         "residual": Number(-1.0, 1.0),
         "predicted_modulus_kpa": Number(0.0, unit="kPa", nan_ok=True),
     })),
+    "equilibration": Table({
+        "source": Text(),
+        "gain_sd": Number(0.0, 1.0),
+        "rigid_gain": NumberGrid(0.2, 5.0),
+        "total_gain": NumberGrid(0.2, 5.0),
+    }, default=None),
 })
 
 
@@ -171,6 +206,18 @@ def load_calibration(path=None) -> CalibratedCurve:
     built = CalibratedCurve(area_ratio=curve["area_ratio"], s_per_kpa=curve["s_per_kpa"],
                             flexibility=curve["flexibility"], modulus_range_kpa=rng["modulus_kpa"],
                             elements_per_region=curve["elements_per_region"], source=doc["data_source"])
+    fit = doc["fit"]
+    calibrated = rng["calibrated_modulus_kpa"]
+    eq = doc["equilibration"]
+    built.equilibration = None
+    if eq is not None:
+        built.equilibration = Equilibration(eq["rigid_gain"], eq["total_gain"], eq["gain_sd"], eq["source"])
+    built.uncertainty = CurveUncertainty(
+        reference_thickness_mm=curve["tissue_thickness_mm"],
+        ratio_scatter=fit["rms_ratio_error"],
+        s_relative_se=fit["s_per_kpa_se"] / curve["s_per_kpa"],
+        calibrated_range_kpa=tuple(calibrated) if calibrated is not None else tuple(rng["modulus_kpa"]),
+        equilibration_sd=0.0 if eq is None else eq["gain_sd"])
     # The recorded ratio range must be what this model gives for these parameters.
     got = built.ratio_range
     r_lo, r_hi = rng["ratio"]

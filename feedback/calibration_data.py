@@ -33,6 +33,8 @@ class CalibrationSample:
     modulus_hi_kpa: float
     force_ratio: float
     provenance: str
+    thickness_mm: float | None = None  # the sample's thickness; None: the sensor's tissue_thickness_mm
+    recording: Path | None = None  # a recording of the sample, whose ratio calibrate measures
 
     @property
     def modulus_mid_kpa(self) -> float:
@@ -59,6 +61,18 @@ class CalibrationData:
     ratio_resolution: float
     elements_per_region: int
     samples: tuple[CalibrationSample, ...]
+    equilibration_recording: Path | None = None  # a uniform-load recording: per-taxel film gains
+
+    def sample_thickness_mm(self, sample: CalibrationSample) -> float:
+        return self.tissue_thickness_mm if sample.thickness_mm is None else sample.thickness_mm
+
+    def equivalent_modulus_kpa(self, sample: CalibrationSample) -> float:
+        """The modulus at the reference thickness with the same lam = E T_c/(E_c T): E T_ref/T."""
+        return sample.modulus_mid_kpa * self.tissue_thickness_mm / self.sample_thickness_mm(sample)
+
+    @property
+    def needs_measuring(self) -> bool:
+        return any(s.recording is not None for s in self.samples)
 
 
 DATA_FILE = FileSchema("calibration data file", {
@@ -79,9 +93,12 @@ DATA_FILE = FileSchema("calibration data file", {
         "id": Text(),
         "modulus_lo_kpa": Number(0.0, MAX_MODULUS_KPA, lo_open=True, unit="kPa"),
         "modulus_hi_kpa": Number(0.0, MAX_MODULUS_KPA, unit="kPa"),
-        "force_ratio": Number(0.0, 1.0, lo_open=True),
+        "force_ratio": Number(0.0, 1.0, lo_open=True, default=None),
+        "recording": Text(default=""),
+        "thickness_mm": Number(0.0, 1e3, lo_open=True, unit="mm", default=None),
         "provenance": Text(),
     }), min_count=2),
+    "equilibration": Table({"recording": Text(), "provenance": Text()}, default=None),
 })
 
 
@@ -94,8 +111,16 @@ def load_calibration_data(path) -> CalibrationData:
         lo, hi = t["modulus_lo_kpa"], t["modulus_hi_kpa"]
         if hi < lo:
             t.out_of_range("modulus_hi_kpa", f"must be >= modulus_lo_kpa ({lo:g})", hi)
-        samples.append(CalibrationSample(sample_id=t["id"], modulus_lo_kpa=lo, modulus_hi_kpa=hi,
-                                         force_ratio=t["force_ratio"], provenance=t["provenance"]))
+        ratio, recording = t["force_ratio"], t["recording"]
+        if (ratio is None) == (not recording):
+            t.malformed("force_ratio", "or recording: give exactly one (a measured ratio, or a recording "
+                        "of the sample for 'palpate calibrate' to measure)")
+        samples.append(CalibrationSample(
+            sample_id=t["id"], modulus_lo_kpa=lo, modulus_hi_kpa=hi,
+            force_ratio=float("nan") if ratio is None else ratio, provenance=t["provenance"],
+            thickness_mm=t["thickness_mm"],
+            recording=(path.parent / recording) if recording else None))
+    eq = doc["equilibration"]
     sensor, fit = doc["sensor"], doc["fit"]
     return CalibrationData(
         path=path,
@@ -109,4 +134,5 @@ def load_calibration_data(path) -> CalibrationData:
         ratio_resolution=fit["ratio_resolution"],
         elements_per_region=fit["elements_per_region"],
         samples=tuple(samples),
+        equilibration_recording=(path.parent / eq["recording"]) if eq else None,
     )

@@ -113,9 +113,15 @@ def _fit(data: CalibrationData) -> CalibrationFit:
     """
     from scipy.optimize import least_squares
 
-    mid = np.array([s.modulus_mid_kpa for s in data.samples])
-    sd_e = np.array([s.modulus_sd_kpa for s in data.samples])
+    # Samples of other thicknesses enter at the modulus with the same lam at the reference
+    # thickness (lam = E T_c/(E_c T)): E T_ref/T (docs/model.md, "Thickness").
+    scale = np.array([data.tissue_thickness_mm / data.sample_thickness_mm(s) for s in data.samples])
+    mid = np.array([s.modulus_mid_kpa for s in data.samples]) * scale
+    sd_e = np.array([s.modulus_sd_kpa for s in data.samples]) * scale
     measured = np.array([s.force_ratio for s in data.samples])
+    if not np.all(np.isfinite(measured)):
+        raise InvalidValueError("some samples have a recording but no measured force ratio yet "
+                                "(palpate calibrate measures them)")
     k_lo, k_hi = data.flexibility_bounds
 
     def model_and_sigma(params):
@@ -171,8 +177,8 @@ def _fit(data: CalibrationData) -> CalibrationFit:
     residual_rows = tuple(
         SampleResidual(sample=smp, fitted_ratio=float(f), residual=float(m - f), sd=float(sd),
                        predicted_modulus_kpa=float(e), flag=int(fl))
-        for smp, f, m, sd, e, fl in zip(data.samples, fitted, measured, sig, est.modulus_kpa,
-                                        est.flag, strict=True)
+        for smp, f, m, sd, e, fl in zip(data.samples, fitted, measured, sig,
+                                        np.asarray(est.modulus_kpa) / scale, est.flag, strict=True)
     )
     return CalibrationFit(
         data=data, s_per_kpa=s_fit, flexibility=kappa_fit, s_per_kpa_se=s_se,

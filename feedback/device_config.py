@@ -41,6 +41,11 @@ class DeviceConfig:
     tau_s: float
     area_ratio: float
     source: str = ""
+    # The face's compliant layer and the tissue the device expects (docs/pipeline.md, "Device file").
+    compliant_modulus_kpa: float = 24.0
+    compliant_thickness_mm: float = 2.6
+    nominal_thickness_mm: float = 3.0
+    thickness_sd_mm: float = 1.0
 
     def __post_init__(self) -> None:
         shape = (self.info.rows, self.info.cols)
@@ -53,7 +58,8 @@ class DeviceConfig:
             if not (np.isfinite(arr).all() and (arr > 0).all()):
                 raise InvalidValueError(f"{name} must be positive and finite (mV/N) on every taxel")
             object.__setattr__(self, name, _readonly(arr))
-        for name in ("tau_s", "area_ratio"):
+        for name in ("tau_s", "area_ratio", "compliant_modulus_kpa", "compliant_thickness_mm",
+                     "nominal_thickness_mm"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InvalidValueError(f"{name} must be positive and finite, got {v!r}")
@@ -123,6 +129,7 @@ VOLTS_PER_COUNT_RANGE = (1e-12, 1.0)
 MAX_TAU_S = 1e6
 MAX_PITCH_MM = 1e3
 AREA_RATIO_RANGE = (1e-3, 1e3)
+MAX_MODULUS_KPA = 1e6
 MAX_TAXELS_PER_SIDE = 64
 
 DEVICE_FILE = FileSchema("device file", {
@@ -140,7 +147,15 @@ DEVICE_FILE = FileSchema("device file", {
         "total_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N"),
     }),
     "amplifier": Table({"tau_s": Number(0.0, MAX_TAU_S, lo_open=True, unit="s")}),
-    "sensor": Table({"area_ratio": Number(*AREA_RATIO_RANGE)}),
+    "sensor": Table({
+        "area_ratio": Number(*AREA_RATIO_RANGE),
+        "compliant_modulus_kpa": Number(0.0, MAX_MODULUS_KPA, lo_open=True, unit="kPa", default=24.0),
+        "compliant_thickness_mm": Number(0.0, MAX_PITCH_MM, lo_open=True, unit="mm", default=2.6),
+    }),
+    "tissue": Table({
+        "nominal_thickness_mm": Number(0.0, MAX_PITCH_MM, lo_open=True, unit="mm", default=3.0),
+        "thickness_sd_mm": Number(0.0, MAX_PITCH_MM, unit="mm", default=1.0),
+    }),
 })
 
 
@@ -156,6 +171,8 @@ def _sensitivity(films: Section, key: str, rows: int, cols: int) -> np.ndarray:
 
 def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
     """Validate a parsed device file (a dict as ``tomllib`` returns it)."""
+    if isinstance(data, dict) and "tissue" not in data:
+        data = {**data, "tissue": {}}  # an older device file: the tissue's defaults
     doc = DEVICE_FILE.check(data, source)
     dev = doc["device"]
     rows, cols, rate = dev["rows"], dev["cols"], dev["sample_rate_hz"]
@@ -171,7 +188,12 @@ def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
         doc["amplifier"].out_of_range(
             "tau_s", f"is {tau_s:g} s, shorter than 10 samples at {rate:g} Hz: "
             "the high-pass cannot be inverted")
-    return DeviceConfig(info, rigid, total, tau_s, doc["sensor"]["area_ratio"], source)
+    sensor, tissue = doc["sensor"], doc["tissue"]
+    return DeviceConfig(info, rigid, total, tau_s, sensor["area_ratio"], source,
+                        compliant_modulus_kpa=sensor["compliant_modulus_kpa"],
+                        compliant_thickness_mm=sensor["compliant_thickness_mm"],
+                        nominal_thickness_mm=tissue["nominal_thickness_mm"],
+                        thickness_sd_mm=tissue["thickness_sd_mm"])
 
 
 def load_device_config(path: str | Path | None = None) -> DeviceConfig:

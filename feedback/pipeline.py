@@ -39,6 +39,8 @@ from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
 from feedback.model import solve_sensor
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
+from feedback.reading import read_modulus
+from feedback.thickness import ThicknessTracker
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
 
 __all__ = ["SATURATED_COUNT", "Pipeline", "PipelineSettings"]
@@ -93,7 +95,16 @@ class Pipeline:
     def reset(self, device: DeviceConfig | None = None) -> None:
         """Forget all history: a new stream, or a new device (shape) when ``device`` is given."""
         if device is not None:
+            self.file_device = device  # as the device file says; self.device is equilibrated
+            self.equilibration_note: str | None = None
+            eq = getattr(self.curve, "equilibration", None)
+            if eq is not None:
+                try:
+                    device = eq.equilibrated(device)
+                except InvalidValueError as exc:
+                    self.equilibration_note = f"{exc}: not equilibrated"
             self.device = device
+            self._thickness = ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm)
             self._window = ForceWindow(device, self.settings)
             self._tooth = _ToothTable(device.area_ratio,
                                       float(getattr(self.curve, "flexibility", 0.0) or 0.0))
@@ -103,6 +114,7 @@ class Pipeline:
         shape = (self.device.rows, self.device.cols)
         self._shape = shape
         self._frames = 0
+        self._thickness.reset()
         self._hop_index = 0
         self._class = np.full(shape, NO_CLASS, dtype=np.int8)
         self._clock = (0.0, 0.0)  # (host s, device s) of the newest frame
@@ -169,6 +181,8 @@ class Pipeline:
         if counts.shape[0] == 0:
             return []
         self._frames += counts.shape[0]
+        in_contact = self.latest is not None and bool(np.asarray(self.latest.contact).any())
+        self._thickness.update(block.jaw_gap_mm if isinstance(block, FrameBlock) else None, in_contact)
         hops = self._window.push(counts, times_s, valid)
         if hops is None:
             return []
@@ -231,17 +245,20 @@ class Pipeline:
         lo = np.full(shape, np.nan)
         hi = np.full(shape, np.nan)
         tooth = np.full(shape, np.nan)
+        extrapolated = np.zeros(shape, dtype=bool)
         flag = np.full(shape, int(Flag.NO_READING), dtype=np.int8)
         if gate.any():
             r, e = slope[gate], se[gate]
             ratio[gate] = r
             ratio_se[gate] = e
-            est = self.curve.invert(r, st.interval_z * e)
-            flag[gate] = np.asarray(est.flag, dtype=np.int8)
-            ok = flag[gate] == Flag.OK
-            modulus[gate] = np.where(ok, est.modulus_kpa, np.nan)
-            lo[gate] = np.where(ok, est.lo_kpa, np.nan)
-            hi[gate] = np.where(ok, est.hi_kpa, np.nan)
+            thick = self._thickness.current
+            est = read_modulus(self.curve, r, e, thickness_mm=thick.mm, thickness_sd_mm=thick.sd_mm,
+                               interval_z=st.interval_z)
+            flag[gate] = est.flag
+            modulus[gate] = est.modulus_kpa
+            lo[gate] = est.lo_kpa
+            hi[gate] = est.hi_kpa
+            extrapolated[gate] = est.extrapolated
             tooth[gate] = self._tooth(r)
         contact = hops.contact
         usable = contact & (flag == Flag.OK)
@@ -253,7 +270,7 @@ class Pipeline:
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
-                  amplitude, invalid):
+                  amplitude, invalid, extrapolated):
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         if (flag == Flag.OK).any() or (self._class != NO_CLASS).any():
@@ -305,6 +322,8 @@ class Pipeline:
                 invalid=invalid[i],
                 edges=upd.edges,
                 hop_index=self._hop_index,
+                extrapolated=extrapolated[i],
+                thickness=self._thickness.current,
             ))
         return maps
 

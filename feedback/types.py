@@ -116,3 +116,7 @@ class TactileMap:
     invalid: np.ndarray | None = None
     edges: tuple[Alert, ...] = ()
     hop_index: int = 0
+    # Added by issue 13: readings beyond the calibration's samples (interval widened),
+    # and the thickness the moduli were inverted with (feedback.thickness.Thickness).
+    extrapolated: np.ndarray | None = None
+    thickness: object = None

@@ -1,31 +1,36 @@
-"""Tissue on the sensor face: an elastic layer squeezed between the jaw and the taxels.
+"""Tissue on the sensor face: a shear-coupled elastic layer squeezed between the jaw and the taxels.
 
-The independent forward model of the simulator (docs/simulator.md, "The contact
-model", derives it). It never imports the calibration (an import-linter contract
-in pyproject.toml): what it predicts is physics, which the calibration must then
-measure, not a copy of the curve the pipeline inverts.
+The simulator's independent forward model (derived in docs/simulator.md, "The
+contact model"). It never imports the calibration (an import-linter contract in
+pyproject.toml): what it predicts is physics for the calibration to measure, not
+a copy of the curve the pipeline inverts.
 
-The tissue is a layer of thickness T (the jaw gap) and Young's modulus E(x, y),
-nearly incompressible (shear modulus G = E/3). Its vertical displacement u(x, y, z)
-is the one unknown field (horizontal displacements neglected: the Vlasov
-assumption, without fixing the profile through the thickness), so the strain
-energy is
+Two scales:
 
-    U = 1/2 integral of [ E (du/dz)^2 + G |grad_xy u|^2 ] dV :
+1. **Across the jaw** (cells of ``pitch/cells_per_taxel`` on the face): the tissue
+   is a Pasternak layer in Vlasov's form. A layer of thickness T and modulus
+   E(x, y) is squeezed by the rigid jaw (displacement d) onto the face, which
+   yields by w(x, y). With the vertical displacement linear through the layer,
+   u = w + (d - w) z/T, the energy per area is
 
-columns of tissue compress like the paper's Winkler springs (E/T per area in
-uniaxial stress) and are coupled by shear, which spreads a load laterally over
-about T. The jaw (z = T) is rigid and moves down by d; the face (z = 0) is each
-taxel's rigid pillar (area A_r = pitch^2/(1 + A), a square at the taxel centre)
-in its compliant annulus (the rest of the taxel, a Winkler layer of modulus E_c
-and thickness T_c). The pillar's film measures the pillar's reaction, the total
-film the taxel's.
+       1/2 (E/T)(d - w)^2 + 1/2 (G T/3) |grad w|^2 + 1/2 k_f w^2,
 
-Discretisation: cell-centred finite volumes on a tensor grid aligned with every
-pillar's edges (so the areas are exact at any refinement), ``layers`` cells
-through the thickness; an SPD sparse system solved by SuperLU. With no shear
-(``coupling=0``) each column is independent and a uniform layer gives the closed
-form FR = (1 + lam)/(1 + lam + A), lam = E T_c/(E_c T) (tested).
+   G = E/3 (nearly incompressible). Minimising gives the sparse SPD system
+   (E/T + k_f) w - div((G T/3) grad w) = (E/T) d, whose decay length
+   sqrt(G T/3 / (E/T + k_f)) is about T/3: a point load spreads over about T.
+   The face pressure is p = k_f w; the tissue's effective stiffness per area seen
+   by the face is k_eff = p/(d - w) (E/T where nothing varies laterally).
+2. **Within a taxel**: the paper's two regions, the tissue over the rigid pillar
+   (area A_r = pitch^2/(1 + A)) and over the compliant annulus (A_c = A A_r,
+   modulus E_c, thickness T_c) in series with it. With the taxel's mean k_eff in
+   place of E/T, lam = k_eff T_c/E_c, the rigid share is (1 + lam)/(1 + lam + A),
+   and the face stiffness k_f the layer sees is the one that makes the taxel's
+   total stiffness the paper's: k_eff k_f/(k_eff + k_f) = [A_r k + A_c (k ⊕ E_c/T_c)]/(A_r + A_c).
+
+With ``coupling = 0`` every cell is independent and a uniform layer gives the
+closed form FR = (1 + lam)/(1 + lam + A), lam = E T_c/(E_c T), exactly; with
+coupling a uniform layer still does (nothing varies laterally), while a stiff
+inclusion's load leaks into its soft surroundings over about T.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ import scipy.sparse.linalg as spla
 from devices.errors import InvalidValueError
 
 SHEAR_PER_YOUNG = 1.0 / 3.0  # G/E of an incompressible solid (nu = 1/2)
+VLASOV_PROFILE = 1.0 / 3.0  # integral of (1 - z/T)^2 dz / T: the linear profile's shear share
 
 
 @dataclass(frozen=True)
@@ -62,82 +68,45 @@ class FaceGeometry:
             raise InvalidValueError(f"the face needs at least one taxel, got {self.rows}x{self.cols}")
 
     @property
-    def pillar_side_mm(self) -> float:
-        """Side of the square rigid pillar of area A_r = pitch^2/(1 + A)."""
-        return self.pitch_mm / math.sqrt(1.0 + self.area_ratio)
-
-    @property
     def compliant_stiffness_kpa_per_mm(self) -> float:
         """E_c/T_c: the annulus's Winkler stiffness per area."""
         return self.compliant_modulus_kpa / self.compliant_thickness_mm
 
+    def lam(self, stiffness_kpa_per_mm) -> np.ndarray:
+        """The paper's lam for a tissue stiffness per area k (E/T for a column): k T_c/E_c."""
+        return np.asarray(stiffness_kpa_per_mm, dtype=float) / self.compliant_stiffness_kpa_per_mm
 
-@dataclass(frozen=True)
-class Mesh:
-    """Refinement: cells across a pillar, across each annulus strip, and through the thickness."""
+    def rigid_share(self, stiffness_kpa_per_mm) -> np.ndarray:
+        """The rigid pillar's share of a taxel's load, (1 + lam)/(1 + lam + A)."""
+        lam = self.lam(stiffness_kpa_per_mm)
+        return (1.0 + lam) / (1.0 + lam + self.area_ratio)
 
-    pillar_cells: int = 2
-    annulus_cells: int = 2
-    layers: int = 6
-
-    def __post_init__(self) -> None:
-        for name in ("pillar_cells", "annulus_cells", "layers"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and 1 <= v <= 64):
-                raise InvalidValueError(f"mesh {name} must be an integer in 1..64, got {v!r}")
-
-    def refined(self, factor: int = 2) -> Mesh:
-        return Mesh(self.pillar_cells * factor, self.annulus_cells * factor, self.layers * factor)
-
-
-def _axis_edges(n_taxels: int, pitch: float, side: float, mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-    """Cell edges along one axis (taxel 0 centred at 0) and whether each cell lies on a pillar."""
-    half_gap = 0.5 * (pitch - side)
-    one = np.concatenate([
-        np.linspace(-0.5 * pitch, -0.5 * side, mesh.annulus_cells + 1)[:-1],
-        np.linspace(-0.5 * side, 0.5 * side, mesh.pillar_cells + 1)[:-1],
-        np.linspace(0.5 * side, 0.5 * pitch, mesh.annulus_cells + 1)[:-1],
-    ])
-    on_pillar = np.zeros(one.size, bool)
-    on_pillar[mesh.annulus_cells:mesh.annulus_cells + mesh.pillar_cells] = True
-    assert half_gap > 0
-    edges = (one[None, :] + pitch * np.arange(n_taxels)[:, None]).ravel()
-    edges = np.append(edges, (n_taxels - 0.5) * pitch)
-    return edges, np.tile(on_pillar, n_taxels)
+    def taxel_stiffness(self, k_tissue) -> np.ndarray:
+        """Mean stiffness per area of a taxel under tissue of stiffness per area k (the paper's two regions)."""
+        k = np.asarray(k_tissue, dtype=float)
+        kc = self.compliant_stiffness_kpa_per_mm
+        with np.errstate(invalid="ignore", divide="ignore"):
+            annulus = np.where(k > 0, k * kc / (k + kc), 0.0)
+        return (k + self.area_ratio * annulus) / (1.0 + self.area_ratio)
 
 
-@dataclass(frozen=True)
-class FaceGrid:
-    """The in-plane cells of a face: centres (relative to taxel (0, 0)), sizes, pillar mask, owner taxel."""
-
-    x_mm: np.ndarray  # (nx,) cell centres along rows
-    y_mm: np.ndarray  # (ny,) along cols
-    dx_mm: np.ndarray
-    dy_mm: np.ndarray
-    pillar: np.ndarray  # (nx, ny) bool
-    taxel_row: np.ndarray  # (nx,) int
-    taxel_col: np.ndarray  # (ny,) int
-
-
-def face_grid(face: FaceGeometry, mesh: Mesh) -> FaceGrid:
-    ex, px = _axis_edges(face.rows, face.pitch_mm, face.pillar_side_mm, mesh)
-    ey, py = _axis_edges(face.cols, face.pitch_mm, face.pillar_side_mm, mesh)
-    per = 2 * mesh.annulus_cells + mesh.pillar_cells
-    return FaceGrid(
-        x_mm=0.5 * (ex[1:] + ex[:-1]), y_mm=0.5 * (ey[1:] + ey[:-1]),
-        dx_mm=np.diff(ex), dy_mm=np.diff(ey),
-        pillar=px[:, None] & py[None, :],
-        taxel_row=np.repeat(np.arange(face.rows), per), taxel_col=np.repeat(np.arange(face.cols), per),
-    )
+def closed_form_ratio(modulus_kpa, thickness_mm, face: FaceGeometry) -> np.ndarray:
+    """The paper's rigid-indenter force ratio (1 + lam)/(1 + lam + A), lam = E T_c/(E_c T)."""
+    return face.rigid_share(np.asarray(modulus_kpa, dtype=float) / float(thickness_mm))
 
 
 @dataclass(frozen=True)
 class ContactSolution:
-    """Per-taxel reactions (N) for a jaw displacement of 1 mm: pillar, whole taxel, and the jaw's total."""
+    """Per-taxel reactions (N) for a jaw displacement of 1 mm, and the tissue stiffness each taxel saw."""
 
     rigid_n_per_mm: np.ndarray  # (rows, cols)
     total_n_per_mm: np.ndarray  # (rows, cols)
-    jaw_n_per_mm: float
+    stiffness_kpa_per_mm: np.ndarray  # (rows, cols) mean k_eff over the taxel's tissue cells (NaN: none)
+
+    @property
+    def jaw_n_per_mm(self) -> float:
+        """The jaw's stiffness: its force per mm of squeeze."""
+        return float(self.total_n_per_mm.sum())
 
     @property
     def force_ratio(self) -> np.ndarray:
@@ -147,9 +116,10 @@ class ContactSolution:
     def unit_loads(self) -> np.ndarray:
         """``(rows, cols, 2)`` newtons through (rigid, total) film per newton of jaw force."""
         out = np.zeros((*self.total_n_per_mm.shape, 2))
-        if self.jaw_n_per_mm > 0:
-            out[..., 0] = self.rigid_n_per_mm / self.jaw_n_per_mm
-            out[..., 1] = self.total_n_per_mm / self.jaw_n_per_mm
+        jaw = self.jaw_n_per_mm
+        if jaw > 0:
+            out[..., 0] = self.rigid_n_per_mm / jaw
+            out[..., 1] = self.total_n_per_mm / jaw
         return out
 
 
@@ -158,113 +128,74 @@ def _harmonic(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.where((a > 0) & (b > 0), 2.0 * a * b / (a + b), 0.0)
 
 
-def layer_thicknesses_mm(thickness_mm: float, face: FaceGeometry, mesh: Mesh) -> np.ndarray:
-    """Cell heights through the layer, face first: graded geometrically from the pillar's cell size.
-
-    The field varies fastest next to the pillar's edges, on the scale of the pillar
-    cells; far from the face only on the scale of the pitch and of T. The first
-    layer is as high as a pillar cell is wide (or T/layers if that is smaller) and
-    the heights grow by a constant factor to fill T.
-    """
-    n = mesh.layers
-    first = min(thickness_mm / n, face.pillar_side_mm / mesh.pillar_cells)
-    if n == 1 or first * n >= thickness_mm * (1 - 1e-12):
-        return np.full(n, thickness_mm / n)
-    from scipy.optimize import brentq
-
-    def excess(q):
-        return first * (q**n - 1) / (q - 1) - thickness_mm
-
-    q = brentq(excess, 1.0 + 1e-9, 1e3)
-    return first * q ** np.arange(n)
-
-
 def solve_contact(modulus_kpa: np.ndarray, thickness_mm: float, face: FaceGeometry,
-                  mesh: Mesh = Mesh(), coupling: float = 1.0) -> ContactSolution:
-    """Reactions of the face when the jaw moves 1 mm into a layer of modulus ``modulus_kpa``.
+                  coupling: float = 1.0) -> ContactSolution:
+    """Reactions of every taxel when the jaw squeezes a layer of modulus ``modulus_kpa`` by 1 mm.
 
-    ``modulus_kpa`` is ``(nx, ny)`` on ``face_grid(face, mesh)``'s cells (0 or NaN:
-    no tissue there). ``coupling`` scales the shear modulus G = coupling * E/3 (0:
-    independent columns, the paper's Winkler model). Units: kPa and mm, so forces
-    come out in mN per mm and are converted to N per mm.
+    ``modulus_kpa`` is ``(rows*n, cols*n)``: n x n cells per taxel, row-major like
+    the taxels (0 or NaN: no tissue on that cell). ``coupling`` scales the shear
+    modulus (1: G = E/3; 0: independent columns, the paper's Winkler model).
+    Units kPa and mm (forces in mN, returned in N).
     """
     t = float(thickness_mm)
     if not (math.isfinite(t) and t > 0):
         raise InvalidValueError(f"thickness_mm must be positive and finite, got {thickness_mm!r}")
-    grid = face_grid(face, mesh)
     e = np.nan_to_num(np.asarray(modulus_kpa, dtype=float), nan=0.0)
-    if e.shape != grid.pillar.shape:
-        raise InvalidValueError(f"modulus grid is {e.shape}, the mesh has {grid.pillar.shape} cells")
+    nx, ny = e.shape
+    if nx % face.rows or ny % face.cols or nx // face.rows != ny // face.cols:
+        raise InvalidValueError(f"modulus grid {e.shape} is not n x n cells on each of {face.rows}x{face.cols} taxels")
     if np.any(e < 0):
         raise InvalidValueError("modulus_kpa must be >= 0")
-    nx, ny, nz = e.shape[0], e.shape[1], mesh.layers
-    dz = layer_thicknesses_mm(t, face, mesh)
-    area = grid.dx_mm[:, None] * grid.dy_mm[None, :]
-    on = e > 0
+    n = nx // face.rows
+    h = face.pitch_mm / n
+    area = h * h
+    k_t = e / t  # tissue column stiffness per area
+    on = k_t > 0
+    k_face = np.zeros_like(k_t)
+    k_taxel = face.taxel_stiffness(k_t[on])
+    k_face[on] = k_taxel * k_t[on] / (k_t[on] - k_taxel)  # series with k_t gives the taxel's stiffness
+    shear = coupling * SHEAR_PER_YOUNG * VLASOV_PROFILE * e * t  # G T/3 per cell
     index = -np.ones((nx, ny), np.int64)
-    index[on] = np.arange(int(on.sum()))
-    n_col = int(on.sum())
-    rows_ = face.rows
-    if n_col == 0:
-        zeros = np.zeros((rows_, face.cols))
-        return ContactSolution(zeros, zeros.copy(), 0.0)
-    e_on, a_on = e[on], area[on]
-    ea = e_on * a_on
-    vertical = ea[None, :] / (0.5 * (dz[1:] + dz[:-1]))[:, None]  # (nz - 1, n): centre to centre
-    kc = face.compliant_stiffness_kpa_per_mm
-    half = 2.0 * ea / dz[0]  # bottom cell centre to the face
-    bottom = np.where(grid.pillar[on], half, 1.0 / (1.0 / half + 1.0 / (kc * a_on)))
-    top = 2.0 * ea / dz[-1]
-    g = coupling * SHEAR_PER_YOUNG * e
-    # Lateral conductances between neighbouring cells of one layer (harmonic mean of G).
-    cx = _harmonic(g[1:, :], g[:-1, :]) * grid.dy_mm[None, :] / (0.5 * (grid.dx_mm[1:] + grid.dx_mm[:-1]))[:, None]
-    cy = _harmonic(g[:, 1:], g[:, :-1]) * grid.dx_mm[:, None] / (0.5 * (grid.dy_mm[1:] + grid.dy_mm[:-1]))[None, :]
+    count = int(on.sum())
+    index[on] = np.arange(count)
+    diag = ((k_t + k_face) * area)[on]
     ii, jj, vv = [], [], []
-    diag = np.zeros((nz, n_col))
-    diag[0] += bottom
-    diag[-1] += top
-    for k in range(nz - 1):
-        diag[k] += vertical[k]
-        diag[k + 1] += vertical[k]
-        a_idx = k * n_col + np.arange(n_col)
-        ii += [a_idx, a_idx + n_col]
-        jj += [a_idx + n_col, a_idx]
-        vv += [-vertical[k], -vertical[k]]
-    for c, sl_a, sl_b in ((cx, (slice(1, None), slice(None)), (slice(None, -1), slice(None))),
-                          (cy, (slice(None), slice(1, None)), (slice(None), slice(None, -1)))):
-        mask = c > 0
-        ia, ib, c_unit = index[sl_a][mask], index[sl_b][mask], c[mask]
-        for k in range(nz):
-            off = k * n_col
-            cv = c_unit * dz[k]
-            ii += [ia + off, ib + off]
-            jj += [ib + off, ia + off]
-            vv += [-cv, -cv]
-            np.add.at(diag[k], ia, cv)
-            np.add.at(diag[k], ib, cv)
-    n = nz * n_col
-    ii.append(np.arange(n))
-    jj.append(np.arange(n))
-    vv.append(diag.ravel())
-    k_mat = sp.csc_matrix((np.concatenate(vv), (np.concatenate(ii), np.concatenate(jj))), shape=(n, n))
-    rhs = np.zeros(n)
-    rhs[(nz - 1) * n_col:] = top  # the jaw at displacement 1
-    u = spla.spsolve(k_mat, rhs, permc_spec="MMD_AT_PLUS_A")
-    u0, u_top = u[:n_col], u[(nz - 1) * n_col:]
-    reaction = bottom * u0 * 1e-3  # mN -> N
-    jaw = float(np.sum(top * (1.0 - u_top)) * 1e-3)
-    pillar_on = grid.pillar[on]
-    r_idx = np.broadcast_to(grid.taxel_row[:, None], (nx, ny))[on]
-    c_idx = np.broadcast_to(grid.taxel_col[None, :], (nx, ny))[on]
-    rigid = np.zeros((rows_, face.cols))
-    total = np.zeros((rows_, face.cols))
-    np.add.at(total, (r_idx, c_idx), reaction)
-    np.add.at(rigid, (r_idx[pillar_on], c_idx[pillar_on]), reaction[pillar_on])
-    return ContactSolution(rigid, total, jaw)
+    for c, a_sl, b_sl in ((_harmonic(shear[1:], shear[:-1]), np.s_[1:, :], np.s_[:-1, :]),
+                          (_harmonic(shear[:, 1:], shear[:, :-1]), np.s_[:, 1:], np.s_[:, :-1])):
+        mask = c > 0  # edge length h over centre distance h: the conductance is the shear parameter
+        ia, ib, cv = index[a_sl][mask], index[b_sl][mask], c[mask]
+        ii += [ia, ib]
+        jj += [ib, ia]
+        vv += [-cv, -cv]
+        np.add.at(diag, ia, cv)
+        np.add.at(diag, ib, cv)
+    w = np.zeros((nx, ny))
+    if count:
+        ii.append(np.arange(count))
+        jj.append(np.arange(count))
+        vv.append(diag)
+        k_mat = sp.csc_matrix((np.concatenate(vv), (np.concatenate(ii), np.concatenate(jj))),
+                              shape=(count, count))
+        w[on] = spla.spsolve(k_mat, (k_t * area)[on])
+    pressure = k_face * w  # kPa per mm of jaw squeeze
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k_eff = np.where(on, pressure / (1.0 - w), 0.0)
+    blocks = (face.rows, n, face.cols, n)
+    total = (pressure * area).reshape(blocks).sum(axis=(1, 3)) * 1e-3  # mN -> N
+    cells = on.reshape(blocks).sum(axis=(1, 3))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k_mean = np.where(cells > 0, k_eff.reshape(blocks).sum(axis=(1, 3)) / cells, np.nan)
+    rigid = np.where(cells > 0, total * face.rigid_share(np.nan_to_num(k_mean)), 0.0)
+    return ContactSolution(rigid, total, k_mean)
 
 
-def closed_form_ratio(modulus_kpa, thickness_mm, face: FaceGeometry) -> np.ndarray:
-    """The paper's rigid-indenter force ratio (1 + lam)/(1 + lam + A), lam = E T_c/(E_c T)."""
-    lam = (np.asarray(modulus_kpa, dtype=float) * face.compliant_thickness_mm
-           / (face.compliant_modulus_kpa * float(thickness_mm)))
-    return (1.0 + lam) / (1.0 + lam + face.area_ratio)
+def cell_centres_mm(rows: int, cols: int, pitch_mm: float, cells_per_taxel: int,
+                    x_mm: float, y_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Tissue coordinates of the cell centres ``(rows*n,)`` and ``(cols*n,)`` for a jaw centred at (x, y)."""
+    n = cells_per_taxel
+    h = pitch_mm / n
+
+    def axis(count: int, centre: float) -> np.ndarray:
+        return centre + (np.arange(count * n) + 0.5) * h - 0.5 * count * pitch_mm
+
+    return axis(rows, x_mm), axis(cols, y_mm)

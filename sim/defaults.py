@@ -1,8 +1,9 @@
-"""Where the simulator's defaults come from: the shipped device file and calibration.
+"""Where the simulator's defaults come from: the shipped device file (and where the calibration is).
 
-The simulator must speak the same device and curve as the pipeline that reads
-it, so both come from ``feedback`` (``load_device_config``, ``load_calibration``),
-loaded once per process (they are immutable; the calibration builds tables).
+The simulator speaks the same device as the pipeline that reads it, so the
+device comes from ``feedback.device_config``, loaded once per process. It never
+loads the calibration (an import-linter contract): only its path, to attach it
+to recordings.
 """
 
 from __future__ import annotations
@@ -38,14 +39,6 @@ def device_info_like(info: DeviceInfo | None, path: str | Path | None = None) ->
                       info.device_id or base.device_id)
 
 
-@functools.lru_cache(maxsize=4)
-def curve(path: str | None = None):
-    """The calibrated force-ratio curve (``force_ratio(modulus_kpa)``)."""
-    from feedback.calibration import load_calibration
-
-    return load_calibration(path)
-
-
 def device_path() -> Path | None:
     """The shipped device file, or None if this build has none."""
     from feedback.device_config import DEFAULT_DEVICE
@@ -55,7 +48,7 @@ def device_path() -> Path | None:
 
 def calibration_path() -> Path | None:
     """The shipped calibration file, or None if this build has none."""
-    from feedback.calibration import default_calibration_path
+    from resources import resource_path  # the path feedback.calibration loads by default
 
-    path = default_calibration_path()
+    path = resource_path("calibration", "default.toml")
     return path if path.is_file() else None

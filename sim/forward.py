@@ -5,32 +5,27 @@ Chain, per frame (vectorised over frames and taxels):
 1. Grasp profile -> jaw force F(t) (close, squeeze to a target, hold with an
    optional 10 Hz vibration as in the paper's set-up, release; or a continuous
    hold-and-vibrate for streaming).
-2. Jaw -> taxels. The jaw is rows x cols taxels at the device pitch, centred on
-   the grasp position; taxel (r, c) sits at
-   ``x + (r - (rows-1)/2)*pitch, y + (c - (cols-1)/2)*pitch``. Each taxel's
-   modulus is the mean over its footprint (``supersample`` x ``supersample``
-   points); the share of its footprint on the tissue is its coverage. A rigid jaw
-   squeezes like a rigid indenter: every contacted taxel is pressed by the same
-   displacement, so its force is proportional to its stiffness. A taxel of the
-   paper's sensor over tissue of modulus E has rigid-part stiffness
-   ``A_r*E/T`` and total stiffness ``A_r*E/(T*FR(E))`` (FR the force ratio), so
-   the load shares as ``coverage*E/FR(E)``. Off-tissue taxels get no load.
-3. Each taxel's rigid/total split is the calibrated curve's ``force_ratio`` at
-   the local (effective) modulus.
+2. Jaw -> films: the contact model (``sim.contact``: a shear-coupled tissue layer
+   of the phantom's thickness on the face of rigid pillars in compliant annuli)
+   gives each taxel's rigid and total force per newton of jaw force, solved once
+   per position (``sim.tissue_loads``). It never uses the calibration the
+   pipeline inverts.
+3. Tissue beyond linear elasticity, from the phantom file: neo-Hookean strain
+   stiffening (the films integrate the tangent split over the load) and Prony
+   relaxation E(t) = E (1 + sum g_i exp(-t/tau_i)): each branch adds the split's
+   change at E (1 + g_i) on the jaw force high-passed at tau_i, so fast force
+   changes see the stiffer instantaneous modulus and the rigid film leads the
+   total film in phase at 10 Hz.
 4. Films and charge amplifier: volts = sensitivity * high-pass(force), the
    first-order recursion of ``feedback.conditioning.HighPass`` with the device
-   file's time constant (the one the pipeline inverts); then Gaussian noise in
-   counts (float32), ADC quantisation to int16 with saturation. Without pulsing
-   vessels or strain stiffening the per-taxel load per newton of jaw force is
-   fixed, so the jaw force is filtered once and scaled per taxel (exact, by
-   linearity), which is what makes the simulator fast.
+   file's time constant; each taxel's films differ from the file's nominal
+   sensitivity by a fixed, seeded few percent (``film_mismatch``; what a lab's
+   equilibration corrects). Then Gaussian noise in counts, ADC quantisation to
+   int16 with saturation. With loads fixed per position the jaw force is
+   filtered once and scaled per taxel (exact, by linearity).
 
-Optional effects the paper names as what its linear model misses (both off by
-default): rubber non-linearity (strain stiffening, E_eff = E*(1 + beta*strain),
-strain = jaw displacement / thickness, solved by fixed-point iteration) and
-viscoelasticity (a standard linear solid with relaxation strength g and time
-constant tau_v: the split is taken at its storage modulus at the profile's
-vibration frequency, E' = E*(1 + g*(w*tau_v)**2/(1 + (w*tau_v)**2))).
+The jaw gap (the tissue's thickness less its squeeze) comes with every frame
+(``jaw_gap_mm``): what a jaw encoder would report.
 
 Deterministic for a seed: frames depend only on the seed, the settings and the
 frame index, not on how ``generate`` calls chop the stream.
@@ -40,45 +35,38 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
 from devices.errors import positive as _positive
-from devices.types import RIGID_CHANNEL, TOTAL_CHANNEL, DeviceInfo
-from feedback.model import rigid_force_ratio
+from devices.types import DeviceInfo
+from sim.contact import FaceGeometry
 from sim.films import FilmModel
 from sim.grasp import GraspProfile
 from sim.phantoms import Phantom
 from sim.taxel_field import taxel_field
+from sim.tissue_loads import TissueLoads, jaw_gap_mm
 
 INT16_MIN, INT16_MAX = -32768, 32767
-MAX_STRAIN = 0.8  # the non-linear model's strain is capped here (tissue cannot be squeezed flat)
+DEFAULT_FILM_MISMATCH = 0.02  # standard deviation of each film's gain about the file's (2 %)
+FILM_MISMATCH_SEED = 13  # the simulated device's own films: one fixed pattern, not the noise seed
 
 
-@dataclass(frozen=True)
-class ModelCurve:
-    """The 2D model's rigid-indenter force ratio at lam = s*E (uncalibrated; tests and fallback).
-
-    The calibrated curve (``feedback.calibration``) is the default; this one is
-    the same physics with stated parameters, for when a known closed form helps.
-    """
-
-    s_per_kpa: float = 0.05
-    area_ratio: float = 11.6
-
-    def force_ratio(self, modulus_kpa) -> np.ndarray:
-        return rigid_force_ratio(self.s_per_kpa * np.asarray(modulus_kpa, dtype=float), self.area_ratio)
+def face_of(config, info: DeviceInfo | None = None) -> FaceGeometry:
+    """The sensor face of a ``feedback.device_config.DeviceConfig`` (with ``info``'s shape, if given)."""
+    info = info or config.info
+    return FaceGeometry(info.rows, info.cols, info.pitch_mm, config.area_ratio,
+                        config.compliant_modulus_kpa, config.compliant_thickness_mm)
 
 
 class TissueSimulator:
     """A ``FrameGenerator``: int16 counts of a jaw grasping a phantom (see the module doc).
 
-    ``curve`` is anything with ``force_ratio(modulus_kpa)`` (default: the shipped
-    calibration); ``films`` the PVDF/amplifier model (default: the shipped device
-    file). ``set_position`` and ``set_profile`` may be called from any thread
+    ``films`` (the PVDF/amplifier model) and ``face`` (pillars, annuli, compliant
+    layer) default to the shipped device file's; ``coupling`` scales the tissue's
+    shear coupling (0: the paper's independent columns). ``set_position`` and ``set_profile`` may be called from any thread
     while another generates; they take effect at the next ``generate`` call.
     """
 
@@ -87,37 +75,41 @@ class TissueSimulator:
         phantom: Phantom,
         info: DeviceInfo | None = None,
         *,
-        curve=None,
         films: FilmModel | None = None,
+        face: FaceGeometry | None = None,
         profile: GraspProfile | None = None,
         position_mm: tuple[float, float] | None = None,
         seed: int = 0,
-        nonlinearity: float = 0.0,
-        viscoelastic_gain: float = 0.0,
-        viscoelastic_tau_s: float = 0.05,
+        coupling: float = 1.0,
+        film_mismatch: float = DEFAULT_FILM_MISMATCH,
         supersample: int = 3,
     ) -> None:
         from sim import defaults
 
-        if info is None or films is None:
+        if info is None or films is None or face is None:
             dev_info, dev_films = defaults.device()
             info = info or dev_info
             films = films or dev_films
+            face = face or face_of(defaults.device_config(), info)
         if not isinstance(info, DeviceInfo):
             raise InvalidValueError(f"info must be a DeviceInfo, got {type(info).__name__}")
+        if (face.rows, face.cols, face.pitch_mm) != (info.rows, info.cols, info.pitch_mm):
+            face = FaceGeometry(info.rows, info.cols, info.pitch_mm, face.area_ratio,
+                                face.compliant_modulus_kpa, face.compliant_thickness_mm)
         self._info = info
-        self._curve = curve if curve is not None else defaults.curve()
+        self._face = face
         self._films = films
         self._phantom = phantom
         if not (isinstance(supersample, int) and 1 <= supersample <= 16):
             raise InvalidValueError(f"supersample must be an integer in 1..16, got {supersample!r}")
         self._supersample = supersample
-        self._nonlinearity = _positive("nonlinearity", nonlinearity, allow_zero=True)
-        self._viscoelastic_gain = _positive("viscoelastic_gain", viscoelastic_gain, allow_zero=True)
-        self._viscoelastic_tau_s = _positive("viscoelastic_tau_s", viscoelastic_tau_s)
+        self._coupling = _positive("coupling", coupling, allow_zero=True)
+        self._film_mismatch = _positive("film_mismatch", film_mismatch, allow_zero=True)
+        if self._film_mismatch > 0.2:
+            raise InvalidValueError(f"film_mismatch must be at most 0.2 (20 %), got {film_mismatch!r}")
         # Loads vary frame by frame only with a pulsing vessel or strain stiffening; otherwise
         # the per-taxel load per newton of jaw force is fixed for a position and profile.
-        self._static = not phantom.pulsing and self._nonlinearity == 0
+        self._static = not phantom.pulsing and phantom.stiffening is None
         self._seed = int(seed)
         self._rng = np.random.default_rng(self._seed)
         self._lock = threading.Lock()
@@ -128,15 +120,28 @@ class TissueSimulator:
         # The charge amplifier: the recursion of feedback.conditioning.HighPass
         # (a = tau/(tau + dt); tests check they agree), with its state per taxel and
         # channel kept here so the static path can filter the jaw force once and scale it.
-        a = films.tau_s / (films.tau_s + 1.0 / info.sample_rate_hz)
+        dt = 1.0 / info.sample_rate_hz
+        a = films.tau_s / (films.tau_s + dt)
         self._hp_b, self._hp_a = np.array([a, -a]), np.array([1.0, -a])
         self._hp_zi = np.zeros((1, *info.shape))
-        self._volts_per_n = films.volts_per_newton((info.rows, info.cols))
+        # Prony branches: each a first-order high-pass of the jaw force (its own state).
+        self._prony = tuple((g, np.array([tau / (tau + dt), -tau / (tau + dt)]),
+                             np.array([1.0, -tau / (tau + dt)])) for g, tau in phantom.prony)
+        self._prony_zi = np.zeros((len(self._prony), 1))
+        gain = np.ones((info.rows, info.cols, 2))
+        if self._film_mismatch > 0:
+            spread = np.random.default_rng(FILM_MISMATCH_SEED).standard_normal(gain.shape)
+            gain += self._film_mismatch * np.clip(spread, -3.0, 3.0)
+        self._film_gain = gain
+        self._volts_per_n = films.volts_per_newton((info.rows, info.cols)) * gain
         self._unit_cache: np.ndarray | None = None
+        self._loads: TissueLoads | None = None
         if position_mm is None:
             position_mm = (phantom.size_mm[0] / 2.0, phantom.size_mm[1] / 2.0)
         self._position = (0.0, 0.0)
         self._field = None
+        self._last_gap_mm = float(phantom.thickness_mm)
+        self._last_gaps: np.ndarray | None = None
         self.set_position(*position_mm)
 
     # --- the FrameGenerator protocol ------------------------------------------------
@@ -161,26 +166,38 @@ class TissueSimulator:
         return counts.astype(np.int16)
 
     @property
-    def nonlinearity(self) -> float:
-        return self._nonlinearity
+    def coupling(self) -> float:
+        return self._coupling
 
     @property
-    def viscoelastic_gain(self) -> float:
-        return self._viscoelastic_gain
+    def face(self) -> FaceGeometry:
+        return self._face
 
     @property
-    def viscoelastic_tau_s(self) -> float:
-        return self._viscoelastic_tau_s
+    def film_gain(self) -> np.ndarray:
+        """``(rows, cols, 2)`` each film's sensitivity over the device file's (the mismatch)."""
+        return self._film_gain.copy()
+
+    def jaw_gap_mm(self) -> float:
+        """The jaw gap at the last generated frame (mm): the tissue's thickness less its squeeze."""
+        with self._lock:
+            return self._last_gap_mm
+
+    def last_jaw_gaps_mm(self) -> np.ndarray | None:
+        """The jaw gap (mm) at each frame of the last ``generate`` call (None before any)."""
+        with self._lock:
+            return self._last_gaps
+
+    def jaw_gaps_mm(self, jaw_force_n: np.ndarray) -> np.ndarray:
+        """The jaw gap (mm) at the given jaw forces, at the current position."""
+        with self._lock:
+            return self._gaps_locked(np.asarray(jaw_force_n, dtype=float))
 
     # --- controls ---------------------------------------------------------------------
 
     @property
     def phantom(self) -> Phantom:
         return self._phantom
-
-    @property
-    def curve(self):
-        return self._curve
 
     @property
     def films(self) -> FilmModel:
@@ -212,9 +229,12 @@ class TissueSimulator:
         if not (math.isfinite(x_mm) and math.isfinite(y_mm)):
             raise InvalidValueError(f"position must be finite, got ({x_mm!r}, {y_mm!r})")
         field = taxel_field(self._phantom, self._info, x_mm, y_mm, self._supersample)
+        loads = TissueLoads(self._phantom, self._info, self._face, x_mm, y_mm, self._coupling)
         with self._lock:
             self._position = (x_mm, y_mm)
             self._field = field
+            self._loads = loads
+            self._jaw_stiffness = None
             self._unit_cache = None
 
     def set_profile(self, profile: GraspProfile, restart: bool = True) -> None:
@@ -253,26 +273,20 @@ class TissueSimulator:
                 modulus += wave[:, None, None] * weight[None]
         return modulus
 
-    def _effective_modulus(self, modulus: np.ndarray) -> np.ndarray:
-        g = self._viscoelastic_gain
-        if g == 0:
-            return modulus
-        omega = 2 * np.pi * (self._profile.vibration_hz if self._profile.vibration_n > 0
-                             else 1.0 / (2 * self._profile.close_s))
-        wt2 = (omega * self._viscoelastic_tau_s) ** 2
-        return modulus * (1.0 + g * wt2 / (1.0 + wt2))
-
     def _volts_locked(self, n: int) -> np.ndarray:
         """Film voltages ``(n, rows, cols, 2)`` of the next n frames (advances the frame count)."""
         info = self._info
         frames = self._frame + np.arange(n)
         jaw_force = self._jaw_force_locked(frames - self._profile_start_frame)
         self._frame += n
+        self._last_gaps = self._gaps_locked(jaw_force)
         if n == 0:
             return np.zeros((0, *info.shape))
-        if self._static:
+        self._last_gap_mm = float(self._last_gaps[-1])
+        loads = self._loads
+        if self._static and not self._prony:
             if self._unit_cache is None:
-                self._unit_cache = self._unit_loads(self._modulus_locked(np.zeros(1)), jaw_force[:1])[0]
+                self._unit_cache = loads.unit()
             unit = self._unit_cache  # (rows, cols, 2): N through each film per N of jaw force
             # Linear and time-invariant: HP(jaw * unit) = HP0(jaw) * unit + the free response
             # of the carried state, zi * a**k.
@@ -282,10 +296,35 @@ class TissueSimulator:
             self._hp_zi = (self._hp_b[0] * (y[-1] - jaw_force[-1] * unit))[None]
         else:
             t = frames / info.sample_rate_hz
-            forces = jaw_force[:, None, None, None] * self._unit_loads(self._modulus_locked(t), jaw_force)
+            if self._phantom.stiffening is not None:
+                forces = loads.stiffened_film_forces(jaw_force, self._max_force_n())
+            elif self._phantom.pulsing:
+                forces = jaw_force[:, None, None, None] * loads.pulsing_units(t)
+            else:
+                forces = jaw_force[:, None, None, None] * loads.unit()
+            if self._prony:
+                forces = forces + self._relaxation(jaw_force, loads)
             y, self._hp_zi = lfilter(self._hp_b, self._hp_a, forces, axis=0, zi=self._hp_zi)
         y *= self._volts_per_n
         return y
+
+    def _relaxation(self, jaw_force: np.ndarray, loads: TissueLoads) -> np.ndarray:
+        """Prony branches: split change at E (1 + g_i), times the jaw force high-passed at tau_i."""
+        base = loads.unit()
+        extra = np.zeros((jaw_force.size, *base.shape))
+        for i, (g, b, a) in enumerate(self._prony):
+            hp, self._prony_zi[i] = lfilter(b, a, jaw_force, zi=self._prony_zi[i])
+            extra += hp[:, None, None, None] * (loads.unit(1.0 + g) - base)
+        return extra
+
+    def _max_force_n(self) -> float:
+        p = self._profile
+        return p.target_force_n + p.vibration_n
+
+    def _gaps_locked(self, jaw_force: np.ndarray) -> np.ndarray:
+        if self._jaw_stiffness is None:
+            self._jaw_stiffness = self._loads.jaw_stiffness_n_per_mm()
+        return jaw_gap_mm(self._phantom.thickness_mm, jaw_force, self._jaw_stiffness)
 
     def _jaw_force_locked(self, k: np.ndarray) -> np.ndarray:
         """Jaw force at profile frames k >= 0, from a table of one period when the period is whole frames.
@@ -321,60 +360,12 @@ class TissueSimulator:
     def _hp_a_pow(self, n: int) -> np.ndarray:
         return (-self._hp_a[1]) ** np.arange(n, dtype=float)
 
-    def _unit_loads(self, modulus: np.ndarray, jaw_force: np.ndarray) -> np.ndarray:
-        """Force through (rigid, total) film per N of jaw force, ``(m, rows, cols, 2)`` for m moduli."""
-        field = self._field
-        on = field.coverage > 0
-        modulus = self._effective_modulus(modulus)
-        if self._nonlinearity > 0 and on.any():
-            modulus = self._stiffen(np.broadcast_to(modulus, (jaw_force.size, *modulus.shape[1:])),
-                                    jaw_force, on)
-        m = modulus.shape[0]
-        ratio = np.zeros(modulus.shape)
-        ratio[:, on] = self._force_ratio(modulus[:, on])
-        stiffness = np.zeros(modulus.shape)
-        stiffness[:, on] = field.coverage[on] * modulus[:, on] / ratio[:, on]
-        total_stiffness = stiffness.sum(axis=(1, 2))[:, None, None]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            share = np.where(total_stiffness > 0, stiffness / total_stiffness, 0.0)
-        unit = np.empty((m, *modulus.shape[1:], 2))
-        unit[..., RIGID_CHANNEL] = ratio * share
-        unit[..., TOTAL_CHANNEL] = share
-        return unit
-
-    def _force_ratio(self, modulus: np.ndarray) -> np.ndarray:
-        ratio = np.asarray(self._curve.force_ratio(modulus), dtype=float)
-        if not np.all(np.isfinite(ratio)):
-            bad = modulus[~np.isfinite(ratio)]
-            raise InvalidValueError(
-                f"the force-ratio curve has no value at {float(bad.flat[0]):.4g} kPa "
-                "(a phantom modulus outside the curve's range)"
-            )
-        return ratio
-
-    def _stiffen(self, modulus: np.ndarray, jaw_force: np.ndarray, on: np.ndarray) -> np.ndarray:
-        """Strain-stiffened modulus E*(1 + beta*strain), strain = jaw displacement / thickness."""
-        area_ratio = float(getattr(self._curve, "area_ratio", 11.6))
-        rigid_area_mm2 = self._info.pitch_mm**2 / (1.0 + area_ratio)
-        thickness = self._phantom.thickness_mm
-        cover = self._field.coverage[on]
-        base = modulus[:, on]
-        current = base
-        for _ in range(4):
-            k_n_per_mm = cover * rigid_area_mm2 * current * 1e-3 / (thickness * self._force_ratio(current))
-            strain = np.minimum(jaw_force / k_n_per_mm.sum(axis=1) / thickness, MAX_STRAIN)
-            current = base * (1.0 + self._nonlinearity * strain[:, None])
-        out = np.array(modulus)
-        out[:, on] = current
-        return out
-
     def with_settings(self, **changes) -> TissueSimulator:
         """A fresh simulator (frame 0) with the same settings except ``changes``."""
         settings = {
-            "info": self._info, "curve": self._curve, "films": self._films, "profile": self._profile,
-            "position_mm": self._position, "seed": self._seed, "nonlinearity": self.nonlinearity,
-            "viscoelastic_gain": self.viscoelastic_gain, "viscoelastic_tau_s": self.viscoelastic_tau_s,
-            "supersample": self._supersample,
+            "info": self._info, "films": self._films, "face": self._face, "profile": self._profile,
+            "position_mm": self._position, "seed": self._seed, "coupling": self._coupling,
+            "film_mismatch": self._film_mismatch, "supersample": self._supersample,
         }
         settings.update(changes)
         phantom = settings.pop("phantom", self._phantom)

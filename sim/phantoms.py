@@ -89,6 +89,16 @@ class Phantom:
     inclusions: tuple[Inclusion, ...] = ()
     description: str = ""
     source: str = field(default="", compare=False)
+    # Beyond linear elasticity (docs/simulator.md): None or "neo-hookean", and Prony
+    # branches (g_i, tau_i s) of the relaxation modulus E(t) = E (1 + sum g_i exp(-t/tau_i)),
+    # E = modulus_kpa the relaxed (long-time) modulus.
+    stiffening: str | None = None
+    prony: tuple[tuple[float, float], ...] = ()
+
+    @property
+    def linear_elastic(self) -> bool:
+        """No stiffening and no relaxation: ``modulus_kpa`` is then the truth a reading is judged by."""
+        return self.stiffening is None and not self.prony
 
     @property
     def pulsing(self) -> bool:
@@ -157,6 +167,7 @@ def _inclusion_table(shape: type[InclusionShape]) -> Table:
                   "modulus_kpa": _POSITIVE_KPA, **shape.fields, **pulse}, closed=True, name=f"a {shape.name}")
 
 
+STIFFENING_MODELS = ("", "neo-hookean")
 _POSITIVE_KPA = Number(0.0, MAX_MAGNITUDE, lo_open=True, unit="kPa")
 _NON_NEGATIVE_HZ = Number(0.0, MAX_MAGNITUDE, unit="Hz", default=0.0)
 _NON_NEGATIVE_KPA = Number(0.0, MAX_MAGNITUDE, unit="kPa", default=0.0)
@@ -168,6 +179,10 @@ TISSUE_FILE = FileSchema("tissue file", {
     "modulus_kpa": _POSITIVE_KPA,
     "inclusions": TableList(Variant("shape", {name: _inclusion_table(shape) for name, shape in SHAPES.items()}),
                             min_count=0, default=()),
+    "stiffening": Text(choices=STIFFENING_MODELS, default=""),
+    "prony": TableList(Table({"g": Number(0.0, 100.0, lo_open=True),
+                              "tau_s": Number(0.0, MAX_MAGNITUDE, lo_open=True, unit="s")},
+                             closed=True, name="a Prony branch"), min_count=0, default=()),
 }, closed=True, name="a phantom")
 
 
@@ -185,4 +200,5 @@ def parse_phantom(data: dict, source: str = "<phantom>") -> Phantom:
                   t.get("pulse_hz", 0.0), t.get("pulse_kpa", 0.0))
         for t in doc["inclusions"])
     return Phantom(doc["name"], doc["thickness_mm"], doc["size_mm"], doc["modulus_kpa"], inclusions,
-                   doc["description"], source)
+                   doc["description"], source, stiffening=doc["stiffening"] or None,
+                   prony=tuple((b["g"], b["tau_s"]) for b in doc["prony"]))

@@ -291,8 +291,9 @@ class ReplaySource(ThreadedSource):
             return None
         return float(self._rec.chunk(self._i).time_s[self._j])
 
-    def _deliver(self, block: FrameBlock, host: np.ndarray) -> None:
-        self._push_locked(FrameBlock(self._info, block.counts, block.seq, block.device_time_us, host))
+    def _deliver(self, block: FrameBlock, host: np.ndarray, time_s: np.ndarray) -> None:
+        gaps = self._rec.jaw_gap_at(time_s)  # the recorded jaw gap replays with its frames
+        self._push_locked(FrameBlock(self._info, block.counts, block.seq, block.device_time_us, host, gaps))
 
     def _emit_until(self, media_t: float, wall: float) -> None:
         """Deliver every frame due by replay time ``media_t`` (and before the loop end)."""
@@ -309,7 +310,7 @@ class ReplaySource(ThreadedSource):
             assert c.block is not None
             t = c.time_s[self._j:k]
             host = self._anchor_wall + (t - self._anchor_media) / self._speed
-            self._deliver(c.block.slice(self._j, k), host)
+            self._deliver(c.block.slice(self._j, k), host, t)
             self._j = k
             self._skip_exhausted()
         if self._loop is not None and media_t >= self._loop[1]:
@@ -324,7 +325,7 @@ class ReplaySource(ThreadedSource):
             k = min(self._j + n - done, len(c.time_s))
             assert c.block is not None
             t = c.time_s[self._j:k]
-            self._deliver(c.block.slice(self._j, k), np.full(k - self._j, wall))
+            self._deliver(c.block.slice(self._j, k), np.full(k - self._j, wall), t)
             done += k - self._j
             last_t = float(t[-1])
             self._j = k

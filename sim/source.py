@@ -104,6 +104,7 @@ class SimulatedSource(ThreadedSource):
                 (frames % 2**32).astype(np.uint32),
                 np.round(frames * (1e6 / rate)).astype(np.uint64),
                 np.full(n, time.monotonic()),
+                getattr(self._generator, "last_jaw_gaps_mm", lambda: None)(),
             )
             self._frame += n
             # real time: a consumer that falls behind loses the oldest frames, as a port's buffer

@@ -10,8 +10,11 @@ def register(sub) -> None:
         description=(
             "Fit s = T_c/(E_c*T_s) and the flexibility kappa of the curve "
             "FR(E_s) = model(lam = s*E_s, A, kappa) to a calibration data file (TOML: samples "
-            "with a modulus interval and a measured force ratio), write the calibration file "
-            "and print the fit: parameters, uncertainties, residual per sample, RMS error."
+            "with a modulus interval, a thickness and either a measured force ratio or a recording "
+            "of the sample, whose ratio is measured here through the pipeline; an optional "
+            "uniform-load recording gives each taxel's film gains, stored with the calibration), "
+            "write the calibration file and print the fit: parameters, uncertainties, residual "
+            "per sample, RMS error."
         ),
     )
     p.add_argument("data", metavar="DATA",
@@ -31,8 +34,11 @@ def run(args) -> int:
     if os.path.exists(args.out) and os.path.samefile(args.out, args.data):
         raise InvalidValueError(f"--out {args.out}: is the calibration data {args.data} itself; "
                                 "name another file")
+    equilibration = None
+    if data.needs_measuring or data.equilibration_recording is not None:
+        data, equilibration = _measure(data)
     fit = fit_calibration(data)
-    write_calibration(fit, args.out)
+    write_calibration(fit, args.out, equilibration=equilibration)
     kappa_se = "at bound" if fit.flexibility_at_bound else f"+/- {fit.flexibility_se:.3g}"
     print(f"calibration data: {data.path} ({len(data.samples)} samples)")
     print(f"area ratio A = {data.area_ratio:g}, E_c = {data.compliant_modulus_kpa:g} kPa, "
@@ -45,12 +51,37 @@ def run(args) -> int:
     lo, hi = fit.modulus_range_kpa
     print(f"measurable range: {lo:.4g} - {hi:.4g} kPa (ratio {fit.curve.ratio_range[0]:.4f} - "
           f"{fit.curve.ratio_range[1]:.4f})")
-    print(f"{'sample':>6} {'modulus kPa':>15} {'ratio':>7} {'fitted':>7} {'residual':>9} "
+    print(f"{'sample':>6} {'modulus kPa':>15} {'T mm':>5} {'ratio':>7} {'fitted':>7} {'residual':>9} "
           f"{'predicted kPa':>14}  in interval")
     for r in fit.residuals:
         s = r.sample
         pred = f"{r.predicted_modulus_kpa:14.1f}" if r.flag == Flag.OK else f"{Flag(r.flag).text:>14}"
-        print(f"{s.sample_id:>6} {s.modulus_lo_kpa:7.1f}-{s.modulus_hi_kpa:<7.1f} {s.force_ratio:7.3f} "
+        print(f"{s.sample_id:>6} {s.modulus_lo_kpa:7.1f}-{s.modulus_hi_kpa:<7.1f} "
+              f"{data.sample_thickness_mm(s):5.2f} {s.force_ratio:7.3f} "
               f"{r.fitted_ratio:7.3f} {r.residual:+9.4f} {pred}  {'yes' if r.within_interval else 'NO'}")
     print(f"wrote {args.out}")
     return 0
+
+
+def _measure(data):
+    """Measure the samples' recordings (after equilibrating from the uniform-load one, if any)."""
+    import dataclasses
+
+    from sim.analysis import measure_equilibration, measure_force_ratio
+
+    equilibration = None
+    if data.equilibration_recording is not None:
+        equilibration = measure_equilibration(data.equilibration_recording)
+        g = equilibration
+        print(f"equilibration: {data.equilibration_recording.name}: film gains rigid "
+              f"{g.rigid_gain.min():.3f}-{g.rigid_gain.max():.3f}, total {g.total_gain.min():.3f}-"
+              f"{g.total_gain.max():.3f} (sd {g.gain_sd:.2g})")
+    samples = []
+    for s in data.samples:
+        if s.recording is not None:
+            ratio, spread, windows = measure_force_ratio(s.recording, equilibration)
+            print(f"measured sample {s.sample_id}: {s.recording.name}: ratio {ratio:.4f} "
+                  f"(taxel spread {spread:.4f}, {windows} windows)")
+            s = dataclasses.replace(s, force_ratio=ratio)
+        samples.append(s)
+    return dataclasses.replace(data, samples=tuple(samples)), equilibration

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from devices.types import FrameGenerator
+from sim.contact import closed_form_ratio
 from sim.films import FilmModel
-from sim.forward import ModelCurve, TissueSimulator
+from sim.forward import TissueSimulator
 from sim.grasp import GraspProfile
 from sim.phantoms import parse_phantom
 from sim.taxel_field import taxel_positions_mm
@@ -19,7 +20,8 @@ UNIFORM = {"name": "u", "thickness_mm": 3.0, "size_mm": [200.0, 200.0], "modulus
 
 def quiet(phantom, **kw):
     films = FilmModel(1000.0, 1000.0, 1e9, (0.0, 0.0))  # no noise, no high-pass: counts track force
-    return TissueSimulator(parse_phantom(phantom), films=films, curve=ModelCurve(), **kw)
+    kw.setdefault("film_mismatch", 0.0)
+    return TissueSimulator(parse_phantom(phantom), films=films, **kw)
 
 
 def test_taxel_placement_formula():
@@ -49,7 +51,8 @@ def test_uniform_tissue_shares_load_equally_and_splits_by_the_curve():
     assert total.mean() * sim.info.volts_per_count[1] == pytest.approx(expected_total_v, rel=0.01)
     volts = hold * np.asarray(sim.info.volts_per_count)
     ratio = volts[..., 0].sum() / volts[..., 1].sum()
-    assert ratio == pytest.approx(float(ModelCurve().force_ratio(30.0)), rel=0.01)
+    # a uniform layer has nothing to spread: the paper's closed form, shear or no shear
+    assert ratio == pytest.approx(float(closed_form_ratio(30.0, 3.0, sim.face)), rel=0.01)
 
 
 def test_stiffer_taxels_carry_more_load_and_off_tissue_taxels_none():
@@ -67,7 +70,7 @@ def test_stiffer_taxels_carry_more_load_and_off_tissue_taxels_none():
 
 def test_highpass_decays_a_static_hold():
     films = FilmModel(500.0, 500.0, 0.2, (0.0, 0.0))
-    sim = TissueSimulator(parse_phantom(UNIFORM), films=films, curve=ModelCurve(),
+    sim = TissueSimulator(parse_phantom(UNIFORM), films=films,
                           profile=GraspProfile.hold_and_vibrate(vibration_n=0.0))
     counts = sim.generate(3000)
     assert abs(counts[-1, ..., 1]).max() <= 1  # 2.7 s after closing, the amplifier has forgotten it
@@ -76,15 +79,15 @@ def test_highpass_decays_a_static_hold():
 
 def test_saturation_clips_to_int16():
     films = FilmModel(1e7, 1e7, 1e9, (0.0, 0.0))
-    sim = TissueSimulator(parse_phantom(UNIFORM), films=films, curve=ModelCurve(),
+    sim = TissueSimulator(parse_phantom(UNIFORM), films=films,
                           profile=GraspProfile.hold_and_vibrate())
     counts = sim.generate(500)
     assert counts.max() == 32767
 
 
 def test_deterministic_for_a_seed_and_independent_of_chopping():
-    a = TissueSimulator(parse_phantom(DISC), curve=ModelCurve(), seed=7).generate(700)
-    sim_b = TissueSimulator(parse_phantom(DISC), curve=ModelCurve(), seed=7)
+    a = TissueSimulator(parse_phantom(DISC), seed=7).generate(700)
+    sim_b = TissueSimulator(parse_phantom(DISC), seed=7)
     b = np.concatenate([sim_b.generate(n) for n in (1, 6, 93, 300, 300)])
     assert np.array_equal(a, b)
     assert np.array_equal(sim_b.with_settings().generate(700), a)  # a fresh copy starts at frame 0
@@ -128,15 +131,23 @@ def test_pulsing_vessel_modulates_the_split():
     assert sim.taxel_modulus_kpa(0.375).max() == pytest.approx(40.0)
 
 
-def test_nonlinearity_and_viscoelasticity_stiffen_the_reading():
-    def hold_ratio(**kw):
-        sim = quiet(UNIFORM, profile=GraspProfile.hold_and_vibrate(vibration_n=0.0), **kw)
-        last = sim.generate(800)[-1] * np.asarray(sim.info.volts_per_count)
-        return last[..., 0].sum() / last[..., 1].sum()
+def test_strain_stiffening_and_relaxation_from_the_phantom_file_raise_the_ratio():
+    def hold_ratio(phantom, vibration_n=0.0):
+        sim = quiet(phantom, profile=GraspProfile.hold_and_vibrate(vibration_n=vibration_n))
+        counts = sim.generate(1200).astype(float) * np.asarray(sim.info.volts_per_count)
+        if vibration_n == 0:
+            return counts[-1, ..., 0].sum() / counts[-1, ..., 1].sum()
+        x, y = counts[-500:, ..., 1].sum(axis=(1, 2)), counts[-500:, ..., 0].sum(axis=(1, 2))
+        return np.polyfit(x, y, 1)[0]  # the slope the pipeline reads at 10 Hz
 
-    linear = hold_ratio()
-    assert hold_ratio(nonlinearity=2.0) > linear * 1.01
-    assert hold_ratio(viscoelastic_gain=0.5, viscoelastic_tau_s=0.05) > linear * 1.01
+    linear = hold_ratio(UNIFORM)
+    assert parse_phantom(UNIFORM).linear_elastic
+    stiff = {**UNIFORM, "stiffening": "neo-hookean"}
+    assert not parse_phantom(stiff).linear_elastic
+    assert hold_ratio(stiff) > linear * 1.01  # squeezed rubber is stiffer
+    relaxing = {**UNIFORM, "prony": [{"g": 1.0, "tau_s": 0.05}]}
+    # at 10 Hz (omega tau = 3) the branch is mostly engaged: the films see E (1 + g) more than E
+    assert hold_ratio(relaxing, vibration_n=0.5) > hold_ratio(UNIFORM, vibration_n=0.5) * 1.05
 
 
 def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
@@ -144,8 +155,8 @@ def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
     from feedback.conditioning import HighPass
 
     films = FilmModel(1000.0, 1000.0, 0.05, (0.0, 0.0))
-    sim = TissueSimulator(parse_phantom(DISC), films=films, curve=ModelCurve(), position_mm=(28.0, 14.0))
-    ref = TissueSimulator(parse_phantom(DISC), films=films, curve=ModelCurve(), position_mm=(28.0, 14.0))
+    sim = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
+    ref = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
     ref._static = False  # the general path: per-frame loads through lfilter on every taxel
     hp = HighPass(0.05, sim.info.sample_rate_hz, sim.info.shape)
     chunks = []
@@ -160,7 +171,7 @@ def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
     general = np.concatenate([c[1] for c in chunks])
     np.testing.assert_allclose(fast, general, rtol=1e-9, atol=1e-15)
     # and the general path is the pipeline's HighPass of the film forces
-    sim2 = TissueSimulator(parse_phantom(DISC), films=films, curve=ModelCurve(), position_mm=(28.0, 14.0))
+    sim2 = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
     n = 500
     jaw = sim2.profile.force_n(np.arange(n) / sim2.info.sample_rate_hz)
     unit = sim2._unit_loads(sim2._modulus_locked(np.zeros(1)), jaw[:1])[0]

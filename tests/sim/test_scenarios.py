@@ -5,7 +5,6 @@ import math
 import pytest
 
 from devices.errors import FileFormatError, InvalidValueError
-from sim.forward import ModelCurve
 from sim.scenarios import (
     TrainingSession,
     load_scenario,
@@ -130,7 +129,7 @@ def test_session_closes_at_reveal_and_unmark(scenario):
 
 def test_session_builds_a_simulator_for_its_phantom(scenario):
     session = TrainingSession(scenario)
-    sim = session.simulator(curve=ModelCurve(), position_mm=(15.0, 15.0))
+    sim = session.simulator(position_mm=(15.0, 15.0))
     assert sim.phantom is scenario.phantom
     assert sim.generate(5).shape == (5, *sim.info.shape)
 

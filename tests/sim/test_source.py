@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from devices.types import FrameSource, SourceState
-from sim.forward import ModelCurve, TissueSimulator
+from sim.forward import TissueSimulator
 from sim.phantoms import load_phantom
 from sim.source import SimulatedSource
 
 
 def simulator(seed=1):
-    return TissueSimulator(load_phantom("liver-with-tumour"), curve=ModelCurve(), seed=seed)
+    return TissueSimulator(load_phantom("liver-with-tumour"), seed=seed)
 
 
 def drain(source, deadline_s=20.0):

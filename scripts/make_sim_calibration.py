@@ -1,0 +1,102 @@
+"""Calibrate the simulated 16 x 8 device as a lab would: record rubber sheets, fit, equilibrate.
+
+Writes uniform rubber-sheet phantoms of known modulus at two thicknesses and a
+uniform-load sheet for equilibration, records each with ``palpate simulate``
+(hold, 10 Hz vibration), writes the calibration data file that lists the
+recordings, and runs ``palpate calibrate`` on it. The recordings stay in the
+work directory (``--work``, default a temporary one); the data file is copied to
+``resources/calibration/sim-16x8-data.toml`` and the calibration written to
+``resources/calibration/default.toml`` (``--out``).
+
+    .venv/bin/python scripts/make_sim_calibration.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+# Sample moduli (kPa) and thicknesses (mm): a lab's rubber sheets, spanning soft tissue to
+# tumour (docs/model.md "Softness classes") at two thicknesses. Checks use others.
+MODULI_KPA = (3.0, 8.0, 20.0, 50.0, 120.0, 300.0)
+THICKNESSES_MM = (2.0, 5.0)
+EQUILIBRATION = (30.0, 3.0)  # the uniform-load sheet: kPa, mm
+DURATION_S = 3.0
+SEED = 101
+
+
+def phantom(path: Path, name: str, modulus_kpa: float, thickness_mm: float) -> None:
+    path.write_text(
+        f'name = "{name}"\n'
+        f'description = "Uniform rubber sheet for calibration, {modulus_kpa:g} kPa, {thickness_mm:g} mm"\n'
+        f"thickness_mm = {thickness_mm!r}\nsize_mm = [60.0, 30.0]\nmodulus_kpa = {modulus_kpa!r}\n",
+        encoding="utf-8")
+
+
+def simulate(palpate: str, tissue: Path, out: Path, seed: int) -> None:
+    out.unlink(missing_ok=True)  # a rerun records afresh
+    subprocess.run([palpate, "simulate", "--tissue", str(tissue), "--position-mm", "30", "15",
+                    "--duration", str(DURATION_S), "--hold", "--seed", str(seed), "--out", str(out)],
+                   check=True, stdout=subprocess.DEVNULL)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", help="directory for the recordings (default: a temporary one)")
+    ap.add_argument("--out", default=str(ROOT / "resources" / "calibration" / "default.toml"))
+    args = ap.parse_args(argv)
+    palpate = str(Path(sys.executable).with_name("palpate"))
+    work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="palpate-cal-"))
+    work.mkdir(parents=True, exist_ok=True)
+    samples = []
+    seed = SEED
+    for t in THICKNESSES_MM:
+        for e in MODULI_KPA:
+            name = f"sheet-{e:g}kpa-{t:g}mm"
+            phantom(work / f"{name}.toml", name, e, t)
+            simulate(palpate, work / f"{name}.toml", work / f"{name}.mcap", seed)
+            seed += 1
+            samples.append((name, e, t))
+    eq_name = f"uniform-{EQUILIBRATION[0]:g}kpa-{EQUILIBRATION[1]:g}mm"
+    phantom(work / f"{eq_name}.toml", eq_name, *EQUILIBRATION)
+    simulate(palpate, work / f"{eq_name}.toml", work / f"{eq_name}.mcap", seed)
+    lines = [
+        'format = "palpate-calibration-data-1"',
+        "",
+        "[source]",
+        'title = "Simulated 16x8 device: uniform rubber sheets recorded by scripts/make_sim_calibration.py"',
+        'citation = "palpate simulate (sim/contact.py contact model), 3 s holds at 6 N with 1.5 N at 10 Hz"',
+        "",
+        "[sensor]",
+        "area_ratio = 11.6",
+        "compliant_modulus_kpa = 24.0",
+        "tissue_thickness_mm = 3.0",
+        "",
+        "[fit]",
+        "ratio_sd = 0.002",
+        "flexibility_bounds = [0.0, 20.0]",
+        "ratio_resolution = 0.003",
+        "",
+        "[equilibration]",
+        f'recording = "{eq_name}.mcap"',
+        f'provenance = "uniform {EQUILIBRATION[0]:g} kPa sheet, {EQUILIBRATION[1]:g} mm, whole face"',
+    ]
+    for name, e, t in samples:
+        lines += ["", "[[sample]]", f'id = "{name}"', f"modulus_lo_kpa = {e * 0.99!r}",
+                  f"modulus_hi_kpa = {e * 1.01!r}", f"thickness_mm = {t!r}", f'recording = "{name}.mcap"',
+                  f'provenance = "simulated sheet of {e:g} kPa +- 1 %, {t:g} mm"']
+    data = work / "sim-16x8-data.toml"
+    data.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    subprocess.run([palpate, "calibrate", str(data), "--out", args.out], check=True)
+    shutil.copy(data, ROOT / "resources" / "calibration" / "sim-16x8-data.toml")
+    print(f"recordings in {work}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
