@@ -81,7 +81,7 @@ def read_modulus(curve, ratio, ratio_se, *, thickness_mm: float, thickness_sd_mm
     hi = modulus * np.exp(np.sqrt(h_hi**2 + z2rel))
     # where the ratio interval reaches past the curve's softest ratio the reading cannot
     # exclude softer tissue: the interval then runs down to 0
-    r_floor = curve.ratio_range[0]
+    r_floor = getattr(curve, "ratio_range", (-np.inf, np.inf))[0]
     lo = np.where(r - interval_z * np.nan_to_num(sigma_r, nan=np.inf) <= r_floor, 0.0, lo)
     for a in (modulus, lo, hi):
         a[~ok] = np.nan

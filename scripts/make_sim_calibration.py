@@ -49,6 +49,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", help="directory for the recordings (default: a temporary one)")
     ap.add_argument("--out", default=str(ROOT / "resources" / "calibration" / "default.toml"))
+    ap.add_argument("--equilibrate", action="store_true",
+                    help="also equilibrate from the uniform sheet (stores per-taxel gains with the calibration)")
     args = ap.parse_args(argv)
     palpate = str(Path(sys.executable).with_name("palpate"))
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="palpate-cal-"))
@@ -82,10 +84,10 @@ def main(argv=None) -> int:
         "flexibility_bounds = [0.0, 20.0]",
         "ratio_resolution = 0.003",
         "",
-        "[equilibration]",
-        f'recording = "{eq_name}.mcap"',
-        f'provenance = "uniform {EQUILIBRATION[0]:g} kPa sheet, {EQUILIBRATION[1]:g} mm, whole face"',
     ]
+    if args.equilibrate:
+        lines += ["[equilibration]", f'recording = "{eq_name}.mcap"',
+                  f'provenance = "uniform {EQUILIBRATION[0]:g} kPa sheet, {EQUILIBRATION[1]:g} mm, whole face"']
     for name, e, t in samples:
         lines += ["", "[[sample]]", f'id = "{name}"', f"modulus_lo_kpa = {e * 0.99!r}",
                   f"modulus_hi_kpa = {e * 1.01!r}", f"thickness_mm = {t!r}", f'recording = "{name}.mcap"',

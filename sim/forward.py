@@ -50,7 +50,7 @@ from sim.taxel_field import taxel_field
 from sim.tissue_loads import TissueLoads, jaw_gap_mm
 
 INT16_MIN, INT16_MAX = -32768, 32767
-DEFAULT_FILM_MISMATCH = 0.02  # standard deviation of each film's gain about the file's (2 %)
+DEFAULT_FILM_MISMATCH = 0.0  # standard deviation of each film gain about the file (off by default, see docs)
 FILM_MISMATCH_SEED = 13  # the simulated device's own films: one fixed pattern, not the noise seed
 
 

@@ -26,7 +26,8 @@ def paper_fit():
 
 @pytest.fixture(scope="module")
 def shipped():
-    return load_calibration()
+    """The paper prototype's calibration (the Table 3 fit; the shipped default is the simulated device's)."""
+    return load_calibration(resource_path("calibration", "paper-prototype.toml"))
 
 
 def test_paper_data_file_holds_table3_and_section_4_1():
@@ -192,7 +193,7 @@ def test_written_calibration_loads_back(paper_fit, tmp_path):
         assert key in text
 
 
-GOOD = resource_path("calibration", "default.toml").read_text()
+GOOD = resource_path("calibration", "paper-prototype.toml").read_text()
 
 
 @pytest.mark.parametrize("edit, field", [

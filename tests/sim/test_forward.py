@@ -174,7 +174,7 @@ def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
     sim2 = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
     n = 500
     jaw = sim2.profile.force_n(np.arange(n) / sim2.info.sample_rate_hz)
-    unit = sim2._unit_loads(sim2._modulus_locked(np.zeros(1)), jaw[:1])[0]
+    unit = sim2._loads.unit()
     expected = hp(jaw[:, None, None, None] * unit) * films.volts_per_newton((sim2.info.rows, sim2.info.cols))
     np.testing.assert_allclose(sim2._volts_locked(n), expected, rtol=1e-9, atol=1e-15)
 
