@@ -212,12 +212,16 @@ def test_the_report_embeds_plots_and_names_every_log(logs, tmp_path):
 
 def test_one_calibration_for_every_log(logs, tmp_path):
     """Re-analysis with a calibration of twice the curve's s: the same ratios read half the modulus."""
+    import tomllib
+
+    import tomli_w
+
     from feedback.calibration import default_calibration_path
 
-    text = default_calibration_path().read_text()
-    s = float(re.search(r"s_per_kpa = ([0-9.e+-]+)", text).group(1))
-    text = re.sub(r"s_per_kpa = [0-9.e+-]+", f"s_per_kpa = {2 * s!r}", text)
-    text = text.replace("modulus_kpa = [4.153, 33000.0]", "modulus_kpa = [2.0765, 16500.0]")
+    doc = tomllib.loads(default_calibration_path().read_text())
+    doc["curve"]["s_per_kpa"] *= 2
+    doc["range"]["modulus_kpa"] = [v / 2 for v in doc["range"]["modulus_kpa"]]
+    text = tomli_w.dumps(doc)
     cal = tmp_path / "steeper.toml"
     cal.write_text(text)
     base = study_json(logs["rubber"])["sessions"][0]
