@@ -7,36 +7,74 @@ inputs and the real one is exercised end to end. Imports are lazy.
 
 from __future__ import annotations
 
+import enum
 import html
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
 
 from devices.errors import InvalidValueError
+from devices.types import FrameSource
 
-SOURCE_KINDS = ("sim", "serial", "log")
+if TYPE_CHECKING:
+    from sim.scenarios import Score as SessionScore
+
 DEFAULT_TISSUE = "liver-with-tumour"
 DEFAULT_SCENARIO = "liver-tumour"
 
 
-def parse_source_spec(spec: str) -> tuple[str, str]:
+class SourceKind(enum.Enum):
+    """What a source spec opens, and the mode that shows it."""
+
+    SIM = "sim"
+    SERIAL = "serial"
+    LOG = "log"
+
+    @property
+    def mode(self) -> str:
+        return {"sim": "training", "serial": "monitor", "log": "review"}[self.value]
+
+
+def parse_source_spec(spec: str) -> tuple[SourceKind, str]:
     """``sim:NAME``, ``serial:PATH`` or ``log:FILE`` -> (kind, target)."""
     kind, sep, target = str(spec).partition(":")
-    if not sep or kind not in SOURCE_KINDS or not target:
+    if not sep or kind not in {k.value for k in SourceKind} or not target:
         raise InvalidValueError(
             f"--source {spec!r}: expected sim:NAME, serial:PATH or log:FILE (e.g. sim:{DEFAULT_TISSUE})")
-    return kind, target
+    return SourceKind(kind), target
+
+
+class TrainingControl(Protocol):
+    """A tissue the trainee steers the simulated grasper over (``FreeTraining``, ``ScenarioTraining``)."""
+
+    name: str
+    scenario: str | None  # the scenario's name; None: a tissue explored freely
+    description: str
+    size_mm: tuple[float, float]
+    footprint_mm: tuple[float, float]
+    position_mm: tuple[float, float]
+    marks: list[tuple[float, float]]
+
+    def set_position(self, x_mm: float, y_mm: float) -> None: ...
+
+    def mark(self, x_mm: float, y_mm: float) -> None: ...
+
+    def clear_marks(self) -> None: ...
+
+    def reveal(self) -> Score: ...
 
 
 @dataclass
 class Opened:
-    """A started-able source and what the window needs to drive it."""
+    """A source ready to start and what the window needs to drive it."""
 
-    kind: str
-    source: object
+    kind: SourceKind
+    source: FrameSource
     label: str
-    replay: object | None = None
-    training: object | None = None
+    replay: ReplayControl | None = None
+    training: TrainingControl | None = None
+    port: str | None = None  # the serial port's path
 
 
 @dataclass(frozen=True)
@@ -56,17 +94,15 @@ class Score:
 
     html: str
     truth: list[tuple[float, float, float]] = field(default_factory=list)
-    raw: object | None = None
+    raw: SessionScore | None = None  # the simulator's score of a scenario
 
 
 class Backend:
     """The real Palpate: simulator, serial source, replay, pipeline, recorder."""
 
     def __init__(self, record_dir: Path | None = None, seed: int | None = None) -> None:
-        from feedback.alerts import AlertSettings
         self.record_dir = record_dir
         self.seed = seed
-        self.overforce_threshold_n = float(AlertSettings().overforce_on_n)
 
     # classes and pipeline
     def classes(self) -> tuple[list[str], list[str]]:
@@ -87,17 +123,15 @@ class Backend:
 
     def make_pipeline(self, info):
         """The pipeline for a device: the shipped device file must describe the same array."""
-        from feedback.alerts import AlertSettings
         from feedback.device_config import load_device_config
-        from feedback.pipeline import Pipeline, PipelineSettings
+        from feedback.pipeline import Pipeline
         device = load_device_config()
         d = device.info
         if (d.rows, d.cols, d.sample_rate_hz) != (info.rows, info.cols, info.sample_rate_hz):
             raise InvalidValueError(
                 f"device {info.device_id or '?'} sends {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz "
                 f"but the device file {device.source} describes {d.rows}x{d.cols} at {d.sample_rate_hz:g} Hz")
-        alerts = AlertSettings().with_overforce_on(self.overforce_threshold_n)
-        return Pipeline(device, settings=PipelineSettings(alerts=alerts))
+        return Pipeline(device)
 
     def make_synth(self):
         """A function (cues, tone, n_samples) -> int16 PCM at 48 kHz (feedback's synthesiser)."""
@@ -124,16 +158,16 @@ class Backend:
 
     def open(self, spec: str) -> Opened:
         kind, target = parse_source_spec(spec)
-        if kind == "serial":
+        if kind is SourceKind.SERIAL:
             from devices.serial_source import SerialSource
-            return Opened("serial", SerialSource(target), f"serial {target}")
-        if kind == "log":
+            return Opened(kind, SerialSource(target), f"serial {target}", port=target)
+        if kind is SourceKind.LOG:
             path = Path(target)
             if not path.is_file():
                 raise FileNotFoundError(2, "no such log file", str(path))
             from sim.replay import ReplaySource
             src = ReplaySource(path)
-            return Opened("log", src, path.name, replay=ReplayControl(src, _simulated_tissue(src)))
+            return Opened(kind, src, path.name, replay=ReplayControl(src, _simulated_tissue(src)))
         from sim.scenarios import shipped_scenarios
         if target in shipped_scenarios():
             return self.open_scenario(target)
@@ -143,7 +177,8 @@ class Backend:
         phantom = load_phantom(target)
         sim = TissueSimulator(phantom, seed=self._seed())
         src = SimulatedSource(sim, realtime=True)
-        return Opened("sim", src, f"simulated {phantom.name}", training=FreeTraining(src, sim, phantom.name))
+        return Opened(SourceKind.SIM, src, f"simulated {phantom.name}",
+                      training=FreeTraining(src, sim, phantom.name))
 
     def open_scenario(self, name: str) -> Opened:
         from sim.scenarios import TrainingSession, load_scenario
@@ -151,7 +186,8 @@ class Backend:
         session = TrainingSession(load_scenario(name))
         sim = session.simulator(seed=self._seed())
         src = SimulatedSource(sim, realtime=True)
-        return Opened("sim", src, f"training: {name}", training=ScenarioTraining(session, src, sim, name))
+        return Opened(SourceKind.SIM, src, f"training: {name}",
+                      training=ScenarioTraining(session, src, sim, name))
 
     def _seed(self) -> int:
         import random

@@ -1,7 +1,7 @@
 """The jaw view's legend: what each colour means, in the renderer right of the jaw.
 
-Class mode: a swatch and a label per class and flag. Modulus mode: a log scalar
-bar (kPa) above the three flag swatches. Both always name their units.
+What it shows is the colour mode's ``Legend`` (``app.colour_modes``): a title and
+swatch rows, with a log scalar bar above them for a continuous scale.
 """
 
 from __future__ import annotations
@@ -11,11 +11,9 @@ from vtkmodules.vtkCommonCore import vtkLookupTable
 from vtkmodules.vtkRenderingAnnotation import vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import vtkRenderer, vtkTextActor
 
+from app.colour_modes import Legend
 from app.jaw_geometry import viewport_rect
-from app.palette import taxel_table, viridis
-from feedback.types import Flag
-
-MODULUS_RANGE_KPA = (1.0, 1000.0)
+from app.palette import viridis
 
 
 class JawLegend:
@@ -23,14 +21,6 @@ class JawLegend:
 
     def __init__(self, renderer: vtkRenderer) -> None:
         self.legend_renderer = renderer
-        self._lut_mod = vtkLookupTable()
-        self._lut_mod.SetScaleToLog10()
-        self._lut_mod.SetRange(*MODULUS_RANGE_KPA)
-        tbl = viridis(np.linspace(0, 1, 256))
-        self._lut_mod.SetNumberOfTableValues(256)
-        for i, (r, g, b) in enumerate(tbl):
-            self._lut_mod.SetTableValue(i, r, g, b, 1.0)
-        self._lut_mod.Build()
         self.scalar_bar = vtkScalarBarActor()
         self.scalar_bar.SetNumberOfLabels(4)
         self.scalar_bar.SetMaximumWidthInPixels(110)
@@ -49,30 +39,23 @@ class JawLegend:
         self.legend_renderer.AddViewProp(self.scalar_bar)
         self._legend_items: list = []
 
-    def configure(self, colour_mode: str, class_names: list[str], class_ranges: list[str]) -> None:
-        """Redraw the legend for ``colour_mode`` with these classes (names and modulus ranges)."""
+    def configure(self, legend: Legend) -> None:
+        """Show ``legend`` (a colour mode's, ``app.colour_modes``) in place of what was there."""
         for a in self._legend_items:
             self.legend_renderer.RemoveViewProp(a)
         self._legend_items = []
-        n = len(class_names)
-        table = taxel_table(n)
-        flags = [(table[n + k], f.text.replace(" than ", " than\n")) for k, f in enumerate(
-            (Flag.NO_READING, Flag.SOFTER_THAN_MEASURABLE, Flag.STIFFER_THAN_MEASURABLE))]
-        if colour_mode == "class":
+        self._legend_title(legend.title, 0.95)
+        if legend.log_scale is None:
             self.scalar_bar.SetVisibility(False)
-            rows = [(table[i], f"{name}\n{rng}" if rng else name)
-                    for i, (name, rng) in enumerate(zip(class_names, class_ranges, strict=True))]
-            self._legend_title("softness class", 0.95)
-            self._legend_rows(rows + flags, top=0.88, bottom=0.04)
+            self._legend_rows(legend.rows, top=0.88, bottom=0.04)
         else:
             self.scalar_bar.SetVisibility(True)
-            self.scalar_bar.SetLookupTable(self._lut_mod)
+            self.scalar_bar.SetLookupTable(_log_viridis(*legend.log_scale))
             self.scalar_bar.SetTitle("")
             self.scalar_bar.SetLabelFormat("%.0f")
             self.scalar_bar.DrawAnnotationsOff()
             self.scalar_bar.SetMaximumNumberOfColors(256)
-            self._legend_title("modulus (kPa)", 0.95)
-            self._legend_rows(flags, top=0.30, bottom=0.04)
+            self._legend_rows(legend.rows, top=0.30, bottom=0.04)
 
     def _legend_title(self, text: str, y: float) -> None:
         t = vtkTextActor()
@@ -105,3 +88,15 @@ class JawLegend:
             for a in (sw, t):
                 self.legend_renderer.AddViewProp(a)
                 self._legend_items.append(a)
+
+
+def _log_viridis(lo: float, hi: float) -> vtkLookupTable:
+    """A 256-colour viridis lookup table on a log scale from ``lo`` to ``hi``."""
+    lut = vtkLookupTable()
+    lut.SetScaleToLog10()
+    lut.SetRange(lo, hi)
+    lut.SetNumberOfTableValues(256)
+    for i, (r, g, b) in enumerate(viridis(np.linspace(0, 1, 256))):
+        lut.SetTableValue(i, r, g, b, 1.0)
+    lut.Build()
+    return lut

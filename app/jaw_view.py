@@ -32,6 +32,8 @@ from vtkmodules.vtkRenderingCore import (
     vtkWindowToImageFilter,
 )
 
+from app.choices import CAMERAS
+from app.colour_modes import colour_mode
 from app.jaw_geometry import (
     RING_HEIGHT,
     RING_OUTER,
@@ -41,15 +43,14 @@ from app.jaw_geometry import (
     solid_actor,
     viewport_rect,
 )
-from app.jaw_legend import MODULUS_RANGE_KPA, JawLegend
-from app.palette import FLAG_RGB, NO_DATA_RGB, colour_index, no_data_index, taxel_table, viridis
-from feedback.types import Flag, TactileMap
+from app.jaw_legend import JawLegend
+from app.palette import NO_DATA_RGB, no_data_index, taxel_table
+from feedback.types import TactileMap
 
 vtkmodules.qt.PyQtImpl = "PySide6"
 from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor  # noqa: E402
 
 LEGEND_X = 0.74  # the legend's renderer takes the right of the view from here
-COLOUR_MODES = ("class", "modulus")
 
 
 def _offscreen() -> bool:
@@ -79,6 +80,8 @@ class JawView(QtWidgets.QWidget):
         self.class_names = list(class_names or ["soft", "medium", "hard"])
         self.class_ranges = list(class_ranges or [""] * len(self.class_names))
         self.colour_mode = "class"
+        self._colours = colour_mode(self.colour_mode)
+        self._upper_actor: vtkActor | None = None
         self._closed = False
         self._geometry: TaxelGeometry | None = None
         self._map: TactileMap | None = None
@@ -164,7 +167,7 @@ class JawView(QtWidgets.QWidget):
         self.renderer.AddViewProp(self._title)
 
     def _configure_legend(self) -> None:
-        self._legend.configure(self.colour_mode, self.class_names, self.class_ranges)
+        self._legend.configure(self._colours.legend(self.class_names, self.class_ranges))
         self._dirty = True
 
     def _build_geometry(self, rows: int, cols: int, pitch_mm: float) -> None:
@@ -189,17 +192,16 @@ class JawView(QtWidgets.QWidget):
     # camera
     def set_camera(self, preset: str) -> None:
         """Camera presets: top (looking at the sensor face), side, iso."""
-        if preset not in ("top", "side", "iso"):
-            raise ValueError(f"camera preset must be top, side or iso, got {preset!r}")
+        if preset not in CAMERAS:
+            raise ValueError(f"camera preset must be one of {', '.join(CAMERAS)}, got {preset!r}")
         self._camera_preset = preset
         g = self._geometry
         extent = (g.rows * g.pitch if g else 40.0)
         cam = self.renderer.GetActiveCamera()
         cam.SetFocalPoint(0, 0, 0)
         d = 2.4 * extent
-        upper = getattr(self, "_upper_actor", None)
-        if upper is not None:
-            upper.SetVisibility(preset != "top")  # it would hide the face from above
+        if self._upper_actor is not None:
+            self._upper_actor.SetVisibility(preset != "top")  # it would hide the face from above
         if preset == "top":
             cam.SetPosition(0, 0, d)
             cam.SetViewUp(0, 1, 0)
@@ -228,16 +230,12 @@ class JawView(QtWidgets.QWidget):
 
     # data
     def set_colour_mode(self, mode: str) -> None:
-        if mode not in COLOUR_MODES:
-            raise ValueError(f"colour mode must be one of {', '.join(COLOUR_MODES)}, got {mode!r}")
+        """Colour by a registered colour mode (``app.colour_modes``); an unknown name is an error."""
+        self._colours = colour_mode(mode)
         self.colour_mode = mode
         self._configure_legend()
         if self._map is not None:
             self._apply(self._map)
-
-    def set_classes(self, names: list[str], ranges: list[str]) -> None:
-        self.class_names, self.class_ranges = list(names), list(ranges)
-        self._configure_legend()
 
     def show_map(self, tmap: TactileMap | None, no_data_reason: str = "") -> None:
         """Stage a map (or "no data" when it is None or not live) for the next render."""
@@ -253,24 +251,6 @@ class JawView(QtWidgets.QWidget):
             self._grey_out()
         self._dirty = True
 
-    def _taxel_rgb(self, tmap: TactileMap) -> np.ndarray:
-        n = len(self.class_names)
-        if self.colour_mode == "class":
-            idx = colour_index(tmap.class_index, tmap.flag, n).ravel()
-            return taxel_table(n)[idx]
-        flag = np.asarray(tmap.flag).ravel()
-        mod = np.asarray(tmap.modulus_kpa, float).ravel()
-        rgb = np.zeros((mod.size, 3), np.uint8)
-        ok = (flag == Flag.OK) & np.isfinite(mod) & (mod > 0)
-        if ok.any():
-            lo, hi = np.log10(MODULUS_RANGE_KPA)
-            t = np.clip((np.log10(mod[ok]) - lo) / (hi - lo), 0, 1)
-            rgb[ok] = np.round(viridis(t) * 255).astype(np.uint8)
-        for f, colour in FLAG_RGB.items():
-            rgb[flag == f] = np.round(np.array(colour) * 255).astype(np.uint8)
-        rgb[(flag == Flag.OK) & ~ok] = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
-        return rgb
-
     def _apply(self, tmap: TactileMap) -> None:
         g = self._geometry
         if g is None:
@@ -278,7 +258,7 @@ class JawView(QtWidgets.QWidget):
         if not tmap.live:
             self._grey_out()
             return
-        g.set_colours(self._taxel_rgb(tmap))
+        g.set_colours(self._colours.taxel_rgb(tmap, len(self.class_names)))
         g.set_protrusion(tmap.tooth_protrusion)
         self._set_no_data(False)
 

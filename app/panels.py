@@ -22,7 +22,7 @@ ORANGE = QtGui.QColor(230, 159, 0)  # Okabe-Ito orange
 class ForceGauge(QtWidgets.QWidget):
     """Horizontal bar of the grasp force, 0..full scale, with the overforce threshold marked."""
 
-    def __init__(self, parent=None, threshold_n: float = 15.0, full_scale_n: float = 30.0):
+    def __init__(self, threshold_n: float, parent=None, full_scale_n: float = 30.0):
         super().__init__(parent)
         self.threshold_n = threshold_n
         self.full_scale_n = full_scale_n

@@ -83,10 +83,8 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
         err = win.last_error
         win.shutdown()
         raise ValueError(err)
-    if mode:
-        win.set_mode(mode)
     if colour:
-        win.set_colour_mode(colour)
+        win.parameters.set("colour_mode", colour)
     if camera:
         win.view.set_camera(camera)
     win.show()

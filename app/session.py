@@ -12,13 +12,42 @@ import collections
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState, SourceStats
 from feedback.types import Alert, AlertKind, Cue, TactileMap
 
-PipelineFactory = Callable[[DeviceInfo], object]
+
+class PipelineLike(Protocol):
+    """What the session needs of ``feedback.pipeline.Pipeline``."""
+
+    device_mismatch: str | None
+
+    def process(self, block: FrameBlock) -> list[TactileMap]: ...
+
+    def set_source_state(self, state: SourceState, time_s: float) -> TactileMap | None: ...
+
+    def set_overforce_threshold(self, on_n: float) -> None: ...
+
+
+class RecorderLike(Protocol):
+    """What the session hands a recording: blocks, markers, alert edges (``backend.RecorderLink``)."""
+
+    path: Path
+
+    def write(self, block: FrameBlock) -> None: ...
+
+    def marker(self, text: str) -> None: ...
+
+    def alert(self, alert: Alert, raised: bool) -> None: ...
+
+    def stop(self) -> object: ...
+
+
+PipelineFactory = Callable[[DeviceInfo], PipelineLike]
 
 
 class History:
@@ -87,7 +116,7 @@ class Session:
         self.source = source
         self.label = label
         self._make_pipeline = make_pipeline
-        self.pipeline = None
+        self.pipeline: PipelineLike | None = None
         self._pipeline_info: DeviceInfo | None = None
         self.latest: TactileMap | None = None
         self.history = History(history_s)
@@ -95,7 +124,7 @@ class Session:
         self.rates = Rates()
         self.alert_log: collections.deque[tuple[float, Alert, bool]] = collections.deque(maxlen=200)
         self.pending_cues: list[Cue] = []
-        self.recorder = None
+        self.recorder: RecorderLike | None = None
         self._state = SourceState.CONNECTING
         self._last_arrival_s: float | None = None
         self._device_clock: tuple[float, float] | None = None  # (device time s, host time s) of the newest map
@@ -150,12 +179,12 @@ class Session:
             self._state = state
             changed = True
             if self.pipeline is not None:
-                self._take(self._call_set_state(state))
+                self._take_state(state)
                 self._lost_reported_s = now
         elif not state.is_live and self.pipeline is not None and now - self._lost_reported_s >= 1.0:
             # keep the pipeline's clock running while nothing arrives, so its repeating
             # sensor-lost cue repeats
-            self._take(self._call_set_state(state))
+            self._take_state(state)
             self._lost_reported_s = now
         if not self._started:
             return changed
@@ -196,7 +225,7 @@ class Session:
             if self.selected is not None and not (
                     self.selected[0] < info.rows and self.selected[1] < info.cols):
                 self.selected = None
-            self._take(self._call_set_state(self._state))
+            self._take_state(self._state)
 
     def _device_time_now(self) -> float:
         """Device time now, extrapolated from the newest map (the pipeline's clock)."""
@@ -205,16 +234,14 @@ class Session:
         t_dev, t_host = self._device_clock
         return t_dev + (time.monotonic() - t_host)
 
-    def _call_set_state(self, state: SourceState):
-        return self.pipeline.set_source_state(state, self._device_time_now())
+    def _take_state(self, state: SourceState) -> None:
+        """Tell the pipeline the source's state at device time now; keep its "no data" map."""
+        m = self.pipeline.set_source_state(state, self._device_time_now())
+        if m is not None:
+            self._take([m])
 
-    def _take(self, maps) -> bool:
+    def _take(self, maps: list[TactileMap]) -> bool:
         """Keep the pipeline's maps; True when there was at least one."""
-        if maps is None:
-            return False
-        if isinstance(maps, TactileMap):
-            maps = [maps]
-        maps = list(maps)
         if not maps:
             return False
         self.history.append(maps)
@@ -256,7 +283,7 @@ class Session:
         self.selected = None if taxel is None else (int(taxel[0]), int(taxel[1]))
 
     # recording (the recorder is injected by the window's source factory)
-    def start_recording(self, recorder) -> None:
+    def start_recording(self, recorder: RecorderLike) -> None:
         if self.recorder is not None:
             raise ValueError("already recording: stop the current recording first")
         self.recorder = recorder
@@ -280,7 +307,5 @@ class Session:
             self.recorder = None
 
     def _write_event_alert(self, alert: Alert, raised: bool) -> None:
-        rec = self.recorder
-        fn = getattr(rec, "alert", None) if rec is not None else None
-        if fn is not None:
-            fn(alert, raised)
+        if self.recorder is not None:
+            self.recorder.alert(alert, raised)

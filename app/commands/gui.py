@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-MODES = ("training", "monitor", "review")
+from app.choices import MODES
 
 
 def register(sub) -> None:

@@ -7,7 +7,7 @@ import json
 import math
 from pathlib import Path
 
-from app.commands.gui import MODES
+from app.choices import CAMERAS, COLOUR_MODE_NAMES, MODES
 
 
 def _seconds(text: str) -> float:
@@ -41,8 +41,8 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="PNG", help="where to write the PNG")
     p.add_argument("--after", type=_seconds, default=2.0, metavar="S", help="seconds of streaming first (default 2)")
     p.add_argument("--mode", choices=MODES, default=None, help="mode to show (default: the source's)")
-    p.add_argument("--camera", choices=("top", "side", "iso"), default=None, help="camera preset")
-    p.add_argument("--colour", choices=("class", "modulus"), default=None, help="colour by class or modulus")
+    p.add_argument("--camera", choices=CAMERAS, default=None, help="camera preset")
+    p.add_argument("--colour", choices=COLOUR_MODE_NAMES, default=None, help="colour by class or modulus")
     p.add_argument("--select", type=_taxel, default=None, metavar="ROW,COL", help="select a taxel first")
     p.add_argument("--json", action="store_true", help="print what was saved as JSON")
     p.set_defaults(handler=run)

@@ -96,10 +96,11 @@ class FakePipeline:
     """Maps the pattern frame to a TactileMap: class or flag from channel 0, force from channel 1."""
 
     N_CLASSES = 3
+    device_mismatch = None
 
-    def __init__(self, info: DeviceInfo, overforce_n: float = 20.0):
+    def __init__(self, info: DeviceInfo):
         self.info = info
-        self.overforce_n = overforce_n
+        self.overforce_n = 20.0  # the window sets its own threshold on every new pipeline
         self._state = SourceState.STREAMING
         self._t = 0.0
         self._lost_sent = False
@@ -110,8 +111,8 @@ class FakePipeline:
     def set_source_state(self, state, time_s=None):
         self._state = state
         if not state.is_live:
-            return [self._map(None, cues=(Cue(CueKind.SENSOR_LOST, self._t),))]
-        return []
+            return self._map(None, cues=(Cue(CueKind.SENSOR_LOST, self._t),))
+        return None
 
     def process(self, block: FrameBlock):
         self._t = float(block.device_time_us[-1]) * 1e-6
@@ -252,8 +253,6 @@ class FakeTraining:
 class FakeBackend:
     """The window's backend with fake sources and the fake pipeline."""
 
-    overforce_threshold_n = 15.0
-
     def __init__(self):
         self.opened = []
         self.recorders = []
@@ -262,7 +261,7 @@ class FakeBackend:
         return ["soft", "medium", "hard"], ["< 10 kPa", "10-100 kPa", "> 100 kPa"]
 
     def make_pipeline(self, info):
-        return FakePipeline(info, self.overforce_threshold_n)
+        return FakePipeline(info)
 
     def make_synth(self):
         def render(cues, tone, n):
@@ -276,17 +275,16 @@ class FakeBackend:
         return [("fake-scenario", "fake")]
 
     def open(self, spec):
-        from app.backend import Opened, parse_source_spec
+        from app.backend import Opened, ReplayControl, SourceKind, parse_source_spec
         kind, target = parse_source_spec(spec)
-        if kind == "log":
+        if kind is SourceKind.LOG:
             src = FakeReplay()
-            from app.backend import ReplayControl
-            op = Opened("log", src, target, replay=ReplayControl(src))
-        elif kind == "serial":
-            op = Opened("serial", FakeSource(), f"serial {target}")
+            op = Opened(kind, src, target, replay=ReplayControl(src))
+        elif kind is SourceKind.SERIAL:
+            op = Opened(kind, FakeSource(), f"serial {target}", port=target)
         else:
             src = FakeSource()
-            op = Opened("sim", src, f"simulated {target}", training=FakeTraining(src))
+            op = Opened(kind, src, f"simulated {target}", training=FakeTraining(src))
         self.opened.append(op)
         return op
 

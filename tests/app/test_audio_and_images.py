@@ -65,9 +65,9 @@ def test_audio_plays_cue_stream_when_a_device_exists(make_window, fake_backend, 
         assert w.audio_label.text().startswith("audio off")
         return
     qtbot.waitUntil(lambda: w.audio.samples_written > 4800, timeout=3000)
-    w.mute.setChecked(True)
+    w.settings_form.widgets["muted"].setChecked(True)
     assert "muted" in w.audio_label.text()
-    w.volume.setValue(20)
+    w.settings_form.widgets["volume"].setValue(20)
     assert w.audio.volume == 0.2
 
 

@@ -36,13 +36,16 @@ def test_simulator_end_to_end(make_window, backend, qtbot):
     assert tm.class_index.shape == (tm.info.rows, tm.info.cols)
     w.training.tissue.setFocus()
     qtbot.keyClick(w.training.tissue, QtCore.Qt.Key.Key_Left, QtCore.Qt.KeyboardModifier.ShiftModifier)
-    assert w.trainer.sim.position_mm == pytest.approx((25.0, 15.0))
+    assert w.training.logic.trainer.sim.position_mm == pytest.approx((25.0, 15.0))
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Down)
-    assert w.trainer.sim.position_mm == pytest.approx((25.0, 14.0))
-    assert len(w.trainer.session.grasps) >= 2
-    w.mark(20.0, 12.0)
-    result = w.reveal()
-    assert result.raw.hits == 1 and result.raw.false_marks == 0
+    assert w.training.logic.trainer.sim.position_mm == pytest.approx((25.0, 14.0))
+    assert len(w.training.logic.trainer.session.grasps) >= 2
+    w.training.tissue.moved.emit(20.0, 12.0)  # what a click on the drawing at (20, 12) mm sends
+    qtbot.mouseClick(w.training.mark, QtCore.Qt.MouseButton.LeftButton)
+    assert w.training.tissue.marks == [(20.0, 12.0)]
+    qtbot.mouseClick(w.training.reveal, QtCore.Qt.MouseButton.LeftButton)
+    score = w.training.logic.trainer.session.reveal()  # the same score again (reveal is idempotent)
+    assert score.hits == 1 and score.false_marks == 0
     assert "hits 1" in w.training.score.text()
 
 
@@ -57,7 +60,7 @@ def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, q
         wait_maps(qtbot, w)
         assert not w.view.no_data_shown
         qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
-        assert w.recording
+        assert w.monitor.logic.recording
         w.monitor.marker_text.setText("first look")
         qtbot.mouseClick(w.monitor.marker, QtCore.Qt.MouseButton.LeftButton)
         frames0 = w.session.stats.frames
@@ -72,7 +75,7 @@ def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, q
         assert "sensor" in w.alerts.active.text().lower() or w.alerts.list.count() > 0
         path = w.session.recorder.path
         qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
-        assert not w.recording
+        assert not w.monitor.logic.recording
     finally:
         emu.stop()
     rec = open_recording(path)
@@ -96,16 +99,16 @@ def sim_log(tmp_path_factory):
 def test_replay_end_to_end(make_window, backend, qtbot, sim_log):
     w = make_window(backend, source=f"log:{sim_log}")
     assert w.mode == "review"
-    rp = w.replay
+    rp = w.review.logic.replay
     assert rp.duration_s == pytest.approx(4.0, abs=0.1)
     if not rp.playing:
-        w.play(True)
-    w.set_speed(4.0)
+        w.review.logic.play(True)
+    w.review.logic.set_speed(4.0)
     assert rp.src.speed == 4.0
     wait_maps(qtbot, w)
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Space)
     assert not rp.playing
-    w.seek(1.0)
+    w.review.logic.seek(1.0)
     assert rp.position_s == pytest.approx(1.0, abs=0.01)
     idx = rp.src.frame_index
     qtbot.keyClick(w, QtCore.Qt.Key.Key_Right)
@@ -124,13 +127,13 @@ def test_replay_end_to_end(make_window, backend, qtbot, sim_log):
 def test_bad_sources_are_one_line_errors(make_window, backend, qtbot, tmp_path, monkeypatch):
     monkeypatch.delenv("PALPATE_RAISE_GUI_ERRORS")
     w = make_window(backend, mode="review")
-    w._act(lambda: w.open_log(str(tmp_path / "missing.mcap")))
+    w._act(lambda: w.review.logic.open_log(str(tmp_path / "missing.mcap")))
     assert "missing.mcap" in w.last_error
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not a log at all")
-    w._act(lambda: w.open_log(str(bad)))
+    w._act(lambda: w.review.logic.open_log(str(bad)))
     assert "bad.mcap" in w.last_error
-    w._act(lambda: w.connect_port(str(tmp_path / "no-such-port")))
+    w._act(lambda: w.monitor.logic.connect(str(tmp_path / "no-such-port")))
     qtbot.wait(100)
     assert w.session is None or w.session.state is not SourceState.STREAMING
 
@@ -153,7 +156,7 @@ def test_simulated_rubber_sample_shows_its_class_everywhere(make_window, backend
     w.timer.stop()  # freeze on this map
     w.tick()
     m = w.session.latest
-    names = w.class_names
+    names = w.view.class_names
     assert (np.asarray(m.class_index) == names.index("hard")).all()
     qimg = w.view.grab_image()
     img = image_array(qimg)
@@ -189,9 +192,9 @@ def test_training_mode_on_a_log_shows_where_the_log_grasped(make_window, backend
     w.set_mode("training")
     assert w.training.tissue.position_mm == pytest.approx((20.0, 12.0))
     assert "liver-with-tumour" in w.training.description.text()
-    assert w.trainer is None  # a log cannot be steered: the grasper stays where it was recorded
+    assert w.training.logic.trainer is None  # a log cannot be steered: the grasper stays where it was recorded
     with pytest.raises(ValueError, match="no training scenario"):
-        w.move_grasper(30.0, 15.0)
+        w.training.logic.move(30.0, 15.0)
 
 
 def test_review_mode_on_a_live_source_says_what_streams(make_window, backend, qtbot):

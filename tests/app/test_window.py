@@ -39,7 +39,7 @@ def test_other_modes_open_and_render(make_window, fake_backend, qtbot, mode, sou
     w = make_window(fake_backend, source=source)
     assert w.mode == mode
     if mode == "review":
-        w.play(True)
+        w.review.logic.play(True)
     wait_live(qtbot, w)
     img = image_array(w.grab_composite())
     assert img.mean() > 20
@@ -79,14 +79,14 @@ def test_monitor_connect_record_marker_disconnect(make_window, fake_backend, qtb
     wait_live(qtbot, w)
     assert settings.value("last_port") == "/dev/ttyFAKE0"
     qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
-    assert w.recording
+    assert w.monitor.logic.recording
     w.monitor.marker_text.setText("bleeding")
     qtbot.mouseClick(w.monitor.marker, QtCore.Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: fake_backend.recorders[0].frames > 0, timeout=2000)
     assert fake_backend.recorders[0].markers == ["bleeding"]
     qtbot.mouseClick(w.monitor.disconnect_btn, QtCore.Qt.MouseButton.LeftButton)
     assert fake_backend.recorders[0].stopped
-    assert w.session is None and not w.recording
+    assert w.session is None and not w.monitor.logic.recording
     assert fake_backend.opened[-1].source.stopped
 
 
@@ -101,7 +101,7 @@ def test_connect_without_port_is_an_error_shown(make_window, fake_backend, qtbot
 
 def test_review_controls_drive_replay(make_window, fake_backend, qtbot):
     w = make_window(fake_backend, source="log:fake.mcap")
-    rp = w.replay.src
+    rp = w.review.logic.replay.src
     assert rp.paused
     assert w.review.timeline.markers == [(2.0, "incision"), (6.0, "tumour?")]
     assert w.review.timeline.alerts == [(4.0, "overforce")]
@@ -128,12 +128,12 @@ def test_review_controls_drive_replay(make_window, fake_backend, qtbot):
     qtbot.mouseRelease(tl, QtCore.Qt.MouseButton.LeftButton, pos=QtCore.QPoint(tl.width() - 8, 10))
     assert rp.position_s == pytest.approx(10.0, abs=0.2)
     with pytest.raises(ValueError, match="0.1x to 10x"):
-        w.set_speed(20.0)
+        w.review.logic.set_speed(20.0)
 
 
 def test_training_move_mark_reveal(make_window, fake_backend, qtbot):
     w = make_window(fake_backend, source="sim:fake")
-    tr = w.trainer
+    tr = w.training.logic.trainer
     tissue = w.training.tissue
     tissue.setFocus()
     qtbot.keyClick(tissue, QtCore.Qt.Key.Key_Left)
@@ -153,16 +153,16 @@ def test_training_move_mark_reveal(make_window, fake_backend, qtbot):
 
 def test_settings_persist(make_window, fake_backend, qtbot, settings):
     w = make_window(fake_backend, source="sim:fake")
-    w.colour_mode.setCurrentIndex(w.colour_mode.findData("modulus"))
-    w.threshold.setValue(22.0)
-    w.volume.setValue(30)
+    w.settings_form.set_value("colour_mode", "modulus")
+    w.settings_form.widgets["overforce_threshold_n"].setValue(22.0)
+    w.settings_form.widgets["volume"].setValue(30)
     w.set_mode("monitor")
     w.close()
     w2 = make_window(fake_backend)
     assert w2.view.colour_mode == "modulus"
-    assert w2.threshold.value() == 22.0
+    assert w2.settings_form.widgets["overforce_threshold_n"].value() == 22.0
     assert w2.gauge.threshold_n == 22.0
-    assert w2.volume.value() == 30
+    assert w2.settings_form.widgets["volume"].value() == 30
     assert w2.mode == "monitor"
 
 
@@ -182,9 +182,8 @@ def test_no_render_after_close(make_window, fake_backend, qtbot):
 
 
 def test_overforce_alert_and_gauge(make_window, fake_backend, qtbot):
-    fake_backend.overforce_threshold_n = 5.0  # the fake frame's grasp force is 12.8 N
     w = make_window(fake_backend, source="sim:fake")
-    w.threshold.setValue(5.0)
+    w.settings_form.widgets["overforce_threshold_n"].setValue(5.0)
     wait_live(qtbot, w)
     qtbot.waitUntil(lambda: w.gauge.over, timeout=2000)
     assert "grasp force" in w.alerts.active.text()

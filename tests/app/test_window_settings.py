@@ -29,12 +29,12 @@ def test_overforce_threshold_changed_mid_session_reaches_alerts_and_cues(make_wi
     qtbot.waitUntil(lambda: grasping(w), timeout=10000)  # the simulated grasp squeezes with about 6 N
     assert AlertKind.OVERFORCE not in active_kinds(w)
     pipeline = w.session.pipeline
-    w.threshold.setValue(3.0)
+    w.settings_form.widgets["overforce_threshold_n"].setValue(3.0)
     assert w.session.pipeline is pipeline, "the setting must reach the running pipeline, not a new one"
     assert w.gauge.threshold_n == 3.0
     qtbot.waitUntil(lambda: AlertKind.OVERFORCE in active_kinds(w), timeout=8000)
     qtbot.waitUntil(lambda: CueKind.OVERFORCE in w.cues_heard, timeout=5000)
-    w.threshold.setValue(60.0)
+    w.settings_form.widgets["overforce_threshold_n"].setValue(60.0)
     qtbot.waitUntil(lambda: AlertKind.OVERFORCE not in active_kinds(w), timeout=8000)
     assert w.session.pipeline is pipeline
 
@@ -44,14 +44,14 @@ def test_colour_mode_volume_and_mute_take_effect_mid_session(make_window, backen
     qtbot.waitUntil(lambda: grasping(w), timeout=10000)
     w.view.set_camera("top")
     before = image_array(w.view.grab_image())
-    w.colour_mode.setCurrentIndex(w.colour_mode.findData("modulus"))
+    w.settings_form.set_value("colour_mode", "modulus")
     assert w.view.colour_mode == "modulus"
     after = image_array(w.view.grab_image())
     assert np.abs(after.astype(int) - before.astype(int)).max(axis=-1).mean() > 5, "the jaw was not recoloured"
     # the output's own volume (what a sink, where there is one, is set to at once: AudioOutput.set_volume)
-    w.volume.setValue(30)
+    w.settings_form.widgets["volume"].setValue(30)
     assert w.audio.volume == pytest.approx(0.3)
-    w.mute.setChecked(True)
+    w.settings_form.widgets["muted"].setChecked(True)
     assert w.audio.muted
-    w.mute.setChecked(False)
+    w.settings_form.widgets["muted"].setChecked(False)
     assert not w.audio.muted and w.audio.volume == pytest.approx(0.3)

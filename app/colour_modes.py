@@ -1,0 +1,102 @@
+"""Colour modes of the jaw view: one small class each, in one registry (Qt- and VTK-free).
+
+A mode turns a ``TactileMap`` into one uint8 RGB colour per taxel and says what
+its legend shows (a title, swatch rows and, for a continuous scale, the range
+of a log colour bar). The jaw view, the legend, the window's settings and the
+command line's ``--colour`` all read ``COLOUR_MODES``; a new mode is one class
+here, and an unknown name is an error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from app.palette import FLAG_RGB, colour_index, taxel_table, viridis
+from devices.errors import InvalidValueError
+from feedback.types import Flag, TactileMap
+
+LEGEND_FLAGS = (Flag.NO_READING, Flag.SOFTER_THAN_MEASURABLE, Flag.STIFFER_THAN_MEASURABLE)
+
+
+@dataclass(frozen=True)
+class Legend:
+    """What a legend shows: a title, (uint8 RGB, label) swatches, an optional log scale (lo, hi)."""
+
+    title: str
+    rows: tuple[tuple[np.ndarray, str], ...]
+    log_scale: tuple[float, float] | None = None
+
+
+class ColourMode:
+    """Base of the colour modes: ``name`` (settings, ``--colour``) and ``label`` (the window's list)."""
+
+    name: ClassVar[str]
+    label: ClassVar[str]
+
+    def taxel_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
+        """uint8 RGB ``(rows * cols, 3)`` of a live map."""
+        raise NotImplementedError
+
+    def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
+        raise NotImplementedError
+
+
+def _flag_rows(n_classes: int) -> tuple[tuple[np.ndarray, str], ...]:
+    table = taxel_table(n_classes)
+    return tuple((table[n_classes + k], f.text.replace(" than ", " than\n")) for k, f in enumerate(LEGEND_FLAGS))
+
+
+class ClassColours(ColourMode):
+    """Each taxel in its softness class's colour; flags in theirs."""
+
+    name = "class"
+    label = "softness class"
+
+    def taxel_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
+        return taxel_table(n_classes)[colour_index(tmap.class_index, tmap.flag, n_classes).ravel()]
+
+    def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
+        table = taxel_table(len(class_names))
+        rows = tuple((table[i], f"{name}\n{rng}" if rng else name)
+                     for i, (name, rng) in enumerate(zip(class_names, class_ranges, strict=True)))
+        return Legend("softness class", rows + _flag_rows(len(class_names)))
+
+
+class ModulusColours(ColourMode):
+    """The modulus estimate on a log viridis scale over ``RANGE_KPA``; flags in their colours."""
+
+    name = "modulus"
+    label = "modulus (log kPa)"
+    RANGE_KPA = (1.0, 1000.0)
+
+    def taxel_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
+        flag = np.asarray(tmap.flag).ravel()
+        mod = np.asarray(tmap.modulus_kpa, float).ravel()
+        rgb = np.zeros((mod.size, 3), np.uint8)
+        ok = (flag == Flag.OK) & np.isfinite(mod) & (mod > 0)
+        if ok.any():
+            lo, hi = np.log10(self.RANGE_KPA)
+            t = np.clip((np.log10(mod[ok]) - lo) / (hi - lo), 0, 1)
+            rgb[ok] = np.round(viridis(t) * 255).astype(np.uint8)
+        for f, colour in FLAG_RGB.items():
+            rgb[flag == f] = np.round(np.array(colour) * 255).astype(np.uint8)
+        rgb[(flag == Flag.OK) & ~ok] = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
+        return rgb
+
+    def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
+        return Legend("modulus (kPa)", _flag_rows(len(class_names)), log_scale=self.RANGE_KPA)
+
+
+COLOUR_MODES: dict[str, ColourMode] = {m.name: m for m in (ClassColours(), ModulusColours())}
+
+
+def colour_mode(name: str) -> ColourMode:
+    """The registered colour mode ``name``; any other name is an error naming the modes there are."""
+    try:
+        return COLOUR_MODES[name]
+    except KeyError:
+        raise InvalidValueError(
+            f"colour mode must be one of {', '.join(COLOUR_MODES)}, got {name!r}") from None

@@ -1,0 +1,85 @@
+"""The window's Logic: what is open, what the person chose, and what follows (Qt-free).
+
+3D Slicer's split: this does the work without a widget; the window and the
+mode widgets only bind to it. It owns the backend, the ``Parameters`` and the
+``Session`` of the open source, and applies the settings that reach the
+pipeline (overforce) at once. Whoever needs to know that a source was opened
+or closed (a mode's widget redrawing its context) registers with
+``on_attach``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from app.backend import Opened, ReplayControl, TrainingControl
+from app.parameters import Parameters
+from app.session import PipelineLike, Session
+from devices.errors import InvalidValueError
+from devices.types import DeviceInfo
+
+
+class WindowLogic:
+    """One open source at a time (or none), its session, and the settings that reach it."""
+
+    def __init__(self, backend, parameters: Parameters) -> None:
+        self.backend = backend
+        self.parameters = parameters
+        self.session: Session | None = None
+        self.opened: Opened | None = None
+        self._attach_listeners: list[Callable[[Opened | None], None]] = []
+        parameters.observe("overforce_threshold_n", self._set_overforce_threshold)
+
+    def on_attach(self, fn: Callable[[Opened | None], None]) -> None:
+        """Call ``fn(opened)`` whenever a source is attached, ``fn(None)`` when it is detached."""
+        self._attach_listeners.append(fn)
+
+    # sources
+    def open(self, spec: str) -> Opened:
+        """Open ``sim:NAME``, ``serial:PATH`` or ``log:FILE`` and start streaming it."""
+        opened = self.backend.open(spec)
+        self.attach(opened)
+        return opened
+
+    def attach(self, opened: Opened) -> None:
+        self.detach()
+        self.opened = opened
+        self.session = Session(opened.source, self._make_pipeline, label=opened.label)
+        self.session.start()
+        for fn in self._attach_listeners:
+            fn(opened)
+
+    def detach(self) -> None:
+        if self.session is not None:
+            self.session.stop()
+        was_open = self.opened is not None
+        self.session = None
+        self.opened = None
+        if was_open:
+            for fn in self._attach_listeners:
+                fn(None)
+
+    def _make_pipeline(self, info: DeviceInfo) -> PipelineLike:
+        pipeline = self.backend.make_pipeline(info)
+        pipeline.set_overforce_threshold(self.parameters["overforce_threshold_n"])
+        return pipeline
+
+    def _set_overforce_threshold(self, threshold_n: float) -> None:
+        if self.session is not None and self.session.pipeline is not None:
+            self.session.pipeline.set_overforce_threshold(threshold_n)
+
+    @property
+    def training(self) -> TrainingControl | None:
+        return self.opened.training if self.opened is not None else None
+
+    @property
+    def replay(self) -> ReplayControl | None:
+        return self.opened.replay if self.opened is not None else None
+
+    def need_session(self, what: str) -> Session:
+        if self.session is None:
+            raise InvalidValueError(f"no source open: {what}")
+        return self.session
+
+    def select_taxel(self, taxel: tuple[int, int] | None) -> None:
+        self.need_session("open one before selecting a taxel").select(taxel)
