@@ -9,21 +9,9 @@ never look like a class. Qt- and VTK-free so it can be tested alone.
 from __future__ import annotations
 
 import numpy as np
+from matplotlib import colormaps
 
 from feedback.types import Flag
-
-# viridis control points (t, r, g, b), from the published colormap
-_VIRIDIS = np.array([
-    [0.00, 0.267, 0.005, 0.329],
-    [0.13, 0.283, 0.141, 0.458],
-    [0.25, 0.231, 0.322, 0.546],
-    [0.38, 0.173, 0.449, 0.558],
-    [0.50, 0.128, 0.567, 0.551],
-    [0.63, 0.153, 0.681, 0.506],
-    [0.75, 0.369, 0.789, 0.383],
-    [0.88, 0.678, 0.864, 0.190],
-    [1.00, 0.993, 0.906, 0.144],
-])
 
 NO_READING_RGB = (0.62, 0.62, 0.62)
 SOFTER_RGB = (0.97, 0.97, 0.97)
@@ -38,9 +26,9 @@ FLAG_RGB = {
 
 
 def viridis(t: np.ndarray) -> np.ndarray:
-    """viridis at t in [0, 1] as float RGB (..., 3)."""
+    """viridis (matplotlib's table) at t in [0, 1] as float RGB (..., 3)."""
     t = np.clip(np.asarray(t, dtype=float), 0.0, 1.0)
-    return np.stack([np.interp(t, _VIRIDIS[:, 0], _VIRIDIS[:, k]) for k in (1, 2, 3)], axis=-1)
+    return colormaps["viridis"](t)[..., :3]
 
 
 def class_colours(n_classes: int) -> np.ndarray:
