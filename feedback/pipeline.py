@@ -70,8 +70,7 @@ class Pipeline:
         self.curve = curve
         self.classes = classes
         self.settings = settings or PipelineSettings()
-        hardest = getattr(classes, "hardest", None)
-        self.alerts = AlertMonitor(self.settings.alerts, None if hardest is None else int(hardest),
+        self.alerts = AlertMonitor(self.settings.alerts, int(classes.hardest),
                                    hop_s=self.settings.hop_s)  # the exact hop is set by reset
         self.cue_decider = CueDecider(self.settings.cues)
         self._state = SourceState.STREAMING
@@ -97,8 +96,7 @@ class Pipeline:
         if device is not None:
             self.device = device
             self._window = ForceWindow(device, self.settings)
-            self._tooth = _ToothTable(device.area_ratio,
-                                      float(getattr(self.curve, "flexibility", 0.0) or 0.0))
+            self._tooth = _ToothTable(device.area_ratio, float(self.curve.flexibility))
             self.alerts.set_hop_s(self.hop_frames / device.sample_rate_hz)  # durations in whole hops
         else:
             self._window.reset()
@@ -264,7 +262,7 @@ class Pipeline:
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         if (flag == Flag.OK).any() or (self._class != NO_CLASS).any():
-            klass = _classify_hops(self.classes, modulus, flag, self._class)
+            klass = np.asarray(self.classes.classify_hops(modulus, flag, previous=self._class), dtype=np.int8)
         else:  # nothing to classify and nothing to hold
             klass = np.full(shape, NO_CLASS, dtype=np.int8)
         klass.flags.writeable = False
@@ -344,22 +342,6 @@ class Pipeline:
             edges=upd.edges,
             hop_index=self._hop_index,
         )
-
-
-def _classify_hops(classes: ClassesLike, modulus_kpa: np.ndarray, flag: np.ndarray,
-                   previous: np.ndarray) -> np.ndarray:
-    """Classes ``(k, rows, cols)`` of k hops in order, each held against the one before.
-
-    ``SoftnessClasses.classify_hops`` does it in one call; other classes are called hop by hop.
-    """
-    many = getattr(classes, "classify_hops", None)
-    if many is not None:
-        return np.asarray(many(modulus_kpa, flag, previous=previous), dtype=np.int8)
-    out = np.empty(modulus_kpa.shape, dtype=np.int8)
-    for i in range(out.shape[0]):
-        out[i] = classes.classify(modulus_kpa[i], flag[i], previous=previous)
-        previous = out[i]
-    return out
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

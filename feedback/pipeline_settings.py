@@ -22,6 +22,8 @@ class ModulusEstimateLike(Protocol):
 class CurveLike(Protocol):
     """What the pipeline needs of ``feedback.calibrated_curve.CalibratedCurve``."""
 
+    flexibility: float  # the sensor model's, for the tooth protrusion (0: a rigid indenter)
+
     def force_ratio(self, modulus_kpa): ...
 
     def invert(self, ratio, ratio_se=None) -> ModulusEstimateLike: ...
@@ -35,7 +37,8 @@ class ClassesLike(Protocol):
 
     def classify(self, modulus_kpa, flag, previous=None) -> np.ndarray: ...
 
-    # Optional: classify_hops(modulus_kpa, flag, previous) for k hops at once (see _classify_hops).
+    def classify_hops(self, modulus_kpa, flag, previous=None) -> np.ndarray:
+        """``classify`` of k consecutive hops ``(k, ...)``, each held against the one before."""
 
 
 @dataclass(frozen=True)

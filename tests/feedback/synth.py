@@ -74,6 +74,7 @@ class ModelCurve:
 
     compliant_kpa = 24.0
     area_ratio = 11.6
+    flexibility = 0.0  # a rigid indenter
     range_kpa = (1.0, 1000.0)
 
     def force_ratio(self, modulus_kpa):
@@ -124,6 +125,12 @@ class ThresholdClasses:
                 keep = ok & (prev == i) & (m >= lo) & (m < hi)
                 k[keep] = i
         return np.where(ok, k, NO_CLASS).astype(np.int8)
+
+    def classify_hops(self, modulus_kpa, flag, previous=None):
+        out = np.empty(np.shape(modulus_kpa), dtype=np.int8)
+        for i in range(out.shape[0]):
+            out[i] = previous = self.classify(modulus_kpa[i], flag[i], previous=previous)
+        return out
 
 
 def noise_sweep(noise_counts=(0.0, 1.0, 3.0, 10.0, 30.0), moduli_kpa=(10.0, 30.0, 100.0, 300.0),
