@@ -50,11 +50,14 @@ def test_no_data_before_streaming_and_after_unplug_with_sensor_lost_cue(make_win
     w = make_window(fake_backend, source="serial:/dev/ttyFAKE0")
     wait_live(qtbot, w)
     assert not w.status.alarm
+    w.select_taxel((3, 2))
+    assert "kPa" in w.taxel_panel.labels["modulus"].text()
     w.session.source.unplug()
     qtbot.waitUntil(lambda: w.view.no_data_shown, timeout=2000)
     assert w.status.alarm
     assert CueKind.SENSOR_LOST in w.cues_heard
-    assert "no data" in w.taxel_panel.labels["modulus"].text() or w.session.selected is None
+    assert w.session.selected == (3, 2)
+    assert w.taxel_panel.labels["modulus"].text() == "no data"
     assert "disconnected" in w.status.text()
 
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from devices.emulator import SyntheticGenerator, default_info
 from devices.errors import InvalidValueError
 from devices.types import DeviceInfo, FrameBlock, SourceState
 from feedback.calibration import load_calibration
@@ -132,15 +133,40 @@ def test_answers_do_not_depend_on_chopping(hop_s):
     assert p.hop_frames == round(hop_s * RATE) and len(ref) == len(counts) // p.hop_frames
     for block in (1, 7):
         _, maps = run(counts, block=block, settings=settings)
-        assert len(maps) == len(ref)
-        for a, b in zip(maps, ref, strict=True):
-            assert a.time_s == b.time_s and a.grasp_force_n == pytest.approx(b.grasp_force_n, rel=1e-12)
-            for x, y in zip(_fields(a), _fields(b), strict=True):
-                np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15, equal_nan=True)
-            for x, y in ((a.flag, b.flag), (a.class_index, b.class_index), (a.contact, b.contact),
-                         (a.invalid, b.invalid)):
-                assert np.array_equal(x, y)
-            assert a.alerts == b.alerts and a.cues == b.cues and a.edges == b.edges and a.tone == b.tone
+        assert_same_maps(maps, ref)
+
+
+def assert_same_maps(maps, ref) -> None:
+    """Every field of every map alike (floats to 1e-12), discrete fields, alerts and cues equal."""
+    assert len(maps) == len(ref) > 0
+    for a, b in zip(maps, ref, strict=True):
+        assert a.time_s == b.time_s and a.grasp_force_n == pytest.approx(b.grasp_force_n, rel=1e-12)
+        for x, y in zip(_fields(a), _fields(b), strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15, equal_nan=True)
+        for x, y in ((a.flag, b.flag), (a.class_index, b.class_index), (a.contact, b.contact),
+                     (a.invalid, b.invalid)):
+            assert np.array_equal(x, y)
+        assert a.alerts == b.alerts and a.cues == b.cues and a.edges == b.edges and a.tone == b.tone
+
+
+@pytest.mark.parametrize("cut", ["single frames", "7 frames", "random"])
+def test_shipped_pipeline_on_the_emulators_stream_does_not_depend_on_chopping(cut):
+    """The shipped device, calibration and classes on another input: the emulator's synthetic tissue."""
+    info = default_info()
+    n = 1500
+    counts = SyntheticGenerator(info, seed=2).generate(n)
+    seq = np.arange(n, dtype=np.uint32)
+    block = FrameBlock(info, counts, seq, seq.astype(np.uint64) * 1000, seq / 1000.0)
+    cuts = {"single frames": list(range(n + 1)), "7 frames": [*range(0, n, 7), n],
+            "random": sorted({0, n, *np.random.default_rng(5).integers(1, n, 80).tolist()})}[cut]
+
+    def maps(cuts):
+        p = Pipeline()
+        return [m for a, b in zip(cuts[:-1], cuts[1:], strict=True) for m in p.process(block.slice(a, b))]
+
+    ref = maps([0, n])
+    assert any((np.asarray(m.flag) == Flag.OK).any() for m in ref), "the stream must give readings"
+    assert_same_maps(maps(cuts), ref)
 
 
 def test_saturated_taxel_is_flagged_not_guessed_and_auto_tare_clears_it():
