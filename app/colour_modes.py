@@ -14,7 +14,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from app.palette import FLAG_RGB, colour_index, taxel_table, viridis
+from app.palette import FLAG_RGB, MODULUS_RANGE_KPA, colour_index, taxel_table, viridis
 from devices.errors import InvalidValueError
 from feedback.types import Flag, TactileMap
 
@@ -70,7 +70,7 @@ class ModulusColours(ColourMode):
 
     name = "modulus"
     label = "modulus (log kPa)"
-    RANGE_KPA = (1.0, 1000.0)
+    RANGE_KPA = MODULUS_RANGE_KPA
 
     def taxel_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
         flag = np.asarray(tmap.flag).ravel()
