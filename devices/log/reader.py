@@ -106,6 +106,7 @@ class Recording:
         self._cache: dict[int, ChunkFrames] = {}
         self._damaged: dict[int, str] = {}
         self._events: list[LogEvent] | None = None
+        self._jaw: tuple[np.ndarray, np.ndarray] | None = None
         self._chunk_start_s: np.ndarray | None = None
         self._checks: list[ChunkCheck] | None = None
         self._integrity: Integrity | None = None
@@ -303,9 +304,37 @@ class Recording:
             self._events = sorted(out, key=lambda e: e.time_s)
         return self._events
 
+    @property
+    def jaw_track(self) -> tuple[np.ndarray, np.ndarray]:
+        """The recorded jaw gap: (time_s, gap_mm) of every ``jaw`` event (empty if none)."""
+        if self._jaw is None:
+            jaw = [(e.time_s, e.data.get("gap_um")) for e in self.events if e.kind == "jaw"]
+            jaw = [(t, float(g) / 1000.0) for t, g in jaw if isinstance(g, int | float) and g > 0]
+            self._jaw = (np.array([j[0] for j in jaw], dtype=float),
+                         np.array([j[1] for j in jaw], dtype=float))
+        return self._jaw
+
+    def jaw_gap_at(self, time_s: np.ndarray) -> np.ndarray | None:
+        """The jaw gap (mm) at each time: the last jaw event's at or before it (NaN before the first);
+        None if the log has no jaw gap."""
+        t, g = self.jaw_track
+        if not t.size:
+            return None
+        i = np.searchsorted(t, np.asarray(time_s, dtype=float), side="right") - 1
+        return np.where(i >= 0, g[np.maximum(i, 0)], np.nan)
+
+    def with_jaw_gap(self, block: FrameBlock, time_s: np.ndarray) -> FrameBlock:
+        """``block`` carrying the recorded jaw gap at its frames' times (unchanged if none)."""
+        gaps = self.jaw_gap_at(time_s)
+        if gaps is None:
+            return block
+        return FrameBlock(block.info, block.counts, block.seq, block.device_time_us, block.host_time_s,
+                          gaps)
+
     def blocks(self, start_s: float = 0.0, stop_s: float | None = None
                ) -> Iterator[tuple[FrameBlock, np.ndarray]]:
-        """Frames in ``[start_s, stop_s)`` chunk by chunk, with each frame's time since the first."""
+        """Frames in ``[start_s, stop_s)`` chunk by chunk, with each frame's time since the first
+        (and the recorded jaw gap, if any)."""
         i = self.chunk_at(start_s) if start_s > 0 else 0
         for j in range(i, len(self._chunks)):
             c = self.chunk(j)
@@ -314,7 +343,7 @@ class Recording:
             a = int(np.searchsorted(c.time_s, start_s, side="left")) if start_s > 0 else 0
             b = len(c.time_s) if stop_s is None else int(np.searchsorted(c.time_s, stop_s, "left"))
             if a < b:
-                yield (c.block.slice(a, b), c.time_s[a:b])
+                yield (self.with_jaw_gap(c.block.slice(a, b), c.time_s[a:b]), c.time_s[a:b])
             if stop_s is not None and b < len(c.time_s):
                 return
 
