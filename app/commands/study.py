@@ -106,9 +106,10 @@ def run(args) -> int:
         from devices.errors import InvalidValueError
 
         raise InvalidValueError("--dashboard needs --workers N with N > 1 (a local cluster)")
+    workers = min(args.workers, len(logs))  # a worker without a log to study is only start-up time
     progress = Progress(f"study of {len(logs)} log(s)")
     try:
-        sessions = run_study(logs, workers=args.workers, scheduler=args.scheduler,
+        sessions = run_study(logs, workers=workers, scheduler=args.scheduler,
                              calibration=calibration, dashboard=args.dashboard, progress=progress)
     finally:
         progress.done()

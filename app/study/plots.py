@@ -20,6 +20,7 @@ from app.study.session import PLOT_KEY
 from feedback.types import Flag
 
 FLAG_BY_TEXT = {f.text: f for f in Flag if f != Flag.OK}
+MAX_LINE_POINTS = 4000
 
 
 def _figure(width_in: float, height_in: float):
@@ -50,6 +51,25 @@ def _colormap():
     return ListedColormap(viridis(np.linspace(0.0, 1.0, 256)))
 
 
+def envelope(t: np.ndarray, y: np.ndarray, points: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """A long series cut to about ``points`` points that keep every bin's minimum and maximum,
+    so that a one-hour log's peaks still show in a picture a thousand pixels wide."""
+    if len(t) <= points:
+        return t, y
+    bins = points // 2
+    edges = np.linspace(0, len(t), bins + 1).astype(np.int64)
+    keep = []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        seg = y[a:b]
+        if not np.isfinite(seg).any():
+            keep.append(a)
+            continue
+        lo, hi = a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))
+        keep.extend(sorted({lo, hi}))
+    idx = np.asarray(keep)
+    return t[idx], y[idx]
+
+
 def session_png(s: dict[str, Any]) -> bytes:
     """Force over time, alerts on a timeline and the median map of one session."""
     from matplotlib.colors import LogNorm
@@ -62,8 +82,7 @@ def session_png(s: dict[str, Any]) -> bytes:
     ax_a = fig.add_subplot(grid[1, 0], sharex=ax_f)
     ax_m = fig.add_subplot(grid[:, 1])
 
-    t = np.asarray(data["map_time_s"], dtype=float)
-    f = np.asarray(data["grasp_force_n"], dtype=float)
+    t, f = envelope(np.asarray(data["map_time_s"], float), np.asarray(data["grasp_force_n"], float))
     ax_f.plot(t, f, lw=0.8, color="#2a6f97", label="grasp force")
     ax_f.axhline(s["overforce_limit_n"], color="#c0392b", ls="--", lw=1.0,
                  label=f"overforce limit {s['overforce_limit_n']:g} N")

@@ -97,8 +97,9 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         "median_modulus_kpa_by_class": by_class["median"],
         "stiffest_spot": stiffest_spot(taxels),
         PLOT_KEY: {
-            "map_time_s": [t - t0_s for t in map_time_s],
-            "grasp_force_n": [float(f) for f in force_n],
+            # arrays, not lists: an hour of log is 144 000 windows (1.7 MB here, not 9 MB)
+            "map_time_s": (np.asarray(map_time_s, np.float64) - t0_s).astype(np.float32),
+            "grasp_force_n": force,
             "alerts": [[_num(a["time_s"] - t0_s if a["time_s"] is not None else None), a["kind"],
                         a["active"]] for a in out["alerts"]],
             "markers": markers,

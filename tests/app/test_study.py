@@ -283,3 +283,17 @@ def test_progress_bar_on_a_terminal(logs):
         os.close(leader)
     assert proc.returncode == 0
     assert b"study of 2 log(s) [" in out and b"100.0%" in out
+
+
+def test_a_long_force_series_is_drawn_from_an_envelope_that_keeps_every_peak():
+    from app.study.plots import envelope
+
+    t = np.arange(144_000) * 0.025  # an hour of windows
+    f = np.sin(t) * 5 + 6
+    f[77_777] = 30.0  # one overforce spike
+    f[100] = np.nan
+    te, fe = envelope(t, f, points=2000)
+    assert len(te) <= 2000 and np.all(np.diff(te) > 0)
+    assert 30.0 in fe and np.nanmax(fe) == 30.0 and np.nanmin(fe) == pytest.approx(1.0, abs=1e-3)
+    short_t, short_f = envelope(t[:50], f[:50])
+    assert np.array_equal(short_t, t[:50]) and np.array_equal(short_f, f[:50], equal_nan=True)
