@@ -6,7 +6,7 @@ import json
 import os
 import sys
 
-from app.commands._common import int_arg
+from app.commands._common import int_arg, sigterm_as_interrupt
 
 MAX_WORKERS = 256
 
@@ -109,8 +109,9 @@ def run(args) -> int:
     workers = min(args.workers, len(logs))  # a worker without a log to study is only start-up time
     progress = Progress(f"study of {len(logs)} log(s)")
     try:
-        sessions = run_study(logs, workers=workers, scheduler=args.scheduler,
-                             calibration=calibration, dashboard=args.dashboard, progress=progress)
+        with sigterm_as_interrupt():  # a kill closes the local cluster: no orphaned workers
+            sessions = run_study(logs, workers=workers, scheduler=args.scheduler,
+                                 calibration=calibration, dashboard=args.dashboard, progress=progress)
     finally:
         progress.done()
     summary = aggregate(sessions)

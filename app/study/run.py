@@ -14,6 +14,7 @@ import logging
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from app.commands._common import stop_on_signal
 from app.study.session import study_log
 from devices.errors import DeviceError
 
@@ -41,9 +42,13 @@ def run_study(paths: Sequence[str], *, workers: int = 1, scheduler: str | None =
                 raise DeviceError(f"--scheduler {scheduler}: cannot connect "
                                   f"({' '.join(str(exc).split())})") from None
         else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=dashboard,
-                                   silence_logs=logging.ERROR)
+            # a Ctrl-C or kill while the cluster starts waits for it to be up, then stops it
+            with stop_on_signal() as interrupted:
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=dashboard,
+                                       silence_logs=logging.ERROR)
+            if interrupted.is_set():
+                raise KeyboardInterrupt
             client = Client(cluster)
         with client:
             return _on_dask(client, paths, calibration, progress, scheduler)

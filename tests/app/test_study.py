@@ -297,3 +297,35 @@ def test_a_long_force_series_is_drawn_from_an_envelope_that_keeps_every_peak():
     assert 30.0 in fe and np.nanmax(fe) == 30.0 and np.nanmin(fe) == pytest.approx(1.0, abs=1e-3)
     short_t, short_f = envelope(t[:50], f[:50])
     assert np.array_equal(short_t, t[:50]) and np.array_equal(short_f, f[:50], equal_nan=True)
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.add(int(entry.name))
+    return out
+
+
+def test_a_kill_stops_the_local_cluster_without_leaving_workers(logs):
+    proc = subprocess.Popen([sys.executable, "-m", "app", "study", *([logs["over"]] * 6),
+                             "--workers", "2"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    workers: set[int] = set()
+    deadline = time.monotonic() + 60
+    while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        workers |= _children(proc.pid)
+        time.sleep(0.1)
+    assert len(workers) >= 2, "the local cluster's worker processes never started"
+    proc.terminate()
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.strip().splitlines() == ["palpate study: interrupted"], err
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(Path(f"/proc/{p}").exists() for p in workers):
+        time.sleep(0.2)
+    assert not [p for p in workers if Path(f"/proc/{p}").exists()]
