@@ -55,6 +55,15 @@ class LogEntry:
     events: tuple[IndexedEvent, ...] = ()
 
 
+def alert_event(data: dict) -> tuple[str, bool]:
+    """(kind, raised) of a recorded ``alert`` event: ``state`` raised/cleared, or ``active`` in
+    logs written before alert states had names."""
+    kind = str(data.get("alert") or "unknown")
+    if "state" in data:
+        return kind, data["state"] == "raised"
+    return kind, bool(data.get("active", True))
+
+
 def session_event_data(trial: str | None, operator: str | None, note: str | None) -> dict[str, str]:
     """The fields of the ``session`` event a recording command writes (only those given)."""
     given = {"trial": trial, "operator": operator, "note": note}
@@ -80,9 +89,9 @@ def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
             if e.kind == "marker":
                 events.append(IndexedEvent("marker", _finite(e.time_s), e.text))
             elif e.kind == "alert":
-                events.append(IndexedEvent("alert", _finite(e.time_s), e.text,
-                                       alert=str(e.data.get("alert", "") or "unknown"),
-                                       active=bool(e.data.get("active", True))))
+                kind, raised = alert_event(e.data)
+                events.append(IndexedEvent("alert", _finite(e.time_s), e.text, alert=kind,
+                                           active=raised))
             elif e.kind == SESSION_EVENT:
                 metadata.update({k: str(e.data[k]) for k in SESSION_FIELDS
                                  if isinstance(e.data.get(k), str)})

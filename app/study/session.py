@@ -33,6 +33,7 @@ def study_log(path: str, calibration: tuple[str, bytes] | None = None,
 
 
 def _study_log(path, calibration, progress) -> dict[str, Any]:
+    from app.library.entry import alert_event
     from devices.recording import open_recording
     from sim.analysis import LogAnalysis, pipeline_for_recording
 
@@ -55,9 +56,10 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         recorded = {}
         markers = []
         for e in rec.events:
-            if e.kind == "alert" and e.data.get("active", True):
-                kind = str(e.data.get("alert") or "unknown")
-                recorded[kind] = recorded.get(kind, 0) + 1
+            if e.kind == "alert":
+                kind, raised = alert_event(e.data)
+                if raised:
+                    recorded[kind] = recorded.get(kind, 0) + 1
             elif e.kind == "marker":
                 markers.append([_num(e.time_s), e.text])
         facts = {

@@ -136,10 +136,12 @@ def test_markers_and_recorded_alerts_are_indexed(tmp_path):
         w.write_event("alert", "overforce 13 N", alert="overforce", active=True)
         w.write_event("alert", "overforce cleared", alert="overforce", active=False)
         w.write_event("alert", "sensor lost", alert="sensor_lost", active=True)
+        w.write_event("alert", "stiff spot", alert="stiff_spot", state="raised")  # named states
+        w.write_event("alert", "stiff spot cleared", alert="stiff_spot", state="cleared")
     assert palpate("library", "add", str(log)).returncode == 0
     (entry,) = listed()["logs"]
     assert [m["text"] for m in entry["markers"]] == ["probe on the nodule"]
-    assert entry["alerts"] == {"overforce": 1, "sensor_lost": 1}
+    assert entry["alerts"] == {"overforce": 1, "sensor_lost": 1, "stiff_spot": 1}
     assert listed("--search", "nodule")["logs"][0]["path"] == str(log)
 
 
