@@ -81,6 +81,17 @@ def _check_report(report: str | None, logs: list[str]) -> None:
         check_not_the_log(report, log, "--report")
 
 
+def _check_dashboard(args) -> None:
+    import importlib.util
+
+    from devices.errors import InvalidValueError
+
+    if args.scheduler is not None or args.workers == 1:
+        raise InvalidValueError("--dashboard needs --workers N with N > 1 (a local cluster)")
+    if importlib.util.find_spec("bokeh") is None:
+        raise InvalidValueError("--dashboard needs the bokeh package (pip install bokeh)")
+
+
 def run(args) -> int:
     from app.commands._logtools import Progress
     from app.study.aggregate import aggregate
@@ -102,10 +113,8 @@ def run(args) -> int:
             raise OSError(exc.errno, f"--calibration: {exc.strerror}", str(cal)) from None
         calibration_from_bytes(data, str(cal))  # a bad file is one line now, not one per log
         calibration = (cal.name, data)
-    if args.dashboard is not None and (args.scheduler is not None or args.workers == 1):
-        from devices.errors import InvalidValueError
-
-        raise InvalidValueError("--dashboard needs --workers N with N > 1 (a local cluster)")
+    if args.dashboard is not None:
+        _check_dashboard(args)
     workers = min(args.workers, len(logs))  # a worker without a log to study is only start-up time
     progress = Progress(f"study of {len(logs)} log(s)")
     try:

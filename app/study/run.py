@@ -44,9 +44,12 @@ def run_study(paths: Sequence[str], *, workers: int = 1, scheduler: str | None =
         else:
             # a Ctrl-C or kill while the cluster starts waits for it to be up, then stops it
             with stop_on_signal() as interrupted:
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=dashboard,
-                                       silence_logs=logging.ERROR)
+                cluster = LocalCluster(
+                    n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                    dashboard_address=dashboard, silence_logs=logging.ERROR,
+                    # without a dashboard the scheduler still serves /health on HTTP: on any free
+                    # loopback port, not on 8787 (which another cluster may hold)
+                    scheduler_kwargs=None if dashboard else {"dashboard_address": "127.0.0.1:0"})
             if interrupted.is_set():
                 raise KeyboardInterrupt
             client = Client(cluster)

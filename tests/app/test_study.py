@@ -4,6 +4,7 @@ Dask cluster and on a real scheduler with two workers started separately, and th
 from __future__ import annotations
 
 import base64
+import importlib.util
 import json
 import math
 import os
@@ -144,7 +145,9 @@ def test_a_failing_log_is_reported_with_its_error(logs, tmp_path):
 
 def test_two_local_workers_give_the_same_answer_to_the_last_digit(serial):
     order, expected = serial
-    assert study_json(*order, "--workers", "2") == expected
+    proc = palpate("study", *order, "--workers", "2", "--json")
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr  # no warnings from the cluster
+    assert json.loads(proc.stdout) == expected
 
 
 def _free_port() -> int:
@@ -248,6 +251,9 @@ def test_studying_a_trial_from_the_library(logs, tmp_path):
     (["--report", "REPORT_DIR/x.txt"], "--report"),
     (["--report", "LOG"], "--report"),
     (["--dashboard", "127.0.0.1:0"], "--dashboard"),
+    pytest.param(["--workers", "2", "--dashboard", "127.0.0.1:0"], "bokeh",
+                 marks=pytest.mark.skipif(importlib.util.find_spec("bokeh") is not None,
+                                          reason="bokeh is installed: the dashboard can run")),
     (["--trial", "no-such-trial"], "no-such-trial"),
 ])
 def test_usage_errors_are_one_line(logs, tmp_path, args, needle):
