@@ -2,7 +2,7 @@
 
 The only place in app/ that knows the devices, feedback and sim APIs; the window
 talks to these small adapters, so a test can hand it a fake backend with known
-inputs and the real one is exercised end to end. Imports are lazy.
+inputs and the real one is exercised end to end. It is imported only where the window is (``gui``, ``screenshot``).
 """
 
 from __future__ import annotations
@@ -10,15 +10,30 @@ from __future__ import annotations
 import enum
 import html
 import math
-from dataclasses import dataclass, field
+import random
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
+
+from serial.tools import list_ports as serial_ports
 
 from devices.errors import InvalidValueError
+from devices.recorder import Recorder, default_recording_path
+from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+from devices.serial_source import SerialSource
 from devices.types import FrameSource
-
-if TYPE_CHECKING:
-    from sim.scenarios import Score as SessionScore
+from feedback.classes import load_classes
+from feedback.cues import Synthesizer, to_int16
+from feedback.device_config import load_device_config
+from feedback.pipeline import Pipeline
+from feedback.types import Tone
+from sim import defaults
+from sim.forward import TissueSimulator
+from sim.phantoms import load_phantom
+from sim.replay import ReplaySource
+from sim.scenarios import Score as SessionScore
+from sim.scenarios import TrainingSession, load_scenario, shipped_scenarios
+from sim.source import SimulatedSource
 
 DEFAULT_TISSUE = "liver-with-tumour"
 DEFAULT_SCENARIO = "liver-tumour"
@@ -107,7 +122,6 @@ class Backend:
     # classes and pipeline
     def classes(self) -> tuple[list[str], list[str]]:
         """Class names soft -> hard and their kPa ranges for the legend."""
-        from feedback.classes import load_classes
         cls = load_classes()
         names = list(cls.names)
         bounds = [float(b) for b in cls.thresholds_kpa]
@@ -123,8 +137,6 @@ class Backend:
 
     def make_pipeline(self, info):
         """The pipeline for a device: the shipped device file must describe the same array."""
-        from feedback.device_config import load_device_config
-        from feedback.pipeline import Pipeline
         device = load_device_config()
         d = device.info
         if (d.rows, d.cols, d.sample_rate_hz) != (info.rows, info.cols, info.sample_rate_hz):
@@ -135,8 +147,6 @@ class Backend:
 
     def make_synth(self):
         """A function (cues, tone, n_samples) -> int16 PCM at 48 kHz (feedback's synthesiser)."""
-        from feedback.cues import Synthesizer, to_int16
-        from feedback.types import Tone
         synth = Synthesizer(48_000)
         silent = Tone()
 
@@ -146,11 +156,9 @@ class Backend:
 
     # sources
     def list_ports(self) -> list[tuple[str, str]]:
-        from serial.tools import list_ports
-        return [(p.device, p.description or "") for p in sorted(list_ports.comports(), key=lambda p: p.device)]
+        return [(p.device, p.description or "") for p in sorted(serial_ports.comports(), key=lambda p: p.device)]
 
     def scenarios(self) -> list[tuple[str, str]]:
-        from sim.scenarios import load_scenario, shipped_scenarios
         out = []
         for name in shipped_scenarios():
             out.append((name, load_scenario(name).description))
@@ -159,21 +167,15 @@ class Backend:
     def open(self, spec: str) -> Opened:
         kind, target = parse_source_spec(spec)
         if kind is SourceKind.SERIAL:
-            from devices.serial_source import SerialSource
             return Opened(kind, SerialSource(target), f"serial {target}", port=target)
         if kind is SourceKind.LOG:
             path = Path(target)
             if not path.is_file():
                 raise FileNotFoundError(2, "no such log file", str(path))
-            from sim.replay import ReplaySource
             src = ReplaySource(path)
             return Opened(kind, src, path.name, replay=ReplayControl(src, _simulated_tissue(src)))
-        from sim.scenarios import shipped_scenarios
         if target in shipped_scenarios():
             return self.open_scenario(target)
-        from sim.forward import TissueSimulator
-        from sim.phantoms import load_phantom
-        from sim.source import SimulatedSource
         phantom = load_phantom(target)
         sim = TissueSimulator(phantom, seed=self._seed())
         src = SimulatedSource(sim, realtime=True)
@@ -181,8 +183,6 @@ class Backend:
                       training=FreeTraining(src, sim, phantom.name))
 
     def open_scenario(self, name: str) -> Opened:
-        from sim.scenarios import TrainingSession, load_scenario
-        from sim.source import SimulatedSource
         session = TrainingSession(load_scenario(name))
         sim = session.simulator(seed=self._seed())
         src = SimulatedSource(sim, realtime=True)
@@ -190,14 +190,10 @@ class Backend:
                       training=ScenarioTraining(session, src, sim, name))
 
     def _seed(self) -> int:
-        import random
         return self.seed if self.seed is not None else random.randrange(2**31)
 
     def make_recorder(self, session):
         """A started Recorder for the session's device, with the device file and calibration attached."""
-        from devices.recorder import Recorder, default_recording_path
-        from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
-        from sim import defaults
         if session.info is None:
             raise InvalidValueError("nothing to record yet: the device has not described itself (no HELLO)")
         label = session.label or "palpate"
@@ -228,7 +224,6 @@ class RecorderLink:
         self.rec.mark(text)
 
     def alert(self, alert, raised: bool) -> None:
-        from dataclasses import replace
         self.rec.log_alert(replace(alert, active=raised))
 
     def stop(self):
@@ -297,7 +292,6 @@ class ReplayControl:
 
 def _simulated_tissue(src) -> TissueContext | None:
     """The tissue and grasp position a ``palpate simulate`` log recorded, if it is one."""
-    from sim.phantoms import load_phantom
 
     sim = next((e for e in src.events if e.kind == "simulation"), None)
     if sim is None:

@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv or default_command())
-    if not getattr(args, "handler", None):
+    if args.command is None:
         parser.print_help()
         return EXIT_USAGE
     try:

@@ -18,7 +18,7 @@ import shiboken6
 import vtkmodules.qt
 import vtkmodules.vtkRenderingFreeType  # noqa: F401  (text)
 import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (registers the OpenGL back end)
-from PySide6 import QtCore, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 from vtkmodules.util import numpy_support
 from vtkmodules.vtkFiltersSources import vtkCylinderSource
 from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
@@ -369,7 +369,6 @@ class JawView(QtWidgets.QWidget):
 
     def grab_image(self):
         """The rendered picture as a QImage (VTK's own pixels: QWidget.grab() never has them)."""
-        from PySide6 import QtGui
         if self._closed:
             raise RuntimeError("the jaw view is closed")
         self._dirty = True

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import PchipInterpolator
 
 from devices.errors import InvalidValueError
 from feedback.model import DEFAULT_ELEMENTS_PER_REGION, solve_sensor
@@ -44,8 +45,6 @@ def _forward_table(area_ratio: float, s_per_kpa: float, flexibility: float, elem
     (PCHIP) to DENSE_NODES, so linear interpolation of the dense table is accurate
     to ~1e-9 in ratio.
     """
-    from scipy.interpolate import PchipInterpolator
-
     u = np.linspace(0.0, 1.0, FORWARD_NODES)
     lam = u[:-1] / (1.0 - u[:-1])
     fr = np.empty(FORWARD_NODES)

@@ -26,6 +26,7 @@ from feedback.calibration_data import MAX_AREA_RATIO, MIN_AREA_RATIO, load_calib
 from feedback.calibration_fit import CalibrationFit, fit_calibration
 from feedback.model import MAX_ELEMENTS_PER_REGION, MODEL_VERSION
 from feedback.types import Flag
+from resources import resource_path
 
 __all__ = ["fit_calibration", "load_calibration", "load_calibration_data", "write_calibration"]
 
@@ -33,8 +34,6 @@ CALIBRATION_FORMAT = "palpate-calibration-1"
 
 
 def default_calibration_path() -> Path:
-    from resources import resource_path
-
     return resource_path("calibration", "default.toml")
 
 

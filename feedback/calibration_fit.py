@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from devices.errors import InvalidValueError
 from feedback.calibrated_curve import CalibratedCurve
@@ -111,8 +112,6 @@ def _fit(data: CalibrationData) -> CalibrationFit:
     (J^T J)^-1 scaled by the reduced chi^2 when that exceeds 1 (the scatter then
     says more than the stated uncertainties).
     """
-    from scipy.optimize import least_squares
-
     mid = np.array([s.modulus_mid_kpa for s in data.samples])
     sd_e = np.array([s.modulus_sd_kpa for s in data.samples])
     measured = np.array([s.force_ratio for s in data.samples])

@@ -17,14 +17,13 @@ import numpy as np
 from devices.errors import InvalidValueError
 from devices.toml_schema import FileSchema, Number, Table, TableList, Text
 from feedback.types import NO_CLASS, Flag
+from resources import resource_path
 
 SOFTNESS_FORMAT = "palpate-softness-1"
 CHUNK = 1 << 15  # taxels per block: keeps temporaries in cache
 
 
 def default_classes_path() -> Path:
-    from resources import resource_path
-
     return resource_path("softness.toml")
 
 

@@ -36,6 +36,8 @@ import numpy as np
 from devices.errors import InvalidValueError
 from devices.types import FrameBlock, SourceState
 from feedback.alerts import AlertMonitor, AlertUpdate, neighbour_median_kpa
+from feedback.calibration import load_calibration
+from feedback.classes import load_classes
 from feedback.cues import CueDecider, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
@@ -60,12 +62,8 @@ class Pipeline:
         if device is None:
             device = load_device_config()
         if curve is None:
-            from feedback.calibration import load_calibration
-
             curve = load_calibration()
         if classes is None:
-            from feedback.classes import load_classes
-
             classes = load_classes()
         self.curve = curve
         self.classes = classes

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import tempfile
 import tomllib
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,9 @@ import numpy as np
 from devices.errors import FileFormatError
 from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording
 from devices.types import FrameBlock
-from feedback.pipeline import SATURATED_COUNT
+from feedback.calibration import load_calibration
+from feedback.device_config import load_device_config, parse_device_config
+from feedback.pipeline import SATURATED_COUNT, Pipeline
 from feedback.types import NO_CLASS, Flag, TactileMap
 
 
@@ -34,10 +37,6 @@ def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None
     with a new calibration). ``sources`` says where the device file and the
     calibration came from (``"embedded"``, ``"default"``, or the given name).
     """
-    from feedback.calibration import load_calibration
-    from feedback.device_config import load_device_config, parse_device_config
-    from feedback.pipeline import Pipeline
-
     assert rec.info is not None
     dev_att = rec.attachments.get(DEVICE_ATTACHMENT)
     where = f"{rec.path} (embedded {DEVICE_ATTACHMENT})"
@@ -76,8 +75,6 @@ def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None
 
 def calibration_from_bytes(data: bytes, where: str):
     """A ``CalibratedCurve`` from a calibration file's bytes; errors name ``where``."""
-    from feedback.calibration import load_calibration
-
     # load_calibration reads a path: hand it the bytes through a private temp file
     fd, tmp = tempfile.mkstemp(suffix=".toml", prefix="palpate-cal-")
     try:
@@ -220,8 +217,6 @@ class _quiet:
     """Silence numpy's all-NaN-slice warnings inside a block."""
 
     def __enter__(self):
-        import warnings
-
         self._w = warnings.catch_warnings()
         self._w.__enter__()
         warnings.simplefilter("ignore", RuntimeWarning)

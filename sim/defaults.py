@@ -11,19 +11,18 @@ import functools
 from pathlib import Path
 
 from devices.types import DeviceInfo
+from feedback.calibration import default_calibration_path, load_calibration
+from feedback.device_config import DEFAULT_DEVICE, load_device_config
+from sim.films import DEFAULT_NOISE_COUNTS_RMS, FilmModel
 
 
 @functools.lru_cache(maxsize=4)
 def device_config(path: str | None = None):
-    from feedback.device_config import load_device_config
-
     return load_device_config(path)
 
 
 def device(path: str | Path | None = None, noise_counts_rms=None):
     """(DeviceInfo, FilmModel) of the shipped (or given) device file."""
-    from sim.films import DEFAULT_NOISE_COUNTS_RMS, FilmModel
-
     config = device_config(None if path is None else str(path))
     return config.info, FilmModel.from_device(config, noise_counts_rms or DEFAULT_NOISE_COUNTS_RMS)
 
@@ -41,21 +40,15 @@ def device_info_like(info: DeviceInfo | None, path: str | Path | None = None) ->
 @functools.lru_cache(maxsize=4)
 def curve(path: str | None = None):
     """The calibrated force-ratio curve (``force_ratio(modulus_kpa)``)."""
-    from feedback.calibration import load_calibration
-
     return load_calibration(path)
 
 
 def device_path() -> Path | None:
     """The shipped device file, or None if this build has none."""
-    from feedback.device_config import DEFAULT_DEVICE
-
     return DEFAULT_DEVICE if DEFAULT_DEVICE.is_file() else None
 
 
 def calibration_path() -> Path | None:
     """The shipped calibration file, or None if this build has none."""
-    from feedback.calibration import default_calibration_path
-
     path = default_calibration_path()
     return path if path.is_file() else None

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
@@ -48,29 +47,14 @@ from scipy.signal import lfilter
 from devices.errors import InvalidValueError
 from devices.errors import positive as _positive
 from devices.types import RIGID_CHANNEL, TOTAL_CHANNEL, DeviceInfo
-from feedback.model import rigid_force_ratio
+from sim import defaults
 from sim.films import FilmModel
 from sim.grasp import GraspProfile
-from sim.phantoms import Phantom
+from sim.phantoms import Phantom, load_phantom
 from sim.taxel_field import taxel_field
 
 INT16_MIN, INT16_MAX = -32768, 32767
 MAX_STRAIN = 0.8  # the non-linear model's strain is capped here (tissue cannot be squeezed flat)
-
-
-@dataclass(frozen=True)
-class ModelCurve:
-    """The 2D model's rigid-indenter force ratio at lam = s*E (uncalibrated; tests and fallback).
-
-    The calibrated curve (``feedback.calibration``) is the default; this one is
-    the same physics with stated parameters, for when a known closed form helps.
-    """
-
-    s_per_kpa: float = 0.05
-    area_ratio: float = 11.6
-
-    def force_ratio(self, modulus_kpa) -> np.ndarray:
-        return rigid_force_ratio(self.s_per_kpa * np.asarray(modulus_kpa, dtype=float), self.area_ratio)
 
 
 class TissueSimulator:
@@ -97,8 +81,6 @@ class TissueSimulator:
         viscoelastic_tau_s: float = 0.05,
         supersample: int = 3,
     ) -> None:
-        from sim import defaults
-
         if info is None or films is None:
             dev_info, dev_films = defaults.device()
             info = info or dev_info
@@ -354,7 +336,7 @@ class TissueSimulator:
 
     def _stiffen(self, modulus: np.ndarray, jaw_force: np.ndarray, on: np.ndarray) -> np.ndarray:
         """Strain-stiffened modulus E*(1 + beta*strain), strain = jaw displacement / thickness."""
-        area_ratio = float(getattr(self._curve, "area_ratio", 11.6))
+        area_ratio = float(self._curve.area_ratio)
         rigid_area_mm2 = self._info.pitch_mm**2 / (1.0 + area_ratio)
         thickness = self._phantom.thickness_mm
         cover = self._field.coverage[on]
@@ -391,9 +373,6 @@ def tissue_generator(name_or_path, info: DeviceInfo | None = None, *, seed: int 
     vibrates for ever at 10 Hz (streaming mode); without ``position_mm`` the jaw
     sits at the middle of the phantom.
     """
-    from sim import defaults
-    from sim.phantoms import load_phantom
-
     phantom = load_phantom(name_or_path)
     return TissueSimulator(phantom, defaults.device_info_like(info), seed=seed, position_mm=position_mm,
                            profile=profile or GraspProfile.hold_and_vibrate(), **settings)

@@ -20,6 +20,7 @@ from devices.errors import InvalidValueError
 from devices.recording import LogEvent, Recording, open_recording
 from devices.threaded_source import ThreadedSource
 from devices.types import DeviceInfo, FrameBlock, SourceState
+from feedback.pipeline_settings import PipelineSettings
 
 MIN_SPEED = 0.1
 MAX_SPEED = 10.0
@@ -47,8 +48,6 @@ class ReplaySource(ThreadedSource):
         self._info: DeviceInfo = self._rec.info
         rate = self._info.sample_rate_hz
         if window_s is None:
-            from feedback.pipeline import PipelineSettings
-
             window_s = PipelineSettings().window_s
         if not (np.isfinite(window_s) and window_s > 0):
             raise InvalidValueError(f"window_s must be positive, got {window_s!r}")

@@ -34,6 +34,8 @@ from devices.errors import InvalidValueError
 from devices.toml_schema import FileSchema, IntegerList, Number, Text
 from devices.tomlfile import read_toml
 from resources import resource_path
+from sim.forward import TissueSimulator
+from sim.grasp import GraspProfile
 from sim.phantoms import Inclusion, Phantom, load_phantom
 
 DEFAULT_TOLERANCE_MM = 3.0
@@ -268,9 +270,6 @@ class TrainingSession:
 
     def simulator(self, info=None, *, seed: int = 0, **settings):
         """A ``TissueSimulator`` for this scenario's phantom at its grasp force (vibrating by a quarter of it)."""
-        from sim.forward import TissueSimulator
-        from sim.grasp import GraspProfile
-
         force = self.scenario.grasp_force_n
         profile = settings.pop("profile", None) or GraspProfile(target_force_n=force, vibration_n=0.25 * force)
         return TissueSimulator(self.scenario.phantom, info, seed=seed, profile=profile, **settings)

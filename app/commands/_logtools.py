@@ -17,7 +17,7 @@ class Progress:
 
     def __init__(self, label: str, stream: TextIO | None = None, width: int = 30) -> None:
         self._stream = stream if stream is not None else sys.stderr
-        self._on = bool(getattr(self._stream, "isatty", lambda: False)())
+        self._on = self._stream.isatty()
         self._label = label
         self._width = width
         self._last = 0.0

@@ -69,8 +69,8 @@ def run(args) -> int:
     generator = _tissue_generator(args.tissue, info, args.seed) if args.tissue else SyntheticGenerator(info, seed=args.seed)
     emulator = Emulator(args.link, generator, faults=args.fault, seed=args.seed)
     with sigterm_as_interrupt():  # a kill (not only Ctrl-C) also removes the link
-        emulator.start()
         try:
+            emulator.start()  # inside the try: a signal while the worker starts still removes the link
             _serve(args, info, emulator)
         finally:
             emulator.stop()

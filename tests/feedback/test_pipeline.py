@@ -12,6 +12,8 @@ from feedback.device_config import load_device_config
 from feedback.pipeline import Pipeline, PipelineSettings
 from feedback.types import NO_CLASS, AlertKind, CueKind, Flag
 from tests.feedback.synth import (
+    ModelCurve,
+    ThresholdClasses,
     as_block,
     film_counts,
     noise_sweep,
@@ -335,8 +337,6 @@ def test_sensor_lost_before_any_data_and_bad_state():
 
 def test_curve_and_classes_are_injectable():
     """Any curve and classes that keep the contract will do (here the rigid-indenter model)."""
-    from tests.feedback.synth import ModelCurve, ThresholdClasses
-
     curve, classes = ModelCurve(), ThresholdClasses()
     e = np.full((16, 8), 30.0)
     e[2, 2] = 300.0

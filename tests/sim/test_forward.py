@@ -5,10 +5,11 @@ import pytest
 
 from devices.types import FrameGenerator
 from sim.films import FilmModel
-from sim.forward import ModelCurve, TissueSimulator
+from sim.forward import TissueSimulator
 from sim.grasp import GraspProfile
 from sim.phantoms import parse_phantom
 from sim.taxel_field import taxel_positions_mm
+from tests.feedback.synth import ModelCurve
 
 DISC = {
     "name": "disc", "thickness_mm": 3.0, "size_mm": [60.0, 30.0], "modulus_kpa": 10.0,

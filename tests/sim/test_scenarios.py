@@ -5,7 +5,6 @@ import math
 import pytest
 
 from devices.errors import FileFormatError, InvalidValueError
-from sim.forward import ModelCurve
 from sim.scenarios import (
     TrainingSession,
     load_scenario,
@@ -13,6 +12,7 @@ from sim.scenarios import (
     score_marks,
     shipped_scenarios,
 )
+from tests.feedback.synth import ModelCurve
 
 PHANTOM = """
 name = "two-targets"

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from devices.types import FrameSource, SourceState
-from sim.forward import ModelCurve, TissueSimulator
+from sim.forward import TissueSimulator
 from sim.phantoms import load_phantom
 from sim.source import SimulatedSource
+from tests.feedback.synth import ModelCurve
 
 
 def simulator(seed=1):
