@@ -7,7 +7,6 @@ inputs and the real one is exercised end to end. It is imported only where the w
 
 from __future__ import annotations
 
-import enum
 import html
 import math
 import random
@@ -17,6 +16,7 @@ from typing import Protocol
 
 from serial.tools import list_ports as serial_ports
 
+from app.choices import SourceKind, parse_source_spec
 from devices.errors import InvalidValueError
 from devices.recorder import Recorder, default_recording_path
 from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
@@ -34,30 +34,6 @@ from sim.replay import ReplaySource
 from sim.scenarios import Score as SessionScore
 from sim.scenarios import TrainingSession, load_scenario, shipped_scenarios
 from sim.source import SimulatedSource
-
-DEFAULT_TISSUE = "liver-with-tumour"
-DEFAULT_SCENARIO = "liver-tumour"
-
-
-class SourceKind(enum.Enum):
-    """What a source spec opens, and the mode that shows it."""
-
-    SIM = "sim"
-    SERIAL = "serial"
-    LOG = "log"
-
-    @property
-    def mode(self) -> str:
-        return {"sim": "training", "serial": "monitor", "log": "review"}[self.value]
-
-
-def parse_source_spec(spec: str) -> tuple[SourceKind, str]:
-    """``sim:NAME``, ``serial:PATH`` or ``log:FILE`` -> (kind, target)."""
-    kind, sep, target = str(spec).partition(":")
-    if not sep or kind not in {k.value for k in SourceKind} or not target:
-        raise InvalidValueError(
-            f"--source {spec!r}: expected sim:NAME, serial:PATH or log:FILE (e.g. sim:{DEFAULT_TISSUE})")
-    return SourceKind(kind), target
 
 
 class TrainingControl(Protocol):

@@ -1,9 +1,56 @@
 """Names the window and the command line share, Qt- and numpy-free (argparse reads them at start-up).
 
+Also what a ``--source`` spec is (``parse_source_spec``), so ``gui`` and
+``screenshot`` refuse a bad one before loading Qt.
+
 ``COLOUR_MODE_NAMES`` are the names of ``app.colour_modes.COLOUR_MODES``, kept here
 so that ``--colour`` needs no numpy; a test keeps the two equal.
 """
 
+from __future__ import annotations
+
+import enum
+
+from devices.errors import InvalidValueError
+
 MODES = ("training", "monitor", "review")
 CAMERAS = ("top", "side", "iso")
 COLOUR_MODE_NAMES = ("class", "modulus")
+
+DEFAULT_TISSUE = "liver-with-tumour"
+DEFAULT_SCENARIO = "liver-tumour"
+
+
+class SourceKind(enum.Enum):
+    """What a source spec opens, and the mode that shows it."""
+
+    SIM = "sim"
+    SERIAL = "serial"
+    LOG = "log"
+
+    @property
+    def mode(self) -> str:
+        return {"sim": "training", "serial": "monitor", "log": "review"}[self.value]
+
+
+def parse_source_spec(spec: str) -> tuple[SourceKind, str]:
+    """``sim:NAME``, ``serial:PATH`` or ``log:FILE`` -> (kind, target)."""
+    kind, sep, target = str(spec).partition(":")
+    if not sep or kind not in {k.value for k in SourceKind} or not target:
+        raise InvalidValueError(
+            f"--source {spec!r}: expected sim:NAME, serial:PATH or log:FILE (e.g. sim:{DEFAULT_TISSUE})")
+    return SourceKind(kind), target
+
+
+def add_source_argument(parser) -> None:
+    """The window commands' ``--source``."""
+    parser.add_argument("--source", metavar="SPEC", default=None,
+                        help="sim:NAME | serial:PATH | log:FILE (default: the default training scenario)")
+
+
+def window_source(spec: str | None) -> str:
+    """A checked ``--source`` spec, or the default training scenario's."""
+    if spec is None:
+        return f"sim:{DEFAULT_SCENARIO}"
+    parse_source_spec(spec)
+    return spec

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from app.choices import MODES
+from app.choices import MODES, add_source_argument, window_source
 
 
 def register(sub) -> None:
@@ -13,18 +13,14 @@ def register(sub) -> None:
                      "simulated tissue. A source is sim:NAME (a tissue or scenario), serial:PATH "
                      "(a port or an emulator's --link path) or log:FILE (a recording)."),
     )
-    p.add_argument("--source", metavar="SPEC", default=None,
-                   help="sim:NAME | serial:PATH | log:FILE (default: the default training scenario)")
+    add_source_argument(p)
     p.add_argument("--mode", choices=MODES, default=None, help="mode to open in (default: the source's)")
     p.add_argument("--no-audio", action="store_true", help="do not open an audio output")
     p.set_defaults(handler=run)
 
 
 def run(args) -> int:
-    from app.backend import parse_source_spec
+    source = window_source(args.source)
     from app.qtapp import run_gui
 
-    if args.source:
-        parse_source_spec(args.source)
-    from app.backend import DEFAULT_SCENARIO
-    return run_gui(args.source or f"sim:{DEFAULT_SCENARIO}", args.mode, not args.no_audio)
+    return run_gui(source, args.mode, not args.no_audio)

@@ -95,12 +95,8 @@ def plot_figures(path, flexibility: float, elements: int, calibration=None) -> l
                 label=f"A = {area_ratio:g}, rigid (\u03ba = 0)")
         ax.plot(lam, solve_sensor(lam, area_ratio, kappa, elements).force_ratio, color=colour,
                 linestyle="--", label=f"A = {area_ratio:g}, \u03ba = {kappa:.2g}")
-    ax.set_xscale("log")
-    ax.set_xlabel("\u03bb = E_s T_c / (E_c T_s)")
-    ax.set_ylabel("force ratio (rigid part / total)")
-    ax.set_ylim(0, 1)
-    ax.set_title("2D model: force ratio against \u03bb (the paper's Fig. 3)")
-    ax.grid(True, which="both", alpha=0.3)
+    _force_ratio_axes(ax, "\u03bb = E_s T_c / (E_c T_s)", "force ratio (rigid part / total)",
+                      "2D model: force ratio against \u03bb (the paper's Fig. 3)")
     ax.legend(fontsize=7, ncol=2, loc="upper left")
     fig.tight_layout()
     fig.savefig(path)
@@ -121,14 +117,19 @@ def plot_figures(path, flexibility: float, elements: int, calibration=None) -> l
         ax.annotate(smp.sample_id, (smp.modulus_hi_kpa, smp.force_ratio), textcoords="offset points",
                     xytext=(4, -3), fontsize=8)
     ax.plot([], [], "o", color="C3", label="paper's samples (Table 3 ratio, modulus interval)")
-    ax.set_xscale("log")
-    ax.set_xlabel("tissue modulus E_s (kPa)")
-    ax.set_ylabel("force ratio")
-    ax.set_ylim(0, 1)
-    ax.set_title("Calibrated force-ratio curve")
-    ax.grid(True, which="both", alpha=0.3)
+    _force_ratio_axes(ax, "tissue modulus E_s (kPa)", "force ratio", "Calibrated force-ratio curve")
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(curve_path)
     plt.close(fig)
     return [path, curve_path]
+
+
+def _force_ratio_axes(ax, xlabel: str, ylabel: str, title: str) -> None:
+    """A log x axis, the force ratio 0..1 up, a title and a light grid."""
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 1)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)

@@ -7,7 +7,7 @@ import json
 import math
 from pathlib import Path
 
-from app.choices import CAMERAS, COLOUR_MODE_NAMES, MODES
+from app.choices import CAMERAS, COLOUR_MODE_NAMES, MODES, add_source_argument, window_source
 
 
 def _seconds(text: str) -> float:
@@ -36,8 +36,7 @@ def register(sub) -> None:
                      "one, e.g. under xvfb-run), stream the source for --after seconds, and save the "
                      "whole window, 3D view included, as a PNG. For docs and checks."),
     )
-    p.add_argument("--source", metavar="SPEC", default=None,
-                   help="sim:NAME | serial:PATH | log:FILE (default: the default training scenario)")
+    add_source_argument(p)
     p.add_argument("--out", type=Path, required=True, metavar="PNG", help="where to write the PNG")
     p.add_argument("--after", type=_seconds, default=2.0, metavar="S", help="seconds of streaming first (default 2)")
     p.add_argument("--mode", choices=MODES, default=None, help="mode to show (default: the source's)")
@@ -49,15 +48,12 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from app.backend import parse_source_spec
-    from app.qtapp import run_screenshot
-
-    if args.source:
-        parse_source_spec(args.source)
+    source = window_source(args.source)
     if args.out.suffix.lower() != ".png":
         raise ValueError(f"--out {args.out}: the file name must end in .png")
-    from app.backend import DEFAULT_SCENARIO
-    result = run_screenshot(args.source or f"sim:{DEFAULT_SCENARIO}", args.mode, args.out, args.after, args.camera, args.colour, args.select)
+    from app.qtapp import run_screenshot
+
+    result = run_screenshot(source, args.mode, args.out, args.after, args.camera, args.colour, args.select)
     if args.json:
         print(json.dumps(result))
     else:

@@ -275,7 +275,8 @@ class FakeBackend:
         return [("fake-scenario", "fake")]
 
     def open(self, spec):
-        from app.backend import Opened, ReplayControl, SourceKind, parse_source_spec
+        from app.backend import Opened, ReplayControl
+        from app.choices import SourceKind, parse_source_spec
         kind, target = parse_source_spec(spec)
         if kind is SourceKind.LOG:
             src = FakeReplay()
