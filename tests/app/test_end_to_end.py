@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import pytest
 from PySide6 import QtCore
@@ -153,8 +154,13 @@ def test_simulated_rubber_sample_shows_its_class_everywhere(make_window, backend
         m = w.session.latest if w.session is not None else None
         return m is not None and m.live and bool((np.asarray(m.flag) == Flag.OK).all())
     qtbot.waitUntil(holding, timeout=10000)
-    w.timer.stop()  # freeze on this map
+    w.timer.stop()  # from here the test ticks by hand and checks the map the last tick drew
+    deadline = time.monotonic() + 10.0
     w.tick()
+    while not holding():  # a loaded machine may have let the grasp release meanwhile: on to the next hold
+        assert time.monotonic() < deadline, "no hold of the grasp within 10 s"
+        qtbot.wait(20)
+        w.tick()
     m = w.session.latest
     names = w.view.class_names
     assert (np.asarray(m.class_index) == names.index("hard")).all()
