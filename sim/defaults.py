@@ -1,8 +1,9 @@
-"""Where the simulator's defaults come from: the shipped device file and calibration.
+"""Where the simulator's defaults come from: the shipped device file (and where the calibration is).
 
-The simulator must speak the same device and curve as the pipeline that reads
-it, so both come from ``feedback`` (``load_device_config``, ``load_calibration``),
-loaded once per process (they are immutable; the calibration builds tables).
+The simulator speaks the same device as the pipeline that reads it, so the
+device comes from ``feedback.device_config``, loaded once per process. It never
+loads the calibration (an import-linter contract): only its path, to attach it
+to recordings.
 """
 
 from __future__ import annotations
@@ -11,8 +12,8 @@ import functools
 from pathlib import Path
 
 from devices.types import DeviceInfo
-from feedback.calibration import default_calibration_path, load_calibration
 from feedback.device_config import DEFAULT_DEVICE, load_device_config
+from resources import resource_path
 from sim.films import DEFAULT_NOISE_COUNTS_RMS, FilmModel
 
 
@@ -37,12 +38,6 @@ def device_info_like(info: DeviceInfo | None, path: str | Path | None = None) ->
                       info.device_id or base.device_id)
 
 
-@functools.lru_cache(maxsize=4)
-def curve(path: str | None = None):
-    """The calibrated force-ratio curve (``force_ratio(modulus_kpa)``)."""
-    return load_calibration(path)
-
-
 def device_path() -> Path | None:
     """The shipped device file, or None if this build has none."""
     return DEFAULT_DEVICE if DEFAULT_DEVICE.is_file() else None
@@ -50,5 +45,5 @@ def device_path() -> Path | None:
 
 def calibration_path() -> Path | None:
     """The shipped calibration file, or None if this build has none."""
-    path = default_calibration_path()
+    path = resource_path("calibration", "default.toml")  # the file feedback.calibration loads by default
     return path if path.is_file() else None

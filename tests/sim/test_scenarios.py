@@ -12,7 +12,6 @@ from sim.scenarios import (
     score_marks,
     shipped_scenarios,
 )
-from tests.feedback.synth import ModelCurve
 
 PHANTOM = """
 name = "two-targets"
@@ -130,7 +129,7 @@ def test_session_closes_at_reveal_and_unmark(scenario):
 
 def test_session_builds_a_simulator_for_its_phantom(scenario):
     session = TrainingSession(scenario)
-    sim = session.simulator(curve=ModelCurve(), position_mm=(15.0, 15.0))
+    sim = session.simulator(position_mm=(15.0, 15.0))
     assert sim.phantom is scenario.phantom
     assert sim.generate(5).shape == (5, *sim.info.shape)
 

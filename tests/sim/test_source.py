@@ -9,11 +9,10 @@ from devices.types import FrameSource, SourceState
 from sim.forward import TissueSimulator
 from sim.phantoms import load_phantom
 from sim.source import SimulatedSource
-from tests.feedback.synth import ModelCurve
 
 
 def simulator(seed=1):
-    return TissueSimulator(load_phantom("liver-with-tumour"), curve=ModelCurve(), seed=seed)
+    return TissueSimulator(load_phantom("liver-with-tumour"), seed=seed)
 
 
 def drain(source, deadline_s=20.0):
