@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from devices.errors import InvalidValueError
 from feedback.calibrated_curve import CalibratedCurve
@@ -111,8 +112,6 @@ def _fit(data: CalibrationData) -> CalibrationFit:
     (J^T J)^-1 scaled by the reduced chi^2 when that exceeds 1 (the scatter then
     says more than the stated uncertainties).
     """
-    from scipy.optimize import least_squares
-
     # Samples of other thicknesses enter at the modulus with the same lam at the reference
     # thickness (lam = E T_c/(E_c T)): E T_ref/T (docs/model.md, "Thickness").
     scale = np.array([data.tissue_thickness_mm / data.sample_thickness_mm(s) for s in data.samples])

@@ -42,10 +42,11 @@ from scipy.signal import lfilter
 from devices.errors import InvalidValueError
 from devices.errors import positive as _positive
 from devices.types import DeviceInfo
+from sim import defaults
 from sim.contact import FaceGeometry
 from sim.films import FilmModel
 from sim.grasp import GraspProfile
-from sim.phantoms import Phantom
+from sim.phantoms import Phantom, load_phantom
 from sim.taxel_field import taxel_field
 from sim.tissue_loads import TissueLoads, jaw_gap_mm
 
@@ -84,8 +85,6 @@ class TissueSimulator:
         film_mismatch: float = DEFAULT_FILM_MISMATCH,
         supersample: int = 3,
     ) -> None:
-        from sim import defaults
-
         if info is None or films is None or face is None:
             dev_info, dev_films = defaults.device()
             info = info or dev_info
@@ -382,9 +381,6 @@ def tissue_generator(name_or_path, info: DeviceInfo | None = None, *, seed: int 
     vibrates for ever at 10 Hz (streaming mode); without ``position_mm`` the jaw
     sits at the middle of the phantom.
     """
-    from sim import defaults
-    from sim.phantoms import load_phantom
-
     phantom = load_phantom(name_or_path)
     return TissueSimulator(phantom, defaults.device_info_like(info), seed=seed, position_mm=position_mm,
                            profile=profile or GraspProfile.hold_and_vibrate(), **settings)
