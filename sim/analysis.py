@@ -11,6 +11,7 @@ is cut, and replay delivers the recorded frames unchanged.
 
 from __future__ import annotations
 
+import copy
 import os
 import tempfile
 import tomllib
@@ -21,11 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from devices.errors import FileFormatError
-from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording
+from devices.errors import FileFormatError, InvalidValueError
+from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording, open_recording
 from devices.types import FrameBlock
 from feedback.calibration import load_calibration
 from feedback.device_config import load_device_config, parse_device_config
+from feedback.equilibration import Equilibration
 from feedback.pipeline import SATURATED_COUNT, Pipeline
 from feedback.types import NO_CLASS, Flag, TactileMap
 
@@ -231,10 +233,6 @@ class _quiet:
 
 def _windows(path, equilibration=None):
     """Every map of a recording run through the pipeline (its own device file; this equilibration)."""
-    import copy
-
-    from devices.recording import open_recording
-
     with open_recording(path) as rec:
         pipeline, _ = pipeline_for_recording(rec)
         curve = copy.copy(pipeline.curve)
@@ -250,26 +248,18 @@ def _windows(path, equilibration=None):
 def measure_force_ratio(path, equilibration=None) -> tuple[float, float, int]:
     """A sample recording's force ratio: (median over taxels of each taxel's median window ratio,
     the spread of those per-taxel medians (sd), windows read). Raises if nothing was read."""
-    from devices.errors import InvalidValueError
-
     maps = _windows(path, equilibration)
     ratio = np.stack([np.where(np.asarray(m.contact), m.force_ratio, np.nan) for m in maps]) if maps else None
     if ratio is None or not np.isfinite(ratio).any():
         raise InvalidValueError(f"{path}: no window passed the reading gate: no force ratio to measure")
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            per_taxel = np.nanmedian(ratio, axis=0)
+    with np.errstate(all="ignore"), _quiet():
+        per_taxel = np.nanmedian(ratio, axis=0)
     per_taxel = per_taxel[np.isfinite(per_taxel)]
     return float(np.median(per_taxel)), float(np.std(per_taxel)), int(np.isfinite(ratio).any(axis=(1, 2)).sum())
 
 
 def measure_equilibration(path):
     """Per-taxel film gains from a uniform-load recording (``feedback.equilibration``)."""
-    from feedback.equilibration import Equilibration
-
     maps = _windows(path, None)
     ratio = np.stack([m.force_ratio for m in maps])
     amp = np.stack([m.amplitude_n for m in maps])
