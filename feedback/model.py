@@ -213,3 +213,25 @@ def solve_sensor(
         deflection=deflection,
         slope=slope,
     )
+
+
+class ToothTable:
+    """Normalised tooth protrusion against force ratio, from the 2D sensor model.
+
+    The rigid cylinder does not deform; the compliant annulus is compressed by
+    the share of the load it carries divided by its own stiffness, so at a given
+    load the protrusion of the rigid part is proportional to the compliant
+    reaction. Normalised by its largest value (lam -> 0): 1 = softest tissue,
+    0 = a stiff object that loads only the rigid part.
+    """
+
+    def __init__(self, area_ratio: float, flexibility: float) -> None:
+        lam = np.concatenate(([0.0], np.logspace(-4, 4, 241)))
+        sol = solve_sensor(lam, area_ratio, max(flexibility, 0.0))
+        order = np.argsort(sol.force_ratio)
+        self._ratio = sol.force_ratio[order]
+        comp = sol.compliant_reaction[order]
+        self._protrusion = comp / comp.max()
+
+    def __call__(self, ratio: np.ndarray) -> np.ndarray:
+        return np.clip(np.interp(ratio, self._ratio, self._protrusion), 0.0, 1.0)

@@ -41,7 +41,7 @@ from feedback.classes import load_classes
 from feedback.cues import CueDecider, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
-from feedback.model import solve_sensor
+from feedback.model import ToothTable
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
 from feedback.reading import read_modulus
 from feedback.thickness import ThicknessTracker
@@ -105,7 +105,7 @@ class Pipeline:
             self.device = device
             self._thickness = ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm)
             self._window = ForceWindow(device, self.settings)
-            self._tooth = _ToothTable(device.area_ratio, float(self.curve.flexibility))
+            self._tooth = ToothTable(device.area_ratio, float(self.curve.flexibility))
             self.alerts.set_hop_s(self.hop_frames / device.sample_rate_hz)  # durations in whole hops
         else:
             self._window.reset()
@@ -365,26 +365,3 @@ def _ro(a: np.ndarray) -> np.ndarray:
     a = np.array(a)
     a.flags.writeable = False
     return a
-
-
-class _ToothTable:
-    """Normalised tooth protrusion against force ratio, from the 2D sensor model.
-
-    The rigid cylinder does not deform; the compliant annulus is compressed by
-    the share of the load it carries divided by its own stiffness, so at a given
-    load the protrusion of the rigid part is proportional to the compliant
-    reaction. Normalised by its largest value (lam -> 0): 1 = softest tissue,
-    0 = a stiff object that loads only the rigid part.
-    """
-
-    def __init__(self, area_ratio: float, flexibility: float) -> None:
-        lam = np.concatenate(([0.0], np.logspace(-4, 4, 241)))
-        sol = solve_sensor(lam, area_ratio, max(flexibility, 0.0))
-        order = np.argsort(sol.force_ratio)
-        self._ratio = sol.force_ratio[order]
-        comp = sol.compliant_reaction[order]
-        self._protrusion = comp / comp.max()
-
-    def __call__(self, ratio: np.ndarray) -> np.ndarray:
-        return np.clip(np.interp(ratio, self._ratio, self._protrusion), 0.0, 1.0)
-
