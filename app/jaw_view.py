@@ -1,10 +1,11 @@
 """The 3D grasper jaw: upper and lower jaw, the taxel array on the lower jaw's face.
 
 Each taxel is its rigid cylinder inside a compliant ring, coloured by softness
-class or by modulus (log scale). Geometry is built once per array shape; a new
-map only rewrites cell colours and the cylinders' top points in place, and the
-window renders once per GUI tick. Nothing here runs off the GUI thread, and
-nothing renders after ``close()``.
+class or by modulus (log scale); the array's drawing (``app.jaw_taxels``) is
+built once per array shape, and a new map only rewrites one colour and one
+height per taxel. The window renders once per new map; the legend and the
+"no data" layer are drawn only while they show something. Nothing here runs off
+the GUI thread, and nothing renders after ``close()``.
 """
 
 from __future__ import annotations
@@ -24,8 +25,6 @@ from vtkmodules.vtkFiltersSources import vtkCylinderSource
 from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
 from vtkmodules.vtkRenderingCore import (
     vtkActor,
-    vtkCellPicker,
-    vtkPolyDataMapper,
     vtkRenderer,
     vtkRenderWindow,
     vtkTextActor,
@@ -38,12 +37,12 @@ from app.jaw_geometry import (
     RING_HEIGHT,
     RING_OUTER,
     SEGMENTS,
-    TaxelGeometry,
     instrument_actors,
     solid_actor,
     viewport_rect,
 )
 from app.jaw_legend import JawLegend
+from app.jaw_taxels import TaxelArray, taxel_array
 from app.palette import NO_DATA_RGB, no_data_index, taxel_table
 from feedback.types import TactileMap
 
@@ -83,7 +82,7 @@ class JawView(QtWidgets.QWidget):
         self._colours = colour_mode(self.colour_mode)
         self._upper_actor: vtkActor | None = None
         self._closed = False
-        self._geometry: TaxelGeometry | None = None
+        self._geometry: TaxelArray | None = None
         self._map: TactileMap | None = None
         self._dirty = True
         self._no_data_reason = "waiting for data"
@@ -113,8 +112,6 @@ class JawView(QtWidgets.QWidget):
         self.interactor = self.render_window.GetInteractor()
         self._style = vtkInteractorStyleTrackballCamera()
         self.interactor.SetInteractorStyle(self._style)
-        self._picker = vtkCellPicker()
-        self._picker.SetTolerance(0.002)
         self._press_pos: tuple[int, int] | None = None
         # observers on the style itself: the trackball style grabs focus on press, so the
         # interactor's own release observers would never hear the release
@@ -123,16 +120,6 @@ class JawView(QtWidgets.QWidget):
         # no VTK key bindings: 'e'/'q' would end the app, 'w'/'s' switch to wireframe
         self._style.AddObserver("CharEvent", lambda *_: None)
         self._jaw_actors: list[vtkActor] = []
-        self._ring_actor = vtkActor()
-        self._cyl_actor = vtkActor()
-        self._ring_mapper = vtkPolyDataMapper()
-        self._cyl_mapper = vtkPolyDataMapper()
-        self._ring_actor.SetMapper(self._ring_mapper)
-        self._cyl_actor.SetMapper(self._cyl_mapper)
-        for a in (self._ring_actor, self._cyl_actor):
-            a.GetProperty().SetAmbient(0.35)
-            a.GetProperty().SetDiffuse(0.7)
-            a.GetProperty().SetSpecular(0.1)
         self._selection_actor = vtkActor()
         self._build_overlays()
         self.render_window.SetMultiSamples(0)
@@ -174,17 +161,17 @@ class JawView(QtWidgets.QWidget):
         for a in self._jaw_actors:
             self.renderer.RemoveActor(a)
         self._jaw_actors.clear()
-        g = TaxelGeometry(rows, cols, pitch_mm)
+        g = taxel_array(rows, cols, pitch_mm)
         self._geometry = g
-        self._ring_mapper.SetInputData(g.ring)
-        self._cyl_mapper.SetInputData(g.cylinder)
-        for m in (self._ring_mapper, self._cyl_mapper):
-            m.SetScalarModeToUseCellData()
-            m.SetColorModeToDirectScalars()
-        self.renderer.AddActor(self._ring_actor)
-        self.renderer.AddActor(self._cyl_actor)
+        for a in g.actors:
+            a.GetProperty().SetAmbient(0.35)
+            a.GetProperty().SetDiffuse(0.7)
+            a.GetProperty().SetSpecular(0.1)
         actors, self._upper_actor = instrument_actors(rows, cols, pitch_mm)
-        for a in actors:
+        for a in (*g.actors, *actors):
+            # every part is closed or seen from one side only: culling the faces turned away
+            # halves what a software renderer shades, and changes no pixel
+            a.GetProperty().BackfaceCullingOn()
             self.renderer.AddActor(a)
             self._jaw_actors.append(a)
         self.set_camera(self._camera_preset)
@@ -213,7 +200,7 @@ class JawView(QtWidgets.QWidget):
             cam.SetViewUp(0, 0, 1)
         if preset == "top" and g is not None:
             # fit the sensor face, not the whole instrument
-            x0, x1, y0, y1, z0, z1 = self._ring_actor.GetBounds()
+            x0, x1, y0, y1, z0, z1 = g.face_bounds
             m = 0.8 * g.pitch
             self.renderer.ResetCamera(x0 - m, x1 + m, y0 - m, y1 + m, z0, z1)
             cam.Zoom(1.1)
@@ -275,6 +262,7 @@ class JawView(QtWidgets.QWidget):
     def _set_no_data(self, on: bool) -> None:
         self._no_data_sheet.SetVisibility(on)
         self._no_data_text.SetVisibility(on)
+        self.overlay.SetDraw(on)  # an empty layer still costs a pass on a software renderer
         if on:
             reason = self._no_data_reason
             if reason.startswith("no data"):
@@ -330,13 +318,13 @@ class JawView(QtWidgets.QWidget):
         g = self._geometry
         if g is None:
             return None
-        if not self._picker.Pick(x_px, y_px, 0, self.renderer):
-            return None
-        actor = self._picker.GetActor()
-        cell = self._picker.GetCellId()
-        if cell < 0 or actor not in (self._ring_actor, self._cyl_actor):
-            return None
-        return g.taxel_of_cell("ring" if actor is self._ring_actor else "cyl", cell)
+        ends = []
+        for depth in (0.0, 1.0):  # the ray through the pixel, from the near to the far plane
+            self.renderer.SetDisplayPoint(x_px, y_px, depth)
+            self.renderer.DisplayToWorld()
+            x, y, z, w = self.renderer.GetWorldPoint()
+            ends.append(np.array([x, y, z]) / w)
+        return g.taxel_on_ray(*ends)
 
     def _on_press(self, _obj, _event) -> None:
         self._press_pos = self.interactor.GetEventPosition()

@@ -8,6 +8,8 @@ never look like a class. Qt- and VTK-free so it can be tested alone.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from matplotlib import colormaps
 
@@ -41,10 +43,13 @@ def class_colours(n_classes: int) -> np.ndarray:
     return viridis(np.linspace(0.12, 0.92, n_classes))
 
 
+@functools.lru_cache(maxsize=8)
 def taxel_table(n_classes: int) -> np.ndarray:
-    """uint8 RGB table indexed by ``colour_index``: classes, then the three flags, then no data."""
+    """uint8 RGB table indexed by ``colour_index``: classes, then the three flags, then no data (read-only)."""
     rgb = np.vstack([class_colours(n_classes), NO_READING_RGB, SOFTER_RGB, STIFFER_RGB, NO_DATA_RGB])
-    return np.round(rgb * 255).astype(np.uint8)
+    table = np.round(rgb * 255).astype(np.uint8)
+    table.flags.writeable = False
+    return table
 
 
 def colour_index(class_index: np.ndarray, flag: np.ndarray, n_classes: int) -> np.ndarray:

@@ -150,20 +150,15 @@ class TimePlot(QtWidgets.QWidget):
         self._t, self._force, self._ratio, self.threshold_n = t, force_n, ratio, threshold_n
         self.update()
 
-    def _polyline(self, t, y, x0, x1, y0, y1, lo, hi, t_end) -> list[QtGui.QPolygonF]:
-        """Polylines split at NaN (no data) so gaps stay visible."""
-        polys: list[QtGui.QPolygonF] = []
-        if t.size == 0:
-            return polys
+    def _segments(self, t, y, x0, x1, y0, y1, lo, hi, t_end) -> list[QtCore.QLineF]:
+        """The curve as line segments between consecutive samples, none across NaN (no data: a gap)."""
+        if t.size < 2:
+            return []
         xs = x0 + (t - (t_end - self.window_s)) / self.window_s * (x1 - x0)
         ys = y1 - (np.clip(y, lo, hi) - lo) / (hi - lo) * (y1 - y0)
-        good = np.isfinite(ys)
-        # split points where good changes
-        edges = np.flatnonzero(np.diff(good.astype(np.int8)) != 0) + 1
-        for seg in np.split(np.arange(t.size), edges):
-            if seg.size and good[seg[0]]:
-                polys.append(QtGui.QPolygonF([QtCore.QPointF(float(a), float(b)) for a, b in zip(xs[seg], ys[seg], strict=True)]))
-        return polys
+        keep = np.isfinite(ys[:-1]) & np.isfinite(ys[1:])
+        ends = np.stack([xs[:-1], ys[:-1], xs[1:], ys[1:]], axis=1)[keep].tolist()
+        return [QtCore.QLineF(*e) for e in ends]
 
     def paintEvent(self, _event) -> None:
         p = QtGui.QPainter(self)
@@ -182,12 +177,11 @@ class TimePlot(QtWidgets.QWidget):
             yt = y1 - self.threshold_n / f_hi * (y1 - y0)
             p.setPen(QtGui.QPen(RED, 1, QtCore.Qt.PenStyle.DashLine))
             p.drawLine(QtCore.QPointF(x0, yt), QtCore.QPointF(x1, yt))
+        # 2 px lines as separate segments: a raster engine strokes a joined 2 px polyline 7x slower
         p.setPen(QtGui.QPen(BLUE, 2))
-        for poly in self._polyline(t, f, x0, x1, y0, y1, 0.0, f_hi, t_end):
-            p.drawPolyline(poly)
+        p.drawLines(self._segments(t, f, x0, x1, y0, y1, 0.0, f_hi, t_end))
         p.setPen(QtGui.QPen(ORANGE, 2))
-        for poly in self._polyline(t, r, x0, x1, y0, y1, 0.0, 1.0, t_end):
-            p.drawPolyline(poly)
+        p.drawLines(self._segments(t, r, x0, x1, y0, y1, 0.0, 1.0, t_end))
         p.setPen(self.palette().text().color())
         small = p.font()
         small.setPointSizeF(max(7.0, small.pointSizeF() - 1))
@@ -222,12 +216,14 @@ class AlertsPanel(QtWidgets.QGroupBox):
         lay.addWidget(self.active)
         lay.addWidget(self.list)
         self._shown = 0
+        self._active_text = ""
 
     def show_alerts(self, active: list[Alert], log) -> None:
-        if active:
-            self.active.setText("<b style='color:#d55e00'>" + "<br>".join(a.message for a in active) + "</b>")
-        else:
-            self.active.setText("none active")
+        text = ("<b style='color:#d55e00'>" + "<br>".join(a.message for a in active) + "</b>" if active
+                else "none active")
+        if text != self._active_text:  # a label laid out again only when it says something new
+            self._active_text = text
+            self.active.setText(text)
         if len(log) != self._shown or (log and self.list.count() == 0):
             self.list.clear()
             for t, alert, raised in reversed(log):
@@ -246,9 +242,11 @@ class StatusLine(QtWidgets.QLabel):
     def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
                     render_fps: float, latency_ms: float, audio: str) -> None:
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
-        self.setText(f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
-                     f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
-                     f"reconnects {stats.reconnects}  |  {audio}")
+        text = (f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
+                f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
+                f"reconnects {stats.reconnects}  |  {audio}")
+        if text != self.text():
+            self.setText(text)
         alarm = state in (SourceState.STALLED, SourceState.DISCONNECTED)
         if alarm != self.alarm:
             self.alarm = alarm

@@ -299,7 +299,9 @@ class MainWindow(QtWidgets.QMainWindow):
                                     math.nan, self.audio.status())
         for panel in self.panels.values():
             panel.refresh()
-        self.audio_label.setText(self.audio.status())
+        audio = self.audio.status()
+        if audio != self.audio_label.text():
+            self.audio_label.setText(audio)
 
     # screenshots
     def grab_composite(self) -> QtGui.QImage:

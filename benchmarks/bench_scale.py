@@ -1,0 +1,117 @@
+"""Pipeline speed against array size: 16x8, 32x32 and 64x64 at 1 kHz, offline, 1000-frame blocks.
+
+    python -m benchmarks.run scale   (or python -m benchmarks.bench_scale [--shapes 16x8,64x64])
+
+For each shape, SECONDS of a grasp (10 Hz vibration over a soft background with
+a stiff inclusion, 2 counts of noise) through the feedback pipeline in
+1000-frame blocks, against one ``np.sum`` pass over the same int16 counts, timed
+side by side (interleaved, best of REPEATS, the machine is shared). Prints one
+line per shape:
+
+    scale RxC @ 1 kHz: N x real time (ratio R vs np.sum over the same counts)
+
+Goals (issue 14): 64x64 at 20x real time or more; 16x8 within 20x of np.sum.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+SECONDS = 10
+BLOCK = 1000
+REPEATS = 5
+SHAPES = ((16, 8), (32, 32), (64, 64))
+
+
+def device_of_shape(rows: int, cols: int):
+    """The shipped device file's films, amplifier and sensor on a rows x cols array."""
+    from feedback.device_config import load_device_config
+
+    dev = load_device_config()
+    info = replace(dev.info, rows=rows, cols=cols, device_id=f"bench-{rows}x{cols}")
+    return replace(dev, info=info, rigid_mv_per_n=float(dev.rigid_mv_per_n.mean()),
+                   total_mv_per_n=float(dev.total_mv_per_n.mean()))
+
+
+def grasp_counts(dev, curve, seconds: float, seed: int = 0) -> np.ndarray:
+    """Counts of a held grasp vibrating at 10 Hz: 20 kPa around a 200 kPa inclusion, 2 counts noise."""
+    from feedback.conditioning import FilmForward
+
+    n = int(seconds * dev.sample_rate_hz)
+    t = np.arange(n) / dev.sample_rate_hz
+    modulus = np.full((dev.rows, dev.cols), 20.0)
+    r0, c0 = dev.rows // 3, dev.cols // 3
+    modulus[r0:r0 + max(1, dev.rows // 4), c0:c0 + max(1, dev.cols // 3)] = 200.0
+    ratio = curve.force_ratio(modulus)
+    total = (0.2 * np.clip(t / 0.3, 0, 1) + 0.05 * np.sin(2 * np.pi * 10 * t))[:, None, None]
+    out = np.empty((n, dev.rows, dev.cols, 2), np.int16)
+    ff = FilmForward(dev)
+    rng = np.random.default_rng(seed)
+    for a in range(0, n, BLOCK):  # in blocks: a 64x64 float64 force array of 10 s is 650 MB
+        tt = np.broadcast_to(total[a:a + BLOCK], (min(BLOCK, n - a), dev.rows, dev.cols))
+        forces = np.stack([ratio * tt, tt], -1)
+        out[a:a + BLOCK] = ff.counts(forces, rng.normal(0, 2.0, forces.shape))
+    return out
+
+
+def measure(rows: int, cols: int, seconds: float = SECONDS) -> tuple[float, float]:
+    """(pipeline seconds, np.sum seconds) for ``seconds`` of data, best of REPEATS, interleaved."""
+    from devices.types import FrameBlock
+    from feedback.calibration import load_calibration
+    from feedback.pipeline import Pipeline
+
+    dev = device_of_shape(rows, cols)
+    curve = load_calibration()
+    counts = grasp_counts(dev, curve, seconds)
+    n = counts.shape[0]
+    t_us = (np.arange(n) * 1000).astype(np.uint64)
+    block = FrameBlock(dev.info, counts, np.arange(n, dtype=np.uint32), t_us, t_us * 1e-6)
+    blocks = [block.slice(a, a + BLOCK) for a in range(0, n, BLOCK)]
+    pipe = Pipeline(dev, curve)
+
+    def run():
+        pipe.reset()
+        maps = 0
+        for b in blocks:
+            maps += len(pipe.process(b))
+        return maps
+
+    maps = run()  # warm-up; also checks the pipeline made its maps
+    assert maps == n // pipe.hop_frames, (maps, n, pipe.hop_frames)
+    best_pipe = best_sum = np.inf
+    for _ in range(REPEATS):
+        s = time.perf_counter()
+        run()
+        best_pipe = min(best_pipe, time.perf_counter() - s)
+        s = time.perf_counter()
+        np.sum(counts)
+        best_sum = min(best_sum, time.perf_counter() - s)
+    return best_pipe, best_sum
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_scale", description=__doc__.splitlines()[0])
+    ap.add_argument("--shapes", default=",".join(f"{r}x{c}" for r, c in SHAPES),
+                    help="comma-separated RxC shapes (default 16x8,32x32,64x64)")
+    ap.add_argument("--seconds", type=float, default=SECONDS, help=f"seconds of data per shape (default {SECONDS})")
+    args = ap.parse_args([] if argv is None else argv)
+    for shape in args.shapes.split(","):
+        rows, cols = (int(v) for v in shape.lower().split("x"))
+        t_pipe, t_sum = measure(rows, cols, args.seconds)
+        print(f"scale {rows}x{cols} @ 1 kHz: {args.seconds / t_pipe:.0f} x real time "
+              f"(ratio {t_pipe / t_sum:.1f} vs np.sum over the same counts, {t_sum * 1e3:.2f} ms for "
+              f"{args.seconds:g} s; pipeline {t_pipe / args.seconds * 1e3:.2f} ms per s of data)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
