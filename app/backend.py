@@ -14,17 +14,18 @@ from pathlib import Path
 
 from devices.errors import InvalidValueError
 
-SOURCE_KINDS = ("sim", "serial", "log")
+SOURCE_KINDS = ("sim", "serial", "log", "lsl")
+SOURCE_SPECS = "sim:NAME|FILE, serial:PATH, log:FILE or lsl:NAME"
 DEFAULT_TISSUE = "liver-with-tumour"
 DEFAULT_SCENARIO = "liver-tumour"
 
 
 def parse_source_spec(spec: str) -> tuple[str, str]:
-    """``sim:NAME``, ``serial:PATH`` or ``log:FILE`` -> (kind, target)."""
+    """``sim:NAME``, ``serial:PATH``, ``log:FILE`` or ``lsl:NAME`` -> (kind, target)."""
     kind, sep, target = str(spec).partition(":")
     if not sep or kind not in SOURCE_KINDS or not target:
         raise InvalidValueError(
-            f"--source {spec!r}: expected sim:NAME, serial:PATH or log:FILE (e.g. sim:{DEFAULT_TISSUE})")
+            f"--source {spec!r}: expected {SOURCE_SPECS} (e.g. sim:{DEFAULT_TISSUE})")
     return kind, target
 
 
@@ -51,10 +52,13 @@ class Score:
 class Backend:
     """The real Palpate: simulator, serial source, replay, pipeline, recorder."""
 
-    def __init__(self, record_dir: Path | None = None, seed: int | None = None) -> None:
+    def __init__(self, record_dir: Path | None = None, seed: int | None = None, *,
+                 device_file: Path | None = None, calibration: Path | None = None) -> None:
         from feedback.alerts import AlertSettings
         self.record_dir = record_dir
         self.seed = seed
+        self.device_file = device_file  # None: the shipped device file and calibration
+        self.calibration = calibration
         self.overforce_threshold_n = float(AlertSettings().overforce_on_n)
 
     # classes and pipeline
@@ -77,9 +81,10 @@ class Backend:
     def make_pipeline(self, info):
         """The pipeline for a device: the shipped device file must describe the same array."""
         from feedback.alerts import AlertSettings
+        from feedback.calibration import load_calibration
         from feedback.device_config import load_device_config
         from feedback.pipeline import Pipeline, PipelineSettings
-        device = load_device_config()
+        device = load_device_config(self.device_file)
         d = device.info
         if (d.rows, d.cols, d.sample_rate_hz) != (info.rows, info.cols, info.sample_rate_hz):
             raise InvalidValueError(
@@ -87,7 +92,13 @@ class Backend:
                 f"but the device file {device.source} describes {d.rows}x{d.cols} at {d.sample_rate_hz:g} Hz")
         on = self.overforce_threshold_n
         alerts = AlertSettings(overforce_on_n=on, overforce_off_n=on * 10.0 / 12.0)
-        return Pipeline(device, settings=PipelineSettings(alerts=alerts))
+        return Pipeline(device, curve=load_calibration(self.calibration),
+                        settings=PipelineSettings(alerts=alerts))
+
+    def calibration_name(self) -> str:
+        """The calibration file's name (what the LSL map stream's desc says)."""
+        from feedback.calibration import default_calibration_path
+        return Path(self.calibration or default_calibration_path()).name
 
     def make_synth(self):
         """A function (cues, tone, n_samples) -> int16 PCM at 48 kHz (feedback's synthesiser)."""
@@ -117,6 +128,9 @@ class Backend:
         if kind == "serial":
             from devices.serial_source import SerialSource
             return Opened("serial", SerialSource(target), f"serial {target}")
+        if kind == "lsl":
+            from devices.lsl_source import LslSource
+            return Opened("lsl", LslSource(target), f"LSL {target}")
         if kind == "log":
             path = Path(target)
             if not path.is_file():

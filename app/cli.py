@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "app.commands.emulate",
     "app.commands.simulate",
     "app.commands.record",
+    "app.commands.stream",
     "app.commands.info",
     "app.commands.analyze",
     "app.commands.export",

@@ -96,6 +96,7 @@ class Session:
         self.alert_log: collections.deque[tuple[float, Alert, bool]] = collections.deque(maxlen=200)
         self.pending_cues: list[Cue] = []
         self.recorder = None
+        self.publisher = None  # an app.lsl_publish.LslPublisher while publishing on LSL
         self._state = SourceState.CONNECTING
         self._last_arrival_s: float | None = None
         self._device_clock: tuple[float, float] | None = None  # (device time s, host time s) of the newest map
@@ -116,6 +117,7 @@ class Session:
     def stop(self) -> None:
         if self.recorder is not None:
             self.stop_recording()
+        self.stop_publishing()
         if self._started:
             self.source.stop()
             self._started = False
@@ -141,10 +143,18 @@ class Session:
         return (self._state.is_live and self.latest is not None and self.latest.live)
 
     # the tick
-    def poll(self) -> bool:
-        """Drain the source once; True when there is something new to draw (a map or a state)."""
-        changed = False
+    def poll(self, timeout: float = 0.0) -> bool:
+        """Drain the source once; True when there is something new to draw (a map or a state).
+
+        ``timeout``: how long to wait for frames (0 for the window's tick; a
+        headless loop waits so that it wakes when frames arrive).
+        """
         state = self.source.state
+        changed = False
+        if state is SourceState.STOPPED and state is not self._state and self._started:
+            # stopped on purpose (the end of a log): what arrived before the stop comes first
+            changed = self._read(timeout)
+            timeout = 0.0
         now = time.monotonic()
         if state is not self._state:
             self._state = state
@@ -159,16 +169,7 @@ class Session:
             self._lost_reported_s = now
         if not self._started:
             return changed
-        block = self.source.read(0.0)
-        if block is not None and len(block):
-            self._ensure_pipeline(block.info)
-            if self.recorder is not None:
-                self._record(block)
-            if self._take(self.pipeline.process(block)):
-                # a new map to draw: its newest frame arrived at this host time
-                self._last_arrival_s = float(block.host_time_s[-1])
-                changed = True
-            self._rate_frames += len(block)
+        changed = self._read(timeout) or changed
         now = time.monotonic()
         if now - self._rate_t0 >= 1.0:
             dt = now - self._rate_t0
@@ -178,6 +179,21 @@ class Session:
             self._renders = 0
             self._rate_t0 = now
         return changed
+
+    def _read(self, timeout: float) -> bool:
+        """Read what the source queued and run it through the pipeline; True on a new map."""
+        block = self.source.read(timeout)
+        if block is None or not len(block):
+            return False
+        self._ensure_pipeline(block.info)
+        if self.recorder is not None:
+            self._record(block)
+        self._rate_frames += len(block)
+        if self._take(self.pipeline.process(block), block):
+            # a new map to draw: its newest frame arrived at this host time
+            self._last_arrival_s = float(block.host_time_s[-1])
+            return True
+        return False
 
     def note_rendered(self) -> None:
         """The window drew the newest map: count it and measure arrival-to-pixels latency."""
@@ -208,13 +224,15 @@ class Session:
     def _call_set_state(self, state: SourceState):
         return self.pipeline.set_source_state(state, self._device_time_now())
 
-    def _take(self, maps) -> bool:
-        """Keep the pipeline's maps; True when there was at least one."""
+    def _take(self, maps, block: FrameBlock | None = None) -> bool:
+        """Keep the pipeline's maps (made from ``block``, or by a state change); True if any."""
         if maps is None:
-            return False
-        if isinstance(maps, TactileMap):
+            maps = []
+        elif isinstance(maps, TactileMap):
             maps = [maps]
         maps = list(maps)
+        if self.publisher is not None and (maps or block is not None):
+            self._publish(block, maps)
         if not maps:
             return False
         self.history.append(maps)
@@ -254,6 +272,8 @@ class Session:
             if not (0 <= r < info.rows and 0 <= c < info.cols):
                 raise ValueError(f"taxel {taxel} is outside the {info.rows}x{info.cols} array")
         self.selected = None if taxel is None else (int(taxel[0]), int(taxel[1]))
+        if self.publisher is not None:
+            self.publisher.select(self.selected)
 
     # recording (the recorder is injected by the window's source factory)
     def start_recording(self, recorder) -> None:
@@ -268,9 +288,32 @@ class Session:
         return rec
 
     def add_marker(self, text: str) -> None:
-        if self.recorder is None:
+        if self.recorder is None and self.publisher is None:
             raise ValueError("not recording: start a recording before adding a marker")
-        self.recorder.marker(text or "marker")
+        if self.recorder is not None:
+            self.recorder.marker(text or "marker")
+        if self.publisher is not None:
+            self.publisher.marker(text or "marker")
+
+    # publishing on LSL (the publisher is made by the caller: app.lsl_publish.LslPublisher)
+    def start_publishing(self, publisher) -> None:
+        if self.publisher is not None:
+            raise ValueError("already publishing on LSL")
+        publisher.select(self.selected)
+        self.publisher = publisher
+
+    def stop_publishing(self) -> None:
+        pub, self.publisher = self.publisher, None
+        if pub is not None:
+            pub.close()
+
+    def _publish(self, block: FrameBlock | None, maps: list[TactileMap]) -> None:
+        rate = self.pipeline.device.sample_rate_hz / self.pipeline.hop_frames
+        try:
+            self.publisher.publish(block, maps, rate)
+        except (OSError, RuntimeError, ValueError) as exc:
+            self.error = f"publishing on LSL stopped: {exc}"
+            self.stop_publishing()
 
     def _record(self, block: FrameBlock) -> None:
         try:

@@ -116,3 +116,14 @@ class TactileMap:
     invalid: np.ndarray | None = None
     edges: tuple[Alert, ...] = ()
     hop_index: int = 0
+
+    def modulus_or_bound_kpa(self) -> np.ndarray:
+        """Modulus (kPa) where in range, -inf softer than measurable, +inf stiffer, NaN no reading.
+
+        One number per taxel that still orders correctly (a median over windows
+        means what ``palpate analyze`` reports); what the LSL map stream carries.
+        """
+        flag = np.asarray(self.flag)
+        value = np.where(flag == Flag.OK, self.modulus_kpa, np.nan)
+        value = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, -np.inf, value)
+        return np.where(flag == Flag.STIFFER_THAN_MEASURABLE, np.inf, value)

@@ -118,11 +118,8 @@ class LogAnalysis:
     def _add_map(self, m: TactileMap) -> None:
         self.maps += 1
         flag = np.asarray(m.flag)
-        value = np.where(flag == Flag.OK, m.modulus_kpa, np.nan)
-        value = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, -np.inf, value)
-        value = np.where(flag == Flag.STIFFER_THAN_MEASURABLE, np.inf, value)
         # float32: an hour of windows at the 25 ms hop (144 000 x taxels x 3) is about 220 MB
-        self._moduli.append(value.astype(np.float32))
+        self._moduli.append(m.modulus_or_bound_kpa().astype(np.float32))
         ok = flag == Flag.OK
         self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))
         self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan).astype(np.float32))

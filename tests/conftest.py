@@ -1,6 +1,14 @@
 """Shared test options: hardware tests are opt-in behind --device-port."""
 
+import os
+from pathlib import Path
+
 import pytest
+
+# Lab Streaming Layer stays on loopback in every test (and in every subprocess a
+# test starts): liblsl reads this file when it is first used.
+LSL_LOOPBACK_CFG = Path(__file__).resolve().parents[1] / ".ci" / "lsl-loopback.cfg"
+os.environ["LSLAPICFG"] = str(LSL_LOOPBACK_CFG)
 
 
 def pytest_addoption(parser):

@@ -63,6 +63,17 @@ def int_arg(lo: int, hi: int | None = None) -> Callable[[str], int]:
     return parse
 
 
+def taxel_arg(text: str) -> tuple[int, int]:
+    """An argparse type: ``ROW,COL`` of a taxel (whole numbers >= 0)."""
+    try:
+        r, c = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"wants ROW,COL, got {text!r}") from None
+    if r < 0 or c < 0:
+        raise argparse.ArgumentTypeError(f"ROW,COL must be >= 0, got {text!r}")
+    return r, c
+
+
 SEED_MAX = 2**63 - 1
 seed_arg = int_arg(0, SEED_MAX)
 

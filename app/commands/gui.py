@@ -11,10 +11,11 @@ def register(sub) -> None:
         help="open the Palpate window (Training, Monitor, Review)",
         description=("Open the window. With no --source it opens Training mode on the default "
                      "simulated tissue. A source is sim:NAME (a tissue or scenario), serial:PATH "
-                     "(a port or an emulator's --link path) or log:FILE (a recording)."),
+                     "(a port or an emulator's --link path), log:FILE (a recording) or lsl:NAME (a PVDF "
+                     "stream on Lab Streaming Layer, docs/lsl.md)."),
     )
     p.add_argument("--source", metavar="SPEC", default=None,
-                   help="sim:NAME | serial:PATH | log:FILE (default: the default training scenario)")
+                   help="sim:NAME | serial:PATH | log:FILE | lsl:NAME (default: the default training scenario)")
     p.add_argument("--mode", choices=MODES, default=None, help="mode to open in (default: the source's)")
     p.add_argument("--no-audio", action="store_true", help="do not open an audio output")
     p.set_defaults(handler=run)

@@ -1,4 +1,4 @@
-"""``palpate record``: record a serial sensor into a Palpate log (MCAP)."""
+"""``palpate record``: record a sensor (serial, LSL, simulated) into a Palpate log (MCAP)."""
 
 from __future__ import annotations
 
@@ -15,15 +15,20 @@ FIRST_FRAME_TIMEOUT_S = 10.0
 def register(sub) -> None:
     p = sub.add_parser(
         "record",
-        help="record a serial sensor into a log (.mcap)",
+        help="record a sensor (serial port, LSL stream, simulator) into a log (.mcap)",
         description=(
-            "Record the frames, state changes and STATUS packets of a protocol-v1 sensor on "
-            "--port into a Palpate log (MCAP), with the device file and calibration embedded. "
+            "Record the frames, state changes and STATUS packets of a sensor (--source SPEC, or "
+            "--port PATH for serial:PATH) into a Palpate log (MCAP), with the device file and "
+            "calibration embedded. "
             "Stops after --duration seconds of recording, or on Ctrl-C / SIGTERM; the log is "
             "flushed every 0.1 s, so even a crash keeps all but the last moments."
         ),
     )
-    p.add_argument("--port", required=True, metavar="PATH", help="serial port of the sensor (or an emulator's link)")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--source", metavar="SPEC",
+                       help="serial:PATH, lsl:NAME (a PVDF stream, docs/lsl.md), sim:NAME or log:FILE")
+    which.add_argument("--port", metavar="PATH",
+                       help="serial port of the sensor or an emulator's link (= --source serial:PATH)")
     p.add_argument("--out", default=None, metavar="LOG",
                    help="log to write (default: a dated file in the user's data directory)")
     p.add_argument("--duration", type=duration_arg, default=None, metavar="S",
@@ -73,17 +78,24 @@ def _device_file_warning(device, info, device_file: str | None) -> str | None:
 
 
 def run(args) -> int:
+    from app.backend import Backend, parse_source_spec
     from app.commands._logtools import new_log_path
     from devices.errors import DeviceError
     from devices.recorder import Recorder
-    from devices.serial_source import SerialSource
+    from devices.types import SourceState
 
+    spec = args.source or f"serial:{args.port}"
+    kind, target = parse_source_spec(spec)
+    where = target if kind == "serial" else spec
     if args.out is not None:
         new_log_path(args.out)
     attachments, device = _attachments(args.device_file, args.calibration)
-    kwargs = {} if args.baudrate is None else {"baudrate": args.baudrate}
-    source = SerialSource(args.port, **kwargs)
-    recorder = Recorder(args.out, label="palpate-record", source_name=f"serial:{args.port}",
+    if kind == "serial" and args.baudrate is not None:
+        from devices.serial_source import SerialSource
+        source = SerialSource(target, baudrate=args.baudrate)
+    else:
+        source = Backend().open(spec).source
+    recorder = Recorder(args.out, label="palpate-record", source_name=spec,
                         attachments=attachments)
     stop_reason = ["duration reached"]
 
@@ -101,6 +113,11 @@ def run(args) -> int:
             time.sleep(0.05)
             if recorder.error is not None:
                 break
+            if getattr(source, "error", None):  # a source that gave up (e.g. a refused LSL stream)
+                raise DeviceError(source.error)
+            if source.state is SourceState.STOPPED and recorder.frames:  # the end of a log
+                stop_reason[0] = "source stopped"
+                break
             now = time.monotonic()
             if first_frame_at is None:
                 if recorder.frames:
@@ -109,7 +126,7 @@ def run(args) -> int:
                     if warning:
                         print(warning, file=sys.stderr, flush=True)
                 elif now - t_start > FIRST_FRAME_TIMEOUT_S:
-                    raise DeviceError(f"{args.port}: no frames in {FIRST_FRAME_TIMEOUT_S:g} s "
+                    raise DeviceError(f"{where}: no frames in {FIRST_FRAME_TIMEOUT_S:g} s "
                                       f"(state {source.state.value}); nothing recorded")
             elif args.duration is not None and now - first_frame_at >= args.duration:
                 break
@@ -124,9 +141,9 @@ def run(args) -> int:
         print(f"palpate record: error: {result.error}", file=sys.stderr)
         return 2
     if not result.created:
-        print(f"palpate record: error: {args.port}: no frames arrived; nothing recorded",
+        print(f"palpate record: error: {where}: no frames arrived; nothing recorded",
               file=sys.stderr)
         return 2
     print(f"palpate record: wrote {result.frames} frames ({result.duration_s:.3f} s) from "
-          f"{args.port} to {result.path}")
+          f"{where} to {result.path}")
     return 0

@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+from app.commands._common import taxel_arg
 from app.commands.gui import MODES
 
 
@@ -20,14 +21,6 @@ def _seconds(text: str) -> float:
     return v
 
 
-def _taxel(text: str) -> tuple[int, int]:
-    try:
-        r, c = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--select wants ROW,COL, got {text!r}") from None
-    return r, c
-
-
 def register(sub) -> None:
     p = sub.add_parser(
         "screenshot",
@@ -37,13 +30,13 @@ def register(sub) -> None:
                      "whole window, 3D view included, as a PNG. For docs and checks."),
     )
     p.add_argument("--source", metavar="SPEC", default=None,
-                   help="sim:NAME | serial:PATH | log:FILE (default: the default training scenario)")
+                   help="sim:NAME | serial:PATH | log:FILE | lsl:NAME (default: the default training scenario)")
     p.add_argument("--out", type=Path, required=True, metavar="PNG", help="where to write the PNG")
     p.add_argument("--after", type=_seconds, default=2.0, metavar="S", help="seconds of streaming first (default 2)")
     p.add_argument("--mode", choices=MODES, default=None, help="mode to show (default: the source's)")
     p.add_argument("--camera", choices=("top", "side", "iso"), default=None, help="camera preset")
     p.add_argument("--colour", choices=("class", "modulus"), default=None, help="colour by class or modulus")
-    p.add_argument("--select", type=_taxel, default=None, metavar="ROW,COL", help="select a taxel first")
+    p.add_argument("--select", type=taxel_arg, default=None, metavar="ROW,COL", help="select a taxel first")
     p.add_argument("--json", action="store_true", help="print what was saved as JSON")
     p.set_defaults(handler=run)
 

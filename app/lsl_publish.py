@@ -1,0 +1,219 @@
+"""Palpate's live maps, force and events (and raw frames) as Lab Streaming Layer outlets.
+
+Qt-free. ``LslPublisher`` is handed what a ``Session`` routes: every block of
+frames and every map the pipeline makes. Streams (docs/lsl.md):
+
+- ``palpate-map`` (``TactileMap``): float32, one channel per taxel ``r{row}c{col}``,
+  the modulus in kPa (NaN no reading, -inf softer / +inf stiffer than
+  measurable), one sample per map;
+- ``palpate-force`` (``Force``): quasi-static grasp force (N) and the selected
+  taxel's force ratio, one sample per map;
+- ``palpate-events`` (``Markers``): one JSON string per alert raised or cleared,
+  per marker and per change of the selected taxel;
+- ``palpate-frames`` (``PVDF``, with ``raw=True``): the frames as they arrived,
+  in chunks (``devices.lsl_frames``).
+
+Samples are stamped with the LSL clock at the arrival of their frame (a map at
+the arrival of its newest frame); frames carry ``time.monotonic()`` arrival
+times and the offset between the two clocks is measured once. Outlets for the
+device's shape are made at its first block and remade when the device changes.
+pylsl is imported here only, lazily by the callers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+
+from devices.lsl_frames import frames_stream_info
+
+MAP_STREAM = "palpate-map"
+FORCE_STREAM = "palpate-force"
+EVENTS_STREAM = "palpate-events"
+FRAMES_STREAM = "palpate-frames"
+MAP_TYPE = "TactileMap"
+FORCE_TYPE = "Force"
+EVENTS_TYPE = "Markers"
+NOT_PROTECTED = ("LSL has no authentication: anyone who can reach this machine's network "
+                 "can find and read these streams")
+
+
+def import_pylsl():
+    """pylsl, or a one-line error saying how to get it."""
+    try:
+        import pylsl
+    except ImportError as exc:  # pragma: no cover - pylsl is a dependency
+        raise OSError(f"Lab Streaming Layer is not available (pip install pylsl): {exc}") from None
+    return pylsl
+
+
+def _finite_or_none(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+class LslPublisher:
+    """Outlets for one Palpate session; ``close()`` withdraws them."""
+
+    def __init__(self, *, raw: bool = False, calibration_name: str = "", source_label: str = "",
+                 selected: tuple[int, int] | None = None) -> None:
+        self._lsl = import_pylsl()
+        self.raw = bool(raw)
+        self.calibration_name = calibration_name
+        self.source_label = source_label
+        self.selected = selected
+        # LSL's clock against time.monotonic(): the same clock on Linux, measured to be sure
+        t0 = time.monotonic()
+        lsl_now = self._lsl.local_clock()
+        self._clock_offset_s = lsl_now - (t0 + time.monotonic()) / 2
+        self._info = None
+        self._map = self._force = self._frames = None
+        self._nan_map: np.ndarray | None = None
+        events = self._lsl.StreamInfo(EVENTS_STREAM, EVENTS_TYPE, 1, self._lsl.IRREGULAR_RATE,
+                                      self._lsl.cf_string, f"palpate-events:{source_label}")
+        self._describe(events.desc(), {"encoding": "one JSON object per sample (docs/lsl.md)",
+                                       "source": source_label})
+        self._events = self._lsl.StreamOutlet(events)
+        self.samples = {MAP_STREAM: 0, FORCE_STREAM: 0, EVENTS_STREAM: 0, FRAMES_STREAM: 0}
+
+    @property
+    def stream_names(self) -> list[str]:
+        names = [MAP_STREAM, FORCE_STREAM, EVENTS_STREAM]
+        return [*names, FRAMES_STREAM] if self.raw else names
+
+    def lsl_time(self, monotonic_s) -> np.ndarray:
+        """``time.monotonic()`` times on the LSL clock."""
+        return np.asarray(monotonic_s, dtype=np.float64) + self._clock_offset_s
+
+    # outlets
+    def _describe(self, element, fields: dict) -> None:
+        palpate = element.append_child("palpate")
+        for key, value in fields.items():
+            palpate.append_child_value(key, str(value))
+
+    def prepare(self, info, map_rate_hz: float) -> None:
+        """Make the outlets of a device before its first frame (a log's device is known)."""
+        self._ensure(info, map_rate_hz)
+
+    def wait_for_inlet(self, timeout_s: float) -> bool:
+        """Wait until an inlet subscribes to the map stream; False after ``timeout_s``."""
+        return bool(self._map is not None and self._map.wait_for_consumers(float(timeout_s)))
+
+    def _ensure(self, info, map_rate_hz: float) -> None:
+        if info == self._info:
+            return
+        lsl = self._lsl
+        self._map = self._force = self._frames = None  # withdraw the old device's outlets
+        # stable across restarts of the same command, so inlets (LabRecorder) recover
+        tag = f"{info.device_id or 'palpate'}:{info.rows}x{info.cols}:{self.source_label}"
+        fields = {"rows": info.rows, "cols": info.cols, "pitch_mm": repr(float(info.pitch_mm)),
+                  "device_id": info.device_id, "calibration": self.calibration_name,
+                  "source": self.source_label, "map_rate_hz": repr(float(map_rate_hz))}
+        m = lsl.StreamInfo(MAP_STREAM, MAP_TYPE, info.rows * info.cols, map_rate_hz,
+                           lsl.cf_float32, f"palpate-map:{tag}")
+        self._describe(m.desc(), {**fields, "units": "kPa",
+                                  "no_reading": "NaN", "softer_than_measurable": "-inf",
+                                  "stiffer_than_measurable": "+inf"})
+        channels = m.desc().append_child("channels")
+        for r in range(info.rows):
+            for c in range(info.cols):
+                ch = channels.append_child("channel")
+                ch.append_child_value("label", f"r{r}c{c}")
+                ch.append_child_value("unit", "kPa")
+                ch.append_child_value("type", "modulus")
+        f = lsl.StreamInfo(FORCE_STREAM, FORCE_TYPE, 2, map_rate_hz, lsl.cf_float32,
+                           f"palpate-force:{tag}")
+        self._describe(f.desc(), fields)
+        channels = f.desc().append_child("channels")
+        for label, unit in (("grasp_force_n", "N"), ("force_ratio", "ratio")):
+            ch = channels.append_child("channel")
+            ch.append_child_value("label", label)
+            ch.append_child_value("unit", unit)
+        self._map = lsl.StreamOutlet(m)
+        self._force = lsl.StreamOutlet(f)
+        if self.raw:
+            self._frames = lsl.StreamOutlet(frames_stream_info(lsl, info, FRAMES_STREAM,
+                                                               f"palpate-frames:{tag}"))
+        self._info = info
+        self._nan_map = np.full(info.rows * info.cols, np.nan, dtype=np.float32)
+        if self.selected is not None and not (self.selected[0] < info.rows
+                                              and self.selected[1] < info.cols):
+            self.selected = None
+
+    # what the session hands over
+    def publish(self, block, maps, map_rate_hz: float) -> None:
+        """The frames of ``block`` (with ``raw``) and the maps they completed."""
+        if block is not None and len(block):
+            self._ensure(block.info, map_rate_hz)
+            if self._frames is not None:
+                counts = np.ascontiguousarray(block.counts).reshape(len(block), -1)
+                self._frames.push_chunk(counts, self.lsl_time(block.host_time_s).tolist())
+                self.samples[FRAMES_STREAM] += len(block)
+        if maps:
+            self._ensure(maps[0].info, map_rate_hz)
+            self._push_maps(maps, block)
+
+    def _push_maps(self, maps, block) -> None:
+        arrival = self._arrivals(maps, block)
+        values = np.empty((len(maps), self._info.rows * self._info.cols), dtype=np.float32)
+        force = np.full((len(maps), 2), np.nan, dtype=np.float32)
+        sel = self.selected
+        for i, m in enumerate(maps):
+            if m.live:
+                values[i] = m.modulus_or_bound_kpa().reshape(-1)
+                force[i, 0] = m.grasp_force_n
+                if sel is not None:
+                    force[i, 1] = m.force_ratio[sel]
+            else:
+                values[i] = self._nan_map
+        stamps = arrival.tolist()
+        self._map.push_chunk(values, stamps)
+        self._force.push_chunk(force, stamps)
+        self.samples[MAP_STREAM] += len(maps)
+        self.samples[FORCE_STREAM] += len(maps)
+        for m, t in zip(maps, stamps, strict=True):
+            for a in m.edges:
+                self.event({"kind": "alert", "alert": a.kind.value, "active": bool(a.active),
+                            "text": a.message, "device_time_s": _finite_or_none(a.time_s),
+                            "taxels": [[int(r), int(c)] for r, c in a.taxels],
+                            "value": _finite_or_none(a.value)}, t)
+
+    def _arrivals(self, maps, block) -> np.ndarray:
+        """LSL time of each map's newest frame: found in ``block`` by its device time, else now."""
+        out = np.full(len(maps), self._lsl.local_clock())
+        if block is None or not len(block):
+            return out
+        device_s = block.device_time_us.astype(np.float64) * 1e-6
+        host = self.lsl_time(block.host_time_s)
+        for i, m in enumerate(maps):
+            hit = np.flatnonzero(device_s == m.time_s) if m.live else ()
+            if len(hit):
+                out[i] = host[hit[-1]]
+        return out
+
+    def event(self, payload: dict, lsl_time_s: float | None = None) -> None:
+        """One event as strict JSON (non-finite numbers are null) on the events stream."""
+        text = json.dumps(payload, allow_nan=False, separators=(",", ":"))
+        stamp = self._lsl.local_clock() if lsl_time_s is None else float(lsl_time_s)
+        self._events.push_sample([text], stamp)
+        self.samples[EVENTS_STREAM] += 1
+
+    def marker(self, text: str, **data) -> None:
+        self.event({"kind": "marker", "text": str(text), **data})
+
+    def select(self, taxel: tuple[int, int] | None) -> None:
+        """The taxel whose force ratio the force stream carries (None: NaN)."""
+        taxel = None if taxel is None else (int(taxel[0]), int(taxel[1]))
+        if taxel != self.selected:
+            self.selected = taxel
+            self.event({"kind": "selection", "taxel": None if taxel is None else list(taxel),
+                        "text": "no taxel selected" if taxel is None
+                        else f"taxel row {taxel[0]}, col {taxel[1]} selected"})
+
+    def close(self) -> None:
+        """Withdraw every outlet (inlets see the streams go)."""
+        self._map = self._force = self._frames = self._events = None
+        self._info = None

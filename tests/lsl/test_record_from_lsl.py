@@ -1,0 +1,95 @@
+"""``palpate record --source lsl:NAME`` against outlets written with plain pylsl (tests/lsl/pvdf_outlet.py)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pylsl
+import pytest
+
+from devices.errors import DeviceError
+from devices.lsl_frames import device_from_stream_info, frames_stream_info
+from devices.recording import open_recording
+from devices.types import DeviceInfo
+from tests.lsl.conftest import palpate, palpate_popen, start_outlet
+from tests.lsl.pvdf_outlet import pattern
+
+
+@pytest.mark.parametrize("rows, cols, rate", [(3, 5, 500.0), (64, 64, 100.0), (1, 1, 1000.0)])
+def test_record_an_independent_outlet(tmp_path, stop_procs, rows, cols, rate):
+    name = f"pvdf-{rows}x{cols}-{tmp_path.name}"
+    stop_procs.append(start_outlet(name, rows, cols, rate, seconds=6))
+    out = tmp_path / "lsl.mcap"
+    proc = palpate("record", "--source", f"lsl:{name}", "--out", str(out), "--duration", "1.5")
+    assert f"from lsl:{name} to" in proc.stdout
+    info = json.loads(palpate("info", str(out), "--json").stdout)
+    assert (info["rows"], info["cols"]) == (rows, cols)
+    assert info["device"]["sample_rate_hz"] == rate
+    assert info["device"]["device_id"] == "independent-outlet"
+    assert info["device"]["volts_per_count"] == [1e-06, 1e-05]
+    assert info["pitch_mm"] == 1.5
+    assert info["source"] == f"lsl:{name}"
+    # 1.5 s from the first frame, plus what was queued when it stopped
+    assert 1.5 * rate * 0.9 <= info["frames"] <= 1.5 * rate + 0.3 * rate + 10
+    assert info["gap_count"] == 0
+    with open_recording(out) as rec:
+        block = rec.read()
+    assert len(block) == info["frames"]
+    # the outlet's pattern, frame after frame: channel order [row][col][channel] kept
+    k0 = int(block.counts[0, 0, 0, 0]) + 1000
+    first = next(k for k in range(k0, k0 + 2000 * 50, 2000)
+                 if np.array_equal(pattern(k, 1, rows, cols), block.counts[:1]))
+    assert np.array_equal(block.counts, pattern(first, len(block), rows, cols))
+    period_us = np.diff(block.device_time_us.astype(np.int64))
+    assert np.all(np.abs(period_us - 1e6 / rate) <= 1.0)  # the sender's timestamps, in us
+
+
+FAULTS = {
+    "channels": "channels, but desc/palpate describes 2x3x2 = 12",
+    "float32": "channel format float32, expected int16",
+    "no-desc": "no desc/palpate element",
+    "bad-rows": "desc/palpate/rows = 'sixteen' is not a whole number",
+    "rate": "nominal rate 400 Hz, but desc/palpate/sample_rate_hz is 200 Hz",
+    "type": "type 'EEG', expected 'PVDF'",
+}
+
+
+def test_malformed_streams_are_refused_with_one_line(tmp_path, stop_procs):
+    names = {fault: f"bad-{fault}-{tmp_path.name}" for fault in FAULTS}
+    for fault, name in names.items():
+        stop_procs.append(start_outlet(name, 2, 3, 200.0, seconds=30, fault=fault))
+    records = {fault: palpate_popen("record", "--source", f"lsl:{name}", "--out",
+                                    str(tmp_path / f"{fault}.mcap"), "--duration", "1")
+               for fault, name in names.items()}
+    stop_procs.extend(records.values())
+    for fault, proc in records.items():
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 2, (fault, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1, (fault, err)
+        assert lines[0].startswith(f"palpate record: error: LSL stream '{names[fault]}': "), err
+        assert FAULTS[fault] in lines[0], err
+        assert not (tmp_path / f"{fault}.mcap").exists()
+
+
+@pytest.mark.parametrize("info", [
+    DeviceInfo(1, 1, 1.0, (1e-6, 1e-5), 0.25, ""),
+    DeviceInfo(64, 64, 10000.0, (2.0**-12, 0.1 / 3), 2.5, "PT-\u00e9-64"),
+])
+def test_the_frames_description_round_trips(info):
+    stream = frames_stream_info(pylsl, info, "palpate-frames", "x")
+    assert stream.channel_count() == info.rows * info.cols * 2
+    assert device_from_stream_info(stream) == info
+    labels = stream.desc().child("channels").first_child()
+    assert labels.child_value("label") == "r0c0_rigid"
+    assert labels.next_sibling().child_value("label") == "r0c0_total"
+
+
+def test_a_missing_desc_field_is_named():
+    info = pylsl.StreamInfo("half", "PVDF", 12, 100.0, "int16", "x")
+    d = info.desc().append_child("palpate")
+    for key, value in (("rows", "2"), ("cols", "3"), ("pitch_mm", "1")):
+        d.append_child_value(key, value)
+    with pytest.raises(DeviceError, match=r"LSL stream 'half': desc/palpate/volts_per_count_rigid is missing"):
+        device_from_stream_info(info)

@@ -1,0 +1,143 @@
+"""``palpate stream`` read by plain pylsl inlets, as LabRecorder or a lab's script would."""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+
+import numpy as np
+import pylsl
+import pytest
+
+from devices.recording import open_recording
+from tests.lsl.conftest import palpate, palpate_popen
+
+
+def _resolve_all(names, source: str, timeout: float = 15.0) -> dict:
+    """The named streams of ``source`` (other runs on this machine have others), in order."""
+    t0 = time.monotonic()
+    found = {}
+    while len(found) < len(names) and time.monotonic() - t0 < timeout:
+        pred = f"starts-with(name, 'palpate-') and contains(source_id, '{source}')"
+        for info in pylsl.resolve_bypred(pred, len(names), 2.0):
+            found.setdefault(info.name(), info)
+    assert set(found) >= set(names), sorted(found)
+    return {n: found[n] for n in names}
+
+
+def _pull_all(inlets: dict, until_done, timeout_s: float = 60.0) -> dict:
+    """Pull every inlet until ``until_done()`` and one more quiet round."""
+    got = {name: ([], []) for name in inlets}
+    t0 = time.monotonic()
+    done_at = None
+    while time.monotonic() - t0 < timeout_s:
+        quiet = True
+        for name, inlet in inlets.items():
+            data, stamps = inlet.pull_chunk(timeout=0.05, max_samples=4096)
+            if stamps:
+                quiet = False
+                got[name][0].extend(data)
+                got[name][1].extend(stamps)
+        if done_at is None and until_done():
+            done_at = time.monotonic()
+        if done_at is not None and quiet and time.monotonic() - done_at > 0.3:
+            break
+    return got
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    out = tmp_path_factory.mktemp("stream") / "liver.mcap"
+    palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "20", "12",
+            "--duration", "3", "--force-n", "8", "--out", str(out))
+    return out
+
+
+def test_stream_of_a_log_publishes_what_analyze_reads(sim_log):
+    analysis = json.loads(palpate("analyze", str(sim_log), "--json").stdout)
+    rows, cols = analysis["rows"], analysis["cols"]
+    proc = palpate_popen("stream", "--source", f"log:{sim_log}", "--raw", "--json")
+    try:
+        # the log plays once the map stream has an inlet: subscribe to it last
+        infos = _resolve_all(("palpate-events", "palpate-frames", "palpate-force", "palpate-map"),
+                             f"log:{sim_log}")
+        inlets = {}
+        for name, info in infos.items():
+            inlet = pylsl.StreamInlet(info)
+            inlet.time_correction(timeout=5.0)
+            inlet.open_stream(timeout=5.0)
+            inlets[name] = inlet
+        full = {name: inlet.info(timeout=5.0) for name, inlet in inlets.items()}
+        got = _pull_all(inlets, lambda: proc.poll() is not None)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "no authentication" in err
+    summary = json.loads(out)
+
+    m = full["palpate-map"]
+    assert (m.type(), m.channel_count(), m.channel_format()) == ("TactileMap", rows * cols,
+                                                                pylsl.cf_float32)
+    assert m.nominal_srate() == pytest.approx(1000.0 / analysis["frame_stats"]["hop_frames"])
+    desc = m.desc().child("palpate")
+    assert (desc.child_value("rows"), desc.child_value("cols")) == (str(rows), str(cols))
+    assert desc.child_value("units") == "kPa"
+    assert desc.child_value("device_id") == "palpate-16x8-default"
+    assert desc.child_value("pitch_mm") == "1.0"
+    assert "embedded" in desc.child_value("calibration")
+    ch = m.desc().child("channels").first_child()
+    labels = []
+    while not ch.empty():
+        labels.append(ch.child_value("label"))
+        ch = ch.next_sibling()
+    assert labels == [f"r{r}c{c}" for r in range(rows) for c in range(cols)]
+
+    maps = np.array(got["palpate-map"][0], dtype=np.float32)
+    stamps = np.array(got["palpate-map"][1])
+    live = ~np.isnan(maps).all(axis=1)
+    # every map of the log (the stream waited for this inlet), then "no data" at the end of the log
+    assert summary["maps"] == len(maps)
+    assert np.count_nonzero(live[:-1]) <= analysis["maps"] <= len(maps)
+    assert not live[-1]
+    # at the map rate: one sample per hop of the log, stamped at arrival
+    assert np.median(np.diff(stamps[live])) == pytest.approx(m.nominal_srate() ** -1, rel=0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(maps[live], axis=0)
+    for t in analysis["taxels"]:
+        value = median[t["row"] * cols + t["col"]]
+        if t["modulus_kpa"] is not None:
+            assert value == pytest.approx(t["modulus_kpa"], rel=1e-5), t
+        elif t["flag"] == "softer than measurable":
+            assert value == -np.inf
+        elif t["flag"] == "stiffer than measurable":
+            assert value == np.inf
+        else:
+            assert np.isnan(value)
+    assert sum(t["modulus_kpa"] is not None for t in analysis["taxels"]) > rows * cols // 2
+
+    # force: the grasp force in N, no taxel selected -> ratio NaN
+    force = np.array(got["palpate-force"][0])
+    assert force.shape == (len(maps), 2)
+    assert np.nanmax(force[:, 0]) == pytest.approx(analysis["frame_stats"]["max_grasp_force_n"],
+                                                   rel=1e-4)
+    assert np.isnan(force[:, 1]).all()
+
+    # raw frames: the log's counts, bit for bit, in [row][col][channel] order
+    frames = np.array(got["palpate-frames"][0], dtype=np.int16)
+    with open_recording(sim_log) as rec:
+        block = rec.read()
+    assert frames.shape == (len(block), rows * cols * 2)
+    assert np.array_equal(frames, block.counts.reshape(len(block), -1))
+    assert full["palpate-frames"].desc().child("palpate").child_value("sample_rate_hz") == "1000.0"
+
+    # events: strict JSON, the alert edges analyze finds (then cleared when the log ends)
+    assert full["palpate-events"].type() == "Markers"
+    events = [json.loads(s[0]) for s in got["palpate-events"][0]]
+    alerts = [(e["alert"], e["active"]) for e in events if e["kind"] == "alert"]
+    expected = [(a["kind"], a["active"]) for a in analysis["alerts"]]
+    assert alerts[:len(expected)] == expected
+    assert all(not active for _, active in alerts[len(expected):])
