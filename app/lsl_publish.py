@@ -58,13 +58,13 @@ def _finite_or_none(x: float) -> float | None:
 class LslPublisher:
     """Outlets for one Palpate session; ``close()`` withdraws them."""
 
-    def __init__(self, *, raw: bool = False, calibration_name: str = "", source_label: str = "",
-                 selected: tuple[int, int] | None = None) -> None:
+    def __init__(self, *, raw: bool = False, calibration_name: str = "",
+                 source_label: str = "") -> None:
         self._lsl = import_pylsl()
         self.raw = bool(raw)
         self.calibration_name = calibration_name
         self.source_label = source_label
-        self.selected = selected
+        self.selected: tuple[int, int] | None = None  # set by select()
         # LSL's clock against time.monotonic(): the same clock on Linux, measured to be sure
         t0 = time.monotonic()
         lsl_now = self._lsl.local_clock()
@@ -126,7 +126,11 @@ class LslPublisher:
                 ch.append_child_value("type", "modulus")
         f = lsl.StreamInfo(FORCE_STREAM, FORCE_TYPE, 2, map_rate_hz, lsl.cf_float32,
                            f"palpate-force:{tag}")
-        self._describe(f.desc(), fields)
+        if self.selected is not None and not (self.selected[0] < info.rows
+                                              and self.selected[1] < info.cols):
+            self.selected = None
+        sel = "none" if self.selected is None else f"{self.selected[0]},{self.selected[1]}"
+        self._describe(f.desc(), {**fields, "selected_taxel": sel})
         channels = f.desc().append_child("channels")
         for label, unit in (("grasp_force_n", "N"), ("force_ratio", "ratio")):
             ch = channels.append_child("channel")
@@ -139,9 +143,6 @@ class LslPublisher:
                                                                f"palpate-frames:{tag}"))
         self._info = info
         self._nan_map = np.full(info.rows * info.cols, np.nan, dtype=np.float32)
-        if self.selected is not None and not (self.selected[0] < info.rows
-                                              and self.selected[1] < info.cols):
-            self.selected = None
 
     # what the session hands over
     def publish(self, block, maps, map_rate_hz: float) -> None:

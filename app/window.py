@@ -233,11 +233,11 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # sources
     def open_source(self, spec: str) -> None:
-        """Open ``sim:NAME``, ``serial:PATH`` or ``log:FILE`` and start streaming it."""
+        """Open ``sim:NAME``, ``serial:PATH``, ``log:FILE`` or ``lsl:NAME`` and start streaming it."""
         opened = self.backend.open(spec)
         self._attach(opened)
         kind = opened.kind
-        self.set_mode({"sim": "training", "serial": "monitor", "log": "review"}[kind])
+        self.set_mode({"sim": "training", "serial": "monitor", "lsl": "monitor", "log": "review"}[kind])
 
     def _attach(self, opened) -> None:
         self._detach()
@@ -269,6 +269,8 @@ class MainWindow(QtWidgets.QMainWindow):
             path = opened.label.removeprefix("serial ")
             self.monitor.port.setEditText(path)
             self.monitor.info.setText(f"connected to {path}")
+        elif opened.kind == "lsl":
+            self.monitor.info.setText(f"reading {opened.label}")
         self.view.show_map(None, "connecting\u2026")
         self.view.set_title(opened.label)
         self.view.highlight(None)

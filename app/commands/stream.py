@@ -81,8 +81,9 @@ def run(args) -> int:
         factory, pipeline, calibration_name = backend.make_pipeline, None, backend.calibration_name()
     session = Session(source, factory, label=opened.label)
     publisher = LslPublisher(raw=args.raw, calibration_name=calibration_name,
-                             source_label=args.source, selected=args.select)
+                             source_label=args.source)
     try:
+        _select(session, args.select)
         session.start_publishing(publisher)
         print(f"palpate stream: publishing {args.source} on LSL as {', '.join(publisher.stream_names)}"
               f" ({NOT_PROTECTED})", file=sys.stderr, flush=True)
@@ -115,6 +116,16 @@ def run(args) -> int:
     return 0
 
 
+def _select(session, taxel) -> None:
+    """``--select``, checked against the array once it is known."""
+    if taxel is None:
+        return
+    try:
+        session.select(taxel)
+    except ValueError as exc:
+        raise ValueError(f"--select {taxel[0]},{taxel[1]}: {exc}") from None
+
+
 def _loop(session, source, kind: str, args, stop) -> float:
     """Poll until the duration, the end of a log, a signal or an error; returns the start time."""
     from devices.types import SourceState
@@ -140,6 +151,7 @@ def _loop(session, source, kind: str, args, stop) -> float:
         now = time.monotonic()
         if first_frame_at is None and source.stats.frames:
             first_frame_at = now
+            _select(session, args.select)  # now that the array is known
         if args.duration is not None and first_frame_at is not None \
                 and now - first_frame_at >= args.duration:
             break

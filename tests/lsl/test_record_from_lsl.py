@@ -93,3 +93,15 @@ def test_a_missing_desc_field_is_named():
         d.append_child_value(key, value)
     with pytest.raises(DeviceError, match=r"LSL stream 'half': desc/palpate/volts_per_count_rigid is missing"):
         device_from_stream_info(info)
+
+
+def test_the_window_shows_an_lsl_sensor(tmp_path, stop_procs):
+    """``screenshot --source lsl:NAME``: the real window, streaming a remote 16x8 sensor."""
+    name = f"window-{tmp_path.name}"
+    stop_procs.append(start_outlet(name, 16, 8, 1000.0, seconds=30))
+    out = tmp_path / "lsl.png"
+    proc = palpate("screenshot", "--source", f"lsl:{name}", "--out", str(out), "--after", "3",
+                   "--json")
+    shot = json.loads(proc.stdout)
+    assert shot["state"] == "streaming"
+    assert out.stat().st_size > 10_000

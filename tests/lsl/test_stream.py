@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import time
 import warnings
@@ -54,10 +55,11 @@ def sim_log(tmp_path_factory):
     return out
 
 
-def test_stream_of_a_log_publishes_what_analyze_reads(sim_log):
+def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
     analysis = json.loads(palpate("analyze", str(sim_log), "--json").stdout)
     rows, cols = analysis["rows"], analysis["cols"]
-    proc = palpate_popen("stream", "--source", f"log:{sim_log}", "--raw", "--json")
+    proc = palpate_popen("stream", "--source", f"log:{sim_log}", "--raw", "--select", "9,4",
+                         "--json")
     try:
         # the log plays once the map stream has an inlet: subscribe to it last
         infos = _resolve_all(("palpate-events", "palpate-frames", "palpate-force", "palpate-map"),
@@ -97,11 +99,13 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log):
 
     maps = np.array(got["palpate-map"][0], dtype=np.float32)
     stamps = np.array(got["palpate-map"][1])
-    live = ~np.isnan(maps).all(axis=1)
+    force = np.array(got["palpate-force"][0])
+    assert force.shape == (len(maps), 2)
+    live = np.isfinite(force[:, 0])  # a "no data" sample has NaN force as well
+    assert np.isnan(maps[~live]).all()
     # every map of the log (the stream waited for this inlet), then "no data" at the end of the log
-    assert summary["maps"] == len(maps)
-    assert np.count_nonzero(live[:-1]) <= analysis["maps"] <= len(maps)
-    assert not live[-1]
+    assert summary["maps"] == len(maps) == analysis["maps"] + 1
+    assert live[:-1].all() and not live[-1]
     # at the map rate: one sample per hop of the log, stamped at arrival
     assert np.median(np.diff(stamps[live])) == pytest.approx(m.nominal_srate() ** -1, rel=0.2)
     with warnings.catch_warnings():
@@ -119,12 +123,18 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log):
             assert np.isnan(value)
     assert sum(t["modulus_kpa"] is not None for t in analysis["taxels"]) > rows * cols // 2
 
-    # force: the grasp force in N, no taxel selected -> ratio NaN
-    force = np.array(got["palpate-force"][0])
-    assert force.shape == (len(maps), 2)
+    # force: the grasp force in N and taxel (9, 4)'s force ratio, window by window as export says
     assert np.nanmax(force[:, 0]) == pytest.approx(analysis["frame_stats"]["max_grasp_force_n"],
                                                    rel=1e-4)
-    assert np.isnan(force[:, 1]).all()
+    assert full["palpate-force"].desc().child("palpate").child_value("selected_taxel") == "9,4"
+    csv_path = tmp_path / "windows.csv"
+    palpate("export", str(sim_log), "--csv", str(csv_path), "--per", "window")
+    with csv_path.open() as f:
+        ratio = [float(r["force_ratio"] or "nan") for r in csv.DictReader(f)
+                 if (r["row"], r["col"]) == ("9", "4")]
+    assert len(ratio) == analysis["maps"] == np.count_nonzero(live)
+    np.testing.assert_allclose(force[live, 1], ratio, rtol=1e-5)
+    assert np.isfinite(ratio).sum() > len(ratio) // 2
 
     # raw frames: the log's counts, bit for bit, in [row][col][channel] order
     frames = np.array(got["palpate-frames"][0], dtype=np.int16)
