@@ -151,7 +151,7 @@ class LslPublisher:
             self._ensure(block.info, map_rate_hz)
             if self._frames is not None:
                 counts = np.ascontiguousarray(block.counts).reshape(len(block), -1)
-                self._frames.push_chunk(counts, self.lsl_time(block.host_time_s).tolist())
+                self._frames.push_chunk(counts, self.frame_times(block).tolist())
                 self.samples[FRAMES_STREAM] += len(block)
         if maps:
             self._ensure(maps[0].info, map_rate_hz)
@@ -182,13 +182,30 @@ class LslPublisher:
                             "taxels": [[int(r), int(c)] for r, c in a.taxels],
                             "value": _finite_or_none(a.value)}, t)
 
+    def frame_times(self, block) -> np.ndarray:
+        """LSL time of each frame's arrival.
+
+        A source hands frames over in blocks that share one arrival time (a serial
+        read, an LSL chunk): the block's last frame is stamped with it and earlier
+        ones back-dated by their device-clock distance to it, so stamps keep the
+        sensor's spacing (and its gaps) instead of stepping once per block. A
+        device clock that goes backwards inside the block falls back to the host
+        times as they are.
+        """
+        host = self.lsl_time(block.host_time_s)
+        dev = block.device_time_us.astype(np.int64)
+        if len(dev) > 1 and np.all(np.diff(dev) > 0):
+            back = (dev[-1] - dev) * 1e-6
+            return np.minimum(host[-1] - back, host)
+        return host
+
     def _arrivals(self, maps, block) -> np.ndarray:
         """LSL time of each map's newest frame: found in ``block`` by its device time, else now."""
         out = np.full(len(maps), self._lsl.local_clock())
         if block is None or not len(block):
             return out
         device_s = block.device_time_us.astype(np.float64) * 1e-6
-        host = self.lsl_time(block.host_time_s)
+        host = self.frame_times(block)
         for i, m in enumerate(maps):
             hit = np.flatnonzero(device_s == m.time_s) if m.live else ()
             if len(hit):

@@ -142,6 +142,9 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
         block = rec.read()
     assert frames.shape == (len(block), rows * cols * 2)
     assert np.array_equal(frames, block.counts.reshape(len(block), -1))
+    frame_stamps = np.array(got["palpate-frames"][1])
+    assert np.all(np.diff(frame_stamps) > 0)  # one stamp per frame, in order
+    assert np.median(np.diff(frame_stamps)) == pytest.approx(1e-3, rel=0.05)
     assert full["palpate-frames"].desc().child("palpate").child_value("sample_rate_hz") == "1000.0"
 
     # events: strict JSON, the alert edges analyze finds (then cleared when the log ends)
