@@ -38,6 +38,8 @@ from devices.types import DeviceInfo, FrameBlock, SourceState
 STALL_TIMEOUT_S = 0.25
 PULL_TIMEOUT_S = 0.025
 RESOLVE_POLL_S = 0.1
+INFO_TIMEOUT_S = 2.0
+SKIP_SILENT_S = 5.0
 
 
 class LslSource(ThreadedSource):
@@ -51,7 +53,8 @@ class LslSource(ThreadedSource):
         self.name = str(name)
         self.thread_name = f"lsl-source-{self.name}"
         self.stall_timeout_s = float(stall_timeout_s)
-        self._gone: set[str] = set()  # uids of outlets that went away (the resolver remembers them)
+        # outlets not to try (uid -> until when, monotonic): gone for good, or not answering
+        self._skip: dict[str, float] = {}
         self._uid = ""
 
     def start(self) -> None:
@@ -88,13 +91,14 @@ class LslSource(ThreadedSource):
             inlet_uid = self._uid
             self._stream(inlet, info)
             # DISCONNECTED until the outlet is back; the dead inlet goes first
-            self._gone.add(inlet_uid)
+            self._skip[inlet_uid] = float("inf")  # the resolver remembers it for a while
             inlet.close_stream()
             del inlet
 
     def _connect(self, pylsl, resolver):
         """An open inlet and the device it describes, or (None, None) if the stream is not there."""
-        found = [s for s in resolver.results() if s.uid() not in self._gone]
+        now = time.monotonic()
+        found = [s for s in resolver.results() if self._skip.get(s.uid(), 0.0) <= now]
         if not found:
             self._stopping.wait(RESOLVE_POLL_S)
             return None, None
@@ -105,11 +109,13 @@ class LslSource(ThreadedSource):
         self._uid = pvdf[0].uid()
         inlet = pylsl.StreamInlet(pvdf[0], max_buflen=30, recover=False)
         try:
-            full = inlet.info(timeout=5.0)
+            full = inlet.info(timeout=INFO_TIMEOUT_S)
             info = device_from_stream_info(full)
             inlet.time_correction(timeout=5.0)  # before open_stream: see shared LAB.md
             inlet.open_stream(timeout=5.0)
         except (self._timeout, self._lost):
+            # no answer from it: gone since it was resolved, or busy; try others first
+            self._skip[self._uid] = time.monotonic() + SKIP_SILENT_S
             return None, None
         return inlet, info
 

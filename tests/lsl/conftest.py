@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 import pytest
@@ -46,6 +47,13 @@ def palpate(*args, check=True, timeout=120) -> subprocess.CompletedProcess:
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc
+
+
+@pytest.fixture
+def stream_name(request) -> str:
+    """A stream name no other test run on this machine uses (LSL sees every process here)."""
+    base = "".join(ch if ch.isalnum() else "-" for ch in request.node.name[:40])
+    return f"{base}-{uuid.uuid4().hex[:8]}"
 
 
 @pytest.fixture

@@ -29,8 +29,8 @@ def _wait(source: LslSource, state: SourceState, timeout: float, frames: list) -
                          f"error {source.error})")
 
 
-def test_states_from_connecting_to_stalled_gone_and_back(tmp_path, stop_procs):
-    name = f"states-{tmp_path.name}"
+def test_states_from_connecting_to_stalled_gone_and_back(stream_name, stop_procs):
+    name = stream_name
     source = LslSource(name)
     blocks: list = []
     source.start()
@@ -71,8 +71,8 @@ def test_states_from_connecting_to_stalled_gone_and_back(tmp_path, stop_procs):
         assert np.all(np.diff(b.device_time_us.astype(np.int64)) > 0)
 
 
-def test_a_full_queue_drops_the_oldest_and_counts_them(tmp_path, stop_procs):
-    name = f"queue-{tmp_path.name}"
+def test_a_full_queue_drops_the_oldest_and_counts_them(stream_name, stop_procs):
+    name = stream_name
     stop_procs.append(start_outlet(name, 2, 2, 2000.0, seconds=20.0))
     source = LslSource(name, max_queued_frames=500)
     source.start()
@@ -91,9 +91,9 @@ def test_a_full_queue_drops_the_oldest_and_counts_them(tmp_path, stop_procs):
 
 
 @pytest.mark.skipif(shutil.which("strace") is None, reason="strace is installed by .ci/setup --test")
-def test_lsl_sends_only_to_loopback(tmp_path, stop_procs):
+def test_lsl_sends_only_to_loopback(tmp_path, stream_name, stop_procs):
     """Every connect/sendto/sendmsg of a publisher and a recorder goes to 127.0.0.0/8."""
-    name = f"loop-{tmp_path.name}"
+    name = stream_name
     traces = []
     procs = []
     for role, args in (

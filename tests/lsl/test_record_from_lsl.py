@@ -17,8 +17,8 @@ from tests.lsl.pvdf_outlet import pattern
 
 
 @pytest.mark.parametrize("rows, cols, rate", [(3, 5, 500.0), (64, 64, 100.0), (1, 1, 1000.0)])
-def test_record_an_independent_outlet(tmp_path, stop_procs, rows, cols, rate):
-    name = f"pvdf-{rows}x{cols}-{tmp_path.name}"
+def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, cols, rate):
+    name = stream_name
     stop_procs.append(start_outlet(name, rows, cols, rate, seconds=6))
     out = tmp_path / "lsl.mcap"
     proc = palpate("record", "--source", f"lsl:{name}", "--out", str(out), "--duration", "1.5")
@@ -55,8 +55,8 @@ FAULTS = {
 }
 
 
-def test_malformed_streams_are_refused_with_one_line(tmp_path, stop_procs):
-    names = {fault: f"bad-{fault}-{tmp_path.name}" for fault in FAULTS}
+def test_malformed_streams_are_refused_with_one_line(tmp_path, stream_name, stop_procs):
+    names = {fault: f"{stream_name}-{fault}" for fault in FAULTS}
     for fault, name in names.items():
         stop_procs.append(start_outlet(name, 2, 3, 200.0, seconds=30, fault=fault))
     records = {fault: palpate_popen("record", "--source", f"lsl:{name}", "--out",
@@ -95,9 +95,9 @@ def test_a_missing_desc_field_is_named():
         device_from_stream_info(info)
 
 
-def test_the_window_shows_an_lsl_sensor(tmp_path, stop_procs):
+def test_the_window_shows_an_lsl_sensor(tmp_path, stream_name, stop_procs):
     """``screenshot --source lsl:NAME``: the real window, streaming a remote 16x8 sensor."""
-    name = f"window-{tmp_path.name}"
+    name = stream_name
     stop_procs.append(start_outlet(name, 16, 8, 1000.0, seconds=30))
     out = tmp_path / "lsl.png"
     proc = palpate("screenshot", "--source", f"lsl:{name}", "--out", str(out), "--after", "3",
