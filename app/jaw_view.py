@@ -41,8 +41,16 @@ from app.jaw_geometry import (
     solid_actor,
     viewport_rect,
 )
-from app.jaw_legend import MODULUS_RANGE_KPA, JawLegend
-from app.palette import FLAG_RGB, NO_DATA_RGB, colour_index, no_data_index, taxel_table, viridis
+from app.jaw_legend import JawLegend
+from app.palette import (
+    FLAG_RGB,
+    MODULUS_RANGE_KPA,
+    NO_DATA_RGB,
+    colour_index,
+    no_data_index,
+    taxel_table,
+    viridis,
+)
 from feedback.types import Flag, TactileMap
 
 vtkmodules.qt.PyQtImpl = "PySide6"

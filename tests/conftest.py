@@ -1,4 +1,4 @@
-"""Shared test options: hardware tests are opt-in behind --device-port."""
+"""Shared test options: hardware tests are opt-in behind --device-port; a private data directory."""
 
 import os
 from pathlib import Path
@@ -9,6 +9,17 @@ import pytest
 # test starts): liblsl reads this file when it is first used.
 LSL_LOOPBACK_CFG = Path(__file__).resolve().parents[1] / ".ci" / "lsl-loopback.cfg"
 os.environ["LSLAPICFG"] = str(LSL_LOOPBACK_CFG)
+
+
+@pytest.fixture(autouse=True)
+def _private_user_data(tmp_path_factory, monkeypatch):
+    """Every test (and every ``palpate`` it runs) gets its own user data directory.
+
+    So the library that simulate/record add to, and default recording paths,
+    never touch the developer's own (``XDG_DATA_HOME`` is what platformdirs reads).
+    """
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path_factory.mktemp("xdg-data")))
+    monkeypatch.delenv("PALPATE_LIBRARY", raising=False)
 
 
 def pytest_addoption(parser):
