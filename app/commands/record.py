@@ -79,7 +79,7 @@ def _device_file_warning(device, info, device_file: str | None) -> str | None:
 
 
 def run(args) -> int:
-    from app.backend import Backend, parse_source_spec
+    from app.backend import Backend, SourceKind, parse_source_spec
     from app.commands._logtools import new_log_path
     from app.library import index_written_log
     from app.library.entry import SESSION_EVENT, session_event_data
@@ -89,11 +89,11 @@ def run(args) -> int:
 
     spec = args.source or f"serial:{args.port}"
     kind, target = parse_source_spec(spec)
-    where = target if kind == "serial" else spec
+    where = target if kind is SourceKind.SERIAL else spec
     if args.out is not None:
         new_log_path(args.out)
     attachments, device = _attachments(args.device_file, args.calibration)
-    if kind == "serial" and args.baudrate is not None:
+    if kind is SourceKind.SERIAL and args.baudrate is not None:
         from devices.serial_source import SerialSource
         source = SerialSource(target, baudrate=args.baudrate)
     else:

@@ -63,19 +63,19 @@ def _log_pipeline(replay):
 
 
 def run(args) -> int:
-    from app.backend import Backend, parse_source_spec
+    from app.backend import Backend, SourceKind, parse_source_spec
     from app.commands._common import stop_on_signal
     from app.lsl_publish import NOT_PROTECTED, LslPublisher
     from app.session import Session
 
     kind, target = parse_source_spec(args.source)
-    if kind == "log" and (args.device_file or args.calibration):
+    if kind is SourceKind.LOG and (args.device_file or args.calibration):
         raise ValueError("--device-file and --calibration do not apply to log: (a log uses "
                          "the files embedded in it)")
     backend = Backend(device_file=args.device_file, calibration=args.calibration)
     opened = backend.open(args.source)
     source = opened.source
-    if kind == "log":
+    if kind is SourceKind.LOG:
         factory, pipeline, calibration_name = _log_pipeline(source)
     else:
         factory, pipeline, calibration_name = backend.make_pipeline, None, backend.calibration_name()
@@ -94,7 +94,7 @@ def run(args) -> int:
                 print(f"palpate stream: no inlet on palpate-map after {wait:g} s; playing the log "
                       "anyway", file=sys.stderr, flush=True)
         with stop_on_signal() as stop:
-            t_start = _loop(session, source, kind, args, stop)
+            t_start = _loop(session, source, kind is SourceKind.LOG, args, stop)
     finally:
         if publisher.samples["palpate-map"] or publisher.samples["palpate-frames"]:
             time.sleep(LINGER_S)
@@ -126,7 +126,7 @@ def _select(session, taxel) -> None:
         raise ValueError(f"--select {taxel[0]},{taxel[1]}: {exc}") from None
 
 
-def _loop(session, source, kind: str, args, stop) -> float:
+def _loop(session, source, is_log: bool, args, stop) -> float:
     """Poll until the duration, the end of a log, a signal or an error; returns the start time."""
     from devices.types import SourceState
 
@@ -155,6 +155,6 @@ def _loop(session, source, kind: str, args, stop) -> float:
         if args.duration is not None and first_frame_at is not None \
                 and now - first_frame_at >= args.duration:
             break
-        if kind == "log" and state is SourceState.STOPPED:
+        if is_log and state is SourceState.STOPPED:
             break
     return t_start
