@@ -30,9 +30,11 @@ def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, c
     assert info["device"]["volts_per_count"] == [1e-06, 1e-05]
     assert info["pitch_mm"] == 1.5
     assert info["source"] == f"lsl:{name}"
-    # 1.5 s from the first frame, plus what was queued when it stopped
-    assert 1.5 * rate * 0.9 <= info["frames"] <= 1.5 * rate + 0.3 * rate + 10
+    # about 1.5 s from the first frame (the machine may be loaded: not a timing test), every
+    # frame of the span it covers, none lost (gaps) and none twice (the pattern below)
+    assert 0.5 * rate <= info["frames"] <= 3.0 * rate
     assert info["gap_count"] == 0
+    assert info["frames"] == round(info["duration_s"] * rate)
     with open_recording(out) as rec:
         block = rec.read()
     assert len(block) == info["frames"]
