@@ -38,6 +38,7 @@ from feedback.equilibration import Equilibration
 from feedback.model import MAX_ELEMENTS_PER_REGION, MODEL_VERSION
 from feedback.reading import CurveUncertainty
 from feedback.types import Flag
+from resources import resource_path
 
 __all__ = ["fit_calibration", "load_calibration", "load_calibration_data", "write_calibration"]
 
@@ -45,8 +46,6 @@ CALIBRATION_FORMAT = "palpate-calibration-1"
 
 
 def default_calibration_path() -> Path:
-    from resources import resource_path
-
     return resource_path("calibration", "default.toml")
 
 

@@ -79,7 +79,8 @@ def _device_file_warning(device, info, device_file: str | None) -> str | None:
 
 
 def run(args) -> int:
-    from app.backend import Backend, SourceKind, parse_source_spec
+    from app.backend import Backend
+    from app.choices import SourceKind, parse_source_spec
     from app.commands._logtools import new_log_path
     from app.library import index_written_log
     from app.library.entry import SESSION_EVENT, session_event_data

@@ -63,7 +63,8 @@ def _log_pipeline(replay):
 
 
 def run(args) -> int:
-    from app.backend import Backend, SourceKind, parse_source_spec
+    from app.backend import Backend
+    from app.choices import SourceKind, parse_source_spec
     from app.commands._common import stop_on_signal
     from app.lsl_publish import NOT_PROTECTED, LslPublisher
     from app.session import Session
