@@ -38,8 +38,8 @@ from devices.types import DeviceInfo, FrameBlock, SourceState
 STALL_TIMEOUT_S = 0.25
 PULL_TIMEOUT_S = 0.025
 RESOLVE_POLL_S = 0.1
-INFO_TIMEOUT_S = 2.0
-SKIP_SILENT_S = 5.0
+INFO_TIMEOUT_S = 5.0
+SKIP_SILENT_S = 1.0
 
 
 class LslSource(ThreadedSource):

@@ -19,7 +19,7 @@ from tests.lsl.pvdf_outlet import pattern
 @pytest.mark.parametrize("rows, cols, rate", [(3, 5, 500.0), (64, 64, 100.0), (1, 1, 1000.0)])
 def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, cols, rate):
     name = stream_name
-    stop_procs.append(start_outlet(name, rows, cols, rate, seconds=6))
+    stop_procs.append(start_outlet(name, rows, cols, rate, seconds=30))
     out = tmp_path / "lsl.mcap"
     proc = palpate("record", "--source", f"lsl:{name}", "--out", str(out), "--duration", "1.5")
     assert f"from lsl:{name} to" in proc.stdout
