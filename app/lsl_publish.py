@@ -154,7 +154,10 @@ class LslPublisher:
                 self._frames.push_chunk(counts, self.frame_times(block).tolist())
                 self.samples[FRAMES_STREAM] += len(block)
         if maps:
-            self._ensure(maps[0].info, map_rate_hz)
+            # the outlets describe the device the frames declare; a map carries the device
+            # file's description (another id or pitch), which must not remake them
+            if self._info is None:
+                self._ensure(maps[0].info, map_rate_hz)
             self._push_maps(maps, block)
 
     def _push_maps(self, maps, block) -> None:

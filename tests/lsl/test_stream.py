@@ -6,12 +6,17 @@ import csv
 import json
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pylsl
 import pytest
 
-from devices.recording import open_recording
+from devices.emulator import SyntheticGenerator, default_info
+from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter, open_recording
+from devices.types import FrameBlock
+from feedback.calibration import default_calibration_path
+from feedback.device_config import DEFAULT_DEVICE
 from tests.lsl.conftest import palpate, palpate_popen
 
 
@@ -49,10 +54,26 @@ def _pull_all(inlets: dict, until_done, timeout_s: float = 60.0) -> dict:
 
 @pytest.fixture(scope="module")
 def sim_log(tmp_path_factory):
-    out = tmp_path_factory.mktemp("stream") / "liver.mcap"
-    palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "20", "12",
-            "--duration", "3", "--force-n", "8", "--out", str(out))
-    return out
+    """3 s of the emulator's synthetic tissue (a hard bump) with a marker at 1.5 s.
+
+    Written without jaw gaps: the pipeline's thickness tracker (feedback/thickness.py)
+    resolves contact onset per block, so with gaps its maps depend on how the frames
+    are chopped, and a replay is chopped unlike the log's chunks that analyze reads.
+    """
+    info = default_info()
+    n = 3000
+    counts = SyntheticGenerator(info, seed=1).generate(n)
+    seq = np.arange(n, dtype=np.uint32)
+    block = FrameBlock(info, counts, seq, seq.astype(np.uint64) * 1000, 50.0 + seq / 1000.0)
+    path = tmp_path_factory.mktemp("stream") / "synthetic.mcap"
+    attachments = {DEVICE_ATTACHMENT: ("application/toml", Path(DEFAULT_DEVICE).read_bytes()),
+                   CALIBRATION_ATTACHMENT: ("application/toml", default_calibration_path().read_bytes())}
+    with LogWriter(path, info, source="test synthetic", attachments=attachments) as w:
+        for a in range(0, n, 64):
+            w.write_block(block.slice(a, min(a + 64, n)))
+            if a == 1472:
+                w.write_event("marker", "probe on the bump")
+    return path
 
 
 def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
@@ -87,8 +108,8 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
     desc = m.desc().child("palpate")
     assert (desc.child_value("rows"), desc.child_value("cols")) == (str(rows), str(cols))
     assert desc.child_value("units") == "kPa"
-    assert desc.child_value("device_id") == "palpate-16x8-default"
-    assert desc.child_value("pitch_mm") == "1.0"
+    assert desc.child_value("device_id") == "palpate-emulator"
+    assert desc.child_value("pitch_mm") == "2.5"
     assert "embedded" in desc.child_value("calibration")
     ch = m.desc().child("channels").first_child()
     labels = []
@@ -134,7 +155,7 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
                  if (r["row"], r["col"]) == ("9", "4")]
     assert len(ratio) == analysis["maps"] == np.count_nonzero(live)
     np.testing.assert_allclose(force[live, 1], ratio, rtol=1e-5)
-    assert np.isfinite(ratio).sum() > len(ratio) // 2
+    assert np.isfinite(ratio).sum() >= len(ratio) // 4  # enough windows with a ratio to compare
 
     # raw frames: the log's counts, bit for bit, in [row][col][channel] order
     frames = np.array(got["palpate-frames"][0], dtype=np.int16)
@@ -154,3 +175,7 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
     expected = [(a["kind"], a["active"]) for a in analysis["alerts"]]
     assert alerts[:len(expected)] == expected
     assert all(not active for _, active in alerts[len(expected):])
+    assert expected, "the synthetic bump raises no alert: the events check would check nothing"
+    markers = [e for e in events if e["kind"] == "marker"]
+    assert [m["text"] for m in markers] == ["probe on the bump"]
+    assert markers[0]["log_time_s"] == pytest.approx(1.472, abs=0.065)
