@@ -18,8 +18,7 @@ from serial.tools import list_ports as serial_ports
 
 from app.choices import SourceKind, parse_source_spec
 from devices.errors import InvalidValueError
-from devices.recorder import Recorder, default_recording_path
-from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recorder, default_recording_path
 from devices.serial_source import SerialSource
 from devices.types import FrameSource
 from feedback.calibration import default_calibration_path, load_calibration
@@ -124,6 +123,11 @@ class Backend:
                 f"device {info.device_id or '?'} sends {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz "
                 f"but the device file {device.source} describes {d.rows}x{d.cols} at {d.sample_rate_hz:g} Hz")
         return Pipeline(device, curve=load_calibration(self.calibration))
+
+    def make_publisher(self, label: str):
+        """LSL outlets for a session (``app.lsl_publish``), made when publishing is switched on."""
+        from app.lsl_publish import LslPublisher
+        return LslPublisher(calibration_name=self.calibration_name(), source_label=label)
 
     def calibration_name(self) -> str:
         """The calibration file's name (what the LSL map stream's desc says)."""

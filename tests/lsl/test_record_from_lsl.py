@@ -9,8 +9,8 @@ import pylsl
 import pytest
 
 from devices.errors import DeviceError
+from devices.log import open_recording
 from devices.lsl_frames import device_from_stream_info, frames_stream_info
-from devices.recording import open_recording
 from devices.types import DeviceInfo
 from tests.lsl.conftest import palpate, palpate_popen, start_outlet
 from tests.lsl.pvdf_outlet import pattern

@@ -13,7 +13,7 @@ import pylsl
 import pytest
 
 from devices.emulator import SyntheticGenerator, default_info
-from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter, open_recording
+from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter, open_recording
 from devices.types import FrameBlock
 from feedback.calibration import default_calibration_path
 from feedback.device_config import DEFAULT_DEVICE

@@ -81,7 +81,7 @@ def test_uniform_tissue_off_the_calibration_set_reads_true_with_covering_interva
 
 
 def test_raw_ratio_falls_with_thickness_while_the_reading_holds(tmp_path):
-    from devices.recording import open_recording
+    from devices.log import open_recording
     from sim.analysis import pipeline_for_recording
 
     ratios, moduli = [], []
