@@ -5,10 +5,10 @@ Two kinds of sound:
 - the continuous tone (``Tone``): pitch from the log modulus of the stiffest
   contacted taxel, loudness from the grasp force, silent without a contacted
   taxel that has a reading;
-- one-shot cues (``Cue``): hard inclusion found, overforce (repeating while it
-  lasts), sensor lost (repeating), sensor back. ``CueDecider`` turns alert edges
-  into cues with rate limiting: at most one cue per ``min_gap_s``, the most
-  urgent first, and each kind no more often than its own interval.
+- one-shot cues (``Cue``): each alert kind's own sound, with its own policy
+  (``feedback.alerts``: ``cue`` on raising, repeating while it lasts if it says
+  so, ``clear_cue`` on clearing). ``CueDecider`` turns alert edges into cues
+  with rate limiting: at most one cue per ``min_gap_s``, the most urgent first.
 
 ``Synthesizer.render`` turns a tone and cues into float32 PCM at 48 kHz, phase
 continuous across calls so that blocks join without clicks.
@@ -22,16 +22,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.errors import InvalidValueError
-from feedback.types import Alert, AlertKind, Cue, CueKind, Flag, Tone
+from feedback.alerts import CuePolicy, Sound, alert_kind, alert_kinds, sounds
+from feedback.types import Alert, Cue, Flag, Tone
 
 PCM_RATE_HZ = 48000
-
-PRIORITY = (CueKind.OVERFORCE, CueKind.SENSOR_LOST, CueKind.SENSOR_BACK, CueKind.HARD_INCLUSION)
 
 
 @dataclass(frozen=True)
 class CueSettings:
-    """The sound mapping and the rate limits (s)."""
+    """The tone's mapping and the gap between two cues (s); each kind's cue policy is its own."""
 
     pitch_low_hz: float = 220.0
     pitch_high_hz: float = 880.0
@@ -40,10 +39,6 @@ class CueSettings:
     gain_min: float = 0.25
     gain_full_force_n: float = 5.0
     min_gap_s: float = 0.4
-    overforce_repeat_s: float = 1.0
-    sensor_lost_repeat_s: float = 3.0
-    hard_inclusion_interval_s: float = 2.0
-    hard_inclusion_stale_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -86,80 +81,67 @@ def tones_for(settings: CueSettings, modulus_kpa: np.ndarray, flag: np.ndarray,
             for e, g in zip(stiffest, gain, strict=True)]
 
 
-_ALERT_CUE = {
-    AlertKind.OVERFORCE: CueKind.OVERFORCE,
-    AlertKind.SENSOR_LOST: CueKind.SENSOR_LOST,
-    AlertKind.HARD_INCLUSION: CueKind.HARD_INCLUSION,
-}
-
-
 class CueDecider:
     """Alert edges in, rate-limited one-shot cues out (one update per pipeline hop)."""
 
     def __init__(self, settings: CueSettings | None = None) -> None:
         self.settings = settings or CueSettings()
-        self._repeat = {CueKind.OVERFORCE: self.settings.overforce_repeat_s,
-                        CueKind.SENSOR_LOST: self.settings.sensor_lost_repeat_s}
+        self._policy: dict[str, CuePolicy] = {}
+        for kind in alert_kinds():
+            for policy in (kind.cue, kind.clear_cue):
+                if policy is not None:
+                    self._policy[policy.sound.name] = policy
         self.reset()
 
     def reset(self) -> None:
-        self._pending: dict[CueKind, float] = {}
-        self._last: dict[CueKind, float] = {}
+        self._pending: dict[str, float] = {}  # sound -> when it was decided
+        self._last: dict[str, float] = {}
         self._last_any = -math.inf
 
-    def _repeat_s(self, kind: CueKind) -> float:
-        return self._repeat.get(kind, math.inf)
-
-    def update(self, time_s: float, active: tuple[Alert, ...], edges: tuple[Alert, ...]) -> tuple[Cue, ...]:
-        st = self.settings
-        if time_s < self._last_any:  # the clock went back (device restarted): start afresh
+    def update(self, t_s: float, active: tuple[Alert, ...], edges: tuple[Alert, ...]) -> tuple[Cue, ...]:
+        if t_s < self._last_any:  # the clock went back (a new stream): start afresh
             self._last.clear()
             self._last_any = -math.inf
         for e in edges:
-            kind = _ALERT_CUE[e.kind]
+            kind = alert_kind(e.kind)
+            raise_cue, clear_cue = kind.cue, kind.clear_cue
             if e.active:
-                if kind is CueKind.HARD_INCLUSION and (
-                    time_s - self._last.get(kind, -math.inf) < st.hard_inclusion_interval_s
-                ):
-                    continue
-                self._pending.setdefault(kind, time_s)
+                if raise_cue is not None and (
+                        t_s - self._last.get(raise_cue.sound.name, -math.inf) >= raise_cue.min_interval_s):
+                    self._pending.setdefault(raise_cue.sound.name, t_s)
+                if clear_cue is not None:
+                    self._pending.pop(clear_cue.sound.name, None)
             else:
-                self._pending.pop(kind, None)
-                if kind is CueKind.SENSOR_LOST:
-                    self._pending[CueKind.SENSOR_BACK] = time_s
-        active_kinds = {_ALERT_CUE[a.kind] for a in active}
-        if CueKind.SENSOR_LOST in active_kinds:
-            self._pending.pop(CueKind.SENSOR_BACK, None)
-        for kind in (CueKind.OVERFORCE, CueKind.SENSOR_LOST):
-            if kind in active_kinds and time_s - self._last.get(kind, -math.inf) >= self._repeat_s(kind):
-                self._pending.setdefault(kind, time_s)
-        stale = self._pending.get(CueKind.HARD_INCLUSION)
-        if stale is not None and time_s - stale > st.hard_inclusion_stale_s:
-            del self._pending[CueKind.HARD_INCLUSION]
-        if not self._pending or time_s - self._last_any < st.min_gap_s:
+                if raise_cue is not None:
+                    self._pending.pop(raise_cue.sound.name, None)
+                if clear_cue is not None:
+                    self._pending[clear_cue.sound.name] = t_s
+        for a in active:
+            kind = alert_kind(a.kind)
+            cue = kind.cue
+            if kind.clear_cue is not None:  # raised again before its clearing sound could play
+                self._pending.pop(kind.clear_cue.sound.name, None)
+            if cue is not None and cue.repeat_s is not None and (
+                    t_s - self._last.get(cue.sound.name, -math.inf) >= cue.repeat_s):
+                self._pending.setdefault(cue.sound.name, t_s)
+        for sound, since in list(self._pending.items()):
+            if t_s - since > self._policy[sound].stale_s:
+                del self._pending[sound]
+        if not self._pending or t_s - self._last_any < self.settings.min_gap_s:
             return ()
-        kind = next(k for k in PRIORITY if k in self._pending)
-        del self._pending[kind]
-        self._last[kind] = time_s
-        self._last_any = time_s
-        return (Cue(kind, time_s),)
+        sound = min(self._pending, key=lambda name: (self._policy[name].priority, name))
+        del self._pending[sound]
+        self._last[sound] = t_s
+        self._last_any = t_s
+        return (Cue(sound, t_s),)
 
 
-# One-shot cue sounds: (frequency Hz, start s, duration s, odd harmonics?)
-CUE_SOUNDS: dict[CueKind, tuple[tuple[float, float, float, bool], ...]] = {
-    CueKind.HARD_INCLUSION: ((1320.0, 0.0, 0.06, False), (1760.0, 0.10, 0.06, False)),
-    CueKind.OVERFORCE: ((660.0, 0.0, 0.08, True), (660.0, 0.12, 0.08, True), (660.0, 0.24, 0.08, True)),
-    CueKind.SENSOR_LOST: ((880.0, 0.0, 0.15, False), (440.0, 0.20, 0.15, False)),
-    CueKind.SENSOR_BACK: ((440.0, 0.0, 0.10, False), (880.0, 0.14, 0.10, False)),
-}
-
-
-def _cue_waveform(kind: CueKind, rate_hz: int) -> np.ndarray:
-    parts = CUE_SOUNDS[kind]
-    length = int(math.ceil(max(s + d for _, s, d, _ in parts) * rate_hz))
-    out = np.zeros(length)
+def _cue_waveform(sound: Sound, rate_hz: int) -> np.ndarray:
+    """One cue's PCM: its notes with 5 ms raised-cosine edges (no clicks)."""
+    out = np.zeros(int(math.ceil(sound.duration_s * rate_hz)))
     ramp = int(0.005 * rate_hz)
-    for freq, start, dur, harsh in parts:
+    for note in sound.notes:
+        freq, start, dur, harsh = note.freq_hz, note.start_s, note.duration_s, note.harsh
         n = int(round(dur * rate_hz))
         t = np.arange(n) / rate_hz
         wave = np.sin(2 * np.pi * freq * t)
@@ -192,7 +174,7 @@ class Synthesizer:
         self.tone_level = tone_level
         self.cue_level = cue_level
         self._ramp = max(1, int(ramp_s * sample_rate_hz))
-        self._waves = {k: _cue_waveform(k, sample_rate_hz) for k in CueKind}
+        self._waves = {name: _cue_waveform(sound, sample_rate_hz) for name, sound in sounds().items()}
         self.reset()
 
     def reset(self) -> None:
@@ -218,7 +200,7 @@ class Synthesizer:
         if n:
             self._phase = float(np.fmod(phase[-1], 2 * np.pi))
         for cue in cues:
-            self._voices.append((self._waves[cue.kind], 0))
+            self._voices.append((self._waves[cue.sound], 0))
         live = []
         for wave, pos in self._voices:
             m = min(n, len(wave) - pos)

@@ -7,6 +7,7 @@ read-only, with NaN where a value does not exist (no reading, out of range).
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,37 +38,53 @@ FLAG_TEXT = {
 NO_CLASS = -1  # class_index of a taxel whose flag is not OK
 
 
-class AlertKind(enum.Enum):
-    OVERFORCE = "overforce"
-    HARD_INCLUSION = "hard_inclusion"
-    SENSOR_LOST = "sensor_lost"
+class AlertState(str, enum.Enum):
+    """The two edges of an alert: raised, or cleared."""
+
+    RAISED = "raised"
+    CLEARED = "cleared"
 
 
 @dataclass(frozen=True)
 class Alert:
-    """An alert that is active now, or an edge (raised / cleared) in an event log."""
+    """An alert that is active now (state raised), or an edge (raised / cleared) in an event log.
 
-    kind: AlertKind
+    ``kind`` is the name of a registered alert kind (``feedback.alerts.alert_kind``);
+    ``t_s`` is seconds from the stream's (or the recording's) first frame, the one
+    clock people read; ``device_time_s`` is the device's own clock at the same
+    moment. ``value`` is the number that triggered the edge (newtons, a contrast,
+    beats per minute: the kind's ``value_unit``), NaN when there is none; the
+    message says the same number.
+    """
+
+    kind: str
+    state: AlertState
+    t_s: float
     message: str
-    time_s: float
-    active: bool = True
     taxels: tuple[tuple[int, int], ...] = ()
     value: float = float("nan")
+    device_time_s: float = float("nan")
 
+    @property
+    def active(self) -> bool:
+        return self.state is AlertState.RAISED
 
-class CueKind(enum.Enum):
-    HARD_INCLUSION = "hard_inclusion"
-    OVERFORCE = "overforce"
-    SENSOR_LOST = "sensor_lost"
-    SENSOR_BACK = "sensor_back"
+    def as_dict(self) -> dict:
+        """JSON-ready (NaN as None): the alert record of ``analyze --json`` and of log events."""
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {"kind": self.kind, "state": self.state.value, "t_s": num(self.t_s),
+                "device_time_s": num(self.device_time_s), "message": self.message,
+                "taxels": [[int(r), int(c)] for r, c in self.taxels], "value": num(self.value)}
 
 
 @dataclass(frozen=True)
 class Cue:
-    """A one-shot audio cue decided at ``time_s`` (device time, s)."""
+    """A one-shot audio cue: the ``sound`` of an alert kind, decided at ``t_s``."""
 
-    kind: CueKind
-    time_s: float
+    sound: str
+    t_s: float
 
 
 @dataclass(frozen=True)
@@ -82,6 +99,8 @@ class Tone:
 class TactileMap:
     """The pipeline's answer for the newest window.
 
+    ``t_s`` is the time of the window's newest frame in seconds from the stream's
+    first frame (``device_time_s`` the same moment on the device's clock).
     ``live`` is False when the source is stalled or disconnected (or nothing has
     arrived yet): the view must then show "no data", never the arrays.
     Forces are quasi-static newtons per taxel (mean over the newest hop);
@@ -90,7 +109,7 @@ class TactileMap:
     """
 
     info: DeviceInfo
-    time_s: float
+    t_s: float
     live: bool
     source_state: SourceState
     rigid_force_n: np.ndarray
@@ -116,3 +135,4 @@ class TactileMap:
     invalid: np.ndarray | None = None
     edges: tuple[Alert, ...] = ()
     hop_index: int = 0
+    device_time_s: float = float("nan")
