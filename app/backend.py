@@ -52,10 +52,10 @@ class Backend:
     """The real Palpate: simulator, serial source, replay, pipeline, recorder."""
 
     def __init__(self, record_dir: Path | None = None, seed: int | None = None) -> None:
-        from feedback.alerts import AlertSettings
+        from feedback.alerts.overforce import OverforceSettings
         self.record_dir = record_dir
         self.seed = seed
-        self.overforce_threshold_n = float(AlertSettings().overforce_on_n)
+        self.overforce_threshold_n = float(OverforceSettings().on_n)
 
     # classes and pipeline
     def classes(self) -> tuple[list[str], list[str]]:
@@ -76,7 +76,6 @@ class Backend:
 
     def make_pipeline(self, info):
         """The pipeline for a device: the shipped device file must describe the same array."""
-        from feedback.alerts import AlertSettings
         from feedback.device_config import load_device_config
         from feedback.pipeline import Pipeline, PipelineSettings
         device = load_device_config()
@@ -85,9 +84,13 @@ class Backend:
             raise InvalidValueError(
                 f"device {info.device_id or '?'} sends {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz "
                 f"but the device file {device.source} describes {d.rows}x{d.cols} at {d.sample_rate_hz:g} Hz")
-        on = self.overforce_threshold_n
-        alerts = AlertSettings(overforce_on_n=on, overforce_off_n=on * 10.0 / 12.0)
-        return Pipeline(device, settings=PipelineSettings(alerts=alerts))
+        return Pipeline(device, settings=PipelineSettings(alerts=self.alert_settings()))
+
+    def alert_settings(self):
+        """The alert settings the window's controls ask for (the overforce limit)."""
+        from feedback.alerts import AlertSettings
+        from feedback.alerts.overforce import OverforceSettings
+        return AlertSettings(overforce=OverforceSettings.for_limit(self.overforce_threshold_n))
 
     def make_synth(self):
         """A function (cues, tone, n_samples) -> int16 PCM at 48 kHz (feedback's synthesiser)."""
@@ -181,12 +184,18 @@ class RecorderLink:
     def marker(self, text: str) -> None:
         self.rec.mark(text)
 
-    def alert(self, alert, raised: bool) -> None:
-        from dataclasses import replace
-        self.rec.log_alert(replace(alert, active=raised))
+    def alert(self, alert) -> None:
+        """An alert edge, at the time the pipeline made it."""
+        self.rec.log_event("alert", alert.message, **alert.event_data())
 
     def stop(self):
         return self.rec.stop()
+
+
+def alert_time_s(event) -> float:
+    """When an alert event's alert happened: its ``t_s`` (written up to a block later, at ``time_s``)."""
+    t = event.data.get("t_s")
+    return float(t) if isinstance(t, int | float) else float(event.time_s)
 
 
 class ReplayControl:
@@ -196,8 +205,8 @@ class ReplayControl:
         self.src = src
         events = list(getattr(src, "events", []))
         self.markers = [(float(e.time_s), str(e.text)) for e in events if e.kind == "marker"]
-        self.alerts = [(float(e.time_s), str(e.text)) for e in events
-                       if e.kind == "alert" and e.data.get("active", True)]
+        self.alerts = [(alert_time_s(e), str(e.text)) for e in events
+                       if e.kind == "alert" and e.data.get("state") == "raised"]
 
     @property
     def duration_s(self) -> float:

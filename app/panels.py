@@ -230,8 +230,8 @@ class AlertsPanel(QtWidgets.QGroupBox):
             self.active.setText("none active")
         if len(log) != self._shown or (log and self.list.count() == 0):
             self.list.clear()
-            for t, alert, raised in reversed(log):
-                self.list.addItem(f"{t:.2f} s {'raised' if raised else 'cleared'}: {alert.message}")
+            for alert in reversed(log):
+                self.list.addItem(f"{alert.t_s:.2f} s {alert.state.value}: {alert.message}")
             self._shown = len(log)
 
 

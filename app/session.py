@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState, SourceStats
-from feedback.types import Alert, AlertKind, Cue, TactileMap
+from feedback.types import Alert, Cue, TactileMap
 
 PipelineFactory = Callable[[DeviceInfo], object]
 
@@ -49,7 +49,7 @@ class History:
             self._n = self._head = 0
         for m in maps[-self.capacity:]:
             i = self._head
-            self._time[i] = m.time_s
+            self._time[i] = m.t_s
             self._force[i] = m.grasp_force_n if m.live else np.nan
             self._ratio[i] = m.force_ratio if m.live else np.nan
             self._head = (i + 1) % self.capacity
@@ -93,17 +93,16 @@ class Session:
         self.history = History(history_s)
         self.selected: tuple[int, int] | None = None
         self.rates = Rates()
-        self.alert_log: collections.deque[tuple[float, Alert, bool]] = collections.deque(maxlen=200)
+        self.alert_log: collections.deque[Alert] = collections.deque(maxlen=200)  # edges, newest last
         self.pending_cues: list[Cue] = []
         self.recorder = None
         self._state = SourceState.CONNECTING
         self._last_arrival_s: float | None = None
-        self._device_clock: tuple[float, float] | None = None  # (device time s, host time s) of the newest map
+        self._clock: tuple[float, float] | None = None  # (t_s, host time s) of the newest live map
         self._lost_reported_s = 0.0
         self._rate_t0 = time.monotonic()
         self._rate_frames = 0
         self._renders = 0
-        self._active_alerts: dict[AlertKind, Alert] = {}
         self._started = False
         self.error: str = ""
 
@@ -198,15 +197,15 @@ class Session:
                 self.selected = None
             self._take(self._call_set_state(self._state))
 
-    def _device_time_now(self) -> float:
-        """Device time now, extrapolated from the newest map (the pipeline's clock)."""
-        if self._device_clock is None:
+    def _t_s_now(self) -> float:
+        """The maps' clock now (s from the stream's first frame), extrapolated from the newest live map."""
+        if self._clock is None:
             return 0.0
-        t_dev, t_host = self._device_clock
-        return t_dev + (time.monotonic() - t_host)
+        t_s, t_host = self._clock
+        return t_s + (time.monotonic() - t_host)
 
     def _call_set_state(self, state: SourceState):
-        return self.pipeline.set_source_state(state, self._device_time_now())
+        return self.pipeline.set_source_state(state, self._t_s_now())
 
     def _take(self, maps) -> bool:
         """Keep the pipeline's maps; True when there was at least one."""
@@ -220,27 +219,18 @@ class Session:
         self.history.append(maps)
         for m in maps:
             self.pending_cues.extend(m.cues)
-        self._log_alerts(maps[-1])
+            for edge in m.edges:  # every raised and cleared edge, as the pipeline made it
+                self.alert_log.append(edge)
+                if self.recorder is not None:
+                    self.recorder.alert(edge)
         self.latest = maps[-1]
         if self.latest.live:
-            self._device_clock = (self.latest.time_s, time.monotonic())
+            self._clock = (self.latest.t_s, time.monotonic())
         return True
-
-    def _log_alerts(self, m: TactileMap) -> None:
-        now = {a.kind: a for a in m.alerts if a.active}
-        for kind, alert in now.items():
-            if kind not in self._active_alerts:
-                self.alert_log.append((m.time_s, alert, True))
-                self._write_event_alert(alert, True)
-        for kind, alert in self._active_alerts.items():
-            if kind not in now:
-                self.alert_log.append((m.time_s, alert, False))
-                self._write_event_alert(alert, False)
-        self._active_alerts = now
 
     @property
     def active_alerts(self) -> list[Alert]:
-        return list(self._active_alerts.values())
+        return list(self.latest.alerts) if self.latest is not None else []
 
     def take_cues(self) -> list[Cue]:
         cues, self.pending_cues = self.pending_cues, []
@@ -278,9 +268,3 @@ class Session:
         except OSError as exc:
             self.error = f"recording stopped: {exc}"
             self.recorder = None
-
-    def _write_event_alert(self, alert: Alert, raised: bool) -> None:
-        rec = self.recorder
-        fn = getattr(rec, "alert", None) if rec is not None else None
-        if fn is not None:
-            fn(alert, raised)

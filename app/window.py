@@ -40,7 +40,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.opened = None  # what backend.open returned: source, label, replay, training
         self.last_error = ""
         self._mismatch_shown: str | None = None
-        self.cues_heard: list = []  # kinds of the cues played lately, newest last (status and tests)
+        self.cues_heard: list[str] = []  # sounds of the cues played lately, newest last (status and tests)
         self._closing = False
         self._synth = backend.make_synth()
         self._last_audio_t = time.monotonic()
@@ -469,9 +469,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.settings.setValue("overforce_threshold_n", float(threshold_n))
         self.backend.overforce_threshold_n = float(threshold_n)
         if self.session is not None and self.session.pipeline is not None:
-            setter = getattr(self.session.pipeline, "set_overforce_threshold", None)
-            if setter is not None:
-                setter(float(threshold_n))
+            self.session.pipeline.set_alert_settings(self.backend.alert_settings())  # at once, mid-session
 
     def set_volume(self, volume: float) -> None:
         self.audio.set_volume(volume)
@@ -532,7 +530,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.audio.poll()
         if cues:
             self.audio.cues_played += len(cues)
-            self.cues_heard.extend(c.kind for c in cues)
+            self.cues_heard.extend(c.sound for c in cues)
             del self.cues_heard[:-50]
         if self._synth is None or not self.audio.available:
             return

@@ -5,7 +5,7 @@ Two ways to feed it, so the reader never waits on a disk:
 - pull: ``recorder.start(source)`` and the worker itself reads the source and
   records its state changes and STATUS packets (``palpate record`` does this);
 - push: ``recorder.start(info=...)``, then ``submit(block)``, ``log_state``,
-  ``log_event``, ``mark`` and ``log_alert`` from the thread that reads the
+  ``log_event`` (alert edges too) and ``mark`` from the thread that reads the
   source (the window does this: it runs the pipeline on what it reads); each
   call only queues, the worker writes.
 
@@ -150,14 +150,6 @@ class Recorder:
     def mark(self, text: str) -> None:
         """A marker with the user's text at the current end of the recording."""
         self.log_event("marker", text)
-
-    def log_alert(self, alert: Any) -> None:
-        """An alert edge (a ``feedback.types.Alert``, read by attribute: devices cannot import it)."""
-        kind = getattr(alert.kind, "value", str(alert.kind))
-        self.log_event("alert", str(alert.message), alert=kind, active=bool(alert.active),
-                       alert_time_s=float(alert.time_s),
-                       taxels=[list(t) for t in getattr(alert, "taxels", ())],
-                       value=float(getattr(alert, "value", float("nan"))))
 
     def log_state(self, state: SourceState, reason: str = "") -> None:
         self.log_event("state", reason or state.value, state=state.value)

@@ -31,7 +31,7 @@ _Q = 4
 class ClosedHops:
     """What k closed hops hand to the map stage (arrays ``(k, ...)``)."""
 
-    times_s: np.ndarray
+    times_s: np.ndarray  # each hop's last-frame times, as the frames carried them ((k,) or (k, m))
     forces: np.ndarray  # (k, 2, rows, cols) quasi-static N, rigid and total film
     grasp_n: np.ndarray
     contact: np.ndarray

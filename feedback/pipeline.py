@@ -18,27 +18,32 @@ Signal chain per taxel (docs/pipeline.md has the reasoning and the numbers):
    and a tare resets it, for contact, the force display and the overforce alarm.
 5. Ratio -> modulus with an interval (calibrated curve) -> softness class
    (with hysteresis); tooth protrusion from the sensor model.
-6. Alerts and cue decisions once per hop.
+6. Alerts (``feedback.alerts``: every registered kind) and cue decisions per hop.
+   Times are ``t_s``, seconds from the stream's first frame (``StreamClock``);
+   each map also carries the device's own time.
 
 Answers do not depend on how the stream is cut into blocks: frames wait until
 their hop (counted in frames) is complete, hop sums of integer counts are exact
 in float64, the reconstruction carries its state from hop to hop, and a tare
 takes effect at a hop boundary. The hops a block completes are mapped together
-(one curve inversion, one neighbour pass), then classified and alerted in order.
+(one curve inversion), then classified and alerted, only the hysteresis hop by hop.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
 from devices.errors import InvalidValueError
 from devices.types import FrameBlock, SourceState
-from feedback.alerts import AlertMonitor, AlertUpdate, neighbour_median_kpa
+from feedback.alerts import AlertContext, AlertMonitor, AlertSettings, AlertUpdate, HopInputs
 from feedback.cues import CueDecider, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
 from feedback.model import solve_sensor
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
+from feedback.stream_clock import StreamClock
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
 
 __all__ = ["SATURATED_COUNT", "Pipeline", "PipelineSettings"]
@@ -68,9 +73,7 @@ class Pipeline:
         self.curve = curve
         self.classes = classes
         self.settings = settings or PipelineSettings()
-        hardest = getattr(classes, "hardest", None)
-        self.alerts = AlertMonitor(self.settings.alerts, None if hardest is None else int(hardest),
-                                   hop_s=self.settings.hop_s)  # the exact hop is set by reset
+        self.alerts = AlertMonitor(self.settings.alerts)  # its context (hop, pitch) is set by reset
         self.cue_decider = CueDecider(self.settings.cues)
         self._state = SourceState.STREAMING
         self.latest: TactileMap | None = None
@@ -97,7 +100,7 @@ class Pipeline:
             self._window = ForceWindow(device, self.settings)
             self._tooth = _ToothTable(device.area_ratio,
                                       float(getattr(self.curve, "flexibility", 0.0) or 0.0))
-            self.alerts.set_hop_s(self.hop_frames / device.sample_rate_hz)  # durations in whole hops
+            self.alerts.set_context(self._alert_context(device))
         else:
             self._window.reset()
         shape = (self.device.rows, self.device.cols)
@@ -105,33 +108,53 @@ class Pipeline:
         self._frames = 0
         self._hop_index = 0
         self._class = np.full(shape, NO_CLASS, dtype=np.int8)
-        self._clock = (0.0, 0.0)  # (host s, device s) of the newest frame
+        self._clock = StreamClock()
+        self._newest = (0.0, 0.0, 0.0)  # (host s, t_s, device s) of the newest frame
         self._checked_info = None
         self.device_mismatch: str | None = None  # what the frames declare unlike the device file
         self.alerts.reset()
         self.cue_decider.reset()
         self.latest = None
 
+    def _alert_context(self, device: DeviceConfig) -> AlertContext:
+        hardest = getattr(self.classes, "hardest", None)
+        names = getattr(self.classes, "names", ())
+        rng = getattr(self.curve, "modulus_range_kpa", None)
+        return AlertContext(hop_s=self.hop_frames / device.sample_rate_hz, pitch_mm=device.info.pitch_mm,
+                            hardest_class=None if hardest is None else int(hardest),
+                            hardest_name=names[hardest] if hardest is not None and names else "hard",
+                            modulus_range_kpa=None if rng is None else (float(rng[0]), float(rng[1])))
+
+    def set_alert_settings(self, settings: AlertSettings) -> None:
+        """New alert thresholds, effective from the next hop (an active alert clears by the new ones)."""
+        self.alerts.configure(settings)
+        self.settings = dataclasses.replace(self.settings, alerts=settings)
+
+    def set_time_origin(self, device_time_s: float, seekable: bool = False) -> None:
+        """``t_s = 0`` at this device time (a log's first frame); ``seekable``: frames may jump back (replay)."""
+        self._clock.reset(device_time_s, seekable)
+
     def tare(self) -> None:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
         self._window.tare()
 
-    def set_source_state(self, state: SourceState, time_s: float, reason: str = "") -> TactileMap | None:
+    def set_source_state(self, state: SourceState, t_s: float, reason: str = "") -> TactileMap | None:
         """Tell the pipeline what the source is doing; returns a "no data" map unless it streams.
 
         Stalled or disconnected raises the sensor-lost alert; connecting shows
         "no data" without raising it (a lost sensor stays lost); stopped clears
         every alert, silently.
 
-        ``time_s`` is on the device clock of the maps (``TactileMap.time_s``);
-        ``device_time_s(time.monotonic())`` extrapolates it from the last block.
+        ``t_s`` is on the clock of the maps (``TactileMap.t_s``, seconds from the
+        stream's first frame); ``t_s_at(time.monotonic())`` extrapolates it from the last block.
         Call it again on every poll while the source is lost: the sensor-lost cue
         repeats. Back to streaming, the window starts afresh (no reading for one
         window) and the next map clears the sensor-lost alert.
         """
         if not isinstance(state, SourceState):
             raise InvalidValueError(f"state must be a SourceState, got {state!r}")
-        time_s = float(time_s)
+        t_s = float(t_s)
+        dev = self._newest[2] + (t_s - self._newest[1])
         was_live = self._state.is_live
         self._state = state
         if state.is_live:
@@ -139,22 +162,22 @@ class Pipeline:
                 self._window.restart()
             return None
         if state in (SourceState.STALLED, SourceState.DISCONNECTED):
-            upd = self.alerts.set_sensor_lost(True, time_s, reason or state.value)
-            cues = self.cue_decider.update(time_s, upd.active, upd.edges)
+            upd = self.alerts.set_sensor_lost(True, t_s, dev, reason or state.value)
+            cues = self.cue_decider.update(t_s, upd.active, upd.edges)
         elif state is SourceState.STOPPED:  # stopped on purpose: nothing to warn about
-            upd = self.alerts.clear_all(time_s, reason or "source stopped")
+            upd = self.alerts.clear_all(t_s, dev, reason or "source stopped")
             self.cue_decider.reset()
             cues = ()
         else:  # connecting: no data yet, and a lost sensor stays lost until it streams
             upd = AlertUpdate(self.alerts.active, ())
-            cues = self.cue_decider.update(time_s, upd.active, ())
-        self.latest = self._empty_map(time_s, upd, cues)
+            cues = self.cue_decider.update(t_s, upd.active, ())
+        self.latest = self._empty_map(t_s, dev, upd, cues)
         return self.latest
 
-    def device_time_s(self, host_time_s: float) -> float:
-        """A host time (``time.monotonic()``) on the device clock of the last block."""
-        host, device = self._clock
-        return device + (float(host_time_s) - host)
+    def t_s_at(self, host_time_s: float) -> float:
+        """A host time (``time.monotonic()``) on the maps' clock (``t_s``), extrapolated from the last block."""
+        host, t_s, _dev = self._newest
+        return t_s + (float(host_time_s) - host)
 
     # ---------------------------------------------------------------- stream
 
@@ -177,7 +200,7 @@ class Pipeline:
         return maps
 
     def _unpack(self, block) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Counts as float64 ``(n, 2, taxels)``, frame times (s), and a validity mask (None: all valid)."""
+        """Counts as float64 ``(n, 2, taxels)``, frame times ``(n, 2)`` (t_s, device s), validity (None: all valid)."""
         rows, cols = self.device.rows, self.device.cols
         if isinstance(block, FrameBlock):
             self.device.check_block(block)
@@ -185,9 +208,8 @@ class Pipeline:
                 self._checked_info = block.info
                 self.device_mismatch = self.device.mismatch(block.info)
             raw = block.counts
-            times_s = block.device_time_us.astype(np.float64) * 1e-6
-            if len(block):
-                self._clock = (float(block.host_time_s[-1]), float(times_s[-1]))
+            device_s = block.device_time_us.astype(np.float64) * 1e-6
+            host_s = block.host_time_s
         else:
             raw = np.asarray(block)
             if raw.ndim != 4 or raw.shape[1:] != (rows, cols, 2):
@@ -197,10 +219,14 @@ class Pipeline:
                 )
             if not (np.issubdtype(raw.dtype, np.integer) or np.issubdtype(raw.dtype, np.floating)):
                 raise InvalidValueError(f"frame counts must be numbers, got dtype {raw.dtype}")
-            times_s = (self._frames + np.arange(raw.shape[0])) / self.device.sample_rate_hz
-            if raw.shape[0]:
-                self._clock = (float(times_s[-1]), float(times_s[-1]))  # no host times: one clock
+            device_s = (self._frames + np.arange(raw.shape[0])) / self.device.sample_rate_hz
+            host_s = None  # no host times: the device clock is the only one
         n = raw.shape[0]
+        t_s = self._clock.map(device_s, host_s, 1.0 / self.device.sample_rate_hz)
+        times_s = np.stack([t_s, device_s], axis=1)  # both clocks, carried to each hop's end
+        if n:
+            self._newest = (float(host_s[-1]) if host_s is not None else float(t_s[-1]),
+                            float(t_s[-1]), float(device_s[-1]))
         flat = raw.reshape(n, rows * cols, 2)
         ok = None
         if np.issubdtype(flat.dtype, np.floating):
@@ -220,7 +246,7 @@ class Pipeline:
     # ------------------------------------------------------------------- maps
 
     def _maps(self, hops: ClosedHops) -> list[TactileMap]:
-        """Maps of closed hops: one inversion and one neighbour pass for all, then classes and alerts."""
+        """Maps of closed hops: one inversion for all, classes and alerts vectorised over them."""
         st = self.settings
         k = len(hops.times_s)
         shape = (k, *self._shape)
@@ -244,8 +270,6 @@ class Pipeline:
             hi[gate] = np.where(ok, est.hi_kpa, np.nan)
             tooth[gate] = self._tooth(r)
         contact = hops.contact
-        usable = contact & (flag == Flag.OK)
-        median, count = neighbour_median_kpa(modulus, usable, st.alerts.hard_radius_taxels)
         live = self._state.is_live
         rigid_n = np.where(hops.latched, np.nan, hops.forces[:, 0])
         total_n = np.where(hops.latched, np.nan, hops.forces[:, 1])
@@ -262,27 +286,30 @@ class Pipeline:
             klass = np.full(shape, NO_CLASS, dtype=np.int8)
         klass.flags.writeable = False
         self._class = klass[-1]
+        t_s, device_s = hops.times_s[:, 0], hops.times_s[:, 1]
         if live:
-            marks = self.alerts.hard_taxels_hops(modulus, klass, flag, contact, (median, count))
+            back = ()
+            if self.alerts.sensor_lost:  # streaming again: the first map says so
+                back = self.alerts.set_sensor_lost(False, float(t_s[0]), float(device_s[0])).edges
+            updates = self.alerts.update(HopInputs(t_s, device_s, hops.grasp_n, total_n, contact, modulus, lo,
+                                                   flag, klass))
+            if back:
+                updates[0] = AlertUpdate(updates[0].active, back + updates[0].edges)
+        else:
+            # frames still queued from before the loss: they must not raise force or
+            # inclusion alerts again once set_source_state declared them unknown
+            updates = [AlertUpdate(self.alerts.active, ())] * k
         maps = []
         for i in range(k):
-            time_s = float(hops.times_s[i])
+            time_s = float(t_s[i])
             grasp = float(hops.grasp_n[i])
-            if live:
-                upd = self.alerts.update_marked(time_s, grasp, modulus[i], marks[i])
-                if self.alerts.sensor_lost:
-                    lost = self.alerts.set_sensor_lost(False, time_s)
-                    upd = AlertUpdate(lost.active, upd.edges + lost.edges)
-            else:
-                # frames still queued from before the loss: they must not raise force or
-                # inclusion alerts again once set_source_state declared them unknown
-                upd = AlertUpdate(self.alerts.active, ())
+            upd = updates[i]
             cues = self.cue_decider.update(time_s, upd.active, upd.edges)
             tone = tones[i]
             self._hop_index += 1
             maps.append(TactileMap(
                 info=self.device.info,
-                time_s=time_s,
+                t_s=time_s,
                 live=live,
                 source_state=self._state,
                 rigid_force_n=rigid_n[i],
@@ -305,15 +332,16 @@ class Pipeline:
                 invalid=invalid[i],
                 edges=upd.edges,
                 hop_index=self._hop_index,
+                device_time_s=float(device_s[i]),
             ))
         return maps
 
-    def _empty_map(self, time_s: float, upd: AlertUpdate, cues) -> TactileMap:
+    def _empty_map(self, t_s: float, device_time_s: float, upd: AlertUpdate, cues) -> TactileMap:
         shape = self._shape
         nan = _ro(np.full(shape, np.nan))
         return TactileMap(
             info=self.device.info,
-            time_s=time_s,
+            t_s=t_s,
             live=False,
             source_state=self._state,
             rigid_force_n=nan,
@@ -336,6 +364,7 @@ class Pipeline:
             invalid=_ro(np.zeros(shape, dtype=bool)),
             edges=upd.edges,
             hop_index=self._hop_index,
+            device_time_s=device_time_s,
         )
 
 

@@ -38,7 +38,7 @@ FLAG_TEXT = {
 NO_CLASS = -1  # class_index of a taxel whose flag is not OK
 
 
-class AlertState(str, enum.Enum):
+class AlertState(enum.StrEnum):
     """The two edges of an alert: raised, or cleared."""
 
     RAISED = "raised"
@@ -77,6 +77,13 @@ class Alert:
         return {"kind": self.kind, "state": self.state.value, "t_s": num(self.t_s),
                 "device_time_s": num(self.device_time_s), "message": self.message,
                 "taxels": [[int(r), int(c)] for r, c in self.taxels], "value": num(self.value)}
+
+    def event_data(self) -> dict:
+        """The fields of its log event (kind ``"alert"``, text the message): docs/recording.md."""
+        d = self.as_dict()
+        d["alert"] = d.pop("kind")
+        del d["message"]
+        return d
 
 
 @dataclass(frozen=True)

@@ -129,11 +129,7 @@ class LogAnalysis:
         self._contact += np.asarray(m.contact, dtype=bool)
         if np.isfinite(m.grasp_force_n):
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
-        for a in m.edges:
-            self.alerts.append({
-                "kind": a.kind.value, "message": a.message, "time_s": _num(a.time_s),
-                "active": bool(a.active), "taxels": [list(map(int, t)) for t in a.taxels],
-                "value": _num(a.value)})
+        self.alerts.extend(a.as_dict() for a in m.edges)
 
     def result(self) -> dict[str, Any]:
         shape = (self.rows, self.cols)

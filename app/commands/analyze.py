@@ -2,7 +2,18 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+
+
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {n}")
+    return n
 
 
 def register(sub) -> None:
@@ -12,12 +23,15 @@ def register(sub) -> None:
         description=(
             "Run the feedback pipeline over a Palpate log with the device file and calibration "
             "embedded in it (the shipped defaults when it has none) and report, per taxel, the "
-            "median modulus over the run and its softness class, the alerts raised and cleared, "
-            "and frame statistics. A progress bar shows on a terminal."
+            "median modulus over the run and its softness class, every alert raised and cleared "
+            "(at t_s, seconds from the log's first frame), and frame statistics. A progress bar "
+            "shows on a terminal."
         ),
     )
     p.add_argument("log", metavar="LOG", help="recording to analyse (.mcap)")
     p.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md)")
+    p.add_argument("--alerts", type=_count, default=None, metavar="N",
+                   help="print only the first N alerts (default: all; --json always has all)")
     p.set_defaults(handler=run)
 
 
@@ -55,13 +69,22 @@ def run(args) -> int:
         key = t["class"] or (t["flag"] or "no reading")
         classes[key] = classes.get(key, 0) + 1
     print("classes: " + ", ".join(f"{k} {v}" for k, v in classes.items()))
-    raised = [a for a in result["alerts"] if a["active"]]
-    print(f"alerts: {len(raised)} raised, {len(result['alerts']) - len(raised)} cleared")
-    for a in result["alerts"][:20]:
-        print(f"  {a['time_s'] if a['time_s'] is not None else float('nan'):9.3f} s "
-              f"{'RAISED ' if a['active'] else 'cleared'} {a['kind']}: {a['message']}")
+    print(alerts_text(result["alerts"], args.alerts))
     fs = result["frame_stats"]
     print(f"frames: {fs['frames']}, saturated samples {fs['saturated_samples']}, "
           f"gaps {result['gaps']} ({result['missing_frames']} frames missing), "
           f"max grasp force {fs['max_grasp_force_n']:.2f} N")
     return 0
+
+
+def alerts_text(alerts: list[dict], limit: int | None = None) -> str:
+    """Every alert edge, one a line at its t_s; with ``limit``, the first ones and how many more."""
+    raised = sum(1 for a in alerts if a["state"] == "raised")
+    lines = [f"alerts: {raised} raised, {len(alerts) - raised} cleared (t_s from the first frame)"]
+    shown = alerts if limit is None else alerts[:limit]
+    for a in shown:
+        t = a["t_s"] if a["t_s"] is not None else float("nan")
+        lines.append(f"  {t:9.3f} s {a['state']:7s} {a['kind']}: {a['message']}")
+    if len(shown) < len(alerts):
+        lines.append(f"  and {len(alerts) - len(shown)} more (see --json)")
+    return "\n".join(lines)

@@ -12,10 +12,11 @@ def register(sub) -> None:
         "export",
         help="write a recording as CSV, per frame (counts) or per window (pipeline output)",
         description=(
-            "Export a Palpate log to CSV. --per frame: one row per frame with its sequence number, "
-            "device time, time since the first frame and the raw counts of every taxel and film. "
-            "--per window (default): one row per taxel per pipeline window (at the device time of "
-            "the window's last frame) with forces, force ratio, modulus, interval, class and flag."
+            "Export a Palpate log to CSV; the first column is t_s, seconds from the log's first frame. "
+            "--per frame: one row per frame with its number, sequence number, device time (us) and "
+            "the raw counts of every taxel and film. --per window (default): one row per taxel per "
+            "pipeline window (at its last frame, also on the device clock) with forces, force ratio, "
+            "modulus, interval, class and flag."
         ),
     )
     p.add_argument("log", metavar="LOG", help="recording to export (.mcap)")
@@ -55,7 +56,7 @@ def _frames(rec, f, progress) -> int:
     import numpy as np
 
     info = rec.info
-    names = ["frame", "seq", "device_time_us", "time_s"]
+    names = ["t_s", "frame", "seq", "device_time_us"]
     for r in range(info.rows):
         for c in range(info.cols):
             names += [f"r{r}_c{c}_rigid_counts", f"r{r}_c{c}_total_counts"]
@@ -67,7 +68,7 @@ def _frames(rec, f, progress) -> int:
         ints = np.column_stack([np.arange(n, n + k), block.seq.astype(np.int64),
                                 block.device_time_us.astype(np.int64)])
         counts = block.counts.reshape(k, -1).astype(np.int64)
-        lines = [",".join(map(str, a)) + f",{t:.6f}," + ",".join(map(str, c))
+        lines = [f"{t:.6f}," + ",".join(map(str, a)) + "," + ",".join(map(str, c))
                  for a, t, c in zip(ints.tolist(), t_s.tolist(), counts.tolist(), strict=True)]
         f.write("\n".join(lines) + "\n")
         n += k
@@ -84,7 +85,7 @@ def _windows(rec, f, progress) -> int:
     pipeline, _sources = pipeline_for_recording(rec)
     names = pipeline.classes.names
     w = csv.writer(f, lineterminator="\n")
-    w.writerow(["device_time_s", "row", "col", "contact", "rigid_force_n", "total_force_n", "force_ratio",
+    w.writerow(["t_s", "device_time_s", "row", "col", "contact", "rigid_force_n", "total_force_n", "force_ratio",
                 "modulus_kpa", "lo_kpa", "hi_kpa", "class", "flag"])
     rows, cols = pipeline.device.rows, pipeline.device.cols
     rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
@@ -101,7 +102,7 @@ def _windows(rec, f, progress) -> int:
                 _fmt(m.modulus_kpa), _fmt(m.modulus_lo_kpa), _fmt(m.modulus_hi_kpa),
                 ["" if k == NO_CLASS else names[k] for k in klass.tolist()],
                 [Flag(int(x)).text for x in flags.tolist()], strict=True)
-            w.writerows([f"{m.time_s:.6f}", *row] for row in cols_out)
+            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row] for row in cols_out)
             n += rows * cols
         progress(float(t_s[-1]) / duration)
     return n

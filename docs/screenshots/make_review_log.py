@@ -30,7 +30,7 @@ def main(out: str) -> None:
     pipeline = Pipeline()
     writer = LogWriter(out, info, source="docs/screenshots/make_review_log.py")
     hop = max(int(info.sample_rate_hz // 20), 1)
-    frame, active = 0, set()
+    frame = 0
     us_per_frame = 1e6 / info.sample_rate_hz
     for i, (_start_s, x_mm, text) in enumerate(SEGMENTS):
         stop_s = SEGMENTS[i + 1][0] if i + 1 < len(SEGMENTS) else DURATION_S
@@ -45,12 +45,8 @@ def main(out: str) -> None:
                 writer.write_event("marker", text)
                 first = False
             for m in pipeline.process(block):
-                now = {a.kind: a for a in m.alerts if a.active}
-                for kind in now.keys() - active:
-                    writer.write_event("alert", now[kind].message, alert=kind.value, active=True)
-                for kind in active - now.keys():
-                    writer.write_event("alert", f"{kind.value} cleared", alert=kind.value, active=False)
-                active = set(now)
+                for edge in m.edges:
+                    writer.write_event("alert", edge.message, **edge.event_data())
             frame += hop
     writer.close(None, reason="finished")
 

@@ -5,8 +5,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from devices.errors import InvalidValueError
-from feedback.alerts.base import AlertKind, CuePolicy, HopInputs, HopResult, Note, Sound, check_positive, register
-from feedback.types import AlertState
+from feedback.alerts.base import (
+    AlertKind,
+    CuePolicy,
+    HopInputs,
+    HopResult,
+    Note,
+    Sound,
+    check_positive,
+    register,
+)
 
 CLEAR_FRACTION = 10.0 / 12.0  # the default clear level as a fraction of the limit (10 N of 12 N)
 

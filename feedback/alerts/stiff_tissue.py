@@ -12,7 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.errors import InvalidValueError
-from feedback.alerts.base import AlertKind, HopInputs, HopResult, Persistence, check_positive, register
+from feedback.alerts.base import (
+    AlertKind,
+    HopInputs,
+    HopResult,
+    Persistence,
+    check_positive,
+    register,
+)
 from feedback.alerts.stiff_spot import readings
 from feedback.types import Flag
 

@@ -136,9 +136,11 @@ class Vessel(AlertKind):
     # ---- the ring of recent hops
     def _push(self, hops: HopInputs) -> None:
         k = len(hops)
-        force = np.where(hops.contact, np.nan_to_num(hops.total_force_n, nan=0.0), 0.0)
-        force = np.maximum(force, 0.0).reshape(k, -1)
-        contact = hops.contact.reshape(k, -1) & np.isfinite(hops.total_force_n).reshape(k, -1)
+        finite = np.isfinite(hops.total_force_n).reshape(k, -1)
+        force = np.maximum(np.where(finite, hops.total_force_n.reshape(k, -1), 0.0), 0.0)
+        contact = hops.contact.reshape(k, -1) & finite
+        # every taxel's force counts towards the grasp, in contact or not: under a held force,
+        # a band that takes more with each beat takes it from the taxels around it
         grasp = force.sum(axis=1)
         if self._ring is None or self._shape != hops.contact.shape[1:]:
             self._shape = hops.contact.shape[1:]
@@ -248,11 +250,11 @@ class Vessel(AlertKind):
             self._last_reason = "no steady grasp to feel a pulse (jaw closing, opening or moving)"
             return None
         force, contact, grasp = force[-n:], contact[-n:], grasp[-n:]
-        held = contact.all(axis=0)
-        if held.sum() < self._min_taxels + 1:
+        held = contact.all(axis=0)  # a band must be in contact throughout
+        if held.sum() < self._min_taxels:
             self._last_reason = "too few taxels in contact to feel a pulse"
             return None
-        share = force[:, held] / grasp[:, None]
+        share = force / grasp[:, None]  # every taxel's share: the rest of the jaw gives what a band takes
         smooth = _moving_average(share, self._smooth)
         m = smooth.shape[0]
         trend, bases, admissible = _bases(m, self.context.hop_s, tuple(self._rates.tolist()),
@@ -275,18 +277,14 @@ class Vessel(AlertKind):
             explained = np.where(variance > 0, power[f] / variance, 0.0)
         z = coef[f, 0] + 1j * coef[f, 1]
         amp = np.abs(z)
-        strong = explained >= st.min_explained
+        strong = (explained >= st.min_explained) & held
         if not strong.any():
             return None
         s = int(np.argmax(np.where(strong, amp, -1.0)))
         in_phase = np.real(z * np.conj(z[s])) >= math.cos(math.radians(st.max_phase_deg)) * amp * amp[s]
         member = strong & in_phase & (amp >= st.min_relative_amplitude * amp[s])
-        grid = np.zeros(rows * cols, dtype=bool)
-        grid[np.flatnonzero(held)[member]] = True
-        grid = grid.reshape(rows, cols)
-        labels, _ = ndimage.label(grid, structure=_EIGHT)
-        strongest = np.flatnonzero(held)[s]
-        band = labels == labels.flat[strongest]
+        labels, _ = ndimage.label(member.reshape(rows, cols), structure=_EIGHT)
+        band = labels == labels.flat[s]
         if band.sum() < self._min_taxels:
             return None
         # the strongest taxel's pulse amplitude in newtons: share amplitude times the mean grasp

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from devices.types import DeviceInfo, FrameBlock, SourceState, SourceStats
-from feedback.types import Alert, AlertKind, Cue, CueKind, Flag, TactileMap
+from feedback.types import Alert, AlertState, Cue, Flag, TactileMap
 
 INFO = DeviceInfo(rows=16, cols=8, sample_rate_hz=1000.0, volts_per_count=(1e-4, 1e-4), pitch_mm=2.5,
                   device_id="fake")
@@ -103,12 +103,16 @@ class FakePipeline:
         self._state = SourceState.STREAMING
         self._t = 0.0
         self._lost_sent = False
+        self._raised: dict[str, Alert] = {}
 
-    def set_source_state(self, state, time_s=None):
+    def set_source_state(self, state, t_s=None):
         self._state = state
         if not state.is_live:
-            return [self._map(None, cues=(Cue(CueKind.SENSOR_LOST, self._t),))]
+            return [self._map(None, cues=(Cue("sensor_lost", self._t),))]
         return []
+
+    def set_alert_settings(self, settings):
+        self.overforce_n = settings.of("overforce").on_n
 
     def process(self, block: FrameBlock):
         self._t = float(block.device_time_us[-1]) * 1e-6
@@ -129,17 +133,22 @@ class FakePipeline:
         grasp = float(force.sum())
         alerts = []
         if not live:
-            alerts.append(Alert(AlertKind.SENSOR_LOST, "sensor lost", self._t))
+            alerts.append(Alert("sensor_lost", AlertState.RAISED, self._t, "sensor lost"))
         elif grasp > self.overforce_n:
-            alerts.append(Alert(AlertKind.OVERFORCE, f"grasp force {grasp:.1f} N", self._t, value=grasp))
+            alerts.append(Alert("overforce", AlertState.RAISED, self._t,
+                                f"grasp force {grasp:.1f} N, above the {self.overforce_n:g} N limit", value=grasp))
+        now = {a.kind: a for a in alerts}
+        edges = [a for k, a in now.items() if k not in self._raised]
+        edges += [Alert(k, AlertState.CLEARED, self._t, f"{k} cleared") for k in self._raised if k not in now]
+        self._raised = now
         return TactileMap(
-            info=info, time_s=self._t, live=live, source_state=self._state,
+            info=info, t_s=self._t, live=live, source_state=self._state,
             rigid_force_n=force * ratio, total_force_n=force, grasp_force_n=grasp,
             force_ratio=ratio, force_ratio_se=np.full(shape, 0.01),
             modulus_kpa=modulus, modulus_lo_kpa=modulus * 0.8, modulus_hi_kpa=modulus * 1.2,
             class_index=cls, flag=flag, contact=np.ones(shape, bool), quality_r2=np.full(shape, 0.95),
             amplitude_n=np.full(shape, 0.1), tooth_protrusion=np.where(flag == Flag.OK, 1 - ratio, 0.0),
-            alerts=tuple(alerts), cues=tuple(cues),
+            alerts=tuple(alerts), cues=tuple(cues), edges=tuple(edges),
         )
 
 
@@ -153,8 +162,8 @@ class FakeReplay(FakeSource):
         self.paused = True
         self.speed = 1.0
         from devices.recording import LogEvent
-        self.events = [LogEvent(2.0, "marker", "incision"), LogEvent(4.0, "alert", "overforce", {"active": True}),
-                       LogEvent(5.0, "alert", "overforce cleared", {"active": False}),
+        self.events = [LogEvent(2.0, "marker", "incision"), LogEvent(4.0, "alert", "overforce", {"alert": "overforce", "state": "raised"}),
+                       LogEvent(5.0, "alert", "overforce cleared", {"alert": "overforce", "state": "cleared"}),
                        LogEvent(6.0, "marker", "tumour?")]
         self.steps = 0
 
@@ -209,8 +218,8 @@ class FakeRecorder:
     def marker(self, text):
         self.markers.append(text)
 
-    def alert(self, alert, raised):
-        self.alerts.append((alert.kind, raised))
+    def alert(self, alert):
+        self.alerts.append((alert.kind, alert.active))
 
     def stop(self):
         self.stopped = True
@@ -259,6 +268,11 @@ class FakeBackend:
 
     def make_pipeline(self, info):
         return FakePipeline(info, self.overforce_threshold_n)
+
+    def alert_settings(self):
+        from feedback.alerts import AlertSettings
+        from feedback.alerts.overforce import OverforceSettings
+        return AlertSettings(overforce=OverforceSettings.for_limit(self.overforce_threshold_n))
 
     def make_synth(self):
         def render(cues, tone, n):

@@ -149,17 +149,19 @@ def test_export_per_frame_and_per_window(synthetic_log, tmp_path):
     with open(out, newline="") as f:
         rows = list(csv.reader(f))
     header, body = rows[0], rows[1:]
-    assert header[:4] == ["frame", "seq", "device_time_us", "time_s"] and len(header) == 4 + 256
+    assert header[:4] == ["t_s", "frame", "seq", "device_time_us"] and len(header) == 4 + 256
     assert len(body) == 3000
-    assert int(body[2500][1]) == int(block.seq[2500])
+    assert int(body[2500][1]) == 2500 and int(body[2500][2]) == int(block.seq[2500])
+    assert int(body[2500][3]) == int(block.device_time_us[2500])
     assert [int(x) for x in body[2500][4:]] == block.counts[2500].reshape(-1).tolist()
-    assert float(body[2000][3]) == pytest.approx(2.040)
+    assert float(body[2000][0]) == pytest.approx(2.040)  # t_s, seconds from the first frame, gap included
     win = tmp_path / "windows.csv"
     palpate("export", str(path), "--csv", str(win))
     with open(win, newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) % 128 == 0 and len(rows) > 128 * 50
-    assert {"device_time_s", "row", "col", "modulus_kpa", "class", "flag"} <= set(rows[0])
+    assert list(rows[0])[:2] == ["t_s", "device_time_s"]
+    assert {"row", "col", "modulus_kpa", "class", "flag"} <= set(rows[0])
 
 
 @pytest.mark.parametrize("content, needle", [

@@ -12,7 +12,6 @@ from app.backend import Backend
 from devices.emulator import Emulator
 from devices.recording import open_recording
 from devices.types import SourceState
-from feedback.types import AlertKind, CueKind
 
 
 @pytest.fixture
@@ -66,9 +65,9 @@ def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, q
         qtbot.waitUntil(lambda: w.view.no_data_shown, timeout=3000)
         assert w.session.state in (SourceState.STALLED, SourceState.DISCONNECTED)
         assert w.status.alarm
-        qtbot.waitUntil(lambda: CueKind.SENSOR_LOST in w.cues_heard, timeout=3000)
+        qtbot.waitUntil(lambda: "sensor_lost" in w.cues_heard, timeout=3000)
         # without data the grasp force is unknown: only the sensor-lost alert remains
-        assert [a.kind for a in w.session.active_alerts] == [AlertKind.SENSOR_LOST]
+        assert [a.kind for a in w.session.active_alerts] == ["sensor_lost"]
         assert "sensor" in w.alerts.active.text().lower() or w.alerts.list.count() > 0
         path = w.session.recorder.path
         qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)

@@ -11,7 +11,6 @@ from app.jaw_view import JawView
 from app.palette import taxel_table
 from app.window import image_array
 from devices.types import SourceState
-from feedback.types import CueKind
 
 
 def wait_live(qtbot, w, timeout=3000):
@@ -53,7 +52,7 @@ def test_no_data_before_streaming_and_after_unplug_with_sensor_lost_cue(make_win
     w.session.source.unplug()
     qtbot.waitUntil(lambda: w.view.no_data_shown, timeout=2000)
     assert w.status.alarm
-    assert CueKind.SENSOR_LOST in w.cues_heard
+    assert "sensor_lost" in w.cues_heard
     assert "no data" in w.taxel_panel.labels["modulus"].text() or w.session.selected is None
     assert "disconnected" in w.status.text()
 

@@ -272,17 +272,6 @@ def test_recorder_pull_mode_markers_and_state(tmp_path):
         assert ("state", "streaming") in kinds and ("marker", "probe on tissue") in kinds
 
 
-class _Alert:
-    class kind:  # noqa: N801 - shaped like feedback.types.Alert
-        value = "overforce"
-
-    message = "grasp force 9.1 N over 8 N"
-    time_s = 1.25
-    active = True
-    taxels = ((3, 4),)
-    value = 9.1
-
-
 def test_recorder_push_mode_records_exactly_what_was_submitted(tmp_path):
     """The window's way: it reads the source itself and hands the recorder what it read."""
     src = PacedSource()
@@ -296,7 +285,8 @@ def test_recorder_push_mode_records_exactly_what_was_submitted(tmp_path):
         if b is not None:
             got.append(b)
             assert rec.submit(b)
-    rec.log_alert(_Alert())
+    rec.log_event("alert", "grasp force 9.1 N, above the 8 N limit", alert="overforce",
+                  state="raised", t_s=0.25, taxels=[[3, 4]], value=9.1)
     rec.log_state(SourceState.STALLED, "no valid packet for 250 ms")
     result = rec.stop()
     assert result.error is None and result.frames == sum(len(b) for b in got)

@@ -147,7 +147,7 @@ def noise_sweep(noise_counts=(0.0, 1.0, 3.0, 10.0, 30.0), moduli_kpa=(10.0, 30.0
             ratio = curve.force_ratio(np.full((dev.rows, dev.cols), e))
             counts = film_counts(dev, ratio, total, noise_counts=sigma, seed=seed)
             maps = Pipeline(dev, curve).process(counts)
-            tail = [m for m in maps if m.time_s >= 1.0]  # after the press and one window
+            tail = [m for m in maps if m.t_s >= 1.0]  # after the press and one window
             est = np.stack([m.modulus_kpa for m in tail])
             err = np.abs(est[np.isfinite(est)] / e - 1.0) * 100.0
             share = float(np.isfinite(est).mean())

@@ -1,137 +1,338 @@
-"""Alerts fire and clear at their thresholds, with hysteresis."""
+"""Alert kinds, one at a time, on hop inputs whose answer is known; and the registry."""
+
+import math
+import re
 
 import numpy as np
 import pytest
 
 from devices.errors import InvalidValueError
-from feedback.alerts import AlertMonitor, AlertSettings, neighbour_median_kpa
+from devices.types import SourceState
+from feedback.alerts import (
+    AlertContext,
+    AlertKind,
+    AlertMonitor,
+    AlertSettings,
+    HopInputs,
+    alert_kind,
+    alert_kinds,
+    sounds,
+)
+from feedback.alerts.overforce import OverforceSettings
+from feedback.alerts.stiff_spot import StiffSpotSettings
+from feedback.alerts.vessel import VesselSettings
 from feedback.calibration import load_calibration
 from feedback.classes import load_classes
 from feedback.device_config import load_device_config
 from feedback.pipeline import Pipeline
-from feedback.types import AlertKind, Flag
+from feedback.types import AlertState, Flag
 from tests.feedback.synth import film_counts
 
 SHAPE = (16, 8)
-OK = np.zeros(SHAPE, dtype=np.int8)
-CONTACT = np.ones(SHAPE, dtype=bool)
-NONE = np.full(SHAPE, np.nan)
+HOP_S = 0.025
+CTX = AlertContext(hop_s=HOP_S, pitch_mm=1.0, hardest_class=3, hardest_name="hard",
+                   modulus_range_kpa=(4.0, 1000.0))
 
 
-def kinds(update):
-    return [a.kind for a in update.active]
+def hops(k: int, t0: float = 0.0, grasp=0.0, force=None, contact=True, modulus=np.nan, lo=None,
+         flag=Flag.OK, klass=0, hop_s: float = HOP_S) -> HopInputs:
+    """k hops of known inputs; scalars broadcast, arrays are (k, rows, cols) or (rows, cols)."""
+
+    def grid(v, dtype=float):
+        a = np.asarray(v, dtype=dtype)
+        return np.broadcast_to(a, (k, *SHAPE)).copy() if a.ndim < 3 else a.astype(dtype)
+
+    modulus = grid(modulus)
+    flag = grid(flag, np.int8)
+    flag = np.where(np.isfinite(modulus) | (flag != Flag.OK), flag, Flag.NO_READING).astype(np.int8)
+    t = t0 + hop_s * np.arange(1, k + 1)
+    return HopInputs(t, t + 100.0, np.broadcast_to(np.asarray(grasp, float), (k,)).copy(),
+                     grid(0.05 if force is None else force), grid(contact, bool), modulus,
+                     modulus * 0.97 if lo is None else grid(lo), flag, grid(klass, np.int8))
 
 
-def test_overforce_raises_at_on_and_clears_below_off():
-    mon = AlertMonitor(AlertSettings(overforce_on_n=12.0, overforce_off_n=10.0), hop_s=1.0)
-    cls = np.zeros(SHAPE, np.int8)
-    seq = [(11.9, False, None), (12.0, True, True), (11.0, True, None), (10.0, True, None),
-           (9.99, False, False), (11.5, False, None), (12.5, True, True)]
-    for t, (force, active, edge) in enumerate(seq):
-        upd = mon.update(float(t), force, NONE, cls, OK, CONTACT)
-        assert (AlertKind.OVERFORCE in kinds(upd)) is active, (force, upd)
-        edges = [e for e in upd.edges if e.kind is AlertKind.OVERFORCE]
-        if edge is None:
-            assert not edges
-        else:
-            assert len(edges) == 1 and edges[0].active is edge and edges[0].time_s == t
-    assert upd.active[0].value == 12.5 and "12.5 N" in upd.active[0].message
+def edges_of(updates, kind=None):
+    return [e for u in updates for e in u.edges if kind is None or e.kind == kind]
 
 
-def test_hard_inclusion_by_neighbour_factor_with_hysteresis():
-    # one update a second: raise after 2 s of marked hops, clear after 3 s without
-    st = AlertSettings(hard_factor_on=2.0, hard_factor_off=1.6, hard_on_s=2.0, hard_off_s=3.0)
-    mon = AlertMonitor(st, hardest_class=None, hop_s=1.0)
-    cls = np.zeros(SHAPE, np.int8)
-    e = np.full(SHAPE, 20.0)
-
-    def step(t, value):
-        e[6, 3] = value
-        return mon.update(float(t), 0.0, e, cls, OK, CONTACT)
-
-    assert not step(0, 39.0).active  # 1.95x: below the raise factor
-    assert not step(1, 41.0).active  # 2.05x, first hop
-    upd = step(2, 41.0)  # second hop: raised
-    assert kinds(upd) == [AlertKind.HARD_INCLUSION] and upd.active[0].taxels == ((6, 3),)
-    assert step(3, 34.0).active  # 1.7x: above the clearing factor, stays
-    assert step(4, 31.0).active  # 1.55x: not marked any more, off-count 1
-    assert step(5, 31.0).active  # 2
-    upd = step(6, 31.0)  # 3: cleared
-    assert not upd.active and [x.active for x in upd.edges] == [False]
+def number(text: str) -> float:
+    """The first number in a message."""
+    return float(re.search(r"-?\d+(?:\.\d+)?", text).group())
 
 
-def test_hard_inclusion_by_hardest_class_needs_contact_and_reading():
-    mon = AlertMonitor(AlertSettings(hard_on_s=1.0), hardest_class=3, hop_s=1.0)
-    cls = np.zeros(SHAPE, np.int8)
-    cls[2, 2] = 3
-    e = np.full(SHAPE, 100.0)  # uniform: no neighbour contrast
-    flag = OK.copy()
-    flag[2, 2] = Flag.NO_READING
-    assert not mon.update(0.0, 0.0, e, cls, flag, CONTACT).active
-    assert not mon.update(1.0, 0.0, e, cls, OK, np.zeros(SHAPE, bool)).active
-    assert mon.update(2.0, 0.0, e, cls, OK, CONTACT).active
+# ------------------------------------------------------------------ registry
+
+def test_every_kind_is_registered_with_what_it_needs_and_unknown_names_are_errors():
+    names = [k.name for k in alert_kinds()]
+    assert names[0] == "overforce" and set(names) == {"overforce", "vessel", "sensor_lost", "stiff_spot",
+                                                    "stiff_tissue"}
+    for kind in alert_kinds():
+        assert issubclass(kind, AlertKind) and alert_kind(kind.name) is kind
+        kind.Settings()  # every threshold has a default
+        assert kind.severity in ("alarm", "notice")
+        assert (kind.cue is None) == (kind.severity == "notice")  # alarms sound, notices do not
+    with pytest.raises(InvalidValueError, match="unknown alert kind 'hard_inclusion'.*stiff_spot"):
+        alert_kind("hard_inclusion")
+    with pytest.raises(InvalidValueError, match="unknown alert kind 'overforse'"):
+        AlertSettings(overforse=OverforceSettings())
+    with pytest.raises(InvalidValueError, match="OverforceSettings"):
+        AlertSettings(overforce=StiffSpotSettings())
 
 
-def test_sensor_lost_clears_the_others_and_only_the_source_clears_it():
-    mon = AlertMonitor(AlertSettings(), hop_s=1.0)
-    mon.update(0.0, 20.0, NONE, np.zeros(SHAPE, np.int8), OK, CONTACT)
-    upd = mon.set_sensor_lost(True, 1.0, "stalled")
-    assert kinds(upd) == [AlertKind.SENSOR_LOST] and "stalled" in upd.active[0].message
-    assert {(e.kind, e.active) for e in upd.edges} == {
-        (AlertKind.OVERFORCE, False), (AlertKind.SENSOR_LOST, True)}
-    mon.reset()
-    assert kinds(mon.set_sensor_lost(True, 2.0)) == [AlertKind.SENSOR_LOST]
-    upd = mon.set_sensor_lost(False, 3.0)
-    assert not upd.active and upd.edges[0].kind is AlertKind.SENSOR_LOST
+def test_each_sound_has_its_own_pitch():
+    """Cues are told apart by ear (and by the audio test's FFT): no two sounds start on one pitch."""
+    first = {name: s.notes[0].freq_hz for name, s in sounds().items()}
+    assert set(first) == {"overforce", "vessel", "sensor_lost", "sensor_back", "stiff_spot"}
+    assert len(set(first.values())) == len(first), first
+    tone_range = (220.0, 880.0)  # the continuous tone's pitches: a cue that starts inside it
+    for name in ("vessel", "stiff_spot"):  # ... would be heard as the tone moving
+        assert not tone_range[0] <= first[name] <= tone_range[1], name
 
 
-def test_neighbour_median_matches_brute_force():
-    rng = np.random.default_rng(1)
-    m = rng.uniform(1, 100, SHAPE)
-    usable = rng.random(SHAPE) > 0.3
-    med, count = neighbour_median_kpa(m, usable, 2)
-    for r in range(16):
-        for c in range(8):
-            v = [m[i, j] for i in range(max(0, r - 2), min(16, r + 3))
-                 for j in range(max(0, c - 2), min(8, c + 3)) if (i, j) != (r, c) and usable[i, j]]
-            assert count[r, c] == len(v)
-            if v:
-                assert med[r, c] == pytest.approx(np.median(v))
-            else:
-                assert np.isnan(med[r, c])
+def test_bad_settings_name_the_setting():
+    with pytest.raises(InvalidValueError, match="off_n"):
+        OverforceSettings(on_n=10.0, off_n=12.0)
+    with pytest.raises(InvalidValueError, match="contrast_off"):
+        StiffSpotSettings(contrast_off=0.9)
+    with pytest.raises(InvalidValueError, match="min_rate_hz"):
+        VesselSettings(min_rate_hz=3.0, max_rate_hz=1.0)
+    with pytest.raises(InvalidValueError, match="on_s"):
+        StiffSpotSettings(on_s=float("nan"))
+    assert OverforceSettings.for_limit(15.0) == OverforceSettings(15.0, 12.5)
 
 
-def test_bad_alert_settings_name_the_setting():
-    with pytest.raises(InvalidValueError, match="overforce_off_n"):
-        AlertSettings(overforce_on_n=10.0, overforce_off_n=12.0)
-    with pytest.raises(InvalidValueError, match="hard_factor"):
-        AlertSettings(hard_factor_off=0.9)
+# ------------------------------------------------------------------ overforce
+
+def test_overforce_raises_at_the_limit_and_clears_below_the_clear_level_saying_what_happened():
+    mon = AlertMonitor(AlertSettings(overforce=OverforceSettings(12.0, 10.0)), CTX)
+    forces = [11.9, 12.0, 11.0, 10.0, 9.99, 11.5, 12.5]
+    ups = mon.update(hops(len(forces), grasp=forces))
+    on = [any(a.kind == "overforce" for a in u.active) for u in ups]
+    assert on == [False, True, True, True, False, False, True]
+    edges = edges_of(ups, "overforce")
+    assert [(e.state, e.value) for e in edges] == [(AlertState.RAISED, 12.0), (AlertState.CLEARED, 9.99),
+                                                   (AlertState.RAISED, 12.5)]
+    assert edges[0].message == "grasp force 12.0 N, above the 12 N limit"
+    assert edges[1].message == "grasp force back to 10.0 N, below 10 N"
+    assert ups[2].active[0].message == "grasp force 11.0 N, not yet below 10 N (limit 12 N)"
+    assert edges[0].t_s == pytest.approx(2 * HOP_S) and edges[0].device_time_s == pytest.approx(100.05)
 
 
-def test_hard_inclusion_durations_are_seconds_counted_in_whole_hops():
-    st = AlertSettings(hard_on_s=0.1, hard_off_s=0.3)
-    assert st.hops(0.05) == (2, 6) and st.hops(0.025) == (4, 12)
-    assert st.hops(0.04) == (3, 8)  # rounded up: never sooner than the duration
-    assert st.hops(1.0) == (1, 1)  # at least one hop
-    for bad in ({"hard_on_s": 0.0}, {"hard_off_s": -0.3}, {"hard_on_s": float("nan")}):
-        with pytest.raises(InvalidValueError, match=next(iter(bad))):
-            AlertSettings(**bad)
-    with pytest.raises(InvalidValueError, match="hop_s"):
-        AlertMonitor(st, hop_s=0.0)
-    # the same seconds at two hop lengths: raised and cleared after the same time
-    cls = np.zeros(SHAPE, np.int8)
-    for hop_s in (0.05, 0.025):
-        mon = AlertMonitor(st, hop_s=hop_s)
-        e = np.full(SHAPE, 20.0)
-        times = {}
-        hop_ms = int(round(hop_s * 1000))
-        for t_ms in range(hop_ms, 1001, hop_ms):
-            t = t_ms / 1000
-            e[6, 3] = 60.0 if 200 < t_ms <= 600 else 20.0  # marked from 0.2 s to 0.6 s
-            for edge in mon.update(t, 0.0, e, cls, OK, CONTACT).edges:
-                times[edge.active] = t
-        assert times[True] == pytest.approx(0.2 + 0.1) and times[False] == pytest.approx(0.6 + 0.3)
+def test_new_settings_take_effect_at_the_next_hop():
+    mon = AlertMonitor(AlertSettings(), CTX)
+    assert not edges_of(mon.update(hops(3, grasp=9.0)))
+    mon.configure(AlertSettings(overforce=OverforceSettings.for_limit(8.0)))
+    assert [e.kind for e in edges_of(mon.update(hops(1, grasp=9.0)))] == ["overforce"]
 
+
+# ------------------------------------------------------------------ stiff spot
+
+@pytest.mark.parametrize("modulus_kpa", [5.0, 20.0, 100.0, 400.0])
+def test_uniform_tissue_of_any_stiffness_never_raises_a_stiff_spot(modulus_kpa):
+    rng = np.random.default_rng(int(modulus_kpa))
+    m = modulus_kpa * rng.lognormal(0.0, 0.1, (200, *SHAPE))  # 10 % scatter taxel to taxel
+    mon = AlertMonitor(AlertSettings(), CTX)
+    assert not edges_of(mon.update(hops(200, modulus=m, klass=np.where(m > 80, 3, 1))), "stiff_spot")
+
+
+def _disc(value_kpa, background_kpa=15.0, centre=(9, 3), radius=1.6):
+    r, c = np.mgrid[0:SHAPE[0], 0:SHAPE[1]]
+    inside = (r - centre[0]) ** 2 + (c - centre[1]) ** 2 <= radius ** 2
+    return np.where(inside, value_kpa, background_kpa), inside
+
+
+def test_stiff_spot_raises_on_a_stiffer_region_naming_contrast_and_place():
+    m, inside = _disc(42.0)
+    mon = AlertMonitor(AlertSettings(), CTX)
+    ups = mon.update(hops(10, modulus=m))
+    (edge,) = edges_of(ups, "stiff_spot")
+    assert edge.state is AlertState.RAISED and edge.t_s == pytest.approx(4 * HOP_S)  # on_s = 0.1 s
+    assert edge.value == pytest.approx(2.8)
+    assert edge.message.startswith("stiff spot: 2.8x the surrounding 15 kPa, 9 taxels at rows 8-10, cols 2-4")
+    assert set(edge.taxels) == set(map(tuple, np.argwhere(inside)))
+    assert (9, 3) in edge.taxels  # the centre
+
+
+def test_stiff_spot_needs_the_contrast_an_area_and_a_surrounding():
+    mon = AlertMonitor(AlertSettings(), CTX)
+    m, _ = _disc(28.0)  # 1.9x: below the 2x contrast
+    assert not edges_of(mon.update(hops(20, modulus=m)), "stiff_spot")
+    one = np.full(SHAPE, 15.0)
+    one[4, 4] = 150.0  # one odd taxel (a faulty one?) is no region
+    assert not edges_of(mon.update(hops(20, modulus=one)), "stiff_spot")
+    m, inside = _disc(60.0)
+    lonely = np.where(inside, True, False)  # nothing around it is in contact: no contrast to read
+    assert not edges_of(mon.update(hops(20, modulus=m, contact=lonely)), "stiff_spot")
+    lo = np.where(inside, 25.0, 14.0)  # interval floors below 2x: the contrast is not certain
+    assert not edges_of(mon.update(hops(20, modulus=m, lo=lo)), "stiff_spot")
+
+
+def test_stiff_spot_hysteresis_per_taxel_and_in_time():
+    st = StiffSpotSettings(on_s=0.05, off_s=0.1)
+    mon = AlertMonitor(AlertSettings(stiff_spot=st), CTX)
+    on, _ = _disc(40.0)
+    mid, _ = _disc(27.0)  # 1.8x: keeps a marked region, does not start one
+    off, _ = _disc(21.0)  # 1.4x
+    seq = np.stack([on] * 2 + [mid] * 5 + [off] * 4 + [mid] * 4)
+    ups = mon.update(hops(len(seq), modulus=seq))
+    states = [(i, e.state) for i, u in enumerate(ups) for e in u.edges]
+    assert states == [(1, AlertState.RAISED), (10, AlertState.CLEARED)]
+    cleared = edges_of(ups, "stiff_spot")[1]
+    assert cleared.value == pytest.approx(1.4) and "now 1.4x the surrounding 15 kPa" in cleared.message
+
+
+def test_out_of_range_readings_count_at_the_edge_of_the_range_as_a_bound():
+    """A carcinoma in fat that reads 'softer than measurable': the contrast is at least range-floor based."""
+    m, inside = _disc(25.0, background_kpa=np.nan)
+    flag = np.where(inside, Flag.OK, Flag.SOFTER_THAN_MEASURABLE)
+    mon = AlertMonitor(AlertSettings(), CTX)
+    (edge,) = edges_of(mon.update(hops(10, modulus=m, flag=flag)), "stiff_spot")
+    assert edge.value == pytest.approx(25.0 / 4.0)
+    assert "at least 6.2x the surrounding (softer than 4.0 kPa)" in edge.message
+
+
+def test_a_stiff_region_up_to_half_the_contact_keeps_its_centre():
+    """The surrounding is the tissue outside the candidates: a big inclusion does not raise its own baseline."""
+    m, inside = _disc(80.0, centre=(8, 4), radius=3.6)  # ~40 of 128 taxels
+    mon = AlertMonitor(AlertSettings(), CTX)
+    (edge,) = edges_of(mon.update(hops(10, modulus=m)), "stiff_spot")
+    assert (8, 4) in edge.taxels and len(edge.taxels) == inside.sum()
+
+
+# ------------------------------------------------------------------ stiff tissue
+
+def test_stiff_tissue_is_a_silent_notice_when_the_whole_contact_is_hard():
+    mon = AlertMonitor(AlertSettings(), CTX)
+    ups = mon.update(hops(40, modulus=110.0, klass=3))
+    (edge,) = edges_of(ups)
+    assert edge.kind == "stiff_tissue" and alert_kind("stiff_tissue").severity == "notice"
+    assert edge.message == "stiff tissue: 128 of 128 contacted taxels read hard (median 110 kPa)"
+    assert edge.value == pytest.approx(110.0)
+    m = np.full(SHAPE, 110.0)
+    m[:4] = 40.0
+    ups = mon.update(hops(40, modulus=m, klass=np.where(m > 80, 3, 2)))
+    (edge,) = edges_of(ups)
+    assert edge.state is AlertState.CLEARED and edge.message.startswith("stiff tissue cleared: 96 of 128")
+
+
+# ------------------------------------------------------------------ sensor lost
+
+def test_sensor_lost_clears_the_others_as_unknown_and_only_the_source_clears_it():
+    mon = AlertMonitor(AlertSettings(), CTX)
+    mon.update(hops(2, grasp=20.0))
+    upd = mon.set_sensor_lost(True, 1.0, 101.0, "stalled")
+    assert [a.kind for a in upd.active] == ["sensor_lost"] and upd.active[0].message == "sensor lost: stalled"
+    assert [(e.kind, e.state.value, e.message) for e in upd.edges] == [
+        ("overforce", "cleared", "overforce: unknown while the sensor is lost"),
+        ("sensor_lost", "raised", "sensor lost: stalled")]
+    assert math.isnan(upd.edges[0].value)
+    mon.reset()  # a new stream does not find the sensor
+    assert mon.sensor_lost
+    upd = mon.set_sensor_lost(False, 3.0, 103.0)
+    assert not upd.active and upd.edges[0].message == "sensor back"
+
+
+def test_hops_at_once_equal_hop_by_hop():
+    """The pipeline hands blocks of k hops: the alerts do not depend on how the hops are grouped."""
+    rng = np.random.default_rng(7)
+    k = 600
+    m = rng.uniform(10.0, 30.0, (k, *SHAPE))
+    on = (np.arange(k) // 40) % 2 == 1
+    m[on, 5:8, 3:6] *= rng.uniform(1.5, 3.0, (on.sum(), 3, 3))
+    flag = np.where(rng.random(m.shape) < 0.05, int(Flag.NO_READING), 0).astype(np.int8)
+    t = np.arange(k) * HOP_S
+    force = 0.05 * (1 + 0.2 * np.sin(2 * np.pi * 1.3 * t))[:, None, None] * np.ones((k, *SHAPE))
+    force[:, 2:5] *= 1 + 0.1 * np.sin(2 * np.pi * 1.3 * t)[:, None, None]
+    grasp = 11.0 + 2.0 * np.sin(np.arange(k) / 4.0)
+    m = np.where(flag == Flag.OK, m, np.nan)
+    whole = hops(k, grasp=grasp, force=force, modulus=m, flag=flag, klass=np.where(m > 80, 3, 1))
+    one = AlertMonitor(AlertSettings(), CTX)
+    many = AlertMonitor(AlertSettings(), CTX)
+    a = many.update(whole)
+    b = []
+    cuts = [0, *sorted(set(rng.integers(1, k, 60).tolist())), k]
+    for i, j in zip(cuts[:-1], cuts[1:], strict=True):
+        b += one.update(HopInputs(*(getattr(whole, f)[i:j] for f in HopInputs.__dataclass_fields__)))
+    assert a == b
+    assert {e.kind for e in edges_of(a)} >= {"overforce", "stiff_spot", "vessel"}
+
+
+# ------------------------------------------------------------------ vessel
+
+def _band_forces(k, rate_hz=1.2, pulse=0.06, band=slice(6, 10), jaw_n=6.0, hop_s=HOP_S, still=False,
+                 common=0.0, creep=0.0, seed=0, vibration=0.25):
+    """Per-hop taxel forces under a held jaw force: a band carrying more, pulsing (or not) at ``rate_hz``.
+
+    Force control: the band's gain comes out of the rest of the jaw. ``common`` adds a pulse of the
+    whole jaw (every taxel alike), ``creep`` a slow exponential change of the band's share (a
+    viscoelastic band settling), ``vibration`` the 10 Hz grasp vibration.
+    """
+    t = np.arange(1, k + 1) * hop_s
+    share = np.ones(SHAPE)
+    share[band] = 8.0
+    wave = np.zeros(k) if still else pulse * np.sin(2 * np.pi * rate_hz * t)
+    wave = wave + creep * np.exp(-t / 0.8)
+    s = np.broadcast_to(share, (k, *SHAPE)).copy()
+    s[:, band] *= (1 + wave)[:, None, None]
+    s /= s.sum(axis=(1, 2), keepdims=True)
+    jaw = jaw_n * (1 + vibration * np.sin(2 * np.pi * 10.0 * t)) * (1 + common * np.sin(2 * np.pi * rate_hz * t))
+    noise = np.random.default_rng(seed).normal(0.0, 1e-4, (k, *SHAPE))
+    return s * jaw[:, None, None] + noise
+
+
+def _vessel_edges(force, contact=True, ctx=CTX):
+    mon = AlertMonitor(AlertSettings(), ctx)
+    k = force.shape[0]
+    return edges_of(mon.update(hops(k, grasp=force.sum(axis=(1, 2)), force=force, contact=contact,
+                                    hop_s=ctx.hop_s)), "vessel")
+
+
+@pytest.mark.parametrize("rate_hz", [0.75, 1.2, 2.0, 2.9])
+def test_a_pulsing_band_raises_vessel_within_about_three_beats_with_its_rate(rate_hz):
+    edges = _vessel_edges(_band_forces(int(8 / HOP_S), rate_hz))
+    first = edges[0]
+    assert first.state is AlertState.RAISED
+    assert first.t_s <= 0.25 + max(3.0 / rate_hz, 1.25) + 0.5  # settle, three beats (1.25 s at least), 2 tests
+    assert first.value == pytest.approx(60 * rate_hz, abs=4.0)
+    assert f"pulse at {first.value:.0f}/min" in first.message
+    rows = {r for r, _ in first.taxels}
+    assert rows == {6, 7, 8, 9}, first.taxels  # the band, not the rest of the jaw
+    assert len(edges) == 1  # and it stays raised while the pulse lasts
+
+
+@pytest.mark.parametrize("case", ["still", "common", "creep", "slow", "fast", "noise"])
+def test_no_vessel_without_a_band_pulsing_at_a_heart_rate(case):
+    k = int(8 / HOP_S)
+    force = {
+        "still": lambda: _band_forces(k, still=True),  # a stiff band that does not pulse
+        "common": lambda: _band_forces(k, still=True, common=0.1),  # the whole jaw pulses alike
+        "creep": lambda: _band_forces(k, still=True, creep=0.2),  # the band's share settles slowly
+        "slow": lambda: _band_forces(k, rate_hz=0.3),  # breathing, not a pulse
+        "fast": lambda: _band_forces(k, rate_hz=6.0),  # tremor, not a pulse
+        "noise": lambda: _band_forces(k, still=True) + np.random.default_rng(3).normal(0, 0.003, (k, *SHAPE)),
+    }[case]()
+    assert not _vessel_edges(force)
+
+
+def test_vessel_clears_when_the_jaw_lets_go_and_needs_a_steady_grasp():
+    k = int(6 / HOP_S)
+    force = _band_forces(k)
+    force[int(4 / HOP_S):] = 0.0  # released at 4 s
+    contact = np.ones((k, *SHAPE), bool)
+    contact[int(4 / HOP_S):] = False
+    edges = _vessel_edges(force, contact)
+    assert [e.state for e in edges] == [AlertState.RAISED, AlertState.CLEARED]
+    assert 4.0 < edges[1].t_s <= 4.0 + 1.0 + 0.05  # off_s after the last positive test
+    assert edges[1].message.startswith("vessel cleared: no steady grasp") and math.isnan(edges[1].value)
+
+
+def test_vessel_works_at_another_hop_length():
+    ctx = AlertContext(hop_s=0.05, pitch_mm=1.0)
+    edges = _vessel_edges(_band_forces(int(8 / 0.05), 1.2, hop_s=0.05, vibration=0.0), ctx=ctx)
+    assert edges and edges[0].value == pytest.approx(72, abs=4)
+
+
+# ------------------------------------------------------------------ through the pipeline
 
 def test_overforce_end_to_end_from_film_counts():
     """A squeeze of the whole jaw from 0 to 16 N and back raises and clears overforce once."""
@@ -145,26 +346,24 @@ def test_overforce_end_to_end_from_film_counts():
     pipe = Pipeline(dev, curve, load_classes())
     hop = pipe.hop_frames
     maps = pipe.process(counts)
-    edges = [(i, e) for i, m in enumerate(maps) for e in m.edges if e.kind is AlertKind.OVERFORCE]
+    edges = [(i, e) for i, m in enumerate(maps) for e in m.edges if e.kind == "overforce"]
     assert [e.active for _, e in edges] == [True, False]
-    (i_on, _), (i_off, _) = edges
+    (i_on, on), (i_off, off) = edges
     grasp = [m.grasp_force_n for m in maps]
-    assert grasp[i_on - 1] < 12.0 <= grasp[i_on]
-    assert grasp[i_off - 1] >= 10.0 > grasp[i_off]
-    # and the grasp force is the true one (hop mean of the jaw force)
-    for i in (i_on, i_off):
-        k = int(round(maps[i].time_s * rate))
+    assert grasp[i_on - 1] < 12.0 <= grasp[i_on] == on.value
+    assert grasp[i_off - 1] >= 10.0 > grasp[i_off] == off.value
+    assert number(on.message) == pytest.approx(on.value, abs=0.05)
+    assert number(off.message.split("to ", 1)[1]) == pytest.approx(off.value, abs=0.05)
+    for i in (i_on, i_off):  # the grasp force is the true one (hop mean of the jaw force)
+        k = int(round(maps[i].t_s * rate))
         assert grasp[i] == pytest.approx(128 * per_taxel[k - hop + 1:k + 1].mean(), rel=0.01)
-    active = [m for m in maps if any(a.kind is AlertKind.OVERFORCE for a in m.alerts)]
+    active = [m for m in maps if any(a.kind == "overforce" for a in m.alerts)]
     assert all(m.grasp_force_n >= 10.0 for m in active)
 
 
 def test_frames_left_over_after_a_loss_do_not_raise_overforce_again():
     """Overforce, then the sensor is lost while frames are still queued: only sensor-lost stays,
     and its cue sounds (it must not be drowned by a repeating overforce cue)."""
-    from devices.types import SourceState
-    from feedback.types import CueKind
-
     dev = load_device_config()
     curve = load_calibration()
     rate = dev.sample_rate_hz
@@ -173,36 +372,11 @@ def test_frames_left_over_after_a_loss_do_not_raise_overforce_again():
     counts = film_counts(dev, curve.force_ratio(np.full(SHAPE, 30.0)), per_taxel)
     pipe = Pipeline(dev, curve, load_classes())
     maps = pipe.process(counts[:2000])
-    assert any(a.kind is AlertKind.OVERFORCE for a in maps[-1].alerts)
-    lost = pipe.set_source_state(SourceState.DISCONNECTED, maps[-1].time_s + 0.01, "port gone")
-    assert [a.kind for a in lost.alerts] == [AlertKind.SENSOR_LOST]
+    assert any(a.kind == "overforce" for a in maps[-1].alerts)
+    lost = pipe.set_source_state(SourceState.DISCONNECTED, maps[-1].t_s + 0.01, "port gone")
+    assert [a.kind for a in lost.alerts] == ["sensor_lost"]
     leftover = pipe.process(counts[2000:])
     assert leftover and not any(m.live for m in leftover)
-    assert all([a.kind for a in m.alerts] == [AlertKind.SENSOR_LOST] for m in leftover)
-    cues = [c.kind for m in [lost, *leftover] for c in m.cues]
-    assert CueKind.SENSOR_LOST in cues and CueKind.OVERFORCE not in cues
-
-
-def test_hops_at_once_equal_hop_by_hop_updates():
-    """hard_taxels_hops + update_marked (the pipeline's path) give what update gives hop by hop."""
-    rng = np.random.default_rng(7)
-    k = 100
-    modulus = rng.uniform(10.0, 30.0, (k, *SHAPE))
-    on = (np.arange(k) // 20) % 2 == 1  # an inclusion that comes and goes (0.5 s at a time)
-    modulus[on, 5:7, 3:5] *= rng.uniform(1.4, 2.6, (on.sum(), 2, 2))  # around both factors
-    flag = np.where(rng.random(modulus.shape) < 0.05, int(Flag.NO_READING), 0).astype(np.int8)
-    contact = rng.random(modulus.shape) < 0.95
-    klass = np.where(modulus > 50.0, 2, 0).astype(np.int8)
-    grasp = 11.0 + 2.0 * np.sin(np.arange(k) / 4.0)  # overforce raises and clears
-    usable = contact & (flag == Flag.OK)
-    median, count = neighbour_median_kpa(modulus, usable, AlertSettings().hard_radius_taxels)
-    one, many = (AlertMonitor(AlertSettings(), hardest_class=2, hop_s=0.025) for _ in range(2))
-    marks = many.hard_taxels_hops(modulus, klass, flag, contact, (median, count))
-    seen = set()
-    for i in range(k):
-        a = one.update(0.025 * i, grasp[i], modulus[i], klass[i], flag[i], contact[i])
-        b = many.update_marked(0.025 * i, grasp[i], modulus[i], marks[i])
-        assert a == b
-        seen.update((e.kind, e.active) for e in a.edges)
-    assert {(AlertKind.OVERFORCE, True), (AlertKind.OVERFORCE, False),
-            (AlertKind.HARD_INCLUSION, True), (AlertKind.HARD_INCLUSION, False)} <= seen
+    assert all([a.kind for a in m.alerts] == ["sensor_lost"] for m in leftover)
+    cues = [c.sound for m in [lost, *leftover] for c in m.cues]
+    assert "sensor_lost" in cues and "overforce" not in cues

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from devices.errors import InvalidValueError
+from feedback.alerts import sounds
 from feedback.cues import (
     PCM_RATE_HZ,
     CueDecider,
@@ -15,7 +16,7 @@ from feedback.cues import (
     tone_for,
     tones_for,
 )
-from feedback.types import Alert, AlertKind, Cue, CueKind, Flag, Tone
+from feedback.types import Alert, AlertState, Cue, Flag, Tone
 
 SHAPE = (16, 8)
 
@@ -83,52 +84,76 @@ def test_pcm_is_phase_continuous_across_calls():
 def test_silence_and_cue_sounds():
     s = Synthesizer()
     assert not s.render(4800, Tone(0.0, 0.0)).any()
-    pcm = s.render(9600, Tone(0.0, 0.0), [Cue(CueKind.HARD_INCLUSION, 0.0)])
+    pcm = s.render(9600, Tone(0.0, 0.0), [Cue("stiff_spot", 0.0)])
     assert peak_hz(pcm[:2880]) == pytest.approx(1320.0, abs=5)  # 0-60 ms
     assert peak_hz(pcm[4800:7680]) == pytest.approx(1760.0, abs=5)  # 100-160 ms
     rest = s.render(48000, Tone(0.0, 0.0))
     assert not rest.any()  # the cue ended inside the first call
     long = Synthesizer()
-    first = long.render(480, Tone(0.0, 0.0), [Cue(CueKind.SENSOR_LOST, 0.0)])
+    first = long.render(480, Tone(0.0, 0.0), [Cue("sensor_lost", 0.0)])
     later = long.render(48000, Tone(0.0, 0.0))
     assert first.any() and later[:12000].any()  # a cue runs on into later calls
     i16 = to_int16(np.array([-2.0, -1.0, 0.0, 0.5, 1.0]))
     assert i16.tolist() == [-32767, -32767, 0, 16384, 32767]
 
 
+@pytest.mark.parametrize("name", sorted(sounds()))
+def test_every_cue_plays_its_documented_notes(name):
+    """Each note of each kind's sound, by FFT over the note's own time: the pitch docs/pipeline.md lists."""
+    sound = sounds()[name]
+    pcm = Synthesizer().render(int(PCM_RATE_HZ * (sound.duration_s + 0.05)), Tone(), [Cue(name, 0.0)])
+    for note in sound.notes:
+        a = int((note.start_s + 0.01) * PCM_RATE_HZ)
+        b = int((note.start_s + note.duration_s - 0.01) * PCM_RATE_HZ)
+        assert peak_hz(pcm[a:b]) == pytest.approx(note.freq_hz, abs=15), (name, note)
+
+
 def _alert(kind, active=True, t=0.0):
-    return Alert(kind, kind.value, t, active)
+    return Alert(kind, AlertState.RAISED if active else AlertState.CLEARED, t, kind)
 
 
 def test_cue_decisions_repeat_and_rate_limit():
-    d = CueDecider(CueSettings(min_gap_s=0.4, overforce_repeat_s=1.0, hard_inclusion_interval_s=2.0))
-    over = _alert(AlertKind.OVERFORCE)
-    hard = _alert(AlertKind.HARD_INCLUSION)
+    d = CueDecider(CueSettings(min_gap_s=0.4))
+    over = _alert("overforce")
+    spot = _alert("stiff_spot")
     out = []
     t = 0.0
     while t < 3.0 + 1e-9:
         edges = ()
         if abs(t) < 1e-9:
-            edges = (over, hard)
-        active = (over, hard) if t < 2.5 else ()
+            edges = (over, spot)
+        active = (over, spot) if t < 2.5 else ()
         if abs(t - 2.5) < 1e-9:
-            edges = (_alert(AlertKind.OVERFORCE, False, t), _alert(AlertKind.HARD_INCLUSION, False, t))
-        out += [(round(c.time_s, 2), c.kind) for c in d.update(t, active, edges)]
+            edges = (_alert("overforce", False, t), _alert("stiff_spot", False, t))
+        out += [(round(c.t_s, 2), c.sound) for c in d.update(t, active, edges)]
         t = round(t + 0.05, 10)
-    # overforce first (most urgent), hard inclusion after the minimum gap, overforce every second
-    assert out == [(0.0, CueKind.OVERFORCE), (0.4, CueKind.HARD_INCLUSION),
-                   (1.0, CueKind.OVERFORCE), (2.0, CueKind.OVERFORCE)]
+    # overforce first (most urgent), the stiff spot after the minimum gap, overforce every second
+    assert out == [(0.0, "overforce"), (0.4, "stiff_spot"), (1.0, "overforce"), (2.0, "overforce")]
+
+
+def test_vessel_repeats_while_it_lasts_and_outranks_a_stiff_spot():
+    d = CueDecider()
+    vessel, spot = _alert("vessel"), _alert("stiff_spot")
+    got = [(t, c.sound) for t in (0.0, 0.5, 1.0, 3.0, 6.0)
+           for c in d.update(t, (vessel, spot), (vessel, spot) if t == 0.0 else ())]
+    assert got == [(0.0, "vessel"), (0.5, "stiff_spot"), (3.0, "vessel"), (6.0, "vessel")]
+
+
+def test_a_notice_is_silent():
+    d = CueDecider()
+    notice = _alert("stiff_tissue")
+    assert d.update(0.0, (notice,), (notice,)) == () and d.update(5.0, (notice,), ()) == ()
 
 
 def test_sensor_lost_repeats_and_sensor_back_once():
-    d = CueDecider(CueSettings(sensor_lost_repeat_s=3.0))
-    lost = _alert(AlertKind.SENSOR_LOST)
-    got = [c.kind for c in d.update(0.0, (lost,), (lost,))]
-    got += [c.kind for c in d.update(1.0, (lost,), ())]
-    got += [c.kind for c in d.update(3.0, (lost,), ())]
-    got += [c.kind for c in d.update(3.5, (), (_alert(AlertKind.SENSOR_LOST, False),))]
-    got += [c.kind for c in d.update(4.0, (), ())]
-    assert got == [CueKind.SENSOR_LOST, CueKind.SENSOR_LOST, CueKind.SENSOR_BACK]
+    d = CueDecider()
+    lost = _alert("sensor_lost")
+    got = [c.sound for c in d.update(0.0, (lost,), (lost,))]
+    got += [c.sound for c in d.update(1.0, (lost,), ())]
+    got += [c.sound for c in d.update(3.0, (lost,), ())]
+    got += [c.sound for c in d.update(3.5, (), (_alert("sensor_lost", False),))]
+    got += [c.sound for c in d.update(4.0, (), ())]
+    assert got == ["sensor_lost", "sensor_lost", "sensor_back"]
 
 
 def test_bad_settings_and_arguments():

@@ -9,7 +9,7 @@ from feedback.calibration import load_calibration
 from feedback.classes import load_classes
 from feedback.device_config import load_device_config
 from feedback.pipeline import Pipeline, PipelineSettings
-from feedback.types import NO_CLASS, AlertKind, CueKind, Flag
+from feedback.types import NO_CLASS, Flag
 from tests.feedback.synth import (
     as_block,
     film_counts,
@@ -80,7 +80,7 @@ def test_quasi_static_force_follows_the_grasp():
     p, maps = run(film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 40.0)), total))
     hop = p.hop_frames
     for m in maps:
-        i = int(round(m.time_s * RATE))
+        i = int(round(m.t_s * RATE))
         true_hop = total[i - hop + 1:i + 1].mean()
         assert abs(m.total_force_n[3, 3] - true_hop) < 0.001 + 0.01 * true_hop
         # the leak (120 s) costs up to t/leak_s of a held force
@@ -134,7 +134,7 @@ def test_answers_do_not_depend_on_chopping(hop_s):
         _, maps = run(counts, block=block, settings=settings)
         assert len(maps) == len(ref)
         for a, b in zip(maps, ref, strict=True):
-            assert a.time_s == b.time_s and a.grasp_force_n == pytest.approx(b.grasp_force_n, rel=1e-12)
+            assert a.t_s == b.t_s and a.device_time_s == b.device_time_s and a.grasp_force_n == pytest.approx(b.grasp_force_n, rel=1e-12)
             for x, y in zip(_fields(a), _fields(b), strict=True):
                 np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-15, equal_nan=True)
             for x, y in ((a.flag, b.flag), (a.class_index, b.class_index), (a.contact, b.contact),
@@ -145,7 +145,7 @@ def test_answers_do_not_depend_on_chopping(hop_s):
 
 def test_saturated_taxel_is_flagged_not_guessed_and_auto_tare_clears_it():
     p, maps = run(_stream())
-    at = [m for m in maps if 1.3 < m.time_s < 2.5]
+    at = [m for m in maps if 1.3 < m.t_s < 2.5]
     for m in at:
         assert m.invalid[2, 2] and m.flag[2, 2] == Flag.NO_READING and np.isnan(m.total_force_n[2, 2])
         assert (m.flag[0:2, 4:8] == Flag.OK).all()  # the rest keeps reading
@@ -160,9 +160,9 @@ def test_offsets_are_learnt_once_the_amplifier_has_settled():
     counts = film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 30.0)), np.zeros(n),
                          noise_counts=1.0, offset_counts=40.0)
     _, maps = run(counts)
-    early = [m for m in maps if m.time_s < 2.0]
+    early = [m for m in maps if m.t_s < 2.0]
     assert np.abs(early[-1].total_force_n).max() > 0.004  # 40 counts integrate to a drift
-    late = [m for m in maps if m.time_s > 12.0]
+    late = [m for m in maps if m.t_s > 12.0]
     assert all(np.abs(m.total_force_n).max() < 0.001 for m in late)
     assert not any(m.contact.any() for m in maps)
 
@@ -221,15 +221,15 @@ def test_sensor_lost_map_says_no_data_then_recovers():
     lost = p.set_source_state(SourceState.STALLED, 1.0)
     assert p.latest is lost and not lost.live and lost.source_state is SourceState.STALLED
     assert np.isnan(lost.modulus_kpa).all() and np.isnan(lost.total_force_n).all()
-    assert [a.kind for a in lost.alerts] == [AlertKind.SENSOR_LOST]
-    assert [c.kind for c in lost.cues] == [CueKind.SENSOR_LOST]
+    assert [a.kind for a in lost.alerts] == ["sensor_lost"]
+    assert [c.sound for c in lost.cues] == ["sensor_lost"]
     again = p.set_source_state(SourceState.DISCONNECTED, 4.5)
-    assert [c.kind for c in again.cues] == [CueKind.SENSOR_LOST]  # repeats while lost
+    assert [c.sound for c in again.cues] == ["sensor_lost"]  # repeats while lost
     p.set_source_state(SourceState.STREAMING, 5.0)
     maps = p.process(as_block(DEV, counts[1000:], 5000))
     assert maps[0].live and not maps[0].alerts
-    assert [e.kind for e in maps[0].edges] == [AlertKind.SENSOR_LOST] and not maps[0].edges[0].active
-    assert CueKind.SENSOR_BACK in [c.kind for m in maps for c in m.cues]
+    assert [e.kind for e in maps[0].edges] == ["sensor_lost"] and not maps[0].edges[0].active
+    assert "sensor_back" in [c.sound for m in maps for c in m.cues]
     # the window restarts after the gap: no reading until it has filled again
     assert (maps[0].flag == Flag.NO_READING).all() and (maps[-1].flag == Flag.OK).all()
 
@@ -281,19 +281,20 @@ def test_shipped_defaults_construct_and_run():
     assert (maps[-1].class_index == NO_CLASS).all()
 
 
-def test_hard_inclusion_found_in_the_map_with_its_cue():
+def test_stiff_spot_found_in_the_map_with_its_cue():
     n = int(2 * RATE)
     e = np.full((16, 8), 15.0)
     e[6:9, 2:4] = 60.0  # 4x its surroundings, but below the hardest class
     counts = film_counts(DEV, CURVE.force_ratio(e), vibration_force_n(n, RATE, 0.05, 0.02))
     _, maps = run(counts)
-    raised = [m for m in maps if any(x.kind is AlertKind.HARD_INCLUSION and x.active for x in m.edges)]
+    raised = [m for m in maps if any(x.kind == "stiff_spot" and x.active for x in m.edges)]
     assert len(raised) == 1
-    alert = next(a for a in raised[0].alerts if a.kind is AlertKind.HARD_INCLUSION)
+    alert = next(a for a in raised[0].alerts if a.kind == "stiff_spot")
     assert set(alert.taxels) == {(r, c) for r in range(6, 9) for c in range(2, 4)}
-    assert alert.value == pytest.approx(60.0, rel=0.05)
-    assert CueKind.HARD_INCLUSION in [c.kind for c in raised[0].cues]
-    assert all(a.kind is not AlertKind.OVERFORCE for m in maps for a in m.alerts)
+    assert alert.value == pytest.approx(4.0, rel=0.05)  # 60 kPa over the surrounding 15 kPa
+    assert "stiff spot: 4.0x the surrounding 15 kPa, 6 taxels at rows 6-8, cols 2-3" == alert.message
+    assert "stiff_spot" in [c.sound for c in raised[0].cues]
+    assert all(a.kind != "overforce" for m in maps for a in m.alerts)
     # the tone follows the stiffest contacted taxel
     tone = maps[-1].tone
     assert tone.gain > 0 and tone.pitch_hz == pytest.approx(Pipeline(DEV, CURVE, CLASSES).settings.cues.pitch_hz(60.0), rel=0.01)
@@ -323,17 +324,35 @@ def test_curve_and_classes_are_injectable():
         Pipeline(DEV, curve, classes, PipelineSettings(window_s=0.005, hop_s=0.001))
 
 
-def test_device_clock_extrapolates_from_the_last_block():
+def test_one_clock_from_the_first_frame_with_the_device_clock_kept():
     p = Pipeline(DEV, CURVE, CLASSES)
     n = 100
     t_us = (np.arange(n) * 1000 + 7_000_000).astype(np.uint64)  # device clock starts at 7 s
     host = 500.0 + np.arange(n) * 1e-3  # time.monotonic() on the host
     blk = FrameBlock(DEV.info, np.zeros((n, 16, 8, 2), np.int16), np.arange(n), t_us, host)
     maps = p.process(blk)
-    assert maps[-1].time_s == pytest.approx(7.099)
-    assert p.device_time_s(host[-1] + 2.5) == pytest.approx(7.099 + 2.5)
-    lost = p.set_source_state(SourceState.STALLED, p.device_time_s(host[-1] + 2.5))
-    assert lost.time_s == pytest.approx(9.599) and lost.alerts[0].time_s == pytest.approx(9.599)
+    assert maps[-1].t_s == pytest.approx(0.099) and maps[-1].device_time_s == pytest.approx(7.099)
+    assert p.t_s_at(host[-1] + 2.5) == pytest.approx(0.099 + 2.5)
+    lost = p.set_source_state(SourceState.STALLED, p.t_s_at(host[-1] + 2.5))
+    assert lost.t_s == pytest.approx(2.599) and lost.alerts[0].t_s == pytest.approx(2.599)
+    assert lost.alerts[0].device_time_s == pytest.approx(9.599)
+    # the device restarts its clock: t_s carries on by the host's arrival times, never back
+    p.set_source_state(SourceState.STREAMING, 2.6)
+    blk = FrameBlock(DEV.info, np.zeros((n, 16, 8, 2), np.int16), np.arange(n), np.arange(n) * 1000,
+                     host[-1] + 3.0 + np.arange(n) * 1e-3)
+    again = p.process(blk)
+    assert again[0].t_s == pytest.approx(0.099 + 3.0 + 0.024)
+    assert again[0].device_time_s == pytest.approx(0.024)
+
+
+def test_a_replay_keeps_the_logs_own_timeline_when_it_seeks():
+    p = Pipeline(DEV, CURVE, CLASSES)
+    p.set_time_origin(7.0, seekable=True)  # the log's first frame was at device time 7 s
+    for start_s in (10.0, 8.0):  # play from 3 s, then seek back to 1 s
+        t_us = (np.arange(100) * 1000 + start_s * 1e6).astype(np.uint64)
+        blk = FrameBlock(DEV.info, np.zeros((100, 16, 8, 2), np.int16), np.arange(100), t_us,
+                         np.arange(100) * 1e-3)
+        assert p.process(blk)[-1].t_s == pytest.approx(start_s - 7.0 + 0.099)
 
 
 def test_connecting_and_stopped_are_no_data_without_a_false_alarm():
@@ -342,10 +361,10 @@ def test_connecting_and_stopped_are_no_data_without_a_false_alarm():
     assert not m.live and not m.alerts and not m.cues
     p.set_source_state(SourceState.DISCONNECTED, 1.0)
     m = p.set_source_state(SourceState.CONNECTING, 2.0)  # reconnecting: still lost
-    assert [a.kind for a in m.alerts] == [AlertKind.SENSOR_LOST]
+    assert [a.kind for a in m.alerts] == ["sensor_lost"]
     m = p.set_source_state(SourceState.STOPPED, 3.0)
     assert not m.live and not m.alerts and not m.cues
-    assert [(e.kind, e.active) for e in m.edges] == [(AlertKind.SENSOR_LOST, False)]
+    assert [(e.kind, e.active) for e in m.edges] == [("sensor_lost", False)]
 
 
 def test_a_device_declaring_another_scale_is_reported_not_adopted():

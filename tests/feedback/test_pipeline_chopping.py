@@ -38,6 +38,6 @@ def test_small_blocks_give_the_same_maps_as_one_block(stream, kind):
     got = _maps(stream, cuts)
     assert len(got) == len(ref) > 0
     for g, r in zip(got, ref, strict=True):
-        assert g.time_s == r.time_s
+        assert g.t_s == r.t_s and g.device_time_s == r.device_time_s
         assert np.array_equal(g.flag, r.flag)
         assert np.array_equal(g.modulus_kpa, r.modulus_kpa, equal_nan=True)

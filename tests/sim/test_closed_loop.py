@@ -34,7 +34,7 @@ def run_pipeline(sim: TissueSimulator, seconds: float):
 
 
 def held(maps, after_s):
-    return [m for m in maps if m.time_s >= after_s]
+    return [m for m in maps if m.t_s >= after_s]
 
 
 @pytest.mark.parametrize("position", [(31.0, 14.5), (26.7, 17.2), (30.0, 15.0)])
@@ -67,11 +67,11 @@ def test_grasp_cycles_close_the_loop_too():
     """The repeating grasp (close, squeeze, vibrating hold, release) reads during each hold."""
     sim = TissueSimulator(parse_phantom(HARD_DISC), position_mm=(30.0, 15.0), seed=5)
     maps = run_pipeline(sim, 2.8)
-    hold = [m for m in maps if 1.2 <= m.time_s <= 2.5]
+    hold = [m for m in maps if 1.2 <= m.t_s <= 2.5]
     modulus = np.nanmedian(np.stack([m.modulus_kpa for m in hold]), axis=0)
     truth = sim.taxel_modulus_kpa()
     assert np.nanmedian(modulus[truth == BACKGROUND_KPA]) == pytest.approx(BACKGROUND_KPA, rel=0.25)
-    released = [m for m in maps if m.time_s > 2.8 - 0.05]
+    released = [m for m in maps if m.t_s > 2.8 - 0.05]
     assert not released or not released[-1].contact.any()
 
 
@@ -123,8 +123,8 @@ def test_training_mode_moving_the_grasp_moves_the_hard_spot():
         modulus = np.nanmedian(np.stack([m.modulus_kpa for m in maps]), axis=0)
         return float(np.nanmax(modulus)), np.unravel_index(np.nanargmax(modulus), modulus.shape)
 
-    top_before, _ = peak([m for m in before if m.time_s > 1.0])
-    top_after, (r, c) = peak([m for m in after if m.time_s > 3.0])
+    top_before, _ = peak([m for m in before if m.t_s > 1.0])
+    top_after, (r, c) = peak([m for m in after if m.t_s > 3.0])
     assert top_before == pytest.approx(BACKGROUND_KPA, rel=0.25)  # the disc is outside the jaw
     assert top_after > 4 * BACKGROUND_KPA
     assert abs(r - (sim.info.rows - 1) / 2) <= 1 and abs(c - (sim.info.cols - 1) / 2) <= 1
