@@ -138,6 +138,11 @@ class Pipeline:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
         self._window.tare()
 
+    def set_overforce_threshold(self, on_n: float) -> None:
+        """Raise the overforce alert (and its cue) at ``on_n`` N of grasp force from the next hop on."""
+        limit = self.settings.alerts.of("overforce").with_limit(on_n)
+        self.set_alert_settings(self.settings.alerts.replace(overforce=limit))
+
     def set_source_state(self, state: SourceState, t_s: float, reason: str = "") -> TactileMap | None:
         """Tell the pipeline what the source is doing; returns a "no data" map unless it streams.
 

@@ -16,8 +16,6 @@ from feedback.alerts.base import (
     register,
 )
 
-CLEAR_FRACTION = 10.0 / 12.0  # the default clear level as a fraction of the limit (10 N of 12 N)
-
 
 @dataclass(frozen=True)
 class OverforceSettings:
@@ -38,10 +36,9 @@ class OverforceSettings:
             raise InvalidValueError(f"overforce setting off_n ({self.off_n:g} N) must not exceed "
                                     f"on_n ({self.on_n:g} N)")
 
-    @classmethod
-    def for_limit(cls, on_n: float) -> OverforceSettings:
-        """A limit with the default clear level below it (``CLEAR_FRACTION`` of it)."""
-        return cls(on_n=float(on_n), off_n=float(on_n) * CLEAR_FRACTION)
+    def with_limit(self, on_n: float) -> OverforceSettings:
+        """These settings raised at ``on_n`` N, clearing at the same fraction of it as now."""
+        return OverforceSettings(on_n=float(on_n), off_n=float(on_n) * self.off_n / self.on_n)
 
 
 @register

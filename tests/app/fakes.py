@@ -105,14 +105,15 @@ class FakePipeline:
         self._lost_sent = False
         self._raised: dict[str, Alert] = {}
 
+    def set_overforce_threshold(self, on_n):
+        self.overforce_n = on_n
+
     def set_source_state(self, state, t_s=None):
         self._state = state
         if not state.is_live:
             return [self._map(None, cues=(Cue("sensor_lost", self._t),))]
         return []
 
-    def set_alert_settings(self, settings):
-        self.overforce_n = settings.of("overforce").on_n
 
     def process(self, block: FrameBlock):
         self._t = float(block.device_time_us[-1]) * 1e-6
@@ -227,6 +228,7 @@ class FakeRecorder:
 
 class FakeTraining:
     name = "fake-scenario"
+    scenario = "fake-scenario"
     description = "a fake patch with one hidden disc at (20, 10) mm"
 
     def __init__(self, src):
@@ -268,11 +270,6 @@ class FakeBackend:
 
     def make_pipeline(self, info):
         return FakePipeline(info, self.overforce_threshold_n)
-
-    def alert_settings(self):
-        from feedback.alerts import AlertSettings
-        from feedback.alerts.overforce import OverforceSettings
-        return AlertSettings(overforce=OverforceSettings.for_limit(self.overforce_threshold_n))
 
     def make_synth(self):
         def render(cues, tone, n):

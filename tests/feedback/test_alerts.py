@@ -98,7 +98,7 @@ def test_bad_settings_name_the_setting():
         VesselSettings(min_rate_hz=3.0, max_rate_hz=1.0)
     with pytest.raises(InvalidValueError, match="on_s"):
         StiffSpotSettings(on_s=float("nan"))
-    assert OverforceSettings.for_limit(15.0) == OverforceSettings(15.0, 12.5)
+    assert OverforceSettings().with_limit(15.0) == OverforceSettings(15.0, 12.5)
 
 
 # ------------------------------------------------------------------ overforce
@@ -121,7 +121,7 @@ def test_overforce_raises_at_the_limit_and_clears_below_the_clear_level_saying_w
 def test_new_settings_take_effect_at_the_next_hop():
     mon = AlertMonitor(AlertSettings(), CTX)
     assert not edges_of(mon.update(hops(3, grasp=9.0)))
-    mon.configure(AlertSettings(overforce=OverforceSettings.for_limit(8.0)))
+    mon.configure(AlertSettings(overforce=OverforceSettings().with_limit(8.0)))
     assert [e.kind for e in edges_of(mon.update(hops(1, grasp=9.0)))] == ["overforce"]
 
 
