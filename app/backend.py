@@ -200,8 +200,8 @@ class RecorderLink:
         return self.rec.stop()
 
 
-def alert_time_s(event) -> float:
-    """When an alert event's alert happened: its ``t_s`` (written up to a block later, at ``time_s``)."""
+def event_time_s(event) -> float:
+    """When an event's moment was: its ``t_s`` if it carries one (an alert, a scheduled marker), else when written."""
     t = event.data.get("t_s")
     return float(t) if isinstance(t, int | float) else float(event.time_s)
 
@@ -213,8 +213,8 @@ class ReplayControl:
         self.src = src
         self.tissue = tissue  # where a simulated log grasped, None for a recording of a device
         events = list(src.events)
-        self.markers = [(float(e.time_s), str(e.text)) for e in events if e.kind == "marker"]
-        self.alerts = [(alert_time_s(e), str(e.text)) for e in events
+        self.markers = [(event_time_s(e), str(e.text)) for e in events if e.kind == "marker"]
+        self.alerts = [(event_time_s(e), str(e.text)) for e in events
                        if e.kind == "alert" and e.data.get("state") == "raised"]
 
     @property

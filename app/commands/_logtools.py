@@ -92,3 +92,36 @@ def open_log(path: str):
     from devices.recording import open_recording
 
     return open_recording(path)
+
+
+class AlertEvents:
+    """Runs the pipeline on the frames a log gets and writes every alert edge it makes as an event.
+
+    ``write_event(kind, text, **data)`` is ``LogWriter.write_event`` or
+    ``Recorder.log_event``; each edge is written right after the block that
+    made it, and carries its own ``t_s`` (docs/recording.md).
+    """
+
+    def __init__(self, pipeline, write_event) -> None:
+        self.pipeline = pipeline
+        self._write = write_event
+        self.raised = 0
+        self.cleared = 0
+
+    def block(self, block) -> None:
+        self._edges(self.pipeline.process(block))
+
+    def state(self, state, reason: str = "") -> None:
+        """The source's state: a stall or a loss raises sensor_lost (stopped is not told: the log just ends)."""
+        if state.value != "stopped":
+            m = self.pipeline.set_source_state(state, self.pipeline.t_s_at(time.monotonic()), reason)
+            self._edges([] if m is None else [m])
+
+    def _edges(self, maps) -> None:
+        for m in maps:
+            for edge in m.edges:
+                self._write("alert", edge.message, **edge.event_data())
+                if edge.active:
+                    self.raised += 1
+                else:
+                    self.cleared += 1

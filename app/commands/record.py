@@ -18,9 +18,11 @@ def register(sub) -> None:
         help="record a serial sensor into a log (.mcap)",
         description=(
             "Record the frames, state changes and STATUS packets of a protocol-v1 sensor on "
-            "--port into a Palpate log (MCAP), with the device file and calibration embedded. "
-            "Stops after --duration seconds of recording, or on Ctrl-C / SIGTERM; the log is "
-            "flushed every 0.1 s, so even a crash keeps all but the last moments."
+            "--port into a Palpate log (MCAP), with the device file and calibration embedded, "
+            "and the alerts the feedback pipeline raises on it as events. Each line on standard "
+            "input is a marker with that text; --marker-at adds markers at set times. Stops after "
+            "--duration seconds of recording, or on Ctrl-C / SIGTERM; the log is flushed every "
+            "0.1 s, so even a crash keeps all but the last moments."
         ),
     )
     p.add_argument("--port", required=True, metavar="PATH", help="serial port of the sensor (or an emulator's link)")
@@ -32,8 +34,44 @@ def register(sub) -> None:
                    help="device file to embed (default: the shipped default device)")
     p.add_argument("--calibration", default=None, metavar="FILE",
                    help="calibration file to embed (default: the shipped calibration)")
+    p.add_argument("--marker-at", type=_marker, action="append", default=[], metavar="S=TEXT",
+                   help="a marker with TEXT at S seconds from the first frame (repeatable)")
     p.add_argument("--baudrate", type=int, default=None, metavar="BAUD", help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
+
+
+def _marker(text: str) -> tuple[float, str]:
+    """``S=TEXT``: a marker at S seconds (>= 0) from the first frame."""
+    import math
+
+    at, sep, label = text.partition("=")
+    try:
+        seconds = float(at)
+    except ValueError:
+        seconds = math.nan
+    if not sep or not label.strip() or not (math.isfinite(seconds) and seconds >= 0):
+        raise argparse.ArgumentTypeError(f"expected S=TEXT with S seconds >= 0 and some text, got {text!r}")
+    return seconds, label.strip()
+
+
+def _stdin_markers():
+    """A queue that gets each line of standard input (a marker), read on a daemon thread."""
+    import queue
+    import threading
+
+    lines: queue.SimpleQueue[str] = queue.SimpleQueue()
+
+    def read() -> None:
+        try:
+            for line in sys.stdin:
+                if line.strip():
+                    lines.put(line.strip())
+        except (OSError, ValueError):  # no usable stdin (closed, not text): no markers from it
+            pass
+
+    if sys.stdin is not None:
+        threading.Thread(target=read, name="record stdin markers", daemon=True).start()
+    return lines
 
 
 def _attachments(device_file: str | None, calibration: str | None):
@@ -47,17 +85,20 @@ def _attachments(device_file: str | None, calibration: str | None):
 
     out = {}
     checked = {}
+    curve = None
     for name, given, default, check in (
         (DEVICE_ATTACHMENT, device_file, DEFAULT_DEVICE, load_device_config),
         (CALIBRATION_ATTACHMENT, calibration, default_calibration_path(), load_calibration),
     ):
         path = Path(given) if given is not None else Path(default)
         checked[name] = check(path)  # a log must not embed a file Palpate cannot read back
+        if name == CALIBRATION_ATTACHMENT:
+            curve = checked[name]
         try:
             out[name] = ("application/toml", path.read_bytes())
         except OSError as exc:
             raise FileFormatError(f"{path}: cannot be read ({exc.strerror})") from None
-    return out, checked[DEVICE_ATTACHMENT]
+    return out, checked[DEVICE_ATTACHMENT], curve
 
 
 def _device_file_warning(device, info, device_file: str | None) -> str | None:
@@ -73,18 +114,28 @@ def _device_file_warning(device, info, device_file: str | None) -> str | None:
 
 
 def run(args) -> int:
-    from app.commands._logtools import new_log_path
-    from devices.errors import DeviceError
+    import queue
+
+    from app.commands._logtools import AlertEvents, new_log_path
+    from devices.errors import DeviceError, InvalidValueError
     from devices.recorder import Recorder
     from devices.serial_source import SerialSource
+    from feedback.pipeline import Pipeline
 
     if args.out is not None:
         new_log_path(args.out)
-    attachments, device = _attachments(args.device_file, args.calibration)
+    late = [f"{s:g}={t}" for s, t in args.marker_at if args.duration is not None and s > args.duration]
+    if late:
+        raise InvalidValueError(f"--marker-at {late[0]}: after the end of the recording (--duration "
+                                f"{args.duration:g})")
+    attachments, device, curve = _attachments(args.device_file, args.calibration)
     kwargs = {} if args.baudrate is None else {"baudrate": args.baudrate}
     source = SerialSource(args.port, **kwargs)
     recorder = Recorder(args.out, label="palpate-record", source_name=f"serial:{args.port}",
                         attachments=attachments)
+    alerts = AlertEvents(Pipeline(device, curve), recorder.log_event)
+    scheduled = sorted(args.marker_at)
+    typed = _stdin_markers()
     stop_reason = ["duration reached"]
 
     def on_term(signum, frame):  # noqa: ARG001 - signal API
@@ -94,32 +145,59 @@ def run(args) -> int:
     previous = signal.signal(signal.SIGTERM, on_term)
     source.start()
     try:
-        recorder.start(source)
+        recorder.start()  # push mode: this loop reads the sensor, runs the pipeline, hands both over
         t_start = time.monotonic()
         first_frame_at = None
+        warned = False
         while True:
-            time.sleep(0.05)
+            block = source.read(timeout=0.05)
             if recorder.error is not None:
                 break
+            if block is not None and len(block):
+                recorder.submit(block)
+                if alerts is not None:
+                    try:
+                        alerts.block(block)
+                    except InvalidValueError:  # not the device the device file describes: no alerts
+                        alerts = None
+            for change in source.state_changes():
+                recorder.log_state(change.state, change.reason)
+                if alerts is not None:
+                    alerts.state(change.state, change.reason)
+            for status in source.status_messages():
+                recorder.log_event("status", status.text, code=int(status.code),
+                                   device_time_us=int(status.device_time_us))
             now = time.monotonic()
             if first_frame_at is None:
-                if recorder.frames:
+                if block is not None and len(block):
                     first_frame_at = now
-                    warning = _device_file_warning(device, source.info, args.device_file)
-                    if warning:
-                        print(warning, file=sys.stderr, flush=True)
                 elif now - t_start > FIRST_FRAME_TIMEOUT_S:
                     raise DeviceError(f"{args.port}: no frames in {FIRST_FRAME_TIMEOUT_S:g} s "
                                       f"(state {source.state.value}); nothing recorded")
-            elif args.duration is not None and now - first_frame_at >= args.duration:
+                continue
+            if not warned:
+                warned = True
+                warning = _device_file_warning(device, source.info, args.device_file)
+                if warning:
+                    print(warning, file=sys.stderr, flush=True)
+            elapsed = recorder.duration_s
+            while scheduled and scheduled[0][0] <= elapsed:
+                at_s, text = scheduled.pop(0)
+                recorder.log_event("marker", text, t_s=at_s)
+            while True:
+                try:
+                    recorder.mark(typed.get_nowait())
+                except queue.Empty:
+                    break
+            if args.duration is not None and now - first_frame_at >= args.duration:
                 break
     except KeyboardInterrupt:
         if stop_reason[0] == "duration reached":
             stop_reason[0] = "interrupted"
     finally:
         signal.signal(signal.SIGTERM, previous)
-        result = recorder.stop(reason=stop_reason[0])
         source.stop()
+        result = recorder.stop(reason=stop_reason[0])
     if result.error is not None:
         print(f"palpate record: error: {result.error}", file=sys.stderr)
         return 2
@@ -127,6 +205,11 @@ def run(args) -> int:
         print(f"palpate record: error: {args.port}: no frames arrived; nothing recorded",
               file=sys.stderr)
         return 2
+    if scheduled:
+        print(f"palpate record: warning: the recording ended before --marker-at "
+              f"{', '.join(f'{s:g}={t}' for s, t in scheduled)}", file=sys.stderr)
+    counted = (f", {alerts.raised} alerts raised and {alerts.cleared} cleared" if alerts is not None
+               else "; no alerts (the sensor is not the device file's device)")
     print(f"palpate record: wrote {result.frames} frames ({result.duration_s:.3f} s) from "
-          f"{args.port} to {result.path}")
+          f"{args.port} to {result.path}{counted}")
     return 0

@@ -53,9 +53,10 @@ def run(args) -> int:
 
 
 def _run(args, stop) -> int:
-    from app.commands._logtools import new_log_path
+    from app.commands._logtools import AlertEvents, new_log_path
     from devices.errors import InvalidValueError
     from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
+    from feedback.pipeline import Pipeline
     from sim import defaults
     from sim.forward import TissueSimulator
     from sim.grasp import GraspProfile
@@ -86,6 +87,7 @@ def _run(args, stop) -> int:
         if path is not None and path.is_file():
             attachments[name] = ("application/toml", path.read_bytes())
     writer = LogWriter(args.out, info, source=f"palpate simulate {phantom.name}", attachments=attachments)
+    alerts = AlertEvents(Pipeline(defaults.device_config(), defaults.curve()), writer.write_event)
     reason = "finished"
     try:
         writer.write_event(
@@ -97,6 +99,7 @@ def _run(args, stop) -> int:
             block = source.read(timeout=0.2)
             if block is not None:
                 writer.write_block(block)
+                alerts.block(block)
             for change in source.state_changes():
                 writer.write_event("state", change.reason or change.state.value, state=change.state.value)
             writer.maybe_flush()
@@ -113,17 +116,20 @@ def _run(args, stop) -> int:
         source.stop()
         while (block := source.read()) is not None:
             writer.write_block(block)
+            alerts.block(block)
         for change in source.state_changes():
             writer.write_event("state", change.reason or change.state.value, state=change.state.value)
         writer.close(source.stats, reason=reason)
     summary = {"out": str(args.out), "tissue": phantom.name, "position_mm": [x_mm, y_mm],
                "seed": args.seed, "frames": writer.frames, "duration_s": writer.duration_s,
-               "rows": info.rows, "cols": info.cols, "sample_rate_hz": info.sample_rate_hz}
+               "rows": info.rows, "cols": info.cols, "sample_rate_hz": info.sample_rate_hz,
+               "alerts_raised": alerts.raised, "alerts_cleared": alerts.cleared}
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"palpate simulate: wrote {writer.frames} frames ({writer.duration_s:.3f} s) of "
-              f"{phantom.name} at ({x_mm:g}, {y_mm:g}) mm to {args.out}", file=sys.stdout)
+              f"{phantom.name} at ({x_mm:g}, {y_mm:g}) mm to {args.out}, with {alerts.raised} alerts "
+              f"raised and {alerts.cleared} cleared", file=sys.stdout)
     return 0
 
 

@@ -7,7 +7,6 @@ import pytest
 
 from app.backend import Backend
 from app.window import image_array
-from feedback.types import AlertKind, CueKind
 
 
 @pytest.fixture
@@ -27,15 +26,15 @@ def grasping(w) -> bool:
 def test_overforce_threshold_changed_mid_session_reaches_alerts_and_cues(make_window, backend, qtbot):
     w = make_window(backend, source="sim:liver-with-tumour")
     qtbot.waitUntil(lambda: grasping(w), timeout=10000)  # the simulated grasp squeezes with about 6 N
-    assert AlertKind.OVERFORCE not in active_kinds(w)
+    assert "overforce" not in active_kinds(w)
     pipeline = w.session.pipeline
     w.threshold.setValue(3.0)
     assert w.session.pipeline is pipeline, "the setting must reach the running pipeline, not a new one"
     assert w.gauge.threshold_n == 3.0
-    qtbot.waitUntil(lambda: AlertKind.OVERFORCE in active_kinds(w), timeout=8000)
-    qtbot.waitUntil(lambda: CueKind.OVERFORCE in w.cues_heard, timeout=5000)
+    qtbot.waitUntil(lambda: "overforce" in active_kinds(w), timeout=8000)
+    qtbot.waitUntil(lambda: "overforce" in w.cues_heard, timeout=5000)
     w.threshold.setValue(60.0)
-    qtbot.waitUntil(lambda: AlertKind.OVERFORCE not in active_kinds(w), timeout=8000)
+    qtbot.waitUntil(lambda: "overforce" not in active_kinds(w), timeout=8000)
     assert w.session.pipeline is pipeline
 
 
