@@ -14,7 +14,6 @@ made.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import math
 import pkgutil
@@ -113,6 +112,8 @@ class HopInputs:
         return int(self.t_s.shape[0])
 
 
+RESTATE_S = 0.25  # an active alert's message follows its value at most this often (edges are always exact)
+
 # What a kind's update returns for each hop: the alert active after it (or None) and its edges.
 HopResult = tuple[Alert | None, tuple[Alert, ...]]
 
@@ -192,13 +193,19 @@ class AlertKind:
                taxels: tuple[tuple[int, int], ...] = (), value: float = math.nan) -> Alert:
         """Raise now: the edge, and it becomes the active alert."""
         self._active = self.edge(AlertState.RAISED, t_s, device_time_s, message, taxels, value)
+        self._restated_s = float(t_s)
         return self._active
 
-    def restate(self, message: str, taxels: tuple[tuple[int, int], ...], value: float) -> None:
+    def restate_due(self, t_s: float) -> bool:
+        """While raised, whether its message is due to be restated (at most every ``RESTATE_S``)."""
+        return self._active is not None and t_s - self._restated_s >= RESTATE_S
+
+    def restate(self, message: str, taxels: tuple[tuple[int, int], ...], value: float, t_s: float) -> None:
         """While raised: the current message, taxels and value (the raise time stays)."""
         a = self._active
+        self._restated_s = t_s
         if a is not None and (a.message, a.taxels, a.value) != (message, taxels, value):
-            self._active = dataclasses.replace(a, message=message, taxels=taxels, value=float(value))
+            self._active = Alert(a.kind, a.state, a.t_s, message, taxels, float(value), a.device_time_s)
 
     def drop(self, t_s: float, device_time_s: float, message: str,
              taxels: tuple[tuple[int, int], ...] = (), value: float = math.nan) -> Alert:

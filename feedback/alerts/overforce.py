@@ -63,7 +63,8 @@ class Overforce(AlertKind):
                 else:
                     out.append((None, ()))
             elif force >= st.off_n:
-                self.restate(self._above(force), (), force)
+                if self.restate_due(t):
+                    self.restate(self._above(force), (), force, t)
                 out.append((self._active, ()))
             else:
                 text = f"grasp force back to {force:.1f} N, below {st.off_n:g} N"

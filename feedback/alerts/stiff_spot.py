@@ -24,7 +24,6 @@ raises this. docs/pipeline.md has the thresholds' basis.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,10 +96,13 @@ def readings(hops: HopInputs, modulus_range_kpa: tuple[float, float] | None
 
 def _median_where(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Per hop the median of ``values`` where ``mask`` (NaN where none), arrays ``(k, rows, cols)``."""
-    flat = np.where(mask, values, np.nan).reshape(values.shape[0], -1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN hop is a NaN median
-        return np.nanmedian(flat, axis=1)
+    k = values.shape[0]
+    flat = np.where(mask, values, np.inf).reshape(k, -1)
+    flat.sort(axis=1)  # the masked-out values last
+    n = mask.reshape(k, -1).sum(axis=1)
+    lo = np.take_along_axis(flat, np.maximum((n - 1) // 2, 0)[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(flat, np.maximum(n // 2, 0)[:, None], axis=1)[:, 0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
 
 
 @register
@@ -122,6 +124,7 @@ class StiffSpot(AlertKind):
         self._persist.reset()
         self._marked: np.ndarray | None = None
         self._region: np.ndarray | None = None  # the described region while raised
+        self._spots: np.ndarray | None = None  # ... and all the spots then
 
     def update(self, hops: HopInputs) -> list[HopResult]:
         st = self.settings
@@ -163,14 +166,14 @@ class StiffSpot(AlertKind):
                 else:
                     out.append((None, ()))
                 continue
-            if has_spot[i]:
-                message, taxels, contrast = self._describe(labels[i], sizes, spots[i], value[i], hops.flag[i],
-                                                           background[i])
-            else:  # raised, no region this hop: keep the last description until it clears
-                a = self._active
-                message, taxels, contrast = a.message, a.taxels, a.value
+            if was and not (has_spot[i] and (self.restate_due(t_s[i]) or not np.array_equal(
+                    spots[i], self._spots))):
+                out.append((self._active, ()))  # raised, nothing new to say (or no region this hop)
+                continue
+            message, taxels, contrast = self._describe(labels[i], sizes, spots[i], value[i], hops.flag[i],
+                                                       background[i])
             if was:
-                self.restate(message, taxels, contrast)
+                self.restate(message, taxels, contrast, t_s[i])
                 out.append((self._active, ()))
             else:
                 edge = self.raise_(t_s[i], dev[i], message, taxels, contrast)
@@ -183,6 +186,7 @@ class StiffSpot(AlertKind):
         largest = present[np.argmax(sizes[present])]
         region = labels == largest
         self._region = region
+        self._spots = spots
         contrast = float(np.median(value[region]) / background)
         lo_limit = self.context.modulus_range_kpa[0] if self.context.modulus_range_kpa else None
         bound = bool((flag[region] == Flag.STIFFER_THAN_MEASURABLE).any()) or (

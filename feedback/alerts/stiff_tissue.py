@@ -70,8 +70,12 @@ class StiffTissue(AlertKind):
         for i in range(len(hops)):
             was = self._active is not None
             now = self._persist.step(bool(whole[i]))
+            t = float(hops.t_s[i])
             if not now and not was:
                 out.append((None, ()))
+                continue
+            if now and was and not self.restate_due(t):
+                out.append((self._active, ()))
                 continue
             if n[i]:
                 median = float(np.median(value[i][usable[i]]))
@@ -79,11 +83,11 @@ class StiffTissue(AlertKind):
                         f"(median {median:.0f} kPa)")
             else:
                 median, text = float("nan"), "no reading (jaw open or not touching)"
-            t, dev = float(hops.t_s[i]), float(hops.device_time_s[i])
+            dev = float(hops.device_time_s[i])
             if not now:
                 out.append((None, (self.drop(t, dev, f"stiff tissue cleared: {text}", value=median),)))
             elif was:
-                self.restate(f"stiff tissue: {text}", (), median)
+                self.restate(f"stiff tissue: {text}", (), median, t)
                 out.append((self._active, ()))
             else:
                 edge = self.raise_(t, dev, f"stiff tissue: {text}", value=median)

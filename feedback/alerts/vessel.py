@@ -53,6 +53,7 @@ from feedback.alerts.base import (
 )
 
 _EIGHT = np.ones((3, 3), dtype=bool)
+ANALYSIS_STEP_S = 0.05  # the test's sampling interval, after the moving average
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class VesselSettings:
 
     min_rate_hz: float = 0.7
     max_rate_hz: float = 3.0
-    rate_step_hz: float = 0.05
+    rate_step_hz: float = 0.1
     min_window_s: float = 1.25
     max_window_s: float = 4.0
     min_cycles: float = 1.5
@@ -118,6 +119,9 @@ class Vessel(AlertKind):
         self._min_hops = ctx.hops(st.min_window_s)
         self._settle = ctx.hops(st.settle_s) if st.settle_s > 0 else 0
         self._smooth = max(1, round(st.lowpass_s / ctx.hop_s))
+        # then every other smoothed value (about 20 a second): the band ends at 3 Hz, and what the
+        # moving average leaves above 10 Hz (under 0.1 of it) folds back only above 8 Hz
+        self._step = max(1, round(ANALYSIS_STEP_S / ctx.hop_s))
         self._off_hops = ctx.hops(st.off_s)
         self._min_taxels = ctx.taxels_for_area(st.min_area_mm2, at_least=2)
         self._rates = np.arange(st.min_rate_hz, st.max_rate_hz + 1e-9, st.rate_step_hz)
@@ -216,7 +220,7 @@ class Vessel(AlertKind):
             return None, (edge,)
         if self._streak and self._fresh:
             self._fresh = False
-            self.restate(*self._describe(self._streak[-1]))
+            self.restate(*self._describe(self._streak[-1]), t_s)
         return self._active, ()
 
     def _describe(self, pulse: Pulse) -> tuple[str, tuple, float]:
@@ -254,11 +258,13 @@ class Vessel(AlertKind):
         if held.sum() < self._min_taxels:
             self._last_reason = "too few taxels in contact to feel a pulse"
             return None
-        share = force / grasp[:, None]  # every taxel's share: the rest of the jaw gives what a band takes
+        carried = force.any(axis=0)  # taxels off the tissue carry nothing and tell nothing
+        share = force[:, carried] / grasp[:, None]  # every taxel's share: the rest of the jaw gives what a band takes
         smooth = _moving_average(share, self._smooth)
+        smooth = smooth[(smooth.shape[0] - 1) % self._step::self._step]  # the newest value kept
         m = smooth.shape[0]
-        trend, bases, admissible = _bases(m, self.context.hop_s, tuple(self._rates.tolist()),
-                                          st.min_cycles)
+        dt = self._step * self.context.hop_s
+        trend, bases, admissible = _bases(m, dt, tuple(self._rates.tolist()), st.min_cycles)
         if not admissible.any():
             return None
         y = smooth - trend @ (trend.T @ smooth)
@@ -273,6 +279,12 @@ class Vessel(AlertKind):
         self._last_reason = "no pulse under the jaw"
         if pooled[f] < st.min_explained:
             return None
+        rate_hz = float(self._rates[f])
+        if 0 < f < len(pooled) - 1 and admissible[f - 1] and admissible[f + 1]:  # between grid rates
+            a, b, c = pooled[f - 1:f + 2]
+            if a - 2 * b + c < 0:
+                rate_hz += 0.5 * (a - c) / (a - 2 * b + c) * st.rate_step_hz
+        held = held[carried]
         with np.errstate(invalid="ignore", divide="ignore"):
             explained = np.where(variance > 0, power[f] / variance, 0.0)
         z = coef[f, 0] + 1j * coef[f, 1]
@@ -283,15 +295,18 @@ class Vessel(AlertKind):
         s = int(np.argmax(np.where(strong, amp, -1.0)))
         in_phase = np.real(z * np.conj(z[s])) >= math.cos(math.radians(st.max_phase_deg)) * amp * amp[s]
         member = strong & in_phase & (amp >= st.min_relative_amplitude * amp[s])
-        labels, _ = ndimage.label(member.reshape(rows, cols), structure=_EIGHT)
-        band = labels == labels.flat[s]
+        grid = np.zeros(rows * cols, dtype=bool)
+        where = np.flatnonzero(carried)
+        grid[where[member]] = True
+        labels, _ = ndimage.label(grid.reshape(rows, cols), structure=_EIGHT)
+        band = labels == labels.flat[where[s]]
         if band.sum() < self._min_taxels:
             return None
         # the strongest taxel's pulse amplitude in newtons: share amplitude times the mean grasp
         amplitude_n = float(amp[s] * math.sqrt(2.0 / m) * grasp.mean())
         if amplitude_n < st.min_pulse_n:
             return None
-        return Pulse(float(self._rates[f]), band, amplitude_n)
+        return Pulse(rate_hz, band, amplitude_n)
 
 
 def _slice(hops: HopInputs, a: int, b: int) -> HopInputs:
@@ -309,11 +324,11 @@ def _moving_average(y: np.ndarray, width: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=32)
-def _bases(m: int, hop_s: float, rates: tuple[float, ...], min_cycles: float
+def _bases(m: int, dt_s: float, rates: tuple[float, ...], min_cycles: float
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Orthonormal quadratic trend ``(m, 3)``, per rate an orthonormal cos/sin pair free of the trend
-    ``(2 * rates, m)``, and which rates fit ``min_cycles`` periods in ``m`` hops."""
-    t = (np.arange(m) - (m - 1) / 2.0) * hop_s
+    ``(2 * rates, m)``, and which rates fit ``min_cycles`` periods in ``m`` samples ``dt_s`` apart."""
+    t = (np.arange(m) - (m - 1) / 2.0) * dt_s
     trend, _ = np.linalg.qr(np.stack([np.ones(m), t, t * t], axis=1))
     out = np.empty((len(rates), 2, m))
     for j, f in enumerate(rates):
@@ -321,5 +336,5 @@ def _bases(m: int, hop_s: float, rates: tuple[float, ...], min_cycles: float
         pair -= trend @ (trend.T @ pair)
         q, _ = np.linalg.qr(pair)
         out[j] = q.T
-    admissible = np.asarray(rates) * m * hop_s >= min_cycles
+    admissible = np.asarray(rates) * m * dt_s >= min_cycles
     return trend, out.reshape(2 * len(rates), m), admissible

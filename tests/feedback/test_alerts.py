@@ -104,9 +104,10 @@ def test_bad_settings_name_the_setting():
 # ------------------------------------------------------------------ overforce
 
 def test_overforce_raises_at_the_limit_and_clears_below_the_clear_level_saying_what_happened():
-    mon = AlertMonitor(AlertSettings(overforce=OverforceSettings(12.0, 10.0)), CTX)
+    ctx = AlertContext(hop_s=0.5)  # a message while raised follows the force at most every 0.25 s
+    mon = AlertMonitor(AlertSettings(overforce=OverforceSettings(12.0, 10.0)), ctx)
     forces = [11.9, 12.0, 11.0, 10.0, 9.99, 11.5, 12.5]
-    ups = mon.update(hops(len(forces), grasp=forces))
+    ups = mon.update(hops(len(forces), grasp=forces, hop_s=0.5))
     on = [any(a.kind == "overforce" for a in u.active) for u in ups]
     assert on == [False, True, True, True, False, False, True]
     edges = edges_of(ups, "overforce")
@@ -115,7 +116,7 @@ def test_overforce_raises_at_the_limit_and_clears_below_the_clear_level_saying_w
     assert edges[0].message == "grasp force 12.0 N, above the 12 N limit"
     assert edges[1].message == "grasp force back to 10.0 N, below 10 N"
     assert ups[2].active[0].message == "grasp force 11.0 N, not yet below 10 N (limit 12 N)"
-    assert edges[0].t_s == pytest.approx(2 * HOP_S) and edges[0].device_time_s == pytest.approx(100.05)
+    assert edges[0].t_s == pytest.approx(1.0) and edges[0].device_time_s == pytest.approx(101.0)
 
 
 def test_new_settings_take_effect_at_the_next_hop():
