@@ -7,7 +7,7 @@ import signal
 import sys
 import time
 
-from app.commands._logtools import duration_arg
+from app.commands._logtools import duration_arg, metadata_args
 
 FIRST_FRAME_TIMEOUT_S = 10.0
 
@@ -36,6 +36,7 @@ def register(sub) -> None:
                    help="calibration file to embed (default: the shipped calibration)")
     p.add_argument("--marker-at", type=_marker, action="append", default=[], metavar="S=TEXT",
                    help="a marker with TEXT at S seconds from the first frame (repeatable)")
+    metadata_args(p)
     p.add_argument("--baudrate", type=int, default=None, metavar="BAUD", help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
 
@@ -117,6 +118,8 @@ def run(args) -> int:
     import queue
 
     from app.commands._logtools import AlertEvents, new_log_path
+    from app.library import index_written_log
+    from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import DeviceError, InvalidValueError
     from devices.recorder import Recorder
     from devices.serial_source import SerialSource
@@ -136,6 +139,7 @@ def run(args) -> int:
     alerts = AlertEvents(Pipeline(device, curve), recorder.log_event)
     scheduled = sorted(args.marker_at)
     typed = _stdin_markers()
+    session = session_event_data(args.trial, args.operator, args.note)
     stop_reason = ["duration reached"]
 
     def on_term(signum, frame):  # noqa: ARG001 - signal API
@@ -146,6 +150,8 @@ def run(args) -> int:
     source.start()
     try:
         recorder.start()  # push mode: this loop reads the sensor, runs the pipeline, hands both over
+        if session:
+            recorder.log_event(SESSION_EVENT, "session metadata", **session)
         t_start = time.monotonic()
         first_frame_at = None
         warned = False
@@ -198,6 +204,8 @@ def run(args) -> int:
         signal.signal(signal.SIGTERM, previous)
         source.stop()
         result = recorder.stop(reason=stop_reason[0])
+    if result.created:  # also a log cut short by a write error: what it holds is indexed
+        index_written_log(result.path, prog="palpate record", **session)
     if result.error is not None:
         print(f"palpate record: error: {result.error}", file=sys.stderr)
         return 2
