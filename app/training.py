@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from devices.errors import InvalidValueError
-from feedback.types import AlertKind, Flag
+from feedback.types import Flag
 
 MAX_POINTS = 1000
 
@@ -54,14 +54,14 @@ class Palpation:
     stiffest_kpa: float | None  # the largest in-range median reading over the grasp
     stiffest_taxel: tuple[int, int] | None
     stiffer_than_measurable: bool  # some taxel read stiffer than the calibration measures
-    hard_inclusion_alert: bool  # the alert was active during the grasp
+    stiff_spot_alert: bool  # the stiff-spot alert was active during the grasp
 
     def as_dict(self) -> dict[str, Any]:
         return {"position_mm": [self.x_mm, self.y_mm], "contact_taxels": self.contact_taxels,
                 "max_grasp_force_n": self.max_grasp_force_n, "stiffest_kpa": self.stiffest_kpa,
                 "stiffest_taxel": None if self.stiffest_taxel is None else list(self.stiffest_taxel),
                 "stiffer_than_measurable": self.stiffer_than_measurable,
-                "hard_inclusion_alert": self.hard_inclusion_alert}
+                "stiff_spot_alert": self.stiff_spot_alert}
 
 
 def play_scripted_session(scenario_name: str, palpations: list[tuple[float, float]],
@@ -89,7 +89,7 @@ def play_scripted_session(scenario_name: str, palpations: list[tuple[float, floa
         start_s = simulator.time_s
         maps = pipeline.process(simulator.generate(frames_per_grasp))
         # only windows wholly inside this grasp: none that still holds the previous position
-        maps = [m for m in maps if m.time_s >= start_s + first_whole_s]
+        maps = [m for m in maps if m.t_s >= start_s + first_whole_s]
         clock_s[0] += profile_s
         felt.append(_what_was_felt(x_mm, y_mm, maps))
     for x_mm, y_mm in marks:
@@ -117,4 +117,4 @@ def _what_was_felt(x_mm: float, y_mm: float, maps) -> Palpation:
         stiffest_kpa=stiffest, stiffest_taxel=taxel,
         stiffer_than_measurable=any(bool(np.any(np.asarray(m.flag) == Flag.STIFFER_THAN_MEASURABLE))
                                     for m in maps),
-        hard_inclusion_alert=any(a.kind == AlertKind.HARD_INCLUSION for m in maps for a in m.alerts))
+        stiff_spot_alert=any(a.kind == "stiff_spot" for m in maps for a in m.alerts))

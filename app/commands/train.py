@@ -61,7 +61,7 @@ def run(args) -> int:
         print(f"grasp {k + 1} at ({f.x_mm:g}, {f.y_mm:g}) mm: {f.contact_taxels} taxels in contact, "
               f"{f.max_grasp_force_n:.1f} N, stiffest {stiff}"
               + (", stiffer than measurable" if f.stiffer_than_measurable else "")
-              + (", HARD INCLUSION alert" if f.hard_inclusion_alert else ""))
+              + (", STIFF SPOT alert" if f.stiff_spot_alert else ""))
     err = score.localisation_error_mm
     print(f"{trainee} on {score.scenario}: hits {score.hits}, misses {score.misses}, false marks "
           f"{score.false_marks}, localisation error {'-' if err != err else f'{err:.1f} mm'}, "

@@ -80,9 +80,10 @@ def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
             if e.kind == "marker":
                 events.append(IndexedEvent("marker", _finite(e.time_s), e.text))
             elif e.kind == "alert":
-                events.append(IndexedEvent("alert", _finite(e.time_s), e.text,
-                                       alert=str(e.data.get("alert", "") or "unknown"),
-                                       active=bool(e.data.get("active", True))))
+                state = e.data.get("state", "raised" if e.data.get("active", True) else "cleared")
+                events.append(IndexedEvent("alert", _finite(e.data.get("t_s", e.time_s)), e.text,
+                                           alert=str(e.data.get("alert", "") or "unknown"),
+                                           active=state == "raised"))
             elif e.kind == SESSION_EVENT:
                 metadata.update({k: str(e.data[k]) for k in SESSION_FIELDS
                                  if isinstance(e.data.get(k), str)})

@@ -41,13 +41,10 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         analysis = LogAnalysis(pipeline)
         map_time_s: list[float] = []
         force_n: list[float] = []
-        t0_s = None
         duration = max(rec.duration_s, 1e-9)
         for block, t_s in rec.blocks():
-            if t0_s is None and len(block):
-                t0_s = float(block.device_time_us[0]) * 1e-6
             for m in analysis.feed(block):
-                map_time_s.append(m.time_s)
+                map_time_s.append(m.t_s)
                 force_n.append(m.grasp_force_n)
             if progress is not None:
                 progress(min(float(t_s[-1]) / duration, 1.0))
@@ -55,7 +52,7 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         recorded = {}
         markers = []
         for e in rec.events:
-            if e.kind == "alert" and e.data.get("active", True):
+            if e.kind == "alert" and e.data.get("state", "raised" if e.data.get("active", True) else "") == "raised":
                 kind = str(e.data.get("alert") or "unknown")
                 recorded[kind] = recorded.get(kind, 0) + 1
             elif e.kind == "marker":
@@ -72,14 +69,13 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
                            and rec.missing_frames == 0),
             "device_file": sources["device_file"], "calibration": sources["calibration"],
         }
-    t0_s = t0_s or 0.0
     hop_s = pipeline.hop_frames / pipeline.device.sample_rate_hz
-    limit_n = float(pipeline.settings.alerts.overforce_on_n)
+    limit_n = float(pipeline.settings.alerts.of("overforce").on_n)
     force = np.asarray(force_n, dtype=np.float64)
     finite = force[np.isfinite(force)]
     alerts_by_kind: dict[str, int] = {}
     for a in out["alerts"]:
-        if a["active"]:
+        if a["state"] == "raised":
             alerts_by_kind[a["kind"]] = alerts_by_kind.get(a["kind"], 0) + 1
     taxels = out["taxels"]
     by_class = _median_by_class(taxels, list(pipeline.classes.names))
@@ -97,10 +93,9 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         "median_modulus_kpa_by_class": by_class["median"],
         "stiffest_spot": stiffest_spot(taxels),
         PLOT_KEY: {
-            "map_time_s": [t - t0_s for t in map_time_s],
+            "map_time_s": list(map_time_s),
             "grasp_force_n": [float(f) for f in force_n],
-            "alerts": [[_num(a["time_s"] - t0_s if a["time_s"] is not None else None), a["kind"],
-                        a["active"]] for a in out["alerts"]],
+            "alerts": [[a["t_s"], a["kind"], a["state"] == "raised"] for a in out["alerts"]],
             "markers": markers,
             "taxels": [[t["row"], t["col"], t["modulus_kpa"], t["flag"], t["class"]]
                        for t in taxels],

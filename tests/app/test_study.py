@@ -113,7 +113,8 @@ def test_per_session_numbers_match_what_is_known(logs, serial):
     assert spot["modulus_kpa"] == pytest.approx(60.0, rel=0.2)
     assert spot["contrast"] == pytest.approx(10.0, rel=0.25)
     assert s["beside"]["median_modulus_kpa_by_class"]["very soft"] == pytest.approx(6.0, rel=0.2)
-    assert s["beside"]["alerts_by_kind"].get("hard_inclusion", 0) >= 1
+    assert s["beside"]["alerts_by_kind"].get("stiff_spot", 0) >= 1
+    assert "stiff_spot" not in s["rubber"]["alerts_by_kind"]  # uniform tissue: no spot, however hard
     # uniform rubber: every taxel hard, nothing stands out
     rub = s["rubber"]
     assert rub["taxels_by_class"] == {"hard": 128}

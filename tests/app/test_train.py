@@ -32,7 +32,7 @@ def test_a_scripted_session_feels_the_tumour_and_scores_the_marks():
     assert far["position_mm"] == [45.0, 12.0] and over["position_mm"] == [20.0, 12.0]
     assert far["stiffest_kpa"] == pytest.approx(6.0, rel=0.25)  # only liver under the jaw
     assert over["stiffest_kpa"] == pytest.approx(60.0, rel=0.25)
-    assert over["hard_inclusion_alert"] and not far["hard_inclusion_alert"]
+    assert over["stiff_spot_alert"] and not far["stiff_spot_alert"]
     r_, c_ = over["stiffest_taxel"]  # the jaw is centred on the disc: a middle taxel
     assert 6 <= r_ <= 9 and 2 <= c_ <= 5
     assert 5.0 < over["max_grasp_force_n"] < 8.0  # the scenario's 6 N squeeze
