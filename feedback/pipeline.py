@@ -43,7 +43,9 @@ from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
 from feedback.model import solve_sensor
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
+from feedback.reading import read_modulus
 from feedback.stream_clock import StreamClock
+from feedback.thickness import ThicknessTracker
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
 
 __all__ = ["SATURATED_COUNT", "Pipeline", "PipelineSettings"]
@@ -96,16 +98,25 @@ class Pipeline:
     def reset(self, device: DeviceConfig | None = None) -> None:
         """Forget all history: a new stream, or a new device (shape) when ``device`` is given."""
         if device is not None:
+            self.file_device = device  # as the device file says; self.device is equilibrated
+            self.equilibration_note: str | None = None
+            eq = getattr(self.curve, "equilibration", None)
+            if eq is not None:
+                try:
+                    device = eq.equilibrated(device)
+                except InvalidValueError as exc:
+                    self.equilibration_note = f"{exc}: not equilibrated"
             self.device = device
+            self._thickness = ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm)
             self._window = ForceWindow(device, self.settings)
-            self._tooth = _ToothTable(device.area_ratio,
-                                      float(getattr(self.curve, "flexibility", 0.0) or 0.0))
+            self._tooth = _ToothTable(device.area_ratio, float(self.curve.flexibility))
             self.alerts.set_context(self._alert_context(device))
         else:
             self._window.reset()
         shape = (self.device.rows, self.device.cols)
         self._shape = shape
         self._frames = 0
+        self._thickness.reset()
         self._hop_index = 0
         self._class = np.full(shape, NO_CLASS, dtype=np.int8)
         self._clock = StreamClock()
@@ -117,13 +128,11 @@ class Pipeline:
         self.latest = None
 
     def _alert_context(self, device: DeviceConfig) -> AlertContext:
-        hardest = getattr(self.classes, "hardest", None)
-        names = getattr(self.classes, "names", ())
-        rng = getattr(self.curve, "modulus_range_kpa", None)
+        hardest = int(self.classes.hardest)
+        lo, hi = self.curve.modulus_range_kpa
         return AlertContext(hop_s=self.hop_frames / device.sample_rate_hz, pitch_mm=device.info.pitch_mm,
-                            hardest_class=None if hardest is None else int(hardest),
-                            hardest_name=names[hardest] if hardest is not None and names else "hard",
-                            modulus_range_kpa=None if rng is None else (float(rng[0]), float(rng[1])))
+                            hardest_class=hardest, hardest_name=self.classes.names[hardest],
+                            modulus_range_kpa=(float(lo), float(hi)))
 
     def set_alert_settings(self, settings: AlertSettings) -> None:
         """New alert thresholds, effective from the next hop (an active alert clears by the new ones)."""
@@ -197,6 +206,8 @@ class Pipeline:
         if counts.shape[0] == 0:
             return []
         self._frames += counts.shape[0]
+        in_contact = self.latest is not None and bool(np.asarray(self.latest.contact).any())
+        self._thickness.update(block.jaw_gap_mm if isinstance(block, FrameBlock) else None, in_contact)
         hops = self._window.push(counts, times_s, valid)
         if hops is None:
             return []
@@ -262,17 +273,20 @@ class Pipeline:
         lo = np.full(shape, np.nan)
         hi = np.full(shape, np.nan)
         tooth = np.full(shape, np.nan)
+        extrapolated = np.zeros(shape, dtype=bool)
         flag = np.full(shape, int(Flag.NO_READING), dtype=np.int8)
         if gate.any():
             r, e = slope[gate], se[gate]
             ratio[gate] = r
             ratio_se[gate] = e
-            est = self.curve.invert(r, st.interval_z * e)
-            flag[gate] = np.asarray(est.flag, dtype=np.int8)
-            ok = flag[gate] == Flag.OK
-            modulus[gate] = np.where(ok, est.modulus_kpa, np.nan)
-            lo[gate] = np.where(ok, est.lo_kpa, np.nan)
-            hi[gate] = np.where(ok, est.hi_kpa, np.nan)
+            thick = self._thickness.current
+            est = read_modulus(self.curve, r, e, thickness_mm=thick.mm, thickness_sd_mm=thick.sd_mm,
+                               interval_z=st.interval_z)
+            flag[gate] = est.flag
+            modulus[gate] = est.modulus_kpa
+            lo[gate] = est.lo_kpa
+            hi[gate] = est.hi_kpa
+            extrapolated[gate] = est.extrapolated
             tooth[gate] = self._tooth(r)
         contact = hops.contact
         live = self._state.is_live
@@ -282,11 +296,11 @@ class Pipeline:
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
-                  amplitude, invalid):
+                  amplitude, invalid, extrapolated):
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         if (flag == Flag.OK).any() or (self._class != NO_CLASS).any():
-            klass = _classify_hops(self.classes, modulus, flag, self._class)
+            klass = np.asarray(self.classes.classify_hops(modulus, flag, previous=self._class), dtype=np.int8)
         else:  # nothing to classify and nothing to hold
             klass = np.full(shape, NO_CLASS, dtype=np.int8)
         klass.flags.writeable = False
@@ -338,6 +352,8 @@ class Pipeline:
                 edges=upd.edges,
                 hop_index=self._hop_index,
                 device_time_s=float(device_s[i]),
+                extrapolated=extrapolated[i],
+                thickness=self._thickness.current,
             ))
         return maps
 
@@ -371,22 +387,6 @@ class Pipeline:
             hop_index=self._hop_index,
             device_time_s=device_time_s,
         )
-
-
-def _classify_hops(classes: ClassesLike, modulus_kpa: np.ndarray, flag: np.ndarray,
-                   previous: np.ndarray) -> np.ndarray:
-    """Classes ``(k, rows, cols)`` of k hops in order, each held against the one before.
-
-    ``SoftnessClasses.classify_hops`` does it in one call; other classes are called hop by hop.
-    """
-    many = getattr(classes, "classify_hops", None)
-    if many is not None:
-        return np.asarray(many(modulus_kpa, flag, previous=previous), dtype=np.int8)
-    out = np.empty(modulus_kpa.shape, dtype=np.int8)
-    for i in range(out.shape[0]):
-        out[i] = classes.classify(modulus_kpa[i], flag[i], previous=previous)
-        previous = out[i]
-    return out
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

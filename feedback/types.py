@@ -143,3 +143,7 @@ class TactileMap:
     edges: tuple[Alert, ...] = ()
     hop_index: int = 0
     device_time_s: float = float("nan")
+    # Added by issue 13: readings beyond the calibration's samples (interval widened),
+    # and the thickness the moduli were inverted with (feedback.thickness.Thickness).
+    extrapolated: np.ndarray | None = None
+    thickness: object = None
