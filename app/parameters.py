@@ -21,7 +21,7 @@ from typing import Any
 from app.choices import MODES
 from app.colour_modes import COLOUR_MODES
 from devices.errors import InvalidValueError
-from feedback.alerts import AlertSettings
+from feedback.alerts.overforce import OverforceSettings
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,7 @@ OVERFORCE_RANGE_N = (1.0, 500.0)
 PARAMETERS = (
     Parameter("colour_mode", "Colour:", Choice(tuple((m.name, m.label) for m in COLOUR_MODES.values())), "class"),
     Parameter("overforce_threshold_n", "Overforce:", Number(*OVERFORCE_RANGE_N, unit="N"),
-              AlertSettings().overforce_on_n),
+              OverforceSettings().on_n),
     Parameter("muted", "Sound:", Toggle("mute"), False),
     Parameter("volume", "Volume:", Fraction(), 0.6),
     Parameter("mode", "", Choice(tuple((m, m) for m in MODES)), "training", group=""),

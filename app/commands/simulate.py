@@ -60,6 +60,7 @@ def _run(args, stop) -> int:
     from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import InvalidValueError
     from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
+    from feedback.calibration import load_calibration
     from feedback.pipeline import Pipeline
     from sim import defaults
     from sim.forward import TissueSimulator
@@ -91,7 +92,7 @@ def _run(args, stop) -> int:
         if path is not None and path.is_file():
             attachments[name] = ("application/toml", path.read_bytes())
     writer = LogWriter(args.out, info, source=f"palpate simulate {phantom.name}", attachments=attachments)
-    alerts = AlertEvents(Pipeline(defaults.device_config(), defaults.curve()), writer.write_event)
+    alerts = AlertEvents(Pipeline(defaults.device_config(), load_calibration()), writer.write_event)
     reason = "finished"
     session = session_event_data(args.trial, args.operator, args.note)
     try:

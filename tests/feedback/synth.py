@@ -76,6 +76,7 @@ class ModelCurve:
     area_ratio = 11.6
     flexibility = 0.0  # a rigid indenter
     range_kpa = (1.0, 1000.0)
+    modulus_range_kpa = range_kpa
 
     def force_ratio(self, modulus_kpa):
         return rigid_force_ratio(np.asarray(modulus_kpa, dtype=float) / self.compliant_kpa,
