@@ -229,7 +229,7 @@ class RecorderLink:
 
     def alert(self, alert) -> None:
         """An alert edge, at the time the pipeline made it."""
-        self.rec.log_event("alert", alert.message, **alert.event_data())
+        self.rec.log_event("alert", alert.message, at_newest_frame=True, **alert.event_data())
 
     def stop(self):
         return self.rec.stop()

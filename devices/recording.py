@@ -366,15 +366,20 @@ class LogWriter:
                 "gap_um": int(um[i]), "device_time_us": int(block.device_time_us[a + i])}, int(t_ns[i]))
             self._last_jaw = (int(um[i]), int(t_ns[i]))
 
-    def write_event(self, kind: str, text: str = "", **data: Any) -> None:
+    def write_event(self, kind: str, text: str = "", *, at_newest_frame: bool = False, **data: Any) -> None:
         """An event now: after the newest frame by the time since that frame was written.
 
-        Events before the first frame are written at the first frame's time.
+        ``at_newest_frame`` puts it at the newest frame's time instead: what a
+        writer that runs faster than real time (``palpate simulate``) wants, and
+        what an event about the frames just written (an alert edge, which carries
+        its own ``t_s``) means. Never earlier than the newest frame, so the log's
+        chunks stay in the frames' order. Events before the first frame are
+        written at the first frame's time.
         """
         if self._last is None:
             self._pending_events.append((kind, text, data))
             return
-        since_s = max(time.monotonic() - self._last_block_monotonic, 0.0)
+        since_s = 0.0 if at_newest_frame else max(time.monotonic() - self._last_block_monotonic, 0.0)
         self._add_event(kind, text, data, self._last[2] + int(since_s * 1e9))
 
     def _add_event(self, kind: str, text: str, data: dict[str, Any], log_ns: int) -> None:
@@ -873,9 +878,23 @@ class Recording:
         return out
 
     def chunk_at(self, time_s: float) -> int:
-        """Index of the chunk holding the first frame at or after ``time_s``."""
+        """Index of the chunk holding the first frame at or after ``time_s``.
+
+        A chunk's start is its first message's, which may be an event written
+        with the frames of the chunk before (a jaw gap, an alert): so step back
+        while the chunk before still holds a frame at or after ``time_s``.
+        """
         starts = self.chunk_start_s
-        return max(int(np.searchsorted(starts, time_s, side="right")) - 1, 0)
+        i = max(int(np.searchsorted(starts, time_s, side="right")) - 1, 0)
+        j = i - 1
+        while j >= 0:
+            before = self.chunk(j).time_s
+            if len(before):  # (a chunk of events only holds no frame either way)
+                if before[-1] < time_s:
+                    break
+                i = j
+            j -= 1
+        return i
 
     @property
     def events(self) -> list[LogEvent]:

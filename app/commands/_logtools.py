@@ -120,7 +120,8 @@ class AlertEvents:
 
     ``write_event(kind, text, **data)`` is ``LogWriter.write_event`` or
     ``Recorder.log_event``; each edge is written right after the block that
-    made it, and carries its own ``t_s`` (docs/recording.md).
+    made it, at that block's newest frame, and carries its own ``t_s``
+    (docs/recording.md).
     """
 
     def __init__(self, pipeline, write_event) -> None:
@@ -141,7 +142,7 @@ class AlertEvents:
     def _edges(self, maps) -> None:
         for m in maps:
             for edge in m.edges:
-                self._write("alert", edge.message, **edge.event_data())
+                self._write("alert", edge.message, at_newest_frame=True, **edge.event_data())
                 if edge.active:
                     self.raised += 1
                 else:

@@ -109,7 +109,8 @@ def _run(args, stop) -> int:
                 writer.write_block(block)
                 alerts.block(block)
             for change in source.state_changes():
-                writer.write_event("state", change.reason or change.state.value, state=change.state.value)
+                writer.write_event("state", change.reason or change.state.value, at_newest_frame=True,
+                                   state=change.state.value)
             writer.maybe_flush()
             if stop.is_set():
                 raise KeyboardInterrupt
@@ -126,7 +127,8 @@ def _run(args, stop) -> int:
             writer.write_block(block)
             alerts.block(block)
         for change in source.state_changes():
-            writer.write_event("state", change.reason or change.state.value, state=change.state.value)
+            writer.write_event("state", change.reason or change.state.value, at_newest_frame=True,
+                               state=change.state.value)
         writer.close(source.stats, reason=reason)
         index_written_log(args.out, prog="palpate simulate", **session)
     summary = {"out": str(args.out), "tissue": phantom.name, "position_mm": [x_mm, y_mm],

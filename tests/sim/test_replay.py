@@ -110,6 +110,32 @@ def test_seek_lands_on_the_first_frame_at_or_after_the_time(log):
     src.stop()
 
 
+def test_seek_is_right_when_events_start_a_chunk_before_its_first_frame(tmp_path):
+    """Events written with a block (a changing jaw gap) can open the next chunk before that chunk's
+    first frame: a seek must still land on the first frame at or after the time."""
+    from dataclasses import replace
+
+    from devices.recording import LogWriter
+
+    block = synthetic_block(3000)
+    gaps = 3.0 - 0.5 * np.abs(np.sin(np.arange(3000) / 40.0))  # changes nearly every frame: many events
+    block = replace(block, jaw_gap_mm=gaps)
+    path = tmp_path / "jaw.mcap"
+    with LogWriter(path, block.info, chunk_size=40_000) as w:
+        for a in range(0, 3000, 250):
+            w.write_block(block.slice(a, a + 250))
+    with open_recording(path) as rec:
+        starts = rec.chunk_start_s
+        firsts = [rec.chunk(i).time_s[0] for i in range(rec.chunk_count) if len(rec.chunk(i).time_s)]
+        assert any(s < f - 1e-9 for s, f in zip(starts, firsts, strict=False))  # the case is there
+    src = ReplaySource(path, paused=True)
+    src.start()
+    for target in np.linspace(0.0, 2.99, 60):
+        src.seek(float(target))
+        assert src.frame_index == int(np.ceil(target * 1000 - 1e-6)), target
+    src.stop()
+
+
 def test_pause_step_frame_and_window(log):
     path, block = log
     src = ReplaySource(path, paused=True, window_s=0.1)
