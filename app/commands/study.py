@@ -6,7 +6,7 @@ import json
 import os
 import sys
 
-from app.commands._common import int_arg
+from app.commands._common import int_arg, sigterm_as_interrupt
 
 MAX_WORKERS = 256
 
@@ -81,6 +81,17 @@ def _check_report(report: str | None, logs: list[str]) -> None:
         check_not_the_log(report, log, "--report")
 
 
+def _check_dashboard(args) -> None:
+    import importlib.util
+
+    from devices.errors import InvalidValueError
+
+    if args.scheduler is not None or args.workers == 1:
+        raise InvalidValueError("--dashboard needs --workers N with N > 1 (a local cluster)")
+    if importlib.util.find_spec("bokeh") is None:
+        raise InvalidValueError("--dashboard needs the bokeh package (pip install bokeh)")
+
+
 def run(args) -> int:
     from app.commands._logtools import Progress
     from app.study.aggregate import aggregate
@@ -102,14 +113,14 @@ def run(args) -> int:
             raise OSError(exc.errno, f"--calibration: {exc.strerror}", str(cal)) from None
         calibration_from_bytes(data, str(cal))  # a bad file is one line now, not one per log
         calibration = (cal.name, data)
-    if args.dashboard is not None and (args.scheduler is not None or args.workers == 1):
-        from devices.errors import InvalidValueError
-
-        raise InvalidValueError("--dashboard needs --workers N with N > 1 (a local cluster)")
+    if args.dashboard is not None:
+        _check_dashboard(args)
+    workers = min(args.workers, len(logs))  # a worker without a log to study is only start-up time
     progress = Progress(f"study of {len(logs)} log(s)")
     try:
-        sessions = run_study(logs, workers=args.workers, scheduler=args.scheduler,
-                             calibration=calibration, dashboard=args.dashboard, progress=progress)
+        with sigterm_as_interrupt():  # a kill closes the local cluster: no orphaned workers
+            sessions = run_study(logs, workers=workers, scheduler=args.scheduler,
+                                 calibration=calibration, dashboard=args.dashboard, progress=progress)
     finally:
         progress.done()
     summary = aggregate(sessions)

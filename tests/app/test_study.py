@@ -4,6 +4,7 @@ Dask cluster and on a real scheduler with two workers started separately, and th
 from __future__ import annotations
 
 import base64
+import importlib.util
 import json
 import math
 import os
@@ -145,7 +146,9 @@ def test_a_failing_log_is_reported_with_its_error(logs, tmp_path):
 
 def test_two_local_workers_give_the_same_answer_to_the_last_digit(serial):
     order, expected = serial
-    assert study_json(*order, "--workers", "2") == expected
+    proc = palpate("study", *order, "--workers", "2", "--json")
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr  # no warnings from the cluster
+    assert json.loads(proc.stdout) == expected
 
 
 def _free_port() -> int:
@@ -253,6 +256,9 @@ def test_studying_a_trial_from_the_library(logs, tmp_path):
     (["--report", "REPORT_DIR/x.txt"], "--report"),
     (["--report", "LOG"], "--report"),
     (["--dashboard", "127.0.0.1:0"], "--dashboard"),
+    pytest.param(["--workers", "2", "--dashboard", "127.0.0.1:0"], "bokeh",
+                 marks=pytest.mark.skipif(importlib.util.find_spec("bokeh") is not None,
+                                          reason="bokeh is installed: the dashboard can run")),
     (["--trial", "no-such-trial"], "no-such-trial"),
 ])
 def test_usage_errors_are_one_line(logs, tmp_path, args, needle):
@@ -288,3 +294,49 @@ def test_progress_bar_on_a_terminal(logs):
         os.close(leader)
     assert proc.returncode == 0
     assert b"study of 2 log(s) [" in out and b"100.0%" in out
+
+
+def test_a_long_force_series_is_drawn_from_an_envelope_that_keeps_every_peak():
+    from app.study.plots import envelope
+
+    t = np.arange(144_000) * 0.025  # an hour of windows
+    f = np.sin(t) * 5 + 6
+    f[77_777] = 30.0  # one overforce spike
+    f[100] = np.nan
+    te, fe = envelope(t, f, points=2000)
+    assert len(te) <= 2000 and np.all(np.diff(te) > 0)
+    assert 30.0 in fe and np.nanmax(fe) == 30.0 and np.nanmin(fe) == pytest.approx(1.0, abs=1e-3)
+    short_t, short_f = envelope(t[:50], f[:50])
+    assert np.array_equal(short_t, t[:50]) and np.array_equal(short_f, f[:50], equal_nan=True)
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.add(int(entry.name))
+    return out
+
+
+def test_a_kill_stops_the_local_cluster_without_leaving_workers(logs):
+    proc = subprocess.Popen([sys.executable, "-m", "app", "study", *([logs["over"]] * 6),
+                             "--workers", "2"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    workers: set[int] = set()
+    deadline = time.monotonic() + 60
+    while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        workers |= _children(proc.pid)
+        time.sleep(0.1)
+    assert len(workers) >= 2, "the local cluster's worker processes never started"
+    proc.terminate()
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.strip().splitlines() == ["palpate study: interrupted"], err
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(Path(f"/proc/{p}").exists() for p in workers):
+        time.sleep(0.2)
+    assert not [p for p in workers if Path(f"/proc/{p}").exists()]
