@@ -80,7 +80,7 @@ def _attachments(device_file: str | None, calibration: str | None):
     from pathlib import Path
 
     from devices.errors import FileFormatError
-    from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+    from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
     from feedback.calibration import default_calibration_path, load_calibration
     from feedback.device_config import DEFAULT_DEVICE, load_device_config
 
@@ -117,16 +117,17 @@ def _device_file_warning(device, info, device_file: str | None) -> str | None:
 def run(args) -> int:
     import queue
 
-    from app.commands._logtools import AlertEvents, new_log_path
+    from app.commands._logtools import AlertEvents
     from app.library import index_written_log
     from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import DeviceError, InvalidValueError
-    from devices.recorder import Recorder
+    from devices.log import Recorder
+    from devices.outpath import check_output_path
     from devices.serial_source import SerialSource
     from feedback.pipeline import Pipeline
 
     if args.out is not None:
-        new_log_path(args.out)
+        check_output_path(args.out, "--out")
     late = [f"{s:g}={t}" for s, t in args.marker_at if args.duration is not None and s > args.duration]
     if late:
         raise InvalidValueError(f"--marker-at {late[0]}: after the end of the recording (--duration "

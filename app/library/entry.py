@@ -15,7 +15,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from devices.recording import CALIBRATION_ATTACHMENT
+from devices.log import CALIBRATION_ATTACHMENT
 
 SESSION_EVENT = "session"  # the event kind carrying trial, operator and note
 SESSION_FIELDS = ("trial", "operator", "note")
@@ -73,7 +73,7 @@ def session_event_data(trial: str | None, operator: str | None, note: str | None
 
 def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
     """Open a log and read what the library indexes; FileFormatError (one line) if it is no log."""
-    from devices.recording import open_recording
+    from devices.log import open_recording
 
     p = Path(path).absolute()
     st = os.stat(p)
@@ -96,6 +96,7 @@ def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
                 metadata.update({k: str(e.data[k]) for k in SESSION_FIELDS
                                  if isinstance(e.data.get(k), str)})
         start_ns = meta.get("start_unix_ns", "")
+        intact, lost = log_losses(rec)
         return LogEntry(
             path=str(p), started_utc=meta.get("started_utc", ""),
             start_unix_ns=int(start_ns) if start_ns.isdigit() else None,
@@ -104,10 +105,16 @@ def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
             sample_rate_hz=float(info.sample_rate_hz),
             calibration_sha256=sha, calibration_created=created,
             source=meta.get("source", ""), complete=bool(rec.complete),
-            intact=bool(rec.complete and rec.lost_bytes == 0 and rec.corrupt_chunks == 0
-                        and rec.missing_frames == 0),
-            lost_frames=int(rec.missing_frames), size_bytes=int(st.st_size),
+            intact=intact, lost_frames=lost, size_bytes=int(st.st_size),
             mtime_ns=int(st.st_mtime_ns), metadata=metadata, events=tuple(events))
+
+
+def log_losses(rec) -> tuple[bool, int]:
+    """``(intact, lost_frames)`` of an open log as the library and studies count them: frames
+    missing from the stream (gaps) plus frames written but no longer readable (damage)."""
+    check = rec.integrity()
+    return (check.intact and rec.missing_frames == 0,
+            int(rec.missing_frames) + int(check.lost_frames))
 
 
 def _calibration_created(data: bytes) -> str | None:

@@ -163,7 +163,7 @@ class FakeReplay(FakeSource):
         self.position_s = 0.0
         self.paused = True
         self.speed = 1.0
-        from devices.recording import LogEvent
+        from devices.log import LogEvent
         self.events = [LogEvent(2.0, "marker", "incision"), LogEvent(4.0, "alert", "overforce", {"alert": "overforce", "state": "raised"}),
                        LogEvent(5.0, "alert", "overforce cleared", {"alert": "overforce", "state": "cleared"}),
                        LogEvent(6.0, "marker", "tumour?")]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from devices.errors import InvalidValueError
-from devices.recording import open_recording
+from devices.log import open_recording
 from devices.types import FrameBlock, FrameSource, SourceState
 from sim.replay import ReplaySource
 from tests.recording_util import synthetic_block, write_log
@@ -115,7 +115,7 @@ def test_seek_is_right_when_events_start_a_chunk_before_its_first_frame(tmp_path
     first frame: a seek must still land on the first frame at or after the time."""
     from dataclasses import replace
 
-    from devices.recording import LogWriter
+    from devices.log import LogWriter
 
     block = synthetic_block(3000)
     gaps = 3.0 - 0.5 * np.abs(np.sin(np.arange(3000) / 40.0))  # changes nearly every frame: many events
@@ -217,7 +217,7 @@ def test_slow_reader_loses_nothing(log):
 
 def test_recorded_outage_replays_as_a_stall(tmp_path):
     """A log with a recorded stall: replay says STALLED during it, never STREAMING over silence."""
-    from devices.recording import LogWriter
+    from devices.log import LogWriter
 
     block = synthetic_block(2000, gap_at=1000, gap_frames=1000)  # 1 s of silence at 1.0 s
     path = tmp_path / "outage.mcap"
