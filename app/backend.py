@@ -101,8 +101,10 @@ class Backend:
     """The real Palpate: simulator, serial source, replay, pipeline, recorder."""
 
     def __init__(self, record_dir: Path | None = None, seed: int | None = None) -> None:
+        from app.library.link import LibraryLink
         self.record_dir = record_dir
         self.seed = seed
+        self.library = LibraryLink()  # logs to open, recordings to index, trainees' scores
 
     # classes and pipeline
     def classes(self) -> tuple[list[str], list[str]]:
@@ -209,15 +211,17 @@ class Backend:
                 attachments[name] = ("application/toml", file.read_bytes())
         rec = Recorder(path, label=label, source_name=label, attachments=attachments)
         rec.start(info=session.info)
-        return RecorderLink(rec)
+        return RecorderLink(rec, self.library)
 
 
 class RecorderLink:
-    """The session's view of a Recorder: blocks, markers and alert edges go to its worker."""
+    """A Recorder for the session (blocks, markers, alert edges); the closed log goes into the library."""
 
-    def __init__(self, rec) -> None:
+    def __init__(self, rec, library) -> None:
         self.rec = rec
         self.path = rec.path
+        self.library = library
+        self.library_warning: str | None = None
 
     def write(self, block) -> None:
         if self.rec.error:
@@ -232,7 +236,10 @@ class RecorderLink:
         self.rec.log_alert(replace(alert, active=raised))
 
     def stop(self):
-        return self.rec.stop()
+        result = self.rec.stop()
+        if result.created:  # the log is closed and safe first; the index may fail, the log not
+            self.library_warning = self.library.index_recording(result.path)
+        return result
 
 
 class ReplayControl:

@@ -37,6 +37,7 @@ class RecorderLike(Protocol):
     """What the session hands a recording: blocks, markers, alert edges (``backend.RecorderLink``)."""
 
     path: Path
+    library_warning: str | None  # after stop: why the saved log is not in the library, if it is not
 
     def write(self, block: FrameBlock) -> None: ...
 

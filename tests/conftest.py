@@ -3,6 +3,16 @@
 import pytest
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _private_user_data_for_the_session(tmp_path_factory):
+    """Module- and session-scoped fixtures that run ``palpate`` (before any test's own directory
+    is set) never write into the developer's library either."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_DATA_HOME", str(tmp_path_factory.mktemp("xdg-data-session")))
+        mp.delenv("PALPATE_LIBRARY", raising=False)
+        yield
+
+
 @pytest.fixture(autouse=True)
 def _private_user_data(tmp_path_factory, monkeypatch):
     """Every test (and every ``palpate`` it runs) gets its own user data directory.

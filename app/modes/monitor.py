@@ -11,6 +11,7 @@ from devices.errors import InvalidValueError
 class MonitorLogic:
     def __init__(self, window: WindowLogic) -> None:
         self.window = window
+        self.library_warning: str | None = None  # why the last saved log is not in the library
 
     def ports(self) -> list[tuple[str, str]]:
         return self.window.backend.list_ports()
@@ -42,7 +43,9 @@ class MonitorLogic:
             s.start_recording(rec)
             return rec.path
         if s is not None and s.recorder is not None:
-            return s.stop_recording().path
+            link = s.stop_recording()
+            self.library_warning = link.library_warning  # the log is saved; its index may not be
+            return link.path
         return None
 
     def add_marker(self, text: str) -> str:

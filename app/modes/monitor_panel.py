@@ -79,6 +79,9 @@ class MonitorPanel(ModePanel):
             path = self.logic.set_recording(on)
             if path is not None:
                 self.rec_label.setText(f"recording to {path}" if on else f"saved {path}")
+            if not on and self.logic.library_warning:
+                self.rec_label.setText(f"saved {path} (not added to the library)")
+                self.window().statusBar().showMessage(self.logic.library_warning, 15000)
         finally:
             self._show_recording()
 

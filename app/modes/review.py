@@ -24,6 +24,17 @@ class ReviewLogic:
             raise InvalidValueError("no log open: open a recording in Review mode first")
         return self.replay
 
+    def library_logs(self, text: str = "") -> list[dict]:
+        """The library's logs, newest first, matching ``text`` (``app.library.store.describe_log``)."""
+        return self.window.backend.library.logs(text)
+
+    def open_library_log(self, entry: dict) -> None:
+        """Open a log listed in the library; one that is gone is an error naming where it was."""
+        if entry["status"] == "missing":
+            raise InvalidValueError(f"{entry['path']}: the log is no longer there (moved or deleted); "
+                                    "if it was moved, add it again with `palpate library add NEW_PATH`")
+        self.open_log(entry["path"])
+
     def open_log(self, path: str) -> None:
         self.window.open(f"log:{path}")
         self.window.parameters.set("mode", "review")

@@ -7,6 +7,7 @@ import math
 from PySide6 import QtCore, QtWidgets
 
 from app.backend import Opened
+from app.modes.library_list import LibraryList
 from app.modes.panel import ModePanel, button
 from app.modes.review import SPEEDS, ReviewLogic
 from app.modes.timeline import Timeline
@@ -25,6 +26,8 @@ class ReviewPanel(ModePanel):
         row.addWidget(self.open)
         row.addWidget(self.path, 1)
         lay.addLayout(row)
+        self.library = LibraryList()
+        lay.addWidget(self.library)
         lay.addWidget(self.form)
         self.timeline = Timeline()
         lay.addWidget(self.timeline)
@@ -56,6 +59,8 @@ class ReviewPanel(ModePanel):
         keys.setWordWrap(True)
         lay.addWidget(keys)
         self.open.clicked.connect(lambda: act(self._open_log_dialog))
+        self.library.search_changed.connect(lambda text: act(lambda: self._show_library(text)))
+        self.library.open_requested.connect(lambda e: act(lambda: logic.open_library_log(e)))
         self.play.clicked.connect(lambda on: act(lambda: self._play(on)))
         self.step_back.clicked.connect(lambda: act(lambda: self._step(-1)))
         self.step_fwd.clicked.connect(lambda: act(lambda: self._step(1)))
@@ -64,6 +69,13 @@ class ReviewPanel(ModePanel):
         self.timeline.seek.connect(lambda t_s: act(lambda: self._seek(t_s)))
         self.events.itemDoubleClicked.connect(
             lambda it: act(lambda: self._seek(it.data(QtCore.Qt.ItemDataRole.UserRole))))
+
+    def _show_library(self, text: str) -> None:
+        self.library.show_logs(self.logic.library_logs(text))
+
+    def shown(self) -> None:
+        """Read the library again: logs recorded meanwhile (here or by palpate record) show up."""
+        self.act(lambda: self._show_library(self.library.search.text()))
 
     def _open_log_dialog(self) -> None:
         path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open a Palpate log", "",

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from app.backend import Score, TissueContext, TrainingControl
+from app.library.link import ProgressPoint
 from app.window_logic import WindowLogic
-from devices.errors import InvalidValueError
+from devices.errors import InvalidValueError, PalpateError
 
 NUDGE_MM = (1.0, 5.0)  # an arrow key moves the grasper this far (with shift: the second)
 
@@ -12,6 +13,9 @@ NUDGE_MM = (1.0, 5.0)  # an arrow key moves the grasper this far (with shift: th
 class TrainingLogic:
     def __init__(self, window: WindowLogic) -> None:
         self.window = window
+        self.trainee: str | None = None  # asked once; every scenario's score is stored under it
+        self.store_error: str | None = None  # why the last score is not in the library
+        self._stored_for: TrainingControl | None = None  # the attempt whose score is stored
 
     def scenarios(self) -> list[tuple[str, str]]:
         return self.window.backend.scenarios()
@@ -57,5 +61,31 @@ class TrainingLogic:
     def clear_marks(self) -> None:
         self.need_trainer().clear_marks()
 
+    def set_trainee(self, name: str) -> str:
+        self.trainee = self.window.backend.library.trainee_name(name)
+        return self.trainee
+
+    def history(self) -> list[ProgressPoint]:
+        """The trainee's scored sessions, oldest first (none without a trainee or a readable library)."""
+        if not self.trainee:
+            return []
+        try:
+            return self.window.backend.library.progress(self.trainee)
+        except PalpateError as exc:
+            self.store_error = " ".join(str(exc).split())
+            return []
+
     def reveal(self) -> Score:
-        return self.need_trainer().reveal()
+        """Score the marks; a scenario's score is stored under the trainee (once per attempt)."""
+        tr = self.need_trainer()
+        score = tr.reveal()
+        if score.raw is not None and self.trainee and self._stored_for is not tr:
+            try:
+                self.window.backend.library.add_score(self.trainee, score.raw.as_dict())
+                self._stored_for = tr
+                self.store_error = None
+            except PalpateError as exc:  # the score is shown all the same
+                self.store_error = " ".join(str(exc).split())
+        elif score.raw is not None and not self.trainee:
+            self.store_error = "no trainee name: the score is not stored"
+        return score

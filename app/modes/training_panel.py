@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import html
+
 from PySide6 import QtCore, QtWidgets
 
 from app.backend import Opened
 from app.modes.panel import ModePanel, button
 from app.modes.tissue_map import TissueMap
+from app.modes.trainee_plot import TraineeHistoryPlot
 from app.modes.training import TrainingLogic
 
 
@@ -22,6 +25,12 @@ class TrainingPanel(ModePanel):
         row.addWidget(QtWidgets.QLabel("Scenario:"))
         row.addWidget(self.scenario, 1)
         row.addWidget(self.start)
+        lay.addLayout(row)
+        row = QtWidgets.QHBoxLayout()
+        self.trainee = QtWidgets.QLabel("Trainee: (not set)")
+        self.change_trainee = button("Trainee\u2026", "who is training: their scores are kept under this name")
+        row.addWidget(self.trainee, 1)
+        row.addWidget(self.change_trainee)
         lay.addLayout(row)
         lay.addWidget(self.form)
         self.description = QtWidgets.QLabel("")
@@ -44,14 +53,21 @@ class TrainingPanel(ModePanel):
         self.score.setWordWrap(True)
         self.score.setTextFormat(QtCore.Qt.TextFormat.RichText)
         lay.addWidget(self.score)
+        self.score.setSizePolicy(QtWidgets.QSizePolicy.Policy.Preferred,
+                                 QtWidgets.QSizePolicy.Policy.Minimum)  # never squeezed below its text
+        self.history = TraineeHistoryPlot()
+        lay.addWidget(self.history)
+        self._asked = False  # the name is asked once, at the first Start or Reveal
         for name, _desc in logic.scenarios():
             self.scenario.addItem(name, name)
-        self.start.clicked.connect(lambda: act(lambda: logic.start(self.scenario.currentData())))
+        self.start.clicked.connect(lambda: act(self._start))
+        self.change_trainee.clicked.connect(lambda: act(lambda: self.ask_trainee(force=True)))
         self.tissue.moved.connect(lambda x, y: act(lambda: self._moved(logic.move(x, y))))
         self.tissue.marked.connect(lambda x, y: act(lambda: self._marked(x, y)))
         self.mark.clicked.connect(lambda: act(lambda: self._marked(*self.tissue.position_mm)))
         self.clear.clicked.connect(lambda: act(self._clear))
         self.reveal.clicked.connect(lambda: act(self._reveal))
+        self._show_trainee()
 
     def _moved(self, position_mm) -> None:
         if position_mm is not None:
@@ -66,11 +82,38 @@ class TrainingPanel(ModePanel):
         self.tissue.marks = []
         self.tissue.update()
 
+    def ask_trainee(self, force: bool = False) -> None:
+        """Ask who is training (once, or again with ``force``); cancelling keeps the name there was."""
+        if not force and (self._asked or self.logic.trainee):
+            return
+        self._asked = True
+        text, ok = QtWidgets.QInputDialog.getText(
+            self, "Trainee", "Your name (your training scores are kept under it):",
+            text=self.logic.trainee or "")
+        if ok and text.strip():
+            self.logic.set_trainee(text)
+        self._show_trainee()
+
+    def _show_trainee(self) -> None:
+        name = self.logic.trainee
+        self.trainee.setText(f"Trainee: <b>{html.escape(name)}</b>" if name else "Trainee: (not set)")
+        self.history.set_history(name or "", self.logic.history())
+
+    def _start(self) -> None:
+        self.ask_trainee()
+        self.logic.start(self.scenario.currentData())
+
     def _reveal(self) -> None:
+        self.ask_trainee()
         result = self.logic.reveal()
         self.tissue.truth = list(result.truth)
         self.tissue.update()
-        self.score.setText(result.html)
+        note = ""
+        if result.raw is not None:
+            note = (f"<br><i>not saved: {html.escape(self.logic.store_error)}</i>" if self.logic.store_error
+                    else f"<br>saved for {html.escape(self.logic.trainee or '')}")
+        self.score.setText(result.html + note)
+        self._show_trainee()
 
     def show_context(self, opened: Opened | None) -> None:
         """The tissue of the open source: a scenario, a freely explored tissue, a simulated log, or none."""

@@ -202,6 +202,7 @@ class FakeReplay(FakeSource):
 class FakeRecorder:
     def __init__(self, path):
         self.path = path
+        self.library_warning = None
         self.frames = 0
         self.markers = []
         self.alerts = []
@@ -254,8 +255,10 @@ class FakeBackend:
     """The window's backend with fake sources and the fake pipeline."""
 
     def __init__(self):
+        from app.library.link import LibraryLink
         self.opened = []
         self.recorders = []
+        self.library = LibraryLink()  # the real library, in the test's own data directory
 
     def classes(self):
         return ["soft", "medium", "hard"], ["< 10 kPa", "10-100 kPa", "> 100 kPa"]
