@@ -16,6 +16,7 @@ class TrainingLogic:
         self.trainee: str | None = None  # asked once; every scenario's score is stored under it
         self.store_error: str | None = None  # why the last score is not in the library
         self._stored_for: TrainingControl | None = None  # the attempt whose score is stored
+        self._pending = None  # (attempt, score) revealed and not stored yet
 
     def scenarios(self) -> list[tuple[str, str]]:
         return self.window.backend.scenarios()
@@ -62,7 +63,9 @@ class TrainingLogic:
         self.need_trainer().clear_marks()
 
     def set_trainee(self, name: str) -> str:
+        """Who is training; a score revealed before the name was given is stored now."""
         self.trainee = self.window.backend.library.trainee_name(name)
+        self._store_pending()
         return self.trainee
 
     def history(self) -> list[ProgressPoint]:
@@ -79,13 +82,22 @@ class TrainingLogic:
         """Score the marks; a scenario's score is stored under the trainee (once per attempt)."""
         tr = self.need_trainer()
         score = tr.reveal()
-        if score.raw is not None and self.trainee and self._stored_for is not tr:
-            try:
-                self.window.backend.library.add_score(self.trainee, score.raw.as_dict())
-                self._stored_for = tr
-                self.store_error = None
-            except PalpateError as exc:  # the score is shown all the same
-                self.store_error = " ".join(str(exc).split())
-        elif score.raw is not None and not self.trainee:
-            self.store_error = "no trainee name: the score is not stored"
+        if score.raw is not None and self._stored_for is not tr:
+            self._pending = (tr, score.raw)
+            self._store_pending()
         return score
+
+    def _store_pending(self) -> None:
+        if self._pending is None:
+            return
+        if not self.trainee:
+            self.store_error = "no trainee name yet: give it above and this score is saved"
+            return
+        tr, raw = self._pending
+        self._pending = None
+        try:
+            self.window.backend.library.add_score(self.trainee, raw.as_dict())
+            self._stored_for = tr
+            self.store_error = None
+        except PalpateError as exc:  # the score is shown all the same
+            self.store_error = " ".join(str(exc).split())

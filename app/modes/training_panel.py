@@ -9,7 +9,7 @@ from PySide6 import QtCore, QtWidgets
 from app.backend import Opened
 from app.modes.panel import ModePanel, button
 from app.modes.tissue_map import TissueMap
-from app.modes.trainee_plot import TraineeHistoryPlot
+from app.modes.trainee_box import TraineeBox
 from app.modes.training import TrainingLogic
 
 
@@ -25,12 +25,6 @@ class TrainingPanel(ModePanel):
         row.addWidget(QtWidgets.QLabel("Scenario:"))
         row.addWidget(self.scenario, 1)
         row.addWidget(self.start)
-        lay.addLayout(row)
-        row = QtWidgets.QHBoxLayout()
-        self.trainee = QtWidgets.QLabel("Trainee: (not set)")
-        self.change_trainee = button("Trainee\u2026", "who is training: their scores are kept under this name")
-        row.addWidget(self.trainee, 1)
-        row.addWidget(self.change_trainee)
         lay.addLayout(row)
         lay.addWidget(self.form)
         self.description = QtWidgets.QLabel("")
@@ -55,13 +49,14 @@ class TrainingPanel(ModePanel):
         lay.addWidget(self.score)
         self.score.setSizePolicy(QtWidgets.QSizePolicy.Policy.Preferred,
                                  QtWidgets.QSizePolicy.Policy.Minimum)  # never squeezed below its text
-        self.history = TraineeHistoryPlot()
-        lay.addWidget(self.history)
+        self.trainee = TraineeBox()
+        lay.addWidget(self.trainee)
         self._asked = False  # the name is asked once, at the first Start or Reveal
+        self._last_score = None
         for name, _desc in logic.scenarios():
             self.scenario.addItem(name, name)
         self.start.clicked.connect(lambda: act(self._start))
-        self.change_trainee.clicked.connect(lambda: act(lambda: self.ask_trainee(force=True)))
+        self.trainee.name_entered.connect(lambda text: act(lambda: self._set_trainee(text)))
         self.tissue.moved.connect(lambda x, y: act(lambda: self._moved(logic.move(x, y))))
         self.tissue.marked.connect(lambda x, y: act(lambda: self._marked(x, y)))
         self.mark.clicked.connect(lambda: act(lambda: self._marked(*self.tissue.position_mm)))
@@ -82,22 +77,20 @@ class TrainingPanel(ModePanel):
         self.tissue.marks = []
         self.tissue.update()
 
-    def ask_trainee(self, force: bool = False) -> None:
-        """Ask who is training (once, or again with ``force``); cancelling keeps the name there was."""
-        if not force and (self._asked or self.logic.trainee):
-            return
-        self._asked = True
-        text, ok = QtWidgets.QInputDialog.getText(
-            self, "Trainee", "Your name (your training scores are kept under it):",
-            text=self.logic.trainee or "")
-        if ok and text.strip():
-            self.logic.set_trainee(text)
+    def ask_trainee(self) -> None:
+        """Ask who is training, once (inline: the session goes on while they answer)."""
+        if not self._asked and not self.logic.trainee:
+            self._asked = True
+            self.trainee.ask()
+
+    def _set_trainee(self, text: str) -> None:
+        self.logic.set_trainee(text)  # also stores a score revealed before the name was given
         self._show_trainee()
+        if self._last_score is not None:
+            self._show_score(self._last_score)
 
     def _show_trainee(self) -> None:
-        name = self.logic.trainee
-        self.trainee.setText(f"Trainee: <b>{html.escape(name)}</b>" if name else "Trainee: (not set)")
-        self.history.set_history(name or "", self.logic.history())
+        self.trainee.show_trainee(self.logic.trainee, self.logic.history())
 
     def _start(self) -> None:
         self.ask_trainee()
@@ -108,12 +101,16 @@ class TrainingPanel(ModePanel):
         result = self.logic.reveal()
         self.tissue.truth = list(result.truth)
         self.tissue.update()
+        self._last_score = result
+        self._show_score(result)
+        self._show_trainee()
+
+    def _show_score(self, result) -> None:
         note = ""
         if result.raw is not None:
             note = (f"<br><i>not saved: {html.escape(self.logic.store_error)}</i>" if self.logic.store_error
                     else f"<br>saved for {html.escape(self.logic.trainee or '')}")
         self.score.setText(result.html + note)
-        self._show_trainee()
 
     def show_context(self, opened: Opened | None) -> None:
         """The tissue of the open source: a scenario, a freely explored tissue, a simulated log, or none."""

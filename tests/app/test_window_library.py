@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from PySide6 import QtCore, QtWidgets
+from PySide6 import QtCore
 
 from app.backend import Backend
 from app.library.entry import read_log_entry
@@ -31,31 +31,6 @@ def simulate(out, *extra):
                            "--position-mm", "20", "12", "--duration", "1", "--out", str(out), *extra],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
-
-
-class DialogAnswer:
-    """Answers the next modal text dialog with ``text`` (or cancels it), and counts the dialogs."""
-
-    def __init__(self, text: str | None) -> None:
-        self.text = text
-        self.seen: list[str] = []
-        self.timer = QtCore.QTimer()
-        self.timer.setInterval(50)
-        self.timer.timeout.connect(self._answer)
-        self.timer.start()
-
-    def _answer(self) -> None:
-        dialog = QtWidgets.QApplication.activeModalWidget()
-        if isinstance(dialog, QtWidgets.QInputDialog):
-            self.seen.append(dialog.labelText())
-            if self.text is None:
-                dialog.reject()
-            else:
-                dialog.setTextValue(self.text)
-                dialog.accept()
-
-    def stop(self) -> None:
-        self.timer.stop()
 
 
 def test_review_opens_logs_from_a_searchable_library_list(make_window, backend, qtbot, tmp_path,
@@ -98,25 +73,31 @@ def test_review_opens_logs_from_a_searchable_library_list(make_window, backend, 
 def test_training_asks_the_name_once_and_plots_the_history(make_window, backend, qtbot, tmp_path):
     w = make_window(backend, source="sim:liver-tumour")
     tp = w.training
-    assert tp.logic.trainee is None and "not set" in tp.trainee.text()
-    answer = DialogAnswer("  Ann   Lee ")
-    try:
-        tp.logic.mark(20.0, 12.0)  # on the hidden tumour
-        qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)
-        assert len(answer.seen) == 1 and tp.logic.trainee == "Ann Lee"
-        assert "saved for Ann Lee" in tp.score.text() and "Ann Lee" in tp.trainee.text()
-        assert [p.hit_rate for p in tp.history.points] == [1.0]
-        qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)  # the same attempt again
-        assert len(tp.history.points) == 1
-        qtbot.mouseClick(tp.start, QtCore.Qt.MouseButton.LeftButton)  # a new attempt: no question
-        tp.logic.mark(5.0, 5.0)
-        qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)
-        assert len(answer.seen) == 1
-        assert [(p.hit_rate, p.false_marks) for p in tp.history.points] == [(1.0, 0), (0.0, 1)]
-        assert "2 sessions" in tp.history.caption()
-        w.grab_composite().save(str(tmp_path / "training-history.png"))
-    finally:
-        answer.stop()
+    box = tp.trainee
+    assert tp.logic.trainee is None and "not set" in box.name.text() and box.prompt.isHidden()
+    tp.logic.mark(20.0, 12.0)  # on the hidden tumour
+    qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)  # the session is never blocked
+    assert box.prompt.isVisible() and box.answer.hasFocus()  # asked inline
+    assert "not saved" in tp.score.text() and "hits 1" in tp.score.text().replace("</b>", "")
+    qtbot.keyClicks(box.answer, "  Ann   Lee ")
+    qtbot.keyClick(box.answer, QtCore.Qt.Key.Key_Return)
+    assert tp.logic.trainee == "Ann Lee" and box.prompt.isHidden() and "Ann Lee" in box.name.text()
+    assert "saved for Ann Lee" in tp.score.text()  # the score revealed before the name is kept
+    assert [p.hit_rate for p in box.plot.points] == [1.0]
+    qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)  # the same attempt again
+    assert len(box.plot.points) == 1
+    qtbot.mouseClick(tp.start, QtCore.Qt.MouseButton.LeftButton)  # a new attempt: not asked again
+    assert box.prompt.isHidden()
+    tp.logic.mark(5.0, 5.0)
+    qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)
+    assert [(p.hit_rate, p.false_marks) for p in box.plot.points] == [(1.0, 0), (0.0, 1)]
+    assert "2 sessions" in box.plot.caption()
+    w.grab_composite().save(str(tmp_path / "training-history.png"))
+    qtbot.mouseClick(box.change, QtCore.Qt.MouseButton.LeftButton)  # another trainee takes over
+    assert box.prompt.isVisible() and box.answer.text() == "Ann Lee"
+    box.answer.setText("Bo")
+    qtbot.mouseClick(box.ok, QtCore.Qt.MouseButton.LeftButton)
+    assert tp.logic.trainee == "Bo" and box.plot.points == [] and "no scored sessions" in box.plot.caption()
     proc = subprocess.run([sys.executable, "-m", "app", "library", "scores", "--trainee", "ann lee",
                            "--json"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     scores = json.loads(proc.stdout)["scores"]
@@ -127,15 +108,11 @@ def test_training_asks_the_name_once_and_plots_the_history(make_window, backend,
 def test_training_without_a_name_says_the_score_is_not_stored(make_window, backend, qtbot):
     w = make_window(backend, source="sim:liver-tumour")
     tp = w.training
-    answer = DialogAnswer(None)  # the trainee cancels the question
-    try:
-        qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)
-        qtbot.mouseClick(tp.start, QtCore.Qt.MouseButton.LeftButton)  # asked once: not again
-        qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)
-    finally:
-        answer.stop()
-    assert len(answer.seen) == 1
+    qtbot.mouseClick(tp.reveal, QtCore.Qt.MouseButton.LeftButton)
     assert "not saved" in tp.score.text() and "no trainee" in tp.score.text()
+    tp.trainee.prompt.hide()  # dismissed without an answer
+    qtbot.mouseClick(tp.start, QtCore.Qt.MouseButton.LeftButton)
+    assert tp.trainee.prompt.isHidden()  # asked once
     with Library(writable=False) as lib:
         assert lib.trainees() == []
 

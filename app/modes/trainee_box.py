@@ -1,12 +1,15 @@
-"""A small plot of a trainee's history: hit rate per scored session, false marks under it."""
+"""Who is training: the name (asked once, inline, never in a modal dialog that stops the session),
+and a small plot of their history: hit rate per scored session, false marks under it."""
 
 from __future__ import annotations
 
+import html
 import math
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.library.link import ProgressPoint
+from app.modes.panel import button
 
 HIT = QtGui.QColor(42, 111, 151)
 FALSE = QtGui.QColor(214, 120, 40)
@@ -77,3 +80,53 @@ class TraineeHistoryPlot(QtWidgets.QWidget):
         p.drawText(QtCore.QRectF(x1 + 2, y1 - bar_h - 6, 22, 14), QtCore.Qt.AlignmentFlag.AlignLeft,
                    str(most_false))
         p.end()
+
+
+class TraineeBox(QtWidgets.QGroupBox):
+    """The trainee's name with a Change button, the inline question for it, and the history plot."""
+
+    name_entered = QtCore.Signal(str)
+
+    def __init__(self, parent=None) -> None:
+        super().__init__("Trainee", parent)
+        lay = QtWidgets.QVBoxLayout(self)
+        row = QtWidgets.QHBoxLayout()
+        self.name = QtWidgets.QLabel("(not set)")
+        self.change = button("Change\u2026", "who is training: their scores are kept under this name")
+        row.addWidget(self.name, 1)
+        row.addWidget(self.change)
+        lay.addLayout(row)
+        self.prompt = QtWidgets.QWidget()
+        ask = QtWidgets.QHBoxLayout(self.prompt)
+        ask.setContentsMargins(0, 0, 0, 0)
+        self.question = QtWidgets.QLabel("<b>Your name?</b> Your scores are kept under it:")
+        self.answer = QtWidgets.QLineEdit()
+        self.answer.setPlaceholderText("name")
+        self.ok = button("OK")
+        ask.addWidget(self.question)
+        ask.addWidget(self.answer, 1)
+        ask.addWidget(self.ok)
+        self.prompt.hide()
+        lay.addWidget(self.prompt)
+        self.plot = TraineeHistoryPlot()
+        lay.addWidget(self.plot)
+        self.change.clicked.connect(lambda: self.ask(self.name.property("trainee") or ""))
+        self.ok.clicked.connect(self._entered)
+        self.answer.returnPressed.connect(self._entered)
+
+    def ask(self, current: str = "") -> None:
+        self.answer.setText(current)
+        self.prompt.show()
+        self.answer.setFocus()
+        self.answer.selectAll()
+
+    def _entered(self) -> None:
+        if self.answer.text().strip():
+            self.name_entered.emit(self.answer.text())
+
+    def show_trainee(self, name: str | None, points: list[ProgressPoint]) -> None:
+        self.name.setProperty("trainee", name or "")
+        self.name.setText(f"<b>{html.escape(name)}</b>" if name else "(not set)")
+        if name:
+            self.prompt.hide()
+        self.plot.set_history(name or "", points)
