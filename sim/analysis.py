@@ -11,19 +11,24 @@ is cut, and replay delivers the recorded frames unchanged.
 
 from __future__ import annotations
 
+import copy
 import os
 import tempfile
 import tomllib
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from devices.errors import FileFormatError
-from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording
+from devices.errors import FileFormatError, InvalidValueError
+from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording, open_recording
 from devices.types import FrameBlock
-from feedback.pipeline import SATURATED_COUNT
+from feedback.calibration import load_calibration
+from feedback.device_config import load_device_config, parse_device_config
+from feedback.equilibration import Equilibration
+from feedback.pipeline import SATURATED_COUNT, Pipeline
 from feedback.types import NO_CLASS, Flag, TactileMap
 
 
@@ -34,10 +39,6 @@ def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None
     with a new calibration). ``sources`` says where the device file and the
     calibration came from (``"embedded"``, ``"default"``, or the given name).
     """
-    from feedback.calibration import load_calibration
-    from feedback.device_config import load_device_config, parse_device_config
-    from feedback.pipeline import Pipeline
-
     assert rec.info is not None
     dev_att = rec.attachments.get(DEVICE_ATTACHMENT)
     where = f"{rec.path} (embedded {DEVICE_ATTACHMENT})"
@@ -76,8 +77,6 @@ def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None
 
 def calibration_from_bytes(data: bytes, where: str):
     """A ``CalibratedCurve`` from a calibration file's bytes; errors name ``where``."""
-    from feedback.calibration import load_calibration
-
     # load_calibration reads a path: hand it the bytes through a private temp file
     fd, tmp = tempfile.mkstemp(suffix=".toml", prefix="palpate-cal-")
     try:
@@ -220,8 +219,6 @@ class _quiet:
     """Silence numpy's all-NaN-slice warnings inside a block."""
 
     def __enter__(self):
-        import warnings
-
         self._w = warnings.catch_warnings()
         self._w.__enter__()
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -236,10 +233,6 @@ class _quiet:
 
 def _windows(path, equilibration=None):
     """Every map of a recording run through the pipeline (its own device file; this equilibration)."""
-    import copy
-
-    from devices.recording import open_recording
-
     with open_recording(path) as rec:
         pipeline, _ = pipeline_for_recording(rec)
         curve = copy.copy(pipeline.curve)
@@ -255,26 +248,18 @@ def _windows(path, equilibration=None):
 def measure_force_ratio(path, equilibration=None) -> tuple[float, float, int]:
     """A sample recording's force ratio: (median over taxels of each taxel's median window ratio,
     the spread of those per-taxel medians (sd), windows read). Raises if nothing was read."""
-    from devices.errors import InvalidValueError
-
     maps = _windows(path, equilibration)
     ratio = np.stack([np.where(np.asarray(m.contact), m.force_ratio, np.nan) for m in maps]) if maps else None
     if ratio is None or not np.isfinite(ratio).any():
         raise InvalidValueError(f"{path}: no window passed the reading gate: no force ratio to measure")
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            per_taxel = np.nanmedian(ratio, axis=0)
+    with np.errstate(all="ignore"), _quiet():
+        per_taxel = np.nanmedian(ratio, axis=0)
     per_taxel = per_taxel[np.isfinite(per_taxel)]
     return float(np.median(per_taxel)), float(np.std(per_taxel)), int(np.isfinite(ratio).any(axis=(1, 2)).sum())
 
 
 def measure_equilibration(path):
     """Per-taxel film gains from a uniform-load recording (``feedback.equilibration``)."""
-    from feedback.equilibration import Equilibration
-
     maps = _windows(path, None)
     ratio = np.stack([m.force_ratio for m in maps])
     amp = np.stack([m.amplitude_n for m in maps])

@@ -12,19 +12,18 @@ import functools
 from pathlib import Path
 
 from devices.types import DeviceInfo
+from feedback.device_config import DEFAULT_DEVICE, load_device_config
+from resources import resource_path
+from sim.films import DEFAULT_NOISE_COUNTS_RMS, FilmModel
 
 
 @functools.lru_cache(maxsize=4)
 def device_config(path: str | None = None):
-    from feedback.device_config import load_device_config
-
     return load_device_config(path)
 
 
 def device(path: str | Path | None = None, noise_counts_rms=None):
     """(DeviceInfo, FilmModel) of the shipped (or given) device file."""
-    from sim.films import DEFAULT_NOISE_COUNTS_RMS, FilmModel
-
     config = device_config(None if path is None else str(path))
     return config.info, FilmModel.from_device(config, noise_counts_rms or DEFAULT_NOISE_COUNTS_RMS)
 
@@ -41,14 +40,10 @@ def device_info_like(info: DeviceInfo | None, path: str | Path | None = None) ->
 
 def device_path() -> Path | None:
     """The shipped device file, or None if this build has none."""
-    from feedback.device_config import DEFAULT_DEVICE
-
     return DEFAULT_DEVICE if DEFAULT_DEVICE.is_file() else None
 
 
 def calibration_path() -> Path | None:
     """The shipped calibration file, or None if this build has none."""
-    from resources import resource_path  # the path feedback.calibration loads by default
-
-    path = resource_path("calibration", "default.toml")
+    path = resource_path("calibration", "default.toml")  # the file feedback.calibration loads by default
     return path if path.is_file() else None
