@@ -18,8 +18,7 @@ from serial.tools import list_ports as serial_ports
 
 from app.choices import SourceKind, parse_source_spec
 from devices.errors import InvalidValueError
-from devices.recorder import Recorder, default_recording_path
-from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
+from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recorder, default_recording_path
 from devices.serial_source import SerialSource
 from devices.types import FrameSource
 from feedback.classes import load_classes

@@ -48,9 +48,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from devices.outpath import check_output_path
+
+    check_output_path(args.out, "--out", overwrite=True, suffix=".png")
     source = window_source(args.source)
-    if args.out.suffix.lower() != ".png":
-        raise ValueError(f"--out {args.out}: the file name must end in .png")
     from app.qtapp import run_screenshot
 
     result = run_screenshot(source, args.mode, args.out, args.after, args.camera, args.colour, args.select)

@@ -126,7 +126,7 @@ def test_library_add_refreshes_and_reports_what_is_not_a_log(tmp_path):
 
 
 def test_markers_and_recorded_alerts_are_indexed(tmp_path):
-    from devices.recording import LogWriter
+    from devices.log import LogWriter
 
     block = synthetic_block(300)
     log = tmp_path / "ev.mcap"

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.recording import LogWriter, open_recording
+from devices.log import LogWriter, open_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
