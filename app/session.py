@@ -18,7 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState, SourceStats
-from feedback.types import Alert, AlertKind, Cue, TactileMap
+from feedback.types import Alert, Cue, TactileMap
 
 
 class PipelineLike(Protocol):
@@ -29,7 +29,7 @@ class PipelineLike(Protocol):
 
     def process(self, block: FrameBlock) -> list[TactileMap]: ...
 
-    def set_source_state(self, state: SourceState, time_s: float) -> TactileMap | None: ...
+    def set_source_state(self, state: SourceState, t_s: float) -> TactileMap | None: ...
 
     def set_overforce_threshold(self, on_n: float) -> None: ...
 
@@ -38,12 +38,13 @@ class RecorderLike(Protocol):
     """What the session hands a recording: blocks, markers, alert edges (``backend.RecorderLink``)."""
 
     path: Path
+    library_warning: str | None  # after stop: why the saved log is not in the library, if it is not
 
     def write(self, block: FrameBlock) -> None: ...
 
     def marker(self, text: str) -> None: ...
 
-    def alert(self, alert: Alert, raised: bool) -> None: ...
+    def alert(self, alert: Alert) -> None: ...
 
     def stop(self) -> object: ...
 
@@ -91,7 +92,7 @@ class History:
             self._n = self._head = 0
         for m in maps[-self.capacity:]:
             i = self._head
-            self._time[i] = m.time_s
+            self._time[i] = m.t_s
             self._force[i] = m.grasp_force_n if m.live else np.nan
             self._ratio[i] = m.force_ratio if m.live else np.nan
             self._head = (i + 1) % self.capacity
@@ -135,18 +136,17 @@ class Session:
         self.history = History(history_s)
         self.selected: tuple[int, int] | None = None
         self.rates = Rates()
-        self.alert_log: collections.deque[tuple[float, Alert, bool]] = collections.deque(maxlen=200)
+        self.alert_log: collections.deque[Alert] = collections.deque(maxlen=200)  # edges, newest last
         self.pending_cues: list[Cue] = []
         self.recorder: RecorderLike | None = None
         self.publisher: PublisherLike | None = None  # while publishing on LSL
         self._state = SourceState.CONNECTING
         self._last_arrival_s: float | None = None
-        self._device_clock: tuple[float, float] | None = None  # (device time s, host time s) of the newest map
+        self._clock: tuple[float, float] | None = None  # (t_s, host time s) of the newest live map
         self._lost_reported_s = 0.0
         self._rate_t0 = time.monotonic()
         self._rate_frames = 0
         self._renders = 0
-        self._active_alerts: dict[AlertKind, Alert] = {}
         self._started = False
         self.error: str = ""
 
@@ -256,16 +256,16 @@ class Session:
                 self.selected = None
             self._take_state(self._state)
 
-    def _device_time_now(self) -> float:
-        """Device time now, extrapolated from the newest map (the pipeline's clock)."""
-        if self._device_clock is None:
+    def _t_s_now(self) -> float:
+        """The maps' clock now (s from the stream's first frame), extrapolated from the newest live map."""
+        if self._clock is None:
             return 0.0
-        t_dev, t_host = self._device_clock
-        return t_dev + (time.monotonic() - t_host)
+        t_s, t_host = self._clock
+        return t_s + (time.monotonic() - t_host)
 
     def _take_state(self, state: SourceState) -> None:
-        """Tell the pipeline the source's state at device time now; keep its "no data" map."""
-        m = self.pipeline.set_source_state(state, self._device_time_now())
+        """Tell the pipeline the source's state at the maps' time now (t_s); keep its "no data" map."""
+        m = self.pipeline.set_source_state(state, self._t_s_now())
         if m is not None:
             self._take([m])
 
@@ -278,27 +278,18 @@ class Session:
         self.history.append(maps)
         for m in maps:
             self.pending_cues.extend(m.cues)
-        self._log_alerts(maps[-1])
+            for edge in m.edges:  # every raised and cleared edge, as the pipeline made it
+                self.alert_log.append(edge)
+                if self.recorder is not None:
+                    self.recorder.alert(edge)
         self.latest = maps[-1]
         if self.latest.live:
-            self._device_clock = (self.latest.time_s, time.monotonic())
+            self._clock = (self.latest.t_s, time.monotonic())
         return True
-
-    def _log_alerts(self, m: TactileMap) -> None:
-        now = {a.kind: a for a in m.alerts if a.active}
-        for kind, alert in now.items():
-            if kind not in self._active_alerts:
-                self.alert_log.append((m.time_s, alert, True))
-                self._write_event_alert(alert, True)
-        for kind, alert in self._active_alerts.items():
-            if kind not in now:
-                self.alert_log.append((m.time_s, alert, False))
-                self._write_event_alert(alert, False)
-        self._active_alerts = now
 
     @property
     def active_alerts(self) -> list[Alert]:
-        return list(self._active_alerts.values())
+        return list(self.latest.alerts) if self.latest is not None else []
 
     def take_cues(self) -> list[Cue]:
         cues, self.pending_cues = self.pending_cues, []
@@ -362,7 +353,3 @@ class Session:
         except OSError as exc:
             self.error = f"recording stopped: {exc}"
             self.recorder = None
-
-    def _write_event_alert(self, alert: Alert, raised: bool) -> None:
-        if self.recorder is not None:
-            self.recorder.alert(alert, raised)

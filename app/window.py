@@ -55,7 +55,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.parameters = Parameters(settings)
         self.logic = WindowLogic(backend, self.parameters)
         self.last_error = ""
-        self.cues_heard: list = []  # kinds of the cues played lately, newest last (status and tests)
+        self.cues_heard: list[str] = []  # sounds of the cues played lately, newest last (status and tests)
         self._closing = False
         self._synth = backend.make_synth()
         self._last_audio_t = time.monotonic()
@@ -269,7 +269,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.audio.poll()
         if cues:
             self.audio.cues_played += len(cues)
-            self.cues_heard.extend(c.kind for c in cues)
+            self.cues_heard.extend(c.sound for c in cues)
             del self.cues_heard[:-50]
         if not self.audio.available:
             return

@@ -90,7 +90,7 @@ def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
                 events.append(IndexedEvent("marker", _finite(e.time_s), e.text))
             elif e.kind == "alert":
                 kind, raised = alert_event(e.data)
-                events.append(IndexedEvent("alert", _finite(e.time_s), e.text, alert=kind,
+                events.append(IndexedEvent("alert", _finite(e.data.get("t_s", e.time_s)), e.text, alert=kind,
                                            active=raised))
             elif e.kind == SESSION_EVENT:
                 metadata.update({k: str(e.data[k]) for k in SESSION_FIELDS
