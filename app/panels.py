@@ -226,8 +226,8 @@ class AlertsPanel(QtWidgets.QGroupBox):
             self.active.setText(text)
         if len(log) != self._shown or (log and self.list.count() == 0):
             self.list.clear()
-            for t, alert, raised in reversed(log):
-                self.list.addItem(f"{t:.2f} s {'raised' if raised else 'cleared'}: {alert.message}")
+            for alert in reversed(log):
+                self.list.addItem(f"{alert.t_s:.2f} s {alert.state.value}: {alert.message}")
             self._shown = len(log)
 
 
@@ -240,8 +240,10 @@ class StatusLine(QtWidgets.QLabel):
         self.alarm = False
 
     def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
-                    render_fps: float, latency_ms: float, audio: str) -> None:
+                    render_fps: float, latency_ms: float, audio: str, publishing: bool = False) -> None:
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
+        if publishing:
+            audio += "  |  publishing on LSL (no authentication)"
         text = (f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                 f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
                 f"reconnects {stats.reconnects}  |  {audio}")

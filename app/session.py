@@ -18,17 +18,18 @@ from typing import Protocol
 import numpy as np
 
 from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState, SourceStats
-from feedback.types import Alert, AlertKind, Cue, TactileMap
+from feedback.types import Alert, Cue, TactileMap
 
 
 class PipelineLike(Protocol):
     """What the session needs of ``feedback.pipeline.Pipeline``."""
 
     device_mismatch: str | None
+    hop_frames: int  # frames per map (the map rate is the sample rate over it)
 
     def process(self, block: FrameBlock) -> list[TactileMap]: ...
 
-    def set_source_state(self, state: SourceState, time_s: float) -> TactileMap | None: ...
+    def set_source_state(self, state: SourceState, t_s: float) -> TactileMap | None: ...
 
     def set_overforce_threshold(self, on_n: float) -> None: ...
 
@@ -37,14 +38,27 @@ class RecorderLike(Protocol):
     """What the session hands a recording: blocks, markers, alert edges (``backend.RecorderLink``)."""
 
     path: Path
+    library_warning: str | None  # after stop: why the saved log is not in the library, if it is not
 
     def write(self, block: FrameBlock) -> None: ...
 
     def marker(self, text: str) -> None: ...
 
-    def alert(self, alert: Alert, raised: bool) -> None: ...
+    def alert(self, alert: Alert) -> None: ...
 
     def stop(self) -> object: ...
+
+
+class PublisherLike(Protocol):
+    """What the session hands a publication on LSL (``app.lsl_publish.LslPublisher``)."""
+
+    def publish(self, block: FrameBlock | None, maps: list[TactileMap], map_rate_hz: float) -> None: ...
+
+    def marker(self, text: str) -> None: ...
+
+    def select(self, taxel: tuple[int, int] | None) -> None: ...
+
+    def close(self) -> None: ...
 
 
 PipelineFactory = Callable[[DeviceInfo], PipelineLike]
@@ -78,7 +92,7 @@ class History:
             self._n = self._head = 0
         for m in maps[-self.capacity:]:
             i = self._head
-            self._time[i] = m.time_s
+            self._time[i] = m.t_s
             self._force[i] = m.grasp_force_n if m.live else np.nan
             self._ratio[i] = m.force_ratio if m.live else np.nan
             self._head = (i + 1) % self.capacity
@@ -122,17 +136,17 @@ class Session:
         self.history = History(history_s)
         self.selected: tuple[int, int] | None = None
         self.rates = Rates()
-        self.alert_log: collections.deque[tuple[float, Alert, bool]] = collections.deque(maxlen=200)
+        self.alert_log: collections.deque[Alert] = collections.deque(maxlen=200)  # edges, newest last
         self.pending_cues: list[Cue] = []
         self.recorder: RecorderLike | None = None
+        self.publisher: PublisherLike | None = None  # while publishing on LSL
         self._state = SourceState.CONNECTING
         self._last_arrival_s: float | None = None
-        self._device_clock: tuple[float, float] | None = None  # (device time s, host time s) of the newest map
+        self._clock: tuple[float, float] | None = None  # (t_s, host time s) of the newest live map
         self._lost_reported_s = 0.0
         self._rate_t0 = time.monotonic()
         self._rate_frames = 0
         self._renders = 0
-        self._active_alerts: dict[AlertKind, Alert] = {}
         self._started = False
         self.error: str = ""
 
@@ -145,6 +159,7 @@ class Session:
     def stop(self) -> None:
         if self.recorder is not None:
             self.stop_recording()
+        self.stop_publishing()
         if self._started:
             self.source.stop()
             self._started = False
@@ -170,10 +185,18 @@ class Session:
         return (self._state.is_live and self.latest is not None and self.latest.live)
 
     # the tick
-    def poll(self) -> bool:
-        """Drain the source once; True when there is something new to draw (a map or a state)."""
-        changed = False
+    def poll(self, timeout: float = 0.0) -> bool:
+        """Drain the source once; True when there is something new to draw (a map or a state).
+
+        ``timeout``: how long to wait for frames (0 for the window's tick; a
+        headless loop waits so that it wakes when frames arrive).
+        """
         state = self.source.state
+        changed = False
+        if state is SourceState.STOPPED and state is not self._state and self._started:
+            # stopped on purpose (the end of a log): what arrived before the stop comes first
+            changed = self._read(timeout)
+            timeout = 0.0
         now = time.monotonic()
         if state is not self._state:
             self._state = state
@@ -188,16 +211,7 @@ class Session:
             self._lost_reported_s = now
         if not self._started:
             return changed
-        block = self.source.read(0.0)
-        if block is not None and len(block):
-            self._ensure_pipeline(block.info)
-            if self.recorder is not None:
-                self._record(block)
-            if self._take(self.pipeline.process(block)):
-                # a new map to draw: its newest frame arrived at this host time
-                self._last_arrival_s = float(block.host_time_s[-1])
-                changed = True
-            self._rate_frames += len(block)
+        changed = self._read(timeout) or changed
         now = time.monotonic()
         if now - self._rate_t0 >= 1.0:
             dt = now - self._rate_t0
@@ -207,6 +221,21 @@ class Session:
             self._renders = 0
             self._rate_t0 = now
         return changed
+
+    def _read(self, timeout: float) -> bool:
+        """Read what the source queued and run it through the pipeline; True on a new map."""
+        block = self.source.read(timeout)
+        if block is None or not len(block):
+            return False
+        self._ensure_pipeline(block.info)
+        if self.recorder is not None:
+            self._record(block)
+        self._rate_frames += len(block)
+        if self._take(self.pipeline.process(block), block):
+            # a new map to draw: its newest frame arrived at this host time
+            self._last_arrival_s = float(block.host_time_s[-1])
+            return True
+        return False
 
     def note_rendered(self) -> None:
         """The window drew the newest map: count it and measure arrival-to-pixels latency."""
@@ -227,47 +256,40 @@ class Session:
                 self.selected = None
             self._take_state(self._state)
 
-    def _device_time_now(self) -> float:
-        """Device time now, extrapolated from the newest map (the pipeline's clock)."""
-        if self._device_clock is None:
+    def _t_s_now(self) -> float:
+        """The maps' clock now (s from the stream's first frame), extrapolated from the newest live map."""
+        if self._clock is None:
             return 0.0
-        t_dev, t_host = self._device_clock
-        return t_dev + (time.monotonic() - t_host)
+        t_s, t_host = self._clock
+        return t_s + (time.monotonic() - t_host)
 
     def _take_state(self, state: SourceState) -> None:
-        """Tell the pipeline the source's state at device time now; keep its "no data" map."""
-        m = self.pipeline.set_source_state(state, self._device_time_now())
+        """Tell the pipeline the source's state at the maps' time now (t_s); keep its "no data" map."""
+        m = self.pipeline.set_source_state(state, self._t_s_now())
         if m is not None:
             self._take([m])
 
-    def _take(self, maps: list[TactileMap]) -> bool:
-        """Keep the pipeline's maps; True when there was at least one."""
+    def _take(self, maps: list[TactileMap], block: FrameBlock | None = None) -> bool:
+        """Keep the pipeline's maps (made from ``block``, or by a state change); True if any."""
+        if self.publisher is not None and (maps or block is not None):
+            self._publish(block, maps)
         if not maps:
             return False
         self.history.append(maps)
         for m in maps:
             self.pending_cues.extend(m.cues)
-        self._log_alerts(maps[-1])
+            for edge in m.edges:  # every raised and cleared edge, as the pipeline made it
+                self.alert_log.append(edge)
+                if self.recorder is not None:
+                    self.recorder.alert(edge)
         self.latest = maps[-1]
         if self.latest.live:
-            self._device_clock = (self.latest.time_s, time.monotonic())
+            self._clock = (self.latest.t_s, time.monotonic())
         return True
-
-    def _log_alerts(self, m: TactileMap) -> None:
-        now = {a.kind: a for a in m.alerts if a.active}
-        for kind, alert in now.items():
-            if kind not in self._active_alerts:
-                self.alert_log.append((m.time_s, alert, True))
-                self._write_event_alert(alert, True)
-        for kind, alert in self._active_alerts.items():
-            if kind not in now:
-                self.alert_log.append((m.time_s, alert, False))
-                self._write_event_alert(alert, False)
-        self._active_alerts = now
 
     @property
     def active_alerts(self) -> list[Alert]:
-        return list(self._active_alerts.values())
+        return list(self.latest.alerts) if self.latest is not None else []
 
     def take_cues(self) -> list[Cue]:
         cues, self.pending_cues = self.pending_cues, []
@@ -281,6 +303,8 @@ class Session:
             if not (0 <= r < info.rows and 0 <= c < info.cols):
                 raise ValueError(f"taxel {taxel} is outside the {info.rows}x{info.cols} array")
         self.selected = None if taxel is None else (int(taxel[0]), int(taxel[1]))
+        if self.publisher is not None:
+            self.publisher.select(self.selected)
 
     # recording (the recorder is injected by the window's source factory)
     def start_recording(self, recorder: RecorderLike) -> None:
@@ -295,9 +319,33 @@ class Session:
         return rec
 
     def add_marker(self, text: str) -> None:
-        if self.recorder is None:
+        if self.recorder is None and self.publisher is None:
             raise ValueError("not recording: start a recording before adding a marker")
-        self.recorder.marker(text or "marker")
+        if self.recorder is not None:
+            self.recorder.marker(text or "marker")
+        if self.publisher is not None:
+            self.publisher.marker(text or "marker")
+
+    # publishing on LSL (the publisher is made by the caller: app.lsl_publish.LslPublisher)
+    def start_publishing(self, publisher: PublisherLike) -> None:
+        if self.publisher is not None:
+            raise ValueError("already publishing on LSL")
+        publisher.select(self.selected)
+        self.publisher = publisher
+
+    def stop_publishing(self) -> None:
+        pub, self.publisher = self.publisher, None
+        if pub is not None:
+            pub.close()
+
+    def _publish(self, block: FrameBlock | None, maps: list[TactileMap]) -> None:
+        info = block.info if block is not None else maps[0].info
+        rate = info.sample_rate_hz / self.pipeline.hop_frames
+        try:
+            self.publisher.publish(block, maps, rate)
+        except (OSError, RuntimeError, ValueError) as exc:
+            self.error = f"publishing on LSL stopped: {exc}"
+            self.stop_publishing()
 
     def _record(self, block: FrameBlock) -> None:
         try:
@@ -305,7 +353,3 @@ class Session:
         except OSError as exc:
             self.error = f"recording stopped: {exc}"
             self.recorder = None
-
-    def _write_event_alert(self, alert: Alert, raised: bool) -> None:
-        if self.recorder is not None:
-            self.recorder.alert(alert, raised)

@@ -55,7 +55,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.parameters = Parameters(settings)
         self.logic = WindowLogic(backend, self.parameters)
         self.last_error = ""
-        self.cues_heard: list = []  # kinds of the cues played lately, newest last (status and tests)
+        self.cues_heard: list[str] = []  # sounds of the cues played lately, newest last (status and tests)
         self._closing = False
         self._synth = backend.make_synth()
         self._last_audio_t = time.monotonic()
@@ -269,7 +269,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.audio.poll()
         if cues:
             self.audio.cues_played += len(cues)
-            self.cues_heard.extend(c.kind for c in cues)
+            self.cues_heard.extend(c.sound for c in cues)
             del self.cues_heard[:-50]
         if not self.audio.available:
             return
@@ -293,7 +293,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.plot.set_series(t, f, r, self.gauge.threshold_n)
                 self.alerts.show_alerts(s.active_alerts, s.alert_log)
             self.status.show_status(s.label, s.state, s.stats, s.rates.source_fps, s.rates.render_fps,
-                                    s.rates.latency_ms, self.audio.status())
+                                    s.rates.latency_ms, self.audio.status(), s.publisher is not None)
         else:
             self.status.show_status("no source", SourceState.STOPPED, SourceStats(), 0.0, 0.0,
                                     math.nan, self.audio.status())

@@ -29,6 +29,7 @@ class WindowLogic:
         self.opened: Opened | None = None
         self._attach_listeners: list[Callable[[Opened | None], None]] = []
         parameters.observe("overforce_threshold_n", self._set_overforce_threshold)
+        parameters.observe("publish_lsl", self._set_publishing, now=False)
 
     def on_attach(self, fn: Callable[[Opened | None], None]) -> None:
         """Call ``fn(opened)`` whenever a source is attached, ``fn(None)`` when it is detached."""
@@ -46,6 +47,7 @@ class WindowLogic:
         self.opened = opened
         self.session = Session(opened.source, self._make_pipeline, label=opened.label)
         self.session.start()
+        self._set_publishing(self.parameters["publish_lsl"])
         for fn in self._attach_listeners:
             fn(opened)
 
@@ -67,6 +69,16 @@ class WindowLogic:
     def _set_overforce_threshold(self, threshold_n: float) -> None:
         if self.session is not None and self.session.pipeline is not None:
             self.session.pipeline.set_overforce_threshold(threshold_n)
+
+    def _set_publishing(self, on: bool) -> None:
+        """Publish the open source's maps, force and events on LSL (docs/lsl.md), or stop."""
+        s = self.session
+        if s is None or on == (s.publisher is not None):
+            return
+        if on:
+            s.start_publishing(self.backend.make_publisher(s.label))
+        else:
+            s.stop_publishing()
 
     @property
     def training(self) -> TrainingControl | None:

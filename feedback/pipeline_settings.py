@@ -23,6 +23,7 @@ class CurveLike(Protocol):
     """What the pipeline needs of ``feedback.calibrated_curve.CalibratedCurve``."""
 
     flexibility: float  # the sensor model's, for the tooth protrusion (0: a rigid indenter)
+    modulus_range_kpa: tuple[float, float]  # what it measures: out-of-range readings count at its edges
 
     def force_ratio(self, modulus_kpa): ...
 

@@ -128,22 +128,15 @@ class LogAnalysis:
     def _add_map(self, m: TactileMap) -> None:
         self.maps += 1
         flag = np.asarray(m.flag)
-        value = np.where(flag == Flag.OK, m.modulus_kpa, np.nan)
-        value = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, -np.inf, value)
-        value = np.where(flag == Flag.STIFFER_THAN_MEASURABLE, np.inf, value)
         # float32: an hour of windows at the 25 ms hop (144 000 x taxels x 3) is about 220 MB
-        self._moduli.append(value.astype(np.float32))
+        self._moduli.append(m.modulus_or_bound_kpa().astype(np.float32))
         ok = flag == Flag.OK
         self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))
         self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan).astype(np.float32))
         self._contact += np.asarray(m.contact, dtype=bool)
         if np.isfinite(m.grasp_force_n):
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
-        for a in m.edges:
-            self.alerts.append({
-                "kind": a.kind.value, "message": a.message, "time_s": _num(a.time_s),
-                "active": bool(a.active), "taxels": [list(map(int, t)) for t in a.taxels],
-                "value": _num(a.value)})
+        self.alerts.extend(a.as_dict() for a in m.edges)
 
     def result(self) -> dict[str, Any]:
         shape = (self.rows, self.cols)

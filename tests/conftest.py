@@ -1,6 +1,24 @@
 """Shared test options: hardware tests are opt-in behind --device-port; a private data directory."""
 
+import os
+from pathlib import Path
+
 import pytest
+
+# Lab Streaming Layer stays on loopback in every test (and in every subprocess a
+# test starts): liblsl reads this file when it is first used.
+LSL_LOOPBACK_CFG = Path(__file__).resolve().parents[1] / ".ci" / "lsl-loopback.cfg"
+os.environ["LSLAPICFG"] = str(LSL_LOOPBACK_CFG)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_user_data_for_the_session(tmp_path_factory):
+    """Module- and session-scoped fixtures that run ``palpate`` (before any test's own directory
+    is set) never write into the developer's library either."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_DATA_HOME", str(tmp_path_factory.mktemp("xdg-data-session")))
+        mp.delenv("PALPATE_LIBRARY", raising=False)
+        yield
 
 
 @pytest.fixture(autouse=True)

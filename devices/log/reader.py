@@ -290,8 +290,22 @@ class Recording:
         return out
 
     def chunk_at(self, time_s: float) -> int:
-        """Index of the chunk holding the first frame at or after ``time_s``."""
-        return max(int(np.searchsorted(self.chunk_start_s, time_s, side="right")) - 1, 0)
+        """Index of the chunk holding the first frame at or after ``time_s``.
+
+        A chunk's start is its first message's, which may be an event written
+        with the frames of the chunk before (a jaw gap, an alert): so step back
+        while the chunk before still holds a frame at or after ``time_s``.
+        """
+        i = max(int(np.searchsorted(self.chunk_start_s, time_s, side="right")) - 1, 0)
+        j = i - 1
+        while j >= 0:
+            before = self.chunk(j).time_s
+            if len(before):  # (a chunk of events only holds no frame either way)
+                if before[-1] < time_s:
+                    break
+                i = j
+            j -= 1
+        return i
 
     @property
     def events(self) -> list[LogEvent]:

@@ -1,0 +1,155 @@
+"""``LslSource``: raw frames from a Lab Streaming Layer stream of type ``PVDF`` (``lsl:NAME``).
+
+A sensor on another machine (or any program) publishes frames as described in
+``devices/lsl_frames.py``; this source resolves the stream named NAME, reads the
+device from its ``desc/palpate`` and delivers ``FrameBlock``s like every other
+source. One worker thread owns the inlet. States:
+
+- CONNECTING: no such stream found yet (resolving), or connected and no sample
+  yet;
+- STREAMING: samples are arriving;
+- STALLED: the stream is there but sent nothing for ``stall_timeout_s`` (250 ms);
+- DISCONNECTED: the outlet went away (liblsl reports the connection lost); the
+  worker resolves the name again and reconnects (a reconnect) when it returns;
+- STOPPED: after ``stop()``.
+
+A stream it cannot take (wrong type, no or bad ``desc/palpate``, a channel
+count, format or rate that does not match it) ends the worker: ``error`` is a
+``DeviceError`` whose text is one line naming the stream, and the state stays
+DISCONNECTED (``ThreadedSource``'s rule for a failed worker).
+
+Frame times: ``device_time_us`` is the sample's LSL timestamp on the sender's
+clock (the outlet's capture time, in microseconds), ``host_time_s``
+``time.monotonic()`` at arrival. ``seq`` counts samples from 0 per connection.
+pylsl is imported when the source starts, so nothing else pays for it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from devices.errors import DeviceError
+from devices.lsl_frames import PVDF_TYPE, channel_count, device_from_stream_info
+from devices.threaded_source import ThreadedSource
+from devices.types import DeviceInfo, FrameBlock, SourceState
+
+STALL_TIMEOUT_S = 0.25
+PULL_TIMEOUT_S = 0.025
+RESOLVE_POLL_S = 0.1
+INFO_TIMEOUT_S = 5.0
+SKIP_SILENT_S = 1.0
+
+
+class LslSource(ThreadedSource):
+    """A ``FrameSource`` reading the LSL stream named ``name`` (type PVDF)."""
+
+    def __init__(self, name: str, *, stall_timeout_s: float = STALL_TIMEOUT_S,
+                 max_queued_frames: int = 16384, log_limit: int = 1000) -> None:
+        if not name:
+            raise DeviceError("lsl: needs the name of a stream (lsl:NAME)")
+        super().__init__(max_queued_frames=max_queued_frames, log_limit=log_limit)
+        self.name = str(name)
+        self.thread_name = f"lsl-source-{self.name}"
+        self.stall_timeout_s = float(stall_timeout_s)
+        # outlets not to try (uid -> until when, monotonic): gone for good, or not answering
+        self._skip: dict[str, float] = {}
+        self._uid = ""
+
+    def start(self) -> None:
+        try:
+            import pylsl  # noqa: F401 - checked here, so a missing library is one line at start
+        except ImportError as exc:  # pragma: no cover - pylsl is a dependency
+            raise DeviceError(f"lsl:{self.name}: Lab Streaming Layer is not available ({exc})") from None
+        if self._thread is None or not self._thread.is_alive():
+            self._set_state(SourceState.CONNECTING, f"resolving LSL stream {self.name!r}")
+        super().start()
+
+    def _failure_text(self) -> str:
+        return "stream refused"
+
+    # worker
+    def _run(self) -> None:
+        import pylsl
+        from pylsl.util import LostError, TimeoutError
+
+        self._lost, self._timeout = LostError, TimeoutError
+        connections = 0
+        # a background resolver: a blocking resolve right after a lost stream takes seconds
+        resolver = pylsl.ContinuousResolver(prop="name", value=self.name, forget_after=1.0)
+        while not self._stopping.is_set():
+            inlet, info = self._connect(pylsl, resolver)
+            if inlet is None:
+                continue
+            if connections:
+                with self._lock:
+                    self._stats.reconnects += 1
+            connections += 1
+            self._new_epoch()
+            self._describe(info)
+            inlet_uid = self._uid
+            self._stream(inlet, info)
+            # DISCONNECTED until the outlet is back; the dead inlet goes first
+            self._skip[inlet_uid] = float("inf")  # the resolver remembers it for a while
+            inlet.close_stream()
+            del inlet
+
+    def _connect(self, pylsl, resolver):
+        """An open inlet and the device it describes, or (None, None) if the stream is not there."""
+        now = time.monotonic()
+        found = [s for s in resolver.results() if self._skip.get(s.uid(), 0.0) <= now]
+        if not found:
+            self._stopping.wait(RESOLVE_POLL_S)
+            return None, None
+        pvdf = [s for s in found if s.type() == PVDF_TYPE]
+        if not pvdf:
+            raise DeviceError(f"LSL stream {self.name!r}: type {found[0].type()!r}, "
+                              f"expected {PVDF_TYPE!r}")
+        self._uid = pvdf[0].uid()
+        inlet = pylsl.StreamInlet(pvdf[0], max_buflen=30, recover=False)
+        try:
+            full = inlet.info(timeout=INFO_TIMEOUT_S)
+            info = device_from_stream_info(full)
+            inlet.time_correction(timeout=5.0)  # before open_stream: see shared LAB.md
+            inlet.open_stream(timeout=5.0)
+        except (self._timeout, self._lost):
+            # no answer from it: gone since it was resolved, or busy; try others first
+            self._skip[self._uid] = time.monotonic() + SKIP_SILENT_S
+            return None, None
+        return inlet, info
+
+    def _stream(self, inlet, info: DeviceInfo) -> None:
+        """Pull until the outlet goes away or ``stop()``."""
+        width = channel_count(info)
+        chunk = max(int(info.sample_rate_hz * 0.1), 16)
+        buf = np.empty((chunk, width), dtype=np.int16)
+        stamps = np.empty(chunk, dtype=np.float64)
+        seq = 0
+        last_data = time.monotonic()
+        self._set_state(SourceState.CONNECTING, f"connected to LSL stream {self.name!r}")
+        while not self._stopping.is_set():
+            try:
+                _, ts = inlet.pull_chunk(timeout=PULL_TIMEOUT_S, max_samples=chunk,
+                                         dest_obj=buf, min_samples=1, as_numpy=True)
+            except self._lost:
+                self._set_state(SourceState.DISCONNECTED, f"LSL stream {self.name!r} went away")
+                return
+            now = time.monotonic()
+            n = len(ts)
+            if n == 0:
+                if now - last_data > self.stall_timeout_s and self.state is SourceState.STREAMING:
+                    self._set_state(SourceState.STALLED,
+                                    f"no samples for {self.stall_timeout_s * 1e3:.0f} ms")
+                continue
+            stamps[:n] = ts
+            last_data = now
+            block = FrameBlock(
+                info, buf[:n].reshape(n, info.rows, info.cols, 2).copy(),
+                np.arange(seq, seq + n, dtype=np.uint64).astype(np.uint32),
+                np.round(np.maximum(stamps[:n], 0.0) * 1e6).astype(np.uint64),
+                np.full(n, now))
+            seq += n
+            self._push(block)  # a live stream cannot wait: the oldest frames go, counted
+            if self.state is not SourceState.STREAMING:
+                self._set_state(SourceState.STREAMING, f"samples from LSL stream {self.name!r}")
