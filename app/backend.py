@@ -10,6 +10,7 @@ from __future__ import annotations
 import html
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -20,7 +21,7 @@ from app.choices import SourceKind, parse_source_spec
 from devices.errors import InvalidValueError
 from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recorder, default_recording_path
 from devices.serial_source import SerialSource
-from devices.types import FrameSource
+from devices.types import DeviceInfo, FrameSource
 from feedback.calibration import default_calibration_path, load_calibration
 from feedback.classes import load_classes
 from feedback.cues import Synthesizer, to_int16
@@ -28,6 +29,7 @@ from feedback.device_config import load_device_config
 from feedback.pipeline import Pipeline
 from feedback.types import Tone
 from sim import defaults
+from sim.analysis import pipeline_for_recording
 from sim.forward import TissueSimulator
 from sim.phantoms import load_phantom
 from sim.replay import ReplaySource
@@ -66,6 +68,7 @@ class Opened:
     replay: ReplayControl | None = None
     training: TrainingControl | None = None
     port: str | None = None  # the serial port's path
+    make_pipeline: Callable[[DeviceInfo], Pipeline] | None = None  # None: the backend's (a log: its own files)
 
 
 @dataclass(frozen=True)
@@ -166,7 +169,8 @@ class Backend:
             if not path.is_file():
                 raise FileNotFoundError(2, "no such log file", str(path))
             src = ReplaySource(path)
-            return Opened(kind, src, path.name, replay=ReplayControl(src, _simulated_tissue(src)))
+            return Opened(kind, src, path.name, replay=ReplayControl(src, _simulated_tissue(src)),
+                          make_pipeline=lambda _info: pipeline_for_recording(src.recording)[0])
         if target in shipped_scenarios():
             return self.open_scenario(target)
         phantom = load_phantom(target)

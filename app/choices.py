@@ -10,6 +10,7 @@ so that ``--colour`` needs no numpy; a test keeps the two equal.
 from __future__ import annotations
 
 import enum
+from pathlib import Path
 
 from devices.errors import InvalidValueError
 
@@ -48,6 +49,27 @@ def add_source_argument(parser) -> None:
     """The window commands' ``--source``."""
     parser.add_argument("--source", metavar="SPEC", default=None,
                         help="sim:NAME | serial:PATH | log:FILE | lsl:NAME (default: the default training scenario)")
+
+
+def add_pipeline_files_arguments(parser) -> None:
+    """The window commands' ``--device-file`` and ``--calibration`` (a log uses the files it embeds)."""
+    parser.add_argument("--device-file", type=Path, default=None, metavar="FILE",
+                        help="device file of the array (default: the shipped 16x8 one; another "
+                             "shape needs its own; a log uses the one it embeds)")
+    parser.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                        help="calibration file (default: the shipped one; a log uses the one it embeds)")
+
+
+def check_pipeline_files(args) -> dict:
+    """``--device-file`` and ``--calibration`` read and checked now (one line naming the file), as Backend kwargs."""
+    from feedback.calibration import load_calibration
+    from feedback.device_config import load_device_config
+
+    if args.device_file is not None:
+        load_device_config(args.device_file)
+    if args.calibration is not None:
+        load_calibration(args.calibration)
+    return {"device_file": args.device_file, "calibration": args.calibration}
 
 
 def window_source(spec: str | None) -> str:

@@ -50,16 +50,17 @@ def application():
     return app
 
 
-def build_window(source: str | None, mode: str | None, audio: bool = True):
+def build_window(source: str | None, mode: str | None, audio: bool = True, **files):
+    """The window; ``files``: Backend's ``device_file`` and ``calibration`` (None: the shipped ones)."""
     from app.backend import Backend
     from app.window import MainWindow
-    return MainWindow(Backend(), make_settings(), mode=mode, source_spec=source, audio=audio)
+    return MainWindow(Backend(**files), make_settings(), mode=mode, source_spec=source, audio=audio)
 
 
-def run_gui(source: str | None, mode: str | None, audio: bool) -> int:
+def run_gui(source: str | None, mode: str | None, audio: bool, **files) -> int:
     choose_platform(headless=False)
     app = application()
-    win = build_window(source, mode, audio)
+    win = build_window(source, mode, audio, **files)
     if win.last_error:
         err = win.last_error
         win.shutdown()
@@ -73,14 +74,14 @@ def run_gui(source: str | None, mode: str | None, audio: bool) -> int:
 
 
 def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: float,
-                   camera: str | None, colour: str | None, select: tuple[int, int] | None) -> dict:
+                   camera: str | None, colour: str | None, select: tuple[int, int] | None, **files) -> dict:
     """Open the window, stream for ``after_s`` seconds, save the composite picture to ``out``."""
     from PySide6 import QtCore
 
     from devices.outpath import atomic_output
     platform = choose_platform(headless=True)
     app = application()
-    win = build_window(source, mode, audio=False)
+    win = build_window(source, mode, audio=False, **files)
     if win.last_error:
         err = win.last_error
         win.shutdown()

@@ -62,7 +62,8 @@ class WindowLogic:
                 fn(None)
 
     def _make_pipeline(self, info: DeviceInfo) -> PipelineLike:
-        pipeline = self.backend.make_pipeline(info)
+        own = self.opened.make_pipeline if self.opened is not None else None
+        pipeline = (own or self.backend.make_pipeline)(info)  # a log reads with the files it embeds
         pipeline.set_overforce_threshold(self.parameters["overforce_threshold_n"])
         return pipeline
 

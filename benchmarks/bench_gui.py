@@ -1,12 +1,17 @@
-"""GUI benchmark: the real window streaming 1 kHz 16x8 from the device emulator over a pty.
+"""GUI benchmark: the real window streaming 1 kHz from the device emulator over a pty (16x8 or --rows/--cols).
 
 Prints (not asserts): GUI frame rate, frame-arrival-to-pixels latency p50/p99,
 CPU share of the GUI process, memory growth over the run. The baseline, run
 side by side in the same process first, is the same serial source and pipeline
 polled at the same tick rate with no window: the ratios say what drawing costs.
 
+Another shape streams from ``palpate emulate --rows R --cols C`` into a window
+opened with a device file of that shape (the shipped one with rows and cols
+changed), as a user of such an array would run it.
+
 Run under Xvfb (as the tests do):
   QT_QPA_PLATFORM=xcb xvfb-run -a -s "-screen 0 1280x1024x24" python -m benchmarks.bench_gui --duration 600
+  ... python -m benchmarks.bench_gui --rows 64 --cols 64 --duration 60
 (``python -m benchmarks.run gui`` runs it for 120 s, or $PALPATE_BENCH_GUI_S.)
 Without a display it falls back to Qt offscreen + VTK offscreen and says so.
 """
@@ -42,9 +47,9 @@ def cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def start_emulator(link: Path) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", str(link), "--rows", "16",
-                             "--cols", "8", "--rate", "1000"], cwd=ROOT, stdout=subprocess.DEVNULL,
+def start_emulator(link: Path, rows: int = 16, cols: int = 8) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", str(link), "--rows", str(rows),
+                             "--cols", str(cols), "--rate", "1000"], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     for _ in range(100):
         if link.exists():
@@ -54,11 +59,11 @@ def start_emulator(link: Path) -> subprocess.Popen:
     raise RuntimeError(f"emulator did not create {link}: {proc.stderr.read().decode()[-500:]}")
 
 
-def baseline(link: Path, duration_s: float, tick_s: float) -> dict:
+def baseline(link: Path, duration_s: float, tick_s: float, device_file: Path | None) -> dict:
     """Serial source + pipeline polled at the GUI's tick rate, no window."""
     from app.backend import Backend
     from app.session import Session
-    backend = Backend()
+    backend = Backend(device_file=device_file)
     opened = backend.open(f"serial:{link}")
     s = Session(opened.source, backend.make_pipeline)
     s.start()
@@ -82,7 +87,7 @@ def baseline(link: Path, duration_s: float, tick_s: float) -> dict:
     return out
 
 
-def gui(link: Path, duration_s: float, settings_path: Path) -> dict:
+def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | None) -> dict:
     from PySide6 import QtCore
 
     os.environ["PALPATE_SETTINGS"] = str(settings_path)
@@ -92,7 +97,7 @@ def gui(link: Path, duration_s: float, settings_path: Path) -> dict:
     platform = choose_platform(headless=True)
     app = application()
     from app.window import MainWindow
-    win = MainWindow(Backend(), make_settings(), source_spec=f"serial:{link}", audio=False)
+    win = MainWindow(Backend(device_file=device_file), make_settings(), source_spec=f"serial:{link}", audio=False)
     win.show()
     lat: list[float] = []
     session = win.session
@@ -117,8 +122,8 @@ def gui(link: Path, duration_s: float, settings_path: Path) -> dict:
     maps_seen = [0]
     take = session._take
 
-    def counting_take(maps):
-        got = take(maps)
+    def counting_take(maps, *rest):
+        got = take(maps, *rest)
         if got and "t0" in state:
             maps_seen[0] += 1 if not isinstance(maps, list) else len(maps)
         return got
@@ -160,18 +165,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=float(os.environ.get("PALPATE_BENCH_GUI_S", 120)),
                     help="GUI run in seconds (default 120 or $PALPATE_BENCH_GUI_S; the goal is 600)")
     ap.add_argument("--baseline-duration", type=float, default=30.0, help="baseline run in seconds (default 30)")
+    ap.add_argument("--rows", type=int, default=16, help="rows of the emulated array, 1..64 (default 16)")
+    ap.add_argument("--cols", type=int, default=8, help="columns of the emulated array, 1..64 (default 8)")
     args = ap.parse_args([] if argv is None else argv)
     with tempfile.TemporaryDirectory() as tmp:
+        device_file = None
+        if (args.rows, args.cols) != (16, 8):
+            from benchmarks.shapes import write_device_file
+            device_file = write_device_file(Path(tmp) / f"device-{args.rows}x{args.cols}.toml", args.rows, args.cols)
         link = Path(tmp) / "sensor"
-        emu = start_emulator(link)
+        emu = start_emulator(link, args.rows, args.cols)
         try:
             from app.window import TICK_MS
-            base = baseline(link, args.baseline_duration, TICK_MS / 1000.0)
+            base = baseline(link, args.baseline_duration, TICK_MS / 1000.0, device_file)
             emu.terminate()
             emu.wait(10)
             link2 = Path(tmp) / "sensor2"
-            emu = start_emulator(link2)
-            res = gui(link2, args.duration, Path(tmp) / "settings.ini")
+            emu = start_emulator(link2, args.rows, args.cols)
+            res = gui(link2, args.duration, Path(tmp) / "settings.ini", device_file)
         finally:
             emu.terminate()
             emu.wait(10)
@@ -181,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
 
     b50, b99 = pct(base["lat"], 50), pct(base["lat"], 99)
     g50, g99 = pct(res["lat"], 50), pct(res["lat"], 99)
-    print(f"platform: {res['platform']} (DISPLAY={os.environ.get('DISPLAY', '')!r}); emulator 16x8 at 1000 Hz over a pty; "
+    print(f"platform: {res['platform']} (DISPLAY={os.environ.get('DISPLAY', '')!r}); emulator {args.rows}x{args.cols} at 1000 Hz over a pty; "
           f"GUI run {res['wall']:.0f} s, baseline {args.baseline_duration:.0f} s")
     print(f"gui frame rate: {res['fps']:.1f} fps (ratio {res['fps'] / res['map_rate']:.2f} vs the pipeline's map "
           f"rate {res['map_rate']:.1f}/s; goal >= 30)")

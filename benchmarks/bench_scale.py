@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,16 +29,6 @@ SECONDS = 10
 BLOCK = 1000
 REPEATS = 5
 SHAPES = ((16, 8), (32, 32), (64, 64))
-
-
-def device_of_shape(rows: int, cols: int):
-    """The shipped device file's films, amplifier and sensor on a rows x cols array."""
-    from feedback.device_config import load_device_config
-
-    dev = load_device_config()
-    info = replace(dev.info, rows=rows, cols=cols, device_id=f"bench-{rows}x{cols}")
-    return replace(dev, info=info, rigid_mv_per_n=float(dev.rigid_mv_per_n.mean()),
-                   total_mv_per_n=float(dev.total_mv_per_n.mean()))
 
 
 def grasp_counts(dev, curve, seconds: float, seed: int = 0) -> np.ndarray:
@@ -65,6 +54,7 @@ def grasp_counts(dev, curve, seconds: float, seed: int = 0) -> np.ndarray:
 
 def measure(rows: int, cols: int, seconds: float = SECONDS) -> tuple[float, float]:
     """(pipeline seconds, np.sum seconds) for ``seconds`` of data, best of REPEATS, interleaved."""
+    from benchmarks.shapes import device_of_shape
     from devices.types import FrameBlock
     from feedback.calibration import load_calibration
     from feedback.pipeline import Pipeline

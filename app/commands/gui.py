@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from app.choices import MODES, add_source_argument, window_source
+from app.choices import (
+    MODES,
+    add_pipeline_files_arguments,
+    add_source_argument,
+    check_pipeline_files,
+    window_source,
+)
 
 
 def register(sub) -> None:
@@ -15,6 +21,7 @@ def register(sub) -> None:
                      "stream on Lab Streaming Layer, docs/lsl.md)."),
     )
     add_source_argument(p)
+    add_pipeline_files_arguments(p)
     p.add_argument("--mode", choices=MODES, default=None, help="mode to open in (default: the source's)")
     p.add_argument("--no-audio", action="store_true", help="do not open an audio output")
     p.set_defaults(handler=run)
@@ -22,6 +29,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     source = window_source(args.source)
+    files = check_pipeline_files(args)
     from app.qtapp import run_gui
 
-    return run_gui(source, args.mode, not args.no_audio)
+    return run_gui(source, args.mode, not args.no_audio, **files)

@@ -7,7 +7,15 @@ import json
 import math
 from pathlib import Path
 
-from app.choices import CAMERAS, COLOUR_MODE_NAMES, MODES, add_source_argument, window_source
+from app.choices import (
+    CAMERAS,
+    COLOUR_MODE_NAMES,
+    MODES,
+    add_pipeline_files_arguments,
+    add_source_argument,
+    check_pipeline_files,
+    window_source,
+)
 from app.commands._common import taxel_arg
 
 
@@ -30,6 +38,7 @@ def register(sub) -> None:
                      "whole window, 3D view included, as a PNG. For docs and checks."),
     )
     add_source_argument(p)
+    add_pipeline_files_arguments(p)
     p.add_argument("--out", type=Path, required=True, metavar="PNG", help="where to write the PNG")
     p.add_argument("--after", type=_seconds, default=2.0, metavar="S", help="seconds of streaming first (default 2)")
     p.add_argument("--mode", choices=MODES, default=None, help="mode to show (default: the source's)")
@@ -45,9 +54,11 @@ def run(args) -> int:
 
     check_output_path(args.out, "--out", overwrite=True, suffix=".png")
     source = window_source(args.source)
+    files = check_pipeline_files(args)
     from app.qtapp import run_screenshot
 
-    result = run_screenshot(source, args.mode, args.out, args.after, args.camera, args.colour, args.select)
+    result = run_screenshot(source, args.mode, args.out, args.after, args.camera, args.colour, args.select,
+                            **files)
     if args.json:
         print(json.dumps(result))
     else:
