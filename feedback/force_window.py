@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.errors import InvalidValueError
+from feedback.adaptive_window import AdaptiveWindow
 from feedback.device_config import DeviceConfig
 from feedback.pipeline_settings import PipelineSettings
 
@@ -82,7 +83,9 @@ class ForceWindow:
         shape = (self.device.rows, self.device.cols)
         taxels = self.device.rows * self.device.cols
         self._shape = shape
-        self._history = np.zeros((0, _K, taxels))  # sums of the last hops, oldest first
+        self._windows = AdaptiveWindow(self._hops, self.settings.min_window_hops(self.device.sample_rate_hz),
+                                       taxels, self.settings.change_z, self.settings.change_rel,
+                                       self.settings.min_amplitude_n / self._npc_t.ravel())
         self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []  # frames of the open hop
         # Quasi-static reconstruction, in counts, per channel (0 rigid, 1 total).
         self._offset = np.zeros((2, taxels))  # ADC offset (counts), set at tare
@@ -101,7 +104,7 @@ class ForceWindow:
 
     def restart(self) -> None:
         """Start the window afresh (after a loss of the source); the reconstruction carries on."""
-        self._history = self._history[:0]
+        self._windows.reset()
         self._pending = []
 
     def push(self, counts: np.ndarray, times_s: np.ndarray, valid: np.ndarray | None) -> ClosedHops | None:
@@ -159,15 +162,11 @@ class ForceWindow:
         st = self.settings
         k = hop_sums.shape[0]
         shape = self._shape
-        w_hops = self._hops
-        # Window sums of each new hop over the last w_hops hop sums (exact: integer-valued floats).
-        hist = np.concatenate([self._history, hop_sums[:, :_K]])
-        fill0 = self._history.shape[0]
-        padded = np.concatenate([np.zeros((w_hops - 1, *hist.shape[1:])), hist])
-        windows = np.lib.stride_tricks.sliding_window_view(padded, w_hops, axis=0)[fill0:fill0 + k]
-        w = windows.sum(axis=-1).reshape(k, _K, *shape)
-        self._history = hist[-w_hops:]
-        full = fill0 + np.arange(1, k + 1) >= w_hops
+        # Window sums of each new hop over each taxel's window (exact: integer-valued floats);
+        # ``full``: a full window, or one restarted at a change that holds its minimum
+        sums, full = self._windows.push(hop_sums[:, :_K])
+        w = sums.reshape(k, _K, *shape)
+        full = full.reshape(k, *shape)
         nv = w[:, _N]
         with np.errstate(invalid="ignore", divide="ignore"):
             sx, sy = w[:, _SX], w[:, _SY]
@@ -181,8 +180,8 @@ class ForceWindow:
             amplitude = np.sqrt(np.maximum(sxx, 0.0) / nv) * self._npc_t
             window_bad = w[:, _BAD] > 0
             quality = ((nv > 2) & (sxx > 0) & np.isfinite(slope_counts) & ~window_bad
-                       & (amplitude >= st.min_amplitude_n) & (r2 >= st.min_r2) & full[:, None, None])
-            quiet = np.where(window_bad, True, amplitude < st.quiet_amplitude_n).all(axis=(1, 2)) & full
+                       & (amplitude >= st.min_amplitude_n) & (r2 >= st.min_r2) & full)
+            quiet = (np.where(window_bad, True, amplitude < st.quiet_amplitude_n) & full).all(axis=(1, 2))
         scale = self._npc_r / self._npc_t  # counts slope -> newton slope
 
         npc = np.stack([self._npc_r.ravel(), self._npc_t.ravel()])

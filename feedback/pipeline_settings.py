@@ -57,6 +57,10 @@ class PipelineSettings:
     auto_tare_s: float = 2.0
     offset_settle_tau: float = 4.0
     quiet_amplitude_n: float = 0.002
+    # the window restarts where a taxel's ratio changed (feedback.adaptive_window); change_z = 0: never
+    change_z: float = 5.0
+    change_rel: float = 0.3
+    min_window_s: float = 0.1
     alerts: AlertSettings = field(default_factory=AlertSettings)
     cues: CueSettings = field(default_factory=CueSettings)
 
@@ -74,6 +78,18 @@ class PipelineSettings:
             raise InvalidValueError("pipeline setting contact_off_n must not exceed contact_on_n")
         if self.window_s < self.hop_s:
             raise InvalidValueError("pipeline setting window_s must be at least hop_s")
+        for name in ("change_z", "change_rel"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v < 100):
+                raise InvalidValueError(f"pipeline setting {name} must be in [0, 100), got {v!r}")
+        if not (isinstance(self.min_window_s, int | float) and 0 < self.min_window_s <= self.window_s):
+            raise InvalidValueError(f"pipeline setting min_window_s must be in (0, window_s], got "
+                                    f"{self.min_window_s!r}")
+
+    def min_window_hops(self, sample_rate_hz: float) -> int:
+        """Hops a window restarted at a change must hold before it gives a reading (at least 1)."""
+        hop, hops = self.frames(sample_rate_hz)
+        return max(1, min(hops, int(round(self.min_window_s * sample_rate_hz / hop))))
 
     def frames(self, sample_rate_hz: float) -> tuple[int, int]:
         """(hop_frames, window_hops) at a sample rate; the window is a whole number of hops."""
