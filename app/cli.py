@@ -44,6 +44,15 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: looked up only when asked (importlib.metadata is slow to import)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):  # noqa: ARG002 - argparse API
+        from devices.version import software_version
+
+        parser.exit(0, f"palpate {software_version()}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="palpate",
@@ -53,9 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
             "Research software, not a medical device."
         ),
     )
-    from devices.log import software_version
-
-    parser.add_argument("--version", action="version", version=f"palpate {software_version()}",
+    parser.add_argument("--version", action=_VersionAction, nargs=0,
                         help="print the version and exit (every log records the version that wrote it)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     for name in COMMAND_MODULES:

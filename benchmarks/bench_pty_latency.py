@@ -130,7 +130,7 @@ def main() -> None:
           f"(ratio {cpu_polled / 0.05:.2f} vs the 5 % budget)")
     print(f"serial_source_cpu_streaming_1khz_16x8_blocking_reader: {cpu_blocking * 100:.2f} % of a core "
           f"(ratio {cpu_blocking / 0.05:.2f} vs the 5 % budget; {frames.frames} frames, "
-          f"{frames.corrupt} corrupt, {frames.dropped} dropped (before the first HELLO and any overflow))")
+          f"{frames.corrupt} corrupt, {frames.dropped} dropped, {frames.skipped_before_hello} skipped before the first HELLO)")
     print(f"serial_source_cpu_idle: {cpu_idle * 100:.3f} % of a core (ratio {cpu_idle / 0.05:.3f} vs the 5 % budget)")
 
 

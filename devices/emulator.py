@@ -4,17 +4,16 @@
 slave's name at ``link_path`` and streams HELLO (first, then every
 ``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator`` (each
 frame stamped with its sample time and written at most ``send_period_s``, 2 ms,
-after it, as a USB device sends in frames), and STATUS on request. Faults can
-be injected for tests and demos, immediately (``inject``) or on a schedule
-(``faults=[Fault(...)]``):
-
-- ``bitflip`` N: flip N random bits of the next bytes written;
-- ``drop`` N: delete N random bytes of the next write;
-- ``garbage`` N: write a burst of N random bytes (zeros included);
-- ``stall`` S: send nothing for S seconds (device time runs on, seq does not skip);
-- ``disconnect`` S: close the pty and remove the link, then after S seconds open
-  a new pty at the same link and start again with HELLO and seq 0 (a USB replug);
-- ``status`` CODE: send a STATUS packet with that code.
+after it, as a USB device sends in frames), and STATUS on request. The link
+can be opened before the generator exists (``open_link``: a simulator that
+takes seconds to build does not delay the port). The pty is written as a USB
+device is drained: as much as the kernel takes at once (it holds about 20 KB
+for its reader), the rest waits in a transmit FIFO that is written as soon as
+the pty has room again; a FIFO full for ``tx_fifo_s`` of stream loses its
+oldest whole packets (never part of one), counted in ``packets_dropped``. Faults
+(``devices.faults``: bit flips, dropped bytes, garbage, stalls, disconnects,
+STATUS) can be injected for tests and demos, immediately (``inject``) or on a
+schedule (``faults=[Fault(...)]``). The pty itself is ``devices.pty_link``.
 
 ``SyntheticGenerator`` is the built-in signal (see its docstring and
 ``docs/protocol.md``).
@@ -22,87 +21,21 @@ be injected for tests and demos, immediately (``inject``) or on a schedule
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
-import math
-import os
 import queue
 import random
-import struct
-import termios
+import select
 import threading
 import time
-import tty
-from dataclasses import dataclass
 
 import numpy as np
 
 from devices.errors import InvalidValueError
-from devices.protocol import KIND_FRAME, encode_hello, encode_packet, encode_status
+from devices.faults import Fault
+from devices.protocol import encode_frames, encode_hello, encode_status
+from devices.pty_link import PtyLink, TxFifo
 from devices.types import DeviceInfo, FrameGenerator
 
-FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
-_FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
-_COUNT_FAULTS = ("bitflip", "drop", "garbage", "status")
-# Largest value per kind: a fault is a test of the receiver, not of the host's memory
-# (garbage/drop bytes, flipped bits per injection), a u16 STATUS code, stalls and
-# outages of at most an hour.
-_FAULT_MAX = {"bitflip": 65536, "drop": 1 << 20, "garbage": 1 << 20, "stall": 3600.0,
-              "disconnect": 3600.0, "status": 65535}
-PTY_INPUT_BYTES = 4095
-
-
-@dataclass(frozen=True)
-class Fault:
-    """One fault: ``kind`` with its ``value`` (count of bits/bytes, seconds, or status code).
-
-    ``every_s`` repeats it that often (None: once); ``at_s`` is the first time
-    after start (default: ``every_s``, or at once for a one-shot).
-    """
-
-    kind: str
-    value: float | None = None
-    every_s: float | None = None
-    at_s: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise InvalidValueError(f"fault kind {self.kind!r} is not one of {', '.join(FAULT_KINDS)}")
-        value = _FAULT_DEFAULTS[self.kind] if self.value is None else self.value
-        if not (math.isfinite(value) and value >= 0):
-            raise InvalidValueError(f"fault {self.kind}: value must be a non-negative number, got {value!r}")
-        if self.kind in _COUNT_FAULTS and value != int(value):
-            raise InvalidValueError(f"fault {self.kind}: value must be a whole number, got {value!r}")
-        if value > _FAULT_MAX[self.kind]:
-            top = _FAULT_MAX[self.kind]
-            raise InvalidValueError(f"fault {self.kind}: value must be at most "
-                                    f"{top if self.kind not in _COUNT_FAULTS else int(top)}, got {value:g}")
-        object.__setattr__(self, "value", value)
-        if self.every_s is not None and not (math.isfinite(self.every_s) and self.every_s > 0):
-            raise InvalidValueError(f"fault {self.kind}: period must be positive seconds, got {self.every_s!r}")
-        if self.at_s is not None and not (math.isfinite(self.at_s) and self.at_s >= 0):
-            raise InvalidValueError(f"fault {self.kind}: start time must be >= 0 s, got {self.at_s!r}")
-
-    @classmethod
-    def parse(cls, text: str) -> Fault:
-        """``KIND[=VALUE][@EVERY_S][+AT_S]``, e.g. ``bitflip=3@0.5``, ``disconnect=1@5``, ``stall=0.4+2``."""
-        spec = text.strip()
-        at_s = every_s = value = None
-        try:
-            if "+" in spec:
-                spec, at = spec.split("+", 1)
-                at_s = float(at)
-            if "@" in spec:
-                spec, every = spec.split("@", 1)
-                every_s = float(every)
-            if "=" in spec:
-                spec, v = spec.split("=", 1)
-                value = float(v)
-        except ValueError:
-            raise InvalidValueError(
-                f"--fault {text!r}: expected KIND[=VALUE][@EVERY_S][+AT_S] with numbers, e.g. bitflip=3@0.5"
-            ) from None
-        return cls(spec.strip(), value, every_s, at_s)
+MIN_TX_FIFO_BYTES = 32768
 
 
 class SyntheticGenerator:
@@ -164,21 +97,25 @@ class Emulator:
 
     def __init__(
         self,
-        link_path: str,
+        link_path: str | PtyLink,
         generator: FrameGenerator | None = None,
         *,
         faults: list[Fault] | tuple[Fault, ...] = (),
         hello_interval_s: float = 0.5,
-        tx_fifo_bytes: int = 32768,
+        tx_fifo_s: float = 0.25,
         send_period_s: float = 0.002,
         seed: int = 0,
     ) -> None:
-        self.link_path = os.path.abspath(os.fspath(link_path))
-        self.generator = generator if generator is not None else SyntheticGenerator(default_info())
+        self._pty = link_path if isinstance(link_path, PtyLink) else PtyLink(link_path)
+        self.link_path = self._pty.path
+        self.generator = generator
         if not 0 < hello_interval_s <= 1.0:
             raise InvalidValueError(f"hello_interval_s must be in (0, 1], got {hello_interval_s!r}")
         self._hello_interval_s = hello_interval_s
-        self._tx_fifo_bytes = int(tx_fifo_bytes)
+        if not 0 < tx_fifo_s <= 10.0:
+            raise InvalidValueError(f"tx_fifo_s must be in (0, 10] s, got {tx_fifo_s!r}")
+        self._tx_fifo_s = tx_fifo_s
+        self._tx_fifo_bytes = MIN_TX_FIFO_BYTES
         if not 0 <= send_period_s <= 0.05:
             raise InvalidValueError(f"send_period_s must be in 0..0.05 s, got {send_period_s!r}")
         self._send_period_s = send_period_s
@@ -187,17 +124,14 @@ class Emulator:
         self._rng = random.Random(seed)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._master = self._slave = -1
-        self._lock = threading.Lock()
-        self.slave_path = ""
         self.epoch_monotonic_s = 0.0  # monotonic time of device time 0 for the current connection
         self.frames_sent = 0
         self.packets_sent = 0
-        self.connections = 0
+        self.packets_dropped = 0  # whole packets the full transmit FIFO lost (nobody read them)
         self.disconnected_at_s: float | None = None  # monotonic time the last disconnect fault closed the pty
         self.reconnected_at_s: float | None = None  # monotonic time the new pty appeared at the link
         self.error: BaseException | None = None
-        self._backlog = bytearray()
+        self._backlog = TxFifo()
 
     @property
     def info(self) -> DeviceInfo:
@@ -205,13 +139,34 @@ class Emulator:
 
     @property
     def connected(self) -> bool:
-        with self._lock:
-            return self._master >= 0
+        return self._pty.connected
 
-    def start(self) -> None:
+    @property
+    def slave_path(self) -> str:
+        return self._pty.slave_path
+
+    @property
+    def connections(self) -> int:
+        return self._pty.connections
+
+    def open_link(self) -> None:
+        """Create the pty and its link now (``start`` does it if this was not called)."""
+        if not self.connected:
+            self._open_pty()
+
+    def start(self, generator: FrameGenerator | None = None) -> None:
+        """Stream ``generator`` (or the one given at construction; default the synthetic signal)."""
         if self._thread is not None:
             return
-        self._open_pty()
+        if generator is not None:
+            self.generator = generator
+        if self.generator is None:
+            self.generator = SyntheticGenerator(default_info())
+        info = self.generator.info
+        packet = info.rows * info.cols * info.channels * 2 + 22 + 80
+        self._tx_fifo_bytes = max(MIN_TX_FIFO_BYTES, int(self._tx_fifo_s * info.sample_rate_hz * packet))
+        self.open_link()
+        self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"Emulator({self.link_path})", daemon=True)
         self._thread.start()
@@ -236,57 +191,12 @@ class Emulator:
 
     # ---------------------------------------------------------------- pty
 
-    def _check_link_path(self) -> None:
-        """Refuse to replace anything but a (stale) link to a pty."""
-        path = self.link_path
-        if os.path.islink(path):
-            if os.readlink(path).startswith("/dev/pts/"):
-                return
-            raise InvalidValueError(f"--link {path} is a symlink to {os.readlink(path)}, not to a pty; "
-                                    "choose another path")
-        if os.path.lexists(path):
-            raise InvalidValueError(f"--link {path} already exists and is not an emulator link; "
-                                    "choose another path")
-
     def _open_pty(self) -> None:
-        self._check_link_path()
-        master, slave = os.openpty()
-        tty.setraw(master)
-        tty.setraw(slave)
-        flags = fcntl.fcntl(master, fcntl.F_GETFL)
-        fcntl.fcntl(master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
-        name = os.ttyname(slave)
-        tmp = f"{self.link_path}.{os.getpid()}.tmp"
-        try:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            os.symlink(name, tmp)
-            os.replace(tmp, self.link_path)
-        except OSError as exc:  # a missing or read-only directory: no fds left open, no tmp link left
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            for fd in (master, slave):
-                os.close(fd)
-            raise InvalidValueError(
-                f"--link {self.link_path}: cannot create the link ({exc.strerror or exc})") from None
-        with self._lock:
-            self._master, self._slave = master, slave
-        self._backlog.clear()
-        self.slave_path = name
-        self.connections += 1
+        self._pty.open()
+        self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
 
     def _close_pty(self) -> None:
-        with self._lock:
-            master, slave = self._master, self._slave
-            self._master = self._slave = -1
-        if master < 0:
-            return
-        with contextlib.suppress(OSError):
-            if os.path.islink(self.link_path) and os.readlink(self.link_path) == self.slave_path:
-                os.unlink(self.link_path)
-        for fd in (master, slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        self._pty.close()
 
     # ---------------------------------------------------------------- worker
 
@@ -300,7 +210,6 @@ class Emulator:
     def _stream(self) -> None:
         info = self.generator.info
         rate = info.sample_rate_hz
-        payload_bytes = info.rows * info.cols * info.channels * 2
         start_s = time.monotonic()
         self.epoch_monotonic_s = start_s
         seq = 0
@@ -360,11 +269,9 @@ class Emulator:
                     raise InvalidValueError(
                         f"generator returned shape {counts.shape}, expected {(due, *info.shape)}"
                     )
-                flat = counts.reshape(due, payload_bytes // 2)
-                for i in range(due):
-                    out += encode_packet(KIND_FRAME, seq, _device_time_us(frame_index + i, rate),
-                                         flat[i].tobytes())
-                    seq += 1
+                times = np.rint((frame_index + np.arange(due)) * (1e6 / rate)).astype(np.uint64)
+                out += encode_frames(counts, seq, times)
+                seq += due
                 frame_index += due
                 self.frames_sent += due
             if out:
@@ -377,10 +284,13 @@ class Emulator:
                     for _ in range(min(pending_drops, len(out))):
                         del out[self._rng.randrange(len(out))]
                     pending_drops = 0
-                self._write_bytes(bytes(out))
-            # sleep until the next frame is due, batching frames over send_period_s
+                self._backlog.put(out)
+                self.packets_sent += out.count(0)
+            self._write_backlog()
+            # until the next frame is due (batching frames over send_period_s), or until the pty
+            # takes more of what waits
             next_send_s = max(self.epoch_monotonic_s + frame_index / rate, now + self._send_period_s)
-            time.sleep(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
+            self._wait(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
 
     def _due_faults(self, elapsed_s: float) -> list[Fault]:
         faults = []
@@ -400,44 +310,29 @@ class Emulator:
         self._schedule = keep
         return faults
 
-    def _write_bytes(self, data: bytes) -> None:
-        """Write through a small transmit FIFO, like a device's UART buffer.
-
-        What the pty does not take now waits for the next write; once more than
-        ``tx_fifo_bytes`` wait (nobody is reading, or the reader is starved), the
-        oldest whole packets are lost.
-        """
-        with self._lock:
-            master, slave = self._master, self._slave
+    def _write_backlog(self) -> None:
+        """Write what waits, as far as the pty takes it; then bound the FIFO by whole packets."""
+        master = self._pty.fds[0]
         if master < 0:
-            self._backlog.clear()
+            self._backlog.reset()
             return
-        self._backlog += data
-        self.packets_sent += data.count(0)
-        # Put no more in the pty than its line discipline holds (4 KiB), so what
-        # a slow reader has not taken waits here, in a FIFO whose size bounds
-        # its age, rather than in kernel buffers, as under USB flow control.
-        room = PTY_INPUT_BYTES - _input_waiting(slave)
-        written = 0
-        if room > 0 and self._backlog:
+        try:
+            self._backlog.write_to(master)
+        except OSError:  # the pty is being torn down
+            self._backlog.reset()
+            return
+        self.packets_dropped += self._backlog.bound(self._tx_fifo_bytes)
+
+    def _wait(self, timeout_s: float) -> None:
+        """Sleep ``timeout_s``, waking early when the pty can take more of a waiting backlog."""
+        master = self._pty.fds[0]
+        if self._backlog and master >= 0 and timeout_s > 0:
             try:
-                written = os.write(master, self._backlog[:room])
-            except (BlockingIOError, InterruptedError):
-                written = 0
-            except OSError:  # the pty is being torn down
-                written = len(self._backlog)
-        del self._backlog[:written]
-        if len(self._backlog) > self._tx_fifo_bytes:
-            cut = self._backlog.find(0, len(self._backlog) - self._tx_fifo_bytes)
-            del self._backlog[: cut + 1 if cut >= 0 else len(self._backlog)]
-
-
-def _input_waiting(fd: int) -> int:
-    """Bytes the pty holds for its reader (FIONREAD on our own slave fd)."""
-    try:
-        return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
-    except OSError:
-        return 0
+                select.select([], [master], [], timeout_s)
+                return
+            except (OSError, ValueError):
+                pass
+        time.sleep(timeout_s)
 
 
 def _device_time_us(frame_index: int, rate_hz: float) -> int:

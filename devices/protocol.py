@@ -120,14 +120,34 @@ def encode_frame(counts: np.ndarray, seq: int, device_time_us: int) -> bytes:
     return encode_packet(KIND_FRAME, seq, device_time_us, np.asarray(counts, dtype="<i2").tobytes())
 
 
+_FRAME_HEADERS = np.dtype([("magic", "S2"), ("version", "u1"), ("kind", "u1"), ("seq", "<u4"),
+                           ("device_time_us", "<u8"), ("payload_len", "<u2")])
+
+
 def encode_frames(counts: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> bytes:
-    """Consecutive FRAMEs from counts shaped (n, rows, cols, 2), seq numbers first_seq, +1, ..."""
+    """Consecutive FRAMEs from counts shaped (n, rows, cols, 2), seq numbers first_seq, +1, ...
+
+    The headers and payloads of the whole batch are laid out by numpy in one
+    array; each packet then costs two C calls (``zlib.crc32``, ``cobs.encode``).
+    A numpy COBS and table CRC over the batch gave the same bytes but ran 60 to
+    100 times slower (docs/protocol.md), so the per-packet work stays in C.
+    """
     payloads = np.ascontiguousarray(counts, dtype="<i2")
     n = payloads.shape[0]
-    return b"".join(
-        encode_packet(KIND_FRAME, first_seq + i, int(device_time_us[i]), payloads[i].tobytes())
-        for i in range(n)
-    )
+    size = payloads[0].nbytes if n else 0
+    if size > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    packets = np.empty((n, HEADER_BYTES + size + CRC_BYTES), np.uint8)
+    head = np.zeros(n, _FRAME_HEADERS)
+    head["magic"], head["version"], head["kind"], head["payload_len"] = MAGIC, VERSION, KIND_FRAME, size
+    head["seq"] = (first_seq + np.arange(n, dtype=np.int64)) % SEQ_MODULUS
+    head["device_time_us"] = np.asarray(device_time_us, dtype=np.uint64)[:n]
+    packets[:, :HEADER_BYTES] = head.view(np.uint8).reshape(n, HEADER_BYTES)
+    packets[:, HEADER_BYTES:HEADER_BYTES + size] = payloads.reshape(n, -1).view(np.uint8)
+    body = packets[:, :-CRC_BYTES]
+    crcs = np.fromiter(map(zlib.crc32, body), np.uint32, n)
+    packets[:, -CRC_BYTES:] = crcs.astype("<u4").view(np.uint8).reshape(n, CRC_BYTES)
+    return b"\x00".join(map(cobs.encode, packets)) + b"\x00" if n else b""
 
 
 # ---------------------------------------------------------------- decoding
@@ -218,8 +238,9 @@ class StreamDecoder:
 
     - ``corrupt``: runs between delimiters that are not valid packets (bad COBS,
       CRC, header, oversize, or a FRAME whose size does not match the HELLO);
-    - ``dropped``: packets missing from the sequence (seq gaps) plus valid
-      FRAMEs that arrived before any HELLO;
+    - ``dropped``: packets missing from the sequence (seq gaps): lost on the link;
+    - ``skipped_before_hello``: valid FRAMEs that arrived before any HELLO (the
+      receiver joined a stream already running: not a loss of the link);
     - ``packets``: valid packets of any kind.
 
     Bytes before the first 0x00 are discarded unread (the receiver joined the
@@ -236,6 +257,7 @@ class StreamDecoder:
         self.packets = 0
         self.corrupt = 0
         self.dropped = 0
+        self.skipped_before_hello = 0
         self.frames = 0
         self.last_error = ""
         # frames of the batch being built (flushed into one FrameBlock)
@@ -310,7 +332,7 @@ class StreamDecoder:
                 return
             self._count_seq(pkt.seq)
             if self.info is None:
-                self.dropped += 1
+                self.skipped_before_hello += 1
                 return
             self._payloads.append(pkt.payload)
             self._seqs.append(pkt.seq)

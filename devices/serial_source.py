@@ -24,6 +24,7 @@ carries the ``epoch`` it arrived in and ``read`` returns one epoch at a time.
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import time
@@ -180,10 +181,10 @@ class SerialSource(ThreadedSource):
         self._new_epoch()
         self._describe(None)
         last_valid_s = time.monotonic()
-        counted = (0, 0)
+        counted = (0, 0, 0)
         fd = _posix_fd(port)
         nap_s = 0.0
-        last_read_s = time.monotonic()
+        rate = ByteRate()
         while not self._stopping.is_set():
             try:
                 data = self._read_posix(fd, nap_s) if fd is not None else self._read_pyserial(port)
@@ -191,25 +192,24 @@ class SerialSource(ThreadedSource):
                 if self._stopping.is_set():
                     return None
                 return f"{self.port_path}: {short_reason(exc)}"
+            now = time.monotonic()
             if data:
-                # nap so that about TARGET_READ_BYTES gather, never longer than coalesce_s;
-                # a read that emptied a full tty buffer means we are behind: read on at once
-                now = time.monotonic()
+                # nap so that about TARGET_READ_BYTES gather at the stream's recent rate, never longer
+                # than coalesce_s; a read that emptied a full tty buffer means we are behind: read on
+                rate.add(len(data), now)
                 if len(data) >= TTY_BUFFER_BYTES - 256:
                     nap_s = 0.0
                 else:
-                    nap_s = min(self._coalesce_s, TARGET_READ_BYTES * (now - last_read_s) / len(data))
-                last_read_s = now
+                    nap_s = min(self._coalesce_s, TARGET_READ_BYTES / rate.bytes_per_s)
             else:
                 nap_s = 0.0
-            now = time.monotonic()
             if data:
                 packets_before = decoder.packets
                 events = decoder.feed(data, now)
                 if decoder.packets != packets_before:
                     last_valid_s = now
                 self._deliver(events, decoder, counted)
-                counted = (decoder.corrupt, decoder.dropped)
+                counted = (decoder.corrupt, decoder.dropped, decoder.skipped_before_hello)
                 if decoder.packets != packets_before:
                     self._set_state(SourceState.STREAMING if decoder.info is not None else SourceState.CONNECTING,
                                     "packets arriving" if decoder.info is not None else "waiting for HELLO")
@@ -257,10 +257,11 @@ class SerialSource(ThreadedSource):
                 data += port.read(min(waiting, MAX_READ_BYTES))
         return data
 
-    def _deliver(self, events: list, decoder: StreamDecoder, counted: tuple[int, int]) -> None:
+    def _deliver(self, events: list, decoder: StreamDecoder, counted: tuple[int, int, int]) -> None:
         with self._changed:
             self._stats.corrupt += decoder.corrupt - counted[0]
             self._stats.dropped += decoder.dropped - counted[1]
+            self._stats.skipped_before_hello += decoder.skipped_before_hello - counted[2]
             for event in events:
                 if isinstance(event, FrameBlock):
                     self._push_locked(event)
@@ -270,6 +271,28 @@ class SerialSource(ThreadedSource):
                     self._info = event
                 elif isinstance(event, StatusMessage):
                     self._statuses.append(event)
+
+
+class ByteRate:
+    """Bytes per second of a stream over about the last ``tau_s``: a leaky integrator, one exp per read.
+
+    A single small read after a long wait (the kernel's worker handing over a
+    few bytes) does not make a 16 MB/s stream look slow, as the bytes of one
+    read over the time since the last did.
+    """
+
+    def __init__(self, tau_s: float = 0.05) -> None:
+        self.tau_s = tau_s
+        self._level = 0.0
+        self._t = time.monotonic()
+
+    def add(self, n: int, now: float) -> None:
+        self._level = self._level * math.exp(-max(now - self._t, 0.0) / self.tau_s) + n / self.tau_s
+        self._t = now
+
+    @property
+    def bytes_per_s(self) -> float:
+        return max(self._level, 1.0)
 
 
 def _posix_fd(port: serial.Serial) -> int | None:

@@ -10,7 +10,8 @@ under one lock:
 - ``info``, ``state`` and ``stats`` (a snapshot), readable from any thread;
 - a bounded log of state changes and one of STATUS messages, drained by
   ``state_changes()`` and ``status_messages()``;
-- a queue of blocks bounded by ``max_queued_frames``: when the consumer falls
+- a queue of blocks bounded by ``max_queued_frames`` (and ``max_queued_bytes``
+  of counts, so a 64 x 64 array does not queue 16 s of frames): when the consumer falls
   behind, ``_push`` discards the oldest frames and counts them in
   ``stats.dropped`` (a live device cannot wait), or with ``wait=True`` blocks
   the worker until there is room (a generator or a log can);
@@ -41,6 +42,7 @@ from devices.types import (
 )
 
 DEFAULT_LOG_LIMIT = 1000
+DEFAULT_MAX_QUEUED_BYTES = 64 << 20  # 16 s of 16 x 8 at 1 kHz is 8 MB; 64 x 64 fills it in 4 s
 JOIN_TIMEOUT_S = 5.0
 
 
@@ -51,9 +53,13 @@ class ThreadedSource:
     stopped_reason = "stopped"
 
     def __init__(self, *, max_queued_frames: int, info: DeviceInfo | None = None,
-                 log_limit: int = DEFAULT_LOG_LIMIT) -> None:
+                 log_limit: int = DEFAULT_LOG_LIMIT,
+                 max_queued_bytes: int = DEFAULT_MAX_QUEUED_BYTES) -> None:
         if not (isinstance(max_queued_frames, int) and max_queued_frames >= 1):
             raise InvalidValueError(f"max_queued_frames must be at least 1, got {max_queued_frames!r}")
+        if not (isinstance(max_queued_bytes, int) and max_queued_bytes >= 1):
+            raise InvalidValueError(f"max_queued_bytes must be at least 1, got {max_queued_bytes!r}")
+        self._max_queued_bytes = max_queued_bytes
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)  # frames queued, room made, or stopping
         self._queue: collections.deque[tuple[int, FrameBlock]] = collections.deque()
@@ -211,7 +217,9 @@ class ThreadedSource:
         self._queue.append((self._epoch, block))
         self._queued_frames += len(block)
         self._stats.frames += len(block)
-        excess = self._queued_frames - self._max_queued_frames
+        frame_bytes = max(block.counts[0].nbytes, 1) if len(block) else 1
+        max_frames = min(self._max_queued_frames, max(self._max_queued_bytes // frame_bytes, 1))
+        excess = self._queued_frames - max_frames
         while excess > 0:  # the consumer fell behind: lose the oldest frames, count them
             epoch, old = self._queue[0]
             if len(old) <= excess:

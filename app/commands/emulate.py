@@ -6,13 +6,15 @@ import argparse
 import sys
 import time
 
-from app.commands._common import finite_arg, seed_arg, sigterm_as_interrupt
+from app.commands._common import finite_arg, int_arg, seed_arg, sigterm_as_interrupt
 
 _positive = finite_arg(0.0, lo_open=True)
+_taxels = int_arg(1, 64)  # the protocol's range (docs/protocol.md)
+_rate = finite_arg(1.0, 10000.0, what="Hz")
 
 
 def _fault(text: str):
-    from devices.emulator import Fault
+    from devices.faults import Fault
 
     try:
         return Fault.parse(text)
@@ -37,9 +39,9 @@ def register(sub) -> None:
         ),
     )
     p.add_argument("--link", required=True, metavar="PATH", help="where to link the pty (e.g. /tmp/palpate-sensor)")
-    p.add_argument("--rows", type=int, default=16, metavar="R", help="rows along the jaw, 1..64 (default 16)")
-    p.add_argument("--cols", type=int, default=8, metavar="C", help="columns across the jaw, 1..64 (default 8)")
-    p.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
+    p.add_argument("--rows", type=_taxels, default=16, metavar="R", help="rows along the jaw, 1..64 (default 16)")
+    p.add_argument("--cols", type=_taxels, default=8, metavar="C", help="columns across the jaw, 1..64 (default 8)")
+    p.add_argument("--rate", type=_rate, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
     p.add_argument("--tissue", default=None, metavar="NAME|FILE",
                    help="stream the tissue simulator on a shipped phantom NAME or a phantom FILE "
                         "(jaw at the phantom's middle, holding and vibrating at 10 Hz) instead of "
@@ -60,28 +62,40 @@ def _tissue_generator(name: str, info, seed: int = 0):
 
 
 def run(args) -> int:
-    from devices.emulator import Emulator, SyntheticGenerator, default_info
-    from sim.defaults import device_info_like
+    from devices.pty_link import PtyLink
 
-    # The shipped device file's ADC scales and pitch, so that the pipeline's film
-    # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
-    info = device_info_like(default_info(args.rows, args.cols, args.rate))
-    generator = _tissue_generator(args.tissue, info, args.seed) if args.tissue else SyntheticGenerator(info, seed=args.seed)
-    emulator = Emulator(args.link, generator, faults=args.fault, seed=args.seed)
+    # The port first, before numpy and the simulator load (a tissue takes seconds to build):
+    # a recorder started a moment later finds it, and waits for the first HELLO.
+    link = PtyLink(args.link)
     with sigterm_as_interrupt():  # a kill (not only Ctrl-C) also removes the link
-        try:  # start() inside: a kill while it starts (the link made, the thread not yet) too
+        emulator = None
+        try:  # the link made inside: a kill at any moment after it still removes it
+            link.open()
+            print(f"palpate emulate: {args.rows}x{args.cols} at {args.rate:g} Hz on {args.link} "
+                  f"-> {link.slave_path} (Ctrl-C to stop)", flush=True)
+            from devices.emulator import Emulator, SyntheticGenerator, default_info
+            from sim.defaults import device_info_like
+
+            # The shipped device file's ADC scales and pitch, so that the pipeline's film
+            # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
+            info = device_info_like(default_info(args.rows, args.cols, args.rate))
+            generator = (_tissue_generator(args.tissue, info, args.seed) if args.tissue
+                         else SyntheticGenerator(info, seed=args.seed))
+            emulator = Emulator(link, generator, faults=args.fault, seed=args.seed)
             emulator.start()
-            _serve(args, info, emulator)
+            _serve(args, emulator)
         finally:
-            emulator.stop()
-    print(f"palpate emulate: sent {emulator.frames_sent} frames", file=sys.stderr)
+            if emulator is not None:
+                emulator.stop()
+            link.close()
+    print(f"palpate emulate: sent {emulator.frames_sent} frames"
+          f"{f', lost {emulator.packets_dropped} packets nobody read' if emulator.packets_dropped else ''}",
+          file=sys.stderr)
     return 0
 
 
-def _serve(args, info, emulator) -> None:
+def _serve(args, emulator) -> None:
     """Stream until --duration or Ctrl-C; an emulator error ends it."""
-    print(f"palpate emulate: {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz on {args.link} "
-          f"-> {emulator.slave_path} (Ctrl-C to stop)", flush=True)
     deadline = None if args.duration is None else time.monotonic() + args.duration
     while deadline is None or time.monotonic() < deadline:
         time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))

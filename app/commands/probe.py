@@ -17,7 +17,8 @@ def register(sub) -> None:
         help="connect to a sensor headless and report what it sends",
         description=(
             "Open --port, listen for --duration seconds and report the device description, the "
-            "frame rate, counts of frames, corrupt packets, dropped packets and reconnects, and "
+            "frame rate, counts of frames, corrupt packets, dropped packets (lost on the link), "
+            "reconnects, frames skipped before the device's first HELLO (not a loss), and "
             "every state change with its time. Exit 0 if the device is streaming at the end, 1 "
             "if it is not, 2 if the port cannot be opened."
         ),
@@ -69,6 +70,7 @@ def run(args) -> int:
         "frames": frames,
         "corrupt": stats.corrupt,
         "dropped": stats.dropped,
+        "skipped_before_hello": stats.skipped_before_hello,
         "reconnects": stats.reconnects,
         "state_changes": [
             {"t_s": round(c.host_time_s - t0, 4), "state": c.state.value, "reason": c.reason} for c in changes
@@ -95,7 +97,8 @@ def _print_report(r: dict) -> None:
               f"{d['sample_rate_hz']:g} Hz, pitch {d['pitch_mm']:g} mm, "
               f"volts/count {d['volts_per_count'][0]:.4g} / {d['volts_per_count'][1]:.4g}")
     print(f"frames {r['frames']} in {r['duration_s']:.2f} s ({r['frame_rate_hz']:g} Hz); "
-          f"corrupt {r['corrupt']}, dropped {r['dropped']}, reconnects {r['reconnects']}")
+          f"corrupt {r['corrupt']}, dropped {r['dropped']}, reconnects {r['reconnects']}; "
+          f"skipped before the first HELLO {r['skipped_before_hello']}")
     for c in r["state_changes"]:
         print(f"  {c['t_s']:8.3f} s  {c['state']:<12} {c['reason']}")
     for m in r["status_messages"]:

@@ -21,12 +21,12 @@ from devices.log.format import (
     decode_frames,
     encode_frames,
     find_gaps,
-    software_version,
 )
 from devices.log.integrity import Integrity, Loss
 from devices.log.reader import Recording, open_recording
 from devices.log.recorder import Recorder, RecordingResult, default_recording_path
 from devices.log.writer import LogWriter
+from devices.version import software_version
 
 __all__ = [
     "CALIBRATION_ATTACHMENT", "DEVICE_ATTACHMENT", "EVENTS_TOPIC", "FRAMES_TOPIC", "FRAME_SCHEMA",

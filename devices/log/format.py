@@ -260,13 +260,3 @@ class GapCounter:
         self.missing_frames += sum(g.missing_frames for g in new)
         self.gaps.extend(new[: max(GAP_LIST_LIMIT - len(self.gaps), 0)])
         self.last_s = float(time_s[-1])
-
-
-def software_version() -> str:
-    """The installed Palpate's version (``palpate --version``; every log records it)."""
-    try:
-        from importlib.metadata import version
-
-        return version("palpate")
-    except Exception:  # noqa: BLE001 - not installed: a source checkout
-        return "0+unknown"

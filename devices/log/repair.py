@@ -29,11 +29,11 @@ from devices.log.format import (
     SUMMARY_METADATA,
     GapCounter,
     event_bytes,
-    software_version,
 )
 from devices.log.reader import Recording
 from devices.log.writer import summary_metadata, utc_iso
 from devices.types import SourceStats
+from devices.version import software_version
 
 REPAIR_EVENT = "repair"
 

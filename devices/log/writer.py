@@ -36,9 +36,9 @@ from devices.log.format import (
     device_metadata,
     encode_frames,
     event_bytes,
-    software_version,
 )
 from devices.types import DeviceInfo, FrameBlock, SourceStats
+from devices.version import software_version
 
 try:  # the mcap writer compresses with zstandard when it is installed
     import zstandard

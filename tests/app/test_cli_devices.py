@@ -11,7 +11,7 @@ import pytest
 
 PROBE_KEYS = {
     "port", "duration_s", "ok", "state", "device", "frame_rate_hz", "frames", "corrupt", "dropped",
-    "reconnects", "state_changes", "status_messages",
+    "reconnects", "skipped_before_hello", "state_changes", "status_messages",
 }
 
 
@@ -164,3 +164,43 @@ def test_emulate_user_errors_are_one_line_exit_2(tmp_path, args, needle):
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_probe_of_a_clean_emulator_loses_nothing_and_reports_frames_before_hello_apart(tmp_path):
+    link = str(tmp_path / "sensor")
+    emu = start_emulator(link)  # the default 16 x 8 at 1 kHz, no faults
+    try:
+        time.sleep(0.3)  # the probe joins a stream already running: frames before its first HELLO
+        proc = palpate("probe", "--port", link, "--duration", "2", "--json")
+    finally:
+        assert stop(emu) == 130
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["ok"] and report["frames"] > 500
+    assert report["corrupt"] == 0 and report["dropped"] == 0
+    assert report["skipped_before_hello"] >= 0
+
+
+def test_emulate_makes_its_link_before_it_builds_the_tissue_simulator(tmp_path):
+    """The port exists while the simulator is still being built: a source opens it and waits for
+    the first HELLO instead of failing with 'not found'."""
+    from devices.serial_source import SerialSource
+    from devices.types import SourceState
+
+    link = str(tmp_path / "sensor")
+    emu = start_emulator(link, "--tissue", "liver-with-tumour")
+    src = SerialSource(link)
+    try:
+        src.start()  # raises DeviceError if the link were not there yet
+        deadline = time.monotonic() + 120  # the simulator takes seconds to build, more under load
+        frames = 0
+        while frames < 500 and time.monotonic() < deadline:
+            block = src.read(0.1)
+            frames += 0 if block is None else len(block)
+        states = [c.state for c in src.state_changes()]
+        stats = src.stats
+    finally:
+        src.stop()
+        assert stop(emu) == 130
+    assert frames >= 500 and states[0] is SourceState.CONNECTING and SourceState.STREAMING in states
+    assert stats.corrupt == 0 and stats.dropped == 0 and stats.reconnects == 0

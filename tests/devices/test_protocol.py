@@ -144,13 +144,13 @@ def test_bytes_before_first_delimiter_are_discarded_not_counted():
     assert events == [info] and dec.corrupt == 0
 
 
-def test_frames_before_hello_are_dropped_and_counted():
+def test_frames_before_hello_are_skipped_and_counted_apart_from_losses():
     info = DeviceInfo(2, 2, 100.0, (1.0, 1.0), 1.0)
     counts = np.zeros((3, 2, 2, 2), np.int16)
     dec = StreamDecoder(synced=True)
     events = dec.feed(encode_frames(counts, 0, [0, 1, 2]) + encode_hello(info, 3, 3) + encode_frame(counts[0], 4, 4), 0.0)
     assert events[0] == info and len(events[1]) == 1 and events[1].seq.tolist() == [4]
-    assert dec.dropped == 3 and dec.corrupt == 0
+    assert dec.skipped_before_hello == 3 and dec.dropped == 0 and dec.corrupt == 0
 
 
 def test_seq_gap_counts_dropped_and_wraps():
@@ -288,7 +288,7 @@ def test_hostile_input_rejected_without_large_allocation(name):
     finally:
         tracemalloc.stop()
     assert not any(isinstance(e, FrameBlock) for e in events)
-    assert dec.corrupt + dec.dropped == 1
+    assert dec.corrupt + dec.dropped + dec.skipped_before_hello == 1
     # one encoded run and its decoded body at most, whatever the header claims
     assert peak < MAX_ENCODED_BYTES + MAX_PACKET_BYTES + 4096, f"{name}: peak {peak} bytes"
 

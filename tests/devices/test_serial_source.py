@@ -72,7 +72,7 @@ def link(tmp_path):
 def emulator(link):
     info = DeviceInfo(16, 8, 1000.0, (1e-4, 1e-4), 2.5, "test")
     # a deep transmit FIFO (1 s at 1 kHz): a starved reader on a loaded machine loses nothing
-    emu = Emulator(link, CountingGenerator(info), hello_interval_s=0.2, tx_fifo_bytes=1 << 19)
+    emu = Emulator(link, CountingGenerator(info), hello_interval_s=0.2, tx_fifo_s=1.0)
     emu.start()
     yield emu
     emu.stop()

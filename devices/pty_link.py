@@ -1,0 +1,154 @@
+"""A pseudo-terminal linked at a path: the emulator's serial port, with nothing heavier than ``os``.
+
+``PtyLink(path).open()`` creates a pty pair (both ends raw, the master
+non-blocking) and links the slave's device name at ``path``; ``close()``
+removes the link (only if it still points at this pty) and closes both ends.
+It imports no numpy, so ``palpate emulate`` creates its port before it loads
+anything else (a tissue simulator takes seconds to build). A path that holds
+anything but a stale link to a pty is never replaced.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import threading
+import tty
+
+from devices.errors import InvalidValueError
+
+
+class PtyLink:
+    """One pty at a time behind ``path``; reopening after ``close`` makes a new pty (a replug)."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = os.path.abspath(os.fspath(path))
+        self._lock = threading.Lock()
+        self._master = self._slave = -1
+        self.slave_path = ""
+        self.connections = 0
+
+    @property
+    def fds(self) -> tuple[int, int]:
+        """``(master, slave)``; ``(-1, -1)`` while closed."""
+        with self._lock:
+            return self._master, self._slave
+
+    @property
+    def connected(self) -> bool:
+        return self.fds[0] >= 0
+
+    def check_path(self) -> None:
+        """Refuse to replace anything but a (stale) link to a pty."""
+        path = self.path
+        if os.path.islink(path):
+            if os.readlink(path).startswith("/dev/pts/"):
+                return
+            raise InvalidValueError(f"--link {path} is a symlink to {os.readlink(path)}, not to a pty; "
+                                    "choose another path")
+        if os.path.lexists(path):
+            raise InvalidValueError(f"--link {path} already exists and is not an emulator link; "
+                                    "choose another path")
+
+    def open(self) -> None:
+        self.check_path()
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        flags = fcntl.fcntl(master, fcntl.F_GETFL)
+        fcntl.fcntl(master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+        name = os.ttyname(slave)
+        tmp = f"{self.path}.{os.getpid()}.tmp"
+        try:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            os.symlink(name, tmp)
+            os.replace(tmp, self.path)
+        except OSError as exc:  # a missing or read-only directory: no fds left open, no tmp link left
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            for fd in (master, slave):
+                os.close(fd)
+            raise InvalidValueError(
+                f"--link {self.path}: cannot create the link ({exc.strerror or exc})") from None
+        with self._lock:
+            self._master, self._slave = master, slave
+        self.slave_path = name
+        self.connections += 1
+
+    def close(self) -> None:
+        with self._lock:
+            master, slave = self._master, self._slave
+            self._master = self._slave = -1
+        if master < 0:
+            return
+        with contextlib.suppress(OSError):
+            if os.path.islink(self.path) and os.readlink(self.path) == self.slave_path:
+                os.unlink(self.path)
+        for fd in (master, slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+class TxFifo:
+    """What waits to go out on the pty, as a device's transmit FIFO: packets in order, 0x00-delimited.
+
+    ``write_to(fd)`` writes as much as the (non-blocking) fd takes, without
+    copying and in amortised O(1) however long the FIFO (a ``del`` from the front
+    of a megabyte buffer per 4 KiB write would make the writer CPU-bound exactly
+    when a reader fell behind). ``bound(n)`` keeps at most ``n`` bytes by losing
+    the oldest whole packets, never the rest of one whose head is on the wire.
+    """
+
+    _COMPACT_BYTES = 1 << 20
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._head = 0  # bytes of _buf already written
+        self._mid_packet = False  # the fd got the head of the first waiting packet already
+
+    def __len__(self) -> int:
+        return len(self._buf) - self._head
+
+    def reset(self, data: bytes = b"") -> None:
+        """Empty it (a new connection), optionally starting with ``data``."""
+        self._buf[:] = data
+        self._head = 0
+        self._mid_packet = False
+
+    def put(self, data: bytes | bytearray) -> None:
+        self._buf += data
+
+    def write_to(self, fd: int) -> None:
+        """Write until the fd would block; OSError other than EAGAIN/EINTR propagates."""
+        while self._head < len(self._buf):
+            with memoryview(self._buf) as view:
+                try:
+                    written = os.write(fd, view[self._head:])
+                except (BlockingIOError, InterruptedError):
+                    break
+            if written <= 0:
+                break
+            self._head += written
+            self._mid_packet = self._buf[self._head - 1] != 0
+        if self._head >= len(self._buf):
+            self._buf.clear()
+            self._head = 0
+        elif self._head > self._COMPACT_BYTES:
+            del self._buf[:self._head]
+            self._head = 0
+
+    def bound(self, max_bytes: int) -> int:
+        """Lose the oldest whole waiting packets beyond ``max_bytes``; returns how many were lost."""
+        excess = len(self) - max_bytes
+        if excess <= 0:
+            return 0
+        start = self._head
+        if self._mid_packet:  # the rest of the packet on the wire stays
+            start = self._buf.find(0, start) + 1
+        cut = self._buf.find(0, start + excess - 1)
+        end = cut + 1 if cut >= 0 else len(self._buf)
+        lost = self._buf.count(0, start, end)
+        del self._buf[start:end]
+        return lost

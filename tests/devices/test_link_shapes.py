@@ -1,0 +1,140 @@
+"""Every array shape crosses a real pty: the emulator's encoding, the serial decode, no loss.
+
+The frames carry a counter (CountingGenerator), so every frame read back is
+checked against what was sent, and the sequence numbers show that none is
+missing. The largest frame (64 x 64, 16384 bytes of counts: exactly the
+protocol's maximum payload) runs at 250 Hz here (4 MB/s): the unit test checks
+that the biggest packet crosses whole; the 1 kHz rates of every shape, and the
+reader's CPU, are `python -m benchmarks.run link`'s (a loaded test machine may
+not move 16 MB/s through a pty; see docs/protocol.md).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from devices.emulator import Emulator
+from devices.protocol import MAX_PAYLOAD_BYTES
+from devices.pty_link import PtyLink
+from devices.serial_source import SerialSource
+from devices.types import DeviceInfo, FrameBlock, SourceState
+from tests.devices.test_serial_source import CountingGenerator, assert_counting_content
+
+
+@pytest.mark.parametrize("rows, cols, rate_hz", [(1, 1, 1000.0), (3, 7, 1000.0), (16, 8, 1000.0),
+                                                 (24, 24, 1000.0), (32, 32, 500.0), (64, 64, 250.0)])
+def test_every_shape_crosses_a_real_pty_whole(tmp_path, rows, cols, rate_hz):
+    info = DeviceInfo(rows, cols, rate_hz, (2.0**-13, 2.0**-14), 2.5, f"shape-{rows}x{cols}")  # f32-exact
+    pty = PtyLink(tmp_path / "sensor")
+    pty.open()  # the port is there and the host listens before the device starts to send
+    with SerialSource(pty.path) as src, Emulator(pty, CountingGenerator(info), tx_fifo_s=2.0) as emu:
+        deadline = time.monotonic() + 30
+        while src.state is not SourceState.STREAMING and time.monotonic() < deadline:
+            src.read(0.05)
+        blocks = []
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            b = src.read(0.05)
+            if b is not None:
+                blocks.append(b)
+        stats = src.stats
+    got = FrameBlock.concatenate(blocks)
+    assert got.info == info and len(got) > 0.8 * 1.5 * rate_hz
+    assert stats.corrupt == 0 and stats.dropped == 0 and emu.packets_dropped == 0
+    assert stats.skipped_before_hello == 0  # the emulator opens with a delimiter: its HELLO decodes
+    step_us = np.diff(got.device_time_us.astype(np.int64))
+    assert np.all(np.abs(step_us - 1e6 / rate_hz) <= 1)  # every frame, none missing
+    assert_counting_content(got)
+
+
+def test_the_largest_frame_is_the_maximum_payload():
+    info = DeviceInfo(64, 64, 1000.0, (1.0, 1.0), 1.0)
+    assert info.rows * info.cols * info.channels * 2 == MAX_PAYLOAD_BYTES == 16384
+
+
+def test_a_starved_reader_loses_only_whole_packets_and_both_ends_count_them(tmp_path):
+    """A reader that stops reading for a second: the emulator's FIFO loses its oldest whole packets
+    (never part of one: no corrupt packet), and the reader's seq gaps are exactly those packets."""
+    import os
+    import tty
+
+    from devices.protocol import StreamDecoder
+
+    info = DeviceInfo(8, 8, 1000.0, (2.0**-13, 2.0**-13), 2.5, "starved")
+    pty = PtyLink(tmp_path / "sensor")
+    pty.open()
+    fd = os.open(pty.path, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+    tty.setraw(fd)
+    decoder = StreamDecoder()
+
+    def read_for(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                decoder.feed(os.read(fd, 65536), time.monotonic())
+            except BlockingIOError:
+                time.sleep(0.002)
+
+    try:
+        with Emulator(pty, CountingGenerator(info), tx_fifo_s=0.05) as emu:
+            read_for(0.5)
+            time.sleep(1.0)  # starved: the pty fills, then the FIFO, then whole packets go
+            read_for(1.0)
+            lost = emu.packets_dropped
+    finally:
+        os.close(fd)
+    assert lost > 0 and decoder.frames > 500
+    assert decoder.corrupt == 0
+    assert decoder.dropped == lost  # every packet lost in the FIFO is a seq gap, no more
+
+
+def test_the_tx_fifo_keeps_the_packet_on_the_wire_and_loses_whole_ones():
+    import os
+    import tty
+
+    from devices.pty_link import TxFifo
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    os.set_blocking(slave, False)
+    try:
+        fifo = TxFifo()
+        packets = [bytes([k + 1]) * 3000 + b"\x00" for k in range(40)]  # 3001 bytes each
+        for p in packets:
+            fifo.put(p)
+        fifo.write_to(master)  # the pty takes some KB; the last byte written is mid-packet
+        time.sleep(0.05)
+        on_wire = b""
+        while True:
+            try:
+                more = os.read(slave, 1 << 20)
+            except BlockingIOError:
+                break
+            if not more:
+                break
+            on_wire += more
+        assert 0 < len(on_wire) < 40 * 3001 and on_wire[-1] != 0  # a packet is half-written
+        waiting = len(fifo)
+        lost = fifo.bound(3 * 3001)
+        assert lost > 0 and len(fifo) <= 3 * 3001 + 3001 and len(fifo) < waiting
+        rest = b""
+        for _ in range(200):  # the pty takes a few KB at a time: read, write on, until all is out
+            fifo.write_to(master)
+            time.sleep(0.002)
+            try:
+                rest += os.read(slave, 1 << 20)
+            except BlockingIOError:
+                if not len(fifo):
+                    break
+        stream = on_wire + rest
+        runs = stream.split(b"\x00")[:-1]
+        assert all(r in {p[:-1] for p in packets} for r in runs)  # every packet whole
+        assert len(runs) == 40 - lost
+    finally:
+        os.close(master)
+        os.close(slave)
