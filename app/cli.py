@@ -50,7 +50,8 @@ class _VersionAction(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):  # noqa: ARG002 - argparse API
         from devices.version import software_version
 
-        parser.exit(0, f"palpate {software_version()}\n")
+        print(f"palpate {software_version()}")
+        parser.exit(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
