@@ -180,8 +180,9 @@ class LslPublisher:
         self.samples[FORCE_STREAM] += len(maps)
         for m, t in zip(maps, stamps, strict=True):
             for a in m.edges:
-                self.event({"kind": "alert", "alert": a.kind.value, "active": bool(a.active),
-                            "text": a.message, "device_time_s": _finite_or_none(a.time_s),
+                self.event({"kind": "alert", "alert": str(a.kind), "active": bool(a.active),
+                            "text": a.message, "t_s": _finite_or_none(a.t_s),
+                            "device_time_s": _finite_or_none(a.device_time_s),
                             "taxels": [[int(r), int(c)] for r, c in a.taxels],
                             "value": _finite_or_none(a.value)}, t)
 
@@ -210,7 +211,7 @@ class LslPublisher:
         device_s = block.device_time_us.astype(np.float64) * 1e-6
         host = self.frame_times(block)
         for i, m in enumerate(maps):
-            hit = np.flatnonzero(device_s == m.time_s) if m.live else ()
+            hit = np.flatnonzero(device_s == m.device_time_s) if m.live else ()
             if len(hit):
                 out[i] = host[hit[-1]]
         return out

@@ -172,7 +172,7 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
     assert full["palpate-events"].type() == "Markers"
     events = [json.loads(s[0]) for s in got["palpate-events"][0]]
     alerts = [(e["alert"], e["active"]) for e in events if e["kind"] == "alert"]
-    expected = [(a["kind"], a["active"]) for a in analysis["alerts"]]
+    expected = [(a["kind"], a["state"] == "raised") for a in analysis["alerts"]]
     assert alerts[:len(expected)] == expected
     assert all(not active for _, active in alerts[len(expected):])
     assert expected, "the synthetic bump raises no alert: the events check would check nothing"
