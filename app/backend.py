@@ -21,6 +21,7 @@ from devices.errors import InvalidValueError
 from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recorder, default_recording_path
 from devices.serial_source import SerialSource
 from devices.types import FrameSource
+from feedback.calibration import default_calibration_path, load_calibration
 from feedback.classes import load_classes
 from feedback.cues import Synthesizer, to_int16
 from feedback.device_config import load_device_config
@@ -90,10 +91,13 @@ class Score:
 class Backend:
     """The real Palpate: simulator, serial source, replay, pipeline, recorder."""
 
-    def __init__(self, record_dir: Path | None = None, seed: int | None = None) -> None:
+    def __init__(self, record_dir: Path | None = None, seed: int | None = None, *,
+                 device_file: Path | None = None, calibration: Path | None = None) -> None:
         from app.library.link import LibraryLink
         self.record_dir = record_dir
         self.seed = seed
+        self.device_file = device_file  # None: the shipped device file and calibration
+        self.calibration = calibration
         self.library = LibraryLink()  # logs to open, recordings to index, trainees' scores
 
     # classes and pipeline
@@ -114,13 +118,22 @@ class Backend:
 
     def make_pipeline(self, info):
         """The pipeline for a device: the shipped device file must describe the same array."""
-        device = load_device_config()
+        device = load_device_config(self.device_file)
         d = device.info
         if (d.rows, d.cols, d.sample_rate_hz) != (info.rows, info.cols, info.sample_rate_hz):
             raise InvalidValueError(
                 f"device {info.device_id or '?'} sends {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz "
                 f"but the device file {device.source} describes {d.rows}x{d.cols} at {d.sample_rate_hz:g} Hz")
-        return Pipeline(device)
+        return Pipeline(device, curve=load_calibration(self.calibration))
+
+    def make_publisher(self, label: str):
+        """LSL outlets for a session (``app.lsl_publish``), made when publishing is switched on."""
+        from app.lsl_publish import LslPublisher
+        return LslPublisher(calibration_name=self.calibration_name(), source_label=label)
+
+    def calibration_name(self) -> str:
+        """The calibration file's name (what the LSL map stream's desc says)."""
+        return Path(self.calibration or default_calibration_path()).name
 
     def make_synth(self):
         """A function (cues, tone, n_samples) -> int16 PCM at 48 kHz (feedback's synthesiser)."""
@@ -145,6 +158,9 @@ class Backend:
         kind, target = parse_source_spec(spec)
         if kind is SourceKind.SERIAL:
             return Opened(kind, SerialSource(target), f"serial {target}", port=target)
+        if kind is SourceKind.LSL:
+            from devices.lsl_source import LslSource
+            return Opened(kind, LslSource(target), f"LSL {target}")
         if kind is SourceKind.LOG:
             path = Path(target)
             if not path.is_file():

@@ -19,6 +19,7 @@ COLOUR_MODE_NAMES = ("class", "modulus")
 
 DEFAULT_TISSUE = "liver-with-tumour"
 DEFAULT_SCENARIO = "liver-tumour"
+SOURCE_SPECS = "sim:NAME|FILE, serial:PATH, log:FILE or lsl:NAME"
 
 
 class SourceKind(enum.Enum):
@@ -27,25 +28,26 @@ class SourceKind(enum.Enum):
     SIM = "sim"
     SERIAL = "serial"
     LOG = "log"
+    LSL = "lsl"
 
     @property
     def mode(self) -> str:
-        return {"sim": "training", "serial": "monitor", "log": "review"}[self.value]
+        return {"sim": "training", "serial": "monitor", "lsl": "monitor", "log": "review"}[self.value]
 
 
 def parse_source_spec(spec: str) -> tuple[SourceKind, str]:
-    """``sim:NAME``, ``serial:PATH`` or ``log:FILE`` -> (kind, target)."""
+    """``sim:NAME``, ``serial:PATH``, ``log:FILE`` or ``lsl:NAME`` -> (kind, target)."""
     kind, sep, target = str(spec).partition(":")
     if not sep or kind not in {k.value for k in SourceKind} or not target:
         raise InvalidValueError(
-            f"--source {spec!r}: expected sim:NAME, serial:PATH or log:FILE (e.g. sim:{DEFAULT_TISSUE})")
+            f"--source {spec!r}: expected {SOURCE_SPECS} (e.g. sim:{DEFAULT_TISSUE})")
     return SourceKind(kind), target
 
 
 def add_source_argument(parser) -> None:
     """The window commands' ``--source``."""
     parser.add_argument("--source", metavar="SPEC", default=None,
-                        help="sim:NAME | serial:PATH | log:FILE (default: the default training scenario)")
+                        help="sim:NAME | serial:PATH | log:FILE | lsl:NAME (default: the default training scenario)")
 
 
 def window_source(spec: str | None) -> str:

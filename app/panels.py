@@ -244,8 +244,10 @@ class StatusLine(QtWidgets.QLabel):
         self.alarm = False
 
     def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
-                    render_fps: float, latency_ms: float, audio: str) -> None:
+                    render_fps: float, latency_ms: float, audio: str, publishing: bool = False) -> None:
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
+        if publishing:
+            audio += "  |  publishing on LSL (no authentication)"
         self.setText(f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                      f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
                      f"reconnects {stats.reconnects}  |  {audio}")

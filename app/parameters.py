@@ -106,6 +106,8 @@ PARAMETERS = (
               OverforceSettings().on_n),
     Parameter("muted", "Sound:", Toggle("mute"), False),
     Parameter("volume", "Volume:", Fraction(), 0.6),
+    # off by default: LSL has no authentication (docs/lsl.md); the status line says when it is on
+    Parameter("publish_lsl", "Lab streaming:", Toggle("Publish on LSL"), False),
     Parameter("mode", "", Choice(tuple((m, m) for m in MODES)), "training", group=""),
     Parameter("last_port", "", Text(), "", group=""),
 )

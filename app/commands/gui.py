@@ -11,7 +11,8 @@ def register(sub) -> None:
         help="open the Palpate window (Training, Monitor, Review)",
         description=("Open the window. With no --source it opens Training mode on the default "
                      "simulated tissue. A source is sim:NAME (a tissue or scenario), serial:PATH "
-                     "(a port or an emulator's --link path) or log:FILE (a recording)."),
+                     "(a port or an emulator's --link path), log:FILE (a recording) or lsl:NAME (a PVDF "
+                     "stream on Lab Streaming Layer, docs/lsl.md)."),
     )
     add_source_argument(p)
     p.add_argument("--mode", choices=MODES, default=None, help="mode to open in (default: the source's)")

@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 from app.choices import CAMERAS, COLOUR_MODE_NAMES, MODES, add_source_argument, window_source
+from app.commands._common import taxel_arg
 
 
 def _seconds(text: str) -> float:
@@ -18,14 +19,6 @@ def _seconds(text: str) -> float:
     if not (math.isfinite(v) and 0 <= v <= 600):
         raise argparse.ArgumentTypeError(f"--after must be 0..600 seconds, got {text!r}")
     return v
-
-
-def _taxel(text: str) -> tuple[int, int]:
-    try:
-        r, c = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--select wants ROW,COL, got {text!r}") from None
-    return r, c
 
 
 def register(sub) -> None:
@@ -42,7 +35,7 @@ def register(sub) -> None:
     p.add_argument("--mode", choices=MODES, default=None, help="mode to show (default: the source's)")
     p.add_argument("--camera", choices=CAMERAS, default=None, help="camera preset")
     p.add_argument("--colour", choices=COLOUR_MODE_NAMES, default=None, help="colour by class or modulus")
-    p.add_argument("--select", type=_taxel, default=None, metavar="ROW,COL", help="select a taxel first")
+    p.add_argument("--select", type=taxel_arg, default=None, metavar="ROW,COL", help="select a taxel first")
     p.add_argument("--json", action="store_true", help="print what was saved as JSON")
     p.set_defaults(handler=run)
 
