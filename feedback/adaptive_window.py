@@ -86,7 +86,9 @@ class AdaptiveWindow:
 
     def reset(self) -> None:
         """An empty window: the next reading needs a full one."""
-        self._history = np.zeros((0, _K, self.taxels))  # sums of the last hops, oldest first
+        # running sums over the last hops, a zero row first: the last L hops before row e sum
+        # to run[e] - run[e - L]; rebased to the oldest row kept, so they stay small and exact
+        self._run = np.zeros((1, _K, self.taxels))
         self._length = np.zeros(self.taxels, dtype=np.int64)  # hops in each taxel's window
         self._restarted = np.zeros(self.taxels, dtype=bool)  # window started at a change
 
@@ -101,11 +103,10 @@ class AdaptiveWindow:
         restarted at a change and holds ``min_hops`` hops.
         """
         k = hop_sums.shape[0]
-        hist = np.concatenate([self._history, hop_sums])
-        h0 = self._history.shape[0]
-        # running sums from the start of hist, a zero row first: the last L hops before run index e
-        # sum to run[e] - run[e - L] (integers in float64: exact)
-        run = np.concatenate([np.zeros((1, _K, self.taxels)), np.cumsum(hist, axis=0)])
+        h0 = self._run.shape[0] - 1  # hops held
+        new = np.cumsum(hop_sums, axis=0)
+        new += self._run[-1]
+        run = np.concatenate([self._run, new])  # integers in float64: exact
         out = np.empty((k, _K, self.taxels))
         ready = np.empty((k, self.taxels), dtype=bool)
         length = self._length
@@ -139,7 +140,8 @@ class AdaptiveWindow:
             ready[j + m] = self._ready(length[None])[0]
             j += m + 1
         self._length = length
-        self._history = hist[-self.window_hops:]
+        keep = run[-(self.window_hops + 1):]
+        self._run = keep - keep[0]
         return out, ready
 
     def _ready(self, lens: np.ndarray) -> np.ndarray:
@@ -160,6 +162,8 @@ def _sums(run: np.ndarray, ends: np.ndarray, lens: np.ndarray) -> np.ndarray:
 
     ``ends`` ``(m,)`` is one run index per row, ``lens`` ``(m, taxels)``.
     """
+    if (lens == lens[:, :1]).all():  # one length per hop: whole rows (the common case)
+        return run[ends] - run[ends - lens[:, 0]]
     taxel = np.arange(run.shape[2])
     lo = run[ends[:, None] - lens, :, taxel[None, :]]  # (m, taxels, _K)
     return run[ends] - lo.transpose(0, 2, 1)

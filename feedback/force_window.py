@@ -124,7 +124,8 @@ class ForceWindow:
         k = n // hop  # hops completed now
         m = k * hop
         if m < n:
-            self._pending.append((counts[m:], times_s[m:], None if valid is None else valid[m:]))
+            # a copy: the caller may reuse its buffer for the next block
+            self._pending.append((counts[m:].copy(), times_s[m:], None if valid is None else valid[m:]))
         if k == 0:
             return None
         counts, times_s = counts[:m], times_s[:m]
@@ -275,18 +276,25 @@ def _hop_sums(vt, vr, ht, hr, valid, pos) -> np.ndarray:
 
     Counts are integers held in float64, and every sum stays far below 2**53,
     so the sums are exact: the same whatever order (or chopping) they are taken in.
+    The plain and position-weighted sums are one matrix product per film (BLAS).
     """
     h, m, t = vt.shape
     out = np.empty((h, _K + _Q, t))
-    out[:, _SX] = vt.sum(axis=1)
-    out[:, _SY] = vr.sum(axis=1)
+    weights = np.stack([np.ones(m), pos])  # (2, m): sum, and sum weighted by the frame's position
+    lin_t, lin_r = np.matmul(weights, vt), np.matmul(weights, vr)  # (h, 2, t)
+    out[:, _SX] = lin_t[:, 0]
+    out[:, _SY] = lin_r[:, 0]
     out[:, _SXX] = np.einsum("hft,hft->ht", vt, vt)
     out[:, _SXY] = np.einsum("hft,hft->ht", vt, vr)
     out[:, _SYY] = np.einsum("hft,hft->ht", vr, vr)
-    out[:, _S1R] = np.einsum("f,hft->ht", pos, hr)
-    out[:, _S1T] = np.einsum("f,hft->ht", pos, ht)
-    out[:, _S0R] = hr.sum(axis=1)
-    out[:, _S0T] = ht.sum(axis=1)
+    if valid is None:  # the held counts are the counts
+        held_t, held_r = lin_t, lin_r
+    else:
+        held_t, held_r = np.matmul(weights, ht), np.matmul(weights, hr)
+    out[:, _S1R] = held_r[:, 1]
+    out[:, _S1T] = held_t[:, 1]
+    out[:, _S0R] = held_r[:, 0]
+    out[:, _S0T] = held_t[:, 0]
     if valid is None:
         out[:, _N] = m
         out[:, _BAD] = 0
@@ -295,4 +303,3 @@ def _hop_sums(vt, vr, ht, hr, valid, pos) -> np.ndarray:
         out[:, _N] = good
         out[:, _BAD] = m - good
     return out
-

@@ -120,6 +120,7 @@ class Pipeline:
         self._clock = StreamClock()
         self._newest = (0.0, 0.0, 0.0)  # (host s, t_s, device s) of the newest frame
         self._checked_info = None
+        self._unpacked: np.ndarray | None = None  # _unpack's buffer (the signal stage copies what it keeps)
         self.device_mismatch: str | None = None  # what the frames declare unlike the device file
         self.alerts.reset()
         self.cue_decider.reset()
@@ -252,7 +253,11 @@ class Pipeline:
             ok = unsat if ok is None else ok & unsat
         if ok is not None and ok.all():
             ok = None
-        counts = np.empty((n, 2, rows * cols))  # channel-first, each channel contiguous per frame
+        # channel-first, each channel contiguous per frame, in a buffer kept between calls (a fresh
+        # 64x64 one costs its page faults every block, as much as the copy)
+        if self._unpacked is None or self._unpacked.shape[0] < n:
+            self._unpacked = np.empty((max(n, 1000), 2, rows * cols))
+        counts = self._unpacked[:n]
         counts[:, 0] = flat[:, :, 0]
         counts[:, 1] = flat[:, :, 1]
         return counts, times_s, ok
