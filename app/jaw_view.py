@@ -130,7 +130,6 @@ class JawView(QtWidgets.QWidget):
     def _build_overlays(self) -> None:
         self._legend = JawLegend(self.legend_renderer)
         self._configure_legend()
-        self._configure_legend()
         # "no data": a translucent sheet over the whole viewport and a message
         self._no_data_sheet = viewport_rect(0.0, 0.0, 1.0, 1.0)
         self._no_data_sheet.GetProperty().SetColor(*NO_DATA_RGB)

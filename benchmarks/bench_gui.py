@@ -12,6 +12,7 @@ changed), as a user of such an array would run it.
 Run under Xvfb (as the tests do):
   QT_QPA_PLATFORM=xcb xvfb-run -a -s "-screen 0 1280x1024x24" python -m benchmarks.bench_gui --duration 600
   ... python -m benchmarks.bench_gui --rows 64 --cols 64 --duration 60
+  ... python -m benchmarks.bench_gui --duration 30 --profile 25   (where the GUI thread's time goes)
 (``python -m benchmarks.run gui`` runs it for 120 s, or $PALPATE_BENCH_GUI_S.)
 Without a display it falls back to Qt offscreen + VTK offscreen and says so.
 """
@@ -19,7 +20,10 @@ Without a display it falls back to Qt offscreen + VTK offscreen and says so.
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import os
+import pstats
 import resource
 import subprocess
 import sys
@@ -87,7 +91,8 @@ def baseline(link: Path, duration_s: float, tick_s: float, device_file: Path | N
     return out
 
 
-def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | None) -> dict:
+def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | None,
+        profile: cProfile.Profile | None = None) -> dict:
     from PySide6 import QtCore
 
     os.environ["PALPATE_SETTINGS"] = str(settings_path)
@@ -134,12 +139,16 @@ def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | 
     def warm():
         state.update(c0=cpu_s(), t0=time.monotonic(), r0=JawView.renders, m0=rss_mb())
         lat.clear()
+        if profile is not None:
+            profile.enable()
 
     def sample():
         if "t0" in state:
             mem_samples.append((time.monotonic() - state["t0"], rss_mb()))
 
     def finish():
+        if profile is not None:
+            profile.disable()
         wall = time.monotonic() - state["t0"]
         state.update(fps=(JawView.renders - state["r0"]) / wall, cpu=(cpu_s() - state["c0"]) / wall,
                      mem=rss_mb() - state["m0"], frames=session.stats.frames, dropped=session.stats.dropped,
@@ -167,7 +176,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline-duration", type=float, default=30.0, help="baseline run in seconds (default 30)")
     ap.add_argument("--rows", type=int, default=16, help="rows of the emulated array, 1..64 (default 16)")
     ap.add_argument("--cols", type=int, default=8, help="columns of the emulated array, 1..64 (default 8)")
+    ap.add_argument("--profile", type=int, metavar="N", default=0,
+                    help="also profile the GUI thread over the run (cProfile) and print its N costliest "
+                         "functions by own time and by cumulative time (profiling slows the window)")
     args = ap.parse_args([] if argv is None else argv)
+    profile = cProfile.Profile() if args.profile else None
     with tempfile.TemporaryDirectory() as tmp:
         device_file = None
         if (args.rows, args.cols) != (16, 8):
@@ -182,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             emu.wait(10)
             link2 = Path(tmp) / "sensor2"
             emu = start_emulator(link2, args.rows, args.cols)
-            res = gui(link2, args.duration, Path(tmp) / "settings.ini", device_file)
+            res = gui(link2, args.duration, Path(tmp) / "settings.ini", device_file, profile)
         finally:
             emu.terminate()
             emu.wait(10)
@@ -211,6 +224,11 @@ def main(argv: list[str] | None = None) -> int:
         print("gui rss samples (s, MB): " + ", ".join(f"{t:.0f}:{m:.0f}" for t, m in res["mem_samples"]))
     print(f"frames: gui {res['frames']} (dropped {res['dropped']}, corrupt {res['corrupt']}); baseline "
           f"{base['frames']} (dropped {base['dropped']}, corrupt {base['corrupt']})")
+    if profile is not None:
+        for order in ("tottime", "cumulative"):
+            out = io.StringIO()
+            pstats.Stats(profile, stream=out).strip_dirs().sort_stats(order).print_stats(args.profile)
+            print(f"GUI thread profile by {order}:\n" + out.getvalue().split("\n\n", 1)[-1].rstrip())
     return 0
 
 
