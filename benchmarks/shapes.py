@@ -17,13 +17,16 @@ def device_of_shape(rows: int, cols: int):
                    total_mv_per_n=float(dev.total_mv_per_n.mean()))
 
 
-def write_device_file(path: Path, rows: int, cols: int) -> Path:
-    """The shipped device file with rows and cols replaced, written to ``path`` (what a user would write)."""
+def write_device_file(path: Path, rows: int, cols: int, sample_rate_hz: float | None = None) -> Path:
+    """The shipped device file with rows and cols (and the rate) replaced, written to ``path`` (what a user would write)."""
     from feedback.device_config import DEFAULT_DEVICE, load_device_config
 
     text = DEFAULT_DEVICE.read_text(encoding="utf-8")
-    for key, value in (("rows", rows), ("cols", cols)):
-        text, n = re.subn(rf"(?m)^{key}\s*=\s*\d+", f"{key} = {value}", text)
+    changes = [("rows", rows), ("cols", cols)]
+    if sample_rate_hz is not None:
+        changes.append(("sample_rate_hz", float(sample_rate_hz)))
+    for key, value in changes:
+        text, n = re.subn(rf"(?m)^{key}\s*=\s*[\d.]+", f"{key} = {value}", text)
         assert n == 1, f"the shipped device file has no single '{key} =' line"
     text = re.sub(r'(?m)^id\s*=\s*"[^"]*"', f'id = "bench-{rows}x{cols}"', text)
     path.write_text(text, encoding="utf-8")
