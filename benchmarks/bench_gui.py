@@ -1,7 +1,7 @@
 """GUI benchmark: the real window streaming 1 kHz from the device emulator over a pty (16x8 or --rows/--cols).
 
 Prints (not asserts): GUI frame rate, frame-arrival-to-pixels latency p50/p99,
-CPU share of the GUI process, memory growth over the run. The baseline, run
+CPU share of the GUI process and its CPU time per drawn map, memory growth over the run. The baseline, run
 side by side in the same process first, is the same serial source and pipeline
 polled at the same tick rate with no window: the ratios say what drawing costs.
 
@@ -218,6 +218,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"arrival-to-pixels latency p99: {g99:.1f} ms (ratio {g99 / b99:.2f} vs baseline {b99:.1f} ms; goal <= 50)")
     print(f"gui cpu share: {100 * res['cpu']:.1f} % of one core (ratio {res['cpu'] / base['cpu']:.2f} vs baseline "
           f"{100 * base['cpu']:.1f} %)")
+    if res["fps"] > 0:
+        # CPU time is less at the mercy of other processes than wall time: what drawing every
+        # map would cost on this machine were it not shared (all the process's CPU per drawn map)
+        per_map = res["cpu"] / res["fps"]
+        print(f"gui cpu per drawn map: {1e3 * per_map:.1f} ms -> {100 * per_map * res['map_rate']:.0f} % of one "
+              f"core to draw all {res['map_rate']:.1f} maps/s (ratio {per_map * res['map_rate'] / base['cpu']:.2f} "
+              f"vs baseline {100 * base['cpu']:.1f} %; goal <= 60 % at 16x8)")
     print(f"gui memory growth: {res['mem']:.1f} MB over {res['wall']:.0f} s (baseline {base['mem']:.1f} MB over "
           f"{args.baseline_duration:.0f} s; goal < 20 MB over 600 s)")
     if res["mem_samples"]:
