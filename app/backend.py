@@ -202,7 +202,8 @@ class Backend:
 
 
 class RecorderLink:
-    """A Recorder for the session (blocks, markers, alert edges); the closed log goes into the library."""
+    """A Recorder for the session (blocks, markers, alert edges, the source's state changes and STATUS
+    packets); the closed log goes into the library."""
 
     def __init__(self, rec, library) -> None:
         self.rec = rec
@@ -221,6 +222,13 @@ class RecorderLink:
     def alert(self, alert) -> None:
         """An alert edge, at the time the pipeline made it."""
         self.rec.log_event("alert", alert.message, at_newest_frame=True, **alert.event_data())
+
+    def source_log(self, changes, statuses) -> None:
+        """The source's state changes and STATUS packets, as ``palpate record`` writes them."""
+        for change in changes:
+            self.rec.log_state(change.state, change.reason)
+        for status in statuses:
+            self.rec.log_status(status)
 
     def stop(self):
         result = self.rec.stop()

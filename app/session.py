@@ -17,7 +17,15 @@ from typing import Protocol
 
 import numpy as np
 
-from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState, SourceStats
+from devices.types import (
+    DeviceInfo,
+    FrameBlock,
+    FrameSource,
+    SourceState,
+    SourceStats,
+    StateChange,
+    StatusMessage,
+)
 from feedback.types import Alert, Cue, TactileMap
 
 
@@ -45,6 +53,8 @@ class RecorderLike(Protocol):
     def marker(self, text: str) -> None: ...
 
     def alert(self, alert: Alert) -> None: ...
+
+    def source_log(self, changes: list[StateChange], statuses: list[StatusMessage]) -> None: ...
 
     def stop(self) -> object: ...
 
@@ -211,6 +221,9 @@ class Session:
             self._lost_reported_s = now
         if not self._started:
             return changed
+        changes, statuses = self.source.state_changes(), self.source.status_messages()
+        if self.recorder is not None and (changes or statuses):
+            self.recorder.source_log(changes, statuses)  # a recorded outage replays as one
         changed = self._read(timeout) or changed
         now = time.monotonic()
         if now - self._rate_t0 >= 1.0:

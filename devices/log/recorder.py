@@ -36,6 +36,7 @@ from devices.types import (
     FrameSource,
     SourceState,
     SourceStats,
+    StatusMessage,
 )
 
 RECORDING_SUFFIX = ".mcap"
@@ -153,6 +154,10 @@ class Recorder:
     def log_state(self, state: SourceState, reason: str = "") -> None:
         self.log_event("state", reason or state.value, state=state.value)
 
+    def log_status(self, status: StatusMessage) -> None:
+        """A STATUS packet of the device (what pull mode writes for the source it reads)."""
+        self.log_event("status", status.text, **_status_data(status))
+
     def stop(self, timeout: float = 10.0, reason: str = "stopped") -> RecordingResult:
         """Finish the log (summary, index, footer) and join the worker."""
         if self._result is not None:
@@ -229,8 +234,7 @@ class Recorder:
         for change in src.state_changes():
             self._event("state", change.reason or change.state.value, state=change.state.value)
         for status in src.status_messages():
-            self._event("status", status.text, code=int(status.code),
-                        device_time_us=int(status.device_time_us))
+            self._event("status", status.text, **_status_data(status))
 
     def _drain(self, timeout: float) -> bool:
         """Handle queued items; True when told to stop."""
@@ -304,3 +308,8 @@ class Recorder:
                 self._on_error(self._error)
             except Exception:  # noqa: BLE001, S110 - a broken callback must not hide the error
                 pass
+
+
+def _status_data(status: StatusMessage) -> dict[str, int]:
+    """The fields of a ``status`` event, in pull and push mode alike."""
+    return {"code": int(status.code), "device_time_us": int(status.device_time_us)}

@@ -213,6 +213,7 @@ class FakeRecorder:
         self.frames = 0
         self.markers = []
         self.alerts = []
+        self.states = []
         self.stopped = False
 
     def write(self, block):
@@ -223,6 +224,9 @@ class FakeRecorder:
 
     def alert(self, alert):
         self.alerts.append((alert.kind, alert.active))
+
+    def source_log(self, changes, statuses):
+        self.states.extend(c.state for c in changes)
 
     def stop(self):
         self.stopped = True

@@ -82,6 +82,9 @@ def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, q
     try:
         assert rec.frames > 300
         assert any(e.kind == "marker" and e.text == "first look" for e in rec.events)
+        # the outage is in the log as the source lived it, so a replay shows it as a stall
+        states = [e.data["state"] for e in rec.events if e.kind == "state"]
+        assert "stalled" in states or "disconnected" in states, states
     finally:
         rec.close()
 
