@@ -50,10 +50,12 @@ def application():
     return app
 
 
-def build_window(source: str | None, mode: str | None, audio: bool = True):
+def build_window(source: str | None, mode: str | None, audio: bool = True,
+                 audio_off_reason: str = "--no-audio"):
     from app.backend import Backend
     from app.window import MainWindow
-    return MainWindow(Backend(), make_settings(), mode=mode, source_spec=source, audio=audio)
+    return MainWindow(Backend(), make_settings(), mode=mode, source_spec=source, audio=audio,
+                      audio_off_reason=audio_off_reason)
 
 
 def run_gui(source: str | None, mode: str | None, audio: bool) -> int:
@@ -80,7 +82,7 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
     from devices.outpath import atomic_output
     platform = choose_platform(headless=True)
     app = application()
-    win = build_window(source, mode, audio=False)
+    win = build_window(source, mode, audio=False, audio_off_reason="a screenshot plays no sound")
     if win.last_error:
         err = win.last_error
         win.shutdown()
@@ -116,7 +118,8 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
                 result["error"] = str(exc)
             else:
                 result.update(out=str(out), width=img.width(), height=img.height(), platform=platform,
-                              state=win.session.state.value if win.session else "none")
+                              state=win.session.state.value if win.session else "none",
+                              audio=win.audio.status())
         finally:
             app.quit()
 

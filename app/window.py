@@ -49,7 +49,8 @@ class MainWindow(QtWidgets.QMainWindow):
     """Palpate's window. ``backend`` opens sources and makes pipelines; ``settings`` is a QSettings."""
 
     def __init__(self, backend, settings: QtCore.QSettings, mode: str | None = None,
-                 source_spec: str | None = None, audio: bool = True) -> None:
+                 source_spec: str | None = None, audio: bool = True,
+                 audio_off_reason: str = "--no-audio") -> None:
         super().__init__()
         self.setWindowTitle("Palpate - tactile feedback (research software, not a medical device)")
         self.parameters = Parameters(settings)
@@ -63,7 +64,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if audio:
             self.audio.start()
         else:
-            self.audio.message = "audio off (--no-audio)"
+            self.audio.message = f"audio off ({audio_off_reason})"
         names, ranges = backend.classes()
         self._build(names, ranges)
         self.logic.on_attach(self._attached)

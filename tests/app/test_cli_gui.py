@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -80,3 +81,13 @@ def test_screenshot_of_a_log_its_device_file_does_not_describe_is_refused(tmp_pa
     assert proc.returncode == 2, proc.stderr
     assert "4x4" in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_screenshot_says_why_it_plays_no_sound(tmp_path):
+    """Not '--no-audio', a flag nobody gave: the status (in the picture and --json) names the reason."""
+    out = tmp_path / "x.png"
+    proc = run("-m", "app", "screenshot", "--out", str(out), "--after", "0.5", "--json", env=user_env(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["audio"] == "audio off (a screenshot plays no sound)"
+    assert out.stat().st_size > 0
