@@ -15,6 +15,7 @@ import zlib
 from dataclasses import dataclass, field
 
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
 from mcap.records import Attachment as McapAttachment
 from mcap.records import Channel, Header, Metadata, Schema, Statistics
 
@@ -29,7 +30,8 @@ DATA_END_BYTES = 9 + 4
 MAX_RECORD_BYTES = 1 << 30  # refuse to read anything larger (a damaged length field)
 # what any one of these may raise on damaged bytes
 READ_ERRORS = (struct.error, ValueError, UnicodeDecodeError, IndexError, KeyError, OverflowError,
-               TypeError, MemoryError, EOFError, RuntimeError)
+               TypeError, MemoryError, EOFError, RuntimeError,
+               McapError)  # the library's EndOfFile: a damaged record body shorter than its fields
 
 
 @dataclass(frozen=True)

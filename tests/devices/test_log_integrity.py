@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from devices.errors import FileFormatError
 from devices.log import FRAME_SCHEMA, encode_frames, open_recording
 from devices.log.format import device_metadata
 from devices.log.repair import repair_log
@@ -152,7 +153,7 @@ def independent_log(path, frames_per_message=1, chunked=True, compression=Compre
         events = w.register_channel("/palpate/events", "json", ev_schema)  # events first: id 1
         fr_schema = w.register_schema("palpate/FrameChunk", "ros1msg", FRAME_SCHEMA.encode())
         frames = w.register_channel("/palpate/frames", "ros1", fr_schema)
-        w.add_metadata("palpate.recording", {"format": "palpate-recording", "format_version": "1"})
+        w.add_metadata("palpate.recording", {"format": "palpate-recording", "format_version": "2"})
         w.add_metadata("palpate.device", device_metadata(INFO))
         t0 = 1_700_000_000_000_000_000
         for a in range(0, len(block), frames_per_message):
@@ -232,3 +233,18 @@ def test_repair_makes_a_torn_damaged_log_whole_for_any_mcap_reader(log, tmp_path
         assert [e.kind for e in rec2.events].count("repair") == len(check.losses) + 1
         assert rec2.repair_meta["lost_frames"] == str(check.lost_frames)
     assert kinds.count("repair") == len(check.losses) + 1
+
+
+def test_a_torn_log_with_a_damaged_metadata_record_is_one_named_error(tmp_path):
+    """The mcap library raises its own EndOfFile on a record body shorter than its fields: that
+    must become the reader's one-line error, not a traceback."""
+    path = tmp_path / "meta.mcap"
+    write_log(path, synthetic_block(2000, seed=2))
+    data = bytearray(path.read_bytes()[:-5000])  # torn: no summary to fall back on
+    off = 8
+    while struct.unpack_from("<BQ", data, off)[0] != 0x0C or b"palpate.device" not in data[off:off + 40]:
+        off += 9 + struct.unpack_from("<Q", data, off + 1)[0]
+    data[off + 146:off + 162] = bytes(16)  # a zero length, then the rest read as the wrong fields
+    path.write_bytes(bytes(data))
+    with pytest.raises(FileFormatError, match="meta.mcap"):
+        open_recording(path)
