@@ -20,7 +20,11 @@ DISCONNECTED (``ThreadedSource``'s rule for a failed worker).
 
 Frame times: ``device_time_us`` is the sample's LSL timestamp on the sender's
 clock (the outlet's capture time, in microseconds), ``host_time_s``
-``time.monotonic()`` at arrival. ``seq`` counts samples from 0 per connection.
+``time.monotonic()`` at arrival, and ``lsl_time_s`` the same timestamp on this
+host's LSL clock (``pylsl.local_clock()``: the sender's stamp plus the inlet's
+clock offset, measured once per connection), the clock LabRecorder aligns
+other streams on; a log keeps all three (docs/recording.md). ``seq`` counts
+samples from 0 per connection.
 pylsl is imported when the source starts, so nothing else pays for it.
 """
 
@@ -56,6 +60,7 @@ class LslSource(ThreadedSource):
         # outlets not to try (uid -> until when, monotonic): gone for good, or not answering
         self._skip: dict[str, float] = {}
         self._uid = ""
+        self._clock_offset_s = 0.0  # the open inlet's time correction
 
     def start(self) -> None:
         try:
@@ -111,7 +116,8 @@ class LslSource(ThreadedSource):
         try:
             full = inlet.info(timeout=INFO_TIMEOUT_S)
             info = device_from_stream_info(full)
-            inlet.time_correction(timeout=5.0)  # before open_stream: see shared LAB.md
+            # sender's clock -> ours; before open_stream (after it, samples queue up)
+            self._clock_offset_s = float(inlet.time_correction(timeout=5.0))
             inlet.open_stream(timeout=5.0)
         except (self._timeout, self._lost):
             # no answer from it: gone since it was resolved, or busy; try others first
@@ -148,7 +154,7 @@ class LslSource(ThreadedSource):
                 info, buf[:n].reshape(n, info.rows, info.cols, 2).copy(),
                 np.arange(seq, seq + n, dtype=np.uint64).astype(np.uint32),
                 np.round(np.maximum(stamps[:n], 0.0) * 1e6).astype(np.uint64),
-                np.full(n, now))
+                np.full(n, now), lsl_time_s=stamps[:n] + self._clock_offset_s)
             seq += n
             self._push(block)  # a live stream cannot wait: the oldest frames go, counted
             if self.state is not SourceState.STREAMING:

@@ -74,6 +74,13 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _concatenate_optional(parts: list[np.ndarray | None], blocks: list) -> np.ndarray | None:
+    """An optional per-frame field of consecutive blocks: None if none has it, NaN where one lacks it."""
+    if all(p is None for p in parts):
+        return None
+    return np.concatenate([p if p is not None else np.full(len(b), np.nan) for p, b in zip(parts, blocks, strict=True)])
+
+
 @dataclass(frozen=True)
 class FrameBlock:
     """n consecutive frames of one device, read-only.
@@ -84,6 +91,9 @@ class FrameBlock:
     ``host_time_s``: float64 ``(n,)`` host arrival times (``time.monotonic()``).
     ``jaw_gap_mm``: float64 ``(n,)`` the jaw gap at each frame (the last JAW
     packet's, mm; NaN before the first), or None from a device that reports none.
+    ``lsl_time_s``: float64 ``(n,)`` each frame's Lab Streaming Layer time stamp on
+    the receiving host's LSL clock (``pylsl.local_clock()``), or None from a source
+    that is not an LSL stream.
     """
 
     info: DeviceInfo
@@ -92,6 +102,7 @@ class FrameBlock:
     device_time_us: np.ndarray
     host_time_s: np.ndarray
     jaw_gap_mm: np.ndarray | None = None
+    lsl_time_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         counts = np.asarray(self.counts)
@@ -113,11 +124,12 @@ class FrameBlock:
         object.__setattr__(self, "seq", _readonly(seq))
         object.__setattr__(self, "device_time_us", _readonly(dev))
         object.__setattr__(self, "host_time_s", _readonly(host))
-        if self.jaw_gap_mm is not None:
-            gap = np.asarray(self.jaw_gap_mm, dtype=np.float64)
-            if gap.shape != (n,):
-                raise InvalidValueError(f"FrameBlock jaw_gap_mm must have shape ({n},), got {gap.shape}")
-            object.__setattr__(self, "jaw_gap_mm", _readonly(gap))
+        for name in ("jaw_gap_mm", "lsl_time_s"):
+            if getattr(self, name) is not None:
+                arr = np.asarray(getattr(self, name), dtype=np.float64)
+                if arr.shape != (n,):
+                    raise InvalidValueError(f"FrameBlock {name} must have shape ({n},), got {arr.shape}")
+                object.__setattr__(self, name, _readonly(arr))
 
     def __len__(self) -> int:
         return int(self.counts.shape[0])
@@ -141,8 +153,8 @@ class FrameBlock:
             np.concatenate([b.seq for b in blocks]),
             np.concatenate([b.device_time_us for b in blocks]),
             np.concatenate([b.host_time_s for b in blocks]),
-            None if all(b.jaw_gap_mm is None for b in blocks) else np.concatenate(
-                [b.jaw_gap_mm if b.jaw_gap_mm is not None else np.full(len(b), np.nan) for b in blocks]),
+            _concatenate_optional([b.jaw_gap_mm for b in blocks], blocks),
+            _concatenate_optional([b.lsl_time_s for b in blocks], blocks),
         )
 
     def slice(self, start: int, stop: int) -> FrameBlock:
@@ -153,6 +165,7 @@ class FrameBlock:
             self.device_time_us[start:stop],
             self.host_time_s[start:stop],
             None if self.jaw_gap_mm is None else self.jaw_gap_mm[start:stop],
+            None if self.lsl_time_s is None else self.lsl_time_s[start:stop],
         )
 
 

@@ -14,6 +14,7 @@ from devices.log.format import (
     DEVICE_ATTACHMENT,
     EVENTS_TOPIC,
     FRAME_SCHEMA,
+    FRAME_SCHEMA_V1,
     FRAMES_TOPIC,
     Attachment,
     Gap,
@@ -30,7 +31,7 @@ from devices.version import software_version
 
 __all__ = [
     "CALIBRATION_ATTACHMENT", "DEVICE_ATTACHMENT", "EVENTS_TOPIC", "FRAMES_TOPIC", "FRAME_SCHEMA",
-    "Attachment", "Gap", "Integrity", "LogEvent", "LogWriter", "Loss", "Recorder", "Recording",
+    "FRAME_SCHEMA_V1",    "Attachment", "Gap", "Integrity", "LogEvent", "LogWriter", "Loss", "Recorder", "Recording",
     "RecordingResult", "decode_frames", "default_recording_path", "encode_frames", "find_gaps",
     "open_recording", "software_version",
 ]

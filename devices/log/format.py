@@ -20,7 +20,7 @@ from devices.errors import FileFormatError
 from devices.types import DeviceInfo, FrameBlock
 
 FORMAT_NAME = "palpate-recording"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: frame messages end with lsl_time_s (format 1 logs still read)
 FRAMES_TOPIC = "/palpate/frames"
 EVENTS_TOPIC = "/palpate/events"
 FRAME_SCHEMA_NAME = "palpate/FrameChunk"
@@ -36,7 +36,7 @@ REPAIR_METADATA = "palpate.repair"
 MAX_FRAMES_PER_MESSAGE = 100
 GAP_LIST_LIMIT = 1000
 
-FRAME_SCHEMA = """\
+FRAME_SCHEMA_V1 = """\
 # Palpate raw frames, format 1: n consecutive frames of one tactile array.
 # counts: ADC counts, C order (frame, row, col, channel); channel 0 is the
 # rigid-element film, channel 1 the total-force film; rows run along the jaw.
@@ -49,6 +49,12 @@ uint32[] seq
 uint64[] device_time_us
 float64[] host_time_s
 int16[] counts
+"""
+FRAME_SCHEMA = FRAME_SCHEMA_V1.replace("format 1", "format 2") + """\
+# lsl_time_s: each frame's Lab Streaming Layer time stamp on the recording
+# host's LSL clock (pylsl.local_clock()); empty (count 0) unless the source
+# was an LSL stream. Format 1 messages end after counts.
+float64[] lsl_time_s
 """
 
 EVENT_SCHEMA = json.dumps({
@@ -101,6 +107,8 @@ def encode_frames(block: FrameBlock) -> bytes:
         np.ascontiguousarray(block.host_time_s, dtype="<f8").tobytes(),
         _U32.pack(n * rows * cols * channels),
         np.ascontiguousarray(block.counts, dtype="<i2").tobytes(),
+        _U32.pack(0 if block.lsl_time_s is None else n),
+        b"" if block.lsl_time_s is None else np.ascontiguousarray(block.lsl_time_s, dtype="<f8").tobytes(),
     ))
 
 
@@ -133,6 +141,13 @@ def decode_frames(data: bytes | memoryview, info: DeviceInfo) -> FrameBlock:
         size = n * rows * cols * channels
         counts = np.frombuffer(data, "<i2", size, off + 4)
         off += 4 + 2 * size
+        lsl = None
+        if off < len(data):  # format 2: the LSL time stamps, none (0) or one per frame
+            n_lsl = _U32.unpack_from(data, off)[0]
+            if n_lsl not in (0, n):
+                raise FileFormatError(f"frame message has {n_lsl} LSL time stamps for {n} frames")
+            lsl = np.frombuffer(data, "<f8", n_lsl, off + 4) if n_lsl else None
+            off += 4 + 8 * n_lsl
     except (struct.error, ValueError) as exc:
         if isinstance(exc, FileFormatError):
             raise
@@ -141,7 +156,19 @@ def decode_frames(data: bytes | memoryview, info: DeviceInfo) -> FrameBlock:
         raise FileFormatError("frame message array lengths do not agree")
     return FrameBlock(info, counts.reshape(n, rows, cols, channels).astype(np.int16, copy=False),
                       seq.astype(np.uint32, copy=False), dev.astype(np.uint64, copy=False),
-                      host.astype(np.float64, copy=False))
+                      host.astype(np.float64, copy=False),
+                      lsl_time_s=None if lsl is None else lsl.astype(np.float64, copy=False))
+
+
+def frame_schema_of(data: bytes | memoryview) -> str:
+    """The schema text that describes a frame message's bytes: format 2's, or format 1's when
+    it ends after its counts (a log written before format 2)."""
+    try:
+        rows, cols, channels, n = _FRAME_HEAD.unpack_from(data, 0)
+    except struct.error:
+        return FRAME_SCHEMA
+    v1_size = _FRAME_HEAD.size + 20 * n + 12 + 2 * n * rows * cols * channels
+    return FRAME_SCHEMA_V1 if len(data) == v1_size else FRAME_SCHEMA
 
 
 def decode_event(data: bytes | memoryview) -> tuple[str, str, dict[str, Any]] | None:

@@ -11,6 +11,7 @@ section when the writer stored its CRC, chunk by chunk otherwise.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import mmap
 import os
@@ -342,8 +343,7 @@ class Recording:
         gaps = self.jaw_gap_at(time_s)
         if gaps is None:
             return block
-        return FrameBlock(block.info, block.counts, block.seq, block.device_time_us, block.host_time_s,
-                          gaps)
+        return dataclasses.replace(block, jaw_gap_mm=gaps)
 
     def blocks(self, start_s: float = 0.0, stop_s: float | None = None
                ) -> Iterator[tuple[FrameBlock, np.ndarray]]:

@@ -22,13 +22,13 @@ from devices.log.format import (
     EVENT_SCHEMA,
     EVENT_SCHEMA_NAME,
     EVENTS_TOPIC,
-    FRAME_SCHEMA,
     FRAME_SCHEMA_NAME,
     FRAMES_TOPIC,
     REPAIR_METADATA,
     SUMMARY_METADATA,
     GapCounter,
     event_bytes,
+    frame_schema_of,
 )
 from devices.log.reader import Recording
 from devices.log.writer import summary_metadata, utc_iso
@@ -68,12 +68,9 @@ def repair_log(rec: Recording, out: str | Path) -> RepairResult:
                                                schema_ids.get(ch.schema_id, 0), dict(ch.metadata))
                        for cid, ch in sorted(index.channels.items())}
         by_topic = {index.channels[cid].topic: new for cid, new in channel_ids.items()}
-        for topic, name, encoding, text, msg_encoding in (
-                (FRAMES_TOPIC, FRAME_SCHEMA_NAME, "ros1msg", FRAME_SCHEMA, "ros1"),
-                (EVENTS_TOPIC, EVENT_SCHEMA_NAME, "jsonschema", EVENT_SCHEMA, "json")):
-            if topic not in by_topic:  # its channel record was lost with a damaged chunk
-                by_topic[topic] = w.register_channel(
-                    topic, msg_encoding, w.register_schema(name, encoding, text.encode()))
+        if EVENTS_TOPIC not in by_topic:  # its channel record was lost with a damaged chunk
+            by_topic[EVENTS_TOPIC] = w.register_channel(
+                EVENTS_TOPIC, "json", w.register_schema(EVENT_SCHEMA_NAME, "jsonschema", EVENT_SCHEMA.encode()))
         for name, meta in index.metadata.items():
             if name not in (SUMMARY_METADATA, REPAIR_METADATA):
                 w.add_metadata(name, dict(meta))
@@ -110,6 +107,10 @@ def repair_log(rec: Recording, out: str | Path) -> RepairResult:
             for r in records:
                 if isinstance(r, Message):
                     topic = message_topic(index, r, rec.info)
+                    if topic == FRAMES_TOPIC and topic not in by_topic:
+                        # its channel record was lost: the schema of the format its bytes are in
+                        by_topic[topic] = w.register_channel(topic, "ros1", w.register_schema(
+                            FRAME_SCHEMA_NAME, "ros1msg", frame_schema_of(r.data).encode()))
                     new = by_topic.get(topic) if topic else None
                     if new is None:
                         new = channel_ids.get(r.channel_id)

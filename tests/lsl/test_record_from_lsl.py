@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pylsl
 import pytest
+from mcap.reader import make_reader
+from mcap_ros1.decoder import DecoderFactory
 
 from devices.errors import DeviceError
 from devices.log import open_recording
@@ -21,7 +23,9 @@ def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, c
     name = stream_name
     stop_procs.append(start_outlet(name, rows, cols, rate, seconds=30))
     out = tmp_path / "lsl.mcap"
+    before_s = pylsl.local_clock()
     proc = palpate("record", "--source", f"lsl:{name}", "--out", str(out), "--duration", "1.5")
+    after_s = pylsl.local_clock()
     assert f"from lsl:{name} to" in proc.stdout
     info = json.loads(palpate("info", str(out), "--json").stdout)
     assert (info["rows"], info["cols"]) == (rows, cols)
@@ -45,6 +49,18 @@ def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, c
     assert np.array_equal(block.counts, pattern(first, len(block), rows, cols))
     period_us = np.diff(block.device_time_us.astype(np.int64))
     assert np.all(np.abs(period_us - 1e6 / rate) <= 1.0)  # the sender's timestamps, in us
+    # and the LSL times beside them: the same stamps on this host's LSL clock (one clock offset
+    # per connection, about 0 on one machine), taken while record ran
+    lsl = block.lsl_time_s
+    assert lsl is not None and len(lsl) == len(block)
+    offset_s = lsl - block.device_time_us / 1e6
+    assert np.ptp(offset_s) < 2e-6 and abs(offset_s[0]) < 0.01
+    assert before_s - 0.1 < lsl[0] and lsl[-1] < after_s
+    # as an independent MCAP client reads it, from the schema text in the file
+    with open(out, "rb") as f:
+        decoded = [m for _s, _c, _msg, m in make_reader(f, decoder_factories=[DecoderFactory()])
+                   .iter_decoded_messages(topics=["/palpate/frames"])]
+    assert np.array_equal(np.concatenate([np.asarray(m.lsl_time_s) for m in decoded]), lsl)
 
 
 FAULTS = {
