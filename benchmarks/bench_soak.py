@@ -6,20 +6,24 @@ Run under Xvfb (as the tests do):
 (``--duration S``, default 600; ``python -m benchmarks.run soak`` runs the default.)
 
 The emulator (16 x 8 at 1 kHz, its own process) injects a bit flip every 2.3 s,
-a 0.5 s stall every 17 s and a 1 s disconnect every 30 s. It decodes what it
-writes to the pty itself (the bytes after the faults, connection by connection)
-and keeps every frame that survived its own faults: (connection, seq, device
-time, CRC-32 of the counts). The window (Monitor mode, the serial source, the
-pipeline, the jaw view) records from its first HELLO to the end. Afterwards:
+a 0.5 s stall every 17 s and a 1 s disconnect every 30 s. It decodes every
+byte it writes to the pty (after the faults, connection by connection) and
+keeps every frame that reached the pty intact: (connection, seq, device time,
+CRC-32 of the counts). Packets its transmit FIFO (0.25 s) lost because the
+host did not read in time never reach the pty: they are counted apart (as a
+device's own FIFO overflow, which the host sees as dropped). The window
+(Monitor mode, the serial source, the pipeline, the jaw view) records from its
+first HELLO to the end. Afterwards:
 
 - every recorded frame must be one the emulator sent, bit for bit (by CRC), in
   order, once;
-- every frame the emulator sent intact must be in the log, from the first to
-  the last frame the log holds of each connection; frames sent before the
-  window's source (re)joined a connection, or after its last frame (still in
-  the pty or the FIFO when the disconnect closed it), are counted apart, as
-  are packets the emulator's FIFO lost while nobody was connected; anything
-  else is an unexplained loss, and the goal is none;
+- every frame that reached the pty intact must be in the log, from the first
+  to the last frame the log holds of each connection; frames sent before the
+  window's source (re)joined a connection (the source flushes its input on
+  opening and needs a HELLO: up to 0.5 s after a reconnect), or after its last
+  frame (still in the pty when the disconnect closed it), are counted apart;
+  anything else is an unexplained loss (the host lost bytes the pty delivered),
+  and the goal is none;
 - memory growth of the window process, and the worst gap between two maps
   drawn, overall and outside the fault windows.
 
@@ -48,7 +52,7 @@ FAULTS = ("bitflip=1@2.3", "stall=0.5@17", "disconnect=1@30")
 
 
 def _emulate(link: str, out: str, ready, stop) -> None:
-    """The emulator, with a transmit FIFO that decodes what it is given (after the faults)."""
+    """The emulator, decoding every byte it writes to the pty (after its faults), in its own process."""
     from devices.emulator import Emulator, SyntheticGenerator, default_info
     from devices.faults import Fault
     from devices.protocol import StreamDecoder
@@ -65,17 +69,23 @@ def _emulate(link: str, out: str, ready, stop) -> None:
                 state["conn"] += 1
                 state["decoder"] = StreamDecoder(synced=True)
 
-        def put(self, data) -> None:
-            super().put(data)
-            for e in state["decoder"].feed(bytes(data), 0.0):
+    real_write = os.write
+
+    def watched_write(fd, data):
+        """What reached the pty: only these bytes can reach the host (the FIFO's losses never do)."""
+        written = real_write(fd, data)
+        if fd == emu._pty.fds[0] and written > 0:  # noqa: SLF001
+            for e in state["decoder"].feed(bytes(data[:written]), 0.0):
                 if isinstance(e, FrameBlock):
                     flat = e.counts.reshape(len(e), -1)
                     crcs = np.fromiter((zlib.crc32(r) for r in flat), np.uint32, len(e))
                     sent.append((state["conn"], e.seq.copy(), e.device_time_us.copy(), crcs))
+        return written
 
     emu = Emulator(link, SyntheticGenerator(default_info(16, 8, 1000.0), seed=7),
                    faults=[Fault.parse(f) for f in FAULTS], seed=7)
-    emu._backlog = WatchedFifo()  # noqa: SLF001 - the benchmark watches what is written
+    emu._backlog = WatchedFifo()  # noqa: SLF001 - the benchmark watches the connections
+    os.write = watched_write  # this process is the emulator's alone (forked for it)
     emu.start()
     started = time.monotonic()  # the faults' schedule counts from here (CLOCK_MONOTONIC is shared)
     ready.set()
@@ -138,9 +148,9 @@ def run_window(link: str, duration_s: float, record_dir: Path) -> dict:
     def finish():
         out["wall"] = time.monotonic() - out["t0"]
         out["m1"] = rss_mb()
-        result = session.stop_recording()
+        link = session.stop_recording()
         out["path"] = str(state["rec"].path)
-        out["result"] = result
+        out["result"] = link.rec.stop()  # the RecordingResult (stopped already: the same one)
         out["stats"] = session.stats
         app.quit()
 
@@ -201,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_soak", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0, help="seconds of recording (default 600)")
     args = ap.parse_args([] if argv is None else argv)
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="palpate-soak-") as tmp:
         link, sent_path = str(Path(tmp) / "sensor"), str(Path(tmp) / "sent.npz")
         ctx = mp.get_context("fork")
@@ -224,14 +235,16 @@ def main(argv: list[str] | None = None) -> int:
     quiet = ~(((rel % 30.0) < 2.5) | ((rel % 17.0) < 1.0))
     worst_quiet = float(gaps[quiet].max()) if quiet.any() else float("nan")
     stats = win["stats"]
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; platform {win['platform']}; "
+    print(f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
+          f"{os.cpu_count()} cores; platform {win['platform']}; "
           f"faults {', '.join(FAULTS)}; recorded {win['wall']:.0f} s")
-    print(f"soak frames: log {res['frames']} of {res['expected']} the emulator sent intact in the "
-          f"connections it joined (ratio {res['matched'] / max(res['expected'], 1):.5f}); emulator sent "
+    print(f"soak frames: log {res['frames']} of {res['expected']} the emulator wrote to the pty intact in the "
+          f"connections it joined (ratio {res['matched'] / max(res['expected'], 1):.5f}); it wrote "
           f"{len(sent['seq'])} intact frames in all, generated {int(sent['frames_generated'])}")
     print(f"soak losses: unexplained {res['unexplained']} (goal 0); sent before the source rejoined a "
           f"connection {res['before_join']}, after its last frame (cut off by the disconnect or the "
-          f"end of the run) {res['cut']}; emulator FIFO lost {int(sent['fifo_lost'])} packets; "
+          f"end of the run) {res['cut']}; emulator FIFO lost {int(sent['fifo_lost'])} packets the host did "
+          f"not read in time (never on the pty); recorder blocks dropped {win['result'].dropped_blocks}; "
           f"frames in the log that the emulator did not send {res['foreign']} (goal 0); in order "
           f"{res['in_order']}; connections {res['connections']} (none missed: {res['missing_connections'] == 0})")
     print(f"soak source counters: corrupt {stats.corrupt}, dropped {stats.dropped}, reconnects "
