@@ -33,6 +33,7 @@ def study_log(path: str, calibration: tuple[str, bytes] | None = None,
 
 
 def _study_log(path, calibration, progress) -> dict[str, Any]:
+    from app.library.entry import alert_event
     from devices.recording import open_recording
     from sim.analysis import LogAnalysis, pipeline_for_recording
 
@@ -55,9 +56,10 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         recorded = {}
         markers = []
         for e in rec.events:
-            if e.kind == "alert" and e.data.get("active", True):
-                kind = str(e.data.get("alert") or "unknown")
-                recorded[kind] = recorded.get(kind, 0) + 1
+            if e.kind == "alert":
+                kind, raised = alert_event(e.data)
+                if raised:
+                    recorded[kind] = recorded.get(kind, 0) + 1
             elif e.kind == "marker":
                 markers.append([_num(e.time_s), e.text])
         facts = {
@@ -97,8 +99,9 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         "median_modulus_kpa_by_class": by_class["median"],
         "stiffest_spot": stiffest_spot(taxels),
         PLOT_KEY: {
-            "map_time_s": [t - t0_s for t in map_time_s],
-            "grasp_force_n": [float(f) for f in force_n],
+            # arrays, not lists: an hour of log is 144 000 windows (1.7 MB here, not 9 MB)
+            "map_time_s": (np.asarray(map_time_s, np.float64) - t0_s).astype(np.float32),
+            "grasp_force_n": force,
             "alerts": [[_num(a["time_s"] - t0_s if a["time_s"] is not None else None), a["kind"],
                         a["active"]] for a in out["alerts"]],
             "markers": markers,
