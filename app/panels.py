@@ -85,10 +85,21 @@ def _fmt(value: float, fmt: str, unit: str = "") -> str:
     return f"{value:{fmt}}{(' ' + unit) if unit else ''}"
 
 
-class TaxelPanel(QtWidgets.QGroupBox):
-    """The selected taxel: modulus with its interval, class, ratio, forces, quality."""
+def thickness_text(tmap: TactileMap | None) -> tuple[str, str]:
+    """The thickness the readings are inverted with (measured or assumed), and the jaw gap now."""
+    t = None if tmap is None else tmap.thickness
+    if t is None:
+        return "-", "-"
+    gap = "none reported" if math.isnan(t.gap_mm) else f"{t.gap_mm:.2f} mm"
+    return t.describe().removeprefix("thickness "), gap
 
-    FIELDS = ("taxel", "modulus", "class", "force ratio", "rigid force", "total force", "quality (R\u00b2)", "contact")
+
+class TaxelPanel(QtWidgets.QGroupBox):
+    """The selected taxel: modulus with its interval, class, ratio, forces, quality; the readings'
+    thickness (measured from the jaw gap, or assumed) and the jaw gap now."""
+
+    FIELDS = ("taxel", "modulus", "class", "force ratio", "rigid force", "total force", "quality (R\u00b2)", "contact",
+              "thickness", "jaw gap")
 
     def __init__(self, parent=None, class_names: list[str] | None = None):
         super().__init__("Selected taxel (click the jaw)", parent)
@@ -104,14 +115,20 @@ class TaxelPanel(QtWidgets.QGroupBox):
             self.labels[name] = lab
 
     def show_taxel(self, tmap: TactileMap | None, taxel: tuple[int, int] | None) -> None:
+        live = tmap is not None and tmap.live
+        thickness, gap = thickness_text(tmap) if live else ("no data", "no data")
         if taxel is None:
             for lab in self.labels.values():
                 lab.setText("-")
             self.labels["taxel"].setText("none selected")
+            self.labels["thickness"].setText(thickness)
+            self.labels["jaw gap"].setText(gap)
             return
         r, c = taxel
         self.labels["taxel"].setText(f"row {r}, col {c}")
-        if tmap is None or not tmap.live:
+        self.labels["thickness"].setText(thickness)
+        self.labels["jaw gap"].setText(gap)
+        if not live:
             for k, lab in self.labels.items():
                 if k != "taxel":
                     lab.setText("no data")

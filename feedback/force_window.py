@@ -42,7 +42,8 @@ class ClosedHops:
     r2: np.ndarray
     amplitude_n: np.ndarray
     gate: np.ndarray
-
+    jaw_force_n: np.ndarray  # (k, hop) the jaw's quasi-static total force at each frame (N)
+    jaw_gap_mm: np.ndarray  # (k, hop) the jaw gap at each frame (NaN: none reported)
 
 
 class ForceWindow:
@@ -83,7 +84,7 @@ class ForceWindow:
         taxels = self.device.rows * self.device.cols
         self._shape = shape
         self._history = np.zeros((0, _K, taxels))  # sums of the last hops, oldest first
-        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []  # frames of the open hop
+        self._pending: list[tuple] = []  # (counts, times, valid, gaps) of the open hop's frames
         # Quasi-static reconstruction, in counts, per channel (0 rigid, 1 total).
         self._offset = np.zeros((2, taxels))  # ADC offset (counts), set at tare
         self._q = np.zeros((2, taxels))  # reconstructed force after the last hop
@@ -104,24 +105,28 @@ class ForceWindow:
         self._history = self._history[:0]
         self._pending = []
 
-    def push(self, counts: np.ndarray, times_s: np.ndarray, valid: np.ndarray | None) -> ClosedHops | None:
-        """Feed consecutive frames; returns the hops they complete (None if none)."""
+    def push(self, counts: np.ndarray, times_s: np.ndarray, valid: np.ndarray | None,
+             gaps_mm: np.ndarray | None = None) -> ClosedHops | None:
+        """Feed consecutive frames (and their jaw gaps, if any); returns the hops they complete (None if none)."""
+        if gaps_mm is None:
+            gaps_mm = np.full(counts.shape[0], np.nan)
         # Frames wait until their hop is complete, so every hop is summed in one piece.
         if self._pending:
-            pc, pt, pv = zip(*self._pending, strict=True)
+            pc, pt, pv, pg = zip(*self._pending, strict=True)
             if valid is not None or any(v is not None for v in pv):
                 ones = [np.ones((c.shape[0], c.shape[2]), dtype=bool) if v is None else v
                         for c, v in zip((*pc, counts), (*pv, valid), strict=True)]
                 valid = np.concatenate(ones)
             counts = np.concatenate((*pc, counts))
             times_s = np.concatenate((*pt, times_s))
+            gaps_mm = np.concatenate((*pg, gaps_mm))
             self._pending = []
         n = counts.shape[0]
         hop = self._hop
         k = n // hop  # hops completed now
         m = k * hop
         if m < n:
-            self._pending.append((counts[m:], times_s[m:], None if valid is None else valid[m:]))
+            self._pending.append((counts[m:], times_s[m:], None if valid is None else valid[m:], gaps_mm[m:]))
         if k == 0:
             return None
         counts, times_s = counts[:m], times_s[:m]
@@ -152,9 +157,12 @@ class ForceWindow:
         ends = np.arange(hop, m + 1, hop)
         last = np.stack([held_r[ends - 1], held_t[ends - 1]], axis=1)  # (k, 2, taxels)
         self._last_held = last[-1]
-        return self._close_hops(hop_sums, times_s[ends - 1], last)
+        jaw_counts = (held_t @ self._npc_t.ravel()).reshape(k, hop)  # the jaw's total film, N-weighted counts
+        return self._close_hops(hop_sums, times_s[ends - 1], last, jaw_counts,
+                                np.asarray(gaps_mm[:m], dtype=float).reshape(k, hop))
 
-    def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray) -> ClosedHops:
+    def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray,
+                    jaw_counts: np.ndarray, gaps_mm: np.ndarray) -> ClosedHops:
         """Close k hops: window regression (vectorised), then force, contact and tare hop by hop."""
         st = self.settings
         k = hop_sums.shape[0]
@@ -192,11 +200,16 @@ class ForceWindow:
         latched = np.empty((k, taxels), dtype=bool)
         bad = hop_sums[:, _BAD] > 0
         was_contact = self._contact.ravel()
+        npc_t = self._npc_t.ravel()
+        jaw_start = np.empty(k)  # per hop: the jaw force before it, less the held count it starts from
+        jaw_offset = np.empty(k)
         terms, first = None, 0
         for j in range(k):
             if terms is None:  # (again after a tare that moved the offsets)
                 terms, first = self._reconstruction_terms(hop_sums[j:], last_held[j:]), j
             before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
+            jaw_start[j] = npc_t @ (self._q[1] - before[1])
+            jaw_offset[j] = npc_t @ self._offset[1]
             self._latched |= bad[j]
             # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
             base = self._q - before
@@ -222,8 +235,12 @@ class ForceWindow:
         grasp = shown.reshape(k, -1).sum(axis=1)
         gate = quality & contact
         invalid = latched | window_bad
+        # The jaw's force frame by frame: the closed form of the hops, summed over the taxels' total
+        # films, q_prev + (h[f] - before) + (dt/tau) sum of h up to f (offsets off), as end_q at f = hop - 1.
+        held = jaw_counts - jaw_offset[:, None]
+        jaw_force = jaw_start[:, None] + held + self._a * np.cumsum(held, axis=1)
         return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
-                     slope_counts * scale, se_counts * scale, r2, amplitude, gate)
+                          slope_counts * scale, se_counts * scale, r2, amplitude, gate, jaw_force, gaps_mm)
 
     def _reconstruction_terms(self, hop_sums: np.ndarray, last_held: np.ndarray) -> tuple[np.ndarray, ...]:
         """Per-hop terms of the inverse high-pass that do not depend on its running state.

@@ -184,9 +184,8 @@ class Pipeline:
         if counts.shape[0] == 0:
             return []
         self._frames += counts.shape[0]
-        in_contact = self.latest is not None and bool(np.asarray(self.latest.contact).any())
-        self._thickness.update(block.jaw_gap_mm if isinstance(block, FrameBlock) else None, in_contact)
-        hops = self._window.push(counts, times_s, valid)
+        gaps = block.jaw_gap_mm if isinstance(block, FrameBlock) else None
+        hops = self._window.push(counts, times_s, valid, gaps)
         if hops is None:
             return []
         maps = self._maps(hops)
@@ -250,12 +249,15 @@ class Pipeline:
         tooth = np.full(shape, np.nan)
         extrapolated = np.zeros(shape, dtype=bool)
         flag = np.full(shape, int(Flag.NO_READING), dtype=np.int8)
+        thickness = self._thickness.update(hops.jaw_force_n, hops.jaw_gap_mm)
         if gate.any():
             r, e = slope[gate], se[gate]
             ratio[gate] = r
             ratio_se[gate] = e
-            thick = self._thickness.current
-            est = read_modulus(self.curve, r, e, thickness_mm=thick.mm, thickness_sd_mm=thick.sd_mm,
+            per_hop = np.array([(t.mm, t.sd_mm) for t in thickness])
+            thick_mm = np.broadcast_to(per_hop[:, 0, None, None], shape)[gate]
+            thick_sd = np.broadcast_to(per_hop[:, 1, None, None], shape)[gate]
+            est = read_modulus(self.curve, r, e, thickness_mm=thick_mm, thickness_sd_mm=thick_sd,
                                interval_z=st.interval_z)
             flag[gate] = est.flag
             modulus[gate] = est.modulus_kpa
@@ -326,7 +328,7 @@ class Pipeline:
                 edges=upd.edges,
                 hop_index=self._hop_index,
                 extrapolated=extrapolated[i],
-                thickness=self._thickness.current,
+                thickness=thickness[i],
             ))
         return maps
 

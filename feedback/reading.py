@@ -55,11 +55,15 @@ class ModulusReading:
     extrapolated: np.ndarray
 
 
-def read_modulus(curve, ratio, ratio_se, *, thickness_mm: float, thickness_sd_mm: float,
+def read_modulus(curve, ratio, ratio_se, *, thickness_mm, thickness_sd_mm,
                  interval_z: float = 1.96) -> ModulusReading:
-    """Invert ``curve`` at ``ratio`` (any shape) for tissue ``thickness_mm`` thick, with the full interval."""
+    """Invert ``curve`` at ``ratio`` (any shape) for tissue ``thickness_mm`` thick (a number or
+    one per ratio), with the full interval."""
+    thickness_mm = np.asarray(thickness_mm, dtype=float)
+    thickness_sd_mm = np.asarray(thickness_sd_mm, dtype=float)
+    ref = getattr(curve, "reference_thickness_mm", None)  # a curve without an uncertainty: no scaling
     u = getattr(curve, "uncertainty", None) or CurveUncertainty(
-        reference_thickness_mm=float(getattr(curve, "reference_thickness_mm", thickness_mm)))
+        reference_thickness_mm=thickness_mm if ref is None else float(ref))
     r = np.asarray(ratio, dtype=float)
     se = np.broadcast_to(np.asarray(ratio_se, dtype=float), r.shape)
     sigma_r = np.sqrt(se**2 + u.ratio_scatter**2 + 2.0 * (r * u.equilibration_sd) ** 2)

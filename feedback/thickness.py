@@ -1,15 +1,24 @@
-"""The tissue's thickness for the inversion: the jaw gap when the jaw closed on it, or the device's nominal.
+"""The tissue's thickness for the inversion: the jaw gap where the jaw touched it, or the device's nominal.
 
 The model's lam = E T_c/(E_c T) takes the tissue's unloaded thickness. The jaw
-gap falls as the grasp squeezes, so the thickness of the tissue in the jaw is the
-gap when contact began. Contact is known per map, so the onset is resolved to a
-block: the thickness is the largest gap of the last block before contact, of the
-block in which it began and of every block since (the jaw only closes during a
-grasp). A jaw that closes from wide open within one block overestimates it (a
-limit: the gap at the first frame above the contact force would be exact). Out
-of contact it follows the gap. Without any gap (a device
-that sends no JAW packets) it is the device file's nominal thickness with its
-stated uncertainty, and the map says so.
+gap falls as the grasp squeezes, so the thickness is the gap at the moment the
+jaw touched the tissue, resolved to the frame: the last frame whose jaw force
+(the sum over the taxels' quasi-static total force, frame by frame) was less
+than ``TOUCH_N`` above its resting level before the force rose ``ONSET_N`` above
+it and stayed there ``ONSET_FRAMES`` frames (a squeeze, not a noise spike). The
+resting level is a running mean of the force while the jaw is open (the
+reconstruction of a force the films no longer see carries a small bias after a
+release, and drifts with an unlearnt ADC offset). The squeeze lasts until the
+force has been back within ``RELEASE_N`` of the resting level, or below
+``RELEASE_FRACTION`` of the squeeze's peak, for ``RELEASE_FRAMES`` frames; out of a
+squeeze the thickness follows the gap (no reading needs it then). Without any gap (a device that sends
+no JAW packets) it is the device file's nominal thickness with its stated
+uncertainty, and the map says so ("thickness assumed 3.0 +- 1.0 mm").
+
+Limits: a stream that starts with the jaw already closed never sees the touch
+(the films cannot know a load they never saw change), so the thickness is then
+the squeezed gap, too thin; at the touch threshold the tissue is already squeezed
+by TOUCH_N over its stiffness (about 1 % for 5 kPa tissue on the 16 x 8 face).
 """
 
 from __future__ import annotations
@@ -20,6 +29,13 @@ from dataclasses import dataclass
 import numpy as np
 
 GAP_SD_MM = 0.05  # a jaw encoder's standard uncertainty (50 um): the measured thickness's
+TOUCH_N = 0.005  # jaw force over rest below which the jaw is not yet touching (about 2.5 sd of its noise)
+ONSET_N = 0.02  # jaw force over rest that, held ONSET_FRAMES frames, starts a squeeze
+ONSET_FRAMES = 5
+RELEASE_N = 0.01  # within this of rest (or RELEASE_FRACTION of the peak) for RELEASE_FRAMES: released
+RELEASE_FRACTION = 0.02
+RELEASE_FRAMES = 50
+REST_FRAMES = 100  # the resting level's running mean: about 0.1 s at 1 kHz
 
 
 @dataclass(frozen=True)
@@ -33,39 +49,96 @@ class Thickness:
 
     def describe(self) -> str:
         how = "measured" if self.measured else "assumed"
-        return f"thickness {how} {self.mm:.1f} +- {self.sd_mm:.1f} mm"
+        digits = 2 if self.sd_mm < 0.1 else 1
+        return f"thickness {how} {self.mm:.{digits}f} +- {self.sd_mm:.{digits}f} mm"
+
+    def as_dict(self) -> dict:
+        gap = None if math.isnan(self.gap_mm) else self.gap_mm
+        return {"mm": self.mm, "sd_mm": self.sd_mm, "measured": self.measured, "gap_mm": gap,
+                "text": self.describe()}
+
+
+def _runs(flags: np.ndarray, carried: int) -> np.ndarray:
+    """Length of the run of True ending at each element (a run carried in from before counts on)."""
+    idx = np.arange(flags.size)
+    last_false = np.maximum.accumulate(np.where(flags, -1, idx))
+    return np.where(last_false < 0, idx + 1 + carried, idx - last_false)
 
 
 class ThicknessTracker:
-    """Follows the jaw gap through contact; ``current`` is what the next maps invert with."""
+    """Follows the jaw gap and force frame by frame; ``update`` gives the thickness at each hop's end."""
 
     def __init__(self, nominal_mm: float, nominal_sd_mm: float) -> None:
         self.nominal = Thickness(float(nominal_mm), float(nominal_sd_mm), False)
         self.reset()
 
     def reset(self) -> None:
-        self._gap = math.nan
-        self._open = math.nan  # the last block's largest gap while out of contact
-        self._at_contact = math.nan
+        self._gap = math.nan  # the newest finite gap
+        self._touch_gap = math.nan  # the gap at the last frame below TOUCH_N (while not squeezing)
+        self._squeeze_mm = math.nan  # the thickness of the squeeze in progress (NaN: none)
+        self._run = 0  # frames in a row above ONSET_N (not squeezing) or below RELEASE_N (squeezing)
+        self._rest_n = math.nan  # the jaw force's resting level (N)
+        self._peak_n = 0.0  # the squeeze's largest force over rest
         self.current = self.nominal
 
-    def update(self, gaps_mm: np.ndarray | None, in_contact: bool) -> Thickness:
-        """Take a block's per-frame gaps (NaN: none yet) and whether the jaw is on tissue."""
-        if gaps_mm is not None and len(gaps_mm):
-            finite = np.asarray(gaps_mm, dtype=float)
-            finite = finite[np.isfinite(finite) & (finite > 0)]
-            if finite.size:
-                self._gap = float(finite[-1])
-                top = float(finite.max())
-                if in_contact:
-                    start = self._at_contact if not math.isnan(self._at_contact) else self._open
-                    self._at_contact = top if math.isnan(start) else max(start, top)
-                else:  # out of contact (as of the last map): this block may hold the onset
-                    self._at_contact = top if math.isnan(self._open) else max(self._open, top)
-                    self._open = top
+    def update(self, jaw_force_n: np.ndarray, gaps_mm: np.ndarray) -> list[Thickness]:
+        """Per hop ``(k, hop)`` frames of jaw force and gap (NaN: none): the thickness at each hop's end."""
+        out = []
+        for force, gap in zip(np.asarray(jaw_force_n, dtype=float), np.asarray(gaps_mm, dtype=float),
+                              strict=True):
+            self._frames(force, gap)
+            out.append(self._now())
+        self.current = out[-1] if out else self.current
+        return out
+
+    def _frames(self, force: np.ndarray, gap: np.ndarray) -> None:
+        known = np.isfinite(gap) & (gap > 0)
+        if math.isnan(self._rest_n):
+            self._rest_n = float(np.median(force))
+        start = 0
+        while start < force.size:
+            f, g, ok = force[start:] - self._rest_n, gap[start:], known[start:]
+            if math.isnan(self._squeeze_mm):
+                quiet = f < TOUCH_N  # the resting level follows frames that are not rising
+                if quiet.any():
+                    weight = min(1.0, quiet.sum() / REST_FRAMES)
+                    self._rest_n += weight * float(f[quiet].mean())
+                run = _runs(f >= ONSET_N, self._run)
+                hit = np.flatnonzero(run >= ONSET_FRAMES)
+                stop = hit[0] + 1 if hit.size else f.size
+                onset_at = stop - 1 - (ONSET_FRAMES - 1) if hit.size else stop  # the run's first frame
+                # the last gap below the touch threshold before the run (from earlier hops if none here)
+                before = np.flatnonzero((f[:max(onset_at, 0)] < TOUCH_N) & ok[:max(onset_at, 0)])
+                if before.size:
+                    self._touch_gap = float(g[before[-1]])
+                if hit.size:
+                    self._squeeze_mm = self._touch_gap
+                    if math.isnan(self._squeeze_mm):  # no gap below the touch threshold: the first one known
+                        first = np.flatnonzero(ok[:stop])
+                        self._squeeze_mm = float(g[first[0]]) if first.size else math.nan
+                    self._run = 0
+                    self._peak_n = 0.0
+                else:
+                    self._run = int(run[-1])
+            else:
+                self._peak_n = max(self._peak_n, float(f.max()))
+                run = _runs(f < max(RELEASE_N, RELEASE_FRACTION * self._peak_n), self._run)
+                hit = np.flatnonzero(run >= RELEASE_FRAMES)
+                stop = hit[0] + 1 if hit.size else f.size
+                if hit.size:
+                    self._squeeze_mm = math.nan
+                    self._touch_gap = math.nan
+                    self._run = 0
+                else:
+                    self._run = int(run[-1])
+            seen = np.flatnonzero(ok[:stop])
+            if seen.size:
+                self._gap = float(g[seen[-1]])
+            start += stop
+
+    def _now(self) -> Thickness:
         if math.isnan(self._gap):
-            self.current = self.nominal
-        else:
-            t = self._gap if math.isnan(self._at_contact) else self._at_contact
-            self.current = Thickness(t, GAP_SD_MM, True, self._gap)
-        return self.current
+            return self.nominal
+        if math.isnan(self._squeeze_mm):
+            return Thickness(self._gap, GAP_SD_MM, True, self._gap)
+        return Thickness(self._squeeze_mm, GAP_SD_MM, True, self._gap)

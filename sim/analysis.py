@@ -109,6 +109,8 @@ class LogAnalysis:
         self.counts_min = np.full(2, np.iinfo(np.int16).max, np.int64)
         self.counts_max = np.full(2, np.iinfo(np.int16).min, np.int64)
         self.max_grasp_force_n = 0.0
+        self._thickness_read: list[float] = []  # the thickness of every map that gave a reading
+        self._thickness_last = None
 
     def feed(self, block: FrameBlock) -> list[TactileMap]:
         """Run the pipeline on the next block and keep what the report needs."""
@@ -133,6 +135,10 @@ class LogAnalysis:
         # float32: an hour of windows at the 25 ms hop (144 000 x taxels x 3) is about 220 MB
         self._moduli.append(value.astype(np.float32))
         ok = flag == Flag.OK
+        if m.thickness is not None:
+            self._thickness_last = m.thickness
+            if ok.any():
+                self._thickness_read.append(m.thickness.mm)
         self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))
         self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan).astype(np.float32))
         self._contact += np.asarray(m.contact, dtype=bool)
@@ -180,6 +186,7 @@ class LogAnalysis:
                 })
         return {
             "maps": self.maps,
+            "thickness": self._thickness_summary(),
             "taxels": taxels,
             "alerts": list(self.alerts),
             "frame_stats": {
@@ -192,6 +199,18 @@ class LogAnalysis:
                 "window_frames": int(self.pipeline.window_frames),
             },
         }
+
+
+    def _thickness_summary(self) -> dict | None:
+        """The thickness the readings were inverted with: median over the maps that read, and how known."""
+        last = self._thickness_last
+        if last is None:
+            return None
+        out = last.as_dict()
+        if self._thickness_read:
+            out["mm"] = float(np.median(self._thickness_read))
+            out["text"] = type(last)(out["mm"], last.sd_mm, last.measured).describe()
+        return out
 
 
 def analyze_recording(rec: Recording, progress: Callable[[float], None] | None = None

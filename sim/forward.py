@@ -24,8 +24,10 @@ Chain, per frame (vectorised over frames and taxels):
    int16 with saturation. With loads fixed per position the jaw force is
    filtered once and scaled per taxel (exact, by linearity).
 
-The jaw gap (the tissue's thickness less its squeeze) comes with every frame
-(``jaw_gap_mm``): what a jaw encoder would report.
+The jaw gap comes with every frame (``last_jaw_gaps_mm``): what a jaw encoder
+would report. While the jaw squeezes it is the tissue's compressed thickness
+(the neo-Hookean stretch at the mean pressure, ``TissueLoads.stretch``); while
+the force is zero the jaw is off the tissue by the profile's opening.
 
 Deterministic for a seed: frames depend only on the seed, the settings and the
 frame index, not on how ``generate`` calls chop the stream.
@@ -48,7 +50,7 @@ from sim.films import FilmModel
 from sim.grasp import GraspProfile
 from sim.phantoms import Phantom, load_phantom
 from sim.taxel_field import taxel_field
-from sim.tissue_loads import TissueLoads, jaw_gap_mm
+from sim.tissue_loads import TissueLoads
 
 INT16_MIN, INT16_MAX = -32768, 32767
 DEFAULT_FILM_MISMATCH = 0.0  # standard deviation of each film gain about the file (off by default, see docs)
@@ -188,9 +190,10 @@ class TissueSimulator:
             return self._last_gaps
 
     def jaw_gaps_mm(self, jaw_force_n: np.ndarray) -> np.ndarray:
-        """The jaw gap (mm) at the given jaw forces, at the current position."""
+        """The jaw gap (mm) at the given jaw forces while squeezing, at the current position."""
         with self._lock:
-            return self._gaps_locked(np.asarray(jaw_force_n, dtype=float))
+            force = np.asarray(jaw_force_n, dtype=float)
+            return self._loads.jaw_gap_mm(force, np.zeros_like(force), self._profile.open_stroke_mm)
 
     # --- controls ---------------------------------------------------------------------
 
@@ -233,7 +236,6 @@ class TissueSimulator:
             self._position = (x_mm, y_mm)
             self._field = field
             self._loads = loads
-            self._jaw_stiffness = None
             self._unit_cache = None
 
     def set_profile(self, profile: GraspProfile, restart: bool = True) -> None:
@@ -276,9 +278,11 @@ class TissueSimulator:
         """Film voltages ``(n, rows, cols, 2)`` of the next n frames (advances the frame count)."""
         info = self._info
         frames = self._frame + np.arange(n)
-        jaw_force = self._jaw_force_locked(frames - self._profile_start_frame)
+        k = frames - self._profile_start_frame
+        jaw_force = self._jaw_force_locked(k)
         self._frame += n
-        self._last_gaps = self._gaps_locked(jaw_force)
+        opening = self._profile.opening(k / info.sample_rate_hz)
+        self._last_gaps = self._loads.jaw_gap_mm(jaw_force, opening, self._profile.open_stroke_mm)
         if n == 0:
             return np.zeros((0, *info.shape))
         self._last_gap_mm = float(self._last_gaps[-1])
@@ -319,11 +323,6 @@ class TissueSimulator:
     def _max_force_n(self) -> float:
         p = self._profile
         return p.target_force_n + p.vibration_n
-
-    def _gaps_locked(self, jaw_force: np.ndarray) -> np.ndarray:
-        if self._jaw_stiffness is None:
-            self._jaw_stiffness = self._loads.jaw_stiffness_n_per_mm()
-        return jaw_gap_mm(self._phantom.thickness_mm, jaw_force, self._jaw_stiffness)
 
     def _jaw_force_locked(self, k: np.ndarray) -> np.ndarray:
         """Jaw force at profile frames k >= 0, from a table of one period when the period is whole frames.

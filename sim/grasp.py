@@ -1,4 +1,4 @@
-"""Grasp profiles: the jaw force against time that the forward model squeezes with."""
+"""Grasp profiles: the jaw force against time that the forward model squeezes with, and how far it opens."""
 
 from __future__ import annotations
 
@@ -23,6 +23,11 @@ class GraspProfile:
     default 16 x 8 jaw on tissue of 5-100 kPa above the pipeline's contact
     (20 mN) and dynamic-amplitude (3 mN rms) gates, and stay below its 12 N
     overforce alarm; see docs/simulator.md.
+
+    While the force is zero the jaw is off the tissue by ``open_stroke_mm``
+    times ``opening(t)``: in each cycle's open phase it lifts off the tissue and
+    comes back down to touch it as the close begins (a continuous hold starts
+    fully open and comes down over ``open_s``).
     """
 
     target_force_n: float = 6.0
@@ -34,10 +39,11 @@ class GraspProfile:
     vibration_n: float = 1.5
     repeat: bool = True
     continuous: bool = False
+    open_stroke_mm: float = 5.0
 
     def __post_init__(self) -> None:
         _positive("target_force_n", self.target_force_n, allow_zero=True)
-        for name in ("open_s", "hold_s", "vibration_hz", "vibration_n"):
+        for name in ("open_s", "hold_s", "vibration_hz", "vibration_n", "open_stroke_mm"):
             _positive(name, getattr(self, name), allow_zero=True)
         for name in ("close_s", "release_s"):
             _positive(name, getattr(self, name))
@@ -53,6 +59,21 @@ class GraspProfile:
         """Close once, then hold at ``target_force_n`` vibrating for ever (streaming mode)."""
         return cls(target_force_n=target_force_n, open_s=0.0, close_s=close_s,
                    vibration_hz=vibration_hz, vibration_n=vibration_n, continuous=True)
+
+    def opening(self, t_s) -> np.ndarray:
+        """How far the jaw is off the tissue (0 touching .. 1 the full stroke) at times ``t_s``.
+
+        Non-zero only in the open phase, where the force is zero; a raised cosine,
+        so the jaw comes down to the tissue at zero speed as the close begins.
+        """
+        t = np.asarray(t_s, dtype=float)
+        if self.open_s <= 0:
+            return np.zeros_like(t)
+        if self.repeat and not self.continuous:
+            t = np.where(t >= 0, np.mod(t, self.period_s), t)
+        u = np.clip(t / self.open_s, 0.0, 1.0)
+        lift = np.cos(0.5 * np.pi * u) ** 2 if self.continuous else np.sin(np.pi * u) ** 2
+        return np.where((t >= 0) & (t < self.open_s), lift, 0.0)
 
     @property
     def period_s(self) -> float:

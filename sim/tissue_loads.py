@@ -12,11 +12,15 @@ the load, F_film(F) = integral of unit(E_t(F')) dF' from 0 to F, with the
 incompressible neo-Hookean tangent modulus E_t = E (1 + 2 lambda^-3)/3 at the
 stretch lambda where the mean nominal stress (E/3)(lambda^-2 - lambda) equals
 the jaw force over the contact area. Tabulated over the load, interpolated per frame.
+
+The jaw gap: the tissue's compressed thickness, lambda T, with the same stretch
+(``stretch``) for every phantom: a linear-elastic phantom's films follow its
+small-strain split (what its modulus means), while its thickness under a grasp
+follows the neo-Hookean law of the same small-strain modulus, so the gap never
+runs through the tissue as a linear squeeze would at 6 N (docs/simulator.md).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -80,11 +84,22 @@ class TissueLoads:
         """``(rows, cols, 2)`` film newtons per jaw newton with the moduli scaled by ``scale``."""
         return self._solve(self.base_modulus_kpa * scale, ("unit", round(float(scale), 12)))
 
-    def jaw_stiffness_n_per_mm(self, scale: float = 1.0) -> float:
-        """Jaw force per mm of squeeze (linear elastic)."""
-        sol = solve_contact(self.base_modulus_kpa * scale, self.phantom.thickness_mm, self.face,
-                            self.coupling)
-        return sol.jaw_n_per_mm
+    def stretch(self, jaw_force_n) -> np.ndarray:
+        """The tissue's stretch lambda (1 unloaded) at jaw forces F: neo-Hookean under F over the contact area."""
+        on = self.base_modulus_kpa > 0
+        if not on.any():
+            return np.ones(np.shape(jaw_force_n))
+        area_mm2 = on.sum() * self._cell_area_mm2
+        mean_e_kpa = float(self.base_modulus_kpa[on].mean())
+        stress_kpa = np.maximum(np.asarray(jaw_force_n, dtype=float), 0.0) / area_mm2 * 1e3  # N/mm^2 -> kPa
+        return neo_hookean_stretch(stress_kpa / mean_e_kpa)
+
+    def jaw_gap_mm(self, jaw_force_n, opening, open_stroke_mm: float) -> np.ndarray:
+        """The jaw gap (mm): lambda T while it squeezes, T plus the opening times the stroke while off the tissue."""
+        t = self.phantom.thickness_mm
+        force = np.asarray(jaw_force_n, dtype=float)
+        lifted = t + open_stroke_mm * np.asarray(opening, dtype=float)
+        return np.where(force > 0, t * self.stretch(force), lifted)
 
     def pulsing_units(self, t_s: np.ndarray) -> np.ndarray:
         """``(m, rows, cols, 2)`` unit loads at times t: diastole plus each vessel's pulse, interpolated."""
@@ -109,11 +124,7 @@ class TissueLoads:
         if self._stiffening_table is None or self._stiffening_table[0][-1] < max_force_n:
             top = max(float(max_force_n), 1e-6) * 1.05
             forces = np.linspace(0.0, top, LOAD_LEVELS)
-            on = self.base_modulus_kpa > 0
-            area_mm2 = on.sum() * self._cell_area_mm2
-            mean_e_kpa = float(self.base_modulus_kpa[on].mean()) if on.any() else 1.0
-            stress_kpa = forces / max(area_mm2, 1e-12) * 1e3  # N/mm^2 -> kPa
-            lam = neo_hookean_stretch(stress_kpa / mean_e_kpa)
+            lam = self.stretch(forces)
             tangent = (1.0 + 2.0 * lam**-3) / 3.0
             units = np.stack([self.unit(f) for f in tangent])
             # cumulative trapezoid of the tangent split over the load
@@ -127,11 +138,3 @@ class TissueLoads:
         frac = (pos - lo)[:, None, None, None]
         return integral[lo] * (1 - frac) + integral[lo + 1] * frac
 
-
-def jaw_gap_mm(thickness_mm: float, jaw_force_n: np.ndarray, jaw_stiffness_n_per_mm: float,
-               max_strain: float = 0.5) -> np.ndarray:
-    """The jaw gap: the tissue's thickness less its (linear) squeeze, never below (1 - max_strain) T."""
-    if not (jaw_stiffness_n_per_mm > 0 and math.isfinite(jaw_stiffness_n_per_mm)):
-        return np.full(np.shape(jaw_force_n), float(thickness_mm))
-    squeeze = np.maximum(np.asarray(jaw_force_n, dtype=float), 0.0) / jaw_stiffness_n_per_mm
-    return thickness_mm - np.minimum(squeeze, max_strain * thickness_mm)

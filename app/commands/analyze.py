@@ -38,6 +38,8 @@ def run(args) -> int:
     print(f"{result['path']}: {result['frames']} frames, {result['duration_s']:.3f} s, "
           f"{result['maps']} windows ({'complete' if result['complete'] else 'recovered'}); "
           f"device file {result['device_file']}, calibration {result['calibration']}")
+    if result.get("thickness"):
+        print(f"{result['thickness']['text']} (the moduli are for tissue this thick)")
     grid = {(t["row"], t["col"]): t for t in result["taxels"]}
     print("median modulus, kPa (rows along the jaw; '-' no reading, '<' softer, '>' stiffer):")
     for r in range(rows):

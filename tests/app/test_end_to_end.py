@@ -60,6 +60,9 @@ def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, q
         qtbot.mouseClick(w.monitor.connect_btn, QtCore.Qt.MouseButton.LeftButton)
         wait_maps(qtbot, w)
         assert not w.view.no_data_shown
+        # the emulator's synthetic signal has no jaw encoder: the thickness is the device file's, and says so
+        assert w.taxel_panel.labels["thickness"].text() == "assumed 3.0 +- 1.0 mm"
+        assert w.taxel_panel.labels["jaw gap"].text() == "none reported"
         qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
         assert w.monitor.logic.recording
         w.monitor.marker_text.setText("first look")
@@ -164,6 +167,9 @@ def test_simulated_rubber_sample_shows_its_class_everywhere(make_window, backend
     m = w.session.latest
     names = w.view.class_names
     assert (np.asarray(m.class_index) == names.index("hard")).all()
+    # the readings' thickness: measured from the simulator's jaw gap, the sheet's 3 mm
+    assert w.taxel_panel.labels["thickness"].text() == "measured 3.00 +- 0.05 mm"
+    assert w.taxel_panel.labels["jaw gap"].text().endswith(" mm")
     qimg = w.view.grab_image()
     img = image_array(qimg)
     colour = taxel_table(len(names))[names.index("hard")].astype(int)

@@ -217,3 +217,36 @@ def test_set_position_from_another_thread_while_generating():
     assert not errors and frames > 0
     assert sim.position_mm == (10.0 + 299 % 40, 15.0)
     assert sim.time_s == pytest.approx(frames / sim.info.sample_rate_hz)
+
+
+def test_the_jaw_gap_lifts_off_touches_and_squeezes_as_a_neo_hookean_layer():
+    from sim.tissue_loads import neo_hookean_stretch
+
+    profile = GraspProfile(target_force_n=6.0, vibration_n=0.0, open_s=0.2, close_s=0.3, hold_s=1.0)
+    sim = quiet(UNIFORM, profile=profile, position_mm=(100.0, 100.0))
+    sim.generate(1800)
+    gap = sim.last_jaw_gaps_mm()
+    t = np.arange(1800) / sim.info.sample_rate_hz
+    force = profile.force_n(t)
+    lifted = force == 0
+    # off the tissue: thickness plus the stroke times the opening, at the tissue's surface when it touches
+    np.testing.assert_allclose(gap[lifted], 3.0 + profile.open_stroke_mm * profile.opening(t[lifted]))
+    assert gap[100] == pytest.approx(3.0 + profile.open_stroke_mm)  # fully open half-way through
+    assert gap[199] == pytest.approx(3.0, abs=2e-3) and gap[200] == pytest.approx(3.0)
+    # squeezing: lambda T, (E/3)(lambda^-2 - lambda) the mean pressure over the 16 x 8 mm face
+    held = gap[900]
+    stress_over_e = 6.0 / 128.0 * 1e3 / 30.0
+    lam = held / 3.0
+    assert (lam**-2 - lam) / 3.0 == pytest.approx(stress_over_e, rel=1e-6)
+    assert lam == pytest.approx(float(neo_hookean_stretch(stress_over_e)))
+    assert 0.2 <= lam < 1.0 and np.all(np.diff(gap[200:500]) <= 1e-12)  # closing only squeezes
+    # a small force squeezes by the linear law F/(E A) T
+    assert sim.jaw_gaps_mm(np.array([0.01]))[0] == pytest.approx(3.0 * (1 - 0.01 / (30e3 * 128e-6)), rel=1e-3)
+
+
+def test_the_jaw_gap_never_squeezes_soft_tissue_through():
+    soft = dict(UNIFORM, modulus_kpa=2.0)
+    sim = quiet(soft, profile=GraspProfile.hold_and_vibrate(target_force_n=12.0, vibration_n=0.0),
+                position_mm=(100.0, 100.0))
+    sim.generate(600)
+    assert sim.last_jaw_gaps_mm()[-1] == pytest.approx(0.2 * 3.0)  # the stretch is not followed below 0.2
