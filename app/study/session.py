@@ -33,8 +33,8 @@ def study_log(path: str, calibration: tuple[str, bytes] | None = None,
 
 
 def _study_log(path, calibration, progress) -> dict[str, Any]:
-    from app.library.entry import alert_event
-    from devices.recording import open_recording
+    from app.library.entry import alert_event, log_losses
+    from devices.log import open_recording
     from sim.analysis import LogAnalysis, pipeline_for_recording
 
     with open_recording(path) as rec:
@@ -62,16 +62,15 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
                     recorded[kind] = recorded.get(kind, 0) + 1
             elif e.kind == "marker":
                 markers.append([_num(e.time_s), e.text])
+        intact, lost = log_losses(rec)
         facts = {
             "path": str(rec.path), "ok": True, "error": None,
             "started_utc": rec.recording_meta.get("started_utc", ""),
             "source": rec.recording_meta.get("source", ""),
             "device_id": rec.info.device_id, "rows": rec.info.rows, "cols": rec.info.cols,
             "pitch_mm": rec.info.pitch_mm,
-            "duration_s": rec.duration_s, "frames": rec.frames, "lost_frames": rec.missing_frames,
-            "complete": rec.complete,
-            "intact": bool(rec.complete and rec.lost_bytes == 0 and rec.corrupt_chunks == 0
-                           and rec.missing_frames == 0),
+            "duration_s": rec.duration_s, "frames": rec.frames, "lost_frames": lost,
+            "complete": rec.complete, "intact": intact,
             "device_file": sources["device_file"], "calibration": sources["calibration"],
         }
     t0_s = t0_s or 0.0
