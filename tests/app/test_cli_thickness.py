@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.recording import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter, open_recording
+from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter, open_recording
 from devices.types import FrameBlock
 
 PALPATE = str(Path(sys.executable).with_name("palpate"))
