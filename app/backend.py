@@ -10,7 +10,7 @@ from __future__ import annotations
 import html
 import math
 import random
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -91,8 +91,10 @@ class Backend:
     """The real Palpate: simulator, serial source, replay, pipeline, recorder."""
 
     def __init__(self, record_dir: Path | None = None, seed: int | None = None) -> None:
+        from app.library.link import LibraryLink
         self.record_dir = record_dir
         self.seed = seed
+        self.library = LibraryLink()  # logs to open, recordings to index, trainees' scores
 
     # classes and pipeline
     def classes(self) -> tuple[list[str], list[str]]:
@@ -180,15 +182,17 @@ class Backend:
                 attachments[name] = ("application/toml", file.read_bytes())
         rec = Recorder(path, label=label, source_name=label, attachments=attachments)
         rec.start(info=session.info)
-        return RecorderLink(rec)
+        return RecorderLink(rec, self.library)
 
 
 class RecorderLink:
-    """The session's view of a Recorder: blocks, markers and alert edges go to its worker."""
+    """A Recorder for the session (blocks, markers, alert edges); the closed log goes into the library."""
 
-    def __init__(self, rec) -> None:
+    def __init__(self, rec, library) -> None:
         self.rec = rec
         self.path = rec.path
+        self.library = library
+        self.library_warning: str | None = None
 
     def write(self, block) -> None:
         if self.rec.error:
@@ -198,11 +202,21 @@ class RecorderLink:
     def marker(self, text: str) -> None:
         self.rec.mark(text)
 
-    def alert(self, alert, raised: bool) -> None:
-        self.rec.log_alert(replace(alert, active=raised))
+    def alert(self, alert) -> None:
+        """An alert edge, at the time the pipeline made it."""
+        self.rec.log_event("alert", alert.message, at_newest_frame=True, **alert.event_data())
 
     def stop(self):
-        return self.rec.stop()
+        result = self.rec.stop()
+        if result.created:  # the log is closed and safe first; the index may fail, the log not
+            self.library_warning = self.library.index_recording(result.path)
+        return result
+
+
+def event_time_s(event) -> float:
+    """When an event's moment was: its ``t_s`` if it carries one (an alert, a scheduled marker), else when written."""
+    t = event.data.get("t_s")
+    return float(t) if isinstance(t, int | float) else float(event.time_s)
 
 
 class ReplayControl:
@@ -212,9 +226,9 @@ class ReplayControl:
         self.src = src
         self.tissue = tissue  # where a simulated log grasped, None for a recording of a device
         events = list(src.events)
-        self.markers = [(float(e.time_s), str(e.text)) for e in events if e.kind == "marker"]
-        self.alerts = [(float(e.time_s), str(e.text)) for e in events
-                       if e.kind == "alert" and e.data.get("active", True)]
+        self.markers = [(event_time_s(e), str(e.text)) for e in events if e.kind == "marker"]
+        self.alerts = [(event_time_s(e), str(e.text)) for e in events
+                       if e.kind == "alert" and e.data.get("state") == "raised"]
 
     @property
     def duration_s(self) -> float:

@@ -92,6 +92,40 @@ def open_log(path: str):
     return open_recording(path)
 
 
+class AlertEvents:
+    """Runs the pipeline on the frames a log gets and writes every alert edge it makes as an event.
+
+    ``write_event(kind, text, **data)`` is ``LogWriter.write_event`` or
+    ``Recorder.log_event``; each edge is written right after the block that
+    made it, at that block's newest frame, and carries its own ``t_s``
+    (docs/recording.md).
+    """
+
+    def __init__(self, pipeline, write_event) -> None:
+        self.pipeline = pipeline
+        self._write = write_event
+        self.raised = 0
+        self.cleared = 0
+
+    def block(self, block) -> None:
+        self._edges(self.pipeline.process(block))
+
+    def state(self, state, reason: str = "") -> None:
+        """The source's state: a stall or a loss raises sensor_lost (stopped is not told: the log just ends)."""
+        if state.value != "stopped":
+            m = self.pipeline.set_source_state(state, self.pipeline.t_s_at(time.monotonic()), reason)
+            self._edges([] if m is None else [m])
+
+    def _edges(self, maps) -> None:
+        for m in maps:
+            for edge in m.edges:
+                self._write("alert", edge.message, at_newest_frame=True, **edge.event_data())
+                if edge.active:
+                    self.raised += 1
+                else:
+                    self.cleared += 1
+
+
 def damage_text(log: str, check) -> str:
     """One line: what a damaged or torn log lost (``info`` says where)."""
     more = "" if check.lost_frames_exact else " or more"

@@ -55,11 +55,14 @@ def run(args) -> int:
 
 
 def _run(args, stop) -> int:
+    from app.commands._logtools import AlertEvents
     from app.library import index_written_log
     from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import InvalidValueError
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
     from devices.outpath import check_output_path
+    from feedback.calibration import load_calibration
+    from feedback.pipeline import Pipeline
     from sim import defaults
     from sim.forward import TissueSimulator
     from sim.grasp import GraspProfile
@@ -90,6 +93,7 @@ def _run(args, stop) -> int:
         if path is not None and path.is_file():
             attachments[name] = ("application/toml", path.read_bytes())
     writer = LogWriter(args.out, info, source=f"palpate simulate {phantom.name}", attachments=attachments)
+    alerts = AlertEvents(Pipeline(defaults.device_config(), load_calibration()), writer.write_event)
     reason = "finished"
     session = session_event_data(args.trial, args.operator, args.note)
     try:
@@ -104,8 +108,10 @@ def _run(args, stop) -> int:
             block = source.read(timeout=0.2)
             if block is not None:
                 writer.write_block(block)
+                alerts.block(block)
             for change in source.state_changes():
-                writer.write_event("state", change.reason or change.state.value, state=change.state.value)
+                writer.write_event("state", change.reason or change.state.value, at_newest_frame=True,
+                                   state=change.state.value)
             writer.maybe_flush()
             if stop.is_set():
                 raise KeyboardInterrupt
@@ -120,18 +126,22 @@ def _run(args, stop) -> int:
         source.stop()
         while (block := source.read()) is not None:
             writer.write_block(block)
+            alerts.block(block)
         for change in source.state_changes():
-            writer.write_event("state", change.reason or change.state.value, state=change.state.value)
+            writer.write_event("state", change.reason or change.state.value, at_newest_frame=True,
+                               state=change.state.value)
         writer.close(source.stats, reason=reason)
         index_written_log(args.out, prog="palpate simulate", **session)
     summary = {"out": str(args.out), "tissue": phantom.name, "position_mm": [x_mm, y_mm],
                "seed": args.seed, "frames": writer.frames, "duration_s": writer.duration_s,
-               "rows": info.rows, "cols": info.cols, "sample_rate_hz": info.sample_rate_hz}
+               "rows": info.rows, "cols": info.cols, "sample_rate_hz": info.sample_rate_hz,
+               "alerts_raised": alerts.raised, "alerts_cleared": alerts.cleared}
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"palpate simulate: wrote {writer.frames} frames ({writer.duration_s:.3f} s) of "
-              f"{phantom.name} at ({x_mm:g}, {y_mm:g}) mm to {args.out}", file=sys.stdout)
+              f"{phantom.name} at ({x_mm:g}, {y_mm:g}) mm to {args.out}, with {alerts.raised} alerts "
+              f"raised and {alerts.cleared} cleared", file=sys.stdout)
     return 0
 
 

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import html
+
 from PySide6 import QtCore, QtWidgets
 
 from app.backend import Opened
 from app.modes.panel import ModePanel, button
 from app.modes.tissue_map import TissueMap
+from app.modes.trainee_box import TraineeBox
 from app.modes.training import TrainingLogic
 
 
@@ -44,14 +47,22 @@ class TrainingPanel(ModePanel):
         self.score.setWordWrap(True)
         self.score.setTextFormat(QtCore.Qt.TextFormat.RichText)
         lay.addWidget(self.score)
+        self.score.setSizePolicy(QtWidgets.QSizePolicy.Policy.Preferred,
+                                 QtWidgets.QSizePolicy.Policy.Minimum)  # never squeezed below its text
+        self.trainee = TraineeBox()
+        lay.addWidget(self.trainee)
+        self._asked = False  # the name is asked once, at the first Start or Reveal
+        self._last_score = None
         for name, _desc in logic.scenarios():
             self.scenario.addItem(name, name)
-        self.start.clicked.connect(lambda: act(lambda: logic.start(self.scenario.currentData())))
+        self.start.clicked.connect(lambda: act(self._start))
+        self.trainee.name_entered.connect(lambda text: act(lambda: self._set_trainee(text)))
         self.tissue.moved.connect(lambda x, y: act(lambda: self._moved(logic.move(x, y))))
         self.tissue.marked.connect(lambda x, y: act(lambda: self._marked(x, y)))
         self.mark.clicked.connect(lambda: act(lambda: self._marked(*self.tissue.position_mm)))
         self.clear.clicked.connect(lambda: act(self._clear))
         self.reveal.clicked.connect(lambda: act(self._reveal))
+        self._show_trainee()
 
     def _moved(self, position_mm) -> None:
         if position_mm is not None:
@@ -66,11 +77,40 @@ class TrainingPanel(ModePanel):
         self.tissue.marks = []
         self.tissue.update()
 
+    def ask_trainee(self) -> None:
+        """Ask who is training, once (inline: the session goes on while they answer)."""
+        if not self._asked and not self.logic.trainee:
+            self._asked = True
+            self.trainee.ask()
+
+    def _set_trainee(self, text: str) -> None:
+        self.logic.set_trainee(text)  # also stores a score revealed before the name was given
+        self._show_trainee()
+        if self._last_score is not None:
+            self._show_score(self._last_score)
+
+    def _show_trainee(self) -> None:
+        self.trainee.show_trainee(self.logic.trainee, self.logic.history())
+
+    def _start(self) -> None:
+        self.ask_trainee()
+        self.logic.start(self.scenario.currentData())
+
     def _reveal(self) -> None:
+        self.ask_trainee()
         result = self.logic.reveal()
         self.tissue.truth = list(result.truth)
         self.tissue.update()
-        self.score.setText(result.html)
+        self._last_score = result
+        self._show_score(result)
+        self._show_trainee()
+
+    def _show_score(self, result) -> None:
+        note = ""
+        if result.raw is not None:
+            note = (f"<br><i>not saved: {html.escape(self.logic.store_error)}</i>" if self.logic.store_error
+                    else f"<br>saved for {html.escape(self.logic.trainee or '')}")
+        self.score.setText(result.html + note)
 
     def show_context(self, opened: Opened | None) -> None:
         """The tissue of the open source: a scenario, a freely explored tissue, a simulated log, or none."""
