@@ -70,6 +70,7 @@ def play_scripted_session(scenario_name: str, palpations: list[tuple[float, floa
     from feedback.pipeline import Pipeline
     from sim import defaults
     from sim.scenarios import TrainingSession, load_scenario
+    from sim.source import generated_block
 
     scenario = load_scenario(scenario_name)
     clock_s = [0.0]
@@ -87,7 +88,9 @@ def play_scripted_session(scenario_name: str, palpations: list[tuple[float, floa
         simulator.set_position(x_mm, y_mm)
         simulator.restart_grasp()
         start_s = simulator.time_s
-        maps = pipeline.process(simulator.generate(frames_per_grasp))
+        first = int(round(start_s * info.sample_rate_hz))
+        # as the window gets them: with the device's description (its own films, equilibrated) and jaw gap
+        maps = pipeline.process(generated_block(simulator, simulator.generate(frames_per_grasp), first, start_s))
         # only windows wholly inside this grasp: none that still holds the previous position
         maps = [m for m in maps if m.t_s >= start_s + first_whole_s]
         clock_s[0] += profile_s

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import tomli_w
 
+from devices.errors import InvalidValueError
 from devices.toml_schema import (
     Boolean,
     FileSchema,
@@ -109,12 +110,17 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
         ],
     }
     if equilibration is not None:
+        eq = equilibration
         doc["equilibration"] = {
-            "source": equilibration.source,
-            "gain_sd": equilibration.gain_sd,
-            "rigid_gain": equilibration.rigid_gain.tolist(),
-            "total_gain": equilibration.total_gain.tolist(),
+            "source": eq.source,
+            "device_id": eq.device_id,
+            "gain_sd": eq.gain_sd,
+            "rigid_gain": eq.rigid_gain.tolist(),
+            "total_gain": eq.total_gain.tolist(),
         }
+        if eq.rigid_tau_s is not None:
+            doc["equilibration"].update(tau_sd=eq.tau_sd, rigid_tau_s=eq.rigid_tau_s.tolist(),
+                                        total_tau_s=eq.total_tau_s.tolist())
     return doc
 
 
@@ -180,9 +186,13 @@ CALIBRATION_FILE = FileSchema("calibration file", {
     })),
     "equilibration": Table({
         "source": Text(),
+        "device_id": Text(default=""),  # the device instance it was measured on ("": any of this shape)
         "gain_sd": Number(0.0, 1.0),
         "rigid_gain": NumberGrid(0.2, 5.0),
         "total_gain": NumberGrid(0.2, 5.0),
+        "tau_sd": Number(0.0, 1.0, default=0.0),
+        "rigid_tau_s": NumberGrid(0.0, 1e6, lo_open=True, unit="s", default=None),
+        "total_tau_s": NumberGrid(0.0, 1e6, lo_open=True, unit="s", default=None),
     }, default=None),
 })
 
@@ -207,7 +217,11 @@ def load_calibration(path=None) -> CalibratedCurve:
     eq = doc["equilibration"]
     built.equilibration = None
     if eq is not None:
-        built.equilibration = Equilibration(eq["rigid_gain"], eq["total_gain"], eq["gain_sd"], eq["source"])
+        try:
+            built.equilibration = Equilibration(eq["rigid_gain"], eq["total_gain"], eq["gain_sd"], eq["source"],
+                                                eq["device_id"], eq["rigid_tau_s"], eq["total_tau_s"], eq["tau_sd"])
+        except InvalidValueError as exc:
+            doc.malformed("equilibration", str(exc))
     built.uncertainty = CurveUncertainty(
         reference_thickness_mm=curve["tissue_thickness_mm"],
         ratio_scatter=fit["rms_ratio_error"],

@@ -11,7 +11,11 @@ The inverse integrates, so offset and noise random-walk; ``InverseHighPass``
 adds a leak (time constant ``leak_s``) and a reset for drift control.
 
 Both run as ``scipy.signal.lfilter`` along axis 0 with carried state, so a stream
-cut into blocks of any size gives the same samples as one long block. The
+cut into blocks of any size gives the same samples as one long block.
+``HighPass`` also takes one time constant per channel (a real array's films
+differ by a few percent): the recursion is then solved in closed form,
+v[n] = a^(n+1) (v[-1] + sum_k a^-k dx[k]), in chunks short enough that a^-k
+stays below e^20. The
 simulator runs ``HighPass``'s recursion (``sim/forward.py``, tested against it);
 the pipeline inverts the high-pass in closed form once per hop, which the tests
 check against ``InverseHighPass`` run frame by frame.
@@ -41,18 +45,44 @@ class HighPass:
 
     State per channel of ``shape`` (any trailing shape, e.g. ``(rows, cols, 2)``);
     the input before the first sample is taken as zero (amplifier settled).
+    ``tau_s`` is one time constant, or an array broadcastable to ``shape``.
     """
 
-    def __init__(self, tau_s: float, sample_rate_hz: float, shape: tuple[int, ...]) -> None:
-        dt = _check(tau_s, sample_rate_hz)
-        a = tau_s / (tau_s + dt)
-        self._b = np.array([a, -a])
-        self._a = np.array([1.0, -a])
-        self._zi = np.zeros((1, *shape))
+    def __init__(self, tau_s, sample_rate_hz: float, shape: tuple[int, ...]) -> None:
+        tau = np.broadcast_to(np.asarray(tau_s, dtype=np.float64), shape)
+        if not (np.isfinite(tau).all() and (tau > 0).all()):
+            raise InvalidValueError(f"tau_s must be positive and finite, got {tau_s!r}")
+        dt = _check(float(tau.flat[0]) if tau.size else 1.0, sample_rate_hz)
+        a = tau / (tau + dt)
+        self._scalar = bool(a.size == 0 or np.all(a == a.flat[0]))
+        if self._scalar:
+            a0 = float(a.flat[0]) if a.size else 0.0
+            self._b = np.array([a0, -a0])
+            self._a = np.array([1.0, -a0])
+            self._zi = np.zeros((1, *shape))
+        else:
+            self._coef = a.copy()
+            self._chunk = max(1, int(20.0 / -math.log(float(a.min()))))
+            self._x_prev = np.zeros(shape)
+            self._y_prev = np.zeros(shape)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
-        y, self._zi = lfilter(self._b, self._a, x, axis=0, zi=self._zi)
+        if self._scalar:
+            y, self._zi = lfilter(self._b, self._a, x, axis=0, zi=self._zi)
+            return y
+        if x.shape[0] == 0:
+            return x.copy()
+        dx = np.diff(x, axis=0, prepend=self._x_prev[None])
+        y = np.empty_like(x)
+        a = self._coef
+        for start in range(0, x.shape[0], self._chunk):
+            seg = dx[start:start + self._chunk]
+            k = np.arange(seg.shape[0], dtype=np.float64).reshape(-1, *([1] * a.ndim))
+            acc = np.cumsum(seg * a ** -k, axis=0)
+            y[start:start + seg.shape[0]] = a ** (k + 1) * (self._y_prev + acc)
+            self._y_prev = y[start + seg.shape[0] - 1].copy()
+        self._x_prev = x[-1].copy()
         return y
 
 
@@ -114,7 +144,7 @@ class FilmForward:
 
     def __init__(self, device: DeviceConfig) -> None:
         self.device = device
-        self._hp = HighPass(device.tau_s, device.sample_rate_hz, device.info.shape)
+        self._hp = HighPass(device.tau_per_film_s, device.sample_rate_hz, device.info.shape)
         sens_v_per_n = np.stack([device.rigid_mv_per_n, device.total_mv_per_n], axis=-1) * 1e-3
         self._counts_per_n = sens_v_per_n / np.asarray(device.info.volts_per_count)
 

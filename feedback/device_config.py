@@ -46,6 +46,9 @@ class DeviceConfig:
     compliant_thickness_mm: float = 2.6
     nominal_thickness_mm: float = 3.0
     thickness_sd_mm: float = 1.0
+    # Each film's own amplifier time constant ``(rows, cols, 2)`` s, from an equilibration
+    # (feedback/equilibration.py); None: every film has the file's tau_s.
+    film_tau_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         shape = (self.info.rows, self.info.cols)
@@ -63,6 +66,11 @@ class DeviceConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InvalidValueError(f"{name} must be positive and finite, got {v!r}")
+        if self.film_tau_s is not None:
+            tau = np.asarray(self.film_tau_s, dtype=np.float64)
+            if tau.shape != (*shape, 2) or not (np.isfinite(tau).all() and (tau > 0).all()):
+                raise InvalidValueError(f"film_tau_s must be {shape[0]}x{shape[1]}x2 positive time constants")
+            object.__setattr__(self, "film_tau_s", _readonly(tau))
 
     @property
     def rows(self) -> int:
@@ -75,6 +83,13 @@ class DeviceConfig:
     @property
     def sample_rate_hz(self) -> float:
         return self.info.sample_rate_hz
+
+    @property
+    def tau_per_film_s(self) -> np.ndarray:
+        """``(rows, cols, 2)`` each film's amplifier time constant (s), channel 0 rigid, 1 total."""
+        if self.film_tau_s is not None:
+            return self.film_tau_s
+        return np.full((self.rows, self.cols, 2), float(self.tau_s))
 
     @property
     def newtons_per_count(self) -> np.ndarray:

@@ -65,7 +65,8 @@ class ForceWindow:
         self._npc_r = npc[..., 0]
         self._npc_t = npc[..., 1]
         self._full_scale_total_n = device.full_scale_n[..., 1]
-        self._a = 1.0 / (device.tau_s * device.sample_rate_hz)  # dt / tau
+        # dt / tau of each film's amplifier, (2, taxels): the file's, or an equilibration's own
+        self._a = np.moveaxis(1.0 / (device.tau_per_film_s * device.sample_rate_hz), -1, 0).reshape(2, -1)
         self._rho_hop = math.exp(-self._hop / (self.settings.leak_s * device.sample_rate_hz))
         self._hop_positions = np.arange(self._hop, dtype=np.float64)
         self.reset()
@@ -157,8 +158,9 @@ class ForceWindow:
         ends = np.arange(hop, m + 1, hop)
         last = np.stack([held_r[ends - 1], held_t[ends - 1]], axis=1)  # (k, 2, taxels)
         self._last_held = last[-1]
-        jaw_counts = (held_t @ self._npc_t.ravel()).reshape(k, hop)  # the jaw's total film, N-weighted counts
-        return self._close_hops(hop_sums, times_s[ends - 1], last, jaw_counts,
+        # the jaw's total films, weighted to newtons (and by dt/tau): what its force is rebuilt from
+        jaw_counts = (held_t @ np.stack([self._npc_t.ravel(), self._npc_t.ravel() * self._a[1]], axis=1))
+        return self._close_hops(hop_sums, times_s[ends - 1], last, jaw_counts.reshape(k, hop, 2),
                                 np.asarray(gaps_mm[:m], dtype=float).reshape(k, hop))
 
     def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray,
@@ -202,14 +204,14 @@ class ForceWindow:
         was_contact = self._contact.ravel()
         npc_t = self._npc_t.ravel()
         jaw_start = np.empty(k)  # per hop: the jaw force before it, less the held count it starts from
-        jaw_offset = np.empty(k)
+        jaw_offset = np.empty((k, 2))
         terms, first = None, 0
         for j in range(k):
             if terms is None:  # (again after a tare that moved the offsets)
                 terms, first = self._reconstruction_terms(hop_sums[j:], last_held[j:]), j
             before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
             jaw_start[j] = npc_t @ (self._q[1] - before[1])
-            jaw_offset[j] = npc_t @ self._offset[1]
+            jaw_offset[j] = (npc_t @ self._offset[1], (npc_t * self._a[1]) @ self._offset[1])
             self._latched |= bad[j]
             # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
             base = self._q - before
@@ -237,8 +239,8 @@ class ForceWindow:
         invalid = latched | window_bad
         # The jaw's force frame by frame: the closed form of the hops, summed over the taxels' total
         # films, q_prev + (h[f] - before) + (dt/tau) sum of h up to f (offsets off), as end_q at f = hop - 1.
-        held = jaw_counts - jaw_offset[:, None]
-        jaw_force = jaw_start[:, None] + held + self._a * np.cumsum(held, axis=1)
+        held = jaw_counts - jaw_offset[:, None, :]
+        jaw_force = jaw_start[:, None] + held[..., 0] + np.cumsum(held[..., 1], axis=1)
         return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
                           slope_counts * scale, se_counts * scale, r2, amplitude, gate, jaw_force, gaps_mm)
 

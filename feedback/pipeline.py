@@ -96,17 +96,9 @@ class Pipeline:
     def reset(self, device: DeviceConfig | None = None) -> None:
         """Forget all history: a new stream, or a new device (shape) when ``device`` is given."""
         if device is not None:
-            self.file_device = device  # as the device file says; self.device is equilibrated
-            self.equilibration_note: str | None = None
-            eq = getattr(self.curve, "equilibration", None)
-            if eq is not None:
-                try:
-                    device = eq.equilibrated(device)
-                except InvalidValueError as exc:
-                    self.equilibration_note = f"{exc}: not equilibrated"
-            self.device = device
+            self.file_device = device  # as the device file says; self.device may be equilibrated
+            self._use_device(device)
             self._thickness = ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm)
-            self._window = ForceWindow(device, self.settings)
             self._tooth = ToothTable(device.area_ratio, float(self.curve.flexibility))
             self.alerts.set_context(self._alert_context(device))
         else:
@@ -140,6 +132,23 @@ class Pipeline:
     def set_time_origin(self, device_time_s: float, seekable: bool = False) -> None:
         """``t_s = 0`` at this device time (a log's first frame); ``seekable``: frames may jump back (replay)."""
         self._clock.reset(device_time_s, seekable)
+
+    def _use_device(self, device: DeviceConfig, note: str | None = None) -> None:
+        """Convert with ``device`` from the next frame on (a fresh signal stage)."""
+        self.device = device
+        self.equilibration_note = note  # None, or one line: applied to this device, or why not
+        self._window = ForceWindow(device, self.settings)
+
+    def _equilibrate_for(self, info) -> None:
+        """Apply the calibration's equilibration if it was measured on this device (instance and shape)."""
+        eq = getattr(self.curve, "equilibration", None)
+        if eq is None:
+            return
+        want = eq.applies_to(info)
+        if want != (self.device is not self.file_device):
+            self._use_device(eq.equilibrated(self.file_device) if want else self.file_device, eq.describe(info))
+        elif self.equilibration_note is None:
+            self.equilibration_note = eq.describe(info)
 
     def tare(self) -> None:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
@@ -220,6 +229,7 @@ class Pipeline:
             if block.info != self._checked_info:
                 self._checked_info = block.info
                 self.device_mismatch = self.device.mismatch(block.info)
+                self._equilibrate_for(block.info)
             raw = block.counts
             device_s = block.device_time_us.astype(np.float64) * 1e-6
             host_s = block.host_time_s

@@ -2,8 +2,10 @@
 
 Writes uniform rubber-sheet phantoms of known modulus at two thicknesses and a
 uniform-load sheet for equilibration, records each with ``palpate simulate``
-(hold, 10 Hz vibration), writes the calibration data file that lists the
-recordings, and runs ``palpate calibrate`` on it. The recordings stay in the
+(hold, 10 Hz vibration) on the simulated device (its films differ by a few
+percent, as a real array's do), writes the calibration data file that lists the
+recordings, and runs ``palpate calibrate`` on it: the equilibration (each film's
+gain and time constant, for this device instance) first, then the samples. The recordings stay in the
 work directory (``--work``, default a temporary one); the data file is copied to
 ``resources/calibration/sim-16x8-data.toml`` and the calibration written to
 ``resources/calibration/default.toml`` (``--out``).
@@ -27,6 +29,7 @@ MODULI_KPA = (3.0, 8.0, 20.0, 50.0, 120.0, 300.0)
 THICKNESSES_MM = (2.0, 5.0)
 EQUILIBRATION = (30.0, 3.0)  # the uniform-load sheet: kPa, mm
 DURATION_S = 3.0
+EQUILIBRATION_S = 6.0  # one close and a long hold: the films' decay gives their time constants
 SEED = 101
 
 
@@ -38,10 +41,10 @@ def phantom(path: Path, name: str, modulus_kpa: float, thickness_mm: float) -> N
         encoding="utf-8")
 
 
-def simulate(palpate: str, tissue: Path, out: Path, seed: int) -> None:
+def simulate(palpate: str, tissue: Path, out: Path, seed: int, duration_s: float = DURATION_S) -> None:
     out.unlink(missing_ok=True)  # a rerun records afresh
     subprocess.run([palpate, "simulate", "--tissue", str(tissue), "--position-mm", "30", "15",
-                    "--duration", str(DURATION_S), "--hold", "--seed", str(seed), "--out", str(out)],
+                    "--duration", str(duration_s), "--hold", "--seed", str(seed), "--out", str(out)],
                    check=True, stdout=subprocess.DEVNULL)
 
 
@@ -49,8 +52,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", help="directory for the recordings (default: a temporary one)")
     ap.add_argument("--out", default=str(ROOT / "resources" / "calibration" / "default.toml"))
-    ap.add_argument("--equilibrate", action="store_true",
-                    help="also equilibrate from the uniform sheet (stores per-taxel gains with the calibration)")
+    ap.add_argument("--no-equilibrate", dest="equilibrate", action="store_false",
+                    help="do not equilibrate from the uniform sheet (by default each film's gain and time "
+                         "constant are measured and stored with the calibration, for this device)")
     args = ap.parse_args(argv)
     palpate = str(Path(sys.executable).with_name("palpate"))
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="palpate-cal-"))
@@ -66,7 +70,7 @@ def main(argv=None) -> int:
             samples.append((name, e, t))
     eq_name = f"uniform-{EQUILIBRATION[0]:g}kpa-{EQUILIBRATION[1]:g}mm"
     phantom(work / f"{eq_name}.toml", eq_name, *EQUILIBRATION)
-    simulate(palpate, work / f"{eq_name}.toml", work / f"{eq_name}.mcap", seed)
+    simulate(palpate, work / f"{eq_name}.toml", work / f"{eq_name}.mcap", seed, EQUILIBRATION_S)
     lines = [
         'format = "palpate-calibration-data-1"',
         "",
@@ -87,7 +91,8 @@ def main(argv=None) -> int:
     ]
     if args.equilibrate:
         lines += ["[equilibration]", f'recording = "{eq_name}.mcap"',
-                  f'provenance = "uniform {EQUILIBRATION[0]:g} kPa sheet, {EQUILIBRATION[1]:g} mm, whole face"']
+                  f'provenance = "uniform {EQUILIBRATION[0]:g} kPa sheet, {EQUILIBRATION[1]:g} mm, whole face, '
+                  f'{EQUILIBRATION_S:g} s hold"', ""]
     for name, e, t in samples:
         lines += ["", "[[sample]]", f'id = "{name}"', f"modulus_lo_kpa = {e * 0.99!r}",
                   f"modulus_hi_kpa = {e * 1.01!r}", f"thickness_mm = {t!r}", f'recording = "{name}.mcap"',

@@ -28,7 +28,7 @@ from devices.log.format import GapCounter
 from devices.types import FrameBlock
 from feedback.calibration import load_calibration
 from feedback.device_config import load_device_config, parse_device_config
-from feedback.equilibration import Equilibration
+from feedback.equilibration import Equilibration, film_time_constants
 from feedback.pipeline import SATURATED_COUNT, Pipeline
 from feedback.types import NO_CLASS, Flag, TactileMap
 
@@ -104,6 +104,8 @@ class LogAnalysis:
         self._lo: list[np.ndarray] = []
         self._hi: list[np.ndarray] = []
         self._contact = np.zeros((self.rows, self.cols), np.int64)
+        self._read = np.zeros((self.rows, self.cols), np.int64)  # in-range readings, of which extrapolated:
+        self._extrapolated = np.zeros((self.rows, self.cols), np.int64)
         self.maps = 0
         self.alerts: list[dict[str, Any]] = []
         self.saturated = 0
@@ -143,6 +145,9 @@ class LogAnalysis:
         self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))
         self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan).astype(np.float32))
         self._contact += np.asarray(m.contact, dtype=bool)
+        self._read += ok
+        if m.extrapolated is not None:
+            self._extrapolated += ok & np.asarray(m.extrapolated, dtype=bool)
         if np.isfinite(m.grasp_force_n):
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
         self.alerts.extend(a.as_dict() for a in m.edges)
@@ -179,6 +184,8 @@ class LogAnalysis:
                     "class_index": k,
                     "flag": Flag(int(flag[r, c])).text,
                     "readings": int(readings[r, c]),
+                    # most of its readings lay beyond the calibration's samples (interval widened)
+                    "extrapolated": bool(flag[r, c] == Flag.OK and 2 * self._extrapolated[r, c] > self._read[r, c]),
                     "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
                 })
         return {
@@ -260,8 +267,9 @@ class _quiet:
 # ----------------------------------------------------------------------------- calibration
 
 
-def _windows(path, equilibration=None):
-    """Every map of a recording run through the pipeline (its own device file; this equilibration)."""
+def _windows(path, equilibration=None, with_hops: bool = False):
+    """Every map of a recording run through the pipeline (its own device file; this equilibration),
+    and with ``with_hops`` the hops in one window."""
     with open_recording(path) as rec:
         pipeline, _ = pipeline_for_recording(rec)
         curve = copy.copy(pipeline.curve)
@@ -271,7 +279,7 @@ def _windows(path, equilibration=None):
         maps = []
         for block, _t in rec.blocks():
             maps.extend(pipeline.process(block))
-    return maps
+    return (maps, pipeline.window_frames // pipeline.hop_frames) if with_hops else maps
 
 
 def measure_force_ratio(path, equilibration=None) -> tuple[float, float, int]:
@@ -287,9 +295,38 @@ def measure_force_ratio(path, equilibration=None) -> tuple[float, float, int]:
     return float(np.median(per_taxel)), float(np.std(per_taxel)), int(np.isfinite(ratio).any(axis=(1, 2)).sum())
 
 
+EQUILIBRATION_STRETCH_S = 0.5  # the means a film's decay is fitted on: whole periods of a 2, 4, 10 ... Hz vibration
+
+
 def measure_equilibration(path):
-    """Per-taxel film gains from a uniform-load recording (``feedback.equilibration``)."""
-    maps = _windows(path, None)
+    """Per-taxel film gains and time constants from a uniform-load recording (``feedback.equilibration``).
+
+    Gains from the pipeline's windows; time constants from the decay of each film's
+    output while the load is held: the means over stretches of
+    ``EQUILIBRATION_STRETCH_S`` after the stretch where the jaw's total film peaks
+    (the close), while it stays above a fifth of that peak. The recording must be
+    one close and a hold of at least 2.5 s (``palpate simulate --hold``), from a
+    settled amplifier.
+    """
+    maps, hops_per_window = _windows(path, None, with_hops=True)
     ratio = np.stack([m.force_ratio for m in maps])
     amp = np.stack([m.amplitude_n for m in maps])
-    return Equilibration.from_windows(ratio, amp, source=Path(path).name)
+    with open_recording(path) as rec:
+        device_id = rec.info.device_id
+        per = max(1, int(round(EQUILIBRATION_STRETCH_S * rec.info.sample_rate_hz)))
+        counts = np.concatenate([b.counts for b, _t in rec.blocks()]).astype(np.float64)
+    eq = Equilibration.from_windows(ratio, amp, source=Path(path).name, device_id=device_id,
+                                    hops_per_window=hops_per_window)
+    k = counts.shape[0] // per
+    means = counts[:k * per].reshape(k, per, *counts.shape[1:]).mean(axis=1)  # (k, rows, cols, 2)
+    jaw = means[..., 1].sum(axis=(1, 2))
+    peak = int(np.argmax(jaw))
+    held = np.arange(peak + 1, k)
+    held = held[jaw[held] > 0.2 * jaw[peak]]
+    if held.size and np.any(np.diff(held) != 1):
+        held = held[:np.flatnonzero(np.diff(held) != 1)[0] + 1]
+    try:
+        tau, tau_sd = film_time_constants(means[held], (held + 0.5) * EQUILIBRATION_STRETCH_S)
+    except InvalidValueError as exc:
+        raise InvalidValueError(f"{path}: {exc} (record one close and a hold of at least 2.5 s)") from None
+    return eq.with_time_constants(tau, tau_sd)

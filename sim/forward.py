@@ -16,13 +16,13 @@ Chain, per frame (vectorised over frames and taxels):
    change at E (1 + g_i) on the jaw force high-passed at tau_i, so fast force
    changes see the stiffer instantaneous modulus and the rigid film leads the
    total film in phase at 10 Hz.
-4. Films and charge amplifier: volts = sensitivity * high-pass(force), the
-   first-order recursion of ``feedback.conditioning.HighPass`` with the device
-   file's time constant; each taxel's films differ from the file's nominal
-   sensitivity by a fixed, seeded few percent (``film_mismatch``; what a lab's
-   equilibration corrects). Then Gaussian noise in counts, ADC quantisation to
-   int16 with saturation. With loads fixed per position the jaw force is
-   filtered once and scaled per taxel (exact, by linearity).
+4. Films and charge amplifier: volts = sensitivity * high-pass(force),
+   ``feedback.conditioning.HighPass`` with each film's time constant. Each
+   film's sensitivity and time constant differ from the device file's by a
+   fixed few percent (``film_mismatch``, ``tau_mismatch``; the pattern is the
+   simulated device's own, seeded by its serial number ``device_serial``, and
+   named in its device id: what a lab's equilibration of this device corrects).
+   Then Gaussian noise in counts, ADC quantisation to int16 with saturation.
 
 The jaw gap comes with every frame (``last_jaw_gaps_mm``): what a jaw encoder
 would report. While the jaw squeezes it is the tissue's compressed thickness
@@ -44,6 +44,7 @@ from scipy.signal import lfilter
 from devices.errors import InvalidValueError
 from devices.errors import positive as _positive
 from devices.types import DeviceInfo
+from feedback.conditioning import HighPass
 from sim import defaults
 from sim.contact import FaceGeometry
 from sim.films import FilmModel
@@ -53,8 +54,17 @@ from sim.taxel_field import taxel_field
 from sim.tissue_loads import TissueLoads
 
 INT16_MIN, INT16_MAX = -32768, 32767
-DEFAULT_FILM_MISMATCH = 0.0  # standard deviation of each film gain about the file (off by default, see docs)
-FILM_MISMATCH_SEED = 13  # the simulated device's own films: one fixed pattern, not the noise seed
+# Each film's gain and time constant about the device file's, relative standard deviation: the
+# spread of Table 3's per-sample sensitivities (+-3 %, docs/pipeline.md) and of 1 % resistors with
+# 2-5 % capacitors in the charge amplifiers (docs/simulator.md, "Films").
+DEFAULT_FILM_MISMATCH = 0.03
+DEFAULT_TAU_MISMATCH = 0.03
+DEVICE_SERIAL = 13  # the simulated device's serial: its films' fixed pattern (not the noise seed)
+
+
+def instance_id(device_id: str, serial: int) -> str:
+    """The device id of one simulated instance of a device model: ``<model id>-sn<serial>``."""
+    return f"{device_id}-sn{serial}"
 
 
 def face_of(config, info: DeviceInfo | None = None) -> FaceGeometry:
@@ -85,6 +95,8 @@ class TissueSimulator:
         seed: int = 0,
         coupling: float = 1.0,
         film_mismatch: float = DEFAULT_FILM_MISMATCH,
+        tau_mismatch: float = DEFAULT_TAU_MISMATCH,
+        device_serial: int = DEVICE_SERIAL,
         supersample: int = 3,
     ) -> None:
         if info is None or films is None or face is None:
@@ -97,7 +109,6 @@ class TissueSimulator:
         if (face.rows, face.cols, face.pitch_mm) != (info.rows, info.cols, info.pitch_mm):
             face = FaceGeometry(info.rows, info.cols, info.pitch_mm, face.area_ratio,
                                 face.compliant_modulus_kpa, face.compliant_thickness_mm)
-        self._info = info
         self._face = face
         self._films = films
         self._phantom = phantom
@@ -106,8 +117,18 @@ class TissueSimulator:
         self._supersample = supersample
         self._coupling = _positive("coupling", coupling, allow_zero=True)
         self._film_mismatch = _positive("film_mismatch", film_mismatch, allow_zero=True)
-        if self._film_mismatch > 0.2:
-            raise InvalidValueError(f"film_mismatch must be at most 0.2 (20 %), got {film_mismatch!r}")
+        self._tau_mismatch = _positive("tau_mismatch", tau_mismatch, allow_zero=True)
+        for name, v in (("film_mismatch", film_mismatch), ("tau_mismatch", tau_mismatch)):
+            if v > 0.2:
+                raise InvalidValueError(f"{name} must be at most 0.2 (20 %), got {v!r}")
+        if not (isinstance(device_serial, int) and device_serial >= 0):
+            raise InvalidValueError(f"device_serial must be a non-negative integer, got {device_serial!r}")
+        self._device_serial = device_serial
+        self._base_info = info
+        if self._film_mismatch > 0 or self._tau_mismatch > 0:  # an instance with films of its own
+            info = DeviceInfo(info.rows, info.cols, info.sample_rate_hz, info.volts_per_count, info.pitch_mm,
+                              instance_id(info.device_id, device_serial))
+        self._info = info
         # Loads vary frame by frame only with a pulsing vessel or strain stiffening; otherwise
         # the per-taxel load per newton of jaw force is fixed for a position and profile.
         self._static = not phantom.pulsing and phantom.stiffening is None
@@ -118,23 +139,16 @@ class TissueSimulator:
         self._profile = profile or GraspProfile()
         self._profile_start_frame = 0
         self._jaw_table: tuple[int, int, np.ndarray] | None = None  # (lead frames, period frames, forces)
-        # The charge amplifier: the recursion of feedback.conditioning.HighPass
-        # (a = tau/(tau + dt); tests check they agree), with its state per taxel and
-        # channel kept here so the static path can filter the jaw force once and scale it.
         dt = 1.0 / info.sample_rate_hz
-        a = films.tau_s / (films.tau_s + dt)
-        self._hp_b, self._hp_a = np.array([a, -a]), np.array([1.0, -a])
-        self._hp_zi = np.zeros((1, *info.shape))
         # Prony branches: each a first-order high-pass of the jaw force (its own state).
         self._prony = tuple((g, np.array([tau / (tau + dt), -tau / (tau + dt)]),
                              np.array([1.0, -tau / (tau + dt)])) for g, tau in phantom.prony)
         self._prony_zi = np.zeros((len(self._prony), 1))
-        gain = np.ones((info.rows, info.cols, 2))
-        if self._film_mismatch > 0:
-            spread = np.random.default_rng(FILM_MISMATCH_SEED).standard_normal(gain.shape)
-            gain += self._film_mismatch * np.clip(spread, -3.0, 3.0)
-        self._film_gain = gain
-        self._volts_per_n = films.volts_per_newton((info.rows, info.cols)) * gain
+        spread = np.clip(np.random.default_rng(device_serial).standard_normal((2, *info.shape)), -3.0, 3.0)
+        self._film_gain = 1.0 + self._film_mismatch * spread[0]
+        self._film_tau_s = films.tau_s * (1.0 + self._tau_mismatch * spread[1])
+        self._volts_per_n = films.volts_per_newton((info.rows, info.cols)) * self._film_gain
+        self._amplifier = HighPass(self._film_tau_s, info.sample_rate_hz, info.shape)
         self._unit_cache: np.ndarray | None = None
         self._loads: TissueLoads | None = None
         if position_mm is None:
@@ -178,6 +192,11 @@ class TissueSimulator:
     def film_gain(self) -> np.ndarray:
         """``(rows, cols, 2)`` each film's sensitivity over the device file's (the mismatch)."""
         return self._film_gain.copy()
+
+    @property
+    def film_tau_s(self) -> np.ndarray:
+        """``(rows, cols, 2)`` each film's amplifier time constant (s)."""
+        return self._film_tau_s.copy()
 
     def jaw_gap_mm(self) -> float:
         """The jaw gap at the last generated frame (mm): the tissue's thickness less its squeeze."""
@@ -287,27 +306,17 @@ class TissueSimulator:
             return np.zeros((0, *info.shape))
         self._last_gap_mm = float(self._last_gaps[-1])
         loads = self._loads
-        if self._static and not self._prony:
+        if self._static:
             if self._unit_cache is None:
                 self._unit_cache = loads.unit()
-            unit = self._unit_cache  # (rows, cols, 2): N through each film per N of jaw force
-            # Linear and time-invariant: HP(jaw * unit) = HP0(jaw) * unit + the free response
-            # of the carried state, zi * a**k.
-            hp_jaw = lfilter(self._hp_b, self._hp_a, jaw_force)
-            decay = self._hp_a_pow(n)
-            y = hp_jaw[:, None, None, None] * unit + decay[:, None, None, None] * self._hp_zi
-            self._hp_zi = (self._hp_b[0] * (y[-1] - jaw_force[-1] * unit))[None]
+            forces = jaw_force[:, None, None, None] * self._unit_cache  # unit: N per film per jaw N
+        elif self._phantom.stiffening is not None:
+            forces = loads.stiffened_film_forces(jaw_force, self._max_force_n())
         else:
-            t = frames / info.sample_rate_hz
-            if self._phantom.stiffening is not None:
-                forces = loads.stiffened_film_forces(jaw_force, self._max_force_n())
-            elif self._phantom.pulsing:
-                forces = jaw_force[:, None, None, None] * loads.pulsing_units(t)
-            else:
-                forces = jaw_force[:, None, None, None] * loads.unit()
-            if self._prony:
-                forces = forces + self._relaxation(jaw_force, loads)
-            y, self._hp_zi = lfilter(self._hp_b, self._hp_a, forces, axis=0, zi=self._hp_zi)
+            forces = jaw_force[:, None, None, None] * loads.pulsing_units(frames / info.sample_rate_hz)
+        if self._prony:
+            forces = forces + self._relaxation(jaw_force, loads)
+        y = self._amplifier(forces)
         y *= self._volts_per_n
         return y
 
@@ -355,15 +364,13 @@ class TissueSimulator:
         index = np.where(k < lead_n, k, lead_n + (k - lead_n) % period_n)
         return table[index]
 
-    def _hp_a_pow(self, n: int) -> np.ndarray:
-        return (-self._hp_a[1]) ** np.arange(n, dtype=float)
-
     def with_settings(self, **changes) -> TissueSimulator:
         """A fresh simulator (frame 0) with the same settings except ``changes``."""
         settings = {
-            "info": self._info, "films": self._films, "face": self._face, "profile": self._profile,
+            "info": self._base_info, "films": self._films, "face": self._face, "profile": self._profile,
             "position_mm": self._position, "seed": self._seed, "coupling": self._coupling,
-            "film_mismatch": self._film_mismatch, "supersample": self._supersample,
+            "film_mismatch": self._film_mismatch, "tau_mismatch": self._tau_mismatch,
+            "device_serial": self._device_serial, "supersample": self._supersample,
         }
         settings.update(changes)
         phantom = settings.pop("phantom", self._phantom)

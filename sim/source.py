@@ -19,6 +19,17 @@ from devices.threaded_source import ThreadedSource
 from devices.types import FrameBlock, SourceState
 
 
+def generated_block(generator, counts: np.ndarray, first_frame: int, host_time_s: float) -> FrameBlock:
+    """The frames a generator just made as a ``FrameBlock``: its device description, frame numbers
+    as seq and device time, and its jaw gaps if it reports them (a ``TissueSimulator`` does)."""
+    info = generator.info
+    frames = first_frame + np.arange(counts.shape[0], dtype=np.int64)
+    return FrameBlock(info, counts, (frames % 2**32).astype(np.uint32),
+                      np.round(frames * (1e6 / info.sample_rate_hz)).astype(np.uint64),
+                      np.full(counts.shape[0], float(host_time_s)),
+                      getattr(generator, "last_jaw_gaps_mm", lambda: None)())
+
+
 class SimulatedSource(ThreadedSource):
     """A ``FrameSource`` over a ``FrameGenerator``.
 
@@ -97,15 +108,7 @@ class SimulatedSource(ThreadedSource):
                 delay = due - time.monotonic()
                 if delay > 0 and self._stopping.wait(delay):
                     return
-            frames = self._frame + np.arange(n, dtype=np.int64)
-            block = FrameBlock(
-                info,
-                counts,
-                (frames % 2**32).astype(np.uint32),
-                np.round(frames * (1e6 / rate)).astype(np.uint64),
-                np.full(n, time.monotonic()),
-                getattr(self._generator, "last_jaw_gaps_mm", lambda: None)(),
-            )
+            block = generated_block(self._generator, counts, self._frame, time.monotonic())
             self._frame += n
             # real time: a consumer that falls behind loses the oldest frames, as a port's buffer
             # would; as fast as possible: wait for it

@@ -75,9 +75,12 @@ def _measure(data):
     if data.equilibration_recording is not None:
         equilibration = measure_equilibration(data.equilibration_recording)
         g = equilibration
-        print(f"equilibration: {data.equilibration_recording.name}: film gains rigid "
-              f"{g.rigid_gain.min():.3f}-{g.rigid_gain.max():.3f}, total {g.total_gain.min():.3f}-"
+        print(f"equilibration: {data.equilibration_recording.name} (device {g.device_id or '?'}): film gains "
+              f"rigid {g.rigid_gain.min():.3f}-{g.rigid_gain.max():.3f}, total {g.total_gain.min():.3f}-"
               f"{g.total_gain.max():.3f} (sd {g.gain_sd:.2g})")
+        if g.rigid_tau_s is not None:
+            print(f"  time constants rigid {g.rigid_tau_s.min():.3f}-{g.rigid_tau_s.max():.3f} s, total "
+                  f"{g.total_tau_s.min():.3f}-{g.total_tau_s.max():.3f} s (sd {g.tau_sd:.2g})")
     samples = []
     for s in data.samples:
         if s.recording is not None:

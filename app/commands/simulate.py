@@ -92,7 +92,8 @@ def _run(args, stop) -> int:
                        (DEVICE_ATTACHMENT, defaults.device_path())):
         if path is not None and path.is_file():
             attachments[name] = ("application/toml", path.read_bytes())
-    writer = LogWriter(args.out, info, source=f"palpate simulate {phantom.name}", attachments=attachments)
+    writer = LogWriter(args.out, simulator.info, source=f"palpate simulate {phantom.name}",
+                       attachments=attachments)
     alerts = AlertEvents(Pipeline(defaults.device_config(), load_calibration()), writer.write_event)
     reason = "finished"
     session = session_event_data(args.trial, args.operator, args.note)

@@ -10,14 +10,12 @@ frames; markers are written where a reviewer would want them.
 import sys
 import time
 
-import numpy as np
-
 from devices.log import LogWriter
-from devices.types import FrameBlock
 from feedback.pipeline import Pipeline
 from sim.forward import TissueSimulator
 from sim.grasp import GraspProfile
 from sim.phantoms import load_phantom
+from sim.source import generated_block
 
 SEGMENTS = ((0.0, 42.0, "start on parenchyma"), (4.0, 22.0, "over the tumour"), (8.0, 40.0, "back on parenchyma"))
 DURATION_S = 12.0
@@ -31,15 +29,12 @@ def main(out: str) -> None:
     writer = LogWriter(out, info, source="docs/screenshots/make_review_log.py")
     hop = max(int(info.sample_rate_hz // 20), 1)
     frame = 0
-    us_per_frame = 1e6 / info.sample_rate_hz
     for i, (_start_s, x_mm, text) in enumerate(SEGMENTS):
         stop_s = SEGMENTS[i + 1][0] if i + 1 < len(SEGMENTS) else DURATION_S
         sim.set_position(x_mm, 12.0)
         first = True
         while frame < stop_s * info.sample_rate_hz:
-            seq = np.arange(frame, frame + hop, dtype=np.uint32)
-            dev_us = np.round(seq * us_per_frame).astype(np.uint64)
-            block = FrameBlock(info, sim.generate(hop), seq, dev_us, np.full(hop, time.monotonic()))
+            block = generated_block(sim, sim.generate(hop), frame, time.monotonic())  # with the jaw gap
             writer.write_block(block)
             if first:
                 writer.write_event("marker", text)

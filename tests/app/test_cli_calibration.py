@@ -47,7 +47,8 @@ def test_classify_json_contract():
                               "--ratio-se", "0.01", "--json").stdout)
     assert len(rows) == 5
     for row in rows:
-        assert set(row) == {"ratio", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class", "flag"}
+        assert set(row) == {"ratio", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class", "flag",
+                            "extrapolated"}
     assert rows[0]["flag"] == "softer than measurable" and rows[0]["class"] is None
     assert rows[0]["modulus_kpa"] is None and rows[0]["modulus_lo_kpa"] is None
     assert rows[-1]["flag"] == "stiffer than measurable" and rows[-1]["modulus_hi_kpa"] is None
@@ -57,6 +58,26 @@ def test_classify_json_contract():
     for r in ok:
         assert r["modulus_lo_kpa"] < r["modulus_kpa"] < r["modulus_hi_kpa"]
         assert all(math.isfinite(r[k]) for k in ("modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa"))
+
+
+def test_classify_intervals_carry_the_calibrations_uncertainty_without_ratio_se():
+    paper = str(resource_path("calibration", "paper-prototype.toml"))
+    bare = json.loads(palpate("classify", "--calibration", paper, "--ratio", "0.2", "--json").stdout)[0]
+    # the paper's six samples scatter by 0.027 in ratio about its curve: a ratio of 0.2 says
+    # "about 40 kPa", and nothing narrower than roughly 15-75 kPa (95 %)
+    assert bare["modulus_lo_kpa"] < 0.5 * bare["modulus_kpa"] and bare["modulus_hi_kpa"] > 1.5 * bare["modulus_kpa"]
+    measured = json.loads(palpate("classify", "--calibration", paper, "--ratio", "0.2", "--ratio-se", "0.01",
+                                  "--json").stdout)[0]
+    assert measured["modulus_lo_kpa"] < bare["modulus_lo_kpa"] and measured["modulus_hi_kpa"] > bare["modulus_hi_kpa"]
+    # the simulated device's calibration is tight inside its samples and widens beyond them
+    inside, beyond = json.loads(palpate("classify", "--ratio", "0.2", "0.9", "--json").stdout)
+    assert 1.0 < inside["modulus_hi_kpa"] / inside["modulus_lo_kpa"] < 1.1 and not inside["extrapolated"]
+    assert beyond["extrapolated"] and beyond["modulus_hi_kpa"] / beyond["modulus_lo_kpa"] > 10
+    # a thicker tissue: the same ratio means a stiffer one (lam = E T_c / (E_c T)), its uncertainty added
+    thick = json.loads(palpate("classify", "--ratio", "0.2", "--thickness-mm", "6", "--thickness-sd-mm", "0.6",
+                               "--json").stdout)[0]
+    assert thick["modulus_kpa"] == pytest.approx(2 * inside["modulus_kpa"], rel=1e-6)
+    assert thick["modulus_hi_kpa"] / thick["modulus_lo_kpa"] > 1.3
 
 
 def test_classify_json_is_strict_json():

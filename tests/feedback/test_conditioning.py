@@ -46,3 +46,22 @@ def test_film_forward_matches_the_device_file_and_saturates():
     assert c[0, 0, 0, 0] == round(a * 0.5 * 5.776e-3 / 1e-6)
     assert c[0, 0, 0, 1] == round(a * 1.0 * 66.0e-3 / 1e-5)
     assert c[0, 1, 1].tolist() == [32767, 32767]
+
+
+def test_high_pass_with_a_time_constant_per_channel_is_each_channels_recursion_in_any_chopping():
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((2500, 3, 2)).cumsum(axis=0)
+    tau = rng.uniform(0.011, 3.0, (3, 2))  # down to 11 samples: short chunks of the closed form
+    hp = HighPass(tau, 1000.0, (3, 2))
+    parts = []
+    for a, b in ((0, 1), (1, 7), (7, 1300), (1300, 2500)):
+        y = hp(x[a:b])
+        parts.append(y.copy())
+        y *= 1e6  # what a caller does with its output must not reach the filter's state
+    got = np.concatenate(parts)
+    for idx in np.ndindex(3, 2):
+        a = tau[idx] / (tau[idx] + 1e-3)
+        want = lfilter([a, -a], [1.0, -a], x[(slice(None), *idx)])
+        np.testing.assert_allclose(got[(slice(None), *idx)], want, rtol=1e-9, atol=1e-9)

@@ -94,3 +94,27 @@ def test_raw_ratio_falls_with_thickness_while_the_reading_holds(tmp_path):
         ratios.append(np.nanmedian(np.stack([m.force_ratio for m in maps[-20:]])))
     assert ratios[0] > ratios[1] > ratios[2]
     assert all(abs(m / 40.0 - 1) < 0.15 for m in moduli)
+
+
+@pytest.mark.parametrize("modulus,thickness,hold,beyond", [
+    (7.0, 2.2, False, False), (45.0, 3.8, False, False), (110.0, 6.0, False, False),
+    (500.0, 2.5, True, True),  # 600 kPa at the 3 mm reference: stiffer than the stiffest sample (450)
+    (2.0, 4.0, True, True),  # 1.5 kPa at 3 mm: softer than the softest sample (1.8)
+])
+def test_off_calibration_sheets_read_true_with_intervals_that_cover_it(tmp_path, modulus, thickness, hold, beyond):
+    # the simulated device as shipped: films a few percent apart, corrected by its own equilibration;
+    # repeated grasps (jaw lifting off and squeezing the sheet thin) unless held
+    ph = tmp_path / "sheet.toml"
+    ph.write_text(f'name = "s"\nthickness_mm = {thickness}\nsize_mm = [60.0, 30.0]\nmodulus_kpa = {modulus}\n')
+    log = tmp_path / "sheet.mcap"
+    subprocess.run([PALPATE, "simulate", "--tissue", str(ph), "--position-mm", "30", "15", "--duration", "4",
+                    "--seed", "9", "--out", str(log), *(["--hold"] if hold else [])], check=True, capture_output=True)
+    doc = json.loads(subprocess.run([PALPATE, "analyze", str(log), "--json"], check=True, capture_output=True,
+                                    text=True).stdout)
+    taxels = [t for t in doc["taxels"] if t["modulus_kpa"] is not None]
+    # near the curve's soft end a few taxels' medians may fall off it: then they say so, never a number
+    assert len(taxels) >= (120 if modulus < 5 else 128) and all(t["flag"] == "softer than measurable" for t in doc["taxels"]
+                                      if t["modulus_kpa"] is None)
+    assert abs(np.median([t["modulus_kpa"] for t in taxels]) / modulus - 1) < 0.15
+    assert np.mean([t["lo_kpa"] <= modulus <= t["hi_kpa"] for t in taxels]) >= 0.95
+    assert np.mean([t["extrapolated"] == beyond for t in taxels]) >= 0.9

@@ -150,14 +150,14 @@ def test_strain_stiffening_and_relaxation_from_the_phantom_file_raise_the_ratio(
     assert hold_ratio(relaxing, vibration_n=0.5) > hold_ratio(UNIFORM, vibration_n=0.5) * 1.05
 
 
-def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
-    """The factored high-pass (jaw filtered once) equals feedback.conditioning.HighPass per taxel."""
+def test_static_and_general_paths_agree_and_are_the_pipelines_highpass_on_every_taxel():
+    """Fixed loads per jaw newton and per-frame loads give the same volts: each film's HighPass."""
     from feedback.conditioning import HighPass
 
     films = FilmModel(1000.0, 1000.0, 0.05, (0.0, 0.0))
     sim = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
     ref = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
-    ref._static = False  # the general path: per-frame loads through lfilter on every taxel
+    ref._static = False  # the general path: loads evaluated frame by frame
     hp = HighPass(0.05, sim.info.sample_rate_hz, sim.info.shape)
     chunks = []
     for n, pos in ((300, None), (7, (31.0, 15.0)), (900, None)):
@@ -170,13 +170,21 @@ def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
     fast = np.concatenate([c[0] for c in chunks])
     general = np.concatenate([c[1] for c in chunks])
     np.testing.assert_allclose(fast, general, rtol=1e-9, atol=1e-15)
-    # and the general path is the pipeline's HighPass of the film forces
+    # and the general path is the pipeline's HighPass of the film forces, with each film's own
+    # time constant and sensitivity (the simulated device's few-percent mismatch)
     sim2 = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
+    assert np.ptp(sim2.film_tau_s) > 0.001 and np.ptp(sim2.film_gain) > 0.01
     n = 500
     jaw = sim2.profile.force_n(np.arange(n) / sim2.info.sample_rate_hz)
     unit = sim2._loads.unit()
-    expected = hp(jaw[:, None, None, None] * unit) * films.volts_per_newton((sim2.info.rows, sim2.info.cols))
+    own = HighPass(sim2.film_tau_s, sim2.info.sample_rate_hz, sim2.info.shape)
+    volts_per_n = films.volts_per_newton((sim2.info.rows, sim2.info.cols)) * sim2.film_gain
+    expected = own(jaw[:, None, None, None] * unit) * volts_per_n
     np.testing.assert_allclose(sim2._volts_locked(n), expected, rtol=1e-9, atol=1e-15)
+    nominal = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0), film_mismatch=0.0,
+                              tau_mismatch=0.0)
+    expected = hp(jaw[:, None, None, None] * unit) * films.volts_per_newton((sim2.info.rows, sim2.info.cols))
+    np.testing.assert_allclose(nominal._volts_locked(n), expected, rtol=1e-9, atol=1e-15)
 
 
 @pytest.mark.parametrize("profile", [
