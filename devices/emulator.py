@@ -4,7 +4,10 @@
 slave's name at ``link_path`` and streams HELLO (first, then every
 ``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator`` (each
 frame stamped with its sample time and written at most ``send_period_s``, 2 ms,
-after it, as a USB device sends in frames), and STATUS on request. Faults can
+after it, as a USB device sends in frames), JAW before a FRAME whose jaw gap
+differs by 1 um or more from the last one sent and after every HELLO (when the
+generator reports a gap: ``last_jaw_gaps_mm``, as a ``TissueSimulator`` does),
+and STATUS on request. Faults can
 be injected for tests and demos, immediately (``inject``) or on a schedule
 (``faults=[Fault(...)]``):
 
@@ -16,8 +19,8 @@ be injected for tests and demos, immediately (``inject``) or on a schedule
   a new pty at the same link and start again with HELLO and seq 0 (a USB replug);
 - ``status`` CODE: send a STATUS packet with that code.
 
-``SyntheticGenerator`` is the built-in signal (see its docstring and
-``docs/protocol.md``).
+``SyntheticGenerator`` (``devices/synthetic.py``, importable from here too) is
+the built-in signal (see its docstring and ``docs/protocol.md``).
 """
 
 from __future__ import annotations
@@ -38,8 +41,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.errors import InvalidValueError
-from devices.protocol import KIND_FRAME, encode_hello, encode_packet, encode_status
+from devices.protocol import (
+    KIND_FRAME,
+    MAX_JAW_GAP_UM,
+    encode_hello,
+    encode_jaw,
+    encode_packet,
+    encode_status,
+)
+from devices.synthetic import SyntheticGenerator, default_info
 from devices.types import DeviceInfo, FrameGenerator
+
+__all__ = ["Emulator", "Fault", "SyntheticGenerator", "default_info"]
 
 FAULT_KINDS = ("bitflip", "drop", "garbage", "stall", "disconnect", "status")
 _FAULT_DEFAULTS = {"bitflip": 1, "drop": 1, "garbage": 64, "stall": 0.5, "disconnect": 1.0, "status": 1}
@@ -103,60 +116,6 @@ class Fault:
                 f"--fault {text!r}: expected KIND[=VALUE][@EVERY_S][+AT_S] with numbers, e.g. bitflip=3@0.5"
             ) from None
         return cls(spec.strip(), value, every_s, at_s)
-
-
-class SyntheticGenerator:
-    """A documented stand-in for tissue: every taxel vibrates at ``vibration_hz``.
-
-    The total-force film (channel 1) sees ``amplitude_counts * sin(2 pi f t)``;
-    the rigid-element film (channel 0) sees the same times a force ratio that
-    varies over the array: ``ratio_min`` at the edges rising to ``ratio_max`` in
-    a Gaussian bump (a hard inclusion) centred at 60 % of the jaw's length and
-    the middle of its width, sigma 20 % of the array. Gaussian noise of
-    ``noise_counts`` rms is added to both channels (seeded, reproducible).
-    """
-
-    def __init__(
-        self,
-        info: DeviceInfo,
-        *,
-        vibration_hz: float = 10.0,
-        amplitude_counts: float = 8000.0,
-        ratio_min: float = 0.08,
-        ratio_max: float = 0.45,
-        noise_counts: float = 20.0,
-        seed: int = 0,
-    ) -> None:
-        self._info = info
-        self.vibration_hz = vibration_hz
-        self.amplitude_counts = amplitude_counts
-        self.noise_counts = noise_counts
-        r = (np.arange(info.rows) + 0.5) / info.rows
-        c = (np.arange(info.cols) + 0.5) / info.cols
-        d2 = (r[:, None] - 0.6) ** 2 + (c[None, :] - 0.5) ** 2
-        self.ratio = ratio_min + (ratio_max - ratio_min) * np.exp(-d2 / (2 * 0.2**2))
-        self._rng = np.random.default_rng(seed)
-        self._next = 0
-
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
-
-    def generate(self, n: int) -> np.ndarray:
-        t_s = (self._next + np.arange(n)) / self._info.sample_rate_hz
-        self._next += n
-        total = self.amplitude_counts * np.sin(2 * np.pi * self.vibration_hz * t_s)
-        out = np.empty((n, self._info.rows, self._info.cols, 2))
-        out[..., 1] = total[:, None, None]
-        out[..., 0] = total[:, None, None] * self.ratio
-        if self.noise_counts:
-            out += self._rng.normal(0.0, self.noise_counts, out.shape)
-        return np.clip(np.rint(out), -32768, 32767).astype(np.int16)
-
-
-def default_info(rows: int = 16, cols: int = 8, rate_hz: float = 1000.0) -> DeviceInfo:
-    """The emulator's DeviceInfo: a 16 x 8 array at 1 kHz, 2.5 mm pitch, 16-bit ADC over +-5 V."""
-    return DeviceInfo(rows, cols, float(rate_hz), (5.0 / 32768, 5.0 / 32768), 2.5, "palpate-emulator")
 
 
 class Emulator:
@@ -306,6 +265,7 @@ class Emulator:
         seq = 0
         frame_index = 0  # frames of device time elapsed since the epoch
         next_hello_s = start_s
+        jaw_um: int | None = None  # the gap the host was last told (a generator with a jaw encoder)
         pending_flips = pending_drops = 0
         resume_s = 0.0
         reopen_s = None
@@ -341,6 +301,7 @@ class Emulator:
                 frame_index = 0
                 seq = 0
                 next_hello_s = now
+                jaw_um = None
                 continue
             due = int((now - self.epoch_monotonic_s) * rate) + 1 - frame_index
             if now < resume_s:
@@ -353,6 +314,9 @@ class Emulator:
                 out += encode_hello(info, seq, _device_time_us(frame_index, rate))
                 seq += 1
                 next_hello_s = now + self._hello_interval_s
+                if jaw_um is not None:  # with every HELLO, for a host that joins mid-stream
+                    out += encode_jaw(jaw_um, seq, _device_time_us(frame_index, rate))
+                    seq += 1
             if due > 0:
                 due = min(due, max(1, int(rate * 0.1)))
                 counts = np.ascontiguousarray(self.generator.generate(due), dtype="<i2")
@@ -361,9 +325,14 @@ class Emulator:
                         f"generator returned shape {counts.shape}, expected {(due, *info.shape)}"
                     )
                 flat = counts.reshape(due, payload_bytes // 2)
+                gaps = _gaps_um(self.generator, due)
                 for i in range(due):
-                    out += encode_packet(KIND_FRAME, seq, _device_time_us(frame_index + i, rate),
-                                         flat[i].tobytes())
+                    t_us = _device_time_us(frame_index + i, rate)
+                    if gaps is not None and gaps[i] >= 0 and gaps[i] != jaw_um:  # the gap moved: a JAW first
+                        jaw_um = int(gaps[i])
+                        out += encode_jaw(jaw_um, seq, t_us)
+                        seq += 1
+                    out += encode_packet(KIND_FRAME, seq, t_us, flat[i].tobytes())
                     seq += 1
                 frame_index += due
                 self.frames_sent += due
@@ -438,6 +407,16 @@ def _input_waiting(fd: int) -> int:
         return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
     except OSError:
         return 0
+
+
+def _gaps_um(generator, n: int) -> np.ndarray | None:
+    """The jaw gap (whole um, -1 unknown) at each of the n frames just generated, if the generator has a jaw."""
+    gaps = getattr(generator, "last_jaw_gaps_mm", lambda: None)()
+    if gaps is None or len(gaps) != n:
+        return None
+    gaps = np.asarray(gaps, dtype=float)
+    um = np.clip(np.round(np.nan_to_num(gaps, nan=-1.0) * 1000.0), -1, MAX_JAW_GAP_UM)
+    return np.where(np.isfinite(gaps) & (gaps >= 0), um, -1).astype(np.int64)
 
 
 def _device_time_us(frame_index: int, rate_hz: float) -> int:

@@ -8,12 +8,14 @@ A decoded packet is, little-endian::
 
 Kinds: HELLO (the device describes itself; sent first and at least once a
 second), FRAME (rows*cols*2 int16 ADC counts, row-major [row][col][channel]),
-STATUS (a code and a short text). ``docs/protocol.md`` is the firmware contract,
+STATUS (a code and a short text), JAW (the jaw gap in micrometres, from a jaw
+encoder; any rate up to the frame rate; it holds for the FRAMEs after it). ``docs/protocol.md`` is the firmware contract,
 with a worked hex example produced by the encoder below.
 
 ``StreamDecoder`` turns arbitrary byte chunks into ``DeviceInfo`` /
 ``FrameBlock`` / ``StatusMessage`` events, resynchronising on 0x00 and never
-holding more than one maximum-size encoded packet.
+holding more than one maximum-size encoded packet; each FrameBlock carries the
+gap of the last JAW before each of its frames (``jaw_gap_mm``, NaN before one).
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ VERSION = 1
 KIND_HELLO = 1
 KIND_FRAME = 2
 KIND_STATUS = 3
-KINDS = {KIND_HELLO: "HELLO", KIND_FRAME: "FRAME", KIND_STATUS: "STATUS"}
+KIND_JAW = 4
+KINDS = {KIND_HELLO: "HELLO", KIND_FRAME: "FRAME", KIND_STATUS: "STATUS", KIND_JAW: "JAW"}
 
 _HEADER = struct.Struct("<2sBBIQH")
 _CRC = struct.Struct("<I")
@@ -50,6 +53,8 @@ SEQ_MODULUS = 2**32
 _HELLO_FIXED = struct.Struct("<BBBBf")  # rows, cols, channels, flags, sample_rate_hz
 _F32 = struct.Struct("<f")
 _STATUS_CODE = struct.Struct("<H")
+_JAW_GAP = struct.Struct("<I")
+MAX_JAW_GAP_UM = 100_000  # 100 mm: wider than any grasper opens; beyond it a JAW is corrupt
 MAX_DEVICE_ID_BYTES = 64
 MAX_STATUS_TEXT_BYTES = 200
 
@@ -105,6 +110,17 @@ def status_payload(code: int, text: str = "") -> bytes:
     if not 0 <= code <= 0xFFFF:
         raise ProtocolError(f"STATUS code {code} is not a u16")
     return _STATUS_CODE.pack(code) + raw
+
+
+def jaw_payload(gap_um: int) -> bytes:
+    """JAW payload: the jaw gap, u32 micrometres (0..MAX_JAW_GAP_UM)."""
+    if not (isinstance(gap_um, int) and 0 <= gap_um <= MAX_JAW_GAP_UM):
+        raise ProtocolError(f"JAW gap {gap_um!r} um is not an integer in 0..{MAX_JAW_GAP_UM}")
+    return _JAW_GAP.pack(gap_um)
+
+
+def encode_jaw(gap_um: int, seq: int, device_time_us: int) -> bytes:
+    return encode_packet(KIND_JAW, seq, device_time_us, jaw_payload(gap_um))
 
 
 def encode_hello(info: DeviceInfo, seq: int, device_time_us: int) -> bytes:
@@ -204,6 +220,16 @@ def parse_status(payload: bytes | memoryview) -> tuple[int, str]:
         raise ProtocolError("STATUS text is not UTF-8") from None
 
 
+def parse_jaw(payload: bytes | memoryview) -> int:
+    """The jaw gap (um) of a JAW payload: exactly 4 bytes, at most MAX_JAW_GAP_UM."""
+    if len(payload) != _JAW_GAP.size:
+        raise ProtocolError(f"JAW payload of {len(payload)} bytes, expected {_JAW_GAP.size}")
+    (gap_um,) = _JAW_GAP.unpack_from(payload)
+    if gap_um > MAX_JAW_GAP_UM:
+        raise ProtocolError(f"JAW gap {gap_um} um above {MAX_JAW_GAP_UM} um")
+    return gap_um
+
+
 def frame_payload_bytes(info: DeviceInfo) -> int:
     return info.rows * info.cols * info.channels * 2
 
@@ -214,7 +240,9 @@ class StreamDecoder:
     ``feed(chunk, host_time_s)`` returns a list of events: a ``DeviceInfo`` when
     a HELLO describes a new device (first HELLO, or any change of its fields: a
     new stream), a ``FrameBlock`` for each run of consecutive FRAMEs of one
-    device, a ``StatusMessage`` for each STATUS. Counters:
+    device, a ``StatusMessage`` for each STATUS. A JAW sets the gap that the
+    FRAMEs after it carry (``FrameBlock.jaw_gap_mm``; None for a block before
+    any JAW; a new device's gap is unknown until its own JAW). Counters:
 
     - ``corrupt``: runs between delimiters that are not valid packets (bad COBS,
       CRC, header, oversize, or a FRAME whose size does not match the HELLO);
@@ -238,10 +266,12 @@ class StreamDecoder:
         self.dropped = 0
         self.frames = 0
         self.last_error = ""
+        self.jaw_gap_um: int | None = None  # the last JAW's gap (None: none since the HELLO)
         # frames of the batch being built (flushed into one FrameBlock)
         self._payloads: list[bytes] = []
         self._seqs: list[int] = []
         self._times: list[int] = []
+        self._gaps: list[float] = []
 
     def feed(self, chunk: bytes, host_time_s: float) -> list:
         """Decode ``chunk`` (any length, any split); events stamped with ``host_time_s``."""
@@ -315,6 +345,16 @@ class StreamDecoder:
             self._payloads.append(pkt.payload)
             self._seqs.append(pkt.seq)
             self._times.append(pkt.device_time_us)
+            self._gaps.append(math.nan if self.jaw_gap_um is None else self.jaw_gap_um * 1e-3)
+            return
+        if pkt.kind == KIND_JAW:
+            try:
+                gap_um = parse_jaw(pkt.payload)
+            except ProtocolError as exc:
+                self._reject(str(exc))
+                return
+            self._count_seq(pkt.seq)
+            self.jaw_gap_um = gap_um
             return
         if pkt.kind == KIND_HELLO:
             try:
@@ -326,6 +366,7 @@ class StreamDecoder:
             if info != self.info:
                 self._flush(host_time_s, events)
                 self.info = info
+                self.jaw_gap_um = None  # a new device: its gap is unknown until its own JAW
                 events.append(info)
             return
         try:
@@ -353,15 +394,18 @@ class StreamDecoder:
         assert info is not None
         n = len(self._payloads)
         counts = np.frombuffer(b"".join(self._payloads), dtype="<i2").astype(np.int16, copy=False)
+        gaps = np.array(self._gaps, dtype=np.float64)
         block = FrameBlock(
             info,
             counts.reshape(n, info.rows, info.cols, info.channels),
             np.array(self._seqs, dtype=np.uint32),
             np.array(self._times, dtype=np.uint64),
             np.full(n, host_time_s, dtype=np.float64),
+            None if np.isnan(gaps).all() else gaps,
         )
         self.frames += n
         self._payloads.clear()
         self._seqs.clear()
         self._times.clear()
+        self._gaps.clear()
         events.append(block)

@@ -42,7 +42,7 @@ class ClosedHops:
     r2: np.ndarray
     amplitude_n: np.ndarray
     gate: np.ndarray
-    jaw_force_n: np.ndarray  # (k, hop) the jaw's quasi-static total force at each frame (N)
+    jaw_force_n: np.ndarray  # (k, hop) the jaw's total force at each frame, up to a constant (N; no leak)
     jaw_gap_mm: np.ndarray  # (k, hop) the jaw gap at each frame (NaN: none reported)
 
 
@@ -93,6 +93,8 @@ class ForceWindow:
         self._hop_end_held = np.zeros((2, taxels))  # ... at the last hop end
         self._latched = np.zeros(taxels, dtype=bool)
         self._contact = np.zeros(shape, dtype=bool)
+        self._jaw_force = 0.0  # the jaw's running force (N), and its total films' last held sum
+        self._jaw_last = 0.0
         self._quiet_hops = 0
         self._hops_since_tare = 0
         self._tare_pending = False
@@ -203,15 +205,13 @@ class ForceWindow:
         bad = hop_sums[:, _BAD] > 0
         was_contact = self._contact.ravel()
         npc_t = self._npc_t.ravel()
-        jaw_start = np.empty(k)  # per hop: the jaw force before it, less the held count it starts from
-        jaw_offset = np.empty((k, 2))
+        jaw_offset = np.empty(k)  # per hop: the offsets' share of the (dt/tau) term
         terms, first = None, 0
         for j in range(k):
             if terms is None:  # (again after a tare that moved the offsets)
                 terms, first = self._reconstruction_terms(hop_sums[j:], last_held[j:]), j
             before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
-            jaw_start[j] = npc_t @ (self._q[1] - before[1])
-            jaw_offset[j] = (npc_t @ self._offset[1], (npc_t * self._a[1]) @ self._offset[1])
+            jaw_offset[j] = (npc_t * self._a[1]) @ self._offset[1]
             self._latched |= bad[j]
             # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
             base = self._q - before
@@ -237,10 +237,14 @@ class ForceWindow:
         grasp = shown.reshape(k, -1).sum(axis=1)
         gate = quality & contact
         invalid = latched | window_bad
-        # The jaw's force frame by frame: the closed form of the hops, summed over the taxels' total
-        # films, q_prev + (h[f] - before) + (dt/tau) sum of h up to f (offsets off), as end_q at f = hop - 1.
-        held = jaw_counts - jaw_offset[:, None, :]
-        jaw_force = jaw_start[:, None] + held[..., 0] + np.cumsum(held[..., 1], axis=1)
+        # The jaw's force frame by frame, the amplifier inverted on the sum of the taxels' total films:
+        # F[n] = F[n-1] + (h[n] - h[n-1]) + (dt/tau)(h[n] - offset), in newtons. Its own running sum,
+        # without the per-taxel leak out of contact (which would drift it after a release): exact up to
+        # a constant (the load it started under) and a slow drift from an unlearnt ADC offset.
+        steps = np.diff(jaw_counts[..., 0].ravel(), prepend=self._jaw_last) \
+            + (jaw_counts[..., 1] - jaw_offset[:, None]).ravel()
+        jaw_force = (self._jaw_force + np.cumsum(steps)).reshape(k, -1)
+        self._jaw_last, self._jaw_force = float(jaw_counts[-1, -1, 0]), float(jaw_force[-1, -1])
         return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
                           slope_counts * scale, se_counts * scale, r2, amplitude, gate, jaw_force, gaps_mm)
 

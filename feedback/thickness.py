@@ -6,9 +6,10 @@ jaw touched the tissue, resolved to the frame: the last frame whose jaw force
 (the sum over the taxels' quasi-static total force, frame by frame) was less
 than ``TOUCH_N`` above its resting level before the force rose ``ONSET_N`` above
 it and stayed there ``ONSET_FRAMES`` frames (a squeeze, not a noise spike). The
-resting level is a running mean of the force while the jaw is open (the
-reconstruction of a force the films no longer see carries a small bias after a
-release, and drifts with an unlearnt ADC offset). The squeeze lasts until the
+resting level is the mean of the last ``REST_FRAMES`` frames that were not rising
+while the jaw was open: the jaw's force is rebuilt from the films' changes, so
+it is known up to a constant (a load held when the stream began, a release the
+films saw only in part) and drifts slowly with an unlearnt ADC offset. The squeeze lasts until the
 force has been back within ``RELEASE_N`` of the resting level, or below
 ``RELEASE_FRACTION`` of the squeeze's peak, for ``RELEASE_FRAMES`` frames; out of a
 squeeze the thickness follows the gap (no reading needs it then). Without any gap (a device that sends
@@ -35,7 +36,7 @@ ONSET_FRAMES = 5
 RELEASE_N = 0.01  # within this of rest (or RELEASE_FRACTION of the peak) for RELEASE_FRAMES: released
 RELEASE_FRACTION = 0.02
 RELEASE_FRAMES = 50
-REST_FRAMES = 100  # the resting level's running mean: about 0.1 s at 1 kHz
+REST_FRAMES = 50  # the resting level: the mean of the last 50 quiet frames (50 ms at 1 kHz)
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,8 @@ class ThicknessTracker:
         self._touch_gap = math.nan  # the gap at the last frame below TOUCH_N (while not squeezing)
         self._squeeze_mm = math.nan  # the thickness of the squeeze in progress (NaN: none)
         self._run = 0  # frames in a row above ONSET_N (not squeezing) or below RELEASE_N (squeezing)
-        self._rest_n = math.nan  # the jaw force's resting level (N)
+        self._rest_n = math.nan  # the jaw force's resting level (N): the mean of ``_quiet``
+        self._quiet = np.empty(0)  # the last REST_FRAMES forces of frames that were not rising
         self._peak_n = 0.0  # the squeeze's largest force over rest
         self.current = self.nominal
 
@@ -101,8 +103,8 @@ class ThicknessTracker:
             if math.isnan(self._squeeze_mm):
                 quiet = f < TOUCH_N  # the resting level follows frames that are not rising
                 if quiet.any():
-                    weight = min(1.0, quiet.sum() / REST_FRAMES)
-                    self._rest_n += weight * float(f[quiet].mean())
+                    self._quiet = np.concatenate([self._quiet, force[start:][quiet]])[-REST_FRAMES:]
+                    self._rest_n = float(self._quiet.mean())
                 run = _runs(f >= ONSET_N, self._run)
                 hit = np.flatnonzero(run >= ONSET_FRAMES)
                 stop = hit[0] + 1 if hit.size else f.size

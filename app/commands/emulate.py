@@ -26,9 +26,9 @@ def register(sub) -> None:
         help="stream a simulated sensor over a pty linked at --link",
         description=(
             "Create a pseudo-terminal, link its device path at --link and stream wire protocol v1 "
-            "in real time (HELLO first and twice a second, then FRAMEs), from the built-in synthetic "
-            "generator or a simulated tissue. Runs until Ctrl-C or --duration. Faults can be "
-            "injected for tests and demos."
+            "in real time (HELLO first and twice a second, then FRAMEs; with --tissue also JAW packets "
+            "of the simulated jaw gap), from the built-in synthetic generator or a simulated tissue. "
+            "Runs until Ctrl-C or --duration. Faults can be injected for tests and demos."
         ),
         epilog=(
             "fault syntax KIND[=VALUE][@EVERY_S][+AT_S]: bitflip=N, drop=N (bytes), garbage=N (bytes), "
@@ -42,7 +42,8 @@ def register(sub) -> None:
     p.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
     p.add_argument("--tissue", default=None, metavar="NAME|FILE",
                    help="stream the tissue simulator on a shipped phantom NAME or a phantom FILE "
-                        "(jaw at the phantom's middle, holding and vibrating at 10 Hz) instead of "
+                        "(jaw at the phantom's middle, grasping again and again as palpate simulate does: "
+                        "lift, close, squeeze at 6 N with a 10 Hz vibration, release) instead of "
                         "the synthetic generator")
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="SPEC",
                    help="inject a fault (repeatable); see below")
@@ -53,10 +54,16 @@ def register(sub) -> None:
 
 
 def _tissue_generator(name: str, info, seed: int = 0):
-    """A FrameGenerator for simulated tissue ``name`` (a shipped phantom or a phantom file)."""
-    from sim.forward import tissue_generator
+    """A FrameGenerator for simulated tissue ``name`` (a shipped phantom or a phantom file).
 
-    return tissue_generator(name, info, seed=seed)
+    Repeating grasps, not one held grasp: a host that connects at any time sees
+    the jaw touch the tissue (its force and thickness start there: a load the
+    films never saw change is invisible to them).
+    """
+    from sim.forward import tissue_generator
+    from sim.grasp import GraspProfile
+
+    return tissue_generator(name, info, seed=seed, profile=GraspProfile())
 
 
 def run(args) -> int:

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -63,3 +64,46 @@ def test_without_a_jaw_gap_the_thickness_is_assumed_and_the_interval_says_so(tmp
     assert read == pytest.approx(40.0 * 3.0 / 5.0, rel=0.1)  # inverted as 3 mm: 3/5 of the truth
     # but the interval carries the assumed thickness's uncertainty and still contains the truth
     assert np.mean([t["lo_kpa"] <= 40.0 <= t["hi_kpa"] for t in taxels]) >= 0.95
+
+
+def test_the_jaw_gap_crosses_the_serial_link_into_a_recording_and_its_replay(tmp_path):
+    # emulate streams the simulator's jaw gap as JAW packets over a real pty; record stores it as jaw
+    # events; analyze inverts with the thickness measured from it; replay hands it back with the frames
+    from sim.replay import ReplaySource
+
+    ph = tmp_path / "sheet.toml"
+    ph.write_text('name = "sheet"\nthickness_mm = 4.5\nsize_mm = [60.0, 30.0]\nmodulus_kpa = 25.0\n')
+    link = tmp_path / "sensor"
+    emu = subprocess.Popen([PALPATE, "emulate", "--link", str(link), "--tissue", str(ph), "--duration", "30"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 20
+        while not link.exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        assert link.exists(), "no emulator link"
+        log = tmp_path / "serial.mcap"
+        run("record", "--port", str(link), "--duration", "6", "--out", str(log))
+    finally:
+        emu.terminate()
+        emu.wait(timeout=10)
+    with open_recording(log) as rec:
+        assert rec.info.device_id.endswith("-sn13")  # the simulated device names itself in its HELLO
+        t, gaps = rec.jaw_track
+        assert gaps.size > 100 and gaps.max() == pytest.approx(4.5 + 5.0, abs=0.01)  # lifted 5 mm
+        assert gaps.min() < 0.8 * 4.5  # and squeezed
+    doc = json.loads(run("analyze", str(log), "--json"))
+    assert doc["thickness"]["measured"] and doc["thickness"]["mm"] == pytest.approx(4.5, rel=0.02)
+    read = [t["modulus_kpa"] for t in doc["taxels"] if t["modulus_kpa"] is not None]
+    assert len(read) == 128 and abs(np.median(read) / 25.0 - 1) < 0.15
+    src = ReplaySource(log, speed=10.0)
+    src.start()
+    try:
+        replayed, end = [], time.monotonic() + 20
+        while sum(len(b) for b in replayed) < 3000 and time.monotonic() < end:
+            block = src.read(timeout=0.2)
+            if block is not None:
+                replayed.append(block)
+    finally:
+        src.stop()
+    gap = np.concatenate([b.jaw_gap_mm for b in replayed if b.jaw_gap_mm is not None])
+    assert np.nanmax(gap) == pytest.approx(gaps.max()) and np.nanmin(gap) < 0.8 * 4.5

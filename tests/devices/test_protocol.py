@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from devices.protocol import (
     KIND_FRAME,
     KIND_HELLO,
+    KIND_JAW,
     MAX_ENCODED_BYTES,
     MAX_PACKET_BYTES,
     ProtocolError,
@@ -22,6 +23,7 @@ from devices.protocol import (
     encode_frame,
     encode_frames,
     encode_hello,
+    encode_jaw,
     encode_packet,
     encode_status,
     hello_payload,
@@ -42,6 +44,7 @@ DOC_STATUS = bytes.fromhex(
     "06 50 54 01 03 02 01 01 03 dc 05 01 01 01 01 01 02 0c 02 01 0f 6f 76 65 72 2d 72 61 6e 67 65"
     " a1 48 ae 33 00"
 )
+DOC_JAW = bytes.fromhex("06 50 54 01 04 03 01 01 03 d0 07 01 01 01 01 01 02 04 03 b2 0c 01 05 42 77 1e fc 00")
 DOC_INFO = DeviceInfo(2, 2, 1000.0, (2**-12, 2**-13), 2.5, "PT-demo")
 DOC_COUNTS = np.array([[[120, -35], [0, 1000]], [[-1, 256], [32767, -32768]]], dtype=np.int16)
 
@@ -72,6 +75,46 @@ def test_worked_example_is_what_the_encoder_writes():
     assert body[:2] == b"PT" and body[2] == 1 and body[3] == KIND_FRAME
     assert struct.unpack_from("<IQH", body, 4) == (1, 1000, 16)
     assert struct.unpack_from("<I", body, len(body) - 4)[0] == zlib.crc32(body[:-4])
+
+
+def test_the_jaw_example_is_the_docs_and_the_encoders_and_its_gap_reaches_the_next_frames():
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
+    section = doc[doc.index("### JAW, seq 3"):]
+    start = section.index("```\n") + 4
+    wire = section[start:section.index("\n```", start)]
+    assert bytes.fromhex(wire) == DOC_JAW == encode_jaw(3250, 3, 2000)
+    body = cobs.decode(DOC_JAW[:-1])
+    assert body[3] == KIND_JAW and struct.unpack_from("<IQH", body, 4) == (3, 2000, 4)
+    assert struct.unpack_from("<I", body, 18)[0] == 3250
+    assert struct.unpack_from("<I", body, 22)[0] == zlib.crc32(body[:22]) == 0xFC1E7742
+    dec = StreamDecoder(synced=True)
+    later = encode_frame(DOC_COUNTS, 4, 3000)
+    events = dec.feed(DOC_HELLO + DOC_FRAME + DOC_JAW + later + encode_frame(DOC_COUNTS, 5, 4000), 1.0)
+    assert [type(e) for e in events] == [DeviceInfo, FrameBlock]
+    block = events[1]
+    assert block.seq.tolist() == [1, 4, 5]
+    assert np.isnan(block.jaw_gap_mm[0]) and block.jaw_gap_mm[1:].tolist() == [3.25, 3.25]  # from the JAW on
+    assert (dec.packets, dec.corrupt, dec.dropped) == (5, 0, 1)  # seq 2 (the STATUS) was not sent
+    # a frame block wholly before any JAW carries none; a new device's gap is unknown until its own
+    fresh = StreamDecoder(synced=True)
+    assert fresh.feed(DOC_HELLO + DOC_FRAME, 0.0)[1].jaw_gap_mm is None
+    other = DeviceInfo(2, 2, 500.0, (2**-12, 2**-13), 2.5, "PT-other")
+    events = dec.feed(encode_hello(other, 6, 4000) + encode_frame(DOC_COUNTS, 7, 5000), 2.0)
+    assert events[0] == other and events[1].jaw_gap_mm is None
+
+
+@pytest.mark.parametrize("payload, needle", [(b"\x01\x02", "JAW payload of 2 bytes"),
+                                             (struct.pack("<I", 100_001), "above 100000")])
+def test_a_bad_jaw_is_corrupt_and_the_gap_is_kept(payload, needle):
+    dec = StreamDecoder(synced=True)
+    dec.feed(DOC_HELLO + DOC_JAW, 0.0)
+    events = dec.feed(encode_packet(KIND_JAW, 4, 2500, payload) + encode_frame(DOC_COUNTS, 5, 3000), 1.0)
+    assert dec.corrupt == 1 and needle in dec.last_error
+    assert events[0].jaw_gap_mm.tolist() == [3.25]
+    with pytest.raises(ProtocolError):
+        encode_jaw(100_001, 0, 0)
 
 
 def f32(lo, hi, exclude_min=False):
