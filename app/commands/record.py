@@ -15,17 +15,22 @@ FIRST_FRAME_TIMEOUT_S = 10.0
 def register(sub) -> None:
     p = sub.add_parser(
         "record",
-        help="record a serial sensor into a log (.mcap)",
+        help="record a sensor (serial port, LSL stream, simulator) into a log (.mcap)",
         description=(
-            "Record the frames, state changes and STATUS packets of a protocol-v1 sensor on "
-            "--port into a Palpate log (MCAP), with the device file and calibration embedded, "
+            "Record the frames, state changes and STATUS packets of a sensor (--source SPEC, or "
+            "--port PATH for serial:PATH) into a Palpate log (MCAP), with the device file and "
+            "calibration embedded, "
             "and the alerts the feedback pipeline raises on it as events. Each line on standard "
             "input is a marker with that text; --marker-at adds markers at set times. Stops after "
             "--duration seconds of recording, or on Ctrl-C / SIGTERM; the log is flushed every "
             "0.1 s, so even a crash keeps all but the last moments."
         ),
     )
-    p.add_argument("--port", required=True, metavar="PATH", help="serial port of the sensor (or an emulator's link)")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--source", metavar="SPEC",
+                       help="serial:PATH, lsl:NAME (a PVDF stream, docs/lsl.md), sim:NAME or log:FILE")
+    which.add_argument("--port", metavar="PATH",
+                       help="serial port of the sensor or an emulator's link (= --source serial:PATH)")
     p.add_argument("--out", default=None, metavar="LOG",
                    help="log to write (default: a dated file in the user's data directory)")
     p.add_argument("--duration", type=duration_arg, default=None, metavar="S",
@@ -117,14 +122,20 @@ def _device_file_warning(device, info, device_file: str | None) -> str | None:
 def run(args) -> int:
     import queue
 
+    from app.backend import Backend
+    from app.choices import SourceKind, parse_source_spec
     from app.commands._logtools import AlertEvents
     from app.library import index_written_log
     from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import DeviceError, InvalidValueError
     from devices.log import Recorder
     from devices.outpath import check_output_path
-    from devices.serial_source import SerialSource
+    from devices.types import SourceState
     from feedback.pipeline import Pipeline
+
+    spec = args.source or f"serial:{args.port}"
+    kind, target = parse_source_spec(spec)
+    where = target if kind is SourceKind.SERIAL else spec
 
     if args.out is not None:
         check_output_path(args.out, "--out")
@@ -133,9 +144,12 @@ def run(args) -> int:
         raise InvalidValueError(f"--marker-at {late[0]}: after the end of the recording (--duration "
                                 f"{args.duration:g})")
     attachments, device, curve = _attachments(args.device_file, args.calibration)
-    kwargs = {} if args.baudrate is None else {"baudrate": args.baudrate}
-    source = SerialSource(args.port, **kwargs)
-    recorder = Recorder(args.out, label="palpate-record", source_name=f"serial:{args.port}",
+    if kind is SourceKind.SERIAL and args.baudrate is not None:
+        from devices.serial_source import SerialSource
+        source = SerialSource(target, baudrate=args.baudrate)
+    else:
+        source = Backend().open(spec).source
+    recorder = Recorder(args.out, label="palpate-record", source_name=spec,
                         attachments=attachments)
     alerts = AlertEvents(Pipeline(device, curve), recorder.log_event)
     scheduled = sorted(args.marker_at)
@@ -160,6 +174,8 @@ def run(args) -> int:
             block = source.read(timeout=0.05)
             if recorder.error is not None:
                 break
+            if getattr(source, "error", None):  # a source that gave up (e.g. a refused LSL stream)
+                raise DeviceError(source.error)
             if block is not None and len(block):
                 recorder.submit(block)
                 if alerts is not None:
@@ -179,7 +195,7 @@ def run(args) -> int:
                 if block is not None and len(block):
                     first_frame_at = now
                 elif now - t_start > FIRST_FRAME_TIMEOUT_S:
-                    raise DeviceError(f"{args.port}: no frames in {FIRST_FRAME_TIMEOUT_S:g} s "
+                    raise DeviceError(f"{where}: no frames in {FIRST_FRAME_TIMEOUT_S:g} s "
                                       f"(state {source.state.value}); nothing recorded")
                 continue
             if not warned:
@@ -198,6 +214,9 @@ def run(args) -> int:
                     break
             if args.duration is not None and now - first_frame_at >= args.duration:
                 break
+            if source.state is SourceState.STOPPED and (block is None or not len(block)):
+                stop_reason[0] = "source stopped"  # the end of a log
+                break
     except KeyboardInterrupt:
         if stop_reason[0] == "duration reached":
             stop_reason[0] = "interrupted"
@@ -211,7 +230,7 @@ def run(args) -> int:
         print(f"palpate record: error: {result.error}", file=sys.stderr)
         return 2
     if not result.created:
-        print(f"palpate record: error: {args.port}: no frames arrived; nothing recorded",
+        print(f"palpate record: error: {where}: no frames arrived; nothing recorded",
               file=sys.stderr)
         return 2
     if scheduled:
@@ -220,5 +239,5 @@ def run(args) -> int:
     counted = (f", {alerts.raised} alerts raised and {alerts.cleared} cleared" if alerts is not None
                else "; no alerts (the sensor is not the device file's device)")
     print(f"palpate record: wrote {result.frames} frames ({result.duration_s:.3f} s) from "
-          f"{args.port} to {result.path}{counted}")
+          f"{where} to {result.path}{counted}")
     return 0
