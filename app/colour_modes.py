@@ -14,11 +14,12 @@ from typing import ClassVar
 
 import numpy as np
 
-from app.palette import FLAG_RGB, MODULUS_RANGE_KPA, colour_index, taxel_table, viridis
+from app.palette import FLAG_RGB, MODULUS_RANGE_KPA, colour_index, faded, taxel_table, viridis
 from devices.errors import InvalidValueError
 from feedback.types import Flag, TactileMap
 
-LEGEND_FLAGS = (Flag.NO_READING, Flag.SOFTER_THAN_MEASURABLE, Flag.STIFFER_THAN_MEASURABLE)
+LEGEND_FLAGS = (Flag.NO_READING, Flag.LIGHT_LOAD, Flag.SOFTER_THAN_MEASURABLE, Flag.STIFFER_THAN_MEASURABLE)
+_LEGEND_TEXT = {Flag.LIGHT_LOAD: "touched, too\nlittle load"}
 
 
 @dataclass(frozen=True)
@@ -40,13 +41,24 @@ class ColourMode:
         """uint8 RGB ``(rows * cols, 3)`` of a live map."""
         raise NotImplementedError
 
+    def shown_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
+        """What the jaw shows: ``taxel_rgb``, with held readings (a static grasp) faded."""
+        rgb = self.taxel_rgb(tmap, n_classes)
+        if tmap.held is not None:
+            held = np.asarray(tmap.held, dtype=bool).ravel()
+            rgb[held] = faded(rgb[held])
+        return rgb
+
     def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
         raise NotImplementedError
 
 
 def _flag_rows(n_classes: int) -> tuple[tuple[np.ndarray, str], ...]:
-    table = taxel_table(n_classes)
-    return tuple((table[n_classes + k], f.text.replace(" than ", " than\n")) for k, f in enumerate(LEGEND_FLAGS))
+    """The flags' swatches, and a faded mid-scale swatch for held readings."""
+    rows = tuple((np.round(np.array(FLAG_RGB[f]) * 255).astype(np.uint8),
+                  _LEGEND_TEXT.get(f, f.text.replace(" than ", " than\n"))) for f in LEGEND_FLAGS)
+    held = faded(taxel_table(n_classes)[n_classes // 2][None])[0]
+    return rows + ((held, "held (static\ngrasp), faded"),)
 
 
 class ClassColours(ColourMode):

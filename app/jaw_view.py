@@ -258,7 +258,7 @@ class JawView(QtWidgets.QWidget):
         if not tmap.live:
             self._grey_out()
             return
-        g.set_colours(self._colours.taxel_rgb(tmap, len(self.class_names)))
+        g.set_colours(self._colours.shown_rgb(tmap, len(self.class_names)))
         g.set_protrusion(tmap.tooth_protrusion)
         self._set_no_data(False)
 

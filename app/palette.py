@@ -18,11 +18,15 @@ NO_READING_RGB = (0.62, 0.62, 0.62)
 SOFTER_RGB = (0.97, 0.97, 0.97)
 STIFFER_RGB = (0.05, 0.05, 0.05)
 NO_DATA_RGB = (0.30, 0.30, 0.33)
+LIGHT_LOAD_RGB = (0.80, 0.71, 0.55)  # tan: touched, too lightly to read (not in viridis, not a grey)
+HELD_MIX = 0.45  # a held reading's colour mixed this far towards HELD_RGB: the same hue, faded
+HELD_RGB = (0.5, 0.5, 0.5)
 # the pair a screenshot comparison needs: flag -> colour
 FLAG_RGB = {
     Flag.NO_READING: NO_READING_RGB,
     Flag.SOFTER_THAN_MEASURABLE: SOFTER_RGB,
     Flag.STIFFER_THAN_MEASURABLE: STIFFER_RGB,
+    Flag.LIGHT_LOAD: LIGHT_LOAD_RGB,
 }
 
 
@@ -42,9 +46,17 @@ def class_colours(n_classes: int) -> np.ndarray:
 
 
 def taxel_table(n_classes: int) -> np.ndarray:
-    """uint8 RGB table indexed by ``colour_index``: classes, then the three flags, then no data."""
-    rgb = np.vstack([class_colours(n_classes), NO_READING_RGB, SOFTER_RGB, STIFFER_RGB, NO_DATA_RGB])
+    """uint8 RGB table indexed by ``colour_index``: classes, three flags, no data, then light load."""
+    rgb = np.vstack([class_colours(n_classes), NO_READING_RGB, SOFTER_RGB, STIFFER_RGB, NO_DATA_RGB,
+                     LIGHT_LOAD_RGB])
     return np.round(rgb * 255).astype(np.uint8)
+
+
+def faded(rgb: np.ndarray) -> np.ndarray:
+    """uint8 RGB of held readings: their colour mixed towards grey, so a held taxel reads as its
+    class (or modulus) but plainly not a fresh reading."""
+    mixed = (1.0 - HELD_MIX) * np.asarray(rgb, dtype=float) + HELD_MIX * 255.0 * np.asarray(HELD_RGB)
+    return np.round(mixed).astype(np.uint8)
 
 
 def colour_index(class_index: np.ndarray, flag: np.ndarray, n_classes: int) -> np.ndarray:
@@ -55,6 +67,7 @@ def colour_index(class_index: np.ndarray, flag: np.ndarray, n_classes: int) -> n
     idx = np.where(flag == Flag.NO_READING, n_classes, idx)
     idx = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, n_classes + 1, idx)
     idx = np.where(flag == Flag.STIFFER_THAN_MEASURABLE, n_classes + 2, idx)
+    idx = np.where(flag == Flag.LIGHT_LOAD, n_classes + 4, idx)
     bad = (flag == Flag.OK) & (class_index < 0)
     return np.where(bad, n_classes, idx)
 

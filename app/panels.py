@@ -135,8 +135,10 @@ class TaxelPanel(QtWidgets.QGroupBox):
             return
         flag = Flag(int(tmap.flag[r, c]))
         mod, lo, hi = (float(a[r, c]) for a in (tmap.modulus_kpa, tmap.modulus_lo_kpa, tmap.modulus_hi_kpa))
+        age = float(tmap.held_age_s[r, c]) if tmap.held_age_s is not None else math.nan
+        held = f"  held {age:.1f} s" if math.isfinite(age) else ""
         if flag is Flag.OK:
-            self.labels["modulus"].setText(f"{mod:.3g} kPa  [{_fmt(lo, '.3g')} - {_fmt(hi, '.3g')}]")
+            self.labels["modulus"].setText(f"{mod:.3g} kPa  [{_fmt(lo, '.3g')} - {_fmt(hi, '.3g')}]{held}")
             ci = int(tmap.class_index[r, c])
             self.labels["class"].setText(self.class_names[ci] if 0 <= ci < len(self.class_names) else str(ci))
         else:

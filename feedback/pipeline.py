@@ -43,9 +43,9 @@ from feedback.classes import load_classes
 from feedback.cues import CueDecider, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
+from feedback.map_readings import ReadingStage
 from feedback.model import ToothTable
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
-from feedback.reading import read_modulus
 from feedback.stream_clock import StreamClock
 from feedback.thickness import ThicknessTracker
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
@@ -98,15 +98,17 @@ class Pipeline:
         if device is not None:
             self.file_device = device  # as the device file says; self.device may be equilibrated
             self._use_device(device)
-            self._thickness = ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm)
-            self._tooth = ToothTable(device.area_ratio, float(self.curve.flexibility))
+            self._readings = ReadingStage(
+                self.curve, ToothTable(device.area_ratio, float(self.curve.flexibility)),
+                ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm), self.settings,
+                (device.rows, device.cols))
             self.alerts.set_context(self._alert_context(device))
         else:
             self._window.reset()
         shape = (self.device.rows, self.device.cols)
         self._shape = shape
         self._frames = 0
-        self._thickness.reset()
+        self._readings.reset()
         self._hop_index = 0
         self._class = np.full(shape, NO_CLASS, dtype=np.int8)
         self._clock = StreamClock()
@@ -273,31 +275,10 @@ class Pipeline:
         st = self.settings
         k = len(hops.times_s)
         shape = (k, *self._shape)
-        gate, slope, se = hops.gate, hops.slope, hops.se
-        ratio = np.full(shape, np.nan)
-        ratio_se = np.full(shape, np.nan)
-        modulus = np.full(shape, np.nan)
-        lo = np.full(shape, np.nan)
-        hi = np.full(shape, np.nan)
-        tooth = np.full(shape, np.nan)
-        extrapolated = np.zeros(shape, dtype=bool)
-        flag = np.full(shape, int(Flag.NO_READING), dtype=np.int8)
-        thickness = self._thickness.update(hops.jaw_force_n, hops.jaw_gap_mm)
-        if gate.any():
-            r, e = slope[gate], se[gate]
-            ratio[gate] = r
-            ratio_se[gate] = e
-            per_hop = np.array([(t.mm, t.sd_mm) for t in thickness])
-            thick_mm = np.broadcast_to(per_hop[:, 0, None, None], shape)[gate]
-            thick_sd = np.broadcast_to(per_hop[:, 1, None, None], shape)[gate]
-            est = read_modulus(self.curve, r, e, thickness_mm=thick_mm, thickness_sd_mm=thick_sd,
-                               interval_z=st.interval_z)
-            flag[gate] = est.flag
-            modulus[gate] = est.modulus_kpa
-            lo[gate] = est.lo_kpa
-            hi[gate] = est.hi_kpa
-            extrapolated[gate] = est.extrapolated
-            tooth[gate] = self._tooth(r)
+        rd = self._readings.read(hops)  # readings, held readings and why a taxel has none
+        ratio, ratio_se, modulus, lo, hi, tooth, flag = (rd.ratio, rd.ratio_se, rd.modulus, rd.lo, rd.hi,
+                                                         rd.tooth, rd.flag)
+        extrapolated, held, held_age, thickness = rd.extrapolated, rd.held, rd.held_age_s, rd.thickness
         contact = hops.contact
         live = self._state.is_live
         rigid_n = np.where(hops.latched, np.nan, hops.forces[:, 0])
@@ -306,7 +287,7 @@ class Pipeline:
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
-                  amplitude, invalid, extrapolated):
+                  amplitude, invalid, extrapolated, held, held_age):
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         if (flag == Flag.OK).any() or (self._class != NO_CLASS).any():
@@ -364,6 +345,8 @@ class Pipeline:
                 device_time_s=float(device_s[i]),
                 extrapolated=extrapolated[i],
                 thickness=thickness[i],
+                held=held[i],
+                held_age_s=held_age[i],
             ))
         return maps
 

@@ -53,6 +53,10 @@ class PipelineSettings:
     interval_z: float = 1.96
     contact_on_n: float = 0.02
     contact_off_n: float = 0.01
+    # a taxel with no reading that carries at least this quasi-static force and dynamic amplitude
+    # (about 30 and 7 times the films' noise) is "in contact, too little load to read", not untouched
+    light_contact_n: float = 0.005
+    light_amplitude_n: float = 0.001
     leak_s: float = 10.0
     auto_tare_s: float = 2.0
     offset_settle_tau: float = 4.0
@@ -62,6 +66,7 @@ class PipelineSettings:
 
     def __post_init__(self) -> None:
         for name in ("window_s", "hop_s", "min_amplitude_n", "contact_on_n", "contact_off_n",
+                     "light_contact_n", "light_amplitude_n",
                      "leak_s", "auto_tare_s", "quiet_amplitude_n", "offset_settle_tau"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):

@@ -22,6 +22,7 @@ class Flag(enum.IntEnum):
     NO_READING = 1
     SOFTER_THAN_MEASURABLE = 2
     STIFFER_THAN_MEASURABLE = 3
+    LIGHT_LOAD = 4  # touching: the tissue loads the taxel, too little to read (no reading otherwise)
 
     @property
     def text(self) -> str:
@@ -33,6 +34,7 @@ FLAG_TEXT = {
     Flag.NO_READING: "no reading",
     Flag.SOFTER_THAN_MEASURABLE: "softer than measurable",
     Flag.STIFFER_THAN_MEASURABLE: "stiffer than measurable",
+    Flag.LIGHT_LOAD: "in contact, too little load to read",
 }
 
 NO_CLASS = -1  # class_index of a taxel whose flag is not OK
@@ -147,6 +149,10 @@ class TactileMap:
     # and the thickness the moduli were inverted with (feedback.thickness.Thickness).
     extrapolated: np.ndarray | None = None
     thickness: object = None
+    # Held readings on a static grasp (feedback/map_readings.py): the taxel shows its last reading
+    # while contact persists without a new one; its age in s (NaN where not held).
+    held: np.ndarray | None = None
+    held_age_s: np.ndarray | None = None
 
     def modulus_or_bound_kpa(self) -> np.ndarray:
         """Modulus (kPa) where in range, -inf softer than measurable, +inf stiffer, NaN no reading.

@@ -104,6 +104,8 @@ class LogAnalysis:
         self._lo: list[np.ndarray] = []
         self._hi: list[np.ndarray] = []
         self._contact = np.zeros((self.rows, self.cols), np.int64)
+        self._jaw_maps = 0  # maps with the jaw on tissue, and per taxel those in which it carried load
+        self._loaded = np.zeros((self.rows, self.cols), np.int64)
         self._read = np.zeros((self.rows, self.cols), np.int64)  # in-range readings, of which extrapolated:
         self._extrapolated = np.zeros((self.rows, self.cols), np.int64)
         self.maps = 0
@@ -132,9 +134,15 @@ class LogAnalysis:
     def _add_map(self, m: TactileMap) -> None:
         self.maps += 1
         flag = np.asarray(m.flag)
+        # a held reading repeats an earlier window's: the report counts each window once
+        fresh = ~np.asarray(m.held, dtype=bool) if m.held is not None else np.ones(flag.shape, bool)
         # float32: an hour of windows at the 25 ms hop (144 000 x taxels x 3) is about 220 MB
-        self._moduli.append(m.modulus_or_bound_kpa().astype(np.float32))
-        ok = flag == Flag.OK
+        self._moduli.append(np.where(fresh, m.modulus_or_bound_kpa(), np.nan).astype(np.float32))
+        ok = (flag == Flag.OK) & fresh
+        contact = np.asarray(m.contact, dtype=bool)
+        if contact.any():  # the jaw holds tissue: which taxels it loads
+            self._jaw_maps += 1
+            self._loaded += contact | (flag == Flag.LIGHT_LOAD) | ~fresh
         if m.thickness is not None:
             self._thickness_last = m.thickness
             if ok.any():
@@ -165,6 +173,8 @@ class LogAnalysis:
         flag[np.isfinite(median)] = Flag.OK
         flag[median == -np.inf] = Flag.SOFTER_THAN_MEASURABLE
         flag[median == np.inf] = Flag.STIFFER_THAN_MEASURABLE
+        # never read, but loaded in most maps while the jaw held tissue: touched, too lightly to read
+        flag[(readings == 0) & (2 * self._loaded > self._jaw_maps) & (self._jaw_maps > 0)] = Flag.LIGHT_LOAD
         modulus = np.where(flag == Flag.OK, median, np.nan)
         modulus = modulus.astype(np.float64)
         klass = self.classes.classify(modulus, flag)
@@ -184,6 +194,8 @@ class LogAnalysis:
                     # most of its readings lay beyond the calibration's samples (interval widened)
                     "extrapolated": bool(flag[r, c] == Flag.OK and 2 * self._extrapolated[r, c] > self._read[r, c]),
                     "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
+                    # of the maps with the jaw on tissue, those in which this taxel carried load
+                    "loaded_fraction": (float(self._loaded[r, c]) / self._jaw_maps) if self._jaw_maps else 0.0,
                 })
         return {
             "maps": self.maps,

@@ -67,7 +67,8 @@ def run(args) -> int:
     if result.get("thickness"):
         print(f"{result['thickness']['text']} (the moduli are for tissue this thick)")
     grid = {(t["row"], t["col"]): t for t in result["taxels"]}
-    print("median modulus, kPa (rows along the jaw; '-' no reading, '<' softer, '>' stiffer):")
+    print("median modulus, kPa (rows along the jaw; '-' no reading, '~' in contact, too little load to read, "
+          "'<' softer, '>' stiffer):")
     for r in range(rows):
         cells = []
         for c in range(cols):
@@ -75,8 +76,8 @@ def run(args) -> int:
             if t["modulus_kpa"] is not None:
                 cells.append(f"{t['modulus_kpa']:7.1f}")
             else:
-                cells.append({"softer than measurable": "      <",
-                              "stiffer than measurable": "      >"}.get(t["flag"], "      -"))
+                cells.append({"softer than measurable": "      <", "stiffer than measurable": "      >",
+                              "in contact, too little load to read": "      ~"}.get(t["flag"], "      -"))
         print(f"  {r:2d} " + " ".join(cells))
     classes: dict[str, int] = {}
     for t in result["taxels"]:

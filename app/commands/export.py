@@ -93,7 +93,7 @@ def _windows(rec, f, progress) -> int:
     names = pipeline.classes.names
     w = csv.writer(f, lineterminator="\n")
     w.writerow(["t_s", "device_time_s", "row", "col", "contact", "rigid_force_n", "total_force_n", "force_ratio",
-                "modulus_kpa", "lo_kpa", "hi_kpa", "class", "flag"])
+                "modulus_kpa", "lo_kpa", "hi_kpa", "class", "flag", "held_age_s", "thickness_mm"])
     rows, cols = pipeline.device.rows, pipeline.device.cols
     rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     n = 0
@@ -108,8 +108,9 @@ def _windows(rec, f, progress) -> int:
                 _fmt(m.rigid_force_n), _fmt(m.total_force_n), _fmt(m.force_ratio),
                 _fmt(m.modulus_kpa), _fmt(m.modulus_lo_kpa), _fmt(m.modulus_hi_kpa),
                 ["" if k == NO_CLASS else names[k] for k in klass.tolist()],
-                [Flag(int(x)).text for x in flags.tolist()], strict=True)
-            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row] for row in cols_out)
+                [Flag(int(x)).text for x in flags.tolist()], _fmt(m.held_age_s), strict=True)
+            thickness = "" if m.thickness is None else f"{m.thickness.mm:.4g}"
+            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row, thickness] for row in cols_out)
             n += rows * cols
         progress(float(t_s[-1]) / duration)
     return n

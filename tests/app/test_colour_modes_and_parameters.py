@@ -82,3 +82,26 @@ def test_parameters_fall_back_check_persist_and_notify():
     with pytest.raises(InvalidValueError, match="colour_mode"):
         p.set("colour_mode", "rainbow")
     assert p["overforce_threshold_n"] == 22.0 and seen == [12.0, 22.0]
+
+
+@pytest.mark.parametrize("name", list(COLOUR_MODES))
+def test_held_readings_are_drawn_faded_and_light_load_in_its_own_colour(name):
+    import dataclasses
+
+    from app.palette import faded
+
+    tmap = fake_map()
+    held = np.zeros(np.shape(tmap.flag), bool)
+    held[::2] = True
+    flag = np.asarray(tmap.flag).copy()
+    flag[1, :] = Flag.LIGHT_LOAD
+    mode = COLOUR_MODES[name]
+    plain = mode.taxel_rgb(dataclasses.replace(tmap, flag=flag), 3)
+    shown = mode.shown_rgb(dataclasses.replace(tmap, flag=flag, held=held), 3)
+    h = held.ravel()
+    assert (shown[~h] == plain[~h]).all() and (shown[h] == faded(plain[h])).all()
+    assert (shown[h] != plain[h]).any(axis=1).all()  # every held taxel looks different from a fresh one
+    light = (flag.ravel() == Flag.LIGHT_LOAD) & ~h
+    assert (plain[light] == np.round(np.array(FLAG_RGB[Flag.LIGHT_LOAD]) * 255)).all()
+    labels = [label for _rgb, label in mode.legend(["soft", "medium", "hard"], ["", "", ""]).rows]
+    assert any("too" in x and "load" in x for x in labels) and any("held" in x for x in labels)

@@ -214,3 +214,39 @@ def test_review_mode_on_a_live_source_says_what_streams(make_window, backend, qt
     text = w.review.path.text()
     assert "no log open" not in text and "liver-with-tumour" in text
     assert w.review.events.count() == 0 and w.review.timeline.duration_s == 0.0
+
+
+def test_a_static_grasp_shows_held_readings_faded_and_says_how_old(make_window, backend, qtbot, tmp_path):
+    import numpy as np
+
+    from app.palette import faded
+    from app.window import image_array
+
+    log = tmp_path / "static.mcap"
+    proc = subprocess.run([sys.executable, "-m", "app", "simulate", "--tissue", "rubber-sample-3", "--position-mm",
+                           "30", "15", "--duration", "5", "--hold", "--vibration-n", "0", "--out", str(log)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    w = make_window(backend, source=f"log:{log}")
+    w.view.set_camera("top")
+    if not w.review.logic.replay.playing:
+        w.review.logic.play(True)
+    w.select_taxel((8, 4))
+
+    def holding():
+        m = w.session.latest if w.session is not None else None
+        return m is not None and m.live and m.held is not None and bool(np.asarray(m.held).all())
+    qtbot.waitUntil(holding, timeout=15000)
+    w.timer.stop()
+    w.tick()
+    qtbot.waitUntil(lambda: " held " in w.taxel_panel.labels["modulus"].text(), timeout=3000)
+    assert "kPa" in w.taxel_panel.labels["modulus"].text()
+    m = w.session.latest
+    fresh = w.view._colours.taxel_rgb(m, len(w.view.class_names))
+    img = image_array(w.view.grab_image())
+    ratio = w.view.vtk_widget.devicePixelRatioF()
+    p = w.view.taxel_display_position(8, 4)
+    px = img[int(p.y() * ratio), int(p.x() * ratio)].astype(int)
+    want = faded(fresh[8 * m.info.cols + 4][None])[0].astype(int)
+    plain = fresh[8 * m.info.cols + 4].astype(int)
+    assert np.abs(px - want).max() < 40 and np.abs(px - want).max() < np.abs(px - plain).max(), (px, want, plain)
