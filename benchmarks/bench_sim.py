@@ -24,16 +24,26 @@ BLOCK_FRAMES = 10  # 10 ms at 1 kHz
 REPEATS = 3
 
 
-def _simulate(name: str, block_frames: int = BLOCK_FRAMES, **settings) -> tuple[float, np.ndarray, object]:
+def _phantom(name: str, **extra):
+    """A shipped phantom, or one with extra keys (stiffening, prony) on top of it."""
+    import dataclasses
+
+    from sim.phantoms import load_phantom
+
+    phantom = load_phantom(name)
+    return dataclasses.replace(phantom, **extra) if extra else phantom
+
+
+def _simulate(name: str, block_frames: int = BLOCK_FRAMES, phantom_keys: dict | None = None,
+              **settings) -> tuple[float, np.ndarray, object]:
     from sim.forward import TissueSimulator
     from sim.grasp import GraspProfile
-    from sim.phantoms import load_phantom
 
     best = float("inf")
     counts = None
     sim = None
     for _ in range(REPEATS):
-        sim = TissueSimulator(load_phantom(name), profile=GraspProfile(), seed=0, **settings)
+        sim = TissueSimulator(_phantom(name, **(phantom_keys or {})), profile=GraspProfile(), seed=0, **settings)
         n = int(SECONDS * sim.info.sample_rate_hz)
         start = time.perf_counter()
         blocks = [sim.generate(block_frames) for _ in range(n // block_frames)]
@@ -66,7 +76,9 @@ def main() -> None:
     sim_s, counts, info = _simulate("liver-with-tumour")
     big_s, _, _ = _simulate("liver-with-tumour", block_frames=100)
     pulse_s, _, _ = _simulate("artery-under-fat")
-    nonlin_s, _, _ = _simulate("liver-with-tumour", nonlinearity=1.0)
+    nonlin_s, _, _ = _simulate("liver-with-tumour", phantom_keys={"stiffening": "neo-hookean"})
+    prony_s, _, _ = _simulate("liver-with-tumour", phantom_keys={"prony": ((0.5, 0.05),)})
+    ideal_s, _, _ = _simulate("liver-with-tumour", film_mismatch=0.0, tau_mismatch=0.0)
     pipe_s = _pipeline(info, counts)
     pipe_x = SECONDS / pipe_s
     print(f"# {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz, {SECONDS:g} s of frames in "
@@ -75,7 +87,9 @@ def main() -> None:
     for label, seconds in (("simulator, static phantom (liver-with-tumour)", sim_s),
                            ("simulator, static phantom, 100-frame blocks", big_s),
                            ("simulator, pulsing vessel (artery-under-fat)", pulse_s),
-                           ("simulator, strain stiffening (nonlinearity=1)", nonlin_s)):
+                           ("simulator, strain stiffening (neo-Hookean)", nonlin_s),
+                           ("simulator, viscoelastic (one Prony branch)", prony_s),
+                           ("simulator, ideal films (one time constant)", ideal_s)):
         x = SECONDS / seconds
         print(f"{label}: {x:.1f} x real time (ratio {x / pipe_x:.2f} vs baseline)")
 
