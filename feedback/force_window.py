@@ -44,6 +44,7 @@ class ClosedHops:
     gate: np.ndarray
     jaw_force_n: np.ndarray  # (k, hop) the jaw's total force at each frame, up to a constant (N; no leak)
     jaw_gap_mm: np.ndarray  # (k, hop) the jaw gap at each frame (NaN: none reported)
+    window_full: np.ndarray  # (k,) the window had its full length (else no gate could pass: filling)
 
 
 class ForceWindow:
@@ -246,7 +247,7 @@ class ForceWindow:
         jaw_force = (self._jaw_force + np.cumsum(steps)).reshape(k, -1)
         self._jaw_last, self._jaw_force = float(jaw_counts[-1, -1, 0]), float(jaw_force[-1, -1])
         return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
-                          slope_counts * scale, se_counts * scale, r2, amplitude, gate, jaw_force, gaps_mm)
+                          slope_counts * scale, se_counts * scale, r2, amplitude, gate, jaw_force, gaps_mm, full)
 
     def _reconstruction_terms(self, hop_sums: np.ndarray, last_held: np.ndarray) -> tuple[np.ndarray, ...]:
         """Per-hop terms of the inverse high-pass that do not depend on its running state.

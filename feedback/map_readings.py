@@ -15,7 +15,8 @@ For the hops a block closes (``feedback.force_window.ClosedHops``), all at once:
    loads (in contact, or a quasi-static force of at least ``light_contact_n``
    with a dynamic amplitude of at least ``light_amplitude_n``: far above the
    films' noise, below what the gate can read) is ``Flag.LIGHT_LOAD``, "in
-   contact, too little load to read"; a taxel the tissue does not load stays
+   contact, too little load to read"; a taxel the tissue does not load, or any
+   taxel while the window is still filling (a new stream, after a gap), stays
    ``Flag.NO_READING``.
 """
 
@@ -64,6 +65,12 @@ class ReadingStage:
         self._has = np.zeros(self.shape, dtype=bool)  # a fresh reading since contact began
         self._last = {name: np.full(self.shape, np.nan) for name in _KEPT}
 
+    def end_held(self) -> None:
+        """The link was down: whether the jaw stayed in contact is unknown, so no reading is held over it."""
+        self._has[:] = False
+        for value in self._last.values():
+            value[:] = np.nan
+
     def read(self, hops: ClosedHops) -> HopReadings:
         st = self.settings
         k = len(hops.times_s)
@@ -87,6 +94,7 @@ class ReadingStage:
         out, held, age = self._hold(fresh, gate, hops.contact & ~hops.invalid)
         flag = out["flag"].astype(np.int8)
         loaded = hops.contact | ((hops.forces[:, 1] >= st.light_contact_n) & (hops.amplitude_n >= st.light_amplitude_n))
+        loaded &= hops.window_full[:, None, None]  # a window still filling says nothing about the load
         flag[(flag == Flag.NO_READING) & loaded & ~hops.invalid] = Flag.LIGHT_LOAD
         return HopReadings(out["ratio"], out["ratio_se"], out["modulus"], out["lo"], out["hi"], out["tooth"],
                            flag, out["extrapolated"].astype(bool), held, age, thickness)

@@ -172,7 +172,8 @@ class Pipeline:
         stream's first frame); ``t_s_at(time.monotonic())`` extrapolates it from the last block.
         Call it again on every poll while the source is lost: the sensor-lost cue
         repeats. Back to streaming, the window starts afresh (no reading for one
-        window) and the next map clears the sensor-lost alert.
+        window, and no reading held over the gap) and the next map clears the
+        sensor-lost alert.
         """
         if not isinstance(state, SourceState):
             raise InvalidValueError(f"state must be a SourceState, got {state!r}")
@@ -183,6 +184,7 @@ class Pipeline:
         if state.is_live:
             if not was_live:
                 self._window.restart()
+                self._readings.end_held()
             return None
         if state in (SourceState.STALLED, SourceState.DISCONNECTED):
             upd = self.alerts.set_sensor_lost(True, t_s, dev, reason or state.value)

@@ -139,7 +139,7 @@ def noise_sweep(noise_counts=(0.0, 1.0, 3.0, 10.0, 30.0), moduli_kpa=(10.0, 30.0
     """Modulus error against ADC noise on both films, 10 Hz vibration (0.2 N preload, 0.05 N).
 
     Returns rows ``(noise_counts, modulus_kpa, median |error| %, p90 |error| %,
-    share of taxel-hops with a reading)`` from 1 s on (after the press and one window).
+    share of taxel-hops with a fresh reading, not a held one)`` from 1 s on (after the press and one window).
     """
     from feedback.calibration import load_calibration
     from feedback.device_config import load_device_config
@@ -156,7 +156,8 @@ def noise_sweep(noise_counts=(0.0, 1.0, 3.0, 10.0, 30.0), moduli_kpa=(10.0, 30.0
             counts = film_counts(dev, ratio, total, noise_counts=sigma, seed=seed)
             maps = Pipeline(dev, curve).process(counts)
             tail = [m for m in maps if m.t_s >= 1.0]  # after the press and one window
-            est = np.stack([m.modulus_kpa for m in tail])
+            # fresh readings only: a held one repeats the last window that passed the gate
+            est = np.stack([np.where(m.held, np.nan, m.modulus_kpa) for m in tail])
             err = np.abs(est[np.isfinite(est)] / e - 1.0) * 100.0
             share = float(np.isfinite(est).mean())
             med = float(np.median(err)) if err.size else float("nan")

@@ -98,17 +98,21 @@ def test_gate_no_contact_pure_noise_and_static_load():
     _, maps = run(film_counts(DEV, ratio, np.zeros(n), noise_counts=20.0, seed=1))
     assert all((m.flag == Flag.NO_READING).all() and not m.contact.any() for m in maps)
     assert all((m.class_index == NO_CLASS).all() for m in maps)
-    # a static load: pressed in, then held; once the amplifier has forgotten it, no reading
+    # a static load: pressed in, then held; once the amplifier has forgotten it no window passes the
+    # gate, and each taxel keeps the reading of the press, marked held with its age
     hold = vibration_force_n(n, RATE, 0.3, 0.0, ramp_s=0.5)
     _, maps = run(film_counts(DEV, ratio, hold))
     last = maps[-1]
-    assert last.contact.all() and (last.flag == Flag.NO_READING).all()
-    assert np.isnan(last.modulus_kpa).all() and (last.amplitude_n < 0.003).all()
-    # pure noise on a held load: enough amplitude, no correlation -> no reading
+    assert last.contact.all() and (last.amplitude_n < 0.003).all()
+    assert last.held.all() and (last.flag == Flag.OK).all() and (last.held_age_s > 5.0).all()
+    assert np.allclose(last.modulus_kpa, 50.0, rtol=0.05)
+    fresh = [m for m in maps if m.held is not None and not m.held.any() and (m.flag == Flag.OK).all()]
+    assert fresh and fresh[-1].t_s < 5.0  # from the press and the amplifier's decay after it, none since
+    # pure noise on a held load: enough amplitude, no correlation -> no new reading (the press's is held)
     _, maps = run(film_counts(DEV, ratio, hold, noise_counts=25.0, seed=2))
     last = maps[-1]
     assert last.contact.all() and (last.amplitude_n >= 0.003).all()
-    assert (last.quality_r2 < 0.8).all() and (last.flag == Flag.NO_READING).all()
+    assert (last.quality_r2 < 0.8).all() and last.held.all() and (last.held_age_s > 5.0).all()
 
 
 def _stream():
