@@ -94,7 +94,7 @@ class ReadingStage:
         out, held, age = self._hold(fresh, gate, hops.contact & ~hops.invalid)
         flag = out["flag"].astype(np.int8)
         loaded = hops.contact | ((hops.forces[:, 1] >= st.light_contact_n) & (hops.amplitude_n >= st.light_amplitude_n))
-        loaded &= hops.window_full[:, None, None]  # a window still filling says nothing about the load
+        loaded &= hops.window_full  # a window still filling says nothing about the load
         flag[(flag == Flag.NO_READING) & loaded & ~hops.invalid] = Flag.LIGHT_LOAD
         return HopReadings(out["ratio"], out["ratio_se"], out["modulus"], out["lo"], out["hi"], out["tooth"],
                            flag, out["extrapolated"].astype(bool), held, age, thickness)
