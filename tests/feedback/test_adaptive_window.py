@@ -111,14 +111,15 @@ def test_the_restarts_do_not_depend_on_chopping(cut):
 def test_a_restarted_window_reports_its_larger_error_honestly():
     _, maps = _maps(_step_counts(), PipelineSettings())
     t_step = STEP_FRAME / RATE
-    short = next(m for m in maps if m.t_s > t_step and np.isfinite(m.force_ratio_se).any())
+    # the first fresh readings of the restarted windows (until then each taxel holds its last reading)
+    short = next(m for m in maps if m.t_s > t_step and (np.isfinite(m.force_ratio_se) & ~m.held).any())
+    fresh = np.isfinite(short.modulus_kpa) & ~short.held
     settled = [m for m in maps if m.t_s > 5.0][-1]
     # four hops hold a fifth of the full window: the slope's error is about sqrt(5) larger
-    ratio = np.nanmedian(short.force_ratio_se) / np.nanmedian(settled.force_ratio_se)
+    ratio = np.nanmedian(np.asarray(short.force_ratio_se)[fresh]) / np.nanmedian(settled.force_ratio_se)
     assert 1.5 < ratio < 4.0
     assert (np.asarray(short.modulus_hi_kpa) - np.asarray(short.modulus_lo_kpa) >=
-            np.asarray(settled.modulus_hi_kpa) - np.asarray(settled.modulus_lo_kpa))[
-        np.isfinite(short.modulus_kpa)].mean() > 0.9
+            np.asarray(settled.modulus_hi_kpa) - np.asarray(settled.modulus_lo_kpa))[fresh].mean() > 0.9
 
 
 def test_settings_are_checked():
