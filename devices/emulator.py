@@ -4,7 +4,10 @@
 slave's name at ``link_path`` and streams HELLO (first, then every
 ``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator`` (each
 frame stamped with its sample time and written at most ``send_period_s``, 2 ms,
-after it, as a USB device sends in frames), and STATUS on request. The link
+after it, as a USB device sends in frames), JAW before a FRAME whose jaw gap
+differs by 1 um or more from the last one sent and after every HELLO (when the
+generator reports a gap: ``last_jaw_gaps_mm``, as a ``TissueSimulator`` does),
+and STATUS on request. The link
 can be opened before the generator exists (``open_link``: a simulator that
 takes seconds to build does not delay the port). The pty is written as a USB
 device is drained: as much as the kernel takes at once (it holds about 20 KB
@@ -15,8 +18,8 @@ oldest whole packets (never part of one), counted in ``packets_dropped``. Faults
 STATUS) can be injected for tests and demos, immediately (``inject``) or on a
 schedule (``faults=[Fault(...)]``). The pty itself is ``devices.pty_link``.
 
-``SyntheticGenerator`` is the built-in signal (see its docstring and
-``docs/protocol.md``).
+``SyntheticGenerator`` (``devices/synthetic.py``, importable from here too) is
+the built-in signal (see its docstring and ``docs/protocol.md``).
 """
 
 from __future__ import annotations
@@ -31,65 +34,14 @@ import numpy as np
 
 from devices.errors import InvalidValueError
 from devices.faults import Fault
-from devices.protocol import encode_frames, encode_hello, encode_status
+from devices.protocol import MAX_JAW_GAP_UM, encode_frames, encode_hello, encode_jaw, encode_status
 from devices.pty_link import PtyLink, TxFifo
+from devices.synthetic import SyntheticGenerator, default_info
 from devices.types import DeviceInfo, FrameGenerator
 
+__all__ = ["Emulator", "Fault", "SyntheticGenerator", "default_info"]
+
 MIN_TX_FIFO_BYTES = 32768
-
-
-class SyntheticGenerator:
-    """A documented stand-in for tissue: every taxel vibrates at ``vibration_hz``.
-
-    The total-force film (channel 1) sees ``amplitude_counts * sin(2 pi f t)``;
-    the rigid-element film (channel 0) sees the same times a force ratio that
-    varies over the array: ``ratio_min`` at the edges rising to ``ratio_max`` in
-    a Gaussian bump (a hard inclusion) centred at 60 % of the jaw's length and
-    the middle of its width, sigma 20 % of the array. Gaussian noise of
-    ``noise_counts`` rms is added to both channels (seeded, reproducible).
-    """
-
-    def __init__(
-        self,
-        info: DeviceInfo,
-        *,
-        vibration_hz: float = 10.0,
-        amplitude_counts: float = 8000.0,
-        ratio_min: float = 0.08,
-        ratio_max: float = 0.45,
-        noise_counts: float = 20.0,
-        seed: int = 0,
-    ) -> None:
-        self._info = info
-        self.vibration_hz = vibration_hz
-        self.amplitude_counts = amplitude_counts
-        self.noise_counts = noise_counts
-        r = (np.arange(info.rows) + 0.5) / info.rows
-        c = (np.arange(info.cols) + 0.5) / info.cols
-        d2 = (r[:, None] - 0.6) ** 2 + (c[None, :] - 0.5) ** 2
-        self.ratio = ratio_min + (ratio_max - ratio_min) * np.exp(-d2 / (2 * 0.2**2))
-        self._rng = np.random.default_rng(seed)
-        self._next = 0
-
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
-
-    def generate(self, n: int) -> np.ndarray:
-        t_s = (self._next + np.arange(n)) / self._info.sample_rate_hz
-        self._next += n
-        total = self.amplitude_counts * np.sin(2 * np.pi * self.vibration_hz * t_s)
-        out = np.empty((n, self._info.rows, self._info.cols, 2))
-        out[..., 1] = total[:, None, None]
-        out[..., 0] = total[:, None, None] * self.ratio
-        if self.noise_counts:
-            out += self._rng.normal(0.0, self.noise_counts, out.shape)
-        return np.clip(np.rint(out), -32768, 32767).astype(np.int16)
-
-
-def default_info(rows: int = 16, cols: int = 8, rate_hz: float = 1000.0) -> DeviceInfo:
-    """The emulator's DeviceInfo: a 16 x 8 array at 1 kHz, 2.5 mm pitch, 16-bit ADC over +-5 V."""
-    return DeviceInfo(rows, cols, float(rate_hz), (5.0 / 32768, 5.0 / 32768), 2.5, "palpate-emulator")
 
 
 class Emulator:
@@ -218,6 +170,7 @@ class Emulator:
         pending_flips = pending_drops = 0
         resume_s = 0.0
         reopen_s = None
+        jaw_um: int | None = None  # the gap the host was last told (a generator with a jaw encoder)
         while not self._stop.is_set():
             now = time.monotonic()
             faults = self._due_faults(now - start_s)
@@ -250,6 +203,7 @@ class Emulator:
                 frame_index = 0
                 seq = 0
                 next_hello_s = now
+                jaw_um = None
                 continue
             due = int((now - self.epoch_monotonic_s) * rate) + 1 - frame_index
             if now < resume_s:
@@ -262,6 +216,9 @@ class Emulator:
                 out += encode_hello(info, seq, _device_time_us(frame_index, rate))
                 seq += 1
                 next_hello_s = now + self._hello_interval_s
+                if jaw_um is not None:  # with every HELLO, for a host that joins mid-stream
+                    out += encode_jaw(jaw_um, seq, _device_time_us(frame_index, rate))
+                    seq += 1
             if due > 0:
                 due = min(due, max(1, int(rate * 0.1)))
                 counts = np.ascontiguousarray(self.generator.generate(due), dtype="<i2")
@@ -270,8 +227,22 @@ class Emulator:
                         f"generator returned shape {counts.shape}, expected {(due, *info.shape)}"
                     )
                 times = np.rint((frame_index + np.arange(due)) * (1e6 / rate)).astype(np.uint64)
-                out += encode_frames(counts, seq, times)
-                seq += due
+                gaps = _gaps_um(self.generator, due)
+                start = 0  # frames from here on not yet encoded
+                for i in () if gaps is None else np.flatnonzero(gaps >= 0):
+                    if gaps[i] == jaw_um:
+                        continue
+                    # the gap moved by 1 um or more: the frames before it, then a JAW
+                    if i > start:
+                        out += encode_frames(counts[start:i], seq, times[start:i])
+                        seq += i - start
+                        start = i
+                    jaw_um = int(gaps[i])
+                    out += encode_jaw(jaw_um, seq, int(times[i]))
+                    seq += 1
+                if start < due:
+                    out += encode_frames(counts[start:], seq, times[start:])
+                    seq += due - start
                 frame_index += due
                 self.frames_sent += due
             if out:
@@ -333,6 +304,16 @@ class Emulator:
             except (OSError, ValueError):
                 pass
         time.sleep(timeout_s)
+
+
+def _gaps_um(generator, n: int) -> np.ndarray | None:
+    """The jaw gap (whole um, -1 unknown) at each of the n frames just generated, if the generator has a jaw."""
+    gaps = getattr(generator, "last_jaw_gaps_mm", lambda: None)()
+    if gaps is None or len(gaps) != n:
+        return None
+    gaps = np.asarray(gaps, dtype=float)
+    um = np.clip(np.round(np.nan_to_num(gaps, nan=-1.0) * 1000.0), -1, MAX_JAW_GAP_UM)
+    return np.where(np.isfinite(gaps) & (gaps >= 0), um, -1).astype(np.int64)
 
 
 def _device_time_us(frame_index: int, rate_hz: float) -> int:

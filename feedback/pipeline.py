@@ -43,9 +43,9 @@ from feedback.classes import load_classes
 from feedback.cues import CueDecider, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
+from feedback.map_readings import ReadingStage
 from feedback.model import ToothTable
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
-from feedback.reading import read_modulus
 from feedback.stream_clock import StreamClock
 from feedback.thickness import ThicknessTracker
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
@@ -96,25 +96,19 @@ class Pipeline:
     def reset(self, device: DeviceConfig | None = None) -> None:
         """Forget all history: a new stream, or a new device (shape) when ``device`` is given."""
         if device is not None:
-            self.file_device = device  # as the device file says; self.device is equilibrated
-            self.equilibration_note: str | None = None
-            eq = getattr(self.curve, "equilibration", None)
-            if eq is not None:
-                try:
-                    device = eq.equilibrated(device)
-                except InvalidValueError as exc:
-                    self.equilibration_note = f"{exc}: not equilibrated"
-            self.device = device
-            self._thickness = ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm)
-            self._window = ForceWindow(device, self.settings)
-            self._tooth = ToothTable(device.area_ratio, float(self.curve.flexibility))
+            self.file_device = device  # as the device file says; self.device may be equilibrated
+            self._use_device(device)
+            self._readings = ReadingStage(
+                self.curve, ToothTable(device.area_ratio, float(self.curve.flexibility)),
+                ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm), self.settings,
+                (device.rows, device.cols))
             self.alerts.set_context(self._alert_context(device))
         else:
             self._window.reset()
         shape = (self.device.rows, self.device.cols)
         self._shape = shape
         self._frames = 0
-        self._thickness.reset()
+        self._readings.reset()
         self._hop_index = 0
         self._class = np.full(shape, NO_CLASS, dtype=np.int8)
         self._clock = StreamClock()
@@ -142,6 +136,23 @@ class Pipeline:
         """``t_s = 0`` at this device time (a log's first frame); ``seekable``: frames may jump back (replay)."""
         self._clock.reset(device_time_s, seekable)
 
+    def _use_device(self, device: DeviceConfig, note: str | None = None) -> None:
+        """Convert with ``device`` from the next frame on (a fresh signal stage)."""
+        self.device = device
+        self.equilibration_note = note  # None, or one line: applied to this device, or why not
+        self._window = ForceWindow(device, self.settings)
+
+    def _equilibrate_for(self, info) -> None:
+        """Apply the calibration's equilibration if it was measured on this device (instance and shape)."""
+        eq = getattr(self.curve, "equilibration", None)
+        if eq is None:
+            return
+        want = eq.applies_to(info)
+        if want != (self.device is not self.file_device):
+            self._use_device(eq.equilibrated(self.file_device) if want else self.file_device, eq.describe(info))
+        elif self.equilibration_note is None:
+            self.equilibration_note = eq.describe(info)
+
     def tare(self) -> None:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
         self._window.tare()
@@ -162,7 +173,8 @@ class Pipeline:
         stream's first frame); ``t_s_at(time.monotonic())`` extrapolates it from the last block.
         Call it again on every poll while the source is lost: the sensor-lost cue
         repeats. Back to streaming, the window starts afresh (no reading for one
-        window) and the next map clears the sensor-lost alert.
+        window, and no reading held over the gap) and the next map clears the
+        sensor-lost alert.
         """
         if not isinstance(state, SourceState):
             raise InvalidValueError(f"state must be a SourceState, got {state!r}")
@@ -173,6 +185,7 @@ class Pipeline:
         if state.is_live:
             if not was_live:
                 self._window.restart()
+                self._readings.end_held()
             return None
         if state in (SourceState.STALLED, SourceState.DISCONNECTED):
             upd = self.alerts.set_sensor_lost(True, t_s, dev, reason or state.value)
@@ -205,9 +218,8 @@ class Pipeline:
         if counts.shape[0] == 0:
             return []
         self._frames += counts.shape[0]
-        in_contact = self.latest is not None and bool(np.asarray(self.latest.contact).any())
-        self._thickness.update(block.jaw_gap_mm if isinstance(block, FrameBlock) else None, in_contact)
-        hops = self._window.push(counts, times_s, valid)
+        gaps = block.jaw_gap_mm if isinstance(block, FrameBlock) else None
+        hops = self._window.push(counts, times_s, valid, gaps)
         if hops is None:
             return []
         maps = self._maps(hops)
@@ -222,6 +234,7 @@ class Pipeline:
             if block.info != self._checked_info:
                 self._checked_info = block.info
                 self.device_mismatch = self.device.mismatch(block.info)
+                self._equilibrate_for(block.info)
             raw = block.counts
             device_s = block.device_time_us.astype(np.float64) * 1e-6
             host_s = block.host_time_s
@@ -269,28 +282,10 @@ class Pipeline:
         st = self.settings
         k = len(hops.times_s)
         shape = (k, *self._shape)
-        gate, slope, se = hops.gate, hops.slope, hops.se
-        ratio = np.full(shape, np.nan)
-        ratio_se = np.full(shape, np.nan)
-        modulus = np.full(shape, np.nan)
-        lo = np.full(shape, np.nan)
-        hi = np.full(shape, np.nan)
-        tooth = np.full(shape, np.nan)
-        extrapolated = np.zeros(shape, dtype=bool)
-        flag = np.full(shape, int(Flag.NO_READING), dtype=np.int8)
-        if gate.any():
-            r, e = slope[gate], se[gate]
-            ratio[gate] = r
-            ratio_se[gate] = e
-            thick = self._thickness.current
-            est = read_modulus(self.curve, r, e, thickness_mm=thick.mm, thickness_sd_mm=thick.sd_mm,
-                               interval_z=st.interval_z)
-            flag[gate] = est.flag
-            modulus[gate] = est.modulus_kpa
-            lo[gate] = est.lo_kpa
-            hi[gate] = est.hi_kpa
-            extrapolated[gate] = est.extrapolated
-            tooth[gate] = self._tooth(r)
+        rd = self._readings.read(hops)  # readings, held readings and why a taxel has none
+        ratio, ratio_se, modulus, lo, hi, tooth, flag = (rd.ratio, rd.ratio_se, rd.modulus, rd.lo, rd.hi,
+                                                         rd.tooth, rd.flag)
+        extrapolated, held, held_age, thickness = rd.extrapolated, rd.held, rd.held_age_s, rd.thickness
         contact = hops.contact
         live = self._state.is_live
         rigid_n = np.where(hops.latched, np.nan, hops.forces[:, 0])
@@ -299,7 +294,7 @@ class Pipeline:
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
-                  amplitude, invalid, extrapolated):
+                  amplitude, invalid, extrapolated, held, held_age):
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         if (flag == Flag.OK).any() or (self._class != NO_CLASS).any():
@@ -356,7 +351,9 @@ class Pipeline:
                 hop_index=self._hop_index,
                 device_time_s=float(device_s[i]),
                 extrapolated=extrapolated[i],
-                thickness=self._thickness.current,
+                thickness=thickness[i],
+                held=held[i],
+                held_age_s=held_age[i],
             ))
         return maps
 
