@@ -208,8 +208,10 @@ class ForceWindow:
             c = ((total >= st.contact_on_n) | (was_contact & (total >= st.contact_off_n))) & ~self._latched
             was_contact = c
             forces[j], contact[j], latched[j] = f, c, self._latched
-            # Drift control: taxels out of contact relax to zero; a held force does not.
-            self._q = np.where(c, end_q, self._rho_hop * end_q)
+            # Drift control: taxels out of contact relax to zero; a held force does not. No film
+            # is ever pulled, so a force below zero is a baseline the stream began with (it joined
+            # a closed jaw) or drift: it restarts at zero, and the next grasp reads in full.
+            self._q = np.maximum(np.where(c, end_q, self._rho_hop * end_q), 0.0)
             self._auto_tare_check(bool(quiet[j]) and not c.any())
             if self._tare_pending:
                 self._apply_tare(last_held[j], w[j])

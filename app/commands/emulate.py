@@ -9,6 +9,11 @@ import time
 from app.commands._common import finite_arg, seed_arg, sigterm_as_interrupt
 
 _positive = finite_arg(0.0, lo_open=True)
+MAX_FORCE_N = 1000.0  # as simulate's: far above any grasp, keeps counts finite
+_force = finite_arg(0.0, MAX_FORCE_N, what="N")
+_position = finite_arg(-1e6, 1e6, what="mm")
+DEFAULT_FORCE_N = 6.0  # the simulator's grasp: a few newtons, half the 12 N overforce limit
+DEFAULT_VIBRATION_N = 1.5
 
 
 def _fault(text: str):
@@ -26,9 +31,11 @@ def register(sub) -> None:
         help="stream a simulated sensor over a pty linked at --link",
         description=(
             "Create a pseudo-terminal, link its device path at --link and stream wire protocol v1 "
-            "in real time (HELLO first and twice a second, then FRAMEs), from the built-in synthetic "
-            "generator or a simulated tissue. Runs until Ctrl-C or --duration. Faults can be "
-            "injected for tests and demos."
+            "in real time (HELLO first and twice a second, then FRAMEs) of a calm, plausible sensor: "
+            "the tissue simulator grasping a tissue (default: healthy liver, at the phantom's "
+            "middle) in repeating grasps of --force-n newtons (a few newtons: no overforce unless "
+            "asked for), or with --synthetic the protocol's test pattern. Runs until Ctrl-C or "
+            "--duration. Faults can be injected for tests and demos."
         ),
         epilog=(
             "fault syntax KIND[=VALUE][@EVERY_S][+AT_S]: bitflip=N, drop=N (bytes), garbage=N (bytes), "
@@ -41,9 +48,22 @@ def register(sub) -> None:
     p.add_argument("--cols", type=int, default=8, metavar="C", help="columns across the jaw, 1..64 (default 8)")
     p.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
     p.add_argument("--tissue", default=None, metavar="NAME|FILE",
-                   help="stream the tissue simulator on a shipped phantom NAME or a phantom FILE "
-                        "(jaw at the phantom's middle, holding and vibrating at 10 Hz) instead of "
-                        "the synthetic generator")
+                   help="the shipped phantom NAME or phantom FILE the simulated jaw grasps "
+                        "(default liver-with-tumour, whose middle is healthy liver)")
+    p.add_argument("--position-mm", type=_position, nargs=2, default=None, metavar=("X", "Y"),
+                   help="jaw centre in tissue coordinates, mm (default: the phantom's middle)")
+    p.add_argument("--force-n", type=_force, default=DEFAULT_FORCE_N, metavar="F",
+                   help=f"grasp force of the jaw, 0..{MAX_FORCE_N:g} N (default {DEFAULT_FORCE_N:g}; "
+                        "the overforce alarm is at 12 N)")
+    p.add_argument("--vibration-n", type=_force, default=DEFAULT_VIBRATION_N, metavar="A",
+                   help=f"10 Hz vibration amplitude during the hold, N (default {DEFAULT_VIBRATION_N:g}, "
+                        "at most --force-n)")
+    p.add_argument("--hold", action="store_true",
+                   help="close once and hold vibrating, instead of repeating grasps (a receiver that "
+                        "connects later then sees the jaw already closed: no force, no reading)")
+    p.add_argument("--synthetic", action="store_true",
+                   help="stream the protocol's test pattern instead of the simulator (docs/protocol.md): "
+                        "every taxel vibrating about zero, --force-n spread over the array")
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="SPEC",
                    help="inject a fault (repeatable); see below")
     p.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds")
@@ -52,21 +72,50 @@ def register(sub) -> None:
     p.set_defaults(handler=run)
 
 
-def _tissue_generator(name: str, info, seed: int = 0):
-    """A FrameGenerator for simulated tissue ``name`` (a shipped phantom or a phantom file)."""
-    from sim.forward import tissue_generator
+def _generator(args, info):
+    """What the emulated sensor streams: the tissue simulator (or the test pattern), checked."""
+    from devices.errors import InvalidValueError
 
-    return tissue_generator(name, info, seed=seed)
+    if args.vibration_n > args.force_n:
+        raise InvalidValueError(f"--vibration-n {args.vibration_n:g} must not exceed --force-n {args.force_n:g}")
+    if args.synthetic:
+        if args.tissue is not None or args.position_mm is not None or args.hold:
+            raise InvalidValueError("--synthetic streams the test pattern: it takes no --tissue, "
+                                    "--position-mm or --hold")
+        from devices.emulator import SyntheticGenerator
+        from sim.defaults import device_config
+
+        # the pattern's vibration, in counts of the total film, spreads --force-n over the array
+        per_count_n = float(device_config().newtons_per_count[..., 1].mean())
+        amplitude = args.force_n / info.taxels / per_count_n
+        return SyntheticGenerator(info, amplitude_counts=min(amplitude, 30000.0), seed=args.seed)
+    from app.choices import DEFAULT_TISSUE
+    from sim.forward import tissue_generator
+    from sim.grasp import GraspProfile
+
+    if args.hold:
+        profile = GraspProfile.hold_and_vibrate(target_force_n=args.force_n, vibration_n=args.vibration_n)
+    else:
+        profile = GraspProfile(target_force_n=args.force_n, vibration_n=args.vibration_n)
+    name = args.tissue or DEFAULT_TISSUE
+    position = None if args.position_mm is None else tuple(args.position_mm)
+    simulator = tissue_generator(name, info, seed=args.seed, position_mm=position, profile=profile)
+    if not simulator.contact().any():
+        x, y = simulator.position_mm
+        size = simulator.phantom.size_mm
+        raise InvalidValueError(f"--position-mm {x:g} {y:g}: the jaw touches no tissue of "
+                                f"{simulator.phantom.name} (it spans 0..{size[0]:g} x 0..{size[1]:g} mm)")
+    return simulator
 
 
 def run(args) -> int:
-    from devices.emulator import Emulator, SyntheticGenerator, default_info
+    from devices.emulator import Emulator, default_info
     from sim.defaults import device_info_like
 
     # The shipped device file's ADC scales and pitch, so that the pipeline's film
     # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
     info = device_info_like(default_info(args.rows, args.cols, args.rate))
-    generator = _tissue_generator(args.tissue, info, args.seed) if args.tissue else SyntheticGenerator(info, seed=args.seed)
+    generator = _generator(args, info)
     emulator = Emulator(args.link, generator, faults=args.fault, seed=args.seed)
     with sigterm_as_interrupt():  # a kill (not only Ctrl-C) also removes the link
         try:  # start() inside: a kill while it starts (the link made, the thread not yet) too

@@ -63,7 +63,7 @@ class VesselSettings:
     min_rate_hz: float = 0.7
     max_rate_hz: float = 3.0
     rate_step_hz: float = 0.1
-    min_window_s: float = 1.25
+    min_window_s: float = 1.0
     max_window_s: float = 4.0
     min_cycles: float = 1.5
     settle_s: float = 0.25

@@ -293,7 +293,7 @@ def test_a_pulsing_band_raises_vessel_within_about_three_beats_with_its_rate(rat
     edges = _vessel_edges(_band_forces(int(8 / HOP_S), rate_hz))
     first = edges[0]
     assert first.state is AlertState.RAISED
-    assert first.t_s <= 0.25 + max(3.0 / rate_hz, 1.25) + 0.5  # settle, three beats (1.25 s at least), 2 tests
+    assert first.t_s <= 0.25 + max(3.0 / rate_hz, 1.0) + 0.5  # settle, three beats (1 s at least), 2 tests
     assert first.value == pytest.approx(60 * rate_hz, abs=4.0)
     assert f"pulse at {first.value:.0f}/min" in first.message
     rows = {r for r, _ in first.taxels}

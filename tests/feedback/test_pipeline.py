@@ -431,3 +431,19 @@ def test_runs_on_the_emulators_synthetic_signal_and_reports_its_description():
     assert ok.sum() > 20
     r, c = np.unravel_index(np.nanargmax(np.where(ok, last.modulus_kpa, np.nan)), ok.shape)
     assert 8 <= r <= 11 and 3 <= c <= 4  # the generator's bump: 60 % along, mid width
+
+
+def test_a_stream_that_joins_a_closed_jaw_reads_the_next_grasp_in_full():
+    """Started mid-grasp, the films cannot know the load already on (it reads as zero); after the
+    release the force would read below zero: it restarts at zero, so the next grasp, and its
+    overforce, read in full (not ten seconds of leak later)."""
+    n = int(9 * RATE)
+    per_taxel = squeeze_force_n(n, RATE, 14.0 / 128, period_s=3.0)  # 0 -> 14 N -> 0 every 3 s
+    counts = film_counts(DEV, CURVE.force_ratio(np.full((16, 8), 30.0)), per_taxel, noise_counts=1.0)
+    whole = Pipeline(DEV, CURVE, CLASSES).process(counts)
+    late = Pipeline(DEV, CURVE, CLASSES).process(counts[int(1.5 * RATE):])  # joins at the peak
+    peak = max(m.grasp_force_n for m in whole)
+    assert peak == pytest.approx(14.0, rel=0.03)
+    second = [m.grasp_force_n for m in late if m.t_s > 2.5]  # the grasps after the first release
+    assert max(second) == pytest.approx(peak, rel=0.03)
+    assert any(e.kind == "overforce" and e.active for m in late if m.t_s > 2.5 for e in m.edges)
