@@ -147,3 +147,14 @@ class TactileMap:
     # and the thickness the moduli were inverted with (feedback.thickness.Thickness).
     extrapolated: np.ndarray | None = None
     thickness: object = None
+
+    def modulus_or_bound_kpa(self) -> np.ndarray:
+        """Modulus (kPa) where in range, -inf softer than measurable, +inf stiffer, NaN no reading.
+
+        One number per taxel that still orders correctly (a median over windows
+        means what ``palpate analyze`` reports); what the LSL map stream carries.
+        """
+        flag = np.asarray(self.flag)
+        value = np.where(flag == Flag.OK, self.modulus_kpa, np.nan)
+        value = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, -np.inf, value)
+        return np.where(flag == Flag.STIFFER_THAN_MEASURABLE, np.inf, value)

@@ -6,9 +6,11 @@ import argparse
 import sys
 import time
 
-from app.commands._common import finite_arg, seed_arg, sigterm_as_interrupt
+from app.commands._common import finite_arg, int_arg, seed_arg, sigterm_as_interrupt
 
 _positive = finite_arg(0.0, lo_open=True)
+_taxels = int_arg(1, 64)  # the protocol's range (docs/protocol.md)
+_rate = finite_arg(1.0, 10000.0, what="Hz")
 MAX_FORCE_N = 1000.0  # as simulate's: far above any grasp, keeps counts finite
 _force = finite_arg(0.0, MAX_FORCE_N, what="N")
 _position = finite_arg(-1e6, 1e6, what="mm")
@@ -17,7 +19,7 @@ DEFAULT_VIBRATION_N = 1.5
 
 
 def _fault(text: str):
-    from devices.emulator import Fault
+    from devices.faults import Fault
 
     try:
         return Fault.parse(text)
@@ -44,9 +46,9 @@ def register(sub) -> None:
         ),
     )
     p.add_argument("--link", required=True, metavar="PATH", help="where to link the pty (e.g. /tmp/palpate-sensor)")
-    p.add_argument("--rows", type=int, default=16, metavar="R", help="rows along the jaw, 1..64 (default 16)")
-    p.add_argument("--cols", type=int, default=8, metavar="C", help="columns across the jaw, 1..64 (default 8)")
-    p.add_argument("--rate", type=_positive, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
+    p.add_argument("--rows", type=_taxels, default=16, metavar="R", help="rows along the jaw, 1..64 (default 16)")
+    p.add_argument("--cols", type=_taxels, default=8, metavar="C", help="columns across the jaw, 1..64 (default 8)")
+    p.add_argument("--rate", type=_rate, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
     p.add_argument("--tissue", default=None, metavar="NAME|FILE",
                    help="the shipped phantom NAME or phantom FILE the simulated jaw grasps "
                         "(default liver-with-tumour, whose middle is healthy liver)")
@@ -72,16 +74,22 @@ def register(sub) -> None:
     p.set_defaults(handler=run)
 
 
-def _generator(args, info):
-    """What the emulated sensor streams: the tissue simulator (or the test pattern), checked."""
+def _check(args) -> None:
+    """The options that do not fit together (before anything is made)."""
     from devices.errors import InvalidValueError
 
     if args.vibration_n > args.force_n:
         raise InvalidValueError(f"--vibration-n {args.vibration_n:g} must not exceed --force-n {args.force_n:g}")
+    if args.synthetic and (args.tissue is not None or args.position_mm is not None or args.hold):
+        raise InvalidValueError("--synthetic streams the test pattern: it takes no --tissue, "
+                                "--position-mm or --hold")
+
+
+def _generator(args, info):
+    """What the emulated sensor streams: the tissue simulator (or the test pattern), checked."""
+    from devices.errors import InvalidValueError
+
     if args.synthetic:
-        if args.tissue is not None or args.position_mm is not None or args.hold:
-            raise InvalidValueError("--synthetic streams the test pattern: it takes no --tissue, "
-                                    "--position-mm or --hold")
         from devices.emulator import SyntheticGenerator
         from sim.defaults import device_config
 
@@ -109,28 +117,39 @@ def _generator(args, info):
 
 
 def run(args) -> int:
-    from devices.emulator import Emulator, default_info
-    from sim.defaults import device_info_like
+    from devices.pty_link import PtyLink
 
-    # The shipped device file's ADC scales and pitch, so that the pipeline's film
-    # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
-    info = device_info_like(default_info(args.rows, args.cols, args.rate))
-    generator = _generator(args, info)
-    emulator = Emulator(args.link, generator, faults=args.fault, seed=args.seed)
+    _check(args)
+    # The port first, before numpy and the simulator load (a tissue takes seconds to build):
+    # a recorder started a moment later finds it, and waits for the first HELLO.
+    link = PtyLink(args.link)
     with sigterm_as_interrupt():  # a kill (not only Ctrl-C) also removes the link
-        try:  # start() inside: a kill while it starts (the link made, the thread not yet) too
+        emulator = None
+        try:  # the link made inside: a kill at any moment after it still removes it
+            link.open()
+            print(f"palpate emulate: {args.rows}x{args.cols} at {args.rate:g} Hz on {args.link} "
+                  f"-> {link.slave_path} (Ctrl-C to stop)", flush=True)
+            from devices.emulator import Emulator, default_info
+            from sim.defaults import device_info_like
+
+            # The shipped device file's ADC scales and pitch, so that the pipeline's film
+            # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
+            info = device_info_like(default_info(args.rows, args.cols, args.rate))
+            emulator = Emulator(link, _generator(args, info), faults=args.fault, seed=args.seed)
             emulator.start()
-            _serve(args, info, emulator)
+            _serve(args, emulator)
         finally:
-            emulator.stop()
-    print(f"palpate emulate: sent {emulator.frames_sent} frames", file=sys.stderr)
+            if emulator is not None:
+                emulator.stop()
+            link.close()
+    print(f"palpate emulate: sent {emulator.frames_sent} frames"
+          f"{f', lost {emulator.packets_dropped} packets nobody read' if emulator.packets_dropped else ''}",
+          file=sys.stderr)
     return 0
 
 
-def _serve(args, info, emulator) -> None:
+def _serve(args, emulator) -> None:
     """Stream until --duration or Ctrl-C; an emulator error ends it."""
-    print(f"palpate emulate: {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz on {args.link} "
-          f"-> {emulator.slave_path} (Ctrl-C to stop)", flush=True)
     deadline = None if args.duration is None else time.monotonic() + args.duration
     while deadline is None or time.monotonic() < deadline:
         time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
