@@ -16,6 +16,7 @@ import sys
 from devices.errors import PalpateError
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as a shell reports SIGINT
 COMMAND_MODULES = [
     "app.commands.model",
     "app.commands.gui",
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except KeyboardInterrupt:
         print(f"palpate {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except (PalpateError, OSError, ValueError) as exc:
         if os.environ.get("PALPATE_DEBUG"):
             raise

@@ -83,12 +83,17 @@ class PtyLink:
             self._master = self._slave = -1
         if master < 0:
             return
-        with contextlib.suppress(OSError):
-            if os.path.islink(self.path) and os.readlink(self.path) == self.slave_path:
-                os.unlink(self.path)
+        self.remove_link()
         for fd in (master, slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
+
+    def remove_link(self) -> None:
+        """Remove the link if it still points at this pty, nothing else; takes no lock
+        (a signal handler on the thread that holds it calls this before it exits)."""
+        with contextlib.suppress(OSError):
+            if self.slave_path and os.readlink(self.path) == self.slave_path:
+                os.unlink(self.path)
 
 
 class TxFifo:

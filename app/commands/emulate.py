@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 
-from app.commands._common import finite_arg, int_arg, seed_arg, sigterm_as_interrupt
+from app.cli import EXIT_INTERRUPTED
+from app.commands._common import finite_arg, int_arg, seed_arg
 
 _positive = finite_arg(0.0, lo_open=True)
 _taxels = int_arg(1, 64)  # the protocol's range (docs/protocol.md)
@@ -123,10 +129,11 @@ def run(args) -> int:
     # The port first, before numpy and the simulator load (a tissue takes seconds to build):
     # a recorder started a moment later finds it, and waits for the first HELLO.
     link = PtyLink(args.link)
-    with sigterm_as_interrupt():  # a kill (not only Ctrl-C) also removes the link
-        emulator = None
-        try:  # the link made inside: a kill at any moment after it still removes it
-            link.open()
+    emulator = None
+    with _EndOnSignal(link) as signals:
+        try:
+            with signals.held():  # a signal now waits until the link is whole, then removes it
+                link.open()
             print(f"palpate emulate: {args.rows}x{args.cols} at {args.rate:g} Hz on {args.link} "
                   f"-> {link.slave_path} (Ctrl-C to stop)", flush=True)
             from devices.emulator import Emulator, default_info
@@ -135,9 +142,12 @@ def run(args) -> int:
             # The shipped device file's ADC scales and pitch, so that the pipeline's film
             # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
             info = device_info_like(default_info(args.rows, args.cols, args.rate))
-            emulator = Emulator(link, _generator(args, info), faults=args.fault, seed=args.seed)
+            generator = _generator(args, info)
+            emulator = Emulator(link, generator, faults=args.fault, seed=args.seed)
             emulator.start()
-            _serve(args, emulator)
+            signals.streaming()
+            print(f"palpate emulate: streaming {_what(args, generator)}", flush=True)
+            _serve(args, emulator, signals.stop)
         finally:
             if emulator is not None:
                 emulator.stop()
@@ -145,13 +155,76 @@ def run(args) -> int:
     print(f"palpate emulate: sent {emulator.frames_sent} frames"
           f"{f', lost {emulator.packets_dropped} packets nobody read' if emulator.packets_dropped else ''}",
           file=sys.stderr)
+    if signals.stop.is_set():
+        print("palpate emulate: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 
-def _serve(args, emulator) -> None:
-    """Stream until --duration or Ctrl-C; an emulator error ends it."""
+class _EndOnSignal:
+    """Ctrl-C and SIGTERM from before the link exists to the end: the link always goes, exit 130.
+
+    While the emulator starts (imports, a tissue simulator building: seconds) a
+    signal removes the link and exits at once, raising nothing: a KeyboardInterrupt
+    raised inside an import of numpy or scipy makes CPython 3.11 end the process by
+    SIGINT (exit -2) even after it was caught, and a kill should not wait for a
+    simulator to build. Nothing is lost: the emulator writes no files. Once it
+    streams, the first signal sets ``stop`` and the serve loop ends cleanly; a
+    second one ends it at once.
+    """
+
+    _SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, link) -> None:
+        self._link = link
+        self._streaming = False
+        self.stop = threading.Event()
+        self._previous: dict = {}
+
+    def __enter__(self) -> _EndOnSignal:
+        self._previous = {sig: signal.signal(sig, self._on_signal) for sig in self._SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        """Signals wait (blocked) within the block: one that came in is handled after it."""
+        signal.pthread_sigmask(signal.SIG_BLOCK, self._SIGNALS)
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, self._SIGNALS)
+
+    def streaming(self) -> None:
+        """From now on the first signal asks the serve loop to stop."""
+        self._streaming = True
+
+    def _on_signal(self, signum, frame) -> None:  # noqa: ARG002 - signal API
+        if self._streaming and not self.stop.is_set():
+            self.stop.set()
+            return
+        self._link.remove_link()
+        os.write(sys.stderr.fileno(), b"palpate emulate: interrupted\n")
+        os._exit(EXIT_INTERRUPTED)
+
+
+def _what(args, generator) -> str:
+    """What streams, in a few words (the second line the command prints)."""
+    if args.synthetic:
+        return f"the synthetic test pattern ({args.force_n:g} N over the array)"
+    x, y = generator.position_mm
+    grasps = "held" if args.hold else "repeating"
+    return (f"simulated {generator.phantom.name} at ({x:g}, {y:g}) mm, {grasps} grasps of "
+            f"{args.force_n:g} N with a {args.vibration_n:g} N 10 Hz vibration")
+
+
+def _serve(args, emulator, stop: threading.Event) -> None:
+    """Stream until --duration or ``stop`` (Ctrl-C, SIGTERM); an emulator error ends it."""
     deadline = None if args.duration is None else time.monotonic() + args.duration
-    while deadline is None or time.monotonic() < deadline:
-        time.sleep(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
+    while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+        stop.wait(0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic())))
         if emulator.error is not None:
             raise emulator.error

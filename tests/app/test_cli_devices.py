@@ -19,7 +19,8 @@ def palpate(*args, timeout=60):
     return subprocess.run([sys.executable, "-m", "app", *args], capture_output=True, text=True, timeout=timeout)
 
 
-def start_emulator(link, *args):
+def start_emulator(link, *args, streaming=True):
+    """An emulator with its link made and (``streaming``) sending: it says so on its second line."""
     proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", link, *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 30
@@ -27,6 +28,9 @@ def start_emulator(link, *args):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "emulator did not create its link"
         time.sleep(0.05)
+    if streaming:
+        assert proc.stdout.readline().startswith("palpate emulate: ")  # the link
+        assert proc.stdout.readline().startswith("palpate emulate: streaming"), "emulator did not stream"
     return proc
 
 
@@ -107,19 +111,36 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
 
 def test_emulate_runs_until_ctrl_c_and_removes_its_link(tmp_path):
     link = str(tmp_path / "sensor")
-    emu = start_emulator(link, "--rows", "3", "--cols", "2")
-    first = emu.stdout.readline()
-    assert f"3x2 at 1000 Hz on {link} -> /dev/pts/" in first
+    emu = start_emulator(link, "--rows", "3", "--cols", "2", streaming=False)
+    assert f"3x2 at 1000 Hz on {link} -> /dev/pts/" in emu.stdout.readline()
+    assert emu.stdout.readline().startswith("palpate emulate: streaming simulated liver-with-tumour at (30, 15) mm")
     assert stop(emu) == 130
     assert not os.path.lexists(link)
+    err = emu.stderr.read()
+    assert "palpate emulate: sent " in err and "palpate emulate: interrupted" in err, err
 
 
-def test_emulate_killed_with_sigterm_removes_its_link(tmp_path):
+def test_emulate_killed_with_sigterm_while_streaming_removes_its_link(tmp_path):
     link = str(tmp_path / "sensor")
     emu = start_emulator(link, "--rows", "2", "--cols", "2")
     emu.send_signal(signal.SIGTERM)
     assert emu.wait(timeout=10) == 130
     assert not os.path.lexists(link)
+
+
+@pytest.mark.parametrize(("signum", "after_s"), [(signal.SIGTERM, 0.0), (signal.SIGINT, 0.15),
+                                                 (signal.SIGTERM, 0.4), (signal.SIGINT, 0.8)])
+def test_emulate_signalled_while_it_starts_removes_its_link_and_exits_130(tmp_path, signum, after_s):
+    """From the link's first moment, through the imports and the simulator's build: a signal
+    raised as KeyboardInterrupt inside numpy's import made CPython exit -2 although caught."""
+    link = str(tmp_path / "sensor")
+    emu = start_emulator(link, "--rows", "2", "--cols", "2", streaming=False)
+    time.sleep(after_s)
+    emu.send_signal(signum)
+    assert emu.wait(timeout=10) == 130
+    assert not os.path.lexists(link)
+    err = emu.stderr.read()
+    assert err.strip().splitlines()[-1] == "palpate emulate: interrupted" and "Traceback" not in err, err
 
 
 def test_probe_text_report_and_status(tmp_path):
@@ -188,7 +209,7 @@ def test_emulate_makes_its_link_before_it_builds_the_tissue_simulator(tmp_path):
     from devices.types import SourceState
 
     link = str(tmp_path / "sensor")
-    emu = start_emulator(link, "--tissue", "liver-with-tumour")
+    emu = start_emulator(link, "--tissue", "liver-with-tumour", streaming=False)
     src = SerialSource(link)
     try:
         src.start()  # raises DeviceError if the link were not there yet
