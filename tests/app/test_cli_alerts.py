@@ -165,7 +165,7 @@ def test_the_default_emulator_is_calm_and_record_keeps_its_markers(tmp_path):
     assert 2.0 < doc["frame_stats"]["max_grasp_force_n"] < 12.0  # a few newtons, under the limit
     with open_recording(out) as rec:
         markers = {e.text: e for e in rec.events if e.kind == "marker"}
-        assert rec.info.device_id == "palpate-16x8-default"
+        assert rec.info.device_id == "palpate-16x8-default-sn13"  # the simulated instance (docs/simulator.md)
     assert set(markers) == {"scripted mark", "probe on the liver"}
     assert markers["scripted mark"].data["t_s"] == 1.5
     assert abs(markers["scripted mark"].time_s - 1.5) < 0.25
