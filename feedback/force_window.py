@@ -96,6 +96,7 @@ class ForceWindow:
         self._last_held = np.zeros((2, taxels))  # last valid count of the stream
         self._hop_end_held = np.zeros((2, taxels))  # ... at the last hop end
         self._latched = np.zeros(taxels, dtype=bool)
+        self._unloading = np.zeros(taxels, dtype=bool)  # unloading a load from before the stream
         self._contact = np.zeros(shape, dtype=bool)
         self._jaw_force = 0.0  # the jaw's running force (N), and its total films' last held sum
         self._jaw_last = 0.0
@@ -225,9 +226,14 @@ class ForceWindow:
             was_contact = c
             forces[j], contact[j], latched[j] = f, c, self._latched
             # Drift control: taxels out of contact relax to zero; a held force does not. No film
-            # is ever pulled, so a force below zero is a baseline the stream began with (it joined
-            # a closed jaw) or drift: it restarts at zero, and the next grasp reads in full.
-            self._q = np.maximum(np.where(c, end_q, self._rho_hop * end_q), 0.0)
+            # is ever pulled, so a taxel that reads a pull beyond a contact's force is unloading a
+            # load the stream began under (it joined a closed jaw): from then until its next
+            # contact it never goes below zero, so the next grasp reads in full. Noise never gets
+            # there and relaxes as it is (clamping every taxel at zero would rectify the noise into
+            # a force that creeps onto untouched taxels).
+            q = np.where(c, end_q, self._rho_hop * end_q)
+            self._unloading = (self._unloading | (q[1] * npc[1] < -st.contact_on_n)) & ~c
+            self._q = np.where(self._unloading, np.maximum(q, 0.0), q)
             self._auto_tare_check(bool(quiet[j]) and not c.any())
             if self._tare_pending:
                 self._apply_tare(last_held[j], w[j])
