@@ -5,6 +5,9 @@ time into a ``QAudioSink``'s device, no more than the sink has room for. With no
 audio device (or a sink that fails to open) ``available`` is False and
 ``message`` says why; the window shows it and everything else carries on.
 ``stateChanged`` is polled, never connected (HEADLESS.md: PySide6 6.12 raises).
+The sink's errors are compared by name: PySide6 6.12 returns ``QtAudio.Error``,
+which is not equal to the same member of ``QAudio.Error`` (the window was mute
+with a working device: "failed to open (NoError)").
 """
 
 from __future__ import annotations
@@ -12,6 +15,11 @@ from __future__ import annotations
 import numpy as np
 
 SAMPLE_RATE_HZ = 48_000
+
+
+def _error_name(sink) -> str:
+    """The sink's error as its name ("NoError", "OpenError", ...), whichever enum class carries it."""
+    return sink.error().name
 
 
 class AudioOutput:
@@ -30,7 +38,7 @@ class AudioOutput:
 
     def start(self) -> None:
         try:
-            from PySide6.QtMultimedia import QAudio, QAudioFormat, QAudioSink, QMediaDevices
+            from PySide6.QtMultimedia import QAudioFormat, QAudioSink, QMediaDevices
         except ImportError as exc:
             self.message = f"audio off: QtMultimedia unavailable ({exc})"
             return
@@ -52,8 +60,9 @@ class AudioOutput:
         self._sink.setBufferSize(self.sample_rate_hz // 5 * 2)  # 200 ms
         self._sink.setVolume(0.0 if self.muted else self.volume)
         self._device = self._sink.start()
-        if self._device is None or self._sink.error() != QAudio.Error.NoError:
-            self.message = f"audio off: {dev.description()} failed to open ({self._sink.error().name})"
+        error = _error_name(self._sink)
+        if self._device is None or error != "NoError":
+            self.message = f"audio off: {dev.description()} failed to open ({error})"
             self._sink.stop()
             self._sink = None
             self._device = None
@@ -65,10 +74,10 @@ class AudioOutput:
         """Notice a sink that failed after starting (device gone)."""
         if self._sink is None:
             return
-        from PySide6.QtMultimedia import QAudio
-        if self._sink.error() not in (QAudio.Error.NoError, QAudio.Error.UnderrunError):
+        error = _error_name(self._sink)
+        if error not in ("NoError", "UnderrunError"):
             self.available = False
-            self.message = f"audio off: output failed ({self._sink.error().name})"
+            self.message = f"audio off: output failed ({error})"
             self._sink.stop()
             self._sink = None
             self._device = None

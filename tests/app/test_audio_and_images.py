@@ -1,4 +1,4 @@
-"""Audio with and without a device, the stored reference picture, and the screenshot command."""
+"""Audio without a device (with one: test_audio_sink.py), the stored reference picture, the screenshot command."""
 
 from __future__ import annotations
 
@@ -51,24 +51,6 @@ def test_no_audio_device_says_so_and_runs(tmp_path):
     assert out["LABEL"].startswith("audio off")
     assert "audio off" in out["STATUS"]
     assert out["LIVE"] == "streaming"
-
-
-def test_audio_plays_cue_stream_when_a_device_exists(make_window, fake_backend, qtbot):
-    from app.audio import AudioOutput
-    probe = AudioOutput()
-    probe.start()
-    available = probe.available
-    probe.stop()
-    w = make_window(fake_backend, source="sim:fake", audio=True)
-    if not available:
-        # without a sink (no PULSE_SERVER) this is the no-device path again, in-process
-        assert w.audio_label.text().startswith("audio off")
-        return
-    qtbot.waitUntil(lambda: w.audio.samples_written > 4800, timeout=3000)
-    w.settings_form.widgets["muted"].setChecked(True)
-    assert "muted" in w.audio_label.text()
-    w.settings_form.widgets["volume"].setValue(20)
-    assert w.audio.volume == 0.2
 
 
 def _top_view_image(make_window, fake_backend, qtbot):
