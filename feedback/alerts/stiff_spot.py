@@ -5,9 +5,9 @@ counts at the edge of the measurable range, which makes every contrast a lower
 bound):
 
 1. the surrounding tissue is the median modulus of the contacted taxels that
-   are not themselves candidates (first the median of all, then of those below
-   ``contrast_off`` times it), so an inclusion up to half the contact does not
-   raise its own baseline;
+   are not themselves candidates (those below ``contrast_off`` times the lower
+   quartile of all), so an inclusion up to three quarters of the contact does
+   not raise its own baseline;
 2. a taxel is marked when the lower end of its modulus interval is at least
    ``contrast_on`` times the surrounding, and stays marked while its modulus is
    at least ``contrast_off`` times it (hysteresis per taxel);
@@ -94,15 +94,23 @@ def readings(hops: HopInputs, modulus_range_kpa: tuple[float, float] | None
     return value, lower, usable
 
 
-def _median_where(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Per hop the median of ``values`` where ``mask`` (NaN where none), arrays ``(k, rows, cols)``."""
+def _quantile_where(values: np.ndarray, mask: np.ndarray, q: float) -> np.ndarray:
+    """Per hop the ``q`` quantile (linear) of ``values`` where ``mask`` (NaN where none), ``(k, rows, cols)``."""
     k = values.shape[0]
     flat = np.where(mask, values, np.inf).reshape(k, -1)
     flat.sort(axis=1)  # the masked-out values last
     n = mask.reshape(k, -1).sum(axis=1)
-    lo = np.take_along_axis(flat, np.maximum((n - 1) // 2, 0)[:, None], axis=1)[:, 0]
-    hi = np.take_along_axis(flat, np.maximum(n // 2, 0)[:, None], axis=1)[:, 0]
-    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
+    pos = q * np.maximum(n - 1, 0)
+    below = np.floor(pos).astype(int)
+    lo = np.take_along_axis(flat, below[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(flat, np.ceil(pos).astype(int)[:, None], axis=1)[:, 0]
+    with np.errstate(invalid="ignore"):
+        return np.where(n > 0, lo + (pos - below) * (hi - lo), np.nan)
+
+
+def _median_where(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Per hop the median of ``values`` where ``mask`` (NaN where none), arrays ``(k, rows, cols)``."""
+    return _quantile_where(values, mask, 0.5)
 
 
 @register
@@ -130,7 +138,7 @@ class StiffSpot(AlertKind):
         st = self.settings
         k = len(hops)
         value, lower, usable = readings(hops, self.context.modulus_range_kpa)
-        first = _median_where(value, usable)
+        first = _quantile_where(value, usable, 0.25)
         with np.errstate(invalid="ignore"):
             candidate = usable & (value >= st.contrast_off * first[:, None, None])
         surround = usable & ~candidate

@@ -42,7 +42,7 @@ def band(modulus_kpa, pulse_kpa=0.0, pulse_hz=0.0, width_mm=4.0, angle_deg=80.0)
 
 
 def alerts(ph, position=(30.0, 15.0), seconds=6, hold=True, seed=1):
-    """Every raised edge: {kind: [Alert, ...]}, running the simulator's frames through the pipeline."""
+    """Every edge: {kind: [raised Alert, ...], "kind cleared": [...]}, the simulator's frames through the pipeline."""
     profile = GraspProfile.hold_and_vibrate() if hold else GraspProfile()
     sim = TissueSimulator(ph, position_mm=position, profile=profile, seed=seed)
     pipe = Pipeline(defaults.device_config(), load_calibration())
@@ -57,8 +57,7 @@ def alerts(ph, position=(30.0, 15.0), seconds=6, hold=True, seed=1):
         for m in pipe.process(block):
             for e in m.edges:
                 assert 0.0 <= e.t_s <= n0 / 1000.0
-                if e.active:
-                    raised.setdefault(e.kind, []).append(e)
+                raised.setdefault(e.kind if e.active else f"{e.kind} cleared", []).append(e)
     return raised, sim
 
 
@@ -93,6 +92,26 @@ def test_a_stiffer_disc_under_the_jaw_raises_a_stiff_spot_on_its_centre(backgrou
     assert first.t_s < 1.5
     assert nearest_taxel(sim, (30.0, 15.0)) in first.taxels
     assert first.value >= 2.0 and f"{first.value:.1f}x the surrounding" in first.message
+
+
+@pytest.mark.parametrize("hold", [True, False])
+def test_a_stiff_inclusion_under_half_the_jaw_stays_a_stiff_spot_while_held(hold):
+    """A 10x disc 8 mm across at the middle covers half the contact: its own readings must not
+    become the surrounding (with the median of all as the first baseline the alarm cleared
+    0.3 s after it raised, the disc still in the jaw)."""
+    raised, sim = alerts(phantom(6.0, inclusions=[disc(60.0, 4.0)]), seconds=4, hold=hold)
+    grasps = 1 if hold else 2  # the simulator's repeating grasps: a release clears it
+    assert len(raised["stiff_spot"]) == grasps, raised
+    assert len(raised.get("stiff_spot cleared", [])) <= grasps - 1, raised
+    assert all(e.value >= 5.0 for e in raised["stiff_spot"]), raised
+    assert nearest_taxel(sim, (30.0, 15.0)) in raised["stiff_spot"][0].taxels
+
+
+def test_the_stiff_band_of_an_artery_in_fat_is_a_stiff_spot():
+    """A 40 kPa band 4 mm wide across the jaw in 3 kPa fat, 5 mm thick: half the readings are the band."""
+    raised, sim = alerts(phantom(3.0, thickness_mm=5.0, inclusions=[band(40.0)]), seconds=3)
+    assert "stiff_spot" in raised and "vessel" not in raised, raised
+    assert nearest_taxel(sim, (30.0, 15.0)) in raised["stiff_spot"][0].taxels
 
 
 @pytest.mark.parametrize("contrast", [1.3, 1.6])
