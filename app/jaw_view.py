@@ -3,7 +3,8 @@
 Each taxel is its rigid cylinder inside a compliant ring, coloured by softness
 class or by modulus (log scale); the array's drawing (``app.jaw_taxels``) is
 built once per array shape, and a new map only rewrites one colour and one
-height per taxel. The window renders once per new map; the legend and the
+height per taxel; an alert's taxels are outlined in its kind's colour
+(``app.jaw_alerts``). The window renders once per new map; the legend and the
 "no data" layer are drawn only while they show something. Nothing here runs off
 the GUI thread, and nothing renders after ``close()``.
 """
@@ -33,6 +34,7 @@ from vtkmodules.vtkRenderingCore import (
 
 from app.choices import CAMERAS
 from app.colour_modes import colour_mode
+from app.jaw_alerts import AlertOutlines
 from app.jaw_geometry import (
     RING_HEIGHT,
     RING_OUTER,
@@ -122,6 +124,7 @@ class JawView(QtWidgets.QWidget):
         self._jaw_actors: list[vtkActor] = []
         self._selection_actor = vtkActor()
         self._build_overlays()
+        self.alert_outlines = AlertOutlines(self.renderer)
         self.render_window.SetMultiSamples(0)
         self._camera_preset = "iso"
         JawView.live_views.add(self)
@@ -246,6 +249,7 @@ class JawView(QtWidgets.QWidget):
             return
         g.set_colours(self._colours.taxel_rgb(tmap, len(self.class_names)))
         g.set_protrusion(tmap.tooth_protrusion)
+        self.alert_outlines.show(tmap, g)
         self._set_no_data(False)
 
     def _grey_out(self) -> None:
@@ -256,6 +260,7 @@ class JawView(QtWidgets.QWidget):
             rgb = np.broadcast_to(taxel_table(n)[no_data_index(n)], (g.rows * g.cols, 3))
             g.set_colours(np.ascontiguousarray(rgb))
             g.set_protrusion(np.zeros(g.rows * g.cols))
+        self.alert_outlines.show(None, g)
         self._set_no_data(True)
 
     def _set_no_data(self, on: bool) -> None:
