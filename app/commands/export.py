@@ -14,8 +14,9 @@ def register(sub) -> None:
         help="write a recording as CSV, per frame (counts) or per window (pipeline output)",
         description=(
             "Export a Palpate log to CSV; the first column is t_s, seconds from the log's first frame. "
-            "--per frame: one row per frame with its number, sequence number, device time (us) and "
-            "the raw counts of every taxel and film. --per window (default): one row per taxel per "
+            "--per frame: one row per frame with its number, sequence number, device time (us), "
+            "the LSL time stamp (s, only for a log of an LSL source) and the raw counts of every taxel "
+            "and film. --per window (default): one row per taxel per "
             "pipeline window (at its last frame, also on the device clock) with forces, force ratio, "
             "modulus, interval, class and flag. "
             "A damaged or torn log is exported as far as it can be read, with a warning on "
@@ -63,24 +64,35 @@ def _frames(rec, f, progress) -> int:
     import numpy as np
 
     info = rec.info
-    names = ["t_s", "frame", "seq", "device_time_us"]
+    n = 0
+    duration = max(rec.duration_s, 1e-9)
+    lsl = None  # a log of an LSL source has an lsl_time_s column (known at its first block)
+    for block, t_s in rec.blocks():
+        k = len(block)
+        if lsl is None:
+            lsl = block.lsl_time_s is not None
+            _frame_header(f, info, lsl)
+        ints = np.column_stack([np.arange(n, n + k), block.seq.astype(np.int64),
+                                block.device_time_us.astype(np.int64)])
+        counts = block.counts.reshape(k, -1).astype(np.int64)
+        stamps = ([f",{x:.6f}" for x in block.lsl_time_s.tolist()] if block.lsl_time_s is not None
+                  else [",nan"] * k) if lsl else [""] * k
+        lines = [f"{t:.6f}," + ",".join(map(str, a)) + x + "," + ",".join(map(str, c))
+                 for a, t, x, c in zip(ints.tolist(), t_s.tolist(), stamps, counts.tolist(), strict=True)]
+        f.write("\n".join(lines) + "\n")
+        n += k
+        progress(float(t_s[-1]) / duration)
+    if lsl is None:
+        _frame_header(f, info, False)
+    return n
+
+
+def _frame_header(f, info, lsl: bool) -> None:
+    names = ["t_s", "frame", "seq", "device_time_us"] + (["lsl_time_s"] if lsl else [])
     for r in range(info.rows):
         for c in range(info.cols):
             names += [f"r{r}_c{c}_rigid_counts", f"r{r}_c{c}_total_counts"]
     f.write(",".join(names) + "\n")
-    n = 0
-    duration = max(rec.duration_s, 1e-9)
-    for block, t_s in rec.blocks():
-        k = len(block)
-        ints = np.column_stack([np.arange(n, n + k), block.seq.astype(np.int64),
-                                block.device_time_us.astype(np.int64)])
-        counts = block.counts.reshape(k, -1).astype(np.int64)
-        lines = [f"{t:.6f}," + ",".join(map(str, a)) + "," + ",".join(map(str, c))
-                 for a, t, c in zip(ints.tolist(), t_s.tolist(), counts.tolist(), strict=True)]
-        f.write("\n".join(lines) + "\n")
-        n += k
-        progress(float(t_s[-1]) / duration)
-    return n
 
 
 def _windows(rec, f, progress) -> int:

@@ -61,6 +61,13 @@ def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, c
         decoded = [m for _s, _c, _msg, m in make_reader(f, decoder_factories=[DecoderFactory()])
                    .iter_decoded_messages(topics=["/palpate/frames"])]
     assert np.array_equal(np.concatenate([np.asarray(m.lsl_time_s) for m in decoded]), lsl)
+    # and as a reviewer exports them, to line the frames up with an XDF file
+    csv_path = tmp_path / "frames.csv"
+    palpate("export", str(out), "--csv", str(csv_path), "--per", "frame")
+    with open(csv_path) as f:
+        assert f.readline().split(",")[:5] == ["t_s", "frame", "seq", "device_time_us", "lsl_time_s"]
+    assert np.allclose(np.loadtxt(csv_path, delimiter=",", skiprows=1, usecols=4, ndmin=1), lsl,
+                       rtol=0.0, atol=1e-6)
 
 
 FAULTS = {
