@@ -1,7 +1,7 @@
 """GUI benchmark: the real window streaming 1 kHz from the device emulator over a pty (16x8 or --rows/--cols).
 
 Prints (not asserts): GUI frame rate, frame-arrival-to-pixels latency p50/p99,
-CPU share of the GUI process, memory growth over the run. The baseline, run
+CPU share of the GUI process and its CPU time per drawn map, memory growth over the run. The baseline, run
 side by side in the same process first, is the same serial source and pipeline
 polled at the same tick rate with no window: the ratios say what drawing costs.
 
@@ -12,6 +12,7 @@ changed), as a user of such an array would run it.
 Run under Xvfb (as the tests do):
   QT_QPA_PLATFORM=xcb xvfb-run -a -s "-screen 0 1280x1024x24" python -m benchmarks.bench_gui --duration 600
   ... python -m benchmarks.bench_gui --rows 64 --cols 64 --duration 60
+  ... python -m benchmarks.bench_gui --duration 30 --profile 25   (where the GUI thread's time goes)
 (``python -m benchmarks.run gui`` runs it for 120 s, or $PALPATE_BENCH_GUI_S.)
 Without a display it falls back to Qt offscreen + VTK offscreen and says so.
 """
@@ -19,7 +20,10 @@ Without a display it falls back to Qt offscreen + VTK offscreen and says so.
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import os
+import pstats
 import resource
 import subprocess
 import sys
@@ -87,7 +91,8 @@ def baseline(link: Path, duration_s: float, tick_s: float, device_file: Path | N
     return out
 
 
-def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | None) -> dict:
+def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | None,
+        profile: cProfile.Profile | None = None) -> dict:
     from PySide6 import QtCore
 
     os.environ["PALPATE_SETTINGS"] = str(settings_path)
@@ -134,12 +139,16 @@ def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | 
     def warm():
         state.update(c0=cpu_s(), t0=time.monotonic(), r0=JawView.renders, m0=rss_mb())
         lat.clear()
+        if profile is not None:
+            profile.enable()
 
     def sample():
         if "t0" in state:
             mem_samples.append((time.monotonic() - state["t0"], rss_mb()))
 
     def finish():
+        if profile is not None:
+            profile.disable()
         wall = time.monotonic() - state["t0"]
         state.update(fps=(JawView.renders - state["r0"]) / wall, cpu=(cpu_s() - state["c0"]) / wall,
                      mem=rss_mb() - state["m0"], frames=session.stats.frames, dropped=session.stats.dropped,
@@ -167,7 +176,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline-duration", type=float, default=30.0, help="baseline run in seconds (default 30)")
     ap.add_argument("--rows", type=int, default=16, help="rows of the emulated array, 1..64 (default 16)")
     ap.add_argument("--cols", type=int, default=8, help="columns of the emulated array, 1..64 (default 8)")
+    ap.add_argument("--profile", type=int, metavar="N", default=0,
+                    help="also profile the GUI thread over the run (cProfile) and print its N costliest "
+                         "functions by own time and by cumulative time (profiling slows the window)")
     args = ap.parse_args([] if argv is None else argv)
+    profile = cProfile.Profile() if args.profile else None
     with tempfile.TemporaryDirectory() as tmp:
         device_file = None
         if (args.rows, args.cols) != (16, 8):
@@ -182,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             emu.wait(10)
             link2 = Path(tmp) / "sensor2"
             emu = start_emulator(link2, args.rows, args.cols)
-            res = gui(link2, args.duration, Path(tmp) / "settings.ini", device_file)
+            res = gui(link2, args.duration, Path(tmp) / "settings.ini", device_file, profile)
         finally:
             emu.terminate()
             emu.wait(10)
@@ -205,12 +218,24 @@ def main(argv: list[str] | None = None) -> int:
     print(f"arrival-to-pixels latency p99: {g99:.1f} ms (ratio {g99 / b99:.2f} vs baseline {b99:.1f} ms; goal <= 50)")
     print(f"gui cpu share: {100 * res['cpu']:.1f} % of one core (ratio {res['cpu'] / base['cpu']:.2f} vs baseline "
           f"{100 * base['cpu']:.1f} %)")
+    if res["fps"] > 0:
+        # CPU time is less at the mercy of other processes than wall time: what drawing every
+        # map would cost on this machine were it not shared (all the process's CPU per drawn map)
+        per_map = res["cpu"] / res["fps"]
+        print(f"gui cpu per drawn map: {1e3 * per_map:.1f} ms -> {100 * per_map * res['map_rate']:.0f} % of one "
+              f"core to draw all {res['map_rate']:.1f} maps/s (ratio {per_map * res['map_rate'] / base['cpu']:.2f} "
+              f"vs baseline {100 * base['cpu']:.1f} %; goal <= 60 % at 16x8)")
     print(f"gui memory growth: {res['mem']:.1f} MB over {res['wall']:.0f} s (baseline {base['mem']:.1f} MB over "
           f"{args.baseline_duration:.0f} s; goal < 20 MB over 600 s)")
     if res["mem_samples"]:
         print("gui rss samples (s, MB): " + ", ".join(f"{t:.0f}:{m:.0f}" for t, m in res["mem_samples"]))
     print(f"frames: gui {res['frames']} (dropped {res['dropped']}, corrupt {res['corrupt']}); baseline "
           f"{base['frames']} (dropped {base['dropped']}, corrupt {base['corrupt']})")
+    if profile is not None:
+        for order in ("tottime", "cumulative"):
+            out = io.StringIO()
+            pstats.Stats(profile, stream=out).strip_dirs().sort_stats(order).print_stats(args.profile)
+            print(f"GUI thread profile by {order}:\n" + out.getvalue().split("\n\n", 1)[-1].rstrip())
     return 0
 
 
