@@ -36,6 +36,7 @@ def describe(rec) -> dict[str, Any]:
     repaired = _repaired(rec.repair_meta)
     lost = check.lost_frames + (repaired["lost_frames"] if repaired else 0)
     events = rec.events
+    first = next(rec.blocks(), None)  # one chunk decoded: whether frames carry LSL time stamps
     return {
         "path": str(rec.path),
         "format_version": int(rec.recording_meta.get("format_version", "0") or 0),
@@ -43,6 +44,7 @@ def describe(rec) -> dict[str, Any]:
         "started_utc": rec.recording_meta.get("started_utc", ""),
         "source": rec.recording_meta.get("source", ""),
         "duration_s": rec.duration_s,
+        "lsl_times": first is not None and first[0].lsl_time_s is not None,
         "frames": check.frames,
         "intact": check.intact,
         "lost_frames": lost,
@@ -149,7 +151,8 @@ def run(args) -> int:
         print(line)
     print(f"  started   {d['started_utc'] or '?'}  source {d['source'] or '?'}  "
           f"written by {d['software'] or '?'}")
-    print(f"  duration  {d['duration_s']:.3f} s, {d['frames']} frames")
+    print(f"  duration  {d['duration_s']:.3f} s, {d['frames']} frames"
+          + ("; each with its LSL time stamp" if d["lsl_times"] else ""))
     print(f"  device    {dev['device_id'] or '?'}: {dev['rows']} x {dev['cols']} taxels, "
           f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, "
           f"volts/count {dev['volts_per_count'][0]:g} / {dev['volts_per_count'][1]:g}, "

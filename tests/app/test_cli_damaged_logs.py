@@ -73,6 +73,7 @@ def test_16_flipped_bytes_are_counted_by_info_analyze_and_export(log, tmp_path):
         assert sum(1 for _ in csv.reader(f)) - 1 == info["frames"]
     clean = json.loads(palpate("info", str(log), "--json").stdout)
     assert clean["intact"] and clean["frames"] == N and clean["lost_frames"] == 0
+    assert clean["lsl_times"] is False  # a simulated log: no LSL time stamps
     assert palpate("export", str(log), "--csv", str(tmp_path / "ok.csv")).returncode == 0
 
 

@@ -33,7 +33,7 @@ def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, c
     assert info["device"]["device_id"] == "independent-outlet"
     assert info["device"]["volts_per_count"] == [1e-06, 1e-05]
     assert info["pitch_mm"] == 1.5
-    assert info["source"] == f"lsl:{name}"
+    assert info["source"] == f"lsl:{name}" and info["lsl_times"] is True
     # about 1.5 s from the first frame (the machine may be loaded: not a timing test), every
     # frame of the span it covers, none lost (gaps) and none twice (the pattern below)
     assert 0.5 * rate <= info["frames"] <= 3.0 * rate
