@@ -33,7 +33,7 @@ def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, c
     assert info["device"]["device_id"] == "independent-outlet"
     assert info["device"]["volts_per_count"] == [1e-06, 1e-05]
     assert info["pitch_mm"] == 1.5
-    assert info["source"] == f"lsl:{name}"
+    assert info["source"] == f"lsl:{name}" and info["lsl_times"] is True
     # about 1.5 s from the first frame (the machine may be loaded: not a timing test), every
     # frame of the span it covers, none lost (gaps) and none twice (the pattern below)
     assert 0.5 * rate <= info["frames"] <= 3.0 * rate
@@ -61,6 +61,13 @@ def test_record_an_independent_outlet(tmp_path, stream_name, stop_procs, rows, c
         decoded = [m for _s, _c, _msg, m in make_reader(f, decoder_factories=[DecoderFactory()])
                    .iter_decoded_messages(topics=["/palpate/frames"])]
     assert np.array_equal(np.concatenate([np.asarray(m.lsl_time_s) for m in decoded]), lsl)
+    # and as a reviewer exports them, to line the frames up with an XDF file
+    csv_path = tmp_path / "frames.csv"
+    palpate("export", str(out), "--csv", str(csv_path), "--per", "frame")
+    with open(csv_path) as f:
+        assert f.readline().split(",")[:5] == ["t_s", "frame", "seq", "device_time_us", "lsl_time_s"]
+    assert np.allclose(np.loadtxt(csv_path, delimiter=",", skiprows=1, usecols=4, ndmin=1), lsl,
+                       rtol=0.0, atol=1e-6)
 
 
 FAULTS = {
