@@ -62,20 +62,23 @@ class Monitor:
         self.device = monitors[0]
 
     def record(self, seconds: float, during=None) -> np.ndarray:
-        """Record ``seconds`` of the sink (calling ``during()`` every 10 ms); int16 samples."""
+        """``seconds`` of the sink, counted in samples (parec may take a second to start under load),
+        calling ``during()`` every 10 ms while it records; int16 samples as float."""
+        want_bytes = 2 * int(seconds * RATE_HZ)
         with open(self.path, "wb") as out:
             proc = subprocess.Popen(["parec", "-d", self.device, "--raw", "--format=s16le",
                                      f"--rate={RATE_HZ}", "--channels=1", "--latency-msec=50"], stdout=out)
             try:
-                end = time.monotonic() + seconds
-                while time.monotonic() < end:
+                deadline = time.monotonic() + seconds + 30
+                while self.path.stat().st_size < want_bytes:
+                    assert proc.poll() is None and time.monotonic() < deadline, "parec stopped recording"
                     self.qtbot.wait(10)
                     if during is not None:
                         during()
             finally:
                 proc.terminate()
                 proc.wait(timeout=10)
-        return np.fromfile(self.path, dtype="<i2").astype(float)
+        return np.fromfile(self.path, dtype="<i2", count=want_bytes // 2).astype(float)
 
 
 def spectra(x: np.ndarray, frame_s: float = FRAME_S,
@@ -155,7 +158,6 @@ def test_window_plays_the_stiff_spot_cue_and_the_tone_of_the_map_on_the_sink(sin
                 played.append(m.tone.pitch_hz)
 
         x = monitor.record(5.0, sample)
-        assert x.size > 4 * RATE_HZ, "parec recorded less than 4 s"
         rms = float(np.sqrt(np.mean(x ** 2)))
         assert rms > 500, f"the sink's monitor is (nearly) silent: RMS {rms:.0f} of int16"
         assert "stiff_spot" in [a.kind for a in w.session.alert_log]
