@@ -43,7 +43,9 @@ class ClosedHops:
     r2: np.ndarray
     amplitude_n: np.ndarray
     gate: np.ndarray
-
+    jaw_force_n: np.ndarray  # (k, hop) the jaw's total force at each frame, up to a constant (N; no leak)
+    jaw_gap_mm: np.ndarray  # (k, hop) the jaw gap at each frame (NaN: none reported)
+    window_full: np.ndarray  # (k, rows, cols) the taxel's window holds its minimum (else it is filling)
 
 
 class ForceWindow:
@@ -65,7 +67,8 @@ class ForceWindow:
         self._npc_r = npc[..., 0]
         self._npc_t = npc[..., 1]
         self._full_scale_total_n = device.full_scale_n[..., 1]
-        self._a = 1.0 / (device.tau_s * device.sample_rate_hz)  # dt / tau
+        # dt / tau of each film's amplifier, (2, taxels): the file's, or an equilibration's own
+        self._a = np.moveaxis(1.0 / (device.tau_per_film_s * device.sample_rate_hz), -1, 0).reshape(2, -1)
         self._rho_hop = math.exp(-self._hop / (self.settings.leak_s * device.sample_rate_hz))
         self._hop_positions = np.arange(self._hop, dtype=np.float64)
         self.reset()
@@ -86,7 +89,7 @@ class ForceWindow:
         self._windows = AdaptiveWindow(self._hops, self.settings.min_window_hops(self.device.sample_rate_hz),
                                        taxels, self.settings.change_z, self.settings.change_rel,
                                        self.settings.min_amplitude_n / self._npc_t.ravel())
-        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []  # frames of the open hop
+        self._pending: list[tuple] = []  # (counts, times, valid, gaps) of the open hop's frames
         # Quasi-static reconstruction, in counts, per channel (0 rigid, 1 total).
         self._offset = np.zeros((2, taxels))  # ADC offset (counts), set at tare
         self._q = np.zeros((2, taxels))  # reconstructed force after the last hop
@@ -94,6 +97,8 @@ class ForceWindow:
         self._hop_end_held = np.zeros((2, taxels))  # ... at the last hop end
         self._latched = np.zeros(taxels, dtype=bool)
         self._contact = np.zeros(shape, dtype=bool)
+        self._jaw_force = 0.0  # the jaw's running force (N), and its total films' last held sum
+        self._jaw_last = 0.0
         self._quiet_hops = 0
         self._hops_since_tare = 0
         self._tare_pending = False
@@ -107,17 +112,21 @@ class ForceWindow:
         self._windows.reset()
         self._pending = []
 
-    def push(self, counts: np.ndarray, times_s: np.ndarray, valid: np.ndarray | None) -> ClosedHops | None:
-        """Feed consecutive frames; returns the hops they complete (None if none)."""
+    def push(self, counts: np.ndarray, times_s: np.ndarray, valid: np.ndarray | None,
+             gaps_mm: np.ndarray | None = None) -> ClosedHops | None:
+        """Feed consecutive frames (and their jaw gaps, if any); returns the hops they complete (None if none)."""
+        if gaps_mm is None:
+            gaps_mm = np.full(counts.shape[0], np.nan)
         # Frames wait until their hop is complete, so every hop is summed in one piece.
         if self._pending:
-            pc, pt, pv = zip(*self._pending, strict=True)
+            pc, pt, pv, pg = zip(*self._pending, strict=True)
             if valid is not None or any(v is not None for v in pv):
                 ones = [np.ones((c.shape[0], c.shape[2]), dtype=bool) if v is None else v
                         for c, v in zip((*pc, counts), (*pv, valid), strict=True)]
                 valid = np.concatenate(ones)
             counts = np.concatenate((*pc, counts))
             times_s = np.concatenate((*pt, times_s))
+            gaps_mm = np.concatenate((*pg, gaps_mm))
             self._pending = []
         n = counts.shape[0]
         hop = self._hop
@@ -125,7 +134,7 @@ class ForceWindow:
         m = k * hop
         if m < n:
             # a copy: the caller may reuse its buffer for the next block
-            self._pending.append((counts[m:].copy(), times_s[m:], None if valid is None else valid[m:]))
+            self._pending.append((counts[m:].copy(), times_s[m:], None if valid is None else valid[m:], gaps_mm[m:]))
         if k == 0:
             return None
         counts, times_s = counts[:m], times_s[:m]
@@ -156,9 +165,13 @@ class ForceWindow:
         ends = np.arange(hop, m + 1, hop)
         last = np.stack([held_r[ends - 1], held_t[ends - 1]], axis=1)  # (k, 2, taxels)
         self._last_held = last[-1]
-        return self._close_hops(hop_sums, times_s[ends - 1], last)
+        # the jaw's total films, weighted to newtons (and by dt/tau): what its force is rebuilt from
+        jaw_counts = (held_t @ np.stack([self._npc_t.ravel(), self._npc_t.ravel() * self._a[1]], axis=1))
+        return self._close_hops(hop_sums, times_s[ends - 1], last, jaw_counts.reshape(k, hop, 2),
+                                np.asarray(gaps_mm[:m], dtype=float).reshape(k, hop))
 
-    def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray) -> ClosedHops:
+    def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray,
+                    jaw_counts: np.ndarray, gaps_mm: np.ndarray) -> ClosedHops:
         """Close k hops: window regression (vectorised), then force, contact and tare hop by hop."""
         st = self.settings
         k = hop_sums.shape[0]
@@ -192,11 +205,14 @@ class ForceWindow:
         latched = np.empty((k, taxels), dtype=bool)
         bad = hop_sums[:, _BAD] > 0
         was_contact = self._contact.ravel()
+        npc_t = self._npc_t.ravel()
+        jaw_offset = np.empty(k)  # per hop: the offsets' share of the (dt/tau) term
         terms, first = None, 0
         for j in range(k):
             if terms is None:  # (again after a tare that moved the offsets)
                 terms, first = self._reconstruction_terms(hop_sums[j:], last_held[j:]), j
             before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
+            jaw_offset[j] = (npc_t * self._a[1]) @ self._offset[1]
             self._latched |= bad[j]
             # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
             base = self._q - before
@@ -224,8 +240,16 @@ class ForceWindow:
         grasp = shown.reshape(k, -1).sum(axis=1)
         gate = quality & contact
         invalid = latched | window_bad
+        # The jaw's force frame by frame, the amplifier inverted on the sum of the taxels' total films:
+        # F[n] = F[n-1] + (h[n] - h[n-1]) + (dt/tau)(h[n] - offset), in newtons. Its own running sum,
+        # without the per-taxel leak out of contact (which would drift it after a release): exact up to
+        # a constant (the load it started under) and a slow drift from an unlearnt ADC offset.
+        steps = np.diff(jaw_counts[..., 0].ravel(), prepend=self._jaw_last) \
+            + (jaw_counts[..., 1] - jaw_offset[:, None]).ravel()
+        jaw_force = (self._jaw_force + np.cumsum(steps)).reshape(k, -1)
+        self._jaw_last, self._jaw_force = float(jaw_counts[-1, -1, 0]), float(jaw_force[-1, -1])
         return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
-                     slope_counts * scale, se_counts * scale, r2, amplitude, gate)
+                          slope_counts * scale, se_counts * scale, r2, amplitude, gate, jaw_force, gaps_mm, full)
 
     def _reconstruction_terms(self, hop_sums: np.ndarray, last_held: np.ndarray) -> tuple[np.ndarray, ...]:
         """Per-hop terms of the inverse high-pass that do not depend on its running state.

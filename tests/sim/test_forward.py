@@ -150,14 +150,14 @@ def test_strain_stiffening_and_relaxation_from_the_phantom_file_raise_the_ratio(
     assert hold_ratio(relaxing, vibration_n=0.5) > hold_ratio(UNIFORM, vibration_n=0.5) * 1.05
 
 
-def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
-    """The factored high-pass (jaw filtered once) equals feedback.conditioning.HighPass per taxel."""
+def test_static_and_general_paths_agree_and_are_the_pipelines_highpass_on_every_taxel():
+    """Fixed loads per jaw newton and per-frame loads give the same volts: each film's HighPass."""
     from feedback.conditioning import HighPass
 
     films = FilmModel(1000.0, 1000.0, 0.05, (0.0, 0.0))
     sim = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
     ref = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
-    ref._static = False  # the general path: per-frame loads through lfilter on every taxel
+    ref._static = False  # the general path: loads evaluated frame by frame
     hp = HighPass(0.05, sim.info.sample_rate_hz, sim.info.shape)
     chunks = []
     for n, pos in ((300, None), (7, (31.0, 15.0)), (900, None)):
@@ -170,13 +170,21 @@ def test_static_fast_path_equals_the_pipelines_highpass_on_every_taxel():
     fast = np.concatenate([c[0] for c in chunks])
     general = np.concatenate([c[1] for c in chunks])
     np.testing.assert_allclose(fast, general, rtol=1e-9, atol=1e-15)
-    # and the general path is the pipeline's HighPass of the film forces
+    # and the general path is the pipeline's HighPass of the film forces, with each film's own
+    # time constant and sensitivity (the simulated device's few-percent mismatch)
     sim2 = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0))
+    assert np.ptp(sim2.film_tau_s) > 0.001 and np.ptp(sim2.film_gain) > 0.01
     n = 500
     jaw = sim2.profile.force_n(np.arange(n) / sim2.info.sample_rate_hz)
     unit = sim2._loads.unit()
-    expected = hp(jaw[:, None, None, None] * unit) * films.volts_per_newton((sim2.info.rows, sim2.info.cols))
+    own = HighPass(sim2.film_tau_s, sim2.info.sample_rate_hz, sim2.info.shape)
+    volts_per_n = films.volts_per_newton((sim2.info.rows, sim2.info.cols)) * sim2.film_gain
+    expected = own(jaw[:, None, None, None] * unit) * volts_per_n
     np.testing.assert_allclose(sim2._volts_locked(n), expected, rtol=1e-9, atol=1e-15)
+    nominal = TissueSimulator(parse_phantom(DISC), films=films, position_mm=(28.0, 14.0), film_mismatch=0.0,
+                              tau_mismatch=0.0)
+    expected = hp(jaw[:, None, None, None] * unit) * films.volts_per_newton((sim2.info.rows, sim2.info.cols))
+    np.testing.assert_allclose(nominal._volts_locked(n), expected, rtol=1e-9, atol=1e-15)
 
 
 @pytest.mark.parametrize("profile", [
@@ -217,3 +225,36 @@ def test_set_position_from_another_thread_while_generating():
     assert not errors and frames > 0
     assert sim.position_mm == (10.0 + 299 % 40, 15.0)
     assert sim.time_s == pytest.approx(frames / sim.info.sample_rate_hz)
+
+
+def test_the_jaw_gap_lifts_off_touches_and_squeezes_as_a_neo_hookean_layer():
+    from sim.tissue_loads import neo_hookean_stretch
+
+    profile = GraspProfile(target_force_n=6.0, vibration_n=0.0, open_s=0.2, close_s=0.3, hold_s=1.0)
+    sim = quiet(UNIFORM, profile=profile, position_mm=(100.0, 100.0))
+    sim.generate(1800)
+    gap = sim.last_jaw_gaps_mm()
+    t = np.arange(1800) / sim.info.sample_rate_hz
+    force = profile.force_n(t)
+    lifted = force == 0
+    # off the tissue: thickness plus the stroke times the opening, at the tissue's surface when it touches
+    np.testing.assert_allclose(gap[lifted], 3.0 + profile.open_stroke_mm * profile.opening(t[lifted]))
+    assert gap[100] == pytest.approx(3.0 + profile.open_stroke_mm)  # fully open half-way through
+    assert gap[199] == pytest.approx(3.0, abs=2e-3) and gap[200] == pytest.approx(3.0)
+    # squeezing: lambda T, (E/3)(lambda^-2 - lambda) the mean pressure over the 16 x 8 mm face
+    held = gap[900]
+    stress_over_e = 6.0 / 128.0 * 1e3 / 30.0
+    lam = held / 3.0
+    assert (lam**-2 - lam) / 3.0 == pytest.approx(stress_over_e, rel=1e-6)
+    assert lam == pytest.approx(float(neo_hookean_stretch(stress_over_e)))
+    assert 0.2 <= lam < 1.0 and np.all(np.diff(gap[200:500]) <= 1e-12)  # closing only squeezes
+    # a small force squeezes by the linear law F/(E A) T
+    assert sim.jaw_gaps_mm(np.array([0.01]))[0] == pytest.approx(3.0 * (1 - 0.01 / (30e3 * 128e-6)), rel=1e-3)
+
+
+def test_the_jaw_gap_never_squeezes_soft_tissue_through():
+    soft = dict(UNIFORM, modulus_kpa=2.0)
+    sim = quiet(soft, profile=GraspProfile.hold_and_vibrate(target_force_n=12.0, vibration_n=0.0),
+                position_mm=(100.0, 100.0))
+    sim.generate(600)
+    assert sim.last_jaw_gaps_mm()[-1] == pytest.approx(0.2 * 3.0)  # the stretch is not followed below 0.2
