@@ -16,6 +16,7 @@ import pytest
 
 from devices.log import open_recording
 from sim import defaults
+from sim.forward import DEVICE_SERIAL, instance_id
 from sim.phantoms import load_phantom
 from sim.taxel_field import taxel_positions_mm
 
@@ -165,7 +166,8 @@ def test_the_default_emulator_is_calm_and_record_keeps_its_markers(tmp_path):
     assert 2.0 < doc["frame_stats"]["max_grasp_force_n"] < 12.0  # a few newtons, under the limit
     with open_recording(out) as rec:
         markers = {e.text: e for e in rec.events if e.kind == "marker"}
-        assert rec.info.device_id == "palpate-16x8-default"
+        # the device file's model, simulated instance DEVICE_SERIAL (its films' own fixed pattern)
+        assert rec.info.device_id == instance_id("palpate-16x8-default", DEVICE_SERIAL)
     assert set(markers) == {"scripted mark", "probe on the liver"}
     assert markers["scripted mark"].data["t_s"] == 1.5
     assert abs(markers["scripted mark"].time_s - 1.5) < 0.25
