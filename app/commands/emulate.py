@@ -39,8 +39,8 @@ def register(sub) -> None:
         help="stream a simulated sensor over a pty linked at --link",
         description=(
             "Create a pseudo-terminal, link its device path at --link and stream wire protocol v1 "
-            "in real time (HELLO first and twice a second, then FRAMEs, and JAW packets of the "
-            "simulated jaw gap) of a calm, plausible sensor: "
+            "in real time (HELLO first and twice a second, then FRAMEs, and with the simulator JAW "
+            "packets of the simulated jaw gap) of a calm, plausible sensor: "
             "the tissue simulator grasping a tissue (default: healthy liver, at the phantom's "
             "middle) in repeating grasps of --force-n newtons (a few newtons: no overforce unless "
             "asked for), or with --synthetic the protocol's test pattern. Runs until Ctrl-C or "
