@@ -16,7 +16,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -42,13 +41,13 @@ def record_emulated(tmp_path: Path, rows: int, cols: int, rate_hz: float) -> Pat
     link, log = tmp_path / "sensor", tmp_path / "shape.mcap"
     emu = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", str(link), "--rows", str(rows),
                             "--cols", str(cols), "--rate", str(rate_hz)], cwd=ROOT,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while not os.path.islink(link):
-            assert emu.poll() is None, emu.communicate()
-            assert time.monotonic() < deadline, "the emulator did not create its link"
-            time.sleep(0.05)
+        # its second line says it streams: building the simulated tissue of a large array takes
+        # seconds, and the record's 1.5 s must be of a streaming sensor
+        assert emu.stdout.readline().startswith("palpate emulate: "), emu.communicate()
+        assert emu.stdout.readline().startswith("palpate emulate: streaming"), emu.communicate()
+        assert os.path.islink(link)
         rec = palpate("record", "--port", link, "--duration", "1.5", "--device-file", device_file,
                       "--out", log, timeout=180)
         assert "warning" not in rec.stderr.lower(), rec.stderr  # the device file describes this sensor
