@@ -203,6 +203,7 @@ class JawView(QtWidgets.QWidget):
             m = 0.8 * g.pitch
             self.renderer.ResetCamera(x0 - m, x1 + m, y0 - m, y1 + m, z0, z1)
             cam.Zoom(1.1)
+            self._fit_in_view([(x, y, z1) for x in (x0 - m, x1 + m) for y in (y0 - m, y1 + m)])
         else:
             # frame everything, then centre on the sensor face and come closer
             self.renderer.ResetCamera()
@@ -213,6 +214,24 @@ class JawView(QtWidgets.QWidget):
             self.renderer.ResetCameraClippingRange()
             cam.Zoom(1.4)
         self._dirty = True
+
+    def _fit_in_view(self, points: list[tuple[float, float, float]]) -> None:
+        """Zoom out until every point is inside the viewport; a view that shows them all is left alone.
+
+        ResetCamera fits a bounding sphere, and the zoom after it can push the ends of a long
+        array (64 x 9) out of the view's width.
+        """
+        cam = self.renderer.GetActiveCamera()
+        for _ in range(3):
+            reach = 0.0
+            for x, y, z in points:
+                self.renderer.SetWorldPoint(x, y, z, 1.0)
+                self.renderer.WorldToView()
+                vx, vy, _vz = self.renderer.GetViewPoint()
+                reach = max(reach, abs(vx), abs(vy))
+            if reach <= 1.0:
+                return
+            cam.Zoom(0.99 / reach)
 
     # data
     def set_colour_mode(self, mode: str) -> None:
