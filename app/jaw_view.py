@@ -216,22 +216,17 @@ class JawView(QtWidgets.QWidget):
         self._dirty = True
 
     def _fit_in_view(self, points: list[tuple[float, float, float]]) -> None:
-        """Zoom out until every point is inside the viewport; a view that shows them all is left alone.
-
-        ResetCamera fits a bounding sphere, and the zoom after it can push the ends of a long
-        array (64 x 9) out of the view's width.
-        """
-        cam = self.renderer.GetActiveCamera()
+        """Zoom out until every point is in the viewport (a long array's ends, 64 x 9); else leave it."""
         for _ in range(3):
-            reach = 0.0
-            for x, y, z in points:
-                self.renderer.SetWorldPoint(x, y, z, 1.0)
+            view = []
+            for p in points:
+                self.renderer.SetWorldPoint(*p, 1.0)
                 self.renderer.WorldToView()
-                vx, vy, _vz = self.renderer.GetViewPoint()
-                reach = max(reach, abs(vx), abs(vy))
+                view.extend(self.renderer.GetViewPoint()[:2])
+            reach = max(abs(v) for v in view)
             if reach <= 1.0:
                 return
-            cam.Zoom(0.99 / reach)
+            self.renderer.GetActiveCamera().Zoom(0.99 / reach)
 
     # data
     def set_colour_mode(self, mode: str) -> None:
