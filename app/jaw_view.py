@@ -203,6 +203,7 @@ class JawView(QtWidgets.QWidget):
             m = 0.8 * g.pitch
             self.renderer.ResetCamera(x0 - m, x1 + m, y0 - m, y1 + m, z0, z1)
             cam.Zoom(1.1)
+            self._fit_in_view([(x, y, z1) for x in (x0 - m, x1 + m) for y in (y0 - m, y1 + m)])
         else:
             # frame everything, then centre on the sensor face and come closer
             self.renderer.ResetCamera()
@@ -213,6 +214,19 @@ class JawView(QtWidgets.QWidget):
             self.renderer.ResetCameraClippingRange()
             cam.Zoom(1.4)
         self._dirty = True
+
+    def _fit_in_view(self, points: list[tuple[float, float, float]]) -> None:
+        """Zoom out until every point is in the viewport (a long array's ends, 64 x 9); else leave it."""
+        for _ in range(3):
+            view = []
+            for p in points:
+                self.renderer.SetWorldPoint(*p, 1.0)
+                self.renderer.WorldToView()
+                view.extend(self.renderer.GetViewPoint()[:2])
+            reach = max(abs(v) for v in view)
+            if reach <= 1.0:
+                return
+            self.renderer.GetActiveCamera().Zoom(0.99 / reach)
 
     # data
     def set_colour_mode(self, mode: str) -> None:
