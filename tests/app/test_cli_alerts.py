@@ -190,7 +190,11 @@ def test_an_emulated_tumour_is_recorded_as_alert_events_and_force_n_asks_for_ove
         duration = rec.duration_s
     kinds = {e.data["alert"] for e in events if e.data["state"] == "raised"}
     assert {"stiff_spot", "overforce"} <= kinds
-    assert all(0.0 <= e.data["t_s"] <= duration for e in events)
+    # every edge on the log's timeline; a lost sensor is raised by silence, so after the last frame
+    # (a stall under load) it may come later than the frames, never before them
+    timeline = [(e.data["alert"], e.data["state"], e.data["t_s"]) for e in events]
+    assert all(0.0 <= t <= duration or (kind == "sensor_lost" and t > duration)
+               for kind, _state, t in timeline), (timeline, duration)
     over = next(e for e in events if e.data["alert"] == "overforce" and e.data["state"] == "raised")
     assert f"grasp force {over.data['value']:.1f} N, above the 12 N limit" == over.text
 
