@@ -308,7 +308,7 @@ class Emulator:
 
 def _gaps_um(generator, n: int) -> np.ndarray | None:
     """The jaw gap (whole um, -1 unknown) at each of the n frames just generated, if the generator has a jaw."""
-    gaps = getattr(generator, "last_jaw_gaps_mm", lambda: None)()
+    gaps = generator.last_jaw_gaps_mm()
     if gaps is None or len(gaps) != n:
         return None
     gaps = np.asarray(gaps, dtype=float)

@@ -44,6 +44,10 @@ class SyntheticGenerator:
     def info(self) -> DeviceInfo:
         return self._info
 
+    def last_jaw_gaps_mm(self) -> None:
+        """The test pattern has no jaw."""
+        return None
+
     def generate(self, n: int) -> np.ndarray:
         t_s = (self._next + np.arange(n)) / self._info.sample_rate_hz
         self._next += n

@@ -226,9 +226,13 @@ class FrameSource(Protocol):
     if none arrived within ``timeout`` seconds; ``stop()`` ends the worker and
     is idempotent. ``info`` is None until the device has described itself.
     ``state_changes()`` and ``status_messages()`` drain what happened since the
-    last call (a recorder writes them as events). ``devices.threaded_source``
-    implements all of it but the reading of the device itself.
+    last call (a recorder writes them as events). ``error`` is what ended the
+    worker, if anything did (a refused LSL stream, a failed read): the source
+    is then DISCONNECTED for good. ``devices.threaded_source`` implements all of
+    it but the reading of the device itself.
     """
+
+    error: BaseException | None
 
     @property
     def info(self) -> DeviceInfo | None: ...
@@ -269,10 +273,13 @@ class FrameGenerator(Protocol):
 
     ``generate(n)`` returns the next n frames as int16 counts ``(n, rows, cols, 2)``
     at ``info.sample_rate_hz``. The emulator streams one over a pty; the simulated
-    source paces one as a FrameSource.
+    source paces one as a FrameSource. ``last_jaw_gaps_mm()`` is the jaw gap (mm)
+    at each frame ``generate`` just made, or None for a generator without a jaw.
     """
 
     @property
     def info(self) -> DeviceInfo: ...
 
     def generate(self, n: int) -> np.ndarray: ...
+
+    def last_jaw_gaps_mm(self) -> np.ndarray | None: ...

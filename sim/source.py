@@ -27,7 +27,7 @@ def generated_block(generator, counts: np.ndarray, first_frame: int, host_time_s
     return FrameBlock(info, counts, (frames % 2**32).astype(np.uint32),
                       np.round(frames * (1e6 / info.sample_rate_hz)).astype(np.uint64),
                       np.full(counts.shape[0], float(host_time_s)),
-                      getattr(generator, "last_jaw_gaps_mm", lambda: None)())
+                      generator.last_jaw_gaps_mm())
 
 
 class SimulatedSource(ThreadedSource):

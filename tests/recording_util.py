@@ -49,6 +49,7 @@ class PacedSource:
         self._lock = threading.Lock()
         self._made = 0
         self._t0 = 0.0
+        self.error = None  # what ended it (FrameSource); this one never fails
         self._taxel = np.arange(info.taxels * info.channels).reshape(info.shape)
 
     @property

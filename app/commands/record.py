@@ -174,7 +174,7 @@ def run(args) -> int:
             block = source.read(timeout=0.05)
             if recorder.error is not None:
                 break
-            if getattr(source, "error", None):  # a source that gave up (e.g. a refused LSL stream)
+            if source.error is not None:  # a source that gave up (e.g. a refused LSL stream)
                 raise DeviceError(source.error)
             if block is not None and len(block):
                 recorder.submit(block)

@@ -135,12 +135,12 @@ def _loop(session, source, is_log: bool, args, stop) -> float:
     t_start = time.monotonic()
     first_frame_at = None
     state = None
-    markers = [e for e in getattr(source, "events", []) if e.kind == "marker"]
+    markers = [e for e in source.events if e.kind == "marker"] if is_log else []  # a ReplaySource's
     while not stop.is_set():
         session.poll(timeout=0.05)
         if session.error:
             break
-        if getattr(source, "error", None):  # a source that gave up (a refused LSL stream)
+        if source.error is not None:  # a source that gave up (a refused LSL stream)
             from devices.errors import DeviceError
             raise DeviceError(source.error)
         if session.state is not state:

@@ -18,8 +18,8 @@ trap cleanup EXIT
 # Monitor: the device emulator streaming the breast phantom over a pty, coloured by modulus
 "$py" -m app emulate --link "$tmp/sensor" --tissue breast-carcinoma --duration 60 >"$tmp/emu.log" 2>&1 &
 emu=$!
-for _ in $(seq 50); do [ -e "$tmp/sensor" ] && break; sleep 0.1; done
-sleep 1.5  # connect shortly after the emulator starts, as the screenshots in the README were made
+# wait until it streams (building the simulated tissue takes a few seconds after the link is made)
+for _ in $(seq 300); do grep -q "streaming" "$tmp/emu.log" 2>/dev/null && break; sleep 0.1; done
 "$py" -m app screenshot --source "serial:$tmp/sensor" --out "$out/monitor.png" --after 6 --colour modulus --select 8,3
 
 # Review: a short log with markers and alert edges, played from the start

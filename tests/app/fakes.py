@@ -44,6 +44,7 @@ class FakeSource:
         self._lock = threading.Lock()
         self.started = False
         self.stopped = False
+        self.error = None  # what ended it (FrameSource); a fake never fails
 
     @property
     def info(self):

@@ -31,6 +31,9 @@ class CountingGenerator:
     def info(self):
         return self._info
 
+    def last_jaw_gaps_mm(self):
+        return None
+
     def generate(self, n):
         k = (self.next + np.arange(n)) % 30000
         self.next += n

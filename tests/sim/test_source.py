@@ -89,6 +89,9 @@ class Broken:
     def generate(self, n):
         raise RuntimeError("boom")
 
+    def last_jaw_gaps_mm(self):
+        return None
+
 
 def test_a_failing_generator_is_reported_not_live():
     source = SimulatedSource(Broken(simulator().info), realtime=False)
