@@ -7,7 +7,7 @@ py=${PYTHON:-.venv/bin/python}
 [ -x "$py" ] || py=python3
 out=docs/screenshots
 tmp=$(mktemp -d)
-export QT_QPA_PLATFORM=offscreen PALPATE_SETTINGS="$tmp/settings.ini" PYTHONPATH="$PWD"
+export QT_QPA_PLATFORM=offscreen PALPATE_SETTINGS="$tmp/settings.ini" PALPATE_LIBRARY="$tmp/library.sqlite" PYTHONPATH="$PWD"
 unset DISPLAY
 cleanup() { [ -n "${emu:-}" ] && kill "$emu" 2>/dev/null || true; rm -rf "$tmp"; }
 trap cleanup EXIT
@@ -24,4 +24,5 @@ for _ in $(seq 300); do grep -q "streaming" "$tmp/emu.log" 2>/dev/null && break;
 
 # Review: a short log with markers and alert edges, played from the start
 "$py" docs/screenshots/make_review_log.py "$tmp/review.mcap"
+"$py" -m app library add "$tmp/review.mcap" >/dev/null  # the Review list shows it (a library of its own)
 "$py" -m app screenshot --source "log:$tmp/review.mcap" --out "$out/review.png" --after 4.6 --select 2,3 --colour class
