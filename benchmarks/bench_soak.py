@@ -48,6 +48,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks.bench_gui import rss_mb  # noqa: E402  (one reading of the RSS for both benchmarks)
+
 FAULTS = ("bitflip=1@2.3", "stall=0.5@17", "disconnect=1@30")
 
 
@@ -98,12 +100,6 @@ def _emulate(link: str, out: str, ready, stop) -> None:
              fifo_lost=emu.packets_dropped, frames_generated=emu.frames_sent, started=started)
 
 
-def rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    return float("nan")
 
 
 def run_window(link: str, duration_s: float, record_dir: Path) -> dict:

@@ -24,7 +24,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from devices.types import FrameBlock  # noqa: E402
 from feedback.calibration import load_calibration  # noqa: E402
 from feedback.pipeline import Pipeline  # noqa: E402
 from sim import defaults  # noqa: E402
@@ -32,6 +31,7 @@ from sim.forward import TissueSimulator  # noqa: E402
 from sim.grasp import GraspProfile  # noqa: E402
 from sim.phantoms import load_phantom, shipped_phantoms  # noqa: E402
 from sim.scenarios import load_scenario, shipped_scenarios  # noqa: E402
+from sim.source import generated_block  # noqa: E402
 
 KINDS = ("stiff_spot", "vessel", "stiff_tissue", "overforce")
 HARD_KPA = 80.0
@@ -85,11 +85,8 @@ def raised(phantom, position, profile, seconds, force_n=6.0) -> dict[str, list[f
     got: dict[str, list[float]] = {}
     n0 = 0
     for _ in range(seconds):
-        counts = sim.generate(1000)
-        seq = np.arange(n0, n0 + 1000, dtype=np.uint32)
+        block = generated_block(sim, sim.generate(1000), n0, n0 * 1e-3)
         n0 += 1000
-        block = FrameBlock(sim.info, counts, seq, seq.astype(np.uint64) * 1000, seq * 1e-3,
-                           sim.last_jaw_gaps_mm())
         for m in pipe.process(block):
             for e in m.edges:
                 if e.active:

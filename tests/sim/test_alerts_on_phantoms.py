@@ -11,13 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from devices.types import FrameBlock
 from feedback.calibration import load_calibration
 from feedback.pipeline import Pipeline
 from sim import defaults
 from sim.forward import TissueSimulator
 from sim.grasp import GraspProfile
 from sim.phantoms import parse_phantom
+from sim.source import generated_block
 from sim.taxel_field import taxel_positions_mm
 
 SIZE = [60.0, 30.0]
@@ -49,11 +49,8 @@ def alerts(ph, position=(30.0, 15.0), seconds=6, hold=True, seed=1):
     raised: dict[str, list] = {}
     n0 = 0
     for _ in range(seconds):
-        counts = sim.generate(1000)
-        seq = np.arange(n0, n0 + 1000, dtype=np.uint32)
+        block = generated_block(sim, sim.generate(1000), n0, n0 * 1e-3)
         n0 += 1000
-        block = FrameBlock(sim.info, counts, seq, seq.astype(np.uint64) * 1000, seq * 1e-3,
-                           sim.last_jaw_gaps_mm())
         for m in pipe.process(block):
             for e in m.edges:
                 assert 0.0 <= e.t_s <= n0 / 1000.0
