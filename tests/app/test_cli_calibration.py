@@ -37,7 +37,10 @@ def test_calibrate_writes_a_file_classify_uses(tmp_path):
     assert doc["model_version"] and doc["created"] and "paper-table3" in doc["data_source"]
     assert len(doc["residual"]) == 6
     shipped = tomllib.loads(resource_path("calibration", "paper-prototype.toml").read_text())
-    assert doc["curve"]["s_per_kpa"] == pytest.approx(shipped["curve"]["s_per_kpa"], rel=1e-6)
+    # the same fit to a thousandth of its standard error (scipy releases stop ~1e-4 SE apart along
+    # the shallow s-kappa valley; tests/feedback/test_calibration.py)
+    se = shipped["fit"]["s_per_kpa_se"]
+    assert abs(doc["curve"]["s_per_kpa"] - shipped["curve"]["s_per_kpa"]) <= 1e-3 * se
     rows = json.loads(palpate("classify", "--calibration", str(out), "--ratio", "0.329", "--json").stdout)
     assert 109.8 * 0.85 <= rows[0]["modulus_kpa"] <= 114.5 * 1.15
 

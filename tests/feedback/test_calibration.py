@@ -89,8 +89,12 @@ def test_fit_is_a_minimum_of_the_effective_variance_chi2(paper_fit):
 
 
 def test_shipped_calibration_matches_a_fresh_fit(paper_fit, shipped):
-    assert shipped.s_per_kpa == pytest.approx(paper_fit.s_per_kpa, rel=1e-6)
-    assert shipped.flexibility == pytest.approx(paper_fit.flexibility, rel=1e-5, abs=1e-6)
+    # s and kappa lie along a shallow, strongly correlated valley: another scipy release stops
+    # elsewhere along it by ~1e-4 of a standard error (2e-5 relative, seen with scipy 1.17.1).
+    # The shipped file must be this fit to a thousandth of the fit's own uncertainty.
+    assert not paper_fit.flexibility_at_bound
+    assert abs(shipped.s_per_kpa - paper_fit.s_per_kpa) <= 1e-3 * paper_fit.s_per_kpa_se
+    assert abs(shipped.flexibility - paper_fit.flexibility) <= 1e-3 * paper_fit.flexibility_se
     assert shipped.area_ratio == 11.6
     assert shipped.modulus_range_kpa == paper_fit.modulus_range_kpa
 
