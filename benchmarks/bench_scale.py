@@ -1,6 +1,6 @@
-"""Pipeline speed against array size: 16x8, 32x32 and 64x64 at 1 kHz, offline, 1000-frame blocks.
+"""Pipeline speed against array size: 16x8, 32x32 and 64x64 at 1 kHz, offline, 1000-frame blocks and live-size blocks.
 
-    python -m benchmarks.run scale   (or python -m benchmarks.bench_scale [--shapes 16x8,64x64])
+    python -m benchmarks.run scale   (or python -m benchmarks.bench_scale [--shapes 16x8,64x64] [--live-block 0])
 
 For each shape, SECONDS of a grasp (10 Hz vibration over a soft background with
 a stiff inclusion, 2 counts of noise) through the feedback pipeline in
@@ -9,6 +9,16 @@ side by side (interleaved, best of REPEATS, the machine is shared). Prints one
 line per shape:
 
     scale RxC @ 1 kHz: N x real time (ratio R vs np.sum over the same counts)
+
+and a second one for the blocks the live window feeds it (about one hop, 25
+frames, per GUI tick), over LIVE_SECONDS of the same data, against 1000-frame
+blocks of those seconds timed alongside (interleaved, best of REPEATS):
+
+    scale RxC @ 1 kHz in 25-frame blocks (as the window feeds it): N x real time (ratio R vs 1000-frame blocks)
+
+Each call of ``Pipeline.process`` that completes a hop makes a whole map, so at
+25 frames a call the per-call cost (numpy calls on small arrays, Python per
+stage) dominates where 1000-frame blocks spread it over 40 hops.
 
 Goals (issue 14): 64x64 at 20x real time or more; 16x8 within 20x of np.sum.
 """
@@ -27,6 +37,8 @@ if __package__ in (None, ""):
 
 SECONDS = 10
 BLOCK = 1000
+LIVE_BLOCK = 25  # frames per call as the window feeds the pipeline (one hop per GUI tick)
+LIVE_SECONDS = 4
 REPEATS = 5
 SHAPES = ((16, 8), (32, 32), (64, 64))
 
@@ -52,8 +64,8 @@ def grasp_counts(dev, curve, seconds: float, seed: int = 0) -> np.ndarray:
     return out
 
 
-def measure(rows: int, cols: int, seconds: float = SECONDS) -> tuple[float, float]:
-    """(pipeline seconds, np.sum seconds) for ``seconds`` of data, best of REPEATS, interleaved."""
+def _pipeline_run(rows: int, cols: int, seconds: float, blocks_of: tuple[int, ...]):
+    """Counts of ``seconds`` of a grasp and one timed run of the pipeline per block size in ``blocks_of``."""
     from benchmarks.shapes import device_of_shape
     from devices.types import FrameBlock
     from feedback.calibration import load_calibration
@@ -65,27 +77,50 @@ def measure(rows: int, cols: int, seconds: float = SECONDS) -> tuple[float, floa
     n = counts.shape[0]
     t_us = (np.arange(n) * 1000).astype(np.uint64)
     block = FrameBlock(dev.info, counts, np.arange(n, dtype=np.uint32), t_us, t_us * 1e-6)
-    blocks = [block.slice(a, a + BLOCK) for a in range(0, n, BLOCK)]
     pipe = Pipeline(dev, curve)
 
-    def run():
-        pipe.reset()
-        maps = 0
-        for b in blocks:
-            maps += len(pipe.process(b))
-        return maps
+    def runner(size: int):
+        blocks = [block.slice(a, a + size) for a in range(0, n, size)]
 
-    maps = run()  # warm-up; also checks the pipeline made its maps
-    assert maps == n // pipe.hop_frames, (maps, n, pipe.hop_frames)
+        def run() -> float:
+            s = time.perf_counter()
+            pipe.reset()
+            maps = 0
+            for b in blocks:
+                maps += len(pipe.process(b))
+            took = time.perf_counter() - s
+            assert maps == n // pipe.hop_frames, (maps, n, pipe.hop_frames)  # the pipeline made its maps
+            return took
+
+        run()  # warm-up
+        return run
+
+    return counts, [runner(size) for size in blocks_of]
+
+
+def measure(rows: int, cols: int, seconds: float = SECONDS, block: int | None = None) -> tuple[float, float]:
+    """(pipeline seconds, np.sum seconds) for ``seconds`` of data in ``block``-frame blocks (default
+    BLOCK), best of REPEATS, interleaved."""
+    counts, (run,) = _pipeline_run(rows, cols, seconds, (BLOCK if block is None else block,))
     best_pipe = best_sum = np.inf
     for _ in range(REPEATS):
-        s = time.perf_counter()
-        run()
-        best_pipe = min(best_pipe, time.perf_counter() - s)
+        best_pipe = min(best_pipe, run())
         s = time.perf_counter()
         np.sum(counts)
         best_sum = min(best_sum, time.perf_counter() - s)
     return best_pipe, best_sum
+
+
+def measure_live(rows: int, cols: int, block: int = LIVE_BLOCK, seconds: float = LIVE_SECONDS
+                 ) -> tuple[float, float]:
+    """(pipeline seconds in ``block``-frame blocks, in BLOCK-frame blocks) for ``seconds`` of data,
+    best of REPEATS, interleaved."""
+    _, (small, large) = _pipeline_run(rows, cols, seconds, (block, BLOCK))
+    best_small = best_large = np.inf
+    for _ in range(REPEATS):
+        best_small = min(best_small, small())
+        best_large = min(best_large, large())
+    return best_small, best_large
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,6 +128,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shapes", default=",".join(f"{r}x{c}" for r, c in SHAPES),
                     help="comma-separated RxC shapes (default 16x8,32x32,64x64)")
     ap.add_argument("--seconds", type=float, default=SECONDS, help=f"seconds of data per shape (default {SECONDS})")
+    ap.add_argument("--live-block", type=int, default=LIVE_BLOCK,
+                    help=f"frames per call for the live-size line (default {LIVE_BLOCK}; 0: no such line)")
+    ap.add_argument("--live-seconds", type=float, default=LIVE_SECONDS,
+                    help=f"seconds of data for the live-size line (default {LIVE_SECONDS})")
     args = ap.parse_args([] if argv is None else argv)
     for shape in args.shapes.split(","):
         rows, cols = (int(v) for v in shape.lower().split("x"))
@@ -100,6 +139,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"scale {rows}x{cols} @ 1 kHz: {args.seconds / t_pipe:.0f} x real time "
               f"(ratio {t_pipe / t_sum:.1f} vs np.sum over the same counts, {t_sum * 1e3:.2f} ms for "
               f"{args.seconds:g} s; pipeline {t_pipe / args.seconds * 1e3:.2f} ms per s of data)", flush=True)
+        if args.live_block > 0:
+            t_small, t_large = measure_live(rows, cols, args.live_block, args.live_seconds)
+            s = args.live_seconds
+            print(f"scale {rows}x{cols} @ 1 kHz in {args.live_block}-frame blocks (as the window feeds it): "
+                  f"{s / t_small:.0f} x real time (ratio {t_small / t_large:.2f} vs {BLOCK}-frame blocks; "
+                  f"pipeline {t_small / s * 1e3:.2f} ms per s of data, {t_small / s * args.live_block * 1e3:.0f} us "
+                  f"per call; {t_large / s * 1e3:.2f} ms in {BLOCK}-frame blocks)", flush=True)
     return 0
 
 

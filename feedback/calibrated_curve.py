@@ -19,6 +19,8 @@ from devices.errors import InvalidValueError
 from feedback.model import DEFAULT_ELEMENTS_PER_REGION, solve_sensor
 from feedback.types import Flag
 
+_OK = int(Flag.OK)  # a plain int: numpy compares arrays with an IntEnum member several times slower
+
 FORWARD_NODES = 2049  # model solves, uniform in u = lam/(1 + lam)
 DENSE_NODES = 65537  # forward table after monotone cubic refinement
 INVERSE_NODES = 16385  # inverse table, uniform in force ratio
@@ -75,7 +77,7 @@ class _Workspace:
 
     def __init__(self, size: int):
         self.size = size
-        self.off, self.sh, self.tmp = np.empty(size), np.empty(size), np.empty(size)
+        self.off, self.tmp, self.res = np.empty(size), np.empty(size), np.empty(size)
         self.raw, self.p, self.f = (np.empty(size, np.float32) for _ in range(3))
         self.i = np.empty(size, np.intp)
         self.i8 = np.empty(size, np.int8)
@@ -183,7 +185,9 @@ class CalibratedCurve:
         se = None
         if ratio_se is not None:
             try:
-                se = np.broadcast_to(np.asarray(ratio_se, dtype=float), shape)
+                se = np.asarray(ratio_se, dtype=float)
+                if se.shape != shape:
+                    se = np.broadcast_to(se, shape)
             except ValueError:
                 raise InvalidValueError(
                     f"ratio_se has shape {np.shape(ratio_se)}, which does not broadcast to ratio's {shape}"
@@ -197,25 +201,36 @@ class CalibratedCurve:
         lo = np.empty(n) if se is not None else None
         hi = np.empty(n) if se is not None else None
         r_lo = self.ratio_range[0]
-        w = _Workspace(min(CHUNK, max(n, 1)))
+        parts = 1 if se is None else 3  # with an interval: its ends and the middle in one lookup
+        w = _Workspace(min(CHUNK, max(parts * n, parts)))
+        step = w.size // parts
         top = np.float32(self._inv_top)
         with np.errstate(invalid="ignore", over="ignore"):
-            for start in range(0, n, w.size):
-                stop = min(start + w.size, n)
+            for start in range(0, n, step):
+                stop = min(start + step, n)
                 m = stop - start
-                off, sh = w.off[:m], w.sh[:m]
-                out, fl = modulus[start:stop], flag[start:stop]
+                fl = flag[start:stop]
                 bl, ab, nn = w.below[:m], w.above[:m], w.nan[:m]
-                np.subtract(r[start:stop], r_lo, out=off)
+                # offsets from the low end: [ratio - se | ratio + se | ratio] (or just the ratio)
+                off = w.off[:parts * m]
+                mid = off[(parts - 1) * m:]
+                np.subtract(r[start:stop], r_lo, out=mid)
                 if se is not None:
                     ss = se[start:stop]
-                    np.subtract(off, ss, out=sh)
-                    self._lookup(sh, lo[start:stop], w)
-                    np.add(off, ss, out=sh)
-                    self._lookup(sh, hi[start:stop], w)
-                pos = self._lookup(off, out, w)
+                    np.subtract(mid, ss, out=off[:m])
+                    np.add(mid, ss, out=off[m:2 * m])
+                res = w.res[:parts * m]
+                pos = self._lookup(off, res, w)[(parts - 1) * m:]
+                out = modulus[start:stop]
+                out[...] = res[(parts - 1) * m:]
+                if se is not None:
+                    lo[start:stop] = res[:m]
+                    hi[start:stop] = res[m:2 * m]
                 # Flags from the cell position: exact at the low end, to 1e-3 of a
                 # cell (~5e-8 in ratio) at the high end.
+                if pos.min() >= 0.0 and pos.max() <= top:  # all in range (a NaN fails both)
+                    fl[...] = _OK
+                    continue
                 np.less(pos, 0.0, out=bl)
                 np.greater(pos, top, out=ab)
                 np.isnan(pos, out=nn)
@@ -231,9 +246,10 @@ class CalibratedCurve:
             unknown = np.isnan(se)
             if unknown.any():
                 lo[unknown], hi[unknown] = self.modulus_range_kpa
-            bad = flag != Flag.OK
-            lo[bad] = np.nan
-            hi[bad] = np.nan
+            bad = flag != _OK
+            if bad.any():
+                lo[bad] = np.nan
+                hi[bad] = np.nan
         arrays = [a.reshape(shape) for a in (modulus, lo, hi, flag)]
         for a in arrays:
             a.flags.writeable = False

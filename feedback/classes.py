@@ -19,6 +19,8 @@ from devices.toml_schema import FileSchema, Number, Table, TableList, Text
 from feedback.types import NO_CLASS, Flag
 from resources import resource_path
 
+_OK = int(Flag.OK)  # a plain int: numpy compares arrays with an IntEnum member several times slower
+
 SOFTNESS_FORMAT = "palpate-softness-1"
 CHUNK = 1 << 15  # taxels per block: keeps temporaries in cache
 
@@ -100,7 +102,7 @@ class SoftnessClasses:
                 np.greater_equal(mm, bd, out=keep)
                 np.take(self._keep_hi, sl, out=bd, mode="clip")
                 np.copyto(o, pp, where=keep & (mm < bd))
-            np.not_equal(fl[start:stop], Flag.OK, out=b)
+            np.not_equal(fl[start:stop], _OK, out=b)
             np.copyto(o, np.int8(NO_CLASS), where=b)
         return out.reshape(np.shape(modulus_kpa))
 
@@ -130,18 +132,39 @@ class SoftnessClasses:
                 raise InvalidValueError(f"previous must hold class indices -1..{self.hardest}")
         k = m.shape[0]
         m = m.reshape(k, -1)
-        ok = fl.reshape(k, -1) == Flag.OK
+        ok = fl.reshape(k, -1) == _OK
         raw = np.zeros(m.shape, dtype=np.int8)
         for t in self.thresholds_kpa:
             raw += m >= t
         raw[~ok] = NO_CLASS
-        out = np.empty_like(raw)
         prev = prev.astype(np.int8).reshape(-1)
+        if k == 0:
+            return raw.reshape(np.shape(modulus_kpa))
+        # Hysteresis only matters where a taxel's class changes while its modulus is still inside
+        # the previous class's widened range. Taking every frame's previous class to be its
+        # hysteresis-free one: where that never happens the hysteresis-free classes are the answer
+        # (frame by frame each keeps what it had only where it had the same); the taxels where it
+        # does are taken frame by frame from their first such frame.
+        before = np.concatenate([prev[None], raw[:-1]])
+        slot = before.astype(np.intp) + 1
+        conflict = (m >= self._keep_lo[slot]) & (m < self._keep_hi[slot]) & ok & (before != raw)
+        out = raw
+        cols = np.flatnonzero(conflict.any(axis=0))
+        if cols.size:
+            first = int(conflict[:, cols].any(axis=1).argmax())
+            sub = self._hysteresis(m[first:, cols], ok[first:, cols], raw[first:, cols], before[first, cols])
+            out[first:, cols] = sub
+        return out.reshape(np.shape(modulus_kpa))
+
+    def _hysteresis(self, m: np.ndarray, ok: np.ndarray, raw: np.ndarray, prev: np.ndarray) -> np.ndarray:
+        """Frame by frame: keep the previous class while keep_lo[prev] <= m < keep_hi[prev] (and the flag is OK)."""
+        k = m.shape[0]
+        out = np.empty_like(raw)
+        prev = prev.copy()
         slot = np.empty(prev.shape, dtype=np.intp)
         keep = np.empty(prev.shape, dtype=bool)
         below = np.empty(prev.shape, dtype=bool)
         for i in range(k):
-            # keep the previous class while keep_lo[prev] <= m < keep_hi[prev] (and the flag is OK)
             np.add(prev, 1, out=slot)
             np.greater_equal(m[i], self._keep_lo[slot], out=keep)
             np.less(m[i], self._keep_hi[slot], out=below)
@@ -151,7 +174,7 @@ class SoftnessClasses:
             np.copyto(o, raw[i])
             np.copyto(o, prev, where=keep)
             prev = o
-        return out.reshape(np.shape(modulus_kpa))
+        return out
 
 
 CLASSES_FILE = FileSchema("softness classes file", {

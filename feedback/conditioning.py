@@ -40,6 +40,10 @@ def _check(tau_s: float, sample_rate_hz: float) -> float:
     return 1.0 / sample_rate_hz
 
 
+POWERS_FRAMES = 64  # the forward high-pass's chunk: its power tables are 64 frames of the array
+RECURSE_FRAMES = 8  # up to this many frames, the plain recursion (two array operations a frame)
+
+
 class HighPass:
     """Forward charge-amplifier model: input force-like samples, output the high-passed samples.
 
@@ -62,7 +66,12 @@ class HighPass:
             self._zi = np.zeros((1, *shape))
         else:
             self._coef = a.copy()
-            self._chunk = max(1, int(20.0 / -math.log(float(a.min()))))
+            # closed-form chunks: y[k] = a^(k+1) (y_prev + sum_j<=k a^-j dx[j]); a chunk short enough
+            # that a^-k stays well inside float64, and its powers computed once, not per call
+            self._chunk = min(max(1, int(20.0 / -math.log(float(a.min())))), POWERS_FRAMES)
+            k = np.arange(self._chunk, dtype=np.float64).reshape(-1, *([1] * a.ndim))
+            self._a_neg = a ** -k
+            self._a_pos = a ** (k + 1)
             self._x_prev = np.zeros(shape)
             self._y_prev = np.zeros(shape)
 
@@ -71,17 +80,28 @@ class HighPass:
         if self._scalar:
             y, self._zi = lfilter(self._b, self._a, x, axis=0, zi=self._zi)
             return y
-        if x.shape[0] == 0:
+        n = x.shape[0]
+        if n == 0:
             return x.copy()
         dx = np.diff(x, axis=0, prepend=self._x_prev[None])
         y = np.empty_like(x)
         a = self._coef
-        for start in range(0, x.shape[0], self._chunk):
-            seg = dx[start:start + self._chunk]
-            k = np.arange(seg.shape[0], dtype=np.float64).reshape(-1, *([1] * a.ndim))
-            acc = np.cumsum(seg * a ** -k, axis=0)
-            y[start:start + seg.shape[0]] = a ** (k + 1) * (self._y_prev + acc)
-            self._y_prev = y[start + seg.shape[0] - 1].copy()
+        if n <= RECURSE_FRAMES:  # a few frames (the emulator's blocks): the recursion itself
+            prev = self._y_prev
+            for i in range(n):
+                np.add(prev, dx[i], out=y[i])
+                y[i] *= a
+                prev = y[i]
+        else:
+            for start in range(0, n, self._chunk):
+                m = min(self._chunk, n - start)
+                acc = dx[start:start + m] * self._a_neg[:m]
+                acc[0] += self._y_prev
+                for i in range(1, m):  # a running sum row by row: np.cumsum along axis 0 is 10-30x slower
+                    np.add(acc[i], acc[i - 1], out=acc[i])
+                np.multiply(acc, self._a_pos[:m], out=y[start:start + m])
+                self._y_prev = y[start + m - 1]
+        self._y_prev = y[-1].copy()
         self._x_prev = x[-1].copy()
         return y
 

@@ -25,6 +25,8 @@ from devices.errors import InvalidValueError
 from feedback.alerts import CuePolicy, Sound, alert_kind, alert_kinds, sounds
 from feedback.types import Alert, Cue, Flag, Tone
 
+_OK = int(Flag.OK)  # a plain int: numpy compares arrays with an IntEnum member several times slower
+
 PCM_RATE_HZ = 48000
 
 
@@ -73,12 +75,21 @@ def tone_for(settings: CueSettings, modulus_kpa: np.ndarray, flag: np.ndarray,
 def tones_for(settings: CueSettings, modulus_kpa: np.ndarray, flag: np.ndarray,
               contact: np.ndarray, grasp_force_n: np.ndarray, live: bool = True) -> list[Tone]:
     """``tone_for`` of k maps at once (arrays ``(k, rows, cols)``, grasp ``(k,)``)."""
-    usable = contact & (flag == Flag.OK) & np.isfinite(modulus_kpa)
+    usable = contact & (flag == _OK) & np.isfinite(modulus_kpa)
     stiffest = np.max(np.where(usable, modulus_kpa, -np.inf), axis=(1, 2))
+    if not live or not (stiffest > 0).any():
+        return [_SILENT] * len(stiffest)
     force = np.where(np.isfinite(grasp_force_n), grasp_force_n, 0.0)
     gain = settings.gain_min + (1.0 - settings.gain_min) * np.clip(force / settings.gain_full_force_n, 0, 1)
-    return [Tone(settings.pitch_hz(float(e)), float(g)) if live and e > 0 else Tone(0.0, 0.0)
-            for e, g in zip(stiffest, gain, strict=True)]
+    # settings.pitch_hz, inlined (the same arithmetic)
+    low, octaves = settings.pitch_low_hz, settings.pitch_high_hz / settings.pitch_low_hz
+    lo, hi = math.log(settings.modulus_low_kpa), math.log(settings.modulus_high_kpa)
+    log = math.log
+    return [Tone(low * octaves ** min(max((log(e) - lo) / (hi - lo), 0.0), 1.0), g) if e > 0 else _SILENT
+            for e, g in zip(stiffest.tolist(), gain.tolist(), strict=True)]
+
+
+_SILENT = Tone(0.0, 0.0)
 
 
 class CueDecider:
@@ -87,23 +98,43 @@ class CueDecider:
     def __init__(self, settings: CueSettings | None = None) -> None:
         self.settings = settings or CueSettings()
         self._policy: dict[str, CuePolicy] = {}
+        self._kinds = {}
         for kind in alert_kinds():
+            self._kinds[kind.name] = kind
             for policy in (kind.cue, kind.clear_cue):
                 if policy is not None:
                     self._policy[policy.sound.name] = policy
         self.reset()
 
+    def _kind(self, name: str):
+        kind = self._kinds.get(name)
+        return kind if kind is not None else alert_kind(name)
+
     def reset(self) -> None:
+        self._seen_active: tuple[Alert, ...] | None = None  # the active alerts last seen with nothing waiting
+        self._repeats: list[tuple[str, float]] = []  # ... and their repeating cues (sound, every s)
         self._pending: dict[str, float] = {}  # sound -> when it was decided
         self._last: dict[str, float] = {}
         self._last_any = -math.inf
 
     def update(self, t_s: float, active: tuple[Alert, ...], edges: tuple[Alert, ...]) -> tuple[Cue, ...]:
+        if not edges and not self._pending and t_s >= self._last_any:
+            # nothing waits and nothing new: only a repeating cue of an active alert can sound
+            if active is not self._seen_active:  # the monitor hands the same tuple while nothing changes
+                self._seen_active = active
+                self._repeats = [(cue.sound.name, cue.repeat_s) for cue in (self._kind(a.kind).cue for a in active)
+                                 if cue is not None and cue.repeat_s is not None]
+            last = self._last
+            for name, every in self._repeats:
+                if t_s - last.get(name, -math.inf) >= every:
+                    break  # due: the whole decision below
+            else:
+                return ()
         if t_s < self._last_any:  # the clock went back (a new stream): start afresh
             self._last.clear()
             self._last_any = -math.inf
         for e in edges:
-            kind = alert_kind(e.kind)
+            kind = self._kind(e.kind)
             raise_cue, clear_cue = kind.cue, kind.clear_cue
             if e.active:
                 if raise_cue is not None and (
@@ -117,7 +148,7 @@ class CueDecider:
                 if clear_cue is not None:
                     self._pending[clear_cue.sound.name] = t_s
         for a in active:
-            kind = alert_kind(a.kind)
+            kind = self._kind(a.kind)
             cue = kind.cue
             if kind.clear_cue is not None:  # raised again before its clearing sound could play
                 self._pending.pop(kind.clear_cue.sound.name, None)

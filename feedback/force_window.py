@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.errors import InvalidValueError
-from feedback.adaptive_window import AdaptiveWindow
+from feedback.adaptive_window import AdaptiveWindow, taxels_at_a_time
 from feedback.device_config import DeviceConfig
 from feedback.pipeline_settings import PipelineSettings
 
@@ -26,6 +26,8 @@ _N, _SX, _SY, _SXX, _SXY, _SYY, _BAD = range(7)
 _K = 7
 _S1R, _S1T, _S0R, _S0T = range(_K, _K + 4)
 _Q = 4
+_TAXELS_AT_A_TIME = 512  # the window regression's arrays, a few hundred taxels at a time (for 40 hops; more for fewer)
+_CHUNK_VALUES = 1 << 18  # float64 counts converted and summed at a time (hops of whole frames, 2 MB)
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,8 +53,8 @@ class ClosedHops:
 class ForceWindow:
     """Per-hop sums, window regression, quasi-static force, contact and tare of one device's stream.
 
-    Takes frames as float64 counts ``(n, 2, taxels)`` (channel 0 rigid, 1 total)
-    with their times and a validity mask; not thread-safe.
+    Takes frames as counts ``(n, taxels, 2)`` (channel 0 rigid, 1 total), as a
+    device lays them out, with their times and a validity mask; not thread-safe.
     """
 
     def __init__(self, device: DeviceConfig, settings: PipelineSettings) -> None:
@@ -66,11 +68,19 @@ class ForceWindow:
         npc = device.newtons_per_count  # (rows, cols, 2)
         self._npc_r = npc[..., 0]
         self._npc_t = npc[..., 1]
+        # per taxel, kept: counts -> N of both films (2, taxels), of the total film, and counts slope -> N slope
+        self._npc = np.stack([self._npc_r.ravel(), self._npc_t.ravel()])
+        self._npc_t_flat = self._npc_t.ravel()
+        self._slope_scale = (self._npc_r / self._npc_t).ravel()
         self._full_scale_total_n = device.full_scale_n[..., 1]
         # dt / tau of each film's amplifier, (2, taxels): the file's, or an equilibration's own
         self._a = np.moveaxis(1.0 / (device.tau_per_film_s * device.sample_rate_hz), -1, 0).reshape(2, -1)
         self._rho_hop = math.exp(-self._hop / (self.settings.leak_s * device.sample_rate_hz))
-        self._hop_positions = np.arange(self._hop, dtype=np.float64)
+        self._hop_weights = np.stack([np.ones(self._hop), np.arange(self._hop, dtype=np.float64)])
+        # per frame, the jaw's total films weighted to newtons, and by dt/tau
+        self._jaw_weights = np.stack([self._npc_t.ravel(), self._npc_t.ravel() * self._a[1]], axis=1)
+        self._jaw_offset_weights = self._npc_t.ravel() * self._a[1]
+        self._buf: np.ndarray | None = None  # the signal stage's float64 frames, a few hops at a time
         self.reset()
 
     @property
@@ -115,43 +125,91 @@ class ForceWindow:
 
     def push(self, counts: np.ndarray, times_s: np.ndarray, valid: np.ndarray | None,
              gaps_mm: np.ndarray | None = None) -> ClosedHops | None:
-        """Feed consecutive frames (and their jaw gaps, if any); returns the hops they complete (None if none)."""
+        """Feed consecutive frames (and their jaw gaps, if any); returns the hops they complete (None if none).
+
+        ``counts`` ``(n, taxels, 2)`` (channel 0 rigid, 1 total), integers or
+        integer-valued floats, as the device lays them out; ``valid`` ``(n, taxels)`` or None.
+        """
+        n_new = counts.shape[0]
         if gaps_mm is None:
-            gaps_mm = np.full(counts.shape[0], np.nan)
+            gaps_mm = np.full(n_new, np.nan)
         # Frames wait until their hop is complete, so every hop is summed in one piece.
-        if self._pending:
-            pc, pt, pv, pg = zip(*self._pending, strict=True)
+        pending, self._pending = self._pending, []
+        waiting: tuple[np.ndarray, ...] = ()  # the open hop's frames
+        if pending:
+            waiting, pt, pv, pg = zip(*pending, strict=True)
             if valid is not None or any(v is not None for v in pv):
-                ones = [np.ones((c.shape[0], c.shape[2]), dtype=bool) if v is None else v
-                        for c, v in zip((*pc, counts), (*pv, valid), strict=True)]
+                ones = [np.ones(c.shape[:2], dtype=bool) if v is None else v
+                        for c, v in zip((*waiting, counts), (*pv, valid), strict=True)]
                 valid = np.concatenate(ones)
-            counts = np.concatenate((*pc, counts))
             times_s = np.concatenate((*pt, times_s))
             gaps_mm = np.concatenate((*pg, gaps_mm))
-            self._pending = []
-        n = counts.shape[0]
+        w = sum(c.shape[0] for c in waiting)  # < hop
+        n = w + n_new
         hop = self._hop
         k = n // hop  # hops completed now
         m = k * hop
         if m < n:
             # a copy: the caller may reuse its buffer for the next block
-            self._pending.append((counts[m:].copy(), times_s[m:], None if valid is None else valid[m:], gaps_mm[m:]))
+            rest = (*waiting, counts) if k == 0 else (counts[m - w:],)
+            self._pending.append((np.concatenate(rest) if len(rest) > 1 else rest[0].copy(), times_s[m:],
+                                  None if valid is None else valid[m:], gaps_mm[m:]))
         if k == 0:
             return None
-        counts, times_s = counts[:m], times_s[:m]
-        taxels = counts.shape[2]
-        rigid = counts[:, 0]
-        total = counts[:, 1]
         if valid is not None:
             valid = valid[:m]
             if valid.all():
                 valid = None
+        first = np.concatenate((*waiting, counts[:hop - w])) if w else None  # the first hop, if it straddles
+        hop_sums, last, jaw_counts = self._sum_hops(first, counts[hop - w if w else 0:m - w], k, valid)
+        return self._close_hops(hop_sums, times_s[hop - 1:m:hop], last, jaw_counts.reshape(k, hop, 2),
+                                np.asarray(gaps_mm[:m], dtype=float).reshape(k, hop))
+
+    def _sum_hops(self, first: np.ndarray | None, counts: np.ndarray, k: int, valid: np.ndarray | None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hop sums ``(k, _K + _Q, taxels)``, held counts at each hop's end ``(k, 2, taxels)`` and the
+        jaw's weighted total counts per frame ``(k * hop, 2)`` of k hops: ``first`` (one hop, or None)
+        then the hops of ``counts``.
+
+        A few hops at a time (about 2 MB of float64), so each one's frames are converted
+        and summed while they are in the cache.
+        """
+        hop = self._hop
+        taxels = counts.shape[1]
+        chunk = max(1, _CHUNK_VALUES // (hop * 2 * taxels))
+        if self._buf is None or self._buf.shape[0] < min(k, chunk) * hop:
+            self._buf = np.empty((min(k, chunk) * hop, 2, taxels))
+        hop_sums = np.empty((k, _K + _Q, taxels))
+        last = np.empty((k, 2, taxels))
+        jaw = np.empty((k * hop, 2))
+        offset = 0 if first is None else 1  # hops of ``counts`` start at this hop
+        a = 0
+        while a < k:
+            b = a + 1 if a < offset else min(k, a + chunk)
+            src = first if a < offset else counts[(a - offset) * hop:(b - offset) * hop]
+            frames = (b - a) * hop
+            buf = self._buf[:frames]
+            buf[:, 0] = src[:, :, 0]
+            buf[:, 1] = src[:, :, 1]
+            self._sum_chunk(buf, None if valid is None else valid[a * hop:b * hop],
+                            hop_sums[a:b], last[a:b], jaw[a * hop:b * hop])
+            a = b
+        return hop_sums, last, jaw
+
+    def _sum_chunk(self, buf: np.ndarray, valid: np.ndarray | None, hop_sums: np.ndarray, last: np.ndarray,
+                   jaw: np.ndarray) -> None:
+        """The sums of whole hops of float64 counts ``buf`` ``(frames, 2, taxels)``, into the given arrays."""
+        hop = self._hop
+        frames, _, taxels = buf.shape
+        h = frames // hop
+        rigid = buf[:, 0]
+        total = buf[:, 1]
         if valid is None:
             held_r, held_t = rigid, total
             vr, vt = rigid, total
         else:
             # Invalid samples: left out of the regression; the integrator holds the last valid one.
-            idx = np.where(valid, np.arange(m)[:, None], -1)
+            idx = np.where(valid, np.arange(frames)[:, None], -1)
             np.maximum.accumulate(idx, axis=0, out=idx)
             have = idx >= 0
             safe = np.maximum(idx, 0)
@@ -159,17 +217,14 @@ class ForceWindow:
             held_t = np.where(have, np.take_along_axis(total, safe, 0), self._last_held[1])
             vr = np.where(valid, rigid, 0.0)
             vt = np.where(valid, total, 0.0)
-        shape3 = (k, hop, taxels)
-        hop_sums = _hop_sums(vt.reshape(shape3), vr.reshape(shape3), held_t.reshape(shape3),
-                             held_r.reshape(shape3), None if valid is None else valid.reshape(shape3),
-                             self._hop_positions)
-        ends = np.arange(hop, m + 1, hop)
-        last = np.stack([held_r[ends - 1], held_t[ends - 1]], axis=1)  # (k, 2, taxels)
-        self._last_held = last[-1]
+        shape3 = (h, hop, taxels)
+        _hop_sums(vt.reshape(shape3), vr.reshape(shape3), held_t.reshape(shape3), held_r.reshape(shape3),
+                  None if valid is None else valid.reshape(shape3), self._hop_weights, out=hop_sums)
+        last[:, 0] = held_r[hop - 1::hop]
+        last[:, 1] = held_t[hop - 1::hop]
+        self._last_held = last[-1].copy()
         # the jaw's total films, weighted to newtons (and by dt/tau): what its force is rebuilt from
-        jaw_counts = (held_t @ np.stack([self._npc_t.ravel(), self._npc_t.ravel() * self._a[1]], axis=1))
-        return self._close_hops(hop_sums, times_s[ends - 1], last, jaw_counts.reshape(k, hop, 2),
-                                np.asarray(gaps_mm[:m], dtype=float).reshape(k, hop))
+        np.matmul(held_t, self._jaw_weights, out=jaw)
 
     def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray,
                     jaw_counts: np.ndarray, gaps_mm: np.ndarray) -> ClosedHops:
@@ -181,50 +236,36 @@ class ForceWindow:
         # ``full``: a full window, or one restarted at a change that holds its minimum
         sums, full = self._windows.push(hop_sums[:, :_K])
         w = sums.reshape(k, _K, *shape)
+        slope, se, r2, amplitude, window_bad, quality, quiet = self._regression(sums, full)
         full = full.reshape(k, *shape)
-        nv = w[:, _N]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sx, sy = w[:, _SX], w[:, _SY]
-            sxx = w[:, _SXX] - sx * sx / nv
-            sxy = w[:, _SXY] - sx * sy / nv
-            syy = w[:, _SYY] - sy * sy / nv
-            slope_counts = sxy / sxx
-            resid = np.maximum(syy - slope_counts * sxy, 0.0)
-            se_counts = np.sqrt(resid / (nv - 2) / sxx)
-            r2 = sxy * sxy / (sxx * syy)
-            amplitude = np.sqrt(np.maximum(sxx, 0.0) / nv) * self._npc_t
-            window_bad = w[:, _BAD] > 0
-            quality = ((nv > 2) & (sxx > 0) & np.isfinite(slope_counts) & ~window_bad
-                       & (amplitude >= st.min_amplitude_n) & (r2 >= st.min_r2) & full)
-            quiet = (np.where(window_bad, True, amplitude < st.quiet_amplitude_n) & full).all(axis=(1, 2))
-        scale = self._npc_r / self._npc_t  # counts slope -> newton slope
 
-        npc = np.stack([self._npc_r.ravel(), self._npc_t.ravel()])
+        npc = self._npc
         taxels = npc.shape[1]
         forces = np.empty((k, 2, taxels))
         contact = np.empty((k, taxels), dtype=bool)
         latched = np.empty((k, taxels), dtype=bool)
         bad = hop_sums[:, _BAD] > 0
         was_contact = self._contact.ravel()
-        npc_t = self._npc_t.ravel()
         jaw_offset = np.empty(k)  # per hop: the offsets' share of the (dt/tau) term
+        any_bad = bad.any(axis=1).tolist()
         terms, first = None, 0
         for j in range(k):
             if terms is None:  # (again after a tare that moved the offsets)
                 terms, first = self._reconstruction_terms(hop_sums[j:], last_held[j:]), j
+                offset_term = self._jaw_offset_weights @ self._offset[1]
             before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
-            jaw_offset[j] = (npc_t * self._a[1]) @ self._offset[1]
-            self._latched |= bad[j]
+            jaw_offset[j] = offset_term
+            if any_bad[j]:
+                self._latched |= bad[j]
             # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
             base = self._q - before
             mean_q = base + mean_a + mean_b
             end_q = base + end_a + end_b
             self._hop_end_held = last_held[j]
-            f = mean_q * npc
-            total = f[1]
+            total = np.multiply(mean_q, npc, out=forces[j])[1]
             c = ((total >= st.contact_on_n) | (was_contact & (total >= st.contact_off_n))) & ~self._latched
             was_contact = c
-            forces[j], contact[j], latched[j] = f, c, self._latched
+            contact[j], latched[j] = c, self._latched
             # Drift control: taxels out of contact relax to zero; a held force does not. No film
             # is ever pulled, so a taxel that reads a pull beyond a contact's force is unloading a
             # load the stream began under (it joined a closed jaw): from then until its next
@@ -233,7 +274,7 @@ class ForceWindow:
             # a force that creeps onto untouched taxels).
             q = np.where(c, end_q, self._rho_hop * end_q)
             self._unloading = (self._unloading | (q[1] * npc[1] < -st.contact_on_n)) & ~c
-            self._q = np.where(self._unloading, np.maximum(q, 0.0), q)
+            self._q = np.where(self._unloading, np.maximum(q, 0.0), q) if self._unloading.any() else q
             self._auto_tare_check(bool(quiet[j]) and not c.any())
             if self._tare_pending:
                 self._apply_tare(last_held[j], w[j])
@@ -250,12 +291,51 @@ class ForceWindow:
         # F[n] = F[n-1] + (h[n] - h[n-1]) + (dt/tau)(h[n] - offset), in newtons. Its own running sum,
         # without the per-taxel leak out of contact (which would drift it after a release): exact up to
         # a constant (the load it started under) and a slow drift from an unlearnt ADC offset.
-        steps = np.diff(jaw_counts[..., 0].ravel(), prepend=self._jaw_last) \
-            + (jaw_counts[..., 1] - jaw_offset[:, None]).ravel()
+        held = jaw_counts[..., 0].ravel()
+        steps = np.empty_like(held)  # np.diff(held, prepend=self._jaw_last), without its concatenation
+        steps[0] = held[0] - self._jaw_last
+        np.subtract(held[1:], held[:-1], out=steps[1:])
+        steps += (jaw_counts[..., 1] - jaw_offset[:, None]).ravel()
         jaw_force = (self._jaw_force + np.cumsum(steps)).reshape(k, -1)
         self._jaw_last, self._jaw_force = float(jaw_counts[-1, -1, 0]), float(jaw_force[-1, -1])
         return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
-                          slope_counts * scale, se_counts * scale, r2, amplitude, gate, jaw_force, gaps_mm, full)
+                          slope, se, r2, amplitude, gate, jaw_force, gaps_mm, full)
+
+    def _regression(self, sums: np.ndarray, full: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Slope, SE, R^2, amplitude, window_bad, quality ``(k, rows, cols)`` and quiet ``(k,)`` from
+        window sums ``(k, _K, taxels)``, a few hundred taxels at a time (their arrays stay in the cache)."""
+        st = self.settings
+        k, _, taxels = sums.shape
+        npc_t = self._npc_t_flat
+        scale = self._slope_scale  # counts slope -> newton slope
+        slope, se, r2, amplitude = (np.empty((k, taxels)) for _ in range(4))
+        window_bad, quality = np.empty((k, taxels), dtype=bool), np.empty((k, taxels), dtype=bool)
+        quiet = np.ones(k, dtype=bool)
+        per = taxels_at_a_time(k, _TAXELS_AT_A_TIME)
+        for a in range(0, taxels, per):
+            t = slice(a, min(taxels, a + per))
+            w = sums[:, :, t]
+            nv = w[:, _N]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                sx, sy = w[:, _SX], w[:, _SY]
+                sxx = w[:, _SXX] - sx * sx / nv
+                sxy = w[:, _SXY] - sx * sy / nv
+                syy = w[:, _SYY] - sy * sy / nv
+                slope_counts = sxy / sxx
+                resid = np.maximum(syy - slope_counts * sxy, 0.0)
+                se_counts = np.sqrt(resid / (nv - 2) / sxx)
+                r2[:, t] = sxy * sxy / (sxx * syy)
+                amp = np.sqrt(np.maximum(sxx, 0.0) / nv) * npc_t[t]
+                bad = w[:, _BAD] > 0
+                quality[:, t] = ((nv > 2) & (sxx > 0) & np.isfinite(slope_counts) & ~bad
+                                 & (amp >= st.min_amplitude_n) & (r2[:, t] >= st.min_r2) & full[:, t])
+                quiet &= (np.where(bad, True, amp < st.quiet_amplitude_n) & full[:, t]).all(axis=1)
+            np.multiply(slope_counts, scale[t], out=slope[:, t])
+            np.multiply(se_counts, scale[t], out=se[:, t])
+            amplitude[:, t], window_bad[:, t] = amp, bad
+        shape = (k, *self._shape)
+        return (slope.reshape(shape), se.reshape(shape), r2.reshape(shape), amplitude.reshape(shape),
+                window_bad.reshape(shape), quality.reshape(shape), quiet)
 
     def _reconstruction_terms(self, hop_sums: np.ndarray, last_held: np.ndarray) -> tuple[np.ndarray, ...]:
         """Per-hop terms of the inverse high-pass that do not depend on its running state.
@@ -303,22 +383,22 @@ class ForceWindow:
 
 
 
-def _hop_sums(vt, vr, ht, hr, valid, pos) -> np.ndarray:
-    """Per-hop sums ``(h, _K + _Q, taxels)`` of frames ``(h, m, taxels)``; ``pos`` = (m,) positions.
+def _hop_sums(vt, vr, ht, hr, valid, weights, out=None) -> np.ndarray:
+    """Per-hop sums ``(h, _K + _Q, taxels)`` of frames ``(h, m, taxels)``; ``weights`` = (2, m) ones and positions.
 
     Counts are integers held in float64, and every sum stays far below 2**53,
     so the sums are exact: the same whatever order (or chopping) they are taken in.
     The plain and position-weighted sums are one matrix product per film (BLAS).
     """
     h, m, t = vt.shape
-    out = np.empty((h, _K + _Q, t))
-    weights = np.stack([np.ones(m), pos])  # (2, m): sum, and sum weighted by the frame's position
+    if out is None:
+        out = np.empty((h, _K + _Q, t))
     lin_t, lin_r = np.matmul(weights, vt), np.matmul(weights, vr)  # (h, 2, t)
     out[:, _SX] = lin_t[:, 0]
     out[:, _SY] = lin_r[:, 0]
-    out[:, _SXX] = np.einsum("hft,hft->ht", vt, vt)
-    out[:, _SXY] = np.einsum("hft,hft->ht", vt, vr)
-    out[:, _SYY] = np.einsum("hft,hft->ht", vr, vr)
+    np.einsum("hft,hft->ht", vt, vt, out=out[:, _SXX])
+    np.einsum("hft,hft->ht", vt, vr, out=out[:, _SXY])
+    np.einsum("hft,hft->ht", vr, vr, out=out[:, _SYY])
     if valid is None:  # the held counts are the counts
         held_t, held_r = lin_t, lin_r
     else:

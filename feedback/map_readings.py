@@ -32,7 +32,10 @@ from feedback.reading import read_modulus
 from feedback.thickness import Thickness, ThicknessTracker
 from feedback.types import Flag
 
+_NO_READING, _LIGHT_LOAD = int(Flag.NO_READING), int(Flag.LIGHT_LOAD)  # plain ints compare faster
+
 _KEPT = ("ratio", "ratio_se", "modulus", "lo", "hi", "tooth", "flag", "extrapolated", "t_s")
+_RATIO, _SE, _MOD, _LO, _HI, _TOOTH, _FLAG, _EXTRA, _T = range(len(_KEPT))  # rows of the stacked readings
 
 
 @dataclass(eq=False)
@@ -63,59 +66,111 @@ class ReadingStage:
     def reset(self) -> None:
         self.thickness.reset()
         self._has = np.zeros(self.shape, dtype=bool)  # a fresh reading since contact began
-        self._last = {name: np.full(self.shape, np.nan) for name in _KEPT}
+        self._last = np.full((len(_KEPT), *self.shape), np.nan)  # the last fresh reading, one row per _KEPT
 
     def end_held(self) -> None:
         """The link was down: whether the jaw stayed in contact is unknown, so no reading is held over it."""
         self._has[:] = False
-        for value in self._last.values():
-            value[:] = np.nan
+        self._last[:] = np.nan
 
     def read(self, hops: ClosedHops) -> HopReadings:
         st = self.settings
         k = len(hops.times_s)
-        shape = (k, *self.shape)
         gate = hops.gate
-        fresh = {name: np.full(shape, np.nan) for name in _KEPT}
-        fresh["flag"] = np.full(shape, float(Flag.NO_READING))
-        fresh["extrapolated"] = np.zeros(shape)
-        fresh["t_s"] = np.broadcast_to(hops.times_s[:, 0, None, None], shape).copy()
+        # every reading kept, stacked: one row per name in _KEPT, (len(_KEPT), 1 + k, rows, cols), the
+        # last fresh reading before this block first
+        both = np.empty((len(_KEPT), k + 1, *self.shape))
+        both[:, 0] = self._last
+        fresh = both[:, 1:]
+        fresh[:_FLAG] = np.nan
+        fresh[_FLAG] = float(Flag.NO_READING)
+        fresh[_EXTRA] = 0.0
+        fresh[_T] = hops.times_s[:, 0, None, None]
         thickness = self.thickness.update(hops.jaw_force_n, hops.jaw_gap_mm)
         if gate.any():
             r, e = hops.slope[gate], hops.se[gate]
-            per_hop = np.array([(t.mm, t.sd_mm) for t in thickness])
-            est = read_modulus(self.curve, r, e, interval_z=st.interval_z,
-                               thickness_mm=np.broadcast_to(per_hop[:, 0, None, None], shape)[gate],
-                               thickness_sd_mm=np.broadcast_to(per_hop[:, 1, None, None], shape)[gate])
-            for name, value in (("ratio", r), ("ratio_se", e), ("modulus", est.modulus_kpa), ("lo", est.lo_kpa),
-                                ("hi", est.hi_kpa), ("tooth", self.tooth(r)), ("flag", est.flag),
-                                ("extrapolated", est.extrapolated)):
-                fresh[name][gate] = value
-        out, held, age = self._hold(fresh, gate, hops.contact & ~hops.invalid)
-        flag = out["flag"].astype(np.int8)
+            pairs = [(t.mm, t.sd_mm) for t in thickness]
+            one = pairs[0]
+            if all(p[0] == one[0] and p[1] == one[1] for p in pairs):  # one thickness for the whole block:
+                mm, sd = np.float64(one[0]), np.float64(one[1])  # a number, not one per reading
+            else:
+                per_hop = np.array(pairs)
+                hop_of = np.nonzero(gate)[0]
+                mm, sd = per_hop[hop_of, 0], per_hop[hop_of, 1]
+            est = read_modulus(self.curve, r, e, interval_z=st.interval_z, thickness_mm=mm, thickness_sd_mm=sd)
+            for i, value in enumerate((r, e, est.modulus_kpa, est.lo_kpa, est.hi_kpa, self.tooth(r), est.flag,
+                                       est.extrapolated)):
+                fresh[i][gate] = value
+        out, held, age = self._hold(both, gate, hops.contact & ~hops.invalid)
+        flag = out[_FLAG].astype(np.int8)
         loaded = hops.contact | ((hops.forces[:, 1] >= st.light_contact_n) & (hops.amplitude_n >= st.light_amplitude_n))
         loaded &= hops.window_full  # a window still filling says nothing about the load
-        flag[(flag == Flag.NO_READING) & loaded & ~hops.invalid] = Flag.LIGHT_LOAD
-        return HopReadings(out["ratio"], out["ratio_se"], out["modulus"], out["lo"], out["hi"], out["tooth"],
-                           flag, out["extrapolated"].astype(bool), held, age, thickness)
+        flag[(flag == _NO_READING) & loaded & ~hops.invalid] = _LIGHT_LOAD
+        return HopReadings(out[_RATIO], out[_SE], out[_MOD], out[_LO], out[_HI], out[_TOOTH],
+                           flag, out[_EXTRA].astype(bool), held, age, thickness)
 
-    def _hold(self, fresh: dict, gate: np.ndarray, touching: np.ndarray):
-        """Fresh readings, and the last fresh one of the contact run where a hop has none."""
+    def _hold(self, both: np.ndarray, gate: np.ndarray, touching: np.ndarray):
+        """Fresh readings, and the last fresh one of the contact run where a hop has none.
+
+        ``both``: the stacked readings ``(len(_KEPT), 1 + k, ...)``, the last fresh one first.
+        """
         k = gate.shape[0]
-        row = np.arange(k + 1).reshape(-1, *([1] * len(self.shape)))
-        have = np.concatenate([self._has[None], gate & touching])
-        touch = np.concatenate([self._has[None], touching])
-        since = np.maximum.accumulate(np.where(~touch, row, -1), axis=0)  # the last hop out of contact
-        last = np.maximum.accumulate(np.where(have, row, -1), axis=0)  # the last fresh reading
-        kept = (last > since) & (last >= 0)
-        held = (kept & ~have & touch)[1:]
-        src = np.maximum(last, 0)
-        out = {}
-        for name in _KEPT:
-            both = np.concatenate([self._last[name][None], fresh[name]])
-            value = np.take_along_axis(both, src, axis=0)
-            out[name] = np.where(np.concatenate([np.zeros_like(held[:1]), held]), value, both)[1:]
-            self._last[name] = np.where(kept[-1], value[-1], np.nan)
-        self._has = kept[-1]
-        age = np.where(held, fresh["t_s"] - out["t_s"], np.nan)
+        taxels = gate[0].size
+        have = gate & touching
+        waiting = touching & ~gate  # in contact without a fresh reading: held, if one was kept
+        if not waiting.any():  # nothing to hold: the newest kept reading is the last fresh one
+            held = np.zeros(gate.shape, dtype=bool)
+            out = both[:, 1:]
+            since = _last_row(~touching)  # the last hop out of contact, as a row of ``both`` (0: none)
+            last = _last_row(have)  # the last fresh reading, as a row of ``both`` (0: none)
+            kept_now = (last > since) | ((last == 0) & (since == 0) & self._has)
+            end = last.reshape(-1).astype(np.intp) * taxels + np.arange(taxels)
+        else:
+            row = np.arange(k + 1).reshape(-1, *([1] * len(self.shape)))
+            have = np.concatenate([self._has[None], have])
+            touch = np.concatenate([self._has[None], touching])
+            since = _running_max(np.where(~touch, row, -1))  # the last hop out of contact
+            last = _running_max(np.where(have, row, -1))  # the last fresh reading
+            kept = (last > since) & (last >= 0)
+            held_all = kept & ~have & touch
+            held_all[0] = False
+            held = held_all[1:]
+            flat = both.reshape(len(_KEPT), -1)
+            # the reading each taxel shows: its own where fresh (or none), the kept one where held
+            where = np.flatnonzero(held_all)
+            out = flat.copy()
+            if where.size:
+                src = last.reshape(-1)[where] * taxels + where % taxels
+                out[:, where] = flat[:, src]
+            out = out.reshape(both.shape)[:, 1:]
+            kept_now = kept[-1]
+            end = np.maximum(last[-1], 0).reshape(-1) * taxels + np.arange(taxels)  # the newest kept reading
+        newest = np.take(both.reshape(len(_KEPT), -1), end, axis=1)  # (a gather: [:, end], faster)
+        self._last = np.where(kept_now, newest.reshape(len(_KEPT), *self.shape), np.nan)
+        self._has = kept_now
+        age = np.where(held, both[_T, 1:] - out[_T], np.nan)
         return out, held, age
+
+
+def _last_row(mask: np.ndarray) -> np.ndarray:
+    """Per element of ``mask[0]``: 1 + the last index i with ``mask[i]`` (0: none).
+
+    A maximum over rows numbered from 1 (a reduction over the first axis is fast;
+    an argmax or a running maximum along it walks each column with a stride).
+    """
+    k = mask.shape[0]
+    if k == 1:  # a live block's one hop: the same numbers, one numpy call
+        return mask[0].astype(np.int16)
+    rows = np.arange(1, k + 1, dtype=np.int16 if k < 32767 else np.int64).reshape(-1, *([1] * (mask.ndim - 1)))
+    return (mask * rows).max(axis=0) if k else np.zeros(mask.shape[1:], dtype=rows.dtype)
+
+
+def _running_max(a: np.ndarray) -> np.ndarray:
+    """``np.maximum.accumulate(a, axis=0)``; row by row when the rows are long (the same numbers, faster:
+    numpy accumulates along the first axis one column at a time)."""
+    if a[0].size <= 256:
+        return np.maximum.accumulate(a, axis=0)
+    out = a.copy()
+    for i in range(1, out.shape[0]):
+        np.maximum(out[i], out[i - 1], out=out[i])
+    return out

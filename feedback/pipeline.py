@@ -50,6 +50,8 @@ from feedback.stream_clock import StreamClock
 from feedback.thickness import ThicknessTracker
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
 
+_OK = int(Flag.OK)  # a plain int: numpy compares arrays with an IntEnum member several times slower
+
 __all__ = ["SATURATED_COUNT", "Pipeline", "PipelineSettings"]
 
 SATURATED_COUNT = 32767  # |count| at or above this is clipped by the ADC
@@ -114,7 +116,6 @@ class Pipeline:
         self._clock = StreamClock()
         self._newest = (0.0, 0.0, 0.0)  # (host s, t_s, device s) of the newest frame
         self._checked_info = None
-        self._unpacked: np.ndarray | None = None  # _unpack's buffer (the signal stage copies what it keeps)
         self.device_mismatch: str | None = None  # what the frames declare unlike the device file
         self.alerts.reset()
         self.cue_decider.reset()
@@ -227,7 +228,7 @@ class Pipeline:
         return maps
 
     def _unpack(self, block) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Counts as float64 ``(n, 2, taxels)``, frame times ``(n, 2)`` (t_s, device s), validity (None: all valid)."""
+        """Counts ``(n, taxels, 2)`` (integers, or rounded floats), frame times ``(n, 2)`` (t_s, device s), validity (None: all valid)."""
         rows, cols = self.device.rows, self.device.cols
         if isinstance(block, FrameBlock):
             self.device.check_block(block)
@@ -266,14 +267,9 @@ class Pipeline:
             ok = unsat if ok is None else ok & unsat
         if ok is not None and ok.all():
             ok = None
-        # channel-first, each channel contiguous per frame, in a buffer kept between calls (a fresh
-        # 64x64 one costs its page faults every block, as much as the copy)
-        if self._unpacked is None or self._unpacked.shape[0] < n:
-            self._unpacked = np.empty((max(n, 1000), 2, rows * cols))
-        counts = self._unpacked[:n]
-        counts[:, 0] = flat[:, :, 0]
-        counts[:, 1] = flat[:, :, 1]
-        return counts, times_s, ok
+        # as the device lays them out (a view of the block's int16 counts): the signal stage converts
+        # them a few hops at a time, while they are in the cache
+        return flat, times_s, ok
 
     # ------------------------------------------------------------------- maps
 
@@ -297,7 +293,7 @@ class Pipeline:
                   amplitude, invalid, extrapolated, held, held_age):
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
-        if (flag == Flag.OK).any() or (self._class != NO_CLASS).any():
+        if (flag == _OK).any() or (self._class != NO_CLASS).any():
             klass = np.asarray(self.classes.classify_hops(modulus, flag, previous=self._class), dtype=np.int8)
         else:  # nothing to classify and nothing to hold
             klass = np.full(shape, NO_CLASS, dtype=np.int8)
@@ -316,45 +312,29 @@ class Pipeline:
             # frames still queued from before the loss: they must not raise force or
             # inclusion alerts again once set_source_state declared them unknown
             updates = [AlertUpdate(self.alerts.active, ())] * k
+        # one dict of every field per hop (TactileMap.of_fields: 28 fields through __init__ cost more
+        # than the rest of a hop's map)
+        common = {"info": self.device.info, "live": live, "source_state": self._state}
+        names = ("t_s", "device_time_s", "grasp_force_n", "tone", "rigid_force_n", "total_force_n", "force_ratio",
+                 "force_ratio_se", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class_index", "flag",
+                 "contact", "quality_r2", "amplitude_n", "tooth_protrusion", "invalid", "extrapolated",
+                 "thickness", "held", "held_age_s")
+        columns = (t_s.tolist(), device_s.tolist(), hops.grasp_n.tolist(), tones, rigid_n, total_n, ratio,
+                   ratio_se, modulus, lo, hi, klass, flag, contact, r2, amplitude, tooth, invalid, extrapolated,
+                   thickness, held, held_age)
+        decide = self.cue_decider.update
         maps = []
-        for i in range(k):
-            time_s = float(t_s[i])
-            grasp = float(hops.grasp_n[i])
-            upd = updates[i]
-            cues = self.cue_decider.update(time_s, upd.active, upd.edges)
-            tone = tones[i]
-            self._hop_index += 1
-            maps.append(TactileMap(
-                info=self.device.info,
-                t_s=time_s,
-                live=live,
-                source_state=self._state,
-                rigid_force_n=rigid_n[i],
-                total_force_n=total_n[i],
-                grasp_force_n=grasp,
-                force_ratio=ratio[i],
-                force_ratio_se=ratio_se[i],
-                modulus_kpa=modulus[i],
-                modulus_lo_kpa=lo[i],
-                modulus_hi_kpa=hi[i],
-                class_index=klass[i],
-                flag=flag[i],
-                contact=contact[i],
-                quality_r2=r2[i],
-                amplitude_n=amplitude[i],
-                tooth_protrusion=tooth[i],
-                alerts=upd.active,
-                cues=cues,
-                tone=tone,
-                invalid=invalid[i],
-                edges=upd.edges,
-                hop_index=self._hop_index,
-                device_time_s=float(device_s[i]),
-                extrapolated=extrapolated[i],
-                thickness=thickness[i],
-                held=held[i],
-                held_age_s=held_age[i],
-            ))
+        hop_index = self._hop_index
+        for row, upd in zip(zip(*columns, strict=True), updates, strict=True):
+            fields = dict(zip(names, row, strict=True))
+            fields.update(common)
+            hop_index += 1
+            fields["hop_index"] = hop_index
+            fields["alerts"] = upd.active
+            fields["edges"] = upd.edges
+            fields["cues"] = decide(row[0], upd.active, upd.edges)
+            maps.append(TactileMap.of_fields(fields))
+        self._hop_index = hop_index
         return maps
 
     def _empty_map(self, t_s: float, device_time_s: float, upd: AlertUpdate, cues) -> TactileMap:

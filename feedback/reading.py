@@ -32,6 +32,8 @@ import numpy as np
 
 from feedback.types import Flag
 
+_OK = int(Flag.OK)  # a plain int: numpy compares arrays with an IntEnum member several times slower
+
 
 @dataclass(frozen=True)
 class CurveUncertainty:
@@ -65,19 +67,29 @@ def read_modulus(curve, ratio, ratio_se, *, thickness_mm, thickness_sd_mm,
     u = getattr(curve, "uncertainty", None) or CurveUncertainty(
         reference_thickness_mm=thickness_mm if ref is None else float(ref))
     r = np.asarray(ratio, dtype=float)
-    se = np.broadcast_to(np.asarray(ratio_se, dtype=float), r.shape)
+    se = np.asarray(ratio_se, dtype=float)
+    if se.shape != r.shape:
+        se = np.broadcast_to(se, r.shape)
     sigma_r = np.sqrt(se**2 + u.ratio_scatter**2 + 2.0 * (r * u.equilibration_sd) ** 2)
-    est = curve.invert(r, interval_z * np.nan_to_num(sigma_r, nan=0.0))
-    ok = np.asarray(est.flag) == Flag.OK
+    finite = bool(np.isfinite(sigma_r).all())  # then nan_to_num changes nothing
+    est = curve.invert(r, interval_z * (sigma_r if finite else np.nan_to_num(sigma_r, nan=0.0)))
+    flag = np.asarray(est.flag)
+    ok = flag == _OK
+    all_ok = bool(ok.all())
     e_ref = np.asarray(est.modulus_kpa, dtype=float)
+    soft, stiff = u.calibrated_range_kpa
     with np.errstate(invalid="ignore", divide="ignore"):
         h_lo = np.log(e_ref / np.asarray(est.lo_kpa))
         h_hi = np.log(np.asarray(est.hi_kpa) / e_ref)
-        soft, stiff = u.calibrated_range_kpa
-        beyond = np.where(e_ref > stiff, np.log(e_ref / stiff),
-                          np.where(e_ref < soft, np.log(soft / np.maximum(e_ref, 1e-300)), 0.0))
-    extrapolated = ok & (beyond > 0)
-    rel = u.s_relative_se**2 + (thickness_sd_mm / thickness_mm) ** 2 + beyond**2
+        outside = (e_ref > stiff) | (e_ref < soft)
+        if outside.any():
+            beyond = np.where(e_ref > stiff, np.log(e_ref / stiff),
+                              np.where(e_ref < soft, np.log(soft / np.maximum(e_ref, 1e-300)), 0.0))
+            extrapolated = ok & (beyond > 0)
+            rel = u.s_relative_se**2 + (thickness_sd_mm / thickness_mm) ** 2 + beyond**2
+        else:  # beyond is 0 everywhere (and adds nothing)
+            extrapolated = np.zeros(r.shape, dtype=bool)
+            rel = u.s_relative_se**2 + (thickness_sd_mm / thickness_mm) ** 2
     z2rel = (interval_z**2) * rel
     scale = thickness_mm / u.reference_thickness_mm
     modulus = e_ref * scale
@@ -86,7 +98,10 @@ def read_modulus(curve, ratio, ratio_se, *, thickness_mm, thickness_sd_mm,
     # where the ratio interval reaches past the curve's softest ratio the reading cannot
     # exclude softer tissue: the interval then runs down to 0
     r_floor = getattr(curve, "ratio_range", (-np.inf, np.inf))[0]
-    lo = np.where(r - interval_z * np.nan_to_num(sigma_r, nan=np.inf) <= r_floor, 0.0, lo)
-    for a in (modulus, lo, hi):
-        a[~ok] = np.nan
-    return ModulusReading(modulus, lo, hi, np.asarray(est.flag, dtype=np.int8), extrapolated)
+    reach = r - interval_z * (sigma_r if finite else np.nan_to_num(sigma_r, nan=np.inf))
+    lo[reach <= r_floor] = 0.0
+    if not all_ok:
+        bad = ~ok
+        for a in (modulus, lo, hi):
+            a[bad] = np.nan
+    return ModulusReading(modulus, lo, hi, flag.astype(np.int8, copy=False), extrapolated)

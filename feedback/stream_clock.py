@@ -39,7 +39,11 @@ class StreamClock:
         t = device_s - self._origin
         if not self._seekable:
             previous = self._last[0] if self._last is not None else -np.inf
-            back = np.flatnonzero(np.diff(device_s, prepend=previous) < 0)
+            # frames whose time is before the one before them (np.diff(prepend=previous) < 0, without
+            # its concatenation), looked for only if there are any
+            back = ()
+            if device_s[0] < previous or (device_s.size > 1 and (device_s[1:] < device_s[:-1]).any()):
+                back = np.flatnonzero(np.diff(device_s, prepend=previous) < 0)
             for j in back:  # rare: the device restarted its clock
                 before_t = t[j - 1] if j > 0 else self._last[2]
                 before_host = (host_s[j - 1] if j > 0 else self._last[1]) if host_s is not None else None

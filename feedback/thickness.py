@@ -84,14 +84,156 @@ class ThicknessTracker:
         self.current = self.nominal
 
     def update(self, jaw_force_n: np.ndarray, gaps_mm: np.ndarray) -> list[Thickness]:
-        """Per hop ``(k, hop)`` frames of jaw force and gap (NaN: none): the thickness at each hop's end."""
-        out = []
-        for force, gap in zip(np.asarray(jaw_force_n, dtype=float), np.asarray(gaps_mm, dtype=float),
-                              strict=True):
-            self._frames(force, gap)
-            out.append(self._now())
+        """Per hop ``(k, hop)`` frames of jaw force and gap (NaN: none): the thickness at each hop's end.
+
+        Stretches of hops in which nothing starts or ends a squeeze are taken at once
+        (``_squeezing``, ``_open``, ``_gapless``); a hop where something does is taken
+        frame by frame (``_frames``). Both give the same answers to the bit.
+        """
+        force = np.asarray(jaw_force_n, dtype=float)
+        gap = np.asarray(gaps_mm, dtype=float)
+        if force.shape != gap.shape:
+            raise ValueError(f"jaw force {force.shape} and gaps {gap.shape} differ")
+        k = force.shape[0]
+        out: list[Thickness] = []
+        h = 0
+        while h < k:
+            done = 0
+            if not math.isnan(self._rest_n):
+                f, g = force[h:], gap[h:]
+                if not math.isnan(self._squeeze_mm):
+                    done = self._squeezing(f, g, out)
+                else:
+                    done = self._gapless(f, g, out) or self._open(f, g, out)
+            if not done:
+                self._frames(force[h], gap[h])
+                out.append(self._at(self._gap, self._squeeze_mm, out))
+                done = 1
+            h += done
         self.current = out[-1] if out else self.current
         return out
+
+    # ------------------------------------------------------------ stretches of hops, at once
+
+    def _at(self, gap: float, squeeze_mm: float, out: list[Thickness]) -> Thickness:
+        """``_now`` for a newest gap and squeeze; the previous hop's object again if it is the same."""
+        if math.isnan(gap):
+            t = self.nominal
+        else:
+            mm = gap if math.isnan(squeeze_mm) else squeeze_mm
+            prev = out[-1] if out else self.current
+            if prev.measured and prev.mm == mm and prev.gap_mm == gap:
+                return prev
+            t = Thickness(mm, GAP_SD_MM, True, gap)
+        return t
+
+    def _gaps_at_ends(self, ok: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The newest known gap at the end of each hop of ``ok``/``g`` ``(j, hop)`` (from ``_gap`` before)."""
+        j, hop = ok.shape
+        last = np.maximum.accumulate(np.where(ok.ravel(), np.arange(j * hop), -1))[hop - 1::hop]
+        return np.where(last >= 0, g.ravel()[np.maximum(last, 0)], self._gap)
+
+    def _emit(self, ends: np.ndarray, squeeze_mm: float, out: list[Thickness]) -> None:
+        for gap in ends.tolist():
+            out.append(self._at(gap, squeeze_mm, out))
+
+    def _squeezing(self, force: np.ndarray, gap: np.ndarray, out: list[Thickness]) -> int:
+        """Hops in a squeeze before the hop that releases it: how many were taken (0: the first releases)."""
+        m, hop = force.shape
+        f = force - self._rest_n
+        peak = np.fmax.accumulate(np.concatenate([[self._peak_n], f.max(axis=1)]))[1:]  # max(peak, hop's max)
+        below = f < np.maximum(RELEASE_N, RELEASE_FRACTION * peak)[:, None]
+        run = _runs(below.ravel(), self._run)
+        hit = np.flatnonzero(run >= RELEASE_FRAMES)
+        j = int(hit[0]) // hop if hit.size else m
+        if j == 0:
+            return 0
+        ok = np.isfinite(gap[:j]) & (gap[:j] > 0)
+        ends = self._gaps_at_ends(ok, gap[:j])
+        self._peak_n = float(peak[j - 1])
+        self._run = int(run[j * hop - 1])
+        self._gap = float(ends[-1])
+        self._emit(ends, self._squeeze_mm, out)
+        return j
+
+    def _gapless(self, force: np.ndarray, gap: np.ndarray, out: list[Thickness]) -> int:
+        """Open-jaw hops with no gap to start a squeeze with and no frame at rest (a device without a jaw
+        encoder, or before its first gap, holding a grasp): onsets then only restart the run count."""
+        if not math.isnan(self._touch_gap):
+            return 0
+        m, hop = force.shape
+        f = force - self._rest_n
+        ok = np.isfinite(gap) & (gap > 0)
+        stop = np.flatnonzero((f < TOUCH_N).any(axis=1) | ok.any(axis=1))
+        j = int(stop[0]) if stop.size else m
+        if j == 0:
+            return 0
+        run = _runs((f[:j] >= ONSET_N).ravel(), self._run)  # without the restarts at each onset
+        if run.max() >= ONSET_FRAMES:
+            self._peak_n = 0.0
+        self._run = int(run[-1]) % ONSET_FRAMES
+        out.extend([self._at(self._gap, math.nan, out)] * j)
+        return j
+
+    def _open(self, force: np.ndarray, gap: np.ndarray, out: list[Thickness]) -> int:
+        """Open-jaw hops before the first onset: the resting level follows each hop's quiet frames.
+
+        Each hop's quiet frames depend on the level the hops before it left, so the
+        levels are guessed, the quiet frames found with them, the levels recomputed
+        from those, until they agree: the hops over which they agree are the ones
+        frame by frame would give (each step is the same arithmetic as there).
+        """
+        m, hop = force.shape
+        rest = np.full(m + 1, self._rest_n)  # the level each hop starts with (and the one after the last)
+        for attempt in range(4):
+            f = force - rest[:m, None]
+            quiet = f < TOUCH_N
+            new = self._levels(force, quiet, rest[0])
+            differ = np.flatnonzero(new != rest)
+            # hops before the first level that differs had their quiet frames found with the right level
+            j = min(m, int(differ[0])) if differ.size else m
+            if not differ.size or attempt == 3:
+                break
+            rest = new
+        run = _runs((f[:j] >= ONSET_N).ravel(), self._run)
+        hit = np.flatnonzero(run >= ONSET_FRAMES)
+        if hit.size:
+            j = int(hit[0]) // hop
+        if j <= 0:
+            return 0
+        q, fj = quiet[:j], force[:j]
+        self._quiet = np.concatenate([self._quiet, fj[q]])[-REST_FRAMES:]
+        self._rest_n = float(new[j])
+        self._run = int(run[j * hop - 1])
+        ok = np.isfinite(gap[:j]) & (gap[:j] > 0)
+        touch = np.flatnonzero((q & ok).ravel())
+        if touch.size:
+            self._touch_gap = float(gap[:j].ravel()[touch[-1]])
+        ends = self._gaps_at_ends(ok, gap[:j])
+        self._gap = float(ends[-1])
+        self._emit(ends, math.nan, out)
+        return j
+
+    def _levels(self, force: np.ndarray, quiet: np.ndarray, start: float) -> np.ndarray:
+        """The resting level each hop starts with (``(m + 1,)``), given each hop's quiet frames."""
+        m = force.shape[0]
+        buf = np.concatenate([self._quiet, force[quiet]])
+        end = self._quiet.size + np.cumsum(quiet.sum(axis=1))  # the buffer's length after each hop
+        level = np.empty(m + 1)
+        level[0] = start
+        full = end >= REST_FRAMES
+        means = np.full(m, np.nan)
+        if full.any():
+            windows = np.lib.stride_tricks.sliding_window_view(buf, REST_FRAMES) if buf.size >= REST_FRAMES \
+                else None
+            means[full] = windows[end[full] - REST_FRAMES].mean(axis=1)
+        for i in np.flatnonzero(~full & (end > 0)).tolist():  # a buffer still filling (a new stream)
+            means[i] = buf[:end[i]].mean()
+        has = quiet.any(axis=1)
+        # a hop without quiet frames keeps the level it started with
+        idx = np.maximum.accumulate(np.where(has, np.arange(1, m + 1), 0))
+        level[1:] = np.where(idx > 0, means[np.maximum(idx, 1) - 1], start)
+        return level
 
     def _frames(self, force: np.ndarray, gap: np.ndarray) -> None:
         known = np.isfinite(gap) & (gap > 0)

@@ -154,6 +154,14 @@ class TactileMap:
     held: np.ndarray | None = None
     held_age_s: np.ndarray | None = None
 
+    @classmethod
+    def of_fields(cls, fields: dict) -> TactileMap:
+        """The map of ``fields``, a dict of every field by name: ``TactileMap(**fields)`` without the generated
+        ``__init__``, which costs more than the rest of a hop's map (the pipeline makes 40 a second this way)."""
+        m = object.__new__(cls)
+        m.__dict__.update(fields)
+        return m
+
     def modulus_or_bound_kpa(self) -> np.ndarray:
         """Modulus (kPa) where in range, -inf softer than measurable, +inf stiffer, NaN no reading.
 

@@ -148,6 +148,8 @@ class TissueSimulator:
         self._film_gain = 1.0 + self._film_mismatch * spread[0]
         self._film_tau_s = films.tau_s * (1.0 + self._tau_mismatch * spread[1])
         self._volts_per_n = films.volts_per_newton((info.rows, info.cols)) * self._film_gain
+        self._counts_per_volt = 1.0 / np.asarray(info.volts_per_count, dtype=np.float64)
+        self._noise_rms = np.asarray(films.noise_counts_rms, dtype=np.float32)
         self._amplifier = HighPass(self._film_tau_s, info.sample_rate_hz, info.shape)
         self._unit_cache: np.ndarray | None = None
         self._loads: TissueLoads | None = None
@@ -172,10 +174,11 @@ class TissueSimulator:
         n = int(n)
         shape = (n, *self._info.shape)
         with self._lock:
-            volts = self._volts_locked(n)
+            counts = self._volts_locked(n)
             noise = self._rng.standard_normal(shape, dtype=np.float32)
-        counts = volts * (1.0 / np.asarray(self._info.volts_per_count))
-        counts += noise * np.asarray(self._films.noise_counts_rms, dtype=np.float32)
+        counts *= self._counts_per_volt  # in place: the volts are this call's own array
+        noise *= self._noise_rms
+        counts += noise
         np.rint(counts, out=counts)
         np.clip(counts, INT16_MIN, INT16_MAX, out=counts)
         return counts.astype(np.int16)

@@ -43,8 +43,13 @@ def neo_hookean_stretch(stress_over_modulus) -> np.ndarray:
     s = np.maximum(np.asarray(stress_over_modulus, dtype=float), 0.0)
     lam = np.ones_like(s)
     for _ in range(60):  # Newton on f = lambda^-2 - lambda - 3 s, decreasing and convex: monotone
-        f = lam**-2 - lam - 3.0 * s
-        lam = np.clip(lam + f / (2.0 * lam**-3 + 1.0), MIN_STRETCH, 1.0)
+        inv = 1.0 / lam
+        f = inv * inv - lam - 3.0 * s
+        new = np.clip(lam + f / (2.0 * inv**3 + 1.0), MIN_STRETCH, 1.0)
+        done = np.array_equal(new, lam) or float(np.max(np.abs(new - lam))) < 1e-15
+        lam = new
+        if done:  # converged (quadratically: a handful of steps), or held at MIN_STRETCH
+            break
     return lam
 
 
@@ -68,6 +73,7 @@ class TissueLoads:
         self.base_modulus_kpa = np.nan_to_num(base, nan=0.0)
         self._cache: dict[tuple, np.ndarray] = {}
         self._stiffening_table: tuple[np.ndarray, np.ndarray] | None = None
+        self._contact: tuple[float, float] | None = None  # (contact area mm^2, mean modulus kPa)
 
     @property
     def on_tissue(self) -> bool:
@@ -86,11 +92,13 @@ class TissueLoads:
 
     def stretch(self, jaw_force_n) -> np.ndarray:
         """The tissue's stretch lambda (1 unloaded) at jaw forces F: neo-Hookean under F over the contact area."""
-        on = self.base_modulus_kpa > 0
-        if not on.any():
+        if self._contact is None:
+            on = self.base_modulus_kpa > 0
+            self._contact = (float(on.sum() * self._cell_area_mm2),
+                             float(self.base_modulus_kpa[on].mean()) if on.any() else 0.0)
+        area_mm2, mean_e_kpa = self._contact
+        if area_mm2 == 0:
             return np.ones(np.shape(jaw_force_n))
-        area_mm2 = on.sum() * self._cell_area_mm2
-        mean_e_kpa = float(self.base_modulus_kpa[on].mean())
         stress_kpa = np.maximum(np.asarray(jaw_force_n, dtype=float), 0.0) / area_mm2 * 1e3  # N/mm^2 -> kPa
         return neo_hookean_stretch(stress_kpa / mean_e_kpa)
 

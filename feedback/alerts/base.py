@@ -255,7 +255,7 @@ def describe_taxels(taxels: Sequence[tuple[int, int]]) -> str:
 
 
 def taxel_tuple(mask: np.ndarray) -> tuple[tuple[int, int], ...]:
-    return tuple((int(r), int(c)) for r, c in np.argwhere(mask))
+    return tuple(map(tuple, np.argwhere(mask).tolist()))
 
 
 # ------------------------------------------------------------------ registry

@@ -113,18 +113,20 @@ class AlertMonitor:
 
     def update(self, hops: HopInputs) -> list[AlertUpdate]:
         """Every hop-driven kind over the k hops; per hop what is active and the edges."""
-        per_kind = {kind.name: kind.update(hops) for kind in self._hop_kinds}
-        lost = self._kinds[SENSOR_LOST].active
-        out = []
+        k = len(hops)
+        lost = [(self._kinds[SENSOR_LOST].active, ())] * k
+        columns = [lost if kind.source_driven else kind.update(hops) for kind in self._kinds.values()]
+        out: list[AlertUpdate] = []
         previous: tuple | None = None
-        active: tuple[Alert, ...] = ()
-        for i in range(len(hops)):
-            current = tuple(lost if name == SENSOR_LOST else per_kind[name][i][0] for name in self._kinds)
-            if current != previous:  # the same tuple while nothing changes
-                active = tuple(a for a in current if a is not None)
-                previous = current
-            edges = tuple(e for name in per_kind for e in per_kind[name][i][1])
-            out.append(AlertUpdate(active, edges))
+        update = None
+        for row in zip(*columns, strict=True):  # per hop, each kind's (active, edges), in the kinds' order
+            if row != previous:
+                current = tuple(a for a, _ in row)
+                if previous is None or current != tuple(a for a, _ in previous):
+                    active = tuple(a for a in current if a is not None)  # the same tuple while nothing changes
+                update = AlertUpdate(active, tuple(e for _, edges in row for e in edges))
+                previous = row
+            out.append(update)
         self._refresh()
         return out
 

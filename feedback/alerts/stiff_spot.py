@@ -45,6 +45,9 @@ from feedback.alerts.base import (
 )
 from feedback.types import Flag
 
+# plain ints: numpy compares an array with an IntEnum member several times slower
+_OK, _SOFTER, _STIFFER = int(Flag.OK), int(Flag.SOFTER_THAN_MEASURABLE), int(Flag.STIFFER_THAN_MEASURABLE)
+
 _IN_PLANE = np.zeros((3, 3, 3), dtype=bool)
 _IN_PLANE[1] = True  # 8-connectivity within a hop, none across hops
 
@@ -80,14 +83,23 @@ def readings(hops: HopInputs, modulus_range_kpa: tuple[float, float] | None
     Out-of-range readings count at the edge of the measurable range (softer: its
     floor, stiffer: its ceiling), a bound on the truth in the safe direction.
     """
+    cache = hops.__dict__.setdefault("_readings", {})  # stiff_spot and stiff_tissue read the same hops
+    got = cache.get(modulus_range_kpa)
+    if got is None:
+        got = cache[modulus_range_kpa] = _readings(hops, modulus_range_kpa)
+    return got
+
+
+def _readings(hops: HopInputs, modulus_range_kpa: tuple[float, float] | None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     flag = hops.flag
-    ok = flag == Flag.OK
+    ok = flag == _OK
     value = np.where(ok, hops.modulus_kpa, np.nan)
     lower = np.where(ok, hops.modulus_lo_kpa, np.nan)
     if modulus_range_kpa is not None:
         lo, hi = modulus_range_kpa
-        value = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, lo, value)
-        stiffer = flag == Flag.STIFFER_THAN_MEASURABLE
+        value = np.where(flag == _SOFTER, lo, value)
+        stiffer = flag == _STIFFER
         value = np.where(stiffer, hi, value)
         lower = np.where(stiffer, hi, lower)
     usable = hops.contact & np.isfinite(value)
@@ -99,13 +111,52 @@ def _quantile_where(values: np.ndarray, mask: np.ndarray, q: float) -> np.ndarra
     k = values.shape[0]
     flat = np.where(mask, values, np.inf).reshape(k, -1)
     flat.sort(axis=1)  # the masked-out values last
-    n = mask.reshape(k, -1).sum(axis=1)
+    return _quantile_sorted(flat, mask.reshape(k, -1).sum(axis=1), q)
+
+
+def _quantile_sorted(flat: np.ndarray, n: np.ndarray, q: float) -> np.ndarray:
+    """Per row the ``q`` quantile (linear) of the ``n`` smallest of ``flat`` (sorted rows; NaN where n = 0)."""
+    if flat.shape[0] <= 2:  # a live block's hop or two: row by row, the same arithmetic in Python floats
+        out = np.empty(flat.shape[0])
+        for r, count in enumerate(n.tolist()):
+            if count <= 0:
+                out[r] = math.nan
+                continue
+            pos = q * (count - 1)
+            below = math.floor(pos)
+            lo, hi = float(flat[r, below]), float(flat[r, math.ceil(pos)])
+            out[r] = lo + (pos - below) * (hi - lo)
+        return out
     pos = q * np.maximum(n - 1, 0)
     below = np.floor(pos).astype(int)
-    lo = np.take_along_axis(flat, below[:, None], axis=1)[:, 0]
-    hi = np.take_along_axis(flat, np.ceil(pos).astype(int)[:, None], axis=1)[:, 0]
+    rows = np.arange(flat.shape[0])
+    lo = flat[rows, below]
+    hi = flat[rows, np.ceil(pos).astype(int)]
     with np.errstate(invalid="ignore"):
         return np.where(n > 0, lo + (pos - below) * (hi - lo), np.nan)
+
+
+def _hysteresis(on: np.ndarray, keep: np.ndarray, prev: np.ndarray) -> np.ndarray:
+    """``marked[i] = on[i] | (keep[i] & marked[i - 1])`` over the hops (``marked[-1]`` = ``prev``), at once.
+
+    A taxel is marked at hop i when some hop j <= i turned it on (``prev``: one
+    before the first) and it was kept at every hop after j up to i.
+    """
+    k = on.shape[0]
+    # long rows, or few hops (a live block's one): hop by hop (numpy accumulates along the first axis a
+    # column at a time; for a hop or two the loop is fewer numpy calls)
+    if on[0].size > 256 or k <= 2:
+        marked = np.empty_like(on)
+        for i in range(k):
+            np.logical_and(keep[i], prev, out=marked[i])
+            marked[i] |= on[i]
+            prev = marked[i]
+        return marked
+    row = np.arange(-1, k).reshape(-1, *([1] * (on.ndim - 1)))
+    on_at = np.maximum.accumulate(np.where(np.concatenate([prev[None], on]), row, -2), axis=0)
+    dropped_at = np.maximum.accumulate(np.where(np.concatenate([np.zeros_like(prev[None]), ~keep]), row, -2),
+                                       axis=0)
+    return ((on_at > -2) & (dropped_at <= on_at))[1:]
 
 
 def _median_where(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -133,28 +184,29 @@ class StiffSpot(AlertKind):
         self._marked: np.ndarray | None = None
         self._region: np.ndarray | None = None  # the described region while raised
         self._spots: np.ndarray | None = None  # ... and all the spots then
+        self._spots_key: bytes | None = None  # ... as packed bits
 
     def update(self, hops: HopInputs) -> list[HopResult]:
         st = self.settings
         k = len(hops)
         value, lower, usable = readings(hops, self.context.modulus_range_kpa)
-        first = _quantile_where(value, usable, 0.25)
+        flat = np.where(usable, value, np.inf).reshape(k, -1)
+        flat.sort(axis=1)  # each hop's usable values, ascending, then the others
+        first = _quantile_sorted(flat, usable.reshape(k, -1).sum(axis=1), 0.25)
         with np.errstate(invalid="ignore"):
             candidate = usable & (value >= st.contrast_off * first[:, None, None])
         surround = usable & ~candidate
-        background = _median_where(value, surround)
-        enough = (surround.sum(axis=(1, 2)) >= st.min_surround_taxels) & (background > 0)
+        n_surround = surround.reshape(k, -1).sum(axis=1)
+        # the surround is the usable values below the candidates' threshold: the smallest n_surround
+        background = _quantile_sorted(flat, n_surround, 0.5)
+        enough = (n_surround >= st.min_surround_taxels) & (background > 0)
         with np.errstate(invalid="ignore"):
             on = usable & (lower >= st.contrast_on * background[:, None, None]) & enough[:, None, None]
             keep = usable & (value >= st.contrast_off * background[:, None, None]) & enough[:, None, None]
-        marked = np.empty(on.shape, dtype=bool)
         prev = self._marked if self._marked is not None and self._marked.shape == on.shape[1:] \
             else np.zeros(on.shape[1:], dtype=bool)
-        for i in range(k):  # per-taxel hysteresis: a marked taxel stays marked down to contrast_off
-            np.copyto(marked[i], on[i])
-            marked[i] |= keep[i] & prev
-            prev = marked[i]
-        self._marked = prev
+        marked = _hysteresis(on, keep, prev)  # a marked taxel stays marked down to contrast_off
+        self._marked = marked[-1]
         if marked.any():
             labels, _ = ndimage.label(marked, structure=_IN_PLANE)
             sizes = np.bincount(labels.ravel())
@@ -162,24 +214,32 @@ class StiffSpot(AlertKind):
             spots = sizes[labels] >= self._min_taxels
         else:
             labels, sizes, spots = None, None, marked
-        has_spot = spots.any(axis=(1, 2))
+        has_spot = spots.any(axis=(1, 2)).tolist()
         out: list[HopResult] = []
         t_s, dev = hops.t_s.tolist(), hops.device_time_s.tolist()
+        keys = None  # each hop's spots as bytes, to compare with the described ones
+        persist = self._persist
         for i in range(k):
             was = self._active is not None
-            now = self._persist.step(bool(has_spot[i]))
+            now = persist.step(has_spot[i])
             if not now:
                 if was:
                     out.append((None, (self._cleared(t_s[i], dev[i], value[i], usable[i], background[i]),)))
                 else:
                     out.append((None, ()))
                 continue
-            if was and not (has_spot[i] and (self.restate_due(t_s[i]) or not np.array_equal(
-                    spots[i], self._spots))):
-                out.append((self._active, ()))  # raised, nothing new to say (or no region this hop)
-                continue
+            if was:
+                if not has_spot[i]:
+                    out.append((self._active, ()))  # raised, no region this hop
+                    continue
+                if keys is None:
+                    keys = [row.tobytes() for row in np.packbits(spots.reshape(k, -1), axis=1)]
+                if keys[i] == self._spots_key and not self.restate_due(t_s[i]):
+                    out.append((self._active, ()))  # raised, nothing new to say
+                    continue
             message, taxels, contrast = self._describe(labels[i], sizes, spots[i], value[i], hops.flag[i],
                                                        background[i])
+            self._spots_key = keys[i] if keys is not None else np.packbits(spots[i]).tobytes()
             if was:
                 self.restate(message, taxels, contrast, t_s[i])
                 out.append((self._active, ()))
@@ -190,14 +250,14 @@ class StiffSpot(AlertKind):
 
     def _describe(self, labels, sizes, spots, value, flag, background) -> tuple[str, tuple, float]:
         """Message, taxels and contrast of this hop's spots (the largest one described)."""
-        present = np.unique(labels[spots])
+        present = np.flatnonzero(np.bincount(labels[spots]))  # the spots' labels, sorted
         largest = present[np.argmax(sizes[present])]
         region = labels == largest
         self._region = region
         self._spots = spots
-        contrast = float(np.median(value[region]) / background)
+        contrast = float(_median(value[region]) / background)
         lo_limit = self.context.modulus_range_kpa[0] if self.context.modulus_range_kpa else None
-        bound = bool((flag[region] == Flag.STIFFER_THAN_MEASURABLE).any()) or (
+        bound = bool((flag[region] == _STIFFER).any()) or (
             lo_limit is not None and background <= lo_limit * (1 + 1e-9))
         if lo_limit is not None and background <= lo_limit * (1 + 1e-9):
             around = f"the surrounding (softer than {_kpa(lo_limit)} kPa)"
@@ -215,11 +275,21 @@ class StiffSpot(AlertKind):
         seen = region & usable
         self._region = None
         if seen.any() and math.isfinite(background) and background > 0:
-            contrast = float(np.median(value[seen]) / background)
+            contrast = float(_median(value[seen]) / background)
             text = f"stiff spot cleared: {where} now {contrast:.1f}x the surrounding {_kpa(background)} kPa"
             return self.drop(t_s, dev, text, self._active.taxels, contrast)
         return self.drop(t_s, dev, f"stiff spot cleared: no reading at {where} (jaw open or not touching)",
                          self._active.taxels)
+
+
+def _median(v: np.ndarray) -> float:
+    """``np.median`` of a 1-D array (the same number: the middle one, or the mean of the two), faster."""
+    n = v.size
+    if n == 0 or np.isnan(v).any():
+        return float(np.median(v))
+    s = np.sort(v)
+    h = n // 2
+    return s[h] if n % 2 else (s[h - 1] + s[h]) / 2.0
 
 
 def _kpa(x: float) -> str:

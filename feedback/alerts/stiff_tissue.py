@@ -23,6 +23,8 @@ from feedback.alerts.base import (
 from feedback.alerts.stiff_spot import readings
 from feedback.types import Flag
 
+_STIFFER = int(Flag.STIFFER_THAN_MEASURABLE)  # a plain int compares faster
+
 
 @dataclass(frozen=True)
 class StiffTissueSettings:
@@ -60,7 +62,7 @@ class StiffTissue(AlertKind):
         st, ctx = self.settings, self.context
         value, _lower, usable = readings(hops, ctx.modulus_range_kpa)
         hardest = ctx.hardest_class
-        hard = usable & (hops.flag == Flag.STIFFER_THAN_MEASURABLE)
+        hard = usable & (hops.flag == _STIFFER)
         if hardest is not None:
             hard |= usable & (hops.class_index == hardest)
         n = usable.sum(axis=(1, 2))

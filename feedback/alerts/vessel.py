@@ -129,13 +129,17 @@ class Vessel(AlertKind):
 
     def reset(self) -> None:
         super().reset()
-        self._ring: tuple[np.ndarray, ...] | None = None  # force (C, T), contact (C, T), grasp (C,), t (C,)
+        # the ring of recent hops, a buffer read as one slice: (share, smoothed share, contact), each
+        # (L, T), and grasp, t (L,); rows [0, _pos), the newest last
+        self._ring: tuple[np.ndarray, ...] | None = None
+        self._pos = 0
         self._count = 0  # hops written since reset
         self._streak: list[Pulse] = []
         self._since_positive = 0
         self._last_reason = ""
         self._fresh = False  # a positive test not yet turned into a raise or a restatement
         self._shape: tuple[int, ...] = ()
+        self._y: np.ndarray | None = None  # the test's detrended signal (buffer)
 
     # ---- the ring of recent hops
     def _push(self, hops: HopInputs) -> None:
@@ -146,26 +150,47 @@ class Vessel(AlertKind):
         # every taxel's force counts towards the grasp, in contact or not: under a held force,
         # a band that takes more with each beat takes it from the taxels around it
         grasp = force.sum(axis=1)
+        # every taxel's share of it: the rest of the jaw gives what a band takes (hops without a grasp
+        # are never in a test's span: it needs one)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            share = np.divide(force, grasp[:, None], out=force)
+        w = self._smooth
+        keep = self._capacity + w - 1  # rows a test or the next smoothing can reach
         if self._ring is None or self._shape != hops.contact.shape[1:]:
             self._shape = hops.contact.shape[1:]
-            c, t = self._capacity, force.shape[1]
-            self._ring = (np.zeros((c, t)), np.zeros((c, t), dtype=bool), np.zeros(c), np.full(c, np.nan))
+            t = share.shape[1]
+            rows = 2 * keep
+            self._ring = (np.zeros((rows, t)), np.zeros((rows, t)), np.zeros((rows, t), dtype=bool),
+                          np.zeros(rows), np.full(rows, np.nan))
+            self._pos = w - 1  # a share of zero before the first hop (never smoothed into a test)
             self._count = 0
-        ring_force, ring_contact, ring_grasp, ring_t = self._ring
-        if k > self._capacity:
-            force, contact, grasp = force[-self._capacity:], contact[-self._capacity:], grasp[-self._capacity:]
-            times = hops.t_s[-self._capacity:]
-            self._count += k - self._capacity
-        else:
-            times = hops.t_s
-        at = (self._count + np.arange(len(times))) % self._capacity
-        ring_force[at], ring_contact[at], ring_grasp[at], ring_t[at] = force, contact, grasp, times
-        self._count += len(times)
+        ring_share, ring_smooth, ring_contact, ring_grasp, ring_t = self._ring
+        times = hops.t_s
+        if k > keep:
+            share, contact, grasp, times = share[-keep:], contact[-keep:], grasp[-keep:], times[-keep:]
+            self._count += k - keep
+            k = keep
+        if self._pos + k > ring_share.shape[0]:  # move the rows still needed to the front
+            lo = self._pos - keep
+            for a in self._ring:
+                a[:keep] = a[lo:self._pos]
+            self._pos = keep
+        at = slice(self._pos, self._pos + k)
+        ring_share[at], ring_contact[at], ring_grasp[at], ring_t[at] = share, contact, grasp, times
+        # each hop's share averaged over the last w hops (lowpass_s): the test's moving average
+        smooth = ring_smooth[at]
+        first = self._pos - w + 1
+        smooth[...] = ring_share[first:first + k]
+        for j in range(1, w):
+            smooth += ring_share[first + j:first + j + k]
+        if w > 1:
+            smooth /= w
+        self._pos += k
+        self._count += k
 
     def _recent(self, n: int) -> tuple[np.ndarray, ...]:
-        """The newest ``n`` hops of the ring, oldest first."""
-        at = (self._count - n + np.arange(n)) % self._capacity
-        return tuple(a[at] for a in self._ring)
+        """The newest ``n`` hops of the ring, oldest first (views)."""
+        return tuple(a[self._pos - n:self._pos] for a in self._ring)
 
     # ---- the test
     def update(self, hops: HopInputs) -> list[HopResult]:
@@ -235,7 +260,7 @@ class Vessel(AlertKind):
         if n_all < self._min_hops:
             self._last_reason = "no steady grasp to feel a pulse"
             return None
-        force, contact, grasp, times = self._recent(n_all)
+        _, smoothed, contact, grasp, times = self._recent(n_all)
         now = grasp[-1]
         if not now >= st.min_grasp_n:
             self._last_reason = "no steady grasp to feel a pulse (jaw open)"
@@ -253,21 +278,26 @@ class Vessel(AlertKind):
         if n < self._min_hops:
             self._last_reason = "no steady grasp to feel a pulse (jaw closing, opening or moving)"
             return None
-        force, contact, grasp = force[-n:], contact[-n:], grasp[-n:]
+        contact, grasp = contact[-n:], grasp[-n:]
         held = contact.all(axis=0)  # a band must be in contact throughout
         if held.sum() < self._min_taxels:
             self._last_reason = "too few taxels in contact to feel a pulse"
             return None
-        carried = force.any(axis=0)  # taxels off the tissue carry nothing and tell nothing
-        share = force[:, carried] / grasp[:, None]  # every taxel's share: the rest of the jaw gives what a band takes
-        smooth = _moving_average(share, self._smooth)
-        smooth = smooth[(smooth.shape[0] - 1) % self._step::self._step]  # the newest value kept
+        # each taxel's share smoothed over lowpass_s (the ring keeps it per hop), the averages that lie
+        # inside the span, every step-th one, the newest kept; a taxel off the tissue carries nothing,
+        # tells nothing and stays 0 throughout
+        w = self._smooth
+        last = smoothed.shape[0] - 1
+        smooth = smoothed[last - (n - w) + (n - w) % self._step:last + 1:self._step]
         m = smooth.shape[0]
         dt = self._step * self.context.hop_s
         trend, bases, admissible = _bases(m, dt, tuple(self._rates.tolist()), st.min_cycles)
         if not admissible.any():
             return None
-        y = smooth - trend @ (trend.T @ smooth)
+        if self._y is None or self._y.shape[0] < m or self._y.shape[1] != smooth.shape[1]:
+            self._y = np.empty((self._capacity, smooth.shape[1]))
+        y = np.matmul(trend, trend.T @ smooth, out=self._y[:m])
+        np.subtract(smooth, y, out=y)
         variance = np.einsum("nt,nt->t", y, y)
         coef = (bases @ y).reshape(len(self._rates), 2, -1)  # (rates, cos/sin, taxels)
         power = np.einsum("fkt,fkt->ft", coef, coef)
@@ -284,9 +314,8 @@ class Vessel(AlertKind):
             a, b, c = pooled[f - 1:f + 2]
             if a - 2 * b + c < 0:
                 rate_hz += 0.5 * (a - c) / (a - 2 * b + c) * st.rate_step_hz
-        held = held[carried]
         with np.errstate(invalid="ignore", divide="ignore"):
-            explained = np.where(variance > 0, power[f] / variance, 0.0)
+            explained = np.where(variance > 0, power[f] / variance, 0.0)  # 0 off the tissue
         z = coef[f, 0] + 1j * coef[f, 1]
         amp = np.abs(z)
         strong = (explained >= st.min_explained) & held
@@ -295,11 +324,8 @@ class Vessel(AlertKind):
         s = int(np.argmax(np.where(strong, amp, -1.0)))
         in_phase = np.real(z * np.conj(z[s])) >= math.cos(math.radians(st.max_phase_deg)) * amp * amp[s]
         member = strong & in_phase & (amp >= st.min_relative_amplitude * amp[s])
-        grid = np.zeros(rows * cols, dtype=bool)
-        where = np.flatnonzero(carried)
-        grid[where[member]] = True
-        labels, _ = ndimage.label(grid.reshape(rows, cols), structure=_EIGHT)
-        band = labels == labels.flat[where[s]]
+        labels, _ = ndimage.label(member.reshape(rows, cols), structure=_EIGHT)
+        band = labels == labels.flat[s]
         if band.sum() < self._min_taxels:
             return None
         # the strongest taxel's pulse amplitude in newtons: share amplitude times the mean grasp
@@ -310,17 +336,11 @@ class Vessel(AlertKind):
 
 
 def _slice(hops: HopInputs, a: int, b: int) -> HopInputs:
+    if a == 0 and b == len(hops):  # all of them (a live block's one hop): no copy of every field
+        return hops
     return HopInputs(*(getattr(hops, f)[a:b] for f in ("t_s", "device_time_s", "grasp_force_n", "total_force_n",
                                                        "contact", "modulus_kpa", "modulus_lo_kpa", "flag",
                                                        "class_index")))
-
-
-def _moving_average(y: np.ndarray, width: int) -> np.ndarray:
-    """Means over ``width`` consecutive rows (the valid part: ``len(y) - width + 1`` rows)."""
-    if width <= 1:
-        return y
-    c = np.cumsum(np.concatenate([np.zeros((1, y.shape[1])), y]), axis=0)
-    return (c[width:] - c[:-width]) / width
 
 
 @functools.lru_cache(maxsize=32)

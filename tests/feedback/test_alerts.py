@@ -381,3 +381,41 @@ def test_frames_left_over_after_a_loss_do_not_raise_overforce_again():
     assert all([a.kind for a in m.alerts] == ["sensor_lost"] for m in leftover)
     cues = [c.sound for m in [lost, *leftover] for c in m.cues]
     assert "sensor_lost" in cues and "overforce" not in cues
+
+
+def test_stiff_spot_hysteresis_at_once_equals_hop_by_hop():
+    from feedback.alerts.stiff_spot import _hysteresis
+
+    rng = np.random.default_rng(2)
+    for trial in range(200):
+        k = int(rng.integers(1, 30))
+        shape = (4, 3) if trial % 2 else (20, 20)  # short rows at once, long ones hop by hop
+        on = rng.random((k, *shape)) < rng.random()
+        keep = on | (rng.random((k, *shape)) < rng.random())
+        if rng.random() < 0.3:
+            keep = rng.random((k, *shape)) < 0.5  # on without keep
+        prev = rng.random(shape) < 0.5
+        want = np.empty_like(on)
+        m = prev
+        for i in range(k):
+            m = on[i] | (keep[i] & m)
+            want[i] = m
+        assert np.array_equal(_hysteresis(on, keep, prev), want)
+
+
+def test_stiff_spot_median_and_the_surround_from_one_sort_equal_numpy():
+    from feedback.alerts.stiff_spot import _median, _quantile_sorted, _quantile_where
+
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        v = rng.lognormal(3, 1, int(rng.integers(1, 12)))
+        assert _median(v) == np.median(v)
+        k = int(rng.integers(1, 6))
+        value = rng.lognormal(3, 1, (k, 4, 3))
+        usable = rng.random((k, 4, 3)) < rng.random()
+        flat = np.sort(np.where(usable, value, np.inf).reshape(k, -1), axis=1)
+        thr = 1.6 * _quantile_sorted(flat, usable.reshape(k, -1).sum(axis=1), 0.25)
+        with np.errstate(invalid="ignore"):
+            surround = usable & ~(value >= thr[:, None, None])
+        got = _quantile_sorted(flat, surround.reshape(k, -1).sum(axis=1), 0.5)
+        np.testing.assert_array_equal(got, _quantile_where(value, surround, 0.5))

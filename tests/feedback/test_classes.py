@@ -141,3 +141,21 @@ def test_classify_hops_checks_previous(classes):
         classes.classify_hops(np.ones((2, 3)), np.zeros((2, 3), np.int8), previous=np.ones(2, np.int8))
     with pytest.raises(InvalidValueError, match="previous"):
         classes.classify_hops(np.ones((2, 2)), np.zeros((2, 2), np.int8), previous=np.array([0, 7], np.int8))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_classify_hops_with_a_few_taxels_in_a_hysteresis_band_equals_hop_by_hop(seed):
+    # most taxels steady far from any threshold (no hysteresis to apply), a few hovering across one
+    rng = np.random.default_rng(seed)
+    c = SoftnessClasses(("very soft", "soft", "firm", "hard"), np.array([5.0, 20.0, 80.0]), hysteresis=0.15)
+    k, shape = int(rng.integers(1, 45)), (5, 3)
+    m = np.full((k, *shape), 40.0) * np.exp(rng.normal(0, 0.01, (k, *shape)))
+    hover = rng.random(shape) < 0.2
+    m[:, hover] = 20.0 * np.exp(rng.normal(0, 0.1, (k, int(hover.sum()))))
+    flag = np.where(rng.random(m.shape) < 0.03, int(Flag.NO_READING), int(OK)).astype(np.int8)
+    previous = rng.integers(-1, 4, shape).astype(np.int8) if seed % 2 else None
+    expected, prev = [], previous
+    for i in range(k):
+        prev = c.classify(m[i], flag[i], prev)
+        expected.append(prev)
+    np.testing.assert_array_equal(c.classify_hops(m, flag, previous), np.stack(expected))

@@ -51,3 +51,51 @@ def test_fat_beside_an_artery_is_touched_too_lightly_to_read_and_air_is_not_touc
     edge = maps_of(load_phantom("artery-under-fat"), GraspProfile(), 2500, position=(30.0, 0.5))
     flag = np.asarray(edge[-20].flag)
     assert (flag[:, :3] == Flag.NO_READING).all() and (flag[:, 4:] != Flag.NO_READING).all()
+
+
+def _hold_reference(state, fresh, gate, touching):
+    """The held-readings step as it was first written (one take_along_axis per reading): the reference."""
+    k = gate.shape[0]
+    row = np.arange(k + 1).reshape(-1, 1, 1)
+    have = np.concatenate([state["has"][None], gate & touching])
+    touch = np.concatenate([state["has"][None], touching])
+    since = np.maximum.accumulate(np.where(~touch, row, -1), axis=0)
+    last = np.maximum.accumulate(np.where(have, row, -1), axis=0)
+    kept = (last > since) & (last >= 0)
+    held = (kept & ~have & touch)[1:]
+    src = np.maximum(last, 0)
+    out = []
+    for i in range(fresh.shape[0]):
+        both = np.concatenate([state["last"][i][None], fresh[i]])
+        value = np.take_along_axis(both, src, axis=0)
+        out.append(np.where(np.concatenate([np.zeros_like(held[:1]), held]), value, both)[1:])
+        state["last"][i] = np.where(kept[-1], value[-1], np.nan)
+    state["has"] = kept[-1]
+    return np.stack(out), held
+
+
+@pytest.mark.parametrize("shape", [(4, 3), (20, 20)])  # short rows at once, long ones row by row
+def test_held_readings_equal_the_reference_however_the_hops_come(shape):
+    from feedback.map_readings import _KEPT, _T, ReadingStage
+    from feedback.thickness import ThicknessTracker
+
+    rng = np.random.default_rng(sum(shape))
+    stage = ReadingStage(None, None, ThicknessTracker(3.0, 1.0), None, shape)
+    state = {"has": np.zeros(shape, dtype=bool), "last": np.full((len(_KEPT), *shape), np.nan)}
+    t0 = 0.0
+    for _ in range(60):
+        k = int(rng.integers(1, 25))
+        p_touch, p_gate = rng.choice([0.0, 0.5, 0.95, 1.0]), rng.choice([0.0, 0.3, 1.0])
+        touching = rng.random((k, *shape)) < p_touch
+        gate = rng.random((k, *shape)) < p_gate
+        fresh = rng.normal(size=(len(_KEPT), k, *shape))
+        fresh[_T] = t0 + 0.025 * np.arange(1, k + 1)[:, None, None]
+        t0 = fresh[_T, -1, 0, 0]
+        both = np.concatenate([stage._last[:, None], fresh], axis=1)
+        out, held, age = stage._hold(both, gate, touching)
+        want, want_held = _hold_reference(state, fresh, gate, touching)
+        np.testing.assert_array_equal(held, want_held)
+        np.testing.assert_array_equal(out, want)
+        np.testing.assert_array_equal(stage._last, state["last"])
+        np.testing.assert_array_equal(stage._has, state["has"])
+        np.testing.assert_array_equal(age, np.where(held, fresh[_T] - want[_T], np.nan))

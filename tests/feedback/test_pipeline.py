@@ -451,3 +451,17 @@ def test_a_stream_that_joins_a_closed_jaw_reads_the_next_grasp_in_full():
     second = [m.grasp_force_n for m in late if m.t_s > 2.5]  # the grasps after the first release
     assert max(second) == pytest.approx(peak, rel=0.03)
     assert any(e.kind == "overforce" and e.active for m in late if m.t_s > 2.5 for e in m.edges)
+
+
+def test_every_map_field_is_set_and_equals_the_dataclasss_own_construction():
+    import dataclasses
+
+    from feedback.types import TactileMap
+
+    pipe = Pipeline()
+    gen = SyntheticGenerator(default_info(), seed=3)
+    maps = pipe.process(gen.generate(300))
+    names = {f.name for f in dataclasses.fields(TactileMap)}
+    for m in maps:
+        assert set(vars(m)) == names  # TactileMap.of_fields leaves none to a class default
+        assert TactileMap(**vars(m)) == m
