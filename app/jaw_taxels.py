@@ -159,7 +159,13 @@ class GlyphTaxels(TaxelArray):
             self._arrays.append((inst, colours))
 
     def set_colours(self, taxel_rgb: np.ndarray) -> None:
-        """Per-taxel uint8 RGB (n, 3): rigid tops get the colour, rings a lighter tint of it."""
+        """Per-taxel uint8 RGB (n, 3): rigid tops get the colour, rings a lighter tint of it.
+
+        Unchanged colours (most maps: a class holds while the force moves) leave the mappers
+        alone: a modified input makes VTK rebuild every instance.
+        """
+        if np.array_equal(self.cyl_rgb, taxel_rgb):
+            return
         self.cyl_rgb[:] = taxel_rgb
         self.ring_rgb[:] = ring_tint(taxel_rgb)
         for inst, colours in self._arrays:
@@ -169,7 +175,10 @@ class GlyphTaxels(TaxelArray):
     def set_protrusion(self, protrusion: np.ndarray) -> None:
         """Lift each rigid cylinder's top by its relative protrusion (0..1) times MAX_PROTRUSION pitches."""
         lift = np.clip(np.nan_to_num(np.asarray(protrusion, float).ravel(), nan=0.0), 0.0, 1.0)
-        self._scale[:, 2] = (RING_HEIGHT + MAX_PROTRUSION * lift) * self.pitch
+        height = (RING_HEIGHT + MAX_PROTRUSION * lift) * self.pitch
+        if np.array_equal(self._scale[:, 2], height):
+            return
+        self._scale[:, 2] = height
         self._scale_vtk.Modified()
         self._arrays[1][0].Modified()
 
@@ -197,6 +206,7 @@ class FaceImage(TaxelArray):
         self._palette = np.zeros((2 * n + 1, 3), np.uint8)
         self._palette[2 * n] = FACE_RGB
         self._rgb = np.zeros((cols * k, rows * k, 3), np.uint8)
+        self._shown = False  # the texture is still all black, not yet the palette's picture
         img = vtkImageData()
         img.SetDimensions(rows * k, cols * k, 1)
         self._texels = numpy_support.numpy_to_vtk(self._rgb.reshape(-1, 3), deep=False, array_type=_UCHAR)
@@ -221,7 +231,11 @@ class FaceImage(TaxelArray):
         self.actors.append(a)
 
     def set_colours(self, taxel_rgb: np.ndarray) -> None:
+        """Unchanged colours leave the texture alone (a new one is rebuilt and sent to the GPU)."""
         n = self.rows * self.cols
+        if self._shown and np.array_equal(self._palette[:n], taxel_rgb):
+            return
+        self._shown = True
         self._palette[:n] = taxel_rgb
         self._palette[n:2 * n] = ring_tint(taxel_rgb)
         np.take(self._palette, self._index, axis=0, out=self._rgb)

@@ -126,6 +126,14 @@ class JawView(QtWidgets.QWidget):
         self._build_overlays()
         self.alert_outlines = AlertOutlines(self.renderer)
         self.render_window.SetMultiSamples(0)
+        # VTK draws into its own framebuffer and copies it to the window's; "to hardware" also
+        # copies the depth buffer through a shader over the whole window (a fifth of a frame on
+        # llvmpipe) that nothing here reads: copy the colour only, the same pixels
+        self.render_window.SetFrameBlitModeToBlitToCurrent()
+        # the legend's pixels stay in VTK's framebuffer from one frame to the next: it is drawn
+        # only when it could have changed (see _before_render)
+        self._legend_drawn: tuple | None = None
+        self.render_window.AddObserver("StartEvent", self._before_render)
         self._camera_preset = "iso"
         JawView.live_views.add(self)
 
@@ -157,7 +165,20 @@ class JawView(QtWidgets.QWidget):
 
     def _configure_legend(self) -> None:
         self._legend.configure(self._colours.legend(self.class_names, self.class_ranges))
+        self._legend_drawn = None
         self._dirty = True
+
+    def _before_render(self, *_) -> None:
+        """Draw the legend's renderer only if its pixels may have changed since it last drew.
+
+        Every render of the window (ours, Qt's paint, the mouse) passes here. The legend
+        redraws on a new legend, a new window size (a new framebuffer), and while the "no
+        data" layer blends over it (and once after, to take the sheet off).
+        """
+        key = (tuple(self.render_window.GetSize()), bool(self.overlay.GetDraw()))
+        draw = key[1] or key != self._legend_drawn
+        self.legend_renderer.SetDraw(draw)
+        self._legend_drawn = key
 
     def _build_geometry(self, rows: int, cols: int, pitch_mm: float) -> None:
         for a in self._jaw_actors:

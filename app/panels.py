@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import shiboken6
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from devices.types import SourceState, SourceStats
@@ -169,15 +170,27 @@ class TimePlot(QtWidgets.QWidget):
         self._t, self._force, self._ratio, self.threshold_n = t, force_n, ratio, threshold_n
         self.update()
 
-    def _segments(self, t, y, x0, x1, y0, y1, lo, hi, t_end) -> list[QtCore.QLineF]:
-        """The curve as line segments between consecutive samples, none across NaN (no data: a gap)."""
+    def _point_pairs(self, t, y, x0, x1, y0, y1, lo, hi, t_end) -> QtGui.QPolygonF:
+        """The curve as (start, end) point pairs between consecutive samples, none across NaN (no
+        data: a gap), written by numpy straight into the polygon's memory: no Python object per
+        segment (a QLineF each cost more than drawing them)."""
+        pairs = QtGui.QPolygonF()
         if t.size < 2:
-            return []
+            return pairs
         xs = x0 + (t - (t_end - self.window_s)) / self.window_s * (x1 - x0)
         ys = y1 - (np.clip(y, lo, hi) - lo) / (hi - lo) * (y1 - y0)
         keep = np.isfinite(ys[:-1]) & np.isfinite(ys[1:])
-        ends = np.stack([xs[:-1], ys[:-1], xs[1:], ys[1:]], axis=1)[keep].tolist()
-        return [QtCore.QLineF(*e) for e in ends]
+        ends = np.stack([xs[:-1], ys[:-1], xs[1:], ys[1:]], axis=1)[keep]
+        if len(ends):
+            pairs.resize(2 * len(ends))
+            # QPolygonF is a contiguous array of QPointF (two qreal = float64): pyqtgraph's way in
+            np.frombuffer(shiboken6.VoidPtr(pairs.data(), ends.nbytes, True), np.float64)[:] = ends.ravel()
+        return pairs
+
+    @staticmethod
+    def _draw_pairs(p: QtGui.QPainter, pairs: QtGui.QPolygonF) -> None:
+        if pairs.size():
+            p.drawLines(pairs.data(), pairs.size() // 2)  # QPainter::drawLines(const QPointF *pairs, int n)
 
     def paintEvent(self, _event) -> None:
         p = QtGui.QPainter(self)
@@ -198,9 +211,9 @@ class TimePlot(QtWidgets.QWidget):
             p.drawLine(QtCore.QPointF(x0, yt), QtCore.QPointF(x1, yt))
         # 2 px lines as separate segments: a raster engine strokes a joined 2 px polyline 7x slower
         p.setPen(QtGui.QPen(BLUE, 2))
-        p.drawLines(self._segments(t, f, x0, x1, y0, y1, 0.0, f_hi, t_end))
+        self._draw_pairs(p, self._point_pairs(t, f, x0, x1, y0, y1, 0.0, f_hi, t_end))
         p.setPen(QtGui.QPen(ORANGE, 2))
-        p.drawLines(self._segments(t, r, x0, x1, y0, y1, 0.0, 1.0, t_end))
+        self._draw_pairs(p, self._point_pairs(t, r, x0, x1, y0, y1, 0.0, 1.0, t_end))
         p.setPen(self.palette().text().color())
         small = p.font()
         small.setPointSizeF(max(7.0, small.pointSizeF() - 1))

@@ -115,13 +115,15 @@ def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | 
             lat.append(session.rates.latency_ms)
     session.note_rendered = note_rendered
     render_ms: list[float] = []
+    render_cpu_ms: list[float] = []
     view_render = win.view.render
 
     def timed_render():
-        t = time.perf_counter()
+        t, c = time.perf_counter(), cpu_s()
         drew = view_render()
         if drew and "t0" in state:
             render_ms.append((time.perf_counter() - t) * 1e3)
+            render_cpu_ms.append((cpu_s() - c) * 1e3)
         return drew
     win.view.render = timed_render
     maps_seen = [0]
@@ -164,7 +166,8 @@ def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | 
     sampler.stop()
     win.shutdown()
     state.update(lat=np.array(lat), platform=platform, mem_samples=mem_samples,
-                 render_ms=np.array(render_ms), map_rate=maps_seen[0] / state["wall"])
+                 render_ms=np.array(render_ms), render_cpu_ms=np.array(render_cpu_ms), maps=maps_seen[0],
+                 map_rate=maps_seen[0] / state["wall"])
     return state
 
 
@@ -214,6 +217,15 @@ def main(argv: list[str] | None = None) -> int:
           f"baseline polled {base['fps']:.1f} times/s")
     print(f"jaw render time: mean {rm.mean():.1f} ms, p99 {pct(rm, 99):.1f} ms -> render capacity "
           f"{1000 / rm.mean():.0f} fps (ratio {1000 / rm.mean() / 30:.2f} vs the 30 fps goal)")
+    rc = res["render_cpu_ms"]
+    if rc.size and res["maps"]:
+        # process CPU while Render() runs (the GUI thread and llvmpipe's threads), and the rest of
+        # the process's CPU per map (poll, pipeline, panels, Qt): both less at the mercy of other
+        # processes than wall time, and their sum is what drawing every map costs
+        other = (res["cpu"] * res["wall"] - rc.sum() / 1e3) / res["maps"] * 1e3
+        every = (rc.mean() + other) * res["map_rate"] / 10
+        print(f"jaw render cpu: mean {rc.mean():.1f} ms per render; the rest of the process {other:.1f} ms per map "
+              f"-> {every:.0f} % of one core to draw all {res['map_rate']:.1f} maps/s")
     print(f"arrival-to-pixels latency p50: {g50:.1f} ms (ratio {g50 / b50:.2f} vs baseline arrival-to-map {b50:.1f} ms)")
     print(f"arrival-to-pixels latency p99: {g99:.1f} ms (ratio {g99 / b99:.2f} vs baseline {b99:.1f} ms; goal <= 50)")
     print(f"gui cpu share: {100 * res['cpu']:.1f} % of one core (ratio {res['cpu'] / base['cpu']:.2f} vs baseline "
