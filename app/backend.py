@@ -11,7 +11,7 @@ import html
 import math
 import random
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Protocol
 
@@ -21,7 +21,7 @@ from app.choices import SourceKind, parse_source_spec
 from devices.errors import InvalidValueError
 from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recorder, default_recording_path
 from devices.serial_source import SerialSource
-from devices.types import DeviceInfo, FrameSource
+from devices.types import DeviceInfo, FrameSource, SourceStats
 from feedback.calibration import default_calibration_path, load_calibration
 from feedback.classes import load_classes
 from feedback.cues import Synthesizer, to_int16
@@ -202,18 +202,22 @@ class Backend:
                 attachments[name] = ("application/toml", file.read_bytes())
         rec = Recorder(path, label=label, source_name=label, attachments=attachments)
         rec.start(info=session.info)
-        return RecorderLink(rec, self.library)
+        return RecorderLink(rec, self.library, link_stats=lambda: session.source.stats)
 
 
 class RecorderLink:
     """A Recorder for the session (blocks, markers, alert edges, the source's state changes and STATUS
     packets); the closed log goes into the library."""
 
-    def __init__(self, rec, library) -> None:
+    def __init__(self, rec, library, link_stats=None) -> None:
         self.rec = rec
         self.path = rec.path
         self.library = library
         self.library_warning: str | None = None
+        # the source's counters (a callable), read at start and stop: the log's summary holds what
+        # the link lost while it recorded, not zeros beside frames with gaps
+        self._link_stats = link_stats
+        self._stats_at_start = link_stats() if link_stats is not None else None
 
     def write(self, block) -> None:
         if self.rec.error:
@@ -235,7 +239,11 @@ class RecorderLink:
             self.rec.log_status(status)
 
     def stop(self):
-        result = self.rec.stop()
+        stats = None
+        if self._link_stats is not None:
+            now, then = self._link_stats(), self._stats_at_start
+            stats = SourceStats(*(getattr(now, f.name) - getattr(then, f.name) for f in fields(SourceStats)))
+        result = self.rec.stop(stats=stats)
         if result.created:  # the log is closed and safe first; the index may fail, the log not
             self.library_warning = self.library.index_recording(result.path)
         return result

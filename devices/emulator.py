@@ -13,7 +13,10 @@ takes seconds to build does not delay the port). The pty is written as a USB
 device is drained: as much as the kernel takes at once (it holds about 20 KB
 for its reader), the rest waits in a transmit FIFO that is written as soon as
 the pty has room again; a FIFO full for ``tx_fifo_s`` of stream loses its
-oldest whole packets (never part of one), counted in ``packets_dropped``. Faults
+oldest whole packets (never part of one), counted in ``packets_dropped``; when
+nobody has read at all for ``tx_fifo_s`` it keeps only its newest packet, and
+starts over with a HELLO once a host reads again (joining costs no packet after
+its first HELLO). Faults
 (``devices.faults``: bit flips, dropped bytes, garbage, stalls, disconnects,
 STATUS) can be injected for tests and demos, immediately (``inject``) or on a
 schedule (``faults=[Fault(...)]``). The pty itself is ``devices.pty_link``.
@@ -84,6 +87,9 @@ class Emulator:
         self.reconnected_at_s: float | None = None  # monotonic time the new pty appeared at the link
         self.error: BaseException | None = None
         self._backlog = TxFifo()
+        self._packet_bytes = MIN_TX_FIFO_BYTES
+        self._unread = False  # nobody has taken a byte from the pty for tx_fifo_s
+        self._taken_s = 0.0  # monotonic time the pty last took bytes (or had nothing waiting)
 
     @property
     def info(self) -> DeviceInfo:
@@ -116,6 +122,7 @@ class Emulator:
             self.generator = SyntheticGenerator(default_info())
         info = self.generator.info
         packet = info.rows * info.cols * info.channels * 2 + 22 + 80
+        self._packet_bytes = packet  # a frame, encoded, with room to spare
         self._tx_fifo_bytes = max(MIN_TX_FIFO_BYTES, int(self._tx_fifo_s * info.sample_rate_hz * packet))
         self.open_link()
         self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
@@ -145,6 +152,8 @@ class Emulator:
 
     def _open_pty(self) -> None:
         self._pty.open()
+        self._unread = False
+        self._taken_s = time.monotonic()
         self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
 
     def _close_pty(self) -> None:
@@ -164,6 +173,8 @@ class Emulator:
         rate = info.sample_rate_hz
         start_s = time.monotonic()
         self.epoch_monotonic_s = start_s
+        self._taken_s = start_s
+        self._unread = False
         seq = 0
         frame_index = 0  # frames of device time elapsed since the epoch
         next_hello_s = start_s
@@ -171,6 +182,7 @@ class Emulator:
         resume_s = 0.0
         reopen_s = None
         jaw_um: int | None = None  # the gap the host was last told (a generator with a jaw encoder)
+        batch_s = 0.0  # frames are generated no sooner than this (one batch per send_period_s)
         while not self._stop.is_set():
             now = time.monotonic()
             faults = self._due_faults(now - start_s)
@@ -219,7 +231,10 @@ class Emulator:
                 if jaw_um is not None:  # with every HELLO, for a host that joins mid-stream
                     out += encode_jaw(jaw_um, seq, _device_time_us(frame_index, rate))
                     seq += 1
+            if due > 0 and now < batch_s:
+                due = 0  # woken because the pty took more: write what waits, generate at the batch's time
             if due > 0:
+                batch_s = now + self._send_period_s
                 due = min(due, max(1, int(rate * 0.1)))
                 counts = np.ascontiguousarray(self.generator.generate(due), dtype="<i2")
                 if counts.shape != (due, *info.shape):
@@ -257,10 +272,11 @@ class Emulator:
                     pending_drops = 0
                 self._backlog.put(out)
                 self.packets_sent += out.count(0)
-            self._write_backlog()
+            if self._write_backlog(now):
+                next_hello_s = now  # a host reads again: tell it what it reads first
             # until the next frame is due (batching frames over send_period_s), or until the pty
             # takes more of what waits
-            next_send_s = max(self.epoch_monotonic_s + frame_index / rate, now + self._send_period_s)
+            next_send_s = max(self.epoch_monotonic_s + frame_index / rate, batch_s)
             self._wait(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
 
     def _due_faults(self, elapsed_s: float) -> list[Fault]:
@@ -281,18 +297,38 @@ class Emulator:
         self._schedule = keep
         return faults
 
-    def _write_backlog(self) -> None:
-        """Write what waits, as far as the pty takes it; then bound the FIFO by whole packets."""
+    def _write_backlog(self, now: float) -> bool:
+        """Write what waits, as far as the pty takes it; then bound the FIFO by whole packets.
+
+        Returns True when a host starts reading again after nobody had for ``tx_fifo_s``
+        (the stream then starts over with a HELLO). While nobody reads, the FIFO keeps
+        only its newest packet, as a device whose host stopped polling overwrites its
+        FIFO: a host that opens the port then reads the stream from where it joins,
+        not a backlog the FIFO is losing packets from as it drains.
+        """
         master = self._pty.fds[0]
         if master < 0:
             self._backlog.reset()
-            return
+            return False
+        if self._unread:
+            self.packets_dropped += self._backlog.bound(self._packet_bytes)
+        waiting = len(self._backlog)
         try:
             self._backlog.write_to(master)
         except OSError:  # the pty is being torn down
             self._backlog.reset()
-            return
-        self.packets_dropped += self._backlog.bound(self._tx_fifo_bytes)
+            return False
+        if len(self._backlog) < waiting or not self._backlog:
+            self._taken_s = now
+            if self._unread:
+                self._unread = False
+                return True
+        elif not self._unread and now - self._taken_s > self._tx_fifo_s:
+            self._unread = True  # nobody has read for tx_fifo_s
+            self.packets_dropped += self._backlog.bound(self._packet_bytes)
+        if not self._unread:
+            self.packets_dropped += self._backlog.bound(self._tx_fifo_bytes)
+        return False
 
     def _wait(self, timeout_s: float) -> None:
         """Sleep ``timeout_s``, waking early when the pty can take more of a waiting backlog."""

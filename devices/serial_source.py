@@ -5,7 +5,8 @@ line it blocks in ``select`` with a short timeout (no busy loop); while data
 flows it naps between reads so that about 3 KiB gather, at most ``coalesce_s``
 (8 ms): a 1 kHz 16 x 8 stream costs one wake-up per five or six frames rather
 than one per frame; a tty read returns at most 4 KiB (its line discipline's
-buffer), so a read that comes back full is followed at once by another. Bytes go to a
+buffer), so a read that comes back full is followed at once by more reads, taken
+together (up to 64 KiB) before the decoder sees them. Bytes go to a
 ``StreamDecoder``; ``FrameBlock``s go to the consumer through a bounded queue.
 Arrival time is ``time.monotonic()`` right after the read. States:
 
@@ -20,6 +21,15 @@ Arrival time is ``time.monotonic()`` right after the read. States:
 
 Blocks from different connections or different HELLOs are never merged: each
 carries the ``epoch`` it arrived in and ``read`` returns one epoch at a time.
+
+``start()`` lowers the interpreter's switch interval to ``READER_SWITCH_INTERVAL_S``
+(never raises it). The worker needs the GIL after every read, and a read returns
+at most 4 KiB, a quarter of a 64x64 frame: such a stream at 1 kHz takes about
+4000 reads a second. While another thread runs Python, CPython hands the GIL to
+a waiting thread only once per switch interval (5 ms by default): beside a busy
+window the reader fell behind and the device's transmit FIFO overflowed. At
+0.5 ms it keeps up with a thread busy most of the time; not with one that never
+pauses (``python -m benchmarks.run link`` measures both).
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ from __future__ import annotations
 import math
 import os
 import select
+import sys
 import time
 
 import serial
@@ -44,6 +55,7 @@ COALESCE_S = 0.008
 TTY_BUFFER_BYTES = 4096
 TARGET_READ_BYTES = 3072
 MAX_READ_BYTES = 65536
+READER_SWITCH_INTERVAL_S = 0.0005  # see the module's docstring
 
 
 class SerialSource(ThreadedSource):
@@ -96,6 +108,8 @@ class SerialSource(ThreadedSource):
         if self._thread is not None:
             return
         self._set_state(SourceState.CONNECTING, f"opening {self.port_path}")
+        if sys.getswitchinterval() > READER_SWITCH_INTERVAL_S:
+            sys.setswitchinterval(READER_SWITCH_INTERVAL_S)
         self._first_port = None
         try:
             self._first_port = self._open()
@@ -131,7 +145,9 @@ class SerialSource(ThreadedSource):
                                  exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DeviceError(f"serial port {self.port_path}: cannot open ({short_reason(exc)})") from None
-        port.reset_input_buffer()
+        # pyserial's open has flushed the input already; flushing again here lost the HELLO that a
+        # device sends the moment the flush makes room (the emulator's, after nobody read): half a
+        # second of frames skipped until the next one
         return port
 
     def _run(self) -> None:
@@ -230,7 +246,7 @@ class SerialSource(ThreadedSource):
         if nap_s >= 0.0005:
             time.sleep(nap_s)
             try:
-                return os.read(fd, MAX_READ_BYTES)  # b"" is "nothing yet" (VMIN = 0)
+                return _drain(fd, os.read(fd, MAX_READ_BYTES))  # b"" is "nothing yet" (VMIN = 0)
             except BlockingIOError:
                 return b""
         # once stalled, nothing is time-critical until data or a hang-up wakes select
@@ -244,7 +260,7 @@ class SerialSource(ThreadedSource):
             return b""
         if not data:  # readable yet empty: the other end hung up
             raise DeviceError("the port reports data ready but returns none (device disconnected)")
-        return data
+        return _drain(fd, data)
 
     def _read_pyserial(self, port: serial.Serial) -> bytes:
         """Portable path (no file descriptor): pyserial's own blocking read with a timeout."""
@@ -293,6 +309,31 @@ class ByteRate:
     @property
     def bytes_per_s(self) -> float:
         return max(self._level, 1.0)
+
+
+def _drain(fd: int, data: bytes) -> bytes:
+    """``data``, and when it filled the tty's buffer what more is waiting, up to MAX_READ_BYTES in one piece.
+
+    A 64x64 stream fills the 4 KiB buffer four times a frame; the decoder, the queue and
+    the state are then paid for once per few frames, not once per read. An empty read
+    here is "nothing more yet" (the port is non-blocking, VMIN = 0), not a hang-up.
+    """
+    if len(data) < TTY_BUFFER_BYTES - 256:
+        return data
+    parts = [data]
+    total = len(data)
+    while total < MAX_READ_BYTES:
+        try:
+            more = os.read(fd, MAX_READ_BYTES - total)
+        except BlockingIOError:
+            break
+        if not more:
+            break
+        parts.append(more)
+        total += len(more)
+        if len(more) < TTY_BUFFER_BYTES - 256:
+            break
+    return b"".join(parts)
 
 
 def _posix_fd(port: serial.Serial) -> int | None:

@@ -177,12 +177,7 @@ def run(args) -> int:
             if source.error is not None:  # a source that gave up (e.g. a refused LSL stream)
                 raise DeviceError(source.error)
             if block is not None and len(block):
-                recorder.submit(block)
-                if alerts is not None:
-                    try:
-                        alerts.block(block)
-                    except InvalidValueError:  # not the device the device file describes: no alerts
-                        alerts = None
+                alerts = _write(recorder, alerts, block)
             for change in source.state_changes():
                 recorder.log_state(change.state, change.reason)
                 if alerts is not None:
@@ -223,7 +218,12 @@ def run(args) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
         source.stop()
-        result = recorder.stop(reason=stop_reason[0])
+        # what had arrived when the recording ended is written too: a loop behind the sensor (a
+        # loaded machine, a large array) would otherwise leave its queued frames out of the log
+        while recorder.error is None and (block := source.read(timeout=0.0)) is not None:
+            if len(block):
+                alerts = _write(recorder, alerts, block)
+        result = recorder.stop(reason=stop_reason[0], stats=source.stats)
     if result.created:  # also a log cut short by a write error: what it holds is indexed
         index_written_log(result.path, prog="palpate record", **session)
     if result.error is not None:
@@ -241,3 +241,17 @@ def run(args) -> int:
     print(f"palpate record: wrote {result.frames} frames ({result.duration_s:.3f} s) from "
           f"{where} to {result.path}{counted}")
     return 0
+
+
+def _write(recorder, alerts, block):
+    """Hand ``block`` to the recorder and the alert pipeline; the pipeline (None once the frames are
+    not the device file's device: no alerts)."""
+    from devices.errors import InvalidValueError
+
+    recorder.submit(block)
+    if alerts is not None:
+        try:
+            alerts.block(block)
+        except InvalidValueError:  # not the device the device file describes: no alerts
+            return None
+    return alerts

@@ -108,6 +108,7 @@ class Recorder:
         self._frames = 0
         self._duration_s = 0.0
         self._dropped_blocks = 0
+        self._pushed_stats: SourceStats | None = None
         self._stopping = threading.Event()
         self._result: RecordingResult | None = None
         self._stream_factory: Callable[[Path], Any] | None = None  # tests inject failing files
@@ -158,12 +159,18 @@ class Recorder:
         """A STATUS packet of the device (what pull mode writes for the source it reads)."""
         self.log_event("status", status.text, **_status_data(status))
 
-    def stop(self, timeout: float = 10.0, reason: str = "stopped") -> RecordingResult:
-        """Finish the log (summary, index, footer) and join the worker."""
+    def stop(self, timeout: float = 10.0, reason: str = "stopped",
+             stats: SourceStats | None = None) -> RecordingResult:
+        """Finish the log (summary, index, footer) and join the worker.
+
+        ``stats``: in push mode, the link statistics of the source that was read (corrupt,
+        dropped, reconnects, skipped before HELLO) for the summary; pull mode takes its source's.
+        """
         if self._result is not None:
             return self._result
         if self._thread is not None:
             self._stop_reason = reason
+            self._pushed_stats = stats
             self._stopping.set()
             # Never block here: a worker that failed with a full queue drains nothing,
             # and a put() would hang the caller (the GUI) forever. The worker also
@@ -224,7 +231,8 @@ class Recorder:
             if self._writer is None and self._source is not None and self._source.info is not None:
                 self._open(self._source.info)
             if self._writer is not None:
-                stats = self._source.stats if self._source is not None else SourceStats(self._frames)
+                stats = (self._source.stats if self._source is not None
+                         else self._pushed_stats or SourceStats(self._frames))
                 self._writer.close(stats=stats, reason=self._stop_reason)
         except Exception as exc:  # noqa: BLE001
             self._fail(exc)

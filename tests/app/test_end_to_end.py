@@ -25,6 +25,15 @@ def wait_maps(qtbot, w, timeout=8000):
                     timeout=timeout)
 
 
+def connect_monitor(make_window, backend, qtbot, link):
+    """A Monitor window connected to the port at ``link`` as a user does it, once its maps flow."""
+    w = make_window(backend, mode="monitor")
+    w.monitor.port.setEditText(str(link))
+    qtbot.mouseClick(w.monitor.connect_btn, QtCore.Qt.MouseButton.LeftButton)
+    wait_maps(qtbot, w)
+    return w
+
+
 def test_simulator_end_to_end(make_window, backend, qtbot):
     w = make_window(backend, source="sim:liver-tumour")
     assert w.mode == "training"
@@ -54,10 +63,7 @@ def test_serial_end_to_end_unplug_shows_no_data_and_cues(make_window, backend, q
     emu = Emulator(str(link))
     emu.start()
     try:
-        w = make_window(backend, mode="monitor")
-        w.monitor.port.setEditText(str(link))
-        qtbot.mouseClick(w.monitor.connect_btn, QtCore.Qt.MouseButton.LeftButton)
-        wait_maps(qtbot, w)
+        w = connect_monitor(make_window, backend, qtbot, link)
         assert not w.view.no_data_shown
         # the emulator's synthetic signal has no jaw encoder: the thickness is the device file's, and says so
         assert w.taxel_panel.labels["thickness"].text() == "assumed 3.0 +- 1.0 mm"
@@ -253,3 +259,31 @@ def test_a_static_grasp_shows_held_readings_faded_and_says_how_old(make_window, 
     want = faded(fresh[8 * m.info.cols + 4][None])[0].astype(int)
     plain = fresh[8 * m.info.cols + 4].astype(int)
     assert np.abs(px - want).max() < 40 and np.abs(px - want).max() < np.abs(px - plain).max(), (px, want, plain)
+
+
+def test_a_recording_from_the_window_stores_what_the_link_lost_while_it_recorded(make_window, backend, qtbot,
+                                                                                 tmp_path):
+    """The log's summary says the corrupt packets of its own time, not zeros (nor the session's before it)."""
+    link = tmp_path / "ttyPALPATE"
+    emu = Emulator(str(link), tx_fifo_s=1.0)
+    emu.start()
+    try:
+        w = connect_monitor(make_window, backend, qtbot, link)
+        emu.inject("bitflip=2")  # before the recording: not the log's
+        qtbot.waitUntil(lambda: w.session.source.stats.corrupt >= 1, timeout=5000)
+        time.sleep(0.3)
+        qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
+        before = w.session.source.stats.corrupt
+        frames0 = w.session.stats.frames
+        emu.inject("bitflip=3")
+        qtbot.waitUntil(lambda: w.session.source.stats.corrupt > before
+                        and w.session.stats.frames > frames0 + 300, timeout=8000)
+        time.sleep(0.3)
+        path = w.session.recorder.path
+        qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
+        during = w.session.source.stats.corrupt - before
+    finally:
+        emu.stop()
+    with open_recording(path) as rec:
+        assert before >= 1 and during >= 1
+        assert rec.stats.corrupt == during

@@ -138,3 +138,37 @@ def test_the_tx_fifo_keeps_the_packet_on_the_wire_and_loses_whole_ones():
     finally:
         os.close(master)
         os.close(slave)
+
+
+@pytest.mark.parametrize("rows, cols, rate_hz", [(16, 8, 1000.0), (64, 64, 250.0)])
+def test_a_host_that_joins_a_stream_nobody_read_gets_it_from_a_hello_with_no_gap(tmp_path, rows, cols, rate_hz):
+    """Nobody reads for 0.6 s (the pty and the FIFO fill); a host that then opens the port gets a
+    HELLO at once and every frame after it: not a 0.25 s old backlog losing packets as it drains,
+    nor up to half a second of frames skipped while it waits for the next periodic HELLO."""
+    info = DeviceInfo(rows, cols, rate_hz, (2.0**-13, 2.0**-14), 2.5, f"join-{rows}x{cols}")
+    pty = PtyLink(tmp_path / "sensor")
+    pty.open()
+    with Emulator(pty, CountingGenerator(info)) as emu:
+        time.sleep(0.6)
+        assert emu.packets_dropped > 0  # nobody read: the FIFO lost what it held
+        opened = time.monotonic()
+        with SerialSource(pty.path) as src:
+            blocks = []
+            streaming_after = None
+            while time.monotonic() - opened < 1.5:
+                b = src.read(0.02)
+                if b is not None:
+                    blocks.append(b)
+                if streaming_after is None and src.state is SourceState.STREAMING:
+                    streaming_after = time.monotonic() - opened
+            stats = src.stats
+            now_us = (time.monotonic() - emu.epoch_monotonic_s) * 1e6
+    got = FrameBlock.concatenate(blocks)
+    assert streaming_after is not None and streaming_after < 0.3, streaming_after
+    assert stats.skipped_before_hello <= 2 and stats.dropped == 0 and stats.corrupt == 0, stats
+    step_us = np.diff(got.device_time_us.astype(np.int64))
+    assert np.all(np.abs(step_us - 1e6 / rate_hz) <= 1)  # every frame after the HELLO
+    assert_counting_content(got)
+    # the first frame was fresh when the host joined, not the FIFO's 0.25 s old backlog
+    first_age_s = (now_us - float(got.device_time_us[0])) * 1e-6 - (time.monotonic() - opened)
+    assert abs(first_age_s) < 0.15, first_age_s

@@ -321,6 +321,21 @@ def test_recorder_push_mode_records_exactly_what_was_submitted(tmp_path):
         assert states == [("stalled", "no valid packet for 250 ms")]
 
 
+def test_push_mode_stores_the_link_statistics_it_is_given(tmp_path):
+    """``palpate record`` reads the source itself: the link's losses it saw are the log's, not zeros
+    beside a log whose frames have gaps."""
+    from devices.types import SourceStats
+
+    rec = Recorder(tmp_path / "push.mcap")
+    rec.start(info=INFO)
+    assert rec.submit(synthetic_block(50))
+    result = rec.stop(reason="duration reached", stats=SourceStats(50, corrupt=2, dropped=7, reconnects=1,
+                                                                     skipped_before_hello=3))
+    with open_recording(result.path) as log:
+        assert (log.stats.corrupt, log.stats.dropped, log.stats.reconnects, log.stats.skipped_before_hello) \
+            == (2, 7, 1, 3)
+
+
 class _FullDisk:
     """A real file that fails like a full disk after ``limit`` bytes."""
 

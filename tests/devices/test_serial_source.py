@@ -6,6 +6,7 @@ for the events themselves, and polled with generous test timeouts, so a loaded
 machine slows the test down without making it flaky.
 """
 
+import contextlib
 import os
 import time
 import tty
@@ -342,3 +343,52 @@ def test_a_link_that_cannot_be_made_is_one_error_and_leaks_no_fds(tmp_path):
             Emulator(str(link)).start()
         assert str(link) in str(info.value)
     assert len(os.listdir("/proc/self/fd")) == before
+
+
+@pytest.mark.parametrize("before_s", [0.005, 0.0001])
+def test_start_lowers_the_switch_interval_and_never_raises_it(emulator, before_s):
+    """The reader must get the GIL within a fraction of a millisecond beside a busy thread (64x64 at 1 kHz)."""
+    import sys
+
+    from devices.serial_source import READER_SWITCH_INTERVAL_S
+
+    saved = sys.getswitchinterval()
+    sys.setswitchinterval(before_s)
+    try:
+        src = SerialSource(emulator.link_path)
+        src.start()
+        try:
+            assert sys.getswitchinterval() == pytest.approx(min(before_s, READER_SWITCH_INTERVAL_S))
+            assert READER_SWITCH_INTERVAL_S <= 0.001
+        finally:
+            src.stop()
+    finally:
+        sys.setswitchinterval(saved)
+
+
+def test_a_read_that_fills_the_tty_buffer_takes_what_else_waits_in_one_piece():
+    """64x64 fills a tty read four times a frame: the worker takes the rest at once, in order."""
+    from devices.serial_source import TTY_BUFFER_BYTES, _drain
+
+    master, slave = os.openpty()
+    try:
+        tty.setraw(master)
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        os.set_blocking(slave, False)
+        sent = bytearray()
+        chunk = bytes(range(256)) * 16  # 4 KiB
+        with contextlib.suppress(BlockingIOError):
+            while len(sent) < 6 * TTY_BUFFER_BYTES:
+                sent += chunk[:os.write(master, chunk)]
+        time.sleep(0.05)
+        first = os.read(slave, 65536)
+        assert len(first) >= TTY_BUFFER_BYTES - 256, "a tty read returned less than its buffer"
+        got = _drain(slave, first)
+        assert len(got) > len(first)
+        assert bytes(got) == bytes(sent[:len(got)])
+        short = b"\x00\x01"
+        assert _drain(slave, short) is short  # a short read is not extended
+    finally:
+        os.close(master)
+        os.close(slave)
