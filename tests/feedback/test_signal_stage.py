@@ -128,3 +128,26 @@ def test_the_change_test_with_fewer_passes_decides_as_the_plain_one():
         got = _changed_fast(recent.copy(), older.copy(), z, rel, min_signal)
         assert want.any() and not want.all()
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.float64])
+@pytest.mark.parametrize("with_first", [False, True])
+def test_hops_without_an_invalid_sample_sum_as_the_masked_path(monkeypatch, dtype, with_first):
+    # the all-valid path (the device's layout, no mask) against the masked one given an all-true
+    # mask: every hop sum, the held counts and the jaw's weighted counts (a swapped film, an
+    # off-by-one weight, a wrong last frame would show here)
+    monkeypatch.setattr(force_window, "_CHUNK_VALUES", 3 * 25 * 2 * 128)
+    counts = _counts()[:1000].reshape(1000, -1, 2).astype(dtype)
+    counts[:, :, 0] += np.arange(counts.shape[1], dtype=dtype)  # the films and taxels told apart
+    fw = force_window.ForceWindow(DEV, Pipeline(DEV, CURVE).settings)
+    hop = fw.hop_frames
+    first = counts[:hop] if with_first else None
+    rest = counts[hop:] if with_first else counts
+    k = len(counts) // hop
+    fast = fw._sum_hops(first, rest, k, None)
+    fast_last = fw._last_held.copy()
+    masked = fw._sum_hops(first, rest, k, np.ones(counts.shape[:2], dtype=bool))
+    for u, v in zip(fast, masked, strict=True):
+        np.testing.assert_array_equal(u, v)
+    np.testing.assert_array_equal(fast_last, fw._last_held)
+    np.testing.assert_array_equal(fast[1][-1], counts[-1].T)  # held counts of the last frame: (2, taxels)
