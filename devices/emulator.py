@@ -11,8 +11,11 @@ and STATUS on request. The link
 can be opened before the generator exists (``open_link``: a simulator that
 takes seconds to build does not delay the port). The pty is written as a USB
 device is drained: as much as the kernel takes at once (it holds about 20 KB
-for its reader), the rest waits in a transmit FIFO that is written as soon as
-the pty has room again; a FIFO full for ``tx_fifo_s`` of stream loses its
+for its reader), the rest waits in a transmit FIFO that a writer thread of its
+own writes as soon as the pty has room again (the frames are generated on
+another thread: a 64x64 stream at 1 kHz needs the pty refilled every 1.2 ms,
+and a writer that also generated refilled it only between batches, so one
+slow batch left it further behind each time); a FIFO full for ``tx_fifo_s`` of stream loses its
 oldest whole packets (never part of one), counted in ``packets_dropped``; when
 nobody has read at all for ``tx_fifo_s`` it keeps only its newest packet, and
 starts over with a HELLO once a host reads again (joining costs no packet after
@@ -30,6 +33,7 @@ from __future__ import annotations
 import queue
 import random
 import select
+import sys
 import threading
 import time
 
@@ -45,6 +49,7 @@ from devices.types import DeviceInfo, FrameGenerator
 __all__ = ["Emulator", "Fault", "SyntheticGenerator", "default_info"]
 
 MIN_TX_FIFO_BYTES = 32768
+WRITER_SWITCH_INTERVAL_S = 0.0005  # the writer needs the GIL every time the pty takes more
 
 
 class Emulator:
@@ -86,10 +91,16 @@ class Emulator:
         self.disconnected_at_s: float | None = None  # monotonic time the last disconnect fault closed the pty
         self.reconnected_at_s: float | None = None  # monotonic time the new pty appeared at the link
         self.error: BaseException | None = None
+        # The transmit FIFO and its state, shared by the stream thread (puts, bounds) and the
+        # writer thread (writes); the pty's fds are opened and closed under the same lock.
+        self._tx = threading.Condition()
         self._backlog = TxFifo()
         self._packet_bytes = MIN_TX_FIFO_BYTES
         self._unread = False  # nobody has taken a byte from the pty for tx_fifo_s
+        self._resumed = False  # a host took bytes again after _unread: the stream starts over
         self._taken_s = 0.0  # monotonic time the pty last took bytes (or had nothing waiting)
+        self._silent_until_s = 0.0  # a stall fault: the writer sends nothing until then
+        self._writer: threading.Thread | None = None
 
     @property
     def info(self) -> DeviceInfo:
@@ -125,16 +136,26 @@ class Emulator:
         self._packet_bytes = packet  # a frame, encoded, with room to spare
         self._tx_fifo_bytes = max(MIN_TX_FIFO_BYTES, int(self._tx_fifo_s * info.sample_rate_hz * packet))
         self.open_link()
-        self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
+        with self._tx:
+            self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
         self._stop.clear()
+        if sys.getswitchinterval() > WRITER_SWITCH_INTERVAL_S:
+            sys.setswitchinterval(WRITER_SWITCH_INTERVAL_S)  # lowered, never raised
+        self._writer = threading.Thread(target=self._write_loop, name=f"Emulator({self.link_path}) writer",
+                                        daemon=True)
+        self._writer.start()
         self._thread = threading.Thread(target=self._run, name=f"Emulator({self.link_path})", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+        with self._tx:
+            self._tx.notify_all()
+        for attr in ("_thread", "_writer"):
+            thread = getattr(self, attr)
+            if thread is not None:
+                thread.join(timeout=5.0)
+                setattr(self, attr, None)
         self._close_pty()
 
     def __enter__(self) -> Emulator:
@@ -151,13 +172,17 @@ class Emulator:
     # ---------------------------------------------------------------- pty
 
     def _open_pty(self) -> None:
-        self._pty.open()
-        self._unread = False
-        self._taken_s = time.monotonic()
-        self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
+        with self._tx:
+            self._pty.open()
+            self._unread = self._resumed = False
+            self._taken_s = time.monotonic()
+            self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
+            self._tx.notify_all()
 
     def _close_pty(self) -> None:
-        self._pty.close()
+        with self._tx:  # never while the writer writes: its fd number could be reused
+            self._pty.close()
+            self._backlog.reset()
 
     # ---------------------------------------------------------------- worker
 
@@ -219,11 +244,14 @@ class Emulator:
                 continue
             due = int((now - self.epoch_monotonic_s) * rate) + 1 - frame_index
             if now < resume_s:
+                self._silent_until_s = resume_s
                 if due > 0:  # the device keeps sampling while its link is silent
                     self.generator.generate(due)
                     frame_index += due
                 self._stop.wait(min(0.005, resume_s - now))
                 continue
+            if self._rejoined():
+                next_hello_s = now  # a host reads again: what it reads first is a HELLO
             if now >= next_hello_s:
                 out += encode_hello(info, seq, _device_time_us(frame_index, rate))
                 seq += 1
@@ -270,14 +298,11 @@ class Emulator:
                     for _ in range(min(pending_drops, len(out))):
                         del out[self._rng.randrange(len(out))]
                     pending_drops = 0
-                self._backlog.put(out)
                 self.packets_sent += out.count(0)
-            if self._write_backlog(now):
-                next_hello_s = now  # a host reads again: tell it what it reads first
-            # until the next frame is due (batching frames over send_period_s), or until the pty
-            # takes more of what waits
+            self._queue(out, now)
+            # until the next frame is due (batching frames over send_period_s)
             next_send_s = max(self.epoch_monotonic_s + frame_index / rate, batch_s)
-            self._wait(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
+            self._stop.wait(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
 
     def _due_faults(self, elapsed_s: float) -> list[Fault]:
         faults = []
@@ -297,49 +322,72 @@ class Emulator:
         self._schedule = keep
         return faults
 
-    def _write_backlog(self, now: float) -> bool:
-        """Write what waits, as far as the pty takes it; then bound the FIFO by whole packets.
+    def _queue(self, out: bytearray, now: float) -> None:
+        """Put ``out`` in the transmit FIFO for the writer; then bound the FIFO by whole packets.
 
-        Returns True when a host starts reading again after nobody had for ``tx_fifo_s``
-        (the stream then starts over with a HELLO). While nobody reads, the FIFO keeps
-        only its newest packet, as a device whose host stopped polling overwrites its
-        FIFO: a host that opens the port then reads the stream from where it joins,
-        not a backlog the FIFO is losing packets from as it drains.
+        While nobody reads, the FIFO keeps only its newest packet, as a device whose
+        host stopped polling overwrites its FIFO: a host that opens the port then reads
+        the stream from where it joins (``_rejoined``), not a backlog the FIFO is
+        losing packets from as it drains.
         """
-        master = self._pty.fds[0]
-        if master < 0:
-            self._backlog.reset()
-            return False
-        if self._unread:
-            self.packets_dropped += self._backlog.bound(self._packet_bytes)
-        waiting = len(self._backlog)
-        try:
-            self._backlog.write_to(master)
-        except OSError:  # the pty is being torn down
-            self._backlog.reset()
-            return False
-        if len(self._backlog) < waiting or not self._backlog:
-            self._taken_s = now
-            if self._unread:
-                self._unread = False
-                return True
-        elif not self._unread and now - self._taken_s > self._tx_fifo_s:
-            self._unread = True  # nobody has read for tx_fifo_s
-            self.packets_dropped += self._backlog.bound(self._packet_bytes)
-        if not self._unread:
-            self.packets_dropped += self._backlog.bound(self._tx_fifo_bytes)
-        return False
-
-    def _wait(self, timeout_s: float) -> None:
-        """Sleep ``timeout_s``, waking early when the pty can take more of a waiting backlog."""
-        master = self._pty.fds[0]
-        if self._backlog and master >= 0 and timeout_s > 0:
-            try:
-                select.select([], [master], [], timeout_s)
+        with self._tx:
+            if self._pty.fds[0] < 0:
+                self._backlog.reset()
                 return
-            except (OSError, ValueError):
-                pass
-        time.sleep(timeout_s)
+            if not self._backlog:
+                self._taken_s = now  # nothing waited: nobody is behind
+            if out:
+                self._backlog.put(out)
+                self._tx.notify()
+            # a stall fault's silence is the device's, not a host that stopped reading
+            if not self._unread and now - max(self._taken_s, self._silent_until_s) > self._tx_fifo_s:
+                self._unread = True  # nobody has read for tx_fifo_s
+            self.packets_dropped += self._backlog.bound(self._packet_bytes if self._unread
+                                                        else self._tx_fifo_bytes)
+
+    def _rejoined(self) -> bool:
+        """True once after a host took bytes again when nobody had for ``tx_fifo_s``.
+
+        The writer then waits; what was queued since (no host has its HELLO yet) is
+        lost here, counted, and the stream starts over with a HELLO: joining costs no
+        packet after the first HELLO.
+        """
+        with self._tx:
+            if not self._resumed:
+                return False
+            self.packets_dropped += self._backlog.bound(0)
+            self._resumed = False
+            self._tx.notify()
+            return True
+
+    def _write_loop(self) -> None:
+        """The writer thread: what waits goes to the pty as soon as it has room (select on the master)."""
+        with self._tx:
+            while not self._stop.is_set():
+                master = self._pty.fds[0]
+                silent_s = self._silent_until_s - time.monotonic()
+                if master < 0 or not self._backlog or silent_s > 0 or self._resumed:
+                    self._tx.wait(min(0.05, silent_s) if silent_s > 0 else 0.05)
+                    continue
+                waiting = len(self._backlog)
+                try:
+                    self._backlog.write_to(master)
+                except OSError:  # the pty is being torn down
+                    self._backlog.reset()
+                    continue
+                if len(self._backlog) < waiting:
+                    self._taken_s = time.monotonic()
+                    if self._unread:
+                        self._unread = False
+                        self._resumed = True
+                if self._backlog:  # the pty is full: wait for room without the lock
+                    self._tx.release()
+                    try:
+                        select.select([], [master], [], 0.05)
+                    except (OSError, ValueError):  # closed meanwhile: the loop looks again
+                        time.sleep(0.001)
+                    finally:
+                        self._tx.acquire()
 
 
 def _gaps_um(generator, n: int) -> np.ndarray | None:

@@ -172,3 +172,43 @@ def test_a_host_that_joins_a_stream_nobody_read_gets_it_from_a_hello_with_no_gap
     # the first frame was fresh when the host joined, not the FIFO's 0.25 s old backlog
     first_age_s = (now_us - float(got.device_time_us[0])) * 1e-6 - (time.monotonic() - opened)
     assert abs(first_age_s) < 0.15, first_age_s
+
+
+class SlowCountingGenerator(CountingGenerator):
+    """A CountingGenerator that takes ``busy_s`` a call, as the 64x64 tissue simulator takes about
+    a millisecond on a 2-core machine (a sleep, like numpy's loops, lets other threads run)."""
+
+    def __init__(self, info, busy_s):
+        super().__init__(info)
+        self.busy_s = busy_s
+
+    def generate(self, n):
+        time.sleep(self.busy_s)
+        return super().generate(n)
+
+
+def test_a_slow_generator_does_not_starve_the_pty(tmp_path):
+    """The pty holds about 20 KB, a 64x64 frame is 16.4 KB: it must be refilled as soon as the
+    reader takes bytes, not once per generated batch. With the frames generated 10 ms at a
+    time, an emulator that wrote only between batches moved at most ~20 KB per 10 ms (2 MB/s)
+    of a 4 MB/s stream, its FIFO overflowed and it lost packets; its writer thread keeps up."""
+    info = DeviceInfo(64, 64, 250.0, (2.0**-13, 2.0**-14), 2.5, "slow-64x64")
+    pty = PtyLink(tmp_path / "sensor")
+    pty.open()
+    with SerialSource(pty.path) as src, Emulator(pty, SlowCountingGenerator(info, 0.010)) as emu:
+        deadline = time.monotonic() + 30
+        while src.state is not SourceState.STREAMING and time.monotonic() < deadline:
+            src.read(0.05)
+        blocks = []
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            b = src.read(0.05)
+            if b is not None:
+                blocks.append(b)
+        stats = src.stats
+    got = FrameBlock.concatenate(blocks)
+    assert len(got) > 0.8 * 2.0 * info.sample_rate_hz, len(got)
+    assert stats.corrupt == 0 and stats.dropped == 0 and emu.packets_dropped == 0, (stats, emu.packets_dropped)
+    step_us = np.diff(got.device_time_us.astype(np.int64))
+    assert np.all(np.abs(step_us - 1e6 / info.sample_rate_hz) <= 1)
+    assert_counting_content(got)
