@@ -19,7 +19,9 @@ slow batch left it further behind each time); a FIFO full for ``tx_fifo_s`` of s
 oldest whole packets (never part of one), counted in ``packets_dropped``; when
 nobody has read at all for ``tx_fifo_s`` it keeps only its newest packet, and
 starts over with a HELLO once a host reads again (joining costs no packet after
-its first HELLO). Faults
+its first HELLO); until a host has read more than a pty holds unread, it waits
+``JOIN_WAIT_S`` rather than ``tx_fifo_s`` before it counts the port unread, so
+a host that opens the port just after the stream began joins it fresh. Faults
 (``devices.faults``: bit flips, dropped bytes, garbage, stalls, disconnects,
 STATUS) can be injected for tests and demos, immediately (``inject``) or on a
 schedule (``faults=[Fault(...)]``). The pty itself is ``devices.pty_link``.
@@ -49,6 +51,8 @@ from devices.types import DeviceInfo, FrameGenerator
 __all__ = ["Emulator", "Fault", "SyntheticGenerator", "default_info"]
 
 MIN_TX_FIFO_BYTES = 32768
+JOIN_WAIT_S = 0.02  # until a host has read PTY_UNREAD_BYTES, nobody reads after this long
+PTY_UNREAD_BYTES = 65536  # more than a pty takes with nobody reading it (about 15-20 KB)
 WRITER_SWITCH_INTERVAL_S = 0.0005  # the writer needs the GIL every time the pty takes more
 
 
@@ -98,6 +102,7 @@ class Emulator:
         self._packet_bytes = MIN_TX_FIFO_BYTES
         self._unread = False  # nobody has taken a byte from the pty for tx_fifo_s
         self._resumed = False  # a host took bytes again after _unread: the stream starts over
+        self._taken_bytes = 0  # bytes the pty took since it opened: past PTY_UNREAD_BYTES a host reads it
         self._taken_s = 0.0  # monotonic time the pty last took bytes (or had nothing waiting)
         self._silent_until_s = 0.0  # a stall fault: the writer sends nothing until then
         self._writer: threading.Thread | None = None
@@ -175,6 +180,7 @@ class Emulator:
         with self._tx:
             self._pty.open()
             self._unread = self._resumed = False
+            self._taken_bytes = 0
             self._taken_s = time.monotonic()
             self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
             self._tx.notify_all()
@@ -323,7 +329,10 @@ class Emulator:
         return faults
 
     def _queue(self, out: bytearray, now: float) -> None:
-        """Put ``out`` in the transmit FIFO for the writer; then bound the FIFO by whole packets.
+        """Put ``out`` in the transmit FIFO, bound it by whole packets, and write what the pty takes now.
+
+        What the pty does not take now the writer thread writes when it has room (at
+        16x8 the pty takes every batch whole and the writer never wakes).
 
         While nobody reads, the FIFO keeps only its newest packet, as a device whose
         host stopped polling overwrites its FIFO: a host that opens the port then reads
@@ -338,12 +347,36 @@ class Emulator:
                 self._taken_s = now  # nothing waited: nobody is behind
             if out:
                 self._backlog.put(out)
-                self._tx.notify()
-            # a stall fault's silence is the device's, not a host that stopped reading
-            if not self._unread and now - max(self._taken_s, self._silent_until_s) > self._tx_fifo_s:
-                self._unread = True  # nobody has read for tx_fifo_s
+            # A stall fault's silence is the device's, not a host that stopped reading. Until a
+            # host has drained a backlog, what the kernel took may be all it will take: after
+            # JOIN_WAIT_S the FIFO keeps its newest packet, so that a host opening the port a
+            # moment after the stream began joins it fresh, with a HELLO, not behind a backlog
+            # of up to tx_fifo_s it could only drain faster than the stream.
+            host_seen = self._taken_bytes > PTY_UNREAD_BYTES
+            patience_s = self._tx_fifo_s if host_seen else min(self._tx_fifo_s, JOIN_WAIT_S)
+            if not self._unread and now - max(self._taken_s, self._silent_until_s) > patience_s:
+                self._unread = True  # nobody has read for patience_s
             self.packets_dropped += self._backlog.bound(self._packet_bytes if self._unread
                                                         else self._tx_fifo_bytes)
+            if self._backlog and not self._resumed and now >= self._silent_until_s:
+                self._write_locked(self._pty.fds[0])
+            if self._backlog:
+                self._tx.notify()
+
+    def _write_locked(self, master: int) -> None:
+        """Write what the pty takes of the FIFO (the lock held); a host taking bytes again is noted."""
+        waiting = len(self._backlog)
+        try:
+            self._backlog.write_to(master)
+        except OSError:  # the pty is being torn down
+            self._backlog.reset()
+            return
+        if len(self._backlog) < waiting:
+            self._taken_bytes += waiting - len(self._backlog)
+            self._taken_s = time.monotonic()
+            if self._unread:
+                self._unread = False
+                self._resumed = True
 
     def _rejoined(self) -> bool:
         """True once after a host took bytes again when nobody had for ``tx_fifo_s``.
@@ -369,17 +402,7 @@ class Emulator:
                 if master < 0 or not self._backlog or silent_s > 0 or self._resumed:
                     self._tx.wait(min(0.05, silent_s) if silent_s > 0 else 0.05)
                     continue
-                waiting = len(self._backlog)
-                try:
-                    self._backlog.write_to(master)
-                except OSError:  # the pty is being torn down
-                    self._backlog.reset()
-                    continue
-                if len(self._backlog) < waiting:
-                    self._taken_s = time.monotonic()
-                    if self._unread:
-                        self._unread = False
-                        self._resumed = True
+                self._write_locked(master)
                 if self._backlog:  # the pty is full: wait for room without the lock
                     self._tx.release()
                     try:

@@ -140,16 +140,21 @@ def test_the_tx_fifo_keeps_the_packet_on_the_wire_and_loses_whole_ones():
         os.close(slave)
 
 
+@pytest.mark.parametrize("idle_s", [0.6, 0.15])
 @pytest.mark.parametrize("rows, cols, rate_hz", [(16, 8, 1000.0), (64, 64, 250.0)])
-def test_a_host_that_joins_a_stream_nobody_read_gets_it_from_a_hello_with_no_gap(tmp_path, rows, cols, rate_hz):
-    """Nobody reads for 0.6 s (the pty and the FIFO fill); a host that then opens the port gets a
+def test_a_host_that_joins_a_stream_nobody_read_gets_it_from_a_hello_with_no_gap(tmp_path, rows, cols, rate_hz,
+                                                                                  idle_s):
+    """Nobody reads for idle_s (the pty and the FIFO fill); a host that then opens the port gets a
     HELLO at once and every frame after it: not a 0.25 s old backlog losing packets as it drains,
-    nor up to half a second of frames skipped while it waits for the next periodic HELLO."""
+    nor up to half a second of frames skipped while it waits for the next periodic HELLO. A host
+    that opens the port 0.15 s after the stream began (a probe started on the emulator's
+    'streaming' line) joins as fresh: it used to inherit 0.15 s of backlog, drain it no faster
+    than the stream at 64x64, and lose packets when the FIFO then overflowed."""
     info = DeviceInfo(rows, cols, rate_hz, (2.0**-13, 2.0**-14), 2.5, f"join-{rows}x{cols}")
     pty = PtyLink(tmp_path / "sensor")
     pty.open()
     with Emulator(pty, CountingGenerator(info)) as emu:
-        time.sleep(0.6)
+        time.sleep(idle_s)
         assert emu.packets_dropped > 0  # nobody read: the FIFO lost what it held
         opened = time.monotonic()
         with SerialSource(pty.path) as src:
