@@ -24,6 +24,20 @@ from devices.types import DeviceInfo, FrameBlock, SourceState
 from tests.devices.test_serial_source import CountingGenerator, assert_counting_content
 
 
+def read_once_streaming(src: SerialSource, seconds: float) -> FrameBlock:
+    """Wait (up to 30 s) until ``src`` streams, then what it reads over ``seconds``, as one block."""
+    deadline = time.monotonic() + 30
+    while src.state is not SourceState.STREAMING and time.monotonic() < deadline:
+        src.read(0.05)
+    blocks = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        b = src.read(0.05)
+        if b is not None:
+            blocks.append(b)
+    return FrameBlock.concatenate(blocks)
+
+
 @pytest.mark.parametrize("rows, cols, rate_hz", [(1, 1, 1000.0), (3, 7, 1000.0), (16, 8, 1000.0),
                                                  (24, 24, 1000.0), (32, 32, 500.0), (64, 64, 250.0)])
 def test_every_shape_crosses_a_real_pty_whole(tmp_path, rows, cols, rate_hz):
@@ -31,17 +45,8 @@ def test_every_shape_crosses_a_real_pty_whole(tmp_path, rows, cols, rate_hz):
     pty = PtyLink(tmp_path / "sensor")
     pty.open()  # the port is there and the host listens before the device starts to send
     with SerialSource(pty.path) as src, Emulator(pty, CountingGenerator(info), tx_fifo_s=2.0) as emu:
-        deadline = time.monotonic() + 30
-        while src.state is not SourceState.STREAMING and time.monotonic() < deadline:
-            src.read(0.05)
-        blocks = []
-        end = time.monotonic() + 1.5
-        while time.monotonic() < end:
-            b = src.read(0.05)
-            if b is not None:
-                blocks.append(b)
+        got = read_once_streaming(src, 1.5)
         stats = src.stats
-    got = FrameBlock.concatenate(blocks)
     assert got.info == info and len(got) > 0.8 * 1.5 * rate_hz
     assert stats.corrupt == 0 and stats.dropped == 0 and emu.packets_dropped == 0
     assert stats.skipped_before_hello == 0  # the emulator opens with a delimiter: its HELLO decodes
@@ -201,17 +206,8 @@ def test_a_slow_generator_does_not_starve_the_pty(tmp_path):
     pty = PtyLink(tmp_path / "sensor")
     pty.open()
     with SerialSource(pty.path) as src, Emulator(pty, SlowCountingGenerator(info, 0.010)) as emu:
-        deadline = time.monotonic() + 30
-        while src.state is not SourceState.STREAMING and time.monotonic() < deadline:
-            src.read(0.05)
-        blocks = []
-        end = time.monotonic() + 2.0
-        while time.monotonic() < end:
-            b = src.read(0.05)
-            if b is not None:
-                blocks.append(b)
+        got = read_once_streaming(src, 2.0)
         stats = src.stats
-    got = FrameBlock.concatenate(blocks)
     assert len(got) > 0.8 * 2.0 * info.sample_rate_hz, len(got)
     assert stats.corrupt == 0 and stats.dropped == 0 and emu.packets_dropped == 0, (stats, emu.packets_dropped)
     step_us = np.diff(got.device_time_us.astype(np.int64))
