@@ -139,6 +139,7 @@ class TissueSimulator:
         self._profile = profile or GraspProfile()
         self._profile_start_frame = 0
         self._jaw_table: tuple[int, int, np.ndarray] | None = None  # (lead frames, period frames, forces)
+        self._gap_table: np.ndarray | None = None  # the jaw gap (mm) at each entry of the force table
         dt = 1.0 / info.sample_rate_hz
         # Prony branches: each a first-order high-pass of the jaw force (its own state).
         self._prony = tuple((g, np.array([tau / (tau + dt), -tau / (tau + dt)]),
@@ -259,6 +260,7 @@ class TissueSimulator:
             self._field = field
             self._loads = loads
             self._unit_cache = None
+            self._gap_table = None
 
     def set_profile(self, profile: GraspProfile, restart: bool = True) -> None:
         """Use another grasp profile; with ``restart`` it begins at the next frame (a new grasp)."""
@@ -266,6 +268,7 @@ class TissueSimulator:
             self._profile = profile
             self._unit_cache = None
             self._jaw_table = None
+            self._gap_table = None
             if restart:
                 self._profile_start_frame = self._frame
 
@@ -303,8 +306,7 @@ class TissueSimulator:
         k = frames - self._profile_start_frame
         jaw_force = self._jaw_force_locked(k)
         self._frame += n
-        opening = self._profile.opening(k / info.sample_rate_hz)
-        self._last_gaps = self._loads.jaw_gap_mm(jaw_force, opening, self._profile.open_stroke_mm)
+        self._last_gaps = self._jaw_gaps_locked(k, jaw_force)
         if n == 0:
             return np.zeros((0, *info.shape))
         self._last_gap_mm = float(self._last_gaps[-1])
@@ -364,8 +366,30 @@ class TissueSimulator:
         lead_n, period_n, table = self._jaw_table
         if period_n == 0:
             return self._profile.force_n(k / rate)
-        index = np.where(k < lead_n, k, lead_n + (k - lead_n) % period_n)
-        return table[index]
+        return table[self._table_index(k)]
+
+    def _table_index(self, k: np.ndarray) -> np.ndarray:
+        lead_n, period_n, _ = self._jaw_table
+        return np.where(k < lead_n, k, lead_n + (k - lead_n) % period_n)
+
+    def _jaw_gaps_locked(self, k: np.ndarray, jaw_force: np.ndarray) -> np.ndarray:
+        """The jaw gap (mm) at profile frames k, from a table beside the force table when there is one.
+
+        The gap solves the neo-Hookean stretch by Newton iterations, a dozen numpy
+        passes each: ~0.3 ms a call whatever the array size, most of an emulator's
+        2-frame batch at 16x8. The gap is a function of the jaw force and the
+        opening, both periodic with the force table, so it is solved once per table.
+        """
+        rate = self._info.sample_rate_hz
+        stroke = self._profile.open_stroke_mm
+        period_n = self._jaw_table[1]
+        if period_n == 0:
+            return self._loads.jaw_gap_mm(jaw_force, self._profile.opening(k / rate), stroke)
+        if self._gap_table is None:
+            table = self._jaw_table[2]
+            self._gap_table = self._loads.jaw_gap_mm(
+                table, self._profile.opening(np.arange(table.size) / rate), stroke)
+        return self._gap_table[self._table_index(k)]
 
     def with_settings(self, **changes) -> TissueSimulator:
         """A fresh simulator (frame 0) with the same settings except ``changes``."""

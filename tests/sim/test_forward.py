@@ -258,3 +258,24 @@ def test_the_jaw_gap_never_squeezes_soft_tissue_through():
                 position_mm=(100.0, 100.0))
     sim.generate(600)
     assert sim.last_jaw_gaps_mm()[-1] == pytest.approx(0.2 * 3.0)  # the stretch is not followed below 0.2
+
+
+@pytest.mark.parametrize("profile", [
+    GraspProfile(open_s=0.2, close_s=0.3, hold_s=1.0),  # a repeating grasp: lifts off every period
+    GraspProfile.hold_and_vibrate(),  # a lead-in, then the vibration's period for ever
+    GraspProfile(hold_s=1.2345),  # a period of no whole number of frames: no table
+    GraspProfile(repeat=False),
+])
+def test_the_tabled_jaw_gap_equals_the_gap_solved_at_each_frame(profile):
+    # the gap is looked up beside the force table (the Newton solve costs ~0.3 ms a call);
+    # an index off by the lead-in or by a period would lift the jaw in the wrong frames
+    sim = quiet(UNIFORM, profile=profile, position_mm=(100.0, 100.0))
+    loads, rate = sim._loads, sim.info.sample_rate_hz
+    done = 0
+    for n in (1, 2, 7, 333, 1000, 2, 4096, 5):
+        sim.generate(n)
+        t = (done + np.arange(n)) / rate
+        expected = loads.jaw_gap_mm(profile.force_n(t), profile.opening(t), profile.open_stroke_mm)
+        np.testing.assert_allclose(sim.last_jaw_gaps_mm(), expected, rtol=0, atol=1e-9)
+        done += n
+    assert done / rate > 2 * (profile.period_s if profile.repeat and not profile.continuous else 0.1)
