@@ -1,7 +1,8 @@
 """GUI benchmark: the real window streaming 1 kHz from the device emulator over a pty (16x8 or --rows/--cols).
 
 Prints (not asserts): GUI frame rate, frame-arrival-to-pixels latency p50/p99,
-CPU share of the GUI process and its CPU time per drawn map, memory growth over the run. The baseline, run
+CPU share of the GUI process and its CPU time per drawn map, the emulator's CPU share (it runs on
+the same cores), memory growth over the run. The baseline, run
 side by side in the same process first, is the same serial source and pipeline
 polled at the same tick rate with no window: the ratios say what drawing costs.
 
@@ -51,6 +52,16 @@ def cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of another process so far (nan if it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+
+
 def start_emulator(link: Path, rows: int = 16, cols: int = 8) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", str(link), "--rows", str(rows),
                              "--cols", str(cols), "--rate", "1000"], cwd=ROOT, stdout=subprocess.DEVNULL,
@@ -92,7 +103,7 @@ def baseline(link: Path, duration_s: float, tick_s: float, device_file: Path | N
 
 
 def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | None,
-        profile: cProfile.Profile | None = None) -> dict:
+        profile: cProfile.Profile | None = None, emulator_pid: int | None = None) -> dict:
     from PySide6 import QtCore
 
     os.environ["PALPATE_SETTINGS"] = str(settings_path)
@@ -139,7 +150,8 @@ def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | 
     mem_samples: list[tuple[float, float]] = []
 
     def warm():
-        state.update(c0=cpu_s(), t0=time.monotonic(), r0=JawView.renders, m0=rss_mb())
+        state.update(c0=cpu_s(), t0=time.monotonic(), r0=JawView.renders, m0=rss_mb(),
+                     e0=process_cpu_s(emulator_pid) if emulator_pid else float("nan"))
         lat.clear()
         if profile is not None:
             profile.enable()
@@ -154,7 +166,9 @@ def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | 
         wall = time.monotonic() - state["t0"]
         state.update(fps=(JawView.renders - state["r0"]) / wall, cpu=(cpu_s() - state["c0"]) / wall,
                      mem=rss_mb() - state["m0"], frames=session.stats.frames, dropped=session.stats.dropped,
-                     corrupt=session.stats.corrupt, wall=wall)
+                     corrupt=session.stats.corrupt, wall=wall,
+                     emulator_cpu=((process_cpu_s(emulator_pid) - state["e0"]) / wall if emulator_pid
+                                   else float("nan")))
         app.quit()
 
     sampler = QtCore.QTimer()
@@ -198,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
             emu.wait(10)
             link2 = Path(tmp) / "sensor2"
             emu = start_emulator(link2, args.rows, args.cols)
-            res = gui(link2, args.duration, Path(tmp) / "settings.ini", device_file, profile)
+            res = gui(link2, args.duration, Path(tmp) / "settings.ini", device_file, profile, emu.pid)
         finally:
             emu.terminate()
             emu.wait(10)
@@ -230,6 +244,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"arrival-to-pixels latency p99: {g99:.1f} ms (ratio {g99 / b99:.2f} vs baseline {b99:.1f} ms; goal <= 50)")
     print(f"gui cpu share: {100 * res['cpu']:.1f} % of one core (ratio {res['cpu'] / base['cpu']:.2f} vs baseline "
           f"{100 * base['cpu']:.1f} %)")
+    # the emulator stands in for the sensor but runs on the same cores: what it takes, the window cannot
+    print(f"emulator cpu share: {100 * res['emulator_cpu']:.1f} % of one core during the GUI run (another "
+          f"process on the same {os.cpu_count()} cores; a real sensor takes none)")
     if res["fps"] > 0:
         # CPU time is less at the mercy of other processes than wall time: what drawing every
         # map would cost on this machine were it not shared (all the process's CPU per drawn map)

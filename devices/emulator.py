@@ -1,8 +1,8 @@
 """A protocol-v1 device on a pty, so all of Palpate runs against a real serial path.
 
 ``Emulator(link_path, generator)`` opens a pty pair (both ends raw), links the
-slave's name at ``link_path`` and streams HELLO (first, then every
-``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator`` (each
+slave's name at ``link_path`` and streams HELLO (first, again after
+``HELLO_AGAIN_S``, then every ``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator`` (each
 frame stamped with its sample time and written at most ``send_period_s``, 2 ms,
 after it, as a USB device sends in frames), JAW before a FRAME whose jaw gap
 differs by 1 um or more from the last one sent and after every HELLO (when the
@@ -52,6 +52,7 @@ __all__ = ["Emulator", "Fault", "SyntheticGenerator", "default_info"]
 
 MIN_TX_FIFO_BYTES = 32768
 JOIN_WAIT_S = 0.02  # until a host has read PTY_UNREAD_BYTES, nobody reads after this long
+HELLO_AGAIN_S = 0.05  # the second HELLO of a stream, after a start, a reconnect or a host's join
 PTY_UNREAD_BYTES = 65536  # more than a pty takes with nobody reading it (about 15-20 KB)
 WRITER_SWITCH_INTERVAL_S = 0.0005  # the writer needs the GIL every time the pty takes more
 
@@ -209,6 +210,7 @@ class Emulator:
         seq = 0
         frame_index = 0  # frames of device time elapsed since the epoch
         next_hello_s = start_s
+        hellos = 0  # HELLOs sent since the stream (re)started
         pending_flips = pending_drops = 0
         resume_s = 0.0
         reopen_s = None
@@ -246,6 +248,7 @@ class Emulator:
                 frame_index = 0
                 seq = 0
                 next_hello_s = now
+                hellos = 0
                 jaw_um = None
                 continue
             due = int((now - self.epoch_monotonic_s) * rate) + 1 - frame_index
@@ -258,10 +261,15 @@ class Emulator:
                 continue
             if self._rejoined():
                 next_hello_s = now  # a host reads again: what it reads first is a HELLO
+                hellos = 0
             if now >= next_hello_s:
                 out += encode_hello(info, seq, _device_time_us(frame_index, rate))
                 seq += 1
-                next_hello_s = now + self._hello_interval_s
+                # the first HELLO of a stream may land in the pty while a host opens it, before its
+                # open flushes the input (pyserial's does): a second one soon after, then periodic
+                again_s = HELLO_AGAIN_S if hellos == 0 else self._hello_interval_s
+                next_hello_s = now + min(again_s, self._hello_interval_s)
+                hellos += 1
                 if jaw_um is not None:  # with every HELLO, for a host that joins mid-stream
                     out += encode_jaw(jaw_um, seq, _device_time_us(frame_index, rate))
                     seq += 1

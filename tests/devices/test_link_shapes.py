@@ -213,3 +213,44 @@ def test_a_slow_generator_does_not_starve_the_pty(tmp_path):
     step_us = np.diff(got.device_time_us.astype(np.int64))
     assert np.all(np.abs(step_us - 1e6 / info.sample_rate_hz) <= 1)
     assert_counting_content(got)
+
+
+def test_a_host_whose_open_flushed_the_joining_hello_gets_another_at_once(tmp_path):
+    """A host's open lets the pty take bytes, the emulator answers the join with a HELLO, and
+    the open's flush (pyserial's always flushes) can throw that HELLO away. With the periodic
+    HELLO a second away, such a host skipped up to that second of frames; the stream's first
+    HELLO is repeated after HELLO_AGAIN_S. Here the host drains and discards what arrives in
+    its first 30 ms (the HELLO that answered its join among it), as the flush would."""
+    import os
+
+    from devices.emulator import HELLO_AGAIN_S
+    from devices.protocol import KIND_HELLO, decode_packet
+
+    info = DeviceInfo(16, 8, 1000.0, (2.0**-13, 2.0**-14), 2.5, "flushed-join")
+    pty = PtyLink(tmp_path / "sensor")
+    pty.open()
+    with Emulator(pty, CountingGenerator(info), hello_interval_s=1.0):
+        time.sleep(0.4)  # nobody reads: the port counts as unread, a reader will be a join
+        fd = os.open(pty.path, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            def drain(seconds):
+                got, end = bytearray(), time.monotonic() + seconds
+                while time.monotonic() < end:
+                    try:
+                        got += os.read(fd, 65536)
+                    except BlockingIOError:
+                        time.sleep(0.001)
+                return bytes(got)
+
+            flushed = drain(0.03)
+            kept = drain(0.3)
+        finally:
+            os.close(fd)
+    kinds = [decode_packet(run).kind for run in flushed.split(b"\x00")[1:-1] if run]
+    assert KIND_HELLO in kinds  # the join was answered at once (what the flush threw away)
+    runs = kept.split(b"\x00")
+    after = [decode_packet(run).kind for run in runs[1:-1] if run]
+    assert len(after) > 200  # the stream went on
+    first = after.index(KIND_HELLO) if KIND_HELLO in after else None
+    # the repeat comes HELLO_AGAIN_S after the first; a periodic HELLO would be a second away
+    assert first is not None and first < (HELLO_AGAIN_S + 0.05) * info.sample_rate_hz, first
