@@ -21,6 +21,11 @@ from vtkmodules.vtkRenderingCore import vtkActor, vtkGlyph3DMapper, vtkPolyDataM
 
 from app.jaw_geometry import MAX_PROTRUSION, RIGID_RADIUS, RING_HEIGHT, RING_OUTER, SEGMENTS
 
+# A cylinder's drawn protrusion follows the reading when it moves by more than this (of the
+# full protrusion, MAX_PROTRUSION pitches): 0.005 pitch, 0.14 px at the default window's
+# ~30 px a pitch, 0.5 px at 100 px. The readings' noise, about 0.001 rms, stays under it.
+PROTRUSION_DEADBAND = 0.01
+
 MAX_3D_TAXELS = 512  # above this the face is an image (64x64 in 3D: 170k facets, 70 ms a frame on llvmpipe)
 FACE_RGB = (102, 107, 120)  # between taxels in the face image: the jaw's metal as lit from above
 _UCHAR = numpy_support.get_vtk_array_type(np.uint8)
@@ -129,6 +134,7 @@ class GlyphTaxels(TaxelArray):
         self.cyl_rgb = np.zeros((n, 3), np.uint8)
         self._scale = np.ones((n, 3))
         self._scale[:, 2] = RING_HEIGHT * self.pitch
+        self._lift = np.zeros(n)  # each cylinder's drawn protrusion (0..1)
         self._arrays = []
         for source, rgb, scaled in ((ring_mesh(self.pitch), self.ring_rgb, False),
                                     (cylinder_mesh(self.pitch), self.cyl_rgb, True)):
@@ -158,29 +164,39 @@ class GlyphTaxels(TaxelArray):
             self.actors.append(a)
             self._arrays.append((inst, colours))
 
-    def set_colours(self, taxel_rgb: np.ndarray) -> None:
+    def set_colours(self, taxel_rgb: np.ndarray) -> bool:
         """Per-taxel uint8 RGB (n, 3): rigid tops get the colour, rings a lighter tint of it.
 
         Unchanged colours (most maps: a class holds while the force moves) leave the mappers
-        alone: a modified input makes VTK rebuild every instance.
+        alone: a modified input makes VTK rebuild every instance. True if they changed.
         """
         if np.array_equal(self.cyl_rgb, taxel_rgb):
-            return
+            return False
         self.cyl_rgb[:] = taxel_rgb
         self.ring_rgb[:] = ring_tint(taxel_rgb)
         for inst, colours in self._arrays:
             colours.Modified()
             inst.Modified()
+        return True
 
-    def set_protrusion(self, protrusion: np.ndarray) -> None:
-        """Lift each rigid cylinder's top by its relative protrusion (0..1) times MAX_PROTRUSION pitches."""
+    def set_protrusion(self, protrusion: np.ndarray) -> bool:
+        """Lift each rigid cylinder's top by its relative protrusion (0..1) times MAX_PROTRUSION pitches.
+
+        A cylinder moves when its protrusion moves by more than PROTRUSION_DEADBAND (or
+        drops to none): a reading's noise (about 0.001 rms) would otherwise change every
+        map's picture by a hundredth of a pixel and make every map a render. True if a
+        height changed.
+        """
         lift = np.clip(np.nan_to_num(np.asarray(protrusion, float).ravel(), nan=0.0), 0.0, 1.0)
-        height = (RING_HEIGHT + MAX_PROTRUSION * lift) * self.pitch
-        if np.array_equal(self._scale[:, 2], height):
-            return
+        move = (np.abs(lift - self._lift) > PROTRUSION_DEADBAND) | ((lift == 0) & (self._lift != 0))
+        if not move.any():
+            return False
+        self._lift[move] = lift[move]
+        height = (RING_HEIGHT + MAX_PROTRUSION * self._lift) * self.pitch
         self._scale[:, 2] = height
         self._scale_vtk.Modified()
         self._arrays[1][0].Modified()
+        return True
 
     def top_heights(self) -> np.ndarray:
         return self._scale[:, 2].copy()
@@ -230,20 +246,25 @@ class FaceImage(TaxelArray):
         a.SetTexture(tex)
         self.actors.append(a)
 
-    def set_colours(self, taxel_rgb: np.ndarray) -> None:
-        """Unchanged colours leave the texture alone (a new one is rebuilt and sent to the GPU)."""
+    def set_colours(self, taxel_rgb: np.ndarray) -> bool:
+        """Unchanged colours leave the texture alone (a new one is rebuilt and sent to the GPU).
+
+        True if they changed.
+        """
         n = self.rows * self.cols
         if self._shown and np.array_equal(self._palette[:n], taxel_rgb):
-            return
+            return False
         self._shown = True
         self._palette[:n] = taxel_rgb
         self._palette[n:2 * n] = ring_tint(taxel_rgb)
         np.take(self._palette, self._index, axis=0, out=self._rgb)
         self._texels.Modified()
         self._image.Modified()
+        return True
 
-    def set_protrusion(self, protrusion: np.ndarray) -> None:
-        """Not drawn: at this density a taxel is a few pixels wide."""
+    def set_protrusion(self, protrusion: np.ndarray) -> bool:
+        """Not drawn: at this density a taxel is a few pixels wide (nothing changes)."""
+        return False
 
 
 def taxel_array(rows: int, cols: int, pitch_mm: float) -> GlyphTaxels | FaceImage:

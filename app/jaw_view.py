@@ -142,6 +142,7 @@ class JawView(QtWidgets.QWidget):
         self._legend = JawLegend(self.legend_renderer)
         self._configure_legend()
         # "no data": a translucent sheet over the whole viewport and a message
+        self._no_data_shown_text: str | None = None  # the sheet's text as last set
         self._no_data_sheet = viewport_rect(0.0, 0.0, 1.0, 1.0)
         self._no_data_sheet.GetProperty().SetColor(*NO_DATA_RGB)
         self._no_data_sheet.GetProperty().SetOpacity(0.82)
@@ -262,7 +263,13 @@ class JawView(QtWidgets.QWidget):
             self._apply(self._map)
 
     def show_map(self, tmap: TactileMap | None, no_data_reason: str = "") -> None:
-        """Stage a map (or "no data" when it is None or not live) for the next render."""
+        """Stage a map (or "no data" when it is None or not live) for the next render.
+
+        Only a map that changes the picture (a colour, a cylinder's height, an alert's
+        outline, the "no data" sheet or its text) needs a render: one that colours and
+        lifts every taxel as the one on screen does is already on screen
+        (``up_to_date``). At 64x64 about half the maps of a held grasp are such.
+        """
         self._map = tmap
         self._no_data_reason = no_data_reason or "no data: waiting for the sensor"
         if tmap is not None:
@@ -270,47 +277,58 @@ class JawView(QtWidgets.QWidget):
             g = self._geometry
             if g is None or (g.rows, g.cols, g.pitch) != (info.rows, info.cols, float(info.pitch_mm)):
                 self._build_geometry(info.rows, info.cols, info.pitch_mm)
-            self._apply(tmap)
+            changed = self._apply(tmap)
         else:
-            self._grey_out()
-        self._dirty = True
+            changed = self._grey_out()
+        self._dirty = self._dirty or changed
 
-    def _apply(self, tmap: TactileMap) -> None:
+    def _apply(self, tmap: TactileMap) -> bool:
+        """Stage ``tmap``'s picture; True if it differs from the one staged before."""
         g = self._geometry
         if g is None:
-            return
+            return True
         if not tmap.live:
-            self._grey_out()
-            return
-        g.set_colours(self._colours.shown_rgb(tmap, len(self.class_names)))
-        g.set_protrusion(tmap.tooth_protrusion)
-        self.alert_outlines.show(tmap, g)
-        self._set_no_data(False)
+            return self._grey_out()
+        changed = g.set_colours(self._colours.shown_rgb(tmap, len(self.class_names)))
+        changed = g.set_protrusion(tmap.tooth_protrusion) or changed
+        changed = self.alert_outlines.show(tmap, g) or changed
+        return self._set_no_data(False) or changed
 
-    def _grey_out(self) -> None:
+    def _grey_out(self) -> bool:
         """No data: every taxel the no-data grey, no protrusion, the sheet over the whole view."""
         g = self._geometry
+        changed = False
         if g is not None:
             n = len(self.class_names)
             rgb = np.broadcast_to(taxel_table(n)[no_data_index(n)], (g.rows * g.cols, 3))
-            g.set_colours(np.ascontiguousarray(rgb))
-            g.set_protrusion(np.zeros(g.rows * g.cols))
-        self.alert_outlines.show(None, g)
-        self._set_no_data(True)
+            changed = g.set_colours(np.ascontiguousarray(rgb))
+            changed = g.set_protrusion(np.zeros(g.rows * g.cols)) or changed
+        changed = self.alert_outlines.show(None, g) or changed
+        return self._set_no_data(True) or changed
 
-    def _set_no_data(self, on: bool) -> None:
+    def _set_no_data(self, on: bool) -> bool:
+        """Show or hide the "no data" sheet and its text; True if the picture changes."""
+        reason = self._no_data_reason
+        if reason.startswith("no data"):
+            reason = "NO DATA\n" + reason[len("no data"):].lstrip(": ")
+        if on == bool(self._no_data_sheet.GetVisibility()) and (not on or reason == self._no_data_shown_text):
+            return False
         self._no_data_sheet.SetVisibility(on)
         self._no_data_text.SetVisibility(on)
         self.overlay.SetDraw(on)  # an empty layer still costs a pass on a software renderer
         if on:
-            reason = self._no_data_reason
-            if reason.startswith("no data"):
-                reason = "NO DATA\n" + reason[len("no data"):].lstrip(": ")
             self._no_data_text.SetInput(reason)
+            self._no_data_shown_text = reason
+        return True
 
     @property
     def no_data_shown(self) -> bool:
         return bool(self._no_data_sheet.GetVisibility())
+
+    @property
+    def up_to_date(self) -> bool:
+        """The window shows what was staged (nothing waits for a render), and is open and visible."""
+        return (not self._dirty and not self._closed and shiboken6.isValid(self) and self.isVisible())
 
     def set_title(self, text: str) -> None:
         self._title.SetInput(text)

@@ -251,7 +251,8 @@ class Session:
         return False
 
     def note_rendered(self) -> None:
-        """The window drew the newest map: count it and measure arrival-to-pixels latency."""
+        """The window shows the newest map (drawn, or the same picture already on screen): count it
+        and measure arrival-to-pixels latency."""
         self._renders += 1
         if self._last_arrival_s is not None:
             lat = (time.monotonic() - self._last_arrival_s) * 1e3

@@ -259,7 +259,8 @@ class MainWindow(QtWidgets.QMainWindow):
                 s.error = ""
             self._play_audio(s)
         self._update_panels(changed)
-        if self.view.render() and s is not None and changed:
+        # a map that looks as the one on screen needs no render: it is shown as it stands
+        if (self.view.render() or self.view.up_to_date) and s is not None and changed:
             s.note_rendered()
 
     def _play_audio(self, s: Session) -> None:
