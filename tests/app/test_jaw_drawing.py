@@ -161,4 +161,11 @@ def test_a_cylinder_follows_its_reading_within_the_deadband():
         assert np.all(np.abs(shown - MAX_PROTRUSION * np.clip(reading, 0, 1))
                       <= MAX_PROTRUSION * PROTRUSION_DEADBAND + 1e-12)
     assert g.set_protrusion(np.zeros(128))
-    assert np.allclose(g.top_heights(), RING_HEIGHT * g.pitch)
+    assert np.array_equal(g.top_heights(), np.full(128, RING_HEIGHT * g.pitch))
+    low = np.zeros(128)
+    low[7] = PROTRUSION_DEADBAND / 2  # a lift within the deadband of none...
+    g.set_protrusion(np.full(128, 0.5))
+    g.set_protrusion(low)
+    assert g.top_heights()[7] > RING_HEIGHT * g.pitch
+    assert g.set_protrusion(np.zeros(128))  # ...still drops to none: a released taxel lies flat
+    assert np.array_equal(g.top_heights(), np.full(128, RING_HEIGHT * g.pitch))
