@@ -142,7 +142,6 @@ class JawView(QtWidgets.QWidget):
         self._legend = JawLegend(self.legend_renderer)
         self._configure_legend()
         # "no data": a translucent sheet over the whole viewport and a message
-        self._no_data_shown_text: str | None = None  # the sheet's text as last set
         self._no_data_sheet = viewport_rect(0.0, 0.0, 1.0, 1.0)
         self._no_data_sheet.GetProperty().SetColor(*NO_DATA_RGB)
         self._no_data_sheet.GetProperty().SetOpacity(0.82)
@@ -311,14 +310,13 @@ class JawView(QtWidgets.QWidget):
         reason = self._no_data_reason
         if reason.startswith("no data"):
             reason = "NO DATA\n" + reason[len("no data"):].lstrip(": ")
-        if on == bool(self._no_data_sheet.GetVisibility()) and (not on or reason == self._no_data_shown_text):
+        if on == bool(self._no_data_sheet.GetVisibility()) and (not on or reason == self._no_data_text.GetInput()):
             return False
         self._no_data_sheet.SetVisibility(on)
         self._no_data_text.SetVisibility(on)
         self.overlay.SetDraw(on)  # an empty layer still costs a pass on a software renderer
         if on:
             self._no_data_text.SetInput(reason)
-            self._no_data_shown_text = reason
         return True
 
     @property

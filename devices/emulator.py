@@ -210,7 +210,7 @@ class Emulator:
         seq = 0
         frame_index = 0  # frames of device time elapsed since the epoch
         next_hello_s = start_s
-        hellos = 0  # HELLOs sent since the stream (re)started
+        first_hello = True  # the next HELLO is the stream's first since it (re)started
         pending_flips = pending_drops = 0
         resume_s = 0.0
         reopen_s = None
@@ -248,7 +248,7 @@ class Emulator:
                 frame_index = 0
                 seq = 0
                 next_hello_s = now
-                hellos = 0
+                first_hello = True
                 jaw_um = None
                 continue
             due = int((now - self.epoch_monotonic_s) * rate) + 1 - frame_index
@@ -261,15 +261,15 @@ class Emulator:
                 continue
             if self._rejoined():
                 next_hello_s = now  # a host reads again: what it reads first is a HELLO
-                hellos = 0
+                first_hello = True
             if now >= next_hello_s:
                 out += encode_hello(info, seq, _device_time_us(frame_index, rate))
                 seq += 1
                 # the first HELLO of a stream may land in the pty while a host opens it, before its
                 # open flushes the input (pyserial's does): a second one soon after, then periodic
-                again_s = HELLO_AGAIN_S if hellos == 0 else self._hello_interval_s
-                next_hello_s = now + min(again_s, self._hello_interval_s)
-                hellos += 1
+                next_hello_s = now + (min(HELLO_AGAIN_S, self._hello_interval_s) if first_hello
+                                      else self._hello_interval_s)
+                first_hello = False
                 if jaw_um is not None:  # with every HELLO, for a host that joins mid-stream
                     out += encode_jaw(jaw_um, seq, _device_time_us(frame_index, rate))
                     seq += 1

@@ -304,9 +304,10 @@ class TissueSimulator:
         info = self._info
         frames = self._frame + np.arange(n)
         k = frames - self._profile_start_frame
-        jaw_force = self._jaw_force_locked(k)
+        index = self._table_index(k)
+        jaw_force = self._jaw_force_at(k, index)
         self._frame += n
-        self._last_gaps = self._jaw_gaps_locked(k, jaw_force)
+        self._last_gaps = self._jaw_gaps_locked(k, jaw_force, index)
         if n == 0:
             return np.zeros((0, *info.shape))
         self._last_gap_mm = float(self._last_gaps[-1])
@@ -345,6 +346,15 @@ class TissueSimulator:
         vibration period after closing. When that is a whole number of frames the
         force is looked up (what makes small blocks cheap); otherwise computed.
         """
+        return self._jaw_force_at(k, self._table_index(k))
+
+    def _jaw_force_at(self, k: np.ndarray, index: np.ndarray | None) -> np.ndarray:
+        if index is None:
+            return self._profile.force_n(k / self._info.sample_rate_hz)
+        return self._jaw_table[2][index]
+
+    def _table_index(self, k: np.ndarray) -> np.ndarray | None:
+        """Where profile frames k fall in the force table (None: no table, the period is no whole frames)."""
         rate = self._info.sample_rate_hz
         if self._jaw_table is None:
             p = self._profile
@@ -363,16 +373,12 @@ class TissueSimulator:
                 self._jaw_table = (lead_n, period_n, table)
             else:
                 self._jaw_table = (0, 0, np.empty(0))
-        lead_n, period_n, table = self._jaw_table
-        if period_n == 0:
-            return self._profile.force_n(k / rate)
-        return table[self._table_index(k)]
-
-    def _table_index(self, k: np.ndarray) -> np.ndarray:
         lead_n, period_n, _ = self._jaw_table
+        if period_n == 0:
+            return None
         return np.where(k < lead_n, k, lead_n + (k - lead_n) % period_n)
 
-    def _jaw_gaps_locked(self, k: np.ndarray, jaw_force: np.ndarray) -> np.ndarray:
+    def _jaw_gaps_locked(self, k: np.ndarray, jaw_force: np.ndarray, index: np.ndarray | None) -> np.ndarray:
         """The jaw gap (mm) at profile frames k, from a table beside the force table when there is one.
 
         The gap solves the neo-Hookean stretch by Newton iterations, a dozen numpy
@@ -382,14 +388,13 @@ class TissueSimulator:
         """
         rate = self._info.sample_rate_hz
         stroke = self._profile.open_stroke_mm
-        period_n = self._jaw_table[1]
-        if period_n == 0:
+        if index is None:
             return self._loads.jaw_gap_mm(jaw_force, self._profile.opening(k / rate), stroke)
         if self._gap_table is None:
             table = self._jaw_table[2]
             self._gap_table = self._loads.jaw_gap_mm(
                 table, self._profile.opening(np.arange(table.size) / rate), stroke)
-        return self._gap_table[self._table_index(k)]
+        return self._gap_table[index]
 
     def with_settings(self, **changes) -> TissueSimulator:
         """A fresh simulator (frame 0) with the same settings except ``changes``."""
