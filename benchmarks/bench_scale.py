@@ -20,12 +20,26 @@ Each call of ``Pipeline.process`` that completes a hop makes a whole map, so at
 25 frames a call the per-call cost (numpy calls on small arrays, Python per
 stage) dominates where 1000-frame blocks spread it over 40 hops.
 
+Then, per shape, where a run's time goes, from one more run with each stage
+timed (the fastest of STAGE_REPEATS, in 1000-frame blocks), in ms per second of
+data and in np.sum passes (the goal's unit):
+
+    stages RxC, ms per s of data (np.sum passes): hop sums ..., window ..., ...
+
+Each stage's own time: the reconstruction (and contact, tare) is the signal
+stage's hop loop less the window and the regression inside it, "maps" the
+map stage less the readings and the alerts (classes, tone, cues, one
+``TactileMap`` per hop). A stage above the whole budget on its own says what
+no saving elsewhere can reach.
+
 Goals (issue 14): 64x64 at 20x real time or more; 16x8 within 20x of np.sum.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import sys
 import time
 from pathlib import Path
@@ -40,6 +54,7 @@ BLOCK = 1000
 LIVE_BLOCK = 25  # frames per call as the window feeds the pipeline (one hop per GUI tick)
 LIVE_SECONDS = 4
 REPEATS = 5
+STAGE_REPEATS = 3
 SHAPES = ((16, 8), (32, 32), (64, 64))
 
 
@@ -123,6 +138,83 @@ def measure_live(rows: int, cols: int, block: int = LIVE_BLOCK, seconds: float =
     return best_small, best_large
 
 
+def _stage_methods() -> list[tuple[str, type, str]]:
+    """(label, class, method) of each timed stage: the pipeline's calls, its signal stage's, the map stage's."""
+    from feedback.adaptive_window import AdaptiveWindow
+    from feedback.alerts import AlertMonitor, alert_kinds
+    from feedback.force_window import ForceWindow
+    from feedback.map_readings import ReadingStage
+    from feedback.pipeline import Pipeline
+
+    return [("process", Pipeline, "process"), ("hop sums", ForceWindow, "_sum_hops"),
+            ("close", ForceWindow, "_close_hops"), ("window", AdaptiveWindow, "push"),
+            ("regression", ForceWindow, "_regression"), ("map stage", Pipeline, "_maps"),
+            ("readings", ReadingStage, "read"), ("alerts", AlertMonitor, "update"),
+            *((k.name, k, "update") for k in alert_kinds() if "update" in vars(k))]
+
+
+@contextlib.contextmanager
+def _timed_stages(totals: dict[str, float]):
+    """Within the block, every call of a stage's method adds its wall time to ``totals[label]``."""
+    patched = []
+
+    def timed(label, fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                totals[label] = totals.get(label, 0.0) + time.perf_counter() - start
+        return wrapper
+
+    try:
+        for label, cls, name in _stage_methods():
+            fn = vars(cls)[name]
+            patched.append((cls, name, fn))
+            setattr(cls, name, timed(label, fn))
+        yield totals
+    finally:
+        for cls, name, fn in reversed(patched):
+            setattr(cls, name, fn)
+
+
+def measure_stages(rows: int, cols: int, seconds: float = SECONDS) -> tuple[dict[str, float], float]:
+    """(own seconds of each stage in the fastest of STAGE_REPEATS timed runs, np.sum seconds over the counts)."""
+    counts, (run,) = _pipeline_run(rows, cols, seconds, (BLOCK,))
+    best: dict[str, float] | None = None
+    best_sum = np.inf
+    for _ in range(STAGE_REPEATS):
+        with _timed_stages({}) as totals:
+            run()
+        if best is None or totals["process"] < best["process"]:
+            best = dict(totals)
+        s = time.perf_counter()
+        np.sum(counts)
+        best_sum = min(best_sum, time.perf_counter() - s)
+    t = best
+    kinds = [label for label, _cls, _name in _stage_methods()[8:]]
+    own = {"hop sums": t["hop sums"], "window": t["window"], "regression": t["regression"],
+           "reconstruction": t["close"] - t["window"] - t["regression"], "readings": t["readings"],
+           "alerts": t["alerts"], **{f"alerts.{k}": t.get(k, 0.0) for k in kinds},
+           "maps": t["map stage"] - t["readings"] - t["alerts"],
+           "the rest": t["process"] - t["hop sums"] - t["close"] - t["map stage"], "total": t["process"]}
+    return own, best_sum
+
+
+def stage_line(rows: int, cols: int, own: dict[str, float], t_sum: float, seconds: float) -> str:
+    def ms(v: float) -> str:
+        return f"{v / seconds * 1e3:.2f} ({v / t_sum:.1f})"
+
+    kinds = ", ".join(f"{k.split('.', 1)[1].replace('_', ' ')} {ms(v)}" for k, v in own.items()
+                      if k.startswith("alerts.") and v > 0)
+    parts = [f"{k} {ms(v)}" + (f" [{kinds}]" if k == "alerts" else "") for k, v in own.items()
+             if not k.startswith("alerts.") and k != "total"]
+    return (f"stages {rows}x{cols}, ms per s of data (np.sum passes): " + ", ".join(parts)
+            + f"; total {ms(own['total'])} (a timed run; the goals' budgets: 20 np.sum passes "
+            f"{20 * t_sum / seconds * 1e3:.2f} ms, 20 x real time 50 ms)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_scale", description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", default=",".join(f"{r}x{c}" for r, c in SHAPES),
@@ -132,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"frames per call for the live-size line (default {LIVE_BLOCK}; 0: no such line)")
     ap.add_argument("--live-seconds", type=float, default=LIVE_SECONDS,
                     help=f"seconds of data for the live-size line (default {LIVE_SECONDS})")
+    ap.add_argument("--no-stages", dest="stages", action="store_false",
+                    help="leave out the per-stage line of each shape (one more run per shape)")
     args = ap.parse_args([] if argv is None else argv)
     for shape in args.shapes.split(","):
         rows, cols = (int(v) for v in shape.lower().split("x"))
@@ -139,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"scale {rows}x{cols} @ 1 kHz: {args.seconds / t_pipe:.0f} x real time "
               f"(ratio {t_pipe / t_sum:.1f} vs np.sum over the same counts, {t_sum * 1e3:.2f} ms for "
               f"{args.seconds:g} s; pipeline {t_pipe / args.seconds * 1e3:.2f} ms per s of data)", flush=True)
+        if args.stages:
+            own, t_sum_stages = measure_stages(rows, cols, args.seconds)
+            print(stage_line(rows, cols, own, t_sum_stages, args.seconds), flush=True)
         if args.live_block > 0:
             t_small, t_large = measure_live(rows, cols, args.live_block, args.live_seconds)
             s = args.live_seconds
