@@ -384,7 +384,13 @@ class Recording:
         self._cache = {}
         mm, self._mm = getattr(self, "_mm", None), None
         if mm is not None:
-            mm.close()
+            try:
+                mm.close()
+            except BufferError:
+                # a view of it is still alive: an exception in flight (Ctrl-C while a record was
+                # being read) holds the frame that made it. The map closes when that view goes;
+                # raising here would replace the exception the caller is handling
+                pass
         fh, self._fh = getattr(self, "_fh", None), None
         if fh is not None:
             fh.close()

@@ -168,6 +168,20 @@ def test_reads_back_with_the_mcap_library_and_no_palpate_code(small_log):
     assert np.array_equal(np.concatenate(seqs), block.seq)
 
 
+def test_an_interrupt_while_a_record_is_read_leaves_the_log_as_the_exception_it_was(small_log):
+    """Ctrl-C (or SIGTERM as a KeyboardInterrupt) lands while a view of the mapped file is alive:
+    closing the log on the way out must not replace the interrupt with a BufferError."""
+    path, _ = small_log
+    with pytest.raises(KeyboardInterrupt):
+        with open_recording(path) as rec:
+            view = memoryview(rec._mm)[:16]  # as a record being parsed holds one
+            assert bytes(view[:1])
+            raise KeyboardInterrupt
+    rec.close()  # again: nothing left to close
+    with open_recording(path) as again:  # the file itself is as it was
+        assert len(again.chunk(0).block) > 0
+
+
 # ---- bad files
 
 def test_missing_empty_and_not_mcap_files_are_one_line_errors(tmp_path):
