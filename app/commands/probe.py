@@ -17,16 +17,69 @@ def register(sub) -> None:
         help="connect to a sensor headless and report what it sends",
         description=(
             "Open --port, listen for --duration seconds and report the device description, the "
-            "frame rate, counts of frames, corrupt packets, dropped packets (lost on the link), "
-            "reconnects, frames skipped before the device's first HELLO (not a loss), and "
-            "every state change with its time. Exit 0 if the device is streaming at the end, 1 "
-            "if it is not, 2 if the port cannot be opened."
+            "frame rate by the device's own clock and as the frames arrived, counts of frames, "
+            "corrupt packets, dropped packets (lost on the link), reconnects, frames skipped "
+            "before the device's first HELLO (not a loss), and every state change with its time. "
+            "Exit 0 if the device is streaming at the end, 1 if it is not, 2 if the port cannot "
+            "be opened."
         ),
     )
     p.add_argument("--port", required=True, metavar="PATH", help="serial port or emulator link")
     p.add_argument("--duration", type=_duration, default=3.0, metavar="S", help="listen for S seconds (default 3)")
     p.add_argument("--json", action="store_true", help="print JSON (keys in docs/cli.md)")
     p.set_defaults(handler=run)
+
+
+class FrameRates:
+    """Frames per second by the device's clock and by the host's arrival times, of the blocks added.
+
+    By the device's clock: the frames over the device time they span, each stream
+    on its own (a reconnect or a new HELLO starts the device's time again, and
+    the time unplugged is no time of the device's). A link that loses frames
+    shows as a rate below the device's nominal one. By arrival: the frames over
+    the host time from the first to the last. A stream that starts late and
+    catches up (an emulator's first second, a reader that fell behind) arrives
+    faster than its device samples, so this alone is no measure of the device.
+    """
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self._streams = 0  # runs of rising device time
+        self._device_s = 0.0  # device time spanned within them
+        self._last_us: int | None = None
+        self._first_host_s = self._last_host_s = 0.0
+
+    def add(self, device_time_us, host_time_s) -> None:
+        """A block's frames: their device times (us) and host arrival times (s), in order."""
+        import numpy as np  # here, as every command's heavy imports: ``palpate --help`` stays quick
+
+        n = len(device_time_us)
+        if n == 0:
+            return
+        us = np.asarray(device_time_us, dtype=np.int64)
+        if self._last_us is None:
+            self._streams = 1
+            self._first_host_s = float(host_time_s[0])
+            steps = np.diff(us)
+        else:
+            steps = np.diff(us, prepend=self._last_us)
+        rising = steps > 0  # a step back (or none): the device's clock started again
+        self._device_s += float(steps[rising].sum()) * 1e-6
+        self._streams += int(np.count_nonzero(~rising))
+        self._last_us = int(us[-1])
+        self._last_host_s = float(host_time_s[-1])
+        self.frames += n
+
+    @property
+    def device_hz(self) -> float:
+        """Frames per second of device time, within each stream (0 before two frames of one)."""
+        return (self.frames - self._streams) / self._device_s if self._device_s > 0 else 0.0
+
+    @property
+    def arrival_hz(self) -> float:
+        """Frames per second of host arrival time, first to last frame (0 before two)."""
+        span = self._last_host_s - self._first_host_s
+        return (self.frames - 1) / span if self.frames > 1 and span > 0 else 0.0
 
 
 def run(args) -> int:
@@ -36,17 +89,14 @@ def run(args) -> int:
     source = SerialSource(args.port)
     t0 = time.monotonic()
     source.start()
-    first_s = last_s = None
-    frames = 0
+    rates = FrameRates()
     changes, statuses = [], []
     try:
         deadline = t0 + args.duration
         while (remaining := deadline - time.monotonic()) > 0:
             block = source.read(timeout=min(0.1, remaining))
             if block is not None:
-                frames += len(block)
-                first_s = block.host_time_s[0] if first_s is None else first_s
-                last_s = block.host_time_s[-1]
+                rates.add(block.device_time_us, block.host_time_s)
         final_state = source.state
         changes += source.state_changes()
         statuses += source.status_messages()
@@ -54,7 +104,7 @@ def run(args) -> int:
     finally:
         source.stop()
     elapsed_s = time.monotonic() - t0
-    rate_hz = (frames - 1) / (last_s - first_s) if frames > 1 and last_s > first_s else 0.0
+    frames = rates.frames
     ok = final_state is SourceState.STREAMING and frames > 0
     report = {
         "port": args.port,
@@ -66,7 +116,8 @@ def run(args) -> int:
             "sample_rate_hz": info.sample_rate_hz, "volts_per_count": list(info.volts_per_count),
             "pitch_mm": info.pitch_mm, "device_id": info.device_id,
         },
-        "frame_rate_hz": round(rate_hz, 2),
+        "frame_rate_hz": round(rates.arrival_hz, 2),
+        "device_rate_hz": round(rates.device_hz, 2),
         "frames": frames,
         "corrupt": stats.corrupt,
         "dropped": stats.dropped,
@@ -96,7 +147,8 @@ def _print_report(r: dict) -> None:
         print(f"device: {d['device_id'] or '(no id)'}, {d['rows']}x{d['cols']} taxels, "
               f"{d['sample_rate_hz']:g} Hz, pitch {d['pitch_mm']:g} mm, "
               f"volts/count {d['volts_per_count'][0]:.4g} / {d['volts_per_count'][1]:.4g}")
-    print(f"frames {r['frames']} in {r['duration_s']:.2f} s ({r['frame_rate_hz']:g} Hz); "
+    print(f"frames {r['frames']} in {r['duration_s']:.2f} s ({r['device_rate_hz']:g} Hz by the device's clock, "
+          f"{r['frame_rate_hz']:g} Hz as they arrived); "
           f"corrupt {r['corrupt']}, dropped {r['dropped']}, reconnects {r['reconnects']}; "
           f"skipped before the first HELLO {r['skipped_before_hello']}")
     for c in r["state_changes"]:

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -10,7 +11,7 @@ import time
 import pytest
 
 PROBE_KEYS = {
-    "port", "duration_s", "ok", "state", "device", "frame_rate_hz", "frames", "corrupt", "dropped",
+    "port", "duration_s", "ok", "state", "device", "frame_rate_hz", "device_rate_hz", "frames", "corrupt", "dropped",
     "reconnects", "skipped_before_hello", "state_changes", "status_messages",
 }
 
@@ -98,7 +99,8 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
         "volts_per_count": [5 / 32768, 5 / 32768], "pitch_mm": 2.5, "device_id": "palpate-emulator",
     }
     assert report["frames"] > 300
-    assert 100 < report["frame_rate_hz"] < 550  # 500 Hz less the time unplugged
+    assert 100 < report["frame_rate_hz"] < 550  # by arrival: 500 Hz less the time unplugged
+    assert 475 < report["device_rate_hz"] <= 500.01  # by the device's clock, which restarts on the replug
     assert report["reconnects"] == 1
     states = [c["state"] for c in report["state_changes"]]
     assert states[:2] == ["connecting", "streaming"]
@@ -154,6 +156,8 @@ def test_probe_text_report_and_status(tmp_path):
     out = proc.stdout
     assert f"port {link}: OK, streaming" in out
     assert "2x2 taxels, 200 Hz" in out and "STATUS 3: low supply" in out
+    by_clock = re.search(r"frames \d+ in [\d.]+ s \(([\d.]+) Hz by the device's clock, ([\d.]+) Hz as they arrived\)", out)
+    assert by_clock and 190 < float(by_clock[1]) <= 200.01, out
 
 
 def test_probe_of_a_silent_port_exits_1(tmp_path):
