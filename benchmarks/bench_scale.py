@@ -150,7 +150,7 @@ def _stage_methods() -> list[tuple[str, type, str]]:
             ("close", ForceWindow, "_close_hops"), ("window", AdaptiveWindow, "push"),
             ("regression", ForceWindow, "_regression"), ("map stage", Pipeline, "_maps"),
             ("readings", ReadingStage, "read"), ("alerts", AlertMonitor, "update"),
-            *((k.name, k, "update") for k in alert_kinds() if "update" in vars(k))]
+            *((f"alerts.{k.name}", k, "update") for k in alert_kinds() if "update" in vars(k))]
 
 
 @contextlib.contextmanager
@@ -193,10 +193,9 @@ def measure_stages(rows: int, cols: int, seconds: float = SECONDS) -> tuple[dict
         np.sum(counts)
         best_sum = min(best_sum, time.perf_counter() - s)
     t = best
-    kinds = [label for label, _cls, _name in _stage_methods()[8:]]
     own = {"hop sums": t["hop sums"], "window": t["window"], "regression": t["regression"],
            "reconstruction": t["close"] - t["window"] - t["regression"], "readings": t["readings"],
-           "alerts": t["alerts"], **{f"alerts.{k}": t.get(k, 0.0) for k in kinds},
+           "alerts": t["alerts"], **{k: v for k, v in t.items() if k.startswith("alerts.")},
            "maps": t["map stage"] - t["readings"] - t["alerts"],
            "the rest": t["process"] - t["hop sums"] - t["close"] - t["map stage"], "total": t["process"]}
     return own, best_sum
