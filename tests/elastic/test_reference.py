@@ -176,6 +176,9 @@ def test_thin_layer_limit_closed_form_is_the_lam_law_at_nu_zero():
             lam_law_ratio(modulus, thickness), rel=1e-12)
         assert thin_layer_ratio(modulus, thickness, nu=NU) > 1.04 * lam_law_ratio(modulus,
                                                                                   thickness)
+        # the outer-condition identity holds in the closed form too (derived apart)
+        assert thin_layer_ratio(modulus, thickness, outer="confined") == pytest.approx(
+            thin_layer_ratio(modulus, thickness), rel=1e-12)
 
 
 @pytest.mark.parametrize("modulus", [5.0, 35.0, 150.0])
