@@ -174,14 +174,14 @@ class Backend:
         if target in shipped_scenarios():
             return self.open_scenario(target)
         phantom = load_phantom(target)
-        sim = TissueSimulator(phantom, seed=self._seed())
+        sim = TissueSimulator.for_device(phantom, self.device_file, seed=self._seed())
         src = SimulatedSource(sim, realtime=True)
         return Opened(SourceKind.SIM, src, f"simulated {phantom.name}",
                       training=FreeTraining(src, sim, phantom.name))
 
     def open_scenario(self, name: str) -> Opened:
         session = TrainingSession(load_scenario(name))
-        sim = session.simulator(seed=self._seed())
+        sim = session.simulator(seed=self._seed(), device_file=self.device_file)
         src = SimulatedSource(sim, realtime=True)
         return Opened(SourceKind.SIM, src, f"training: {name}",
                       training=ScenarioTraining(session, src, sim, name))

@@ -19,6 +19,9 @@ CAMERAS = ("top", "side", "iso")
 COLOUR_MODE_NAMES = ("class", "modulus")
 
 DEFAULT_TISSUE = "liver-with-tumour"
+# where the emulator's calm default grasps it: healthy liver, the 16 mm jaw's end 15 mm clear of the
+# tumour (at x = 20 mm, r 2.5): the phantom's middle would put the jaw's end on the tumour's edge
+DEFAULT_TISSUE_POSITION_MM = (45.0, 15.0)
 DEFAULT_SCENARIO = "liver-tumour"
 SOURCE_SPECS = "sim:NAME|FILE, serial:PATH, log:FILE or lsl:NAME"
 

@@ -5,10 +5,15 @@ FR(E_s) = model(lam = s*E_s, A, kappa), as a precomputed monotone table for the
 forward curve and one for its inverse on a uniform grid in ratio space, so
 inverting is arithmetic indexing plus one linear interpolation, never a root
 find, never extrapolated. ``feedback.calibration`` fits and loads its parameters.
+
+A curve is built whole: what the readings need besides the table, its own
+uncertainty (``feedback.reading.CurveUncertainty``), its equilibration and its
+thickness law (``feedback.thickness_law``), are constructor arguments.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -16,7 +21,10 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from devices.errors import InvalidValueError
+from feedback.equilibration import Equilibration
 from feedback.model import DEFAULT_ELEMENTS_PER_REGION, solve_sensor
+from feedback.reading import CurveUncertainty
+from feedback.thickness_law import ThicknessLaw
 from feedback.types import Flag
 
 _OK = int(Flag.OK)  # a plain int: numpy compares arrays with an IntEnum member several times slower
@@ -89,12 +97,17 @@ class CalibratedCurve:
 
     ``modulus_range_kpa`` is the measurable range; ``ratio_range`` its image. The
     inverse flags a ratio below ``ratio_range`` as softer than measurable and one
-    above it as stiffer than measurable, and never extrapolates.
+    above it as stiffer than measurable, and never extrapolates. ``uncertainty``,
+    ``equilibration`` and ``thickness_law`` are what the calibration knows of its
+    error, of the device's films, and of how thickness enters (default: none
+    known, no equilibration, the paper's law assumed at 3 mm).
     """
 
     def __init__(self, area_ratio: float, s_per_kpa: float, flexibility: float,
                  modulus_range_kpa: tuple[float, float],
-                 elements_per_region: int = DEFAULT_ELEMENTS_PER_REGION, source: str = ""):
+                 elements_per_region: int = DEFAULT_ELEMENTS_PER_REGION, source: str = "", *,
+                 uncertainty: CurveUncertainty | None = None, equilibration: Equilibration | None = None,
+                 thickness_law: ThicknessLaw | None = None):
         if not (math.isfinite(s_per_kpa) and s_per_kpa > 0):
             raise InvalidValueError(f"s_per_kpa must be positive and finite, got {s_per_kpa!r}")
         lo, hi = (float(v) for v in modulus_range_kpa)
@@ -106,9 +119,9 @@ class CalibratedCurve:
         self.elements_per_region = int(elements_per_region)
         self.modulus_range_kpa = (lo, hi)
         self.source = source
-        # set by feedback.calibration.load_calibration from the file (reading.py uses them)
-        self.uncertainty = None
-        self.equilibration = None
+        self.uncertainty = uncertainty or CurveUncertainty()
+        self.equilibration = equilibration
+        self.thickness_law = thickness_law or ThicknessLaw.paper(3.0)
         u, fr = _forward_table(self.area_ratio, self.s_per_kpa, self.flexibility,
                                self.elements_per_region)
         self._fwd_scale = float(u.size - 1)
@@ -126,6 +139,12 @@ class CalibratedCurve:
         self._inv_slope = _slopes(modulus)
         self._inv_scale = (INVERSE_NODES - 1) / (r_hi - r_lo)
         self._inv_top = float(INVERSE_NODES - 1)
+
+    def with_equilibration(self, equilibration: Equilibration | None) -> CalibratedCurve:
+        """The same curve with another device's equilibration (the tables are shared, not rebuilt)."""
+        other = copy.copy(self)
+        other.equilibration = equilibration
+        return other
 
     def __repr__(self) -> str:
         return (f"CalibratedCurve(area_ratio={self.area_ratio:g}, s_per_kpa={self.s_per_kpa:.6g}, "

@@ -1,10 +1,11 @@
 """Calibration files: the fitted force-ratio curve as a TOML file, written and loaded.
 
 The curve is the 2D model with lam proportional to the tissue modulus,
-FR(E_s) = model(lam = s*E_s, A, kappa), s = T_c/(E_c*T_s). The paper does not
-give T_c, so s (and the flexibility kappa, bounded) are fitted to calibration
-measurements (``feedback.calibration_data``, ``feedback.calibration_fit``;
-docs/model.md).
+FR(E_s) = model(lam = s*E_s, A, kappa), at a reference thickness; s and the
+flexibility kappa (bounded) are fitted to calibration measurements, and with
+samples of several thicknesses the thickness law's sensing depth too
+(``feedback.calibration_data``, ``feedback.calibration_fit``,
+``feedback.thickness_law``; docs/model.md).
 
 A calibration file records the fitted parameters and everything needed to judge
 them (uncertainties, residual per sample, RMS, data source, model version, date)
@@ -38,12 +39,14 @@ from feedback.calibration_fit import CalibrationFit, fit_calibration
 from feedback.equilibration import Equilibration
 from feedback.model import MAX_ELEMENTS_PER_REGION, MODEL_VERSION
 from feedback.reading import CurveUncertainty
+from feedback.thickness_law import LAW_KINDS, ThicknessLaw
 from feedback.types import Flag
 from resources import resource_path
 
 __all__ = ["fit_calibration", "load_calibration", "load_calibration_data", "write_calibration"]
 
-CALIBRATION_FORMAT = "palpate-calibration-1"
+CALIBRATION_FORMAT = "palpate-calibration-2"
+OLDER_FORMATS = ("palpate-calibration-1",)  # no thickness law (the paper's, assumed), scatter not per dof
 
 
 def default_calibration_path() -> Path:
@@ -56,7 +59,6 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
     """The calibration file's content as a TOML-ready dict."""
     created = created or _dt.datetime.now(_dt.UTC).replace(microsecond=0)
     d = fit.data
-    equivalent = [d.equivalent_modulus_kpa(smp) for smp in d.samples]
     doc = {
         "format": CALIBRATION_FORMAT,
         "model_version": MODEL_VERSION,
@@ -70,15 +72,15 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
             "elements_per_region": d.elements_per_region,
             "compliant_modulus_kpa": d.compliant_modulus_kpa,
             "tissue_thickness_mm": d.tissue_thickness_mm,
-            "implied_compliant_thickness_mm": fit.implied_compliant_thickness_mm,
         },
+        "thickness": _law_table(fit.thickness_law),
         "range": {
             "modulus_kpa": list(fit.modulus_range_kpa),
             "ratio": list(fit.curve.ratio_range),
             "ratio_resolution": d.ratio_resolution,
-            # softest and stiffest sample (mid-interval) at the reference thickness: beyond
-            # them a reading is extrapolated (feedback/reading.py)
-            "calibrated_modulus_kpa": [min(equivalent), max(equivalent)],
+            # softest and stiffest sample (mid-interval) at the reference thickness, through the
+            # thickness law: beyond them a reading is extrapolated (feedback/reading.py)
+            "calibrated_modulus_kpa": list(fit.curve.uncertainty.calibrated_range_kpa),
         },
         "fit": {
             "method": "scipy.optimize.least_squares, effective variance",
@@ -91,6 +93,7 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
             "chi2": fit.chi2,
             "dof": fit.dof,
             "rms_ratio_error": fit.rms_ratio_error,
+            "ratio_scatter": fit.ratio_scatter,
         },
         "residual": [
             {
@@ -124,6 +127,14 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
     return doc
 
 
+def _law_table(law: ThicknessLaw) -> dict:
+    table = {"law": law.kind, "summary": law.describe()}
+    if law.kind != "assumed":
+        table.update(sensing_depth_mm=law.sensing_depth_mm, ln_depth_se=law.ln_depth_se,
+                     calibrated_thickness_mm=list(law.calibrated_thickness_mm))
+    return table
+
+
 def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = None,
                       equilibration: Equilibration | None = None) -> Path:
     """Write a calibration file (TOML) and check that it loads back."""
@@ -139,7 +150,7 @@ def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = 
 
 _POSITIVE_MM = Number(0.0, lo_open=True, unit="mm")
 CALIBRATION_FILE = FileSchema("calibration file", {
-    "format": Text(choices=(CALIBRATION_FORMAT,)),
+    "format": Text(choices=(CALIBRATION_FORMAT, *OLDER_FORMATS)),
     "model_version": Text(),
     "created": Text(),
     "data_source": Text(),
@@ -151,8 +162,15 @@ CALIBRATION_FILE = FileSchema("calibration file", {
         "elements_per_region": Integer(1, MAX_ELEMENTS_PER_REGION),
         "compliant_modulus_kpa": Number(0.0, lo_open=True, unit="kPa"),
         "tissue_thickness_mm": _POSITIVE_MM,
-        "implied_compliant_thickness_mm": _POSITIVE_MM,
+        "implied_compliant_thickness_mm": Number(0.0, lo_open=True, unit="mm", default=None),  # format 1
     }),
+    "thickness": Table({
+        "law": Text(choices=LAW_KINDS),
+        "summary": Text(default=""),
+        "sensing_depth_mm": Number(0.0, 1e6, lo_open=True, unit="mm", default=None),
+        "ln_depth_se": Number(0.0, 100.0, default=0.0),
+        "calibrated_thickness_mm": Pair(0.0, 1e3, lo_open=True, unit="mm", default=None),
+    }, default=None),
     "range": Table({
         "modulus_kpa": Pair(0.0, lo_open=True, unit="kPa", increasing=True),
         "ratio": Pair(0.0, 1.0, increasing=True),
@@ -170,6 +188,7 @@ CALIBRATION_FILE = FileSchema("calibration file", {
         "chi2": Number(0.0),
         "dof": Integer(1),
         "rms_ratio_error": Number(0.0),
+        "ratio_scatter": Number(0.0, default=None),
     }),
     "residual": TableList(Table({
         "id": Text(),
@@ -197,6 +216,17 @@ CALIBRATION_FILE = FileSchema("calibration file", {
 })
 
 
+def _load_law(doc, reference_mm: float) -> ThicknessLaw:
+    table = doc["thickness"]
+    if table is None or table["law"] == "assumed":
+        return ThicknessLaw.paper(reference_mm)
+    for key in ("sensing_depth_mm", "calibrated_thickness_mm"):
+        if table[key] is None:
+            table.malformed(key, f"is needed by a {table['law']!r} thickness law")
+    return ThicknessLaw(table["law"], reference_mm, table["sensing_depth_mm"], table["ln_depth_se"],
+                        tuple(table["calibrated_thickness_mm"]))
+
+
 def load_calibration(path=None) -> CalibratedCurve:
     """Read and validate a calibration file (None = the shipped default) and build its curve."""
     path = default_calibration_path() if path is None else Path(path)
@@ -208,26 +238,31 @@ def load_calibration(path=None) -> CalibratedCurve:
         _dt.datetime.fromisoformat(doc["created"])
     except ValueError:
         doc.malformed("created", "must be an ISO 8601 date-time", doc["created"])
-    curve, rng = doc["curve"], doc["range"]
-    built = CalibratedCurve(area_ratio=curve["area_ratio"], s_per_kpa=curve["s_per_kpa"],
-                            flexibility=curve["flexibility"], modulus_range_kpa=rng["modulus_kpa"],
-                            elements_per_region=curve["elements_per_region"], source=doc["data_source"])
-    fit = doc["fit"]
+    curve, rng, fit = doc["curve"], doc["range"], doc["fit"]
     calibrated = rng["calibrated_modulus_kpa"]
     eq = doc["equilibration"]
-    built.equilibration = None
+    equilibration = None
     if eq is not None:
         try:
-            built.equilibration = Equilibration(eq["rigid_gain"], eq["total_gain"], eq["gain_sd"], eq["source"],
-                                                eq["device_id"], eq["rigid_tau_s"], eq["total_tau_s"], eq["tau_sd"])
+            equilibration = Equilibration(eq["rigid_gain"], eq["total_gain"], eq["gain_sd"], eq["source"],
+                                          eq["device_id"], eq["rigid_tau_s"], eq["total_tau_s"], eq["tau_sd"])
         except InvalidValueError as exc:
             doc.malformed("equilibration", str(exc))
-    built.uncertainty = CurveUncertainty(
-        reference_thickness_mm=curve["tissue_thickness_mm"],
-        ratio_scatter=fit["rms_ratio_error"],
+    scatter = fit["ratio_scatter"]
+    if scatter is None:  # an older file: its RMS over all samples, corrected to the fit's degrees of freedom
+        n = len(doc["residual"])
+        scatter = fit["rms_ratio_error"] * math.sqrt(n / fit["dof"]) if n > fit["dof"] else fit["rms_ratio_error"]
+    uncertainty = CurveUncertainty(
+        ratio_scatter=scatter,
         s_relative_se=fit["s_per_kpa_se"] / curve["s_per_kpa"],
         calibrated_range_kpa=tuple(calibrated) if calibrated is not None else tuple(rng["modulus_kpa"]),
-        equilibration_sd=0.0 if eq is None else eq["gain_sd"])
+        equilibration_sd=0.0 if eq is None else eq["gain_sd"],
+        dof=fit["dof"])
+    built = CalibratedCurve(area_ratio=curve["area_ratio"], s_per_kpa=curve["s_per_kpa"],
+                            flexibility=curve["flexibility"], modulus_range_kpa=rng["modulus_kpa"],
+                            elements_per_region=curve["elements_per_region"], source=doc["data_source"],
+                            uncertainty=uncertainty, equilibration=equilibration,
+                            thickness_law=_load_law(doc, curve["tissue_thickness_mm"]))
     # The recorded ratio range must be what this model gives for these parameters.
     got = built.ratio_range
     r_lo, r_hi = rng["ratio"]

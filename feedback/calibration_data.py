@@ -66,10 +66,6 @@ class CalibrationData:
     def sample_thickness_mm(self, sample: CalibrationSample) -> float:
         return self.tissue_thickness_mm if sample.thickness_mm is None else sample.thickness_mm
 
-    def equivalent_modulus_kpa(self, sample: CalibrationSample) -> float:
-        """The modulus at the reference thickness with the same lam = E T_c/(E_c T): E T_ref/T."""
-        return sample.modulus_mid_kpa * self.tissue_thickness_mm / self.sample_thickness_mm(sample)
-
     @property
     def needs_measuring(self) -> bool:
         return any(s.recording is not None for s in self.samples)

@@ -17,6 +17,8 @@ from devices.errors import InvalidValueError
 from feedback.calibrated_curve import CalibratedCurve
 from feedback.calibration_data import CalibrationData, CalibrationSample
 from feedback.model import solve_sensor
+from feedback.reading import CurveUncertainty
+from feedback.thickness_law import ThicknessLaw
 
 
 @dataclass(frozen=True)
@@ -37,7 +39,7 @@ class SampleResidual:
 
 @dataclass(frozen=True)
 class CalibrationFit:
-    """Result of ``fit_calibration``: parameters, uncertainties, residuals and the curve."""
+    """Result of ``fit_calibration``: parameters, uncertainties, residuals, the thickness law and the curve."""
 
     data: CalibrationData
     s_per_kpa: float
@@ -48,15 +50,12 @@ class CalibrationFit:
     flexibility_at_bound: bool
     chi2: float
     dof: int
-    rms_ratio_error: float
+    rms_ratio_error: float  # plain RMS of the ratio residuals
+    ratio_scatter: float  # sqrt(sum r^2 / dof): the scatter a new sample has about the curve
     modulus_range_kpa: tuple[float, float]
     residuals: tuple[SampleResidual, ...]
+    thickness_law: ThicknessLaw
     curve: CalibratedCurve
-
-    @property
-    def implied_compliant_thickness_mm(self) -> float:
-        """T_c = s*E_c*T_s, the thickness the fit implies (the paper does not give it)."""
-        return self.s_per_kpa * self.data.compliant_modulus_kpa * self.data.tissue_thickness_mm
 
 
 def _model_ratio(modulus_kpa, s_per_kpa, flexibility, data: CalibrationData) -> np.ndarray:
@@ -103,62 +102,86 @@ def fit_calibration(data: CalibrationData) -> CalibrationFit:
         raise InvalidValueError(f"{data.path}: cannot be fitted: {exc}") from None
 
 
-def _fit(data: CalibrationData) -> CalibrationFit:
-    """Fit s and kappa by bounded weighted least squares (effective variance, see docs/model.md).
+DEPTH_BOUNDS_MM = (1e-3, 1e4)  # the sensing depth D: from far below any tissue to the paper's law
 
-    Residual i is (FR_i - FR(E_mid,i)) / sigma_i with
-    sigma_i^2 = (dFR/dE(E_mid,i) * u_i)^2 + ratio_sd^2, u_i the uniform-interval
-    standard uncertainty of sample i's modulus. Parameter covariance is
-    (J^T J)^-1 scaled by the reduced chi^2 when that exceeds 1 (the scatter then
-    says more than the stated uncertainties).
+
+def _fit(data: CalibrationData) -> CalibrationFit:
+    """Fit s, kappa and (with samples of several thicknesses) the sensing depth D.
+
+    Bounded weighted least squares, effective variance (docs/model.md). Residual
+    i is (FR_i - FR(E_eq,i)) / sigma_i, E_eq,i = E_mid,i T_eff(T_ref)/T_eff(T_i)
+    (``feedback.thickness_law``), sigma_i^2 = (dFR/dE(E_eq,i) * u_i)^2 +
+    ratio_sd^2, u_i the uniform-interval standard uncertainty of sample i's
+    modulus (scaled alike). Parameter covariance is (J^T J)^-1 scaled by the
+    reduced chi^2 when that exceeds 1 (the scatter then says more than the
+    stated uncertainties).
     """
-    # Samples of other thicknesses enter at the modulus with the same lam at the reference
-    # thickness (lam = E T_c/(E_c T)): E T_ref/T (docs/model.md, "Thickness").
-    scale = np.array([data.tissue_thickness_mm / data.sample_thickness_mm(s) for s in data.samples])
-    mid = np.array([s.modulus_mid_kpa for s in data.samples]) * scale
-    sd_e = np.array([s.modulus_sd_kpa for s in data.samples]) * scale
+    t_ref = data.tissue_thickness_mm
+    thick = np.array([data.sample_thickness_mm(s) for s in data.samples])
+    mid0 = np.array([s.modulus_mid_kpa for s in data.samples])
+    sd0 = np.array([s.modulus_sd_kpa for s in data.samples])
     measured = np.array([s.force_ratio for s in data.samples])
     if not np.all(np.isfinite(measured)):
         raise InvalidValueError("some samples have a recording but no measured force ratio yet "
                                 "(palpate calibrate measures them)")
+    several = bool(np.ptp(thick) > 1e-9 * thick.max())
     k_lo, k_hi = data.flexibility_bounds
+    d_lo, d_hi = (math.log(v) for v in DEPTH_BOUNDS_MM)
+
+    def law(params) -> ThicknessLaw:
+        if not several:
+            return ThicknessLaw.paper(t_ref)
+        return ThicknessLaw("calibrated", t_ref, math.exp(params[2]))
 
     def model_and_sigma(params):
         s, kappa = math.exp(params[0]), params[1]
+        scale = 1.0 / law(params).factor(thick)  # E_eq = E T_eff(T_ref)/T_eff(T)
+        mid, sd_e = mid0 * scale, sd0 * scale
         fr = _model_ratio(mid, s, kappa, data)
         slope = (_model_ratio(mid * 1.001, s, kappa, data)
                  - _model_ratio(mid * 0.999, s, kappa, data)) / (0.002 * mid)
-        return fr, np.sqrt((slope * sd_e) ** 2 + data.ratio_sd ** 2)
+        return fr, np.sqrt((slope * sd_e) ** 2 + data.ratio_sd ** 2), scale
 
     def residuals(params):
-        fr, sd = model_and_sigma(params)
+        fr, sd, _ = model_and_sigma(params)
         return (measured - fr) / sd
 
-    # Parameters (ln s, kappa): s spans decades, kappa is bounded. The two are
-    # strongly correlated (a stiffer beam mimics a stiffer tissue), so start from a
-    # few kappa and keep the best; 3-point differences keep the valley's Jacobian clean.
+    # Parameters (ln s, kappa[, ln D]): s spans decades, kappa and D are bounded. s and kappa are
+    # strongly correlated (a stiffer beam mimics a stiffer tissue), so start from a few kappa (and
+    # D) and keep the best; 3-point differences keep the valley's Jacobian clean.
     # s0: the rigid-indenter closed form solved for s on the pooled data.
     fr_ok = np.clip(measured, 1.0 / (1.0 + data.area_ratio) + 1e-3, 1 - 1e-3)
     lam_guess = (fr_ok * (1 + data.area_ratio) - 1) / (1 - fr_ok)
-    ln_s0 = math.log(float(np.median(lam_guess / mid)))
+    ln_s0 = math.log(float(np.median(lam_guess / mid0)))
+    depth_starts = ([math.log(0.05 * thick.min()), math.log(t_ref), math.log(50.0 * thick.max())]
+                    if several else [None])
     best = None
     for t in (0.0, 0.01, 0.05, 0.5):
-        kappa0 = k_lo + t * (k_hi - k_lo)
-        res = least_squares(residuals, np.array([ln_s0, kappa0]),
-                            bounds=([ln_s0 - 20.0, k_lo], [ln_s0 + 20.0, k_hi]),
-                            jac="3-point", diff_step=1e-4, xtol=1e-12, ftol=1e-12, gtol=1e-12)
-        if best is None or res.cost < best.cost:
-            best = res
+        for ln_d0 in depth_starts:
+            x0 = [ln_s0, k_lo + t * (k_hi - k_lo)]
+            lo, hi = [ln_s0 - 20.0, k_lo], [ln_s0 + 20.0, k_hi]
+            if ln_d0 is not None:
+                x0.append(min(max(ln_d0, d_lo + 1e-6), d_hi - 1e-6))
+                lo.append(d_lo)
+                hi.append(d_hi)
+            res = least_squares(residuals, np.array(x0), bounds=(lo, hi), jac="3-point", diff_step=1e-4,
+                                xtol=1e-12, ftol=1e-12, gtol=1e-12)
+            if best is None or res.cost < best.cost:
+                best = res
     s_fit, kappa_fit = math.exp(float(best.x[0])), float(best.x[1])
     chi2 = float(2.0 * best.cost)
-    dof = max(len(data.samples) - 2, 1)
-    at_bound = bool(best.active_mask[1] != 0 or kappa_fit <= k_lo + 1e-6 * (k_hi - k_lo)
-                    or kappa_fit >= k_hi - 1e-6 * (k_hi - k_lo))
-    jac = best.jac * np.array([1.0 / s_fit, 1.0])  # d/d(ln s) -> d/ds
-    if at_bound:
-        # A parameter at its bound is not estimated from the curvature there: report
-        # the uncertainty of s with kappa held fixed, and none for kappa.
-        jac = jac[:, :1]
+
+    def pinned(i: int, lo_b: float, hi_b: float) -> bool:
+        span = hi_b - lo_b
+        return bool(best.active_mask[i] != 0 or best.x[i] <= lo_b + 1e-6 * span or best.x[i] >= hi_b - 1e-6 * span)
+
+    at_bound = pinned(1, k_lo, k_hi)
+    depth_pinned = several and pinned(2, d_lo, d_hi)
+    free = [0] + ([] if at_bound else [1]) + ([2] if several and not depth_pinned else [])
+    dof = max(len(data.samples) - len(free), 1)
+    jac = best.jac[:, free] * np.array([1.0 / s_fit if i == 0 else 1.0 for i in free])  # d/d(ln s) -> d/ds
+    # a parameter at its bound is not estimated from the curvature there: the others' errors
+    # are computed with it held, and it has none
     cov = np.linalg.pinv(jac.T @ jac) * max(1.0, chi2 / dof)
     s_se = float(math.sqrt(cov[0, 0]))
     if at_bound:
@@ -166,12 +189,21 @@ def _fit(data: CalibrationData) -> CalibrationFit:
     else:
         kappa_se = float(math.sqrt(cov[1, 1]))
         corr = float(cov[0, 1] / (s_se * kappa_se)) if s_se > 0 and kappa_se > 0 else float("nan")
+    bounds2 = ([ln_s0 - 20.0, k_lo], [ln_s0 + 20.0, k_hi])
+    independent, depth_upper = _depth_profile(residuals, best, bounds2, chi2, dof) if several else (False, math.inf)
+    thickness_law = _thickness_law(data, best.x, cov, free, independent, depth_upper, thick)
 
     rng = _measurable_range(data.area_ratio, s_fit, kappa_fit, data.elements_per_region,
                             data.ratio_resolution)
+    fitted, sig, scale = model_and_sigma(best.x)
+    rms = float(np.sqrt(np.mean((measured - fitted) ** 2)))
+    scatter = float(np.sqrt(np.sum((measured - fitted) ** 2) / dof))
+    equivalent = mid0 * scale
+    uncertainty = CurveUncertainty(ratio_scatter=scatter, s_relative_se=s_se / s_fit,
+                                   calibrated_range_kpa=(float(equivalent.min()), float(equivalent.max())),
+                                   dof=dof)
     curve = CalibratedCurve(data.area_ratio, s_fit, kappa_fit, rng, data.elements_per_region,
-                            source=data.title)
-    fitted, sig = model_and_sigma(best.x)
+                            source=data.title, uncertainty=uncertainty, thickness_law=thickness_law)
     est = curve.invert(measured)
     residual_rows = tuple(
         SampleResidual(sample=smp, fitted_ratio=float(f), residual=float(m - f), sd=float(sd),
@@ -182,6 +214,51 @@ def _fit(data: CalibrationData) -> CalibrationFit:
     return CalibrationFit(
         data=data, s_per_kpa=s_fit, flexibility=kappa_fit, s_per_kpa_se=s_se,
         flexibility_se=kappa_se, correlation=corr, flexibility_at_bound=at_bound, chi2=chi2,
-        dof=dof, rms_ratio_error=float(np.sqrt(np.mean((measured - fitted) ** 2))),
-        modulus_range_kpa=rng, residuals=residual_rows, curve=curve,
+        dof=dof, rms_ratio_error=rms, ratio_scatter=scatter, modulus_range_kpa=rng,
+        residuals=residual_rows, thickness_law=thickness_law, curve=curve,
     )
+
+
+def _refit_at_depth(residuals, start, bounds, ln_depth: float):
+    """s and kappa refitted with the sensing depth held at exp(ln_depth)."""
+    lo, hi = bounds
+    x0 = np.clip(start, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
+    return least_squares(lambda p: residuals(np.array([p[0], p[1], ln_depth])), x0, bounds=(lo, hi),
+                         jac="3-point", diff_step=1e-4, xtol=1e-10, ftol=1e-10)
+
+
+def _depth_profile(residuals, best, bounds, chi2: float, dof: int) -> tuple[bool, float]:
+    """Whether the data show a thickness dependence at all, and the sensing depth's 95 % upper bound.
+
+    By profiling chi^2 over D (s and kappa refitted): no dependence if holding D at its smallest
+    (no correction at any thickness calibrated) costs less than 3.84 (times the reduced chi^2 when
+    above 1); the bound is the D beyond which chi^2 rises by as much. The curvature's error cannot
+    be used below D: every D far below the tissue fits alike.
+    """
+    allowed = 3.84 * max(1.0, chi2 / dof)
+    start = best.x[:2]
+    flat = _refit_at_depth(residuals, start, bounds, math.log(DEPTH_BOUNDS_MM[0]))
+    independent = 2.0 * flat.cost - chi2 < allowed
+    x = start
+    for ln_d in np.arange(float(best.x[2]) + 0.25, math.log(DEPTH_BOUNDS_MM[1]) + 1e-9, 0.25):
+        res = _refit_at_depth(residuals, x, bounds, float(ln_d))
+        x = res.x
+        if 2.0 * res.cost - chi2 > allowed:
+            return independent, math.exp(float(ln_d))
+    return independent, math.inf
+
+
+def _thickness_law(data: CalibrationData, x, cov, free, independent: bool, depth_upper: float,
+                   thick: np.ndarray) -> ThicknessLaw:
+    """The law the fit found: none (no dependence the data can tell), calibrated, or assumed (one thickness)."""
+    t_ref = data.tissue_thickness_mm
+    if not np.ptp(thick) > 0:
+        return ThicknessLaw.paper(t_ref)
+    span = (float(thick.min()), float(thick.max()))
+    ln_d = float(x[2])
+    if independent:
+        return ThicknessLaw("none", t_ref, depth_upper, 0.0, span)
+    se = float(math.sqrt(cov[free.index(2), free.index(2)])) if 2 in free else 0.0
+    if math.isfinite(depth_upper):  # the profile's bound, where it is tighter than the curvature says
+        se = min(se, (math.log(depth_upper) - ln_d) / 1.96) if se > 0 else (math.log(depth_upper) - ln_d) / 1.96
+    return ThicknessLaw("calibrated", t_ref, math.exp(ln_d), se, span)

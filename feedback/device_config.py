@@ -46,6 +46,10 @@ class DeviceConfig:
     compliant_thickness_mm: float = 2.6
     nominal_thickness_mm: float = 3.0
     thickness_sd_mm: float = 1.0
+    # The jaw: its gap encoder's standard uncertainty, and the hinge's distance behind the face's
+    # centre along the jaw (None: the jaws close parallel)
+    gap_sd_mm: float = 0.05
+    hinge_mm: float | None = None
     # Each film's own amplifier time constant ``(rows, cols, 2)`` s, from an equilibration
     # (feedback/equilibration.py); None: every film has the file's tau_s.
     film_tau_s: np.ndarray | None = None
@@ -163,7 +167,8 @@ DEVICE_FILE = FileSchema("device file", {
     }),
     "amplifier": Table({"tau_s": Number(0.0, MAX_TAU_S, lo_open=True, unit="s")}),
     "sensor": Table({
-        "area_ratio": Number(*AREA_RATIO_RANGE),
+        "area_ratio": Number(*AREA_RATIO_RANGE, default=None),
+        "pillar_radius_mm": Number(0.0, MAX_PITCH_MM, lo_open=True, unit="mm", default=None),
         "compliant_modulus_kpa": Number(0.0, MAX_MODULUS_KPA, lo_open=True, unit="kPa", default=24.0),
         "compliant_thickness_mm": Number(0.0, MAX_PITCH_MM, lo_open=True, unit="mm", default=2.6),
     }),
@@ -171,6 +176,10 @@ DEVICE_FILE = FileSchema("device file", {
         "nominal_thickness_mm": Number(0.0, MAX_PITCH_MM, lo_open=True, unit="mm", default=3.0),
         "thickness_sd_mm": Number(0.0, MAX_PITCH_MM, unit="mm", default=1.0),
     }),
+    "jaw": Table({
+        "gap_sd_mm": Number(0.0, MAX_PITCH_MM, unit="mm", default=0.05),
+        "hinge_mm": Number(0.0, 1e4, lo_open=True, unit="mm", default=None),
+    }, default=None),
 })
 
 
@@ -182,6 +191,25 @@ def _sensitivity(films: Section, key: str, rows: int, cols: int) -> np.ndarray:
     if arr.shape != (rows, cols):
         films.out_of_range(key, f"has shape {arr.shape[0]}x{arr.shape[1]}, the device is {rows}x{cols}")
     return _readonly(arr)
+
+
+def _area_ratio(sensor: Section, pitch_mm: float) -> float:
+    """A = A_c/A_r from ``area_ratio``, or from ``pillar_radius_mm`` and the pitch (a cell of the taxel's
+    area, pitch^2: A = pitch^2/(pi r^2) - 1); both given, they must agree to 1 %."""
+    given, radius = sensor["area_ratio"], sensor["pillar_radius_mm"]
+    if given is None and radius is None:
+        sensor.malformed("area_ratio", "is missing: give area_ratio or pillar_radius_mm (the rigid pillar in its annulus)")
+    if radius is None:
+        return given
+    cell = pitch_mm**2 / (math.pi * radius**2)
+    if cell <= 1.0 + AREA_RATIO_RANGE[0]:
+        sensor.out_of_range("pillar_radius_mm", f"leaves no annulus in a {pitch_mm:g} mm taxel "
+                            f"(at most {pitch_mm / math.sqrt(math.pi * (1 + AREA_RATIO_RANGE[0])):.4g} mm)", radius)
+    derived = cell - 1.0
+    if given is not None and not math.isclose(given, derived, rel_tol=0.01):
+        sensor.out_of_range("pillar_radius_mm", f"gives area ratio {derived:.4g} at pitch {pitch_mm:g} mm, "
+                            f"but area_ratio is {given:g}; give one, or make them agree", radius)
+    return derived
 
 
 def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
@@ -203,12 +231,13 @@ def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
         doc["amplifier"].out_of_range(
             "tau_s", f"is {tau_s:g} s, shorter than 10 samples at {rate:g} Hz: "
             "the high-pass cannot be inverted")
-    sensor, tissue = doc["sensor"], doc["tissue"]
-    return DeviceConfig(info, rigid, total, tau_s, sensor["area_ratio"], source,
+    sensor, tissue, jaw = doc["sensor"], doc["tissue"], doc["jaw"] or {"gap_sd_mm": 0.05, "hinge_mm": None}
+    return DeviceConfig(info, rigid, total, tau_s, _area_ratio(sensor, info.pitch_mm), source,
                         compliant_modulus_kpa=sensor["compliant_modulus_kpa"],
                         compliant_thickness_mm=sensor["compliant_thickness_mm"],
                         nominal_thickness_mm=tissue["nominal_thickness_mm"],
-                        thickness_sd_mm=tissue["thickness_sd_mm"])
+                        thickness_sd_mm=tissue["thickness_sd_mm"],
+                        gap_sd_mm=jaw["gap_sd_mm"], hinge_mm=jaw["hinge_mm"])
 
 
 def load_device_config(path: str | Path | None = None) -> DeviceConfig:

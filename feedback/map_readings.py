@@ -11,7 +11,14 @@ For the hops a block closes (``feedback.force_window.ClosedHops``), all at once:
    its age (s since that window); losing contact (or an invalid sample) ends it.
    Vectorised over the hops: a held reading is the last fresh one since the
    taxel's last hop out of contact;
-3. **why no reading**: a taxel with no reading (fresh or held) that the tissue
+3. **apparent readings**: a taxel whose 3 x 3 neighbourhood reads moduli more than
+   ``APPARENT_CONTRAST`` apart sits at a contrast edge, and if its own reading lies
+   between the neighbourhood's extremes (by ``MIXED_MARGIN`` on either side) its
+   footprint spans both sides: its reading is a mixture of what lies under it. It
+   is flagged ``apparent`` and its interval widened to the neighbourhood's readings,
+   which then hold what lies at its centre (the stiffest and softest taxels of an
+   edge, which read what they sit on, keep theirs);
+4. **why no reading**: a taxel with no reading (fresh or held) that the tissue
    loads (in contact, or a quasi-static force of at least ``light_contact_n``
    with a dynamic amplitude of at least ``light_amplitude_n``: far above the
    films' noise, below what the gate can read) is ``Flag.LIGHT_LOAD``, "in
@@ -22,6 +29,7 @@ For the hops a block closes (``feedback.force_window.ClosedHops``), all at once:
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,8 +40,10 @@ from feedback.reading import read_modulus
 from feedback.thickness import Thickness, ThicknessTracker
 from feedback.types import Flag
 
-_NO_READING, _LIGHT_LOAD = int(Flag.NO_READING), int(Flag.LIGHT_LOAD)  # plain ints compare faster
+_OK, _NO_READING, _LIGHT_LOAD = int(Flag.OK), int(Flag.NO_READING), int(Flag.LIGHT_LOAD)  # plain ints compare faster
 
+APPARENT_CONTRAST = 1.5  # neighbours this far apart (max/min modulus): a contrast edge near the taxel
+MIXED_MARGIN = 1.15  # and its reading this far inside both extremes: a mixture of the two sides
 _KEPT = ("ratio", "ratio_se", "modulus", "lo", "hi", "tooth", "flag", "extrapolated", "t_s")
 _RATIO, _SE, _MOD, _LO, _HI, _TOOTH, _FLAG, _EXTRA, _T = range(len(_KEPT))  # rows of the stacked readings
 
@@ -53,6 +63,7 @@ class HopReadings:
     held: np.ndarray
     held_age_s: np.ndarray
     thickness: list[Thickness]
+    apparent: np.ndarray
 
 
 class ReadingStage:
@@ -97,17 +108,19 @@ class ReadingStage:
                 per_hop = np.array(pairs)
                 hop_of = np.nonzero(gate)[0]
                 mm, sd = per_hop[hop_of, 0], per_hop[hop_of, 1]
-            est = read_modulus(self.curve, r, e, interval_z=st.interval_z, thickness_mm=mm, thickness_sd_mm=sd)
+            est = read_modulus(self.curve, r, e, coverage=st.interval_coverage, thickness_mm=mm,
+                               thickness_sd_mm=sd)
             for i, value in enumerate((r, e, est.modulus_kpa, est.lo_kpa, est.hi_kpa, self.tooth(r), est.flag,
                                        est.extrapolated)):
                 fresh[i][gate] = value
         out, held, age = self._hold(both, gate, hops.contact & ~hops.invalid)
         flag = out[_FLAG].astype(np.int8)
+        apparent = _widen_at_edges(out[_MOD], out[_LO], out[_HI], flag == _OK)
         loaded = hops.contact | ((hops.forces[:, 1] >= st.light_contact_n) & (hops.amplitude_n >= st.light_amplitude_n))
         loaded &= hops.window_full  # a window still filling says nothing about the load
         flag[(flag == _NO_READING) & loaded & ~hops.invalid] = _LIGHT_LOAD
         return HopReadings(out[_RATIO], out[_SE], out[_MOD], out[_LO], out[_HI], out[_TOOTH],
-                           flag, out[_EXTRA].astype(bool), held, age, thickness)
+                           flag, out[_EXTRA].astype(bool), held, age, thickness, apparent)
 
     def _hold(self, both: np.ndarray, gate: np.ndarray, touching: np.ndarray):
         """Fresh readings, and the last fresh one of the contact run where a hop has none.
@@ -150,6 +163,26 @@ class ReadingStage:
         self._has = kept_now
         age = np.where(held, both[_T, 1:] - out[_T], np.nan)
         return out, held, age
+
+
+def _widen_at_edges(modulus: np.ndarray, lo: np.ndarray, hi: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Flag readings at a contrast edge (``(k, rows, cols)``) and widen their intervals in place to the
+    3 x 3 neighbourhood's readings; returns the flags."""
+    if not ok.any():
+        return np.zeros(ok.shape, dtype=bool)
+    m = np.where(ok, modulus, np.nan)
+    padded = np.pad(m, ((0, 0), (1, 1), (1, 1)), constant_values=np.nan)
+    rows, cols = m.shape[1:]
+    stack = np.stack([padded[:, i:i + rows, j:j + cols] for i in range(3) for j in range(3)])
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a neighbourhood with no reading: NaN, not flagged
+        low, high = np.nanmin(stack, axis=0), np.nanmax(stack, axis=0)
+        apparent = (ok & (high > APPARENT_CONTRAST * low) & (m > MIXED_MARGIN * low)
+                    & (MIXED_MARGIN * m < high))
+    if apparent.any():
+        np.copyto(lo, np.minimum(lo, low), where=apparent)
+        np.copyto(hi, np.maximum(hi, high), where=apparent)
+    return apparent
 
 
 def _last_row(mask: np.ndarray) -> np.ndarray:

@@ -102,7 +102,7 @@ class Pipeline:
             self._use_device(device)
             self._readings = ReadingStage(
                 self.curve, ToothTable(device.area_ratio, float(self.curve.flexibility)),
-                ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm), self.settings,
+                ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm, device.gap_sd_mm), self.settings,
                 (device.rows, device.cols))
             self.alerts.set_context(self._alert_context(device))
         else:
@@ -145,7 +145,7 @@ class Pipeline:
 
     def _equilibrate_for(self, info) -> None:
         """Apply the calibration's equilibration if it was measured on this device (instance and shape)."""
-        eq = getattr(self.curve, "equilibration", None)
+        eq = self.curve.equilibration
         if eq is None:
             return
         want = eq.applies_to(info)
@@ -281,7 +281,8 @@ class Pipeline:
         rd = self._readings.read(hops)  # readings, held readings and why a taxel has none
         ratio, ratio_se, modulus, lo, hi, tooth, flag = (rd.ratio, rd.ratio_se, rd.modulus, rd.lo, rd.hi,
                                                          rd.tooth, rd.flag)
-        extrapolated, held, held_age, thickness = rd.extrapolated, rd.held, rd.held_age_s, rd.thickness
+        extrapolated, held, held_age, thickness, apparent = (rd.extrapolated, rd.held, rd.held_age_s, rd.thickness,
+                                                             rd.apparent)
         contact = hops.contact
         live = self._state.is_live
         rigid_n = np.where(hops.latched, np.nan, hops.forces[:, 0])
@@ -290,7 +291,7 @@ class Pipeline:
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
-                  amplitude, invalid, extrapolated, held, held_age):
+                  amplitude, invalid, extrapolated, held, held_age, apparent):
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         if (flag == _OK).any() or (self._class != NO_CLASS).any():
@@ -318,10 +319,10 @@ class Pipeline:
         names = ("t_s", "device_time_s", "grasp_force_n", "tone", "rigid_force_n", "total_force_n", "force_ratio",
                  "force_ratio_se", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class_index", "flag",
                  "contact", "quality_r2", "amplitude_n", "tooth_protrusion", "invalid", "extrapolated",
-                 "thickness", "held", "held_age_s")
+                 "thickness", "held", "held_age_s", "apparent")
         columns = (t_s.tolist(), device_s.tolist(), hops.grasp_n.tolist(), tones, rigid_n, total_n, ratio,
                    ratio_se, modulus, lo, hi, klass, flag, contact, r2, amplitude, tooth, invalid, extrapolated,
-                   thickness, held, held_age)
+                   thickness, held, held_age, apparent)
         decide = self.cue_decider.update
         maps = []
         hop_index = self._hop_index

@@ -10,6 +10,9 @@ import numpy as np
 from devices.errors import InvalidValueError
 from feedback.alerts import AlertSettings
 from feedback.cues import CueSettings
+from feedback.equilibration import Equilibration
+from feedback.reading import CurveUncertainty
+from feedback.thickness_law import ThicknessLaw
 
 
 class ModulusEstimateLike(Protocol):
@@ -20,14 +23,21 @@ class ModulusEstimateLike(Protocol):
 
 
 class CurveLike(Protocol):
-    """What the pipeline needs of ``feedback.calibrated_curve.CalibratedCurve``."""
+    """What the pipeline needs of ``feedback.calibrated_curve.CalibratedCurve``: the table, and what
+    the calibration knows of its error, the device's films and the thickness (built with it)."""
 
     flexibility: float  # the sensor model's, for the tooth protrusion (0: a rigid indenter)
     modulus_range_kpa: tuple[float, float]  # what it measures: out-of-range readings count at its edges
+    ratio_range: tuple[float, float]
+    uncertainty: CurveUncertainty
+    equilibration: Equilibration | None
+    thickness_law: ThicknessLaw
 
     def force_ratio(self, modulus_kpa): ...
 
     def invert(self, ratio, ratio_se=None) -> ModulusEstimateLike: ...
+
+    def with_equilibration(self, equilibration: Equilibration | None) -> CurveLike: ...
 
 
 class ClassesLike(Protocol):
@@ -50,7 +60,7 @@ class PipelineSettings:
     hop_s: float = 0.025
     min_amplitude_n: float = 0.003
     min_r2: float = 0.8
-    interval_z: float = 1.96
+    interval_coverage: float = 0.95  # a reading's interval: this probability of holding the truth
     contact_on_n: float = 0.02
     contact_off_n: float = 0.01
     # a taxel with no reading that carries at least this quasi-static force and dynamic amplitude
@@ -75,8 +85,9 @@ class PipelineSettings:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):
                 raise InvalidValueError(f"pipeline setting {name} must be positive, got {v!r}")
-        if not (isinstance(self.interval_z, int | float) and 0 < self.interval_z < 10):
-            raise InvalidValueError(f"pipeline setting interval_z must be in (0, 10), got {self.interval_z!r}")
+        if not (isinstance(self.interval_coverage, float) and 0.5 <= self.interval_coverage < 1):
+            raise InvalidValueError("pipeline setting interval_coverage must be in [0.5, 1), got "
+                                    f"{self.interval_coverage!r}")
         if not 0.0 <= self.min_r2 < 1.0:
             raise InvalidValueError(f"pipeline setting min_r2 must be in [0, 1), got {self.min_r2!r}")
         if self.contact_off_n > self.contact_on_n:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-GAP_SD_MM = 0.05  # a jaw encoder's standard uncertainty (50 um): the measured thickness's
+GAP_SD_MM = 0.05  # a jaw encoder's standard uncertainty (50 um) unless the device file says: the measured thickness's
 TOUCH_N = 0.005  # jaw force over rest below which the jaw is not yet touching (about 2.5 sd of its noise)
 ONSET_N = 0.02  # jaw force over rest that, held ONSET_FRAMES frames, starts a squeeze
 ONSET_FRAMES = 5
@@ -69,8 +69,9 @@ def _runs(flags: np.ndarray, carried: int) -> np.ndarray:
 class ThicknessTracker:
     """Follows the jaw gap and force frame by frame; ``update`` gives the thickness at each hop's end."""
 
-    def __init__(self, nominal_mm: float, nominal_sd_mm: float) -> None:
+    def __init__(self, nominal_mm: float, nominal_sd_mm: float, gap_sd_mm: float = GAP_SD_MM) -> None:
         self.nominal = Thickness(float(nominal_mm), float(nominal_sd_mm), False)
+        self.gap_sd_mm = float(gap_sd_mm)
         self.reset()
 
     def reset(self) -> None:
@@ -124,7 +125,7 @@ class ThicknessTracker:
             prev = out[-1] if out else self.current
             if prev.measured and prev.mm == mm and prev.gap_mm == gap:
                 return prev
-            t = Thickness(mm, GAP_SD_MM, True, gap)
+            t = Thickness(mm, self.gap_sd_mm, True, gap)
         return t
 
     def _gaps_at_ends(self, ok: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -284,5 +285,5 @@ class ThicknessTracker:
         if math.isnan(self._gap):
             return self.nominal
         if math.isnan(self._squeeze_mm):
-            return Thickness(self._gap, GAP_SD_MM, True, self._gap)
-        return Thickness(self._squeeze_mm, GAP_SD_MM, True, self._gap)
+            return Thickness(self._gap, self.gap_sd_mm, True, self._gap)
+        return Thickness(self._squeeze_mm, self.gap_sd_mm, True, self._gap)

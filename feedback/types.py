@@ -153,6 +153,9 @@ class TactileMap:
     # while contact persists without a new one; its age in s (NaN where not held).
     held: np.ndarray | None = None
     held_age_s: np.ndarray | None = None
+    # Readings at a contrast edge (feedback/map_readings.py): the taxel's footprint may span both
+    # sides, so its reading is apparent, and its interval spans its neighbours' readings.
+    apparent: np.ndarray | None = None
 
     @classmethod
     def of_fields(cls, fields: dict) -> TactileMap:

@@ -1,6 +1,6 @@
 """Calibrate the simulated 16 x 8 device as a lab would: record rubber sheets, fit, equilibrate.
 
-Writes uniform rubber-sheet phantoms of known modulus at two thicknesses and a
+Writes uniform rubber-sheet phantoms of known modulus at three thicknesses and a
 uniform-load sheet for equilibration, records each with ``palpate simulate``
 (hold, 10 Hz vibration) on the simulated device (its films differ by a few
 percent, as a real array's do), writes the calibration data file that lists the
@@ -23,27 +23,36 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-# Sample moduli (kPa) and thicknesses (mm): a lab's rubber sheets, spanning soft tissue to
-# tumour (docs/model.md "Softness classes") at two thicknesses. Checks use others.
-MODULI_KPA = (3.0, 8.0, 20.0, 50.0, 120.0, 300.0)
-THICKNESSES_MM = (2.0, 5.0)
+# Sample moduli (kPa) and thicknesses (mm): a lab's rubber sheets, spanning fat to tumour
+# (docs/model.md "Softness classes") at three thicknesses, so that the fit measures how the
+# ratio depends on thickness (the thickness law) instead of assuming it. Checks use others.
+MODULI_KPA = (1.5, 3.0, 8.0, 20.0, 50.0, 120.0, 300.0)
+THICKNESSES_MM = (1.5, 3.0, 6.0)
 EQUILIBRATION = (30.0, 3.0)  # the uniform-load sheet: kPa, mm
+# A uniform load means a sheet no larger than the face: tissue beyond the jaw holds the squeezed
+# sheet back from bulging and loads the rim taxels more (docs/simulator.md), which an
+# equilibration would take for film gain. A lab uses a pressure bladder; the simulation a sheet
+# cut to the face.
+FACE_MM = (16.0, 8.0)
 DURATION_S = 3.0
 EQUILIBRATION_S = 6.0  # one close and a long hold: the films' decay gives their time constants
 SEED = 101
 
 
-def phantom(path: Path, name: str, modulus_kpa: float, thickness_mm: float) -> None:
+def phantom(path: Path, name: str, modulus_kpa: float, thickness_mm: float,
+            size_mm: tuple[float, float] = (60.0, 30.0)) -> None:
     path.write_text(
         f'name = "{name}"\n'
         f'description = "Uniform rubber sheet for calibration, {modulus_kpa:g} kPa, {thickness_mm:g} mm"\n'
-        f"thickness_mm = {thickness_mm!r}\nsize_mm = [60.0, 30.0]\nmodulus_kpa = {modulus_kpa!r}\n",
+        f"thickness_mm = {thickness_mm!r}\nsize_mm = [{size_mm[0]!r}, {size_mm[1]!r}]\n"
+        f"modulus_kpa = {modulus_kpa!r}\n",
         encoding="utf-8")
 
 
-def simulate(palpate: str, tissue: Path, out: Path, seed: int, duration_s: float = DURATION_S) -> None:
+def simulate(palpate: str, tissue: Path, out: Path, seed: int, duration_s: float = DURATION_S,
+             position_mm: tuple[float, float] = (30.0, 15.0)) -> None:
     out.unlink(missing_ok=True)  # a rerun records afresh
-    subprocess.run([palpate, "simulate", "--tissue", str(tissue), "--position-mm", "30", "15",
+    subprocess.run([palpate, "simulate", "--tissue", str(tissue), "--position-mm", *(f"{v:g}" for v in position_mm),
                     "--duration", str(duration_s), "--hold", "--seed", str(seed), "--out", str(out)],
                    check=True, stdout=subprocess.DEVNULL)
 
@@ -69,14 +78,15 @@ def main(argv=None) -> int:
             seed += 1
             samples.append((name, e, t))
     eq_name = f"uniform-{EQUILIBRATION[0]:g}kpa-{EQUILIBRATION[1]:g}mm"
-    phantom(work / f"{eq_name}.toml", eq_name, *EQUILIBRATION)
-    simulate(palpate, work / f"{eq_name}.toml", work / f"{eq_name}.mcap", seed, EQUILIBRATION_S)
+    phantom(work / f"{eq_name}.toml", eq_name, *EQUILIBRATION, size_mm=FACE_MM)
+    simulate(palpate, work / f"{eq_name}.toml", work / f"{eq_name}.mcap", seed, EQUILIBRATION_S,
+             position_mm=(FACE_MM[0] / 2, FACE_MM[1] / 2))
     lines = [
         'format = "palpate-calibration-data-1"',
         "",
         "[source]",
         'title = "Simulated 16x8 device: uniform rubber sheets recorded by scripts/make_sim_calibration.py"',
-        'citation = "palpate simulate (sim/contact.py contact model), 3 s holds at 6 N with 1.5 N at 10 Hz"',
+        'citation = "palpate simulate (sim/contact.py: taxel cells and 3D layer), 3 s holds at 6 N with 1.5 N at 10 Hz"',
         "",
         "[sensor]",
         "area_ratio = 11.6",
@@ -91,8 +101,8 @@ def main(argv=None) -> int:
     ]
     if args.equilibrate:
         lines += ["[equilibration]", f'recording = "{eq_name}.mcap"',
-                  f'provenance = "uniform {EQUILIBRATION[0]:g} kPa sheet, {EQUILIBRATION[1]:g} mm, whole face, '
-                  f'{EQUILIBRATION_S:g} s hold"', ""]
+                  f'provenance = "uniform {EQUILIBRATION[0]:g} kPa sheet, {EQUILIBRATION[1]:g} mm, cut to the '
+                  f'face ({FACE_MM[0]:g} x {FACE_MM[1]:g} mm), {EQUILIBRATION_S:g} s hold"', ""]
     for name, e, t in samples:
         lines += ["", "[[sample]]", f'id = "{name}"', f"modulus_lo_kpa = {e * 0.99!r}",
                   f"modulus_hi_kpa = {e * 1.01!r}", f"thickness_mm = {t!r}", f'recording = "{name}.mcap"',

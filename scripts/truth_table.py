@@ -5,9 +5,9 @@ For each modulus and thickness writes a uniform phantom, records it with
 back with ``palpate analyze --json`` (per-taxel median modulus and interval) and
 ``palpate export --per window`` (the raw force ratio of every window that gave
 a reading). Prints the markdown table of docs/simulator.md ("Truth against
-reading"). None of the moduli or thicknesses is one the shipped calibration was
-made from (scripts/make_sim_calibration.py: 3, 8, 20, 50, 120, 300 kPa at 2
-and 5 mm), except where a row says so.
+reading"). None of the moduli is one the shipped calibration was made from
+(scripts/make_sim_calibration.py: 1.5, 3, 8, 20, 50, 120, 300 kPa at 1.5, 3
+and 6 mm).
 
     .venv/bin/python scripts/truth_table.py             # about 4 minutes
     .venv/bin/python scripts/truth_table.py --hold --duration 3

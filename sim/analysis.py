@@ -11,7 +11,6 @@ is cut, and replay delivers the recorded frames unchanged.
 
 from __future__ import annotations
 
-import copy
 import os
 import tempfile
 import tomllib
@@ -108,6 +107,7 @@ class LogAnalysis:
         self._loaded = np.zeros((self.rows, self.cols), np.int64)
         self._read = np.zeros((self.rows, self.cols), np.int64)  # in-range readings, of which extrapolated:
         self._extrapolated = np.zeros((self.rows, self.cols), np.int64)
+        self._apparent = np.zeros((self.rows, self.cols), np.int64)  # of those, at a contrast edge
         self.maps = 0
         self.alerts: list[dict[str, Any]] = []
         self.saturated = 0
@@ -153,6 +153,8 @@ class LogAnalysis:
         self._read += ok
         if m.extrapolated is not None:
             self._extrapolated += ok & np.asarray(m.extrapolated, dtype=bool)
+        if m.apparent is not None:
+            self._apparent += ok & np.asarray(m.apparent, dtype=bool)
         if np.isfinite(m.grasp_force_n):
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
         self.alerts.extend(a.as_dict() for a in m.edges)
@@ -193,6 +195,9 @@ class LogAnalysis:
                     "readings": int(readings[r, c]),
                     # most of its readings lay beyond the calibration's samples (interval widened)
                     "extrapolated": bool(flag[r, c] == Flag.OK and 2 * self._extrapolated[r, c] > self._read[r, c]),
+                    # most of its readings lay at a contrast edge: a mixture of what is under it, its
+                    # interval spanning its neighbours' readings
+                    "apparent": bool(flag[r, c] == Flag.OK and 2 * self._apparent[r, c] > self._read[r, c]),
                     "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
                     # of the maps with the jaw on tissue, those in which this taxel carried load
                     "loaded_fraction": (float(self._loaded[r, c]) / self._jaw_maps) if self._jaw_maps else 0.0,
@@ -200,6 +205,7 @@ class LogAnalysis:
         return {
             "maps": self.maps,
             "thickness": self._thickness_summary(),
+            "thickness_law": self.pipeline.curve.thickness_law.as_dict(),
             "taxels": taxels,
             "alerts": list(self.alerts),
             "frame_stats": {
@@ -281,9 +287,7 @@ def _windows(path, equilibration=None, with_hops: bool = False):
     and with ``with_hops`` the hops in one window."""
     with open_recording(path) as rec:
         pipeline, _ = pipeline_for_recording(rec)
-        curve = copy.copy(pipeline.curve)
-        curve.equilibration = equilibration
-        pipeline.curve = curve
+        pipeline.curve = pipeline.curve.with_equilibration(equilibration)
         pipeline.reset(pipeline.file_device)
         maps = []
         for block, _t in rec.blocks():

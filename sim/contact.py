@@ -1,56 +1,52 @@
-"""Tissue on the sensor face: a shear-coupled elastic layer squeezed between the jaw and the taxels.
+"""Tissue on the sensor face: what each taxel's two films carry when the jaw squeezes a phantom.
 
-The simulator's independent forward model (derived in docs/simulator.md, "The
-contact model"). It never imports the calibration (an import-linter contract in
-pyproject.toml): what it predicts is physics for the calibration to measure, not
-a copy of the curve the pipeline inverts.
+The simulator's forward model (docs/simulator.md, "The contact model"), in two
+scales that meet at the face:
 
-Two scales:
+1. **Within a taxel** (``sim.cell``): the pillar and its annulus resolved under
+   the tissue, a Dini-series solution of the taxel's cell. It gives, for the
+   modulus the pillars press, the share of the taxel's load on the pillar (the
+   force ratio) and the face's own stiffness per area (how far it sinks under
+   a pressure). The pattern the pillars impose decays within ~pitch/7 of the
+   face, so that is the tissue it senses: the modulus is averaged over the
+   taxel's footprint and over depth with the weight exp(-2 k_1 z) of the
+   pattern's strain energy (k_1 = 3.832 sqrt(pi)/pitch).
+2. **Across the jaw** (``sim.layer``): the whole tissue, inclusions below the
+   surface included, as a 3D elastic layer squeezed by the rigid jaw onto the
+   face, supported taxel by taxel by that face stiffness. It gives each
+   taxel's total force.
 
-1. **Across the jaw** (cells of ``pitch/cells_per_taxel`` on the face): the tissue
-   is a Pasternak layer in Vlasov's form. A layer of thickness T and modulus
-   E(x, y) is squeezed by the rigid jaw (displacement d) onto the face, which
-   yields by w(x, y). With the vertical displacement linear through the layer,
-   u = w + (d - w) z/T, the energy per area is
-
-       1/2 (E/T)(d - w)^2 + 1/2 (G T/3) |grad w|^2 + 1/2 k_f w^2,
-
-   G = E/3 (nearly incompressible). Minimising gives the sparse SPD system
-   (E/T + k_f) w - div((G T/3) grad w) = (E/T) d, whose decay length
-   sqrt(G T/3 / (E/T + k_f)) is about T/3: a point load spreads over about T.
-   The face pressure is p = k_f w; the tissue's effective stiffness per area seen
-   by the face is k_eff = p/(d - w) (E/T where nothing varies laterally).
-2. **Within a taxel**: the paper's two regions, the tissue over the rigid pillar
-   (area A_r = pitch^2/(1 + A)) and over the compliant annulus (A_c = A A_r,
-   modulus E_c, thickness T_c) in series with it. With the taxel's mean k_eff in
-   place of E/T, lam = k_eff T_c/E_c, the rigid share is (1 + lam)/(1 + lam + A),
-   and the face stiffness k_f the layer sees is the one that makes the taxel's
-   total stiffness the paper's: k_eff k_f/(k_eff + k_f) = [A_r k + A_c (k ⊕ E_c/T_c)]/(A_r + A_c).
-
-With ``coupling = 0`` every cell is independent and a uniform layer gives the
-closed form FR = (1 + lam)/(1 + lam + A), lam = E T_c/(E_c T), exactly; with
-coupling a uniform layer still does (nothing varies laterally), while a stiff
-inclusion's load leaks into its soft surroundings over about T.
+Each taxel's pillar force is its total force times its cell's force ratio. It
+never imports the calibration (an import-linter contract in pyproject.toml) and
+shares no formula with it: what it predicts is physics for the calibration to
+measure, checked against an independent elastic solution (tests/elastic).
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+from scipy.special import jn_zeros
 
 from devices.errors import InvalidValueError
+from sim.cell import CellTable, cell_table
+from sim.layer import LayerModel, layer_mesh
+from sim.phantoms import BACKGROUND, OUTSIDE
 
-SHEAR_PER_YOUNG = 1.0 / 3.0  # G/E of an incompressible solid (nu = 1/2)
-VLASOV_PROFILE = 1.0 / 3.0  # integral of (1 - z/T)^2 dz / T: the linear profile's shear share
+FIRST_MODE = float(jn_zeros(1, 1)[0])  # j_1,1 = 3.8317: the cell's first Dini mode, k_1 b
+SENSING_DEPTH_POINTS = 4  # depths of equal weight under exp(-2 k_1 z)
+FOOTPRINT_POINTS = 3  # per side of a taxel, for the modulus its cell senses
+ELEMENT_POINTS = 2  # per side of an element, for its modulus (arithmetic mean)
 
 
 @dataclass(frozen=True)
 class FaceGeometry:
-    """The sensor face: rows x cols taxels at ``pitch_mm``, area ratio A, compliant layer E_c, T_c."""
+    """The sensor face: rows x cols taxels at ``pitch_mm``; each a rigid pillar in a compliant annulus
+    (area ratio A annulus/pillar, modulus E_c, height T_c); the pillar's radius is set by pitch and A."""
 
     rows: int
     cols: int
@@ -58,12 +54,21 @@ class FaceGeometry:
     area_ratio: float
     compliant_modulus_kpa: float
     compliant_thickness_mm: float
+    hinge_mm: float | None = None  # the jaw's hinge this far behind the face's centre (None: parallel jaws)
 
     def __post_init__(self) -> None:
         for name in ("pitch_mm", "area_ratio", "compliant_modulus_kpa", "compliant_thickness_mm"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise InvalidValueError(f"{name} must be positive and finite, got {v!r}")
+        if self.hinge_mm is not None and not (math.isfinite(self.hinge_mm) and self.hinge_mm > 0):
+            raise InvalidValueError(f"hinge_mm must be positive and finite (or None), got {self.hinge_mm!r}")
+
+    @property
+    def jaw_tilt_per_mm(self) -> float:
+        """How the jaw's squeeze grows along it per mm, relative to the centre's: a jaw closing about a
+        hinge H behind the centre squeezes x - x_c + H over H (0: parallel jaws)."""
+        return 0.0 if self.hinge_mm is None else 1.0 / self.hinge_mm
         if not (self.rows >= 1 and self.cols >= 1):
             raise InvalidValueError(f"the face needs at least one taxel, got {self.rows}x{self.cols}")
 
@@ -72,36 +77,35 @@ class FaceGeometry:
         """E_c/T_c: the annulus's Winkler stiffness per area."""
         return self.compliant_modulus_kpa / self.compliant_thickness_mm
 
-    def lam(self, stiffness_kpa_per_mm) -> np.ndarray:
-        """The paper's lam for a tissue stiffness per area k (E/T for a column): k T_c/E_c."""
-        return np.asarray(stiffness_kpa_per_mm, dtype=float) / self.compliant_stiffness_kpa_per_mm
+    @property
+    def pillar_radius_mm(self) -> float:
+        """The pillar of a cell of equal area to the square taxel: pitch / sqrt(pi (1 + A))."""
+        return self.pitch_mm / math.sqrt(math.pi * (1.0 + self.area_ratio))
 
-    def rigid_share(self, stiffness_kpa_per_mm) -> np.ndarray:
-        """The rigid pillar's share of a taxel's load, (1 + lam)/(1 + lam + A)."""
-        lam = self.lam(stiffness_kpa_per_mm)
-        return (1.0 + lam) / (1.0 + lam + self.area_ratio)
+    @property
+    def sensing_decay_per_mm(self) -> float:
+        """2 k_1: how fast the strain energy of the pillars' pattern decays with depth (1/mm)."""
+        return 2.0 * FIRST_MODE * math.sqrt(math.pi) / self.pitch_mm
 
-    def taxel_stiffness(self, k_tissue) -> np.ndarray:
-        """Mean stiffness per area of a taxel under tissue of stiffness per area k (the paper's two regions)."""
-        k = np.asarray(k_tissue, dtype=float)
-        kc = self.compliant_stiffness_kpa_per_mm
-        with np.errstate(invalid="ignore", divide="ignore"):
-            annulus = np.where(k > 0, k * kc / (k + kc), 0.0)
-        return (k + self.area_ratio * annulus) / (1.0 + self.area_ratio)
+    def cell(self, thickness_mm: float) -> CellTable:
+        """The taxel cell's force ratio and face stiffness against modulus, under tissue this thick."""
+        return cell_table(round(float(thickness_mm), 9), float(self.pitch_mm), float(self.area_ratio),
+                          float(self.compliant_stiffness_kpa_per_mm))
 
-
-def closed_form_ratio(modulus_kpa, thickness_mm, face: FaceGeometry) -> np.ndarray:
-    """The paper's rigid-indenter force ratio (1 + lam)/(1 + lam + A), lam = E T_c/(E_c T)."""
-    return face.rigid_share(np.asarray(modulus_kpa, dtype=float) / float(thickness_mm))
+    def sensing_depths_mm(self, thickness_mm: float) -> np.ndarray:
+        """Depths of equal weight under exp(-2 k_1 z) on [0, T]: where a taxel's ratio looks."""
+        c = self.sensing_decay_per_mm
+        q = (np.arange(SENSING_DEPTH_POINTS) + 0.5) / SENSING_DEPTH_POINTS
+        return -np.log1p(-q * (1.0 - math.exp(-c * thickness_mm))) / c
 
 
 @dataclass(frozen=True)
 class ContactSolution:
-    """Per-taxel reactions (N) for a jaw displacement of 1 mm, and the tissue stiffness each taxel saw."""
+    """Per-taxel reactions (N) for a jaw displacement of 1 mm, and the modulus each taxel's cell sensed."""
 
     rigid_n_per_mm: np.ndarray  # (rows, cols)
     total_n_per_mm: np.ndarray  # (rows, cols)
-    stiffness_kpa_per_mm: np.ndarray  # (rows, cols) mean k_eff over the taxel's tissue cells (NaN: none)
+    sensed_modulus_kpa: np.ndarray  # (rows, cols) what the pillars press (NaN: no tissue)
 
     @property
     def jaw_n_per_mm(self) -> float:
@@ -123,79 +127,171 @@ class ContactSolution:
         return out
 
 
-def _harmonic(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where((a > 0) & (b > 0), 2.0 * a * b / (a + b), 0.0)
+@functools.lru_cache(maxsize=64)
+def jaw_contact(phantom, face: FaceGeometry, centre_mm: tuple[float, float]) -> JawContact:
+    """The contact of a jaw at a position on a phantom, kept for the 64 most recent (their answers,
+    not their factorisations): a jaw moved back, or a second simulator of the same grasp, costs no
+    new solve."""
+    return JawContact(phantom, face, (float(centre_mm[0]), float(centre_mm[1])))
 
 
-def solve_contact(modulus_kpa: np.ndarray, thickness_mm: float, face: FaceGeometry,
-                  coupling: float = 1.0) -> ContactSolution:
-    """Reactions of every taxel when the jaw squeezes a layer of modulus ``modulus_kpa`` by 1 mm.
+def _planes(inclusion, thickness_mm: float) -> list[float]:
+    """Node planes an inclusion asks for: its top and bottom, its middle, and two in the tissue between
+    its top and the face (where a buried lump's load is funnelled to the films)."""
+    top, bottom = inclusion.depth_mm, min(inclusion.bottom_mm, thickness_mm)
+    gap = [top / 3.0, 2.0 * top / 3.0] if top > 0 else []
+    return [*gap, top, 0.5 * (top + bottom), bottom]
 
-    ``modulus_kpa`` is ``(rows*n, cols*n)``: n x n cells per taxel, row-major like
-    the taxels (0 or NaN: no tissue on that cell). ``coupling`` scales the shear
-    modulus (1: G = E/3; 0: independent columns, the paper's Winkler model).
-    Units kPa and mm (forces in mN, returned in N).
+
+class JawContact:
+    """The jaw centred at (x, y) on a phantom: the layer meshed and factorised once, solved per variant.
+
+    A variant gives a modulus to everything the phantom paints (``table``: one
+    value per inclusion, then the background), times ``scale``: a vessel's pulse,
+    stiffened or relaxing tissue. The first solve factorises; the others reuse it.
+    Every answer is kept (``jaw_contact`` keeps the contacts of recent positions), and
+    solving is serialised, so simulators in several threads may share one.
     """
-    t = float(thickness_mm)
-    if not (math.isfinite(t) and t > 0):
-        raise InvalidValueError(f"thickness_mm must be positive and finite, got {thickness_mm!r}")
-    e = np.nan_to_num(np.asarray(modulus_kpa, dtype=float), nan=0.0)
-    nx, ny = e.shape
-    if nx % face.rows or ny % face.cols or nx // face.rows != ny // face.cols:
-        raise InvalidValueError(f"modulus grid {e.shape} is not n x n cells on each of {face.rows}x{face.cols} taxels")
-    if np.any(e < 0):
-        raise InvalidValueError("modulus_kpa must be >= 0")
-    n = nx // face.rows
-    h = face.pitch_mm / n
-    area = h * h
-    k_t = e / t  # tissue column stiffness per area
-    on = k_t > 0
-    k_face = np.zeros_like(k_t)
-    k_taxel = face.taxel_stiffness(k_t[on])
-    k_face[on] = k_taxel * k_t[on] / (k_t[on] - k_taxel)  # series with k_t gives the taxel's stiffness
-    shear = coupling * SHEAR_PER_YOUNG * VLASOV_PROFILE * e * t  # G T/3 per cell
-    index = -np.ones((nx, ny), np.int64)
-    count = int(on.sum())
-    index[on] = np.arange(count)
-    diag = ((k_t + k_face) * area)[on]
-    ii, jj, vv = [], [], []
-    for c, a_sl, b_sl in ((_harmonic(shear[1:], shear[:-1]), np.s_[1:, :], np.s_[:-1, :]),
-                          (_harmonic(shear[:, 1:], shear[:, :-1]), np.s_[:, 1:], np.s_[:, :-1])):
-        mask = c > 0  # edge length h over centre distance h: the conductance is the shear parameter
-        ia, ib, cv = index[a_sl][mask], index[b_sl][mask], c[mask]
-        ii += [ia, ib]
-        jj += [ib, ia]
-        vv += [-cv, -cv]
-        np.add.at(diag, ia, cv)
-        np.add.at(diag, ib, cv)
-    w = np.zeros((nx, ny))
-    if count:
-        ii.append(np.arange(count))
-        jj.append(np.arange(count))
-        vv.append(diag)
-        k_mat = sp.csc_matrix((np.concatenate(vv), (np.concatenate(ii), np.concatenate(jj))),
-                              shape=(count, count))
-        w[on] = spla.spsolve(k_mat, (k_t * area)[on])
-    pressure = k_face * w  # kPa per mm of jaw squeeze
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k_eff = np.where(on, pressure / (1.0 - w), 0.0)
-    blocks = (face.rows, n, face.cols, n)
-    total = (pressure * area).reshape(blocks).sum(axis=(1, 3)) * 1e-3  # mN -> N
-    cells = on.reshape(blocks).sum(axis=(1, 3))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k_mean = np.where(cells > 0, k_eff.reshape(blocks).sum(axis=(1, 3)) / cells, np.nan)
-    rigid = np.where(cells > 0, total * face.rigid_share(np.nan_to_num(k_mean)), 0.0)
-    return ContactSolution(rigid, total, k_mean)
 
+    def __init__(self, phantom, face: FaceGeometry, centre_mm: tuple[float, float]) -> None:
+        self.phantom, self.face = phantom, face
+        t = float(phantom.thickness_mm)
+        self._cell = face.cell(t)
+        # what each taxel's sensing points and each element's sub-points lie in (paint indices)
+        self._taxel_index, self._taxel_xy = self._taxel_paint(centre_mm)
+        self.mesh = None  # a jaw off the tissue squeezes nothing: no layer to solve
+        self._element_index = np.full((0, 0, 0, 1), OUTSIDE)
+        if self.on_tissue:
+            cuts = [v for inc in phantom.inclusions for v in _planes(inc, t)]
+            self.mesh = layer_mesh(face.rows, face.cols, face.pitch_mm, centre_mm, t, phantom.size_mm, cuts)
+            self._element_index = self._element_paint()
+        self._model: LayerModel | None = None
+        self._solved: dict[tuple, ContactSolution] = {}
+        self._lock = threading.Lock()
 
-def cell_centres_mm(rows: int, cols: int, pitch_mm: float, cells_per_taxel: int,
-                    x_mm: float, y_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Tissue coordinates of the cell centres ``(rows*n,)`` and ``(cols*n,)`` for a jaw centred at (x, y)."""
-    n = cells_per_taxel
-    h = pitch_mm / n
+    def _element_paint(self) -> np.ndarray:
+        m = self.mesh
+        g = (np.arange(ELEMENT_POINTS) + 0.5) / ELEMENT_POINTS
+        sub = [(v[:-1, None] + np.diff(v)[:, None] * g[None, :]) for v in (m.x, m.y, m.z)]
+        x = sub[0][:, None, None, :, None, None]
+        y = sub[1][None, :, None, None, :, None]
+        z = sub[2][None, None, :, None, None, :]
+        index = self.phantom.paint(x, y, z)
+        return index.reshape(*m.shape, -1)
 
-    def axis(count: int, centre: float) -> np.ndarray:
-        return centre + (np.arange(count * n) + 0.5) * h - 0.5 * count * pitch_mm
+    def _taxel_paint(self, centre_mm) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        f = self.face
+        g = ((np.arange(FOOTPRINT_POINTS) + 0.5) / FOOTPRINT_POINTS - 0.5) * f.pitch_mm
+        xc = centre_mm[0] + (np.arange(f.rows) - (f.rows - 1) / 2.0) * f.pitch_mm
+        yc = centre_mm[1] + (np.arange(f.cols) - (f.cols - 1) / 2.0) * f.pitch_mm
+        x = (xc[:, None] + g[None, :])[:, None, :, None, None]
+        y = (yc[:, None] + g[None, :])[None, :, None, :, None]
+        z = f.sensing_depths_mm(self.phantom.thickness_mm)[None, None, None, None, :]
+        index = self.phantom.paint(x, y, z).reshape(f.rows, f.cols, -1)
+        return index, (xc[:, None] + g[None, :], yc[:, None] + g[None, :])
 
-    return axis(rows, x_mm), axis(cols, y_mm)
+    @property
+    def on_tissue(self) -> bool:
+        """Whether any taxel touches tissue."""
+        return bool((self._taxel_index != OUTSIDE).any())
+
+    def touches(self, inclusion: int) -> bool:
+        """Whether inclusion ``inclusion`` lies anywhere in the squeezed tissue (its mesh)."""
+        return bool((self._element_index == inclusion).any())
+
+    def contact_area_and_modulus(self) -> tuple[float, float]:
+        """The face's area on tissue (mm^2) and the volume-mean small-strain modulus under the jaw (kPa)."""
+        f = self.face
+        on = self._taxel_index != OUTSIDE
+        area = float(on.mean(axis=-1).sum() * f.pitch_mm**2)
+        if self.mesh is None:
+            return area, 0.0
+        under = self.mesh.under_jaw()
+        moduli = self._mean(self.base_table(), self._element_index)[under]
+        m = self.mesh
+        volume = (np.diff(m.x)[:, None, None] * np.diff(m.y)[None, :, None] * np.diff(m.z)[None, None, :])
+        volume = np.broadcast_to(volume, m.shape)[under] * (moduli > 0)
+        mean = float((moduli * volume).sum() / volume.sum()) if volume.sum() > 0 else 0.0
+        return area, mean
+
+    def release(self) -> None:
+        """Let the layer's factorisation go (tens of MB); the answers stay, a new variant factorises again."""
+        with self._lock:
+            self._model = None
+
+    def base_table(self) -> np.ndarray:
+        """Modulus of every paint index (inclusions, then the background); a vessel at diastole."""
+        p = self.phantom
+        return np.array([inc.modulus_kpa for inc in p.inclusions] + [p.modulus_kpa])
+
+    @staticmethod
+    def _mean(table: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """Mean modulus over the sub-points (last axis) of each cell, off-tissue points left out (0: none on)."""
+        off = index == OUTSIDE
+        values = np.where(off, 0.0, table[np.where(off, BACKGROUND, index)])  # BACKGROUND = -1: the last
+        count = (~off).sum(axis=-1)
+        return np.where(count > 0, values.sum(axis=-1) / np.maximum(count, 1), 0.0)
+
+    def solve(self, table: np.ndarray | None = None, scale: float = 1.0) -> ContactSolution:
+        """The taxels' reactions per mm of squeeze with the moduli ``table`` (default: the phantom's) x ``scale``."""
+        table = self.base_table() if table is None else np.asarray(table, dtype=float)
+        table = table * float(scale)
+        key = tuple(np.round(table, 12).tolist())
+        with self._lock:
+            got = self._solved.get(key)
+            if got is None:
+                got = self._solved[key] = self._solve(table)
+            return got
+
+    def _solve(self, table: np.ndarray) -> ContactSolution:
+        sensed = self._mean(table, self._taxel_index)  # (rows, cols), 0 off tissue
+        if self.mesh is None:
+            zero = np.zeros_like(sensed)
+            return ContactSolution(zero, zero.copy(), np.full(sensed.shape, np.nan))
+        on = sensed > 0
+        ratio = np.zeros_like(sensed)
+        face_k = np.zeros_like(sensed)
+        if on.any():
+            ratio[on], face_k[on] = self._cell.lookup(sensed[on])
+        elements = self._mean(table, self._element_index)
+        cell_k = self._face_cells(face_k)
+        if self._model is None:
+            self._model = LayerModel(self.mesh, elements, cell_k)
+            sinking = self._model.solve(self._model.jaw_pattern(self.face.jaw_tilt_per_mm))
+        else:
+            sinking = self._model.solve(self._model.jaw_pattern(self.face.jaw_tilt_per_mm), elements, cell_k)
+        total = self._taxel_forces(sinking, face_k)
+        return ContactSolution(total * ratio, total, np.where(on, sensed, np.nan))
+
+    def _face_cells(self, face_k: np.ndarray) -> np.ndarray:
+        """The face stiffness of each bottom cell of the mesh: the mean over its area of its taxels'."""
+        m, f = self.mesh, self.face
+        x0, _, y0, _ = m.footprint
+        g = (np.arange(4) + 0.5) / 4
+        xs = m.x[:-1, None] + np.diff(m.x)[:, None] * g
+        ys = m.y[:-1, None] + np.diff(m.y)[:, None] * g
+        ti = np.floor((xs - x0) / f.pitch_mm).astype(int)
+        tj = np.floor((ys - y0) / f.pitch_mm).astype(int)
+        inside_i = (ti >= 0) & (ti < f.rows)
+        inside_j = (tj >= 0) & (tj < f.cols)
+        k = face_k[np.clip(ti, 0, f.rows - 1)[:, None, :, None], np.clip(tj, 0, f.cols - 1)[None, :, None, :]]
+        k = np.where(inside_i[:, None, :, None] & inside_j[None, :, None, :], k, 0.0)
+        solid_bottom = self._mean(np.ones(len(self.phantom.inclusions) + 1), self._element_index[:, :, 0]) > 0
+        return np.where(solid_bottom, k.mean(axis=(2, 3)), 0.0)
+
+    def _taxel_forces(self, sinking: np.ndarray, face_k: np.ndarray) -> np.ndarray:
+        """Each taxel's total force (N per mm of squeeze): its face stiffness times the sinking over its
+        on-tissue footprint (bilinear between the mesh's face nodes)."""
+        from scipy.interpolate import RegularGridInterpolator
+
+        m, f = self.mesh, self.face
+        xs, ys = self._taxel_xy
+        w = RegularGridInterpolator((m.x, m.y), sinking, bounds_error=False, fill_value=0.0)
+        pts_x = xs[:, None, :, None]
+        pts_y = ys[None, :, None, :]
+        px, py = np.broadcast_arrays(pts_x, pts_y)
+        values = w(np.stack([px.ravel(), py.ravel()], axis=1)).reshape(px.shape)
+        on = self.phantom.contains(px, py)
+        mean_sinking = np.where(on, values, 0.0).mean(axis=(2, 3))
+        return face_k * mean_sinking * f.pitch_mm**2 * 1e-3  # kPa mm^2 = mN -> N
+

@@ -5,11 +5,11 @@ Chain, per frame (vectorised over frames and taxels):
 1. Grasp profile -> jaw force F(t) (close, squeeze to a target, hold with an
    optional 10 Hz vibration as in the paper's set-up, release; or a continuous
    hold-and-vibrate for streaming).
-2. Jaw -> films: the contact model (``sim.contact``: a shear-coupled tissue layer
-   of the phantom's thickness on the face of rigid pillars in compliant annuli)
-   gives each taxel's rigid and total force per newton of jaw force, solved once
-   per position (``sim.tissue_loads``). It never uses the calibration the
-   pipeline inverts.
+2. Jaw -> films: the contact model (``sim.contact``: each taxel's pillar and
+   annulus resolved under the tissue, and the tissue, inclusions below the
+   surface included, as a 3D elastic layer across the jaw) gives each taxel's
+   rigid and total force per newton of jaw force, solved once per position
+   (``sim.tissue_loads``). It never uses the calibration the pipeline inverts.
 3. Tissue beyond linear elasticity, from the phantom file: neo-Hookean strain
    stiffening (the films integrate the tangent split over the load) and Prony
    relaxation E(t) = E (1 + sum g_i exp(-t/tau_i)): each branch adds the split's
@@ -71,15 +71,14 @@ def face_of(config, info: DeviceInfo | None = None) -> FaceGeometry:
     """The sensor face of a ``feedback.device_config.DeviceConfig`` (with ``info``'s shape, if given)."""
     info = info or config.info
     return FaceGeometry(info.rows, info.cols, info.pitch_mm, config.area_ratio,
-                        config.compliant_modulus_kpa, config.compliant_thickness_mm)
+                        config.compliant_modulus_kpa, config.compliant_thickness_mm, config.hinge_mm)
 
 
 class TissueSimulator:
     """A ``FrameGenerator``: int16 counts of a jaw grasping a phantom (see the module doc).
 
     ``films`` (the PVDF/amplifier model) and ``face`` (pillars, annuli, compliant
-    layer) default to the shipped device file's; ``coupling`` scales the tissue's
-    shear coupling (0: the paper's independent columns). ``set_position`` and ``set_profile`` may be called from any thread
+    layer) default to the shipped device file's. ``set_position`` and ``set_profile`` may be called from any thread
     while another generates; they take effect at the next ``generate`` call.
     """
 
@@ -93,29 +92,30 @@ class TissueSimulator:
         profile: GraspProfile | None = None,
         position_mm: tuple[float, float] | None = None,
         seed: int = 0,
-        coupling: float = 1.0,
         film_mismatch: float = DEFAULT_FILM_MISMATCH,
         tau_mismatch: float = DEFAULT_TAU_MISMATCH,
         device_serial: int = DEVICE_SERIAL,
         supersample: int = 3,
+        encoder_sd_mm: float | None = None,
     ) -> None:
         if info is None or films is None or face is None:
             dev_info, dev_films = defaults.device()
             info = info or dev_info
             films = films or dev_films
             face = face or face_of(defaults.device_config(), info)
+            if encoder_sd_mm is None:
+                encoder_sd_mm = defaults.device_config().gap_sd_mm
         if not isinstance(info, DeviceInfo):
             raise InvalidValueError(f"info must be a DeviceInfo, got {type(info).__name__}")
         if (face.rows, face.cols, face.pitch_mm) != (info.rows, info.cols, info.pitch_mm):
             face = FaceGeometry(info.rows, info.cols, info.pitch_mm, face.area_ratio,
-                                face.compliant_modulus_kpa, face.compliant_thickness_mm)
+                                face.compliant_modulus_kpa, face.compliant_thickness_mm, face.hinge_mm)
         self._face = face
         self._films = films
         self._phantom = phantom
         if not (isinstance(supersample, int) and 1 <= supersample <= 16):
             raise InvalidValueError(f"supersample must be an integer in 1..16, got {supersample!r}")
         self._supersample = supersample
-        self._coupling = _positive("coupling", coupling, allow_zero=True)
         self._film_mismatch = _positive("film_mismatch", film_mismatch, allow_zero=True)
         self._tau_mismatch = _positive("tau_mismatch", tau_mismatch, allow_zero=True)
         for name, v in (("film_mismatch", film_mismatch), ("tau_mismatch", tau_mismatch)):
@@ -146,6 +146,12 @@ class TissueSimulator:
                              np.array([1.0, -tau / (tau + dt)])) for g, tau in phantom.prony)
         self._prony_zi = np.zeros((len(self._prony), 1))
         spread = np.clip(np.random.default_rng(device_serial).standard_normal((2, *info.shape)), -3.0, 3.0)
+        # the jaw encoder's own error: a fixed offset of the instance, within the device file's stated
+        # standard uncertainty (the pipeline's thickness uncertainty is checked against it)
+        self._encoder_sd_mm = _positive("encoder_sd_mm", 0.0 if encoder_sd_mm is None else encoder_sd_mm,
+                                        allow_zero=True)
+        self._gap_bias_mm = self._encoder_sd_mm * float(
+            np.clip(np.random.default_rng(device_serial + 1).standard_normal(), -3.0, 3.0))
         self._film_gain = 1.0 + self._film_mismatch * spread[0]
         self._film_tau_s = films.tau_s * (1.0 + self._tau_mismatch * spread[1])
         self._volts_per_n = films.volts_per_newton((info.rows, info.cols)) * self._film_gain
@@ -161,6 +167,17 @@ class TissueSimulator:
         self._last_gap_mm = float(phantom.thickness_mm)
         self._last_gaps: np.ndarray | None = None
         self.set_position(*position_mm)
+
+    @classmethod
+    def for_device(cls, phantom: Phantom, device_file=None, info: DeviceInfo | None = None,
+                   **settings) -> TissueSimulator:
+        """A simulator of the device a device file describes (None: the shipped one): its ADC, films,
+        pitch and face (pillars, annuli); ``info`` may give it another shape or rate."""
+        config = defaults.device_config(None if device_file is None else str(device_file))
+        info = defaults.device_info_like(info, device_file)
+        films = settings.pop("films", None) or FilmModel.from_device(config)
+        settings.setdefault("encoder_sd_mm", config.gap_sd_mm)
+        return cls(phantom, info, films=films, face=face_of(config, info), **settings)
 
     # --- the FrameGenerator protocol ------------------------------------------------
 
@@ -183,10 +200,6 @@ class TissueSimulator:
         np.rint(counts, out=counts)
         np.clip(counts, INT16_MIN, INT16_MAX, out=counts)
         return counts.astype(np.int16)
-
-    @property
-    def coupling(self) -> float:
-        return self._coupling
 
     @property
     def face(self) -> FaceGeometry:
@@ -254,7 +267,8 @@ class TissueSimulator:
         if not (math.isfinite(x_mm) and math.isfinite(y_mm)):
             raise InvalidValueError(f"position must be finite, got ({x_mm!r}, {y_mm!r})")
         field = taxel_field(self._phantom, self._info, x_mm, y_mm, self._supersample)
-        loads = TissueLoads(self._phantom, self._info, self._face, x_mm, y_mm, self._coupling)
+        loads = TissueLoads(self._phantom, self._info, self._face, x_mm, y_mm)
+        loads.prepare(self._max_force_n())  # solved here, in the caller's thread, not in generate()
         with self._lock:
             self._position = (x_mm, y_mm)
             self._field = field
@@ -389,20 +403,21 @@ class TissueSimulator:
         rate = self._info.sample_rate_hz
         stroke = self._profile.open_stroke_mm
         if index is None:
-            return self._loads.jaw_gap_mm(jaw_force, self._profile.opening(k / rate), stroke)
+            return self._loads.jaw_gap_mm(jaw_force, self._profile.opening(k / rate), stroke) + self._gap_bias_mm
         if self._gap_table is None:
             table = self._jaw_table[2]
             self._gap_table = self._loads.jaw_gap_mm(
-                table, self._profile.opening(np.arange(table.size) / rate), stroke)
+                table, self._profile.opening(np.arange(table.size) / rate), stroke) + self._gap_bias_mm
         return self._gap_table[index]
 
     def with_settings(self, **changes) -> TissueSimulator:
         """A fresh simulator (frame 0) with the same settings except ``changes``."""
         settings = {
             "info": self._base_info, "films": self._films, "face": self._face, "profile": self._profile,
-            "position_mm": self._position, "seed": self._seed, "coupling": self._coupling,
+            "position_mm": self._position, "seed": self._seed,
             "film_mismatch": self._film_mismatch, "tau_mismatch": self._tau_mismatch,
             "device_serial": self._device_serial, "supersample": self._supersample,
+            "encoder_sd_mm": self._encoder_sd_mm,
         }
         settings.update(changes)
         phantom = settings.pop("phantom", self._phantom)
@@ -411,14 +426,14 @@ class TissueSimulator:
 
 def tissue_generator(name_or_path, info: DeviceInfo | None = None, *, seed: int = 0,
                      position_mm: tuple[float, float] | None = None,
-                     profile: GraspProfile | None = None, **settings) -> TissueSimulator:
+                     profile: GraspProfile | None = None, device_file=None, **settings) -> TissueSimulator:
     """A ``TissueSimulator`` for a shipped phantom name or a phantom file (the emulator's hook).
 
-    The device is the shipped device file's (ADC scale, pitch, films), with the
-    rows, cols and rate of ``info`` when given. Without ``profile`` it holds and
-    vibrates for ever at 10 Hz (streaming mode); without ``position_mm`` the jaw
-    sits at the middle of the phantom.
+    The device is the device file's (the shipped one by default: ADC scale, pitch,
+    films, face), with the rows, cols and rate of ``info`` when given. Without
+    ``profile`` it holds and vibrates for ever at 10 Hz (streaming mode); without
+    ``position_mm`` the jaw sits at the middle of the phantom.
     """
     phantom = load_phantom(name_or_path)
-    return TissueSimulator(phantom, defaults.device_info_like(info), seed=seed, position_mm=position_mm,
-                           profile=profile or GraspProfile.hold_and_vibrate(), **settings)
+    return TissueSimulator.for_device(phantom, device_file, info, seed=seed, position_mm=position_mm,
+                                      profile=profile or GraspProfile.hold_and_vibrate(), **settings)

@@ -12,11 +12,15 @@ A phantom file (``resources/tissues/*.toml``) has exactly these keys::
     center_mm = [20.0, 5.0]
     radius_mm = 3.0              # disc
     modulus_kpa = 60.0
+    depth_mm = 0.0               # optional: from the sensor face to the inclusion's top (0: at the surface)
+    height_mm = 2.0              # optional: its height (default: on to the far side of the sheet)
     # ellipse: semi_axes_mm = [a, b], angle_deg (optional, default 0)
     # vessel: width_mm, angle_deg (optional, default 0), pulse_hz, pulse_kpa (optional)
+    # sphere: radius_mm (its height is its diameter)
 
 Tissue coordinates run from (0, 0) to ``size_mm``; outside that rectangle there
-is no tissue (``modulus_at`` gives NaN). Inclusions are painted in file order:
+is no tissue (``modulus_at`` gives NaN). Depth runs from the tissue's surface on
+the sensor face (0) to the far surface (``thickness_mm``), on the other jaw. Inclusions are painted in file order:
 where two overlap, the later one wins. A pulsing vessel's modulus swings between
 ``modulus_kpa`` (diastole) and ``modulus_kpa + pulse_kpa`` (systole) as
 ``modulus_kpa + pulse_kpa * (1 + sin(2 pi pulse_hz t)) / 2``.
@@ -24,6 +28,7 @@ where two overlap, the later one wins. A pulsing vessel's modulus swings between
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,6 +53,17 @@ class Inclusion:
     modulus_kpa: float
     pulse_hz: float = 0.0
     pulse_kpa: float = 0.0
+    depth_mm: float = 0.0  # from the sensor face to the inclusion's top
+    height_mm: float = math.inf  # its height (a prism; a sphere's own height is its diameter)
+
+    @property
+    def bottom_mm(self) -> float:
+        """Depth of the inclusion's far side (inf: through the sheet)."""
+        return self.depth_mm + self.height_mm
+
+    @property
+    def at_surface(self) -> bool:
+        return self.depth_mm == 0.0
 
     @property
     def pulsing(self) -> bool:
@@ -57,9 +73,13 @@ class Inclusion:
         return (np.asarray(x_mm, dtype=float) - self.center_mm[0],
                 np.asarray(y_mm, dtype=float) - self.center_mm[1])
 
-    def contains(self, x_mm, y_mm) -> np.ndarray:
-        """Boolean mask of the points (broadcast x, y) inside this inclusion."""
-        return self.shape.contains(*self._offsets(x_mm, y_mm))
+    def contains(self, x_mm, y_mm, depth_mm=None) -> np.ndarray:
+        """Boolean mask of the points (broadcast x, y, depth) inside this inclusion; without a depth,
+        inside its outline (what a mark on the tissue is scored against)."""
+        if depth_mm is None:
+            return self.shape.contains(*self._offsets(x_mm, y_mm))
+        dx, dy = self._offsets(x_mm, y_mm)
+        return self.shape.contains_at(dx, dy, np.asarray(depth_mm, dtype=float) - self.depth_mm, self.height_mm)
 
     def centre_distance_mm(self, x_mm, y_mm) -> np.ndarray:
         """Distance from points to the inclusion's centre (to a vessel's axis line)."""
@@ -110,21 +130,30 @@ class Phantom:
         y = np.asarray(y_mm, dtype=float)
         return (x >= 0) & (x <= self.size_mm[0]) & (y >= 0) & (y <= self.size_mm[1])
 
-    def paint(self, x_mm, y_mm) -> np.ndarray:
-        """Index of what lies at each point: the topmost inclusion, BACKGROUND or OUTSIDE (int16)."""
-        x, y = np.broadcast_arrays(np.asarray(x_mm, dtype=float), np.asarray(y_mm, dtype=float))
-        index = np.where(self.contains(x, y), BACKGROUND, OUTSIDE).astype(np.int16)
+    def paint(self, x_mm, y_mm, depth_mm=0.0) -> np.ndarray:
+        """Index of what lies at each point (at ``depth_mm`` from the sensor face; 0: the surface on the
+        face): the topmost inclusion, BACKGROUND or OUTSIDE (int16)."""
+        x, y, z = np.broadcast_arrays(np.asarray(x_mm, dtype=float), np.asarray(y_mm, dtype=float),
+                                      np.asarray(depth_mm, dtype=float))
+        index = np.where(self.contains(x, y) & (z >= 0) & (z <= self.thickness_mm),
+                         BACKGROUND, OUTSIDE).astype(np.int16)
         on = index == BACKGROUND
         for i, inc in enumerate(self.inclusions):
-            index[on & inc.contains(x, y)] = i
+            index[on & inc.contains(x, y, z)] = i
         return index
 
-    def modulus_at(self, x_mm, y_mm, t_s=0.0) -> np.ndarray:
-        """Young's modulus (kPa) at points (x, y) and times t, broadcast together; NaN off the tissue."""
-        x, y, t = np.broadcast_arrays(
-            np.asarray(x_mm, dtype=float), np.asarray(y_mm, dtype=float), np.asarray(t_s, dtype=float)
-        )
-        index = self.paint(x, y)
+    @property
+    def buried(self) -> tuple[Inclusion, ...]:
+        """The inclusions that do not reach the surface on the sensor face."""
+        return tuple(inc for inc in self.inclusions if not inc.at_surface)
+
+    def modulus_at(self, x_mm, y_mm, t_s=0.0, depth_mm=0.0) -> np.ndarray:
+        """Young's modulus (kPa) at points (x, y, depth from the sensor face) and times t, broadcast
+        together; NaN off the tissue. Depth 0 is the surface the pillars press."""
+        x, y, t, z = np.broadcast_arrays(
+            np.asarray(x_mm, dtype=float), np.asarray(y_mm, dtype=float), np.asarray(t_s, dtype=float),
+            np.asarray(depth_mm, dtype=float))
+        index = self.paint(x, y, z)
         out = np.where(index == OUTSIDE, np.nan, self.modulus_kpa)
         for i, inc in enumerate(self.inclusions):
             hit = index == i
@@ -163,14 +192,23 @@ def resolve_phantom_path(name_or_path: str | Path) -> Path:
 
 def _inclusion_table(shape: type[InclusionShape]) -> Table:
     pulse = {"pulse_hz": _NON_NEGATIVE_HZ, "pulse_kpa": _NON_NEGATIVE_KPA} if shape.pulses else {}
+    height = {} if _fixed_height(shape) else {"height_mm": _HEIGHT_MM}
     return Table({"shape": Text(), "center_mm": Pair(-MAX_MAGNITUDE, MAX_MAGNITUDE, unit="mm"),
-                  "modulus_kpa": _POSITIVE_KPA, **shape.fields, **pulse}, closed=True, name=f"a {shape.name}")
+                  "modulus_kpa": _POSITIVE_KPA, "depth_mm": _DEPTH_MM, **height, **shape.fields, **pulse},
+                 closed=True, name=f"a {shape.name}")
+
+
+def _fixed_height(shape: type[InclusionShape]) -> bool:
+    """Whether the shape fixes its own height (a sphere), so a phantom may not give ``height_mm``."""
+    return shape.own_height_mm is not InclusionShape.own_height_mm
 
 
 STIFFENING_MODELS = ("", "neo-hookean")
 _POSITIVE_KPA = Number(0.0, MAX_MAGNITUDE, lo_open=True, unit="kPa")
 _NON_NEGATIVE_HZ = Number(0.0, MAX_MAGNITUDE, unit="Hz", default=0.0)
 _NON_NEGATIVE_KPA = Number(0.0, MAX_MAGNITUDE, unit="kPa", default=0.0)
+_DEPTH_MM = Number(0.0, MAX_MAGNITUDE, unit="mm", default=0.0)
+_HEIGHT_MM = Number(0.0, MAX_MAGNITUDE, lo_open=True, unit="mm", default=None)
 TISSUE_FILE = FileSchema("tissue file", {
     "name": Text(),
     "description": Text(default=""),
@@ -192,13 +230,30 @@ def load_phantom(name_or_path: str | Path) -> Phantom:
     return parse_phantom(read_toml(path, TISSUE_FILE.kind), source=str(path))
 
 
+def _inclusion(t, i: int, doc) -> Inclusion:
+    """One ``[[inclusions]]`` table as an Inclusion, its depth and height checked against the sheet."""
+    shape = SHAPES[t["shape"]].from_table(t)
+    thickness = doc["thickness_mm"]
+    depth = t["depth_mm"]
+    own = shape.own_height_mm()
+    height = own if own is not None else t.get("height_mm")
+    where = t
+    if depth >= thickness:
+        where.out_of_range("depth_mm", f"must be less than the sheet's thickness_mm ({thickness:g} mm)", depth)
+    if height is None:
+        height = thickness - depth  # on to the far side of the sheet (the only kind there was before depths)
+    elif depth + height > thickness * (1 + 1e-9):
+        key = "radius_mm" if own is not None else "height_mm"
+        where.out_of_range(key, f"puts the inclusion's far side at {depth + height:g} mm, "
+                                f"beyond the sheet's thickness_mm ({thickness:g} mm)", t[key])
+    return Inclusion(shape, t["center_mm"], t["modulus_kpa"], t.get("pulse_hz", 0.0), t.get("pulse_kpa", 0.0),
+                     depth, height)
+
+
 def parse_phantom(data: dict, source: str = "<phantom>") -> Phantom:
     """Validate a phantom's TOML table; every problem raises one line naming the key."""
     doc = TISSUE_FILE.check(data, source)
-    inclusions = tuple(
-        Inclusion(SHAPES[t["shape"]].from_table(t), t["center_mm"], t["modulus_kpa"],
-                  t.get("pulse_hz", 0.0), t.get("pulse_kpa", 0.0))
-        for t in doc["inclusions"])
+    inclusions = tuple(_inclusion(t, i, doc) for i, t in enumerate(doc["inclusions"]))
     return Phantom(doc["name"], doc["thickness_mm"], doc["size_mm"], doc["modulus_kpa"], inclusions,
                    doc["description"], source, stiffening=doc["stiffening"] or None,
                    prony=tuple((b["g"], b["tau_s"]) for b in doc["prony"]))

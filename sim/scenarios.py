@@ -268,11 +268,13 @@ class TrainingSession:
             raise InvalidValueError(f"mark index {index} does not exist (there are {len(self._marks)})")
         del self._marks[index]
 
-    def simulator(self, info=None, *, seed: int = 0, **settings):
-        """A ``TissueSimulator`` for this scenario's phantom at its grasp force (vibrating by a quarter of it)."""
+    def simulator(self, info=None, *, seed: int = 0, device_file=None, **settings):
+        """A ``TissueSimulator`` of the device file's device (None: the shipped one) for this scenario's
+        phantom at its grasp force (vibrating by a quarter of it)."""
         force = self.scenario.grasp_force_n
         profile = settings.pop("profile", None) or GraspProfile(target_force_n=force, vibration_n=0.25 * force)
-        return TissueSimulator(self.scenario.phantom, info, seed=seed, profile=profile, **settings)
+        return TissueSimulator.for_device(self.scenario.phantom, device_file, info, seed=seed, profile=profile,
+                                          **settings)
 
     def reveal(self) -> Score:
         """Stop the clock and score the marks."""

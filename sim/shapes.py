@@ -3,7 +3,8 @@
 A shape knows its own keys in a phantom file's ``[[inclusions]]`` table, which
 points lie inside it, and how far a point is from its centre and its edge (for
 scoring a trainee's marks). Coordinates are relative to the inclusion's centre
-(mm). A new shape is one class here, decorated with ``@inclusion_shape``; a name
+(mm). Laterally a shape is its outline on the face; through the tissue it is a
+prism of its own height (``contains_at``) unless it says otherwise (a sphere). A new shape is one class here, decorated with ``@inclusion_shape``; a name
 not registered is an error where a phantom file names it, never a fallback.
 """
 
@@ -45,8 +46,16 @@ class InclusionShape:
         return cls(**{key: table[key] for key in cls.fields})
 
     def contains(self, dx_mm, dy_mm) -> np.ndarray:
-        """Boolean mask of the points (offsets from the centre, broadcast) inside the shape."""
+        """Boolean mask of the points (offsets from the centre, broadcast) inside the shape's outline."""
         raise NotImplementedError
+
+    def contains_at(self, dx_mm, dy_mm, below_top_mm, height_mm: float) -> np.ndarray:
+        """Points inside the solid: the outline as a prism ``height_mm`` deep from its top (the face side)."""
+        return self.contains(dx_mm, dy_mm) & (below_top_mm >= 0.0) & (below_top_mm <= height_mm)
+
+    def own_height_mm(self) -> float | None:
+        """The solid's height when the shape fixes it (a sphere's diameter), else None (``height_mm``)."""
+        return None
 
     def centre_distance_mm(self, dx_mm, dy_mm) -> np.ndarray:
         """Distance from points to the shape's centre (to its axis, for an elongated one)."""
@@ -138,3 +147,30 @@ class Vessel(InclusionShape):
     @property
     def extent_mm(self) -> float:
         return self.width_mm / 2
+
+
+@inclusion_shape
+@dataclass(frozen=True)
+class Sphere(InclusionShape):
+    """A ball of ``radius_mm``: its outline is the disc it projects, its top ``depth_mm`` above the face."""
+
+    name: ClassVar[str] = "sphere"
+    fields: ClassVar[dict[str, Field]] = {"radius_mm": POSITIVE_MM}
+    radius_mm: float
+
+    def contains(self, dx_mm, dy_mm) -> np.ndarray:
+        return dx_mm * dx_mm + dy_mm * dy_mm <= self.radius_mm**2
+
+    def contains_at(self, dx_mm, dy_mm, below_top_mm, height_mm: float) -> np.ndarray:
+        dz = np.asarray(below_top_mm, dtype=float) - self.radius_mm
+        return dx_mm * dx_mm + dy_mm * dy_mm + dz * dz <= self.radius_mm**2
+
+    def own_height_mm(self) -> float | None:
+        return 2.0 * self.radius_mm
+
+    def edge_distance_mm(self, dx_mm, dy_mm) -> np.ndarray:
+        return np.maximum(self.centre_distance_mm(dx_mm, dy_mm) - self.radius_mm, 0.0)
+
+    @property
+    def extent_mm(self) -> float:
+        return self.radius_mm

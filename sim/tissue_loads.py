@@ -1,9 +1,10 @@
 """Film loads per newton of jaw force, from the contact model, cached per phantom and jaw position.
 
-``TissueLoads`` samples the phantom on the contact model's cells under the jaw
-(``sim.contact``), solves once per position (and per pulse level of a pulsing
-vessel, per load level of strain-stiffening tissue) and keeps the answers, so a
-grasp held in one place costs one sparse solve (about 10 ms for 16 x 8 taxels),
+``TissueLoads`` puts the contact model (``sim.contact.JawContact``: the taxel
+cells and the 3D layer) at one jaw position, solves once per position (and per
+pulse level of a pulsing vessel, per load level of strain-stiffening tissue) and
+keeps the answers, so a grasp held in one place costs one factorisation of the
+layer (a fraction of a second for 16 x 8 taxels, benchmarks/bench_contact.py),
 not one per frame.
 
 Strain stiffening (a phantom with ``stiffening = "neo-hookean"``): the films see
@@ -25,17 +26,13 @@ from __future__ import annotations
 import numpy as np
 
 from devices.types import DeviceInfo
-from sim.contact import FaceGeometry, cell_centres_mm, solve_contact
+from sim.contact import FaceGeometry, jaw_contact
 from sim.phantoms import Phantom
 
 PULSE_LEVELS = 9  # solves across a vessel's pulse (linear interpolation between them)
-LOAD_LEVELS = 33  # solves across the load of strain-stiffening tissue
+LOAD_LEVELS = 33  # load levels of strain-stiffening tissue (the split interpolated between SCALE_LEVELS)
+SCALE_LEVELS = 9  # solves across the tangent modulus's range, interpolated in its logarithm
 MIN_STRETCH = 0.2  # the neo-Hookean stretch is not followed below this (80 % compression)
-
-
-def cells_per_taxel(info: DeviceInfo) -> int:
-    """4 x 4 cells a taxel (converged to 0.1 %, docs/simulator.md), fewer on large arrays."""
-    return max(1, min(4, 256 // max(info.rows, info.cols)))
 
 
 def neo_hookean_stretch(stress_over_modulus) -> np.ndarray:
@@ -56,47 +53,48 @@ def neo_hookean_stretch(stress_over_modulus) -> np.ndarray:
 class TissueLoads:
     """Per-taxel (rigid, total) film force per newton of jaw force on one phantom at one position."""
 
-    def __init__(self, phantom: Phantom, info: DeviceInfo, face: FaceGeometry,
-                 x_mm: float, y_mm: float, coupling: float = 1.0) -> None:
-        self.phantom, self.face, self.coupling = phantom, face, float(coupling)
-        n = cells_per_taxel(info)
-        x, y = cell_centres_mm(info.rows, info.cols, info.pitch_mm, n, x_mm, y_mm)
-        self._x, self._y = np.meshgrid(x, y, indexing="ij")
-        self._cell_area_mm2 = (info.pitch_mm / n) ** 2
-        index = phantom.paint(self._x, self._y)
+    def __init__(self, phantom: Phantom, info: DeviceInfo, face: FaceGeometry, x_mm: float, y_mm: float) -> None:
+        self.phantom, self.face = phantom, face
+        self._contact = jaw_contact(phantom, face, (float(x_mm), float(y_mm)))
         self._pulsing = [(i, inc) for i, inc in enumerate(phantom.inclusions)
-                         if inc.pulsing and (index == i).any()]
-        self._index = index
-        base = phantom.modulus_at(self._x, self._y, 0.0)
-        for i, inc in self._pulsing:  # diastole: the pulse's low end
-            base[index == i] = inc.modulus_kpa
-        self.base_modulus_kpa = np.nan_to_num(base, nan=0.0)
+                         if inc.pulsing and self._contact.touches(i)]
         self._cache: dict[tuple, np.ndarray] = {}
         self._stiffening_table: tuple[np.ndarray, np.ndarray] | None = None
-        self._contact: tuple[float, float] | None = None  # (contact area mm^2, mean modulus kPa)
+        self._area: tuple[float, float] | None = None  # (contact area mm^2, mean modulus kPa)
 
     @property
     def on_tissue(self) -> bool:
-        return bool((self.base_modulus_kpa > 0).any())
+        return self._contact.on_tissue
 
-    def _solve(self, modulus: np.ndarray, key: tuple) -> np.ndarray:
+    def prepare(self, max_force_n: float) -> None:
+        """Solve now what frames at this position will need (the layer's factorisation is the cost), so
+        that the first ``generate`` after a move does not stall the stream; then let the factorisation go."""
+        self.unit()
+        if self._pulsing:
+            self.pulsing_units(np.zeros(1))
+        if self.phantom.stiffening is not None:
+            self.stiffened_film_forces(np.zeros(1), max_force_n)
+        for g, _tau in self.phantom.prony:
+            self.unit(1.0 + g)
+        self._contact.release()
+
+    def _solve(self, table: np.ndarray, scale: float, key: tuple) -> np.ndarray:
         got = self._cache.get(key)
         if got is None:
-            got = solve_contact(modulus, self.phantom.thickness_mm, self.face, self.coupling).unit_loads()
+            got = self._contact.solve(table, scale).unit_loads()
+            got.flags.writeable = False  # shared with other simulators of the same contact
             self._cache[key] = got
         return got
 
     def unit(self, scale: float = 1.0) -> np.ndarray:
         """``(rows, cols, 2)`` film newtons per jaw newton with the moduli scaled by ``scale``."""
-        return self._solve(self.base_modulus_kpa * scale, ("unit", round(float(scale), 12)))
+        return self._solve(self._contact.base_table(), scale, ("unit", round(float(scale), 12)))
 
     def stretch(self, jaw_force_n) -> np.ndarray:
         """The tissue's stretch lambda (1 unloaded) at jaw forces F: neo-Hookean under F over the contact area."""
-        if self._contact is None:
-            on = self.base_modulus_kpa > 0
-            self._contact = (float(on.sum() * self._cell_area_mm2),
-                             float(self.base_modulus_kpa[on].mean()) if on.any() else 0.0)
-        area_mm2, mean_e_kpa = self._contact
+        if self._area is None:
+            self._area = self._contact.contact_area_and_modulus()
+        area_mm2, mean_e_kpa = self._area
         if area_mm2 == 0:
             return np.ones(np.shape(jaw_force_n))
         stress_kpa = np.maximum(np.asarray(jaw_force_n, dtype=float), 0.0) / area_mm2 * 1e3  # N/mm^2 -> kPa
@@ -117,15 +115,27 @@ class TissueLoads:
         for i, inc in self._pulsing:
             table = np.empty((PULSE_LEVELS, *base.shape))
             for k, level in enumerate(levels):
-                modulus = self.base_modulus_kpa.copy()
-                modulus[self._index == i] = inc.modulus_kpa + level * inc.pulse_kpa
-                table[k] = self._solve(modulus, ("pulse", i, k)) - base
+                moduli = self._contact.base_table()
+                moduli[i] = inc.modulus_kpa + level * inc.pulse_kpa
+                table[k] = self._solve(moduli, 1.0, ("pulse", i, k)) - base
             wave = 0.5 * (1.0 + np.sin(2 * np.pi * inc.pulse_hz * np.asarray(t_s, dtype=float)))
             pos = wave * (PULSE_LEVELS - 1)
             lo = np.minimum(pos.astype(int), PULSE_LEVELS - 2)
             frac = (pos - lo)[:, None, None, None]
             out += table[lo] * (1 - frac) + table[lo + 1] * frac
         return out
+
+    def _scaled_units(self, scales: np.ndarray) -> np.ndarray:
+        """Unit loads at many modulus scales: solved at SCALE_LEVELS of them, interpolated in ln(scale)."""
+        lo, hi = float(scales.min()), float(scales.max())
+        if hi <= lo * (1 + 1e-9):
+            return np.stack([self.unit(lo)] * scales.size)
+        levels = np.geomspace(lo, hi, SCALE_LEVELS)
+        solved = np.stack([self.unit(s) for s in levels])
+        pos = np.interp(np.log(scales), np.log(levels), np.arange(SCALE_LEVELS))
+        i = np.minimum(pos.astype(int), SCALE_LEVELS - 2)
+        frac = (pos - i)[:, None, None, None]
+        return solved[i] * (1 - frac) + solved[i + 1] * frac
 
     def stiffened_film_forces(self, jaw_force_n: np.ndarray, max_force_n: float) -> np.ndarray:
         """``(m, rows, cols, 2)`` film forces (N) of neo-Hookean tissue at jaw forces F (quasi-static)."""
@@ -134,7 +144,7 @@ class TissueLoads:
             forces = np.linspace(0.0, top, LOAD_LEVELS)
             lam = self.stretch(forces)
             tangent = (1.0 + 2.0 * lam**-3) / 3.0
-            units = np.stack([self.unit(f) for f in tangent])
+            units = self._scaled_units(tangent)
             # cumulative trapezoid of the tangent split over the load
             steps = 0.5 * (units[1:] + units[:-1]) * np.diff(forces)[:, None, None, None]
             integral = np.concatenate([np.zeros((1, *units.shape[1:])), np.cumsum(steps, axis=0)])

@@ -66,6 +66,7 @@ def run(args) -> int:
         print(f"  cannot be known: {result['unknown']}")
     if result.get("thickness"):
         print(f"{result['thickness']['text']} (the moduli are for tissue this thick)")
+    print(f"thickness law: {result['thickness_law']['summary']}")
     grid = {(t["row"], t["col"]): t for t in result["taxels"]}
     print("median modulus, kPa (rows along the jaw; '-' no reading, '~' in contact, too little load to read, "
           "'<' softer, '>' stiffer):")

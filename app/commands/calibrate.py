@@ -45,11 +45,12 @@ def run(args) -> int:
     print(f"calibration data: {data.path} ({len(data.samples)} samples)")
     print(f"area ratio A = {data.area_ratio:g}, E_c = {data.compliant_modulus_kpa:g} kPa, "
           f"T_s = {data.tissue_thickness_mm:g} mm")
-    print(f"s = {fit.s_per_kpa:.5g} +/- {fit.s_per_kpa_se:.2g} /kPa "
-          f"(implies T_c = {fit.implied_compliant_thickness_mm:.3g} mm)")
+    print(f"s = {fit.s_per_kpa:.5g} +/- {fit.s_per_kpa_se:.2g} /kPa")
+    print(f"thickness law: {fit.thickness_law.describe()}")
     print(f"kappa = {fit.flexibility:.4g} {kappa_se} (bounds {data.flexibility_bounds[0]:g}"
           f"..{data.flexibility_bounds[1]:g}), correlation {fit.correlation:.2f}")
-    print(f"chi2 = {fit.chi2:.3g} on {fit.dof} dof, RMS ratio error = {fit.rms_ratio_error:.4f}")
+    print(f"chi2 = {fit.chi2:.3g} on {fit.dof} dof, RMS ratio error = {fit.rms_ratio_error:.4f}, "
+          f"scatter per dof = {fit.ratio_scatter:.4f}")
     lo, hi = fit.modulus_range_kpa
     print(f"measurable range: {lo:.4g} - {hi:.4g} kPa (ratio {fit.curve.ratio_range[0]:.4f} - "
           f"{fit.curve.ratio_range[1]:.4f})")

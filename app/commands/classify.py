@@ -64,7 +64,8 @@ def run(args) -> int:
         se = np.broadcast_to(np.array(args.ratio_se), ratio.shape)
     curve = load_calibration(args.calibration)
     classes = load_classes(args.classes)
-    thickness = curve.uncertainty.reference_thickness_mm if args.thickness_mm is None else args.thickness_mm
+    law = curve.thickness_law
+    thickness = law.reference_thickness_mm if args.thickness_mm is None else args.thickness_mm
     est = read_modulus(curve, ratio, se, thickness_mm=thickness, thickness_sd_mm=args.thickness_sd_mm)
     cls = classes.classify(est.modulus_kpa, est.flag)
     rows = [
@@ -76,6 +77,8 @@ def run(args) -> int:
             "class": classes.name(int(c)),
             "flag": Flag(int(f)).text,
             "extrapolated": bool(x),
+            "thickness_mm": thickness,
+            "thickness_law": law.kind,
         }
         for r, m, lo, hi, c, f, x in zip(ratio, est.modulus_kpa, est.lo_kpa, est.hi_kpa, cls, est.flag,
                                          est.extrapolated, strict=True)
@@ -85,8 +88,9 @@ def run(args) -> int:
         return 0
     lo_e, hi_e = curve.modulus_range_kpa
     print(f"calibration: {curve.source or args.calibration} (measurable {lo_e:.4g} - {hi_e:.4g} kPa at "
-          f"{curve.uncertainty.reference_thickness_mm:g} mm); tissue {thickness:g} +- {args.thickness_sd_mm:g} mm; "
+          f"{law.reference_thickness_mm:g} mm); tissue {thickness:g} +- {args.thickness_sd_mm:g} mm; "
           "intervals 95 %, with the calibration's uncertainty")
+    print(f"thickness law: {law.describe()}")
     print(f"{'ratio':>7} {'modulus kPa':>12} {'interval kPa':>21}  class")
     for row in rows:
         if row["flag"]:

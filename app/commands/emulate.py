@@ -41,8 +41,8 @@ def register(sub) -> None:
             "Create a pseudo-terminal, link its device path at --link and stream wire protocol v1 "
             "in real time (HELLO first and twice a second, then FRAMEs, and with the simulator JAW "
             "packets of the simulated jaw gap) of a calm, plausible sensor: "
-            "the tissue simulator grasping a tissue (default: healthy liver, at the phantom's "
-            "middle) in repeating grasps of --force-n newtons (a few newtons: no overforce unless "
+            "the tissue simulator grasping a tissue (default: healthy liver, liver-with-tumour "
+            "at (45, 15) mm, clear of its tumour) in repeating grasps of --force-n newtons (a few newtons: no overforce unless "
             "asked for), or with --synthetic the protocol's test pattern. Runs until Ctrl-C or "
             "--duration. Faults can be injected for tests and demos."
         ),
@@ -58,9 +58,10 @@ def register(sub) -> None:
     p.add_argument("--rate", type=_rate, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
     p.add_argument("--tissue", default=None, metavar="NAME|FILE",
                    help="the shipped phantom NAME or phantom FILE the simulated jaw grasps "
-                        "(default liver-with-tumour, whose middle is healthy liver)")
+                        "(default liver-with-tumour, grasped in healthy liver)")
     p.add_argument("--position-mm", type=_position, nargs=2, default=None, metavar=("X", "Y"),
-                   help="jaw centre in tissue coordinates, mm (default: the phantom's middle)")
+                   help="jaw centre in tissue coordinates, mm (default: the phantom's middle; for the "
+                        "default tissue (45, 15), clear of its tumour)")
     p.add_argument("--force-n", type=_force, default=DEFAULT_FORCE_N, metavar="F",
                    help=f"grasp force of the jaw, 0..{MAX_FORCE_N:g} N (default {DEFAULT_FORCE_N:g}; "
                         "the overforce alarm is at 12 N)")
@@ -104,7 +105,7 @@ def _generator(args, info):
         per_count_n = float(device_config().newtons_per_count[..., 1].mean())
         amplitude = args.force_n / info.taxels / per_count_n
         return SyntheticGenerator(info, amplitude_counts=min(amplitude, 30000.0), seed=args.seed)
-    from app.choices import DEFAULT_TISSUE
+    from app.choices import DEFAULT_TISSUE, DEFAULT_TISSUE_POSITION_MM
     from sim.forward import tissue_generator
     from sim.grasp import GraspProfile
 
@@ -114,6 +115,8 @@ def _generator(args, info):
         profile = GraspProfile(target_force_n=args.force_n, vibration_n=args.vibration_n)
     name = args.tissue or DEFAULT_TISSUE
     position = None if args.position_mm is None else tuple(args.position_mm)
+    if position is None and args.tissue is None:
+        position = DEFAULT_TISSUE_POSITION_MM
     simulator = tissue_generator(name, info, seed=args.seed, position_mm=position, profile=profile)
     if not simulator.contact().any():
         x, y = simulator.position_mm

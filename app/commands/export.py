@@ -105,7 +105,7 @@ def _windows(rec, f, progress) -> int:
     names = pipeline.classes.names
     w = csv.writer(f, lineterminator="\n")
     w.writerow(["t_s", "device_time_s", "row", "col", "contact", "rigid_force_n", "total_force_n", "force_ratio",
-                "modulus_kpa", "lo_kpa", "hi_kpa", "class", "flag", "held_age_s", "thickness_mm"])
+                "modulus_kpa", "lo_kpa", "hi_kpa", "class", "flag", "held_age_s", "thickness_mm", "apparent"])
     rows, cols = pipeline.device.rows, pipeline.device.cols
     rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     n = 0
@@ -122,7 +122,9 @@ def _windows(rec, f, progress) -> int:
                 ["" if k == NO_CLASS else names[k] for k in klass.tolist()],
                 [Flag(int(x)).text for x in flags.tolist()], _fmt(m.held_age_s), strict=True)
             thickness = "" if m.thickness is None else f"{m.thickness.mm:.4g}"
-            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row, thickness] for row in cols_out)
+            apparent = np.asarray(m.apparent).ravel().astype(int).tolist()
+            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row, thickness, a]
+                        for row, a in zip(cols_out, apparent, strict=True))
             n += rows * cols
         progress(float(t_s[-1]) / duration)
     return n

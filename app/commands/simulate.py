@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from pathlib import Path
 
 from app.commands._common import finite_arg, seed_arg, stop_on_signal
 from app.commands._logtools import metadata_args
@@ -44,6 +45,12 @@ def register(sub) -> None:
     p.add_argument("--vibration-n", type=_force, default=1.5, metavar="A",
                    help="10 Hz vibration amplitude during the hold, N (default 1.5; 0 for none)")
     p.add_argument("--hold", action="store_true", help="close once and hold (vibrating) instead of cycling")
+    p.add_argument("--device-file", default=None, metavar="FILE",
+                   help="simulate the device this device file describes: its array, ADC, films and face "
+                        "(pitch, pillars, annuli); default the shipped 16x8 device")
+    p.add_argument("--calibration", default=None, metavar="FILE",
+                   help="calibration the log's alerts use and embed (default: the shipped one for the "
+                        "shipped device; none for another device file)")
     metadata_args(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a line")
     p.set_defaults(handler=run)
@@ -77,24 +84,31 @@ def _run(args, stop) -> int:
         profile = GraspProfile.hold_and_vibrate(target_force_n=args.force_n, vibration_n=args.vibration_n)
     else:
         profile = GraspProfile(target_force_n=args.force_n, vibration_n=args.vibration_n)
-    info, films = defaults.device()
     x_mm, y_mm = args.position_mm
-    simulator = TissueSimulator(phantom, info, films=films, profile=profile, seed=args.seed,
-                                position_mm=(x_mm, y_mm))
+    device_path = defaults.device_path() if args.device_file is None else Path(args.device_file)
+    config = defaults.device_config(args.device_file)  # a bad device file is one line naming it
+    simulator = TissueSimulator.for_device(phantom, args.device_file, profile=profile, seed=args.seed,
+                                           position_mm=(x_mm, y_mm))
+    info = simulator.info
     if not simulator.contact().any():
         raise InvalidValueError(
             f"--position-mm {x_mm:g} {y_mm:g}: the jaw touches no tissue of {phantom.name} "
             f"(it spans 0..{phantom.size_mm[0]:g} x 0..{phantom.size_mm[1]:g} mm)")
     frames = max(1, int(round(args.duration * info.sample_rate_hz)))
     source = SimulatedSource(simulator, realtime=args.realtime, max_frames=frames)
+    calibration_path = (Path(args.calibration) if args.calibration is not None
+                        else defaults.calibration_path() if args.device_file is None else None)
+    curve = load_calibration(calibration_path)  # checked before anything is written
+    if calibration_path is None:
+        print(f"palpate simulate: no calibration for device file {args.device_file}: the log embeds none "
+              "and its alert events use the shipped one (make one with palpate calibrate)", file=sys.stderr)
     attachments = {}
-    for name, path in ((CALIBRATION_ATTACHMENT, defaults.calibration_path()),
-                       (DEVICE_ATTACHMENT, defaults.device_path())):
+    for name, path in ((CALIBRATION_ATTACHMENT, calibration_path), (DEVICE_ATTACHMENT, device_path)):
         if path is not None and path.is_file():
             attachments[name] = ("application/toml", path.read_bytes())
     writer = LogWriter(args.out, simulator.info, source=f"palpate simulate {phantom.name}",
                        attachments=attachments)
-    alerts = AlertEvents(Pipeline(defaults.device_config(), load_calibration()), writer.write_event)
+    alerts = AlertEvents(Pipeline(config, curve), writer.write_event)
     reason = "finished"
     session = session_event_data(args.trial, args.operator, args.note)
     try:

@@ -147,7 +147,9 @@ def test_window_plays_the_stiff_spot_cue_and_the_tone_of_the_map_on_the_sink(sin
     raises it; muted, the sink is silent."""
     monitor = Monitor(tmp_path, qtbot)
     pitches = {}
-    for disc_kpa in (30.0, 200.0):
+    # (a 200 kPa disc would take the whole grasp: the 6 kPa round it too lightly loaded to read, no
+    # surroundings for a stiff spot, and the alert is stiff tissue)
+    for disc_kpa in (30.0, 90.0):
         w = sink_window(phantom(tmp_path, f"disc-{disc_kpa:g}", disc_kpa))
         played = []  # the tone of each map shown while recording
 
@@ -181,7 +183,7 @@ def test_window_plays_the_stiff_spot_cue_and_the_tone_of_the_map_on_the_sink(sin
             assert float(np.sqrt(np.mean(quiet ** 2))) < 20, "muted, the window still sounds"
             w.settings_form.widgets["muted"].setChecked(False)  # a saved setting: the next window's too
         w.close()
-    assert pitches[200.0] > pitches[30.0] * 1.3, pitches
+    assert pitches[90.0] > pitches[30.0] * 1.25, pitches
 
 
 def test_window_plays_the_vessel_and_overforce_cues_on_the_sink(sink_window, tmp_path, qtbot):

@@ -51,7 +51,8 @@ def test_classify_json_contract():
     assert len(rows) == 5
     for row in rows:
         assert set(row) == {"ratio", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class", "flag",
-                            "extrapolated"}
+                            "extrapolated", "thickness_mm", "thickness_law"}
+        assert row["thickness_law"] == "none" and row["thickness_mm"] == 3.0  # the shipped device's law
     assert rows[0]["flag"] == "softer than measurable" and rows[0]["class"] is None
     assert rows[0]["modulus_kpa"] is None and rows[0]["modulus_lo_kpa"] is None
     assert rows[-1]["flag"] == "stiffer than measurable" and rows[-1]["modulus_hi_kpa"] is None
@@ -66,21 +67,28 @@ def test_classify_json_contract():
 def test_classify_intervals_carry_the_calibrations_uncertainty_without_ratio_se():
     paper = str(resource_path("calibration", "paper-prototype.toml"))
     bare = json.loads(palpate("classify", "--calibration", paper, "--ratio", "0.2", "--json").stdout)[0]
-    # the paper's six samples scatter by 0.027 in ratio about its curve: a ratio of 0.2 says
-    # "about 40 kPa", and nothing narrower than roughly 15-75 kPa (95 %)
-    assert bare["modulus_lo_kpa"] < 0.5 * bare["modulus_kpa"] and bare["modulus_hi_kpa"] > 1.5 * bare["modulus_kpa"]
+    # the paper's six samples scatter by 0.033 in ratio about its curve (per degree of freedom, 4 of
+    # them: Student's t 2.78): a ratio of 0.2 says "about 40 kPa", and cannot exclude far softer
+    assert bare["modulus_lo_kpa"] < 0.5 * bare["modulus_kpa"] and bare["modulus_hi_kpa"] > 2 * bare["modulus_kpa"]
     measured = json.loads(palpate("classify", "--calibration", paper, "--ratio", "0.2", "--ratio-se", "0.01",
                                   "--json").stdout)[0]
-    assert measured["modulus_lo_kpa"] < bare["modulus_lo_kpa"] and measured["modulus_hi_kpa"] > bare["modulus_hi_kpa"]
+    assert measured["modulus_lo_kpa"] <= bare["modulus_lo_kpa"] and measured["modulus_hi_kpa"] > bare["modulus_hi_kpa"]
     # the simulated device's calibration is tight inside its samples and widens beyond them
-    inside, beyond = json.loads(palpate("classify", "--ratio", "0.2", "0.9", "--json").stdout)
+    inside, beyond = json.loads(palpate("classify", "--ratio", "0.2", "0.99", "--json").stdout)
     assert 1.0 < inside["modulus_hi_kpa"] / inside["modulus_lo_kpa"] < 1.1 and not inside["extrapolated"]
     assert beyond["extrapolated"] and beyond["modulus_hi_kpa"] / beyond["modulus_lo_kpa"] > 10
-    # a thicker tissue: the same ratio means a stiffer one (lam = E T_c / (E_c T)), its uncertainty added
+    # its ratio does not depend on thickness (the calibration measured so): a thicker tissue reads the
+    # same, and the thickness's uncertainty adds nothing
     thick = json.loads(palpate("classify", "--ratio", "0.2", "--thickness-mm", "6", "--thickness-sd-mm", "0.6",
                                "--json").stdout)[0]
-    assert thick["modulus_kpa"] == pytest.approx(2 * inside["modulus_kpa"], rel=1e-6)
-    assert thick["modulus_hi_kpa"] / thick["modulus_lo_kpa"] > 1.3
+    assert thick["modulus_kpa"] == pytest.approx(inside["modulus_kpa"], rel=1e-9)
+    assert thick["modulus_lo_kpa"] == pytest.approx(inside["modulus_lo_kpa"], rel=1e-9)
+    # the paper's calibration, made at one thickness, assumes its law (E proportional to T) and says so
+    # in a wider interval (the model-form term: a rectangle from no correction to the full one)
+    six = json.loads(palpate("classify", "--calibration", paper, "--ratio", "0.2", "--thickness-mm", "6",
+                             "--json").stdout)[0]
+    assert six["thickness_law"] == "assumed" and six["modulus_kpa"] == pytest.approx(2 * bare["modulus_kpa"], rel=1e-6)
+    assert six["modulus_hi_kpa"] / six["modulus_kpa"] > bare["modulus_hi_kpa"] / bare["modulus_kpa"]
 
 
 def test_classify_json_is_strict_json():
@@ -90,8 +98,8 @@ def test_classify_json_is_strict_json():
 
 
 def test_classify_table_output():
-    out = palpate("classify", "--ratio", "0.2", "0.05").stdout
-    assert "firm" in out and "softer than measurable" in out
+    out = palpate("classify", "--ratio", "0.75", "0.05").stdout
+    assert "firm" in out and "softer than measurable" in out and "thickness law: none" in out
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -162,7 +170,7 @@ def test_classify_with_a_classes_file(tmp_path):
     classes = tmp_path / "classes.toml"
     classes.write_text('format = "palpate-softness-1"\nhysteresis = 0.0\n'
                        '[[class]]\nname = "low"\nupper_kpa = 50.0\n[[class]]\nname = "high"\n')
-    rows = json.loads(palpate("classify", "--classes", str(classes), "--ratio", "0.15", "0.33", "--json").stdout)
+    rows = json.loads(palpate("classify", "--classes", str(classes), "--ratio", "0.15", "0.85", "--json").stdout)
     assert [r["class"] for r in rows] == ["low", "high"]
     classes.write_text('format = "palpate-softness-1"\nhysteresis = 0.0\n[[class]]\nname = "only"\n')
     assert_one_line_error(palpate("classify", "--classes", str(classes), "--ratio", "0.2", check=False), "class")

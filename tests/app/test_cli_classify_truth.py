@@ -5,9 +5,10 @@ A user who has a force ratio (from `export --per window`) and a thickness asks
 from the contact model (which never reads the calibration); the interval comes
 from the calibration's own uncertainty and the thickness's, without --ratio-se.
 What would catch a wrong answer: an interval that is the curve's slope error
-alone (a few percent, missing the truth at the soft end), a thickness ignored
-(a 5.5 mm sheet would read 1.8 times too stiff on the 3 mm reference), a
-curve sharing the simulator's numbers by construction (the contract forbids it).
+alone (a few percent, missing the truth at the soft end), a thickness correction
+the device does not need (its calibration measured none: a 5.5 mm sheet would
+read 1.8 times too stiff with the paper's law), a curve sharing the simulator's
+numbers by construction (the contract forbids it).
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ def test_classify_of_a_measured_ratio_covers_an_off_calibration_sheets_modulus(t
         assert got["modulus_lo_kpa"] <= modulus <= got["modulus_hi_kpa"], got
         assert got["modulus_hi_kpa"] / got["modulus_lo_kpa"] < 1.6, got  # an interval that says something
         assert not got["extrapolated"]
-    # without the thickness the reference thickness is assumed: off by T/T_ref, which the interval must not hide
+    # the shipped device's ratio does not depend on thickness (its calibration's law is none): without the
+    # thickness the reading is the same
     blind = json.loads(_palpate("classify", "--ratio", f"{float(np.median(ratios)):.6f}", "--json"))[0]
-    assert blind["modulus_kpa"] / modulus == pytest.approx(3.0 / thickness, rel=0.15)
+    assert blind["thickness_law"] == "none" and blind["modulus_kpa"] == pytest.approx(sheet["modulus_kpa"], rel=1e-9)

@@ -115,7 +115,7 @@ def test_emulate_runs_until_ctrl_c_and_removes_its_link(tmp_path):
     link = str(tmp_path / "sensor")
     emu = start_emulator(link, "--rows", "3", "--cols", "2", streaming=False)
     assert f"3x2 at 1000 Hz on {link} -> /dev/pts/" in emu.stdout.readline()
-    assert emu.stdout.readline().startswith("palpate emulate: streaming simulated liver-with-tumour at (30, 15) mm")
+    assert emu.stdout.readline().startswith("palpate emulate: streaming simulated liver-with-tumour at (45, 15) mm")
     assert stop(emu) == 130
     assert not os.path.lexists(link)
     err = emu.stderr.read()

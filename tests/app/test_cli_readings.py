@@ -29,7 +29,8 @@ def test_artery_under_fat_map_says_the_fat_is_touched_too_lightly_and_air_untouc
     # centred on the vessel, a grasp of a set force goes where the tissue is stiff: the 40-60 kPa vessel
     # takes it and the 3 kPa fat beside it carries too little to read, though far above the noise
     grid, log = analyze_at(tmp_path, 15)
-    fat = [grid[(r, c)] for r in range(5) for c in range(8)]
+    # (away from the jaw's rim, where the tissue beyond the jaw loads the fat more)
+    fat = [grid[(r, c)] for r in range(1, 5) for c in range(1, 7)]
     assert all(t["flag"] == "in contact, too little load to read" and t["modulus_kpa"] is None for t in fat)
     assert all(t["contact_fraction"] < 0.1 and t["loaded_fraction"] > 0.5 for t in fat)
     vessel = [grid[(r, c)] for r in (9, 10) for c in range(8)]

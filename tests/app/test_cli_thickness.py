@@ -61,8 +61,11 @@ def test_without_a_jaw_gap_the_thickness_is_assumed_and_the_interval_says_so(tmp
     assert doc["thickness"]["measured"] is False and doc["thickness"]["mm"] == 3.0
     taxels = [t for t in doc["taxels"] if t["modulus_kpa"] is not None]
     read = np.median([t["modulus_kpa"] for t in taxels])
-    assert read == pytest.approx(40.0 * 3.0 / 5.0, rel=0.1)  # inverted as 3 mm: 3/5 of the truth
-    # but the interval carries the assumed thickness's uncertainty and still contains the truth
+    # the shipped device's ratio does not depend on thickness (its calibration measured so: law none),
+    # so the assumed 3 mm costs nothing here; a device with a thickness law is tested in
+    # tests/feedback/test_reading.py
+    assert doc["thickness_law"]["kind"] == "none"
+    assert read == pytest.approx(40.0, rel=0.1)
     assert np.mean([t["lo_kpa"] <= 40.0 <= t["hi_kpa"] for t in taxels]) >= 0.95
 
 
@@ -89,7 +92,8 @@ def test_the_jaw_gap_crosses_the_serial_link_into_a_recording_and_its_replay(tmp
     with open_recording(log) as rec:
         assert rec.info.device_id.endswith("-sn13")  # the simulated device names itself in its HELLO
         t, gaps = rec.jaw_track
-        assert gaps.size > 100 and gaps.max() == pytest.approx(4.5 + 5.0, abs=0.01)  # lifted 5 mm
+        # lifted 5 mm, as the simulated encoder reads it (its own offset, within 3 of its 0.05 mm sd)
+        assert gaps.size > 100 and gaps.max() == pytest.approx(4.5 + 5.0, abs=0.15)
         assert gaps.min() < 0.8 * 4.5  # and squeezed
     doc = json.loads(run("analyze", str(log), "--json"))
     assert doc["thickness"]["measured"] and doc["thickness"]["mm"] == pytest.approx(4.5, rel=0.02)

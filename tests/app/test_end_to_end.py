@@ -175,8 +175,11 @@ def test_simulated_rubber_sample_shows_its_class_everywhere(make_window, backend
     m = w.session.latest
     names = w.view.class_names
     assert (np.asarray(m.class_index) == names.index("hard")).all()
-    # the readings' thickness: measured from the simulator's jaw gap, the sheet's 3 mm
-    assert w.taxel_panel.labels["thickness"].text() == "measured 3.00 +- 0.05 mm"
+    # the readings' thickness: measured from the simulator's jaw gap, the sheet's 3 mm as its encoder reads it
+    # (an offset of its own within 3 of the device file's 0.05 mm sd)
+    text = w.taxel_panel.labels["thickness"].text()
+    assert text.startswith("measured ") and text.endswith(" +- 0.05 mm")
+    assert float(text.split()[1]) == pytest.approx(3.0, abs=0.15)
     assert w.taxel_panel.labels["jaw gap"].text().endswith(" mm")
     qimg = w.view.grab_image()
     img = image_array(qimg)

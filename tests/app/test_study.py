@@ -108,9 +108,11 @@ def test_per_session_numbers_match_what_is_known(logs, serial):
     assert s["over"]["time_above_overforce_s"] == pytest.approx(2.0 - crossing_s, abs=0.06)
     assert s["over"]["alerts_by_kind"].get("overforce", 0) >= 1
     assert "overforce" not in s["beside"]["alerts_by_kind"]
-    # the tumour (60 kPa in 6 kPa, centre x = 20 mm) under rows 10-11 when the jaw is at x = 17
+    # the tumour (60 kPa in 6 kPa, r 2.5 mm, centre (20, 12) mm) under rows 9-12 when the jaw is at (17, 12):
+    # the 1 mm face reads its own modulus all over its inside, so the stiffest taxel is one of those
     spot = s["beside"]["stiffest_spot"]
-    assert spot["row"] in (10, 11) and spot["col"] in (3, 4) and spot["class"] == "firm"
+    x, y = 17 + (spot["row"] - 7.5), 12 + (spot["col"] - 3.5)
+    assert math.hypot(x - 20, y - 12) <= 2.0 and spot["class"] == "firm", spot
     assert spot["modulus_kpa"] == pytest.approx(60.0, rel=0.2)
     assert spot["contrast"] == pytest.approx(10.0, rel=0.25)
     assert s["beside"]["median_modulus_kpa_by_class"]["very soft"] == pytest.approx(6.0, rel=0.2)

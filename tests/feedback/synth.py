@@ -15,6 +15,8 @@ from devices.types import FrameBlock
 from feedback.conditioning import FilmForward
 from feedback.device_config import DeviceConfig
 from feedback.model import rigid_force_ratio
+from feedback.reading import CurveUncertainty
+from feedback.thickness_law import ThicknessLaw
 from feedback.types import NO_CLASS, Flag
 
 
@@ -77,6 +79,16 @@ class ModelCurve:
     flexibility = 0.0  # a rigid indenter
     range_kpa = (1.0, 1000.0)
     modulus_range_kpa = range_kpa
+    uncertainty = CurveUncertainty()  # knows no error of its own
+    equilibration = None
+    thickness_law = ThicknessLaw("none", 3.0, 1e-3)  # reads the same at any thickness
+
+    @property
+    def ratio_range(self):
+        return tuple(float(self.force_ratio(e)) for e in self.range_kpa)
+
+    def with_equilibration(self, equilibration):
+        raise NotImplementedError("a test double has no films to equilibrate")
 
     def force_ratio(self, modulus_kpa):
         return rigid_force_ratio(np.asarray(modulus_kpa, dtype=float) / self.compliant_kpa,

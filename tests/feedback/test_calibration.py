@@ -156,10 +156,12 @@ def test_scalar_and_empty_inputs(shipped):
 def test_recorded_ratio_range_must_match_the_curve(tmp_path):
     import tomllib
 
+    import tomli_w
+
     doc = tomllib.loads(GOOD)
-    r_lo, r_hi = doc["range"]["ratio"]
+    doc["range"]["ratio"][0] += 0.01
     path = tmp_path / "edited.toml"
-    path.write_text(GOOD.replace(f"ratio = [{r_lo!r}, {r_hi!r}]", f"ratio = [{r_lo + 0.01!r}, {r_hi!r}]"))
+    path.write_text(tomli_w.dumps(doc))
     with pytest.raises(FileFormatError, match="range.ratio"):
         load_calibration(path)
 

@@ -16,6 +16,8 @@ from sim.grasp import GraspProfile
 from sim.phantoms import parse_phantom
 
 SHEET = {"name": "sheet", "thickness_mm": 3.0, "size_mm": [60.0, 30.0], "modulus_kpa": 30.0}
+# a uniform load: a sheet cut to the face (tissue beyond the jaw would load the rim taxels more)
+FACE_SHEET = {**SHEET, "size_mm": [16.0, 8.0]}
 
 
 def blocks_of(sim, n):
@@ -70,7 +72,8 @@ def test_a_devices_own_equilibration_corrects_its_films_and_no_other_devices():
 
 
 def test_equilibration_measured_from_a_uniform_recording(tmp_path):
-    sim = TissueSimulator(parse_phantom(SHEET), profile=GraspProfile.hold_and_vibrate(), seed=4)
+    sim = TissueSimulator(parse_phantom(FACE_SHEET), profile=GraspProfile.hold_and_vibrate(), seed=4,
+                          position_mm=(8.0, 4.0))
     log = tmp_path / "uniform.mcap"
     with LogWriter(log, sim.info, source="test uniform") as w:
         for _ in range(60):

@@ -44,7 +44,9 @@ def test_fat_beside_an_artery_is_touched_too_lightly_to_read_and_air_is_not_touc
     # taxel (far above the films' noise, below the 20 mN contact gate and the dynamic gate)
     maps = maps_of(load_phantom("artery-under-fat"), GraspProfile(), 2500)
     flag = np.asarray(maps[-20].flag)  # in the hold
-    assert (flag[:4] == Flag.LIGHT_LOAD).all()  # rows 0-3: fat, away from the vessel across rows 6-11
+    # rows 0-3: fat, away from the vessel across rows 6-11; only its taxels on the jaw's rim, where
+    # the tissue beyond the jaw loads the rim, may carry enough to read
+    assert (flag[1:4, 1:-1] == Flag.LIGHT_LOAD).all()
     assert (flag[7:11] == Flag.OK).all()  # the vessel reads
     assert Flag.LIGHT_LOAD.text == "in contact, too little load to read"
     # over the tissue's edge (y = 0): the 3 columns off the tissue are touched by nothing

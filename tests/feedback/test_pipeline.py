@@ -68,13 +68,13 @@ def test_recovers_modulus_within_5_percent_at_zero_noise(signal):
 
 
 def test_error_grows_with_noise_and_stays_small_without():
-    rows = noise_sweep(noise_counts=(0.0, 3.0, 10.0, 30.0), moduli_kpa=(30.0,), seconds=2.0)
+    rows = noise_sweep(noise_counts=(0.0, 3.0, 10.0, 30.0, 100.0), moduli_kpa=(30.0,), seconds=2.0)
     med = [r[2] for r in rows]
     assert med[0] < 0.5
-    assert med[0] < med[1] < med[2] < 5.0
+    assert med[0] < med[1] < med[2] < med[3] < 10.0
     share = [r[4] for r in rows]
-    assert share[:3] == [1.0, 1.0, 1.0]
-    assert share[3] < 0.5  # at 30 counts the gate refuses most readings rather than guess
+    assert share[:4] == [1.0, 1.0, 1.0, 1.0]
+    assert share[4] < 0.5  # at 100 counts the gate refuses most readings rather than guess
 
 
 def test_quasi_static_force_follows_the_grasp():

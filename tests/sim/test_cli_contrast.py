@@ -1,12 +1,14 @@
-"""A stiff disc under tissue through the command line: its apparent contrast is below the truth, falls
-under thicker tissue, and the stiff spot stays over the disc.
+"""A stiff disc at the surface through the command line: on the 1 mm face the ratio senses the
+tissue within a fraction of a millimetre of the face, so the disc reads its own modulus over its
+inside, at any sheet thickness, and the stiff region sits on the disc.
 
 simulate -> analyze --json on a phantom no shipped file or calibration sheet has. The contrast is
-the median reading of the taxels whose centres lie on the disc over the median of those 4 mm or
-more outside it. What would catch a wrong answer: a forward model without lateral spreading (the
-contrast would be the true 6 at any depth: tests/sim/test_contact.py shows the no-shear layer
-does exactly that), a thickness correction missing or applied twice (the background would be off
-by T/3 mm), a map shifted by a taxel or mirrored (the peak would leave the disc).
+the median reading of the taxels whose centres lie 0.5 mm or more inside the disc over the median
+of those 4 mm or more outside it. What would catch a wrong answer: a thickness correction the
+sensor does not need (the background and the disc would be off by T/3 mm), the paper's columns
+or a spreading layer standing in for the resolved face (the disc would read below its modulus,
+less so under thin tissue), a map shifted by a taxel or mirrored (the stiff region's centroid
+would leave the disc's centre).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def _readings(tmp_path: Path, thickness: float) -> tuple[np.ndarray, np.ndarray,
     return modulus, distance, doc["thickness"]
 
 
-def test_a_stiff_discs_contrast_is_below_the_truth_falls_with_depth_and_stays_over_the_disc(tmp_path):
+def test_a_stiff_disc_reads_its_own_contrast_at_any_thickness_and_sits_where_it_is(tmp_path):
     true_contrast = DISC_KPA / BACKGROUND_KPA
     contrasts = []
     for thickness in (2.5, 5.5):
@@ -59,7 +61,15 @@ def test_a_stiff_discs_contrast_is_below_the_truth_falls_with_depth_and_stays_ov
         background = np.nanmedian(modulus[off])
         assert background == pytest.approx(BACKGROUND_KPA, rel=0.15), thickness_doc
         contrasts.append(np.nanmedian(modulus[on]) / background)
-        # the stiffest taxel lies over the disc, within a taxel of its centre
-        peak = np.unravel_index(np.nanargmax(modulus), modulus.shape)
-        assert distance[peak] <= 1.0, (thickness, peak, distance[peak])
-    assert 1.5 < contrasts[1] < contrasts[0] < true_contrast, contrasts
+        # the taxels reading above the geometric middle of disc and background centre on the disc
+        stiff = modulus > np.sqrt(DISC_KPA * BACKGROUND_KPA)
+        x, y = np.nonzero(stiff)
+        rows, cols = np.indices(modulus.shape)
+        d_peak = distance[stiff].mean()
+        assert stiff.sum() >= on.sum() and d_peak <= RADIUS_MM, (thickness, x, y, d_peak)
+        centroid = (rows[stiff].mean(), cols[stiff].mean())
+        centre = np.unravel_index(np.argmin(distance), distance.shape)
+        assert np.hypot(centroid[0] - centre[0], centroid[1] - centre[1]) <= 1.0, (centroid, centre)
+    for c in contrasts:
+        assert c == pytest.approx(true_contrast, rel=0.15), contrasts
+    assert contrasts[1] == pytest.approx(contrasts[0], rel=0.1), contrasts

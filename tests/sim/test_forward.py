@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from devices.types import FrameGenerator
-from sim.contact import closed_form_ratio
+from sim.cell import solve_cell
 from sim.films import FilmModel
 from sim.forward import TissueSimulator
 from sim.grasp import GraspProfile
@@ -19,8 +19,9 @@ UNIFORM = {"name": "u", "thickness_mm": 3.0, "size_mm": [200.0, 200.0], "modulus
 
 
 def quiet(phantom, **kw):
-    films = FilmModel(1000.0, 1000.0, 1e9, (0.0, 0.0))  # no noise, no high-pass: counts track force
+    films = FilmModel(100.0, 100.0, 1e9, (0.0, 0.0))  # no noise, no high-pass: counts track force
     kw.setdefault("film_mismatch", 0.0)
+    kw.setdefault("encoder_sd_mm", 0.0)  # an exact jaw encoder
     return TissueSimulator(parse_phantom(phantom), films=films, **kw)
 
 
@@ -41,18 +42,21 @@ def test_is_a_frame_generator_with_int16_frames():
     assert frames.dtype == np.int16 and frames.shape == (25, *sim.info.shape)
 
 
-def test_uniform_tissue_shares_load_equally_and_splits_by_the_curve():
+def test_uniform_tissue_loads_the_middle_evenly_its_edges_more_and_splits_by_the_cell():
     sim = quiet(UNIFORM, profile=GraspProfile.hold_and_vibrate(vibration_n=0.0), position_mm=(100.0, 100.0))
     counts = sim.generate(1000).astype(float)
     hold = counts[-1]
-    total = hold[..., 1]
-    assert np.ptp(total) <= 1  # every taxel carries the same load
-    expected_total_v = sim.profile.target_force_n / sim.info.taxels * 1.0
-    assert total.mean() * sim.info.volts_per_count[1] == pytest.approx(expected_total_v, rel=0.01)
+    total = hold[..., 1] * sim.info.volts_per_count[1] / 0.1  # newtons through each total film (0.1 V/N)
+    middle = total[4:-4, 2:-2]
+    assert np.ptp(middle) < 0.05 * middle.mean()  # away from the jaw's edges the load is shared evenly
+    # the tissue beyond the jaw holds the squeezed tissue back from bulging: the rim carries more
+    assert total[0, 0] > 1.2 * middle.mean() and total[0, 4] > 1.1 * middle.mean()
+    assert total.sum() == pytest.approx(sim.profile.target_force_n, rel=0.01)
     volts = hold * np.asarray(sim.info.volts_per_count)
     ratio = volts[..., 0].sum() / volts[..., 1].sum()
-    # a uniform layer has nothing to spread: the paper's closed form, shear or no shear
-    assert ratio == pytest.approx(float(closed_form_ratio(30.0, 3.0, sim.face)), rel=0.01)
+    f = sim.face  # the films' ratio is the taxel cell's, whatever the load
+    cell = float(solve_cell(30.0, 3.0, f.pitch_mm, f.area_ratio, f.compliant_stiffness_kpa_per_mm).force_ratio)
+    assert ratio == pytest.approx(cell, rel=0.01)
 
 
 def test_stiffer_taxels_carry_more_load_and_off_tissue_taxels_none():
@@ -209,8 +213,8 @@ def test_set_position_from_another_thread_while_generating():
 
     def mover():
         try:
-            for i in range(300):
-                sim.set_position(10.0 + (i % 40), 15.0)
+            for i in range(120):  # 12 positions, each solved once (sim.contact keeps them)
+                sim.set_position(10.0 + (i % 12), 15.0)
         except Exception as exc:  # pragma: no cover - reported below
             errors.append(exc)
         finally:
@@ -223,7 +227,7 @@ def test_set_position_from_another_thread_while_generating():
         frames += len(sim.generate(13))
     thread.join()
     assert not errors and frames > 0
-    assert sim.position_mm == (10.0 + 299 % 40, 15.0)
+    assert sim.position_mm == (10.0 + 119 % 12, 15.0)
     assert sim.time_s == pytest.approx(frames / sim.info.sample_rate_hz)
 
 
@@ -250,6 +254,23 @@ def test_the_jaw_gap_lifts_off_touches_and_squeezes_as_a_neo_hookean_layer():
     assert 0.2 <= lam < 1.0 and np.all(np.diff(gap[200:500]) <= 1e-12)  # closing only squeezes
     # a small force squeezes by the linear law F/(E A) T
     assert sim.jaw_gaps_mm(np.array([0.01]))[0] == pytest.approx(3.0 * (1 - 0.01 / (30e3 * 128e-6)), rel=1e-3)
+
+
+def test_the_jaw_encoder_reports_the_gap_with_an_offset_of_its_own_within_the_device_files_uncertainty():
+    profile = GraspProfile(target_force_n=6.0, vibration_n=0.0)
+    exact = quiet(UNIFORM, profile=profile, position_mm=(100.0, 100.0))
+    exact.generate(2000)
+    truth = exact.last_jaw_gaps_mm()
+    offsets = []
+    for serial in (13, 14, 15, 16):
+        sim = TissueSimulator.for_device(parse_phantom(UNIFORM), profile=profile, position_mm=(100.0, 100.0),
+                                         device_serial=serial)
+        sim.generate(2000)
+        offsets.append(sim.last_jaw_gaps_mm() - truth)
+    sd = 0.05  # the shipped device file's [jaw] gap_sd_mm
+    for off in offsets:
+        assert np.ptp(off) < 1e-9 and 0 < abs(off[0]) <= 3 * sd  # one fixed offset per instance
+    assert len({round(float(o[0]), 9) for o in offsets}) == 4  # each instance its own
 
 
 def test_the_jaw_gap_never_squeezes_soft_tissue_through():

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from devices.errors import FileFormatError, InvalidValueError
+from devices.errors import FileFormatError, FileValueError, InvalidValueError
 from sim.phantoms import load_phantom, parse_phantom, shipped_phantoms
 
 GOOD = """
@@ -147,7 +147,41 @@ SHAPE_EXAMPLES = {
     "disc": {"radius_mm": 3.0},
     "ellipse": {"semi_axes_mm": [6.0, 2.0], "angle_deg": 30.0},
     "vessel": {"width_mm": 4.0, "angle_deg": 80.0},
+    "sphere": {"radius_mm": 1.4},
 }
+
+
+def _buried(**inclusion):
+    return parse_phantom({"name": "b", "thickness_mm": 12.0, "size_mm": [60.0, 30.0], "modulus_kpa": 6.0,
+                          "inclusions": [{"shape": "disc", "center_mm": [30.0, 15.0], "radius_mm": 3.0,
+                                          "modulus_kpa": 60.0, **inclusion}]})
+
+
+def test_an_inclusion_may_lie_below_the_surface_and_the_modulus_follows_depth():
+    p = _buried(depth_mm=4.0, height_mm=3.0)
+    z = np.array([0.0, 3.9, 4.1, 6.9, 7.1, 11.9])
+    assert list(p.modulus_at(30.0, 15.0, depth_mm=z)) == [6.0, 6.0, 60.0, 60.0, 6.0, 6.0]
+    assert p.modulus_at(30.0, 15.0) == 6.0  # the surface the pillars press is background
+    assert p.inclusions[0].contains(30.0, 15.0)  # its outline (what a mark is scored on) is the disc
+    whole = _buried()  # no depth: from the face through the sheet, as before depths existed
+    assert list(whole.modulus_at(30.0, 15.0, depth_mm=z)) == [60.0] * 6
+    ball = parse_phantom({"name": "s", "thickness_mm": 8.0, "size_mm": [60.0, 30.0], "modulus_kpa": 6.0,
+                          "inclusions": [{"shape": "sphere", "center_mm": [30.0, 15.0], "radius_mm": 2.0,
+                                          "modulus_kpa": 60.0, "depth_mm": 1.0}]})
+    assert list(ball.modulus_at(30.0, 15.0, depth_mm=np.array([0.9, 1.1, 4.9, 5.1]))) == [6.0, 60.0, 60.0, 6.0]
+    assert ball.modulus_at(31.9, 15.0, depth_mm=3.0) == 60.0 and ball.modulus_at(31.9, 15.0, depth_mm=1.5) == 6.0
+
+
+@pytest.mark.parametrize("keys, message", [
+    ({"depth_mm": 12.0}, "inclusions[0].depth_mm' must be less than the sheet's thickness_mm (12 mm)"),
+    ({"depth_mm": -1.0}, "inclusions[0].depth_mm' must be in [0, 1e+06] mm"),
+    ({"depth_mm": 10.0, "height_mm": 3.0}, "inclusions[0].height_mm' puts the inclusion's far side at 13 mm"),
+    ({"height_mm": 0.0}, "inclusions[0].height_mm' must be in (0, 1e+06] mm"),
+])
+def test_a_depth_or_height_outside_the_sheet_is_one_line_naming_the_key(keys, message):
+    with pytest.raises(FileValueError) as e:
+        _buried(**keys)
+    assert message in str(e.value) and "\n" not in str(e.value)
 
 
 def test_every_registered_shape_loads_and_agrees_with_itself():
@@ -169,5 +203,6 @@ def test_every_registered_shape_loads_and_agrees_with_itself():
         assert np.all(edge[inside] == 0.0) and np.all(edge[~inside] > 0.0)
         assert np.all(inc.centre_distance_mm(x, y) >= edge - 1e-9)
         assert inc.shape.extent_mm > 0
-        # the modulus map paints exactly the points the shape contains
-        np.testing.assert_array_equal(p.modulus_at(x, y) == 50.0, inside)
+        # the modulus map paints exactly the points the outline contains, half-way through the solid
+        middle = inc.depth_mm + inc.height_mm / 2
+        np.testing.assert_array_equal(p.modulus_at(x, y, depth_mm=middle) == 50.0, inside)
