@@ -138,7 +138,7 @@ class Emulator:
         if self.generator is None:
             self.generator = SyntheticGenerator(default_info())
         info = self.generator.info
-        packet = info.rows * info.cols * info.channels * 2 + 22 + 80
+        packet = info.rows * info.cols * info.films * 2 + 22 + 80
         self._packet_bytes = packet  # a frame, encoded, with room to spare
         self._tx_fifo_bytes = max(MIN_TX_FIFO_BYTES, int(self._tx_fifo_s * info.sample_rate_hz * packet))
         self.open_link()

@@ -1,9 +1,10 @@
 """Raw sensor frames on Lab Streaming Layer: the ``PVDF`` stream contract (docs/lsl.md).
 
-One LSL sample is one frame: int16, ``rows * cols * 2`` channels in the wire
-protocol's order ``[row][col][channel]`` (channel 0 the rigid-element film,
-channel 1 the total-force film). The stream's ``desc/palpate`` element says
-what the array is. ``palpate stream --raw`` publishes such a stream and
+One LSL sample is one frame: int16, ``rows * cols * films`` channels in the wire
+protocol's order ``[row][col][film]`` (channel 0 the rigid-element film,
+channel 1 the total-force film; a force-only sensor's one film). The stream's
+``desc/palpate`` element says what the array is (``devices.device_codec``'s
+text form, and ``measures``: "force and stiffness" or "force only"). ``palpate stream --raw`` publishes such a stream and
 ``LslSource`` (``lsl:NAME``) reads one, from Palpate or from any other program.
 pylsl is imported by the callers that need it, so nothing else pays for it.
 """
@@ -12,32 +13,22 @@ from __future__ import annotations
 
 import math
 
+from devices import device_codec
 from devices.errors import DeviceError, InvalidValueError
-from devices.types import CHANNELS, DeviceInfo
+from devices.types import DeviceInfo
 
 PVDF_TYPE = "PVDF"
 PVDF_FORMAT = "int16"
 DESC_ELEMENT = "palpate"
-DESC_FIELDS = ("rows", "cols", "pitch_mm", "volts_per_count_rigid", "volts_per_count_total",
-               "device_id", "sample_rate_hz")
-FILM_NAMES = ("rigid", "total")
 
 
 def channel_count(info: DeviceInfo) -> int:
-    return info.rows * info.cols * CHANNELS
+    return info.rows * info.cols * info.films
 
 
 def device_desc(info: DeviceInfo) -> dict[str, str]:
-    """The ``desc/palpate`` fields of a device, as text (floats as ``repr``: exact round trip)."""
-    return {
-        "rows": str(info.rows),
-        "cols": str(info.cols),
-        "pitch_mm": repr(float(info.pitch_mm)),
-        "volts_per_count_rigid": repr(float(info.volts_per_count[0])),
-        "volts_per_count_total": repr(float(info.volts_per_count[1])),
-        "device_id": info.device_id,
-        "sample_rate_hz": repr(float(info.sample_rate_hz)),
-    }
+    """The ``desc/palpate`` fields of a device, as text (``devices.device_codec``: exact round trip)."""
+    return device_codec.to_text(info)
 
 
 def frames_stream_info(pylsl, info: DeviceInfo, name: str, source_id: str):
@@ -48,10 +39,11 @@ def frames_stream_info(pylsl, info: DeviceInfo, name: str, source_id: str):
     element = desc.append_child(DESC_ELEMENT)
     for key, value in device_desc(info).items():
         element.append_child_value(key, value)
+    element.append_child_value("measures", "force only" if info.force_only else "force and stiffness")
     channels = desc.append_child("channels")
     for r in range(info.rows):
         for c in range(info.cols):
-            for film in FILM_NAMES:
+            for film in info.film_names:
                 ch = channels.append_child("channel")
                 ch.append_child_value("label", f"r{r}c{c}_{film}")
                 ch.append_child_value("unit", "counts")
@@ -59,59 +51,52 @@ def frames_stream_info(pylsl, info: DeviceInfo, name: str, source_id: str):
     return stream
 
 
-def device_from_stream_info(stream) -> DeviceInfo:
+def device_from_stream_info(stream, described: DeviceInfo | None = None) -> DeviceInfo:
     """The ``DeviceInfo`` a PVDF stream describes (its full info, from ``inlet.info()``).
 
     Refuses, with one line naming the stream, a stream of another type, one
     without a complete ``desc/palpate``, or one whose channel count, channel
-    format or nominal rate does not match its description.
+    format or nominal rate does not match its description. ``described`` (a
+    device file's) stands in for a stream of another program that has no
+    ``desc/palpate``: the stream must then match it (channels, rate).
     """
     import pylsl
 
     name = stream.name()
     where = f"LSL stream {name!r}"
-    if stream.type() != PVDF_TYPE:
-        raise DeviceError(f"{where}: type {stream.type()!r}, expected {PVDF_TYPE!r}")
+    if stream.type() != PVDF_TYPE and described is None:
+        raise DeviceError(f"{where}: type {stream.type()!r}, expected {PVDF_TYPE!r} "
+                          "(or give its device file: --device-file)")
     element = stream.desc().child(DESC_ELEMENT)
-    if element.empty():
+    if element.empty() and described is None:
         raise DeviceError(f"{where}: no desc/{DESC_ELEMENT} element describing the array "
-                          f"({', '.join(DESC_FIELDS)})")
-    text = {}
-    for key in DESC_FIELDS:
-        child = element.child(key)
-        if child.empty():
-            raise DeviceError(f"{where}: desc/{DESC_ELEMENT}/{key} is missing")
-        text[key] = child.child_value()
+                          f"({', '.join(device_codec.text_keys(2))}); give its device file "
+                          "(--device-file) to read a stream of another program")
+    if described is not None:
+        info, of = described, "the device file"
+    else:
+        def get(key: str) -> str | None:
+            child = element.child(key)
+            return None if child.empty() else child.child_value()
 
-    def number(key: str, kind=float):
         try:
-            value = kind(text[key].strip())
-        except ValueError:
-            raise DeviceError(f"{where}: desc/{DESC_ELEMENT}/{key} = {text[key]!r} is not "
-                              f"{'a whole number' if kind is int else 'a number'}") from None
-        if kind is float and not math.isfinite(value):
-            raise DeviceError(f"{where}: desc/{DESC_ELEMENT}/{key} = {text[key]!r} is not finite")
-        return value
-
-    try:
-        info = DeviceInfo(
-            rows=number("rows", int), cols=number("cols", int),
-            sample_rate_hz=number("sample_rate_hz"),
-            volts_per_count=(number("volts_per_count_rigid"), number("volts_per_count_total")),
-            pitch_mm=number("pitch_mm"), device_id=text["device_id"].strip())
-    except InvalidValueError as exc:
-        raise DeviceError(f"{where}: desc/{DESC_ELEMENT}: {exc}") from None
+            info = device_codec.from_text(get, prefix=f"desc/{DESC_ELEMENT}/")
+        except InvalidValueError as exc:
+            raise DeviceError(f"{where}: {exc}") from None
+        of = f"desc/{DESC_ELEMENT}"
     expected = channel_count(info)
     if stream.channel_count() != expected:
-        raise DeviceError(f"{where}: {stream.channel_count()} channels, but desc/{DESC_ELEMENT} "
-                          f"describes {info.rows}x{info.cols}x{CHANNELS} = {expected}")
-    if stream.channel_format() != pylsl.cf_int16:
-        formats = {getattr(pylsl, f"cf_{f}"): f for f in
-                   ("float32", "double64", "string", "int32", "int16", "int8", "int64")}
-        fmt = formats.get(stream.channel_format(), str(stream.channel_format()))
+        raise DeviceError(f"{where}: {stream.channel_count()} channels, but {of} "
+                          f"describes {info.rows}x{info.cols}x{info.films} = {expected}")
+    formats = {getattr(pylsl, f"cf_{f}"): f for f in
+               ("float32", "double64", "string", "int32", "int16", "int8", "int64")}
+    fmt = formats.get(stream.channel_format(), str(stream.channel_format()))
+    if described is None and stream.channel_format() != pylsl.cf_int16:
         raise DeviceError(f"{where}: channel format {fmt}, expected {PVDF_FORMAT} ADC counts")
+    if described is not None and fmt == "string":
+        raise DeviceError(f"{where}: channel format string, expected numbers")
     rate = stream.nominal_srate()
     if not math.isclose(rate, info.sample_rate_hz, rel_tol=1e-6):
-        raise DeviceError(f"{where}: nominal rate {rate:g} Hz, but desc/{DESC_ELEMENT}/sample_rate_hz "
-                          f"is {info.sample_rate_hz:g} Hz")
+        rate_key = "the device file's sample_rate_hz" if described is not None else f"{of}/sample_rate_hz"
+        raise DeviceError(f"{where}: nominal rate {rate:g} Hz, but {rate_key} is {info.sample_rate_hz:g} Hz")
     return info

@@ -7,7 +7,7 @@ A decoded packet is, little-endian::
     payload_len u16 | payload | crc32 u32 (zlib.crc32 of every byte before it)
 
 Kinds: HELLO (the device describes itself; sent first and at least once a
-second), FRAME (rows*cols*2 int16 ADC counts, row-major [row][col][channel]),
+second), FRAME (rows*cols*films int16 ADC counts, row-major [row][col][film]),
 STATUS (a code and a short text), JAW (the jaw gap in micrometres, from a jaw
 encoder; any rate up to the frame rate; it holds for the FRAMEs after it). ``docs/protocol.md`` is the firmware contract,
 with a worked hex example produced by the encoder below.
@@ -28,8 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 from cobs import cobs
 
+from devices import device_codec
+from devices.device_codec import FIELD, FLAGS, HELLO_LAYOUT
 from devices.errors import PalpateError
-from devices.types import CHANNELS, DeviceInfo, FrameBlock, StatusMessage
+from devices.types import FILMS_ALLOWED, DeviceInfo, FrameBlock, StatusMessage
 
 MAGIC = b"PT"
 VERSION = 1
@@ -50,7 +52,6 @@ MIN_PACKET_BYTES = HEADER_BYTES + CRC_BYTES
 MAX_ENCODED_BYTES = MAX_PACKET_BYTES + MAX_PACKET_BYTES // 254 + 1  # 16471
 SEQ_MODULUS = 2**32
 
-_HELLO_FIXED = struct.Struct("<BBBBf")  # rows, cols, channels, flags, sample_rate_hz
 _F32 = struct.Struct("<f")
 _STATUS_CODE = struct.Struct("<H")
 _JAW_GAP = struct.Struct("<I")
@@ -92,15 +93,24 @@ def encode_packet(kind: int, seq: int, device_time_us: int, payload: bytes = b""
 
 
 def hello_payload(info: DeviceInfo) -> bytes:
-    """HELLO payload: shape, rate, ADC scale per channel, pitch and device id."""
-    device_id = info.device_id.encode("utf-8")
-    return b"".join((
-        _HELLO_FIXED.pack(info.rows, info.cols, info.channels, 0, info.sample_rate_hz),
-        b"".join(_F32.pack(v) for v in info.volts_per_count),
-        _F32.pack(info.pitch_mm),
-        bytes((len(device_id),)),
-        device_id,
-    ))
+    """HELLO payload: the device's fields in ``device_codec.HELLO_LAYOUT`` order (shape, films, rate,
+    ADC scale per film, pitch, device id)."""
+    out = []
+    for name in HELLO_LAYOUT:
+        if name == FLAGS:
+            out.append(b"\x00")
+            continue
+        kind, value = FIELD[name].hello, getattr(info, name)
+        if kind == "u8":
+            out.append(bytes((value,)))
+        elif kind == "f32":
+            out.append(_F32.pack(value))
+        elif kind == "f32xfilms":
+            out.append(b"".join(_F32.pack(v) for v in value))
+        else:  # str8
+            raw = value.encode("utf-8")
+            out.append(bytes((len(raw),)) + raw)
+    return b"".join(out)
 
 
 def status_payload(code: int, text: str = "") -> bytes:
@@ -203,30 +213,46 @@ def _decode_run(run: bytes) -> tuple[int, int, int, memoryview]:
 
 def parse_hello(payload: bytes | memoryview) -> DeviceInfo:
     """DeviceInfo from a HELLO payload; every field range-checked before use."""
-    fixed = _HELLO_FIXED.size
-    if len(payload) < fixed:
-        raise ProtocolError(f"HELLO payload of {len(payload)} bytes is too short")
-    rows, cols, channels, flags, rate = _HELLO_FIXED.unpack_from(payload)
-    if not (1 <= rows <= 64 and 1 <= cols <= 64):
-        raise ProtocolError(f"HELLO shape {rows}x{cols} outside 1..64")
-    if channels != CHANNELS:
-        raise ProtocolError(f"HELLO channels {channels}, expected {CHANNELS}")
-    if flags != 0:
-        raise ProtocolError(f"HELLO flags {flags:#04x}, expected 0")
-    need = fixed + 4 * channels + 4 + 1
-    if len(payload) < need:
-        raise ProtocolError(f"HELLO payload of {len(payload)} bytes is too short")
-    vpc = struct.unpack_from(f"<{channels}f", payload, fixed)
-    (pitch_mm,) = _F32.unpack_from(payload, fixed + 4 * channels)
-    id_len = payload[need - 1]
-    if id_len > MAX_DEVICE_ID_BYTES or len(payload) != need + id_len:
-        raise ProtocolError(f"HELLO id_len {id_len} does not match its {len(payload) - need} bytes (max 64)")
+    payload = bytes(payload)
+    values: dict = {}
+    at = 0
+
+    def take(n: int) -> bytes:
+        nonlocal at
+        if at + n > len(payload):
+            raise ProtocolError(f"HELLO payload of {len(payload)} bytes is too short")
+        at += n
+        return payload[at - n:at]
+
+    for name in HELLO_LAYOUT:
+        kind = "u8" if name == FLAGS else FIELD[name].hello
+        if kind == "u8":
+            values[name] = take(1)[0]
+        elif kind == "f32":
+            (values[name],) = _F32.unpack(take(4))
+        elif kind == "f32xfilms":
+            values[name] = struct.unpack(f"<{values['films']}f", take(4 * values["films"]))
+        else:  # str8
+            n = take(1)[0]
+            if n > MAX_DEVICE_ID_BYTES or len(payload) != at + n:
+                raise ProtocolError(f"HELLO id_len {n} does not match its {len(payload) - at} bytes (max 64)")
+            raw = take(n)
+            try:
+                values[name] = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                raise ProtocolError("bad HELLO: device_id is not UTF-8") from None
+        if name == "cols" and not (1 <= values["rows"] <= 64 and 1 <= values["cols"] <= 64):
+            raise ProtocolError(f"HELLO shape {values['rows']}x{values['cols']} outside 1..64")
+        if name == "films" and values["films"] not in FILMS_ALLOWED:
+            raise ProtocolError(f"HELLO channels {values['films']}, expected 1 or 2 (films per taxel)")
+        if name == FLAGS and values[FLAGS] != 0:
+            raise ProtocolError(f"HELLO flags {values[FLAGS]:#04x}, expected 0")
+    rate = values["sample_rate_hz"]
     if not (math.isfinite(rate) and 1 <= rate <= 10000):
         raise ProtocolError(f"HELLO sample_rate_hz {rate} outside 1..10000")
     try:
-        device_id = bytes(payload[need:]).decode("utf-8")
-        return DeviceInfo(rows, cols, float(rate), (float(vpc[0]), float(vpc[1])), float(pitch_mm), device_id)
-    except (UnicodeDecodeError, ValueError) as exc:
+        return device_codec.build(values)
+    except ValueError as exc:
         raise ProtocolError(f"bad HELLO: {exc}") from None
 
 
@@ -251,7 +277,7 @@ def parse_jaw(payload: bytes | memoryview) -> int:
 
 
 def frame_payload_bytes(info: DeviceInfo) -> int:
-    return info.rows * info.cols * info.channels * 2
+    return info.rows * info.cols * info.films * 2
 
 
 class StreamDecoder:
@@ -419,7 +445,7 @@ class StreamDecoder:
         gaps = np.array(self._gaps, dtype=np.float64)
         block = FrameBlock(
             info,
-            counts.reshape(n, info.rows, info.cols, info.channels),
+            counts.reshape(n, info.rows, info.cols, info.films),
             np.array(self._seqs, dtype=np.uint32),
             np.array(self._times, dtype=np.uint64),
             np.full(n, host_time_s, dtype=np.float64),

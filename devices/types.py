@@ -1,9 +1,11 @@
 """The data a sensor delivers and the contract every frame source keeps.
 
 ``DeviceInfo`` describes an array; ``FrameBlock`` carries n consecutive frames as
-one read-only ``(n, rows, cols, 2)`` int16 array of ADC counts (channel 0 the
-rigid-element film, channel 1 the total-force film); ``FrameSource`` is what the
-serial source, the emulator client, the simulator and replay all implement.
+one read-only ``(n, rows, cols, films)`` int16 array of ADC counts: with two films
+per taxel channel 0 is the rigid-element film and channel 1 the total-force film;
+a force-only sensor (one film per taxel, e.g. a pressure array) has channel 0
+only, its force film. ``FrameSource`` is what the serial source, the emulator
+client, the simulator and replay all implement.
 """
 
 from __future__ import annotations
@@ -19,36 +21,45 @@ from devices.errors import InvalidValueError
 
 RIGID_CHANNEL = 0
 TOTAL_CHANNEL = 1
-CHANNELS = 2
+CHANNELS = 2  # films per taxel of the paper's sensor
+FILMS_ALLOWED = (1, 2)
+FILM_NAMES = {2: ("rigid", "total"), 1: ("force",)}  # each film's name, in channel order
 
 
 @dataclass(frozen=True)
 class DeviceInfo:
-    """What a sensor array is: shape, rate, ADC scale and geometry."""
+    """What a sensor array is: shape, films per taxel, rate, ADC scale and geometry.
+
+    ``films`` is 2 for the paper's sensor (rigid-element and total-force film) or
+    1 for a force-only sensor; ``volts_per_count`` has one number per film.
+    Every place a device description travels (HELLO, a log's metadata, an LSL
+    stream's desc, JSON) writes and reads it through ``devices.device_codec``.
+    """
 
     rows: int
     cols: int
     sample_rate_hz: float
-    volts_per_count: tuple[float, float]
+    volts_per_count: tuple[float, ...]
     pitch_mm: float
     device_id: str = ""
-    channels: int = CHANNELS
+    films: int = CHANNELS
 
     def __post_init__(self) -> None:
         if not (isinstance(self.rows, int) and 1 <= self.rows <= 64):
             raise InvalidValueError(f"rows must be an integer in 1..64, got {self.rows!r}")
         if not (isinstance(self.cols, int) and 1 <= self.cols <= 64):
             raise InvalidValueError(f"cols must be an integer in 1..64, got {self.cols!r}")
-        if self.channels != CHANNELS:
-            raise InvalidValueError(f"channels must be {CHANNELS}, got {self.channels!r}")
+        if isinstance(self.films, bool) or self.films not in FILMS_ALLOWED:
+            raise InvalidValueError(f"films must be 1 or 2 per taxel, got {self.films!r}")
         if not (math.isfinite(self.sample_rate_hz) and 1 <= self.sample_rate_hz <= 10000):
             raise InvalidValueError(
                 f"sample_rate_hz must be in 1..10000, got {self.sample_rate_hz!r}"
             )
         vpc = tuple(float(v) for v in self.volts_per_count)
-        if len(vpc) != CHANNELS or not all(math.isfinite(v) and v > 0 for v in vpc):
+        if len(vpc) != self.films or not all(math.isfinite(v) and v > 0 for v in vpc):
             raise InvalidValueError(
-                f"volts_per_count must be {CHANNELS} positive numbers, got {self.volts_per_count!r}"
+                f"volts_per_count must be {self.films} positive number{'s' if self.films > 1 else ''} "
+                f"(one per film), got {self.volts_per_count!r}"
             )
         object.__setattr__(self, "volts_per_count", vpc)
         if not (math.isfinite(self.pitch_mm) and self.pitch_mm > 0):
@@ -58,12 +69,22 @@ class DeviceInfo:
 
     @property
     def shape(self) -> tuple[int, int, int]:
-        """Shape of one frame: (rows, cols, channels)."""
-        return (self.rows, self.cols, self.channels)
+        """Shape of one frame: (rows, cols, films)."""
+        return (self.rows, self.cols, self.films)
 
     @property
     def taxels(self) -> int:
         return self.rows * self.cols
+
+    @property
+    def force_only(self) -> bool:
+        """One film per taxel: the sensor measures force, not stiffness (no force ratio, no modulus)."""
+        return self.films == 1
+
+    @property
+    def film_names(self) -> tuple[str, ...]:
+        """Each film's name in channel order: ("rigid", "total"), or ("force",) for a force-only sensor."""
+        return FILM_NAMES[self.films]
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -85,7 +106,7 @@ def _concatenate_optional(parts: list[np.ndarray | None], blocks: list) -> np.nd
 class FrameBlock:
     """n consecutive frames of one device, read-only.
 
-    ``counts``: int16 ``(n, rows, cols, 2)`` ADC counts.
+    ``counts``: int16 ``(n, rows, cols, films)`` ADC counts.
     ``seq``: uint32 ``(n,)`` packet sequence numbers (wrap at 2**32).
     ``device_time_us``: uint64 ``(n,)`` device timestamps.
     ``host_time_s``: float64 ``(n,)`` host arrival times (``time.monotonic()``).
@@ -111,7 +132,7 @@ class FrameBlock:
         if counts.ndim != 4 or counts.shape[1:] != self.info.shape:
             raise InvalidValueError(
                 f"FrameBlock counts shape {counts.shape} does not match device "
-                f"(n, {self.info.rows}, {self.info.cols}, {self.info.channels})"
+                f"(n, {self.info.rows}, {self.info.cols}, {self.info.films})"
             )
         n = counts.shape[0]
         seq = np.asarray(self.seq, dtype=np.uint32)
@@ -136,7 +157,7 @@ class FrameBlock:
 
     @property
     def volts(self) -> np.ndarray:
-        """Film voltages, float64 ``(n, rows, cols, 2)``."""
+        """Film voltages, float64 ``(n, rows, cols, films)``."""
         return self.counts * np.asarray(self.info.volts_per_count, dtype=np.float64)
 
     @classmethod

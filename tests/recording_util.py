@@ -50,7 +50,7 @@ class PacedSource:
         self._made = 0
         self._t0 = 0.0
         self.error = None  # what ended it (FrameSource); this one never fails
-        self._taxel = np.arange(info.taxels * info.channels).reshape(info.shape)
+        self._taxel = np.arange(info.taxels * info.films).reshape(info.shape)
 
     @property
     def info(self) -> DeviceInfo:
@@ -104,7 +104,7 @@ class PacedSource:
 
 
 def expected_frames(k: np.ndarray, info: DeviceInfo = INFO, t0: float = 0.0) -> FrameBlock:
-    taxel = np.arange(info.taxels * info.channels).reshape(info.shape)
+    taxel = np.arange(info.taxels * info.films).reshape(info.shape)
     counts = ((k[:, None, None, None] + taxel[None]) % 30000).astype(np.int16)
     rate = info.sample_rate_hz
     return FrameBlock(info, counts, (k % 2**32).astype(np.uint32),

@@ -28,6 +28,7 @@ def register(sub) -> None:
 
 def describe(rec) -> dict[str, Any]:
     """The facts ``palpate info --json`` prints (docs/cli.md)."""
+    from devices import device_codec
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
 
     check = rec.integrity()
@@ -62,15 +63,7 @@ def describe(rec) -> dict[str, Any]:
         "rows": info.rows,
         "cols": info.cols,
         "pitch_mm": info.pitch_mm,
-        "device": {
-            "device_id": info.device_id,
-            "rows": info.rows, "cols": info.cols,
-            "channels": info.channels,
-            "sample_rate_hz": info.sample_rate_hz,
-            "volts_per_count": list(info.volts_per_count),
-            "pitch_mm": info.pitch_mm,
-            "device_file": DEVICE_ATTACHMENT in rec.attachments,
-        },
+        "device": {**device_codec.to_json(info), "device_file": DEVICE_ATTACHMENT in rec.attachments},
         "calibration": None if cal is None else {
             "name": CALIBRATION_ATTACHMENT, "media_type": cal.media_type, "bytes": len(cal.data),
         },
@@ -139,6 +132,7 @@ def status_text(d: dict[str, Any]) -> str:
 
 def run(args) -> int:
     from app.commands._logtools import open_log
+    from devices.device_codec import films_text
 
     with open_log(args.log) as rec:
         d = describe(rec)
@@ -154,8 +148,7 @@ def run(args) -> int:
     print(f"  duration  {d['duration_s']:.3f} s, {d['frames']} frames"
           + ("; each with its LSL time stamp" if d["lsl_times"] else ""))
     print(f"  device    {dev['device_id'] or '?'}: {dev['rows']} x {dev['cols']} taxels, "
-          f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, "
-          f"volts/count {dev['volts_per_count'][0]:g} / {dev['volts_per_count'][1]:g}, "
+          f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, {films_text(dev)}, "
           f"device file {'embedded' if dev['device_file'] else 'absent'}")
     cal = d["calibration"]
     cal_text = f"embedded ({cal['bytes']} bytes)" if cal else "absent"

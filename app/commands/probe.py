@@ -83,6 +83,7 @@ class FrameRates:
 
 
 def run(args) -> int:
+    from devices import device_codec
     from devices.serial_source import SerialSource
     from devices.types import SourceState
 
@@ -111,11 +112,7 @@ def run(args) -> int:
         "duration_s": round(elapsed_s, 3),
         "ok": ok,
         "state": final_state.value,
-        "device": None if info is None else {
-            "rows": info.rows, "cols": info.cols, "channels": info.channels,
-            "sample_rate_hz": info.sample_rate_hz, "volts_per_count": list(info.volts_per_count),
-            "pitch_mm": info.pitch_mm, "device_id": info.device_id,
-        },
+        "device": None if info is None else device_codec.to_json(info),
         "frame_rate_hz": round(rates.arrival_hz, 2),
         "device_rate_hz": round(rates.device_hz, 2),
         "frames": frames,
@@ -139,14 +136,15 @@ def run(args) -> int:
 
 
 def _print_report(r: dict) -> None:
+    from devices.device_codec import films_text
+
     d = r["device"]
     print(f"port {r['port']}: {'OK, streaming' if r['ok'] else 'NOT streaming (' + r['state'] + ')'}")
     if d is None:
         print("device: no HELLO received")
     else:
         print(f"device: {d['device_id'] or '(no id)'}, {d['rows']}x{d['cols']} taxels, "
-              f"{d['sample_rate_hz']:g} Hz, pitch {d['pitch_mm']:g} mm, "
-              f"volts/count {d['volts_per_count'][0]:.4g} / {d['volts_per_count'][1]:.4g}")
+              f"{d['sample_rate_hz']:g} Hz, pitch {d['pitch_mm']:g} mm, {films_text(d)}")
     print(f"frames {r['frames']} in {r['duration_s']:.2f} s ({r['device_rate_hz']:g} Hz by the device's clock, "
           f"{r['frame_rate_hz']:g} Hz as they arrived); "
           f"corrupt {r['corrupt']}, dropped {r['dropped']}, reconnects {r['reconnects']}; "

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from devices.errors import FileFormatError
+from devices import device_codec
+from devices.errors import FileFormatError, InvalidValueError
 from devices.types import DeviceInfo, FrameBlock
 
 FORMAT_NAME = "palpate-recording"
@@ -127,7 +128,7 @@ def decode_frames(data: bytes | memoryview, info: DeviceInfo) -> FrameBlock:
         if (rows, cols, channels) != info.shape:
             raise FileFormatError(
                 f"frame message is {rows}x{cols}x{channels}, the device is "
-                f"{info.rows}x{info.cols}x{info.channels}")
+                f"{info.rows}x{info.cols}x{info.films}")
         off = _FRAME_HEAD.size
         seq = np.frombuffer(data, "<u4", n, off)
         off += 4 * n
@@ -206,31 +207,16 @@ def _json_safe(value: Any) -> Any:
 # ---------------------------------------------------------------- device metadata
 
 def device_metadata(info: DeviceInfo) -> dict[str, str]:
-    """``DeviceInfo`` as MCAP metadata (strings that round-trip exactly)."""
-    return {
-        "rows": str(info.rows),
-        "cols": str(info.cols),
-        "channels": str(info.channels),
-        "sample_rate_hz": repr(float(info.sample_rate_hz)),
-        "volts_per_count": json.dumps([float(v) for v in info.volts_per_count]),
-        "pitch_mm": repr(float(info.pitch_mm)),
-        "device_id": info.device_id,
-    }
+    """``DeviceInfo`` as MCAP metadata (``devices.device_codec``'s text form: exact round trip)."""
+    return device_codec.to_text(info)
 
 
 def device_from_metadata(meta: Mapping[str, str]) -> DeviceInfo:
+    """The device a log describes; a log written before issue 24 (``channels``, a JSON
+    ``volts_per_count``) reads too."""
     try:
-        vpc = json.loads(meta["volts_per_count"])
-        if not (isinstance(vpc, list) and all(isinstance(v, int | float) for v in vpc)):
-            raise ValueError("volts_per_count is not a list of numbers")
-        return DeviceInfo(
-            rows=int(meta["rows"]), cols=int(meta["cols"]),
-            sample_rate_hz=float(meta["sample_rate_hz"]),
-            volts_per_count=tuple(float(v) for v in vpc),
-            pitch_mm=float(meta["pitch_mm"]), device_id=str(meta.get("device_id", "")),
-            channels=int(meta.get("channels", "2")),
-        )
-    except (KeyError, ValueError, TypeError) as exc:
+        return device_codec.from_text(meta)
+    except InvalidValueError as exc:
         raise FileFormatError(f"device metadata is malformed ({exc})") from None
 
 

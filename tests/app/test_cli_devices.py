@@ -95,7 +95,7 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
     assert set(report) == PROBE_KEYS
     assert report["ok"] is True and report["state"] == "streaming" and report["port"] == link
     assert report["device"] == {
-        "rows": 4, "cols": 3, "channels": 2, "sample_rate_hz": 500.0,
+        "rows": 4, "cols": 3, "films": 2, "sample_rate_hz": 500.0,
         "volts_per_count": [5 / 32768, 5 / 32768], "pitch_mm": 2.5, "device_id": "palpate-emulator",
     }
     assert report["frames"] > 300

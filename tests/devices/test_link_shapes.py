@@ -57,7 +57,7 @@ def test_every_shape_crosses_a_real_pty_whole(tmp_path, rows, cols, rate_hz):
 
 def test_the_largest_frame_is_the_maximum_payload():
     info = DeviceInfo(64, 64, 1000.0, (1.0, 1.0), 1.0)
-    assert info.rows * info.cols * info.channels * 2 == MAX_PAYLOAD_BYTES == 16384
+    assert info.rows * info.cols * info.films * 2 == MAX_PAYLOAD_BYTES == 16384
 
 
 def test_a_starved_reader_loses_only_whole_packets_and_both_ends_count_them(tmp_path):

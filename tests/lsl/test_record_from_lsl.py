@@ -111,12 +111,22 @@ def test_the_frames_description_round_trips(info):
     assert labels.next_sibling().child_value("label") == "r0c0_total"
 
 
+def test_a_force_only_frames_description_round_trips_and_says_so():
+    info = DeviceInfo(4, 3, 50.0, (1e-3,), 5.0, "pad", films=1)
+    stream = frames_stream_info(pylsl, info, "palpate-frames", "x")
+    assert stream.channel_count() == 12
+    assert device_from_stream_info(stream) == info
+    desc = stream.desc().child("palpate")
+    assert desc.child_value("films") == "1" and desc.child_value("measures") == "force only"
+    assert stream.desc().child("channels").first_child().child_value("label") == "r0c0_force"
+
+
 def test_a_missing_desc_field_is_named():
     info = pylsl.StreamInfo("half", "PVDF", 12, 100.0, "int16", "x")
     d = info.desc().append_child("palpate")
     for key, value in (("rows", "2"), ("cols", "3"), ("pitch_mm", "1")):
         d.append_child_value(key, value)
-    with pytest.raises(DeviceError, match=r"LSL stream 'half': desc/palpate/volts_per_count_rigid is missing"):
+    with pytest.raises(DeviceError, match=r"LSL stream 'half': desc/palpate/sample_rate_hz is missing"):
         device_from_stream_info(info)
 
 
