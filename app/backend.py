@@ -160,10 +160,20 @@ class Backend:
     def open(self, spec: str) -> Opened:
         kind, target = parse_source_spec(spec)
         if kind is SourceKind.SERIAL:
-            return Opened(kind, SerialSource(target), f"serial {target}", port=target)
+            if self.device_file is None:
+                return Opened(kind, SerialSource(target), f"serial {target}", port=target)
+            # the board the device file describes: its [wire] decodes (protocol v1 by default)
+            device = load_device_config(self.device_file)
+            return Opened(kind, SerialSource.for_wire(target, device.wire, device.info), f"serial {target}",
+                          port=target)
         if kind is SourceKind.LSL:
             from devices.lsl_source import LslSource
-            return Opened(kind, LslSource(target), f"LSL {target}")
+            if self.device_file is None:
+                return Opened(kind, LslSource(target), f"LSL {target}")
+            # another program's stream without desc/palpate: the device file describes it
+            device = load_device_config(self.device_file)
+            return Opened(kind, LslSource(target, described=device.info, layout=device.wire.layout),
+                          f"LSL {target}")
         if kind is SourceKind.LOG:
             path = Path(target)
             if not path.is_file():

@@ -41,9 +41,10 @@ import time
 
 import numpy as np
 
+from devices.decoders.v1 import V1Encoder
 from devices.errors import InvalidValueError
 from devices.faults import Fault
-from devices.protocol import MAX_JAW_GAP_UM, encode_frames, encode_hello, encode_jaw, encode_status
+from devices.protocol import MAX_JAW_GAP_UM
 from devices.pty_link import PtyLink, TxFifo
 from devices.synthetic import SyntheticGenerator, default_info
 from devices.types import DeviceInfo, FrameGenerator
@@ -58,13 +59,20 @@ WRITER_SWITCH_INTERVAL_S = 0.0005  # the writer needs the GIL every time the pty
 
 
 class Emulator:
-    """Stream a ``FrameGenerator`` as protocol v1 over a pty linked at ``link_path``."""
+    """Stream a ``FrameGenerator`` over a pty linked at ``link_path``: protocol v1, or what ``encoder`` writes.
+
+    ``encoder`` (a ``devices.decoders`` wire's, e.g. ``wire.encoder(info)``) says
+    how a board sends: by default protocol v1 (``devices.decoders.v1.V1Encoder``);
+    a text or binary board's encoder sends its frames (and a banner at start)
+    and has no HELLO, JAW or STATUS. Every fault but ``status`` works on any of them.
+    """
 
     def __init__(
         self,
         link_path: str | PtyLink,
         generator: FrameGenerator | None = None,
         *,
+        encoder=None,
         faults: list[Fault] | tuple[Fault, ...] = (),
         hello_interval_s: float = 0.5,
         tx_fifo_s: float = 0.25,
@@ -84,6 +92,9 @@ class Emulator:
         if not 0 <= send_period_s <= 0.05:
             raise InvalidValueError(f"send_period_s must be in 0..0.05 s, got {send_period_s!r}")
         self._send_period_s = send_period_s
+        self._encoder = encoder if encoder is not None else V1Encoder()
+        for f in faults:
+            self._check_fault(f)
         self._schedule = [(f.at_s if f.at_s is not None else (f.every_s or 0.0), f) for f in faults]
         self._requests: queue.SimpleQueue[Fault] = queue.SimpleQueue()
         self._rng = random.Random(seed)
@@ -143,7 +154,7 @@ class Emulator:
         self._tx_fifo_bytes = max(MIN_TX_FIFO_BYTES, int(self._tx_fifo_s * info.sample_rate_hz * packet))
         self.open_link()
         with self._tx:
-            self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
+            self._backlog.reset(self._encoder.start())  # v1: a delimiter, so a listening receiver decodes HELLO
         self._stop.clear()
         if sys.getswitchinterval() > WRITER_SWITCH_INTERVAL_S:
             sys.setswitchinterval(WRITER_SWITCH_INTERVAL_S)  # lowered, never raised
@@ -173,7 +184,14 @@ class Emulator:
 
     def inject(self, fault: Fault | str) -> None:
         """Apply a fault now (thread-safe): a ``Fault`` or its ``--fault`` text."""
-        self._requests.put(Fault.parse(fault) if isinstance(fault, str) else fault)
+        fault = Fault.parse(fault) if isinstance(fault, str) else fault
+        self._check_fault(fault)
+        self._requests.put(fault)
+
+    def _check_fault(self, fault: Fault) -> None:
+        if fault.kind == "status" and not self._encoder.sends_status:
+            raise InvalidValueError("fault status: this board's wire format has no STATUS messages "
+                                    "(only palpate-v1 does)")
 
     # ---------------------------------------------------------------- pty
 
@@ -183,7 +201,7 @@ class Emulator:
             self._unread = self._resumed = False
             self._taken_bytes = 0
             self._taken_s = time.monotonic()
-            self._backlog.reset(b"\x00")  # a delimiter first: a receiver already listening decodes HELLO
+            self._backlog.reset(self._encoder.start())  # v1: a delimiter, so a listening receiver decodes HELLO
             self._tx.notify_all()
 
     def _close_pty(self) -> None:
@@ -219,14 +237,14 @@ class Emulator:
         while not self._stop.is_set():
             now = time.monotonic()
             faults = self._due_faults(now - start_s)
-            out = bytearray()
+            out = _Batch()
             for f in faults:
                 if f.kind == "bitflip":
                     pending_flips += int(f.value)
                 elif f.kind == "drop":
                     pending_drops += int(f.value)
                 elif f.kind == "garbage":
-                    out += self._rng.randbytes(int(f.value))
+                    out.add(self._rng.randbytes(int(f.value)))
                 elif f.kind == "stall":
                     resume_s = max(resume_s, now + f.value)
                 elif f.kind == "disconnect" and reopen_s is None:
@@ -234,8 +252,8 @@ class Emulator:
                     self.disconnected_at_s = time.monotonic()
                     reopen_s = now + f.value
                 elif f.kind == "status":
-                    out += encode_status(int(f.value), _status_text(int(f.value)), seq,
-                                         _device_time_us(frame_index, rate))
+                    out.add(self._encoder.status(int(f.value), _status_text(int(f.value)), seq,
+                                                 _device_time_us(frame_index, rate)))
                     seq += 1
             if reopen_s is not None:
                 if now < reopen_s:
@@ -263,7 +281,7 @@ class Emulator:
                 next_hello_s = now  # a host reads again: what it reads first is a HELLO
                 first_hello = True
             if now >= next_hello_s:
-                out += encode_hello(info, seq, _device_time_us(frame_index, rate))
+                out.add(self._encoder.hello(info, seq, _device_time_us(frame_index, rate)))
                 seq += 1
                 # the first HELLO of a stream may land in the pty while a host opens it, before its
                 # open flushes the input (pyserial's does): a second one soon after, then periodic
@@ -271,7 +289,7 @@ class Emulator:
                                       else self._hello_interval_s)
                 first_hello = False
                 if jaw_um is not None:  # with every HELLO, for a host that joins mid-stream
-                    out += encode_jaw(jaw_um, seq, _device_time_us(frame_index, rate))
+                    out.add(self._encoder.jaw(jaw_um, seq, _device_time_us(frame_index, rate)))
                     seq += 1
             if due > 0 and now < batch_s:
                 due = 0  # woken because the pty took more: write what waits, generate at the batch's time
@@ -291,28 +309,25 @@ class Emulator:
                         continue
                     # the gap moved by 1 um or more: the frames before it, then a JAW
                     if i > start:
-                        out += encode_frames(counts[start:i], seq, times[start:i])
+                        out.add_all(self._encoder.frames(counts[start:i], seq, times[start:i]))
                         seq += i - start
                         start = i
                     jaw_um = int(gaps[i])
-                    out += encode_jaw(jaw_um, seq, int(times[i]))
+                    out.add(self._encoder.jaw(jaw_um, seq, int(times[i])))
                     seq += 1
                 if start < due:
-                    out += encode_frames(counts[start:], seq, times[start:])
+                    out.add_all(self._encoder.frames(counts[start:], seq, times[start:]))
                     seq += due - start
                 frame_index += due
                 self.frames_sent += due
             if out:
                 if pending_flips:
-                    for _ in range(pending_flips):
-                        i = self._rng.randrange(len(out))
-                        out[i] ^= 1 << self._rng.randrange(8)
+                    out.flip(self._rng, pending_flips)
                     pending_flips = 0
                 if pending_drops:
-                    for _ in range(min(pending_drops, len(out))):
-                        del out[self._rng.randrange(len(out))]
+                    out.drop(self._rng, pending_drops)
                     pending_drops = 0
-                self.packets_sent += out.count(0)
+                self.packets_sent += len(out.ends)
             self._queue(out, now)
             # until the next frame is due (batching frames over send_period_s)
             next_send_s = max(self.epoch_monotonic_s + frame_index / rate, batch_s)
@@ -336,7 +351,7 @@ class Emulator:
         self._schedule = keep
         return faults
 
-    def _queue(self, out: bytearray, now: float) -> None:
+    def _queue(self, out: _Batch, now: float) -> None:
         """Put ``out`` in the transmit FIFO, bound it by whole packets, and write what the pty takes now.
 
         What the pty does not take now the writer thread writes when it has room (at
@@ -354,7 +369,7 @@ class Emulator:
             if not self._backlog:
                 self._taken_s = now  # nothing waited: nobody is behind
             if out:
-                self._backlog.put(out)
+                self._backlog.put(out.data, out.ends)
             # A stall fault's silence is the device's, not a host that stopped reading. Until a
             # host has drained a backlog, what the kernel took may be all it will take: after
             # JOIN_WAIT_S the FIFO keeps its newest packet, so that a host opening the port a
@@ -419,6 +434,39 @@ class Emulator:
                         time.sleep(0.001)
                     finally:
                         self._tx.acquire()
+
+
+class _Batch:
+    """What one pass of the stream thread sends: bytes, and where each unit (packet, line, frame) ends."""
+
+    def __init__(self) -> None:
+        self.data = bytearray()
+        self.ends: list[int] = []
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def add(self, unit: bytes) -> None:
+        if unit:
+            self.data += unit
+            self.ends.append(len(self.data))
+
+    def add_all(self, units) -> None:
+        for unit in units:
+            self.add(unit)
+
+    def flip(self, rng: random.Random, bits: int) -> None:
+        for _ in range(bits):
+            i = rng.randrange(len(self.data))
+            self.data[i] ^= 1 << rng.randrange(8)
+
+    def drop(self, rng: random.Random, count: int) -> None:
+        """Delete ``count`` random bytes; the units keep their ends (shifted), a unit emptied goes."""
+        for _ in range(min(count, len(self.data))):
+            i = rng.randrange(len(self.data))
+            del self.data[i]
+            self.ends = [e - 1 if e > i else e for e in self.ends]
+        self.ends = sorted({e for e in self.ends if e > 0})
 
 
 def _gaps_um(generator, n: int) -> np.ndarray | None:

@@ -18,6 +18,13 @@ count, format or rate that does not match it) ends the worker: ``error`` is a
 ``DeviceError`` whose text is one line naming the stream, and the state stays
 DISCONNECTED (``ThreadedSource``'s rule for a failed worker).
 
+Another program's stream, with no ``desc/palpate``, is read with a device
+file's description (``described``, and ``layout``: where each channel's value
+goes and how it becomes counts, its ``[wire]`` section's ``order``,
+``films_layout``, ``scale`` and ``offset``): any numeric channel format and
+type; a sample whose values are not finite or do not fit int16 as counts is
+rejected and counted corrupt.
+
 Frame times: ``device_time_us`` is the sample's LSL timestamp on the sender's
 clock (the outlet's capture time, in microseconds), ``host_time_s``
 ``time.monotonic()`` at arrival, and ``lsl_time_s`` the same timestamp on this
@@ -34,6 +41,7 @@ import time
 
 import numpy as np
 
+from devices.decoders.base import ValueLayout
 from devices.errors import DeviceError
 from devices.lsl_frames import PVDF_TYPE, channel_count, device_from_stream_info
 from devices.threaded_source import ThreadedSource
@@ -49,12 +57,18 @@ SKIP_SILENT_S = 1.0
 class LslSource(ThreadedSource):
     """A ``FrameSource`` reading the LSL stream named ``name`` (type PVDF)."""
 
-    def __init__(self, name: str, *, stall_timeout_s: float = STALL_TIMEOUT_S,
-                 max_queued_frames: int = 16384, log_limit: int = 1000) -> None:
+    checks_silence = True
+
+    def __init__(self, name: str, *, described: DeviceInfo | None = None, layout: ValueLayout | None = None,
+                 stall_timeout_s: float = STALL_TIMEOUT_S, max_queued_frames: int = 16384,
+                 log_limit: int = 1000) -> None:
         if not name:
             raise DeviceError("lsl: needs the name of a stream (lsl:NAME)")
         super().__init__(max_queued_frames=max_queued_frames, log_limit=log_limit)
         self.name = str(name)
+        self.described = described
+        self.layout = layout if layout is not None or described is None else ValueLayout(
+            described.rows, described.cols, described.films)
         self.thread_name = f"lsl-source-{self.name}"
         self.stall_timeout_s = float(stall_timeout_s)
         # outlets not to try (uid -> until when, monotonic): gone for good, or not answering
@@ -107,7 +121,7 @@ class LslSource(ThreadedSource):
         if not found:
             self._stopping.wait(RESOLVE_POLL_S)
             return None, None
-        pvdf = [s for s in found if s.type() == PVDF_TYPE]
+        pvdf = [s for s in found if s.type() == PVDF_TYPE or self.described is not None]
         if not pvdf:
             raise DeviceError(f"LSL stream {self.name!r}: type {found[0].type()!r}, "
                               f"expected {PVDF_TYPE!r}")
@@ -115,7 +129,7 @@ class LslSource(ThreadedSource):
         inlet = pylsl.StreamInlet(pvdf[0], max_buflen=30, recover=False)
         try:
             full = inlet.info(timeout=INFO_TIMEOUT_S)
-            info = device_from_stream_info(full)
+            info = device_from_stream_info(full, self.described)
             # sender's clock -> ours; before open_stream (after it, samples queue up)
             self._clock_offset_s = float(inlet.time_correction(timeout=5.0))
             inlet.open_stream(timeout=5.0)
@@ -129,7 +143,8 @@ class LslSource(ThreadedSource):
         """Pull until the outlet goes away or ``stop()``."""
         width = channel_count(info)
         chunk = max(int(info.sample_rate_hz * 0.1), 16)
-        buf = np.empty((chunk, width), dtype=np.int16)
+        dtype = np.int16 if self.described is None else inlet.np_dtype  # another program's: any number format
+        buf = np.empty((chunk, width), dtype=dtype)
         stamps = np.empty(chunk, dtype=np.float64)
         seq = 0
         last_data = time.monotonic()
@@ -150,12 +165,26 @@ class LslSource(ThreadedSource):
                 continue
             stamps[:n] = ts
             last_data = now
-            block = FrameBlock(
-                info, buf[:n].reshape(n, info.rows, info.cols, 2).copy(),
-                np.arange(seq, seq + n, dtype=np.uint64).astype(np.uint32),
-                np.round(np.maximum(stamps[:n], 0.0) * 1e6).astype(np.uint64),
-                np.full(n, now), lsl_time_s=stamps[:n] + self._clock_offset_s)
+            counts, keep = self._counts(buf[:n], info)
+            kept = slice(None) if keep is None else keep
+            seqs = np.arange(seq, seq + n, dtype=np.uint64)[kept].astype(np.uint32)
             seq += n
-            self._push(block)  # a live stream cannot wait: the oldest frames go, counted
+            if len(counts):
+                block = FrameBlock(info, counts, seqs, np.round(np.maximum(stamps[:n], 0.0) * 1e6).astype(np.uint64)[kept],
+                                   np.full(len(counts), now), lsl_time_s=(stamps[:n] + self._clock_offset_s)[kept])
+                self._push(block)  # a live stream cannot wait: the oldest frames go, counted
             if self.state is not SourceState.STREAMING:
                 self._set_state(SourceState.STREAMING, f"samples from LSL stream {self.name!r}")
+
+    def _counts(self, samples: np.ndarray, info: DeviceInfo) -> tuple[np.ndarray, np.ndarray | None]:
+        """A chunk's samples as int16 counts ``(k, rows, cols, films)``, and which of the ``n`` were kept
+        (None: all): a Palpate stream's are counts already; another program's go through the layout."""
+        n = samples.shape[0]
+        if self.described is None:
+            return samples.reshape(n, info.rows, info.cols, info.films).copy(), None
+        values = samples.astype(np.float64)
+        keep = np.array([self.layout.problem(v) is None for v in values], dtype=bool)
+        if not keep.all():
+            with self._lock:
+                self._stats.corrupt += int(n - keep.sum())
+        return self.layout.counts(values[keep]), keep

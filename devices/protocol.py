@@ -31,6 +31,7 @@ from cobs import cobs
 from devices import device_codec
 from devices.device_codec import FIELD, FLAGS, HELLO_LAYOUT
 from devices.errors import PalpateError
+from devices.rejects import RejectLog
 from devices.types import FILMS_ALLOWED, DeviceInfo, FrameBlock, StatusMessage
 
 MAGIC = b"PT"
@@ -309,11 +310,13 @@ class StreamDecoder:
         self.info: DeviceInfo | None = None
         self.last_seq: int | None = None
         self.packets = 0
-        self.corrupt = 0
+        self.rejects = RejectLog()  # corrupt runs: counted, the first few kept with their byte offsets
         self.dropped = 0
+        self.dropped_inferred = 0  # protocol v1 numbers its packets: no loss is inferred
         self.skipped_before_hello = 0
         self.frames = 0
-        self.last_error = ""
+        self._fed = 0  # bytes fed before the current chunk
+        self._run_at = 0  # stream offset of the run being decoded
         self.jaw_gap_um: int | None = None  # the last JAW's gap (None: none since the HELLO)
         # frames of the batch being built (flushed into one FrameBlock)
         self._payloads: list[bytes] = []
@@ -321,12 +324,25 @@ class StreamDecoder:
         self._times: list[int] = []
         self._gaps: list[float] = []
 
+    @property
+    def corrupt(self) -> int:
+        return self.rejects.count
+
+    def report(self) -> dict:
+        """What this decoder adds to a parse report (``SerialSource.parse_report``): nothing."""
+        return {}
+
+    @property
+    def last_error(self) -> str:
+        return self.rejects.last_error
+
     def feed(self, chunk: bytes, host_time_s: float) -> list:
         """Decode ``chunk`` (any length, any split); events stamped with ``host_time_s``."""
         events: list = []
         data = bytes(chunk)
         start = 0
         n = len(data)
+        fed, self._fed = self._fed, self._fed + n
         if not self._synced:
             zero = data.find(0)
             if zero < 0:
@@ -335,6 +351,8 @@ class StreamDecoder:
             start = zero + 1
         while start < n:
             end = data.find(0, start)
+            if not self._pending and not self._overlong:
+                self._run_at = fed + start
             if end < 0:
                 self._hold(data, start, n)
                 break
@@ -369,15 +387,14 @@ class StreamDecoder:
         else:
             self._pending += data[start:end]
 
-    def _reject(self, why: str) -> None:
-        self.corrupt += 1
-        self.last_error = why
+    def _reject(self, why: str, run: bytes = b"") -> None:
+        self.rejects.add(f"packet at byte {self._run_at}", why, run[:24].hex(" "))
 
     def _run(self, run: bytes, host_time_s: float, events: list) -> None:
         try:
             pkt = Packet(*_decode_run(run))
         except ProtocolError as exc:
-            self._reject(str(exc))
+            self._reject(str(exc), run)
             return
         del run
         if pkt.kind == KIND_FRAME:

@@ -10,6 +10,7 @@ anything but a stale link to a pty is never replaced.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import fcntl
 import os
@@ -97,13 +98,15 @@ class PtyLink:
 
 
 class TxFifo:
-    """What waits to go out on the pty, as a device's transmit FIFO: packets in order, 0x00-delimited.
+    """What waits to go out on the pty, as a device's transmit FIFO: whole units (packets, lines, frames) in order.
 
-    ``write_to(fd)`` writes as much as the (non-blocking) fd takes, without
-    copying and in amortised O(1) however long the FIFO (a ``del`` from the front
-    of a megabyte buffer per 4 KiB write would make the writer CPU-bound exactly
-    when a reader fell behind). ``bound(n)`` keeps at most ``n`` bytes by losing
-    the oldest whole packets, never the rest of one whose head is on the wire.
+    ``put(data, ends)`` queues bytes and where in them each unit ends (default:
+    after each 0x00, protocol v1's delimiter). ``write_to(fd)`` writes as much
+    as the (non-blocking) fd takes, without copying and in amortised O(1)
+    however long the FIFO (a ``del`` from the front of a megabyte buffer per
+    4 KiB write would make the writer CPU-bound exactly when a reader fell
+    behind). ``bound(n)`` keeps at most ``n`` bytes by losing the oldest whole
+    units, never the rest of one whose head is on the wire.
     """
 
     _COMPACT_BYTES = 1 << 20
@@ -111,19 +114,34 @@ class TxFifo:
     def __init__(self) -> None:
         self._buf = bytearray()
         self._head = 0  # bytes of _buf already written
-        self._mid_packet = False  # the fd got the head of the first waiting packet already
+        self._ends: list[int] = []  # offsets in _buf where units end, ascending
+        self._e0 = 0  # index of the first end beyond _head
+        self._mid_packet = False  # the fd got the head of the first waiting unit already
 
     def __len__(self) -> int:
         return len(self._buf) - self._head
 
     def reset(self, data: bytes = b"") -> None:
-        """Empty it (a new connection), optionally starting with ``data``."""
+        """Empty it (a new connection), optionally starting with ``data`` (one unit)."""
         self._buf[:] = data
         self._head = 0
+        self._ends = [len(data)] if data else []
+        self._e0 = 0
         self._mid_packet = False
 
-    def put(self, data: bytes | bytearray) -> None:
+    def put(self, data: bytes | bytearray, ends=None) -> None:
+        """Queue ``data``; ``ends``: offsets in it where units end (None: after each 0x00)."""
+        if not data:
+            return
+        base = len(self._buf)
         self._buf += data
+        if ends is not None:
+            self._ends.extend(base + int(e) for e in ends)
+            return
+        at = self._buf.find(0, base)
+        while at >= 0:
+            self._ends.append(at + 1)
+            at = self._buf.find(0, at + 1)
 
     def write_to(self, fd: int) -> None:
         """Write until the fd would block; OSError other than EAGAIN/EINTR propagates."""
@@ -136,24 +154,35 @@ class TxFifo:
             if written <= 0:
                 break
             self._head += written
-            self._mid_packet = self._buf[self._head - 1] != 0
+            on_boundary = False
+            while self._e0 < len(self._ends) and self._ends[self._e0] <= self._head:
+                on_boundary = self._ends[self._e0] == self._head
+                self._e0 += 1
+            self._mid_packet = not on_boundary
         if self._head >= len(self._buf):
-            self._buf.clear()
-            self._head = 0
+            self.reset()
         elif self._head > self._COMPACT_BYTES:
             del self._buf[:self._head]
+            self._ends = [e - self._head for e in self._ends[self._e0:]]
+            self._e0 = 0
             self._head = 0
 
     def bound(self, max_bytes: int) -> int:
-        """Lose the oldest whole waiting packets beyond ``max_bytes``; returns how many were lost."""
+        """Lose the oldest whole waiting units beyond ``max_bytes``; returns how many were lost."""
         excess = len(self) - max_bytes
         if excess <= 0:
             return 0
         start = self._head
-        if self._mid_packet:  # the rest of the packet on the wire stays
-            start = self._buf.find(0, start) + 1
-        cut = self._buf.find(0, start + excess - 1)
-        end = cut + 1 if cut >= 0 else len(self._buf)
-        lost = self._buf.count(0, start, end)
-        del self._buf[start:end]
+        first = self._e0  # index of the first end beyond start
+        if self._mid_packet:  # the rest of the unit on the wire stays
+            if first >= len(self._ends):
+                return 0
+            start = self._ends[first]
+            first += 1
+        k = bisect.bisect_left(self._ends, start + excess, lo=first)
+        cut = self._ends[k] if k < len(self._ends) else len(self._buf)
+        lost = min(k + 1, len(self._ends)) - first
+        del self._buf[start:cut]
+        removed = cut - start
+        self._ends[first:] = [e - removed for e in self._ends[first + lost:]]
         return lost

@@ -6,13 +6,17 @@ flows it naps between reads so that about 3 KiB gather, at most ``coalesce_s``
 (8 ms): a 1 kHz 16 x 8 stream costs one wake-up per five or six frames rather
 than one per frame; a tty read returns at most 4 KiB (its line discipline's
 buffer), so a read that comes back full is followed at once by more reads, taken
-together (up to 64 KiB) before the decoder sees them. Bytes go to a
-``StreamDecoder``; ``FrameBlock``s go to the consumer through a bounded queue.
+together (up to 64 KiB) before the decoder sees them. Bytes go to a decoder
+(``devices.decoders``: protocol v1's ``StreamDecoder`` by default, or the one a
+device file's ``[wire]`` makes for a text or binary board; a fresh one per
+connection); ``FrameBlock``s go to the consumer through a bounded queue.
 Arrival time is ``time.monotonic()`` right after the read. States:
 
-- CONNECTING: the port is open (or being reopened) and no HELLO has arrived yet;
-- STREAMING: valid packets of a described device are arriving;
-- STALLED: the port is open but no valid packet for ``stall_timeout_s`` (250 ms);
+- CONNECTING: the port is open (or being reopened) and no HELLO has arrived yet
+  (a board described by its device file is described at once);
+- STREAMING: valid packets (frames, lines) of a described device are arriving;
+- STALLED: the port is open but nothing valid for ``stall_timeout_s`` (250 ms, or
+  the ``[wire]`` section's: a slow board's frames may be further apart);
 - DISCONNECTED: the port is gone (read error, path removed); the worker retries
   the same path with a capped exponential backoff and, when it reappears, goes
   back to CONNECTING (a reconnect) with a fresh decoder and a flushed input
@@ -39,9 +43,11 @@ import os
 import select
 import sys
 import time
+from collections.abc import Callable
 
 import serial
 
+from devices.decoders import Decoder
 from devices.errors import DeviceError, InvalidValueError
 from devices.protocol import StreamDecoder
 from devices.threaded_source import ThreadedSource, short_reason
@@ -59,20 +65,26 @@ READER_SWITCH_INTERVAL_S = 0.0005  # see the module's docstring
 
 
 class SerialSource(ThreadedSource):
-    """A ``FrameSource`` reading wire protocol v1 from ``port_path``.
+    """A ``FrameSource`` reading a board on ``port_path``: protocol v1, or what ``decoder_factory`` decodes.
 
     ``start()`` opens the port once in the caller's thread and raises
     ``DeviceError`` naming the port if it cannot (unless ``wait_for_port``),
     then runs the worker. ``read(timeout)`` returns the frames that arrived
     since the last read as one block of a single device and connection.
     ``state_changes()`` and ``status_messages()`` drain bounded logs (newest
-    ``log_limit`` kept) of state transitions and STATUS packets.
+    ``log_limit`` kept) of state transitions and STATUS packets;
+    ``parse_report()`` says what the current connection's decoder parsed and
+    rejected (the first rejects with where and why). ``for_wire`` makes one
+    for a device file's ``[wire]``.
     """
+
+    checks_silence = True
 
     def __init__(
         self,
         port_path: str,
         *,
+        decoder_factory: Callable[[], Decoder] = StreamDecoder,
         baudrate: int = DEFAULT_BAUDRATE,
         stall_timeout_s: float = STALL_TIMEOUT_S,
         read_timeout_s: float = READ_TIMEOUT_S,
@@ -102,7 +114,25 @@ class SerialSource(ThreadedSource):
         self._wait_for_port = wait_for_port
         self._port: serial.Serial | None = None
         self._first_port: serial.Serial | None = None
+        self._decoder_factory = decoder_factory
+        self._decoder: Decoder | None = None  # the current connection's
         self.worker_cpu_s = 0.0  # CPU time of the worker thread, updated as it runs
+
+    @classmethod
+    def for_wire(cls, port_path: str, wire, info: DeviceInfo, **kwargs) -> SerialSource:
+        """A source reading the board a device file describes: its ``[wire]`` (a ``devices.decoders`` wire)
+        decodes, at its baud rate and stall timeout (default: 250 ms, or 2.5 frame periods of a slower board)."""
+        stall_s = wire.stall_timeout_s or max(STALL_TIMEOUT_S, 2.5 / info.sample_rate_hz)
+        return cls(port_path, decoder_factory=lambda: wire.decoder(info), baudrate=wire.baudrate,
+                   stall_timeout_s=stall_s, **kwargs)
+
+    def parse_report(self) -> dict:
+        """What the current connection's decoder has parsed and rejected (``palpate probe`` prints it)."""
+        decoder = self._decoder
+        if decoder is None:
+            return {"packets": 0, "frames": 0, "rejected": 0, "first_rejects": []}
+        return {"packets": decoder.packets, "frames": decoder.frames, "rejected": decoder.corrupt,
+                "first_rejects": [str(r) for r in list(decoder.rejects.first)], **decoder.report()}
 
     def start(self) -> None:
         if self._thread is not None:
@@ -193,11 +223,11 @@ class SerialSource(ThreadedSource):
 
     def _stream(self, port: serial.Serial, cpu0: float) -> str | None:
         """Read one connection until it fails (returns the reason) or stop() (returns None)."""
-        decoder = StreamDecoder()
+        decoder = self._decoder = self._decoder_factory()
         self._new_epoch()
         self._describe(None)
         last_valid_s = time.monotonic()
-        counted = (0, 0, 0)
+        counted = (0, 0, 0, 0)
         fd = _posix_fd(port)
         nap_s = 0.0
         rate = ByteRate()
@@ -225,7 +255,7 @@ class SerialSource(ThreadedSource):
                 if decoder.packets != packets_before:
                     last_valid_s = now
                 self._deliver(events, decoder, counted)
-                counted = (decoder.corrupt, decoder.dropped, decoder.skipped_before_hello)
+                counted = (decoder.corrupt, decoder.dropped, decoder.skipped_before_hello, decoder.dropped_inferred)
                 if decoder.packets != packets_before:
                     self._set_state(SourceState.STREAMING if decoder.info is not None else SourceState.CONNECTING,
                                     "packets arriving" if decoder.info is not None else "waiting for HELLO")
@@ -273,11 +303,12 @@ class SerialSource(ThreadedSource):
                 data += port.read(min(waiting, MAX_READ_BYTES))
         return data
 
-    def _deliver(self, events: list, decoder: StreamDecoder, counted: tuple[int, int, int]) -> None:
+    def _deliver(self, events: list, decoder: Decoder, counted: tuple[int, int, int, int]) -> None:
         with self._changed:
             self._stats.corrupt += decoder.corrupt - counted[0]
             self._stats.dropped += decoder.dropped - counted[1]
             self._stats.skipped_before_hello += decoder.skipped_before_hello - counted[2]
+            self._stats.dropped_inferred += decoder.dropped_inferred - counted[3]
             for event in events:
                 if isinstance(event, FrameBlock):
                     self._push_locked(event)

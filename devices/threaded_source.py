@@ -18,6 +18,9 @@ under one lock:
 - ``read(timeout)``: every block queued since the last read, as one block of a
   single device and connection (``epoch``: bumped by ``_new_epoch()`` on a new
   connection or a new HELLO, so blocks of two streams are never merged);
+- silent zeros (``devices.silence``), for a source of live hardware
+  (``checks_silence``): frames of all zeros counted in ``stats.zero_frames``,
+  the channels stuck at one value listed by ``stuck_channels()``;
 - ``start()`` (runs ``_run`` on a daemon thread; an exception there sets
   ``error`` and the state DISCONNECTED, never a dead worker that looks alive)
   and ``stop()`` (sets ``_stopping``, calls ``_interrupt()`` so a worker blocked
@@ -31,6 +34,7 @@ import threading
 import time
 
 from devices.errors import InvalidValueError
+from devices.silence import SilenceCheck, stuck_after_frames
 from devices.types import (
     DeviceInfo,
     FrameBlock,
@@ -51,6 +55,7 @@ class ThreadedSource:
 
     thread_name = "frame source"
     stopped_reason = "stopped"
+    checks_silence = False  # a live device's frames are checked for silent zeros (devices.silence)
 
     def __init__(self, *, max_queued_frames: int, info: DeviceInfo | None = None,
                  log_limit: int = DEFAULT_LOG_LIMIT,
@@ -73,6 +78,7 @@ class ThreadedSource:
         self._statuses: collections.deque[StatusMessage] = collections.deque(maxlen=log_limit)
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
+        self._silence: SilenceCheck | None = None
         self.error: BaseException | None = None  # what ended the worker, if anything did
 
     # ---------------------------------------------------------------- FrameSource
@@ -213,7 +219,16 @@ class ThreadedSource:
             self._push_locked(block)
         return True
 
+    def stuck_channels(self) -> list[tuple[int, int, int]]:
+        """(row, col, film) of each channel whose value has not changed for a while (``devices.silence``)."""
+        with self._lock:
+            return [] if self._silence is None else [tuple(int(x) for x in c) for c in self._silence.stuck()]
+
     def _push_locked(self, block: FrameBlock) -> None:
+        if self.checks_silence and len(block):
+            if self._silence is None:
+                self._silence = SilenceCheck(stuck_after_frames(block.info.sample_rate_hz))
+            self._stats.zero_frames += self._silence.add(block.counts)
         self._queue.append((self._epoch, block))
         self._queued_frames += len(block)
         self._stats.frames += len(block)

@@ -1,8 +1,8 @@
 """Declarative schemas for the TOML files Palpate reads (calibration, classes, device, phantom, scenario).
 
 A ``FileSchema`` names the kind of file and its keys; each key is a field
-(``Number``, ``Integer``, ``Text``, ``Boolean``, ``Pair``, ``NumberGrid``,
-``IntegerList``, ``Table``, ``TableList``, ``Variant``) that checks its value
+(``Number``, ``Integer``, ``Text``, ``TextList``, ``Boolean``, ``Pair``, ``NumberList``, ``NumberGrid``,
+``IntegerList``, ``ByteString``, ``Table``, ``TableList``, ``Variant``) that checks its value
 and says what it allows. Checking returns the values as a ``Section`` (a dict
 that remembers where it came from), so a loader's checks across keys fail in
 the same words::
@@ -155,6 +155,26 @@ class Text(Field):
         return value
 
 
+class TextList(Field):
+    """A list of strings, each one of ``choices``; at most ``max_len`` of them."""
+
+    what = "a list of strings"
+
+    def __init__(self, choices: tuple[str, ...], *, max_len: int = 16, default: Any = REQUIRED) -> None:
+        self.choices, self.max_len, self.default = choices, max_len, default
+
+    def check(self, value: Any, at: Where) -> tuple[str, ...]:
+        allowed = ", ".join(repr(c) for c in self.choices)
+        if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+            at.malformed(f"must be a list of strings, each one of {allowed}", value)
+        bad = [v for v in value if v not in self.choices]
+        if bad:
+            at.out_of_range(f"must list only {allowed}", bad[0])
+        if len(value) > self.max_len:
+            at.out_of_range(f"must list at most {self.max_len}", value)
+        return tuple(value)
+
+
 class Boolean(Field):
     what = "true or false"
 
@@ -186,6 +206,30 @@ class Pair(Field):
         if self.increasing and not a < b:
             at.out_of_range("must be [lo, hi] with lo < hi", value)
         return a, b
+
+
+class NumberList(Field):
+    """``min_len`` to ``max_len`` numbers [a, b, ...], each within the bounds of ``Number``; a lone number
+    is a list of one."""
+
+    what = "a list of numbers"
+
+    def __init__(self, lo: float | None = None, hi: float | None = None, *, min_len: int = 1, max_len: int = 16,
+                 lo_open: bool = False, unit: str = "", default: Any = REQUIRED) -> None:
+        self.bounds = Number(lo, hi, lo_open=lo_open, unit=unit)
+        self.min_len, self.max_len, self.default = min_len, max_len, default
+
+    def check(self, value: Any, at: Where) -> tuple[float, ...]:
+        items = [value] if _is_number(value) else value
+        if not (isinstance(items, list) and all(_is_number(v) for v in items)):
+            at.malformed("must be a number or a list of numbers [a, b]", value)
+        if not self.min_len <= len(items) <= self.max_len:
+            count = (f"{self.min_len}" if self.min_len == self.max_len else f"{self.min_len} to {self.max_len}")
+            at.out_of_range(f"must hold {count} numbers", value)
+        out = tuple(float(v) for v in items)
+        if not all(self.bounds.ok(v) for v in out):
+            at.out_of_range(f"must hold numbers {self.bounds.allowed}", value)
+        return out
 
 
 class NumberGrid(Field):
@@ -239,6 +283,36 @@ class IntegerList(Field):
         return tuple(value)
 
 
+class ByteString(Field):
+    """Bytes, written as a list of integers 0..255 or a string of hex pairs ("AA 55", "0xAA 0x55"),
+    ``min_len`` to ``max_len`` of them."""
+
+    what = "bytes"
+
+    def __init__(self, min_len: int = 1, max_len: int = 16, *, default: Any = REQUIRED) -> None:
+        self.min_len, self.max_len, self.default = min_len, max_len, default
+
+    def check(self, value: Any, at: Where) -> bytes:
+        how = 'a list of bytes [0xAA, 0x55] or hex pairs "AA 55"'
+        if isinstance(value, str):
+            words = value.replace(",", " ").split()
+            try:
+                out = bytes(int(w, 16) for w in words)
+            except ValueError:
+                at.malformed(f"must be {how}", value)
+            if any(len(w.lower().removeprefix("0x")) > 2 for w in words):
+                at.out_of_range(f"must be {how} (each at most 0xFF)", value)
+        elif isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            if any(not 0 <= v <= 255 for v in value):
+                at.out_of_range(f"must be {how} (each in [0, 255])", value)
+            out = bytes(value)
+        else:
+            at.malformed(f"must be {how}", value)
+        if not self.min_len <= len(out) <= self.max_len:
+            at.out_of_range(f"must hold {self.min_len} to {self.max_len} bytes", value)
+        return out
+
+
 class Section(dict):
     """Checked values of one table, by key; ``where`` says where the table sits in its file."""
 
@@ -289,17 +363,24 @@ class Table(Field):
 
 
 class Variant(Field):
-    """A table whose fields depend on its ``key`` (e.g. an inclusion's shape)."""
+    """A table whose fields depend on its ``key`` (e.g. an inclusion's shape).
+
+    ``default_choice``: the option of a table that omits ``key``; ``default``: the
+    table an absent key gets (checked as that option's defaults).
+    """
 
     what = "a table"
 
-    def __init__(self, key: str, options: Mapping[str, Table]) -> None:
-        self.key, self.options = key, dict(options)
+    def __init__(self, key: str, options: Mapping[str, Table], *, default_choice: str | None = None,
+                 default: Any = REQUIRED) -> None:
+        self.key, self.options, self.default_choice, self.default = key, dict(options), default_choice, default
 
     def check(self, value: Any, at: Where) -> Section:
         names = ", ".join(self.options)
         if not isinstance(value, dict):
             at.malformed("must be a table", value)
+        if self.key not in value and self.default_choice is not None:
+            value = {**value, self.key: self.default_choice}
         if self.key not in value:
             at.child(self.key).malformed(f"is missing (one of {names})")
         choice = value[self.key]

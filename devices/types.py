@@ -10,6 +10,7 @@ client, the simulator and replay all implement.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -213,10 +214,11 @@ class SourceStats:
     dropped: int = 0
     reconnects: int = 0
     skipped_before_hello: int = 0  # valid FRAMEs that came before any HELLO (not a loss of the link)
+    dropped_inferred: int = 0  # of ``dropped``, those inferred from timing (a board without a sequence number)
+    zero_frames: int = 0  # frames whose every value was 0 (devices.silence: a silent sensor is a fault)
 
     def snapshot(self) -> SourceStats:
-        return SourceStats(self.frames, self.corrupt, self.dropped, self.reconnects,
-                           self.skipped_before_hello)
+        return dataclasses.replace(self)
 
 
 @dataclass(frozen=True)

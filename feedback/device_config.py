@@ -1,10 +1,15 @@
-"""Device files: what an array is and how its film voltages become newtons.
+"""Device files: what an array is, how its film voltages become newtons, and how its board sends frames.
 
-A device file (TOML, ``resources/devices/*.toml``) gives the array's shape, rate,
-ADC scale, taxel pitch, both films' sensitivities (mV/N, one number or one per
-taxel), the charge amplifier's high-pass time constant and the sensor's area
-ratio. The pipeline converts counts to newtons with it; the simulator runs the
-same numbers forward. See docs/pipeline.md for where the defaults come from.
+A device file (TOML, ``resources/devices/*.toml``) gives the array's shape, films
+per taxel (2, the paper's sensor; 1, a force-only sensor such as a pressure
+array), rate, ADC scale, taxel pitch, each film's sensitivity (mV/N, one number
+or one per taxel), the amplifier (a charge amplifier's high-pass time constant,
+or ``coupling = "dc"`` for a sensor that reports force directly), the sensor's
+area ratio, and in ``[wire]`` how its board sends frames (``devices.decoders``:
+protocol v1 by default, text lines or binary frames). The pipeline converts
+counts to newtons with it; the simulator runs the same numbers forward. See
+docs/pipeline.md for where the defaults come from and docs/protocol.md for
+``[wire]``.
 """
 
 from __future__ import annotations
@@ -15,8 +20,18 @@ from pathlib import Path
 
 import numpy as np
 
+from devices.decoders import WIRE_SECTION, default_wire, wire_for
 from devices.errors import InvalidValueError
-from devices.toml_schema import FileSchema, Integer, Number, NumberGrid, Pair, Section, Table, Text
+from devices.toml_schema import (
+    FileSchema,
+    Integer,
+    Number,
+    NumberGrid,
+    NumberList,
+    Section,
+    Table,
+    Text,
+)
 from devices.tomlfile import read_toml
 from devices.types import DeviceInfo, FrameBlock
 from resources import resource_path
@@ -33,10 +48,16 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class DeviceConfig:
-    """A validated device file. Sensitivity arrays are ``(rows, cols)`` mV/N, read-only."""
+    """A validated device file. Sensitivity arrays are ``(rows, cols)`` mV/N, read-only.
+
+    A force-only device (``info.films == 1``) has its one film's sensitivity as
+    ``total_mv_per_n`` (it carries a taxel's whole force) and no ``rigid_mv_per_n``
+    (None). ``tau_s`` is infinite for a DC-coupled sensor (no high-pass to invert).
+    ``wire`` is how the board sends frames (``devices.decoders``; protocol v1 by default).
+    """
 
     info: DeviceInfo
-    rigid_mv_per_n: np.ndarray
+    rigid_mv_per_n: np.ndarray | None
     total_mv_per_n: np.ndarray
     tau_s: float
     area_ratio: float
@@ -49,10 +70,16 @@ class DeviceConfig:
     # Each film's own amplifier time constant ``(rows, cols, 2)`` s, from an equilibration
     # (feedback/equilibration.py); None: every film has the file's tau_s.
     film_tau_s: np.ndarray | None = None
+    wire: object = None
 
     def __post_init__(self) -> None:
         shape = (self.info.rows, self.info.cols)
-        for name in ("rigid_mv_per_n", "total_mv_per_n"):
+        if self.wire is None:
+            object.__setattr__(self, "wire", default_wire(self.info))
+        if (self.rigid_mv_per_n is None) != self.info.force_only:
+            raise InvalidValueError("rigid_mv_per_n is the rigid-element film's: a device with two films needs it, "
+                                    "a force-only device (one film) has none")
+        for name in ("rigid_mv_per_n", "total_mv_per_n") if not self.info.force_only else ("total_mv_per_n",):
             arr = np.asarray(getattr(self, name), dtype=np.float64)
             if arr.ndim == 0:
                 arr = np.full(shape, float(arr))
@@ -61,15 +88,17 @@ class DeviceConfig:
             if not (np.isfinite(arr).all() and (arr > 0).all()):
                 raise InvalidValueError(f"{name} must be positive and finite (mV/N) on every taxel")
             object.__setattr__(self, name, _readonly(arr))
-        for name in ("tau_s", "area_ratio", "compliant_modulus_kpa", "compliant_thickness_mm",
-                     "nominal_thickness_mm"):
+        if not (isinstance(self.tau_s, int | float) and self.tau_s > 0 and not math.isnan(self.tau_s)):
+            raise InvalidValueError(f"tau_s must be positive (infinite: DC coupled), got {self.tau_s!r}")
+        for name in ("area_ratio", "compliant_modulus_kpa", "compliant_thickness_mm", "nominal_thickness_mm"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InvalidValueError(f"{name} must be positive and finite, got {v!r}")
         if self.film_tau_s is not None:
             tau = np.asarray(self.film_tau_s, dtype=np.float64)
-            if tau.shape != (*shape, 2) or not (np.isfinite(tau).all() and (tau > 0).all()):
-                raise InvalidValueError(f"film_tau_s must be {shape[0]}x{shape[1]}x2 positive time constants")
+            films = self.info.films
+            if tau.shape != (*shape, films) or not (np.isfinite(tau).all() and (tau > 0).all()):
+                raise InvalidValueError(f"film_tau_s must be {shape[0]}x{shape[1]}x{films} positive time constants")
             object.__setattr__(self, "film_tau_s", _readonly(tau))
 
     @property
@@ -85,22 +114,31 @@ class DeviceConfig:
         return self.info.sample_rate_hz
 
     @property
+    def force_only(self) -> bool:
+        """One film per taxel: the device measures force, not stiffness."""
+        return self.info.force_only
+
+    @property
+    def dc_coupled(self) -> bool:
+        return math.isinf(self.tau_s)
+
+    @property
     def tau_per_film_s(self) -> np.ndarray:
-        """``(rows, cols, 2)`` each film's amplifier time constant (s), channel 0 rigid, 1 total."""
+        """``(rows, cols, films)`` each film's amplifier time constant (s; infinite: DC coupled)."""
         if self.film_tau_s is not None:
             return self.film_tau_s
-        return np.full((self.rows, self.cols, 2), float(self.tau_s))
+        return np.full((self.rows, self.cols, self.info.films), float(self.tau_s))
 
     @property
     def newtons_per_count(self) -> np.ndarray:
-        """``(rows, cols, 2)`` newtons per ADC count, channel 0 rigid film, 1 total film."""
+        """``(rows, cols, films)`` newtons per ADC count: channel 0 rigid film, 1 total film (one film: its own)."""
         vpc = np.asarray(self.info.volts_per_count)
-        sens_v_per_n = np.stack([self.rigid_mv_per_n, self.total_mv_per_n], axis=-1) * 1e-3
-        return vpc / sens_v_per_n
+        films = [self.total_mv_per_n] if self.force_only else [self.rigid_mv_per_n, self.total_mv_per_n]
+        return vpc / (np.stack(films, axis=-1) * 1e-3)
 
     @property
     def full_scale_n(self) -> np.ndarray:
-        """``(rows, cols, 2)`` force at +32767 counts, per channel."""
+        """``(rows, cols, films)`` force at +32767 counts, per channel."""
         return 32767.0 * self.newtons_per_count
 
     def mismatch(self, info: DeviceInfo) -> str | None:
@@ -112,7 +150,7 @@ class DeviceConfig:
         words = []
         old = np.asarray(self.info.volts_per_count)
         new = np.asarray(info.volts_per_count, dtype=np.float64)
-        if not np.allclose(new, old, rtol=1e-6, atol=0.0):
+        if new.shape != old.shape or not np.allclose(new, old, rtol=1e-6, atol=0.0):
             words.append(f"volts_per_count {tuple(float(f'{v:.4g}') for v in new)} "
                          f"(file {tuple(float(f'{v:.4g}') for v in old)})")
         if not math.isclose(info.pitch_mm, self.info.pitch_mm, rel_tol=1e-6):
@@ -123,8 +161,12 @@ class DeviceConfig:
                 + f"; converting with device file {self.source or self.info.device_id}")
 
     def check_block(self, block: FrameBlock) -> None:
-        """Raise if a block's device does not match this file's rows x cols and rate."""
+        """Raise if a block's device does not match this file's rows x cols, films and rate."""
         i = block.info
+        if i.films != self.info.films:
+            raise InvalidValueError(
+                f"frames of {i.films} film{'s' if i.films > 1 else ''} per taxel do not match device file "
+                f"{self.source or self.info.device_id} ({self.info.films}); load the device file for this sensor")
         if (i.rows, i.cols) != (self.rows, self.cols):
             raise InvalidValueError(
                 f"frames of shape {i.rows}x{i.cols} do not match device file "
@@ -153,15 +195,20 @@ DEVICE_FILE = FileSchema("device file", {
         "id": Text(default=""),
         "rows": Integer(1, MAX_TAXELS_PER_SIDE),
         "cols": Integer(1, MAX_TAXELS_PER_SIDE),
+        "films": Integer(1, 2, default=2),
         "pitch_mm": Number(0.0, MAX_PITCH_MM, lo_open=True, unit="mm"),
         "sample_rate_hz": Number(0.0, lo_open=True, unit="Hz"),
-        "volts_per_count": Pair(*VOLTS_PER_COUNT_RANGE, unit="V"),
+        "volts_per_count": NumberList(*VOLTS_PER_COUNT_RANGE, max_len=2, unit="V"),
     }),
     "films": Table({
-        "rigid_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N"),
-        "total_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N"),
+        "rigid_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N", default=None),
+        "total_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N", default=None),
+        "force_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N", default=None),
     }),
-    "amplifier": Table({"tau_s": Number(0.0, MAX_TAU_S, lo_open=True, unit="s")}),
+    "amplifier": Table({
+        "coupling": Text(choices=("charge", "dc"), default="charge"),
+        "tau_s": Number(0.0, MAX_TAU_S, lo_open=True, unit="s", default=None),
+    }),
     "sensor": Table({
         "area_ratio": Number(*AREA_RATIO_RANGE),
         "compliant_modulus_kpa": Number(0.0, MAX_MODULUS_KPA, lo_open=True, unit="kPa", default=24.0),
@@ -171,7 +218,11 @@ DEVICE_FILE = FileSchema("device file", {
         "nominal_thickness_mm": Number(0.0, MAX_PITCH_MM, lo_open=True, unit="mm", default=3.0),
         "thickness_sd_mm": Number(0.0, MAX_PITCH_MM, unit="mm", default=1.0),
     }),
+    "wire": WIRE_SECTION,
 })
+# the films each kind of device names in [films]: the paper's two, or a force-only sensor's one
+FILM_KEYS = {2: ("rigid_mv_per_n", "total_mv_per_n"), 1: ("force_mv_per_n",)}
+DEFAULT_AREA_RATIO = 11.6  # of a force-only device, which has no rigid element (never used for a reading)
 
 
 def _sensitivity(films: Section, key: str, rows: int, cols: int) -> np.ndarray:
@@ -186,29 +237,56 @@ def _sensitivity(films: Section, key: str, rows: int, cols: int) -> np.ndarray:
 
 def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
     """Validate a parsed device file (a dict as ``tomllib`` returns it)."""
-    if isinstance(data, dict) and "tissue" not in data:
-        data = {**data, "tissue": {}}  # an older device file: the tissue's defaults
+    if isinstance(data, dict):
+        # older device files have no [tissue] or [wire]; a force-only device needs no [sensor]
+        force_only = isinstance(data.get("device"), dict) and data["device"].get("films") == 1
+        data = {"tissue": {}, "wire": {}, **({"sensor": {"area_ratio": DEFAULT_AREA_RATIO}} if force_only else {}),
+                **data}
     doc = DEVICE_FILE.check(data, source)
     dev = doc["device"]
-    rows, cols, rate = dev["rows"], dev["cols"], dev["sample_rate_hz"]
+    rows, cols, rate, films = dev["rows"], dev["cols"], dev["sample_rate_hz"], dev["films"]
+    if len(dev["volts_per_count"]) != films:
+        dev.out_of_range("volts_per_count", f"must hold one number per film ({films})",
+                         list(dev["volts_per_count"]))
     try:
-        info = DeviceInfo(rows, cols, rate, dev["volts_per_count"], dev["pitch_mm"], dev["id"])
+        info = DeviceInfo(rows, cols, rate, dev["volts_per_count"], dev["pitch_mm"], dev["id"], films)
     except InvalidValueError as e:
         doc.out_of_range("device", str(e))
-    films = doc["films"]
-    rigid = _sensitivity(films, "rigid_mv_per_n", rows, cols)
-    total = _sensitivity(films, "total_mv_per_n", rows, cols)
-    tau_s = doc["amplifier"]["tau_s"]
-    if tau_s * rate < 10:
-        doc["amplifier"].out_of_range(
-            "tau_s", f"is {tau_s:g} s, shorter than 10 samples at {rate:g} Hz: "
-            "the high-pass cannot be inverted")
+    films_doc = doc["films"]
+    for key in ("rigid_mv_per_n", "total_mv_per_n", "force_mv_per_n"):
+        wanted = key in FILM_KEYS[films]
+        if films_doc[key] is None and wanted:
+            films_doc.malformed(key, f"is missing (a device with {films} film{'s' if films > 1 else ''} per "
+                                     f"taxel gives {' and '.join(FILM_KEYS[films])})")
+        if films_doc[key] is not None and not wanted:
+            films_doc.out_of_range(key, f"does not apply to a device with {films} film{'s' if films > 1 else ''} "
+                                        f"per taxel (it gives {' and '.join(FILM_KEYS[films])})")
+    if films == 1:
+        rigid, total = None, _sensitivity(films_doc, "force_mv_per_n", rows, cols)
+    else:
+        rigid = _sensitivity(films_doc, "rigid_mv_per_n", rows, cols)
+        total = _sensitivity(films_doc, "total_mv_per_n", rows, cols)
+    amp = doc["amplifier"]
+    if amp["coupling"] == "dc":
+        if amp["tau_s"] is not None:
+            amp.out_of_range("tau_s", "does not apply to a DC-coupled sensor (coupling = \"dc\")", amp["tau_s"])
+        tau_s = math.inf
+    else:
+        if amp["tau_s"] is None:
+            amp.malformed("tau_s", "is missing (a charge amplifier's time constant; coupling = \"dc\" for a "
+                                   "sensor without one)")
+        tau_s = amp["tau_s"]
+        if tau_s * rate < 10:
+            amp.out_of_range(
+                "tau_s", f"is {tau_s:g} s, shorter than 10 samples at {rate:g} Hz: "
+                "the high-pass cannot be inverted")
     sensor, tissue = doc["sensor"], doc["tissue"]
+    wire = wire_for(doc["wire"], info)
     return DeviceConfig(info, rigid, total, tau_s, sensor["area_ratio"], source,
                         compliant_modulus_kpa=sensor["compliant_modulus_kpa"],
                         compliant_thickness_mm=sensor["compliant_thickness_mm"],
                         nominal_thickness_mm=tissue["nominal_thickness_mm"],
-                        thickness_sd_mm=tissue["thickness_sd_mm"])
+                        thickness_sd_mm=tissue["thickness_sd_mm"], wire=wire)
 
 
 def load_device_config(path: str | Path | None = None) -> DeviceConfig:

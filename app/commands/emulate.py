@@ -1,4 +1,4 @@
-"""``palpate emulate``: a protocol-v1 sensor on a pty, for running Palpate without hardware."""
+"""``palpate emulate``: a sensor on a pty (protocol v1, or the board a device file's ``[wire]`` describes)."""
 
 from __future__ import annotations
 
@@ -43,19 +43,25 @@ def register(sub) -> None:
             "packets of the simulated jaw gap) of a calm, plausible sensor: "
             "the tissue simulator grasping a tissue (default: healthy liver, at the phantom's "
             "middle) in repeating grasps of --force-n newtons (a few newtons: no overforce unless "
-            "asked for), or with --synthetic the protocol's test pattern. Runs until Ctrl-C or "
-            "--duration. Faults can be injected for tests and demos."
+            "asked for), or with --synthetic the protocol's test pattern. With --device-file the "
+            "sensor is that file's (its shape, films, rate and scales) and it sends what the file's "
+            "[wire] section describes: protocol v1, text lines or binary frames (docs/protocol.md). "
+            "Runs until Ctrl-C or --duration. Faults can be injected for tests and demos."
         ),
         epilog=(
             "fault syntax KIND[=VALUE][@EVERY_S][+AT_S]: bitflip=N, drop=N (bytes), garbage=N (bytes), "
-            "stall=S, disconnect=S (down for S seconds, then a new pty at the same link), status=CODE; "
+            "stall=S, disconnect=S (down for S seconds, then a new pty at the same link), status=CODE "
+            "(protocol v1 only); "
             "e.g. --fault bitflip=2@0.5 --fault disconnect=1@10+5"
         ),
     )
     p.add_argument("--link", required=True, metavar="PATH", help="where to link the pty (e.g. /tmp/palpate-sensor)")
-    p.add_argument("--rows", type=_taxels, default=16, metavar="R", help="rows along the jaw, 1..64 (default 16)")
-    p.add_argument("--cols", type=_taxels, default=8, metavar="C", help="columns across the jaw, 1..64 (default 8)")
-    p.add_argument("--rate", type=_rate, default=1000.0, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
+    p.add_argument("--rows", type=_taxels, default=None, metavar="R", help="rows along the jaw, 1..64 (default 16)")
+    p.add_argument("--cols", type=_taxels, default=None, metavar="C", help="columns across the jaw, 1..64 (default 8)")
+    p.add_argument("--rate", type=_rate, default=None, metavar="HZ", help="frame rate, 1..10000 Hz (default 1000)")
+    p.add_argument("--device-file", default=None, metavar="FILE",
+                   help="be the board this device file describes (shape, films, rate, scales) and send what "
+                        "its [wire] section says: protocol v1, text or binary (not with --rows, --cols, --rate)")
     p.add_argument("--tissue", default=None, metavar="NAME|FILE",
                    help="the shipped phantom NAME or phantom FILE the simulated jaw grasps "
                         "(default liver-with-tumour, whose middle is healthy liver)")
@@ -85,6 +91,15 @@ def _check(args) -> None:
     """The options that do not fit together (before anything is made)."""
     from devices.errors import InvalidValueError
 
+    if args.device_file is not None:
+        given = [f"--{k}" for k in ("rows", "cols", "rate") if getattr(args, k) is not None]
+        if given:
+            raise InvalidValueError(f"{', '.join(given)}: the device file {args.device_file} gives the shape and "
+                                    "rate; give one or the other")
+    else:
+        args.rows = 16 if args.rows is None else args.rows
+        args.cols = 8 if args.cols is None else args.cols
+        args.rate = 1000.0 if args.rate is None else args.rate
     if args.vibration_n > args.force_n:
         raise InvalidValueError(f"--vibration-n {args.vibration_n:g} must not exceed --force-n {args.force_n:g}")
     if args.synthetic and (args.tissue is not None or args.position_mm is not None or args.hold):
@@ -92,21 +107,28 @@ def _check(args) -> None:
                                 "--position-mm or --hold")
 
 
-def _generator(args, info):
-    """What the emulated sensor streams: the tissue simulator (or the test pattern), checked."""
+def _generator(args, info, device=None):
+    """What the emulated sensor streams: the tissue simulator (or the test pattern), checked.
+
+    ``device``: a device file's ``DeviceConfig`` (its own scales and films); a force-only
+    device's frames are the total-force film of a two-film stand-in (``OneFilm``).
+    """
     from devices.errors import InvalidValueError
 
+    if device is not None and device.force_only:
+        return OneFilm(_generator(args, *_two_film_stand_in(device)), info)
     if args.synthetic:
         from devices.emulator import SyntheticGenerator
         from sim.defaults import device_config
 
         # the pattern's vibration, in counts of the total film, spreads --force-n over the array
-        per_count_n = float(device_config().newtons_per_count[..., 1].mean())
+        per_count_n = float((device or device_config()).newtons_per_count[..., -1].mean())
         amplitude = args.force_n / info.taxels / per_count_n
         return SyntheticGenerator(info, amplitude_counts=min(amplitude, 30000.0), seed=args.seed)
     from app.choices import DEFAULT_TISSUE
-    from sim.forward import tissue_generator
+    from sim.forward import TissueSimulator, face_of, tissue_generator
     from sim.grasp import GraspProfile
+    from sim.phantoms import load_phantom
 
     if args.hold:
         profile = GraspProfile.hold_and_vibrate(target_force_n=args.force_n, vibration_n=args.vibration_n)
@@ -114,13 +136,58 @@ def _generator(args, info):
         profile = GraspProfile(target_force_n=args.force_n, vibration_n=args.vibration_n)
     name = args.tissue or DEFAULT_TISSUE
     position = None if args.position_mm is None else tuple(args.position_mm)
-    simulator = tissue_generator(name, info, seed=args.seed, position_mm=position, profile=profile)
+    if device is None:
+        simulator = tissue_generator(name, info, seed=args.seed, position_mm=position, profile=profile)
+    else:
+        from sim.films import FilmModel
+        simulator = TissueSimulator(load_phantom(name), info, films=FilmModel.from_device(device),
+                                    face=face_of(device, info), seed=args.seed, position_mm=position,
+                                    profile=profile)
     if not simulator.contact().any():
         x, y = simulator.position_mm
         size = simulator.phantom.size_mm
         raise InvalidValueError(f"--position-mm {x:g} {y:g}: the jaw touches no tissue of "
                                 f"{simulator.phantom.name} (it spans 0..{size[0]:g} x 0..{size[1]:g} mm)")
     return simulator
+
+
+DC_STAND_IN_TAU_S = 1e6  # a DC-coupled sensor, simulated: a high-pass slower than any grasp
+
+
+def _two_film_stand_in(device):
+    """(DeviceInfo, DeviceConfig) of a two-film sensor whose total-force film is ``device``'s one film:
+    what the simulator needs to make a force-only sensor's frames (its rigid film is the shipped one's)."""
+    import dataclasses
+    import math
+
+    from devices.types import DeviceInfo
+    from sim.defaults import device_config
+
+    shipped = device_config()
+    i = device.info
+    info = DeviceInfo(i.rows, i.cols, i.sample_rate_hz, (shipped.info.volts_per_count[0], i.volts_per_count[0]),
+                      i.pitch_mm, i.device_id)
+    tau_s = DC_STAND_IN_TAU_S if math.isinf(device.tau_s) else device.tau_s
+    rigid = float(shipped.rigid_mv_per_n.mean())
+    stand_in = dataclasses.replace(device, info=info, rigid_mv_per_n=rigid, tau_s=tau_s, film_tau_s=None, wire=None)
+    return info, stand_in
+
+
+class OneFilm:
+    """A force-only sensor's frames from a two-film generator: its total-force film alone."""
+
+    def __init__(self, generator, info) -> None:
+        self.inner, self._info = generator, info
+
+    @property
+    def info(self):
+        return self._info
+
+    def generate(self, n: int):
+        return self.inner.generate(n)[..., 1:]
+
+    def last_jaw_gaps_mm(self):
+        return self.inner.last_jaw_gaps_mm()
 
 
 def run(args) -> int:
@@ -135,19 +202,18 @@ def run(args) -> int:
         try:
             with signals.held():  # a signal now waits until the link is whole, then removes it
                 link.open()
-            print(f"palpate emulate: {args.rows}x{args.cols} at {args.rate:g} Hz on {args.link} "
-                  f"-> {link.slave_path} (Ctrl-C to stop)", flush=True)
-            from devices.emulator import Emulator, default_info
-            from sim.defaults import device_info_like
-
-            # The shipped device file's ADC scales and pitch, so that the pipeline's film
-            # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
-            info = device_info_like(default_info(args.rows, args.cols, args.rate))
-            generator = _generator(args, info)
-            emulator = Emulator(link, generator, faults=args.fault, seed=args.seed)
+            what = (f"the board of {args.device_file}" if args.device_file is not None
+                    else f"{args.rows}x{args.cols} at {args.rate:g} Hz")
+            print(f"palpate emulate: {what} on {args.link} -> {link.slave_path} (Ctrl-C to stop)", flush=True)
+            from devices.emulator import Emulator
+            info, device, encoder = _device(args)
+            generator = _generator(args, info, device)
+            emulator = Emulator(link, generator, encoder=encoder, faults=args.fault, seed=args.seed)
             emulator.start()
             signals.streaming()
-            print(f"palpate emulate: streaming {_what(args, generator)}", flush=True)
+            board = "" if device is None else f" as a {device.wire.name} board ({_shape(info)})"
+            made = generator.inner if isinstance(generator, OneFilm) else generator
+            print(f"palpate emulate: streaming {_what(args, made)}{board}", flush=True)
             _serve(args, emulator, signals.stop)
         finally:
             if emulator is not None:
@@ -160,6 +226,31 @@ def run(args) -> int:
         print("palpate emulate: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
+
+
+def _device(args):
+    """(DeviceInfo, the device file's DeviceConfig or None, the wire's encoder or None: protocol v1)."""
+    if args.device_file is None:
+        from devices.emulator import default_info
+        from sim.defaults import device_info_like
+
+        # The shipped device file's ADC scales and pitch, so that the pipeline's film
+        # sensitivities apply to what the emulator streams; rows, cols, rate from the flags.
+        return device_info_like(default_info(args.rows, args.cols, args.rate)), None, None
+    from devices.errors import InvalidValueError
+    from feedback.device_config import load_device_config
+
+    device = load_device_config(args.device_file)
+    encoder = device.wire.encoder(device.info)
+    if not encoder.sends_status and any(f.kind == "status" for f in args.fault):
+        raise InvalidValueError(f"--fault status: {args.device_file} describes a {device.wire.name} board, "
+                                "which sends no STATUS messages (only palpate-v1 does)")
+    return device.info, device, encoder
+
+
+def _shape(info) -> str:
+    films = "1 film (force only)" if info.force_only else f"{info.films} films"
+    return f"{info.rows}x{info.cols}, {films}, {info.sample_rate_hz:g} Hz"
 
 
 class _EndOnSignal:

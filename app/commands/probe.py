@@ -1,4 +1,10 @@
-"""``palpate probe``: is my sensor OK? Connect headless, listen, report."""
+"""``palpate probe``: is my sensor OK? Connect headless, listen, report what was parsed and what was not.
+
+With ``--device-file`` the board is read as its ``[wire]`` section says (text
+lines, binary frames, protocol v1) and the report says what was parsed and
+rejected, the first rejects with where and why; ``--sniff`` reads the port raw
+and proposes a ``[wire]`` section (``devices.sniff``).
+"""
 
 from __future__ import annotations
 
@@ -19,13 +25,25 @@ def register(sub) -> None:
             "Open --port, listen for --duration seconds and report the device description, the "
             "frame rate by the device's own clock and as the frames arrived, counts of frames, "
             "corrupt packets, dropped packets (lost on the link), reconnects, frames skipped "
-            "before the device's first HELLO (not a loss), and every state change with its time. "
-            "Exit 0 if the device is streaming at the end, 1 if it is not, 2 if the port cannot "
-            "be opened."
+            "before the device's first HELLO (not a loss), and every state change with its time; "
+            "what the decoder parsed and rejected (the first rejects, with where and why), frames "
+            "that were all zeros and channels stuck at one value. With --device-file the board is "
+            "read as the file's [wire] section says (text lines, binary frames or protocol v1). "
+            "--sniff reads the port raw for --duration seconds and proposes a [wire] section as TOML "
+            "(delimiter, values per line, line rate; or the sync bytes and frame length). "
+            "Exit 0 if the device is streaming at the end (--sniff: a section was proposed), 1 if "
+            "not, 2 if the port or the device file cannot be opened."
         ),
     )
     p.add_argument("--port", required=True, metavar="PATH", help="serial port or emulator link")
     p.add_argument("--duration", type=_duration, default=3.0, metavar="S", help="listen for S seconds (default 3)")
+    p.add_argument("--device-file", default=None, metavar="FILE",
+                   help="the board's device file: its [wire] section says how it sends frames "
+                        "(default: protocol v1, the board describes itself)")
+    p.add_argument("--sniff", action="store_true",
+                   help="read the port raw and propose a [wire] section (TOML on standard output)")
+    p.add_argument("--baudrate", type=int, default=None, metavar="BAUD",
+                   help="baud rate for --sniff (default 115200; the device file's otherwise)")
     p.add_argument("--json", action="store_true", help="print JSON (keys in docs/cli.md)")
     p.set_defaults(handler=run)
 
@@ -84,10 +102,27 @@ class FrameRates:
 
 def run(args) -> int:
     from devices import device_codec
+    from devices.errors import InvalidValueError
     from devices.serial_source import SerialSource
     from devices.types import SourceState
 
-    source = SerialSource(args.port)
+    if args.sniff:
+        if args.device_file is not None:
+            raise InvalidValueError("--sniff reads the port raw to propose a [wire] section: it takes no "
+                                    "--device-file")
+        from app.commands._sniff import sniff_port
+        return sniff_port(args)
+    if args.baudrate is not None:
+        raise InvalidValueError("--baudrate is for --sniff; a device file's [wire] section gives the board's")
+    wire_name = "palpate-v1"
+    if args.device_file is None:
+        source = SerialSource(args.port)
+    else:
+        from feedback.device_config import load_device_config
+
+        device = load_device_config(args.device_file)
+        wire_name = device.wire.name
+        source = SerialSource.for_wire(args.port, device.wire, device.info)
     t0 = time.monotonic()
     source.start()
     rates = FrameRates()
@@ -101,7 +136,7 @@ def run(args) -> int:
         final_state = source.state
         changes += source.state_changes()
         statuses += source.status_messages()
-        info, stats = source.info, source.stats
+        info, stats, parsed, stuck = source.info, source.stats, source.parse_report(), source.stuck_channels()
     finally:
         source.stop()
     elapsed_s = time.monotonic() - t0
@@ -112,14 +147,21 @@ def run(args) -> int:
         "duration_s": round(elapsed_s, 3),
         "ok": ok,
         "state": final_state.value,
+        "device_file": args.device_file,
+        "wire": wire_name,
         "device": None if info is None else device_codec.to_json(info),
         "frame_rate_hz": round(rates.arrival_hz, 2),
         "device_rate_hz": round(rates.device_hz, 2),
         "frames": frames,
         "corrupt": stats.corrupt,
         "dropped": stats.dropped,
+        "dropped_inferred": stats.dropped_inferred,
         "skipped_before_hello": stats.skipped_before_hello,
         "reconnects": stats.reconnects,
+        "zero_frames": stats.zero_frames,
+        "stuck_channels": len(stuck),
+        "stuck": [_channel_name(c, info) for c in stuck[:STUCK_LISTED]],
+        "parsed": parsed,
         "state_changes": [
             {"t_s": round(c.host_time_s - t0, 4), "state": c.state.value, "reason": c.reason} for c in changes
         ],
@@ -135,20 +177,53 @@ def run(args) -> int:
     return 0 if ok else EXIT_NOT_STREAMING
 
 
+STUCK_LISTED = 8
+
+
+def _channel_name(channel: tuple[int, int, int], info) -> str:
+    r, c, f = channel
+    return f"r{r}c{c} {info.film_names[f]}"
+
+
 def _print_report(r: dict) -> None:
     from devices.device_codec import films_text
 
-    d = r["device"]
-    print(f"port {r['port']}: {'OK, streaming' if r['ok'] else 'NOT streaming (' + r['state'] + ')'}")
+    d, parsed = r["device"], r["parsed"]
+    rejects = parsed["first_rejects"]
+    headline = f"port {r['port']}: {'OK, streaming' if r['ok'] else 'NOT streaming (' + r['state'] + ')'}"
+    if not r["frames"] and rejects:  # a wrong device file, found out in one line
+        headline += f"; nothing parsed: {parsed['rejected']} rejected, the first {rejects[0]}"
+    print(headline)
     if d is None:
         print("device: no HELLO received")
     else:
+        source = f" (device file {r['device_file']}, {r['wire']} board)" if r["device_file"] else ""
         print(f"device: {d['device_id'] or '(no id)'}, {d['rows']}x{d['cols']} taxels, "
-              f"{d['sample_rate_hz']:g} Hz, pitch {d['pitch_mm']:g} mm, {films_text(d)}")
+              f"{d['sample_rate_hz']:g} Hz, pitch {d['pitch_mm']:g} mm, {films_text(d)}{source}")
+    inferred = f" ({r['dropped_inferred']} inferred from arrival times)" if r["dropped_inferred"] else ""
     print(f"frames {r['frames']} in {r['duration_s']:.2f} s ({r['device_rate_hz']:g} Hz by the device's clock, "
           f"{r['frame_rate_hz']:g} Hz as they arrived); "
-          f"corrupt {r['corrupt']}, dropped {r['dropped']}, reconnects {r['reconnects']}; "
+          f"corrupt {r['corrupt']}, dropped {r['dropped']}{inferred}, reconnects {r['reconnects']}; "
           f"skipped before the first HELLO {r['skipped_before_hello']}")
+    unit = "lines" if "lines" in parsed else "packets"
+    total = parsed.get("lines", parsed["packets"] + parsed["rejected"])
+    extra = ""
+    if parsed.get("lines_without_prefix"):
+        extra += (f"; {parsed['lines_without_prefix']} lines without the prefix skipped "
+                  f"(the first {parsed['first_line_without_prefix']!r})")
+    if parsed.get("header_lines_skipped"):
+        extra += f"; {parsed['header_lines_skipped']} header lines skipped"
+    if parsed.get("skipped_bytes"):
+        extra += f"; {parsed['skipped_bytes']} bytes between frames skipped"
+    print(f"parsed {total} {unit} since the last connection: {parsed['frames']} frames, "
+          f"{parsed['rejected']} rejected{extra}")
+    for text in rejects:
+        print(f"  rejected {text}")
+    if r["zero_frames"] or r["stuck_channels"]:
+        stuck = ", ".join(r["stuck"]) + (" ..." if r["stuck_channels"] > len(r["stuck"]) else "")
+        print(f"silent zeros: {r['zero_frames']} frames were all zeros; {r['stuck_channels']} channels stuck "
+              f"at one value{': ' + stuck if stuck else ''} (an unplugged ADC, or values read from the wrong "
+              "place; an unloaded force sensor with a threshold also reads zeros)")
     for c in r["state_changes"]:
         print(f"  {c['t_s']:8.3f} s  {c['state']:<12} {c['reason']}")
     for m in r["status_messages"]:

@@ -7,6 +7,7 @@ single source in code. ``decode_frames`` is the zero-copy decoder of one
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
@@ -18,7 +19,7 @@ import numpy as np
 
 from devices import device_codec
 from devices.errors import FileFormatError, InvalidValueError
-from devices.types import DeviceInfo, FrameBlock
+from devices.types import DeviceInfo, FrameBlock, SourceStats
 
 FORMAT_NAME = "palpate-recording"
 FORMAT_VERSION = 2  # 2: frame messages end with lsl_time_s (format 1 logs still read)
@@ -218,6 +219,16 @@ def device_from_metadata(meta: Mapping[str, str]) -> DeviceInfo:
         return device_codec.from_text(meta)
     except InvalidValueError as exc:
         raise FileFormatError(f"device metadata is malformed ({exc})") from None
+
+
+def link_counters(stats: SourceStats) -> dict[str, int]:
+    """The source's counters a log's summary keeps (every field of ``SourceStats`` but ``frames``)."""
+    return {f.name: int(getattr(stats, f.name)) for f in dataclasses.fields(SourceStats) if f.name != "frames"}
+
+
+def stats_from_summary(frames: int, meta) -> SourceStats:
+    """``SourceStats`` from a summary record; a counter an older log lacks is 0."""
+    return SourceStats(frames, **{name: int(meta.get(name) or 0) for name in link_counters(SourceStats())})
 
 
 # ---------------------------------------------------------------- gaps

@@ -34,6 +34,7 @@ from devices.log.format import (
     GapCounter,
     LogEvent,
     device_from_metadata,
+    stats_from_summary,
 )
 from devices.log.index import MAGIC, LogIndex, read_index
 from devices.log.integrity import ChunkCheck, Integrity, Loss, account
@@ -133,8 +134,7 @@ class Recording:
         self.missing_frames = int(m["missing_frames"])
         self.gaps = [Gap(float(g["start_s"]), float(g["duration_s"]), int(g["missing_frames"]))
                      for g in json.loads(m["gaps"])]
-        self.stats = SourceStats(frames, int(m["corrupt"]), int(m["dropped"]), int(m["reconnects"]),
-                                 int(m.get("skipped_before_hello", "0")))
+        self.stats = stats_from_summary(frames, m)
         self.frames = self.written_frames = frames
         self.stats.frames = frames
 

@@ -29,10 +29,10 @@ from devices.log.format import (
     GapCounter,
     event_bytes,
     frame_schema_of,
+    stats_from_summary,
 )
 from devices.log.reader import Recording
 from devices.log.writer import summary_metadata, utc_iso
-from devices.types import SourceStats
 from devices.version import software_version
 
 REPAIR_EVENT = "repair"
@@ -131,8 +131,7 @@ def repair_log(rec: Recording, out: str | Path) -> RepairResult:
                                            "damaged_chunks": check.damaged_chunks}), last_ns)
         events += 1
         old = rec.summary_meta
-        stats = SourceStats(frames, *(_int(old.get(k)) for k in
-                                      ("corrupt", "dropped", "reconnects", "skipped_before_hello")))
+        stats = stats_from_summary(frames, {k: _int(v) for k, v in old.items()})
         w.add_metadata(SUMMARY_METADATA, summary_metadata(
             frames=frames, duration_s=end_s + 1.0 / rec.info.sample_rate_hz if frames else 0.0,
             first_frame_unix_ns=rec.first_ns, gaps=gaps, stats=stats,

@@ -36,6 +36,7 @@ from devices.log.format import (
     device_metadata,
     encode_frames,
     event_bytes,
+    link_counters,
 )
 from devices.types import DeviceInfo, FrameBlock, SourceStats
 from devices.version import software_version
@@ -304,9 +305,7 @@ def summary_metadata(*, frames: int, duration_s: float, first_frame_unix_ns: int
         "gap_count": str(gaps.count),
         "missing_frames": str(gaps.missing_frames),
         "gaps": json.dumps([g.as_dict() for g in gaps.gaps]),
-        "corrupt": str(stats.corrupt), "dropped": str(stats.dropped),
-        "reconnects": str(stats.reconnects),
-        "skipped_before_hello": str(stats.skipped_before_hello),
+        **{name: str(value) for name, value in link_counters(stats).items()},
         "ended_utc": utc_iso(time.time_ns()),
         "stop_reason": stop_reason,
     }
