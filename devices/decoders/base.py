@@ -280,6 +280,8 @@ class FrameDecoder:
             time_us[:] = idx * self._period_us
         else:
             for i, (seq, ticks) in enumerate(board):
+                if self._seq is not None and self._seq.last is None:
+                    self._index = seq  # the board's counter numbers the frames (seq), unwrapped
                 skip = self._seq.gap(seq) if self._seq is not None else 0
                 if self._board_clock is not None:
                     t = self._board_clock.time_us(ticks, self._period_us)

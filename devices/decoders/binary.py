@@ -12,7 +12,8 @@ sent in ``byte_order``. The decoder searches for the sync, takes a frame's
 length, and checks the length field, the checksum and (without a checksum) that
 the next frame's sync follows; a frame that fails is rejected with its byte
 offset and why, and the search resumes one byte after its sync. Bytes before
-the first sync (a receiver that joins mid-frame) are skipped and counted apart.
+the first sync (a receiver that joins mid-frame), and a candidate that fails
+within the first frame's length of the connection, are skipped and counted apart.
 """
 
 from __future__ import annotations
@@ -192,7 +193,7 @@ class BinaryDecoder(FrameDecoder):
         self.wire = wire
         self._buf = bytearray()
         self._offset = 0  # stream offset of _buf[0]
-        self._synced = False  # a sync seen since the connection opened
+        self._synced = False  # a good frame seen since the connection opened
         self._next_at = -1  # stream offset right after the last good frame
         self._bad_until = -1  # stream offset up to which a failure counts as the same damaged frame
         self.skipped_start_bytes = 0  # before the first sync (joined mid-frame)
@@ -216,7 +217,6 @@ class BinaryDecoder(FrameDecoder):
             if len(buf) - i < size:
                 pos = i
                 break
-            self._synced = True
             at = self._offset + i
             frame = bytes(buf[i:i + size])
             why = self._problem(frame)
@@ -229,11 +229,13 @@ class BinaryDecoder(FrameDecoder):
                     why = "no sync after it (a false sync in the data, or a damaged frame)"
             if why is not None:
                 self._failed(at, why, frame)
+                self._skip(1)  # the false (or damaged) sync's first byte
                 pos = i + 1
                 continue
             head = w.header_values(frame)
             values = np.frombuffer(frame, w.dtype, w.count, len(sync) + w.header_bytes).astype(np.float64)
             self._frame(values, f"frame at byte {at}", seq=head.get("seq"), ticks=head.get("time"))
+            self._synced = True
             self._next_at = at + size
             self._bad_until = -1
             pos = i + size
@@ -261,8 +263,9 @@ class BinaryDecoder(FrameDecoder):
         return None
 
     def _failed(self, at: int, why: str, frame: bytes) -> None:
-        """A frame that fails; failures within one frame's length of the first are the same damage."""
-        if at <= self._bad_until:
+        """A frame that fails; failures within one frame's length of the first are the same damage, and
+        within the first frame's length of the connection the tail of a frame we joined in the middle of."""
+        if at <= self._bad_until or (not self._synced and at < self.wire.frame_bytes):
             return
         self._bad_until = at + self.wire.frame_bytes - 1
         self.rejects.add(f"frame at byte {at}", why, frame[:24].hex(" "))

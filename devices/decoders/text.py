@@ -136,7 +136,9 @@ class TextDecoder(FrameDecoder):
         super().__init__(info, wire.layout, seq_bits=seq_bits, tick_us=tick, tick_modulus=1 << 32)
         self.wire = wire
         self.layout_rate_hz = info.sample_rate_hz
-        self._pending = bytearray()
+        self._tail = b""  # bytes held back for the next read (an unfinished line)
+        self._fed = 0  # bytes fed so far
+        self._pending = bytearray()  # line_ending none: an unfinished value
         self._overlong = False
         self._synced = False  # the first line end (or value separator) since the connection opened was seen
         self.skipped_start_bytes = 0  # before it: the end of a line the board was sending when we joined
@@ -158,49 +160,37 @@ class TextDecoder(FrameDecoder):
         term = self.wire.terminator
         if not self._synced and host_time_s - self._opened_s >= JOIN_QUIET_S + 2 / self.layout_rate_hz:
             self._synced = True  # the link was quiet when we joined: the board starts a line now
-        if not self._synced:  # joined mid-line: what comes before the first line end is no whole line
-            sep = term or (b" " if self.wire.delimiter is None else self.wire.delimiter.encode())
-            at = _first_separator(data, sep, whitespace=not term and self.wire.delimiter is None)
-            if at < 0:
-                self.skipped_start_bytes += len(data)
-                return
-            self._synced = True
-            self.skipped_start_bytes += at + len(sep)
-            data = data[at + len(sep):]
         if not term:
             self._parse_stream(data)
             return
+        # what was held back comes first: an unfinished line, or (while skipping) the bytes that may
+        # begin a line end split across two reads
+        base = self._fed - len(self._tail)  # stream offset of data[0]
+        self._fed += len(data)
+        data = self._tail + data
+        self._tail = b""
         start = 0
-        n = len(data)
-        while start < n:
-            end = data.find(term, start)
-            if end < 0:
-                self._hold(data[start:])
-                return
+        while (end := data.find(term, start)) >= 0:
             piece = data[start:end]
             start = end + len(term)
-            if self._overlong:
+            if not self._synced:  # joined mid-line: what came before the first line end is no whole line
+                self._synced = True
+                self.skipped_start_bytes = base + start
+            elif self._overlong:
                 self._overlong = False
-                self._pending.clear()
                 self.lines += 1
                 self._abandon_frame()
                 self.rejects.add(f"line {self.lines}", f"longer than {self.wire.max_line_bytes} bytes "
                                  "(no line end where one was due)")
-                continue
-            if self._pending:
-                piece = bytes(self._pending) + piece
-                self._pending.clear()
-            self._line(piece)
-
-    def _hold(self, tail: bytes) -> None:
-        """An unfinished line: kept until its end, or counted once when it cannot be a line."""
-        if self._overlong:
-            return
-        if len(self._pending) + len(tail) > self.wire.max_line_bytes:
-            self._pending.clear()
-            self._overlong = True
+            else:
+                self._line(piece)
+        rest = data[start:]
+        if self._synced and not self._overlong and len(rest) > self.wire.max_line_bytes:
+            self._overlong = True  # it cannot be a line: counted once its end comes, never held
+        if not self._synced or self._overlong:
+            self._tail = rest[len(rest) - len(term) + 1:]
         else:
-            self._pending += tail
+            self._tail = rest
 
     def _line(self, raw: bytes) -> None:
         self.lines += 1
@@ -323,6 +313,14 @@ class TextDecoder(FrameDecoder):
         """Values with no line ends: every frame's worth of values is a frame."""
         w = self.wire
         sep = None if w.delimiter is None else w.delimiter.encode()
+        if not self._synced:  # joined mid-value: what comes before the first separator is no whole value
+            at = _first_separator(data, sep or b" ", whitespace=sep is None)
+            if at < 0:
+                self.skipped_start_bytes += len(data)
+                return
+            self._synced = True
+            self.skipped_start_bytes += at + 1
+            data = data[at + 1:]
         text = bytes(self._pending) + data
         self._pending.clear()
         parts = text.split(sep) if sep is not None else text.split()
