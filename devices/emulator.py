@@ -252,9 +252,8 @@ class Emulator:
                     self.disconnected_at_s = time.monotonic()
                     reopen_s = now + f.value
                 elif f.kind == "status":
-                    out.add(self._encoder.status(int(f.value), _status_text(int(f.value)), seq,
-                                                 _device_time_us(frame_index, rate)))
-                    seq += 1
+                    seq += out.add(self._encoder.status(int(f.value), _status_text(int(f.value)), seq,
+                                                        _device_time_us(frame_index, rate)))
             if reopen_s is not None:
                 if now < reopen_s:
                     self._stop.wait(min(0.01, reopen_s - now))
@@ -281,16 +280,14 @@ class Emulator:
                 next_hello_s = now  # a host reads again: what it reads first is a HELLO
                 first_hello = True
             if now >= next_hello_s:
-                out.add(self._encoder.hello(info, seq, _device_time_us(frame_index, rate)))
-                seq += 1
+                seq += out.add(self._encoder.hello(info, seq, _device_time_us(frame_index, rate)))
                 # the first HELLO of a stream may land in the pty while a host opens it, before its
                 # open flushes the input (pyserial's does): a second one soon after, then periodic
                 next_hello_s = now + (min(HELLO_AGAIN_S, self._hello_interval_s) if first_hello
                                       else self._hello_interval_s)
                 first_hello = False
                 if jaw_um is not None:  # with every HELLO, for a host that joins mid-stream
-                    out.add(self._encoder.jaw(jaw_um, seq, _device_time_us(frame_index, rate)))
-                    seq += 1
+                    seq += out.add(self._encoder.jaw(jaw_um, seq, _device_time_us(frame_index, rate)))
             if due > 0 and now < batch_s:
                 due = 0  # woken because the pty took more: write what waits, generate at the batch's time
             if due > 0:
@@ -313,8 +310,7 @@ class Emulator:
                         seq += i - start
                         start = i
                     jaw_um = int(gaps[i])
-                    out.add(self._encoder.jaw(jaw_um, seq, int(times[i])))
-                    seq += 1
+                    seq += out.add(self._encoder.jaw(jaw_um, seq, int(times[i])))
                 if start < due:
                     out.add_all(self._encoder.frames(counts[start:], seq, times[start:]))
                     seq += due - start
@@ -446,10 +442,14 @@ class _Batch:
     def __len__(self) -> int:
         return len(self.data)
 
-    def add(self, unit: bytes) -> None:
-        if unit:
-            self.data += unit
-            self.ends.append(len(self.data))
+    def add(self, unit: bytes) -> int:
+        """Queue a unit; 1 if it holds bytes (a packet a sequence number counts), else 0 (a board format
+        without HELLO, JAW or STATUS numbers only its frames)."""
+        if not unit:
+            return 0
+        self.data += unit
+        self.ends.append(len(self.data))
+        return 1
 
     def add_all(self, units) -> None:
         for unit in units:

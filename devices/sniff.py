@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from devices.decoders.binary import checksum as binary_checksum
-from devices.decoders.text import line_checksum
+from devices.decoders.text import checksum_digits, line_checksum
 
 MIN_LINES = 5
 MIN_FRAMES = 5
@@ -163,7 +163,8 @@ def _text(data: bytes, arrivals) -> Proposal | None:
     kind = _line_checksum_kind(stripped)
     if kind:
         p.keys["checksum"] = kind
-        stripped = [ln[:-3] if len(ln) > 3 and ln[-3:-2] == b"*" else ln for ln in stripped]
+        cut = checksum_digits(kind) + 1
+        stripped = [ln[:-cut] if len(ln) > cut and ln[-cut:-cut + 1] == b"*" else ln for ln in stripped]
     delim, name, counts = _delimiter(stripped)
     if delim is False:
         return None
@@ -264,14 +265,17 @@ def _common_prefix(lines: list[bytes], words: bool = False) -> bytes:
 
 
 def _line_checksum_kind(lines: list[bytes]) -> str | None:
-    marked = [ln for ln in lines if len(ln) > 3 and ln[-3:-2] == b"*"]
-    if len(marked) < 0.8 * max(1, len([ln for ln in lines if ln.strip()])):
-        return None
-    for kind in ("xor8", "sum8"):
+    """The line checksum (``*HH`` or ``*HHHH``) nearly every line carries and checks, or None."""
+    data = [ln for ln in lines if ln.strip()]
+    for kind in ("crc16", "xor8", "sum8"):
+        cut = checksum_digits(kind) + 1
+        marked = [ln for ln in data if len(ln) > cut and ln[-cut:-cut + 1] == b"*"]
+        if len(marked) < 0.8 * max(1, len(data)):
+            continue
         good = 0
         for ln in marked:
             try:
-                good += int(ln[-2:], 16) == line_checksum(ln[:-3], kind)
+                good += int(ln[-cut + 1:], 16) == line_checksum(ln[:-cut], kind)
             except ValueError:
                 pass
         if good >= 0.9 * len(marked):

@@ -114,16 +114,19 @@ class ValueLayout:
 class ArrivalClock:
     """Device times (us) for frames that carry none, from their arrival, at the nominal rate.
 
-    Frames are one period apart. The lateness of each chunk's newest frame (its
+    Frames are one period apart. The lateness of each read's newest frame (its
     arrival less its nominal time) is followed by a floor that drops at once and
-    rises slowly (a board a little slower than nominal). When a chunk arrives
-    later than the floor by more than ``threshold_s`` (four periods, at least
-    20 ms: a link's jitter and a board's few-percent rate error stay below it),
-    the frames missing before it are inferred from the delay and the clock skips
-    them. Losses shorter than the threshold cannot be told from jitter.
+    rises slowly (a board a little slower than nominal). A read whose newest
+    frame is later than the floor by more than ``threshold_s`` (four periods, at
+    least 20 ms: a link's jitter and a board's few-percent rate error stay below
+    it) is suspect; if the next read is late too, frames were lost before it, as
+    many as the delay is periods, and the clock skips them. One late read alone is
+    the link's delay (a host that was not scheduled), not a loss: it takes the
+    next read to tell, so an inferred loss is placed one read late. Losses shorter
+    than the threshold cannot be told from jitter.
     """
 
-    RISE = 0.02  # of the lateness above the floor, what the floor takes per chunk
+    RISE = 0.02  # of the lateness above the floor, what the floor takes per read
 
     def __init__(self, rate_hz: float, threshold_s: float | None = None) -> None:
         self.period_s = 1.0 / rate_hz
@@ -131,6 +134,7 @@ class ArrivalClock:
         self._anchor_s: float | None = None
         self._next = 0  # index of the next frame on the nominal grid
         self._floor = 0.0
+        self._suspect = False  # the last read was late beyond the threshold
         self.inferred = 0
 
     def stamp(self, n: int, arrival_s: float) -> tuple[np.ndarray, int]:
@@ -141,13 +145,14 @@ class ArrivalClock:
             self._anchor_s = arrival_s - (n - 1) * self.period_s
         else:
             late = arrival_s - (self._anchor_s + (self._next + n - 1) * self.period_s)
-            if late < self._floor:
-                self._floor = late
-            elif late - self._floor > self.threshold_s:
+            if self._suspect and late - self._floor > self.threshold_s:  # late again: frames were lost
                 missing = int(round((late - self._floor) / self.period_s))
                 late -= missing * self.period_s
-                self._floor = min(self._floor, late)
-            self._floor += (late - self._floor) * self.RISE
+            self._suspect = late - self._floor > self.threshold_s
+            if late < self._floor:
+                self._floor = late
+            elif not self._suspect:
+                self._floor += (late - self._floor) * self.RISE
         self._next += missing
         idx = self._next + np.arange(n, dtype=np.int64)
         self._next += n

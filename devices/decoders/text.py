@@ -1,7 +1,8 @@
 """``format = "text"``: a board that prints its frames as lines of numbers (docs/protocol.md, "Boards").
 
 A frame is ``lines_per_frame`` lines (or, with ``line_ending = "none"``, every
-``rows * cols * films`` values of an unbroken stream), each of
+``rows * cols * films`` values of an unbroken stream, a frame beginning after a
+pause of ``frame_gap_s``), each of
 ``values_per_line`` numbers split by ``delimiter`` (whitespace by default; a
 trailing delimiter is allowed). Options: a ``prefix`` every data line starts
 with (other lines are skipped and counted), a ``frame_marker`` line or a blank
@@ -10,20 +11,22 @@ it), ``header_lines`` lines at the start of a connection that are not data
 (a banner, a CSV header row), ``leading`` values before a frame's first value
 (``seq``, ``time_us``/``time_ms``/``time_s``, ``skip``), and a line checksum
 (``*HH`` after the values, ``xor8`` or ``sum8`` of the bytes between the prefix
-and the ``*``, as NMEA does). Values are ``integer`` or ``float`` numbers; a
+and the ``*``, as NMEA does; or ``*HHHH``, ``crc16``: CRC-16/CCITT-FALSE, which
+also finds two flipped bits that an XOR misses). Values are ``integer`` or ``float`` numbers; a
 line that is anything else, or has the wrong number of values, is rejected with
 its line number and why.
 """
 
 from __future__ import annotations
 
+import binascii
 import time
 
 import numpy as np
 
 from devices.decoders.base import COMMON_FIELDS, LAYOUT_FIELDS, FrameDecoder, ValueLayout
 from devices.errors import InvalidValueError
-from devices.toml_schema import Boolean, Integer, Section, Table, Text, TextList
+from devices.toml_schema import Boolean, Integer, Number, Section, Table, Text, TextList
 from devices.types import DeviceInfo
 
 NAME = "text"
@@ -47,7 +50,8 @@ TABLE = Table({
     "header_lines": Integer(0, 1000, default=0),
     "number": Text(choices=("integer", "float"), default="integer"),
     "leading": TextList(LEADING, max_len=8, default=()),
-    "checksum": Text(choices=("none", "xor8", "sum8"), default="none"),
+    "checksum": Text(choices=("none", "xor8", "sum8", "crc16"), default="none"),
+    "frame_gap_s": Number(0.0, 10.0, lo_open=True, unit="s", default=None),
 }, closed=True, name="[wire] of a text board")
 
 
@@ -92,6 +96,11 @@ class TextWire:
             section.out_of_range("line_ending", "is none: frames are counted in values, so lines_per_frame, "
                                  "prefix, frame_marker, blank_line_between_frames and checksum do not apply",
                                  "none")
+        if section["frame_gap_s"] is not None and self.terminator:
+            section.out_of_range("frame_gap_s", "applies to line_ending = \"none\" only (lines mark frames)",
+                                 section["frame_gap_s"])
+        # a pause this long begins a frame: half a period, and longer than the serial reader's nap (8 ms)
+        self.frame_gap_s = section["frame_gap_s"] or max(0.5 / info.sample_rate_hz, 0.010)
         self.header_lines = section["header_lines"]
         self.integers = section["number"] == "integer"
         self.leading = section["leading"]
@@ -116,7 +125,14 @@ class TextWire:
 
 
 def line_checksum(payload: bytes, kind: str) -> int:
+    if kind == "crc16":
+        return binascii.crc_hqx(payload, 0xFFFF)
     return (sum(payload) if kind == "sum8" else _xor(payload)) & 0xFF
+
+
+def checksum_digits(kind: str) -> int:
+    """Hex digits of a line checksum after its ``*``."""
+    return 4 if kind == "crc16" else 2
 
 
 def _xor(data: bytes) -> int:
@@ -152,6 +168,7 @@ class TextDecoder(FrameDecoder):
         self._frame_text = ""
         self._lead: tuple[int | None, int | None] = (None, None)
         self._tokens: list[bytes] = []  # line_ending none: the values of the frame being assembled
+        self._last_feed_s: float | None = None  # ... and when the last read came (a pause begins a frame)
         self._bytes = 0
 
     # ------------------------------------------------------------- lines
@@ -161,7 +178,7 @@ class TextDecoder(FrameDecoder):
         if not self._synced and host_time_s - self._opened_s >= JOIN_QUIET_S + 2 / self.layout_rate_hz:
             self._synced = True  # the link was quiet when we joined: the board starts a line now
         if not term:
-            self._parse_stream(data)
+            self._parse_stream(data, host_time_s)
             return
         # what was held back comes first: an unfinished line, or (while skipping) the bytes that may
         # begin a line end split across two reads
@@ -268,9 +285,10 @@ class TextDecoder(FrameDecoder):
 
     def _checked(self, raw: bytes) -> bytes | None:
         star = raw.rfind(b"*")
-        if star < 0 or len(raw) - star != 3:
+        digits = checksum_digits(self.wire.checksum)
+        if star < 0 or len(raw) - star != digits + 1:
             self._abandon_frame()
-            self.rejects.add(f"line {self.lines}", "no *HH checksum at its end", raw)
+            self.rejects.add(f"line {self.lines}", f"no *{'H' * digits} checksum at its end", raw)
             return None
         try:
             given = int(raw[star + 1:], 16)
@@ -309,18 +327,29 @@ class TextDecoder(FrameDecoder):
 
     # ------------------------------------------------------------- line_ending = "none"
 
-    def _parse_stream(self, data: bytes) -> None:
-        """Values with no line ends: every frame's worth of values is a frame."""
+    def _parse_stream(self, data: bytes, host_time_s: float) -> None:
+        """Values with no line ends: every frame's worth of values is a frame.
+
+        Where a frame begins is known only from a pause: the first value of a read
+        that comes ``frame_gap_s`` or more after the previous one (the link was
+        quiet) begins a frame; a frame in progress then is cut short (rejected).
+        Until the first such pause after the connection opened (unless the link was
+        quiet at the open) nothing is read: a board that sends its frames back to
+        back cannot be joined.
+        """
         w = self.wire
         sep = None if w.delimiter is None else w.delimiter.encode()
-        if not self._synced:  # joined mid-value: what comes before the first separator is no whole value
-            at = _first_separator(data, sep or b" ", whitespace=sep is None)
-            if at < 0:
-                self.skipped_start_bytes += len(data)
-                return
+        quiet = self._last_feed_s is not None and host_time_s - self._last_feed_s >= w.frame_gap_s
+        self._last_feed_s = host_time_s
+        if quiet:
             self._synced = True
-            self.skipped_start_bytes += at + 1
-            data = data[at + 1:]
+            if self._tokens or self._pending:
+                self._stream_reject(bytes(self._pending), f"a pause of {w.frame_gap_s * 1000:.0f} ms or more began a "
+                                    "new frame")
+                self._pending.clear()
+        if not self._synced:
+            self.skipped_start_bytes += len(data)
+            return
         text = bytes(self._pending) + data
         self._pending.clear()
         parts = text.split(sep) if sep is not None else text.split()
@@ -350,7 +379,8 @@ class TextDecoder(FrameDecoder):
                 self._frame(values[lead:], f"frame ending at byte {self._bytes}", seq=seq, ticks=ticks)
 
     def _stream_reject(self, token: bytes, why: str) -> None:
-        self.rejects.add(f"value at byte {self._bytes}", f"{token[:20].decode('ascii', 'backslashreplace')!r} {why}"
+        shown = f"{token[:20].decode('ascii', 'backslashreplace')!r} " if token else ""
+        self.rejects.add(f"value at byte {self._bytes}", f"{shown}{why}"
                          + (f"; the frame in progress ({len(self._tokens)} values) is lost" if self._tokens else ""))
         self._tokens = []
 
@@ -414,7 +444,7 @@ class TextEncoder:
                 row = cells[i, j * per:(j + 1) * per]
                 payload = sep.join(x.encode() for x in ((*lead, *row) if j == 0 else row))
                 if w.checksum != "none":
-                    payload += b"*%02X" % line_checksum(payload, w.checksum)
+                    payload += b"*%0*X" % (checksum_digits(w.checksum), line_checksum(payload, w.checksum))
                 lines.append(w.prefix + payload + w.terminator)
             if w.blank_between:
                 lines.append(w.terminator)

@@ -7,6 +7,7 @@ out of range, a half frame at start-up). The pty tests are in test_board_links.p
 """
 
 import re
+import time
 import tomllib
 import tracemalloc
 from pathlib import Path
@@ -150,7 +151,7 @@ def text_wires(draw):
     if ending != "none":
         keys["lines_per_frame"] = draw(st.sampled_from([d for d in range(1, values + 1) if values % d == 0]))
         if draw(st.booleans()):
-            keys["checksum"] = draw(st.sampled_from(("xor8", "sum8")))
+            keys["checksum"] = draw(st.sampled_from(("xor8", "sum8", "crc16")))
         if draw(st.booleans()):
             keys["prefix"] = draw(st.sampled_from(("$", "D:", "data ")))
         separator = draw(st.sampled_from((None, "marker", "blank")))
@@ -199,7 +200,8 @@ def test_text_round_trip(spec, seed, data):
         stream += enc.start()  # the last value needs a separator after it
     sizes = data.draw(st.lists(st.integers(1, 97), min_size=1, max_size=6))
     dec = cfg.wire.decoder(cfg.info)
-    got = frames_of(feed_all(dec, stream, sizes))
+    # the board starts after the port opened (a link quiet at the open: its first byte begins a frame)
+    got = frames_of(feed_all(dec, stream, sizes, t0=time.monotonic() + 1.0))
     assert dec.corrupt == 0, dec.rejects.first
     np.testing.assert_array_equal(got.counts, counts)
     if "seq" in keys["leading"]:
@@ -389,13 +391,17 @@ def test_a_line_checksum_finds_a_flipped_digit():
     assert len(got) == 1 and dec.corrupt == 1 and "xor8 checksum mismatch" in dec.last_error
 
 
-def test_values_without_line_ends_are_framed_by_count():
+def test_values_without_line_ends_are_framed_by_count_from_the_first_pause():
     cfg = config('[wire]\nformat = "text"\nline_ending = "none"\ndelimiter = "tab"\n')
     dec = cfg.wire.decoder(cfg.info)
-    values = "\t".join(str(v) for v in DOC_COUNTS.ravel()) + "\t"
-    got = frames_of(feed_all(dec, b"99\t" + (values * 3).encode(), [5]))  # joined after a cut value
-    assert len(got) == 3 and dec.corrupt == 0
+    frame = ("\t".join(str(v) for v in DOC_COUNTS.ravel()) + "\t").encode()
+    t = time.monotonic()
+    assert frames_of(dec.feed(frame[9:], t)) is None  # joined mid-frame: where a frame begins is not known
+    got = frames_of(dec.feed(frame * 2, t + 0.012))  # after a pause of 12 ms: a frame begins
+    assert len(got) == 2 and dec.corrupt == 0 and dec.report()["skipped_start_bytes"] == len(frame) - 9
     np.testing.assert_array_equal(got.counts[1], DOC_COUNTS)
+    got = frames_of(dec.feed(frame[:20], t + 0.013) + dec.feed(frame, t + 0.030))  # a frame cut short by a pause
+    assert len(got) == 1 and dec.corrupt == 1 and "a pause of 10 ms or more began a new frame" in dec.last_error
 
 
 BINARY_CRC = '[wire]\nformat = "binary"\nsync = "AA 55"\nheader = [{field = "seq", type = "uint8"}]\n' \
@@ -513,12 +519,23 @@ def test_the_arrival_clock_spaces_frames_at_the_nominal_rate_and_sees_no_loss_in
 
 
 @pytest.mark.parametrize("lost", [25, 100, 1000])
-def test_the_arrival_clock_infers_a_loss_from_the_delay(lost):
+def test_the_arrival_clock_infers_a_loss_from_the_delay_once_the_next_read_confirms_it(lost):
     clock = ArrivalClock(1000.0)
     for k in range(200):  # 10 frames every 10 ms
         clock.stamp(10, 0.01 * k + 0.009)
-    idx, missing = clock.stamp(10, 0.01 * 200 + lost * 0.001 + 0.009)
-    assert missing == lost and idx[0] == 2000 + lost
+    first = 0.01 * 200 + lost * 0.001 + 0.009
+    assert clock.stamp(10, first)[1] == 0  # one late read: maybe the link's delay
+    idx, missing = clock.stamp(10, first + 0.01)  # late too: frames were lost
+    assert missing == lost and idx[0] == 2010 + lost
+
+
+def test_one_late_read_alone_is_the_links_delay_not_a_loss():
+    """The host was not scheduled for 40 ms and found only old frames; the next read is on time."""
+    clock = ArrivalClock(1000.0)
+    for k in range(200):
+        clock.stamp(10, 0.01 * k + 0.009)
+    assert clock.stamp(10, 2.009 + 0.040)[1] == 0
+    assert clock.stamp(10, 2.019)[1] == 0 and clock.stamp(10, 2.029)[1] == 0 and clock.inferred == 0
 
 
 def test_silent_zeros_and_stuck_channels_are_found():
