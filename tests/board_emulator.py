@@ -91,6 +91,8 @@ def crc32_frame(k: int, values: np.ndarray) -> bytes:
 
 # ---------------------------------------------------------------- the board
 
+BOARD_BUFFER_BYTES = 32768  # a USB serial chip's: a host late by tens of ms loses nothing
+
 FORMATS = {"csv_line": csv_line, "nmea_line": nmea_line, "tabs_no_line_end": tabs_no_line_end,
            "sync3_uint16_be": sync3_uint16_be, "seq_crc16": seq_crc16, "crc32_frame": crc32_frame}
 
@@ -184,7 +186,7 @@ def _serve(link, fmt, n_values, rate_hz, lo, span, damage, keep_tail, seed, paus
                 if pause is not None and paused_from is None and elapsed >= pause[0]:
                     paused_from = k
                 quiet = paused_from is not None and paused_from <= k < paused_from + pause[1]
-                if not quiet and len(pending) < 2048:  # room in the board's buffer
+                if not quiet and len(pending) < BOARD_BUFFER_BYTES:  # room in the board's buffer
                     data = encode(k, pattern(k, n_values, lo, span))
                     damaged = rng.random() < damage
                     pending += _damaged(rng, data, keep_tail) if damaged else data

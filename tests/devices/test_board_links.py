@@ -87,9 +87,12 @@ def test_an_independent_boards_frames_arrive_as_it_sent_them(tmp_path, name):
             SerialSource.for_wire(link, device.wire, device.info) as src:
         got = read_for(src, 2.0)
         stats = src.stats
-    numbers = board_numbers(got, b.frames_sent(), expected)
+    sent = b.frames_sent()
+    numbers = board_numbers(got, sent, expected)
     assert len(got) >= rate  # at least a second's worth
-    assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # each frame once, in order, none lost
+    sent_in_span = [k for k, _v, _d in sent if numbers[0] <= k <= numbers[-1]]
+    assert numbers == sent_in_span  # each frame the board sent, once, in order
+    assert sent_in_span == list(range(numbers[0], numbers[-1] + 1)), "the board lost frames (a host far behind)"
     assert stats.corrupt == 0 and stats.dropped == 0, stats
     assert got.info == device.info
     step_us = np.diff(got.device_time_us.astype(np.int64))
