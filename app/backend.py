@@ -206,10 +206,11 @@ class Backend:
         label = session.label or "palpate"
         path = default_recording_path(label, self.record_dir) if self.record_dir is not None else None
         attachments = {}
-        for name, file in ((CALIBRATION_ATTACHMENT, defaults.calibration_path()),
-                           (DEVICE_ATTACHMENT, defaults.device_path())):
-            if file is not None and file.is_file():
-                attachments[name] = ("application/toml", file.read_bytes())
+        # the files the window runs with (a device file it was given, e.g. a force-only sensor's)
+        for name, file in ((CALIBRATION_ATTACHMENT, self.calibration or defaults.calibration_path()),
+                           (DEVICE_ATTACHMENT, self.device_file or defaults.device_path())):
+            if file is not None and Path(file).is_file():
+                attachments[name] = ("application/toml", Path(file).read_bytes())
         rec = Recorder(path, label=label, source_name=label, attachments=attachments)
         rec.start(info=session.info)
         return RecorderLink(rec, self.library, link_stats=lambda: session.source.stats)

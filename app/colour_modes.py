@@ -102,7 +102,41 @@ class ModulusColours(ColourMode):
         return Legend("modulus (kPa)", _flag_rows(len(class_names)), log_scale=self.RANGE_KPA)
 
 
+class PressureColours(ColourMode):
+    """A force-only sensor's picture: each taxel in contact by its pressure (force over pitch squared) on a
+    log viridis scale over ``RANGE_KPA``; the others the no-reading grey. Every force-only map is shown so,
+    whatever mode is chosen: a class or a modulus is what such a sensor never measures."""
+
+    name = "pressure"
+    label = "pressure (force-only sensor)"
+    RANGE_KPA = (1.0, 1000.0)  # 1 mN to 1 N on a 1 mm^2 taxel
+
+    def taxel_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
+        pressure = np.asarray(tmap.pressure_kpa, float).ravel()
+        touching = np.asarray(tmap.contact, bool).ravel() & np.isfinite(pressure) & (pressure > 0)
+        rgb = np.empty((pressure.size, 3), np.uint8)
+        rgb[:] = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
+        if touching.any():
+            lo, hi = np.log10(self.RANGE_KPA)
+            t = np.clip((np.log10(pressure[touching]) - lo) / (hi - lo), 0, 1)
+            rgb[touching] = np.round(viridis(t) * 255).astype(np.uint8)
+        return rgb
+
+    def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
+        grey = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
+        background = np.array([43, 46, 56], np.uint8)  # the view's own: a note, not a colour
+        return Legend("pressure, kPa", ((grey, "no contact"),
+                                        (background, "force only:\nthis sensor\nmeasures no\nstiffness")),
+                      log_scale=self.RANGE_KPA)
+
+
 COLOUR_MODES: dict[str, ColourMode] = {m.name: m for m in (ClassColours(), ModulusColours())}
+FORCE_ONLY_COLOURS = PressureColours()
+
+
+def colours_for(tmap: TactileMap | None, chosen: ColourMode) -> ColourMode:
+    """The colours a map is shown in: the chosen mode's, or a force-only sensor's pressure picture."""
+    return FORCE_ONLY_COLOURS if tmap is not None and tmap.force_only else chosen
 
 
 def colour_mode(name: str) -> ColourMode:

@@ -33,7 +33,7 @@ from vtkmodules.vtkRenderingCore import (
 )
 
 from app.choices import CAMERAS
-from app.colour_modes import colour_mode
+from app.colour_modes import colour_mode, colours_for
 from app.jaw_alerts import AlertOutlines
 from app.jaw_geometry import (
     RING_HEIGHT,
@@ -82,6 +82,7 @@ class JawView(QtWidgets.QWidget):
         self.class_ranges = list(class_ranges or [""] * len(self.class_names))
         self.colour_mode = "class"
         self._colours = colour_mode(self.colour_mode)
+        self._legend_colours = self._colours  # what the legend shows (a force-only map's own)
         self._upper_actor: vtkActor | None = None
         self._closed = False
         self._geometry: TaxelArray | None = None
@@ -164,7 +165,8 @@ class JawView(QtWidgets.QWidget):
         self.renderer.AddViewProp(self._title)
 
     def _configure_legend(self) -> None:
-        self._legend.configure(self._colours.legend(self.class_names, self.class_ranges))
+        self._legend_colours = colours_for(self._map, self._colours)
+        self._legend.configure(self._legend_colours.legend(self.class_names, self.class_ranges))
         self._legend_drawn = None
         self._dirty = True
 
@@ -288,7 +290,10 @@ class JawView(QtWidgets.QWidget):
             return True
         if not tmap.live:
             return self._grey_out()
-        changed = g.set_colours(self._colours.shown_rgb(tmap, len(self.class_names)))
+        colours = colours_for(tmap, self._colours)
+        if colours is not self._legend_colours:  # a force-only sensor's map: its own legend
+            self._configure_legend()
+        changed = g.set_colours(colours.shown_rgb(tmap, len(self.class_names)))
         changed = g.set_protrusion(tmap.tooth_protrusion) or changed
         changed = self.alert_outlines.show(tmap, g) or changed
         return self._set_no_data(False) or changed

@@ -5,7 +5,8 @@ frames and every map the pipeline makes. Streams (docs/lsl.md):
 
 - ``palpate-map`` (``TactileMap``): float32, one channel per taxel ``r{row}c{col}``,
   the modulus in kPa (NaN no reading, -inf softer / +inf stiffer than
-  measurable), one sample per map;
+  measurable), one sample per map; of a force-only sensor (its desc says
+  ``measures`` "force only") each taxel's force in N instead;
 - ``palpate-force`` (``Force``): quasi-static grasp force (N) and the selected
   taxel's force ratio, one sample per map;
 - ``palpate-events`` (``Markers``): one JSON string per alert raised or cleared,
@@ -109,28 +110,35 @@ class LslPublisher:
         self._map = self._force = self._frames = None  # withdraw the old device's outlets
         # stable across restarts of the same command, so inlets (LabRecorder) recover
         tag = f"{info.device_id or 'palpate'}:{info.rows}x{info.cols}:{self.source_label}"
-        fields = {"rows": info.rows, "cols": info.cols, "pitch_mm": repr(float(info.pitch_mm)),
+        measures = "force only" if info.force_only else "force and stiffness"
+        fields = {"rows": info.rows, "cols": info.cols, "films": info.films, "measures": measures,
+                  "pitch_mm": repr(float(info.pitch_mm)),
                   "device_id": info.device_id, "calibration": self.calibration_name,
                   "source": self.source_label, "map_rate_hz": repr(float(map_rate_hz))}
         m = lsl.StreamInfo(MAP_STREAM, MAP_TYPE, info.rows * info.cols, map_rate_hz,
                            lsl.cf_float32, f"palpate-map:{tag}")
-        self._describe(m.desc(), {**fields, "units": "kPa",
-                                  "no_reading": "NaN", "softer_than_measurable": "-inf",
-                                  "stiffer_than_measurable": "+inf"})
+        if info.force_only:  # no modulus exists: the map is each taxel's force
+            self._describe(m.desc(), {**fields, "units": "N", "no_data": "NaN"})
+        else:
+            self._describe(m.desc(), {**fields, "units": "kPa",
+                                      "no_reading": "NaN", "softer_than_measurable": "-inf",
+                                      "stiffer_than_measurable": "+inf"})
+        unit, kind = ("N", "force") if info.force_only else ("kPa", "modulus")
         channels = m.desc().append_child("channels")
         for r in range(info.rows):
             for c in range(info.cols):
                 ch = channels.append_child("channel")
                 ch.append_child_value("label", f"r{r}c{c}")
-                ch.append_child_value("unit", "kPa")
-                ch.append_child_value("type", "modulus")
+                ch.append_child_value("unit", unit)
+                ch.append_child_value("type", kind)
         f = lsl.StreamInfo(FORCE_STREAM, FORCE_TYPE, 2, map_rate_hz, lsl.cf_float32,
                            f"palpate-force:{tag}")
         if self.selected is not None and not (self.selected[0] < info.rows
                                               and self.selected[1] < info.cols):
             self.selected = None
         sel = "none" if self.selected is None else f"{self.selected[0]},{self.selected[1]}"
-        self._describe(f.desc(), {**fields, "selected_taxel": sel})
+        self._describe(f.desc(), {**fields, "selected_taxel": sel,
+                                  **({"force_ratio": "none (a force-only sensor): NaN"} if info.force_only else {})})
         channels = f.desc().append_child("channels")
         for label, unit in (("grasp_force_n", "N"), ("force_ratio", "ratio")):
             ch = channels.append_child("channel")
@@ -167,7 +175,7 @@ class LslPublisher:
         sel = self.selected
         for i, m in enumerate(maps):
             if m.live:
-                values[i] = m.modulus_or_bound_kpa().reshape(-1)
+                values[i] = (m.total_force_n if m.force_only else m.modulus_or_bound_kpa()).reshape(-1)
                 force[i, 0] = m.grasp_force_n
                 if sel is not None:
                     force[i, 1] = m.force_ratio[sel]

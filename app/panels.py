@@ -13,7 +13,7 @@ import shiboken6
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from devices.types import SourceState, SourceStats
-from feedback.types import Alert, Flag, TactileMap
+from feedback.types import FORCE_ONLY_TEXT, Alert, Flag, TactileMap
 
 RED = QtGui.QColor(213, 94, 0)      # Okabe-Ito vermillion
 BLUE = QtGui.QColor(0, 114, 178)    # Okabe-Ito blue
@@ -95,6 +95,19 @@ def thickness_text(tmap: TactileMap | None) -> tuple[str, str]:
     return t.describe().removeprefix("thickness "), gap
 
 
+def contact_text(tmap: TactileMap | None) -> str:
+    """The grasp's contact in a line: area, centre of pressure, the largest taxel force (the map's own numbers)."""
+    if tmap is None or not tmap.live:
+        return "contact: no data"
+    peak, where = tmap.peak
+    area = tmap.contact_area_mm2
+    if area <= 0:
+        return "contact: none"
+    along, across = tmap.centre_of_pressure_mm
+    return (f"contact {area:.0f} mm\u00b2, centre of pressure {along:.1f} / {across:.1f} mm "
+            f"(along / across); peak {peak:.2f} N at row {where[0]}, col {where[1]}")
+
+
 class TaxelPanel(QtWidgets.QGroupBox):
     """The selected taxel: modulus with its interval, class, ratio, forces, quality; the readings'
     thickness (measured from the jaw gap, or assumed) and the jaw gap now."""
@@ -134,6 +147,9 @@ class TaxelPanel(QtWidgets.QGroupBox):
                 if k != "taxel":
                     lab.setText("no data")
             return
+        if tmap.force_only:
+            self._show_force_only(tmap, r, c)
+            return
         flag = Flag(int(tmap.flag[r, c]))
         mod, lo, hi = (float(a[r, c]) for a in (tmap.modulus_kpa, tmap.modulus_lo_kpa, tmap.modulus_hi_kpa))
         age = float(tmap.held_age_s[r, c]) if tmap.held_age_s is not None else math.nan
@@ -153,6 +169,16 @@ class TaxelPanel(QtWidgets.QGroupBox):
             f"{_fmt(float(tmap.quality_r2[r, c]), '.2f')}, amplitude {_fmt(float(tmap.amplitude_n[r, c]), '.3f', 'N')}")
         self.labels["contact"].setText("yes" if bool(tmap.contact[r, c]) else "no")
 
+    def _show_force_only(self, tmap: TactileMap, r: int, c: int) -> None:
+        """A force-only sensor's taxel: its force and pressure; where a modulus would be, that it has none."""
+        for key in ("modulus", "class", "force ratio", "rigid force", "quality (R\u00b2)"):
+            self.labels[key].setText("force only: no stiffness" if key == "modulus" else "-")
+        force = float(tmap.total_force_n[r, c])
+        self.labels["total force"].setText(
+            f"{_fmt(force, '.3f', 'N')}, {_fmt(float(tmap.pressure_kpa[r, c]), '.3g', 'kPa')}")
+        self.labels["contact"].setText("yes" if bool(tmap.contact[r, c]) else "no")
+        self.setToolTip(FORCE_ONLY_TEXT)
+
 
 class TimePlot(QtWidgets.QWidget):
     """Total grasp force (left axis, N) and the selected taxel's force ratio (right axis) over time."""
@@ -164,6 +190,7 @@ class TimePlot(QtWidgets.QWidget):
         self._force = np.empty(0)
         self._ratio = np.empty(0)
         self.threshold_n = float("nan")
+        self.force_only = False  # a force-only sensor: no force ratio to plot, and the plot says so
         self.setMinimumHeight(140)
 
     def set_series(self, t: np.ndarray, force_n: np.ndarray, ratio: np.ndarray, threshold_n: float) -> None:
@@ -227,8 +254,9 @@ class TimePlot(QtWidgets.QWidget):
         p.setPen(BLUE)
         p.drawText(QtCore.QRectF(x0 + 4, 0, 200, 16), QtCore.Qt.AlignmentFlag.AlignLeft, "grasp force (N)")
         p.setPen(ORANGE)
-        p.drawText(QtCore.QRectF(x1 - 240, 0, 240, 16), QtCore.Qt.AlignmentFlag.AlignRight,
-                   "selected taxel force ratio" if np.isfinite(r).any() else "force ratio (select a taxel)")
+        ratio_label = ("force only: no force ratio" if self.force_only else
+                       "selected taxel force ratio" if np.isfinite(r).any() else "force ratio (select a taxel)")
+        p.drawText(QtCore.QRectF(x1 - 240, 0, 240, 16), QtCore.Qt.AlignmentFlag.AlignRight, ratio_label)
         p.end()
 
 
@@ -276,9 +304,10 @@ class StatusLine(QtWidgets.QLabel):
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
         if publishing:
             audio += "  |  publishing on LSL (no authentication)"
+        zeros = f"  ZERO frames {stats.zero_frames}" if stats.zero_frames else ""  # a silent sensor is an alarm
         text = (f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                 f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
-                f"reconnects {stats.reconnects}  |  {audio}")
+                f"reconnects {stats.reconnects}{zeros}  |  {audio}")
         if text != self.text():
             self.setText(text)
         alarm = state in (SourceState.STALLED, SourceState.DISCONNECTED)

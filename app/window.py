@@ -32,7 +32,7 @@ from app.modes.review import ReviewLogic
 from app.modes.review_panel import ReviewPanel
 from app.modes.training import TrainingLogic
 from app.modes.training_panel import TrainingPanel
-from app.panels import AlertsPanel, ForceGauge, StatusLine, TaxelPanel, TimePlot
+from app.panels import AlertsPanel, ForceGauge, StatusLine, TaxelPanel, TimePlot, contact_text
 from app.parameter_form import ParameterForm
 from app.parameters import Parameters
 from app.session import Session
@@ -150,6 +150,9 @@ class MainWindow(QtWidgets.QMainWindow):
         rl.setContentsMargins(4, 4, 4, 4)
         self.gauge = ForceGauge(threshold_n=self.parameters["overforce_threshold_n"])
         rl.addWidget(self.gauge)
+        self.contact_label = QtWidgets.QLabel(contact_text(None))
+        self.contact_label.setWordWrap(True)
+        rl.addWidget(self.contact_label)
         self.taxel_panel = TaxelPanel(class_names=names)
         rl.addWidget(self.taxel_panel)
         self.alerts = AlertsPanel()
@@ -288,7 +291,9 @@ class MainWindow(QtWidgets.QMainWindow):
         live = s is not None and s.live
         if changed:
             self.gauge.set_force(tmap.grasp_force_n if (live and tmap is not None) else float("nan"))
+            self.contact_label.setText(contact_text(tmap if live else None))
             self.taxel_panel.show_taxel(tmap if live else None, s.selected if s is not None else None)
+            self.plot.force_only = tmap is not None and tmap.force_only
         if s is not None:
             if changed:
                 t, f, r = s.history.series(s.selected)

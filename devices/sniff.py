@@ -154,8 +154,9 @@ def _text(data: bytes, arrivals) -> Proposal | None:
     p = Proposal("text", {"line_ending": ending})
     stripped = [ln.strip(b"\r\n") for ln in lines]
     numeric = [_numbers_of(ln) for ln in stripped]
-    # a prefix common to the data lines
-    prefix = _common_prefix([ln for ln, n in zip(stripped, numeric, strict=True) if ln and n is None])
+    # a prefix common to the data lines: most lines are no plain numbers (a marker line is a minority)
+    words = [ln for ln, n in zip(stripped, numeric, strict=True) if ln and n is None]
+    prefix = _common_prefix(words) if len(words) >= 0.8 * len(stripped) else b""
     if prefix:
         p.keys["prefix"] = prefix.decode("ascii", "replace")
         stripped = [ln[len(prefix):] if ln.startswith(prefix) else ln for ln in stripped]
@@ -376,26 +377,37 @@ def _binary(data: bytes, arrivals) -> Proposal | None:
         return None
     frames = buf[offset:offset + n * period].reshape(n, period)
     constant = np.all(frames == frames[0], axis=0)
-    # the sync: the longest run of constant columns (wrapping around the frame; a constant length
-    # field right after it joins it, which reads the same); frames realigned to start at it
+    # the sync: the longest run of constant columns (wrapping around the frame); frames realigned to it
     run_start, run_len = _longest_run(constant)
     start = offset + run_start
     n = (len(buf) - start) // period
     frames = buf[start:start + n * period].reshape(n, period)
-    sync = bytes(frames[0, :min(run_len, 8)])
-    p = Proposal("binary", {"sync": " ".join(f"{b:02X}" for b in sync)})
-    at = len(sync)
-    header = []
-    # a counter right after the sync
-    for size, code in ((1, "uint8"), (2, "uint16")):
+    p = Proposal("binary")
+    header: list[dict] = []
+    sync_len, length = _length_in_run(frames[0, :run_len], period)
+    if length is not None:  # a constant length field in the run: the sync is what comes before it
+        size, order, covers, _value = length
+        header.append({"field": "length", "type": f"uint{8 * size}", "covers": covers})
+        p.keys["byte_order"] = "little" if order == "<" else "big"
+        at = sync_len + size
+    else:
+        sync_len = min(run_len, 8)
+        at = sync_len
+    sync = bytes(frames[0, :sync_len])
+    p.keys["sync"] = " ".join(f"{b:02X}" for b in sync)
+    # a counter after the sync (two bytes tried first: a u16 counter's low byte alone also counts)
+    for size, code in ((2, "uint16"), (1, "uint8")):
+        found = False
         for order in ("<", ">"):
             col = frames[:, at:at + size].copy().view(f"{order}u{size}").ravel().astype(np.int64)
             if len(col) > 2 and np.all(np.diff(col) % (1 << (8 * size)) == 1):
                 header.append({"field": "seq", "type": code})
-                p.keys["byte_order"] = "little" if order == "<" else "big"
+                if size > 1:
+                    p.keys["byte_order"] = "little" if order == "<" else "big"
                 at += size
+                found = True
                 break
-        if header:
+        if found:
             break
     # a checksum at the end
     check = _find_checksum(frames, len(sync), at)
@@ -424,25 +436,55 @@ def _binary(data: bytes, arrivals) -> Proposal | None:
     return p
 
 
+def _length_in_run(run: np.ndarray, period: int):
+    """(bytes of sync before it, (size, byte order, covers, value)) of a length field inside the constant
+    run of a frame's bytes that says how long the frame (or the rest of it) is, else (len(run), None)."""
+    for at in range(1, len(run)):
+        for size in (2, 4, 1):
+            if at + size > len(run):
+                continue
+            for order in ("<", ">"):
+                value = int.from_bytes(bytes(run[at:at + size]), "little" if order == "<" else "big")
+                rest = period - at - size
+                # "rest": the bytes after it up to a checksum of 0, 1, 2 or 4 bytes
+                for covers, want in (("frame", period), ("rest", rest), ("rest", rest - 1), ("rest", rest - 2),
+                                     ("rest", rest - 4)):
+                    if value == want and value > 4:
+                        return at, (size, order, covers, value)
+    return len(run), None
+
+
 def _period(buf: np.ndarray) -> tuple[int | None, int]:
-    """The period of the stream (the mode distance between repeats of its commonest 3-byte pattern), and
-    where that pattern first occurs."""
+    """The period of the stream and where a frame's repeating pattern first occurs.
+
+    For patterns of 4, 3 and 2 bytes, the commonest few: the distance between
+    repeats they most often keep, and how much of the capture they cover at it
+    (a sync recurs every frame: nearly all of it). The shortest period that
+    nearly all of the capture repeats at wins (a pattern in the values may recur
+    every few frames, never more often than the frames).
+    """
     if len(buf) < 64:
         return None, 0
-    grams = (buf[:-2].astype(np.uint32) << 16) | (buf[1:-1].astype(np.uint32) << 8) | buf[2:]
-    values, counts = np.unique(grams, return_counts=True)
-    best = None
-    for g in values[np.argsort(counts)[::-1][:8]]:
-        at = np.flatnonzero(grams == g)
-        if len(at) < MIN_FRAMES:
-            continue
-        dist = Counter(np.diff(at).tolist()).most_common(1)[0]
-        if dist[0] < 4 or dist[1] < 0.6 * (len(at) - 1):
-            continue
-        score = dist[1]
-        if best is None or score > best[0]:
-            best = (score, dist[0], int(at[0]))
-    return (None, 0) if best is None else (best[1], best[2])
+    found = []
+    for width in (4, 3, 2):
+        grams = np.zeros(len(buf) - width + 1, np.uint32)
+        for j in range(width):
+            grams = (grams << 8) | buf[j:len(buf) - width + 1 + j]
+        values, counts = np.unique(grams, return_counts=True)
+        for g in values[np.argsort(counts)[::-1][:8]]:
+            at = np.flatnonzero(grams == g)
+            if len(at) < MIN_FRAMES:
+                continue
+            dist, n = Counter(np.diff(at).tolist()).most_common(1)[0]
+            if dist < 4:
+                continue
+            coverage = n / max((len(buf) - at[0]) / dist - 1, 1)
+            found.append((coverage, dist, width, int(at[0])))
+    good = [f for f in found if f[0] >= 0.8]
+    if not good:
+        return None, 0
+    _coverage, dist, _width, first = min(good, key=lambda f: (f[1], -f[2], -f[0]))
+    return dist, first
 
 
 def _longest_run(mask: np.ndarray) -> tuple[int, int]:
@@ -478,6 +520,12 @@ def _find_checksum(frames: np.ndarray, sync_len: int, header_end: int):
 def _value_type(values: np.ndarray) -> tuple[str, str]:
     """A guess of (value_type, byte order) from how the bytes of each position vary over the frames."""
     width = values.shape[1]
+    if width % 4 == 0 and width:
+        for order in ("<", ">"):
+            floats = values.copy().view(f"{order}f4")
+            finite = np.isfinite(floats)
+            if finite.all() and (np.abs(floats) < 1e7).all() and (np.abs(floats) > 1e-3).mean() > 0.5:
+                return "float32", "little" if order == "<" else "big"
     if width % 2:
         return ("uint8" if (values > 127).mean() > 0.2 else "int8"), "little"
     spread = np.array([len(np.unique(values[:, j])) for j in range(width)])

@@ -65,16 +65,21 @@ class ForceWindow:
             raise InvalidValueError(
                 f"pipeline setting window_s = {self.settings.window_s:g} s holds fewer than 10 "
                 f"frames at {device.sample_rate_hz:g} Hz; a slope needs more")
-        npc = device.newtons_per_count  # (rows, cols, 2)
+        npc = device.newtons_per_count  # (rows, cols, films)
+        tau_s = device.tau_per_film_s
+        if device.force_only:
+            # a force-only device's one film stands in for both channels (the pipeline hands it in twice
+            # and reads no ratio): the total force, its contact and its reconstruction are that film's
+            npc, tau_s = np.repeat(npc, 2, axis=-1), np.repeat(tau_s, 2, axis=-1)
         self._npc_r = npc[..., 0]
         self._npc_t = npc[..., 1]
         # per taxel, kept: counts -> N of both films (2, taxels), of the total film, and counts slope -> N slope
         self._npc = np.stack([self._npc_r.ravel(), self._npc_t.ravel()])
         self._npc_t_flat = self._npc_t.ravel()
         self._slope_scale = (self._npc_r / self._npc_t).ravel()
-        self._full_scale_total_n = device.full_scale_n[..., 1]
-        # dt / tau of each film's amplifier, (2, taxels): the file's, or an equilibration's own
-        self._a = np.moveaxis(1.0 / (device.tau_per_film_s * device.sample_rate_hz), -1, 0).reshape(2, -1)
+        self._full_scale_total_n = 32767.0 * self._npc_t
+        # dt / tau of each film's amplifier, (2, taxels): the file's, or an equilibration's own (0: DC coupled)
+        self._a = np.moveaxis(1.0 / (tau_s * device.sample_rate_hz), -1, 0).reshape(2, -1)
         self._rho_hop = math.exp(-self._hop / (self.settings.leak_s * device.sample_rate_hz))
         self._hop_weights = np.stack([np.ones(self._hop), np.arange(self._hop, dtype=np.float64)])
         # per frame, the jaw's total films weighted to newtons, and by dt/tau

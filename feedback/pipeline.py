@@ -22,6 +22,11 @@ Signal chain per taxel (docs/pipeline.md has the reasoning and the numbers):
    Times are ``t_s``, seconds from the stream's first frame (``StreamClock``);
    each map also carries the device's own time.
 
+A force-only device (one film per taxel) runs steps 1, 4 and 6: forces, contact
+and the force alerts; its one film stands in for both channels of the signal
+stage, and the ratio's readings (step 5) are skipped: every taxel is
+``Flag.FORCE_ONLY``, with no ratio, modulus or class.
+
 Answers do not depend on how the stream is cut into blocks: frames wait until
 their hop (counted in frames) is complete, hop sums of integer counts are exact
 in float64, the reconstruction carries its state from hop to hop, and a tare
@@ -43,7 +48,7 @@ from feedback.classes import load_classes
 from feedback.cues import CueDecider, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
-from feedback.map_readings import ReadingStage
+from feedback.map_readings import HopReadings, ReadingStage
 from feedback.model import ToothTable
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
 from feedback.stream_clock import StreamClock
@@ -146,7 +151,7 @@ class Pipeline:
     def _equilibrate_for(self, info) -> None:
         """Apply the calibration's equilibration if it was measured on this device (instance and shape)."""
         eq = getattr(self.curve, "equilibration", None)
-        if eq is None:
+        if eq is None or self.file_device.force_only:  # an equilibration is of a two-film sensor's films
             return
         want = eq.applies_to(info)
         if want != (self.device is not self.file_device):
@@ -228,8 +233,10 @@ class Pipeline:
         return maps
 
     def _unpack(self, block) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Counts ``(n, taxels, 2)`` (integers, or rounded floats), frame times ``(n, 2)`` (t_s, device s), validity (None: all valid)."""
-        rows, cols = self.device.rows, self.device.cols
+        """Counts ``(n, taxels, 2)`` (integers, or rounded floats), frame times ``(n, 2)`` (t_s, device s), validity (None: all valid).
+
+        A force-only device's one film is handed in as both channels (a view: no copy)."""
+        rows, cols, films = self.device.rows, self.device.cols, self.device.info.films
         if isinstance(block, FrameBlock):
             self.device.check_block(block)
             if block.info != self._checked_info:
@@ -241,10 +248,10 @@ class Pipeline:
             host_s = block.host_time_s
         else:
             raw = np.asarray(block)
-            if raw.ndim != 4 or raw.shape[1:] != (rows, cols, 2):
+            if raw.ndim != 4 or raw.shape[1:] != (rows, cols, films):
                 raise InvalidValueError(
                     f"frames of shape {raw.shape} do not match device {self.device.info.device_id} "
-                    f"(n, {rows}, {cols}, 2)"
+                    f"(n, {rows}, {cols}, {films})"
                 )
             if not (np.issubdtype(raw.dtype, np.integer) or np.issubdtype(raw.dtype, np.floating)):
                 raise InvalidValueError(f"frame counts must be numbers, got dtype {raw.dtype}")
@@ -256,7 +263,9 @@ class Pipeline:
         if n:
             self._newest = (float(host_s[-1]) if host_s is not None else float(t_s[-1]),
                             float(t_s[-1]), float(device_s[-1]))
-        flat = raw.reshape(n, rows * cols, 2)
+        flat = raw.reshape(n, rows * cols, films)
+        if films == 1:
+            flat = np.broadcast_to(flat, (n, rows * cols, 2))
         ok = None
         if np.issubdtype(flat.dtype, np.floating):
             finite = np.isfinite(flat)
@@ -278,15 +287,16 @@ class Pipeline:
         st = self.settings
         k = len(hops.times_s)
         shape = (k, *self._shape)
-        rd = self._readings.read(hops)  # readings, held readings and why a taxel has none
+        # readings, held readings and why a taxel has none (a force-only device has none to read)
+        rd = self._readings.read(hops) if not self.device.force_only else _force_only_readings(shape)
         ratio, ratio_se, modulus, lo, hi, tooth, flag = (rd.ratio, rd.ratio_se, rd.modulus, rd.lo, rd.hi,
                                                          rd.tooth, rd.flag)
         extrapolated, held, held_age, thickness = rd.extrapolated, rd.held, rd.held_age_s, rd.thickness
         contact = hops.contact
         live = self._state.is_live
-        rigid_n = np.where(hops.latched, np.nan, hops.forces[:, 0])
+        rigid_n = np.where(hops.latched | self.device.force_only, np.nan, hops.forces[:, 0])
         total_n = np.where(hops.latched, np.nan, hops.forces[:, 1])
-        r2 = np.where(np.isfinite(hops.r2), hops.r2, np.nan)
+        r2 = np.where(np.isfinite(hops.r2) & (not self.device.force_only), hops.r2, np.nan)
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
@@ -367,6 +377,14 @@ class Pipeline:
             hop_index=self._hop_index,
             device_time_s=device_time_s,
         )
+
+
+def _force_only_readings(shape: tuple[int, ...]) -> HopReadings:
+    """What a force-only device's hops read: no ratio, modulus or interval, every taxel ``Flag.FORCE_ONLY``."""
+    nan = np.full(shape, np.nan)
+    return HopReadings(nan, nan.copy(), nan.copy(), nan.copy(), nan.copy(), nan.copy(),
+                       np.full(shape, int(Flag.FORCE_ONLY), np.int8), np.zeros(shape, bool), np.zeros(shape, bool),
+                       nan.copy(), [None] * shape[0])
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

@@ -23,6 +23,7 @@ class Flag(enum.IntEnum):
     SOFTER_THAN_MEASURABLE = 2
     STIFFER_THAN_MEASURABLE = 3
     LIGHT_LOAD = 4  # touching: the tissue loads the taxel, too little to read (no reading otherwise)
+    FORCE_ONLY = 5  # a force-only sensor (one film per taxel): it measures force, never a stiffness
 
     @property
     def text(self) -> str:
@@ -35,7 +36,9 @@ FLAG_TEXT = {
     Flag.SOFTER_THAN_MEASURABLE: "softer than measurable",
     Flag.STIFFER_THAN_MEASURABLE: "stiffer than measurable",
     Flag.LIGHT_LOAD: "in contact, too little load to read",
+    Flag.FORCE_ONLY: "force only: this sensor measures no stiffness",
 }
+FORCE_ONLY_TEXT = "this sensor measures force only (one film per taxel): no stiffness, no modulus"
 
 NO_CLASS = -1  # class_index of a taxel whose flag is not OK
 
@@ -161,6 +164,45 @@ class TactileMap:
         m = object.__new__(cls)
         m.__dict__.update(fields)
         return m
+
+    @property
+    def force_only(self) -> bool:
+        """The map of a force-only sensor: forces, contact and alerts, never a modulus."""
+        return self.info.force_only
+
+    @property
+    def pressure_kpa(self) -> np.ndarray:
+        """Each taxel's quasi-static force over its area (pitch squared), kPa; NaN where no force is known."""
+        return np.maximum(np.asarray(self.total_force_n, float), 0.0) / (self.info.pitch_mm ** 2) * 1e3
+
+    @property
+    def contact_area_mm2(self) -> float:
+        """The area of the taxels in contact, mm^2 (NaN when the map has no data)."""
+        if not self.live:
+            return float("nan")
+        return float(np.count_nonzero(self.contact)) * self.info.pitch_mm ** 2
+
+    @property
+    def centre_of_pressure_mm(self) -> tuple[float, float]:
+        """The force-weighted centre of the taxels in contact, (along, across) the jaw in mm from the
+        first taxel's centre; NaN when nothing is in contact."""
+        force = np.where(np.asarray(self.contact, bool), np.maximum(np.nan_to_num(self.total_force_n), 0.0), 0.0)
+        total = float(force.sum())
+        if not self.live or total <= 0:
+            return (float("nan"), float("nan"))
+        rows, cols = np.indices(force.shape)
+        pitch = self.info.pitch_mm
+        return (float((force * rows).sum() / total) * pitch, float((force * cols).sum() / total) * pitch)
+
+    @property
+    def peak(self) -> tuple[float, tuple[int, int] | None]:
+        """The largest taxel force (N) and its taxel (row, col); (NaN, None) when the map has no data."""
+        force = np.asarray(self.total_force_n, float)
+        if not self.live or not np.isfinite(force).any():
+            return float("nan"), None
+        i = int(np.nanargmax(force))
+        r, c = divmod(i, force.shape[1])
+        return float(force[r, c]), (r, c)
 
     def modulus_or_bound_kpa(self) -> np.ndarray:
         """Modulus (kPa) where in range, -inf softer than measurable, +inf stiffer, NaN no reading.

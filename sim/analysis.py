@@ -111,9 +111,14 @@ class LogAnalysis:
         self.maps = 0
         self.alerts: list[dict[str, Any]] = []
         self.saturated = 0
-        self.counts_min = np.full(2, np.iinfo(np.int16).max, np.int64)
-        self.counts_max = np.full(2, np.iinfo(np.int16).min, np.int64)
+        self.force_only = dev.force_only
+        films = dev.info.films
+        self.counts_min = np.full(films, np.iinfo(np.int16).max, np.int64)
+        self.counts_max = np.full(films, np.iinfo(np.int16).min, np.int64)
         self.max_grasp_force_n = 0.0
+        self._peak_n = np.full((self.rows, self.cols), np.nan)  # each taxel's largest force, N
+        self._at_peak = None  # (t_s, contact area, centre of pressure) of the map of the largest grasp force
+        self.max_contact_area_mm2 = 0.0
         self._thickness_read: list[float] = []  # the thickness of every map that gave a reading
         self._thickness_last = None
 
@@ -123,7 +128,7 @@ class LogAnalysis:
         if len(block):
             self.frames += len(block)
             self.saturated += int(np.count_nonzero(np.abs(c.astype(np.int32)) >= SATURATED_COUNT))
-            flat = c.reshape(-1, 2)
+            flat = c.reshape(-1, c.shape[-1])
             np.minimum(self.counts_min, flat.min(axis=0), out=self.counts_min)
             np.maximum(self.counts_max, flat.max(axis=0), out=self.counts_max)
         maps = self.pipeline.process(block)
@@ -153,7 +158,12 @@ class LogAnalysis:
         self._read += ok
         if m.extrapolated is not None:
             self._extrapolated += ok & np.asarray(m.extrapolated, dtype=bool)
+        if m.live:
+            np.fmax(self._peak_n, m.total_force_n, out=self._peak_n)
+            self.max_contact_area_mm2 = max(self.max_contact_area_mm2, m.contact_area_mm2)
         if np.isfinite(m.grasp_force_n):
+            if m.grasp_force_n > self.max_grasp_force_n or self._at_peak is None:
+                self._at_peak = (m.t_s, m.contact_area_mm2, m.centre_of_pressure_mm)
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
         self.alerts.extend(a.as_dict() for a in m.edges)
 
@@ -182,6 +192,13 @@ class LogAnalysis:
         for r in range(self.rows):
             for c in range(self.cols):
                 k = int(klass[r, c])
+                if self.force_only:  # forces and contact only: the sensor reads no stiffness
+                    taxels.append({
+                        "row": r, "col": c, "flag": Flag.FORCE_ONLY.text,
+                        "peak_force_n": _num(self._peak_n[r, c]),
+                        "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
+                    })
+                    continue
                 taxels.append({
                     "row": r, "col": c,
                     "modulus_kpa": _num(modulus[r, c]),
@@ -197,9 +214,25 @@ class LogAnalysis:
                     # of the maps with the jaw on tissue, those in which this taxel carried load
                     "loaded_fraction": (float(self._loaded[r, c]) / self._jaw_maps) if self._jaw_maps else 0.0,
                 })
+        peak_r, peak_c = (np.unravel_index(int(np.nanargmax(self._peak_n)), shape)
+                          if np.isfinite(self._peak_n).any() else (None, None))
+        at_peak = self._at_peak or (None, float("nan"), (float("nan"), float("nan")))
+        force = {
+            "max_grasp_force_n": self.max_grasp_force_n,
+            "max_contact_area_mm2": self.max_contact_area_mm2,
+            "peak_taxel_force_n": None if peak_r is None else _num(self._peak_n[peak_r, peak_c]),
+            "peak_taxel": None if peak_r is None else [int(peak_r), int(peak_c)],
+            # at the largest grasp force: when, the area in contact, and where the force was centred
+            "at_max_grasp": {"t_s": _num(at_peak[0]) if at_peak[0] is not None else None,
+                             "contact_area_mm2": _num(at_peak[1]),
+                             "centre_of_pressure_mm": [_num(at_peak[2][0]), _num(at_peak[2][1])]},
+        }
         return {
             "maps": self.maps,
-            "thickness": self._thickness_summary(),
+            "force_only": self.force_only,
+            "measures": "force only" if self.force_only else "force and stiffness",
+            "force": force,
+            "thickness": None if self.force_only else self._thickness_summary(),
             "taxels": taxels,
             "alerts": list(self.alerts),
             "frame_stats": {

@@ -20,13 +20,15 @@ def _count(text: str) -> int:
 def register(sub) -> None:
     p = sub.add_parser(
         "analyze",
-        help="per-taxel median modulus and class, alerts and frame statistics of a recording",
+        help="per-taxel median modulus and class (a force-only sensor: forces), alerts and frame statistics",
         description=(
             "Run the feedback pipeline over a Palpate log with the device file and calibration "
             "embedded in it (the shipped defaults when it has none) and report, per taxel, the "
             "median modulus over the run and its softness class, every alert raised and cleared "
-            "(at t_s, seconds from the log's first frame), and frame statistics. A progress bar "
-            "shows on a terminal."
+            "(at t_s, seconds from the log's first frame), frame statistics, and the force: the "
+            "largest grasp force, the contact area and centre of pressure at it, the largest taxel "
+            "force. A force-only sensor (one film per taxel) has no modulus or class: its taxels "
+            "report the largest force each carried. A progress bar shows on a terminal."
         ),
     )
     p.add_argument("log", metavar="LOG", help="recording to analyse (.mcap)")
@@ -52,7 +54,6 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
-    rows, cols = result["rows"], result["cols"]
     state = ("intact" if result["intact"] else "DAMAGED" if result["complete"]
              else "RECOVERED: not closed")
     more = "" if result["lost_frames_exact"] else " or more"
@@ -66,6 +67,43 @@ def run(args) -> int:
         print(f"  cannot be known: {result['unknown']}")
     if result.get("thickness"):
         print(f"{result['thickness']['text']} (the moduli are for tissue this thick)")
+    if result["force_only"]:
+        _print_force_only(result)
+    else:
+        _print_moduli(result)
+    print(alerts_text(result["alerts"], args.alerts))
+    fs, force = result["frame_stats"], result["force"]
+    at = force["at_max_grasp"]
+    where = (f"; at it {at['contact_area_mm2']:.1f} mm^2 in contact, centre of pressure "
+             f"({at['centre_of_pressure_mm'][0]:.1f}, {at['centre_of_pressure_mm'][1]:.1f}) mm"
+             if at["centre_of_pressure_mm"][0] is not None else "")
+    print(f"frames: {fs['frames']} analysed, {result['lost_frames']}{more} lost, saturated samples "
+          f"{fs['saturated_samples']}, gaps {result['gaps']} ({result['missing_frames']} frames "
+          "missing), "
+          f"max grasp force {fs['max_grasp_force_n']:.2f} N{where}")
+    return 0
+
+
+def _print_force_only(result: dict) -> None:
+    """A force-only sensor's taxels: the largest force each carried; no modulus exists to print."""
+    from feedback.types import FORCE_ONLY_TEXT
+
+    rows, cols = result["rows"], result["cols"]
+    grid = {(t["row"], t["col"]): t for t in result["taxels"]}
+    print(f"{FORCE_ONLY_TEXT}.")
+    print("peak force per taxel, N (rows along the jaw; '-' none):")
+    for r in range(rows):
+        cells = [f"{grid[(r, c)]['peak_force_n']:7.3f}" if grid[(r, c)]["peak_force_n"] is not None else "      -"
+                 for c in range(cols)]
+        print(f"  {r:2d} " + " ".join(cells))
+    f = result["force"]
+    if f["peak_taxel"] is not None:
+        print(f"largest taxel force {f['peak_taxel_force_n']:.3f} N at row {f['peak_taxel'][0]}, col "
+              f"{f['peak_taxel'][1]}; largest contact area {f['max_contact_area_mm2']:.1f} mm^2")
+
+
+def _print_moduli(result: dict) -> None:
+    rows, cols = result["rows"], result["cols"]
     grid = {(t["row"], t["col"]): t for t in result["taxels"]}
     print("median modulus, kPa (rows along the jaw; '-' no reading, '~' in contact, too little load to read, "
           "'<' softer, '>' stiffer):")
@@ -84,13 +122,6 @@ def run(args) -> int:
         key = t["class"] or (t["flag"] or "no reading")
         classes[key] = classes.get(key, 0) + 1
     print("classes: " + ", ".join(f"{k} {v}" for k, v in classes.items()))
-    print(alerts_text(result["alerts"], args.alerts))
-    fs = result["frame_stats"]
-    print(f"frames: {fs['frames']} analysed, {result['lost_frames']}{more} lost, saturated samples "
-          f"{fs['saturated_samples']}, gaps {result['gaps']} ({result['missing_frames']} frames "
-          "missing), "
-          f"max grasp force {fs['max_grasp_force_n']:.2f} N")
-    return 0
 
 
 def alerts_text(alerts: list[dict], limit: int | None = None) -> str:

@@ -16,9 +16,10 @@ def register(sub) -> None:
             "Export a Palpate log to CSV; the first column is t_s, seconds from the log's first frame. "
             "--per frame: one row per frame with its number, sequence number, device time (us), "
             "the LSL time stamp (s, only for a log of an LSL source) and the raw counts of every taxel "
-            "and film. --per window (default): one row per taxel per "
-            "pipeline window (at its last frame, also on the device clock) with forces, force ratio, "
-            "modulus, interval, class and flag. "
+            "and film (palpate import --format csv reads it back). --per window (default): one row per "
+            "taxel per pipeline window (at its last frame, also on the device clock) with forces, force "
+            "ratio, modulus, interval, class and flag; for a force-only sensor force, pressure and "
+            "contact (it has no modulus). "
             "A damaged or torn log is exported as far as it can be read, with a warning on "
             "standard error and exit status 1."
         ),
@@ -91,7 +92,7 @@ def _frame_header(f, info, lsl: bool) -> None:
     names = ["t_s", "frame", "seq", "device_time_us"] + (["lsl_time_s"] if lsl else [])
     for r in range(info.rows):
         for c in range(info.cols):
-            names += [f"r{r}_c{c}_rigid_counts", f"r{r}_c{c}_total_counts"]
+            names += [f"r{r}_c{c}_{film}_counts" for film in info.film_names]
     f.write(",".join(names) + "\n")
 
 
@@ -102,6 +103,8 @@ def _windows(rec, f, progress) -> int:
     from sim.analysis import pipeline_for_recording
 
     pipeline, _sources = pipeline_for_recording(rec)
+    if pipeline.device.force_only:
+        return _force_windows(rec, pipeline, f, progress)
     names = pipeline.classes.names
     w = csv.writer(f, lineterminator="\n")
     w.writerow(["t_s", "device_time_s", "row", "col", "contact", "rigid_force_n", "total_force_n", "force_ratio",
@@ -123,6 +126,26 @@ def _windows(rec, f, progress) -> int:
                 [Flag(int(x)).text for x in flags.tolist()], _fmt(m.held_age_s), strict=True)
             thickness = "" if m.thickness is None else f"{m.thickness.mm:.4g}"
             w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row, thickness] for row in cols_out)
+            n += rows * cols
+        progress(float(t_s[-1]) / duration)
+    return n
+
+
+def _force_windows(rec, pipeline, f, progress) -> int:
+    """A force-only sensor's windows: each taxel's force and pressure, contact; it has no modulus to export."""
+    import numpy as np
+
+    w = csv.writer(f, lineterminator="\n")
+    w.writerow(["t_s", "device_time_s", "row", "col", "contact", "force_n", "pressure_kpa"])
+    rows, cols = pipeline.device.rows, pipeline.device.cols
+    rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    n = 0
+    duration = max(rec.duration_s, 1e-9)
+    for block, t_s in rec.blocks():
+        for m in pipeline.process(block):
+            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row] for row in zip(
+                rr.ravel().tolist(), cc.ravel().tolist(), np.asarray(m.contact).ravel().astype(int).tolist(),
+                _fmt(m.total_force_n), _fmt(m.pressure_kpa), strict=True))
             n += rows * cols
         progress(float(t_s[-1]) / duration)
     return n

@@ -36,7 +36,8 @@ def register(sub) -> None:
     p.add_argument("--duration", type=duration_arg, default=None, metavar="S",
                    help="seconds to record from the first frame (default: until Ctrl-C)")
     p.add_argument("--device-file", default=None, metavar="FILE",
-                   help="device file to embed (default: the shipped default device)")
+                   help="device file to embed (default: the shipped default device); a serial board is read "
+                        "as its [wire] section says, an LSL stream without desc/palpate as it describes")
     p.add_argument("--calibration", default=None, metavar="FILE",
                    help="calibration file to embed (default: the shipped calibration)")
     p.add_argument("--marker-at", type=_marker, action="append", default=[], metavar="S=TEXT",
@@ -147,8 +148,8 @@ def run(args) -> int:
     if kind is SourceKind.SERIAL and args.baudrate is not None:
         from devices.serial_source import SerialSource
         source = SerialSource(target, baudrate=args.baudrate)
-    else:
-        source = Backend().open(spec).source
+    else:  # a serial board or an LSL stream is read as its device file says ([wire], its description)
+        source = Backend(device_file=args.device_file).open(spec).source
     recorder = Recorder(args.out, label="palpate-record", source_name=spec,
                         attachments=attachments)
     alerts = AlertEvents(Pipeline(device, curve), recorder.log_event)

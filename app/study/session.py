@@ -99,7 +99,7 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
             "grasp_force_n": force,
             "alerts": [[a["t_s"], a["kind"], a["state"] == "raised"] for a in out["alerts"]],
             "markers": markers,
-            "taxels": [[t["row"], t["col"], t["modulus_kpa"], t["flag"], t["class"]]
+            "taxels": [[t["row"], t["col"], t.get("modulus_kpa"), t["flag"], t.get("class")]
                        for t in taxels],
         },
     }
@@ -116,10 +116,10 @@ def _median_by_class(taxels: list[dict], names: list[str]) -> dict[str, dict]:
     """Per softness class: how many taxels' medians fall in it and the median of their moduli."""
     count: dict[str, int] = {}
     values: dict[str, list[float]] = {n: [] for n in names}
-    for t in taxels:
-        key = t["class"] or t["flag"] or "no reading"
+    for t in taxels:  # a force-only sensor's taxels have no modulus or class
+        key = t.get("class") or t["flag"] or "no reading"
         count[key] = count.get(key, 0) + 1
-        if t["class"] is not None and t["modulus_kpa"] is not None:
+        if t.get("class") is not None and t.get("modulus_kpa") is not None:
             values[t["class"]].append(t["modulus_kpa"])
     median = {n: (float(np.median(v)) if v else None) for n, v in values.items()}
     return {"count": count, "median": median}
@@ -132,7 +132,7 @@ def stiffest_spot(taxels: list[dict]) -> dict[str, Any] | None:
     contrast are then null). ``background_kpa`` is the median of all in-range
     taxel medians; ``contrast`` the spot's modulus over it.
     """
-    in_range = [t for t in taxels if t["modulus_kpa"] is not None]
+    in_range = [t for t in taxels if t.get("modulus_kpa") is not None]
     background = float(np.median([t["modulus_kpa"] for t in in_range])) if in_range else None
     over = [t for t in taxels if t["flag"] == "stiffer than measurable"]
     if over:

@@ -160,6 +160,8 @@ class TextDecoder(FrameDecoder):
         self.skipped_start_bytes = 0  # before it: the end of a line the board was sending when we joined
         self._opened_s = time.monotonic()  # on the clock of feed's host_time_s (the serial source's)
         self.lines = 0  # whole lines received since the connection opened
+        self.skipped_start_lines = 0  # data lines of the frame we joined in the middle of
+        self._opened = not (wire.marker or wire.blank_between)  # a frame began (at a marker, a blank line)
         self.header_skipped = 0
         self.other_lines = 0  # lines without the prefix, skipped
         self.first_other = ""
@@ -223,10 +225,12 @@ class TextDecoder(FrameDecoder):
         if not raw.strip():
             if w.blank_between:
                 self._abandon_frame()
+                self._opened = True
             return
         if w.marker and raw.startswith(w.marker):
             self._abandon_frame()
             self._frame_start = self.lines + 1
+            self._opened = True
             return
         if w.prefix:
             if not raw.startswith(w.prefix):
@@ -263,12 +267,20 @@ class TextDecoder(FrameDecoder):
             self.rejects.add(f"line {self.lines}", f"{bad[:20].decode('ascii', 'backslashreplace')!r} "
                              f"is not {kind}", raw)
             return
+        if not self._opened:  # frames begin at a marker (or after a blank line), and none did
+            if self.packets == 0:  # the rest of a frame we joined in the middle of
+                self.skipped_start_lines += 1
+            else:
+                what = "frame marker" if w.marker else "blank line"
+                self.rejects.add(f"line {self.lines}", f"data with no {what} before it", raw)
+            return
         if first:
             self._frame_start = self.lines
             self._frame_text = raw
             self._lead = self._leading(values[:lead])
         self._frame_lines.append(values[lead:])
         if len(self._frame_lines) == w.lines_per_frame:
+            self._opened = not (w.marker or w.blank_between)
             where = (f"line {self._frame_start}" if w.lines_per_frame == 1
                      else f"frame of lines {self._frame_start}-{self.lines}")
             values = np.concatenate(self._frame_lines) if len(self._frame_lines) > 1 else self._frame_lines[0]
@@ -386,6 +398,7 @@ class TextDecoder(FrameDecoder):
 
     def report(self) -> dict:
         return {"lines": self.lines, "skipped_start_bytes": self.skipped_start_bytes,
+                "skipped_start_lines": self.skipped_start_lines,
                 "header_lines_skipped": self.header_skipped,
                 "lines_without_prefix": self.other_lines, "first_line_without_prefix": self.first_other}
 
