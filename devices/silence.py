@@ -32,24 +32,27 @@ class SilenceCheck:
         self._run: np.ndarray | None = None  # frames since each channel last changed
 
     def add(self, counts: np.ndarray) -> int:
-        """Frames ``(n, rows, cols, films)``; returns how many of them were all zeros."""
+        """Frames ``(n, rows, cols, films)``; returns how many of them were all zeros.
+
+        A channel changes, for this count, when a block's last frame differs from the
+        previous block's: one comparison per block, not per frame (a channel that
+        varies at all differs between two frames milliseconds apart; one stuck at a
+        value never does).
+        """
         n = counts.shape[0]
         if n == 0:
             return 0
         flat = counts.reshape(n, -1)
+        last = flat[-1]
         if counts.shape[1:] != self._shape:
             self._shape = counts.shape[1:]
             self._last = flat[0].copy()
             self._run = np.zeros(flat.shape[1], np.int64)
         zeros = n - int(np.count_nonzero(flat.any(axis=1)))
         self.zero_frames += zeros
-        changes = np.empty(flat.shape, dtype=bool)
-        np.not_equal(flat[0], self._last, out=changes[0])
-        np.not_equal(flat[1:], flat[:-1], out=changes[1:])
-        changed = changes.any(axis=0)
-        since = np.argmax(changes[::-1], axis=0)  # frames after each channel's last change
-        self._run = np.where(changed, since, self._run + n)
-        self._last = flat[-1].copy()
+        changed = last != self._last
+        self._run = np.where(changed, 0, self._run + n)
+        self._last = last.copy()
         return zeros
 
     def stuck(self) -> np.ndarray:
