@@ -32,7 +32,7 @@ COMMAND_MODULES = [
     "app.commands.info",
     "app.commands.analyze",
     "app.commands.export",
-    "app.commands.import_frames",
+    "app.commands.import",
     "app.commands.repair",
     "app.commands.library",
     "app.commands.train",

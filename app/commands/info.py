@@ -74,6 +74,8 @@ def describe(rec) -> dict[str, Any]:
         "dropped": rec.stats.dropped,
         "reconnects": rec.stats.reconnects,
         "skipped_before_hello": rec.stats.skipped_before_hello,
+        "dropped_inferred": rec.stats.dropped_inferred,
+        "zero_frames": rec.stats.zero_frames,
         "events": len(events),
         "markers": sum(e.kind == "marker" for e in events),
     }
