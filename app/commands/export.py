@@ -103,49 +103,36 @@ def _windows(rec, f, progress) -> int:
     from sim.analysis import pipeline_for_recording
 
     pipeline, _sources = pipeline_for_recording(rec)
-    if pipeline.device.force_only:
-        return _force_windows(rec, pipeline, f, progress)
     names = pipeline.classes.names
-    w = csv.writer(f, lineterminator="\n")
-    w.writerow(["t_s", "device_time_s", "row", "col", "contact", "rigid_force_n", "total_force_n", "force_ratio",
-                "modulus_kpa", "lo_kpa", "hi_kpa", "class", "flag", "held_age_s", "thickness_mm"])
-    rows, cols = pipeline.device.rows, pipeline.device.cols
-    rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
-    n = 0
-    duration = max(rec.duration_s, 1e-9)
-    for block, t_s in rec.blocks():
-        for m in pipeline.process(block):
+    if pipeline.device.force_only:  # forces, pressure and contact: it has no modulus to export
+        header = ["force_n", "pressure_kpa"]
+
+        def cells(m):
+            return [_fmt(m.total_force_n), _fmt(m.pressure_kpa)], []
+    else:
+        header = ["rigid_force_n", "total_force_n", "force_ratio", "modulus_kpa", "lo_kpa", "hi_kpa", "class",
+                  "flag", "held_age_s", "thickness_mm"]
+
+        def cells(m):
             klass = np.asarray(m.class_index).ravel()
             flags = np.asarray(m.flag).ravel()
-            cols_out = zip(
-                rr.ravel().tolist(), cc.ravel().tolist(),
-                np.asarray(m.contact).ravel().astype(int).tolist(),
-                _fmt(m.rigid_force_n), _fmt(m.total_force_n), _fmt(m.force_ratio),
-                _fmt(m.modulus_kpa), _fmt(m.modulus_lo_kpa), _fmt(m.modulus_hi_kpa),
-                ["" if k == NO_CLASS else names[k] for k in klass.tolist()],
-                [Flag(int(x)).text for x in flags.tolist()], _fmt(m.held_age_s), strict=True)
             thickness = "" if m.thickness is None else f"{m.thickness.mm:.4g}"
-            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row, thickness] for row in cols_out)
-            n += rows * cols
-        progress(float(t_s[-1]) / duration)
-    return n
-
-
-def _force_windows(rec, pipeline, f, progress) -> int:
-    """A force-only sensor's windows: each taxel's force and pressure, contact; it has no modulus to export."""
-    import numpy as np
-
+            return ([_fmt(m.rigid_force_n), _fmt(m.total_force_n), _fmt(m.force_ratio), _fmt(m.modulus_kpa),
+                     _fmt(m.modulus_lo_kpa), _fmt(m.modulus_hi_kpa),
+                     ["" if k == NO_CLASS else names[k] for k in klass.tolist()],
+                     [Flag(int(x)).text for x in flags.tolist()], _fmt(m.held_age_s)], [thickness])
     w = csv.writer(f, lineterminator="\n")
-    w.writerow(["t_s", "device_time_s", "row", "col", "contact", "force_n", "pressure_kpa"])
+    w.writerow(["t_s", "device_time_s", "row", "col", "contact", *header])
     rows, cols = pipeline.device.rows, pipeline.device.cols
     rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
     n = 0
     duration = max(rec.duration_s, 1e-9)
     for block, t_s in rec.blocks():
         for m in pipeline.process(block):
-            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row] for row in zip(
-                rr.ravel().tolist(), cc.ravel().tolist(), np.asarray(m.contact).ravel().astype(int).tolist(),
-                _fmt(m.total_force_n), _fmt(m.pressure_kpa), strict=True))
+            per_taxel, per_map = cells(m)
+            cols_out = zip(rr.ravel().tolist(), cc.ravel().tolist(),
+                           np.asarray(m.contact).ravel().astype(int).tolist(), *per_taxel, strict=True)
+            w.writerows([f"{m.t_s:.6f}", f"{m.device_time_s:.6f}", *row, *per_map] for row in cols_out)
             n += rows * cols
         progress(float(t_s[-1]) / duration)
     return n

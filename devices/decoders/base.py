@@ -39,6 +39,7 @@ LAYOUT_FIELDS = {
     "offset": Number(unit="counts", default=0.0),
 }
 INT16_MIN, INT16_MAX = -32768, 32767
+BOARD_BAUDRATE = 115200  # a text or binary board's, unless its [wire] says
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,19 @@ class ValueLayout:
         shape, axes = self._wire_shape()
         wire = np.transpose(c, (0, *(a + 1 for a in axes)))
         return ((wire.reshape(c.shape[0], -1) - self.offset) / self.scale)
+
+
+class BoardWire:
+    """Base of the wires of boards described by a device file: the value layout, the baud rate (115200 by
+    default) and the stall timeout of a checked ``[wire]`` section, for one device."""
+
+    name = ""
+
+    def __init__(self, section: Section, info: DeviceInfo) -> None:
+        self.section = section
+        self.layout = ValueLayout.of(section, info)
+        self.baudrate = section["baudrate"] or BOARD_BAUDRATE
+        self.stall_timeout_s = section["stall_timeout_s"]
 
 
 class ArrivalClock:
@@ -306,3 +320,29 @@ class FrameDecoder:
         self.frames += n
         return FrameBlock(self.info, counts, (index % (1 << 32)).astype(np.uint32),
                           np.rint(time_us).astype(np.uint64), np.full(n, host_time_s))
+
+
+class BoardEncoder:
+    """Base of the encoders of boards described by a device file: frames only (no HELLO, JAW or STATUS).
+
+    A subclass writes ``frames(counts, first_seq, device_time_us)``: each frame's
+    bytes, one item per frame (the emulator's FIFO keeps frames whole).
+    """
+
+    sends_status = False
+
+    def __init__(self, wire, info: DeviceInfo) -> None:
+        self.wire, self.info = wire, info
+
+    def start(self) -> bytes:
+        """What the board sends when it starts (a connection opens)."""
+        return b""
+
+    def hello(self, info: DeviceInfo, seq: int, device_time_us: int) -> bytes:
+        return b""
+
+    def jaw(self, gap_um: int, seq: int, device_time_us: int) -> bytes:
+        return b""
+
+    def status(self, code: int, text: str, seq: int, device_time_us: int) -> bytes:
+        raise InvalidValueError(f"a {self.wire.name} board sends no STATUS messages")

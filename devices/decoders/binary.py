@@ -24,8 +24,13 @@ import zlib
 
 import numpy as np
 
-from devices.decoders.base import COMMON_FIELDS, LAYOUT_FIELDS, FrameDecoder, ValueLayout
-from devices.errors import InvalidValueError
+from devices.decoders.base import (
+    COMMON_FIELDS,
+    LAYOUT_FIELDS,
+    BoardEncoder,
+    BoardWire,
+    FrameDecoder,
+)
 from devices.toml_schema import ByteString, Integer, Section, Table, TableList, Text, Variant
 from devices.types import DeviceInfo
 
@@ -89,16 +94,13 @@ def _modbus_table() -> tuple[int, ...]:
 _MODBUS = _modbus_table()
 
 
-class BinaryWire:
+class BinaryWire(BoardWire):
     """A checked ``[wire]`` section of ``format = "binary"`` for one device: the frame's layout in bytes."""
 
     name = NAME
 
     def __init__(self, section: Section, info: DeviceInfo) -> None:
-        self.section = section
-        self.layout = ValueLayout.of(section, info)
-        self.baudrate = section["baudrate"] or 115200
-        self.stall_timeout_s = section["stall_timeout_s"]
+        super().__init__(section, info)
         self.sync = section["sync"]
         order = "<" if section["byte_order"] == "little" else ">"
         self.order = order
@@ -161,10 +163,6 @@ class BinaryWire:
         """Offset in a frame of the first byte the checksum covers."""
         return {"sync": 0, "after-sync": len(self.sync), "values": len(self.sync) + self.header_bytes}[
             self.checksum_from]
-
-    @property
-    def describes_status(self) -> bool:
-        return False
 
     def decoder(self, info: DeviceInfo) -> BinaryDecoder:
         return BinaryDecoder(self, info)
@@ -275,16 +273,8 @@ class BinaryDecoder(FrameDecoder):
                 "skipped_bytes": self.skipped_bytes}
 
 
-class BinaryEncoder:
+class BinaryEncoder(BoardEncoder):
     """The frames a binary board with this ``[wire]`` sends: the emulator's and the tests' source of bytes."""
-
-    sends_status = False
-
-    def __init__(self, wire: BinaryWire, info: DeviceInfo) -> None:
-        self.wire, self.info = wire, info
-
-    def start(self) -> bytes:
-        return b""
 
     def frames(self, counts: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
         """Each frame's bytes, one item per frame."""
@@ -311,14 +301,6 @@ class BinaryEncoder:
             out.append(body)
         return out
 
-    def hello(self, info: DeviceInfo, seq: int, device_time_us: int) -> bytes:
-        return b""
-
-    def jaw(self, gap_um: int, seq: int, device_time_us: int) -> bytes:
-        return b""
-
-    def status(self, code: int, text: str, seq: int, device_time_us: int) -> bytes:
-        raise InvalidValueError("a binary board sends no STATUS messages")
 
 
 WIRE = BinaryWire

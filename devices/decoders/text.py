@@ -19,13 +19,12 @@ its line number and why.
 
 from __future__ import annotations
 
-import binascii
 import time
 
 import numpy as np
 
-from devices.decoders.base import COMMON_FIELDS, LAYOUT_FIELDS, FrameDecoder, ValueLayout
-from devices.errors import InvalidValueError
+from devices.decoders.base import COMMON_FIELDS, LAYOUT_FIELDS, BoardWire, FrameDecoder
+from devices.decoders.text_encoder import TICK_US, TextEncoder, checksum_digits, line_checksum
 from devices.toml_schema import Boolean, Integer, Number, Section, Table, Text, TextList
 from devices.types import DeviceInfo
 
@@ -33,7 +32,6 @@ NAME = "text"
 LINE_ENDINGS = {"lf": b"\n", "crlf": b"\r\n", "cr": b"\r", "none": b""}
 DELIMITER_NAMES = {"whitespace": None, "tab": "\t", "comma": ",", "semicolon": ";", "space": " "}
 LEADING = ("seq", "time_us", "time_ms", "time_s", "skip")
-TICK_US = {"time_us": 1.0, "time_ms": 1000.0, "time_s": 1e6}
 JOIN_QUIET_S = 0.05  # a link silent this long (plus two frames) after the open: the first line is whole
 MAX_TOKEN_BYTES = 40  # "-1.2345678901234567e+308" and some room: a longer token is no number
 
@@ -55,16 +53,13 @@ TABLE = Table({
 }, closed=True, name="[wire] of a text board")
 
 
-class TextWire:
+class TextWire(BoardWire):
     """A checked ``[wire]`` section of ``format = "text"`` for one device."""
 
     name = NAME
 
     def __init__(self, section: Section, info: DeviceInfo) -> None:
-        self.section = section
-        self.layout = ValueLayout.of(section, info)
-        self.baudrate = section["baudrate"] or 115200
-        self.stall_timeout_s = section["stall_timeout_s"]
+        super().__init__(section, info)
         self.terminator = LINE_ENDINGS[section["line_ending"]]
         d = section["delimiter"]
         if d in DELIMITER_NAMES:
@@ -113,33 +108,11 @@ class TextWire:
         line_values = per_line + len(self.leading)
         self.max_line_bytes = len(self.prefix) + line_values * (MAX_TOKEN_BYTES + 2) + 8
 
-    @property
-    def describes_status(self) -> bool:
-        return False
-
     def decoder(self, info: DeviceInfo) -> TextDecoder:
         return TextDecoder(self, info)
 
     def encoder(self, info: DeviceInfo) -> TextEncoder:
         return TextEncoder(self, info)
-
-
-def line_checksum(payload: bytes, kind: str) -> int:
-    if kind == "crc16":
-        return binascii.crc_hqx(payload, 0xFFFF)
-    return (sum(payload) if kind == "sum8" else _xor(payload)) & 0xFF
-
-
-def checksum_digits(kind: str) -> int:
-    """Hex digits of a line checksum after its ``*``."""
-    return 4 if kind == "crc16" else 2
-
-
-def _xor(data: bytes) -> int:
-    out = 0
-    for b in data:
-        out ^= b
-    return out
 
 
 class TextDecoder(FrameDecoder):
@@ -415,72 +388,6 @@ def _is_number(token: bytes, integers: bool) -> bool:
     except ValueError:
         return False
     return not integers or -(1 << 63) <= value < (1 << 63)
-
-
-class TextEncoder:
-    """What a text board with this ``[wire]`` prints: the emulator's and the tests' source of lines."""
-
-    sends_status = False
-
-    def __init__(self, wire: TextWire, info: DeviceInfo) -> None:
-        self.wire, self.info = wire, info
-
-    def start(self) -> bytes:
-        """What the board prints when it starts: a line end (a receiver that joined mid-line starts with the
-        next), then a banner of ``header_lines`` lines."""
-        w = self.wire
-        if not w.terminator:
-            return b"\t" if w.delimiter is None else w.delimiter.encode()
-        lines = [b"# palpate emulator: a text board"] + [b"# " + b"r" * (i + 1) for i in range(w.header_lines - 1)]
-        return w.terminator + b"".join(line + w.terminator for line in lines[:w.header_lines])
-
-    def frames(self, counts: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
-        """Each frame's bytes (its marker, lines and blank line), one item per frame."""
-        w = self.wire
-        values = w.layout.values_of(counts)
-        sep = b"\t" if w.delimiter is None else w.delimiter.encode()
-        if w.integers:
-            cells = np.rint(values).astype(np.int64).astype(str)
-        else:
-            cells = np.char.mod("%.9g", values)
-        per = w.values_per_line
-        out = []
-        for i in range(values.shape[0]):
-            lead = [self._lead(kind, first_seq + i, int(device_time_us[i])) for kind in w.leading]
-            if not w.terminator:
-                out.append(sep.join(x.encode() for x in (*lead, *cells[i])) + sep)
-                continue
-            lines = []
-            if w.marker:
-                lines.append(w.marker + b" " + str(first_seq + i).encode() + w.terminator)
-            for j in range(w.lines_per_frame):
-                row = cells[i, j * per:(j + 1) * per]
-                payload = sep.join(x.encode() for x in ((*lead, *row) if j == 0 else row))
-                if w.checksum != "none":
-                    payload += b"*%0*X" % (checksum_digits(w.checksum), line_checksum(payload, w.checksum))
-                lines.append(w.prefix + payload + w.terminator)
-            if w.blank_between:
-                lines.append(w.terminator)
-            out.append(b"".join(lines))
-        return out
-
-    @staticmethod
-    def _lead(kind: str, seq: int, time_us: int) -> str:
-        if kind == "seq":
-            return str(seq)
-        if kind in TICK_US:
-            value = time_us / TICK_US[kind]
-            return f"{value:.6f}" if kind == "time_s" else str(int(value))
-        return "0"
-
-    def hello(self, info: DeviceInfo, seq: int, device_time_us: int) -> bytes:
-        return b""
-
-    def jaw(self, gap_um: int, seq: int, device_time_us: int) -> bytes:
-        return b""
-
-    def status(self, code: int, text: str, seq: int, device_time_us: int) -> bytes:
-        raise InvalidValueError("a text board sends no STATUS messages")
 
 
 WIRE = TextWire

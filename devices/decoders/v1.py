@@ -22,7 +22,6 @@ class V1Wire:
     """A ``[wire]`` section of ``format = "palpate-v1"``: the baud rate and the stall timeout."""
 
     name = NAME
-    describes_status = True
 
     def __init__(self, section: Section, info: DeviceInfo) -> None:
         self.section = section

@@ -16,6 +16,7 @@ from devices.serial_source import SerialSource
 from devices.types import DeviceInfo, FrameBlock, SourceState
 from feedback.device_config import load_device_config
 from tests import board_emulator as board
+from tests.devices.test_serial_source import CountingGenerator
 
 # name: (encode, rows, cols, films, rate, [wire], lo, span, expected counts from the board's values)
 BOARDS = {
@@ -139,28 +140,6 @@ def test_a_pause_of_a_board_without_a_counter_is_inferred_from_arrival(tmp_path)
     span_us = int(got.device_time_us[i + 10]) - int(got.device_time_us[i - 1])
     assert abs(stats.dropped_inferred - 60) <= 2 and stats.dropped == stats.dropped_inferred, stats
     assert abs(span_us - 71 * 5000) <= 2 * 5000, span_us
-
-
-class CountingGenerator:
-    """Frame k holds k mod 30000 on the first film, -(k mod 30000) on the second, every taxel."""
-
-    def __init__(self, info):
-        self._info, self.next = info, 0
-
-    @property
-    def info(self):
-        return self._info
-
-    def last_jaw_gaps_mm(self):
-        return None
-
-    def generate(self, n):
-        k = (self.next + np.arange(n)) % 30000
-        self.next += n
-        out = np.empty((n, *self._info.shape), np.int16)
-        out[..., 0] = k[:, None, None]
-        out[..., -1] = -k[:, None, None] if self._info.films == 2 else k[:, None, None]
-        return out
 
 
 @pytest.mark.parametrize("wire", [

@@ -22,7 +22,8 @@ from devices.types import DeviceInfo, FrameBlock, FrameSource, SourceState
 
 
 class CountingGenerator:
-    """Frame k holds k mod 30000 on channel 0 and -(k mod 30000) on channel 1, every taxel."""
+    """Frame k holds k mod 30000 on channel 0 and -(k mod 30000) on channel 1, every taxel (a force-only
+    device's one channel: k mod 30000)."""
 
     def __init__(self, info):
         self._info = info
@@ -40,7 +41,8 @@ class CountingGenerator:
         self.next += n
         out = np.empty((n, *self._info.shape), np.int16)
         out[..., 0] = k[:, None, None]
-        out[..., 1] = -k[:, None, None]
+        if self._info.films == 2:
+            out[..., 1] = -k[:, None, None]
         return out
 
 
