@@ -55,7 +55,8 @@ def add_pipeline_files_arguments(parser) -> None:
     """The window commands' ``--device-file`` and ``--calibration`` (a log uses the files it embeds)."""
     parser.add_argument("--device-file", type=Path, default=None, metavar="FILE",
                         help="device file of the array (default: the shipped 16x8 one; another "
-                             "shape needs its own; a log uses the one it embeds)")
+                             "shape needs its own; a log uses the one it embeds); a serial board is read as "
+                             "its [wire] section says, an LSL stream without desc/palpate as it describes")
     parser.add_argument("--calibration", type=Path, default=None, metavar="FILE",
                         help="calibration file (default: the shipped one; a log uses the one it embeds)")
 

@@ -39,7 +39,9 @@ def register(sub) -> None:
                    help=f"before playing a log, wait up to S seconds for an inlet on palpate-map "
                         f"(default {LOG_WAIT_FOR_INLET_S:g} for log:, no wait for live sources)")
     p.add_argument("--device-file", type=Path, default=None, metavar="FILE",
-                   help="device file for the pipeline (default: the shipped one; a log uses its own)")
+                   help="device file for the pipeline (default: the shipped one; a log uses its own); a serial "
+                        "board is read as its [wire] section says, an LSL stream without desc/palpate as it "
+                        "describes")
     p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
                    help="calibration file (default: the shipped one; a log uses its own)")
     p.add_argument("--json", action="store_true", help="print a JSON summary at the end")

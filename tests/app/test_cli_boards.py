@@ -165,3 +165,19 @@ def test_emulate_refuses_what_a_device_file_rules_out(tmp_path, args, needle):
     device = write_device(tmp_path / "board.toml", 2, 2, 2, 100.0, CSV)
     r = palpate("emulate", "--link", tmp_path / "x", "--device-file", device, "--duration", "1", *args)
     assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_probe_counts_and_shows_silent_zeros(tmp_path):
+    """A board whose ADC reads nothing sends well-formed lines of zeros: nothing is rejected, and the probe
+    says so in a line of its own."""
+    link = str(tmp_path / "board")
+    device = write_device(tmp_path / "b.toml", 4, 4, 2, 100.0, CSV)
+    with board.Board(link, "csv_line", 32, 100.0, lo=0, span=1):  # every value 0
+        r = palpate("probe", "--port", link, "--device-file", device, "--duration", "3")
+        js = palpate("probe", "--port", link, "--device-file", device, "--duration", "3", "--json")
+    assert r.returncode == 0, r.stdout + r.stderr  # streaming: well-formed frames
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("silent zeros:"))
+    assert "frames were all zeros; 32 channels stuck at one value: r0c0 rigid, r0c0 total" in line
+    report = json.loads(js.stdout)
+    assert report["zero_frames"] == report["frames"] > 200 and report["stuck_channels"] == 32
+    assert report["corrupt"] == 0
