@@ -570,3 +570,23 @@ def test_a_force_only_board_is_read_with_one_film():
     got = frames_of(dec.feed(b"\n1 2 3 4\n", 0.0))
     assert got.counts.shape == (1, 2, 2, 1) and got.counts.ravel().tolist() == [1, 2, 3, 4]
     assert got.info == DeviceInfo(2, 2, 1000.0, (0.000244140625,), 2.5, "PT-demo", films=1)
+
+
+@pytest.mark.parametrize("value, why", [(float("nan"), "value 3 is nan, not a finite number"),
+                                        (float("inf"), "value 3 is inf, not a finite number"),
+                                        (40000.0, "value 3 = 40000 is out of range")])
+def test_a_binary_frame_with_nan_or_a_value_out_of_range_is_rejected_naming_it(value, why):
+    wire = ('[wire]\nformat = "binary"\nsync = "AA 55"\nvalue_type = "float32"\n'
+            'header = [{field = "seq", type = "uint8"}]\nchecksum = "crc32"\n')
+    cfg = config(wire)
+    enc = cfg.wire.encoder(cfg.info)
+    good = enc.frames(np.ones((3, 2, 2, 2), np.int16), 0, np.zeros(3, np.int64))
+    values = np.ones(8, "<f4")
+    values[2] = value
+    body = bytes([1]) + values.tobytes()
+    import zlib
+    bad = b"\xaa\x55" + body + zlib.crc32(body).to_bytes(4, "little")  # a well-formed frame of a bad value
+    dec = cfg.wire.decoder(cfg.info)
+    got = frames_of(dec.feed(good[0] + bad + good[2], 0.0))
+    assert got.seq.tolist() == [0, 2] and dec.corrupt == 1 and dec.dropped == 1
+    assert str(dec.rejects.first[0]).startswith(f"frame at byte {len(good[0])}: {why}"), str(dec.rejects.first[0])
