@@ -160,10 +160,20 @@ class Backend:
     def open(self, spec: str) -> Opened:
         kind, target = parse_source_spec(spec)
         if kind is SourceKind.SERIAL:
-            return Opened(kind, SerialSource(target), f"serial {target}", port=target)
+            if self.device_file is None:
+                return Opened(kind, SerialSource(target), f"serial {target}", port=target)
+            # the board the device file describes: its [wire] decodes (protocol v1 by default)
+            device = load_device_config(self.device_file)
+            return Opened(kind, SerialSource.for_wire(target, device.wire, device.info), f"serial {target}",
+                          port=target)
         if kind is SourceKind.LSL:
             from devices.lsl_source import LslSource
-            return Opened(kind, LslSource(target), f"LSL {target}")
+            if self.device_file is None:
+                return Opened(kind, LslSource(target), f"LSL {target}")
+            # another program's stream without desc/palpate: the device file describes it
+            device = load_device_config(self.device_file)
+            return Opened(kind, LslSource(target, described=device.info, layout=device.wire.layout),
+                          f"LSL {target}")
         if kind is SourceKind.LOG:
             path = Path(target)
             if not path.is_file():
@@ -196,10 +206,11 @@ class Backend:
         label = session.label or "palpate"
         path = default_recording_path(label, self.record_dir) if self.record_dir is not None else None
         attachments = {}
-        for name, file in ((CALIBRATION_ATTACHMENT, defaults.calibration_path()),
-                           (DEVICE_ATTACHMENT, defaults.device_path())):
-            if file is not None and file.is_file():
-                attachments[name] = ("application/toml", file.read_bytes())
+        # the files the window runs with (a device file it was given, e.g. a force-only sensor's)
+        for name, file in ((CALIBRATION_ATTACHMENT, self.calibration or defaults.calibration_path()),
+                           (DEVICE_ATTACHMENT, self.device_file or defaults.device_path())):
+            if file is not None and Path(file).is_file():
+                attachments[name] = ("application/toml", Path(file).read_bytes())
         rec = Recorder(path, label=label, source_name=label, attachments=attachments)
         rec.start(info=session.info)
         return RecorderLink(rec, self.library, link_stats=lambda: session.source.stats)

@@ -155,19 +155,23 @@ def _fit(data: CalibrationData) -> CalibrationFit:
     ln_s0 = math.log(float(np.median(lam_guess / mid0)))
     depth_starts = ([math.log(0.05 * thick.min()), math.log(t_ref), math.log(50.0 * thick.max())]
                     if several else [None])
-    best = None
-    for t in (0.0, 0.01, 0.05, 0.5):
-        for ln_d0 in depth_starts:
-            x0 = [ln_s0, k_lo + t * (k_hi - k_lo)]
-            lo, hi = [ln_s0 - 20.0, k_lo], [ln_s0 + 20.0, k_hi]
-            if ln_d0 is not None:
-                x0.append(min(max(ln_d0, d_lo + 1e-6), d_hi - 1e-6))
-                lo.append(d_lo)
-                hi.append(d_hi)
-            res = least_squares(residuals, np.array(x0), bounds=(lo, hi), jac="3-point", diff_step=1e-4,
-                                xtol=1e-12, ftol=1e-12, gtol=1e-12)
-            if best is None or res.cost < best.cost:
-                best = res
+
+    def fit_from(kappa0: float, ln_d0: float | None):
+        x0 = [ln_s0, kappa0]
+        lo, hi = [ln_s0 - 20.0, k_lo], [ln_s0 + 20.0, k_hi]
+        if ln_d0 is not None:
+            x0.append(min(max(ln_d0, d_lo + 1e-6), d_hi - 1e-6))
+            lo.append(d_lo)
+            hi.append(d_hi)
+        return least_squares(residuals, np.array(x0), bounds=(lo, hi), jac="3-point", diff_step=1e-4,
+                             xtol=1e-12, ftol=1e-12, gtol=1e-12)
+
+    # the flexibilities from the middle depth, then the other depths from the best flexibility
+    tries = [fit_from(k_lo + t * (k_hi - k_lo), depth_starts[len(depth_starts) // 2])
+             for t in (0.0, 0.01, 0.05, 0.5)]
+    kappa_best = float(min(tries, key=lambda r: r.cost).x[1])
+    tries += [fit_from(kappa_best, d) for i, d in enumerate(depth_starts) if i != len(depth_starts) // 2]
+    best = min(tries, key=lambda r: r.cost)
     s_fit, kappa_fit = math.exp(float(best.x[0])), float(best.x[1])
     chi2 = float(2.0 * best.cost)
 
@@ -232,20 +236,23 @@ def _depth_profile(residuals, best, bounds, chi2: float, dof: int) -> tuple[bool
 
     By profiling chi^2 over D (s and kappa refitted): no dependence if holding D at its smallest
     (no correction at any thickness calibrated) costs less than 3.84 (times the reduced chi^2 when
-    above 1); the bound is the D beyond which chi^2 rises by as much. The curvature's error cannot
-    be used below D: every D far below the tissue fits alike.
+    above 1); the bound is the D beyond which chi^2 rises by as much, found by bisection in ln D.
+    The curvature's error cannot be used below D: every D far below the tissue fits alike.
     """
     allowed = 3.84 * max(1.0, chi2 / dof)
     start = best.x[:2]
-    flat = _refit_at_depth(residuals, start, bounds, math.log(DEPTH_BOUNDS_MM[0]))
-    independent = 2.0 * flat.cost - chi2 < allowed
-    x = start
-    for ln_d in np.arange(float(best.x[2]) + 0.25, math.log(DEPTH_BOUNDS_MM[1]) + 1e-9, 0.25):
-        res = _refit_at_depth(residuals, x, bounds, float(ln_d))
-        x = res.x
-        if 2.0 * res.cost - chi2 > allowed:
-            return independent, math.exp(float(ln_d))
-    return independent, math.inf
+
+    def excess(ln_d: float) -> float:
+        return 2.0 * _refit_at_depth(residuals, start, bounds, ln_d).cost - chi2
+
+    independent = excess(math.log(DEPTH_BOUNDS_MM[0])) < allowed
+    lo, hi = float(best.x[2]), math.log(DEPTH_BOUNDS_MM[1])
+    if excess(hi) <= allowed:
+        return independent, math.inf
+    for _ in range(14):  # to 1e-4 of the decades searched
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if excess(mid) <= allowed else (lo, mid)
+    return independent, math.exp(hi)
 
 
 def _thickness_law(data: CalibrationData, x, cov, free, independent: bool, depth_upper: float,

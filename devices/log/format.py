@@ -7,6 +7,7 @@ single source in code. ``decode_frames`` is the zero-copy decoder of one
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
@@ -16,8 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from devices.errors import FileFormatError
-from devices.types import DeviceInfo, FrameBlock
+from devices import device_codec
+from devices.errors import FileFormatError, InvalidValueError
+from devices.types import DeviceInfo, FrameBlock, SourceStats
 
 FORMAT_NAME = "palpate-recording"
 FORMAT_VERSION = 2  # 2: frame messages end with lsl_time_s (format 1 logs still read)
@@ -127,7 +129,7 @@ def decode_frames(data: bytes | memoryview, info: DeviceInfo) -> FrameBlock:
         if (rows, cols, channels) != info.shape:
             raise FileFormatError(
                 f"frame message is {rows}x{cols}x{channels}, the device is "
-                f"{info.rows}x{info.cols}x{info.channels}")
+                f"{info.rows}x{info.cols}x{info.films}")
         off = _FRAME_HEAD.size
         seq = np.frombuffer(data, "<u4", n, off)
         off += 4 * n
@@ -206,32 +208,27 @@ def _json_safe(value: Any) -> Any:
 # ---------------------------------------------------------------- device metadata
 
 def device_metadata(info: DeviceInfo) -> dict[str, str]:
-    """``DeviceInfo`` as MCAP metadata (strings that round-trip exactly)."""
-    return {
-        "rows": str(info.rows),
-        "cols": str(info.cols),
-        "channels": str(info.channels),
-        "sample_rate_hz": repr(float(info.sample_rate_hz)),
-        "volts_per_count": json.dumps([float(v) for v in info.volts_per_count]),
-        "pitch_mm": repr(float(info.pitch_mm)),
-        "device_id": info.device_id,
-    }
+    """``DeviceInfo`` as MCAP metadata (``devices.device_codec``'s text form: exact round trip)."""
+    return device_codec.to_text(info)
 
 
 def device_from_metadata(meta: Mapping[str, str]) -> DeviceInfo:
+    """The device a log describes; a log written before issue 24 (``channels``, a JSON
+    ``volts_per_count``) reads too."""
     try:
-        vpc = json.loads(meta["volts_per_count"])
-        if not (isinstance(vpc, list) and all(isinstance(v, int | float) for v in vpc)):
-            raise ValueError("volts_per_count is not a list of numbers")
-        return DeviceInfo(
-            rows=int(meta["rows"]), cols=int(meta["cols"]),
-            sample_rate_hz=float(meta["sample_rate_hz"]),
-            volts_per_count=tuple(float(v) for v in vpc),
-            pitch_mm=float(meta["pitch_mm"]), device_id=str(meta.get("device_id", "")),
-            channels=int(meta.get("channels", "2")),
-        )
-    except (KeyError, ValueError, TypeError) as exc:
+        return device_codec.from_text(meta)
+    except InvalidValueError as exc:
         raise FileFormatError(f"device metadata is malformed ({exc})") from None
+
+
+def link_counters(stats: SourceStats) -> dict[str, int]:
+    """The source's counters a log's summary keeps (every field of ``SourceStats`` but ``frames``)."""
+    return {f.name: int(getattr(stats, f.name)) for f in dataclasses.fields(SourceStats) if f.name != "frames"}
+
+
+def stats_from_summary(frames: int, meta) -> SourceStats:
+    """``SourceStats`` from a summary record; a counter an older log lacks is 0."""
+    return SourceStats(frames, **{name: int(meta.get(name) or 0) for name in link_counters(SourceStats())})
 
 
 # ---------------------------------------------------------------- gaps
