@@ -252,7 +252,7 @@ class Emulator:
                     self.disconnected_at_s = time.monotonic()
                     reopen_s = now + f.value
                 elif f.kind == "status":
-                    seq += out.add(self._encoder.status(int(f.value), _status_text(int(f.value)), seq,
+                    seq += out.add(self._encoder.status(int(f.value), f.text or _status_text(int(f.value)), seq,
                                                         _device_time_us(frame_index, rate)))
             if reopen_s is not None:
                 if now < reopen_s:
@@ -484,4 +484,8 @@ def _device_time_us(frame_index: int, rate_hz: float) -> int:
 
 
 def _status_text(code: int) -> str:
-    return {0: "ok", 1: "over-range", 2: "amplifier saturated", 3: "low supply"}.get(code, "vendor status")
+    return {0: "ok", 1: "over-range", 2: "amplifier saturated", 3: "low supply",
+            SENSOR_FAULT_STATUS: "emulated sensor fault"}.get(code, "vendor status")
+
+
+SENSOR_FAULT_STATUS = 25  # the STATUS code an emulator announces an injected sensor fault with (its truth)

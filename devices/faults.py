@@ -7,6 +7,10 @@
 - ``disconnect`` S: close the pty and remove the link, then after S seconds open
   a new pty at the same link and start again with HELLO and seq 0 (a USB replug);
 - ``status`` CODE: send a STATUS packet with that code.
+
+Sensor faults (dead, stuck, noisy, gain, drift, intermittent, crosstalk taxels) share the
+``--fault`` option and its syntax, with a taxel: ``devices.sensor_faults``; ``parse_fault``
+reads either.
 """
 
 from __future__ import annotations
@@ -31,13 +35,15 @@ class Fault:
     """One fault: ``kind`` with its ``value`` (count of bits/bytes, seconds, or status code).
 
     ``every_s`` repeats it that often (None: once); ``at_s`` is the first time
-    after start (default: ``every_s``, or at once for a one-shot).
+    after start (default: ``every_s``, or at once for a one-shot); ``text`` a STATUS
+    fault's message (the truth of an emulated sensor fault, announced at its onset).
     """
 
     kind: str
     value: float | None = None
     every_s: float | None = None
     at_s: float | None = None
+    text: str | None = None  # a STATUS fault's text (default: the code's own)
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
@@ -77,3 +83,24 @@ class Fault:
                 f"--fault {text!r}: expected KIND[=VALUE][@EVERY_S][+AT_S] with numbers, e.g. bitflip=3@0.5"
             ) from None
         return cls(spec.strip(), value, every_s, at_s)
+
+
+def parse_fault(text: str):
+    """A ``--fault`` of either family: a link fault (``Fault``) or a sensor fault (``SensorFault``, by its kind)."""
+    from devices.sensor_faults import SENSOR_FAULT_KINDS, SensorFault
+
+    kind = text.strip()
+    for sep in "=:@+~":
+        kind = kind.split(sep, 1)[0]
+    if kind in SENSOR_FAULT_KINDS:
+        return SensorFault.parse(text)
+    if kind not in FAULT_KINDS:
+        raise InvalidValueError(f"--fault {text!r}: kind {kind!r} is not one of {', '.join(FAULT_KINDS)} (the link) "
+                                f"or {', '.join(SENSOR_FAULT_KINDS)} (a taxel's film)")
+    return Fault.parse(text)
+
+
+def split_faults(faults) -> tuple[list[Fault], list]:
+    """(the link faults, the sensor faults) of a ``--fault`` list, each in its given order."""
+    link = [f for f in faults if isinstance(f, Fault)]
+    return link, [f for f in faults if not isinstance(f, Fault)]

@@ -25,10 +25,10 @@ DEFAULT_VIBRATION_N = 1.5
 
 
 def _fault(text: str):
-    from devices.faults import Fault
+    from devices.faults import parse_fault
 
     try:
-        return Fault.parse(text)
+        return parse_fault(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
@@ -53,7 +53,13 @@ def register(sub) -> None:
             "fault syntax KIND[=VALUE][@EVERY_S][+AT_S]: bitflip=N, drop=N (bytes), garbage=N (bytes), "
             "stall=S, disconnect=S (down for S seconds, then a new pty at the same link), status=CODE "
             "(protocol v1 only); "
-            "e.g. --fault bitflip=2@0.5 --fault disconnect=1@10+5"
+            "e.g. --fault bitflip=2@0.5 --fault disconnect=1@10+5. "
+            "Sensor faults of one taxel's film(s), KIND[=VALUE]:ROW,COL[,FILM][+AT_S][~RAMP_S] (rows and "
+            "columns from 0, FILM rigid/total, all when left out; ~RAMP_S a slow onset): dead[=zero|rail], "
+            "stuck[=COUNTS], noisy[=RMS counts], gain[=FACTOR], drift[=COUNTS_PER_S], "
+            "intermittent[=FRACTION][@PERIOD_S], crosstalk[=COUPLING] (from the next column); "
+            "e.g. --fault gain=1.4:3,5,rigid+20~30 --fault dead:0,0. Each is announced at its onset "
+            "(stdout, and a STATUS 25 on protocol v1, which record logs: the truth)"
         ),
     )
     p.add_argument("--link", required=True, metavar="PATH", help="where to link the pty (e.g. /tmp/palpate-sensor)")
@@ -212,12 +218,19 @@ def run(args) -> int:
             from devices.emulator import Emulator
             info, device, encoder = _device(args)
             generator = _generator(args, info, device)
-            emulator = Emulator(link, generator, encoder=encoder, faults=args.fault, seed=args.seed)
+            link_faults, sensor_faults = _sensor_faults(args, generator, encoder)
+            if sensor_faults:
+                from devices.sensor_faults import FaultedGenerator
+                generator = FaultedGenerator(generator, sensor_faults, seed=args.seed)
+            emulator = Emulator(link, generator, encoder=encoder, faults=link_faults, seed=args.seed)
             emulator.start()
             signals.streaming()
             board = "" if device is None else f" as a {device.wire.name} board ({_shape(info)})"
-            made = generator.inner if isinstance(generator, OneFilm) else generator
+            made = getattr(generator, "generator", generator)  # beneath the sensor faults
+            made = made.inner if isinstance(made, OneFilm) else made
             print(f"palpate emulate: streaming {_what(args, made)}{board}", flush=True)
+            for f in sensor_faults:
+                print(f"palpate emulate: sensor fault {f.describe(info)}", flush=True)
             _serve(args, emulator, signals.stop)
         finally:
             if emulator is not None:
@@ -230,6 +243,20 @@ def run(args) -> int:
         print("palpate emulate: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
+
+
+def _sensor_faults(args, generator, encoder):
+    """(link faults, sensor faults checked against the array); a v1 board announces each sensor fault
+    at its onset in a STATUS (``SENSOR_FAULT_STATUS``) that ``palpate record`` logs: the truth."""
+    from devices.emulator import SENSOR_FAULT_STATUS
+    from devices.faults import Fault, split_faults
+
+    link, sensor = split_faults(args.fault)
+    sensor = [f.check(generator.info) for f in sensor]
+    if encoder is None or encoder.sends_status:
+        link += [Fault("status", SENSOR_FAULT_STATUS, at_s=f.at_s, text="sensor fault " + f.describe(generator.info))
+                 for f in sensor]
+    return link, sensor
 
 
 def _device(args):

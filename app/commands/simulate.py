@@ -19,6 +19,18 @@ _force = finite_arg(0.0, MAX_FORCE_N, what="N")
 _position = finite_arg(-MAX_POSITION_MM, MAX_POSITION_MM, what="mm")
 
 
+def _sensor_fault(text: str):
+    import argparse
+
+    from devices.errors import InvalidValueError
+    from devices.sensor_faults import SensorFault
+
+    try:
+        return SensorFault.parse(text)
+    except InvalidValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "simulate",
@@ -51,6 +63,10 @@ def register(sub) -> None:
     p.add_argument("--calibration", default=None, metavar="FILE",
                    help="calibration the log's alerts use and embed (default: the shipped one for the "
                         "shipped device; none for another device file)")
+    p.add_argument("--fault", type=_sensor_fault, action="append", default=[], metavar="SPEC",
+                   help="inject a sensor fault (repeatable), KIND[=VALUE]:ROW,COL[,FILM][@EVERY_S][+AT_S][~RAMP_S] "
+                        "as palpate emulate's (dead, stuck, noisy, gain, drift, intermittent, crosstalk); "
+                        "each is written into the log as a sensor_fault event: the truth")
     metadata_args(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary instead of a line")
     p.set_defaults(handler=run)
@@ -68,6 +84,7 @@ def _run(args, stop) -> int:
     from devices.errors import InvalidValueError
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
     from devices.outpath import check_output_path
+    from devices.sensor_faults import SENSOR_FAULT_EVENT, FaultedGenerator
     from feedback.calibration import load_calibration
     from feedback.pipeline import Pipeline
     from sim import defaults
@@ -95,7 +112,9 @@ def _run(args, stop) -> int:
             f"--position-mm {x_mm:g} {y_mm:g}: the jaw touches no tissue of {phantom.name} "
             f"(it spans 0..{phantom.size_mm[0]:g} x 0..{phantom.size_mm[1]:g} mm)")
     frames = max(1, int(round(args.duration * info.sample_rate_hz)))
-    source = SimulatedSource(simulator, realtime=args.realtime, max_frames=frames)
+    faults = [f.check(info) for f in args.fault]
+    generator = FaultedGenerator(simulator, faults, seed=args.seed) if faults else simulator
+    source = SimulatedSource(generator, realtime=args.realtime, max_frames=frames)
     calibration_path = (Path(args.calibration) if args.calibration is not None
                         else defaults.calibration_path() if args.device_file is None else None)
     curve = load_calibration(calibration_path)  # checked before anything is written
@@ -118,6 +137,8 @@ def _run(args, stop) -> int:
             "simulation", f"simulated {phantom.name} at ({x_mm:g}, {y_mm:g}) mm",
             tissue=phantom.name, tissue_source=phantom.source, position_mm=[x_mm, y_mm],
             seed=args.seed, profile=_profile_dict(profile), realtime=bool(args.realtime))
+        for f in faults:  # the truth the health checks are scored against (docs/recording.md)
+            writer.write_event(SENSOR_FAULT_EVENT, f"sensor fault {f.describe(info)}", **f.truth(info))
         source.start()
         while True:
             block = source.read(timeout=0.2)
@@ -150,7 +171,8 @@ def _run(args, stop) -> int:
     summary = {"out": str(args.out), "tissue": phantom.name, "position_mm": [x_mm, y_mm],
                "seed": args.seed, "frames": writer.frames, "duration_s": writer.duration_s,
                "rows": info.rows, "cols": info.cols, "sample_rate_hz": info.sample_rate_hz,
-               "alerts_raised": alerts.raised, "alerts_cleared": alerts.cleared}
+               "alerts_raised": alerts.raised, "alerts_cleared": alerts.cleared,
+               "sensor_faults": [f.truth(info) for f in faults]}
     if args.json:
         print(json.dumps(summary))
     else:

@@ -149,3 +149,29 @@ def test_simulate_stopped_by_a_signal_closes_its_log(tmp_path, sig):
     assert proc.returncode == 130 and err.strip() == "palpate simulate: interrupted"
     with open_recording(out) as rec:
         assert rec.complete and rec.frames > 0
+
+
+def test_simulate_injects_sensor_faults_and_writes_their_truth(tmp_path):
+    out = tmp_path / "faulty.mcap"
+    proc = palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "45", "15", "--duration", "1",
+                   "--out", str(out), "--fault", "dead:2,3,total+0.5", "--fault", "gain=1.5:5,1~0.2", "--json")
+    assert proc.returncode == 0, proc.stderr
+    truth = json.loads(proc.stdout)["sensor_faults"]
+    assert [(t["fault"], t["name"], t["films"]) for t in truth] == [("dead", "r2c3", ["total"]),
+                                                                  ("gain", "r5c1", ["rigid", "total"])]
+    with open_recording(out) as rec:
+        events = [e.data for e in rec.events if e.kind == "sensor_fault"]
+        counts = rec.read().counts
+    assert events == truth
+    assert (counts[500:, 2, 3, 1] == 0).all() and (counts[:500, 2, 3, 1] != 0).any()
+    bad = palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "45", "15", "--out",
+                  str(tmp_path / "x.mcap"), "--fault", "dead:16,0")
+    assert bad.returncode != 0 and "outside the 16x8 array" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_emulate_announces_each_sensor_fault_it_injects(tmp_path):
+    proc = palpate("emulate", "--link", str(tmp_path / "link"), "--duration", "0.3",
+                   "--fault", "stuck:1,1,rigid+0.1", "--fault", "bitflip=1@0.1")
+    assert proc.returncode == 0, proc.stderr
+    assert "sensor fault stuck on r1c1 rigid from 0.1 s" in proc.stdout
