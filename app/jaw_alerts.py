@@ -4,7 +4,9 @@ A pulsing vessel is outlined in magenta and a stiff spot in white, drawn over
 the taxels' class colours (which keep saying how soft each taxel is); the
 outline follows the alert's taxels map by map and goes when the alert clears.
 The outline of a set of taxels is the edges of their pitch squares that no
-other taxel of the set shares, lifted just above the rings.
+other taxel of the set shares, lifted just above the rings. A taxel the health
+checks masked (``TactileMap.sensor_fault``) is hatched in orange over the
+no-data grey: it reads nothing, so nothing under it can be seen.
 """
 
 from __future__ import annotations
@@ -22,6 +24,17 @@ OUTLINED_KINDS = {  # kind: (RGB, line width px, what the caption calls it)
     "stiff_spot": ((1.0, 1.0, 1.0), 3.0, "stiff spot"),
 }
 COLOUR_NAMES = {"vessel": "magenta", "stiff_spot": "white"}
+HATCH_RGB, HATCH_WIDTH = (1.0, 0.45, 0.05), 3.0
+# a masked taxel's hatching, in taxel units about its centre: three diagonals and its square
+_HATCH = np.array([((-0.5, -0.5), (0.5, 0.5)), ((0.0, -0.5), (0.5, 0.0)), ((-0.5, 0.0), (0.0, 0.5)),
+                   ((-0.5, -0.5), (-0.5, 0.5)), ((0.5, -0.5), (0.5, 0.5)), ((-0.5, -0.5), (0.5, -0.5)),
+                   ((-0.5, 0.5), (0.5, 0.5))])
+
+
+def hatch_segments(taxels) -> np.ndarray:
+    """``(n, 2, 2)`` (row, col) segments hatching each of ``taxels``."""
+    centres = np.asarray(list(taxels), dtype=float).reshape(-1, 1, 1, 2)
+    return (centres + _HATCH[None]).reshape(-1, 2, 2)
 
 
 def outline_segments(taxels, rows: int, cols: int) -> np.ndarray:
@@ -56,6 +69,15 @@ class AlertOutlines:
             renderer.AddActor(a)
             self._actors[kind] = a
             self._shown[kind] = ()
+        self.hatch = vtkActor()  # the taxels the health checks masked
+        self.hatch.SetMapper(vtkPolyDataMapper())
+        self.hatch.GetProperty().SetColor(*HATCH_RGB)
+        self.hatch.GetProperty().SetLineWidth(HATCH_WIDTH)
+        self.hatch.GetProperty().LightingOff()
+        self.hatch.PickableOff()
+        self.hatch.SetVisibility(False)
+        renderer.AddActor(self.hatch)
+        self._hatched: tuple = ()
         self.caption = vtkTextActor()  # says what an outline means while one shows
         self.caption.GetTextProperty().SetFontSize(14)
         self.caption.GetTextProperty().SetColor(0.95, 0.95, 0.95)
@@ -67,6 +89,11 @@ class AlertOutlines:
     def shown(self, kind: str) -> tuple:
         """The taxels outlined for ``kind`` now (empty: none)."""
         return self._shown[kind]
+
+    @property
+    def hatched(self) -> tuple:
+        """The masked taxels hatched now (empty: none)."""
+        return self._hatched
 
     def show(self, tmap, geometry) -> bool:
         """Outline the active alerts of ``tmap`` (None or not live: none); True if anything changed."""
@@ -82,8 +109,18 @@ class AlertOutlines:
             if taxels:
                 actor.GetMapper().SetInputData(_lines(outline_segments(taxels, geometry.rows, geometry.cols),
                                                       geometry))
+        fault = None if tmap is None or not tmap.live or geometry is None else tmap.sensor_fault
+        hatched = () if fault is None else tuple(map(tuple, np.argwhere(np.asarray(fault) != 0).tolist()))
+        if hatched != self._hatched:
+            changed = True
+            self._hatched = hatched
+            self.hatch.SetVisibility(bool(hatched))
+            if hatched:
+                self.hatch.GetMapper().SetInputData(_lines(hatch_segments(hatched), geometry))
         if changed:
             named = [f"{OUTLINED_KINDS[k][2]} ({COLOUR_NAMES[k]} outline)" for k in OUTLINED_KINDS if self._shown[k]]
+            if self._hatched:
+                named.append(f"sensor fault: {len(self._hatched)} masked (orange hatching)")
             self.caption.SetInput("  |  ".join(named))
             self.caption.SetVisibility(bool(named))
         return changed

@@ -29,6 +29,7 @@ FLAG_RGB = {
     Flag.SOFTER_THAN_MEASURABLE: SOFTER_RGB,
     Flag.STIFFER_THAN_MEASURABLE: STIFFER_RGB,
     Flag.LIGHT_LOAD: LIGHT_LOAD_RGB,
+    Flag.SENSOR_FAULT: NO_DATA_RGB,  # masked: no reading of its own, hatched over (app/jaw_alerts.py)
 }
 
 
@@ -73,6 +74,7 @@ def colour_index(class_index: np.ndarray, flag: np.ndarray, n_classes: int) -> n
     idx = np.where(flag == Flag.SOFTER_THAN_MEASURABLE, n_classes + 1, idx)
     idx = np.where(flag == Flag.STIFFER_THAN_MEASURABLE, n_classes + 2, idx)
     idx = np.where(flag == Flag.LIGHT_LOAD, n_classes + 4, idx)
+    idx = np.where(flag == Flag.SENSOR_FAULT, n_classes + 3, idx)
     bad = (flag == Flag.OK) & (class_index < 0)
     return np.where(bad, n_classes, idx)
 

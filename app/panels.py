@@ -292,7 +292,7 @@ class AlertsPanel(QtWidgets.QGroupBox):
 
 
 class StatusLine(QtWidgets.QLabel):
-    """Source state, frame rate, latency, dropped and corrupt counts; red when not streaming."""
+    """Source state, frame rate, latency, dropped and corrupt counts, masked taxels; red when not streaming."""
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -300,11 +300,14 @@ class StatusLine(QtWidgets.QLabel):
         self.alarm = False
 
     def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
-                    render_fps: float, latency_ms: float, audio: str, publishing: bool = False) -> None:
+                    render_fps: float, latency_ms: float, audio: str, publishing: bool = False,
+                    masked: int = 0) -> None:
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
         if publishing:
             audio += "  |  publishing on LSL (no authentication)"
         zeros = f"  ZERO frames {stats.zero_frames}" if stats.zero_frames else ""  # a silent sensor is an alarm
+        if masked:  # taxels the health checks masked: they read nothing (feedback/health.py)
+            zeros += f"  |  {masked} taxel{'s' if masked != 1 else ''} masked (sensor fault)"
         text = (f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                 f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
                 f"reconnects {stats.reconnects}{zeros}  |  {audio}")

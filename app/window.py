@@ -299,8 +299,10 @@ class MainWindow(QtWidgets.QMainWindow):
                 t, f, r = s.history.series(s.selected)
                 self.plot.set_series(t, f, r, self.gauge.threshold_n)
                 self.alerts.show_alerts(s.active_alerts, s.alert_log)
+            fault = None if s.latest is None else s.latest.sensor_fault
             self.status.show_status(s.label, s.state, s.stats, s.rates.source_fps, s.rates.render_fps,
-                                    s.rates.latency_ms, self.audio.status(), s.publisher is not None)
+                                    s.rates.latency_ms, self.audio.status(), s.publisher is not None,
+                                    0 if fault is None else int(np.count_nonzero(fault)))
         else:
             self.status.show_status("no source", SourceState.STOPPED, SourceStats(), 0.0, 0.0,
                                     math.nan, self.audio.status())

@@ -9,6 +9,7 @@ per hop, with drift control), contact and tare run on those sums. The map stage
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -48,6 +49,11 @@ class ClosedHops:
     jaw_force_n: np.ndarray  # (k, hop) the jaw's total force at each frame, up to a constant (N; no leak)
     jaw_gap_mm: np.ndarray  # (k, hop) the jaw gap at each frame (NaN: none reported)
     window_full: np.ndarray  # (k, rows, cols) the taxel's window holds its minimum (else it is filling)
+    # For the sensor-health checks (feedback/health.py), per hop, film and taxel (k, 2, taxels):
+    # the sum of squared third differences of the counts within the hop (counts^2; its noise, NaN
+    # for hops under 4 frames) and the mean count (the film's level: its offset out of contact).
+    d3_counts2: np.ndarray | None = None
+    mean_counts: np.ndarray | None = None
 
 
 class ForceWindow:
@@ -166,15 +172,16 @@ class ForceWindow:
             if valid.all():
                 valid = None
         first = np.concatenate((*waiting, counts[:hop - w])) if w else None  # the first hop, if it straddles
-        hop_sums, last, jaw_counts = self._sum_hops(first, counts[hop - w if w else 0:m - w], k, valid)
-        return self._close_hops(hop_sums, times_s[hop - 1:m:hop], last, jaw_counts.reshape(k, hop, 2),
-                                np.asarray(gaps_mm[:m], dtype=float).reshape(k, hop))
+        hop_sums, last, jaw_counts, d3, level = self._sum_hops(first, counts[hop - w if w else 0:m - w], k, valid)
+        closed = self._close_hops(hop_sums, times_s[hop - 1:m:hop], last, jaw_counts.reshape(k, hop, 2),
+                                  np.asarray(gaps_mm[:m], dtype=float).reshape(k, hop))
+        return dataclasses.replace(closed, d3_counts2=d3, mean_counts=level)
 
     def _sum_hops(self, first: np.ndarray | None, counts: np.ndarray, k: int, valid: np.ndarray | None
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Hop sums ``(k, _K + _Q, taxels)``, held counts at each hop's end ``(k, 2, taxels)`` and the
-        jaw's weighted total counts per frame ``(k * hop, 2)`` of k hops: ``first`` (one hop, or None)
-        then the hops of ``counts``.
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Hop sums ``(k, _K + _Q, taxels)``, held counts at each hop's end ``(k, 2, taxels)``, the
+        jaw's weighted total counts per frame ``(k * hop, 2)``, each film's squared third differences and
+        mean count ``(k, 2, taxels)`` of k hops: ``first`` (one hop, or None) then the hops of ``counts``.
 
         A few hops at a time (about 2 MB of float64), so each one's frames are converted
         and summed while they are in the cache.
@@ -187,6 +194,8 @@ class ForceWindow:
         hop_sums = np.empty((k, _K + _Q, taxels))
         last = np.empty((k, 2, taxels))
         jaw = np.empty((k * hop, 2))
+        d3 = np.full((k, 2, taxels), np.nan)
+        level = np.empty((k, 2, taxels))
         offset = 0 if first is None else 1  # hops of ``counts`` start at this hop
         a = 0
         while a < k:
@@ -197,12 +206,12 @@ class ForceWindow:
             buf[:, 0] = src[:, :, 0]
             buf[:, 1] = src[:, :, 1]
             self._sum_chunk(buf, None if valid is None else valid[a * hop:b * hop],
-                            hop_sums[a:b], last[a:b], jaw[a * hop:b * hop])
+                            hop_sums[a:b], last[a:b], jaw[a * hop:b * hop], d3[a:b], level[a:b])
             a = b
-        return hop_sums, last, jaw
+        return hop_sums, last, jaw, d3, level
 
     def _sum_chunk(self, buf: np.ndarray, valid: np.ndarray | None, hop_sums: np.ndarray, last: np.ndarray,
-                   jaw: np.ndarray) -> None:
+                   jaw: np.ndarray, d3: np.ndarray, level: np.ndarray) -> None:
         """The sums of whole hops of float64 counts ``buf`` ``(frames, 2, taxels)``, into the given arrays."""
         hop = self._hop
         frames, _, taxels = buf.shape
@@ -230,6 +239,11 @@ class ForceWindow:
         self._last_held = last[-1].copy()
         # the jaw's total films, weighted to newtons (and by dt/tau): what its force is rebuilt from
         np.matmul(held_t, self._jaw_weights, out=jaw)
+        b = buf.reshape(h, hop, 2, taxels)
+        np.mean(b, axis=1, out=level)  # as read, valid or not (a film at its rail reads the rail)
+        if hop >= 4:  # each film's noise within the hop: third differences cancel a hop's slow signal
+            third = b[:, 3:] - b[:, :-3] + 3.0 * (b[:, 1:-2] - b[:, 2:-1])
+            np.einsum("hmft,hmft->hft", third, third, out=d3)
 
     def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray,
                     jaw_counts: np.ndarray, gaps_mm: np.ndarray) -> ClosedHops:

@@ -48,6 +48,7 @@ from feedback.classes import load_classes
 from feedback.cues import CueDecider, tones_for
 from feedback.device_config import DeviceConfig, load_device_config
 from feedback.force_window import ClosedHops, ForceWindow
+from feedback.health import HealthMonitor
 from feedback.map_readings import HopReadings, ReadingStage
 from feedback.model import ToothTable
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
@@ -110,12 +111,15 @@ class Pipeline:
                 ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm, device.gap_sd_mm), self.settings,
                 (device.rows, device.cols))
             self.alerts.set_context(self._alert_context(device))
+            self.health = HealthMonitor(device.rows, device.cols, device.info.films,
+                                        self.hop_frames / device.sample_rate_hz, self.settings.health)
         else:
             self._window.reset()
         shape = (self.device.rows, self.device.cols)
         self._shape = shape
         self._frames = 0
         self._readings.reset()
+        self.health.reset()
         self._hop_index = 0
         self._class = np.full(shape, NO_CLASS, dtype=np.int8)
         self._clock = StreamClock()
@@ -297,13 +301,26 @@ class Pipeline:
         live = self._state.is_live
         rigid_n = np.where(hops.latched | self.device.force_only, np.nan, hops.forces[:, 0])
         total_n = np.where(hops.latched, np.nan, hops.forces[:, 1])
+        health = self.health.update(hops.d3_counts2, hops.mean_counts, self.hop_frames, ratio,
+                                    (flag == _OK) & ~held, total_n, contact)
+        grasp_n = hops.grasp_n
+        faulty = health.fault != 0
+        if faulty.any():  # masked: no reading, no force, no class, out of the grasp and every alert's counts
+            shown = np.where(hops.latched, 32767.0 * self.device.newtons_per_count[..., -1],
+                             np.maximum(hops.forces[:, 1], 0.0))
+            grasp_n = np.maximum(grasp_n - np.where(faulty, shown, 0.0).sum(axis=(1, 2)), 0.0)
+            flag = np.where(faulty, np.int8(Flag.SENSOR_FAULT), flag)
+            ratio, ratio_se, modulus, lo, hi, tooth, rigid_n, total_n = (
+                np.where(faulty, np.nan, a) for a in (ratio, ratio_se, modulus, lo, hi, tooth, rigid_n, total_n))
+            contact, held, apparent = (np.where(faulty, False, a) for a in (contact, held, apparent))
         r2 = np.where(np.isfinite(hops.r2) & (not self.device.force_only), hops.r2, np.nan)
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
+        fault, fault_films, offsets = health.fault, health.films, health.offset_counts
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
-                  amplitude, invalid, extrapolated, held, held_age, apparent):
+                  amplitude, invalid, extrapolated, held, held_age, apparent, fault, fault_films, offsets):
             a.flags.writeable = False
-        tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
+        tones = tones_for(st.cues, modulus, flag, contact, grasp_n, live)
         if (flag == _OK).any() or (self._class != NO_CLASS).any():
             klass = np.asarray(self.classes.classify_hops(modulus, flag, previous=self._class), dtype=np.int8)
         else:  # nothing to classify and nothing to hold
@@ -315,8 +332,8 @@ class Pipeline:
             back = ()
             if self.alerts.sensor_lost:  # streaming again: the first map says so
                 back = self.alerts.set_sensor_lost(False, float(t_s[0]), float(device_s[0])).edges
-            updates = self.alerts.update(HopInputs(t_s, device_s, hops.grasp_n, total_n, contact, modulus, lo,
-                                                   flag, klass))
+            updates = self.alerts.update(HopInputs(t_s, device_s, grasp_n, total_n, contact, modulus, lo,
+                                                   flag, klass, fault))
             if back:
                 updates[0] = AlertUpdate(updates[0].active, back + updates[0].edges)
         else:
@@ -329,10 +346,11 @@ class Pipeline:
         names = ("t_s", "device_time_s", "grasp_force_n", "tone", "rigid_force_n", "total_force_n", "force_ratio",
                  "force_ratio_se", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class_index", "flag",
                  "contact", "quality_r2", "amplitude_n", "tooth_protrusion", "invalid", "extrapolated",
-                 "thickness", "held", "held_age_s", "apparent")
-        columns = (t_s.tolist(), device_s.tolist(), hops.grasp_n.tolist(), tones, rigid_n, total_n, ratio,
+                 "thickness", "held", "held_age_s", "apparent", "sensor_fault", "sensor_fault_films",
+                 "offset_counts")
+        columns = (t_s.tolist(), device_s.tolist(), grasp_n.tolist(), tones, rigid_n, total_n, ratio,
                    ratio_se, modulus, lo, hi, klass, flag, contact, r2, amplitude, tooth, invalid, extrapolated,
-                   thickness, held, held_age, apparent)
+                   thickness, held, held_age, apparent, fault, fault_films, offsets)
         decide = self.cue_decider.update
         maps = []
         hop_index = self._hop_index

@@ -11,6 +11,7 @@ from devices.errors import InvalidValueError
 from feedback.alerts import AlertSettings
 from feedback.cues import CueSettings
 from feedback.equilibration import Equilibration
+from feedback.health import HealthSettings
 from feedback.reading import CurveUncertainty
 from feedback.thickness_law import ThicknessLaw
 
@@ -77,6 +78,7 @@ class PipelineSettings:
     min_window_s: float = 0.1
     alerts: AlertSettings = field(default_factory=AlertSettings)
     cues: CueSettings = field(default_factory=CueSettings)
+    health: HealthSettings = field(default_factory=HealthSettings)
 
     def __post_init__(self) -> None:
         for name in ("window_s", "hop_s", "min_amplitude_n", "contact_on_n", "contact_off_n",

@@ -24,6 +24,7 @@ class Flag(enum.IntEnum):
     STIFFER_THAN_MEASURABLE = 3
     LIGHT_LOAD = 4  # touching: the tissue loads the taxel, too little to read (no reading otherwise)
     FORCE_ONLY = 5  # a force-only sensor (one film per taxel): it measures force, never a stiffness
+    SENSOR_FAULT = 6  # the taxel's film is dead, stuck, intermittent, noisy or its gain moved (feedback/health.py)
 
     @property
     def text(self) -> str:
@@ -37,6 +38,7 @@ FLAG_TEXT = {
     Flag.STIFFER_THAN_MEASURABLE: "stiffer than measurable",
     Flag.LIGHT_LOAD: "in contact, too little load to read",
     Flag.FORCE_ONLY: "force only: this sensor measures no stiffness",
+    Flag.SENSOR_FAULT: "sensor fault",
 }
 FORCE_ONLY_TEXT = "this sensor measures force only (one film per taxel): no stiffness, no modulus"
 
@@ -159,6 +161,12 @@ class TactileMap:
     # Readings at a contrast edge (feedback/map_readings.py): the taxel's footprint may span both
     # sides, so its reading is apparent, and its interval spans its neighbours' readings.
     apparent: np.ndarray | None = None
+    # Sensor health (feedback/health.py): each taxel's fault (a TaxelFault code, 0 none; a taxel at fault
+    # is masked: Flag.SENSOR_FAULT, no force, modulus or class), a bit per film at fault, and each film's
+    # offset tracked out of contact (films, rows, cols) counts.
+    sensor_fault: np.ndarray | None = None
+    sensor_fault_films: np.ndarray | None = None
+    offset_counts: np.ndarray | None = None
 
     @classmethod
     def of_fields(cls, fields: dict) -> TactileMap:

@@ -107,6 +107,7 @@ class HopInputs:
     modulus_lo_kpa: np.ndarray
     flag: np.ndarray
     class_index: np.ndarray
+    sensor_fault: np.ndarray | None = None  # (k, rows, cols) each taxel's TaxelFault code (feedback/health.py)
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])

@@ -1,5 +1,7 @@
 """The pipeline end to end on signals synthesised forward from known moduli."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from devices.types import DeviceInfo, FrameBlock, SourceState
 from feedback.calibration import load_calibration
 from feedback.classes import load_classes
 from feedback.device_config import load_device_config
+from feedback.health import HealthSettings
 from feedback.pipeline import Pipeline, PipelineSettings
 from feedback.types import NO_CLASS, Flag
 from tests.feedback.synth import (
@@ -27,8 +30,16 @@ CLASSES = load_classes()
 RATE = DEV.sample_rate_hz
 
 
+# moduli_map() gives taxels moduli apart from their neighbours' under equal total forces: no tissue does
+# that (a stiffer spot carries more of the load), and the health check reads it, rightly, as rigid films
+# whose gain moved (tests/feedback/test_health.py). These tests are of the readings, so it is off here.
+NO_GAIN_CHECK = PipelineSettings(health=HealthSettings(gain_check=False))
+
+
 def run(counts, block=None, pipeline=None, settings=None):
-    p = pipeline or Pipeline(DEV, CURVE, CLASSES, settings)
+    if settings is not None and settings.health.gain_check:
+        settings = dataclasses.replace(settings, health=NO_GAIN_CHECK.health)
+    p = pipeline or Pipeline(DEV, CURVE, CLASSES, settings or NO_GAIN_CHECK)
     b = as_block(DEV, counts)
     if block is None:
         return p, p.process(b)
@@ -270,7 +281,7 @@ def test_random_block_sizes_give_the_same_maps():
     counts = _stream()[:3000]
     _, ref = run(counts)
     rng = np.random.default_rng(11)
-    p = Pipeline(DEV, CURVE, CLASSES)
+    p = Pipeline(DEV, CURVE, CLASSES, NO_GAIN_CHECK)
     b = as_block(DEV, counts)
     maps, a = [], 0
     while a < len(b):

@@ -1,0 +1,302 @@
+"""Sensor health from the signals alone, while in use: dead, stuck, intermittent, noisy and gain-moved films.
+
+Per hop, vectorised over the hops a block closes (a few array operations per
+hop, none per frame), from what the signal stage already summed
+(``ClosedHops.d3_counts2``, ``mean_counts``) and from the hop's readings:
+
+- **flat**: a film whose counts change by no third difference over a whole hop
+  (every real film shows its amplifier's noise, about a count, in every hop)
+  while most of the array's same films are not flat and their median noise is
+  at least ``min_noise_counts``. Flat for ``dead_after_s``
+  in a row is ``DEAD`` (it reads 0 or the ADC's rail) or ``STUCK`` (any other
+  constant); not flat for ``alive_after_s`` clears it. Flat stretches coming and
+  going (about ``intermittent_on`` of them begun within ``intermittent_tau_s``,
+  smoothed) is ``INTERMITTENT``.
+- **noisy**: a film's noise (third differences: a hop's slow signal cancels,
+  a 10 Hz vibration of 1000 counts adds a tenth of a count) against the median of the array's same
+  films, smoothed over ``noise_tau_s``: ``noisy_ratio`` times the median's RMS
+  or more is ``NOISY``.
+- **gain moved**: on uniform tissue the force ratio is the same on every taxel
+  whatever its load, and the total film follows the pressure. A taxel's log
+  ratio is compared with the median of its 3 x 3 neighbours' fresh readings,
+  only where those neighbours agree among themselves (their spread under
+  ``coherence``: not at an inclusion's or a vessel's edge, where ratios differ
+  for a reason), and its log total force with its neighbours' likewise. Averaged
+  over ``gain_observations`` readings, a ratio that departs by more than the
+  array's own scatter allows (``gain_floor``, or ``gain_scatter`` times the
+  robust spread of every taxel's departure: a device without an equilibration
+  scatters more) while its total force does not move with it (a stiff lump
+  raises both, the rim raises the total alone: the total's departure is taken
+  relative to the taxels of the same rim position) is ``GAIN``: its rigid film
+  when the total stayed, its total film when the total moved the other way.
+  A gain moved on both films alike keeps the ratio and is not seen here.
+
+A flagged taxel is masked by the pipeline: ``Flag.SENSOR_FAULT``, no modulus, no
+class, out of the grasp force and of every alert's counts (docs/pipeline.md).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from devices.errors import InvalidValueError
+from devices.types import FILM_NAMES
+
+RAIL_COUNT = 32767
+# an offset follows its quiet hops this slowly: over about four grasp cycles (each leaves half a second of
+# them), so that a release's tail, which differs with the load, is a constant share and a drift its trend
+OFFSET_ALPHA = 1.0 / 80
+
+
+class TaxelFault(enum.IntEnum):
+    """What is wrong with a taxel's film (the worst of its films), 0 when nothing."""
+
+    NONE = 0
+    DEAD = 1
+    STUCK = 2
+    INTERMITTENT = 3
+    NOISY = 4
+    GAIN = 5
+
+    @property
+    def text(self) -> str:
+        return _FAULT_TEXT[self]
+
+
+_FAULT_TEXT = {TaxelFault.NONE: "ok", TaxelFault.DEAD: "dead", TaxelFault.STUCK: "stuck",
+               TaxelFault.INTERMITTENT: "intermittent", TaxelFault.NOISY: "noisy", TaxelFault.GAIN: "gain moved"}
+
+
+@dataclass(frozen=True)
+class HealthSettings:
+    """Thresholds of the health checks (docs/pipeline.md, "Sensor health", has the measurements behind them)."""
+
+    min_noise_counts: float = 0.5  # RMS of the array's films for the flat checks to apply
+    dead_after_s: float = 1.0
+    alive_after_s: float = 2.0
+    intermittent_tau_s: float = 10.0
+    intermittent_on: float = 1.8  # dropouts within intermittent_tau_s (smoothed: two recent ones)
+    intermittent_off: float = 0.3
+    noise_tau_s: float = 2.0
+    noisy_ratio: float = 2.5
+    noisy_clear_ratio: float = 1.6
+    gain_observations: int = 40
+    gain_min_observations: int = 60
+    gain_floor: float = 0.18  # log(1.2): a ratio 20 % off its neighbours'
+    gain_scatter: float = 6.0
+    coherence: float = 0.05
+    gain_check: bool = True  # off for a stimulus whose ratios differ with equal loads (no tissue does that)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.gain_check, bool):
+            raise InvalidValueError(f"health setting gain_check must be true or false, got {self.gain_check!r}")
+        for name, v in vars(self).items():
+            if name == "gain_check":
+                continue
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise InvalidValueError(f"health setting {name} must be a positive number, got {v!r}")
+        if self.intermittent_off >= self.intermittent_on or self.noisy_clear_ratio >= self.noisy_ratio:
+            raise InvalidValueError("health settings: a fault's clear threshold must be below its raise threshold")
+
+
+@dataclass(frozen=True, eq=False)
+class HopHealth:
+    """Per hop (arrays ``(k, rows, cols)``): each taxel's fault, a bit per film at fault, and the films'
+    offsets against their neighbours' (``(k, films, rows, cols)`` counts, tracked out of contact: a
+    drifting film's grows) and noise RMS (counts)."""
+
+    fault: np.ndarray
+    films: np.ndarray
+    offset_counts: np.ndarray
+    noise_counts: np.ndarray
+
+
+class HealthMonitor:
+    """The health checks of one device's stream, carried from block to block; not thread-safe."""
+
+    def __init__(self, rows: int, cols: int, films: int, hop_s: float, settings: HealthSettings | None = None) -> None:
+        self.shape = (rows, cols)
+        self.films = films
+        self.hop_s = hop_s
+        self.settings = settings or HealthSettings()
+        st = self.settings
+        self._dead_hops = max(1, round(st.dead_after_s / hop_s))
+        self._alive_hops = max(1, round(st.alive_after_s / hop_s))
+        self._a_int = min(1.0, hop_s / st.intermittent_tau_s)
+        self._a_noise = min(1.0, hop_s / st.noise_tau_s)
+        self._a_gain = 1.0 / st.gain_observations
+        rim = np.zeros(self.shape, np.int8)  # 0 inside, 1 on an edge, 2 at a corner of the face
+        rim[[0, -1], :] += 1
+        rim[:, [0, -1]] += 1
+        self._rim = rim
+        self.reset()
+
+    def reset(self) -> None:
+        f, (r, c) = self.films, self.shape
+        self._flat_run = np.zeros((f, r, c))
+        self._live_run = np.zeros((f, r, c))
+        self._dead = np.zeros((f, r, c), bool)
+        self._flat_share = np.zeros((f, r, c))
+        self._was_flat = np.zeros((f, r, c), bool)
+        self._intermittent = np.zeros((f, r, c), bool)
+        self._noise = np.zeros((f, r, c))
+        self._noisy = np.zeros((f, r, c), bool)
+        self._er = np.zeros((r, c))
+        self._et = np.zeros((r, c))
+        self._obs = np.zeros((r, c))
+        self._gain = np.zeros((r, c), bool)
+        self._offset = np.zeros((f, r, c))
+        self._offset_seen = np.zeros((f, r, c))
+
+    def update(self, d3_counts2: np.ndarray, mean_counts: np.ndarray, hop_frames: int, ratio: np.ndarray,
+               fresh: np.ndarray, total_force_n: np.ndarray, contact: np.ndarray) -> HopHealth:
+        """k hops: ``d3_counts2``, ``mean_counts`` ``(k, 2, taxels)`` as the signal stage summed them; the
+        hops' force ratio, fresh-reading mask, total force and contact ``(k, rows, cols)``."""
+        k = d3_counts2.shape[0]
+        f = self.films
+        shape = (k, f, *self.shape)
+        d3 = d3_counts2[:, 2 - f:].reshape(shape) if f == 1 else d3_counts2.reshape(shape)
+        mean = mean_counts[:, 2 - f:].reshape(shape) if f == 1 else mean_counts.reshape(shape)
+        with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN medians: no neighbour to compare
+            var = d3 / (20.0 * max(hop_frames - 3, 1))  # white noise of RMS s: E[(third difference)^2] = 20 s^2
+            flat = d3 == 0
+            median = np.median(var, axis=(2, 3), keepdims=True)
+            # the array's same films show their noise: a film that does not is at fault (a noise-free
+            # signal, synthetic or of a board with sub-count noise, is flat at times and proves nothing)
+            alive = ((~flat).mean(axis=(2, 3), keepdims=True) >= 0.5) & (median >= self.settings.min_noise_counts ** 2)
+            flat_fault = flat & alive
+            flat_run = _runs(flat_fault, self._flat_run)
+            live_run = _runs(~flat, self._live_run)
+            dead = _latch(flat_run >= self._dead_hops, live_run >= self._alive_hops, self._dead)
+            # dropouts: the onsets of flat stretches, as a rate (onsets per hop) smoothed over intermittent_tau_s
+            was_flat = np.concatenate([self._was_flat[None], flat_fault[:-1]])
+            onsets = flat_fault & ~was_flat
+            share = _ewma(onsets.astype(float), np.broadcast_to(alive, shape), self._a_int, self._flat_share)
+            per_tau = share * self.settings.intermittent_tau_s / self.hop_s  # onsets within the last tau
+            intermittent = _latch(per_tau >= self.settings.intermittent_on, per_tau < self.settings.intermittent_off,
+                                  self._intermittent)
+            lv = np.log(var / median)
+            seen = np.isfinite(lv) & ~flat
+            noise = _ewma(np.where(seen, lv, 0.0), seen, self._a_noise, self._noise)
+            noisy = _latch(noise > 2 * math.log(self.settings.noisy_ratio),
+                           noise < 2 * math.log(self.settings.noisy_clear_ratio), self._noisy)
+            # the offset against the neighbours' (out of contact a release's tail is common to a neighbourhood,
+            # a film's own drift is not), tracked out of contact only: never under a held grasp
+            around = np.nanmedian(_neighbours(mean.reshape(k * f, *self.shape)), axis=1).reshape(shape)
+            quiet = ~contact[:, None] & ~flat & np.isfinite(around)
+            offset = _ewma(np.where(quiet, mean - around, 0.0), quiet, OFFSET_ALPHA, self._offset)
+            offset_seen = self._offset_seen + np.cumsum(quiet, axis=0)
+            gain, gain_film = (self._gain_check(ratio, fresh, total_force_n, contact)
+                               if f == 2 and self.settings.gain_check else (np.zeros((k, *self.shape), bool), None))
+        self._flat_run, self._live_run, self._dead = flat_run[-1], live_run[-1], dead[-1]
+        self._flat_share, self._intermittent, self._was_flat = share[-1], intermittent[-1], flat_fault[-1]
+        self._noise, self._noisy, self._offset, self._offset_seen = noise[-1], noisy[-1], offset[-1], offset_seen[-1]
+        return self._combine(dead, mean, intermittent, noisy, gain, gain_film,
+                             np.where(offset_seen > 0, offset, np.nan), np.sqrt(np.exp(noise) * median))
+
+    def _gain_check(self, ratio, fresh, total_force_n, contact):
+        """(gain moved (k, rows, cols), the film at fault: 0 rigid, 1 total)."""
+        st = self.settings
+        lr = np.log(np.where(fresh & (ratio > 0), ratio, np.nan))
+        lt = np.log(np.where(contact & (total_force_n > 0), total_force_n, np.nan))
+        nr, nt = _neighbours(lr), _neighbours(lt)
+        mr, mt = np.nanmedian(nr, axis=1), np.nanmedian(nt, axis=1)
+        spread = np.nanmedian(np.abs(nr - mr[:, None]), axis=1)
+        dr, dt = lr - mr, lt - mt
+        obs = (np.isfinite(dr) & np.isfinite(dt) & (np.isfinite(nr).sum(axis=1) >= 3) & (spread < st.coherence))
+        er = _ewma(np.where(obs, dr, 0.0), obs, self._a_gain, self._er)
+        et = _ewma(np.where(obs, dt, 0.0), obs, self._a_gain, self._et)
+        n_obs = self._obs + np.cumsum(obs, axis=0)
+        enough = n_obs >= st.gain_min_observations
+        # the total's departure relative to the taxels of the same rim position (the rim carries more load)
+        et_rim = et.copy()
+        for where in range(3):
+            at = self._rim == where
+            seen = enough[:, at]
+            med = np.nanmedian(np.where(seen, et[:, at], np.nan), axis=1)
+            et_rim[:, at] -= np.nan_to_num(med)[:, None]
+        departures = np.where(enough, er, np.nan).reshape(er.shape[0], -1)
+        mad = np.nanmedian(np.abs(departures - np.nanmedian(departures, axis=1, keepdims=True)), axis=1)
+        limit = np.maximum(st.gain_floor, st.gain_scatter * 1.4826 * np.nan_to_num(mad))[:, None, None]
+        moved = enough & (np.abs(er) > limit) & (er * et_rim < 0.25 * er * er)
+        gain = _latch(moved, ~enough | (np.abs(er) < 0.6 * limit), self._gain)
+        self._er, self._et, self._obs, self._gain = er[-1], et[-1], n_obs[-1], gain[-1]
+        return gain, (er * et_rim < -0.5 * er * er).astype(np.int8)
+
+    def _combine(self, dead, mean, intermittent, noisy, gain, gain_film, offset, noise_rms) -> HopHealth:
+        """Each taxel's worst fault and the films it is on (bit 0 the first film)."""
+        level = np.abs(mean)
+        per_film = np.zeros(dead.shape, np.int8)  # (k, films, rows, cols)
+        for code, where in ((TaxelFault.GAIN, None), (TaxelFault.NOISY, noisy),
+                            (TaxelFault.INTERMITTENT, intermittent),
+                            (TaxelFault.STUCK, dead & (level >= 0.5) & (level < RAIL_COUNT - 1)),
+                            (TaxelFault.DEAD, dead & ((level < 0.5) | (level >= RAIL_COUNT - 1)))):
+            if where is None:
+                if gain_film is None:
+                    continue
+                where = np.stack([gain & (gain_film == 0), gain & (gain_film == 1)], axis=1)
+            per_film = np.where(where, np.int8(code), per_film)  # the worst (lowest code) last
+        present = np.where(per_film == 0, 99, per_film)
+        worst = present.min(axis=1)
+        fault = np.where(worst == 99, 0, worst).astype(np.int8)
+        bits = (1 << np.arange(self.films, dtype=np.int8)).reshape(1, -1, 1, 1)
+        films = ((per_film == fault[:, None]) & (fault[:, None] > 0)).astype(np.int8)
+        films = (films * bits).sum(axis=1).astype(np.int8)
+        return HopHealth(fault, films, offset, noise_rms)
+
+
+def film_names(films_bits: int, films: int) -> list[str]:
+    """The names of the films a ``HopHealth.films`` bit mask sets."""
+    names = FILM_NAMES[films]
+    return [names[i] for i in range(films) if films_bits >> i & 1]
+
+
+def _neighbours(a: np.ndarray) -> np.ndarray:
+    """``(k, 8, rows, cols)``: each taxel's 8 neighbours, NaN beyond the array."""
+    k, rows, cols = a.shape
+    padded = np.full((k, rows + 2, cols + 2), np.nan)
+    padded[:, 1:-1, 1:-1] = a
+    return np.stack([padded[:, 1 + dr:rows + 1 + dr, 1 + dc:cols + 1 + dc]
+                     for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc], axis=1)
+
+
+def _ewma(x: np.ndarray, seen: np.ndarray, alpha: float, previous: np.ndarray) -> np.ndarray:
+    """``e[j] = e[j-1] + alpha seen[j] (x[j] - e[j-1])`` along axis 0 from ``previous``, vectorised.
+
+    Unrolled, ``e[j] = P[j] (e[-1] + sum_i alpha seen[i] x[i] / P[i])`` with ``P`` the running product
+    of ``1 - alpha seen``: taken over stretches short enough that ``P`` stays above e^-20.
+    """
+    k = x.shape[0]
+    out = np.empty(np.broadcast_shapes(x.shape, seen.shape))
+    log_keep = math.log1p(-min(alpha, 0.999))
+    step = max(1, int(20.0 / -log_keep))
+    e = previous
+    for a in range(0, k, step):
+        s = seen[a:a + step]
+        p = np.exp(np.cumsum(s, axis=0) * log_keep)
+        out[a:a + step] = p * (e + np.cumsum(np.where(s, alpha * x[a:a + step], 0.0) / p, axis=0))
+        e = out[min(k, a + step) - 1]
+    return out
+
+
+def _runs(condition: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """How many hops in a row ``condition`` has held at each hop (axis 0), carrying ``previous``."""
+    k = condition.shape[0]
+    index = np.arange(1, k + 1).reshape(-1, *([1] * (condition.ndim - 1)))
+    last_false = np.maximum.accumulate(np.where(condition, 0, index), axis=0)
+    return index - last_false + np.where(last_false == 0, previous, 0)
+
+
+def _latch(on: np.ndarray, off: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """Raised from a hop where ``on`` holds until one where ``off`` holds (and ``on`` does not)."""
+    k = on.shape[0]
+    index = np.arange(1, k + 1).reshape(-1, *([1] * (on.ndim - 1)))
+    last_on = np.maximum.accumulate(np.where(on, index, 0), axis=0)
+    last_off = np.maximum.accumulate(np.where(off & ~on, index, 0), axis=0)
+    return np.where((last_on == 0) & (last_off == 0), previous, last_on > last_off)

@@ -1,0 +1,187 @@
+"""Sensor health (feedback/health.py): faults found from the signals alone, masked, alerted; clean tissue never.
+
+The frames are the tissue simulator's (sim/, which knows nothing of the checks) with
+faults injected by devices/sensor_faults.py; the shipped calibration's equilibration
+is applied, as the pipeline applies it to frames of the simulated device.
+"""
+
+import numpy as np
+import pytest
+
+from devices.sensor_faults import FaultedGenerator, SensorFault
+from feedback.calibration import load_calibration
+from feedback.health import TaxelFault, _ewma, _latch, _runs
+from feedback.pipeline import Pipeline
+from feedback.types import NO_CLASS, Flag
+from sim import defaults
+from sim.forward import TissueSimulator
+from sim.grasp import GraspProfile
+from sim.phantoms import load_phantom
+
+GRASP_S = GraspProfile().period_s  # 2.8 s: open, close, hold with a vibration, release
+
+
+def device(equilibrated=True):
+    config = defaults.device_config()
+    eq = load_calibration(defaults.calibration_path()).equilibration
+    return eq.equilibrated(config) if equilibrated else config
+
+
+def simulate(tissue, position, seconds, faults=(), seed=0, equilibrated=True, block=1000):
+    """Maps of a grasping simulator with ``faults``, fed ``block`` frames at a time."""
+    sim = TissueSimulator.for_device(load_phantom(tissue), None, profile=GraspProfile(), seed=seed,
+                                     position_mm=position)
+    gen = FaultedGenerator(sim, [SensorFault.parse(f) for f in faults], seed=seed)
+    p = Pipeline(device(equilibrated))
+    maps = []
+    for _ in range(int(seconds * 1000) // block):
+        maps += p.process(gen.generate(block))
+    return p, maps
+
+
+def first_found(maps, row, col):
+    for m in maps:
+        if m.sensor_fault[row, col]:
+            return m.t_s, TaxelFault(int(m.sensor_fault[row, col])), int(m.sensor_fault_films[row, col])
+    return None
+
+
+def faults_at(maps):
+    return {(int(r), int(c)) for m in maps for r, c in np.argwhere(m.sensor_fault != 0)}
+
+
+# one of each kind, on taxels inside, on the rim and at a corner, some from the start, some later,
+# some growing slowly; (fault, expected kind, films bit mask, latest find in grasps after the onset)
+CASES = [
+    ("dead:3,3,total", TaxelFault.DEAD, 0b10, 0.5),
+    ("dead=rail:0,0,rigid+4", TaxelFault.DEAD, 0b01, 0.5),
+    ("stuck:5,2+5", TaxelFault.STUCK, 0b11, 0.5),
+    ("noisy=5:8,6,rigid", TaxelFault.NOISY, 0b01, 1.0),
+    ("gain=1.3:10,3,rigid", TaxelFault.GAIN, 0b01, 1.0),
+    ("gain=1.3:12,5,total+3", TaxelFault.GAIN, 0b10, 1.5),
+    ("gain=0.75:2,6,rigid+6~5", TaxelFault.GAIN, 0b01, 3.0),
+    ("intermittent=0.2:14,1,total@0.7+2", TaxelFault.INTERMITTENT, 0b10, 1.0),
+    ("noisy=8:15,7,total+4~4", TaxelFault.NOISY, 0b10, 3.0),
+]
+
+
+@pytest.fixture(scope="module")
+def faulty_run():
+    return simulate("liver-with-tumour", (45, 15), 8 * GRASP_S, [c[0] for c in CASES])
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_each_fault_is_found_within_a_few_grasps_and_named(faulty_run, case):
+    spec, kind, films, grasps = case
+    f = SensorFault.parse(spec)
+    found = first_found(faulty_run[1], f.row, f.col)
+    assert found is not None, f"{spec} never found"
+    t_s, got, bits = found
+    assert t_s >= f.at_s  # never before it happened
+    assert (t_s - f.at_s) / GRASP_S <= grasps, f"{spec} found {t_s - f.at_s:.1f} s after its onset"
+    last = faulty_run[1][-1]
+    assert TaxelFault(int(last.sensor_fault[f.row, f.col])) is kind and int(last.sensor_fault_films[f.row, f.col]) == films
+    assert got is kind or kind is TaxelFault.DEAD  # a dead film may be flagged intermittent for its first second
+
+
+def test_no_other_taxel_is_flagged_and_masked_taxels_count_nowhere(faulty_run):
+    p, maps = faulty_run
+    truth = {(SensorFault.parse(c[0]).row, SensorFault.parse(c[0]).col) for c in CASES}
+    assert faults_at(maps) <= truth
+    m = maps[-1]
+    masked = m.sensor_fault != 0
+    assert masked.sum() == len(truth)
+    assert (m.flag[masked] == Flag.SENSOR_FAULT).all() and (m.class_index[masked] == NO_CLASS).all()
+    for a in (m.modulus_kpa, m.force_ratio, m.total_force_n, m.rigid_force_n):
+        assert np.isnan(a[masked]).all()
+    assert not m.contact[masked].any() and not m.held[masked].any()
+    # the rail-dead film reads full scale: an overforce until it is found (1 s), none once it is masked
+    in_grasp = [x for x in maps if x.t_s > 6 and np.nansum(x.total_force_n) > 1.0]
+    assert in_grasp and max(abs(x.grasp_force_n - np.nansum(np.maximum(x.total_force_n, 0))) for x in in_grasp) < 1e-9
+    assert not any(a.kind == "overforce" for x in maps if x.t_s > 6 for a in x.alerts)
+
+
+def test_the_taxel_fault_alert_names_the_taxels_with_edges(faulty_run):
+    _, maps = faulty_run
+    edges = [e for m in maps for e in m.edges if e.kind == "taxel_fault"]
+    assert edges and edges[0].state.value == "raised" and edges[0].t_s < 1.5
+    active = maps[-1].alerts
+    alert = next(a for a in active if a.kind == "taxel_fault")
+    assert set(alert.taxels) == {tuple(t) for t in np.argwhere(maps[-1].sensor_fault != 0).tolist()}
+    assert "r3c3 dead" in alert.message and "r10c3 gain moved" in alert.message
+    assert alert.value == len(alert.taxels)
+
+
+@pytest.mark.parametrize(("tissue", "position", "equilibrated"), [
+    ("liver-with-tumour", (20, 12), True),  # on the tumour: ratios differ at its edge for a reason
+    ("artery-under-fat", (25, 15), True),  # a vessel
+    ("liver-with-tumour", (4, 15), True),  # over the tissue's edge: part of the jaw touches nothing
+    ("breast-carcinoma", (25, 15), True),
+    ("liver-with-tumour", (45, 15), False),  # the device file's films only: 3 % film mismatch unequilibrated
+])
+def test_clean_tissue_never_raises_a_fault(tissue, position, equilibrated):
+    _, maps = simulate(tissue, position, 12 * GRASP_S, equilibrated=equilibrated)
+    assert faults_at(maps) == set()
+    assert not any(e.kind == "taxel_fault" for m in maps for e in m.edges)
+
+
+def test_a_fault_that_goes_clears_the_alert():
+    sim = TissueSimulator.for_device(load_phantom("liver-with-tumour"), None, profile=GraspProfile(), seed=3,
+                                     position_mm=(45, 15))
+    counts = sim.generate(12000).copy()
+    counts[1000:5000, 6, 4, 1] = 0  # the total film of r6c4 dead for 4 s, then back
+    p = Pipeline(device())
+    maps = [m for a in range(0, 12000, 700) for m in p.process(counts[a:a + 700])]
+    edges = [(e.state.value, round(e.t_s, 2)) for m in maps for e in m.edges if e.kind == "taxel_fault"]
+    assert [s for s, _ in edges] == ["raised", "cleared"]
+    assert 1.9 <= edges[0][1] <= 2.4 and edges[1][1] > 5.0
+    assert not maps[-1].sensor_fault.any()
+
+
+def test_the_checks_do_not_depend_on_how_the_stream_is_cut():
+    specs = ["noisy=5:8,6,rigid", "gain=1.3:10,3,rigid", "intermittent=0.2:14,1,total@0.7"]
+    sim = TissueSimulator.for_device(load_phantom("liver-with-tumour"), None, profile=GraspProfile(), seed=0,
+                                     position_mm=(45, 15))
+    counts = FaultedGenerator(sim, [SensorFault.parse(f) for f in specs]).generate(10000)
+    cuts = sorted({0, 10000, *np.random.default_rng(2).integers(1, 10000, 90).tolist()})
+    whole = Pipeline(device()).process(counts)
+    p = Pipeline(device())
+    cut = [m for a, b in zip(cuts[:-1], cuts[1:], strict=True) for m in p.process(counts[a:b])]
+    assert len(whole) == len(cut) and faults_at(whole) == {(8, 6), (10, 3), (14, 1)}
+    for a, b in zip(whole, cut, strict=True):
+        assert np.array_equal(a.sensor_fault, b.sensor_fault) and np.array_equal(a.sensor_fault_films,
+                                                                                   b.sensor_fault_films)
+
+
+def test_a_drifting_film_is_tracked_out_of_contact():
+    _, maps = simulate("liver-with-tumour", (45, 15), 14 * GRASP_S, ["drift=4:9,1,rigid"])
+    start = next(m for m in maps if m.t_s > 20)
+    end = maps[-1]
+    rate = (end.offset_counts - start.offset_counts) / (end.t_s - start.t_s)  # counts per second
+    assert 3.0 < rate[0, 9, 1] < 5.0  # as injected
+    others = np.delete(rate[0].ravel(), 9 * 8 + 1)
+    # the rest stay within a quarter of it (the rim's release tails still settle into their constant share)
+    assert np.abs(others).max() < 1.0 and np.abs(rate[1]).max() < 1.0
+
+
+def test_the_vectorised_recurrences_equal_their_loops():
+    rng = np.random.default_rng(1)
+    x, seen = rng.normal(size=(700, 3)), rng.random((700, 3)) < 0.6
+    e, ref = np.array([0.5, -1.0, 2.0]), []
+    prev = e.copy()
+    for j in range(700):
+        prev = prev + 0.05 * seen[j] * (x[j] - prev)
+        ref.append(prev.copy())
+    assert np.allclose(_ewma(x, seen, 0.05, e), ref)
+    cond = rng.random((50, 2)) < 0.7
+    run, r = [], np.array([3.0, 0.0])
+    for j in range(50):
+        r = np.where(cond[j], r + 1, 0)
+        run.append(r)
+    assert np.array_equal(_runs(cond, np.array([3.0, 0.0])), run)
+    on, off = rng.random((80, 2)) < 0.1, rng.random((80, 2)) < 0.1
+    state, s = [], np.array([True, False])
+    for j in range(80):
+        s = np.where(on[j], True, np.where(off[j], False, s))
+        state.append(s)
+    assert np.array_equal(_latch(on, off, np.array([True, False])), state)
