@@ -142,7 +142,9 @@ def _stage_methods() -> list[tuple[str, type, str]]:
     """(label, class, method) of each timed stage: the pipeline's calls, its signal stage's, the map stage's."""
     from feedback.adaptive_window import AdaptiveWindow
     from feedback.alerts import AlertMonitor, alert_kinds
+    import feedback.force_window as force_window
     from feedback.force_window import ForceWindow
+    from feedback.health import HealthMonitor
     from feedback.map_readings import ReadingStage
     from feedback.pipeline import Pipeline
 
@@ -150,6 +152,7 @@ def _stage_methods() -> list[tuple[str, type, str]]:
             ("close", ForceWindow, "_close_hops"), ("window", AdaptiveWindow, "push"),
             ("regression", ForceWindow, "_regression"), ("map stage", Pipeline, "_maps"),
             ("readings", ReadingStage, "read"), ("alerts", AlertMonitor, "update"),
+            ("health sums", force_window, "_film_health_sums"), ("health", HealthMonitor, "update"),
             *((f"alerts.{k.name}", k, "update") for k in alert_kinds() if "update" in vars(k))]
 
 
@@ -170,7 +173,7 @@ def _timed_stages(totals: dict[str, float]):
 
     try:
         for label, cls, name in _stage_methods():
-            fn = vars(cls)[name]
+            fn = vars(cls)[name]  # a class's method, or a module's function
             patched.append((cls, name, fn))
             setattr(cls, name, timed(label, fn))
         yield totals
@@ -193,10 +196,11 @@ def measure_stages(rows: int, cols: int, seconds: float = SECONDS) -> tuple[dict
         np.sum(counts)
         best_sum = min(best_sum, time.perf_counter() - s)
     t = best
-    own = {"hop sums": t["hop sums"], "window": t["window"], "regression": t["regression"],
+    own = {"hop sums": t["hop sums"] - t["health sums"], "health sums": t["health sums"],
+           "health": t["health"], "window": t["window"], "regression": t["regression"],
            "reconstruction": t["close"] - t["window"] - t["regression"], "readings": t["readings"],
            "alerts": t["alerts"], **{k: v for k, v in t.items() if k.startswith("alerts.")},
-           "maps": t["map stage"] - t["readings"] - t["alerts"],
+           "maps": t["map stage"] - t["readings"] - t["alerts"] - t["health"],
            "the rest": t["process"] - t["hop sums"] - t["close"] - t["map stage"], "total": t["process"]}
     return own, best_sum
 

@@ -239,11 +239,7 @@ class ForceWindow:
         self._last_held = last[-1].copy()
         # the jaw's total films, weighted to newtons (and by dt/tau): what its force is rebuilt from
         np.matmul(held_t, self._jaw_weights, out=jaw)
-        b = buf.reshape(h, hop, 2, taxels)
-        np.mean(b, axis=1, out=level)  # as read, valid or not (a film at its rail reads the rail)
-        if hop >= 4:  # each film's noise within the hop: third differences cancel a hop's slow signal
-            third = b[:, 3:] - b[:, :-3] + 3.0 * (b[:, 1:-2] - b[:, 2:-1])
-            np.einsum("hmft,hmft->hft", third, third, out=d3)
+        _film_health_sums(buf.reshape(h, hop, 2, taxels), d3, level)
 
     def _close_hops(self, hop_sums: np.ndarray, times_s: np.ndarray, last_held: np.ndarray,
                     jaw_counts: np.ndarray, gaps_mm: np.ndarray) -> ClosedHops:
@@ -400,6 +396,19 @@ class ForceWindow:
         if quiet and min(self._quiet_hops, self._hops_since_tare) * self._hop >= need:
             self._tare_pending = True
 
+
+
+def _film_health_sums(hops: np.ndarray, d3: np.ndarray, level: np.ndarray) -> None:
+    """Each film's sum of squared third differences and mean count per hop, of counts ``(h, hop, 2, taxels)``.
+
+    What the health checks read (feedback/health.py): the counts as read, valid or
+    not (a film at its rail reads the rail); third differences cancel a hop's slow
+    signal and leave its noise. Hops under 4 frames keep NaN.
+    """
+    np.mean(hops, axis=1, out=level)
+    if hops.shape[1] >= 4:
+        third = hops[:, 3:] - hops[:, :-3] + 3.0 * (hops[:, 1:-2] - hops[:, 2:-1])
+        np.einsum("hmft,hmft->hft", third, third, out=d3)
 
 
 def _hop_sums(vt, vr, ht, hr, valid, weights, out=None) -> np.ndarray:

@@ -48,6 +48,7 @@ from devices.errors import InvalidValueError
 from devices.types import FILM_NAMES
 
 RAIL_COUNT = 32767
+GAIN_EVERY = 4  # the gain check reads every 4th hop (100 ms at the 25 ms hop)
 # an offset follows its quiet hops this slowly: over about four grasp cycles (each leaves half a second of
 # them), so that a release's tail, which differs with the load, is a constant share and a drift its trend
 OFFSET_ALPHA = 1.0 / 80
@@ -85,8 +86,8 @@ class HealthSettings:
     noise_tau_s: float = 2.0
     noisy_ratio: float = 2.5
     noisy_clear_ratio: float = 1.6
-    gain_observations: int = 40
-    gain_min_observations: int = 60
+    gain_observations: int = 10  # checked readings (every GAIN_EVERY-th hop's) averaged
+    gain_min_observations: int = 15
     gain_floor: float = 0.18  # log(1.2): a ratio 20 % off its neighbours'
     gain_scatter: float = 6.0
     coherence: float = 0.05
@@ -150,6 +151,9 @@ class HealthMonitor:
         self._et = np.zeros((r, c))
         self._obs = np.zeros((r, c))
         self._gain = np.zeros((r, c), bool)
+        self._gain_before = np.zeros((r, c), bool)  # the last checked hop's answer, for the hops after it
+        self._gain_film_before = np.zeros((r, c), np.int8)
+        self._hops = 0
         self._offset = np.zeros((f, r, c))
         self._offset_seen = np.zeros((f, r, c))
 
@@ -188,12 +192,27 @@ class HealthMonitor:
                            noise < 2 * math.log(self.settings.noisy_clear_ratio), self._noisy)
             # the offset against the neighbours' (out of contact a release's tail is common to a neighbourhood,
             # a film's own drift is not), tracked out of contact only: never under a held grasp
-            around = np.nanmedian(_neighbours(mean.reshape(k * f, *self.shape)), axis=1).reshape(shape)
+            around = _neighbour_mean(mean.reshape(k * f, *self.shape)).reshape(shape)
             quiet = ~contact[:, None] & ~flat & np.isfinite(around)
             offset = _ewma(np.where(quiet, mean - around, 0.0), quiet, OFFSET_ALPHA, self._offset)
             offset_seen = self._offset_seen + np.cumsum(quiet, axis=0)
-            gain, gain_film = (self._gain_check(ratio, fresh, total_force_n, contact)
-                               if f == 2 and self.settings.gain_check else (np.zeros((k, *self.shape), bool), None))
+            if f == 2 and self.settings.gain_check:
+                # every GAIN_EVERY-th hop of the stream: a window's reading changes little in a few hops
+                picked = np.flatnonzero((self._hops + np.arange(k)) % GAIN_EVERY == 0)
+                if len(picked):
+                    gain_picked, film_picked = self._gain_check(ratio[picked], fresh[picked], total_force_n[picked],
+                                                                contact[picked])
+                else:
+                    gain_picked = film_picked = np.zeros((1, *self.shape), np.int8)
+                at = np.searchsorted(picked, np.arange(k), side="right") - 1  # the latest checked hop
+                before = at < 0
+                gain = np.where(before[:, None, None], self._gain_before, gain_picked[np.maximum(at, 0)])
+                gain_film = np.where(before[:, None, None], self._gain_film_before, film_picked[np.maximum(at, 0)])
+                if len(picked):
+                    self._gain_before, self._gain_film_before = gain_picked[-1], film_picked[-1]
+            else:
+                gain, gain_film = np.zeros((k, *self.shape), bool), None
+            self._hops += k
         self._flat_run, self._live_run, self._dead = flat_run[-1], live_run[-1], dead[-1]
         self._flat_share, self._intermittent, self._was_flat = share[-1], intermittent[-1], flat_fault[-1]
         self._noise, self._noisy, self._offset, self._offset_seen = noise[-1], noisy[-1], offset[-1], offset_seen[-1]
@@ -206,8 +225,8 @@ class HealthMonitor:
         lr = np.log(np.where(fresh & (ratio > 0), ratio, np.nan))
         lt = np.log(np.where(contact & (total_force_n > 0), total_force_n, np.nan))
         nr, nt = _neighbours(lr), _neighbours(lt)
-        mr, mt = np.nanmedian(nr, axis=1), np.nanmedian(nt, axis=1)
-        spread = np.nanmedian(np.abs(nr - mr[:, None]), axis=1)
+        mr, mt = _nanmedian(nr, axis=1), _nanmedian(nt, axis=1)
+        spread = _nanmedian(np.abs(nr - mr[:, None]), axis=1)
         dr, dt = lr - mr, lt - mt
         obs = (np.isfinite(dr) & np.isfinite(dt) & (np.isfinite(nr).sum(axis=1) >= 3) & (spread < st.coherence))
         er = _ewma(np.where(obs, dr, 0.0), obs, self._a_gain, self._er)
@@ -219,10 +238,10 @@ class HealthMonitor:
         for where in range(3):
             at = self._rim == where
             seen = enough[:, at]
-            med = np.nanmedian(np.where(seen, et[:, at], np.nan), axis=1)
+            med = _nanmedian(np.where(seen, et[:, at], np.nan), axis=1)
             et_rim[:, at] -= np.nan_to_num(med)[:, None]
         departures = np.where(enough, er, np.nan).reshape(er.shape[0], -1)
-        mad = np.nanmedian(np.abs(departures - np.nanmedian(departures, axis=1, keepdims=True)), axis=1)
+        mad = _nanmedian(np.abs(departures - _nanmedian(departures, axis=1, keepdims=True)), axis=1)
         limit = np.maximum(st.gain_floor, st.gain_scatter * 1.4826 * np.nan_to_num(mad))[:, None, None]
         moved = enough & (np.abs(er) > limit) & (er * et_rim < 0.25 * er * er)
         gain = _latch(moved, ~enough | (np.abs(er) < 0.6 * limit), self._gain)
@@ -257,6 +276,35 @@ def film_names(films_bits: int, films: int) -> list[str]:
     return [names[i] for i in range(films) if films_bits >> i & 1]
 
 
+def _nanmedian(a: np.ndarray, axis: int, keepdims: bool = False) -> np.ndarray:
+    """The median along ``axis`` of the finite values (NaN where there is none): ``np.nanmedian``'s answer
+    by one sort (NaN sorts last), without its masked arrays, which cost ten times more here."""
+    a = np.sort(a, axis=axis)
+    n = np.isfinite(a).sum(axis=axis, keepdims=True)
+    lo = np.take_along_axis(a, np.maximum((n - 1) // 2, 0), axis=axis)
+    hi = np.take_along_axis(a, np.maximum(n // 2, 0) - (n == 0), axis=axis)
+    out = np.where(n > 0, 0.5 * (lo + hi), np.nan)
+    return out if keepdims else np.squeeze(out, axis=axis)
+
+
+def _neighbour_mean(a: np.ndarray) -> np.ndarray:
+    """``(k, rows, cols)``: the mean of each taxel's finite neighbours (NaN where it has none)."""
+    k, rows, cols = a.shape
+    padded = np.zeros((k, rows + 2, cols + 2))
+    have = np.zeros((k, rows + 2, cols + 2))
+    finite = np.isfinite(a)
+    padded[:, 1:-1, 1:-1] = np.where(finite, a, 0.0)
+    have[:, 1:-1, 1:-1] = finite
+    total, n = np.zeros(a.shape), np.zeros(a.shape)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr or dc:
+                total += padded[:, 1 + dr:rows + 1 + dr, 1 + dc:cols + 1 + dc]
+                n += have[:, 1 + dr:rows + 1 + dr, 1 + dc:cols + 1 + dc]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, total / n, np.nan)
+
+
 def _neighbours(a: np.ndarray) -> np.ndarray:
     """``(k, 8, rows, cols)``: each taxel's 8 neighbours, NaN beyond the array."""
     k, rows, cols = a.shape
@@ -288,15 +336,131 @@ def _ewma(x: np.ndarray, seen: np.ndarray, alpha: float, previous: np.ndarray) -
 def _runs(condition: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """How many hops in a row ``condition`` has held at each hop (axis 0), carrying ``previous``."""
     k = condition.shape[0]
-    index = np.arange(1, k + 1).reshape(-1, *([1] * (condition.ndim - 1)))
-    last_false = np.maximum.accumulate(np.where(condition, 0, index), axis=0)
+    index = np.arange(1, k + 1, dtype=np.int32).reshape(-1, *([1] * (condition.ndim - 1)))
+    last_false = np.maximum.accumulate(np.where(condition, np.int32(0), index), axis=0)
     return index - last_false + np.where(last_false == 0, previous, 0)
 
 
 def _latch(on: np.ndarray, off: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """Raised from a hop where ``on`` holds until one where ``off`` holds (and ``on`` does not)."""
     k = on.shape[0]
-    index = np.arange(1, k + 1).reshape(-1, *([1] * (on.ndim - 1)))
-    last_on = np.maximum.accumulate(np.where(on, index, 0), axis=0)
-    last_off = np.maximum.accumulate(np.where(off & ~on, index, 0), axis=0)
+    index = np.arange(1, k + 1, dtype=np.int32).reshape(-1, *([1] * (on.ndim - 1)))
+    last_on = np.maximum.accumulate(np.where(on, index, np.int32(0)), axis=0)
+    last_off = np.maximum.accumulate(np.where(off & ~on, index, np.int32(0)), axis=0)
     return np.where((last_on == 0) & (last_off == 0), previous, last_on > last_off)
+
+
+class SignalHealth:
+    """The checks that need no calibration (dead, stuck, intermittent, noisy) on raw counts: ``palpate probe``.
+
+    Frames ``(n, rows, cols, films)`` in any blocks; they are cut into hops of
+    ``hop_frames`` (the pipeline's hop at the device's rate) and read as the
+    pipeline reads them; ``found`` is each film's fault since the start.
+    """
+
+    def __init__(self, rows: int, cols: int, films: int, hop_frames: int, hop_s: float,
+                 settings: HealthSettings | None = None) -> None:
+        import dataclasses
+
+        from feedback.force_window import _film_health_sums
+
+        self._sums = _film_health_sums
+        settings = dataclasses.replace(settings or HealthSettings(), gain_check=False)
+        self.monitor = HealthMonitor(rows, cols, films, hop_s, settings)
+        self.hop_frames = max(1, int(hop_frames))
+        self.hops = 0
+        self._pending = np.zeros((0, rows, cols, films))
+        self.fault = np.zeros((rows, cols), np.int8)  # the latest hop's
+        self.films = np.zeros((rows, cols), np.int8)
+        self.noise_counts = np.full((films, rows, cols), np.nan)
+
+    def add(self, counts: np.ndarray) -> None:
+        frames = np.concatenate([self._pending, np.asarray(counts, dtype=np.float64)])
+        k = frames.shape[0] // self.hop_frames
+        self._pending = frames[k * self.hop_frames:]
+        if k == 0:
+            return
+        rows, cols, films = frames.shape[1:]
+        hops = frames[:k * self.hop_frames].reshape(k, self.hop_frames, rows, cols, films)
+        hops = np.moveaxis(hops, -1, 2).reshape(k, self.hop_frames, films, rows * cols)
+        d3 = np.full((k, films, rows * cols), np.nan)
+        level = np.empty((k, films, rows * cols))
+        self._sums(hops, d3, level)
+        if films == 1:  # the monitor takes both channels of the signal stage, a force-only film twice
+            d3, level = np.repeat(d3, 2, axis=1), np.repeat(level, 2, axis=1)
+        nan = np.full((k, rows, cols), np.nan)
+        no = np.zeros((k, rows, cols), bool)
+        h = self.monitor.update(d3, level, self.hop_frames, nan, no, nan, no)
+        self.hops += k
+        self.fault, self.films, self.noise_counts = h.fault[-1], h.films[-1], h.noise_counts[-1]
+
+    def report(self) -> list[dict]:
+        """Each taxel at fault now: name, row, col, films, fault and each film's noise RMS (counts)."""
+        out = []
+        films = self.monitor.films
+        for r, c in np.argwhere(self.fault != 0).tolist():
+            out.append({"name": f"r{r}c{c}", "row": r, "col": c, "fault": TaxelFault(int(self.fault[r, c])).text,
+                        "films": film_names(int(self.films[r, c]), films),
+                        "noise_counts": [None if not np.isfinite(v) else round(float(v), 2)
+                                         for v in self.noise_counts[:, r, c]]})
+        return out
+
+
+class HealthLog:
+    """Each taxel's health over a stream of maps: what ``palpate analyze --json`` reports per taxel."""
+
+    def __init__(self, rows: int, cols: int, films: int) -> None:
+        self.films = films
+        self.maps = 0
+        self._masked = np.zeros((rows, cols), np.int64)
+        self._first = np.full((rows, cols), np.nan)
+        self._last = np.full((rows, cols), np.nan)
+        self._seen = np.zeros((len(TaxelFault), rows, cols), bool)  # every fault each taxel showed
+        self._film_bits = np.zeros((rows, cols), np.int8)
+        self._state = np.zeros((rows, cols), np.int8)
+        self._offset0: tuple[float, np.ndarray] | None = None
+        self._offset1: tuple[float, np.ndarray] | None = None
+
+    def add(self, m) -> None:
+        if m.sensor_fault is None:
+            return
+        self.maps += 1
+        fault = np.asarray(m.sensor_fault)
+        at = fault != 0
+        self._masked += at
+        self._first = np.where(at & np.isnan(self._first), m.t_s, self._first)
+        self._last = np.where(at, m.t_s, self._last)
+        self._seen[fault, np.arange(fault.shape[0])[:, None], np.arange(fault.shape[1])] = True
+        self._film_bits |= np.asarray(m.sensor_fault_films)
+        self._state = fault
+        if m.offset_counts is not None:
+            off = np.asarray(m.offset_counts)
+            if self._offset0 is None and np.isfinite(off).all():
+                self._offset0 = (m.t_s, off.copy())
+            self._offset1 = (m.t_s, off)
+
+    def drift_counts_per_s(self) -> np.ndarray | None:
+        """Each film's offset trend against its neighbours', counts per second over the log (None: too short)."""
+        if self._offset0 is None or self._offset1 is None or self._offset1[0] - self._offset0[0] < 10.0:
+            return None
+        return (self._offset1[1] - self._offset0[1]) / (self._offset1[0] - self._offset0[0])
+
+    def taxel(self, r: int, c: int) -> dict:
+        kinds = [TaxelFault(i).text for i in range(1, len(TaxelFault)) if self._seen[i, r, c]]
+        return {"state": TaxelFault(int(self._state[r, c])).text, "faults": kinds,
+                "films": film_names(int(self._film_bits[r, c]), self.films),
+                "masked_fraction": float(self._masked[r, c]) / self.maps if self.maps else 0.0,
+                "first_fault_s": None if np.isnan(self._first[r, c]) else round(float(self._first[r, c]), 3),
+                "last_fault_s": None if np.isnan(self._last[r, c]) else round(float(self._last[r, c]), 3)}
+
+    def masked_most(self) -> np.ndarray:
+        """Taxels masked in most of the maps."""
+        return 2 * self._masked > max(self.maps, 1)
+
+    def summary(self) -> dict:
+        drift = self.drift_counts_per_s()
+        at_fault = [{"name": f"r{r}c{c}", "row": r, "col": c, **self.taxel(r, c)}
+                    for r, c in np.argwhere(self._masked > 0).tolist()]
+        return {"maps": self.maps, "taxels_at_fault": at_fault,
+                "masked_now": int(np.count_nonzero(self._state)),
+                "max_drift_counts_per_s": None if drift is None else round(float(np.abs(drift).max()), 3)}

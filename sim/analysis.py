@@ -28,6 +28,7 @@ from devices.types import FrameBlock
 from feedback.calibration import load_calibration
 from feedback.device_config import load_device_config, parse_device_config
 from feedback.equilibration import Equilibration, film_time_constants
+from feedback.health import HealthLog
 from feedback.pipeline import SATURATED_COUNT, Pipeline
 from feedback.types import NO_CLASS, Flag, TactileMap
 
@@ -121,6 +122,7 @@ class LogAnalysis:
         self.max_contact_area_mm2 = 0.0
         self._thickness_read: list[float] = []  # the thickness of every map that gave a reading
         self._thickness_last = None
+        self.health = HealthLog(self.rows, self.cols, films)
 
     def feed(self, block: FrameBlock) -> list[TactileMap]:
         """Run the pipeline on the next block and keep what the report needs."""
@@ -168,6 +170,7 @@ class LogAnalysis:
                 self._at_peak = (m.t_s, m.contact_area_mm2, m.centre_of_pressure_mm)
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
         self.alerts.extend(a.as_dict() for a in m.edges)
+        self.health.add(m)
 
     def result(self) -> dict[str, Any]:
         shape = (self.rows, self.cols)
@@ -187,6 +190,7 @@ class LogAnalysis:
         flag[median == np.inf] = Flag.STIFFER_THAN_MEASURABLE
         # never read, but loaded in most maps while the jaw held tissue: touched, too lightly to read
         flag[(readings == 0) & (2 * self._loaded > self._jaw_maps) & (self._jaw_maps > 0)] = Flag.LIGHT_LOAD
+        flag[self.health.masked_most()] = Flag.SENSOR_FAULT  # masked most of the log: its readings are not its tissue's
         modulus = np.where(flag == Flag.OK, median, np.nan)
         modulus = modulus.astype(np.float64)
         klass = self.classes.classify(modulus, flag)
@@ -199,6 +203,7 @@ class LogAnalysis:
                         "row": r, "col": c, "flag": Flag.FORCE_ONLY.text,
                         "peak_force_n": _num(self._peak_n[r, c]),
                         "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
+                        "health": self.health.taxel(r, c),
                     })
                     continue
                 taxels.append({
@@ -218,6 +223,8 @@ class LogAnalysis:
                     "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
                     # of the maps with the jaw on tissue, those in which this taxel carried load
                     "loaded_fraction": (float(self._loaded[r, c]) / self._jaw_maps) if self._jaw_maps else 0.0,
+                    # its sensor health over the log (feedback/health.py): state at the end, faults seen
+                    "health": self.health.taxel(r, c),
                 })
         peak_r, peak_c = (np.unravel_index(int(np.nanargmax(self._peak_n)), shape)
                           if np.isfinite(self._peak_n).any() else (None, None))
@@ -240,6 +247,7 @@ class LogAnalysis:
             "thickness": None if self.force_only else self._thickness_summary(),
             "thickness_law": None if self.force_only else self.pipeline.curve.thickness_law.as_dict(),
             "taxels": taxels,
+            "health": self.health.summary(),
             "alerts": list(self.alerts),
             "frame_stats": {
                 "frames": self.frames,

@@ -72,6 +72,7 @@ def run(args) -> int:
     else:
         print(f"thickness law: {result['thickness_law']['summary']}")
         _print_moduli(result)
+    print(health_text(result["health"]))
     print(alerts_text(result["alerts"], args.alerts))
     fs, force = result["frame_stats"], result["force"]
     at = force["at_max_grasp"]
@@ -123,6 +124,19 @@ def _print_moduli(result: dict) -> None:
         key = t["class"] or (t["flag"] or "no reading")
         classes[key] = classes.get(key, 0) + 1
     print("classes: " + ", ".join(f"{k} {v}" for k, v in classes.items()))
+
+
+def health_text(health: dict) -> str:
+    """One line of the sensor's health over the log: the taxels found at fault, with their films and when."""
+    bad = health["taxels_at_fault"]
+    drift = health["max_drift_counts_per_s"]
+    tail = "" if drift is None else f"; largest offset drift {drift:g} counts/s"
+    if not bad:
+        return f"sensor health: no taxel at fault in {health['maps']} windows{tail}"
+    named = ", ".join(f"{t['name']} {'+'.join(t['films'])} {'/'.join(t['faults'])} from {t['first_fault_s']:g} s"
+                      f" ({100 * t['masked_fraction']:.0f} % masked)" for t in bad[:8])
+    more = f" and {len(bad) - 8} more (see --json)" if len(bad) > 8 else ""
+    return f"sensor health: {len(bad)} taxels at fault, masked: {named}{more}{tail}"
 
 
 def alerts_text(alerts: list[dict], limit: int | None = None) -> str:

@@ -78,7 +78,36 @@ def describe(rec) -> dict[str, Any]:
         "zero_frames": rec.stats.zero_frames,
         "events": len(events),
         "markers": sum(e.kind == "marker" for e in events),
+        "health": _health(events),
     }
+
+
+def _health(events) -> dict[str, Any]:
+    """The sensor's health as the log's events say it: each taxel the taxel_fault alert named, with its fault
+    and when it was first named (``analyze`` re-runs the checks); what was injected, in a simulated log."""
+    from devices.emulator import SENSOR_FAULT_STATUS
+    from devices.sensor_faults import SENSOR_FAULT_EVENT
+
+    taxels: dict[str, dict[str, Any]] = {}
+    raised = cleared = 0
+    for e in events:
+        if e.kind != "alert" or e.data.get("alert") != "taxel_fault":
+            continue
+        if e.data.get("state") == "cleared":
+            cleared += 1
+            continue
+        raised += 1
+        faults = dict(part.strip().split(" ", 1) for part in e.text.split(": ", 2)[-1].split(", ")
+                      if part.strip().startswith("r") and " " in part.strip())
+        for r, c in e.data.get("taxels", []):
+            name = f"r{r}c{c}"
+            entry = taxels.setdefault(name, {"name": name, "row": r, "col": c, "first_named_s": e.data.get("t_s"),
+                                             "fault": None})
+            entry["fault"] = faults.get(name, entry["fault"])
+    injected = [e.data for e in events if e.kind == SENSOR_FAULT_EVENT]
+    injected += [{"status": e.text} for e in events if e.kind == "status" and e.data.get("code") == SENSOR_FAULT_STATUS]
+    return {"taxel_fault_raised": raised, "taxel_fault_cleared": cleared, "taxels": list(taxels.values()),
+            "injected": injected}
 
 
 def _repaired(meta: dict[str, str]) -> dict[str, Any] | None:
@@ -164,4 +193,14 @@ def run(args) -> int:
     if d["gap_count"] > LISTED:
         print(f"    ... {d['gap_count'] - LISTED} more")
     print(f"  events    {d['events']} ({d['markers']} markers)")
+    h = d["health"]
+    if h["taxels"]:
+        named = ", ".join(f"{t['name']} {t['fault'] or '?'} (from {t['first_named_s']:.2f} s)" for t in h["taxels"][:8])
+        more = f" and {len(h['taxels']) - 8} more" if len(h["taxels"]) > 8 else ""
+        print(f"  health    {len(h['taxels'])} taxels at fault: {named}{more}")
+    else:
+        print("  health    no taxel fault alerted")
+    if h["injected"]:
+        print(f"  injected  {len(h['injected'])} sensor faults (the truth of a simulated log): "
+              + ", ".join(x.get("fault", "") + " " + x.get("name", x.get("status", "")) for x in h["injected"][:8]))
     return 0

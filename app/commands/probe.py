@@ -127,12 +127,14 @@ def run(args) -> int:
     source.start()
     rates = FrameRates()
     changes, statuses = [], []
+    health = None
     try:
         deadline = t0 + args.duration
         while (remaining := deadline - time.monotonic()) > 0:
             block = source.read(timeout=min(0.1, remaining))
             if block is not None:
                 rates.add(block.device_time_us, block.host_time_s)
+                health = _taxel_health(health, block)
         final_state = source.state
         changes += source.state_changes()
         statuses += source.status_messages()
@@ -161,6 +163,7 @@ def run(args) -> int:
         "zero_frames": stats.zero_frames,
         "stuck_channels": len(stuck),
         "stuck": [_channel_name(c, info) for c in stuck[:STUCK_LISTED]],
+        "taxel_health": None if health is None else {"hops": health.hops, "at_fault": health.report()},
         "parsed": parsed,
         "state_changes": [
             {"t_s": round(c.host_time_s - t0, 4), "state": c.state.value, "reason": c.reason} for c in changes
@@ -178,6 +181,19 @@ def run(args) -> int:
 
 
 STUCK_LISTED = 8
+
+
+def _taxel_health(health, block):
+    """The signal-only health checks (feedback/health.py) over what the port delivered, fresh for a new device."""
+    from feedback.health import SignalHealth
+    from feedback.pipeline_settings import PipelineSettings
+
+    info = block.info
+    if health is None or health.monitor.shape != (info.rows, info.cols) or health.monitor.films != info.films:
+        hop = max(1, round(PipelineSettings().hop_s * info.sample_rate_hz))
+        health = SignalHealth(info.rows, info.cols, info.films, hop, hop / info.sample_rate_hz)
+    health.add(block.counts)
+    return health
 
 
 def _channel_name(channel: tuple[int, int, int], info) -> str:
@@ -224,6 +240,13 @@ def _print_report(r: dict) -> None:
         print(f"silent zeros: {r['zero_frames']} frames were all zeros; {r['stuck_channels']} channels stuck "
               f"at one value{': ' + stuck if stuck else ''} (an unplugged ADC, or values read from the wrong "
               "place; an unloaded force sensor with a threshold also reads zeros)")
+    health = r["taxel_health"]
+    if health is not None and health["at_fault"]:
+        named = ", ".join(f"{t['name']} {'+'.join(t['films'])} {t['fault']}" for t in health["at_fault"])
+        print(f"taxel health: {len(health['at_fault'])} taxels at fault: {named}")
+    elif health is not None:
+        print(f"taxel health: no dead, stuck, intermittent or noisy film in {health['hops']} hops"
+              + (" (too short to tell: dead after 1 s, noisy after about 2 s)" if health["hops"] < 60 else ""))
     for c in r["state_changes"]:
         print(f"  {c['t_s']:8.3f} s  {c['state']:<12} {c['reason']}")
     for m in r["status_messages"]:

@@ -2,8 +2,9 @@
 
 An alarm, because a masked taxel reads nothing: a lump under it would go unseen.
 Raised once some taxel has been at fault for ``on_s``, cleared once none has
-been for ``off_s``; while raised its message and taxels follow the set at fault
-(restated at most every ``RESTATE_S``), naming each with its fault.
+been for ``off_s``; while raised, a new set of taxels at fault is a raised edge
+again (so the log names every taxel when it was found), the alert keeping its
+first raise time; each taxel is named with its fault.
 """
 
 from __future__ import annotations
@@ -86,9 +87,13 @@ class TaxelFaultAlert(AlertKind):
             text = f"{n} taxel{'s' if n != 1 else ''} masked: {fault_text(hops.sensor_fault[i])}" if n else ""
             if not now:
                 out.append((None, (self.drop(t, dev, "taxel fault cleared: every taxel reads again", value=0),)))
-            elif was:
-                self.restate(f"taxel fault: {text}", taxels or self._active.taxels, n, t)
+            elif was and taxels == self._active.taxels:
+                self.restate(f"taxel fault: {text}", taxels, n, t)
                 out.append((self._active, ()))
+            elif was:  # another set of taxels at fault: raised again, naming it (the log's record of each)
+                edge = self.raise_(self._active.t_s, dev, f"taxel fault: {text}", taxels, n)
+                edge = self.edge(edge.state, t, dev, edge.message, taxels, n)
+                out.append((self._active, (edge,)))
             else:
                 edge = self.raise_(t, dev, f"taxel fault: {text}", taxels, n)
                 out.append((edge, (edge,)))

@@ -160,8 +160,9 @@ def test_a_drifting_film_is_tracked_out_of_contact():
     rate = (end.offset_counts - start.offset_counts) / (end.t_s - start.t_s)  # counts per second
     assert 3.0 < rate[0, 9, 1] < 5.0  # as injected
     others = np.delete(rate[0].ravel(), 9 * 8 + 1)
-    # the rest stay within a quarter of it (the rim's release tails still settle into their constant share)
-    assert np.abs(others).max() < 1.0 and np.abs(rate[1]).max() < 1.0
+    # the rest stay under a third of it: an eighth of the drift reaches its neighbours (the offset is taken
+    # against their mean) and the rim's release tails still settle into their constant share
+    assert np.abs(others).max() < 1.3 and np.abs(rate[1]).max() < 1.3
 
 
 def test_the_vectorised_recurrences_equal_their_loops():
@@ -185,3 +186,17 @@ def test_the_vectorised_recurrences_equal_their_loops():
         s = np.where(on[j], True, np.where(off[j], False, s))
         state.append(s)
     assert np.array_equal(_latch(on, off, np.array([True, False])), state)
+
+
+def test_the_fast_median_is_numpys():
+    from feedback.health import _nanmedian
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(30, 8, 16, 8))
+    a[rng.random(a.shape) < 0.4] = np.nan
+    a[0, :, 0, 0] = np.nan  # no value at all: NaN
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        want = np.nanmedian(a, axis=1)
+    assert np.allclose(_nanmedian(a, 1), want, equal_nan=True)
+    b = np.where(a[:, :, 3, 3] > 1, np.nan, a[:, :, 3, 3])
+    assert np.allclose(_nanmedian(b, 1, keepdims=True), np.nanmedian(b, 1, keepdims=True), equal_nan=True)
