@@ -140,9 +140,9 @@ def measure_live(rows: int, cols: int, block: int = LIVE_BLOCK, seconds: float =
 
 def _stage_methods() -> list[tuple[str, type, str]]:
     """(label, class, method) of each timed stage: the pipeline's calls, its signal stage's, the map stage's."""
+    import feedback.force_window as force_window
     from feedback.adaptive_window import AdaptiveWindow
     from feedback.alerts import AlertMonitor, alert_kinds
-    import feedback.force_window as force_window
     from feedback.force_window import ForceWindow
     from feedback.health import HealthMonitor
     from feedback.map_readings import ReadingStage

@@ -123,6 +123,9 @@ def run(args) -> int:
         device = load_device_config(args.device_file)
         wire_name = device.wire.name
         source = SerialSource.for_wire(args.port, device.wire, device.info)
+    import feedback.health  # noqa: F401 - loaded before the port is read: an import while streaming loses frames
+    import feedback.pipeline_settings  # noqa: F401
+
     t0 = time.monotonic()
     source.start()
     rates = FrameRates()

@@ -13,7 +13,7 @@ import pytest
 PROBE_KEYS = {
     "port", "duration_s", "ok", "state", "device", "frame_rate_hz", "device_rate_hz", "frames", "corrupt", "dropped",
     "reconnects", "skipped_before_hello", "state_changes", "status_messages", "device_file", "wire",
-    "dropped_inferred", "zero_frames", "stuck_channels", "stuck", "parsed",
+    "dropped_inferred", "zero_frames", "stuck_channels", "stuck", "parsed", "taxel_health",
 }
 
 

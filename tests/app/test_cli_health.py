@@ -1,0 +1,57 @@
+"""Sensor health on the command line: probe names faulty taxels, analyze and info give each taxel's state."""
+
+import json
+
+from devices.log import open_recording
+from tests.app.test_cli_devices import palpate
+
+
+def test_probe_names_dead_stuck_and_noisy_taxels_of_an_emulated_sensor(tmp_path):
+    from devices.emulator import Emulator, SyntheticGenerator, default_info
+    from devices.sensor_faults import FaultedGenerator, SensorFault
+
+    link = str(tmp_path / "sensor")
+    faults = [SensorFault.parse(f) for f in ("dead:3,1,total", "noisy=100:1,2,rigid", "stuck:0,0")]
+    generator = FaultedGenerator(SyntheticGenerator(default_info(4, 3, 500.0)), faults)  # 20 counts of noise
+    with Emulator(link, generator):
+        proc = palpate("probe", "--port", link, "--duration", "5", "--json")
+        text = palpate("probe", "--port", link, "--duration", "4")
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["taxel_health"]["hops"] >= 100, report["frames"]  # 2.5 s or more of frames
+    found = {(t["name"], tuple(t["films"]), t["fault"]) for t in report["taxel_health"]["at_fault"]}
+    assert found == {("r3c1", ("total",), "dead"), ("r1c2", ("rigid",), "noisy"),
+                     ("r0c0", ("rigid", "total"), "stuck")}
+    noisy = next(t for t in report["taxel_health"]["at_fault"] if t["name"] == "r1c2")
+    assert noisy["noise_counts"][0] > 80 > 40 > noisy["noise_counts"][1]  # its rigid film, not its total
+    assert text.returncode == 0 and "taxel health: 3 taxels at fault: " in text.stdout
+    assert "r3c1 total dead" in text.stdout and "r0c0 rigid+total stuck" in text.stdout
+
+
+def test_analyze_and_info_give_each_taxels_health_over_a_log(tmp_path):
+    log = tmp_path / "faulty.mcap"
+    proc = palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "45", "15", "--duration", "12",
+                   "--out", str(log), "--fault", "dead:3,3", "--fault", "gain=1.3:10,3,rigid",
+                   "--fault", "noisy:8,6,total+4", timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(palpate("analyze", str(log), "--json", timeout=180).stdout)
+    health = {t["name"]: t for t in result["health"]["taxels_at_fault"]}
+    assert set(health) == {"r3c3", "r10c3", "r8c6"}
+    assert health["r3c3"]["faults"] == ["dead"] and health["r3c3"]["films"] == ["rigid", "total"]
+    assert health["r10c3"]["state"] == "gain moved" and health["r10c3"]["films"] == ["rigid"]
+    assert health["r8c6"]["first_fault_s"] >= 4.0  # never before its onset
+    by_taxel = {(t["row"], t["col"]): t for t in result["taxels"]}
+    for r, c in ((3, 3), (10, 3), (8, 6)):
+        t = by_taxel[(r, c)]  # counted nowhere: no modulus, no class
+        assert t["flag"] == "sensor fault" and t["modulus_kpa"] is None and t["class"] is None
+    assert all(t["health"]["state"] == "ok" for k, t in by_taxel.items() if k not in ((3, 3), (10, 3), (8, 6)))
+    edges = [a for a in result["alerts"] if a["kind"] == "taxel_fault"]
+    assert edges and {tuple(x) for a in edges for x in a["taxels"]} == {(3, 3), (10, 3), (8, 6)}
+    info = json.loads(palpate("info", str(log), "--json").stdout)["health"]
+    assert {t["name"]: t["fault"] for t in info["taxels"]} == {"r3c3": "dead", "r10c3": "gain moved",
+                                                                "r8c6": "noisy"}
+    assert [x["name"] for x in info["injected"]] == ["r3c3", "r10c3", "r8c6"]
+    text = palpate("analyze", str(log), timeout=180).stdout
+    assert "sensor health: 3 taxels at fault, masked: r3c3 rigid+total dead" in text
+    with open_recording(log) as rec:  # what the log itself recorded: the alert's edges
+        assert any(e.kind == "alert" and e.data["alert"] == "taxel_fault" for e in rec.events)
