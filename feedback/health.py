@@ -43,6 +43,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
 from devices.types import FILM_NAMES
@@ -322,7 +323,11 @@ def _ewma(x: np.ndarray, seen: np.ndarray, alpha: float, previous: np.ndarray) -
     """
     k = x.shape[0]
     out = np.empty(np.broadcast_shapes(x.shape, seen.shape))
-    log_keep = math.log1p(-min(alpha, 0.999))
+    alpha = min(alpha, 0.999)
+    if k and np.all(seen):  # every hop seen: the plain recursion, one C loop (scipy's lfilter)
+        start = ((1.0 - alpha) * np.broadcast_to(previous, out.shape[1:]))[None]
+        return lfilter([alpha], [1.0, alpha - 1.0], np.broadcast_to(x, out.shape), axis=0, zi=start)[0]
+    log_keep = math.log1p(-alpha)
     step = max(1, int(20.0 / -log_keep))
     e = previous
     for a in range(0, k, step):

@@ -174,6 +174,11 @@ def test_the_vectorised_recurrences_equal_their_loops():
         prev = prev + 0.05 * seen[j] * (x[j] - prev)
         ref.append(prev.copy())
     assert np.allclose(_ewma(x, seen, 0.05, e), ref)
+    ref, prev = [], e.copy()  # every hop seen: the filter's path
+    for j in range(700):
+        prev = prev + 0.05 * (x[j] - prev)
+        ref.append(prev.copy())
+    assert np.allclose(_ewma(x, np.ones((700, 3), bool), 0.05, e), ref)
     cond = rng.random((50, 2)) < 0.7
     run, r = [], np.array([3.0, 0.0])
     for j in range(50):
