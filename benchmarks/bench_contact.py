@@ -7,7 +7,8 @@ for a new thickness (the Dini series, once per thickness and face), the layer
 solved at a new position (mesh, factorisation, solve) on a surface disc in
 3 mm tissue and on a lump buried 2 mm deep in 8 mm tissue, a variant of a solved
 position (a vessel's pulse, stiffened tissue: conjugate gradients on the first
-factorisation), and a whole move of the simulated jaw (new loads, first frame).
+factorisation), and a whole move of the simulated jaw (new loads, first frame), to a new
+position and back to one solved before (sim.contact keeps the last 64).
 Baseline, in the same process: one second of frames at a position already solved
 (what a held grasp costs). Printed: milliseconds, and each as a ratio to the
 baseline. Best of REPEATS.
@@ -70,13 +71,16 @@ def main() -> None:
         scales = iter(np.linspace(1.5, 3.0, REPEATS))
         report(f"variant of a solved position (moduli scaled), {label}",
                _best(lambda c=contact, scales=scales: c.solve(scale=float(next(scales)))))
-    moves = iter(np.linspace(20.0, 40.0, REPEATS))
+    moves = iter(np.linspace(20.3, 25.7, REPEATS))  # positions not solved before
 
     def move():
         sim.set_position(next(moves), 15.0)
         sim.generate(1)
 
-    report("move the simulated jaw (new position solved, first frame)", _best(move))
+    report("move the simulated jaw to a new position (solved, first frame)", _best(move))
+    back = iter([30.0] * REPEATS)  # the position the baseline solved: sim.contact kept it
+    report("move the simulated jaw back to a solved position",
+           _best(lambda: (sim.set_position(next(back), 15.0), sim.generate(1))))
 
 
 if __name__ == "__main__":

@@ -4,10 +4,13 @@ For each phantom: ``palpate simulate`` (repeating grasps, the simulated device a
 shipped: films a few percent apart, its jaw encoder's own offset) and
 ``palpate analyze --json``; each taxel that read is scored against the modulus
 at its centre at the surface the pillars press (``Phantom.modulus_at``, depth 0):
-the truth a surgeon means by "what is under this taxel". Printed: taxels read,
-the share whose interval holds the truth, the share flagged apparent (a contrast
-edge under the taxel: its interval spans its neighbours'), and the share holding
-the truth among the others. docs/simulator.md ("Intervals that predict") quotes it.
+the truth a surgeon means by "what is under this taxel". Printed: per window
+(``export --per window``: what each reading's 95 % interval promises) the share
+holding the truth, overall and among the windows not flagged apparent (a contrast
+edge under the taxel: its interval spans its neighbours'); per taxel (``analyze``:
+the median reading and the median interval) the taxels read, the share holding
+the truth, and how many are apparent. docs/simulator.md ("Intervals that
+predict") quotes it.
 
     .venv/bin/python scripts/coverage_table.py [--quick]
 """
@@ -15,6 +18,7 @@ the truth among the others. docs/simulator.md ("Intervals that predict") quotes 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import subprocess
 import sys
@@ -71,6 +75,21 @@ def run(palpate: str, name: str, modulus: float, thickness: float, inclusions, w
                                     text=True).stdout)
     x, y = taxel_positions_mm(DeviceInfo(16, 8, 1000.0, (1e-6, 1e-5), 1.0, "x"), *JAW)
     truth = phantom.modulus_at(x, y)
+    table = work / f"p{seed}.csv"
+    subprocess.run([palpate, "export", str(log), "--csv", str(table), "--per", "window"], check=True,
+                   capture_output=True)
+    windows = windows_held = plain_windows = plain_windows_held = 0
+    with table.open() as f:
+        for w in csv.DictReader(f):
+            if not w["modulus_kpa"] or w["held_age_s"]:
+                continue
+            e = truth[int(w["row"]), int(w["col"])]
+            ok = float(w["lo_kpa"]) <= e <= float(w["hi_kpa"])
+            windows += 1
+            windows_held += ok
+            if w["apparent"] == "0":
+                plain_windows += 1
+                plain_windows_held += ok
     read = held = apparent = held_plain = plain = 0
     for t in out["taxels"]:
         if t["modulus_kpa"] is None:
@@ -84,7 +103,7 @@ def run(palpate: str, name: str, modulus: float, thickness: float, inclusions, w
         else:
             plain += 1
             held_plain += ok
-    return read, held, apparent, plain, held_plain
+    return windows, windows_held, plain_windows, plain_windows_held, read, held, apparent
 
 
 def main(argv=None) -> int:
@@ -93,17 +112,21 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     palpate = str(Path(sys.executable).with_name("palpate"))
     work = Path(tempfile.mkdtemp(prefix="palpate-coverage-"))
-    total = np.zeros(5, int)
-    print("| phantom | taxels read | interval holds the truth | apparent | holds it, not apparent |")
-    print("|---|---|---|---|---|")
+    total = np.zeros(7, int)
+    print("| phantom | windows: interval holds the truth | not apparent | taxels read | taxels: holds the truth "
+          "| apparent taxels |")
+    print("|---|---|---|---|---|---|")
+
+    def line(name, row):
+        windows, windows_held, plain, plain_held, read, held, apparent = row
+        print(f"| {name} | {windows_held / windows:.1%} of {windows} | {plain_held / plain:.1%} | {read} | "
+              f"{held / read:.1%} | {apparent} |")
+
     for seed, (name, modulus, thickness, inclusions) in enumerate(PHANTOMS[:3] if args.quick else PHANTOMS):
         row = run(palpate, name, modulus, thickness, inclusions, work, seed + 20)
         total += row
-        read, held, apparent, plain, held_plain = row
-        print(f"| {name} | {read} | {held / read:.1%} | {apparent} | "
-              f"{held_plain / plain if plain else float('nan'):.1%} |")
-    read, held, apparent, plain, held_plain = total
-    print(f"| all | {read} | {held / read:.1%} | {apparent} | {held_plain / plain:.1%} |")
+        line(name, row)
+    line("all", total)
     return 0
 
 
