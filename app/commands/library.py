@@ -12,7 +12,7 @@ from app.commands._logtools import expand_logs, metadata_args
 def register(sub) -> None:
     p = sub.add_parser(
         "library",
-        help="the library of logs and trainees' scores: add, list, trainees, scores",
+        help="the library of logs and trainees' scores: add, list, devices, trainees, scores",
         description=(
             "The library indexes logs (start time, duration, device, calibration, source, frames, "
             "intactness, markers, alerts, trial/operator/note) and keeps training scores, in one "
@@ -51,6 +51,13 @@ def register(sub) -> None:
     t = lsub.add_parser("trainees", help="list trainees with their number of scored sessions")
     t.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md)")
     t.set_defaults(handler=run_trainees)
+
+    dv = lsub.add_parser("devices", help="each sensor's history: sessions, calibrations, taxels found at fault",
+                         description="One record per device id of the indexed logs: its sessions, the "
+                                     "calibrations they embedded (SHA-256, creation date, sessions), and "
+                                     "per session the taxels the health checks masked (taxel_fault alerts).")
+    dv.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md)")
+    dv.set_defaults(handler=run_devices)
 
     s = lsub.add_parser("scores", help="one trainee's training scores, oldest first")
     s.add_argument("--trainee", required=True, metavar="NAME", help="the trainee's name")
@@ -135,6 +142,31 @@ def run_list(args) -> int:
               f"{e['path']}")
     missing = sum(e["missing"] for e in logs)
     print(f"{len(logs)} log(s) in {lib.path}" + (f"; {missing} missing" if missing else ""))
+    return 0
+
+
+def run_devices(args) -> int:
+    from app.library.devices import device_history
+    from app.library.store import Library
+
+    with Library(writable=False) as lib:
+        devices = device_history(lib)
+    if args.json:
+        print(json.dumps({"library": str(lib.path), "devices": devices}))
+        return 0
+    if not devices:
+        print(f"no devices in {lib.path}")
+    for d in devices:
+        print(f"{d['device_id'] or '(no id)'}: {d['rows']}x{d['cols']} at {d['sample_rate_hz']:g} Hz, "
+              f"{d['sessions']} session(s) {d['first_utc'][:10]} .. {d['last_utc'][:10]}")
+        for c in d["calibrations"]:
+            print(f"  calibration {c['sha256'][:12]} created {c['created'] or '?'}: {c['sessions']} session(s), "
+                  f"last {c['last_used_utc'][:19]}")
+        if d["faults"]:
+            worst = ", ".join(f"{k} in {v}" for k, v in list(d["taxels_at_fault"].items())[:8])
+            print(f"  taxel faults in {len(d['faults'])} session(s): {worst}")
+        else:
+            print("  no taxel fault found")
     return 0
 
 

@@ -55,3 +55,24 @@ def test_analyze_and_info_give_each_taxels_health_over_a_log(tmp_path):
     assert "sensor health: 3 taxels at fault, masked: r3c3 rigid+total dead" in text
     with open_recording(log) as rec:  # what the log itself recorded: the alert's edges
         assert any(e.kind == "alert" and e.data["alert"] == "taxel_fault" for e in rec.events)
+
+
+def test_each_sensors_history_in_the_library_after_several_sessions(tmp_path):
+    faults = (("dead:3,3",), ("dead:3,3", "gain=1.3:10,3,rigid"), ())
+    for i, fault in enumerate(faults):
+        args = [a for f in fault for a in ("--fault", f)]
+        proc = palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "45", "15", "--duration", "4",
+                       "--seed", str(i), "--out", str(tmp_path / f"s{i}.mcap"), *args, timeout=180)
+        assert proc.returncode == 0, proc.stderr
+    out = palpate("library", "devices", "--json")
+    assert out.returncode == 0, out.stderr
+    (device,) = json.loads(out.stdout)["devices"]
+    assert device["device_id"] == "palpate-16x8-default-sn13" and device["sessions"] == 3
+    (cal,) = device["calibrations"]
+    assert cal["sessions"] == 3 and len(cal["sha256"]) == 64
+    assert [sorted(s["taxels"].items()) for s in device["faults"]] == [
+        [("r3c3", "dead")], [("r10c3", "gain moved"), ("r3c3", "dead")]]
+    assert device["taxels_at_fault"] == {"r3c3": 2, "r10c3": 1}
+    text = palpate("library", "devices").stdout
+    assert "palpate-16x8-default-sn13: 16x8 at 1000 Hz, 3 session(s)" in text
+    assert "taxel faults in 2 session(s): r3c3 in 2, r10c3 in 1" in text
