@@ -76,3 +76,27 @@ def test_each_sensors_history_in_the_library_after_several_sessions(tmp_path):
     text = palpate("library", "devices").stdout
     assert "palpate-16x8-default-sn13: 16x8 at 1000 Hz, 3 session(s)" in text
     assert "taxel faults in 2 session(s): r3c3 in 2, r10c3 in 1" in text
+
+
+def _orange_pixels(png) -> int:
+    """Pixels of the hatching's orange in the 3D view of a 1280 x 800 window screenshot."""
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    img = (mpimg.imread(str(png))[..., :3] * 255).astype(int)
+    view = img[0:595, 323:955]
+    return int(((np.abs(view[..., 0] - 255) < 30) & (np.abs(view[..., 1] - 115) < 40) & (view[..., 2] < 60)).sum())
+
+
+def test_masked_taxels_are_hatched_in_a_real_screenshot(tmp_path):
+    shots = {}
+    for name, faults in (("faulty", ("--fault", "dead:3,3", "--fault", "dead:12,5,total")), ("clean", ())):
+        log = tmp_path / f"{name}.mcap"
+        assert palpate("simulate", "--tissue", "liver-with-tumour", "--position-mm", "45", "15", "--duration", "8",
+                       "--out", str(log), *faults, timeout=180).returncode == 0
+        shots[name] = tmp_path / f"{name}.png"
+        proc = palpate("screenshot", "--source", f"log:{log}", "--after", "5", "--camera", "top",
+                       "--out", str(shots[name]), timeout=180)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    assert _orange_pixels(shots["faulty"]) > 300  # two hatched taxels (about 400 px each at this size)
+    assert _orange_pixels(shots["clean"]) < 20
