@@ -238,6 +238,8 @@ class HealthMonitor:
         et_rim = et.copy()
         for where in range(3):
             at = self._rim == where
+            if not at.any():  # an array too small to have an inside (or edges between its corners)
+                continue
             seen = enough[:, at]
             med = _nanmedian(np.where(seen, et[:, at], np.nan), axis=1)
             et_rim[:, at] -= np.nan_to_num(med)[:, None]
@@ -280,6 +282,11 @@ def film_names(films_bits: int, films: int) -> list[str]:
 def _nanmedian(a: np.ndarray, axis: int, keepdims: bool = False) -> np.ndarray:
     """The median along ``axis`` of the finite values (NaN where there is none): ``np.nanmedian``'s answer
     by one sort (NaN sorts last), without its masked arrays, which cost ten times more here."""
+    if a.shape[axis] == 0:  # nothing to take the median of
+        shape = list(a.shape)
+        shape[axis] = 1
+        out = np.full(shape, np.nan)
+        return out if keepdims else np.squeeze(out, axis=axis)
     a = np.sort(a, axis=axis)
     n = np.isfinite(a).sum(axis=axis, keepdims=True)
     lo = np.take_along_axis(a, np.maximum((n - 1) // 2, 0), axis=axis)

@@ -130,14 +130,19 @@ def run(args) -> int:
     source.start()
     rates = FrameRates()
     changes, statuses = [], []
-    health = None
+    health, pending = None, []
     try:
         deadline = t0 + args.duration
         while (remaining := deadline - time.monotonic()) > 0:
             block = source.read(timeout=min(0.1, remaining))
             if block is not None:
                 rates.add(block.device_time_us, block.host_time_s)
-                health = _taxel_health(health, block)
+                pending.append(block)
+                if sum(len(b) for b in pending) >= HEALTH_BATCH_S * block.info.sample_rate_hz:
+                    health = _taxel_health(health, pending)  # in batches: the read loop keeps up
+                    pending = []
+        if pending:
+            health = _taxel_health(health, pending)
         final_state = source.state
         changes += source.state_changes()
         statuses += source.status_messages()
@@ -186,16 +191,22 @@ def run(args) -> int:
 STUCK_LISTED = 8
 
 
-def _taxel_health(health, block):
+HEALTH_BATCH_S = 0.25  # the health checks read the frames a quarter second at a time
+
+
+def _taxel_health(health, blocks):
     """The signal-only health checks (feedback/health.py) over what the port delivered, fresh for a new device."""
+    import numpy as np
+
     from feedback.health import SignalHealth
     from feedback.pipeline_settings import PipelineSettings
 
-    info = block.info
+    info = blocks[-1].info  # the device now (a HELLO may have changed it): its frames are read
     if health is None or health.monitor.shape != (info.rows, info.cols) or health.monitor.films != info.films:
         hop = max(1, round(PipelineSettings().hop_s * info.sample_rate_hz))
         health = SignalHealth(info.rows, info.cols, info.films, hop, hop / info.sample_rate_hz)
-    health.add(block.counts)
+    same = [b.counts for b in blocks if b.info.shape == info.shape]
+    health.add(np.concatenate(same))
     return health
 
 

@@ -205,3 +205,24 @@ def test_the_fast_median_is_numpys():
     assert np.allclose(_nanmedian(a, 1), want, equal_nan=True)
     b = np.where(a[:, :, 3, 3] > 1, np.nan, a[:, :, 3, 3])
     assert np.allclose(_nanmedian(b, 1, keepdims=True), np.nanmedian(b, 1, keepdims=True), equal_nan=True)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (2, 2), (1, 8), (2, 5), (3, 3)])
+def test_arrays_without_an_inside_are_checked_without_error(shape):
+    """A 2 x 2 board has only corners, a 1 x 8 one no inside: every check runs (found on a board's sniff test)."""
+    from feedback.health import HealthMonitor
+
+    rows, cols = shape
+    mon = HealthMonitor(rows, cols, 2, 0.025)
+    rng = np.random.default_rng(0)
+    k = 200
+    d3 = rng.chisquare(20, (k, 2, rows * cols)) * 20.0
+    d3[:, 1, 0] = 0.0  # the first taxel's total film flat at 0: dead
+    mean = rng.normal(0, 1, (k, 2, rows * cols))
+    mean[:, 1, 0] = 0.0
+    ratio = np.full((k, rows, cols), 0.3) * rng.uniform(0.95, 1.05, (k, rows, cols))
+    h = mon.update(d3, mean, 25, ratio, np.ones((k, rows, cols), bool), np.ones((k, rows, cols)),
+                   np.ones((k, rows, cols), bool))
+    assert h.fault.shape == (k, rows, cols)
+    if rows * cols > 2:  # most films vary: the flat one is dead
+        assert h.fault[-1, 0, 0] == TaxelFault.DEAD
