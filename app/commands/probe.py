@@ -130,19 +130,17 @@ def run(args) -> int:
     source.start()
     rates = FrameRates()
     changes, statuses = [], []
-    health, pending = None, []
+    health, pending, kept = None, [], 0
     try:
         deadline = t0 + args.duration
         while (remaining := deadline - time.monotonic()) > 0:
             block = source.read(timeout=min(0.1, remaining))
             if block is not None:
                 rates.add(block.device_time_us, block.host_time_s)
-                pending.append(block)
-                if sum(len(b) for b in pending) >= HEALTH_BATCH_S * block.info.sample_rate_hz:
-                    health = _taxel_health(health, pending)  # in batches: the read loop keeps up
-                    pending = []
-        if pending:
-            health = _taxel_health(health, pending)
+                pending.append(block)  # read after listening: checks while reading would slow the loop
+                kept += len(block)
+                while kept - len(pending[0]) >= HEALTH_KEEP_S * block.info.sample_rate_hz:
+                    kept -= len(pending.pop(0))
         final_state = source.state
         changes += source.state_changes()
         statuses += source.status_messages()
@@ -150,6 +148,8 @@ def run(args) -> int:
     finally:
         source.stop()
     elapsed_s = time.monotonic() - t0
+    if pending:
+        health = _taxel_health(health, pending)
     frames = rates.frames
     ok = final_state is SourceState.STREAMING and frames > 0
     report = {
@@ -191,7 +191,7 @@ def run(args) -> int:
 STUCK_LISTED = 8
 
 
-HEALTH_BATCH_S = 0.25  # the health checks read the frames a quarter second at a time
+HEALTH_KEEP_S = 10.0  # the health checks read the last 10 s of frames, once the port is closed
 
 
 def _taxel_health(health, blocks):
