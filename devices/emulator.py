@@ -3,8 +3,9 @@
 ``Emulator(link_path, generator)`` opens a pty pair (both ends raw), links the
 slave's name at ``link_path`` and streams HELLO (first, again after
 ``HELLO_AGAIN_S``, then every ``hello_interval_s``), FRAMEs in real time from any ``FrameGenerator`` (each
-frame stamped with its sample time and written at most ``send_period_s``, 2 ms,
-after it, as a USB device sends in frames), JAW before a FRAME whose jaw gap
+frame stamped with its sample time and written at most ``send_period_s``, 5 ms,
+after it, as a USB device sends a few milliseconds of frames at a time: a wake-up costs
+this host about 45 us of CPU, 2 % of a core at one every 2 ms), JAW before a FRAME whose jaw gap
 differs by 1 um or more from the last one sent and after every HELLO (when the
 generator reports a gap: ``last_jaw_gaps_mm``, as a ``TissueSimulator`` does),
 and STATUS on request. The link
@@ -52,6 +53,7 @@ from devices.types import DeviceInfo, FrameGenerator
 __all__ = ["Emulator", "Fault", "SyntheticGenerator", "default_info"]
 
 MIN_TX_FIFO_BYTES = 32768
+SEND_PERIOD_S = 0.005  # frames go out in batches this long at most (the jitter's bound)
 JOIN_WAIT_S = 0.02  # until a host has read PTY_UNREAD_BYTES, nobody reads after this long
 HELLO_AGAIN_S = 0.05  # the second HELLO of a stream, after a start, a reconnect or a host's join
 PTY_UNREAD_BYTES = 65536  # more than a pty takes with nobody reading it (about 15-20 KB)
@@ -76,7 +78,7 @@ class Emulator:
         faults: list[Fault] | tuple[Fault, ...] = (),
         hello_interval_s: float = 0.5,
         tx_fifo_s: float = 0.25,
-        send_period_s: float = 0.002,
+        send_period_s: float = SEND_PERIOD_S,
         seed: int = 0,
     ) -> None:
         self._pty = link_path if isinstance(link_path, PtyLink) else PtyLink(link_path)
@@ -118,6 +120,8 @@ class Emulator:
         self._taken_s = 0.0  # monotonic time the pty last took bytes (or had nothing waiting)
         self._silent_until_s = 0.0  # a stall fault: the writer sends nothing until then
         self._writer: threading.Thread | None = None
+        self._cycle_frames = None  # the encoder's cycle of a CycleGenerator's table (start)
+        self._cycle_gaps_um: np.ndarray | None = None  # its jaw gaps in whole um (-1 unknown)
 
     @property
     def info(self) -> DeviceInfo:
@@ -153,6 +157,10 @@ class Emulator:
         self._packet_bytes = packet  # a frame, encoded, with room to spare
         self._tx_fifo_bytes = max(MIN_TX_FIFO_BYTES, int(self._tx_fifo_s * info.sample_rate_hz * packet))
         self.open_link()
+        cycle = getattr(self.generator, "cycle", None)
+        # a generator of a precomputed cycle: its frames encoded once, then stamped as they go
+        self._cycle_frames = None if cycle is None else self._encoder.cycle(cycle.counts)
+        self._cycle_gaps_um = None if cycle is None or cycle.jaw_gaps_mm is None else _to_um(cycle.jaw_gaps_mm)
         with self._tx:
             self._backlog.reset(self._encoder.start())  # v1: a delimiter, so a listening receiver decodes HELLO
         self._stop.clear()
@@ -272,7 +280,7 @@ class Emulator:
             if now < resume_s:
                 self._silent_until_s = resume_s
                 if due > 0:  # the device keeps sampling while its link is silent
-                    self.generator.generate(due)
+                    self._next_frames(due)
                     frame_index += due
                 self._stop.wait(min(0.005, resume_s - now))
                 continue
@@ -293,26 +301,21 @@ class Emulator:
             if due > 0:
                 batch_s = now + self._send_period_s
                 due = min(due, max(1, int(rate * 0.1)))
-                counts = np.ascontiguousarray(self.generator.generate(due), dtype="<i2")
-                if counts.shape != (due, *info.shape):
-                    raise InvalidValueError(
-                        f"generator returned shape {counts.shape}, expected {(due, *info.shape)}"
-                    )
+                encode, gaps = self._next_frames(due)
                 times = np.rint((frame_index + np.arange(due)) * (1e6 / rate)).astype(np.uint64)
-                gaps = _gaps_um(self.generator, due)
                 start = 0  # frames from here on not yet encoded
-                for i in () if gaps is None else np.flatnonzero(gaps >= 0):
-                    if gaps[i] == jaw_um:
+                for i, gap_um in enumerate(() if gaps is None else gaps.tolist()):
+                    if gap_um < 0 or gap_um == jaw_um:
                         continue
                     # the gap moved by 1 um or more: the frames before it, then a JAW
                     if i > start:
-                        out.add_all(self._encoder.frames(counts[start:i], seq, times[start:i]))
+                        out.add_all(encode(start, i, seq, times[start:i]))
                         seq += i - start
                         start = i
-                    jaw_um = int(gaps[i])
+                    jaw_um = gap_um
                     seq += out.add(self._encoder.jaw(jaw_um, seq, int(times[i])))
                 if start < due:
-                    out.add_all(self._encoder.frames(counts[start:], seq, times[start:]))
+                    out.add_all(encode(start, due, seq, times[start:]))
                     seq += due - start
                 frame_index += due
                 self.frames_sent += due
@@ -328,6 +331,25 @@ class Emulator:
             # until the next frame is due (batching frames over send_period_s)
             next_send_s = max(self.epoch_monotonic_s + frame_index / rate, batch_s)
             self._stop.wait(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
+
+    def _next_frames(self, n: int):
+        """Take the next ``n`` frames of the generator: ``encode(start, stop, first_seq, times)`` of them, and
+        their jaw gaps in whole um (-1 unknown; None: the generator has no jaw).
+
+        A cycle's frames are rows of its table, already encoded; any other
+        generator's are generated and encoded here.
+        """
+        if self._cycle_frames is not None:
+            rows = self.generator.take(n)
+            gaps = None if self._cycle_gaps_um is None else self._cycle_gaps_um[rows]
+            return (lambda a, b, seq, times: self._cycle_frames.frames(rows[a:b], seq, times)), gaps
+        info = self.generator.info
+        counts = np.ascontiguousarray(self.generator.generate(n), dtype="<i2")
+        if counts.shape != (n, *info.shape):
+            raise InvalidValueError(f"generator returned shape {counts.shape}, expected {(n, *info.shape)}")
+        gaps = self.generator.last_jaw_gaps_mm()
+        gaps = None if gaps is None or len(gaps) != n else _to_um(gaps)
+        return (lambda a, b, seq, times: self._encoder.frames(counts[a:b], seq, times)), gaps
 
     def _due_faults(self, elapsed_s: float) -> list[Fault]:
         faults = []
@@ -469,12 +491,9 @@ class _Batch:
         self.ends = sorted({e for e in self.ends if e > 0})
 
 
-def _gaps_um(generator, n: int) -> np.ndarray | None:
-    """The jaw gap (whole um, -1 unknown) at each of the n frames just generated, if the generator has a jaw."""
-    gaps = generator.last_jaw_gaps_mm()
-    if gaps is None or len(gaps) != n:
-        return None
-    gaps = np.asarray(gaps, dtype=float)
+def _to_um(gaps_mm) -> np.ndarray:
+    """Jaw gaps in whole um (-1 unknown: NaN or negative), as JAW packets carry them."""
+    gaps = np.asarray(gaps_mm, dtype=float)
     um = np.clip(np.round(np.nan_to_num(gaps, nan=-1.0) * 1000.0), -1, MAX_JAW_GAP_UM)
     return np.where(np.isfinite(gaps) & (gaps >= 0), um, -1).astype(np.int64)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from devices.frame_cycle import MIN_CYCLE_S, FrameCycle, cycle_fits
 from devices.types import DeviceInfo
 
 
@@ -37,6 +38,7 @@ class SyntheticGenerator:
         c = (np.arange(info.cols) + 0.5) / info.cols
         d2 = (r[:, None] - 0.6) ** 2 + (c[None, :] - 0.5) ** 2
         self.ratio = ratio_min + (ratio_max - ratio_min) * np.exp(-d2 / (2 * 0.2**2))
+        self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._next = 0
 
@@ -48,13 +50,26 @@ class SyntheticGenerator:
         """The test pattern has no jaw."""
         return None
 
-    def generate(self, n: int) -> np.ndarray:
-        t_s = (self._next + np.arange(n)) / self._info.sample_rate_hz
-        self._next += n
+    def _clean(self, first: int, n: int) -> np.ndarray:
+        t_s = (first + np.arange(n)) / self._info.sample_rate_hz
         total = self.amplitude_counts * np.sin(2 * np.pi * self.vibration_hz * t_s)
         out = np.empty((n, self._info.rows, self._info.cols, 2))
         out[..., 1] = total[:, None, None]
         out[..., 0] = total[:, None, None] * self.ratio
+        return out
+
+    def frame_cycle(self, min_s: float = MIN_CYCLE_S) -> FrameCycle | None:
+        """The pattern from frame 0 as one vibration period repeated with a noise table of ``min_s``
+        (``palpate emulate``); None if the period is no whole number of frames."""
+        period = self._info.sample_rate_hz / self.vibration_hz if self.vibration_hz > 0 else 1.0
+        if self._next != 0 or abs(period - round(period)) > 1e-9 or not cycle_fits(self._info, round(period), min_s):
+            return None
+        return FrameCycle.from_period(self._info, self._clean(0, round(period)), self.noise_counts, self._seed,
+                                      None, min_s)
+
+    def generate(self, n: int) -> np.ndarray:
+        out = self._clean(self._next, n)
+        self._next += n
         if self.noise_counts:
             out += self._rng.normal(0.0, self.noise_counts, out.shape)
         return np.clip(np.rint(out), -32768, 32767).astype(np.int16)

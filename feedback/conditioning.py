@@ -58,6 +58,8 @@ class HighPass:
             raise InvalidValueError(f"tau_s must be positive and finite, got {tau_s!r}")
         dt = _check(float(tau.flat[0]) if tau.size else 1.0, sample_rate_hz)
         a = tau / (tau + dt)
+        self.shape = tuple(shape)
+        self.coefficient = a.copy()  # a = tau / (tau + dt) per channel: one frame's decay
         self._scalar = bool(a.size == 0 or np.all(a == a.flat[0]))
         if self._scalar:
             a0 = float(a.flat[0]) if a.size else 0.0
@@ -104,6 +106,38 @@ class HighPass:
         self._y_prev = y[-1].copy()
         self._x_prev = x[-1].copy()
         return y
+
+    def set_state(self, x_prev, y_prev) -> None:
+        """Continue as if the last input had been ``x_prev`` and the last output ``y_prev``."""
+        x_prev = np.broadcast_to(np.asarray(x_prev, dtype=np.float64), self.shape)
+        y_prev = np.broadcast_to(np.asarray(y_prev, dtype=np.float64), self.shape)
+        if self._scalar:  # lfilter's transposed form keeps z = a (y_prev - x_prev)
+            self._zi = (self._b[0] * (y_prev - x_prev))[None].copy()
+        else:
+            self._x_prev, self._y_prev = x_prev.copy(), y_prev.copy()
+
+
+def periodic_high_pass(make_filter, period_input, frames: int, chunk: int = 256):
+    """The steady-state output of a fresh ``make_filter()`` for an input of period ``frames`` repeated for ever.
+
+    ``period_input(start, stop)`` gives input frames ``start:stop`` of one period;
+    yields the outputs of frames ``0:chunk``, ``chunk:2 chunk``, ... of that period
+    (what the filter gives after the input has repeated long enough to forget its
+    start). Exact for the recursion, which is linear in its state: one pass from
+    ``y = 0`` (the input before frame 0 being frame ``frames - 1``) ends at ``e``,
+    a pass from ``y`` ends at ``e + a^frames y``, so the periodic state is
+    ``e / (1 - a^frames)``, and a second pass from it is the periodic output.
+    """
+    last = np.asarray(period_input(frames - 1, frames), dtype=np.float64)[0]
+    first = make_filter()
+    first.set_state(last, 0.0)
+    end = None
+    for start in range(0, frames, chunk):
+        end = first(period_input(start, min(frames, start + chunk)))[-1]
+    steady = make_filter()
+    steady.set_state(last, end / (1.0 - steady.coefficient ** frames))
+    for start in range(0, frames, chunk):
+        yield steady(period_input(start, min(frames, start + chunk)))
 
 
 class InverseHighPass:

@@ -43,10 +43,12 @@ from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
 from devices.errors import positive as _positive
+from devices.frame_cycle import MIN_CYCLE_S, FrameCycle, cycle_fits
 from devices.types import DeviceInfo
 from feedback.conditioning import HighPass
 from sim import defaults
 from sim.contact import FaceGeometry
+from sim.cycle import periodic_film_counts
 from sim.films import FilmModel
 from sim.grasp import GraspProfile
 from sim.phantoms import Phantom, load_phantom
@@ -409,6 +411,34 @@ class TissueSimulator:
             self._gap_table = self._loads.jaw_gap_mm(
                 table, self._profile.opening(np.arange(table.size) / rate), stroke) + self._gap_bias_mm
         return self._gap_table[index]
+
+    def frame_cycle(self, min_s: float = MIN_CYCLE_S) -> FrameCycle | None:
+        """The stream from frame 0 as one steady-state period of the grasp repeated, for ``palpate emulate``.
+
+        None when it does not repeat: a continuous hold, a period of no whole frames,
+        a pulsing vessel, or a cycle beyond ``devices.frame_cycle.MAX_CYCLE_BYTES``.
+        The noise is a table of ``min_s`` at least (``FrameCycle.from_period``).
+        """
+        with self._lock:
+            p = self._profile
+            if p.continuous or not p.repeat or self._phantom.pulsing or self._frame != 0:
+                return None
+            k = np.arange(int(round(p.period_s * self._info.sample_rate_hz)))
+            index = self._table_index(k)
+            if index is None or not cycle_fits(self._info, k.size, min_s):
+                return None
+            force = self._jaw_force_at(k, index)
+            gaps = self._jaw_gaps_locked(k, force, index)
+            loads, top = self._loads, self._max_force_n()
+            if self._static:
+                unit = loads.unit()
+                film_forces = lambda s, e, f: f[:, None, None, None] * unit  # noqa: E731
+            else:
+                film_forces = lambda s, e, f: loads.stiffened_film_forces(f, top)  # noqa: E731
+            relaxation = tuple((g, tau, loads.unit(1.0 + g) - loads.unit()) for g, tau in self._phantom.prony)
+            clean = periodic_film_counts(force, film_forces, relaxation, self._film_tau_s,
+                                         self._info.sample_rate_hz, self._volts_per_n * self._counts_per_volt)
+            return FrameCycle.from_period(self._info, clean, self._noise_rms, self._seed, gaps, min_s)
 
     def with_settings(self, **changes) -> TissueSimulator:
         """A fresh simulator (frame 0) with the same settings except ``changes``."""

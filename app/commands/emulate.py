@@ -193,6 +193,24 @@ class OneFilm:
     def last_jaw_gaps_mm(self):
         return self.inner.last_jaw_gaps_mm()
 
+    def frame_cycle(self):
+        import numpy as np
+
+        from devices.frame_cycle import FrameCycle
+
+        cycle = self.inner.frame_cycle()
+        return None if cycle is None else FrameCycle(self._info, np.ascontiguousarray(cycle.counts[..., 1:]),
+                                                     cycle.jaw_gaps_mm)
+
+
+def _precomputed(generator):
+    """What the emulator streams: the generator's frame cycle, made once, when its stream repeats
+    (``devices.frame_cycle``: the host then pays for the bytes, not for a simulator); else the generator."""
+    from devices.frame_cycle import CycleGenerator
+
+    cycle = generator.frame_cycle() if hasattr(generator, "frame_cycle") else None
+    return generator if cycle is None else CycleGenerator(cycle)
+
 
 def run(args) -> int:
     from devices.pty_link import PtyLink
@@ -212,7 +230,7 @@ def run(args) -> int:
             from devices.emulator import Emulator
             info, device, encoder = _device(args)
             generator = _generator(args, info, device)
-            emulator = Emulator(link, generator, encoder=encoder, faults=args.fault, seed=args.seed)
+            emulator = Emulator(link, _precomputed(generator), encoder=encoder, faults=args.fault, seed=args.seed)
             emulator.start()
             signals.streaming()
             board = "" if device is None else f" as a {device.wire.name} board ({_shape(info)})"

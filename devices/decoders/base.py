@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from devices.decoders.cycles import ReencodedCycle
 from devices.errors import InvalidValueError
 from devices.rejects import RejectLog
 from devices.toml_schema import Integer, Number, Section, Text
@@ -346,3 +347,8 @@ class BoardEncoder:
 
     def status(self, code: int, text: str, seq: int, device_time_us: int) -> bytes:
         raise InvalidValueError(f"a {self.wire.name} board sends no STATUS messages")
+
+    def cycle(self, counts: np.ndarray):
+        """The frames of a table of counts, for the emulator to send by row (``devices.decoders.cycles``):
+        a format that encodes no pieces once encodes each frame as it is sent."""
+        return ReencodedCycle(self, counts)

@@ -18,9 +18,7 @@ within the first frame's length of the connection, are skipped and counted apart
 
 from __future__ import annotations
 
-import binascii
 import struct
-import zlib
 
 import numpy as np
 
@@ -31,6 +29,8 @@ from devices.decoders.base import (
     BoardWire,
     FrameDecoder,
 )
+from devices.decoders.checksums import checksum
+from devices.decoders.cycles import BinaryCycle
 from devices.toml_schema import ByteString, Integer, Section, Table, TableList, Text, Variant
 from devices.types import DeviceInfo
 
@@ -64,34 +64,6 @@ TABLE = Table({
     "checksum": Text(choices=tuple(CHECKSUMS), default="none"),
     "checksum_from": Text(choices=("sync", "after-sync", "values"), default="after-sync"),
 }, closed=True, name="[wire] of a binary board")
-
-
-def checksum(kind: str, data: bytes) -> int:
-    if kind == "sum8":
-        return sum(data) & 0xFF
-    if kind == "xor8":
-        return int(np.bitwise_xor.reduce(np.frombuffer(data, np.uint8))) if data else 0
-    if kind == "crc16":
-        return binascii.crc_hqx(data, 0xFFFF)  # CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF
-    if kind == "crc16-modbus":
-        crc = 0xFFFF
-        for b in data:
-            crc = (crc >> 8) ^ _MODBUS[(crc ^ b) & 0xFF]
-        return crc
-    return zlib.crc32(data)
-
-
-def _modbus_table() -> tuple[int, ...]:
-    table = []
-    for i in range(256):
-        crc = i
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
-        table.append(crc)
-    return tuple(table)
-
-
-_MODBUS = _modbus_table()
 
 
 class BinaryWire(BoardWire):
@@ -276,31 +248,43 @@ class BinaryDecoder(FrameDecoder):
 class BinaryEncoder(BoardEncoder):
     """The frames a binary board with this ``[wire]`` sends: the emulator's and the tests' source of bytes."""
 
-    def frames(self, counts: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
-        """Each frame's bytes, one item per frame."""
+    def payloads(self, counts: np.ndarray) -> np.ndarray:
+        """Each frame's values as the wire's type: ``(n, values)``, rounded and saturated if integers."""
         w = self.wire
         values = w.layout.values_of(counts)
         if w.dtype.kind in "iu":
             info = np.iinfo(w.dtype)
             values = np.clip(np.rint(values), info.min, info.max)
-        payload = values.astype(w.dtype)
+        return np.ascontiguousarray(values.astype(w.dtype))
+
+    def head(self, seq: int, device_time_us: int) -> bytes:
+        """A frame's sync and header fields (length, sequence number, time)."""
+        w = self.wire
+        fields = []
+        for kind, size, _c, option in w.fields:
+            if kind == "length":
+                fields.append(w.length_expected)
+            elif kind == "seq":
+                fields.append(seq % (1 << (8 * size)))
+            elif kind == "time":
+                ticks = device_time_us // (1000 if option == "ms" else 1)
+                fields.append(ticks % (1 << (8 * size)))
+        return w.sync + w._header.pack(*fields)
+
+    def frames(self, counts: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
+        """Each frame's bytes, one item per frame."""
+        w = self.wire
         out = []
-        for i in range(payload.shape[0]):
-            head = []
-            for kind, size, _c, option in w.fields:
-                if kind == "length":
-                    head.append(w.length_expected)
-                elif kind == "seq":
-                    head.append((first_seq + i) % (1 << (8 * size)))
-                elif kind == "time":
-                    ticks = int(device_time_us[i]) // (1000 if option == "ms" else 1)
-                    head.append(ticks % (1 << (8 * size)))
-            body = w.sync + w._header.pack(*head) + payload[i].tobytes()
+        for i, payload in enumerate(self.payloads(counts)):
+            body = self.head(first_seq + i, int(device_time_us[i])) + payload.tobytes()
             if w.checksum != "none":
                 body += struct.pack(w.order + w._check_code, checksum(w.checksum, body[w.checked_from:]))
             out.append(body)
         return out
 
+    def cycle(self, counts: np.ndarray) -> BinaryCycle:
+        """The frames of a table of counts, encoded once (``devices.decoders.cycles``)."""
+        return BinaryCycle(self, counts)
 
 
 WIRE = BinaryWire

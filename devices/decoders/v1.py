@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from devices.decoders.base import COMMON_FIELDS, ValueLayout
+from devices.decoders.cycles import V1Cycle
 from devices.protocol import StreamDecoder, encode_frames, encode_hello, encode_jaw, encode_status
 from devices.toml_schema import Section, Table, Text
 from devices.types import DeviceInfo
@@ -50,6 +51,11 @@ class V1Encoder:
     def frames(counts: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
         # COBS leaves no 0x00 inside a packet: the batch splits exactly at its delimiters
         return [p + b"\x00" for p in encode_frames(counts, first_seq, device_time_us).split(b"\x00")[:-1]]
+
+    @staticmethod
+    def cycle(counts: np.ndarray) -> V1Cycle:
+        """The FRAMEs of a table of counts, encoded once (``devices.decoders.cycles``)."""
+        return V1Cycle(counts)
 
     @staticmethod
     def hello(info: DeviceInfo, seq: int, device_time_us: int) -> bytes:
