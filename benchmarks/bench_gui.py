@@ -67,6 +67,24 @@ def process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
 
 
+def xvfb_pid() -> int | None:
+    """The pid of the X server of $DISPLAY when it is an Xvfb (its CPU is the window's too), else None."""
+    display = os.environ.get("DISPLAY", "")
+    if not display:
+        return None
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except OSError:
+            continue
+        if argv and os.path.basename(argv[0]) == b"Xvfb" and display.encode() in argv:
+            return int(entry)
+    return None
+
+
 def start_emulator(link: Path, rows: int = 16, cols: int = 8) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", str(link), "--rows", str(rows),
                              "--cols", str(cols), "--rate", "1000"], cwd=ROOT, stdout=subprocess.DEVNULL,
@@ -164,11 +182,13 @@ def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | 
         return got
     session._take = counting_take
     state: dict = {}
+    x_pid = xvfb_pid()
     mem_samples: list[tuple[float, float]] = []
 
     def warm():
         state.update(c0=cpu_s(), t0=time.monotonic(), r0=JawView.renders, m0=rss_mb(),
-                     e0=process_cpu_s(emulator_pid) if emulator_pid else float("nan"))
+                     e0=process_cpu_s(emulator_pid) if emulator_pid else float("nan"),
+                     x0=process_cpu_s(x_pid) if x_pid else float("nan"))
         lat.clear()
         if profile is not None:
             profile.enable()
@@ -185,7 +205,8 @@ def gui(link: Path, duration_s: float, settings_path: Path, device_file: Path | 
                      mem=rss_mb() - state["m0"], frames=session.stats.frames, dropped=session.stats.dropped,
                      corrupt=session.stats.corrupt, wall=wall,
                      emulator_cpu=((process_cpu_s(emulator_pid) - state["e0"]) / wall if emulator_pid
-                                   else float("nan")))
+                                   else float("nan")),
+                     xvfb_cpu=(process_cpu_s(x_pid) - state["x0"]) / wall if x_pid else float("nan"))
         app.quit()
 
     sampler = QtCore.QTimer()
@@ -272,7 +293,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{100 * base['cpu']:.1f} %)")
     # the emulator stands in for the sensor but runs on the same cores: what it takes, the window cannot
     print(f"emulator cpu share: {100 * res['emulator_cpu']:.1f} % of one core during the GUI run (another "
-          f"process on the same {os.cpu_count()} cores; a real sensor takes none)")
+          f"process on the same {os.cpu_count()} cores; a real sensor takes none); Xvfb "
+          f"{100 * res['xvfb_cpu']:.1f} % (the X server draws what the window puts on screen; nan: not an Xvfb)")
+    offered = res["map_rate"] * res["wall"]
+    print(f"maps drawn: {res['fps'] * res['wall']:.0f} of {offered:.0f} offered (ratio {res['fps'] / res['map_rate']:.3f}; "
+          f"goal >= 0.98 at 64x64), p99 latency {g99:.1f} ms (ratio {g99 / 50:.2f} vs the 50 ms goal); window cpu "
+          f"{100 * res['cpu']:.1f} %, emulator {100 * res['emulator_cpu']:.1f} %, Xvfb {100 * res['xvfb_cpu']:.1f} % "
+          f"of a core; load average {os.getloadavg()[0]:.2f}")
     if res["fps"] > 0:
         # CPU time is less at the mercy of other processes than wall time: what drawing every
         # map would cost on this machine were it not shared (all the process's CPU per map shown)
