@@ -193,3 +193,34 @@ def test_the_emulator_streams_a_cycle_frame_by_frame_over_a_pty(tmp_path):
     index = np.rint(times / 1000).astype(np.int64)  # the frame index, from the device time
     assert counts.shape[0] >= 2600 and (np.diff(index) == 1).all()
     np.testing.assert_array_equal(counts, cycle.counts[index % cycle.period])
+
+
+def test_faults_on_a_cycle_leave_every_whole_frame_its_own_row(tmp_path):
+    """Bit flips, dropped bytes, garbage and a stall on a cycle's stream: what is corrupt is counted, and every
+    frame that arrives whole is still the row of its frame index (the stall's frames sampled, not sent)."""
+    from devices.faults import Fault
+
+    info = default_info(8, 4, 1000.0)
+    cycle = SyntheticGenerator(info, seed=2).frame_cycle()
+    link = str(tmp_path / "sensor")
+    faults = [Fault.parse(f) for f in ("bitflip=3@0.3+0.2", "drop=2@0.4+0.25", "garbage=50+0.5", "stall=0.2+0.7")]
+    emu = Emulator(link, CycleGenerator(cycle), faults=faults, seed=7)
+    emu.start()
+    try:
+        fd = os.open(link, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        tty.setraw(fd)
+        dec = StreamDecoder()
+        blocks = []
+        deadline = time.monotonic() + 2.5
+        while time.monotonic() < deadline:
+            if select.select([fd], [], [], 0.1)[0]:
+                blocks += [e for e in dec.feed(os.read(fd, 65536), time.monotonic()) if isinstance(e, FrameBlock)]
+        os.close(fd)
+    finally:
+        emu.stop()
+    assert emu.error is None and dec.corrupt > 0  # the faults happened and were counted
+    counts = np.concatenate([b.counts for b in blocks])
+    index = np.rint(np.concatenate([b.device_time_us for b in blocks]).astype(np.int64) / 1000).astype(np.int64)
+    assert (np.diff(index) > 150).any()  # the stall: a gap in device time, frames sampled but not sent
+    assert counts.shape[0] > 1500
+    np.testing.assert_array_equal(counts, cycle.counts[index % cycle.period])
