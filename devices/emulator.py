@@ -42,6 +42,7 @@ import time
 
 import numpy as np
 
+from devices.decoders.cycles import ReencodedCycle
 from devices.decoders.v1 import V1Encoder
 from devices.errors import InvalidValueError
 from devices.faults import Fault
@@ -301,22 +302,30 @@ class Emulator:
             if due > 0:
                 batch_s = now + self._send_period_s
                 due = min(due, max(1, int(rate * 0.1)))
-                encode, gaps = self._next_frames(due)
+                frames, gaps = self._next_frames(due)
                 times = np.rint((frame_index + np.arange(due)) * (1e6 / rate)).astype(np.uint64)
-                start = 0  # frames from here on not yet encoded
-                for i, gap_um in enumerate(() if gaps is None else gaps.tolist()):
-                    if gap_um < 0 or gap_um == jaw_um:
-                        continue
-                    # the gap moved by 1 um or more: the frames before it, then a JAW
-                    if i > start:
-                        out.add_all(encode(start, i, seq, times[start:i]))
-                        seq += i - start
-                        start = i
-                    jaw_um = gap_um
-                    seq += out.add(self._encoder.jaw(jaw_um, seq, int(times[i])))
-                if start < due:
-                    out.add_all(encode(start, due, seq, times[start:]))
-                    seq += due - start
+                seqs, jaws = seq, {}  # the frames' sequence numbers; frame -> the JAW before it
+                if gaps is not None:
+                    seqs = []
+                    for i, gap_um in enumerate(gaps.tolist()):
+                        if gap_um >= 0 and gap_um != jaw_um:  # the gap moved by 1 um or more: a JAW first
+                            jaw_um = gap_um
+                            packet = self._encoder.jaw(jaw_um, seq, int(times[i]))
+                            if packet:  # a board format without JAW sends none, and numbers only its frames
+                                jaws[i] = packet
+                                seq += 1
+                        seqs.append(seq)
+                        seq += 1
+                else:
+                    seq += due
+                packets = frames(seqs, times)
+                if jaws:
+                    for i, packet in enumerate(packets):
+                        if i in jaws:
+                            out.add(jaws[i])
+                        out.add(packet)
+                else:
+                    out.add_all(packets)
                 frame_index += due
                 self.frames_sent += due
             if out:
@@ -333,23 +342,24 @@ class Emulator:
             self._stop.wait(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
 
     def _next_frames(self, n: int):
-        """Take the next ``n`` frames of the generator: ``encode(start, stop, first_seq, times)`` of them, and
-        their jaw gaps in whole um (-1 unknown; None: the generator has no jaw).
+        """Take the next ``n`` frames of the generator: ``frames(seqs, times)`` giving their packets, and their
+        jaw gaps in whole um (-1 unknown; None: the generator has no jaw).
 
         A cycle's frames are rows of its table, already encoded; any other
-        generator's are generated and encoded here.
+        generator's are generated here and encoded when sent.
         """
         if self._cycle_frames is not None:
             rows = self.generator.take(n)
             gaps = None if self._cycle_gaps_um is None else self._cycle_gaps_um[rows]
-            return (lambda a, b, seq, times: self._cycle_frames.frames(rows[a:b], seq, times)), gaps
+            return (lambda seqs, times: self._cycle_frames.frames(rows, seqs, times)), gaps
         info = self.generator.info
         counts = np.ascontiguousarray(self.generator.generate(n), dtype="<i2")
         if counts.shape != (n, *info.shape):
             raise InvalidValueError(f"generator returned shape {counts.shape}, expected {(n, *info.shape)}")
         gaps = self.generator.last_jaw_gaps_mm()
         gaps = None if gaps is None or len(gaps) != n else _to_um(gaps)
-        return (lambda a, b, seq, times: self._encoder.frames(counts[a:b], seq, times)), gaps
+        generated = ReencodedCycle(self._encoder, counts)
+        return (lambda seqs, times: generated.frames(np.arange(n), seqs, times)), gaps
 
     def _due_faults(self, elapsed_s: float) -> list[Fault]:
         faults = []

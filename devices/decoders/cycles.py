@@ -3,9 +3,11 @@
 Every wire format puts the same few changing bytes (a sequence number, a time,
 a checksum over them) around a frame's values, which repeat with the cycle
 (``devices.frame_cycle``). Each class here encodes a table of frames once, in
-the pieces that never change, and ``frames(rows, first_seq, device_time_us)``
-gives the same bytes as the format's encoder gives for ``counts[rows]`` (the
-tests hold them equal byte for byte), at the cost of the changing bytes only:
+the pieces that never change, and ``frames(rows, seqs, device_time_us)`` gives
+the same bytes as the format's encoder gives for ``counts[rows]`` (the tests
+hold them equal byte for byte), at the cost of the changing bytes only. ``seqs``
+is the first frame's sequence number (the rest follow it) or one per frame (the
+emulator's protocol v1 stream numbers its JAW packets between frames too):
 
 - protocol v1 (``V1Cycle``): COBS works run by run between zero bytes, so the
   payload's runs from its first zero to its last are encoded once; the header
@@ -32,14 +34,30 @@ from devices.decoders.checksums import TailChecksum
 from devices.protocol import _CRC, _HEADER, KIND_FRAME, MAGIC, SEQ_MODULUS, VERSION
 
 
+def sequence_numbers(seqs, n: int) -> list[int]:
+    """Each of ``n`` frames' sequence number: ``seqs`` the first one's (the rest follow) or one per frame."""
+    if isinstance(seqs, int | np.integer):
+        return list(range(int(seqs), int(seqs) + n))
+    if len(seqs) != n:
+        raise ValueError(f"{len(seqs)} sequence numbers for {n} frames")
+    return [int(q) for q in seqs]
+
+
 class ReencodedCycle:
-    """Any encoder's frames of a table, encoded each time they are sent (the fallback)."""
+    """Any encoder's frames of a table, encoded each time they are sent (the fallback, and a live generator's)."""
 
     def __init__(self, encoder, counts: np.ndarray) -> None:
         self.encoder, self.counts = encoder, counts
 
-    def frames(self, rows: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
-        return self.encoder.frames(self.counts[rows], first_seq, device_time_us)
+    def frames(self, rows: np.ndarray, seqs, device_time_us: np.ndarray) -> list[bytes]:
+        seqs = sequence_numbers(seqs, len(rows))
+        out: list[bytes] = []
+        start = 0
+        for i in range(1, len(rows) + 1):  # one encoder call per run of consecutive sequence numbers
+            if i == len(rows) or seqs[i] != seqs[i - 1] + 1:
+                out += self.encoder.frames(self.counts[rows[start:i]], seqs[start], device_time_us[start:i])
+                start = i
+        return out
 
 
 class V1Cycle:
@@ -65,12 +83,11 @@ class V1Cycle:
             middle = cobs.encode(raw[a + 1:b] + b"\x00")[:-1] if b > a else b""
             self._pieces.append((raw[:a], middle, raw[b + 1:]))
 
-    def frames(self, rows: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
+    def frames(self, rows: np.ndarray, seqs, device_time_us: np.ndarray) -> list[bytes]:
         out = []
         size = self.payload_bytes
-        for j, i in enumerate(rows.tolist()):
-            head = _HEADER.pack(MAGIC, VERSION, KIND_FRAME, (first_seq + j) % SEQ_MODULUS,
-                                int(device_time_us[j]), size)
+        for i, seq, t in zip(rows.tolist(), sequence_numbers(seqs, len(rows)), device_time_us.tolist(), strict=True):
+            head = _HEADER.pack(MAGIC, VERSION, KIND_FRAME, seq % SEQ_MODULUS, t, size)
             crc = _CRC.pack(self._crc.value(head, i))
             piece = self._pieces[i]
             if isinstance(piece, bytes):
@@ -110,12 +127,11 @@ class TextCycle:
                 if self._check is not None:
                     self._check.add(first)
 
-    def frames(self, rows: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
+    def frames(self, rows: np.ndarray, seqs, device_time_us: np.ndarray) -> list[bytes]:
         e, w, sep = self.encoder, self.encoder.wire, self._sep
         out = []
-        for j, i in enumerate(rows.tolist()):
-            seq = first_seq + j
-            lead = sep.join(e.lead(kind, seq, int(device_time_us[j])).encode() for kind in w.leading)
+        for i, seq, t in zip(rows.tolist(), sequence_numbers(seqs, len(rows)), device_time_us.tolist(), strict=True):
+            lead = sep.join(e.lead(kind, seq, int(t)).encode() for kind in w.leading)
             head = lead + sep if w.leading else b""
             if not w.terminator:
                 out.append(head + self._first[i])
@@ -144,11 +160,11 @@ class BinaryCycle:
             self._check.add_many(payloads.view(np.uint8).reshape(len(payloads), -1))
             self._check_format = struct.Struct(w.order + w._check_code)
 
-    def frames(self, rows: np.ndarray, first_seq: int, device_time_us: np.ndarray) -> list[bytes]:
+    def frames(self, rows: np.ndarray, seqs, device_time_us: np.ndarray) -> list[bytes]:
         e = self.encoder
         out = []
-        for j, i in enumerate(rows.tolist()):
-            head = e.head(first_seq + j, int(device_time_us[j]))
+        for i, seq, t in zip(rows.tolist(), sequence_numbers(seqs, len(rows)), device_time_us.tolist(), strict=True):
+            head = e.head(seq, int(t))
             body = head + self._values[i]
             if self._check is not None:
                 body += self._check_format.pack(self._check.value(head[self._from:], i))

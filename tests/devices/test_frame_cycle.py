@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 
 from devices.decoders.checksums import KINDS, TailChecksum, checksum
 from devices.decoders.cycles import ReencodedCycle, V1Cycle
+from devices.decoders.v1 import V1Encoder
 from devices.emulator import Emulator, SyntheticGenerator, default_info
 from devices.frame_cycle import CycleGenerator, FrameCycle
 from devices.protocol import StreamDecoder, encode_frames
@@ -73,6 +74,11 @@ def test_v1_cycle_frames_are_the_protocol_encoders_bytes(counts):
         times = t0 + np.arange(rows.size, dtype=np.uint64) * 1000
         want = encode_frames(counts[rows], first_seq, times)
         assert b"".join(cycle.frames(rows, first_seq, times)) == want
+        seqs = [first_seq + 2 * k for k in range(rows.size)]  # numbers skipped (JAWs between frames)
+        each = [encode_frames(counts[r:r + 1], q, times[k:k + 1]) for k, (r, q) in enumerate(zip(rows, seqs,
+                                                                                                  strict=True))]
+        assert cycle.frames(rows, seqs, times) == each
+        assert ReencodedCycle(V1Encoder(), counts).frames(rows, seqs, times) == each  # a live generator's way
 
 
 @settings(max_examples=120, deadline=None)
