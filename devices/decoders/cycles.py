@@ -33,6 +33,8 @@ from cobs import cobs
 from devices.decoders.checksums import TailChecksum
 from devices.protocol import _CRC, _HEADER, KIND_FRAME, MAGIC, SEQ_MODULUS, VERSION
 
+TEXT_CHUNK_FRAMES = 64  # a text cycle's frames turned into strings this many at a time (numpy strings are wide)
+
 
 def sequence_numbers(seqs, n: int) -> list[int]:
     """Each of ``n`` frames' sequence number: ``seqs`` the first one's (the rest follow) or one per frame."""
@@ -105,12 +107,12 @@ class TextCycle:
         self.encoder = encoder
         w = encoder.wire
         self._sep = b"\t" if w.delimiter is None else w.delimiter.encode()
-        cells = encoder.cells(counts)
         per = w.values_per_line
         self._check = TailChecksum(w.checksum) if w.checksum != "none" and w.leading else None
         self._first: list[bytes] = []  # the first line's values (after the leading ones), or the whole frame
         self._rest: list[bytes] = []  # the frame's other lines (and the blank line), fixed
-        for row in cells:
+        for row in (r for start in range(0, len(counts), TEXT_CHUNK_FRAMES)  # strings of a few frames at once
+                    for r in encoder.cells(counts[start:start + TEXT_CHUNK_FRAMES])):
             values = [x.encode() for x in row]
             if not w.terminator:
                 self._first.append(self._sep.join(values) + self._sep)

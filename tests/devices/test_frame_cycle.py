@@ -230,3 +230,14 @@ def test_faults_on_a_cycle_leave_every_whole_frame_its_own_row(tmp_path):
     assert (np.diff(index) > 150).any()  # the stall: a gap in device time, frames sampled but not sent
     assert counts.shape[0] > 1500
     np.testing.assert_array_equal(counts, cycle.counts[index % cycle.period])
+
+
+def test_a_long_text_cycle_is_made_a_few_frames_at_a_time_with_the_same_bytes():
+    keys = {"format": "text", "line_ending": "lf", "delimiter": ",", "leading": ["seq", "time_ms"],
+            "lines_per_frame": 2, "checksum": "crc16", "frame_marker": "F"}
+    cfg = config(wire_toml(keys), rows=3, cols=2, films=2, rate=1000.0)
+    counts = np.random.default_rng(1).integers(-3000, 3000, (150, 3, 2, 2)).astype(np.int16)  # chunks of 64
+    enc = cfg.wire.encoder(cfg.info)
+    rows = np.arange(150)[::-1].copy()
+    times = np.arange(150, dtype=np.int64) * 1000
+    assert enc.cycle(counts).frames(rows, 7, times) == enc.frames(counts[rows], 7, times)
