@@ -29,6 +29,7 @@ COMMAND_MODULES = [
     "app.commands.simulate",
     "app.commands.record",
     "app.commands.stream",
+    "app.commands.igtl",
     "app.commands.info",
     "app.commands.analyze",
     "app.commands.export",

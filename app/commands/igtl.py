@@ -1,0 +1,133 @@
+"""``palpate igtl``: run a source through the pipeline headless and serve it over OpenIGTLink."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from app.commands._common import finite_arg, int_arg
+from app.commands._logtools import duration_arg
+
+LOG_WAIT_FOR_CLIENT_S = 10.0
+LINGER_S = 2.0  # at the end, clients get what is queued for them within this long
+
+
+def register(sub) -> None:
+    from app.igtl_server import DEFAULT_PORT, LOOPBACK
+
+    p = sub.add_parser(
+        "igtl",
+        help="serve a source's map, force and events over OpenIGTLink (3D Slicer, PLUS)",
+        description=(
+            "Run a source through the feedback pipeline without a window and serve it over "
+            "OpenIGTLink (docs/igtl.md) to any number of clients: IMAGE PalpateMap (the taxel "
+            "grid, float32 kPa, NaN no reading), SENSOR PalpateForce (grasp force, N) and STRING "
+            "PalpateEvents (JSON per alert edge and marker), one of each per map. Listens on "
+            "loopback unless --host says otherwise; OpenIGTLink has no authentication. Stops after "
+            "--duration seconds from the first frame, at the end of a log, or on Ctrl-C / SIGTERM."),
+    )
+    p.add_argument("--source", required=True, metavar="SPEC",
+                   help="sim:NAME|FILE, serial:PATH, log:FILE or lsl:NAME")
+    p.add_argument("--port", type=int_arg(0, 65535), default=DEFAULT_PORT, metavar="N",
+                   help=f"TCP port to listen on (default {DEFAULT_PORT}, OpenIGTLink's; 0: any free "
+                        "port, printed on stderr)")
+    p.add_argument("--host", default=LOOPBACK, metavar="H",
+                   help=f"address to listen on (default {LOOPBACK}: this machine only; 0.0.0.0: every "
+                        "interface, for a Slicer on another machine of a network you trust)")
+    p.add_argument("--duration", type=duration_arg, default=None, metavar="S",
+                   help="seconds to serve from the first frame (default: until the source ends or Ctrl-C)")
+    p.add_argument("--wait-for-client", type=finite_arg(0.0, 3600.0, what="s"), default=None, metavar="S",
+                   help=f"before playing a log, wait up to S seconds for a client (default "
+                        f"{LOG_WAIT_FOR_CLIENT_S:g} for log:, no wait for live sources)")
+    p.add_argument("--device-file", type=Path, default=None, metavar="FILE",
+                   help="device file for the pipeline (default: the shipped one; a log uses its own)")
+    p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
+                   help="calibration file (default: the shipped one; a log uses its own)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary at the end")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    from app.backend import Backend
+    from app.choices import SourceKind, parse_source_spec
+    from app.commands._common import stop_on_signal
+    from app.commands.stream import _log_pipeline
+    from app.igtl_server import NOT_PROTECTED, IgtlServer
+    from app.session import Session
+
+    kind, _ = parse_source_spec(args.source)
+    if kind is SourceKind.LOG and (args.device_file or args.calibration):
+        raise ValueError("--device-file and --calibration do not apply to log: (a log uses "
+                         "the files embedded in it)")
+    backend = Backend(device_file=args.device_file, calibration=args.calibration)
+    opened = backend.open(args.source)
+    source = opened.source
+    factory = _log_pipeline(source)[0] if kind is SourceKind.LOG else backend.make_pipeline
+    session = Session(source, factory, label=opened.label)
+
+    def say(line: str) -> None:
+        print(f"palpate igtl: {line}", file=sys.stderr, flush=True)
+
+    server = IgtlServer(args.host, args.port, source_label=args.source, log=say)
+    t_start = time.monotonic()
+    try:
+        session.start_publishing(server)
+        say(f"serving {args.source} on {server.address} as IMAGE PalpateMap, SENSOR PalpateForce, "
+            f"STRING PalpateEvents ({NOT_PROTECTED})")
+        if kind is SourceKind.LOG:
+            wait = LOG_WAIT_FOR_CLIENT_S if args.wait_for_client is None else args.wait_for_client
+            if wait > 0 and not server.wait_for_client(wait):
+                say(f"no client after {wait:g} s; playing the log anyway")
+        with stop_on_signal() as stop:
+            _loop(session, source, kind is SourceKind.LOG, args, stop, say)
+    finally:
+        server.linger(LINGER_S)
+        session.stop()  # closes the server
+    st = server.stats
+    summary = {"source": args.source, "address": server.address, "maps": st.maps,
+               "events": st.events, "frames": source.stats.frames, "connections": st.connections,
+               "messages_sent": st.messages_sent, "messages_skipped": st.messages_skipped,
+               "dropped_stalled": st.dropped_stalled, "dropped_bad_input": st.dropped_bad_input,
+               "duration_s": round(time.monotonic() - t_start, 3), "state": session.state.value}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"palpate igtl: served {st.maps} maps and {st.events} events from {args.source} to "
+              f"{st.connections} client(s) in {summary['duration_s']:.1f} s")
+    if session.error:
+        say(f"error: {session.error}")
+        return 2
+    return 0
+
+
+def _loop(session, source, is_log: bool, args, stop, say) -> None:
+    """Poll until the duration, the end of a log, a signal or an error."""
+    from devices.errors import DeviceError
+    from devices.types import SourceState
+
+    session.start()
+    first_frame_at = None
+    state = None
+    markers = [e for e in source.events if e.kind == "marker"] if is_log else []  # a ReplaySource's
+    while not stop.is_set():
+        session.poll(timeout=0.05)
+        if session.error:
+            break
+        if source.error is not None:  # a source that gave up
+            raise DeviceError(source.error)
+        if session.state is not state:
+            state = session.state
+            say(f"{args.source}: {state.value}")
+        while markers and source.position_s >= markers[0].time_s:  # a log's markers as it passes them
+            e = markers.pop(0)
+            session.publisher.marker(e.text, log_time_s=float(e.time_s))
+        now = time.monotonic()
+        if first_frame_at is None and source.stats.frames:
+            first_frame_at = now
+        if args.duration is not None and first_frame_at is not None \
+                and now - first_frame_at >= args.duration:
+            break
+        if is_log and state is SourceState.STOPPED:
+            break
