@@ -94,6 +94,8 @@ class Score:
 class Backend:
     """The real Palpate: simulator, serial source, replay, pipeline, recorder."""
 
+    igtl_port = 18944  # where the window serves OpenIGTLink (app.igtl_server.DEFAULT_PORT; 0: any free)
+
     def __init__(self, record_dir: Path | None = None, seed: int | None = None, *,
                  device_file: Path | None = None, calibration: Path | None = None) -> None:
         from app.library.link import LibraryLink
@@ -133,6 +135,12 @@ class Backend:
         """LSL outlets for a session (``app.lsl_publish``), made when publishing is switched on."""
         from app.lsl_publish import LslPublisher
         return LslPublisher(calibration_name=self.calibration_name(), source_label=label)
+
+    def make_igtl_server(self, label: str):
+        """An OpenIGTLink server on loopback, OpenIGTLink's port (``app.igtl_server``), made when
+        serving is switched on."""
+        from app.igtl_server import LOOPBACK, IgtlServer
+        return IgtlServer(LOOPBACK, self.igtl_port, source_label=label)
 
     def calibration_name(self) -> str:
         """The calibration file's name (what the LSL map stream's desc says)."""

@@ -300,10 +300,11 @@ class StatusLine(QtWidgets.QLabel):
         self.alarm = False
 
     def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
-                    render_fps: float, latency_ms: float, audio: str, publishing: bool = False) -> None:
+                    render_fps: float, latency_ms: float, audio: str, publishing: str = "") -> None:
+        """``publishing``: what the session publishes, as ``WindowLogic.publishing_text`` says it."""
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
         if publishing:
-            audio += "  |  publishing on LSL (no authentication)"
+            audio += f"  |  {publishing}"
         zeros = f"  ZERO frames {stats.zero_frames}" if stats.zero_frames else ""  # a silent sensor is an alarm
         text = (f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                 f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "

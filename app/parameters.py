@@ -108,6 +108,8 @@ PARAMETERS = (
     Parameter("volume", "Volume:", Fraction(), 0.6),
     # off by default: LSL has no authentication (docs/lsl.md); the status line says when it is on
     Parameter("publish_lsl", "Lab streaming:", Toggle("Publish on LSL"), False),
+    # off by default too (docs/igtl.md): served on loopback only, OpenIGTLink's port
+    Parameter("serve_igtl", "OpenIGTLink:", Toggle("Serve to 3D Slicer"), False),
     Parameter("mode", "", Choice(tuple((m, m) for m in MODES)), "training", group=""),
     Parameter("last_port", "", Text(), "", group=""),
 )

@@ -300,7 +300,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.plot.set_series(t, f, r, self.gauge.threshold_n)
                 self.alerts.show_alerts(s.active_alerts, s.alert_log)
             self.status.show_status(s.label, s.state, s.stats, s.rates.source_fps, s.rates.render_fps,
-                                    s.rates.latency_ms, self.audio.status(), s.publisher is not None)
+                                    s.rates.latency_ms, self.audio.status(), self.logic.publishing_text())
         else:
             self.status.show_status("no source", SourceState.STOPPED, SourceStats(), 0.0, 0.0,
                                     math.nan, self.audio.status())

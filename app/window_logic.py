@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 from app.backend import Opened, ReplayControl, TrainingControl
 from app.parameters import Parameters
+from app.publishers import Publishers
 from app.session import PipelineLike, Session
 from devices.errors import InvalidValueError
 from devices.types import DeviceInfo
@@ -30,6 +31,7 @@ class WindowLogic:
         self._attach_listeners: list[Callable[[Opened | None], None]] = []
         parameters.observe("overforce_threshold_n", self._set_overforce_threshold)
         parameters.observe("publish_lsl", self._set_publishing, now=False)
+        parameters.observe("serve_igtl", self._set_serving, now=False)
 
     def on_attach(self, fn: Callable[[Opened | None], None]) -> None:
         """Call ``fn(opened)`` whenever a source is attached, ``fn(None)`` when it is detached."""
@@ -48,6 +50,7 @@ class WindowLogic:
         self.session = Session(opened.source, self._make_pipeline, label=opened.label)
         self.session.start()
         self._set_publishing(self.parameters["publish_lsl"])
+        self._set_serving(self.parameters["serve_igtl"])
         for fn in self._attach_listeners:
             fn(opened)
 
@@ -73,13 +76,40 @@ class WindowLogic:
 
     def _set_publishing(self, on: bool) -> None:
         """Publish the open source's maps, force and events on LSL (docs/lsl.md), or stop."""
+        self._set_output("lsl", on, self.backend.make_publisher)
+
+    def _set_serving(self, on: bool) -> None:
+        """Serve them over OpenIGTLink on loopback (docs/igtl.md), or stop."""
+        self._set_output("igtl", on, self.backend.make_igtl_server)
+
+    def _set_output(self, name: str, on: bool, make) -> None:
+        """Add or remove one of the session's publications (``app.publishers.Publishers``)."""
         s = self.session
-        if s is None or on == (s.publisher is not None):
+        if s is None:
+            return
+        outputs = s.publisher
+        if on == (outputs is not None and name in outputs):
             return
         if on:
-            s.start_publishing(self.backend.make_publisher(s.label))
-        else:
-            s.stop_publishing()
+            made = make(s.label)  # may fail (a port in use): one line in the status bar
+            if outputs is None:
+                outputs = Publishers()
+                s.start_publishing(outputs)
+            outputs.add(name, made)
+        elif outputs is not None:
+            outputs.remove(name)
+            if not len(outputs):
+                s.stop_publishing()
+
+    def publishing_text(self) -> str:
+        """What the status bar says the session publishes ("" nothing)."""
+        outputs = self.session.publisher if self.session is not None else None
+        parts = []
+        if outputs is not None and "lsl" in outputs:
+            parts.append("publishing on LSL (no authentication)")
+        if outputs is not None and "igtl" in outputs:
+            parts.append(f"serving OpenIGTLink on {outputs.members['igtl'].address} (no authentication)")
+        return "  |  ".join(parts)
 
     @property
     def training(self) -> TrainingControl | None:
