@@ -1,4 +1,5 @@
-"""``palpate export``: a recording as CSV, per frame (raw counts) or per window (pipeline maps)."""
+"""``palpate export``: a recording as CSV, per frame (raw counts) or per window (pipeline maps), or as
+a ROS 2 bag (``app.ros2_bag``)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ EXIT_DAMAGED = 1  # the CSV was written, from a log that lost frames
 def register(sub) -> None:
     p = sub.add_parser(
         "export",
-        help="write a recording as CSV, per frame (counts) or per window (pipeline output)",
+        help="write a recording as CSV, per frame (counts) or per window (pipeline output), or as a ROS 2 bag",
         description=(
             "Export a Palpate log to CSV; the first column is t_s, seconds from the log's first frame. "
             "--per frame: one row per frame with its number, sequence number, device time (us), "
@@ -19,15 +20,19 @@ def register(sub) -> None:
             "and film (palpate import --format csv reads it back). --per window (default): one row per "
             "taxel per pipeline window (at its last frame, also on the device clock) with forces, force "
             "ratio, modulus, interval, class and flag; for a force-only sensor force, pressure and "
-            "contact (it has no modulus). "
+            "contact (it has no modulus). --ros2 OUT: a ROS 2 bag directory (MCAP storage) of standard "
+            "messages: frames and maps as sensor_msgs/Image, force as geometry_msgs/WrenchStamped, events "
+            "as std_msgs/String JSON (docs/ros2.md); palpate import --format ros2 reads it back. "
             "A damaged or torn log is exported as far as it can be read, with a warning on "
             "standard error and exit status 1."
         ),
     )
     p.add_argument("log", metavar="LOG", help="recording to export (.mcap)")
-    p.add_argument("--csv", required=True, metavar="OUT", help="CSV file to write")
-    p.add_argument("--per", choices=("window", "frame"), default="window",
-                   help="one row per window and taxel (default) or one row per frame")
+    out = p.add_mutually_exclusive_group(required=True)
+    out.add_argument("--csv", metavar="OUT", help="CSV file to write")
+    out.add_argument("--ros2", metavar="OUT", help="ROS 2 bag to write: a new directory (docs/ros2.md)")
+    p.add_argument("--per", choices=("window", "frame"), default=None,
+                   help="CSV: one row per window and taxel (default) or one row per frame")
     p.set_defaults(handler=run)
 
 
@@ -39,6 +44,9 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
+    if args.ros2 is not None:
+        return _ros2(args)
+    args.per = args.per or "window"
     from app.commands._logtools import Progress, check_not_the_log, damage_text, open_log
     from devices.outpath import atomic_output, check_output_path
 
@@ -56,6 +64,29 @@ def _run(args) -> int:
     print(f"palpate export: wrote {rows} rows ({args.per}) from {args.log} to {out}")
     if not check.intact:
         print(f"palpate export: warning: {damage_text(args.log, check)}; the CSV holds the "
+              f"{check.frames} frames that could be read", file=sys.stderr)
+        return EXIT_DAMAGED
+    return 0
+
+
+def _ros2(args) -> int:
+    from app.commands._logtools import Progress, damage_text, open_log
+    from app.ros2_bag import check_bag_path, export_bag
+
+    if args.per is not None:
+        raise ValueError("--per applies to --csv only (a ROS 2 bag holds both frames and windows)")
+    out = check_bag_path(args.ros2, "--ros2")
+    with open_log(args.log) as rec:
+        check = rec.integrity()
+        progress = Progress(f"export {rec.path.name}")
+        try:
+            counts = export_bag(rec, out, progress)
+        finally:
+            progress.done()
+    print(f"palpate export: wrote a ROS 2 bag of {counts['/palpate/frames']} frames, {counts['/palpate/map']} "
+          f"maps and {counts['/palpate/events']} events from {args.log} to {out}")
+    if not check.intact:
+        print(f"palpate export: warning: {damage_text(args.log, check)}; the bag holds the "
               f"{check.frames} frames that could be read", file=sys.stderr)
         return EXIT_DAMAGED
     return 0

@@ -6,7 +6,7 @@ import sys
 
 from app.commands._logtools import metadata_args
 
-FORMATS = ("tekscan-ascii", "csv")
+FORMATS = ("tekscan-ascii", "csv", "ros2")
 IMPORT_EVENT = "import"
 COUNTS_HEADROOM = 30000  # the largest value of a movie becomes about this many counts (int16 holds 32767)
 
@@ -23,7 +23,10 @@ def register(sub) -> None:
             "and listed in the log's import event): a force-only sensor, DC coupled, whose device file is "
             "made from the header (pressure units and the spacing give newtons; raw units need "
             "--newtons-per-count). csv: frames as `palpate export --per frame` writes them, read with "
-            "--device-file (default: the shipped one): export and import give back the same frames. A "
+            "--device-file (default: the shipped one): export and import give back the same frames. ros2: "
+            "a ROS 2 bag directory as `palpate export --ros2` writes it (docs/ros2.md): its /palpate/frames, "
+            "with the device and calibration files it carries (or --device-file) and the log's events "
+            "(markers, jaw gaps, states). A "
             "malformed file is one line naming its line; nothing is written then."
         ),
     )
@@ -59,10 +62,10 @@ def run(args) -> int:
     from devices.outpath import atomic_output, check_output_path
 
     out = check_output_path(args.out, "--out")
-    if not Path(args.file).is_file():
-        raise FileNotFoundError(2, "no such file", args.file)
+    if not (Path(args.file).is_dir() if args.format == "ros2" else Path(args.file).is_file()):
+        raise FileNotFoundError(2, "no such bag directory" if args.format == "ros2" else "no such file", args.file)
     with sigterm_as_interrupt():
-        plan = _tekscan(args) if args.format == "tekscan-ascii" else _csv(args)
+        plan = {"tekscan-ascii": _tekscan, "csv": _csv, "ros2": _ros2}[args.format](args)
         with atomic_output(out) as tmp:  # a malformed file found mid-way leaves no log behind
             frames, duration_s = _write(tmp, plan, args)
     from app.library import index_written_log
@@ -220,6 +223,38 @@ def _csv(args) -> dict:
             "source": f"import:csv:{args.file}"}
 
 
+def _ros2(args) -> dict:
+    """A bag's frames (their stamps as the log's clock), its device and calibration and the log's events."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from app.ros2_bag import read_bag
+    from devices.types import FrameBlock
+
+    bag = read_bag(args.file, Path(args.device_file).read_bytes() if args.device_file else None)
+    info, t_s = bag["info"], bag["t_s"]
+    seq = np.rint(t_s * info.sample_rate_hz).astype(np.int64)  # a gap in the stamps is a gap in seq
+
+    def blocks():
+        cuts = sorted({int(np.searchsorted(t_s, t, "right")) for t, _ in bag["events"]} | {len(t_s)})
+        a = 0
+        for b in cuts:  # blocks end where an event falls, so each is written after its frame
+            for lo in range(a, b, 500):
+                hi = min(lo + 500, b)
+                yield FrameBlock(info, bag["counts"][lo:hi], (seq[lo:hi] % 2**32).astype(np.uint32),
+                                 np.rint(t_s[lo:hi] * 1e6).astype(np.uint64), t_s[lo:hi].copy())
+            a = b
+
+    def describe() -> dict:
+        return {"format": "ros2", "file": str(args.file), "frames": len(t_s), "device": bag["device_source"],
+                "events": len(bag["events"])}
+
+    return {"info": info, "toml": bag["toml"], "calibration_toml": bag["calibration_toml"], "blocks": blocks,
+            "events": bag["events"], "describe": describe, "source": f"import:ros2:{args.file}",
+            "what": f"ros2: {len(t_s)} frames of {info.rows} x {info.cols} x {info.films} counts", "warnings": []}
+
+
 def _write(tmp, plan: dict, args) -> tuple[int, float]:
     import dataclasses
     import time
@@ -228,8 +263,10 @@ def _write(tmp, plan: dict, args) -> tuple[int, float]:
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
     from feedback.calibration import default_calibration_path
 
+    calibration = plan.get("calibration_toml") or default_calibration_path().read_bytes()
     attachments = {DEVICE_ATTACHMENT: ("application/toml", plan["toml"]),
-                   CALIBRATION_ATTACHMENT: ("application/toml", default_calibration_path().read_bytes())}
+                   CALIBRATION_ATTACHMENT: ("application/toml", calibration)}
+    events = list(plan.get("events", []))  # (time s from the first frame, data): after their frame
     base = time.monotonic()  # the frames' own times from now: the log's clock starts at the import
     frames = 0
     with open(tmp, "wb") as stream, LogWriter(tmp, plan["info"], source=plan["source"], attachments=attachments,
@@ -242,6 +279,10 @@ def _write(tmp, plan: dict, args) -> tuple[int, float]:
             first = float(block.host_time_s[0]) if first is None else first
             w.write_block(dataclasses.replace(block, host_time_s=block.host_time_s - first + base))
             frames += len(block)
+            while events and events[0][0] <= float(block.host_time_s[-1]) - first + 1e-9:
+                _, e = events.pop(0)
+                data = {k: v for k, v in e.items() if k not in ("kind", "text", "log_time_s")}
+                w.write_event(e["kind"], str(e.get("text", "")), at_newest_frame=True, **data)
         w.write_event(IMPORT_EVENT, f"imported from {args.file}", at_newest_frame=True, **plan["describe"]())
         duration_s = w.duration_s
     return frames, duration_s
