@@ -255,8 +255,17 @@ def _ros2(args) -> dict:
             "what": f"ros2: {len(t_s)} frames of {info.rows} x {info.cols} x {info.films} counts", "warnings": []}
 
 
+def _write_events(w, events: list, before_s: float) -> None:
+    """The plan's events earlier than ``before_s`` (s from the first frame), at the newest frame written."""
+    while events and events[0][0] < before_s:
+        _, e = events.pop(0)
+        data = {k: v for k, v in e.items() if k not in ("kind", "text", "log_time_s")}
+        w.write_event(e["kind"], str(e.get("text", "")), at_newest_frame=True, **data)
+
+
 def _write(tmp, plan: dict, args) -> tuple[int, float]:
     import dataclasses
+    import math
     import time
 
     from app.library.entry import SESSION_EVENT, session_event_data
@@ -277,12 +286,10 @@ def _write(tmp, plan: dict, args) -> tuple[int, float]:
         first = None
         for block in plan["blocks"]():
             first = float(block.host_time_s[0]) if first is None else first
+            _write_events(w, events, before_s=float(block.host_time_s[0]) - first)
             w.write_block(dataclasses.replace(block, host_time_s=block.host_time_s - first + base))
             frames += len(block)
-            while events and events[0][0] <= float(block.host_time_s[-1]) - first + 1e-9:
-                _, e = events.pop(0)
-                data = {k: v for k, v in e.items() if k not in ("kind", "text", "log_time_s")}
-                w.write_event(e["kind"], str(e.get("text", "")), at_newest_frame=True, **data)
+        _write_events(w, events, before_s=math.inf)
         w.write_event(IMPORT_EVENT, f"imported from {args.file}", at_newest_frame=True, **plan["describe"]())
         duration_s = w.duration_s
     return frames, duration_s
