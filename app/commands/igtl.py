@@ -53,7 +53,6 @@ def run(args) -> int:
     from app.backend import Backend
     from app.choices import SourceKind, parse_source_spec
     from app.commands._common import stop_on_signal
-    from app.commands.stream import _log_pipeline
     from app.igtl_server import NOT_PROTECTED, IgtlServer
     from app.session import Session
 
@@ -64,8 +63,7 @@ def run(args) -> int:
     backend = Backend(device_file=args.device_file, calibration=args.calibration)
     opened = backend.open(args.source)
     source = opened.source
-    factory = _log_pipeline(source)[0] if kind is SourceKind.LOG else backend.make_pipeline
-    session = Session(source, factory, label=opened.label)
+    session = Session(source, opened.make_pipeline or backend.make_pipeline, label=opened.label)  # a log: its own files
 
     def say(line: str) -> None:
         print(f"palpate igtl: {line}", file=sys.stderr, flush=True)

@@ -219,3 +219,30 @@ def string_body(text: str) -> bytes:
         raise ValueError(f"a STRING message carries at most {MAX_STRING_BYTES} bytes, got {len(raw)}")
     encoding = STRING_ENCODING_ASCII if raw.isascii() else STRING_ENCODING_UTF8
     return struct.pack(">HH", encoding, len(raw)) + raw
+
+
+_TRANSFORM = struct.Struct(">12f")
+TRANSFORM_BODY_SIZE = _TRANSFORM.size  # 48
+
+
+def transform_body(matrix) -> bytes:
+    """TRANSFORM content of a 4x4 homogeneous matrix (mm): the upper 3x4, column by column
+    (R11 R21 R31 R12 ... R33, then TX TY TZ), float32."""
+    m = np.asarray(matrix, dtype=np.float64)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        raise ValueError(f"a TRANSFORM is a finite 4x4 matrix, got shape {m.shape}")
+    return _TRANSFORM.pack(*m[:3, :3].T.reshape(-1), *m[:3, 3])
+
+
+def read_transform(body: bytes) -> np.ndarray:
+    """The 4x4 matrix (mm) of a TRANSFORM body; ``IgtlFormatError`` for a body of the wrong size or
+    a value that is not finite."""
+    if len(body) != TRANSFORM_BODY_SIZE:
+        raise IgtlFormatError(f"TRANSFORM body of {len(body)} bytes (expected {TRANSFORM_BODY_SIZE})")
+    v = np.array(_TRANSFORM.unpack(body), dtype=np.float64)
+    if not np.isfinite(v).all():
+        raise IgtlFormatError("TRANSFORM with a value that is not finite")
+    m = np.eye(4)
+    m[:3, :3] = v[:9].reshape(3, 3).T
+    m[:3, 3] = v[9:]
+    return m

@@ -20,9 +20,11 @@ from devices.igtl.framing import (
     UNIT_NEWTON,
     UNIT_SECOND,
     image_body,
+    read_transform,
     sensor_unit,
     timestamp_field,
     timestamp_seconds,
+    transform_body,
     unpack_header,
 )
 from tests.igtl.igtl_client import crc64_bitwise, parse_stream, read_image
@@ -105,3 +107,24 @@ def test_reader_splits_a_stream_and_refuses_garbage():
         MessageReader(max_body_bytes=100).feed(pack_message("STRING", "A", string_body("x" * 200)))
     with pytest.raises(IgtlFormatError):
         unpack_header(b"\0\1" + b"\0" * 56)  # an empty type name
+
+
+# Testing/igtlutil/igtl_test_data_transform.h: the columns of a rotation and a translation in mm
+GOLD_TRANSFORM = bytes.fromhex(
+    "0001" "5452414e53464f524d000000" "4465766963654e616d6500000000000000000000"
+    "00000000499602d4" "0000000000000030" "f6dd2b8eb4df6dd2"
+    "bf7473cd3e4959e6" "be63dd98be4959e6" "3e12491b3f7852d6"
+    "3e63dd983f7852d6" "bdc830ae42383660" "419bc46742383660")
+
+
+def test_transform_message_is_the_librarys_gold_standard():
+    m = np.eye(4)
+    m[:3, 0] = (-0.954892, 0.196632, -0.222525)  # i: TX, TY, TZ in the body (column by column)
+    m[:3, 1] = (-0.196632, 0.142857, 0.970014)
+    m[:3, 2] = (0.222525, 0.970014, -0.0977491)
+    m[:3, 3] = (46.0531, 19.4709, 46.0531)
+    msg = pack_message("TRANSFORM", "DeviceName", transform_body(m), timestamp=1234567892)
+    assert msg.hex() == GOLD_TRANSFORM.hex()
+    np.testing.assert_allclose(read_transform(GOLD_TRANSFORM[58:]), m, atol=1e-6)
+    with pytest.raises(IgtlFormatError, match="48"):
+        read_transform(GOLD_TRANSFORM[58:-4])
