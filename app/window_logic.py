@@ -76,11 +76,11 @@ class WindowLogic:
 
     def _set_publishing(self, on: bool) -> None:
         """Publish the open source's maps, force and events on LSL (docs/lsl.md), or stop."""
-        self._set_output("lsl", on, self.backend.make_publisher)
+        self._set_output("lsl", on, lambda label: self.backend.make_publisher(label))
 
     def _set_serving(self, on: bool) -> None:
         """Serve them over OpenIGTLink on loopback (docs/igtl.md), or stop."""
-        self._set_output("igtl", on, self.backend.make_igtl_server)
+        self._set_output("igtl", on, lambda label: self.backend.make_igtl_server(label))
 
     def _set_output(self, name: str, on: bool, make) -> None:
         """Add or remove one of the session's publications (``app.publishers.Publishers``)."""
