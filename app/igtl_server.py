@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.publishers import alert_event, selection_event
 from devices.igtl import (
     IgtlFormatError,
     MessageReader,
@@ -61,11 +62,6 @@ MAX_REQUEST_BYTES = 1 << 16  # a client's message bodies are requests: small
 NOT_PROTECTED = ("OpenIGTLink has no authentication: anyone who can reach the port can read "
                  "the map")
 _log = logging.getLogger(__name__)
-
-
-def _finite_or_none(x) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 @dataclass
@@ -168,12 +164,7 @@ class IgtlServer:
             messages.append(pack_message("SENSOR", FORCE_DEVICE,
                                          sensor_body([force], sensor_unit((UNIT_NEWTON, 1))), timestamp=stamp))
             for a in m.edges:
-                messages.append(self._event_message(
-                    {"kind": "alert", "alert": str(a.kind), "active": bool(a.active),
-                     "text": a.message, "t_s": _finite_or_none(a.t_s),
-                     "device_time_s": _finite_or_none(a.device_time_s),
-                     "taxels": [[int(r), int(c)] for r, c in a.taxels],
-                     "value": _finite_or_none(a.value)}, stamp))
+                messages.append(self._event_message(alert_event(a), stamp))
         self.stats.maps += len(maps)
         self._send(messages)
 
@@ -205,9 +196,7 @@ class IgtlServer:
         taxel = None if taxel is None else (int(taxel[0]), int(taxel[1]))
         if taxel != self.selected:
             self.selected = taxel
-            self.event({"kind": "selection", "taxel": None if taxel is None else list(taxel),
-                        "text": "no taxel selected" if taxel is None
-                        else f"taxel row {taxel[0]}, col {taxel[1]} selected"})
+            self.event(selection_event(taxel))
 
     def _send(self, messages: list[bytes]) -> None:
         """Queue ``messages`` for every client (skipping a slow one's oldest) and wake the I/O thread."""

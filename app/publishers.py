@@ -7,6 +7,8 @@ everything to each of its members. Qt-free.
 
 from __future__ import annotations
 
+import math
+
 
 class Publishers:
     """A ``PublisherLike`` of named members (``"lsl"``, ``"igtl"``), each handed everything."""
@@ -52,3 +54,21 @@ class Publishers:
     def close(self) -> None:
         for name in list(self.members):
             self.remove(name)
+
+
+def _finite_or_none(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def alert_event(a) -> dict:
+    """An alert edge as the events every publication carries (docs/lsl.md's ``alert`` object)."""
+    return {"kind": "alert", "alert": str(a.kind), "active": bool(a.active), "text": a.message,
+            "t_s": _finite_or_none(a.t_s), "device_time_s": _finite_or_none(a.device_time_s),
+            "taxels": [[int(r), int(c)] for r, c in a.taxels], "value": _finite_or_none(a.value)}
+
+
+def selection_event(taxel: tuple[int, int] | None) -> dict:
+    """A change of the selected taxel as an event."""
+    return {"kind": "selection", "taxel": None if taxel is None else list(taxel),
+            "text": "no taxel selected" if taxel is None else f"taxel row {taxel[0]}, col {taxel[1]} selected"}

@@ -107,6 +107,7 @@ def export_bag(rec, out: Path, progress=None) -> dict:
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
+    from app.publishers import alert_event
     from devices import device_codec
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
     from sim.analysis import pipeline_for_recording
@@ -167,9 +168,7 @@ def export_bag(rec, out: Path, progress=None) -> dict:
                     put(FORCE_TOPIC, stamp, msgs.force(stamp, m.grasp_force_n),
                         "geometry_msgs/msg/WrenchStamped")
                     for a in m.edges:
-                        event(stamp, {"kind": "alert", "alert": str(a.kind), "active": bool(a.active),
-                                      "text": a.message, "t_s": a.t_s, "device_time_s": a.device_time_s,
-                                      "taxels": [[int(r), int(c)] for r, c in a.taxels], "value": a.value})
+                        event(stamp, alert_event(a))
                 if progress is not None:
                     progress(float(t_s[-1]) / duration)
             log_events_until(math.inf)

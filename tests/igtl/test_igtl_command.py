@@ -8,7 +8,6 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
 
 import numpy as np
 import pytest
@@ -18,6 +17,7 @@ from feedback.device_config import DEFAULT_DEVICE, load_device_config
 from tests.igtl.igtl_client import read_image, read_sensor, read_string, receive_all
 from tests.lsl.conftest import ROOT, lsl_env, palpate
 from tests.lsl.test_stream import sim_log  # noqa: F401 - the fixture: 3 s of synthetic tissue, a marker
+from tests.map_checks import assert_medians_are_analyze
 
 
 def start_igtl(*args) -> tuple[subprocess.Popen, int]:
@@ -71,20 +71,7 @@ def test_igtl_of_a_log_serves_what_analyze_reads(sim_log):  # noqa: F811 - the f
     assert {read_sensor(m.body)[0] for m in sensors} == {(0x0B << 54) | (1 << 50)}  # newton
     live = np.isfinite(force)
     assert live[:-1].all() and not live[-1] and np.isnan(grids[-1]).all()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        median = np.nanmedian(grids[live], axis=0)
-    for t in analysis["taxels"]:
-        value = median[t["row"], t["col"]]
-        if t["modulus_kpa"] is not None:
-            assert value == pytest.approx(t["modulus_kpa"], rel=1e-5), t
-        elif t["flag"] == "softer than measurable":
-            assert value == -np.inf
-        elif t["flag"] == "stiffer than measurable":
-            assert value == np.inf
-        else:
-            assert np.isnan(value), t
-    assert sum(t["modulus_kpa"] is not None for t in analysis["taxels"]) > rows * cols // 2
+    assert_medians_are_analyze(grids[live], analysis)
     assert np.nanmax(force) == pytest.approx(analysis["frame_stats"]["max_grasp_force_n"], rel=1e-4)
 
     # stamps: wall-clock time of each map's arrival, in order, about a hop apart
@@ -100,8 +87,9 @@ def test_igtl_of_a_log_serves_what_analyze_reads(sim_log):  # noqa: F811 - the f
     assert raised[:len(analysis["alerts"])] == [(a["kind"], a["state"] == "raised")
                                                 for a in analysis["alerts"]]
 
-    # the second client got the same messages, from where it joined
-    assert 0 < len(second) < len(messages)
+    # the second client got the same messages, from where it joined (all of them, on a machine so
+    # loaded that the log had not begun a second after the first client)
+    assert 0 < len(second) <= len(messages)
     tail = messages[-len(second):]
     assert [(m.type_name, m.body) for m in second] == [(m.type_name, m.body) for m in tail]
 

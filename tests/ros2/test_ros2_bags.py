@@ -4,7 +4,6 @@ into a log with ``palpate import --format ros2``; bags written apart from Palpat
 from __future__ import annotations
 
 import json
-import warnings
 
 import numpy as np
 import pytest
@@ -16,6 +15,7 @@ from devices.log import open_recording
 from feedback.device_config import DEFAULT_DEVICE, load_device_config
 from tests.lsl.conftest import palpate
 from tests.lsl.test_stream import sim_log  # noqa: F401 - the fixture: 3 s of synthetic tissue, a marker
+from tests.map_checks import assert_medians_are_analyze
 
 STORE = get_typestore(Stores.ROS2_HUMBLE)
 
@@ -70,18 +70,12 @@ def test_export_ros2_is_typed_messages_equal_to_the_log(grasp_log, tmp_path):
         counts = np.frombuffer(img.data.tobytes(), "<i2").reshape(16, 8, 2)
         np.testing.assert_array_equal(counts, block.counts[k])
         assert _stamp_ns(img) == t == first_ns + round(t_s[k] * 1e9)
-    # maps: one 32FC1 image per window; each taxel's median is analyze's modulus
+    # maps: one 32FC1 image per window; each taxel's median is analyze's modulus (or its flag)
     maps = msgs["/palpate/map"]
     assert len(maps) == analysis["maps"] == len(msgs["/palpate/force"])
     assert {m.encoding for _, m in maps} == {"32FC1"}
     grids = np.array([np.frombuffer(m.data.tobytes(), "<f4").reshape(m.height, m.width) for _, m in maps])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        median = np.nanmedian(grids, axis=0)
-    for t in analysis["taxels"]:
-        if t["modulus_kpa"] is not None:
-            assert median[t["row"], t["col"]] == pytest.approx(t["modulus_kpa"], rel=1e-5), t
-    assert sum(t["modulus_kpa"] is not None for t in analysis["taxels"]) > 64
+    assert_medians_are_analyze(grids, analysis)
     # force: WrenchStamped, the grasp force along z, stamped as its map
     force = np.array([w.wrench.force.z for _, w in msgs["/palpate/force"]])
     assert force.max() == pytest.approx(analysis["frame_stats"]["max_grasp_force_n"], rel=1e-9)
