@@ -177,3 +177,43 @@ def test_bad_bags_and_bad_outputs_are_one_line(sim_log, tmp_path):  # noqa: F811
     assert per.returncode == 2 and "--per applies to --csv only" in per.stderr
     assert not (tmp_path / "new").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]  # nothing half written
+
+
+PAD = ('schema = "palpate-device-1"\n[device]\nid = "pad"\nrows = 4\ncols = 3\nfilms = 1\npitch_mm = 2.0\n'
+       'sample_rate_hz = 100.0\nvolts_per_count = [1e-3]\n[films]\nforce_mv_per_n = 100.0\n'
+       '[amplifier]\ncoupling = "dc"\n')
+
+
+def test_a_force_only_sensor_round_trips_with_forces_for_a_map(tmp_path):
+    import tomllib
+
+    from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
+    from devices.types import FrameBlock
+    from feedback.calibration import default_calibration_path
+    from feedback.device_config import parse_device_config
+
+    info = parse_device_config(tomllib.loads(PAD), "pad.toml").info
+    counts = np.zeros((300, 4, 3, 1), np.int16)
+    counts[80:, 1, 1, 0] = 300
+    counts[80:, 2, 1, 0] = 100
+    n = len(counts)
+    block = FrameBlock(info, counts, np.arange(n, dtype=np.uint32), np.arange(n, dtype=np.uint64) * 10_000,
+                       5.0 + np.arange(n) * 0.01)
+    log = tmp_path / "pad.mcap"
+    attachments = {DEVICE_ATTACHMENT: ("application/toml", PAD.encode()),
+                   CALIBRATION_ATTACHMENT: ("application/toml", default_calibration_path().read_bytes())}
+    with LogWriter(log, info, source="test pad", attachments=attachments) as w:
+        w.write_block(block)
+    palpate("export", str(log), "--ros2", str(tmp_path / "pad-bag"))
+    msgs, _ = _typed(tmp_path / "pad-bag")
+    t, img = msgs["/palpate/frames"][100]
+    assert (img.encoding, img.height, img.width, img.step) == ("16SC1", 4, 3, 6)
+    np.testing.assert_array_equal(np.frombuffer(img.data.tobytes(), "<i2").reshape(4, 3, 1), counts[100])
+    _, last = msgs["/palpate/map"][-1]
+    force_n = np.frombuffer(last.data.tobytes(), "<f4").reshape(4, 3)
+    assert force_n[1, 1] == pytest.approx(3 * force_n[2, 1], rel=1e-3) and force_n[1, 1] > 0  # N per taxel
+    palpate("import", str(tmp_path / "pad-bag"), "--format", "ros2", "--out", str(tmp_path / "back.mcap"))
+    a = json.loads(palpate("analyze", str(log), "--json").stdout)
+    b = json.loads(palpate("analyze", str(tmp_path / "back.mcap"), "--json").stdout)
+    assert {k for k in a if k != "path" and a[k] != b[k]} == set()
+    assert a["force_only"] is True
