@@ -11,27 +11,23 @@ import html
 import math
 import random
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
 from serial.tools import list_ports as serial_ports
 
 from app.choices import SourceKind, parse_source_spec
-from devices.errors import InvalidValueError
-from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recorder, default_recording_path
 from devices.serial_source import SerialSource
-from devices.types import DeviceInfo, FrameSource, SourceStats
-from feedback.calibration import default_calibration_path, load_calibration
+from devices.types import DeviceInfo, FrameSource
 from feedback.classes import load_classes
 from feedback.cues import Synthesizer, to_int16
-from feedback.device_config import load_device_config
 from feedback.pipeline import Pipeline
 from feedback.types import Tone
 from sim import defaults
-from sim.analysis import pipeline_for_recording
 from sim.forward import TissueSimulator
 from sim.phantoms import load_phantom
+from sim.pipeline_files import PipelineFiles
 from sim.replay import ReplaySource
 from sim.scenarios import Score as SessionScore
 from sim.scenarios import TrainingSession, load_scenario, shipped_scenarios
@@ -69,6 +65,7 @@ class Opened:
     training: TrainingControl | None = None
     port: str | None = None  # the serial port's path
     make_pipeline: Callable[[DeviceInfo], Pipeline] | None = None  # None: the backend's (a log: its own files)
+    files: PipelineFiles | None = None  # what make_pipeline reads with (and a recording embeds)
 
 
 @dataclass(frozen=True)
@@ -102,6 +99,14 @@ class Backend:
         self.device_file = device_file  # None: the shipped device file and calibration
         self.calibration = calibration
         self.library = LibraryLink()  # logs to open, recordings to index, trainees' scores
+        self._files: PipelineFiles | None = None
+
+    @property
+    def files(self) -> PipelineFiles:
+        """The device file and calibration live sources read with (read once, as bytes)."""
+        if self._files is None:
+            self._files = PipelineFiles.load(self.device_file, self.calibration)
+        return self._files
 
     # classes and pipeline
     def classes(self) -> tuple[list[str], list[str]]:
@@ -120,23 +125,14 @@ class Backend:
         return names, ranges
 
     def make_pipeline(self, info):
-        """The pipeline for a device: the shipped device file must describe the same array."""
-        device = load_device_config(self.device_file)
-        d = device.info
-        if (d.rows, d.cols, d.sample_rate_hz) != (info.rows, info.cols, info.sample_rate_hz):
-            raise InvalidValueError(
-                f"device {info.device_id or '?'} sends {info.rows}x{info.cols} at {info.sample_rate_hz:g} Hz "
-                f"but the device file {device.source} describes {d.rows}x{d.cols} at {d.sample_rate_hz:g} Hz")
-        return Pipeline(device, curve=load_calibration(self.calibration))
+        """The pipeline for a device: the device file must describe the same array."""
+        return self.files.pipeline(info)
 
-    def make_publisher(self, label: str):
+    def make_publisher(self, session, **options):
         """LSL outlets for a session (``app.lsl_publish``), made when publishing is switched on."""
         from app.lsl_publish import LslPublisher
-        return LslPublisher(calibration_name=self.calibration_name(), source_label=label)
-
-    def calibration_name(self) -> str:
-        """The calibration file's name (what the LSL map stream's desc says)."""
-        return Path(self.calibration or default_calibration_path()).name
+        files = session.files or self.files
+        return LslPublisher(calibration_name=files.calibration_name, source_label=session.label, **options)
 
     def make_synth(self):
         """A function (cues, tone, n_samples) -> int16 PCM at 48 kHz (feedback's synthesiser)."""
@@ -160,93 +156,48 @@ class Backend:
     def open(self, spec: str) -> Opened:
         kind, target = parse_source_spec(spec)
         if kind is SourceKind.SERIAL:
-            return Opened(kind, SerialSource(target), f"serial {target}", port=target)
+            return Opened(kind, SerialSource(target), f"serial {target}", port=target, files=self.files)
         if kind is SourceKind.LSL:
             from devices.lsl_source import LslSource
-            return Opened(kind, LslSource(target), f"LSL {target}")
+            return Opened(kind, LslSource(target), f"LSL {target}", files=self.files)
         if kind is SourceKind.LOG:
             path = Path(target)
             if not path.is_file():
                 raise FileNotFoundError(2, "no such log file", str(path))
             src = ReplaySource(path)
+            files = PipelineFiles.of_log(src.recording)  # a log reads with the files it embeds
             return Opened(kind, src, path.name, replay=ReplayControl(src, _simulated_tissue(src)),
-                          make_pipeline=lambda _info: pipeline_for_recording(src.recording)[0])
+                          make_pipeline=lambda _info: files.pipeline(), files=files)
         if target in shipped_scenarios():
             return self.open_scenario(target)
         phantom = load_phantom(target)
-        sim = TissueSimulator(phantom, seed=self._seed())
+        info, films = self._simulated_device()
+        sim = TissueSimulator(phantom, info, films=films, seed=self._seed())
         src = SimulatedSource(sim, realtime=True)
         return Opened(SourceKind.SIM, src, f"simulated {phantom.name}",
-                      training=FreeTraining(src, sim, phantom.name))
+                      training=FreeTraining(src, sim, phantom.name), files=self.files)
 
     def open_scenario(self, name: str) -> Opened:
         session = TrainingSession(load_scenario(name))
-        sim = session.simulator(seed=self._seed())
+        info, films = self._simulated_device()
+        sim = session.simulator(info, seed=self._seed(), films=films)
         src = SimulatedSource(sim, realtime=True)
         return Opened(SourceKind.SIM, src, f"training: {name}",
-                      training=ScenarioTraining(session, src, sim, name))
+                      training=ScenarioTraining(session, src, sim, name), files=self.files)
+
+    def _simulated_device(self):
+        """(DeviceInfo, FilmModel) the simulator simulates: the device the pipeline reads with."""
+        return defaults.simulated_device(self.files.device_config)
 
     def _seed(self) -> int:
         return self.seed if self.seed is not None else random.randrange(2**31)
 
-    def make_recorder(self, session):
-        """A started Recorder for the session's device, with the device file and calibration attached."""
-        if session.info is None:
-            raise InvalidValueError("nothing to record yet: the device has not described itself (no HELLO)")
-        label = session.label or "palpate"
-        path = default_recording_path(label, self.record_dir) if self.record_dir is not None else None
-        attachments = {}
-        for name, file in ((CALIBRATION_ATTACHMENT, defaults.calibration_path()),
-                           (DEVICE_ATTACHMENT, defaults.device_path())):
-            if file is not None and file.is_file():
-                attachments[name] = ("application/toml", file.read_bytes())
-        rec = Recorder(path, label=label, source_name=label, attachments=attachments)
-        rec.start(info=session.info)
-        return RecorderLink(rec, self.library, link_stats=lambda: session.source.stats)
-
-
-class RecorderLink:
-    """A Recorder for the session (blocks, markers, alert edges, the source's state changes and STATUS
-    packets); the closed log goes into the library."""
-
-    def __init__(self, rec, library, link_stats=None) -> None:
-        self.rec = rec
-        self.path = rec.path
-        self.library = library
-        self.library_warning: str | None = None
-        # the source's counters (a callable), read at start and stop: the log's summary holds what
-        # the link lost while it recorded, not zeros beside frames with gaps
-        self._link_stats = link_stats
-        self._stats_at_start = link_stats() if link_stats is not None else None
-
-    def write(self, block) -> None:
-        if self.rec.error:
-            raise OSError(self.rec.error)
-        self.rec.submit(block)
-
-    def marker(self, text: str) -> None:
-        self.rec.mark(text)
-
-    def alert(self, alert) -> None:
-        """An alert edge, at the time the pipeline made it."""
-        self.rec.log_event("alert", alert.message, at_newest_frame=True, **alert.event_data())
-
-    def source_log(self, changes, statuses) -> None:
-        """The source's state changes and STATUS packets, as ``palpate record`` writes them."""
-        for change in changes:
-            self.rec.log_state(change.state, change.reason)
-        for status in statuses:
-            self.rec.log_status(status)
-
-    def stop(self):
-        stats = None
-        if self._link_stats is not None:
-            now, then = self._link_stats(), self._stats_at_start
-            stats = SourceStats(*(getattr(now, f.name) - getattr(then, f.name) for f in fields(SourceStats)))
-        result = self.rec.stop(stats=stats)
-        if result.created:  # the log is closed and safe first; the index may fail, the log not
-            self.library_warning = self.library.index_recording(result.path)
-        return result
+    def make_recorder(self, session, **options):
+        """A started recording of the session (``app.recording``), with the device file and
+        calibration its pipeline reads with embedded; the closed log goes into the library."""
+        from app.recording import start_recording
+        options.setdefault("index", self.library.index_recording)
+        return start_recording(session, session.files or self.files, record_dir=self.record_dir, **options)
 
 
 def event_time_s(event) -> float:

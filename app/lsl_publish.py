@@ -59,11 +59,12 @@ class LslPublisher:
     """Outlets for one Palpate session; ``close()`` withdraws them."""
 
     def __init__(self, *, raw: bool = False, calibration_name: str = "",
-                 source_label: str = "") -> None:
+                 source_label: str = "", linger_s: float = 0.0) -> None:
         self._lsl = import_pylsl()
         self.raw = bool(raw)
         self.calibration_name = calibration_name
         self.source_label = source_label
+        self.linger_s = float(linger_s)  # outlets stay up this long after the last sample, so inlets get it
         self.selected: tuple[int, int] | None = None  # set by select()
         # LSL's clock against time.monotonic(): the same clock on Linux, measured to be sure
         t0 = time.monotonic()
@@ -236,6 +237,8 @@ class LslPublisher:
                         else f"taxel row {taxel[0]}, col {taxel[1]} selected"})
 
     def close(self) -> None:
-        """Withdraw every outlet (inlets see the streams go)."""
+        """Withdraw every outlet (inlets see the streams go), ``linger_s`` after the last sample."""
+        if self.linger_s > 0 and self._events is not None and any(self.samples.values()):
+            time.sleep(self.linger_s)
         self._map = self._force = self._frames = self._events = None
         self._info = None

@@ -272,16 +272,19 @@ class StatusLine(QtWidgets.QLabel):
         self.alarm = False
 
     def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
-                    render_fps: float, latency_ms: float, audio: str, publishing: bool = False) -> None:
+                    render_fps: float, latency_ms: float, audio: str, publishing: bool = False,
+                    alarm: str | None = None) -> None:
+        """``alarm``: one line why nothing arrives (a source that never delivered), shown in red."""
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
         if publishing:
             audio += "  |  publishing on LSL (no authentication)"
-        text = (f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
+        what = f"{state.value}: {alarm}" if alarm else state.value
+        text = (f"{label}  |  {what}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                 f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
                 f"reconnects {stats.reconnects}  |  {audio}")
         if text != self.text():
             self.setText(text)
-        alarm = state in (SourceState.STALLED, SourceState.DISCONNECTED)
+        alarm = bool(alarm) or state in (SourceState.STALLED, SourceState.DISCONNECTED)
         if alarm != self.alarm:
             self.alarm = alarm
             self.setStyleSheet("QLabel { background: #c0392b; color: white; font-weight: bold; padding: 2px; }"

@@ -32,12 +32,33 @@ def choose_platform(headless: bool) -> str:
     return plat or "default"
 
 
-def make_settings():
+def make_settings(read_only: bool = False):
+    """The user's settings (or ``$PALPATE_SETTINGS``); ``read_only``: read them, never write them."""
     from PySide6 import QtCore
     path = os.environ.get(SETTINGS_ENV)
     if path:
-        return QtCore.QSettings(str(Path(path)), QtCore.QSettings.Format.IniFormat)
-    return QtCore.QSettings("Palpate", "palpate")
+        store = QtCore.QSettings(str(Path(path)), QtCore.QSettings.Format.IniFormat)
+    else:
+        store = QtCore.QSettings("Palpate", "palpate")
+    return ReadOnlySettings(store) if read_only else store
+
+
+class ReadOnlySettings:
+    """Settings read from a store, changed in memory only: a headless command (``screenshot``)
+    shows what it was asked to without changing what the window opens with next time."""
+
+    def __init__(self, store) -> None:
+        self._store = store
+        self._changed: dict = {}
+
+    def value(self, key: str, default=None):
+        return self._changed[key] if key in self._changed else self._store.value(key, default)
+
+    def setValue(self, key: str, value) -> None:  # noqa: N802 - QSettings' name
+        self._changed[key] = value
+
+    def sync(self) -> None:
+        """Nothing is written."""
 
 
 def application():
@@ -51,12 +72,12 @@ def application():
 
 
 def build_window(source: str | None, mode: str | None, audio: bool = True,
-                 audio_off_reason: str = "--no-audio", **files):
+                 audio_off_reason: str = "--no-audio", read_only_settings: bool = False, **files):
     """The window; ``files``: Backend's ``device_file`` and ``calibration`` (None: the shipped ones)."""
     from app.backend import Backend
     from app.window import MainWindow
-    return MainWindow(Backend(**files), make_settings(), mode=mode, source_spec=source, audio=audio,
-                      audio_off_reason=audio_off_reason)
+    return MainWindow(Backend(**files), make_settings(read_only_settings), mode=mode, source_spec=source,
+                      audio=audio, audio_off_reason=audio_off_reason)
 
 
 def run_gui(source: str | None, mode: str | None, audio: bool, **files) -> int:
@@ -68,7 +89,8 @@ def run_gui(source: str | None, mode: str | None, audio: bool, **files) -> int:
         win.shutdown()
         raise ValueError(err)
     import signal
-    signal.signal(signal.SIGINT, lambda *_: app.quit())  # Ctrl-C closes the window cleanly
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # close the window cleanly: a log closes
+        signal.signal(sig, lambda *_: app.quit())
     win.show()
     rc = app.exec()
     win.shutdown()
@@ -84,7 +106,7 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
     platform = choose_platform(headless=True)
     app = application()
     win = build_window(source, mode, audio=False, audio_off_reason="a screenshot plays no sound",
-                       **files)
+                       read_only_settings=True, **files)
     if win.last_error:
         err = win.last_error
         win.shutdown()

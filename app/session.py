@@ -1,9 +1,15 @@
-"""The window's model: one source, its pipeline, bounded history, and what to draw.
+"""One source, its pipeline, its recording and its LSL outlets: the loop every front end runs.
 
-Qt-free (3D Slicer's Logic): the GUI thread calls ``poll()`` once per tick; it
-drains the source, hands the block to the pipeline and keeps the newest
-``TactileMap``. The pipeline computes; this only routes and remembers, with
-history bounded by a time window.
+Qt-free (3D Slicer's Logic). The window calls ``poll()`` once per GUI tick;
+``record`` and ``stream`` run the same ``Session`` headless (``app.headless``).
+A poll drains the source, hands every block to the recording (if any), then to
+the pipeline, keeps the newest ``TactileMap`` and hands the frames and maps to
+the publisher (if any); the source's state changes and STATUS packets, the
+pipeline's alert edges, markers and setting changes reach the recording from
+here and nowhere else. ``stop()`` stops the source first and runs what it had
+delivered through the same path, so a log ends with the last frame that arrived.
+The pipeline computes; this only routes and remembers, with history bounded by
+a time window.
 """
 
 from __future__ import annotations
@@ -11,12 +17,12 @@ from __future__ import annotations
 import collections
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
+from app.history import History, Rates
 from devices.types import (
     DeviceInfo,
     FrameBlock,
@@ -37,26 +43,28 @@ class PipelineLike(Protocol):
 
     def process(self, block: FrameBlock) -> list[TactileMap]: ...
 
-    def set_source_state(self, state: SourceState, t_s: float) -> TactileMap | None: ...
+    def set_source_state(self, state: SourceState, t_s: float, reason: str = "") -> TactileMap | None: ...
 
     def set_overforce_threshold(self, on_n: float) -> None: ...
 
 
 class RecorderLike(Protocol):
-    """What the session hands a recording: blocks, markers, alert edges (``backend.RecorderLink``)."""
+    """What the session hands a recording (``app.recording.SessionRecording``)."""
 
     path: Path
     library_warning: str | None  # after stop: why the saved log is not in the library, if it is not
 
     def write(self, block: FrameBlock) -> None: ...
 
-    def marker(self, text: str) -> None: ...
+    def marker(self, text: str, **data) -> None: ...
 
     def alert(self, alert: Alert) -> None: ...
 
+    def setting(self, key: str, value, text: str) -> None: ...
+
     def source_log(self, changes: list[StateChange], statuses: list[StatusMessage]) -> None: ...
 
-    def stop(self) -> object: ...
+    def stop(self, reason: str = "stopped") -> object: ...
 
 
 class PublisherLike(Protocol):
@@ -64,7 +72,9 @@ class PublisherLike(Protocol):
 
     def publish(self, block: FrameBlock | None, maps: list[TactileMap], map_rate_hz: float) -> None: ...
 
-    def marker(self, text: str) -> None: ...
+    def marker(self, text: str, **data) -> None: ...
+
+    def event(self, payload: dict) -> None: ...
 
     def select(self, taxel: tuple[int, int] | None) -> None: ...
 
@@ -72,73 +82,22 @@ class PublisherLike(Protocol):
 
 
 PipelineFactory = Callable[[DeviceInfo], PipelineLike]
-
-
-class History:
-    """Ring buffer of (time, grasp force, force-ratio map) bounded by a time window."""
-
-    def __init__(self, window_s: float = 10.0, capacity: int = 4096) -> None:
-        if not window_s > 0:
-            raise ValueError(f"history window_s must be positive, got {window_s!r}")
-        self.window_s = float(window_s)
-        self.capacity = int(capacity)
-        self._time = np.full(self.capacity, np.nan)
-        self._force = np.full(self.capacity, np.nan)
-        self._ratio: np.ndarray | None = None
-        self._n = 0
-        self._head = 0
-
-    def clear(self) -> None:
-        self._n = 0
-        self._head = 0
-        self._ratio = None
-
-    def append(self, maps: list[TactileMap]) -> None:
-        if not maps:
-            return
-        shape = maps[0].force_ratio.shape
-        if self._ratio is None or self._ratio.shape[1:] != shape:
-            self._ratio = np.full((self.capacity, *shape), np.nan, dtype=np.float32)
-            self._n = self._head = 0
-        for m in maps[-self.capacity:]:
-            i = self._head
-            self._time[i] = m.t_s
-            self._force[i] = m.grasp_force_n if m.live else np.nan
-            self._ratio[i] = m.force_ratio if m.live else np.nan
-            self._head = (i + 1) % self.capacity
-            self._n = min(self._n + 1, self.capacity)
-
-    def series(self, taxel: tuple[int, int] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(time_s, grasp_force_n, ratio of ``taxel``) within the window, oldest first."""
-        if self._n == 0 or self._ratio is None:
-            empty = np.empty(0)
-            return empty, empty, empty
-        order = (np.arange(self._n) + (self._head - self._n)) % self.capacity
-        t = self._time[order]
-        keep = t >= t[-1] - self.window_s
-        order = order[keep]
-        ratio = (self._ratio[order, taxel[0], taxel[1]].astype(float) if taxel is not None
-                 else np.full(order.size, np.nan))
-        return self._time[order], self._force[order], ratio
-
-
-@dataclass
-class Rates:
-    """Frame rate of the source, GUI render rate and arrival-to-pixels latency."""
-
-    source_fps: float = 0.0
-    render_fps: float = 0.0
-    latency_ms: float = float("nan")
-    latencies_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=2000))
+NO_FRAMES_ALARM_S = 10.0  # a source that has delivered nothing for this long is an alarm, not "connecting"
 
 
 class Session:
-    """Routes one source through its pipeline for the window."""
+    """Routes one source through its pipeline, its recording and its outlets (module docstring).
+
+    ``files`` (``sim.pipeline_files.PipelineFiles``) are the device file and calibration
+    ``make_pipeline`` reads with: what a recording of this session embeds.
+    """
 
     def __init__(self, source: FrameSource, make_pipeline: PipelineFactory, *,
-                 history_s: float = 10.0, label: str = "") -> None:
+                 history_s: float = 10.0, label: str = "", files=None,
+                 no_frames_alarm_s: float = NO_FRAMES_ALARM_S) -> None:
         self.source = source
         self.label = label
+        self.files = files
         self._make_pipeline = make_pipeline
         self.pipeline: PipelineLike | None = None
         self._pipeline_info: DeviceInfo | None = None
@@ -158,21 +117,45 @@ class Session:
         self._rate_frames = 0
         self._renders = 0
         self._started = False
-        self.error: str = ""
+        self._started_at_s = 0.0
+        self.error: str = ""  # one line for the person (a recording or publication that stopped)
+        self.pipeline_error: str | None = None  # the pipeline refused the device (frames still recorded)
+        self.state_reason = ""  # the reason of the source's newest state change
+        self.frames_read = 0  # frames handed on (to the recording, the pipeline and the outlets)
+        self.first_frame_at_s: float | None = None  # monotonic time the first frame was read
+        self.no_frames_alarm_s = float(no_frames_alarm_s)
+        self.last_recording = None  # the result of the newest recording stopped (its log's fate)
+        self.until_s: float | None = None  # frames that arrive after this host time are not read
+        self.frames_after_end = 0  # frames the source delivered after ``until_s`` (not recorded)
+        self.alerts_raised = 0  # alert edges the pipeline made, raised and cleared
+        self.alerts_cleared = 0
 
     # life
     def start(self) -> None:
         if not self._started:
+            self._started_at_s = time.monotonic()
             self.source.start()
             self._started = True
 
-    def stop(self) -> None:
-        if self.recorder is not None:
-            self.stop_recording()
-        self.stop_publishing()
+    def stop(self, reason: str = "stopped") -> None:
+        """Stop the source, run what it had delivered through the pipeline, the log and the outlets,
+        then close the recording (``reason`` in its summary) and the outlets. Idempotent."""
         if self._started:
             self.source.stop()
             self._started = False
+            self._drain()
+        if self.recorder is not None:
+            self.stop_recording(reason)
+        self.stop_publishing()
+
+    def _drain(self) -> None:
+        """Read what the stopped source still holds (and its last state changes) through the same path."""
+        self._log_source()
+        read = -1
+        while self.frames_read != read:
+            read = self.frames_read
+            self._read(0.0)
+        self._log_source()
 
     @property
     def running(self) -> bool:
@@ -194,6 +177,18 @@ class Session:
     def live(self) -> bool:
         return (self._state.is_live and self.latest is not None and self.latest.live)
 
+    @property
+    def no_frames_alarm(self) -> str | None:
+        """One line when the source has delivered nothing for ``no_frames_alarm_s`` since it started
+        (a stream that does not exist, a port with no device on it), naming what it waits for."""
+        if not self._started or self.first_frame_at_s is not None:
+            return None
+        waited = time.monotonic() - self._started_at_s
+        if waited < self.no_frames_alarm_s:
+            return None
+        why = f": {self.state_reason}" if self.state_reason else ""
+        return f"no frames in {waited:.0f} s ({self._state.value}{why})"
+
     # the tick
     def poll(self, timeout: float = 0.0) -> bool:
         """Drain the source once; True when there is something new to draw (a map or a state).
@@ -201,6 +196,8 @@ class Session:
         ``timeout``: how long to wait for frames (0 for the window's tick; a
         headless loop waits so that it wakes when frames arrive).
         """
+        if self._started:
+            self._log_source()  # first: the reason of a state change is known when it is told
         state = self.source.state
         changed = False
         if state is SourceState.STOPPED and state is not self._state and self._started:
@@ -221,9 +218,6 @@ class Session:
             self._lost_reported_s = now
         if not self._started:
             return changed
-        changes, statuses = self.source.state_changes(), self.source.status_messages()
-        if self.recorder is not None and (changes or statuses):
-            self.recorder.source_log(changes, statuses)  # a recorded outage replays as one
         changed = self._read(timeout) or changed
         now = time.monotonic()
         if now - self._rate_t0 >= 1.0:
@@ -235,15 +229,36 @@ class Session:
             self._rate_t0 = now
         return changed
 
+    def _log_source(self) -> None:
+        """The source's state changes and STATUS packets since the last call: into the log."""
+        changes, statuses = self.source.state_changes(), self.source.status_messages()
+        if changes:
+            self.state_reason = changes[-1].reason
+        if self.recorder is not None and (changes or statuses):
+            self.recorder.source_log(changes, statuses)  # a recorded outage replays as one
+
     def _read(self, timeout: float) -> bool:
-        """Read what the source queued and run it through the pipeline; True on a new map."""
+        """Read what the source queued: into the log, through the pipeline, to the outlets; True on
+        a new map."""
         block = self.source.read(timeout)
         if block is None or not len(block):
             return False
-        self._ensure_pipeline(block.info)
+        if self.until_s is not None and block.host_time_s[-1] >= self.until_s:
+            keep = int(np.searchsorted(block.host_time_s, self.until_s, side="left"))
+            self.frames_after_end += len(block) - keep
+            if keep == 0:
+                return False
+            block = block.slice(0, keep)
+        if self.first_frame_at_s is None:
+            self.first_frame_at_s = float(block.host_time_s[0])  # its arrival
+        self.frames_read += len(block)
+        self._rate_frames += len(block)
         if self.recorder is not None:
             self._record(block)
-        self._rate_frames += len(block)
+        if not self._ensure_pipeline(block.info):
+            if self.publisher is not None:  # the frames still go out; there are no maps
+                self._publish(block, [])
+            return False
         if self._take(self.pipeline.process(block), block):
             # a new map to draw: its newest frame arrived at this host time
             self._last_arrival_s = float(block.host_time_s[-1])
@@ -260,15 +275,23 @@ class Session:
             self.rates.latencies_ms.append(lat)
             self._last_arrival_s = None
 
-    def _ensure_pipeline(self, info: DeviceInfo) -> None:
+    def _ensure_pipeline(self, info: DeviceInfo) -> bool:
+        """A pipeline for ``info``; False (``pipeline_error`` says why) if it refuses that device."""
         if self.pipeline is None or info != self._pipeline_info:
-            self.pipeline = self._make_pipeline(info)
             self._pipeline_info = info
+            try:
+                self.pipeline = self._make_pipeline(info)
+            except ValueError as exc:  # e.g. a device the device file does not describe
+                self.pipeline = None
+                self.pipeline_error = " ".join(str(exc).split())
+                return False
+            self.pipeline_error = None
             self.history.clear()
             if self.selected is not None and not (
                     self.selected[0] < info.rows and self.selected[1] < info.cols):
                 self.selected = None
             self._take_state(self._state)
+        return self.pipeline is not None
 
     def _t_s_now(self) -> float:
         """The maps' clock now (s from the stream's first frame), extrapolated from the newest live map."""
@@ -279,7 +302,7 @@ class Session:
 
     def _take_state(self, state: SourceState) -> None:
         """Tell the pipeline the source's state at the maps' time now (t_s); keep its "no data" map."""
-        m = self.pipeline.set_source_state(state, self._t_s_now())
+        m = self.pipeline.set_source_state(state, self._t_s_now(), self.state_reason)
         if m is not None:
             self._take([m])
 
@@ -294,6 +317,10 @@ class Session:
             self.pending_cues.extend(m.cues)
             for edge in m.edges:  # every raised and cleared edge, as the pipeline made it
                 self.alert_log.append(edge)
+                if edge.active:
+                    self.alerts_raised += 1
+                else:
+                    self.alerts_cleared += 1
                 if self.recorder is not None:
                     self.recorder.alert(edge)
         self.latest = maps[-1]
@@ -326,19 +353,29 @@ class Session:
             raise ValueError("already recording: stop the current recording first")
         self.recorder = recorder
 
-    def stop_recording(self):
+    def stop_recording(self, reason: str = "stopped"):
+        """Close the recording (what it holds is safe, then indexed); returns it (None if none)."""
         rec, self.recorder = self.recorder, None
         if rec is not None:
-            rec.stop()
+            self.last_recording = rec.stop(reason)
         return rec
 
-    def add_marker(self, text: str) -> None:
+    def add_marker(self, text: str, **data) -> None:
+        """A marker in the log and on the events stream (``t_s``: at that time from the first frame)."""
         if self.recorder is None and self.publisher is None:
             raise ValueError("not recording: start a recording before adding a marker")
         if self.recorder is not None:
-            self.recorder.marker(text or "marker")
+            self.recorder.marker(text or "marker", **data)
         if self.publisher is not None:
-            self.publisher.marker(text or "marker")
+            self.publisher.marker(text or "marker", **data)
+
+    def note_setting(self, key: str, value, text: str) -> None:
+        """A setting that changes what the maps mean from now (e.g. the overforce threshold): an
+        event in the log and on the events stream."""
+        if self.recorder is not None:
+            self.recorder.setting(key, value, text)
+        if self.publisher is not None:
+            self.publisher.event({"kind": "setting", "key": key, "value": value, "text": text})
 
     # publishing on LSL (the publisher is made by the caller: app.lsl_publish.LslPublisher)
     def start_publishing(self, publisher: PublisherLike) -> None:
@@ -354,7 +391,7 @@ class Session:
 
     def _publish(self, block: FrameBlock | None, maps: list[TactileMap]) -> None:
         info = block.info if block is not None else maps[0].info
-        rate = info.sample_rate_hz / self.pipeline.hop_frames
+        rate = info.sample_rate_hz / (self.pipeline.hop_frames if self.pipeline is not None else 1)
         try:
             self.publisher.publish(block, maps, rate)
         except (OSError, RuntimeError, ValueError) as exc:
@@ -364,6 +401,6 @@ class Session:
     def _record(self, block: FrameBlock) -> None:
         try:
             self.recorder.write(block)
-        except OSError as exc:
+        except OSError as exc:  # a full disk: what was flushed is kept, closed and indexed as it is
             self.error = f"recording stopped: {exc}"
-            self.recorder = None
+            self.stop_recording("error")

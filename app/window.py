@@ -58,6 +58,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.last_error = ""
         self.cues_heard: list[str] = []  # sounds of the cues played lately, newest last (status and tests)
         self._closing = False
+        self._no_frames_alarm: str | None = None  # shown in the view while the source delivers nothing
         self._synth = backend.make_synth()
         self._last_audio_t = time.monotonic()
         self.audio = AudioOutput()
@@ -240,20 +241,20 @@ class MainWindow(QtWidgets.QMainWindow):
             try:
                 changed = s.poll()
             except (ValueError, OSError, ConnectionError) as exc:
-                # e.g. a device the device file does not describe: say so once, stop the source
-                text = " ".join(str(exc).split()) or type(exc).__name__
-                self.last_error = text
-                self.statusBar().showMessage(f"error: {text}", 15000)
-                self.logic.detach()
-                self.view.show_map(None, "no data: source stopped (see the status bar)")
-                self._update_panels(True)
-                self.view.render()
+                self._source_failed(" ".join(str(exc).split()) or type(exc).__name__)
                 return
-            if changed:
+            if s.pipeline_error:  # e.g. a device the device file does not describe
+                self._source_failed(s.pipeline_error)
+                return
+            alarm = s.no_frames_alarm  # a source that never delivers is an alarm, not "connecting"
+            if changed or alarm != self._no_frames_alarm:
+                self._no_frames_alarm = alarm
                 if s.live:
                     self.view.show_map(s.latest)
                 else:
-                    self.view.show_map(None, NO_DATA_REASONS.get(s.state, "no data"))
+                    self.view.show_map(None, f"no data: {alarm}" if alarm
+                                       else NO_DATA_REASONS.get(s.state, "no data"))
+                changed = True
             if s.error:
                 self.statusBar().showMessage(s.error, 10000)
                 s.error = ""
@@ -262,6 +263,15 @@ class MainWindow(QtWidgets.QMainWindow):
         # a map that looks as the one on screen needs no render: it is shown as it stands
         if (self.view.render() or self.view.up_to_date) and s is not None and changed:
             s.note_rendered()
+
+    def _source_failed(self, text: str) -> None:
+        """Say why once, stop the source (its recording closes), show no data."""
+        self.last_error = text
+        self.statusBar().showMessage(f"error: {text}", 15000)
+        self.logic.detach()
+        self.view.show_map(None, "no data: source stopped (see the status bar)")
+        self._update_panels(True)
+        self.view.render()
 
     def _play_audio(self, s: Session) -> None:
         now = time.monotonic()
@@ -295,7 +305,8 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.plot.set_series(t, f, r, self.gauge.threshold_n)
                 self.alerts.show_alerts(s.active_alerts, s.alert_log)
             self.status.show_status(s.label, s.state, s.stats, s.rates.source_fps, s.rates.render_fps,
-                                    s.rates.latency_ms, self.audio.status(), s.publisher is not None)
+                                    s.rates.latency_ms, self.audio.status(), s.publisher is not None,
+                                    alarm=s.no_frames_alarm)
         else:
             self.status.show_status("no source", SourceState.STOPPED, SourceStats(), 0.0, 0.0,
                                     math.nan, self.audio.status())

@@ -45,7 +45,7 @@ class WindowLogic:
     def attach(self, opened: Opened) -> None:
         self.detach()
         self.opened = opened
-        self.session = Session(opened.source, self._make_pipeline, label=opened.label)
+        self.session = Session(opened.source, self._make_pipeline, label=opened.label, files=opened.files)
         self.session.start()
         self._set_publishing(self.parameters["publish_lsl"])
         for fn in self._attach_listeners:
@@ -68,8 +68,12 @@ class WindowLogic:
         return pipeline
 
     def _set_overforce_threshold(self, threshold_n: float) -> None:
-        if self.session is not None and self.session.pipeline is not None:
-            self.session.pipeline.set_overforce_threshold(threshold_n)
+        s = self.session
+        if s is not None and s.pipeline is not None:
+            s.pipeline.set_overforce_threshold(threshold_n)
+            # what the alerts after it mean: in the log and on LSL
+            s.note_setting("overforce_threshold_n", float(threshold_n),
+                           f"overforce threshold set to {threshold_n:g} N")
 
     def _set_publishing(self, on: bool) -> None:
         """Publish the open source's maps, force and events on LSL (docs/lsl.md), or stop."""
@@ -77,7 +81,7 @@ class WindowLogic:
         if s is None or on == (s.publisher is not None):
             return
         if on:
-            s.start_publishing(self.backend.make_publisher(s.label))
+            s.start_publishing(self.backend.make_publisher(s))
         else:
             s.stop_publishing()
 

@@ -124,7 +124,7 @@ def bench_write(tmp: Path) -> None:
 def bench_realtime(tmp: Path, seconds: float = 3.0) -> None:
     """The Recorder recording a paced 1 kHz source for real, against the source alone."""
     from devices.log import Recorder
-    from tests.recording_util import PacedSource
+    from tests.recording_util import PacedSource, pump
 
     def run(record: bool) -> float:
         src = PacedSource(_info())
@@ -132,7 +132,8 @@ def bench_realtime(tmp: Path, seconds: float = 3.0) -> None:
         rec = Recorder(tmp / "rt.mcap") if record else None
         c0 = time.process_time()
         if rec is not None:
-            rec.start(src)
+            rec.start(src.info)
+            pump(src, rec)  # the reading thread hands the recorder each block, as a session does
             time.sleep(seconds)
             result = rec.stop()
             assert result.error is None
@@ -144,7 +145,7 @@ def bench_realtime(tmp: Path, seconds: float = 3.0) -> None:
 
     alone = run(False)
     recorded = run(True)
-    print(f"Recorder real time 1 kHz 16x8 (pull mode, incl. the source): "
+    print(f"Recorder real time 1 kHz 16x8 (incl. reading the source): "
           f"{recorded * 100:.1f} % of a core (ratio {recorded / max(alone, 1e-12):.2f} "
           f"vs reading the source without recording: {alone * 100:.1f} %)")
     (tmp / "rt.mcap").unlink(missing_ok=True)

@@ -12,9 +12,6 @@ is cut, and replay delivers the recorded frames unchanged.
 from __future__ import annotations
 
 import copy
-import os
-import tempfile
-import tomllib
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -22,15 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from devices.errors import FileFormatError, InvalidValueError
-from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording, open_recording
+from devices.errors import InvalidValueError
+from devices.log import Recording, open_recording
 from devices.log.format import GapCounter
 from devices.types import FrameBlock
-from feedback.calibration import load_calibration
-from feedback.device_config import load_device_config, parse_device_config
 from feedback.equilibration import Equilibration, film_time_constants
-from feedback.pipeline import SATURATED_COUNT, Pipeline
+from feedback.pipeline import SATURATED_COUNT
 from feedback.types import NO_CLASS, Flag, TactileMap
+from sim.pipeline_files import PipelineFiles
 
 
 def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None = None):
@@ -40,55 +36,8 @@ def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None
     with a new calibration). ``sources`` says where the device file and the
     calibration came from (``"embedded"``, ``"default"``, or the given name).
     """
-    assert rec.info is not None
-    dev_att = rec.attachments.get(DEVICE_ATTACHMENT)
-    where = f"{rec.path} (embedded {DEVICE_ATTACHMENT})"
-    if dev_att is not None:
-        try:
-            device = parse_device_config(tomllib.loads(dev_att.data.decode("utf-8")), where)
-        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise FileFormatError(f"{where}: not a TOML device file ({exc})") from None
-        device_source = "embedded"
-    else:
-        device = load_device_config()
-        device_source = "default"
-    if (device.rows, device.cols) != (rec.info.rows, rec.info.cols) or \
-            device.sample_rate_hz != rec.info.sample_rate_hz:
-        if dev_att is not None:
-            raise FileFormatError(
-                f"{where}: describes a {device.rows}x{device.cols} array at {device.sample_rate_hz:g} Hz "
-                f"but the frames are {rec.info.rows}x{rec.info.cols} at {rec.info.sample_rate_hz:g} Hz")
-        raise FileFormatError(
-            f"{rec.path}: has no device file and the shipped default is {device.rows}x{device.cols} "
-            f"at {device.sample_rate_hz:g} Hz, not {rec.info.rows}x{rec.info.cols} at "
-            f"{rec.info.sample_rate_hz:g} Hz")
-    cal_att = rec.attachments.get(CALIBRATION_ATTACHMENT)
-    if calibration is not None:
-        curve = calibration_from_bytes(calibration[1], calibration[0])
-        cal_source = calibration[0]
-    elif cal_att is not None:
-        curve = calibration_from_bytes(cal_att.data, f"{rec.path} (embedded {CALIBRATION_ATTACHMENT})")
-        cal_source = "embedded"
-    else:
-        curve = load_calibration()
-        cal_source = "default"
-    return Pipeline(device=device, curve=curve), {"device_file": device_source,
-                                                  "calibration": cal_source}
-
-
-def calibration_from_bytes(data: bytes, where: str):
-    """A ``CalibratedCurve`` from a calibration file's bytes; errors name ``where``."""
-    # load_calibration reads a path: hand it the bytes through a private temp file
-    fd, tmp = tempfile.mkstemp(suffix=".toml", prefix="palpate-cal-")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        try:
-            return load_calibration(tmp)
-        except (ValueError, OSError) as exc:
-            raise FileFormatError(str(exc).replace(tmp, where)) from None
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    files = PipelineFiles.of_log(rec, calibration)
+    return files.pipeline(), files.sources
 
 
 class LogAnalysis:

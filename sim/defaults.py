@@ -24,7 +24,11 @@ def device_config(path: str | None = None):
 
 def device(path: str | Path | None = None, noise_counts_rms=None):
     """(DeviceInfo, FilmModel) of the shipped (or given) device file."""
-    config = device_config(None if path is None else str(path))
+    return simulated_device(device_config(None if path is None else str(path)), noise_counts_rms)
+
+
+def simulated_device(config, noise_counts_rms=None):
+    """(DeviceInfo, FilmModel) of a loaded device file (``feedback.device_config.DeviceConfig``)."""
     return config.info, FilmModel.from_device(config, noise_counts_rms or DEFAULT_NOISE_COUNTS_RMS)
 
 

@@ -1,6 +1,8 @@
 """Shared test options: hardware tests are opt-in behind --device-port; a private data directory."""
 
 import os
+import subprocess
+import uuid
 from pathlib import Path
 
 import pytest
@@ -44,3 +46,21 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "device" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture
+def stream_name(request) -> str:
+    """A stream name no other test run on this machine uses (LSL sees every process here)."""
+    base = "".join(ch if ch.isalnum() else "-" for ch in request.node.name[:40])
+    return f"{base}-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def stop_procs():
+    """Processes a test started; ended (by their own handle) when it finishes."""
+    procs: list[subprocess.Popen] = []
+    yield procs
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait(10)

@@ -28,6 +28,21 @@ def synthetic_block(n: int, info: DeviceInfo = INFO, seed: int = 0, first: int =
     return FrameBlock(info, counts, (seq % 2**32).astype(np.uint32), dev, host)
 
 
+def pump(source, recorder) -> threading.Thread:
+    """Hand ``recorder`` (started) every block ``source`` (started) delivers, on a daemon thread, until
+    the recorder stops: what a session does, without the pipeline."""
+
+    def run() -> None:
+        while recorder.running:
+            block = source.read(0.02)
+            if block is not None and len(block):
+                recorder.submit(block)
+
+    thread = threading.Thread(target=run, name="pump", daemon=True)
+    thread.start()
+    return thread
+
+
 def write_log(path, block: FrameBlock, chop: int = 37, **kw) -> None:
     """Write ``block`` as a log, handed over in pieces of ``chop`` frames."""
     with LogWriter(path, block.info, source="test", **kw) as w:

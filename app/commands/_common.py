@@ -93,14 +93,17 @@ def sigterm_as_interrupt() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def stop_on_signal() -> Iterator[threading.Event]:
-    """Within the block, the first Ctrl-C or SIGTERM sets the yielded event instead of raising.
+def stop_on_signal(*, second_raises: bool = True,
+                   signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[threading.Event]:
+    """Within the block, Ctrl-C or SIGTERM sets the yielded event instead of raising.
 
     For loops that write a file: they stop between two writes, never inside one
     (a KeyboardInterrupt raised mid-write can leave a half record before the
-    footer). A second signal raises KeyboardInterrupt, so a stuck loop can still
-    be broken. Off the main thread (no signal handlers there) the event is only
-    set by the caller.
+    footer). With ``second_raises`` a second signal raises KeyboardInterrupt, so
+    a stuck loop can still be broken; without it every signal only sets the event,
+    so the clean-up inside the block (closing a log) cannot be cut short by a
+    second SIGTERM. Off the main thread (no signal handlers there) the event is
+    only set by the caller.
     """
     stop = threading.Event()
     if threading.current_thread() is not threading.main_thread():
@@ -108,13 +111,23 @@ def stop_on_signal() -> Iterator[threading.Event]:
         return
 
     def on_signal(signum, frame):  # noqa: ARG001 - signal API
-        if stop.is_set():
+        if stop.is_set() and second_raises:
             raise KeyboardInterrupt
         stop.set()
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, on_signal) for sig in signals}
     try:
         yield stop
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+# what ends a command that writes a log: Ctrl-C, a kill, and the terminal closing
+LOG_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def stop_writing_on_signal() -> contextlib.AbstractContextManager[threading.Event]:
+    """``stop_on_signal`` for a command that writes a log: every signal only asks it to stop, so a
+    second SIGTERM 50 ms after the first, or the terminal closing, still leaves the log closed."""
+    return stop_on_signal(second_raises=False, signals=LOG_SIGNALS)

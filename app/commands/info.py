@@ -28,11 +28,15 @@ def register(sub) -> None:
 
 def describe(rec) -> dict[str, Any]:
     """The facts ``palpate info --json`` prints (docs/cli.md)."""
+    import hashlib
+
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
 
     check = rec.integrity()
     info = rec.info
     cal = rec.attachments.get(CALIBRATION_ATTACHMENT)
+    dev = rec.attachments.get(DEVICE_ATTACHMENT)
+    origin = rec.files_meta  # where the writer says the embedded files came from (absent before it did)
     repaired = _repaired(rec.repair_meta)
     lost = check.lost_frames + (repaired["lost_frames"] if repaired else 0)
     events = rec.events
@@ -69,10 +73,13 @@ def describe(rec) -> dict[str, Any]:
             "sample_rate_hz": info.sample_rate_hz,
             "volts_per_count": list(info.volts_per_count),
             "pitch_mm": info.pitch_mm,
-            "device_file": DEVICE_ATTACHMENT in rec.attachments,
+            "device_file": dev is not None,
+            "device_file_origin": origin.get(DEVICE_ATTACHMENT) if dev is not None else None,
+            "device_file_sha256": hashlib.sha256(dev.data).hexdigest() if dev is not None else None,
         },
         "calibration": None if cal is None else {
             "name": CALIBRATION_ATTACHMENT, "media_type": cal.media_type, "bytes": len(cal.data),
+            "origin": origin.get(CALIBRATION_ATTACHMENT), "sha256": hashlib.sha256(cal.data).hexdigest(),
         },
         "gaps": [g.as_dict() for g in rec.gaps],
         "gap_count": rec.gap_count,
@@ -137,6 +144,12 @@ def status_text(d: dict[str, Any]) -> str:
     return "DAMAGED: complete but not intact"
 
 
+def _provenance(origin: str | None, sha256: str) -> str:
+    """Where an embedded file came from, and its hash (what tells two files apart)."""
+    where = f"from {origin}" if origin else "origin not recorded (an older log)"
+    return f"{where}, sha256 {sha256[:16]}"
+
+
 def run(args) -> int:
     from app.commands._logtools import open_log
 
@@ -155,10 +168,13 @@ def run(args) -> int:
           + ("; each with its LSL time stamp" if d["lsl_times"] else ""))
     print(f"  device    {dev['device_id'] or '?'}: {dev['rows']} x {dev['cols']} taxels, "
           f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, "
-          f"volts/count {dev['volts_per_count'][0]:g} / {dev['volts_per_count'][1]:g}, "
-          f"device file {'embedded' if dev['device_file'] else 'absent'}")
+          f"volts/count {dev['volts_per_count'][0]:g} / {dev['volts_per_count'][1]:g}")
+    file_text = (f"embedded, {_provenance(dev['device_file_origin'], dev['device_file_sha256'])}"
+                 if dev["device_file"] else "absent (analyze uses the shipped one)")
+    print(f"  device file {file_text}")
     cal = d["calibration"]
-    cal_text = f"embedded ({cal['bytes']} bytes)" if cal else "absent"
+    cal_text = (f"embedded ({cal['bytes']} bytes), {_provenance(cal['origin'], cal['sha256'])}" if cal
+                else "absent (analyze uses the shipped one)")
     print(f"  calibration {cal_text}")
     print(f"  gaps      {d['gap_count']} ({d['missing_frames']} frames missing); corrupt packets "
           f"{d['corrupt']}, dropped {d['dropped']}, reconnects {d['reconnects']}, "

@@ -104,7 +104,7 @@ def run(args) -> int:
     if args.calibration is not None:
         from pathlib import Path
 
-        from sim.analysis import calibration_from_bytes
+        from sim.pipeline_files import calibration_from_bytes
 
         cal = Path(args.calibration)
         try:

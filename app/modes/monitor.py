@@ -39,6 +39,8 @@ class MonitorLogic:
         if on:
             if s is None:
                 raise InvalidValueError("nothing to record: connect to a port first")
+            if s.info is None:
+                raise InvalidValueError("nothing to record yet: the device has not described itself (no HELLO)")
             rec = self.window.backend.make_recorder(s)
             s.start_recording(rec)
             return rec.path

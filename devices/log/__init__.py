@@ -13,6 +13,7 @@ from devices.log.format import (
     CALIBRATION_ATTACHMENT,
     DEVICE_ATTACHMENT,
     EVENTS_TOPIC,
+    FILES_METADATA,
     FRAME_SCHEMA,
     FRAME_SCHEMA_V1,
     FRAMES_TOPIC,
@@ -30,7 +31,7 @@ from devices.log.writer import LogWriter
 from devices.version import software_version
 
 __all__ = [
-    "CALIBRATION_ATTACHMENT", "DEVICE_ATTACHMENT", "EVENTS_TOPIC", "FRAMES_TOPIC", "FRAME_SCHEMA",
+    "CALIBRATION_ATTACHMENT", "DEVICE_ATTACHMENT", "EVENTS_TOPIC", "FILES_METADATA", "FRAMES_TOPIC", "FRAME_SCHEMA",
     "FRAME_SCHEMA_V1",    "Attachment", "Gap", "Integrity", "LogEvent", "LogWriter", "Loss", "Recorder", "Recording",
     "RecordingResult", "decode_frames", "default_recording_path", "encode_frames", "find_gaps",
     "open_recording", "software_version",

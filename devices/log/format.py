@@ -33,6 +33,7 @@ RECORDING_METADATA = "palpate.recording"
 DEVICE_METADATA = "palpate.device"
 SUMMARY_METADATA = "palpate.summary"
 REPAIR_METADATA = "palpate.repair"
+FILES_METADATA = "palpate.files"  # where the embedded device file and calibration came from
 MAX_FRAMES_PER_MESSAGE = 100
 GAP_LIST_LIMIT = 1000
 

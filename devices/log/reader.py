@@ -26,6 +26,7 @@ from devices.log.chunks import ChunkFrames, DamagedChunk, decode_chunk, read_rec
 from devices.log.format import (
     DEVICE_METADATA,
     EVENTS_TOPIC,
+    FILES_METADATA,
     RECORDING_METADATA,
     REPAIR_METADATA,
     SUMMARY_METADATA,
@@ -92,6 +93,7 @@ class Recording:
         self.summary_meta = index.metadata.get(SUMMARY_METADATA, {})
         self.complete = index.closed or bool(self.summary_meta)  # the writer wrote its summary
         self.repair_meta = index.metadata.get(REPAIR_METADATA, {})
+        self.files_meta = index.metadata.get(FILES_METADATA, {})  # where the embedded files came from
         self.attachments: dict[str, Attachment] = index.attachments
         meta = index.metadata.get(DEVICE_METADATA)
         if meta is None:

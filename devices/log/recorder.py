@@ -1,13 +1,10 @@
-"""The recorder: writes a FrameSource's frames and events to a log on its own thread.
+"""The recorder: writes frames and events to a log on its own thread, so the reader never waits on a disk.
 
-Two ways to feed it, so the reader never waits on a disk:
-
-- pull: ``recorder.start(source)`` and the worker itself reads the source and
-  records its state changes and STATUS packets (``palpate record`` does this);
-- push: ``recorder.start(info=...)``, then ``submit(block)``, ``log_state``,
-  ``log_event`` (alert edges too) and ``mark`` from the thread that reads the
-  source (the window does this: it runs the pipeline on what it reads); each
-  call only queues, the worker writes.
+``recorder.start(info=...)`` (or ``start()``: the log opens at the first block),
+then ``submit(block)``, ``log_event`` and ``mark`` from the thread that reads the
+source; each call only queues, the worker writes. What a session's source, pipeline
+and settings become in a log (state changes, STATUS packets, alert edges, markers,
+setting changes) is decided in one place, ``app.recording``; this only writes.
 
 A write error (a full disk, a vanished drive) stops the recorder cleanly: the
 file keeps everything flushed before it (it then opens in recovery mode),
@@ -30,14 +27,7 @@ from typing import Any
 
 from devices.errors import InvalidValueError
 from devices.log.writer import LogWriter, check_flush_interval
-from devices.types import (
-    DeviceInfo,
-    FrameBlock,
-    FrameSource,
-    SourceState,
-    SourceStats,
-    StatusMessage,
-)
+from devices.types import DeviceInfo, FrameBlock, SourceStats
 
 RECORDING_SUFFIX = ".mcap"
 
@@ -84,16 +74,19 @@ class Recorder:
 
     ``path`` None picks ``default_recording_path(label)`` in the user's data
     directory. ``attachments`` map a name to ``(media_type, bytes)``
-    (``devices.log.DEVICE_ATTACHMENT``, ``CALIBRATION_ATTACHMENT``).
+    (``devices.log.DEVICE_ATTACHMENT``, ``CALIBRATION_ATTACHMENT``); ``metadata`` are
+    extra metadata records (``devices.log.FILES_METADATA``).
     """
 
     def __init__(self, path: str | os.PathLike[str] | None = None, *, label: str = "palpate",
                  source_name: str = "", attachments: Mapping[str, tuple[str, bytes]] | None = None,
+                 metadata: Mapping[str, Mapping[str, str]] | None = None,
                  flush_interval_s: float = 0.1, fsync: bool = True, max_queue_blocks: int = 10000,
                  on_error: Callable[[str], None] | None = None) -> None:
         self.path = Path(path) if path is not None else default_recording_path(label)
         self._source_name = source_name or label
         self._attachments = dict(attachments or {})
+        self._metadata = {k: dict(v) for k, v in (metadata or {}).items()}
         check_flush_interval(flush_interval_s)
         self._flush_interval_s = flush_interval_s
         self._fsync = fsync
@@ -101,7 +94,6 @@ class Recorder:
         self._on_error = on_error
         self._thread: threading.Thread | None = None
         self._writer: LogWriter | None = None
-        self._source: FrameSource | None = None
         self._info: DeviceInfo | None = None
         self._lock = threading.Lock()
         self._error: str | None = None
@@ -116,12 +108,11 @@ class Recorder:
         self._stop_reason = "stopped"
 
     # ---- control (any thread)
-    def start(self, source: FrameSource | None = None, info: DeviceInfo | None = None) -> None:
-        """Start the worker; with ``source`` it reads that (started) source itself."""
+    def start(self, info: DeviceInfo | None = None) -> None:
+        """Start the worker; the log opens now with ``info``, else at the first block."""
         if self._thread is not None:
             raise InvalidValueError(f"recorder for {self.path} was already started")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._source = source
         self._info = info
         self._thread = threading.Thread(target=self._run, name=f"recorder {self.path.name}",
                                         daemon=True)
@@ -152,19 +143,12 @@ class Recorder:
         """A marker with the user's text at the current end of the recording."""
         self.log_event("marker", text)
 
-    def log_state(self, state: SourceState, reason: str = "") -> None:
-        self.log_event("state", reason or state.value, state=state.value)
-
-    def log_status(self, status: StatusMessage) -> None:
-        """A STATUS packet of the device (what pull mode writes for the source it reads)."""
-        self.log_event("status", status.text, **_status_data(status))
-
     def stop(self, timeout: float = 10.0, reason: str = "stopped",
              stats: SourceStats | None = None) -> RecordingResult:
         """Finish the log (summary, index, footer) and join the worker.
 
-        ``stats``: in push mode, the link statistics of the source that was read (corrupt,
-        dropped, reconnects, skipped before HELLO) for the summary; pull mode takes its source's.
+        ``stats``: the link statistics of the source over the recording (corrupt, dropped,
+        reconnects, skipped) for the summary.
         """
         if self._result is not None:
             return self._result
@@ -177,7 +161,14 @@ class Recorder:
             # stops on an empty queue once _stopping is set.
             with contextlib.suppress(queue.Full):
                 self._queue.put_nowait((_STOP, reason))
-            self._thread.join(timeout)
+            # a worker still writing what was queued (a slow disk, a loaded machine) is waited
+            # for while it makes progress: giving up would leave the log without its end
+            idle_s, queued = 0.0, self._queue.qsize()
+            while self._thread.is_alive() and idle_s < timeout:
+                self._thread.join(0.25)
+                now_queued = self._queue.qsize()
+                idle_s = 0.0 if now_queued < queued else idle_s + 0.25
+                queued = now_queued
         with self._lock:
             self._result = RecordingResult(self.path, self._frames, self._duration_s,
                                            self.path.exists() and self._writer is not None,
@@ -207,42 +198,18 @@ class Recorder:
         try:
             if self._info is not None:
                 self._open(self._info)
-            while True:
-                src = self._source
-                if src is not None:
-                    block = src.read(timeout=0.02)
-                    if block is not None and len(block):
-                        self._write(block)
-                    self._record_source_logs(src)
-                    if self._drain(0.0):
-                        break
-                elif self._drain(0.05):
-                    break
+            while not self._drain(0.05):
                 if self._writer is not None:
                     self._writer.maybe_flush()
         except Exception as exc:  # noqa: BLE001 - any failure stops the log cleanly, named
             self._fail(exc)
             return
         try:
-            if self._source is not None:
-                while (block := self._source.read(0.0)) is not None and len(block):
-                    self._write(block)
-                self._record_source_logs(self._source)
-            if self._writer is None and self._source is not None and self._source.info is not None:
-                self._open(self._source.info)
             if self._writer is not None:
-                stats = (self._source.stats if self._source is not None
-                         else self._pushed_stats or SourceStats(self._frames))
-                self._writer.close(stats=stats, reason=self._stop_reason)
+                self._writer.close(stats=self._pushed_stats or SourceStats(self._frames),
+                                   reason=self._stop_reason)
         except Exception as exc:  # noqa: BLE001
             self._fail(exc)
-
-    def _record_source_logs(self, src: FrameSource) -> None:
-        """The state changes and STATUS packets ``src`` logged since the last call, as events."""
-        for change in src.state_changes():
-            self._event("state", change.reason or change.state.value, state=change.state.value)
-        for status in src.status_messages():
-            self._event("status", status.text, **_status_data(status))
 
     def _drain(self, timeout: float) -> bool:
         """Handle queued items; True when told to stop."""
@@ -266,7 +233,7 @@ class Recorder:
     def _open(self, info: DeviceInfo) -> None:
         stream = self._stream_factory(self.path) if self._stream_factory else None
         self._writer = LogWriter(self.path, info, source=self._source_name,
-                                 attachments=self._attachments,
+                                 attachments=self._attachments, metadata=self._metadata,
                                  flush_interval_s=self._flush_interval_s, fsync=self._fsync,
                                  stream=stream)
 
@@ -281,7 +248,7 @@ class Recorder:
 
     def _event(self, kind: str, text: str, **data: Any) -> None:
         if self._writer is None:
-            info = self._info or (self._source.info if self._source is not None else None)
+            info = self._info
             if info is None:  # kept for the log's start; bounded, as a port may flap for hours
                 if len(self._early_events) < MAX_EARLY_EVENTS:
                     self._early_events.append((kind, text, data))
@@ -297,8 +264,7 @@ class Recorder:
         detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         if self._writer is not None and not isinstance(exc, OSError):
             try:  # not a write error (e.g. another device after a reconnect): close it properly
-                self._writer.close(stats=self._source.stats if self._source else None,
-                                   reason=f"error: {detail}")
+                self._writer.close(stats=self._pushed_stats, reason=f"error: {detail}")
                 self._writer.flushed_frames = self._writer.frames
             except Exception:  # noqa: BLE001 - then it stays a recoverable file
                 pass
@@ -317,7 +283,3 @@ class Recorder:
             except Exception:  # noqa: BLE001, S110 - a broken callback must not hide the error
                 pass
 
-
-def _status_data(status: StatusMessage) -> dict[str, int]:
-    """The fields of a ``status`` event, in pull and push mode alike."""
-    return {"code": int(status.code), "device_time_us": int(status.device_time_us)}

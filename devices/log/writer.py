@@ -64,7 +64,8 @@ class LogWriter:
     """Writes one recording. Not thread-safe: one thread (the recorder's worker) owns it.
 
     ``attachments`` maps a name (``device_file``, ``calibration_file``, ...) to
-    ``(media_type, bytes)``. Call ``write_block`` for frames, ``write_event``
+    ``(media_type, bytes)``; ``metadata`` maps a record's name (``palpate.files``) to its
+    string fields, written after the recording's and the device's. Call ``write_block`` for frames, ``write_event``
     for events, ``maybe_flush`` now and then when no frames arrive, and
     ``close(stats)`` at the end. Every OSError (a full disk) propagates;
     what was flushed before it stays readable.
@@ -72,6 +73,7 @@ class LogWriter:
 
     def __init__(self, path: str | os.PathLike[str], info: DeviceInfo, *, source: str = "",
                  attachments: Mapping[str, tuple[str, bytes]] | None = None,
+                 metadata: Mapping[str, Mapping[str, str]] | None = None,
                  flush_interval_s: float = 0.1, fsync: bool = True,
                  compression: str = "zstd", chunk_size: int = 256 * 1024,
                  stream: IO[bytes] | None = None) -> None:
@@ -107,6 +109,8 @@ class LogWriter:
             "events_topic": EVENTS_TOPIC,
         })
         self._writer.add_metadata(DEVICE_METADATA, device_metadata(info))
+        for name, fields in (metadata or {}).items():
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in fields.items()})
         for name, (media_type, data) in (attachments or {}).items():
             self._writer.add_attachment(self.start_unix_ns, self.start_unix_ns, name,
                                         media_type, bytes(data))

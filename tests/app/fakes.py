@@ -110,7 +110,7 @@ class FakePipeline:
     def set_overforce_threshold(self, on_n):
         self.overforce_n = on_n
 
-    def set_source_state(self, state, t_s=None):
+    def set_source_state(self, state, t_s=None, reason=""):
         self._state = state
         if not state.is_live:
             return self._map(None, cues=(Cue("sensor_lost", self._t),))
@@ -215,13 +215,18 @@ class FakeRecorder:
         self.markers = []
         self.alerts = []
         self.states = []
+        self.settings = []
         self.stopped = False
+        self.error = None
 
     def write(self, block):
         self.frames += len(block)
 
-    def marker(self, text):
+    def marker(self, text, **data):
         self.markers.append(text)
+
+    def setting(self, key, value, text):
+        self.settings.append((key, value))
 
     def alert(self, alert):
         self.alerts.append((alert.kind, alert.active))
@@ -229,7 +234,7 @@ class FakeRecorder:
     def source_log(self, changes, statuses):
         self.states.extend(c.state for c in changes)
 
-    def stop(self):
+    def stop(self, reason="stopped"):
         self.stopped = True
 
 
@@ -307,7 +312,7 @@ class FakeBackend:
     def open_scenario(self, name):
         return self.open(f"sim:{name}")
 
-    def make_recorder(self, session):
+    def make_recorder(self, session, **options):
         rec = FakeRecorder(f"/tmp/fake-{len(self.recorders)}.mcap")
         self.recorders.append(rec)
         return rec

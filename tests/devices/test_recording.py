@@ -29,7 +29,14 @@ from devices.log import (
     software_version,
 )
 from devices.types import FrameBlock, SourceState
-from tests.recording_util import INFO, PacedSource, expected_frames, synthetic_block, write_log
+from tests.recording_util import (
+    INFO,
+    PacedSource,
+    expected_frames,
+    pump,
+    synthetic_block,
+    write_log,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -254,11 +261,12 @@ def test_fuzzed_logs_give_a_clear_error_or_a_recovery(small_log, tmp_path, flips
 CRASH_SCRIPT = textwrap.dedent("""
     import sys, time
     from devices.log import Recorder
-    from tests.recording_util import PacedSource
+    from tests.recording_util import PacedSource, pump
     src = PacedSource()
     src.start()
     rec = Recorder(sys.argv[1], label="crash")
-    rec.start(src)
+    rec.start(src.info)
+    pump(src, rec)
     print(time.time() - (time.monotonic() - src.t0), flush=True)
     time.sleep(60)
 """)
@@ -291,12 +299,14 @@ def test_kill_9_mid_stream_loses_at_most_250_ms(tmp_path):
 
 # ---- recorder
 
-def test_recorder_pull_mode_markers_and_state(tmp_path):
+def test_recorder_markers_and_state_beside_a_source(tmp_path):
     src = PacedSource()
     src.start()
     rec = Recorder(tmp_path / "pull.mcap", label="pull")
-    rec.start(src)
+    rec.start()
+    pump(src, rec)
     time.sleep(0.3)
+    rec.log_event("state", "streaming", state="streaming")
     rec.mark("probe on tissue")
     time.sleep(0.3)
     result = rec.stop()
@@ -324,7 +334,7 @@ def test_recorder_push_mode_records_exactly_what_was_submitted(tmp_path):
             assert rec.submit(b)
     rec.log_event("alert", "grasp force 9.1 N, above the 8 N limit", alert="overforce",
                   state="raised", t_s=0.25, taxels=[[3, 4]], value=9.1)
-    rec.log_state(SourceState.STALLED, "no valid packet for 250 ms")
+    rec.log_event("state", "no valid packet for 250 ms", state="stalled")
     result = rec.stop()
     assert result.error is None and result.frames == sum(len(b) for b in got)
     with open_recording(result.path) as log:
@@ -382,7 +392,8 @@ def test_full_disk_stops_cleanly_reports_and_keeps_what_was_written(tmp_path):
     rec._stream_factory = lambda p: _FullDisk(p, 30_000)
     src = PacedSource()
     src.start()
-    rec.start(src)
+    rec.start()
+    pump(src, rec)
     deadline = time.monotonic() + 10
     while rec.error is None and time.monotonic() < deadline:
         time.sleep(0.02)
@@ -401,9 +412,9 @@ FSIZE_SCRIPT = textwrap.dedent("""
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (60_000, 60_000))
     from devices.log import Recorder
-    from tests.recording_util import PacedSource
+    from tests.recording_util import PacedSource, pump
     src = PacedSource(); src.start()
-    rec = Recorder(sys.argv[1]); rec.start(src)
+    rec = Recorder(sys.argv[1]); rec.start(); pump(src, rec)
     while rec.error is None: time.sleep(0.02)
     r = rec.stop()
     print(r.frames); print(r.error)

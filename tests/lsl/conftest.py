@@ -9,10 +9,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import uuid
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 OUTLET = Path(__file__).with_name("pvdf_outlet.py")
@@ -47,21 +44,3 @@ def palpate(*args, check=True, timeout=120) -> subprocess.CompletedProcess:
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc
-
-
-@pytest.fixture
-def stream_name(request) -> str:
-    """A stream name no other test run on this machine uses (LSL sees every process here)."""
-    base = "".join(ch if ch.isalnum() else "-" for ch in request.node.name[:40])
-    return f"{base}-{uuid.uuid4().hex[:8]}"
-
-
-@pytest.fixture
-def stop_procs():
-    """Processes a test started; ended (by their own handle) when it finishes."""
-    procs: list[subprocess.Popen] = []
-    yield procs
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-        p.wait(10)

@@ -108,7 +108,8 @@ def test_lsl_sends_only_to_loopback(tmp_path, stream_name, stop_procs):
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=lsl_env()))
         if role == "stream":
             stop_procs.append(procs[-1])
-            stop_procs.append(start_outlet(name, 2, 2, 200.0, seconds=8.0))
+            # long enough for a recorder that starts slowly under strace on a busy machine
+            stop_procs.append(start_outlet(name, 2, 2, 200.0, seconds=60.0))
     stop_procs.extend(procs)
     for p in procs:
         _, err = p.communicate(timeout=90)
