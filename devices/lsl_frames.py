@@ -2,8 +2,11 @@
 
 One LSL sample is one frame: int16, ``rows * cols * 2`` channels in the wire
 protocol's order ``[row][col][channel]`` (channel 0 the rigid-element film,
-channel 1 the total-force film). The stream's ``desc/palpate`` element says
-what the array is. ``palpate stream --raw`` publishes such a stream and
+channel 1 the total-force film), optionally followed by two jaw-gap channels
+(``desc/palpate/jaw_gap_channels`` = 2): the gap's whole millimetres, then its
+remaining micrometres (0-999), both -1 while no gap is known, so the wire
+protocol's JAW resolution (1 um, up to 100 mm) travels exactly in int16. The
+stream's ``desc/palpate`` element says what the array is. ``palpate stream --raw`` publishes such a stream and
 ``LslSource`` (``lsl:NAME``) reads one, from Palpate or from any other program.
 pylsl is imported by the callers that need it, so nothing else pays for it.
 """
@@ -11,6 +14,8 @@ pylsl is imported by the callers that need it, so nothing else pays for it.
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 from devices.errors import DeviceError, InvalidValueError
 from devices.types import CHANNELS, DeviceInfo
@@ -21,6 +26,10 @@ DESC_ELEMENT = "palpate"
 DESC_FIELDS = ("rows", "cols", "pitch_mm", "volts_per_count_rigid", "volts_per_count_total",
                "device_id", "sample_rate_hz")
 FILM_NAMES = ("rigid", "total")
+JAW_FIELD = "jaw_gap_channels"
+JAW_CHANNELS = (("jaw_gap_mm", "mm"), ("jaw_gap_um", "um"))  # whole mm, then the um beyond them
+NO_JAW_GAP = -1
+MAX_JAW_GAP_UM = 100_000  # the wire protocol's JAW range (docs/protocol.md)
 
 
 def channel_count(info: DeviceInfo) -> int:
@@ -40,14 +49,18 @@ def device_desc(info: DeviceInfo) -> dict[str, str]:
     }
 
 
-def frames_stream_info(pylsl, info: DeviceInfo, name: str, source_id: str):
-    """A ``pylsl.StreamInfo`` for raw frames of ``info``, with ``desc/palpate`` and channel labels."""
-    stream = pylsl.StreamInfo(name, PVDF_TYPE, channel_count(info), float(info.sample_rate_hz),
+def frames_stream_info(pylsl, info: DeviceInfo, name: str, source_id: str, *, jaw: bool = True):
+    """A ``pylsl.StreamInfo`` for raw frames of ``info``, with ``desc/palpate`` and channel labels
+    (and, with ``jaw``, the two jaw-gap channels after the films')."""
+    extra = len(JAW_CHANNELS) if jaw else 0
+    stream = pylsl.StreamInfo(name, PVDF_TYPE, channel_count(info) + extra, float(info.sample_rate_hz),
                               PVDF_FORMAT, source_id)
     desc = stream.desc()
     element = desc.append_child(DESC_ELEMENT)
     for key, value in device_desc(info).items():
         element.append_child_value(key, value)
+    if jaw:
+        element.append_child_value(JAW_FIELD, str(extra))
     channels = desc.append_child("channels")
     for r in range(info.rows):
         for c in range(info.cols):
@@ -56,7 +69,48 @@ def frames_stream_info(pylsl, info: DeviceInfo, name: str, source_id: str):
                 ch.append_child_value("label", f"r{r}c{c}_{film}")
                 ch.append_child_value("unit", "counts")
                 ch.append_child_value("type", f"{film} film")
+    for label, unit in JAW_CHANNELS[:extra]:
+        ch = channels.append_child("channel")
+        ch.append_child_value("label", label)
+        ch.append_child_value("unit", unit)
+        ch.append_child_value("type", "jaw gap")
     return stream
+
+
+def jaw_samples(gaps_mm: np.ndarray | None, n: int) -> np.ndarray:
+    """The two jaw-gap channels of ``n`` frames, int16 ``(n, 2)``: whole mm and the um beyond them,
+    -1 where no gap is known (NaN, or a block without gaps)."""
+    out = np.full((n, 2), NO_JAW_GAP, dtype=np.int16)
+    if gaps_mm is None:
+        return out
+    gaps = np.asarray(gaps_mm, dtype=np.float64)
+    ok = np.isfinite(gaps)
+    um = np.clip(np.round(np.where(ok, gaps, 0.0) * 1000.0), 0, MAX_JAW_GAP_UM).astype(np.int64)
+    out[ok, 0] = um[ok] // 1000
+    out[ok, 1] = um[ok] % 1000
+    return out
+
+
+def jaw_gaps_mm(samples: np.ndarray) -> np.ndarray | None:
+    """The jaw gap (mm, NaN where unknown) of frames' two jaw-gap channels; None if none is known."""
+    mm = samples[:, 0].astype(np.int64)
+    um = samples[:, 1].astype(np.int64)
+    ok = (mm >= 0) & (um >= 0) & (um < 1000)
+    if not ok.any():
+        return None
+    return np.where(ok, mm + um / 1000.0, np.nan)
+
+
+def jaw_channel_count(stream) -> int:
+    """How many jaw-gap channels a PVDF stream says it carries after the films' (0 or 2)."""
+    child = stream.desc().child(DESC_ELEMENT).child(JAW_FIELD)
+    if child.empty():
+        return 0
+    text = child.child_value().strip()
+    if text != str(len(JAW_CHANNELS)):
+        raise DeviceError(f"LSL stream {stream.name()!r}: desc/{DESC_ELEMENT}/{JAW_FIELD} = {text!r}, "
+                          f"expected {len(JAW_CHANNELS)} (or absent)")
+    return len(JAW_CHANNELS)
 
 
 def device_from_stream_info(stream) -> DeviceInfo:
@@ -101,10 +155,12 @@ def device_from_stream_info(stream) -> DeviceInfo:
             pitch_mm=number("pitch_mm"), device_id=text["device_id"].strip())
     except InvalidValueError as exc:
         raise DeviceError(f"{where}: desc/{DESC_ELEMENT}: {exc}") from None
-    expected = channel_count(info)
+    jaw = jaw_channel_count(stream)
+    expected = channel_count(info) + jaw
     if stream.channel_count() != expected:
+        with_jaw = f" + {jaw} jaw-gap channels" if jaw else ""
         raise DeviceError(f"{where}: {stream.channel_count()} channels, but desc/{DESC_ELEMENT} "
-                          f"describes {info.rows}x{info.cols}x{CHANNELS} = {expected}")
+                          f"describes {info.rows}x{info.cols}x{CHANNELS}{with_jaw} = {expected}")
     if stream.channel_format() != pylsl.cf_int16:
         formats = {getattr(pylsl, f"cf_{f}"): f for f in
                    ("float32", "double64", "string", "int32", "int16", "int8", "int64")}

@@ -22,8 +22,11 @@ Frame times: ``device_time_us`` is the sample's LSL timestamp on the sender's
 clock (the outlet's capture time, in microseconds), ``host_time_s``
 ``time.monotonic()`` at arrival, and ``lsl_time_s`` the same timestamp on this
 host's LSL clock (``pylsl.local_clock()``: the sender's stamp plus the inlet's
-clock offset, measured once per connection), the clock LabRecorder aligns
-other streams on; a log keeps all three (docs/recording.md). ``seq`` counts
+clock offset), the clock LabRecorder aligns other streams on; a log keeps all
+three (docs/recording.md). The offset is LSL's own time correction, taken when
+the inlet connects and again every ``TIME_CORRECTION_REFRESH_S`` of the stream
+(liblsl re-estimates it in the background; taking it again costs nothing), so
+two clocks that drift apart over hours stay aligned to LSL's own precision. ``seq`` counts
 samples from 0 per connection.
 pylsl is imported when the source starts, so nothing else pays for it.
 """
@@ -35,7 +38,13 @@ import time
 import numpy as np
 
 from devices.errors import DeviceError
-from devices.lsl_frames import PVDF_TYPE, channel_count, device_from_stream_info
+from devices.lsl_frames import (
+    PVDF_TYPE,
+    channel_count,
+    device_from_stream_info,
+    jaw_channel_count,
+    jaw_gaps_mm,
+)
 from devices.threaded_source import ThreadedSource
 from devices.types import DeviceInfo, FrameBlock, SourceState
 
@@ -44,6 +53,7 @@ PULL_TIMEOUT_S = 0.025
 RESOLVE_POLL_S = 0.1
 INFO_TIMEOUT_S = 5.0
 SKIP_SILENT_S = 1.0
+TIME_CORRECTION_REFRESH_S = 2.0  # seconds of stream between two readings of LSL's time correction
 
 
 class LslSource(ThreadedSource):
@@ -61,6 +71,8 @@ class LslSource(ThreadedSource):
         self._skip: dict[str, float] = {}
         self._uid = ""
         self._clock_offset_s = 0.0  # the open inlet's time correction
+        self._corrected_at_s: float | None = None  # the sender's stamp when it was last taken
+        self.time_corrections = 0  # how often it was taken (each connection, then every refresh)
 
     def start(self) -> None:
         try:
@@ -84,7 +96,7 @@ class LslSource(ThreadedSource):
         # a background resolver: a blocking resolve right after a lost stream takes seconds
         resolver = pylsl.ContinuousResolver(prop="name", value=self.name, forget_after=1.0)
         while not self._stopping.is_set():
-            inlet, info = self._connect(pylsl, resolver)
+            inlet, info, jaw = self._connect(pylsl, resolver)
             if inlet is None:
                 continue
             if connections:
@@ -94,19 +106,20 @@ class LslSource(ThreadedSource):
             self._new_epoch()
             self._describe(info)
             inlet_uid = self._uid
-            self._stream(inlet, info)
+            self._stream(inlet, info, jaw)
             # DISCONNECTED until the outlet is back; the dead inlet goes first
             self._skip[inlet_uid] = float("inf")  # the resolver remembers it for a while
             inlet.close_stream()
             del inlet
 
     def _connect(self, pylsl, resolver):
-        """An open inlet and the device it describes, or (None, None) if the stream is not there."""
+        """An open inlet, the device it describes and its jaw-gap channels (0 or 2), or (None, None, 0)
+        if the stream is not there."""
         now = time.monotonic()
         found = [s for s in resolver.results() if self._skip.get(s.uid(), 0.0) <= now]
         if not found:
             self._stopping.wait(RESOLVE_POLL_S)
-            return None, None
+            return None, None, 0
         pvdf = [s for s in found if s.type() == PVDF_TYPE]
         if not pvdf:
             raise DeviceError(f"LSL stream {self.name!r}: type {found[0].type()!r}, "
@@ -116,18 +129,38 @@ class LslSource(ThreadedSource):
         try:
             full = inlet.info(timeout=INFO_TIMEOUT_S)
             info = device_from_stream_info(full)
-            # sender's clock -> ours; before open_stream (after it, samples queue up)
+            jaw = jaw_channel_count(full)
+            # sender's clock -> ours; before open_stream (a first estimate after it, which takes
+            # milliseconds, made samples queue up)
             self._clock_offset_s = float(inlet.time_correction(timeout=5.0))
+            self.time_corrections += 1
+            self._corrected_at_s = None
             inlet.open_stream(timeout=5.0)
         except (self._timeout, self._lost):
             # no answer from it: gone since it was resolved, or busy; try others first
             self._skip[self._uid] = time.monotonic() + SKIP_SILENT_S
-            return None, None
-        return inlet, info
+            return None, None, 0
+        return inlet, info, jaw
 
-    def _stream(self, inlet, info: DeviceInfo) -> None:
-        """Pull until the outlet goes away or ``stop()``."""
-        width = channel_count(info)
+    def _refresh_time_correction(self, inlet, newest_stamp_s: float) -> None:
+        """Take LSL's time correction again once ``TIME_CORRECTION_REFRESH_S`` of stream has passed
+        (counted on the sender's stamps, so it follows the stream, not this thread's pace)."""
+        if self._corrected_at_s is None:
+            self._corrected_at_s = newest_stamp_s
+            return
+        if newest_stamp_s - self._corrected_at_s < TIME_CORRECTION_REFRESH_S:
+            return
+        self._corrected_at_s = newest_stamp_s
+        try:
+            self._clock_offset_s = float(inlet.time_correction(timeout=0.1))
+            self.time_corrections += 1
+        except (self._timeout, self._lost):  # no new estimate in time: the last one holds (a lost
+            pass                                 # stream is seen by the next pull)
+
+    def _stream(self, inlet, info: DeviceInfo, jaw: int = 0) -> None:
+        """Pull until the outlet goes away or ``stop()``; ``jaw``: jaw-gap channels after the films'."""
+        films = channel_count(info)
+        width = films + jaw
         chunk = max(int(info.sample_rate_hz * 0.1), 16)
         buf = np.empty((chunk, width), dtype=np.int16)
         stamps = np.empty(chunk, dtype=np.float64)
@@ -150,11 +183,13 @@ class LslSource(ThreadedSource):
                 continue
             stamps[:n] = ts
             last_data = now
+            self._refresh_time_correction(inlet, float(stamps[n - 1]))
             block = FrameBlock(
-                info, buf[:n].reshape(n, info.rows, info.cols, 2).copy(),
+                info, buf[:n, :films].reshape(n, info.rows, info.cols, 2).copy(),
                 np.arange(seq, seq + n, dtype=np.uint64).astype(np.uint32),
                 np.round(np.maximum(stamps[:n], 0.0) * 1e6).astype(np.uint64),
-                np.full(n, now), lsl_time_s=stamps[:n] + self._clock_offset_s)
+                np.full(n, now), jaw_gap_mm=jaw_gaps_mm(buf[:n, films:]) if jaw else None,
+                lsl_time_s=stamps[:n] + self._clock_offset_s)
             seq += n
             self._push(block)  # a live stream cannot wait: the oldest frames go, counted
             if self.state is not SourceState.STREAMING:

@@ -103,6 +103,10 @@ class SimulatedSource(ThreadedSource):
                     self._set_state(SourceState.STOPPED, "finished")
                     return
             counts = np.asarray(self._generator.generate(n))
+            if self.realtime and self._frame == first:
+                # the clock starts with the first block: a generator slow to build its tables does
+                # not make its first seconds of frames arrive at once, as no sensor would
+                t0 = time.monotonic() - n / rate
             if self.realtime:
                 due = t0 + (self._frame + n - first) / rate
                 delay = due - time.monotonic()

@@ -12,7 +12,13 @@ from mcap_ros1.decoder import DecoderFactory
 
 from devices.errors import DeviceError
 from devices.log import open_recording
-from devices.lsl_frames import device_from_stream_info, frames_stream_info
+from devices.lsl_frames import (
+    device_from_stream_info,
+    frames_stream_info,
+    jaw_channel_count,
+    jaw_gaps_mm,
+    jaw_samples,
+)
 from devices.types import DeviceInfo
 from tests.lsl.conftest import palpate, palpate_popen, start_outlet
 from tests.lsl.pvdf_outlet import pattern
@@ -104,11 +110,26 @@ def test_malformed_streams_are_refused_with_one_line(tmp_path, stream_name, stop
 ])
 def test_the_frames_description_round_trips(info):
     stream = frames_stream_info(pylsl, info, "palpate-frames", "x")
-    assert stream.channel_count() == info.rows * info.cols * 2
-    assert device_from_stream_info(stream) == info
+    assert stream.channel_count() == info.rows * info.cols * 2 + 2  # the films, then the jaw gap
+    assert device_from_stream_info(stream) == info and jaw_channel_count(stream) == 2
     labels = stream.desc().child("channels").first_child()
     assert labels.child_value("label") == "r0c0_rigid"
     assert labels.next_sibling().child_value("label") == "r0c0_total"
+    last = stream.desc().child("channels").last_child()
+    assert (last.child_value("label"), last.child_value("unit")) == ("jaw_gap_um", "um")
+    plain = frames_stream_info(pylsl, info, "palpate-frames", "x", jaw=False)  # as another program's
+    assert plain.channel_count() == info.rows * info.cols * 2 and jaw_channel_count(plain) == 0
+    assert device_from_stream_info(plain) == info
+
+
+def test_the_jaw_gap_travels_to_the_micrometre():
+    gaps = np.array([np.nan, 0.0, 0.001, 3.25, 12.345, 32.768, 99.999, 100.0])
+    samples = jaw_samples(gaps, len(gaps))
+    assert samples.dtype == np.int16 and samples[0].tolist() == [-1, -1]
+    back = jaw_gaps_mm(samples)
+    assert np.isnan(back[0])
+    np.testing.assert_array_equal(np.round(back[1:] * 1000), np.round(gaps[1:] * 1000))
+    assert jaw_gaps_mm(jaw_samples(None, 3)) is None  # a device without a jaw encoder
 
 
 def test_a_missing_desc_field_is_named():

@@ -157,12 +157,14 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
     np.testing.assert_allclose(force[live, 1], ratio, rtol=1e-5)
     assert np.isfinite(ratio).sum() >= len(ratio) // 4  # enough windows with a ratio to compare
 
-    # raw frames: the log's counts, bit for bit, in [row][col][channel] order
+    # raw frames: the log's counts, bit for bit, in [row][col][channel] order, then the jaw gap
+    # (this log has none: -1 mm, -1 um)
     frames = np.array(got["palpate-frames"][0], dtype=np.int16)
     with open_recording(sim_log) as rec:
         block = rec.read()
-    assert frames.shape == (len(block), rows * cols * 2)
-    assert np.array_equal(frames, block.counts.reshape(len(block), -1))
+    assert frames.shape == (len(block), rows * cols * 2 + 2)
+    assert np.array_equal(frames[:, :-2], block.counts.reshape(len(block), -1))
+    assert (frames[:, -2:] == -1).all()
     frame_stamps = np.array(got["palpate-frames"][1])
     assert np.all(np.diff(frame_stamps) > 0)  # one stamp per frame, in order
     assert np.median(np.diff(frame_stamps)) == pytest.approx(1e-3, rel=0.05)
@@ -179,3 +181,40 @@ def test_stream_of_a_log_publishes_what_analyze_reads(sim_log, tmp_path):
     markers = [e for e in events if e["kind"] == "marker"]
     assert [m["text"] for m in markers] == ["probe on the bump"]
     assert markers[0]["log_time_s"] == pytest.approx(1.472, abs=0.065)
+
+
+def test_a_live_stream_publishes_every_frame_it_reads_for_its_duration_in_order(tmp_path):
+    """``stream --source sim:... --raw --duration 3``: the inlet gets every frame the command read
+    (its --json says how many), stamped strictly forward, and no more than 3 s of them. On main the
+    summary said 15020 frames and 14420 were published, --duration 20 streamed 21.05 s of frames,
+    and 13 of 12,469 time stamps went back."""
+    from resources import resource_path
+
+    tissue = tmp_path / f"liver-{tmp_path.name}.toml"  # its own source_id: no other run's streams
+    tissue.write_bytes(resource_path("tissues", "liver-with-tumour.toml").read_bytes())
+    proc = palpate_popen("stream", "--source", f"sim:{tissue}", "--raw", "--duration", "3", "--json")
+    try:
+        found = []
+        deadline = time.monotonic() + 20
+        while not found and time.monotonic() < deadline:
+            found = pylsl.resolve_bypred(f"name='palpate-frames' and contains(source_id, '{tissue}')",
+                                         1, 2.0)
+        assert found, "no palpate-frames stream of this run"
+        inlet = pylsl.StreamInlet(found[0])
+        inlet.time_correction(timeout=5.0)
+        inlet.open_stream(timeout=5.0)
+        got = _pull_all({"palpate-frames": inlet}, lambda: proc.poll() is not None)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    summary = json.loads(out)
+    frames, stamps = np.array(got["palpate-frames"][0]), np.array(got["palpate-frames"][1])
+    # every frame read is published; the inlet gets those from when it joined (LSL keeps none
+    # for a consumer that was not there yet)
+    assert summary["frames"] == summary["frames_published"] >= len(frames) > 1000
+    assert summary["dropped"] == 0
+    assert np.all(np.diff(stamps) > 0)
+    assert len(frames) <= 3 * 1000 + 10  # a 10 ms block at most past the end, never a second more
+    assert summary["duration_s"] <= 3.0 + 1e-9
