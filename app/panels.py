@@ -281,7 +281,8 @@ class StatusLine(QtWidgets.QLabel):
         what = f"{state.value}: {alarm}" if alarm else state.value
         text = (f"{label}  |  {what}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                 f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
-                f"reconnects {stats.reconnects}  |  {audio}")
+                f"reconnects {stats.reconnects}  skipped {stats.skipped_before_hello + stats.unread_at_reconnect}"
+                f"  |  {audio}")
         if text != self.text():
             self.setText(text)
         alarm = bool(alarm) or state in (SourceState.STALLED, SourceState.DISCONNECTED)

@@ -16,11 +16,22 @@ Arrival time is ``time.monotonic()`` right after the read. States:
 - DISCONNECTED: the port is gone (read error, path removed); the worker retries
   the same path with a capped exponential backoff and, when it reappears, goes
   back to CONNECTING (a reconnect) with a fresh decoder and a flushed input
-  buffer, so nothing left in the old link is delivered as new;
+  buffer (pyserial's ``open()`` flushes it), so nothing left in the old link is
+  delivered as new;
 - STOPPED: after ``stop()``.
 
 Blocks from different connections or different HELLOs are never merged: each
 carries the ``epoch`` it arrived in and ``read`` returns one epoch at a time.
+
+What a reconnect does not read is counted, never lost unseen: the packets the
+device sent before the port was reopened, and those the open's flush discarded
+(about 0.25 s of an emulator's stream after a replug), are told by the first
+packet read: its ``seq`` says how many the device numbered before it, since its
+restart or since the previous connection's last packet
+(``stats.unread_at_reconnect``); frames read before the connection's first HELLO
+are ``skipped_before_hello``. The state change to STREAMING after a reconnect
+gives both counts as its reason (``probe`` prints it, a log keeps it as the
+``state`` event's text, the window's status bar shows the sum as skipped).
 
 ``start()`` lowers the interpreter's switch interval to ``READER_SWITCH_INTERVAL_S``
 (never raises it). The worker needs the GIL after every read, and a read returns
@@ -56,6 +67,7 @@ TTY_BUFFER_BYTES = 4096
 TARGET_READ_BYTES = 3072
 MAX_READ_BYTES = 65536
 READER_SWITCH_INTERVAL_S = 0.0005  # see the module's docstring
+SEQ_MODULUS = 2**32
 
 
 class SerialSource(ThreadedSource):
@@ -102,6 +114,8 @@ class SerialSource(ThreadedSource):
         self._wait_for_port = wait_for_port
         self._port: serial.Serial | None = None
         self._first_port: serial.Serial | None = None
+        self._last_seq: int | None = None  # the previous connection's last packet, for a reconnect's count
+        self._unread_at_join = 0  # what the newest reconnect's join did not read
         self.worker_cpu_s = 0.0  # CPU time of the worker thread, updated as it runs
 
     def start(self) -> None:
@@ -147,7 +161,7 @@ class SerialSource(ThreadedSource):
             raise DeviceError(f"serial port {self.port_path}: cannot open ({short_reason(exc)})") from None
         # pyserial's open has flushed the input already; flushing again here lost the HELLO that a
         # device sends the moment the flush makes room (the emulator's, after nobody read): half a
-        # second of frames skipped until the next one
+        # second of frames skipped until the next one. What a flush discards is counted from seq.
         return port
 
     def _run(self) -> None:
@@ -176,7 +190,7 @@ class SerialSource(ThreadedSource):
                         self._set_state(SourceState.CONNECTING, f"opened {self.port_path}")
                     connected_before = True
                 self._port = port
-                reason = self._stream(port, cpu0)
+                reason = self._stream(port, cpu0, reconnect=self._reconnects_seen())
                 self._port = None
                 try:
                     port.close()
@@ -191,9 +205,16 @@ class SerialSource(ThreadedSource):
             self._port = None
             self.worker_cpu_s = time.thread_time() - cpu0
 
-    def _stream(self, port: serial.Serial, cpu0: float) -> str | None:
+    def _reconnects_seen(self) -> bool:
+        with self._lock:
+            return self._stats.reconnects > 0
+
+    def _stream(self, port: serial.Serial, cpu0: float, reconnect: bool = False) -> str | None:
         """Read one connection until it fails (returns the reason) or stop() (returns None)."""
         decoder = StreamDecoder()
+        joined = not reconnect  # the first connection's join is not counted: nothing was recording it
+        with self._lock:
+            skipped_at_start = self._stats.skipped_before_hello
         self._new_epoch()
         self._describe(None)
         last_valid_s = time.monotonic()
@@ -226,16 +247,46 @@ class SerialSource(ThreadedSource):
                     last_valid_s = now
                 self._deliver(events, decoder, counted)
                 counted = (decoder.corrupt, decoder.dropped, decoder.skipped_before_hello)
+                if not joined and decoder.last_seq is not None:
+                    joined = True
+                    self._count_unread(decoder)
                 if decoder.packets != packets_before:
-                    self._set_state(SourceState.STREAMING if decoder.info is not None else SourceState.CONNECTING,
-                                    "packets arriving" if decoder.info is not None else "waiting for HELLO")
+                    streaming = decoder.info is not None
+                    why = "packets arriving" if streaming else "waiting for HELLO"
+                    if streaming and reconnect and self._state is not SourceState.STREAMING:
+                        why += self._join_text(skipped_at_start)
+                    self._set_state(SourceState.STREAMING if streaming else SourceState.CONNECTING, why)
             if now - last_valid_s > self._stall_timeout_s:
                 if not os.path.exists(self.port_path):
                     return f"{self.port_path} disappeared"
                 self._set_state(SourceState.STALLED,
                                 f"no valid packet for {self._stall_timeout_s * 1000:.0f} ms")
             self.worker_cpu_s = time.thread_time() - cpu0
+        if decoder.last_seq is not None:
+            self._last_seq = decoder.last_seq
         return None
+
+    def _count_unread(self, decoder: StreamDecoder) -> None:
+        """At a reconnect's first packet: how many the device numbered before it, counted as unread.
+
+        A device that kept counting through the outage: the packets between the previous
+        connection's last and this first one; a restarted device (its seq went back): its seq, the
+        packets it sent since it started. Both are what the device sent while the port was closed.
+        """
+        first = (decoder.last_seq - (decoder.packets - 1) - decoder.dropped) % SEQ_MODULUS
+        ahead = None if self._last_seq is None else (first - self._last_seq - 1) % SEQ_MODULUS
+        unread = ahead if ahead is not None and ahead < SEQ_MODULUS // 2 else first
+        self._unread_at_join = unread
+        with self._lock:
+            self._stats.unread_at_reconnect += unread
+
+    def _join_text(self, skipped_at_start: int) -> str:
+        """The reason's tail when a reconnected device streams: what its join did not read."""
+        unread = self._unread_at_join
+        with self._lock:
+            skipped = self._stats.skipped_before_hello - skipped_at_start
+        return (f" after the reconnect; not read: {unread} packets the device sent before the port "
+                f"was read again, {skipped} frames before its first HELLO")
 
     def _read_posix(self, fd: int, nap_s: float) -> bytes:
         """What is waiting on ``fd``: while data flows, after a nap of ``nap_s``; else block in select.

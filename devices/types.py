@@ -192,10 +192,13 @@ class SourceStats:
     dropped: int = 0
     reconnects: int = 0
     skipped_before_hello: int = 0  # valid FRAMEs that came before any HELLO (not a loss of the link)
+    # at a reconnect, packets the device numbered before the first one this host read (sent before
+    # the port was reopened, or discarded by the open's flush), counted from the device's seq
+    unread_at_reconnect: int = 0
 
     def snapshot(self) -> SourceStats:
         return SourceStats(self.frames, self.corrupt, self.dropped, self.reconnects,
-                           self.skipped_before_hello)
+                           self.skipped_before_hello, self.unread_at_reconnect)
 
 
 @dataclass(frozen=True)

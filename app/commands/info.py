@@ -88,6 +88,7 @@ def describe(rec) -> dict[str, Any]:
         "dropped": rec.stats.dropped,
         "reconnects": rec.stats.reconnects,
         "skipped_before_hello": rec.stats.skipped_before_hello,
+        "unread_at_reconnect": rec.stats.unread_at_reconnect,
         "events": len(events),
         "markers": sum(e.kind == "marker" for e in events),
     }
@@ -178,7 +179,8 @@ def run(args) -> int:
     print(f"  calibration {cal_text}")
     print(f"  gaps      {d['gap_count']} ({d['missing_frames']} frames missing); corrupt packets "
           f"{d['corrupt']}, dropped {d['dropped']}, reconnects {d['reconnects']}, "
-          f"skipped before HELLO {d['skipped_before_hello']}")
+          f"skipped before HELLO {d['skipped_before_hello']}, unread at reconnects "
+          f"{d['unread_at_reconnect']}")
     for g in d["gaps"][:LISTED]:
         print(f"    at {g['start_s']:.3f} s: {g['duration_s'] * 1000:.1f} ms, "
               f"{g['missing_frames']} frames")

@@ -122,6 +122,7 @@ def run(args) -> int:
         "corrupt": stats.corrupt,
         "dropped": stats.dropped,
         "skipped_before_hello": stats.skipped_before_hello,
+        "unread_at_reconnect": stats.unread_at_reconnect,
         "reconnects": stats.reconnects,
         "state_changes": [
             {"t_s": round(c.host_time_s - t0, 4), "state": c.state.value, "reason": c.reason} for c in changes
@@ -150,7 +151,8 @@ def _print_report(r: dict) -> None:
     print(f"frames {r['frames']} in {r['duration_s']:.2f} s ({r['device_rate_hz']:g} Hz by the device's clock, "
           f"{r['frame_rate_hz']:g} Hz as they arrived); "
           f"corrupt {r['corrupt']}, dropped {r['dropped']}, reconnects {r['reconnects']}; "
-          f"skipped before the first HELLO {r['skipped_before_hello']}")
+          f"skipped before the first HELLO {r['skipped_before_hello']}, unread at reconnects "
+          f"{r['unread_at_reconnect']}")
     for c in r["state_changes"]:
         print(f"  {c['t_s']:8.3f} s  {c['state']:<12} {c['reason']}")
     for m in r["status_messages"]:

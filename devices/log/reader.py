@@ -136,7 +136,8 @@ class Recording:
         self.gaps = [Gap(float(g["start_s"]), float(g["duration_s"]), int(g["missing_frames"]))
                      for g in json.loads(m["gaps"])]
         self.stats = SourceStats(frames, int(m["corrupt"]), int(m["dropped"]), int(m["reconnects"]),
-                                 int(m.get("skipped_before_hello", "0")))
+                                 int(m.get("skipped_before_hello", "0")),
+                                 int(m.get("unread_at_reconnect", "0")))
         self.frames = self.written_frames = frames
         self.stats.frames = frames
 

@@ -132,7 +132,8 @@ def repair_log(rec: Recording, out: str | Path) -> RepairResult:
         events += 1
         old = rec.summary_meta
         stats = SourceStats(frames, *(_int(old.get(k)) for k in
-                                      ("corrupt", "dropped", "reconnects", "skipped_before_hello")))
+                                      ("corrupt", "dropped", "reconnects", "skipped_before_hello",
+                                       "unread_at_reconnect")))
         w.add_metadata(SUMMARY_METADATA, summary_metadata(
             frames=frames, duration_s=end_s + 1.0 / rec.info.sample_rate_hz if frames else 0.0,
             first_frame_unix_ns=rec.first_ns, gaps=gaps, stats=stats,

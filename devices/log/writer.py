@@ -311,6 +311,7 @@ def summary_metadata(*, frames: int, duration_s: float, first_frame_unix_ns: int
         "corrupt": str(stats.corrupt), "dropped": str(stats.dropped),
         "reconnects": str(stats.reconnects),
         "skipped_before_hello": str(stats.skipped_before_hello),
+        "unread_at_reconnect": str(stats.unread_at_reconnect),
         "ended_utc": utc_iso(time.time_ns()),
         "stop_reason": stop_reason,
     }

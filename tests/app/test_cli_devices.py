@@ -12,7 +12,7 @@ import pytest
 
 PROBE_KEYS = {
     "port", "duration_s", "ok", "state", "device", "frame_rate_hz", "device_rate_hz", "frames", "corrupt", "dropped",
-    "reconnects", "skipped_before_hello", "state_changes", "status_messages",
+    "reconnects", "skipped_before_hello", "unread_at_reconnect", "state_changes", "status_messages",
 }
 
 
@@ -109,6 +109,11 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
     times = [c["t_s"] for c in report["state_changes"]]
     assert times == sorted(times)
     assert all(isinstance(c["reason"], str) for c in report["state_changes"])
+    # what the reconnect did not read is counted, with its reason on the state change: the packets
+    # the emulator sent into the new pty before the probe reopened it (its backoff, up to 0.5 s)
+    assert report["unread_at_reconnect"] > 0
+    rejoined = report["state_changes"][i + 2]["reason"]
+    assert f"not read: {report['unread_at_reconnect']} packets" in rejoined, rejoined
 
 
 def test_emulate_runs_until_ctrl_c_and_removes_its_link(tmp_path):
