@@ -7,7 +7,10 @@ Qt-free. The window, ``record`` and ``stream``-like loops all record through
 - the source's state changes (``state`` events, their reason as text) and STATUS
   packets (``status`` events with ``code`` and ``device_time_us``);
 - every alert edge the pipeline makes (``alert`` events at the newest frame, with
-  their own ``t_s``), markers, and setting changes (``setting`` events);
+  their own ``t_s``), markers, and setting changes (``setting`` events; every
+  setting's value at the start);
+- after an earlier recording of the same session, where that one ended and the
+  frames between that were not recorded (a ``recording`` event);
 - at the end, the link counters over the recording (not since the source opened).
 
 The log embeds the device file and calibration the session's pipeline reads with
@@ -89,6 +92,13 @@ class SessionRecording:
     def setting(self, key: str, value: Any, text: str) -> None:
         """A setting changed while recording (what the maps after it were made with)."""
         self.rec.log_event("setting", text, key=key, value=value)
+
+    def continues(self, previous: dict) -> None:
+        """This recording follows another of the same session: where it ended and what was not
+        recorded between (``recording`` event: previous_log, gap_s, frames_not_recorded, ...)."""
+        self.rec.log_event("recording", f"continues {previous['previous_log']} after "
+                           f"{previous['gap_s']:g} s not recorded ({previous['frames_not_recorded']} "
+                           "frames)", **previous)
 
     def source_log(self, changes, statuses) -> None:
         """The source's state changes and STATUS packets since the last call."""

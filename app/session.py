@@ -62,6 +62,8 @@ class RecorderLike(Protocol):
 
     def setting(self, key: str, value, text: str) -> None: ...
 
+    def continues(self, previous: dict) -> None: ...
+
     def source_log(self, changes: list[StateChange], statuses: list[StatusMessage]) -> None: ...
 
     def stop(self, reason: str = "stopped") -> object: ...
@@ -94,7 +96,7 @@ class Session:
 
     def __init__(self, source: FrameSource, make_pipeline: PipelineFactory, *,
                  history_s: float = 10.0, label: str = "", files=None,
-                 no_frames_alarm_s: float = NO_FRAMES_ALARM_S) -> None:
+                 no_frames_alarm_s: float | None = None) -> None:
         self.source = source
         self.label = label
         self.files = files
@@ -123,8 +125,10 @@ class Session:
         self.state_reason = ""  # the reason of the source's newest state change
         self.frames_read = 0  # frames handed on (to the recording, the pipeline and the outlets)
         self.first_frame_at_s: float | None = None  # monotonic time the first frame was read
-        self.no_frames_alarm_s = float(no_frames_alarm_s)
+        self.no_frames_alarm_s = float(NO_FRAMES_ALARM_S if no_frames_alarm_s is None else no_frames_alarm_s)
         self.last_recording = None  # the result of the newest recording stopped (its log's fate)
+        self._recording_ended: dict | None = None  # where the previous recording of this session ended
+        self.settings: dict = {}  # the settings that shape what is recorded, as the front end set them
         self.until_s: float | None = None  # frames that arrive after this host time are not read
         self.frames_after_end = 0  # frames the source delivered after ``until_s`` (not recorded)
         self.alerts_raised = 0  # alert edges the pipeline made, raised and cleared
@@ -349,15 +353,26 @@ class Session:
 
     # recording (the recorder is injected by the window's source factory)
     def start_recording(self, recorder: RecorderLike) -> None:
+        """Record from now. A recording after another of this session says where that one ended and
+        what was not recorded between (a ``recording`` event), and every setting starts the log."""
         if self.recorder is not None:
             raise ValueError("already recording: stop the current recording first")
         self.recorder = recorder
+        if self._recording_ended is not None:
+            ended = self._recording_ended
+            recorder.continues({**ended, "gap_s": round(time.monotonic() - ended.pop("_at_s"), 3),
+                                "frames_not_recorded": self.frames_read - ended.pop("_frames_read")})
+        for key, value in self.settings.items():
+            recorder.setting(key, value, f"{key} is {value} at the start of the recording")
 
     def stop_recording(self, reason: str = "stopped"):
         """Close the recording (what it holds is safe, then indexed); returns it (None if none)."""
         rec, self.recorder = self.recorder, None
         if rec is not None:
             self.last_recording = rec.stop(reason)
+            self._recording_ended = {"previous_log": str(rec.path), "previous_stop_reason": reason,
+                                     "previous_frames": int(getattr(self.last_recording, "frames", 0)),
+                                     "_at_s": time.monotonic(), "_frames_read": self.frames_read}
         return rec
 
     def add_marker(self, text: str, **data) -> None:
@@ -370,8 +385,9 @@ class Session:
             self.publisher.marker(text or "marker", **data)
 
     def note_setting(self, key: str, value, text: str) -> None:
-        """A setting that changes what the maps mean from now (e.g. the overforce threshold): an
-        event in the log and on the events stream."""
+        """A setting changed from now (e.g. the overforce threshold, which changes what the alerts
+        mean; the sound the surgeon hears): an event in the log and on the events stream."""
+        self.settings[key] = value
         if self.recorder is not None:
             self.recorder.setting(key, value, text)
         if self.publisher is not None:

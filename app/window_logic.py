@@ -30,6 +30,11 @@ class WindowLogic:
         self._attach_listeners: list[Callable[[Opened | None], None]] = []
         parameters.observe("overforce_threshold_n", self._set_overforce_threshold)
         parameters.observe("publish_lsl", self._set_publishing, now=False)
+        # the settings a person changes in the window are part of the record: what the alerts
+        # meant (overforce), what the surgeon saw and heard (colour, sound)
+        self._recorded = [p.key for p in parameters.declared.values() if p.group]
+        for key in self._recorded:
+            parameters.observe(key, lambda value, key=key: self._note_setting(key, value), now=False)
 
     def on_attach(self, fn: Callable[[Opened | None], None]) -> None:
         """Call ``fn(opened)`` whenever a source is attached, ``fn(None)`` when it is detached."""
@@ -46,6 +51,7 @@ class WindowLogic:
         self.detach()
         self.opened = opened
         self.session = Session(opened.source, self._make_pipeline, label=opened.label, files=opened.files)
+        self.session.settings = {key: self.parameters[key] for key in self._recorded}
         self.session.start()
         self._set_publishing(self.parameters["publish_lsl"])
         for fn in self._attach_listeners:
@@ -71,9 +77,13 @@ class WindowLogic:
         s = self.session
         if s is not None and s.pipeline is not None:
             s.pipeline.set_overforce_threshold(threshold_n)
-            # what the alerts after it mean: in the log and on LSL
-            s.note_setting("overforce_threshold_n", float(threshold_n),
-                           f"overforce threshold set to {threshold_n:g} N")
+
+    def _note_setting(self, key: str, value) -> None:
+        """A changed setting: an event in the session's log and on LSL (unchanged values are not)."""
+        s = self.session
+        if s is not None and s.settings.get(key) != value:
+            label = self.parameters.declared[key].label.rstrip(":") or key
+            s.note_setting(key, value, f"{label} set to {value}")
 
     def _set_publishing(self, on: bool) -> None:
         """Publish the open source's maps, force and events on LSL (docs/lsl.md), or stop."""

@@ -228,6 +228,9 @@ class FakeRecorder:
     def setting(self, key, value, text):
         self.settings.append((key, value))
 
+    def continues(self, previous):
+        self.previous = previous
+
     def alert(self, alert):
         self.alerts.append((alert.kind, alert.active))
 
