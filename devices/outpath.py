@@ -24,6 +24,13 @@ from pathlib import Path
 
 from devices.errors import InvalidValueError
 
+LOG_SUFFIX = ".mcap"  # every log Palpate writes is an MCAP file named so (Foxglove, mcap's tools)
+
+
+def check_log_path(text: str | os.PathLike[str], flag: str = "--out") -> Path:
+    """``check_output_path`` for a log: never written over, and named ``*.mcap``."""
+    return check_output_path(text, flag, suffix=LOG_SUFFIX)
+
 
 def check_output_path(text: str | os.PathLike[str], flag: str = "--out", *, overwrite: bool = False,
                       suffix: str | None = None) -> Path:

@@ -92,13 +92,13 @@ def _run(args, stop) -> int:
     from app.library.entry import session_event_data
     from app.session import Session
     from devices.errors import InvalidValueError
-    from devices.outpath import check_output_path
+    from devices.outpath import check_log_path
 
     spec = args.source or f"serial:{args.port}"
     kind, target = parse_source_spec(spec)
     where = target if kind is SourceKind.SERIAL else spec
     if args.out is not None:
-        check_output_path(args.out, "--out")
+        check_log_path(args.out, "--out")
     if kind is SourceKind.LOG and (args.device_file or args.calibration):
         raise InvalidValueError("--device-file and --calibration do not apply to log: (a log is read "
                                 "with the files it embeds, and its recording embeds them too)")

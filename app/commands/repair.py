@@ -34,9 +34,9 @@ def run(args) -> int:
 def _run(args) -> int:
     from app.commands._logtools import open_log
     from devices.log.repair import repair_log
-    from devices.outpath import atomic_output, check_output_path
+    from devices.outpath import atomic_output, check_log_path
 
-    out = check_output_path(args.out, "--out")
+    out = check_log_path(args.out, "--out")
     with open_log(args.log) as rec, atomic_output(out) as tmp:
         result = repair_log(rec, tmp)
     report = {"log": args.log, "out": str(out), "frames": result.frames,

@@ -60,7 +60,7 @@ def _run(args, stop) -> int:
     from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import InvalidValueError
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
-    from devices.outpath import check_output_path
+    from devices.outpath import check_log_path
     from feedback.calibration import load_calibration
     from feedback.pipeline import Pipeline
     from sim import defaults
@@ -69,7 +69,7 @@ def _run(args, stop) -> int:
     from sim.phantoms import load_phantom
     from sim.source import SimulatedSource
 
-    check_output_path(args.out, "--out")
+    check_log_path(args.out, "--out")
     phantom = load_phantom(args.tissue)
     if args.vibration_n > args.force_n:
         raise InvalidValueError(f"--vibration-n {args.vibration_n:g} must not exceed --force-n {args.force_n:g}")

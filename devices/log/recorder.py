@@ -27,9 +27,8 @@ from typing import Any
 
 from devices.errors import InvalidValueError
 from devices.log.writer import LogWriter, check_flush_interval
+from devices.outpath import LOG_SUFFIX as RECORDING_SUFFIX  # one suffix for every log
 from devices.types import DeviceInfo, FrameBlock, SourceStats
-
-RECORDING_SUFFIX = ".mcap"
 
 
 def default_recordings_dir() -> Path:

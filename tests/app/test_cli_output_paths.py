@@ -73,6 +73,20 @@ def test_bad_output_paths_are_refused_with_no_side_effects(tmp_path, log, case):
     assert not Path("/nonexist").exists()
 
 
+@pytest.mark.parametrize("name", ["trial", "trial.log", "trial.mcap.part", "TRIAL.MCAP.bak"])
+def test_every_command_that_writes_a_log_wants_an_mcap_name(tmp_path, log, name):
+    """record, simulate and repair: a log that is not named *.mcap (a directory-like name, another
+    suffix) is refused before anything runs; the window's recordings are always named so."""
+    for flag, argv in commands(log, str(tmp_path / name)):
+        if argv[0] not in ("record", "simulate", "repair"):
+            continue
+        proc = palpate(*argv)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1, (argv, proc.stderr)
+        assert f"{flag} {tmp_path / name}: the file name must end in .mcap" in lines[0], lines[0]
+        assert not (tmp_path / name).exists()
+
+
 def test_a_failing_write_leaves_the_old_file_and_no_temporary(tmp_path):
     """calibrate onto an existing file with data that fails: the old file stays, nothing else."""
     bad = tmp_path / "bad-data.toml"
