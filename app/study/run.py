@@ -36,8 +36,11 @@ def run_study(paths: Sequence[str], *, workers: int = 1, scheduler: str | None =
     cluster = None
     try:
         if scheduler is not None:
+            from app.study.scheduler import check_scheduler
+
+            address = check_scheduler(scheduler)  # one line, within seconds, for anything else
             try:
-                client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
+                client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
             except (OSError, TimeoutError) as exc:
                 raise DeviceError(f"--scheduler {scheduler}: cannot connect "
                                   f"({' '.join(str(exc).split())})") from None
