@@ -1,4 +1,4 @@
-"""Offline analysis of a recording: the feedback pipeline run over a log.
+"""Offline analysis of a recording: the feedback pipeline run over a log, in bounded memory.
 
 ``pipeline_for_recording`` builds the pipeline from the device file and the
 calibration embedded in the log (the shipped defaults when a log has none);
@@ -6,7 +6,10 @@ calibration embedded in the log (the shipped defaults when a log has none);
 per taxel the median modulus and its class, the alert edges and frame
 statistics. Feeding it the blocks of a ``ReplaySource`` gives the same answer
 as feeding it the log directly: the pipeline does not depend on how the stream
-is cut, and replay delivers the recorded frames unchanged.
+is cut, and replay delivers the recorded frames unchanged. The windows are
+streamed: what a median needs of each map goes into ``sim.columns.Columns``
+(a block in memory, the rest in a temporary file), so the memory an analysis
+takes does not grow with the log's length.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from devices.types import FrameBlock
 from feedback.equilibration import Equilibration, film_time_constants
 from feedback.pipeline import SATURATED_COUNT
 from feedback.types import NO_CLASS, Flag, TactileMap
+from sim.columns import Columns
 from sim.pipeline_files import PipelineFiles
 
 
@@ -49,9 +53,10 @@ class LogAnalysis:
         dev = pipeline.device
         self.rows, self.cols = dev.rows, dev.cols
         self.frames = 0
-        self._moduli: list[np.ndarray] = []  # per map: modulus, +-inf for out of range, NaN none
-        self._lo: list[np.ndarray] = []
-        self._hi: list[np.ndarray] = []
+        shape = (self.rows, self.cols)
+        self._moduli = Columns(shape)  # per map: modulus, +-inf for out of range, NaN none
+        self._lo = Columns(shape)
+        self._hi = Columns(shape)
         self._contact = np.zeros((self.rows, self.cols), np.int64)
         self._jaw_maps = 0  # maps with the jaw on tissue, and per taxel those in which it carried load
         self._loaded = np.zeros((self.rows, self.cols), np.int64)
@@ -63,7 +68,7 @@ class LogAnalysis:
         self.counts_min = np.full(2, np.iinfo(np.int16).max, np.int64)
         self.counts_max = np.full(2, np.iinfo(np.int16).min, np.int64)
         self.max_grasp_force_n = 0.0
-        self._thickness_read: list[float] = []  # the thickness of every map that gave a reading
+        self._thickness_read = Columns((1,), dtype=np.float64)  # the thickness of every map that read
         self._thickness_last = None
 
     def feed(self, block: FrameBlock) -> list[TactileMap]:
@@ -85,8 +90,7 @@ class LogAnalysis:
         flag = np.asarray(m.flag)
         # a held reading repeats an earlier window's: the report counts each window once
         fresh = ~np.asarray(m.held, dtype=bool) if m.held is not None else np.ones(flag.shape, bool)
-        # float32: an hour of windows at the 25 ms hop (144 000 x taxels x 3) is about 220 MB
-        self._moduli.append(np.where(fresh, m.modulus_or_bound_kpa(), np.nan).astype(np.float32))
+        self._moduli.append(np.where(fresh, m.modulus_or_bound_kpa(), np.nan))
         ok = (flag == Flag.OK) & fresh
         contact = np.asarray(m.contact, dtype=bool)
         if contact.any():  # the jaw holds tissue: which taxels it loads
@@ -96,8 +100,8 @@ class LogAnalysis:
             self._thickness_last = m.thickness
             if ok.any():
                 self._thickness_read.append(m.thickness.mm)
-        self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))
-        self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan).astype(np.float32))
+        self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan))
+        self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan))
         self._contact += np.asarray(m.contact, dtype=bool)
         self._read += ok
         if m.extrapolated is not None:
@@ -108,13 +112,11 @@ class LogAnalysis:
 
     def result(self) -> dict[str, Any]:
         shape = (self.rows, self.cols)
-        if self._moduli:
-            stack = np.stack(self._moduli)
-            readings = np.count_nonzero(~np.isnan(stack), axis=0)
-            with np.errstate(invalid="ignore"), _quiet():
-                median = np.nanmedian(stack, axis=0)
-                lo = np.nanmedian(np.stack(self._lo), axis=0)
-                hi = np.nanmedian(np.stack(self._hi), axis=0)
+        if self._moduli.rows:
+            readings = self._moduli.count_not_nan()
+            median = self._moduli.nanmedian()
+            lo = self._lo.nanmedian()
+            hi = self._hi.nanmedian()
         else:
             readings = np.zeros(shape, np.int64)
             median = lo = hi = np.full(shape, np.nan)
@@ -169,8 +171,8 @@ class LogAnalysis:
         if last is None:
             return None
         out = last.as_dict()
-        if self._thickness_read:
-            out["mm"] = float(np.median(self._thickness_read))
+        if self._thickness_read.rows:
+            out["mm"] = float(self._thickness_read.nanmedian()[0])
             out["text"] = type(last)(out["mm"], last.sd_mm, last.measured).describe()
         return out
 

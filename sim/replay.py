@@ -291,7 +291,8 @@ class ReplaySource(ThreadedSource):
         return float(self._rec.chunk(self._i).time_s[self._j])
 
     def _deliver(self, block: FrameBlock, host: np.ndarray, time_s: np.ndarray) -> None:
-        gaps = self._rec.jaw_gap_at(time_s)  # the recorded jaw gap replays with its frames
+        # the recorded jaw gap replays with its frames (in them from format 3 on, else its events)
+        gaps = block.jaw_gap_mm if self._rec.gaps_in_frames else self._rec.jaw_gap_at(time_s)
         self._push_locked(FrameBlock(self._info, block.counts, block.seq, block.device_time_us, host, gaps))
 
     def _emit_until(self, media_t: float, wall: float) -> None:

@@ -40,13 +40,15 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
     with open_recording(path) as rec:
         pipeline, sources = pipeline_for_recording(rec, calibration)
         analysis = LogAnalysis(pipeline)
-        map_time_s: list[float] = []
-        force_n: list[float] = []
+        # per block, as arrays (8 + 4 bytes a window; lists of Python floats took 64)
+        map_time_s: list[np.ndarray] = []
+        force_n: list[np.ndarray] = []
         duration = max(rec.duration_s, 1e-9)
         for block, t_s in rec.blocks():
-            for m in analysis.feed(block):
-                map_time_s.append(m.t_s)
-                force_n.append(m.grasp_force_n)
+            maps = analysis.feed(block)
+            if maps:
+                map_time_s.append(np.fromiter((m.t_s for m in maps), np.float32, len(maps)))
+                force_n.append(np.fromiter((m.grasp_force_n for m in maps), np.float64, len(maps)))
             if progress is not None:
                 progress(min(float(t_s[-1]) / duration, 1.0))
         out = analysis.result()
@@ -72,7 +74,7 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         }
     hop_s = pipeline.hop_frames / pipeline.device.sample_rate_hz
     limit_n = float(pipeline.settings.alerts.of("overforce").on_n)
-    force = np.asarray(force_n, dtype=np.float64)
+    force = np.concatenate(force_n) if force_n else np.empty(0)
     finite = force[np.isfinite(force)]
     alerts_by_kind: dict[str, int] = {}
     for a in out["alerts"]:
@@ -95,7 +97,7 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         "stiffest_spot": stiffest_spot(taxels),
         PLOT_KEY: {
             # arrays, not lists: an hour of log is 144 000 windows (1.7 MB here, not 9 MB)
-            "map_time_s": np.asarray(map_time_s, np.float32),
+            "map_time_s": np.concatenate(map_time_s) if map_time_s else np.empty(0, np.float32),
             "grasp_force_n": force,
             "alerts": [[a["t_s"], a["kind"], a["state"] == "raised"] for a in out["alerts"]],
             "markers": markers,

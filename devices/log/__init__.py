@@ -16,6 +16,7 @@ from devices.log.format import (
     FILES_METADATA,
     FRAME_SCHEMA,
     FRAME_SCHEMA_V1,
+    FRAME_SCHEMA_V2,
     FRAMES_TOPIC,
     Attachment,
     Gap,
@@ -32,7 +33,7 @@ from devices.version import software_version
 
 __all__ = [
     "CALIBRATION_ATTACHMENT", "DEVICE_ATTACHMENT", "EVENTS_TOPIC", "FILES_METADATA", "FRAMES_TOPIC", "FRAME_SCHEMA",
-    "FRAME_SCHEMA_V1",    "Attachment", "Gap", "Integrity", "LogEvent", "LogWriter", "Loss", "Recorder", "Recording",
+    "FRAME_SCHEMA_V1", "FRAME_SCHEMA_V2", "Attachment", "Gap", "Integrity", "LogEvent", "LogWriter", "Loss", "Recorder", "Recording",
     "RecordingResult", "decode_frames", "default_recording_path", "encode_frames", "find_gaps",
     "open_recording", "software_version",
 ]

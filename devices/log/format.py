@@ -20,7 +20,8 @@ from devices.errors import FileFormatError
 from devices.types import DeviceInfo, FrameBlock
 
 FORMAT_NAME = "palpate-recording"
-FORMAT_VERSION = 2  # 2: frame messages end with lsl_time_s (format 1 logs still read)
+# 2: frame messages end with lsl_time_s; 3: and then jaw_gap_um (format 1 and 2 logs still read)
+FORMAT_VERSION = 3
 FRAMES_TOPIC = "/palpate/frames"
 EVENTS_TOPIC = "/palpate/events"
 FRAME_SCHEMA_NAME = "palpate/FrameChunk"
@@ -51,12 +52,19 @@ uint64[] device_time_us
 float64[] host_time_s
 int16[] counts
 """
-FRAME_SCHEMA = FRAME_SCHEMA_V1.replace("format 1", "format 2") + """\
+FRAME_SCHEMA_V2 = FRAME_SCHEMA_V1.replace("format 1", "format 2") + """\
 # lsl_time_s: each frame's Lab Streaming Layer time stamp on the recording
 # host's LSL clock (pylsl.local_clock()); empty (count 0) unless the source
 # was an LSL stream. Format 1 messages end after counts.
 float64[] lsl_time_s
 """
+FRAME_SCHEMA = FRAME_SCHEMA_V2.replace("format 2", "format 3") + """\
+# jaw_gap_um: the jaw gap at each frame in micrometres (-1: not known yet);
+# empty (count 0) from a device that reports none. Format 2 messages end after
+# lsl_time_s (their jaw gaps are jaw events).
+int32[] jaw_gap_um
+"""
+NO_JAW_GAP_UM = -1
 
 EVENT_SCHEMA = json.dumps({
     "title": EVENT_SCHEMA_NAME,
@@ -110,7 +118,16 @@ def encode_frames(block: FrameBlock) -> bytes:
         np.ascontiguousarray(block.counts, dtype="<i2").tobytes(),
         _U32.pack(0 if block.lsl_time_s is None else n),
         b"" if block.lsl_time_s is None else np.ascontiguousarray(block.lsl_time_s, dtype="<f8").tobytes(),
+        _U32.pack(0 if block.jaw_gap_mm is None else n),
+        b"" if block.jaw_gap_mm is None else jaw_gap_um(block.jaw_gap_mm).tobytes(),
     ))
+
+
+def jaw_gap_um(gap_mm: np.ndarray) -> np.ndarray:
+    """Jaw gaps in mm (NaN unknown) as the frame message's ``<i4`` micrometres (-1 unknown)."""
+    gap = np.asarray(gap_mm, dtype=np.float64)
+    ok = np.isfinite(gap)
+    return np.where(ok, np.round(np.where(ok, gap, 0.0) * 1000.0), NO_JAW_GAP_UM).astype("<i4")
 
 
 def frames_in_message(data: bytes | memoryview) -> int:
@@ -142,13 +159,21 @@ def decode_frames(data: bytes | memoryview, info: DeviceInfo) -> FrameBlock:
         size = n * rows * cols * channels
         counts = np.frombuffer(data, "<i2", size, off + 4)
         off += 4 + 2 * size
-        lsl = None
+        lsl = jaw = None
         if off < len(data):  # format 2: the LSL time stamps, none (0) or one per frame
             n_lsl = _U32.unpack_from(data, off)[0]
             if n_lsl not in (0, n):
                 raise FileFormatError(f"frame message has {n_lsl} LSL time stamps for {n} frames")
             lsl = np.frombuffer(data, "<f8", n_lsl, off + 4) if n_lsl else None
             off += 4 + 8 * n_lsl
+        if off < len(data):  # format 3: the jaw gaps, none (0) or one per frame
+            n_jaw = _U32.unpack_from(data, off)[0]
+            if n_jaw not in (0, n):
+                raise FileFormatError(f"frame message has {n_jaw} jaw gaps for {n} frames")
+            if n_jaw:
+                um = np.frombuffer(data, "<i4", n_jaw, off + 4)
+                jaw = np.where(um >= 0, um / 1000.0, np.nan)
+            off += 4 + 4 * n_jaw
     except (struct.error, ValueError) as exc:
         if isinstance(exc, FileFormatError):
             raise
@@ -157,19 +182,22 @@ def decode_frames(data: bytes | memoryview, info: DeviceInfo) -> FrameBlock:
         raise FileFormatError("frame message array lengths do not agree")
     return FrameBlock(info, counts.reshape(n, rows, cols, channels).astype(np.int16, copy=False),
                       seq.astype(np.uint32, copy=False), dev.astype(np.uint64, copy=False),
-                      host.astype(np.float64, copy=False),
+                      host.astype(np.float64, copy=False), jaw,
                       lsl_time_s=None if lsl is None else lsl.astype(np.float64, copy=False))
 
 
 def frame_schema_of(data: bytes | memoryview) -> str:
-    """The schema text that describes a frame message's bytes: format 2's, or format 1's when
-    it ends after its counts (a log written before format 2)."""
+    """The schema text that describes a frame message's bytes: format 3's, or format 1's or 2's
+    when it ends after its counts or its LSL time stamps (a log written before)."""
     try:
         rows, cols, channels, n = _FRAME_HEAD.unpack_from(data, 0)
+        v1_size = _FRAME_HEAD.size + 20 * n + 12 + 2 * n * rows * cols * channels
+        if len(data) == v1_size:
+            return FRAME_SCHEMA_V1
+        n_lsl = _U32.unpack_from(data, v1_size)[0]
     except struct.error:
         return FRAME_SCHEMA
-    v1_size = _FRAME_HEAD.size + 20 * n + 12 + 2 * n * rows * cols * channels
-    return FRAME_SCHEMA_V1 if len(data) == v1_size else FRAME_SCHEMA
+    return FRAME_SCHEMA_V2 if len(data) == v1_size + 4 + 8 * n_lsl else FRAME_SCHEMA
 
 
 def decode_event(data: bytes | memoryview) -> tuple[str, str, dict[str, Any]] | None:

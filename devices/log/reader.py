@@ -41,8 +41,9 @@ from devices.log.integrity import ChunkCheck, Integrity, Loss, account
 from devices.log.recovery import scan
 from devices.types import DeviceInfo, FrameBlock, SourceStats
 
-_CRC_SLICE_BYTES = 64 << 20
+_CRC_SLICE_BYTES = 4 << 20  # read, checked and released a slice at a time
 _CACHED_CHUNKS = 4
+_FAULT_AROUND = max(mmap.PAGESIZE, 64 << 10)
 
 
 class Recording:
@@ -147,7 +148,7 @@ class Recording:
         checks, parts = [], []
         for i, ref in enumerate(self._chunks):
             try:
-                cf = decode_chunk(read_records(self._mm, ref), self._index, self.info, 0)
+                cf = decode_chunk(self._records(ref), self._index, self.info, 0)
             except DamagedChunk as exc:
                 self._damaged[i] = str(exc)
                 checks.append(ChunkCheck(ref.offset, ref.start_ns, ref.end_ns, str(exc)))
@@ -228,15 +229,41 @@ class Recording:
         view = memoryview(self._mm)
         try:
             for a in range(0, self._index.data_end, _CRC_SLICE_BYTES):
-                crc = zlib.crc32(view[a:min(a + _CRC_SLICE_BYTES, self._index.data_end)], crc)
+                b = min(a + _CRC_SLICE_BYTES, self._index.data_end)
+                crc = zlib.crc32(view[a:b], crc)
+                self._release(a, b - a)
         finally:
             view.release()
         return crc
 
+    def _release(self, offset: int, length: int) -> None:
+        """Drop the mapped pages of a range this process has read (they stay in the page cache):
+        reading a 10-hour log chunk by chunk must not leave the whole file in its resident set."""
+        advise = getattr(self._mm, "madvise", None)
+        flag = getattr(mmap, "MADV_DONTNEED", None)
+        if advise is None or flag is None:
+            return
+        # the kernel maps the pages around a fault too (fault-around, 64 KiB): release the whole
+        # 64 KiB windows the range touches
+        start = offset - offset % _FAULT_AROUND
+        end = min(-(-(offset + length) // _FAULT_AROUND) * _FAULT_AROUND, len(self._mm))
+        if end > start:
+            try:
+                advise(flag, start, end - start)
+            except (OSError, ValueError):  # advice only: a platform that refuses it keeps the pages
+                pass
+
+    def _records(self, ref):
+        """``read_records`` of a chunk, its mapped pages released once they are decoded."""
+        try:
+            return read_records(self._mm, ref)
+        finally:
+            self._release(ref.offset, ref.length)
+
     def _check_chunk(self, i: int) -> ChunkCheck:
         ref = self._chunks[i]
         try:
-            cf = decode_chunk(read_records(self._mm, ref), self._index, self.info, self.first_ns)
+            cf = decode_chunk(self._records(ref), self._index, self.info, self.first_ns)
         except DamagedChunk as exc:
             self._damaged[i] = str(exc)
             return ChunkCheck(ref.offset, ref.start_ns, ref.end_ns, str(exc))
@@ -282,7 +309,7 @@ class Recording:
         if hit is not None:
             return hit
         try:
-            out = decode_chunk(read_records(self._mm, self._chunks[i]), self._index, self.info,
+            out = decode_chunk(self._records(self._chunks[i]), self._index, self.info,
                                self.first_ns)
         except DamagedChunk as exc:
             self._damaged[i] = str(exc)
@@ -323,8 +350,30 @@ class Recording:
         return self._events
 
     @property
+    def format_version(self) -> int:
+        text = self.recording_meta.get("format_version", "")
+        return int(text) if text.isdigit() else 0
+
+    @property
+    def gaps_in_frames(self) -> bool:
+        """True for a log whose frame messages carry the jaw gap (format 3 on); older logs kept it
+        as ``jaw`` events."""
+        return self.format_version >= 3
+
+    @property
     def jaw_track(self) -> tuple[np.ndarray, np.ndarray]:
-        """The recorded jaw gap: (time_s, gap_mm) of every ``jaw`` event (empty if none)."""
+        """The recorded jaw gap: (time_s, gap_mm) where it is known (empty if never): every frame's
+        in a log of format 3 on (read chunk by chunk), every ``jaw`` event's in an older one."""
+        if self._jaw is None and self.gaps_in_frames:
+            times, gaps = [], []
+            for i in range(len(self._chunks)):
+                c = self.chunk(i)
+                if c.block is not None and c.block.jaw_gap_mm is not None:
+                    ok = np.isfinite(c.block.jaw_gap_mm) & (c.block.jaw_gap_mm > 0)
+                    times.append(c.time_s[ok])
+                    gaps.append(c.block.jaw_gap_mm[ok])
+            self._jaw = (np.concatenate(times) if times else np.empty(0),
+                         np.concatenate(gaps) if gaps else np.empty(0))
         if self._jaw is None:
             jaw = [(e.time_s, e.data.get("gap_um")) for e in self.events if e.kind == "jaw"]
             jaw = [(t, float(g) / 1000.0) for t, g in jaw if isinstance(g, int | float) and g > 0]
@@ -342,7 +391,10 @@ class Recording:
         return np.where(i >= 0, g[np.maximum(i, 0)], np.nan)
 
     def with_jaw_gap(self, block: FrameBlock, time_s: np.ndarray) -> FrameBlock:
-        """``block`` carrying the recorded jaw gap at its frames' times (unchanged if none)."""
+        """``block`` carrying the recorded jaw gap at its frames' times (unchanged if none, or if its
+        frames carry it: format 3 on, where no event is read for it)."""
+        if self.gaps_in_frames:
+            return block
         gaps = self.jaw_gap_at(time_s)
         if gaps is None:
             return block
@@ -379,7 +431,7 @@ class Recording:
 
     def chunk_records(self, i: int) -> list:
         """The raw MCAP records of chunk ``i`` (DamagedChunk if it cannot be read)."""
-        return read_records(self._mm, self._chunks[i])
+        return self._records(self._chunks[i])
 
     # ---------------------------------------------------------------- life
 

@@ -46,7 +46,6 @@ except ImportError:  # pragma: no cover - zstandard ships with the mcap extra
     zstandard = None
 
 MAX_FLUSH_INTERVAL_S = 0.25
-JAW_EVENT_INTERVAL_NS = 100_000_000  # a jaw event at least every 0.1 s while a gap is reported
 
 
 def utc_iso(unix_ns: int) -> str:
@@ -128,7 +127,6 @@ class LogWriter:
         self._offset_ns = 0  # timeline = first_ns + (device_us - dev0) * 1000 + offset_ns
         self._dev0 = 0
         self._pending_events: list[tuple[str, str, dict[str, Any]]] = []
-        self._last_jaw: tuple[int, int] | None = None  # (gap um, log ns) of the last jaw event
         self._last_block_monotonic = time.monotonic()
         self._last_flush = time.monotonic()
         self._sync()
@@ -189,30 +187,9 @@ class LogWriter:
                 self._writer.add_message(self._frames_channel, log_ns,
                                          encode_frames(block.slice(m, e)), log_ns,
                                          sequence=(self.frames + m - a) & 0xFFFFFFFF)
-                if block.jaw_gap_mm is not None:
-                    self._maybe_jaw_event(block, m, e, t_ns[m - a:e - a])
             self.frames += b - a
         self._last_block_monotonic = time.monotonic()
         self.maybe_flush()
-
-    def _maybe_jaw_event(self, block: FrameBlock, a: int, b: int, t_ns: np.ndarray) -> None:
-        """``jaw`` events where the gap changed by 1 um or more, and 0.1 s after the last one."""
-        gaps = block.jaw_gap_mm[a:b]
-        ok = np.isfinite(gaps)
-        if not ok.any():
-            return
-        um = np.where(ok, np.round(np.where(ok, gaps, 0.0) * 1000.0), -1).astype(np.int64)
-        prev = -2 if self._last_jaw is None else self._last_jaw[0]
-        changed = np.flatnonzero(ok & (um != np.concatenate([[prev], um[:-1]])))
-        last_ns = -JAW_EVENT_INTERVAL_NS if self._last_jaw is None else self._last_jaw[1]
-        first_ok = int(np.flatnonzero(ok)[0])
-        if not changed.size and int(t_ns[first_ok]) - last_ns >= JAW_EVENT_INTERVAL_NS:
-            changed = np.array([first_ok])
-        for i in changed:
-            i = int(i)
-            self._add_event("jaw", f"jaw gap {int(um[i])} um", {
-                "gap_um": int(um[i]), "device_time_us": int(block.device_time_us[a + i])}, int(t_ns[i]))
-            self._last_jaw = (int(um[i]), int(t_ns[i]))
 
     def write_event(self, kind: str, text: str = "", *, at_newest_frame: bool = False, **data: Any) -> None:
         """An event now: after the newest frame by the time since that frame was written.

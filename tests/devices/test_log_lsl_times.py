@@ -8,6 +8,7 @@ from the schema text stored in the file.
 from __future__ import annotations
 
 import dataclasses
+import json
 import struct
 
 import numpy as np
@@ -17,7 +18,14 @@ from mcap.writer import CompressionType, Writer
 from mcap_ros1.decoder import DecoderFactory
 
 from devices.errors import FileFormatError
-from devices.log import FRAME_SCHEMA, FRAME_SCHEMA_V1, decode_frames, encode_frames, open_recording
+from devices.log import (
+    FRAME_SCHEMA,
+    FRAME_SCHEMA_V1,
+    FRAME_SCHEMA_V2,
+    decode_frames,
+    encode_frames,
+    open_recording,
+)
 from devices.log.format import device_metadata
 from devices.log.repair import repair_log
 from tests.recording_util import INFO, synthetic_block, write_log
@@ -43,7 +51,7 @@ def test_lsl_times_round_trip_and_an_independent_decoder_reads_them(tmp_path):
     path = tmp_path / "lsl.mcap"
     write_log(path, block, chop=33)
     with open_recording(path) as rec:
-        assert rec.integrity().intact and rec.recording_meta["format_version"] == "2"
+        assert rec.integrity().intact and rec.recording_meta["format_version"] == "3"
         got = rec.read()
         parts = [b.lsl_time_s for b, _t in rec.blocks()]
     assert np.array_equal(got.lsl_time_s, block.lsl_time_s)  # bit for bit
@@ -137,7 +145,58 @@ def test_a_frame_message_with_a_wrong_number_of_lsl_times_is_refused():
     block = with_lsl_times(synthetic_block(5, seed=8))
     data = bytearray(encode_frames(block))
     assert np.array_equal(decode_frames(bytes(data), INFO).lsl_time_s, block.lsl_time_s)
-    at = len(data) - 4 - 8 * 5
+    at = len(data) - 4 - 4 - 8 * 5  # before the LSL times (then the jaw gaps' count, 0 here)
     data[at:at + 4] = struct.pack("<I", 3)
     with pytest.raises(FileFormatError, match="3 LSL time stamps for 5 frames"):
         decode_frames(bytes(data), INFO)
+
+
+def test_jaw_gaps_travel_in_the_frame_messages_to_the_micrometre(tmp_path):
+    """Format 3: each frame's jaw gap in its message (int32 um, -1 unknown), no jaw events: a
+    continuously moving jaw at 1 kHz wrote an event per frame, about 1.5 GB of decoded events per
+    hour that every reader kept."""
+    block = synthetic_block(2000, seed=9)
+    gaps = 3.0 + 2.0 * np.sin(np.arange(2000) / 50.0)
+    gaps[:7] = np.nan  # before the device's first JAW
+    block = dataclasses.replace(block, jaw_gap_mm=gaps)
+    path = tmp_path / "jaw3.mcap"
+    write_log(path, block, chop=33)
+    with open_recording(path) as rec:
+        assert rec.format_version == 3 and rec.gaps_in_frames
+        got = rec.read()
+        assert not [e for e in rec.events if e.kind == "jaw"]
+        t, g = rec.jaw_track
+    assert np.isnan(got.jaw_gap_mm[:7]).all()
+    np.testing.assert_array_equal(np.round(got.jaw_gap_mm[7:] * 1000), np.round(gaps[7:] * 1000))
+    assert len(g) == 1993 and t[0] == pytest.approx(0.007)
+    decoded = ros1_decoded(path)  # an independent decoder reads the new field from the schema text
+    um = np.concatenate([np.asarray(m.jaw_gap_um) for _t, m in decoded])
+    assert um[0] == -1 and np.array_equal(um[7:], np.round(gaps[7:] * 1000).astype(int))
+
+
+def test_format2_logs_keep_their_jaw_events(tmp_path):
+    """A log written before format 3: its jaw gap is in jaw events, and still reaches the frames."""
+    block = synthetic_block(500, seed=10)
+    path = tmp_path / "v2.mcap"
+    f = open(path, "wb")  # noqa: SIM115
+    w = Writer(f, compression=CompressionType.NONE, chunk_size=16 * 1024)
+    w.start(profile="", library="palpate 0.1.0")
+    frames = w.register_channel("/palpate/frames", "ros1",
+                                w.register_schema("palpate/FrameChunk", "ros1msg", FRAME_SCHEMA_V2.encode()))
+    events = w.register_channel("/palpate/events", "json", w.register_schema("palpate/Event", "jsonschema", b"{}"))
+    w.add_metadata("palpate.recording", {"format": "palpate-recording", "format_version": "2"})
+    w.add_metadata("palpate.device", device_metadata(block.info))
+    t0 = 1_700_000_000_000_000_000
+    for a in range(0, 500, 50):
+        t = t0 + a * 1_000_000
+        w.add_message(frames, t, encode_frames(block.slice(a, a + 50))[:-4], t, sequence=a)  # no jaw count
+        gap_um = 2000 + a
+        w.add_message(events, t, json.dumps({"kind": "jaw", "text": "", "time_s": a / 1000,
+                                             "gap_um": gap_um}).encode(), t)
+    w.finish()
+    f.close()
+    with open_recording(path) as rec:
+        assert not rec.gaps_in_frames
+        got = rec.read()
+    assert np.array_equal(got.counts, block.counts)
+    np.testing.assert_allclose(got.jaw_gap_mm, (2000 + (np.arange(500) // 50) * 50) / 1000.0)

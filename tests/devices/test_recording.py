@@ -169,7 +169,8 @@ def test_reads_back_with_the_mcap_library_and_no_palpate_code(small_log):
             counts.append(np.frombuffer(data, "<i2", m, off + 4).reshape(n, r, c, ch))
             off += 4 + 2 * m
             (n_lsl,) = struct.unpack_from("<I", data, off)  # format 2: LSL times (none here)
-            assert (r, c, ch) == (rows, cols, 2) and n_lsl == 0 and off + 4 == len(data)
+            (n_jaw,) = struct.unpack_from("<I", data, off + 4)  # format 3: jaw gaps (none here)
+            assert (r, c, ch) == (rows, cols, 2) and n_lsl == n_jaw == 0 and off + 8 == len(data)
         assert {a.name for a in reader.iter_attachments()} == {DEVICE_ATTACHMENT, CALIBRATION_ATTACHMENT}
     assert np.array_equal(np.concatenate(counts), block.counts)
     assert np.array_equal(np.concatenate(seqs), block.seq)

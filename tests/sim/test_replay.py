@@ -111,19 +111,18 @@ def test_seek_lands_on_the_first_frame_at_or_after_the_time(log):
 
 
 def test_seek_is_right_when_events_start_a_chunk_before_its_first_frame(tmp_path):
-    """Events written with a block (a changing jaw gap) can open the next chunk before that chunk's
-    first frame: a seek must still land on the first frame at or after the time."""
-    from dataclasses import replace
-
+    """Events written with a block (alert edges at its newest frame) can open the next chunk before
+    that chunk's first frame: a seek must still land on the first frame at or after the time."""
     from devices.log import LogWriter
 
     block = synthetic_block(3000)
-    gaps = 3.0 - 0.5 * np.abs(np.sin(np.arange(3000) / 40.0))  # changes nearly every frame: many events
-    block = replace(block, jaw_gap_mm=gaps)
-    path = tmp_path / "jaw.mcap"
+    path = tmp_path / "events.mcap"
     with LogWriter(path, block.info, chunk_size=40_000) as w:
-        for a in range(0, 3000, 250):
-            w.write_block(block.slice(a, a + 250))
+        for a in range(0, 3000, 25):
+            w.write_block(block.slice(a, a + 25))
+            for k in range(8):  # many events after each block, at its newest frame
+                w.write_event("alert", f"edge {a} {k}", at_newest_frame=True, alert="stiff_spot",
+                              state="raised" if k % 2 == 0 else "cleared", t_s=a / 1000.0)
     with open_recording(path) as rec:
         starts = rec.chunk_start_s
         firsts = [rec.chunk(i).time_s[0] for i in range(rec.chunk_count) if len(rec.chunk(i).time_s)]
