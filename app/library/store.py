@@ -50,6 +50,9 @@ def trainee_name(text: str) -> str:
     name = " ".join(str(text).split())
     if not name:
         raise InvalidValueError("trainee name is empty; give the trainee's name")
+    if any(ord(ch) < 32 or ord(ch) == 127 for ch in name):
+        raise InvalidValueError(f"trainee name {name[:40]!r} holds a control character (a NUL or "
+                                "the like); give the name as it is written")
     if len(name) > TRAINEE_NAME_MAX:
         raise InvalidValueError(f"trainee name is longer than {TRAINEE_NAME_MAX} characters")
     return name
@@ -67,13 +70,25 @@ class Library:
         with self._errors("cannot be opened"):
             if writable:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
-                uri = f"file:{_quote(self.path)}?mode=rwc"
-            else:
-                uri = f"file:{_quote(self.path)}?mode=ro"
-            self._conn = sqlite3.connect(uri, uri=True, timeout=timeout_s, isolation_level=None)
-            self._conn.row_factory = sqlite3.Row
-            self._conn.execute("PRAGMA foreign_keys = ON")
-            self._migrate(writable)
+            try:
+                self._connect(writable, timeout_s)
+            except sqlite3.OperationalError as exc:
+                if writable or "readonly" not in str(exc):
+                    raise
+                # a writer stopped mid-transaction (killed, a full disk) left its journal: only a
+                # connection that may write rolls it back; then the library reads as it was
+                self.close()
+                self._connect(True, timeout_s, create=False)
+                self.close()
+                self._connect(False, timeout_s)
+
+    def _connect(self, writable: bool, timeout_s: float, create: bool = True) -> None:
+        mode = ("rwc" if create else "rw") if writable else "ro"
+        self._conn = sqlite3.connect(f"file:{_quote(self.path)}?mode={mode}", uri=True, timeout=timeout_s,
+                                     isolation_level=None)
+        self._conn.row_factory = sqlite3.Row
+        self._conn.execute("PRAGMA foreign_keys = ON")
+        self._migrate(writable)
 
     # -- plumbing
     @contextmanager

@@ -187,7 +187,11 @@ def distributions_png(sessions: list[dict[str, Any]]) -> bytes:
         ax.plot(np.full(len(values), k) + jitter, values, "o", ms=4, alpha=0.7,
                 color=viridis(np.array([0.12 + 0.8 * k / max(len(names) - 1, 1)]))[0])
     ax.set_xticks(range(len(names)), names)
-    ax.set_yscale("log")
+    readings = any(v > 0 for values in per_class for v in values)
+    if readings:
+        ax.set_yscale("log")
+    else:  # no session read a modulus (too short, no contact): an empty linear axis, said so
+        ax.text(0.5, 0.5, "no readings", transform=ax.transAxes, ha="center", va="center", color="#888")
     ax.set_ylabel("median modulus per session, kPa")
     ax.set_xlabel("softness class")
     ax = axes[1, 1]
@@ -201,7 +205,8 @@ def distributions_png(sessions: list[dict[str, Any]]) -> bytes:
 
     for ax in (axes[0, 0], axes[0, 1], axes[1, 1]):
         ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-    axes[1, 0].yaxis.set_major_formatter(ScalarFormatter())
-    axes[1, 0].yaxis.set_minor_formatter(ScalarFormatter())
-    axes[1, 0].tick_params(axis="y", which="minor", labelsize=7)
+    if readings:
+        axes[1, 0].yaxis.set_major_formatter(ScalarFormatter())
+        axes[1, 0].yaxis.set_minor_formatter(ScalarFormatter())
+        axes[1, 0].tick_params(axis="y", which="minor", labelsize=7)
     return _png(fig)
