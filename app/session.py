@@ -359,9 +359,10 @@ class Session:
             raise ValueError("already recording: stop the current recording first")
         self.recorder = recorder
         if self._recording_ended is not None:
-            ended = self._recording_ended
-            recorder.continues({**ended, "gap_s": round(time.monotonic() - ended.pop("_at_s"), 3),
-                                "frames_not_recorded": self.frames_read - ended.pop("_frames_read")})
+            ended = dict(self._recording_ended)
+            at_s, frames_read = ended.pop("_at_s"), ended.pop("_frames_read")
+            recorder.continues({**ended, "gap_s": round(time.monotonic() - at_s, 3),
+                                "frames_not_recorded": self.frames_read - frames_read})
         for key, value in self.settings.items():
             recorder.setting(key, value, f"{key} is {value} at the start of the recording")
 

@@ -71,6 +71,7 @@ def _measure(data):
 
     from sim.analysis import measure_equilibration, measure_force_ratio
 
+    _check_recordings(data)
     equilibration = None
     if data.equilibration_recording is not None:
         equilibration = measure_equilibration(data.equilibration_recording)
@@ -90,3 +91,24 @@ def _measure(data):
             s = dataclasses.replace(s, force_ratio=ratio)
         samples.append(s)
     return dataclasses.replace(data, samples=tuple(samples)), equilibration
+
+
+def _check_recordings(data) -> None:
+    """Every recording the data file names is there, or one line saying which are not and what makes
+    them (the data file's [source] says: the shipped sim-16x8-data.toml's are made by
+    scripts/make_sim_calibration.py and not shipped)."""
+    import re
+
+    from devices.errors import FileFormatError
+
+    named = [data.equilibration_recording] if data.equilibration_recording is not None else []
+    named += [s.recording for s in data.samples if s.recording is not None]
+    missing = [p for p in named if not p.is_file()]
+    if not missing:
+        return
+    more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+    script = re.search(r"scripts/[\w.-]+\.py", f"{data.title} {data.source}")
+    how = (f"make them with `python {script.group(0)}` (it writes them and this data file)" if script
+           else f"its [source] says where they come from: {data.title!r}")
+    raise FileFormatError(f"{data.path}: {missing[0]}{more} of the {len(named)} recordings it names "
+                          f"are not there; {how}")
