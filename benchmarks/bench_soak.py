@@ -1,9 +1,16 @@
-"""Soak: the real window on an emulator with faults, recording, for 10 minutes; the log checked
-against what the emulator sent.
+"""Soak: a trial day. Two ways, both printing what they lost, what they kept and how memory went.
+
+- ``--hours H``: hours compressed into minutes where time can be simulated
+  (``benchmarks/soak_day.py``): the headless session with a recording restarted every 20
+  simulated minutes, LSL outlets, setting changes, reconnects, stalls and lost frames on the
+  sensor's own clock;
+- ``--duration S`` (default 600; an hour is 3600): real time, the real window on an emulator
+  with faults over a pty, recording, publishing on LSL, the overforce threshold changed every
+  minute; the log checked against what the emulator sent.
 
 Run under Xvfb (as the tests do):
   QT_QPA_PLATFORM=xcb xvfb-run -a -s "-screen 0 1280x1024x24" python -m benchmarks.bench_soak
-(``--duration S``, default 600; ``python -m benchmarks.run soak`` runs the default.)
+(``python -m benchmarks.run soak`` runs the default.)
 
 The emulator (16 x 8 at 1 kHz, its own process) injects a bit flip every 2.3 s,
 a 0.5 s stall every 17 s and a 1 s disconnect every 30 s. It decodes every
@@ -51,6 +58,7 @@ if str(ROOT) not in sys.path:
 from benchmarks.bench_gui import rss_mb  # noqa: E402  (one reading of the RSS for both benchmarks)
 
 FAULTS = ("bitflip=1@2.3", "stall=0.5@17", "disconnect=1@30")
+RESTART_EVERY_S = 600  # the real soak's recording is restarted this often
 
 
 def _emulate(link: str, out: str, ready, stop) -> None:
@@ -125,17 +133,29 @@ def run_window(link: str, duration_s: float, record_dir: Path) -> dict:
             out["map_times"].append(time.monotonic())
         return got
     session._take = counting_take
-    state = {"rec": None}
+    out["paths"], out["results"] = [], []
+    win.parameters.set("publish_lsl", True)  # a trial publishes on LSL beside its recording
 
     def start_recording():
         if session.info is None:  # no HELLO yet: try again shortly
             QtCore.QTimer.singleShot(100, start_recording)
             return
-        state["rec"] = backend.make_recorder(session)
-        session.start_recording(state["rec"])
-        out["t0"] = time.monotonic()
-        out["m0"] = rss_mb()
-        QtCore.QTimer.singleShot(int(duration_s * 1000), finish)
+        win.monitor.logic.set_recording(True)
+        out["paths"].append(str(session.recorder.path))
+        if "t0" not in out:
+            out["t0"] = time.monotonic()
+            out["m0"] = rss_mb()
+            QtCore.QTimer.singleShot(int(duration_s * 1000), finish)
+
+    def restart_recording():  # Record pressed off and on again: a new log, the join said in it
+        if session.recorder is not None:
+            win.monitor.logic.set_recording(False)
+            out["results"].append(session.last_recording)
+            start_recording()
+
+    def change_threshold():  # the overforce setting changed from the window: an event in the log
+        now = win.parameters["overforce_threshold_n"]
+        win.parameters.set("overforce_threshold_n", 5.0 if now == 12.0 else 12.0)
 
     def sample():
         if "t0" in out:
@@ -144,18 +164,23 @@ def run_window(link: str, duration_s: float, record_dir: Path) -> dict:
     def finish():
         out["wall"] = time.monotonic() - out["t0"]
         out["m1"] = rss_mb()
-        link = session.stop_recording()
-        out["path"] = str(state["rec"].path)
-        out["result"] = link.rec.stop()  # the RecordingResult (stopped already: the same one)
+        win.monitor.logic.set_recording(False)
+        out["results"].append(session.last_recording)
         out["stats"] = session.stats
+        out["raised"] = session.alerts_raised
         app.quit()
 
-    sampler = QtCore.QTimer()
-    sampler.timeout.connect(sample)
-    sampler.start(30_000)
+    timers = []
+    for every_ms, fn in ((30_000, sample), (RESTART_EVERY_S * 1000, restart_recording),
+                         (60_000, change_threshold)):
+        t = QtCore.QTimer()
+        t.timeout.connect(fn)
+        t.start(int(every_ms))
+        timers.append(t)
     QtCore.QTimer.singleShot(500, start_recording)
     app.exec()
-    sampler.stop()
+    for t in timers:
+        t.stop()
     win.shutdown()
     return out
 
@@ -195,7 +220,9 @@ def check_log(path: str, sent: dict) -> dict:
         before_join += int(np.count_nonzero(in_c & (s_seq < logged[0])))
         cut += int(np.count_nonzero(in_c & (s_seq > logged[-1])))
     missing_conns = set(np.unique(s_conn).tolist()) - set(np.unique(conn_log + first_conn).tolist())
+    not_recorded = sum(int(e.data.get("frames_not_recorded", 0)) for e in events if e.kind == "recording")
     return {"frames": len(got), "matched": int(np.count_nonzero(same)), "foreign": int(np.count_nonzero(~same)),
+            "not_recorded": not_recorded,
             "expected": expected, "unexplained": expected - int(np.count_nonzero(same)),
             "before_join": before_join, "cut": cut, "in_order": bool(np.all(np.diff(np.flatnonzero(same)) > 0)),
             "connections": int(conn_log[-1]) + 1, "missing_connections": len(missing_conns),
@@ -206,7 +233,11 @@ def check_log(path: str, sent: dict) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_soak", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0, help="seconds of recording (default 600)")
+    ap.add_argument("--hours", type=float, default=None,
+                    help="simulated hours of a compressed trial day instead (the headless session)")
     args = ap.parse_args([] if argv is None else argv)
+    if args.hours is not None:
+        return compressed_day(args.hours)
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="palpate-soak-") as tmp:
         link, sent_path = str(Path(tmp) / "sensor"), str(Path(tmp) / "sent.npz")
@@ -221,7 +252,16 @@ def main(argv: list[str] | None = None) -> int:
             stop.set()
             proc.join(60)
         sent = dict(np.load(sent_path))
-        res = check_log(win["path"], sent)
+        checks = [check_log(p, sent) for p in win["paths"]]
+    res = {k: sum(c[k] for c in checks) for k in ("frames", "matched", "foreign", "expected", "unexplained",
+                                                   "before_join", "cut", "connections",
+                                                   "missing_connections", "lost_frames", "states")}
+    res["intact"] = all(c["intact"] for c in checks)
+    res["in_order"] = all(c["in_order"] for c in checks)
+    # a frame between two logs is "after the last" of one and "before the first" of the next:
+    # the ends of the run are the first log's and the last's, the joins what the logs say
+    res["before_join"], res["cut"] = checks[0]["before_join"], checks[-1]["cut"]
+    res["between"] = sum(c["not_recorded"] for c in checks)
     t = np.array(win["map_times"])
     t = t[(t >= win["t0"]) & (t <= win["t0"] + win["wall"])]
     gaps = np.diff(t) * 1000 if len(t) > 1 else np.array([0.0])
@@ -236,11 +276,14 @@ def main(argv: list[str] | None = None) -> int:
           f"faults {', '.join(FAULTS)}; recorded {win['wall']:.0f} s")
     print(f"soak frames: log {res['frames']} of {res['expected']} the emulator wrote to the pty intact in the "
           f"connections it joined (ratio {res['matched'] / max(res['expected'], 1):.5f}); it wrote "
-          f"{len(sent['seq'])} intact frames in all, generated {int(sent['frames_generated'])}")
+          f"{len(sent['seq'])} intact frames in all, generated {int(sent['frames_generated'])}; between the "
+          f"{len(win['paths'])} logs the session read {res['between']} frames that their recording events "
+          "count as not recorded")
     print(f"soak losses: unexplained {res['unexplained']} (goal 0); sent before the source rejoined a "
           f"connection {res['before_join']}, after its last frame (cut off by the disconnect or the "
           f"end of the run) {res['cut']}; emulator FIFO lost {int(sent['fifo_lost'])} packets the host did "
-          f"not read in time (never on the pty); recorder blocks dropped {win['result'].dropped_blocks}; "
+          f"not read in time (never on the pty); recorder blocks dropped "
+          f"{sum(r.dropped_blocks for r in win['results'])} in {len(win['paths'])} logs; "
           f"frames in the log that the emulator did not send {res['foreign']} (goal 0); in order "
           f"{res['in_order']}; connections {res['connections']} (none missed: {res['missing_connections'] == 0})")
     print(f"soak source counters: corrupt {stats.corrupt}, dropped {stats.dropped}, reconnects "
@@ -248,8 +291,45 @@ def main(argv: list[str] | None = None) -> int:
           f"{res['intact']}, lost {res['lost_frames']}, state events {res['states']}")
     print(f"soak maps: {len(t)} drawn, worst gap between maps {gaps.max():.0f} ms overall, "
           f"{worst_quiet:.0f} ms outside the fault windows (ratio {worst_quiet / 25.0:.1f} vs the 25 ms hop)")
-    print(f"soak memory: {win['m1'] - win['m0']:+.1f} MB over {win['wall']:.0f} s (RSS samples s:MB "
-          + ", ".join(f"{s:.0f}:{m:.0f}" for s, m in win["mem"]) + ")")
+    mem = np.array(win["mem"]) if win["mem"] else np.zeros((0, 2))
+    after = mem[mem[:, 0] >= 0.1 * win["wall"]] if len(mem) else mem
+    slope = np.polyfit(after[:, 0] / 3600, after[:, 1], 1)[0] if len(after) > 1 else float("nan")
+    print(f"soak memory: {win['m1'] - win['m0']:+.1f} MB over {win['wall']:.0f} s, slope after the first "
+          f"tenth {slope:+.2f} MB per hour (RSS samples s:MB "
+          + ", ".join(f"{s:.0f}:{m:.0f}" for s, m in win["mem"]) + f"); alerts raised {win['raised']}")
+    return 0
+
+
+
+def compressed_day(hours: float, **parts) -> int:
+    """``--hours``: the compressed trial day (benchmarks/soak_day.py), printed."""
+    from benchmarks.soak_day import run_day, slope_mb_per_hour
+
+    os.environ.setdefault("LSLAPICFG", str(ROOT / ".ci" / "lsl-loopback.cfg"))
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix="palpate-soak-day-") as tmp:
+        r = run_day(hours, Path(tmp), **parts)
+    st = r["stats"]
+    unexplained = r["made"] - r["lost"] - r["accounted"] - r["before_first_recording"]
+    print(f"soak day: {r['hours']:.2f} simulated hours in {r['wall_s'] / 60:.1f} min "
+          f"({r['hours'] * 3600 / r['wall_s']:.0f}x real time); load average {load0:.1f} -> "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"soak day frames: the sensor made {r['made']}, faults took {r['lost']} (unplugged, stalled, "
+          f"lost on the link; counted: dropped {st.dropped}, reconnects {st.reconnects}); the session "
+          f"read {r['read']} (ratio {r['read'] / max(r['made'] - r['lost'], 1):.6f} of what reached it), "
+          f"published {r['published']} raw; {r['logs']} logs hold or say they did not record "
+          f"{r['accounted']}, {r['before_first_recording']} came before the first (the recorder's queue held at "
+          f"most {r['max_queued']} items); unexplained "
+          f"{unexplained} (goal 0); every log intact {r['intact']}")
+    print("soak day alerts raised per simulated hour: "
+          + ", ".join(f"h{h}: {n}" for h, n in sorted(r["raised_by_hour"].items())))
+    samples = r["samples"]
+    print(f"soak day memory: RSS {samples[0][1]:.0f} MB at the start, {samples[-1][1]:.0f} MB at the end; "
+          f"slope after the first quarter {slope_mb_per_hour(samples):+.2f} MB per simulated hour "
+          f"(samples h:MB anon+file " + ", ".join(f"{h:.1f}:{p['RssAnon']:.0f}+{p['RssFile']:.0f}" for h, _m, _w, p in samples)
+          + ")")
+    for where, mb in r["growth"]:
+        print(f"soak day growth after warm-up (tracemalloc): {mb:+.2f} MB at {where}")
     return 0
 
 

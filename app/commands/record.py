@@ -31,15 +31,16 @@ def register(sub) -> None:
     which.add_argument("--port", metavar="PATH",
                        help="serial port of the sensor or an emulator's link (= --source serial:PATH)")
     p.add_argument("--out", default=None, metavar="LOG",
-                   help="log to write (default: a dated file in the user's data directory)")
+                   help="log to write, a new *.mcap file (default: a dated file in the user's data "
+                        "directory)")
     p.add_argument("--duration", type=duration_arg, default=None, metavar="S",
                    help="seconds to record from the first frame (default: until Ctrl-C)")
     p.add_argument("--device-file", default=None, metavar="FILE",
                    help="device file to read with and embed (default: the shipped default device; "
-                        "a log: the one it embeds)")
+                        "not with log:, which reads with the one it embeds)")
     p.add_argument("--calibration", default=None, metavar="FILE",
                    help="calibration file to read with and embed (default: the shipped calibration; "
-                        "a log: the one it embeds)")
+                        "not with log:, which reads with the one it embeds)")
     p.add_argument("--marker-at", type=_marker, action="append", default=[], metavar="S=TEXT",
                    help="a marker with TEXT at S seconds from the first frame (repeatable)")
     metadata_args(p)

@@ -19,7 +19,7 @@ def register(sub) -> None:
     )
     p.add_argument("log", metavar="LOG", help="the log to repair (.mcap); only read")
     p.add_argument("--out", required=True, metavar="FIXED",
-                   help="the repaired log to write (a new file: never written over)")
+                   help="the repaired log to write (a new *.mcap file: never written over)")
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
     p.set_defaults(handler=run)
 

@@ -38,7 +38,7 @@ def register(sub) -> None:
                    help=f"simulated seconds to record, up to {MAX_DURATION_S:g} (default 5)")
     p.add_argument("--seed", type=seed_arg, default=0, metavar="N", help="noise seed, >= 0 (default 0)")
     p.add_argument("--realtime", action="store_true", help="pace the simulation in real time")
-    p.add_argument("--out", required=True, metavar="LOG", help="log file to write (.mcap)")
+    p.add_argument("--out", required=True, metavar="LOG", help="log file to write (a new *.mcap file)")
     p.add_argument("--force-n", type=_force, default=6.0, metavar="F",
                    help=f"target jaw force, 0..{MAX_FORCE_N:g} N (default 6)")
     p.add_argument("--vibration-n", type=_force, default=1.5, metavar="A",
