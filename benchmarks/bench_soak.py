@@ -300,7 +300,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-
 def compressed_day(hours: float, **parts) -> int:
     """``--hours``: the compressed trial day (benchmarks/soak_day.py), printed."""
     from benchmarks.soak_day import run_day, slope_mb_per_hour
@@ -323,9 +322,10 @@ def compressed_day(hours: float, **parts) -> int:
           f"{unexplained} (goal 0); every log intact {r['intact']}")
     print("soak day alerts raised per simulated hour: "
           + ", ".join(f"h{h}: {n}" for h, n in sorted(r["raised_by_hour"].items())))
-    samples = r["samples"]
-    print(f"soak day memory: RSS {samples[0][1]:.0f} MB at the start, {samples[-1][1]:.0f} MB at the end; "
-          f"slope after the first quarter {slope_mb_per_hour(samples):+.2f} MB per simulated hour "
+    samples, warm = r["samples"], r["warm_index"]
+    print(f"soak day memory: RSS {samples[0][1]:.0f} MB at the start, {samples[warm][1]:.0f} MB after warm-up "
+          f"(the first quarter, tracemalloc started), {samples[-1][1]:.0f} MB at the end; slope after warm-up "
+          f"{slope_mb_per_hour(samples[warm:]):+.2f} MB per simulated hour "
           f"(samples h:MB anon+file " + ", ".join(f"{h:.1f}:{p['RssAnon']:.0f}+{p['RssFile']:.0f}" for h, _m, _w, p in samples)
           + ")")
     for where, mb in r["growth"]:

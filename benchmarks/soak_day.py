@@ -153,6 +153,7 @@ def run_day(hours: float, tmp, trace: bool = True, lsl: bool = True, record: boo
     threshold_k = 0
     raised_by_hour: dict[int, int] = {}
     snap0 = None
+    warm_index = 0  # the first sample of the slope: after warm-up and tracemalloc's start
     max_queued = 0
     wall0 = time.monotonic()
     session.start()
@@ -185,6 +186,9 @@ def run_day(hours: float, tmp, trace: bool = True, lsl: bool = True, record: boo
                 if trace and snap0 is None and t >= 0.25 * hours * 3600:
                     tracemalloc.start(1)
                     snap0 = tracemalloc.take_snapshot()
+                    # tracing costs memory of its own, once: the slope starts after it
+                    samples.append((t / 3600.0, rss_mb(), time.monotonic() - wall0, _rss_parts()))
+                    warm_index = len(samples) - 1
                 next_sample += SAMPLE_EVERY_S
             if source.error is not None:
                 raise RuntimeError(f"the simulated sensor failed: {source.error!r}") from source.error
@@ -216,7 +220,8 @@ def run_day(hours: float, tmp, trace: bool = True, lsl: bool = True, record: boo
             "before_first_recording": recording_frames_read[0] if recording_frames_read else 0,
             "accounted": in_logs, "logs": len(logs), "intact": intact, "samples": samples,
             "growth": growth, "raised_by_hour": raised_by_hour, "stats": source.stats,
-            "published": publisher.samples["palpate-frames"], "max_queued": max_queued}
+            "published": publisher.samples["palpate-frames"], "max_queued": max_queued,
+            "warm_index": warm_index}
 
 
 def _rss_parts() -> dict[str, float]:
@@ -229,11 +234,10 @@ def _rss_parts() -> dict[str, float]:
     return out
 
 
-def slope_mb_per_hour(samples, warm_up_fraction: float = 0.25) -> float:
-    """Least-squares slope of RSS against simulated hours after warm-up."""
+def slope_mb_per_hour(samples) -> float:
+    """Least-squares slope of RSS (MB) against simulated hours of ``samples`` (after warm-up)."""
     t = np.array([s[0] for s in samples])
     m = np.array([s[1] for s in samples])
-    keep = t >= warm_up_fraction * t.max()
-    if keep.sum() < 2:
+    if len(t) < 2 or np.ptp(t) == 0:
         return float("nan")
-    return float(np.polyfit(t[keep], m[keep], 1)[0])
+    return float(np.polyfit(t, m, 1)[0])
