@@ -24,7 +24,6 @@ from feedback.classes import load_classes
 from feedback.cues import Synthesizer, to_int16
 from feedback.pipeline import Pipeline
 from feedback.types import Tone
-from sim import defaults
 from sim.forward import TissueSimulator
 from sim.phantoms import load_phantom
 from sim.pipeline_files import PipelineFiles
@@ -156,10 +155,20 @@ class Backend:
     def open(self, spec: str) -> Opened:
         kind, target = parse_source_spec(spec)
         if kind is SourceKind.SERIAL:
-            return Opened(kind, SerialSource(target), f"serial {target}", port=target, files=self.files)
+            if self.device_file is None:
+                return Opened(kind, SerialSource(target), f"serial {target}", port=target, files=self.files)
+            # the board the device file describes: its [wire] decodes (protocol v1 by default)
+            device = self.files.device_config
+            return Opened(kind, SerialSource.for_wire(target, device.wire, device.info), f"serial {target}",
+                          port=target, files=self.files)
         if kind is SourceKind.LSL:
             from devices.lsl_source import LslSource
-            return Opened(kind, LslSource(target), f"LSL {target}", files=self.files)
+            if self.device_file is None:
+                return Opened(kind, LslSource(target), f"LSL {target}", files=self.files)
+            # another program's stream without desc/palpate: the device file describes it
+            device = self.files.device_config
+            return Opened(kind, LslSource(target, described=device.info, layout=device.wire.layout),
+                          f"LSL {target}", files=self.files)
         if kind is SourceKind.LOG:
             path = Path(target)
             if not path.is_file():
@@ -171,23 +180,17 @@ class Backend:
         if target in shipped_scenarios():
             return self.open_scenario(target)
         phantom = load_phantom(target)
-        info, films = self._simulated_device()
-        sim = TissueSimulator(phantom, info, films=films, seed=self._seed())
+        sim = TissueSimulator.for_device(phantom, self.device_file, seed=self._seed())
         src = SimulatedSource(sim, realtime=True)
         return Opened(SourceKind.SIM, src, f"simulated {phantom.name}",
                       training=FreeTraining(src, sim, phantom.name), files=self.files)
 
     def open_scenario(self, name: str) -> Opened:
         session = TrainingSession(load_scenario(name))
-        info, films = self._simulated_device()
-        sim = session.simulator(info, seed=self._seed(), films=films)
+        sim = session.simulator(seed=self._seed(), device_file=self.device_file)
         src = SimulatedSource(sim, realtime=True)
         return Opened(SourceKind.SIM, src, f"training: {name}",
                       training=ScenarioTraining(session, src, sim, name), files=self.files)
-
-    def _simulated_device(self):
-        """(DeviceInfo, FilmModel) the simulator simulates: the device the pipeline reads with."""
-        return defaults.simulated_device(self.files.device_config)
 
     def _seed(self) -> int:
         return self.seed if self.seed is not None else random.randrange(2**31)

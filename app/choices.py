@@ -19,6 +19,9 @@ CAMERAS = ("top", "side", "iso")
 COLOUR_MODE_NAMES = ("class", "modulus")
 
 DEFAULT_TISSUE = "liver-with-tumour"
+# where the emulator's calm default grasps it: healthy liver, the 16 mm jaw's end 15 mm clear of the
+# tumour (at x = 20 mm, r 2.5): the phantom's middle would put the jaw's end on the tumour's edge
+DEFAULT_TISSUE_POSITION_MM = (45.0, 15.0)
 DEFAULT_SCENARIO = "liver-tumour"
 SOURCE_SPECS = "sim:NAME|FILE, serial:PATH, log:FILE or lsl:NAME"
 
@@ -55,7 +58,8 @@ def add_pipeline_files_arguments(parser) -> None:
     """The window commands' ``--device-file`` and ``--calibration`` (a log uses the files it embeds)."""
     parser.add_argument("--device-file", type=Path, default=None, metavar="FILE",
                         help="device file of the array (default: the shipped 16x8 one; another "
-                             "shape needs its own; a log uses the one it embeds)")
+                             "shape needs its own; a log uses the one it embeds); a serial board is read as "
+                             "its [wire] section says, an LSL stream without desc/palpate as it describes")
     parser.add_argument("--calibration", type=Path, default=None, metavar="FILE",
                         help="calibration file (default: the shipped one; a log uses the one it embeds)")
 

@@ -18,6 +18,13 @@ count, format or rate that does not match it) ends the worker: ``error`` is a
 ``DeviceError`` whose text is one line naming the stream, and the state stays
 DISCONNECTED (``ThreadedSource``'s rule for a failed worker).
 
+Another program's stream, with no ``desc/palpate``, is read with a device
+file's description (``described``, and ``layout``: where each channel's value
+goes and how it becomes counts, its ``[wire]`` section's ``order``,
+``films_layout``, ``scale`` and ``offset``): any numeric channel format and
+type; a sample whose values are not finite or do not fit int16 as counts is
+rejected and counted corrupt.
+
 Frame times: ``device_time_us`` is the sample's LSL timestamp on the sender's
 clock (the outlet's capture time, in microseconds), ``host_time_s``
 ``time.monotonic()`` at arrival, and ``lsl_time_s`` the same timestamp on this
@@ -37,6 +44,7 @@ import time
 
 import numpy as np
 
+from devices.decoders.base import ValueLayout
 from devices.errors import DeviceError
 from devices.lsl_frames import (
     PVDF_TYPE,
@@ -59,12 +67,18 @@ TIME_CORRECTION_REFRESH_S = 2.0  # seconds of stream between two readings of LSL
 class LslSource(ThreadedSource):
     """A ``FrameSource`` reading the LSL stream named ``name`` (type PVDF)."""
 
-    def __init__(self, name: str, *, stall_timeout_s: float = STALL_TIMEOUT_S,
-                 max_queued_frames: int = 16384, log_limit: int = 1000) -> None:
+    checks_silence = True
+
+    def __init__(self, name: str, *, described: DeviceInfo | None = None, layout: ValueLayout | None = None,
+                 stall_timeout_s: float = STALL_TIMEOUT_S, max_queued_frames: int = 16384,
+                 log_limit: int = 1000) -> None:
         if not name:
             raise DeviceError("lsl: needs the name of a stream (lsl:NAME)")
         super().__init__(max_queued_frames=max_queued_frames, log_limit=log_limit)
         self.name = str(name)
+        self.described = described
+        self.layout = layout if layout is not None or described is None else ValueLayout(
+            described.rows, described.cols, described.films)
         self.thread_name = f"lsl-source-{self.name}"
         self.stall_timeout_s = float(stall_timeout_s)
         # outlets not to try (uid -> until when, monotonic): gone for good, or not answering
@@ -120,7 +134,7 @@ class LslSource(ThreadedSource):
         if not found:
             self._stopping.wait(RESOLVE_POLL_S)
             return None, None, 0
-        pvdf = [s for s in found if s.type() == PVDF_TYPE]
+        pvdf = [s for s in found if s.type() == PVDF_TYPE or self.described is not None]
         if not pvdf:
             raise DeviceError(f"LSL stream {self.name!r}: type {found[0].type()!r}, "
                               f"expected {PVDF_TYPE!r}")
@@ -128,8 +142,8 @@ class LslSource(ThreadedSource):
         inlet = pylsl.StreamInlet(pvdf[0], max_buflen=30, recover=False)
         try:
             full = inlet.info(timeout=INFO_TIMEOUT_S)
-            info = device_from_stream_info(full)
-            jaw = jaw_channel_count(full)
+            info = device_from_stream_info(full, self.described)
+            jaw = 0 if self.described is not None else jaw_channel_count(full)
             # sender's clock -> ours; before open_stream (a first estimate after it, which takes
             # milliseconds, made samples queue up)
             self._clock_offset_s = float(inlet.time_correction(timeout=5.0))
@@ -162,7 +176,8 @@ class LslSource(ThreadedSource):
         films = channel_count(info)
         width = films + jaw
         chunk = max(int(info.sample_rate_hz * 0.1), 16)
-        buf = np.empty((chunk, width), dtype=np.int16)
+        dtype = np.int16 if self.described is None else inlet.np_dtype  # another program's: any number format
+        buf = np.empty((chunk, width), dtype=dtype)
         stamps = np.empty(chunk, dtype=np.float64)
         seq = 0
         last_data = time.monotonic()
@@ -184,13 +199,28 @@ class LslSource(ThreadedSource):
             stamps[:n] = ts
             last_data = now
             self._refresh_time_correction(inlet, float(stamps[n - 1]))
-            block = FrameBlock(
-                info, buf[:n, :films].reshape(n, info.rows, info.cols, 2).copy(),
-                np.arange(seq, seq + n, dtype=np.uint64).astype(np.uint32),
-                np.round(np.maximum(stamps[:n], 0.0) * 1e6).astype(np.uint64),
-                np.full(n, now), jaw_gap_mm=jaw_gaps_mm(buf[:n, films:]) if jaw else None,
-                lsl_time_s=stamps[:n] + self._clock_offset_s)
+            counts, keep = self._counts(buf[:n, :films], info)
+            kept = slice(None) if keep is None else keep
+            seqs = np.arange(seq, seq + n, dtype=np.uint64)[kept].astype(np.uint32)
             seq += n
-            self._push(block)  # a live stream cannot wait: the oldest frames go, counted
+            if len(counts):
+                gaps = jaw_gaps_mm(buf[:n, films:]) if jaw else None
+                block = FrameBlock(info, counts, seqs, np.round(np.maximum(stamps[:n], 0.0) * 1e6).astype(np.uint64)[kept],
+                                   np.full(len(counts), now), jaw_gap_mm=None if gaps is None else gaps[kept],
+                                   lsl_time_s=(stamps[:n] + self._clock_offset_s)[kept])
+                self._push(block)  # a live stream cannot wait: the oldest frames go, counted
             if self.state is not SourceState.STREAMING:
                 self._set_state(SourceState.STREAMING, f"samples from LSL stream {self.name!r}")
+
+    def _counts(self, samples: np.ndarray, info: DeviceInfo) -> tuple[np.ndarray, np.ndarray | None]:
+        """A chunk's samples as int16 counts ``(k, rows, cols, films)``, and which of the ``n`` were kept
+        (None: all): a Palpate stream's are counts already; another program's go through the layout."""
+        n = samples.shape[0]
+        if self.described is None:
+            return samples.reshape(n, info.rows, info.cols, info.films).copy(), None
+        values = samples.astype(np.float64)
+        keep = np.array([self.layout.problem(v) is None for v in values], dtype=bool)
+        if not keep.all():
+            with self._lock:
+                self._stats.corrupt += int(n - keep.sum())
+        return self.layout.counts(values[keep]), keep

@@ -14,7 +14,6 @@ takes does not grow with the log's length.
 
 from __future__ import annotations
 
-import copy
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -62,12 +61,18 @@ class LogAnalysis:
         self._loaded = np.zeros((self.rows, self.cols), np.int64)
         self._read = np.zeros((self.rows, self.cols), np.int64)  # in-range readings, of which extrapolated:
         self._extrapolated = np.zeros((self.rows, self.cols), np.int64)
+        self._apparent = np.zeros((self.rows, self.cols), np.int64)  # of those, at a contrast edge
         self.maps = 0
         self.alerts: list[dict[str, Any]] = []
         self.saturated = 0
-        self.counts_min = np.full(2, np.iinfo(np.int16).max, np.int64)
-        self.counts_max = np.full(2, np.iinfo(np.int16).min, np.int64)
+        self.force_only = dev.force_only
+        films = dev.info.films
+        self.counts_min = np.full(films, np.iinfo(np.int16).max, np.int64)
+        self.counts_max = np.full(films, np.iinfo(np.int16).min, np.int64)
         self.max_grasp_force_n = 0.0
+        self._peak_n = np.full((self.rows, self.cols), np.nan)  # each taxel's largest force, N
+        self._at_peak = None  # (t_s, contact area, centre of pressure) of the map of the largest grasp force
+        self.max_contact_area_mm2 = 0.0
         self._thickness_read = Columns((1,), dtype=np.float64)  # the thickness of every map that read
         self._thickness_last = None
 
@@ -77,7 +82,7 @@ class LogAnalysis:
         if len(block):
             self.frames += len(block)
             self.saturated += int(np.count_nonzero(np.abs(c.astype(np.int32)) >= SATURATED_COUNT))
-            flat = c.reshape(-1, 2)
+            flat = c.reshape(-1, c.shape[-1])
             np.minimum(self.counts_min, flat.min(axis=0), out=self.counts_min)
             np.maximum(self.counts_max, flat.max(axis=0), out=self.counts_max)
         maps = self.pipeline.process(block)
@@ -106,7 +111,14 @@ class LogAnalysis:
         self._read += ok
         if m.extrapolated is not None:
             self._extrapolated += ok & np.asarray(m.extrapolated, dtype=bool)
+        if m.apparent is not None:
+            self._apparent += ok & np.asarray(m.apparent, dtype=bool)
+        if m.live:
+            np.fmax(self._peak_n, m.total_force_n, out=self._peak_n)
+            self.max_contact_area_mm2 = max(self.max_contact_area_mm2, m.contact_area_mm2)
         if np.isfinite(m.grasp_force_n):
+            if m.grasp_force_n > self.max_grasp_force_n or self._at_peak is None:
+                self._at_peak = (m.t_s, m.contact_area_mm2, m.centre_of_pressure_mm)
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
         self.alerts.extend(a.as_dict() for a in m.edges)
 
@@ -133,6 +145,13 @@ class LogAnalysis:
         for r in range(self.rows):
             for c in range(self.cols):
                 k = int(klass[r, c])
+                if self.force_only:  # forces and contact only: the sensor reads no stiffness
+                    taxels.append({
+                        "row": r, "col": c, "flag": Flag.FORCE_ONLY.text,
+                        "peak_force_n": _num(self._peak_n[r, c]),
+                        "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
+                    })
+                    continue
                 taxels.append({
                     "row": r, "col": c,
                     "modulus_kpa": _num(modulus[r, c]),
@@ -144,13 +163,33 @@ class LogAnalysis:
                     "readings": int(readings[r, c]),
                     # most of its readings lay beyond the calibration's samples (interval widened)
                     "extrapolated": bool(flag[r, c] == Flag.OK and 2 * self._extrapolated[r, c] > self._read[r, c]),
+                    # most of its readings lay at a contrast edge: a mixture of what is under it, its
+                    # interval spanning its neighbours' readings
+                    "apparent": bool(flag[r, c] == Flag.OK and 2 * self._apparent[r, c] > self._read[r, c]),
                     "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
                     # of the maps with the jaw on tissue, those in which this taxel carried load
                     "loaded_fraction": (float(self._loaded[r, c]) / self._jaw_maps) if self._jaw_maps else 0.0,
                 })
+        peak_r, peak_c = (np.unravel_index(int(np.nanargmax(self._peak_n)), shape)
+                          if np.isfinite(self._peak_n).any() else (None, None))
+        at_peak = self._at_peak or (None, float("nan"), (float("nan"), float("nan")))
+        force = {
+            "max_grasp_force_n": self.max_grasp_force_n,
+            "max_contact_area_mm2": self.max_contact_area_mm2,
+            "peak_taxel_force_n": None if peak_r is None else _num(self._peak_n[peak_r, peak_c]),
+            "peak_taxel": None if peak_r is None else [int(peak_r), int(peak_c)],
+            # at the largest grasp force: when, the area in contact, and where the force was centred
+            "at_max_grasp": {"t_s": _num(at_peak[0]) if at_peak[0] is not None else None,
+                             "contact_area_mm2": _num(at_peak[1]),
+                             "centre_of_pressure_mm": [_num(at_peak[2][0]), _num(at_peak[2][1])]},
+        }
         return {
             "maps": self.maps,
-            "thickness": self._thickness_summary(),
+            "force_only": self.force_only,
+            "measures": "force only" if self.force_only else "force and stiffness",
+            "force": force,
+            "thickness": None if self.force_only else self._thickness_summary(),
+            "thickness_law": None if self.force_only else self.pipeline.curve.thickness_law.as_dict(),
             "taxels": taxels,
             "alerts": list(self.alerts),
             "frame_stats": {
@@ -232,9 +271,7 @@ def _windows(path, equilibration=None, with_hops: bool = False):
     and with ``with_hops`` the hops in one window."""
     with open_recording(path) as rec:
         pipeline, _ = pipeline_for_recording(rec)
-        curve = copy.copy(pipeline.curve)
-        curve.equilibration = equilibration
-        pipeline.curve = curve
+        pipeline.curve = pipeline.curve.with_equilibration(equilibration)
         pipeline.reset(pipeline.file_device)
         maps = []
         for block, _t in rec.blocks():

@@ -30,6 +30,7 @@ def describe(rec) -> dict[str, Any]:
     """The facts ``palpate info --json`` prints (docs/cli.md)."""
     import hashlib
 
+    from devices import device_codec
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
 
     check = rec.integrity()
@@ -67,12 +68,7 @@ def describe(rec) -> dict[str, Any]:
         "cols": info.cols,
         "pitch_mm": info.pitch_mm,
         "device": {
-            "device_id": info.device_id,
-            "rows": info.rows, "cols": info.cols,
-            "channels": info.channels,
-            "sample_rate_hz": info.sample_rate_hz,
-            "volts_per_count": list(info.volts_per_count),
-            "pitch_mm": info.pitch_mm,
+            **device_codec.to_json(info),
             "device_file": dev is not None,
             "device_file_origin": origin.get(DEVICE_ATTACHMENT) if dev is not None else None,
             "device_file_sha256": hashlib.sha256(dev.data).hexdigest() if dev is not None else None,
@@ -89,6 +85,8 @@ def describe(rec) -> dict[str, Any]:
         "reconnects": rec.stats.reconnects,
         "skipped_before_hello": rec.stats.skipped_before_hello,
         "unread_at_reconnect": rec.stats.unread_at_reconnect,
+        "dropped_inferred": rec.stats.dropped_inferred,
+        "zero_frames": rec.stats.zero_frames,
         "events": len(events),
         "markers": sum(e.kind == "marker" for e in events),
     }
@@ -153,6 +151,7 @@ def _provenance(origin: str | None, sha256: str) -> str:
 
 def run(args) -> int:
     from app.commands._logtools import open_log
+    from devices.device_codec import films_text
 
     with open_log(args.log) as rec:
         d = describe(rec)
@@ -168,8 +167,7 @@ def run(args) -> int:
     print(f"  duration  {d['duration_s']:.3f} s, {d['frames']} frames"
           + ("; each with its LSL time stamp" if d["lsl_times"] else ""))
     print(f"  device    {dev['device_id'] or '?'}: {dev['rows']} x {dev['cols']} taxels, "
-          f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, "
-          f"volts/count {dev['volts_per_count'][0]:g} / {dev['volts_per_count'][1]:g}")
+          f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, {films_text(dev)}")
     file_text = (f"embedded, {_provenance(dev['device_file_origin'], dev['device_file_sha256'])}"
                  if dev["device_file"] else "absent (analyze uses the shipped one)")
     print(f"  device file {file_text}")

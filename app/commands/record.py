@@ -37,7 +37,8 @@ def register(sub) -> None:
                    help="seconds to record from the first frame (default: until Ctrl-C)")
     p.add_argument("--device-file", default=None, metavar="FILE",
                    help="device file to read with and embed (default: the shipped default device; "
-                        "not with log:, which reads with the one it embeds)")
+                        "not with log:, which reads with the one it embeds); a serial board is read as its "
+                        "[wire] section says, an LSL stream without desc/palpate as it describes")
     p.add_argument("--calibration", default=None, metavar="FILE",
                    help="calibration file to read with and embed (default: the shipped calibration; "
                         "not with log:, which reads with the one it embeds)")

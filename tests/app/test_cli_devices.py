@@ -13,6 +13,7 @@ import pytest
 PROBE_KEYS = {
     "port", "duration_s", "ok", "state", "device", "frame_rate_hz", "device_rate_hz", "frames", "corrupt", "dropped",
     "reconnects", "skipped_before_hello", "unread_at_reconnect", "state_changes", "status_messages",
+    "device_file", "wire", "dropped_inferred", "zero_frames", "stuck_channels", "stuck", "parsed",
 }
 
 
@@ -95,7 +96,7 @@ def test_probe_reports_an_emulated_sensor_through_a_replug(tmp_path):
     assert set(report) == PROBE_KEYS
     assert report["ok"] is True and report["state"] == "streaming" and report["port"] == link
     assert report["device"] == {
-        "rows": 4, "cols": 3, "channels": 2, "sample_rate_hz": 500.0,
+        "rows": 4, "cols": 3, "films": 2, "sample_rate_hz": 500.0,
         "volts_per_count": [5 / 32768, 5 / 32768], "pitch_mm": 2.5, "device_id": "palpate-emulator",
     }
     assert report["frames"] > 300
@@ -120,7 +121,7 @@ def test_emulate_runs_until_ctrl_c_and_removes_its_link(tmp_path):
     link = str(tmp_path / "sensor")
     emu = start_emulator(link, "--rows", "3", "--cols", "2", streaming=False)
     assert f"3x2 at 1000 Hz on {link} -> /dev/pts/" in emu.stdout.readline()
-    assert emu.stdout.readline().startswith("palpate emulate: streaming simulated liver-with-tumour at (30, 15) mm")
+    assert emu.stdout.readline().startswith("palpate emulate: streaming simulated liver-with-tumour at (45, 15) mm")
     assert stop(emu) == 130
     assert not os.path.lexists(link)
     err = emu.stderr.read()
