@@ -31,19 +31,22 @@ from devices.types import SourceStats
 
 def start_recording(session, files, *, path: str | Path | None = None, record_dir: Path | None = None,
                     label: str = "", source_name: str = "", index=None,
-                    session_data: dict[str, str] | None = None) -> SessionRecording:
+                    session_data: dict[str, str] | None = None,
+                    open_at_first_frame: bool = False) -> SessionRecording:
     """A started recording of ``session`` with ``files`` embedded (``PipelineFiles``).
 
     ``path`` None: a dated file in ``record_dir`` (None: the user's data directory).
     ``index(path) -> warning | None`` adds the closed log to the library (None: not indexed).
     ``session_data`` (trial, operator, note) is the log's ``session`` event.
+    ``open_at_first_frame``: the file is made when the first frame arrives, not now (``record``:
+    no frame, no log; the events before it are written first), even if the device is known.
     """
     label = label or session.label or "palpate"
     if path is None:
         path = default_recording_path(label, record_dir)
     rec = Recorder(path, label=label, source_name=source_name or label,
                    attachments=files.attachments(), metadata={FILES_METADATA: files.metadata()})
-    rec.start(info=session.info)
+    rec.start(info=None if open_at_first_frame else session.info)
     recording = SessionRecording(rec, lambda: session.source.stats, index)
     if session_data:
         from app.library.entry import SESSION_EVENT

@@ -119,7 +119,8 @@ def _run(args, stop) -> int:
     metadata = session_event_data(args.trial, args.operator, args.note)
     session.start_recording(backend.make_recorder(
         session, path=args.out, label="palpate-record", source_name=spec, session_data=metadata,
-        index=lambda path: index_written_log(path, prog="palpate record")))
+        index=lambda path: index_written_log(path, prog="palpate record"),
+        open_at_first_frame=True))  # a signal before the first frame: no log, nothing recorded
 
     def warn(_text: str) -> None:
         warning = _device_file_warning(opened.files, session.info, args.device_file)

@@ -235,6 +235,9 @@ class Recorder:
                                  attachments=self._attachments, metadata=self._metadata,
                                  flush_interval_s=self._flush_interval_s, fsync=self._fsync,
                                  stream=stream)
+        for kind, text, data in self._early_events:  # what came before the log could open, first
+            self._writer.write_event(kind, text, **data)
+        self._early_events.clear()
 
     def _write(self, block: FrameBlock) -> None:
         if self._writer is None:
@@ -254,9 +257,6 @@ class Recorder:
                 return
             self._open(info)
         assert self._writer is not None
-        for k, t, d in self._early_events:
-            self._writer.write_event(k, t, **d)
-        self._early_events.clear()
         self._writer.write_event(kind, text, **data)
 
     def _fail(self, exc: BaseException) -> None:

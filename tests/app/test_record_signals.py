@@ -59,12 +59,12 @@ def wait_for_frames(out: Path, proc: subprocess.Popen, frames: int = 300, timeou
     assert frames_in(out) >= frames
 
 
-def assert_closed_and_indexed(out: Path, empty_allowed: bool = False) -> dict:
+def assert_closed_and_indexed(out: Path) -> dict:
     info = subprocess.run([sys.executable, "-m", "app", "info", str(out), "--json"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert info.returncode == 0, info.stderr
     d = json.loads(info.stdout)
-    assert d["complete"] and d["intact"] and (empty_allowed or d["frames"] > 0), d
+    assert d["complete"] and d["intact"] and d["frames"] > 0, d
     listed = subprocess.run([sys.executable, "-m", "app", "library", "list", "--json"], cwd=ROOT,
                             capture_output=True, text=True, timeout=60)
     assert str(out.absolute()) in {e["path"] for e in json.loads(listed.stdout)["logs"]}
@@ -96,9 +96,12 @@ def test_timeout_8_with_stdin_from_dev_null_on_a_busy_machine(tmp_path):
                                   stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=90)
             assert proc.returncode == 124, proc.stderr  # timeout's code: it sent SIGTERM
             assert "Traceback" not in proc.stderr
-            # closed whatever it holds: on this busy machine start-up alone (imports, the
-            # simulator) can take most of the 8 s
-            assert_closed_and_indexed(out, empty_allowed=True)
+            # on this busy machine start-up alone (imports, the simulator) can take most of the
+            # 8 s: a log once a frame arrived, closed and indexed; before that no file at all
+            if out.exists():
+                assert_closed_and_indexed(out)
+            else:
+                assert "nothing recorded" in proc.stderr, proc.stderr
 
 
 @pytest.mark.parametrize("after_s", [0.3, 1.0, 2.0, 3.5])

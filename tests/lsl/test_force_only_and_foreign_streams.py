@@ -57,7 +57,7 @@ def test_a_force_only_log_publishes_forces_and_says_it_measures_force_only(force
     assert m_full.desc().child("channels").first_child().child_value("type") == "force"
     fdesc = f_full.desc().child("palpate")
     assert fdesc.child_value("films") == "1" and fdesc.child_value("measures") == "force only"
-    assert f_full.channel_count() == 12
+    assert f_full.channel_count() == 12 + 2  # one film per taxel, then the jaw gap's two channels
     values = []
     t0 = time.monotonic()
     while time.monotonic() - t0 < 30 and proc.poll() is None:

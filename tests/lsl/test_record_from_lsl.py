@@ -135,7 +135,7 @@ def test_the_jaw_gap_travels_to_the_micrometre():
 def test_a_force_only_frames_description_round_trips_and_says_so():
     info = DeviceInfo(4, 3, 50.0, (1e-3,), 5.0, "pad", films=1)
     stream = frames_stream_info(pylsl, info, "palpate-frames", "x")
-    assert stream.channel_count() == 12
+    assert stream.channel_count() == 12 + 2  # one film per taxel, then the jaw gap's two channels
     assert device_from_stream_info(stream) == info
     desc = stream.desc().child("palpate")
     assert desc.child_value("films") == "1" and desc.child_value("measures") == "force only"
