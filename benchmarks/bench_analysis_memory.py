@@ -1,6 +1,6 @@
 """Peak memory of an analysis and of a study worker, for logs of minutes to ten hours.
 
-    python -m benchmarks.bench_analysis_memory [--hours 1 10] [--keep DIR]
+    python -m benchmarks.bench_analysis_memory [--hours 1 10] [--keep DIR] [--what analyze study]
 
 Each log is written by a synthetic writer: one minute of the tissue simulator (16x8 at 1 kHz,
 grasp cycles over the liver's tumour, jaw gaps included) written again and again with running
@@ -91,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_analysis_memory", description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 10.0], help="log lengths (default 1 10)")
     ap.add_argument("--keep", type=Path, default=None, help="write the logs here and keep them")
+    ap.add_argument("--what", choices=("analyze", "study"), nargs="+", default=["analyze", "study"],
+                    help="which to measure (default both; two invocations may share --keep's logs)")
     args = ap.parse_args([] if argv is None else argv)
     with tempfile.TemporaryDirectory(prefix="palpate-analysis-mem-") as tmp:
         where = args.keep or Path(tmp)
@@ -103,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
                 took = write_log(log, minutes)
                 print(f"wrote {label} log ({minutes * MINUTE} frames, {log.stat().st_size / 2**20:.0f} MB) "
                       f"in {took:.0f} s", flush=True)
-            for what in ("analyze", "study"):
+            for what in args.what:
                 r = measure(log, what)
                 if minutes == 1:
                     base[what] = r

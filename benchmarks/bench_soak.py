@@ -58,7 +58,7 @@ if str(ROOT) not in sys.path:
 from benchmarks.bench_gui import rss_mb  # noqa: E402  (one reading of the RSS for both benchmarks)
 
 FAULTS = ("bitflip=1@2.3", "stall=0.5@17", "disconnect=1@30")
-RESTART_EVERY_S = 600  # the real soak's recording is restarted this often
+RESTART_EVERY_S = 600.0  # the real soak's recording is restarted this often (--restart-every)
 
 
 def _emulate(link: str, out: str, ready, stop) -> None:
@@ -110,7 +110,7 @@ def _emulate(link: str, out: str, ready, stop) -> None:
 
 
 
-def run_window(link: str, duration_s: float, record_dir: Path) -> dict:
+def run_window(link: str, duration_s: float, record_dir: Path, restart_every_s: float = RESTART_EVERY_S) -> dict:
     from PySide6 import QtCore
 
     from app.backend import Backend
@@ -171,7 +171,7 @@ def run_window(link: str, duration_s: float, record_dir: Path) -> dict:
         app.quit()
 
     timers = []
-    for every_ms, fn in ((30_000, sample), (RESTART_EVERY_S * 1000, restart_recording),
+    for every_ms, fn in ((30_000, sample), (restart_every_s * 1000, restart_recording),
                          (60_000, change_threshold)):
         t = QtCore.QTimer()
         t.timeout.connect(fn)
@@ -219,13 +219,12 @@ def check_log(path: str, sent: dict) -> dict:
         expected += int(np.count_nonzero(in_c & (s_seq >= logged[0]) & (s_seq <= logged[-1])))
         before_join += int(np.count_nonzero(in_c & (s_seq < logged[0])))
         cut += int(np.count_nonzero(in_c & (s_seq > logged[-1])))
-    missing_conns = set(np.unique(s_conn).tolist()) - set(np.unique(conn_log + first_conn).tolist())
     not_recorded = sum(int(e.data.get("frames_not_recorded", 0)) for e in events if e.kind == "recording")
     return {"frames": len(got), "matched": int(np.count_nonzero(same)), "foreign": int(np.count_nonzero(~same)),
             "not_recorded": not_recorded,
             "expected": expected, "unexplained": expected - int(np.count_nonzero(same)),
             "before_join": before_join, "cut": cut, "in_order": bool(np.all(np.diff(np.flatnonzero(same)) > 0)),
-            "connections": int(conn_log[-1]) + 1, "missing_connections": len(missing_conns),
+            "conns": set(np.unique(conn_log + first_conn).tolist()),
             "intact": check.intact, "lost_frames": check.lost_frames,
             "states": sum(e.kind == "state" for e in events)}
 
@@ -233,6 +232,8 @@ def check_log(path: str, sent: dict) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_soak", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0, help="seconds of recording (default 600)")
+    ap.add_argument("--restart-every", type=float, default=RESTART_EVERY_S, metavar="S",
+                    help=f"seconds between recording restarts of the real soak (default {RESTART_EVERY_S:g})")
     ap.add_argument("--hours", type=float, default=None,
                     help="simulated hours of a compressed trial day instead (the headless session)")
     args = ap.parse_args([] if argv is None else argv)
@@ -247,15 +248,18 @@ def main(argv: list[str] | None = None) -> int:
         proc.start()
         try:
             ready.wait(30)
-            win = run_window(link, args.duration, Path(tmp))
+            win = run_window(link, args.duration, Path(tmp), args.restart_every)
         finally:
             stop.set()
             proc.join(60)
         sent = dict(np.load(sent_path))
         checks = [check_log(p, sent) for p in win["paths"]]
     res = {k: sum(c[k] for c in checks) for k in ("frames", "matched", "foreign", "expected", "unexplained",
-                                                   "before_join", "cut", "connections",
-                                                   "missing_connections", "lost_frames", "states")}
+                                                   "before_join", "cut", "lost_frames", "states")}
+    # the emulator's connections the logs joined, together (one may span a restart of the recording)
+    joined = set().union(*(c["conns"] for c in checks))
+    res["connections"] = len(joined)
+    res["missing_connections"] = len(set(np.unique(sent["conn"]).tolist()) - joined)
     res["intact"] = all(c["intact"] for c in checks)
     res["in_order"] = all(c["in_order"] for c in checks)
     # a frame between two logs is "after the last" of one and "before the first" of the next:
