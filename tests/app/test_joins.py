@@ -50,7 +50,9 @@ def test_a_recording_stopped_and_started_again_says_what_was_not_recorded(tmp_pa
     assert d["gap_s"] >= 0.7 and d["previous_stop_reason"] == "stopped"
     # every frame the session read from the first start to the second stop: in a log, or counted
     assert first_frames + d["frames_not_recorded"] + second_frames == read_during
-    assert 600 <= d["frames_not_recorded"] <= 1000
+    # some were read between the two (how many depends on the machine's load: a starved simulator
+    # catches up later; 1170 for a 0.7 s poll under a load of 20): the identity above is the check
+    assert d["frames_not_recorded"] > 0
     with open_recording(first) as rec:
         assert not [e for e in rec.events if e.kind == "recording"]  # the first follows nothing
 
