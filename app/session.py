@@ -84,6 +84,7 @@ class PublisherLike(Protocol):
 
 
 PipelineFactory = Callable[[DeviceInfo], PipelineLike]
+MAX_PENDING_CUES = 64  # cues nobody takes (record, stream: no audio) are kept this many, the newest
 NO_FRAMES_ALARM_S = 10.0  # a source that has delivered nothing for this long is an alarm, not "connecting"
 
 
@@ -319,6 +320,8 @@ class Session:
         self.history.append(maps)
         for m in maps:
             self.pending_cues.extend(m.cues)
+            if len(self.pending_cues) > MAX_PENDING_CUES:  # a headless run plays none: they grew for hours
+                del self.pending_cues[:-MAX_PENDING_CUES]
             for edge in m.edges:  # every raised and cleared edge, as the pipeline made it
                 self.alert_log.append(edge)
                 if edge.active:
