@@ -300,18 +300,22 @@ class StatusLine(QtWidgets.QLabel):
         self.alarm = False
 
     def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
-                    render_fps: float, latency_ms: float, audio: str, publishing: str = "") -> None:
-        """``publishing``: what the session publishes, as ``WindowLogic.publishing_text`` says it."""
+                    render_fps: float, latency_ms: float, audio: str, publishing: str = "",
+                    alarm: str | None = None) -> None:
+        """``publishing``: what the session publishes, as ``WindowLogic.publishing_text`` says it;
+        ``alarm``: one line why nothing arrives (a source that never delivered), shown in red."""
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
         if publishing:
             audio += f"  |  {publishing}"
+        what = f"{state.value}: {alarm}" if alarm else state.value
         zeros = f"  ZERO frames {stats.zero_frames}" if stats.zero_frames else ""  # a silent sensor is an alarm
-        text = (f"{label}  |  {state.value}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
+        text = (f"{label}  |  {what}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                 f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
-                f"reconnects {stats.reconnects}{zeros}  |  {audio}")
+                f"reconnects {stats.reconnects}  skipped {stats.skipped_before_hello + stats.unread_at_reconnect}"
+                f"{zeros}  |  {audio}")
         if text != self.text():
             self.setText(text)
-        alarm = state in (SourceState.STALLED, SourceState.DISCONNECTED)
+        alarm = bool(alarm) or state in (SourceState.STALLED, SourceState.DISCONNECTED)
         if alarm != self.alarm:
             self.alarm = alarm
             self.setStyleSheet("QLabel { background: #c0392b; color: white; font-weight: bold; padding: 2px; }"

@@ -32,6 +32,11 @@ class WindowLogic:
         parameters.observe("overforce_threshold_n", self._set_overforce_threshold)
         parameters.observe("publish_lsl", self._set_publishing, now=False)
         parameters.observe("serve_igtl", self._set_serving, now=False)
+        # the settings a person changes in the window are part of the record: what the alerts
+        # meant (overforce), what the surgeon saw and heard (colour, sound)
+        self._recorded = [p.key for p in parameters.declared.values() if p.group]
+        for key in self._recorded:
+            parameters.observe(key, lambda value, key=key: self._note_setting(key, value), now=False)
 
     def on_attach(self, fn: Callable[[Opened | None], None]) -> None:
         """Call ``fn(opened)`` whenever a source is attached, ``fn(None)`` when it is detached."""
@@ -47,7 +52,8 @@ class WindowLogic:
     def attach(self, opened: Opened) -> None:
         self.detach()
         self.opened = opened
-        self.session = Session(opened.source, self._make_pipeline, label=opened.label)
+        self.session = Session(opened.source, self._make_pipeline, label=opened.label, files=opened.files)
+        self.session.settings = {key: self.parameters[key] for key in self._recorded}
         self.session.start()
         self._set_publishing(self.parameters["publish_lsl"])
         self._set_serving(self.parameters["serve_igtl"])
@@ -71,12 +77,20 @@ class WindowLogic:
         return pipeline
 
     def _set_overforce_threshold(self, threshold_n: float) -> None:
-        if self.session is not None and self.session.pipeline is not None:
-            self.session.pipeline.set_overforce_threshold(threshold_n)
+        s = self.session
+        if s is not None and s.pipeline is not None:
+            s.pipeline.set_overforce_threshold(threshold_n)
+
+    def _note_setting(self, key: str, value) -> None:
+        """A changed setting: an event in the session's log and on LSL (unchanged values are not)."""
+        s = self.session
+        if s is not None and s.settings.get(key) != value:
+            label = self.parameters.declared[key].label.rstrip(":") or key
+            s.note_setting(key, value, f"{label} set to {value}")
 
     def _set_publishing(self, on: bool) -> None:
         """Publish the open source's maps, force and events on LSL (docs/lsl.md), or stop."""
-        self._set_output("lsl", on, lambda label: self.backend.make_publisher(label))
+        self._set_output("lsl", on, lambda _label: self.backend.make_publisher(self.session))
 
     def _set_serving(self, on: bool) -> None:
         """Serve them over OpenIGTLink on loopback (docs/igtl.md), or stop."""

@@ -214,6 +214,9 @@ class SourceStats:
     dropped: int = 0
     reconnects: int = 0
     skipped_before_hello: int = 0  # valid FRAMEs that came before any HELLO (not a loss of the link)
+    # at a reconnect, packets the device numbered before the first one this host read (sent before
+    # the port was reopened, or discarded by the open's flush), counted from the device's seq
+    unread_at_reconnect: int = 0
     dropped_inferred: int = 0  # of ``dropped``, those inferred from timing (a board without a sequence number)
     zero_frames: int = 0  # frames whose every value was 0 (devices.silence: a silent sensor is a fault)
 

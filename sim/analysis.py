@@ -1,4 +1,4 @@
-"""Offline analysis of a recording: the feedback pipeline run over a log.
+"""Offline analysis of a recording: the feedback pipeline run over a log, in bounded memory.
 
 ``pipeline_for_recording`` builds the pipeline from the device file and the
 calibration embedded in the log (the shipped defaults when a log has none);
@@ -6,14 +6,14 @@ calibration embedded in the log (the shipped defaults when a log has none);
 per taxel the median modulus and its class, the alert edges and frame
 statistics. Feeding it the blocks of a ``ReplaySource`` gives the same answer
 as feeding it the log directly: the pipeline does not depend on how the stream
-is cut, and replay delivers the recorded frames unchanged.
+is cut, and replay delivers the recorded frames unchanged. The windows are
+streamed: what a median needs of each map goes into ``sim.columns.Columns``
+(a block in memory, the rest in a temporary file), so the memory an analysis
+takes does not grow with the log's length.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
-import tomllib
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -21,15 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from devices.errors import FileFormatError, InvalidValueError
-from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, Recording, open_recording
+from devices.errors import InvalidValueError
+from devices.log import Recording, open_recording
 from devices.log.format import GapCounter
 from devices.types import FrameBlock
-from feedback.calibration import load_calibration
-from feedback.device_config import load_device_config, parse_device_config
 from feedback.equilibration import Equilibration, film_time_constants
-from feedback.pipeline import SATURATED_COUNT, Pipeline
+from feedback.pipeline import SATURATED_COUNT
 from feedback.types import NO_CLASS, Flag, TactileMap
+from sim.columns import Columns
+from sim.pipeline_files import PipelineFiles
 
 
 def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None = None):
@@ -39,55 +39,8 @@ def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None
     with a new calibration). ``sources`` says where the device file and the
     calibration came from (``"embedded"``, ``"default"``, or the given name).
     """
-    assert rec.info is not None
-    dev_att = rec.attachments.get(DEVICE_ATTACHMENT)
-    where = f"{rec.path} (embedded {DEVICE_ATTACHMENT})"
-    if dev_att is not None:
-        try:
-            device = parse_device_config(tomllib.loads(dev_att.data.decode("utf-8")), where)
-        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise FileFormatError(f"{where}: not a TOML device file ({exc})") from None
-        device_source = "embedded"
-    else:
-        device = load_device_config()
-        device_source = "default"
-    if (device.rows, device.cols) != (rec.info.rows, rec.info.cols) or \
-            device.sample_rate_hz != rec.info.sample_rate_hz:
-        if dev_att is not None:
-            raise FileFormatError(
-                f"{where}: describes a {device.rows}x{device.cols} array at {device.sample_rate_hz:g} Hz "
-                f"but the frames are {rec.info.rows}x{rec.info.cols} at {rec.info.sample_rate_hz:g} Hz")
-        raise FileFormatError(
-            f"{rec.path}: has no device file and the shipped default is {device.rows}x{device.cols} "
-            f"at {device.sample_rate_hz:g} Hz, not {rec.info.rows}x{rec.info.cols} at "
-            f"{rec.info.sample_rate_hz:g} Hz")
-    cal_att = rec.attachments.get(CALIBRATION_ATTACHMENT)
-    if calibration is not None:
-        curve = calibration_from_bytes(calibration[1], calibration[0])
-        cal_source = calibration[0]
-    elif cal_att is not None:
-        curve = calibration_from_bytes(cal_att.data, f"{rec.path} (embedded {CALIBRATION_ATTACHMENT})")
-        cal_source = "embedded"
-    else:
-        curve = load_calibration()
-        cal_source = "default"
-    return Pipeline(device=device, curve=curve), {"device_file": device_source,
-                                                  "calibration": cal_source}
-
-
-def calibration_from_bytes(data: bytes, where: str):
-    """A ``CalibratedCurve`` from a calibration file's bytes; errors name ``where``."""
-    # load_calibration reads a path: hand it the bytes through a private temp file
-    fd, tmp = tempfile.mkstemp(suffix=".toml", prefix="palpate-cal-")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        try:
-            return load_calibration(tmp)
-        except (ValueError, OSError) as exc:
-            raise FileFormatError(str(exc).replace(tmp, where)) from None
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    files = PipelineFiles.of_log(rec, calibration)
+    return files.pipeline(), files.sources
 
 
 class LogAnalysis:
@@ -99,9 +52,10 @@ class LogAnalysis:
         dev = pipeline.device
         self.rows, self.cols = dev.rows, dev.cols
         self.frames = 0
-        self._moduli: list[np.ndarray] = []  # per map: modulus, +-inf for out of range, NaN none
-        self._lo: list[np.ndarray] = []
-        self._hi: list[np.ndarray] = []
+        shape = (self.rows, self.cols)
+        self._moduli = Columns(shape)  # per map: modulus, +-inf for out of range, NaN none
+        self._lo = Columns(shape)
+        self._hi = Columns(shape)
         self._contact = np.zeros((self.rows, self.cols), np.int64)
         self._jaw_maps = 0  # maps with the jaw on tissue, and per taxel those in which it carried load
         self._loaded = np.zeros((self.rows, self.cols), np.int64)
@@ -119,7 +73,7 @@ class LogAnalysis:
         self._peak_n = np.full((self.rows, self.cols), np.nan)  # each taxel's largest force, N
         self._at_peak = None  # (t_s, contact area, centre of pressure) of the map of the largest grasp force
         self.max_contact_area_mm2 = 0.0
-        self._thickness_read: list[float] = []  # the thickness of every map that gave a reading
+        self._thickness_read = Columns((1,), dtype=np.float64)  # the thickness of every map that read
         self._thickness_last = None
 
     def feed(self, block: FrameBlock) -> list[TactileMap]:
@@ -141,8 +95,7 @@ class LogAnalysis:
         flag = np.asarray(m.flag)
         # a held reading repeats an earlier window's: the report counts each window once
         fresh = ~np.asarray(m.held, dtype=bool) if m.held is not None else np.ones(flag.shape, bool)
-        # float32: an hour of windows at the 25 ms hop (144 000 x taxels x 3) is about 220 MB
-        self._moduli.append(np.where(fresh, m.modulus_or_bound_kpa(), np.nan).astype(np.float32))
+        self._moduli.append(np.where(fresh, m.modulus_or_bound_kpa(), np.nan))
         ok = (flag == Flag.OK) & fresh
         contact = np.asarray(m.contact, dtype=bool)
         if contact.any():  # the jaw holds tissue: which taxels it loads
@@ -152,8 +105,8 @@ class LogAnalysis:
             self._thickness_last = m.thickness
             if ok.any():
                 self._thickness_read.append(m.thickness.mm)
-        self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))
-        self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan).astype(np.float32))
+        self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan))
+        self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan))
         self._contact += np.asarray(m.contact, dtype=bool)
         self._read += ok
         if m.extrapolated is not None:
@@ -171,13 +124,11 @@ class LogAnalysis:
 
     def result(self) -> dict[str, Any]:
         shape = (self.rows, self.cols)
-        if self._moduli:
-            stack = np.stack(self._moduli)
-            readings = np.count_nonzero(~np.isnan(stack), axis=0)
-            with np.errstate(invalid="ignore"), _quiet():
-                median = np.nanmedian(stack, axis=0)
-                lo = np.nanmedian(np.stack(self._lo), axis=0)
-                hi = np.nanmedian(np.stack(self._hi), axis=0)
+        if self._moduli.rows:
+            readings = self._moduli.count_not_nan()
+            median = self._moduli.nanmedian()
+            lo = self._lo.nanmedian()
+            hi = self._hi.nanmedian()
         else:
             readings = np.zeros(shape, np.int64)
             median = lo = hi = np.full(shape, np.nan)
@@ -259,8 +210,8 @@ class LogAnalysis:
         if last is None:
             return None
         out = last.as_dict()
-        if self._thickness_read:
-            out["mm"] = float(np.median(self._thickness_read))
+        if self._thickness_read.rows:
+            out["mm"] = float(self._thickness_read.nanmedian()[0])
             out["text"] = type(last)(out["mm"], last.sd_mm, last.measured).describe()
         return out
 

@@ -63,7 +63,8 @@ def run(args) -> int:
     backend = Backend(device_file=args.device_file, calibration=args.calibration)
     opened = backend.open(args.source)
     source = opened.source
-    session = Session(source, opened.make_pipeline or backend.make_pipeline, label=opened.label)  # a log: its own files
+    session = Session(source, opened.make_pipeline or backend.make_pipeline, label=opened.label,
+                      files=opened.files)  # a log: its own files
 
     def say(line: str) -> None:
         print(f"palpate igtl: {line}", file=sys.stderr, flush=True)

@@ -28,12 +28,16 @@ def register(sub) -> None:
 
 def describe(rec) -> dict[str, Any]:
     """The facts ``palpate info --json`` prints (docs/cli.md)."""
+    import hashlib
+
     from devices import device_codec
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT
 
     check = rec.integrity()
     info = rec.info
     cal = rec.attachments.get(CALIBRATION_ATTACHMENT)
+    dev = rec.attachments.get(DEVICE_ATTACHMENT)
+    origin = rec.files_meta  # where the writer says the embedded files came from (absent before it did)
     repaired = _repaired(rec.repair_meta)
     lost = check.lost_frames + (repaired["lost_frames"] if repaired else 0)
     events = rec.events
@@ -63,9 +67,15 @@ def describe(rec) -> dict[str, Any]:
         "rows": info.rows,
         "cols": info.cols,
         "pitch_mm": info.pitch_mm,
-        "device": {**device_codec.to_json(info), "device_file": DEVICE_ATTACHMENT in rec.attachments},
+        "device": {
+            **device_codec.to_json(info),
+            "device_file": dev is not None,
+            "device_file_origin": origin.get(DEVICE_ATTACHMENT) if dev is not None else None,
+            "device_file_sha256": hashlib.sha256(dev.data).hexdigest() if dev is not None else None,
+        },
         "calibration": None if cal is None else {
             "name": CALIBRATION_ATTACHMENT, "media_type": cal.media_type, "bytes": len(cal.data),
+            "origin": origin.get(CALIBRATION_ATTACHMENT), "sha256": hashlib.sha256(cal.data).hexdigest(),
         },
         "gaps": [g.as_dict() for g in rec.gaps],
         "gap_count": rec.gap_count,
@@ -74,6 +84,7 @@ def describe(rec) -> dict[str, Any]:
         "dropped": rec.stats.dropped,
         "reconnects": rec.stats.reconnects,
         "skipped_before_hello": rec.stats.skipped_before_hello,
+        "unread_at_reconnect": rec.stats.unread_at_reconnect,
         "dropped_inferred": rec.stats.dropped_inferred,
         "zero_frames": rec.stats.zero_frames,
         "events": len(events),
@@ -132,6 +143,12 @@ def status_text(d: dict[str, Any]) -> str:
     return "DAMAGED: complete but not intact"
 
 
+def _provenance(origin: str | None, sha256: str) -> str:
+    """Where an embedded file came from, and its hash (what tells two files apart)."""
+    where = f"from {origin}" if origin else "origin not recorded (an older log)"
+    return f"{where}, sha256 {sha256[:16]}"
+
+
 def run(args) -> int:
     from app.commands._logtools import open_log
     from devices.device_codec import films_text
@@ -150,14 +167,18 @@ def run(args) -> int:
     print(f"  duration  {d['duration_s']:.3f} s, {d['frames']} frames"
           + ("; each with its LSL time stamp" if d["lsl_times"] else ""))
     print(f"  device    {dev['device_id'] or '?'}: {dev['rows']} x {dev['cols']} taxels, "
-          f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, {films_text(dev)}, "
-          f"device file {'embedded' if dev['device_file'] else 'absent'}")
+          f"pitch {dev['pitch_mm']:g} mm, {dev['sample_rate_hz']:g} Hz, {films_text(dev)}")
+    file_text = (f"embedded, {_provenance(dev['device_file_origin'], dev['device_file_sha256'])}"
+                 if dev["device_file"] else "absent (analyze uses the shipped one)")
+    print(f"  device file {file_text}")
     cal = d["calibration"]
-    cal_text = f"embedded ({cal['bytes']} bytes)" if cal else "absent"
+    cal_text = (f"embedded ({cal['bytes']} bytes), {_provenance(cal['origin'], cal['sha256'])}" if cal
+                else "absent (analyze uses the shipped one)")
     print(f"  calibration {cal_text}")
     print(f"  gaps      {d['gap_count']} ({d['missing_frames']} frames missing); corrupt packets "
           f"{d['corrupt']}, dropped {d['dropped']}, reconnects {d['reconnects']}, "
-          f"skipped before HELLO {d['skipped_before_hello']}")
+          f"skipped before HELLO {d['skipped_before_hello']}, unread at reconnects "
+          f"{d['unread_at_reconnect']}")
     for g in d["gaps"][:LISTED]:
         print(f"    at {g['start_s']:.3f} s: {g['duration_s'] * 1000:.1f} ms, "
               f"{g['missing_frames']} frames")

@@ -157,6 +157,7 @@ def run(args) -> int:
         "dropped": stats.dropped,
         "dropped_inferred": stats.dropped_inferred,
         "skipped_before_hello": stats.skipped_before_hello,
+        "unread_at_reconnect": stats.unread_at_reconnect,
         "reconnects": stats.reconnects,
         "zero_frames": stats.zero_frames,
         "stuck_channels": len(stuck),
@@ -204,7 +205,8 @@ def _print_report(r: dict) -> None:
     print(f"frames {r['frames']} in {r['duration_s']:.2f} s ({r['device_rate_hz']:g} Hz by the device's clock, "
           f"{r['frame_rate_hz']:g} Hz as they arrived); "
           f"corrupt {r['corrupt']}, dropped {r['dropped']}{inferred}, reconnects {r['reconnects']}; "
-          f"skipped before the first HELLO {r['skipped_before_hello']}")
+          f"skipped before the first HELLO {r['skipped_before_hello']}, unread at reconnects "
+          f"{r['unread_at_reconnect']}")
     unit = "lines" if "lines" in parsed else "packets"
     total = parsed.get("lines", parsed["packets"] + parsed["rejected"])
     extra = ""

@@ -19,7 +19,7 @@ def register(sub) -> None:
     )
     p.add_argument("log", metavar="LOG", help="the log to repair (.mcap); only read")
     p.add_argument("--out", required=True, metavar="FIXED",
-                   help="the repaired log to write (a new file: never written over)")
+                   help="the repaired log to write (a new *.mcap file: never written over)")
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
     p.set_defaults(handler=run)
 
@@ -34,9 +34,9 @@ def run(args) -> int:
 def _run(args) -> int:
     from app.commands._logtools import open_log
     from devices.log.repair import repair_log
-    from devices.outpath import atomic_output, check_output_path
+    from devices.outpath import atomic_output, check_log_path
 
-    out = check_output_path(args.out, "--out")
+    out = check_log_path(args.out, "--out")
     with open_log(args.log) as rec, atomic_output(out) as tmp:
         result = repair_log(rec, tmp)
     report = {"log": args.log, "out": str(out), "frames": result.frames,

@@ -253,6 +253,16 @@ class FrameDecoder:
         return self.rejects.count
 
     @property
+    def last_seq(self) -> int | None:
+        """The board's counter on the newest frame (None: it has none, or no frame yet): what a
+        reconnect's join counts from."""
+        return None if self._seq is None else self._seq.last
+
+    @property
+    def seq_modulus(self) -> int:
+        return 0 if self._seq is None else self._seq.modulus
+
+    @property
     def last_error(self) -> str:
         return self.rejects.last_error
 

@@ -47,7 +47,6 @@ except ImportError:  # pragma: no cover - zstandard ships with the mcap extra
     zstandard = None
 
 MAX_FLUSH_INTERVAL_S = 0.25
-JAW_EVENT_INTERVAL_NS = 100_000_000  # a jaw event at least every 0.1 s while a gap is reported
 
 
 def utc_iso(unix_ns: int) -> str:
@@ -65,7 +64,8 @@ class LogWriter:
     """Writes one recording. Not thread-safe: one thread (the recorder's worker) owns it.
 
     ``attachments`` maps a name (``device_file``, ``calibration_file``, ...) to
-    ``(media_type, bytes)``. Call ``write_block`` for frames, ``write_event``
+    ``(media_type, bytes)``; ``metadata`` maps a record's name (``palpate.files``) to its
+    string fields, written after the recording's and the device's. Call ``write_block`` for frames, ``write_event``
     for events, ``maybe_flush`` now and then when no frames arrive, and
     ``close(stats)`` at the end. Every OSError (a full disk) propagates;
     what was flushed before it stays readable.
@@ -73,6 +73,7 @@ class LogWriter:
 
     def __init__(self, path: str | os.PathLike[str], info: DeviceInfo, *, source: str = "",
                  attachments: Mapping[str, tuple[str, bytes]] | None = None,
+                 metadata: Mapping[str, Mapping[str, str]] | None = None,
                  flush_interval_s: float = 0.1, fsync: bool = True,
                  compression: str = "zstd", chunk_size: int = 256 * 1024,
                  stream: IO[bytes] | None = None) -> None:
@@ -108,6 +109,8 @@ class LogWriter:
             "events_topic": EVENTS_TOPIC,
         })
         self._writer.add_metadata(DEVICE_METADATA, device_metadata(info))
+        for name, fields in (metadata or {}).items():
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in fields.items()})
         for name, (media_type, data) in (attachments or {}).items():
             self._writer.add_attachment(self.start_unix_ns, self.start_unix_ns, name,
                                         media_type, bytes(data))
@@ -125,7 +128,6 @@ class LogWriter:
         self._offset_ns = 0  # timeline = first_ns + (device_us - dev0) * 1000 + offset_ns
         self._dev0 = 0
         self._pending_events: list[tuple[str, str, dict[str, Any]]] = []
-        self._last_jaw: tuple[int, int] | None = None  # (gap um, log ns) of the last jaw event
         self._last_block_monotonic = time.monotonic()
         self._last_flush = time.monotonic()
         self._sync()
@@ -186,30 +188,9 @@ class LogWriter:
                 self._writer.add_message(self._frames_channel, log_ns,
                                          encode_frames(block.slice(m, e)), log_ns,
                                          sequence=(self.frames + m - a) & 0xFFFFFFFF)
-                if block.jaw_gap_mm is not None:
-                    self._maybe_jaw_event(block, m, e, t_ns[m - a:e - a])
             self.frames += b - a
         self._last_block_monotonic = time.monotonic()
         self.maybe_flush()
-
-    def _maybe_jaw_event(self, block: FrameBlock, a: int, b: int, t_ns: np.ndarray) -> None:
-        """``jaw`` events where the gap changed by 1 um or more, and 0.1 s after the last one."""
-        gaps = block.jaw_gap_mm[a:b]
-        ok = np.isfinite(gaps)
-        if not ok.any():
-            return
-        um = np.where(ok, np.round(np.where(ok, gaps, 0.0) * 1000.0), -1).astype(np.int64)
-        prev = -2 if self._last_jaw is None else self._last_jaw[0]
-        changed = np.flatnonzero(ok & (um != np.concatenate([[prev], um[:-1]])))
-        last_ns = -JAW_EVENT_INTERVAL_NS if self._last_jaw is None else self._last_jaw[1]
-        first_ok = int(np.flatnonzero(ok)[0])
-        if not changed.size and int(t_ns[first_ok]) - last_ns >= JAW_EVENT_INTERVAL_NS:
-            changed = np.array([first_ok])
-        for i in changed:
-            i = int(i)
-            self._add_event("jaw", f"jaw gap {int(um[i])} um", {
-                "gap_um": int(um[i]), "device_time_us": int(block.device_time_us[a + i])}, int(t_ns[i]))
-            self._last_jaw = (int(um[i]), int(t_ns[i]))
 
     def write_event(self, kind: str, text: str = "", *, at_newest_frame: bool = False, **data: Any) -> None:
         """An event now: after the newest frame by the time since that frame was written.
