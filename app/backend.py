@@ -7,30 +7,26 @@ inputs and the real one is exercised end to end. It is imported only where the w
 
 from __future__ import annotations
 
-import html
-import math
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from serial.tools import list_ports as serial_ports
 
-from app.choices import SourceKind, parse_source_spec
-from devices.serial_source import SerialSource
+from app.sources import Offer, SourceKind, parse_source_spec
 from devices.types import DeviceInfo, FrameSource
 from feedback.classes import load_classes
 from feedback.cues import Synthesizer, to_int16
 from feedback.pipeline import Pipeline
 from feedback.types import Tone
-from sim.forward import TissueSimulator
-from sim.phantoms import load_phantom
 from sim.pipeline_files import PipelineFiles
-from sim.replay import ReplaySource
 from sim.scenarios import Score as SessionScore
-from sim.scenarios import TrainingSession, load_scenario, shipped_scenarios
-from sim.source import SimulatedSource
+from sim.scenarios import load_scenario, shipped_scenarios
+
+if TYPE_CHECKING:
+    from app.sources.log import ReplayControl
 
 
 class TrainingControl(Protocol):
@@ -63,8 +59,12 @@ class Opened:
     replay: ReplayControl | None = None
     training: TrainingControl | None = None
     port: str | None = None  # the serial port's path
-    make_pipeline: Callable[[DeviceInfo], Pipeline] | None = None  # None: the backend's (a log: its own files)
+    make_pipeline: Callable[[DeviceInfo], Pipeline] | None = None  # None: files' (or, without files, the backend's)
     files: PipelineFiles | None = None  # what make_pipeline reads with (and a recording embeds)
+
+    def __post_init__(self) -> None:
+        if self.make_pipeline is None and self.files is not None:
+            self.make_pipeline = self.files.pipeline  # the device file this source was opened with
 
 
 @dataclass(frozen=True)
@@ -152,47 +152,33 @@ class Backend:
             out.append((name, load_scenario(name).description))
         return out
 
-    def open(self, spec: str) -> Opened:
+    def open(self, spec: str, *, device_file: Path | None = None, **options) -> Opened:
+        """The source a spec names, opened by its kind (``app.sources``): ``device_file`` reads a live
+        source with another device file than the backend's (the Monitor's per-source choice)."""
         kind, target = parse_source_spec(spec)
-        if kind is SourceKind.SERIAL:
-            if self.device_file is None:
-                return Opened(kind, SerialSource(target), f"serial {target}", port=target, files=self.files)
-            # the board the device file describes: its [wire] decodes (protocol v1 by default)
-            device = self.files.device_config
-            return Opened(kind, SerialSource.for_wire(target, device.wire, device.info), f"serial {target}",
-                          port=target, files=self.files)
-        if kind is SourceKind.LSL:
-            from devices.lsl_source import LslSource
-            if self.device_file is None:
-                return Opened(kind, LslSource(target), f"LSL {target}", files=self.files)
-            # another program's stream without desc/palpate: the device file describes it
-            device = self.files.device_config
-            return Opened(kind, LslSource(target, described=device.info, layout=device.wire.layout),
-                          f"LSL {target}", files=self.files)
-        if kind is SourceKind.LOG:
-            path = Path(target)
-            if not path.is_file():
-                raise FileNotFoundError(2, "no such log file", str(path))
-            src = ReplaySource(path)
-            files = PipelineFiles.of_log(src.recording)  # a log reads with the files it embeds
-            return Opened(kind, src, path.name, replay=ReplayControl(src, _simulated_tissue(src)),
-                          make_pipeline=lambda _info: files.pipeline(), files=files)
-        if target in shipped_scenarios():
-            return self.open_scenario(target)
-        phantom = load_phantom(target)
-        sim = TissueSimulator.for_device(phantom, self.device_file, seed=self._seed())
-        src = SimulatedSource(sim, realtime=True)
-        return Opened(SourceKind.SIM, src, f"simulated {phantom.name}",
-                      training=FreeTraining(src, sim, phantom.name), files=self.files)
+        return kind.open(self, target, device_file=device_file, **options)
 
     def open_scenario(self, name: str) -> Opened:
-        session = TrainingSession(load_scenario(name))
-        sim = session.simulator(seed=self._seed(), device_file=self.device_file)
-        src = SimulatedSource(sim, realtime=True)
-        return Opened(SourceKind.SIM, src, f"training: {name}",
-                      training=ScenarioTraining(session, src, sim, name), files=self.files)
+        from app.sources.sim import open_scenario
+        return open_scenario(self, name)
 
-    def _seed(self) -> int:
+    def offers(self) -> list[Offer]:
+        """Every live source there is to open now, of every kind that offers some (the Monitor's list)."""
+        from app.sources import SOURCE_KINDS
+        return [offer for kind in SOURCE_KINDS if kind.mode == "monitor" for offer in kind.offers(self)]
+
+    def device_file_for(self, device_file: Path | None) -> Path | None:
+        """The device file a source reads with: the one given for it, else the backend's (None: shipped)."""
+        return Path(device_file) if device_file is not None else self.device_file
+
+    def files_for(self, device_file: Path | None) -> PipelineFiles:
+        """What a live source reads with: the backend's files, or its calibration with another device file."""
+        if device_file is None or self.device_file is not None and Path(device_file) == Path(self.device_file):
+            return self.files
+        return PipelineFiles.load(Path(device_file), self.calibration)
+
+    def new_seed(self) -> int:
+        """The simulator's seed: the backend's, or a fresh one for each tissue opened."""
         return self.seed if self.seed is not None else random.randrange(2**31)
 
     def make_recorder(self, session, **options):
@@ -201,166 +187,3 @@ class Backend:
         from app.recording import start_recording
         options.setdefault("index", self.library.index_recording)
         return start_recording(session, session.files or self.files, record_dir=self.record_dir, **options)
-
-
-def event_time_s(event) -> float:
-    """When an event's moment was: its ``t_s`` if it carries one (an alert, a scheduled marker), else when written."""
-    t = event.data.get("t_s")
-    return float(t) if isinstance(t, int | float) else float(event.time_s)
-
-
-class ReplayControl:
-    """Review-mode controls over a ReplaySource, with the log's markers and alerts."""
-
-    def __init__(self, src, tissue: TissueContext | None = None) -> None:
-        self.src = src
-        self.tissue = tissue  # where a simulated log grasped, None for a recording of a device
-        events = list(src.events)
-        self.markers = [(event_time_s(e), str(e.text)) for e in events if e.kind == "marker"]
-        self.alerts = [(event_time_s(e), str(e.text)) for e in events
-                       if e.kind == "alert" and e.data.get("state") == "raised"]
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.src.duration_s)
-
-    @property
-    def position_s(self) -> float:
-        return float(self.src.position_s)
-
-    @property
-    def playing(self) -> bool:
-        return not bool(self.src.paused)
-
-    @property
-    def speed(self) -> float:
-        return float(self.src.speed)
-
-    def play(self) -> None:
-        self.src.resume()
-
-    def pause(self) -> None:
-        self.src.pause()
-
-    def set_speed(self, speed: float) -> None:
-        self.src.set_speed(speed)
-
-    def step(self, frames: int) -> None:
-        """Forward ``frames`` frames, or back by seeking (replay only steps forward)."""
-        if frames >= 1:
-            self.src.step(int(frames))
-        elif frames < 0:
-            rate = self.src.info.sample_rate_hz
-            self.src.seek(max(self.position_s + frames / rate - 1.0 / rate, 0.0))
-            self.src.step(1)
-
-    def seek(self, t_s: float) -> None:
-        self.src.seek(t_s)
-
-    def set_loop(self, on: bool) -> None:
-        """Loop the whole log, or play it once."""
-        if on:
-            self.src.set_loop(0.0, self.duration_s)
-        else:
-            self.src.clear_loop()
-
-    @property
-    def looping(self) -> bool:
-        return self.src.loop is not None
-
-
-def _simulated_tissue(src) -> TissueContext | None:
-    """The tissue and grasp position a ``palpate simulate`` log recorded, if it is one."""
-
-    sim = next((e for e in src.events if e.kind == "simulation"), None)
-    if sim is None:
-        return None
-    name, (x, y) = str(sim.data.get("tissue", "")), sim.data.get("position_mm", (math.nan, math.nan))
-    try:
-        phantom = load_phantom(name)
-    except ValueError:  # a tissue file that is not here: the position alone is still worth showing
-        size = (max(2 * float(x), 1.0), max(2 * float(y), 1.0))
-    else:
-        size = tuple(phantom.size_mm)
-    info = src.info
-    return TissueContext(name, f"Recorded simulation of {name} at ({float(x):g}, {float(y):g}) mm "
-                         "(a log: the grasper stays where it was recorded).",
-                         size, (info.rows * info.pitch_mm, info.cols * info.pitch_mm), (float(x), float(y)))
-
-
-class FreeTraining:
-    """Moving the grasper over a named tissue with nothing hidden (``gui --source sim:TISSUE``)."""
-
-    scenario: str | None = None  # the scenario's name; None: a tissue explored freely
-
-    def __init__(self, src, sim, name: str) -> None:
-        self.src = src
-        self.sim = sim
-        self.name = name
-        self.marks: list[tuple[float, float]] = []
-        self.phantom = sim.phantom
-        self.size_mm = tuple(self.phantom.size_mm)
-        info = sim.info
-        self.footprint_mm = (info.rows * info.pitch_mm, info.cols * info.pitch_mm)
-        self.position_mm = tuple(sim.position_mm)
-        self.description = f"Free exploration of {name}, a known tissue: reveal shows its inclusions."
-
-    def set_position(self, x_mm: float, y_mm: float) -> None:
-        x = min(max(float(x_mm), 0.0), self.size_mm[0])
-        y = min(max(float(y_mm), 0.0), self.size_mm[1])
-        self.src.set_position(x, y)
-        self.position_mm = (x, y)
-
-    def mark(self, x_mm: float, y_mm: float) -> None:
-        self.marks.append((float(x_mm), float(y_mm)))
-
-    def clear_marks(self) -> None:
-        self.marks.clear()
-
-    def reveal(self) -> Score:
-        truth = _inclusion_circles(self.phantom.inclusions)
-        return Score(f"<b>{len(truth)}</b> inclusion(s) in {html.escape(self.phantom.name)}; "
-                     f"{len(self.marks)} mark(s).", truth)
-
-
-class ScenarioTraining(FreeTraining):
-    """A scenario with hidden inclusions, scored by sim's TrainingSession."""
-
-    def __init__(self, session, src, sim, name: str) -> None:
-        super().__init__(src, sim, name)
-        self.session = session
-        self.scenario = name
-        self.description = session.scenario.description
-        self._last_grasp: tuple[float, float] | None = None
-
-    def set_position(self, x_mm: float, y_mm: float) -> None:
-        super().set_position(x_mm, y_mm)
-        last = self._last_grasp
-        if not self.session.revealed and (last is None or math.dist(last, self.position_mm) >= 1.0):
-            self.session.grasp(*self.position_mm)
-            self._last_grasp = self.position_mm
-
-    def mark(self, x_mm: float, y_mm: float) -> None:
-        self.session.mark(x_mm, y_mm)
-        super().mark(x_mm, y_mm)
-
-    def clear_marks(self) -> None:
-        for i in reversed(range(len(self.session.marks))):
-            self.session.unmark(i)
-        super().clear_marks()
-
-    def reveal(self) -> Score:
-        sc = self.session.reveal()
-        truth = _inclusion_circles(self.session.scenario.target_inclusions)
-        err = sc.localisation_error_mm
-        err_text = f"{err:.1f} mm" if math.isfinite(err) else "-"
-        text = (f"<b>hits {sc.hits}</b>, misses {sc.misses}, false marks {sc.false_marks}<br>"
-                f"localisation error {err_text}, time {sc.time_taken_s:.0f} s, {sc.grasps} grasps")
-        return Score(text, truth, sc)
-
-
-def _inclusion_circles(inclusions) -> list[tuple[float, float, float]]:
-    out = []
-    for inc in inclusions:
-        out.append((float(inc.center_mm[0]), float(inc.center_mm[1]), float(inc.shape.extent_mm)))
-    return out

@@ -1,7 +1,7 @@
 """Names the window and the command line share, Qt- and numpy-free (argparse reads them at start-up).
 
-Also what a ``--source`` spec is (``parse_source_spec``), so ``gui`` and
-``screenshot`` refuse a bad one before loading Qt.
+A ``--source`` spec is checked here by the source-kind registry (``app.sources``),
+so ``gui`` and ``screenshot`` refuse a bad one before loading Qt.
 
 ``COLOUR_MODE_NAMES`` are the names of ``app.colour_modes.COLOUR_MODES``, kept here
 so that ``--colour`` needs no numpy; a test keeps the two equal.
@@ -9,49 +9,22 @@ so that ``--colour`` needs no numpy; a test keeps the two equal.
 
 from __future__ import annotations
 
-import enum
 from pathlib import Path
 
-from devices.errors import InvalidValueError
+from app.sources import parse_source_spec, source_help
 
 MODES = ("training", "monitor", "review")
 CAMERAS = ("top", "side", "iso")
 COLOUR_MODE_NAMES = ("class", "modulus")
 
-DEFAULT_TISSUE = "liver-with-tumour"
 # where the emulator's calm default grasps it: healthy liver, the 16 mm jaw's end 15 mm clear of the
 # tumour (at x = 20 mm, r 2.5): the phantom's middle would put the jaw's end on the tumour's edge
 DEFAULT_TISSUE_POSITION_MM = (45.0, 15.0)
 DEFAULT_SCENARIO = "liver-tumour"
-SOURCE_SPECS = "sim:NAME|FILE, serial:PATH, log:FILE or lsl:NAME"
-
-
-class SourceKind(enum.Enum):
-    """What a source spec opens, and the mode that shows it."""
-
-    SIM = "sim"
-    SERIAL = "serial"
-    LOG = "log"
-    LSL = "lsl"
-
-    @property
-    def mode(self) -> str:
-        return {"sim": "training", "serial": "monitor", "lsl": "monitor", "log": "review"}[self.value]
-
-
-def parse_source_spec(spec: str) -> tuple[SourceKind, str]:
-    """``sim:NAME``, ``serial:PATH``, ``log:FILE`` or ``lsl:NAME`` -> (kind, target)."""
-    kind, sep, target = str(spec).partition(":")
-    if not sep or kind not in {k.value for k in SourceKind} or not target:
-        raise InvalidValueError(
-            f"--source {spec!r}: expected {SOURCE_SPECS} (e.g. sim:{DEFAULT_TISSUE})")
-    return SourceKind(kind), target
-
-
 def add_source_argument(parser) -> None:
     """The window commands' ``--source``."""
     parser.add_argument("--source", metavar="SPEC", default=None,
-                        help="sim:NAME | serial:PATH | log:FILE | lsl:NAME (default: the default training scenario)")
+                        help=source_help(f"sim:{DEFAULT_SCENARIO}, a training scenario"))
 
 
 def add_pipeline_files_arguments(parser) -> None:

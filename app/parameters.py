@@ -109,7 +109,8 @@ PARAMETERS = (
     # off by default: LSL has no authentication (docs/lsl.md); the status line says when it is on
     Parameter("publish_lsl", "Lab streaming:", Toggle("Publish on LSL"), False),
     Parameter("mode", "", Choice(tuple((m, m) for m in MODES)), "training", group=""),
-    Parameter("last_port", "", Text(), "", group=""),
+    Parameter("last_port", "", Text(), "", group=""),  # the Monitor's source, as typed
+    Parameter("source_device_files", "", Text(), "{}", group=""),  # JSON: the device file per source spec
 )
 
 

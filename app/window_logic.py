@@ -12,9 +12,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from app.backend import Opened, ReplayControl, TrainingControl
+from app.backend import Opened, TrainingControl
 from app.parameters import Parameters
 from app.session import PipelineLike, Session
+from app.sources.log import ReplayControl
 from devices.errors import InvalidValueError
 from devices.types import DeviceInfo
 

@@ -132,11 +132,14 @@ class SerialSource(ThreadedSource):
         self.worker_cpu_s = 0.0  # CPU time of the worker thread, updated as it runs
 
     @classmethod
-    def for_wire(cls, port_path: str, wire, info: DeviceInfo, **kwargs) -> SerialSource:
+    def for_wire(cls, port_path: str, wire, info: DeviceInfo, *, baudrate: int | None = None,
+                 **kwargs) -> SerialSource:
         """A source reading the board a device file describes: its ``[wire]`` (a ``devices.decoders`` wire)
-        decodes, at its baud rate and stall timeout (default: 250 ms, or 2.5 frame periods of a slower board)."""
+        decodes, at its baud rate (unless ``baudrate`` is given) and stall timeout (default: 250 ms,
+        or 2.5 frame periods of a slower board)."""
         stall_s = wire.stall_timeout_s or max(STALL_TIMEOUT_S, 2.5 / info.sample_rate_hz)
-        return cls(port_path, decoder_factory=lambda: wire.decoder(info), baudrate=wire.baudrate,
+        return cls(port_path, decoder_factory=lambda: wire.decoder(info),
+                   baudrate=wire.baudrate if baudrate is None else int(baudrate),
                    stall_timeout_s=stall_s, **kwargs)
 
     def parse_report(self) -> dict:

@@ -127,7 +127,8 @@ def _generator(args, info, device=None):
         per_count_n = float((device or device_config()).newtons_per_count[..., -1].mean())
         amplitude = args.force_n / info.taxels / per_count_n
         return SyntheticGenerator(info, amplitude_counts=min(amplitude, 30000.0), seed=args.seed)
-    from app.choices import DEFAULT_TISSUE, DEFAULT_TISSUE_POSITION_MM
+    from app.choices import DEFAULT_TISSUE_POSITION_MM
+    from app.sources import DEFAULT_TISSUE
     from sim.forward import TissueSimulator, face_of, tissue_generator
     from sim.grasp import GraspProfile
     from sim.phantoms import load_phantom

@@ -58,15 +58,15 @@ def run(args) -> int:
 
 def _run(args, stop) -> int:
     from app.backend import Backend
-    from app.choices import SourceKind, parse_source_spec
     from app.headless import HeadlessOptions, run_headless
     from app.lsl_publish import NOT_PROTECTED
     from app.session import Session
+    from app.sources import parse_source_spec
 
-    kind, target = parse_source_spec(args.source)
-    if kind is SourceKind.LOG and (args.device_file or args.calibration):
-        raise ValueError("--device-file and --calibration do not apply to log: (a log uses "
-                         "the files embedded in it)")
+    kind, _target = parse_source_spec(args.source)
+    if kind.embeds_files and (args.device_file or args.calibration):
+        raise ValueError(f"--device-file and --calibration do not apply to {kind.name}: (it is read "
+                         "with the files it embeds)")
     backend = Backend(device_file=args.device_file, calibration=args.calibration)
     backend.files  # noqa: B018 - read and checked now: a bad file is one line before anything opens
     opened = backend.open(args.source)
@@ -81,7 +81,7 @@ def _run(args, stop) -> int:
         session.start_publishing(publisher)
         print(f"palpate stream: publishing {args.source} on LSL as {', '.join(publisher.stream_names)}"
               f" ({NOT_PROTECTED})", file=sys.stderr, flush=True)
-        if kind is SourceKind.LOG:
+        if opened.replay is not None:  # a log: played once an inlet listens
             pipeline = opened.files.pipeline()
             publisher.prepare(source.info, pipeline.device.sample_rate_hz / pipeline.hop_frames)
             wait = LOG_WAIT_FOR_INLET_S if args.wait_for_inlet is None else args.wait_for_inlet
@@ -98,7 +98,7 @@ def _run(args, stop) -> int:
             print(f"palpate stream: warning: {text}; publishing its frames without maps",
                   file=sys.stderr, flush=True)
 
-        markers = [e for e in source.events if e.kind == "marker"] if kind is SourceKind.LOG else []
+        markers = [e for e in source.events if e.kind == "marker"] if opened.replay is not None else []
         end = run_headless(session, HeadlessOptions(
             duration_s=args.duration, replayed_markers=markers, on_state=on_state,
             on_warning=on_warning, describe=args.source), stop)

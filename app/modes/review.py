@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from app.backend import ReplayControl
+from app.sources.log import ReplayControl
 from app.window_logic import WindowLogic
 from devices.errors import InvalidValueError
 from sim.replay import MAX_SPEED, MIN_SPEED

@@ -277,6 +277,7 @@ class FakeBackend:
     def __init__(self):
         from app.library.link import LibraryLink
         self.opened = []
+        self.device_files = []  # the device_file each open was given
         self.recorders = []
         self.library = LibraryLink()  # the real library, in the test's own data directory
 
@@ -294,22 +295,29 @@ class FakeBackend:
     def list_ports(self):
         return [("/dev/ttyFAKE0", "fake port")]
 
+    def offers(self):
+        from app.sources import Offer
+        return [Offer("serial:/dev/ttyFAKE0", "/dev/ttyFAKE0", "fake port"),
+                Offer("lsl:fake-stream", "LSL fake-stream", "type PVDF, 256 channels")]
+
     def scenarios(self):
         return [("fake-scenario", "fake")]
 
-    def open(self, spec):
-        from app.backend import Opened, ReplayControl
-        from app.choices import SourceKind, parse_source_spec
+    def open(self, spec, device_file=None, **options):
+        from app.backend import Opened
+        from app.sources import parse_source_spec
+        from app.sources.log import ReplayControl
         kind, target = parse_source_spec(spec)
-        if kind is SourceKind.LOG:
+        if kind.name == "log":
             src = FakeReplay()
             op = Opened(kind, src, target, replay=ReplayControl(src))
-        elif kind is SourceKind.SERIAL:
+        elif kind.name == "serial":
             op = Opened(kind, FakeSource(), f"serial {target}", port=target)
         else:
             src = FakeSource()
             op = Opened(kind, src, f"simulated {target}", training=FakeTraining(src))
         self.opened.append(op)
+        self.device_files.append(device_file)
         return op
 
     def open_scenario(self, name):

@@ -33,9 +33,9 @@ class ShapeBackend(FakeBackend):
 
     def open(self, spec):
         from app.backend import Opened
-        from app.choices import SourceKind
+        from app.sources import KINDS
 
-        op = Opened(SourceKind.SIM, FakeSource(self.info, frame=checker_counts(self.info)), "simulated shape")
+        op = Opened(KINDS["sim"], FakeSource(self.info, frame=checker_counts(self.info)), "simulated shape")
         self.opened.append(op)
         return op
 

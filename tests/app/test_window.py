@@ -79,7 +79,7 @@ def test_monitor_connect_record_marker_disconnect(make_window, fake_backend, qtb
     w.monitor.port.setEditText("/dev/ttyFAKE0")
     qtbot.mouseClick(w.monitor.connect_btn, QtCore.Qt.MouseButton.LeftButton)
     wait_live(qtbot, w)
-    assert settings.value("last_port") == "/dev/ttyFAKE0"
+    assert settings.value("last_port") == "serial:/dev/ttyFAKE0"  # the spec of the port picked
     qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
     assert w.monitor.logic.recording
     w.monitor.marker_text.setText("bleeding")
@@ -97,8 +97,8 @@ def test_connect_without_port_is_an_error_shown(make_window, fake_backend, qtbot
     w = make_window(fake_backend, mode="monitor")
     w.monitor.port.setEditText("")
     qtbot.mouseClick(w.monitor.connect_btn, QtCore.Qt.MouseButton.LeftButton)
-    assert "no serial port" in w.last_error
-    assert "no serial port" in w.statusBar().currentMessage()
+    assert "no source" in w.last_error
+    assert "no source" in w.statusBar().currentMessage()
 
 
 def test_review_controls_drive_replay(make_window, fake_backend, qtbot):
