@@ -111,7 +111,8 @@ PARAMETERS = (
     # off by default too (docs/igtl.md): served on loopback only, OpenIGTLink's port
     Parameter("serve_igtl", "OpenIGTLink:", Toggle("Serve to 3D Slicer"), False),
     Parameter("mode", "", Choice(tuple((m, m) for m in MODES)), "training", group=""),
-    Parameter("last_port", "", Text(), "", group=""),
+    Parameter("last_port", "", Text(), "", group=""),  # the Monitor's source, as typed
+    Parameter("source_device_files", "", Text(), "{}", group=""),  # JSON: the device file per source spec
 )
 
 
