@@ -99,8 +99,9 @@ class IgtlServer:
 
     def __init__(self, host: str = LOOPBACK, port: int = DEFAULT_PORT, *, source_label: str = "",
                  queue_limit_bytes: int = QUEUE_LIMIT_BYTES, send_buffer_bytes: int = SEND_BUFFER_BYTES,
-                 stall_drop_s: float = STALL_DROP_S, log=None) -> None:
+                 stall_drop_s: float = STALL_DROP_S, linger_s: float = 0.0, log=None) -> None:
         self.source_label = source_label
+        self.linger_s = float(linger_s)  # how long close() first waits for the clients' queues to drain
         self.queue_limit_bytes = int(queue_limit_bytes)
         self.send_buffer_bytes = int(send_buffer_bytes)
         self.stall_drop_s = float(stall_drop_s)
@@ -221,9 +222,12 @@ class IgtlServer:
             pass  # a wake-up is already pending (or the server is closing)
 
     def close(self) -> None:
-        """Stop serving: every connection and the listening socket are closed."""
+        """Stop serving (after up to ``linger_s`` for the queues to drain): every connection and the
+        listening socket are closed."""
         if self._closing:
             return
+        if self.linger_s > 0:
+            self.linger(self.linger_s)
         self._closing = True
         try:
             self._wake_w.send(b"\0")

@@ -50,40 +50,51 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from app.commands._common import stop_writing_on_signal
+
+    with stop_writing_on_signal() as stop:  # a signal only stops the loop: the server always closes
+        return _run(args, stop)
+
+
+def _run(args, stop) -> int:
     from app.backend import Backend
-    from app.choices import SourceKind, parse_source_spec
-    from app.commands._common import stop_on_signal
+    from app.headless import HeadlessOptions, run_headless
     from app.igtl_server import NOT_PROTECTED, IgtlServer
     from app.session import Session
+    from app.sources import parse_source_spec
 
     kind, _ = parse_source_spec(args.source)
-    if kind is SourceKind.LOG and (args.device_file or args.calibration):
-        raise ValueError("--device-file and --calibration do not apply to log: (a log uses "
-                         "the files embedded in it)")
+    if kind.embeds_files and (args.device_file or args.calibration):
+        raise ValueError(f"--device-file and --calibration do not apply to {kind.name}: (it is read "
+                         "with the files it embeds)")
     backend = Backend(device_file=args.device_file, calibration=args.calibration)
+    backend.files  # noqa: B018 - read and checked now: a bad file is one line before anything opens
     opened = backend.open(args.source)
     source = opened.source
     session = Session(source, opened.make_pipeline or backend.make_pipeline, label=opened.label,
-                      files=opened.files)  # a log: its own files
+                      files=opened.files)
 
     def say(line: str) -> None:
         print(f"palpate igtl: {line}", file=sys.stderr, flush=True)
 
-    server = IgtlServer(args.host, args.port, source_label=args.source, log=say)
+    server = IgtlServer(args.host, args.port, source_label=args.source, linger_s=LINGER_S, log=say)
+    end = None
     t_start = time.monotonic()
     try:
         session.start_publishing(server)
         say(f"serving {args.source} on {server.address} as IMAGE PalpateMap, SENSOR PalpateForce, "
             f"STRING PalpateEvents ({NOT_PROTECTED})")
-        if kind is SourceKind.LOG:
+        if opened.replay is not None:  # a log: played once a client listens
             wait = LOG_WAIT_FOR_CLIENT_S if args.wait_for_client is None else args.wait_for_client
             if wait > 0 and not server.wait_for_client(wait):
                 say(f"no client after {wait:g} s; playing the log anyway")
-        with stop_on_signal() as stop:
-            _loop(session, source, kind is SourceKind.LOG, args, stop, say)
+        markers = [e for e in source.events if e.kind == "marker"] if opened.replay is not None else []
+        end = run_headless(session, HeadlessOptions(
+            duration_s=args.duration, replayed_markers=markers, describe=args.source,
+            on_state=lambda state, _reason: say(f"{args.source}: {state.value}"),
+            on_warning=lambda text: say(f"warning: {text}; serving no maps")), stop)
     finally:
-        server.linger(LINGER_S)
-        session.stop()  # closes the server
+        session.stop()  # (already stopped after a run: idempotent) the server closes after its linger
     st = server.stats
     summary = {"source": args.source, "address": server.address, "maps": st.maps,
                "events": st.events, "frames": source.stats.frames, "connections": st.connections,
@@ -95,38 +106,7 @@ def run(args) -> int:
     else:
         print(f"palpate igtl: served {st.maps} maps and {st.events} events from {args.source} to "
               f"{st.connections} client(s) in {summary['duration_s']:.1f} s")
-    if session.error:
-        say(f"error: {session.error}")
+    if end is not None and end.error:
+        say(f"error: {end.error}")
         return 2
     return 0
-
-
-def _loop(session, source, is_log: bool, args, stop, say) -> None:
-    """Poll until the duration, the end of a log, a signal or an error."""
-    from devices.errors import DeviceError
-    from devices.types import SourceState
-
-    session.start()
-    first_frame_at = None
-    state = None
-    markers = [e for e in source.events if e.kind == "marker"] if is_log else []  # a ReplaySource's
-    while not stop.is_set():
-        session.poll(timeout=0.05)
-        if session.error:
-            break
-        if source.error is not None:  # a source that gave up
-            raise DeviceError(source.error)
-        if session.state is not state:
-            state = session.state
-            say(f"{args.source}: {state.value}")
-        while markers and source.position_s >= markers[0].time_s:  # a log's markers as it passes them
-            e = markers.pop(0)
-            session.publisher.marker(e.text, log_time_s=float(e.time_s))
-        now = time.monotonic()
-        if first_frame_at is None and source.stats.frames:
-            first_frame_at = now
-        if args.duration is not None and first_frame_at is not None \
-                and now - first_frame_at >= args.duration:
-            break
-        if is_log and state is SourceState.STOPPED:
-            break
