@@ -75,6 +75,9 @@ class DeviceConfig:
     # (feedback/equilibration.py); None: every film has the file's tau_s.
     film_tau_s: np.ndarray | None = None
     wire: object = None
+    # each film's amplifier and ADC noise, counts rms (rigid, total): what sets the smallest pressure
+    # contrast the total film resolves (docs/pipeline.md, "Pressure contrast")
+    noise_counts_rms: tuple[float, float] = (1.0, 1.0)
 
     def __post_init__(self) -> None:
         shape = (self.info.rows, self.info.cols)
@@ -208,6 +211,7 @@ DEVICE_FILE = FileSchema("device file", {
         "rigid_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N", default=None),
         "total_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N", default=None),
         "force_mv_per_n": NumberGrid(*MV_PER_N_RANGE, unit="mV/N", default=None),
+        "noise_counts_rms": NumberList(0.0, 1e4, max_len=2, unit="counts", default=None),
     }),
     "amplifier": Table({
         "coupling": Text(choices=("charge", "dc"), default="charge"),
@@ -310,13 +314,15 @@ def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
                 "the high-pass cannot be inverted")
     sensor, tissue, jaw = doc["sensor"], doc["tissue"], doc["jaw"] or {"gap_sd_mm": 0.05, "hinge_mm": None}
     wire = wire_for(doc["wire"], info)
+    noise = films_doc["noise_counts_rms"] or (1.0,)
+    noise = (noise[0], noise[-1])  # one number: both films
     area_ratio = (sensor["area_ratio"] or DEFAULT_AREA_RATIO) if films == 1 else _area_ratio(sensor, info.pitch_mm)
     return DeviceConfig(info, rigid, total, tau_s, area_ratio, source,
                         compliant_modulus_kpa=sensor["compliant_modulus_kpa"],
                         compliant_thickness_mm=sensor["compliant_thickness_mm"],
                         nominal_thickness_mm=tissue["nominal_thickness_mm"],
                         thickness_sd_mm=tissue["thickness_sd_mm"], wire=wire,
-                        gap_sd_mm=jaw["gap_sd_mm"], hinge_mm=jaw["hinge_mm"])
+                        gap_sd_mm=jaw["gap_sd_mm"], hinge_mm=jaw["hinge_mm"], noise_counts_rms=noise)
 
 
 def load_device_config(path: str | Path | None = None) -> DeviceConfig:

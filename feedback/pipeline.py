@@ -17,7 +17,10 @@ Signal chain per taxel (docs/pipeline.md has the reasoning and the numbers):
    hop), with drift control: out of contact it relaxes to zero (``leak_s``),
    and a tare resets it, for contact, the force display and the overforce alarm.
 5. Ratio -> modulus with an interval (calibrated curve) -> softness class
-   (with hysteresis); tooth protrusion from the sensor model.
+   (with hysteresis); tooth protrusion from the sensor model; and the
+   pressure contrast (``feedback.pressure_contrast``): each taxel's total force
+   over what uniform tissue would give there, which senses what lies below the
+   surface the ratio reads.
 6. Alerts (``feedback.alerts``: every registered kind) and cue decisions per hop.
    Times are ``t_s``, seconds from the stream's first frame (``StreamClock``);
    each map also carries the device's own time.
@@ -51,10 +54,12 @@ from feedback.force_window import ClosedHops, ForceWindow
 from feedback.map_readings import HopReadings, ReadingStage
 from feedback.model import ToothTable
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
+from feedback.pressure_contrast import ContrastReference, pressure_contrast
 from feedback.stream_clock import StreamClock
 from feedback.thickness import ThicknessTracker
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
 
+_STIFFER = int(Flag.STIFFER_THAN_MEASURABLE)
 _OK = int(Flag.OK)  # a plain int: numpy compares arrays with an IntEnum member several times slower
 
 __all__ = ["SATURATED_COUNT", "Pipeline", "PipelineSettings"]
@@ -110,6 +115,7 @@ class Pipeline:
                 ThicknessTracker(device.nominal_thickness_mm, device.thickness_sd_mm, device.gap_sd_mm), self.settings,
                 (device.rows, device.cols))
             self.alerts.set_context(self._alert_context(device))
+            self._contrast_reference = ContrastReference(device.rows, device.cols)
         else:
             self._window.reset()
         shape = (self.device.rows, self.device.cols)
@@ -147,6 +153,9 @@ class Pipeline:
         self.device = device
         self.equilibration_note = note  # None, or one line: applied to this device, or why not
         self._window = ForceWindow(device, self.settings)
+        # a taxel's hop-mean total force, its noise: the film's counts rms over the hop's frames, in N
+        self._force_noise_n = (device.noise_counts_rms[1] * device.newtons_per_count[..., -1]
+                               / np.sqrt(self._window.hop_frames))
 
     def _equilibrate_for(self, info) -> None:
         """Apply the calibration's equilibration if it was measured on this device (instance and shape)."""
@@ -300,8 +309,11 @@ class Pipeline:
         r2 = np.where(np.isfinite(hops.r2) & (not self.device.force_only), hops.r2, np.nan)
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
+        surface = np.where(flag == _STIFFER, np.inf, modulus)  # what the ratio reads (held readings too)
+        pc = pressure_contrast(self._contrast_reference, total_n, contact, self._force_noise_n, surface)
+        contrast, contrast_se = pc.contrast, pc.contrast_se
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
-                  amplitude, invalid, extrapolated, held, held_age, apparent):
+                  amplitude, invalid, extrapolated, held, held_age, apparent, contrast, contrast_se):
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, hops.grasp_n, live)
         if (flag == _OK).any() or (self._class != NO_CLASS).any():
@@ -316,7 +328,7 @@ class Pipeline:
             if self.alerts.sensor_lost:  # streaming again: the first map says so
                 back = self.alerts.set_sensor_lost(False, float(t_s[0]), float(device_s[0])).edges
             updates = self.alerts.update(HopInputs(t_s, device_s, hops.grasp_n, total_n, contact, modulus, lo,
-                                                   flag, klass))
+                                                   flag, klass, contrast, contrast_se))
             if back:
                 updates[0] = AlertUpdate(updates[0].active, back + updates[0].edges)
         else:
@@ -329,10 +341,10 @@ class Pipeline:
         names = ("t_s", "device_time_s", "grasp_force_n", "tone", "rigid_force_n", "total_force_n", "force_ratio",
                  "force_ratio_se", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class_index", "flag",
                  "contact", "quality_r2", "amplitude_n", "tooth_protrusion", "invalid", "extrapolated",
-                 "thickness", "held", "held_age_s", "apparent")
+                 "thickness", "held", "held_age_s", "apparent", "pressure_contrast", "pressure_contrast_se")
         columns = (t_s.tolist(), device_s.tolist(), hops.grasp_n.tolist(), tones, rigid_n, total_n, ratio,
                    ratio_se, modulus, lo, hi, klass, flag, contact, r2, amplitude, tooth, invalid, extrapolated,
-                   thickness, held, held_age, apparent)
+                   thickness, held, held_age, apparent, contrast, contrast_se)
         decide = self.cue_decider.update
         maps = []
         hop_index = self._hop_index
@@ -377,6 +389,8 @@ class Pipeline:
             edges=upd.edges,
             hop_index=self._hop_index,
             device_time_s=device_time_s,
+            pressure_contrast=nan,
+            pressure_contrast_se=nan,
         )
 
 

@@ -159,6 +159,12 @@ class TactileMap:
     # Readings at a contrast edge (feedback/map_readings.py): the taxel's footprint may span both
     # sides, so its reading is apparent, and its interval spans its neighbours' readings.
     apparent: np.ndarray | None = None
+    # The pressure contrast (feedback/pressure_contrast.py): each taxel's total force over what uniform
+    # tissue would give at that place in that grasp (1: as uniform tissue; above: something stiffer
+    # under it, at or below the surface), and its standard error relative to it (a log's); NaN where
+    # too little of the face is in contact to fit the reference.
+    pressure_contrast: np.ndarray | None = None
+    pressure_contrast_se: np.ndarray | None = None
 
     @classmethod
     def of_fields(cls, fields: dict) -> TactileMap:

@@ -102,6 +102,8 @@ class LogAnalysis:
         self._moduli: list[np.ndarray] = []  # per map: modulus, +-inf for out of range, NaN none
         self._lo: list[np.ndarray] = []
         self._hi: list[np.ndarray] = []
+        self._contrast: list[np.ndarray] = []  # per map with a reference: pressure contrast and its error
+        self._contrast_se: list[np.ndarray] = []
         self._contact = np.zeros((self.rows, self.cols), np.int64)
         self._jaw_maps = 0  # maps with the jaw on tissue, and per taxel those in which it carried load
         self._loaded = np.zeros((self.rows, self.cols), np.int64)
@@ -155,6 +157,10 @@ class LogAnalysis:
         self._lo.append(np.where(ok, m.modulus_lo_kpa, np.nan).astype(np.float32))
         self._hi.append(np.where(ok, m.modulus_hi_kpa, np.nan).astype(np.float32))
         self._contact += np.asarray(m.contact, dtype=bool)
+        pc = m.pressure_contrast
+        if pc is not None and np.isfinite(pc).any():
+            self._contrast.append(np.asarray(pc, np.float32))
+            self._contrast_se.append(np.asarray(m.pressure_contrast_se, np.float32))
         self._read += ok
         if m.extrapolated is not None:
             self._extrapolated += ok & np.asarray(m.extrapolated, dtype=bool)
@@ -181,6 +187,11 @@ class LogAnalysis:
         else:
             readings = np.zeros(shape, np.int64)
             median = lo = hi = np.full(shape, np.nan)
+        contrast = contrast_se = np.full(shape, np.nan)
+        if self._contrast:
+            with np.errstate(invalid="ignore"), _quiet():
+                contrast = np.nanmedian(np.stack(self._contrast), axis=0)
+                contrast_se = np.nanmedian(np.stack(self._contrast_se), axis=0)
         flag = np.full(shape, Flag.NO_READING, dtype=np.int8)
         flag[np.isfinite(median)] = Flag.OK
         flag[median == -np.inf] = Flag.SOFTER_THAN_MEASURABLE
@@ -199,6 +210,8 @@ class LogAnalysis:
                         "row": r, "col": c, "flag": Flag.FORCE_ONLY.text,
                         "peak_force_n": _num(self._peak_n[r, c]),
                         "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
+                        "pressure_contrast": _num(contrast[r, c]),
+                        "pressure_contrast_se": _num(contrast_se[r, c]),
                     })
                     continue
                 taxels.append({
@@ -218,6 +231,10 @@ class LogAnalysis:
                     "contact_fraction": (float(self._contact[r, c]) / self.maps) if self.maps else 0.0,
                     # of the maps with the jaw on tissue, those in which this taxel carried load
                     "loaded_fraction": (float(self._loaded[r, c]) / self._jaw_maps) if self._jaw_maps else 0.0,
+                    # the median over the maps in contact of its total force over uniform tissue's there
+                    # (feedback/pressure_contrast.py), and of its relative standard error
+                    "pressure_contrast": _num(contrast[r, c]),
+                    "pressure_contrast_se": _num(contrast_se[r, c]),
                 })
         peak_r, peak_c = (np.unravel_index(int(np.nanargmax(self._peak_n)), shape)
                           if np.isfinite(self._peak_n).any() else (None, None))

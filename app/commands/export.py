@@ -105,13 +105,14 @@ def _windows(rec, f, progress) -> int:
     pipeline, _sources = pipeline_for_recording(rec)
     names = pipeline.classes.names
     if pipeline.device.force_only:  # forces, pressure and contact: it has no modulus to export
-        header = ["force_n", "pressure_kpa"]
+        header = ["force_n", "pressure_kpa", "pressure_contrast", "pressure_contrast_se"]
 
         def cells(m):
-            return [_fmt(m.total_force_n), _fmt(m.pressure_kpa)], []
+            return [_fmt(m.total_force_n), _fmt(m.pressure_kpa), _fmt(m.pressure_contrast),
+                    _fmt(m.pressure_contrast_se)], []
     else:
         header = ["rigid_force_n", "total_force_n", "force_ratio", "modulus_kpa", "lo_kpa", "hi_kpa", "class",
-                  "flag", "held_age_s", "apparent", "thickness_mm"]
+                  "flag", "held_age_s", "apparent", "pressure_contrast", "pressure_contrast_se", "thickness_mm"]
 
         def cells(m):
             klass = np.asarray(m.class_index).ravel()
@@ -121,7 +122,8 @@ def _windows(rec, f, progress) -> int:
                      _fmt(m.modulus_lo_kpa), _fmt(m.modulus_hi_kpa),
                      ["" if k == NO_CLASS else names[k] for k in klass.tolist()],
                      [Flag(int(x)).text for x in flags.tolist()], _fmt(m.held_age_s),
-                     np.asarray(m.apparent).ravel().astype(int).tolist()], [thickness])
+                     np.asarray(m.apparent).ravel().astype(int).tolist(), _fmt(m.pressure_contrast),
+                     _fmt(m.pressure_contrast_se)], [thickness])
     w = csv.writer(f, lineterminator="\n")
     w.writerow(["t_s", "device_time_s", "row", "col", "contact", *header])
     rows, cols = pipeline.device.rows, pipeline.device.cols

@@ -95,7 +95,8 @@ class HopInputs:
 
     ``total_force_n`` is each taxel's quasi-static total-film force (hop mean,
     NaN where the taxel is latched invalid); moduli are NaN without an in-range
-    reading, ``flag`` says why.
+    reading, ``flag`` says why; ``pressure_contrast`` is that force over what
+    uniform tissue would give there (``feedback.pressure_contrast``).
     """
 
     t_s: np.ndarray
@@ -107,6 +108,15 @@ class HopInputs:
     modulus_lo_kpa: np.ndarray
     flag: np.ndarray
     class_index: np.ndarray
+    # the pressure contrast (feedback.pressure_contrast): force over uniform tissue's reference, and its
+    # relative standard error; NaN where none (filled so when not given)
+    pressure_contrast: np.ndarray | None = None
+    pressure_contrast_se: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("pressure_contrast", "pressure_contrast_se"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.full(np.shape(self.total_force_n), np.nan))
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])

@@ -238,7 +238,7 @@ class StiffSpot(AlertKind):
                     out.append((self._active, ()))  # raised, nothing new to say
                     continue
             message, taxels, contrast = self._describe(labels[i], sizes, spots[i], value[i], hops.flag[i],
-                                                       background[i])
+                                                       background[i], hops.pressure_contrast[i])
             self._spots_key = keys[i] if keys is not None else np.packbits(spots[i]).tobytes()
             if was:
                 self.restate(message, taxels, contrast, t_s[i])
@@ -248,7 +248,16 @@ class StiffSpot(AlertKind):
                 out.append((edge, (edge,)))
         return out
 
-    def _describe(self, labels, sizes, spots, value, flag, background) -> tuple[str, tuple, float]:
+    @staticmethod
+    def _what(region, pressure) -> str:
+        """Which question it answers: a stiff surface (the force ratio), with the pressure over it."""
+        seen = pressure[region]
+        seen = seen[np.isfinite(seen)]
+        if not seen.size:
+            return "a stiff surface (the force ratio)"
+        return f"a stiff surface (the force ratio), pressure {float(np.max(seen)):.2f}x uniform tissue's"
+
+    def _describe(self, labels, sizes, spots, value, flag, background, i_pressure) -> tuple[str, tuple, float]:
         """Message, taxels and contrast of this hop's spots (the largest one described)."""
         present = np.flatnonzero(np.bincount(labels[spots]))  # the spots' labels, sorted
         largest = present[np.argmax(sizes[present])]
@@ -266,7 +275,7 @@ class StiffSpot(AlertKind):
         more = len(present) - 1
         tail = f"; and {more} more spot{'s' if more > 1 else ''}" if more else ""
         text = (f"stiff spot: {'at least ' if bound else ''}{contrast:.1f}x {around}, "
-                f"{describe_taxels(taxel_tuple(region))}{tail}")
+                f"{describe_taxels(taxel_tuple(region))}{tail}; {self._what(region, i_pressure)}")
         return text, taxel_tuple(spots), contrast
 
     def _cleared(self, t_s, dev, value, usable, background):

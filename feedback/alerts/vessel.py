@@ -340,7 +340,8 @@ def _slice(hops: HopInputs, a: int, b: int) -> HopInputs:
         return hops
     return HopInputs(*(getattr(hops, f)[a:b] for f in ("t_s", "device_time_s", "grasp_force_n", "total_force_n",
                                                        "contact", "modulus_kpa", "modulus_lo_kpa", "flag",
-                                                       "class_index")))
+                                                       "class_index", "pressure_contrast",
+                                                       "pressure_contrast_se")))
 
 
 @functools.lru_cache(maxsize=32)

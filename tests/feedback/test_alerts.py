@@ -65,7 +65,7 @@ def number(text: str) -> float:
 def test_every_kind_is_registered_with_what_it_needs_and_unknown_names_are_errors():
     names = [k.name for k in alert_kinds()]
     assert names[0] == "overforce" and set(names) == {"overforce", "vessel", "sensor_lost", "stiff_spot",
-                                                    "stiff_tissue"}
+                                                    "stiff_tissue", "buried_lump"}
     for kind in alert_kinds():
         assert issubclass(kind, AlertKind) and alert_kind(kind.name) is kind
         kind.Settings()  # every threshold has a default
@@ -82,10 +82,10 @@ def test_every_kind_is_registered_with_what_it_needs_and_unknown_names_are_error
 def test_each_sound_has_its_own_pitch():
     """Cues are told apart by ear (and by the audio test's FFT): no two sounds start on one pitch."""
     first = {name: s.notes[0].freq_hz for name, s in sounds().items()}
-    assert set(first) == {"overforce", "vessel", "sensor_lost", "sensor_back", "stiff_spot"}
+    assert set(first) == {"overforce", "vessel", "sensor_lost", "sensor_back", "stiff_spot", "buried_lump"}
     assert len(set(first.values())) == len(first), first
     tone_range = (220.0, 880.0)  # the continuous tone's pitches: a cue that starts inside it
-    for name in ("vessel", "stiff_spot"):  # ... would be heard as the tone moving
+    for name in ("vessel", "stiff_spot", "buried_lump"):  # ... would be heard as the tone moving
         assert not tone_range[0] <= first[name] <= tone_range[1], name
 
 

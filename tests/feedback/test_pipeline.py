@@ -324,7 +324,9 @@ def test_stiff_spot_found_in_the_map_with_its_cue():
     alert = next(a for a in raised[0].alerts if a.kind == "stiff_spot")
     assert set(alert.taxels) == {(r, c) for r in range(6, 9) for c in range(2, 4)}
     assert alert.value == pytest.approx(4.0, rel=0.05)  # 60 kPa over the surrounding 15 kPa
-    assert "stiff spot: 4.0x the surrounding 15 kPa, 6 taxels at rows 6-8, cols 2-3" == alert.message
+    # it says which question it answers: a stiff surface, by the ratio (these forces are uniform: 1.00x)
+    assert alert.message == ("stiff spot: 4.0x the surrounding 15 kPa, 6 taxels at rows 6-8, cols 2-3; "
+                             "a stiff surface (the force ratio), pressure 1.00x uniform tissue's")
     assert "stiff_spot" in [c.sound for c in raised[0].cues]
     assert all(a.kind != "overforce" for m in maps for a in m.alerts)
     # the tone follows the stiffest contacted taxel
