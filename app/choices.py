@@ -16,7 +16,7 @@ from devices.errors import InvalidValueError
 
 MODES = ("training", "monitor", "review")
 CAMERAS = ("top", "side", "iso")
-COLOUR_MODE_NAMES = ("class", "modulus")
+COLOUR_MODE_NAMES = ("class", "modulus", "contrast")
 
 DEFAULT_TISSUE = "liver-with-tumour"
 # where the emulator's calm default grasps it: healthy liver, the 16 mm jaw's end 15 mm clear of the

@@ -19,6 +19,7 @@ EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as a shell reports SIGINT
 COMMAND_MODULES = [
     "app.commands.model",
+    "app.commands.design",
     "app.commands.gui",
     "app.commands.screenshot",
     "app.commands.calibrate",

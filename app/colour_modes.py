@@ -29,6 +29,7 @@ class Legend:
     title: str
     rows: tuple[tuple[np.ndarray, str], ...]
     log_scale: tuple[float, float] | None = None
+    label_format: str = "%.0f"  # the scale's numbers (printf)
 
 
 class ColourMode:
@@ -53,12 +54,19 @@ class ColourMode:
         raise NotImplementedError
 
 
+VIEW_BACKGROUND_RGB = np.array([43, 46, 56], np.uint8)  # the view's own: a legend row in it is a note, not a colour
+
+
 def _flag_rows(n_classes: int) -> tuple[tuple[np.ndarray, str], ...]:
-    """The flags' swatches, and a faded mid-scale swatch for held readings."""
+    """The flags' swatches, and a note (in the view's background, no colour of its own) for held readings:
+    a held reading keeps its colour, faded, so no one swatch can stand for it."""
     rows = tuple((np.round(np.array(FLAG_RGB[f]) * 255).astype(np.uint8),
                   _LEGEND_TEXT.get(f, f.text.replace(" than ", " than\n"))) for f in LEGEND_FLAGS)
-    held = faded(taxel_table(n_classes)[n_classes // 2][None])[0]
-    return rows + ((held, "held (static\ngrasp), faded"),)
+    return rows + ((VIEW_BACKGROUND_RGB, "held (static\ngrasp): its\ncolour, faded"),)
+
+
+SURFACE_NOTE = "senses the\nsurface (force\nratio, top\n~0.2 mm)"
+BELOW_NOTE = "senses what\nlies below\n(total force\nover uniform\ntissue's)"
 
 
 class ClassColours(ColourMode):
@@ -74,7 +82,7 @@ class ClassColours(ColourMode):
         table = taxel_table(len(class_names))
         rows = tuple((table[i], f"{name}\n{rng}" if rng else name)
                      for i, (name, rng) in enumerate(zip(class_names, class_ranges, strict=True)))
-        return Legend("softness class", rows + _flag_rows(len(class_names)))
+        return Legend("softness class", rows + _flag_rows(len(class_names)) + ((VIEW_BACKGROUND_RGB, SURFACE_NOTE),))
 
 
 class ModulusColours(ColourMode):
@@ -99,7 +107,39 @@ class ModulusColours(ColourMode):
         return rgb
 
     def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
-        return Legend("modulus (kPa)", _flag_rows(len(class_names)), log_scale=self.RANGE_KPA)
+        return Legend("modulus (kPa)", _flag_rows(len(class_names)) + ((VIEW_BACKGROUND_RGB, SURFACE_NOTE),),
+                      log_scale=self.RANGE_KPA)
+
+
+class ContrastColours(ColourMode):
+    """The pressure contrast (``TactileMap.pressure_contrast``: a taxel's total force over what uniform tissue
+    would give there) on a log viridis scale over ``RANGE``: what lies below the surface the ratio reads.
+    Taxels without a reference (out of contact, too little of the face touching) in the no-reading grey."""
+
+    name = "contrast"
+    label = "pressure contrast (below)"
+    RANGE = (0.5, 3.0)  # x uniform tissue's: uniform tissue sits at 1, a lump 2 mm down about 1.5-2
+
+    def taxel_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
+        c = tmap.pressure_contrast
+        c = np.full(np.shape(tmap.flag), np.nan) if c is None else np.asarray(c, float)
+        c = c.ravel()
+        rgb = np.empty((c.size, 3), np.uint8)
+        rgb[:] = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
+        ok = np.isfinite(c) & (c > 0)
+        if ok.any():
+            lo, hi = np.log10(self.RANGE)
+            t = np.clip((np.log10(c[ok]) - lo) / (hi - lo), 0, 1)
+            rgb[ok] = np.round(viridis(t) * 255).astype(np.uint8)
+        return rgb
+
+    def shown_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
+        return self.taxel_rgb(tmap, n_classes)  # the contrast is of this hop's forces: nothing is held
+
+    def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
+        grey = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
+        return Legend("pressure, x uniform", ((grey, "no reference\n(no contact)"), (VIEW_BACKGROUND_RGB, BELOW_NOTE)),
+                      log_scale=self.RANGE, label_format="%.1f")
 
 
 class PressureColours(ColourMode):
@@ -124,13 +164,12 @@ class PressureColours(ColourMode):
 
     def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
         grey = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
-        background = np.array([43, 46, 56], np.uint8)  # the view's own: a note, not a colour
         return Legend("pressure, kPa", ((grey, "no contact"),
-                                        (background, "force only:\nthis sensor\nmeasures no\nstiffness")),
+                                        (VIEW_BACKGROUND_RGB, "force only:\nthis sensor\nmeasures no\nstiffness")),
                       log_scale=self.RANGE_KPA)
 
 
-COLOUR_MODES: dict[str, ColourMode] = {m.name: m for m in (ClassColours(), ModulusColours())}
+COLOUR_MODES: dict[str, ColourMode] = {m.name: m for m in (ClassColours(), ModulusColours(), ContrastColours())}
 FORCE_ONLY_COLOURS = PressureColours()
 
 

@@ -1,6 +1,7 @@
 """Where an alert is on the jaw: the outline of its taxels on the sensor face, one colour per kind.
 
-A pulsing vessel is outlined in magenta and a stiff spot in white, drawn over
+A pulsing vessel is outlined in magenta, a stiff spot in white and a buried lump
+(raised pressure over an ordinary surface) in orange, drawn over
 the taxels' class colours (which keep saying how soft each taxel is); the
 outline follows the alert's taxels map by map and goes when the alert clears.
 The outline of a set of taxels is the edges of their pitch squares that no
@@ -20,8 +21,9 @@ from app.jaw_geometry import RING_HEIGHT
 OUTLINED_KINDS = {  # kind: (RGB, line width px, what the caption calls it)
     "vessel": ((1.0, 0.2, 0.85), 6.0, "pulsing vessel"),
     "stiff_spot": ((1.0, 1.0, 1.0), 3.0, "stiff spot"),
+    "buried_lump": ((1.0, 0.6, 0.1), 4.0, "buried lump"),
 }
-COLOUR_NAMES = {"vessel": "magenta", "stiff_spot": "white"}
+COLOUR_NAMES = {"vessel": "magenta", "stiff_spot": "white", "buried_lump": "orange"}
 
 
 def outline_segments(taxels, rows: int, cols: int) -> np.ndarray:

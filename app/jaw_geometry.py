@@ -5,6 +5,8 @@ The taxel array itself is ``app.jaw_taxels``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from vtkmodules.util import numpy_support
 from vtkmodules.vtkCommonCore import vtkPoints
@@ -52,6 +54,22 @@ def viewport_rect(x0: float, y0: float, x1: float, y1: float) -> vtkActor2D:
     return actor
 
 
+OPEN_ANGLE_DEG = 62.0  # the upper jaw when nothing is grasped
+
+
+def upper_jaw_angle_deg(gap_mm: float, rows: int, pitch_mm: float) -> float:
+    """The upper jaw's opening about the hinge that puts its face ``gap_mm`` above the sensor face over the
+    array's middle (0: closed flat at the drawing's least gap); NaN: open wide (no grasp, no gap)."""
+    if not math.isfinite(gap_mm):
+        return OPEN_ANGLE_DEG
+    p = pitch_mm
+    length = rows * p + 2.5 * p
+    closed_gap = 0.2 * 2.0 * p + 0.6 * p  # the upper jaw's face above the sensor's at angle 0
+    lever = length / 2 + 0.4 * p  # from the hinge to the array's middle
+    s = (gap_mm - closed_gap) / lever
+    return math.degrees(math.asin(min(max(s, 0.0), math.sin(math.radians(OPEN_ANGLE_DEG)))))
+
+
 def instrument_actors(rows: int, cols: int, pitch_mm: float) -> tuple[list[vtkActor], vtkActor]:
     """The metal parts around a rows x cols array: lower jaw, nose, hinge, opened upper jaw, shaft.
 
@@ -85,7 +103,7 @@ def instrument_actors(rows: int, cols: int, pitch_mm: float) -> tuple[list[vtkAc
     upper = box_actor(length, width, thick, (0, 0, 0), metal)
     upper.SetOrigin(length / 2, 0, -thick / 2)
     upper.SetPosition(hx - length / 2, 0, 0.2 * thick + thick / 2 + 0.6 * p)
-    upper.RotateY(62)  # opened wide and opaque: translucency costs an extra pass per frame
+    upper.RotateY(OPEN_ANGLE_DEG)  # opened wide and opaque: translucency costs an extra pass per frame
     # shaft
     shaft = vtkCylinderSource()
     shaft.SetRadius(width * 0.42)

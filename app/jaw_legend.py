@@ -52,7 +52,7 @@ class JawLegend:
             self.scalar_bar.SetVisibility(True)
             self.scalar_bar.SetLookupTable(_log_viridis(*legend.log_scale))
             self.scalar_bar.SetTitle("")
-            self.scalar_bar.SetLabelFormat("%.0f")
+            self.scalar_bar.SetLabelFormat(legend.label_format)
             self.scalar_bar.DrawAnnotationsOff()
             self.scalar_bar.SetMaximumNumberOfColors(256)
             self._legend_rows(legend.rows, top=0.30, bottom=0.04)

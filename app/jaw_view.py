@@ -36,11 +36,13 @@ from app.choices import CAMERAS
 from app.colour_modes import colour_mode, colours_for
 from app.jaw_alerts import AlertOutlines
 from app.jaw_geometry import (
+    OPEN_ANGLE_DEG,
     RING_HEIGHT,
     RING_OUTER,
     SEGMENTS,
     instrument_actors,
     solid_actor,
+    upper_jaw_angle_deg,
     viewport_rect,
 )
 from app.jaw_legend import JawLegend
@@ -84,6 +86,7 @@ class JawView(QtWidgets.QWidget):
         self._colours = colour_mode(self.colour_mode)
         self._legend_colours = self._colours  # what the legend shows (a force-only map's own)
         self._upper_actor: vtkActor | None = None
+        self.upper_jaw_angle_deg = OPEN_ANGLE_DEG  # drawn at the measured jaw gap while it grasps
         self._closed = False
         self._geometry: TaxelArray | None = None
         self._map: TactileMap | None = None
@@ -193,6 +196,7 @@ class JawView(QtWidgets.QWidget):
             a.GetProperty().SetDiffuse(0.7)
             a.GetProperty().SetSpecular(0.1)
         actors, self._upper_actor = instrument_actors(rows, cols, pitch_mm)
+        self.upper_jaw_angle_deg = OPEN_ANGLE_DEG
         for a in (*g.actors, *actors):
             # every part is closed or seen from one side only: culling the faces turned away
             # halves what a software renderer shades, and changes no pixel
@@ -283,6 +287,28 @@ class JawView(QtWidgets.QWidget):
             changed = self._grey_out()
         self._dirty = self._dirty or changed
 
+    def _set_jaw_gap(self, tmap: TactileMap | None) -> bool:
+        """Draw the upper jaw at the jaw gap the map measured (the thickness it read with, if no encoder
+        reports one, while the jaw holds tissue); open wide when nothing is grasped. True if it moved."""
+        gap = math.nan
+        t = None if tmap is None or not tmap.live else tmap.thickness
+        if tmap is not None and tmap.live and np.asarray(tmap.contact).any():
+            gap = t.gap_mm if t is not None and math.isfinite(t.gap_mm) else (t.mm if t is not None else math.nan)
+        g = self._geometry
+        angle = upper_jaw_angle_deg(gap, g.rows, g.pitch) if g is not None else OPEN_ANGLE_DEG
+        if self._upper_actor is None or abs(angle - self.upper_jaw_angle_deg) < 0.25:
+            return False
+        self.upper_jaw_angle_deg = angle
+        self._upper_actor.SetOrientation(0.0, angle, 0.0)
+        # closed on the tissue it would hide the face from the side: its edges only (no translucency pass)
+        prop = self._upper_actor.GetProperty()
+        if angle < OPEN_ANGLE_DEG - 1e-6:
+            prop.SetRepresentationToWireframe()
+            prop.SetLineWidth(2.0)
+        else:
+            prop.SetRepresentationToSurface()
+        return True
+
     def _apply(self, tmap: TactileMap) -> bool:
         """Stage ``tmap``'s picture; True if it differs from the one staged before."""
         g = self._geometry
@@ -296,6 +322,7 @@ class JawView(QtWidgets.QWidget):
         changed = g.set_colours(colours.shown_rgb(tmap, len(self.class_names)))
         changed = g.set_protrusion(tmap.tooth_protrusion) or changed
         changed = self.alert_outlines.show(tmap, g) or changed
+        changed = self._set_jaw_gap(tmap) or changed
         return self._set_no_data(False) or changed
 
     def _grey_out(self) -> bool:

@@ -108,12 +108,25 @@ def contact_text(tmap: TactileMap | None) -> str:
             f"(along / across); peak {peak:.2f} N at row {where[0]}, col {where[1]}")
 
 
+def contrast_text(tmap: TactileMap, r: int, c: int) -> str:
+    """A taxel's pressure contrast with its standard error: "1.45x uniform tissue's (+-3 %), below"."""
+    pc = tmap.pressure_contrast
+    if pc is None or not math.isfinite(float(pc[r, c])):
+        return "no reference (too little contact)"
+    se = float(tmap.pressure_contrast_se[r, c])
+    return f"{float(pc[r, c]):.2f}x uniform (\u00b1{100 * se:.0f} %), below"
+
+
 class TaxelPanel(QtWidgets.QGroupBox):
     """The selected taxel: modulus with its interval, class, ratio, forces, quality; the readings'
     thickness (measured from the jaw gap, or assumed) and the jaw gap now."""
 
-    FIELDS = ("taxel", "modulus", "class", "force ratio", "rigid force", "total force", "quality (R\u00b2)", "contact",
-              "thickness", "jaw gap")
+    FIELDS = ("taxel", "modulus", "pressure", "class", "force ratio", "rigid force", "total force",
+              "quality (R\u00b2)", "contact", "thickness", "jaw gap")
+    # what each reading senses (the rows' tooltips): the two channels answer two questions
+    SENSES = {"modulus": "the surface: the force ratio senses the top fraction of a millimetre",
+              "pressure": "what lies below: the total force over what uniform tissue would give "
+                                   "there (1.00x: as uniform tissue; above: something stiffer under it)"}
 
     def __init__(self, parent=None, class_names: list[str] | None = None):
         super().__init__("Selected taxel (click the jaw)", parent)
@@ -125,6 +138,8 @@ class TaxelPanel(QtWidgets.QGroupBox):
         for name in self.FIELDS:
             lab = QtWidgets.QLabel("-")
             lab.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+            if name in self.SENSES:
+                lab.setToolTip(self.SENSES[name])
             form.addRow(name + ":", lab)
             self.labels[name] = lab
 
@@ -155,7 +170,7 @@ class TaxelPanel(QtWidgets.QGroupBox):
         age = float(tmap.held_age_s[r, c]) if tmap.held_age_s is not None else math.nan
         held = f"  held {age:.1f} s" if math.isfinite(age) else ""
         if flag is Flag.OK:
-            self.labels["modulus"].setText(f"{mod:.3g} kPa  [{_fmt(lo, '.3g')} - {_fmt(hi, '.3g')}]{held}")
+            self.labels["modulus"].setText(f"{mod:.3g} kPa  [{_fmt(lo, '.3g')} - {_fmt(hi, '.3g')}], surface{held}")
             ci = int(tmap.class_index[r, c])
             self.labels["class"].setText(self.class_names[ci] if 0 <= ci < len(self.class_names) else str(ci))
         else:
@@ -168,6 +183,7 @@ class TaxelPanel(QtWidgets.QGroupBox):
         self.labels["quality (R\u00b2)"].setText(
             f"{_fmt(float(tmap.quality_r2[r, c]), '.2f')}, amplitude {_fmt(float(tmap.amplitude_n[r, c]), '.3f', 'N')}")
         self.labels["contact"].setText("yes" if bool(tmap.contact[r, c]) else "no")
+        self.labels["pressure"].setText(contrast_text(tmap, r, c))
 
     def _show_force_only(self, tmap: TactileMap, r: int, c: int) -> None:
         """A force-only sensor's taxel: its force and pressure; where a modulus would be, that it has none."""
@@ -177,6 +193,7 @@ class TaxelPanel(QtWidgets.QGroupBox):
         self.labels["total force"].setText(
             f"{_fmt(force, '.3f', 'N')}, {_fmt(float(tmap.pressure_kpa[r, c]), '.3g', 'kPa')}")
         self.labels["contact"].setText("yes" if bool(tmap.contact[r, c]) else "no")
+        self.labels["pressure"].setText(contrast_text(tmap, r, c))
         self.setToolTip(FORCE_ONLY_TEXT)
 
 

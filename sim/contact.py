@@ -155,7 +155,10 @@ class JawContact:
 
     def __init__(self, phantom, face: FaceGeometry, centre_mm: tuple[float, float]) -> None:
         self.phantom, self.face = phantom, face
-        t = float(phantom.thickness_mm)
+        # a sheet with a thickness gradient: meshed as uniform at the thickness under the jaw's centre, and
+        # squeezed with the strain a rigid jaw gives each place of its own thickness (``_jaw_down``)
+        t = float(phantom.thickness_at(*centre_mm))
+        self.thickness_mm = t
         self._cell = face.cell(t)
         # what each taxel's sensing points and each element's sub-points lie in (paint indices)
         self._taxel_index, self._taxel_xy = self._taxel_paint(centre_mm)
@@ -186,7 +189,7 @@ class JawContact:
         yc = centre_mm[1] + (np.arange(f.cols) - (f.cols - 1) / 2.0) * f.pitch_mm
         x = (xc[:, None] + g[None, :])[:, None, :, None, None]
         y = (yc[:, None] + g[None, :])[None, :, None, :, None]
-        z = f.sensing_depths_mm(self.phantom.thickness_mm)[None, None, None, None, :]
+        z = f.sensing_depths_mm(float(self.phantom.thickness_at(*centre_mm)))[None, None, None, None, :]
         index = self.phantom.paint(x, y, z).reshape(f.rows, f.cols, -1)
         return index, (xc[:, None] + g[None, :], yc[:, None] + g[None, :])
 
@@ -257,11 +260,22 @@ class JawContact:
         cell_k = self._face_cells(face_k)
         if self._model is None:
             self._model = LayerModel(self.mesh, elements, cell_k)
-            sinking = self._model.solve(self._model.jaw_pattern(self.face.jaw_tilt_per_mm))
+            sinking = self._model.solve(self._jaw_down())
         else:
-            sinking = self._model.solve(self._model.jaw_pattern(self.face.jaw_tilt_per_mm), elements, cell_k)
+            sinking = self._model.solve(self._jaw_down(), elements, cell_k)
         total = self._taxel_forces(sinking, face_k)
         return ContactSolution(total * ratio, total, np.where(on, sensed, np.nan))
+
+    def _jaw_down(self) -> np.ndarray:
+        """The jaw's displacement at each of its nodes: parallel or hinged (``FaceGeometry.jaw_tilt_per_mm``),
+        and on a sheet with a thickness gradient scaled by the thickness under the jaw's centre over the
+        local one: the compressive strain d/T(x, y) a rigid jaw imposes on tissue of the local thickness,
+        on the mesh of uniform thickness (first order in the gradient; docs/simulator.md)."""
+        down = self._model.jaw_pattern(self.face.jaw_tilt_per_mm)
+        if self.phantom.thickness_gradient != (0.0, 0.0):
+            xs, ys = self._model.jaw_node_xy()
+            down = down * self.thickness_mm / np.maximum(self.phantom.thickness_at(xs, ys), 1e-3)
+        return down
 
     def _face_cells(self, face_k: np.ndarray) -> np.ndarray:
         """The face stiffness of each bottom cell of the mesh: the mean over its area of its taxels'."""

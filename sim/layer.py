@@ -268,11 +268,16 @@ class LayerModel:
             np.add.at(spring, 3 * n + 1, LATERAL_SPRING * quarter)
         return spring
 
+    def jaw_node_xy(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) mm of each jaw node, in the order of ``jaw_pattern``."""
+        ix, iy, _ = np.unravel_index(self._jaw_nodes, self._nodes.shape)
+        return self.mesh.x[ix], self.mesh.y[iy]
+
     def jaw_pattern(self, along_mm_per_mm: float = 0.0) -> np.ndarray:
         """Downward jaw displacement at each jaw node: 1 mm at the footprint's centre, tilted along x (a
         hinged jaw; never below 0: the jaw's heel beyond the hinge does not pull)."""
         x0, x1, _, _ = self.mesh.footprint
-        xs = self.mesh.x[np.unravel_index(self._jaw_nodes, self._nodes.shape)[0]]
+        xs = self.jaw_node_xy()[0]
         return np.maximum(1.0 + along_mm_per_mm * (xs - 0.5 * (x0 + x1)), 0.0)
 
     def solve(self, jaw_down_mm: np.ndarray, element_modulus_kpa: np.ndarray | None = None,

@@ -114,6 +114,28 @@ class Phantom:
     # E = modulus_kpa the relaxed (long-time) modulus.
     stiffening: str | None = None
     prony: tuple[tuple[float, float], ...] = ()
+    # a linear thickness gradient (mm of thickness per mm along x, y); thickness_mm is then the
+    # thickness at the sheet's centre (docs/simulator.md, "Phantoms")
+    thickness_gradient: tuple[float, float] = (0.0, 0.0)
+
+    def thickness_at(self, x_mm, y_mm) -> np.ndarray:
+        """The sheet's thickness (mm) at (x, y): ``thickness_mm`` at its centre, changing by its gradient."""
+        gx, gy = self.thickness_gradient
+        cx, cy = self.size_mm[0] / 2.0, self.size_mm[1] / 2.0
+        return (self.thickness_mm + gx * (np.asarray(x_mm, dtype=float) - cx)
+                + gy * (np.asarray(y_mm, dtype=float) - cy))
+
+    @property
+    def thickest_mm(self) -> float:
+        """The sheet's greatest thickness (``thickness_mm`` without a gradient)."""
+        gx, gy = self.thickness_gradient
+        return self.thickness_mm + abs(gx) * self.size_mm[0] / 2.0 + abs(gy) * self.size_mm[1] / 2.0
+
+    @property
+    def thinnest_mm(self) -> float:
+        """The sheet's least thickness (at a corner when it has a gradient)."""
+        gx, gy = self.thickness_gradient
+        return self.thickness_mm - abs(gx) * self.size_mm[0] / 2.0 - abs(gy) * self.size_mm[1] / 2.0
 
     @property
     def linear_elastic(self) -> bool:
@@ -135,7 +157,7 @@ class Phantom:
         face): the topmost inclusion, BACKGROUND or OUTSIDE (int16)."""
         x, y, z = np.broadcast_arrays(np.asarray(x_mm, dtype=float), np.asarray(y_mm, dtype=float),
                                       np.asarray(depth_mm, dtype=float))
-        index = np.where(self.contains(x, y) & (z >= 0) & (z <= self.thickness_mm),
+        index = np.where(self.contains(x, y) & (z >= 0) & (z <= self.thickest_mm),
                          BACKGROUND, OUTSIDE).astype(np.int16)
         on = index == BACKGROUND
         for i, inc in enumerate(self.inclusions):
@@ -221,6 +243,7 @@ TISSUE_FILE = FileSchema("tissue file", {
     "prony": TableList(Table({"g": Number(0.0, 100.0, lo_open=True),
                               "tau_s": Number(0.0, MAX_MAGNITUDE, lo_open=True, unit="s")},
                              closed=True, name="a Prony branch"), min_count=0, default=()),
+    "thickness_gradient": Pair(-1.0, 1.0, unit="mm/mm", default=(0.0, 0.0)),
 }, closed=True, name="a phantom")
 
 
@@ -254,6 +277,16 @@ def parse_phantom(data: dict, source: str = "<phantom>") -> Phantom:
     """Validate a phantom's TOML table; every problem raises one line naming the key."""
     doc = TISSUE_FILE.check(data, source)
     inclusions = tuple(_inclusion(t, i, doc) for i, t in enumerate(doc["inclusions"]))
-    return Phantom(doc["name"], doc["thickness_mm"], doc["size_mm"], doc["modulus_kpa"], inclusions,
-                   doc["description"], source, stiffening=doc["stiffening"] or None,
-                   prony=tuple((b["g"], b["tau_s"]) for b in doc["prony"]))
+    phantom = Phantom(doc["name"], doc["thickness_mm"], doc["size_mm"], doc["modulus_kpa"], inclusions,
+                      doc["description"], source, stiffening=doc["stiffening"] or None,
+                      prony=tuple((b["g"], b["tau_s"]) for b in doc["prony"]),
+                      thickness_gradient=tuple(doc["thickness_gradient"]))
+    thinnest = phantom.thinnest_mm
+    deepest = max((min(inc.bottom_mm, phantom.thickness_mm) for inc in inclusions if math.isfinite(inc.height_mm)
+                   and inc.depth_mm + inc.height_mm < phantom.thickness_mm), default=0.0)
+    if phantom.thickness_gradient != (0.0, 0.0) and thinnest <= max(deepest, 0.1 * phantom.thickness_mm):
+        below = f" and below every buried inclusion's far side ({deepest:g} mm)" if deepest > 0 else ""
+        doc.out_of_range("thickness_gradient", f"thins the sheet to {thinnest:.3g} mm at a corner (thickness_mm "
+                         f"{phantom.thickness_mm:g} mm at its centre); it must stay above a tenth of that{below}",
+                         list(doc["thickness_gradient"]))
+    return phantom

@@ -102,7 +102,7 @@ class TissueLoads:
 
     def jaw_gap_mm(self, jaw_force_n, opening, open_stroke_mm: float) -> np.ndarray:
         """The jaw gap (mm): lambda T while it squeezes, T plus the opening times the stroke while off the tissue."""
-        t = self.phantom.thickness_mm
+        t = self._contact.thickness_mm  # under the jaw's centre
         force = np.asarray(jaw_force_n, dtype=float)
         lifted = t + open_stroke_mm * np.asarray(opening, dtype=float)
         return np.where(force > 0, t * self.stretch(force), lifted)

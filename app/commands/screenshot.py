@@ -43,7 +43,7 @@ def register(sub) -> None:
     p.add_argument("--after", type=_seconds, default=2.0, metavar="S", help="seconds of streaming first (default 2)")
     p.add_argument("--mode", choices=MODES, default=None, help="mode to show (default: the source's)")
     p.add_argument("--camera", choices=CAMERAS, default=None, help="camera preset")
-    p.add_argument("--colour", choices=COLOUR_MODE_NAMES, default=None, help="colour by class or modulus")
+    p.add_argument("--colour", choices=COLOUR_MODE_NAMES, default=None, help="colour by softness class, modulus (the surface, by the force ratio) or pressure contrast (what lies below, by the total force)")
     p.add_argument("--select", type=taxel_arg, default=None, metavar="ROW,COL", help="select a taxel first")
     p.add_argument("--json", action="store_true", help="print what was saved as JSON")
     p.set_defaults(handler=run)

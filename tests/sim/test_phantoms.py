@@ -206,3 +206,25 @@ def test_every_registered_shape_loads_and_agrees_with_itself():
         # the modulus map paints exactly the points the outline contains, half-way through the solid
         middle = inc.depth_mm + inc.height_mm / 2
         np.testing.assert_array_equal(p.modulus_at(x, y, depth_mm=middle) == 50.0, inside)
+
+
+def test_a_thickness_gradient_changes_the_thickness_linearly_from_the_centre():
+    p = parse_phantom({"name": "g", "thickness_mm": 6.0, "size_mm": [40.0, 20.0], "modulus_kpa": 8.0,
+                       "thickness_gradient": [0.05, -0.1]})
+    assert p.thickness_at(20.0, 10.0) == pytest.approx(6.0)
+    assert p.thickness_at(30.0, 10.0) == pytest.approx(6.5) and p.thickness_at(20.0, 15.0) == pytest.approx(5.5)
+    assert p.thinnest_mm == pytest.approx(6.0 - 1.0 - 1.0) and p.thickest_mm == pytest.approx(8.0)
+    assert p.modulus_at(39.0, 1.0, depth_mm=7.9) == 8.0  # tissue down to its thickest
+    assert _buried().thickness_gradient == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("gradient, message", [
+    ([0.3, 0.0], "key 'thickness_gradient' thins the sheet to 0 mm at a corner (thickness_mm 6 mm at its centre)"),
+    ([2.0, 0.0], "key 'thickness_gradient' must hold two numbers in [-1, 1] mm/mm"),
+    ([0.1], "key 'thickness_gradient' must be a pair of numbers"),
+])
+def test_a_thickness_gradient_that_empties_the_sheet_is_one_line_naming_the_key(gradient, message):
+    with pytest.raises(FileFormatError) as e:
+        parse_phantom({"name": "g", "thickness_mm": 6.0, "size_mm": [40.0, 20.0], "modulus_kpa": 8.0,
+                       "thickness_gradient": gradient})
+    assert message in str(e.value) and "\n" not in str(e.value)
