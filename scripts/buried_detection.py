@@ -18,7 +18,6 @@ Prints a table; docs/pipeline.md ("Pressure contrast") quotes it.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
@@ -26,12 +25,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from feedback.alerts import AlertContext, AlertMonitor, AlertSettings, HopInputs  # noqa: E402
 from feedback.device_config import load_device_config  # noqa: E402
-from feedback.pressure_contrast import ContrastReference, pressure_contrast  # noqa: E402
-from feedback.types import Flag  # noqa: E402
 from sim.cell import solve_cell  # noqa: E402
 from sim.contact import jaw_contact  # noqa: E402
+from sim.design import lump_found  # noqa: E402
 from sim.forward import face_of  # noqa: E402
 from sim.phantoms import parse_phantom  # noqa: E402
 from tests.elastic.inclusion import layer_with_inclusion  # noqa: E402
@@ -44,26 +41,14 @@ GRASP_N = 6.0
 
 def found(device, loads_n: np.ndarray, noise_n: np.ndarray, rng) -> tuple[float, bool, float]:
     """(peak contrast, alert raised, its centre's distance from the lump's centre in mm)."""
-    k = 40
-    force = loads_n[None] + rng.standard_normal((k, *loads_n.shape)) * noise_n
-    contact = np.broadcast_to(loads_n > 0.02 * loads_n.max(), force.shape)
-    pc = pressure_contrast(ContrastReference(device.rows, device.cols), force, contact, noise_n)
-    modulus = np.where(contact, BACKGROUND_KPA, np.nan)
-    flag = np.where(contact, int(Flag.OK), int(Flag.NO_READING)).astype(np.int8)
-    t = 0.025 * np.arange(1, k + 1)
-    ctx = AlertContext(hop_s=0.025, pitch_mm=device.info.pitch_mm, modulus_range_kpa=(1.0, 200.0))
-    monitor = AlertMonitor(AlertSettings(), ctx)
-    ups = monitor.update(HopInputs(t, t, force.sum(axis=(1, 2)), force, contact, modulus, modulus * 0.97, flag,
-                                   np.zeros(force.shape, np.int8), pc.contrast, pc.contrast_se))
-    raised = [e for u in ups for e in u.edges if e.kind == "buried_lump" and e.active]
-    peak = float(np.nanmax(pc.contrast[-1]))
-    if not raised:
+    peak, hit, centre = lump_found(device.rows, device.cols, device.info.pitch_mm, loads_n, noise_n, BACKGROUND_KPA,
+                                   rng)
+    if not hit:
         return peak, False, float("nan")
-    m = re.search(r"\(([\d.]+) mm along, ([\d.]+) mm across", raised[0].message)
     p = device.info.pitch_mm
     jaw = (LUMP_MM[0] + JAW_OFFSET_MM[0], LUMP_MM[1] + JAW_OFFSET_MM[1])
-    x = jaw[0] + float(m.group(1)) - (device.rows - 1) / 2 * p
-    y = jaw[1] + float(m.group(2)) - (device.cols - 1) / 2 * p
+    x = jaw[0] + centre[0] - (device.rows - 1) / 2 * p
+    y = jaw[1] + centre[1] - (device.cols - 1) / 2 * p
     return peak, True, float(np.hypot(x - LUMP_MM[0], y - LUMP_MM[1]))
 
 

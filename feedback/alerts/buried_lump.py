@@ -51,7 +51,7 @@ from feedback.alerts.base import (
 from feedback.alerts.stiff_spot import _IN_PLANE, _hysteresis, _median, _median_where, readings
 from feedback.pressure_contrast import stiff_surface
 
-NEAR_STIFF_MM = 2.0  # a stiff surface's own pressure reaches this far beyond it (docs/pipeline.md)
+NEAR_STIFF_MM = 4.0  # a stiff surface's own pressure (a halo) reaches this far beyond it (docs/pipeline.md)
 
 
 @dataclass(frozen=True)
