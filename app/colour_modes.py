@@ -37,6 +37,9 @@ class ColourMode:
 
     name: ClassVar[str]
     label: ClassVar[str]
+    # shows the force ratio's readings (their flags in the flags' colours, held ones faded); the pressure
+    # contrast is another channel: a taxel with no ratio reading may have a contrast, and none is held
+    shows_readings: ClassVar[bool] = True
 
     def taxel_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:
         """uint8 RGB ``(rows * cols, 3)`` of a live map."""
@@ -118,6 +121,7 @@ class ContrastColours(ColourMode):
 
     name = "contrast"
     label = "pressure contrast (below)"
+    shows_readings = False
     RANGE = (0.5, 3.0)  # x uniform tissue's: uniform tissue sits at 1, a lump 2 mm down about 1.5-2
 
     def taxel_rgb(self, tmap: TactileMap, n_classes: int) -> np.ndarray:

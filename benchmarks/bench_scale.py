@@ -27,8 +27,9 @@ data and in np.sum passes (the goal's unit):
     stages RxC, ms per s of data (np.sum passes): hop sums ..., window ..., ...
 
 Each stage's own time: the reconstruction (and contact, tare) is the signal
-stage's hop loop less the window and the regression inside it, "maps" the
-map stage less the readings and the alerts (classes, tone, cues, one
+stage's hop loop less the window and the regression inside it, "contrast" the
+pressure contrast's reference fit (``feedback.pressure_contrast``), "maps" the
+map stage less the readings, the alerts and the contrast (classes, tone, cues, one
 ``TactileMap`` per hop). A stage above the whole budget on its own says what
 no saving elsewhere can reach.
 
@@ -140,6 +141,7 @@ def measure_live(rows: int, cols: int, block: int = LIVE_BLOCK, seconds: float =
 
 def _stage_methods() -> list[tuple[str, type, str]]:
     """(label, class, method) of each timed stage: the pipeline's calls, its signal stage's, the map stage's."""
+    import feedback.pipeline as pipeline_module
     from feedback.adaptive_window import AdaptiveWindow
     from feedback.alerts import AlertMonitor, alert_kinds
     from feedback.force_window import ForceWindow
@@ -150,6 +152,7 @@ def _stage_methods() -> list[tuple[str, type, str]]:
             ("close", ForceWindow, "_close_hops"), ("window", AdaptiveWindow, "push"),
             ("regression", ForceWindow, "_regression"), ("map stage", Pipeline, "_maps"),
             ("readings", ReadingStage, "read"), ("alerts", AlertMonitor, "update"),
+            ("contrast", pipeline_module, "pressure_contrast"),
             *((f"alerts.{k.name}", k, "update") for k in alert_kinds() if "update" in vars(k))]
 
 
@@ -196,7 +199,8 @@ def measure_stages(rows: int, cols: int, seconds: float = SECONDS) -> tuple[dict
     own = {"hop sums": t["hop sums"], "window": t["window"], "regression": t["regression"],
            "reconstruction": t["close"] - t["window"] - t["regression"], "readings": t["readings"],
            "alerts": t["alerts"], **{k: v for k, v in t.items() if k.startswith("alerts.")},
-           "maps": t["map stage"] - t["readings"] - t["alerts"],
+           "contrast": t.get("contrast", 0.0),
+           "maps": t["map stage"] - t["readings"] - t["alerts"] - t.get("contrast", 0.0),
            "the rest": t["process"] - t["hop sums"] - t["close"] - t["map stage"], "total": t["process"]}
     return own, best_sum
 

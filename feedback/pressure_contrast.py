@@ -20,8 +20,8 @@ reference of what uniform tissue gives on this face (docs/pipeline.md,
 - the tissue's edge inside the jaw: taxels next to, and two from, a taxel out
   of contact (a free edge bulges and carries less).
 
-Taxels whose surface the force ratio reads stiff (``stiff_surface``) are left
-out of the fit. The fit is robust (Tukey's biweight, iteratively reweighted, scale from the
+Taxels whose surface the force ratio reads stiff (``stiff_surface``: 1.6x the
+read taxels' lower quartile) are left out of the fit. The fit is robust (Tukey's biweight, iteratively reweighted, scale from the
 median absolute residual), so a lump that covers a part of the contact does
 not raise its own reference. The contrast is the force over the reference;
 its standard error (relative, a log's) combines the film's noise on that
@@ -44,7 +44,8 @@ LOOSE_ITERATIONS = 3  # the first reweightings at the residuals' own scale (a ro
 MODEL_SCALE = 0.03  # ... then at most this: the reference's misfit on uniform tissue (docs/pipeline.md)
 SCALE_FLOOR = 1e-4  # the residual scale never below this (a perfect fit)
 RIM_DEPTH = 3  # rows (columns) from the jaw's end (side) with a rim factor of their own
-STIFF_SURFACE_CONTRAST = 1.6  # a taxel read this much stiffer than the contact's median: not in the reference
+STIFF_SURFACE_CONTRAST = 1.6  # a taxel read this much stiffer than the contact's lower quartile: not uniform
+DESIGNS_KEPT = 8  # contacts whose design is kept (a held grasp has one, a sliding jaw a few)
 RIDGE = 1e-8  # keeps a column with no support (no tissue edge in the contact) from making it singular
 
 
@@ -64,36 +65,81 @@ class ContrastReference:
 
     def __init__(self, rows: int, cols: int) -> None:
         self.shape = (rows, cols)
-        i = np.arange(rows, dtype=float)[:, None] * np.ones((1, cols))
-        j = np.ones((rows, 1)) * np.arange(cols, dtype=float)[None, :]
-        x = (i - (rows - 1) / 2.0) / max((rows - 1) / 2.0, 1.0)
-        y = (j - (cols - 1) / 2.0) / max((cols - 1) / 2.0, 1.0)
-        # the rim: a factor per distance from the nearest end (rows) and side (cols), up to RIM_DEPTH
-        from_end = np.minimum(i, rows - 1 - i)
-        from_side = np.minimum(j, cols - 1 - j)
-        fixed = [np.ones((rows, cols)), x, y]
-        # at most a quarter of a side from each end, so that at least half of it is middle: a lump
-        # there cannot be taken for the rim's profile (an 8-taxel side keeps two, a 16-taxel three)
-        for d in range(min(RIM_DEPTH, rows // 4)):
-            fixed.append(from_end == d)
-        for d in range(min(RIM_DEPTH, cols // 4)):
-            fixed.append(from_side == d)
+        i, j = np.arange(rows, dtype=float), np.arange(cols, dtype=float)
+        # each fixed column is a row profile times a column profile: u (rows,) outer v (cols,)
+        along = (i - (rows - 1) / 2.0) / max((rows - 1) / 2.0, 1.0)
+        across = (j - (cols - 1) / 2.0) / max((cols - 1) / 2.0, 1.0)
+        from_end, from_side = np.minimum(i, rows - 1 - i), np.minimum(j, cols - 1 - j)
+        ones_r, ones_c = np.ones(rows), np.ones(cols)
+        columns = [(ones_r, ones_c), (along, ones_c), (ones_r, across)]
+        # the rim: a factor per row from either end and column from either side, at most a quarter of a
+        # side, so that at least half of it is middle and a lump there cannot be taken for the rim's
+        # profile (an 8-taxel side keeps two, a 16-taxel three)
+        columns += [((from_end == d).astype(float), ones_c) for d in range(min(RIM_DEPTH, rows // 4))]
+        columns += [(ones_r, (from_side == d).astype(float)) for d in range(min(RIM_DEPTH, cols // 4))]
         if rows > 2 and cols > 2:
-            fixed.append((from_end == 0) & (from_side == 0))  # the corners
-        self._fixed = np.stack([np.asarray(c, dtype=float) for c in fixed], axis=-1).reshape(rows * cols, -1)
-        self.parameters = self._fixed.shape[1] + 2
+            columns.append(((from_end == 0).astype(float), (from_side == 0).astype(float)))  # the corners
+        self.parameters = len(columns) + 2
+        self._fixed = np.stack([np.outer(u, v).ravel() for u, v in columns], axis=-1)
+        # the normal equations' fixed block from the weights' row x column sums: every product of two fixed
+        # columns is (u_a u_b) outer (v_a v_b), and few of those profiles differ
+        u_prod, self._u_pair = _distinct_products([u for u, _ in columns])
+        v_prod, self._v_pair = _distinct_products([v for _, v in columns])
+        self._u_t, self._v_prod = np.ascontiguousarray(u_prod.T), v_prod  # (nu, rows), (cols, nv)
+        self._cache: dict[bytes, np.ndarray] = {}
 
     def design(self, usable: np.ndarray) -> np.ndarray:
-        """``(k, taxels, parameters)``: the fixed columns and, per hop, the tissue's edge inside the jaw."""
-        k = usable.shape[0]
+        """For one hop's contact ``(rows, cols)``: the design ``(taxels, parameters)``, the fixed columns and
+        the tissue's edge inside the jaw; kept for the last few contacts (a held grasp has one)."""
+        key = np.packbits(usable).tobytes()
+        got = self._cache.get(key)
+        if got is None:
+            near = _dilate(~usable[None])[0] & usable  # next to a taxel out of contact (within the face)
+            second = _dilate((~usable | near)[None])[0] & usable & ~near
+            got = np.empty((usable.size, self.parameters))
+            got[:, :-2] = self._fixed
+            got[:, -2] = near.ravel()
+            got[:, -1] = second.ravel()
+            if len(self._cache) >= DESIGNS_KEPT:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[key] = got
+        return got
+
+    @staticmethod
+    def _edge_t(x: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(x[:, -2:].T)  # (2, taxels)
+
+    def normal(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``(m, p, p)`` normal matrices X^T diag(w) X of weights ``w (m, taxels)`` on design ``x``."""
+        m = w.shape[0]
         rows, cols = self.shape
-        near = _dilate(~usable) & usable  # next to a taxel out of contact (within the face)
-        second = _dilate(~usable | near) & usable & ~near
-        design = np.empty((k, rows * cols, self.parameters))
-        design[:, :, :-2] = self._fixed
-        design[:, :, -2] = near.reshape(k, -1)
-        design[:, :, -1] = second.reshape(k, -1)
-        return design
+        f = self.parameters - 2
+        out = np.empty((m, self.parameters, self.parameters))
+        w2 = w.reshape(m, rows, cols)
+        sums = (self._u_t @ w2) @ self._v_prod  # (m, nu, nv): the weights' sums under each pair of profiles
+        out[:, :f, :f] = sums[:, self._u_pair, self._v_pair]
+        edge = (w[:, None, :] * self._edge_t(x)) @ x  # (m, 2, p): the per-hop columns' rows
+        out[:, f:, :] = edge
+        out[:, :f, f:] = edge[:, :, :f].transpose(0, 2, 1)
+        return out
+
+
+def _distinct_products(profiles: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct elementwise products of every pair of ``profiles`` as columns, and for each pair (a, b)
+    the column of its product."""
+    distinct: list[np.ndarray] = []
+    index = np.empty((len(profiles), len(profiles)), dtype=np.intp)
+    for a, pa in enumerate(profiles):
+        for b, pb in enumerate(profiles):
+            prod = pa * pb
+            for n, known in enumerate(distinct):
+                if np.array_equal(known, prod):
+                    index[a, b] = n
+                    break
+            else:
+                index[a, b] = len(distinct)
+                distinct.append(prod)
+    return np.stack(distinct, axis=-1), index
 
 
 def _dilate(mask: np.ndarray) -> np.ndarray:
@@ -107,21 +153,30 @@ def _dilate(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def stiff_surface(modulus_kpa: np.ndarray, usable: np.ndarray, contrast: float = STIFF_SURFACE_CONTRAST
-                  ) -> np.ndarray:
-    """``(k, rows, cols)``: taxels whose surface the force ratio reads at least ``contrast`` times the
-    median of the read taxels in contact (``modulus_kpa``: NaN unread, +inf stiffer than measurable)."""
+def surface_baseline_kpa(modulus_kpa: np.ndarray, usable: np.ndarray) -> np.ndarray:
+    """``(k,)``: the lower quartile of what the force ratio reads where ``usable`` (NaN unread excluded):
+    the tissue around, even when a stiff band takes most of the readings (as the stiff spot's baseline)."""
     m = np.where(usable, modulus_kpa, np.nan)
     finite = np.isfinite(m)
-    if not finite.any():
-        return np.zeros(m.shape, dtype=bool)
     flat = np.where(finite, m, np.inf).reshape(m.shape[0], -1)
     n = finite.reshape(m.shape[0], -1).sum(axis=1)
     flat.sort(axis=1)
     rows = np.arange(flat.shape[0])
+    pos = 0.25 * np.maximum(n - 1, 0)
+    lo, hi = flat[rows, np.floor(pos).astype(int)], flat[rows, np.ceil(pos).astype(int)]
     with np.errstate(invalid="ignore"):
-        median = np.where(n > 0, 0.5 * (flat[rows, np.maximum(n - 1, 0) // 2] + flat[rows, n // 2]), np.nan)
-        return usable & (np.nan_to_num(modulus_kpa, nan=0.0, posinf=np.inf) >= contrast * median[:, None, None])
+        return np.where(n > 0, lo + (pos - np.floor(pos)) * (hi - lo), np.nan)
+
+
+def stiff_surface(modulus_kpa: np.ndarray, usable: np.ndarray, contrast: float = STIFF_SURFACE_CONTRAST
+                  ) -> np.ndarray:
+    """``(k, rows, cols)``: taxels whose surface the force ratio reads at least ``contrast`` times the
+    read taxels' lower quartile in contact (``modulus_kpa``: NaN unread, +inf stiffer than measurable)."""
+    if not np.isfinite(np.where(usable, modulus_kpa, np.nan)).any():
+        return np.zeros(np.shape(modulus_kpa), dtype=bool)
+    base = surface_baseline_kpa(modulus_kpa, usable)
+    with np.errstate(invalid="ignore"):
+        return usable & (np.nan_to_num(modulus_kpa, nan=0.0, posinf=np.inf) >= contrast * base[:, None, None])
 
 
 def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, contact: np.ndarray,
@@ -147,25 +202,21 @@ def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, c
     hops = np.flatnonzero(fit)
     use = usable[hops]
     m = len(hops)
-    design = reference.design(use)
     y = np.log(np.where(use, force[hops], 1.0)).reshape(m, -1)
     inside = use.reshape(m, -1)
     if fit_out is not None:
         inside = inside & ~fit_out[hops].reshape(m, -1)
         short = inside.sum(axis=1) < reference.parameters + 2  # the stiff surface is nearly all of it: keep all
         inside[short] = use.reshape(m, -1)[short]
-    w = inside.astype(float)
-    ridge = RIDGE * np.eye(reference.parameters)
-    for iteration in range(ITERATIONS):
-        wx = design * w[:, :, None]
-        normal = np.einsum("ktp,ktq->kpq", wx, design) + ridge
-        beta = np.linalg.solve(normal, np.einsum("ktp,kt->kp", wx, y)[:, :, None])[:, :, 0]
-        resid = y - np.einsum("ktp,kp->kt", design, beta)
-        scale = np.maximum(1.4826 * _median_where(np.abs(resid), inside), SCALE_FLOOR)
-        if iteration >= LOOSE_ITERATIONS:  # then no looser than uniform tissue's own misfit
-            scale = np.minimum(scale, MODEL_SCALE)
-        u = resid / (BIWEIGHT_C * scale[:, None])
-        w = np.where(inside & (np.abs(u) < 1.0), (1.0 - u * u) ** 2, 0.0)
+    resid = np.empty_like(y)
+    w = np.empty_like(y)
+    # hops of one contact share one design: their normal equations are one matrix product
+    keys = np.packbits(use.reshape(m, -1), axis=1)
+    _, group_of = np.unique(keys, axis=0, return_inverse=True)
+    for g in range(int(group_of.max()) + 1):
+        members = np.flatnonzero(group_of.ravel() == g)
+        resid[members], w[members] = _fit(reference, reference.design(use[members[0]]), y[members],
+                                          inside[members])
     # the inliers' scatter about the reference (biweight-weighted), the model-form term
     inlier_sd = np.sqrt((w * resid * resid).sum(axis=1) / np.maximum(w.sum(axis=1), 1.0))
     inlier_sd = np.maximum(inlier_sd, SCALE_FLOOR)
@@ -178,6 +229,23 @@ def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, c
     scales = np.full(k, np.nan)
     scales[hops] = inlier_sd
     return PressureContrast(contrast, se, scales)
+
+
+def _fit(reference: ContrastReference, x: np.ndarray, y: np.ndarray, inside: np.ndarray
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Biweight reweighted least squares of ``y (m, taxels)`` on one design ``x``: residuals and final weights."""
+    w = inside.astype(float)
+    ridge = RIDGE * np.eye(x.shape[1])
+    for iteration in range(ITERATIONS):
+        normal = reference.normal(w, x) + ridge
+        beta = np.linalg.solve(normal, ((w * y) @ x)[:, :, None])[:, :, 0]
+        resid = y - beta @ x.T
+        scale = np.maximum(1.4826 * _median_where(np.abs(resid), inside), SCALE_FLOOR)
+        if iteration >= LOOSE_ITERATIONS:  # then no looser than uniform tissue's own misfit
+            scale = np.minimum(scale, MODEL_SCALE)
+        u = resid / (BIWEIGHT_C * scale[:, None])
+        w = np.where(inside & (np.abs(u) < 1.0), (1.0 - u * u) ** 2, 0.0)
+    return resid, w
 
 
 def _median_where(values: np.ndarray, mask: np.ndarray) -> np.ndarray:

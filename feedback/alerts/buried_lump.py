@@ -10,8 +10,8 @@ whole tissue under the jaw carries. Per hop:
 2. marked taxels that touch (8-neighbours) form regions of at least
    ``min_area_mm2`` (and ``min_taxels``);
 3. a region whose surface reads stiff (the median modulus of its read taxels at
-   least ``surface_contrast`` times the median of the other read taxels in
-   contact), or that lies within ``NEAR_STIFF_MM`` of a taxel that does (a stiff
+   least ``surface_contrast`` times the lower quartile of the other read taxels
+   in contact, the stiff spot's baseline), or that lies within ``NEAR_STIFF_MM`` of a taxel that does (a stiff
    surface's pressure spreads beyond it), is a stiff surface, the stiff-spot
    alert's; so is a region wholly on the jaw's outermost ring, where the
    reference is least certain; only a region whose
@@ -48,8 +48,8 @@ from feedback.alerts.base import (
     register,
     taxel_tuple,
 )
-from feedback.alerts.stiff_spot import _IN_PLANE, _hysteresis, _median, _median_where, readings
-from feedback.pressure_contrast import stiff_surface
+from feedback.alerts.stiff_spot import _IN_PLANE, _hysteresis, _median, readings
+from feedback.pressure_contrast import stiff_surface, surface_baseline_kpa
 
 NEAR_STIFF_MM = 4.0  # a stiff surface's own pressure (a halo) reaches this far beyond it (docs/pipeline.md)
 
@@ -171,7 +171,7 @@ class BuriedLump(AlertKind):
         and whether it is read at all."""
         stiff = np.zeros(big.shape, dtype=bool)
         read_any = np.zeros(big.shape, dtype=bool)
-        around = _median_where(value, usable & ~marked)  # (k,) the surface around, as read
+        around = surface_baseline_kpa(value, usable & ~marked)  # (k,) the surface around, as read
         for label in np.flatnonzero(big):
             where = labels == label
             hop = int(np.flatnonzero(where.any(axis=(1, 2)))[0])

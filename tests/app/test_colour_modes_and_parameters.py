@@ -31,7 +31,10 @@ def test_unknown_colour_mode_is_an_error():
         colour_mode("rainbow")
 
 
-@pytest.mark.parametrize("name", list(COLOUR_MODES))
+READING_MODES = [name for name, mode in COLOUR_MODES.items() if mode.shows_readings]
+
+
+@pytest.mark.parametrize("name", READING_MODES)
 def test_every_colour_mode_colours_flags_as_flags(name):
     tmap = fake_map()
     rgb = COLOUR_MODES[name].taxel_rgb(tmap, 3)
@@ -42,6 +45,30 @@ def test_every_colour_mode_colours_flags_as_flags(name):
         assert (rgb[flag == f] == want).all(), (name, f)
     legend = COLOUR_MODES[name].legend(["soft", "medium", "hard"], ["", "", ""])
     assert legend.title and len(legend.rows) >= 3
+
+
+def test_the_contrast_mode_colours_what_lies_below_whatever_the_surface_reads():
+    """Its own channel: a taxel's colour follows its pressure contrast (grey without one), not its flag;
+    nothing is held (the contrast is of each hop's forces); the legend says what it senses."""
+    import dataclasses
+
+    tmap = fake_map()
+    contrast = np.ones(np.shape(tmap.flag))
+    contrast[3, 2] = 2.0
+    contrast[0, 0] = np.nan
+    mode = COLOUR_MODES["contrast"]
+    assert "contrast" in [m for m in COLOUR_MODES] and not mode.shows_readings
+    held = np.ones(np.shape(tmap.flag), bool)
+    rgb = mode.shown_rgb(dataclasses.replace(tmap, pressure_contrast=contrast, held=held), 3)
+    cols = np.shape(tmap.flag)[1]
+    grey = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
+    assert (rgb[0] == grey).all()
+    assert not (rgb[3 * cols + 2] == rgb[1]).all()  # 2x differs from 1x
+    same = np.flatnonzero(np.isfinite(contrast.ravel()) & (contrast.ravel() == 1.0))
+    assert (rgb[same] == rgb[same[0]]).all()  # whatever their flags: softer, stiffer, no reading, held
+    legend = mode.legend(["soft", "medium", "hard"], ["", "", ""])
+    assert legend.log_scale == mode.RANGE and any("below" in label for _rgb, label in legend.rows)
+    assert any("surface" in label for _rgb, label in COLOUR_MODES["class"].legend(["a"], [""]).rows)
 
 
 def test_class_colours_follow_the_class_and_modulus_colours_the_modulus():
@@ -84,7 +111,7 @@ def test_parameters_fall_back_check_persist_and_notify():
     assert p["overforce_threshold_n"] == 22.0 and seen == [12.0, 22.0]
 
 
-@pytest.mark.parametrize("name", list(COLOUR_MODES))
+@pytest.mark.parametrize("name", READING_MODES)
 def test_held_readings_are_drawn_faded_and_light_load_in_its_own_colour(name):
     import dataclasses
 

@@ -146,3 +146,14 @@ def test_buried_lump_clears_with_hysteresis():
                                             np.full((ROWS, COLS), 6.0))), "buried_lump")
     gone = edges(monitor.update(hops_of(0.05 * uniform_pattern(), np.full((ROWS, COLS), 6.0))), "buried_lump")
     assert [e.state.value for e in gone] == ["cleared"]
+
+
+@pytest.mark.parametrize("shape", [(16, 8), (5, 3), (64, 64), (7, 12)])
+def test_the_normal_equations_from_row_and_column_sums_are_the_direct_ones(shape):
+    rng = np.random.default_rng(3)
+    ref = ContrastReference(*shape)
+    usable = rng.random(shape) > 0.2
+    x = ref.design(usable)
+    w = rng.random((3, x.shape[0])) * usable.ravel()
+    direct = np.einsum("mt,tp,tq->mpq", w, x, x)
+    np.testing.assert_allclose(ref.normal(w, x), direct, rtol=1e-10, atol=1e-12)

@@ -104,3 +104,16 @@ def test_uniform_tissue_with_a_gradient_under_a_hinged_jaw_raises_no_lump(tmp_pa
     c = _contrast(doc)
     assert np.isfinite(c).sum() >= 80
     assert np.nanmax(c) < 1.12 and np.nanmin(c) > 0.85
+
+
+def test_a_pulsing_vessel_stays_a_vessel(tmp_path):
+    """The artery lies against the jaw through the sheet: its surface reads stiff, and the fat beside it
+    carries too little to be in contact. Before the surface's baseline was the stiff spot's lower
+    quartile, the vessel's own readings were the median and its edge taxels read as buried lumps."""
+    log = tmp_path / "artery.mcap"
+    subprocess.run([PALPATE, "simulate", "--tissue", "artery-under-fat", "--position-mm", "32", "15",
+                    "--duration", "8", "--out", str(log)], check=True, capture_output=True)
+    doc = json.loads(subprocess.run([PALPATE, "analyze", str(log), "--json"], check=True, capture_output=True,
+                                    text=True).stdout)
+    assert _raised(doc, "vessel"), doc["alerts"]
+    assert not _raised(doc, "buried_lump"), doc["alerts"]
