@@ -65,7 +65,7 @@ def _flag_rows(n_classes: int) -> tuple[tuple[np.ndarray, str], ...]:
     a held reading keeps its colour, faded, so no one swatch can stand for it."""
     rows = tuple((np.round(np.array(FLAG_RGB[f]) * 255).astype(np.uint8),
                   _LEGEND_TEXT.get(f, f.text.replace(" than ", " than\n"))) for f in LEGEND_FLAGS)
-    return rows + ((VIEW_BACKGROUND_RGB, "held (static\ngrasp): its\ncolour, faded"),)
+    return rows + ((VIEW_BACKGROUND_RGB, "held: its\ncolour faded"),)
 
 
 SURFACE_NOTE = "senses the\nsurface (force\nratio, top\n~0.2 mm)"
@@ -110,8 +110,8 @@ class ModulusColours(ColourMode):
         return rgb
 
     def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
-        return Legend("modulus (kPa)", _flag_rows(len(class_names)) + ((VIEW_BACKGROUND_RGB, SURFACE_NOTE),),
-                      log_scale=self.RANGE_KPA)
+        # under a scale there is room for the flags and one note: the title says what the channel senses
+        return Legend("surface, kPa", _flag_rows(len(class_names)), log_scale=self.RANGE_KPA)
 
 
 class ContrastColours(ColourMode):
@@ -142,7 +142,7 @@ class ContrastColours(ColourMode):
 
     def legend(self, class_names: list[str], class_ranges: list[str]) -> Legend:
         grey = np.round(np.array(FLAG_RGB[Flag.NO_READING]) * 255).astype(np.uint8)
-        return Legend("pressure, x uniform", ((grey, "no reference\n(no contact)"), (VIEW_BACKGROUND_RGB, BELOW_NOTE)),
+        return Legend("pressure: below", ((grey, "no reference\n(no contact)"), (VIEW_BACKGROUND_RGB, BELOW_NOTE)),
                       log_scale=self.RANGE, label_format="%.1f")
 
 

@@ -57,17 +57,13 @@ def viewport_rect(x0: float, y0: float, x1: float, y1: float) -> vtkActor2D:
 OPEN_ANGLE_DEG = 62.0  # the upper jaw when nothing is grasped
 
 
-def upper_jaw_angle_deg(gap_mm: float, rows: int, pitch_mm: float) -> float:
-    """The upper jaw's opening about the hinge that puts its face ``gap_mm`` above the sensor face over the
-    array's middle (0: closed flat at the drawing's least gap); NaN: open wide (no grasp, no gap)."""
+def upper_jaw_lift_mm(gap_mm: float, pitch_mm: float) -> float | None:
+    """How far to lift the closed upper jaw (parallel to the face) so that its face is ``gap_mm`` above the
+    sensor's; None: no gap (nothing grasped), the jaw is drawn open."""
     if not math.isfinite(gap_mm):
-        return OPEN_ANGLE_DEG
-    p = pitch_mm
-    length = rows * p + 2.5 * p
-    closed_gap = 0.2 * 2.0 * p + 0.6 * p  # the upper jaw's face above the sensor's at angle 0
-    lever = length / 2 + 0.4 * p  # from the hinge to the array's middle
-    s = (gap_mm - closed_gap) / lever
-    return math.degrees(math.asin(min(max(s, 0.0), math.sin(math.radians(OPEN_ANGLE_DEG)))))
+        return None
+    closed_gap = 0.2 * 2.0 * pitch_mm + 0.6 * pitch_mm  # the upper jaw's face above the sensor's, unlifted
+    return max(gap_mm - closed_gap, 0.0)
 
 
 def instrument_actors(rows: int, cols: int, pitch_mm: float) -> tuple[list[vtkActor], vtkActor]:

@@ -42,7 +42,7 @@ from app.jaw_geometry import (
     SEGMENTS,
     instrument_actors,
     solid_actor,
-    upper_jaw_angle_deg,
+    upper_jaw_lift_mm,
     viewport_rect,
 )
 from app.jaw_legend import JawLegend
@@ -86,7 +86,8 @@ class JawView(QtWidgets.QWidget):
         self._colours = colour_mode(self.colour_mode)
         self._legend_colours = self._colours  # what the legend shows (a force-only map's own)
         self._upper_actor: vtkActor | None = None
-        self.upper_jaw_angle_deg = OPEN_ANGLE_DEG  # drawn at the measured jaw gap while it grasps
+        self.upper_jaw_lift_mm: float | None = None  # None: open; else closed at the measured jaw gap
+        self._upper_open_position = (0.0, 0.0, 0.0)
         self._closed = False
         self._geometry: TaxelArray | None = None
         self._map: TactileMap | None = None
@@ -196,7 +197,8 @@ class JawView(QtWidgets.QWidget):
             a.GetProperty().SetDiffuse(0.7)
             a.GetProperty().SetSpecular(0.1)
         actors, self._upper_actor = instrument_actors(rows, cols, pitch_mm)
-        self.upper_jaw_angle_deg = OPEN_ANGLE_DEG
+        self.upper_jaw_lift_mm = None
+        self._upper_open_position = tuple(self._upper_actor.GetPosition())
         for a in (*g.actors, *actors):
             # every part is closed or seen from one side only: culling the faces turned away
             # halves what a software renderer shades, and changes no pixel
@@ -288,25 +290,31 @@ class JawView(QtWidgets.QWidget):
         self._dirty = self._dirty or changed
 
     def _set_jaw_gap(self, tmap: TactileMap | None) -> bool:
-        """Draw the upper jaw at the jaw gap the map measured (the thickness it read with, if no encoder
-        reports one, while the jaw holds tissue); open wide when nothing is grasped. True if it moved."""
+        """Draw the upper jaw closed at the jaw gap the map measured (the thickness it read with, if no encoder
+        reports one) while the jaw holds tissue, parallel to the face, by its edges only (it would hide the
+        face from the side); open wide when nothing is grasped. True if it moved."""
         gap = math.nan
         t = None if tmap is None or not tmap.live else tmap.thickness
-        if tmap is not None and tmap.live and np.asarray(tmap.contact).any():
-            gap = t.gap_mm if t is not None and math.isfinite(t.gap_mm) else (t.mm if t is not None else math.nan)
+        if t is not None and np.asarray(tmap.contact).any():
+            gap = t.gap_mm if math.isfinite(t.gap_mm) else t.mm
         g = self._geometry
-        angle = upper_jaw_angle_deg(gap, g.rows, g.pitch) if g is not None else OPEN_ANGLE_DEG
-        if self._upper_actor is None or abs(angle - self.upper_jaw_angle_deg) < 0.25:
+        lift = upper_jaw_lift_mm(gap, g.pitch) if g is not None else None
+        if self._upper_actor is None or (lift is None and self.upper_jaw_lift_mm is None) or (
+                lift is not None and self.upper_jaw_lift_mm is not None and abs(lift - self.upper_jaw_lift_mm) < 0.05):
             return False
-        self.upper_jaw_angle_deg = angle
-        self._upper_actor.SetOrientation(0.0, angle, 0.0)
-        # closed on the tissue it would hide the face from the side: its edges only (no translucency pass)
-        prop = self._upper_actor.GetProperty()
-        if angle < OPEN_ANGLE_DEG - 1e-6:
+        self.upper_jaw_lift_mm = lift
+        a = self._upper_actor
+        x, y, z = self._upper_open_position
+        prop = a.GetProperty()
+        if lift is None:
+            a.SetOrientation(0.0, OPEN_ANGLE_DEG, 0.0)
+            a.SetPosition(x, y, z)
+            prop.SetRepresentationToSurface()
+        else:
+            a.SetOrientation(0.0, 0.0, 0.0)
+            a.SetPosition(x, y, z + lift)
             prop.SetRepresentationToWireframe()
             prop.SetLineWidth(2.0)
-        else:
-            prop.SetRepresentationToSurface()
         return True
 
     def _apply(self, tmap: TactileMap) -> bool:
