@@ -175,7 +175,8 @@ def test_a_force_only_log_round_trips_through_csv_and_is_analysed_without_a_modu
     assert "measures force only" in text and "modulus" not in text.replace("no modulus", "")
     windows = tmp_path / "w.csv"
     assert palpate("export", log, "--csv", windows).returncode == 0
-    assert windows.read_text().splitlines()[0] == "t_s,device_time_s,row,col,contact,force_n,pressure_kpa"
+    assert windows.read_text().splitlines()[0] == ("t_s,device_time_s,row,col,contact,force_n,pressure_kpa,"
+                                                   "pressure_contrast,pressure_contrast_se")  # the contrast needs one film
 
 
 @pytest.mark.parametrize("change, needle", [
