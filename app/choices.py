@@ -15,7 +15,7 @@ from app.sources import parse_source_spec, source_help
 
 MODES = ("training", "monitor", "review")
 CAMERAS = ("top", "side", "iso")
-COLOUR_MODE_NAMES = ("class", "modulus")
+COLOUR_MODE_NAMES = ("class", "modulus", "contrast")
 
 # where the emulator's calm default grasps it: healthy liver, the 16 mm jaw's end 15 mm clear of the
 # tumour (at x = 20 mm, r 2.5): the phantom's middle would put the jaw's end on the tumour's edge

@@ -5,6 +5,8 @@ The taxel array itself is ``app.jaw_taxels``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from vtkmodules.util import numpy_support
 from vtkmodules.vtkCommonCore import vtkPoints
@@ -52,6 +54,18 @@ def viewport_rect(x0: float, y0: float, x1: float, y1: float) -> vtkActor2D:
     return actor
 
 
+OPEN_ANGLE_DEG = 62.0  # the upper jaw when nothing is grasped
+
+
+def upper_jaw_lift_mm(gap_mm: float, pitch_mm: float) -> float | None:
+    """How far to lift the closed upper jaw (parallel to the face) so that its face is ``gap_mm`` above the
+    sensor's; None: no gap (nothing grasped), the jaw is drawn open."""
+    if not math.isfinite(gap_mm):
+        return None
+    closed_gap = 0.2 * 2.0 * pitch_mm + 0.6 * pitch_mm  # the upper jaw's face above the sensor's, unlifted
+    return max(gap_mm - closed_gap, 0.0)
+
+
 def instrument_actors(rows: int, cols: int, pitch_mm: float) -> tuple[list[vtkActor], vtkActor]:
     """The metal parts around a rows x cols array: lower jaw, nose, hinge, opened upper jaw, shaft.
 
@@ -85,7 +99,7 @@ def instrument_actors(rows: int, cols: int, pitch_mm: float) -> tuple[list[vtkAc
     upper = box_actor(length, width, thick, (0, 0, 0), metal)
     upper.SetOrigin(length / 2, 0, -thick / 2)
     upper.SetPosition(hx - length / 2, 0, 0.2 * thick + thick / 2 + 0.6 * p)
-    upper.RotateY(62)  # opened wide and opaque: translucency costs an extra pass per frame
+    upper.RotateY(OPEN_ANGLE_DEG)  # opened wide and opaque: translucency costs an extra pass per frame
     # shaft
     shaft = vtkCylinderSource()
     shaft.SetRadius(width * 0.42)
