@@ -1,11 +1,12 @@
 """Where an alert is on the jaw: the outline of its taxels on the sensor face, one colour per kind.
 
-A pulsing vessel is outlined in magenta and a stiff spot in white, drawn over
+A pulsing vessel is outlined in magenta, a stiff spot in white and a buried lump
+(raised pressure over an ordinary surface) in orange, drawn over
 the taxels' class colours (which keep saying how soft each taxel is); the
 outline follows the alert's taxels map by map and goes when the alert clears.
 The outline of a set of taxels is the edges of their pitch squares that no
 other taxel of the set shares, lifted just above the rings. A taxel the health
-checks masked (``TactileMap.sensor_fault``) is hatched in orange over the
+checks masked (``TactileMap.sensor_fault``) is hatched in red over the
 no-data grey: it reads nothing, so nothing under it can be seen.
 """
 
@@ -22,9 +23,10 @@ from app.jaw_geometry import RING_HEIGHT
 OUTLINED_KINDS = {  # kind: (RGB, line width px, what the caption calls it)
     "vessel": ((1.0, 0.2, 0.85), 6.0, "pulsing vessel"),
     "stiff_spot": ((1.0, 1.0, 1.0), 3.0, "stiff spot"),
+    "buried_lump": ((1.0, 0.6, 0.1), 4.0, "buried lump"),
 }
-COLOUR_NAMES = {"vessel": "magenta", "stiff_spot": "white"}
-HATCH_RGB, HATCH_WIDTH = (1.0, 0.45, 0.05), 3.0
+COLOUR_NAMES = {"vessel": "magenta", "stiff_spot": "white", "buried_lump": "orange"}
+HATCH_RGB, HATCH_WIDTH = (1.0, 0.1, 0.1), 3.0  # red: orange outlines a buried lump
 # a masked taxel's hatching, in taxel units about its centre: three diagonals and its square
 _HATCH = np.array([((-0.5, -0.5), (0.5, 0.5)), ((0.0, -0.5), (0.5, 0.0)), ((-0.5, 0.0), (0.0, 0.5)),
                    ((-0.5, -0.5), (-0.5, 0.5)), ((0.5, -0.5), (0.5, 0.5)), ((-0.5, -0.5), (0.5, -0.5)),
@@ -120,7 +122,7 @@ class AlertOutlines:
         if changed:
             named = [f"{OUTLINED_KINDS[k][2]} ({COLOUR_NAMES[k]} outline)" for k in OUTLINED_KINDS if self._shown[k]]
             if self._hatched:
-                named.append(f"sensor fault: {len(self._hatched)} masked (orange hatching)")
+                named.append(f"sensor fault: {len(self._hatched)} masked (red hatching)")
             self.caption.SetInput("  |  ".join(named))
             self.caption.SetVisibility(bool(named))
         return changed

@@ -36,11 +36,13 @@ from app.choices import CAMERAS
 from app.colour_modes import colour_mode, colours_for
 from app.jaw_alerts import AlertOutlines
 from app.jaw_geometry import (
+    OPEN_ANGLE_DEG,
     RING_HEIGHT,
     RING_OUTER,
     SEGMENTS,
     instrument_actors,
     solid_actor,
+    upper_jaw_lift_mm,
     viewport_rect,
 )
 from app.jaw_legend import JawLegend
@@ -84,6 +86,8 @@ class JawView(QtWidgets.QWidget):
         self._colours = colour_mode(self.colour_mode)
         self._legend_colours = self._colours  # what the legend shows (a force-only map's own)
         self._upper_actor: vtkActor | None = None
+        self.upper_jaw_lift_mm: float | None = None  # None: open; else closed at the measured jaw gap
+        self._upper_open_position = (0.0, 0.0, 0.0)
         self._closed = False
         self._geometry: TaxelArray | None = None
         self._map: TactileMap | None = None
@@ -193,6 +197,8 @@ class JawView(QtWidgets.QWidget):
             a.GetProperty().SetDiffuse(0.7)
             a.GetProperty().SetSpecular(0.1)
         actors, self._upper_actor = instrument_actors(rows, cols, pitch_mm)
+        self.upper_jaw_lift_mm = None
+        self._upper_open_position = tuple(self._upper_actor.GetPosition())
         for a in (*g.actors, *actors):
             # every part is closed or seen from one side only: culling the faces turned away
             # halves what a software renderer shades, and changes no pixel
@@ -283,6 +289,34 @@ class JawView(QtWidgets.QWidget):
             changed = self._grey_out()
         self._dirty = self._dirty or changed
 
+    def _set_jaw_gap(self, tmap: TactileMap | None) -> bool:
+        """Draw the upper jaw closed at the jaw gap the map measured (the thickness it read with, if no encoder
+        reports one) while the jaw holds tissue, parallel to the face, by its edges only (it would hide the
+        face from the side); open wide when nothing is grasped. True if it moved."""
+        gap = math.nan
+        t = None if tmap is None or not tmap.live else tmap.thickness
+        if t is not None and np.asarray(tmap.contact).any():
+            gap = t.gap_mm if math.isfinite(t.gap_mm) else t.mm
+        g = self._geometry
+        lift = upper_jaw_lift_mm(gap, g.pitch) if g is not None else None
+        if self._upper_actor is None or (lift is None and self.upper_jaw_lift_mm is None) or (
+                lift is not None and self.upper_jaw_lift_mm is not None and abs(lift - self.upper_jaw_lift_mm) < 0.05):
+            return False
+        self.upper_jaw_lift_mm = lift
+        a = self._upper_actor
+        x, y, z = self._upper_open_position
+        prop = a.GetProperty()
+        if lift is None:
+            a.SetOrientation(0.0, OPEN_ANGLE_DEG, 0.0)
+            a.SetPosition(x, y, z)
+            prop.SetRepresentationToSurface()
+        else:
+            a.SetOrientation(0.0, 0.0, 0.0)
+            a.SetPosition(x, y, z + lift)
+            prop.SetRepresentationToWireframe()
+            prop.SetLineWidth(2.0)
+        return True
+
     def _apply(self, tmap: TactileMap) -> bool:
         """Stage ``tmap``'s picture; True if it differs from the one staged before."""
         g = self._geometry
@@ -296,6 +330,7 @@ class JawView(QtWidgets.QWidget):
         changed = g.set_colours(colours.shown_rgb(tmap, len(self.class_names)))
         changed = g.set_protrusion(tmap.tooth_protrusion) or changed
         changed = self.alert_outlines.show(tmap, g) or changed
+        changed = self._set_jaw_gap(tmap) or changed
         return self._set_no_data(False) or changed
 
     def _grey_out(self) -> bool:

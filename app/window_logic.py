@@ -12,9 +12,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from app.backend import Opened, ReplayControl, TrainingControl
+from app.backend import Opened, TrainingControl
 from app.parameters import Parameters
+from app.publishers import Publishers
 from app.session import PipelineLike, Session
+from app.sources.log import ReplayControl
 from devices.errors import InvalidValueError
 from devices.types import DeviceInfo
 
@@ -30,6 +32,12 @@ class WindowLogic:
         self._attach_listeners: list[Callable[[Opened | None], None]] = []
         parameters.observe("overforce_threshold_n", self._set_overforce_threshold)
         parameters.observe("publish_lsl", self._set_publishing, now=False)
+        parameters.observe("serve_igtl", self._set_serving, now=False)
+        # the settings a person changes in the window are part of the record: what the alerts
+        # meant (overforce), what the surgeon saw and heard (colour, sound)
+        self._recorded = [p.key for p in parameters.declared.values() if p.group]
+        for key in self._recorded:
+            parameters.observe(key, lambda value, key=key: self._note_setting(key, value), now=False)
 
     def on_attach(self, fn: Callable[[Opened | None], None]) -> None:
         """Call ``fn(opened)`` whenever a source is attached, ``fn(None)`` when it is detached."""
@@ -45,9 +53,11 @@ class WindowLogic:
     def attach(self, opened: Opened) -> None:
         self.detach()
         self.opened = opened
-        self.session = Session(opened.source, self._make_pipeline, label=opened.label)
+        self.session = Session(opened.source, self._make_pipeline, label=opened.label, files=opened.files)
+        self.session.settings = {key: self.parameters[key] for key in self._recorded}
         self.session.start()
         self._set_publishing(self.parameters["publish_lsl"])
+        self._set_serving(self.parameters["serve_igtl"])
         for fn in self._attach_listeners:
             fn(opened)
 
@@ -68,18 +78,53 @@ class WindowLogic:
         return pipeline
 
     def _set_overforce_threshold(self, threshold_n: float) -> None:
-        if self.session is not None and self.session.pipeline is not None:
-            self.session.pipeline.set_overforce_threshold(threshold_n)
+        s = self.session
+        if s is not None and s.pipeline is not None:
+            s.pipeline.set_overforce_threshold(threshold_n)
+
+    def _note_setting(self, key: str, value) -> None:
+        """A changed setting: an event in the session's log and on LSL (unchanged values are not)."""
+        s = self.session
+        if s is not None and s.settings.get(key) != value:
+            label = self.parameters.declared[key].label.rstrip(":") or key
+            s.note_setting(key, value, f"{label} set to {value}")
 
     def _set_publishing(self, on: bool) -> None:
         """Publish the open source's maps, force and events on LSL (docs/lsl.md), or stop."""
+        self._set_output("lsl", on, lambda _label: self.backend.make_publisher(self.session))
+
+    def _set_serving(self, on: bool) -> None:
+        """Serve them over OpenIGTLink on loopback (docs/igtl.md), or stop."""
+        self._set_output("igtl", on, lambda label: self.backend.make_igtl_server(label))
+
+    def _set_output(self, name: str, on: bool, make) -> None:
+        """Add or remove one of the session's publications (``app.publishers.Publishers``)."""
         s = self.session
-        if s is None or on == (s.publisher is not None):
+        if s is None:
+            return
+        outputs = s.publisher
+        if on == (outputs is not None and name in outputs):
             return
         if on:
-            s.start_publishing(self.backend.make_publisher(s.label))
-        else:
-            s.stop_publishing()
+            made = make(s.label)  # may fail (a port in use): one line in the status bar
+            if outputs is None:
+                outputs = Publishers()
+                s.start_publishing(outputs)
+            outputs.add(name, made)
+        elif outputs is not None:
+            outputs.remove(name)
+            if not len(outputs):
+                s.stop_publishing()
+
+    def publishing_text(self) -> str:
+        """What the status bar says the session publishes ("" nothing)."""
+        outputs = self.session.publisher if self.session is not None else None
+        parts = []
+        if outputs is not None and "lsl" in outputs:
+            parts.append("publishing on LSL (no authentication)")
+        if outputs is not None and "igtl" in outputs:
+            parts.append(f"serving OpenIGTLink on {outputs.members['igtl'].address} (no authentication)")
+        return "  |  ".join(parts)
 
     @property
     def training(self) -> TrainingControl | None:

@@ -309,6 +309,7 @@ class StreamDecoder:
         self._overlong = False
         self.info: DeviceInfo | None = None
         self.last_seq: int | None = None
+        self.seq_modulus = SEQ_MODULUS
         self.packets = 0
         self.rejects = RejectLog()  # corrupt runs: counted, the first few kept with their byte offsets
         self.dropped = 0

@@ -133,7 +133,8 @@ def _generator(args, info, device=None):
         per_count_n = float((device or device_config()).newtons_per_count[..., -1].mean())
         amplitude = args.force_n / info.taxels / per_count_n
         return SyntheticGenerator(info, amplitude_counts=min(amplitude, 30000.0), seed=args.seed)
-    from app.choices import DEFAULT_TISSUE, DEFAULT_TISSUE_POSITION_MM
+    from app.choices import DEFAULT_TISSUE_POSITION_MM
+    from app.sources import DEFAULT_TISSUE
     from sim.forward import TissueSimulator, face_of, tissue_generator
     from sim.grasp import GraspProfile
     from sim.phantoms import load_phantom
@@ -199,6 +200,24 @@ class OneFilm:
     def last_jaw_gaps_mm(self):
         return self.inner.last_jaw_gaps_mm()
 
+    def frame_cycle(self):
+        import numpy as np
+
+        from devices.frame_cycle import FrameCycle
+
+        cycle = self.inner.frame_cycle()
+        return None if cycle is None else FrameCycle(self._info, np.ascontiguousarray(cycle.counts[..., 1:]),
+                                                     cycle.jaw_gaps_mm)
+
+
+def _precomputed(generator):
+    """What the emulator streams: the generator's frame cycle, made once, when its stream repeats
+    (``devices.frame_cycle``: the host then pays for the bytes, not for a simulator); else the generator."""
+    from devices.frame_cycle import CycleGenerator
+
+    cycle = generator.frame_cycle() if hasattr(generator, "frame_cycle") else None
+    return generator if cycle is None else CycleGenerator(cycle)
+
 
 def run(args) -> int:
     from devices.pty_link import PtyLink
@@ -222,7 +241,7 @@ def run(args) -> int:
             if sensor_faults:
                 from devices.sensor_faults import FaultedGenerator
                 generator = FaultedGenerator(generator, sensor_faults, seed=args.seed)
-            emulator = Emulator(link, generator, encoder=encoder, faults=link_faults, seed=args.seed)
+            emulator = Emulator(link, _precomputed(generator), encoder=encoder, faults=link_faults, seed=args.seed)
             emulator.start()
             signals.streaming()
             board = "" if device is None else f" as a {device.wire.name} board ({_shape(info)})"

@@ -51,7 +51,7 @@ def register(sub) -> None:
                    help=f"simulated seconds to record, up to {MAX_DURATION_S:g} (default 5)")
     p.add_argument("--seed", type=seed_arg, default=0, metavar="N", help="noise seed, >= 0 (default 0)")
     p.add_argument("--realtime", action="store_true", help="pace the simulation in real time")
-    p.add_argument("--out", required=True, metavar="LOG", help="log file to write (.mcap)")
+    p.add_argument("--out", required=True, metavar="LOG", help="log file to write (a new *.mcap file)")
     p.add_argument("--force-n", type=_force, default=6.0, metavar="F",
                    help=f"target jaw force, 0..{MAX_FORCE_N:g} N (default 6)")
     p.add_argument("--vibration-n", type=_force, default=1.5, metavar="A",
@@ -83,7 +83,7 @@ def _run(args, stop) -> int:
     from app.library.entry import SESSION_EVENT, session_event_data
     from devices.errors import InvalidValueError
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
-    from devices.outpath import check_output_path
+    from devices.outpath import check_log_path
     from devices.sensor_faults import SENSOR_FAULT_EVENT, FaultedGenerator
     from feedback.calibration import load_calibration
     from feedback.pipeline import Pipeline
@@ -93,7 +93,7 @@ def _run(args, stop) -> int:
     from sim.phantoms import load_phantom
     from sim.source import SimulatedSource
 
-    check_output_path(args.out, "--out")
+    check_log_path(args.out, "--out")
     phantom = load_phantom(args.tissue)
     if args.vibration_n > args.force_n:
         raise InvalidValueError(f"--vibration-n {args.vibration_n:g} must not exceed --force-n {args.force_n:g}")

@@ -37,6 +37,8 @@ class Decoder(Protocol):
     with where and why), ``dropped`` (frames lost on the link), of which
     ``dropped_inferred`` from timing, ``skipped_before_hello``; ``last_error``
     says why the last reject was; ``report()`` what else the format counts.
+    ``last_seq`` is the device's counter on the newest frame (None: it has none) modulo
+    ``seq_modulus``: what a reconnect's join counts what it did not read from.
     """
 
     info: DeviceInfo | None
@@ -46,6 +48,8 @@ class Decoder(Protocol):
     dropped_inferred: int
     skipped_before_hello: int
     rejects: RejectLog
+    last_seq: int | None
+    seq_modulus: int
 
     @property
     def corrupt(self) -> int: ...

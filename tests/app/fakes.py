@@ -110,7 +110,7 @@ class FakePipeline:
     def set_overforce_threshold(self, on_n):
         self.overforce_n = on_n
 
-    def set_source_state(self, state, t_s=None):
+    def set_source_state(self, state, t_s=None, reason=""):
         self._state = state
         if not state.is_live:
             return self._map(None, cues=(Cue("sensor_lost", self._t),))
@@ -215,13 +215,21 @@ class FakeRecorder:
         self.markers = []
         self.alerts = []
         self.states = []
+        self.settings = []
         self.stopped = False
+        self.error = None
 
     def write(self, block):
         self.frames += len(block)
 
-    def marker(self, text):
+    def marker(self, text, **data):
         self.markers.append(text)
+
+    def setting(self, key, value, text):
+        self.settings.append((key, value))
+
+    def continues(self, previous):
+        self.previous = previous
 
     def alert(self, alert):
         self.alerts.append((alert.kind, alert.active))
@@ -229,7 +237,7 @@ class FakeRecorder:
     def source_log(self, changes, statuses):
         self.states.extend(c.state for c in changes)
 
-    def stop(self):
+    def stop(self, reason="stopped"):
         self.stopped = True
 
 
@@ -269,6 +277,7 @@ class FakeBackend:
     def __init__(self):
         from app.library.link import LibraryLink
         self.opened = []
+        self.device_files = []  # the device_file each open was given
         self.recorders = []
         self.library = LibraryLink()  # the real library, in the test's own data directory
 
@@ -286,28 +295,35 @@ class FakeBackend:
     def list_ports(self):
         return [("/dev/ttyFAKE0", "fake port")]
 
+    def offers(self):
+        from app.sources import Offer
+        return [Offer("serial:/dev/ttyFAKE0", "/dev/ttyFAKE0", "fake port"),
+                Offer("lsl:fake-stream", "LSL fake-stream", "type PVDF, 256 channels")]
+
     def scenarios(self):
         return [("fake-scenario", "fake")]
 
-    def open(self, spec):
-        from app.backend import Opened, ReplayControl
-        from app.choices import SourceKind, parse_source_spec
+    def open(self, spec, device_file=None, **options):
+        from app.backend import Opened
+        from app.sources import parse_source_spec
+        from app.sources.log import ReplayControl
         kind, target = parse_source_spec(spec)
-        if kind is SourceKind.LOG:
+        if kind.name == "log":
             src = FakeReplay()
             op = Opened(kind, src, target, replay=ReplayControl(src))
-        elif kind is SourceKind.SERIAL:
+        elif kind.name == "serial":
             op = Opened(kind, FakeSource(), f"serial {target}", port=target)
         else:
             src = FakeSource()
             op = Opened(kind, src, f"simulated {target}", training=FakeTraining(src))
         self.opened.append(op)
+        self.device_files.append(device_file)
         return op
 
     def open_scenario(self, name):
         return self.open(f"sim:{name}")
 
-    def make_recorder(self, session):
+    def make_recorder(self, session, **options):
         rec = FakeRecorder(f"/tmp/fake-{len(self.recorders)}.mcap")
         self.recorders.append(rec)
         return rec

@@ -29,7 +29,14 @@ from devices.log import (
     software_version,
 )
 from devices.types import FrameBlock, SourceState
-from tests.recording_util import INFO, PacedSource, expected_frames, synthetic_block, write_log
+from tests.recording_util import (
+    INFO,
+    PacedSource,
+    expected_frames,
+    pump,
+    synthetic_block,
+    write_log,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -162,7 +169,8 @@ def test_reads_back_with_the_mcap_library_and_no_palpate_code(small_log):
             counts.append(np.frombuffer(data, "<i2", m, off + 4).reshape(n, r, c, ch))
             off += 4 + 2 * m
             (n_lsl,) = struct.unpack_from("<I", data, off)  # format 2: LSL times (none here)
-            assert (r, c, ch) == (rows, cols, 2) and n_lsl == 0 and off + 4 == len(data)
+            (n_jaw,) = struct.unpack_from("<I", data, off + 4)  # format 3: jaw gaps (none here)
+            assert (r, c, ch) == (rows, cols, 2) and n_lsl == n_jaw == 0 and off + 8 == len(data)
         assert {a.name for a in reader.iter_attachments()} == {DEVICE_ATTACHMENT, CALIBRATION_ATTACHMENT}
     assert np.array_equal(np.concatenate(counts), block.counts)
     assert np.array_equal(np.concatenate(seqs), block.seq)
@@ -254,11 +262,12 @@ def test_fuzzed_logs_give_a_clear_error_or_a_recovery(small_log, tmp_path, flips
 CRASH_SCRIPT = textwrap.dedent("""
     import sys, time
     from devices.log import Recorder
-    from tests.recording_util import PacedSource
+    from tests.recording_util import PacedSource, pump
     src = PacedSource()
     src.start()
     rec = Recorder(sys.argv[1], label="crash")
-    rec.start(src)
+    rec.start(src.info)
+    pump(src, rec)
     print(time.time() - (time.monotonic() - src.t0), flush=True)
     time.sleep(60)
 """)
@@ -291,12 +300,14 @@ def test_kill_9_mid_stream_loses_at_most_250_ms(tmp_path):
 
 # ---- recorder
 
-def test_recorder_pull_mode_markers_and_state(tmp_path):
+def test_recorder_markers_and_state_beside_a_source(tmp_path):
     src = PacedSource()
     src.start()
     rec = Recorder(tmp_path / "pull.mcap", label="pull")
-    rec.start(src)
+    rec.start()
+    pump(src, rec)
     time.sleep(0.3)
+    rec.log_event("state", "streaming", state="streaming")
     rec.mark("probe on tissue")
     time.sleep(0.3)
     result = rec.stop()
@@ -324,7 +335,7 @@ def test_recorder_push_mode_records_exactly_what_was_submitted(tmp_path):
             assert rec.submit(b)
     rec.log_event("alert", "grasp force 9.1 N, above the 8 N limit", alert="overforce",
                   state="raised", t_s=0.25, taxels=[[3, 4]], value=9.1)
-    rec.log_state(SourceState.STALLED, "no valid packet for 250 ms")
+    rec.log_event("state", "no valid packet for 250 ms", state="stalled")
     result = rec.stop()
     assert result.error is None and result.frames == sum(len(b) for b in got)
     with open_recording(result.path) as log:
@@ -382,7 +393,8 @@ def test_full_disk_stops_cleanly_reports_and_keeps_what_was_written(tmp_path):
     rec._stream_factory = lambda p: _FullDisk(p, 30_000)
     src = PacedSource()
     src.start()
-    rec.start(src)
+    rec.start()
+    pump(src, rec)
     deadline = time.monotonic() + 10
     while rec.error is None and time.monotonic() < deadline:
         time.sleep(0.02)
@@ -401,9 +413,9 @@ FSIZE_SCRIPT = textwrap.dedent("""
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (60_000, 60_000))
     from devices.log import Recorder
-    from tests.recording_util import PacedSource
+    from tests.recording_util import PacedSource, pump
     src = PacedSource(); src.start()
-    rec = Recorder(sys.argv[1]); rec.start(src)
+    rec = Recorder(sys.argv[1]); rec.start(); pump(src, rec)
     while rec.error is None: time.sleep(0.02)
     r = rec.stop()
     print(r.frames); print(r.error)
