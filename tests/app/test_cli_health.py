@@ -81,7 +81,6 @@ def test_each_sensors_history_in_the_library_after_several_sessions(tmp_path):
 def _red_pixels(png) -> int:
     """Pixels of the hatching's red in the 3D view of a 1280 x 800 window screenshot."""
     import matplotlib.image as mpimg
-    import numpy as np
 
     img = (mpimg.imread(str(png))[..., :3] * 255).astype(int)
     view = img[0:595, 323:955]
