@@ -309,7 +309,7 @@ class AlertsPanel(QtWidgets.QGroupBox):
 
 
 class StatusLine(QtWidgets.QLabel):
-    """Source state, frame rate, latency, dropped and corrupt counts; red when not streaming."""
+    """Source state, frame rate, latency, dropped and corrupt counts, masked taxels; red when not streaming."""
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -318,14 +318,17 @@ class StatusLine(QtWidgets.QLabel):
 
     def show_status(self, label: str, state: SourceState, stats: SourceStats, source_fps: float,
                     render_fps: float, latency_ms: float, audio: str, publishing: str = "",
-                    alarm: str | None = None) -> None:
+                    alarm: str | None = None, masked: int = 0) -> None:
         """``publishing``: what the session publishes, as ``WindowLogic.publishing_text`` says it;
-        ``alarm``: one line why nothing arrives (a source that never delivered), shown in red."""
+        ``alarm``: one line why nothing arrives (a source that never delivered), shown in red;
+        ``masked``: how many taxels the health checks masked."""
         lat = "-" if not math.isfinite(latency_ms) else f"{latency_ms:.0f} ms"
         if publishing:
             audio += f"  |  {publishing}"
         what = f"{state.value}: {alarm}" if alarm else state.value
         zeros = f"  ZERO frames {stats.zero_frames}" if stats.zero_frames else ""  # a silent sensor is an alarm
+        if masked:  # taxels the health checks masked: they read nothing (feedback/health.py)
+            zeros += f"  |  {masked} taxel{'s' if masked != 1 else ''} masked (sensor fault)"
         text = (f"{label}  |  {what}  |  {source_fps:.0f} frames/s  |  view {render_fps:.0f} fps  |  "
                 f"latency {lat}  |  dropped {stats.dropped}  corrupt {stats.corrupt}  "
                 f"reconnects {stats.reconnects}  skipped {stats.skipped_before_hello + stats.unread_at_reconnect}"

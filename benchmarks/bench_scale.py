@@ -141,10 +141,12 @@ def measure_live(rows: int, cols: int, block: int = LIVE_BLOCK, seconds: float =
 
 def _stage_methods() -> list[tuple[str, type, str]]:
     """(label, class, method) of each timed stage: the pipeline's calls, its signal stage's, the map stage's."""
+    import feedback.force_window as force_window
     import feedback.pipeline as pipeline_module
     from feedback.adaptive_window import AdaptiveWindow
     from feedback.alerts import AlertMonitor, alert_kinds
     from feedback.force_window import ForceWindow
+    from feedback.health import HealthMonitor
     from feedback.map_readings import ReadingStage
     from feedback.pipeline import Pipeline
 
@@ -152,6 +154,7 @@ def _stage_methods() -> list[tuple[str, type, str]]:
             ("close", ForceWindow, "_close_hops"), ("window", AdaptiveWindow, "push"),
             ("regression", ForceWindow, "_regression"), ("map stage", Pipeline, "_maps"),
             ("readings", ReadingStage, "read"), ("alerts", AlertMonitor, "update"),
+            ("health sums", force_window, "_film_health_sums"), ("health", HealthMonitor, "update"),
             ("contrast", pipeline_module, "pressure_contrast"),
             *((f"alerts.{k.name}", k, "update") for k in alert_kinds() if "update" in vars(k))]
 
@@ -173,7 +176,7 @@ def _timed_stages(totals: dict[str, float]):
 
     try:
         for label, cls, name in _stage_methods():
-            fn = vars(cls)[name]
+            fn = vars(cls)[name]  # a class's method, or a module's function
             patched.append((cls, name, fn))
             setattr(cls, name, timed(label, fn))
         yield totals
@@ -196,11 +199,12 @@ def measure_stages(rows: int, cols: int, seconds: float = SECONDS) -> tuple[dict
         np.sum(counts)
         best_sum = min(best_sum, time.perf_counter() - s)
     t = best
-    own = {"hop sums": t["hop sums"], "window": t["window"], "regression": t["regression"],
+    own = {"hop sums": t["hop sums"] - t["health sums"], "health sums": t["health sums"],
+           "health": t["health"], "window": t["window"], "regression": t["regression"],
            "reconstruction": t["close"] - t["window"] - t["regression"], "readings": t["readings"],
            "alerts": t["alerts"], **{k: v for k, v in t.items() if k.startswith("alerts.")},
            "contrast": t.get("contrast", 0.0),
-           "maps": t["map stage"] - t["readings"] - t["alerts"] - t.get("contrast", 0.0),
+           "maps": t["map stage"] - t["readings"] - t["alerts"] - t.get("contrast", 0.0) - t["health"],
            "the rest": t["process"] - t["hop sums"] - t["close"] - t["map stage"], "total": t["process"]}
     return own, best_sum
 

@@ -123,16 +123,24 @@ def run(args) -> int:
         device = load_device_config(args.device_file)
         wire_name = device.wire.name
         source = SerialSource.for_wire(args.port, device.wire, device.info)
+    import feedback.health  # noqa: F401 - loaded before the port is read: an import while streaming loses frames
+    import feedback.pipeline_settings  # noqa: F401
+
     t0 = time.monotonic()
     source.start()
     rates = FrameRates()
     changes, statuses = [], []
+    health, pending, kept = None, [], 0
     try:
         deadline = t0 + args.duration
         while (remaining := deadline - time.monotonic()) > 0:
             block = source.read(timeout=min(0.1, remaining))
             if block is not None:
                 rates.add(block.device_time_us, block.host_time_s)
+                pending.append(block)  # read after listening: checks while reading would slow the loop
+                kept += len(block)
+                while kept - len(pending[0]) >= HEALTH_KEEP_S * block.info.sample_rate_hz:
+                    kept -= len(pending.pop(0))
         final_state = source.state
         changes += source.state_changes()
         statuses += source.status_messages()
@@ -140,6 +148,8 @@ def run(args) -> int:
     finally:
         source.stop()
     elapsed_s = time.monotonic() - t0
+    if pending:
+        health = _taxel_health(health, pending)
     frames = rates.frames
     ok = final_state is SourceState.STREAMING and frames > 0
     report = {
@@ -162,6 +172,7 @@ def run(args) -> int:
         "zero_frames": stats.zero_frames,
         "stuck_channels": len(stuck),
         "stuck": [_channel_name(c, info) for c in stuck[:STUCK_LISTED]],
+        "taxel_health": None if health is None else {"hops": health.hops, "at_fault": health.report()},
         "parsed": parsed,
         "state_changes": [
             {"t_s": round(c.host_time_s - t0, 4), "state": c.state.value, "reason": c.reason} for c in changes
@@ -179,6 +190,25 @@ def run(args) -> int:
 
 
 STUCK_LISTED = 8
+
+
+HEALTH_KEEP_S = 10.0  # the health checks read the last 10 s of frames, once the port is closed
+
+
+def _taxel_health(health, blocks):
+    """The signal-only health checks (feedback/health.py) over what the port delivered, fresh for a new device."""
+    import numpy as np
+
+    from feedback.health import SignalHealth
+    from feedback.pipeline_settings import PipelineSettings
+
+    info = blocks[-1].info  # the device now (a HELLO may have changed it): its frames are read
+    if health is None or health.monitor.shape != (info.rows, info.cols) or health.monitor.films != info.films:
+        hop = max(1, round(PipelineSettings().hop_s * info.sample_rate_hz))
+        health = SignalHealth(info.rows, info.cols, info.films, hop, hop / info.sample_rate_hz)
+    same = [b.counts for b in blocks if b.info.shape == info.shape]
+    health.add(np.concatenate(same))
+    return health
 
 
 def _channel_name(channel: tuple[int, int, int], info) -> str:
@@ -226,6 +256,13 @@ def _print_report(r: dict) -> None:
         print(f"silent zeros: {r['zero_frames']} frames were all zeros; {r['stuck_channels']} channels stuck "
               f"at one value{': ' + stuck if stuck else ''} (an unplugged ADC, or values read from the wrong "
               "place; an unloaded force sensor with a threshold also reads zeros)")
+    health = r["taxel_health"]
+    if health is not None and health["at_fault"]:
+        named = ", ".join(f"{t['name']} {'+'.join(t['films'])} {t['fault']}" for t in health["at_fault"])
+        print(f"taxel health: {len(health['at_fault'])} taxels at fault: {named}")
+    elif health is not None:
+        print(f"taxel health: no dead, stuck, intermittent or noisy film in {health['hops']} hops"
+              + (" (too short to tell: dead after 1 s, noisy after about 2 s)" if health["hops"] < 60 else ""))
     for c in r["state_changes"]:
         print(f"  {c['t_s']:8.3f} s  {c['state']:<12} {c['reason']}")
     for m in r["status_messages"]:

@@ -113,6 +113,7 @@ class HopInputs:
     pressure_contrast: np.ndarray | None = None
     pressure_contrast_se: np.ndarray | None = None
 
+    sensor_fault: np.ndarray | None = None  # (k, rows, cols) each taxel's TaxelFault code (feedback/health.py)
     def __post_init__(self) -> None:
         for name in ("pressure_contrast", "pressure_contrast_se"):
             if getattr(self, name) is None:
