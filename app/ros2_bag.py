@@ -10,8 +10,11 @@ and its CDR. Topics (docs/ros2.md):
   force-only sensor's taxel forces in N);
 - ``/palpate/force`` geometry_msgs/msg/WrenchStamped: the grasp force (N) as
   ``force.z``, normal to the jaw face;
+- ``/palpate/jaw`` sensor_msgs/msg/JointState: the jaw gap, a prismatic joint
+  ``jaw_gap`` in metres, at the first frame that reports one and at each frame
+  where it changes (it holds until the next; a device that reports none has none);
 - ``/palpate/events`` std_msgs/msg/String: one JSON object per alert edge
-  (docs/lsl.md's events) and per event of the log (markers, jaw gaps ...);
+  (docs/lsl.md's events) and per event of the log (markers, source states ...);
 - ``/palpate/device``, ``/palpate/calibration`` std_msgs/msg/String: the TOML files
   the log embeds, and ``/palpate/device_info`` the frames' own description (its
   JSON, ``devices.device_codec``: the device id picks its calibration's
@@ -37,6 +40,8 @@ FRAMES_TOPIC = "/palpate/frames"
 MAP_TOPIC = "/palpate/map"
 FORCE_TOPIC = "/palpate/force"
 EVENTS_TOPIC = "/palpate/events"
+JAW_TOPIC = "/palpate/jaw"
+JAW_JOINT = "jaw_gap"
 DEVICE_TOPIC = "/palpate/device"
 DEVICE_INFO_TOPIC = "/palpate/device_info"
 CALIBRATION_TOPIC = "/palpate/calibration"
@@ -79,6 +84,7 @@ class _Messages:
         self._wrench = t["geometry_msgs/msg/Wrench"]
         self._vector = t["geometry_msgs/msg/Vector3"]
         self._string = t["std_msgs/msg/String"]
+        self._joint_state = t["sensor_msgs/msg/JointState"]
 
     def header(self, stamp_ns: int):
         return self._header(stamp=self._time(sec=int(stamp_ns // 1_000_000_000),
@@ -97,6 +103,11 @@ class _Messages:
 
     def string(self, text: str):
         return self._string(data=text)
+
+    def jaw(self, stamp_ns: int, gap_mm: float):
+        empty = np.zeros(0, np.float64)
+        return self._joint_state(header=self.header(stamp_ns), name=[JAW_JOINT],
+                                 position=np.array([gap_mm / 1000.0]), velocity=empty, effort=empty)
 
 
 def export_bag(rec, out: Path, progress=None) -> dict:
@@ -119,14 +130,16 @@ def export_bag(rec, out: Path, progress=None) -> dict:
     info = rec.info
     frame_encoding = f"16SC{info.films}"
     first_ns = int(rec.first_ns)
-    counts = {FRAMES_TOPIC: 0, MAP_TOPIC: 0, FORCE_TOPIC: 0, EVENTS_TOPIC: 0}
-    log_events = sorted(rec.events, key=lambda e: e.time_s)
+    counts = {FRAMES_TOPIC: 0, MAP_TOPIC: 0, FORCE_TOPIC: 0, JAW_TOPIC: 0, EVENTS_TOPIC: 0}
+    # (an older log's jaw events are in its frames' gaps, published on /palpate/jaw)
+    log_events = sorted((e for e in rec.events if e.kind != "jaw"), key=lambda e: e.time_s)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
     try:
         with Writer(staging / out.name, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP) as w:
             conn = {topic: w.add_connection(topic, msgtype, typestore=store) for topic, msgtype in (
                 (FRAMES_TOPIC, "sensor_msgs/msg/Image"), (MAP_TOPIC, "sensor_msgs/msg/Image"),
-                (FORCE_TOPIC, "geometry_msgs/msg/WrenchStamped"), (EVENTS_TOPIC, "std_msgs/msg/String"),
+                (FORCE_TOPIC, "geometry_msgs/msg/WrenchStamped"), (JAW_TOPIC, "sensor_msgs/msg/JointState"),
+                (EVENTS_TOPIC, "std_msgs/msg/String"),
                 (DEVICE_TOPIC, "std_msgs/msg/String"), (CALIBRATION_TOPIC, "std_msgs/msg/String"),
                 (DEVICE_INFO_TOPIC, "std_msgs/msg/String"))}
 
@@ -153,13 +166,19 @@ def export_bag(rec, out: Path, progress=None) -> dict:
                           {**e.data, "kind": e.kind, "text": e.text, "log_time_s": e.time_s})
 
             duration = max(rec.duration_s, 1e-9)
+            last_gap = math.nan
             for block, t_s in rec.blocks():
                 stamps = first_ns + np.rint(np.asarray(t_s) * 1e9).astype(np.int64)
                 frames = np.asarray(block.counts, dtype="<i2")
+                gaps = block.jaw_gap_mm  # each frame's (older logs' jaw events reach the frames too)
                 for k in range(len(block)):
                     log_events_until(float(t_s[k]))
                     put(FRAMES_TOPIC, int(stamps[k]), msgs.image(int(stamps[k]), frames[k], frame_encoding),
                         "sensor_msgs/msg/Image")
+                    if gaps is not None and math.isfinite(gaps[k]) and gaps[k] != last_gap:
+                        last_gap = float(gaps[k])
+                        put(JAW_TOPIC, int(stamps[k]), msgs.jaw(int(stamps[k]), last_gap),
+                            "sensor_msgs/msg/JointState")
                 for m in pipeline.process(block):
                     stamp = first_ns + round(m.t_s * 1e9)
                     values = m.total_force_n if m.force_only else m.modulus_or_bound_kpa()
@@ -191,7 +210,7 @@ def read_bag(path: Path, device_toml: bytes | None = None) -> dict:
     from feedback.device_config import DEFAULT_DEVICE, parse_device_config
 
     path = Path(path)
-    texts, frames, events = _read_topics(path)
+    texts, frames, events, jaw = _read_topics(path)
     source = "the bag's /palpate/device"
     if device_toml is None:
         if DEVICE_TOPIC in texts:
@@ -226,12 +245,19 @@ def read_bag(path: Path, device_toml: bytes | None = None) -> dict:
         order = ">i2" if img.is_bigendian else "<i2"
         counts[i] = np.frombuffer(bytes(img.data), dtype=order).reshape(info.shape)
     t_s = (stamps - stamps[0]) / 1e9
+    gaps = None
+    if jaw:  # each frame's gap: the latest jaw state at or before it (NaN before the first)
+        jaw.sort()
+        at = np.array([s for s, _ in jaw], dtype=np.int64)
+        value = np.array([g for _, g in jaw] + [np.nan])
+        index = np.searchsorted(at, stamps, "right") - 1
+        gaps = np.where(index >= 0, value[index], np.nan)
     # the log's own events (markers, jaw gaps, source states ...) carry log_time_s; the pipeline's
     # alert edges do not: the pipeline makes them again from the frames
     kept = [(float(e["log_time_s"]), e) for e in events
             if isinstance(e.get("kind"), str) and isinstance(e.get("log_time_s"), int | float)]
     return {"info": info, "toml": device_toml, "calibration_toml": texts.get(CALIBRATION_TOPIC, "").encode() or None,
-            "counts": counts, "t_s": t_s, "events": kept, "device_source": source}
+            "counts": counts, "t_s": t_s, "jaw_gap_mm": gaps, "events": kept, "device_source": source}
 
 
 def _frames_info(path: Path, text: str, device, source: str):
@@ -257,12 +283,14 @@ def _read_topics(path: Path):
     texts: dict[str, str] = {}
     frames: list = []
     events: list[dict] = []
+    jaw: list[tuple[int, float]] = []  # (stamp ns, gap mm)
     try:
         with Reader(path) as reader:
             wanted = [c for c in reader.connections if c.topic in
-                      (FRAMES_TOPIC, EVENTS_TOPIC, DEVICE_TOPIC, CALIBRATION_TOPIC, DEVICE_INFO_TOPIC)]
+                      (FRAMES_TOPIC, JAW_TOPIC, EVENTS_TOPIC, DEVICE_TOPIC, CALIBRATION_TOPIC, DEVICE_INFO_TOPIC)]
             for c in wanted:
-                expect = "sensor_msgs/msg/Image" if c.topic == FRAMES_TOPIC else "std_msgs/msg/String"
+                expect = {FRAMES_TOPIC: "sensor_msgs/msg/Image",
+                          JAW_TOPIC: "sensor_msgs/msg/JointState"}.get(c.topic, "std_msgs/msg/String")
                 if c.msgtype != expect:
                     raise FileFormatError(f"ROS 2 bag {path}: {c.topic} is {c.msgtype}, expected {expect}")
             for c, _bag_time_ns, raw in reader.messages(connections=wanted):
@@ -270,6 +298,12 @@ def _read_topics(path: Path):
                 if c.topic == FRAMES_TOPIC:
                     s = msg.header.stamp
                     frames.append((int(s.sec) * 1_000_000_000 + int(s.nanosec), msg))
+                elif c.topic == JAW_TOPIC:
+                    names = list(msg.name)
+                    if JAW_JOINT in names and len(msg.position) > names.index(JAW_JOINT):
+                        s = msg.header.stamp
+                        jaw.append((int(s.sec) * 1_000_000_000 + int(s.nanosec),
+                                    float(msg.position[names.index(JAW_JOINT)]) * 1000.0))
                 elif c.topic == EVENTS_TOPIC:
                     try:
                         e = json.loads(msg.data)
@@ -283,7 +317,7 @@ def _read_topics(path: Path):
         raise
     except Exception as exc:  # noqa: BLE001 - rosbags raises its own kinds for a bad bag: one line
         raise FileFormatError(f"ROS 2 bag {path} cannot be read: {' '.join(str(exc).split())}") from None
-    return texts, frames, events
+    return texts, frames, events, jaw
 
 
 def check_bag_path(out: str, option: str) -> Path:

@@ -235,6 +235,7 @@ def _ros2(args) -> dict:
     bag = read_bag(args.file, Path(args.device_file).read_bytes() if args.device_file else None)
     info, t_s = bag["info"], bag["t_s"]
     seq = np.rint(t_s * info.sample_rate_hz).astype(np.int64)  # a gap in the stamps is a gap in seq
+    gaps = bag["jaw_gap_mm"]
 
     def blocks():
         cuts = sorted({int(np.searchsorted(t_s, t, "right")) for t, _ in bag["events"]} | {len(t_s)})
@@ -243,7 +244,8 @@ def _ros2(args) -> dict:
             for lo in range(a, b, 500):
                 hi = min(lo + 500, b)
                 yield FrameBlock(info, bag["counts"][lo:hi], (seq[lo:hi] % 2**32).astype(np.uint32),
-                                 np.rint(t_s[lo:hi] * 1e6).astype(np.uint64), t_s[lo:hi].copy())
+                                 np.rint(t_s[lo:hi] * 1e6).astype(np.uint64), t_s[lo:hi].copy(),
+                                 jaw_gap_mm=None if gaps is None else gaps[lo:hi].copy())
             a = b
 
     def describe() -> dict:

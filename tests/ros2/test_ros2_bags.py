@@ -52,6 +52,7 @@ def test_export_ros2_is_typed_messages_equal_to_the_log(grasp_log, tmp_path):
     msgs, types = _typed(bag)
     assert types == {"/palpate/frames": "sensor_msgs/msg/Image", "/palpate/map": "sensor_msgs/msg/Image",
                      "/palpate/force": "geometry_msgs/msg/WrenchStamped", "/palpate/events": "std_msgs/msg/String",
+                     "/palpate/jaw": "sensor_msgs/msg/JointState",
                      "/palpate/device": "std_msgs/msg/String", "/palpate/calibration": "std_msgs/msg/String",
                      "/palpate/device_info": "std_msgs/msg/String"}
     with open_recording(grasp_log) as rec:
@@ -84,7 +85,17 @@ def test_export_ros2_is_typed_messages_equal_to_the_log(grasp_log, tmp_path):
     assert msgs["/palpate/device"][0][1].data == device_toml
     assert json.loads(msgs["/palpate/device_info"][0][1].data)["device_id"] == info.device_id
     events = [json.loads(m.data) for _, m in msgs["/palpate/events"]]
-    assert {e["kind"] for e in events} >= {"jaw", "state", "simulation"}
+    assert {e["kind"] for e in events} >= {"state", "simulation"}
+    # the jaw gap: a JointState wherever the frames' gap changes, in metres; held, it is each frame's
+    jaw = msgs["/palpate/jaw"]
+    assert len(jaw) >= 2 and all(list(j.name) == ["jaw_gap"] for _, j in jaw)
+    at = np.array([_stamp_ns(j) for _, j in jaw])
+    gap_mm = np.array([j.position[0] * 1000.0 for _, j in jaw])
+    stamps = first_ns + np.rint(t_s * 1e9).astype(np.int64)
+    index = np.searchsorted(at, stamps, "right") - 1
+    known = np.isfinite(block.jaw_gap_mm)
+    assert known.any() and (index[known] >= 0).all()
+    np.testing.assert_allclose(gap_mm[index[known]], block.jaw_gap_mm[known], rtol=0, atol=1e-9)
     assert all("log_time_s" in e for e in events if e["kind"] != "alert")
 
     # the same file read by the mcap package alone (what ros2 bag's MCAP storage reads): ros2msg
