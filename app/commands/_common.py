@@ -102,8 +102,10 @@ def stop_on_signal(*, second_raises: bool = True,
     footer). With ``second_raises`` a second signal raises KeyboardInterrupt, so
     a stuck loop can still be broken; without it every signal only sets the event,
     so the clean-up inside the block (closing a log) cannot be cut short by a
-    second SIGTERM. Off the main thread (no signal handlers there) the event is
-    only set by the caller.
+    second SIGTERM; and after the block a signal whose default would kill the
+    process is ignored (the command is done and only exiting: a second SIGTERM
+    50 ms after the first must not turn a clean close into a kill's exit status).
+    Off the main thread (no signal handlers there) the event is only set by the caller.
     """
     stop = threading.Event()
     if threading.current_thread() is not threading.main_thread():
@@ -120,7 +122,10 @@ def stop_on_signal(*, second_raises: bool = True,
         yield stop
     finally:
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            # a command that wrote a log has finished when its block ends: a signal whose default action
+            # would kill the process now only cuts its exit short (a kill's status after a clean close),
+            # so it is ignored from here on (SIG_IGN: Python's own handlers are gone during finalisation)
+            signal.signal(sig, signal.SIG_IGN if not second_raises and handler is signal.SIG_DFL else handler)
 
 
 # what ends a command that writes a log: Ctrl-C, a kill, and the terminal closing
