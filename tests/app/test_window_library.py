@@ -133,7 +133,8 @@ def test_monitor_recordings_are_added_to_the_library(make_window, backend, qtbot
         qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
         path = w.session.recorder.path
         frames0 = w.session.stats.frames
-        qtbot.waitUntil(lambda: w.session.stats.frames > frames0 + 300, timeout=5000)
+        # the recording begins with the next block read: a block's frames fewer than were read since
+        qtbot.waitUntil(lambda: w.session.stats.frames > frames0 + 400, timeout=5000)
         qtbot.mouseClick(w.monitor.record, QtCore.Qt.MouseButton.LeftButton)
     assert Path(path).is_file()  # the log is saved whatever the library does
     if library_ok:
