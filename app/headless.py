@@ -46,6 +46,26 @@ class HeadlessEnd:
     elapsed_s: float = 0.0  # from the first frame's arrival to the stop (0 if none arrived)
 
 
+def open_session(spec: str, device_file, calibration, *, label: str | None = None):
+    """(backend, opened, session) for a headless command's ``--source`` read with ``--device-file`` and
+    ``--calibration`` (checked now: a bad file is one line before anything opens; a kind that reads
+    with the files it embeds refuses them). The session is not started."""
+    from app.backend import Backend
+    from app.session import Session
+    from app.sources import parse_source_spec
+
+    kind, _target = parse_source_spec(spec)
+    if kind.embeds_files and (device_file or calibration):
+        raise ValueError(f"--device-file and --calibration do not apply to {kind.name}: (it is read "
+                         "with the files it embeds)")
+    backend = Backend(device_file=device_file, calibration=calibration)
+    backend.files  # noqa: B018 - read and checked now
+    opened = backend.open(spec)
+    session = Session(opened.source, opened.make_pipeline or backend.make_pipeline,
+                      label=opened.label if label is None else label, files=opened.files)
+    return backend, opened, session
+
+
 def run_headless(session, options: HeadlessOptions, stop: threading.Event) -> HeadlessEnd:
     """Run ``session`` (not started yet) to its end; always stops it (its log closed)."""
     scheduled = sorted(options.scheduled_markers)

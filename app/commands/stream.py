@@ -57,22 +57,12 @@ def run(args) -> int:
 
 
 def _run(args, stop) -> int:
-    from app.backend import Backend
-    from app.headless import HeadlessOptions, run_headless
+    from app.headless import HeadlessOptions, open_session, run_headless
     from app.lsl_publish import NOT_PROTECTED
-    from app.session import Session
-    from app.sources import parse_source_spec
 
-    kind, _target = parse_source_spec(args.source)
-    if kind.embeds_files and (args.device_file or args.calibration):
-        raise ValueError(f"--device-file and --calibration do not apply to {kind.name}: (it is read "
-                         "with the files it embeds)")
-    backend = Backend(device_file=args.device_file, calibration=args.calibration)
-    backend.files  # noqa: B018 - read and checked now: a bad file is one line before anything opens
-    opened = backend.open(args.source)
+    backend, opened, session = open_session(args.source, args.device_file, args.calibration,
+                                            label=args.source)
     source = opened.source
-    session = Session(source, opened.make_pipeline or backend.make_pipeline, label=args.source,
-                      files=opened.files)
     publisher = backend.make_publisher(session, raw=args.raw, linger_s=LINGER_S)
     end = None
     t_start = time.monotonic()
