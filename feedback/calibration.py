@@ -55,14 +55,17 @@ def default_calibration_path() -> Path:
 
 
 def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = None,
-                         equilibration: Equilibration | None = None) -> dict:
-    """The calibration file's content as a TOML-ready dict."""
+                         equilibration: Equilibration | None = None, device_id: str = "") -> dict:
+    """The calibration file's content as a TOML-ready dict; ``device_id`` the device instance it was made
+    for ("": not known, e.g. a paper's table; the equilibration's device when there is one)."""
     created = created or _dt.datetime.now(_dt.UTC).replace(microsecond=0)
     d = fit.data
+    device_id = device_id or (equilibration.device_id if equilibration is not None else "")
     doc = {
         "format": CALIBRATION_FORMAT,
         "model_version": MODEL_VERSION,
         "created": created.isoformat(),
+        **({"device_id": device_id} if device_id else {}),
         "data_source": f"{d.path.name}: {d.title}",
         "data_citation": d.source,
         "curve": {
@@ -136,12 +139,12 @@ def _law_table(law: ThicknessLaw) -> dict:
 
 
 def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = None,
-                      equilibration: Equilibration | None = None) -> Path:
+                      equilibration: Equilibration | None = None, device_id: str = "") -> Path:
     """Write a calibration file (TOML) and check that it loads back."""
     from devices.outpath import atomic_output
 
     path = Path(path)
-    text = tomli_w.dumps(calibration_document(fit, created, equilibration))
+    text = tomli_w.dumps(calibration_document(fit, created, equilibration, device_id))
     with atomic_output(path, overwrite=True) as tmp:  # the old file stays until the new one loads
         tmp.write_text(text, encoding="utf-8")
         load_calibration(tmp)
@@ -153,6 +156,9 @@ CALIBRATION_FILE = FileSchema("calibration file", {
     "format": Text(choices=(CALIBRATION_FORMAT, *OLDER_FORMATS)),
     "model_version": Text(),
     "created": Text(),
+    # the device instance it was made for (its DeviceInfo.device_id); files written before it was
+    # recorded have none, and a source opened with them cannot be checked (feedback/calibration_check.py)
+    "device_id": Text(default=""),
     "data_source": Text(),
     "data_citation": Text(),
     "curve": Table({

@@ -78,6 +78,8 @@ class DeviceConfig:
     # each film's amplifier and ADC noise, counts rms (rigid, total): what sets the smallest pressure
     # contrast the total film resolves (docs/pipeline.md, "Pressure contrast")
     noise_counts_rms: tuple[float, float] = (1.0, 1.0)
+    # how old a calibration may be before opening this device warns (days; None: its age is not checked)
+    calibration_max_age_days: float | None = None
 
     def __post_init__(self) -> None:
         shape = (self.info.rows, self.info.cols)
@@ -231,6 +233,9 @@ DEVICE_FILE = FileSchema("device file", {
         "gap_sd_mm": Number(0.0, MAX_PITCH_MM, unit="mm", default=0.05),
         "hinge_mm": Number(0.0, 1e4, lo_open=True, unit="mm", default=None),
     }, default=None),
+    "calibration": Table({
+        "max_age_days": Number(0.0, 36500.0, lo_open=True, unit="days", default=None),
+    }, default=None),
     "wire": WIRE_SECTION,
 })
 # the films each kind of device names in [films]: the paper's two, or a force-only sensor's one
@@ -322,7 +327,9 @@ def parse_device_config(data: dict, source: str = "<memory>") -> DeviceConfig:
                         compliant_thickness_mm=sensor["compliant_thickness_mm"],
                         nominal_thickness_mm=tissue["nominal_thickness_mm"],
                         thickness_sd_mm=tissue["thickness_sd_mm"], wire=wire,
-                        gap_sd_mm=jaw["gap_sd_mm"], hinge_mm=jaw["hinge_mm"], noise_counts_rms=noise)
+                        gap_sd_mm=jaw["gap_sd_mm"], hinge_mm=jaw["hinge_mm"], noise_counts_rms=noise,
+                        calibration_max_age_days=None if doc["calibration"] is None
+                        else doc["calibration"]["max_age_days"])
 
 
 def load_device_config(path: str | Path | None = None) -> DeviceConfig:

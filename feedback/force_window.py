@@ -124,6 +124,8 @@ class ForceWindow:
         self._quiet_hops = 0
         self._hops_since_tare = 0
         self._tare_pending = False
+        self.tares = 0  # zeroings of the reconstruction (asked for, or automatic), and of those
+        self.offset_tares = 0  # the ones that re-read the ADC offsets (after offset_settle_tau of quiet)
 
     def tare(self) -> None:
         """Zero every taxel at the next hop boundary."""
@@ -382,6 +384,8 @@ class ForceWindow:
             with np.errstate(invalid="ignore", divide="ignore"):
                 mean = np.stack([w[_SY] / nv, w[_SX] / nv])
             self._offset = np.where(good, mean, self._offset)
+            self.offset_tares += 1
+        self.tares += 1
         self._q[...] = 0.0
         self._hop_end_held = last_held
         self._latched[...] = False

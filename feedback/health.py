@@ -158,6 +158,11 @@ class HealthMonitor:
         self._offset = np.zeros((f, r, c))
         self._offset_seen = np.zeros((f, r, c))
 
+    def gain_departure(self) -> np.ndarray:
+        """Each taxel's smoothed log force ratio against its coherent neighbours' ``(rows, cols)``, as the
+        gain check last read it: a rigid film's gain moved by g departs by log g, a total film's by -log g."""
+        return self._er.copy()
+
     def update(self, d3_counts2: np.ndarray, mean_counts: np.ndarray, hop_frames: int, ratio: np.ndarray,
                fresh: np.ndarray, total_force_n: np.ndarray, contact: np.ndarray) -> HopHealth:
         """k hops: ``d3_counts2``, ``mean_counts`` ``(k, 2, taxels)`` as the signal stage summed them; the
@@ -192,9 +197,10 @@ class HealthMonitor:
             noisy = _latch(noise > 2 * math.log(self.settings.noisy_ratio),
                            noise < 2 * math.log(self.settings.noisy_clear_ratio), self._noisy)
             # the offset against the neighbours' (out of contact a release's tail is common to a neighbourhood,
-            # a film's own drift is not), tracked out of contact only: never under a held grasp
+            # a film's own drift is not), tracked only while no neighbour is in contact: never under a held
+            # grasp, but while the jaw is open even on a taxel whose own drift reads as a contact
             around = _neighbour_mean(mean.reshape(k * f, *self.shape)).reshape(shape)
-            quiet = ~contact[:, None] & ~flat & np.isfinite(around)
+            quiet = ~_neighbour_any(contact)[:, None] & ~flat & np.isfinite(around)
             offset = _ewma(np.where(quiet, mean - around, 0.0), quiet, OFFSET_ALPHA, self._offset)
             offset_seen = self._offset_seen + np.cumsum(quiet, axis=0)
             if f == 2 and self.settings.gain_check:
@@ -313,6 +319,19 @@ def _neighbour_mean(a: np.ndarray) -> np.ndarray:
         return np.where(n > 0, total / n, np.nan)
 
 
+def _neighbour_any(a: np.ndarray) -> np.ndarray:
+    """``(k, rows, cols)`` bool: whether any of each taxel's 8 neighbours is set."""
+    k, rows, cols = a.shape
+    padded = np.zeros((k, rows + 2, cols + 2), bool)
+    padded[:, 1:-1, 1:-1] = a
+    out = np.zeros(a.shape, bool)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr or dc:
+                out |= padded[:, 1 + dr:rows + 1 + dr, 1 + dc:cols + 1 + dc]
+    return out
+
+
 def _neighbours(a: np.ndarray) -> np.ndarray:
     """``(k, 8, rows, cols)``: each taxel's 8 neighbours, NaN beyond the array."""
     k, rows, cols = a.shape
@@ -416,63 +435,3 @@ class SignalHealth:
                         "noise_counts": [None if not np.isfinite(v) else round(float(v), 2)
                                          for v in self.noise_counts[:, r, c]]})
         return out
-
-
-class HealthLog:
-    """Each taxel's health over a stream of maps: what ``palpate analyze --json`` reports per taxel."""
-
-    def __init__(self, rows: int, cols: int, films: int) -> None:
-        self.films = films
-        self.maps = 0
-        self._masked = np.zeros((rows, cols), np.int64)
-        self._first = np.full((rows, cols), np.nan)
-        self._last = np.full((rows, cols), np.nan)
-        self._seen = np.zeros((len(TaxelFault), rows, cols), bool)  # every fault each taxel showed
-        self._film_bits = np.zeros((rows, cols), np.int8)
-        self._state = np.zeros((rows, cols), np.int8)
-        self._offset0: tuple[float, np.ndarray] | None = None
-        self._offset1: tuple[float, np.ndarray] | None = None
-
-    def add(self, m) -> None:
-        if m.sensor_fault is None:
-            return
-        self.maps += 1
-        fault = np.asarray(m.sensor_fault)
-        at = fault != 0
-        self._masked += at
-        self._first = np.where(at & np.isnan(self._first), m.t_s, self._first)
-        self._last = np.where(at, m.t_s, self._last)
-        self._seen[fault, np.arange(fault.shape[0])[:, None], np.arange(fault.shape[1])] = True
-        self._film_bits |= np.asarray(m.sensor_fault_films)
-        self._state = fault
-        if m.offset_counts is not None:
-            off = np.asarray(m.offset_counts)
-            if self._offset0 is None and np.isfinite(off).all():
-                self._offset0 = (m.t_s, off.copy())
-            self._offset1 = (m.t_s, off)
-
-    def drift_counts_per_s(self) -> np.ndarray | None:
-        """Each film's offset trend against its neighbours', counts per second over the log (None: too short)."""
-        if self._offset0 is None or self._offset1 is None or self._offset1[0] - self._offset0[0] < 10.0:
-            return None
-        return (self._offset1[1] - self._offset0[1]) / (self._offset1[0] - self._offset0[0])
-
-    def taxel(self, r: int, c: int) -> dict:
-        kinds = [TaxelFault(i).text for i in range(1, len(TaxelFault)) if self._seen[i, r, c]]
-        return {"state": TaxelFault(int(self._state[r, c])).text, "faults": kinds,
-                "films": film_names(int(self._film_bits[r, c]), self.films),
-                "masked_fraction": float(self._masked[r, c]) / self.maps if self.maps else 0.0,
-                "first_fault_s": None if np.isnan(self._first[r, c]) else round(float(self._first[r, c]), 3),
-                "last_fault_s": None if np.isnan(self._last[r, c]) else round(float(self._last[r, c]), 3)}
-
-    def masked_most(self) -> np.ndarray:
-        """Taxels masked in most of the maps."""
-        return 2 * self._masked > max(self.maps, 1)
-
-    def summary(self) -> dict:
-        drift = self.drift_counts_per_s()
-        at_fault = [{"name": f"r{r}c{c}", "row": r, "col": c, **self.taxel(r, c)}
-                    for r, c in np.argwhere(self._masked > 0).tolist()]
-        return {"maps": self.maps, "taxels_at_fault": at_fault,
-                "masked_now": int(np.count_nonzero(self._state)),
-                "max_drift_counts_per_s": None if drift is None else round(float(np.abs(drift).max()), 3)}

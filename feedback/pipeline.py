@@ -176,6 +176,16 @@ class Pipeline:
         """Zero every taxel at the next hop boundary (take it with the jaw open and still)."""
         self._window.tare()
 
+    @property
+    def equilibrated(self) -> bool:
+        """Whether the calibration's equilibration is applied to the frames (they come from its device)."""
+        return self.device is not self.file_device
+
+    @property
+    def tares(self) -> tuple[int, int]:
+        """(tares, those that re-read the ADC offsets) since the stream began: the sensor's zeroings."""
+        return self._window.tares, self._window.offset_tares
+
     def set_overforce_threshold(self, on_n: float) -> None:
         """Raise the overforce alert (and its cue) at ``on_n`` N of grasp force from the next hop on."""
         limit = self.settings.alerts.of("overforce").with_limit(on_n)

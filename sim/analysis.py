@@ -26,7 +26,7 @@ from devices.log import Recording, open_recording
 from devices.log.format import GapCounter
 from devices.types import FrameBlock
 from feedback.equilibration import Equilibration, film_time_constants
-from feedback.health import HealthLog
+from feedback.health_log import HealthLog
 from feedback.pipeline import SATURATED_COUNT
 from feedback.types import NO_CLASS, Flag, TactileMap
 from sim.columns import Columns

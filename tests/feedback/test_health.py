@@ -165,6 +165,18 @@ def test_a_drifting_film_is_tracked_out_of_contact():
     assert np.abs(others).max() < 1.3 and np.abs(rate[1]).max() < 1.3
 
 
+def test_a_drifting_total_film_is_tracked_while_its_drift_reads_as_a_contact():
+    # 2 counts/s on a total film integrates into a force the signal stage reads as a contact of its own
+    # within 10 s (the compensation is not done: docs/pipeline.md, "Sensor health"); its neighbours are
+    # out of contact whenever the jaw opens, and that is when its offset is tracked
+    _, maps = simulate("liver-with-tumour", (45, 15), 18 * GRASP_S, ["drift=2:5,3,total+5"])
+    assert sum(bool(m.contact[5, 3]) for m in maps if m.t_s > 30) > 0.95 * sum(1 for m in maps if m.t_s > 30)
+    start = next(m for m in maps if m.t_s > 30)
+    rate = (maps[-1].offset_counts - start.offset_counts) / (maps[-1].t_s - start.t_s)
+    assert 1.4 < rate[1, 5, 3] < 2.4  # as injected, 2, less the smoothing's lag
+    assert np.abs(np.delete(rate[1].ravel(), 5 * 8 + 3)).max() < 0.6
+
+
 def test_the_vectorised_recurrences_equal_their_loops():
     rng = np.random.default_rng(1)
     x, seen = rng.normal(size=(700, 3)), rng.random((700, 3)) < 0.6
