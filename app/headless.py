@@ -33,6 +33,7 @@ class HeadlessOptions:
     replayed_markers: list = field(default_factory=list)  # a replayed log's marker events, oldest first
     on_state: Callable[[SourceState, str], None] | None = None  # each state the source enters
     on_warning: Callable[[str], None] | None = None  # once per warning (the pipeline refused the device)
+    on_sensor_warning: Callable[[str], None] | None = None  # each warning about the sensor (its calibration)
     describe: str = ""  # what the source is, for errors (``--source``'s spec)
 
 
@@ -71,6 +72,7 @@ def run_headless(session, options: HeadlessOptions, stop: threading.Event) -> He
     scheduled = sorted(options.scheduled_markers)
     replayed = list(options.replayed_markers)
     warned: set[str] = set()
+    told = 0  # the session's sensor warnings told so far
     state = None
     end = HeadlessEnd("interrupted")
     try:
@@ -89,6 +91,7 @@ def run_headless(session, options: HeadlessOptions, stop: threading.Event) -> He
             if warning and warning not in warned and options.on_warning is not None:
                 warned.add(warning)
                 options.on_warning(warning)
+            told = _tell(session, options, told)
             now = time.monotonic()
             since_first = None if session.first_frame_at_s is None else now - session.first_frame_at_s
             if options.duration_s is not None and since_first is not None and session.until_s is None:
@@ -109,10 +112,19 @@ def run_headless(session, options: HeadlessOptions, stop: threading.Event) -> He
         last = time.monotonic() if session.until_s is None else min(time.monotonic(), session.until_s)
         end.elapsed_s = last - session.first_frame_at_s
     session.stop(end.reason)
+    _tell(session, options, told)  # what the frames read while it stopped said
     end.markers_not_reached = scheduled
     if end.error is None and session.error:  # the recording failed while it closed
         end.error = session.error
     return end
+
+
+def _tell(session, options: HeadlessOptions, told: int) -> int:
+    """Each sensor warning the session made since ``told`` of them were told; how many are told now."""
+    if options.on_sensor_warning is not None:
+        for text in session.warnings[told:]:
+            options.on_sensor_warning(text)
+    return len(session.warnings)
 
 
 def _failure(session, describe: str) -> str | None:

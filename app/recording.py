@@ -96,6 +96,10 @@ class SessionRecording:
         """A setting changed while recording (what the maps after it were made with)."""
         self.rec.log_event("setting", text, key=key, value=value)
 
+    def event(self, kind: str, text: str, **data: Any) -> None:
+        """An event about the frames just read (a warning about the sensor, its health at the end)."""
+        self.rec.log_event(kind, text, at_newest_frame=True, **data)
+
     def continues(self, previous: dict) -> None:
         """This recording follows another of the same session: where it ended and what was not
         recorded between (``recording`` event: previous_log, gap_s, frames_not_recorded, ...)."""

@@ -23,6 +23,14 @@ from typing import Protocol
 import numpy as np
 
 from app.history import History, Rates
+from app.sensor_watch import (
+    CALIBRATION_EVENT,
+    HEALTH_EVENT,
+    RECALIBRATE_EVENT,
+    SensorWatch,
+    health_text,
+    measured_at,
+)
 from devices.types import (
     DeviceInfo,
     FrameBlock,
@@ -40,6 +48,9 @@ class PipelineLike(Protocol):
 
     device_mismatch: str | None
     hop_frames: int  # frames per map (the map rate is the sample rate over it)
+    equilibration_note: str | None  # the calibration's equilibration applied, or why not
+    tares: tuple[int, int]  # (tares, those that re-read the ADC offsets) so far
+    equilibrated: bool  # the calibration's equilibration is applied to these frames
 
     def process(self, block: FrameBlock) -> list[TactileMap]: ...
 
@@ -61,6 +72,8 @@ class RecorderLike(Protocol):
     def alert(self, alert: Alert) -> None: ...
 
     def setting(self, key: str, value, text: str) -> None: ...
+
+    def event(self, kind: str, text: str, **data) -> None: ...
 
     def continues(self, previous: dict) -> None: ...
 
@@ -134,6 +147,8 @@ class Session:
         self.frames_after_end = 0  # frames the source delivered after ``until_s`` (not recorded)
         self.alerts_raised = 0  # alert edges the pipeline made, raised and cleared
         self.alerts_cleared = 0
+        self.sensor = SensorWatch(files)  # the calibration checked, gains that moved, the log's health record
+        self._sensor_events: list[tuple[str, str, dict]] = []  # (kind, text, data) of the warnings so far
 
     # life
     def start(self) -> None:
@@ -291,6 +306,8 @@ class Session:
                 self.pipeline_error = " ".join(str(exc).split())
                 return False
             self.pipeline_error = None
+            for text in self.sensor.opened(info, measured_at(self.source)):
+                self._sensor_event(CALIBRATION_EVENT, text)
             self.history.clear()
             if self.selected is not None and not (
                     self.selected[0] < info.rows and self.selected[1] < info.cols):
@@ -330,10 +347,23 @@ class Session:
                     self.alerts_cleared += 1
                 if self.recorder is not None:
                     self.recorder.alert(edge)
+        if self.pipeline is not None:
+            for text, data in self.sensor.maps(self.pipeline, maps):
+                self._sensor_event(RECALIBRATE_EVENT, text, **data)
         self.latest = maps[-1]
         if self.latest.live:
             self._clock = (self.latest.t_s, time.monotonic())
         return True
+
+    @property
+    def warnings(self) -> list[str]:
+        """Every one-line warning about the sensor so far (its calibration, gains that moved), oldest first."""
+        return self.sensor.warnings
+
+    def _sensor_event(self, kind: str, text: str, **data) -> None:
+        self._sensor_events.append((kind, text, data))
+        if self.recorder is not None:
+            self.recorder.event(kind, text, **data)
 
     @property
     def active_alerts(self) -> list[Alert]:
@@ -368,11 +398,16 @@ class Session:
                                 "frames_not_recorded": self.frames_read - frames_read})
         for key, value in self.settings.items():
             recorder.setting(key, value, f"{key} is {value} at the start of the recording")
+        for kind, text, data in self._sensor_events:  # what was said of the sensor before it began
+            recorder.event(kind, text, **data)
+        self.sensor.start_recording()
 
     def stop_recording(self, reason: str = "stopped"):
         """Close the recording (what it holds is safe, then indexed); returns it (None if none)."""
         rec, self.recorder = self.recorder, None
         if rec is not None:
+            data = self.sensor.record(self.pipeline)  # the sensor over the recording: its log's last event
+            rec.event(HEALTH_EVENT, health_text(data), **data)
             self.last_recording = rec.stop(reason)
             self._recording_ended = {"previous_log": str(rec.path), "previous_stop_reason": reason,
                                      "previous_frames": int(getattr(self.last_recording, "frames", 0)),

@@ -84,7 +84,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self.view.taxelPicked.connect(lambda r, c: self._act(lambda: self.select_taxel((r, c))))
         self.plot = TimePlot()
         centre = QtWidgets.QSplitter(QtCore.Qt.Orientation.Vertical)
-        centre.addWidget(self.view)
+        # the sensor's warnings (its calibration, a gain that moved: app/sensor_watch.py) above the jaw
+        self.sensor_banner = QtWidgets.QLabel()
+        self.sensor_banner.setWordWrap(True)
+        self.sensor_banner.setStyleSheet("QLabel { background: #f5b041; color: black; padding: 3px; }")
+        self.sensor_banner.hide()
+        jaw = QtWidgets.QWidget()
+        jl = QtWidgets.QVBoxLayout(jaw)
+        jl.setContentsMargins(0, 0, 0, 0)
+        jl.setSpacing(0)
+        jl.addWidget(self.sensor_banner)
+        jl.addWidget(self.view, 1)
+        centre.addWidget(jaw)
         centre.addWidget(self.plot)
         centre.setStretchFactor(0, 4)
         centre.setStretchFactor(1, 1)
@@ -276,6 +287,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self._update_panels(True)
         self.view.render()
 
+    def _show_sensor_warnings(self, warnings: list[str]) -> None:
+        """The newest two warnings about the sensor in the banner over the jaw (hidden when there are none)."""
+        text = "\n".join(f"warning: {w}" for w in warnings[-2:])
+        if text != self.sensor_banner.text():
+            self.sensor_banner.setText(text)
+            self.sensor_banner.setVisible(bool(text))
+
     def _play_audio(self, s: Session) -> None:
         now = time.monotonic()
         dt = min(now - self._last_audio_t, 0.25)
@@ -309,12 +327,14 @@ class MainWindow(QtWidgets.QMainWindow):
                 t, f, r = s.history.series(s.selected)
                 self.plot.set_series(t, f, r, self.gauge.threshold_n)
                 self.alerts.show_alerts(s.active_alerts, s.alert_log)
+            self._show_sensor_warnings(s.warnings)
             fault = None if s.latest is None else s.latest.sensor_fault
             self.status.show_status(s.label, s.state, s.stats, s.rates.source_fps, s.rates.render_fps,
                                     s.rates.latency_ms, self.audio.status(), self.logic.publishing_text(),
                                     alarm=s.no_frames_alarm,
                                     masked=0 if fault is None else int(np.count_nonzero(fault)))
         else:
+            self._show_sensor_warnings([])
             self.status.show_status("no source", SourceState.STOPPED, SourceStats(), 0.0, 0.0,
                                     math.nan, self.audio.status())
         for panel in self.panels.values():

@@ -98,14 +98,18 @@ class AlertEvents:
     ``write_event(kind, text, **data)`` is ``LogWriter.write_event`` or
     ``Recorder.log_event``; each edge is written right after the block that
     made it, at that block's newest frame, and carries its own ``t_s``
-    (docs/recording.md).
+    (docs/recording.md). ``watch`` (``app.sensor_watch.SensorWatch``, or None) keeps the sensor's
+    health over the log and its warnings: ``close()`` ends the log with its ``health`` event.
     """
 
-    def __init__(self, pipeline, write_event) -> None:
+    def __init__(self, pipeline, write_event, watch=None) -> None:
         self.pipeline = pipeline
         self._write = write_event
         self.raised = 0
         self.cleared = 0
+        self.watch = watch
+        if watch is not None:
+            watch.start_recording()
 
     def block(self, block) -> None:
         self._edges(self.pipeline.process(block))
@@ -116,6 +120,23 @@ class AlertEvents:
             m = self.pipeline.set_source_state(state, self.pipeline.t_s_at(time.monotonic()), reason)
             self._edges([] if m is None else [m])
 
+    def opened(self, info) -> list[str]:
+        """The calibration checked against the device: each warning written as a ``calibration`` event."""
+        from app.sensor_watch import CALIBRATION_EVENT
+
+        new = [] if self.watch is None else self.watch.opened(info)
+        for text in new:
+            self._write(CALIBRATION_EVENT, text)
+        return new
+
+    def close(self) -> None:
+        """The log's last event: the sensor's health over it."""
+        from app.sensor_watch import HEALTH_EVENT, health_text
+
+        if self.watch is not None:
+            data = self.watch.record(self.pipeline)
+            self._write(HEALTH_EVENT, health_text(data), at_newest_frame=True, **data)
+
     def _edges(self, maps) -> None:
         for m in maps:
             for edge in m.edges:
@@ -124,6 +145,11 @@ class AlertEvents:
                     self.raised += 1
                 else:
                     self.cleared += 1
+        if self.watch is not None:
+            from app.sensor_watch import RECALIBRATE_EVENT
+
+            for text, data in self.watch.maps(self.pipeline, maps):
+                self._write(RECALIBRATE_EVENT, text, at_newest_frame=True, **data)
 
 
 def damage_text(log: str, check) -> str:

@@ -20,6 +20,10 @@ def register(sub) -> None:
     p.add_argument("data", metavar="DATA",
                    help="calibration data file, e.g. resources/calibration/paper-table3.toml")
     p.add_argument("--out", required=True, metavar="FILE", help="calibration file to write (TOML; an existing one is replaced only once the new one is complete)")
+    p.add_argument("--device-id", default="", metavar="ID",
+                   help="the device instance this calibration is for (its device id, as probe or info print "
+                        "it), written into the file so that opening another device warns; default the device "
+                        "of the uniform-load recording, if any (none: the file names no device)")
     p.set_defaults(handler=run)
 
 
@@ -39,8 +43,13 @@ def run(args) -> int:
     equilibration = None
     if data.needs_measuring or data.equilibration_recording is not None:
         data, equilibration = _measure(data)
+    measured_on = equilibration.device_id if equilibration is not None else ""
+    if args.device_id and measured_on and args.device_id != measured_on:
+        raise InvalidValueError(f"--device-id {args.device_id}: the uniform-load recording "
+                                f"{data.equilibration_recording} is of device {measured_on}; give that id or none")
     fit = fit_calibration(data)
-    write_calibration(fit, args.out, equilibration=equilibration)
+    device_id = args.device_id or measured_on
+    write_calibration(fit, args.out, equilibration=equilibration, device_id=device_id)
     kappa_se = "at bound" if fit.flexibility_at_bound else f"+/- {fit.flexibility_se:.3g}"
     print(f"calibration data: {data.path} ({len(data.samples)} samples)")
     print(f"area ratio A = {data.area_ratio:g}, E_c = {data.compliant_modulus_kpa:g} kPa, "
@@ -62,6 +71,7 @@ def run(args) -> int:
         print(f"{s.sample_id:>6} {s.modulus_lo_kpa:7.1f}-{s.modulus_hi_kpa:<7.1f} "
               f"{data.sample_thickness_mm(s):5.2f} {s.force_ratio:7.3f} "
               f"{r.fitted_ratio:7.3f} {r.residual:+9.4f} {pred}  {'yes' if r.within_interval else 'NO'}")
+    print(f"for device: {device_id or 'none named (give --device-id: a source cannot be checked against it)'}")
     print(f"wrote {args.out}")
     return 0
 

@@ -52,10 +52,14 @@ def register(sub) -> None:
     t.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md)")
     t.set_defaults(handler=run_trainees)
 
-    dv = lsub.add_parser("devices", help="each sensor's history: sessions, calibrations, taxels found at fault",
-                         description="One record per device id of the indexed logs: its sessions, the "
-                                     "calibrations they embedded (SHA-256, creation date, sessions), and "
-                                     "per session the taxels the health checks masked (taxel_fault alerts).")
+    dv = lsub.add_parser("devices", help="each sensor's history: calibrations, equilibrations, tares, drift, faults",
+                         description="One record per device id of the indexed logs: its sessions; the "
+                                     "calibrations they embedded (file, creation date, the device each was "
+                                     "made for, fit error: the file's [fit] rms_ratio_error, sessions); the "
+                                     "equilibrations and the tares; each film's drift rate per session "
+                                     "(counts per minute); per session the taxels the health checks masked "
+                                     "(taxel_fault alerts); the calibration warnings and recalibrations asked "
+                                     "for (docs/library.md).")
     dv.add_argument("--json", action="store_true", help="print JSON (see docs/cli.md)")
     dv.set_defaults(handler=run_devices)
 
@@ -160,8 +164,21 @@ def run_devices(args) -> int:
         print(f"{d['device_id'] or '(no id)'}: {d['rows']}x{d['cols']} at {d['sample_rate_hz']:g} Hz, "
               f"{d['sessions']} session(s) {d['first_utc'][:10]} .. {d['last_utc'][:10]}")
         for c in d["calibrations"]:
-            print(f"  calibration {c['sha256'][:12]} created {c['created'] or '?'}: {c['sessions']} session(s), "
-                  f"last {c['last_used_utc'][:19]}")
+            made_for = {None: "names no device", True: "made for this device"}.get(
+                c["for_this_device"], f"made for {c['made_for']}")
+            fit = "?" if c["fit_error"] is None else f"{c['fit_error']:.4f}"
+            print(f"  calibration {c['file'] or c['sha256'][:12]} created {c['created'] or '?'} ({made_for}), "
+                  f"fit error {fit} (RMS ratio): {c['sessions']} session(s), last {c['last_used_utc'][:19]}")
+        for e in d["equilibrations"]:
+            print(f"  equilibration of {e['date'] or '?'} measured on {e['measured_on'] or 'any device'} "
+                  f"(gain sd {100 * (e['gain_sd'] or 0):.2g} %): applied in {e['sessions_applied']} session(s)")
+        print(f"  tares {d['tares']} ({d['offset_tares']} re-read the offsets)")
+        for film, x in d["max_drift_counts_per_min"].items():
+            print(f"  fastest {film} film drift {x['counts_per_min']:g} counts/min at {x['taxel']} ({x['log']})")
+        for w in d["warnings"][-3:]:
+            print(f"  warning ({w['started_utc'][:19]}): {w['text']}")
+        for w in d["recalibrations"]:
+            print(f"  recalibration asked ({w['started_utc'][:19]}): {w['text']}")
         if d["faults"]:
             worst = ", ".join(f"{k} in {v}" for k, v in list(d["taxels_at_fault"].items())[:8])
             print(f"  taxel faults in {len(d['faults'])} session(s): {worst}")

@@ -124,7 +124,8 @@ def _run(args, stop) -> int:
 
     end = run_headless(session, HeadlessOptions(
         duration_s=args.duration, scheduled_markers=list(args.marker_at), typed_markers=stdin_lines(),
-        on_warning=warn, describe=where), stop)
+        on_warning=warn, describe=where,
+        on_sensor_warning=lambda text: print(f"palpate record: warning: {text}", file=sys.stderr, flush=True)), stop)
     result = session.last_recording
     if end.reason == "interrupted" and (result is None or not result.created):
         print(f"palpate record: interrupted before a frame arrived from {where}; nothing recorded",

@@ -81,6 +81,7 @@ def _run(args, stop) -> int:
     from app.commands._logtools import AlertEvents
     from app.library import index_written_log
     from app.library.entry import SESSION_EVENT, session_event_data
+    from app.sensor_watch import SensorWatch
     from devices.errors import InvalidValueError
     from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
     from devices.outpath import check_log_path
@@ -91,6 +92,7 @@ def _run(args, stop) -> int:
     from sim.forward import TissueSimulator
     from sim.grasp import GraspProfile
     from sim.phantoms import load_phantom
+    from sim.pipeline_files import PipelineFiles
     from sim.source import SimulatedSource
 
     check_log_path(args.out, "--out")
@@ -117,7 +119,9 @@ def _run(args, stop) -> int:
     source = SimulatedSource(generator, realtime=args.realtime, max_frames=frames)
     calibration_path = (Path(args.calibration) if args.calibration is not None
                         else defaults.calibration_path() if args.device_file is None else None)
-    curve = load_calibration(calibration_path)  # checked before anything is written
+    # checked before anything is written; the files the log embeds are what its sensor is checked against
+    files = PipelineFiles.load(device_path, calibration_path) if calibration_path is not None else None
+    curve = files.curve if files is not None else load_calibration(None)
     if calibration_path is None:
         print(f"palpate simulate: no calibration for device file {args.device_file}: the log embeds none "
               "and its alert events use the shipped one (make one with palpate calibrate)", file=sys.stderr)
@@ -127,8 +131,9 @@ def _run(args, stop) -> int:
             attachments[name] = ("application/toml", path.read_bytes())
     writer = LogWriter(args.out, simulator.info, source=f"palpate simulate {phantom.name}",
                        attachments=attachments)
-    alerts = AlertEvents(Pipeline(config, curve), writer.write_event)
+    alerts = AlertEvents(Pipeline(config, curve), writer.write_event, SensorWatch(files))
     reason = "finished"
+    told = 0
     session = session_event_data(args.trial, args.operator, args.note)
     try:
         if session:
@@ -139,6 +144,9 @@ def _run(args, stop) -> int:
             seed=args.seed, profile=_profile_dict(profile), realtime=bool(args.realtime))
         for f in faults:  # the truth the health checks are scored against (docs/recording.md)
             writer.write_event(SENSOR_FAULT_EVENT, f"sensor fault {f.describe(info)}", **f.truth(info))
+        told = len(alerts.opened(info))
+        for text in alerts.watch.warnings:
+            print(f"palpate simulate: warning: {text}", file=sys.stderr)
         source.start()
         while True:
             block = source.read(timeout=0.2)
@@ -166,8 +174,11 @@ def _run(args, stop) -> int:
         for change in source.state_changes():
             writer.write_event("state", change.reason or change.state.value, at_newest_frame=True,
                                state=change.state.value)
+        alerts.close()
         writer.close(source.stats, reason=reason)
         index_written_log(args.out, prog="palpate simulate", **session)
+        for text in alerts.watch.warnings[told:]:  # asked while it ran (a gain that moved)
+            print(f"palpate simulate: warning: {text}", file=sys.stderr)
     summary = {"out": str(args.out), "tissue": phantom.name, "position_mm": [x_mm, y_mm],
                "seed": args.seed, "frames": writer.frames, "duration_s": writer.duration_s,
                "rows": info.rows, "cols": info.cols, "sample_rate_hz": info.sample_rate_hz,

@@ -91,7 +91,9 @@ def _run(args, stop) -> int:
         markers = [e for e in source.events if e.kind == "marker"] if opened.replay is not None else []
         end = run_headless(session, HeadlessOptions(
             duration_s=args.duration, replayed_markers=markers, on_state=on_state,
-            on_warning=on_warning, describe=args.source), stop)
+            on_warning=on_warning, describe=args.source,
+            on_sensor_warning=lambda text: print(f"palpate stream: warning: {text}", file=sys.stderr, flush=True)),
+            stop)
     finally:
         session.stop()  # (already stopped after a run: idempotent) the outlets go after the linger
     s = publisher.samples

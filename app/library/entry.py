@@ -16,6 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from devices.log import CALIBRATION_ATTACHMENT
+from feedback.calibration_check import CalibrationFacts
+
+SENSOR_EVENTS = ("calibration", "recalibrate")  # warnings about the sensor, indexed with their text
 
 SESSION_EVENT = "session"  # the event kind carrying trial, operator and note
 SESSION_FIELDS = ("trial", "operator", "note")
@@ -53,6 +56,9 @@ class LogEntry:
     mtime_ns: int
     metadata: dict[str, str] = field(default_factory=dict)  # trial, operator, note from the log
     events: tuple[IndexedEvent, ...] = ()
+    # what the embedded calibration says of itself and where it came from (CalibrationFacts.as_dict, "file")
+    calibration_detail: dict = field(default_factory=dict)
+    health: dict = field(default_factory=dict)  # the log's closing ``health`` event (app/sensor_watch.py)
 
 
 def alert_event(data: dict) -> tuple[str, bool]:
@@ -83,8 +89,11 @@ def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
         cal = rec.attachments.get(CALIBRATION_ATTACHMENT)
         sha, created = (None, None) if cal is None else (
             hashlib.sha256(cal.data).hexdigest(), _calibration_created(cal.data))
+        detail = {} if cal is None else {**CalibrationFacts.of(bytes(cal.data)).as_dict(),
+                                         "file": rec.files_meta.get(CALIBRATION_ATTACHMENT) or None}
         events: list[IndexedEvent] = []
         metadata: dict[str, str] = {}
+        health: dict = {}
         for e in rec.events:
             if e.kind == "marker":
                 events.append(IndexedEvent("marker", _finite(e.time_s), e.text))
@@ -92,9 +101,15 @@ def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
                 kind, raised = alert_event(e.data)
                 events.append(IndexedEvent("alert", _finite(e.data.get("t_s", e.time_s)), e.text, alert=kind,
                                            active=raised))
+            elif e.kind in SENSOR_EVENTS:
+                events.append(IndexedEvent(e.kind, _finite(e.data.get("t_s", e.time_s)), e.text))
+            elif e.kind == "health" and isinstance(e.data, dict):
+                health = dict(e.data)
             elif e.kind == SESSION_EVENT:
                 metadata.update({k: str(e.data[k]) for k in SESSION_FIELDS
                                  if isinstance(e.data.get(k), str)})
+        if detail and not detail["file"]:  # a writer that records no palpate.files (simulate) says it here
+            detail["file"] = health.get("calibration_file") or None
         start_ns = meta.get("start_unix_ns", "")
         intact, lost = log_losses(rec)
         return LogEntry(
@@ -106,7 +121,8 @@ def read_log_entry(path: str | os.PathLike[str]) -> LogEntry:
             calibration_sha256=sha, calibration_created=created,
             source=meta.get("source", ""), complete=bool(rec.complete),
             intact=intact, lost_frames=lost, size_bytes=int(st.st_size),
-            mtime_ns=int(st.st_mtime_ns), metadata=metadata, events=tuple(events))
+            mtime_ns=int(st.st_mtime_ns), metadata=metadata, events=tuple(events),
+            calibration_detail=detail, health=health)
 
 
 def log_losses(rec) -> tuple[bool, int]:

@@ -69,6 +69,12 @@ MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX scores_by_trainee ON scores(trainee_id, scored_utc);
     """,
+    # 2: each sensor's history: what the embedded calibration says of itself (file, date, device, fit
+    # error, equilibration) and the log's closing health record (drift per film, tares, masked taxels)
+    """
+    ALTER TABLE logs ADD COLUMN calibration_detail TEXT NOT NULL DEFAULT '{}';
+    ALTER TABLE logs ADD COLUMN health TEXT NOT NULL DEFAULT '{}';
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

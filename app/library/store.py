@@ -31,6 +31,10 @@ class LibraryError(PalpateError, OSError):
     """The library file cannot be opened, read or written (one line naming it)."""
 
 
+class _Outdated(LibraryError):
+    """A library an older Palpate made, opened read-only: it needs its migrations first."""
+
+
 def library_path() -> Path:
     """Where the library is: ``$PALPATE_LIBRARY``, else the user's data directory."""
     env = os.environ.get(LIBRARY_ENV)
@@ -72,6 +76,16 @@ class Library:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
             try:
                 self._connect(writable, timeout_s)
+            except _Outdated:
+                # an older Palpate's library: brought up to date once (its migrations only add), then read
+                self.close()
+                try:
+                    self._connect(True, timeout_s, create=False)
+                except (sqlite3.Error, OSError):
+                    raise LibraryError(f"library {self.path}: made by an older Palpate and cannot be brought up "
+                                       "to date (no write access); open it once with write access") from None
+                self.close()
+                self._connect(False, timeout_s)
             except sqlite3.OperationalError as exc:
                 if writable or "readonly" not in str(exc):
                     raise
@@ -125,8 +139,8 @@ class Library:
         if version == SCHEMA_VERSION:
             return
         if not writable:
-            raise LibraryError(f"library {self.path}: schema version {version} needs upgrading to "
-                               f"{SCHEMA_VERSION}, which needs write access")
+            raise _Outdated(f"library {self.path}: schema version {version} needs upgrading to "
+                            f"{SCHEMA_VERSION}, which needs write access")
         conn.execute("BEGIN IMMEDIATE")
         try:
             version = conn.execute("PRAGMA user_version").fetchone()[0]  # another process may have
@@ -193,7 +207,9 @@ class Library:
                 "calibration_created": entry.calibration_created, "source": entry.source,
                 "complete": int(entry.complete), "intact": int(entry.intact),
                 "lost_frames": entry.lost_frames, "size_bytes": entry.size_bytes,
-                "mtime_ns": entry.mtime_ns, **meta}
+                "mtime_ns": entry.mtime_ns,
+                "calibration_detail": json.dumps(entry.calibration_detail, allow_nan=False),
+                "health": json.dumps(entry.health, allow_nan=False), **meta}
             if row is None or replaced:
                 facts["added_utc"] = now
             if row is None:
@@ -320,6 +336,9 @@ def describe_log(row: sqlite3.Row, events: list[sqlite3.Row]) -> dict[str, Any]:
         "alerts": alerts,
         "trial": row["trial"], "operator": row["operator"], "note": row["note"],
         "added_utc": row["added_utc"], "indexed_utc": row["indexed_utc"],
+        "calibration_detail": json.loads(row["calibration_detail"]), "health": json.loads(row["health"]),
+        "sensor_events": [{"kind": e["kind"], "time_s": e["time_s"], "text": e["text"]} for e in events
+                          if e["kind"] in ("calibration", "recalibrate")],
     }
 
 

@@ -34,6 +34,7 @@ def study_log(path: str, calibration: tuple[str, bytes] | None = None,
 
 def _study_log(path, calibration, progress) -> dict[str, Any]:
     from app.library.entry import alert_event, log_losses
+    from app.sensor_watch import sensor_summary
     from devices.log import open_recording
     from sim.analysis import LogAnalysis, pipeline_for_recording
 
@@ -95,6 +96,8 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         "taxels_by_class": by_class["count"],
         "median_modulus_kpa_by_class": by_class["median"],
         "stiffest_spot": stiffest_spot(taxels),
+        # the sensor as its log's health event records it (tares, equilibration, drift per film, masked)
+        "sensor": sensor_summary(analysis.health, pipeline),
         PLOT_KEY: {
             # arrays, not lists: an hour of log is 144 000 windows (1.7 MB here, not 9 MB)
             "map_time_s": np.concatenate(map_time_s) if map_time_s else np.empty(0, np.float32),

@@ -98,6 +98,9 @@ class FakePipeline:
 
     N_CLASSES = 3
     device_mismatch = None
+    equilibration_note = None
+    tares = (0, 0)
+    equilibrated = False
 
     def __init__(self, info: DeviceInfo):
         self.info = info
@@ -216,6 +219,7 @@ class FakeRecorder:
         self.alerts = []
         self.states = []
         self.settings = []
+        self.events = []
         self.stopped = False
         self.error = None
 
@@ -227,6 +231,9 @@ class FakeRecorder:
 
     def setting(self, key, value, text):
         self.settings.append((key, value))
+
+    def event(self, kind, text, **data):
+        self.events.append((kind, text))
 
     def continues(self, previous):
         self.previous = previous

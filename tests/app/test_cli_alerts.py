@@ -160,7 +160,8 @@ def test_the_default_emulator_is_calm_and_record_keeps_its_markers(tmp_path):
         text, err = record(link, out, "--marker-at", "1.5=scripted mark", stdin_lines=["probe on the liver"])
     finally:
         stop(emu)
-    assert "0 alerts raised" in text and "warning" not in err
+    assert "0 alerts raised" in text  # the one warning: the shipped calibration is another device's
+    assert [w for w in err.splitlines() if "warning" in w] == [w for w in err.splitlines() if "warning: calibration" in w]
     doc = json.loads(palpate("analyze", str(out), "--json").stdout)
     assert not raised(doc, "overforce") and not doc["alerts"]
     assert 2.0 < doc["frame_stats"]["max_grasp_force_n"] < 12.0  # a few newtons, under the limit

@@ -171,7 +171,12 @@ def test_record_from_a_pty_sensor(tmp_path):
         emu.start()
         proc = palpate("record", "--port", str(link), "--out", str(out), "--duration", "1.0")
     assert "wrote" in proc.stdout and str(out) in proc.stdout
-    assert "warning" not in proc.stderr  # the emulator is the shipped device's shape and rate
+    # the emulator is the shipped device's shape and rate; it is not the device the shipped calibration was
+    # made for (palpate-16x8-default-sn13), which is said in one line of its own
+    others = [line for line in proc.stderr.splitlines() if "warning" in line]
+    assert others == ["palpate record: warning: calibration default.toml was made for device "
+                      "palpate-16x8-default-sn13, not for this sensor, palpate-emulator: its films differ; "
+                      "calibrate this sensor (palpate calibrate --device-id palpate-emulator)"], proc.stderr
     d = json.loads(palpate("info", str(out), "--json").stdout)
     assert d["complete"] and d["frames"] >= 500
     assert 0.9 <= d["duration_s"] <= 1.5

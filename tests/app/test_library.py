@@ -239,3 +239,28 @@ def test_reading_never_creates_the_library_and_errors_are_one_line(tmp_path):
         assert proc.returncode == 2, (args, proc.stderr)
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], proc.stderr
+
+
+def test_a_library_of_an_older_palpate_is_brought_up_to_date_by_a_reader(tmp_path):
+    """Version 1 (before each sensor's history) read by `library list`: upgraded once, its rows kept."""
+    from app.library import schema, store
+    from app.library.entry import read_log_entry
+
+    path = tmp_path / "old.sqlite"
+    log = tmp_path / "m.mcap"
+    write_log(log, synthetic_block(100))
+    with store.Library(path) as lib:
+        lib.add_log(read_log_entry(log), trial="old")
+    with sqlite3.connect(path) as c:  # as version 1 left it
+        c.execute("ALTER TABLE logs DROP COLUMN calibration_detail")
+        c.execute("ALTER TABLE logs DROP COLUMN health")
+        c.execute("PRAGMA user_version = 1")
+    with store.Library(path, writable=False) as lib:
+        (entry,) = lib.logs()
+    assert entry["trial"] == "old" and entry["health"] == {} and entry["calibration_detail"] == {}
+    with sqlite3.connect(path) as c:
+        assert c.execute("PRAGMA user_version").fetchone()[0] == schema.SCHEMA_VERSION
+    with store.Library(path) as lib:  # added again: the new facts fill in
+        lib.add_log(read_log_entry(log))
+        (entry,) = lib.logs()
+    assert entry["trial"] == "old"

@@ -10,7 +10,7 @@ from feedback.types import Cue
 
 def test_cues_nobody_takes_are_bounded_to_the_newest():
     s = Session.__new__(Session)  # only the cue path: no source or pipeline needed
-    s.publisher = s.recorder = None
+    s.publisher = s.recorder = s.pipeline = None
     s.pending_cues, s.alert_log = [], []
     s.alerts_raised = s.alerts_cleared = 0
     s.history = SimpleNamespace(append=lambda maps: None)
