@@ -6,7 +6,8 @@ Writes N simulated logs of S seconds each (``palpate simulate``, liver with a
 tumour at different positions and forces), then times ``run_study`` over them
 with ``workers=1`` (in this process, the baseline), ``workers=2`` (a
 LocalCluster of 2 worker processes on 127.0.0.1, its start-up and shut-down
-included, as a user pays them), and on an existing cluster (``dask scheduler``
+included, as a user pays them), two plain processes with half the logs each
+(no Dask: what this machine's two cores give this work, the ceiling), and on an existing cluster (``dask scheduler``
 and ``--cluster-workers`` ``dask worker`` processes on 127.0.0.1, started
 before the timed runs, as a lab's cluster is), twice each. Prints the best times, the
 speed-up as a ratio against workers=1, and checks that both gave the same
@@ -106,6 +107,31 @@ def _best_on(paths: list[str], scheduler: str) -> tuple[float, list[dict]]:
     return best, result
 
 
+_HALF = """
+import sys, time
+from app.study.run import run_study
+start = float(sys.argv[1])
+time.sleep(max(start - time.monotonic(), 0.0))
+run_study(sys.argv[2:])
+print(time.monotonic())
+"""
+
+
+def _best_plain(paths: list[str], processes: int) -> float:
+    """The machine's own ceiling: the logs split over ``processes`` plain Python processes (no Dask),
+    started together once imported, timed from the common start to the last one's end."""
+    import subprocess
+
+    best = float("inf")
+    for _ in range(REPEATS):
+        start = time.monotonic() + 8.0  # after every process has imported the pipeline
+        procs = [subprocess.Popen([sys.executable, "-c", _HALF, repr(start), *paths[k::processes]],
+                                  cwd=ROOT, stdout=subprocess.PIPE, text=True) for k in range(processes)]
+        ends = [float(proc.communicate()[0].split()[-1]) for proc in procs]
+        best = min(best, max(ends) - start)
+    return best
+
+
 def _same(a: list[dict], b: list[dict]) -> bool:
     """The two runs' per-log results equal to the last digit (arrays element by element)."""
     import numpy as np
@@ -134,6 +160,7 @@ def main(argv: list[str] | None = None) -> None:
         load_before = os.getloadavg()
         serial_s, serial = _best(paths, 1)
         dask_s, parallel = _best(paths, 2)
+        plain_s = _best_plain(paths, 2)
         cluster_s, on_cluster = float("nan"), parallel
         if args.cluster_workers:
             with ExistingCluster(Path(tmp), args.cluster_workers) as address:
@@ -145,6 +172,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"workers=2 (LocalCluster, start-up included): {dask_s:6.2f} s "
           f"({data_s / dask_s:5.1f}x real time)")
     print(f"speed-up with 2 workers: ratio {serial_s / dask_s:.2f} vs workers=1 (goal >= 1.8 on a quiet machine)")
+    print(f"the machine's ceiling, 2 plain processes with half the logs each (no Dask, imports excluded): "
+          f"{plain_s:6.2f} s, ratio {serial_s / plain_s:.2f} vs workers=1")
     if args.cluster_workers:
         print(f"an existing cluster (dask scheduler + {args.cluster_workers} dask worker processes, started "
               f"before): {cluster_s:6.2f} s ({data_s / cluster_s:5.1f}x real time), ratio {serial_s / cluster_s:.2f} "
