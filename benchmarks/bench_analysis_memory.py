@@ -59,15 +59,17 @@ def write_log(path: Path, minutes: int) -> float:
     return time.perf_counter() - t0
 
 
-def measure(path: Path, what: str) -> dict:
-    """Run one analysis of ``path`` in a fresh process; its peaks."""
+def measure(path: Path, what: str, trace: bool = True) -> dict:
+    """Run one analysis of ``path`` in a fresh process; its peaks (without ``trace``, the peak RSS only, at
+    the analysis's own speed: tracemalloc slows Python's allocations several times)."""
     code = f"""
 import json, resource, sys, time, tracemalloc
 sys.path.insert(0, {str(ROOT)!r})
 from devices.log import open_recording
 from sim.analysis import analyze_recording
 from app.study.session import study_log
-tracemalloc.start()
+if {trace!r}:
+    tracemalloc.start()
 t0 = time.perf_counter()
 if {what!r} == "analyze":
     with open_recording({str(path)!r}) as rec:
@@ -77,7 +79,7 @@ else:
     out = study_log({str(path)!r})
     assert out["ok"], out
     maps = out["maps"]
-current, peak = tracemalloc.get_traced_memory()
+current, peak = tracemalloc.get_traced_memory() if {trace!r} else (float("nan"), float("nan"))
 print(json.dumps({{"maps": maps, "peak_mb": peak / 2**20, "seconds": time.perf_counter() - t0,
                   "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
 """
@@ -93,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", type=Path, default=None, help="write the logs here and keep them")
     ap.add_argument("--what", choices=("analyze", "study"), nargs="+", default=["analyze", "study"],
                     help="which to measure (default both; two invocations may share --keep's logs)")
+    ap.add_argument("--rss-only", action="store_true",
+                    help="no tracemalloc: the peak RSS only, at full speed (for logs of many hours)")
     args = ap.parse_args([] if argv is None else argv)
     with tempfile.TemporaryDirectory(prefix="palpate-analysis-mem-") as tmp:
         where = args.keep or Path(tmp)
@@ -106,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"wrote {label} log ({minutes * MINUTE} frames, {log.stat().st_size / 2**20:.0f} MB) "
                       f"in {took:.0f} s", flush=True)
             for what in args.what:
-                r = measure(log, what)
+                r = measure(log, what, trace=not args.rss_only)
                 if minutes == 1:
                     base[what] = r
                 b = base[what]

@@ -236,9 +236,12 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"seconds between recording restarts of the real soak (default {RESTART_EVERY_S:g})")
     ap.add_argument("--hours", type=float, default=None,
                     help="simulated hours of a compressed trial day instead (the headless session)")
+    ap.add_argument("--trim", action="store_true",
+                    help="with --hours: each memory sample also after malloc_trim(0), to tell memory the C "
+                         "allocator holds free from memory in use")
     args = ap.parse_args([] if argv is None else argv)
     if args.hours is not None:
-        return compressed_day(args.hours)
+        return compressed_day(args.hours, trim=args.trim)
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="palpate-soak-") as tmp:
         link, sent_path = str(Path(tmp) / "sensor"), str(Path(tmp) / "sent.npz")
@@ -332,6 +335,11 @@ def compressed_day(hours: float, **parts) -> int:
           f"{slope_mb_per_hour(samples[warm:]):+.2f} MB per simulated hour "
           f"(samples h:MB anon+file " + ", ".join(f"{h:.1f}:{p['RssAnon']:.0f}+{p['RssFile']:.0f}" for h, _m, _w, p in samples)
           + ")")
+    if parts.get("trim"):
+        print("soak day memory after malloc_trim(0) (h:MB anon, of it Python's traced): " + ", ".join(
+            f"{h:.1f}:{p['Trimmed']:.0f} ({p['Traced']:.0f})" for h, _m, _w, p in samples))
+        trimmed = [(h, p["Trimmed"]) for h, _m, _w, p in samples[warm:]]
+        print(f"soak day memory slope after warm-up, trimmed: {slope_mb_per_hour(trimmed):+.2f} MB per simulated hour")
     for where, mb in r["growth"]:
         print(f"soak day growth after warm-up (tracemalloc): {mb:+.2f} MB at {where}")
     return 0

@@ -125,8 +125,10 @@ class TrialDaySource(ThreadedSource):
         self.lost += frames
 
 
-def run_day(hours: float, tmp, trace: bool = True, lsl: bool = True, record: bool = True) -> dict:
-    """The compressed trial day; what ``bench_soak`` prints."""
+def run_day(hours: float, tmp, trace: bool = True, lsl: bool = True, record: bool = True,
+            trim: bool = False) -> dict:
+    """The compressed trial day; what ``bench_soak`` prints. ``trim``: each memory sample also gives the
+    heap's resident size after ``malloc_trim(0)`` (what the C allocator holds free but has not returned)."""
     from app.backend import Backend
     from app.lsl_publish import LslPublisher
     from app.session import Session
@@ -182,12 +184,12 @@ def run_day(hours: float, tmp, trace: bool = True, lsl: bool = True, record: boo
             hour = int(t // 3600)
             raised_by_hour[hour] = session.alerts_raised - sum(v for h, v in raised_by_hour.items() if h != hour)
             if t >= next_sample:
-                samples.append((t / 3600.0, rss_mb(), time.monotonic() - wall0, _rss_parts()))
+                samples.append((t / 3600.0, rss_mb(), time.monotonic() - wall0, _rss_parts(trim)))
                 if trace and snap0 is None and t >= 0.25 * hours * 3600:
                     tracemalloc.start(1)
                     snap0 = tracemalloc.take_snapshot()
                     # tracing costs memory of its own, once: the slope starts after it
-                    samples.append((t / 3600.0, rss_mb(), time.monotonic() - wall0, _rss_parts()))
+                    samples.append((t / 3600.0, rss_mb(), time.monotonic() - wall0, _rss_parts(trim)))
                     warm_index = len(samples) - 1
                 next_sample += SAMPLE_EVERY_S
             if source.error is not None:
@@ -196,7 +198,7 @@ def run_day(hours: float, tmp, trace: bool = True, lsl: bool = True, record: boo
                 break
     finally:
         # the last sample before tracemalloc's snapshots, which take memory of their own
-        samples.append((source.simulated_s / 3600.0, rss_mb(), time.monotonic() - wall0, _rss_parts()))
+        samples.append((source.simulated_s / 3600.0, rss_mb(), time.monotonic() - wall0, _rss_parts(trim)))
         growth = []
         if snap0 is not None:
             snap1 = tracemalloc.take_snapshot()
@@ -224,13 +226,25 @@ def run_day(hours: float, tmp, trace: bool = True, lsl: bool = True, record: boo
             "warm_index": warm_index}
 
 
-def _rss_parts() -> dict[str, float]:
-    """Anonymous and file-backed resident memory (MB): what grows, the heap or mapped files."""
-    out = {}
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith(("RssAnon:", "RssFile:")):
-                out[line.split(":")[0]] = int(line.split()[1]) / 1024.0
+def _rss_parts(trim: bool = False) -> dict[str, float]:
+    """Anonymous and file-backed resident memory (MB): what grows, the heap or mapped files. With ``trim``,
+    also ``Trimmed``: the anonymous part after glibc's ``malloc_trim(0)`` has returned the free pages it
+    held, and ``Traced``: what Python's allocations hold (tracemalloc, when it traces)."""
+    def read() -> dict[str, float]:
+        out = {}
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(("RssAnon:", "RssFile:")):
+                    out[line.split(":")[0]] = int(line.split()[1]) / 1024.0
+        return out
+
+    out = read()
+    if trim:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+        out["Trimmed"] = read()["RssAnon"]
+        out["Traced"] = tracemalloc.get_traced_memory()[0] / 2**20 if tracemalloc.is_tracing() else float("nan")
     return out
 
 

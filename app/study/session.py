@@ -5,7 +5,9 @@
 numbers a study compares: force (peak, percentiles, time above the overforce
 limit), alerts by kind, median modulus per softness class and the stiffest
 spot. It returns plain data (floats, ints, strings, lists), so the answer is
-the same to the last digit wherever it runs. Any failure becomes
+the same to the last digit wherever it runs; the one exception is what only the
+report draws (``PLOT_KEY``: per-map times and forces as compact numpy arrays,
+never in ``--json``). Any failure becomes
 ``{"path", "ok": False, "error"}``: one bad log never stops a study.
 """
 
