@@ -46,21 +46,23 @@ class HeadlessEnd:
     elapsed_s: float = 0.0  # from the first frame's arrival to the stop (0 if none arrived)
 
 
-def open_session(spec: str, device_file, calibration, *, label: str | None = None):
+def open_session(spec: str, device_file, calibration, *, label: str | None = None, **options):
     """(backend, opened, session) for a headless command's ``--source`` read with ``--device-file`` and
     ``--calibration`` (checked now: a bad file is one line before anything opens; a kind that reads
-    with the files it embeds refuses them). The session is not started."""
+    with the files it embeds refuses them). ``options`` go to the source kind (e.g. ``baudrate``).
+    The session is not started."""
     from app.backend import Backend
     from app.session import Session
     from app.sources import parse_source_spec
+    from devices.errors import InvalidValueError
 
     kind, _target = parse_source_spec(spec)
     if kind.embeds_files and (device_file or calibration):
-        raise ValueError(f"--device-file and --calibration do not apply to {kind.name}: (it is read "
-                         "with the files it embeds)")
+        raise InvalidValueError(f"--device-file and --calibration do not apply to {kind.name}: (it is "
+                                "read with the files it embeds, and a recording of it embeds them too)")
     backend = Backend(device_file=device_file, calibration=calibration)
     backend.files  # noqa: B018 - read and checked now
-    opened = backend.open(spec)
+    opened = backend.open(spec, **options)
     session = Session(opened.source, opened.make_pipeline or backend.make_pipeline,
                       label=opened.label if label is None else label, files=opened.files)
     return backend, opened, session

@@ -85,11 +85,9 @@ def run(args) -> int:
 
 
 def _run(args, stop) -> int:
-    from app.backend import Backend
-    from app.headless import HeadlessOptions, run_headless, stdin_lines
+    from app.headless import HeadlessOptions, open_session, run_headless, stdin_lines
     from app.library import index_written_log
     from app.library.entry import session_event_data
-    from app.session import Session
     from app.sources import parse_source_spec
     from devices.errors import InvalidValueError
     from devices.outpath import check_log_path
@@ -99,18 +97,12 @@ def _run(args, stop) -> int:
     where = target if kind.name == "serial" else spec
     if args.out is not None:
         check_log_path(args.out, "--out")
-    if kind.embeds_files and (args.device_file or args.calibration):
-        raise InvalidValueError(f"--device-file and --calibration do not apply to {kind.name}: (it is "
-                                "read with the files it embeds, and its recording embeds them too)")
     late = [f"{s:g}={t}" for s, t in args.marker_at if args.duration is not None and s > args.duration]
     if late:
         raise InvalidValueError(f"--marker-at {late[0]}: after the end of the recording (--duration "
                                 f"{args.duration:g})")
-    backend = Backend(device_file=args.device_file, calibration=args.calibration)
-    backend.files  # noqa: B018 - read and checked now: a bad file is one line before anything opens
-    opened = backend.open(spec, baudrate=args.baudrate)
-    session = Session(opened.source, opened.make_pipeline or backend.make_pipeline, label=opened.label,
-                      files=opened.files)
+    backend, opened, session = open_session(spec, args.device_file, args.calibration,
+                                            baudrate=args.baudrate)
     metadata = session_event_data(args.trial, args.operator, args.note)
     session.start_recording(backend.make_recorder(
         session, path=args.out, label="palpate-record", source_name=spec, session_data=metadata,
