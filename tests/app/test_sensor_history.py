@@ -123,3 +123,11 @@ def test_the_window_shows_the_calibration_warning_over_the_jaw_in_a_real_screens
         assert proc.returncode == 0, proc.stderr[-2000:]
     assert _banner_pixels(shots["warned"]) > 5000  # a band across the view, 640 px wide
     assert _banner_pixels(shots["clean"]) == 0
+
+
+def test_a_replayed_gain_fault_asks_for_recalibration_over_the_jaw(tmp_path):
+    log, _proc = _sim(tmp_path, "gain", "--fault", "gain=1.3:10,3,rigid", seconds=8)
+    shot = tmp_path / "gain.png"
+    proc = palpate("screenshot", "--source", f"log:{log}", "--after", "6", "--out", str(shot), timeout=180)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert _banner_pixels(shot) > 5000  # the log's calibration is its device's: the banner is the request
