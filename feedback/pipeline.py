@@ -46,6 +46,7 @@ import numpy as np
 from devices.errors import InvalidValueError
 from devices.types import FrameBlock, SourceState
 from feedback.alerts import AlertContext, AlertMonitor, AlertSettings, AlertUpdate, HopInputs
+from feedback.blas_threads import OneBlasThread
 from feedback.calibration import load_calibration
 from feedback.classes import load_classes
 from feedback.cues import CueDecider, tones_for
@@ -90,6 +91,7 @@ class Pipeline:
         self.cue_decider = CueDecider(self.settings.cues)
         self._state = SourceState.STREAMING
         self.latest: TactileMap | None = None
+        self._one_blas_thread = OneBlasThread()  # its products are small: see feedback/blas_threads.py
         self.reset(device)
 
     # ------------------------------------------------------------------ state
@@ -231,8 +233,13 @@ class Pipeline:
 
         ``block`` is a ``FrameBlock`` of this device, or raw counts ``(n, rows, cols, 2)``
         (integers; floats are rounded, NaN marks a bad sample), whose frame
-        times are then counted from the first frame at the device rate.
+        times are then counted from the first frame at the device rate. BLAS runs on one
+        thread meanwhile (``feedback.blas_threads``).
         """
+        with self._one_blas_thread:
+            return self._process(block)
+
+    def _process(self, block: FrameBlock | np.ndarray) -> list[TactileMap]:
         counts, times_s, valid = self._unpack(block)
         if counts.shape[0] == 0:
             return []
