@@ -270,6 +270,25 @@ def cumsum_rows(a: np.ndarray, out: np.ndarray | None = None, start: np.ndarray 
     return out
 
 
+def running_max(a: np.ndarray) -> np.ndarray:
+    """``np.maximum.accumulate(a, axis=0)``; row by row when the rows are long (the same numbers, faster:
+    numpy accumulates along the first axis one column at a time)."""
+    if a[0].size <= 256:
+        return np.maximum.accumulate(a, axis=0)
+    out = a.copy()
+    for i in range(1, out.shape[0]):
+        np.maximum(out[i], out[i - 1], out=out[i])
+    return out
+
+
+def running_sum(a: np.ndarray) -> np.ndarray:
+    """``np.cumsum(a, axis=0, dtype=float)``; row by row (``cumsum_rows``) when the rows are long: the
+    same additions in the same order, so the same numbers, faster."""
+    if a.shape[0] == 0 or a[0].size <= 256:
+        return np.cumsum(a, axis=0, dtype=np.float64)
+    return cumsum_rows(a, out=np.empty(a.shape))
+
+
 def _sums(run: np.ndarray, ends: np.ndarray, lens: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Sums over each taxel's last ``lens`` hops before run index ``ends``: ``(m, _K, taxels)`` (into ``out``).
 

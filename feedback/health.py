@@ -47,6 +47,7 @@ from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
 from devices.types import FILM_NAMES
+from feedback.adaptive_window import running_max, running_sum
 
 RAIL_COUNT = 32767
 GAIN_EVERY = 4  # the gain check reads every 4th hop (100 ms at the 25 ms hop)
@@ -196,7 +197,7 @@ class HealthMonitor:
             around = _neighbour_mean(mean.reshape(k * f, *self.shape)).reshape(shape)
             quiet = ~contact[:, None] & ~flat & np.isfinite(around)
             offset = _ewma(np.where(quiet, mean - around, 0.0), quiet, OFFSET_ALPHA, self._offset)
-            offset_seen = self._offset_seen + np.cumsum(quiet, axis=0)
+            offset_seen = self._offset_seen + running_sum(quiet)
             if f == 2 and self.settings.gain_check:
                 # every GAIN_EVERY-th hop of the stream: a window's reading changes little in a few hops
                 picked = np.flatnonzero((self._hops + np.arange(k)) % GAIN_EVERY == 0)
@@ -232,7 +233,7 @@ class HealthMonitor:
         obs = (np.isfinite(dr) & np.isfinite(dt) & (np.isfinite(nr).sum(axis=1) >= 3) & (spread < st.coherence))
         er = _ewma(np.where(obs, dr, 0.0), obs, self._a_gain, self._er)
         et = _ewma(np.where(obs, dt, 0.0), obs, self._a_gain, self._et)
-        n_obs = self._obs + np.cumsum(obs, axis=0)
+        n_obs = self._obs + running_sum(obs)
         enough = n_obs >= st.gain_min_observations
         # the total's departure relative to the taxels of the same rim position (the rim carries more load)
         et_rim = et.copy()
@@ -339,8 +340,8 @@ def _ewma(x: np.ndarray, seen: np.ndarray, alpha: float, previous: np.ndarray) -
     e = previous
     for a in range(0, k, step):
         s = seen[a:a + step]
-        p = np.exp(np.cumsum(s, axis=0) * log_keep)
-        out[a:a + step] = p * (e + np.cumsum(np.where(s, alpha * x[a:a + step], 0.0) / p, axis=0))
+        p = np.exp(running_sum(s) * log_keep)
+        out[a:a + step] = p * (e + running_sum(np.where(s, alpha * x[a:a + step], 0.0) / p))
         e = out[min(k, a + step) - 1]
     return out
 
@@ -349,7 +350,7 @@ def _runs(condition: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """How many hops in a row ``condition`` has held at each hop (axis 0), carrying ``previous``."""
     k = condition.shape[0]
     index = np.arange(1, k + 1, dtype=np.int32).reshape(-1, *([1] * (condition.ndim - 1)))
-    last_false = np.maximum.accumulate(np.where(condition, np.int32(0), index), axis=0)
+    last_false = running_max(np.where(condition, np.int32(0), index))
     return index - last_false + np.where(last_false == 0, previous, 0)
 
 
@@ -357,8 +358,8 @@ def _latch(on: np.ndarray, off: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """Raised from a hop where ``on`` holds until one where ``off`` holds (and ``on`` does not)."""
     k = on.shape[0]
     index = np.arange(1, k + 1, dtype=np.int32).reshape(-1, *([1] * (on.ndim - 1)))
-    last_on = np.maximum.accumulate(np.where(on, index, np.int32(0)), axis=0)
-    last_off = np.maximum.accumulate(np.where(off & ~on, index, np.int32(0)), axis=0)
+    last_on = running_max(np.where(on, index, np.int32(0)))
+    last_off = running_max(np.where(off & ~on, index, np.int32(0)))
     return np.where((last_on == 0) & (last_off == 0), previous, last_on > last_off)
 
 

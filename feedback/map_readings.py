@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from feedback.adaptive_window import running_max
 from feedback.force_window import ClosedHops
 from feedback.model import ToothTable
 from feedback.reading import read_modulus
@@ -142,8 +143,8 @@ class ReadingStage:
             row = np.arange(k + 1).reshape(-1, *([1] * len(self.shape)))
             have = np.concatenate([self._has[None], have])
             touch = np.concatenate([self._has[None], touching])
-            since = _running_max(np.where(~touch, row, -1))  # the last hop out of contact
-            last = _running_max(np.where(have, row, -1))  # the last fresh reading
+            since = running_max(np.where(~touch, row, -1))  # the last hop out of contact
+            last = running_max(np.where(have, row, -1))  # the last fresh reading
             kept = (last > since) & (last >= 0)
             held_all = kept & ~have & touch
             held_all[0] = False
@@ -196,14 +197,3 @@ def _last_row(mask: np.ndarray) -> np.ndarray:
         return mask[0].astype(np.int16)
     rows = np.arange(1, k + 1, dtype=np.int16 if k < 32767 else np.int64).reshape(-1, *([1] * (mask.ndim - 1)))
     return (mask * rows).max(axis=0) if k else np.zeros(mask.shape[1:], dtype=rows.dtype)
-
-
-def _running_max(a: np.ndarray) -> np.ndarray:
-    """``np.maximum.accumulate(a, axis=0)``; row by row when the rows are long (the same numbers, faster:
-    numpy accumulates along the first axis one column at a time)."""
-    if a[0].size <= 256:
-        return np.maximum.accumulate(a, axis=0)
-    out = a.copy()
-    for i in range(1, out.shape[0]):
-        np.maximum(out[i], out[i - 1], out=out[i])
-    return out

@@ -246,3 +246,21 @@ def test_a_64x64_jaw_in_live_blocks_gives_the_maps_of_1000_frame_blocks():
     ref = maps([0, 1000, n])
     assert any((m.flag == 0).any() for m in ref)
     _assert_identical(maps([0, 7, *range(32, n, 25), n]), ref)
+
+
+@pytest.mark.parametrize("shape", [(2, 16, 8), (2, 64, 64), (300,)])
+def test_running_max_and_sum_row_by_row_are_numpy_s_accumulations(shape):
+    """The health checks' and held readings' running maxima and sums (adaptive_window.running_max, running_sum)
+    against numpy's accumulations along the first axis, bit for bit: ints, bools and floats, short and long rows."""
+    from feedback.adaptive_window import running_max, running_sum
+
+    rng = np.random.default_rng(11)
+    for k in (1, 2, 7, 40):
+        ints = rng.integers(-5, 50, (k, *shape)).astype(np.int32)
+        np.testing.assert_array_equal(running_max(ints), np.maximum.accumulate(ints, axis=0))
+        flags = rng.random((k, *shape)) < 0.3
+        np.testing.assert_array_equal(running_sum(flags), np.cumsum(flags, axis=0))
+        floats = rng.normal(size=(k, *shape)) * np.exp(rng.normal(0, 8, (k, *shape)))
+        np.testing.assert_array_equal(running_sum(floats), np.cumsum(floats, axis=0))
+        assert running_sum(floats).dtype == np.float64
+
