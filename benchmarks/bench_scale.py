@@ -33,7 +33,9 @@ map stage less the readings, the alerts and the contrast (classes, tone, cues, o
 ``TactileMap`` per hop). A stage above the whole budget on its own says what
 no saving elsewhere can reach.
 
-Goals (issue 14): 64x64 at 20x real time or more; 16x8 within 20x of np.sum.
+Goals (issue 26, part 3): in 1000-frame blocks 16x8 at most 15 np.sum passes and 64x64 at most 8
+(``PASSES_GOAL``); in 25-frame blocks at most 3x the 1000-frame cost at 16x8 and 1.5x at 64x64
+(``LIVE_RATIO_GOAL``). Each line prints its goal beside it.
 """
 
 from __future__ import annotations
@@ -57,6 +59,8 @@ LIVE_SECONDS = 4
 REPEATS = 5
 STAGE_REPEATS = 3
 SHAPES = ((16, 8), (32, 32), (64, 64))
+PASSES_GOAL = {(16, 8): 15, (64, 64): 8}  # issue 26: np.sum passes per second of data, 1000-frame blocks
+LIVE_RATIO_GOAL = {(16, 8): 3.0, (64, 64): 1.5}  # ... and 25-frame blocks over 1000-frame blocks
 
 
 def grasp_counts(dev, curve, seconds: float, seed: int = 0) -> np.ndarray:
@@ -218,8 +222,15 @@ def stage_line(rows: int, cols: int, own: dict[str, float], t_sum: float, second
     parts = [f"{k} {ms(v)}" + (f" [{kinds}]" if k == "alerts" else "") for k, v in own.items()
              if not k.startswith("alerts.") and k != "total"]
     return (f"stages {rows}x{cols}, ms per s of data (np.sum passes): " + ", ".join(parts)
-            + f"; total {ms(own['total'])} (a timed run; the goals' budgets: 20 np.sum passes "
-            f"{20 * t_sum / seconds * 1e3:.2f} ms, 20 x real time 50 ms)")
+            + f"; total {ms(own['total'])} (a timed run{_budget(rows, cols, t_sum, seconds)})")
+
+
+def _budget(rows: int, cols: int, t_sum: float, seconds: float) -> str:
+    """Issue 26's budget of the shape in np.sum passes (16x8 and 64x64 only), as text."""
+    passes = PASSES_GOAL.get((rows, cols))
+    if passes is None:
+        return ""
+    return f"; the goal's budget: {passes} np.sum passes, {passes * t_sum / seconds * 1e3:.2f} ms"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -239,7 +250,9 @@ def main(argv: list[str] | None = None) -> int:
         t_pipe, t_sum = measure(rows, cols, args.seconds)
         print(f"scale {rows}x{cols} @ 1 kHz: {args.seconds / t_pipe:.0f} x real time "
               f"(ratio {t_pipe / t_sum:.1f} vs np.sum over the same counts, {t_sum * 1e3:.2f} ms for "
-              f"{args.seconds:g} s; pipeline {t_pipe / args.seconds * 1e3:.2f} ms per s of data)", flush=True)
+              f"{args.seconds:g} s; pipeline {t_pipe / args.seconds * 1e3:.2f} ms per s of data"
+              + (f"; goal at most {PASSES_GOAL[rows, cols]}" if (rows, cols) in PASSES_GOAL else "")
+              + ")", flush=True)
         if args.stages:
             own, t_sum_stages = measure_stages(rows, cols, args.seconds)
             print(stage_line(rows, cols, own, t_sum_stages, args.seconds), flush=True)
@@ -249,7 +262,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"scale {rows}x{cols} @ 1 kHz in {args.live_block}-frame blocks (as the window feeds it): "
                   f"{s / t_small:.0f} x real time (ratio {t_small / t_large:.2f} vs {BLOCK}-frame blocks; "
                   f"pipeline {t_small / s * 1e3:.2f} ms per s of data, {t_small / s * args.live_block * 1e3:.0f} us "
-                  f"per call; {t_large / s * 1e3:.2f} ms in {BLOCK}-frame blocks)", flush=True)
+                  f"per call; {t_large / s * 1e3:.2f} ms in {BLOCK}-frame blocks"
+                  + (f"; goal at most {LIVE_RATIO_GOAL[rows, cols]:g}" if (rows, cols) in LIVE_RATIO_GOAL else "")
+                  + ")", flush=True)
     return 0
 
 
