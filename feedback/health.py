@@ -172,7 +172,7 @@ class HealthMonitor:
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN medians: no neighbour to compare
             var = d3 / (20.0 * max(hop_frames - 3, 1))  # white noise of RMS s: E[(third difference)^2] = 20 s^2
             flat = d3 == 0
-            median = np.median(var, axis=(2, 3), keepdims=True)
+            median = _median_of_planes(var)
             # the array's same films show their noise: a film that does not is at fault (a noise-free
             # signal, synthetic or of a board with sub-count noise, is flat at times and proves nothing)
             alive = ((~flat).mean(axis=(2, 3), keepdims=True) >= 0.5) & (median >= self.settings.min_noise_counts ** 2)
@@ -296,6 +296,19 @@ def _nanmedian(a: np.ndarray, axis: int, keepdims: bool = False) -> np.ndarray:
     return out if keepdims else np.squeeze(out, axis=axis)
 
 
+def _median_of_planes(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=(2, 3), keepdims=True)`` of ``(k, films, rows, cols)``: numpy's own steps (one
+    partition at the middle and the last place, the mean of the middle pair, NaN if a NaN sorts last),
+    the same numbers without its generic reduction's Python (a tenth of a live hop's health check)."""
+    k, f = a.shape[:2]
+    flat = a.reshape(k, f, -1)
+    n = flat.shape[-1]
+    part = np.partition(flat, [(n - 1) // 2, n // 2, n - 1], axis=-1)
+    median = (part[..., (n - 1) // 2] + part[..., n // 2]) / 2.0
+    median = np.where(np.isnan(part[..., -1]), np.nan, median)
+    return median.reshape(k, f, 1, 1)
+
+
 def _neighbour_mean(a: np.ndarray) -> np.ndarray:
     """``(k, rows, cols)``: the mean of each taxel's finite neighbours (NaN where it has none)."""
     k, rows, cols = a.shape
@@ -334,6 +347,8 @@ def _ewma(x: np.ndarray, seen: np.ndarray, alpha: float, previous: np.ndarray) -
     alpha = min(alpha, 0.999)
     if k and np.all(seen):  # every hop seen: the plain recursion, one C loop (scipy's lfilter)
         start = ((1.0 - alpha) * np.broadcast_to(previous, out.shape[1:]))[None]
+        if k == 1:  # a live block's one hop: lfilter's one step, alpha x + (1 - alpha) e, without its call
+            return alpha * np.broadcast_to(x, out.shape) + start
         return lfilter([alpha], [1.0, alpha - 1.0], np.broadcast_to(x, out.shape), axis=0, zi=start)[0]
     log_keep = math.log1p(-alpha)
     step = max(1, int(20.0 / -log_keep))
