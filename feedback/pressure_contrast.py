@@ -109,8 +109,9 @@ class ContrastReference:
     def _edge_t(x: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(x[:, -2:].T)  # (2, taxels)
 
-    def normal(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """``(m, p, p)`` normal matrices X^T diag(w) X of weights ``w (m, taxels)`` on design ``x``."""
+    def normal(self, w: np.ndarray, x: np.ndarray, edge_t: np.ndarray | None = None) -> np.ndarray:
+        """``(m, p, p)`` normal matrices X^T diag(w) X of weights ``w (m, taxels)`` on design ``x``
+        (``edge_t``: ``x``'s two per-hop columns as rows, if already taken)."""
         m = w.shape[0]
         rows, cols = self.shape
         f = self.parameters - 2
@@ -118,7 +119,7 @@ class ContrastReference:
         w2 = w.reshape(m, rows, cols)
         sums = (self._u_t @ w2) @ self._v_prod  # (m, nu, nv): the weights' sums under each pair of profiles
         out[:, :f, :f] = sums[:, self._u_pair, self._v_pair]
-        edge = (w[:, None, :] * self._edge_t(x)) @ x  # (m, 2, p): the per-hop columns' rows
+        edge = (w[:, None, :] * (self._edge_t(x) if edge_t is None else edge_t)) @ x  # (m, 2, p): the per-hop columns' rows
         out[:, f:, :] = edge
         out[:, :f, f:] = edge[:, :, :f].transpose(0, 2, 1)
         return out
@@ -211,8 +212,11 @@ def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, c
     resid = np.empty_like(y)
     w = np.empty_like(y)
     # hops of one contact share one design: their normal equations are one matrix product
-    keys = np.packbits(use.reshape(m, -1), axis=1)
-    _, group_of = np.unique(keys, axis=0, return_inverse=True)
+    if m == 1:  # a live block's one hop: one group (np.unique over rows costs more than the hop's fit)
+        group_of = np.zeros(1, np.intp)
+    else:
+        keys = np.packbits(use.reshape(m, -1), axis=1)
+        _, group_of = np.unique(keys, axis=0, return_inverse=True)
     for g in range(int(group_of.max()) + 1):
         members = np.flatnonzero(group_of.ravel() == g)
         resid[members], w[members] = _fit(reference, reference.design(use[members[0]]), y[members],
@@ -236,8 +240,9 @@ def _fit(reference: ContrastReference, x: np.ndarray, y: np.ndarray, inside: np.
     """Biweight reweighted least squares of ``y (m, taxels)`` on one design ``x``: residuals and final weights."""
     w = inside.astype(float)
     ridge = RIDGE * np.eye(x.shape[1])
+    edge_t = reference._edge_t(x)  # the same every iteration
     for iteration in range(ITERATIONS):
-        normal = reference.normal(w, x) + ridge
+        normal = reference.normal(w, x, edge_t) + ridge
         beta = np.linalg.solve(normal, ((w * y) @ x)[:, :, None])[:, :, 0]
         resid = y - beta @ x.T
         scale = np.maximum(1.4826 * _median_where(np.abs(resid), inside), SCALE_FLOOR)
