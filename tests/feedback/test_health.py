@@ -226,3 +226,33 @@ def test_arrays_without_an_inside_are_checked_without_error(shape):
     assert h.fault.shape == (k, rows, cols)
     if rows * cols > 2:  # most films vary: the flat one is dead
         assert h.fault[-1, 0, 0] == TaxelFault.DEAD
+
+
+def test_median_of_planes_is_numpys_median():
+    """The films' median noise: np.median over each hop's plane, bit for bit, NaN and inf included."""
+    from feedback.health import _median_of_planes
+
+    rng = np.random.default_rng(3)
+    for shape in [(1, 2, 16, 8), (40, 2, 16, 8), (3, 1, 5, 7), (2, 2, 1, 1), (4, 2, 2, 3)]:
+        for trial in range(30):
+            a = rng.normal(size=shape) ** 2 * rng.choice([1e-3, 1.0, 1e6])
+            if trial % 3 == 0:
+                a[rng.random(shape) < 0.05] = np.nan
+            if trial % 5 == 0:
+                a[rng.random(shape) < 0.5] = 0.0
+            if trial % 7 == 0:
+                a[rng.random(shape) < 0.05] = np.inf
+            want = np.median(a, axis=(2, 3), keepdims=True)
+            assert np.array_equal(_median_of_planes(a), want, equal_nan=True), (shape, trial)
+
+
+def test_one_hop_smoothing_is_lfilters_step():
+    """One hop, every taxel seen: the same numbers as the lfilter recursion the blocks of many hops take."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(4)
+    for alpha in (1.0 / 80, 0.0125, 0.1, 0.5, 0.999):
+        x = rng.normal(size=(1, 2, 16, 8)) * rng.uniform(0, 1e4, size=(1, 2, 16, 8))
+        previous = rng.normal(size=(2, 16, 8)) * 100
+        want = lfilter([alpha], [1.0, alpha - 1.0], x, axis=0, zi=((1.0 - alpha) * previous)[None])[0]
+        assert np.array_equal(_ewma(x, np.ones(x.shape, bool), alpha, previous), want)
