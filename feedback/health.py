@@ -364,6 +364,8 @@ def _ewma(x: np.ndarray, seen: np.ndarray, alpha: float, previous: np.ndarray) -
 def _runs(condition: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """How many hops in a row ``condition`` has held at each hop (axis 0), carrying ``previous``."""
     k = condition.shape[0]
+    if k == 1:  # a live block's one hop: the same numbers, one numpy call
+        return np.where(condition, previous + 1, 0)
     index = np.arange(1, k + 1, dtype=np.int32).reshape(-1, *([1] * (condition.ndim - 1)))
     last_false = running_max(np.where(condition, np.int32(0), index))
     return index - last_false + np.where(last_false == 0, previous, 0)
@@ -372,6 +374,8 @@ def _runs(condition: np.ndarray, previous: np.ndarray) -> np.ndarray:
 def _latch(on: np.ndarray, off: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """Raised from a hop where ``on`` holds until one where ``off`` holds (and ``on`` does not)."""
     k = on.shape[0]
+    if k == 1:  # a live block's one hop: the same answer, two numpy calls
+        return np.where(on, True, np.where(off, False, previous))
     index = np.arange(1, k + 1, dtype=np.int32).reshape(-1, *([1] * (on.ndim - 1)))
     last_on = running_max(np.where(on, index, np.int32(0)))
     last_off = running_max(np.where(off & ~on, index, np.int32(0)))

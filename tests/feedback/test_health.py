@@ -191,6 +191,13 @@ def test_the_vectorised_recurrences_equal_their_loops():
         s = np.where(on[j], True, np.where(off[j], False, s))
         state.append(s)
     assert np.array_equal(_latch(on, off, np.array([True, False])), state)
+    # a hop at a time (a live block's one hop takes a shorter path): the same answers, of the same types
+    r, s = np.array([3.0, 0.0]), np.array([True, False])
+    for j in range(80):
+        r, s = _runs(cond[j % 50:j % 50 + 1], r)[-1], _latch(on[j:j + 1], off[j:j + 1], s)[-1]
+        assert np.array_equal(s, state[j]) and s.dtype == bool
+        if j < 50:
+            assert np.array_equal(r, run[j]) and r.dtype == np.float64
 
 
 def test_the_fast_median_is_numpys():
