@@ -67,6 +67,9 @@ class ModulusReading:
 def coverage_factor(coverage: float, dof) -> np.ndarray:
     """Student's t quantile for a two-sided interval of ``coverage`` with ``dof`` (array; inf: normal)."""
     table = _t_table(float(coverage))
+    if np.ndim(dof) == 0:  # one number (each reading's call): the same index in Python, not five numpy calls
+        d = float(dof)
+        return table[min(max(math.floor(d), 1), _MAX_DOF) if math.isfinite(d) else _MAX_DOF]
     d = np.asarray(dof, dtype=float)
     index = np.where(np.isfinite(d), np.clip(np.floor(d), 1, _MAX_DOF), _MAX_DOF).astype(np.intp)
     return table[index]

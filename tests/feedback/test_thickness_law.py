@@ -107,3 +107,15 @@ def test_a_bad_law_is_a_clear_error():
     with pytest.raises(ValueError, match="sensing_depth_mm"):
         ThicknessLaw("calibrated", 3.0, -1.0)
     assert replace(ThicknessLaw.paper(3.0), kind="none").factor(7.0) == 1.0
+
+
+def test_coverage_factor_of_one_number_is_the_arrays():
+    """One degrees-of-freedom number (each reading's call) takes a shorter path: the same factor as in an array."""
+    from feedback.reading import _MAX_DOF, coverage_factor
+
+    for coverage in (0.68, 0.95, 0.99):
+        for dof in (0, 0.5, 1, 1.9, 2, 7, 29.99, 30, _MAX_DOF - 1, _MAX_DOF, _MAX_DOF + 5, 1e300, -3,
+                    np.inf, -np.inf, np.nan, np.int64(12), 12):
+            one = coverage_factor(coverage, dof)
+            assert np.shape(one) == ()
+            assert float(one) == float(coverage_factor(coverage, np.array([dof], dtype=float))[0]), (coverage, dof)
