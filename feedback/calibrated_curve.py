@@ -26,6 +26,7 @@ from feedback.model import DEFAULT_ELEMENTS_PER_REGION, solve_sensor
 from feedback.reading import CurveUncertainty
 from feedback.thickness_law import ThicknessLaw
 from feedback.types import Flag
+from feedback.uniform_pattern import UniformPattern
 
 _OK = int(Flag.OK)  # a plain int: numpy compares arrays with an IntEnum member several times slower
 
@@ -98,16 +99,18 @@ class CalibratedCurve:
     ``modulus_range_kpa`` is the measurable range; ``ratio_range`` its image. The
     inverse flags a ratio below ``ratio_range`` as softer than measurable and one
     above it as stiffer than measurable, and never extrapolates. ``uncertainty``,
-    ``equilibration`` and ``thickness_law`` are what the calibration knows of its
-    error, of the device's films, and of how thickness enters (default: none
-    known, no equilibration, the paper's law assumed at 3 mm).
+    ``equilibration``, ``thickness_law`` and ``contrast_pattern`` are what the
+    calibration knows of its error, of the device's films, of how thickness
+    enters and of uniform tissue's pressure pattern on the face (default: none
+    known, no equilibration, the paper's law assumed at 3 mm, no pattern: the
+    pressure contrast fits the jaw's rim each hop).
     """
 
     def __init__(self, area_ratio: float, s_per_kpa: float, flexibility: float,
                  modulus_range_kpa: tuple[float, float],
                  elements_per_region: int = DEFAULT_ELEMENTS_PER_REGION, source: str = "", *,
                  uncertainty: CurveUncertainty | None = None, equilibration: Equilibration | None = None,
-                 thickness_law: ThicknessLaw | None = None):
+                 thickness_law: ThicknessLaw | None = None, contrast_pattern: UniformPattern | None = None):
         if not (math.isfinite(s_per_kpa) and s_per_kpa > 0):
             raise InvalidValueError(f"s_per_kpa must be positive and finite, got {s_per_kpa!r}")
         lo, hi = (float(v) for v in modulus_range_kpa)
@@ -121,6 +124,7 @@ class CalibratedCurve:
         self.source = source
         self.uncertainty = uncertainty or CurveUncertainty()
         self.equilibration = equilibration
+        self.contrast_pattern = contrast_pattern  # uniform tissue's pressure pattern on this device's face
         self.thickness_law = thickness_law or ThicknessLaw.paper(3.0)
         u, fr = _forward_table(self.area_ratio, self.s_per_kpa, self.flexibility,
                                self.elements_per_region)

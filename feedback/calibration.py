@@ -19,6 +19,7 @@ import datetime as _dt
 import math
 from pathlib import Path
 
+import numpy as np
 import tomli_w
 
 from devices.errors import InvalidValueError
@@ -28,6 +29,7 @@ from devices.toml_schema import (
     Integer,
     Number,
     NumberGrid,
+    NumberList,
     Pair,
     Table,
     TableList,
@@ -41,6 +43,7 @@ from feedback.model import MAX_ELEMENTS_PER_REGION, MODEL_VERSION
 from feedback.reading import CurveUncertainty
 from feedback.thickness_law import LAW_KINDS, ThicknessLaw
 from feedback.types import Flag
+from feedback.uniform_pattern import MIN_SHEETS, UniformPattern
 from resources import resource_path
 
 __all__ = ["fit_calibration", "load_calibration", "load_calibration_data", "write_calibration"]
@@ -55,7 +58,8 @@ def default_calibration_path() -> Path:
 
 
 def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = None,
-                         equilibration: Equilibration | None = None) -> dict:
+                         equilibration: Equilibration | None = None,
+                         contrast_pattern: UniformPattern | None = None) -> dict:
     """The calibration file's content as a TOML-ready dict."""
     created = created or _dt.datetime.now(_dt.UTC).replace(microsecond=0)
     d = fit.data
@@ -124,6 +128,15 @@ def calibration_document(fit: CalibrationFit, created: _dt.datetime | None = Non
         if eq.rigid_tau_s is not None:
             doc["equilibration"].update(tau_sd=eq.tau_sd, rigid_tau_s=eq.rigid_tau_s.tolist(),
                                         total_tau_s=eq.total_tau_s.tolist())
+    if contrast_pattern is not None:
+        pat = contrast_pattern
+        doc["contrast"] = {"source": pat.source, "sheets": pat.sheets, "pitch_mm": pat.pitch_mm,
+                           "plane": list(pat.plane), "thickness_mm": pat.thickness_mm.tolist(),
+                           "modulus_kpa": pat.modulus_kpa.tolist(), "weights": pat.weights.tolist(),
+                           "misfit": pat.misfit.tolist(),
+                           "component": [{"log_force": c.tolist()} for c in pat.components]}
+        if pat.hinge_mm is not None:
+            doc["contrast"]["hinge_mm"] = pat.hinge_mm
     return doc
 
 
@@ -136,12 +149,13 @@ def _law_table(law: ThicknessLaw) -> dict:
 
 
 def write_calibration(fit: CalibrationFit, path, created: _dt.datetime | None = None,
-                      equilibration: Equilibration | None = None) -> Path:
+                      equilibration: Equilibration | None = None,
+                      contrast_pattern: UniformPattern | None = None) -> Path:
     """Write a calibration file (TOML) and check that it loads back."""
     from devices.outpath import atomic_output
 
     path = Path(path)
-    text = tomli_w.dumps(calibration_document(fit, created, equilibration))
+    text = tomli_w.dumps(calibration_document(fit, created, equilibration, contrast_pattern))
     with atomic_output(path, overwrite=True) as tmp:  # the old file stays until the new one loads
         tmp.write_text(text, encoding="utf-8")
         load_calibration(tmp)
@@ -213,6 +227,19 @@ CALIBRATION_FILE = FileSchema("calibration file", {
         "rigid_tau_s": NumberGrid(0.0, 1e6, lo_open=True, unit="s", default=None),
         "total_tau_s": NumberGrid(0.0, 1e6, lo_open=True, unit="s", default=None),
     }, default=None),
+    # uniform tissue's pressure pattern on the face (feedback.uniform_pattern), from [[contrast_sheet]] recordings
+    "contrast": Table({
+        "source": Text(),
+        "sheets": Integer(MIN_SHEETS),
+        "pitch_mm": Number(0.0, 1e3, lo_open=True, unit="mm"),
+        "hinge_mm": Number(0.0, 1e6, lo_open=True, unit="mm", default=None),
+        "plane": Pair(-10.0, 10.0),
+        "thickness_mm": NumberList(0.0, 1e3, lo_open=True, unit="mm", min_len=MIN_SHEETS, max_len=1000),
+        "modulus_kpa": NumberList(0.0, 1e6, lo_open=True, unit="kPa", min_len=MIN_SHEETS, max_len=1000),
+        "weights": NumberGrid(-100.0, 100.0),
+        "misfit": NumberGrid(0.0, 1.0, lo_open=True),
+        "component": TableList(Table({"log_force": NumberGrid(-1.0, 1.0)}), min_count=1),
+    }, default=None),
 })
 
 
@@ -248,6 +275,19 @@ def load_calibration(path=None) -> CalibratedCurve:
                                           eq["device_id"], eq["rigid_tau_s"], eq["total_tau_s"], eq["tau_sd"])
         except InvalidValueError as exc:
             doc.malformed("equilibration", str(exc))
+    contrast = doc["contrast"]
+    pattern = None
+    if contrast is not None:
+        try:
+            if contrast["sheets"] != len(contrast["thickness_mm"]):
+                raise InvalidValueError(f"sheets is {contrast['sheets']} but it lists "
+                                        f"{len(contrast['thickness_mm'])} thicknesses")
+            pattern = UniformPattern(np.stack([c["log_force"] for c in contrast["component"]]),
+                                     np.atleast_2d(contrast["weights"]), contrast["thickness_mm"],
+                                     contrast["modulus_kpa"], contrast["misfit"], contrast["pitch_mm"],
+                                     contrast["hinge_mm"], contrast["source"], tuple(contrast["plane"]))
+        except (InvalidValueError, ValueError) as exc:
+            doc.malformed("contrast", str(exc))
     scatter = fit["ratio_scatter"]
     if scatter is None:  # an older file: its RMS over all samples, corrected to the fit's degrees of freedom
         n = len(doc["residual"])
@@ -262,7 +302,7 @@ def load_calibration(path=None) -> CalibratedCurve:
                             flexibility=curve["flexibility"], modulus_range_kpa=rng["modulus_kpa"],
                             elements_per_region=curve["elements_per_region"], source=doc["data_source"],
                             uncertainty=uncertainty, equilibration=equilibration,
-                            thickness_law=_load_law(doc, curve["tissue_thickness_mm"]))
+                            thickness_law=_load_law(doc, curve["tissue_thickness_mm"]), contrast_pattern=pattern)
     # The recorded ratio range must be what this model gives for these parameters.
     got = built.ratio_range
     r_lo, r_hi = rng["ratio"]

@@ -62,6 +62,8 @@ class CalibrationData:
     elements_per_region: int
     samples: tuple[CalibrationSample, ...]
     equilibration_recording: Path | None = None  # a uniform-load recording: per-taxel film gains
+    # recordings of uniform sheets under the jaw: uniform tissue's pressure pattern (feedback.uniform_pattern)
+    contrast_recordings: tuple[Path, ...] = ()
 
     def sample_thickness_mm(self, sample: CalibrationSample) -> float:
         return self.tissue_thickness_mm if sample.thickness_mm is None else sample.thickness_mm
@@ -95,6 +97,7 @@ DATA_FILE = FileSchema("calibration data file", {
         "provenance": Text(),
     }), min_count=2),
     "equilibration": Table({"recording": Text(), "provenance": Text()}, default=None),
+    "contrast_sheet": TableList(Table({"recording": Text(), "provenance": Text()}), default=()),
 })
 
 
@@ -131,4 +134,5 @@ def load_calibration_data(path) -> CalibrationData:
         elements_per_region=fit["elements_per_region"],
         samples=tuple(samples),
         equilibration_recording=(path.parent / eq["recording"]) if eq else None,
+        contrast_recordings=tuple(path.parent / t["recording"] for t in doc["contrast_sheet"]),
     )

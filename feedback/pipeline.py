@@ -55,7 +55,7 @@ from feedback.health import HealthMonitor
 from feedback.map_readings import HopReadings, ReadingStage
 from feedback.model import ToothTable
 from feedback.pipeline_settings import ClassesLike, CurveLike, PipelineSettings
-from feedback.pressure_contrast import ContrastReference, pressure_contrast
+from feedback.pressure_contrast import ContrastReference, contrast_reference_for, pressure_contrast
 from feedback.stream_clock import StreamClock
 from feedback.thickness import ThicknessTracker
 from feedback.types import NO_CLASS, Flag, TactileMap, Tone
@@ -118,7 +118,7 @@ class Pipeline:
             self.alerts.set_context(self._alert_context(device))
             self.health = HealthMonitor(device.rows, device.cols, device.info.films,
                                         self.hop_frames / device.sample_rate_hz, self.settings.health)
-            self._contrast_reference = ContrastReference(device.rows, device.cols)
+            self._contrast_reference = contrast_reference_for(device, self.curve.contrast_pattern)
         else:
             self._window.reset()
         shape = (self.device.rows, self.device.cols)
@@ -135,6 +135,11 @@ class Pipeline:
         self.alerts.reset()
         self.cue_decider.reset()
         self.latest = None
+
+    @property
+    def contrast_reference(self) -> ContrastReference:
+        """The pressure contrast's reference: the calibration's uniform pattern, or the rim fitted each hop."""
+        return self._contrast_reference
 
     def _alert_context(self, device: DeviceConfig) -> AlertContext:
         hardest = int(self.classes.hardest)
@@ -326,7 +331,9 @@ class Pipeline:
         amplitude = np.where(np.isfinite(hops.amplitude_n), hops.amplitude_n, np.nan)
         invalid = hops.invalid.copy()
         surface = np.where(flag == _STIFFER, np.inf, modulus)  # what the ratio reads (held readings too)
-        pc = pressure_contrast(self._contrast_reference, total_n, contact, self._force_noise_n, surface)
+        measured_mm = np.array([t.mm if t is not None and t.measured else np.nan for t in thickness]) \
+            if thickness is not None and len(thickness) == k else None
+        pc = pressure_contrast(self._contrast_reference, total_n, contact, self._force_noise_n, surface, measured_mm)
         contrast, contrast_se = pc.contrast, pc.contrast_se
         fault, fault_films, offsets = health.fault, health.films, health.offset_counts
         if faulty.any():  # a masked taxel is in no contrast either

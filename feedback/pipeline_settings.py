@@ -14,6 +14,7 @@ from feedback.equilibration import Equilibration
 from feedback.health import HealthSettings
 from feedback.reading import CurveUncertainty
 from feedback.thickness_law import ThicknessLaw
+from feedback.uniform_pattern import UniformPattern
 
 
 class ModulusEstimateLike(Protocol):
@@ -25,7 +26,8 @@ class ModulusEstimateLike(Protocol):
 
 class CurveLike(Protocol):
     """What the pipeline needs of ``feedback.calibrated_curve.CalibratedCurve``: the table, and what
-    the calibration knows of its error, the device's films and the thickness (built with it)."""
+    the calibration knows of its error, the device's films, the thickness and the face's uniform pattern
+    (built with it)."""
 
     flexibility: float  # the sensor model's, for the tooth protrusion (0: a rigid indenter)
     modulus_range_kpa: tuple[float, float]  # what it measures: out-of-range readings count at its edges
@@ -33,6 +35,7 @@ class CurveLike(Protocol):
     uncertainty: CurveUncertainty
     equilibration: Equilibration | None
     thickness_law: ThicknessLaw
+    contrast_pattern: UniformPattern | None  # uniform tissue's pressure pattern on the face (or None)
 
     def force_ratio(self, modulus_kpa): ...
 

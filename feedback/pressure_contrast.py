@@ -37,12 +37,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from devices.errors import InvalidValueError
+from feedback.uniform_pattern import UniformPattern
+
 MIN_FIT_TAXELS = 16  # fewer taxels in contact: no reference (NaN contrast)
 BIWEIGHT_C = 4.685  # Tukey's constant: 95 % efficiency on Gaussian residuals
 ITERATIONS = 8
 LOOSE_ITERATIONS = 3  # the first reweightings at the residuals' own scale (a robust start) ...
-MODEL_SCALE = 0.03  # ... then at most this: the reference's misfit on uniform tissue (docs/pipeline.md)
+FITTED_RIM_MISFIT = 0.03  # ... then at most the reference's misfit on uniform tissue (log): the fitted rim's
 SCALE_FLOOR = 1e-4  # the residual scale never below this (a perfect fit)
+PATTERN_SCALE_FLOOR = 0.01  # on a pattern, the biweight's scale is capped no lower than this
 RIM_DEPTH = 3  # rows (columns) from the jaw's end (side) with a rim factor of their own
 STIFF_SURFACE_CONTRAST = 1.6  # a taxel read this much stiffer than the contact's lower quartile: not uniform
 DESIGNS_KEPT = 8  # contacts whose design is kept (a held grasp has one, a sliding jaw a few)
@@ -61,10 +65,29 @@ class PressureContrast:
 
 
 class ContrastReference:
-    """The fixed part of the reference's design for a ``rows x cols`` face (the per-hop tissue edge added)."""
+    """The fixed part of the reference's design for a ``rows x cols`` face (the per-hop tissue edge added).
 
-    def __init__(self, rows: int, cols: int) -> None:
+    With a ``pattern`` (``feedback.uniform_pattern``: uniform tissue's shape measured at calibration on
+    this device, by thickness and modulus) a hop whose whole face is on tissue, whose thickness is
+    measured and whose surface the ratio reads is fitted by a level and a plane on top of the pattern
+    looked up there; every other hop (and every hop without a pattern) by a level, a plane and a factor
+    per rim row and column (``partial``, the rim fitted each hop). ``model_sd`` is the reference's own
+    misfit on uniform tissue (log; per taxel on a pattern): it floors the contrast's standard error.
+    """
+
+    def __init__(self, rows: int, cols: int, pattern: UniformPattern | None = None) -> None:
         self.shape = (rows, cols)
+        if pattern is not None and pattern.shape != (rows, cols):
+            raise InvalidValueError(f"a {pattern.shape[0]}x{pattern.shape[1]} uniform pattern cannot be the "
+                                    f"reference of a {rows}x{cols} face")
+        self.pattern = pattern
+        self.note = ""  # what the reference is and why (``contrast_reference_for``)
+        self.model_sd = FITTED_RIM_MISFIT if pattern is None else pattern.misfit
+        # the biweight's scale after its robust start: the misfit, never below PATTERN_SCALE_FLOOR
+        self.scale_cap = FITTED_RIM_MISFIT if pattern is None else max(float(np.median(pattern.misfit)),
+                                                                       PATTERN_SCALE_FLOOR)
+        # hops the pattern does not describe (the tissue's edge in the jaw, no thickness or modulus read)
+        self.partial = None if pattern is None else ContrastReference(rows, cols)
         i, j = np.arange(rows, dtype=float), np.arange(cols, dtype=float)
         # each fixed column is a row profile times a column profile: u (rows,) outer v (cols,)
         along = (i - (rows - 1) / 2.0) / max((rows - 1) / 2.0, 1.0)
@@ -72,17 +95,23 @@ class ContrastReference:
         from_end, from_side = np.minimum(i, rows - 1 - i), np.minimum(j, cols - 1 - j)
         ones_r, ones_c = np.ones(rows), np.ones(cols)
         columns = [(ones_r, ones_c), (along, ones_c), (ones_r, across)]
-        # the rim: a factor per row from either end and column from either side, at most a quarter of a
-        # side, so that at least half of it is middle and a lump there cannot be taken for the rim's
-        # profile (an 8-taxel side keeps two, a 16-taxel three)
-        columns += [((from_end == d).astype(float), ones_c) for d in range(min(RIM_DEPTH, rows // 4))]
-        columns += [(ones_r, (from_side == d).astype(float)) for d in range(min(RIM_DEPTH, cols // 4))]
-        if rows > 2 and cols > 2:
-            columns.append(((from_end == 0).astype(float), (from_side == 0).astype(float)))  # the corners
-        self.parameters = len(columns) + 2
-        self._fixed = np.stack([np.outer(u, v).ravel() for u, v in columns], axis=-1)
-        # the normal equations' fixed block from the weights' row x column sums: every product of two fixed
-        # columns is (u_a u_b) outer (v_a v_b), and few of those profiles differ
+        if pattern is None:
+            # the rim: a factor per row from either end and column from either side, at most a quarter of a
+            # side, so that at least half of it is middle and a lump there cannot be taken for the rim's
+            # profile (an 8-taxel side keeps two, a 16-taxel three)
+            columns += [((from_end == d).astype(float), ones_c) for d in range(min(RIM_DEPTH, rows // 4))]
+            columns += [(ones_r, (from_side == d).astype(float)) for d in range(min(RIM_DEPTH, cols // 4))]
+            if rows > 2 and cols > 2:
+                columns.append(((from_end == 0).astype(float), (from_side == 0).astype(float)))  # the corners
+            shapes = np.zeros((rows * cols, 0))
+        else:
+            shapes = np.zeros((rows * cols, 0))  # the pattern is looked up, not fitted
+        self._separable = len(columns)
+        self.parameters = len(columns) + shapes.shape[1] + 2
+        self._fixed = np.concatenate([np.stack([np.outer(u, v).ravel() for u, v in columns], axis=-1), shapes],
+                                     axis=-1)
+        # the normal equations' separable block from the weights' row x column sums: every product of two
+        # separable columns is (u_a u_b) outer (v_a v_b), and few of those profiles differ
         u_prod, self._u_pair = _distinct_products([u for u, _ in columns])
         v_prod, self._v_pair = _distinct_products([v for _, v in columns])
         self._u_t, self._v_prod = np.ascontiguousarray(u_prod.T), v_prod  # (nu, rows), (cols, nv)
@@ -105,23 +134,36 @@ class ContrastReference:
             self._cache[key] = got
         return got
 
-    @staticmethod
-    def _edge_t(x: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(x[:, -2:].T)  # (2, taxels)
-
     def normal(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``(m, p, p)`` normal matrices X^T diag(w) X of weights ``w (m, taxels)`` on design ``x``."""
         m = w.shape[0]
         rows, cols = self.shape
-        f = self.parameters - 2
+        f = self._separable
         out = np.empty((m, self.parameters, self.parameters))
         w2 = w.reshape(m, rows, cols)
         sums = (self._u_t @ w2) @ self._v_prod  # (m, nu, nv): the weights' sums under each pair of profiles
         out[:, :f, :f] = sums[:, self._u_pair, self._v_pair]
-        edge = (w[:, None, :] * self._edge_t(x)) @ x  # (m, 2, p): the per-hop columns' rows
-        out[:, f:, :] = edge
-        out[:, :f, f:] = edge[:, :, :f].transpose(0, 2, 1)
+        dense = (w[:, None, :] * np.ascontiguousarray(x[:, f:].T)) @ x  # (m, p - f, p): the other columns' rows
+        out[:, f:, :] = dense
+        out[:, :f, f:] = dense[:, :, :f].transpose(0, 2, 1)
         return out
+
+
+def contrast_reference_for(device, pattern: UniformPattern | None) -> ContrastReference:
+    """The reference of a ``feedback.device_config.DeviceConfig``'s face: with the calibration's uniform
+    ``pattern`` if it was measured on a face of this geometry (shape, pitch, hinge), else the fitted rim's;
+    the reference's ``note`` says which and why."""
+    why = None if pattern is None else pattern.mismatch(device.rows, device.cols, device.info.pitch_mm,
+                                                        device.hinge_mm)
+    if pattern is not None and why is None:
+        ref = ContrastReference(device.rows, device.cols, pattern)
+        ref.note = (f"uniform pattern of {pattern.sheets} sheets (misfit {100 * np.median(pattern.misfit):.2f} % "
+                    f"median, {100 * np.max(pattern.misfit):.2f} % most), looked up at the measured thickness "
+                    "and the ratio's modulus")
+        return ref
+    ref = ContrastReference(device.rows, device.cols)
+    ref.note = "rim fitted each hop (" + ("the calibration has no uniform pattern" if pattern is None else why) + ")"
+    return ref
 
 
 def _distinct_products(profiles: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -180,14 +222,17 @@ def stiff_surface(modulus_kpa: np.ndarray, usable: np.ndarray, contrast: float =
 
 
 def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, contact: np.ndarray,
-                      noise_n: np.ndarray | float, modulus_kpa: np.ndarray | None = None) -> PressureContrast:
+                      noise_n: np.ndarray | float, modulus_kpa: np.ndarray | None = None,
+                      thickness_mm: np.ndarray | None = None) -> PressureContrast:
     """The contrast of k hops' quasi-static total forces ``(k, rows, cols)`` where in ``contact``.
 
     ``noise_n``: the standard deviation of a taxel's hop force from the films' noise (N; a number or
     ``(rows, cols)``). ``modulus_kpa``: what the force ratio reads at the surface (NaN unread, +inf
     stiffer than measurable), if known: taxels whose surface reads stiff are left out of the reference
     (they are not uniform tissue by the ratio's own reading), so a large stiff surface inclusion cannot
-    become the reference of the tissue around it.
+    become the reference of the tissue around it; the others' median is the modulus the reference's
+    pattern is looked up at. ``thickness_mm`` ``(k,)``: the tissue's measured thickness (NaN: not
+    measured), the thickness it is looked up at.
     """
     force = np.asarray(total_force_n, dtype=float)
     k = force.shape[0]
@@ -195,7 +240,9 @@ def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, c
         usable = np.asarray(contact, bool) & np.isfinite(force) & (force > 0)
     fit_out = None if modulus_kpa is None else stiff_surface(np.asarray(modulus_kpa, dtype=float), usable)
     n_used = usable.reshape(k, -1).sum(axis=1)
-    fit = n_used >= max(MIN_FIT_TAXELS, 2 * reference.parameters)
+    most = reference.parameters if reference.partial is None else max(reference.parameters,
+                                                                      reference.partial.parameters)
+    fit = n_used >= max(MIN_FIT_TAXELS, 2 * most)
     nan = np.full(force.shape, np.nan)
     if not fit.any():
         return PressureContrast(nan, nan.copy(), np.full(k, np.nan))
@@ -208,15 +255,25 @@ def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, c
         inside = inside & ~fit_out[hops].reshape(m, -1)
         short = inside.sum(axis=1) < reference.parameters + 2  # the stiff surface is nearly all of it: keep all
         inside[short] = use.reshape(m, -1)[short]
+    model_sd = np.full((m, force[0].size), float(np.max(reference.partial.model_sd if reference.partial
+                                                         else reference.model_sd)))
+    on_pattern = _on_pattern(reference, use, inside, modulus_kpa, thickness_mm, hops)
+    if on_pattern is not None:
+        looked_up, where = on_pattern
+        y[where] -= looked_up.reshape(len(where), -1)
+        model_sd[where] = reference.model_sd.ravel()
     resid = np.empty_like(y)
     w = np.empty_like(y)
-    # hops of one contact share one design: their normal equations are one matrix product
-    keys = np.packbits(use.reshape(m, -1), axis=1)
+    # hops of one contact (and reference) share one design: their normal equations are one matrix product
+    patterned = np.zeros(m, dtype=bool)
+    if on_pattern is not None:
+        patterned[on_pattern[1]] = True
+    keys = np.concatenate([np.packbits(use.reshape(m, -1), axis=1), patterned[:, None].astype(np.uint8)], axis=1)
     _, group_of = np.unique(keys, axis=0, return_inverse=True)
     for g in range(int(group_of.max()) + 1):
         members = np.flatnonzero(group_of.ravel() == g)
-        resid[members], w[members] = _fit(reference, reference.design(use[members[0]]), y[members],
-                                          inside[members])
+        ref = reference if reference.partial is None or patterned[members[0]] else reference.partial
+        resid[members], w[members] = _fit(ref, ref.design(use[members[0]]), y[members], inside[members])
     # the inliers' scatter about the reference (biweight-weighted), the model-form term
     inlier_sd = np.sqrt((w * resid * resid).sum(axis=1) / np.maximum(w.sum(axis=1), 1.0))
     inlier_sd = np.maximum(inlier_sd, SCALE_FLOOR)
@@ -225,26 +282,60 @@ def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, c
     with np.errstate(invalid="ignore", divide="ignore"):
         noise_rel = np.asarray(noise_n, dtype=float) / np.where(use, force[hops], np.nan)
     se = nan.copy()
-    se[hops] = np.sqrt(noise_rel * noise_rel + (inlier_sd * inlier_sd)[:, None, None])
+    model = np.maximum(inlier_sd[:, None], model_sd).reshape(use.shape)  # never below the reference's misfit
+    se[hops] = np.sqrt(noise_rel * noise_rel + model * model)
     scales = np.full(k, np.nan)
     scales[hops] = inlier_sd
     return PressureContrast(contrast, se, scales)
 
 
+def _on_pattern(reference: ContrastReference, use, inside, modulus_kpa, thickness_mm, hops):
+    """For the hops the reference's pattern describes (the whole face on tissue, the thickness measured,
+    the surface read): the pattern looked up at their thickness and modulus ``(n, rows, cols)`` and their
+    indices among the fitted hops; None if there are none."""
+    if reference.pattern is None or modulus_kpa is None or thickness_mm is None:
+        return None
+    m = len(hops)
+    t = np.asarray(thickness_mm, dtype=float)[hops]
+    read = np.where(inside.reshape(use.shape), np.asarray(modulus_kpa, dtype=float)[hops], np.nan)
+    read = np.where(np.isfinite(read) & (read > 0), read, np.nan).reshape(m, -1)
+    counts = np.isfinite(read).sum(axis=1)
+    e = np.full(m, np.nan)
+    if (counts > 0).any():
+        e[counts > 0] = np.nanmedian(read[counts > 0], axis=1)
+    where = np.flatnonzero(use.reshape(m, -1).all(axis=1) & np.isfinite(t) & (t > 0) & np.isfinite(e)
+                           & (counts >= MIN_FIT_TAXELS))
+    if not len(where):
+        return None
+    return reference.pattern.shape_at(t[where], e[where]), where
+
+
 def _fit(reference: ContrastReference, x: np.ndarray, y: np.ndarray, inside: np.ndarray
          ) -> tuple[np.ndarray, np.ndarray]:
-    """Biweight reweighted least squares of ``y (m, taxels)`` on one design ``x``: residuals and final weights."""
+    """Biweight reweighted least squares of ``y (m, taxels)`` on one design ``x``: residuals and final weights.
+
+    On a pattern, the plane carries its own curvature: a thickness gradient g changes the squeeze's
+    strain as 1/(1 + g x / T), whose log is the plane's u plus u^2 / 2, u the plane beyond the sheets'
+    own (the pattern holds the jaw's wedge, measured on it, so what is left of the plane is the tissue's)."""
     w = inside.astype(float)
     ridge = RIDGE * np.eye(x.shape[1])
+    bent = reference.pattern is not None
+    offset = np.zeros_like(y)
     for iteration in range(ITERATIONS):
         normal = reference.normal(w, x) + ridge
-        beta = np.linalg.solve(normal, ((w * y) @ x)[:, :, None])[:, :, 0]
-        resid = y - beta @ x.T
+        beta = np.linalg.solve(normal, ((w * (y - offset)) @ x)[:, :, None])[:, :, 0]
+        resid = y - offset - beta @ x.T
         scale = np.maximum(1.4826 * _median_where(np.abs(resid), inside), SCALE_FLOOR)
         if iteration >= LOOSE_ITERATIONS:  # then no looser than uniform tissue's own misfit
-            scale = np.minimum(scale, MODEL_SCALE)
+            scale = np.minimum(scale, reference.scale_cap)
         u = resid / (BIWEIGHT_C * scale[:, None])
         w = np.where(inside & (np.abs(u) < 1.0), (1.0 - u * u) ** 2, 0.0)
+        if bent:
+            wedge = reference.pattern.plane
+            plane = (beta[:, 1:2] - wedge[0]) * x[None, :, 1] + (beta[:, 2:3] - wedge[1]) * x[None, :, 2]
+            offset = 0.5 * plane * plane
+    if bent:
+        resid = y - offset - beta @ x.T
     return resid, w
 
 

@@ -5,7 +5,9 @@ uniform-load sheet for equilibration, records each with ``palpate simulate``
 (hold, 10 Hz vibration) on the simulated device (its films differ by a few
 percent, as a real array's do), writes the calibration data file that lists the
 recordings, and runs ``palpate calibrate`` on it: the equilibration (each film's
-gain and time constant, for this device instance) first, then the samples. The recordings stay in the
+gain and time constant, for this device instance) first, then the samples, then
+uniform tissue's pressure pattern on the face from the samples' sheets and
+thicker ones (the pressure contrast's reference). The recordings stay in the
 work directory (``--work``, default a temporary one); the data file is copied to
 ``resources/calibration/sim-16x8-data.toml`` and the calibration written to
 ``resources/calibration/default.toml`` (``--out``).
@@ -29,6 +31,10 @@ ROOT = Path(__file__).resolve().parent.parent
 MODULI_KPA = (1.5, 3.0, 8.0, 20.0, 50.0, 120.0, 300.0)
 THICKNESSES_MM = (1.5, 3.0, 6.0)
 EQUILIBRATION = (30.0, 3.0)  # the uniform-load sheet: kPa, mm
+# Uniform tissue's pressure pattern on the face (feedback/uniform_pattern.py): the samples' sheets and
+# thicker ones, so that the pattern spans the thicknesses a buried lump is sought in.
+CONTRAST_MODULI_KPA = (3.0, 30.0, 150.0)
+CONTRAST_THICKNESSES_MM = (10.0, 14.0, 20.0)
 # A uniform load means a sheet no larger than the face: tissue beyond the jaw holds the squeezed
 # sheet back from bulging and loads the rim taxels more (docs/simulator.md), which an
 # equilibration would take for film gain. A lab uses a pressure bladder; the simulation a sheet
@@ -81,6 +87,15 @@ def main(argv=None) -> int:
     phantom(work / f"{eq_name}.toml", eq_name, *EQUILIBRATION, size_mm=FACE_MM)
     simulate(palpate, work / f"{eq_name}.toml", work / f"{eq_name}.mcap", seed, EQUILIBRATION_S,
              position_mm=(FACE_MM[0] / 2, FACE_MM[1] / 2))
+    contrast = [name for name, _e, _t in samples]
+    seed += 1
+    for t in CONTRAST_THICKNESSES_MM:
+        for e in CONTRAST_MODULI_KPA:
+            name = f"sheet-{e:g}kpa-{t:g}mm"
+            phantom(work / f"{name}.toml", name, e, t)
+            simulate(palpate, work / f"{name}.toml", work / f"{name}.mcap", seed)
+            seed += 1
+            contrast.append(name)
     lines = [
         'format = "palpate-calibration-data-1"',
         "",
@@ -107,6 +122,9 @@ def main(argv=None) -> int:
         lines += ["", "[[sample]]", f'id = "{name}"', f"modulus_lo_kpa = {e * 0.99!r}",
                   f"modulus_hi_kpa = {e * 1.01!r}", f"thickness_mm = {t!r}", f'recording = "{name}.mcap"',
                   f'provenance = "simulated sheet of {e:g} kPa +- 1 %, {t:g} mm"']
+    for name in contrast:
+        lines += ["", "[[contrast_sheet]]", f'recording = "{name}.mcap"',
+                  f'provenance = "uniform sheet under the whole jaw ({name})"']
     data = work / "sim-16x8-data.toml"
     data.write_text("\n".join(lines) + "\n", encoding="utf-8")
     subprocess.run([palpate, "calibrate", str(data), "--out", args.out], check=True)

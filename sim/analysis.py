@@ -316,6 +316,37 @@ def measure_force_ratio(path, equilibration=None) -> tuple[float, float, int]:
     return float(np.median(per_taxel)), float(np.std(per_taxel)), int(np.isfinite(ratio).any(axis=(1, 2)).sum())
 
 
+def measure_uniform_forces(path, equilibration=None):
+    """A uniform sheet's recording: each taxel's share of the grasp ``(rows, cols)`` (the median over the
+    hops with every taxel in contact and the grasp at least half its peak), the sheet's thickness and
+    modulus as the pipeline read them there (medians: the jaw gap's thickness, the force ratio's
+    modulus), the hops it took, and the device file it was read with; what ``feedback.uniform_pattern``
+    is made of. Raises if no hop had the whole face on the sheet, or the thickness or modulus was not
+    read."""
+    with open_recording(path) as rec:
+        device = PipelineFiles.of_log(rec).device_config
+    maps = _windows(path, equilibration)
+    share, thickness, modulus = [], [], []
+    peak = max((m.grasp_force_n for m in maps if np.isfinite(m.grasp_force_n)), default=0.0)
+    for m in maps:
+        force = np.asarray(m.total_force_n, float)
+        if (np.asarray(m.contact).all() and np.isfinite(force).all() and (force > 0).all()
+                and m.grasp_force_n >= 0.5 * peak > 0):
+            share.append(force / force.sum())
+            if m.thickness is not None and m.thickness.measured:
+                thickness.append(m.thickness.mm)
+            read = np.asarray(m.modulus_kpa, float)
+            modulus.extend(read[np.isfinite(read) & (read > 0)].tolist())
+    if not share:
+        raise InvalidValueError(f"{path}: no hop had every taxel on the sheet: not a uniform sheet under the "
+                                "whole jaw")
+    if not thickness or not modulus:
+        what = "thickness (no jaw gap)" if not thickness else "modulus (no force-ratio reading)"
+        raise InvalidValueError(f"{path}: the sheet's {what} was not read: a uniform pattern is looked up by both")
+    return (np.median(np.stack(share), axis=0), float(np.median(thickness)), float(np.median(modulus)),
+            len(share), device)
+
+
 EQUILIBRATION_STRETCH_S = 0.5  # the means a film's decay is fitted on: whole periods of a 2, 4, 10 ... Hz vibration
 
 

@@ -29,6 +29,7 @@ from feedback.alerts import AlertContext, AlertMonitor, AlertSettings, HopInputs
 from feedback.pipeline_settings import PipelineSettings
 from feedback.pressure_contrast import ContrastReference, pressure_contrast
 from feedback.types import Flag
+from feedback.uniform_pattern import UniformPattern
 from sim.contact import FaceGeometry, jaw_contact
 from sim.phantoms import parse_phantom
 
@@ -37,6 +38,9 @@ HOPS = 40  # hops of a held grasp the alert is run on
 DEFAULT_MODULI_KPA = (5.0, 35.0, 150.0)
 DEFAULT_DEPTHS_MM = tuple(float(d) for d in range(1, 11))
 DEFAULT_RADII_MM = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0)
+# the uniform sheets a calibration records for the pressure contrast's pattern (thickness mm, modulus kPa):
+# scripts/make_sim_calibration.py records these thicknesses and moduli among others
+UNIFORM_SHEETS = tuple((t, e) for t in (1.5, 3.0, 6.0, 10.0, 14.0, 20.0) for e in (3.0, 30.0, 150.0))
 
 
 @dataclass(frozen=True)
@@ -86,19 +90,35 @@ def ratio_curves(face: FaceGeometry, thickness_mm: float, moduli_kpa=DEFAULT_MOD
              "force_ratio": np.asarray(by_t).T.tolist()})
 
 
-def lump_found(rows: int, cols: int, pitch_mm: float, loads_n: np.ndarray, noise_n, background_kpa: float,
-               rng: np.random.Generator, hop_s: float = 0.025) -> tuple[float, bool, tuple[float, float] | None]:
-    """Run the pressure contrast and the buried-lump alert on ``HOPS`` held hops of ``loads_n`` plus noise.
+def uniform_pattern_of(face: FaceGeometry, grasp_n: float = 6.0) -> UniformPattern:
+    """What a calibration on uniform sheets (``UNIFORM_SHEETS``: thickness mm, modulus kPa; 60 x 30 mm or
+    the face and 11 mm around it, the jaw at their middle) would measure of this face's pattern, through the
+    simulator (no film noise)."""
+    size = [max(60.0, face.rows * face.pitch_mm + 22.0), max(30.0, face.cols * face.pitch_mm + 22.0)]
+    forces = []
+    for t, e in UNIFORM_SHEETS:
+        sheet = parse_phantom({"name": "uniform", "thickness_mm": t, "size_mm": size, "modulus_kpa": e})
+        forces.append(jaw_contact(sheet, face, (size[0] / 2, size[1] / 2)).solve().unit_loads()[..., 1] * grasp_n)
+    return UniformPattern.from_forces(forces, [t for t, _ in UNIFORM_SHEETS], [e for _, e in UNIFORM_SHEETS],
+                                      face.pitch_mm, face.hinge_mm,
+                                      source=f"simulated: {len(forces)} uniform sheets (sim.design)")
 
-    Returns the peak contrast, whether the alert raised, and its centre (mm along, across from the
-    first taxel's centre) or None. The surface reads the background everywhere (a 1 mm face's ratio
+
+def lump_found(reference: ContrastReference, pitch_mm: float, loads_n: np.ndarray, noise_n, background_kpa: float,
+               thickness_mm: float, rng: np.random.Generator, hop_s: float = 0.025, with_z: bool = False):
+    """Run the pressure contrast (on ``reference``) and the buried-lump alert on ``HOPS`` held hops of
+    ``loads_n`` plus noise.
+
+    Returns the peak contrast (with ``with_z`` then its significance, the largest log contrast over its
+    standard error, of the last hop), whether the alert raised, and its centre (mm along, across from
+    the first taxel's centre) or None. The surface reads the background everywhere (a 1 mm face's ratio
     does not see a buried lump).
     """
     noise = np.broadcast_to(np.asarray(noise_n, float), loads_n.shape)
     force = loads_n[None] + rng.standard_normal((HOPS, *loads_n.shape)) * noise
     contact = np.broadcast_to(loads_n > 0.02 * loads_n.max(), force.shape)
-    pc = pressure_contrast(ContrastReference(rows, cols), force, contact, noise)
     modulus = np.where(contact, background_kpa, np.nan)
+    pc = pressure_contrast(reference, force, contact, noise, modulus, np.full(HOPS, thickness_mm))
     flag = np.where(contact, int(Flag.OK), int(Flag.NO_READING)).astype(np.int8)
     t = hop_s * np.arange(1, HOPS + 1)
     monitor = AlertMonitor(AlertSettings(), AlertContext(hop_s=hop_s, pitch_mm=pitch_mm,
@@ -106,11 +126,15 @@ def lump_found(rows: int, cols: int, pitch_mm: float, loads_n: np.ndarray, noise
     updates = monitor.update(HopInputs(t, t, force.sum(axis=(1, 2)), force, contact, modulus, modulus * 0.97, flag,
                                        np.zeros(force.shape, np.int8), pc.contrast, pc.contrast_se))
     raised = [e for u in updates for e in u.edges if e.kind == "buried_lump" and e.active]
-    peak = float(np.nanmax(pc.contrast[-1])) if np.isfinite(pc.contrast[-1]).any() else float("nan")
-    if not raised:
-        return peak, False, None
-    m = re.search(r"\(([\d.]+) mm along, ([\d.]+) mm across", raised[0].message)
-    return peak, True, (float(m.group(1)), float(m.group(2)))
+    last = pc.contrast[-1]
+    peak = float(np.nanmax(last)) if np.isfinite(last).any() else float("nan")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = float(np.nanmax(np.log(last) / pc.contrast_se[-1])) if np.isfinite(last).any() else float("nan")
+    centre = None
+    if raised:
+        m = re.search(r"\(([\d.]+) mm along, ([\d.]+) mm across", raised[0].message)
+        centre = (float(m.group(1)), float(m.group(2)))
+    return (peak, z, bool(raised), centre) if with_z else (peak, bool(raised), centre)
 
 
 def _loads(face: FaceGeometry, background_kpa, thickness_mm, inclusion_kpa, radius_mm, depth_mm, height_mm,
@@ -139,6 +163,8 @@ def design_report(device, *, background_kpa: float = 6.0, inclusion_kpa: float =
     by_e, by_t = ratio_curves(face, min(3.0, thickness_mm))
     ratio_depth = ratio_sensing_depth_mm(face)
     rng = np.random.default_rng(0)
+    pattern = uniform_pattern_of(face, grasp_n)
+    reference = ContrastReference(face.rows, face.cols, pattern)
     min_area_mm2 = AlertSettings().of("stiff_spot").min_area_mm2
     ratio_radius = max(math.sqrt(min_area_mm2 / math.pi), face.pitch_mm)
     depths = [d for d in depths_mm if d + height_mm <= thickness_mm]
@@ -149,8 +175,8 @@ def design_report(device, *, background_kpa: float = 6.0, inclusion_kpa: float =
         found_at, peak_row = None, []
         for r in sorted(radii_mm):
             loads = _loads(face, background_kpa, thickness_mm, inclusion_kpa, r, depth, height_mm, grasp_n)
-            peak, hit, _centre = lump_found(face.rows, face.cols, face.pitch_mm, loads, noise_n, background_kpa, rng,
-                                            hop_frames / device.sample_rate_hz)
+            peak, hit, _centre = lump_found(reference, face.pitch_mm, loads, noise_n, background_kpa, thickness_mm,
+                                            rng, hop_frames / device.sample_rate_hz)
             peak_row.append(peak)
             if hit:
                 found_at = r
@@ -164,7 +190,11 @@ def design_report(device, *, background_kpa: float = 6.0, inclusion_kpa: float =
     detection = {"background_kpa": background_kpa, "inclusion_kpa": inclusion_kpa, "thickness_mm": thickness_mm,
                  "height_mm": height_mm, "grasp_n": grasp_n, "depths_mm": depths, "radii_tried_mm": sorted(radii_mm),
                  "smallest_radius_mm": {"force_ratio": smallest_ratio, "pressure_contrast": smallest_pressure},
-                 "peak_contrast_per_radius_tried": peaks}
+                 "peak_contrast_per_radius_tried": peaks,
+                 "reference": {"uniform_sheets": pattern.sheets, "shapes": len(pattern.components),
+                               "misfit_median": float(np.median(pattern.misfit)),
+                               "misfit_most": float(pattern.misfit.max()),
+                               "threshold_standard_errors": AlertSettings().of("buried_lump").z_on}}
     sensing = {"force_ratio": ratio_depth,
                "pressure_contrast": deepest_reference,
                "pressure_contrast_reference_lump": {"radius_mm": radius_mm, "height_mm": height_mm,

@@ -37,10 +37,11 @@ def run(args) -> int:
         raise InvalidValueError(f"--out {args.out}: is the calibration data {args.data} itself; "
                                 "name another file")
     equilibration = None
-    if data.needs_measuring or data.equilibration_recording is not None:
+    if data.needs_measuring or data.equilibration_recording is not None or data.contrast_recordings:
         data, equilibration = _measure(data)
+    pattern = _uniform_pattern(data, equilibration) if data.contrast_recordings else None
     fit = fit_calibration(data)
-    write_calibration(fit, args.out, equilibration=equilibration)
+    write_calibration(fit, args.out, equilibration=equilibration, contrast_pattern=pattern)
     kappa_se = "at bound" if fit.flexibility_at_bound else f"+/- {fit.flexibility_se:.3g}"
     print(f"calibration data: {data.path} ({len(data.samples)} samples)")
     print(f"area ratio A = {data.area_ratio:g}, E_c = {data.compliant_modulus_kpa:g} kPa, "
@@ -94,6 +95,39 @@ def _measure(data):
     return dataclasses.replace(data, samples=tuple(samples)), equilibration
 
 
+def _uniform_pattern(data, equilibration):
+    """Uniform tissue's pressure pattern from the data file's [[contrast_sheet]] recordings (their device's
+    geometry), after the equilibration."""
+    import numpy as np
+
+    from devices.errors import InvalidValueError
+    from feedback.uniform_pattern import UniformPattern
+    from sim.analysis import measure_uniform_forces
+
+    shares, thickness, modulus, devices = [], [], [], []
+    for path in data.contrast_recordings:
+        share, t_mm, e_kpa, hops, device = measure_uniform_forces(path, equilibration)
+        shares.append(share)
+        thickness.append(t_mm)
+        modulus.append(e_kpa)
+        devices.append(device)
+        print(f"uniform sheet {path.name}: {hops} hops, read {t_mm:.2f} mm, {e_kpa:.3g} kPa; end rows over "
+              f"middle row {share[[0, -1]].mean() / share[share.shape[0] // 2].mean():.3f}")
+    device = devices[0]
+    for path, other in zip(data.contrast_recordings, devices, strict=True):
+        if (other.rows, other.cols) != (device.rows, device.cols) or other.info.pitch_mm != device.info.pitch_mm \
+                or other.hinge_mm != device.hinge_mm:
+            raise InvalidValueError(f"{path}: recorded on another face than {data.contrast_recordings[0].name} "
+                                    "(shape, pitch or hinge): a uniform pattern is of one device")
+    pattern = UniformPattern.from_forces(shares, thickness, modulus, device.info.pitch_mm, device.hinge_mm,
+                                         source=f"{data.path.name}: {len(shares)} uniform sheets")
+    print(f"uniform pattern: {len(pattern.components)} shapes of {pattern.sheets} sheets, "
+          f"{min(thickness):.3g}-{max(thickness):.3g} mm, {min(modulus):.3g}-{max(modulus):.3g} kPa; misfit "
+          f"{100 * float(np.median(pattern.misfit)):.2f} % median, {100 * float(pattern.misfit.max()):.2f} % most "
+          "(a sheet left out)")
+    return pattern
+
+
 def _check_recordings(data) -> None:
     """Every recording the data file names is there, or one line saying which are not and what makes
     them (the data file's [source] says: the shipped sim-16x8-data.toml's are made by
@@ -104,6 +138,7 @@ def _check_recordings(data) -> None:
 
     named = [data.equilibration_recording] if data.equilibration_recording is not None else []
     named += [s.recording for s in data.samples if s.recording is not None]
+    named += list(data.contrast_recordings)
     missing = [p for p in named if not p.is_file()]
     if not missing:
         return

@@ -4,9 +4,10 @@ The force ratio reads the surface (the top fraction of a millimetre on a 1 mm
 face); the pressure contrast (``feedback.pressure_contrast``) reads what the
 whole tissue under the jaw carries. Per hop:
 
-1. a taxel is marked when its contrast is at least ``contrast_on`` and above
-   uniform by ``z_on`` of its standard error, and stays marked while it is at
-   least ``contrast_off`` (hysteresis per taxel);
+1. a taxel is marked when its contrast's log is at least ``z_on`` of its
+   standard error above uniform's (the error carries the film noise and the
+   reference's own misfit on uniform tissue, ``feedback.pressure_contrast``),
+   and stays marked while it is at least ``z_off`` (hysteresis per taxel);
 2. marked taxels that touch (8-neighbours) form regions of at least
    ``min_area_mm2`` (and ``min_taxels``);
 3. a region whose surface reads stiff (the median modulus of its read taxels at
@@ -56,11 +57,10 @@ NEAR_STIFF_MM = 4.0  # a stiff surface's own pressure (a halo) reaches this far 
 
 @dataclass(frozen=True)
 class BuriedLumpSettings:
-    """Contrasts (force over the uniform reference), significance, area, surface contrast, durations (s)."""
+    """Significance (standard errors of the contrast), area, surface contrast, durations (s)."""
 
-    contrast_on: float = 1.15
-    contrast_off: float = 1.08
-    z_on: float = 1.0
+    z_on: float = 5.0
+    z_off: float = 3.0
     min_area_mm2: float = 2.0
     min_taxels: int = 2
     surface_contrast: float = 1.6
@@ -69,12 +69,10 @@ class BuriedLumpSettings:
     unread_on_s: float = 1.5  # a region whose surface is not read waits this long (a window to read it)
 
     def __post_init__(self) -> None:
-        check_positive("buried_lump", contrast_on=self.contrast_on, contrast_off=self.contrast_off,
-                       z_on=self.z_on, min_area_mm2=self.min_area_mm2, surface_contrast=self.surface_contrast,
+        check_positive("buried_lump", z_on=self.z_on, z_off=self.z_off, min_area_mm2=self.min_area_mm2, surface_contrast=self.surface_contrast,
                        on_s=self.on_s, off_s=self.off_s, unread_on_s=self.unread_on_s)
-        if not 1.0 < self.contrast_off <= self.contrast_on:
-            raise InvalidValueError("buried_lump settings need 1 < contrast_off <= contrast_on, got "
-                                    f"{self.contrast_off:g} and {self.contrast_on:g}")
+        if not self.z_off <= self.z_on:
+            raise InvalidValueError(f"buried_lump settings need z_off <= z_on, got {self.z_off:g} and {self.z_on:g}")
         if not (isinstance(self.min_taxels, int) and not isinstance(self.min_taxels, bool) and self.min_taxels >= 1):
             raise InvalidValueError(f"buried_lump setting min_taxels must be an integer >= 1, got {self.min_taxels!r}")
 
@@ -108,8 +106,9 @@ class BuriedLump(AlertKind):
         k = len(hops)
         c, se = hops.pressure_contrast, hops.pressure_contrast_se
         with np.errstate(invalid="ignore", divide="ignore"):
-            on = (c >= st.contrast_on) & (np.log(c) >= st.z_on * se)
-            keep = c >= st.contrast_off
+            excess = np.log(c)
+            on = excess >= st.z_on * se
+            keep = excess >= st.z_off * se
         prev = self._marked if self._marked is not None and self._marked.shape == on.shape[1:] \
             else np.zeros(on.shape[1:], dtype=bool)
         marked = _hysteresis(on, keep, prev)

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import tomllib
 
+import numpy as np
 import pytest
 
 from resources import resource_path
@@ -183,3 +184,43 @@ def test_binary_or_directory_files_name_the_file(tmp_path, flag):
     for path in (junk, tmp_path):
         proc = palpate("classify", "--ratio", "0.2", flag, str(path), check=False)
         assert_one_line_error(proc, str(path))
+
+
+def _sheet_log(tmp_path, e, t, *extra):
+    ph = tmp_path / f"sheet-{e:g}-{t:g}.toml"
+    ph.write_text(f'name = "s"\nthickness_mm = {t}\nsize_mm = [60.0, 30.0]\nmodulus_kpa = {e}\n')
+    log = tmp_path / f"sheet-{e:g}-{t:g}.mcap"
+    palpate("simulate", "--tissue", str(ph), "--position-mm", "30", "15", "--duration", "1.5", "--hold",
+            "--seed", "3", "--out", str(log), *extra)
+    return log
+
+
+def test_calibrate_measures_uniform_tissues_pattern_from_sheet_recordings(tmp_path):
+    """[[contrast_sheet]] recordings of uniform sheets under the jaw give the calibration a [contrast]
+    pattern; a log recorded with it is analysed on that pattern, and a sheet it was not made from reads
+    1 within a few of its errors. What would catch a wrong answer: a pattern not of these sheets (the
+    other sheet would keep its rim, 1.1-1.3x on 8 mm of 7 kPa), a misfit of zero, another face's."""
+    sheets = [(3.0, 3.0), (40.0, 3.0), (3.0, 10.0), (40.0, 10.0), (12.0, 6.0)]  # kPa, mm: one inside
+    for e, t in sheets:
+        _sheet_log(tmp_path, e, t)
+    data = resource_path("calibration", "paper-table3.toml").read_text() + "".join(
+        f'\n[[contrast_sheet]]\nrecording = "sheet-{e:g}-{t:g}.mcap"\nprovenance = "uniform {e:g} kPa, {t:g} mm"\n'
+        for e, t in sheets)
+    (tmp_path / "data.toml").write_text(data)
+    out = tmp_path / "cal.toml"
+    proc = palpate("calibrate", str(tmp_path / "data.toml"), "--out", str(out))
+    assert "uniform pattern:" in proc.stdout and "of 5 sheets" in proc.stdout, proc.stdout
+    doc = tomllib.loads(out.read_text())["contrast"]
+    assert doc["sheets"] == 5 and doc["pitch_mm"] == 1.0 and 1 <= len(doc["component"]) <= 5
+    # as the jaw gap read them: a soft sheet squeezed a little thinner
+    assert all(0.85 * t <= got <= 1.02 * t for (_e, t), got in zip(sheets, doc["thickness_mm"], strict=True))
+    misfit = np.asarray(doc["misfit"])
+    assert misfit.shape == (16, 8) and 0.0 < misfit.min() and misfit.max() < 0.1
+    log = _sheet_log(tmp_path, 7.0, 8.0, "--calibration", str(out))
+    got = json.loads(palpate("analyze", str(log), "--json").stdout)
+    excess = [abs(math.log(t["pressure_contrast"])) for t in got["taxels"] if t["pressure_contrast"] is not None]
+    assert len(excess) == 128
+    # five sheets are a coarse grid (one sheet inside the others: its misfit is 6 % at the corners); the
+    # sheet between them keeps under 0.15 in log (the rim of 8 mm of 7 kPa is 1.5x the middle's)
+    assert max(excess) < 0.15 and max(excess) < 3 * misfit.max()
+    assert not [a for a in got["alerts"] if a["kind"] == "buried_lump"]

@@ -81,6 +81,7 @@ class ModelCurve:
     modulus_range_kpa = range_kpa
     uncertainty = CurveUncertainty()  # knows no error of its own
     equilibration = None
+    contrast_pattern = None
     thickness_law = ThicknessLaw("none", 3.0, 1e-3)  # reads the same at any thickness
 
     @property

@@ -141,8 +141,9 @@ def test_buried_lump_clears_with_hysteresis():
     force = 0.05 * uniform_pattern() * bump(1.4, (10, 4), 1.5)
     monitor = AlertMonitor(AlertSettings(), CTX)
     monitor.update(hops_of(force, np.full((ROWS, COLS), 6.0)))
-    # the lump fades to 1.1x: above contrast_off, it stays
-    assert not edges(monitor.update(hops_of(0.05 * uniform_pattern() * bump(1.12, (10, 4), 1.5),
+    # the lump fades to 1.14x: below z_on (5 x the fitted rim's 0.03 in log: 1.16x), above z_off (1.09x),
+    # it stays
+    assert not edges(monitor.update(hops_of(0.05 * uniform_pattern() * bump(1.14, (10, 4), 1.5),
                                             np.full((ROWS, COLS), 6.0))), "buried_lump")
     gone = edges(monitor.update(hops_of(0.05 * uniform_pattern(), np.full((ROWS, COLS), 6.0))), "buried_lump")
     assert [e.state.value for e in gone] == ["cleared"]
