@@ -45,6 +45,8 @@ CASES = [  # (name, tissue text or shipped name, jaw position mm, hinged, held)
      False, False),
     ("gradient 0.2/0.1 on 12 mm, hinged", sheet("g3", 12.0, 10.0, (40.0, 24.0), (0.2, 0.1)), (20.0, 12.0),
      True, False),
+    ("uniform 16 mm, 10 kPa, jaw off the sheet's middle", sheet("u16", 16.0, 10.0), (36.0, 12.0), False, False),
+    ("uniform 20 mm, 15 kPa, jaw off the sheet's middle", sheet("u20", 20.0, 15.0), (33.5, 15.3), False, True),
     ("tissue's end 3 mm inside the jaw", sheet("e", 6.0, 6.0), (5.0, 15.0), False, False),
     ("tissue's side inside the jaw", sheet("s", 6.0, 6.0), (30.0, 1.0), False, False),
     ("tissue's corner inside the jaw", sheet("c", 6.0, 6.0), (5.0, 1.0), False, False),
@@ -86,12 +88,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--out-dir", default=None)
+    ap.add_argument("--match", default="", help="only the cases whose name holds this")
     args = ap.parse_args()
     work = Path(args.out_dir or tempfile.mkdtemp(prefix="palpate-fa-"))
     work.mkdir(parents=True, exist_ok=True)
     print("| case | s | buried-lump alerts | other alerts | largest median contrast |\n|---|---|---|---|---|")
     total = 0
     for n, case in enumerate(CASES):
+        if args.match not in case[0]:
+            continue
         r = run_case(work, n, *case, args.duration)
         total += r["buried"]
         print(f"| {r['name']} | {args.duration:g} | {r['buried']} | {', '.join(r['others']) or '-'} | "

@@ -12,7 +12,9 @@ def register(sub) -> None:
             "FR(E_s) = model(lam = s*E_s, A, kappa) to a calibration data file (TOML: samples "
             "with a modulus interval, a thickness and either a measured force ratio or a recording "
             "of the sample, whose ratio is measured here through the pipeline; an optional "
-            "uniform-load recording gives each taxel's film gains, stored with the calibration), "
+            "uniform-load recording gives each taxel's film gains, stored with the calibration; "
+            "[[contrast_sheet]] recordings of uniform sheets under the whole jaw give uniform tissue's "
+            "pressure pattern on the face, the pressure contrast's reference), "
             "write the calibration file and print the fit: parameters, uncertainties, residual "
             "per sample, RMS error."
         ),
