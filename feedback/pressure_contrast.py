@@ -299,10 +299,11 @@ def _on_pattern(reference: ContrastReference, use, inside, modulus_kpa, thicknes
     t = np.asarray(thickness_mm, dtype=float)[hops]
     read = np.where(inside.reshape(use.shape), np.asarray(modulus_kpa, dtype=float)[hops], np.nan)
     read = np.where(np.isfinite(read) & (read > 0), read, np.nan).reshape(m, -1)
-    counts = np.isfinite(read).sum(axis=1)
+    finite = np.isfinite(read)
+    counts = finite.sum(axis=1)
     e = np.full(m, np.nan)
     if (counts > 0).any():
-        e[counts > 0] = np.nanmedian(read[counts > 0], axis=1)
+        e[counts > 0] = _median_where(read[counts > 0], finite[counts > 0])
     where = np.flatnonzero(use.reshape(m, -1).all(axis=1) & np.isfinite(t) & (t > 0) & np.isfinite(e)
                            & (counts >= MIN_FIT_TAXELS))
     if not len(where):

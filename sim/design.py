@@ -39,8 +39,9 @@ DEFAULT_MODULI_KPA = (5.0, 35.0, 150.0)
 DEFAULT_DEPTHS_MM = tuple(float(d) for d in range(1, 11))
 DEFAULT_RADII_MM = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0)
 # the uniform sheets a calibration records for the pressure contrast's pattern (thickness mm, modulus kPa):
-# scripts/make_sim_calibration.py records these thicknesses and moduli among others
-UNIFORM_SHEETS = tuple((t, e) for t in (1.5, 3.0, 6.0, 10.0, 14.0, 20.0) for e in (3.0, 30.0, 150.0))
+# those scripts/make_sim_calibration.py records for the shipped calibration (a test holds the two equal)
+UNIFORM_SHEETS = (tuple((t, e) for t in (1.5, 3.0, 6.0) for e in (1.5, 3.0, 8.0, 20.0, 50.0, 120.0, 300.0))
+                  + tuple((t, e) for t in (10.0, 14.0, 20.0) for e in (3.0, 30.0, 150.0)))
 
 
 @dataclass(frozen=True)
