@@ -74,28 +74,23 @@ def main(argv=None) -> int:
     palpate = str(Path(sys.executable).with_name("palpate"))
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="palpate-cal-"))
     work.mkdir(parents=True, exist_ok=True)
-    samples = []
-    seed = SEED
-    for t in THICKNESSES_MM:
-        for e in MODULI_KPA:
+    def sheets(thicknesses_mm, moduli_kpa, first_seed):
+        """Record a uniform sheet of each thickness and modulus (seeds from ``first_seed``): (name, kPa, mm)."""
+        made = []
+        for n, (t, e) in enumerate((t, e) for t in thicknesses_mm for e in moduli_kpa):
             name = f"sheet-{e:g}kpa-{t:g}mm"
             phantom(work / f"{name}.toml", name, e, t)
-            simulate(palpate, work / f"{name}.toml", work / f"{name}.mcap", seed)
-            seed += 1
-            samples.append((name, e, t))
+            simulate(palpate, work / f"{name}.toml", work / f"{name}.mcap", first_seed + n)
+            made.append((name, e, t))
+        return made
+
+    samples = sheets(THICKNESSES_MM, MODULI_KPA, SEED)
+    seed = SEED + len(samples)
     eq_name = f"uniform-{EQUILIBRATION[0]:g}kpa-{EQUILIBRATION[1]:g}mm"
     phantom(work / f"{eq_name}.toml", eq_name, *EQUILIBRATION, size_mm=FACE_MM)
     simulate(palpate, work / f"{eq_name}.toml", work / f"{eq_name}.mcap", seed, EQUILIBRATION_S,
              position_mm=(FACE_MM[0] / 2, FACE_MM[1] / 2))
-    contrast = [name for name, _e, _t in samples]
-    seed += 1
-    for t in CONTRAST_THICKNESSES_MM:
-        for e in CONTRAST_MODULI_KPA:
-            name = f"sheet-{e:g}kpa-{t:g}mm"
-            phantom(work / f"{name}.toml", name, e, t)
-            simulate(palpate, work / f"{name}.toml", work / f"{name}.mcap", seed)
-            seed += 1
-            contrast.append(name)
+    contrast = [name for name, _e, _t in samples + sheets(CONTRAST_THICKNESSES_MM, CONTRAST_MODULI_KPA, seed + 1)]
     lines = [
         'format = "palpate-calibration-data-1"',
         "",
