@@ -1,101 +1,58 @@
 """Tool poses from an OpenIGTLink server (PLUS, a tracker): TRANSFORM messages, stamped on arrival.
 
-``IgtlPoseClient`` connects to HOST:PORT on its own thread, reads every message,
-keeps the TRANSFORMs (optionally only those of one device name) as
-``PoseSample``s stamped with ``time.monotonic()`` at arrival, the clock frames
-carry, and hands them over through a bounded queue (the oldest dropped and
-counted). A server that goes away is reconnected to once a second; bytes that are
-not OpenIGTLink cost one log line and the connection. Blocking reads with a
-timeout: the thread sleeps while nothing arrives, it never spins.
+``IgtlPoseClient`` connects to HOST:PORT on its own thread (a ``PoseThread``),
+reads every message, keeps the TRANSFORMs (optionally only those of one device
+name) as ``PoseSample``s stamped with ``time.monotonic()`` at arrival, the clock
+frames carry, and a SENSOR named ``jaw_sensor`` (``JawAngle`` by default) as the
+jaw's opening angle: its first value, in radians when its unit says radian, in
+degrees when it has no unit. A server that goes away is reconnected to once a
+second; bytes that are not OpenIGTLink cost one log line and the connection; a
+TRANSFORM of the wrong size, a CRC that fails, an absurd pose are counted and
+skipped. Blocking reads with a timeout: the thread sleeps while nothing arrives,
+it never spins.
 """
 
 from __future__ import annotations
 
-import collections
-import logging
 import math
 import socket
-import threading
+import struct
 import time
-from dataclasses import dataclass, field
 
-import numpy as np
-
-from devices.igtl.framing import IgtlFormatError, MessageReader, read_transform
+from devices.igtl.framing import IgtlFormatError, MessageReader, read_transform, sensor_unit
+from devices.poses.base import PoseThread
+from devices.poses.sample import PoseSample
 
 RECONNECT_S = 1.0
 READ_TIMEOUT_S = 0.25
-QUEUE_POSES = 65536
 MAX_BODY_BYTES = 1 << 20
-_log = logging.getLogger(__name__)
+DEFAULT_JAW_SENSOR = "JawAngle"
+UNIT_RADIAN = 0x08  # unit.md: radian, the SI derived unit after the seven base units
+RADIAN = sensor_unit((UNIT_RADIAN, 1))
 
 
-@dataclass(frozen=True)
-class PoseSample:
-    """One pose: ``matrix`` (4x4, mm) of ``name`` (the TRANSFORM's device name, e.g. ToolToReference),
-    arrived at ``host_time_s`` (``time.monotonic()``); ``sender_time_s`` the sender's timestamp
-    (s since 1970, NaN if it sent none)."""
-
-    host_time_s: float
-    name: str
-    matrix: np.ndarray
-    sender_time_s: float = math.nan
-
-
-@dataclass
-class PoseStats:
-    poses: int = 0
-    other_messages: int = 0  # not TRANSFORM, or another device name
-    bad_messages: int = 0  # a TRANSFORM body of the wrong size or not finite, a CRC that fails
-    dropped: int = 0  # beyond the queue
-    reconnects: int = 0
-    errors: list[str] = field(default_factory=list)
+def read_jaw_angle_deg(body: bytes) -> float:
+    """A SENSOR body's first value as a jaw angle in degrees (radian unit: converted; no unit: degrees)."""
+    if len(body) < 10:
+        raise IgtlFormatError(f"SENSOR body of {len(body)} bytes")
+    count, _status, unit = struct.unpack_from(">BBQ", body)
+    if count < 1 or len(body) != 10 + 8 * count:
+        raise IgtlFormatError(f"SENSOR body of {len(body)} bytes for {count} values")
+    (value,) = struct.unpack_from(">d", body, 10)
+    if unit == RADIAN:
+        return math.degrees(value)
+    if unit == 0:
+        return value
+    raise IgtlFormatError(f"jaw angle SENSOR in unit {unit:#018x} (expected radian or none: degrees)")
 
 
-class IgtlPoseClient:
-    """Reads TRANSFORMs from an OpenIGTLink server; ``read()`` returns what arrived since the last call."""
+class IgtlPoseClient(PoseThread):
+    """Reads TRANSFORMs (and the jaw angle's SENSOR) from an OpenIGTLink server."""
 
-    def __init__(self, host: str, port: int, *, name: str | None = None, log=None) -> None:
-        self.host, self.port, self.name = host, int(port), name
-        self._log_line = log or _log.warning
-        self._last_line = ""
-        self.stats = PoseStats()
-        self.connected = False
-        self._queue: collections.deque[PoseSample] = collections.deque()
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    def log(self, line: str) -> None:
-        """One line, not repeated while the same thing keeps happening (a server that keeps refusing)."""
-        if line != self._last_line:
-            self._last_line = line
-            self._log_line(line)
-
-    @property
-    def label(self) -> str:
-        return f"igtl:{self.host}:{self.port}" + (f"/{self.name}" if self.name else "")
-
-    def start(self) -> None:
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="palpate-igtl-pose", daemon=True)
-            self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
-
-    @property
-    def io_thread(self) -> threading.Thread | None:
-        return self._thread
-
-    def read(self) -> list[PoseSample]:
-        with self._lock:
-            out = list(self._queue)
-            self._queue.clear()
-        return out
+    def __init__(self, host: str, port: int, *, name: str | None = None,
+                 jaw_sensor: str = DEFAULT_JAW_SENSOR, log=None) -> None:
+        self.host, self.port, self.name, self.jaw_sensor = host, int(port), name, jaw_sensor
+        super().__init__(f"igtl:{host}:{port}" + (f"/{name}" if name else ""), log)
 
     def _run(self) -> None:
         first = True
@@ -112,12 +69,12 @@ class IgtlPoseClient:
             if not first:
                 self.stats.reconnects += 1
             first = False
-            self.connected = True
+            self._connected = True
             self._last_line = ""
             try:
                 self._read_from(sock)
             finally:
-                self.connected = False
+                self._connected = False
                 sock.close()
             self._stop.wait(RECONNECT_S)
 
@@ -137,27 +94,25 @@ class IgtlPoseClient:
             try:
                 messages = reader.feed(data)
             except IgtlFormatError as exc:
-                self.stats.bad_messages += 1
+                self.stats.bad += 1
+                self.stats.last_bad = str(exc)
                 self.log(f"OpenIGTLink pose server {self.host}:{self.port} sent something that is not "
                          f"OpenIGTLink ({exc}): reconnecting")
                 return
-            self.stats.bad_messages += reader.crc_failures
+            for _ in range(reader.crc_failures):
+                self.bad("a message whose CRC does not match its body")
             reader.crc_failures = 0
             for header, body in messages:
-                if header.type_name != "TRANSFORM" or (self.name and header.device_name != self.name):
-                    self.stats.other_messages += 1
-                    continue
-                try:
-                    matrix = read_transform(body)
-                except IgtlFormatError:
-                    self.stats.bad_messages += 1
-                    continue
-                self._put(PoseSample(now, header.device_name, matrix, header.timestamp_s))
+                self._message(header, body, now)
 
-    def _put(self, pose: PoseSample) -> None:
-        with self._lock:
-            if len(self._queue) >= QUEUE_POSES:
-                self._queue.popleft()
-                self.stats.dropped += 1
-            self._queue.append(pose)
-            self.stats.poses += 1
+    def _message(self, header, body: bytes, now: float) -> None:
+        try:
+            if header.type_name == "SENSOR" and header.device_name == self.jaw_sensor:
+                self._put(PoseSample(now, header.device_name, None, header.timestamp_s,
+                                     read_jaw_angle_deg(body)))
+            elif header.type_name == "TRANSFORM" and (not self.name or header.device_name == self.name):
+                self._put(PoseSample(now, header.device_name, read_transform(body), header.timestamp_s))
+            else:
+                self.stats.other_messages += 1
+        except IgtlFormatError as exc:
+            self.bad(f"a bad {header.type_name} {header.device_name!r} ({exc})")

@@ -41,6 +41,13 @@ from devices.log.index import (
     parse,
     record_at,
 )
+from devices.log.poses import (
+    POSES_CHANNEL_ID,
+    POSES_TOPIC,
+    PoseRecord,
+    decode_pose,
+    is_pose_message,
+)
 from devices.types import DeviceInfo, FrameBlock
 
 try:
@@ -148,8 +155,26 @@ def message_topic(index: LogIndex, message: Message, info: DeviceInfo) -> str | 
         return FRAMES_TOPIC
     except FileFormatError:
         pass
+    if is_pose_message(message.data):
+        return POSES_TOPIC
     if decode_event(message.data) is not None:
         return EVENTS_TOPIC
-    return {FRAMES_CHANNEL_ID: FRAMES_TOPIC, EVENTS_CHANNEL_ID: EVENTS_TOPIC}.get(message.channel_id)
+    return {FRAMES_CHANNEL_ID: FRAMES_TOPIC, EVENTS_CHANNEL_ID: EVENTS_TOPIC,
+            POSES_CHANNEL_ID: POSES_TOPIC}.get(message.channel_id)
+
+
+def decode_poses(records: list, index: LogIndex, info: DeviceInfo) -> list[PoseRecord]:
+    """The tool poses among a chunk's records (a message that is not one is passed over)."""
+    out = []
+    for r in records:
+        if isinstance(r, Schema):
+            index.schemas.setdefault(r.id, r)
+        elif isinstance(r, Channel):
+            index.channels.setdefault(r.id, r)
+        elif isinstance(r, Message) and message_topic(index, r, info) == POSES_TOPIC:
+            pose = decode_pose(r.data)
+            if pose is not None:
+                out.append(pose)
+    return out
 
 

@@ -20,6 +20,7 @@ from mcap.records import Attachment as McapAttachment
 from mcap.records import Channel, Header, Metadata, Schema, Statistics
 
 from devices.log.format import EVENTS_TOPIC, Attachment
+from devices.log.poses import POSES_TOPIC
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
@@ -43,6 +44,7 @@ class ChunkRef:
     start_ns: int  # log time of its first and last message, as its header or index says
     end_ns: int
     has_events: bool = True  # False when the index says it holds no event message
+    has_poses: bool = True  # False when the index says it holds no tool pose
     loose: bool = False  # a run of messages written outside chunks (an unchunked writer)
 
 
@@ -130,10 +132,12 @@ def read_index(mm, fh) -> LogIndex | None:
     except (ValueError, struct.error):
         index.problems.append("no DataEnd record before the summary")
     events = {cid for cid, ch in index.channels.items() if ch.topic == EVENTS_TOPIC}
+    poses = {cid for cid, ch in index.channels.items() if ch.topic == POSES_TOPIC}
     for ci in summary.chunk_indexes:
         has_events = not ci.message_index_offsets or bool(events & set(ci.message_index_offsets))
+        has_poses = not ci.message_index_offsets or bool(poses & set(ci.message_index_offsets))
         index.chunks.append(ChunkRef(ci.chunk_start_offset, ci.chunk_length, ci.message_start_time,
-                                     ci.message_end_time, has_events))
+                                     ci.message_end_time, has_events, has_poses=has_poses))
     for mi in summary.metadata_indexes:
         try:
             meta = parse(Metadata, record_at(mm, mi.offset, OP_METADATA, mi.length))

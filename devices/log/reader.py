@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from devices.errors import FileFormatError
-from devices.log.chunks import ChunkFrames, DamagedChunk, decode_chunk, read_records
+from devices.log.chunks import ChunkFrames, DamagedChunk, decode_chunk, decode_poses, read_records
 from devices.log.format import (
     DEVICE_METADATA,
     EVENTS_TOPIC,
@@ -39,6 +39,7 @@ from devices.log.format import (
 )
 from devices.log.index import MAGIC, LogIndex, read_index
 from devices.log.integrity import ChunkCheck, Integrity, Loss, account
+from devices.log.poses import POSES_TOPIC, PoseTrack
 from devices.log.recovery import scan
 from devices.types import DeviceInfo, FrameBlock, SourceStats
 
@@ -111,6 +112,7 @@ class Recording:
         self._cache: dict[int, ChunkFrames] = {}
         self._damaged: dict[int, str] = {}
         self._events: list[LogEvent] | None = None
+        self._poses: PoseTrack | None = None
         self._jaw: tuple[np.ndarray, np.ndarray] | None = None
         self._chunk_start_s: np.ndarray | None = None
         self._checks: list[ChunkCheck] | None = None
@@ -347,6 +349,31 @@ class Recording:
                     out.extend(self.chunk(i).events)
             self._events = sorted(out, key=lambda e: e.time_s)
         return self._events
+
+    @property
+    def poses(self) -> PoseTrack:
+        """The tool poses (``/palpate/poses``, devices/log/poses.py) in time order; empty for a log
+        without them (decodes only the chunks that may hold poses, not their frames)."""
+        if self._poses is None:
+            records = []
+            if self.pose_channels or not self._index.closed:
+                for ref in self._chunks:
+                    if ref.has_poses:
+                        try:
+                            records.extend(decode_poses(self._records(ref), self._index, self.info))
+                        except DamagedChunk:
+                            pass  # counted where frames are (integrity)
+            self._poses = PoseTrack(records)
+        return self._poses
+
+    @property
+    def pose_channels(self) -> dict[str, int | None]:
+        """Each poses channel's source (its metadata) and its message count (None if unknown): what
+        ``info`` says without reading a pose."""
+        st = self._index.statistics
+        counts = st.channel_message_counts if st is not None and self._index.closed else None
+        return {ch.metadata.get("source", ""): (counts.get(cid, 0) if counts is not None else None)
+                for cid, ch in self._index.channels.items() if ch.topic == POSES_TOPIC}
 
     @property
     def format_version(self) -> int:

@@ -104,6 +104,7 @@ class Recorder:
         self._result: RecordingResult | None = None
         self._stream_factory: Callable[[Path], Any] | None = None  # tests inject failing files
         self._early_events: list[tuple[str, str, dict[str, Any]]] = []
+        self._early_poses: list[tuple[Any, str]] = []
         self._stop_reason = "stopped"
 
     # ---- control (any thread)
@@ -134,6 +135,15 @@ class Recorder:
         if self.running:
             try:
                 self._queue.put_nowait(("event", kind, text, data))
+            except queue.Full:
+                with self._lock:
+                    self._dropped_blocks += 1
+
+    def submit_poses(self, poses: list, source: str) -> None:
+        """Queue tool poses (``devices.poses.PoseSample``) of the pose source ``source`` (never blocks)."""
+        if self.running and poses:
+            try:
+                self._queue.put_nowait(("poses", list(poses), source))
             except queue.Full:
                 with self._lock:
                     self._dropped_blocks += 1
@@ -222,6 +232,8 @@ class Recorder:
                 return True
             if item[0] == "block":
                 self._write(item[1])
+            elif item[0] == "poses":
+                self._poses(item[1], item[2])
             else:
                 self._event(item[1], item[2], **item[3])
             try:
@@ -238,6 +250,9 @@ class Recorder:
         for kind, text, data in self._early_events:  # what came before the log could open, first
             self._writer.write_event(kind, text, **data)
         self._early_events.clear()
+        for pose, source in self._early_poses:
+            self._writer.write_poses([pose], source)
+        self._early_poses = []
 
     def _write(self, block: FrameBlock) -> None:
         if self._writer is None:
@@ -247,6 +262,14 @@ class Recorder:
         with self._lock:
             self._frames = self._writer.frames
             self._duration_s = self._writer.duration_s
+
+    def _poses(self, poses: list, source: str) -> None:
+        if self._writer is None and self._info is not None:
+            self._open(self._info)
+        if self._writer is None:  # the log opens at the first frame: the writer places them from it
+            self._early_poses = (self._early_poses + [(p, source) for p in poses])[-MAX_EARLY_EVENTS:]
+            return
+        self._writer.write_poses(poses, source)
 
     def _event(self, kind: str, text: str, **data: Any) -> None:
         if self._writer is None:

@@ -9,6 +9,7 @@ frame, which lets a reader count the frames of a damaged chunk exactly.
 
 from __future__ import annotations
 
+import collections
 import os
 import time
 from collections.abc import Mapping
@@ -38,6 +39,7 @@ from devices.log.format import (
     event_bytes,
     link_counters,
 )
+from devices.log.poses import POSE_SCHEMA, POSE_SCHEMA_NAME, POSES_TOPIC, pose_bytes
 from devices.types import DeviceInfo, FrameBlock, SourceStats
 from devices.version import software_version
 
@@ -47,6 +49,8 @@ except ImportError:  # pragma: no cover - zstandard ships with the mcap extra
     zstandard = None
 
 MAX_FLUSH_INTERVAL_S = 0.25
+LAG_WINDOW_S = 5.0
+MAX_PENDING_POSES = 1000  # poses kept from before the first frame (a tracker up before the sensor)
 
 
 def utc_iso(unix_ns: int) -> str:
@@ -128,6 +132,10 @@ class LogWriter:
         self._offset_ns = 0  # timeline = first_ns + (device_us - dev0) * 1000 + offset_ns
         self._dev0 = 0
         self._pending_events: list[tuple[str, str, dict[str, Any]]] = []
+        self._lags: collections.deque[tuple[float, int]] = collections.deque()  # (arrival s, timeline ns - arrival ns)
+        self._poses_channel: int | None = None  # registered with the first pose
+        self._pending_poses: list[tuple[Any, str]] = []  # poses before the first frame
+        self.poses = 0
         self._last_block_monotonic = time.monotonic()
         self._last_flush = time.monotonic()
         self._sync()
@@ -166,7 +174,21 @@ class LogWriter:
                 t_ns = t_ns + shift
             segments.append((a, b, t_ns))
             self._last = (int(t_ns[-1]), float(block.host_time_s[b - 1]))
+            self._note_lag(self._last)
         return segments
+
+    def _note_lag(self, last: tuple[int, float]) -> None:
+        """Keep the timeline-minus-arrival of each block's newest frame over the last
+        ``LAG_WINDOW_S``: a frame arrives late, never early, so the largest is the least delayed
+        frame's, which places a pose by its arrival (``write_poses``) free of the blocks' jitter."""
+        t_ns, host_s = last
+        offset = t_ns - int(round(host_s * 1e9))
+        lags = self._lags
+        while lags and lags[-1][1] <= offset:  # a later block as early or earlier: the older never wins
+            lags.pop()
+        lags.append((host_s, offset))
+        while lags[0][0] < host_s - LAG_WINDOW_S:
+            lags.popleft()
 
     def write_block(self, block: FrameBlock) -> None:
         """Append frames (split into messages of at most 100 frames)."""
@@ -189,6 +211,10 @@ class LogWriter:
                                          encode_frames(block.slice(m, e)), log_ns,
                                          sequence=(self.frames + m - a) & 0xFFFFFFFF)
             self.frames += b - a
+        if self._pending_poses:  # poses that arrived before the first frame, placed from it
+            pending, self._pending_poses = self._pending_poses, []
+            for pose, source in pending:
+                self.write_poses([pose], source)
         self._last_block_monotonic = time.monotonic()
         self.maybe_flush()
 
@@ -212,6 +238,26 @@ class LogWriter:
         first = self._first_ns if self._first_ns is not None else log_ns
         self._writer.add_message(self._events_channel, log_ns,
                                  event_bytes(kind, text, (log_ns - first) / 1e9, data), log_ns)
+
+    def write_poses(self, poses, source: str) -> None:
+        """Tool poses (``devices.poses.PoseSample``) on the poses channel, each at its place on the
+        timeline: its arrival (``host_time_s``, the frames' clock) plus the timeline-minus-arrival of
+        the least delayed frame of the last 5 s, i.e. where a frame that arrived with it at once
+        would be (before the first frame: kept, then placed the same way)."""
+        if self._last is None:
+            self._pending_poses.extend((p, source) for p in poses)
+            del self._pending_poses[:-MAX_PENDING_POSES]
+            return
+        if self._poses_channel is None:
+            schema = self._writer.register_schema(POSE_SCHEMA_NAME, "jsonschema", POSE_SCHEMA.encode())
+            self._poses_channel = self._writer.register_channel(POSES_TOPIC, "json", schema,
+                                                                {"source": source})
+        offset_ns = self._lags[0][1]
+        for pose in poses:
+            log_ns = max(int(round(float(pose.host_time_s) * 1e9)) + offset_ns, 0)
+            self._writer.add_message(self._poses_channel, log_ns,
+                                     pose_bytes(pose, (log_ns - self._first_ns) / 1e9, source), log_ns)
+            self.poses += 1
 
     def maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:

@@ -91,7 +91,7 @@ def test_poses_arrive_stamped_on_the_frames_clock_and_survive_a_server_restart()
         # garbage: one line, a reconnect, poses again
         server.accepted.clear()
         server.send(b"\x12\x34" + b"\0" * 56)
-        assert _wait(lambda: client.stats.bad_messages == 1)
+        assert _wait(lambda: client.stats.bad == 1)
         assert _wait(lambda: server.accepted.is_set() and client.stats.reconnects == 1, 10)
         assert len(lines) == 1 and "not OpenIGTLink" in lines[0]
         server.send(transform_message("ToolToReference", _pose(7)))
