@@ -66,6 +66,32 @@ def open_session(spec: str, device_file, calibration, *, label: str | None = Non
     return backend, opened, session
 
 
+def attach_pose(session, spec: str | None, jaw_from_pose: bool, say: Callable[[str], None]) -> None:
+    """Give ``session`` the pose source ``spec`` (``--pose``; None: none), its lines (an absent server,
+    skipped input, a silence) said through ``say``; ``jaw_from_pose``: its jaw angle is the jaw gap."""
+    if spec is None:
+        if jaw_from_pose:
+            raise ValueError("--jaw-from-pose needs a pose source: --pose SPEC")
+        return
+    from app.pose_feed import PoseFeed
+    from devices.poses import open_pose_source
+
+    hinge = session.files.device_config.hinge_mm if session.files is not None else None
+    feed = PoseFeed(open_pose_source(spec, log=say), hinge_mm=hinge, jaw_gap_from_pose=jaw_from_pose)
+    session.on_pose_status = say
+    session.set_pose_feed(feed)
+
+
+def pose_summary(session) -> str:
+    """``; N tool poses from SPEC (B skipped)`` for a command's last line ("" without a pose source)."""
+    feed = session.pose_feed
+    if feed is None:
+        return ""
+    st = feed.source.stats
+    skipped = f", {st.bad} skipped ({st.last_bad})" if st.bad else ""
+    return f"; {st.poses} tool poses from {feed.label}{skipped}"
+
+
 def run_headless(session, options: HeadlessOptions, stop: threading.Event) -> HeadlessEnd:
     """Run ``session`` (not started yet) to its end; always stops it (its log closed)."""
     scheduled = sorted(options.scheduled_markers)

@@ -110,6 +110,9 @@ PARAMETERS = (
     Parameter("publish_lsl", "Lab streaming:", Toggle("Publish on LSL"), False),
     # off by default too (docs/igtl.md): served on loopback only, OpenIGTLink's port
     Parameter("serve_igtl", "OpenIGTLink:", Toggle("Serve to 3D Slicer"), False),
+    # the tool's pose source (docs/igtl.md, "Tool pose in"): igtl:HOST:PORT[/TRANSFORM], jsonl:PATH or lsl:NAME; "" none
+    Parameter("pose_source", "Tool pose:", Text(), ""),
+    Parameter("jaw_gap_from_pose", "Jaw gap:", Toggle("from the pose's jaw angle"), False),
     Parameter("mode", "", Choice(tuple((m, m) for m in MODES)), "training", group=""),
     Parameter("last_port", "", Text(), "", group=""),  # the Monitor's source, as typed
     Parameter("source_device_files", "", Text(), "{}", group=""),  # JSON: the device file per source spec

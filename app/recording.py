@@ -6,6 +6,7 @@ Qt-free. The window, ``record`` and ``stream``-like loops all record through
 - every block the session reads, before the pipeline sees it;
 - the source's state changes (``state`` events, their reason as text) and STATUS
   packets (``status`` events with ``code`` and ``device_time_us``);
+- the tool poses of its pose source, if any (``/palpate/poses``, devices/log/poses.py);
 - every alert edge the pipeline makes (``alert`` events at the newest frame, with
   their own ``t_s``), markers, and setting changes (``setting`` events; every
   setting's value at the start);
@@ -83,6 +84,14 @@ class SessionRecording:
         if self.rec.error:
             raise OSError(self.rec.error)
         self.rec.submit(block)
+
+    def poses(self, poses: list, source: str) -> None:
+        """Tool poses from the session's pose source, on the log's poses channel."""
+        self.rec.submit_poses(poses, source)
+
+    def event(self, kind: str, text: str, **data: Any) -> None:
+        """Another event of the session (``pose_source``: its pose source went silent or came back)."""
+        self.rec.log_event(kind, text, **data)
 
     def marker(self, text: str, **data: Any) -> None:
         """A marker with the user's text (``t_s``: at that time from the first frame, else now)."""

@@ -13,6 +13,11 @@ and its CDR. Topics (docs/ros2.md):
 - ``/palpate/jaw`` sensor_msgs/msg/JointState: the jaw gap, a prismatic joint
   ``jaw_gap`` in metres, at the first frame that reports one and at each frame
   where it changes (it holds until the next; a device that reports none has none);
+- ``/palpate/tool_pose`` geometry_msgs/msg/PoseStamped: each recorded tool pose
+  (a log recorded with ``--pose``), in metres, ``frame_id`` the tracker's reference
+  (``Reference`` of ``ToolToReference``; the whole name when it is not ``AToB``);
+  ``/palpate/jaw_angle`` sensor_msgs/msg/JointState: its jaw angles, a revolute
+  joint ``jaw_angle`` in radians;
 - ``/palpate/events`` std_msgs/msg/String: one JSON object per alert edge
   (docs/lsl.md's events) and per event of the log (markers, source states ...);
 - ``/palpate/device``, ``/palpate/calibration`` std_msgs/msg/String: the TOML files
@@ -42,6 +47,9 @@ FORCE_TOPIC = "/palpate/force"
 EVENTS_TOPIC = "/palpate/events"
 JAW_TOPIC = "/palpate/jaw"
 JAW_JOINT = "jaw_gap"
+POSE_TOPIC = "/palpate/tool_pose"
+JAW_ANGLE_TOPIC = "/palpate/jaw_angle"
+JAW_ANGLE_JOINT = "jaw_angle"
 DEVICE_TOPIC = "/palpate/device"
 DEVICE_INFO_TOPIC = "/palpate/device_info"
 CALIBRATION_TOPIC = "/palpate/calibration"
@@ -85,10 +93,14 @@ class _Messages:
         self._vector = t["geometry_msgs/msg/Vector3"]
         self._string = t["std_msgs/msg/String"]
         self._joint_state = t["sensor_msgs/msg/JointState"]
+        self._pose_stamped = t["geometry_msgs/msg/PoseStamped"]
+        self._pose = t["geometry_msgs/msg/Pose"]
+        self._point = t["geometry_msgs/msg/Point"]
+        self._quaternion = t["geometry_msgs/msg/Quaternion"]
 
-    def header(self, stamp_ns: int):
+    def header(self, stamp_ns: int, frame_id: str = FRAME_ID):
         return self._header(stamp=self._time(sec=int(stamp_ns // 1_000_000_000),
-                                             nanosec=int(stamp_ns % 1_000_000_000)), frame_id=FRAME_ID)
+                                             nanosec=int(stamp_ns % 1_000_000_000)), frame_id=frame_id)
 
     def image(self, stamp_ns: int, values: np.ndarray, encoding: str):
         rows, cols = values.shape[:2]
@@ -108,6 +120,22 @@ class _Messages:
         empty = np.zeros(0, np.float64)
         return self._joint_state(header=self.header(stamp_ns), name=[JAW_JOINT],
                                  position=np.array([gap_mm / 1000.0]), velocity=empty, effort=empty)
+
+
+    def pose(self, stamp_ns: int, name: str, matrix: np.ndarray):
+        from devices.poses import quaternion_from_matrix
+
+        head, to, reference = name.rpartition("To")
+        header = self.header(stamp_ns, reference if head and to and reference else name)
+        x, y, z = (float(v) / 1000.0 for v in matrix[:3, 3])
+        qx, qy, qz, qw = quaternion_from_matrix(matrix)
+        return self._pose_stamped(header=header, pose=self._pose(
+            position=self._point(x=x, y=y, z=z), orientation=self._quaternion(x=qx, y=qy, z=qz, w=qw)))
+
+    def jaw_angle(self, stamp_ns: int, angle_deg: float):
+        empty = np.zeros(0, np.float64)
+        return self._joint_state(header=self.header(stamp_ns), name=[JAW_ANGLE_JOINT],
+                                 position=np.array([math.radians(angle_deg)]), velocity=empty, effort=empty)
 
 
 def export_bag(rec, out: Path, progress=None) -> dict:
@@ -130,9 +158,11 @@ def export_bag(rec, out: Path, progress=None) -> dict:
     info = rec.info
     frame_encoding = f"16SC{info.films}"
     first_ns = int(rec.first_ns)
-    counts = {FRAMES_TOPIC: 0, MAP_TOPIC: 0, FORCE_TOPIC: 0, JAW_TOPIC: 0, EVENTS_TOPIC: 0}
+    counts = {FRAMES_TOPIC: 0, MAP_TOPIC: 0, FORCE_TOPIC: 0, JAW_TOPIC: 0, EVENTS_TOPIC: 0, POSE_TOPIC: 0,
+              JAW_ANGLE_TOPIC: 0}
     # (an older log's jaw events are in its frames' gaps, published on /palpate/jaw)
     log_events = sorted((e for e in rec.events if e.kind != "jaw"), key=lambda e: e.time_s)
+    poses = rec.poses
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
     try:
         with Writer(staging / out.name, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP) as w:
@@ -141,7 +171,10 @@ def export_bag(rec, out: Path, progress=None) -> dict:
                 (FORCE_TOPIC, "geometry_msgs/msg/WrenchStamped"), (JAW_TOPIC, "sensor_msgs/msg/JointState"),
                 (EVENTS_TOPIC, "std_msgs/msg/String"),
                 (DEVICE_TOPIC, "std_msgs/msg/String"), (CALIBRATION_TOPIC, "std_msgs/msg/String"),
-                (DEVICE_INFO_TOPIC, "std_msgs/msg/String"))}
+                (DEVICE_INFO_TOPIC, "std_msgs/msg/String"),
+                # a log recorded with a pose source: its poses and jaw angles (none: no such topics)
+                *(((POSE_TOPIC, "geometry_msgs/msg/PoseStamped"), (JAW_ANGLE_TOPIC, "sensor_msgs/msg/JointState"))
+                  if len(poses) else ()))}
 
             def put(topic: str, stamp_ns: int, msg, msgtype: str) -> None:
                 w.write(conn[topic], stamp_ns, store.serialize_cdr(msg, msgtype))
@@ -191,6 +224,12 @@ def export_bag(rec, out: Path, progress=None) -> dict:
                 if progress is not None:
                     progress(float(t_s[-1]) / duration)
             log_events_until(math.inf)
+            for r in poses.records:  # the tool's poses, on the same clock
+                stamp = first_ns + round(r.time_s * 1e9)
+                if r.matrix is not None:
+                    put(POSE_TOPIC, stamp, msgs.pose(stamp, r.name, r.matrix), "geometry_msgs/msg/PoseStamped")
+                if math.isfinite(r.jaw_angle_deg):
+                    put(JAW_ANGLE_TOPIC, stamp, msgs.jaw_angle(stamp, r.jaw_angle_deg), "sensor_msgs/msg/JointState")
         (staging / out.name).rename(out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)

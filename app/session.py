@@ -15,6 +15,7 @@ a time window.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -65,6 +66,10 @@ class RecorderLike(Protocol):
     def continues(self, previous: dict) -> None: ...
 
     def source_log(self, changes: list[StateChange], statuses: list[StatusMessage]) -> None: ...
+
+    def poses(self, poses: list, source: str) -> None: ...
+
+    def event(self, kind: str, text: str, **data) -> None: ...
 
     def stop(self, reason: str = "stopped") -> object: ...
 
@@ -134,12 +139,16 @@ class Session:
         self.frames_after_end = 0  # frames the source delivered after ``until_s`` (not recorded)
         self.alerts_raised = 0  # alert edges the pipeline made, raised and cleared
         self.alerts_cleared = 0
+        self.pose_feed = None  # an app.pose_feed.PoseFeed: the tool's pose source, if any
+        self.on_pose_status: Callable[[str], None] | None = None  # each silence and return of it
 
     # life
     def start(self) -> None:
         if not self._started:
             self._started_at_s = time.monotonic()
             self.source.start()
+            if self.pose_feed is not None:
+                self.pose_feed.start()
             self._started = True
 
     def stop(self, reason: str = "stopped") -> None:
@@ -149,6 +158,9 @@ class Session:
             self.source.stop()
             self._started = False
             self._drain()
+            if self.pose_feed is not None:
+                self.pose_feed.stop()
+                self._take_poses()
         if self.recorder is not None:
             self.stop_recording(reason)
         self.stop_publishing()
@@ -246,6 +258,8 @@ class Session:
         """Read what the source queued: into the log, through the pipeline, to the outlets; True on
         a new map."""
         block = self.source.read(timeout)
+        if self.pose_feed is not None:  # the poses that arrived meanwhile, before the frames
+            self._take_poses()
         if block is None or not len(block):
             return False
         if self.until_s is not None and block.host_time_s[-1] >= self.until_s:
@@ -254,6 +268,8 @@ class Session:
             if keep == 0:
                 return False
             block = block.slice(0, keep)
+        if self.pose_feed is not None and self.pose_feed.jaw_gap_from_pose:  # in place of the encoder's
+            block = dataclasses.replace(block, jaw_gap_mm=self.pose_feed.jaw_gap_mm(block.host_time_s))
         if self.first_frame_at_s is None:
             self.first_frame_at_s = float(block.host_time_s[0])  # its arrival
         self.frames_read += len(block)
@@ -269,6 +285,33 @@ class Session:
             self._last_arrival_s = float(block.host_time_s[-1])
             return True
         return False
+
+    def set_pose_feed(self, feed) -> None:
+        """Take the tool's poses from ``feed`` (``app.pose_feed.PoseFeed``; None: none) from now; with
+        ``jaw_gap_from_pose`` its jaw angle is the frames' jaw gap (a ``setting`` event says so)."""
+        old, self.pose_feed = self.pose_feed, feed
+        if old is not None:
+            old.stop()
+        if feed is not None and self._started:
+            feed.start()
+        what = "" if feed is None else feed.label
+        jaw = f"the jaw angle of {feed.label}" if feed is not None and feed.jaw_gap_from_pose else "the encoder"
+        for key, value, text in (("pose_source", what, f"tool pose from {what or 'nowhere'}"),
+                                 ("jaw_gap_from", jaw, f"jaw gap from {jaw}")):
+            if self.settings.get(key, "" if key == "pose_source" else "the encoder") != value:
+                self.note_setting(key, value, text)
+
+    def _take_poses(self) -> None:
+        """The pose source's new poses into the log, its silences and returns said."""
+        feed = self.pose_feed
+        poses = feed.poll()
+        if poses and self.recorder is not None:
+            self.recorder.poses(poses, feed.label)
+        for state, text in feed.changes():
+            if self.recorder is not None:
+                self.recorder.event("pose_source", text, state=state, source=feed.label)
+            if self.on_pose_status is not None:
+                self.on_pose_status(text)
 
     def note_rendered(self) -> None:
         """The window shows the newest map (drawn, or the same picture already on screen): count it

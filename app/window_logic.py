@@ -33,6 +33,8 @@ class WindowLogic:
         parameters.observe("overforce_threshold_n", self._set_overforce_threshold)
         parameters.observe("publish_lsl", self._set_publishing, now=False)
         parameters.observe("serve_igtl", self._set_serving, now=False)
+        parameters.observe("pose_source", lambda _v: self._set_pose(), now=False)
+        parameters.observe("jaw_gap_from_pose", lambda _v: self._set_pose(), now=False)
         # the settings a person changes in the window are part of the record: what the alerts
         # meant (overforce), what the surgeon saw and heard (colour, sound)
         self._recorded = [p.key for p in parameters.declared.values() if p.group]
@@ -58,6 +60,10 @@ class WindowLogic:
         self.session.start()
         self._set_publishing(self.parameters["publish_lsl"])
         self._set_serving(self.parameters["serve_igtl"])
+        try:
+            self._set_pose()
+        except (OSError, ValueError) as exc:  # the source stays open; the setting is said wrong
+            self.session.error = f"tool pose: {' '.join(str(exc).split())}"
         for fn in self._attach_listeners:
             fn(opened)
 
@@ -97,6 +103,23 @@ class WindowLogic:
         """Serve them over OpenIGTLink on loopback (docs/igtl.md), or stop."""
         self._set_output("igtl", on, lambda label: self.backend.make_igtl_server(label))
 
+    def _set_pose(self) -> None:
+        """Take the tool's pose from the ``pose_source`` setting (and the jaw gap from its jaw angle when
+        ``jaw_gap_from_pose`` is on), or from nothing; a bad spec raises (one line in the status bar)."""
+        s = self.session
+        if s is None:
+            return
+        spec = self.parameters["pose_source"].strip()
+        if not spec:
+            s.set_pose_feed(None)
+            return
+        from app.pose_feed import PoseFeed
+        from devices.poses import open_pose_source
+
+        hinge = s.files.device_config.hinge_mm if s.files is not None else None
+        s.set_pose_feed(PoseFeed(open_pose_source(spec), hinge_mm=hinge,
+                                 jaw_gap_from_pose=self.parameters["jaw_gap_from_pose"]))
+
     def _set_output(self, name: str, on: bool, make) -> None:
         """Add or remove one of the session's publications (``app.publishers.Publishers``)."""
         s = self.session
@@ -124,6 +147,8 @@ class WindowLogic:
             parts.append("publishing on LSL (no authentication)")
         if outputs is not None and "igtl" in outputs:
             parts.append(f"serving OpenIGTLink on {outputs.members['igtl'].address} (no authentication)")
+        if self.session is not None and self.session.pose_feed is not None:
+            parts.append(self.session.pose_feed.status())
         return "  |  ".join(parts)
 
     @property

@@ -31,6 +31,7 @@ from feedback.pipeline import SATURATED_COUNT
 from feedback.types import NO_CLASS, Flag, TactileMap
 from sim.columns import Columns
 from sim.pipeline_files import PipelineFiles
+from sim.pose_readings import poses_section
 
 
 def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None = None):
@@ -79,6 +80,7 @@ class LogAnalysis:
         self._thickness_read = Columns((1,), dtype=np.float64)  # the thickness of every map that read
         self._thickness_last = None
         self.health = HealthLog(self.rows, self.cols, films)
+        self.windows: list[tuple[float, int, float]] = []  # (t_s, taxels read, grasp force N) per map
 
     def feed(self, block: FrameBlock) -> list[TactileMap]:
         """Run the pipeline on the next block and keep what the report needs."""
@@ -99,7 +101,8 @@ class LogAnalysis:
         flag = np.asarray(m.flag)
         # a held reading repeats an earlier window's: the report counts each window once
         fresh = ~np.asarray(m.held, dtype=bool) if m.held is not None else np.ones(flag.shape, bool)
-        self._moduli.append(np.where(fresh, m.modulus_or_bound_kpa(), np.nan))
+        values = np.where(fresh, m.modulus_or_bound_kpa(), np.nan)
+        self._moduli.append(values)
         ok = (flag == Flag.OK) & fresh
         contact = np.asarray(m.contact, dtype=bool)
         if contact.any():  # the jaw holds tissue: which taxels it loads
@@ -130,6 +133,9 @@ class LogAnalysis:
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
         self.alerts.extend(a.as_dict() for a in m.edges)
         self.health.add(m)
+        # the taxels that read in this window, as the per-taxel ``readings`` count them
+        read = int(np.count_nonzero(contact if self.force_only else ~np.isnan(values)))
+        self.windows.append((float(m.t_s), read, float(m.grasp_force_n)))
 
     def result(self) -> dict[str, Any]:
         shape = (self.rows, self.cols)
@@ -260,6 +266,8 @@ def analyze_recording(rec: Recording, progress: Callable[[float], None] | None =
         if progress is not None:
             progress(min(float(t_s[-1]) / duration, 1.0))
     out = analysis.result()
+    track = rec.poses
+    out["poses"] = poses_section(track, analysis.windows, out) if len(track) else None
     return {"path": str(rec.path), "complete": rec.complete, "intact": check.intact,
             "duration_s": rec.duration_s, "frames": analysis.frames,
             "lost_frames": check.lost_frames, "lost_frames_exact": check.lost_frames_exact,

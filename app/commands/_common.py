@@ -136,3 +136,15 @@ def stop_writing_on_signal() -> contextlib.AbstractContextManager[threading.Even
     """``stop_on_signal`` for a command that writes a log: every signal only asks it to stop, so a
     second SIGTERM 50 ms after the first, or the terminal closing, still leaves the log closed."""
     return stop_on_signal(second_raises=False, signals=LOG_SIGNALS)
+
+
+def pose_args(p) -> None:
+    """``--pose SPEC`` and ``--jaw-from-pose``: the tool's pose source of a headless session (docs/igtl.md)."""
+    p.add_argument("--pose", default=None, metavar="SPEC",
+                   help="the tool's pose source, recorded beside the frames on their clock: "
+                        "igtl:HOST:PORT[/TRANSFORM][;jaw=SENSOR] (TRANSFORMs from an OpenIGTLink server: "
+                        "PLUS, a tracker), jsonl:PATH (JSON lines from a named pipe or a growing file) "
+                        "or lsl:NAME (an LSL stream of poses); docs/igtl.md, 'Tool pose in'")
+    p.add_argument("--jaw-from-pose", action="store_true",
+                   help="take the jaw gap from the pose source's jaw angle (gap = hinge_mm x tan(angle), "
+                        "the device file's [jaw] hinge_mm) in place of the encoder's")

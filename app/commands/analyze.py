@@ -73,6 +73,11 @@ def run(args) -> int:
         print(f"thickness law: {result['thickness_law']['summary']}")
         _print_moduli(result)
     print(health_text(result["health"]))
+    if result.get("poses") is not None:
+        ps = result["poses"]
+        print(f"tool poses: {ps['count']} from {', '.join(ps['sources'])}; {ps['readings_with_pose']} of "
+              f"{len(ps['readings'])} reading windows have a pose within {ps['tolerance_s']:g} s (--json: "
+              "each reading's pose)")
     print(alerts_text(result["alerts"], args.alerts))
     fs, force = result["frame_stats"], result["force"]
     at = force["at_max_grasp"]

@@ -31,8 +31,9 @@ def register(sub) -> None:
     out = p.add_mutually_exclusive_group(required=True)
     out.add_argument("--csv", metavar="OUT", help="CSV file to write")
     out.add_argument("--ros2", metavar="OUT", help="ROS 2 bag to write: a new directory (docs/ros2.md)")
-    p.add_argument("--per", choices=("window", "frame"), default=None,
-                   help="CSV: one row per window and taxel (default) or one row per frame")
+    p.add_argument("--per", choices=("window", "frame", "pose"), default=None,
+                   help="CSV: one row per window and taxel (default), one row per frame, or one row per "
+                        "recorded tool pose (a log recorded with --pose)")
     p.set_defaults(handler=run)
 
 
@@ -58,7 +59,7 @@ def _run(args) -> int:
         try:
             with atomic_output(out, overwrite=True) as tmp, \
                     open(tmp, "w", newline="", encoding="utf-8") as f:
-                rows = _frames(rec, f, progress) if args.per == "frame" else _windows(rec, f, progress)
+                rows = {"frame": _frames, "window": _windows, "pose": _poses}[args.per](rec, f, progress)
         finally:
             progress.done()
     print(f"palpate export: wrote {rows} rows ({args.per}) from {args.log} to {out}")
@@ -170,6 +171,35 @@ def _windows(rec, f, progress) -> int:
             n += rows * cols
         progress(float(t_s[-1]) / duration)
     return n
+
+
+POSE_COLUMNS = ["t_s", "host_time_s", "name", *(f"m{r}{c}" for r in range(3) for c in range(4)),
+                "x_mm", "y_mm", "z_mm", "qx", "qy", "qz", "qw", "jaw_angle_deg", "sender_time_s", "source"]
+
+
+def _poses(rec, f, progress) -> int:
+    """One row per recorded tool pose: its matrix's upper 3x4 row by row (mm), its position and
+    quaternion, its jaw angle (empty cells where the pose gives none)."""
+    import math
+
+    from devices.poses import quaternion_from_matrix
+
+    def num(x: float) -> str:
+        return repr(float(x)) if math.isfinite(x) else ""
+
+    w = csv.writer(f, lineterminator="\n")
+    w.writerow(POSE_COLUMNS)
+    track = rec.poses
+    for r in track.records:
+        if r.matrix is None:
+            geometry = [""] * 19
+        else:
+            geometry = [repr(float(v)) for v in r.matrix[:3].ravel()] + \
+                [repr(float(v)) for v in r.matrix[:3, 3]] + [repr(v) for v in quaternion_from_matrix(r.matrix)]
+        w.writerow([f"{r.time_s:.6f}", repr(r.host_time_s), r.name, *geometry, num(r.jaw_angle_deg),
+                    num(r.sender_time_s), r.source])
+    progress(1.0)
+    return len(track)
 
 
 def _fmt(a) -> list[str]:

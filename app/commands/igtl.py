@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.commands._common import finite_arg, int_arg
+from app.commands._common import finite_arg, int_arg, pose_args
 from app.commands._logtools import duration_arg
 
 LOG_WAIT_FOR_CLIENT_S = 10.0
@@ -45,6 +45,7 @@ def register(sub) -> None:
                    help="device file for the pipeline (default: the shipped one; a log uses its own)")
     p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
                    help="calibration file (default: the shipped one; a log uses its own)")
+    pose_args(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary at the end")
     p.set_defaults(handler=run)
 
@@ -57,7 +58,7 @@ def run(args) -> int:
 
 
 def _run(args, stop) -> int:
-    from app.headless import HeadlessOptions, open_session, run_headless
+    from app.headless import HeadlessOptions, attach_pose, open_session, run_headless
     from app.igtl_server import NOT_PROTECTED, IgtlServer
 
     _backend, opened, session = open_session(args.source, args.device_file, args.calibration)
@@ -65,6 +66,8 @@ def _run(args, stop) -> int:
 
     def say(line: str) -> None:
         print(f"palpate igtl: {line}", file=sys.stderr, flush=True)
+
+    attach_pose(session, args.pose, args.jaw_from_pose, say)
 
     server = IgtlServer(args.host, args.port, source_label=args.source, linger_s=LINGER_S, log=say)
     end = None

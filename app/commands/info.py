@@ -90,7 +90,23 @@ def describe(rec) -> dict[str, Any]:
         "events": len(events),
         "markers": sum(e.kind == "marker" for e in events),
         "health": _health(events),
+        "poses": _poses(rec, events),
     }
+
+
+def _poses(rec, events) -> dict[str, Any] | None:
+    """The tool poses a log holds (docs/recording.md, "Tool poses"): how many, from what, when; None
+    for a log without a pose source."""
+    track = rec.poses
+    silences = sum(e.kind == "pose_source" and e.data.get("state") == "silent" for e in events)
+    if not len(track) and not rec.pose_channels and not silences:
+        return None
+    times = [r.time_s for r in track.records]
+    return {"count": sum(r.matrix is not None for r in track.records),
+            "jaw_angles": int(track.jaw_angle_deg.size),
+            "sources": track.sources or list(rec.pose_channels), "names": track.names,
+            "first_s": times[0] if times else None, "last_s": times[-1] if times else None,
+            "silences": silences}
 
 
 def _health(events) -> dict[str, Any]:
@@ -214,6 +230,12 @@ def run(args) -> int:
     if d["gap_count"] > LISTED:
         print(f"    ... {d['gap_count'] - LISTED} more")
     print(f"  events    {d['events']} ({d['markers']} markers)")
+    if d["poses"] is not None:
+        ps = d["poses"]
+        span = (f", {ps['first_s']:.3f} .. {ps['last_s']:.3f} s" if ps["first_s"] is not None else "")
+        print(f"  poses     {ps['count']} tool poses ({', '.join(ps['names']) or 'none'}) and "
+              f"{ps['jaw_angles']} jaw angles from {', '.join(ps['sources']) or '?'}{span}; "
+              f"silent {ps['silences']} times")
     h = d["health"]
     if h["taxels"]:
         named = ", ".join(f"{t['name']} {t['fault'] or '?'} (from {t['first_named_s']:.2f} s)" for t in h["taxels"][:8])

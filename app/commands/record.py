@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from app.commands._common import pose_args
 from app.commands._logtools import duration_arg, metadata_args
 
 
@@ -44,6 +45,7 @@ def register(sub) -> None:
                         "not with log:, which reads with the one it embeds)")
     p.add_argument("--marker-at", type=_marker, action="append", default=[], metavar="S=TEXT",
                    help="a marker with TEXT at S seconds from the first frame (repeatable)")
+    pose_args(p)
     metadata_args(p)
     p.add_argument("--baudrate", type=int, default=None, metavar="BAUD", help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
@@ -86,7 +88,7 @@ def run(args) -> int:
 
 def _run(args, stop) -> int:
     from app.backend import Backend
-    from app.headless import HeadlessOptions, run_headless, stdin_lines
+    from app.headless import HeadlessOptions, attach_pose, pose_summary, run_headless, stdin_lines
     from app.library import index_written_log
     from app.library.entry import session_event_data
     from app.session import Session
@@ -111,6 +113,8 @@ def _run(args, stop) -> int:
     opened = backend.open(spec, baudrate=args.baudrate)
     session = Session(opened.source, opened.make_pipeline or backend.make_pipeline, label=opened.label,
                       files=opened.files)
+    attach_pose(session, args.pose, args.jaw_from_pose,
+                lambda line: print(f"palpate record: {line}", file=sys.stderr, flush=True))
     metadata = session_event_data(args.trial, args.operator, args.note)
     session.start_recording(backend.make_recorder(
         session, path=args.out, label="palpate-record", source_name=spec, session_data=metadata,
@@ -147,5 +151,5 @@ def _run(args, stop) -> int:
                if session.pipeline is not None
                else "; no alerts (the sensor is not the device file's device)")
     print(f"palpate record: wrote {result.frames} frames ({result.duration_s:.3f} s) from "
-          f"{where} to {result.path}{counted}")
+          f"{where} to {result.path}{counted}{pose_summary(session)}")
     return 0

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.commands._common import finite_arg, taxel_arg
+from app.commands._common import finite_arg, pose_args, taxel_arg
 from app.commands._logtools import duration_arg
 
 LOG_WAIT_FOR_INLET_S = 10.0
@@ -45,6 +45,7 @@ def register(sub) -> None:
                         "describes")
     p.add_argument("--calibration", type=Path, default=None, metavar="FILE",
                    help="calibration file (default: the shipped one; a log uses its own)")
+    pose_args(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary at the end")
     p.set_defaults(handler=run)
 
@@ -57,12 +58,14 @@ def run(args) -> int:
 
 
 def _run(args, stop) -> int:
-    from app.headless import HeadlessOptions, open_session, run_headless
+    from app.headless import HeadlessOptions, attach_pose, open_session, run_headless
     from app.lsl_publish import NOT_PROTECTED
 
     backend, opened, session = open_session(args.source, args.device_file, args.calibration,
                                             label=args.source)
     source = opened.source
+    attach_pose(session, args.pose, args.jaw_from_pose,
+                lambda line: print(f"palpate stream: {line}", file=sys.stderr, flush=True))
     publisher = backend.make_publisher(session, raw=args.raw, linger_s=LINGER_S)
     end = None
     t_start = time.monotonic()

@@ -89,7 +89,8 @@ def test_a_setting_changed_while_recording_is_an_event_at_its_moment(tmp_path):
         overforce = [e for e in rec.events if e.kind == "alert" and e.data.get("alert") == "overforce"]
     at_start = {k: v for k, v, t in settings if t == settings[0][2]}
     assert at_start == {"colour_mode": "class", "overforce_threshold_n": 12.0, "muted": False,
-                        "volume": 0.6, "publish_lsl": False, "serve_igtl": False}
+                        "volume": 0.6, "publish_lsl": False, "serve_igtl": False,
+                        "pose_source": "", "jaw_gap_from_pose": False}
     changes = settings[len(at_start):]
     assert [(k, v) for k, v, _t in changes] == [("muted", True), ("overforce_threshold_n", 1.0)]
     assert overforce and overforce[0].time_s >= changes[-1][2]  # raised after, and because of, it
