@@ -79,3 +79,22 @@ def test_a_log_without_poses_has_no_pose_channel_and_reads_as_none(tmp_path):
     with open_recording(path) as rec:
         assert len(rec.poses) == 0 and rec.pose_channels == {}
         assert rec.poses.nearest(0.0, 1.0) is None
+
+
+def test_a_torn_log_keeps_its_flushed_poses_and_repair_carries_them(tmp_path):
+    from devices.log.repair import repair_log
+
+    path, fixed = tmp_path / "torn.mcap", tmp_path / "fixed.mcap"
+    w = LogWriter(path, INFO, fsync=False)
+    for i in range(20):
+        w.write_block(block(i, 0.002))
+        w.write_poses([PoseSample(H0 + (10 * i + 9) / RATE + 0.004, "ToolToReference", turned(0.1 * i, i))],
+                      "jsonl:test")
+        w.flush()
+    w.abort()  # a crash: no summary, no footer
+    with open_recording(path) as rec:
+        assert not rec.complete and len(rec.poses) == 20  # read by the recovery scan
+        repair_log(rec, fixed)
+    with open_recording(fixed) as rec:
+        assert rec.complete and len(rec.poses) == 20 and rec.pose_channels == {"jsonl:test": 20}
+        np.testing.assert_array_equal(rec.poses.records[7].matrix, turned(0.1 * 7, 7))
