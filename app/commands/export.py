@@ -20,9 +20,11 @@ def register(sub) -> None:
             "and film (palpate import --format csv reads it back). --per window (default): one row per "
             "taxel per pipeline window (at its last frame, also on the device clock) with forces, force "
             "ratio, modulus, interval, class and flag; for a force-only sensor force, pressure and "
-            "contact (it has no modulus). --ros2 OUT: a ROS 2 bag directory (MCAP storage) of standard "
+            "contact (it has no modulus). --per pose: one row per recorded tool pose (matrix, position, "
+            "quaternion, jaw angle). --ros2 OUT: a ROS 2 bag directory (MCAP storage) of standard "
             "messages: frames and maps as sensor_msgs/Image, force as geometry_msgs/WrenchStamped, events "
-            "as std_msgs/String JSON (docs/ros2.md); palpate import --format ros2 reads it back. "
+            "as std_msgs/String JSON, tool poses as geometry_msgs/PoseStamped (docs/ros2.md); palpate import "
+            "--format ros2 reads it back. "
             "A damaged or torn log is exported as far as it can be read, with a warning on "
             "standard error and exit status 1."
         ),

@@ -23,7 +23,8 @@ def register(sub) -> None:
             "from the first frame, at the end of a log, or on Ctrl-C / SIGTERM / SIGHUP (any "
             "number of them: the log is always closed); a source that delivers nothing for 10 s "
             "is an error naming what it waited for. The log is flushed every 0.1 s, so even a "
-            "crash keeps all but the last moments."
+            "crash keeps all but the last moments. --pose records the tool's poses from a tracker "
+            "(OpenIGTLink, JSON lines, LSL) beside the frames, on their clock."
         ),
     )
     which = p.add_mutually_exclusive_group(required=True)
