@@ -134,3 +134,27 @@ def test_no_server_is_one_line_and_no_spin():
         assert len(lines) == 1 and f"127.0.0.1:{port}" in lines[0] and not client.connected
     finally:
         client.stop()
+
+
+def test_jaw_angle_from_a_sensor_in_radians_or_degrees_and_a_wrong_unit_skipped():
+    from tests.igtl.pose_senders import igtl_message, sensor_radians
+
+    server = PoseServer()
+    lines: list[str] = []
+    client = IgtlPoseClient("127.0.0.1", server.port, name="ToolToReference", jaw_sensor="Jaw", log=lines.append)
+    client.start()
+    try:
+        assert server.accepted.wait(10)
+        degrees = igtl_message("SENSOR", "Jaw", struct.pack(">BBQd", 1, 0, 0, 12.5))  # no unit: degrees
+        newtons = igtl_message("SENSOR", "Jaw", struct.pack(">BBQd", 1, 0, ((0x0B << 4) | 1) << 50, 3.0))
+        server.send(sensor_radians("Jaw", 0.25) + degrees + newtons + sensor_radians("OtherSensor", 0.1)
+                    + sensor_radians("Jaw", 2.0))  # 114.6 degrees: absurd
+        assert _wait(lambda: client.stats.poses == 2 and client.stats.bad == 2)
+        got = client.read()
+        assert [p.matrix for p in got] == [None, None]
+        assert abs(got[0].jaw_angle_deg - 0.25 * 180 / np.pi) < 1e-9 and got[1].jaw_angle_deg == 12.5
+        assert client.stats.other_messages == 1
+        assert any("unit" in line for line in lines) and any("jaw angle" in line for line in lines)
+    finally:
+        client.stop()
+        server.close()
