@@ -47,6 +47,7 @@ from scipy.signal import lfilter
 
 from devices.errors import InvalidValueError
 from devices.types import FILM_NAMES
+from feedback.adaptive_window import running_max, running_sum
 
 RAIL_COUNT = 32767
 GAIN_EVERY = 4  # the gain check reads every 4th hop (100 ms at the 25 ms hop)
@@ -171,7 +172,7 @@ class HealthMonitor:
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN medians: no neighbour to compare
             var = d3 / (20.0 * max(hop_frames - 3, 1))  # white noise of RMS s: E[(third difference)^2] = 20 s^2
             flat = d3 == 0
-            median = np.median(var, axis=(2, 3), keepdims=True)
+            median = _median_of_planes(var)
             # the array's same films show their noise: a film that does not is at fault (a noise-free
             # signal, synthetic or of a board with sub-count noise, is flat at times and proves nothing)
             alive = ((~flat).mean(axis=(2, 3), keepdims=True) >= 0.5) & (median >= self.settings.min_noise_counts ** 2)
@@ -196,7 +197,7 @@ class HealthMonitor:
             around = _neighbour_mean(mean.reshape(k * f, *self.shape)).reshape(shape)
             quiet = ~contact[:, None] & ~flat & np.isfinite(around)
             offset = _ewma(np.where(quiet, mean - around, 0.0), quiet, OFFSET_ALPHA, self._offset)
-            offset_seen = self._offset_seen + np.cumsum(quiet, axis=0)
+            offset_seen = self._offset_seen + running_sum(quiet)
             if f == 2 and self.settings.gain_check:
                 # every GAIN_EVERY-th hop of the stream: a window's reading changes little in a few hops
                 picked = np.flatnonzero((self._hops + np.arange(k)) % GAIN_EVERY == 0)
@@ -232,7 +233,7 @@ class HealthMonitor:
         obs = (np.isfinite(dr) & np.isfinite(dt) & (np.isfinite(nr).sum(axis=1) >= 3) & (spread < st.coherence))
         er = _ewma(np.where(obs, dr, 0.0), obs, self._a_gain, self._er)
         et = _ewma(np.where(obs, dt, 0.0), obs, self._a_gain, self._et)
-        n_obs = self._obs + np.cumsum(obs, axis=0)
+        n_obs = self._obs + running_sum(obs)
         enough = n_obs >= st.gain_min_observations
         # the total's departure relative to the taxels of the same rim position (the rim carries more load)
         et_rim = et.copy()
@@ -295,6 +296,19 @@ def _nanmedian(a: np.ndarray, axis: int, keepdims: bool = False) -> np.ndarray:
     return out if keepdims else np.squeeze(out, axis=axis)
 
 
+def _median_of_planes(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=(2, 3), keepdims=True)`` of ``(k, films, rows, cols)``: numpy's own steps (one
+    partition at the middle and the last place, the mean of the middle pair, NaN if a NaN sorts last),
+    the same numbers without its generic reduction's Python (a tenth of a live hop's health check)."""
+    k, f = a.shape[:2]
+    flat = a.reshape(k, f, -1)
+    n = flat.shape[-1]
+    part = np.partition(flat, [(n - 1) // 2, n // 2, n - 1], axis=-1)
+    median = (part[..., (n - 1) // 2] + part[..., n // 2]) / 2.0
+    median = np.where(np.isnan(part[..., -1]), np.nan, median)
+    return median.reshape(k, f, 1, 1)
+
+
 def _neighbour_mean(a: np.ndarray) -> np.ndarray:
     """``(k, rows, cols)``: the mean of each taxel's finite neighbours (NaN where it has none)."""
     k, rows, cols = a.shape
@@ -333,14 +347,16 @@ def _ewma(x: np.ndarray, seen: np.ndarray, alpha: float, previous: np.ndarray) -
     alpha = min(alpha, 0.999)
     if k and np.all(seen):  # every hop seen: the plain recursion, one C loop (scipy's lfilter)
         start = ((1.0 - alpha) * np.broadcast_to(previous, out.shape[1:]))[None]
+        if k == 1:  # a live block's one hop: lfilter's one step, alpha x + (1 - alpha) e, without its call
+            return alpha * np.broadcast_to(x, out.shape) + start
         return lfilter([alpha], [1.0, alpha - 1.0], np.broadcast_to(x, out.shape), axis=0, zi=start)[0]
     log_keep = math.log1p(-alpha)
     step = max(1, int(20.0 / -log_keep))
     e = previous
     for a in range(0, k, step):
         s = seen[a:a + step]
-        p = np.exp(np.cumsum(s, axis=0) * log_keep)
-        out[a:a + step] = p * (e + np.cumsum(np.where(s, alpha * x[a:a + step], 0.0) / p, axis=0))
+        p = np.exp(running_sum(s) * log_keep)
+        out[a:a + step] = p * (e + running_sum(np.where(s, alpha * x[a:a + step], 0.0) / p))
         e = out[min(k, a + step) - 1]
     return out
 
@@ -348,17 +364,21 @@ def _ewma(x: np.ndarray, seen: np.ndarray, alpha: float, previous: np.ndarray) -
 def _runs(condition: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """How many hops in a row ``condition`` has held at each hop (axis 0), carrying ``previous``."""
     k = condition.shape[0]
+    if k == 1:  # a live block's one hop: the same numbers, one numpy call
+        return np.where(condition, previous + 1, 0)
     index = np.arange(1, k + 1, dtype=np.int32).reshape(-1, *([1] * (condition.ndim - 1)))
-    last_false = np.maximum.accumulate(np.where(condition, np.int32(0), index), axis=0)
+    last_false = running_max(np.where(condition, np.int32(0), index))
     return index - last_false + np.where(last_false == 0, previous, 0)
 
 
 def _latch(on: np.ndarray, off: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """Raised from a hop where ``on`` holds until one where ``off`` holds (and ``on`` does not)."""
     k = on.shape[0]
+    if k == 1:  # a live block's one hop: the same answer, two numpy calls
+        return np.where(on, True, np.where(off, False, previous))
     index = np.arange(1, k + 1, dtype=np.int32).reshape(-1, *([1] * (on.ndim - 1)))
-    last_on = np.maximum.accumulate(np.where(on, index, np.int32(0)), axis=0)
-    last_off = np.maximum.accumulate(np.where(off & ~on, index, np.int32(0)), axis=0)
+    last_on = running_max(np.where(on, index, np.int32(0)))
+    last_off = running_max(np.where(off & ~on, index, np.int32(0)))
     return np.where((last_on == 0) & (last_off == 0), previous, last_on > last_off)
 
 
