@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from app.commands._common import pose_args
 from app.commands._logtools import duration_arg, metadata_args
 
 
@@ -22,7 +23,8 @@ def register(sub) -> None:
             "from the first frame, at the end of a log, or on Ctrl-C / SIGTERM / SIGHUP (any "
             "number of them: the log is always closed); a source that delivers nothing for 10 s "
             "is an error naming what it waited for. The log is flushed every 0.1 s, so even a "
-            "crash keeps all but the last moments."
+            "crash keeps all but the last moments. --pose records the tool's poses from a tracker "
+            "(OpenIGTLink, JSON lines, LSL) beside the frames, on their clock."
         ),
     )
     which = p.add_mutually_exclusive_group(required=True)
@@ -44,6 +46,7 @@ def register(sub) -> None:
                         "not with log:, which reads with the one it embeds)")
     p.add_argument("--marker-at", type=_marker, action="append", default=[], metavar="S=TEXT",
                    help="a marker with TEXT at S seconds from the first frame (repeatable)")
+    pose_args(p)
     metadata_args(p)
     p.add_argument("--baudrate", type=int, default=None, metavar="BAUD", help=argparse.SUPPRESS)
     p.set_defaults(handler=run)
@@ -85,7 +88,14 @@ def run(args) -> int:
 
 
 def _run(args, stop) -> int:
-    from app.headless import HeadlessOptions, open_session, run_headless, stdin_lines
+    from app.headless import (
+        HeadlessOptions,
+        attach_pose,
+        open_session,
+        pose_summary,
+        run_headless,
+        stdin_lines,
+    )
     from app.library import index_written_log
     from app.library.entry import session_event_data
     from app.sources import parse_source_spec
@@ -103,6 +113,8 @@ def _run(args, stop) -> int:
                                 f"{args.duration:g})")
     backend, opened, session = open_session(spec, args.device_file, args.calibration,
                                             baudrate=args.baudrate)
+    attach_pose(session, args.pose, args.jaw_from_pose,
+                lambda line: print(f"palpate record: {line}", file=sys.stderr, flush=True))
     metadata = session_event_data(args.trial, args.operator, args.note)
     session.start_recording(backend.make_recorder(
         session, path=args.out, label="palpate-record", source_name=spec, session_data=metadata,
@@ -139,5 +151,5 @@ def _run(args, stop) -> int:
                if session.pipeline is not None
                else "; no alerts (the sensor is not the device file's device)")
     print(f"palpate record: wrote {result.frames} frames ({result.duration_s:.3f} s) from "
-          f"{where} to {result.path}{counted}")
+          f"{where} to {result.path}{counted}{pose_summary(session)}")
     return 0
