@@ -5,7 +5,9 @@ uniform-load sheet for equilibration, records each with ``palpate simulate``
 (hold, 10 Hz vibration) on the simulated device (its films differ by a few
 percent, as a real array's do), writes the calibration data file that lists the
 recordings, and runs ``palpate calibrate`` on it: the equilibration (each film's
-gain and time constant, for this device instance) first, then the samples. The recordings stay in the
+gain and time constant, for this device instance) first, then the samples, then
+uniform tissue's pressure pattern on the face from the samples' sheets and
+thicker ones (the pressure contrast's reference). The recordings stay in the
 work directory (``--work``, default a temporary one); the data file is copied to
 ``resources/calibration/sim-16x8-data.toml`` and the calibration written to
 ``resources/calibration/default.toml`` (``--out``).
@@ -29,6 +31,10 @@ ROOT = Path(__file__).resolve().parent.parent
 MODULI_KPA = (1.5, 3.0, 8.0, 20.0, 50.0, 120.0, 300.0)
 THICKNESSES_MM = (1.5, 3.0, 6.0)
 EQUILIBRATION = (30.0, 3.0)  # the uniform-load sheet: kPa, mm
+# Uniform tissue's pressure pattern on the face (feedback/uniform_pattern.py): the samples' sheets and
+# thicker ones, so that the pattern spans the thicknesses a buried lump is sought in.
+CONTRAST_MODULI_KPA = (3.0, 30.0, 150.0)
+CONTRAST_THICKNESSES_MM = (10.0, 14.0, 20.0)
 # A uniform load means a sheet no larger than the face: tissue beyond the jaw holds the squeezed
 # sheet back from bulging and loads the rim taxels more (docs/simulator.md), which an
 # equilibration would take for film gain. A lab uses a pressure bladder; the simulation a sheet
@@ -68,19 +74,23 @@ def main(argv=None) -> int:
     palpate = str(Path(sys.executable).with_name("palpate"))
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="palpate-cal-"))
     work.mkdir(parents=True, exist_ok=True)
-    samples = []
-    seed = SEED
-    for t in THICKNESSES_MM:
-        for e in MODULI_KPA:
+    def sheets(thicknesses_mm, moduli_kpa, first_seed):
+        """Record a uniform sheet of each thickness and modulus (seeds from ``first_seed``): (name, kPa, mm)."""
+        made = []
+        for n, (t, e) in enumerate((t, e) for t in thicknesses_mm for e in moduli_kpa):
             name = f"sheet-{e:g}kpa-{t:g}mm"
             phantom(work / f"{name}.toml", name, e, t)
-            simulate(palpate, work / f"{name}.toml", work / f"{name}.mcap", seed)
-            seed += 1
-            samples.append((name, e, t))
+            simulate(palpate, work / f"{name}.toml", work / f"{name}.mcap", first_seed + n)
+            made.append((name, e, t))
+        return made
+
+    samples = sheets(THICKNESSES_MM, MODULI_KPA, SEED)
+    seed = SEED + len(samples)
     eq_name = f"uniform-{EQUILIBRATION[0]:g}kpa-{EQUILIBRATION[1]:g}mm"
     phantom(work / f"{eq_name}.toml", eq_name, *EQUILIBRATION, size_mm=FACE_MM)
     simulate(palpate, work / f"{eq_name}.toml", work / f"{eq_name}.mcap", seed, EQUILIBRATION_S,
              position_mm=(FACE_MM[0] / 2, FACE_MM[1] / 2))
+    contrast = [name for name, _e, _t in samples + sheets(CONTRAST_THICKNESSES_MM, CONTRAST_MODULI_KPA, seed + 1)]
     lines = [
         'format = "palpate-calibration-data-1"',
         "",
@@ -107,6 +117,9 @@ def main(argv=None) -> int:
         lines += ["", "[[sample]]", f'id = "{name}"', f"modulus_lo_kpa = {e * 0.99!r}",
                   f"modulus_hi_kpa = {e * 1.01!r}", f"thickness_mm = {t!r}", f'recording = "{name}.mcap"',
                   f'provenance = "simulated sheet of {e:g} kPa +- 1 %, {t:g} mm"']
+    for name in contrast:
+        lines += ["", "[[contrast_sheet]]", f'recording = "{name}.mcap"',
+                  f'provenance = "uniform sheet under the whole jaw ({name})"']
     data = work / "sim-16x8-data.toml"
     data.write_text("\n".join(lines) + "\n", encoding="utf-8")
     subprocess.run([palpate, "calibrate", str(data), "--out", args.out], check=True)

@@ -33,7 +33,8 @@ def test_a_calibration_for_another_device_an_old_one_and_one_naming_none_warn_in
     other = tmp_path / "other.toml"
     other.write_text(SHIPPED.replace(f'device_id = "{SIM_DEVICE}"\ndata', 'device_id = "palpate-16x8-default-sn7"\ndata'))
     old = tmp_path / "old.toml"
-    old.write_text(SHIPPED.replace('created = "2026-12-25T03:00:36+00:00"', 'created = "2024-03-01T09:00:00+00:00"'))
+    created = next(line for line in SHIPPED.splitlines() if line.startswith("created = "))
+    old.write_text(SHIPPED.replace(created, 'created = "2024-03-01T09:00:00+00:00"'))
     unnamed = tmp_path / "unnamed.toml"
     unnamed.write_text(SHIPPED.replace(f'device_id = "{SIM_DEVICE}"\n', "", 1))
     device = tmp_path / "device.toml"

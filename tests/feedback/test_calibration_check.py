@@ -20,7 +20,7 @@ def test_the_shipped_calibration_says_what_it_was_made_for_and_how_well_it_fits(
     f = CalibrationFacts.of(SHIPPED)
     assert f.device_id == "palpate-16x8-default-sn13" == doc["equilibration"]["device_id"]
     assert f.rms_ratio_error == doc["fit"]["rms_ratio_error"] and f.gain_sd == doc["equilibration"]["gain_sd"]
-    assert f.created == dt.datetime(2026, 12, 25, 3, 0, 36, tzinfo=dt.UTC)
+    assert f.created == dt.datetime.fromisoformat(doc["created"]) and f.created.date() == dt.date(2026, 12, 25)
     assert opening_warnings(f, "default.toml", "palpate-16x8-default-sn13", 365, NOW) == []
 
 
