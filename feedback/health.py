@@ -424,6 +424,8 @@ class SignalHealth:
         self.fault = np.zeros((rows, cols), np.int8)  # the latest hop's
         self.films = np.zeros((rows, cols), np.int8)
         self.noise_counts = np.full((films, rows, cols), np.nan)
+        self._var_sum = np.zeros((films, rows, cols))
+        self._var_n = np.zeros((films, rows, cols), np.int64)
 
     def add(self, counts: np.ndarray) -> None:
         frames = np.concatenate([self._pending, np.asarray(counts, dtype=np.float64)])
@@ -443,7 +445,16 @@ class SignalHealth:
         no = np.zeros((k, rows, cols), bool)
         h = self.monitor.update(d3, level, self.hop_frames, nan, no, nan, no)
         self.hops += k
-        self.fault, self.films, self.noise_counts = h.fault[-1], h.films[-1], h.noise_counts[-1]
+        self.fault, self.films = h.fault[-1], h.films[-1]
+        # the report's noise RMS: each film's mean square third difference over the whole probe (white
+        # noise of RMS s gives 20 s^2 a difference), not the monitor's EWMA of log(var / median), which
+        # starts at 0 for the latch and, as a geometric mean, reads a noisy film at 0.7x after 3 s
+        own = d3[:, :films]  # the films themselves (a force-only film's second channel is its copy)
+        var = np.where(np.isfinite(own), own, 0.0) / (20.0 * max(self.hop_frames - 3, 1))
+        self._var_sum += var.sum(axis=0).reshape(self._var_sum.shape)
+        self._var_n += np.isfinite(own).sum(axis=0).reshape(self._var_n.shape)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.noise_counts = np.where(self._var_n > 0, np.sqrt(self._var_sum / np.maximum(self._var_n, 1)), np.nan)
 
     def report(self) -> list[dict]:
         """Each taxel at fault now: name, row, col, films, fault and each film's noise RMS (counts)."""
