@@ -201,7 +201,8 @@ def test_a_live_stream_publishes_every_frame_it_reads_for_its_duration_in_order(
                                          1, 2.0)
         assert found, "no palpate-frames stream of this run"
         inlet = pylsl.StreamInlet(found[0])
-        inlet.time_correction(timeout=5.0)
+        # no time_correction first: the stream lasts 3 s, and a correction that waits on a loaded
+        # machine (it timed out at 5 s in CI) would outlive it; the stamps are checked against each other
         inlet.open_stream(timeout=5.0)
         got = _pull_all({"palpate-frames": inlet}, lambda: proc.poll() is not None)
         out, err = proc.communicate(timeout=30)
