@@ -110,12 +110,14 @@ def _emulate(link: str, out: str, ready, stop) -> None:
 
 
 
-def run_window(link: str, duration_s: float, record_dir: Path, restart_every_s: float = RESTART_EVERY_S) -> dict:
+def run_window(link: str, duration_s: float, record_dir: Path, restart_every_s: float = RESTART_EVERY_S,
+               trim: bool = False) -> dict:
     from PySide6 import QtCore
 
     from app.backend import Backend
     from app.qtapp import application, choose_platform, make_settings
     from app.window import MainWindow
+    from benchmarks.soak_day import _rss_parts
 
     os.environ["PALPATE_SETTINGS"] = str(record_dir / "settings.ini")
     platform = choose_platform(headless=True)
@@ -124,7 +126,7 @@ def run_window(link: str, duration_s: float, record_dir: Path, restart_every_s: 
     win = MainWindow(backend, make_settings(), source_spec=f"serial:{link}", audio=False)
     win.show()
     session = win.session
-    out: dict = {"platform": platform, "map_times": [], "mem": []}
+    out: dict = {"platform": platform, "map_times": [], "mem": [], "trimmed": []}
     take = session._take
 
     def counting_take(*args):
@@ -149,17 +151,23 @@ def run_window(link: str, duration_s: float, record_dir: Path, restart_every_s: 
 
     def restart_recording():  # Record pressed off and on again: a new log, the join said in it
         if session.recorder is not None:
+            sample("before restart")
             win.monitor.logic.set_recording(False)
             out["results"].append(session.last_recording)
             start_recording()
+            sample("after restart")
 
     def change_threshold():  # the overforce setting changed from the window: an event in the log
         now = win.parameters["overforce_threshold_n"]
         win.parameters.set("overforce_threshold_n", 5.0 if now == 12.0 else 12.0)
 
-    def sample():
+    def sample(when: str = ""):
         if "t0" in out:
-            out["mem"].append((time.monotonic() - out["t0"], rss_mb()))
+            t = time.monotonic() - out["t0"]
+            out["mem"].append((t, rss_mb()))
+            if trim:  # the heap's resident size once glibc has returned the free pages it holds
+                parts = _rss_parts(trim=True)
+                out["trimmed"].append((t, parts["RssAnon"], parts["Trimmed"], when))
 
     def finish():
         out["wall"] = time.monotonic() - out["t0"]
@@ -237,8 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hours", type=float, default=None,
                     help="simulated hours of a compressed trial day instead (the headless session)")
     ap.add_argument("--trim", action="store_true",
-                    help="with --hours: each memory sample also after malloc_trim(0), to tell memory the C "
-                         "allocator holds free from memory in use")
+                    help="each memory sample also after malloc_trim(0), to tell memory the C allocator holds "
+                         "free from memory in use (the window's run also samples just before and after each "
+                         "recording restart)")
     args = ap.parse_args([] if argv is None else argv)
     if args.hours is not None:
         return compressed_day(args.hours, trim=args.trim)
@@ -251,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         proc.start()
         try:
             ready.wait(30)
-            win = run_window(link, args.duration, Path(tmp), args.restart_every)
+            win = run_window(link, args.duration, Path(tmp), args.restart_every, trim=args.trim)
         finally:
             stop.set()
             proc.join(60)
@@ -304,6 +313,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"soak memory: {win['m1'] - win['m0']:+.1f} MB over {win['wall']:.0f} s, slope after the first "
           f"tenth {slope:+.2f} MB per hour (RSS samples s:MB "
           + ", ".join(f"{s:.0f}:{m:.0f}" for s, m in win["mem"]) + f"); alerts raised {win['raised']}")
+    if win["trimmed"]:
+        print("soak memory, anonymous RSS before -> after malloc_trim(0) (s:MB, b/a = before/after a restart): "
+              + ", ".join(f"{s:.0f}{'b' if w == 'before restart' else 'a' if w else ''}:{a:.0f}->{t:.0f}"
+                          for s, a, t, w in win["trimmed"]))
+        tr = [(s / 3600.0, t) for s, _a, t, w in win["trimmed"] if s >= 0.1 * win["wall"]]
+        if len(tr) > 1:
+            tt, mm = np.array(tr).T
+            print(f"soak memory slope after the first tenth, trimmed: {np.polyfit(tt, mm, 1)[0]:+.2f} MB per hour")
     return 0
 
 
