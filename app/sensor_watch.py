@@ -130,12 +130,5 @@ def measured_at(source) -> _dt.datetime | None:
     """When a source's frames were measured: a replayed log's start; None (now) for a live source."""
     from sim.replay import ReplaySource
 
-    if not isinstance(source, ReplaySource):
-        return None
-    started = source.recording.recording_meta.get("started_utc", "")
-    try:
-        d = _dt.datetime.fromisoformat(started)
-    except ValueError:
-        return None
-    return d if d.tzinfo is not None else d.replace(tzinfo=_dt.UTC)
+    return source.recording.started_at if isinstance(source, ReplaySource) else None
 

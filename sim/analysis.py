@@ -14,6 +14,7 @@ takes does not grow with the log's length.
 
 from __future__ import annotations
 
+import datetime as _dt
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -25,6 +26,7 @@ from devices.errors import InvalidValueError
 from devices.log import Recording, open_recording
 from devices.log.format import GapCounter
 from devices.types import FrameBlock
+from feedback.calibration_check import CalibrationFacts, opening_warnings
 from feedback.equilibration import Equilibration, film_time_constants
 from feedback.health_log import HealthLog
 from feedback.pipeline import SATURATED_COUNT
@@ -256,7 +258,8 @@ def analyze_recording(rec: Recording, progress: Callable[[float], None] | None =
     as a gap where its frames would have been.
     """
     check = rec.integrity()
-    pipeline, sources = pipeline_for_recording(rec)
+    files = PipelineFiles.of_log(rec)
+    pipeline, sources = files.pipeline(), files.sources
     analysis = LogAnalysis(pipeline)
     gaps = GapCounter(rec.info.sample_rate_hz)
     duration = max(rec.duration_s, 1e-9)
@@ -274,7 +277,20 @@ def analyze_recording(rec: Recording, progress: Callable[[float], None] | None =
             "damaged_chunks": check.damaged_chunks,
             "losses": [x.as_dict() for x in check.losses], "unknown": check.unknown,
             "rows": rec.info.rows, "cols": rec.info.cols, **sources,
+            "calibration_warnings": calibration_warnings(files, rec),
             **out, "gaps": gaps.count, "missing_frames": gaps.missing_frames}
+
+
+def calibration_warnings(files: PipelineFiles, rec: Recording) -> list[str]:
+    """One line per reason the calibration a log is read with may not fit the sensor that made it: made for
+    another device id, or older at the recording's start than its device file's ``max_age_days``."""
+    started = rec.started_at
+    cal = files.calibration
+    name = f"{Path(cal.path).name} (embedded in the log)" if cal.embedded_in is not None and cal.path else cal.name
+    return opening_warnings(CalibrationFacts.of(cal.data), name,
+                            rec.info.device_id,
+                            files.device_config.calibration_max_age_days if started is not None else None,
+                            started or _dt.datetime.now(_dt.UTC))
 
 
 def _num(x: float) -> float | None:

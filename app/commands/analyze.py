@@ -51,6 +51,8 @@ def run(args) -> int:
         if not result["intact"]:
             print(f"palpate analyze: warning: {damage_text(args.log, rec.integrity())}",
                   file=sys.stderr)
+        for text in result["calibration_warnings"]:
+            print(f"palpate analyze: warning: {text}", file=sys.stderr)
     if args.json:
         print(json.dumps(result))
         return 0

@@ -83,7 +83,7 @@ def _run(args, stop) -> int:
     from app.library.entry import SESSION_EVENT, session_event_data
     from app.sensor_watch import SensorWatch
     from devices.errors import InvalidValueError
-    from devices.log import CALIBRATION_ATTACHMENT, DEVICE_ATTACHMENT, LogWriter
+    from devices.log import DEVICE_ATTACHMENT, FILES_METADATA, LogWriter
     from devices.outpath import check_log_path
     from devices.sensor_faults import SENSOR_FAULT_EVENT, FaultedGenerator
     from feedback.calibration import load_calibration
@@ -125,12 +125,15 @@ def _run(args, stop) -> int:
     if calibration_path is None:
         print(f"palpate simulate: no calibration for device file {args.device_file}: the log embeds none "
               "and its alert events use the shipped one (make one with palpate calibrate)", file=sys.stderr)
-    attachments = {}
-    for name, path in ((CALIBRATION_ATTACHMENT, calibration_path), (DEVICE_ATTACHMENT, device_path)):
-        if path is not None and path.is_file():
-            attachments[name] = ("application/toml", path.read_bytes())
+    if files is not None:  # the files the pipeline reads with, and where they came from (info, analyze)
+        attachments, origins = files.attachments(), files.metadata()
+    else:
+        attachments, origins = {}, {}
+        if device_path is not None and device_path.is_file():
+            attachments[DEVICE_ATTACHMENT] = ("application/toml", device_path.read_bytes())
+            origins[DEVICE_ATTACHMENT] = str(device_path)
     writer = LogWriter(args.out, simulator.info, source=f"palpate simulate {phantom.name}",
-                       attachments=attachments)
+                       attachments=attachments, metadata={FILES_METADATA: origins} if origins else None)
     alerts = AlertEvents(Pipeline(config, curve), writer.write_event, SensorWatch(files))
     reason = "finished"
     told = 0

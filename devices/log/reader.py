@@ -12,6 +12,7 @@ section when the writer stored its CRC, chunk by chunk otherwise.
 from __future__ import annotations
 
 import dataclasses
+import datetime as _dt
 import json
 import mmap
 import os
@@ -374,6 +375,15 @@ class Recording:
         counts = st.channel_message_counts if st is not None and self._index.closed else None
         return {ch.metadata.get("source", ""): (counts.get(cid, 0) if counts is not None else None)
                 for cid, ch in self._index.channels.items() if ch.topic == POSES_TOPIC}
+
+    @property
+    def started_at(self) -> _dt.datetime | None:
+        """When the recording started (UTC, from its ``started_utc``); None where the log does not say."""
+        try:
+            d = _dt.datetime.fromisoformat(self.recording_meta.get("started_utc", ""))
+        except ValueError:
+            return None
+        return d if d.tzinfo is not None else d.replace(tzinfo=_dt.UTC)
 
     @property
     def format_version(self) -> int:

@@ -46,10 +46,18 @@ def test_a_calibration_for_another_device_an_old_one_and_one_naming_none_warn_in
         log, proc = _sim(tmp_path, cal.stem, "--calibration", str(cal), "--device-file", str(device), seconds=3)
         warnings = [line for line in proc.stderr.splitlines() if "warning: calibration" in line]
         assert len(warnings) == 1 and words in warnings[0], proc.stderr
-        assert [e.text for e in _events(log, "calibration")] == [warnings[0].split("warning: ", 1)[1]]
-    # the shipped calibration with the shipped device: nothing to say
-    _log, proc = _sim(tmp_path, "fine", seconds=2)
+        text = warnings[0].split("warning: ", 1)[1]
+        assert [e.text for e in _events(log, "calibration")] == [text]
+        # analysing the log later says it too, of the calibration embedded in it: one line, and in --json
+        said = text.replace(f"calibration {cal.name} ", f"calibration {cal.name} (embedded in the log) ", 1)
+        proc = palpate("analyze", "--json", str(log), timeout=120)
+        assert proc.returncode == 0 and proc.stderr.count(f"palpate analyze: warning: {said}") == 1, proc.stderr
+        assert json.loads(proc.stdout)["calibration_warnings"] == [said]
+    # the shipped calibration with the shipped device: nothing to say, now or in analysis
+    log, proc = _sim(tmp_path, "fine", seconds=2)
     assert "warning" not in proc.stderr
+    proc = palpate("analyze", "--json", str(log), timeout=120)
+    assert json.loads(proc.stdout)["calibration_warnings"] == [] and "warning" not in proc.stderr
     # the one Session loop (record, the window) says the same, on the command line and in its log
     out = tmp_path / "rec.mcap"
     proc = palpate("record", "--source", "sim:liver-with-tumour", "--calibration", str(other), "--duration", "1.5",
