@@ -202,15 +202,98 @@ def measure_stages(rows: int, cols: int, seconds: float = SECONDS) -> tuple[dict
         s = time.perf_counter()
         np.sum(counts)
         best_sum = min(best_sum, time.perf_counter() - s)
-    t = best
-    own = {"hop sums": t["hop sums"] - t["health sums"], "health sums": t["health sums"],
+    return _own(best), best_sum
+
+
+def _own(t: dict[str, float]) -> dict[str, float]:
+    """Each stage's own share of the stage totals ``t`` (seconds or calls): a stage less the stages inside it."""
+    return {"hop sums": t["hop sums"] - t["health sums"], "health sums": t["health sums"],
            "health": t["health"], "window": t["window"], "regression": t["regression"],
            "reconstruction": t["close"] - t["window"] - t["regression"], "readings": t["readings"],
            "alerts": t["alerts"], **{k: v for k, v in t.items() if k.startswith("alerts.")},
            "contrast": t.get("contrast", 0.0),
            "maps": t["map stage"] - t["readings"] - t["alerts"] - t.get("contrast", 0.0) - t["health"],
            "the rest": t["process"] - t["hop sums"] - t["close"] - t["map stage"], "total": t["process"]}
-    return own, best_sum
+
+
+@contextlib.contextmanager
+def _counted_stages(totals: dict[str, float]):
+    """Within the block, every call of a stage's method adds the function calls made inside it (Python's
+    and C's, as ``sys.setprofile`` sees them: the same count on any machine) to ``totals[label]``."""
+    count = [0]
+
+    def profile(frame, event, arg):
+        if event == "call" or event == "c_call":
+            count[0] += 1
+
+    def counted(label, fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            start = count[0]
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                totals[label] = totals.get(label, 0) + count[0] - start
+        return wrapper
+
+    patched = []
+    try:
+        for label, cls, name in _stage_methods():
+            fn = vars(cls)[name]
+            patched.append((cls, name, fn))
+            setattr(cls, name, counted(label, fn))
+        sys.setprofile(profile)
+        yield totals
+    finally:
+        sys.setprofile(None)
+        for cls, name, fn in reversed(patched):
+            setattr(cls, name, fn)
+
+
+def measure_calls(rows: int, cols: int, seconds: float = LIVE_SECONDS, blocks_of: tuple[int, ...] = (LIVE_BLOCK, BLOCK)
+                  ) -> list[dict[str, float]]:
+    """Each stage's own function calls per hop, for ``seconds`` of data in each block size of ``blocks_of``."""
+    counts, runs = _pipeline_run(rows, cols, seconds, blocks_of)
+    from benchmarks.shapes import device_of_shape
+    from feedback.pipeline import Pipeline
+
+    hops = counts.shape[0] // Pipeline(device_of_shape(rows, cols)).hop_frames
+    out = []
+    for run in runs:
+        with _counted_stages({}) as totals:
+            run()
+        out.append({k: v / hops for k, v in _own(totals).items()})
+    return out
+
+
+def calls_line(rows: int, cols: int, per_hop: list[dict[str, float]], blocks_of: tuple[int, ...]) -> str:
+    small, large = per_hop
+    kinds = ", ".join(f"{k.split('.', 1)[1].replace('_', ' ')} {small[k]:.0f} ({large[k]:.0f})" for k in small
+                      if k.startswith("alerts."))
+    parts = [f"{k} {small[k]:.0f} ({large[k]:.0f})" + (f" [{kinds}]" if k == "alerts" else "") for k in small
+             if not k.startswith("alerts.") and k != "total"]
+    return (f"calls {rows}x{cols} per hop in {blocks_of[0]}-frame blocks ({blocks_of[1]}-frame blocks), "
+            f"sys.setprofile: " + ", ".join(parts) + f"; total {small['total']:.0f} ({large['total']:.0f})")
+
+
+def compile_line() -> str:
+    """The compiled health core's first run in a fresh process with an empty cache, and a cached import."""
+    import os
+    import subprocess
+    import tempfile
+
+    def took(code: str, env: dict) -> float:
+        s = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=Path(__file__).resolve().parents[1])
+        return time.perf_counter() - s
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        bare = took("import numba, numpy", env)
+        first = took("import feedback.health_core", env)
+        cached = min(took("import feedback.health_core", env) for _ in range(3))
+    return (f"health core (numba): first run {first:.2f} s with an empty cache (compiling), then {cached:.2f} s an "
+            f"import from the cache; a process that imports numba and numpy alone {bare:.2f} s")
 
 
 def stage_line(rows: int, cols: int, own: dict[str, float], t_sum: float, seconds: float) -> str:
@@ -244,7 +327,13 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"seconds of data for the live-size line (default {LIVE_SECONDS})")
     ap.add_argument("--no-stages", dest="stages", action="store_false",
                     help="leave out the per-stage line of each shape (one more run per shape)")
+    ap.add_argument("--no-calls", dest="calls", action="store_false",
+                    help="leave out the per-stage function calls per hop of each shape (sys.setprofile)")
+    ap.add_argument("--compile", action="store_true",
+                    help="first the compiled health core's first-run (compile) and cached import times")
     args = ap.parse_args([] if argv is None else argv)
+    if args.compile:
+        print(compile_line(), flush=True)
     for shape in args.shapes.split(","):
         rows, cols = (int(v) for v in shape.lower().split("x"))
         t_pipe, t_sum = measure(rows, cols, args.seconds)
@@ -265,6 +354,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"per call; {t_large / s * 1e3:.2f} ms in {BLOCK}-frame blocks"
                   + (f"; goal at most {LIVE_RATIO_GOAL[rows, cols]:g}" if (rows, cols) in LIVE_RATIO_GOAL else "")
                   + ")", flush=True)
+        if args.calls and args.live_block > 0:
+            blocks_of = (args.live_block, BLOCK)
+            print(calls_line(rows, cols, measure_calls(rows, cols, args.live_seconds, blocks_of), blocks_of), flush=True)
     return 0
 
 

@@ -10,13 +10,14 @@ import pytest
 
 from devices.sensor_faults import FaultedGenerator, SensorFault
 from feedback.calibration import load_calibration
-from feedback.health import TaxelFault, _ewma, _latch, _runs
+from feedback.health import TaxelFault
 from feedback.pipeline import Pipeline
 from feedback.types import NO_CLASS, Flag
 from sim import defaults
 from sim.forward import TissueSimulator
 from sim.grasp import GraspProfile
 from sim.phantoms import load_phantom
+from tests.feedback.health_reference import _ewma, _latch, _runs
 
 GRASP_S = GraspProfile().period_s  # 2.8 s: open, close, hold with a vibration, release
 
@@ -213,7 +214,7 @@ def test_the_vectorised_recurrences_equal_their_loops():
 
 
 def test_the_fast_median_is_numpys():
-    from feedback.health import _nanmedian
+    from tests.feedback.health_reference import _nanmedian
 
     rng = np.random.default_rng(0)
     a = rng.normal(size=(30, 8, 16, 8))
@@ -249,7 +250,7 @@ def test_arrays_without_an_inside_are_checked_without_error(shape):
 
 def test_median_of_planes_is_numpys_median():
     """The films' median noise: np.median over each hop's plane, bit for bit, NaN and inf included."""
-    from feedback.health import _median_of_planes
+    from tests.feedback.health_reference import _median_of_planes
 
     rng = np.random.default_rng(3)
     for shape in [(1, 2, 16, 8), (40, 2, 16, 8), (3, 1, 5, 7), (2, 2, 1, 1), (4, 2, 2, 3)]:
