@@ -36,6 +36,18 @@ no saving elsewhere can reach.
 Goals (issue 26, part 3): in 1000-frame blocks 16x8 at most 15 np.sum passes and 64x64 at most 8
 (``PASSES_GOAL``); in 25-frame blocks at most 3x the 1000-frame cost at 16x8 and 1.5x at 64x64
 (``LIVE_RATIO_GOAL``). Each line prints its goal beside it.
+
+Then, per shape, the function calls each stage makes per hop in both block sizes
+(``sys.setprofile``'s calls, Python's and C's: the same count on any machine,
+where the times above swing with the load):
+
+    calls RxC per hop in 25-frame blocks (1000-frame blocks), sys.setprofile: hop sums ..., health ..., ...
+
+``--clock cpu`` times everything (the pipeline and ``np.sum`` alike) in this
+thread's CPU time, which a shared machine's waiting for a core does not inflate;
+``--compile`` first prints what the compiled health core (feedback/health_core.py,
+numba) costs a fresh process: its first run with an empty cache, and an import
+from the cache.
 """
 
 from __future__ import annotations
@@ -59,6 +71,8 @@ LIVE_SECONDS = 4
 REPEATS = 5
 STAGE_REPEATS = 3
 SHAPES = ((16, 8), (32, 32), (64, 64))
+_CLOCK = {"wall": time.perf_counter, "cpu": time.thread_time}  # --clock: what every ratio is timed with
+_clock = time.perf_counter
 PASSES_GOAL = {(16, 8): 15, (64, 64): 8}  # issue 26: np.sum passes per second of data, 1000-frame blocks
 LIVE_RATIO_GOAL = {(16, 8): 3.0, (64, 64): 1.5}  # ... and 25-frame blocks over 1000-frame blocks
 
@@ -103,12 +117,12 @@ def _pipeline_run(rows: int, cols: int, seconds: float, blocks_of: tuple[int, ..
         blocks = [block.slice(a, a + size) for a in range(0, n, size)]
 
         def run() -> float:
-            s = time.perf_counter()
+            s = _clock()
             pipe.reset()
             maps = 0
             for b in blocks:
                 maps += len(pipe.process(b))
-            took = time.perf_counter() - s
+            took = _clock() - s
             assert maps == n // pipe.hop_frames, (maps, n, pipe.hop_frames)  # the pipeline made its maps
             return took
 
@@ -125,9 +139,9 @@ def measure(rows: int, cols: int, seconds: float = SECONDS, block: int | None = 
     best_pipe = best_sum = np.inf
     for _ in range(REPEATS):
         best_pipe = min(best_pipe, run())
-        s = time.perf_counter()
+        s = _clock()
         np.sum(counts)
-        best_sum = min(best_sum, time.perf_counter() - s)
+        best_sum = min(best_sum, _clock() - s)
     return best_pipe, best_sum
 
 
@@ -171,11 +185,11 @@ def _timed_stages(totals: dict[str, float]):
     def timed(label, fn):
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
-            start = time.perf_counter()
+            start = _clock()
             try:
                 return fn(*args, **kwargs)
             finally:
-                totals[label] = totals.get(label, 0.0) + time.perf_counter() - start
+                totals[label] = totals.get(label, 0.0) + _clock() - start
         return wrapper
 
     try:
@@ -199,9 +213,9 @@ def measure_stages(rows: int, cols: int, seconds: float = SECONDS) -> tuple[dict
             run()
         if best is None or totals["process"] < best["process"]:
             best = dict(totals)
-        s = time.perf_counter()
+        s = _clock()
         np.sum(counts)
-        best_sum = min(best_sum, time.perf_counter() - s)
+        best_sum = min(best_sum, _clock() - s)
     return _own(best), best_sum
 
 
@@ -329,9 +343,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="leave out the per-stage line of each shape (one more run per shape)")
     ap.add_argument("--no-calls", dest="calls", action="store_false",
                     help="leave out the per-stage function calls per hop of each shape (sys.setprofile)")
+    ap.add_argument("--clock", choices=sorted(_CLOCK), default="wall",
+                    help="time with the wall clock (default) or this thread's CPU time (steadier on a shared "
+                         "machine: waiting for a core is not counted; the pipeline and np.sum alike)")
     ap.add_argument("--compile", action="store_true",
                     help="first the compiled health core's first-run (compile) and cached import times")
     args = ap.parse_args([] if argv is None else argv)
+    global _clock
+    _clock = _CLOCK[args.clock]
     if args.compile:
         print(compile_line(), flush=True)
     for shape in args.shapes.split(","):

@@ -141,6 +141,37 @@ def _nan_to_num(v: float) -> float:
     return v
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _observe(lr, lt, r, c, nr, nt, tmp, er, et, obs, a_gain, coherence) -> float:
+    """One taxel's observation of the gain check, where its neighbours agree: its ratio's and its total
+    force's departures from their medians, smoothed into ``er``, ``et``; its count of observations."""
+    if not (math.isfinite(lr[r, c]) and math.isfinite(lt[r, c])):
+        return obs[r, c]  # no departure to take (no fresh ratio, or no contact): its neighbours are not read
+    rows, cols = lr.shape
+    i = have = 0
+    for rr in range(r - 1, r + 2):  # the 8 neighbours in row order, NaN beyond the array
+        for cc in range(c - 1, c + 2):
+            if rr != r or cc != c:
+                inside = 0 <= rr < rows and 0 <= cc < cols
+                nr[i] = lr[rr, cc] if inside else np.nan
+                nt[i] = lt[rr, cc] if inside else np.nan
+                have += math.isfinite(nr[i])
+                i += 1
+    if have < 3:
+        return obs[r, c]
+    mr = _neighbour_median(nr, tmp)
+    dr, dt = lr[r, c] - mr, lt[r, c] - _neighbour_median(nt, tmp)
+    if not (math.isfinite(dr) and math.isfinite(dt)):
+        return obs[r, c]
+    for i in range(8):
+        nt[i] = abs(nr[i] - mr)
+    if _neighbour_median(nt, tmp) < coherence:  # the neighbours' spread
+        er[r, c] = a_gain * dr + (1.0 - a_gain) * er[r, c]
+        et[r, c] = a_gain * dt + (1.0 - a_gain) * et[r, c]
+        obs[r, c] += 1.0
+    return obs[r, c]
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _gain_check(lr, lt, rim, er, et, obs, gain, gain_film, a_gain, min_obs, gain_floor, gain_scatter, coherence):
     """One checked hop's gain check on its log ratios ``lr`` and log total forces ``lt`` (rows, cols), NaN
@@ -153,29 +184,7 @@ def _gain_check(lr, lt, rim, er, et, obs, gain, gain_film, a_gain, min_obs, gain
     enough = np.zeros((rows, cols), np.bool_)
     for r in range(rows):
         for c in range(cols):
-            i = 0
-            for rr in range(r - 1, r + 2):  # the 8 neighbours in row order, NaN beyond the array
-                for cc in range(c - 1, c + 2):
-                    if rr != r or cc != c:
-                        inside = 0 <= rr < rows and 0 <= cc < cols
-                        nr[i] = lr[rr, cc] if inside else np.nan
-                        nt[i] = lt[rr, cc] if inside else np.nan
-                        i += 1
-            have = 0
-            for i in range(8):
-                if math.isfinite(nr[i]):
-                    have += 1
-            mr = _neighbour_median(nr, tmp)
-            mt = _neighbour_median(nt, tmp)
-            for i in range(8):
-                nt[i] = abs(nr[i] - mr)
-            spread = _neighbour_median(nt, tmp)
-            dr, dt = lr[r, c] - mr, lt[r, c] - mt
-            if math.isfinite(dr) and math.isfinite(dt) and have >= 3 and spread < coherence:
-                er[r, c] = a_gain * dr + (1.0 - a_gain) * er[r, c]
-                et[r, c] = a_gain * dt + (1.0 - a_gain) * et[r, c]
-                obs[r, c] += 1.0
-            enough[r, c] = obs[r, c] >= min_obs
+            enough[r, c] = _observe(lr, lt, r, c, nr, nt, tmp, er, et, obs, a_gain, coherence) >= min_obs
     # the total's departure relative to the taxels of the same rim position (the rim carries more load)
     et_rim = et.copy()
     values = np.empty(rows * cols)
