@@ -1,8 +1,8 @@
 """Sensor health from the signals alone, while in use: dead, stuck, intermittent, noisy and gain-moved films.
 
-Per hop, vectorised over the hops a block closes (a few array operations per
-hop, none per frame), from what the signal stage already summed
-(``ClosedHops.d3_counts2``, ``mean_counts``) and from the hop's readings:
+Per hop, none per frame, from what the signal stage already summed
+(``ClosedHops.d3_counts2``, ``mean_counts``) and from the hop's readings; the
+arithmetic hop by hop in one compiled call a block (feedback/health_core.py):
 
 - **flat**: a film whose counts change by no third difference over a whole hop
   (every real film shows its amplifier's noise, about a count, in every hop)
