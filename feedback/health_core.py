@@ -110,25 +110,37 @@ def _plane_median(a: np.ndarray, scratch: np.ndarray) -> float:
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _neighbour_median(v: np.ndarray, tmp: np.ndarray) -> float:
-    """``_sorted_median`` of the 8 values ``v`` (left as they are): its NaN sort is the non-NaN values
-    sorted, and those are sorted here as they are taken (an insertion sort into ``tmp``)."""
-    m = 0
+    """``_sorted_median`` of the 8 values ``v`` (left as they are). NaN taken as +inf sorts the same
+    prefix as the NaN-last sort (-inf, the finite values, then the rest), and the median reads only the
+    finite values' places in it: so a sorting network of 19 comparisons, without branches."""
+    finite = 0
     for i in range(8):
         x = v[i]
-        if math.isnan(x):
-            continue
-        j = m - 1
-        while j >= 0 and x < tmp[j]:
-            tmp[j + 1] = tmp[j]
-            j -= 1
-        tmp[j + 1] = x
-        m += 1
-    finite = 0
-    for i in range(m):
-        if math.isfinite(tmp[i]):
-            finite += 1
+        finite += math.isfinite(x)
+        tmp[i] = np.inf if math.isnan(x) else x
     if finite == 0:
         return np.nan
+    a0, a1, a2, a3, a4, a5, a6, a7 = tmp[0], tmp[1], tmp[2], tmp[3], tmp[4], tmp[5], tmp[6], tmp[7]
+    a0, a2 = min(a0, a2), max(a0, a2)
+    a1, a3 = min(a1, a3), max(a1, a3)
+    a4, a6 = min(a4, a6), max(a4, a6)
+    a5, a7 = min(a5, a7), max(a5, a7)
+    a0, a4 = min(a0, a4), max(a0, a4)
+    a1, a5 = min(a1, a5), max(a1, a5)
+    a2, a6 = min(a2, a6), max(a2, a6)
+    a3, a7 = min(a3, a7), max(a3, a7)
+    a0, a1 = min(a0, a1), max(a0, a1)
+    a2, a3 = min(a2, a3), max(a2, a3)
+    a4, a5 = min(a4, a5), max(a4, a5)
+    a6, a7 = min(a6, a7), max(a6, a7)
+    a2, a4 = min(a2, a4), max(a2, a4)
+    a3, a5 = min(a3, a5), max(a3, a5)
+    a1, a4 = min(a1, a4), max(a1, a4)
+    a3, a6 = min(a3, a6), max(a3, a6)
+    a1, a2 = min(a1, a2), max(a1, a2)
+    a3, a4 = min(a3, a4), max(a3, a4)
+    a5, a6 = min(a5, a6), max(a5, a6)
+    tmp[0], tmp[1], tmp[2], tmp[3], tmp[4], tmp[5], tmp[6], tmp[7] = a0, a1, a2, a3, a4, a5, a6, a7
     return 0.5 * (tmp[(finite - 1) // 2] + tmp[finite // 2])
 
 

@@ -191,3 +191,17 @@ def test_the_cores_plane_median_is_numpys_median():
         if trial % 11 == 0:
             a[rng.random(a.shape) < 0.05] = np.nan
         assert np.array_equal(_plane_median(a, np.empty(n)), np.median(a), equal_nan=True), trial
+
+
+def test_the_cores_neighbour_median_is_the_statements():
+    """The gain check's median of 8 neighbours (a sorting network, NaN as +inf): the statement's NaN median
+    bit for bit, with ties, NaN and both infinities among them."""
+    from feedback.health_core import _neighbour_median
+    from tests.feedback.health_reference import _nanmedian
+
+    rng = np.random.default_rng(6)
+    values = rng.choice([np.nan, np.inf, -np.inf, 0.0, -0.5, 0.5, 1.0], size=(4000, 8))
+    values[:2000] = np.where(rng.random((2000, 8)) < 0.3, values[:2000], rng.normal(size=(2000, 8)))
+    want = _nanmedian(values, axis=1)
+    got = np.array([_neighbour_median(v, np.empty(8)) for v in values])
+    assert np.array_equal(got, want, equal_nan=True)
