@@ -291,23 +291,28 @@ def calls_line(rows: int, cols: int, per_hop: list[dict[str, float]], blocks_of:
 
 
 def compile_line() -> str:
-    """The compiled health core's first run in a fresh process with an empty cache, and a cached import."""
+    """The compiled health core's first run in a fresh process with an empty cache, and a cached import:
+    wall time and the process's CPU time (which a shared machine's load inflates less)."""
     import os
+    import resource
     import subprocess
     import tempfile
 
-    def took(code: str, env: dict) -> float:
+    def took(code: str, env: dict) -> tuple[float, float]:
+        cpu = resource.getrusage(resource.RUSAGE_CHILDREN)
         s = time.perf_counter()
         subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=Path(__file__).resolve().parents[1])
-        return time.perf_counter() - s
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.perf_counter() - s, after.ru_utime + after.ru_stime - cpu.ru_utime - cpu.ru_stime
 
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         bare = took("import numba, numpy", env)
         first = took("import feedback.health_core", env)
         cached = min(took("import feedback.health_core", env) for _ in range(3))
-    return (f"health core (numba): first run {first:.2f} s with an empty cache (compiling), then {cached:.2f} s an "
-            f"import from the cache; a process that imports numba and numpy alone {bare:.2f} s")
+    return (f"health core (numba): first run {first[0]:.2f} s ({first[1]:.2f} s CPU) with an empty cache "
+            f"(compiling), then {cached[0]:.2f} s ({cached[1]:.2f} s CPU) an import from the cache; a process "
+            f"that imports numba and numpy alone {bare[0]:.2f} s ({bare[1]:.2f} s CPU)")
 
 
 def stage_line(rows: int, cols: int, own: dict[str, float], t_sum: float, seconds: float) -> str:
