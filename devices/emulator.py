@@ -11,12 +11,14 @@ generator reports a gap: ``last_jaw_gaps_mm``, as a ``TissueSimulator`` does),
 and STATUS on request. The link
 can be opened before the generator exists (``open_link``: a simulator that
 takes seconds to build does not delay the port). The pty is written as a USB
-device is drained: as much as the kernel takes at once (it holds about 20 KB
-for its reader), the rest waits in a transmit FIFO that a writer thread of its
-own writes as soon as the pty has room again (the frames are generated on
-another thread: a 64x64 stream at 1 kHz needs the pty refilled every 1.2 ms,
-and a writer that also generated refilled it only between batches, so one
-slow batch left it further behind each time); a FIFO full for ``tx_fifo_s`` of stream loses its
+device is drained: as much as the kernel takes at once (one write fills it:
+about 12 KB unread, a host's read takes at most 4 KB of it), the rest waits in a transmit FIFO written as soon as the pty
+has room again. A precomputed cycle's stream (``devices.frame_cycle``) is one
+thread: stamping a batch takes microseconds, and the thread writes the FIFO
+while it waits for the next batch. Frames generated as they go have a writer
+thread of their own (a 64x64 stream at 1 kHz needs the pty refilled every
+millisecond, and a writer that also generated refilled it only between
+batches, so one slow batch left it further behind each time); a FIFO full for ``tx_fifo_s`` of stream loses its
 oldest whole packets (never part of one), counted in ``packets_dropped``; when
 nobody has read at all for ``tx_fifo_s`` it keeps only its newest packet, and
 starts over with a HELLO once a host reads again (joining costs no packet after
@@ -110,8 +112,9 @@ class Emulator:
         self.disconnected_at_s: float | None = None  # monotonic time the last disconnect fault closed the pty
         self.reconnected_at_s: float | None = None  # monotonic time the new pty appeared at the link
         self.error: BaseException | None = None
-        # The transmit FIFO and its state, shared by the stream thread (puts, bounds) and the
-        # writer thread (writes); the pty's fds are opened and closed under the same lock.
+        # The transmit FIFO and its state, shared by the stream thread (puts, bounds; a cycle's also
+        # writes) and a generated stream's writer thread (writes); the pty's fds are opened and
+        # closed under the same lock.
         self._tx = threading.Condition()
         self._backlog = TxFifo()
         self._packet_bytes = MIN_TX_FIFO_BYTES
@@ -165,11 +168,12 @@ class Emulator:
         with self._tx:
             self._backlog.reset(self._encoder.start())  # v1: a delimiter, so a listening receiver decodes HELLO
         self._stop.clear()
-        if sys.getswitchinterval() > WRITER_SWITCH_INTERVAL_S:
-            sys.setswitchinterval(WRITER_SWITCH_INTERVAL_S)  # lowered, never raised
-        self._writer = threading.Thread(target=self._write_loop, name=f"Emulator({self.link_path}) writer",
-                                        daemon=True)
-        self._writer.start()
+        if self._cycle_frames is None:  # frames generated as they go: a writer refills the pty meanwhile
+            if sys.getswitchinterval() > WRITER_SWITCH_INTERVAL_S:
+                sys.setswitchinterval(WRITER_SWITCH_INTERVAL_S)  # lowered, never raised
+            self._writer = threading.Thread(target=self._write_loop, name=f"Emulator({self.link_path}) writer",
+                                            daemon=True)
+            self._writer.start()
         self._thread = threading.Thread(target=self._run, name=f"Emulator({self.link_path})", daemon=True)
         self._thread.start()
 
@@ -302,7 +306,7 @@ class Emulator:
             if due > 0:
                 batch_s = now + self._send_period_s
                 due = min(due, max(1, int(rate * 0.1)))
-                frames, gaps = self._next_frames(due)
+                packets, rows, gaps = self._next_frames(due)
                 times = np.rint((frame_index + np.arange(due)) * (1e6 / rate)).astype(np.uint64)
                 seqs, jaws = seq, {}  # the frames' sequence numbers; frame -> the JAW before it
                 if gaps is not None:
@@ -318,14 +322,7 @@ class Emulator:
                         seq += 1
                 else:
                     seq += due
-                packets = frames(seqs, times)
-                if jaws:
-                    for i, packet in enumerate(packets):
-                        if i in jaws:
-                            out.add(jaws[i])
-                        out.add(packet)
-                else:
-                    out.add_all(packets)
+                out.add_frames(packets, rows, seqs, times, jaws)
                 frame_index += due
                 self.frames_sent += due
             if out:
@@ -339,11 +336,32 @@ class Emulator:
             self._queue(out, now)
             # until the next frame is due (batching frames over send_period_s)
             next_send_s = max(self.epoch_monotonic_s + frame_index / rate, batch_s)
-            self._stop.wait(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
+            self._idle(max(0.0, min(next_send_s - time.monotonic(), next_hello_s - now, 0.05)))
+
+    def _idle(self, timeout_s: float) -> None:
+        """Wait ``timeout_s`` for the next batch; without a writer thread, write what waits as the pty takes it.
+
+        A cycle's batch costs microseconds to stamp, so one thread both stamps and
+        writes, as the floor in ``benchmarks/bench_emulator.py`` does: no second
+        thread to wake, no GIL or lock handed between two (the lock is then
+        uncontended: only this thread writes, opens and closes the pty).
+        """
+        if self._writer is not None:
+            self._stop.wait(timeout_s)
+            return
+        until_s = time.monotonic() + timeout_s
+        with self._tx:
+            master = self._pty.fds[0]
+            if self._backlog and master >= 0 and not self._resumed and time.monotonic() >= self._silent_until_s:
+                self._write_locked(master, until_s)
+        left_s = until_s - time.monotonic()
+        if left_s > 0:
+            self._stop.wait(left_s)
 
     def _next_frames(self, n: int):
-        """Take the next ``n`` frames of the generator: ``frames(seqs, times)`` giving their packets, and their
-        jaw gaps in whole um (-1 unknown; None: the generator has no jaw).
+        """Take the next ``n`` frames of the generator: ``(packets, rows, gaps)``, ``packets.frames_into(out, ends,
+        rows, seqs, times)`` giving their packets (``devices.decoders.cycles``), and their jaw gaps in whole um
+        (-1 unknown; None: the generator has no jaw).
 
         A cycle's frames are rows of its table, already encoded; any other
         generator's are generated here and encoded when sent.
@@ -351,17 +369,18 @@ class Emulator:
         if self._cycle_frames is not None:
             rows = self.generator.take(n)
             gaps = None if self._cycle_gaps_um is None else self._cycle_gaps_um[rows]
-            return (lambda seqs, times: self._cycle_frames.frames(rows, seqs, times)), gaps
+            return self._cycle_frames, rows, gaps
         info = self.generator.info
         counts = np.ascontiguousarray(self.generator.generate(n), dtype="<i2")
         if counts.shape != (n, *info.shape):
             raise InvalidValueError(f"generator returned shape {counts.shape}, expected {(n, *info.shape)}")
         gaps = self.generator.last_jaw_gaps_mm()
         gaps = None if gaps is None or len(gaps) != n else _to_um(gaps)
-        generated = ReencodedCycle(self._encoder, counts)
-        return (lambda seqs, times: generated.frames(np.arange(n), seqs, times)), gaps
+        return ReencodedCycle(self._encoder, counts), np.arange(n), gaps
 
     def _due_faults(self, elapsed_s: float) -> list[Fault]:
+        if not self._schedule and self._requests.empty():
+            return []  # the common case, once a wake-up: no exception raised and caught
         faults = []
         while True:
             try:
@@ -414,17 +433,18 @@ class Emulator:
             if self._backlog:
                 self._tx.notify()
 
-    def _write_locked(self, master: int) -> None:
-        """Write what the pty takes of the FIFO (the lock held); a host taking bytes again is noted."""
+    def _write_locked(self, master: int, until_s: float | None = None) -> None:
+        """Write what the pty takes of the FIFO (the lock held; with ``until_s``, waiting for room until
+        then); a host taking bytes again is noted."""
         waiting = len(self._backlog)
         try:
-            self._backlog.write_to(master)
-        except OSError:  # the pty is being torn down
+            taken_s = self._backlog.write_to(master, until_s)
+        except (OSError, ValueError):  # the pty is being torn down
             self._backlog.reset()
             return
-        if len(self._backlog) < waiting:
+        if taken_s is not None:
             self._taken_bytes += waiting - len(self._backlog)
-            self._taken_s = time.monotonic()
+            self._taken_s = taken_s
             if self._unread:
                 self._unread = False
                 self._resumed = True
@@ -483,9 +503,17 @@ class _Batch:
         self.ends.append(len(self.data))
         return 1
 
-    def add_all(self, units) -> None:
-        for unit in units:
-            self.add(unit)
+    def add_frames(self, packets, rows: np.ndarray, seqs, times: np.ndarray, jaws: dict[int, bytes]) -> None:
+        """Queue frames straight from their cycle's ``frames_into`` (their bytes copied once), each after the
+        JAW ``jaws`` holds for it, if any (``seqs`` then one per frame)."""
+        start = 0
+        for i in [*jaws, len(rows)]:  # the frames up to the next JAW, the JAW, and so on
+            if i > start:
+                run = seqs + start if isinstance(seqs, int) else seqs[start:i]
+                packets.frames_into(self.data, self.ends, rows[start:i], run, times[start:i])
+            if i < len(rows):
+                self.add(jaws[i])
+            start = i
 
     def flip(self, rng: random.Random, bits: int) -> None:
         for _ in range(bits):

@@ -14,7 +14,9 @@ import bisect
 import contextlib
 import fcntl
 import os
+import select
 import threading
+import time
 import tty
 
 from devices.errors import InvalidValueError
@@ -143,29 +145,59 @@ class TxFifo:
             self._ends.append(at + 1)
             at = self._buf.find(0, at + 1)
 
-    def write_to(self, fd: int) -> None:
-        """Write until the fd would block; OSError other than EAGAIN/EINTR propagates."""
-        while self._head < len(self._buf):
-            with memoryview(self._buf) as view:
+    def write_to(self, fd: int, until_s: float | None = None) -> float | None:
+        """Write until the fd would block (with ``until_s``: until it is empty, waiting for room until then).
+
+        Returns the monotonic time the fd last took bytes, None if it took none.
+        OSError other than EAGAIN/EINTR propagates. While it waits for room the
+        loop does only the write and the poll: a 64x64 stream at 1 kHz wakes
+        it thousands of times a second, each for a few kilobytes.
+        """
+        head = start = self._head
+        end = len(self._buf)
+        taken_s = None
+        mark = head  # head when the fd last said it would block
+        room = None  # a poll for room, made the first time the fd is full
+        with memoryview(self._buf) as view:
+            while head < end:
                 try:
-                    written = os.write(fd, view[self._head:])
+                    written = os.write(fd, view[head:])
                 except (BlockingIOError, InterruptedError):
+                    written = -1
+                if written == 0:
                     break
-            if written <= 0:
-                break
-            self._head += written
-            on_boundary = False
-            while self._e0 < len(self._ends) and self._ends[self._e0] <= self._head:
-                on_boundary = self._ends[self._e0] == self._head
-                self._e0 += 1
-            self._mid_packet = not on_boundary
-        if self._head >= len(self._buf):
+                if written > 0:
+                    head += written
+                    if head >= end:
+                        break
+                # a pty takes all it has room for in one write: it is full now
+                if until_s is None:
+                    break
+                now_s = time.monotonic()
+                if head > mark:
+                    taken_s, mark = now_s, head
+                if now_s >= until_s:
+                    break
+                if room is None:
+                    room = select.poll()
+                    room.register(fd, select.POLLOUT)
+                if not room.poll((until_s - now_s) * 1000.0):
+                    break
+        if head > mark:
+            taken_s = time.monotonic()
+        if head == start:
+            return None
+        self._head = head
+        self._e0 = bisect.bisect_right(self._ends, head, lo=self._e0)  # the first end beyond head
+        self._mid_packet = not (self._e0 > 0 and self._ends[self._e0 - 1] == head)
+        if head >= len(self._buf):
             self.reset()
-        elif self._head > self._COMPACT_BYTES:
-            del self._buf[:self._head]
-            self._ends = [e - self._head for e in self._ends[self._e0:]]
+        elif head > self._COMPACT_BYTES:
+            del self._buf[:head]
+            self._ends = [e - head for e in self._ends[self._e0:]]
             self._e0 = 0
             self._head = 0
+        return taken_s
 
     def bound(self, max_bytes: int) -> int:
         """Lose the oldest whole waiting units beyond ``max_bytes``; returns how many were lost."""

@@ -45,7 +45,20 @@ def sequence_numbers(seqs, n: int) -> list[int]:
     return [int(q) for q in seqs]
 
 
-class ReencodedCycle:
+class _Packets:
+    """What each cycle here gives: ``frames`` (a list of packets) and ``frames_into`` (appended to a buffer)."""
+
+    def frames(self, rows: np.ndarray, seqs, device_time_us: np.ndarray) -> list[bytes]:
+        raise NotImplementedError
+
+    def frames_into(self, out: bytearray, ends: list[int], rows: np.ndarray, seqs, device_time_us: np.ndarray) -> None:
+        """Append the bytes of ``frames(rows, seqs, device_time_us)`` to ``out``, and where each ends to ``ends``."""
+        for packet in self.frames(rows, seqs, device_time_us):
+            out += packet
+            ends.append(len(out))
+
+
+class ReencodedCycle(_Packets):
     """Any encoder's frames of a table, encoded each time they are sent (the fallback, and a live generator's)."""
 
     def __init__(self, encoder, counts: np.ndarray) -> None:
@@ -62,7 +75,7 @@ class ReencodedCycle:
         return out
 
 
-class V1Cycle:
+class V1Cycle(_Packets):
     """Protocol v1 FRAME packets of a table of int16 counts (each with its 0x00 delimiter)."""
 
     def __init__(self, counts: np.ndarray) -> None:
@@ -86,21 +99,30 @@ class V1Cycle:
             self._pieces.append((raw[:a], middle, raw[b + 1:]))
 
     def frames(self, rows: np.ndarray, seqs, device_time_us: np.ndarray) -> list[bytes]:
-        out = []
+        out, ends = bytearray(), []
+        self.frames_into(out, ends, rows, seqs, device_time_us)
+        return [bytes(out[a:b]) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+
+    def frames_into(self, out: bytearray, ends: list[int], rows: np.ndarray, seqs, device_time_us: np.ndarray) -> None:
+        """Append each frame's packet to ``out`` piece by piece: its payload is copied once (64x64 at 1 kHz is
+        16 MB/s; joining the pieces first, then the batch, copied it three times more)."""
         size = self.payload_bytes
         for i, seq, t in zip(rows.tolist(), sequence_numbers(seqs, len(rows)), device_time_us.tolist(), strict=True):
             head = _HEADER.pack(MAGIC, VERSION, KIND_FRAME, seq % SEQ_MODULUS, t, size)
             crc = _CRC.pack(self._crc.value(head, i))
             piece = self._pieces[i]
             if isinstance(piece, bytes):
-                out.append(cobs.encode(head + piece + crc) + b"\x00")
+                out += cobs.encode(head + piece + crc)
             else:
                 before, middle, after = piece
-                out.append(cobs.encode(head + before + b"\x00")[:-1] + middle + cobs.encode(after + crc) + b"\x00")
-        return out
+                out += cobs.encode(head + before + b"\x00")[:-1]
+                out += middle
+                out += cobs.encode(after + crc)
+            out += b"\x00"
+            ends.append(len(out))
 
 
-class TextCycle:
+class TextCycle(_Packets):
     """A text board's frames of a table (``devices.decoders.text_encoder.TextEncoder``'s bytes)."""
 
     def __init__(self, encoder, counts: np.ndarray) -> None:
@@ -147,7 +169,7 @@ class TextCycle:
         return out
 
 
-class BinaryCycle:
+class BinaryCycle(_Packets):
     """A binary board's frames of a table (``devices.decoders.binary.BinaryEncoder``'s bytes)."""
 
     def __init__(self, encoder, counts: np.ndarray) -> None:

@@ -241,3 +241,67 @@ def test_a_long_text_cycle_is_made_a_few_frames_at_a_time_with_the_same_bytes():
     rows = np.arange(150)[::-1].copy()
     times = np.arange(150, dtype=np.int64) * 1000
     assert enc.cycle(counts).frames(rows, 7, times) == enc.frames(counts[rows], 7, times)
+
+
+@pytest.mark.parametrize("make", [lambda counts: V1Cycle(counts), lambda counts: ReencodedCycle(V1Encoder(), counts)])
+def test_a_batchs_frames_and_jaws_are_each_packet_whole_in_order(make):
+    """The emulator stamps frames straight into its batch, between the JAWs that precede some of them: the
+    bytes and unit ends are those of each packet on its own, JAW first where there is one."""
+    from devices.emulator import _Batch
+
+    counts = np.random.default_rng(3).integers(-3000, 3000, (12, 4, 3, 2)).astype(np.int16)
+    packets = make(counts)
+    rows = np.array([5, 6, 7, 8, 9, 10, 11, 0, 1])
+    times = np.arange(rows.size, dtype=np.uint64) * 1000 + 77
+    encoder = V1Encoder()
+    for jaw_frames in ((), (0,), (3,), (8,), (0, 1, 2, 8), tuple(range(rows.size))):
+        jaws, seqs, seq, want = {}, [], 40, []
+        for i in range(rows.size):
+            if i in jaw_frames:
+                jaws[i] = encoder.jaw(1000 + i, seq, int(times[i]))
+                want.append(jaws[i])
+                seq += 1
+            seqs.append(seq)
+            want.append(encode_frames(counts[rows[i]:rows[i] + 1], seq, times[i:i + 1]))
+            seq += 1
+        batch = _Batch()
+        batch.add(b"HELLO")
+        batch.add_frames(packets, rows, seqs if jaws else 40, times, jaws)
+        assert bytes(batch.data) == b"HELLO" + b"".join(want)
+        assert batch.ends == list(np.cumsum([5] + [len(p) for p in want]))
+
+
+def test_batches_larger_than_the_pty_go_out_whole_and_in_order_as_the_host_reads(tmp_path):
+    """One thread stamps and writes: a batch (20 frames of 1 KB) more than the pty holds (about 12 KB) goes out
+    as the host reads, resumed mid-packet, while the next is waited for; after the host pauses 60 ms the
+    backlog drains. Every frame arrives once, in order, its table's row, and none is lost (a stream thread
+    that wrote only when it queued a batch sent 12 KB of every 20 and lost the rest from its full FIFO)."""
+    info = default_info(16, 16, 1000.0)
+    cycle = SyntheticGenerator(info, seed=6).frame_cycle()
+    link = str(tmp_path / "sensor")
+    emu = Emulator(link, CycleGenerator(cycle), send_period_s=0.02)
+    emu.start()
+    try:
+        assert emu._writer is None  # a cycle's stream has one thread
+        fd = os.open(link, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        tty.setraw(fd)
+        dec = StreamDecoder()
+        blocks, got, paused = [], 0, False
+        start_s = time.monotonic()
+        while time.monotonic() - start_s < 2.5:
+            if not paused and got > 200_000:  # well after the host is seen (64 KB read)
+                time.sleep(0.06)
+                paused = True
+            if select.select([fd], [], [], 0.1)[0]:
+                data = os.read(fd, 65536)
+                got += len(data)
+                blocks += [e for e in dec.feed(data, time.monotonic()) if isinstance(e, FrameBlock)]
+        elapsed_s = time.monotonic() - start_s
+        os.close(fd)
+    finally:
+        emu.stop()
+    assert paused and emu.error is None and dec.corrupt == 0 and dec.dropped == 0 and emu.packets_dropped == 0
+    counts = np.concatenate([b.counts for b in blocks])
+    index = np.rint(np.concatenate([b.device_time_us for b in blocks]).astype(np.int64) / 1000).astype(np.int64)
+    assert (np.diff(index) == 1).all() and counts.shape[0] > 0.8 * elapsed_s * 1000
+    np.testing.assert_array_equal(counts, cycle.counts[index % cycle.period])

@@ -254,3 +254,41 @@ def test_a_host_whose_open_flushed_the_joining_hello_gets_another_at_once(tmp_pa
     first = after.index(KIND_HELLO) if KIND_HELLO in after else None
     # the repeat comes HELLO_AGAIN_S after the first; a periodic HELLO would be a second away
     assert first is not None and first < (HELLO_AGAIN_S + 0.05) * info.sample_rate_hz, first
+
+
+def test_the_tx_fifo_waits_for_room_until_a_deadline_and_says_when_bytes_were_last_taken():
+    """``write_to(fd, until_s)``: with a host reading it empties the FIFO, waiting for room; with none it gives
+    up at the deadline, and the time it returns is when the pty last took bytes, not the deadline (the
+    emulator counts a port unread from it)."""
+    import os
+    import threading
+    import tty
+
+    from devices.pty_link import TxFifo
+
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    try:
+        packets = [bytes([k % 250 + 1]) * 999 + b"\x00" for k in range(100)]  # 100 KB: 8x what a pty holds
+        fifo = TxFifo()
+        fifo.put(b"".join(packets))
+        assert fifo.write_to(master, time.monotonic() + 0.15) is not None  # nobody reads: the pty fills
+        before_s = time.monotonic()
+        assert fifo.write_to(master, before_s + 0.1) is None and time.monotonic() - before_s >= 0.09
+        held = len(fifo)
+        assert 0 < held < 100 * 1000
+        got = bytearray()
+        reader = threading.Thread(target=lambda: [got.extend(os.read(slave, 65536)) for _ in iter(
+            lambda: len(got) < 100 * 1000, False)], daemon=True)
+        reader.start()
+        taken_s = fifo.write_to(master, time.monotonic() + 20.0)
+        reader.join(20.0)
+        assert len(fifo) == 0 and taken_s is not None and taken_s <= time.monotonic()
+        assert bytes(got) == b"".join(packets)
+        fifo.put(b"x" * 10 + b"\x00")
+        assert fifo.write_to(master) is not None and len(fifo) == 0  # no deadline: what the pty takes now
+    finally:
+        os.close(master)
+        os.close(slave)
