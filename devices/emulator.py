@@ -505,15 +505,8 @@ class _Batch:
 
     def add_frames(self, packets, rows: np.ndarray, seqs, times: np.ndarray, jaws: dict[int, bytes]) -> None:
         """Queue frames straight from their cycle's ``frames_into`` (their bytes copied once), each after the
-        JAW ``jaws`` holds for it, if any (``seqs`` then one per frame)."""
-        start = 0
-        for i in [*jaws, len(rows)]:  # the frames up to the next JAW, the JAW, and so on
-            if i > start:
-                run = seqs + start if isinstance(seqs, int) else seqs[start:i]
-                packets.frames_into(self.data, self.ends, rows[start:i], run, times[start:i])
-            if i < len(rows):
-                self.add(jaws[i])
-            start = i
+        JAW ``jaws`` holds for it, if any."""
+        packets.frames_into(self.data, self.ends, rows, seqs, times, jaws)
 
     def flip(self, rng: random.Random, bits: int) -> None:
         for _ in range(bits):

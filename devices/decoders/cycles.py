@@ -51,9 +51,14 @@ class _Packets:
     def frames(self, rows: np.ndarray, seqs, device_time_us: np.ndarray) -> list[bytes]:
         raise NotImplementedError
 
-    def frames_into(self, out: bytearray, ends: list[int], rows: np.ndarray, seqs, device_time_us: np.ndarray) -> None:
-        """Append the bytes of ``frames(rows, seqs, device_time_us)`` to ``out``, and where each ends to ``ends``."""
-        for packet in self.frames(rows, seqs, device_time_us):
+    def frames_into(self, out: bytearray, ends: list[int], rows: np.ndarray, seqs, device_time_us: np.ndarray,
+                    before: dict[int, bytes] | None = None) -> None:
+        """Append the bytes of ``frames(rows, seqs, device_time_us)`` to ``out``, and where each ends to ``ends``;
+        ``before``: packets to put before some of them, by position (the emulator's JAWs)."""
+        for k, packet in enumerate(self.frames(rows, seqs, device_time_us)):
+            if before and k in before:
+                out += before[k]
+                ends.append(len(out))
             out += packet
             ends.append(len(out))
 
@@ -103,21 +108,26 @@ class V1Cycle(_Packets):
         self.frames_into(out, ends, rows, seqs, device_time_us)
         return [bytes(out[a:b]) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
 
-    def frames_into(self, out: bytearray, ends: list[int], rows: np.ndarray, seqs, device_time_us: np.ndarray) -> None:
+    def frames_into(self, out: bytearray, ends: list[int], rows: np.ndarray, seqs, device_time_us: np.ndarray,
+                    before: dict[int, bytes] | None = None) -> None:
         """Append each frame's packet to ``out`` piece by piece: its payload is copied once (64x64 at 1 kHz is
         16 MB/s; joining the pieces first, then the batch, copied it three times more)."""
         size = self.payload_bytes
-        for i, seq, t in zip(rows.tolist(), sequence_numbers(seqs, len(rows)), device_time_us.tolist(), strict=True):
+        for k, (i, seq, t) in enumerate(zip(rows.tolist(), sequence_numbers(seqs, len(rows)),
+                                            device_time_us.tolist(), strict=True)):
+            if before and k in before:
+                out += before[k]
+                ends.append(len(out))
             head = _HEADER.pack(MAGIC, VERSION, KIND_FRAME, seq % SEQ_MODULUS, t, size)
             crc = _CRC.pack(self._crc.value(head, i))
             piece = self._pieces[i]
             if isinstance(piece, bytes):
                 out += cobs.encode(head + piece + crc)
             else:
-                before, middle, after = piece
-                out += cobs.encode(head + before + b"\x00")[:-1]
+                first, middle, last = piece
+                out += cobs.encode(head + first + b"\x00")[:-1]
                 out += middle
-                out += cobs.encode(after + crc)
+                out += cobs.encode(last + crc)
             out += b"\x00"
             ends.append(len(out))
 
