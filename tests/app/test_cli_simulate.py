@@ -74,7 +74,7 @@ def test_emulate_streams_the_simulator_over_a_pty(tmp_path):
 
     link = tmp_path / "sensor"
     proc = subprocess.Popen([sys.executable, "-m", "app", "emulate", "--link", str(link),
-                             "--tissue", "rubber-sample-1", "--duration", "20"],
+                             "--tissue", "rubber-sample-1", "--duration", "60"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         end = time.monotonic() + 15
@@ -84,12 +84,15 @@ def test_emulate_streams_the_simulator_over_a_pty(tmp_path):
         source = SerialSource(str(link))
         source.start()
         frames = []
-        end = time.monotonic() + 10
+        # the link comes first and the first frame after the tissue is built and its grasp cycle made
+        # (about 2 s on a quiet machine, 10 s at load 10): a booting board, which the source waits for
+        end = time.monotonic() + 40
         while sum(len(b) for b in frames) < 600 and time.monotonic() < end:
             block = source.read(timeout=0.2)
             if block is not None:
                 frames.append(block)
         source.stop()
+        assert frames, f"no frame in 40 s from palpate emulate on {link}"
         counts = np.concatenate([b.counts for b in frames])
         assert counts.shape[0] >= 600
         # a uniform rubber sample: every taxel's total film sees the same signal, far above the noise
