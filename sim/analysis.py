@@ -48,10 +48,17 @@ def pipeline_for_recording(rec: Recording, calibration: tuple[str, bytes] | None
 
 
 class LogAnalysis:
-    """Accumulates frames and maps; ``result()`` is the ``palpate analyze --json`` body."""
+    """Accumulates frames and maps; ``result()`` is the ``palpate analyze --json`` body.
 
-    def __init__(self, pipeline) -> None:
+    ``keep_alerts`` False (a study task): the alert edges are kept only as ``alert_marks``, (t_s, kind,
+    raised) each, and ``result()["alerts"]`` is None. An edge as a dict (what ``analyze`` prints) holds
+    about 2.3 kB, 60 MB for 10 hours of repeated grasps over a tumour (43 edges a minute); a mark about a
+    tenth of it."""
+
+    def __init__(self, pipeline, keep_alerts: bool = True) -> None:
         self.pipeline = pipeline
+        self.keep_alerts = keep_alerts
+        self.alert_marks: list[tuple[float | None, str, bool]] = []
         self.classes = pipeline.classes
         dev = pipeline.device
         self.rows, self.cols = dev.rows, dev.cols
@@ -82,7 +89,9 @@ class LogAnalysis:
         self._thickness_read = Columns((1,), dtype=np.float64)  # the thickness of every map that read
         self._thickness_last = None
         self.health = HealthLog(self.rows, self.cols, films)
-        self.windows: list[tuple[float, int, float]] = []  # (t_s, taxels read, grasp force N) per map
+        # (t_s, taxels read, grasp force N) per map, for the poses section: in Columns (24 bytes a map,
+        # spilled to a file), not a list of tuples (about 110 bytes a map: 160 MB for 10 hours)
+        self._windows = Columns((3,), dtype=np.float64)
 
     def feed(self, block: FrameBlock) -> list[TactileMap]:
         """Run the pipeline on the next block and keep what the report needs."""
@@ -133,11 +142,14 @@ class LogAnalysis:
             if m.grasp_force_n > self.max_grasp_force_n or self._at_peak is None:
                 self._at_peak = (m.t_s, m.contact_area_mm2, m.centre_of_pressure_mm)
             self.max_grasp_force_n = max(self.max_grasp_force_n, float(m.grasp_force_n))
-        self.alerts.extend(a.as_dict() for a in m.edges)
+        if m.edges:
+            self.alert_marks.extend((_num(a.t_s), a.kind, a.active) for a in m.edges)
+            if self.keep_alerts:
+                self.alerts.extend(a.as_dict() for a in m.edges)
         self.health.add(m)
         # the taxels that read in this window, as the per-taxel ``readings`` count them
         read = int(np.count_nonzero(contact if self.force_only else ~np.isnan(values)))
-        self.windows.append((float(m.t_s), read, float(m.grasp_force_n)))
+        self._windows.append((m.t_s, read, m.grasp_force_n))
 
     def result(self) -> dict[str, Any]:
         shape = (self.rows, self.cols)
@@ -223,7 +235,7 @@ class LogAnalysis:
             "thickness_law": None if self.force_only else self.pipeline.curve.thickness_law.as_dict(),
             "taxels": taxels,
             "health": self.health.summary(),
-            "alerts": list(self.alerts),
+            "alerts": list(self.alerts) if self.keep_alerts else None,
             "frame_stats": {
                 "frames": self.frames,
                 "saturated_samples": self.saturated,
@@ -235,6 +247,12 @@ class LogAnalysis:
             },
         }
 
+
+    @property
+    def windows(self) -> list[tuple[float, int, float]]:
+        """(t_s, taxels read, grasp force N) of every map, in order (made when asked: a log with poses)."""
+        t, n, f = (self._windows.column(j) for j in range(3))
+        return list(zip(t.tolist(), n.astype(np.int64).tolist(), f.tolist(), strict=True))
 
     def _thickness_summary(self) -> dict | None:
         """The thickness the readings were inverted with: median over the maps that read, and how known."""

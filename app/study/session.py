@@ -42,7 +42,7 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
 
     with open_recording(path) as rec:
         pipeline, sources = pipeline_for_recording(rec, calibration)
-        analysis = LogAnalysis(pipeline)
+        analysis = LogAnalysis(pipeline, keep_alerts=False)  # the edges as marks: a study counts and plots them
         # per block, as arrays (8 + 4 bytes a window; lists of Python floats took 64)
         map_time_s: list[np.ndarray] = []
         force_n: list[np.ndarray] = []
@@ -80,9 +80,9 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
     force = np.concatenate(force_n) if force_n else np.empty(0)
     finite = force[np.isfinite(force)]
     alerts_by_kind: dict[str, int] = {}
-    for a in out["alerts"]:
-        if a["state"] == "raised":
-            alerts_by_kind[a["kind"]] = alerts_by_kind.get(a["kind"], 0) + 1
+    for _t, kind, raised in analysis.alert_marks:
+        if raised:
+            alerts_by_kind[kind] = alerts_by_kind.get(kind, 0) + 1
     taxels = out["taxels"]
     by_class = _median_by_class(taxels, list(pipeline.classes.names))
     return {
@@ -104,7 +104,7 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
             # arrays, not lists: an hour of log is 144 000 windows (1.7 MB here, not 9 MB)
             "map_time_s": np.concatenate(map_time_s) if map_time_s else np.empty(0, np.float32),
             "grasp_force_n": force,
-            "alerts": [[a["t_s"], a["kind"], a["state"] == "raised"] for a in out["alerts"]],
+            "alerts": [list(mark) for mark in analysis.alert_marks],
             "markers": markers,
             "taxels": [[t["row"], t["col"], t.get("modulus_kpa"), t["flag"], t.get("class")]
                        for t in taxels],

@@ -109,7 +109,9 @@ def test_analyze_gives_each_reading_the_nearest_pose_within_the_tolerance(igtl_l
     for r in readings:
         j = int(np.argmin(np.abs(times - r["t_s"])))  # brute force, apart from Palpate's search
         if abs(times[j] - r["t_s"]) <= 0.1:
-            assert r["pose"] is not None and r["pose"]["matrix"] == recorded[j]["matrix"], r
+            # two poses read from the socket at once (a loaded machine) share their arrival time: either
+            tied = [recorded[k]["matrix"] for k in np.flatnonzero(times == times[j])]
+            assert r["pose"] is not None and r["pose"]["matrix"] in tied, r
             assert r["pose"]["dt_s"] == pytest.approx(times[j] - r["t_s"], abs=1e-9)
         else:
             assert r["pose"] is None, r
