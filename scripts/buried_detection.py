@@ -14,9 +14,11 @@ face, off the taxel grid, with the jaw of the device file near them:
   background's, as the ratio reads on a 1 mm face), and ``err``: its centre's distance from the lump's.
 
 The first series are those the thresholds were set with (6 kPa, 14 mm); the rest (``--unseen``) are
-other radii, backgrounds, thicknesses, shapes and places on the grid.
+other radii, backgrounds, thicknesses, shapes and places on the grid; ``--edge`` lumps at and beyond the
+jaw's edges and corners, where the face cuts the lump's peak off (the alert's centre, fitted with its
+uncertainty, may then lie off the face: "at the edge" says beyond which row or column).
 
-    .venv/bin/python scripts/buried_detection.py [--device-file FILE] [--quick] [--unseen] [--fitted-rim]
+    .venv/bin/python scripts/buried_detection.py [--device-file FILE] [--quick] [--unseen | --edge] [--fitted-rim]
 
 Prints a table; docs/pipeline.md ("Pressure contrast") quotes it.
 """
@@ -58,6 +60,17 @@ UNSEEN = [
     ("disc", 3.0, 100.0, 15.0, 20.0, (30.45, 14.25), (3.1, 1.1)),
     ("sphere", 2.5, 60.0, 6.0, 16.0, (31.85, 15.3), (-0.45, -1.7)),
 ]
+# lumps at and beyond the jaw's edges and corners (the 16 x 8 mm face spans +-8, +-4 mm about the jaw's
+# centre, its outermost taxels' centres +-7.5, +-3.5): never used to choose the location's fit
+EDGE = [
+    ("disc", 3.0, 50.0, 7.0, 13.0, (30.4, 15.2), (-7.1, 0.3)),     # over the last row
+    ("disc", 2.0, 90.0, 12.0, 11.0, (30.4, 15.2), (9.0, -0.6)),    # 1.5 mm beyond row 0's centre
+    ("disc", 4.0, 30.0, 5.0, 16.0, (30.4, 15.2), (-1.7, 4.4)),     # 0.9 mm beyond col 0's centre
+    ("sphere", 2.5, 70.0, 8.0, 14.0, (30.4, 15.2), (2.2, -3.9)),   # 0.4 mm beyond the last col's centre
+    ("disc", 3.0, 60.0, 6.0, 15.0, (30.4, 15.2), (-7.0, -3.2)),    # over the last corner
+    ("disc", 2.5, 60.0, 9.0, 12.0, (30.4, 15.2), (8.3, 4.1)),      # beyond the first corner
+    ("disc", 3.5, 45.0, 6.0, 17.0, (30.4, 15.2), (-10.2, 0.9)),    # 2.7 mm beyond the last row's centre
+]
 
 
 def main() -> None:
@@ -65,6 +78,7 @@ def main() -> None:
     ap.add_argument("--device-file", default=None)
     ap.add_argument("--quick", action="store_true", help="one lump, four depths")
     ap.add_argument("--unseen", action="store_true", help="the lumps the thresholds were not set with")
+    ap.add_argument("--edge", action="store_true", help="lumps at and beyond the jaw's edges and corners")
     ap.add_argument("--fitted-rim", action="store_true", help="the reference fitted each hop (no uniform pattern)")
     args = ap.parse_args()
     device = load_device_config(args.device_file)
@@ -74,7 +88,7 @@ def main() -> None:
     z_on = AlertSettings().of("buried_lump").z_on
     noise_counts = device.noise_counts_rms[1]
     noise_n = noise_counts * device.newtons_per_count[..., -1] / np.sqrt(25.0)
-    series = UNSEEN if args.unseen else TUNED
+    series = EDGE if args.edge else UNSEEN if args.unseen else TUNED
     series = series[1:2] if args.quick else series
     depths = (1.0, 2.0, 4.0, 8.0) if args.quick else tuple(float(d) for d in range(1, 11))
     rng = np.random.default_rng(1)
@@ -82,8 +96,8 @@ def main() -> None:
           f"noise {noise_counts:g} counts rms; reference: {reference.note or 'rim fitted each hop'}; "
           f"alert at z >= {z_on:g}")
     print("| shape | radius (mm) | lump (kPa) | tissue (kPa, mm) | depth (mm) | wide (independent) | "
-          "peak on this jaw | z | found | error (mm) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "peak on this jaw | z | found | error (mm) | stated +-1 sd (mm) | at the edge |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     p = device.info.pitch_mm
     for shape, radius, modulus, background, thickness, lump_mm, offset in series:
         k_face = float(solve_cell(background, thickness, face.pitch_mm, face.area_ratio,
@@ -111,9 +125,10 @@ def main() -> None:
             if hit:
                 x = jaw[0] + centre[0] - (device.rows - 1) / 2 * p
                 y = jaw[1] + centre[1] - (device.cols - 1) / 2 * p
-                print(f"{cells} yes | {np.hypot(x - lump_mm[0], y - lump_mm[1]):.1f} |", flush=True)
+                print(f"{cells} yes | {np.hypot(x - lump_mm[0], y - lump_mm[1]):.1f} | {centre[2]:.1f} | "
+                      f"{'beyond ' + centre[3] if centre[3] else '-'} |", flush=True)
             else:
-                print(f"{cells} no | - |", flush=True)
+                print(f"{cells} no | - | - | - |", flush=True)
 
 
 if __name__ == "__main__":

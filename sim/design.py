@@ -112,7 +112,7 @@ def lump_found(reference: ContrastReference, pitch_mm: float, loads_n: np.ndarra
 
     Returns the peak contrast (with ``with_z`` then its significance, the largest log contrast over its
     standard error, of the last hop), whether the alert raised, and its centre (mm along, across from
-    the first taxel's centre) or None. The surface reads the background everywhere (a 1 mm face's ratio
+    the first taxel's centre, its uncertainty in mm, and the face edge it lies beyond or None) or None. The surface reads the background everywhere (a 1 mm face's ratio
     does not see a buried lump).
     """
     noise = np.broadcast_to(np.asarray(noise_n, float), loads_n.shape)
@@ -133,8 +133,9 @@ def lump_found(reference: ContrastReference, pitch_mm: float, loads_n: np.ndarra
         z = float(np.nanmax(np.log(last) / pc.contrast_se[-1])) if np.isfinite(last).any() else float("nan")
     centre = None
     if raised:
-        m = re.search(r"\(([\d.]+) mm along, ([\d.]+) mm across", raised[0].message)
-        centre = (float(m.group(1)), float(m.group(2)))
+        m = re.search(r"\((-?[\d.]+) mm along, (-?[\d.]+) mm across the jaw, \u00b1([\d.]+) mm", raised[0].message)
+        edge = re.search(r"at the jaw's edge, beyond ([^:]+):", raised[0].message)
+        centre = (float(m.group(1)), float(m.group(2)), float(m.group(3)), edge.group(1) if edge else None)
     return (peak, z, bool(raised), centre) if with_z else (peak, bool(raised), centre)
 
 

@@ -19,7 +19,9 @@ whole tissue under the jaw carries. Per hop:
    surface reads ordinary, or is not read (a static grasp gives no ratio), is
    a buried lump: its message says which;
 4. the alert raises once a region has existed ``on_s`` and clears ``off_s``
-   after the last one.
+   after the last one; its message places the strongest lump by a peak fitted
+   to the face's excess force (``feedback.alerts.lump_location``), with its
+   uncertainty, at the jaw's edge when the centre lies off the face.
 
 Uniform tissue, a hinged jaw's wedge, a thickness gradient and the tissue's
 edge are in the contrast's reference, so they raise no region; a vessel through
@@ -49,6 +51,7 @@ from feedback.alerts.base import (
     register,
     taxel_tuple,
 )
+from feedback.alerts.lump_location import locate_lump
 from feedback.alerts.stiff_spot import _IN_PLANE, _hysteresis, _median, readings
 from feedback.pressure_contrast import stiff_surface, surface_baseline_kpa
 
@@ -189,10 +192,9 @@ class BuriedLump(AlertKind):
         region = labels == best
         self._region = region
         peak = max(peaks)
-        rows, cols = np.nonzero(region)
-        w = np.maximum(contrast[region] - 1.0, 0.0)
-        centre = (float((rows * w).sum() / w.sum()), float((cols * w).sum() / w.sum())) if w.sum() > 0 \
-            else (float(rows.mean()), float(cols.mean()))
+        others = np.isin(labels, present) & ~region  # the other lumps: not in this one's fit
+        where = locate_lump(region, hops.total_force_n[i], contrast, hops.pressure_contrast_se[i],
+                            self.context.pitch_mm, exclude=others)
         value, _lower, usable = readings(hops, self.context.modulus_range_kpa)
         pitch = self.context.pitch_mm
         read = value[i][region & usable[i]]
@@ -203,8 +205,7 @@ class BuriedLump(AlertKind):
         more = len(present) - 1
         tail = f"; and {more} more" if more else ""
         text = (f"buried lump: pressure {peak:.2f}x uniform tissue's, {surface}, "
-                f"{describe_taxels(taxel_tuple(region))}, centred at row {centre[0]:.1f}, col {centre[1]:.1f} "
-                f"({centre[0] * pitch:.1f} mm along, {centre[1] * pitch:.1f} mm across the jaw){tail}")
+                f"{describe_taxels(taxel_tuple(region))}, {where.describe(pitch)}{tail}")
         return text, taxel_tuple(lumps), peak
 
     def _cleared(self, t_s, dev, contrast):
