@@ -3,9 +3,10 @@
 Each case is ``palpate simulate`` (the simulator's repeating grasps, ``--duration`` s, or a held grasp)
 then ``palpate analyze --json`` of its log, as a user runs them: uniform sheets 2-12 mm, thickness
 gradients under a hinged jaw (on the sheet and off its end), the tissue's end, side and corner inside
-the jaw, the pulsing artery under fat, a held rubber sample. Prints per case the maps analysed, the
-buried-lump alerts raised (the count that must stay zero), the other alerts raised, and the largest
-per-taxel median contrast.
+the jaw, the pulsing artery under fat, a held rubber sample, the steepest wedge a jaw of this face can
+close with (its hinge 1 mm behind the face's end), and sheets between the calibration's sheets. Prints
+per case the maps analysed, the buried-lump alerts raised (the count that must stay zero), the other
+alerts raised, and the largest per-taxel median contrast.
 
     .venv/bin/python scripts/buried_false_alarms.py [--duration S] [--out-dir DIR]
 
@@ -31,7 +32,9 @@ def sheet(name: str, thickness_mm: float, modulus_kpa: float, size_mm=(60.0, 30.
     return text + (f"thickness_gradient = [{gradient[0]}, {gradient[1]}]\n" if gradient else "")
 
 
-CASES = [  # (name, tissue text or shipped name, jaw position mm, hinged, held)
+HINGE_MM = 20.0  # the hinged jaw's hinge behind the face's centre
+STEEPEST_HINGE_MM = 9.0  # 1 mm behind the 16 mm face's end: the most wedged a jaw of this face can close
+CASES = [  # (name, tissue text or shipped name, jaw position mm, hinge mm (False: parallel jaws), held)
     ("uniform 2 mm, 6 kPa", sheet("u2", 2.0, 6.0), (30.0, 15.0), False, False),
     ("uniform 4 mm, 35 kPa", sheet("u4", 4.0, 35.0), (30.0, 15.0), False, False),
     ("uniform 8 mm, 6 kPa", sheet("u8", 8.0, 6.0), (30.0, 15.0), False, False),
@@ -52,6 +55,14 @@ CASES = [  # (name, tissue text or shipped name, jaw position mm, hinged, held)
     ("tissue's corner inside the jaw", sheet("c", 6.0, 6.0), (5.0, 1.0), False, False),
     ("pulsing artery under fat", "artery-under-fat", (32.0, 15.0), False, False),
     ("rubber sample 1, held", "rubber-sample-1", (30.0, 15.0), False, True),
+    # not run before this stop: the steepest wedge, and a sheet between the calibration's sheets in both
+    # thickness (6 and 10 mm) and modulus (8 and 20 kPa; 3 and 30 at 10 mm)
+    ("uniform 8 mm, 10 kPa, wedged jaw (hinge 9 mm)", sheet("w8", 8.0, 10.0), (30.0, 15.0), STEEPEST_HINGE_MM,
+     False),
+    ("uniform 8.5 mm, 12 kPa (between the calibration's sheets)", sheet("b8", 8.5, 12.0), (30.0, 15.0), False,
+     False),
+    ("uniform 17 mm, 70 kPa (between the calibration's sheets), held", sheet("b17", 17.0, 70.0), (30.0, 15.0),
+     False, True),
 ]
 
 
@@ -64,9 +75,10 @@ def run_case(work: Path, n: int, name, tissue, jaw_mm, hinged, held, duration_s)
     else:
         args.append(tissue)
     if hinged:
-        dev = work / "hinged.toml"
+        hinge = HINGE_MM if hinged is True else float(hinged)
+        dev = work / f"hinged{hinge:g}.toml"
         dev.write_text((ROOT / "resources" / "devices" / "default.toml").read_text().replace(
-            "gap_sd_mm = 0.05", "gap_sd_mm = 0.05\nhinge_mm = 20.0"))
+            "gap_sd_mm = 0.05", f"gap_sd_mm = 0.05\nhinge_mm = {hinge}"))
         args += ["--device-file", str(dev)]
     if held:
         args.append("--hold")
