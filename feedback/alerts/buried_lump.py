@@ -55,6 +55,7 @@ from feedback.alerts.lump_location import locate_lump
 from feedback.alerts.stiff_spot import _IN_PLANE, _hysteresis, _median, readings
 from feedback.pressure_contrast import stiff_surface, surface_baseline_kpa
 
+RELOCATE_S = 1.0  # a lump whose taxels stay the same is relocated at most this often (a fit is 2-6 ms)
 NEAR_STIFF_MM = 4.0  # a stiff surface's own pressure (a halo) reaches this far beyond it (docs/pipeline.md)
 
 
@@ -103,6 +104,7 @@ class BuriedLump(AlertKind):
         self._marked: np.ndarray | None = None
         self._region: np.ndarray | None = None
         self._said: tuple | None = None
+        self._located: tuple | None = None  # (the region's taxels, when, where) of the last fit
 
     def update(self, hops: HopInputs) -> list[HopResult]:
         st = self.settings
@@ -192,9 +194,7 @@ class BuriedLump(AlertKind):
         region = labels == best
         self._region = region
         peak = max(peaks)
-        others = np.isin(labels, present) & ~region  # the other lumps: not in this one's fit
-        where = locate_lump(region, hops.total_force_n[i], contrast, hops.pressure_contrast_se[i],
-                            self.context.pitch_mm, exclude=others)
+        where = self._locate(region, np.isin(labels, present) & ~region, contrast, hops, i)
         value, _lower, usable = readings(hops, self.context.modulus_range_kpa)
         pitch = self.context.pitch_mm
         read = value[i][region & usable[i]]
@@ -207,6 +207,18 @@ class BuriedLump(AlertKind):
         text = (f"buried lump: pressure {peak:.2f}x uniform tissue's, {surface}, "
                 f"{describe_taxels(taxel_tuple(region))}, {where.describe(pitch)}{tail}")
         return text, taxel_tuple(lumps), peak
+
+    def _locate(self, region, others, contrast, hops: HopInputs, i: int):
+        """The lump's centre (``feedback.alerts.lump_location``; ``others``: the other lumps, left out of the
+        fit), refitted when its taxels change and at most every ``RELOCATE_S`` while they do not."""
+        t_s = float(hops.t_s[i])
+        key = np.packbits(region).tobytes()
+        if self._located is not None and self._located[0] == key and t_s - self._located[1] < RELOCATE_S:
+            return self._located[2]
+        where = locate_lump(region, hops.total_force_n[i], contrast, hops.pressure_contrast_se[i],
+                            self.context.pitch_mm, exclude=others)
+        self._located = (key, t_s, where)
+        return where
 
     def _cleared(self, t_s, dev, contrast):
         region = self._region if self._region is not None else np.zeros(contrast.shape, dtype=bool)

@@ -38,6 +38,7 @@ OFF_FACE_TAXELS = 0.5  # a centre more than this beyond the outermost taxels' ce
 # covariance says (on the 103 simulated lumps the shape was chosen on, its covariance alone held 30 % of
 # the errors within 1 sd; with this in quadrature 72 %, and 93 % within 2 sd; docs/pipeline.md)
 MODEL_FORM_MM = 0.7
+WINDOW_MM, WINDOW_TAXELS = 12.0, 6  # fitted on the taxels this near the region (all of a 16 x 8 mm face)
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,12 @@ def locate_lump(region: np.ndarray, force_n: np.ndarray, contrast: np.ndarray, c
         ok = np.isfinite(y) & np.isfinite(sd) & (sd > 0) & (ref > 0)
     if exclude is not None:
         ok &= ~exclude | region
+    rr, cc = np.nonzero(region)
+    reach = max(WINDOW_TAXELS, math.ceil(WINDOW_MM / pitch_mm))  # on a large face only the lump's surroundings
+    ok[:max(rr.min() - reach, 0)] = False
+    ok[rr.max() + reach + 1:] = False
+    ok[:, :max(cc.min() - reach, 0)] = False
+    ok[:, cc.max() + reach + 1:] = False
     i, j = np.nonzero(ok)
     if len(i) < 12 or not (region & ok).any():
         return _fallback(region, contrast, rows, cols, pitch_mm)
@@ -95,12 +102,21 @@ def locate_lump(region: np.ndarray, force_n: np.ndarray, contrast: np.ndarray, c
         shape = (1.0 + ((i - r0) ** 2 + (j - c0) ** 2) / (s * s)) ** -1.5
         return (ref * (b + pu * u + pv * v) + a * shape - y) / sd
 
+    def jacobian(p):
+        _b, _pu, _pv, a, r0, c0, s = p
+        di, dj = i - r0, j - c0
+        q = (di * di + dj * dj) / (s * s)
+        shape = (1.0 + q) ** -1.5
+        slope = -1.5 * a * shape / (1.0 + q)  # d(a shape)/dq
+        return np.column_stack([ref, ref * u, ref * v, shape, slope * (-2.0 * di / (s * s)),
+                                slope * (-2.0 * dj / (s * s)), slope * (-2.0 * q / s)]) / sd[:, None]
+
     start = [0.0, 0.0, 0.0, max(float(force_n[peak] - ref[np.flatnonzero((i == peak[0]) & (j == peak[1]))[0]]),
                                 1e-9), float(peak[0]), float(peak[1]), min(max(2.0 / pitch_mm, s_lo), s_hi)]
     lo = [-np.inf, -np.inf, -np.inf, 0.0, -beyond, -beyond, s_lo]
     hi = [np.inf, np.inf, np.inf, np.inf, rows - 1 + beyond, cols - 1 + beyond, s_hi]
     try:
-        fit = least_squares(residual, start, bounds=(lo, hi), x_scale="jac", max_nfev=200)
+        fit = least_squares(residual, start, jac=jacobian, bounds=(lo, hi), x_scale="jac", max_nfev=200)
     except (ValueError, np.linalg.LinAlgError):
         return _fallback(region, contrast, rows, cols, pitch_mm)
     if not (fit.success and np.all(np.isfinite(fit.x)) and fit.x[3] > 0):

@@ -94,3 +94,17 @@ def test_the_message_names_the_edge_and_the_uncertainty():
     text = loc.describe(1.0)
     assert text.startswith("at the jaw's edge, beyond row 15: centred at row 16.3, col 3.1")
     assert "(16.3 mm along, 3.1 mm across the jaw, \u00b10.8 mm)" in text
+
+
+def test_a_held_lump_is_located_once_not_at_every_restatement(monkeypatch):
+    """The fit costs 2-6 ms (benchmarks/bench_lump_location.py): a lump whose taxels stay the same is refitted
+    at most every RELOCATE_S (1 s), where its message is restated every 0.25 s."""
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return lump_location.locate_lump(*args, **kwargs)
+
+    monkeypatch.setattr(buried_lump, "locate_lump", counted)
+    _run(EDGE["beyond the last row"])  # 40 hops of 25 ms: raised at 0.3 s, restated to 1 s
+    assert len(calls) == 1, len(calls)
