@@ -19,7 +19,9 @@ whole tissue under the jaw carries. Per hop:
    surface reads ordinary, or is not read (a static grasp gives no ratio), is
    a buried lump: its message says which;
 4. the alert raises once a region has existed ``on_s`` and clears ``off_s``
-   after the last one.
+   after the last one; its message places the strongest lump by a peak fitted
+   to the face's excess force (``feedback.alerts.lump_location``), with its
+   uncertainty, at the jaw's edge when the centre lies off the face.
 
 Uniform tissue, a hinged jaw's wedge, a thickness gradient and the tissue's
 edge are in the contrast's reference, so they raise no region; a vessel through
@@ -49,9 +51,11 @@ from feedback.alerts.base import (
     register,
     taxel_tuple,
 )
+from feedback.alerts.lump_location import locate_lump
 from feedback.alerts.stiff_spot import _IN_PLANE, _hysteresis, _median, readings
 from feedback.pressure_contrast import stiff_surface, surface_baseline_kpa
 
+RELOCATE_S = 1.0  # a lump whose taxels stay the same is relocated at most this often (a fit is 2-6 ms)
 NEAR_STIFF_MM = 4.0  # a stiff surface's own pressure (a halo) reaches this far beyond it (docs/pipeline.md)
 
 
@@ -100,6 +104,7 @@ class BuriedLump(AlertKind):
         self._marked: np.ndarray | None = None
         self._region: np.ndarray | None = None
         self._said: tuple | None = None
+        self._located: tuple | None = None  # (the region's taxels, when, where) of the last fit
 
     def update(self, hops: HopInputs) -> list[HopResult]:
         st = self.settings
@@ -189,10 +194,7 @@ class BuriedLump(AlertKind):
         region = labels == best
         self._region = region
         peak = max(peaks)
-        rows, cols = np.nonzero(region)
-        w = np.maximum(contrast[region] - 1.0, 0.0)
-        centre = (float((rows * w).sum() / w.sum()), float((cols * w).sum() / w.sum())) if w.sum() > 0 \
-            else (float(rows.mean()), float(cols.mean()))
+        where = self._locate(region, np.isin(labels, present) & ~region, contrast, hops, i)
         value, _lower, usable = readings(hops, self.context.modulus_range_kpa)
         pitch = self.context.pitch_mm
         read = value[i][region & usable[i]]
@@ -203,9 +205,20 @@ class BuriedLump(AlertKind):
         more = len(present) - 1
         tail = f"; and {more} more" if more else ""
         text = (f"buried lump: pressure {peak:.2f}x uniform tissue's, {surface}, "
-                f"{describe_taxels(taxel_tuple(region))}, centred at row {centre[0]:.1f}, col {centre[1]:.1f} "
-                f"({centre[0] * pitch:.1f} mm along, {centre[1] * pitch:.1f} mm across the jaw){tail}")
+                f"{describe_taxels(taxel_tuple(region))}, {where.describe(pitch)}{tail}")
         return text, taxel_tuple(lumps), peak
+
+    def _locate(self, region, others, contrast, hops: HopInputs, i: int):
+        """The lump's centre (``feedback.alerts.lump_location``; ``others``: the other lumps, left out of the
+        fit), refitted when its taxels change and at most every ``RELOCATE_S`` while they do not."""
+        t_s = float(hops.t_s[i])
+        key = np.packbits(region).tobytes()
+        if self._located is not None and self._located[0] == key and t_s - self._located[1] < RELOCATE_S:
+            return self._located[2]
+        where = locate_lump(region, hops.total_force_n[i], contrast, hops.pressure_contrast_se[i],
+                            self.context.pitch_mm, exclude=others)
+        self._located = (key, t_s, where)
+        return where
 
     def _cleared(self, t_s, dev, contrast):
         region = self._region if self._region is not None else np.zeros(contrast.shape, dtype=bool)
