@@ -18,6 +18,7 @@ import numpy as np
 from devices.errors import InvalidValueError
 from feedback.adaptive_window import AdaptiveWindow, taxels_at_a_time
 from feedback.device_config import DeviceConfig
+from feedback.health_drift import DriftCompensation
 from feedback.pipeline_settings import PipelineSettings
 
 # Slots of the per-hop integer sums, in counts (x = total film, y = rigid film):
@@ -54,6 +55,8 @@ class ClosedHops:
     # for hops under 4 frames) and the mean count (the film's level: its offset out of contact).
     d3_counts2: np.ndarray | None = None
     mean_counts: np.ndarray | None = None
+    # (k, 2, taxels) the drift compensation's offsets the hop was reconstructed with (counts; None: none)
+    drift_offset_counts: np.ndarray | None = None
 
 
 class ForceWindow:
@@ -91,6 +94,10 @@ class ForceWindow:
         # per frame, the jaw's total films weighted to newtons, and by dt/tau
         self._jaw_weights = np.stack([self._npc_t.ravel(), self._npc_t.ravel() * self._a[1]], axis=1)
         self._jaw_offset_weights = self._npc_t.ravel() * self._a[1]
+        # a drift offset's share of a hop's mean and end force (counts per count, (2, taxels))
+        self._mean_per_offset = self._a * (self._hop + 1) / 2.0
+        self._end_per_offset = self._a * self._hop
+        self._drift = DriftCompensation(device.rows, device.cols, self._npc, settings.health)
         self._buf: np.ndarray | None = None  # the signal stage's float64 frames, a few hops at a time
         self.reset()
 
@@ -124,6 +131,7 @@ class ForceWindow:
         self._quiet_hops = 0
         self._hops_since_tare = 0
         self._tare_pending = False
+        self._drift.reset()
         self.tares = 0  # zeroings of the reconstruction (asked for, or automatic), and of those
         self.offset_tares = 0  # the ones that re-read the ADC offsets (after offset_settle_tau of quiet)
 
@@ -265,6 +273,8 @@ class ForceWindow:
         was_contact = self._contact.ravel()
         jaw_offset = np.empty(k)  # per hop: the offsets' share of the (dt/tau) term
         any_bad = bad.any(axis=1).tolist()
+        drift = self._drift
+        drift_offsets = None  # (k, 2, taxels) once any offset is learnt
         terms, first = None, 0
         for j in range(k):
             if terms is None:  # (again after a tare that moved the offsets)
@@ -272,17 +282,26 @@ class ForceWindow:
                 offset_term = self._jaw_offset_weights @ self._offset[1]
             before, mean_a, mean_b, end_a, end_b = (t[j - first] for t in terms)
             jaw_offset[j] = offset_term
+            if drift.active:
+                if drift_offsets is None:
+                    drift_offsets = np.zeros((k, 2, taxels))
+                drift_offsets[j] = drift.offset
+                jaw_offset[j] += self._jaw_offset_weights @ drift.offset[1]
             if any_bad[j]:
                 self._latched |= bad[j]
             # Quasi-static force over the hop (counts), the inverse high-pass in closed form.
             base = self._q - before
             mean_q = base + mean_a + mean_b
             end_q = base + end_a + end_b
+            if drift.active:  # the learnt offsets, subtracted from every frame of the hop
+                mean_q -= self._mean_per_offset * drift.offset
+                end_q -= self._end_per_offset * drift.offset
             self._hop_end_held = last_held[j]
             total = np.multiply(mean_q, npc, out=forces[j])[1]
             c = ((total >= st.contact_on_n) | (was_contact & (total >= st.contact_off_n))) & ~self._latched
             was_contact = c
             contact[j], latched[j] = c, self._latched
+            drift.learn(mean_q, c, np.count_nonzero(c))  # from the next hop on (never under a grasp)
             # Drift control: taxels out of contact relax to zero; a held force does not. No film
             # is ever pulled, so a taxel that reads a pull beyond a contact's force is unloading a
             # load the stream began under (it joined a closed jaw): from then until its next
@@ -316,7 +335,8 @@ class ForceWindow:
         jaw_force = (self._jaw_force + np.cumsum(steps)).reshape(k, -1)
         self._jaw_last, self._jaw_force = float(jaw_counts[-1, -1, 0]), float(jaw_force[-1, -1])
         return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
-                          slope, se, r2, amplitude, gate, jaw_force, gaps_mm, full)
+                          slope, se, r2, amplitude, gate, jaw_force, gaps_mm, full,
+                          drift_offset_counts=drift_offsets)
 
     def _regression(self, sums: np.ndarray, full: np.ndarray) -> tuple[np.ndarray, ...]:
         """Slope, SE, R^2, amplitude, window_bad, quality ``(k, rows, cols)`` and quiet ``(k,)`` from
@@ -384,6 +404,7 @@ class ForceWindow:
             with np.errstate(invalid="ignore", divide="ignore"):
                 mean = np.stack([w[_SY] / nv, w[_SX] / nv])
             self._offset = np.where(good, mean, self._offset)
+            self._drift.reset()  # the offsets read now hold the drift so far
             self.offset_tares += 1
         self.tares += 1
         self._q[...] = 0.0

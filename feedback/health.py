@@ -94,12 +94,21 @@ class HealthSettings:
     gain_scatter: float = 6.0
     coherence: float = 0.05
     gain_check: bool = True  # off for a stimulus whose ratios differ with equal loads (no tissue does that)
+    # drift compensation (feedback/health_drift.py): learnt on hops with at most drift_jaw_contacts taxels
+    # in contact, where a taxel's neighbours carry under drift_unloaded_n, from its force beyond drift_band_n
+    drift_compensation: bool = True
+    drift_band_n: float = 0.008
+    drift_unloaded_n: float = 0.005
+    drift_gain: float = 0.04
+    drift_damping: float = 0.5
+    drift_jaw_contacts: int = 4
 
     def __post_init__(self) -> None:
-        if not isinstance(self.gain_check, bool):
-            raise InvalidValueError(f"health setting gain_check must be true or false, got {self.gain_check!r}")
+        for name in ("gain_check", "drift_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidValueError(f"health setting {name} must be true or false, got {getattr(self, name)!r}")
         for name, v in vars(self).items():
-            if name == "gain_check":
+            if name in ("gain_check", "drift_compensation"):
                 continue
             if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise InvalidValueError(f"health setting {name} must be a positive number, got {v!r}")

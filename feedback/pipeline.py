@@ -126,6 +126,7 @@ class Pipeline:
         shape = (self.device.rows, self.device.cols)
         self._shape = shape
         self._frames = 0
+        self._no_drift: np.ndarray | None = None
         self._readings.reset()
         self.health.reset()
         self._hop_index = 0
@@ -353,11 +354,12 @@ class Pipeline:
         pc = pressure_contrast(self._contrast_reference, total_n, contact, self._force_noise_n, surface, measured_mm)
         contrast, contrast_se = pc.contrast, pc.contrast_se
         fault, fault_films, offsets = health.fault, health.films, health.offset_counts
+        drift = self._drift_offsets(hops.drift_offset_counts, k)
         if faulty.any():  # a masked taxel is in no contrast either
             contrast, contrast_se = (np.where(faulty, np.nan, a) for a in (contrast, contrast_se))
         for a in (ratio, ratio_se, modulus, lo, hi, tooth, flag, contact, rigid_n, total_n, r2,
                   amplitude, invalid, extrapolated, held, held_age, apparent, contrast, contrast_se, fault,
-                  fault_films, offsets):
+                  fault_films, offsets, drift):
             a.flags.writeable = False
         tones = tones_for(st.cues, modulus, flag, contact, grasp_n, live)
         if (flag == _OK).any() or (self._class != NO_CLASS).any():
@@ -386,10 +388,10 @@ class Pipeline:
                  "force_ratio_se", "modulus_kpa", "modulus_lo_kpa", "modulus_hi_kpa", "class_index", "flag",
                  "contact", "quality_r2", "amplitude_n", "tooth_protrusion", "invalid", "extrapolated",
                  "thickness", "held", "held_age_s", "apparent", "pressure_contrast", "pressure_contrast_se",
-                 "sensor_fault", "sensor_fault_films", "offset_counts")
+                 "sensor_fault", "sensor_fault_films", "offset_counts", "drift_offset_counts")
         columns = (t_s.tolist(), device_s.tolist(), grasp_n.tolist(), tones, rigid_n, total_n, ratio,
                    ratio_se, modulus, lo, hi, klass, flag, contact, r2, amplitude, tooth, invalid, extrapolated,
-                   thickness, held, held_age, apparent, contrast, contrast_se, fault, fault_films, offsets)
+                   thickness, held, held_age, apparent, contrast, contrast_se, fault, fault_films, offsets, drift)
         decide = self.cue_decider.update
         maps = []
         hop_index = self._hop_index
@@ -404,6 +406,15 @@ class Pipeline:
             maps.append(TactileMap.of_fields(fields))
         self._hop_index = hop_index
         return maps
+
+    def _drift_offsets(self, per_hop: np.ndarray | None, k: int) -> np.ndarray:
+        """The drift offsets applied per hop ``(k, films, rows, cols)`` counts (zeros, shared, while none is)."""
+        films = self.device.info.films
+        if per_hop is None:
+            if self._no_drift is None or self._no_drift.shape[0] < k:
+                self._no_drift = np.zeros((max(k, 40), films, *self._shape))
+            return self._no_drift[:k]
+        return per_hop[:, 2 - films:].reshape(k, films, *self._shape)
 
     def _empty_map(self, t_s: float, device_time_s: float, upd: AlertUpdate, cues) -> TactileMap:
         shape = self._shape

@@ -173,6 +173,9 @@ class TactileMap:
     sensor_fault: np.ndarray | None = None
     sensor_fault_films: np.ndarray | None = None
     offset_counts: np.ndarray | None = None
+    # Drift compensation (feedback/health_drift.py): the offset subtracted from each film's counts before
+    # its force was reconstructed (films, rows, cols) counts; 0 until a drift is established.
+    drift_offset_counts: np.ndarray | None = None
 
     @classmethod
     def of_fields(cls, fields: dict) -> TactileMap:

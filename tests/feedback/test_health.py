@@ -10,8 +10,8 @@ import pytest
 
 from devices.sensor_faults import FaultedGenerator, SensorFault
 from feedback.calibration import load_calibration
-from feedback.health import TaxelFault, _ewma, _latch, _runs
-from feedback.pipeline import Pipeline
+from feedback.health import HealthSettings, TaxelFault, _ewma, _latch, _runs
+from feedback.pipeline import Pipeline, PipelineSettings
 from feedback.types import NO_CLASS, Flag
 from sim import defaults
 from sim.forward import TissueSimulator
@@ -27,12 +27,12 @@ def device(equilibrated=True):
     return eq.equilibrated(config) if equilibrated else config
 
 
-def simulate(tissue, position, seconds, faults=(), seed=0, equilibrated=True, block=1000):
+def simulate(tissue, position, seconds, faults=(), seed=0, equilibrated=True, block=1000, settings=None):
     """Maps of a grasping simulator with ``faults``, fed ``block`` frames at a time."""
     sim = TissueSimulator.for_device(load_phantom(tissue), None, profile=GraspProfile(), seed=seed,
                                      position_mm=position)
     gen = FaultedGenerator(sim, [SensorFault.parse(f) for f in faults], seed=seed)
-    p = Pipeline(device(equilibrated))
+    p = Pipeline(device(equilibrated), settings=settings)
     maps = []
     for _ in range(int(seconds * 1000) // block):
         maps += p.process(gen.generate(block))
@@ -165,12 +165,21 @@ def test_a_drifting_film_is_tracked_out_of_contact():
     assert np.abs(others).max() < 1.3 and np.abs(rate[1]).max() < 1.3
 
 
-def test_a_drifting_total_film_is_tracked_while_its_drift_reads_as_a_contact():
+@pytest.mark.parametrize("compensated", [False, True])
+def test_a_drifting_total_film_is_tracked_while_its_drift_reads_as_a_contact(compensated):
     # 2 counts/s on a total film integrates into a force the signal stage reads as a contact of its own
-    # within 10 s (the compensation is not done: docs/pipeline.md, "Sensor health"); its neighbours are
-    # out of contact whenever the jaw opens, and that is when its offset is tracked
-    _, maps = simulate("liver-with-tumour", (45, 15), 18 * GRASP_S, ["drift=2:5,3,total+5"])
-    assert sum(bool(m.contact[5, 3]) for m in maps if m.t_s > 30) > 0.95 * sum(1 for m in maps if m.t_s > 30)
+    # within 10 s unless it is compensated (feedback/health_drift.py); its neighbours are out of contact
+    # whenever the jaw opens, and that is when its offset is tracked, compensated or not (the tracked offset
+    # is the raw counts' level, what the device history's drift rate is read from)
+    settings = PipelineSettings(health=HealthSettings(drift_compensation=compensated))
+    _, maps = simulate("liver-with-tumour", (45, 15), 18 * GRASP_S, ["drift=2:5,3,total+5"], settings=settings)
+    late = [m for m in maps if m.t_s > 30]
+    in_contact = sum(bool(m.contact[5, 3]) for m in late) / len(late)
+    grasped = sum(bool(m.contact[5, 4]) for m in late) / len(late)  # its neighbour: the grasps' share
+    if compensated:
+        assert abs(in_contact - grasped) < 0.02
+    else:
+        assert in_contact > 0.95 > grasped + 0.1
     start = next(m for m in maps if m.t_s > 30)
     rate = (maps[-1].offset_counts - start.offset_counts) / (maps[-1].t_s - start.t_s)
     assert 1.4 < rate[1, 5, 3] < 2.4  # as injected, 2, less the smoothing's lag
