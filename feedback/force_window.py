@@ -301,7 +301,7 @@ class ForceWindow:
             c = ((total >= st.contact_on_n) | (was_contact & (total >= st.contact_off_n))) & ~self._latched
             was_contact = c
             contact[j], latched[j] = c, self._latched
-            drift.learn(mean_q, c, np.count_nonzero(c))  # from the next hop on (never under a grasp)
+            drift.learn(mean_q, c, self._latched, np.count_nonzero(c))  # from the next hop on (never under a grasp)
             # Drift control: taxels out of contact relax to zero; a held force does not. No film
             # is ever pulled, so a taxel that reads a pull beyond a contact's force is unloading a
             # load the stream began under (it joined a closed jaw): from then until its next

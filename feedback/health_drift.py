@@ -72,18 +72,21 @@ class DriftCompensation:
         self._established = np.zeros(self._band.shape, bool)  # a film's force once left the dead band
         self.active = False  # any offset nonzero
 
-    def learn(self, force_counts: np.ndarray, contact: np.ndarray, contacts: int) -> bool:
-        """One hop: its hop-mean forces ``(2, taxels)`` (counts, as reconstructed with ``offset``), contact
-        ``(taxels,)`` and how many taxels are in it; whether ``offset`` changed."""
+    def learn(self, force_counts: np.ndarray, contact: np.ndarray, latched: np.ndarray, contacts: int) -> bool:
+        """One hop: its hop-mean forces ``(2, taxels)`` (counts, as reconstructed with ``offset``), contact and
+        latched faults ``(taxels,)`` and how many taxels are in contact; whether ``offset`` changed.
+
+        A latched taxel (a saturated or invalid sample since the last tare) reads no force: it learns
+        nothing and is no one's reference."""
         if not self._on or contacts > self._jaw_contacts:
             return False
-        unloaded = (np.abs(force_counts[1]) < self._unloaded) & ~contact
+        unloaded = (np.abs(force_counts[1]) < self._unloaded) & ~contact & ~latched
         weights = np.vstack([force_counts * unloaded, unloaded]).T
         around = self._adjacent @ weights  # (taxels, 3): the unloaded neighbours' force sums and count
         n = around[:, 2]
         with np.errstate(invalid="ignore", divide="ignore"):
             excess = force_counts - around[:, :2].T / n
-        quiet = (n >= 3) & (self._degree - n <= 1)
+        quiet = (n >= 3) & (self._degree - n <= 1) & ~latched
         excess = np.where(quiet, excess, 0.0)
         self._established |= np.abs(excess) > self._band
         if not self._established.any():
