@@ -12,7 +12,7 @@ import numpy as np
 import shiboken6
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from devices.types import SourceState, SourceStats
+from devices.types import FILM_NAMES, SourceState, SourceStats
 from feedback.types import FORCE_ONLY_TEXT, Alert, Flag, TactileMap
 
 RED = QtGui.QColor(213, 94, 0)      # Okabe-Ito vermillion
@@ -117,16 +117,28 @@ def contrast_text(tmap: TactileMap, r: int, c: int) -> str:
     return f"{float(pc[r, c]):.2f}x uniform (\u00b1{100 * se:.0f} %), below"
 
 
+def drift_offset_text(tmap: TactileMap, r: int, c: int) -> str:
+    """The drift offsets subtracted from a taxel's films: "total -124 counts (compensated)", or "none"."""
+    comp = tmap.drift_offset_counts
+    if comp is None or not comp[:, r, c].any():
+        return "none"
+    names = FILM_NAMES[comp.shape[0]]
+    parts = [f"{names[f]} {float(comp[f, r, c]):+.0f}" for f in range(comp.shape[0]) if comp[f, r, c] != 0]
+    return ", ".join(parts) + " counts (compensated)"
+
+
 class TaxelPanel(QtWidgets.QGroupBox):
     """The selected taxel: modulus with its interval, class, ratio, forces, quality; the readings'
     thickness (measured from the jaw gap, or assumed) and the jaw gap now."""
 
     FIELDS = ("taxel", "modulus", "pressure", "class", "force ratio", "rigid force", "total force",
-              "quality (R\u00b2)", "contact", "thickness", "jaw gap")
+              "quality (R\u00b2)", "contact", "drift offset", "thickness", "jaw gap")
     # what each reading senses (the rows' tooltips): the two channels answer two questions
     SENSES = {"modulus": "the surface: the force ratio senses the top fraction of a millimetre",
               "pressure": "what lies below: the total force over what uniform tissue would give "
-                                   "there (1.00x: as uniform tissue; above: something stiffer under it)"}
+                                   "there (1.00x: as uniform tissue; above: something stiffer under it)",
+              "drift offset": "the offset the drift compensation subtracts from each film's counts, learnt "
+                              "with the jaw open (none: no drift established)"}
 
     def __init__(self, parent=None, class_names: list[str] | None = None):
         super().__init__("Selected taxel (click the jaw)", parent)
@@ -184,6 +196,7 @@ class TaxelPanel(QtWidgets.QGroupBox):
             f"{_fmt(float(tmap.quality_r2[r, c]), '.2f')}, amplitude {_fmt(float(tmap.amplitude_n[r, c]), '.3f', 'N')}")
         self.labels["contact"].setText("yes" if bool(tmap.contact[r, c]) else "no")
         self.labels["pressure"].setText(contrast_text(tmap, r, c))
+        self.labels["drift offset"].setText(drift_offset_text(tmap, r, c))
 
     def _show_force_only(self, tmap: TactileMap, r: int, c: int) -> None:
         """A force-only sensor's taxel: its force and pressure; where a modulus would be, that it has none."""
@@ -194,6 +207,7 @@ class TaxelPanel(QtWidgets.QGroupBox):
             f"{_fmt(force, '.3f', 'N')}, {_fmt(float(tmap.pressure_kpa[r, c]), '.3g', 'kPa')}")
         self.labels["contact"].setText("yes" if bool(tmap.contact[r, c]) else "no")
         self.labels["pressure"].setText(contrast_text(tmap, r, c))
+        self.labels["drift offset"].setText(drift_offset_text(tmap, r, c))
         self.setToolTip(FORCE_ONLY_TEXT)
 
 

@@ -144,6 +144,8 @@ def run_screenshot(source: str | None, mode: str | None, out: Path, after_s: flo
                 result.update(out=str(out), width=img.width(), height=img.height(), platform=platform,
                               state=win.session.state.value if win.session else "none",
                               audio=win.audio.status())
+                if select is not None:  # what the selected-taxel panel says, as shown
+                    result["selected_taxel"] = {k: lab.text() for k, lab in win.taxel_panel.labels.items()}
         finally:
             app.quit()
 

@@ -5,7 +5,9 @@ alike). On the first pipeline for a device it checks the calibration against it
 (``feedback.calibration_check``: made for this device id, not older than the device
 file's ``[calibration] max_age_days``); on each batch of maps it asks for
 recalibration once per taxel whose film gain moved beyond the calibration's stated
-uncertainty; over a recording it keeps each taxel's health and each film's drift
+uncertainty, and tells once per taxel's film when its drift compensation's offset
+reaches ``DRIFT_EVENT_COUNTS`` (a ``drift_offset`` event); over a recording it
+keeps each taxel's health, each film's drift and the offsets applied
 (``feedback.health_log.HealthLog``) and ends the log with a ``health`` event: what
 the library's device history reads (docs/library.md, "Devices").
 """
@@ -14,6 +16,9 @@ from __future__ import annotations
 
 import datetime as _dt
 
+import numpy as np
+
+from devices.types import FILM_NAMES
 from feedback.calibration_check import (
     CalibrationFacts,
     opening_warnings,
@@ -26,6 +31,10 @@ from feedback.health_log import HealthLog
 HEALTH_EVENT = "health"  # the log's closing record of its sensor (docs/recording.md)
 CALIBRATION_EVENT = "calibration"  # a warning about the calibration, when the source opened
 RECALIBRATE_EVENT = "recalibrate"  # a taxel's gain moved beyond the calibration's uncertainty
+DRIFT_EVENT = "drift_offset"  # a film's drift compensation reached DRIFT_EVENT_COUNTS
+# twice the compensation's dead band on the total film (8 mN, 53 counts): a drift that size, uncompensated,
+# would read as a contact (20 mN) 2.6 s after the jaw opens
+DRIFT_EVENT_COUNTS = 100.0
 _GAIN = int(TaxelFault.GAIN)
 
 
@@ -39,6 +48,7 @@ class SensorWatch:
         self.recalibrations: list[dict] = []  # every taxel that asked, with when
         self._checked: str | None = None  # the device id the calibration was checked against
         self._asked: set[str] = set()
+        self._drift_told: set[tuple[str, str]] = set()  # (taxel, film) whose drift_offset event was written
         self._log: HealthLog | None = None
         self._recording = False
 
@@ -55,8 +65,9 @@ class SensorWatch:
         self.warnings.extend(new)
         return new
 
-    def maps(self, pipeline, maps) -> list[tuple[str, dict]]:
-        """Keep the maps' health; the recalibration requests they raise, as (one line, event data)."""
+    def maps(self, pipeline, maps) -> list[tuple[str, str, dict]]:
+        """Keep the maps' health; the events they raise (recalibration requests, drift offsets reached), as
+        (event kind, one line, event data)."""
         if self._recording and maps and self._log is None:
             info = maps[0].info
             self._log = HealthLog(info.rows, info.cols, info.films)
@@ -64,6 +75,26 @@ class SensorWatch:
             for m in maps:
                 self._log.add(m)
         last = maps[-1] if maps else None
+        return self._drift_events(last) + self._recalibrations(pipeline, last)
+
+    def _drift_events(self, last) -> list[tuple[str, str, dict]]:
+        """A ``drift_offset`` event for the films whose applied offset reached ``DRIFT_EVENT_COUNTS`` (once each)."""
+        comp = None if last is None else last.drift_offset_counts
+        if comp is None or not (abs(comp) >= DRIFT_EVENT_COUNTS).any():
+            return []
+        names = FILM_NAMES[comp.shape[0]]
+        fresh = [{"taxel": f"r{r}c{c}", "film": names[f], "offset_counts": round(float(comp[f, r, c]), 1)}
+                 for f, r, c in np.argwhere(abs(comp) >= DRIFT_EVENT_COUNTS).tolist()
+                 if (f"r{r}c{c}", names[f]) not in self._drift_told]
+        if not fresh:
+            return []
+        self._drift_told.update((q["taxel"], q["film"]) for q in fresh)
+        named = ", ".join(f"{q['taxel']} {q['film']} film {q['offset_counts']:+g}" for q in fresh)
+        text = f"drift compensated: {named} counts (offset beyond {DRIFT_EVENT_COUNTS:g} counts)"
+        return [(DRIFT_EVENT, text, {"t_s": round(float(last.t_s), 3), "taxels": fresh,
+                                     "size_counts": DRIFT_EVENT_COUNTS})]
+
+    def _recalibrations(self, pipeline, last) -> list[tuple[str, str, dict]]:
         if last is None or last.sensor_fault is None or not (last.sensor_fault == _GAIN).any():
             return []
         gain_sd = self._gain_sd(pipeline)
@@ -77,7 +108,7 @@ class SensorWatch:
         self.warnings.append(text)
         data = {"t_s": round(float(last.t_s), 3), "taxels": fresh, "gain_sd": gain_sd}
         self.recalibrations.append(data)
-        return [(text, data)]
+        return [(RECALIBRATE_EVENT, text, data)]
 
     @staticmethod
     def _gain_sd(pipeline) -> float | None:
@@ -110,7 +141,9 @@ def sensor_summary(log: HealthLog | None, pipeline) -> dict:
     if log is not None and log.maps:
         s = log.summary()
         out.update(maps=s["maps"], drift_counts_per_min=s["drift_by_film"],
-                   masked={t["name"]: "/".join(t["faults"]) for t in s["taxels_at_fault"]})
+                   masked={t["name"]: "/".join(t["faults"]) for t in s["taxels_at_fault"]},
+                   drift_compensated={t["name"]: {f: v["largest_counts"] for f, v in t["films"].items()
+                                                  if v["largest_counts"]} for t in s["drift_compensated"]})
     return out
 
 
@@ -123,6 +156,8 @@ def health_text(data: dict) -> str:
         parts.append(f"{data['tares']} tares ({data['offset_tares']} re-read the offsets)")
     if data.get("masked"):
         parts.append(f"{len(data['masked'])} taxels masked")
+    if data.get("drift_compensated"):
+        parts.append(f"drift compensated on {', '.join(data['drift_compensated'])}")
     return "sensor health: " + ("; ".join(parts) if parts else "nothing tracked")
 
 

@@ -27,7 +27,6 @@ from app.history import History, Rates
 from app.sensor_watch import (
     CALIBRATION_EVENT,
     HEALTH_EVENT,
-    RECALIBRATE_EVENT,
     SensorWatch,
     health_text,
     measured_at,
@@ -389,8 +388,8 @@ class Session:
                 if self.recorder is not None:
                     self.recorder.alert(edge)
         if self.pipeline is not None:
-            for text, data in self.sensor.maps(self.pipeline, maps):
-                self._sensor_event(RECALIBRATE_EVENT, text, **data)
+            for kind, text, data in self.sensor.maps(self.pipeline, maps):
+                self._sensor_event(kind, text, **data)
         self.latest = maps[-1]
         if self.latest.live:
             self._clock = (self.latest.t_s, time.monotonic())

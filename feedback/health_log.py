@@ -4,7 +4,9 @@ What ``palpate analyze --json`` reports per taxel and in its ``health`` summary,
 what a session's log records of its sensor at the end (the ``health`` event that
 the library's device history reads, docs/library.md): the taxels masked and how,
 and the drift rate of each film, from the offsets the health stage tracks against
-the neighbours out of contact (``TactileMap.offset_counts``, feedback/health.py).
+the neighbours out of contact (``TactileMap.offset_counts``, feedback/health.py), and
+the drift compensation's offsets applied (``TactileMap.drift_offset_counts``,
+feedback/health_drift.py): the largest and the last of each film's.
 """
 
 from __future__ import annotations
@@ -39,6 +41,10 @@ class HealthLog:
         self._o0 = np.full((films, rows, cols), np.nan)
         self._t1 = np.full((films, rows, cols), np.nan)
         self._o1 = np.full((films, rows, cols), np.nan)
+        # the drift compensation's offset applied: the largest in size (signed), the last, when first nonzero
+        self._comp_max = np.zeros((films, rows, cols))
+        self._comp_last = np.zeros((films, rows, cols))
+        self._comp_first = np.full((films, rows, cols), np.nan)
 
     def add(self, m) -> None:
         if m.sensor_fault is None:
@@ -62,6 +68,12 @@ class HealthLog:
                 self._o0 = np.where(new, off, self._o0)
             self._t1 = np.where(have, m.t_s, self._t1)
             self._o1 = np.where(have, off, self._o1)
+        comp = m.drift_offset_counts
+        if comp is not None and (comp.any() or self._comp_last.any()):
+            comp = np.asarray(comp)
+            self._comp_max = np.where(np.abs(comp) > np.abs(self._comp_max), comp, self._comp_max)
+            self._comp_first = np.where((comp != 0) & np.isnan(self._comp_first), m.t_s, self._comp_first)
+            self._comp_last = comp.copy()
 
     def drift_counts_per_s(self) -> np.ndarray:
         """Each film's offset trend against its neighbours' ``(films, rows, cols)``, counts per second from
@@ -87,13 +99,23 @@ class HealthLog:
                          "taxels": int(np.isfinite(r).sum())}
         return out
 
+    def drift_compensation(self, r: int, c: int) -> dict:
+        """A taxel's drift offsets applied over the stream, per film (by name): the largest in size (signed,
+        counts), the last, and when the first was (None if it never was)."""
+        return {name: {"largest_counts": round(float(self._comp_max[i, r, c]), 1),
+                       "last_counts": round(float(self._comp_last[i, r, c]), 1),
+                       "first_s": None if np.isnan(self._comp_first[i, r, c])
+                       else round(float(self._comp_first[i, r, c]), 3)}
+                for i, name in enumerate(FILM_NAMES[self.films])}
+
     def taxel(self, r: int, c: int) -> dict:
         kinds = [TaxelFault(i).text for i in range(1, len(TaxelFault)) if self._seen[i, r, c]]
         return {"state": TaxelFault(int(self._state[r, c])).text, "faults": kinds,
                 "films": film_names(int(self._film_bits[r, c]), self.films),
                 "masked_fraction": float(self._masked[r, c]) / self.maps if self.maps else 0.0,
                 "first_fault_s": None if np.isnan(self._first[r, c]) else round(float(self._first[r, c]), 3),
-                "last_fault_s": None if np.isnan(self._last[r, c]) else round(float(self._last[r, c]), 3)}
+                "last_fault_s": None if np.isnan(self._last[r, c]) else round(float(self._last[r, c]), 3),
+                "drift_offset_counts": self.drift_compensation(r, c)}
 
     def masked_most(self) -> np.ndarray:
         """Taxels masked in most of the maps."""
@@ -103,7 +125,9 @@ class HealthLog:
         drift = np.abs(self.drift_counts_per_s())
         at_fault = [{"name": f"r{r}c{c}", "row": r, "col": c, **self.taxel(r, c)}
                     for r, c in np.argwhere(self._masked > 0).tolist()]
-        return {"maps": self.maps, "taxels_at_fault": at_fault,
+        compensated = [{"name": f"r{r}c{c}", "row": r, "col": c, "films": self.drift_compensation(r, c)}
+                       for r, c in np.argwhere((self._comp_max != 0).any(axis=0)).tolist()]
+        return {"maps": self.maps, "taxels_at_fault": at_fault, "drift_compensated": compensated,
                 "masked_now": int(np.count_nonzero(self._state)),
                 "max_drift_counts_per_s": round(float(np.nanmax(drift)), 3) if np.isfinite(drift).any() else None,
                 "drift_by_film": self.drift_by_film()}

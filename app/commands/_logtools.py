@@ -146,10 +146,8 @@ class AlertEvents:
                 else:
                     self.cleared += 1
         if self.watch is not None:
-            from app.sensor_watch import RECALIBRATE_EVENT
-
-            for text, data in self.watch.maps(self.pipeline, maps):
-                self._write(RECALIBRATE_EVENT, text, at_newest_frame=True, **data)
+            for kind, text, data in self.watch.maps(self.pipeline, maps):
+                self._write(kind, text, at_newest_frame=True, **data)
 
 
 def damage_text(log: str, check) -> str:

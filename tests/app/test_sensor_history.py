@@ -132,3 +132,32 @@ def test_a_replayed_gain_fault_asks_for_recalibration_over_the_jaw(tmp_path):
     proc = palpate("screenshot", "--source", f"log:{log}", "--after", "6", "--out", str(shot), timeout=180)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert _banner_pixels(shot) > 5000  # the log's calibration is its device's: the banner is the request
+
+
+def test_the_selected_taxel_shows_its_drift_offset_in_the_window_and_the_log_tells_it(tmp_path):
+    import re
+
+    log, _proc = _sim(tmp_path, "drift", "--fault", "drift=10:5,3,total", seconds=14)
+    drift = _events(log, "drift_offset")
+    assert [t["taxel"] for e in drift for t in e.data["taxels"]] == ["r5c3"]  # once, and only the drifting film
+    assert drift[0].data["taxels"][0]["film"] == "total" and drift[0].data["taxels"][0]["offset_counts"] >= 100
+    health = _events(log, "health")[-1].data
+    assert "drift_offset" not in health.get("masked", {})
+    panels = {}
+    for taxel in ("5,3", "5,4"):
+        shot = tmp_path / f"drift-{taxel}.png"
+        proc = palpate("screenshot", "--source", f"log:{log}", "--after", "9", "--select", taxel, "--json",
+                       "--out", str(shot), timeout=240)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        panels[taxel] = json.loads(proc.stdout)["selected_taxel"]
+        assert shot.stat().st_size > 10000
+    assert re.fullmatch(r"total \+\d+ counts \(compensated\)", panels["5,3"]["drift offset"]), panels["5,3"]
+    assert panels["5,4"]["drift offset"] == "none"
+    assert panels["5,3"]["contact"] == panels["5,4"]["contact"]  # not held in a contact of its own
+    proc = palpate("analyze", "--json", str(log), timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    taxel = {(t["row"], t["col"]): t["health"]["drift_offset_counts"] for t in result["taxels"]}
+    assert taxel[(5, 3)]["total"]["largest_counts"] >= 100 and taxel[(5, 3)]["rigid"]["first_s"] is None
+    assert all(f["largest_counts"] == 0 for k, v in taxel.items() if k != (5, 3) for f in v.values())
+    assert [t["name"] for t in result["health"]["drift_compensated"]] == ["r5c3"]

@@ -6,9 +6,10 @@ from feedback.health_log import SETTLE_S, HealthLog
 
 
 class _Map:
-    def __init__(self, t_s, offsets):
+    def __init__(self, t_s, offsets, applied=None):
         self.t_s = t_s
         self.offset_counts = offsets
+        self.drift_offset_counts = np.zeros_like(offsets) if applied is None else applied
         self.sensor_fault = np.zeros(offsets.shape[1:], np.int8)
         self.sensor_fault_films = np.zeros(offsets.shape[1:], np.int8)
 
@@ -28,3 +29,17 @@ def test_each_films_drift_is_its_offsets_trend_once_settled_per_taxel():
                                 "taxels": 6}
     assert by_film["rigid"]["taxels"] == 5 and by_film["rigid"]["max_counts_per_min"] == 0.0
     assert log.summary()["max_drift_counts_per_s"] == 3.0
+
+
+def test_the_drift_offsets_applied_are_kept_per_taxel_and_film():
+    log = HealthLog(3, 2, 2)
+    for t, applied in ((0.0, 0.0), (1.0, 40.0), (2.0, -130.0), (3.0, -90.0)):
+        a = np.zeros((2, 3, 2))
+        a[1, 2, 1] = applied
+        log.add(_Map(t, np.zeros((2, 3, 2)), a))
+    got = log.taxel(2, 1)["drift_offset_counts"]
+    assert got["total"] == {"largest_counts": -130.0, "last_counts": -90.0, "first_s": 1.0}
+    assert got["rigid"] == {"largest_counts": 0.0, "last_counts": 0.0, "first_s": None}
+    assert log.taxel(0, 0)["drift_offset_counts"]["total"]["first_s"] is None
+    s = log.summary()["drift_compensated"]
+    assert [t["name"] for t in s] == ["r2c1"] and s[0]["films"] == got
