@@ -57,6 +57,7 @@ class ClosedHops:
     mean_counts: np.ndarray | None = None
     # (k, 2, taxels) the drift compensation's offsets the hop was reconstructed with (counts; None: none)
     drift_offset_counts: np.ndarray | None = None
+    drift_unfollowed: np.ndarray | None = None  # (k, 2, taxels) bool: a drift faster than it follows
 
 
 class ForceWindow:
@@ -97,7 +98,8 @@ class ForceWindow:
         # a drift offset's share of a hop's mean and end force (counts per count, (2, taxels))
         self._mean_per_offset = self._a * (self._hop + 1) / 2.0
         self._end_per_offset = self._a * self._hop
-        self._drift = DriftCompensation(device.rows, device.cols, self._npc, settings.health)
+        self._drift = DriftCompensation(device.rows, device.cols, self._npc, self._hop / device.sample_rate_hz,
+                                        settings.health)
         self._buf: np.ndarray | None = None  # the signal stage's float64 frames, a few hops at a time
         self.reset()
 
@@ -274,7 +276,7 @@ class ForceWindow:
         jaw_offset = np.empty(k)  # per hop: the offsets' share of the (dt/tau) term
         any_bad = bad.any(axis=1).tolist()
         drift = self._drift
-        drift_offsets = None  # (k, 2, taxels) once any offset is learnt
+        drift_offsets = unfollowed = None  # (k, 2, taxels) once any offset is learnt
         terms, first = None, 0
         for j in range(k):
             if terms is None:  # (again after a tare that moved the offsets)
@@ -284,8 +286,8 @@ class ForceWindow:
             jaw_offset[j] = offset_term
             if drift.active:
                 if drift_offsets is None:
-                    drift_offsets = np.zeros((k, 2, taxels))
-                drift_offsets[j] = drift.offset
+                    drift_offsets, unfollowed = np.zeros((k, 2, taxels)), np.zeros((k, 2, taxels), bool)
+                drift_offsets[j], unfollowed[j] = drift.offset, drift.unfollowed
                 jaw_offset[j] += self._jaw_offset_weights @ drift.offset[1]
             if any_bad[j]:
                 self._latched |= bad[j]
@@ -336,7 +338,7 @@ class ForceWindow:
         self._jaw_last, self._jaw_force = float(jaw_counts[-1, -1, 0]), float(jaw_force[-1, -1])
         return ClosedHops(times_s, forces, grasp, contact, latched, invalid,
                           slope, se, r2, amplitude, gate, jaw_force, gaps_mm, full,
-                          drift_offset_counts=drift_offsets)
+                          drift_offset_counts=drift_offsets, drift_unfollowed=unfollowed)
 
     def _regression(self, sums: np.ndarray, full: np.ndarray) -> tuple[np.ndarray, ...]:
         """Slope, SE, R^2, amplitude, window_bad, quality ``(k, rows, cols)`` and quiet ``(k,)`` from

@@ -1,4 +1,4 @@
-"""Sensor health from the signals alone, while in use: dead, stuck, intermittent, noisy and gain-moved films.
+"""Sensor health from the signals alone, while in use: dead, stuck, intermittent, noisy, gain-moved and drifting films.
 
 Per hop, vectorised over the hops a block closes (a few array operations per
 hop, none per frame), from what the signal stage already summed
@@ -30,6 +30,11 @@ hop, none per frame), from what the signal stage already summed
   relative to the taxels of the same rim position) is ``GAIN``: its rigid film
   when the total stayed, its total film when the total moved the other way.
   A gain moved on both films alike keeps the ratio and is not seen here.
+
+- **drifting**: a film whose offset drifts faster than the drift compensation
+  follows (``feedback/health_drift.py``: its force with the jaw open stays beyond
+  the compensation's dead band for ``drift_unfollowed_s`` of open-jaw hops);
+  the signal stage says which (``ClosedHops.drift_unfollowed``).
 
 A flagged taxel is masked by the pipeline: ``Flag.SENSOR_FAULT``, no modulus, no
 class, out of the grasp force and of every alert's counts (docs/pipeline.md).
@@ -65,6 +70,7 @@ class TaxelFault(enum.IntEnum):
     INTERMITTENT = 3
     NOISY = 4
     GAIN = 5
+    DRIFT = 6  # an offset drifting faster than the drift compensation follows (feedback/health_drift.py)
 
     @property
     def text(self) -> str:
@@ -72,7 +78,8 @@ class TaxelFault(enum.IntEnum):
 
 
 _FAULT_TEXT = {TaxelFault.NONE: "ok", TaxelFault.DEAD: "dead", TaxelFault.STUCK: "stuck",
-               TaxelFault.INTERMITTENT: "intermittent", TaxelFault.NOISY: "noisy", TaxelFault.GAIN: "gain moved"}
+               TaxelFault.INTERMITTENT: "intermittent", TaxelFault.NOISY: "noisy", TaxelFault.GAIN: "gain moved",
+               TaxelFault.DRIFT: "drifting"}
 
 
 @dataclass(frozen=True)
@@ -102,6 +109,7 @@ class HealthSettings:
     drift_gain: float = 0.04
     drift_damping: float = 0.5
     drift_jaw_contacts: int = 4
+    drift_unfollowed_s: float = 2.0  # of open-jaw hops in a row beyond the band: masked as drifting
 
     def __post_init__(self) -> None:
         for name in ("gain_check", "drift_compensation"):
@@ -174,9 +182,11 @@ class HealthMonitor:
         return self._er.copy()
 
     def update(self, d3_counts2: np.ndarray, mean_counts: np.ndarray, hop_frames: int, ratio: np.ndarray,
-               fresh: np.ndarray, total_force_n: np.ndarray, contact: np.ndarray) -> HopHealth:
+               fresh: np.ndarray, total_force_n: np.ndarray, contact: np.ndarray,
+               drift_unfollowed: np.ndarray | None = None) -> HopHealth:
         """k hops: ``d3_counts2``, ``mean_counts`` ``(k, 2, taxels)`` as the signal stage summed them; the
-        hops' force ratio, fresh-reading mask, total force and contact ``(k, rows, cols)``."""
+        hops' force ratio, fresh-reading mask, total force and contact ``(k, rows, cols)``; the films whose
+        drift the compensation does not follow ``(k, 2, taxels)`` (None: none)."""
         k = d3_counts2.shape[0]
         f = self.films
         shape = (k, f, *self.shape)
@@ -233,7 +243,8 @@ class HealthMonitor:
         self._flat_run, self._live_run, self._dead = flat_run[-1], live_run[-1], dead[-1]
         self._flat_share, self._intermittent, self._was_flat = share[-1], intermittent[-1], flat_fault[-1]
         self._noise, self._noisy, self._offset, self._offset_seen = noise[-1], noisy[-1], offset[-1], offset_seen[-1]
-        return self._combine(dead, mean, intermittent, noisy, gain, gain_film,
+        drifting = None if drift_unfollowed is None else drift_unfollowed[:, 2 - f:].reshape(shape)
+        return self._combine(dead, mean, intermittent, noisy, gain, gain_film, drifting,
                              np.where(offset_seen > 0, offset, np.nan), np.sqrt(np.exp(noise) * median))
 
     def _gain_check(self, ratio, fresh, total_force_n, contact):
@@ -267,14 +278,16 @@ class HealthMonitor:
         self._er, self._et, self._obs, self._gain = er[-1], et[-1], n_obs[-1], gain[-1]
         return gain, (er * et_rim < -0.5 * er * er).astype(np.int8)
 
-    def _combine(self, dead, mean, intermittent, noisy, gain, gain_film, offset, noise_rms) -> HopHealth:
+    def _combine(self, dead, mean, intermittent, noisy, gain, gain_film, drifting, offset, noise_rms) -> HopHealth:
         """Each taxel's worst fault and the films it is on (bit 0 the first film)."""
         level = np.abs(mean)
         per_film = np.zeros(dead.shape, np.int8)  # (k, films, rows, cols)
-        for code, where in ((TaxelFault.GAIN, None), (TaxelFault.NOISY, noisy),
+        for code, where in ((TaxelFault.DRIFT, drifting), (TaxelFault.GAIN, None), (TaxelFault.NOISY, noisy),
                             (TaxelFault.INTERMITTENT, intermittent),
                             (TaxelFault.STUCK, dead & (level >= 0.5) & (level < RAIL_COUNT - 1)),
                             (TaxelFault.DEAD, dead & ((level < 0.5) | (level >= RAIL_COUNT - 1)))):
+            if where is None and code is TaxelFault.DRIFT:
+                continue
             if where is None:
                 if gain_film is None:
                     continue

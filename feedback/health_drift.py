@@ -20,7 +20,9 @@ integral (``drift_gain`` of the excess a hop) follows the drift, the proportiona
 part (``drift_damping`` x the latest excess) damps the loop, which otherwise rings
 with a period of about 20 s (the integrator's output reaches the force through the
 amplifier's own integration). Nothing is learnt under a grasp: both parts hold,
-so a held force is never baselined away.
+so a held force is never baselined away. A film whose excess stays beyond the
+band for ``drift_unfollowed_s`` of learning hops in a row drifts faster than this
+follows (``unfollowed``): the health checks mask it as drifting.
 
 Per hop it is a few numpy calls, and those only on open-jaw hops (one sparse
 product over the neighbourhoods); on the others one count of the contacts.
@@ -53,7 +55,7 @@ class DriftCompensation:
     open-jaw hops, and is exactly zero until a film's force leaves the dead band.
     """
 
-    def __init__(self, rows: int, cols: int, newtons_per_count: np.ndarray, settings) -> None:
+    def __init__(self, rows: int, cols: int, newtons_per_count: np.ndarray, hop_s: float, settings) -> None:
         """``newtons_per_count`` ``(2, taxels)``; ``settings`` a ``HealthSettings``."""
         self._adjacent = neighbour_matrix(rows, cols)
         self._degree = np.asarray(self._adjacent.sum(axis=1)).ravel()
@@ -63,6 +65,7 @@ class DriftCompensation:
         self._damping = settings.drift_damping
         self._jaw_contacts = int(settings.drift_jaw_contacts)
         self._on = bool(settings.drift_compensation)
+        self._unfollowed_hops = max(1, round(settings.drift_unfollowed_s / hop_s))
         self.reset()
 
     def reset(self) -> None:
@@ -70,6 +73,12 @@ class DriftCompensation:
         self._integral = np.zeros_like(self._band)
         self._proportional = np.zeros_like(self._band)
         self._established = np.zeros(self._band.shape, bool)  # a film's force once left the dead band
+        # learning hops in a row with the excess beyond the band, and within it; a film beyond it for
+        # drift_unfollowed_s of them drifts faster than the compensation follows (a health fault) until
+        # it is within it as long
+        self._beyond = np.zeros(self._band.shape, np.int64)
+        self._within = np.zeros(self._band.shape, np.int64)
+        self.unfollowed = np.zeros(self._band.shape, bool)
         self.active = False  # any offset nonzero
 
     def learn(self, force_counts: np.ndarray, contact: np.ndarray, latched: np.ndarray, contacts: int) -> bool:
@@ -92,6 +101,12 @@ class DriftCompensation:
         if not self._established.any():
             return False
         learn = self._established & quiet
+        beyond = learn & (np.abs(excess) > self._band)
+        within = learn & ~beyond
+        self._beyond = np.where(beyond, self._beyond + 1, np.where(within, 0, self._beyond))
+        self._within = np.where(within, self._within + 1, np.where(beyond, 0, self._within))
+        self.unfollowed = (self.unfollowed | (self._beyond >= self._unfollowed_hops)) & (
+            self._within < self._unfollowed_hops)
         self._integral += np.where(learn, self._gain * excess, 0.0)
         self._proportional = np.where(learn, self._damping * excess, self._proportional)
         np.add(self._integral, self._proportional, out=self.offset)

@@ -334,7 +334,7 @@ class Pipeline:
         rigid_n = np.where(hops.latched | self.device.force_only, np.nan, hops.forces[:, 0])
         total_n = np.where(hops.latched, np.nan, hops.forces[:, 1])
         health = self.health.update(hops.d3_counts2, hops.mean_counts, self.hop_frames, ratio,
-                                    (flag == _OK) & ~held, total_n, contact)
+                                    (flag == _OK) & ~held, total_n, contact, hops.drift_unfollowed)
         grasp_n = hops.grasp_n
         faulty = health.fault != 0
         if faulty.any():  # masked: no reading, no force, no class, out of the grasp and every alert's counts

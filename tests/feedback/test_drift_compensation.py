@@ -10,7 +10,7 @@ import pytest
 
 import feedback.health_drift as health_drift
 from devices.sensor_faults import FaultedGenerator, SensorFault
-from feedback.health import HealthSettings
+from feedback.health import HealthSettings, TaxelFault
 from feedback.pipeline import Pipeline, PipelineSettings
 from sim.forward import TissueSimulator
 from sim.grasp import GraspProfile
@@ -166,3 +166,19 @@ def test_the_compensation_does_not_depend_on_how_the_stream_is_cut():
             assert np.array_equal(a.drift_offset_counts, b.drift_offset_counts)
             assert np.array_equal(a.total_force_n, b.total_force_n, equal_nan=True)
 
+
+
+@pytest.mark.parametrize(("spec", "kind", "latest_s"), [
+    ("drift=40:5,3,total", TaxelFault.DRIFT, 20.0),  # followed, but 30 mN behind: in contact with the jaw open
+    ("drift=-25:9,6,rigid+10", TaxelFault.DRIFT, 35.0),
+    ("drift=1000:7,4,total", TaxelFault.DEAD, 40.0),  # to the rail (32767) in 33 s: dead there
+])
+def test_a_drift_faster_than_the_compensation_follows_is_found_and_masked(spec, kind, latest_s):
+    f = SensorFault.parse(spec)
+    _, maps = read(frames(45, [spec]))
+    found = next((m for m in maps if m.sensor_fault[f.row, f.col]), None)
+    assert found is not None and f.at_s < found.t_s < latest_s, (spec, found and found.t_s)
+    last = maps[-1]
+    assert TaxelFault(int(last.sensor_fault[f.row, f.col])) is kind
+    assert faults_at(maps) == {(f.row, f.col)}
+    assert np.isnan(last.total_force_n[f.row, f.col]) and not last.contact[f.row, f.col]
