@@ -122,6 +122,7 @@ def test_the_taxel_fault_alert_names_the_taxels_with_edges(faulty_run):
 def test_clean_tissue_never_raises_a_fault(tissue, position, equilibrated):
     _, maps = simulate(tissue, position, 12 * GRASP_S, equilibrated=equilibrated)
     assert faults_at(maps) == set()
+    assert not any(m.drift_offset_counts.any() for m in maps)  # nor any drift compensated
     assert not any(e.kind == "taxel_fault" for m in maps for e in m.edges)
 
 
