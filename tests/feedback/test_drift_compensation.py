@@ -49,6 +49,7 @@ CASES = [
     (["drift=2:6,6"], [(6, 6)], 15),  # both films
     (["drift=2:5,3", "drift=2:5,4,total"], [(5, 3), (5, 4)], 15),  # two neighbours at once
     (["drift=10:12,2,total"], [(12, 2)], 15),
+    (["drift=3:0,0,total"], [(0, 0)], 15),  # a corner: three neighbours, all of them its reference
 ]
 
 
