@@ -36,6 +36,18 @@ no saving elsewhere can reach.
 Goals (issue 26, part 3): in 1000-frame blocks 16x8 at most 15 np.sum passes and 64x64 at most 8
 (``PASSES_GOAL``); in 25-frame blocks at most 3x the 1000-frame cost at 16x8 and 1.5x at 64x64
 (``LIVE_RATIO_GOAL``). Each line prints its goal beside it.
+
+Then, per shape, the function calls each stage makes per hop in both block sizes
+(``sys.setprofile``'s calls, Python's and C's: the same count on any machine,
+where the times above swing with the load):
+
+    calls RxC per hop in 25-frame blocks (1000-frame blocks), sys.setprofile: hop sums ..., health ..., ...
+
+``--clock cpu`` times everything (the pipeline and ``np.sum`` alike) in this
+thread's CPU time, which a shared machine's waiting for a core does not inflate;
+``--compile`` first prints what the compiled health core (feedback/health_core.py,
+numba) costs a fresh process: its first run with an empty cache, and an import
+from the cache.
 """
 
 from __future__ import annotations
@@ -59,6 +71,8 @@ LIVE_SECONDS = 4
 REPEATS = 5
 STAGE_REPEATS = 3
 SHAPES = ((16, 8), (32, 32), (64, 64))
+_CLOCK = {"wall": time.perf_counter, "cpu": time.thread_time}  # --clock: what every ratio is timed with
+_clock = time.perf_counter
 PASSES_GOAL = {(16, 8): 15, (64, 64): 8}  # issue 26: np.sum passes per second of data, 1000-frame blocks
 LIVE_RATIO_GOAL = {(16, 8): 3.0, (64, 64): 1.5}  # ... and 25-frame blocks over 1000-frame blocks
 
@@ -103,12 +117,12 @@ def _pipeline_run(rows: int, cols: int, seconds: float, blocks_of: tuple[int, ..
         blocks = [block.slice(a, a + size) for a in range(0, n, size)]
 
         def run() -> float:
-            s = time.perf_counter()
+            s = _clock()
             pipe.reset()
             maps = 0
             for b in blocks:
                 maps += len(pipe.process(b))
-            took = time.perf_counter() - s
+            took = _clock() - s
             assert maps == n // pipe.hop_frames, (maps, n, pipe.hop_frames)  # the pipeline made its maps
             return took
 
@@ -125,9 +139,9 @@ def measure(rows: int, cols: int, seconds: float = SECONDS, block: int | None = 
     best_pipe = best_sum = np.inf
     for _ in range(REPEATS):
         best_pipe = min(best_pipe, run())
-        s = time.perf_counter()
+        s = _clock()
         np.sum(counts)
-        best_sum = min(best_sum, time.perf_counter() - s)
+        best_sum = min(best_sum, _clock() - s)
     return best_pipe, best_sum
 
 
@@ -171,11 +185,11 @@ def _timed_stages(totals: dict[str, float]):
     def timed(label, fn):
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
-            start = time.perf_counter()
+            start = _clock()
             try:
                 return fn(*args, **kwargs)
             finally:
-                totals[label] = totals.get(label, 0.0) + time.perf_counter() - start
+                totals[label] = totals.get(label, 0.0) + _clock() - start
         return wrapper
 
     try:
@@ -199,18 +213,106 @@ def measure_stages(rows: int, cols: int, seconds: float = SECONDS) -> tuple[dict
             run()
         if best is None or totals["process"] < best["process"]:
             best = dict(totals)
-        s = time.perf_counter()
+        s = _clock()
         np.sum(counts)
-        best_sum = min(best_sum, time.perf_counter() - s)
-    t = best
-    own = {"hop sums": t["hop sums"] - t["health sums"], "health sums": t["health sums"],
+        best_sum = min(best_sum, _clock() - s)
+    return _own(best), best_sum
+
+
+def _own(t: dict[str, float]) -> dict[str, float]:
+    """Each stage's own share of the stage totals ``t`` (seconds or calls): a stage less the stages inside it."""
+    return {"hop sums": t["hop sums"] - t["health sums"], "health sums": t["health sums"],
            "health": t["health"], "window": t["window"], "regression": t["regression"],
            "reconstruction": t["close"] - t["window"] - t["regression"], "readings": t["readings"],
            "alerts": t["alerts"], **{k: v for k, v in t.items() if k.startswith("alerts.")},
            "contrast": t.get("contrast", 0.0),
            "maps": t["map stage"] - t["readings"] - t["alerts"] - t.get("contrast", 0.0) - t["health"],
            "the rest": t["process"] - t["hop sums"] - t["close"] - t["map stage"], "total": t["process"]}
-    return own, best_sum
+
+
+@contextlib.contextmanager
+def _counted_stages(totals: dict[str, float]):
+    """Within the block, every call of a stage's method adds the function calls made inside it (Python's
+    and C's, as ``sys.setprofile`` sees them: the same count on any machine) to ``totals[label]``."""
+    count = [0]
+
+    def profile(frame, event, arg):
+        if event == "call" or event == "c_call":
+            count[0] += 1
+
+    def counted(label, fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            start = count[0]
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                totals[label] = totals.get(label, 0) + count[0] - start
+        return wrapper
+
+    patched = []
+    try:
+        for label, cls, name in _stage_methods():
+            fn = vars(cls)[name]
+            patched.append((cls, name, fn))
+            setattr(cls, name, counted(label, fn))
+        sys.setprofile(profile)
+        yield totals
+    finally:
+        sys.setprofile(None)
+        for cls, name, fn in reversed(patched):
+            setattr(cls, name, fn)
+
+
+def measure_calls(rows: int, cols: int, seconds: float = LIVE_SECONDS, blocks_of: tuple[int, ...] = (LIVE_BLOCK, BLOCK)
+                  ) -> list[dict[str, float]]:
+    """Each stage's own function calls per hop, for ``seconds`` of data in each block size of ``blocks_of``."""
+    counts, runs = _pipeline_run(rows, cols, seconds, blocks_of)
+    from benchmarks.shapes import device_of_shape
+    from feedback.pipeline import Pipeline
+
+    hops = counts.shape[0] // Pipeline(device_of_shape(rows, cols)).hop_frames
+    out = []
+    for run in runs:
+        with _counted_stages({}) as totals:
+            run()
+        out.append({k: v / hops for k, v in _own(totals).items()})
+    return out
+
+
+def calls_line(rows: int, cols: int, per_hop: list[dict[str, float]], blocks_of: tuple[int, ...]) -> str:
+    small, large = per_hop
+    kinds = ", ".join(f"{k.split('.', 1)[1].replace('_', ' ')} {small[k]:.0f} ({large[k]:.0f})" for k in small
+                      if k.startswith("alerts."))
+    parts = [f"{k} {small[k]:.0f} ({large[k]:.0f})" + (f" [{kinds}]" if k == "alerts" else "") for k in small
+             if not k.startswith("alerts.") and k != "total"]
+    return (f"calls {rows}x{cols} per hop in {blocks_of[0]}-frame blocks ({blocks_of[1]}-frame blocks), "
+            f"sys.setprofile: " + ", ".join(parts) + f"; total {small['total']:.0f} ({large['total']:.0f})")
+
+
+def compile_line() -> str:
+    """The compiled health core's first run in a fresh process with an empty cache, and a cached import:
+    wall time and the process's CPU time (which a shared machine's load inflates less)."""
+    import os
+    import resource
+    import subprocess
+    import tempfile
+
+    def took(code: str, env: dict) -> tuple[float, float]:
+        cpu = resource.getrusage(resource.RUSAGE_CHILDREN)
+        s = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=Path(__file__).resolve().parents[1])
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.perf_counter() - s, after.ru_utime + after.ru_stime - cpu.ru_utime - cpu.ru_stime
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        bare = took("import numba, numpy", env)
+        first = took("import feedback.health_core", env)
+        cached = min(took("import feedback.health_core", env) for _ in range(3))
+    return (f"health core (numba): first run {first[0]:.2f} s ({first[1]:.2f} s CPU) with an empty cache "
+            f"(compiling), then {cached[0]:.2f} s ({cached[1]:.2f} s CPU) an import from the cache; a process "
+            f"that imports numba and numpy alone {bare[0]:.2f} s ({bare[1]:.2f} s CPU)")
 
 
 def stage_line(rows: int, cols: int, own: dict[str, float], t_sum: float, seconds: float) -> str:
@@ -244,7 +346,18 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"seconds of data for the live-size line (default {LIVE_SECONDS})")
     ap.add_argument("--no-stages", dest="stages", action="store_false",
                     help="leave out the per-stage line of each shape (one more run per shape)")
+    ap.add_argument("--no-calls", dest="calls", action="store_false",
+                    help="leave out the per-stage function calls per hop of each shape (sys.setprofile)")
+    ap.add_argument("--clock", choices=sorted(_CLOCK), default="wall",
+                    help="time with the wall clock (default) or this thread's CPU time (steadier on a shared "
+                         "machine: waiting for a core is not counted; the pipeline and np.sum alike)")
+    ap.add_argument("--compile", action="store_true",
+                    help="first the compiled health core's first-run (compile) and cached import times")
     args = ap.parse_args([] if argv is None else argv)
+    global _clock
+    _clock = _CLOCK[args.clock]
+    if args.compile:
+        print(compile_line(), flush=True)
     for shape in args.shapes.split(","):
         rows, cols = (int(v) for v in shape.lower().split("x"))
         t_pipe, t_sum = measure(rows, cols, args.seconds)
@@ -265,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"per call; {t_large / s * 1e3:.2f} ms in {BLOCK}-frame blocks"
                   + (f"; goal at most {LIVE_RATIO_GOAL[rows, cols]:g}" if (rows, cols) in LIVE_RATIO_GOAL else "")
                   + ")", flush=True)
+        if args.calls and args.live_block > 0:
+            blocks_of = (args.live_block, BLOCK)
+            print(calls_line(rows, cols, measure_calls(rows, cols, args.live_seconds, blocks_of), blocks_of), flush=True)
     return 0
 
 
