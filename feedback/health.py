@@ -1,4 +1,4 @@
-"""Sensor health from the signals alone, while in use: dead, stuck, intermittent, noisy and gain-moved films.
+"""Sensor health from the signals alone, while in use: dead, stuck, intermittent, noisy, gain-moved and drifting films.
 
 Per hop, none per frame, from what the signal stage already summed
 (``ClosedHops.d3_counts2``, ``mean_counts``) and from the hop's readings; the
@@ -31,6 +31,12 @@ arithmetic hop by hop in one compiled call a block (feedback/health_core.py):
   when the total stayed, its total film when the total moved the other way.
   A gain moved on both films alike keeps the ratio and is not seen here.
 
+- **drifting**: a film whose offset drifts faster than the drift compensation
+  follows (``feedback/health_drift.py``: its force with the jaw open stays beyond
+  the compensation's dead band for ``drift_unfollowed_s`` of open-jaw hops);
+  the signal stage says which (``ClosedHops.drift_unfollowed``), and it is the
+  least of the faults: a taxel with another shows that one.
+
 A flagged taxel is masked by the pipeline: ``Flag.SENSOR_FAULT``, no modulus, no
 class, out of the grasp force and of every alert's counts (docs/pipeline.md).
 """
@@ -57,6 +63,7 @@ class TaxelFault(enum.IntEnum):
     INTERMITTENT = health_core.INTERMITTENT
     NOISY = health_core.NOISY
     GAIN = health_core.GAIN
+    DRIFT = 6  # an offset drifting faster than the drift compensation follows (feedback/health_drift.py)
 
     @property
     def text(self) -> str:
@@ -64,7 +71,8 @@ class TaxelFault(enum.IntEnum):
 
 
 _FAULT_TEXT = {TaxelFault.NONE: "ok", TaxelFault.DEAD: "dead", TaxelFault.STUCK: "stuck",
-               TaxelFault.INTERMITTENT: "intermittent", TaxelFault.NOISY: "noisy", TaxelFault.GAIN: "gain moved"}
+               TaxelFault.INTERMITTENT: "intermittent", TaxelFault.NOISY: "noisy", TaxelFault.GAIN: "gain moved",
+               TaxelFault.DRIFT: "drifting"}
 
 
 @dataclass(frozen=True)
@@ -86,12 +94,22 @@ class HealthSettings:
     gain_scatter: float = 6.0
     coherence: float = 0.05
     gain_check: bool = True  # off for a stimulus whose ratios differ with equal loads (no tissue does that)
+    # drift compensation (feedback/health_drift.py): learnt on hops with at most drift_jaw_contacts taxels
+    # in contact, where a taxel's neighbours carry under drift_unloaded_n, from its force beyond drift_band_n
+    drift_compensation: bool = True
+    drift_band_n: float = 0.008
+    drift_unloaded_n: float = 0.005
+    drift_gain: float = 0.04
+    drift_damping: float = 0.5
+    drift_jaw_contacts: int = 4
+    drift_unfollowed_s: float = 2.0  # of open-jaw hops in a row beyond the band: masked as drifting
 
     def __post_init__(self) -> None:
-        if not isinstance(self.gain_check, bool):
-            raise InvalidValueError(f"health setting gain_check must be true or false, got {self.gain_check!r}")
+        for name in ("gain_check", "drift_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidValueError(f"health setting {name} must be true or false, got {getattr(self, name)!r}")
         for name, v in vars(self).items():
-            if name == "gain_check":
+            if name in ("gain_check", "drift_compensation"):
                 continue
             if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise InvalidValueError(f"health setting {name} must be a positive number, got {v!r}")
@@ -162,9 +180,11 @@ class HealthMonitor:
         return self._er.copy()
 
     def update(self, d3_counts2: np.ndarray, mean_counts: np.ndarray, hop_frames: int, ratio: np.ndarray,
-               fresh: np.ndarray, total_force_n: np.ndarray, contact: np.ndarray) -> HopHealth:
+               fresh: np.ndarray, total_force_n: np.ndarray, contact: np.ndarray,
+               drift_unfollowed: np.ndarray | None = None) -> HopHealth:
         """k hops: ``d3_counts2``, ``mean_counts`` ``(k, 2, taxels)`` as the signal stage summed them; the
-        hops' force ratio, fresh-reading mask, total force and contact ``(k, rows, cols)``."""
+        hops' force ratio, fresh-reading mask, total force and contact ``(k, rows, cols)``; the films whose
+        drift the compensation does not follow ``(k, 2, taxels)`` (None: none)."""
         k = d3_counts2.shape[0]
         f = self.films
         shape = (k, f, *self.shape)
@@ -180,6 +200,11 @@ class HealthMonitor:
             self._noise, self._noisy, self._offset, self._offset_seen, self._er, self._et, self._obs, self._gain,
             self._gain_film, fault, films, offset, noise)
         self._hops += k
+        if drift_unfollowed is not None and drift_unfollowed.any():  # the least fault: where there is no other
+            bits = (drift_unfollowed[:, 2 - f:].reshape(shape) * (1 << np.arange(f)).reshape(1, f, 1, 1)).sum(axis=1)
+            drifting = (fault == 0) & (bits > 0)
+            fault = np.where(drifting, np.int8(TaxelFault.DRIFT), fault)
+            films = np.where(drifting, bits, films).astype(np.int8)
         return HopHealth(fault, films, offset, noise)
 
 
