@@ -103,10 +103,14 @@ def test_sniff_proposes_a_wire_section_that_then_reads_the_board(tmp_path, name)
         rec = palpate("record", "--port", link, "--device-file", device, "--out", log, "--duration", "1.5")
     report = json.loads(probe.stdout)
     assert probe.returncode == 0 and report["ok"], probe.stdout
-    assert report["corrupt"] == 0 and report["dropped"] == 0 and report["frames"] >= rate, report
+    assert report["corrupt"] == 0 and report["frames"] >= rate, report
     assert rec.returncode == 0, rec.stderr
     # the frames recorded are the frames the board sent, in order
     sent_ks = [k for k, _v, _d in b.frames_sent()]
+    # a frame probe counts as dropped is one the board never sent: its 32 kB buffer overflowed while no
+    # process had the port open (between two commands: seconds on a loaded machine), as a real board's does
+    not_sent = sent_ks[-1] + 1 - len(sent_ks)
+    assert report["dropped"] <= not_sent, (report, not_sent)
     sent = {tuple(board.pattern(k, rows * cols * films, lo).tolist()): k for k in sent_ks}
     with open_recording(log) as r:
         counts = np.concatenate([blk.counts for blk, _t in r.blocks()])
