@@ -84,7 +84,8 @@ def _run(args, stop) -> int:
         end = run_headless(session, HeadlessOptions(
             duration_s=args.duration, replayed_markers=markers, describe=args.source,
             on_state=lambda state, _reason: say(f"{args.source}: {state.value}"),
-            on_warning=lambda text: say(f"warning: {text}; serving no maps")), stop)
+            on_warning=lambda text: say(f"warning: {text}; serving no maps"),
+            on_sensor_warning=lambda text: say(f"warning: {text}")), stop)
     finally:
         session.stop()  # (already stopped after a run: idempotent) the server closes after its linger
     st = server.stats

@@ -106,3 +106,20 @@ def test_igtl_refuses_a_bad_port_and_a_busy_one(tmp_path):
     assert busy.returncode == 2, busy.stderr
     assert f"cannot listen on 127.0.0.1:{port}" in busy.stderr and "Traceback" not in busy.stderr
     assert len(busy.stderr.strip().splitlines()) == 1
+
+
+def test_igtl_warns_of_a_calibration_made_for_another_device(tmp_path):
+    """As record, stream and the window do: one line naming the calibration and both devices."""
+    from resources import resource_path
+
+    shipped = resource_path("calibration", "default.toml").read_text()
+    other = tmp_path / "other.toml"
+    other.write_text(shipped.replace('device_id = "palpate-16x8-default-sn13"\ndata',
+                                     'device_id = "palpate-16x8-default-sn7"\ndata'))
+    assert other.read_text() != shipped
+    out = palpate("igtl", "--source", "sim:liver-with-tumour", "--calibration", str(other), "--port", "0",
+                  "--duration", "2", check=False)
+    assert out.returncode == 0, out.stderr
+    said = [line for line in out.stderr.splitlines() if "warning: calibration other.toml" in line]
+    assert len(said) == 1 and said[0].startswith("palpate igtl: warning: calibration other.toml was made for "
+                                                 "device palpate-16x8-default-sn7"), out.stderr
