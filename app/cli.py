@@ -82,6 +82,9 @@ def default_command() -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from app.allocator import limit_arenas
+
+    limit_arenas()  # before any thread: one recorder thread per recording, for hours (app/allocator.py)
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv or default_command())

@@ -65,6 +65,9 @@ def application():
     from PySide6 import QtWidgets
     app = QtWidgets.QApplication.instance()
     if app is None:
+        from app.allocator import limit_arenas
+
+        limit_arenas()  # (a window made without the command line, as the soak does: app/allocator.py)
         app = QtWidgets.QApplication([sys.argv[0], "-style", "Fusion"])
         app.setApplicationName("palpate")
         app.setOrganizationName("Palpate")
