@@ -154,7 +154,7 @@ def test_the_selected_taxel_shows_its_drift_offset_in_the_window_and_the_log_tel
     panels = {}
     for taxel in ("5,3", "5,4"):
         shot = tmp_path / f"drift-{taxel}.png"
-        proc = palpate("screenshot", "--source", f"log:{log}", "--after", "9", "--select", taxel, "--json",
+        proc = palpate("screenshot", "--source", f"log:{log}", "--after", "13", "--select", taxel, "--json",
                        "--out", str(shot), timeout=240)
         assert proc.returncode == 0, proc.stderr[-2000:]
         panels[taxel] = json.loads(proc.stdout)["selected_taxel"]
