@@ -99,7 +99,7 @@ class ForceWindow:
         self._mean_per_offset = self._a * (self._hop + 1) / 2.0
         self._end_per_offset = self._a * self._hop
         self._drift = DriftCompensation(device.rows, device.cols, self._npc, self._hop / device.sample_rate_hz,
-                                        settings.health)
+                                        settings.health, force_only=device.force_only)
         self._buf: np.ndarray | None = None  # the signal stage's float64 frames, a few hops at a time
         self.reset()
 

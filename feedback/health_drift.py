@@ -55,8 +55,11 @@ class DriftCompensation:
     open-jaw hops, and is exactly zero until a film's force leaves the dead band.
     """
 
-    def __init__(self, rows: int, cols: int, newtons_per_count: np.ndarray, hop_s: float, settings) -> None:
-        """``newtons_per_count`` ``(2, taxels)``; ``settings`` a ``HealthSettings``."""
+    def __init__(self, rows: int, cols: int, newtons_per_count: np.ndarray, hop_s: float, settings,
+                 force_only: bool = False) -> None:
+        """``newtons_per_count`` ``(2, taxels)``; ``settings`` a ``HealthSettings``. ``force_only``: off. A
+        force-only pad is pressed by point loads on one taxel, which the neighbour reference would learn as a
+        drift and mask (a 2 s press on a 4x3 pad was); a grasper's tissue loads its neighbours too."""
         self._adjacent = neighbour_matrix(rows, cols)
         self._degree = np.asarray(self._adjacent.sum(axis=1)).ravel()
         self._band = settings.drift_band_n / newtons_per_count  # (2, taxels) counts
@@ -64,7 +67,7 @@ class DriftCompensation:
         self._gain = settings.drift_gain
         self._damping = settings.drift_damping
         self._jaw_contacts = int(settings.drift_jaw_contacts)
-        self._on = bool(settings.drift_compensation)
+        self._on = bool(settings.drift_compensation) and not force_only
         self._unfollowed_hops = max(1, round(settings.drift_unfollowed_s / hop_s))
         self.reset()
 

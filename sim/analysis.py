@@ -304,7 +304,10 @@ def calibration_warnings(files: PipelineFiles, rec: Recording) -> list[str]:
     another device id, or older at the recording's start than its device file's ``max_age_days``."""
     started = rec.started_at
     cal = files.calibration
-    name = f"{Path(cal.path).name} (embedded in the log)" if cal.embedded_in is not None and cal.path else cal.name
+    if cal.embedded_in is None:
+        name = cal.name
+    else:  # not the log's file name: the same log copied or imported again says the same
+        name = f"{Path(cal.path).name} (embedded in the log)" if cal.path else "embedded in the log"
     return opening_warnings(CalibrationFacts.of(cal.data), name,
                             rec.info.device_id,
                             files.device_config.calibration_max_age_days if started is not None else None,
