@@ -34,6 +34,7 @@ import time
 
 import numpy as np
 
+from app.publishers import alert_event
 from devices.lsl_frames import frames_stream_info, jaw_samples
 
 MAP_STREAM = "palpate-map"
@@ -55,11 +56,6 @@ def import_pylsl():
     except ImportError as exc:  # pragma: no cover - pylsl is a dependency
         raise OSError(f"Lab Streaming Layer is not available (pip install pylsl): {exc}") from None
     return pylsl
-
-
-def _finite_or_none(x: float) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 class LslPublisher:
@@ -218,11 +214,7 @@ class LslPublisher:
         self.samples[FORCE_STREAM] += len(maps)
         for m, t in zip(maps, stamps, strict=True):
             for a in m.edges:
-                self.event({"kind": "alert", "alert": str(a.kind), "active": bool(a.active),
-                            "text": a.message, "t_s": _finite_or_none(a.t_s),
-                            "device_time_s": _finite_or_none(a.device_time_s),
-                            "taxels": [[int(r), int(c)] for r, c in a.taxels],
-                            "value": _finite_or_none(a.value)}, t)
+                self.event(alert_event(a), t)
 
     def frame_times(self, block) -> np.ndarray:
         """LSL time stamp of each frame of ``block`` (``FrameClock``; a relayed LSL stream's own)."""

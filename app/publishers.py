@@ -65,7 +65,8 @@ def alert_event(a) -> dict:
     """An alert edge as the events every publication carries (docs/lsl.md's ``alert`` object)."""
     return {"kind": "alert", "alert": str(a.kind), "active": bool(a.active), "text": a.message,
             "t_s": _finite_or_none(a.t_s), "device_time_s": _finite_or_none(a.device_time_s),
-            "taxels": [[int(r), int(c)] for r, c in a.taxels], "value": _finite_or_none(a.value)}
+            "taxels": [[int(r), int(c)] for r, c in a.taxels], "value": _finite_or_none(a.value),
+            "location": None if a.location is None else a.location.as_dict()}
 
 
 def selection_event(taxel: tuple[int, int] | None) -> dict:

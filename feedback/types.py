@@ -53,6 +53,27 @@ class AlertState(enum.StrEnum):
 
 
 @dataclass(frozen=True)
+class AlertLocation:
+    """Where an alert places what it found (a buried lump's centre): ``row``, ``col`` in taxel units from
+    the first taxel's centre (may lie off the face), the same in mm along and across the jaw, its 1-sigma
+    radius ``sd_mm``, the face edge it lies beyond (``"row 15"``, ``"row 0 and col 7"``; None on the face),
+    and whether the peak's fit failed and the centre is the marked taxels' centroid."""
+
+    row: float
+    col: float
+    along_mm: float
+    across_mm: float
+    sd_mm: float
+    beyond_edge: str | None = None
+    centroid_fallback: bool = False
+
+    def as_dict(self) -> dict:
+        return {"row": round(self.row, 3), "col": round(self.col, 3), "along_mm": round(self.along_mm, 3),
+                "across_mm": round(self.across_mm, 3), "sd_mm": round(self.sd_mm, 3),
+                "beyond_edge": self.beyond_edge, "centroid_fallback": bool(self.centroid_fallback)}
+
+
+@dataclass(frozen=True)
 class Alert:
     """An alert that is active now (state raised), or an edge (raised / cleared) in an event log.
 
@@ -61,7 +82,8 @@ class Alert:
     clock people read; ``device_time_s`` is the device's own clock at the same
     moment. ``value`` is the number that triggered the edge (newtons, a contrast,
     beats per minute: the kind's ``value_unit``), NaN when there is none; the
-    message says the same number.
+    message says the same number. ``location`` is where the alert places what it
+    found (a buried lump's raised edge), None for the others; the message says it too.
     """
 
     kind: str
@@ -71,6 +93,7 @@ class Alert:
     taxels: tuple[tuple[int, int], ...] = ()
     value: float = float("nan")
     device_time_s: float = float("nan")
+    location: AlertLocation | None = None
 
     @property
     def active(self) -> bool:
@@ -83,7 +106,8 @@ class Alert:
 
         return {"kind": self.kind, "state": self.state.value, "t_s": num(self.t_s),
                 "device_time_s": num(self.device_time_s), "message": self.message,
-                "taxels": [[int(r), int(c)] for r, c in self.taxels], "value": num(self.value)}
+                "taxels": [[int(r), int(c)] for r, c in self.taxels], "value": num(self.value),
+                "location": None if self.location is None else self.location.as_dict()}
 
     def event_data(self) -> dict:
         """The fields of its log event (kind ``"alert"``, text the message): docs/recording.md."""

@@ -20,7 +20,6 @@ For a device file's geometry, through the simulator's own contact model
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -133,9 +132,8 @@ def lump_found(reference: ContrastReference, pitch_mm: float, loads_n: np.ndarra
         z = float(np.nanmax(np.log(last) / pc.contrast_se[-1])) if np.isfinite(last).any() else float("nan")
     centre = None
     if raised:
-        m = re.search(r"\((-?[\d.]+) mm along, (-?[\d.]+) mm across the jaw, \u00b1([\d.]+) mm", raised[0].message)
-        edge = re.search(r"at the jaw's edge, beyond ([^:]+):", raised[0].message)
-        centre = (float(m.group(1)), float(m.group(2)), float(m.group(3)), edge.group(1) if edge else None)
+        where = raised[0].location  # the alert's own centre (feedback.types.AlertLocation), not its message
+        centre = (where.along_mm, where.across_mm, where.sd_mm, where.beyond_edge)
     return (peak, z, bool(raised), centre) if with_z else (peak, bool(raised), centre)
 
 

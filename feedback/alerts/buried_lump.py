@@ -32,7 +32,7 @@ docs/pipeline.md ("buried_lump") has the thresholds' basis.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -54,6 +54,7 @@ from feedback.alerts.base import (
 from feedback.alerts.lump_location import locate_lump
 from feedback.alerts.stiff_spot import _IN_PLANE, _hysteresis, _median, readings
 from feedback.pressure_contrast import stiff_surface, surface_baseline_kpa
+from feedback.types import AlertLocation
 
 RELOCATE_S = 1.0  # a lump whose taxels stay the same is relocated at most this often (a fit is 2-6 ms)
 NEAR_STIFF_MM = 4.0  # a stiff surface's own pressure (a halo) reaches this far beyond it (docs/pipeline.md)
@@ -155,13 +156,14 @@ class BuriedLump(AlertKind):
             if was and (not has[i] or not self.restate_due(t_s[i])):
                 out.append((self._active, ()))
                 continue
-            message, taxels, contrast = self._describe(labels[i], lumps[i], c[i], hops, i)
+            message, taxels, contrast, where = self._describe(labels[i], lumps[i], c[i], hops, i)
             if was:
                 self.restate(message, taxels, contrast, t_s[i])
-                out.append((self._active, ()))
             else:
-                edge = self.raise_(t_s[i], dev[i], message, taxels, contrast)
-                out.append((edge, (edge,)))
+                self.raise_(t_s[i], dev[i], message, taxels, contrast)
+            if self._active.location != where:  # the centre as data, beside the message that says it
+                self._active = replace(self._active, location=where)
+            out.append((self._active, ()) if was else (self._active, (self._active,)))
         return out
 
     def _near_stiff_surface(self, value, usable) -> np.ndarray:
@@ -186,8 +188,8 @@ class BuriedLump(AlertKind):
                 stiff[label] = _median(read) >= self.settings.surface_contrast * base
         return stiff, read_any
 
-    def _describe(self, labels, lumps, contrast, hops: HopInputs, i: int) -> tuple[str, tuple, float]:
-        """Message, taxels and contrast of this hop's lumps (the strongest one described)."""
+    def _describe(self, labels, lumps, contrast, hops: HopInputs, i: int) -> tuple[str, tuple, float, AlertLocation]:
+        """Message, taxels, contrast of this hop's lumps and the strongest one's centre (the one described)."""
         present = np.unique(labels[lumps])
         peaks = [float(np.nanmax(contrast[labels == lab])) for lab in present]
         best = present[int(np.argmax(peaks))]
@@ -206,7 +208,7 @@ class BuriedLump(AlertKind):
         tail = f"; and {more} more" if more else ""
         text = (f"buried lump: pressure {peak:.2f}x uniform tissue's, {surface}, "
                 f"{describe_taxels(taxel_tuple(region))}, {where.describe(pitch)}{tail}")
-        return text, taxel_tuple(lumps), peak
+        return text, taxel_tuple(lumps), peak, where.as_alert_location(pitch)
 
     def _locate(self, region, others, contrast, hops: HopInputs, i: int):
         """The lump's centre (``feedback.alerts.lump_location``; ``others``: the other lumps, left out of the

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from feedback.types import AlertLocation
+
 BEYOND_MM = 5.0  # the centre may lie this far beyond the outermost taxels' centres (at least 2 taxels)
 WIDTH_MM = (0.5, 20.0)  # the peak's width s, mm
 OFF_FACE_TAXELS = 0.5  # a centre more than this beyond the outermost taxels' centres is off the face
@@ -51,6 +53,11 @@ class LumpLocation:
     sd_mm: float
     method: str
     beyond: tuple[str, ...]
+
+    def as_alert_location(self, pitch_mm: float) -> AlertLocation:
+        """The alert's ``location`` field: what ``describe`` says, as numbers."""
+        return AlertLocation(self.row, self.col, self.row * pitch_mm, self.col * pitch_mm, self.sd_mm,
+                             " and ".join(self.beyond) or None, self.method != "fit")
 
     def describe(self, pitch_mm: float) -> str:
         """``centred at row r, col c (x mm along, y mm across the jaw, +-u mm)``, said to be at the jaw's edge

@@ -52,7 +52,8 @@ def test_alert_records_are_complete_and_their_times_lie_in_the_log(tmp_path):
     doc, log = simulate_and_analyze(tmp_path, "liver-with-tumour", 20, 12)
     assert doc["alerts"]
     for a in doc["alerts"]:
-        assert set(a) == {"kind", "state", "t_s", "device_time_s", "message", "taxels", "value"}
+        assert set(a) == {"kind", "state", "t_s", "device_time_s", "message", "taxels", "value", "location"}
+        assert a["location"] is None or a["kind"] == "buried_lump"  # only a buried lump is placed
         assert a["state"] in ("raised", "cleared") and 0.0 <= a["t_s"] <= doc["duration_s"]
         assert isinstance(a["message"], str) and a["message"]
     # the log stores what the pipeline raised: the same edges, as events Review shows

@@ -23,6 +23,7 @@ from devices.log import open_recording
 from devices.threaded_source import ThreadedSource
 from devices.types import SourceState, StatusMessage
 from feedback.alerts import alert_kinds
+from feedback.types import AlertLocation
 from sim.forward import TissueSimulator
 from sim.phantoms import load_phantom
 from sim.source import generated_block
@@ -43,6 +44,20 @@ def test_every_list_of_alert_kinds_is_the_registry(doc):
     assert lists, f"{doc} lists no alert kinds any more: update this test"
     for names in lists:
         assert names == KINDS, (doc, names)
+
+
+LOCATION_KEYS = set(AlertLocation(1.0, 2.0, 1.0, 2.0, 0.7, "row 15", False).as_dict())
+
+
+@pytest.mark.parametrize("doc", ["recording.md", "cli.md", "pipeline.md"])
+def test_the_documented_alert_location_fields_are_the_ones_written(doc):
+    """A buried lump's raised edge carries ``location``; each doc that lists its fields lists these."""
+    text = (DOCS / doc).read_text()
+    listed = [m for m in re.findall(r'`\{("row"[^}]*)\}`', text) if "along_mm" in m]
+    listed += re.findall(r"`row`, `col`.*?`centroid_fallback`", text, re.S)
+    assert listed, f"{doc} no longer lists the alert location's fields: update this test"
+    for names in listed:
+        assert set(re.findall(r'[`"]([a-z_]+)[`"]', names)) == LOCATION_KEYS, (doc, names)
 
 
 def table_fields(text: str, heading: str) -> dict[str, set[str]]:
