@@ -32,9 +32,13 @@ MODULI_KPA = (1.5, 3.0, 8.0, 20.0, 50.0, 120.0, 300.0)
 THICKNESSES_MM = (1.5, 3.0, 6.0)
 EQUILIBRATION = (30.0, 3.0)  # the uniform-load sheet: kPa, mm
 # Uniform tissue's pressure pattern on the face (feedback/uniform_pattern.py): the samples' sheets and
-# thicker ones, so that the pattern spans the thicknesses a buried lump is sought in.
-CONTRAST_MODULI_KPA = (3.0, 30.0, 150.0)
-CONTRAST_THICKNESSES_MM = (10.0, 14.0, 20.0)
+# sheets between and beyond their thicknesses at the samples' moduli, so that the pattern spans the
+# thicknesses a buried lump is sought in. Its misfit between sheets is the buried-lump threshold's scale:
+# 30 sheets (these thicknesses 10, 14, 20 mm at 3, 30, 150 kPa only) left 1.0 % median, 2.2 % at the
+# worst taxel with a sheet left out, and up to 5.5 % on sheets between them over 8 mm thick; these 77
+# leave 0.27 % / 0.70 % (docs/pipeline.md, "Pressure contrast": scripts/pattern_spacing.py).
+CONTRAST_MODULI_KPA = MODULI_KPA
+CONTRAST_THICKNESSES_MM = (2.1, 4.2, 8.0, 10.0, 12.0, 14.0, 16.0, 20.0)
 # A uniform load means a sheet no larger than the face: tissue beyond the jaw holds the squeezed
 # sheet back from bulging and loads the rim taxels more (docs/simulator.md), which an
 # equilibration would take for film gain. A lab uses a pressure bladder; the simulation a sheet

@@ -39,8 +39,8 @@ DEFAULT_DEPTHS_MM = tuple(float(d) for d in range(1, 11))
 DEFAULT_RADII_MM = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0)
 # the uniform sheets a calibration records for the pressure contrast's pattern (thickness mm, modulus kPa):
 # those scripts/make_sim_calibration.py records for the shipped calibration (a test holds the two equal)
-UNIFORM_SHEETS = (tuple((t, e) for t in (1.5, 3.0, 6.0) for e in (1.5, 3.0, 8.0, 20.0, 50.0, 120.0, 300.0))
-                  + tuple((t, e) for t in (10.0, 14.0, 20.0) for e in (3.0, 30.0, 150.0)))
+UNIFORM_SHEETS = tuple((t, e) for t in (1.5, 2.1, 3.0, 4.2, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 20.0)
+                       for e in (1.5, 3.0, 8.0, 20.0, 50.0, 120.0, 300.0))
 
 
 @dataclass(frozen=True)

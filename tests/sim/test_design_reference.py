@@ -23,4 +23,4 @@ def test_the_shipped_pattern_is_of_the_sheets_design_simulates():
 
 def test_the_shipped_device_uses_the_pattern():
     ref = contrast_reference_for(defaults.device_config(), load_calibration().contrast_pattern)
-    assert ref.pattern is not None and "uniform pattern of 30 sheets" in ref.note
+    assert ref.pattern is not None and "uniform pattern of 77 sheets" in ref.note
