@@ -71,9 +71,16 @@ def main() -> None:
     shipped = load_calibration().contrast_pattern
     static = [force(t, e) for t, e in UNIFORM_SHEETS]
     stored = np.tensordot(shipped.weights, shipped.components, axes=(1, 0)).reshape(shipped.sheets, -1)
-    # each simulated sheet's stored one: the nearest in (log thickness, log modulus) of what the pipeline read
-    read = np.column_stack([np.log(shipped.thickness_mm), np.log(shipped.modulus_kpa)])
-    pairs = [(n, int(np.argmin(np.abs(read - np.log([t, e])).sum(axis=1)))) for n, (t, e) in enumerate(UNIFORM_SHEETS)]
+    # each simulated sheet's stored one: of those the ratio read at its modulus (within 3 %), the same rank in
+    # thickness (a soft sheet's jaw gap reads below its thickness, nearer the next thinner sheet's)
+    moduli = sorted({e for _, e in UNIFORM_SHEETS})
+    group = np.array([int(np.argmin(np.abs(np.log(e / np.array(moduli))))) for e in shipped.modulus_kpa])
+    pairs = []
+    for g, e in enumerate(moduli):
+        mine = sorted((t, n) for n, (t, e2) in enumerate(UNIFORM_SHEETS) if e2 == e)
+        stored_here = sorted(np.flatnonzero(group == g), key=lambda b: shipped.thickness_mm[b])
+        assert len(mine) == len(stored_here), "the shipped pattern is not of sim.design's sheets"
+        pairs += [(n, int(b)) for (_t, n), b in zip(mine, stored_here, strict=True)]
     assert len({b for _, b in pairs}) == shipped.sheets, "the shipped pattern is not of sim.design's sheets"
     diff = np.stack([shape(static[a]) - stored[b] for a, b in pairs])
     per_taxel = np.sqrt((diff * diff).mean(axis=0))

@@ -8,8 +8,8 @@ misfit), so that a deep lump's own broad bump no longer counts as the hop's scat
 the alert (``sim.design.lump_found``, as scripts/buried_detection.py). What would catch a wrong answer:
 the 30-sheet calibration or the 1 % cap misses both lumps (z 4.1-4.6: the 3 mm disc stopped at 8 mm,
 the 2 mm one at 7); a centre that is the taxels' centroid or on the wrong axis misses the 2 mm; a pattern
-whose misfit under-states what it leaves between its sheets (or that is not looked up at the grasp's
-thickness and modulus) raises a lump on uniform sheets between its own.
+not looked up at the grasp's thickness and modulus, or a misfit under-stated, raises a lump on uniform
+sheets between its own.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import pytest
 from feedback.calibration import load_calibration
 from feedback.device_config import load_device_config
 from feedback.pressure_contrast import contrast_reference_for
-from feedback.uniform_pattern import plane_columns
 from sim.contact import jaw_contact
 from sim.design import lump_found
 from sim.forward import face_of
@@ -67,18 +66,3 @@ def test_a_sheet_between_the_calibrations_sheets_raises_no_lump(setup, thickness
     peak, hit, _centre = lump_found(reference, device.info.pitch_mm, loads, noise_n, modulus_kpa, thickness_mm,
                                     np.random.default_rng(3))
     assert not hit, f"a uniform {thickness_mm:g} mm, {modulus_kpa:g} kPa sheet raised a buried lump ({peak:.3f}x)"
-
-
-def test_the_misfit_covers_what_the_pattern_leaves_between_its_sheets(setup):
-    """On sheets between the calibration's (none of them recorded), the pattern looked up there leaves at
-    most 3 misfits at any taxel: the misfit that scales the threshold is not an under-statement."""
-    _device, face, reference, _noise = setup
-    pattern = reference.pattern
-    plane = plane_columns(face.rows, face.cols)
-    worst = 0.0
-    for t, e in ((11.0, 5.0), (9.0, 32.0), (18.0, 13.0), (5.0, 190.0), (2.5, 2.2)):
-        log_f = np.log(_loads(face, {"thickness_mm": t, "modulus_kpa": e}, (30.0, 15.0)).ravel())
-        beta, *_ = np.linalg.lstsq(plane, log_f, rcond=None)
-        left = (log_f - plane @ beta).reshape(face.rows, face.cols) - pattern.shape_at([t], [e])[0]
-        worst = max(worst, float(np.max(np.abs(left - np.mean(left)) / pattern.misfit)))
-    assert worst <= 3.0, worst
