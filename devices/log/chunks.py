@@ -72,12 +72,16 @@ class ChunkFrames:
     time_ns: np.ndarray  # each frame's log time (Unix ns)
 
 
-def read_records(mm, ref: ChunkRef) -> list:
-    """The Schema, Channel and Message records of ``ref``; DamagedChunk if they cannot be read."""
+def read_records(mm, ref: ChunkRef, at: int | None = None) -> list:
+    """The Schema, Channel and Message records of ``ref``; DamagedChunk if they cannot be read.
+
+    ``mm`` holds the file (``at`` None: the records are at ``ref.offset``) or only the chunk's
+    bytes, read from the file (``at`` 0)."""
+    off = ref.offset if at is None else at
     try:
         if ref.loose:
-            return _loose_records(mm, ref)
-        chunk = parse(Chunk, record_at(mm, ref.offset, OP_CHUNK, ref.length))
+            return _loose_records(mm, off, off + ref.length)
+        chunk = parse(Chunk, record_at(mm, off, OP_CHUNK, ref.length))
         if chunk.uncompressed_size > MAX_RECORD_BYTES:
             raise DamagedChunk(f"chunk at byte {ref.offset} claims {chunk.uncompressed_size} bytes")
         return breakup_chunk(chunk, validate_crc=True)
@@ -88,9 +92,8 @@ def read_records(mm, ref: ChunkRef) -> list:
         raise DamagedChunk(f"chunk at byte {ref.offset} is damaged ({why or type(exc).__name__})") from None
 
 
-def _loose_records(mm, ref: ChunkRef) -> list:
+def _loose_records(mm, off: int, end: int) -> list:
     out = []
-    off, end = ref.offset, ref.offset + ref.length
     while off < end:
         op, n = RECORD_HEAD.unpack_from(mm, off)
         body = bytes(mm[off + 9:off + 9 + n])

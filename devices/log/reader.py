@@ -46,7 +46,6 @@ from devices.types import DeviceInfo, FrameBlock, SourceStats
 
 _CRC_SLICE_BYTES = 4 << 20  # read, checked and released a slice at a time
 _CACHED_CHUNKS = 4
-_FAULT_AROUND = max(mmap.PAGESIZE, 64 << 10)
 
 
 class Recording:
@@ -75,12 +74,13 @@ class Recording:
             if self._mm[:8] != MAGIC:
                 raise FileFormatError(f"{self.path}: not an MCAP recording (bad magic bytes)")
             self._open()
+            self._release_map()
         except BaseException:
             self.close()
             raise
 
     def _open(self) -> None:
-        index = read_index(self._mm, self._fh)
+        index = read_index(self._mm)
         if index is None:
             index = scan(self._mm)
         elif not index.chunks and index.statistics is not None and index.statistics.message_count:
@@ -109,7 +109,7 @@ class Recording:
             self.info: DeviceInfo = device_from_metadata(meta)
         except FileFormatError as exc:
             raise FileFormatError(f"{self.path}: {exc}") from None
-        self._chunks = sorted(index.chunks, key=lambda c: (c.start_ns, c.offset))
+        self._chunks = index.chunks.in_time_order()
         self._cache: dict[int, ChunkFrames] = {}
         self._damaged: dict[int, str] = {}
         self._events: list[LogEvent] | None = None
@@ -228,39 +228,42 @@ class Recording:
 
     def _data_crc(self) -> int:
         crc = 0
-        view = memoryview(self._mm)
-        try:
-            for a in range(0, self._index.data_end, _CRC_SLICE_BYTES):
-                b = min(a + _CRC_SLICE_BYTES, self._index.data_end)
-                crc = zlib.crc32(view[a:b], crc)
-                self._release(a, b - a)
-        finally:
-            view.release()
+        for a in range(0, self._index.data_end, _CRC_SLICE_BYTES):
+            crc = zlib.crc32(self._read_at(a, min(_CRC_SLICE_BYTES, self._index.data_end - a)), crc)
         return crc
 
-    def _release(self, offset: int, length: int) -> None:
-        """Drop the mapped pages of a range this process has read (they stay in the page cache):
-        reading a 10-hour log chunk by chunk must not leave the whole file in its resident set."""
+    def _read_at(self, offset: int, length: int) -> bytes:
+        """``length`` bytes of the file from ``offset`` (fewer at its end), read, not mapped.
+
+        The chunks and the CRC pass read the file: pages read through the map stay in this
+        process's resident set, and ``madvise`` cannot reliably drop them (the page cache's large
+        folios are mapped whole around a fault, beyond the range read), so a 10-hour analysis
+        held up to 185 MB of the log's pages at its peak."""
+        pread = getattr(os, "pread", None)
+        if pread is not None:
+            return pread(self._fh.fileno(), length, offset)
+        self._fh.seek(offset)
+        return self._fh.read(length)
+
+    def _release_map(self) -> None:
+        """Drop the map's pages from this process's resident set (they stay in the page cache):
+        the summary, or a recovery scan of the whole file, read through it."""
         advise = getattr(self._mm, "madvise", None)
         flag = getattr(mmap, "MADV_DONTNEED", None)
-        if advise is None or flag is None:
-            return
-        # the kernel maps the pages around a fault too (fault-around, 64 KiB): release the whole
-        # 64 KiB windows the range touches
-        start = offset - offset % _FAULT_AROUND
-        end = min(-(-(offset + length) // _FAULT_AROUND) * _FAULT_AROUND, len(self._mm))
-        if end > start:
+        if advise is not None and flag is not None:
             try:
-                advise(flag, start, end - start)
+                advise(flag)
             except (OSError, ValueError):  # advice only: a platform that refuses it keeps the pages
                 pass
 
     def _records(self, ref):
-        """``read_records`` of a chunk, its mapped pages released once they are decoded."""
+        """``read_records`` of a chunk, read from the file (``_read_at``)."""
         try:
-            return read_records(self._mm, ref)
-        finally:
-            self._release(ref.offset, ref.length)
+            data = self._read_at(ref.offset, ref.length)
+        except OSError as exc:
+            raise DamagedChunk(f"chunk at byte {ref.offset} could not be read "
+                               f"({exc.strerror or type(exc).__name__})") from None
+        return read_records(data, ref, at=0)
 
     def _check_chunk(self, i: int) -> ChunkCheck:
         ref = self._chunks[i]
@@ -300,8 +303,7 @@ class Recording:
     def chunk_start_s(self) -> np.ndarray:
         """Time of each chunk's first message, s since the first frame (read-only, cached)."""
         if self._chunk_start_s is None:
-            starts = np.fromiter((c.start_ns for c in self._chunks), np.int64, len(self._chunks))
-            self._chunk_start_s = (starts - self.first_ns) / 1e9
+            self._chunk_start_s = (self._chunks.start_ns() - self.first_ns) / 1e9
             self._chunk_start_s.flags.writeable = False
         return self._chunk_start_s
 

@@ -100,11 +100,12 @@ def test_a_killed_record_is_repaired_into_a_log_any_mcap_reader_reads_whole(tmp_
         proc = subprocess.Popen([sys.executable, "-m", "app", "record", "--port", str(link),
                                  "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE)
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60  # the emulator builds its tissue first: 10-20 s on a loaded host
         while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 400_000):
             time.sleep(0.05)
         os.kill(proc.pid, signal.SIGKILL)
         proc.communicate(timeout=20)
+    assert out.exists(), "record wrote nothing in 60 s: the emulator never streamed"
     with open(out, "rb") as f:  # a torn log: the mcap library cannot read it as it is
         with pytest.raises(Exception):  # noqa: B017 - any of its errors
             list(make_reader(f).iter_messages())

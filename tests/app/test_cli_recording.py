@@ -209,7 +209,7 @@ def test_record_until_interrupted_closes_the_log_cleanly(tmp_path, sig):
         proc = subprocess.Popen([sys.executable, "-m", "app", "record", "--port", str(link),
                                  "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 60  # the emulator builds its tissue first: 10-20 s on a loaded host
         while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 20_000):
             time.sleep(0.05)
         proc.send_signal(getattr(signal, sig))

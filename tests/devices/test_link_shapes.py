@@ -172,7 +172,7 @@ def test_a_host_that_joins_a_stream_nobody_read_gets_it_from_a_hello_with_no_gap
                 if streaming_after is None and src.state is SourceState.STREAMING:
                     streaming_after = time.monotonic() - opened
             stats = src.stats
-            now_us = (time.monotonic() - emu.epoch_monotonic_s) * 1e6
+        opened_us = (opened - emu.epoch_monotonic_s) * 1e6  # on the emulator's clock
     got = FrameBlock.concatenate(blocks)
     assert streaming_after is not None and streaming_after < 0.3, streaming_after
     assert stats.skipped_before_hello <= 2 and stats.dropped == 0 and stats.corrupt == 0, stats
@@ -180,7 +180,9 @@ def test_a_host_that_joins_a_stream_nobody_read_gets_it_from_a_hello_with_no_gap
     assert np.all(np.abs(step_us - 1e6 / rate_hz) <= 1)  # every frame after the HELLO
     assert_counting_content(got)
     # the first frame was fresh when the host joined, not the FIFO's 0.25 s old backlog
-    first_age_s = (now_us - float(got.device_time_us[0])) * 1e-6 - (time.monotonic() - opened)
+    # (its age when the port opened; no time read after the stream, which a loaded host's close
+    # of the port would add)
+    first_age_s = (opened_us - float(got.device_time_us[0])) * 1e-6
     assert abs(first_age_s) < 0.15, first_age_s
 
 

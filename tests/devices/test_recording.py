@@ -125,6 +125,35 @@ def test_events_before_the_first_frame_keep_a_long_first_block_in_order(tmp_path
         assert [(e.kind, e.time_s) for e in rec.events] == [("simulation", 0.0)]
 
 
+def test_the_index_read_from_the_summary_is_what_the_mcap_library_reads(tmp_path):
+    """``read_index`` unpacks the chunk indexes itself (a ChunkTable, not an object a chunk): each
+    chunk's offset, length and times must be the mcap library's, and the chunks it says hold no
+    event must be exactly those whose index names no events channel (a wrong field offset or a
+    flag inverted fails here, as the events would then be missed or every chunk decoded)."""
+    from mcap.reader import SeekingReader
+
+    path = tmp_path / "indexed.mcap"
+    block = synthetic_block(3000)
+    with LogWriter(path, INFO, chunk_size=64 * 1024) as w:
+        for a in range(0, 3000, 100):
+            w.write_block(block.slice(a, a + 100))
+            if a in (700, 2200):
+                w.write_event("marker", f"at {a}")
+    with open(path, "rb") as fh:
+        summary = SeekingReader(fh).get_summary()
+    events = {cid for cid, ch in summary.channels.items() if ch.topic == "/palpate/events"}
+    theirs = sorted((ci.message_start_time, ci.chunk_start_offset, ci.chunk_length, ci.message_end_time,
+                     bool(events & set(ci.message_index_offsets))) for ci in summary.chunk_indexes)
+    with open_recording(path) as rec:
+        ours = sorted((c.start_ns, c.offset, c.length, c.end_ns, c.has_events) for c in rec.index.chunks)
+        assert len(ours) >= 8 and ours == theirs
+        assert 1 <= sum(c[4] for c in ours) < len(ours)  # the events are in some chunks, not all
+        assert [e.text for e in rec.events] == ["at 700", "at 2200"]
+        assert_same_frames(rec.read(), block)
+        starts = np.array([c.start_ns for c in rec.index.chunks], np.int64)
+        assert np.array_equal(rec.chunk_start_s, (np.sort(starts) - rec.first_ns) / 1e9)
+
+
 def test_device_clock_reset_keeps_timeline_monotonic(tmp_path):
     a = synthetic_block(300)
     b = synthetic_block(300, seed=1)  # device restarted: seq and device time start at 0 again
@@ -188,6 +217,35 @@ def test_an_interrupt_while_a_record_is_read_leaves_the_log_as_the_exception_it_
     rec.close()  # again: nothing left to close
     with open_recording(path) as again:  # the file itself is as it was
         assert len(again.chunk(0).block) > 0
+
+
+class _NoMap:
+    """Stands for the file's map once the log is open: any read through it fails the test."""
+
+    def __getitem__(self, key):
+        raise AssertionError("a chunk or the CRC pass was read through the map")
+
+    def __len__(self):
+        raise AssertionError("a chunk or the CRC pass was read through the map")
+
+    def close(self):
+        pass
+
+
+def test_chunks_and_the_crc_pass_are_read_from_the_file_not_the_map(small_log):
+    """A 10-hour analysis held up to 185 MB of the log's pages read through the map (madvise does
+    not drop the large folios mapped around a fault). Once open, frames, events, poses and the
+    integrity check read the file: a read through the map fails here."""
+    path, block = small_log
+    with open_recording(path) as rec:
+        rec._mm, mm = _NoMap(), rec._mm
+        try:
+            assert_same_frames(rec.read(), block)
+            assert rec.events is not None and len(rec.poses) == 0
+            check = rec.integrity()
+            assert check.intact and check.lost_frames == 0
+        finally:
+            rec._mm = mm
 
 
 # ---- bad files
