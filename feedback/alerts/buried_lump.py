@@ -52,7 +52,8 @@ from feedback.alerts.base import (
     taxel_tuple,
 )
 from feedback.alerts.lump_location import locate_lump
-from feedback.alerts.stiff_spot import _IN_PLANE, _hysteresis, _median, readings
+from feedback.alerts.region_core import lump_hops
+from feedback.alerts.stiff_spot import _IN_PLANE, _median, readings
 from feedback.pressure_contrast import stiff_surface, surface_baseline_kpa
 
 RELOCATE_S = 1.0  # a lump whose taxels stay the same is relocated at most this often (a fit is 2-6 ms)
@@ -112,16 +113,16 @@ class BuriedLump(AlertKind):
         c, se = hops.pressure_contrast, hops.pressure_contrast_se
         with np.errstate(invalid="ignore", divide="ignore"):
             excess = np.log(c)
-            on = excess >= st.z_on * se
-            keep = excess >= st.z_off * se
-        prev = self._marked if self._marked is not None and self._marked.shape == on.shape[1:] \
-            else np.zeros(on.shape[1:], dtype=bool)
-        marked = _hysteresis(on, keep, prev)
+        prev = self._marked if self._marked is not None and self._marked.shape == c.shape[1:] \
+            else np.zeros(c.shape[1:], dtype=bool)
+        # the marks (z_on, kept down to z_off) and whether a hop has a region of at least min_taxels off the
+        # outer ring, every hop (compiled: feedback/alerts/region_core.py); only then its regions' surfaces
+        marked, big_at = lump_hops(excess, se, prev, st.z_on, st.z_off, self._min_taxels)
         self._marked = marked[-1]
         lumps = np.zeros_like(marked)
         read_lump = np.zeros(k, dtype=bool)  # a lump of this hop has its surface read (ordinary)
         labels = None
-        if marked.any():
+        if big_at.any():
             labels, _ = ndimage.label(marked, structure=_IN_PLANE)
             sizes = np.bincount(labels.ravel())
             sizes[0] = 0

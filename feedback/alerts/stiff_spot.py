@@ -43,6 +43,7 @@ from feedback.alerts.base import (
     register,
     taxel_tuple,
 )
+from feedback.alerts.region_core import stiff_spot_hops
 from feedback.types import Flag
 
 # plain ints: numpy compares an array with an IntEnum member several times slower
@@ -50,6 +51,7 @@ _OK, _SOFTER, _STIFFER = int(Flag.OK), int(Flag.SOFTER_THAN_MEASURABLE), int(Fla
 
 _IN_PLANE = np.zeros((3, 3, 3), dtype=bool)
 _IN_PLANE[1] = True  # 8-connectivity within a hop, none across hops
+_EIGHT = _IN_PLANE[1]  # ... in one hop
 
 
 @dataclass(frozen=True)
@@ -106,64 +108,6 @@ def _readings(hops: HopInputs, modulus_range_kpa: tuple[float, float] | None
     return value, lower, usable
 
 
-def _quantile_where(values: np.ndarray, mask: np.ndarray, q: float) -> np.ndarray:
-    """Per hop the ``q`` quantile (linear) of ``values`` where ``mask`` (NaN where none), ``(k, rows, cols)``."""
-    k = values.shape[0]
-    flat = np.where(mask, values, np.inf).reshape(k, -1)
-    flat.sort(axis=1)  # the masked-out values last
-    return _quantile_sorted(flat, mask.reshape(k, -1).sum(axis=1), q)
-
-
-def _quantile_sorted(flat: np.ndarray, n: np.ndarray, q: float) -> np.ndarray:
-    """Per row the ``q`` quantile (linear) of the ``n`` smallest of ``flat`` (sorted rows; NaN where n = 0)."""
-    if flat.shape[0] <= 2:  # a live block's hop or two: row by row, the same arithmetic in Python floats
-        out = np.empty(flat.shape[0])
-        for r, count in enumerate(n.tolist()):
-            if count <= 0:
-                out[r] = math.nan
-                continue
-            pos = q * (count - 1)
-            below = math.floor(pos)
-            lo, hi = float(flat[r, below]), float(flat[r, math.ceil(pos)])
-            out[r] = lo + (pos - below) * (hi - lo)
-        return out
-    pos = q * np.maximum(n - 1, 0)
-    below = np.floor(pos).astype(int)
-    rows = np.arange(flat.shape[0])
-    lo = flat[rows, below]
-    hi = flat[rows, np.ceil(pos).astype(int)]
-    with np.errstate(invalid="ignore"):
-        return np.where(n > 0, lo + (pos - below) * (hi - lo), np.nan)
-
-
-def _hysteresis(on: np.ndarray, keep: np.ndarray, prev: np.ndarray) -> np.ndarray:
-    """``marked[i] = on[i] | (keep[i] & marked[i - 1])`` over the hops (``marked[-1]`` = ``prev``), at once.
-
-    A taxel is marked at hop i when some hop j <= i turned it on (``prev``: one
-    before the first) and it was kept at every hop after j up to i.
-    """
-    k = on.shape[0]
-    # long rows, or few hops (a live block's one): hop by hop (numpy accumulates along the first axis a
-    # column at a time; for a hop or two the loop is fewer numpy calls)
-    if on[0].size > 256 or k <= 2:
-        marked = np.empty_like(on)
-        for i in range(k):
-            np.logical_and(keep[i], prev, out=marked[i])
-            marked[i] |= on[i]
-            prev = marked[i]
-        return marked
-    row = np.arange(-1, k).reshape(-1, *([1] * (on.ndim - 1)))
-    on_at = np.maximum.accumulate(np.where(np.concatenate([prev[None], on]), row, -2), axis=0)
-    dropped_at = np.maximum.accumulate(np.where(np.concatenate([np.zeros_like(prev[None]), ~keep]), row, -2),
-                                       axis=0)
-    return ((on_at > -2) & (dropped_at <= on_at))[1:]
-
-
-def _median_where(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Per hop the median of ``values`` where ``mask`` (NaN where none), arrays ``(k, rows, cols)``."""
-    return _quantile_where(values, mask, 0.5)
-
-
 @register
 class StiffSpot(AlertKind):
     name = "stiff_spot"
@@ -190,34 +134,16 @@ class StiffSpot(AlertKind):
         st = self.settings
         k = len(hops)
         value, lower, usable = readings(hops, self.context.modulus_range_kpa)
-        flat = np.where(usable, value, np.inf).reshape(k, -1)
-        flat.sort(axis=1)  # each hop's usable values, ascending, then the others
-        first = _quantile_sorted(flat, usable.reshape(k, -1).sum(axis=1), 0.25)
-        with np.errstate(invalid="ignore"):
-            candidate = usable & (value >= st.contrast_off * first[:, None, None])
-        surround = usable & ~candidate
-        n_surround = surround.reshape(k, -1).sum(axis=1)
-        # the surround is the usable values below the candidates' threshold: the smallest n_surround
-        background = _quantile_sorted(flat, n_surround, 0.5)
-        enough = (n_surround >= st.min_surround_taxels) & (background > 0)
-        with np.errstate(invalid="ignore"):
-            on = usable & (lower >= st.contrast_on * background[:, None, None]) & enough[:, None, None]
-            keep = usable & (value >= st.contrast_off * background[:, None, None]) & enough[:, None, None]
-        prev = self._marked if self._marked is not None and self._marked.shape == on.shape[1:] \
-            else np.zeros(on.shape[1:], dtype=bool)
-        marked = _hysteresis(on, keep, prev)  # a marked taxel stays marked down to contrast_off
+        prev = self._marked if self._marked is not None and self._marked.shape == value.shape[1:] \
+            else np.zeros(value.shape[1:], dtype=bool)
+        # the surrounding, the marks (a marked taxel stays marked down to contrast_off) and the regions of
+        # at least min_taxels, every hop (compiled: feedback/alerts/region_core.py)
+        background, marked, spots, has_spot = stiff_spot_hops(
+            value, lower, usable, prev, st.contrast_on, st.contrast_off, st.min_surround_taxels, self._min_taxels)
         self._marked = marked[-1]
-        if marked.any():
-            labels, _ = ndimage.label(marked, structure=_IN_PLANE)
-            sizes = np.bincount(labels.ravel())
-            sizes[0] = 0
-            spots = sizes[labels] >= self._min_taxels
-        else:
-            labels, sizes, spots = None, None, marked
-        has_spot = spots.any(axis=(1, 2)).tolist()
+        has_spot = has_spot.tolist()
         out: list[HopResult] = []
         t_s, dev = hops.t_s.tolist(), hops.device_time_s.tolist()
-        keys = None  # each hop's spots as bytes, to compare with the described ones
         persist = self._persist
         for i in range(k):
             was = self._active is not None
@@ -232,14 +158,12 @@ class StiffSpot(AlertKind):
                 if not has_spot[i]:
                     out.append((self._active, ()))  # raised, no region this hop
                     continue
-                if keys is None:
-                    keys = [row.tobytes() for row in np.packbits(spots.reshape(k, -1), axis=1)]
-                if keys[i] == self._spots_key and not self.restate_due(t_s[i]):
+                if spots[i].tobytes() == self._spots_key and not self.restate_due(t_s[i]):
                     out.append((self._active, ()))  # raised, nothing new to say
                     continue
-            message, taxels, contrast = self._describe(labels[i], sizes, spots[i], value[i], hops.flag[i],
+            message, taxels, contrast = self._describe(marked[i], spots[i], value[i], hops.flag[i],
                                                        background[i], hops.pressure_contrast[i])
-            self._spots_key = keys[i] if keys is not None else np.packbits(spots[i]).tobytes()
+            self._spots_key = spots[i].tobytes()
             if was:
                 self.restate(message, taxels, contrast, t_s[i])
                 out.append((self._active, ()))
@@ -257,8 +181,12 @@ class StiffSpot(AlertKind):
             return "a stiff surface (the force ratio)"
         return f"a stiff surface (the force ratio), pressure {float(np.max(seen)):.2f}x uniform tissue's"
 
-    def _describe(self, labels, sizes, spots, value, flag, background, i_pressure) -> tuple[str, tuple, float]:
-        """Message, taxels and contrast of this hop's spots (the largest one described)."""
+    def _describe(self, marked, spots, value, flag, background, i_pressure) -> tuple[str, tuple, float]:
+        """Message, taxels and contrast of this hop's spots (the largest one described, the first in row
+        order of the largest)."""
+        labels, _ = ndimage.label(marked, structure=_EIGHT)
+        sizes = np.bincount(labels.ravel())
+        sizes[0] = 0
         present = np.flatnonzero(np.bincount(labels[spots]))  # the spots' labels, sorted
         largest = present[np.argmax(sizes[present])]
         region = labels == largest

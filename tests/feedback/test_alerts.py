@@ -385,7 +385,7 @@ def test_frames_left_over_after_a_loss_do_not_raise_overforce_again():
 
 
 def test_stiff_spot_hysteresis_at_once_equals_hop_by_hop():
-    from feedback.alerts.stiff_spot import _hysteresis
+    from tests.feedback.alert_regions_reference import _hysteresis
 
     rng = np.random.default_rng(2)
     for trial in range(200):
@@ -405,7 +405,8 @@ def test_stiff_spot_hysteresis_at_once_equals_hop_by_hop():
 
 
 def test_stiff_spot_median_and_the_surround_from_one_sort_equal_numpy():
-    from feedback.alerts.stiff_spot import _median, _quantile_sorted, _quantile_where
+    from feedback.alerts.stiff_spot import _median
+    from tests.feedback.alert_regions_reference import _quantile_sorted, _quantile_where
 
     rng = np.random.default_rng(3)
     for _ in range(300):

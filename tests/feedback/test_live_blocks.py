@@ -16,9 +16,9 @@ import pytest
 from devices.types import FrameBlock
 from feedback import force_window
 from feedback.adaptive_window import AdaptiveWindow, cumsum_rows
-from feedback.alerts.stiff_spot import _hysteresis, _quantile_sorted
 from feedback.map_readings import _last_row
 from feedback.stream_clock import StreamClock
+from tests.feedback.alert_regions_reference import _hysteresis, _quantile_sorted
 from tests.feedback.test_signal_stage import DEV, _assert_identical, _counts, _maps
 
 
