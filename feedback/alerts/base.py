@@ -114,13 +114,16 @@ class HopInputs:
     pressure_contrast_se: np.ndarray | None = None
 
     sensor_fault: np.ndarray | None = None  # (k, rows, cols) each taxel's TaxelFault code (feedback/health.py)
+
     def __post_init__(self) -> None:
         for name in ("pressure_contrast", "pressure_contrast_se"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, np.full(np.shape(self.total_force_n), np.nan))
+        # k, the number of hops, as a plain attribute: the kinds read it every block, and len() is two calls
+        object.__setattr__(self, "n", int(self.t_s.shape[0]))
 
     def __len__(self) -> int:
-        return int(self.t_s.shape[0])
+        return self.n
 
 
 RESTATE_S = 0.25  # an active alert's message follows its value at most this often (edges are always exact)
@@ -184,7 +187,7 @@ class AlertKind:
 
     def update(self, hops: HopInputs) -> list[HopResult]:
         """Advance over k hops; per hop the active alert and the edges made at it."""
-        return [(self._active, ())] * len(hops)
+        return [(self._active, ())] * hops.n
 
     def clear(self, t_s: float, device_time_s: float, why: str) -> Alert | None:
         """Clear (if raised) because the state is unknown, saying ``why``; the cleared edge or None."""
@@ -248,6 +251,12 @@ class Persistence:
         self.raised = (self._quiet < self.off_hops) if self.raised else (self._run >= self.on_hops)
         return self.raised
 
+    def idle(self, hops: int) -> None:
+        """``hops`` steps without the condition while not raised (it stays not raised): ``step(False)``
+        that many times, at once."""
+        self._quiet += hops
+        self._run = 0
+
 
 def describe_taxels(taxels: Sequence[tuple[int, int]]) -> str:
     """Where a set of taxels is, at a glance: ``"3 taxels at rows 9-11, cols 1-3"``."""
@@ -266,7 +275,11 @@ def describe_taxels(taxels: Sequence[tuple[int, int]]) -> str:
 
 
 def taxel_tuple(mask: np.ndarray) -> tuple[tuple[int, int], ...]:
-    return tuple(map(tuple, np.argwhere(mask).tolist()))
+    """The (row, col) of each True of a ``(rows, cols)`` mask, in row order (``np.argwhere``'s)."""
+    if mask.ndim != 2:
+        return tuple(map(tuple, np.argwhere(mask).tolist()))
+    rows, cols = mask.nonzero()
+    return tuple(zip(rows.tolist(), cols.tolist(), strict=True))
 
 
 # ------------------------------------------------------------------ registry

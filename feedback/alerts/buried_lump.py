@@ -109,7 +109,7 @@ class BuriedLump(AlertKind):
 
     def update(self, hops: HopInputs) -> list[HopResult]:
         st = self.settings
-        k = len(hops)
+        k = hops.n
         c, se = hops.pressure_contrast, hops.pressure_contrast_se
         with np.errstate(invalid="ignore", divide="ignore"):
             excess = np.log(c)
@@ -119,6 +119,10 @@ class BuriedLump(AlertKind):
         # outer ring, every hop (compiled: feedback/alerts/region_core.py); only then its regions' surfaces
         marked, big_at = lump_hops(excess, se, prev, st.z_on, st.z_off, self._min_taxels)
         self._marked = marked[-1]
+        if self._active is None and not self._persist.raised and not big_at.any():
+            self._persist.idle(k)  # no lump, none raised: nothing to say at any of the hops
+            self._unread_run = 0
+            return [(None, ())] * k
         lumps = np.zeros_like(marked)
         read_lump = np.zeros(k, dtype=bool)  # a lump of this hop has its surface read (ordinary)
         labels = None

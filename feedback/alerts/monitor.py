@@ -75,6 +75,8 @@ class AlertMonitor:
             self._kinds[SENSOR_LOST] = old[SENSOR_LOST]
         self._hop_kinds = [k for k in self._kinds.values() if not k.source_driven]
         self._active: tuple[Alert, ...] = ()
+        self._row: tuple | None = None  # the last hop's (active, edges) of each kind, and its update
+        self._update: AlertUpdate | None = None
 
     def set_context(self, context: AlertContext) -> None:
         """A new device (hop, pitch) or classes: every kind starts afresh, a lost sensor stays lost."""
@@ -106,27 +108,30 @@ class AlertMonitor:
         return self._kinds[SENSOR_LOST].active is not None
 
     def _refresh(self) -> tuple[Alert, ...]:
-        now = tuple(a for a in (k.active for k in self._kinds.values()) if a is not None)
+        now = tuple([k._active for k in self._kinds.values() if k._active is not None])
         if now != self._active:
             self._active = now
         return self._active
 
     def update(self, hops: HopInputs) -> list[AlertUpdate]:
-        """Every hop-driven kind over the k hops; per hop what is active and the edges."""
-        k = len(hops)
-        lost = [(self._kinds[SENSOR_LOST].active, ())] * k
+        """Every hop-driven kind over the k hops; per hop what is active and the edges.
+
+        A hop whose kinds all say what they said at the hop before (the same alerts active, no edge: most
+        hops, in whichever block the hop before was) gets the same update as that hop, built once.
+        """
+        k = hops.n
+        lost = [(self._kinds[SENSOR_LOST]._active, ())] * k
         columns = [lost if kind.source_driven else kind.update(hops) for kind in self._kinds.values()]
         out: list[AlertUpdate] = []
-        previous: tuple | None = None
-        update = None
+        previous, update = self._row, self._update
         for row in zip(*columns, strict=True):  # per hop, each kind's (active, edges), in the kinds' order
             if row != previous:
-                current = tuple(a for a, _ in row)
-                if previous is None or current != tuple(a for a, _ in previous):
-                    active = tuple(a for a in current if a is not None)  # the same tuple while nothing changes
-                update = AlertUpdate(active, tuple(e for _, edges in row for e in edges))
+                active = tuple([a for a, _ in row if a is not None])
+                update = AlertUpdate(active if active != (update.active if update else None) else update.active,
+                                     tuple([e for _, edges in row for e in edges]))
                 previous = row
             out.append(update)
+        self._row, self._update = previous, update
         self._refresh()
         return out
 

@@ -132,7 +132,7 @@ class StiffSpot(AlertKind):
 
     def update(self, hops: HopInputs) -> list[HopResult]:
         st = self.settings
-        k = len(hops)
+        k = hops.n
         value, lower, usable = readings(hops, self.context.modulus_range_kpa)
         prev = self._marked if self._marked is not None and self._marked.shape == value.shape[1:] \
             else np.zeros(value.shape[1:], dtype=bool)

@@ -65,11 +65,14 @@ class StiffTissue(AlertKind):
         hard = usable & (hops.flag == _STIFFER)
         if hardest is not None:
             hard |= usable & (hops.class_index == hardest)
-        n = usable.sum(axis=(1, 2))
-        n_hard = hard.sum(axis=(1, 2))
+        n = np.add.reduce(usable, axis=(1, 2))  # .sum(axis=(1, 2)), one call
+        n_hard = np.add.reduce(hard, axis=(1, 2))
         whole = (n >= st.min_taxels) & (n_hard >= st.min_fraction * np.maximum(n, 1))
+        if self._active is None and not self._persist.raised and not whole.any():
+            self._persist.idle(hops.n)  # not raised and no hop that could raise it: nothing to say
+            return [(None, ())] * hops.n
         out: list[HopResult] = []
-        for i in range(len(hops)):
+        for i in range(hops.n):
             was = self._active is not None
             now = self._persist.step(bool(whole[i]))
             t = float(hops.t_s[i])

@@ -67,11 +67,14 @@ class TaxelFaultAlert(AlertKind):
 
     def update(self, hops: HopInputs) -> list[HopResult]:
         if hops.sensor_fault is None:
-            return [(self._active, ())] * len(hops)
+            return [(self._active, ())] * hops.n
         at_fault = hops.sensor_fault != 0
-        count = at_fault.sum(axis=(1, 2))
+        count = np.add.reduce(at_fault, axis=(1, 2))  # .sum(axis=(1, 2)), one call
+        if self._active is None and not self._persist.raised and not count.any():
+            self._persist.idle(hops.n)  # not raised and no taxel at fault: nothing to say
+            return [(None, ())] * hops.n
         out: list[HopResult] = []
-        for i in range(len(hops)):
+        for i in range(hops.n):
             was = self._active is not None
             now = self._persist.step(bool(count[i]))
             t = float(hops.t_s[i])

@@ -143,13 +143,13 @@ class Vessel(AlertKind):
 
     # ---- the ring of recent hops
     def _push(self, hops: HopInputs) -> None:
-        k = len(hops)
+        k = hops.n
         finite = np.isfinite(hops.total_force_n).reshape(k, -1)
         force = np.maximum(np.where(finite, hops.total_force_n.reshape(k, -1), 0.0), 0.0)
         contact = hops.contact.reshape(k, -1) & finite
         # every taxel's force counts towards the grasp, in contact or not: under a held force,
         # a band that takes more with each beat takes it from the taxels around it
-        grasp = force.sum(axis=1)
+        grasp = np.add.reduce(force, axis=1)  # force.sum(axis=1), one call
         # every taxel's share of it: the rest of the jaw gives what a band takes (hops without a grasp
         # are never in a test's span: it needs one)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -195,10 +195,10 @@ class Vessel(AlertKind):
     # ---- the test
     def update(self, hops: HopInputs) -> list[HopResult]:
         out: list[HopResult] = []
-        k = len(hops)
+        k = hops.n
         start = self._count
         # evaluate at the hops whose running number is a multiple of the test interval
-        due = [i for i in range(k) if (start + i + 1) % self._every == 0]
+        due = range(self._every - 1 - start % self._every, k, self._every)
         pulses: dict[int, Pulse | None] = {}
         done = 0
         for i in due:
@@ -213,7 +213,10 @@ class Vessel(AlertKind):
                 self._step_test(pulses[i])
             else:
                 self._since_positive += 1
-            out.append(self._decide(t_s[i], dev[i]))
+            if self._active is None and not self._fresh:
+                out.append((None, ()))  # none raised and no positive test waiting (what _decide says)
+            else:
+                out.append(self._decide(t_s[i], dev[i]))
         return out
 
     def _step_test(self, pulse: Pulse | None) -> None:
@@ -336,7 +339,7 @@ class Vessel(AlertKind):
 
 
 def _slice(hops: HopInputs, a: int, b: int) -> HopInputs:
-    if a == 0 and b == len(hops):  # all of them (a live block's one hop): no copy of every field
+    if a == 0 and b == hops.n:  # all of them (a live block's one hop): no copy of every field
         return hops
     return HopInputs(*(getattr(hops, f)[a:b] for f in ("t_s", "device_time_s", "grasp_force_n", "total_force_n",
                                                        "contact", "modulus_kpa", "modulus_lo_kpa", "flag",
