@@ -13,9 +13,10 @@ Why compiled: as numpy statements these cost about 80 and 30 Python and C calls
 a block whatever its size, the same for the live window's one-hop blocks as for
 40 hops (docs/pipeline.md, "The alerts compiled"); here one hop is one pass over
 its taxels. Only the hops' arithmetic is here: the messages, the state machines
-and the rare hops that describe a region stay in Python. Every step is a
-comparison, a sort or an add and multiply in the order the numpy statement did
-them, so the results are the same bit for bit (tests/feedback/test_region_core.py
+and the rare hops that describe a region stay in Python, and so does the sort of
+each hop's readings (numpy's is several times faster than a compiled one on
+4096 readings). Every step is a comparison or an add and multiply in the order
+the numpy statement did them, so the results are the same bit for bit (tests/feedback/test_region_core.py
 against the numpy statement, tests/feedback/alert_regions_reference.py).
 Compiled at import from the signatures below (``cache=True``), as
 feedback/health_core.py is; ``.ci/setup`` compiles both at install.
@@ -30,6 +31,7 @@ from numba import njit, types
 
 # the inputs, any layout, read only (a mutable array converts): the pipeline's hop arrays may be read-only views
 _F3 = types.Array(types.float64, 3, "A", readonly=True)
+_F2 = types.Array(types.float64, 2, "A", readonly=True)
 _B3 = types.Array(types.bool_, 3, "A", readonly=True)
 _B2 = types.Array(types.bool_, 2, "A", readonly=True)
 _OUT3 = types.Array(types.bool_, 3, "C")
@@ -38,7 +40,8 @@ _OUT1 = types.Array(types.bool_, 1, "C")
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _quantile_sorted(a: np.ndarray, n: int, q: float) -> float:
-    """The ``q`` quantile (linear) of the ``n`` smallest values of the sorted ``a``; NaN where ``n`` is 0."""
+    """The ``q`` quantile (linear, numpy's) of the ``n`` smallest values of the ascending ``a``; NaN where
+    ``n`` is 0."""
     if n <= 0:
         return np.nan
     pos = q * (n - 1)
@@ -94,22 +97,22 @@ def _regions_at_least(marked: np.ndarray, min_taxels: int, inner_only: bool, spo
 
 
 _SPOT_SIGNATURE = types.Tuple((types.Array(types.float64, 1, "C"), _OUT3, _OUT3, _OUT1))(
-    _F3, _F3, _B3, _B2, types.float64, types.float64, types.int64, types.int64)
+    _F3, _F3, _B3, _F2, _B2, types.float64, types.float64, types.int64, types.int64)
 
 
 @njit(_SPOT_SIGNATURE, cache=True, nogil=True, error_model="numpy")
-def stiff_spot_hops(value, lower, usable, prev, contrast_on, contrast_off, min_surround, min_taxels):
+def stiff_spot_hops(value, lower, usable, ascending, prev, contrast_on, contrast_off, min_surround, min_taxels):
     """(background ``(k,)``, marked, spots ``(k, rows, cols)``, has a spot ``(k,)``) of the k hops.
 
-    ``value``, ``lower``, ``usable``: ``stiff_spot.readings``; ``prev``: the marks of the hop before the
-    first (not changed).
+    ``value``, ``lower``, ``usable``: ``stiff_spot.readings``; ``ascending`` ``(k, rows * cols)``: each
+    hop's usable values ascending, then the others (numpy's sort, several times faster than a compiled
+    one on 4096 readings); ``prev``: the marks of the hop before the first (not changed).
     """
     k, rows, cols = value.shape
     background = np.empty(k)
     marked = np.empty((k, rows, cols), dtype=np.bool_)
     spots = np.empty((k, rows, cols), dtype=np.bool_)
     has = np.empty(k, dtype=np.bool_)
-    buf = np.empty(rows * cols)
     stack = np.empty(rows * cols, dtype=np.int64)
     member = np.empty(rows * cols, dtype=np.int64)
     before = prev.copy()
@@ -117,10 +120,8 @@ def stiff_spot_hops(value, lower, usable, prev, contrast_on, contrast_off, min_s
         n = 0
         for r in range(rows):
             for c in range(cols):
-                if usable[i, r, c]:
-                    buf[n] = value[i, r, c]
-                    n += 1
-        buf[:n] = np.sort(buf[:n])  # each hop's usable values, ascending
+                n += usable[i, r, c]
+        buf = ascending[i]
         # candidates: at least contrast_off times the lower quartile; the surround is the others, the
         # smallest n_surround of the usable values
         threshold = contrast_off * _quantile_sorted(buf, n, 0.25)

@@ -108,6 +108,16 @@ def _readings(hops: HopInputs, modulus_range_kpa: tuple[float, float] | None
     return value, lower, usable
 
 
+def spot_marks(value, lower, usable, prev, contrast_on: float, contrast_off: float, min_surround: int,
+               min_taxels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(background ``(k,)``, marked, spots ``(k, rows, cols)``, has a spot ``(k,)``) of the k hops of readings
+    (``readings``); ``prev``: the marks of the hop before the first. Each hop's readings sorted here (numpy's
+    sort), the rest compiled (``region_core.stiff_spot_hops``)."""
+    ascending = np.where(usable, value, np.inf).reshape(value.shape[0], -1)
+    ascending.sort(axis=1)  # each hop's usable values, ascending, then the others
+    return stiff_spot_hops(value, lower, usable, ascending, prev, contrast_on, contrast_off, min_surround, min_taxels)
+
+
 @register
 class StiffSpot(AlertKind):
     name = "stiff_spot"
@@ -138,8 +148,8 @@ class StiffSpot(AlertKind):
             else np.zeros(value.shape[1:], dtype=bool)
         # the surrounding, the marks (a marked taxel stays marked down to contrast_off) and the regions of
         # at least min_taxels, every hop (compiled: feedback/alerts/region_core.py)
-        background, marked, spots, has_spot = stiff_spot_hops(
-            value, lower, usable, prev, st.contrast_on, st.contrast_off, st.min_surround_taxels, self._min_taxels)
+        background, marked, spots, has_spot = spot_marks(value, lower, usable, prev, st.contrast_on, st.contrast_off,
+                                                         st.min_surround_taxels, self._min_taxels)
         self._marked = marked[-1]
         has_spot = has_spot.tolist()
         out: list[HopResult] = []

@@ -16,6 +16,7 @@ import pytest
 from scipy import ndimage
 
 from feedback.alerts import region_core
+from feedback.alerts.stiff_spot import spot_marks
 from tests.feedback import alert_regions_reference as reference
 
 
@@ -56,7 +57,7 @@ def _run(fn, arrays, cuts, rows, cols, *settings):
     parts = []
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         out = fn(*(x[a:b] for x in arrays), prev, *settings)
-        prev = out[1][-1] if fn in (region_core.stiff_spot_hops, reference.stiff_spot_hops) else out[0][-1]
+        prev = out[1][-1] if fn in (spot_marks, reference.stiff_spot_hops) else out[0][-1]
         parts.append(out)
     return [np.concatenate([p[j] for p in parts]) for j in range(len(parts[0]))]
 
@@ -75,7 +76,7 @@ def test_stiff_spot_core_equals_the_numpy_statement_in_random_cuts(shape):
         settings = (2.0, 1.6, 4, int(rng.integers(1, 5))) if trial else (1.5, 1.2, 1, 2)
         want = reference.stiff_spot_hops(*arrays, np.zeros(shape, dtype=bool), *settings)
         for cuts in (_cuts(rng, k), [0, k], list(range(k + 1))):
-            got = _run(region_core.stiff_spot_hops, arrays, cuts, rows, cols, *settings)
+            got = _run(spot_marks, arrays, cuts, rows, cols, *settings)
             np.testing.assert_array_equal(got[0], want[0])  # background, bit for bit (NaN where none)
             for g, w in zip(got[1:], want[1:], strict=True):
                 np.testing.assert_array_equal(g, w)
@@ -146,6 +147,22 @@ def test_a_wrong_statement_disagrees_on_these_streams(wrong):
     arrays = _stream(rng, 300, rows, cols)
     settings = (2.0, 1.6, 4, 3)
     cuts = list(range(301))
-    got = _run(region_core.stiff_spot_hops, arrays, cuts, rows, cols, *settings)
+    got = _run(spot_marks, arrays, cuts, rows, cols, *settings)
     bad = _run(wrong, arrays, cuts, rows, cols, *settings)
     assert any(not np.array_equal(g, b, equal_nan=True) for g, b in zip(got, bad, strict=True))
+
+
+def test_a_hop_labelled_alone_has_the_regions_of_the_block_in_the_same_order():
+    """The stiff spot describes a hop by labelling it alone; the block's labelling it replaced numbered the
+    same regions in the same (row) order, so the largest region, ties to the first, is the same one."""
+    rng = np.random.default_rng(11)
+    eight = np.ones((3, 3), dtype=bool)
+    for _ in range(3000):
+        k, rows, cols = (int(v) for v in (rng.integers(1, 5), rng.integers(1, 17), rng.integers(1, 9)))
+        marked = rng.random((k, rows, cols)) < rng.random()
+        block, _ = ndimage.label(marked, structure=reference._IN_PLANE)
+        for i in range(k):
+            alone, n = ndimage.label(marked[i], structure=eight)
+            present = np.unique(block[i][marked[i]])
+            np.testing.assert_array_equal(block[i], np.where(marked[i], np.r_[0, present][alone], 0))
+            assert len(present) == n
