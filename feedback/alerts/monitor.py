@@ -127,8 +127,9 @@ class AlertMonitor:
         for row in zip(*columns, strict=True):  # per hop, each kind's (active, edges), in the kinds' order
             if row != previous:
                 active = tuple([a for a, _ in row if a is not None])
-                update = AlertUpdate(active if active != (update.active if update else None) else update.active,
-                                     tuple([e for _, edges in row for e in edges]))
+                if update is not None and active == update.active:
+                    active = update.active  # the same tuple while nothing changes (feedback/cues.py looks)
+                update = AlertUpdate(active, tuple([e for _, edges in row for e in edges]))
                 previous = row
             out.append(update)
         self._row, self._update = previous, update
