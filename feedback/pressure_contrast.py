@@ -28,7 +28,7 @@ its standard error (relative, a log's) combines the film's noise on that
 taxel's force with the scatter of the inliers about the reference (how well
 uniform tissue's pattern explains this grasp: the model-form term).
 
-Vectorised over hops: one design matrix, normal equations per hop.
+Hops of one contact share one design; each hop's robust fit is compiled (feedback/pressure_contrast_core.py).
 """
 
 from __future__ import annotations
@@ -38,14 +38,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.errors import InvalidValueError
+from feedback import pressure_contrast_core
+from feedback.pressure_contrast_core import SCALE_FLOOR
 from feedback.uniform_pattern import UniformPattern
 
 MIN_FIT_TAXELS = 16  # fewer taxels in contact: no reference (NaN contrast)
-BIWEIGHT_C = 4.685  # Tukey's constant: 95 % efficiency on Gaussian residuals
-ITERATIONS = 8
-LOOSE_ITERATIONS = 3  # the first reweightings at the residuals' own scale (a robust start) ...
 FITTED_RIM_MISFIT = 0.03  # ... then at most the reference's misfit on uniform tissue (log): the fitted rim's
-SCALE_FLOOR = 1e-4  # the residual scale never below this (a perfect fit)
 PATTERN_SCALE_FLOOR = 0.01  # on a pattern, the biweight's scale is capped no lower than this
 RIM_DEPTH = 3  # rows (columns) from the jaw's end (side) with a rim factor of their own
 STIFF_SURFACE_CONTRAST = 1.6  # a taxel read this much stiffer than the contact's lower quartile: not uniform
@@ -117,6 +115,14 @@ class ContrastReference:
         self._u_t, self._v_prod = np.ascontiguousarray(u_prod.T), v_prod  # (nu, rows), (cols, nv)
         self._cache: dict[bytes, np.ndarray] = {}
 
+    def normal(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``(m, p, p)`` normal matrices X^T diag(w) X of weights ``w (m, taxels)`` on design ``x``, as the
+        robust fit forms them (feedback/pressure_contrast_core.py)."""
+        out = np.empty((w.shape[0], self.parameters, self.parameters))
+        pressure_contrast_core.normal_matrices(np.ascontiguousarray(w, dtype=float), x, self._u_t, self._v_prod,
+                                               self._u_pair, self._v_pair, out)
+        return out
+
     def design(self, usable: np.ndarray) -> np.ndarray:
         """For one hop's contact ``(rows, cols)``: the design ``(taxels, parameters)``, the fixed columns and
         the tissue's edge inside the jaw; kept for the last few contacts (a held grasp has one)."""
@@ -133,25 +139,6 @@ class ContrastReference:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = got
         return got
-
-    def _dense_t(self, x: np.ndarray) -> np.ndarray:
-        """``x``'s columns past the separable ones, as rows ``(p - f, taxels)``: the same every iteration."""
-        return np.ascontiguousarray(x[:, self._separable:].T)
-
-    def normal(self, w: np.ndarray, x: np.ndarray, dense_t: np.ndarray | None = None) -> np.ndarray:
-        """``(m, p, p)`` normal matrices X^T diag(w) X of weights ``w (m, taxels)`` on design ``x``
-        (``dense_t``: ``self._dense_t(x)``, if already taken)."""
-        m = w.shape[0]
-        rows, cols = self.shape
-        f = self._separable
-        out = np.empty((m, self.parameters, self.parameters))
-        w2 = w.reshape(m, rows, cols)
-        sums = (self._u_t @ w2) @ self._v_prod  # (m, nu, nv): the weights' sums under each pair of profiles
-        out[:, :f, :f] = sums[:, self._u_pair, self._v_pair]
-        dense = (w[:, None, :] * (self._dense_t(x) if dense_t is None else dense_t)) @ x  # (m, p - f, p)
-        out[:, f:, :] = dense
-        out[:, :f, f:] = dense[:, :, :f].transpose(0, 2, 1)
-        return out
 
 
 def contrast_reference_for(device, pattern: UniformPattern | None) -> ContrastReference:
@@ -322,32 +309,22 @@ def _on_pattern(reference: ContrastReference, use, inside, modulus_kpa, thicknes
 
 def _fit(reference: ContrastReference, x: np.ndarray, y: np.ndarray, inside: np.ndarray
          ) -> tuple[np.ndarray, np.ndarray]:
-    """Biweight reweighted least squares of ``y (m, taxels)`` on one design ``x``: residuals and final weights.
+    """Biweight reweighted least squares of ``y (m, taxels)`` on one design ``x``: residuals and final weights
+    (feedback/pressure_contrast_core.py, hop by hop, compiled; ITERATIONS reweightings, the first
+    LOOSE_ITERATIONS at the residuals' own scale, then no looser than ``reference.scale_cap``).
 
     On a pattern, the plane carries its own curvature: a thickness gradient g changes the squeeze's
     strain as 1/(1 + g x / T), whose log is the plane's u plus u^2 / 2, u the plane beyond the sheets'
     own (the pattern holds the jaw's wedge, measured on it, so what is left of the plane is the tissue's)."""
-    w = inside.astype(float)
-    ridge = RIDGE * np.eye(x.shape[1])
-    bent = reference.pattern is not None
-    offset = np.zeros_like(y)
-    dense_t = reference._dense_t(x)  # noqa: SLF001 - the same every iteration
-    for iteration in range(ITERATIONS):
-        normal = reference.normal(w, x, dense_t) + ridge
-        beta = np.linalg.solve(normal, ((w * (y - offset)) @ x)[:, :, None])[:, :, 0]
-        resid = y - offset - beta @ x.T
-        scale = np.maximum(1.4826 * _median_where(np.abs(resid), inside), SCALE_FLOOR)
-        if iteration >= LOOSE_ITERATIONS:  # then no looser than uniform tissue's own misfit
-            scale = np.minimum(scale, reference.scale_cap)
-        u = resid / (BIWEIGHT_C * scale[:, None])
-        w = np.where(inside & (np.abs(u) < 1.0), (1.0 - u * u) ** 2, 0.0)
-        if bent:
-            wedge = reference.pattern.plane
-            plane = (beta[:, 1:2] - wedge[0]) * x[None, :, 1] + (beta[:, 2:3] - wedge[1]) * x[None, :, 2]
-            offset = 0.5 * plane * plane
-    if bent:
-        resid = y - offset - beta @ x.T
+    resid, w = np.empty_like(y), np.empty_like(y)
+    wedge = _NO_WEDGE if reference.pattern is None else np.array(reference.pattern.plane, dtype=float)
+    pressure_contrast_core.biweight_fit(x, np.ascontiguousarray(y), np.ascontiguousarray(inside),
+                                        reference._u_t, reference._v_prod, reference._u_pair,  # noqa: SLF001
+                                        reference._v_pair, RIDGE, reference.scale_cap, wedge, resid, w)  # noqa: SLF001
     return resid, w
+
+
+_NO_WEDGE = np.empty(0)
 
 
 def _median_where(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
