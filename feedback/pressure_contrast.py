@@ -28,7 +28,8 @@ its standard error (relative, a log's) combines the film's noise on that
 taxel's force with the scatter of the inliers about the reference (how well
 uniform tissue's pattern explains this grasp: the model-form term).
 
-Hops of one contact share one design; each hop's robust fit is compiled (feedback/pressure_contrast_core.py).
+Hop by hop, compiled (feedback/pressure_contrast_core.py); the numpy statement it replaced is the tests'
+reference (tests/feedback/pressure_contrast_reference.py).
 """
 
 from __future__ import annotations
@@ -39,11 +40,10 @@ import numpy as np
 
 from devices.errors import InvalidValueError
 from feedback import pressure_contrast_core
-from feedback.pressure_contrast_core import SCALE_FLOOR
+from feedback.pressure_contrast_core import MIN_FIT_TAXELS
 from feedback.uniform_pattern import UniformPattern
 
-MIN_FIT_TAXELS = 16  # fewer taxels in contact: no reference (NaN contrast)
-FITTED_RIM_MISFIT = 0.03  # ... then at most the reference's misfit on uniform tissue (log): the fitted rim's
+FITTED_RIM_MISFIT = 0.03  # after the fit's robust start, its scale at most this (log): the fitted rim's misfit
 PATTERN_SCALE_FLOOR = 0.01  # on a pattern, the biweight's scale is capped no lower than this
 RIM_DEPTH = 3  # rows (columns) from the jaw's end (side) with a rim factor of their own
 STIFF_SURFACE_CONTRAST = 1.6  # a taxel read this much stiffer than the contact's lower quartile: not uniform
@@ -114,14 +114,9 @@ class ContrastReference:
         v_prod, self._v_pair = _distinct_products([v for _, v in columns])
         self._u_t, self._v_prod = np.ascontiguousarray(u_prod.T), v_prod  # (nu, rows), (cols, nv)
         self._cache: dict[bytes, np.ndarray] = {}
-
-    def normal(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """``(m, p, p)`` normal matrices X^T diag(w) X of weights ``w (m, taxels)`` on design ``x``, as the
-        robust fit forms them (feedback/pressure_contrast_core.py)."""
-        out = np.empty((w.shape[0], self.parameters, self.parameters))
-        pressure_contrast_core.normal_matrices(np.ascontiguousarray(w, dtype=float), x, self._u_t, self._v_prod,
-                                               self._u_pair, self._v_pair, out)
-        return out
+        # as pressure_contrast_core.contrast_hops takes it: fixed columns, profile products, pairs, scale cap
+        self.core_arguments = (self._fixed, self._u_t, self._v_prod, self._u_pair, self._v_pair,
+                               float(self.scale_cap))
 
     def design(self, usable: np.ndarray) -> np.ndarray:
         """For one hop's contact ``(rows, cols)``: the design ``(taxels, parameters)``, the fixed columns and
@@ -139,6 +134,14 @@ class ContrastReference:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = got
         return got
+
+    def normal(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``(m, p, p)`` normal matrices X^T diag(w) X of weights ``w (m, taxels)`` on design ``x``, as the
+        robust fit forms them (feedback/pressure_contrast_core.py)."""
+        out = np.empty((w.shape[0], self.parameters, self.parameters))
+        pressure_contrast_core.normal_matrices(np.ascontiguousarray(w, dtype=float), x, self._u_t, self._v_prod,
+                                               self._u_pair, self._v_pair, out)
+        return out
 
 
 def contrast_reference_for(device, pattern: UniformPattern | None) -> ContrastReference:
@@ -190,27 +193,24 @@ def _dilate(mask: np.ndarray) -> np.ndarray:
 def surface_baseline_kpa(modulus_kpa: np.ndarray, usable: np.ndarray) -> np.ndarray:
     """``(k,)``: the lower quartile of what the force ratio reads where ``usable`` (NaN unread excluded):
     the tissue around, even when a stiff band takes most of the readings (as the stiff spot's baseline)."""
-    m = np.where(usable, modulus_kpa, np.nan)
-    finite = np.isfinite(m)
-    flat = np.where(finite, m, np.inf).reshape(m.shape[0], -1)
-    n = finite.reshape(m.shape[0], -1).sum(axis=1)
-    flat.sort(axis=1)
-    rows = np.arange(flat.shape[0])
-    pos = 0.25 * np.maximum(n - 1, 0)
-    lo, hi = flat[rows, np.floor(pos).astype(int)], flat[rows, np.ceil(pos).astype(int)]
-    with np.errstate(invalid="ignore"):
-        return np.where(n > 0, lo + (pos - np.floor(pos)) * (hi - lo), np.nan)
+    return _stiff_surface(modulus_kpa, usable, STIFF_SURFACE_CONTRAST)[0]
 
 
 def stiff_surface(modulus_kpa: np.ndarray, usable: np.ndarray, contrast: float = STIFF_SURFACE_CONTRAST
                   ) -> np.ndarray:
     """``(k, rows, cols)``: taxels whose surface the force ratio reads at least ``contrast`` times the
     read taxels' lower quartile in contact (``modulus_kpa``: NaN unread, +inf stiffer than measurable)."""
-    if not np.isfinite(np.where(usable, modulus_kpa, np.nan)).any():
-        return np.zeros(np.shape(modulus_kpa), dtype=bool)
-    base = surface_baseline_kpa(modulus_kpa, usable)
-    with np.errstate(invalid="ignore"):
-        return usable & (np.nan_to_num(modulus_kpa, nan=0.0, posinf=np.inf) >= contrast * base[:, None, None])
+    return _stiff_surface(modulus_kpa, usable, contrast)[1]
+
+
+def _stiff_surface(modulus_kpa, usable, contrast) -> tuple[np.ndarray, np.ndarray]:
+    m = np.asarray(modulus_kpa, dtype=float)
+    k = m.shape[0]
+    base, stiff = np.empty(k), np.empty(m.shape, dtype=bool)
+    pressure_contrast_core.stiff_surface_hops(np.ascontiguousarray(m.reshape(k, -1)),
+                                              np.ascontiguousarray(np.broadcast_to(usable, m.shape).reshape(k, -1)),
+                                              float(contrast), base, stiff.reshape(k, -1))
+    return base, stiff
 
 
 def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, contact: np.ndarray,
@@ -228,110 +228,43 @@ def pressure_contrast(reference: ContrastReference, total_force_n: np.ndarray, c
     """
     force = np.asarray(total_force_n, dtype=float)
     k = force.shape[0]
-    with np.errstate(invalid="ignore"):
-        usable = np.asarray(contact, bool) & np.isfinite(force) & (force > 0)
-    fit_out = None if modulus_kpa is None else stiff_surface(np.asarray(modulus_kpa, dtype=float), usable)
-    n_used = usable.reshape(k, -1).sum(axis=1)
-    most = reference.parameters if reference.partial is None else max(reference.parameters,
-                                                                      reference.partial.parameters)
-    fit = n_used >= max(MIN_FIT_TAXELS, 2 * most)
-    nan = np.full(force.shape, np.nan)
-    if not fit.any():
-        return PressureContrast(nan, nan.copy(), np.full(k, np.nan))
-    hops = np.flatnonzero(fit)
-    use = usable[hops]
-    m = len(hops)
-    y = np.log(np.where(use, force[hops], 1.0)).reshape(m, -1)
-    inside = use.reshape(m, -1)
-    if fit_out is not None:
-        inside = inside & ~fit_out[hops].reshape(m, -1)
-        short = inside.sum(axis=1) < reference.parameters + 2  # the stiff surface is nearly all of it: keep all
-        inside[short] = use.reshape(m, -1)[short]
-    model_sd = np.full((m, force[0].size), float(np.max(reference.partial.model_sd if reference.partial
-                                                         else reference.model_sd)))
-    on_pattern = _on_pattern(reference, use, inside, modulus_kpa, thickness_mm, hops)
-    if on_pattern is not None:
-        looked_up, where = on_pattern
-        y[where] -= looked_up.reshape(len(where), -1)
-        model_sd[where] = reference.model_sd.ravel()
-    resid = np.empty_like(y)
-    w = np.empty_like(y)
-    # hops of one contact (and reference) share one design: their normal equations are one matrix product
-    patterned = np.zeros(m, dtype=bool)
-    if on_pattern is not None:
-        patterned[on_pattern[1]] = True
-    if m == 1:  # a live block's one hop: one group (np.unique over rows costs more than the hop's fit)
-        group_of = np.zeros(1, np.intp)
+    flat = np.ascontiguousarray(force.reshape(k, -1))
+    taxels = flat.shape[1]
+    contact = np.asarray(contact, dtype=bool)
+    if contact.shape != force.shape:
+        contact = np.broadcast_to(contact, force.shape)
+    contact = np.ascontiguousarray(contact.reshape(k, -1))
+    read = modulus_kpa is not None
+    modulus = np.ascontiguousarray(np.asarray(modulus_kpa, dtype=float).reshape(k, -1)) if read else _NONE
+    thickness = np.full(k, np.nan) if thickness_mm is None else np.ascontiguousarray(thickness_mm, dtype=float).ravel()
+    patterned = reference.pattern is not None and thickness_mm is not None
+    rim = reference if reference.partial is None else reference.partial
+    most = max(reference.parameters, rim.parameters)
+    usable, inside = np.empty((k, taxels), dtype=bool), np.empty((k, taxels), dtype=bool)
+    fit, on_pattern, looked_up_at = np.empty(k, dtype=bool), np.empty(k, dtype=bool), np.empty(k)
+    pressure_contrast_core.contrast_inputs(flat, contact, modulus, read, thickness, patterned,
+                                           max(MIN_FIT_TAXELS, 2 * most), reference.parameters + 2,
+                                           STIFF_SURFACE_CONTRAST, usable, inside, fit, on_pattern, looked_up_at)
+    looked_up = _NONE
+    if on_pattern.any():  # the pattern looked up at these hops' thickness and modulus
+        looked_up = np.zeros((k, taxels))
+        looked_up[on_pattern] = reference.pattern.shape_at(thickness[on_pattern],
+                                                           looked_up_at[on_pattern]).reshape(-1, taxels)
+    noise = np.asarray(noise_n, dtype=float)
+    if noise.shape != force.shape[1:]:  # a number: every taxel's
+        noise = np.broadcast_to(noise, force.shape[1:])
+    noise = np.ascontiguousarray(noise.ravel())
+    if reference.pattern is None:  # no hop on a pattern: the rim's arguments in its place, unread
+        pat_args, pat_sd, wedge = rim.core_arguments, _NO_TAXELS, _NO_TAXELS
     else:
-        keys = np.concatenate([np.packbits(use.reshape(m, -1), axis=1), patterned[:, None].astype(np.uint8)],
-                              axis=1)
-        _, group_of = np.unique(keys, axis=0, return_inverse=True)
-    for g in range(int(group_of.max()) + 1):
-        members = np.flatnonzero(group_of.ravel() == g)
-        ref = reference if reference.partial is None or patterned[members[0]] else reference.partial
-        resid[members], w[members] = _fit(ref, ref.design(use[members[0]]), y[members], inside[members])
-    # the inliers' scatter about the reference (biweight-weighted), the model-form term
-    inlier_sd = np.sqrt((w * resid * resid).sum(axis=1) / np.maximum(w.sum(axis=1), 1.0))
-    inlier_sd = np.maximum(inlier_sd, SCALE_FLOOR)
-    contrast = nan.copy()
-    contrast[hops] = np.where(use, np.exp(resid).reshape(use.shape), np.nan)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        noise_rel = np.asarray(noise_n, dtype=float) / np.where(use, force[hops], np.nan)
-    se = nan.copy()
-    model = np.maximum(inlier_sd[:, None], model_sd).reshape(use.shape)  # never below the reference's misfit
-    se[hops] = np.sqrt(noise_rel * noise_rel + model * model)
-    scales = np.full(k, np.nan)
-    scales[hops] = inlier_sd
-    return PressureContrast(contrast, se, scales)
+        pat_args, pat_sd = reference.core_arguments, np.ascontiguousarray(reference.model_sd, dtype=float).ravel()
+        wedge = np.asarray(reference.pattern.plane, dtype=float)
+    contrast, se, scale = np.empty(force.shape), np.empty(force.shape), np.empty(k)
+    pressure_contrast_core.contrast_hops(flat, usable, inside, fit, on_pattern, looked_up, noise, *reference.shape,
+                                         *rim.core_arguments, float(rim.model_sd), *pat_args, pat_sd, wedge,
+                                         RIDGE, contrast.reshape(k, -1), se.reshape(k, -1), scale)
+    return PressureContrast(contrast, se, scale)
 
 
-def _on_pattern(reference: ContrastReference, use, inside, modulus_kpa, thickness_mm, hops):
-    """For the hops the reference's pattern describes (the whole face on tissue, the thickness measured,
-    the surface read): the pattern looked up at their thickness and modulus ``(n, rows, cols)`` and their
-    indices among the fitted hops; None if there are none."""
-    if reference.pattern is None or modulus_kpa is None or thickness_mm is None:
-        return None
-    m = len(hops)
-    t = np.asarray(thickness_mm, dtype=float)[hops]
-    read = np.where(inside.reshape(use.shape), np.asarray(modulus_kpa, dtype=float)[hops], np.nan)
-    read = np.where(np.isfinite(read) & (read > 0), read, np.nan).reshape(m, -1)
-    finite = np.isfinite(read)
-    counts = finite.sum(axis=1)
-    e = np.full(m, np.nan)
-    if (counts > 0).any():
-        e[counts > 0] = _median_where(read[counts > 0], finite[counts > 0])
-    where = np.flatnonzero(use.reshape(m, -1).all(axis=1) & np.isfinite(t) & (t > 0) & np.isfinite(e)
-                           & (counts >= MIN_FIT_TAXELS))
-    if not len(where):
-        return None
-    return reference.pattern.shape_at(t[where], e[where]), where
-
-
-def _fit(reference: ContrastReference, x: np.ndarray, y: np.ndarray, inside: np.ndarray
-         ) -> tuple[np.ndarray, np.ndarray]:
-    """Biweight reweighted least squares of ``y (m, taxels)`` on one design ``x``: residuals and final weights
-    (feedback/pressure_contrast_core.py, hop by hop, compiled; ITERATIONS reweightings, the first
-    LOOSE_ITERATIONS at the residuals' own scale, then no looser than ``reference.scale_cap``).
-
-    On a pattern, the plane carries its own curvature: a thickness gradient g changes the squeeze's
-    strain as 1/(1 + g x / T), whose log is the plane's u plus u^2 / 2, u the plane beyond the sheets'
-    own (the pattern holds the jaw's wedge, measured on it, so what is left of the plane is the tissue's)."""
-    resid, w = np.empty_like(y), np.empty_like(y)
-    wedge = _NO_WEDGE if reference.pattern is None else np.array(reference.pattern.plane, dtype=float)
-    pressure_contrast_core.biweight_fit(x, np.ascontiguousarray(y), np.ascontiguousarray(inside),
-                                        reference._u_t, reference._v_prod, reference._u_pair,  # noqa: SLF001
-                                        reference._v_pair, RIDGE, reference.scale_cap, wedge, resid, w)  # noqa: SLF001
-    return resid, w
-
-
-_NO_WEDGE = np.empty(0)
-
-
-def _median_where(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Per row the median of ``values`` where ``mask`` (every row has some)."""
-    flat = np.where(mask, values, np.inf)
-    flat.sort(axis=1)
-    n = mask.sum(axis=1)
-    rows = np.arange(flat.shape[0])
-    lo, hi = flat[rows, (n - 1) // 2], flat[rows, n // 2]
-    return 0.5 * (lo + hi)
+_NONE = np.empty((0, 0))  # no modulus read, no pattern looked up
+_NO_TAXELS = np.empty(0)

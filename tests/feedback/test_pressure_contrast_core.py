@@ -1,4 +1,4 @@
-"""The compiled robust fit (feedback/pressure_contrast_core.py) against the numpy statement it replaced
+"""The compiled pressure contrast (feedback/pressure_contrast_core.py) against the numpy statement it replaced
 (tests/feedback/pressure_contrast_reference.py), on streams fed in random cuts, and deliberately broken
 statements shown to disagree."""
 
@@ -10,14 +10,27 @@ import numpy as np
 import pytest
 
 from feedback.calibration import load_calibration
-from feedback.pressure_contrast import ContrastReference, pressure_contrast
-from tests.feedback.pressure_contrast_reference import numpy_fit, reference_fit
+from feedback.pressure_contrast import (
+    ContrastReference,
+    pressure_contrast,
+    stiff_surface,
+    surface_baseline_kpa,
+)
+from tests.feedback.pressure_contrast_reference import (
+    reference_contrast,
+    reference_fit,
+    reference_stiff_surface,
+    reference_surface_baseline_kpa,
+)
 
 HOPS = 240
-AGREE = 1e-9  # relative: the sums run in another order than BLAS's, a few ulp apart (1e-14 on the contrast)
-# a small face in part contact fits nearly as many parameters as it has taxels left after the reweighting: a
-# column held up by the ridge alone (condition number about 3e9 measured) amplifies those ulp to ~5e-7
-SMALL_FACE_AGREE = 1e-5
+# relative: the sums run in another order than BLAS's and LAPACK's, a few ulp apart, which a hop's fit
+# carries through as its normal matrix's condition number allows: well conditioned (nearly every hop) to
+# 1e-14..1e-11; where a column is nearly held by the ridge alone (a small face fitting almost as many
+# parameters as it has taxels left, a tissue edge along the rim) condition numbers of 3e9 to 1.5e10 were
+# measured, and those hops agree to ~cond x 1e-16, up to 5e-6
+AGREE = 1e-9  # 90 % of the hops (every hop on faces of 128 taxels and more, on these streams)
+ILL_CONDITIONED_AGREE = 1e-5  # every hop
 
 
 def stream(rows: int, cols: int, seed: int):
@@ -55,27 +68,37 @@ def stream(rows: int, cols: int, seed: int):
     return force, contact, noise, modulus, thickness
 
 
-def run_in_cuts(reference, data, seed):
-    """The stream fed to ``pressure_contrast`` in random cuts of 1 to 100 hops, the results joined."""
+def run_in_cuts(reference, data, seed, stage=pressure_contrast):
+    """The stream fed to ``stage`` in random cuts of 1 to 100 hops, the results joined."""
     force, contact, noise, modulus, thickness = data
     rng = np.random.default_rng(seed)
     out, a = [], 0
     while a < HOPS:
         b = min(HOPS, a + int(rng.integers(1, 101)))
-        out.append(pressure_contrast(reference, force[a:b], contact[a:b], noise, modulus[a:b], thickness[a:b]))
+        out.append(stage(reference, force[a:b], contact[a:b], noise, modulus[a:b], thickness[a:b]))
         a = b
     return tuple(np.concatenate([getattr(p, k) for p in out]) for k in ("contrast", "contrast_se", "scale"))
 
 
-def worst_relative(got, want) -> float:
-    """The largest relative difference of two results where the reference has a number; they must agree on
-    which have none."""
-    worst = 0.0
+def per_hop_relative(got, want) -> np.ndarray:
+    """Each hop's largest relative difference of two results where the reference has a number; they must
+    agree on which have none."""
+    worst = np.zeros(len(got[-1]))
     for g, w in zip(got, want, strict=True):
         assert np.array_equal(np.isnan(g), np.isnan(w))
         ok = np.isfinite(w)
-        worst = max(worst, float(np.max(np.abs(g[ok] - w[ok]) / np.abs(w[ok]), initial=0.0)))
+        d = np.where(ok, np.abs(g - w) / np.where(ok, np.abs(w), 1.0), 0.0)
+        worst = np.maximum(worst, d.reshape(len(worst), -1).max(axis=1))
     return worst
+
+
+def assert_agree(got, want):
+    d = per_hop_relative(got, want)
+    assert np.quantile(d, 0.9) < AGREE and d.max() < ILL_CONDITIONED_AGREE, (np.quantile(d, 0.9), d.max())
+
+
+def worst_relative(got, want) -> float:
+    return float(per_hop_relative(got, want).max())
 
 
 @functools.cache
@@ -98,10 +121,9 @@ def test_the_compiled_fit_is_the_numpy_statement_in_any_cut(rows, cols, patterne
     data = stream(rows, cols, seed)
     reference = reference_of(rows, cols, patterned)
     got = run_in_cuts(reference, data, seed)
-    with numpy_fit():
-        want = run_in_cuts(reference, data, seed + 100)
+    want = run_in_cuts(reference, data, seed + 100, reference_contrast)
     assert np.isfinite(got[0]).mean() > 0.5  # most hops have a reference: the fit ran
-    assert worst_relative(got, want) < (AGREE if rows * cols >= 128 else SMALL_FACE_AGREE)
+    assert_agree(got, want)
     # each hop is fitted on its own: another cut gives the same numbers bit for bit
     again = run_in_cuts(reference, data, seed + 200)
     for g, a in zip(got, again, strict=True):
@@ -113,17 +135,42 @@ def test_the_stream_takes_the_pattern_and_the_fitted_rim():
     if shipped_pattern() is None:
         pytest.skip("the shipped calibration has no uniform pattern")
     force, contact, noise, modulus, thickness = stream(16, 8, 1)
-    ref = reference_of(16, 8, True)
     used = []
-    import feedback.pressure_contrast as pc
 
     def spy(reference, x, y, inside):
         used.append(reference.pattern is not None)
         return reference_fit(reference, x, y, inside)
 
-    with numpy_fit(spy):
-        pc.pressure_contrast(ref, force, contact, noise, modulus, thickness)
+    reference_contrast(reference_of(16, 8, True), force, contact, noise, modulus, thickness, fit=spy)
     assert True in used and False in used
+
+
+def test_without_the_modulus_or_the_thickness():
+    """No stiff surface left out without the ratio's reading, no pattern without the thickness."""
+    force, contact, noise, modulus, thickness = stream(16, 8, 9)
+    for patterned in (False, True):
+        reference = reference_of(16, 8, patterned)
+        for args in [(), (modulus,), (None, thickness)]:
+            got = pressure_contrast(reference, force, contact, 1e-4, *args)
+            want = reference_contrast(reference, force, contact, 1e-4, *args)
+            assert_agree((got.contrast, got.contrast_se, got.scale), (want.contrast, want.contrast_se, want.scale))
+
+
+def test_the_stiff_surface_is_the_numpy_statement_bit_for_bit():
+    rng = np.random.default_rng(12)
+    modulus = np.exp(rng.normal(3, 1, (400, 9, 5)))
+    modulus[rng.random(modulus.shape) < 0.2] = np.nan
+    modulus[rng.random(modulus.shape) < 0.05] = np.inf
+    modulus[rng.random(modulus.shape) < 0.02] = -np.inf
+    modulus[:20] = np.nan  # nothing read
+    modulus[20:40] = np.round(modulus[20:40])  # ties
+    usable = rng.random(modulus.shape) < 0.8
+    usable[40:50] = False
+    np.testing.assert_array_equal(surface_baseline_kpa(modulus, usable), reference_surface_baseline_kpa(modulus, usable))
+    for contrast in (1.6, 2.0):
+        np.testing.assert_array_equal(stiff_surface(modulus, usable, contrast),
+                                      reference_stiff_surface(modulus, usable, contrast))
+    assert stiff_surface(modulus, usable).any()
 
 
 BROKEN = {
@@ -144,9 +191,8 @@ def test_a_broken_statement_disagrees(name, patterned):
     data = stream(16, 8, 7)
     reference = reference_of(16, 8, patterned)
     got = run_in_cuts(reference, data, 7)
-    with numpy_fit(BROKEN[name]):
-        want = run_in_cuts(reference, data, 8)
-    assert worst_relative(got, want) > 1e3 * AGREE
+    want = run_in_cuts(reference, data, 8, functools.partial(reference_contrast, fit=BROKEN[name]))
+    assert worst_relative(got, want) > 1e3 * ILL_CONDITIONED_AGREE
 
 
 def test_the_normal_matrices_are_the_direct_ones_with_tissue_edges():

@@ -1,0 +1,118 @@
+"""The pressure contrast alone: the compiled stage against the numpy statement it replaced, in the same run.
+
+    python -m benchmarks.bench_contrast_core [--shapes 16x8,64x64] [--clock cpu]
+
+The pipeline runs bench_scale's grasp (SECONDS of it) once per block size, and
+every call it makes of ``pressure_contrast`` is kept with its arguments. Those
+calls are then replayed, interleaved and best of REPEATS, through
+``feedback.pressure_contrast.pressure_contrast`` (the compiled core,
+feedback/pressure_contrast_core.py) and through
+``tests.feedback.pressure_contrast_reference.reference_contrast`` (the same
+stage as numpy array operations over a block's hops, the implementation
+before), against one ``np.sum`` pass over the same counts. One line per shape
+and block size:
+
+    contrast RxC in N-frame blocks: compiled A ms per s of data (P np.sum passes), numpy B ms (Q): ratio R;
+    calls per hop C and D
+
+with the calls each makes per hop (``sys.setprofile``: the same count on any
+machine). The two agree (tests/feedback/test_pressure_contrast_core.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+SECONDS = 4
+REPEATS = 5
+BLOCKS = (25, 1000)
+_CLOCK = {"wall": time.perf_counter, "cpu": time.thread_time}
+
+
+def recorded_calls(rows: int, cols: int, seconds: float, block: int):
+    """(the counts, every ``pressure_contrast`` call's arguments) of the pipeline on bench_scale's grasp."""
+    import feedback.pipeline as pipeline_module
+    from benchmarks.bench_scale import _pipeline_run
+
+    calls = []
+    original = pipeline_module.pressure_contrast
+
+    def record(*args):
+        calls.append(tuple(np.array(a) if isinstance(a, np.ndarray) else a for a in args))
+        return original(*args)
+
+    pipeline_module.pressure_contrast = record
+    try:
+        counts, (run,) = _pipeline_run(rows, cols, seconds, (block,))  # runs it once, as a warm-up
+        calls.clear()
+        run()
+    finally:
+        pipeline_module.pressure_contrast = original
+    return counts, calls
+
+
+def replay(stage, calls, clock) -> float:
+    s = clock()
+    for args in calls:
+        stage(*args)
+    return clock() - s
+
+
+def calls_per_hop(stage, calls) -> float:
+    count = [0]
+
+    def profile(frame, event, arg):
+        if event == "call" or event == "c_call":
+            count[0] += 1
+
+    sys.setprofile(profile)
+    try:
+        for args in calls:
+            stage(*args)
+    finally:
+        sys.setprofile(None)
+    return count[0] / sum(a[1].shape[0] for a in calls)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench_contrast_core", description=__doc__.splitlines()[0])
+    ap.add_argument("--shapes", default="16x8,64x64", help="comma-separated RxC shapes (default 16x8,64x64)")
+    ap.add_argument("--seconds", type=float, default=SECONDS, help=f"seconds of data (default {SECONDS})")
+    ap.add_argument("--clock", choices=sorted(_CLOCK), default="wall",
+                    help="the wall clock (default) or this thread's CPU time, for every timing alike")
+    args = ap.parse_args([] if argv is None else argv)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from feedback.pressure_contrast import pressure_contrast
+    from tests.feedback.pressure_contrast_reference import reference_contrast
+
+    clock = _CLOCK[args.clock]
+    for shape in args.shapes.split(","):
+        rows, cols = (int(v) for v in shape.lower().split("x"))
+        for block in BLOCKS:
+            counts, calls = recorded_calls(rows, cols, args.seconds, block)
+            best = {"compiled": np.inf, "numpy": np.inf, "sum": np.inf}
+            for _ in range(REPEATS):
+                best["compiled"] = min(best["compiled"], replay(pressure_contrast, calls, clock))
+                best["numpy"] = min(best["numpy"], replay(reference_contrast, calls, clock))
+                s = clock()
+                np.sum(counts)
+                best["sum"] = min(best["sum"], clock() - s)
+            ms = {k: v / args.seconds * 1e3 for k, v in best.items()}
+            print(f"contrast {rows}x{cols} in {block}-frame blocks: compiled {ms['compiled']:.2f} ms per s of data "
+                  f"({best['compiled'] / best['sum']:.1f} np.sum passes), numpy {ms['numpy']:.2f} ms "
+                  f"({best['numpy'] / best['sum']:.1f}): ratio {best['numpy'] / best['compiled']:.1f}; calls per hop "
+                  f"{calls_per_hop(pressure_contrast, calls):.0f} and {calls_per_hop(reference_contrast, calls):.0f}",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
