@@ -45,9 +45,9 @@ where the times above swing with the load):
 
 ``--clock cpu`` times everything (the pipeline and ``np.sum`` alike) in this
 thread's CPU time, which a shared machine's waiting for a core does not inflate;
-``--compile`` first prints what the compiled health core (feedback/health_core.py,
-numba) costs a fresh process: its first run with an empty cache, and an import
-from the cache.
+``--compile`` first prints what the compiled cores (feedback/health_core.py and
+feedback/pressure_contrast_core.py, numba) cost a fresh process: each one's first
+run with an empty cache, and an import from the cache.
 """
 
 from __future__ import annotations
@@ -310,9 +310,13 @@ def compile_line() -> str:
         bare = took("import numba, numpy", env)
         first = took("import feedback.health_core", env)
         cached = min(took("import feedback.health_core", env) for _ in range(3))
+        contrast = took("import feedback.pressure_contrast_core", env)  # the health core cached by now
+        both = min(took("import feedback.health_core, feedback.pressure_contrast_core", env) for _ in range(3))
     return (f"health core (numba): first run {first[0]:.2f} s ({first[1]:.2f} s CPU) with an empty cache "
             f"(compiling), then {cached[0]:.2f} s ({cached[1]:.2f} s CPU) an import from the cache; a process "
-            f"that imports numba and numpy alone {bare[0]:.2f} s ({bare[1]:.2f} s CPU)")
+            f"that imports numba and numpy alone {bare[0]:.2f} s ({bare[1]:.2f} s CPU)\n"
+            f"pressure contrast core (numba): first run {contrast[0]:.2f} s ({contrast[1]:.2f} s CPU) compiling, "
+            f"then both cores from the cache {both[0]:.2f} s ({both[1]:.2f} s CPU)")
 
 
 def stage_line(rows: int, cols: int, own: dict[str, float], t_sum: float, seconds: float) -> str:
@@ -352,7 +356,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="time with the wall clock (default) or this thread's CPU time (steadier on a shared "
                          "machine: waiting for a core is not counted; the pipeline and np.sum alike)")
     ap.add_argument("--compile", action="store_true",
-                    help="first the compiled health core's first-run (compile) and cached import times")
+                    help="first the compiled cores' (health, pressure contrast) first-run (compile) and cached "
+                         "import times")
     args = ap.parse_args([] if argv is None else argv)
     global _clock
     _clock = _CLOCK[args.clock]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from feedback.biweight_core import BIWEIGHT_C, ITERATIONS, LOOSE_ITERATIONS, SCALE_FLOOR
 from feedback.pressure_contrast import (
     MIN_FIT_TAXELS,
     RIDGE,
@@ -18,7 +19,6 @@ from feedback.pressure_contrast import (
     ContrastReference,
     PressureContrast,
 )
-from feedback.pressure_contrast_core import BIWEIGHT_C, ITERATIONS, LOOSE_ITERATIONS, SCALE_FLOOR
 
 
 def dense_t(reference: ContrastReference, x: np.ndarray) -> np.ndarray:
