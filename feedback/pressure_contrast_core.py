@@ -191,6 +191,9 @@ def contrast_hops(force, usable, inside, fit, on_pattern, looked_up, noise, rows
     work = np.empty((5, taxels))
     near = np.empty(taxels)
     second = np.empty(taxels)
+    x = np.empty((taxels, 0))  # the design (taxels, p) and its transpose, kept while the contact holds
+    xt = np.empty((0, taxels))
+    designed, designed_patterned, designed_usable = False, False, np.empty(taxels, np.bool_)
     for h in range(k):
         if not fit[h]:
             for t in range(taxels):
@@ -199,22 +202,31 @@ def contrast_hops(force, usable, inside, fit, on_pattern, looked_up, noise, rows
             scale[h] = np.nan
             continue
         patterned = on_pattern[h]
-        fixed = pat_fixed if patterned else rim_fixed
-        f = fixed.shape[1]
-        x = np.empty((taxels, f + 2))
-        x[:, :f] = fixed
-        _edges(usable[h], rows, cols, near, second)
-        x[:, f] = near
-        x[:, f + 1] = second
+        same = designed and patterned == designed_patterned  # a held grasp: the last hop's design
+        for t in range(taxels):
+            if not same or usable[h, t] != designed_usable[t]:
+                same = False
+                break
+        if not same:
+            fixed = pat_fixed if patterned else rim_fixed
+            f = fixed.shape[1]
+            x = np.empty((taxels, f + 2))
+            x[:, :f] = fixed
+            _edges(usable[h], rows, cols, near, second)
+            x[:, f] = near
+            x[:, f + 1] = second
+            xt = np.ascontiguousarray(x.T)
+            designed, designed_patterned = True, patterned
+            designed_usable[:] = usable[h]
         for t in range(taxels):
             y[t] = math.log(force[h, t]) if usable[h, t] else 0.0
             if patterned:
                 y[t] -= looked_up[h, t]
         if patterned:
-            _fit_hop(x, np.ascontiguousarray(x.T), y, inside[h], pat_u_t, pat_v_prod, pat_u_pair, pat_v_pair,
+            _fit_hop(x, xt, y, inside[h], pat_u_t, pat_v_prod, pat_u_pair, pat_v_pair,
                      ridge, pat_cap, True, wedge, w, resid, work)
         else:
-            _fit_hop(x, np.ascontiguousarray(x.T), y, inside[h], rim_u_t, rim_v_prod, rim_u_pair, rim_v_pair,
+            _fit_hop(x, xt, y, inside[h], rim_u_t, rim_v_prod, rim_u_pair, rim_v_pair,
                      ridge, rim_cap, False, wedge, w, resid, work)
         # the inliers' scatter about the reference (biweight-weighted), the model-form term
         num = 0.0
