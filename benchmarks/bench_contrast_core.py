@@ -9,8 +9,9 @@ calls are then replayed, interleaved and best of REPEATS, through
 feedback/pressure_contrast_core.py) and through
 ``tests.feedback.pressure_contrast_reference.reference_contrast`` (the same
 stage as numpy array operations over a block's hops, the implementation
-before), against one ``np.sum`` pass over the same counts. One line per shape
-and block size:
+before), both on one BLAS thread as the pipeline runs them
+(``feedback.blas_threads``), against one ``np.sum`` pass over the same counts.
+One line per shape and block size:
 
     contrast RxC in N-frame blocks: compiled A ms per s of data (P np.sum passes), numpy B ms (Q): ratio R;
     calls per hop C and D
@@ -90,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="the wall clock (default) or this thread's CPU time, for every timing alike")
     args = ap.parse_args([] if argv is None else argv)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from feedback.blas_threads import OneBlasThread
     from feedback.pressure_contrast import pressure_contrast
     from tests.feedback.pressure_contrast_reference import reference_contrast
 
@@ -100,8 +102,9 @@ def main(argv: list[str] | None = None) -> int:
             counts, calls = recorded_calls(rows, cols, args.seconds, block)
             best = {"compiled": np.inf, "numpy": np.inf, "sum": np.inf}
             for _ in range(REPEATS):
-                best["compiled"] = min(best["compiled"], replay(pressure_contrast, calls, clock))
-                best["numpy"] = min(best["numpy"], replay(reference_contrast, calls, clock))
+                with OneBlasThread():
+                    best["compiled"] = min(best["compiled"], replay(pressure_contrast, calls, clock))
+                    best["numpy"] = min(best["numpy"], replay(reference_contrast, calls, clock))
                 s = clock()
                 np.sum(counts)
                 best["sum"] = min(best["sum"], clock() - s)
