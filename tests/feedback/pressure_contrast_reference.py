@@ -70,17 +70,8 @@ def reference_stiff_surface(modulus_kpa: np.ndarray, usable: np.ndarray, contras
 def reference_contrast(reference: ContrastReference, total_force_n: np.ndarray, contact: np.ndarray,
                       noise_n: np.ndarray | float, modulus_kpa: np.ndarray | None = None,
                       thickness_mm: np.ndarray | None = None, fit=None) -> PressureContrast:
-    """``feedback.pressure_contrast.pressure_contrast`` as numpy array operations (``fit``: the robust fit,
-    ``reference_fit`` unless a test's variant).
-
-    ``noise_n``: the standard deviation of a taxel's hop force from the films' noise (N; a number or
-    ``(rows, cols)``). ``modulus_kpa``: what the force ratio reads at the surface (NaN unread, +inf
-    stiffer than measurable), if known: taxels whose surface reads stiff are left out of the reference
-    (they are not uniform tissue by the ratio's own reading), so a large stiff surface inclusion cannot
-    become the reference of the tissue around it; the others' median is the modulus the reference's
-    pattern is looked up at. ``thickness_mm`` ``(k,)``: the tissue's measured thickness (NaN: not
-    measured), the thickness it is looked up at.
-    """
+    """``feedback.pressure_contrast.pressure_contrast`` (its docstring says what the arguments are) as numpy
+    array operations; ``fit``: the robust fit, ``reference_fit`` unless a test's variant."""
     fit_hops = reference_fit if fit is None else fit
     force = np.asarray(total_force_n, dtype=float)
     k = force.shape[0]
