@@ -13,6 +13,7 @@ never in ``--json``). Any failure becomes
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable
 from typing import Any
 
@@ -43,15 +44,15 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
     with open_recording(path) as rec:
         pipeline, sources = pipeline_for_recording(rec, calibration)
         analysis = LogAnalysis(pipeline, keep_alerts=False)  # the edges as marks: a study counts and plots them
-        # per block, as arrays (8 + 4 bytes a window; lists of Python floats took 64)
-        map_time_s: list[np.ndarray] = []
-        force_n: list[np.ndarray] = []
+        # 4 + 8 bytes a window, in two growing buffers (lists of Python floats took 64 bytes a
+        # window; two small arrays a block took 23, 33 MB for a 10-hour log)
+        map_time_s = array("f")
+        force_n = array("d")
         duration = max(rec.duration_s, 1e-9)
         for block, t_s in rec.blocks():
             maps = analysis.feed(block)
-            if maps:
-                map_time_s.append(np.fromiter((m.t_s for m in maps), np.float32, len(maps)))
-                force_n.append(np.fromiter((m.grasp_force_n for m in maps), np.float64, len(maps)))
+            map_time_s.extend(m.t_s for m in maps)
+            force_n.extend(m.grasp_force_n for m in maps)
             if progress is not None:
                 progress(min(float(t_s[-1]) / duration, 1.0))
         out = analysis.result()
@@ -77,7 +78,7 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         }
     hop_s = pipeline.hop_frames / pipeline.device.sample_rate_hz
     limit_n = float(pipeline.settings.alerts.of("overforce").on_n)
-    force = np.concatenate(force_n) if force_n else np.empty(0)
+    force = np.frombuffer(force_n, np.float64) if len(force_n) else np.empty(0)
     finite = force[np.isfinite(force)]
     alerts_by_kind: dict[str, int] = {}
     for _t, kind, raised in analysis.alert_marks:
@@ -102,7 +103,8 @@ def _study_log(path, calibration, progress) -> dict[str, Any]:
         "sensor": sensor_summary(analysis.health, pipeline),
         PLOT_KEY: {
             # arrays, not lists: an hour of log is 144 000 windows (1.7 MB here, not 9 MB)
-            "map_time_s": np.concatenate(map_time_s) if map_time_s else np.empty(0, np.float32),
+            "map_time_s": (np.frombuffer(map_time_s, np.float32) if len(map_time_s)
+                           else np.empty(0, np.float32)),
             "grasp_force_n": force,
             "alerts": [list(mark) for mark in analysis.alert_marks],
             "markers": markers,
