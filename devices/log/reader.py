@@ -236,9 +236,10 @@ class Recording:
         """``length`` bytes of the file from ``offset`` (fewer at its end), read, not mapped.
 
         The chunks and the CRC pass read the file: pages read through the map stay in this
-        process's resident set, and ``madvise`` cannot reliably drop them (the page cache's large
-        folios are mapped whole around a fault, beyond the range read), so a 10-hour analysis
-        held up to 185 MB of the log's pages at its peak."""
+        process's resident set, and ``madvise`` after each chunk did not reliably drop them (most
+        likely the page cache's large folios, mapped whole around a fault, beyond the range read):
+        a study task held more of the log's pages the longer it read (56 MB 4 minutes into a
+        3-hour log)."""
         pread = getattr(os, "pread", None)
         if pread is not None:
             return pread(self._fh.fileno(), length, offset)
