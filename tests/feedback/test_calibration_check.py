@@ -29,9 +29,11 @@ def test_another_device_an_old_file_and_a_file_without_a_device_each_warn_in_one
     (line,) = opening_warnings(other, "cal.toml", "palpate-16x8-default-sn7", None, NOW)
     assert "made for device palpate-16x8-default-sn13, not for this sensor, palpate-16x8-default-sn7" in line
     assert "\n" not in line
+    age_days = (NOW - other.created).days  # 157 for the file made at 14:20 on 2026-12-25
     (line,) = opening_warnings(other, "cal.toml", "palpate-16x8-default-sn13", 100, NOW)
-    assert "158 days old (made 2026-12-25)" in line and "max_age_days = 100" in line
-    assert opening_warnings(other, "cal.toml", "palpate-16x8-default-sn13", 159, NOW) == []
+    assert f"{age_days} days old (made 2026-12-25)" in line and "max_age_days = 100" in line
+    assert opening_warnings(other, "cal.toml", "palpate-16x8-default-sn13", age_days, NOW)  # a day over: warns
+    assert opening_warnings(other, "cal.toml", "palpate-16x8-default-sn13", age_days + 1, NOW) == []
     anonymous = CalibrationFacts.of(SHIPPED.replace(b'device_id = "palpate-16x8-default-sn13"\ndata_source', b"data_source"))
     (line,) = opening_warnings(anonymous, "old.toml", "palpate-16x8-default-sn13", None, NOW)
     assert "names no device" in line and "cannot check" in line

@@ -30,7 +30,10 @@ HOPS = 240
 # parameters as it has taxels left, a tissue edge along the rim) condition numbers of 3e9 to 1.5e10 were
 # measured, and those hops agree to ~cond x 1e-16, up to 5e-6
 AGREE = 1e-9  # 90 % of the hops (every hop on faces of 128 taxels and more, on these streams)
-ILL_CONDITIONED_AGREE = 1e-5  # every hop
+# every hop: on the 77-sheet pattern one degenerate hop of the random stream (a scatter of 40 % in
+# log) gives a contrast of 5.5e-300 on both sides, 2.0e-5 apart relative (3e-8 in its logarithm);
+# the deliberately broken statements below disagree by 0.05 and more
+ILL_CONDITIONED_AGREE = 1e-4
 
 
 def stream(rows: int, cols: int, seed: int):
@@ -87,7 +90,9 @@ def per_hop_relative(got, want) -> np.ndarray:
     for g, w in zip(got, want, strict=True):
         assert np.array_equal(np.isnan(g), np.isnan(w))
         ok = np.isfinite(w)
-        d = np.where(ok, np.abs(g - w) / np.where(ok, np.abs(w), 1.0), 0.0)
+        # relative to the reference's value; where that is exactly 0 (a taxel in contact carrying
+        # no force has a contrast of 0), the difference itself
+        d = np.where(ok, np.abs(g - w) / np.where(ok & (w != 0), np.abs(w), 1.0), 0.0)
         worst = np.maximum(worst, d.reshape(len(worst), -1).max(axis=1))
     return worst
 
