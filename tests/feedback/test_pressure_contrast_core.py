@@ -197,7 +197,7 @@ def test_a_broken_statement_disagrees(name, patterned):
     reference = reference_of(16, 8, patterned)
     got = run_in_cuts(reference, data, 7)
     want = run_in_cuts(reference, data, 8, functools.partial(reference_contrast, fit=BROKEN[name]))
-    assert worst_relative(got, want) > 1e3 * ILL_CONDITIONED_AGREE
+    assert worst_relative(got, want) > 0.01  # 100x the worst agreement of the true statement
 
 
 def test_the_normal_matrices_are_the_direct_ones_with_tissue_edges():
