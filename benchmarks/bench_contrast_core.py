@@ -22,9 +22,7 @@ machine). The two agree (tests/feedback/test_pressure_contrast_core.py).
 
 from __future__ import annotations
 
-import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +30,11 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.stage_timing import calls_per_hop, replay, stage_arguments  # noqa: E402
+
 SECONDS = 4
 REPEATS = 5
 BLOCKS = (25, 1000)
-_CLOCK = {"wall": time.perf_counter, "cpu": time.thread_time}
 
 
 def recorded_calls(rows: int, cols: int, seconds: float, block: int):
@@ -60,42 +59,14 @@ def recorded_calls(rows: int, cols: int, seconds: float, block: int):
     return counts, calls
 
 
-def replay(stage, calls, clock) -> float:
-    s = clock()
-    for args in calls:
-        stage(*args)
-    return clock() - s
-
-
-def calls_per_hop(stage, calls) -> float:
-    count = [0]
-
-    def profile(frame, event, arg):
-        if event == "call" or event == "c_call":
-            count[0] += 1
-
-    sys.setprofile(profile)
-    try:
-        for args in calls:
-            stage(*args)
-    finally:
-        sys.setprofile(None)
-    return count[0] / sum(a[1].shape[0] for a in calls)
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="bench_contrast_core", description=__doc__.splitlines()[0])
-    ap.add_argument("--shapes", default="16x8,64x64", help="comma-separated RxC shapes (default 16x8,64x64)")
-    ap.add_argument("--seconds", type=float, default=SECONDS, help=f"seconds of data (default {SECONDS})")
-    ap.add_argument("--clock", choices=sorted(_CLOCK), default="wall",
-                    help="the wall clock (default) or this thread's CPU time, for every timing alike")
-    args = ap.parse_args([] if argv is None else argv)
+    args = stage_arguments("bench_contrast_core", __doc__, SECONDS, argv)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from feedback.blas_threads import OneBlasThread
     from feedback.pressure_contrast import pressure_contrast
     from tests.feedback.pressure_contrast_reference import reference_contrast
 
-    clock = _CLOCK[args.clock]
+    clock = args.clock
     for shape in args.shapes.split(","):
         rows, cols = (int(v) for v in shape.lower().split("x"))
         for block in BLOCKS:
@@ -112,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"contrast {rows}x{cols} in {block}-frame blocks: compiled {ms['compiled']:.2f} ms per s of data "
                   f"({best['compiled'] / best['sum']:.1f} np.sum passes), numpy {ms['numpy']:.2f} ms "
                   f"({best['numpy'] / best['sum']:.1f}): ratio {best['numpy'] / best['compiled']:.1f}; calls per hop "
-                  f"{calls_per_hop(pressure_contrast, calls):.0f} and {calls_per_hop(reference_contrast, calls):.0f}",
+                  f"{calls_per_hop(pressure_contrast, calls, 1):.0f} and {calls_per_hop(reference_contrast, calls, 1):.0f}",
                   flush=True)
     return 0
 

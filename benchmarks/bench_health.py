@@ -20,9 +20,7 @@ machine). The two give the same faults (tests/feedback/test_health_core.py).
 
 from __future__ import annotations
 
-import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,10 +28,11 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.stage_timing import calls_per_hop, replay, stage_arguments  # noqa: E402
+
 SECONDS = 4
 REPEATS = 5
 BLOCKS = (25, 1000)
-_CLOCK = {"wall": time.perf_counter, "cpu": time.thread_time}
 
 
 def recorded_calls(rows: int, cols: int, seconds: float, block: int):
@@ -60,43 +59,18 @@ def recorded_calls(rows: int, cols: int, seconds: float, block: int):
     return counts, (*m.shape, m.films, m.hop_s), calls
 
 
-def replay(monitor, calls, clock) -> float:
+def hop_calls(monitor, calls) -> float:
     monitor.reset()
-    s = clock()
-    for args in calls:
-        monitor.update(*args)
-    return clock() - s
-
-
-def calls_per_hop(monitor, calls) -> float:
-    count = [0]
-
-    def profile(frame, event, arg):
-        if event == "call" or event == "c_call":
-            count[0] += 1
-
-    monitor.reset()
-    sys.setprofile(profile)
-    try:
-        for args in calls:
-            monitor.update(*args)
-    finally:
-        sys.setprofile(None)
-    return count[0] / sum(a[0].shape[0] for a in calls)
+    return calls_per_hop(monitor.update, calls, 0)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="bench_health", description=__doc__.splitlines()[0])
-    ap.add_argument("--shapes", default="16x8,64x64", help="comma-separated RxC shapes (default 16x8,64x64)")
-    ap.add_argument("--seconds", type=float, default=SECONDS, help=f"seconds of data (default {SECONDS})")
-    ap.add_argument("--clock", choices=sorted(_CLOCK), default="wall",
-                    help="the wall clock (default) or this thread's CPU time, for every timing alike")
-    args = ap.parse_args([] if argv is None else argv)
+    args = stage_arguments("bench_health", __doc__, SECONDS, argv)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from feedback.health import HealthMonitor
     from tests.feedback.health_reference import ReferenceHealthMonitor
 
-    clock = _CLOCK[args.clock]
+    clock = args.clock
     for shape in args.shapes.split(","):
         rows, cols = (int(v) for v in shape.lower().split("x"))
         for block in BLOCKS:
@@ -104,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
             compiled, numpy_ = HealthMonitor(*dims), ReferenceHealthMonitor(*dims)
             best = {"compiled": np.inf, "numpy": np.inf, "sum": np.inf}
             for _ in range(REPEATS):
-                best["compiled"] = min(best["compiled"], replay(compiled, calls, clock))
-                best["numpy"] = min(best["numpy"], replay(numpy_, calls, clock))
+                for monitor, key in ((compiled, "compiled"), (numpy_, "numpy")):
+                    monitor.reset()
+                    best[key] = min(best[key], replay(monitor.update, calls, clock))
                 s = clock()
                 np.sum(counts)
                 best["sum"] = min(best["sum"], clock() - s)
@@ -113,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"health {rows}x{cols} in {block}-frame blocks: compiled {ms['compiled']:.2f} ms per s of data "
                   f"({best['compiled'] / best['sum']:.1f} np.sum passes), numpy {ms['numpy']:.2f} ms "
                   f"({best['numpy'] / best['sum']:.1f}): ratio {best['numpy'] / best['compiled']:.1f}; calls per hop "
-                  f"{calls_per_hop(compiled, calls):.0f} and {calls_per_hop(numpy_, calls):.0f}", flush=True)
+                  f"{hop_calls(compiled, calls):.0f} and {hop_calls(numpy_, calls):.0f}", flush=True)
     return 0
 
 
