@@ -76,11 +76,13 @@ def main(argv: list[str] | None = None) -> int:
         for block in BLOCKS:
             counts, dims, calls = recorded_calls(rows, cols, args.seconds, block)
             compiled, numpy_ = HealthMonitor(*dims), ReferenceHealthMonitor(*dims)
+            # the reference predates the drift compensation's unfollowed films (the pipeline's 8th argument)
+            runs = ((compiled, "compiled", calls), (numpy_, "numpy", [a[:7] for a in calls]))
             best = {"compiled": np.inf, "numpy": np.inf, "sum": np.inf}
             for _ in range(REPEATS):
-                for monitor, key in ((compiled, "compiled"), (numpy_, "numpy")):
+                for monitor, key, its_calls in runs:
                     monitor.reset()
-                    best[key] = min(best[key], replay(monitor.update, calls, clock))
+                    best[key] = min(best[key], replay(monitor.update, its_calls, clock))
                 s = clock()
                 np.sum(counts)
                 best["sum"] = min(best["sum"], clock() - s)
@@ -88,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"health {rows}x{cols} in {block}-frame blocks: compiled {ms['compiled']:.2f} ms per s of data "
                   f"({best['compiled'] / best['sum']:.1f} np.sum passes), numpy {ms['numpy']:.2f} ms "
                   f"({best['numpy'] / best['sum']:.1f}): ratio {best['numpy'] / best['compiled']:.1f}; calls per hop "
-                  f"{hop_calls(compiled, calls):.0f} and {hop_calls(numpy_, calls):.0f}", flush=True)
+                  f"{hop_calls(compiled, calls):.0f} and {hop_calls(numpy_, runs[1][2]):.0f}", flush=True)
     return 0
 
 
